@@ -1,0 +1,176 @@
+"""The motion representation X and motion files.
+
+X has shape (N, 3 + 6 + 21*6) per ``CONVENTIONS.md``: root translation (SMPL-X ``transl``,
+metres, Y up), global orientation in 6D, then the 21 SMPL-X body joints in 6D. Motion files are
+``.npz`` with SMPL-X/AMASS keys (``trans``, ``root_orient``, ``pose_body`` axis-angle,
+``betas``, ``mocap_frame_rate``, ``gender``) plus ``up_axis = "y"``.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from ..assets.ply import atomic_write_bytes
+from .rotations import (axis_angle_to_6d, matrix_to_6d, rotation_6d_to_axis_angle,
+                        rotation_6d_to_matrix)
+
+FPS = 20
+NUM_JOINTS = 21
+DIM = 3 + 6 + NUM_JOINTS * 6  # 135
+
+
+class MotionError(ValueError):
+    """A motion array or file is malformed."""
+
+
+def check_X(X: torch.Tensor, where: str = "X") -> None:
+    if X.dim() != 2 or X.shape[1] != DIM:
+        raise MotionError(f"{where}: motion must have shape (N, {DIM}) = root 3 + orient 6 + 21x6, "
+                          f"got {tuple(X.shape)}")
+    if X.shape[0] < 1:
+        raise MotionError(f"{where}: motion has no frames")
+    if not torch.isfinite(X).all():
+        bad = int(torch.nonzero(~torch.isfinite(X).all(1))[0])
+        raise MotionError(f"{where}: motion holds NaN/inf (first at frame {bad})")
+
+
+def split_X(X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(N,135) -> transl (N,3), global orient 6D (N,6), body pose 6D (N,21,6)."""
+    return X[:, :3], X[:, 3:9], X[:, 9:].reshape(-1, NUM_JOINTS, 6)
+
+
+def join_X(transl: torch.Tensor, orient6: torch.Tensor, pose6: torch.Tensor) -> torch.Tensor:
+    return torch.cat([transl, orient6, pose6.reshape(pose6.shape[0], -1)], 1)
+
+
+def X_from_axis_angle(trans, root_orient, pose_body) -> torch.Tensor:
+    """trans (N,3), root_orient (N,3), pose_body (N,63)|(N,21,3) axis-angle -> X (N,135)."""
+    trans, ro, pb = (torch.as_tensor(np.asarray(a), dtype=torch.float32) for a in (trans, root_orient, pose_body))
+    return join_X(trans, axis_angle_to_6d(ro), axis_angle_to_6d(pb.reshape(-1, NUM_JOINTS, 3)))
+
+
+def X_to_axis_angle(X: torch.Tensor) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    t, o, p = split_X(X.detach())
+    return (t.numpy(), rotation_6d_to_axis_angle(o).numpy(),
+            rotation_6d_to_axis_angle(p).reshape(-1, NUM_JOINTS * 3).numpy())
+
+
+def body_inputs(X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """X (N,135) -> (transl (N,3), global_orient (N,3,3), body_pose (N,21,3,3)) for a BodyModel."""
+    t, o, p = split_X(X)
+    return t, rotation_6d_to_matrix(o), rotation_6d_to_matrix(p)
+
+
+def canonical_6d(X: torch.Tensor) -> torch.Tensor:
+    """Project every 6D block of X onto a valid rotation (Gram-Schmidt then back to 6D)."""
+    t, o, p = split_X(X)
+    return join_X(t, matrix_to_6d(rotation_6d_to_matrix(o)), matrix_to_6d(rotation_6d_to_matrix(p)))
+
+
+def joint_positions(X: torch.Tensor, body) -> torch.Tensor:
+    """Forward kinematics: the 22 SMPL-X body joints (N,22,3) of motion X on ``body``."""
+    return body(*body_inputs(X)).joints[:, :22]
+
+
+@dataclass
+class Motion:
+    """A motion X at ``fps`` with the body shape and metadata it belongs to."""
+
+    X: torch.Tensor  # (N,135)
+    fps: float = FPS
+    betas: np.ndarray = field(default_factory=lambda: np.zeros(10, np.float32))
+    gender: str = "neutral"
+
+    def __post_init__(self):
+        check_X(self.X, "Motion.X")
+
+    def __len__(self) -> int:
+        return self.X.shape[0]
+
+    @classmethod
+    def rest(cls, frames: int = 1, transl=(0.0, 0.0, 0.0)) -> "Motion":
+        X = torch.zeros(frames, DIM)
+        X[:, :3] = torch.tensor(transl, dtype=torch.float32)
+        eye6 = torch.tensor([1.0, 0, 0, 0, 1, 0])
+        X[:, 3:] = eye6.repeat(1 + NUM_JOINTS)
+        return cls(X)
+
+
+def save_motion(motion: Motion, path: str | os.PathLike) -> None:
+    """Write an SMPL-X/AMASS-style npz (Y up), atomically."""
+    trans, ro, pb = X_to_axis_angle(motion.X)
+    buf = io.BytesIO()
+    np.savez(buf, trans=trans.astype(np.float32), root_orient=ro.astype(np.float32),
+             pose_body=pb.astype(np.float32), betas=np.asarray(motion.betas, np.float32),
+             mocap_frame_rate=np.float32(motion.fps), gender=np.str_(motion.gender), up_axis=np.str_("y"),
+             X=motion.X.detach().numpy().astype(np.float32))
+    atomic_write_bytes(os.fspath(path), buf.getvalue())
+
+
+def load_motion(path: str | os.PathLike, fps: float | None = FPS) -> Motion:
+    """Read a motion npz. ``fps`` (default 20) must match the file's ``mocap_frame_rate``; pass
+    ``fps=None`` to accept any rate (then use :func:`resample` yourself)."""
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise MotionError(f"{path}: motion file not found")
+    try:
+        z = np.load(path, allow_pickle=False)
+        data = {k: z[k] for k in z.files}
+    except Exception as e:  # noqa: BLE001
+        raise MotionError(f"{path}: not a readable .npz motion file ({e})") from None
+    missing = [k for k in ("trans", "root_orient", "pose_body") if k not in data]
+    if missing:
+        raise MotionError(f"{path}: missing keys {missing}; expected SMPL-X/AMASS keys trans (N,3), "
+                          f"root_orient (N,3), pose_body (N,63)")
+    n = data["trans"].shape[0] if data["trans"].ndim == 2 else -1
+    for k, shape in (("trans", (n, 3)), ("root_orient", (n, 3)), ("pose_body", (n, 63))):
+        if data[k].shape != shape or n < 1:
+            raise MotionError(f"{path}: {k} has shape {data[k].shape}, expected {shape} with N >= 1 "
+                              f"(pose_body must hold the 21 body joints as axis-angle, 63 values)")
+        if not np.all(np.isfinite(data[k])):
+            bad = int(np.flatnonzero(~np.isfinite(data[k]).all(1))[0])
+            raise MotionError(f"{path}: {k} holds NaN/inf (first at frame {bad})")
+    up = str(data.get("up_axis", "y")).lower()
+    if up != "y":
+        raise MotionError(f"{path}: up_axis is {up!r}; mi_msdi motions are Y-up (AMASS files are Z-up: "
+                          f"convert with mi_msdi.body.motion.z_up_to_y_up)")
+    rate = float(data.get("mocap_frame_rate", FPS))
+    if fps is not None and abs(rate - fps) > 1e-3:
+        raise MotionError(f"{path}: frame rate {rate:g} fps, expected {fps:g}; resample it with "
+                          f"mi_msdi.body.motion.resample(load_motion(path, fps=None), {fps:g})")
+    if "X" in data and data["X"].shape == (n, DIM) and np.all(np.isfinite(data["X"])):
+        X = torch.from_numpy(data["X"].astype(np.float32))  # exact 6D (axis-angle is lossy at pi)
+    else:
+        X = X_from_axis_angle(data["trans"], data["root_orient"], data["pose_body"])
+    betas = np.asarray(data.get("betas", np.zeros(10)), np.float32).reshape(-1)
+    return Motion(X, fps=rate, betas=betas, gender=str(data.get("gender", "neutral")))
+
+
+def resample(motion: Motion, fps: float = FPS) -> Motion:
+    """Resample to ``fps``: linear in translation and 6D, then re-orthonormalised."""
+    n = len(motion)
+    duration = (n - 1) / motion.fps
+    m = max(1, int(round(duration * fps)) + 1)
+    src = torch.linspace(0, n - 1, m)
+    i0 = src.floor().long().clamp(max=n - 1)
+    i1 = (i0 + 1).clamp(max=n - 1)
+    a = (src - i0)[:, None]
+    X = motion.X[i0] * (1 - a) + motion.X[i1] * a
+    return Motion(canonical_6d(X), fps=fps, betas=motion.betas, gender=motion.gender)
+
+
+def z_up_to_y_up(trans: np.ndarray, root_orient: np.ndarray, rest_pelvis=(0.0, 0.0, 0.0),
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Convert AMASS Z-up (trans, root_orient axis-angle) to Y-up: the whole body turns by -90 deg
+    about X. ``rest_pelvis`` is the body's rest pelvis joint (``body.rest_joints()[0]``), needed
+    because SMPL-X rotates about the pelvis while ``trans`` is added after."""
+    from scipy.spatial.transform import Rotation
+
+    rx = Rotation.from_euler("x", -90, degrees=True)
+    j0 = np.asarray(rest_pelvis, np.float64)
+    return rx.apply(np.asarray(trans) + j0) - j0, (rx * Rotation.from_rotvec(root_orient)).as_rotvec()

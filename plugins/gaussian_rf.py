@@ -1,0 +1,259 @@
+from __future__ import annotations  # Delayed parsing of type annotations
+
+import drjit as dr
+import mitsuba as mi
+
+RBIntegrator = mi.ad.integrators.common.RBIntegrator
+
+
+class GaussianRFIntegrator(RBIntegrator):
+    r"""
+    .. _integrator-gaussian_rf:
+
+    Gaussian radiance-field integrator with lit surfaces (:monosp:`gaussian_rf`)
+    ----------------------------------------------------------------------------
+
+    .. pluginparameters::
+
+     * - max_depth
+       - |int|
+       - Maximum number of Gaussians composited along a camera ray (-1: unbounded).
+         (Default: 64)
+
+     * - srgb_primitives
+       - |bool|
+       - Treat the SH colours of the Gaussians as display-referred sRGB (the 3DGS convention)
+         and convert each primitive's colour to linear *before* compositing, so that the
+         adjoint is exact. With ``false`` the SH colour is used as linear radiance (what
+         ``volprim_rf_basic`` does with ``srgb_primitives=false``). (Default: true)
+
+     * - min_throughput
+       - |float|
+       - A ray stops once its transmittance falls below this value. (Default: 0.01)
+
+     * - shadows
+       - |bool|
+       - Trace shadow rays from shaded surfaces through the Gaussians (their transmittance
+         attenuates the light: Gaussians cast shadows) and against other surfaces. (Default: true)
+
+     * - hide_emitters
+       - |bool|
+       - Do not show the environment emitter on camera-ray misses. (Default: false)
+
+     * - aovs
+       - |bool|
+       - Append two channels: ``alpha`` (1 − transmittance of the Gaussians, 1 on surfaces) and
+         ``depth`` (opacity-weighted mean distance along the camera ray). (Default: false)
+
+    The camera ray composites every ellipsoid Gaussian (Mitsuba's ``ellipsoids`` shape, also
+    what ``gaussian_human`` creates) in front-to-back entry order with the 3D Gaussian ray
+    tracing model: the density is taken at its peak along the ray, α = min(opacity·ρ, 0.9999),
+    and the emitted colour is ``max(SH(d) + 0.5, 0)``. When the ray meets an ordinary surface
+    (any mesh), the Gaussians in front of it occlude it, and the surface is shaded by its BSDF
+    under one emitter sample of the scene's emitters (direct illumination) with a shadow ray
+    that is attenuated by the Gaussians' transmittance and blocked by other surfaces. Emissive
+    surfaces and, on a miss, the environment emitter are added. The result is linear
+    radiance.
+
+    Compared with ``volprim_rf_basic``: the same image on Gaussian-only scenes (with
+    ``srgb_primitives=false`` there and here), but meshes are shaded instead of ending the
+    path in black, emitters are used, and the sRGB conversion happens per primitive, where its
+    Jacobian is part of the adjoint (``volprim_rf_basic`` converts the final sum and ignores
+    that Jacobian, which makes its gradients about 5x too large).
+
+    The adjoint is PRB-style (radiative backpropagation, O(1) memory in the number of
+    Gaussians). Gradients reach the Gaussians' data (centres, scales, rotations), opacities and
+    SH coefficients, and the BSDF parameters of shaded surfaces. Not differentiated: shadow-ray
+    transmittance (shadows are treated as constant in the adjoint), emitters, the camera, and
+    the AOVs.
+
+    .. tabs::
+
+        .. code-tab:: xml
+
+            <integrator type="gaussian_rf">
+                <integer name="max_depth" value="64"/>
+                <boolean name="aovs" value="true"/>
+            </integrator>
+
+        .. code-tab:: python
+
+            import mi_msdi  # registers the plugin
+            integrator = mi.load_dict({'type': 'gaussian_rf', 'aovs': True})
+    """
+
+    def __init__(self, props: mi.Properties):
+        super().__init__(props)
+        max_depth = int(props.get("max_depth", 64))
+        if max_depth < 0 and max_depth != -1:
+            raise ValueError('gaussian_rf: "max_depth" must be -1 (unbounded) or >= 0')
+        self.max_depth = mi.UInt32(max_depth if max_depth != -1 else 0xFFFFFFFF)
+        self.srgb_primitives = bool(props.get("srgb_primitives", True))
+        self.min_throughput = float(props.get("min_throughput", 0.01))
+        self.shadows = bool(props.get("shadows", True))
+        self.hide_emitters = bool(props.get("hide_emitters", False))
+        self.with_aovs = bool(props.get("aovs", False))
+
+    def aov_names(self):
+        return ["alpha", "depth"] if self.with_aovs else []
+
+    # ------------------------------------------------------------------------------------------
+    # Gaussian model
+    # ------------------------------------------------------------------------------------------
+
+    def eval_gaussian(self, si: mi.SurfaceInteraction3f, ray: mi.Ray3f, active: mi.Bool):
+        """Colour (linear if ``srgb_primitives``) and transmittance of the hit Gaussians."""
+        srgb = self.srgb_primitives
+
+        def gather(shape, si, ray, active):
+            if shape is not None and shape.is_ellipsoids():
+                data = shape.eval_attribute_x("ellipsoid", si, active)
+                center = mi.Point3f(data[0], data[1], data[2])
+                scale = mi.Vector3f(data[3], data[4], data[5])
+                rot = dr.quat_to_matrix(mi.Matrix3f, mi.Quaternion4f(data[6], data[7], data[8], data[9]))
+                opacity = shape.eval_attribute_1("opacities", si, active)
+                coeffs = shape.eval_attribute_x("sh_coeffs", si, active)
+                degree = int(dr.sqrt((coeffs.shape[0] // 3) - 1))
+                basis = dr.sh_eval(ray.d, degree)
+                color = mi.Color3f(0.0)
+                for i, y in enumerate(basis):
+                    color += y * mi.Color3f(coeffs[3 * i], coeffs[3 * i + 1], coeffs[3 * i + 2])
+                color = dr.maximum(color + 0.5, 0.0)
+                if srgb:
+                    color = mi.Color3f(*(mi.math.srgb_to_linear(color[c]) for c in range(3)))
+                # peak of the density along the ray ("3D Gaussian Ray Tracing")
+                o = (rot.T @ (ray.o - center)) / scale
+                d = (rot.T @ ray.d) / scale
+                t_peak = -dr.dot(o, d) / dr.dot(d, d)
+                p = o + t_peak * d
+                density = dr.exp(-0.5 * dr.squared_norm(p))
+                return color, 1.0 - dr.minimum(opacity * density, 0.9999)
+            return mi.Color3f(0.0), mi.Float(1.0)
+
+        return dr.dispatch(si.shape, gather, si, ray, active)
+
+    @dr.syntax
+    def shadow_transmittance(self, scene: mi.Scene, ray: mi.Ray3f, active: mi.Bool) -> mi.Float:
+        """Transmittance along a shadow ray (up to ``ray.maxt``): product of the Gaussians'
+        transmittances, 0 when a surface blocks it."""
+        ray = mi.Ray3f(ray)
+        active = mi.Bool(active)
+        T = mi.Float(1.0)
+        n = mi.UInt32(0)
+        while active:
+            si = scene.ray_intersect(ray, ray_flags=mi.RayFlags.All, coherent=False, active=active)
+            hit = active & si.is_valid()
+            gauss = hit & si.shape.is_ellipsoids()
+            T[hit & ~gauss] = 0.0
+            _, tr = self.eval_gaussian(si, ray, gauss)
+            T[gauss] *= tr
+            ray.o[gauss] = si.p + ray.d * 1e-4
+            ray.maxt[gauss] = ray.maxt - si.t - 1e-4
+            n += 1
+            active &= gauss & (T > 1e-3) & (n < self.max_depth)
+        return T
+
+    def shade_surface(self, scene, sampler, si, active):
+        """Emission plus one-sample direct illumination at a surface hit (or the environment on
+        a miss). Differentiable in the BSDF parameters."""
+        L = mi.Spectrum(0.0)
+        emitter = si.emitter(scene, active)
+        on_surface = active & si.is_valid()
+        show = on_surface | (active & ~si.is_valid() & (not self.hide_emitters))
+        L += dr.select(show, emitter.eval(si, show), 0.0)
+        if scene.emitters():
+            ctx = mi.BSDFContext()
+            bsdf = si.bsdf()
+            ds, em_weight = scene.sample_emitter_direction(si, sampler.next_2d(on_surface), False, on_surface)
+            lit = on_surface & (ds.pdf != 0)
+            wo = si.to_local(ds.d)
+            f = bsdf.eval(ctx, si, wo, lit)
+            if self.shadows:
+                with dr.suspend_grad():
+                    sray = si.spawn_ray(ds.d)
+                    sray.maxt = dr.select(dr.isinf(ds.dist), dr.inf, ds.dist * (1.0 - mi.math.ShadowEpsilon))
+                    vis = self.shadow_transmittance(scene, sray, lit)
+            else:
+                vis = mi.Float(1.0)
+            L += dr.select(lit, f * em_weight * vis, 0.0)
+        return L
+
+    # ------------------------------------------------------------------------------------------
+    # Path loop (PRB-style)
+    # ------------------------------------------------------------------------------------------
+
+    @dr.syntax
+    def sample(self, mode, scene, sampler, ray, δL, state_in, active, **kwargs):
+        primal = mode == dr.ADMode.Primal
+        ray = mi.Ray3f(dr.detach(ray))
+        active = mi.Bool(active)
+        if not primal:
+            active &= dr.any(δL != 0)
+        L = mi.Spectrum(0.0 if primal else state_in)
+        δL = mi.Spectrum(δL if δL is not None else 0)
+        β = mi.Spectrum(1.0)
+        depth = mi.UInt32(0)
+        t_acc = mi.Float(0.0)  # distance travelled by the ray origin
+        z_acc = mi.Float(0.0)  # opacity-weighted depth
+        ended = mi.Bool(False)  # stopped at a surface or escaped: shade after the loop
+
+        while dr.hint(active, label=f"Gaussian compositing ({mode.name})"):
+            si = scene.ray_intersect(ray, ray_flags=mi.RayFlags.All, coherent=(depth == 0), active=active)
+            gauss = active & si.is_valid() & si.shape.is_ellipsoids()
+            ended |= active & ~gauss
+
+            with dr.resume_grad(when=not primal):
+                color, tr = self.eval_gaussian(si, ray, gauss)
+                Le = β * (1.0 - tr) * color
+                Le[~dr.isfinite(Le)] = 0.0
+
+            z_acc[gauss] += dr.detach(dr.mean(β) * (1.0 - tr)) * (t_acc + si.t)
+            L[gauss] = (L + Le) if primal else (L - Le)
+            β[gauss] *= tr
+            ray.o[gauss] = si.p + ray.d * 1e-4
+            t_acc[gauss] += si.t + 1e-4
+
+            with dr.resume_grad(when=not primal):
+                if not primal:
+                    Lo = Le + L * tr / dr.detach(tr)
+                    Lo = dr.select(gauss & dr.isfinite(Lo), Lo, 0.0)
+                    if mode == dr.ADMode.Backward:
+                        dr.backward_from(δL * Lo)
+                    else:
+                        δL += dr.forward_to(Lo)
+
+            depth[gauss] += 1
+            active &= gauss & (dr.max(β) > self.min_throughput) & (depth < self.max_depth)
+
+        # Shade what the rays ended on: a surface (re-intersected from the last origin) or the
+        # environment. The Gaussians in front scale it by β.
+        si = scene.ray_intersect(ray, ray_flags=mi.RayFlags.All, coherent=False, active=ended)
+        surface = ended & si.is_valid()
+        with dr.resume_grad(when=not primal):
+            Ls = β * self.shade_surface(scene, sampler, si, ended)
+            Ls = dr.select(ended & dr.isfinite(Ls), Ls, 0.0)
+            if primal:
+                L += Ls
+            elif mode == dr.ADMode.Backward:
+                dr.backward_from(δL * Ls)
+            else:
+                δL += dr.forward_to(Ls)
+
+        aovs = []
+        if self.with_aovs:
+            gauss_alpha = 1.0 - dr.mean(β)
+            alpha = dr.select(surface, 1.0, gauss_alpha)
+            z = z_acc + dr.select(surface, dr.mean(β) * (t_acc + si.t), 0.0)
+            aovs = [alpha, dr.select(alpha > 0, z / alpha, 0.0)]
+        return (L if primal else δL), mi.Bool(True), aovs, L
+
+    def to_string(self):
+        return (f"GaussianRFIntegrator[max_depth={self.max_depth}, srgb_primitives={self.srgb_primitives}, "
+                f"shadows={self.shadows}, aovs={self.with_aovs}]")
+
+
+def register():
+    mi.register_integrator("gaussian_rf", lambda props: GaussianRFIntegrator(props))
+
+
+register()
