@@ -235,9 +235,9 @@ class GaussianRFIntegrator(RBIntegrator):
             if primal:
                 L += Ls
             elif mode == dr.ADMode.Backward:
-                dr.backward_from(δL * Ls)
+                dr.backward_from(δL * Ls, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
             else:
-                δL += dr.forward_to(Ls)
+                δL += dr.forward_to(Ls, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
 
         aovs = []
         if self.with_aovs:

@@ -1,0 +1,202 @@
+"""The torch <-> Dr.Jit bridge: render a Mitsuba scene from torch tensors, differentiably.
+
+:class:`GaussianRenderer` owns one Mitsuba scene with named Gaussian clouds (``ellipsoids``
+shapes), meshes, emitters and sensors. :meth:`GaussianRenderer.render` takes torch tensors
+(Gaussian parameters of any clouds, any other Mitsuba parameter such as a mesh albedo) and
+returns a torch image (H,W,C) whose ``grad_fn`` reaches every input, through
+``dr.wrap(source='torch', target='drjit')`` and a Dr.Jit custom op.
+
+Why a custom op instead of ``mi.render``: ``mi.render``'s backward pass re-renders with
+whatever scene state exists when ``backward()`` runs, so rendering two poses before one
+``backward()`` silently gives wrong gradients. Our op remembers the parameter values each image
+was rendered with and restores them (only when they changed) before its adjoint pass; it also
+uses the same seed for the primal and the adjoint pass, so finite differences agree.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import torch
+
+from ..assets.gaussians import GaussianCloud
+from .convert import ellipsoid_data, ellipsoids_dict, sh_coeffs
+
+
+@dataclass
+class Camera:
+    """A pinhole camera (Y up)."""
+
+    origin: tuple[float, float, float]
+    target: tuple[float, float, float]
+    fov: float = 40.0  # degrees, along x
+    width: int = 256
+    height: int = 256
+    up: tuple[float, float, float] = (0.0, 1.0, 0.0)
+
+    def to_dict(self, spp: int = 4, pixel_format: str = "rgb") -> dict:
+        return {"type": "perspective", "fov": float(self.fov), "fov_axis": "x",
+                "to_world": mi.ScalarTransform4f().look_at(origin=list(map(float, self.origin)),
+                                                           target=list(map(float, self.target)),
+                                                           up=list(map(float, self.up))),
+                "sampler": {"type": "independent", "sample_count": int(spp)},
+                "film": {"type": "hdrfilm", "width": int(self.width), "height": int(self.height),
+                         "pixel_format": pixel_format, "rfilter": {"type": "box"}}}
+
+
+def orbit_cameras(center, radius: float, elevation_deg: float = 15.0, azimuths_deg=(0, 90, 180, 270),
+                  **kw) -> list[Camera]:
+    """Cameras on a circle around ``center`` (azimuth 0 looks along -Z from +Z, i.e. at the
+    front of a body facing +Z)."""
+    c = np.asarray(center, np.float64)
+    el = np.radians(elevation_deg)
+    cams = []
+    for az in azimuths_deg:
+        a = np.radians(az)
+        o = c + radius * np.array([np.cos(el) * np.sin(a), np.sin(el), np.cos(el) * np.cos(a)])
+        cams.append(Camera(tuple(o), tuple(c), **kw))
+    return cams
+
+
+def framing_cameras(points: np.ndarray, fov: float = 40.0, margin: float = 1.15, **kw) -> list[Camera]:
+    """The 4 default views (azimuth 0/90/180/270, elevation 15) framing a set of points."""
+    pts = np.asarray(points, np.float64).reshape(-1, 3)
+    lo, hi = pts.min(0), pts.max(0)
+    center = 0.5 * (lo + hi)
+    radius_obj = 0.5 * np.linalg.norm(hi - lo)
+    dist = margin * radius_obj / np.tan(np.radians(fov) / 2) + 1e-3
+    return orbit_cameras(center, dist, fov=fov, **kw)
+
+
+class _RenderOp(dr.CustomOp):
+    """Renders with given parameter values; its adjoint restores those values first."""
+
+    def eval(self, renderer, values, sensor, seed, spp):
+        self.renderer, self.sensor, self.seed, self.spp = renderer, sensor, seed, spp
+        self.values = {k: dr.detach(v) for k, v in values.items()}
+        self.token = renderer._apply(self.values)
+        with dr.suspend_grad():
+            return renderer.integrator.render(renderer.scene, sensor=sensor, seed=seed, spp=spp,
+                                              develop=True, evaluate=False)
+
+    def backward(self):
+        r = self.renderer
+        if r._token != self.token:
+            self.token = r._apply(self.values)
+        leaves = {k: r.params[k] for k in self.values}
+        for v in leaves.values():
+            dr.clear_grad(v)
+        r.integrator.render_backward(r.scene, leaves, self.grad_out(), sensor=self.sensor, seed=self.seed,
+                                     spp=self.spp)
+        self.set_grad_in("values", {k: dr.grad(v) for k, v in leaves.items()})
+
+    def forward(self):
+        raise NotImplementedError("gaussian bridge: forward-mode AD is not supported; use backward()")
+
+    def name(self):
+        return "GaussianRenderOp"
+
+
+class GaussianRenderer:
+    """One Mitsuba scene driven from torch.
+
+    clouds:    name -> GaussianCloud (becomes an ``ellipsoids`` shape with that id)
+    shapes:    name -> any Mitsuba shape dict (meshes, with BSDFs) and emitters
+    cameras:   list of :class:`Camera`
+    integrator: a Mitsuba integrator dict (default ``gaussian_rf``)
+    """
+
+    def __init__(self, clouds: dict[str, GaussianCloud], cameras: list[Camera], shapes: dict | None = None,
+                 integrator: dict | None = None, spp: int = 4, extent: float = 3.0, aovs: bool = False):
+        self.spp = int(spp)
+        self.cameras = list(cameras)
+        self.cloud_names = list(clouds)
+        desc = {"type": "scene"}
+        for name, cloud in clouds.items():
+            desc[name] = ellipsoids_dict(cloud, extent)
+        for name, d in (shapes or {}).items():
+            desc[name] = d
+        for i, cam in enumerate(self.cameras):
+            desc[f"camera_{i}"] = cam.to_dict(self.spp)
+        self.scene = mi.load_dict(desc)
+        self.integrator = mi.load_dict(integrator or {"type": "gaussian_rf", "aovs": aovs})
+        self.params = mi.traverse(self.scene)
+        self._token = 0
+        self._leaf: set[str] = set()
+        self._degrees = {n: c.sh.shape[1] for n, c in clouds.items()}
+        self._counts = {n: len(c) for n, c in clouds.items()}
+
+        @dr.wrap(source="torch", target="drjit")
+        def _render(values, sensor, seed, spp):
+            vals = {k: self._to_param_type(k, v) for k, v in values.items()}
+            return dr.custom(_RenderOp, self, vals, sensor, seed, spp)
+
+        self._render = _render
+
+    # -- parameter plumbing ----------------------------------------------------------------------
+
+    def _to_param_type(self, key: str, t: mi.TensorXf):
+        target = type(self.params[key])
+        flat = t.array if isinstance(t, mi.TensorXf) else t
+        if target is mi.Float:
+            return mi.Float(flat)
+        return dr.unravel(target, flat)
+
+    def _apply(self, values: dict) -> int:
+        """Put values into the scene as fresh AD leaves (so adjoints land in them)."""
+        for k, v in values.items():
+            leaf = type(v)(v)
+            dr.enable_grad(leaf)
+            self.params[k] = leaf
+            self._leaf.add(k)
+        self.params.update()
+        self._token += 1
+        return self._token
+
+    def keys(self) -> list[str]:
+        return list(self.params.keys())
+
+    def cloud_inputs(self, name: str, means=None, quats=None, scales=None, opacities=None, sh=None,
+                     ) -> dict[str, torch.Tensor]:
+        """Torch tensors for cloud ``name`` in Mitsuba's layout; missing fields keep the current
+        values (``means``, ``quats`` wxyz, ``scales`` go together into ``<name>.data``)."""
+        if name not in self.cloud_names:
+            raise KeyError(f"no Gaussian cloud named {name!r}; clouds: {self.cloud_names}")
+        out = {}
+        n = self._counts[name]
+        if means is not None or quats is not None or scales is not None:
+            cur = torch.from_numpy(np.array(self.params[f"{name}.data"])).reshape(n, 10)
+            m = cur[:, :3] if means is None else means
+            q = torch.cat([cur[:, 9:10], cur[:, 6:9]], 1) if quats is None else quats
+            s = cur[:, 3:6] if scales is None else scales
+            out[f"{name}.data"] = ellipsoid_data(m, q, s).reshape(-1)
+        if opacities is not None:
+            out[f"{name}.opacities"] = opacities.reshape(-1)
+        if sh is not None:
+            if sh.shape[1] != self._degrees[name]:
+                raise ValueError(f"cloud {name!r} was built with {self._degrees[name]} SH coefficients per "
+                                 f"channel, got {sh.shape[1]}")
+            out[f"{name}.sh_coeffs"] = sh_coeffs(sh).reshape(-1)
+        return out
+
+    # -- rendering -------------------------------------------------------------------------------
+
+    def render(self, inputs: dict[str, torch.Tensor] | None = None, sensor: int = 0, seed: int = 0,
+               spp: int | None = None) -> torch.Tensor:
+        """Render camera ``sensor``; ``inputs`` maps Mitsuba parameter keys (e.g. from
+        :meth:`cloud_inputs`, or ``'floor.bsdf.reflectance.value'``) to torch tensors.
+        Returns (H,W,C) float32 linear radiance (+ alpha, depth with ``aovs``)."""
+        inputs = dict(inputs or {})
+        for k, v in inputs.items():
+            if k not in self.params:
+                raise KeyError(f"unknown scene parameter {k!r}; see GaussianRenderer.keys()")
+            if not torch.is_tensor(v):
+                raise TypeError(f"input {k!r} must be a torch tensor")
+            if not torch.isfinite(v.detach()).all():
+                raise ValueError(f"input {k!r} holds NaN/inf; refusing to render it")
+            inputs[k] = v.float().reshape(-1).contiguous()
+        s = self.scene.sensors()[sensor]
+        return self._render(inputs, s, int(seed), int(spp or self.spp))
