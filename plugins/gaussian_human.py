@@ -29,6 +29,15 @@ def _error(msg: str) -> ValueError:
     return ValueError(f"gaussian_human: {msg}")
 
 
+def _resolve(path: str) -> str:
+    """Resolve a relative path like Mitsuba does for its own plugins (the XML file's folder is on
+    the file resolver during ``mi.load_file``)."""
+    if path in ("procedural", "mannequin", "smplx") or os.path.isabs(path):
+        return path
+    resolved = str(mi.Thread.thread().file_resolver().resolve(path))
+    return resolved if os.path.exists(resolved) else path
+
+
 def _human(gaussians: str, body: str, count: int, seed: int):
     from mi_msdi.assets.human import GaussianHuman
     from mi_msdi.body.models import load_body
@@ -128,8 +137,8 @@ def gaussian_human(props: mi.Properties):
             raise _error(f"parameter {name!r} = {value!r} is not a valid {kind.__name__}: "
                          f"{PARAMETERS[name]}") from None
 
-    gaussians = get("gaussians", "procedural", str)
-    body = get("body", "mannequin", str)
+    gaussians = _resolve(get("gaussians", "procedural", str))
+    body = _resolve(get("body", "mannequin", str))
     frame = get("frame", 0, int)
     extent = get("extent", 3.0, float)
     count = get("count", 30000, int)
@@ -142,7 +151,7 @@ def gaussian_human(props: mi.Properties):
     try:
         human = _human(gaussians, body, count, seed)
         if props.has_property("motion"):
-            motion = load_motion(str(props["motion"]))
+            motion = load_motion(_resolve(str(props["motion"])))
         else:
             motion = Motion.rest(1, transl=(0.0, human.body.floor_offset(), 0.0))
     except ValueError as e:

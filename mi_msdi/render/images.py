@@ -1,0 +1,117 @@
+"""Image output: linear Rec.709 EXR (OpenEXR) and sRGB PNG/MP4 (encoding via colour-science).
+
+All writers are synchronous and atomic (temporary file + rename), never Mitsuba's asynchronous
+``write_bitmap`` (after one asynchronous EXR write later synchronous writes hang in 3.9.1).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import warnings
+
+import numpy as np
+
+with warnings.catch_warnings():  # colour-science warns that matplotlib (plotting only) is absent
+    warnings.simplefilter("ignore")
+    import colour
+
+
+def _as_numpy(img) -> np.ndarray:
+    if hasattr(img, "detach"):
+        img = img.detach().cpu().numpy()
+    return np.asarray(img, dtype=np.float32)
+
+
+def linear_to_srgb(rgb: np.ndarray, exposure: float = 0.0) -> np.ndarray:
+    """Linear Rec.709 -> display sRGB in [0,1] (IEC 61966-2-1 curve via colour-science)."""
+    x = np.clip(_as_numpy(rgb) * (2.0 ** exposure), 0.0, None)
+    return np.clip(colour.cctf_encoding(x, function="sRGB"), 0.0, 1.0)
+
+
+def srgb_to_linear(rgb: np.ndarray) -> np.ndarray:
+    return colour.cctf_decoding(np.clip(_as_numpy(rgb), 0.0, 1.0), function="sRGB")
+
+
+def to_uint8(rgb_linear: np.ndarray, exposure: float = 0.0) -> np.ndarray:
+    return np.round(linear_to_srgb(rgb_linear, exposure) * 255.0).astype(np.uint8)
+
+
+def _atomic(path: str, write) -> None:
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=os.path.splitext(path)[1], dir=folder)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def write_png(path: str, img, exposure: float = 0.0) -> None:
+    """Write (H,W,3|4+) linear radiance as an 8-bit sRGB PNG (RGB, or RGBA when a 4th channel
+    holds alpha)."""
+    import imageio.v3 as iio
+
+    a = _as_numpy(img)
+    rgb = to_uint8(a[..., :3], exposure)
+    if a.shape[-1] >= 4:
+        alpha = np.round(np.clip(a[..., 3:4], 0, 1) * 255).astype(np.uint8)
+        rgb = np.concatenate([rgb, alpha], -1)
+    _atomic(path, lambda p: iio.imwrite(p, rgb, extension=".png"))
+
+
+def write_exr(path: str, img, channels: tuple[str, ...] = ("R", "G", "B", "A", "depth"), half: bool = False) -> None:
+    """Write (H,W,C) linear data as an EXR with named channels (the first C of ``channels``)."""
+    import OpenEXR
+
+    a = _as_numpy(img)
+    if a.ndim == 2:
+        a = a[..., None]
+    if a.shape[-1] > len(channels):
+        raise ValueError(f"{path}: image has {a.shape[-1]} channels but only {len(channels)} names")
+    dt = np.float16 if half else np.float32
+    chans = {name: np.ascontiguousarray(a[..., i].astype(dt)) for i, name in enumerate(channels[: a.shape[-1]])}
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+
+    def write(p):
+        with OpenEXR.File(header, chans) as f:
+            f.write(p)
+
+    _atomic(path, write)
+
+
+def read_exr(path: str) -> dict[str, np.ndarray]:
+    """Read every channel of an EXR as a dict name -> (H,W) array."""
+    import OpenEXR
+
+    with OpenEXR.File(path, separate_channels=True) as f:
+        return {name: np.array(ch.pixels) for name, ch in f.channels().items()}
+
+
+def write_video(path: str, frames: list, fps: float = 20.0, exposure: float = 0.0) -> None:
+    """Write linear frames (H,W,3+) as an H.264 MP4 (imageio-ffmpeg's bundled ffmpeg)."""
+    import imageio.v2 as iio2
+
+    def write(p):
+        with iio2.get_writer(p, format="FFMPEG", fps=fps, codec="libx264", quality=8,
+                             macro_block_size=1, ffmpeg_log_level="error") as w:
+            for fr in frames:
+                w.append_data(to_uint8(_as_numpy(fr)[..., :3], exposure))
+
+    _atomic(path, write)
+
+
+def contact_sheet(images: list, columns: int) -> np.ndarray:
+    """Tile equally sized (H,W,C) images row-major into one image."""
+    imgs = [_as_numpy(i) for i in images]
+    h, w, c = imgs[0].shape
+    rows = (len(imgs) + columns - 1) // columns
+    sheet = np.zeros((rows * h, columns * w, c), np.float32)
+    for k, im in enumerate(imgs):
+        r, q = divmod(k, columns)
+        sheet[r * h:(r + 1) * h, q * w:(q + 1) * w] = im
+    return sheet
