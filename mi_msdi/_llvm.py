@@ -58,15 +58,21 @@ def candidates(dirs: tuple[str, ...] = SEARCH_DIRS) -> list[tuple[int, str]]:
 
 
 def ensure_llvm(environ: dict = os.environ, dirs: tuple[str, ...] = SEARCH_DIRS) -> str | None:
-    """Point ``DRJIT_LIBLLVM_PATH`` at a libLLVM >= 16 and return its path.
+    """Before Dr.Jit is imported, point ``DRJIT_LIBLLVM_PATH`` at a libLLVM >= 16 (see
+    :func:`choose_llvm`). Does nothing once Dr.Jit is imported (it has chosen already)."""
+    if "drjit" in sys.modules:
+        return environ.get("DRJIT_LIBLLVM_PATH")
+    return choose_llvm(environ, dirs)
+
+
+def choose_llvm(environ: dict, dirs: tuple[str, ...] = SEARCH_DIRS) -> str | None:
+    """Point ``environ['DRJIT_LIBLLVM_PATH']`` at a libLLVM >= 16 and return its path.
 
     A user-set ``DRJIT_LIBLLVM_PATH`` is respected when its version is suitable (or unknown).
     Raises :class:`LLVMNotFoundError` naming the apt package when only older versions exist.
-    Returns None (and changes nothing) when Dr.Jit is already imported or when no libLLVM
-    exists at all (the CUDA backend may still work; :func:`check_backend` reports later).
+    Returns None (and changes nothing) when no libLLVM exists at all (the CUDA backend may
+    still work; ``mi_msdi.set_variant`` reports a missing LLVM backend later).
     """
-    if "drjit" in sys.modules:
-        return environ.get("DRJIT_LIBLLVM_PATH")
     user = environ.get("DRJIT_LIBLLVM_PATH")
     if user:
         major = llvm_major(user)

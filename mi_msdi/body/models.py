@@ -64,6 +64,7 @@ class BodyModel:
     """Protocol shared by :class:`SMPLX` and :class:`MannequinBody` (thin wrappers over lbs.py)."""
 
     name: str
+    dtype: torch.dtype
     faces: torch.Tensor  # (F,3)
     parents: list[int]
     num_betas: int
@@ -78,8 +79,16 @@ class BodyModel:
                              f"{tuple(body_pose.shape)}")
         return self._forward(transl, go, bp, betas)
 
-    def rest_vertices(self, betas=None) -> torch.Tensor:  # (V,3) in canonical pose, transl 0
-        raise NotImplementedError
+    def rest_vertices(self, betas=None) -> torch.Tensor:
+        """(V,3) vertices of the canonical pose: zero body pose and transl (hands at the model's
+        hand rest). Gaussians are bound to this mesh; posing with zero rotations reproduces it."""
+        key = None if betas is None else tuple(np.asarray(torch.as_tensor(betas).detach()).ravel().tolist())
+        cache = self.__dict__.setdefault("_rest_cache", {})
+        if key not in cache:
+            z = torch.zeros(1, 3, dtype=self.dtype)
+            with torch.no_grad():
+                cache[key] = self(z, z, torch.zeros(1, NUM_BODY_JOINTS, 3, dtype=self.dtype), betas).vertices[0]
+        return cache[key]
 
     def rest_joints(self, betas=None) -> torch.Tensor:  # (J,3)
         raise NotImplementedError
@@ -155,6 +164,7 @@ class SMPLX(BodyModel):
 
     def __init__(self, path: str | None = None, gender: str = "neutral", num_betas: int = 10,
                  flat_hand_mean: bool = False, dtype=torch.float32):
+        self.dtype = dtype
         self.path = find_smplx_file(path, gender)
         self.name = f"smplx:{os.path.basename(self.path)}"
         d = _load_model_dict(self.path)
@@ -191,9 +201,6 @@ class SMPLX(BodyModel):
         v = self.v_template[None] + lbs.blend_shapes(betas, self.shapedirs)
         J = torch.einsum("jv,bvk->bjk", self.J_regressor, v)
         return v, J
-
-    def rest_vertices(self, betas=None):
-        return self._shaped(self._betas(betas, 1, self.v_template.dtype))[0][0]
 
     def rest_joints(self, betas=None):
         return self._shaped(self._betas(betas, 1, self.v_template.dtype))[1][0]
@@ -252,6 +259,7 @@ class MannequinBody(BodyModel):
 
     def __init__(self, betas=None, dtype=torch.float32):
         self.name = "mannequin"
+        self.dtype = dtype
         self.betas = np.zeros(10) if betas is None else np.asarray(betas, np.float64).reshape(10)
         ident = _mannequin_identity(tuple(float(b) for b in self.betas))
         t = lambda a: torch.as_tensor(a, dtype=dtype)  # noqa: E731
@@ -267,10 +275,6 @@ class MannequinBody(BodyModel):
         self._hand_idx = ident["actuated"][23:]
         self._hand_rot = axis_angle_to_matrix(t(ident["hand_mean"]))
         assert nj == 54 and self._hand_idx == list(range(24, 54))
-
-    def rest_vertices(self, betas=None):
-        self._check_betas(betas)
-        return self.v_rest
 
     def rest_joints(self, betas=None):
         self._check_betas(betas)

@@ -1,0 +1,124 @@
+import numpy as np
+import pytest
+import torch
+
+from mi_msdi.body.models import SMPLX, MannequinBody, ModelFileError, load_body
+from mi_msdi.body.motion import X_from_axis_angle, joint_positions
+from mi_msdi.body.rotations import axis_angle_to_matrix, matrix_to_6d
+
+
+def _random_pose(B, seed):
+    rng = np.random.default_rng(seed)
+    return (torch.tensor(rng.normal(size=(B, 3))), torch.tensor(rng.normal(size=(B, 3))),
+            torch.tensor(rng.normal(scale=0.6, size=(B, 21, 3))), torch.tensor(rng.normal(size=(B, 10))))
+
+
+@pytest.mark.parametrize("flat_hand_mean", [False, True])
+def test_smplx_matches_smplx_package(smplx_file, flat_hand_mean):
+    smplx = pytest.importorskip("smplx")
+    B = 4
+    ref = smplx.create(smplx_file, model_type="smplx", use_pca=False, flat_hand_mean=flat_hand_mean,
+                       num_betas=10, dtype=torch.float64, batch_size=B)
+    ours = SMPLX(smplx_file, flat_hand_mean=flat_hand_mean, dtype=torch.float64)
+    t, go, bp, be = _random_pose(B, 1)
+    r = ref(transl=t, global_orient=go, body_pose=bp.reshape(B, 63), betas=be)
+    o = ours(t, go, bp, be)
+    assert np.abs(r.vertices.detach().numpy() - o.vertices.numpy()).max() <= 1e-5
+    assert np.abs(r.joints[:, :55].detach().numpy() - o.joints.numpy()).max() <= 1e-5
+    # non-zero pose correctives are really exercised
+    assert np.abs(ours.posedirs.numpy()).max() > 0
+
+
+def test_smplx_accepts_matrices_6d_axis_angle(smplx_file):
+    ours = SMPLX(smplx_file, dtype=torch.float64)
+    t, go, bp, be = _random_pose(2, 2)
+    a = ours(t, go, bp, be).vertices
+    b = ours(t, axis_angle_to_matrix(go), axis_angle_to_matrix(bp), be).vertices
+    c = ours(t, matrix_to_6d(axis_angle_to_matrix(go)), matrix_to_6d(axis_angle_to_matrix(bp)), be).vertices
+    torch.testing.assert_close(a, b)
+    torch.testing.assert_close(a, c)
+
+
+def test_smplx_differentiable_in_every_input(smplx_file):
+    ours = SMPLX(smplx_file, dtype=torch.float64)
+    t, go, bp, be = (x.clone().requires_grad_() for x in _random_pose(1, 3))
+    ours(t, go, bp, be).vertices.square().sum().backward()
+    for x in (t, go, bp, be):
+        assert x.grad is not None and torch.isfinite(x.grad).all() and x.grad.abs().sum() > 0
+
+
+def test_missing_smplx_file_message(tmp_path, monkeypatch):
+    monkeypatch.delenv("MI_MSDI_SMPLX_DIR", raising=False)
+    with pytest.raises(ModelFileError, match="mannequin") as e:
+        load_body(str(tmp_path / "SMPLX_NEUTRAL.npz"))
+    assert "SMPLX_NEUTRAL.npz" in str(e.value) and "MI_MSDI_SMPLX_DIR" in str(e.value)
+    with pytest.raises(ModelFileError, match="no SMPLX_NEUTRAL"):
+        load_body(str(tmp_path))
+    with pytest.raises(ModelFileError, match="no SMPL-X model given"):
+        load_body("smplx")
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, v_template=np.zeros((3, 3)))
+    with pytest.raises(ModelFileError, match="missing"):
+        SMPLX(str(bad))
+
+
+def test_smplx_dir_from_environment(smplx_file, monkeypatch):
+    import os
+
+    monkeypatch.setenv("MI_MSDI_SMPLX_DIR", os.path.dirname(smplx_file))
+    assert load_body("smplx").path == smplx_file
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_mannequin_matches_numpy_skinning(seed):
+    from mannequin import Mannequin
+
+    rng = np.random.default_rng(seed)
+    betas = rng.normal(size=10).astype(np.float32) * (seed > 0)
+    ref = Mannequin("wooden", shape=betas)
+    body = MannequinBody(betas, dtype=torch.float64)
+    pose = ref.rest_pose(batch_dims=(3,))
+    pose["body_pose"] = rng.normal(scale=0.6, size=(3, 21, 3)).astype(np.float32)
+    pose["global_rotation"] = rng.normal(size=(3, 3)).astype(np.float32)
+    pose["global_translation"] = rng.normal(size=(3, 3)).astype(np.float32)
+    expected = ref.vertices(pose)
+    go = torch.tensor(pose["global_rotation"], dtype=torch.float64)
+    # mannequin-x rotates about the origin; our protocol uses SMPL-X transl (about the pelvis)
+    j0 = body.rest_joints()[0]
+    transl = torch.tensor(pose["global_translation"], dtype=torch.float64) + axis_angle_to_matrix(go) @ j0 - j0
+    out = body(transl, go, torch.tensor(pose["body_pose"], dtype=torch.float64))
+    assert np.abs(out.vertices.numpy() - expected).max() <= 1e-5
+    joints = ref.joint_transforms(pose)[..., :3, 3]
+    assert np.abs(out.joints.numpy() - joints).max() <= 1e-5
+
+
+def test_mannequin_joint_names_are_smplx():
+    from mannequin import Mannequin
+
+    from mi_msdi.body.models import BODY_JOINT_NAMES
+
+    names = Mannequin("wooden").joint_names[:22]
+    assert [n.lower() for n in names] == [n.replace("left_", "l_").replace("right_", "r_") for n in BODY_JOINT_NAMES]
+
+
+def test_mannequin_betas_are_fixed_per_instance(mannequin):
+    with pytest.raises(ValueError, match="not differentiable"):
+        mannequin(torch.zeros(1, 3), torch.zeros(1, 3), torch.zeros(1, 21, 3), betas=torch.ones(10))
+
+
+def test_fk_joints_equal_body_joints(mannequin):
+    rng = np.random.default_rng(5)
+    X = X_from_axis_angle(rng.normal(size=(4, 3)), rng.normal(size=(4, 3)), rng.normal(scale=0.5, size=(4, 63)))
+    J = joint_positions(X, mannequin)
+    from mi_msdi.body.motion import body_inputs
+
+    out = mannequin(*body_inputs(X))
+    torch.testing.assert_close(J, out.joints[:, :22])
+    # the pelvis sits at rest_pelvis + transl (SMPL-X semantics), whatever the orientation
+    torch.testing.assert_close(J[:, 0], mannequin.rest_joints()[0] + X[:, :3], atol=1e-6, rtol=0)
+
+
+def test_rest_pose_stands_on_floor(mannequin):
+    assert 1.0 < mannequin.floor_offset() < 1.5
+    n = mannequin(torch.zeros(1, 3), torch.zeros(1, 3), torch.zeros(1, 21, 3)).normals
+    assert torch.allclose(n.norm(dim=-1), torch.ones(1))
