@@ -40,6 +40,14 @@ class GaussianRFIntegrator(RBIntegrator):
        - |bool|
        - Do not show the environment emitter on camera-ray misses. (Default: false)
 
+     * - skip_rehits
+       - |bool|
+       - Composite each Gaussian once per ray. Restarting a ray 1e-4 past a small shell's entry
+         point sometimes finds that entry again (float32 round-off in the shell intersection:
+         about 15 % of the rays through a 3 cm Gaussian), which ``volprim_rf_basic`` then
+         composites twice, making small Gaussians too opaque and the image jitter as they
+         move. ``false`` reproduces that behaviour exactly. (Default: true)
+
      * - aovs
        - |bool|
        - Append two channels: ``alpha`` (1 − transmittance of the Gaussians, 1 on surfaces) and
@@ -93,6 +101,7 @@ class GaussianRFIntegrator(RBIntegrator):
         self.shadows = bool(props.get("shadows", True))
         self.hide_emitters = bool(props.get("hide_emitters", False))
         self.with_aovs = bool(props.get("aovs", False))
+        self.skip_rehits = bool(props.get("skip_rehits", True))
 
     def aov_names(self):
         return ["alpha", "depth"] if self.with_aovs else []
@@ -102,7 +111,8 @@ class GaussianRFIntegrator(RBIntegrator):
     # ------------------------------------------------------------------------------------------
 
     def eval_gaussian(self, si: mi.SurfaceInteraction3f, ray: mi.Ray3f, active: mi.Bool):
-        """Colour (linear if ``srgb_primitives``) and transmittance of the hit Gaussians."""
+        """Colour (linear if ``srgb_primitives``), transmittance and distance of the density peak
+        along the ray for the hit Gaussians."""
         srgb = self.srgb_primitives
 
         def gather(shape, si, ray, active):
@@ -127,8 +137,8 @@ class GaussianRFIntegrator(RBIntegrator):
                 t_peak = -dr.dot(o, d) / dr.dot(d, d)
                 p = o + t_peak * d
                 density = dr.exp(-0.5 * dr.squared_norm(p))
-                return color, 1.0 - dr.minimum(opacity * density, 0.9999)
-            return mi.Color3f(0.0), mi.Float(1.0)
+                return color, 1.0 - dr.minimum(opacity * density, 0.9999), t_peak
+            return mi.Color3f(0.0), mi.Float(1.0), mi.Float(0.0)
 
         return dr.dispatch(si.shape, gather, si, ray, active)
 
@@ -140,17 +150,22 @@ class GaussianRFIntegrator(RBIntegrator):
         active = mi.Bool(active)
         T = mi.Float(1.0)
         n = mi.UInt32(0)
+        last_shape, last_prim = mi.UInt32(0), mi.UInt32(0xFFFFFFFF)
         while active:
             si = scene.ray_intersect(ray, ray_flags=mi.RayFlags.All, coherent=False, active=active)
             hit = active & si.is_valid()
             gauss = hit & si.shape.is_ellipsoids()
+            shape_id = dr.reinterpret_array(mi.UInt32, si.shape)
+            new = gauss & ~((shape_id == last_shape) & (si.prim_index == last_prim)) if self.skip_rehits else gauss
             T[hit & ~gauss] = 0.0
-            _, tr = self.eval_gaussian(si, ray, gauss)
-            T[gauss] *= tr
+            _, tr, _ = self.eval_gaussian(si, ray, new)
+            T[new] *= tr
+            last_shape[new] = shape_id
+            last_prim[new] = si.prim_index
             ray.o[gauss] = si.p + ray.d * 1e-4
             ray.maxt[gauss] = ray.maxt - si.t - 1e-4
             n += 1
-            active &= gauss & (T > 1e-3) & (n < self.max_depth)
+            active &= gauss & (T > 1e-3) & (n < 2 * self.max_depth)
         return T
 
     def shade_surface(self, scene, sampler, si, active):
@@ -192,26 +207,36 @@ class GaussianRFIntegrator(RBIntegrator):
         L = mi.Spectrum(0.0 if primal else state_in)
         δL = mi.Spectrum(δL if δL is not None else 0)
         β = mi.Spectrum(1.0)
-        depth = mi.UInt32(0)
+        depth = mi.UInt32(0)  # Gaussians composited
         t_acc = mi.Float(0.0)  # distance travelled by the ray origin
         z_acc = mi.Float(0.0)  # opacity-weighted depth
         ended = mi.Bool(False)  # stopped at a surface or escaped: shade after the loop
 
+        last_shape = mi.UInt32(0)  # the primitive composited last (see below)
+        last_prim = mi.UInt32(0xFFFFFFFF)
+        steps = mi.UInt32(0)
+
         while dr.hint(active, label=f"Gaussian compositing ({mode.name})"):
-            si = scene.ray_intersect(ray, ray_flags=mi.RayFlags.All, coherent=(depth == 0), active=active)
-            gauss = active & si.is_valid() & si.shape.is_ellipsoids()
-            ended |= active & ~gauss
+            si = scene.ray_intersect(ray, ray_flags=mi.RayFlags.All, coherent=(steps == 0), active=active)
+            hit = active & si.is_valid() & si.shape.is_ellipsoids()
+            ended |= active & ~hit
+            # Every primitive is composited once: re-hits of the one just composited are
+            # skipped (see the ``skip_rehits`` parameter).
+            shape_id = dr.reinterpret_array(mi.UInt32, si.shape)
+            gauss = hit & ~((shape_id == last_shape) & (si.prim_index == last_prim)) if self.skip_rehits else hit
+            last_shape[gauss] = shape_id
+            last_prim[gauss] = si.prim_index
 
             with dr.resume_grad(when=not primal):
-                color, tr = self.eval_gaussian(si, ray, gauss)
+                color, tr, t_peak = self.eval_gaussian(si, ray, gauss)
                 Le = β * (1.0 - tr) * color
                 Le[~dr.isfinite(Le)] = 0.0
 
-            z_acc[gauss] += dr.detach(dr.mean(β) * (1.0 - tr)) * (t_acc + si.t)
+            z_acc[gauss] += dr.detach(dr.mean(β) * (1.0 - tr) * (t_acc + t_peak))
             L[gauss] = (L + Le) if primal else (L - Le)
             β[gauss] *= tr
-            ray.o[gauss] = si.p + ray.d * 1e-4
-            t_acc[gauss] += si.t + 1e-4
+            ray.o[hit] = si.p + ray.d * 1e-4
+            t_acc[hit] += si.t + 1e-4
 
             with dr.resume_grad(when=not primal):
                 if not primal:
@@ -223,7 +248,9 @@ class GaussianRFIntegrator(RBIntegrator):
                         δL += dr.forward_to(Lo)
 
             depth[gauss] += 1
-            active &= gauss & (dr.max(β) > self.min_throughput) & (depth < self.max_depth)
+            steps += 1
+            active &= hit & (dr.max(β) > self.min_throughput) & (depth < self.max_depth) \
+                & (steps < 2 * self.max_depth)
 
         # Shade what the rays ended on: a surface (re-intersected from the last origin) or the
         # environment. The Gaussians in front scale it by β.
@@ -249,6 +276,7 @@ class GaussianRFIntegrator(RBIntegrator):
 
     def to_string(self):
         return (f"GaussianRFIntegrator[max_depth={self.max_depth}, srgb_primitives={self.srgb_primitives}, "
+                f"skip_rehits={self.skip_rehits}, "
                 f"shadows={self.shadows}, aovs={self.with_aovs}]")
 
 

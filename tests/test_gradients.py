@@ -1,0 +1,155 @@
+"""Finite differences vs AD through the torch bridge (one seed for primal and adjoint)."""
+
+import numpy as np
+import pytest
+import torch
+
+import mitsuba as mi
+from mi_msdi.render.bridge import Camera, GaussianRenderer
+from render_helpers import random_cloud
+
+RES = 32
+
+
+def _renderer(cloud, shapes=None, integrator=None, extent=5.0):
+    cam = Camera((0.0, 0.0, 3.0), (0.0, 0.0, 0.0), fov=45, width=RES, height=RES)
+    return GaussianRenderer({"g": cloud}, [cam], shapes=shapes, spp=4, extent=extent,
+                            integrator=integrator or {"type": "gaussian_rf"})
+
+
+def _weights(channels=3, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return torch.rand(RES, RES, channels, generator=g)
+
+
+def _check(loss_fn, x, indices, eps, rel=0.05):
+    x = x.detach().clone().requires_grad_()
+    loss_fn(x).backward()
+    ad = x.grad.reshape(-1)
+    flat = x.detach().reshape(-1)
+    for i in indices:
+        xp, xm = flat.clone(), flat.clone()
+        xp[i] += eps
+        xm[i] -= eps
+        with torch.no_grad():
+            fd = (loss_fn(xp.reshape(x.shape)) - loss_fn(xm.reshape(x.shape))).item() / (2 * eps)
+        assert abs(fd) > 1e-3, f"component {i}: gradient too small to compare ({fd})"
+        assert abs(ad[i].item() - fd) <= rel * abs(fd), f"component {i}: AD {ad[i].item():.5f} vs FD {fd:.5f}"
+
+
+@pytest.fixture(scope="module")
+def sparse():
+    # sparse: overlapping shells change their entry order under perturbation (jagged loss)
+    cloud = random_cloud(6, seed=4, spread=0.5, scale=(0.04, 0.07), degree=1)
+    return cloud, _renderer(cloud), _weights()
+
+
+@pytest.mark.parametrize("field,eps,idx", [("means", 5e-3, list(range(18))), ("scales", 5e-3, [0, 1, 5]),
+                                           ("opacities", 5e-3, [0, 1, 2]), ("sh", 2e-2, [0, 1, 2, 5])])
+def test_gaussian_parameter_gradients(sparse, field, eps, idx):
+    cloud, r, w = sparse
+
+    def loss(x):
+        img = r.render(r.cloud_inputs("g", **{field: x}), seed=7)
+        return (img[..., :3] * w).sum()
+
+    _check(loss, getattr(cloud, field), idx, eps)
+
+
+def test_quaternion_gradients_normalised_in_torch(sparse):
+    cloud, r, w = sparse
+    q = cloud.quats * 1.7  # unnormalised input: the bridge normalises in torch
+
+    def loss(x):
+        return (r.render(r.cloud_inputs("g", quats=x), seed=7)[..., :3] * w).sum()
+
+    _check(loss, q, [0, 1, 5], 1e-2)
+
+
+def test_mesh_albedo_gradient():
+    cloud = random_cloud(3, seed=1, spread=0.3, scale=(0.1, 0.15), opacity=(0.3, 0.5))
+    wall = {"type": "rectangle", "to_world": mi.ScalarTransform4f().translate([0, 0, -0.8]).scale(1.5),
+            "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.5, 0.4, 0.3]}}}
+    sun = {"type": "directional", "direction": [0.3, -0.2, -1.0], "irradiance": 2.0}
+    r = _renderer(cloud, shapes={"wall": wall, "sun": sun})
+    key = "wall.bsdf.reflectance.value"
+    assert key in r.keys()
+    w = _weights(seed=3)
+
+    def loss(x):
+        return (r.render({key: x}, seed=2)[..., :3] * w).sum()
+
+    _check(loss, torch.tensor([0.5, 0.4, 0.3]), [0, 1, 2], 1e-2, rel=0.02)
+
+
+def test_srgb_primitives_gradients_are_exact(sparse):
+    """Our per-primitive sRGB conversion differentiates correctly (volprim_rf_basic's is ~5x off)."""
+    cloud, _, w = sparse
+    r = _renderer(cloud, integrator={"type": "gaussian_rf", "srgb_primitives": True})
+
+    def loss(x):
+        return (r.render(r.cloud_inputs("g", sh=x), seed=7)[..., :3] * w).sum()
+
+    _check(loss, cloud.sh, [0, 1, 2], 2e-2)
+
+
+def test_two_states_before_one_backward(sparse):
+    """Rendering two poses then one backward gives the sum of each pose's own gradient."""
+    cloud, r, w = sparse
+    a = cloud.means.clone().requires_grad_()
+    b = (cloud.means + torch.tensor([0.2, 0.0, 0.0])).requires_grad_()
+    ((r.render(r.cloud_inputs("g", means=a), seed=1)[..., :3] * w).sum()
+     + (r.render(r.cloud_inputs("g", means=b), seed=1)[..., :3] * w).sum()).backward()
+    for x in (a, b):
+        y = x.detach().clone().requires_grad_()
+        (r.render(r.cloud_inputs("g", means=y), seed=1)[..., :3] * w).sum().backward()
+        torch.testing.assert_close(x.grad, y.grad, rtol=1e-4, atol=1e-5)
+
+
+def test_bridge_rejects_bad_inputs(sparse):
+    cloud, r, _ = sparse
+    with pytest.raises(KeyError, match="unknown scene parameter"):
+        r.render({"nope": torch.zeros(3)})
+    with pytest.raises(ValueError, match="NaN"):
+        r.render(r.cloud_inputs("g", means=cloud.means * float("nan")))
+
+
+def test_image_loss_reaches_joint_rotation_and_root_translation(mannequin):
+    """Body -> binding -> renderer: FD vs AD for the root translation and one joint rotation.
+
+    A sparse human (Gaussians >= 20 cm apart, isotropic 3 cm, shells at 5 sigma) keeps the
+    loss smooth: overlapping shells change their entry order under perturbation.
+    """
+    import dataclasses
+
+    from mi_msdi.assets.gaussians import GaussianCloud
+    from mi_msdi.assets.human import GaussianHuman, procedural_human
+    from mi_msdi.body.motion import Motion
+
+    cloud, binding = procedural_human(mannequin, count=3000, seed=0)
+    pts, keep = cloud.means.numpy(), []
+    for i in range(len(pts)):
+        if all(np.linalg.norm(pts[i] - pts[j]) > 0.2 for j in keep):
+            keep.append(i)
+    idx = torch.tensor(keep)
+    sub = cloud.subset(idx)
+    sub.opacities = torch.full((len(idx),), 0.7)
+    b = dataclasses.replace(binding, face=binding.face[idx], bary=binding.bary[idx], disp=binding.disp[idx],
+                            res=binding.res[idx], rot=binding.rot[idx], scale=torch.full((len(idx), 3), 0.03),
+                            rest_area=binding.rest_area[idx])
+    human = GaussianHuman(mannequin, sub, b)
+    X0 = Motion.rest(1, transl=(0.0, mannequin.floor_offset(), 0.0)).X
+    cam = Camera((0.0, 1.0, 3.2), (0.0, 0.9, 0.0), fov=40, width=64, height=64)
+    m, q, s = human.pose(X0)
+    r = GaussianRenderer({"human": GaussianCloud(m[0], q[0], s[0], sub.opacities, sub.sh)}, [cam], spp=16, extent=5.0)
+    w = torch.rand(64, 64, 3, generator=torch.Generator().manual_seed(5))
+
+    def loss(X):
+        m, q, s = human.pose(X)
+        img = r.render(r.cloud_inputs("human", means=m[0], quats=q[0], scales=s[0]), seed=3)
+        return (img[..., :3] * w).sum()
+
+    # root translation x, y and two 6D entries of the left shoulder (joint 16)
+    left_shoulder = 9 + (16 - 1) * 6
+    _check(loss, X0, [0, 1], 5e-3, rel=0.05)
+    _check(loss, X0, [left_shoulder + 1, left_shoulder + 2], 1e-2, rel=0.05)
