@@ -143,21 +143,24 @@ class GaussianRFIntegrator(RBIntegrator):
         return dr.dispatch(si.shape, gather, si, ray, active)
 
     @dr.syntax
-    def shadow_transmittance(self, scene: mi.Scene, ray: mi.Ray3f, active: mi.Bool) -> mi.Float:
-        """Transmittance along a shadow ray (up to ``ray.maxt``): product of the Gaussians'
-        transmittances, 0 when a surface blocks it."""
+    def march(self, scene: mi.Scene, ray: mi.Ray3f, active: mi.Bool):
+        """Walk a ray through the Gaussians up to ``ray.maxt``.
+
+        Returns the Gaussians' transmittance (grey), the ray restarted at its last origin
+        (re-intersect it to get what stopped it) and whether a surface stopped it."""
         ray = mi.Ray3f(ray)
         active = mi.Bool(active)
         T = mi.Float(1.0)
+        blocked = mi.Bool(False)
         n = mi.UInt32(0)
         last_shape, last_prim = mi.UInt32(0), mi.UInt32(0xFFFFFFFF)
         while active:
             si = scene.ray_intersect(ray, ray_flags=mi.RayFlags.All, coherent=False, active=active)
             hit = active & si.is_valid()
             gauss = hit & si.shape.is_ellipsoids()
+            blocked |= hit & ~gauss
             shape_id = dr.reinterpret_array(mi.UInt32, si.shape)
             new = gauss & ~((shape_id == last_shape) & (si.prim_index == last_prim)) if self.skip_rehits else gauss
-            T[hit & ~gauss] = 0.0
             _, tr, _ = self.eval_gaussian(si, ray, new)
             T[new] *= tr
             last_shape[new] = shape_id
@@ -166,31 +169,57 @@ class GaussianRFIntegrator(RBIntegrator):
             ray.maxt[gauss] = ray.maxt - si.t - 1e-4
             n += 1
             active &= gauss & (T > 1e-3) & (n < 2 * self.max_depth)
-        return T
+        return T, ray, blocked
+
+    def shadow_transmittance(self, scene: mi.Scene, ray: mi.Ray3f, active: mi.Bool) -> mi.Float:
+        """Visibility along a shadow ray: the Gaussians' transmittance, 0 if a surface blocks."""
+        T, _, blocked = self.march(scene, ray, active)
+        return dr.select(blocked, 0.0, T)
 
     def shade_surface(self, scene, sampler, si, active):
-        """Emission plus one-sample direct illumination at a surface hit (or the environment on
-        a miss). Differentiable in the BSDF parameters."""
+        """Emission plus direct illumination at a surface hit (or the environment on a miss).
+
+        Direct light: one sample of *every* emitter, combined by the power heuristic with one
+        BSDF sample (which also sees environment and area lights through the Gaussians).
+        Differentiable in the BSDF parameters; visibility is not differentiated."""
         L = mi.Spectrum(0.0)
         emitter = si.emitter(scene, active)
         on_surface = active & si.is_valid()
         show = on_surface | (active & ~si.is_valid() & (not self.hide_emitters))
         L += dr.select(show, emitter.eval(si, show), 0.0)
-        if scene.emitters():
-            ctx = mi.BSDFContext()
-            bsdf = si.bsdf()
-            ds, em_weight = scene.sample_emitter_direction(si, sampler.next_2d(on_surface), False, on_surface)
+        emitters = scene.emitters()
+        if not emitters:
+            return L
+        ctx = mi.BSDFContext()
+        bsdf = si.bsdf()
+        any_smooth = False
+        for em in emitters:
+            delta = mi.has_flag(em.flags(), mi.EmitterFlags.Delta)
+            any_smooth |= not delta
+            ds, w = em.sample_direction(si, sampler.next_2d(on_surface), on_surface)
             lit = on_surface & (ds.pdf != 0)
-            wo = si.to_local(ds.d)
-            f = bsdf.eval(ctx, si, wo, lit)
+            f, bsdf_pdf = bsdf.eval_pdf(ctx, si, si.to_local(ds.d), lit)
+            mis = 1.0 if delta else dr.detach(dr.square(ds.pdf) / (dr.square(ds.pdf) + dr.square(bsdf_pdf)))
+            vis = mi.Float(1.0)
             if self.shadows:
                 with dr.suspend_grad():
                     sray = si.spawn_ray(ds.d)
                     sray.maxt = dr.select(dr.isinf(ds.dist), dr.inf, ds.dist * (1.0 - mi.math.ShadowEpsilon))
                     vis = self.shadow_transmittance(scene, sray, lit)
-            else:
-                vis = mi.Float(1.0)
-            L += dr.select(lit, f * em_weight * vis, 0.0)
+            L += dr.select(lit, f * w * vis * mis, 0.0)
+        if any_smooth:  # BSDF sampling toward environment / area lights
+            bs, fw = bsdf.sample(ctx, si, sampler.next_1d(on_surface), sampler.next_2d(on_surface), on_surface)
+            ok = on_surface & (bs.pdf > 0)
+            with dr.suspend_grad():
+                bray = si.spawn_ray(si.to_world(bs.wo))
+                T, bray, _ = self.march(scene, bray, ok) if self.shadows else (mi.Float(1.0), bray, mi.Bool(False))
+                si_e = scene.ray_intersect(bray, ray_flags=mi.RayFlags.All, coherent=False, active=ok)
+                em_hit = si_e.emitter(scene, ok)
+                Le = em_hit.eval(si_e, ok)
+                ds = mi.DirectionSample3f(scene, si_e, si)
+                pdf_e = em_hit.pdf_direction(si, ds, ok & ~mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta))
+                mis = dr.square(bs.pdf) / (dr.square(bs.pdf) + dr.square(pdf_e))
+            L += dr.select(ok & (em_hit != None), fw * Le * T * mis, 0.0)  # noqa: E711
         return L
 
     # ------------------------------------------------------------------------------------------

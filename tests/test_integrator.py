@@ -121,3 +121,20 @@ def test_environment_on_miss_and_hide_emitters(variant):
 def test_no_nan_and_parameter_validation(variant):
     with pytest.raises(Exception, match="max_depth"):
         mi.load_dict({"type": "gaussian_rf", "max_depth": -5})
+
+
+@pytest.mark.parametrize("env", [True, False])
+def test_direct_lighting_is_unbiased(variant, env):
+    """A diffuse floor under a constant sky (and a sun) has radiance albedo * (L_sky + E_sun cos / pi)."""
+    floor = {"type": "rectangle", "to_world": mi.ScalarTransform4f().rotate([1, 0, 0], -90).scale(50),
+             "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.5}}}
+    shapes = {"floor": floor, "sun": {"type": "directional", "direction": [0, -1, -1], "irradiance": 2.0}}
+    if env:
+        shapes["sky"] = {"type": "constant", "radiance": 0.8}
+    scene = mi.load_dict({"type": "scene", **shapes,
+                          "sensor": sensor_dict(origin=(0, 2, 0.01), target=(0, 0, 0), res=32, spp=64, fov=30)})
+    img = np.array(mi.load_dict({"type": "gaussian_rf"}).render(scene, seed=0))
+    expected = 0.5 * ((0.8 if env else 0.0) + 2.0 * np.cos(np.pi / 4) / np.pi)
+    assert img[..., 0].mean() == pytest.approx(expected, rel=0.01)
+    if env:  # MIS with BSDF sampling keeps the constant sky nearly noise-free
+        assert img[..., 0].std() < 0.05 * expected

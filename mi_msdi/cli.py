@@ -1,0 +1,217 @@
+"""Command-line interface: ``mi-msdi <command>``.
+
+Commands
+    info     what mi_msdi runs on (variant, libLLVM, versions)
+    demo     render the embedded Gaussian human and a table from the 4 default views
+    render   render a Mitsuba scene XML (with mi_msdi's plugins) to EXR + PNG
+    bind     bind a canonical-pose 3DGS human PLY to a body and write it as one bound PLY
+
+Errors in inputs are reported as one line (``mi-msdi: error: ...``) with exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+
+class CLIError(Exception):
+    pass
+
+
+def _known_errors():
+    from .assets.objects import ObjectError
+    from .assets.ply import PLYError
+    from .body.models import ModelFileError
+    from .body.motion import MotionError
+
+    return (PLYError, MotionError, ModelFileError, ObjectError, CLIError, ValueError, KeyError, FileNotFoundError)
+
+
+# ---------------------------------------------------------------------------------------------
+
+def cmd_info(args) -> int:
+    import drjit as dr
+    import mitsuba as mi
+    import torch
+
+    import mi_msdi
+
+    print(f"mi_msdi {mi_msdi.__version__}")
+    print(f"mitsuba {mi.__version__}, drjit {dr.__version__}, torch {torch.__version__}")
+    print(f"variant {mi.variant()}")
+    print(f"libLLVM {os.environ.get('DRJIT_LIBLLVM_PATH', '(Dr.Jit default search)')}")
+    print(f"LLVM backend {'available' if dr.has_backend(dr.JitBackend.LLVM) else 'MISSING'}; "
+          f"CUDA backend {'available' if dr.has_backend(dr.JitBackend.CUDA) else 'not available'}")
+    return 0
+
+
+def demo_motion(frames: int, floor: float):
+    """A keyframed pose sweep (not a generated motion): arms lower from the T-pose, one arm
+    waves, the body turns a little."""
+    import numpy as np
+
+    from .body.motion import Motion, X_from_axis_angle
+
+    s = np.linspace(0.0, 1.0, frames)
+    pose = np.zeros((frames, 21, 3))
+    down = 1.2 * np.clip(2 * s, 0, 1)  # shoulders rotate about +-Z to lower the arms
+    pose[:, 15, 2] = -down  # left shoulder (joint 16)
+    pose[:, 16, 2] = down  # right shoulder (joint 17)
+    wave = np.clip(2 * s - 1, 0, 1)
+    pose[:, 16, 2] += -2.2 * wave  # the right arm rises again
+    pose[:, 18, 1] = 0.8 * np.sin(6 * np.pi * s) * wave  # and the elbow waves
+    root = np.zeros((frames, 3))
+    root[:, 1] = 0.4 * np.sin(np.pi * s)  # turn about Y and back
+    trans = np.tile([0.0, floor, 0.0], (frames, 1))
+    return Motion(X_from_axis_angle(trans, root, pose.reshape(frames, 63)))
+
+
+def cmd_demo(args) -> int:
+    import numpy as np
+    import torch
+    from tqdm import tqdm
+
+    from .assets.human import GaussianHuman
+    from .assets.objects import procedural_object
+    from .body.models import load_body
+    from .body.motion import save_motion
+    from .render.images import contact_sheet, write_exr, write_png, write_video
+    from .render.scene import SceneSpec, build_renderer
+
+    t0 = time.time()
+    out = args.out
+    os.makedirs(out, exist_ok=True)
+    body = load_body(args.body)
+    human = GaussianHuman.create(args.human_ply or "procedural", body, count=args.count, seed=args.seed)
+    table = procedural_object("table", position=(1.1, 0.0, 0.0))
+    motion = demo_motion(args.frames, body.floor_offset())
+    save_motion(motion, os.path.join(out, "motion.npz"))
+    with torch.no_grad():
+        means, quats, scales = human.pose(motion.X)
+    spec = SceneSpec(human.posed_cloud(motion.X[0]).detach(), [table], width=args.res, height=args.res, spp=args.spp)
+    renderer = build_renderer(spec, os.path.join(out, "assets"), frame_points=means.reshape(-1, 3).numpy())
+    views: list[list[np.ndarray]] = [[] for _ in renderer.cameras]
+    with tqdm(total=args.frames * len(views), desc="rendering", unit="img", disable=args.quiet) as bar:
+        for f in range(args.frames):
+            inputs = renderer.cloud_inputs("human", means=means[f], quats=quats[f], scales=scales[f])
+            for v in range(len(views)):
+                with torch.no_grad():
+                    img = renderer.render(inputs, sensor=v, seed=f).numpy()
+                views[v].append(img)
+                write_png(os.path.join(out, "frames", f"view{v}", f"{f:04d}.png"), img[..., :3])
+                bar.update()
+    write_exr(os.path.join(out, "frame0000_view0.exr"), views[0][0])
+    for v, imgs in enumerate(views):
+        write_video(os.path.join(out, f"view{v}.mp4"), [i[..., :3] for i in imgs], fps=motion.fps)
+    picks = np.linspace(0, args.frames - 1, min(6, args.frames)).round().astype(int)
+    sheet = contact_sheet([views[v][f][..., :3] for v in range(len(views)) for f in picks], columns=len(picks))
+    write_png(os.path.join(out, "contact_sheet.png"), sheet)
+    print(f"demo: wrote {args.frames} frames x {len(views)} views to {out}/ in {time.time() - t0:.1f} s "
+          f"(keyframed pose sweep; motion generation lands with `mi-msdi generate`)")
+    return 0
+
+
+def cmd_render(args) -> int:
+    import mitsuba as mi
+    import numpy as np
+
+    from .render.images import write_exr, write_png
+
+    if not os.path.isfile(args.scene):
+        raise CLIError(f"{args.scene}: scene file not found")
+    overrides = {}
+    for kv in args.define or []:
+        if "=" not in kv:
+            raise CLIError(f"-D {kv!r}: expected NAME=VALUE")
+        k, v = kv.split("=", 1)
+        overrides[k] = v
+    try:
+        scene = mi.load_file(args.scene, **overrides)
+    except Exception as e:  # noqa: BLE001  (Mitsuba raises RuntimeError with the plugin's message)
+        raise CLIError(f"{args.scene}: {str(e).splitlines()[-1] if str(e) else e}") from None
+    img = np.array(mi.render(scene, spp=args.spp or 0, seed=args.seed))
+    base = os.path.splitext(args.out)[0]
+    write_exr(base + ".exr", img, channels=("R", "G", "B", "A", "depth")[: img.shape[-1]] if img.shape[-1] <= 5
+              else tuple(f"C{i}" for i in range(img.shape[-1])))
+    write_png(base + ".png", img[..., :3])
+    print(f"render: wrote {base}.exr and {base}.png ({img.shape[1]}x{img.shape[0]})")
+    return 0
+
+
+def cmd_bind(args) -> int:
+    from .assets.gaussians import read_ply, write_ply
+    from .body.binding import bind
+    from .body.models import load_body
+
+    body = load_body(args.body)
+    cloud = read_ply(args.input)
+    kept, _, report = bind(cloud, body.rest_vertices(), body.faces, max_distance=args.max_distance, verbose=False)
+    write_ply(kept, args.out)
+    print(f"bind: {report.kept} Gaussians bound to {body.name} (culled {report.culled} farther than "
+          f"{args.max_distance} m; max kept distance {report.max_distance:.4f} m) -> {args.out}")
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="mi-msdi", description="Object-aware 4D human motion (MSDI) on Mitsuba 3")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    sub.add_parser("info", help="show variant, libLLVM and versions").set_defaults(func=cmd_info)
+
+    d = sub.add_parser("demo", help="render the embedded Gaussian human and a table (4 views)")
+    d.add_argument("--out", default="out/demo")
+    d.add_argument("--frames", type=int, default=24)
+    d.add_argument("--res", type=int, default=256)
+    d.add_argument("--spp", type=int, default=4)
+    d.add_argument("--count", type=int, default=30000, help="Gaussians of the procedural human")
+    d.add_argument("--body", default="mannequin", help="'mannequin' or an SMPL-X model file/folder")
+    d.add_argument("--human-ply", default=None, help="a canonical-pose 3DGS human PLY instead of the procedural one")
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--quiet", action="store_true")
+    d.set_defaults(func=cmd_demo)
+
+    r = sub.add_parser("render", help="render a scene XML to EXR + PNG")
+    r.add_argument("scene")
+    r.add_argument("--out", default="render.exr")
+    r.add_argument("--spp", type=int, default=0, help="override the scene's sample count")
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("-D", "--define", action="append", help="scene parameter NAME=VALUE ($name in the XML)")
+    r.set_defaults(func=cmd_render)
+
+    b = sub.add_parser("bind", help="bind a canonical-pose 3DGS human PLY to a body")
+    b.add_argument("input")
+    b.add_argument("--out", required=True)
+    b.add_argument("--body", default="mannequin")
+    b.add_argument("--max-distance", type=float, default=0.1)
+    b.set_defaults(func=cmd_bind)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if getattr(args, "frames", 1) < 1 or getattr(args, "res", 1) < 8 or getattr(args, "spp", 1) < 0:
+        parser.error("--frames must be >= 1, --res >= 8 and --spp >= 0")
+    try:
+        import mi_msdi  # noqa: F401  (variant + plugins; may raise LLVMNotFoundError)
+
+        return args.func(args)
+    except ImportError as e:
+        print(f"mi-msdi: error: {e}", file=sys.stderr)
+        return 2
+    except _known_errors() as e:
+        msg = str(e).strip().strip('"') or type(e).__name__
+        print(f"mi-msdi: error: {msg}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("mi-msdi: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
