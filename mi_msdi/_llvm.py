@@ -94,3 +94,13 @@ def choose_llvm(environ: dict, dirs: tuple[str, ...] = SEARCH_DIRS) -> str | Non
             f"(older versions abort the interpreter with 'Cannot select ... fminimum'); {APT_HINT}.")
     environ["DRJIT_LIBLLVM_PATH"] = path
     return path
+
+
+if __name__ == "__main__":  # used by scripts/setup.sh before any package is installed
+    libs = candidates()
+    best = libs[0] if libs else None
+    if best and best[0] >= MIN_LLVM_MAJOR:
+        print(f"libLLVM {best[0]}: {best[1]}")
+        sys.exit(0)
+    print("no libLLVM >= 16 found" + (f" (have {', '.join(str(m) for m, _ in libs)})" if libs else ""))
+    sys.exit(1)
