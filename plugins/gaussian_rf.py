@@ -102,6 +102,7 @@ class GaussianRFIntegrator(RBIntegrator):
         self.hide_emitters = bool(props.get("hide_emitters", False))
         self.with_aovs = bool(props.get("aovs", False))
         self.skip_rehits = bool(props.get("skip_rehits", True))
+        self._only_cloud = None  # set per trace by sample()
 
     def aov_names(self):
         return ["alpha", "depth"] if self.with_aovs else []
@@ -140,6 +141,8 @@ class GaussianRFIntegrator(RBIntegrator):
                 return color, 1.0 - dr.minimum(opacity * density, 0.9999), t_peak
             return mi.Color3f(0.0), mi.Float(1.0), mi.Float(0.0)
 
+        if self._only_cloud is not None:  # one Gaussian shape in the scene: no virtual call
+            return gather(self._only_cloud, si, ray, active)
         return dr.dispatch(si.shape, gather, si, ray, active)
 
     @dr.syntax
@@ -233,6 +236,13 @@ class GaussianRFIntegrator(RBIntegrator):
         active = mi.Bool(active)
         if not primal:
             active &= dr.any(δL != 0)
+        # What the scene needs beyond Gaussian compositing (decided once, at trace time)
+        has_surfaces = any(not shape.is_ellipsoids() for shape in scene.shapes())
+        clouds = [shape for shape in scene.shapes() if shape.is_ellipsoids()]
+        self._only_cloud = clouds[0] if len(clouds) == 1 else None
+        shade_end = has_surfaces or (scene.environment() is not None and not self.hide_emitters)
+        track_depth = self.with_aovs
+
         L = mi.Spectrum(0.0 if primal else state_in)
         δL = mi.Spectrum(δL if δL is not None else 0)
         β = mi.Spectrum(1.0)
@@ -261,20 +271,21 @@ class GaussianRFIntegrator(RBIntegrator):
                 Le = β * (1.0 - tr) * color
                 Le[~dr.isfinite(Le)] = 0.0
 
-            z_acc[gauss] += dr.detach(dr.mean(β) * (1.0 - tr) * (t_acc + t_peak))
+            if track_depth:
+                z_acc[gauss] += dr.detach(dr.mean(β) * (1.0 - tr) * (t_acc + t_peak))
+                t_acc[hit] += si.t + 1e-4
             L[gauss] = (L + Le) if primal else (L - Le)
             β[gauss] *= tr
             ray.o[hit] = si.p + ray.d * 1e-4
-            t_acc[hit] += si.t + 1e-4
 
             with dr.resume_grad(when=not primal):
                 if not primal:
                     Lo = Le + L * tr / dr.detach(tr)
                     Lo = dr.select(gauss & dr.isfinite(Lo), Lo, 0.0)
                     if mode == dr.ADMode.Backward:
-                        dr.backward_from(δL * Lo)
+                        dr.backward_from(δL * Lo, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
                     else:
-                        δL += dr.forward_to(Lo)
+                        δL += dr.forward_to(Lo, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
 
             depth[gauss] += 1
             steps += 1
@@ -283,23 +294,27 @@ class GaussianRFIntegrator(RBIntegrator):
 
         # Shade what the rays ended on: a surface (re-intersected from the last origin) or the
         # environment. The Gaussians in front scale it by β.
-        si = scene.ray_intersect(ray, ray_flags=mi.RayFlags.All, coherent=False, active=ended)
-        surface = ended & si.is_valid()
-        with dr.resume_grad(when=not primal):
-            Ls = β * self.shade_surface(scene, sampler, si, ended)
-            Ls = dr.select(ended & dr.isfinite(Ls), Ls, 0.0)
-            if primal:
-                L += Ls
-            elif mode == dr.ADMode.Backward:
-                dr.backward_from(δL * Ls, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
-            else:
-                δL += dr.forward_to(Ls, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
+        surface = mi.Bool(False)
+        t_surface = mi.Float(0.0)
+        if shade_end:
+            si = scene.ray_intersect(ray, ray_flags=mi.RayFlags.All, coherent=False, active=ended)
+            surface = ended & si.is_valid()
+            t_surface = si.t
+            with dr.resume_grad(when=not primal):
+                Ls = β * self.shade_surface(scene, sampler, si, ended)
+                Ls = dr.select(ended & dr.isfinite(Ls), Ls, 0.0)
+                if primal:
+                    L += Ls
+                elif mode == dr.ADMode.Backward:
+                    dr.backward_from(δL * Ls, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
+                else:
+                    δL += dr.forward_to(Ls, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
 
         aovs = []
         if self.with_aovs:
             gauss_alpha = 1.0 - dr.mean(β)
             alpha = dr.select(surface, 1.0, gauss_alpha)
-            z = z_acc + dr.select(surface, dr.mean(β) * (t_acc + si.t), 0.0)
+            z = z_acc + dr.select(surface, dr.mean(β) * (t_acc + t_surface), 0.0)
             aovs = [alpha, dr.select(alpha > 0, z / alpha, 0.0)]
         return (L if primal else δL), mi.Bool(True), aovs, L
 
