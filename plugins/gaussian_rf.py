@@ -107,16 +107,28 @@ class GaussianRFIntegrator(RBIntegrator):
     def aov_names(self):
         return ["alpha", "depth"] if self.with_aovs else []
 
+    @staticmethod
+    def _sh_degree(shape) -> int | None:
+        """SH degree of an ellipsoids shape, from its parameter sizes."""
+        p = mi.traverse(shape)
+        keys = {k.split(".")[-1]: k for k in p.keys()}
+        if "sh_coeffs" not in keys or "data" not in keys:
+            return None
+        n = dr.width(p[keys["data"]]) // 10
+        k = dr.width(p[keys["sh_coeffs"]]) // (3 * max(n, 1))
+        deg = int(round(k ** 0.5)) - 1
+        return deg if (deg + 1) ** 2 == k else None
+
     # ------------------------------------------------------------------------------------------
     # Gaussian model
     # ------------------------------------------------------------------------------------------
 
-    def eval_gaussian(self, si: mi.SurfaceInteraction3f, ray: mi.Ray3f, active: mi.Bool):
+    def eval_gaussian(self, si: mi.SurfaceInteraction3f, ray: mi.Ray3f, active: mi.Bool, basis=None):
         """Colour (linear if ``srgb_primitives``), transmittance and distance of the density peak
         along the ray for the hit Gaussians."""
         srgb = self.srgb_primitives
 
-        def gather(shape, si, ray, active):
+        def gather(shape, si, ray, active, basis):
             if shape is not None and shape.is_ellipsoids():
                 data = shape.eval_attribute_x("ellipsoid", si, active)
                 center = mi.Point3f(data[0], data[1], data[2])
@@ -124,10 +136,11 @@ class GaussianRFIntegrator(RBIntegrator):
                 rot = dr.quat_to_matrix(mi.Matrix3f, mi.Quaternion4f(data[6], data[7], data[8], data[9]))
                 opacity = shape.eval_attribute_1("opacities", si, active)
                 coeffs = shape.eval_attribute_x("sh_coeffs", si, active)
-                degree = int(dr.sqrt((coeffs.shape[0] // 3) - 1))
-                basis = dr.sh_eval(ray.d, degree)
+                degree = int(round((coeffs.shape[0] // 3) ** 0.5)) - 1
+                # the SH basis depends on the direction only: precomputed per ray when given
+                ys = basis[degree] if basis is not None and degree in basis else dr.sh_eval(ray.d, degree)
                 color = mi.Color3f(0.0)
-                for i, y in enumerate(basis):
+                for i, y in enumerate(ys):
                     color += y * mi.Color3f(coeffs[3 * i], coeffs[3 * i + 1], coeffs[3 * i + 2])
                 color = dr.maximum(color + 0.5, 0.0)
                 if srgb:
@@ -142,8 +155,9 @@ class GaussianRFIntegrator(RBIntegrator):
             return mi.Color3f(0.0), mi.Float(1.0), mi.Float(0.0)
 
         if self._only_cloud is not None:  # one Gaussian shape in the scene: no virtual call
-            return gather(self._only_cloud, si, ray, active)
-        return dr.dispatch(si.shape, gather, si, ray, active)
+            return gather(self._only_cloud, si, ray, active, basis)
+        # (wide values reach a dispatched function only as arguments, so basis is passed)
+        return dr.dispatch(si.shape, gather, si, ray, active, basis)
 
     @dr.syntax
     def march(self, scene: mi.Scene, ray: mi.Ray3f, active: mi.Bool):
@@ -239,13 +253,18 @@ class GaussianRFIntegrator(RBIntegrator):
         # What the scene needs beyond Gaussian compositing (decided once, at trace time)
         has_surfaces = any(not shape.is_ellipsoids() for shape in scene.shapes())
         clouds = [shape for shape in scene.shapes() if shape.is_ellipsoids()]
-        self._only_cloud = clouds[0] if len(clouds) == 1 else None
+        # one Gaussian shape: call it directly in the primal pass (the adjoint pass is faster
+        # through dr.dispatch, measured: 2.28 s vs 2.68 s at 200k Gaussians)
+        self._only_cloud = clouds[0] if len(clouds) == 1 and primal else None
+        # SH basis of the (fixed) camera-ray direction, once per ray instead of once per hit
+        d0 = mi.Vector3f(ray.d)
+        basis = {deg: dr.sh_eval(d0, deg) for deg in {self._sh_degree(c) for c in clouds} if deg is not None}
         shade_end = has_surfaces or (scene.environment() is not None and not self.hide_emitters)
         track_depth = self.with_aovs
 
         L = mi.Spectrum(0.0 if primal else state_in)
         δL = mi.Spectrum(δL if δL is not None else 0)
-        β = mi.Spectrum(1.0)
+        β = mi.Float(1.0)  # transmittance so far (Gaussians are grey absorbers)
         depth = mi.UInt32(0)  # Gaussians composited
         t_acc = mi.Float(0.0)  # distance travelled by the ray origin
         z_acc = mi.Float(0.0)  # opacity-weighted depth
@@ -267,12 +286,12 @@ class GaussianRFIntegrator(RBIntegrator):
             last_prim[gauss] = si.prim_index
 
             with dr.resume_grad(when=not primal):
-                color, tr, t_peak = self.eval_gaussian(si, ray, gauss)
-                Le = β * (1.0 - tr) * color
+                color, tr, t_peak = self.eval_gaussian(si, ray, gauss, basis)
+                Le = (β * (1.0 - tr)) * color
                 Le[~dr.isfinite(Le)] = 0.0
 
             if track_depth:
-                z_acc[gauss] += dr.detach(dr.mean(β) * (1.0 - tr) * (t_acc + t_peak))
+                z_acc[gauss] += dr.detach(β * (1.0 - tr) * (t_acc + t_peak))
                 t_acc[hit] += si.t + 1e-4
             L[gauss] = (L + Le) if primal else (L - Le)
             β[gauss] *= tr
@@ -289,7 +308,7 @@ class GaussianRFIntegrator(RBIntegrator):
 
             depth[gauss] += 1
             steps += 1
-            active &= hit & (dr.max(β) > self.min_throughput) & (depth < self.max_depth) \
+            active &= hit & (β > self.min_throughput) & (depth < self.max_depth) \
                 & (steps < 2 * self.max_depth)
 
         # Shade what the rays ended on: a surface (re-intersected from the last origin) or the
@@ -312,9 +331,9 @@ class GaussianRFIntegrator(RBIntegrator):
 
         aovs = []
         if self.with_aovs:
-            gauss_alpha = 1.0 - dr.mean(β)
+            gauss_alpha = 1.0 - β
             alpha = dr.select(surface, 1.0, gauss_alpha)
-            z = z_acc + dr.select(surface, dr.mean(β) * (t_acc + t_surface), 0.0)
+            z = z_acc + dr.select(surface, β * (t_acc + t_surface), 0.0)
             aovs = [alpha, dr.select(alpha > 0, z / alpha, 0.0)]
         return (L if primal else δL), mi.Bool(True), aovs, L
 

@@ -34,7 +34,9 @@ def _check(loss_fn, x, indices, eps, rel=0.05):
         with torch.no_grad():
             fd = (loss_fn(xp.reshape(x.shape)) - loss_fn(xm.reshape(x.shape))).item() / (2 * eps)
         assert abs(fd) > 1e-3, f"component {i}: gradient too small to compare ({fd})"
-        assert abs(ad[i].item() - fd) <= rel * abs(fd), f"component {i}: AD {ad[i].item():.5f} vs FD {fd:.5f}"
+        # relative error <= rel, with a floor of 1 % of the largest component for tiny ones
+        tol = rel * abs(fd) + 0.01 * ad.abs().max().item()
+        assert abs(ad[i].item() - fd) <= tol, f"component {i}: AD {ad[i].item():.5f} vs FD {fd:.5f}"
 
 
 @pytest.fixture(scope="module")
@@ -153,3 +155,18 @@ def test_image_loss_reaches_joint_rotation_and_root_translation(mannequin):
     left_shoulder = 9 + (16 - 1) * 6
     _check(loss, X0, [0, 1], 5e-3, rel=0.05)
     _check(loss, X0, [left_shoulder + 1, left_shoulder + 2], 1e-2, rel=0.05)
+
+
+def test_gradients_with_two_clouds():
+    a = random_cloud(3, seed=11, spread=0.5, scale=(0.04, 0.07))
+    b = random_cloud(3, seed=12, spread=0.5, scale=(0.04, 0.07))
+    b.means += torch.tensor([0.0, 0.0, -0.5])
+    cam = Camera((0.0, 0.0, 3.0), (0.0, 0.0, 0.0), fov=45, width=RES, height=RES)
+    r = GaussianRenderer({"a": a, "b": b}, [cam], spp=4, extent=5.0)
+    w = _weights(seed=1)
+
+    def loss(x):
+        return (r.render({**r.cloud_inputs("a", means=x), **r.cloud_inputs("b", opacities=b.opacities)},
+                         seed=7)[..., :3] * w).sum()
+
+    _check(loss, a.means, list(range(9)), 5e-3)

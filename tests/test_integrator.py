@@ -138,3 +138,15 @@ def test_direct_lighting_is_unbiased(variant, env):
     assert img[..., 0].mean() == pytest.approx(expected, rel=0.01)
     if env:  # MIS with BSDF sampling keeps the constant sky nearly noise-free
         assert img[..., 0].std() < 0.05 * expected
+
+
+def test_two_clouds_composite_in_depth_order(variant):
+    """Two ellipsoids shapes (dispatch path): the nearer one occludes the farther one."""
+    near, far = _blob(0.6, [1.0, 0.0, 0.0]), _blob(-0.6, [0.0, 0.0, 1.0])
+    scene = mi.load_dict({"type": "scene", "near": near, "far": far, "sensor": sensor_dict(res=33, spp=4)})
+    img = np.array(mi.load_dict({"type": "gaussian_rf", "srgb_primitives": False}).render(scene, seed=0))
+    assert img[16, 16, 0] > 0.9 and img[16, 16, 2] < 0.01
+    single = mi.load_dict({"type": "scene", "near": _blob(0.6, [1.0, 0.0, 0.0]), "sensor": sensor_dict(res=33, spp=4)})
+    ref = np.array(mi.load_dict({"type": "volprim_rf_basic", "srgb_primitives": False}).render(scene, seed=0))
+    assert np.abs(img - ref).max() < 1e-4
+    assert np.array(mi.load_dict({"type": "gaussian_rf"}).render(single, seed=0)).shape == (33, 33, 3)
