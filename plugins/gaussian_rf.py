@@ -277,13 +277,16 @@ class GaussianRFIntegrator(RBIntegrator):
         while dr.hint(active, label=f"Gaussian compositing ({mode.name})"):
             si = scene.ray_intersect(ray, ray_flags=mi.RayFlags.All, coherent=(steps == 0), active=active)
             hit = active & si.is_valid() & si.shape.is_ellipsoids()
-            ended |= active & ~hit
-            # Every primitive is composited once: re-hits of the one just composited are
-            # skipped (see the ``skip_rehits`` parameter).
-            shape_id = dr.reinterpret_array(mi.UInt32, si.shape)
-            gauss = hit & ~((shape_id == last_shape) & (si.prim_index == last_prim)) if self.skip_rehits else hit
-            last_shape[gauss] = shape_id
-            last_prim[gauss] = si.prim_index
+            if shade_end:
+                ended |= active & ~hit
+            gauss = mi.Bool(hit)
+            if self.skip_rehits:
+                # Every primitive is composited once: a re-hit of the one just composited is
+                # skipped (see the ``skip_rehits`` parameter).
+                shape_id = dr.reinterpret_array(mi.UInt32, si.shape)
+                gauss &= ~((shape_id == last_shape) & (si.prim_index == last_prim))
+                last_shape[gauss] = shape_id
+                last_prim[gauss] = si.prim_index
 
             with dr.resume_grad(when=not primal):
                 color, tr, t_peak = self.eval_gaussian(si, ray, gauss, basis)
@@ -308,8 +311,9 @@ class GaussianRFIntegrator(RBIntegrator):
 
             depth[gauss] += 1
             steps += 1
-            active &= hit & (β > self.min_throughput) & (depth < self.max_depth) \
-                & (steps < 2 * self.max_depth)
+            active &= hit & (β > self.min_throughput) & (depth < self.max_depth)
+            if self.skip_rehits:
+                active &= steps < 2 * self.max_depth
 
         # Shade what the rays ended on: a surface (re-intersected from the last origin) or the
         # environment. The Gaussians in front scale it by β.

@@ -79,6 +79,12 @@ class BodyModel:
                              f"{tuple(body_pose.shape)}")
         return self._forward(transl, go, bp, betas)
 
+    def joints(self, transl, global_orient, body_pose, betas=None) -> torch.Tensor:
+        """Joint positions (B,J,3) only: forward kinematics without skinning (cheap)."""
+        go = as_rotmat(global_orient, 1)
+        bp = as_rotmat(body_pose, 2)
+        return self._joints(transl, go, bp, betas)
+
     def rest_vertices(self, betas=None) -> torch.Tensor:
         """(V,3) vertices of the canonical pose: zero body pose and transl (hands at the model's
         hand rest). Gaussians are bound to this mesh; posing with zero rotations reproduces it."""
@@ -208,6 +214,17 @@ class SMPLX(BodyModel):
     def skin_parts(self):
         return self.weights.argmax(1).numpy()
 
+    def _local(self, go, bp):
+        B, dt = go.shape[0], go.dtype
+        eye = torch.eye(3, dtype=dt).expand(B, 3, 3, 3)  # jaw, left eye, right eye
+        return torch.cat([go[:, None], bp, eye, self.hand_rest.to(dt).expand(B, 30, 3, 3)], 1)
+
+    def _joints(self, transl, go, bp, betas):
+        J = torch.einsum("jv,bvk->bjk", self.J_regressor.to(transl.dtype),
+                         self.v_template.to(transl.dtype)[None] + lbs.blend_shapes(
+                             self._betas(betas, 1, transl.dtype), self.shapedirs.to(transl.dtype)))
+        return lbs.forward_kinematics(self._local(go, bp), J[0], self.parents, transl=transl)[1]
+
     def _forward(self, transl, go, bp, betas):
         B, dt = transl.shape[0], transl.dtype
         v_shaped, J = self._shaped(self._betas(betas, B, dt))
@@ -291,12 +308,20 @@ class MannequinBody(BodyModel):
             raise ValueError("mannequin: betas differ from those it was built with; create "
                              "MannequinBody(betas=...) (mannequin betas are not differentiable)")
 
+    def _local(self, bp):
+        B, dt = bp.shape[0], bp.dtype
+        eye = torch.eye(3, dtype=dt).expand(B, 2, 3, 3)
+        return torch.cat([eye[:, :1], bp, eye, self._hand_rot.to(dt).expand(B, 30, 3, 3)], 1)
+
+    def _joints(self, transl, go, bp, betas):
+        self._check_betas(betas)
+        return lbs.forward_kinematics(self._local(bp), self.bind.to(transl.dtype), self.parents, root_rot=go,
+                                      transl=transl)[1]
+
     def _forward(self, transl, go, bp, betas):
         self._check_betas(betas)
-        B, dt = transl.shape[0], transl.dtype
-        eye = torch.eye(3, dtype=dt).expand(B, 2, 3, 3)
-        local = torch.cat([eye[:, :1], bp, eye, self._hand_rot.to(dt).expand(B, 30, 3, 3)], 1)
-        R, P = lbs.forward_kinematics(local, self.bind.to(dt), self.parents, root_rot=go, transl=transl)
+        dt = transl.dtype
+        R, P = lbs.forward_kinematics(self._local(bp), self.bind.to(dt), self.parents, root_rot=go, transl=transl)
         A, b = lbs.skinning_transforms(R, P, self.bind.to(dt))
         verts = lbs.skin_sparse(self.v_rest.to(dt)[None], self.idx, self.w.to(dt), A, b)
         return BodyOutput(verts, P, self.faces, R)

@@ -74,7 +74,7 @@ def canonical_6d(X: torch.Tensor) -> torch.Tensor:
 
 def joint_positions(X: torch.Tensor, body) -> torch.Tensor:
     """Forward kinematics: the 22 SMPL-X body joints (N,22,3) of motion X on ``body``."""
-    return body(*body_inputs(X)).joints[:, :22]
+    return body.joints(*body_inputs(X))[:, :22]
 
 
 @dataclass

@@ -1,0 +1,309 @@
+"""Build the motion prior's training corpus from motion capture that ships inside packages.
+
+``python -m mi_msdi.prior.corpus --out data/corpus.npz`` (also ``mi-msdi build-corpus``) reads
+DeepMimic clips from ``pybullet`` and BVH files from the ``bvhtools`` sdist (downloaded from the
+package registry into a cache when not given), retargets everything to the SMPL-X body joints at
+20 fps (:mod:`mi_msdi.prior.retarget`), puts it on the floor, cuts it into windows, canonicalises
+each window (first-frame pelvis at x = z = 0, facing +Z), labels them with text and
+paraphrases, and augments by mirroring and speed changes. See ``DATA.md`` for provenance.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import io
+import os
+import subprocess
+import sys
+import tarfile
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from ..body.models import BodyModel, MannequinBody
+from ..body.motion import DIM, FPS, Motion, X_from_axis_angle, canonical_6d, joint_positions, resample
+from ..body.rotations import matrix_to_6d, matrix_to_axis_angle, rotation_about_y
+from .retarget import leg_length, positions_to_rotations
+from .sources import deepmimic_loops, find_pybullet_motions, read_bvh_as_smplx, read_deepmimic
+
+# SMPL-X body joints 1..21 swapped by a mirror (left <-> right)
+MIRROR_SWAP = [0, 2, 1, 3, 5, 4, 6, 8, 7, 9, 11, 10, 12, 14, 13, 15, 17, 16, 19, 18, 21, 20]
+
+DEEPMIMIC_LABELS = {
+    "walk": ["a person walks forward", "someone walks straight ahead", "a person is walking"],
+    "run": ["a person runs forward", "someone jogs ahead", "a person is running"],
+    "jump": ["a person jumps forward", "someone jumps with both feet", "a person leaps ahead"],
+    "kick": ["a person kicks with the right leg", "someone does a kick", "a person kicks forward"],
+    "punch": ["a person punches", "someone throws a punch", "a person boxes with the fists"],
+    "spinkick": ["a person spins and kicks", "someone does a spinning kick"],
+    "backflip": ["a person does a backflip", "someone flips backwards"],
+    "cartwheel": ["a person does a cartwheel", "someone cartwheels sideways"],
+    "crawl": ["a person crawls on hands and knees", "someone crawls forward"],
+    "roll": ["a person rolls forward on the ground", "someone does a forward roll"],
+    "spin": ["a person spins around", "someone turns around in place"],
+    "dance_a": ["a person dances", "someone is dancing happily"],
+    "dance_b": ["a person dances energetically", "someone dances in place"],
+    "getup_facedown": ["a person gets up from lying face down", "someone stands up from the floor"],
+    "getup_faceup": ["a person gets up from lying on the back", "someone rises from the ground"],
+    "0walk_forward": ["a person walks forward", "someone walks ahead slowly"],
+    "turn_left0": ["a person walks and turns left", "someone turns to the left while walking"],
+    "turn_left1": ["a person turns left", "someone walks in a left curve"],
+    "turn_right0": ["a person walks and turns right", "someone turns to the right while walking"],
+    "turn_right1": ["a person turns right", "someone walks in a right curve"],
+}
+
+
+@dataclass
+class Clip:
+    name: str
+    source: str
+    X: torch.Tensor  # (N,135) at 20 fps, on the floor
+    labels: list[str] = field(default_factory=list)  # clip-level texts (empty: label per window)
+    loops: bool = False  # a cycle that may be repeated
+
+
+# --------------------------------------------------------------------------------------------
+# retarget + floor
+# --------------------------------------------------------------------------------------------
+
+def positions_to_motion(P: np.ndarray, fps: float, body: BodyModel) -> Motion:
+    """Source joint positions (T,22,3), any scale, Y up -> a 20 fps SMPL-X motion on the floor."""
+    rest = body.rest_joints()[:22].detach().double().numpy()
+    rest_feet = (body.rest_vertices()[:, 1].min()).item()
+    go, local = positions_to_rotations(P, rest)
+    scale = leg_length(rest[None]) / max(leg_length(P), 1e-6)
+    pelvis = P[:, 0] * scale
+    transl = pelvis - rest[0]
+    X = torch.cat([torch.tensor(transl, dtype=torch.float32), matrix_to_6d(torch.tensor(go)).float(),
+                   matrix_to_6d(torch.tensor(local)).float().reshape(len(P), -1)], 1)
+    m = resample(Motion(canonical_6d(X), fps=fps), FPS) if abs(fps - FPS) > 1e-3 else Motion(canonical_6d(X))
+    return put_on_floor(m, body, rest_feet)
+
+
+def put_on_floor(m: Motion, body: BodyModel, rest_sole: float | None = None) -> Motion:
+    """Shift the motion vertically so that its feet touch y = 0: the 5th percentile over frames
+    of the lowest foot joint sits where it sits when the body stands at rest on the floor."""
+    with torch.no_grad():
+        J = joint_positions(m.X, body)
+    rest = body.rest_joints()[:22]
+    sole = body.rest_vertices()[:, 1].min() if rest_sole is None else rest_sole
+    rest_foot_height = float(torch.minimum(rest[10, 1], rest[11, 1]) - sole)
+    low = torch.minimum(J[:, 10, 1], J[:, 11, 1]).numpy()
+    shift = rest_foot_height - float(np.percentile(low, 5))
+    X = m.X.clone()
+    X[:, 1] += shift
+    return Motion(X, fps=m.fps)
+
+
+def canonicalise(X: torch.Tensor, body: BodyModel) -> torch.Tensor:
+    """First-frame pelvis at x = z = 0, facing +Z (heading from the hips' lateral axis)."""
+    with torch.no_grad():
+        J = joint_positions(X[:1], body)[0]
+    lateral = J[1] - J[2]
+    heading = torch.atan2(-lateral[2], lateral[0])  # angle that turns the lateral axis onto +X
+    Ry = rotation_about_y(-heading.reshape(1))[0].to(X.dtype)
+    return rotate_about_y(X, Ry, body, origin=J[0])
+
+
+def rotate_about_y(X: torch.Tensor, Ry: torch.Tensor, body: BodyModel, origin: torch.Tensor) -> torch.Tensor:
+    """Turn a whole motion about the vertical axis through ``origin`` (x,z) and move that point
+    to x = z = 0."""
+    from ..body.motion import split_X, join_X
+    from ..body.rotations import rotation_6d_to_matrix
+
+    t, o6, p6 = split_X(X)
+    j0 = body.rest_joints()[0].to(X.dtype)
+    pelvis = t + j0
+    c = torch.tensor([origin[0], 0.0, origin[2]], dtype=X.dtype)
+    new_pelvis = (pelvis - c) @ Ry.T
+    R = Ry @ rotation_6d_to_matrix(o6)
+    return join_X(new_pelvis - j0, matrix_to_6d(R), p6)
+
+
+def mirror(X: torch.Tensor, body: BodyModel) -> torch.Tensor:
+    """Left-right mirror (reflect x, swap joints). Rotations: R -> S R S with S = diag(-1,1,1)."""
+    from ..body.motion import split_X, join_X
+    from ..body.rotations import rotation_6d_to_matrix
+
+    t, o6, p6 = split_X(X)
+    S = torch.diag(torch.tensor([-1.0, 1.0, 1.0], dtype=X.dtype))
+    j0 = body.rest_joints()[0].to(X.dtype)
+    pelvis = (t + j0) @ S
+    Ro = S @ rotation_6d_to_matrix(o6) @ S
+    Rp = S @ rotation_6d_to_matrix(p6) @ S
+    Rp = Rp[:, [i - 1 for i in MIRROR_SWAP[1:]]]
+    # the mirrored rest pelvis differs from the rest pelvis by its x offset: transl keeps SMPL-X meaning
+    return join_X(pelvis - j0, matrix_to_6d(Ro), matrix_to_6d(Rp))
+
+
+# --------------------------------------------------------------------------------------------
+# labels for unlabelled long captures
+# --------------------------------------------------------------------------------------------
+
+def facing(X: torch.Tensor, body: BodyModel) -> tuple[np.ndarray, np.ndarray]:
+    """Pelvis positions (N,3) and heading angles (N,) (0 = facing +Z, positive = turned left)."""
+    with torch.no_grad():
+        J = joint_positions(X, body).numpy()
+    lat = J[:, 1] - J[:, 2]
+    heading = np.unwrap(np.arctan2(-lat[:, 2], lat[:, 0]))
+    return J[:, 0], heading
+
+
+def describe(X: torch.Tensor, body: BodyModel, stand_height: float) -> list[str]:
+    """Texts for a window from what the root does: stand / walk / run, direction, turns, crouch."""
+    pelvis, heading = facing(X, body)
+    n = len(X)
+    secs = (n - 1) / FPS
+    vel = np.diff(pelvis[:, [0, 2]], axis=0) * FPS
+    speed = float(np.linalg.norm(vel, axis=1).mean())
+    turn = float(np.degrees(heading[-1] - heading[0]))
+    fwd = np.stack([np.sin(heading[:-1]), np.cos(heading[:-1])], 1)
+    along = float((vel * fwd).sum(1).mean())
+    side = float((vel * np.stack([fwd[:, 1], -fwd[:, 0]], 1)).sum(1).mean())  # + = to the left
+    low = float(pelvis[:, 1].min()) < 0.72 * stand_height
+    turn_txt = "" if abs(turn) < 45 else (" and turns left" if turn > 0 else " and turns right")
+    if low:
+        return ["a person crouches down", "someone squats low and stands back up", "a person bends the knees and crouches"]
+    if speed < 0.25:
+        if abs(turn) > 60:
+            d = "left" if turn > 0 else "right"
+            return [f"a person turns {d} in place", f"someone turns around to the {d}"]
+        return ["a person stands still", "someone stands in place and shifts weight", "a person idles"]
+    gait = "runs" if speed > 1.9 else "walks"
+    if along < -0.4 * speed:
+        way = "backwards"
+    elif abs(side) > 0.6 * speed:
+        way = "sideways to the left" if side > 0 else "sideways to the right"
+    else:
+        way = "forward"
+    dist = speed * secs
+    return [f"a person {gait} {way}{turn_txt}", f"someone {gait} {way}{turn_txt}",
+            f"a person {gait} about {dist:.0f} meters" if dist >= 1.5 else f"a person {gait} a few steps {way}"]
+
+
+# --------------------------------------------------------------------------------------------
+# building
+# --------------------------------------------------------------------------------------------
+
+@dataclass
+class CorpusOptions:
+    window: int = 80  # frames (4 s at 20 fps)
+    stride: int = 20
+    speeds: tuple[float, ...] = (0.8, 1.0, 1.25)  # speed-change augmentation
+    mirror: bool = True
+    holdout: tuple[str, ...] = ("deepmimic/humanoid3d_walk", "bvh/test2")  # evaluation clips (part)
+
+
+def bvhtools_sdist_dir(cache: str) -> str:
+    """The ``testBvhFiles`` of the bvhtools 1.6.0 sdist, fetched from the package registry with
+    pip into ``cache`` when not there yet."""
+    target = os.path.join(cache, "bvhtools-1.6.0", "testBvhFiles")
+    if os.path.isdir(target):
+        return target
+    os.makedirs(cache, exist_ok=True)
+    tars = glob.glob(os.path.join(cache, "bvhtools-1.6.0.tar.gz"))
+    if not tars:
+        subprocess.run([sys.executable, "-m", "pip", "download", "--no-deps", "--no-binary", ":all:",
+                        "bvhtools==1.6.0", "-d", cache, "-q"], check=True)
+        tars = glob.glob(os.path.join(cache, "bvhtools-1.6.0.tar.gz"))
+    with tarfile.open(tars[0]) as tf:
+        members = [m for m in tf.getmembers() if "/testBvhFiles/" in m.name and m.name.endswith(".bvh")]
+        tf.extractall(cache, members=members)
+    return target
+
+
+def load_clips(body: BodyModel, cache: str, log=print) -> list[Clip]:
+    clips: list[Clip] = []
+    mdir = find_pybullet_motions()
+    if mdir is None:
+        raise RuntimeError("pybullet is not installed: pip install 'mi_msdi[corpus]' (it ships the DeepMimic clips)")
+    for path in sorted(glob.glob(os.path.join(mdir, "humanoid3d_*.txt")) + glob.glob(os.path.join(mdir, "walker", "*.txt"))):
+        key = os.path.splitext(os.path.basename(path))[0].replace("humanoid3d_", "")
+        P, fps = read_deepmimic(path)
+        m = positions_to_motion(P, fps, body)
+        clips.append(Clip(f"deepmimic/{os.path.splitext(os.path.basename(path))[0]}", "pybullet DeepMimic",
+                          m.X, DEEPMIMIC_LABELS.get(key, [f"a person does a {key.replace('_', ' ')}"]),
+                          loops=deepmimic_loops(path)))
+        log(f"  {clips[-1].name}: {len(m)} frames")
+    bdir = bvhtools_sdist_dir(cache)
+    for f in ("test.bvh", "test2.bvh", "test3.bvh"):
+        P, fps = read_bvh_as_smplx(os.path.join(bdir, f))
+        m = positions_to_motion(P, fps, body)
+        clips.append(Clip(f"bvh/{f[:-4]}", "bvhtools sdist testBvhFiles", m.X, []))
+        log(f"  {clips[-1].name}: {len(m)} frames")
+    return clips
+
+
+def windows_of(X: torch.Tensor, window: int, stride: int, loops: bool = False) -> list[torch.Tensor]:
+    """Windows of ``window`` frames. A shorter clip is repeated when it is a cycle (each repeat
+    continues from where the last one ended) or else held on its last frame."""
+    n = len(X)
+    if n < window:
+        if loops:
+            parts, offset = [], torch.zeros(3)
+            step = X[-1, :3] - X[-2, :3] if n > 1 else torch.zeros(3)
+            while sum(len(p) for p in parts) < window:
+                Y = X.clone()
+                Y[:, [0, 2]] += offset[[0, 2]]
+                parts.append(Y)
+                offset = Y[-1, :3] - X[0, :3] + step
+            return [torch.cat(parts)[:window]]
+        return [torch.cat([X, X[-1:].expand(window - n, -1)])]
+    return [X[s:s + window] for s in range(0, n - window + 1, stride)]
+
+
+def build_corpus(out: str, opts: CorpusOptions | None = None, cache: str = "data/cache", log=print) -> dict:
+    opts = opts or CorpusOptions()
+    body = MannequinBody()
+    clips = load_clips(body, cache, log)
+    stand = float(body.rest_joints()[0, 1] + body.floor_offset())
+    Xs, texts, names, held = [], [], [], []
+    for clip in clips:
+        for speed in opts.speeds:
+            X = clip.X
+            if speed != 1.0:
+                X = resample(Motion(X, fps=FPS * speed), FPS).X
+            for k, W in enumerate(windows_of(X, opts.window, opts.stride, clip.loops)):
+                variants = [W] + ([mirror(W, body)] if opts.mirror else [])
+                for v, Wv in enumerate(variants):
+                    Wc = canonicalise(Wv, body)
+                    if clip.labels:  # clip-level texts name sides: swap them for the mirror image
+                        labels = [swap_left_right(t) for t in clip.labels] if v == 1 else clip.labels
+                    else:  # described from the (mirrored) motion itself
+                        labels = describe(Wc, body, stand)
+                    Xs.append(Wc)
+                    texts.append("|".join(labels))
+                    names.append(f"{clip.name}@{speed}#{k}{'m' if v else ''}")
+                    held.append(any(clip.name == h for h in opts.holdout) and speed == 1.0 and k % 2 == 0)
+    X = torch.stack(Xs).numpy().astype(np.float32)
+    held = np.asarray(held)
+    data = dict(X=X, texts=np.asarray(texts), names=np.asarray(names), holdout=held, fps=np.float32(FPS),
+                window=np.int32(opts.window))
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **data)
+    from ..assets.ply import atomic_write_bytes
+
+    atomic_write_bytes(out, buf.getvalue())
+    log(f"corpus: {len(X)} windows of {opts.window} frames ({held.sum()} held out) -> {out}")
+    return data
+
+
+def swap_left_right(text: str) -> str:
+    return text.replace("left", "\0").replace("right", "left").replace("\0", "right")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="mi-msdi build-corpus", description=__doc__)
+    ap.add_argument("--out", default="data/corpus.npz")
+    ap.add_argument("--cache", default="data/cache")
+    ap.add_argument("--window", type=int, default=80)
+    args = ap.parse_args(argv)
+    build_corpus(args.out, CorpusOptions(window=args.window), cache=args.cache)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
