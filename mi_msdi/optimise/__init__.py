@@ -1,0 +1,1 @@
+"""MSDI constrained motion optimisation: see the optimisation issue; not implemented yet."""

@@ -1,0 +1,1 @@
+"""Motion prior: corpus, MDM-architecture model, diffusion, training, MSDS guidance."""

@@ -1,0 +1,86 @@
+"""Motion Score Distillation (MSDS), the paper's eq. 7, as a threestudio-style guidance module.
+
+    ∇_X L_MSDS = E_{t,ε}[ w(t) (X − MDM(X_t, t, c)) ]
+
+computed on normalised X and returned as a surrogate loss ``0.5 w(t) ||x − sg(x̂0)||²`` whose
+gradient w.r.t. x is exactly ``w(t) (x − x̂0)`` (then divided by the feature std on the way back
+to X). ``__call__`` returns a dict of named values, w(t) is a named strategy, and t is drawn from
+a range that can be annealed over the optimisation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from .prior import MotionPrior
+
+WEIGHTINGS = {
+    "sds": lambda abar: 1.0 - abar,  # DreamFusion's w(t) = 1 - ᾱ_t (σ_t²)
+    "uniform": lambda abar: torch.ones_like(abar),
+    "snr": lambda abar: abar.sqrt(),  # down-weights very noisy steps
+}
+
+
+@dataclass
+class MSDSConfig:
+    guidance: float = 2.5  # classifier-free guidance scale
+    weighting: str = "sds"
+    t_range: tuple[float, float] = (0.02, 0.98)  # fractions of T at the start
+    t_range_end: tuple[float, float] | None = (0.02, 0.5)  # annealed to this at the end (None: fixed)
+    samples: int = 1  # (t, ε) pairs per call, averaged
+    grad_clip: float = 10.0  # clamp of the per-element gradient (normalised units)
+
+    def __post_init__(self):
+        if self.weighting not in WEIGHTINGS:
+            raise ValueError(f"MSDSConfig.weighting {self.weighting!r}: choose one of {sorted(WEIGHTINGS)}")
+        lo, hi = self.t_range
+        if not 0 <= lo <= hi <= 1:
+            raise ValueError(f"MSDSConfig.t_range {self.t_range}: expected 0 <= lo <= hi <= 1")
+
+
+class MSDS:
+    def __init__(self, prior: MotionPrior, cfg: MSDSConfig | None = None):
+        self.prior = prior
+        self.cfg = cfg or MSDSConfig()
+        for p in prior.model.parameters():
+            p.requires_grad_(False)
+
+    def t_bounds(self, progress: float) -> tuple[int, int]:
+        """Timestep range at optimisation progress in [0,1] (linear annealing)."""
+        lo, hi = self.cfg.t_range
+        if self.cfg.t_range_end is not None:
+            lo2, hi2 = self.cfg.t_range_end
+            lo, hi = lo + (lo2 - lo) * progress, hi + (hi2 - hi) * progress
+        T = self.prior.schedule.T
+        return max(0, int(lo * (T - 1))), max(int(lo * (T - 1)), int(hi * (T - 1)))
+
+    def __call__(self, X: torch.Tensor, text: str | torch.Tensor, progress: float = 0.0,
+                 t: torch.Tensor | None = None, noise: torch.Tensor | None = None,
+                 generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
+        """X (N,135) or (B,N,135) with grad; ``text`` a prompt or its embedding (1,dim).
+        ``t`` (K,) and ``noise`` (K,N,135) fix the draw (tests); else K = cfg.samples draws."""
+        single = X.dim() == 2
+        x = self.prior.normalise(X if not single else X[None])  # (B,N,F)
+        B = x.shape[0]
+        emb = self.prior.embed([text]) if isinstance(text, str) else text
+        K = self.cfg.samples if t is None else len(t)
+        lo, hi = self.t_bounds(progress)
+        if t is None:
+            t = torch.randint(lo, hi + 1, (K,), generator=generator)
+        xs = x.repeat_interleave(K, 0) if B > 1 else x.expand(K, -1, -1)
+        ts = t.repeat(B) if B > 1 else t
+        if noise is None:
+            noise = torch.randn(xs.shape, generator=generator)
+        with torch.no_grad():
+            x_t = self.prior.schedule.q_sample(xs.detach(), ts, noise)
+            x0 = self.prior.denoise(x_t, ts, emb.expand(len(ts), -1), self.cfg.guidance)
+            w = WEIGHTINGS[self.cfg.weighting](self.prior.schedule.abar(ts))[:, None, None]
+            grad = w * (xs.detach() - x0)
+            grad = torch.nan_to_num(grad, nan=0.0, posinf=0.0, neginf=0.0).clamp(-self.cfg.grad_clip,
+                                                                                  self.cfg.grad_clip)
+            grad = grad.reshape(B, K, *x.shape[1:]).mean(1)  # expectation over the K draws
+            target = (x - grad).detach()
+        loss = 0.5 * ((x - target) ** 2).sum() / B
+        return {"loss": loss, "grad_norm": grad.norm() / B, "t": t, "x0": self.prior.denormalise(x0).detach()}
