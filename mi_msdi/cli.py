@@ -5,6 +5,10 @@ Commands
     demo     render the embedded Gaussian human and a table from the 4 default views
     render   render a Mitsuba scene XML (with mi_msdi's plugins) to EXR + PNG
     bind     bind a canonical-pose 3DGS human PLY to a body and write it as one bound PLY
+    build-corpus  build the prior's training corpus from packaged motion capture (extra: corpus)
+    train-prior   train the motion prior (default config: <= 60 min on 2 CPU cores)
+    eval-prior    evaluate a prior (denoising, MSDS repair, sample statistics)
+    sample        sample a motion from the prior, optionally along a root trajectory
 
 Errors in inputs are reported as one line (``mi-msdi: error: ...``) with exit status 2.
 """
@@ -27,7 +31,11 @@ def _known_errors():
     from .body.models import ModelFileError
     from .body.motion import MotionError
 
-    return (PLYError, MotionError, ModelFileError, ObjectError, CLIError, ValueError, KeyError, FileNotFoundError)
+    from .prior.prior import PriorError
+    from .prior.text import TextEncoderError
+
+    return (PLYError, MotionError, ModelFileError, ObjectError, CLIError, PriorError, TextEncoderError, ValueError,
+            KeyError, FileNotFoundError)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -155,6 +163,57 @@ def cmd_bind(args) -> int:
     return 0
 
 
+def cmd_build_corpus(args) -> int:
+    from .prior.corpus import CorpusOptions, build_corpus
+
+    build_corpus(args.out, CorpusOptions(window=args.window), cache=args.cache)
+    return 0
+
+
+def cmd_train_prior(args) -> int:
+    import torch
+
+    from .prior.model import MDMConfig
+    from .prior.prior import TrainConfig, train_prior
+
+    if not os.path.isfile(args.corpus):
+        raise CLIError(f"{args.corpus}: corpus not found; build it with `mi-msdi build-corpus --out {args.corpus}`")
+    torch.set_num_threads(args.threads)
+    train_prior(args.corpus, args.out, MDMConfig(latent_dim=args.latent, ff_size=args.ff, num_layers=args.layers,
+                                                 num_heads=args.heads),
+                TrainConfig(steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed))
+    return 0
+
+
+def cmd_eval_prior(args) -> int:
+    import json
+
+    from .prior.evaluate import EvalOptions, evaluate_prior, format_report
+    from .prior.prior import MotionPrior
+
+    if not os.path.isfile(args.corpus):
+        raise CLIError(f"{args.corpus}: corpus not found; build it with `mi-msdi build-corpus`")
+    report = evaluate_prior(MotionPrior.load(args.prior), args.corpus,
+                            EvalOptions(windows=args.windows, samples=args.samples, seed=args.seed))
+    print(format_report(report))
+    if args.json:
+        from .assets.ply import atomic_write_bytes
+
+        atomic_write_bytes(args.json, json.dumps(report, indent=1).encode())
+    return 0
+
+
+def cmd_sample(args) -> int:
+    from .body.motion import Motion, save_motion
+    from .prior.prior import MotionPrior
+
+    prior = MotionPrior.load(args.prior)
+    X = prior.sample(args.text, frames=args.frames, steps=args.steps, guidance=args.guidance, seed=args.seed)[0]
+    save_motion(Motion(X), args.out)
+    print(f"sample: {len(X)} frames for {args.text!r} -> {args.out}")
+    return 0
+
+
 # ---------------------------------------------------------------------------------------------
 
 def build_parser() -> argparse.ArgumentParser:
@@ -189,6 +248,45 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--body", default="mannequin")
     b.add_argument("--max-distance", type=float, default=0.1)
     b.set_defaults(func=cmd_bind)
+
+    c = sub.add_parser("build-corpus", help="build the prior's training corpus (needs the 'corpus' extra)")
+    c.add_argument("--out", default="data/corpus.npz")
+    c.add_argument("--cache", default="data/cache")
+    c.add_argument("--window", type=int, default=80)
+    c.set_defaults(func=cmd_build_corpus)
+
+    t = sub.add_parser("train-prior", help="train the motion prior")
+    t.add_argument("--corpus", default="data/corpus.npz")
+    t.add_argument("--out", default="data/prior.pt")
+    t.add_argument("--steps", type=int, default=5000)
+    t.add_argument("--batch", type=int, default=32)
+    t.add_argument("--lr", type=float, default=2e-4)
+    t.add_argument("--latent", type=int, default=256)
+    t.add_argument("--ff", type=int, default=512)
+    t.add_argument("--layers", type=int, default=4)
+    t.add_argument("--heads", type=int, default=4)
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--threads", type=int, default=2)
+    t.set_defaults(func=cmd_train_prior)
+
+    e = sub.add_parser("eval-prior", help="evaluate a prior on held-out windows and samples")
+    e.add_argument("--prior", default=None, help="checkpoint (default: the shipped one)")
+    e.add_argument("--corpus", default="data/corpus.npz")
+    e.add_argument("--windows", type=int, default=16)
+    e.add_argument("--samples", type=int, default=100)
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--json", default=None, help="also write the report as JSON")
+    e.set_defaults(func=cmd_eval_prior)
+
+    sm = sub.add_parser("sample", help="sample a motion from the prior")
+    sm.add_argument("text")
+    sm.add_argument("--out", default="out/sample.npz")
+    sm.add_argument("--frames", type=int, default=80)
+    sm.add_argument("--steps", type=int, default=50)
+    sm.add_argument("--guidance", type=float, default=2.5)
+    sm.add_argument("--prior", default=None)
+    sm.add_argument("--seed", type=int, default=0)
+    sm.set_defaults(func=cmd_sample)
     return p
 
 

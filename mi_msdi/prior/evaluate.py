@@ -1,0 +1,138 @@
+"""Evaluation of a motion prior (``mi-msdi eval-prior``; small settings in the tests).
+
+1. Denoising error at several t on held-out real windows vs the same windows corrupted (joint
+   jitter, foot sliding, frozen limbs): a useful prior reconstructs real motion better.
+2. MSDS on a corrupted held-out window moves it toward the clean one (distance and jerk fall)
+   without collapsing it to a static pose.
+3. Statistics of samples (foot skating, jerk, penetration, floating, knee hyperextension) beside
+   the same numbers for the training data.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ..body.models import BodyModel, MannequinBody
+from ..body.motion import joint_positions
+from ..metrics import motion as M
+from .guidance import MSDS, MSDSConfig
+from .prior import MotionPrior
+
+
+def corrupt(X: torch.Tensor, kind: str, seed: int = 0) -> torch.Tensor:
+    """A corrupted copy of a window X (N,135)."""
+    g = torch.Generator().manual_seed(seed)
+    Y = X.clone()
+    if kind == "jitter":  # per-frame noise on every joint rotation
+        Y[:, 9:] += 0.15 * torch.randn(Y[:, 9:].shape, generator=g)
+    elif kind == "sliding":  # the root drifts sideways at 1 m/s and shakes
+        n = len(Y)
+        Y[:, 0] += torch.linspace(0, n / 20.0, n) + 0.03 * torch.randn(n, generator=g)
+    elif kind == "frozen":  # arms and legs stop moving
+        for j in (1, 2, 4, 5, 16, 17, 18, 19):
+            Y[:, 9 + (j - 1) * 6: 9 + j * 6] = Y[:1, 9 + (j - 1) * 6: 9 + j * 6]
+    else:
+        raise ValueError(f"unknown corruption {kind!r}")
+    return Y
+
+
+@torch.no_grad()
+def denoising_error(prior: MotionPrior, X: torch.Tensor, texts: list[str], ts=(50, 200, 500),
+                    seed: int = 0) -> dict[int, float]:
+    """Mean squared x0 error (normalised units) of the denoiser on windows X (B,N,135)."""
+    x = prior.normalise(X)
+    emb = prior.embed(texts)
+    g = torch.Generator().manual_seed(seed)
+    out = {}
+    for t in ts:
+        tt = torch.full((len(x),), t, dtype=torch.long)
+        noise = torch.randn(x.shape, generator=g)
+        x0 = prior.denoise(prior.schedule.q_sample(x, tt, noise), tt, emb, guidance=1.0)
+        out[t] = float(((x0 - x) ** 2).mean())
+    return out
+
+
+def msds_repair(prior: MotionPrior, X: torch.Tensor, text: str, steps: int = 60, lr: float = 0.01,
+                seed: int = 0, cfg: MSDSConfig | None = None) -> torch.Tensor:
+    """Optimise X (N,135) with the MSDS loss alone (Adam)."""
+    guide = MSDS(prior, cfg or MSDSConfig(samples=2))
+    Y = X.clone().requires_grad_(True)
+    opt = torch.optim.Adam([Y], lr=lr)
+    g = torch.Generator().manual_seed(seed)
+    emb = prior.embed([text])
+    for i in range(steps):
+        opt.zero_grad()
+        guide(Y, emb, progress=i / max(1, steps - 1), generator=g)["loss"].backward()
+        opt.step()
+    return Y.detach()
+
+
+@dataclass
+class EvalOptions:
+    windows: int = 16
+    samples: int = 100
+    msds_steps: int = 60
+    sample_steps: int = 50
+    seed: int = 0
+
+
+def evaluate_prior(prior: MotionPrior, corpus: str, opts: EvalOptions | None = None,
+                   body: BodyModel | None = None) -> dict:
+    opts = opts or EvalOptions()
+    body = body or MannequinBody()
+    d = np.load(corpus)
+    held = np.flatnonzero(d["holdout"])[: opts.windows]
+    if len(held) == 0:
+        raise ValueError(f"{corpus}: no held-out windows")
+    X = torch.from_numpy(d["X"][held])
+    texts = [t.split("|")[0] for t in d["texts"][held]]
+    report: dict = {"held_out_windows": len(held), "denoising": {}}
+    clean = denoising_error(prior, X, texts, seed=opts.seed)
+    report["denoising"]["clean"] = clean
+    for kind in ("jitter", "sliding", "frozen"):
+        Xc = torch.stack([corrupt(x, kind, seed=i) for i, x in enumerate(X)])
+        report["denoising"][kind] = denoising_error(prior, Xc, texts, seed=opts.seed)
+    # MSDS repair of a jittered held-out window
+    x0, txt = X[0], texts[0]
+    bad = corrupt(x0, "jitter")
+    fixed = msds_repair(prior, bad, txt, steps=opts.msds_steps, seed=opts.seed)
+    J = lambda Y: joint_positions(Y, body)  # noqa: E731
+    with torch.no_grad():
+        dist = lambda A, B: float((J(A) - J(B)).norm(dim=-1).mean())  # noqa: E731
+        report["msds_repair"] = {
+            "text": txt, "distance_before": dist(bad, x0), "distance_after": dist(fixed, x0),
+            "jerk_clean": M.jerk(J(x0)), "jerk_before": M.jerk(J(bad)), "jerk_after": M.jerk(J(fixed)),
+            "pose_variation_clean": M.pose_variation(x0), "pose_variation_after": M.pose_variation(fixed)}
+    # samples vs training data
+    if opts.samples:
+        train_idx = np.flatnonzero(~d["holdout"])
+        rng = np.random.default_rng(opts.seed)
+        pick = rng.choice(train_idx, size=min(opts.samples, len(train_idx)), replace=False)
+        prompts = [d["texts"][i].split("|")[0] for i in pick]
+        S = prior.sample(prompts, frames=prior.window, steps=opts.sample_steps, seed=opts.seed)
+        stats = lambda Xs: {k: float(np.mean([M.summary(J(x), x)[k] for x in Xs]))  # noqa: E731
+                            for k in ("jerk", "foot_skating", "penetration", "floating", "joint_limit_violations",
+                                      "pose_variation")}
+        with torch.no_grad():
+            report["samples"] = stats(S)
+            report["training_data"] = stats(torch.from_numpy(d["X"][pick]))
+        report["samples"]["count"] = len(S)
+    return report
+
+
+def format_report(r: dict) -> str:
+    lines = [f"held-out windows: {r['held_out_windows']}", "denoising error (normalised MSE) at t:"]
+    for k, v in r["denoising"].items():
+        lines.append(f"  {k:>8}: " + "  ".join(f"t={t}: {e:.4f}" for t, e in v.items()))
+    m = r["msds_repair"]
+    lines.append(f"MSDS repair ('{m['text']}'): distance {m['distance_before']:.4f} -> {m['distance_after']:.4f} m, "
+                 f"jerk {m['jerk_before']:.1f} -> {m['jerk_after']:.1f} (clean {m['jerk_clean']:.1f}), "
+                 f"pose variation {m['pose_variation_after']:.3f} (clean {m['pose_variation_clean']:.3f})")
+    if "samples" in r:
+        lines.append(f"{'metric':>24} {'samples':>10} {'training':>10}")
+        for k in r["training_data"]:
+            lines.append(f"{k:>24} {r['samples'][k]:>10.4f} {r['training_data'][k]:>10.4f}")
+    return "\n".join(lines)

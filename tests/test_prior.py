@@ -1,0 +1,206 @@
+import os
+
+import numpy as np
+import pytest
+import torch
+
+from mi_msdi.body.motion import DIM, Motion, X_from_axis_angle, joint_positions
+from mi_msdi.prior.diffusion import Schedule, cosine_alphas_cumprod
+from mi_msdi.prior.guidance import MSDS, MSDSConfig, WEIGHTINGS
+from mi_msdi.prior.model import MDM, MDMConfig, load_official_state_dict
+from mi_msdi.prior.prior import MotionPrior, PriorError, TrainConfig, default_checkpoint, train_prior
+from mi_msdi.prior.retarget import CHILD, PARENTS22
+from mi_msdi.prior.text import TableEncoder
+
+
+def test_official_configuration_has_official_keys_and_shapes():
+    m = MDM(MDMConfig.official())
+    sd = m.state_dict()
+    assert len(sd) == 108
+    assert abs(sum(p.numel() for p in m.parameters()) / 1e6 - 17.88) < 0.01
+    shapes = {"input_process.poseEmbedding.weight": (512, 263), "output_process.poseFinal.weight": (263, 512),
+              "embed_text.weight": (512, 512), "embed_timestep.time_embed.0.weight": (512, 512),
+              "embed_timestep.time_embed.2.weight": (512, 512), "seqTransEncoder.layers.7.linear1.weight": (1024, 512),
+              "seqTransEncoder.layers.0.self_attn.in_proj_weight": (1536, 512)}
+    for k, s in shapes.items():
+        assert tuple(sd[k].shape) == s, k
+    assert "sequence_pos_encoder.pe" in sd and "embed_timestep.sequence_pos_encoder.pe" in sd
+    # an official-style EMA checkpoint loads (CLIP and pe keys dropped, strict=False)
+    ck = {"model_avg": {**{k: v.clone() for k, v in sd.items()}, "clip_model.token_embedding.weight": torch.zeros(1)}}
+    missing, unexpected = load_official_state_dict(MDM(MDMConfig.official()), ck)
+    assert unexpected == [] and set(missing) <= {"sequence_pos_encoder.pe", "embed_timestep.sequence_pos_encoder.pe"}
+
+
+def test_cosine_schedule_values():
+    a = cosine_alphas_cumprod(1000)
+    assert a[0].item() == pytest.approx(0.99996, abs=1e-5)
+    assert a[500].item() == pytest.approx(0.492, abs=1e-3)
+    assert a[999].item() == pytest.approx(2.4e-9, rel=0.05)
+
+
+@pytest.fixture(scope="module")
+def tiny_prior(tmp_path_factory):
+    """A tiny prior trained for a few steps on a synthetic corpus (mechanics only)."""
+    d = tmp_path_factory.mktemp("prior")
+    rng = np.random.default_rng(0)
+    n, T = 24, 20
+    X = np.stack([X_from_axis_angle(np.cumsum(rng.normal(scale=0.02, size=(T, 3)), 0) + [0, 1.3, 0],
+                                    rng.normal(scale=0.1, size=(T, 3)), rng.normal(scale=0.2, size=(T, 63))).numpy()
+                  for _ in range(n)])
+    texts = np.array(["a person walks forward|someone walks"] * (n // 2) + ["a person stands still"] * (n // 2))
+    np.savez(d / "corpus.npz", X=X.astype(np.float32), texts=texts, names=np.array([str(i) for i in range(n)]),
+             holdout=np.arange(n) % 6 == 0, fps=np.float32(20), window=np.int32(T))
+    vocab = ["a person walks forward", "someone walks", "a person stands still"]
+    enc = TableEncoder({t: torch.randn(8, generator=torch.Generator().manual_seed(i)) for i, t in enumerate(vocab)})
+    prior = train_prior(str(d / "corpus.npz"), str(d / "tiny.pt"), MDMConfig(latent_dim=32, ff_size=64, num_layers=1,
+                        num_heads=2, text_dim=8), TrainConfig(steps=4, batch=4, log_every=2), text_encoder=enc,
+                        progress=False, log=lambda *a: None)
+    return prior, str(d / "tiny.pt"), str(d / "corpus.npz"), enc
+
+
+def test_checkpoint_round_trip_and_errors(tiny_prior, tmp_path):
+    prior, path, _, enc = tiny_prior
+    again = MotionPrior.load(path, text_encoder=enc)
+    x = torch.randn(2, 20, DIM)
+    t = torch.tensor([10, 500])
+    e = enc(["a person walks forward"] * 2)
+    torch.testing.assert_close(again.denoise(x, t, e), prior.denoise(x, t, e), atol=2e-3, rtol=1e-2)  # fp16 storage
+    with pytest.raises(PriorError, match="not found"):
+        MotionPrior.load(str(tmp_path / "nope.pt"))
+    (tmp_path / "bad.pt").write_bytes(b"junk")
+    with pytest.raises(PriorError, match="not a readable"):
+        MotionPrior.load(str(tmp_path / "bad.pt"))
+
+
+def test_training_is_deterministic(tiny_prior, tmp_path):
+    _, _, corpus, enc = tiny_prior
+    cfg = MDMConfig(latent_dim=32, ff_size=64, num_layers=1, num_heads=2, text_dim=8)
+    a = train_prior(corpus, str(tmp_path / "a.pt"), cfg, TrainConfig(steps=3, batch=4), text_encoder=enc, progress=False,
+                    log=lambda *a: None)
+    b = train_prior(corpus, str(tmp_path / "b.pt"), cfg, TrainConfig(steps=3, batch=4), text_encoder=enc, progress=False,
+                    log=lambda *a: None)
+    for (k, v), w in zip(a.model.state_dict().items(), b.model.state_dict().values()):
+        assert torch.equal(v, w), k
+
+
+def test_msds_gradient_is_w_times_x_minus_x0(tiny_prior):
+    prior, _, _, enc = tiny_prior
+    for weighting in ("sds", "uniform"):
+        guide = MSDS(prior, MSDSConfig(weighting=weighting, guidance=2.5, grad_clip=1e9))
+        X = Motion.rest(20, transl=(0, 1.3, 0)).X + 0.05 * torch.randn(20, DIM)
+        X.requires_grad_(True)
+        t = torch.tensor([300])
+        noise = torch.randn(1, 20, DIM)
+        emb = enc(["a person walks forward"])
+        out = guide(X, emb, t=t, noise=noise)
+        out["loss"].backward()
+        with torch.no_grad():
+            x = prior.normalise(X)[None]
+            x_t = prior.schedule.q_sample(x, t, noise)
+            x0 = prior.denoise(x_t, t, emb, 2.5)
+            w = WEIGHTINGS[weighting](prior.schedule.abar(t))
+            expected = (w * (x - x0))[0] / prior.std  # chain rule through the normalisation
+        torch.testing.assert_close(X.grad, expected, atol=1e-6, rtol=1e-5)
+        assert out["t"].item() == 300 and out["grad_norm"] > 0
+
+
+def test_msds_t_annealing_and_config_errors(tiny_prior):
+    prior = tiny_prior[0]
+    g = MSDS(prior, MSDSConfig(t_range=(0.02, 0.98), t_range_end=(0.02, 0.5)))
+    assert g.t_bounds(0.0)[1] > g.t_bounds(1.0)[1] == int(0.5 * 999)
+    with pytest.raises(ValueError, match="weighting"):
+        MSDSConfig(weighting="nope")
+
+
+def test_trajectory_inpainting_follows_the_plan(tiny_prior):
+    prior, _, _, enc = tiny_prior
+    T = 20
+    traj = torch.zeros(T, 3)
+    traj[:, 2] = torch.linspace(0, 2.0, T)  # 2 m along +Z
+    traj[:, 0] = 0.3 * torch.sin(torch.linspace(0, 3, T))
+    traj[:, 1] = 1.3
+    X = prior.sample("a person walks forward", frames=T, n=2, steps=10, trajectory=traj)
+    assert X.shape == (2, T, DIM)
+    err = (X[..., [0, 2]] - traj[None, :, [0, 2]]).abs().max()
+    assert err < 0.01
+
+
+def test_ddpm_and_ddim_samplers_run(tiny_prior):
+    prior = tiny_prior[0]
+    a = prior.sample("a person stands still", frames=12, steps=8, eta=0.0, seed=1)
+    b = prior.sample("a person stands still", frames=12, steps=8, eta=0.0, seed=1)
+    c = prior.sample("a person stands still", frames=12, steps=8, eta=1.0, seed=1)
+    assert torch.equal(a, b) and not torch.equal(a, c) and torch.isfinite(c).all()
+
+
+# ---------------------------------------------------------------------------------------------
+# retargeting
+# ---------------------------------------------------------------------------------------------
+
+def _bone_dirs(J):
+    return {j: (J[:, c] - J[:, j]) / np.linalg.norm(J[:, c] - J[:, j], axis=-1, keepdims=True) for j, c in CHILD.items()}
+
+
+def test_retarget_round_trip_on_a_known_motion(mannequin):
+    """Joint positions of a known motion, seen by a smaller skeleton turned by 90 deg, retarget
+    back: bone directions match, bone lengths are SMPL-X's, and the feet are on the floor."""
+    from mi_msdi.cli import demo_motion
+    from mi_msdi.prior.corpus import positions_to_motion
+
+    m = demo_motion(40, mannequin.floor_offset())
+    J = joint_positions(m.X, mannequin).numpy()
+    yaw = np.radians(90)
+    Ry = np.array([[np.cos(yaw), 0, np.sin(yaw)], [0, 1, 0], [-np.sin(yaw), 0, np.cos(yaw)]])
+    P = (J * 0.8) @ Ry.T + np.array([2.0, 0.0, -1.0])
+    out = positions_to_motion(P, 20.0, mannequin)
+    J2 = joint_positions(out.X, mannequin).numpy()
+    src, dst = _bone_dirs(P), _bone_dirs(J2)
+    for j in CHILD:
+        if j == 0:
+            continue  # the pelvis frame follows pelvis->spine3, not pelvis->spine1
+        angle = np.degrees(np.arccos(np.clip((src[j] * dst[j]).sum(-1), -1, 1)))
+        assert angle.max() < 0.5, (j, angle.max())
+    rest = mannequin.rest_joints()[:22].numpy()
+    for j in range(1, 22):
+        p = PARENTS22[j]
+        np.testing.assert_allclose(np.linalg.norm(J2[:, j] - J2[:, p], axis=-1),
+                                   np.linalg.norm(rest[j] - rest[p]), atol=1e-4)
+    low = np.minimum(J2[:, 10, 1], J2[:, 11, 1])
+    rest_foot = float(np.minimum(rest[10, 1], rest[11, 1]) - mannequin.rest_vertices()[:, 1].min())
+    assert abs(np.percentile(low, 5) - rest_foot) < 1e-3  # standing feet at their rest height
+
+
+def test_retarget_deepmimic_walk(mannequin):
+    pytest.importorskip("pybullet_data", reason="the DeepMimic clips ship with pybullet (extra 'corpus')")
+    from mi_msdi.prior.corpus import canonicalise, positions_to_motion
+    from mi_msdi.prior.sources import find_pybullet_motions, read_deepmimic
+
+    P, fps = read_deepmimic(os.path.join(find_pybullet_motions(), "humanoid3d_walk.txt"))
+    assert fps == pytest.approx(30, abs=0.1)
+    m = positions_to_motion(P, fps, mannequin)
+    X = canonicalise(m.X, mannequin)
+    J = joint_positions(X, mannequin).numpy()
+    assert abs(J[0, 0, 0]) < 1e-5 and abs(J[0, 0, 2]) < 1e-5
+    assert J[-1, 0, 2] > 0.8  # walks forward (+Z) about 0.9 m in 1.3 s
+    feet = np.minimum(J[:, 10, 1], J[:, 11, 1])
+    assert feet.min() > -0.02 and feet.max() < 0.1  # one foot is always near the floor
+    assert 0.8 < J[:, 0, 1].mean() < 1.1  # pelvis height of a standing adult
+
+
+def test_shipped_prior_loads_and_beats_corruptions():
+    """The committed checkpoint: real windows denoise better than corrupted ones (small eval)."""
+    path = default_checkpoint()
+    assert os.path.isfile(path), "mi_msdi/data/prior.pt must ship with the package"
+    prior = MotionPrior.load(path)
+    assert os.path.getsize(path) <= 25 * 2 ** 20
+    from mi_msdi.prior.evaluate import corrupt, denoising_error
+
+    body_X = prior.sample(["a person walks forward", "a person stands still"], steps=20, seed=0)
+    assert torch.isfinite(body_X).all() and body_X.shape == (2, prior.window, DIM)
+    ref = np.load(os.path.join(os.path.dirname(path), "prior_eval_windows.npz"))
+    X = torch.from_numpy(ref["X"])
+    texts = [str(t) for t in ref["texts"]]
+    clean = denoising_error(prior, X, texts, ts=(50, 200))
+    for kind in ("jitter", "frozen"):
+        bad = denoising_error(prior, torch.stack([corrupt(x, kind, i) for i, x in enumerate(X)]), texts, ts=(50, 200))
+        assert all(bad[t] > clean[t] for t in clean), (kind, clean, bad)
