@@ -1,0 +1,196 @@
+"""The built-in geometric planner (the embedded default when no LLM endpoint is configured).
+
+It understands the instruction families the mission needs and returns the same :class:`Plan`
+as the LLM planner:
+
+- walk / run / jog / go + to / toward(s) / up to / around / past / away from an object, with an
+  optional distance in words or digits ("walk four meters toward the table");
+- jump onto, step (up) onto, climb onto, sit (down) on, stand next to / beside an object;
+- turn left / right / around;
+- plain motions without an object ("walk forward 3 m", "wave", "dance", "jump", "crouch").
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+import numpy as np
+
+from .plan import Contact, Plan, PlanError, SceneDescription, Waypoint, heading_vector
+
+NUMBERS = {"zero": 0, "half": 0.5, "a": 1, "an": 1, "one": 1, "two": 2, "three": 3, "four": 4, "five": 5, "six": 6,
+           "seven": 7, "eight": 8, "nine": 9, "ten": 10, "eleven": 11, "twelve": 12, "fifteen": 15, "twenty": 20}
+SYNONYMS = {"couch": "sofa", "desk": "table", "seat": "chair", "crate": "box", "cube": "box", "stair": "step",
+            "stage": "platform", "bench": "stool"}
+PLAIN = {"wave": "a person waves with the right hand", "dance": "a person dances", "jump": "a person jumps in place",
+         "kick": "a person kicks", "punch": "a person punches", "crouch": "a person crouches down",
+         "squat": "a person crouches down", "stand": "a person stands still", "spin": "a person spins around",
+         "backflip": "a person does a backflip", "cartwheel": "a person does a cartwheel"}
+SUPPORTED = ("walk/run to|toward|around|past|away from <object> [N meters]", "jump onto <object>",
+             "step onto <object>", "climb onto <object>", "sit on <object>", "stand next to <object>",
+             "turn left|right|around", "walk|run forward|backwards N meters", "wave|dance|jump|kick|crouch ...")
+
+_NUM = r"(\d+(?:\.\d+)?|" + "|".join(sorted(NUMBERS, key=len, reverse=True)) + r")"
+_DIST = re.compile(_NUM + r"(?:\s+and\s+a\s+half)?\s*(?:-\s*)?(m|meters?|metres?|steps?|feet|foot|ft)\b")
+
+
+def parse_distance(text: str) -> float | None:
+    """'four meters' -> 4.0, '2.5 m' -> 2.5, 'three and a half meters' -> 3.5, '3 steps' -> 2.1."""
+    m = _DIST.search(text)
+    if not m:
+        return None
+    word, unit = m.group(1), m.group(2)
+    v = float(word) if word[0].isdigit() else float(NUMBERS[word])
+    if "and a half" in m.group(0):
+        v += 0.5
+    if unit.startswith("step"):
+        v *= 0.7
+    elif unit in ("feet", "foot", "ft"):
+        v *= 0.3048
+    return v
+
+
+def find_object(text: str, scene: SceneDescription):
+    """The scene object the instruction names (by name or synonym), else the only object when
+    the instruction says 'it'/'the object', else None."""
+    words = re.findall(r"[a-z_]+", text)
+    for w in words:
+        name = SYNONYMS.get(w, w)
+        for o in scene.objects:
+            if o.name.lower() in (w, name) or o.name.lower().rstrip("s") == name:
+                return o
+    return None
+
+
+def _approach_point(obj, start: np.ndarray, clearance: float) -> np.ndarray:
+    """The point at ``clearance`` outside the object's footprint on the side facing ``start``."""
+    cx, cz = obj.center_xz
+    hx = (obj.aabb_max[0] - obj.aabb_min[0]) / 2
+    hz = (obj.aabb_max[2] - obj.aabb_min[2]) / 2
+    d = start - np.array([cx, cz])
+    if np.linalg.norm(d) < 1e-6:
+        d = np.array([0.0, -1.0])
+    d = d / np.linalg.norm(d)
+    # distance from the centre to the box boundary along d
+    tb = min(hx / abs(d[0]) if abs(d[0]) > 1e-9 else math.inf, hz / abs(d[1]) if abs(d[1]) > 1e-9 else math.inf)
+    return np.array([cx, cz]) + d * (tb + clearance)
+
+
+def _clear_endpoint(start: np.ndarray, end: np.ndarray, scene: SceneDescription, notes: list[str],
+                    radius: float = 0.3) -> np.ndarray:
+    """Pull an end point that would stand inside an object back along the path until it is clear."""
+    from .refine import inflated_rects, point_in_rect
+
+    rects = inflated_rects(scene, radius)
+    blocking = sorted(r[0] for r in rects if point_in_rect(end, r))
+    if not blocking:
+        return end
+    d = end - start
+    length = float(np.linalg.norm(d))
+    for k in range(1, int(length / 0.05) + 1):
+        p = end - d / length * (0.05 * k)
+        if not any(point_in_rect(p, r) for r in rects):
+            notes.append(f"stopped {0.05 * k:.2f} m short so as not to end inside {blocking}")
+            return p
+    return start
+
+
+def plan_builtin(scene: SceneDescription) -> Plan:
+    text = " ".join(scene.instruction.lower().replace(",", " ").split())
+    start = np.array(scene.start, float)
+    fwd = heading_vector(scene.heading)
+    run = bool(re.search(r"\b(run|runs|running|jog|jogs|jogging|sprint)\b", text))
+    gait_word = "runs" if run else "walks"
+    gait = "run" if run else "walk"
+    obj = find_object(text, scene)
+    dist = parse_distance(text)
+    notes = ["planned by the built-in geometric planner (no LLM endpoint configured)"]
+
+    def plan(points, prompt, g=gait, contacts=(), frames=None):
+        wps = [Waypoint(float(i), float(p[0]), float(p[1])) for i, p in enumerate(points)]
+        return Plan(wps, prompt, frames, list(contacts), g, "builtin", notes)
+
+    def need_obj(verb):
+        if obj is None:
+            names = [o.name for o in scene.objects] or ["none"]
+            raise PlanError(f"the built-in planner needs an object to {verb}; none of the scene's objects "
+                            f"({', '.join(names)}) is named in {scene.instruction!r}")
+        return obj
+
+    # -- contacts on an object ---------------------------------------------------------------
+    if re.search(r"\bjump(s|ing)?\s+(up\s+)?(onto|on to|on top of|on)\b", text):
+        o = need_obj("jump onto")
+        a = _approach_point(o, start, 0.9)
+        return plan([start, a, np.array(o.center_xz)], "a person jumps forward", "jump",
+                     [Contact("feet_on_top", 3.0, o.name)])
+    if re.search(r"\b(step(s|ping)?\s+(up\s+)?(onto|on to|on top of|on)|climb(s|ing)?\s+(up\s+)?(onto|on to|on top of|on))\b", text):
+        o = need_obj("step onto")
+        a = _approach_point(o, start, 0.6)
+        return plan([start, a, np.array(o.center_xz)], "a person walks forward and steps up", "step",
+                     [Contact("feet_on_top", 3.0, o.name)])
+    if re.search(r"\bsit(s|ting)?\s+(down\s+)?(on|onto|in)\b", text):
+        o = need_obj("sit on")
+        a = _approach_point(o, start, 0.5)
+        return plan([start, a, np.array(o.center_xz)], "a person walks forward, turns around and sits down", "sit",
+                     [Contact("pelvis_on_seat", 3.0, o.name)])
+    if re.search(r"\b(stand|stands|go|goes|walk|walks|run|runs)\b.*\b(next to|beside|by)\b", text) and obj is not None:
+        a = _approach_point(obj, start, 0.45)
+        return plan([start, a], f"a person {gait_word} forward and stops", gait,
+                    [Contact("stand_next_to", 2.0, obj.name)])
+
+    # -- turning in place ----------------------------------------------------------------------
+    m = re.search(r"\bturn(s|ing)?\s+(around|left|right)\b", text)
+    if m and not re.search(r"\b(walk|run|go)\b", text):
+        side = m.group(2)
+        prompt = {"around": "a person turns around in place", "left": "a person turns left in place",
+                  "right": "a person turns right in place"}[side]
+        return plan([start], prompt, "turn", frames=60)
+
+    # -- locomotion relative to an object ------------------------------------------------------
+    loco = re.search(r"\b(walk|walks|walking|run|runs|running|jog|jogs|go|goes|move|moves|head|heads|sprint)\b", text)
+    if loco and obj is not None:
+        c = np.array(obj.center_xz)
+        to_obj = c - start
+        d_obj = float(np.linalg.norm(to_obj))
+        u = to_obj / d_obj if d_obj > 1e-6 else fwd
+        if re.search(r"\baround\b", text):
+            # a loop around the object at a clearance, ending back at the start side
+            hx = (obj.aabb_max[0] - obj.aabb_min[0]) / 2 + 0.8
+            hz = (obj.aabb_max[2] - obj.aabb_min[2]) / 2 + 0.8
+            ang0 = math.atan2(start[0] - c[0], start[1] - c[1])
+            ring = [c + np.array([hx * math.sin(ang0 + a), hz * math.cos(ang0 + a)])
+                    for a in np.linspace(0, 2 * math.pi, 9)[1:]]
+            return plan([start] + ring, f"a person {gait_word} in a circle", gait)
+        if re.search(r"\bpast\b", text):
+            side = np.array([u[1], -u[0]])
+            half = max(obj.aabb_max[0] - obj.aabb_min[0], obj.aabb_max[2] - obj.aabb_min[2]) / 2
+            beside = c + side * (half + 0.7)
+            return plan([start, beside, beside + u * (dist or 2.0)], f"a person {gait_word} forward", gait)
+        if re.search(r"\baway\s+from\b", text):
+            return plan([start, _clear_endpoint(start, start - u * (dist or 3.0), scene, notes)],
+                        f"a person {gait_word} forward", gait)
+        if re.search(r"\b(to|toward|towards|up to|at)\b", text):
+            if dist is not None:  # "walk four meters toward the table": that far, around it if needed
+                return plan([start, _clear_endpoint(start, start + u * dist, scene, notes)],
+                            f"a person {gait_word} forward", gait)
+            a = _approach_point(obj, start, 0.45)
+            return plan([start, a], f"a person {gait_word} forward and stops", gait)
+
+    # -- plain motions ---------------------------------------------------------------------------
+    if loco:
+        back = bool(re.search(r"\b(backward|backwards|back)\b", text))
+        d = dist if dist is not None else 3.0
+        way = -fwd if back else fwd
+        left = np.array([fwd[1], -fwd[0]])  # facing +Z, left is +X
+        if re.search(r"\bleft\b", text) and not back:
+            way = left
+        if re.search(r"\bright\b", text) and not back:
+            way = -left
+        prompt = f"a person {gait_word} {'backwards' if back else 'forward'}"
+        return plan([start, _clear_endpoint(start, start + way * d, scene, notes)], prompt, gait)
+    for verb, prompt in PLAIN.items():
+        if re.search(rf"\b{verb}(s|es|ing)?\b", text):
+            return plan([start], prompt, "other", frames=80)
+    raise PlanError(f"the built-in planner does not understand {scene.instruction!r}; it knows: "
+                    + "; ".join(SUPPORTED) + ". Configure an LLM endpoint (MI_MSDI_LLM_BASE_URL) for free text.")

@@ -1,0 +1,199 @@
+"""Scene descriptions handed to planners, and the plan they return (one JSON schema for both the
+LLM and the built-in planner).
+
+Coordinates: metres, Y up, floor y = 0; positions on the floor are (x, z). A heading of 0 faces
++Z; positive headings turn left (toward +X). Times in seconds.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+MAX_WAYPOINTS = 64
+MAX_FRAMES = 600  # 30 s at 20 fps
+WORLD_LIMIT = 50.0  # |x|, |z| in metres
+CONTACT_KINDS = ("feet_on_floor", "feet_on_top", "pelvis_on_seat", "hands_on_top", "stand_next_to")
+
+
+class PlanError(ValueError):
+    """A plan (from an LLM or a file) violates the schema or the scene."""
+
+
+@dataclass
+class ObjectInfo:
+    name: str
+    aabb_min: tuple[float, float, float]
+    aabb_max: tuple[float, float, float]
+
+    @property
+    def top_height(self) -> float:
+        return float(self.aabb_max[1])
+
+    @property
+    def footprint(self) -> list[tuple[float, float]]:
+        (x0, _, z0), (x1, _, z1) = self.aabb_min, self.aabb_max
+        return [(x0, z0), (x1, z0), (x1, z1), (x0, z1)]
+
+    @property
+    def center_xz(self) -> tuple[float, float]:
+        return ((self.aabb_min[0] + self.aabb_max[0]) / 2, (self.aabb_min[2] + self.aabb_max[2]) / 2)
+
+    @classmethod
+    def from_object(cls, obj) -> "ObjectInfo":
+        lo, hi = obj.aabb
+        return cls(obj.name, tuple(map(float, lo)), tuple(map(float, hi)))
+
+
+@dataclass
+class SceneDescription:
+    instruction: str
+    start: tuple[float, float] = (0.0, 0.0)  # pelvis x, z
+    heading: float = 0.0  # radians
+    objects: list[ObjectInfo] = field(default_factory=list)
+    pelvis_height: float = 0.93  # standing pelvis height above the floor
+    fps: float = 20.0
+
+    def to_json(self) -> dict:
+        return {"instruction": self.instruction, "fps": self.fps,
+                "human": {"start": {"x": self.start[0], "z": self.start[1]}, "heading_deg": math.degrees(self.heading),
+                          "standing_pelvis_height": self.pelvis_height},
+                "floor": {"y": 0.0},
+                "objects": [{"name": o.name, "aabb_min": list(o.aabb_min), "aabb_max": list(o.aabb_max),
+                             "footprint_xz": [list(p) for p in o.footprint], "top_height": o.top_height}
+                            for o in self.objects]}
+
+    def find(self, name: str) -> ObjectInfo | None:
+        for o in self.objects:
+            if o.name == name:
+                return o
+        return None
+
+
+@dataclass
+class Waypoint:
+    t: float
+    x: float
+    z: float
+    y: float | None = None  # pelvis height above the floor, optional
+
+
+@dataclass
+class Contact:
+    kind: str
+    t: float
+    object: str | None = None
+
+
+@dataclass
+class Plan:
+    waypoints: list[Waypoint]
+    motion_prompt: str
+    frames: int | None = None
+    contacts: list[Contact] = field(default_factory=list)
+    gait: str = "walk"  # walk | run | jump | step | sit | stand | turn | other
+    planner: str = "builtin"
+    notes: list[str] = field(default_factory=list)
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+PLAN_SCHEMA = {
+    "type": "object",
+    "required": ["waypoints", "motion_prompt"],
+    "properties": {
+        "waypoints": {"type": "array", "minItems": 1, "maxItems": MAX_WAYPOINTS,
+                      "items": {"type": "object", "required": ["t", "x", "z"],
+                                "properties": {"t": {"type": "number"}, "x": {"type": "number"},
+                                               "z": {"type": "number"}, "y": {"type": ["number", "null"]}}}},
+        "frames": {"type": ["integer", "null"], "minimum": 1, "maximum": MAX_FRAMES},
+        "motion_prompt": {"type": "string", "maxLength": 200},
+        "gait": {"type": "string", "enum": ["walk", "run", "jump", "step", "sit", "stand", "turn", "other"]},
+        "contacts": {"type": "array", "items": {"type": "object", "required": ["kind", "t"],
+                                               "properties": {"kind": {"enum": list(CONTACT_KINDS)},
+                                                              "t": {"type": "number"},
+                                                              "object": {"type": ["string", "null"]}}}},
+    },
+}
+
+
+def _num(v, where: str, lo: float, hi: float) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise PlanError(f"{where} must be a number, got {v!r}")
+    v = float(v)
+    if not math.isfinite(v) or not lo <= v <= hi:
+        raise PlanError(f"{where} = {v} is outside [{lo}, {hi}]")
+    return v
+
+
+def parse_plan(data, scene: SceneDescription, planner: str = "llm") -> Plan:
+    """Validate an untrusted plan (dict) against the schema and the scene; never evaluates it."""
+    if not isinstance(data, dict):
+        raise PlanError(f"plan must be a JSON object, got {type(data).__name__}")
+    unknown = set(data) - set(PLAN_SCHEMA["properties"])
+    if unknown:
+        raise PlanError(f"unknown plan keys {sorted(unknown)}; allowed: {sorted(PLAN_SCHEMA['properties'])}")
+    wps = data.get("waypoints")
+    if not isinstance(wps, list) or not 1 <= len(wps) <= MAX_WAYPOINTS:
+        raise PlanError(f"'waypoints' must be a list of 1..{MAX_WAYPOINTS} objects")
+    out = []
+    for i, w in enumerate(wps):
+        if not isinstance(w, dict) or not {"t", "x", "z"} <= set(w) or set(w) - {"t", "x", "z", "y"}:
+            raise PlanError(f"waypoints[{i}] must be an object with t, x, z (and optional y), got {w!r}")
+        y = w.get("y")
+        out.append(Waypoint(_num(w["t"], f"waypoints[{i}].t", 0, MAX_FRAMES / scene.fps),
+                            _num(w["x"], f"waypoints[{i}].x", -WORLD_LIMIT, WORLD_LIMIT),
+                            _num(w["z"], f"waypoints[{i}].z", -WORLD_LIMIT, WORLD_LIMIT),
+                            None if y is None else _num(y, f"waypoints[{i}].y", 0.0, 3.0)))
+    ts = [w.t for w in out]
+    if any(b <= a for a, b in zip(ts, ts[1:])):
+        raise PlanError(f"waypoint times must increase strictly, got {ts}")
+    prompt = data.get("motion_prompt")
+    if not isinstance(prompt, str) or not prompt.strip() or len(prompt) > 200:
+        raise PlanError("'motion_prompt' must be a non-empty string of at most 200 characters")
+    frames = data.get("frames")
+    if frames is not None and (isinstance(frames, bool) or not isinstance(frames, int) or not 1 <= frames <= MAX_FRAMES):
+        raise PlanError(f"'frames' must be an integer in [1, {MAX_FRAMES}] or null, got {frames!r}")
+    gait = data.get("gait", "walk")
+    if gait not in PLAN_SCHEMA["properties"]["gait"]["enum"]:
+        raise PlanError(f"'gait' {gait!r} is not one of {PLAN_SCHEMA['properties']['gait']['enum']}")
+    contacts = []
+    for i, c in enumerate(data.get("contacts") or []):
+        if not isinstance(c, dict) or c.get("kind") not in CONTACT_KINDS:
+            raise PlanError(f"contacts[{i}].kind must be one of {CONTACT_KINDS}")
+        obj = c.get("object")
+        if obj is not None and scene.find(obj) is None:
+            raise PlanError(f"contacts[{i}] names object {obj!r}, which is not in the scene "
+                            f"({[o.name for o in scene.objects]})")
+        contacts.append(Contact(c["kind"], _num(c.get("t"), f"contacts[{i}].t", 0, MAX_FRAMES / scene.fps), obj))
+    return Plan(out, prompt.strip(), frames, contacts, gait, planner)
+
+
+def extract_json(text: str, limit: int = 65536):
+    """Parse the first JSON object in an LLM reply (plain, or inside a ``` fence)."""
+    if len(text) > limit:
+        raise PlanError(f"reply is {len(text)} characters, over the {limit} limit")
+    s = text.strip()
+    if "```" in s:
+        parts = s.split("```")
+        for p in parts[1::2]:
+            p = p[4:] if p.lower().startswith("json") else p
+            try:
+                return json.loads(p)
+            except json.JSONDecodeError:
+                continue
+    start, end = s.find("{"), s.rfind("}")
+    if start < 0 or end <= start:
+        raise PlanError("reply contains no JSON object")
+    try:
+        return json.loads(s[start:end + 1])
+    except json.JSONDecodeError as e:
+        raise PlanError(f"reply is not valid JSON ({e.msg} at character {e.pos})") from None
+
+
+def heading_vector(heading: float) -> np.ndarray:
+    return np.array([math.sin(heading), math.cos(heading)])

@@ -1,0 +1,224 @@
+import json
+import threading
+import time
+from http.server import BaseHTTPRequestHandler, HTTPServer
+
+import numpy as np
+import pytest
+
+from mi_msdi.assets.objects import procedural_object
+from mi_msdi.planning.builtin import parse_distance, plan_builtin
+from mi_msdi.planning.llm import LLMConfig, LLMPlanner, make_plan
+from mi_msdi.planning.plan import ObjectInfo, PlanError, SceneDescription, extract_json, parse_plan
+from mi_msdi.planning.refine import GAITS, RefineOptions, inflated_rects, point_in_rect, refine
+
+
+def scene_with(instruction, kind="table", pos=(0.0, 2.0), start=(0.0, 0.0)):
+    obj = procedural_object(kind, position=(pos[0], 0.0, pos[1]))
+    return SceneDescription(instruction, start, 0.0, [ObjectInfo.from_object(obj)])
+
+
+def _inside_any(traj, scene, radius=0.3, skip=()):
+    rects = inflated_rects(scene, radius, set(skip))
+    return [p for p in traj.pelvis[:, [0, 2]] if any(point_in_rect(p, r) for r in rects)]
+
+
+def test_paper_example_detours_and_ends_four_metres_away():
+    scene = scene_with("walk four meters toward a table two meters away")
+    traj = refine(plan_builtin(scene), scene)
+    assert not _inside_any(traj, scene)  # never enters the inflated footprint
+    end = traj.pelvis[-1, [0, 2]]
+    assert np.linalg.norm(end - np.array(scene.start)) == pytest.approx(4.0, abs=0.05)
+    assert traj.plan.motion_prompt == "a person walks forward"
+    assert any("detour" in n for n in traj.notes)
+
+
+@pytest.mark.parametrize("text,dist", [("four meters", 4.0), ("2.5 m", 2.5), ("three and a half metres", 3.5),
+                                       ("10 feet", 3.048), ("walk", None)])
+def test_distances_in_words_and_digits(text, dist):
+    d = parse_distance(text)
+    assert (d is None and dist is None) or d == pytest.approx(dist)
+
+
+@pytest.mark.parametrize("instruction,kind,gait", [
+    ("walk to the table", "table", "walk"), ("run toward the chair", "chair", "run"),
+    ("walk around the sofa", "sofa", "walk"), ("run past the box", "box", "run"),
+    ("walk away from the table", "table", "walk"), ("stand next to the stool", "stool", "walk"),
+    ("jump onto the box", "box", "jump"), ("step onto the step", "step", "step"),
+    ("climb onto the platform", "platform", "step"), ("sit on the chair", "chair", "sit"),
+    ("turn around", "table", "turn"), ("walk forward 3 meters", "table", "walk"), ("wave hello", "table", "other"),
+])
+def test_every_instruction_family_gives_a_valid_plan(instruction, kind, gait):
+    scene = scene_with(instruction, kind, pos=(0.5, 3.0))
+    plan = plan_builtin(scene)
+    assert plan.gait == gait and plan.planner == "builtin"
+    assert "built-in" in plan.notes[0]
+    traj = refine(plan, scene)
+    target = [c.object for c in plan.contacts if c.kind in ("feet_on_top", "pelvis_on_seat")]
+    assert not _inside_any(traj, scene, skip=target)
+    assert np.isfinite(traj.pelvis).all() and traj.frames >= 20
+    json.dumps(traj.to_json())
+    # same plan again through the JSON schema (what an LLM must produce)
+    again = parse_plan({k: v for k, v in plan.to_json().items() if k not in ("planner", "notes")}, scene)
+    assert again.waypoints == plan.waypoints
+
+
+def test_jump_onto_the_table_ends_on_the_top():
+    scene = scene_with("jump onto the table")
+    traj = refine(plan_builtin(scene), scene)
+    o = scene.objects[0]
+    end = traj.pelvis[-1]
+    assert o.aabb_min[0] < end[0] < o.aabb_max[0] and o.aabb_min[2] < end[2] < o.aabb_max[2]
+    assert end[1] == pytest.approx(o.top_height + scene.pelvis_height, abs=1e-6)
+    assert traj.height_known[-1] and traj.pelvis[:, 1].max() > end[1]  # an arc above the landing
+
+
+def test_sit_turns_around_and_lowers_the_pelvis():
+    scene = scene_with("sit down on the chair", "chair")
+    traj = refine(plan_builtin(scene), scene)
+    assert traj.pelvis[-1, 1] == pytest.approx(scene.objects[0].top_height + 0.08, abs=1e-6)
+    assert abs(traj.heading[-1] - traj.heading[-26] - np.pi) < 0.2
+
+
+def test_unknown_instruction_and_missing_object():
+    with pytest.raises(PlanError, match="does not understand"):
+        plan_builtin(scene_with("juggle three oranges"))
+    with pytest.raises(PlanError, match="needs an object"):
+        plan_builtin(scene_with("jump onto the piano"))
+
+
+def test_interpolation_bounds_and_frame_count():
+    for gait_text, gait in (("walk", "walk"), ("run", "run")):
+        scene = scene_with(f"{gait_text} forward 6 meters")
+        traj = refine(plan_builtin(scene), scene)
+        vmax, amax = GAITS[gait]
+        v = np.linalg.norm(np.diff(traj.pelvis[:, [0, 2]], axis=0), axis=1) * traj.fps
+        a = np.diff(v) * traj.fps
+        assert v.max() <= vmax * 1.02 and np.abs(a).max() <= amax * 1.1 + 0.2
+        T = (traj.frames - 1) / traj.fps
+        assert traj.frames == int(round(T * traj.fps)) + 1
+        assert v[0] < 0.2 and v[-1] < 0.2  # starts and ends at rest
+
+
+def test_waypoint_inside_object_and_absurd_values_rejected():
+    scene = scene_with("walk")
+    bad = {"waypoints": [{"t": 0, "x": 0, "z": 0}, {"t": 2, "x": 0, "z": 2}], "motion_prompt": "a person walks"}
+    with pytest.raises(PlanError, match="inside object 'table'"):
+        refine(parse_plan(bad, scene), scene)
+    for wp, msg in (({"t": 0, "x": float("nan"), "z": 0}, "outside"), ({"t": 0, "x": 1e6, "z": 0}, "outside"),
+                    ({"t": 0, "x": "1", "z": 0}, "must be a number"), ({"t": 0, "x": 0}, "must be an object")):
+        with pytest.raises(PlanError, match=msg):
+            parse_plan({"waypoints": [wp], "motion_prompt": "x"}, scene)
+    with pytest.raises(PlanError, match="increase strictly"):
+        parse_plan({"waypoints": [{"t": 1, "x": 0, "z": 0}, {"t": 1, "x": 1, "z": 0}], "motion_prompt": "x"}, scene)
+    with pytest.raises(PlanError, match="unknown plan keys"):
+        parse_plan({"waypoints": [{"t": 0, "x": 0, "z": 0}], "motion_prompt": "x", "exec": "rm -rf /"}, scene)
+    with pytest.raises(PlanError, match="no JSON object"):
+        extract_json("I think you should walk.")
+    assert extract_json('Sure!\n```json\n{"a": 1}\n```') == {"a": 1}
+
+
+# ---------------------------------------------------------------------------------------------
+# LLM client against a real HTTP server on loopback
+# ---------------------------------------------------------------------------------------------
+
+class _Server:
+    def __init__(self, replies, delay=0.0):
+        self.replies, self.delay, self.requests = list(replies), delay, []
+        outer = self
+
+        class Handler(BaseHTTPRequestHandler):
+            def log_message(self, *a):
+                pass
+
+            def do_POST(self):
+                body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
+                outer.requests.append((self.path, body, self.headers.get("Authorization")))
+                time.sleep(outer.delay)
+                content = outer.replies.pop(0) if outer.replies else "{}"
+                payload = json.dumps({"choices": [{"message": {"role": "assistant", "content": content}}]}).encode()
+                try:
+                    self.send_response(200)
+                    self.send_header("Content-Type", "application/json")
+                    self.send_header("Content-Length", str(len(payload)))
+                    self.end_headers()
+                    self.wfile.write(payload)
+                except (BrokenPipeError, ConnectionResetError):
+                    pass
+
+        self.httpd = HTTPServer(("127.0.0.1", 0), Handler)
+        self.thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
+
+    def __enter__(self):
+        self.thread.start()
+        return f"http://127.0.0.1:{self.httpd.server_port}/v1"
+
+    def __exit__(self, *a):
+        self.httpd.shutdown()
+        self.httpd.server_close()
+
+
+VALID = json.dumps({"waypoints": [{"t": 0, "x": 0, "z": 0}, {"t": 1.5, "x": 1.2, "z": 1.0},
+                                  {"t": 3.0, "x": 1.2, "z": 3.0}], "frames": 70,
+                    "motion_prompt": "a person walks forward and turns left", "gait": "walk", "contacts": []})
+
+
+def test_llm_valid_reply():
+    scene = scene_with("walk past the table")
+    srv = _Server([VALID])
+    with srv as url:
+        plan = LLMPlanner(LLMConfig(url, model="m", api_key="secret", timeout=5)).plan(scene)
+    assert plan.planner == "llm" and plan.frames == 70 and len(plan.waypoints) == 3
+    path, body, auth = srv.requests[0]
+    assert auth == "Bearer secret" and body["model"] == "m"
+    assert json.loads(body["messages"][-1]["content"])["instruction"] == "walk past the table"
+    traj = refine(plan, scene)
+    assert not _inside_any(traj, scene)
+
+
+def test_llm_malformed_then_valid_feeds_the_error_back():
+    scene = scene_with("walk past the table")
+    srv = _Server(["Let me think... walk around it!", VALID])
+    with srv as url:
+        plan = LLMPlanner(LLMConfig(url, timeout=5, retries=2)).plan(scene)
+    assert plan.planner == "llm" and any("retry" in n for n in plan.notes)
+    assert len(srv.requests) == 2
+    last_user = srv.requests[1][1]["messages"][-1]["content"]
+    assert "invalid" in last_user and "no JSON object" in last_user
+    assert srv.requests[0][0] == "/v1/chat/completions"
+
+
+def test_llm_schema_violation_is_reported():
+    scene = scene_with("walk past the table")
+    bad = json.dumps({"waypoints": [{"t": 0, "x": 0, "z": 0}], "motion_prompt": "x", "gait": "teleport"})
+    with _Server([bad, bad]) as url:
+        with pytest.raises(PlanError, match="invalid after 2 attempts.*gait"):
+            LLMPlanner(LLMConfig(url, timeout=5, retries=1)).plan(scene)
+
+
+def test_llm_timeout_and_unreachable_and_fallback():
+    scene = scene_with("walk to the table")
+    with _Server([VALID], delay=2.0) as url:
+        t0 = time.time()
+        with pytest.raises(PlanError, match="timed out after 0.5 s"):
+            LLMPlanner(LLMConfig(url, timeout=0.5, retries=0)).plan(scene)
+        assert time.time() - t0 < 2.0
+    with pytest.raises(PlanError, match="unreachable"):
+        LLMPlanner(LLMConfig("http://127.0.0.1:9/v1", timeout=2)).plan(scene)
+    plan = make_plan(scene, LLMConfig("http://127.0.0.1:9/v1", timeout=2, allow_fallback=True))
+    assert plan.planner == "builtin" and any("fell back" in n for n in plan.notes)
+    with pytest.raises(PlanError):
+        make_plan(scene, LLMConfig("http://127.0.0.1:9/v1", timeout=2, allow_fallback=False))
+
+
+def test_plan_cli_writes_json_and_png(tmp_path):
+    from mi_msdi.cli import main
+
+    assert main(["plan", "walk four meters toward a table two meters away", "--object", "table@0,2",
+                 "--out", str(tmp_path)]) == 0
+    data = json.loads((tmp_path / "plan.json").read_text())
+    assert data["frames"] == len(data["pelvis"]) and data["plan"]["planner"] == "builtin"
+    import imageio.v3 as iio
+
+    assert iio.imread(tmp_path / "plan.png").shape == (512, 512, 3)
+    assert main(["plan", "juggle", "--out", str(tmp_path)]) == 2
