@@ -5,6 +5,7 @@ Commands
     demo     render the embedded Gaussian human and a table from the 4 default views
     render   render a Mitsuba scene XML (with mi_msdi's plugins) to EXR + PNG
     bind     bind a canonical-pose 3DGS human PLY to a body and write it as one bound PLY
+    generate the main job: instruction -> plan -> prior sample -> MSDI -> renders + metrics
     plan     plan a root trajectory (built-in planner or an OpenAI-compatible LLM)
     build-corpus  build the prior's training corpus from packaged motion capture (extra: corpus)
     train-prior   train the motion prior (default config: <= 60 min on 2 CPU cores)
@@ -216,6 +217,29 @@ def cmd_plan(args) -> int:
     return 0
 
 
+def cmd_generate(args) -> int:
+    from .optimise.generate import GenerateOptions, generate
+    from .optimise.msdi import MSDIConfig
+    from .planning.llm import LLMConfig
+
+    if sum(x is not None for x in (args.object, args.object_mesh, args.object_ply)) > 1:
+        raise CLIError("give at most one of --object, --object-mesh, --object-ply")
+    if args.prior_only and (args.no_msds or args.no_collision or args.no_smooth or args.no_traj):
+        raise CLIError("--prior-only skips the optimisation: it cannot be combined with --no-* switches")
+    pos = tuple(float(v) for v in args.object_position.split(",")) if args.object_position else None
+    cfg = MSDIConfig(iterations=args.iterations, lr=args.lr, use_msds=not args.no_msds,
+                     use_collision=not args.no_collision, use_smooth=not args.no_smooth, use_traj=not args.no_traj,
+                     seed=args.seed)
+    generate(GenerateOptions(args.instruction, out=args.out, object=args.object, object_position=pos,
+                             object_mesh=args.object_mesh, object_ply=args.object_ply, human_ply=args.human_ply,
+                             smplx=args.smplx, prior=args.prior,
+                             llm=LLMConfig.from_env(base_url=args.llm_url, allow_fallback=args.fallback),
+                             msdi=cfg, prior_only=args.prior_only, res=args.res, spp=args.spp, count=args.count,
+                             render_every=args.render_every, seed=args.seed, resume=args.resume,
+                             progress=not args.quiet))
+    return 0
+
+
 def cmd_build_corpus(args) -> int:
     from .prior.corpus import CorpusOptions, build_corpus
 
@@ -301,6 +325,34 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--body", default="mannequin")
     b.add_argument("--max-distance", type=float, default=0.1)
     b.set_defaults(func=cmd_bind)
+
+    g = sub.add_parser("generate", help="the main job: text + object -> optimised motion + 4-view renders")
+    g.add_argument("instruction")
+    g.add_argument("--out", default="out/generate")
+    g.add_argument("--object", default=None, help="procedural object kind (default: the one the instruction names)")
+    g.add_argument("--object-position", default=None, help="X,Z of the procedural object")
+    g.add_argument("--object-mesh", default=None)
+    g.add_argument("--object-ply", default=None)
+    g.add_argument("--human-ply", default=None, help="canonical-pose 3DGS human (default: procedural)")
+    g.add_argument("--smplx", default=None, help="SMPL-X model file/folder (default: the embedded mannequin)")
+    g.add_argument("--prior", default=None, help="prior checkpoint (default: the shipped one)")
+    g.add_argument("--llm-url", default=None)
+    g.add_argument("--fallback", action="store_true", help="built-in planner if the LLM fails")
+    g.add_argument("--iterations", type=int, default=150)
+    g.add_argument("--lr", type=float, default=0.005)
+    g.add_argument("--no-msds", action="store_true")
+    g.add_argument("--no-collision", action="store_true")
+    g.add_argument("--no-smooth", action="store_true")
+    g.add_argument("--no-traj", action="store_true")
+    g.add_argument("--prior-only", action="store_true", help="the raw coarse sample, no optimisation")
+    g.add_argument("--res", type=int, default=256)
+    g.add_argument("--spp", type=int, default=2)
+    g.add_argument("--count", type=int, default=20000)
+    g.add_argument("--render-every", type=int, default=1)
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--resume", action="store_true", help="continue an interrupted run from <out>.partial/")
+    g.add_argument("--quiet", action="store_true")
+    g.set_defaults(func=cmd_generate)
 
     pl = sub.add_parser("plan", help="plan a root trajectory for an instruction (JSON + top-down PNG)")
     pl.add_argument("instruction")

@@ -85,6 +85,21 @@ class BodyModel:
         bp = as_rotmat(body_pose, 2)
         return self._joints(transl, go, bp, betas)
 
+    def surface_points(self, transl, global_orient, body_pose, index: torch.Tensor, betas=None,
+                       ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Posed positions (B,M,3) and unit normals (B,M,3) of the vertex subset ``index`` (M,)
+        without skinning the whole mesh: normals are the rest normals skinned by the blended
+        joint rotations (cheap, for collision tests)."""
+        go = as_rotmat(global_orient, 1)
+        bp = as_rotmat(body_pose, 2)
+        return self._surface(transl, go, bp, index, betas)
+
+    def rest_normals(self) -> torch.Tensor:
+        cache = self.__dict__.setdefault("_rest_cache", {})
+        if "normals" not in cache:
+            cache["normals"] = lbs.vertex_normals(self.rest_vertices()[None], self.faces)[0]
+        return cache["normals"]
+
     def rest_vertices(self, betas=None) -> torch.Tensor:
         """(V,3) vertices of the canonical pose: zero body pose and transl (hands at the model's
         hand rest). Gaussians are bound to this mesh; posing with zero rotations reproduces it."""
@@ -225,6 +240,18 @@ class SMPLX(BodyModel):
                              self._betas(betas, 1, transl.dtype), self.shapedirs.to(transl.dtype)))
         return lbs.forward_kinematics(self._local(go, bp), J[0], self.parents, transl=transl)[1]
 
+    def _surface(self, transl, go, bp, index, betas):
+        B, dt = transl.shape[0], transl.dtype
+        v_shaped, J = self._shaped(self._betas(betas, B, dt))
+        local = self._local(go, bp)
+        R, P = lbs.forward_kinematics(local, J, self.parents, transl=transl)
+        A, b = lbs.skinning_transforms(R, P, J)
+        w = self.weights[index].to(dt)
+        v_posed = v_shaped[:, index] + (lbs.pose_feature(local) @ self.posedirs).reshape(B, -1, 3)[:, index]
+        pts = lbs.skin_dense(v_posed, w, A, b)
+        n = torch.einsum("mj,bjkl,ml->bmk", w, A, self.rest_normals()[index].to(dt))
+        return pts, torch.nn.functional.normalize(n, dim=-1)
+
     def _forward(self, transl, go, bp, betas):
         B, dt = transl.shape[0], transl.dtype
         v_shaped, J = self._shaped(self._betas(betas, B, dt))
@@ -317,6 +344,16 @@ class MannequinBody(BodyModel):
         self._check_betas(betas)
         return lbs.forward_kinematics(self._local(bp), self.bind.to(transl.dtype), self.parents, root_rot=go,
                                       transl=transl)[1]
+
+    def _surface(self, transl, go, bp, index, betas):
+        self._check_betas(betas)
+        dt = transl.dtype
+        R, P = lbs.forward_kinematics(self._local(bp), self.bind.to(dt), self.parents, root_rot=go, transl=transl)
+        A, b = lbs.skinning_transforms(R, P, self.bind.to(dt))
+        idx, w = self.idx[index], self.w[index].to(dt)
+        pts = lbs.skin_sparse(self.v_rest.to(dt)[index][None], idx, w, A, b)
+        n = ((A[:, idx] @ self.rest_normals()[index].to(dt)[None, :, None, :, None])[..., 0] * w[None, ..., None]).sum(2)
+        return pts, torch.nn.functional.normalize(n, dim=-1)
 
     def _forward(self, transl, go, bp, betas):
         self._check_betas(betas)

@@ -85,11 +85,12 @@ class MotionPrior:
 
     def sample(self, text: str | list[str], frames: int | None = None, n: int = 1, guidance: float = 2.5,
                steps: int = 50, eta: float = 0.0, trajectory: torch.Tensor | None = None,
-               trajectory_mask: tuple[float, float, float] = (1.0, 0.0, 1.0), seed: int | None = 0,
+               trajectory_mask=(1.0, 0.0, 1.0), seed: int | None = 0,
                init: torch.Tensor | None = None, init_t: int | None = None) -> torch.Tensor:
         """Sample n motions X (n,frames,135). ``trajectory`` (frames,3) imposes the root
-        translation with per-axis weights ``trajectory_mask`` (default: x and z fixed, height
-        free) at every step (PriorMDM-style inpainting)."""
+        translation with weights ``trajectory_mask`` — per axis (3,) or per frame and axis
+        (frames,3); default x and z fixed, height free — at every step (PriorMDM-style
+        inpainting)."""
         frames = frames or self.window
         texts = [text] * n if isinstance(text, str) else list(text)
         emb = self.embed(texts)
@@ -102,7 +103,7 @@ class MotionPrior:
             value = torch.zeros(len(texts), frames, DIM)
             value[..., :3] = traj
             mask = torch.zeros(len(texts), frames, DIM)
-            mask[..., :3] = torch.tensor(trajectory_mask, dtype=torch.float32)
+            mask[..., :3] = torch.as_tensor(trajectory_mask, dtype=torch.float32).expand(frames, 3)
             inpaint = Inpaint(self.normalise(value) * (mask > 0), mask)
         init_n = self.normalise(init) if init is not None else None
         x = sample(self.model, self.schedule, (len(texts), frames, DIM), emb, guidance=guidance, steps=steps,

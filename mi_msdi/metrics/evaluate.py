@@ -1,0 +1,119 @@
+"""Metrics of a generated result (``metrics.json`` of ``mi-msdi generate``, and ``mi-msdi eval``).
+
+The paper's: Pose Variation (temporal std of the pose vector), Trajectory Length (root path
+length), Optical-Flow Score (mean flow magnitude over the rendered views, Horn-Schunck on the
+sRGB luminance); plus a prior-based plausibility (the shipped prior's denoising error per frame,
+lower = more plausible), penetration (max depth, % frames over 1 cm), foot skating, jerk,
+trajectory error to the plan, ground contact (floating frames).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from scipy import ndimage
+
+from ..body.motion import body_inputs, joint_positions
+from . import motion as M
+
+
+def horn_schunck(a: np.ndarray, b: np.ndarray, alpha: float = 1.0, iterations: int = 30) -> tuple[np.ndarray, np.ndarray]:
+    """Dense optical flow (u, v) in pixels from grey image a to b (Horn & Schunck 1981)."""
+    a = a.astype(np.float64)
+    b = b.astype(np.float64)
+    kx = np.array([[-1, 1], [-1, 1]]) * 0.25
+    ky = np.array([[-1, -1], [1, 1]]) * 0.25
+    Ix = ndimage.convolve(a, kx) + ndimage.convolve(b, kx)
+    Iy = ndimage.convolve(a, ky) + ndimage.convolve(b, ky)
+    It = ndimage.convolve(b - a, np.full((2, 2), 0.25))
+    avg = np.array([[1, 2, 1], [2, 0, 2], [1, 2, 1]]) / 12.0
+    u = np.zeros_like(a)
+    v = np.zeros_like(a)
+    for _ in range(iterations):
+        ub, vb = ndimage.convolve(u, avg), ndimage.convolve(v, avg)
+        d = (Ix * ub + Iy * vb + It) / (alpha ** 2 + Ix ** 2 + Iy ** 2)
+        u, v = ub - Ix * d, vb - Iy * d
+    return u, v
+
+
+def optical_flow_score(views: list[list[np.ndarray]], size: int = 128) -> float:
+    """Mean flow magnitude (pixels per frame at ``size``²) over consecutive frames of all views."""
+    from ..render.images import linear_to_srgb
+
+    mags = []
+    for frames in views:
+        prev = None
+        for img in frames:
+            g = linear_to_srgb(np.asarray(img)[..., :3]) @ np.array([0.2126, 0.7152, 0.0722])
+            step = max(1, g.shape[0] // size)
+            g = g[::step, ::step] * 255.0
+            if prev is not None:
+                u, v = horn_schunck(prev, g)
+                mags.append(float(np.sqrt(u ** 2 + v ** 2).mean()))
+            prev = g
+    return float(np.mean(mags)) if mags else 0.0
+
+
+@torch.no_grad()
+def plausibility(X: torch.Tensor, body, prior, t: int = 200, seed: int = 0) -> float:
+    """Mean denoising error of the prior on canonical windows of X (normalised MSE)."""
+    from ..optimise.msdi import canonical_crop
+
+    win = prior.window
+    starts = list(range(0, max(1, len(X) - win + 1), max(1, win // 2))) if len(X) >= win else [0]
+    g = torch.Generator().manual_seed(seed)
+    errs = []
+    emb = prior.embed(["a person walks forward"])  # a neutral condition; guidance 1 = conditional only
+    for s in starts:
+        crop = canonical_crop(X[s:s + win], body)
+        x = prior.normalise(crop)[None]
+        tt = torch.tensor([t])
+        noise = torch.randn(x.shape, generator=g)
+        x0 = prior.denoise(prior.schedule.q_sample(x, tt, noise), tt, emb, guidance=1.0)
+        errs.append(float(((x0 - x) ** 2).mean()))
+    return float(np.mean(errs))
+
+
+@torch.no_grad()
+def penetration(X: torch.Tensor, body, objects, points: int = 4000) -> tuple[float, float]:
+    """(max depth in m, fraction of frames deeper than 1 cm) of object surface points inside the
+    human, from a vertex subset with skinned normals."""
+    from ..optimise.losses import penetration_depth
+
+    if not objects:
+        return 0.0, 0.0
+    rv = body.rest_vertices()
+    idx = torch.from_numpy(np.sort(np.random.default_rng(0).choice(len(rv), min(points, len(rv)), replace=False)))
+    depths = np.zeros(len(X))
+    inputs = body_inputs(X)
+    for obj in objects:
+        pts, _ = obj.surface_points(8000)
+        lo, hi = obj.aabb
+        for f0 in range(0, len(X), 32):
+            hp, hn = body.surface_points(*(a[f0:f0 + 32] for a in inputs), idx)
+            for i in range(len(hp)):
+                h = hp[i].numpy()
+                box_lo, box_hi = np.maximum(h.min(0), lo), np.minimum(h.max(0), hi)
+                if np.any(box_lo >= box_hi):
+                    continue
+                inside = np.all((pts >= box_lo) & (pts <= box_hi), axis=1)
+                depths[f0 + i] = max(depths[f0 + i], penetration_depth(h, hn[i].numpy(), pts[inside]))
+    return float(depths.max()), float((depths > 0.01).mean())
+
+
+def motion_metrics(X: torch.Tensor, body, traj=None, objects=(), prior=None, views=None) -> dict:
+    J = joint_positions(X, body).detach()
+    out = M.summary(J, X)
+    depth, frac = penetration(X, body, list(objects))
+    out["penetration_max_depth"] = depth
+    out["penetration_frames_over_1cm"] = frac
+    if traj is not None:
+        r = (X[:, :3] + body.rest_joints()[0]).detach().numpy()
+        out["trajectory_error"] = float(np.linalg.norm(r[:, [0, 2]] - traj.pelvis[:, [0, 2]], axis=1).mean())
+        out["end_error"] = float(np.linalg.norm(r[-1, [0, 2]] - traj.pelvis[-1, [0, 2]]))
+    if prior is not None:
+        out["plausibility"] = plausibility(X, body, prior)
+    if views:
+        out["optical_flow"] = optical_flow_score(views)
+    out["frames"] = int(len(X))
+    return out

@@ -1,0 +1,263 @@
+"""The main job, ``mi-msdi generate "<instruction>"``: plan -> coarse motion from the prior along
+the planned root trajectory -> MSDI optimisation -> 4-view renders through the Mitsuba plugins,
+with every output written atomically into one folder.
+
+Outputs: plan.json, plan.png, motion.npz (SMPL-X keys), coarse.npz, view{0..3}.mp4,
+frames/view{k}/NNNN.png, contact_sheet.png, scene.xml (+ assets/), metrics.json, log.txt.
+An interrupted run leaves ``<out>.partial/`` with a checkpoint; ``--resume`` continues it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import shutil
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from ..assets.human import GaussianHuman
+from ..assets.objects import SceneObject, load_gaussian_object, load_mesh_object, procedural_object
+from ..assets.ply import atomic_write_bytes
+from ..body.models import BodyModel, load_body
+from ..body.motion import Motion, body_inputs, join_X, save_motion, split_X
+from ..body.rotations import matrix_to_6d, rotation_6d_to_matrix, rotation_about_y
+from ..planning.builtin import find_object, parse_distance
+from ..planning.llm import LLMConfig, make_plan
+from ..planning.plan import ObjectInfo, SceneDescription
+from ..planning.refine import Trajectory, refine
+from ..prior.prior import MotionPrior
+from .msdi import MSDIConfig, MSDIOptimizer, MSDIProblem
+
+
+@dataclass
+class GenerateOptions:
+    instruction: str
+    out: str = "out/generate"
+    object: str | None = None  # procedural kind; default: the one the instruction names
+    object_position: tuple[float, float] | None = None
+    object_mesh: str | None = None
+    object_ply: str | None = None
+    human_ply: str | None = None
+    smplx: str | None = None
+    prior: str | None = None
+    llm: LLMConfig | None = None
+    msdi: MSDIConfig = field(default_factory=MSDIConfig)
+    prior_only: bool = False
+    views: int = 4
+    res: int = 256
+    spp: int = 2
+    count: int = 20000
+    render_every: int = 1
+    sample_steps: int = 50
+    seed: int = 0
+    resume: bool = False
+    progress: bool = True
+
+
+def scene_objects(o: GenerateOptions) -> list[SceneObject]:
+    if o.object_mesh:
+        return [load_mesh_object(o.object_mesh)]
+    if o.object_ply:
+        return [load_gaussian_object(o.object_ply)]
+    kind = o.object
+    if kind is None:
+        for word in re.findall(r"[a-z]+", o.instruction.lower()):
+            from ..assets.objects import FURNITURE
+            from ..planning.builtin import SYNONYMS
+
+            w = SYNONYMS.get(word, word)
+            if w in FURNITURE:
+                kind = w
+                break
+    if kind is None:
+        return []
+    if o.object_position is not None:
+        pos = o.object_position
+    else:  # "a table two meters away": that far in front, else 2.5 m
+        m = re.search(r"(\S+\s+(?:and a half\s+)?(?:m|meters?|metres?))\s+away", o.instruction.lower())
+        d = parse_distance(m.group(1)) if m else None
+        pos = (0.0, float(d) if d else 2.5)
+    return [procedural_object(kind, position=(pos[0], 0.0, pos[1]))]
+
+
+def move_motion(X: torch.Tensor, Ry: torch.Tensor, offset: torch.Tensor, body: BodyModel) -> torch.Tensor:
+    """Rigidly move a motion: pelvis' = Ry pelvis + offset, orientation' = Ry orientation."""
+    t, o6, p6 = split_X(X)
+    j0 = body.rest_joints()[0].to(X.dtype)
+    pelvis = (t + j0) @ Ry.T + offset
+    return join_X(pelvis - j0, matrix_to_6d(Ry @ rotation_6d_to_matrix(o6)), p6)
+
+
+def coarse_motion(prior: MotionPrior, traj: Trajectory, body: BodyModel, scene: SceneDescription,
+                  steps: int, seed: int) -> torch.Tensor:
+    """Sample the prior in its canonical frame along the planned trajectory, then place it."""
+    j0 = body.rest_joints()[0].float()
+    h0 = scene.heading
+    p0 = torch.tensor([scene.start[0], 0.0, scene.start[1]], dtype=torch.float32)
+    R0 = rotation_about_y(torch.tensor([h0], dtype=torch.float32))[0]  # canonical -> world
+    pel = torch.tensor(traj.pelvis, dtype=torch.float32)
+    canon = (pel - p0) @ R0  # world -> canonical (R0^T applied to row vectors)
+    transl = canon - j0
+    mask = torch.ones(traj.frames, 3)
+    mask[:, 1] = torch.tensor(traj.height_known, dtype=torch.float32)
+    X = prior.sample(traj.plan.motion_prompt, frames=traj.frames, steps=steps, trajectory=transl,
+                     trajectory_mask=mask, seed=seed)[0]
+    return move_motion(X, R0, p0, body)
+
+
+def _scene_xml(o: GenerateOptions, objects: list[SceneObject], cams, frames: int) -> str:
+    shapes = []
+    for obj in objects:
+        if obj.mesh is not None:
+            c = ", ".join(f"{v:.3f}" for v in obj.color)
+            shapes.append(f'''    <shape type="ply" id="{obj.name}">
+        <string name="filename" value="assets/{obj.name}.ply"/>
+        <boolean name="face_normals" value="true"/>
+        <bsdf type="diffuse"><rgb name="reflectance" value="{c}"/></bsdf>
+    </shape>''')
+    cam = cams[0]
+    human = (f'<string name="gaussians" value="{os.path.abspath(o.human_ply)}"/>' if o.human_ply
+             else f'<integer name="count" value="{o.count}"/>')
+    body = f'<string name="body" value="{os.path.abspath(o.smplx)}"/>' if o.smplx else ""
+    return f'''<!-- Re-renders any frame of this result:
+     import mi_msdi, mitsuba as mi; scene = mi.load_file("scene.xml", frame=10) -->
+<scene version="3.0.0">
+    <default name="frame" value="0"/>
+    <default name="spp" value="16"/>
+    <default name="res" value="{o.res}"/>
+    <integrator type="gaussian_rf"><boolean name="aovs" value="true"/></integrator>
+    <sensor type="perspective">
+        <float name="fov" value="{cam.fov}"/>
+        <string name="fov_axis" value="x"/>
+        <transform name="to_world">
+            <lookat origin="{', '.join(f'{v:.4f}' for v in cam.origin)}" target="{', '.join(f'{v:.4f}' for v in cam.target)}" up="0, 1, 0"/>
+        </transform>
+        <sampler type="independent"><integer name="sample_count" value="$spp"/></sampler>
+        <film type="hdrfilm"><integer name="width" value="$res"/><integer name="height" value="$res"/>
+            <string name="pixel_format" value="rgb"/><rfilter type="box"/></film>
+    </sensor>
+    <shape type="gaussian_human" id="human">
+        {human}
+        {body}
+        <string name="motion" value="motion.npz"/>
+        <integer name="frame" value="$frame"/>
+    </shape>
+{chr(10).join(shapes)}
+    <shape type="rectangle" id="floor">
+        <transform name="to_world"><scale value="4"/><rotate x="1" angle="-90"/></transform>
+        <bsdf type="diffuse"><rgb name="reflectance" value="0.55, 0.55, 0.55"/></bsdf>
+    </shape>
+    <emitter type="directional" id="sun"><vector name="direction" x="-0.4" y="-1" z="-0.5"/><rgb name="irradiance" value="2.5"/></emitter>
+    <emitter type="constant" id="sky"><rgb name="radiance" value="0.35, 0.4, 0.5"/></emitter>
+</scene>
+<!-- frames: 0..{frames - 1} -->
+'''
+
+
+def generate(o: GenerateOptions, log=print) -> dict:
+    """Run the whole job; returns the metrics. See the module docstring for the outputs."""
+    from ..metrics.evaluate import motion_metrics
+    from ..planning.draw import draw_plan
+    from ..render.images import contact_sheet, write_png, write_video
+    from ..render.scene import SceneSpec, build_renderer
+
+    t0 = time.time()
+    final = o.out.rstrip("/")
+    work = final + ".partial"
+    if not o.resume and os.path.isdir(work):
+        shutil.rmtree(work)
+    os.makedirs(work, exist_ok=True)
+    lines: list[str] = []
+
+    def say(msg):
+        lines.append(msg)
+        log(msg)
+
+    torch.manual_seed(o.seed)
+    body = load_body(o.smplx or "mannequin")
+    objects = scene_objects(o)
+    scene = SceneDescription(o.instruction, (0.0, 0.0), 0.0, [ObjectInfo.from_object(x) for x in objects],
+                             pelvis_height=float(body.rest_joints()[0, 1]) + body.floor_offset())
+    plan = make_plan(scene, o.llm)
+    traj = refine(plan, scene)
+    atomic_write_bytes(os.path.join(work, "plan.json"), json.dumps({"scene": scene.to_json(), **traj.to_json()},
+                                                                   indent=1).encode())
+    import imageio.v3 as iio
+
+    tmp = os.path.join(work, ".plan.tmp.png")
+    iio.imwrite(tmp, draw_plan(traj, scene))
+    os.replace(tmp, os.path.join(work, "plan.png"))
+    say(f"plan ({plan.planner}): {traj.frames} frames, gait {plan.gait}, prompt {plan.motion_prompt!r}; "
+        + "; ".join(traj.notes))
+
+    prior = MotionPrior.load(o.prior)
+    coarse_path = os.path.join(work, "coarse.npz")
+    if o.resume and os.path.isfile(coarse_path):
+        from ..body.motion import load_motion
+
+        X0 = load_motion(coarse_path).X
+    else:
+        X0 = coarse_motion(prior, traj, body, scene, o.sample_steps, o.seed)
+        save_motion(Motion(X0), coarse_path)
+    say(f"coarse motion: {len(X0)} frames from the prior along the planned trajectory")
+
+    if o.prior_only:
+        X = X0
+        history: list[dict] = []
+    else:
+        problem = MSDIProblem(body, plan.motion_prompt, traj, objects, prior)
+        opt = MSDIOptimizer(problem, o.msdi)
+        X, history = opt.run(X0, checkpoint=os.path.join(work, "checkpoint.pt"), resume=o.resume, progress=o.progress)
+        if history:
+            say("MSDI: " + ", ".join(f"{k} {v:.4g}" for k, v in history[-1].items() if k != "iteration"))
+    if not torch.isfinite(X).all():
+        raise RuntimeError("optimisation produced a non-finite motion; nothing written (rerun with --resume "
+                           "after lowering --lr)")
+    save_motion(Motion(X), os.path.join(work, "motion.npz"))
+    atomic_write_bytes(os.path.join(work, "history.json"), json.dumps(history).encode())
+
+    # -- render ----------------------------------------------------------------------------------
+    human = GaussianHuman.create(o.human_ply or "procedural", body, count=o.count, seed=o.seed)
+    frames_idx = list(range(0, len(X), max(1, o.render_every)))
+    with torch.no_grad():
+        means, quats, scales = human.pose(X[frames_idx])
+    spec = SceneSpec(human.posed_cloud(X[0]).detach(), objects, width=o.res, height=o.res, spp=o.spp)
+    renderer = build_renderer(spec, os.path.join(work, "assets"), frame_points=means.reshape(-1, 3)[::50].numpy())
+    cams = renderer.cameras[: o.views]
+    views: list[list[np.ndarray]] = [[] for _ in cams]
+    from tqdm import tqdm
+
+    with tqdm(total=len(frames_idx) * len(cams), desc="rendering", unit="img", disable=not o.progress) as bar:
+        for k, f in enumerate(frames_idx):
+            inputs = renderer.cloud_inputs("human", means=means[k], quats=quats[k], scales=scales[k])
+            for v in range(len(cams)):
+                with torch.no_grad():
+                    img = renderer.render(inputs, sensor=v, seed=f).numpy()
+                views[v].append(img[..., :3])
+                write_png(os.path.join(work, "frames", f"view{v}", f"{f:04d}.png"), img[..., :3])
+                bar.update()
+    for v, imgs in enumerate(views):
+        write_video(os.path.join(work, f"view{v}.mp4"), imgs, fps=20.0 / max(1, o.render_every))
+    picks = np.linspace(0, len(frames_idx) - 1, min(6, len(frames_idx))).round().astype(int)
+    write_png(os.path.join(work, "contact_sheet.png"),
+              contact_sheet([views[v][k] for v in range(len(cams)) for k in picks], columns=len(picks)))
+    atomic_write_bytes(os.path.join(work, "scene.xml"), _scene_xml(o, objects, cams, len(X)).encode())
+
+    metrics = motion_metrics(X, body, traj, objects, prior, views=views)
+    metrics["seconds"] = time.time() - t0
+    atomic_write_bytes(os.path.join(work, "metrics.json"), json.dumps(metrics, indent=1).encode())
+    say(f"metrics: " + ", ".join(f"{k} {v:.4g}" for k, v in metrics.items() if isinstance(v, float)))
+    atomic_write_bytes(os.path.join(work, "log.txt"), ("\n".join(lines) + "\n").encode())
+    ck = os.path.join(work, "checkpoint.pt")
+    if os.path.isfile(ck):
+        os.unlink(ck)
+    if os.path.isdir(final):
+        shutil.rmtree(final)
+    os.replace(work, final)
+    log(f"generate: wrote {final}/ in {time.time() - t0:.1f} s")
+    return metrics

@@ -1,0 +1,95 @@
+"""The MSDI losses (paper eqs. 8-11; eq. 7 is :class:`mi_msdi.prior.guidance.MSDS`), pure torch.
+
+Shapes: N frames; r (N,3) root (pelvis) positions; J (N,22,3) joints; V (N,V,3) vertices.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+
+
+def trajectory_loss(r: torch.Tensor, r_plan: torch.Tensor, w_middle: float = 1.0, w_end: float = 10.0,
+                    axis_weight: torch.Tensor | None = None) -> torch.Tensor:
+    """Eq. 8: λ_middle Σ_{i=2..N-1} ||r^i − r^i_LLM||² + λ_end Σ_{i∈{1,N}} ||r^i − r^i_LLM||².
+
+    ``axis_weight`` (N,3) optionally weights the axes per frame (e.g. the height only where the
+    plan prescribes it)."""
+    d = (r - r_plan) ** 2
+    if axis_weight is not None:
+        d = d * axis_weight
+    per = d.sum(-1)
+    return w_middle * per[1:-1].sum() + w_end * (per[0] + per[-1])
+
+
+def smoothness_loss(r: torch.Tensor, fps: float = 20.0) -> torch.Tensor:
+    """Eq. 9: Σ_i ||d³r/dt³||² by third finite differences (r (N,D) or (N,K,3))."""
+    if r.shape[0] < 4:
+        return r.new_zeros(())
+    d3 = (r[3:] - 3 * r[2:-1] + 3 * r[1:-2] - r[:-3]) * fps ** 3
+    return (d3 ** 2).sum() / fps ** 6  # in (metres per frame³)² so that weights stay O(1)
+
+
+def boxes_intersection(a_min, a_max, b_min, b_max):
+    """Intersection box of two AABBs (3,) each, or None when empty."""
+    lo, hi = torch.maximum(a_min, b_min), torch.minimum(a_max, b_max)
+    return None if bool((lo >= hi).any()) else (lo, hi)
+
+
+def collision_loss(human_pts: torch.Tensor, human_normals: torch.Tensor, obj_pts: np.ndarray,
+                   obj_min: np.ndarray, obj_max: np.ndarray, margin: float = 0.01) -> tuple[torch.Tensor, dict]:
+    """Eq. 10, two-stage, for one frame.
+
+    1. intersect the human's 3D bounding box with the object's; if empty, no cost;
+    2. take the object points o inside the intersection C, their nearest human points h (posed
+       vertices or bound Gaussian means) with outward normals n, and penalise
+       max(n·(h − o), −ε_c) (shifted by +ε_c so that a clear pose costs 0).
+
+    human_pts (M,3) and human_normals (M,3) carry gradients; obj_pts (K,3) numpy. Nearest
+    neighbours come from a KD-tree (10k × 10k points in milliseconds on a CPU)."""
+    hmin, hmax = human_pts.detach().min(0).values, human_pts.detach().max(0).values
+    box = boxes_intersection(hmin, hmax, torch.as_tensor(obj_min, dtype=hmin.dtype), torch.as_tensor(obj_max, dtype=hmin.dtype))
+    zero = human_pts.sum() * 0.0
+    if box is None:
+        return zero, {"points": 0, "depth": 0.0}
+    lo, hi = box[0].numpy(), box[1].numpy()
+    inside = np.all((obj_pts >= lo) & (obj_pts <= hi), axis=1)
+    o = obj_pts[inside]
+    if len(o) == 0:
+        return zero, {"points": 0, "depth": 0.0}
+    tree = cKDTree(human_pts.detach().cpu().numpy())
+    _, idx = tree.query(o, k=1)
+    h = human_pts[torch.from_numpy(idx)]
+    n = human_normals[torch.from_numpy(idx)]
+    ot = torch.from_numpy(o).to(h.dtype)
+    s = (n * (h - ot)).sum(-1)  # > 0: the object point is behind the human surface (inside)
+    pen = torch.clamp(s, min=-margin) + margin
+    return pen.sum(), {"points": int(len(o)), "depth": float(s.detach().clamp(min=0).max())}
+
+
+def penetration_depth(human_pts: np.ndarray, human_normals: np.ndarray, obj_pts: np.ndarray) -> float:
+    """Largest depth (m) of object surface points inside the human (n·(h − o) at the nearest
+    human point), for metrics."""
+    if len(obj_pts) == 0:
+        return 0.0
+    tree = cKDTree(human_pts)
+    d, idx = tree.query(obj_pts, k=1)
+    s = (human_normals[idx] * (human_pts[idx] - obj_pts)).sum(-1)
+    near = d < 0.15  # the nearest-point sign test is meaningful near the surface only
+    return float(np.clip(s[near], 0, None).max()) if near.any() else 0.0
+
+
+def foot_contact_loss(J: torch.Tensor, height: torch.Tensor, active: torch.Tensor, rest_foot: float) -> torch.Tensor:
+    """Feet on a support of height ``height`` (N,) where ``active`` (N,): the lower foot joint sits
+    at its rest height above the support (no floating, no sinking)."""
+    low = torch.minimum(J[:, 10, 1], J[:, 11, 1])
+    return (((low - height - rest_foot) ** 2) * active).sum()
+
+
+def foot_skate_loss(J: torch.Tensor, contact_height: float = 0.06) -> torch.Tensor:
+    """Horizontal foot velocity where a foot is near the floor (weights from the detached height)."""
+    f = J[:, [7, 8, 10, 11]]
+    v = f[1:, :, [0, 2]] - f[:-1, :, [0, 2]]
+    w = torch.sigmoid((contact_height - f[1:, :, 1].detach()) / 0.01)
+    return (w * (v ** 2).sum(-1)).sum()

@@ -1,0 +1,116 @@
+import json
+import os
+
+import numpy as np
+import pytest
+import torch
+
+from mi_msdi.assets.objects import procedural_object
+from mi_msdi.body.motion import Motion, X_from_axis_angle
+from mi_msdi.optimise import losses as L
+from mi_msdi.optimise.msdi import MSDIConfig, MSDIOptimizer, MSDIProblem, MSDIWeights
+from mi_msdi.planning.plan import Plan, Waypoint
+from mi_msdi.planning.refine import Trajectory
+
+
+def test_trajectory_loss_hand_computed():
+    r = torch.tensor([[0.0, 0, 0], [1.0, 0, 0], [2.0, 0, 0]])
+    plan = torch.tensor([[0.0, 0, 1], [1.0, 2, 0], [2.0, 0, 0]])
+    # middle frame: |(0,-2,0)|^2 = 4; ends: 1 + 0
+    assert L.trajectory_loss(r, plan, w_middle=0.5, w_end=3.0).item() == pytest.approx(0.5 * 4 + 3.0 * 1)
+
+
+def test_smoothness_loss_hand_computed_and_zero_for_quadratics():
+    t = torch.arange(6.0)[:, None]
+    assert L.smoothness_loss(t ** 2).item() == pytest.approx(0.0, abs=1e-9)
+    cubic = t ** 3  # third difference = 6 everywhere: 3 values of 36
+    assert L.smoothness_loss(cubic).item() == pytest.approx(3 * 36.0)
+
+
+def test_collision_loss_hand_computed():
+    h = torch.tensor([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [-1.0, -1.0, -1.0]], requires_grad=True)
+    n = torch.tensor([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
+    o = np.array([[0.0, 0.0, -0.05], [0.0, 0.0, 0.005], [5.0, 5.0, 5.0]])  # inside, within margin, outside box
+    loss, info = L.collision_loss(h, n, o, np.array([-1.0, -1, -1]), np.array([0.5, 0.5, 0.5]), margin=0.01)
+    # n.(h-o) = 0.05 -> 0.05 + 0.01; -0.005 -> 0.005; the third point is outside the intersection box
+    assert loss.item() == pytest.approx(0.06 + 0.005)
+    assert info["points"] == 2 and info["depth"] == pytest.approx(0.05)
+    loss.backward()
+    assert h.grad[0, 2].item() == pytest.approx(2.0)  # both points pull h[0] along -n
+    far, _ = L.collision_loss(h, n, o, np.array([5.0, 5, 5]), np.array([6.0, 6, 6]))
+    assert far.item() == 0.0
+
+
+def test_losses_match_finite_differences():
+    torch.manual_seed(0)
+    r = torch.randn(8, 3, dtype=torch.float64, requires_grad=True)
+    plan = torch.randn(8, 3, dtype=torch.float64)
+    assert torch.autograd.gradcheck(lambda x: L.trajectory_loss(x, plan), (r,))
+    assert torch.autograd.gradcheck(lambda x: L.smoothness_loss(x), (r,))
+    h = torch.randn(50, 3, dtype=torch.float64, requires_grad=True)
+    n = torch.nn.functional.normalize(torch.randn(50, 3, dtype=torch.float64), dim=-1)
+    o = np.random.default_rng(0).normal(size=(80, 3))
+    f = lambda x: L.collision_loss(x, n, o, -np.ones(3) * 9, np.ones(3) * 9, margin=0.5)[0]  # noqa: E731
+    assert torch.autograd.gradcheck(f, (h,), eps=1e-7, atol=1e-5)
+
+
+def _through_box(mannequin, frames=40):
+    """A straight walk (rest pose, arms down) half through a 1 m box at z = 2."""
+    pose = np.zeros((frames, 21, 3))
+    pose[:, 15, 2], pose[:, 16, 2] = -1.2, 1.2
+    h = mannequin.floor_offset()
+    trans = np.stack([np.zeros(frames), np.full(frames, h), np.linspace(0, 4, frames)], 1)
+    X0 = X_from_axis_angle(trans, np.zeros((frames, 3)), pose.reshape(frames, 63))
+    pelvis = (X0[:, :3] + mannequin.rest_joints()[0]).numpy()
+    plan = Plan([Waypoint(0, 0, 0), Waypoint(2, 0, 4)], "a person walks forward")
+    traj = Trajectory(pelvis, np.zeros(frames), 20.0, plan, np.zeros(frames, bool))
+    box = procedural_object("box", position=(0.55, 0.0, 2.0), s=1.0)  # overlaps the right half of the body
+    return X0, traj, box
+
+
+@pytest.mark.parametrize("collision", [True, False])
+def test_collision_term_removes_penetration(mannequin, collision):
+    from mi_msdi.metrics.evaluate import penetration
+
+    X0, traj, box = _through_box(mannequin)
+    before, _ = penetration(X0, mannequin, [box])
+    assert before > 0.05
+    cfg = MSDIConfig(iterations=120, lr=0.02, use_collision=collision, use_contacts=False,
+                     weights=MSDIWeights(traj=0.02, traj_end=1.0, smooth=10.0, collision=100.0), human_points=2500)
+    X, hist = MSDIOptimizer(MSDIProblem(mannequin, "a person walks forward", traj, [box], prior=None), cfg).run(
+        X0, progress=False)
+    after, frac = penetration(X, mannequin, [box])
+    if collision:
+        assert after <= 0.01, after
+    else:
+        assert after > 0.05
+    assert np.isfinite(X.numpy()).all() and len(hist) == 120
+
+
+def test_nan_guard_skips_bad_steps(mannequin, capsys):
+    X0, traj, box = _through_box(mannequin, 12)
+    opt = MSDIOptimizer(MSDIProblem(mannequin, "x", traj, [], prior=None), MSDIConfig(iterations=3, use_collision=False))
+    real = opt.terms
+
+    def poisoned(X, it, gen):
+        out = real(X, it, gen)
+        if it == 1:
+            out["traj"] = out["traj"] * float("nan")
+        return out
+
+    opt.terms = poisoned
+    X, hist = opt.run(X0, progress=False)
+    assert torch.isfinite(X).all() and hist[1].get("skipped") == 1
+    assert "skipped 1 iteration" in capsys.readouterr().out
+
+
+def test_kill_and_resume_gives_the_same_motion(mannequin, tmp_path):
+    X0, traj, box = _through_box(mannequin, 24)
+    cfg = MSDIConfig(iterations=12, checkpoint_every=4, use_contacts=True, human_points=800)
+    problem = MSDIProblem(mannequin, "x", traj, [box], prior=None)
+    full, _ = MSDIOptimizer(problem, cfg).run(X0, progress=False)
+    ck = str(tmp_path / "ck.pt")
+    MSDIOptimizer(problem, cfg).run(X0, checkpoint=ck, progress=False, stop_after=8)  # "killed" after 8
+    resumed, hist = MSDIOptimizer(problem, cfg).run(X0, checkpoint=ck, resume=True, progress=False)
+    assert len(hist) == 12
+    torch.testing.assert_close(resumed, full, atol=1e-6, rtol=0)
