@@ -6,6 +6,7 @@ Commands
     render   render a Mitsuba scene XML (with mi_msdi's plugins) to EXR + PNG
     bind     bind a canonical-pose 3DGS human PLY to a body and write it as one bound PLY
     generate the main job: instruction -> plan -> prior sample -> MSDI -> renders + metrics
+    eval     metrics of a run, or the evaluation suite (--suite)
     plan     plan a root trajectory (built-in planner or an OpenAI-compatible LLM)
     build-corpus  build the prior's training corpus from packaged motion capture (extra: corpus)
     train-prior   train the motion prior (default config: <= 60 min on 2 CPU cores)
@@ -240,6 +241,28 @@ def cmd_generate(args) -> int:
     return 0
 
 
+def cmd_eval(args) -> int:
+    import json
+
+    from .optimise.generate import GenerateOptions
+    from .optimise.msdi import MSDIConfig
+
+    if args.suite:
+        from .metrics.suite import run_suite
+
+        base = GenerateOptions("", res=args.res, spp=1, count=args.count, render_every=args.render_every,
+                               msdi=MSDIConfig(iterations=args.iterations))
+        run_suite(args.out, base)
+        print(f"eval: wrote {args.out}/suite.md, suite.csv, suite.png")
+        return 0
+    if not args.run or not os.path.isdir(args.run):
+        raise CLIError("give a run folder written by `mi-msdi generate`, or --suite")
+    m = json.load(open(os.path.join(args.run, "metrics.json")))
+    for k, v in m.items():
+        print(f"{k:>28}: {v}")
+    return 0
+
+
 def cmd_build_corpus(args) -> int:
     from .prior.corpus import CorpusOptions, build_corpus
 
@@ -353,6 +376,16 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--resume", action="store_true", help="continue an interrupted run from <out>.partial/")
     g.add_argument("--quiet", action="store_true")
     g.set_defaults(func=cmd_generate)
+
+    ev = sub.add_parser("eval", help="metrics of a run folder, or the ten-prompt suite with ablations")
+    ev.add_argument("run", nargs="?")
+    ev.add_argument("--suite", action="store_true")
+    ev.add_argument("--out", default="out/suite")
+    ev.add_argument("--iterations", type=int, default=100)
+    ev.add_argument("--res", type=int, default=128)
+    ev.add_argument("--count", type=int, default=10000)
+    ev.add_argument("--render-every", type=int, default=2)
+    ev.set_defaults(func=cmd_eval)
 
     pl = sub.add_parser("plan", help="plan a root trajectory for an instruction (JSON + top-down PNG)")
     pl.add_argument("instruction")

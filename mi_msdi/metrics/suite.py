@@ -1,0 +1,110 @@
+"""The evaluation suite (``mi-msdi eval --suite``): ten prompts in the paper's style, each run as
+MSDI and its ablations, written as a markdown table, a CSV and a bar chart PNG (paper Fig. 3
+style: one panel per metric, one bar per variant, averaged over prompts), with the time per run.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from ..assets.ply import atomic_write_bytes
+
+PROMPTS = [
+    ("walk four meters toward a table two meters away", "table"),
+    ("walk around the table", "table"),
+    ("jump onto the box", "box"),
+    ("step onto the step", "step"),
+    ("sit on the chair", "chair"),
+    ("run past the sofa", "sofa"),
+    ("walk to the chair", "chair"),
+    ("walk away from the box", "box"),
+    ("stand next to the sofa", "sofa"),
+    ("climb onto the platform", "platform"),
+]
+VARIANTS = {"MSDI": {}, "no-msds": {"use_msds": False}, "no-collision": {"use_collision": False},
+            "prior-only": None}
+METRICS = ["pose_variation", "trajectory_length", "optical_flow", "plausibility", "penetration_max_depth",
+           "foot_skating", "jerk", "trajectory_error", "seconds"]
+
+
+def run_suite(out: str, base, prompts=PROMPTS, variants=VARIANTS, log=print) -> list[dict]:
+    """``base``: a GenerateOptions template (iterations, resolution...)."""
+    from ..optimise.generate import generate
+
+    rows = []
+    for i, (text, obj) in enumerate(prompts):
+        for name, switch in variants.items():
+            cfg = base.msdi if switch is None else replace(base.msdi, **switch)
+            opts = replace(base, instruction=text, object=obj, out=os.path.join(out, f"{i:02d}", name), msdi=cfg,
+                           prior_only=switch is None, progress=False)
+            t0 = time.time()
+            m = generate(opts, log=lambda *_: None)
+            rows.append({"prompt": text, "variant": name, **{k: m.get(k, float("nan")) for k in METRICS},
+                         "seconds": time.time() - t0})
+            log(f"[{len(rows)}/{len(prompts) * len(variants)}] {text!r} {name}: " +
+                ", ".join(f"{k} {rows[-1][k]:.3g}" for k in METRICS))
+    write_tables(out, rows)
+    return rows
+
+
+def write_tables(out: str, rows: list[dict]) -> None:
+    os.makedirs(out, exist_ok=True)
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=["prompt", "variant"] + METRICS)
+    w.writeheader()
+    w.writerows(rows)
+    atomic_write_bytes(os.path.join(out, "suite.csv"), buf.getvalue().encode())
+    variants = list(dict.fromkeys(r["variant"] for r in rows))
+    mean = {v: {k: float(np.nanmean([r[k] for r in rows if r["variant"] == v])) for k in METRICS} for v in variants}
+    md = ["| variant | " + " | ".join(METRICS) + " |", "|---|" + "---:|" * len(METRICS)]
+    md += [f"| {v} | " + " | ".join(f"{mean[v][k]:.4g}" for k in METRICS) + " |" for v in variants]
+    atomic_write_bytes(os.path.join(out, "suite.md"), ("\n".join(md) + "\n").encode())
+    atomic_write_bytes(os.path.join(out, "suite.json"), json.dumps({"rows": rows, "mean": mean}, indent=1).encode())
+    import imageio.v3 as iio
+
+    tmp = os.path.join(out, ".suite.tmp.png")
+    iio.imwrite(tmp, bar_chart(mean, METRICS[:-1]))
+    os.replace(tmp, os.path.join(out, "suite.png"))
+
+
+def bar_chart(mean: dict, metrics: list[str], panel=(200, 150)) -> np.ndarray:
+    """Panels of bars with labels (Pillow): one panel per metric, one bar per variant, each panel
+    scaled to its largest value; a legend names the variants."""
+    from PIL import Image, ImageDraw
+
+    colors = [(40, 90, 200), (230, 140, 40), (60, 160, 80), (150, 150, 150), (180, 60, 160)]
+    variants = list(mean)
+    pw, ph = panel
+    cols = 4
+    rows = (len(metrics) + cols - 1) // cols
+    im = Image.new("RGB", (cols * pw, rows * ph + 24), "white")
+    d = ImageDraw.Draw(im)
+    for m_i, m in enumerate(metrics):
+        r0, c0 = (m_i // cols) * ph, (m_i % cols) * pw
+        vals = np.array([mean[v][m] for v in variants], float)
+        top = float(np.nanmax(np.abs(vals))) if np.isfinite(vals).any() else 1.0
+        top = top or 1.0
+        d.text((c0 + 8, r0 + 4), m, fill="black")
+        base = r0 + ph - 14
+        d.line([(c0 + 8, base), (c0 + pw - 8, base)], fill="black")
+        bw = (pw - 24) // max(1, len(variants))
+        for k, v in enumerate(vals):
+            if not np.isfinite(v):
+                continue
+            h = int((ph - 44) * abs(v) / top)
+            x = c0 + 12 + k * bw
+            d.rectangle([x, base - h, x + bw - 6, base], fill=colors[k % len(colors)])
+            d.text((x, base - h - 11), f"{v:.2g}", fill="black")
+    y = rows * ph + 6
+    for k, v in enumerate(variants):
+        x = 10 + k * 140
+        d.rectangle([x, y, x + 12, y + 12], fill=colors[k % len(colors)])
+        d.text((x + 18, y), v, fill="black")
+    return np.asarray(im)

@@ -1,0 +1,98 @@
+"""End to end on the embedded defaults (shipped prior, built-in planner, mannequin, procedural
+human and object), tiny settings."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+import torch
+
+from mi_msdi.body.motion import load_motion
+from mi_msdi.optimise.generate import GenerateOptions, generate
+from mi_msdi.optimise.msdi import MSDIConfig, MSDIOptimizer
+
+TINY = dict(res=32, spp=1, count=1500, render_every=30, progress=False, sample_steps=10)
+OUTPUTS = ["plan.json", "plan.png", "motion.npz", "coarse.npz", "view0.mp4", "view3.mp4", "contact_sheet.png",
+           "scene.xml", "metrics.json", "log.txt", "frames/view0/0000.png", "assets/table.ply"]
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("gen") / "run")
+    metrics = generate(GenerateOptions("walk four meters toward a table two meters away", out=out,
+                                       msdi=MSDIConfig(iterations=6, checkpoint_every=3), **TINY), log=lambda m: None)
+    return out, metrics
+
+
+def test_generate_writes_every_output(run):
+    out, metrics = run
+    for f in OUTPUTS:
+        assert os.path.isfile(os.path.join(out, f)), f
+    assert not os.path.exists(out + ".partial")
+    m = json.load(open(os.path.join(out, "metrics.json")))
+    for k in ("pose_variation", "trajectory_length", "optical_flow", "plausibility", "penetration_max_depth",
+              "foot_skating", "jerk", "trajectory_error"):
+        assert k in m and np.isfinite(m[k]), k
+    motion = load_motion(os.path.join(out, "motion.npz"))
+    assert len(motion) == json.load(open(os.path.join(out, "plan.json")))["frames"]
+
+
+def test_scene_xml_rerenders_a_frame(run, variant):
+    import mitsuba as mi
+
+    out, _ = run
+    scene = mi.load_file(os.path.join(out, "scene.xml"), frame=5, spp=1, res=32)
+    img = np.array(mi.render(scene))
+    assert img.shape == (32, 32, 5) and np.isfinite(img).all() and img[..., :3].mean() > 0.05
+
+
+def test_kill_and_resume_gives_the_same_motion(tmp_path, monkeypatch):
+    opts = dict(msdi=MSDIConfig(iterations=6, checkpoint_every=3), **TINY)
+    full = str(tmp_path / "full")
+    generate(GenerateOptions("walk to the table", out=full, **opts), log=lambda m: None)
+    part = str(tmp_path / "part")
+    real = MSDIOptimizer.run
+
+    def killed(self, X0, checkpoint=None, resume=False, progress=True, stop_after=None):
+        real(self, X0, checkpoint=checkpoint, resume=resume, progress=progress, stop_after=3)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(MSDIOptimizer, "run", killed)
+    with pytest.raises(KeyboardInterrupt):
+        generate(GenerateOptions("walk to the table", out=part, **opts), log=lambda m: None)
+    assert os.path.isfile(os.path.join(part + ".partial", "checkpoint.pt")) and not os.path.exists(part)
+    monkeypatch.setattr(MSDIOptimizer, "run", real)
+    generate(GenerateOptions("walk to the table", out=part, resume=True, **opts), log=lambda m: None)
+    a = load_motion(os.path.join(full, "motion.npz")).X
+    b = load_motion(os.path.join(part, "motion.npz")).X
+    torch.testing.assert_close(a, b, atol=1e-5, rtol=0)
+
+
+def test_cli_errors_for_conflicting_flags(tmp_path):
+    from mi_msdi.cli import main
+
+    assert main(["generate", "walk", "--prior-only", "--no-msds", "--out", str(tmp_path / "x")]) == 2
+    assert main(["generate", "walk", "--object", "table", "--object-mesh", "a.obj", "--out", str(tmp_path / "x")]) == 2
+    assert main(["generate", "walk to it", "--object-mesh", str(tmp_path / "missing.obj"), "--out",
+                 str(tmp_path / "x")]) == 2
+
+
+def test_msds_improves_plausibility_over_no_msds(mannequin):
+    """Same coarse (jittered) motion: optimising with MSDS gives a more plausible motion under
+    the prior than the same optimisation without it."""
+    from mi_msdi.metrics.evaluate import plausibility
+    from mi_msdi.optimise.msdi import MSDIProblem
+    from mi_msdi.prior.evaluate import corrupt
+    from mi_msdi.prior.prior import MotionPrior
+    from test_msdi import _through_box
+
+    prior = MotionPrior.load()
+    X0, traj, box = _through_box(mannequin, prior.window)
+    X0 = corrupt(X0, "jitter", seed=0)
+    res = {}
+    for use in (True, False):
+        cfg = MSDIConfig(iterations=40, lr=0.01, use_msds=use, use_collision=False, use_contacts=False)
+        X, _ = MSDIOptimizer(MSDIProblem(mannequin, "a person walks forward", traj, [], prior), cfg).run(X0, progress=False)
+        res[use] = plausibility(X, mannequin, prior)
+    assert res[True] < res[False], res
