@@ -14,7 +14,6 @@ because volprim composites some small Gaussians twice).
 from __future__ import annotations
 
 import argparse
-import statistics
 import time
 
 import numpy as np

@@ -118,7 +118,6 @@ def gaussian_human(props: mi.Properties):
     """
     from mi_msdi.body.motion import Motion, load_motion
     from mi_msdi.render.convert import ellipsoids_dict
-    from mi_msdi.assets.gaussians import GaussianCloud
 
     unknown = [k for k in props.keys() if k not in PARAMETERS]
     if unknown:
@@ -173,18 +172,12 @@ def gaussian_human(props: mi.Properties):
 
 def _transform(cloud, to_world):
     import numpy as np
-    from mi_msdi.assets.gaussians import GaussianCloud
-    from mi_msdi.body.rotations import matrix_to_quaternion, quaternion_multiply
+    from mi_msdi.assets.gaussians import transform_cloud
 
-    M = np.asarray(to_world.matrix, np.float64).reshape(4, 4)
-    A = M[:3, :3]
-    s = np.cbrt(np.linalg.det(A))
-    if s <= 0 or not np.allclose((A / s) @ (A / s).T, np.eye(3), atol=1e-4):
-        raise _error("parameter 'to_world' must be a rotation, uniform scale and translation")
-    R = torch.tensor(A / s)
-    q = matrix_to_quaternion(R).float().expand(len(cloud), 4)
-    return GaussianCloud(cloud.means @ torch.tensor(A.T, dtype=torch.float32) + torch.tensor(M[:3, 3], dtype=torch.float32),
-                         quaternion_multiply(q, cloud.quats), cloud.scales * float(s), cloud.opacities, cloud.sh)
+    try:
+        return transform_cloud(cloud, np.asarray(to_world.matrix, np.float64).reshape(4, 4))
+    except ValueError as e:
+        raise _error(f"parameter 'to_world': {e}") from None
 
 
 def register():

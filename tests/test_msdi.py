@@ -1,12 +1,10 @@
-import json
-import os
 
 import numpy as np
 import pytest
 import torch
 
 from mi_msdi.assets.objects import procedural_object
-from mi_msdi.body.motion import Motion, X_from_axis_angle
+from mi_msdi.body.motion import X_from_axis_angle
 from mi_msdi.optimise import losses as L
 from mi_msdi.optimise.msdi import MSDIConfig, MSDIOptimizer, MSDIProblem, MSDIWeights
 from mi_msdi.planning.plan import Plan, Waypoint

@@ -10,7 +10,7 @@ from mi_msdi.assets.objects import procedural_object
 from mi_msdi.planning.builtin import parse_distance, plan_builtin
 from mi_msdi.planning.llm import LLMConfig, LLMPlanner, make_plan
 from mi_msdi.planning.plan import ObjectInfo, PlanError, SceneDescription, extract_json, parse_plan
-from mi_msdi.planning.refine import GAITS, RefineOptions, inflated_rects, point_in_rect, refine
+from mi_msdi.planning.refine import GAITS, inflated_rects, point_in_rect, refine
 
 
 def scene_with(instruction, kind="table", pos=(0.0, 2.0), start=(0.0, 0.0)):

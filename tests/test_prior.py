@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from mi_msdi.body.motion import DIM, Motion, X_from_axis_angle, joint_positions
-from mi_msdi.prior.diffusion import Schedule, cosine_alphas_cumprod
+from mi_msdi.prior.diffusion import cosine_alphas_cumprod
 from mi_msdi.prior.guidance import MSDS, MSDSConfig, WEIGHTINGS
 from mi_msdi.prior.model import MDM, MDMConfig, load_official_state_dict
 from mi_msdi.prior.prior import MotionPrior, PriorError, TrainConfig, default_checkpoint, train_prior

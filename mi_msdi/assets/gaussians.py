@@ -104,6 +104,22 @@ class GaussianCloud:
                                 ("means", "quats", "scales", "opacities", "sh")})
 
 
+def transform_cloud(cloud: GaussianCloud, matrix) -> GaussianCloud:
+    """Apply a 4x4 similarity transform (rotation, uniform scale, translation) to a cloud.
+    SH coefficients of degree > 0 are not rotated (view-dependent colour keeps its old frame)."""
+    from ..body.rotations import matrix_to_quaternion, quaternion_multiply
+
+    M = np.asarray(matrix, np.float64).reshape(4, 4)
+    A = M[:3, :3]
+    s = np.cbrt(np.linalg.det(A))
+    if not np.all(np.isfinite(M)) or s <= 0 or not np.allclose((A / s) @ (A / s).T, np.eye(3), atol=1e-4):
+        raise ValueError("to_world for Gaussians must be a rotation, uniform scale and translation")
+    q = matrix_to_quaternion(torch.tensor(A / s)).float().expand(len(cloud), 4)
+    return GaussianCloud(cloud.means @ torch.tensor(A.T, dtype=torch.float32) + torch.tensor(M[:3, 3], dtype=torch.float32),
+                         quaternion_multiply(q, cloud.quats), cloud.scales * float(s), cloud.opacities, cloud.sh,
+                         dict(cloud.extras))
+
+
 # ---------------------------------------------------------------------------------------------
 # PLY
 # ---------------------------------------------------------------------------------------------

@@ -15,8 +15,8 @@ import numpy as np
 import torch
 import trimesh
 
-from ..body.rotations import matrix_to_quaternion, quaternion_multiply
-from .gaussians import GaussianCloud, read_ply, rgb_to_sh_dc
+from ..body.rotations import matrix_to_quaternion
+from .gaussians import GaussianCloud, read_ply, rgb_to_sh_dc, transform_cloud
 
 
 class ObjectError(ValueError):
@@ -181,15 +181,8 @@ def load_mesh_object(path: str, to_world=None, name: str | None = None, color=(0
 def load_gaussian_object(path: str, to_world=None, name: str | None = None) -> SceneObject:
     """A user 3DGS PLY (e.g. DreamGaussian output) with an optional similarity ``to_world``."""
     cloud = read_ply(path)
-    T = _check_transform(to_world, path)
-    A = T[:3, :3]
-    s = np.cbrt(np.linalg.det(A))
-    if s <= 0 or not np.allclose(A / s @ (A / s).T, np.eye(3), atol=1e-4):
-        raise ObjectError(f"{path}: to_world for a Gaussian object must be a rotation, uniform scale and "
-                          f"translation")
-    Rw = torch.tensor(A / s, dtype=torch.float32)
-    qw = matrix_to_quaternion(Rw.double()).float()
-    cloud = GaussianCloud(means=cloud.means @ (Rw.T * float(s)) + torch.tensor(T[:3, 3], dtype=torch.float32),
-                          quats=quaternion_multiply(qw.expand(len(cloud), 4), cloud.quats),
-                          scales=cloud.scales * float(s), opacities=cloud.opacities, sh=cloud.sh)
+    try:
+        cloud = transform_cloud(cloud, _check_transform(to_world, path))
+    except ValueError as e:
+        raise ObjectError(f"{path}: {e}") from None
     return SceneObject(name or os.path.splitext(os.path.basename(path))[0], cloud, None)

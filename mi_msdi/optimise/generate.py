@@ -10,7 +10,6 @@ An interrupted run leaves ``<out>.partial/`` with a checkpoint; ``--resume`` con
 from __future__ import annotations
 
 import json
-import math
 import os
 import re
 import shutil
@@ -24,9 +23,9 @@ from ..assets.human import GaussianHuman
 from ..assets.objects import SceneObject, load_gaussian_object, load_mesh_object, procedural_object
 from ..assets.ply import atomic_write_bytes
 from ..body.models import BodyModel, load_body
-from ..body.motion import Motion, body_inputs, join_X, save_motion, split_X
+from ..body.motion import Motion, join_X, save_motion, split_X
 from ..body.rotations import matrix_to_6d, rotation_6d_to_matrix, rotation_about_y
-from ..planning.builtin import find_object, parse_distance
+from ..planning.builtin import parse_distance
 from ..planning.llm import LLMConfig, make_plan
 from ..planning.plan import ObjectInfo, SceneDescription
 from ..planning.refine import Trajectory, refine
@@ -251,7 +250,7 @@ def generate(o: GenerateOptions, log=print) -> dict:
     metrics = motion_metrics(X, body, traj, objects, prior, views=views)
     metrics["seconds"] = time.time() - t0
     atomic_write_bytes(os.path.join(work, "metrics.json"), json.dumps(metrics, indent=1).encode())
-    say(f"metrics: " + ", ".join(f"{k} {v:.4g}" for k, v in metrics.items() if isinstance(v, float)))
+    say("metrics: " + ", ".join(f"{k} {v:.4g}" for k, v in metrics.items() if isinstance(v, float)))
     atomic_write_bytes(os.path.join(work, "log.txt"), ("\n".join(lines) + "\n").encode())
     ck = os.path.join(work, "checkpoint.pt")
     if os.path.isfile(ck):

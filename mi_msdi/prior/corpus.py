@@ -23,8 +23,8 @@ import numpy as np
 import torch
 
 from ..body.models import BodyModel, MannequinBody
-from ..body.motion import DIM, FPS, Motion, X_from_axis_angle, canonical_6d, joint_positions, resample
-from ..body.rotations import matrix_to_6d, matrix_to_axis_angle, rotation_about_y
+from ..body.motion import FPS, Motion, canonical_6d, joint_positions, resample
+from ..body.rotations import matrix_to_6d, rotation_about_y
 from .retarget import leg_length, positions_to_rotations
 from .sources import deepmimic_loops, find_pybullet_motions, read_bvh_as_smplx, read_deepmimic
 

@@ -13,7 +13,7 @@ import io
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from importlib.resources import files
 
 import numpy as np
@@ -22,7 +22,7 @@ import torch
 from ..body.motion import DIM, FPS, canonical_6d
 from .diffusion import Inpaint, Schedule, guided_x0, sample
 from .model import MDM, MDMConfig
-from .text import MiniLMEncoder, TableEncoder, TextEncoder
+from .text import MiniLMEncoder, TextEncoder
 
 DEFAULT_CHECKPOINT = "prior.pt"
 
@@ -143,8 +143,6 @@ class MotionPrior:
         if missing or unexpected:
             raise PriorError(f"{path}: checkpoint does not match its config (missing {missing[:3]}, "
                              f"unexpected {unexpected[:3]})")
-        if text_encoder is None and ck.get("info", {}).get("text_table"):
-            pass
         return cls(model, ck["mean"], ck["std"], ck["window"], text_encoder, ck.get("info", {}))
 
 
