@@ -3,7 +3,7 @@
 Commands
     info     what mi_msdi runs on (variant, libLLVM, versions)
     demo     render the embedded Gaussian human and a table from the 4 default views
-    render   render a Mitsuba scene XML (with mi_msdi's plugins) to EXR + PNG
+    render   render a Mitsuba scene XML to EXR + PNG, or a generated run (--final, lit Gaussians)
     bind     bind a canonical-pose 3DGS human PLY to a body and write it as one bound PLY
     generate the main job: instruction -> plan -> prior sample -> MSDI -> renders + metrics
     eval     metrics of a run, or the evaluation suite (--suite)
@@ -134,6 +134,15 @@ def cmd_render(args) -> int:
 
     from .render.images import write_exr, write_png
 
+    if os.path.isdir(args.scene):
+        if not args.final:
+            raise CLIError(f"{args.scene} is a folder: add --final to render a generated run, or give a scene XML")
+        from .render.final import FinalOptions, render_final
+
+        render_final(FinalOptions(args.scene, out=args.out if args.out != "render.exr" else None,
+                                  spp=args.spp or 64, res=args.res, camera=args.camera, view=args.view or "filmic",
+                                  exposure=args.exposure, frames=args.frames, count=args.count))
+        return 0
     if not os.path.isfile(args.scene):
         raise CLIError(f"{args.scene}: scene file not found")
     overrides = {}
@@ -150,7 +159,7 @@ def cmd_render(args) -> int:
     base = os.path.splitext(args.out)[0]
     write_exr(base + ".exr", img, channels=("R", "G", "B", "A", "depth")[: img.shape[-1]] if img.shape[-1] <= 5
               else tuple(f"C{i}" for i in range(img.shape[-1])))
-    write_png(base + ".png", img[..., :3])
+    write_png(base + ".png", img[..., :3], args.exposure, args.view or "srgb")
     print(f"render: wrote {base}.exr and {base}.png ({img.shape[1]}x{img.shape[0]})")
     return 0
 
@@ -340,6 +349,14 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--spp", type=int, default=0, help="override the scene's sample count")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("-D", "--define", action="append", help="scene parameter NAME=VALUE ($name in the XML)")
+    r.add_argument("--final", action="store_true", help="SCENE is a run folder: physically-based final render")
+    r.add_argument("--camera", default="default", choices=["default", "turntable", "follow"])
+    r.add_argument("--view", default=None, choices=["srgb", "filmic"],
+                   help="view transform of PNG/MP4 (default: filmic for --final, srgb otherwise)")
+    r.add_argument("--exposure", type=float, default=0.0, help="exposure in stops")
+    r.add_argument("--frames", default="all", help="'all' or START:STOP:STEP (final renders)")
+    r.add_argument("--res", type=int, default=384)
+    r.add_argument("--count", type=int, default=30000, help="Gaussians of the procedural human (final renders)")
     r.set_defaults(func=cmd_render)
 
     b = sub.add_parser("bind", help="bind a canonical-pose 3DGS human PLY to a body")

@@ -1,6 +1,7 @@
 """Mitsuba plugins of mi_msdi, installed as ``mi_msdi.plugins`` (one plugin per file).
 
 - ``gaussian_rf`` (:mod:`.gaussian_rf`): Gaussian radiance-field integrator with lit surfaces.
+- ``gaussian_lit`` (:mod:`.gaussian_lit`): lit Gaussians (albedo, shadows) for final renders.
 - ``gaussian_human`` (:mod:`.gaussian_human`): a 3D-Gaussian human posed by a body + motion.
 
 ``import mi_msdi`` registers them for the selected variant. Mitsuba keeps Python plugins per
@@ -13,7 +14,7 @@ from __future__ import annotations
 import importlib
 import sys
 
-_MODULES = ("gaussian_rf", "gaussian_human")
+_MODULES = ("gaussian_rf", "gaussian_lit", "gaussian_human")  # gaussian_lit builds on gaussian_rf
 _registered_for: set[str] = set()
 
 

@@ -9,7 +9,7 @@ import torch
 PARAMETERS = {
     "gaussians": "a 3DGS PLY of the human in canonical SMPL-X pose, or 'procedural' (default)",
     "body": "'mannequin' (default, embedded) or an SMPL-X model file / folder",
-    "motion": "a motion .npz (SMPL-X/AMASS keys, 20 fps); rest pose standing on y=0 when absent",
+    "motion": "a motion .npz (SMPL-X/AMASS keys, 20 fps); rest pose standing on y=0 when absent or empty",
     "frame": "frame index into the motion (default 0)",
     "extent": "ellipsoid shell extent in standard deviations (default 3.0)",
     "count": "number of Gaussians of the procedural human (default 30000)",
@@ -149,7 +149,7 @@ def gaussian_human(props: mi.Properties):
 
     try:
         human = _human(gaussians, body, count, seed)
-        if props.has_property("motion"):
+        if props.has_property("motion") and str(props["motion"]).strip():
             motion = load_motion(_resolve(str(props["motion"])))
         else:
             motion = Motion.rest(1, transl=(0.0, human.body.floor_offset(), 0.0))

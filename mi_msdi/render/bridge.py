@@ -182,6 +182,12 @@ class GaussianRenderer:
             out[f"{name}.sh_coeffs"] = sh_coeffs(sh).reshape(-1)
         return out
 
+    def motion_inputs(self, name: str, human, X_frame: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Inputs that pose cloud ``name`` with ``human`` (a GaussianHuman) at motion frame
+        ``X_frame`` (135,), differentiably: an image loss on the render reaches X."""
+        means, quats, scales = human.pose(X_frame.reshape(1, -1))
+        return self.cloud_inputs(name, means=means[0], quats=quats[0], scales=scales[0])
+
     # -- rendering -------------------------------------------------------------------------------
 
     def render(self, inputs: dict[str, torch.Tensor] | None = None, sensor: int = 0, seed: int = 0,

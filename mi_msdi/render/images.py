@@ -29,12 +29,32 @@ def linear_to_srgb(rgb: np.ndarray, exposure: float = 0.0) -> np.ndarray:
     return np.clip(colour.cctf_encoding(x, function="sRGB"), 0.0, 1.0)
 
 
+VIEWS = ("srgb", "filmic")
+
+
+def aces_filmic(x: np.ndarray) -> np.ndarray:
+    """ACES filmic tone curve (Narkowicz 2015 fit of the RRT+ODT), linear -> display-linear [0,1]."""
+    x = np.clip(np.asarray(x, np.float64), 0.0, None)
+    return np.clip((x * (2.51 * x + 0.03)) / (x * (2.43 * x + 0.59) + 0.14), 0.0, 1.0)
+
+
+def view_transform(rgb: np.ndarray, view: str = "srgb", exposure: float = 0.0) -> np.ndarray:
+    """Linear Rec.709 radiance -> display sRGB in [0,1]: a plain sRGB encode, or the filmic tone
+    curve first (highlights roll off instead of clipping). ``exposure`` in stops."""
+    if view not in VIEWS:
+        raise ValueError(f"unknown view transform {view!r}; choose one of {VIEWS}")
+    x = np.clip(_as_numpy(rgb) * (2.0 ** exposure), 0.0, None)
+    if view == "filmic":
+        x = aces_filmic(x)
+    return np.clip(colour.cctf_encoding(x, function="sRGB"), 0.0, 1.0)
+
+
 def srgb_to_linear(rgb: np.ndarray) -> np.ndarray:
     return colour.cctf_decoding(np.clip(_as_numpy(rgb), 0.0, 1.0), function="sRGB")
 
 
-def to_uint8(rgb_linear: np.ndarray, exposure: float = 0.0) -> np.ndarray:
-    return np.round(linear_to_srgb(rgb_linear, exposure) * 255.0).astype(np.uint8)
+def to_uint8(rgb_linear: np.ndarray, exposure: float = 0.0, view: str = "srgb") -> np.ndarray:
+    return np.round(view_transform(rgb_linear, view, exposure) * 255.0).astype(np.uint8)
 
 
 def _atomic(path: str, write) -> None:
@@ -51,13 +71,13 @@ def _atomic(path: str, write) -> None:
         raise
 
 
-def write_png(path: str, img, exposure: float = 0.0) -> None:
+def write_png(path: str, img, exposure: float = 0.0, view: str = "srgb") -> None:
     """Write (H,W,3|4+) linear radiance as an 8-bit sRGB PNG (RGB, or RGBA when a 4th channel
-    holds alpha)."""
+    holds alpha) through the view transform ``view`` ('srgb' or 'filmic')."""
     import imageio.v3 as iio
 
     a = _as_numpy(img)
-    rgb = to_uint8(a[..., :3], exposure)
+    rgb = to_uint8(a[..., :3], exposure, view)
     if a.shape[-1] >= 4:
         alpha = np.round(np.clip(a[..., 3:4], 0, 1) * 255).astype(np.uint8)
         rgb = np.concatenate([rgb, alpha], -1)
@@ -92,7 +112,7 @@ def read_exr(path: str) -> dict[str, np.ndarray]:
         return {name: np.array(ch.pixels) for name, ch in f.channels().items()}
 
 
-def write_video(path: str, frames: list, fps: float = 20.0, exposure: float = 0.0) -> None:
+def write_video(path: str, frames: list, fps: float = 20.0, exposure: float = 0.0, view: str = "srgb") -> None:
     """Write linear frames (H,W,3+) as an H.264 MP4 (imageio-ffmpeg's bundled ffmpeg)."""
     import imageio.v2 as iio2
 
@@ -100,7 +120,7 @@ def write_video(path: str, frames: list, fps: float = 20.0, exposure: float = 0.
         with iio2.get_writer(p, format="FFMPEG", fps=fps, codec="libx264", quality=8,
                              macro_block_size=1, ffmpeg_log_level="error") as w:
             for fr in frames:
-                w.append_data(to_uint8(_as_numpy(fr)[..., :3], exposure))
+                w.append_data(to_uint8(_as_numpy(fr)[..., :3], exposure, view))
 
     _atomic(path, write)
 

@@ -1,0 +1,148 @@
+"""Physically-based final renders of a generated run (``mi-msdi render RUN_DIR --final``).
+
+The human's Gaussians are *lit* (``gaussian_lit``: colour as albedo, direct light from every
+emitter with shadows through the Gaussians' transmittance, environment light), objects and the
+floor have Mitsuba BSDFs, and the studio has a key and a fill area light and a sky. Cameras: the
+4 default views, a turntable, or a follow camera that tracks the root. Output per camera: EXR
+frames (linear Rec.709, RGB + alpha + depth), PNG frames and an MP4 through a view transform
+(plain sRGB or filmic), with exposure control.
+"""
+
+from __future__ import annotations
+
+import glob
+import json
+import math
+import os
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+import mitsuba as mi
+
+from ..assets.human import GaussianHuman
+from ..body.models import load_body
+from ..body.motion import load_motion
+from .bridge import Camera, framing_cameras
+from .convert import ellipsoids_dict
+from .images import write_exr, write_png, write_video
+
+CAMERAS = ("default", "turntable", "follow")
+
+
+@dataclass
+class FinalOptions:
+    run: str
+    out: str | None = None  # default: RUN/final
+    spp: int = 64
+    res: int = 384
+    camera: str = "default"
+    view: str = "filmic"
+    exposure: float = 0.0
+    frames: str = "all"  # "all", or "start:stop:step"
+    count: int = 30000
+    human_ply: str | None = None
+    smplx: str | None = None
+    progress: bool = True
+
+
+def studio(asset_dir: str, floor_size: float = 10.0) -> dict:
+    """Floor, object meshes found in ``asset_dir``, key + fill area lights and a sky."""
+    from ..assets.objects import FURNITURE
+
+    shapes = {}
+    for path in sorted(glob.glob(os.path.join(asset_dir, "*.ply"))):
+        name = os.path.splitext(os.path.basename(path))[0]
+        col = FURNITURE.get(name, (None, (0.6, 0.6, 0.6)))[1]
+        shapes[name] = {"type": "ply", "filename": path, "face_normals": True,
+                        "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": list(col)}}}
+    shapes["floor"] = {"type": "rectangle", "to_world": mi.ScalarTransform4f().rotate([1, 0, 0], -90).scale(floor_size / 2),
+                       "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.5, 0.5, 0.52]}}}
+    look = lambda o, t: mi.ScalarTransform4f().look_at(origin=o, target=t, up=[0, 1, 0]).scale(1.2)  # noqa: E731
+    shapes["key"] = {"type": "rectangle", "to_world": look([2.5, 4.0, 3.5], [0, 0.8, 1.5]),
+                     "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [9.0, 8.5, 8.0]}}}
+    shapes["fill"] = {"type": "rectangle", "to_world": look([-3.5, 2.5, 1.0], [0, 0.8, 1.5]),
+                      "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [2.0, 2.2, 2.6]}}}
+    shapes["sky"] = {"type": "constant", "radiance": {"type": "rgb", "value": [0.25, 0.3, 0.38]}}
+    return shapes
+
+
+def cameras_for(kind: str, pelvis: np.ndarray, scene_points: np.ndarray, frames: list[int], res: int,
+                ) -> list[list[Camera]]:
+    """Per frame, the cameras to render: 4 default views, one turntable view, or one follow view."""
+    if kind not in CAMERAS:
+        raise ValueError(f"unknown camera {kind!r}; choose one of {CAMERAS}")
+    base = framing_cameras(scene_points, width=res, height=res)
+    if kind == "default":
+        return [base for _ in frames]
+    center = np.asarray(base[0].target)
+    radius = float(np.linalg.norm(np.asarray(base[0].origin) - center))
+    out = []
+    for k, f in enumerate(frames):
+        if kind == "turntable":
+            a = 2 * math.pi * k / max(1, len(frames))
+            o = center + radius * np.array([math.cos(0.26) * math.sin(a), math.sin(0.26), math.cos(0.26) * math.cos(a)])
+            out.append([Camera(tuple(o), tuple(center), width=res, height=res)])
+        else:  # follow: behind-left of the root, looking at it
+            p = pelvis[f]
+            o = p + np.array([2.2, 0.6, -3.0])
+            out.append([Camera(tuple(o), tuple(p - np.array([0, 0.2, 0])), fov=45, width=res, height=res)])
+    return out
+
+
+def _frames(spec: str, n: int) -> list[int]:
+    if spec == "all":
+        return list(range(n))
+    parts = [int(p) if p else None for p in spec.split(":")]
+    return list(range(n))[slice(*parts)]
+
+
+def render_final(o: FinalOptions, log=print) -> str:
+    from tqdm import tqdm
+
+    motion_path = os.path.join(o.run, "motion.npz")
+    if not os.path.isfile(motion_path):
+        raise FileNotFoundError(f"{o.run}: no motion.npz; give a folder written by `mi-msdi generate`")
+    motion = load_motion(motion_path)
+    body = load_body(o.smplx or "mannequin")
+    human = GaussianHuman.create(o.human_ply or "procedural", body, count=o.count)
+    frames = _frames(o.frames, len(motion))
+    if not frames:
+        raise ValueError(f"--frames {o.frames!r} selects no frame of the {len(motion)}")
+    out = o.out or os.path.join(o.run, "final")
+    with torch.no_grad():
+        means, quats, scales = human.pose(motion.X[frames])
+    pelvis = (motion.X[:, :3] + body.rest_joints()[0]).numpy()
+    pts = [means.reshape(-1, 3)[::40].numpy()]
+    plan_path = os.path.join(o.run, "plan.json")
+    if os.path.isfile(plan_path):
+        for ob in json.load(open(plan_path))["scene"]["objects"]:
+            pts.append(np.array([ob["aabb_min"], ob["aabb_max"]]))
+    cams = cameras_for(o.camera, pelvis, np.concatenate(pts), frames, o.res)
+    shapes = studio(os.path.join(o.run, "assets"))
+    integrator = mi.load_dict({"type": "gaussian_lit", "aovs": True})
+    videos: dict[int, list] = {}
+    with tqdm(total=len(frames) * len(cams[0]), desc="final render", unit="img", disable=not o.progress) as bar:
+        for k, f in enumerate(frames):
+            from ..assets.gaussians import GaussianCloud
+
+            cloud = GaussianCloud(means[k], quats[k], scales[k], human.cloud.opacities, human.cloud.sh)
+            desc = {"type": "scene", "human": ellipsoids_dict(cloud), **shapes}
+            for v, cam in enumerate(cams[k]):
+                desc[f"cam{v}"] = cam.to_dict(o.spp)
+            scene = mi.load_dict(desc)
+            for v in range(len(cams[k])):
+                img = np.array(integrator.render(scene, sensor=v, seed=f, spp=o.spp))
+                if not np.all(np.isfinite(img)):
+                    raise RuntimeError(f"frame {f}: the render holds NaN/inf")
+                write_exr(os.path.join(out, f"view{v}", f"{f:04d}.exr"), img)
+                write_png(os.path.join(out, f"view{v}", f"{f:04d}.png"), img[..., :3], o.exposure, o.view)
+                videos.setdefault(v, []).append(img[..., :3])
+                bar.update()
+    for v, imgs in videos.items():
+        if len(imgs) > 1:
+            write_video(os.path.join(out, f"{o.camera}_view{v}.mp4"), imgs, fps=motion.fps, exposure=o.exposure,
+                        view=o.view)
+    log(f"final render: {len(frames)} frames x {len(cams[0])} views at {o.spp} spp -> {out}/")
+    return out

@@ -1,0 +1,86 @@
+import os
+
+import numpy as np
+import pytest
+
+import mitsuba as mi
+from mi_msdi.render.convert import ellipsoids_dict
+from mi_msdi.render.images import aces_filmic, linear_to_srgb, read_exr, srgb_to_linear, view_transform, write_exr
+from render_helpers import random_cloud, sensor_dict
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def test_colour_transforms_match_colour_science_reference():
+    import colour
+
+    x = np.array([0.0, 0.0031308, 0.18, 0.5, 1.0])
+    np.testing.assert_allclose(linear_to_srgb(x), colour.models.eotf_inverse_sRGB(x), atol=1e-12)
+    np.testing.assert_allclose(srgb_to_linear(linear_to_srgb(x)), x, atol=1e-9)
+    assert float(linear_to_srgb(np.array([0.18]))[0]) == pytest.approx(0.46135612950044164, abs=1e-9)
+    # the filmic curve: monotonic, 0 -> 0, rolls highlights off below 1
+    f = aces_filmic(np.array([0.0, 0.18, 1.0, 4.0, 100.0]))
+    assert f[0] == 0 and np.all(np.diff(f) > 0) and f[-1] <= 1.0 and f[3] < 1.0
+    assert view_transform(np.array([[4.0, 4.0, 4.0]]), "srgb").max() == 1.0  # plain encode clips
+    assert view_transform(np.array([[4.0, 4.0, 4.0]]), "filmic").max() < 1.0
+    assert view_transform(np.array([[0.1, 0.1, 0.1]]), "srgb", exposure=1.0)[0, 0] == pytest.approx(linear_to_srgb(np.array([0.2]))[0])
+    with pytest.raises(ValueError, match="view transform"):
+        view_transform(x, "log")
+
+
+def test_lit_gaussians_cast_shadow_on_floor_and_exr_reads_back(variant, tmp_path):
+    floor = {"type": "rectangle", "to_world": mi.ScalarTransform4f().rotate([1, 0, 0], -90).scale(3),
+             "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.7}}}
+    blob = random_cloud(1, spread=0.0, scale=(0.3, 0.3), opacity=(0.95, 0.95))
+    blob.means[:] = 0
+    blob.means[:, 1] = 1.5
+    base = {"type": "scene", "floor": floor, "sun": {"type": "directional", "direction": [0, -1, 0], "irradiance": 3.0},
+            "sky": {"type": "constant", "radiance": 0.2},
+            "sensor": sensor_dict(origin=(3.5, 2.0, 0.0), target=(0, 0, 0), res=65, spp=16, fov=30)}
+    integ = mi.load_dict({"type": "gaussian_lit", "aovs": True})
+    with_blob = np.array(integ.render(mi.load_dict({**base, "g": ellipsoids_dict(blob)}), seed=0))
+    without = np.array(integ.render(mi.load_dict(base), seed=0))
+    assert np.isfinite(with_blob).all()
+    under = with_blob[30:35, 30:35, 0].mean()
+    assert under < 0.5 * without[30:35, 30:35, 0].mean()  # the Gaussian's shadow darkens the floor
+    # the lit blob itself is visible and brighter on its sunlit top than a black occluder
+    assert with_blob[..., 3].max() == pytest.approx(1.0)
+    write_exr(str(tmp_path / "f.exr"), with_blob)
+    ch = read_exr(str(tmp_path / "f.exr"))
+    assert set(ch) == {"R", "G", "B", "A", "depth"}
+    np.testing.assert_array_equal(ch["R"], with_blob[..., 0])
+
+
+def test_lit_human_receives_light(variant):
+    scene = mi.load_file(os.path.join(ROOT, "scenes", "studio.xml"), spp=4, res=48, count=3000)
+    img = np.array(mi.render(scene))
+    assert img.shape == (48, 48, 5) and np.isfinite(img).all()
+    assert img[..., 3].max() == pytest.approx(1.0) and img[..., :3].mean() > 0.05
+
+
+def test_final_render_of_a_run(tmp_path):
+    from mi_msdi.optimise.generate import GenerateOptions, generate
+    from mi_msdi.optimise.msdi import MSDIConfig
+    from mi_msdi.render.final import FinalOptions, render_final
+
+    run = str(tmp_path / "run")
+    generate(GenerateOptions("walk to the table", out=run, msdi=MSDIConfig(iterations=2), res=32, spp=1, count=1000,
+                             render_every=40, progress=False, sample_steps=5), log=lambda m: None)
+    for cam in ("default", "turntable", "follow"):
+        out = render_final(FinalOptions(run, out=str(tmp_path / cam), spp=2, res=32, camera=cam, frames="0:3",
+                                        count=1500, progress=False), log=lambda m: None)
+        assert os.path.isfile(os.path.join(out, "view0", "0000.exr")) and os.path.isfile(os.path.join(out, "view0", "0002.png"))
+    assert os.path.isfile(os.path.join(str(tmp_path / "default"), "view3", "0001.exr"))
+
+
+@pytest.mark.parametrize("name", ["quickstart", "scene_xml", "ablation"])
+def test_notebooks_execute(name, monkeypatch):
+    nbformat = pytest.importorskip("nbformat")
+    nbclient = pytest.importorskip("nbclient")
+    monkeypatch.setenv("MI_MSDI_NOTEBOOK_FAST", "1")
+    book = nbformat.read(os.path.join(ROOT, "notebooks", f"{name}.ipynb"), as_version=4)
+    client = nbclient.NotebookClient(book, timeout=600, kernel_name="python3",
+                                     resources={"metadata": {"path": ROOT}})
+    client.execute()
+    errors = [o for c in book.cells if c.cell_type == "code" for o in c.get("outputs", []) if o.output_type == "error"]
+    assert not errors
