@@ -462,7 +462,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     for name, low in (("frames", 1), ("res", 8), ("spp", 0), ("steps", 1), ("count", 1)):
-        if getattr(args, name, low) < low:
+        value = getattr(args, name, low)
+        if isinstance(value, int) and value < low:
             parser.error(f"--{name} must be >= {low}")
     try:
         import mi_msdi  # noqa: F401  (variant + plugins; may raise LLVMNotFoundError)
