@@ -204,3 +204,21 @@ def test_shipped_prior_loads_and_beats_corruptions():
     for kind in ("jitter", "frozen"):
         bad = denoising_error(prior, torch.stack([corrupt(x, kind, i) for i, x in enumerate(X)]), texts, ts=(50, 200))
         assert all(bad[t] > clean[t] for t in clean), (kind, clean, bad)
+
+
+def test_shipped_prior_msds_repair_on_a_held_out_window(mannequin):
+    """MSDS alone (root held) on a jittered held-out walk: closer to the clean walk, far less
+    jerky, not frozen."""
+    from mi_msdi.metrics import motion as M
+    from mi_msdi.prior.evaluate import corrupt, msds_repair
+
+    prior = MotionPrior.load()
+    ref = np.load(os.path.join(os.path.dirname(default_checkpoint()), "prior_eval_windows.npz"))
+    x0 = torch.from_numpy(ref["X"][0])
+    bad = corrupt(x0, "jitter")
+    fixed = msds_repair(prior, bad, str(ref["texts"][0]), steps=60)
+    J = lambda Y: joint_positions(Y, mannequin)  # noqa: E731
+    with torch.no_grad():
+        assert (J(fixed) - J(x0)).norm(dim=-1).mean() < (J(bad) - J(x0)).norm(dim=-1).mean()
+        assert M.jerk(J(fixed)) < 0.2 * M.jerk(J(bad))
+        assert M.pose_variation(fixed) > 0.2 * M.pose_variation(x0)

@@ -55,18 +55,22 @@ def denoising_error(prior: MotionPrior, X: torch.Tensor, texts: list[str], ts=(5
     return out
 
 
-def msds_repair(prior: MotionPrior, X: torch.Tensor, text: str, steps: int = 60, lr: float = 0.01,
+def msds_repair(prior: MotionPrior, X: torch.Tensor, text: str, steps: int = 60, lr: float = 0.2,
                 seed: int = 0, cfg: MSDSConfig | None = None) -> torch.Tensor:
-    """Optimise X (N,135) with the MSDS loss alone (Adam)."""
-    guide = MSDS(prior, cfg or MSDSConfig(samples=2))
+    """MSDS alone on a window X (N,135): gradient descent in the prior's normalised units (the
+    step is ``lr * w(t) (x - x̂0)``), with the root translation held, as the trajectory term
+    holds it in MSDI (without it the prior lets the root drift)."""
+    guide = MSDS(prior, cfg or MSDSConfig(samples=2, t_range=(0.02, 0.98), t_range_end=(0.02, 0.2)))
     Y = X.clone().requires_grad_(True)
-    opt = torch.optim.Adam([Y], lr=lr)
     g = torch.Generator().manual_seed(seed)
     emb = prior.embed([text])
+    precondition = prior.std ** 2  # d/dX = (d/dx) / std, so std² turns it into a step in x
     for i in range(steps):
-        opt.zero_grad()
+        Y.grad = None
         guide(Y, emb, progress=i / max(1, steps - 1), generator=g)["loss"].backward()
-        opt.step()
+        with torch.no_grad():
+            Y.grad[:, :3] = 0.0
+            Y -= lr * precondition * Y.grad
     return Y.detach()
 
 
@@ -95,17 +99,20 @@ def evaluate_prior(prior: MotionPrior, corpus: str, opts: EvalOptions | None = N
     for kind in ("jitter", "sliding", "frozen"):
         Xc = torch.stack([corrupt(x, kind, seed=i) for i, x in enumerate(X)])
         report["denoising"][kind] = denoising_error(prior, Xc, texts, seed=opts.seed)
-    # MSDS repair of a jittered held-out window
-    x0, txt = X[0], texts[0]
-    bad = corrupt(x0, "jitter")
-    fixed = msds_repair(prior, bad, txt, steps=opts.msds_steps, seed=opts.seed)
+    # MSDS repair of jittered held-out windows (means over up to 4 windows)
     J = lambda Y: joint_positions(Y, body)  # noqa: E731
-    with torch.no_grad():
-        dist = lambda A, B: float((J(A) - J(B)).norm(dim=-1).mean())  # noqa: E731
-        report["msds_repair"] = {
-            "text": txt, "distance_before": dist(bad, x0), "distance_after": dist(fixed, x0),
-            "jerk_clean": M.jerk(J(x0)), "jerk_before": M.jerk(J(bad)), "jerk_after": M.jerk(J(fixed)),
-            "pose_variation_clean": M.pose_variation(x0), "pose_variation_after": M.pose_variation(fixed)}
+    rows = []
+    for x0, txt in list(zip(X, texts))[:4]:
+        bad = corrupt(x0, "jitter")
+        fixed = msds_repair(prior, bad, txt, steps=opts.msds_steps, seed=opts.seed)
+        with torch.no_grad():
+            dist = lambda A, B: float((J(A) - J(B)).norm(dim=-1).mean())  # noqa: E731
+            rows.append({"distance_before": dist(bad, x0), "distance_after": dist(fixed, x0),
+                         "jerk_clean": M.jerk(J(x0)), "jerk_before": M.jerk(J(bad)), "jerk_after": M.jerk(J(fixed)),
+                         "pose_variation_clean": M.pose_variation(x0), "pose_variation_after": M.pose_variation(fixed)})
+    report["msds_repair"] = {"text": f"{len(rows)} held-out windows",
+                             **{k: float(np.mean([r[k] for r in rows])) for k in rows[0]},
+                             "windows_closer": int(sum(r["distance_after"] < r["distance_before"] for r in rows))}
     # samples vs training data
     if opts.samples:
         train_idx = np.flatnonzero(~d["holdout"])
@@ -128,7 +135,7 @@ def format_report(r: dict) -> str:
     for k, v in r["denoising"].items():
         lines.append(f"  {k:>8}: " + "  ".join(f"t={t}: {e:.4f}" for t, e in v.items()))
     m = r["msds_repair"]
-    lines.append(f"MSDS repair ('{m['text']}'): distance {m['distance_before']:.4f} -> {m['distance_after']:.4f} m, "
+    lines.append(f"MSDS repair ({m['text']}, {m['windows_closer']} closer): distance {m['distance_before']:.4f} -> {m['distance_after']:.4f} m, "
                  f"jerk {m['jerk_before']:.1f} -> {m['jerk_after']:.1f} (clean {m['jerk_clean']:.1f}), "
                  f"pose variation {m['pose_variation_after']:.3f} (clean {m['pose_variation_clean']:.3f})")
     if "samples" in r:
