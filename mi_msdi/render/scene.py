@@ -24,7 +24,7 @@ class StudioOptions:
     """Floor and lights of the default studio."""
 
     floor: bool = True
-    floor_size: float = 8.0
+    floor_size: float = 30.0
     floor_albedo: tuple[float, float, float] = (0.55, 0.55, 0.55)
     sun_direction: tuple[float, float, float] = (-0.4, -1.0, -0.5)
     sun_irradiance: float = 2.5
