@@ -170,3 +170,21 @@ def test_gradients_with_two_clouds():
                          seed=7)[..., :3] * w).sum()
 
     _check(loss, a.means, list(range(9)), 5e-3)
+
+
+def test_gradients_with_aov_channels(sparse):
+    """Renders with alpha/depth AOVs still differentiate (the adjoint uses the RGB channels)."""
+    cloud, _, w = sparse
+    r = _renderer(cloud, integrator={"type": "gaussian_rf", "aovs": True})
+    plain = _renderer(cloud)  # fresh: earlier tests left other parameters of the fixture's scene perturbed
+
+    def loss(renderer, x):
+        img = renderer.render(renderer.cloud_inputs("g", means=x), seed=7)
+        return (img[..., :3] * w).sum()
+
+    a = cloud.means.clone().requires_grad_()
+    loss(r, a).backward()
+    b = cloud.means.clone().requires_grad_()
+    loss(plain, b).backward()
+    torch.testing.assert_close(a.grad, b.grad, rtol=1e-5, atol=1e-6)
+    assert r.render(r.cloud_inputs("g", means=cloud.means), seed=7).shape[-1] == 5

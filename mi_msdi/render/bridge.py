@@ -89,8 +89,10 @@ class _RenderOp(dr.CustomOp):
         leaves = {k: r.params[k] for k in self.values}
         for v in leaves.values():
             dr.clear_grad(v)
-        r.integrator.render_backward(r.scene, leaves, self.grad_out(), sensor=self.sensor, seed=self.seed,
-                                     spp=self.spp)
+        grad = self.grad_out()
+        if r.grad_integrator is not r.integrator:  # AOVs carry no gradient: adjoint of RGB only
+            grad = mi.TensorXf(np.ascontiguousarray(np.array(grad)[..., :3]))
+        r.grad_integrator.render_backward(r.scene, leaves, grad, sensor=self.sensor, seed=self.seed, spp=self.spp)
         self.set_grad_in("values", {k: dr.grad(v) for k, v in leaves.items()})
 
     def forward(self):
@@ -122,7 +124,12 @@ class GaussianRenderer:
         for i, cam in enumerate(self.cameras):
             desc[f"camera_{i}"] = cam.to_dict(self.spp)
         self.scene = mi.load_dict(desc)
-        self.integrator = mi.load_dict(integrator or {"type": "gaussian_rf", "aovs": aovs})
+        integrator = dict(integrator or {"type": "gaussian_rf", "aovs": aovs})
+        self.integrator = mi.load_dict(integrator)
+        # Mitsuba 3.9's RB adjoint fails to splat AOV channels ("put(): incompatible function
+        # arguments"); the adjoint runs on a twin without AOVs (they are not differentiated).
+        self.grad_integrator = (mi.load_dict({**integrator, "aovs": False}) if integrator.get("aovs")
+                                else self.integrator)
         self.params = mi.traverse(self.scene)
         self._token = 0
         self._leaf: set[str] = set()
