@@ -3,7 +3,7 @@ from __future__ import annotations  # Delayed parsing of type annotations
 import drjit as dr
 import mitsuba as mi
 
-from mi_msdi.plugins.gaussian_rf import GaussianRFIntegrator
+from mi_msdi.plugins.gaussian_rf import GaussianRFIntegrator, ellipsoid_at, sh_color, transmittance_at_peak
 
 
 class GaussianLitIntegrator(GaussianRFIntegrator):
@@ -64,30 +64,18 @@ class GaussianLitIntegrator(GaussianRFIntegrator):
 
         def gather(shape, si, ray, active):
             if shape is not None and shape.is_ellipsoids():
-                data = shape.eval_attribute_x("ellipsoid", si, active)
-                center = mi.Point3f(data[0], data[1], data[2])
-                scale = mi.Vector3f(data[3], data[4], data[5])
-                rot = dr.quat_to_matrix(mi.Matrix3f, mi.Quaternion4f(data[6], data[7], data[8], data[9]))
-                opacity = shape.eval_attribute_1("opacities", si, active)
-                coeffs = shape.eval_attribute_x("sh_coeffs", si, active)
-                degree = int(round((coeffs.shape[0] // 3) ** 0.5)) - 1
-                color = mi.Color3f(0.0)
-                for i, y in enumerate(dr.sh_eval(ray.d, degree)):
-                    color += y * mi.Color3f(coeffs[3 * i], coeffs[3 * i + 1], coeffs[3 * i + 2])
-                color = dr.clip(color + 0.5, 0.0, 1.0)
+                center, scale, rot, opacity = ellipsoid_at(shape, si, active)
+                color = dr.clip(sh_color(shape, si, ray, active), 0.0, 1.0)  # an albedo
                 if srgb:
                     color = mi.Color3f(*(mi.math.srgb_to_linear(color[c]) for c in range(3)))
-                o = (rot.T @ (ray.o - center)) / scale
-                d = (rot.T @ ray.d) / scale
-                t_peak = -dr.dot(o, d) / dr.dot(d, d)
-                density = dr.exp(-0.5 * dr.squared_norm(o + t_peak * d))
+                tr, t_peak = transmittance_at_peak(center, scale, rot, opacity, ray)
                 c0 = mi.Vector3f(rot[0][0], rot[1][0], rot[2][0])
                 c1 = mi.Vector3f(rot[0][1], rot[1][1], rot[2][1])
                 c2 = mi.Vector3f(rot[0][2], rot[1][2], rot[2][2])
                 n = dr.select((scale.x <= scale.y) & (scale.x <= scale.z), c0,
                               dr.select(scale.y <= scale.z, c1, c2))
                 n = dr.select(dr.dot(n, ray.d) > 0, -n, n)
-                return color, 1.0 - dr.minimum(opacity * density, 0.9999), t_peak, n
+                return color, tr, t_peak, n
             return mi.Color3f(0.0), mi.Float(1.0), mi.Float(0.0), mi.Vector3f(0.0)
 
         return dr.dispatch(si.shape, gather, si, ray, active)

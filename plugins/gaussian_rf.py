@@ -6,6 +6,37 @@ import mitsuba as mi
 RBIntegrator = mi.ad.integrators.common.RBIntegrator
 
 
+def ellipsoid_at(shape, si, active):
+    """Centre, scales (σ), rotation matrix and opacity of the hit primitives of an ellipsoids shape."""
+    data = shape.eval_attribute_x("ellipsoid", si, active)
+    center = mi.Point3f(data[0], data[1], data[2])
+    scale = mi.Vector3f(data[3], data[4], data[5])
+    rot = dr.quat_to_matrix(mi.Matrix3f, mi.Quaternion4f(data[6], data[7], data[8], data[9]))
+    return center, scale, rot, shape.eval_attribute_1("opacities", si, active)
+
+
+def sh_color(shape, si, ray, active, basis=None):
+    """Σ_k Y_k(d) c_k + 0.5 (display-referred, unclamped) of the hit primitives; ``basis`` maps an
+    SH degree to the basis of the (fixed) ray direction, precomputed once per ray."""
+    coeffs = shape.eval_attribute_x("sh_coeffs", si, active)
+    degree = int(round((coeffs.shape[0] // 3) ** 0.5)) - 1
+    ys = basis[degree] if basis is not None and degree in basis else dr.sh_eval(ray.d, degree)
+    color = mi.Color3f(0.0)
+    for i, y in enumerate(ys):
+        color += y * mi.Color3f(coeffs[3 * i], coeffs[3 * i + 1], coeffs[3 * i + 2])
+    return color + 0.5
+
+
+def transmittance_at_peak(center, scale, rot, opacity, ray):
+    """1 − min(opacity·ρ(t*), 0.9999) with the density ρ at its peak t* along the ray ("3D
+    Gaussian Ray Tracing"), and t*."""
+    o = (rot.T @ (ray.o - center)) / scale
+    d = (rot.T @ ray.d) / scale
+    t_peak = -dr.dot(o, d) / dr.dot(d, d)
+    density = dr.exp(-0.5 * dr.squared_norm(o + t_peak * d))
+    return 1.0 - dr.minimum(opacity * density, 0.9999), t_peak
+
+
 class GaussianRFIntegrator(RBIntegrator):
     r"""
     .. _integrator-gaussian_rf:
@@ -130,28 +161,12 @@ class GaussianRFIntegrator(RBIntegrator):
 
         def gather(shape, si, ray, active, basis):
             if shape is not None and shape.is_ellipsoids():
-                data = shape.eval_attribute_x("ellipsoid", si, active)
-                center = mi.Point3f(data[0], data[1], data[2])
-                scale = mi.Vector3f(data[3], data[4], data[5])
-                rot = dr.quat_to_matrix(mi.Matrix3f, mi.Quaternion4f(data[6], data[7], data[8], data[9]))
-                opacity = shape.eval_attribute_1("opacities", si, active)
-                coeffs = shape.eval_attribute_x("sh_coeffs", si, active)
-                degree = int(round((coeffs.shape[0] // 3) ** 0.5)) - 1
-                # the SH basis depends on the direction only: precomputed per ray when given
-                ys = basis[degree] if basis is not None and degree in basis else dr.sh_eval(ray.d, degree)
-                color = mi.Color3f(0.0)
-                for i, y in enumerate(ys):
-                    color += y * mi.Color3f(coeffs[3 * i], coeffs[3 * i + 1], coeffs[3 * i + 2])
-                color = dr.maximum(color + 0.5, 0.0)
+                center, scale, rot, opacity = ellipsoid_at(shape, si, active)
+                color = dr.maximum(sh_color(shape, si, ray, active, basis), 0.0)
                 if srgb:
                     color = mi.Color3f(*(mi.math.srgb_to_linear(color[c]) for c in range(3)))
-                # peak of the density along the ray ("3D Gaussian Ray Tracing")
-                o = (rot.T @ (ray.o - center)) / scale
-                d = (rot.T @ ray.d) / scale
-                t_peak = -dr.dot(o, d) / dr.dot(d, d)
-                p = o + t_peak * d
-                density = dr.exp(-0.5 * dr.squared_norm(p))
-                return color, 1.0 - dr.minimum(opacity * density, 0.9999), t_peak
+                tr, t_peak = transmittance_at_peak(center, scale, rot, opacity, ray)
+                return color, tr, t_peak
             return mi.Color3f(0.0), mi.Float(1.0), mi.Float(0.0)
 
         if self._only_cloud is not None:  # one Gaussian shape in the scene: no virtual call
