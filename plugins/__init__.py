@@ -4,9 +4,8 @@
 - ``gaussian_lit`` (:mod:`.gaussian_lit`): lit Gaussians (albedo, shadows) for final renders.
 - ``gaussian_human`` (:mod:`.gaussian_human`): a 3D-Gaussian human posed by a body + motion.
 
-``import mi_msdi`` registers them for the selected variant. Mitsuba keeps Python plugins per
-variant and builds their base classes from the variant's types, so :func:`register` re-executes
-the plugin modules whenever the variant changed since their last import.
+``import mi_msdi`` registers them for the selected variant; ``mi_msdi.set_variant`` registers
+them again after a switch (their classes derive from the variant's types).
 """
 
 from __future__ import annotations
@@ -15,15 +14,17 @@ import importlib
 import sys
 
 _MODULES = ("gaussian_rf", "gaussian_lit", "gaussian_human")  # gaussian_lit builds on gaussian_rf
-_registered_for: set[str] = set()
+_last_variant: list[str] = []  # the variant the plugin modules were last executed for
 
 
 def register() -> None:
-    """Register every plugin for the current Mitsuba variant (idempotent per variant)."""
+    """Register every plugin for the current Mitsuba variant. Re-executes the plugin modules
+    whenever the variant differs from the last registration (the registry keeps only the most
+    recent factory per name, and the classes are built from the variant's types)."""
     import mitsuba as mi
 
     variant = mi.variant()
-    if variant in _registered_for:
+    if _last_variant and _last_variant[0] == variant:
         return
     for name in _MODULES:
         full = f"{__name__}.{name}"
@@ -31,4 +32,4 @@ def register() -> None:
             importlib.reload(sys.modules[full])  # rebuild classes for this variant; registers
         else:
             importlib.import_module(full)  # registers at the bottom of the module
-    _registered_for.add(variant)
+    _last_variant[:] = [variant]

@@ -40,6 +40,11 @@ class GaussianLitIntegrator(GaussianRFIntegrator):
     cosine-weighted samples traced the same way. Surfaces behind (floor, objects) are shaded by
     their BSDFs as in ``gaussian_rf`` and scaled by the remaining transmittance.
 
+    Spectral variants (``llvm_ad_spectral``): the albedo is each Gaussian's DC colour upsampled
+    with Mitsuba's RGB-to-spectrum model, from the per-primitive attribute ``albedo_coeffs``
+    (``mi_msdi.render.convert.ellipsoids_dict(cloud, spectral=True)``); view-dependent SH colour
+    is then ignored.
+
     Limits: one shading point per ray (no light transport inside the cloud, no subsurface
     scattering); Gaussians do not interreflect or reflect light onto surfaces (surfaces see
     them only as occluders); primal only (no adjoint: use ``gaussian_rf`` to optimise).
@@ -65,9 +70,13 @@ class GaussianLitIntegrator(GaussianRFIntegrator):
         def gather(shape, si, ray, active):
             if shape is not None and shape.is_ellipsoids():
                 center, scale, rot, opacity = ellipsoid_at(shape, si, active)
-                color = dr.clip(sh_color(shape, si, ray, active), 0.0, 1.0)  # an albedo
-                if srgb:
-                    color = mi.Color3f(*(mi.math.srgb_to_linear(color[c]) for c in range(3)))
+                if mi.is_spectral:  # the DC colour's RGB->spectrum coefficients, at the ray's wavelengths
+                    k = shape.eval_attribute_x("albedo_coeffs", si, active)
+                    color = mi.Spectrum(mi.srgb_model_eval(mi.Vector3f(k[0], k[1], k[2]), ray.wavelengths))
+                else:
+                    color = dr.clip(sh_color(shape, si, ray, active), 0.0, 1.0)  # an albedo
+                    if srgb:
+                        color = mi.Color3f(*(mi.math.srgb_to_linear(color[c]) for c in range(3)))
                 tr, t_peak = transmittance_at_peak(center, scale, rot, opacity, ray)
                 c0 = mi.Vector3f(rot[0][0], rot[1][0], rot[2][0])
                 c1 = mi.Vector3f(rot[0][1], rot[1][1], rot[2][1])
@@ -76,13 +85,14 @@ class GaussianLitIntegrator(GaussianRFIntegrator):
                               dr.select(scale.y <= scale.z, c1, c2))
                 n = dr.select(dr.dot(n, ray.d) > 0, -n, n)
                 return color, tr, t_peak, n
-            return mi.Color3f(0.0), mi.Float(1.0), mi.Float(0.0), mi.Vector3f(0.0)
+            return mi.Spectrum(0.0), mi.Float(1.0), mi.Float(0.0), mi.Vector3f(0.0)
 
         return dr.dispatch(si.shape, gather, si, ray, active)
 
-    def lambert(self, scene, sampler, p, n, albedo, active):
+    def lambert(self, scene, sampler, p, n, albedo, wavelengths, active):
         """Direct + environment light on a Lambertian point p with normal n, through Gaussians."""
         it = dr.zeros(mi.SurfaceInteraction3f)
+        it.wavelengths = wavelengths  # emitters are evaluated at the camera ray's wavelengths
         it.p = p + n * self.shadow_offset
         it.n = n
         it.sh_frame = mi.Frame3f(n)
@@ -106,6 +116,7 @@ class GaussianLitIntegrator(GaussianRFIntegrator):
                 T, last, blocked = self.march(scene, mi.Ray3f(it.p, d), active)
                 si_e = dr.zeros(mi.SurfaceInteraction3f)
                 si_e.wi = -d
+                si_e.wavelengths = wavelengths
                 Le = env.eval(si_e, active)
                 # cosine-weighted sampling: albedo/pi * cos / pdf = albedo
                 L += dr.select(active & ~blocked, albedo * Le * T, 0.0) / self.ambient_samples
@@ -118,7 +129,7 @@ class GaussianLitIntegrator(GaussianRFIntegrator):
         ray = mi.Ray3f(ray)
         active = mi.Bool(active)
         β = mi.Float(1.0)
-        albedo = mi.Color3f(0.0)
+        albedo = mi.Spectrum(0.0)
         normal = mi.Vector3f(0.0)
         z = mi.Float(0.0)
         t_acc = mi.Float(0.0)
@@ -151,7 +162,7 @@ class GaussianLitIntegrator(GaussianRFIntegrator):
         o = ray.o - ray.d * t_acc  # the camera-ray origin
         p = o + ray.d * (z / dr.maximum(alpha, 1e-6))
         n = dr.normalize(normal)
-        L = dr.select(has, self.lambert(scene, sampler, p, n, albedo / dr.maximum(alpha, 1e-6), has) * alpha, 0.0)
+        L = dr.select(has, self.lambert(scene, sampler, p, n, albedo / dr.maximum(alpha, 1e-6), ray.wavelengths, has) * alpha, 0.0)
         si = scene.ray_intersect(ray, ray_flags=mi.RayFlags.All, coherent=False, active=ended)
         L += β * self.shade_surface(scene, sampler, si, ended)
         L = dr.select(dr.isfinite(L), L, 0.0)

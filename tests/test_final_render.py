@@ -1,6 +1,7 @@
 import os
 
 import numpy as np
+import torch
 import pytest
 
 import mitsuba as mi
@@ -71,6 +72,12 @@ def test_final_render_of_a_run(tmp_path):
                                         count=1500, progress=False), log=lambda m: None)
         assert os.path.isfile(os.path.join(out, "view0", "0000.exr")) and os.path.isfile(os.path.join(out, "view0", "0002.png"))
     assert os.path.isfile(os.path.join(str(tmp_path / "default"), "view3", "0001.exr"))
+    out = render_final(FinalOptions(run, out=str(tmp_path / "spectral"), spp=2, res=32, camera="follow", frames="0:1",
+                                    count=1500, spectral=True, progress=False), log=lambda m: None)
+    assert os.path.isfile(os.path.join(out, "view0", "0000.exr"))
+    import mitsuba as mi
+
+    assert mi.variant() == "llvm_ad_rgb"  # switched back
 
 
 @pytest.mark.parametrize("name", ["quickstart", "scene_xml", "ablation"])
@@ -84,3 +91,31 @@ def test_notebooks_execute(name, monkeypatch):
     client.execute()
     errors = [o for c in book.cells if c.cell_type == "code" for o in c.get("outputs", []) if o.output_type == "error"]
     assert not errors
+
+
+def test_spectral_final_render_matches_rgb(variant):
+    """The same lit scene in llvm_ad_spectral: finite, shadowed, and close to the RGB render."""
+    import mi_msdi
+
+    def scene_dict(spectral):
+        blob = random_cloud(1, spread=0.0, scale=(0.3, 0.3), opacity=(0.95, 0.95))
+        blob.means[:] = 0
+        blob.means[:, 1] = 1.5
+        blob.sh[:, 0] = torch.tensor([1.2, -0.5, -1.0])  # a reddish albedo
+        floor = {"type": "rectangle", "to_world": mi.ScalarTransform4f().rotate([1, 0, 0], -90).scale(3),
+                 "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.7}}}
+        return {"type": "scene", "floor": floor, "g": ellipsoids_dict(blob, spectral=spectral),
+                "sun": {"type": "directional", "direction": [0, -1, 0.3], "irradiance": 3.0},
+                "sensor": sensor_dict(origin=(0.0, 1.5, 3.5), target=(0, 1.0, 0), res=33, spp=64, fov=40)}
+
+    rgb = np.array(mi.load_dict({"type": "gaussian_lit"}).render(mi.load_dict(scene_dict(False)), seed=0))
+    mi_msdi.set_variant("llvm_ad_spectral")
+    try:
+        spec = np.array(mi.load_dict({"type": "gaussian_lit"}).render(mi.load_dict(scene_dict(True)), seed=0))
+    finally:
+        mi_msdi.set_variant("llvm_ad_rgb")
+    assert np.isfinite(spec).all() and spec.shape == rgb.shape
+    c = slice(12, 21)
+    blob_rgb, blob_spec = rgb[c, c].reshape(-1, 3).mean(0), spec[c, c].reshape(-1, 3).mean(0)
+    assert blob_spec[0] > blob_spec[2]  # still reddish
+    np.testing.assert_allclose(blob_spec, blob_rgb, rtol=0.15, atol=0.02)

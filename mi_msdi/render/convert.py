@@ -31,10 +31,33 @@ def cloud_arrays(cloud: GaussianCloud) -> dict[str, torch.Tensor]:
             "opacities": cloud.opacities.reshape(-1, 1), "sh_coeffs": sh_coeffs(cloud.sh)}
 
 
-def ellipsoids_dict(cloud: GaussianCloud, extent: float = 3.0, **extra) -> dict:
-    """A ``mi.load_dict`` description of an ``ellipsoids`` shape holding ``cloud``."""
+def albedo_coefficients(cloud: GaussianCloud) -> np.ndarray:
+    """(N,3) coefficients of Mitsuba's RGB->spectrum model (Jakob & Hanika 2019) for each
+    Gaussian's DC colour taken as a linear albedo in [0,1] (spectral final renders)."""
+    import mitsuba as mi
+
+    from .images import srgb_to_linear
+
+    rgb = np.clip(srgb_to_linear(cloud.colors.detach().cpu().numpy()), 0.0, 1.0)
+    cache: dict = {}
+    out = np.empty((len(rgb), 3), np.float32)
+    for i, c in enumerate(np.round(rgb, 3)):  # quantised: nearby colours share a table lookup
+        key = tuple(c)
+        if key not in cache:
+            cache[key] = np.array(mi.srgb_model_fetch(mi.ScalarColor3f(*map(float, key))))
+        out[i] = cache[key]
+    return out
+
+
+def ellipsoids_dict(cloud: GaussianCloud, extent: float = 3.0, spectral: bool = False, **extra) -> dict:
+    """A ``mi.load_dict`` description of an ``ellipsoids`` shape holding ``cloud``; with
+    ``spectral``, also the per-primitive attribute ``albedo_coeffs`` used by ``gaussian_lit`` in
+    spectral variants."""
     import mitsuba as mi
 
     arr = {k: np.ascontiguousarray(v.detach().cpu().numpy().astype(np.float32)) for k, v in cloud_arrays(cloud).items()}
-    return {"type": "ellipsoids", "data": mi.TensorXf(arr["data"]), "opacities": mi.TensorXf(arr["opacities"]),
-            "sh_coeffs": mi.TensorXf(arr["sh_coeffs"]), "extent": float(extent), **extra}
+    d = {"type": "ellipsoids", "data": mi.TensorXf(arr["data"]), "opacities": mi.TensorXf(arr["opacities"]),
+         "sh_coeffs": mi.TensorXf(arr["sh_coeffs"]), "extent": float(extent), **extra}
+    if spectral:
+        d["albedo_coeffs"] = mi.TensorXf(albedo_coefficients(cloud))
+    return d

@@ -44,6 +44,7 @@ class FinalOptions:
     count: int = 30000
     human_ply: str | None = None
     smplx: str | None = None
+    spectral: bool = False  # render in llvm_ad_spectral (RGB albedos upsampled to spectra)
     progress: bool = True
 
 
@@ -99,6 +100,19 @@ def _frames(spec: str, n: int) -> list[int]:
 
 
 def render_final(o: FinalOptions, log=print) -> str:
+    if not o.spectral:
+        return _render_final(o, log)
+    import mi_msdi
+
+    before = mi.variant()
+    mi_msdi.set_variant(mi.variant().replace("_rgb", "_spectral"))
+    try:
+        return _render_final(o, log)
+    finally:
+        mi_msdi.set_variant(before)
+
+
+def _render_final(o: FinalOptions, log=print) -> str:
     from tqdm import tqdm
 
     motion_path = os.path.join(o.run, "motion.npz")
@@ -128,7 +142,7 @@ def render_final(o: FinalOptions, log=print) -> str:
             from ..assets.gaussians import GaussianCloud
 
             cloud = GaussianCloud(means[k], quats[k], scales[k], human.cloud.opacities, human.cloud.sh)
-            desc = {"type": "scene", "human": ellipsoids_dict(cloud), **shapes}
+            desc = {"type": "scene", "human": ellipsoids_dict(cloud, spectral=o.spectral), **shapes}
             for v, cam in enumerate(cams[k]):
                 desc[f"cam{v}"] = cam.to_dict(o.spp)
             scene = mi.load_dict(desc)
@@ -144,5 +158,5 @@ def render_final(o: FinalOptions, log=print) -> str:
         if len(imgs) > 1:
             write_video(os.path.join(out, f"{o.camera}_view{v}.mp4"), imgs, fps=motion.fps, exposure=o.exposure,
                         view=o.view)
-    log(f"final render: {len(frames)} frames x {len(cams[0])} views at {o.spp} spp -> {out}/")
+    log(f"final render ({mi.variant()}): {len(frames)} frames x {len(cams[0])} views at {o.spp} spp -> {out}/")
     return out
