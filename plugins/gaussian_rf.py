@@ -79,6 +79,12 @@ class GaussianRFIntegrator(RBIntegrator):
          composites twice, making small Gaussians too opaque and the image jitter as they
          move. ``false`` reproduces that behaviour exactly. (Default: true)
 
+     * - reuse_primal
+       - |bool|
+       - Keep the per-ray radiance of the last ``render()`` and start ``render_backward()``
+         from it when the scene state, sensor, seed and spp are unchanged (saves one primal
+         pass per optimisation step; any parameter update invalidates it). (Default: true)
+
      * - aovs
        - |bool|
        - Append two channels: ``alpha`` (1 − transmittance of the Gaussians, 1 on surfaces) and
@@ -134,6 +140,39 @@ class GaussianRFIntegrator(RBIntegrator):
         self.with_aovs = bool(props.get("aovs", False))
         self.skip_rehits = bool(props.get("skip_rehits", True))
         self._only_cloud = None  # set per trace by sample()
+        self.reuse_primal = bool(props.get("reuse_primal", True))
+        self._stash, self._stash_key, self._stashing, self._reuse = None, None, False, False
+
+    # ------------------------------------------------------------------------------------------
+    # Reusing the primal pass: render() followed by render_backward() with the same scene state,
+    # sensor, seed and spp (what an optimisation step does) traces the same rays twice. The
+    # per-ray radiance of the last render() is kept and the adjoint pass starts from it.
+    # ------------------------------------------------------------------------------------------
+
+    @staticmethod
+    def _state_key(scene, sensor, seed, spp):
+        if isinstance(sensor, int):
+            sensor = scene.sensors()[sensor]
+        params = mi.traverse(scene)
+        state = tuple((k, getattr(params[k], "index", None)) for k in params.keys())
+        return (id(scene), id(sensor), int(seed), int(spp), state)
+
+    def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
+        self._stash = None
+        self._stash_key = self._state_key(scene, sensor, seed, spp) if self.reuse_primal else None
+        self._stashing = self.reuse_primal
+        try:
+            return super().render(scene, sensor, seed, spp, develop, evaluate)
+        finally:
+            self._stashing = False
+
+    def render_backward(self, scene, params, grad_in, sensor=0, seed=0, spp=0):
+        self._reuse = (self.reuse_primal and self._stash is not None
+                       and self._stash_key == self._state_key(scene, sensor, seed, spp))
+        try:
+            return super().render_backward(scene, params, grad_in, sensor, seed, spp)
+        finally:
+            self._reuse = False
 
     def aov_names(self):
         return ["alpha", "depth"] if self.with_aovs else []
@@ -258,8 +297,21 @@ class GaussianRFIntegrator(RBIntegrator):
     # Path loop (PRB-style)
     # ------------------------------------------------------------------------------------------
 
-    @dr.syntax
     def sample(self, mode, scene, sampler, ray, δL, state_in, active, **kwargs):
+        primal = mode == dr.ADMode.Primal
+        if primal and self._reuse:  # the primal pass of render_backward: reuse render()'s radiance
+            L, valid, aovs = self._stash
+            self._reuse = False
+            return L, valid, aovs, L
+        out = self._sample(mode, scene, sampler, ray, δL, state_in, active, **kwargs)
+        if primal and self._stashing:
+            dr.schedule(out[0], out[2])  # materialised by render()'s kernel
+            self._stash = (out[0], out[1], out[2])
+            self._stashing = False
+        return out
+
+    @dr.syntax
+    def _sample(self, mode, scene, sampler, ray, δL, state_in, active, **kwargs):
         primal = mode == dr.ADMode.Primal
         ray = mi.Ray3f(dr.detach(ray))
         active = mi.Bool(active)
