@@ -188,3 +188,38 @@ def test_gradients_with_aov_channels(sparse):
     loss(plain, b).backward()
     torch.testing.assert_close(a.grad, b.grad, rtol=1e-5, atol=1e-6)
     assert r.render(r.cloud_inputs("g", means=cloud.means), seed=7).shape[-1] == 5
+
+
+def _grads(integrator, scene, params, key, w, seed=3):
+    import drjit as dr
+
+    dr.enable_grad(params[key])
+    integrator.render_backward(scene, params, w, seed=seed, spp=4)
+    g = np.array(dr.grad(params[key]))
+    dr.disable_grad(params[key])
+    return g
+
+
+def test_reused_primal_gives_the_same_gradients_and_is_invalidated_by_updates():
+    from mi_msdi.render.convert import ellipsoids_dict
+    from render_helpers import sensor_dict
+
+    cloud = random_cloud(6, seed=4, spread=0.5, scale=(0.04, 0.07), degree=1)
+    scene = mi.load_dict({"type": "scene", "g": ellipsoids_dict(cloud, extent=5.0), "sensor": sensor_dict(res=RES, spp=4)})
+    params = mi.traverse(scene)
+    w = mi.TensorXf(np.random.default_rng(0).random((RES, RES, 3)).astype(np.float32))
+    reuse = mi.load_dict({"type": "gaussian_rf"})
+    fresh = mi.load_dict({"type": "gaussian_rf", "reuse_primal": False})
+    reuse.render(scene, seed=3, spp=4)
+    assert reuse._stash is not None
+    a = _grads(reuse, scene, params, "g.sh_coeffs", w)
+    b = _grads(fresh, scene, params, "g.sh_coeffs", w)
+    np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
+    # render at state A, move the Gaussians (state B), then backward: must be B's gradient
+    reuse.render(scene, seed=3, spp=4)
+    params["g.data"] = params["g.data"] + 0.05
+    params.update()
+    c = _grads(reuse, scene, params, "g.sh_coeffs", w)
+    d = _grads(fresh, scene, params, "g.sh_coeffs", w)
+    np.testing.assert_allclose(c, d, rtol=1e-5, atol=1e-7)
+    assert not np.allclose(a, c)
