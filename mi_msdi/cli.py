@@ -197,7 +197,7 @@ def _scene_objects(args):
 def cmd_plan(args) -> int:
     import json
 
-    import imageio.v3 as iio
+    from .render.images import write_uint8_png
 
     from .assets.ply import atomic_write_bytes
     from .planning.draw import draw_plan
@@ -214,10 +214,7 @@ def cmd_plan(args) -> int:
     os.makedirs(args.out, exist_ok=True)
     atomic_write_bytes(os.path.join(args.out, "plan.json"),
                        json.dumps({"scene": scene.to_json(), **traj.to_json()}, indent=1).encode())
-    png = os.path.join(args.out, "plan.png")
-    tmp = png + ".tmp.png"
-    iio.imwrite(tmp, draw_plan(traj, scene))
-    os.replace(tmp, png)
+    write_uint8_png(os.path.join(args.out, "plan.png"), draw_plan(traj, scene))
     p = traj.plan
     print(f"plan ({p.planner}): {traj.frames} frames at {traj.fps:g} fps, gait {p.gait}, prompt {p.motion_prompt!r}")
     end = traj.pelvis[-1]

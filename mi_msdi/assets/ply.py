@@ -122,16 +122,27 @@ def write_vertices(path: str | os.PathLike, data: np.ndarray, comments: tuple[st
     atomic_write_bytes(path, header + body)
 
 
-def atomic_write_bytes(path: str, payload: bytes) -> None:
-    """Write ``payload`` to ``path`` so that readers never see a half-written file."""
+def atomic_write(path: str, writer) -> None:
+    """Call ``writer(tmp_path)`` on a temporary file in the same folder (keeping the extension,
+    so format-sniffing writers work), then rename it to ``path``: readers never see a
+    half-written file, and a failure leaves nothing behind."""
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=folder)
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=os.path.splitext(path)[1], dir=folder)
+    os.close(fd)
     try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(payload)
+        writer(tmp)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def atomic_write_bytes(path: str, payload: bytes) -> None:
+    """Write ``payload`` to ``path`` atomically (see :func:`atomic_write`)."""
+    def write(tmp):
+        with open(tmp, "wb") as f:
+            f.write(payload)
+
+    atomic_write(path, write)

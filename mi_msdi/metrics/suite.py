@@ -67,11 +67,9 @@ def write_tables(out: str, rows: list[dict]) -> None:
     md += [f"| {v} | " + " | ".join(f"{mean[v][k]:.4g}" for k in METRICS) + " |" for v in variants]
     atomic_write_bytes(os.path.join(out, "suite.md"), ("\n".join(md) + "\n").encode())
     atomic_write_bytes(os.path.join(out, "suite.json"), json.dumps({"rows": rows, "mean": mean}, indent=1).encode())
-    import imageio.v3 as iio
+    from ..render.images import write_uint8_png
 
-    tmp = os.path.join(out, ".suite.tmp.png")
-    iio.imwrite(tmp, bar_chart(mean, METRICS[:-1]))
-    os.replace(tmp, os.path.join(out, "suite.png"))
+    write_uint8_png(os.path.join(out, "suite.png"), bar_chart(mean, METRICS[:-1]))
 
 
 def bar_chart(mean: dict, metrics: list[str], panel=(200, 150)) -> np.ndarray:

@@ -186,11 +186,9 @@ def generate(o: GenerateOptions, log=print) -> dict:
     traj = refine(plan, scene)
     atomic_write_bytes(os.path.join(work, "plan.json"), json.dumps({"scene": scene.to_json(), **traj.to_json()},
                                                                    indent=1).encode())
-    import imageio.v3 as iio
+    from ..render.images import write_uint8_png
 
-    tmp = os.path.join(work, ".plan.tmp.png")
-    iio.imwrite(tmp, draw_plan(traj, scene))
-    os.replace(tmp, os.path.join(work, "plan.png"))
+    write_uint8_png(os.path.join(work, "plan.png"), draw_plan(traj, scene))
     say(f"plan ({plan.planner}): {traj.frames} frames, gait {plan.gait}, prompt {plan.motion_prompt!r}; "
         + "; ".join(traj.notes))
 

@@ -6,11 +6,11 @@ All writers are synchronous and atomic (temporary file + rename), never Mitsuba'
 
 from __future__ import annotations
 
-import os
-import tempfile
 import warnings
 
 import numpy as np
+
+from ..assets.ply import atomic_write as _atomic
 
 with warnings.catch_warnings():  # colour-science warns that matplotlib (plotting only) is absent
     warnings.simplefilter("ignore")
@@ -57,18 +57,11 @@ def to_uint8(rgb_linear: np.ndarray, exposure: float = 0.0, view: str = "srgb") 
     return np.round(view_transform(rgb_linear, view, exposure) * 255.0).astype(np.uint8)
 
 
-def _atomic(path: str, write) -> None:
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=os.path.splitext(path)[1], dir=folder)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+def write_uint8_png(path: str, img: np.ndarray) -> None:
+    """Write an (H,W,3|4) uint8 image (already display-encoded) as a PNG, atomically."""
+    import imageio.v3 as iio
+
+    _atomic(path, lambda p: iio.imwrite(p, np.asarray(img, np.uint8), extension=".png"))
 
 
 def write_png(path: str, img, exposure: float = 0.0, view: str = "srgb") -> None:
