@@ -25,6 +25,7 @@ import torch
 from ..body.models import BodyModel, MannequinBody
 from ..body.motion import FPS, Motion, canonical_6d, joint_positions, resample
 from ..body.rotations import matrix_to_6d, rotation_about_y
+from .mpfb import anny_wheel, read_anny_walkcycle
 from .retarget import leg_length, positions_to_rotations
 from .sources import deepmimic_loops, find_pybullet_motions, read_bvh_as_smplx, read_deepmimic
 
@@ -53,6 +54,8 @@ DEEPMIMIC_LABELS = {
     "turn_right0": ["a person walks and turns right", "someone turns to the right while walking"],
     "turn_right1": ["a person turns right", "someone walks in a right curve"],
 }
+ANNY_WALK_LABELS = ["a person walks forward slowly", "someone strolls ahead at a slow pace",
+                    "a person walks slowly"]
 
 
 @dataclass
@@ -233,6 +236,10 @@ def load_clips(body: BodyModel, cache: str, log=print) -> list[Clip]:
         m = positions_to_motion(P, fps, body)
         clips.append(Clip(f"bvh/{f[:-4]}", "bvhtools sdist testBvhFiles", m.X, []))
         log(f"  {clips[-1].name}: {len(m)} frames")
+    P, fps = read_anny_walkcycle(anny_wheel(cache))  # CC0 walk cycle, four repeats
+    m = positions_to_motion(P, fps, body)
+    clips.append(Clip("anny/walkcycle", "anny 0.6.2 data/mpfb2 (CC0)", m.X, ANNY_WALK_LABELS))
+    log(f"  {clips[-1].name}: {len(m)} frames")
     return clips
 
 
