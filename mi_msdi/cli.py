@@ -142,7 +142,7 @@ def cmd_render(args) -> int:
         render_final(FinalOptions(args.scene, out=args.out if args.out != "render.exr" else None,
                                   spp=args.spp or 64, res=args.res, camera=args.camera, view=args.view or "filmic",
                                   exposure=args.exposure, frames=args.frames, count=args.count,
-                                  spectral=args.spectral))
+                                  spectral=args.spectral, shutter=args.shutter, blur_samples=args.blur_samples))
         return 0
     if not os.path.isfile(args.scene):
         raise CLIError(f"{args.scene}: scene file not found")
@@ -355,6 +355,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--frames", default="all", help="'all' or START:STOP:STEP (final renders)")
     r.add_argument("--res", type=int, default=384)
     r.add_argument("--spectral", action="store_true", help="final render in the llvm_ad_spectral variant")
+    r.add_argument("--shutter", type=float, default=0.0,
+                   help="motion blur: open shutter as a fraction of the frame interval, e.g. 0.5 (final renders; 0: off)")
+    r.add_argument("--blur-samples", type=int, default=8, help="time samples per frame with --shutter (final renders)")
     r.add_argument("--count", type=int, default=30000, help="Gaussians of the procedural human (final renders)")
     r.set_defaults(func=cmd_render)
 

@@ -119,3 +119,43 @@ def test_spectral_final_render_matches_rgb(variant):
     blob_rgb, blob_spec = rgb[c, c].reshape(-1, 3).mean(0), spec[c, c].reshape(-1, 3).mean(0)
     assert blob_spec[0] > blob_spec[2]  # still reddish
     np.testing.assert_allclose(blob_spec, blob_rgb, rtol=0.15, atol=0.02)
+
+
+def test_interpolate_motion_between_frames():
+    from mi_msdi.body.motion import canonical_6d, interpolate
+    from mi_msdi.cli import demo_motion
+
+    X = demo_motion(10, 0.0).X
+    np.testing.assert_allclose(interpolate(X, torch.tensor([0.0, 3.0, 9.0])), canonical_6d(X[[0, 3, 9]]), atol=1e-6)
+    mid = interpolate(X, torch.tensor([2.5, -1.0, 12.0]))
+    np.testing.assert_allclose(mid[0, :3], (X[2, :3] + X[3, :3]) / 2, atol=1e-6)
+    np.testing.assert_allclose(mid[1:], canonical_6d(X[[0, 9]]), atol=1e-6)  # clamped to the clip
+
+
+def test_motion_blur_spreads_a_moving_human(tmp_path):
+    """A human sliding sideways 0.25 m per frame: with the shutter open for a whole frame the
+    silhouette (alpha) spreads along the motion and gains partly covered pixels."""
+    from mi_msdi.body.motion import Motion, save_motion
+    from mi_msdi.cli import demo_motion
+    from mi_msdi.render.final import FinalOptions, render_final
+    from mi_msdi.render.images import read_exr
+
+    X = demo_motion(5, 0.0).X.clone()
+    X[:, :3] = X[:1, :3]
+    X[:, 0] += 0.25 * torch.arange(5.0)
+    run = tmp_path / "run"
+    run.mkdir()
+    save_motion(Motion(X), str(run / "motion.npz"))
+    alphas = {}
+    for shutter in (0.0, 1.0):
+        out = render_final(FinalOptions(str(run), out=str(tmp_path / f"s{shutter}"), spp=8, res=48, frames="2:3",
+                                        count=1500, shutter=shutter, blur_samples=4, progress=False), log=lambda m: None)
+        alphas[shutter] = read_exr(os.path.join(out, "view0", "0002.exr"))["A"]
+    sharp, blurred = alphas[0.0], alphas[1.0]
+    assert np.isfinite(blurred).all()
+
+    # alpha is 1 on the floor and 0 on the sky: partly covered pixels are the human's edges
+    partial = lambda a: ((a > 0.05) & (a < 0.95)).sum()  # noqa: E731
+    assert partial(blurred) > 2 * partial(sharp)
+    with pytest.raises(ValueError, match="shutter"):
+        render_final(FinalOptions(str(run), shutter=2.0, progress=False), log=lambda m: None)

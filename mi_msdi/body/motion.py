@@ -151,17 +151,24 @@ def load_motion(path: str | os.PathLike, fps: float | None = FPS) -> Motion:
     return Motion(X, fps=rate, betas=betas, gender=str(data.get("gender", "neutral")))
 
 
+def interpolate(X: torch.Tensor, frames: torch.Tensor) -> torch.Tensor:
+    """X (N,135) at fractional frame indices ``frames`` (M,) (clamped to [0, N-1]): linear in
+    translation and 6D between the neighbouring frames, then re-orthonormalised -> (M,135)."""
+    n = len(X)
+    src = torch.as_tensor(frames, dtype=X.dtype).clamp(0, n - 1)
+    i0 = src.floor().long().clamp(max=n - 1)
+    i1 = (i0 + 1).clamp(max=n - 1)
+    a = (src - i0)[:, None]
+    return canonical_6d(X[i0] * (1 - a) + X[i1] * a)
+
+
 def resample(motion: Motion, fps: float = FPS) -> Motion:
     """Resample to ``fps``: linear in translation and 6D, then re-orthonormalised."""
     n = len(motion)
     duration = (n - 1) / motion.fps
     m = max(1, int(round(duration * fps)) + 1)
-    src = torch.linspace(0, n - 1, m)
-    i0 = src.floor().long().clamp(max=n - 1)
-    i1 = (i0 + 1).clamp(max=n - 1)
-    a = (src - i0)[:, None]
-    X = motion.X[i0] * (1 - a) + motion.X[i1] * a
-    return Motion(canonical_6d(X), fps=fps, betas=motion.betas, gender=motion.gender)
+    X = interpolate(motion.X, torch.linspace(0, n - 1, m))
+    return Motion(X, fps=fps, betas=motion.betas, gender=motion.gender)
 
 
 def z_up_to_y_up(trans: np.ndarray, root_orient: np.ndarray, rest_pelvis=(0.0, 0.0, 0.0),

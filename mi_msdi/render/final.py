@@ -5,7 +5,10 @@ emitter with shadows through the Gaussians' transmittance, environment light), o
 floor have Mitsuba BSDFs, and the studio has a key and a fill area light and a sky. Cameras: the
 4 default views, a turntable, or a follow camera that tracks the root. Output per camera: EXR
 frames (linear Rec.709, RGB + alpha + depth), PNG frames and an MP4 through a view transform
-(plain sRGB or filmic), with exposure control.
+(plain sRGB or filmic), with exposure control. Motion blur (``shutter`` > 0): each frame
+averages ``blur_samples`` renders of the human posed at times spread over the shutter interval
+(centred on the frame, as a fraction of the frame interval; 0.5 is a film camera's 180° shutter),
+each with ``spp / blur_samples`` samples, so the cost per frame is unchanged.
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ import mitsuba as mi
 
 from ..assets.human import GaussianHuman
 from ..body.models import load_body
-from ..body.motion import load_motion
+from ..body.motion import interpolate, load_motion
 from .bridge import Camera, framing_cameras
 from .convert import ellipsoids_dict
 from .images import write_exr, write_png, write_video
@@ -45,6 +48,8 @@ class FinalOptions:
     human_ply: str | None = None
     smplx: str | None = None
     spectral: bool = False  # render in llvm_ad_spectral (RGB albedos upsampled to spectra)
+    shutter: float = 0.0  # motion blur: open shutter as a fraction of the frame interval (0: off)
+    blur_samples: int = 8  # time samples per frame when shutter > 0
     progress: bool = True
 
 
@@ -124,6 +129,13 @@ def _render_final(o: FinalOptions, log=print) -> str:
     frames = _frames(o.frames, len(motion))
     if not frames:
         raise ValueError(f"--frames {o.frames!r} selects no frame of the {len(motion)}")
+    if not 0.0 <= o.shutter <= 1.0:
+        raise ValueError(f"--shutter {o.shutter}: give the open shutter as a fraction of a frame, 0 to 1")
+    if o.blur_samples < 1:
+        raise ValueError(f"--blur-samples {o.blur_samples}: give at least 1")
+    n_time = o.blur_samples if o.shutter > 0 else 1
+    offsets = o.shutter * ((torch.arange(n_time, dtype=torch.float32) + 0.5) / n_time - 0.5) if n_time > 1 \
+        else torch.zeros(1)
     out = o.out or os.path.join(o.run, "final")
     with torch.no_grad():
         means, quats, scales = human.pose(motion.X[frames])
@@ -137,17 +149,34 @@ def _render_final(o: FinalOptions, log=print) -> str:
     shapes = studio(os.path.join(o.run, "assets"))
     integrator = mi.load_dict({"type": "gaussian_lit", "aovs": True})
     videos: dict[int, list] = {}
+    from ..assets.gaussians import GaussianCloud
+    from .convert import ellipsoid_data
+
+    spp_each = max(1, o.spp // n_time)
     with tqdm(total=len(frames) * len(cams[0]), desc="final render", unit="img", disable=not o.progress) as bar:
         for k, f in enumerate(frames):
-            from ..assets.gaussians import GaussianCloud
-
-            cloud = GaussianCloud(means[k], quats[k], scales[k], human.cloud.opacities, human.cloud.sh)
-            desc = {"type": "scene", "human": ellipsoids_dict(cloud, spectral=o.spectral), **shapes}
+            if n_time > 1:  # the human at times spread over the open shutter
+                with torch.no_grad():
+                    sub = human.pose(interpolate(motion.X, f + offsets))
+            else:
+                sub = (means[k:k + 1], quats[k:k + 1], scales[k:k + 1])
+            clouds = [GaussianCloud(sub[0][j], sub[1][j], sub[2][j], human.cloud.opacities, human.cloud.sh)
+                      for j in range(n_time)]
+            desc = {"type": "scene", "human": ellipsoids_dict(clouds[0], spectral=o.spectral), **shapes}
             for v, cam in enumerate(cams[k]):
                 desc[f"cam{v}"] = cam.to_dict(o.spp)
             scene = mi.load_dict(desc)
+            params = mi.traverse(scene)
+            acc: list = [0.0] * len(cams[k])
+            for j, cloud in enumerate(clouds):
+                if j:  # move the Gaussians (update() rebuilds the BVH)
+                    data = ellipsoid_data(cloud.means, cloud.quats, cloud.scales).numpy().ravel()
+                    params["human.data"] = type(params["human.data"])(data)
+                    params.update()
+                for v in range(len(cams[k])):
+                    acc[v] = acc[v] + np.array(integrator.render(scene, sensor=v, seed=f * n_time + j, spp=spp_each))
             for v in range(len(cams[k])):
-                img = np.array(integrator.render(scene, sensor=v, seed=f, spp=o.spp))
+                img = acc[v] / n_time
                 if not np.all(np.isfinite(img)):
                     raise RuntimeError(f"frame {f}: the render holds NaN/inf")
                 write_exr(os.path.join(out, f"view{v}", f"{f:04d}.exr"), img)
