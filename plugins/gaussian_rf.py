@@ -27,6 +27,12 @@ def sh_color(shape, si, ray, active, basis=None):
     return color + 0.5
 
 
+def closest_hit(scene, ray, coherent, active):
+    """The closest hit with only what compositing a Gaussian needs (t, p, shape, prim_index):
+    ``RayFlags.Minimal`` skips the shading frame, UVs and their derivatives."""
+    return scene.ray_intersect(ray, ray_flags=mi.RayFlags.Minimal, coherent=coherent, active=active)
+
+
 def transmittance_at_peak(center, scale, rot, opacity, ray):
     """1 − min(opacity·ρ(t*), 0.9999) with the density ρ at its peak t* along the ray ("3D
     Gaussian Ray Tracing"), and t*."""
@@ -226,7 +232,7 @@ class GaussianRFIntegrator(RBIntegrator):
         n = mi.UInt32(0)
         last_shape, last_prim = mi.UInt32(0), mi.UInt32(0xFFFFFFFF)
         while active:
-            si = scene.ray_intersect(ray, ray_flags=mi.RayFlags.All, coherent=False, active=active)
+            si = closest_hit(scene, ray, False, active)
             hit = active & si.is_valid()
             gauss = hit & si.shape.is_ellipsoids()
             blocked |= hit & ~gauss
@@ -342,7 +348,7 @@ class GaussianRFIntegrator(RBIntegrator):
         steps = mi.UInt32(0)
 
         while dr.hint(active, label=f"Gaussian compositing ({mode.name})"):
-            si = scene.ray_intersect(ray, ray_flags=mi.RayFlags.All, coherent=(steps == 0), active=active)
+            si = closest_hit(scene, ray, steps == 0, active)
             hit = active & si.is_valid() & si.shape.is_ellipsoids()
             if shade_end:
                 ended |= active & ~hit

@@ -19,6 +19,19 @@ def test_agrees_with_volprim_rf_basic(variant, n, degree):
     assert psnr(a, b) >= 40
 
 
+def test_mesh_shelled_ellipsoids_agree_with_volprim(variant):
+    """``ellipsoidsmesh`` (triangle shells): the hit's primitive index must be mapped from the
+    triangle to its ellipsoid (a preliminary intersection would not), same image as volprim."""
+    cloud = random_cloud(300, seed=2, spread=0.5, scale=(0.03, 0.1))
+    d = ellipsoids_dict(cloud)
+    d["type"] = "ellipsoidsmesh"
+    scene = mi.load_dict({"type": "scene", "g": d, "sensor": sensor_dict(res=64, spp=2)})
+    a = np.array(mi.load_dict({"type": "gaussian_rf", "srgb_primitives": False, "skip_rehits": False}).render(scene, seed=0))
+    b = np.array(mi.load_dict({"type": "volprim_rf_basic", "srgb_primitives": False}).render(scene, seed=0))
+    assert b.mean() > 0.05
+    assert psnr(a, b) >= 40
+
+
 def test_agrees_with_volprim_where_it_has_no_rehits(variant):
     """With large Gaussians (few re-hits) the default (skip_rehits) image agrees as well."""
     cloud = random_cloud(300, seed=1, spread=0.5, scale=(0.1, 0.2))

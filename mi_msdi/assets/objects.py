@@ -8,6 +8,7 @@ before ``position`` is applied. Units are metres.
 
 from __future__ import annotations
 
+import logging
 import os
 from dataclasses import dataclass, field
 
@@ -44,7 +45,13 @@ class SceneObject:
     def surface_points(self, count: int = 10000, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """Points (M,3) and outward unit normals (M,3) on the surface."""
         if self.mesh is not None:
-            pts, fidx = trimesh.sample.sample_surface_even(self.mesh, count, seed=seed)
+            log = logging.getLogger("trimesh")
+            level = log.level
+            log.setLevel(logging.ERROR)  # its "only got N/M samples!" warning is expected: we top up
+            try:
+                pts, fidx = trimesh.sample.sample_surface_even(self.mesh, count, seed=seed)
+            finally:
+                log.setLevel(level)
             if len(pts) < count // 2:  # sample_surface_even may reject many; top up
                 extra, fx = trimesh.sample.sample_surface(self.mesh, count - len(pts), seed=seed)
                 pts, fidx = np.concatenate([pts, extra]), np.concatenate([fidx, fx])
