@@ -233,7 +233,8 @@ def animation_to_smplx(anim: dict, bones: dict, frames: np.ndarray, cycle: tuple
     need = ["root", "spine05", "spine04", "spine03", "spine02", "spine01", "neck01", "neck02", "neck03",
             "head"] + [f"{b}.{s}" for s in "LR" for b in ("pelvis", "upperleg01", "clavicle", "shoulder01")]
     missing = [n for n in need + [f"{b}.{s}" for s in "LR" for b in ("foot", "lowerleg01", "upperleg02",
-                                                                       "upperarm01", "lowerarm01", "wrist")]
+                                                                       "upperarm01", "upperarm02", "lowerarm01",
+                                                                       "wrist")]
                if n not in bones]
     if missing:
         raise MPFBError(f"rig lacks bones {missing} (expected MPFB2's 'default' rig)")
@@ -269,7 +270,9 @@ def animation_to_smplx(anim: dict, bones: dict, frames: np.ndarray, cycle: tuple
         r_hip = rest[f"upperleg01.{S}"][:3, 3]
         r_knee, r_ankle = rest[f"lowerleg01.{S}"][:3, 3], rest[f"foot.{S}"][:3, 3]
         hip_w = _head(pose[f"upperleg01.{S}"])
-        knee_rest = bone_rest_matrix(r_knee, r_knee + (r_knee - r_hip) / 5, 0.0)  # only its head and axes matter
+        # the knee helper starts at the knee along the last thigh bone (MPFB2: tail + length / 5)
+        thigh = r_knee - rest[f"upperleg02.{S}"][:3, 3]
+        knee_rest = bone_rest_matrix(r_knee, r_knee + thigh / 5, 0.0)
 
         def helper(name, rest_m, f, rotates=False):
             rot = channel(anim, name, "rotation_euler", f, (0, 0, 0)) if rotates else np.zeros((len(f), 3))
@@ -290,7 +293,8 @@ def animation_to_smplx(anim: dict, bones: dict, frames: np.ndarray, cycle: tuple
         sh_w = _at(pose[f"shoulder01.{S}"], np.array([0.0, bones[f"shoulder01.{S}"]["length"], 0.0]))
         hand_ik = root_delta @ rest[f"wrist.{S}"][None] @ _basis(
             channel(anim, f"{side}_hand_ik", "location", frames, (0, 0, 0)), np.zeros((len(frames), 3)))
-        elbow_rest = bone_rest_matrix(r_el, r_el + (r_el - r_sh) / 3, 0.0)
+        upper = r_el - rest[f"upperarm02.{S}"][:3, 3]  # the last upper-arm bone (MPFB2: tail + length / 3)
+        elbow_rest = bone_rest_matrix(r_el, r_el + upper / 3, 0.0)
         elbow_ik = root_delta @ elbow_rest[None] @ _basis(
             channel(anim, f"{side}_elbow_ik", "location", frames, (0, 0, 0)), np.zeros((len(frames), 3)))
         l1, l2 = np.linalg.norm(r_el - r_sh), np.linalg.norm(r_wr - r_el)

@@ -24,11 +24,12 @@ import torch
 
 import mitsuba as mi
 
+from ..assets.gaussians import GaussianCloud
 from ..assets.human import GaussianHuman
 from ..body.models import load_body
 from ..body.motion import interpolate, load_motion
 from .bridge import Camera, framing_cameras
-from .convert import ellipsoids_dict
+from .convert import ellipsoid_data, ellipsoids_dict
 from .images import write_exr, write_png, write_video
 
 CAMERAS = ("default", "turntable", "follow")
@@ -149,9 +150,6 @@ def _render_final(o: FinalOptions, log=print) -> str:
     shapes = studio(os.path.join(o.run, "assets"))
     integrator = mi.load_dict({"type": "gaussian_lit", "aovs": True})
     videos: dict[int, list] = {}
-    from ..assets.gaussians import GaussianCloud
-    from .convert import ellipsoid_data
-
     spp_each = max(1, o.spp // n_time)
     with tqdm(total=len(frames) * len(cams[0]), desc="final render", unit="img", disable=not o.progress) as bar:
         for k, f in enumerate(frames):
