@@ -210,6 +210,13 @@ def _at(M, local):
     return (M @ np.append(local, 1.0))[:, :3]
 
 
+def _helper(anim: dict, name: str, rest: np.ndarray, frames: np.ndarray, rotates: bool = False) -> np.ndarray:
+    """Pose (F,4,4) of an unparented IK helper bone with rest matrix ``rest``: its keyed location
+    (and rotation, for the foot helpers whose rotation the foot copies)."""
+    rot = channel(anim, name, "rotation_euler", frames, (0, 0, 0)) if rotates else np.zeros((len(frames), 3))
+    return rest[None] @ _basis(channel(anim, name, "location", frames, (0, 0, 0)), rot)
+
+
 def _leveller(M: np.ndarray, M_cycle: np.ndarray) -> np.ndarray:
     """(F,4,4) translations that remove the climb of a travelling bone: ``M_cycle`` (2,4,4) is its
     pose at the first and last key of the cycle; the height gained per metre travelled (Blender
@@ -273,16 +280,11 @@ def animation_to_smplx(anim: dict, bones: dict, frames: np.ndarray, cycle: tuple
         # the knee helper starts at the knee along the last thigh bone (MPFB2: tail + length / 5)
         thigh = r_knee - rest[f"upperleg02.{S}"][:3, 3]
         knee_rest = bone_rest_matrix(r_knee, r_knee + thigh / 5, 0.0)
-
-        def helper(name, rest_m, f, rotates=False):
-            rot = channel(anim, name, "rotation_euler", f, (0, 0, 0)) if rotates else np.zeros((len(f), 3))
-            return rest_m[None] @ _basis(channel(anim, name, "location", f, (0, 0, 0)), rot)
-
-        foot_ik = helper(f"{side}_foot_ik", rest[f"foot.{S}"], frames, True)
-        knee_ik = helper(f"{side}_knee_ik", knee_rest, frames)
+        foot_ik = _helper(anim, f"{side}_foot_ik", rest[f"foot.{S}"], frames, rotates=True)
+        knee_ik = _helper(anim, f"{side}_knee_ik", knee_rest, frames)
         if ends is not None:
-            foot_ik = level(f"{side} foot", foot_ik, helper(f"{side}_foot_ik", rest[f"foot.{S}"], ends, True))
-            knee_ik = level(f"{side} knee", knee_ik, helper(f"{side}_knee_ik", knee_rest, ends))
+            foot_ik = level(f"{side} foot", foot_ik, _helper(anim, f"{side}_foot_ik", rest[f"foot.{S}"], ends, True))
+            knee_ik = level(f"{side} knee", knee_ik, _helper(anim, f"{side}_knee_ik", knee_rest, ends))
         l1, l2 = np.linalg.norm(r_knee - r_hip), np.linalg.norm(r_ankle - r_knee)
         P[:, knee], P[:, ankle] = two_bone_ik(hip_w, _head(foot_ik), _head(knee_ik), l1, l2)
         reach[f"{side} foot"] = float(np.linalg.norm(P[:, ankle] - _head(foot_ik), axis=-1).max())
@@ -291,12 +293,10 @@ def animation_to_smplx(anim: dict, bones: dict, frames: np.ndarray, cycle: tuple
         # arm: shoulder from FK through spine and clavicle, hand/elbow helpers follow the root
         r_sh, r_el, r_wr = (rest[f"upperarm01.{S}"][:3, 3], rest[f"lowerarm01.{S}"][:3, 3], rest[f"wrist.{S}"][:3, 3])
         sh_w = _at(pose[f"shoulder01.{S}"], np.array([0.0, bones[f"shoulder01.{S}"]["length"], 0.0]))
-        hand_ik = root_delta @ rest[f"wrist.{S}"][None] @ _basis(
-            channel(anim, f"{side}_hand_ik", "location", frames, (0, 0, 0)), np.zeros((len(frames), 3)))
         upper = r_el - rest[f"upperarm02.{S}"][:3, 3]  # the last upper-arm bone (MPFB2: tail + length / 3)
         elbow_rest = bone_rest_matrix(r_el, r_el + upper / 3, 0.0)
-        elbow_ik = root_delta @ elbow_rest[None] @ _basis(
-            channel(anim, f"{side}_elbow_ik", "location", frames, (0, 0, 0)), np.zeros((len(frames), 3)))
+        hand_ik = root_delta @ _helper(anim, f"{side}_hand_ik", rest[f"wrist.{S}"], frames)
+        elbow_ik = root_delta @ _helper(anim, f"{side}_elbow_ik", elbow_rest, frames)
         l1, l2 = np.linalg.norm(r_el - r_sh), np.linalg.norm(r_wr - r_el)
         P[:, el], P[:, wr] = two_bone_ik(sh_w, _head(hand_ik), _head(elbow_ik), l1, l2)
         reach[f"{side} hand"] = float(np.linalg.norm(P[:, wr] - _head(hand_ik), axis=-1).max())

@@ -164,7 +164,7 @@ def _render_final(o: FinalOptions, log=print) -> str:
             for v, cam in enumerate(cams[k]):
                 desc[f"cam{v}"] = cam.to_dict(o.spp)
             scene = mi.load_dict(desc)
-            params = mi.traverse(scene)
+            params = mi.traverse(scene) if n_time > 1 else None
             acc: list = [0.0] * len(cams[k])
             for j, cloud in enumerate(clouds):
                 if j:  # move the Gaussians (update() rebuilds the BVH)
