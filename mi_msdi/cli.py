@@ -21,12 +21,103 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import shlex
 import sys
 import time
 
 
 class CLIError(Exception):
     pass
+
+
+# -- argument types: each rejects a bad value in the parser with a message naming the option --------
+
+def _int_at_least(low: int):
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {text!r}") from None
+        if v < low:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {v}")
+        return v
+    parse.__name__ = f"integer >= {low}"
+    return parse
+
+
+def _float_in(low: float = -math.inf, high: float = math.inf, low_open: bool = False):
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not math.isfinite(v) or v < low or v > high or (low_open and v == low):
+            rng = f"{'(' if low_open else '['}{low:g}, {high:g}]"
+            raise argparse.ArgumentTypeError(f"expected a finite number in {rng}, got {text!r}")
+        return v
+    parse.__name__ = "number"
+    return parse
+
+
+def _xz(text: str) -> tuple[float, float]:
+    """'X,Z' in metres (finite, within the planner's world)."""
+    from .planning.plan import WORLD_LIMIT
+
+    parts = text.split(",")
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        x, z = (float(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected X,Z in metres, e.g. 0,2, got {text!r}") from None
+    if not (math.isfinite(x) and math.isfinite(z) and abs(x) <= WORLD_LIMIT and abs(z) <= WORLD_LIMIT):
+        raise argparse.ArgumentTypeError(f"expected finite X,Z within +-{WORLD_LIMIT:g} m, got {text!r}")
+    return x, z
+
+
+def _frames_spec(text: str) -> str:
+    from .render.final import parse_frames
+
+    try:
+        parse_frames(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e).split(": ", 1)[1]) from None
+    return text
+
+
+def _object_spec(text: str) -> str:
+    kind, at, pos = text.partition("@")
+    if not kind or (at and not pos):
+        raise argparse.ArgumentTypeError(f"expected KIND[@X,Z], e.g. table@0,2, got {text!r}")
+    if pos:
+        _xz(pos)
+    return text
+
+
+POSITIVE = _int_at_least(1)
+RES = _int_at_least(8)
+COUNT = _int_at_least(0)
+
+
+def _mitsuba_error(path: str, e: Exception, overrides: dict) -> str:
+    """Mitsuba's loader message as one line, with every item of its lists kept."""
+    import re
+
+    lines = [ln.strip() for ln in str(e).strip().splitlines() if ln.strip()]
+    if not lines:
+        return f"{path}: {type(e).__name__}"
+    head = re.sub(r"^\[[\w.]+:\d+\]\s*", "", lines[0])
+    items = [ln.lstrip("- ").strip() for ln in lines[1:]]
+    if head.startswith("Found unused parameters"):
+        names = [i.lstrip("$").split("=", 1)[0] for i in items]
+        try:
+            with open(path) as f:
+                known = sorted(set(re.findall(r'<default\s+name="([^"]+)"', f.read())))
+        except OSError:
+            known = []
+        return (f"{path}: -D {', '.join(names)}: the scene has no such parameter"
+                + (f"; its parameters are {', '.join(known)}" if known else " (it declares no <default> parameters)"))
+    return f"{path}: {head.rstrip(':')}" + (": " + "; ".join(items) if items else "")
 
 
 def _known_errors():
@@ -155,7 +246,7 @@ def cmd_render(args) -> int:
     try:
         scene = mi.load_file(args.scene, **overrides)
     except Exception as e:  # noqa: BLE001  (Mitsuba raises RuntimeError with the plugin's message)
-        raise CLIError(f"{args.scene}: {str(e).splitlines()[-1] if str(e) else e}") from None
+        raise CLIError(_mitsuba_error(args.scene, e, overrides)) from None
     img = np.array(mi.render(scene, spp=args.spp or 0, seed=args.seed))
     base = os.path.splitext(args.out)[0]
     write_exr(base + ".exr", img, channels=("R", "G", "B", "A", "depth")[: img.shape[-1]] if img.shape[-1] <= 5
@@ -185,7 +276,7 @@ def _scene_objects(args):
     objs = []
     for spec in args.object or []:
         kind, _, pos = spec.partition("@")
-        x, z = (float(v) for v in pos.split(",")) if pos else (0.0, 2.0)
+        x, z = _xz(pos) if pos else (0.0, 2.0)
         objs.append(procedural_object(kind, position=(x, 0.0, z)))
     for path in args.object_mesh or []:
         objs.append(load_mesh_object(path))
@@ -199,14 +290,14 @@ def cmd_plan(args) -> int:
 
     from .render.images import write_uint8_png
 
-    from .assets.ply import atomic_write_bytes
+    from .io import atomic_write_bytes
     from .planning.draw import draw_plan
     from .planning.llm import LLMConfig, make_plan
     from .planning.plan import ObjectInfo, SceneDescription
     from .planning.refine import refine
 
     objs = _scene_objects(args)
-    sx, sz = (float(v) for v in args.start.split(","))
+    sx, sz = args.start
     scene = SceneDescription(args.instruction, (sx, sz), math.radians(args.heading),
                              [ObjectInfo.from_object(o) for o in objs])
     llm = LLMConfig.from_env(base_url=args.llm_url, model=args.llm_model, allow_fallback=args.fallback)
@@ -234,7 +325,7 @@ def cmd_generate(args) -> int:
         raise CLIError("give at most one of --object, --object-mesh, --object-ply")
     if args.prior_only and (args.no_msds or args.no_collision or args.no_smooth or args.no_traj):
         raise CLIError("--prior-only skips the optimisation: it cannot be combined with --no-* switches")
-    pos = tuple(float(v) for v in args.object_position.split(",")) if args.object_position else None
+    pos = args.object_position
     cfg = MSDIConfig(iterations=args.iterations, lr=args.lr, use_msds=not args.no_msds,
                      use_collision=not args.no_collision, use_smooth=not args.no_smooth, use_traj=not args.no_traj,
                      seed=args.seed)
@@ -244,7 +335,7 @@ def cmd_generate(args) -> int:
                              llm=LLMConfig.from_env(base_url=args.llm_url, allow_fallback=args.fallback),
                              msdi=cfg, prior_only=args.prior_only, res=args.res, spp=args.spp, count=args.count,
                              render_every=args.render_every, seed=args.seed, resume=args.resume,
-                             progress=not args.quiet))
+                             overwrite=args.overwrite, progress=not args.quiet))
     return 0
 
 
@@ -304,7 +395,7 @@ def cmd_eval_prior(args) -> int:
                             EvalOptions(windows=args.windows, samples=args.samples, seed=args.seed))
     print(format_report(report))
     if args.json:
-        from .assets.ply import atomic_write_bytes
+        from .io import atomic_write_bytes
 
         atomic_write_bytes(args.json, json.dumps(report, indent=1).encode())
     return 0
@@ -331,10 +422,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     d = sub.add_parser("demo", help="render the embedded Gaussian human and a table (4 views)")
     d.add_argument("--out", default="out/demo")
-    d.add_argument("--frames", type=int, default=24)
-    d.add_argument("--res", type=int, default=256)
-    d.add_argument("--spp", type=int, default=4)
-    d.add_argument("--count", type=int, default=30000, help="Gaussians of the procedural human")
+    d.add_argument("--frames", type=POSITIVE, default=24)
+    d.add_argument("--res", type=RES, default=256)
+    d.add_argument("--spp", type=POSITIVE, default=4)
+    d.add_argument("--count", type=POSITIVE, default=30000, help="Gaussians of the procedural human")
     d.add_argument("--body", default="mannequin", help="'mannequin' or an SMPL-X model file/folder")
     d.add_argument("--human-ply", default=None, help="a canonical-pose 3DGS human PLY instead of the procedural one")
     d.add_argument("--seed", type=int, default=0)
@@ -344,35 +435,35 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("render", help="render a scene XML to EXR + PNG")
     r.add_argument("scene")
     r.add_argument("--out", default="render.exr")
-    r.add_argument("--spp", type=int, default=0, help="override the scene's sample count")
+    r.add_argument("--spp", type=COUNT, default=0, help="override the scene's sample count (0: the scene's own)")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("-D", "--define", action="append", help="scene parameter NAME=VALUE ($name in the XML)")
     r.add_argument("--final", action="store_true", help="SCENE is a run folder: physically-based final render")
     r.add_argument("--camera", default="default", choices=["default", "turntable", "follow"])
     r.add_argument("--view", default=None, choices=["srgb", "filmic"],
                    help="view transform of PNG/MP4 (default: filmic for --final, srgb otherwise)")
-    r.add_argument("--exposure", type=float, default=0.0, help="exposure in stops")
-    r.add_argument("--frames", default="all", help="'all' or START:STOP:STEP (final renders)")
-    r.add_argument("--res", type=int, default=384)
+    r.add_argument("--exposure", type=_float_in(-20, 20), default=0.0, help="exposure in stops")
+    r.add_argument("--frames", type=_frames_spec, default="all", help="'all' or START:STOP:STEP (final renders)")
+    r.add_argument("--res", type=RES, default=384)
     r.add_argument("--spectral", action="store_true", help="final render in the llvm_ad_spectral variant")
-    r.add_argument("--shutter", type=float, default=0.0,
+    r.add_argument("--shutter", type=_float_in(0, 1), default=0.0,
                    help="motion blur: open shutter as a fraction of the frame interval, e.g. 0.5 (final renders; 0: off)")
-    r.add_argument("--blur-samples", type=int, default=8, help="time samples per frame with --shutter (final renders)")
-    r.add_argument("--count", type=int, default=30000, help="Gaussians of the procedural human (final renders)")
+    r.add_argument("--blur-samples", type=POSITIVE, default=8, help="time samples per frame with --shutter (final renders)")
+    r.add_argument("--count", type=POSITIVE, default=30000, help="Gaussians of the procedural human (final renders)")
     r.set_defaults(func=cmd_render)
 
     b = sub.add_parser("bind", help="bind a canonical-pose 3DGS human PLY to a body")
     b.add_argument("input")
     b.add_argument("--out", required=True)
     b.add_argument("--body", default="mannequin")
-    b.add_argument("--max-distance", type=float, default=0.1)
+    b.add_argument("--max-distance", type=_float_in(0, 10, low_open=True), default=0.1)
     b.set_defaults(func=cmd_bind)
 
     g = sub.add_parser("generate", help="the main job: text + object -> optimised motion + 4-view renders")
     g.add_argument("instruction")
     g.add_argument("--out", default="out/generate")
     g.add_argument("--object", default=None, help="procedural object kind (default: the one the instruction names)")
-    g.add_argument("--object-position", default=None, help="X,Z of the procedural object")
+    g.add_argument("--object-position", type=_xz, default=None, help="X,Z of the procedural object (metres)")
     g.add_argument("--object-mesh", default=None)
     g.add_argument("--object-ply", default=None)
     g.add_argument("--human-ply", default=None, help="canonical-pose 3DGS human (default: procedural)")
@@ -380,19 +471,21 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--prior", default=None, help="prior checkpoint (default: the shipped one)")
     g.add_argument("--llm-url", default=None)
     g.add_argument("--fallback", action="store_true", help="built-in planner if the LLM fails")
-    g.add_argument("--iterations", type=int, default=150)
-    g.add_argument("--lr", type=float, default=0.005)
+    g.add_argument("--iterations", type=COUNT, default=150)
+    g.add_argument("--lr", type=_float_in(0, 10, low_open=True), default=0.005)
     g.add_argument("--no-msds", action="store_true")
     g.add_argument("--no-collision", action="store_true")
     g.add_argument("--no-smooth", action="store_true")
     g.add_argument("--no-traj", action="store_true")
     g.add_argument("--prior-only", action="store_true", help="the raw coarse sample, no optimisation")
-    g.add_argument("--res", type=int, default=256)
-    g.add_argument("--spp", type=int, default=2)
-    g.add_argument("--count", type=int, default=20000)
-    g.add_argument("--render-every", type=int, default=1)
+    g.add_argument("--res", type=RES, default=256)
+    g.add_argument("--spp", type=POSITIVE, default=2)
+    g.add_argument("--count", type=POSITIVE, default=20000)
+    g.add_argument("--render-every", type=POSITIVE, default=1)
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--resume", action="store_true", help="continue an interrupted run from <out>.partial/")
+    g.add_argument("--overwrite", action="store_true",
+                   help="replace an earlier run in --out (never a folder mi_msdi did not write)")
     g.add_argument("--quiet", action="store_true")
     g.set_defaults(func=cmd_generate)
 
@@ -400,19 +493,19 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("run", nargs="?")
     ev.add_argument("--suite", action="store_true")
     ev.add_argument("--out", default="out/suite")
-    ev.add_argument("--iterations", type=int, default=100)
-    ev.add_argument("--res", type=int, default=128)
-    ev.add_argument("--count", type=int, default=10000)
-    ev.add_argument("--render-every", type=int, default=2)
+    ev.add_argument("--iterations", type=COUNT, default=100)
+    ev.add_argument("--res", type=RES, default=128)
+    ev.add_argument("--count", type=POSITIVE, default=10000)
+    ev.add_argument("--render-every", type=POSITIVE, default=2)
     ev.set_defaults(func=cmd_eval)
 
     pl = sub.add_parser("plan", help="plan a root trajectory for an instruction (JSON + top-down PNG)")
     pl.add_argument("instruction")
-    pl.add_argument("--object", action="append", help="procedural object KIND[@X,Z], e.g. table@0,2 (repeatable)")
+    pl.add_argument("--object", type=_object_spec, action="append", help="procedural object KIND[@X,Z], e.g. table@0,2 (repeatable)")
     pl.add_argument("--object-mesh", action="append", help="a mesh file (OBJ/GLB/PLY/STL) as an object")
     pl.add_argument("--object-ply", action="append", help="a 3DGS PLY as an object")
-    pl.add_argument("--start", default="0,0", help="pelvis start X,Z")
-    pl.add_argument("--heading", type=float, default=0.0, help="start heading in degrees (0 faces +Z)")
+    pl.add_argument("--start", type=_xz, default=(0.0, 0.0), help="pelvis start X,Z")
+    pl.add_argument("--heading", type=_float_in(-3600, 3600), default=0.0, help="start heading in degrees (0 faces +Z)")
     pl.add_argument("--llm-url", default=None, help="OpenAI-compatible base URL (default $MI_MSDI_LLM_BASE_URL)")
     pl.add_argument("--llm-model", default=None)
     pl.add_argument("--fallback", action="store_true", help="use the built-in planner if the LLM fails")
@@ -422,28 +515,28 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("build-corpus", help="build the prior's training corpus (needs the 'corpus' extra)")
     c.add_argument("--out", default="data/corpus.npz")
     c.add_argument("--cache", default="data/cache")
-    c.add_argument("--window", type=int, default=80)
+    c.add_argument("--window", type=_int_at_least(8), default=80)
     c.set_defaults(func=cmd_build_corpus)
 
     t = sub.add_parser("train-prior", help="train the motion prior")
     t.add_argument("--corpus", default="data/corpus.npz")
     t.add_argument("--out", default="data/prior.pt")
-    t.add_argument("--steps", type=int, default=5000)
-    t.add_argument("--batch", type=int, default=32)
-    t.add_argument("--lr", type=float, default=2e-4)
-    t.add_argument("--latent", type=int, default=256)
-    t.add_argument("--ff", type=int, default=512)
-    t.add_argument("--layers", type=int, default=4)
-    t.add_argument("--heads", type=int, default=4)
+    t.add_argument("--steps", type=POSITIVE, default=5000)
+    t.add_argument("--batch", type=POSITIVE, default=32)
+    t.add_argument("--lr", type=_float_in(0, 1, low_open=True), default=2e-4)
+    t.add_argument("--latent", type=POSITIVE, default=256)
+    t.add_argument("--ff", type=POSITIVE, default=512)
+    t.add_argument("--layers", type=POSITIVE, default=4)
+    t.add_argument("--heads", type=POSITIVE, default=4)
     t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--threads", type=int, default=2)
+    t.add_argument("--threads", type=POSITIVE, default=2)
     t.set_defaults(func=cmd_train_prior)
 
     e = sub.add_parser("eval-prior", help="evaluate a prior on held-out windows and samples")
     e.add_argument("--prior", default=None, help="checkpoint (default: the shipped one)")
     e.add_argument("--corpus", default="data/corpus.npz")
-    e.add_argument("--windows", type=int, default=16)
-    e.add_argument("--samples", type=int, default=100)
+    e.add_argument("--windows", type=POSITIVE, default=16)
+    e.add_argument("--samples", type=POSITIVE, default=100)
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--json", default=None, help="also write the report as JSON")
     e.set_defaults(func=cmd_eval_prior)
@@ -451,9 +544,9 @@ def build_parser() -> argparse.ArgumentParser:
     sm = sub.add_parser("sample", help="sample a motion from the prior")
     sm.add_argument("text")
     sm.add_argument("--out", default="out/sample.npz")
-    sm.add_argument("--frames", type=int, default=80)
-    sm.add_argument("--steps", type=int, default=50)
-    sm.add_argument("--guidance", type=float, default=2.5)
+    sm.add_argument("--frames", type=POSITIVE, default=80)
+    sm.add_argument("--steps", type=POSITIVE, default=50)
+    sm.add_argument("--guidance", type=_float_in(0, 50), default=2.5)
     sm.add_argument("--prior", default=None)
     sm.add_argument("--seed", type=int, default=0)
     sm.set_defaults(func=cmd_sample)
@@ -463,24 +556,35 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    for name, low in (("frames", 1), ("res", 8), ("spp", 0), ("steps", 1), ("count", 1)):
-        value = getattr(args, name, low)
-        if isinstance(value, int) and value < low:
-            parser.error(f"--{name} must be >= {low}")
+    from .interrupts import Interrupted, terminate_as_interrupt
+
+    terminate_as_interrupt()
     try:
         import mi_msdi  # noqa: F401  (variant + plugins; may raise LLVMNotFoundError)
 
         return args.func(args)
     except ImportError as e:
-        print(f"mi-msdi: error: {e}", file=sys.stderr)
-        return 2
+        return _fail(str(e))
     except _known_errors() as e:
-        msg = str(e).strip().strip('"') or type(e).__name__
-        print(f"mi-msdi: error: {msg}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("mi-msdi: interrupted", file=sys.stderr)
+        return _fail(" ".join(str(e).strip().strip('"').split()) or type(e).__name__)
+    except OSError as e:  # permissions, full disk, a file where a folder should be ...
+        where = f"{e.filename}: " if e.filename else ""
+        return _fail(f"{where}{e.strerror or e}")
+    except KeyboardInterrupt as e:
+        sys.stdout.flush()
+        msg = e.message if isinstance(e, Interrupted) else "interrupted"
+        hint = ""
+        if getattr(args, "command", None) == "generate":
+            argv_ = list(sys.argv[1:] if argv is None else argv)
+            cmd = "mi-msdi " + " ".join(shlex.quote(a) for a in argv_ + ([] if "--resume" in argv_ else ["--resume"]))
+            hint = f"; continue with: {cmd}"
+        print(f"\nmi-msdi: {msg}{hint}", file=sys.stderr)
         return 130
+
+
+def _fail(msg: str) -> int:
+    print(f"mi-msdi: error: {msg}", file=sys.stderr)
+    return 2
 
 
 if __name__ == "__main__":

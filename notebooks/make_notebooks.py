@@ -26,7 +26,8 @@ QUICKSTART = [
     "metrics = generate(GenerateOptions('walk four meters toward a table two meters away', out=out,\n"
     "                                   msdi=MSDIConfig(iterations=8 if FAST else 100),\n"
     "                                   res=64 if FAST else 192, spp=1, count=3000 if FAST else 20000,\n"
-    "                                   render_every=10 if FAST else 1, progress=False))",
+    "                                   render_every=10 if FAST else 1, progress=False,\n"
+    "                                   overwrite=True))  # rerunning the notebook replaces its own earlier run",
     "from IPython.display import Image, Video, display\ndisplay(Image(os.path.join(out, 'plan.png'), width=320))\n"
     "print(json.dumps({k: round(v, 4) for k, v in metrics.items() if isinstance(v, float)}, indent=1))",
     "display(Image(os.path.join(out, 'contact_sheet.png')))\nVideo(os.path.join(out, 'view0.mp4'), embed=True, width=256)",

@@ -200,7 +200,7 @@ def test_llm_timeout_and_unreachable_and_fallback():
     scene = scene_with("walk to the table")
     with _Server([VALID], delay=2.0) as url:
         t0 = time.time()
-        with pytest.raises(PlanError, match="timed out after 0.5 s"):
+        with pytest.raises(PlanError, match="timed out: no complete reply within the 0.5 s deadline"):
             LLMPlanner(LLMConfig(url, timeout=0.5, retries=0)).plan(scene)
         assert time.time() - t0 < 2.0
     with pytest.raises(PlanError, match="unreachable"):

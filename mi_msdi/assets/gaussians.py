@@ -18,6 +18,7 @@ from .ply import PLYError, read_vertices, write_vertices
 
 SH_C0 = 0.28209479177387814
 MAX_SH_DEGREE = 3
+LOG_SCALE_RANGE = (float(np.log(1e-8)), float(np.log(1e3)))  # accepted PLY log-scales (metres 1e-8..1e3)
 
 
 def sh_degree_from_k(k: int, where: str = "sh") -> int:
@@ -177,6 +178,14 @@ def read_ply(path: str | os.PathLike) -> GaussianCloud:
     logit = v["opacity"].astype(np.float32)
     log_scale = f32(["scale_0", "scale_1", "scale_2"])
     rot = f32(["rot_0", "rot_1", "rot_2", "rot_3"])
+    # activations must stay finite and meaningful: scales 1e-8..1e3 m, opacity logits within +-80
+    for name, arr, lo, hi in (("scale_*", log_scale, LOG_SCALE_RANGE[0], LOG_SCALE_RANGE[1]),
+                              ("opacity", logit, -80.0, 80.0)):
+        bad = np.argwhere((arr < lo) | (arr > hi))
+        if len(bad):
+            raise PLYError(f"{path}: property {name} = {float(arr[tuple(bad[0])]):g} at vertex {int(bad[0][0])} is "
+                           f"outside [{lo:g}, {hi:g}] (3DGS stores log-scales and opacity logits; activated values "
+                           "would overflow or vanish)")
     norms = np.linalg.norm(rot, axis=1)
     if np.any(norms == 0):
         raise PLYError(f"{path}: rot_0..3 is a zero quaternion at vertex {int(np.flatnonzero(norms == 0)[0])}")

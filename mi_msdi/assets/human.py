@@ -17,6 +17,7 @@ from ..body.binding import Binding, bind, binding_from_extras
 from ..body.models import BodyModel
 from ..body.rotations import matrix_to_quaternion
 from .gaussians import GaussianCloud, read_ply, rgb_to_sh_dc
+from .ply import PLYError
 
 # SMPL-X joint index -> region
 _REGIONS = {
@@ -99,7 +100,10 @@ def load_human(path: str, body: BodyModel, max_distance: float = 0.1) -> tuple[G
     A PLY that already carries a binding (written by mi_msdi) is used as stored."""
     cloud = read_ply(path)
     if "bind_face" in cloud.extras:
-        return cloud, binding_from_extras(cloud.extras, body.rest_vertices(), body.faces)
+        try:
+            return cloud, binding_from_extras(cloud.extras, body.rest_vertices(), body.faces)
+        except ValueError as e:
+            raise PLYError(f"{path}: {e}") from None
     cloud, binding, _ = bind(cloud, body.rest_vertices(), body.faces, max_distance=max_distance)
     return cloud, binding
 

@@ -9,9 +9,10 @@ with the file name and what is expected.
 from __future__ import annotations
 
 import os
-import tempfile
 
 import numpy as np
+
+from ..io import atomic_write_bytes
 
 _TYPES = {
     "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
@@ -85,6 +86,9 @@ def read_vertices(path: str | os.PathLike) -> np.ndarray:
             raise PLYError(f"{path}: malformed ASCII body ({e})") from None
         if vals.size != count * len(props):
             raise PLYError(f"{path}: truncated: expected {count} vertices with {len(props)} properties")
+        if len(elements) == 1 and len(rows) != count * len(props):
+            raise PLYError(f"{path}: the body holds {len(rows)} values but the header declares {count} vertices x "
+                           f"{len(props)} properties; fix the 'element vertex' count")
         vals = vals.reshape(count, len(props))
         out = np.empty(count, dtype=[(n, t) for n, t in props])
         for i, n in enumerate(names):
@@ -97,6 +101,12 @@ def read_vertices(path: str | os.PathLike) -> np.ndarray:
     if len(body) < need:
         raise PLYError(f"{path}: truncated: header declares {count} vertices ({need} bytes) "
                        f"but the body holds {len(body)} bytes")
+    sizes = [n * np.dtype([(p, order + t) for p, t in ps]).itemsize for _, n, ps in elements
+             if all(p[0] != "list" for p in ps)]
+    if len(sizes) == len(elements) and len(body) != sum(sizes):  # fixed-size elements: exact length known
+        raise PLYError(f"{path}: the body holds {len(body)} bytes but the header declares {sum(sizes)} "
+                       f"({count} vertices of {dtype.itemsize} bytes"
+                       + (" plus further elements" if len(elements) > 1 else "") + "); fix the 'element vertex' count")
     data = np.frombuffer(body, dtype=dtype, count=count)
     return data.astype(dtype.newbyteorder("<"), copy=True)
 
@@ -120,29 +130,3 @@ def write_vertices(path: str | os.PathLike, data: np.ndarray, comments: tuple[st
     header = ("\n".join(lines) + "\n").encode("ascii")
     body = np.asarray(data, dtype=np.dtype(fields)).tobytes()
     atomic_write_bytes(path, header + body)
-
-
-def atomic_write(path: str, writer) -> None:
-    """Call ``writer(tmp_path)`` on a temporary file in the same folder (keeping the extension,
-    so format-sniffing writers work), then rename it to ``path``: readers never see a
-    half-written file, and a failure leaves nothing behind."""
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=os.path.splitext(path)[1], dir=folder)
-    os.close(fd)
-    try:
-        writer(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def atomic_write_bytes(path: str, payload: bytes) -> None:
-    """Write ``payload`` to ``path`` atomically (see :func:`atomic_write`)."""
-    def write(tmp):
-        with open(tmp, "wb") as f:
-            f.write(payload)
-
-    atomic_write(path, write)

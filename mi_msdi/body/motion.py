@@ -15,13 +15,14 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from ..assets.ply import atomic_write_bytes
+from ..io import atomic_write_bytes
 from .rotations import (axis_angle_to_6d, matrix_to_6d, rotation_6d_to_axis_angle,
                         rotation_6d_to_matrix)
 
 FPS = 20
 NUM_JOINTS = 21
 DIM = 3 + 6 + NUM_JOINTS * 6  # 135
+MAX_TRANSLATION = 1000.0  # metres; farther roots are a unit or data error
 
 
 class MotionError(ValueError):
@@ -37,6 +38,20 @@ def check_X(X: torch.Tensor, where: str = "X") -> None:
     if not torch.isfinite(X).all():
         bad = int(torch.nonzero(~torch.isfinite(X).all(1))[0])
         raise MotionError(f"{where}: motion holds NaN/inf (first at frame {bad})")
+    with torch.no_grad():
+        far = X[:, :3].abs().amax(1) > MAX_TRANSLATION
+        if far.any():
+            raise MotionError(f"{where}: root translation {X[int(torch.nonzero(far)[0]), :3].tolist()} at frame "
+                              f"{int(torch.nonzero(far)[0])} is beyond {MAX_TRANSLATION:g} m; expected metres")
+        six = X[:, 3:].reshape(len(X), -1, 2, 3).double()
+        a, b = six[..., 0, :], six[..., 1, :]
+        na, nb = a.norm(dim=-1), b.norm(dim=-1)
+        degenerate = (na < 1e-6) | (nb < 1e-6) | (torch.linalg.cross(a, b).norm(dim=-1) < 1e-6 * na * nb)
+        if degenerate.any():
+            f, j = (int(v) for v in torch.nonzero(degenerate)[0])
+            name = "global orientation" if j == 0 else f"body joint {j}"
+            raise MotionError(f"{where}: the 6D rotation of the {name} at frame {f} is degenerate (zero or "
+                              "parallel rows): not a rotation")
 
 
 def split_X(X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -139,7 +154,11 @@ def load_motion(path: str | os.PathLike, fps: float | None = FPS) -> Motion:
     if up != "y":
         raise MotionError(f"{path}: up_axis is {up!r}; mi_msdi motions are Y-up (AMASS files are Z-up: "
                           f"convert with mi_msdi.body.motion.z_up_to_y_up)")
-    rate = float(data.get("mocap_frame_rate", FPS))
+    raw_rate = np.asarray(data.get("mocap_frame_rate", FPS))
+    if raw_rate.size != 1 or raw_rate.dtype.kind not in "iuf" or not np.isfinite(raw_rate).all() or raw_rate.item() <= 0:
+        raise MotionError(f"{path}: mocap_frame_rate must be one positive number (frames per second), got "
+                          f"{raw_rate.tolist()!r}")
+    rate = float(raw_rate.item())
     if fps is not None and abs(rate - fps) > 1e-3:
         raise MotionError(f"{path}: frame rate {rate:g} fps, expected {fps:g}; resample it with "
                           f"mi_msdi.body.motion.resample(load_motion(path, fps=None), {fps:g})")
@@ -147,7 +166,13 @@ def load_motion(path: str | os.PathLike, fps: float | None = FPS) -> Motion:
         X = torch.from_numpy(data["X"].astype(np.float32))  # exact 6D (axis-angle is lossy at pi)
     else:
         X = X_from_axis_angle(data["trans"], data["root_orient"], data["pose_body"])
-    betas = np.asarray(data.get("betas", np.zeros(10)), np.float32).reshape(-1)
+    check_X(X, f"{path}")
+    betas = np.asarray(data.get("betas", np.zeros(10)))
+    if betas.dtype.kind not in "iuf" or betas.ndim > 1 or not np.all(np.isfinite(betas)) or np.any(np.abs(betas) > 10):
+        raise MotionError(f"{path}: betas must be one finite shape vector (B,) with |beta| <= 10, got shape "
+                          f"{betas.shape}" + ("" if betas.dtype.kind not in "iuf" or np.all(np.isfinite(betas))
+                                              else " holding NaN/inf"))
+    betas = betas.astype(np.float32).reshape(-1)
     return Motion(X, fps=rate, betas=betas, gender=str(data.get("gender", "neutral")))
 
 

@@ -14,7 +14,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from ..assets.ply import atomic_write_bytes
+from ..io import atomic_write_bytes
 
 PROMPTS = [
     ("walk four meters toward a table two meters away", "table"),
@@ -42,7 +42,7 @@ def run_suite(out: str, base, prompts=PROMPTS, variants=VARIANTS, log=print) -> 
     for i, (text, obj) in enumerate(prompts):
         for name, switch in variants.items():
             cfg = base.msdi if switch is None else replace(base.msdi, **switch)
-            opts = replace(base, instruction=text, object=obj, out=os.path.join(out, f"{i:02d}", name), msdi=cfg,
+            opts = replace(base, instruction=text, object=obj, out=os.path.join(out, f"{i:02d}", name), msdi=cfg, overwrite=True,
                            prior_only=switch is None, progress=False)
             t0 = time.time()
             m = generate(opts, log=lambda *_: None)

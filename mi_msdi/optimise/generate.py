@@ -3,31 +3,34 @@ the planned root trajectory -> MSDI optimisation -> 4-view renders through the M
 with every output written atomically into one folder.
 
 Outputs: plan.json, plan.png, motion.npz (SMPL-X keys), coarse.npz, view{0..3}.mp4,
-frames/view{k}/NNNN.png, contact_sheet.png, scene.xml (+ assets/), metrics.json, log.txt.
-An interrupted run leaves ``<out>.partial/`` with a checkpoint; ``--resume`` continues it.
+frames/view{k}/NNNN.png, contact_sheet.png, scene.xml (+ assets/), metrics.json, log.txt, and the
+marker run.json (configuration and file list; see :class:`mi_msdi.io.RunFolder`). The run is built
+in ``<out>.partial/`` and renamed into place when complete; an existing ``<out>`` is replaced only
+when it is an earlier run and ``overwrite`` is set. An interrupted run (error, SIGINT/SIGTERM)
+leaves ``<out>.partial/`` with a checkpoint; ``resume`` continues it with the same configuration.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
-import shutil
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 import torch
 
 from ..assets.human import GaussianHuman
 from ..assets.objects import SceneObject, load_gaussian_object, load_mesh_object, procedural_object
-from ..assets.ply import atomic_write_bytes
+from ..io import RunFolder, atomic_write_bytes
 from ..body.models import BodyModel, load_body
 from ..body.motion import Motion, join_X, save_motion, split_X
 from ..body.rotations import matrix_to_6d, rotation_6d_to_matrix, rotation_about_y
 from ..planning.builtin import parse_distance
-from ..planning.llm import LLMConfig, make_plan
-from ..planning.plan import ObjectInfo, SceneDescription
+from ..planning.llm import LLMConfig, LLMPlanner, make_plan
+from ..planning.plan import WORLD_LIMIT, ObjectInfo, SceneDescription
 from ..planning.refine import Trajectory, refine
 from ..prior.prior import MotionPrior
 from .msdi import MSDIConfig, MSDIOptimizer, MSDIProblem
@@ -55,7 +58,35 @@ class GenerateOptions:
     sample_steps: int = 50
     seed: int = 0
     resume: bool = False
+    overwrite: bool = False  # replace an earlier run in ``out`` (never a folder mi_msdi did not write)
     progress: bool = True
+
+    def validate(self) -> None:
+        """Reject option values that cannot give a result, before any work (one line each)."""
+        for name, low in (("views", 1), ("res", 8), ("spp", 1), ("count", 1), ("render_every", 1),
+                          ("sample_steps", 1)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < low:
+                raise ValueError(f"{name} = {v!r}: expected an integer >= {low}")
+        if self.views > 4:
+            raise ValueError(f"views = {self.views}: at most 4 preview views")
+        if not self.instruction or not self.instruction.strip():
+            raise ValueError("instruction: expected a non-empty text, e.g. \"walk to the table\"")
+        if self.object_position is not None and not all(math.isfinite(v) and abs(v) <= WORLD_LIMIT
+                                                        for v in self.object_position):
+            raise ValueError(f"object_position = {self.object_position}: expected finite X,Z within "
+                             f"+-{WORLD_LIMIT:g} m")
+        self.msdi.validate()
+
+    def config(self) -> dict:
+        """What determines the result (stored in the run's marker, compared on --resume); no
+        credentials: the LLM endpoint is recorded redacted."""
+        d = asdict(self)
+        for k in ("out", "resume", "overwrite", "progress"):
+            d.pop(k)
+        if self.llm is not None:
+            d["llm"] = self.llm.public()
+        return d
 
 
 def scene_objects(o: GenerateOptions) -> list[SceneObject]:
@@ -158,19 +189,33 @@ def _scene_xml(o: GenerateOptions, objects: list[SceneObject], cams, frames: int
 '''
 
 
+def load_inputs(o: GenerateOptions):
+    """Load and check every input file (body, object, prior, human PLY, LLM settings) before any
+    long work, so that a bad file fails in seconds, not after the optimisation."""
+    body = load_body(o.smplx or "mannequin")
+    objects = scene_objects(o)
+    prior = MotionPrior.load(o.prior)
+    human = GaussianHuman.create(o.human_ply or "procedural", body, count=o.count, seed=o.seed)
+    if o.llm is not None:
+        LLMPlanner(o.llm)  # checks the endpoint URL
+    return body, objects, prior, human
+
+
 def generate(o: GenerateOptions, log=print) -> dict:
     """Run the whole job; returns the metrics. See the module docstring for the outputs."""
+    o.validate()
+    run = RunFolder(o.out, o.config(), overwrite=o.overwrite, resume=o.resume, log=log)
+    with run:
+        return _generate(o, run, log)
+
+
+def _generate(o: GenerateOptions, run: RunFolder, log) -> dict:
     from ..metrics.evaluate import motion_metrics
     from ..planning.draw import draw_plan
-    from ..render.images import contact_sheet, write_png, write_video
+    from ..render.images import contact_sheet, write_png, write_uint8_png, write_video
     from ..render.scene import SceneSpec, build_renderer
 
     t0 = time.time()
-    final = o.out.rstrip("/")
-    work = final + ".partial"
-    if not o.resume and os.path.isdir(work):
-        shutil.rmtree(work)
-    os.makedirs(work, exist_ok=True)
     lines: list[str] = []
 
     def say(msg):
@@ -178,22 +223,18 @@ def generate(o: GenerateOptions, log=print) -> dict:
         log(msg)
 
     torch.manual_seed(o.seed)
-    body = load_body(o.smplx or "mannequin")
-    objects = scene_objects(o)
+    body, objects, prior, human = load_inputs(o)
     scene = SceneDescription(o.instruction, (0.0, 0.0), 0.0, [ObjectInfo.from_object(x) for x in objects],
                              pelvis_height=float(body.rest_joints()[0, 1]) + body.floor_offset())
-    plan = make_plan(scene, o.llm)
+    plan = make_plan(scene, o.llm, check=lambda p: refine(p, scene))
     traj = refine(plan, scene)
-    atomic_write_bytes(os.path.join(work, "plan.json"), json.dumps({"scene": scene.to_json(), **traj.to_json()},
-                                                                   indent=1).encode())
-    from ..render.images import write_uint8_png
-
-    write_uint8_png(os.path.join(work, "plan.png"), draw_plan(traj, scene))
+    atomic_write_bytes(run.path("plan.json"), json.dumps({"scene": scene.to_json(), **traj.to_json()},
+                                                         indent=1).encode())
+    write_uint8_png(run.path("plan.png"), draw_plan(traj, scene))
     say(f"plan ({plan.planner}): {traj.frames} frames, gait {plan.gait}, prompt {plan.motion_prompt!r}; "
         + "; ".join(traj.notes))
 
-    prior = MotionPrior.load(o.prior)
-    coarse_path = os.path.join(work, "coarse.npz")
+    coarse_path = run.path("coarse.npz")
     if o.resume and os.path.isfile(coarse_path):
         from ..body.motion import load_motion
 
@@ -209,22 +250,21 @@ def generate(o: GenerateOptions, log=print) -> dict:
     else:
         problem = MSDIProblem(body, plan.motion_prompt, traj, objects, prior)
         opt = MSDIOptimizer(problem, o.msdi)
-        X, history = opt.run(X0, checkpoint=os.path.join(work, "checkpoint.pt"), resume=o.resume, progress=o.progress)
+        X, history = opt.run(X0, checkpoint=run.path("checkpoint.pt"), resume=o.resume, progress=o.progress)
         if history:
             say("MSDI: " + ", ".join(f"{k} {v:.4g}" for k, v in history[-1].items() if k != "iteration"))
     if not torch.isfinite(X).all():
         raise RuntimeError("optimisation produced a non-finite motion; nothing written (rerun with --resume "
                            "after lowering --lr)")
-    save_motion(Motion(X), os.path.join(work, "motion.npz"))
-    atomic_write_bytes(os.path.join(work, "history.json"), json.dumps(history).encode())
+    save_motion(Motion(X), run.path("motion.npz"))
+    atomic_write_bytes(run.path("history.json"), json.dumps(history).encode())
 
     # -- render ----------------------------------------------------------------------------------
-    human = GaussianHuman.create(o.human_ply or "procedural", body, count=o.count, seed=o.seed)
     frames_idx = list(range(0, len(X), max(1, o.render_every)))
     with torch.no_grad():
         means, quats, scales = human.pose(X[frames_idx])
     spec = SceneSpec(human.posed_cloud(X[0]).detach(), objects, width=o.res, height=o.res, spp=o.spp)
-    renderer = build_renderer(spec, os.path.join(work, "assets"), frame_points=means.reshape(-1, 3)[::50].numpy())
+    renderer = build_renderer(spec, run.path("assets"), frame_points=means.reshape(-1, 3)[::50].numpy())
     cams = renderer.cameras[: o.views]
     views: list[list[np.ndarray]] = [[] for _ in cams]
     from tqdm import tqdm
@@ -236,25 +276,23 @@ def generate(o: GenerateOptions, log=print) -> dict:
                 with torch.no_grad():
                     img = renderer.render(inputs, sensor=v, seed=f).numpy()
                 views[v].append(img[..., :3])
-                write_png(os.path.join(work, "frames", f"view{v}", f"{f:04d}.png"), img[..., :3])
+                write_png(run.path("frames", f"view{v}", f"{f:04d}.png"), img[..., :3])
                 bar.update()
     for v, imgs in enumerate(views):
-        write_video(os.path.join(work, f"view{v}.mp4"), imgs, fps=20.0 / max(1, o.render_every))
+        write_video(run.path(f"view{v}.mp4"), imgs, fps=20.0 / max(1, o.render_every))
     picks = np.linspace(0, len(frames_idx) - 1, min(6, len(frames_idx))).round().astype(int)
-    write_png(os.path.join(work, "contact_sheet.png"),
+    write_png(run.path("contact_sheet.png"),
               contact_sheet([views[v][k] for v in range(len(cams)) for k in picks], columns=len(picks)))
-    atomic_write_bytes(os.path.join(work, "scene.xml"), _scene_xml(o, objects, cams, len(X)).encode())
+    atomic_write_bytes(run.path("scene.xml"), _scene_xml(o, objects, cams, len(X)).encode())
 
     metrics = motion_metrics(X, body, traj, objects, prior, views=views)
     metrics["seconds"] = time.time() - t0
-    atomic_write_bytes(os.path.join(work, "metrics.json"), json.dumps(metrics, indent=1).encode())
+    atomic_write_bytes(run.path("metrics.json"), json.dumps(metrics, indent=1).encode())
     say("metrics: " + ", ".join(f"{k} {v:.4g}" for k, v in metrics.items() if isinstance(v, float)))
-    atomic_write_bytes(os.path.join(work, "log.txt"), ("\n".join(lines) + "\n").encode())
-    ck = os.path.join(work, "checkpoint.pt")
+    atomic_write_bytes(run.path("log.txt"), ("\n".join(lines) + "\n").encode())
+    ck = run.path("checkpoint.pt")
     if os.path.isfile(ck):
         os.unlink(ck)
-    if os.path.isdir(final):
-        shutil.rmtree(final)
-    os.replace(work, final)
+    final = run.commit()
     log(f"generate: wrote {final}/ in {time.time() - t0:.1f} s")
     return metrics

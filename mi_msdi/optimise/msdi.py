@@ -17,7 +17,8 @@ import numpy as np
 import torch
 
 from ..assets.objects import SceneObject
-from ..assets.ply import atomic_write_bytes
+from .. import interrupts
+from ..io import atomic_write_bytes
 from ..body.models import BodyModel
 from ..body.motion import body_inputs, join_X, split_X
 from ..body.rotations import matrix_to_6d, rotation_6d_to_matrix, rotation_about_y
@@ -58,6 +59,22 @@ class MSDIConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+    def validate(self) -> None:
+        """One-line errors for settings that cannot give a result."""
+        import math
+
+        if isinstance(self.iterations, bool) or not isinstance(self.iterations, int) or self.iterations < 0:
+            raise ValueError(f"iterations = {self.iterations!r}: expected an integer >= 0")
+        if not (isinstance(self.lr, (int, float)) and math.isfinite(self.lr) and self.lr > 0):
+            raise ValueError(f"lr = {self.lr!r}: expected a finite learning rate > 0, e.g. 0.005")
+        if not (math.isfinite(self.grad_clip) and self.grad_clip > 0):
+            raise ValueError(f"grad_clip = {self.grad_clip!r}: expected a finite value > 0")
+        if self.checkpoint_every < 1:
+            raise ValueError(f"checkpoint_every = {self.checkpoint_every}: expected >= 1")
+        for k, v in asdict(self.weights).items():
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"weights.{k} = {v!r}: expected a finite weight >= 0")
 
 
 @dataclass
@@ -171,6 +188,21 @@ class MSDIOptimizer:
         return out
 
     # -- the loop ------------------------------------------------------------------------------
+    def _step(self, X: torch.Tensor, opt: torch.optim.Optimizer, it: int, gen: torch.Generator) -> dict:
+        """One Adam step on X (skipped when the loss or gradient is not finite); its record."""
+        opt.zero_grad(set_to_none=True)
+        terms = self.terms(X, it, gen)
+        loss = sum(terms.values())
+        loss.backward()
+        rec = {"iteration": it + 1, **{k: float(v.detach()) for k, v in terms.items()}, "total": float(loss.detach())}
+        if not torch.isfinite(loss) or not torch.isfinite(X.grad).all():
+            rec["skipped"] = 1
+            opt.zero_grad(set_to_none=True)
+        else:
+            torch.nn.utils.clip_grad_norm_([X], self.cfg.grad_clip)
+            opt.step()
+        return rec
+
     def run(self, X0: torch.Tensor, checkpoint: str | None = None, resume: bool = False, progress: bool = True,
             stop_after: int | None = None) -> tuple[torch.Tensor, list[dict]]:
         """Optimise from X0. With ``checkpoint``, state is saved every ``checkpoint_every``
@@ -196,33 +228,38 @@ class MSDIOptimizer:
 
             bar = tqdm(total=cfg.iterations, initial=start, desc="MSDI", unit="it")
         skipped = sum(h.get("skipped", 0) for h in history)
-        for it in range(start, cfg.iterations):
-            if stop_after is not None and it >= stop_after:
-                break
-            opt.zero_grad(set_to_none=True)
-            terms = self.terms(X, it, gen)
-            loss = sum(terms.values())
-            loss.backward()
-            rec = {"iteration": it + 1, **{k: float(v.detach()) for k, v in terms.items()}, "total": float(loss.detach())}
-            if not torch.isfinite(loss) or not torch.isfinite(X.grad).all():
-                skipped += 1
-                rec["skipped"] = 1
-                opt.zero_grad(set_to_none=True)
-            else:
-                torch.nn.utils.clip_grad_norm_([X], cfg.grad_clip)
-                opt.step()
-            history.append(rec)
+
+        def save(done: int) -> None:
+            buf = io.BytesIO()
+            torch.save({"X": X.detach().clone(), "opt": opt.state_dict(), "gen": gen.get_state(),
+                        "torch_rng": torch.get_rng_state(), "iteration": done, "history": history,
+                        "config": cfg.to_dict()}, buf)
+            atomic_write_bytes(checkpoint, buf.getvalue())
+
+        try:
+            with interrupts.deferred() as flag:
+                for it in range(start, cfg.iterations):
+                    if stop_after is not None and it >= stop_after:
+                        break
+                    if flag.pending():
+                        if checkpoint:
+                            save(it)
+                        where = f"; checkpoint saved in {os.path.dirname(checkpoint)}" if checkpoint else ""
+                        raise interrupts.Interrupted(f"interrupted ({flag.pending()}) at MSDI iteration "
+                                                     f"{it}/{cfg.iterations}{where}")
+                    history.append(self._step(X, opt, it, gen))
+                    skipped += history[-1].get("skipped", 0)
+                    if bar is not None:
+                        bar.update()
+                        bar.set_postfix({k: f"{v:.3g}" for k, v in history[-1].items()
+                                         if k not in ("iteration", "skipped")})
+                    if checkpoint and ((it + 1) % cfg.checkpoint_every == 0 or it + 1 == cfg.iterations):
+                        save(it + 1)
+                if flag.pending():  # during the last iteration: its checkpoint is saved
+                    raise interrupts.Interrupted(f"interrupted ({flag.pending()}) after the last MSDI iteration")
+        finally:
             if bar is not None:
-                bar.update()
-                bar.set_postfix({k: f"{v:.3g}" for k, v in rec.items() if k not in ("iteration", "skipped")})
-            if checkpoint and ((it + 1) % cfg.checkpoint_every == 0 or it + 1 == cfg.iterations):
-                buf = io.BytesIO()
-                torch.save({"X": X.detach().clone(), "opt": opt.state_dict(), "gen": gen.get_state(),
-                            "torch_rng": torch.get_rng_state(), "iteration": it + 1, "history": history,
-                            "config": cfg.to_dict()}, buf)
-                atomic_write_bytes(checkpoint, buf.getvalue())
-        if bar is not None:
-            bar.close()
+                bar.close()
         if skipped:
             print(f"[mi_msdi] MSDI: skipped {skipped} iteration(s) with a non-finite loss or gradient")
         return X.detach(), history

@@ -57,6 +57,15 @@ class SceneDescription:
     pelvis_height: float = 0.93  # standing pelvis height above the floor
     fps: float = 20.0
 
+    def __post_init__(self):
+        sx, sz = self.start
+        if not all(math.isfinite(float(v)) and abs(float(v)) <= WORLD_LIMIT for v in (sx, sz)):
+            raise PlanError(f"start = {self.start}: expected finite X,Z within +-{WORLD_LIMIT:g} m")
+        if not math.isfinite(float(self.heading)):
+            raise PlanError(f"heading = {self.heading}: expected a finite angle")
+        if not (math.isfinite(self.pelvis_height) and 0.2 < self.pelvis_height < 3.0):
+            raise PlanError(f"pelvis_height = {self.pelvis_height}: expected a standing height in (0.2, 3) m")
+
     def to_json(self) -> dict:
         return {"instruction": self.instruction, "fps": self.fps,
                 "human": {"start": {"x": self.start[0], "z": self.start[1]}, "heading_deg": math.degrees(self.heading),

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .plan import Plan, PlanError, SceneDescription
+from .plan import MAX_FRAMES, WORLD_LIMIT, Plan, PlanError, SceneDescription
 
 GAITS = {  # cruise speed (m/s), acceleration bound (m/s²)
     "walk": (1.2, 1.0), "run": (3.0, 2.5), "jump": (1.0, 1.0), "step": (0.9, 0.8), "sit": (0.9, 0.8),
@@ -25,6 +25,7 @@ class RefineOptions:
     corner_offset: float = 0.25  # visibility nodes sit this far outside inflated corners (room to smooth)
     spacing: float = 0.05  # arclength resampling (m)
     min_frames: int = 20
+    max_frames: int = MAX_FRAMES  # longer plans are refused (a clear error, retried for LLM plans)
 
 
 @dataclass
@@ -208,11 +209,21 @@ def refine(plan: Plan, scene: SceneDescription, opts: RefineOptions | None = Non
         dense, _ = resample_polyline(smooth, opts.spacing)
         if not any(point_in_rect(p, r) for p in dense for r in obstacles):
             break
-    path, s_of = resample_polyline(smooth, opts.spacing / 2)
-    length = float(s_of[-1])
+    length = float(np.linalg.norm(np.diff(smooth, axis=0), axis=1).sum())
     vmax, amax = GAITS.get(plan.gait, GAITS["walk"])
     duration = None if plan.frames is None else (plan.frames - 1) / scene.fps
+    t_min = length / vmax + vmax / amax  # a rest-to-rest trapezoid takes at least this long
+    if t_min * scene.fps + 1 > opts.max_frames:
+        raise PlanError(f"the plan covers {length:.1f} m, which takes {t_min:.0f} s at {plan.gait} speed; the "
+                        f"limit is {opts.max_frames} frames ({opts.max_frames / scene.fps:g} s at "
+                        f"{scene.fps:g} fps): ask for a shorter motion")
+    if not np.all(np.abs(smooth) <= WORLD_LIMIT):
+        raise PlanError(f"the planned path leaves the +-{WORLD_LIMIT:g} m world; keep positions within it")
+    path, s_of = resample_polyline(smooth, opts.spacing / 2)
     s, T = speed_profile(length, vmax, amax, duration, scene.fps, opts.min_frames)
+    if len(s) > opts.max_frames:
+        raise PlanError(f"the plan needs {len(s)} frames ({T:.1f} s); the limit is {opts.max_frames} frames: "
+                        "ask for a shorter motion")
     if duration is not None and abs(T - duration) > 0.5 / scene.fps:
         notes.append(f"the plan's {plan.frames} frames are too few for {length:.2f} m at <= {vmax} m/s; "
                      f"using {len(s)} frames")

@@ -291,7 +291,7 @@ def build_corpus(out: str, opts: CorpusOptions | None = None, cache: str = "data
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     buf = io.BytesIO()
     np.savez_compressed(buf, **data)
-    from ..assets.ply import atomic_write_bytes
+    from ..io import atomic_write_bytes
 
     atomic_write_bytes(out, buf.getvalue())
     log(f"corpus: {len(X)} windows of {opts.window} frames ({held.sum()} held out) -> {out}")

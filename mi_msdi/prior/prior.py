@@ -113,7 +113,7 @@ class MotionPrior:
 
     # -- files -----------------------------------------------------------------------------------
     def save(self, path: str) -> None:
-        from ..assets.ply import atomic_write_bytes
+        from ..io import atomic_write_bytes
 
         buf = io.BytesIO()
         state = {k: v.half() if v.is_floating_point() else v for k, v in self.model.state_dict().items()
@@ -235,7 +235,7 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
             torch.save({"model": model.state_dict(), "ema": ema.state_dict(), "opt": opt.state_dict(),
                         "gen": gen.get_state(), "torch_rng": torch.get_rng_state(), "step": step + 1,
                         "history": history}, buf)
-            from ..assets.ply import atomic_write_bytes
+            from ..io import atomic_write_bytes
 
             atomic_write_bytes(resume, buf.getvalue())
     if bar is not None:

@@ -14,7 +14,6 @@ each with ``spp / blur_samples`` samples, so the cost per frame is unchanged.
 from __future__ import annotations
 
 import glob
-import json
 import math
 import os
 from dataclasses import dataclass
@@ -28,6 +27,7 @@ from ..assets.gaussians import GaussianCloud
 from ..assets.human import GaussianHuman
 from ..body.models import load_body
 from ..body.motion import interpolate, load_motion
+from ..io import read_json
 from .bridge import Camera, framing_cameras
 from .convert import ellipsoid_data, ellipsoids_dict
 from .images import write_exr, write_png, write_video
@@ -98,11 +98,27 @@ def cameras_for(kind: str, pelvis: np.ndarray, scene_points: np.ndarray, frames:
     return out
 
 
-def _frames(spec: str, n: int) -> list[int]:
+def parse_frames(spec: str) -> slice:
+    """'all' or 'START:STOP:STEP' (Python slice syntax, parts optional) -> slice; ValueError names
+    --frames and the expected form."""
     if spec == "all":
-        return list(range(n))
-    parts = [int(p) if p else None for p in spec.split(":")]
-    return list(range(n))[slice(*parts)]
+        return slice(None)
+    parts = spec.split(":")
+    try:
+        if len(parts) > 3 or (len(parts) == 1 and not parts[0]):
+            raise ValueError
+        vals = [int(p) if p.strip() else None for p in parts]
+    except ValueError:
+        raise ValueError(f"--frames {spec!r}: expected 'all' or START:STOP:STEP with integers, e.g. 0:120:2") from None
+    if len(vals) == 1:
+        vals = [vals[0], vals[0] + 1 if vals[0] != -1 else None]
+    if len(vals) == 3 and vals[2] is not None and vals[2] <= 0:
+        raise ValueError(f"--frames {spec!r}: the step must be a positive integer")
+    return slice(*vals)
+
+
+def _frames(spec: str, n: int) -> list[int]:
+    return list(range(n))[parse_frames(spec)]
 
 
 def render_final(o: FinalOptions, log=print) -> str:
@@ -144,8 +160,14 @@ def _render_final(o: FinalOptions, log=print) -> str:
     pts = [means.reshape(-1, 3)[::40].numpy()]
     plan_path = os.path.join(o.run, "plan.json")
     if os.path.isfile(plan_path):
-        for ob in json.load(open(plan_path))["scene"]["objects"]:
-            pts.append(np.array([ob["aabb_min"], ob["aabb_max"]]))
+        try:
+            for ob in read_json(plan_path, "plan")["scene"]["objects"]:
+                pts.append(np.array([ob["aabb_min"], ob["aabb_max"]], dtype=np.float64).reshape(2, 3))
+        except (KeyError, TypeError, ValueError) as e:
+            if str(e).startswith(plan_path):
+                raise
+            raise ValueError(f"{plan_path}: the plan has no valid scene.objects list ({type(e).__name__}: {e}); "
+                             "regenerate it with `mi-msdi generate`") from None
     cams = cameras_for(o.camera, pelvis, np.concatenate(pts), frames, o.res)
     shapes = studio(os.path.join(o.run, "assets"))
     integrator = mi.load_dict({"type": "gaussian_lit", "aovs": True})

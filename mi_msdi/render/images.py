@@ -10,7 +10,7 @@ import warnings
 
 import numpy as np
 
-from ..assets.ply import atomic_write as _atomic
+from ..io import atomic_write as _atomic
 
 with warnings.catch_warnings():  # colour-science warns that matplotlib (plotting only) is absent
     warnings.simplefilter("ignore")

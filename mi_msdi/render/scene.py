@@ -34,7 +34,7 @@ class StudioOptions:
 
 def write_mesh_ply(mesh: trimesh.Trimesh, path: str) -> str:
     """Write a mesh as binary PLY without vertex normals (flat shading), atomically."""
-    from ..assets.ply import atomic_write_bytes
+    from ..io import atomic_write_bytes
 
     plain = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
     atomic_write_bytes(path, trimesh.exchange.ply.export_ply(plain, encoding="binary", include_attributes=False,

@@ -1,0 +1,222 @@
+"""File output that never loses a user's data: atomic writes and run folders.
+
+- :func:`atomic_write` / :func:`atomic_write_bytes`: a temporary file in the target's folder,
+  then ``os.replace``; readers never see a half-written file, a failure leaves nothing behind,
+  and the file's mode follows the umask (0644 with the usual 022) like any other writer.
+- :class:`RunFolder`: the output folder of a job (``mi-msdi generate --out DIR``). The job writes
+  into ``DIR.partial/`` and renames it into place when it is complete. Both folders carry a marker
+  (``run.json``: what wrote it, the job's configuration, the files it made), and a folder is only
+  ever replaced or deleted when its marker says it is ours; an existing ``DIR`` is replaced only
+  with ``overwrite=True`` and never when it holds entries the run did not make (e.g. ``final/``
+  from ``render --final``). One job per folder at a time: a lock (``DIR.lock``, ``filelock``)
+  makes a second job fail at once, naming the holder's PID.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+import time
+
+MARKER = "run.json"
+MARKER_KIND = "mi_msdi run"
+
+
+class OutputError(ValueError):
+    """An output folder cannot be used (not ours, busy, unwritable)."""
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def atomic_write(path: str, writer) -> None:
+    """Call ``writer(tmp_path)`` on a temporary file in the same folder (keeping the extension,
+    so format-sniffing writers work), then rename it to ``path``."""
+    folder = os.path.dirname(os.path.abspath(path))
+    try:
+        os.makedirs(folder, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=os.path.splitext(path)[1], dir=folder)
+    except OSError as e:
+        raise OutputError(f"{path}: cannot write here ({e.strerror or e}); choose a writable location") from None
+    os.close(fd)
+    try:
+        writer(tmp)
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp creates 0600
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_bytes(path: str, payload: bytes) -> None:
+    """Write ``payload`` to ``path`` atomically (see :func:`atomic_write`)."""
+    def write(tmp):
+        with open(tmp, "wb") as f:
+            f.write(payload)
+
+    atomic_write(path, write)
+
+
+def read_json(path: str, what: str = "JSON file"):
+    """Parse a JSON file; a corrupt one is a one-line error naming the file."""
+    try:
+        with open(path) as f:
+            return json.load(f)
+    except OSError as e:
+        raise ValueError(f"{path}: cannot read the {what} ({e.strerror or e})") from None
+    except ValueError as e:
+        raise ValueError(f"{path}: the {what} is not valid JSON ({e}); regenerate it") from None
+
+
+def read_marker(folder: str) -> dict | None:
+    """The marker of a folder mi_msdi wrote, or None when the folder is not one of ours."""
+    try:
+        with open(os.path.join(folder, MARKER)) as f:
+            m = json.load(f)
+    except (OSError, ValueError):
+        return None
+    return m if isinstance(m, dict) and m.get("kind") == MARKER_KIND else None
+
+
+def config_differences(old: dict, new: dict, prefix: str = "") -> list[str]:
+    """Human-readable differences between two JSON-like configurations (``key: old -> new``)."""
+    out = []
+    for k in sorted(set(old) | set(new)):
+        a, b = old.get(k, "<unset>"), new.get(k, "<unset>")
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += config_differences(a, b, f"{prefix}{k}.")
+        elif a != b:
+            out.append(f"{prefix}{k}: {a!r} -> {b!r}")
+    return out
+
+
+class RunFolder:
+    """The output folder of one job; use as a context manager around the job.
+
+    >>> with RunFolder("out/run", config, overwrite=False, resume=False) as run:
+    ...     write(run.path("motion.npz"))   # into out/run.partial/
+    ...     run.commit()                    # out/run.partial -> out/run
+
+    Leaving the block without :meth:`commit` (an error, an interrupt) keeps ``DIR.partial/`` for
+    ``resume=True``. ``config`` (JSON-serialisable) is stored in the marker; resuming with a
+    different configuration is refused with the list of differences.
+    """
+
+    def __init__(self, out: str, config: dict, overwrite: bool = False, resume: bool = False,
+                 log=print, command: str = "mi-msdi generate"):
+        self.final = os.path.abspath(out.rstrip("/") or ".")
+        self.work = self.final + ".partial"
+        self.config = json.loads(json.dumps(config))  # tuples -> lists, as the marker stores them
+        self.overwrite, self.resume, self.log, self.command = overwrite, resume, log, command
+        self._lock = None
+        self.committed = False
+
+    # -- checks that run before any long work --------------------------------------------------
+    def _check_final(self) -> None:
+        f = self.final
+        if os.path.lexists(f) and not os.path.isdir(f):
+            raise OutputError(f"--out {f}: exists and is not a folder; choose another --out")
+        if not os.path.isdir(f):
+            parent = os.path.dirname(f)
+            if os.path.exists(parent) and not os.path.isdir(parent):
+                raise OutputError(f"--out {f}: {parent} is not a folder; choose another --out")
+            return
+        entries = [e for e in os.listdir(f)]
+        if not entries:
+            return  # an empty folder: nothing to lose
+        marker = read_marker(f)
+        if marker is None:
+            raise OutputError(f"--out {f}: the folder exists and was not written by mi_msdi (no {MARKER}); "
+                              "nothing was changed: choose a new --out")
+        if not self.overwrite:
+            raise OutputError(f"--out {f}: holds an earlier run; pass --overwrite to replace it, or choose "
+                              "a new --out")
+        ours = set(marker.get("files", [])) | {MARKER}
+        foreign = sorted(e for e in entries if e not in ours)
+        if foreign:
+            raise OutputError(f"--out {f}: holds {', '.join(foreign)}, which the earlier run did not write; "
+                              "move them away (or choose a new --out): --overwrite never deletes them")
+
+    def _prepare_work(self) -> None:
+        w = self.work
+        if os.path.lexists(w):
+            marker = read_marker(w) if os.path.isdir(w) else None
+            if marker is None:
+                raise OutputError(f"{w}: exists and is not an interrupted mi_msdi run (no {MARKER}); "
+                                  "move it away or choose another --out")
+            if self.resume:
+                diff = config_differences(marker.get("config", {}), self.config)
+                if diff:
+                    raise OutputError(f"--resume: {w} was started with another configuration ("
+                                      + "; ".join(diff) + "); rerun with the same options, or without --resume")
+                return
+            self.log(f"discarding the interrupted run in {w} (use --resume to continue it)")
+            shutil.rmtree(w)
+        elif self.resume:
+            self.log(f"--resume: no interrupted run in {w}; starting afresh")
+        try:
+            os.makedirs(w)
+        except OSError as e:
+            raise OutputError(f"--out {self.final}: cannot create {w} ({e.strerror or e})") from None
+        self._write_marker(w, status="partial", files=[])
+
+    def _write_marker(self, folder: str, status: str, files: list[str]) -> None:
+        atomic_write_bytes(os.path.join(folder, MARKER), json.dumps(
+            {"kind": MARKER_KIND, "command": self.command, "status": status, "pid": os.getpid(),
+             "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "config": self.config, "files": files},
+            indent=1).encode())
+
+    def __enter__(self) -> "RunFolder":
+        from filelock import FileLock, Timeout
+
+        self._check_final()
+        parent = os.path.dirname(self.final)
+        try:
+            os.makedirs(parent, exist_ok=True)
+            lock = FileLock(self.final + ".lock", timeout=0)
+            lock.acquire()
+        except Timeout:
+            holder = (read_marker(self.work) or {}).get("pid", "unknown")
+            raise OutputError(f"--out {self.final}: another run (PID {holder}) is writing there; wait for it "
+                              "or choose another --out") from None
+        except OSError as e:
+            raise OutputError(f"--out {self.final}: cannot write in {parent} ({e.strerror or e})") from None
+        self._lock = lock
+        try:
+            self._prepare_work()
+        except BaseException:
+            self._release()
+            raise
+        return self
+
+    def path(self, *name: str) -> str:
+        return os.path.join(self.work, *name)
+
+    def commit(self) -> str:
+        """Rename the finished ``DIR.partial`` into place (replacing an earlier run of ours)."""
+        files = sorted(e for e in os.listdir(self.work) if e != MARKER)
+        self._write_marker(self.work, status="complete", files=files)
+        self._check_final()  # the folder may have changed while we ran
+        old = None
+        if os.path.isdir(self.final):
+            old = f"{self.final}.old-{os.getpid()}"
+            os.replace(self.final, old)
+        os.replace(self.work, self.final)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+        self.committed = True
+        return self.final
+
+    def _release(self) -> None:
+        if self._lock is not None:
+            self._lock.release()  # the empty DIR.lock stays: unlinking it would race other runs
+            self._lock = None
+
+    def __exit__(self, *exc) -> None:
+        self._release()
