@@ -107,6 +107,10 @@ def _mitsuba_error(path: str, e: Exception, overrides: dict) -> str:
     if not lines:
         return f"{path}: {type(e).__name__}"
     head = re.sub(r"^\[[\w.]+:\d+\]\s*", "", lines[0])
+    if "Traceback (most recent call last)" in str(e):  # a Python plugin raised
+        where = re.search(r"\(line \d+, col \d+\)", head)
+        cause = re.sub(r"^\w+(Error|Exception): ", "", lines[-1])
+        return f"{path}{' ' + where.group(0) if where else ''}: {cause}"
     items = [ln.lstrip("- ").strip() for ln in lines[1:]]
     if head.startswith("Found unused parameters"):
         names = [i.lstrip("$").split("=", 1)[0] for i in items]
@@ -414,8 +418,15 @@ def cmd_sample(args) -> int:
 
 # ---------------------------------------------------------------------------------------------
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (no usage block): ``mi-msdi generate: error: argument --lr: ...``."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="mi-msdi", description="Object-aware 4D human motion (MSDI) on Mitsuba 3")
+    p = _Parser(prog="mi-msdi", description="Object-aware 4D human motion (MSDI) on Mitsuba 3")
     sub = p.add_subparsers(dest="command", required=True)
 
     sub.add_parser("info", help="show variant, libLLVM and versions").set_defaults(func=cmd_info)

@@ -22,6 +22,7 @@ import time
 
 MARKER = "run.json"
 MARKER_KIND = "mi_msdi run"
+RESUMABLE = ("checkpoint.pt", "coarse.npz")  # a failed run's .partial is kept only when it holds these
 
 
 class OutputError(ValueError):
@@ -38,6 +39,8 @@ def atomic_write(path: str, writer) -> None:
     """Call ``writer(tmp_path)`` on a temporary file in the same folder (keeping the extension,
     so format-sniffing writers work), then rename it to ``path``."""
     folder = os.path.dirname(os.path.abspath(path))
+    if os.path.isdir(path):
+        raise OutputError(f"{path}: is a folder; give a file name")
     try:
         os.makedirs(folder, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=os.path.splitext(path)[1], dir=folder)
@@ -103,8 +106,9 @@ class RunFolder:
     ...     write(run.path("motion.npz"))   # into out/run.partial/
     ...     run.commit()                    # out/run.partial -> out/run
 
-    Leaving the block without :meth:`commit` (an error, an interrupt) keeps ``DIR.partial/`` for
-    ``resume=True``. ``config`` (JSON-serialisable) is stored in the marker; resuming with a
+    Leaving the block without :meth:`commit` keeps ``DIR.partial/`` for ``resume=True`` after an
+    interrupt, or after an error once it holds resumable state (``RESUMABLE``); otherwise it is
+    removed. ``config`` (JSON-serialisable) is stored in the marker; resuming with a
     different configuration is refused with the list of differences.
     """
 
@@ -218,5 +222,10 @@ class RunFolder:
             self._lock.release()  # the empty DIR.lock stays: unlinking it would race other runs
             self._lock = None
 
-    def __exit__(self, *exc) -> None:
-        self._release()
+    def __exit__(self, exc_type, exc, tb) -> None:
+        try:
+            if (exc_type is not None and not issubclass(exc_type, KeyboardInterrupt) and not self.committed
+                    and not any(os.path.exists(self.path(f)) for f in RESUMABLE)):
+                shutil.rmtree(self.work, ignore_errors=True)  # nothing to resume: leave no half-written output
+        finally:
+            self._release()

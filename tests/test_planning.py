@@ -222,3 +222,143 @@ def test_plan_cli_writes_json_and_png(tmp_path):
 
     assert iio.imread(tmp_path / "plan.png").shape == (512, 512, 3)
     assert main(["plan", "juggle", "--out", str(tmp_path)]) == 2
+
+
+# ---------------------------------------------------------------------------------------------
+# the LLM endpoint as untrusted network code
+# ---------------------------------------------------------------------------------------------
+
+class _RawServer:
+    """A loopback server that runs ``handler(conn, request_bytes)`` per connection; records what
+    every request carried (headers included)."""
+
+    def __init__(self, handler):
+        import socket
+
+        self.handler, self.requests = handler, []
+        self.sock = socket.socket()
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.listen(4)
+        self.sock.settimeout(0.2)
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._serve, daemon=True)
+
+    def _serve(self):
+        import socket
+
+        deadline = time.time() + 30  # bounded: the server stops by itself
+        while not self.stop.is_set() and time.time() < deadline:
+            try:
+                conn, _ = self.sock.accept()
+            except socket.timeout:
+                continue
+            with conn:
+                conn.settimeout(5)
+                data = b""
+                while b"\r\n\r\n" not in data:
+                    chunk = conn.recv(65536)
+                    if not chunk:
+                        break
+                    data += chunk
+                head, _, rest = data.partition(b"\r\n\r\n")
+                length = next((int(ln.split(b":")[1]) for ln in head.split(b"\r\n")
+                               if ln.lower().startswith(b"content-length")), 0)
+                while len(rest) < length:
+                    rest += conn.recv(65536)
+                self.requests.append(head.decode("latin-1"))
+                try:
+                    self.handler(conn, self)
+                except OSError:
+                    pass
+
+    def __enter__(self):
+        self.thread.start()
+        return f"http://127.0.0.1:{self.sock.getsockname()[1]}/v1"
+
+    def __exit__(self, *a):
+        self.stop.set()
+        self.thread.join(5)
+        self.sock.close()
+
+
+def _completion(content: str) -> bytes:
+    payload = json.dumps({"choices": [{"message": {"role": "assistant", "content": content}}]}).encode()
+    return (b"HTTP/1.1 200 OK\r\nContent-Type: application/json\r\nContent-Length: %d\r\n\r\n" % len(payload)) + payload
+
+
+def test_llm_redirect_is_not_followed_and_the_key_stays_home():
+    scene = scene_with("walk past the table")
+    elsewhere = _RawServer(lambda conn, srv: conn.sendall(_completion(VALID)))
+    with elsewhere as other_url:
+        def redirect(conn, srv):
+            conn.sendall(f"HTTP/1.1 302 Found\r\nLocation: {other_url}/chat/completions\r\n"
+                         "Content-Length: 0\r\n\r\n".encode())
+
+        home = _RawServer(redirect)
+        with home as url:
+            with pytest.raises(PlanError, match="HTTP 302 .*redirects are not followed"):
+                LLMPlanner(LLMConfig(url, api_key="sk-secret", timeout=5)).plan(scene)
+        time.sleep(0.3)
+    assert len(home.requests) == 1 and "Bearer sk-secret" in home.requests[0]  # the configured host got the key
+    assert elsewhere.requests == []  # the other origin never saw a request, let alone the key
+
+
+def test_llm_drip_server_is_cut_off_by_the_deadline():
+    scene = scene_with("walk past the table")
+
+    def drip(conn, srv):
+        body = _completion(VALID)
+        for i in range(len(body)):  # one byte every 0.5 s: each read is quick, the request is not
+            if srv.stop.is_set():
+                return
+            conn.sendall(body[i:i + 1])
+            time.sleep(0.5)
+
+    with _RawServer(drip) as url:
+        t0 = time.time()
+        with pytest.raises(PlanError, match="timed out: no complete reply within the 1.5 s deadline"):
+            LLMPlanner(LLMConfig(url, timeout=1.5, retries=0)).plan(scene)
+        assert time.time() - t0 < 3.0
+
+
+def test_llm_waypoint_in_object_is_retried_then_falls_back():
+    scene = scene_with("walk to the table")
+    inside = json.dumps({"waypoints": [{"t": 0, "x": 0, "z": 0}, {"t": 2, "x": 0, "z": 2}],
+                         "motion_prompt": "a person walks forward", "gait": "walk"})
+    srv = _Server([inside, VALID])
+    with srv as url:
+        plan = make_plan(scene, LLMConfig(url, timeout=5, retries=2), check=lambda p: refine(p, scene))
+    assert plan.planner == "llm" and len(srv.requests) == 2
+    assert "inside object 'table'" in srv.requests[1][1]["messages"][-1]["content"]
+    with _Server([inside] * 3) as url:
+        plan = make_plan(scene, LLMConfig(url, timeout=5, retries=1, allow_fallback=True),
+                         check=lambda p: refine(p, scene))
+    assert plan.planner == "builtin" and any("inside object" in n for n in plan.notes)
+
+
+def test_llm_credentials_are_redacted_everywhere(tmp_path, capsys):
+    from mi_msdi.cli import main
+    from mi_msdi.planning.llm import redact_url
+
+    assert redact_url("https://bob:sk-123@api.example/v1?api-key=K&x=1") == "https://***@api.example/v1?api-key=***&x=***"
+    cfg = LLMConfig("http://bob:sk-url-key@127.0.0.1:9/v1?key=sk-query", api_key=None, timeout=1)
+    assert "sk-" not in repr(cfg) and "sk-" not in json.dumps(cfg.public())
+    out = tmp_path / "plan"
+    rc = main(["plan", "walk to the table", "--object", "table@0,2", "--llm-url", cfg.base_url, "--fallback",
+               "--out", str(out)])
+    assert rc == 0
+    captured = capsys.readouterr()
+    text = captured.out + captured.err + (out / "plan.json").read_text()
+    assert "sk-url-key" not in text and "sk-query" not in text and "fell back" in text
+
+
+def test_plan_over_the_length_limit_is_refused():
+    from mi_msdi.planning.plan import MAX_FRAMES
+
+    scene = scene_with("walk forward 5000 meters")
+    with pytest.raises(PlanError, match=f"limit is {MAX_FRAMES} frames"):
+        refine(plan_builtin(scene), scene)
+    wide = {"waypoints": [{"t": i * 0.4, "x": 50.0 * (-1) ** i, "z": 0.0} for i in range(64)],  # 3 km in 25 s
+            "motion_prompt": "a person walks"}
+    with pytest.raises(PlanError, match="limit is"):
+        refine(parse_plan(wide, scene_with("walk")), scene_with("walk"))

@@ -204,12 +204,13 @@ def load_inputs(o: GenerateOptions):
 def generate(o: GenerateOptions, log=print) -> dict:
     """Run the whole job; returns the metrics. See the module docstring for the outputs."""
     o.validate()
-    run = RunFolder(o.out, o.config(), overwrite=o.overwrite, resume=o.resume, log=log)
-    with run:
-        return _generate(o, run, log)
+    torch.manual_seed(o.seed)
+    inputs = load_inputs(o)
+    with RunFolder(o.out, o.config(), overwrite=o.overwrite, resume=o.resume, log=log) as run:
+        return _generate(o, run, inputs, log)
 
 
-def _generate(o: GenerateOptions, run: RunFolder, log) -> dict:
+def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
     from ..metrics.evaluate import motion_metrics
     from ..planning.draw import draw_plan
     from ..render.images import contact_sheet, write_png, write_uint8_png, write_video
@@ -222,8 +223,7 @@ def _generate(o: GenerateOptions, run: RunFolder, log) -> dict:
         lines.append(msg)
         log(msg)
 
-    torch.manual_seed(o.seed)
-    body, objects, prior, human = load_inputs(o)
+    body, objects, prior, human = inputs
     scene = SceneDescription(o.instruction, (0.0, 0.0), 0.0, [ObjectInfo.from_object(x) for x in objects],
                              pelvis_height=float(body.rest_joints()[0, 1]) + body.floor_offset())
     plan = make_plan(scene, o.llm, check=lambda p: refine(p, scene))
