@@ -368,7 +368,7 @@ def cmd_eval(args) -> int:
 def cmd_build_corpus(args) -> int:
     from .prior.corpus import CorpusOptions, build_corpus
 
-    build_corpus(args.out, CorpusOptions(window=args.window), cache=args.cache)
+    build_corpus(args.out, CorpusOptions(max_len=args.max_len), cache=args.cache)
     return 0
 
 
@@ -381,9 +381,11 @@ def cmd_train_prior(args) -> int:
     if not os.path.isfile(args.corpus):
         raise CLIError(f"{args.corpus}: corpus not found; build it with `mi-msdi build-corpus --out {args.corpus}`")
     torch.set_num_threads(args.threads)
-    train_prior(args.corpus, args.out, MDMConfig(latent_dim=args.latent, ff_size=args.ff, num_layers=args.layers,
-                                                 num_heads=args.heads),
-                TrainConfig(steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed))
+    from .body.features import DIM
+
+    train_prior(args.corpus, args.out, MDMConfig(nfeats=DIM, latent_dim=args.latent, ff_size=args.ff,
+                                                 num_layers=args.layers, num_heads=args.heads),
+                TrainConfig(steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed), progress=not args.quiet)
     return 0
 
 
@@ -526,13 +528,13 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("build-corpus", help="build the prior's training corpus (needs the 'corpus' extra)")
     c.add_argument("--out", default="data/corpus.npz")
     c.add_argument("--cache", default="data/cache")
-    c.add_argument("--window", type=_int_at_least(8), default=80)
+    c.add_argument("--max-len", type=_int_at_least(40), default=196, help="frames per segment (HumanML3D: 196)")
     c.set_defaults(func=cmd_build_corpus)
 
     t = sub.add_parser("train-prior", help="train the motion prior")
     t.add_argument("--corpus", default="data/corpus.npz")
     t.add_argument("--out", default="data/prior.pt")
-    t.add_argument("--steps", type=POSITIVE, default=5000)
+    t.add_argument("--steps", type=POSITIVE, default=3600)
     t.add_argument("--batch", type=POSITIVE, default=32)
     t.add_argument("--lr", type=_float_in(0, 1, low_open=True), default=2e-4)
     t.add_argument("--latent", type=POSITIVE, default=256)
@@ -541,6 +543,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--heads", type=POSITIVE, default=4)
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--threads", type=POSITIVE, default=2)
+    t.add_argument("--quiet", action="store_true", help="a log line every 100 steps instead of a progress bar")
     t.set_defaults(func=cmd_train_prior)
 
     e = sub.add_parser("eval-prior", help="evaluate a prior on held-out windows and samples")

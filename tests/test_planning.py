@@ -69,14 +69,17 @@ def test_jump_onto_the_table_ends_on_the_top():
     o = scene.objects[0]
     end = traj.pelvis[-1]
     assert o.aabb_min[0] < end[0] < o.aabb_max[0] and o.aabb_min[2] < end[2] < o.aabb_max[2]
-    assert end[1] == pytest.approx(o.top_height + scene.pelvis_height, abs=1e-6)
+    assert end[1] == pytest.approx(o.support_height + scene.pelvis_height, abs=1e-6)
     assert traj.height_known[-1] and traj.pelvis[:, 1].max() > end[1]  # an arc above the landing
 
 
 def test_sit_turns_around_and_lowers_the_pelvis():
     scene = scene_with("sit down on the chair", "chair")
     traj = refine(plan_builtin(scene), scene)
-    assert traj.pelvis[-1, 1] == pytest.approx(scene.objects[0].top_height + 0.08, abs=1e-6)
+    chair = scene.objects[0]
+    assert chair.top_height == pytest.approx(0.9, abs=0.01)  # the backrest
+    assert chair.support_height == pytest.approx(0.45, abs=0.01)  # the seat, as the chair is built
+    assert 0.0 < traj.pelvis[-1, 1] - chair.support_height <= 0.1
     assert abs(traj.heading[-1] - traj.heading[-26] - np.pi) < 0.2
 
 
@@ -362,3 +365,67 @@ def test_plan_over_the_length_limit_is_refused():
             "motion_prompt": "a person walks"}
     with pytest.raises(PlanError, match="limit is"):
         refine(parse_plan(wide, scene_with("walk")), scene_with("walk"))
+
+
+# ---------------------------------------------------------------------------------------------
+# the instruction families "Motion that walks" found planned wrongly
+# ---------------------------------------------------------------------------------------------
+
+def _plan(text, kind="table", pos=(0.0, 2.5)):
+    scene = scene_with(text, kind, pos)
+    return scene, refine(plan_builtin(scene), scene)
+
+
+def test_support_height_of_each_procedural_object():
+    heights = {"chair": 0.45, "sofa": 0.42, "table": 0.75, "box": 0.5, "stool": 0.5}
+    for kind, h in heights.items():
+        o = procedural_object(kind, (0.0, 0.0, 2.0))
+        assert o.support_height() == pytest.approx(h, abs=0.02), kind
+
+
+def test_around_and_stop_behind_ends_on_the_far_side():
+    scene, traj = _plan("walk around the table and stop behind it")
+    cz = scene.objects[0].center_xz[1]
+    assert traj.pelvis[-1, 2] > scene.objects[0].aabb_max[2]  # beyond the table, seen from the start
+    assert abs(traj.pelvis[-1, 0] - scene.objects[0].center_xz[0]) < 0.3 and cz > 0
+    assert not _inside_any(traj, scene)
+
+
+def test_stay_to_the_left_passes_the_table_on_its_left():
+    scene, traj = _plan("walk forward and stay to the left of the table")
+    o = scene.objects[0]
+    beside = np.abs(traj.pelvis[:, 2] - o.center_xz[1]) < 0.2
+    assert beside.any() and np.all(traj.pelvis[beside, 0] > o.aabb_max[0])  # left of +Z is +X
+    assert traj.pelvis[-1, 2] > o.aabb_max[2] and not _inside_any(traj, scene)
+    _, right = _plan("walk forward and stay to the right of the table")
+    assert np.all(right.pelvis[np.abs(right.pelvis[:, 2] - o.center_xz[1]) < 0.2, 0] < o.aabb_min[0])
+
+
+def test_turn_around_is_kept_in_place_and_after_a_walk():
+    _, traj = _plan("turn around")
+    assert traj.heading[-1] - traj.heading[0] == pytest.approx(np.pi, abs=1e-6)
+    assert np.ptp(traj.pelvis[:, [0, 2]], axis=0).max() < 1e-6
+    _, traj = _plan("walk to the table and turn around")
+    assert traj.heading[-1] - traj.heading[0] == pytest.approx(np.pi, abs=0.05)
+    still = np.linalg.norm(np.diff(traj.pelvis[-20:, [0, 2]], axis=0), axis=1)
+    assert still.max() < 1e-9  # the turn happens standing at the table
+    assert "turns around" in traj.plan.motion_prompt
+
+
+def test_circles_the_chair_once_is_a_loop_around_it():
+    scene, traj = _plan("the person circles the chair once", "chair")
+    c = np.array(scene.objects[0].center_xz)
+    ang = np.unwrap(np.arctan2(traj.pelvis[:, 0] - c[0], traj.pelvis[:, 2] - c[1]))
+    assert abs(ang[-1] - ang[0]) > 1.8 * np.pi  # most of a full turn about the chair
+    assert not _inside_any(traj, scene)
+
+
+def test_backwards_faces_against_the_path_and_speeds_are_real():
+    _, traj = _plan("walk backwards 3 meters", "table", (5.0, 5.0))
+    d = traj.pelvis[-1, [0, 2]] - traj.pelvis[0, [0, 2]]
+    face = np.array([np.sin(traj.heading[len(traj.heading) // 2]), np.cos(traj.heading[len(traj.heading) // 2])])
+    assert face @ d / np.linalg.norm(d) < -0.99
+    for text, lo, hi in (("walk forward 6 meters", 1.1, 1.5), ("run forward 10 meters", 2.5, 4.0)):
+        _, traj = _plan(text, "table", (5.0, 5.0))
+        v = np.linalg.norm(np.diff(traj.pelvis[:, [0, 2]], axis=0), axis=1) * traj.fps
+        assert lo <= v.max() <= hi and v[0] < 0.5 * v.max() and v[-1] < 0.5 * v.max()  # accelerates and stops

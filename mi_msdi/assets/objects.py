@@ -66,6 +66,27 @@ class SceneObject:
         n *= np.sign(((g.means.numpy() - centre) * n).sum(1, keepdims=True) + 1e-12)
         return g.means.numpy().copy(), n
 
+    def support_height(self, grid: int = 8, inner: float = 0.6, seed: int = 0) -> float:
+        """Height of the surface one sits or stands on: over a grid of columns covering the inner
+        ``inner`` fraction of the footprint, the highest upward-facing surface point of each
+        column, then the median over columns. A chair gives its seat (the backrest covers few
+        columns), a sofa its cushions, a table or box its top."""
+        pts, nrm = self.surface_points(20000, seed=seed)
+        up = nrm[:, 1] > 0.7
+        pts = pts[up] if up.any() else pts
+        lo, hi = self.aabb
+        c, h = (lo + hi) / 2, (hi - lo) / 2 * inner
+        tops = []
+        for i in range(grid):
+            for k in range(grid):
+                x0 = c[0] - h[0] + 2 * h[0] * i / grid
+                z0 = c[2] - h[2] + 2 * h[2] * k / grid
+                m = ((pts[:, 0] >= x0) & (pts[:, 0] < x0 + 2 * h[0] / grid) & (pts[:, 2] >= z0)
+                     & (pts[:, 2] < z0 + 2 * h[2] / grid))
+                if m.any():
+                    tops.append(pts[m, 1].max())
+        return float(np.median(tops)) if tops else float(hi[1])
+
     def footprint(self) -> np.ndarray:
         """(4,2) x/z rectangle of the bounding box, counter-clockwise."""
         lo, hi = self.aabb

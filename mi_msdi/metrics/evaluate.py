@@ -56,17 +56,15 @@ def optical_flow_score(views: list[list[np.ndarray]], size: int = 128) -> float:
 
 @torch.no_grad()
 def plausibility(X: torch.Tensor, body, prior, t: int = 200, seed: int = 0) -> float:
-    """Mean denoising error of the prior on canonical windows of X (normalised MSE)."""
-    from ..optimise.msdi import canonical_crop
-
+    """Mean denoising error of the prior on windows of X (normalised MSE of its features; the
+    features are invariant to where the window is and which way it faces)."""
     win = prior.window
     starts = list(range(0, max(1, len(X) - win + 1), max(1, win // 2))) if len(X) >= win else [0]
     g = torch.Generator().manual_seed(seed)
     errs = []
     emb = prior.embed(["a person walks forward"])  # a neutral condition; guidance 1 = conditional only
     for s in starts:
-        crop = canonical_crop(X[s:s + win], body)
-        x = prior.normalise(crop)[None]
+        x = prior.features(X[s:s + win], body)[None]
         tt = torch.tensor([t])
         noise = torch.randn(x.shape, generator=g)
         x0 = prior.denoise(prior.schedule.q_sample(x, tt, noise), tt, emb, guidance=1.0)

@@ -26,13 +26,12 @@ from ..assets.human import GaussianHuman
 from ..assets.objects import SceneObject, load_gaussian_object, load_mesh_object, procedural_object
 from ..io import RunFolder, atomic_write_bytes
 from ..body.models import BodyModel, load_body
-from ..body.motion import Motion, join_X, save_motion, split_X
-from ..body.rotations import matrix_to_6d, rotation_6d_to_matrix, rotation_about_y
+from ..body.motion import Motion, save_motion
 from ..planning.builtin import parse_distance
 from ..planning.llm import LLMConfig, LLMPlanner, make_plan
 from ..planning.plan import WORLD_LIMIT, ObjectInfo, SceneDescription
 from ..planning.refine import Trajectory, refine
-from ..prior.prior import MotionPrior
+from ..prior.prior import MotionPrior, RootControl
 from .msdi import MSDIConfig, MSDIOptimizer, MSDIProblem
 
 
@@ -115,29 +114,16 @@ def scene_objects(o: GenerateOptions) -> list[SceneObject]:
     return [procedural_object(kind, position=(pos[0], 0.0, pos[1]))]
 
 
-def move_motion(X: torch.Tensor, Ry: torch.Tensor, offset: torch.Tensor, body: BodyModel) -> torch.Tensor:
-    """Rigidly move a motion: pelvis' = Ry pelvis + offset, orientation' = Ry orientation."""
-    t, o6, p6 = split_X(X)
-    j0 = body.rest_joints()[0].to(X.dtype)
-    pelvis = (t + j0) @ Ry.T + offset
-    return join_X(pelvis - j0, matrix_to_6d(Ry @ rotation_6d_to_matrix(o6)), p6)
-
-
-def coarse_motion(prior: MotionPrior, traj: Trajectory, body: BodyModel, scene: SceneDescription,
-                  steps: int, seed: int) -> torch.Tensor:
-    """Sample the prior in its canonical frame along the planned trajectory, then place it."""
-    j0 = body.rest_joints()[0].float()
-    h0 = scene.heading
-    p0 = torch.tensor([scene.start[0], 0.0, scene.start[1]], dtype=torch.float32)
-    R0 = rotation_about_y(torch.tensor([h0], dtype=torch.float32))[0]  # canonical -> world
-    pel = torch.tensor(traj.pelvis, dtype=torch.float32)
-    canon = (pel - p0) @ R0  # world -> canonical (R0^T applied to row vectors)
-    transl = canon - j0
-    mask = torch.ones(traj.frames, 3)
-    mask[:, 1] = torch.tensor(traj.height_known, dtype=torch.float32)
-    X = prior.sample(traj.plan.motion_prompt, frames=traj.frames, steps=steps, trajectory=transl,
-                     trajectory_mask=mask, seed=seed)[0]
-    return move_motion(X, R0, p0, body)
+def coarse_motion(prior: MotionPrior, traj: Trajectory, body: BodyModel, steps: int, seed: int) -> torch.Tensor:
+    """Sample the prior along the planned trajectory: the plan's per-frame facing and speed (and
+    height where it prescribes one) are imposed on the root channels of the features at every
+    denoising step, so the legs are sampled for that speed and turning; plans longer than the
+    prior's trained length are sampled in overlapping windows. Placed at the plan's start."""
+    control = RootControl.from_path(traj.pelvis, traj.heading, traj.height_known)
+    X = prior.sample(traj.plan.motion_prompt, frames=traj.frames, steps=steps, control=control, seed=seed,
+                     body=body, heading=float(traj.heading[0]), origin=(float(traj.pelvis[0, 0]),
+                                                                        float(traj.pelvis[0, 2])))
+    return X[0]
 
 
 def _scene_xml(o: GenerateOptions, objects: list[SceneObject], cams, frames: int) -> str:
@@ -240,7 +226,7 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
 
         X0 = load_motion(coarse_path).X
     else:
-        X0 = coarse_motion(prior, traj, body, scene, o.sample_steps, o.seed)
+        X0 = coarse_motion(prior, traj, body, o.sample_steps, o.seed)
         save_motion(Motion(X0), coarse_path)
     say(f"coarse motion: {len(X0)} frames from the prior along the planned trajectory")
 
@@ -252,7 +238,8 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
         opt = MSDIOptimizer(problem, o.msdi)
         X, history = opt.run(X0, checkpoint=run.path("checkpoint.pt"), resume=o.resume, progress=o.progress)
         if history:
-            say("MSDI: " + ", ".join(f"{k} {v:.4g}" for k, v in history[-1].items() if k != "iteration"))
+            say("MSDI: " + ", ".join(f"{k} {v:.4g}" for k, v in history[-1].items()
+                                     if k != "iteration" and isinstance(v, float)))
     if not torch.isfinite(X).all():
         raise RuntimeError("optimisation produced a non-finite motion; nothing written (rerun with --resume "
                            "after lowering --lr)")

@@ -87,9 +87,20 @@ def foot_contact_loss(J: torch.Tensor, height: torch.Tensor, active: torch.Tenso
     return (((low - height - rest_foot) ** 2) * active).sum()
 
 
-def foot_skate_loss(J: torch.Tensor, contact_height: float = 0.06) -> torch.Tensor:
-    """Horizontal foot velocity where a foot is near the floor (weights from the detached height)."""
-    f = J[:, [7, 8, 10, 11]]
+def foot_skate_loss(J: torch.Tensor, contact: torch.Tensor) -> torch.Tensor:
+    """Horizontal velocity (m per frame, squared) of the foot joints (left ankle, left toe, right
+    ankle, right toe: 7, 10, 8, 11) weighted by their contact probability ``contact`` (N,4) in
+    [0,1] (e.g. the foot-contact channels of the prior's x̂0)."""
+    f = J[:, [7, 10, 8, 11]]
     v = f[1:, :, [0, 2]] - f[:-1, :, [0, 2]]
-    w = torch.sigmoid((contact_height - f[1:, :, 1].detach()) / 0.01)
+    w = 0.5 * (contact[1:] + contact[:-1])
     return (w * (v ** 2).sum(-1)).sum()
+
+
+def heading_loss(J: torch.Tensor, heading: torch.Tensor, weight: torch.Tensor | None = None) -> torch.Tensor:
+    """1 − cos(θ − θ_plan) per frame, θ the body's facing from hips and shoulders (HumanML3D's
+    face joints, unsmoothed), summed with ``weight`` (N,) (e.g. only where the root moves)."""
+    across = (J[:, 2] - J[:, 1]) + (J[:, 17] - J[:, 16])
+    theta = torch.atan2(across[:, 2], -across[:, 0])  # forward = up x across = (a_z, 0, -a_x)
+    per = 1.0 - torch.cos(theta - heading)
+    return (per * weight).sum() if weight is not None else per.sum()

@@ -1,6 +1,14 @@
 """MSDI constrained motion optimisation (paper eq. 11) with Adam on X.
 
-    L = λ_MSDS L_MSDS + λ_traj L_traj + λ_smooth L_smooth + λ_collision L_collision (+ contacts)
+    L = λ_MSDS L_MSDS + λ_traj L_traj + λ_smooth L_smooth + λ_collision L_collision
+        + λ_feet L_feet + λ_skate L_skate + λ_heading L_heading
+
+MSDS runs on the HumanML3D-layout features of a crop of X (one autodiff graph: X -> FK ->
+features -> prior). The skate term is weighted by the foot-contact channels of the prior's x̂0
+(a running estimate per frame), the heading term aligns the body's facing with the plan's, and
+where the plan prescribes the pelvis height (jumps, steps, sitting) MSDS does not act on the
+root height (nor on the joint heights while the feet stand on an object). Every
+``log_grads_every`` iterations the mean |∂term/∂X| on the leg rotations is logged per term.
 
 Progress bar with every term, gradient clipping, a NaN guard (the step is skipped and counted;
 NaN never reaches X), checkpoints every K iterations with exact resume (X, Adam state, RNG),
@@ -20,8 +28,7 @@ from ..assets.objects import SceneObject
 from .. import interrupts
 from ..io import atomic_write_bytes
 from ..body.models import BodyModel
-from ..body.motion import body_inputs, join_X, split_X
-from ..body.rotations import matrix_to_6d, rotation_6d_to_matrix, rotation_about_y
+from ..body.motion import body_inputs
 from ..planning.refine import Trajectory
 from ..prior.guidance import MSDS, MSDSConfig
 from ..prior.prior import MotionPrior
@@ -37,7 +44,8 @@ class MSDIWeights:
     smooth: float = 100.0
     collision: float = 10.0
     feet: float = 5.0
-    skate: float = 20.0
+    skate: float = 500.0
+    heading: float = 2.0
 
 
 @dataclass
@@ -54,6 +62,7 @@ class MSDIConfig:
     use_contacts: bool = True
     grad_clip: float = 1.0
     checkpoint_every: int = 25
+    log_grads_every: int = 10  # per-term gradient magnitudes on the leg rotations (0: never)
     seed: int = 0
     human_points: int = 3000  # vertex subset for the collision test
 
@@ -87,21 +96,6 @@ class MSDIProblem:
     object_points: int = 10000
 
 
-def canonical_crop(X: torch.Tensor, body: BodyModel) -> torch.Tensor:
-    """Rigidly move a window so that its first pelvis is at x = z = 0 facing +Z (the prior's
-    training frame). The reference frame is detached; gradients flow through the motion."""
-    t, o6, p6 = split_X(X)
-    j0 = body.rest_joints()[0].to(X.dtype)
-    with torch.no_grad():
-        J = body.joints(*body_inputs(X[:1]))[0]
-        lat = J[1] - J[2]
-        heading = torch.atan2(-lat[2], lat[0])
-        Ry = rotation_about_y(-heading.reshape(1))[0].to(X.dtype)
-        c = torch.stack([J[0, 0], torch.zeros((), dtype=X.dtype), J[0, 2]])
-    pelvis = (t + j0 - c) @ Ry.T
-    return join_X(pelvis - j0, matrix_to_6d(Ry @ rotation_6d_to_matrix(o6)), p6)
-
-
 class MSDIOptimizer:
     def __init__(self, problem: MSDIProblem, cfg: MSDIConfig | None = None):
         self.p = problem
@@ -119,12 +113,48 @@ class MSDIOptimizer:
         self.rest_foot = float(torch.minimum(rest[10, 1], rest[11, 1]) - sole)
         g = np.random.default_rng(self.cfg.seed)
         self.vidx = torch.from_numpy(np.sort(g.choice(len(rv), min(self.cfg.human_points, len(rv)), replace=False)))
-        self.obj_pts = [o.surface_points(problem.object_points, seed=self.cfg.seed)[0] for o in problem.objects]
+        target = next((c.object for c in problem.trajectory.plan.contacts
+                       if c.kind in ("feet_on_top", "pelvis_on_seat")), None)
+        self.supports = {o.name: o.support_height() for o in problem.objects if o.name == target}
+        self.obj_pts = []
+        for o in problem.objects:
+            pts, nrm = o.surface_points(problem.object_points, seed=self.cfg.seed)
+            if o.name in self.supports:  # the surface the body is meant to touch is no obstacle
+                touch = (np.abs(pts[:, 1] - self.supports[o.name]) < 0.03) & (nrm[:, 1] > 0.7)
+                pts = pts[~touch]
+            self.obj_pts.append(pts)
         self.obj_box = [o.aabb for o in problem.objects]
-        self.msds = MSDS(problem.prior, self.cfg.msds) if (problem.prior is not None and self.cfg.use_msds) else None
+        self.msds = MSDS(problem.prior, self.cfg.msds, body) if (problem.prior is not None and self.cfg.use_msds) \
+            else None
         if self.msds is not None:
             self.text_emb = problem.prior.embed([problem.text])
         self.support = self._support_heights()
+        self.heading_plan = torch.tensor(np.asarray(problem.trajectory.heading), dtype=torch.float32)
+        sp = np.linalg.norm(np.gradient(problem.trajectory.pelvis[:, [0, 2]], axis=0), axis=1) * problem.trajectory.fps
+        self.heading_weight = torch.tensor(sp > 0.3, dtype=torch.float32)  # where the root moves
+        self.contact = None  # (N,4) running contact estimate, set from the first X seen
+        self.feature_weight = self._msds_feature_weight()
+
+    def _msds_feature_weight(self) -> torch.Tensor:
+        """(N,263): 0 on the root height where the plan prescribes it, and on every joint height
+        while the feet stand on an object (the prior would pull them to the floor)."""
+        from ..body import features as hml
+
+        n = len(self.r_plan)
+        w = torch.ones(n, hml.DIM)
+        known = torch.tensor(self.p.trajectory.height_known)
+        w[known, 3] = 0.0
+        on_top = self.support[0] > 0
+        ys = torch.arange(hml.RIC.start + 1, hml.RIC.stop, 3)
+        w[on_top.nonzero().flatten()[:, None], ys[None]] = 0.0
+        return w
+
+    def _init_contact(self, X: torch.Tensor) -> None:
+        from ..body import features as hml
+
+        with torch.no_grad():
+            self.contact = hml.motion_to_features(X, self.p.body)[:, hml.CONTACTS].clone()
+        self.contact *= self.support[1][:, None]  # no contact in flight
 
     def _support_heights(self) -> torch.Tensor:
         """Height of what the feet stand on per frame (0 = floor, object top at the end of a
@@ -135,7 +165,7 @@ class MSDIOptimizer:
         plan = tr.plan
         target = next((c.object for c in plan.contacts if c.kind == "feet_on_top"), None)
         if target is not None:
-            top = next(o.aabb[1][1] for o in self.p.objects if o.name == target)
+            top = self.supports[target]
             known = torch.tensor(tr.height_known)
             on_top = torch.tensor(np.isclose(tr.pelvis[:, 1], tr.pelvis[-1, 1]) & tr.height_known)
             h[on_top] = float(top)
@@ -157,13 +187,20 @@ class MSDIOptimizer:
             out["traj"] = W.traj * L.trajectory_loss(r, self.r_plan, W.traj_middle, W.traj_end, self.axis_weight)
         if cfg.use_smooth:
             out["smooth"] = W.smooth * (L.smoothness_loss(r) + 0.1 * L.smoothness_loss(J))
+        if self.contact is None:
+            self._init_contact(X.detach())
         if self.msds is not None:
-            win = self.p.prior.window
+            from ..body import features as hml
+
+            win = min(self.p.prior.window, len(X))
             n = len(X)
             start = int(torch.randint(0, n - win + 1, (1,), generator=gen)) if n > win else 0
-            crop = canonical_crop(X[start:start + win], body)
-            res = self.msds(crop, self.text_emb, progress=it / max(1, cfg.iterations - 1), generator=gen)
+            res = self.msds(X[start:start + win], self.text_emb, progress=it / max(1, cfg.iterations - 1),
+                            generator=gen, feature_weight=self.feature_weight[start:start + win])
             out["msds"] = W.msds * res["loss"]
+            with torch.no_grad():  # the prior's view of which feet are planted, as a running estimate
+                c = res["x0"][0, :, hml.CONTACTS].clamp(0, 1) * self.support[1][start:start + win, None]
+                self.contact[start:start + win] = 0.7 * self.contact[start:start + win] + 0.3 * c
         if cfg.use_collision and self.p.objects:
             total, depth = zero, 0.0
             with torch.no_grad():
@@ -184,7 +221,22 @@ class MSDIOptimizer:
         if cfg.use_contacts:
             h, active = self.support
             out["feet"] = W.feet * L.foot_contact_loss(J, h, active, self.rest_foot)
-            out["skate"] = W.skate * L.foot_skate_loss(J)
+            out["skate"] = W.skate * L.foot_skate_loss(J, self.contact)
+        if W.heading > 0:
+            out["heading"] = W.heading * L.heading_loss(J, self.heading_plan, self.heading_weight)
+        return out
+
+    LEG_COLUMNS = torch.tensor([9 + (j - 1) * 6 + k for j in (1, 2, 4, 5, 7, 8, 10, 11) for k in range(6)])
+
+    def _leg_grads(self, terms: dict[str, torch.Tensor], X: torch.Tensor) -> dict[str, float]:
+        """Mean |∂term/∂X| over the leg-joint rotation columns, per term (what each term does to the
+        legs; logged in history.json)."""
+        out = {}
+        for k, v in terms.items():
+            if not v.requires_grad:
+                continue
+            g, = torch.autograd.grad(v, X, retain_graph=True, allow_unused=True)
+            out[k] = 0.0 if g is None else float(g[:, self.LEG_COLUMNS].abs().mean())
         return out
 
     # -- the loop ------------------------------------------------------------------------------
@@ -193,8 +245,10 @@ class MSDIOptimizer:
         opt.zero_grad(set_to_none=True)
         terms = self.terms(X, it, gen)
         loss = sum(terms.values())
-        loss.backward()
         rec = {"iteration": it + 1, **{k: float(v.detach()) for k, v in terms.items()}, "total": float(loss.detach())}
+        if self.cfg.log_grads_every and it % self.cfg.log_grads_every == 0:
+            rec["leg_grad"] = self._leg_grads(terms, X)
+        loss.backward()
         if not torch.isfinite(loss) or not torch.isfinite(X.grad).all():
             rec["skipped"] = 1
             opt.zero_grad(set_to_none=True)
@@ -252,7 +306,7 @@ class MSDIOptimizer:
                     if bar is not None:
                         bar.update()
                         bar.set_postfix({k: f"{v:.3g}" for k, v in history[-1].items()
-                                         if k not in ("iteration", "skipped")})
+                                         if k not in ("iteration", "skipped", "leg_grad")})
                     if checkpoint and ((it + 1) % cfg.checkpoint_every == 0 or it + 1 == cfg.iterations):
                         save(it + 1)
                 if flag.pending():  # during the last iteration: its checkpoint is saved

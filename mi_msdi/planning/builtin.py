@@ -6,7 +6,8 @@ as the LLM planner:
 - walk / run / jog / go + to / toward(s) / up to / around / past / away from an object, with an
   optional distance in words or digits ("walk four meters toward the table");
 - jump onto, step (up) onto, climb onto, sit (down) on, stand next to / beside an object;
-- turn left / right / around;
+- turn left / right / around, in place or at the end of a walk ("walk to the table and turn around");
+- circle an object, go around it (to the far side with "behind"), stay to its left / right;
 - plain motions without an object ("walk forward 3 m", "wave", "dance", "jump", "crouch").
 """
 
@@ -27,7 +28,8 @@ PLAIN = {"wave": "a person waves with the right hand", "dance": "a person dances
          "kick": "a person kicks", "punch": "a person punches", "crouch": "a person crouches down",
          "squat": "a person crouches down", "stand": "a person stands still", "spin": "a person spins around",
          "backflip": "a person does a backflip", "cartwheel": "a person does a cartwheel"}
-SUPPORTED = ("walk/run to|toward|around|past|away from <object> [N meters]", "jump onto <object>",
+SUPPORTED = ("walk/run to|toward|around|past|away from <object> [N meters]", "circle <object> [once]",
+             "walk around <object> and stop behind it", "stay to the left|right of <object>", "jump onto <object>",
              "step onto <object>", "climb onto <object>", "sit on <object>", "stand next to <object>",
              "turn left|right|around", "walk|run forward|backwards N meters", "wave|dance|jump|kick|crouch ...")
 
@@ -107,9 +109,14 @@ def plan_builtin(scene: SceneDescription) -> Plan:
     dist = parse_distance(text)
     notes = ["planned by the built-in geometric planner (no LLM endpoint configured)"]
 
-    def plan(points, prompt, g=gait, contacts=(), frames=None):
+    turn_m = re.search(r"\bturn(s|ing)?\s+(around|left|right)\b", text)
+    end_turn = {"around": 180.0, "left": 90.0, "right": -90.0}[turn_m.group(2)] if turn_m else 0.0
+
+    def plan(points, prompt, g=gait, contacts=(), frames=None, facing="forward", turn=0.0):
         wps = [Waypoint(float(i), float(p[0]), float(p[1])) for i, p in enumerate(points)]
-        return Plan(wps, prompt, frames, list(contacts), g, "builtin", notes)
+        if turn and "turn" not in prompt:
+            prompt += {180.0: " and turns around", 90.0: " and turns left", -90.0: " and turns right"}[turn]
+        return Plan(wps, prompt, frames, list(contacts), g, "builtin", notes, facing=facing, turn_deg=turn)
 
     def need_obj(verb):
         if obj is None:
@@ -140,42 +147,57 @@ def plan_builtin(scene: SceneDescription) -> Plan:
                     [Contact("stand_next_to", 2.0, obj.name)])
 
     # -- turning in place ----------------------------------------------------------------------
-    m = re.search(r"\bturn(s|ing)?\s+(around|left|right)\b", text)
-    if m and not re.search(r"\b(walk|run|go)\b", text):
-        side = m.group(2)
+    if turn_m and not re.search(r"\b(walk|walks|run|runs|go|goes)\b", text):
+        side = turn_m.group(2)
         prompt = {"around": "a person turns around in place", "left": "a person turns left in place",
                   "right": "a person turns right in place"}[side]
-        return plan([start], prompt, "turn", frames=60)
+        return plan([start], prompt, "turn", frames=60, turn=end_turn)
 
     # -- locomotion relative to an object ------------------------------------------------------
-    loco = re.search(r"\b(walk|walks|walking|run|runs|running|jog|jogs|go|goes|move|moves|head|heads|sprint)\b", text)
+    loco = re.search(r"\b(walk|walks|walking|run|runs|running|jog|jogs|go|goes|move|moves|head|heads|sprint|"
+                     r"circle|circles|circling|stay|stays|keep|keeps)\b", text)
     if loco and obj is not None:
         c = np.array(obj.center_xz)
         to_obj = c - start
         d_obj = float(np.linalg.norm(to_obj))
         u = to_obj / d_obj if d_obj > 1e-6 else fwd
-        if re.search(r"\baround\b", text):
-            # a loop around the object at a clearance, ending back at the start side
+        circle = re.search(r"\b(circle|circles|circling)\b", text)
+        if re.search(r"(?<!turn )(?<!turns )(?<!turning )\baround\s+(the|it|a|an|this|that)\b", text) or circle:
+            # an ellipse around the object at a clearance, counter-clockwise seen from above: the
+            # whole loop ("circles it once", "walks around it"), or half of it to the far side
+            # ("around ... and stop behind it")
             hx = (obj.aabb_max[0] - obj.aabb_min[0]) / 2 + 0.8
             hz = (obj.aabb_max[2] - obj.aabb_min[2]) / 2 + 0.8
             ang0 = math.atan2(start[0] - c[0], start[1] - c[1])
+            behind = bool(re.search(r"\b(behind|far side|other side)\b", text))
+            sweep, pts = (math.pi, 7) if behind else (2 * math.pi, 13)
             ring = [c + np.array([hx * math.sin(ang0 + a), hz * math.cos(ang0 + a)])
-                    for a in np.linspace(0, 2 * math.pi, 9)[1:]]
-            return plan([start] + ring, f"a person {gait_word} in a circle", gait)
+                    for a in np.linspace(0, sweep, pts)[1:]]
+            what = f"a person {gait_word} around {'to the far side' if behind else 'in a circle'}"
+            return plan([start] + ring, what, gait, turn=end_turn)
+        side_m = re.search(r"\b(stay|stays|keep|keeps|pass|passes)\b.*\b(left|right)\s+(of|side of)\b", text)
+        if side_m:  # stay on that side of the object while walking past it
+            left = np.array([u[1], -u[0]])  # facing u, left is +90 deg
+            side = left if side_m.group(2) == "left" else -left
+            half = max(obj.aabb_max[0] - obj.aabb_min[0], obj.aabb_max[2] - obj.aabb_min[2]) / 2
+            beside = c + side * (half + 0.7)
+            end = beside + u * (dist or 1.5)
+            return plan([start, beside, end], f"a person {gait_word} forward", gait, turn=end_turn)
         if re.search(r"\bpast\b", text):
             side = np.array([u[1], -u[0]])
             half = max(obj.aabb_max[0] - obj.aabb_min[0], obj.aabb_max[2] - obj.aabb_min[2]) / 2
             beside = c + side * (half + 0.7)
-            return plan([start, beside, beside + u * (dist or 2.0)], f"a person {gait_word} forward", gait)
+            return plan([start, beside, beside + u * (dist or 2.0)], f"a person {gait_word} forward", gait,
+                        turn=end_turn)
         if re.search(r"\baway\s+from\b", text):
             return plan([start, _clear_endpoint(start, start - u * (dist or 3.0), scene, notes)],
-                        f"a person {gait_word} forward", gait)
+                        f"a person {gait_word} forward", gait, turn=end_turn)
         if re.search(r"\b(to|toward|towards|up to|at)\b", text):
             if dist is not None:  # "walk four meters toward the table": that far, around it if needed
                 return plan([start, _clear_endpoint(start, start + u * dist, scene, notes)],
-                            f"a person {gait_word} forward", gait)
+                            f"a person {gait_word} forward", gait, turn=end_turn)
             a = _approach_point(obj, start, 0.45)
-            return plan([start, a], f"a person {gait_word} forward and stops", gait)
+            return plan([start, a], f"a person {gait_word} forward and stops", gait, turn=end_turn)
 
     # -- plain motions ---------------------------------------------------------------------------
     if loco:
@@ -188,7 +210,8 @@ def plan_builtin(scene: SceneDescription) -> Plan:
         if re.search(r"\bright\b", text) and not back:
             way = -left
         prompt = f"a person {gait_word} {'backwards' if back else 'forward'}"
-        return plan([start, _clear_endpoint(start, start + way * d, scene, notes)], prompt, gait)
+        return plan([start, _clear_endpoint(start, start + way * d, scene, notes)], prompt, gait,
+                    facing="backward" if back else "forward", turn=end_turn)
     for verb, prompt in PLAIN.items():
         if re.search(rf"\b{verb}(s|es|ing)?\b", text):
             return plan([start], prompt, "other", frames=80)

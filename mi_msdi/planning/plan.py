@@ -28,10 +28,16 @@ class ObjectInfo:
     name: str
     aabb_min: tuple[float, float, float]
     aabb_max: tuple[float, float, float]
+    support: float | None = None  # height of the surface to sit or stand on (seat, top); None: the top
 
     @property
     def top_height(self) -> float:
         return float(self.aabb_max[1])
+
+    @property
+    def support_height(self) -> float:
+        """Where a pelvis sits or feet stand: the seat of a chair, not its backrest."""
+        return float(self.support) if self.support is not None else self.top_height
 
     @property
     def footprint(self) -> list[tuple[float, float]]:
@@ -45,7 +51,8 @@ class ObjectInfo:
     @classmethod
     def from_object(cls, obj) -> "ObjectInfo":
         lo, hi = obj.aabb
-        return cls(obj.name, tuple(map(float, lo)), tuple(map(float, hi)))
+        support = obj.support_height() if hasattr(obj, "support_height") else None
+        return cls(obj.name, tuple(map(float, lo)), tuple(map(float, hi)), support)
 
 
 @dataclass
@@ -72,7 +79,8 @@ class SceneDescription:
                           "standing_pelvis_height": self.pelvis_height},
                 "floor": {"y": 0.0},
                 "objects": [{"name": o.name, "aabb_min": list(o.aabb_min), "aabb_max": list(o.aabb_max),
-                             "footprint_xz": [list(p) for p in o.footprint], "top_height": o.top_height}
+                             "footprint_xz": [list(p) for p in o.footprint], "top_height": o.top_height,
+                             "support_height": o.support_height}
                             for o in self.objects]}
 
     def find(self, name: str) -> ObjectInfo | None:
@@ -106,6 +114,8 @@ class Plan:
     gait: str = "walk"  # walk | run | jump | step | sit | stand | turn | other
     planner: str = "builtin"
     notes: list[str] = field(default_factory=list)
+    facing: str = "forward"  # forward: face along the path; backward: walk backwards (face against it)
+    turn_deg: float = 0.0  # an explicit change of facing at the end (in place), + = to the left
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -122,6 +132,8 @@ PLAN_SCHEMA = {
         "frames": {"type": ["integer", "null"], "minimum": 1, "maximum": MAX_FRAMES},
         "motion_prompt": {"type": "string", "maxLength": 200},
         "gait": {"type": "string", "enum": ["walk", "run", "jump", "step", "sit", "stand", "turn", "other"]},
+        "facing": {"type": "string", "enum": ["forward", "backward"]},
+        "turn_deg": {"type": "number", "minimum": -720, "maximum": 720},
         "contacts": {"type": "array", "items": {"type": "object", "required": ["kind", "t"],
                                                "properties": {"kind": {"enum": list(CONTACT_KINDS)},
                                                               "t": {"type": "number"},
@@ -179,7 +191,11 @@ def parse_plan(data, scene: SceneDescription, planner: str = "llm") -> Plan:
             raise PlanError(f"contacts[{i}] names object {obj!r}, which is not in the scene "
                             f"({[o.name for o in scene.objects]})")
         contacts.append(Contact(c["kind"], _num(c.get("t"), f"contacts[{i}].t", 0, MAX_FRAMES / scene.fps), obj))
-    return Plan(out, prompt.strip(), frames, contacts, gait, planner)
+    facing = data.get("facing", "forward")
+    if facing not in ("forward", "backward"):
+        raise PlanError(f"'facing' {facing!r} is not one of ['forward', 'backward']")
+    turn = 0.0 if data.get("turn_deg") is None else _num(data.get("turn_deg"), "turn_deg", -720, 720)
+    return Plan(out, prompt.strip(), frames, contacts, gait, planner, facing=facing, turn_deg=turn)
 
 
 def extract_json(text: str, limit: int = 65536):

@@ -238,6 +238,23 @@ def refine(plan: Plan, scene: SceneDescription, opts: RefineOptions | None = Non
         if not moving[k]:
             heading[k] = heading[k - 1]
     heading = np.unwrap(heading)
+    if plan.facing == "backward":  # walking backwards: the body faces against the path
+        heading = heading + np.pi
+    if plan.turn_deg:  # an explicit turn at the end, in place: hold the end position while turning
+        turn = math.radians(plan.turn_deg)
+        n_turn = int(round(max(1.0, abs(plan.turn_deg) / 180 * 1.6) * scene.fps))
+        moving_path = length > 1e-3
+        if moving_path:
+            xz = np.concatenate([xz, np.repeat(xz[-1:], n_turn, 0)])
+            s = np.concatenate([s, np.full(n_turn, s[-1])])
+            heading = np.concatenate([heading, np.full(n_turn, heading[-1])])
+        k0 = max(0, len(heading) - n_turn)
+        u = np.linspace(0, 1, len(heading) - k0)
+        heading[k0:] += turn * (3 * u ** 2 - 2 * u ** 3)
+        notes.append(f"turns {plan.turn_deg:+.0f} deg at the end")
+        if len(heading) > opts.max_frames:
+            raise PlanError(f"the plan needs {len(heading)} frames with its final turn; the limit is "
+                            f"{opts.max_frames} frames: ask for a shorter motion")
     if plan.gait == "sit":  # turn around before sitting down (back to the seat)
         k0 = max(0, len(heading) - 25)
         heading[k0:] += np.pi * (3 * np.linspace(0, 1, len(heading) - k0) ** 2 - 2 * np.linspace(0, 1, len(heading) - k0) ** 3)
@@ -254,7 +271,7 @@ def vertical_profile(plan: Plan, scene: SceneDescription, xz, s, length, target)
     obj = scene.find(target) if target else None
     if obj is None:
         return y, known
-    top = obj.top_height
+    top = obj.support_height  # the seat of a chair, the top of a box (not the backrest)
     # where the path enters the object's footprint (grown by a foot length)
     x0, z0 = obj.aabb_min[0] - 0.1, obj.aabb_min[2] - 0.1
     x1, z1 = obj.aabb_max[0] + 0.1, obj.aabb_max[2] + 0.1

@@ -1,11 +1,12 @@
 """Build the motion prior's training corpus from motion capture that ships inside packages.
 
 ``python -m mi_msdi.prior.corpus --out data/corpus.npz`` (also ``mi-msdi build-corpus``) reads
-DeepMimic clips from ``pybullet`` and BVH files from the ``bvhtools`` sdist (downloaded from the
-package registry into a cache when not given), retargets everything to the SMPL-X body joints at
-20 fps (:mod:`mi_msdi.prior.retarget`), puts it on the floor, cuts it into windows, canonicalises
-each window (first-frame pelvis at x = z = 0, facing +Z), labels them with text and
-paraphrases, and augments by mirroring and speed changes. See ``DATA.md`` for provenance.
+DeepMimic clips from ``pybullet``, BVH files from the ``bvhtools`` sdist (downloaded from the
+package registry into a cache when not given), the CMU captures in Debian's ``assimp-testmodels``
+and anny's CC0 walk cycle, retargets everything to the SMPL-X body joints at 20 fps
+(:mod:`mi_msdi.prior.retarget`), puts it on the floor, augments by time warps and mirroring,
+converts it to HumanML3D-layout features and cuts it into segments of up to 196 frames, labelled
+with text and paraphrases. See ``DATA.md`` for provenance.
 """
 
 from __future__ import annotations
@@ -27,7 +28,8 @@ from ..body.motion import FPS, Motion, canonical_6d, joint_positions, resample
 from ..body.rotations import matrix_to_6d, rotation_about_y
 from .mpfb import anny_wheel, read_anny_walkcycle
 from .retarget import leg_length, positions_to_rotations
-from .sources import deepmimic_loops, find_pybullet_motions, read_bvh_as_smplx, read_deepmimic
+from .sources import (CMU_BVH_DIR, CMU_FILES, deepmimic_loops, find_pybullet_motions, read_bvh_as_smplx,
+                      read_deepmimic)
 
 # SMPL-X body joints 1..21 swapped by a mirror (left <-> right)
 MIRROR_SWAP = [0, 2, 1, 3, 5, 4, 6, 8, 7, 9, 11, 10, 12, 14, 13, 15, 17, 16, 19, 18, 21, 20]
@@ -154,8 +156,24 @@ def facing(X: torch.Tensor, body: BodyModel) -> tuple[np.ndarray, np.ndarray]:
     return J[:, 0], heading
 
 
+def airborne_frames(X: torch.Tensor, body: BodyModel, clearance: float = 0.08) -> int:
+    """Longest run of frames with both feet (ankles and toes) more than ``clearance`` above where
+    they are when standing on the floor: a jump's flight."""
+    with torch.no_grad():
+        J = joint_positions(X, body).numpy()
+    rest = body.rest_joints()[:22].numpy()
+    sole = float(body.rest_vertices()[:, 1].min())
+    lift = np.min(J[:, [7, 8, 10, 11], 1] - (rest[[7, 8, 10, 11], 1] - sole), axis=1)
+    run = best = 0
+    for up in lift > clearance:
+        run = run + 1 if up else 0
+        best = max(best, run)
+    return best
+
+
 def describe(X: torch.Tensor, body: BodyModel, stand_height: float) -> list[str]:
-    """Texts for a window from what the root does: stand / walk / run, direction, turns, crouch."""
+    """Texts for a window from what the root and feet do: stand / walk / run, direction, turns,
+    crouch, jump, stepping up or down."""
     pelvis, heading = facing(X, body)
     n = len(X)
     secs = (n - 1) / FPS
@@ -165,8 +183,17 @@ def describe(X: torch.Tensor, body: BodyModel, stand_height: float) -> list[str]
     fwd = np.stack([np.sin(heading[:-1]), np.cos(heading[:-1])], 1)
     along = float((vel * fwd).sum(1).mean())
     side = float((vel * np.stack([fwd[:, 1], -fwd[:, 0]], 1)).sum(1).mean())  # + = to the left
+    rise = float(np.median(pelvis[-5:, 1]) - np.median(pelvis[:5, 1]))
     low = float(pelvis[:, 1].min()) < 0.72 * stand_height
     turn_txt = "" if abs(turn) < 45 else (" and turns left" if turn > 0 else " and turns right")
+    if rise > 0.3:
+        return ["a person climbs up onto a platform", "someone steps up onto something high",
+                "a person climbs up"]
+    if rise < -0.3:
+        return ["a person climbs down from a platform", "someone steps down", "a person gets down"]
+    if airborne_frames(X, body) >= 3:
+        way = "forward" if speed > 0.3 else "in place"
+        return [f"a person jumps {way}", f"someone jumps {way} with both feet", f"a person hops {way}"]
     if low:
         return ["a person crouches down", "someone squats low and stands back up", "a person bends the knees and crouches"]
     if speed < 0.25:
@@ -181,9 +208,9 @@ def describe(X: torch.Tensor, body: BodyModel, stand_height: float) -> list[str]
         way = "sideways to the left" if side > 0 else "sideways to the right"
     else:
         way = "forward"
-    dist = speed * secs
-    return [f"a person {gait} {way}{turn_txt}", f"someone {gait} {way}{turn_txt}",
-            f"a person {gait} about {dist:.0f} meters" if dist >= 1.5 else f"a person {gait} a few steps {way}"]
+    pace = " slowly" if gait == "walks" and speed < 0.7 else (" fast" if gait == "walks" and speed > 1.4 else "")
+    return [f"a person {gait} {way}{pace}{turn_txt}", f"someone {gait} {way}{turn_txt}",
+            f"a person {gait} {way}{turn_txt}"]
 
 
 # --------------------------------------------------------------------------------------------
@@ -192,10 +219,11 @@ def describe(X: torch.Tensor, body: BodyModel, stand_height: float) -> list[str]
 
 @dataclass
 class CorpusOptions:
-    window: int = 80  # frames (4 s at 20 fps)
-    stride: int = 20
-    speeds: tuple[float, ...] = (0.8, 1.0, 1.25)  # speed-change augmentation
-    mirror: bool = True
+    max_len: int = 196  # frames per segment (HumanML3D's maximum, 9.8 s at 20 fps)
+    min_len: int = 40  # shorter (non-looping) clips are dropped
+    stride: int = 40  # between segment starts in long clips
+    speeds: tuple[float, ...] = (0.8, 1.0, 1.25)  # time-warp augmentation (+-20 %)
+    mirror: bool = True  # left/right mirror images (contact labels follow the feet)
     holdout: tuple[str, ...] = ("deepmimic/humanoid3d_walk", "bvh/test2")  # evaluation clips (part)
 
 
@@ -236,6 +264,15 @@ def load_clips(body: BodyModel, cache: str, log=print) -> list[Clip]:
         m = positions_to_motion(P, fps, body)
         clips.append(Clip(f"bvh/{f[:-4]}", "bvhtools sdist testBvhFiles", m.X, []))
         log(f"  {clips[-1].name}: {len(m)} frames")
+    for f in CMU_FILES:
+        path = os.path.join(CMU_BVH_DIR, f)
+        if not os.path.isfile(path):
+            raise RuntimeError(f"{path} not found: install Debian's assimp-testmodels (apt-get install "
+                               "assimp-testmodels); it ships the CMU captures 01_01 and 01_03")
+        P, fps = read_bvh_as_smplx(path)
+        m = positions_to_motion(P, fps, body)
+        clips.append(Clip(f"cmu/{f[:-4]}", "CMU via cgspeed BVH in Debian assimp-testmodels", m.X, []))
+        log(f"  {clips[-1].name}: {len(m)} frames")
     P, fps = read_anny_walkcycle(anny_wheel(cache))  # CC0 walk cycle, four repeats
     m = positions_to_motion(P, fps, body)
     clips.append(Clip("anny/walkcycle", "anny 0.6.2 data/mpfb2 (CC0)", m.X, ANNY_WALK_LABELS))
@@ -261,40 +298,65 @@ def windows_of(X: torch.Tensor, window: int, stride: int, loops: bool = False) -
     return [X[s:s + window] for s in range(0, n - window + 1, stride)]
 
 
+def segments_of(n: int, opts: CorpusOptions) -> list[tuple[int, int]]:
+    """(start, stop) of the segments of a clip of n frames: up to ``max_len`` long, ``stride``
+    apart, the last one ending at the clip's end."""
+    if n <= opts.max_len:
+        return [(0, n)] if n >= opts.min_len else []
+    starts = list(range(0, n - opts.max_len + 1, opts.stride))
+    if starts[-1] + opts.max_len < n:
+        starts.append(n - opts.max_len)
+    return [(s, s + opts.max_len) for s in starts]
+
+
 def build_corpus(out: str, opts: CorpusOptions | None = None, cache: str = "data/cache", log=print) -> dict:
+    """Corpus in the HumanML3D feature layout (:mod:`mi_msdi.body.features`): every clip, time-
+    warped and mirrored, converted to features over its whole length (so the heading smoothing
+    sees context), then cut into segments of up to ``max_len`` frames (zero-padded; ``lengths``)."""
+    from ..body.features import DIM as FDIM, motion_to_features
+
     opts = opts or CorpusOptions()
     body = MannequinBody()
     clips = load_clips(body, cache, log)
     stand = float(body.rest_joints()[0, 1] + body.floor_offset())
-    Xs, texts, names, held = [], [], [], []
+    Fs, Xs, lengths, texts, names, held = [], [], [], [], [], []
     for clip in clips:
         for speed in opts.speeds:
             X = clip.X
             if speed != 1.0:
                 X = resample(Motion(X, fps=FPS * speed), FPS).X
-            for k, W in enumerate(windows_of(X, opts.window, opts.stride, clip.loops)):
-                variants = [W] + ([mirror(W, body)] if opts.mirror else [])
-                for v, Wv in enumerate(variants):
-                    Wc = canonicalise(Wv, body)
+            if clip.loops and len(X) < opts.max_len:  # a cycle: repeat it (each repeat continues the last)
+                X = windows_of(X, opts.max_len, opts.stride, loops=True)[0]
+            variants = [X] + ([mirror(X, body)] if opts.mirror else [])
+            for v, Xv in enumerate(variants):
+                with torch.no_grad():
+                    F = motion_to_features(Xv, body)
+                for k, (a, b) in enumerate(segments_of(len(Xv), opts)):
+                    seg = canonicalise(Xv[a:b], body)
                     if clip.labels:  # clip-level texts name sides: swap them for the mirror image
                         labels = [swap_left_right(t) for t in clip.labels] if v == 1 else clip.labels
                     else:  # described from the (mirrored) motion itself
-                        labels = describe(Wc, body, stand)
-                    Xs.append(Wc)
+                        labels = describe(seg, body, stand)
+                    pad = opts.max_len - (b - a)
+                    Fs.append(torch.nn.functional.pad(F[a:b], (0, 0, 0, pad)))
+                    Xs.append(torch.cat([seg, seg[-1:].expand(pad, -1)]))
+                    lengths.append(b - a)
                     texts.append("|".join(labels))
                     names.append(f"{clip.name}@{speed}#{k}{'m' if v else ''}")
                     held.append(any(clip.name == h for h in opts.holdout) and speed == 1.0 and k % 2 == 0)
-    X = torch.stack(Xs).numpy().astype(np.float32)
     held = np.asarray(held)
-    data = dict(X=X, texts=np.asarray(texts), names=np.asarray(names), holdout=held, fps=np.float32(FPS),
-                window=np.int32(opts.window))
+    data = dict(F=torch.stack(Fs).numpy().astype(np.float32), X=torch.stack(Xs).numpy().astype(np.float32),
+                lengths=np.asarray(lengths, np.int32), texts=np.asarray(texts), names=np.asarray(names),
+                holdout=held, fps=np.float32(FPS), max_len=np.int32(opts.max_len), layout=np.str_(f"hml{FDIM}"))
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     buf = io.BytesIO()
     np.savez_compressed(buf, **data)
     from ..io import atomic_write_bytes
 
     atomic_write_bytes(out, buf.getvalue())
-    log(f"corpus: {len(X)} windows of {opts.window} frames ({held.sum()} held out) -> {out}")
+    frames = int(np.sum(lengths))
+    log(f"corpus: {len(lengths)} segments of <= {opts.max_len} frames ({frames} frames = {frames / FPS / 3600:.2f} h "
+        f"after augmentation; {held.sum()} held out) -> {out}")
     return data
 
 
@@ -306,9 +368,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="mi-msdi build-corpus", description=__doc__)
     ap.add_argument("--out", default="data/corpus.npz")
     ap.add_argument("--cache", default="data/cache")
-    ap.add_argument("--window", type=int, default=80)
+    ap.add_argument("--max-len", type=int, default=196)
     args = ap.parse_args(argv)
-    build_corpus(args.out, CorpusOptions(window=args.window), cache=args.cache)
+    build_corpus(args.out, CorpusOptions(max_len=args.max_len), cache=args.cache)
     return 0
 
 

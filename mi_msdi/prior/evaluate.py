@@ -41,9 +41,9 @@ def corrupt(X: torch.Tensor, kind: str, seed: int = 0) -> torch.Tensor:
 
 @torch.no_grad()
 def denoising_error(prior: MotionPrior, X: torch.Tensor, texts: list[str], ts=(50, 200, 500),
-                    seed: int = 0) -> dict[int, float]:
-    """Mean squared x0 error (normalised units) of the denoiser on windows X (B,N,135)."""
-    x = prior.normalise(X)
+                    seed: int = 0, body: BodyModel | None = None) -> dict[int, float]:
+    """Mean squared x0 error (normalised feature units) of the denoiser on windows X (B,N,135)."""
+    x = prior.features(X, body or MannequinBody())
     emb = prior.embed(texts)
     g = torch.Generator().manual_seed(seed)
     out = {}
@@ -55,28 +55,27 @@ def denoising_error(prior: MotionPrior, X: torch.Tensor, texts: list[str], ts=(5
     return out
 
 
-def msds_repair(prior: MotionPrior, X: torch.Tensor, text: str, steps: int = 60, lr: float = 0.2,
-                seed: int = 0, cfg: MSDSConfig | None = None) -> torch.Tensor:
-    """MSDS alone on a window X (N,135): gradient descent in the prior's normalised units (the
-    step is ``lr * w(t) (x - x̂0)``), with the root translation held, as the trajectory term
-    holds it in MSDI (without it the prior lets the root drift)."""
-    guide = MSDS(prior, cfg or MSDSConfig(samples=2, t_range=(0.02, 0.98), t_range_end=(0.02, 0.2)))
+def msds_repair(prior: MotionPrior, X: torch.Tensor, text: str, steps: int = 60, lr: float = 0.005,
+                seed: int = 0, cfg: MSDSConfig | None = None, body: BodyModel | None = None) -> torch.Tensor:
+    """MSDS alone on a window X (N,135) (Adam on X through the features), with the root
+    translation held, as the trajectory term holds it in MSDI."""
+    guide = MSDS(prior, cfg or MSDSConfig(samples=2, t_range=(0.02, 0.98), t_range_end=(0.02, 0.2)), body)
     Y = X.clone().requires_grad_(True)
+    opt = torch.optim.Adam([Y], lr=lr)
     g = torch.Generator().manual_seed(seed)
     emb = prior.embed([text])
-    precondition = prior.std ** 2  # d/dX = (d/dx) / std, so std² turns it into a step in x
     for i in range(steps):
-        Y.grad = None
+        opt.zero_grad()
         guide(Y, emb, progress=i / max(1, steps - 1), generator=g)["loss"].backward()
-        with torch.no_grad():
-            Y.grad[:, :3] = 0.0
-            Y -= lr * precondition * Y.grad
+        Y.grad[:, :3] = 0.0
+        opt.step()
     return Y.detach()
 
 
 @dataclass
 class EvalOptions:
     windows: int = 16
+    length: int = 80  # frames per evaluated window (held-out segments are cropped to it)
     samples: int = 100
     msds_steps: int = 60
     sample_steps: int = 50
@@ -88,23 +87,24 @@ def evaluate_prior(prior: MotionPrior, corpus: str, opts: EvalOptions | None = N
     opts = opts or EvalOptions()
     body = body or MannequinBody()
     d = np.load(corpus)
-    held = np.flatnonzero(d["holdout"])[: opts.windows]
+    L = opts.length
+    held = np.flatnonzero(d["holdout"] & (d["lengths"] >= L))[: opts.windows]
     if len(held) == 0:
-        raise ValueError(f"{corpus}: no held-out windows")
-    X = torch.from_numpy(d["X"][held])
+        raise ValueError(f"{corpus}: no held-out segments of {L} frames or more")
+    X = torch.from_numpy(d["X"][held][:, :L])
     texts = [t.split("|")[0] for t in d["texts"][held]]
-    report: dict = {"held_out_windows": len(held), "denoising": {}}
-    clean = denoising_error(prior, X, texts, seed=opts.seed)
+    report: dict = {"held_out_windows": len(held), "window": L, "denoising": {}}
+    clean = denoising_error(prior, X, texts, seed=opts.seed, body=body)
     report["denoising"]["clean"] = clean
     for kind in ("jitter", "sliding", "frozen"):
         Xc = torch.stack([corrupt(x, kind, seed=i) for i, x in enumerate(X)])
-        report["denoising"][kind] = denoising_error(prior, Xc, texts, seed=opts.seed)
+        report["denoising"][kind] = denoising_error(prior, Xc, texts, seed=opts.seed, body=body)
     # MSDS repair of jittered held-out windows (means over up to 4 windows)
     J = lambda Y: joint_positions(Y, body)  # noqa: E731
     rows = []
     for x0, txt in list(zip(X, texts))[:4]:
         bad = corrupt(x0, "jitter")
-        fixed = msds_repair(prior, bad, txt, steps=opts.msds_steps, seed=opts.seed)
+        fixed = msds_repair(prior, bad, txt, steps=opts.msds_steps, seed=opts.seed, body=body)
         with torch.no_grad():
             dist = lambda A, B: float((J(A) - J(B)).norm(dim=-1).mean())  # noqa: E731
             rows.append({"distance_before": dist(bad, x0), "distance_after": dist(fixed, x0),
@@ -115,17 +115,17 @@ def evaluate_prior(prior: MotionPrior, corpus: str, opts: EvalOptions | None = N
                              "windows_closer": int(sum(r["distance_after"] < r["distance_before"] for r in rows))}
     # samples vs training data
     if opts.samples:
-        train_idx = np.flatnonzero(~d["holdout"])
+        train_idx = np.flatnonzero(~d["holdout"] & (d["lengths"] >= L))
         rng = np.random.default_rng(opts.seed)
         pick = rng.choice(train_idx, size=min(opts.samples, len(train_idx)), replace=False)
         prompts = [d["texts"][i].split("|")[0] for i in pick]
-        S = prior.sample(prompts, frames=prior.window, steps=opts.sample_steps, seed=opts.seed)
+        S = prior.sample(prompts, frames=L, steps=opts.sample_steps, seed=opts.seed, body=body)
         stats = lambda Xs: {k: float(np.mean([M.summary(J(x), x)[k] for x in Xs]))  # noqa: E731
                             for k in ("jerk", "foot_skating", "penetration", "floating", "joint_limit_violations",
                                       "pose_variation")}
         with torch.no_grad():
             report["samples"] = stats(S)
-            report["training_data"] = stats(torch.from_numpy(d["X"][pick]))
+            report["training_data"] = stats(torch.from_numpy(d["X"][pick][:, :L]))
         report["samples"]["count"] = len(S)
     return report
 

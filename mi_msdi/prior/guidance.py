@@ -1,11 +1,13 @@
 """Motion Score Distillation (MSDS), the paper's eq. 7, as a threestudio-style guidance module.
 
-    ∇_X L_MSDS = E_{t,ε}[ w(t) (X − MDM(X_t, t, c)) ]
+    ∇_x L_MSDS = E_{t,ε}[ w(t) (x − MDM(x_t, t, c)) ],   x = normalised features of X
 
-computed on normalised X and returned as a surrogate loss ``0.5 w(t) ||x − sg(x̂0)||²`` whose
-gradient w.r.t. x is exactly ``w(t) (x − x̂0)`` (then divided by the feature std on the way back
-to X). ``__call__`` returns a dict of named values, w(t) is a named strategy, and t is drawn from
-a range that can be annealed over the optimisation.
+The motion X goes through the body and the HumanML3D-layout features (one autodiff graph:
+X -> FK -> features -> normalisation); the loss is the surrogate ``0.5 w(t) ||x − sg(x̂0)||²``
+whose gradient w.r.t. x is exactly ``w(t) (x − x̂0)``, carried back to X by autograd.
+``feature_weight`` (F,) scales the gradient per feature channel (e.g. 0 on the root height where
+a plan prescribes it). ``__call__`` returns a dict of named values, w(t) is a named strategy, and
+t is drawn from a range that can be annealed over the optimisation.
 """
 
 from __future__ import annotations
@@ -41,9 +43,12 @@ class MSDSConfig:
 
 
 class MSDS:
-    def __init__(self, prior: MotionPrior, cfg: MSDSConfig | None = None):
+    def __init__(self, prior: MotionPrior, cfg: MSDSConfig | None = None, body=None):
+        from ..body.models import MannequinBody
+
         self.prior = prior
         self.cfg = cfg or MSDSConfig()
+        self.body = body or MannequinBody()
         for p in prior.model.parameters():
             p.requires_grad_(False)
 
@@ -58,11 +63,13 @@ class MSDS:
 
     def __call__(self, X: torch.Tensor, text: str | torch.Tensor, progress: float = 0.0,
                  t: torch.Tensor | None = None, noise: torch.Tensor | None = None,
-                 generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
+                 generator: torch.Generator | None = None, feature_weight: torch.Tensor | None = None,
+                 ) -> dict[str, torch.Tensor]:
         """X (N,135) or (B,N,135) with grad; ``text`` a prompt or its embedding (1,dim).
-        ``t`` (K,) and ``noise`` (K,N,135) fix the draw (tests); else K = cfg.samples draws."""
+        ``t`` (K,) and ``noise`` (K,N,263) fix the draw (tests); else K = cfg.samples draws.
+        Returns ``loss``, ``grad_norm``, ``t`` and ``x0`` (the denoised features, unnormalised)."""
         single = X.dim() == 2
-        x = self.prior.normalise(X if not single else X[None])  # (B,N,F)
+        x = self.prior.features(X if not single else X[None], self.body)  # (B,N,F) normalised
         B = x.shape[0]
         emb = self.prior.embed([text]) if isinstance(text, str) else text
         K = self.cfg.samples if t is None else len(t)
@@ -81,6 +88,8 @@ class MSDS:
             grad = torch.nan_to_num(grad, nan=0.0, posinf=0.0, neginf=0.0).clamp(-self.cfg.grad_clip,
                                                                                   self.cfg.grad_clip)
             grad = grad.reshape(B, K, *x.shape[1:]).mean(1)  # expectation over the K draws
+            if feature_weight is not None:
+                grad = grad * feature_weight
             target = (x - grad).detach()
         loss = 0.5 * ((x - target) ** 2).sum() / B
         return {"loss": loss, "grad_norm": grad.norm() / B, "t": t, "x0": self.prior.denormalise(x0).detach()}

@@ -1,9 +1,11 @@
-"""The motion prior: an MDM denoiser with its normalisation, schedule and text encoder, plus
-training (``mi-msdi train-prior``) and sampling with root-trajectory inpainting.
+"""The motion prior: an MDM denoiser over HumanML3D-layout motion features
+(:mod:`mi_msdi.body.features`, 263 per frame) with its normalisation, schedule and text encoder;
+training (``mi-msdi train-prior``: x0 MSE plus MDM's geometric losses on the joints recovered
+from the features, variable lengths up to 196 frames with padding masks) and sampling with root
+control (the planned heading and speed imposed on the root channels at every step) in
+overlapping windows for plans longer than the trained length.
 
-The shipped checkpoint (``mi_msdi/data/prior.pt``) is loaded by default; a user's official MDM
-checkpoint loads into ``MDMConfig.official()`` with :func:`mi_msdi.prior.model.load_official_state_dict`
-(it then also needs HumanML3D features and CLIP: not the X representation used here).
+The shipped checkpoint (``mi_msdi/data/prior.pt``) is loaded by default.
 """
 
 from __future__ import annotations
@@ -19,12 +21,15 @@ from importlib.resources import files
 import numpy as np
 import torch
 
-from ..body.motion import DIM, FPS, canonical_6d
+from ..body import features as hml
+from ..body.motion import FPS
 from .diffusion import Inpaint, Schedule, guided_x0, sample
 from .model import MDM, MDMConfig
 from .text import MiniLMEncoder, TextEncoder
 
 DEFAULT_CHECKPOINT = "prior.pt"
+FORMAT = "mi_msdi-prior-2"
+LAYOUT = f"hml{hml.DIM}"
 
 
 class PriorError(RuntimeError):
@@ -37,8 +42,8 @@ def default_checkpoint() -> str:
 
 @dataclass
 class TrainConfig:
-    steps: int = 6000
-    batch: int = 64
+    steps: int = 4000
+    batch: int = 32
     lr: float = 2e-4
     weight_decay: float = 0.0
     warmup: int = 200
@@ -46,19 +51,81 @@ class TrainConfig:
     seed: int = 0
     log_every: int = 100
     grad_clip: float = 1.0
+    min_len: int = 40  # crops of min_len..max_len frames, one length per batch, padded per item
+    lambda_pos: float = 10.0  # joints recovered from x̂0 vs from x0 (m², root-relative)
+    lambda_vel: float = 100.0  # their per-frame velocities (m² per frame)
+    lambda_fc: float = 300.0  # foot velocity where the data's contact label is on (m² per frame)
+
+
+def feature_stats(F: torch.Tensor, lengths: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean and std per feature over the valid frames, with the std averaged within each group
+    (root rotation velocity, root linear velocity, root height, positions, rotations, velocities,
+    contacts) as HumanML3D's ``cal_mean_variance`` does; floored at 1e-3."""
+    valid = torch.arange(F.shape[1])[None] < lengths[:, None]
+    flat = F[valid].double()
+    mean, std = flat.mean(0), flat.std(0)
+    for g in (hml.ROOT_ROT_VEL, hml.ROOT_LIN_VEL, hml.ROOT_HEIGHT, hml.RIC, hml.ROT, hml.LOCAL_VEL, hml.CONTACTS):
+        std[g] = std[g].mean()
+    return mean.float(), std.clamp_min(1e-3).float()
+
+
+@dataclass
+class RootControl:
+    """What the plan prescribes for the root channels of the features: ``value`` (N,4) in feature
+    units (angular velocity, linear velocity x z, height) and ``mask`` (N,4) in [0,1]."""
+
+    value: torch.Tensor
+    mask: torch.Tensor
+
+    @classmethod
+    def from_path(cls, pelvis, heading, height_known=None) -> "RootControl":
+        """From a world path: pelvis (N,3), facing heading (N,) in radians (0 faces +Z), and
+        where the height is prescribed (N,) bool (else free). The features start at the path's
+        first frame, so the control is independent of where the path is in the world."""
+        p = torch.as_tensor(np.asarray(pelvis), dtype=torch.float64)
+        th = torch.as_tensor(np.asarray(heading), dtype=torch.float64)
+        n = len(p)
+        dth = hml._wrap(th[1:] - th[:-1])
+        rv = -0.5 * dth
+        step = p[1:] - p[:-1]
+        R_inv = hml._rot_y(-th[1:])
+        lv = (R_inv @ step[..., None])[..., 0][:, [0, 2]]
+        ext = lambda v: torch.cat([v, v[-1:]]) if len(v) else torch.zeros(1, *v.shape[1:], dtype=v.dtype)  # noqa: E731
+        value = torch.cat([ext(rv)[:, None], ext(lv), p[:, 1:2]], 1).float()[:n]
+        mask = torch.ones(n, 4)
+        mask[:, 3] = 0.0 if height_known is None else torch.as_tensor(np.asarray(height_known), dtype=torch.float32)
+        return cls(value, mask)
+
+    def __len__(self) -> int:
+        return len(self.value)
+
+    def crop(self, a: int, b: int) -> "RootControl":
+        return RootControl(self.value[a:b], self.mask[a:b])
 
 
 class MotionPrior:
-    """A trained denoiser over normalised X windows."""
+    """A trained denoiser over normalised HumanML3D-layout features (:mod:`mi_msdi.body.features`).
 
-    def __init__(self, model: MDM, mean: torch.Tensor, std: torch.Tensor, window: int,
+    ``max_len`` is the longest sequence it was trained on; longer requests are sampled in
+    overlapping windows (:meth:`sample_features`)."""
+
+    layout = LAYOUT
+
+    def __init__(self, model: MDM, mean: torch.Tensor, std: torch.Tensor, max_len: int,
                  text_encoder: TextEncoder | None = None, info: dict | None = None):
+        if model.cfg.nfeats != hml.DIM or mean.shape[-1] != hml.DIM:
+            raise PriorError(f"the prior must use the {LAYOUT} feature layout ({hml.DIM} features), got "
+                             f"{model.cfg.nfeats}")
         self.model = model.eval()
         self.mean, self.std = mean.float(), std.float()
-        self.window = int(window)
+        self.max_len = int(max_len)
         self.schedule = Schedule.cosine(1000)
         self._text = text_encoder
         self.info = info or {}
+
+    @property
+    def window(self) -> int:  # the crop length MSDS uses
+        return self.max_len
 
     # -- text ------------------------------------------------------------------------------------
     @property
@@ -71,11 +138,15 @@ class MotionPrior:
         return self.text_encoder(texts)
 
     # -- normalisation ---------------------------------------------------------------------------
-    def normalise(self, X: torch.Tensor) -> torch.Tensor:
-        return (X - self.mean) / self.std
+    def normalise(self, f: torch.Tensor) -> torch.Tensor:
+        return (f - self.mean) / self.std
 
     def denormalise(self, x: torch.Tensor) -> torch.Tensor:
         return x * self.std + self.mean
+
+    def features(self, X: torch.Tensor, body) -> torch.Tensor:
+        """Motion X (...,N,135) -> normalised features (...,N,263), differentiable."""
+        return self.normalise(hml.motion_to_features(X, body))
 
     # -- denoising -------------------------------------------------------------------------------
     def denoise(self, x_t: torch.Tensor, t: torch.Tensor, text_emb: torch.Tensor | None,
@@ -83,33 +154,80 @@ class MotionPrior:
         """x0 prediction (normalised) for x_t (B,T,F) at timesteps t (B,)."""
         return guided_x0(self.model, x_t, t, text_emb, guidance)
 
-    def sample(self, text: str | list[str], frames: int | None = None, n: int = 1, guidance: float = 2.5,
-               steps: int = 50, eta: float = 0.0, trajectory: torch.Tensor | None = None,
-               trajectory_mask=(1.0, 0.0, 1.0), seed: int | None = 0,
-               init: torch.Tensor | None = None, init_t: int | None = None) -> torch.Tensor:
-        """Sample n motions X (n,frames,135). ``trajectory`` (frames,3) imposes the root
-        translation with weights ``trajectory_mask`` — per axis (3,) or per frame and axis
-        (frames,3); default x and z fixed, height free — at every step (PriorMDM-style
-        inpainting)."""
-        frames = frames or self.window
+    def _sample_window(self, emb, frames, guidance, steps, eta, control, known, gen):
+        """One window (B,frames,F) normalised; ``known`` (value, mask) of full features to keep."""
+        B = emb.shape[0]
+        value = torch.zeros(B, frames, hml.DIM)
+        mask = torch.zeros(B, frames, hml.DIM)
+        if control is not None:
+            value[..., hml.ROOT] = control.value
+            mask[..., hml.ROOT] = control.mask
+        if known is not None:
+            kv, km = known
+            value = km * kv + (1 - km) * value
+            mask = torch.maximum(mask, km)
+        inpaint = Inpaint(self.normalise(value) * (mask > 0), mask) if mask.any() else None
+        return sample(self.model, self.schedule, (B, frames, hml.DIM), emb, guidance=guidance, steps=steps,
+                      eta=eta, inpaint=inpaint, generator=gen)
+
+    def sample_features(self, text: str | list[str], frames: int | None = None, n: int = 1, guidance: float = 2.5,
+                        steps: int = 50, eta: float = 0.0, control: RootControl | None = None,
+                        seed: int | None = 0, overlap: int = 40) -> torch.Tensor:
+        """Sample n feature sequences (n,frames,263), denormalised. ``control`` imposes the root
+        channels (inpainting at every step). Sequences longer than ``max_len`` are sampled in
+        windows of ``max_len`` that overlap by ``overlap`` frames: each window keeps the overlap
+        of the one before as known features (outpainting) and the two are cross-faded there."""
+        frames = frames or min(self.max_len, 120)
+        if control is not None and len(control) != frames:
+            raise PriorError(f"root control covers {len(control)} frames, expected {frames}")
         texts = [text] * n if isinstance(text, str) else list(text)
         emb = self.embed(texts)
         gen = torch.Generator().manual_seed(seed) if seed is not None else None
-        inpaint = None
-        if trajectory is not None:
-            traj = torch.as_tensor(trajectory, dtype=torch.float32)
-            if traj.shape != (frames, 3):
-                raise PriorError(f"trajectory must have shape ({frames}, 3), got {tuple(traj.shape)}")
-            value = torch.zeros(len(texts), frames, DIM)
-            value[..., :3] = traj
-            mask = torch.zeros(len(texts), frames, DIM)
-            mask[..., :3] = torch.as_tensor(trajectory_mask, dtype=torch.float32).expand(frames, 3)
-            inpaint = Inpaint(self.normalise(value) * (mask > 0), mask)
-        init_n = self.normalise(init) if init is not None else None
-        x = sample(self.model, self.schedule, (len(texts), frames, DIM), emb, guidance=guidance, steps=steps,
-                   eta=eta, inpaint=inpaint, init=init_n, init_t=init_t, generator=gen)
-        X = self.denormalise(x)
-        return torch.stack([canonical_6d(m) for m in X])
+        W = self.max_len
+        if frames <= W:
+            return self.denormalise(self._sample_window(emb, frames, guidance, steps, eta, control, None, gen))
+        if not 0 < overlap < W // 2:
+            raise PriorError(f"overlap {overlap} must be in (0, {W // 2})")
+        out = torch.zeros(len(texts), frames, hml.DIM)
+        start = 0
+        while True:
+            stop = min(start + W, frames)
+            a = stop - W  # windows are always full length; the last one ends at the end
+            ctrl = control.crop(a, stop) if control is not None else None
+            known = None
+            if start > 0:
+                kv = torch.zeros(len(texts), W, hml.DIM)
+                km = torch.zeros(len(texts), W, hml.DIM)
+                have = start + overlap - a  # frames of this window already sampled
+                kv[:, :have] = out[:, a:start + overlap]
+                km[:, :have] = 1.0  # kept exactly before the overlap, released gradually across it
+                km[:, have - overlap:have] = torch.linspace(1, 0, overlap + 2)[1:-1][None, :, None]
+                known = (kv, km)
+            win = self.denormalise(self._sample_window(emb, W, guidance, steps, eta, ctrl, known, gen))
+            if start == 0:
+                out[:, :stop] = win
+            else:
+                lo = start  # cross-fade over [start, start + overlap)
+                ramp = torch.linspace(0, 1, overlap + 2)[1:-1][None, :, None]
+                out[:, lo:lo + overlap] = (1 - ramp) * out[:, lo:lo + overlap] + ramp * win[:, lo - a:lo - a + overlap]
+                out[:, lo + overlap:stop] = win[:, lo + overlap - a:]
+            if stop == frames:
+                break
+            start = stop - overlap
+        out[..., hml.CONTACTS] = (out[..., hml.CONTACTS] > 0.5).float()
+        return out
+
+    def sample(self, text: str | list[str], frames: int | None = None, n: int = 1, guidance: float = 2.5,
+               steps: int = 50, control: RootControl | None = None, seed: int | None = 0, body=None,
+               heading: float = 0.0, origin=(0.0, 0.0), fit_iters: int = 60) -> torch.Tensor:
+        """Sample n motions X (n,frames,135) on ``body`` (default: the embedded mannequin),
+        starting at ``origin`` (x, z) facing ``heading``."""
+        from ..body.models import MannequinBody
+
+        body = body or MannequinBody()
+        f = self.sample_features(text, frames, n, guidance, steps, control=control, seed=seed)
+        return torch.stack([hml.features_to_motion(fi, body, fit_iters=fit_iters, heading=heading, origin=origin)
+                            for fi in f])
 
     # -- files -----------------------------------------------------------------------------------
     def save(self, path: str) -> None:
@@ -118,8 +236,8 @@ class MotionPrior:
         buf = io.BytesIO()
         state = {k: v.half() if v.is_floating_point() else v for k, v in self.model.state_dict().items()
                  if k not in ("sequence_pos_encoder.pe", "embed_timestep.sequence_pos_encoder.pe")}
-        torch.save({"format": "mi_msdi-prior-1", "config": self.model.cfg.to_dict(), "state_dict": state,
-                    "mean": self.mean, "std": self.std, "window": self.window, "fps": FPS,
+        torch.save({"format": FORMAT, "layout": LAYOUT, "config": self.model.cfg.to_dict(), "state_dict": state,
+                    "mean": self.mean, "std": self.std, "max_len": self.max_len, "fps": FPS,
                     "text_encoder": getattr(self._text, "name", "all-MiniLM-L6-v2"), "info": self.info}, buf)
         atomic_write_bytes(path, buf.getvalue())
 
@@ -133,9 +251,15 @@ class MotionPrior:
             ck = torch.load(path, map_location="cpu", weights_only=False)
         except Exception as e:  # noqa: BLE001
             raise PriorError(f"{path}: not a readable prior checkpoint ({e})") from None
-        if not isinstance(ck, dict) or ck.get("format") != "mi_msdi-prior-1":
+        if isinstance(ck, dict) and ck.get("format") == "mi_msdi-prior-1":
+            raise PriorError(f"{path}: a prior of the old X135 layout (mi_msdi <= 0.1); this version needs the "
+                             f"{LAYOUT} feature layout: retrain it with `mi-msdi build-corpus && mi-msdi train-prior`")
+        if not isinstance(ck, dict) or ck.get("format") != FORMAT:
             raise PriorError(f"{path}: not an mi_msdi prior checkpoint (for official MDM checkpoints use "
                              f"mi_msdi.prior.model.load_official_state_dict)")
+        if ck.get("layout") != LAYOUT or ck["config"].get("nfeats") != hml.DIM:
+            raise PriorError(f"{path}: feature layout {ck.get('layout')!r} with {ck['config'].get('nfeats')} "
+                             f"features; expected {LAYOUT} ({hml.DIM})")
         model = MDM(MDMConfig(**ck["config"]))
         missing, unexpected = model.load_state_dict({k: v.float() for k, v in ck["state_dict"].items()},
                                                     strict=False)
@@ -143,7 +267,7 @@ class MotionPrior:
         if missing or unexpected:
             raise PriorError(f"{path}: checkpoint does not match its config (missing {missing[:3]}, "
                              f"unexpected {unexpected[:3]})")
-        return cls(model, ck["mean"], ck["std"], ck["window"], text_encoder, ck.get("info", {}))
+        return cls(model, ck["mean"], ck["std"], ck["max_len"], text_encoder, ck.get("info", {}))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -157,6 +281,25 @@ def _lr_at(step: int, cfg: TrainConfig) -> float:
     return cfg.lr * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * p)))
 
 
+def geometric_losses(pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor,
+                     mean: torch.Tensor, std: torch.Tensor) -> dict[str, torch.Tensor]:
+    """MDM's geometric losses on the joints recovered from normalised features (B,T,F), over the
+    valid frames (B,T): root-relative positions, per-frame velocities, and foot velocity where the
+    data's contact label is on (the term that ties the legs to the root's motion)."""
+    fp, ft = pred * std + mean, target * std + mean
+    Jp, Jt = hml.recover_joints(fp), hml.recover_joints(ft)
+    rel = lambda J: J - J[..., :1, :] * torch.tensor([1.0, 0.0, 1.0])  # noqa: E731
+    w = valid.float()
+    pos = (((rel(Jp) - rel(Jt)) ** 2).sum(-1).mean(-1) * w).sum() / w.sum().clamp_min(1)
+    w1 = (valid[:, 1:] & valid[:, :-1]).float()
+    vp, vt = Jp[:, 1:] - Jp[:, :-1], Jt[:, 1:] - Jt[:, :-1]
+    vel = (((vp - vt) ** 2).sum(-1).mean(-1) * w1).sum() / w1.sum().clamp_min(1)
+    contact = (ft[:, :-1, hml.CONTACTS] > 0.5).float() * w1[..., None]
+    foot = (vp[:, :, list(hml.FOOT_JOINTS)] ** 2).sum(-1)
+    fc = (foot * contact).sum() / contact.sum().clamp_min(1)
+    return {"pos": pos, "vel": vel, "fc": fc}
+
+
 def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: TrainConfig | None = None,
                 text_encoder: TextEncoder | None = None, progress: bool = True, log=print,
                 checkpoint_every: int = 500) -> MotionPrior:
@@ -166,15 +309,21 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
     import json
 
     cfg = cfg or TrainConfig()
-    model_cfg = model_cfg or MDMConfig()
+    model_cfg = model_cfg or MDMConfig(nfeats=hml.DIM)
+    if model_cfg.nfeats != hml.DIM:
+        raise PriorError(f"MDMConfig.nfeats = {model_cfg.nfeats}: the prior uses the {LAYOUT} layout")
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
     d = np.load(corpus)
+    if "F" not in d or str(d.get("layout", "")) != LAYOUT:
+        raise PriorError(f"{corpus}: not a {LAYOUT} feature corpus (an old X-window corpus?); rebuild it with "
+                         "`mi-msdi build-corpus`")
     train = ~d["holdout"]
-    X = torch.from_numpy(d["X"][train])  # (M,T,F)
+    F = torch.from_numpy(d["F"][train])  # (M,Tmax,263)
+    lengths = torch.from_numpy(d["lengths"][train]).long()
     texts = [t.split("|") for t in d["texts"][train]]
-    mean = X.reshape(-1, DIM).mean(0)
-    std = X.reshape(-1, DIM).std(0).clamp_min(1e-2)
+    max_len = int(d["max_len"])
+    mean, std = feature_stats(F, lengths)
     vocab = sorted({p for ts in texts for p in ts})
     enc = text_encoder or MiniLMEncoder()
     table = enc(vocab)
@@ -198,7 +347,7 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
         torch.set_rng_state(st["torch_rng"])
         start, history = st["step"], st["history"]
         log(f"train-prior: resuming at step {start}")
-    xn = (X - mean) / std
+    xn = (F - mean) / std
     bar = None
     if progress:
         from tqdm import tqdm
@@ -207,14 +356,22 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
     t0, running = time.time(), None
     model.train()
     for step in range(start, cfg.steps):
+        L = int(torch.randint(cfg.min_len, max_len + 1, (1,), generator=gen))
         idx = torch.randint(0, len(xn), (cfg.batch,), generator=gen)
-        x0 = xn[idx]
+        room = (lengths[idx] - L).clamp_min(0)
+        offs = (torch.rand(cfg.batch, generator=gen) * (room + 1).float()).long().clamp(max=room)
+        rows = offs[:, None] + torch.arange(L)[None]
+        x0 = xn[idx[:, None], rows.clamp(max=max_len - 1)]
+        valid = rows < lengths[idx][:, None]
         pick = [choices[i][int(torch.randint(0, len(choices[i]), (1,), generator=gen))] for i in idx.tolist()]
         emb = table[pick]
         t = torch.randint(0, sched.T, (cfg.batch,), generator=gen)
         noise = torch.randn(x0.shape, generator=gen)
-        pred = model(sched.q_sample(x0, t, noise), t, emb)
-        loss = torch.nn.functional.mse_loss(pred, x0)
+        pred = model(sched.q_sample(x0, t, noise), t, emb, pad_mask=~valid)
+        w = valid.float()[..., None]
+        mse = (((pred - x0) ** 2) * w).sum() / (w.sum() * x0.shape[-1])
+        geo = geometric_losses(pred, x0, valid, mean, std)
+        loss = mse + cfg.lambda_pos * geo["pos"] + cfg.lambda_vel * geo["vel"] + cfg.lambda_fc * geo["fc"]
         for g in opt.param_groups:
             g["lr"] = _lr_at(step, cfg)
         opt.zero_grad(set_to_none=True)
@@ -224,12 +381,15 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
         with torch.no_grad():
             for pe, pm in zip(ema.parameters(), model.parameters()):
                 pe.mul_(cfg.ema).add_(pm.detach(), alpha=1 - cfg.ema)
-        running = loss.item() if running is None else 0.98 * running + 0.02 * loss.item()
+        terms = {"loss": loss.item(), "mse": mse.item(), **{k: v.item() for k, v in geo.items()}}
+        running = terms if running is None else {k: 0.98 * running[k] + 0.02 * v for k, v in terms.items()}
         if bar is not None:
             bar.update()
-            bar.set_postfix(loss=f"{running:.4f}")
+            bar.set_postfix(loss=f"{running['loss']:.4f}", mse=f"{running['mse']:.4f}")
         if (step + 1) % cfg.log_every == 0:
-            history.append({"step": step + 1, "loss": running, "seconds": time.time() - t0})
+            history.append({"step": step + 1, **running, "seconds": time.time() - t0})
+            if bar is None:
+                log(f"train-prior: step {step + 1}/{cfg.steps} " + " ".join(f"{k} {v:.4g}" for k, v in running.items()))
         if checkpoint_every and (step + 1) % checkpoint_every == 0 and step + 1 < cfg.steps:
             buf = io.BytesIO()
             torch.save({"model": model.state_dict(), "ema": ema.state_dict(), "opt": opt.state_dict(),
@@ -240,14 +400,14 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
             atomic_write_bytes(resume, buf.getvalue())
     if bar is not None:
         bar.close()
-    info = {"corpus": os.path.basename(corpus), "train_windows": int(len(X)), "steps": cfg.steps,
-            "train": asdict(cfg), "history": history, "final_loss": running,
-            "text_vocab": len(vocab)}
-    prior = MotionPrior(ema, mean, std, int(d["window"]), enc, info)
+    info = {"corpus": os.path.basename(corpus), "train_segments": int(len(F)), "train_frames": int(lengths.sum()),
+            "steps": cfg.steps, "train": asdict(cfg), "history": history, "final_loss": running,
+            "text_vocab": len(vocab), "layout": LAYOUT, "seconds": time.time() - t0}
+    prior = MotionPrior(ema, mean, std, max_len, enc, info)
     prior.save(out)
     with open(out + ".log.json", "w") as f:
         json.dump(info, f, indent=1)
     if os.path.isfile(resume):
         os.unlink(resume)
-    log(f"train-prior: {cfg.steps} steps, final loss {running:.4f} -> {out}")
+    log(f"train-prior: {cfg.steps} steps, final loss {running['loss']:.4f} -> {out}")
     return prior

@@ -13,6 +13,9 @@ Sources
   with its right side at +Z.
 - BVH files (``bvhtools`` sdist ``testBvhFiles``): a LaFAN1-style 22-joint skeleton (test.bvh,
   test2.bvh; centimetres) and a Rigify-style 19-joint one (test3.bvh; metres).
+- CMU captures 01_01 and 01_03 in the cgspeed BVH conversion, from Debian's ``assimp-testmodels``
+  (``/usr/share/assimp/models/BVH``; BSD-3 package, CMU's "free for use in research and
+  commercial projects"): 31 joints, 120 fps, Y up, units of 0.056444 m.
 """
 
 from __future__ import annotations
@@ -208,6 +211,11 @@ BVH_MAPS = {
               7: "LeftFoot", 8: "RightFoot", 9: "Spine2", 10: "LeftToe", 11: "RightToe", 12: "Neck",
               13: "LeftShoulder", 14: "RightShoulder", 15: "Head", 16: "LeftArm", 17: "RightArm",
               18: "LeftForeArm", 19: "RightForeArm", 20: "LeftHand", 21: "RightHand"},
+    # CMU mocap in the cgspeed BVH conversion (Debian's assimp-testmodels: 01_01.bvh, 01_03.bvh)
+    "cmu": {0: "Hips", 1: "LeftUpLeg", 2: "RightUpLeg", 3: "Spine", 4: "LeftLeg", 5: "RightLeg", 6: "Spine1",
+            7: "LeftFoot", 8: "RightFoot", 9: ("Spine1", "Neck1"), 10: "LeftToeBase", 11: "RightToeBase",
+            12: "Neck1", 13: ("LeftShoulder", "LeftArm"), 14: ("RightShoulder", "RightArm"), 15: "Head",
+            16: "LeftArm", 17: "RightArm", 18: "LeftForeArm", 19: "RightForeArm", 20: "LeftHand", 21: "RightHand"},
     "rigify": {0: "pelvis", 1: "thigh.L", 2: "thigh.R", 3: "spine", 4: "shin.L", 5: "shin.R",
                6: ("spine", "spine.001"), 7: "foot.L", 8: "foot.R", 9: "spine.001", 10: "foot.L_end",
                11: "foot.R_end", 12: "neck", 13: "shoulder.L", 14: "shoulder.R", 15: "face",
@@ -229,15 +237,24 @@ def bvh_to_smplx_positions(positions: dict[str, np.ndarray], kind: str, unit: fl
     return P * unit
 
 
+CMU_UNIT = 0.056444  # metres per cgspeed BVH unit ((1 / 0.45) inch, the CMU ASF length unit)
+CMU_BVH_DIR = "/usr/share/assimp/models/BVH"  # Debian package assimp-testmodels
+CMU_FILES = ("01_01.bvh", "01_03.bvh")  # jumps and turns; climbing onto a platform, walking, backward steps
+
+
 def read_bvh_as_smplx(path: str) -> tuple[np.ndarray, float]:
-    """A BVH file of a known skeleton (LaFAN1-style or Rigify-style) -> (P (T,22,3) metres, fps)."""
+    """A BVH file of a known skeleton (CMU/cgspeed, LaFAN1-style or Rigify-style) -> (P (T,22,3)
+    metres, fps)."""
     positions, fps = read_bvh(path)
-    if "LeftUpLeg" in positions:
+    if "LHipJoint" in positions:
+        P = bvh_to_smplx_positions(positions, "cmu", CMU_UNIT)
+    elif "LeftUpLeg" in positions:
         P = bvh_to_smplx_positions(positions, "lafan", 0.01)  # centimetres
     elif "thigh.L" in positions:
         P = bvh_to_smplx_positions(positions, "rigify", 1.0)
     else:
-        raise ValueError(f"{path}: unknown BVH skeleton (expected LaFAN1/Mixamo-style or Rigify joint names)")
+        raise ValueError(f"{path}: unknown BVH skeleton (expected CMU/cgspeed, LaFAN1/Mixamo-style or Rigify "
+                         "joint names)")
     return P, fps
 
 

@@ -1,0 +1,257 @@
+"""Motion features in the HumanML3D layout (263 per frame at 20 fps), differentiable in torch.
+
+Written from the definitions of HumanML3D's ``motion_representation`` (``process_file``,
+``recover_root_rot_pos``, ``recover_from_ric``), ``common/skeleton.py`` and ``paramUtil.py``
+(EricGuo5513/HumanML3D, MIT); our own code. Joints are the 22 SMPL(-X) body joints in SMPL
+order, Y up, floor at y = 0, 20 fps.
+
+Per frame t (B batch, N frames, shapes in comments):
+
+========  ======  ==========================================================================
+slice     size    meaning
+========  ======  ==========================================================================
+0         1       root angular velocity about +Y, HumanML3D's sign and half-angle convention:
+                  ``-(θ[t+1] - θ[t]) / 2`` with θ the heading (0 faces +Z, + turns to +X)
+1:3       2       root linear velocity (x, z) per frame, in the heading frame of t+1
+3         1       root (pelvis) height above the floor
+4:67      21×3    joints 1..21 relative to the root's floor point, in the heading frame of t
+                  (heights absolute)
+67:193    21×6    local rotations of joints 1..21 (our X's 6D: first two *rows*)
+193:259   22×3    joint velocities per frame (t -> t+1) in the heading frame of t
+259:263   4       foot contacts (left ankle 7, left toe 10, right ankle 8, right toe 11):
+                  squared displacement per frame < 0.002 m² (HumanML3D's threshold)
+========  ======  ==========================================================================
+
+The heading comes from the face joints as in HumanML3D: across = (r_hip − l_hip) + (r_shoulder
+− l_shoulder), forward = up × across, Gaussian-smoothed over time (σ = 20 frames, 'nearest'
+edges). HumanML3D drops the last frame (features have N−1 rows); here features have N rows and
+the last row repeats the velocities and contacts of the one before (rows 0..N−2 equal HumanML3D's
+definition), so that a motion and its features have one length. Recovery (:func:`recover_joints`)
+integrates the root from its velocities starting at the origin facing +Z, like
+``recover_from_ric``; the last row's velocities are unused by it.
+
+The rotation channels carry the body's local joint rotations (what our body model consumes),
+not HumanML3D's own IK rotations of its reference skeleton: those are only needed to feed an
+official MDM checkpoint and belong to its adapter. :func:`uniform_skeleton` is HumanML3D's
+bone-length normalisation (same bone directions, target lengths, root scaled by the leg ratio).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from .rotations import matrix_to_6d, rotation_6d_to_matrix
+
+JOINTS = 22
+DIM = 4 + (JOINTS - 1) * 3 + (JOINTS - 1) * 6 + JOINTS * 3 + 4  # 263
+FACE_JOINTS = (2, 1, 17, 16)  # r_hip, l_hip, r_shoulder, l_shoulder
+FOOT_JOINTS = (7, 10, 8, 11)  # left ankle, left toe, right ankle, right toe
+CONTACT_THRESHOLD = 0.002  # m² of displacement per frame (HumanML3D's feet_thre at 20 fps)
+SMOOTH_SIGMA = 20.0  # frames (HumanML3D's smooth_forward)
+PARENTS22 = (-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19)
+
+# named slices of the 263 features
+ROOT_ROT_VEL = slice(0, 1)
+ROOT_LIN_VEL = slice(1, 3)
+ROOT_HEIGHT = slice(3, 4)
+RIC = slice(4, 67)
+ROT = slice(67, 193)
+LOCAL_VEL = slice(193, 259)
+CONTACTS = slice(259, 263)
+ROOT = slice(0, 4)
+
+
+class FeatureError(ValueError):
+    """Features or a checkpoint do not have the layout this module defines."""
+
+
+def check_features(f: torch.Tensor, where: str = "features") -> None:
+    if f.shape[-1] != DIM:
+        raise FeatureError(f"{where}: expected the HumanML3D layout with {DIM} features per frame, got "
+                           f"{f.shape[-1]} (shape {tuple(f.shape)})")
+
+
+def _rot_y(theta: torch.Tensor) -> torch.Tensor:
+    """(...,) -> (...,3,3) rotation by θ about +Y (maps +Z to (sin θ, 0, cos θ))."""
+    c, s = torch.cos(theta), torch.sin(theta)
+    z, o = torch.zeros_like(theta), torch.ones_like(theta)
+    return torch.stack([torch.stack([c, z, s], -1), torch.stack([z, o, z], -1), torch.stack([-s, z, c], -1)], -2)
+
+
+def gaussian_smooth(x: torch.Tensor, sigma: float, dim: int = -2, truncate: float = 4.0) -> torch.Tensor:
+    """Gaussian filter along ``dim`` with 'nearest' edges (scipy's gaussian_filter1d defaults)."""
+    if sigma <= 0:
+        return x
+    r = int(truncate * sigma + 0.5)
+    k = torch.arange(-r, r + 1, dtype=x.dtype, device=x.device)
+    w = torch.exp(-0.5 * (k / sigma) ** 2)
+    w = w / w.sum()
+    x = x.movedim(dim, -1)
+    n = x.shape[-1]
+    idx = (torch.arange(n, device=x.device)[:, None] + torch.arange(-r, r + 1, device=x.device)[None]).clamp(0, n - 1)
+    out = (x[..., idx] * w).sum(-1)  # (..., n)
+    return out.movedim(-1, dim)
+
+
+def heading_angle(J: torch.Tensor, sigma: float = SMOOTH_SIGMA) -> torch.Tensor:
+    """Heading θ (...,N) of joints J (...,N,22,3): 0 faces +Z, positive turns toward +X."""
+    r_hip, l_hip, r_sdr, l_sdr = FACE_JOINTS
+    across = (J[..., r_hip, :] - J[..., l_hip, :]) + (J[..., r_sdr, :] - J[..., l_sdr, :])
+    across = across / across.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+    forward = torch.stack([across[..., 2], torch.zeros_like(across[..., 0]), -across[..., 0]], -1)  # up x across
+    forward = forward / forward.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+    forward = gaussian_smooth(forward, sigma, dim=-2)
+    return torch.atan2(forward[..., 0], forward[..., 2])
+
+
+def _wrap(a: torch.Tensor) -> torch.Tensor:
+    return torch.remainder(a + math.pi, 2 * math.pi) - math.pi
+
+
+def foot_contacts(J: torch.Tensor, threshold: float = CONTACT_THRESHOLD) -> torch.Tensor:
+    """(...,N,22,3) -> (...,N-1,4) HumanML3D contact labels (1 = foot joint in contact)."""
+    d = J[..., 1:, FOOT_JOINTS, :] - J[..., :-1, FOOT_JOINTS, :]
+    return ((d ** 2).sum(-1) < threshold).to(J.dtype)
+
+
+def _extend(v: torch.Tensor) -> torch.Tensor:
+    """(...,N-1,C) per-step values -> (...,N,C): the last row repeats the one before (zeros if N = 1)."""
+    if v.shape[-2] == 0:
+        return torch.zeros(*v.shape[:-2], 1, v.shape[-1], dtype=v.dtype, device=v.device)
+    return torch.cat([v, v[..., -1:, :]], -2)
+
+
+def joints_to_features(J: torch.Tensor, rot6d: torch.Tensor, sigma: float = SMOOTH_SIGMA) -> torch.Tensor:
+    """Joints (...,N,22,3) and body-joint local rotations in 6D (...,N,21,6) -> features (...,N,263)."""
+    if J.shape[-2:] != (JOINTS, 3) or rot6d.shape[-2:] != (JOINTS - 1, 6):
+        raise FeatureError(f"expected joints (...,N,22,3) and rotations (...,N,21,6), got {tuple(J.shape)} "
+                           f"and {tuple(rot6d.shape)}")
+    theta = heading_angle(J, sigma)  # (...,N)
+    R_inv = _rot_y(-theta)  # world -> heading frame, (...,N,3,3)
+    root = J[..., 0, :]
+    # root: angular velocity, linear velocity in the frame of t+1, height
+    dtheta = _wrap(theta[..., 1:] - theta[..., :-1])
+    r_vel = (-0.5 * dtheta)[..., None]
+    dp = root[..., 1:, :] - root[..., :-1, :]
+    l_vel = (R_inv[..., 1:, :, :] @ dp[..., None])[..., 0][..., [0, 2]]
+    height = root[..., 1:2]
+    # joints relative to the root's floor point, in the heading frame
+    floor_pt = torch.stack([root[..., 0], torch.zeros_like(root[..., 0]), root[..., 2]], -1)
+    rel = J[..., 1:, :] - floor_pt[..., None, :]
+    ric = (R_inv[..., None, :, :] @ rel[..., None])[..., 0]
+    # joint velocities in the heading frame of t
+    dJ = J[..., 1:, :, :] - J[..., :-1, :, :]
+    lvel = (R_inv[..., :-1, None, :, :] @ dJ[..., None])[..., 0]
+    contacts = foot_contacts(J)
+    lead = J.shape[:-2]
+    return torch.cat([_extend(r_vel), _extend(l_vel), height, ric.reshape(*lead, -1), rot6d.reshape(*lead, -1),
+                      _extend(lvel.reshape(*lvel.shape[:-2], -1)), _extend(contacts)], -1)
+
+
+def recover_root(f: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Features (...,N,263) -> heading θ (...,N) and root position (...,N,3), integrated from the
+    origin facing +Z (HumanML3D's ``recover_root_rot_pos``)."""
+    check_features(f)
+    theta = torch.cat([torch.zeros_like(f[..., :1, 0]), -2 * torch.cumsum(f[..., :-1, 0], -1)], -1)
+    v = f[..., :-1, 1:3]
+    step = torch.stack([v[..., 0], torch.zeros_like(v[..., 0]), v[..., 1]], -1)
+    step = (_rot_y(theta[..., 1:]) @ step[..., None])[..., 0]
+    xz = torch.cat([torch.zeros_like(step[..., :1, :]), torch.cumsum(step, -2)], -2)
+    root = torch.stack([xz[..., 0], f[..., 3], xz[..., 2]], -1)
+    return theta, root
+
+
+def recover_joints(f: torch.Tensor) -> torch.Tensor:
+    """Features (...,N,263) -> joints (...,N,22,3) (HumanML3D's ``recover_from_ric``)."""
+    theta, root = recover_root(f)
+    ric = f[..., RIC].reshape(*f.shape[:-1], JOINTS - 1, 3)
+    world = (_rot_y(theta)[..., None, :, :] @ ric[..., None])[..., 0]
+    world = world + torch.stack([root[..., 0], torch.zeros_like(root[..., 0]), root[..., 2]], -1)[..., None, :]
+    return torch.cat([root[..., None, :], world], -2)
+
+
+# -------------------------------------------------------------------------------------------------
+# through the body: X <-> features
+# -------------------------------------------------------------------------------------------------
+
+def motion_to_features(X: torch.Tensor, body, sigma: float = SMOOTH_SIGMA) -> torch.Tensor:
+    """Motion X (N,135) or (B,N,135) -> features (...,N,263), differentiable (body FK)."""
+    from .motion import body_inputs
+
+    lead = X.shape[:-1]
+    flat = X.reshape(-1, X.shape[-1])
+    J = body.joints(*body_inputs(flat))[:, :JOINTS].reshape(*lead, JOINTS, 3)
+    rot6d = flat[:, 9:].reshape(*lead, JOINTS - 1, 6)
+    rot6d = matrix_to_6d(rotation_6d_to_matrix(rot6d))  # canonical 6D (Gram-Schmidt), like the data
+    return joints_to_features(J, rot6d, sigma)
+
+
+def _kabsch(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Rotations R (...,3,3) minimising Σ|R a_k − b_k|² for point sets a, b (...,K,3)."""
+    H = a.transpose(-1, -2) @ b
+    U, _, Vt = torch.linalg.svd(H)
+    d = torch.sign(torch.det(Vt.transpose(-1, -2) @ U.transpose(-1, -2)))
+    D = torch.diag_embed(torch.stack([torch.ones_like(d), torch.ones_like(d), d], -1))
+    return Vt.transpose(-1, -2) @ D @ U.transpose(-1, -2)
+
+
+def features_to_motion(f: torch.Tensor, body, fit_iters: int = 0, heading: float = 0.0,
+                       origin=(0.0, 0.0)) -> torch.Tensor:
+    """Features (N,263) -> motion X (N,135) on ``body``: joints recovered from the features, body
+    rotations from the 6D channels, global orientation fitted to the pelvis' children (Kabsch),
+    translation from the recovered pelvis; placed at ``origin`` (x, z) facing ``heading``.
+    ``fit_iters`` > 0 then fits all rotations to the recovered joints (Adam), so that where the
+    rotation channels and the positions disagree (sampled features) the positions win."""
+    from .motion import join_X, joint_positions
+
+    check_features(f)
+    with torch.no_grad():
+        J = recover_joints(f.detach().double())
+        c, s = math.cos(heading), math.sin(heading)
+        Ry = torch.tensor([[c, 0, s], [0, 1, 0], [-s, 0, c]], dtype=J.dtype)
+        J = J @ Ry.T + torch.tensor([origin[0], 0.0, origin[1]], dtype=J.dtype)
+        rest = body.rest_joints()[:JOINTS].double()
+        kids = [1, 2, 3]
+        a = (rest[kids] - rest[0]).expand(len(J), -1, -1)
+        b = J[:, kids] - J[:, :1]
+        R0 = _kabsch(a, b)
+        transl = J[:, 0] - rest[0]
+        rot6d = matrix_to_6d(rotation_6d_to_matrix(f[:, ROT].detach().double().reshape(len(f), 21, 6)))
+        X = join_X(transl, matrix_to_6d(R0), rot6d).float()
+    if fit_iters <= 0:
+        return X
+    target = J.float()
+    X = X.clone().requires_grad_(True)
+    opt = torch.optim.Adam([X], lr=0.01)
+    for _ in range(fit_iters):
+        opt.zero_grad()
+        loss = ((joint_positions(X, body) - target) ** 2).sum(-1).mean()
+        loss.backward()
+        opt.step()
+    from .motion import canonical_6d
+
+    return canonical_6d(X.detach())
+
+
+def bone_lengths(J: torch.Tensor) -> torch.Tensor:
+    """(...,22,3) -> (...,22) length of the bone from each joint's parent (0 for the root)."""
+    par = [max(p, 0) for p in PARENTS22]
+    L = (J - J[..., par, :]).norm(dim=-1)
+    return L * (torch.arange(JOINTS) > 0).to(L.dtype)
+
+
+def uniform_skeleton(J: torch.Tensor, target_lengths: torch.Tensor) -> torch.Tensor:
+    """HumanML3D's skeleton normalisation: joints (...,N,22,3) rebuilt with the same bone directions
+    and ``target_lengths`` (22,) (e.g. :func:`bone_lengths` of HumanML3D's reference subject),
+    the root trajectory scaled by the ratio of leg lengths (knee + ankle bones, joints 5 and 8)."""
+    src = bone_lengths(J[..., :1, :, :].reshape(-1, JOINTS, 3)[0])
+    tgt = torch.as_tensor(target_lengths, dtype=J.dtype)
+    scale = (tgt[5] + tgt[8]) / (src[5] + src[8]).clamp_min(1e-9)
+    out = [J[..., 0, :] * scale]
+    for j in range(1, JOINTS):
+        p = PARENTS22[j]
+        d = J[..., j, :] - J[..., p, :]
+        out.append(out[p] + d / d.norm(dim=-1, keepdim=True).clamp_min(1e-9) * tgt[j])
+    return torch.stack(out, -2)
