@@ -11,7 +11,9 @@ Per frame t (B batch, N frames, shapes in comments):
 slice     size    meaning
 ========  ======  ==========================================================================
 0         1       root angular velocity about +Y, HumanML3D's sign and half-angle convention:
-                  ``-(θ[t+1] - θ[t]) / 2`` with θ the heading (0 faces +Z, + turns to +X)
+                  ``-wrap(θ[t+1] - θ[t]) / 2`` with θ the heading (0 faces +Z, + turns to +X);
+                  HumanML3D's arcsin of an unsigned quaternion flips sign where θ crosses
+                  180°, the wrapped difference does not
 1:3       2       root linear velocity (x, z) per frame, in the heading frame of t+1
 3         1       root (pelvis) height above the floor
 4:67      21×3    joints 1..21 relative to the root's floor point, in the heading frame of t
@@ -89,9 +91,10 @@ def gaussian_smooth(x: torch.Tensor, sigma: float, dim: int = -2, truncate: floa
     w = torch.exp(-0.5 * (k / sigma) ** 2)
     w = w / w.sum()
     x = x.movedim(dim, -1)
-    n = x.shape[-1]
-    idx = (torch.arange(n, device=x.device)[:, None] + torch.arange(-r, r + 1, device=x.device)[None]).clamp(0, n - 1)
-    out = (x[..., idx] * w).sum(-1)  # (..., n)
+    lead, n = x.shape[:-1], x.shape[-1]
+    flat = x.reshape(-1, 1, n)
+    padded = torch.cat([flat[..., :1].expand(-1, -1, r), flat, flat[..., -1:].expand(-1, -1, r)], -1)
+    out = torch.nn.functional.conv1d(padded, w.flip(0)[None, None]).reshape(*lead, n)
     return out.movedim(-1, dim)
 
 
@@ -101,8 +104,7 @@ def heading_angle(J: torch.Tensor, sigma: float = SMOOTH_SIGMA) -> torch.Tensor:
     across = (J[..., r_hip, :] - J[..., l_hip, :]) + (J[..., r_sdr, :] - J[..., l_sdr, :])
     across = across / across.norm(dim=-1, keepdim=True).clamp_min(1e-9)
     forward = torch.stack([across[..., 2], torch.zeros_like(across[..., 0]), -across[..., 0]], -1)  # up x across
-    forward = forward / forward.norm(dim=-1, keepdim=True).clamp_min(1e-9)
-    forward = gaussian_smooth(forward, sigma, dim=-2)
+    forward = gaussian_smooth(forward, sigma, dim=-2)  # smoothed before normalising, as HumanML3D does
     return torch.atan2(forward[..., 0], forward[..., 2])
 
 

@@ -99,16 +99,79 @@ def penetration(X: torch.Tensor, body, objects, points: int = 4000) -> tuple[flo
     return float(depths.max()), float((depths > 0.01).mean())
 
 
+@torch.no_grad()
+def body_penetration(X: torch.Tensor, body, objects, points: int = 3000, every: int = 2) -> dict[str, float]:
+    """Penetration over body *vertices* (a fixed subset of ``points``, every ``every``-th frame):
+    the deepest vertex below the floor (m) and the deepest vertex inside an object (m: depth behind
+    the nearest object surface point along its outward normal, for vertices within 15 cm)."""
+    rv = body.rest_vertices()
+    idx = torch.from_numpy(np.sort(np.random.default_rng(0).choice(len(rv), min(points, len(rv)), replace=False)))
+    frames = torch.arange(0, len(X), max(1, every))
+    verts, _ = body.surface_points(*(a[frames] for a in body_inputs(X)), idx)
+    verts = verts.numpy()
+    out = {"floor_penetration_max": float(np.clip(-verts[..., 1], 0, None).max()), "object_penetration_max": 0.0}
+    from scipy.spatial import cKDTree
+
+    for obj in objects:
+        lo, hi = obj.aabb
+        near = np.all((verts > lo - 0.01) & (verts < hi + 0.01), axis=-1)  # (F,M)
+        if not near.any():
+            continue
+        pts, nrm = obj.surface_points(20000)
+        v = verts[near]
+        dist, k = cKDTree(pts).query(v)
+        depth = -((v - pts[k]) * nrm[k]).sum(-1)  # > 0: behind the nearest surface point, inside
+        inside = (depth > 0) & (dist < 0.15)  # the sign test holds near the surface
+        if inside.any():
+            out["object_penetration_max"] = max(out["object_penetration_max"], float(depth[inside].max()))
+    return out
+
+
+@torch.no_grad()
+def contact_targets(X: torch.Tensor, body, traj, objects) -> dict[str, float]:
+    """How well the end pose meets the plan's contact on an object: for feet on top, the height of
+    the lowest sole vertex above the support surface (m; the target is 0) and whether the feet are
+    over the footprint; for sitting, the pelvis height above the seat surface (target 0..0.1 m)."""
+    c = next((c for c in traj.plan.contacts if c.kind in ("feet_on_top", "pelvis_on_seat")), None)
+    obj = next((o for o in objects if c is not None and o.name == c.object), None)
+    if obj is None:
+        return {}
+    support = obj.support_height()
+    end = body(*body_inputs(X[-1:])).vertices[0].numpy()
+    if c.kind == "pelvis_on_seat":
+        return {"pelvis_above_seat": float(X[-1, 1] + body.rest_joints()[0, 1] - support)}
+    lo, hi = obj.aabb
+    feet = end[end[:, 1] < end[:, 1].min() + 0.05]
+    over = np.all((feet[:, [0, 2]] >= lo[[0, 2]]) & (feet[:, [0, 2]] <= hi[[0, 2]]), axis=1).mean()
+    return {"feet_above_support": float(end[:, 1].min() - support), "feet_over_support": float(over)}
+
+
+@torch.no_grad()
+def gait_figures(X: torch.Tensor, body, J: torch.Tensor | None = None) -> dict[str, float]:
+    """Planted fraction, steps per second, speed, frozen legs, and OmniControl's skating ratio."""
+    J = joint_positions(X, body) if J is None else J
+    out = {k: v for k, v in M.gait(J).items() if k != "moving_frames"}
+    sole = float(body.rest_vertices()[:, 1].min())
+    out["skating_omnicontrol"] = M.skating_ratio(J, float(body.rest_joints()[10:12, 1].min()) - sole)
+    return out
+
+
 def motion_metrics(X: torch.Tensor, body, traj=None, objects=(), prior=None, views=None) -> dict:
     J = joint_positions(X, body).detach()
     out = M.summary(J, X)
     depth, frac = penetration(X, body, list(objects))
     out["penetration_max_depth"] = depth
     out["penetration_frames_over_1cm"] = frac
+    out.update(body_penetration(X, body, list(objects)))
+    out.update(gait_figures(X, body, J))
     if traj is not None:
         r = (X[:, :3] + body.rest_joints()[0]).detach().numpy()
         out["trajectory_error"] = float(np.linalg.norm(r[:, [0, 2]] - traj.pelvis[:, [0, 2]], axis=1).mean())
         out["end_error"] = float(np.linalg.norm(r[-1, [0, 2]] - traj.pelvis[-1, [0, 2]]))
+        out["end_error_3d"] = float(np.linalg.norm(r[-1] - traj.pelvis[-1]))
+        sp = np.linalg.norm(np.gradient(traj.pelvis[:, [0, 2]], axis=0), axis=1) * traj.fps
+        out["heading_error_deg"] = M.heading_error(J, traj.heading, sp > 0.3)
+        out.update(contact_targets(X, body, traj, list(objects)))
     if prior is not None:
         out["plausibility"] = plausibility(X, body, prior)
     if views:

@@ -73,6 +73,73 @@ def trajectory_length(X) -> float:
     return float(np.linalg.norm(np.diff(X[:, [0, 2]], axis=0), axis=1).sum())
 
 
+# -- gait: what a viewer sees of the feet ------------------------------------------------------
+
+def _speeds(J, fps):
+    J = _np(J)
+    pel = np.linalg.norm(np.diff(J[:, 0, [0, 2]], axis=0), axis=1) * fps
+    foot = {j: np.linalg.norm(np.diff(J[:, j, [0, 2]], axis=0), axis=1) * fps for j in (7, 8, 10, 11)}
+    return J, pel, foot
+
+
+def _fore_aft(J):
+    """Fore-aft separation of the ankles (left minus right) along the hips' facing, per frame."""
+    lat = J[:, 1] - J[:, 2]
+    h = np.arctan2(-lat[:, 2], lat[:, 0])
+    fwd = np.stack([np.sin(h), np.zeros(len(h)), np.cos(h)], 1)
+    return ((J[:, 7] - J[:, 8]) * fwd).sum(1)
+
+
+def gait(J, fps: float = 20.0, moving_speed: float = 0.3, planted_speed: float = 0.2) -> dict[str, float]:
+    """Gait figures, as ``shared/tools/gait.py`` measures them: ``planted`` = share of moving
+    frames (pelvis > 0.3 m/s) in which the slower foot (ankle and toe both) moves < 0.2 m/s
+    horizontally; ``steps_per_s`` = sign changes of the fore-aft ankle separation per moving
+    second; ``median_speed`` of the pelvis while moving; ``frozen_legs`` = 1 when some 2-s span of
+    moving frames keeps the ankles' fore-aft spread under 5 cm."""
+    J, pel, foot = _speeds(J, fps)
+    moving = pel > moving_speed
+    slower = np.minimum(np.maximum(foot[7], foot[10]), np.maximum(foot[8], foot[11]))
+    fa = _fore_aft(J)[1:]
+    sg = np.sign(fa[moving])
+    sg = sg[sg != 0]
+    secs = moving.sum() / fps
+    w = int(2 * fps)
+    frozen = any(moving[i:i + w].all() and np.ptp(fa[i:i + w]) < 0.05 for i in range(max(0, len(pel) - w)))
+    return {"planted": float((slower[moving] < planted_speed).mean()) if moving.any() else float("nan"),
+            "steps_per_s": float((np.diff(sg) != 0).sum() / secs) if secs > 1 else float("nan"),
+            "median_speed": float(np.median(pel[moving])) if moving.any() else float(np.median(pel)),
+            "frozen_legs": float(frozen), "moving_frames": int(moving.sum())}
+
+
+def skating_ratio(J, rest_toe_height: float, fps: float = 20.0, height: float = 0.05, step: float = 0.025,
+                  window: int = 5) -> float:
+    """The foot-skating ratio as OmniControl/GMD define it: the share of frames in which a foot
+    (toe joint 10 or 11) that is on the ground in this and the next frame (height < 5 cm) slides
+    more than 2.5 cm horizontally in the frame, and on average over a 5-frame window too (0.5 m/s
+    at 20 fps). Heights are measured from where the toe joint sits when the body stands on the
+    floor (``rest_toe_height``), as HumanML3D's floor is its lowest joint."""
+    from scipy.ndimage import uniform_filter1d
+
+    f = _np(J)[:, [10, 11]]
+    hgt = f[..., 1] - rest_toe_height
+    disp = np.linalg.norm(np.diff(f[..., [0, 2]], axis=0), axis=-1)  # (N-1,2) m per frame
+    avg = uniform_filter1d(disp, size=window, axis=0, mode="constant")
+    ground = (hgt[:-1] < height) & (hgt[1:] < height)
+    skating = ground & (disp > step) & (avg > step)
+    return float(skating.any(1).mean()) if len(disp) else 0.0
+
+
+def heading_error(J, heading, weight=None) -> float:
+    """Median |θ_body − θ_plan| in degrees over the frames where ``weight`` (N,) > 0 (e.g. where the
+    root moves); θ_body from hips and shoulders (HumanML3D's face joints)."""
+    J = _np(J)
+    across = (J[:, 2] - J[:, 1]) + (J[:, 17] - J[:, 16])
+    theta = np.arctan2(across[:, 2], -across[:, 0])
+    err = np.abs((theta - np.asarray(heading) + np.pi) % (2 * np.pi) - np.pi)
+    sel = np.ones(len(J), bool) if weight is None else np.asarray(weight) > 0
+    return float(np.degrees(np.median(err[sel]))) if sel.any() else float("nan")
+
+
 def summary(J, X) -> dict[str, float]:
     return {"jerk": jerk(J), "foot_skating": foot_skating(J), "penetration": ground_penetration(J),
             "floating": floating(J), "joint_limit_violations": joint_limit_violations(J),

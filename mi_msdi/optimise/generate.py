@@ -49,6 +49,7 @@ class GenerateOptions:
     llm: LLMConfig | None = None
     msdi: MSDIConfig = field(default_factory=MSDIConfig)
     prior_only: bool = False
+    foot_lock: bool = True  # final two-bone IK pass pinning contact feet (before/after in metrics.json)
     views: int = 4
     res: int = 256
     spp: int = 2
@@ -124,6 +125,23 @@ def coarse_motion(prior: MotionPrior, traj: Trajectory, body: BodyModel, steps: 
                      body=body, heading=float(traj.heading[0]), origin=(float(traj.pelvis[0, 0]),
                                                                         float(traj.pelvis[0, 2])))
     return X[0]
+
+
+def lock_feet(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects, contact: torch.Tensor | None):
+    """The final foot-lock pass; ``contact`` (N,4) is the optimiser's estimate of the prior's foot
+    contacts (else HumanML3D's rule on X). Returns the locked motion and the gait figures before
+    and after it."""
+    from ..body import features as hml
+    from ..metrics.evaluate import gait_figures
+    from .footlock import foot_lock
+
+    if contact is None:
+        with torch.no_grad():
+            contact = hml.motion_to_features(X, body)[:, hml.CONTACTS]
+    ankles = contact[:, [0, 2]] > 0.5  # left ankle 7, right ankle 8
+    before = gait_figures(X, body)
+    Y = foot_lock(X, body, ankles)
+    return Y, {"before": before, "after": gait_figures(Y, body), "contact_frames": ankles.sum(0).tolist()}
 
 
 def _scene_xml(o: GenerateOptions, objects: list[SceneObject], cams, frames: int) -> str:
@@ -243,6 +261,13 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
     if not torch.isfinite(X).all():
         raise RuntimeError("optimisation produced a non-finite motion; nothing written (rerun with --resume "
                            "after lowering --lr)")
+    lock_report = None
+    if o.foot_lock:
+        contact = opt.contact if not o.prior_only and opt.contact is not None else None
+        X, lock_report = lock_feet(X, body, traj, objects, contact)
+        say("foot lock: skating (OmniControl) {:.3f} -> {:.3f}, planted {:.2f} -> {:.2f}".format(
+            lock_report["before"]["skating_omnicontrol"], lock_report["after"]["skating_omnicontrol"],
+            lock_report["before"]["planted"], lock_report["after"]["planted"]))
     save_motion(Motion(X), run.path("motion.npz"))
     atomic_write_bytes(run.path("history.json"), json.dumps(history).encode())
 
@@ -273,6 +298,8 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
     atomic_write_bytes(run.path("scene.xml"), _scene_xml(o, objects, cams, len(X)).encode())
 
     metrics = motion_metrics(X, body, traj, objects, prior, views=views)
+    if lock_report is not None:
+        metrics["foot_lock"] = lock_report
     metrics["seconds"] = time.time() - t0
     atomic_write_bytes(run.path("metrics.json"), json.dumps(metrics, indent=1).encode())
     say("metrics: " + ", ".join(f"{k} {v:.4g}" for k, v in metrics.items() if isinstance(v, float)))

@@ -276,6 +276,7 @@ class MSDIOptimizer:
             gen.set_state(st["gen"])
             torch.set_rng_state(st["torch_rng"])
             start, history = st["iteration"], st["history"]
+            self.contact = st.get("contact")
         bar = None
         if progress:
             from tqdm import tqdm
@@ -287,7 +288,7 @@ class MSDIOptimizer:
             buf = io.BytesIO()
             torch.save({"X": X.detach().clone(), "opt": opt.state_dict(), "gen": gen.get_state(),
                         "torch_rng": torch.get_rng_state(), "iteration": done, "history": history,
-                        "config": cfg.to_dict()}, buf)
+                        "contact": self.contact, "config": cfg.to_dict()}, buf)
             atomic_write_bytes(checkpoint, buf.getvalue())
 
         try:

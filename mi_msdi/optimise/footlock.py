@@ -1,0 +1,107 @@
+"""Final foot-lock pass: pin each foot where it is in contact, with two-bone leg IK.
+
+For every contact segment of a foot (consecutive frames labelled in contact), the ankle's target is
+its mean position over the segment (the foot stays where it was put down); the target is blended
+in and out over ``blend`` frames at the segment's ends so that lift-off and landing do not pop.
+Each leg is then solved analytically: hip fixed, thigh and shin lengths kept, the knee in the
+leg's original bending plane (its original knee as the pole), the foot's world orientation kept.
+Pure torch on X (N,135); the first 22 joints' world rotations are composed from X directly.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from ..body.features import PARENTS22
+from ..body.motion import join_X, joint_positions, split_X
+from ..body.rotations import matrix_to_6d, rotation_6d_to_matrix
+
+LEGS = ((1, 4, 7), (2, 5, 8))  # (hip, knee, ankle) left, right
+
+
+def _unit(v: torch.Tensor) -> torch.Tensor:
+    return v / v.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+
+
+def rotation_between(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Smallest rotations (...,3,3) that turn directions a onto b (...,3) (Rodrigues)."""
+    a, b = _unit(a), _unit(b)
+    v = torch.linalg.cross(a, b)
+    c = (a * b).sum(-1, keepdim=True)[..., None]
+    K = torch.zeros(*v.shape[:-1], 3, 3, dtype=v.dtype)
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    K = K - K.transpose(-1, -2)
+    eye = torch.eye(3, dtype=v.dtype).expand_as(K)
+    return eye + K + K @ K / (1 + c).clamp_min(1e-6)
+
+
+def world_rotations(X: torch.Tensor) -> torch.Tensor:
+    """(N,135) -> world rotations (N,22,3,3) of the 22 body joints."""
+    _, o6, p6 = split_X(X)
+    local = rotation_6d_to_matrix(p6)
+    R = [rotation_6d_to_matrix(o6)]
+    for j in range(1, 22):
+        R.append(R[PARENTS22[j]] @ local[:, j - 1])
+    return torch.stack(R, 1)
+
+
+def contact_targets(ankle: torch.Tensor, contact: torch.Tensor, blend: int = 3) -> tuple[torch.Tensor, torch.Tensor]:
+    """Ankle positions (N,3) and contact labels (N,) bool -> (target (N,3), weight (N,) in [0,1])."""
+    n = len(ankle)
+    target = ankle.clone()
+    weight = torch.zeros(n, dtype=ankle.dtype)
+    k = 0
+    while k < n:
+        if not contact[k]:
+            k += 1
+            continue
+        e = k
+        while e < n and contact[e]:
+            e += 1
+        target[k:e] = ankle[k:e].mean(0)
+        ramp = torch.ones(e - k, dtype=ankle.dtype)
+        r = min(blend, (e - k) // 2)
+        if r > 0:
+            up = torch.arange(1, r + 1, dtype=ankle.dtype) / (r + 1)
+            ramp[:r] = up
+            ramp[-r:] = torch.minimum(ramp[-r:], up.flip(0))
+        weight[k:e] = ramp
+        k = e
+    return target, weight
+
+
+def solve_leg(H, K, A, T):
+    """Two-bone IK: hip H, knee K, ankle A (N,3) and ankle targets T (N,3) -> new knee K' (N,3),
+    with the thigh and shin lengths kept and the knee on the side of its original pole."""
+    l1, l2 = (K - H).norm(dim=-1), (A - K).norm(dim=-1)
+    d = (T - H).norm(dim=-1).clamp((l1 - l2).abs() + 1e-4, l1 + l2 - 1e-4)
+    u = _unit(T - H)
+    cos_a = ((l1 ** 2 + d ** 2 - l2 ** 2) / (2 * l1 * d)).clamp(-1, 1)
+    pole = K - H
+    w = _unit(pole - (pole * u).sum(-1, keepdim=True) * u)
+    return H + l1[:, None] * (cos_a[:, None] * u + (1 - cos_a ** 2).clamp_min(0).sqrt()[:, None] * w), H + d[:, None] * u
+
+
+@torch.no_grad()
+def foot_lock(X: torch.Tensor, body, contact: torch.Tensor, blend: int = 3) -> torch.Tensor:
+    """X (N,135) with ``contact`` (N,2) bool (left, right foot) -> X with the contact feet pinned."""
+    X = X.clone()
+    J = joint_positions(X, body)
+    R = world_rotations(X)
+    t, o6, p6 = split_X(X)
+    local = rotation_6d_to_matrix(p6).clone()  # (N,21,3,3); joint j at index j-1
+    for side, (h, k, a) in enumerate(LEGS):
+        target, weight = contact_targets(J[:, a], contact[:, side].bool(), blend)
+        if not (weight > 0).any():
+            continue
+        T = weight[:, None] * target + (1 - weight[:, None]) * J[:, a]
+        K2, A2 = solve_leg(J[:, h], J[:, k], J[:, a], T)
+        d1 = rotation_between(J[:, k] - J[:, h], K2 - J[:, h])
+        R_hip = d1 @ R[:, h]
+        d2 = rotation_between((d1 @ (J[:, a] - J[:, k])[..., None])[..., 0], A2 - K2)
+        R_knee = d2 @ d1 @ R[:, k]
+        parent = R[:, PARENTS22[h]]
+        local[:, h - 1] = parent.transpose(-1, -2) @ R_hip
+        local[:, k - 1] = R_hip.transpose(-1, -2) @ R_knee
+        local[:, a - 1] = R_knee.transpose(-1, -2) @ R[:, a]  # the foot keeps its world orientation
+    return join_X(t, o6, matrix_to_6d(local))
