@@ -61,7 +61,7 @@ ABLATION = [
     "from mi_msdi.optimise.msdi import MSDIConfig, MSDIOptimizer, MSDIProblem\nfrom mi_msdi.planning.plan import Plan, Waypoint\n"
     "from mi_msdi.planning.refine import Trajectory\nfrom mi_msdi.prior.prior import MotionPrior\n"
     "from mi_msdi.metrics.evaluate import motion_metrics\nimport os\nFAST = os.environ.get('MI_MSDI_NOTEBOOK_FAST') == '1'",
-    "body, prior = MannequinBody(), MotionPrior.load()\nN = prior.window\npose = np.zeros((N, 21, 3)); pose[:, 15, 2], pose[:, 16, 2] = -1.2, 1.2\n"
+    "body, prior = MannequinBody(), MotionPrior.load()\nN = 80  # 4 s\npose = np.zeros((N, 21, 3)); pose[:, 15, 2], pose[:, 16, 2] = -1.2, 1.2\n"
     "trans = np.stack([np.zeros(N), np.full(N, body.floor_offset()), np.linspace(0, 4, N)], 1)\n"
     "X0 = X_from_axis_angle(trans, np.zeros((N, 3)), pose.reshape(N, 63))\n"
     "pelvis = (X0[:, :3] + body.rest_joints()[0]).numpy()\n"

@@ -88,7 +88,7 @@ def test_msds_improves_plausibility_over_no_msds(mannequin):
     from test_msdi import _through_box
 
     prior = MotionPrior.load()
-    X0, traj, box = _through_box(mannequin, prior.window)
+    X0, traj, box = _through_box(mannequin, 80)
     X0 = corrupt(X0, "jitter", seed=0)
     res = {}
     for use in (True, False):

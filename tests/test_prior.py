@@ -1,3 +1,4 @@
+import math
 import os
 
 import numpy as np
@@ -11,6 +12,7 @@ from mi_msdi.prior.model import MDM, MDMConfig, load_official_state_dict
 from mi_msdi.prior.prior import MotionPrior, PriorError, TrainConfig, default_checkpoint, train_prior
 from mi_msdi.prior.retarget import CHILD, PARENTS22
 from mi_msdi.prior.text import TableEncoder
+from mi_msdi.body.features import DIM as FDIM
 
 
 def test_official_configuration_has_official_keys_and_shapes():
@@ -39,29 +41,35 @@ def test_cosine_schedule_values():
 
 
 @pytest.fixture(scope="module")
-def tiny_prior(tmp_path_factory):
-    """A tiny prior trained for a few steps on a synthetic corpus (mechanics only)."""
+def tiny_prior(tmp_path_factory, mannequin):
+    """A tiny prior trained for a few steps on a synthetic feature corpus (mechanics only)."""
+    from mi_msdi.body.features import motion_to_features
+
     d = tmp_path_factory.mktemp("prior")
     rng = np.random.default_rng(0)
     n, T = 24, 20
-    X = np.stack([X_from_axis_angle(np.cumsum(rng.normal(scale=0.02, size=(T, 3)), 0) + [0, 1.3, 0],
-                                    rng.normal(scale=0.1, size=(T, 3)), rng.normal(scale=0.2, size=(T, 63))).numpy()
-                  for _ in range(n)])
+    X = torch.stack([X_from_axis_angle(np.cumsum(rng.normal(scale=0.02, size=(T, 3)), 0) + [0, 0.9, 0],
+                                       rng.normal(scale=0.1, size=(T, 3)), rng.normal(scale=0.2, size=(T, 63)))
+                     for _ in range(n)])
+    with torch.no_grad():
+        Fe = motion_to_features(X, mannequin)
     texts = np.array(["a person walks forward|someone walks"] * (n // 2) + ["a person stands still"] * (n // 2))
-    np.savez(d / "corpus.npz", X=X.astype(np.float32), texts=texts, names=np.array([str(i) for i in range(n)]),
-             holdout=np.arange(n) % 6 == 0, fps=np.float32(20), window=np.int32(T))
+    np.savez(d / "corpus.npz", F=Fe.numpy().astype(np.float32), X=X.numpy().astype(np.float32),
+             lengths=np.array([T - 4 * (i % 2) for i in range(n)], np.int32), texts=texts,
+             names=np.array([str(i) for i in range(n)]), holdout=np.arange(n) % 6 == 0, fps=np.float32(20),
+             max_len=np.int32(T), layout=np.str_("hml263"))
     vocab = ["a person walks forward", "someone walks", "a person stands still"]
     enc = TableEncoder({t: torch.randn(8, generator=torch.Generator().manual_seed(i)) for i, t in enumerate(vocab)})
-    prior = train_prior(str(d / "corpus.npz"), str(d / "tiny.pt"), MDMConfig(latent_dim=32, ff_size=64, num_layers=1,
-                        num_heads=2, text_dim=8), TrainConfig(steps=4, batch=4, log_every=2), text_encoder=enc,
-                        progress=False, log=lambda *a: None)
+    prior = train_prior(str(d / "corpus.npz"), str(d / "tiny.pt"), MDMConfig(nfeats=FDIM, latent_dim=32, ff_size=64,
+                        num_layers=1, num_heads=2, text_dim=8), TrainConfig(steps=4, batch=4, log_every=2, min_len=8),
+                        text_encoder=enc, progress=False, log=lambda *a: None)
     return prior, str(d / "tiny.pt"), str(d / "corpus.npz"), enc
 
 
 def test_checkpoint_round_trip_and_errors(tiny_prior, tmp_path):
     prior, path, _, enc = tiny_prior
     again = MotionPrior.load(path, text_encoder=enc)
-    x = torch.randn(2, 20, DIM)
+    x = torch.randn(2, 20, FDIM)
     t = torch.tensor([10, 500])
     e = enc(["a person walks forward"] * 2)
     torch.testing.assert_close(again.denoise(x, t, e), prior.denoise(x, t, e), atol=2e-3, rtol=1e-2)  # fp16 storage
@@ -74,33 +82,52 @@ def test_checkpoint_round_trip_and_errors(tiny_prior, tmp_path):
 
 def test_training_is_deterministic(tiny_prior, tmp_path):
     _, _, corpus, enc = tiny_prior
-    cfg = MDMConfig(latent_dim=32, ff_size=64, num_layers=1, num_heads=2, text_dim=8)
-    a = train_prior(corpus, str(tmp_path / "a.pt"), cfg, TrainConfig(steps=3, batch=4), text_encoder=enc, progress=False,
-                    log=lambda *a: None)
-    b = train_prior(corpus, str(tmp_path / "b.pt"), cfg, TrainConfig(steps=3, batch=4), text_encoder=enc, progress=False,
-                    log=lambda *a: None)
+    cfg = MDMConfig(nfeats=FDIM, latent_dim=32, ff_size=64, num_layers=1, num_heads=2, text_dim=8)
+    tc = TrainConfig(steps=3, batch=4, min_len=8)
+    a = train_prior(corpus, str(tmp_path / "a.pt"), cfg, tc, text_encoder=enc, progress=False, log=lambda *a: None)
+    b = train_prior(corpus, str(tmp_path / "b.pt"), cfg, tc, text_encoder=enc, progress=False, log=lambda *a: None)
     for (k, v), w in zip(a.model.state_dict().items(), b.model.state_dict().values()):
         assert torch.equal(v, w), k
 
 
-def test_msds_gradient_is_w_times_x_minus_x0(tiny_prior):
+def test_geometric_losses_vanish_on_the_target_and_see_sliding_feet(tiny_prior):
+    from mi_msdi.body import features as hml
+    from mi_msdi.prior.prior import geometric_losses
+
+    prior, _, corpus, _ = tiny_prior
+    f = torch.from_numpy(np.load(corpus)["F"][:2])
+    x = prior.normalise(f)
+    valid = torch.ones(2, f.shape[1], dtype=torch.bool)
+    zero = geometric_losses(x, x, valid, prior.mean, prior.std)
+    assert zero["pos"] < 1e-10 and zero["vel"] < 1e-10  # fc is the data's own foot speed in contact
+    slide = f.clone()
+    slide[..., hml.CONTACTS] = 1.0  # every foot in contact ...
+    moved = slide.clone()
+    moved[..., 1:3] += 0.05  # ... while the root slides 5 cm a frame more than the data
+    ref = geometric_losses(prior.normalise(slide), prior.normalise(slide), valid, prior.mean, prior.std)
+    geo = geometric_losses(prior.normalise(moved), prior.normalise(slide), valid, prior.mean, prior.std)
+    assert geo["fc"] > ref["fc"] + 1e-3 and geo["vel"] > 1e-3
+    assert geo["pos"] < 1e-8  # root-relative positions unchanged
+
+
+def test_msds_gradient_is_w_times_x_minus_x0_through_the_features(tiny_prior, mannequin):
     prior, _, _, enc = tiny_prior
     for weighting in ("sds", "uniform"):
-        guide = MSDS(prior, MSDSConfig(weighting=weighting, guidance=2.5, grad_clip=1e9))
-        X = Motion.rest(20, transl=(0, 1.3, 0)).X + 0.05 * torch.randn(20, DIM)
+        guide = MSDS(prior, MSDSConfig(weighting=weighting, guidance=2.5, grad_clip=1e9), mannequin)
+        X = Motion.rest(20, transl=(0, 0.9, 0)).X + 0.05 * torch.randn(20, DIM)
         X.requires_grad_(True)
         t = torch.tensor([300])
-        noise = torch.randn(1, 20, DIM)
+        noise = torch.randn(1, 20, FDIM)
         emb = enc(["a person walks forward"])
         out = guide(X, emb, t=t, noise=noise)
         out["loss"].backward()
+        x = prior.features(X, mannequin)[None]  # an independent pass: x(X) and its Jacobian
         with torch.no_grad():
-            x = prior.normalise(X)[None]
             x_t = prior.schedule.q_sample(x, t, noise)
             x0 = prior.denoise(x_t, t, emb, 2.5)
             w = WEIGHTINGS[weighting](prior.schedule.abar(t))
-            expected = (w * (x - x0))[0] / prior.std  # chain rule through the normalisation
-        torch.testing.assert_close(X.grad, expected, atol=1e-6, rtol=1e-5)
+        expected, = torch.autograd.grad(x, X, grad_outputs=(w * (x - x0)).detach())
+        torch.testing.assert_close(X.grad, expected, atol=1e-5, rtol=1e-4)
         assert out["t"].item() == 300 and out["grad_norm"] > 0
 
 
@@ -112,24 +139,41 @@ def test_msds_t_annealing_and_config_errors(tiny_prior):
         MSDSConfig(weighting="nope")
 
 
-def test_trajectory_inpainting_follows_the_plan(tiny_prior):
+def test_root_control_imposes_the_planned_path(tiny_prior):
+    from mi_msdi.body.features import recover_root
+    from mi_msdi.prior.prior import RootControl
+
     prior, _, _, enc = tiny_prior
     T = 20
-    traj = torch.zeros(T, 3)
-    traj[:, 2] = torch.linspace(0, 2.0, T)  # 2 m along +Z
-    traj[:, 0] = 0.3 * torch.sin(torch.linspace(0, 3, T))
-    traj[:, 1] = 1.3
-    X = prior.sample("a person walks forward", frames=T, n=2, steps=10, trajectory=traj)
-    assert X.shape == (2, T, DIM)
-    err = (X[..., [0, 2]] - traj[None, :, [0, 2]]).abs().max()
-    assert err < 0.01
+    s = torch.linspace(0, 2.0, T)
+    path = torch.stack([0.3 * torch.sin(s * 1.5), torch.full((T,), 0.9), s], 1)  # 2 m along a curve
+    d = torch.gradient(path[:, [0, 2]], dim=0)[0]
+    heading = torch.atan2(d[:, 0], d[:, 1])
+    ctrl = RootControl.from_path(path.numpy(), heading.numpy())
+    f = prior.sample_features("a person walks forward", frames=T, n=2, steps=10, control=ctrl)
+    theta, root = recover_root(f)
+    rel = path - path[:1] * torch.tensor([1.0, 0.0, 1.0])  # the features start at the path's start
+    c, s0 = math.cos(-heading[0]), math.sin(-heading[0])
+    R = torch.tensor([[c, 0, s0], [0, 1, 0], [-s0, 0, c]], dtype=torch.float32)
+    canon = rel @ R.T  # ... facing +Z
+    assert (root[..., [0, 2]] - canon[None, :, [0, 2]]).abs().max() < 1e-4
+    assert (theta - (heading - heading[0])[None]).abs().max() < 1e-4
+
+
+def test_windowed_sampling_covers_long_plans_with_continuous_seams(tiny_prior):
+    prior = tiny_prior[0]
+    n = 3 * prior.max_len + 7
+    f = prior.sample_features("a person walks forward", frames=n, steps=4, overlap=6)
+    assert f.shape == (1, n, FDIM) and torch.isfinite(f).all()
+    with pytest.raises(PriorError, match="overlap"):
+        prior.sample_features("a person walks forward", frames=n, steps=2, overlap=prior.max_len)
 
 
 def test_ddpm_and_ddim_samplers_run(tiny_prior):
     prior = tiny_prior[0]
-    a = prior.sample("a person stands still", frames=12, steps=8, eta=0.0, seed=1)
-    b = prior.sample("a person stands still", frames=12, steps=8, eta=0.0, seed=1)
-    c = prior.sample("a person stands still", frames=12, steps=8, eta=1.0, seed=1)
+    a = prior.sample_features("a person stands still", frames=12, steps=8, eta=0.0, seed=1)
+    b = prior.sample_features("a person stands still", frames=12, steps=8, eta=0.0, seed=1)
+    c = prior.sample_features("a person stands still", frames=12, steps=8, eta=1.0, seed=1)
     assert torch.equal(a, b) and not torch.equal(a, c) and torch.isfinite(c).all()
 
 

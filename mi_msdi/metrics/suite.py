@@ -30,8 +30,11 @@ PROMPTS = [
 ]
 VARIANTS = {"MSDI": {}, "no-msds": {"use_msds": False}, "no-collision": {"use_collision": False},
             "prior-only": None}
-METRICS = ["pose_variation", "trajectory_length", "optical_flow", "plausibility", "penetration_max_depth",
-           "foot_skating", "jerk", "trajectory_error", "seconds"]
+METRICS = ["planted", "steps_per_s", "skating_omnicontrol", "foot_skating", "heading_error_deg",
+           "object_penetration_max", "floor_penetration_max", "end_error_3d", "frozen_legs", "plausibility", "jerk",
+           "pose_variation", "trajectory_error", "seconds"]
+CONTACT = ["feet_above_support", "pelvis_above_seat"]  # only for the prompts with such a contact
+COMPARE = {"skating_omnicontrol": "lower", "planted": "higher", "object_penetration_max": "lower"}
 
 
 def run_suite(out: str, base, prompts=PROMPTS, variants=VARIANTS, log=print) -> list[dict]:
@@ -46,7 +49,7 @@ def run_suite(out: str, base, prompts=PROMPTS, variants=VARIANTS, log=print) -> 
                            prior_only=switch is None, progress=False)
             t0 = time.time()
             m = generate(opts, log=lambda *_: None)
-            rows.append({"prompt": text, "variant": name, **{k: m.get(k, float("nan")) for k in METRICS},
+            rows.append({"prompt": text, "variant": name, **{k: m.get(k, float("nan")) for k in METRICS + CONTACT},
                          "seconds": time.time() - t0})
             log(f"[{len(rows)}/{len(prompts) * len(variants)}] {text!r} {name}: " +
                 ", ".join(f"{k} {rows[-1][k]:.3g}" for k in METRICS))
@@ -57,7 +60,7 @@ def run_suite(out: str, base, prompts=PROMPTS, variants=VARIANTS, log=print) -> 
 def write_tables(out: str, rows: list[dict]) -> None:
     os.makedirs(out, exist_ok=True)
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=["prompt", "variant"] + METRICS)
+    w = csv.DictWriter(buf, fieldnames=["prompt", "variant"] + METRICS + CONTACT)
     w.writeheader()
     w.writerows(rows)
     atomic_write_bytes(os.path.join(out, "suite.csv"), buf.getvalue().encode())
@@ -65,6 +68,21 @@ def write_tables(out: str, rows: list[dict]) -> None:
     mean = {v: {k: float(np.nanmean([r[k] for r in rows if r["variant"] == v])) for k in METRICS} for v in variants}
     md = ["| variant | " + " | ".join(METRICS) + " |", "|---|" + "---:|" * len(METRICS)]
     md += [f"| {v} | " + " | ".join(f"{mean[v][k]:.4g}" for k in METRICS) + " |" for v in variants]
+    md += ["", "Per prompt: MSDI against prior-only (better = " +
+           ", ".join(f"{k} {d}" for k, d in COMPARE.items()) + "), and the contact targets.", "",
+           "| prompt | " + " | ".join(f"{k} MSDI / prior-only" for k in COMPARE) + " | " + " | ".join(CONTACT) + " |",
+           "|---|" + "---|" * (len(COMPARE) + len(CONTACT))]
+    for prompt in dict.fromkeys(r["prompt"] for r in rows):
+        by = {r["variant"]: r for r in rows if r["prompt"] == prompt}
+        if "MSDI" not in by or "prior-only" not in by:
+            continue
+        cells = []
+        for k, d in COMPARE.items():
+            a, b = by["MSDI"][k], by["prior-only"][k]
+            better = (a < b if d == "lower" else a > b) if np.isfinite(a) and np.isfinite(b) else False
+            cells.append(f"{a:.3g} / {b:.3g} {'better' if better else ('same' if a == b else 'worse')}")
+        cells += [f"{by['MSDI'][k]:.3g}" if np.isfinite(by["MSDI"].get(k, np.nan)) else "" for k in CONTACT]
+        md.append(f"| {prompt} | " + " | ".join(cells) + " |")
     atomic_write_bytes(os.path.join(out, "suite.md"), ("\n".join(md) + "\n").encode())
     atomic_write_bytes(os.path.join(out, "suite.json"), json.dumps({"rows": rows, "mean": mean}, indent=1).encode())
     from ..render.images import write_uint8_png

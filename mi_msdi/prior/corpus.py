@@ -156,14 +156,17 @@ def facing(X: torch.Tensor, body: BodyModel) -> tuple[np.ndarray, np.ndarray]:
     return J[:, 0], heading
 
 
-def airborne_frames(X: torch.Tensor, body: BodyModel, clearance: float = 0.08) -> int:
-    """Longest run of frames with both feet (ankles and toes) more than ``clearance`` above where
-    they are when standing on the floor: a jump's flight."""
+def airborne_frames(X: torch.Tensor, body: BodyModel, clearance: float = 0.08, window: int = 20) -> int:
+    """Longest run of frames with both feet (ankles and toes) more than ``clearance`` above the
+    lowest they stand within ``window`` frames around: a jump's flight (standing on a platform is
+    not flying: the feet stay at its height)."""
+    from scipy.ndimage import minimum_filter1d
+
     with torch.no_grad():
         J = joint_positions(X, body).numpy()
-    rest = body.rest_joints()[:22].numpy()
-    sole = float(body.rest_vertices()[:, 1].min())
-    lift = np.min(J[:, [7, 8, 10, 11], 1] - (rest[[7, 8, 10, 11], 1] - sole), axis=1)
+    low = J[:, [7, 8, 10, 11], 1].min(1)
+    ground = minimum_filter1d(low, size=2 * window + 1, mode="nearest")
+    lift = low - ground
     run = best = 0
     for up in lift > clearance:
         run = run + 1 if up else 0

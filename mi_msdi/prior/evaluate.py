@@ -118,7 +118,8 @@ def evaluate_prior(prior: MotionPrior, corpus: str, opts: EvalOptions | None = N
         train_idx = np.flatnonzero(~d["holdout"] & (d["lengths"] >= L))
         rng = np.random.default_rng(opts.seed)
         pick = rng.choice(train_idx, size=min(opts.samples, len(train_idx)), replace=False)
-        prompts = [d["texts"][i].split("|")[0] for i in pick]
+        all_texts = d["texts"]
+        prompts = [all_texts[i].split("|")[0] for i in pick]
         S = prior.sample(prompts, frames=L, steps=opts.sample_steps, seed=opts.seed, body=body)
         stats = lambda Xs: {k: float(np.mean([M.summary(J(x), x)[k] for x in Xs]))  # noqa: E731
                             for k in ("jerk", "foot_skating", "penetration", "floating", "joint_limit_violations",

@@ -1,0 +1,121 @@
+"""Gait of the shipped prior, side by side in one process: what "Motion that walks" targets.
+
+    .venv/bin/python bench/gait.py [--samples 100] [--frames 120] [--prior PATH]
+
+1. ``--samples`` unconstrained samples of "a person walks forward": planted-foot fraction,
+   steps per second and median speed (median over samples and the share of samples with frozen
+   legs), the way ``../shared/tools/gait.py`` measures them.
+2. The root imposed on straight lines at 0.6 / 0.9 / 1.2 / 1.5 m/s (root control, 8 samples
+   each): steps per second (should rise with speed), planted fraction, and the skating ratio as
+   OmniControl defines it, raw and after the foot-lock pass.
+3. The corpus's own walking segments through the same measurements, for reference.
+Prints markdown tables; paste them into bench/RESULTS.md with the command.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import numpy as np
+import torch
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+import mi_msdi  # noqa: E402,F401
+from mi_msdi.body import features as hml  # noqa: E402
+from mi_msdi.body.models import MannequinBody  # noqa: E402
+from mi_msdi.metrics.evaluate import gait_figures  # noqa: E402
+from mi_msdi.optimise.footlock import foot_lock  # noqa: E402
+from mi_msdi.prior.prior import MotionPrior, RootControl  # noqa: E402
+
+
+def table(rows: list[dict], cols: list[str]) -> str:
+    out = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for r in rows:
+        out.append("| " + " | ".join(f"{r[c]:.3g}" if isinstance(r[c], float) else str(r[c]) for c in cols) + " |")
+    return "\n".join(out)
+
+
+def summarise(figs: list[dict]) -> dict:
+    med = lambda k: float(np.nanmedian([f[k] for f in figs]))  # noqa: E731
+    return {"planted": med("planted"), "steps/s": med("steps_per_s"), "speed m/s": med("median_speed"),
+            "skating (OmniControl)": med("skating_omnicontrol"),
+            "frozen": float(np.mean([f["frozen_legs"] for f in figs]))}
+
+
+def line_control(frames: int, speed: float) -> RootControl:
+    """A straight walk along +Z at ``speed`` with a 1 s ramp up and down."""
+    t = np.arange(frames) / 20.0
+    T = t[-1]
+    v = speed * np.clip(np.minimum(t, T - t) / 1.0, 0, 1)
+    z = np.concatenate([[0.0], np.cumsum((v[1:] + v[:-1]) / 2 / 20.0)])
+    path = np.stack([np.zeros(frames), np.full(frames, 0.93), z], 1)
+    return RootControl.from_path(path, np.zeros(frames))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--samples", type=int, default=100)
+    ap.add_argument("--frames", type=int, default=120)
+    ap.add_argument("--steps", type=int, default=50)
+    ap.add_argument("--prior", default=None)
+    ap.add_argument("--corpus", default=os.path.join(ROOT, "data", "corpus.npz"))
+    args = ap.parse_args(argv)
+    torch.set_num_threads(2)
+    body = MannequinBody()
+    prior = MotionPrior.load(args.prior)
+    t0 = time.time()
+
+    def motions(f):
+        return [hml.features_to_motion(fi, body, fit_iters=60) for fi in f]
+
+    def figures(Xs, lock=False):
+        out = []
+        for X in Xs:
+            if lock:
+                with torch.no_grad():
+                    c = hml.motion_to_features(X, body)[:, hml.CONTACTS][:, [0, 2]] > 0.5
+                X = foot_lock(X, body, c)
+            out.append(gait_figures(X, body))
+        return out
+
+    # 1. unconstrained
+    rows = []
+    f = torch.cat([prior.sample_features("a person walks forward", args.frames, n=min(25, args.samples - k),
+                                         steps=args.steps, seed=k)
+                   for k in range(0, args.samples, 25)])
+    rows.append({"what": f"{args.samples} samples, 'a person walks forward', {args.frames} frames",
+                 **summarise(figures(motions(f)))})
+    if os.path.isfile(args.corpus):
+        d = np.load(args.corpus)
+        texts, lengths = d["texts"], d["lengths"]  # an npz decompresses an array at every access
+        walk = [i for i, t in enumerate(texts) if t.startswith("a person walks forward") and lengths[i] >= 80][:100]
+        X_all = d["X"]
+        Xs = [torch.from_numpy(X_all[i][: lengths[i]]) for i in walk]
+        rows.append({"what": f"corpus: {len(Xs)} 'walks forward' segments", **summarise(figures(Xs))})
+    print("## Unconstrained walking\n")
+    print(table(rows, ["what", "planted", "steps/s", "speed m/s", "skating (OmniControl)", "frozen"]))
+
+    # 2. root imposed on straight lines
+    rows = []
+    for speed in (0.6, 0.9, 1.2, 1.5):
+        ctrl = line_control(args.frames, speed)
+        f = prior.sample_features("a person walks forward", args.frames, n=8, steps=args.steps, control=ctrl, seed=1)
+        Xs = motions(f)
+        raw, locked = summarise(figures(Xs)), summarise(figures(Xs, lock=True))
+        rows.append({"speed m/s": speed, "steps/s": raw["steps/s"], "planted": raw["planted"],
+                     "skating raw": raw["skating (OmniControl)"], "skating locked": locked["skating (OmniControl)"],
+                     "planted locked": locked["planted"], "measured speed": raw["speed m/s"]})
+    print("\n## Root imposed on a straight line (8 samples per speed)\n")
+    print(table(rows, ["speed m/s", "measured speed", "steps/s", "planted", "skating raw", "skating locked",
+                       "planted locked"]))
+    print(f"\n({time.time() - t0:.0f} s, prior {prior.info.get('steps', '?')} steps, {torch.get_num_threads()} threads)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
