@@ -397,6 +397,11 @@ def cmd_eval_prior(args) -> int:
 
     if not os.path.isfile(args.corpus):
         raise CLIError(f"{args.corpus}: corpus not found; build it with `mi-msdi build-corpus`")
+    if args.export_windows:
+        from .prior.evaluate import export_eval_windows
+
+        export_eval_windows(args.corpus, args.export_windows)
+        print(f"eval-prior: wrote held-out windows to {args.export_windows}")
     report = evaluate_prior(MotionPrior.load(args.prior), args.corpus,
                             EvalOptions(windows=args.windows, samples=args.samples, seed=args.seed))
     print(format_report(report))
@@ -534,14 +539,16 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("train-prior", help="train the motion prior")
     t.add_argument("--corpus", default="data/corpus.npz")
     t.add_argument("--out", default="data/prior.pt")
-    t.add_argument("--steps", type=POSITIVE, default=3600)
-    t.add_argument("--batch", type=POSITIVE, default=32)
-    t.add_argument("--lr", type=_float_in(0, 1, low_open=True), default=2e-4)
+    from .prior.prior import TrainConfig
+
+    t.add_argument("--steps", type=POSITIVE, default=TrainConfig.steps)
+    t.add_argument("--batch", type=POSITIVE, default=TrainConfig.batch)
+    t.add_argument("--lr", type=_float_in(0, 1, low_open=True), default=TrainConfig.lr)
     t.add_argument("--latent", type=POSITIVE, default=256)
     t.add_argument("--ff", type=POSITIVE, default=512)
     t.add_argument("--layers", type=POSITIVE, default=4)
     t.add_argument("--heads", type=POSITIVE, default=4)
-    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--seed", type=int, default=TrainConfig.seed)
     t.add_argument("--threads", type=POSITIVE, default=2)
     t.add_argument("--quiet", action="store_true", help="a log line every 100 steps instead of a progress bar")
     t.set_defaults(func=cmd_train_prior)
@@ -553,6 +560,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--samples", type=POSITIVE, default=100)
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--json", default=None, help="also write the report as JSON")
+    e.add_argument("--export-windows", default=None, metavar="NPZ",
+                   help="also write 8 held-out windows for the shipped prior's tests (mi_msdi/data/prior_eval_windows.npz)")
     e.set_defaults(func=cmd_eval_prior)
 
     sm = sub.add_parser("sample", help="sample a motion from the prior")

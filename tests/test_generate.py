@@ -32,8 +32,14 @@ def test_generate_writes_every_output(run):
     assert not os.path.exists(out + ".partial")
     m = json.load(open(os.path.join(out, "metrics.json")))
     for k in ("pose_variation", "trajectory_length", "optical_flow", "plausibility", "penetration_max_depth",
-              "foot_skating", "jerk", "trajectory_error"):
+              "foot_skating", "jerk", "trajectory_error", "planted", "steps_per_s", "skating_omnicontrol",
+              "heading_error_deg", "end_error_3d", "floor_penetration_max", "object_penetration_max"):
         assert k in m and np.isfinite(m[k]), k
+    lock = m["foot_lock"]  # the foot-lock pass reports what it changed
+    assert set(lock) >= {"before", "after"} and lock["after"]["skating_omnicontrol"] <= lock["before"]["skating_omnicontrol"]
+    h = json.load(open(os.path.join(out, "history.json")))
+    legs = [r["leg_grad"] for r in h if "leg_grad" in r]
+    assert legs and {"msds", "skate", "heading"} <= set(legs[0])  # per-term gradient magnitude on the legs
     motion = load_motion(os.path.join(out, "motion.npz"))
     assert len(motion) == json.load(open(os.path.join(out, "plan.json")))["frames"]
 

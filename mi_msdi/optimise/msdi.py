@@ -63,6 +63,7 @@ class MSDIConfig:
     grad_clip: float = 1.0
     checkpoint_every: int = 25
     log_grads_every: int = 10  # per-term gradient magnitudes on the leg rotations (0: never)
+    msds_window: int = 80  # frames of the random crop MSDS scores per iteration (<= the prior's max_len)
     seed: int = 0
     human_points: int = 3000  # vertex subset for the collision test
 
@@ -192,7 +193,7 @@ class MSDIOptimizer:
         if self.msds is not None:
             from ..body import features as hml
 
-            win = min(self.p.prior.window, len(X))
+            win = min(cfg.msds_window, self.p.prior.max_len, len(X))
             n = len(X)
             start = int(torch.randint(0, n - win + 1, (1,), generator=gen)) if n > win else 0
             res = self.msds(X[start:start + win], self.text_emb, progress=it / max(1, cfg.iterations - 1),

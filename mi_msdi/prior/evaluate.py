@@ -131,6 +131,21 @@ def evaluate_prior(prior: MotionPrior, corpus: str, opts: EvalOptions | None = N
     return report
 
 
+def export_eval_windows(corpus: str, out: str, count: int = 8, length: int = 80) -> None:
+    """Write ``count`` held-out windows (X (count,length,135) and their first texts) for the tests
+    that check the shipped prior (``mi_msdi/data/prior_eval_windows.npz``)."""
+    import io
+
+    from ..io import atomic_write_bytes
+
+    d = np.load(corpus)
+    held = np.flatnonzero(d["holdout"] & (d["lengths"] >= length))[:count]
+    buf = io.BytesIO()
+    np.savez_compressed(buf, X=d["X"][held][:, :length].astype(np.float32),
+                        texts=np.asarray([t.split("|")[0] for t in d["texts"][held]]), names=d["names"][held])
+    atomic_write_bytes(out, buf.getvalue())
+
+
 def format_report(r: dict) -> str:
     lines = [f"held-out windows: {r['held_out_windows']}", "denoising error (normalised MSE) at t:"]
     for k, v in r["denoising"].items():

@@ -42,9 +42,9 @@ def default_checkpoint() -> str:
 
 @dataclass
 class TrainConfig:
-    steps: int = 4000
+    steps: int = 5500  # about 50 min on the 2 CPU cores (batch 32, mostly 40..100 frames)
     batch: int = 32
-    lr: float = 2e-4
+    lr: float = 4e-4
     weight_decay: float = 0.0
     warmup: int = 200
     ema: float = 0.999
@@ -52,6 +52,9 @@ class TrainConfig:
     log_every: int = 100
     grad_clip: float = 1.0
     min_len: int = 40  # crops of min_len..max_len frames, one length per batch, padded per item
+    short_len: int = 100  # ... with ``short_share`` of the batches no longer than this (cheaper steps)
+    short_share: float = 0.75
+    balance: float = 0.5  # segments drawn with weight count(first label)^-balance (0: uniform)
     lambda_pos: float = 10.0  # joints recovered from x̂0 vs from x0 (m², root-relative)
     lambda_vel: float = 100.0  # their per-frame velocities (m² per frame)
     lambda_fc: float = 300.0  # foot velocity where the data's contact label is on (m² per frame)
@@ -355,9 +358,14 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
         bar = tqdm(total=cfg.steps, initial=start, desc="train-prior", unit="step")
     t0, running = time.time(), None
     model.train()
+    first = [ts[0] for ts in texts]
+    freq = {t: first.count(t) for t in set(first)}
+    weights = torch.tensor([freq[t] ** -cfg.balance for t in first], dtype=torch.float64)
     for step in range(start, cfg.steps):
-        L = int(torch.randint(cfg.min_len, max_len + 1, (1,), generator=gen))
-        idx = torch.randint(0, len(xn), (cfg.batch,), generator=gen)
+        short = bool(torch.rand(1, generator=gen) < cfg.short_share)
+        hi = min(cfg.short_len, max_len) if short else max_len
+        L = int(torch.randint(cfg.min_len, hi + 1, (1,), generator=gen))
+        idx = torch.multinomial(weights, cfg.batch, replacement=True, generator=gen)
         room = (lengths[idx] - L).clamp_min(0)
         offs = (torch.rand(cfg.batch, generator=gen) * (room + 1).float()).long().clamp(max=room)
         rows = offs[:, None] + torch.arange(L)[None]
@@ -378,9 +386,10 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
         opt.step()
+        decay = min(cfg.ema, (1 + step) / (10 + step))  # warm-up: early weights leave the average fast
         with torch.no_grad():
             for pe, pm in zip(ema.parameters(), model.parameters()):
-                pe.mul_(cfg.ema).add_(pm.detach(), alpha=1 - cfg.ema)
+                pe.mul_(decay).add_(pm.detach(), alpha=1 - decay)
         terms = {"loss": loss.item(), "mse": mse.item(), **{k: v.item() for k, v in geo.items()}}
         running = terms if running is None else {k: 0.98 * running[k] + 0.02 * v for k, v in terms.items()}
         if bar is not None:

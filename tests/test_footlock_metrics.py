@@ -1,0 +1,130 @@
+"""Foot-lock pass (two-bone IK) and the gait metrics, on synthetic motions with known answers."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from mi_msdi.body.motion import X_from_axis_angle, joint_positions
+from mi_msdi.metrics import motion as M
+from mi_msdi.optimise.footlock import contact_targets, foot_lock, rotation_between, solve_leg, world_rotations
+
+
+def _walk(n=40, speed=0.3):
+    t = torch.arange(n, dtype=torch.float64) / 20.0
+    pose = torch.zeros(n, 21, 3, dtype=torch.float64)
+    pose[:, 0, 0] = 0.3 * torch.sin(2 * math.pi * t)
+    pose[:, 3, 0] = 0.3
+    trans = torch.stack([torch.zeros(n, dtype=torch.float64), torch.full((n,), 0.9, dtype=torch.float64), speed * t], 1)
+    return X_from_axis_angle(trans.numpy(), np.zeros((n, 3)), pose.reshape(n, 63).numpy())
+
+
+def test_rotation_between_and_world_rotations(mannequin):
+    g = torch.Generator().manual_seed(0)
+    a, b = torch.randn(50, 3, generator=g), torch.randn(50, 3, generator=g)
+    R = rotation_between(a, b)
+    got = (R @ a[..., None])[..., 0]
+    torch.testing.assert_close(got / got.norm(dim=-1, keepdim=True), b / b.norm(dim=-1, keepdim=True), atol=1e-5, rtol=0)
+    torch.testing.assert_close(R @ R.transpose(-1, -2), torch.eye(3).expand(50, 3, 3), atol=1e-5, rtol=0)
+    X = _walk(10).float()
+    Rw = world_rotations(X)
+    J = joint_positions(X, mannequin)
+    rest = mannequin.rest_joints()
+    # the world rotation of the hip carries the rest thigh onto the posed one
+    thigh = (Rw[:, 1] @ (rest[4] - rest[1])[:, None])[..., 0]
+    torch.testing.assert_close(thigh, J[:, 4] - J[:, 1], atol=1e-5, rtol=0)
+
+
+def test_two_bone_ik_reaches_reachable_targets_and_keeps_lengths():
+    g = torch.Generator().manual_seed(1)
+    H = torch.zeros(20, 3)
+    K = torch.tensor([0.0, -0.4, 0.05]).expand(20, 3)
+    A = torch.tensor([0.0, -0.8, 0.0]).expand(20, 3)
+    d = torch.nn.functional.normalize(torch.tensor([0.0, -1.0, 0.0]) + 0.3 * torch.randn(20, 3, generator=g), dim=-1)
+    T = H + d * (0.3 + 0.45 * torch.rand(20, 1, generator=g))  # within reach (thigh + shin = 0.80 m)
+    K2, A2 = solve_leg(H, K, A, T)
+    torch.testing.assert_close(A2, T, atol=1e-5, rtol=0)
+    torch.testing.assert_close((K2 - H).norm(dim=-1), (K - H).norm(dim=-1), atol=1e-5, rtol=0)
+    torch.testing.assert_close((A2 - K2).norm(dim=-1), (A - K).norm(dim=-1), atol=1e-5, rtol=0)
+    u = torch.nn.functional.normalize(T - H, dim=-1)
+    pole = K - H
+    side = pole - (pole * u).sum(-1, keepdim=True) * u  # the knee bends toward its old side of the leg line
+    assert ((K2 - H) * side).sum(-1).min() > 0
+
+
+def test_contact_targets_hold_still_and_blend():
+    ankle = torch.stack([torch.linspace(0, 1, 20), torch.zeros(20), torch.zeros(20)], 1)
+    c = torch.zeros(20, dtype=torch.bool)
+    c[4:14] = True
+    target, w = contact_targets(ankle, c, blend=3)
+    assert w[:4].eq(0).all() and w[14:].eq(0).all() and w[7:11].eq(1).all() and 0 < w[4] < w[5] < 1
+    torch.testing.assert_close(target[4:14], ankle[4:14].mean(0).expand(10, 3))
+
+
+def test_foot_lock_pins_the_contact_foot_only(mannequin):
+    X = _walk().float()
+    J = joint_positions(X, mannequin)
+    contact = torch.zeros(len(X), 2, dtype=torch.bool)
+    contact[5:30, 0] = True
+    Y = foot_lock(X, mannequin, contact)
+    J2 = joint_positions(Y, mannequin)
+    drift = lambda P: float((P - P.mean(0)).norm(dim=-1).max())  # noqa: E731
+    assert drift(J[8:27, 7]) > 0.2 and drift(J2[8:27, 7]) < 0.015
+    assert torch.equal(J2[:, 8], J[:, 8]) and torch.equal(J2[:, 0], J[:, 0])  # other leg and pelvis untouched
+    torch.testing.assert_close((J2[:, 4] - J2[:, 1]).norm(dim=-1), (J[:, 4] - J[:, 1]).norm(dim=-1), atol=1e-5, rtol=0)
+
+
+# -- metrics ----------------------------------------------------------------------------------------
+
+def _feet_track(n, left, right, pelvis_speed=1.0, toe_height=0.0):
+    """Joints (n,22,3) with chosen ankle/toe tracks; hips face +Z; pelvis moves along +Z."""
+    J = np.zeros((n, 22, 3))
+    J[:, 0, 2] = pelvis_speed * np.arange(n) / 20.0
+    J[:, 0, 1] = 0.9
+    J[:, 1], J[:, 2] = J[:, 0] + [0.1, -0.1, 0], J[:, 0] + [-0.1, -0.1, 0]
+    J[:, 16], J[:, 17] = J[:, 0] + [0.2, 0.5, 0], J[:, 0] + [-0.2, 0.5, 0]
+    J[:, 7], J[:, 8] = left, right
+    J[:, 10], J[:, 11] = left + [0, toe_height, 0.1], right + [0, toe_height, 0.1]
+    return J
+
+
+def test_gait_figures_on_an_ideal_walk():
+    """Steps of 0.7 m at 2 steps/s: each foot rests 0.5 s then swings 0.5 s."""
+    n, fps = 80, 20
+    t = np.arange(n) / fps
+    def foot(phase):
+        z = np.zeros(n)
+        for k in range(n):
+            cycle = (t[k] + phase) % 1.0
+            step = np.floor(t[k] + phase)
+            z[k] = 1.4 * step + (0 if cycle < 0.5 else 1.4 * (cycle - 0.5) * 2)
+        return np.stack([np.zeros(n), np.full(n, 0.08), z - 0.7 * phase * 2], 1)
+    J = _feet_track(n, foot(0.0), foot(0.5), pelvis_speed=1.4)
+    g = M.gait(J)
+    assert g["planted"] > 0.9 and g["steps_per_s"] == pytest.approx(2.0, abs=0.3)
+    assert g["median_speed"] == pytest.approx(1.4, abs=0.01) and g["frozen_legs"] == 0
+    # the same pelvis with both feet dragged along: nothing planted, legs frozen
+    drag = np.stack([np.zeros(n), np.full(n, 0.08), 1.4 * t], 1)
+    g2 = M.gait(_feet_track(n, drag, drag, pelvis_speed=1.4))
+    assert g2["planted"] == 0.0 and g2["frozen_legs"] == 1
+
+
+def test_skating_ratio_as_omnicontrol_defines_it():
+    n = 40
+    still = np.tile([0.1, 0.0, 0.0], (n, 1))
+    slide = np.stack([np.full(n, -0.1), np.zeros(n), 0.03 * np.arange(n)], 1)  # 3 cm a frame on the ground
+    assert M.skating_ratio(_feet_track(n, still, still), rest_toe_height=0.0) == 0.0
+    assert M.skating_ratio(_feet_track(n, still, slide), rest_toe_height=0.0) > 0.85
+    slow = slide * [1, 1, 0.5]  # 1.5 cm a frame: under the 2.5 cm threshold
+    assert M.skating_ratio(_feet_track(n, still, slow), rest_toe_height=0.0) == 0.0
+    lifted = slide + [0, 0.1, 0]  # sliding 10 cm above the ground is a swing, not a skate
+    assert M.skating_ratio(_feet_track(n, still, lifted), rest_toe_height=0.0) == 0.0
+
+
+def test_heading_error():
+    n = 10
+    J = _feet_track(n, np.zeros((n, 3)), np.zeros((n, 3)))
+    assert M.heading_error(J, np.zeros(n)) == pytest.approx(0.0, abs=1e-6)
+    assert M.heading_error(J, np.full(n, math.radians(30))) == pytest.approx(30.0, abs=1e-4)
+    assert M.heading_error(J, np.full(n, math.pi)) == pytest.approx(180.0, abs=1e-4)
