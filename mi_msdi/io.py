@@ -147,6 +147,15 @@ class RunFolder:
             raise OutputError(f"--out {f}: holds {', '.join(foreign)}, which the earlier run did not write; "
                               "move them away (or choose a new --out): --overwrite never deletes them")
 
+    def check(self) -> None:
+        """The checks of entering, without creating or locking anything: call it before slow
+        input loading so a bad ``--out`` fails at once."""
+        self._check_final()
+        w = self.work
+        if os.path.lexists(w) and (not os.path.isdir(w) or read_marker(w) is None):
+            raise OutputError(f"{w}: exists and is not an interrupted mi_msdi run (no {MARKER}); "
+                              "move it away or choose another --out")
+
     def _prepare_work(self) -> None:
         w = self.work
         if os.path.lexists(w):

@@ -239,8 +239,9 @@ def test_shipped_prior_loads_and_beats_corruptions():
     assert os.path.getsize(path) <= 25 * 2 ** 20
     from mi_msdi.prior.evaluate import corrupt, denoising_error
 
-    body_X = prior.sample(["a person walks forward", "a person stands still"], steps=20, seed=0)
-    assert torch.isfinite(body_X).all() and body_X.shape == (2, prior.window, DIM)
+    body_X = prior.sample(["a person walks forward", "a person stands still"], frames=80, steps=20, seed=0)
+    assert torch.isfinite(body_X).all() and body_X.shape == (2, 80, DIM)
+    assert prior.max_len == 196 and prior.layout == "hml263"
     ref = np.load(os.path.join(os.path.dirname(path), "prior_eval_windows.npz"))
     X = torch.from_numpy(ref["X"])
     texts = [str(t) for t in ref["texts"]]

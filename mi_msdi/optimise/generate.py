@@ -208,9 +208,11 @@ def load_inputs(o: GenerateOptions):
 def generate(o: GenerateOptions, log=print) -> dict:
     """Run the whole job; returns the metrics. See the module docstring for the outputs."""
     o.validate()
+    run = RunFolder(o.out, o.config(), overwrite=o.overwrite, resume=o.resume, log=log)
+    run.check()  # a bad --out fails before the inputs are loaded
     torch.manual_seed(o.seed)
     inputs = load_inputs(o)
-    with RunFolder(o.out, o.config(), overwrite=o.overwrite, resume=o.resume, log=log) as run:
+    with run:
         return _generate(o, run, inputs, log)
 
 

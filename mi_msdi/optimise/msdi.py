@@ -62,7 +62,7 @@ class MSDIConfig:
     use_contacts: bool = True
     grad_clip: float = 1.0
     checkpoint_every: int = 25
-    log_grads_every: int = 10  # per-term gradient magnitudes on the leg rotations (0: never)
+    log_grads_every: int = 25  # per-term gradient magnitudes on the leg rotations (0: never)
     msds_window: int = 80  # frames of the random crop MSDS scores per iteration (<= the prior's max_len)
     seed: int = 0
     human_points: int = 3000  # vertex subset for the collision test

@@ -15,6 +15,7 @@ import argparse
 import glob
 import io
 import os
+import shutil
 import subprocess
 import sys
 import tarfile
@@ -248,6 +249,23 @@ def bvhtools_sdist_dir(cache: str) -> str:
     return target
 
 
+def ensure_cmu_captures(log=print) -> None:
+    """The CMU BVH files of Debian's ``assimp-testmodels``: installed with apt when missing and we
+    may (root on a Debian/Ubuntu machine), else a clear error."""
+    missing = [f for f in CMU_FILES if not os.path.isfile(os.path.join(CMU_BVH_DIR, f))]
+    if not missing:
+        return
+    if shutil.which("apt-get") and os.geteuid() == 0:
+        log("corpus: installing Debian's assimp-testmodels (the CMU captures 01_01 and 01_03)")
+        subprocess.run(["apt-get", "update", "-qq"], check=False, stdout=subprocess.DEVNULL)
+        subprocess.run(["apt-get", "install", "-y", "-qq", "assimp-testmodels"], check=False,
+                       stdout=subprocess.DEVNULL, env=dict(os.environ, DEBIAN_FRONTEND="noninteractive"))
+    missing = [f for f in CMU_FILES if not os.path.isfile(os.path.join(CMU_BVH_DIR, f))]
+    if missing:
+        raise RuntimeError(f"{CMU_BVH_DIR}/{missing[0]} not found: install Debian's assimp-testmodels "
+                           "(sudo apt-get install assimp-testmodels); it ships the CMU captures 01_01 and 01_03")
+
+
 def load_clips(body: BodyModel, cache: str, log=print) -> list[Clip]:
     clips: list[Clip] = []
     mdir = find_pybullet_motions()
@@ -267,11 +285,9 @@ def load_clips(body: BodyModel, cache: str, log=print) -> list[Clip]:
         m = positions_to_motion(P, fps, body)
         clips.append(Clip(f"bvh/{f[:-4]}", "bvhtools sdist testBvhFiles", m.X, []))
         log(f"  {clips[-1].name}: {len(m)} frames")
+    ensure_cmu_captures(log)
     for f in CMU_FILES:
         path = os.path.join(CMU_BVH_DIR, f)
-        if not os.path.isfile(path):
-            raise RuntimeError(f"{path} not found: install Debian's assimp-testmodels (apt-get install "
-                               "assimp-testmodels); it ships the CMU captures 01_01 and 01_03")
         P, fps = read_bvh_as_smplx(path)
         m = positions_to_motion(P, fps, body)
         clips.append(Clip(f"cmu/{f[:-4]}", "CMU via cgspeed BVH in Debian assimp-testmodels", m.X, []))
