@@ -179,8 +179,6 @@ def describe(X: torch.Tensor, body: BodyModel, stand_height: float) -> list[str]
     """Texts for a window from what the root and feet do: stand / walk / run, direction, turns,
     crouch, jump, stepping up or down."""
     pelvis, heading = facing(X, body)
-    n = len(X)
-    secs = (n - 1) / FPS
     vel = np.diff(pelvis[:, [0, 2]], axis=0) * FPS
     speed = float(np.linalg.norm(vel, axis=1).mean())
     turn = float(np.degrees(heading[-1] - heading[0]))
