@@ -204,8 +204,10 @@ def features_to_motion(f: torch.Tensor, body, fit_iters: int = 0, heading: float
     """Features (N,263) -> motion X (N,135) on ``body``: joints recovered from the features, body
     rotations from the 6D channels, global orientation fitted to the pelvis' children (Kabsch),
     translation from the recovered pelvis; placed at ``origin`` (x, z) facing ``heading``.
-    ``fit_iters`` > 0 then fits all rotations to the recovered joints (Adam), so that where the
-    rotation channels and the positions disagree (sampled features) the positions win."""
+    ``fit_iters`` > 0 then fits the rotations (global orientation and body joints) to the
+    recovered joints (Adam), so that where the rotation channels and the positions disagree
+    (sampled features) the positions win; the root translation stays what the root channels
+    integrate to (the quantity a plan controls)."""
     from .motion import join_X, joint_positions
 
     check_features(f)
@@ -225,16 +227,17 @@ def features_to_motion(f: torch.Tensor, body, fit_iters: int = 0, heading: float
     if fit_iters <= 0:
         return X
     target = J.float()
-    X = X.clone().requires_grad_(True)
-    opt = torch.optim.Adam([X], lr=0.01)
+    root = X[:, :3].clone()
+    rot = X[:, 3:].clone().requires_grad_(True)
+    opt = torch.optim.Adam([rot], lr=0.01)
     for _ in range(fit_iters):
         opt.zero_grad()
-        loss = ((joint_positions(X, body) - target) ** 2).sum(-1).mean()
+        loss = ((joint_positions(torch.cat([root, rot], 1), body) - target) ** 2).sum(-1).mean()
         loss.backward()
         opt.step()
     from .motion import canonical_6d
 
-    return canonical_6d(X.detach())
+    return canonical_6d(torch.cat([root, rot.detach()], 1))
 
 
 def bone_lengths(J: torch.Tensor) -> torch.Tensor:
