@@ -385,7 +385,8 @@ def cmd_train_prior(args) -> int:
 
     train_prior(args.corpus, args.out, MDMConfig(nfeats=DIM, latent_dim=args.latent, ff_size=args.ff,
                                                  num_layers=args.layers, num_heads=args.heads),
-                TrainConfig(steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed), progress=not args.quiet)
+                TrainConfig(steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed, prediction=args.prediction,
+                            p_known=args.p_known), progress=not args.quiet)
     return 0
 
 
@@ -549,6 +550,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--layers", type=POSITIVE, default=4)
     t.add_argument("--heads", type=POSITIVE, default=4)
     t.add_argument("--seed", type=int, default=TrainConfig.seed)
+    t.add_argument("--prediction", choices=("x0", "skip"), default=TrainConfig.prediction,
+                   help="network output: x0 (MDM) or skip (x̂0 = √ᾱ x_t + √(1-ᾱ) F; v-prediction)")
+    t.add_argument("--p-known", type=_float_in(0, 1), default=TrainConfig.p_known,
+                   help="share of training samples given their root velocities clean (0: no root conditioning)")
     t.add_argument("--threads", type=POSITIVE, default=2)
     t.add_argument("--quiet", action="store_true", help="a log line every 100 steps instead of a progress bar")
     t.set_defaults(func=cmd_train_prior)

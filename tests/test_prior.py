@@ -80,6 +80,64 @@ def test_checkpoint_round_trip_and_errors(tiny_prior, tmp_path):
         MotionPrior.load(str(tmp_path / "bad.pt"))
 
 
+def test_checkpoint_keeps_the_parameterisation_and_root_conditioning(tiny_prior, tmp_path):
+    prior, path, _, enc = tiny_prior
+    again = MotionPrior.load(path, text_encoder=enc)
+    assert (again.model.prediction, again.model.root_known) == (TrainConfig.prediction, TrainConfig.p_known > 0)
+    torch.testing.assert_close(again.model.known_embed.weight, prior.model.known_embed.weight, atol=1e-3, rtol=1e-2)
+    ck = torch.load(path, weights_only=False)  # a checkpoint written before either existed: plain MDM
+    del ck["prediction"], ck["known_embed"]
+    torch.save(ck, tmp_path / "old.pt")
+    old = MotionPrior.load(str(tmp_path / "old.pt"), text_encoder=enc)
+    assert (old.model.prediction, old.model.root_known) == ("x0", False)
+    ck["prediction"] = "eps"
+    torch.save(ck, tmp_path / "bad.pt")
+    with pytest.raises(PriorError, match="bad.pt: prediction 'eps'"):
+        MotionPrior.load(str(tmp_path / "bad.pt"), text_encoder=enc)
+
+
+def test_skip_parameterisation_is_the_identity_at_low_noise():
+    from mi_msdi.prior.denoiser import Denoiser
+    from mi_msdi.prior.diffusion import Schedule
+
+    mdm = MDM(MDMConfig(nfeats=FDIM, latent_dim=16, ff_size=32, num_layers=1, num_heads=2, text_dim=8)).eval()
+    torch.nn.init.zeros_(mdm.output_process.poseFinal.weight)
+    torch.nn.init.zeros_(mdm.output_process.poseFinal.bias)  # F = 0
+    sched = Schedule.cosine(1000)
+    x = torch.randn(2, 6, FDIM)
+    t = torch.tensor([0, 600])
+    skip, x0 = Denoiser(mdm, sched, "skip"), Denoiser(mdm, sched, "x0")
+    a = sched.abar(t)[:, None, None]
+    torch.testing.assert_close(skip(x, t), a.sqrt() * x)  # x̂0 = √ᾱ x_t + √(1-ᾱ)·0
+    assert (skip(x, t)[0] - x[0]).abs().max() < 1e-4 and x0(x, t).abs().max() == 0
+    with pytest.raises(ValueError, match="prediction"):
+        Denoiser(mdm, sched, "eps")
+
+
+def test_known_root_channels_condition_the_network():
+    from mi_msdi.body import features as hml
+    from mi_msdi.prior.denoiser import Denoiser, KnownRoot
+    from mi_msdi.prior.diffusion import Schedule
+
+    torch.manual_seed(0)
+    mdm = MDM(MDMConfig(nfeats=FDIM, latent_dim=16, ff_size=32, num_layers=1, num_heads=2, text_dim=8)).eval()
+    net = Denoiser(mdm, Schedule.cosine(1000), "skip", root_known=True)
+    x = torch.randn(2, 6, FDIM)
+    t = torch.tensor([300, 300])
+    known = torch.ones(2, 6, 4)
+    torch.testing.assert_close(net(x, t, known=known), net(x, t))  # zero-initialised: starts as plain MDM
+    torch.nn.init.normal_(net.known_embed.weight)
+    assert not torch.allclose(net(x, t, known=known), net(x, t))  # the mask reaches the tokens
+    value = torch.randn(2, 6, 4)
+    y = x.clone()
+    y[..., hml.ROOT] += 5.0  # what x_t holds in the known channels does not matter: the plan's value is used
+    call = KnownRoot(net, value, known)
+    torch.testing.assert_close(call(x, t), call(y, t))
+    text = torch.randn(2, 8)  # classifier-free guidance doubles the batch
+    assert call(torch.cat([x, x]), torch.cat([t, t]), torch.cat([text, text]),
+                torch.tensor([False, False, True, True])).shape == (4, 6, FDIM)
+
+
 def test_training_is_deterministic(tiny_prior, tmp_path):
     _, _, corpus, enc = tiny_prior
     cfg = MDMConfig(nfeats=FDIM, latent_dim=32, ff_size=64, num_layers=1, num_heads=2, text_dim=8)
@@ -112,8 +170,10 @@ def test_geometric_losses_vanish_on_the_target_and_see_sliding_feet(tiny_prior):
 
 def test_msds_gradient_is_w_times_x_minus_x0_through_the_features(tiny_prior, mannequin):
     prior, _, _, enc = tiny_prior
-    for weighting in ("sds", "uniform"):
-        guide = MSDS(prior, MSDSConfig(weighting=weighting, guidance=2.5, grad_clip=1e9), mannequin)
+    assert prior.model.root_known
+    for weighting, cond in (("sds", True), ("uniform", False)):
+        guide = MSDS(prior, MSDSConfig(weighting=weighting, guidance=2.5, grad_clip=1e9, condition_root=cond),
+                     mannequin)
         X = Motion.rest(20, transl=(0, 0.9, 0)).X + 0.05 * torch.randn(20, DIM)
         X.requires_grad_(True)
         t = torch.tensor([300])
@@ -124,7 +184,8 @@ def test_msds_gradient_is_w_times_x_minus_x0_through_the_features(tiny_prior, ma
         x = prior.features(X, mannequin)[None]  # an independent pass: x(X) and its Jacobian
         with torch.no_grad():
             x_t = prior.schedule.q_sample(x, t, noise)
-            x0 = prior.denoise(x_t, t, emb, 2.5)
+            known = torch.tensor([1.0, 1.0, 1.0, 0.0]).expand(1, 20, 4)  # root velocities given clean
+            x0 = prior.denoise(x_t, t, emb, 2.5, root=(x[..., :4], known) if cond else None)
             w = WEIGHTINGS[weighting](prior.schedule.abar(t))
         expected, = torch.autograd.grad(x, X, grad_outputs=(w * (x - x0)).detach())
         torch.testing.assert_close(X.grad, expected, atol=1e-5, rtol=1e-4)

@@ -6,7 +6,10 @@ The motion X goes through the body and the HumanML3D-layout features (one autodi
 X -> FK -> features -> normalisation); the loss is the surrogate ``0.5 w(t) ||x − sg(x̂0)||²``
 whose gradient w.r.t. x is exactly ``w(t) (x − x̂0)``, carried back to X by autograd.
 ``feature_weight`` (F,) scales the gradient per feature channel (e.g. 0 on the root height where
-a plan prescribes it). ``__call__`` returns a dict of named values, w(t) is a named strategy, and
+a plan prescribes it). With a root-conditioned prior (``Denoiser.root_known``) the network is
+given the motion's own root velocities clean (``condition_root``): the score is that of the body
+*given* its root, so MSDS shapes the legs to the planned speed and turning instead of pulling the
+root toward what the text alone suggests. ``__call__`` returns a dict of named values, w(t) is a named strategy, and
 t is drawn from a range that can be annealed over the optimisation.
 """
 
@@ -16,6 +19,7 @@ from dataclasses import dataclass
 
 import torch
 
+from ..body import features as hml
 from .prior import MotionPrior
 
 WEIGHTINGS = {
@@ -33,6 +37,7 @@ class MSDSConfig:
     t_range_end: tuple[float, float] | None = (0.02, 0.5)  # annealed to this at the end (None: fixed)
     samples: int = 1  # (t, ε) pairs per call, averaged
     grad_clip: float = 10.0  # clamp of the per-element gradient (normalised units)
+    condition_root: bool = True  # a root-conditioned prior is given the motion's own root velocities
 
     def __post_init__(self):
         if self.weighting not in WEIGHTINGS:
@@ -82,7 +87,11 @@ class MSDS:
             noise = torch.randn(xs.shape, generator=generator)
         with torch.no_grad():
             x_t = self.prior.schedule.q_sample(xs.detach(), ts, noise)
-            x0 = self.prior.denoise(x_t, ts, emb.expand(len(ts), -1), self.cfg.guidance)
+            root = None
+            if self.cfg.condition_root:  # the score of the body given its root (the plan's)
+                known = torch.tensor([1.0, 1.0, 1.0, 0.0]).expand(*xs.shape[:2], 4)
+                root = (xs.detach()[..., hml.ROOT], known)
+            x0 = self.prior.denoise(x_t, ts, emb.expand(len(ts), -1), self.cfg.guidance, root=root)
             w = WEIGHTINGS[self.cfg.weighting](self.prior.schedule.abar(ts))[:, None, None]
             grad = w * (xs.detach() - x0)
             grad = torch.nan_to_num(grad, nan=0.0, posinf=0.0, neginf=0.0).clamp(-self.cfg.grad_clip,

@@ -103,7 +103,10 @@ class MDM(nn.Module):
         self.output_process = OutputProcess(cfg.nfeats, d)
 
     def forward(self, x: torch.Tensor, t: torch.Tensor, text: torch.Tensor | None = None,
-                uncond: torch.Tensor | None = None, pad_mask: torch.Tensor | None = None) -> torch.Tensor:
+                uncond: torch.Tensor | None = None, pad_mask: torch.Tensor | None = None,
+                token_bias: torch.Tensor | None = None) -> torch.Tensor:
+        """``token_bias`` (B,T,D), optional, is added to the frame tokens before the positional
+        encoding (how :class:`mi_msdi.prior.prior.Denoiser` marks known channels)."""
         B = x.shape[0]
         emb = self.embed_timestep(t)  # (1,B,D)
         if text is not None:
@@ -113,7 +116,10 @@ class MDM(nn.Module):
             if self.training and self.cfg.cond_mask_prob > 0:
                 keep = keep * (torch.rand(B, 1, device=x.device) >= self.cfg.cond_mask_prob).float()
             emb = emb + self.embed_text(text * keep)[None]
-        h = torch.cat([emb, self.input_process(x)], 0)  # (1+T,B,D)
+        tokens = self.input_process(x)  # (T,B,D)
+        if token_bias is not None:
+            tokens = tokens + token_bias.permute(1, 0, 2)
+        h = torch.cat([emb, tokens], 0)  # (1+T,B,D)
         h = self.sequence_pos_encoder(h)
         if pad_mask is not None:  # (B,T) True = padding
             pad_mask = torch.cat([torch.zeros(B, 1, dtype=torch.bool, device=x.device), pad_mask], 1)

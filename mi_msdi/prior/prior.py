@@ -23,6 +23,7 @@ import torch
 
 from ..body import features as hml
 from ..body.motion import FPS
+from .denoiser import Denoiser, KnownRoot, impose_known
 from .diffusion import Inpaint, Schedule, guided_x0, sample
 from .model import MDM, MDMConfig
 from .text import MiniLMEncoder, TextEncoder
@@ -42,7 +43,7 @@ def default_checkpoint() -> str:
 
 @dataclass
 class TrainConfig:
-    steps: int = 5500  # about 50 min on the 2 CPU cores (batch 32, mostly 40..100 frames)
+    steps: int = 5000  # 39-60 min on the 2 CPU cores, depending on the machine (batch 32, mostly 40..100 frames)
     batch: int = 32
     lr: float = 4e-4
     weight_decay: float = 0.0
@@ -58,6 +59,9 @@ class TrainConfig:
     lambda_pos: float = 10.0  # joints recovered from x̂0 vs from x0 (m², root-relative)
     lambda_vel: float = 100.0  # their per-frame velocities (m² per frame)
     lambda_fc: float = 300.0  # foot velocity where the data's contact label is on (m² per frame)
+    prediction: str = "x0"  # network output: "x0" (MDM) or "skip" (x̂0 = √ᾱ x_t + √(1-ᾱ) F), see denoiser.py
+    p_known: float = 0.5  # share of samples whose root velocities are given clean (0: no root conditioning)
+    p_known_height: float = 0.5  # ... of those, the share that also get the root height
 
 
 def feature_stats(F: torch.Tensor, lengths: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -114,15 +118,17 @@ class MotionPrior:
 
     layout = LAYOUT
 
-    def __init__(self, model: MDM, mean: torch.Tensor, std: torch.Tensor, max_len: int,
+    def __init__(self, model: MDM | Denoiser, mean: torch.Tensor, std: torch.Tensor, max_len: int,
                  text_encoder: TextEncoder | None = None, info: dict | None = None):
         if model.cfg.nfeats != hml.DIM or mean.shape[-1] != hml.DIM:
             raise PriorError(f"the prior must use the {LAYOUT} feature layout ({hml.DIM} features), got "
                              f"{model.cfg.nfeats}")
+        self.schedule = Schedule.cosine(1000)
+        if isinstance(model, MDM):
+            model = Denoiser(model, self.schedule)
         self.model = model.eval()
         self.mean, self.std = mean.float(), std.float()
         self.max_len = int(max_len)
-        self.schedule = Schedule.cosine(1000)
         self._text = text_encoder
         self.info = info or {}
 
@@ -153,9 +159,14 @@ class MotionPrior:
 
     # -- denoising -------------------------------------------------------------------------------
     def denoise(self, x_t: torch.Tensor, t: torch.Tensor, text_emb: torch.Tensor | None,
-                guidance: float = 2.5) -> torch.Tensor:
-        """x0 prediction (normalised) for x_t (B,T,F) at timesteps t (B,)."""
-        return guided_x0(self.model, x_t, t, text_emb, guidance)
+                guidance: float = 2.5, root: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
+        """x0 prediction (normalised) for x_t (B,T,F) at timesteps t (B,). ``root`` = (value, known),
+        both (B,T,4): clean root channels (normalised) given to a root-conditioned network where
+        ``known`` is 1 (ignored by a network trained without them)."""
+        net = self.model
+        if root is not None and self.model.root_known:
+            net = KnownRoot(self.model, *root)
+        return guided_x0(net, x_t, t, text_emb, guidance)
 
     def _sample_window(self, emb, frames, guidance, steps, eta, control, known, gen):
         """One window (B,frames,F) normalised; ``known`` (value, mask) of full features to keep."""
@@ -170,7 +181,11 @@ class MotionPrior:
             value = km * kv + (1 - km) * value
             mask = torch.maximum(mask, km)
         inpaint = Inpaint(self.normalise(value) * (mask > 0), mask) if mask.any() else None
-        return sample(self.model, self.schedule, (B, frames, hml.DIM), emb, guidance=guidance, steps=steps,
+        net = self.model
+        if control is not None and self.model.root_known:  # the network is told the plan's root
+            known = (mask[..., hml.ROOT] > 0.5).float()
+            net = KnownRoot(self.model, inpaint.value[..., hml.ROOT], known)
+        return sample(net, self.schedule, (B, frames, hml.DIM), emb, guidance=guidance, steps=steps,
                       eta=eta, inpaint=inpaint, generator=gen)
 
     def sample_features(self, text: str | list[str], frames: int | None = None, n: int = 1, guidance: float = 2.5,
@@ -237,9 +252,12 @@ class MotionPrior:
         from ..io import atomic_write_bytes
 
         buf = io.BytesIO()
-        state = {k: v.half() if v.is_floating_point() else v for k, v in self.model.state_dict().items()
-                 if k not in ("sequence_pos_encoder.pe", "embed_timestep.sequence_pos_encoder.pe")}
-        torch.save({"format": FORMAT, "layout": LAYOUT, "config": self.model.cfg.to_dict(), "state_dict": state,
+        half = lambda sd: {k: v.half() if v.is_floating_point() else v for k, v in sd.items()  # noqa: E731
+                           if k not in ("sequence_pos_encoder.pe", "embed_timestep.sequence_pos_encoder.pe")}
+        net = self.model
+        extra = half(net.known_embed.state_dict()) if net.root_known else None
+        torch.save({"format": FORMAT, "layout": LAYOUT, "config": net.cfg.to_dict(),
+                    "state_dict": half(net.mdm.state_dict()), "prediction": net.prediction, "known_embed": extra,
                     "mean": self.mean, "std": self.std, "max_len": self.max_len, "fps": FPS,
                     "text_encoder": getattr(self._text, "name", "all-MiniLM-L6-v2"), "info": self.info}, buf)
         atomic_write_bytes(path, buf.getvalue())
@@ -270,7 +288,14 @@ class MotionPrior:
         if missing or unexpected:
             raise PriorError(f"{path}: checkpoint does not match its config (missing {missing[:3]}, "
                              f"unexpected {unexpected[:3]})")
-        return cls(model, ck["mean"], ck["std"], ck["max_len"], text_encoder, ck.get("info", {}))
+        known = ck.get("known_embed")
+        try:
+            net = Denoiser(model, Schedule.cosine(1000), ck.get("prediction", "x0"), root_known=known is not None)
+        except ValueError as e:
+            raise PriorError(f"{path}: {e}") from None
+        if known is not None:
+            net.known_embed.load_state_dict({k: v.float() for k, v in known.items()})
+        return cls(net, ck["mean"], ck["std"], ck["max_len"], text_encoder, ck.get("info", {}))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -332,12 +357,12 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
     table = enc(vocab)
     vocab_idx = {p: i for i, p in enumerate(vocab)}
     choices = [[vocab_idx[p] for p in ts] for ts in texts]
-    model = MDM(model_cfg)
+    sched = Schedule.cosine(1000)
+    model = Denoiser(MDM(model_cfg), sched, cfg.prediction, root_known=cfg.p_known > 0)
     ema = copy.deepcopy(model).eval()
     for p in ema.parameters():
         p.requires_grad_(False)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    sched = Schedule.cosine(1000)
     gen = torch.Generator().manual_seed(cfg.seed)
     start, history = 0, []
     resume = out + ".resume"
@@ -375,7 +400,14 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
         emb = table[pick]
         t = torch.randint(0, sched.T, (cfg.batch,), generator=gen)
         noise = torch.randn(x0.shape, generator=gen)
-        pred = model(sched.q_sample(x0, t, noise), t, emb, pad_mask=~valid)
+        x_t = sched.q_sample(x0, t, noise)
+        known = None
+        if model.root_known:  # root velocities (and sometimes the height) given clean, as a plan gives them
+            vel = (torch.rand(cfg.batch, generator=gen) < cfg.p_known).float()
+            height = vel * (torch.rand(cfg.batch, generator=gen) < cfg.p_known_height).float()
+            known = torch.stack([vel, vel, vel, height], 1)[:, None, :].expand(-1, L, -1)
+            x_t = impose_known(x_t, x0[..., hml.ROOT], known)
+        pred = model(x_t, t, emb, pad_mask=~valid, known=known)
         w = valid.float()[..., None]
         mse = (((pred - x0) ** 2) * w).sum() / (w.sum() * x0.shape[-1])
         geo = geometric_losses(pred, x0, valid, mean, std)
