@@ -75,6 +75,36 @@ def test_foot_lock_pins_the_contact_foot_only(mannequin):
     torch.testing.assert_close((J2[:, 4] - J2[:, 1]).norm(dim=-1), (J[:, 4] - J[:, 1]).norm(dim=-1), atol=1e-5, rtol=0)
 
 
+def test_foot_lock_puts_contact_soles_on_the_ground_under_them(mannequin):
+    from mi_msdi.optimise.footlock import floor
+
+    n = 30
+    pose = torch.zeros(n, 63, dtype=torch.float64)
+    pose[:, 3 * 3] = 0.6  # left knee (joint 4) bent: room to reach a lower target
+    pose[:, 4 * 3] = 0.6
+    pose[:, 0] = -0.3  # left hip flexed against it, so the foot stays under the body
+    pose[:, 3] = -0.3
+    lift = mannequin.rest_joints()[7:9, 1] - mannequin.rest_vertices()[:, 1].min()  # ankle above the sole
+    X = X_from_axis_angle(np.array([[0.0, 0.9, 0.0]] * n), np.zeros((n, 3)), pose.numpy()).float()
+    J = joint_positions(X, mannequin)
+    X[:, 1] -= float((J[:, 7:9, 1] - lift).max()) + 0.06  # the ankles 6 cm or more too low: soles in the floor
+    J = joint_positions(X, mannequin)
+    contact = torch.ones(n, 2, dtype=torch.bool)
+    Y = foot_lock(X, mannequin, contact, ground=floor)
+    J2 = joint_positions(Y, mannequin)
+    assert (J[10:20, 7:9, 1] - lift).abs().min() > 0.05
+    assert (J2[10:20, 7:9, 1] - lift).abs().max() < 2e-3  # soles on y = 0 where fully blended in
+    box = lambda xz: torch.where(xz[:, 0] > 0, 0.04, 0.0)  # noqa: E731  a 4 cm plate under +x (the left foot)
+    J3 = joint_positions(foot_lock(X, mannequin, contact, ground=box), mannequin)
+    left = 7 if float(J[0, 7, 0]) > 0 else 8
+    other = 15 - left
+    assert abs(float(J3[15, left, 1] - lift[left - 7]) - 0.04) < 2e-3
+    assert abs(float(J3[15, other, 1] - lift[other - 7])) < 2e-3
+    far = lambda xz: torch.full((len(xz),), -1.0)  # noqa: E731  beyond max_lift: left where it is
+    torch.testing.assert_close(joint_positions(foot_lock(X, mannequin, contact, ground=far), mannequin)[15, 7:9],
+                               joint_positions(foot_lock(X, mannequin, contact), mannequin)[15, 7:9])
+
+
 # -- metrics ----------------------------------------------------------------------------------------
 
 def _feet_track(n, left, right, pelvis_speed=1.0, toe_height=0.0):
@@ -128,3 +158,19 @@ def test_heading_error():
     assert M.heading_error(J, np.zeros(n)) == pytest.approx(0.0, abs=1e-6)
     assert M.heading_error(J, np.full(n, math.radians(30))) == pytest.approx(30.0, abs=1e-4)
     assert M.heading_error(J, np.full(n, math.pi)) == pytest.approx(180.0, abs=1e-4)
+
+
+def test_plan_ground_is_the_top_the_plan_stands_on_and_the_floor_elsewhere():
+    from types import SimpleNamespace
+
+    from mi_msdi.assets.objects import procedural_object
+    from mi_msdi.optimise.generate import plan_ground
+
+    box = procedural_object("box", position=(1.0, 0.0, 2.0), count=100)
+    table = procedural_object("table", position=(-2.0, 0.0, 0.0), count=100)
+    box.name, table.name = "box", "table"
+    traj = SimpleNamespace(plan=SimpleNamespace(contacts=[SimpleNamespace(kind="feet_on_top", object="box")]))
+    ground = plan_ground(traj, [box, table])
+    h = ground(torch.tensor([[1.0, 2.0], [-2.0, 0.0], [5.0, 5.0]]))
+    assert h[0] == pytest.approx(box.support_height(), abs=1e-6) and h[0] > 0.1
+    assert h[1] == 0 and h[2] == 0  # the table is not stood on; open floor

@@ -1,7 +1,9 @@
 """Final foot-lock pass: pin each foot where it is in contact, with two-bone leg IK.
 
 For every contact segment of a foot (consecutive frames labelled in contact), the ankle's target is
-its mean position over the segment (the foot stays where it was put down); the target is blended
+its mean position over the segment (the foot stays where it was put down) and, with ``ground``, at
+the height that puts the sole on the surface under it (the floor, or the top of a box the plan
+stands on) when that is within ``max_lift`` of where the foot is; the target is blended
 in and out over ``blend`` frames at the segment's ends so that lift-off and landing do not pop.
 Each leg is then solved analytically: hip fixed, thigh and shin lengths kept, the knee in the
 leg's original bending plane (its original knee as the pole), the foot's world orientation kept.
@@ -9,6 +11,8 @@ Pure torch on X (N,135); the first 22 joints' world rotations are composed from 
 """
 
 from __future__ import annotations
+
+from typing import Callable
 
 import torch
 
@@ -45,8 +49,14 @@ def world_rotations(X: torch.Tensor) -> torch.Tensor:
     return torch.stack(R, 1)
 
 
-def contact_targets(ankle: torch.Tensor, contact: torch.Tensor, blend: int = 3) -> tuple[torch.Tensor, torch.Tensor]:
-    """Ankle positions (N,3) and contact labels (N,) bool -> (target (N,3), weight (N,) in [0,1])."""
+Ground = Callable[[torch.Tensor], torch.Tensor]  # (M,2) floor positions (x, z) -> (M,) surface heights
+
+
+def contact_targets(ankle: torch.Tensor, contact: torch.Tensor, blend: int = 3, ground: Ground | None = None,
+                    lift: float = 0.0, max_lift: float = 0.2) -> tuple[torch.Tensor, torch.Tensor]:
+    """Ankle positions (N,3) and contact labels (N,) bool -> (target (N,3), weight (N,) in [0,1]).
+    With ``ground``, a segment's target height is the surface height under its mean position plus
+    ``lift`` (the ankle's height above the sole), unless that is more than ``max_lift`` away."""
     n = len(ankle)
     target = ankle.clone()
     weight = torch.zeros(n, dtype=ankle.dtype)
@@ -59,6 +69,10 @@ def contact_targets(ankle: torch.Tensor, contact: torch.Tensor, blend: int = 3) 
         while e < n and contact[e]:
             e += 1
         target[k:e] = ankle[k:e].mean(0)
+        if ground is not None:
+            y = float(ground(target[k:k + 1, [0, 2]])[0]) + lift
+            if abs(y - float(target[k, 1])) <= max_lift:
+                target[k:e, 1] = y
         ramp = torch.ones(e - k, dtype=ankle.dtype)
         r = min(blend, (e - k) // 2)
         if r > 0:
@@ -82,16 +96,26 @@ def solve_leg(H, K, A, T):
     return H + l1[:, None] * (cos_a[:, None] * u + (1 - cos_a ** 2).clamp_min(0).sqrt()[:, None] * w), H + d[:, None] * u
 
 
+def floor(xz: torch.Tensor) -> torch.Tensor:
+    """The ground of an empty scene: y = 0 everywhere."""
+    return torch.zeros(len(xz), dtype=xz.dtype)
+
+
 @torch.no_grad()
-def foot_lock(X: torch.Tensor, body, contact: torch.Tensor, blend: int = 3) -> torch.Tensor:
-    """X (N,135) with ``contact`` (N,2) bool (left, right foot) -> X with the contact feet pinned."""
+def foot_lock(X: torch.Tensor, body, contact: torch.Tensor, blend: int = 3, ground: Ground | None = None,
+              max_lift: float = 0.2) -> torch.Tensor:
+    """X (N,135) with ``contact`` (N,2) bool (left, right foot) -> X with the contact feet pinned
+    (and, with ``ground``, their soles put on the surface under them)."""
     X = X.clone()
     J = joint_positions(X, body)
+    sole = float(body.rest_vertices()[:, 1].min())
+    rest = body.rest_joints()
     R = world_rotations(X)
     t, o6, p6 = split_X(X)
     local = rotation_6d_to_matrix(p6).clone()  # (N,21,3,3); joint j at index j-1
     for side, (h, k, a) in enumerate(LEGS):
-        target, weight = contact_targets(J[:, a], contact[:, side].bool(), blend)
+        target, weight = contact_targets(J[:, a], contact[:, side].bool(), blend, ground,
+                                         float(rest[a, 1]) - sole, max_lift)
         if not (weight > 0).any():
             continue
         T = weight[:, None] * target + (1 - weight[:, None]) * J[:, a]

@@ -127,9 +127,27 @@ def coarse_motion(prior: MotionPrior, traj: Trajectory, body: BodyModel, steps: 
     return X[0]
 
 
+def plan_ground(traj: Trajectory, objects):
+    """The surface feet stand on: the floor (y = 0), and the support surface of each object the
+    plan puts the feet on top of, over its footprint. ``(M,2) xz -> (M,)`` heights."""
+    names = {c.object for c in traj.plan.contacts if c.kind == "feet_on_top"}
+    tops = [(torch.as_tensor(o.aabb[0][[0, 2]]), torch.as_tensor(o.aabb[1][[0, 2]]), o.support_height())
+            for o in objects if o.name in names]
+
+    def ground(xz: torch.Tensor) -> torch.Tensor:
+        h = torch.zeros(len(xz), dtype=xz.dtype)
+        for lo, hi, top in tops:
+            inside = ((xz >= lo.to(xz.dtype)) & (xz <= hi.to(xz.dtype))).all(-1)
+            h = torch.where(inside, torch.clamp_min(h, top), h)
+        return h
+
+    return ground
+
+
 def lock_feet(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects, contact: torch.Tensor | None):
     """The final foot-lock pass; ``contact`` (N,4) is the optimiser's estimate of the prior's foot
-    contacts (else HumanML3D's rule on X). Returns the locked motion and the gait figures before
+    contacts (else HumanML3D's rule on X); contact soles are put on the floor or on the top the
+    plan stands on (:func:`plan_ground`). Returns the locked motion and the gait figures before
     and after it."""
     from ..body import features as hml
     from ..metrics.evaluate import gait_figures
@@ -140,7 +158,7 @@ def lock_feet(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects, conta
             contact = hml.motion_to_features(X, body)[:, hml.CONTACTS]
     ankles = contact[:, [0, 2]] > 0.5  # left ankle 7, right ankle 8
     before = gait_figures(X, body)
-    Y = foot_lock(X, body, ankles)
+    Y = foot_lock(X, body, ankles, ground=plan_ground(traj, objects))
     return Y, {"before": before, "after": gait_figures(Y, body), "contact_frames": ankles.sum(0).tolist()}
 
 
