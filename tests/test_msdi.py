@@ -112,3 +112,16 @@ def test_kill_and_resume_gives_the_same_motion(mannequin, tmp_path):
     resumed, hist = MSDIOptimizer(problem, cfg).run(X0, checkpoint=ck, resume=True, progress=False)
     assert len(hist) == 12
     torch.testing.assert_close(resumed, full, atol=1e-6, rtol=0)
+
+
+def test_msds_ignores_heights_where_the_plan_prescribes_them(mannequin):
+    """A seated or airborne pelvis (height prescribed) is not pulled back to standing height by the
+    prior through the root height or the joint heights of HumanML3D's positions."""
+    from mi_msdi.body import features as hml
+
+    _, traj, _ = _through_box(mannequin)
+    traj.height_known[30:] = True  # e.g. sitting down over the last 10 frames
+    w = MSDIOptimizer(MSDIProblem(mannequin, "x", traj, [], prior=None), MSDIConfig(iterations=1)).feature_weight
+    ys = list(range(hml.RIC.start + 1, hml.RIC.stop, 3))
+    assert w[30:, 3].eq(0).all() and w[30:][:, ys].eq(0).all()
+    assert w[:30].eq(1).all() and w[30:, hml.ROT].eq(1).all() and w[30:, hml.RIC.start].eq(1).all()

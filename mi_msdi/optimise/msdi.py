@@ -137,17 +137,20 @@ class MSDIOptimizer:
         self.feature_weight = self._msds_feature_weight()
 
     def _msds_feature_weight(self) -> torch.Tensor:
-        """(N,263): 0 on the root height where the plan prescribes it, and on every joint height
-        while the feet stand on an object (the prior would pull them to the floor)."""
+        """(N,263): 0 on the root height where the plan prescribes it (flight, steps, sitting),
+        and on every joint height there and while the feet stand on an object: HumanML3D's joint
+        positions keep their height above the floor, so the prior would pull a seated or raised
+        body back to standing height through them (measured: a seated pelvis 0.14 m above the
+        plan)."""
         from ..body import features as hml
 
         n = len(self.r_plan)
         w = torch.ones(n, hml.DIM)
         known = torch.tensor(self.p.trajectory.height_known)
         w[known, 3] = 0.0
-        on_top = self.support[0] > 0
+        free = (self.support[0] > 0) | known
         ys = torch.arange(hml.RIC.start + 1, hml.RIC.stop, 3)
-        w[on_top.nonzero().flatten()[:, None], ys[None]] = 0.0
+        w[free.nonzero().flatten()[:, None], ys[None]] = 0.0
         return w
 
     def _init_contact(self, X: torch.Tensor) -> None:
