@@ -1,3 +1,4 @@
+import math
 import json
 import threading
 import time
@@ -79,8 +80,37 @@ def test_sit_turns_around_and_lowers_the_pelvis():
     chair = scene.objects[0]
     assert chair.top_height == pytest.approx(0.9, abs=0.01)  # the backrest
     assert chair.support_height == pytest.approx(0.45, abs=0.01)  # the seat, as the chair is built
-    assert 0.0 < traj.pelvis[-1, 1] - chair.support_height <= 0.1
-    assert abs(traj.heading[-1] - traj.heading[-26] - np.pi) < 0.2
+    assert traj.pelvis[-1, 1] - chair.support_height == pytest.approx(scene.seat_offset, abs=1e-6)
+    step = traj.pelvis[-27, [0, 2]] - traj.pelvis[-30, [0, 2]]  # walking in, before the turn
+    walking = math.atan2(step[0], step[1])
+    assert abs(abs(math.remainder(traj.heading[-1] - walking, 2 * math.pi)) - np.pi) < 0.2  # turned around
+    scene.seat_offset = 0.19  # the body's own (BodyModel.seat_offset: the mannequin's is ~0.19 m)
+    assert refine(plan_builtin(scene), scene).pelvis[-1, 1] - chair.support_height == pytest.approx(0.19, abs=1e-6)
+    with pytest.raises(PlanError, match="seat_offset"):
+        SceneDescription("sit", seat_offset=-0.1)
+
+
+def test_sit_comes_from_the_open_side_and_ends_with_the_back_to_the_backrest():
+    """The chair at z = 2 faces +Z (its backrest toward the start): the path goes round it, comes
+    in from the front and the body faces away from the backrest when seated."""
+    scene = scene_with("sit on the chair", "chair")
+    chair = scene.objects[0]
+    assert chair.front == pytest.approx((0.0, 1.0), abs=0.05)
+    traj = refine(plan_builtin(scene), scene)
+    assert abs(math.remainder(traj.heading[-1] - 0.0, 2 * math.pi)) < 0.2  # facing +Z, the backrest behind
+    inside = [i for i, p in enumerate(traj.pelvis[:, [0, 2]]) if point_in_rect(p, inflated_rects(scene, 0.3)[0])]
+    assert inside and min(inside) > traj.frames // 2 and traj.pelvis[min(inside) - 1, 2] > 2.2  # entered from +Z
+    turned = procedural_object("chair", position=(0.0, 0.0, 2.0), yaw=math.pi)  # backrest away from the start
+    scene2 = SceneDescription("sit on the chair", (0.0, 0.0), 0.0, [ObjectInfo.from_object(turned)])
+    traj2 = refine(plan_builtin(scene2), scene2)
+    assert abs(math.remainder(traj2.heading[-1] - math.pi, 2 * math.pi)) < 0.2 and traj2.frames < traj.frames
+
+
+def test_seat_offset_of_the_mannequin(mannequin):
+    """Seated upright, the mannequin's pelvis joint is ~0.19 m above its buttocks' lowest point."""
+    off = mannequin.seat_offset()
+    assert 0.12 < off < 0.26
+    assert off < float(mannequin.rest_joints()[0, 1] - mannequin.rest_vertices()[:, 1].min()) / 3
 
 
 def test_unknown_instruction_and_missing_object():

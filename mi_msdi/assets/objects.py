@@ -87,6 +87,22 @@ class SceneObject:
                     tops.append(pts[m, 1].max())
         return float(np.median(tops)) if tops else float(hi[1])
 
+    def seat_front(self, seed: int = 0) -> tuple[float, float] | None:
+        """The floor direction (x, z) a seat opens toward: away from its backrest (the surface
+        rising more than 15 cm above the seat, when it sits to one side of the footprint); None
+        for objects without one (a box, a stool, a table)."""
+        pts, _ = self.surface_points(20000, seed=seed)
+        high = pts[pts[:, 1] > self.support_height(seed=seed) + 0.15]
+        lo, hi = self.aabb
+        if len(high) < 0.02 * len(pts):
+            return None
+        off = (high[:, [0, 2]].mean(0) - (lo + hi)[[0, 2]] / 2) / np.maximum((hi - lo)[[0, 2]] / 2, 1e-6)
+        if np.linalg.norm(off) < 0.4:  # spread over the whole top: not a backrest
+            return None
+        d = -off * (hi - lo)[[0, 2]] / 2
+        d /= np.linalg.norm(d)
+        return float(d[0]), float(d[1])
+
     def footprint(self) -> np.ndarray:
         """(4,2) x/z rectangle of the bounding box, counter-clockwise."""
         lo, hi = self.aabb

@@ -11,6 +11,7 @@ joints 0..21 in both models), faces (F,3) and vertex normals (B,V,3).
 
 from __future__ import annotations
 
+import math
 import os
 import pickle
 from dataclasses import dataclass
@@ -121,6 +122,25 @@ class BodyModel:
     def floor_offset(self, betas=None) -> float:
         """Height to add to ``transl.y`` so that the rest-pose soles touch y = 0."""
         return float(-self.rest_vertices(betas)[:, 1].min())
+
+    @torch.no_grad()
+    def seat_offset(self, betas=None) -> float:
+        """Height of the pelvis joint above the seat surface when seated upright (hips and knees
+        bent 90°): the pelvis minus the lowest vertex of the buttocks and thighs (the vertices
+        within the hips' width, from 15 cm behind to 20 cm in front of the hips)."""
+        from .motion import X_from_axis_angle, body_inputs
+
+        pose = torch.zeros(1, 21, 3, dtype=torch.float64)
+        pose[0, 0, 0] = pose[0, 1, 0] = -math.pi / 2  # hips flexed (thighs forward)
+        pose[0, 3, 0] = pose[0, 4, 0] = math.pi / 2  # knees
+        X = X_from_axis_angle(np.zeros((1, 3)), np.zeros((1, 3)), pose.reshape(1, 63).numpy()).float()
+        inputs = body_inputs(X)
+        V = self(*inputs, betas=betas).vertices[0]
+        J = self.joints(*inputs, betas=betas)[0]
+        hip_z = float(J[1:3, 2].mean())
+        width = float((J[1, 0] - J[2, 0]).abs()) / 2 + 0.08
+        sel = (V[:, 2] > hip_z - 0.15) & (V[:, 2] < hip_z + 0.2) & ((V[:, 0] - J[0, 0]).abs() < width)
+        return float(J[0, 1] - V[sel, 1].min())
 
     def _betas(self, betas, B, dtype):
         if betas is None:

@@ -131,7 +131,9 @@ def body_penetration(X: torch.Tensor, body, objects, points: int = 3000, every: 
 def contact_targets(X: torch.Tensor, body, traj, objects) -> dict[str, float]:
     """How well the end pose meets the plan's contact on an object: for feet on top, the height of
     the lowest sole vertex above the support surface (m; the target is 0) and whether the feet are
-    over the footprint; for sitting, the pelvis height above the seat surface (target 0..0.1 m)."""
+    over the footprint; for sitting, the pelvis height above the seat surface and ``seat_gap``, the
+    same less the body's seated pelvis offset (:meth:`BodyModel.seat_offset`): 0 when the
+    buttocks rest on the seat, negative when they go through it."""
     c = next((c for c in traj.plan.contacts if c.kind in ("feet_on_top", "pelvis_on_seat")), None)
     obj = next((o for o in objects if c is not None and o.name == c.object), None)
     if obj is None:
@@ -139,7 +141,8 @@ def contact_targets(X: torch.Tensor, body, traj, objects) -> dict[str, float]:
     support = obj.support_height()
     end = body(*body_inputs(X[-1:])).vertices[0].numpy()
     if c.kind == "pelvis_on_seat":
-        return {"pelvis_above_seat": float(X[-1, 1] + body.rest_joints()[0, 1] - support)}
+        above = float(X[-1, 1] + body.rest_joints()[0, 1] - support)
+        return {"pelvis_above_seat": above, "seat_gap": above - body.seat_offset()}  # gap: buttocks above the seat
     lo, hi = obj.aabb
     feet = end[end[:, 1] < end[:, 1].min() + 0.05]
     over = np.all((feet[:, [0, 2]] >= lo[[0, 2]]) & (feet[:, [0, 2]] <= hi[[0, 2]]), axis=1).mean()

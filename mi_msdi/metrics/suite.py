@@ -33,7 +33,7 @@ VARIANTS = {"MSDI": {}, "no-msds": {"use_msds": False}, "no-collision": {"use_co
 METRICS = ["planted", "steps_per_s", "skating_omnicontrol", "foot_skating", "heading_error_deg",
            "object_penetration_max", "floor_penetration_max", "end_error_3d", "frozen_legs", "plausibility", "jerk",
            "pose_variation", "trajectory_error", "seconds"]
-CONTACT = ["feet_above_support", "pelvis_above_seat"]  # only for the prompts with such a contact
+CONTACT = ["feet_above_support", "pelvis_above_seat", "seat_gap"]  # only for the prompts with such a contact
 COMPARE = {"skating_omnicontrol": "lower", "planted": "higher", "object_penetration_max": "lower"}
 
 

@@ -84,14 +84,15 @@ def contact_targets(ankle: torch.Tensor, contact: torch.Tensor, blend: int = 3, 
     return target, weight
 
 
-def solve_leg(H, K, A, T):
-    """Two-bone IK: hip H, knee K, ankle A (N,3) and ankle targets T (N,3) -> new knee K' (N,3),
-    with the thigh and shin lengths kept and the knee on the side of its original pole."""
+def solve_leg(H, K, A, T, pole=None):
+    """Two-bone IK: hip H, knee K, ankle A (N,3) and ankle targets T (N,3) -> new knee K' (N,3)
+    and ankle A' (N,3), with the thigh and shin lengths kept and the knee on the side of ``pole``
+    (N,3) (default: its original side, K - H)."""
     l1, l2 = (K - H).norm(dim=-1), (A - K).norm(dim=-1)
     d = (T - H).norm(dim=-1).clamp((l1 - l2).abs() + 1e-4, l1 + l2 - 1e-4)
     u = _unit(T - H)
     cos_a = ((l1 ** 2 + d ** 2 - l2 ** 2) / (2 * l1 * d)).clamp(-1, 1)
-    pole = K - H
+    pole = K - H if pole is None else pole
     w = _unit(pole - (pole * u).sum(-1, keepdim=True) * u)
     return H + l1[:, None] * (cos_a[:, None] * u + (1 - cos_a ** 2).clamp_min(0).sqrt()[:, None] * w), H + d[:, None] * u
 
@@ -119,13 +120,43 @@ def foot_lock(X: torch.Tensor, body, contact: torch.Tensor, blend: int = 3, grou
         if not (weight > 0).any():
             continue
         T = weight[:, None] * target + (1 - weight[:, None]) * J[:, a]
-        K2, A2 = solve_leg(J[:, h], J[:, k], J[:, a], T)
-        d1 = rotation_between(J[:, k] - J[:, h], K2 - J[:, h])
-        R_hip = d1 @ R[:, h]
-        d2 = rotation_between((d1 @ (J[:, a] - J[:, k])[..., None])[..., 0], A2 - K2)
-        R_knee = d2 @ d1 @ R[:, k]
-        parent = R[:, PARENTS22[h]]
-        local[:, h - 1] = parent.transpose(-1, -2) @ R_hip
-        local[:, k - 1] = R_hip.transpose(-1, -2) @ R_knee
-        local[:, a - 1] = R_knee.transpose(-1, -2) @ R[:, a]  # the foot keeps its world orientation
+        _pose_leg(local, J, R, (h, k, a), *solve_leg(J[:, h], J[:, k], J[:, a], T))
+    return join_X(t, o6, matrix_to_6d(local))
+
+
+def _pose_leg(local, J, R, leg, K2, A2) -> None:
+    """Write the local rotations (N,21,3,3, in place) that move the leg's knee to K2 and ankle to
+    A2 (N,3) with the hip fixed, by the smallest rotations; the foot keeps its world orientation."""
+    h, k, a = leg
+    d1 = rotation_between(J[:, k] - J[:, h], K2 - J[:, h])
+    R_hip = d1 @ R[:, h]
+    d2 = rotation_between((d1 @ (J[:, a] - J[:, k])[..., None])[..., 0], A2 - K2)
+    R_knee = d2 @ d1 @ R[:, k]
+    local[:, h - 1] = R[:, PARENTS22[h]].transpose(-1, -2) @ R_hip
+    local[:, k - 1] = R_hip.transpose(-1, -2) @ R_knee
+    local[:, a - 1] = R_knee.transpose(-1, -2) @ R[:, a]
+
+
+@torch.no_grad()
+def seated_legs(X: torch.Tensor, body, weight: torch.Tensor, heading: torch.Tensor) -> torch.Tensor:
+    """X (N,135) with the legs bent into a seated pose where ``weight`` (N,) in [0,1] is > 0: each
+    ankle goes toward the floor point a thigh's length in front of its hip along ``heading`` (N,)
+    (thigh forward, shin upright, sole on y = 0), knee forward, blended from where it was by
+    ``weight``. The pose the prior cannot give (no sitting in its data) for a pelvis on a seat."""
+    X = X.clone()
+    J = joint_positions(X, body)
+    R = world_rotations(X)
+    t, o6, p6 = split_X(X)
+    local = rotation_6d_to_matrix(p6).clone()
+    fwd = torch.stack([torch.sin(heading), torch.zeros_like(heading), torch.cos(heading)], 1).to(J.dtype)
+    sole = float(body.rest_vertices()[:, 1].min())
+    rest = body.rest_joints()
+    w = weight.to(J.dtype)[:, None]
+    for h, k, a in LEGS:
+        thigh = (J[:, k] - J[:, h]).norm(dim=-1, keepdim=True)
+        goal = J[:, h] + thigh * fwd
+        goal[:, 1] = float(rest[a, 1]) - sole
+        T = w * goal + (1 - w) * J[:, a]
+        pole = fwd + torch.tensor([0.0, 0.5, 0.0], dtype=J.dtype)  # the knee forward and up
+        _pose_leg(local, J, R, (h, k, a), *solve_leg(J[:, h], J[:, k], J[:, a], T, pole))
     return join_X(t, o6, matrix_to_6d(local))

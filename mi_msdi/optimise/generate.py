@@ -127,6 +127,23 @@ def coarse_motion(prior: MotionPrior, traj: Trajectory, body: BodyModel, steps: 
     return X[0]
 
 
+def seat_legs(X: torch.Tensor, body: BodyModel, traj: Trajectory) -> torch.Tensor:
+    """For a "sit" plan, bend the legs into a seated pose as the planned pelvis goes down onto the
+    seat (weight 0 standing .. 1 seated, :func:`mi_msdi.optimise.footlock.seated_legs`); other
+    plans are returned unchanged. The prior has no sitting in its data: lowered onto a seat with
+    straight legs the body goes through the seat and floor, and the collision term lifts it off."""
+    from .footlock import seated_legs
+
+    if traj.plan.gait != "sit":
+        return X
+    y = traj.pelvis[:, 1]
+    drop = float(y[0] - y[-1])
+    if drop < 0.05:
+        return X
+    w = np.clip((y[0] - y) / drop, 0.0, 1.0) * traj.height_known
+    return seated_legs(X, body, torch.as_tensor(w, dtype=X.dtype), torch.as_tensor(traj.heading, dtype=X.dtype))
+
+
 def plan_ground(traj: Trajectory, objects):
     """The surface feet stand on: the floor (y = 0), and the support surface of each object the
     plan puts the feet on top of, over its footprint. ``(M,2) xz -> (M,)`` heights."""
@@ -249,7 +266,8 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
 
     body, objects, prior, human = inputs
     scene = SceneDescription(o.instruction, (0.0, 0.0), 0.0, [ObjectInfo.from_object(x) for x in objects],
-                             pelvis_height=float(body.rest_joints()[0, 1]) + body.floor_offset())
+                             pelvis_height=float(body.rest_joints()[0, 1]) + body.floor_offset(),
+                             seat_offset=body.seat_offset())
     plan = make_plan(scene, o.llm, check=lambda p: refine(p, scene))
     traj = refine(plan, scene)
     atomic_write_bytes(run.path("plan.json"), json.dumps({"scene": scene.to_json(), **traj.to_json()},
@@ -264,7 +282,7 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
 
         X0 = load_motion(coarse_path).X
     else:
-        X0 = coarse_motion(prior, traj, body, o.sample_steps, o.seed)
+        X0 = seat_legs(coarse_motion(prior, traj, body, o.sample_steps, o.seed), body, traj)
         save_motion(Motion(X0), coarse_path)
     say(f"coarse motion: {len(X0)} frames from the prior along the planned trajectory")
 
@@ -281,6 +299,7 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
     if not torch.isfinite(X).all():
         raise RuntimeError("optimisation produced a non-finite motion; nothing written (rerun with --resume "
                            "after lowering --lr)")
+    X = seat_legs(X, body, traj)  # again: MSDS pulls the legs toward the standing poses it knows
     lock_report = None
     if o.foot_lock:
         contact = opt.contact if not o.prior_only and opt.contact is not None else None

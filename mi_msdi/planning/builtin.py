@@ -138,8 +138,11 @@ def plan_builtin(scene: SceneDescription) -> Plan:
                      [Contact("feet_on_top", 3.0, o.name)])
     if re.search(r"\bsit(s|ting)?\s+(down\s+)?(on|onto|in)\b", text):
         o = need_obj("sit on")
-        a = _approach_point(o, start, 0.5)
-        return plan([start, a, np.array(o.center_xz)], "a person walks forward, turns around and sits down", "sit",
+        c = np.array(o.center_xz)  # in from the side the seat opens to, so the back ends at the backrest
+        side = start if o.front is None else c + 10.0 * np.array(o.front)
+        way = [_approach_point(o, side, 0.5)] if o.front is None else \
+            [_approach_point(o, side, 1.0), _approach_point(o, side, 0.45)]  # a straight last approach
+        return plan([start, *way, c], "a person walks forward, turns around and sits down", "sit",
                      [Contact("pelvis_on_seat", 3.0, o.name)])
     if re.search(r"\b(stand|stands|go|goes|walk|walks|run|runs)\b.*\b(next to|beside|by)\b", text) and obj is not None:
         a = _approach_point(obj, start, 0.45)

@@ -29,6 +29,7 @@ class ObjectInfo:
     aabb_min: tuple[float, float, float]
     aabb_max: tuple[float, float, float]
     support: float | None = None  # height of the surface to sit or stand on (seat, top); None: the top
+    front: tuple[float, float] | None = None  # floor direction (x, z) a seat opens toward (away from its back)
 
     @property
     def top_height(self) -> float:
@@ -52,7 +53,8 @@ class ObjectInfo:
     def from_object(cls, obj) -> "ObjectInfo":
         lo, hi = obj.aabb
         support = obj.support_height() if hasattr(obj, "support_height") else None
-        return cls(obj.name, tuple(map(float, lo)), tuple(map(float, hi)), support)
+        front = obj.seat_front() if hasattr(obj, "seat_front") else None
+        return cls(obj.name, tuple(map(float, lo)), tuple(map(float, hi)), support, front)
 
 
 @dataclass
@@ -63,6 +65,7 @@ class SceneDescription:
     objects: list[ObjectInfo] = field(default_factory=list)
     pelvis_height: float = 0.93  # standing pelvis height above the floor
     fps: float = 20.0
+    seat_offset: float = 0.12  # pelvis joint above the seat surface when seated (the body's own: BodyModel)
 
     def __post_init__(self):
         sx, sz = self.start
@@ -72,15 +75,19 @@ class SceneDescription:
             raise PlanError(f"heading = {self.heading}: expected a finite angle")
         if not (math.isfinite(self.pelvis_height) and 0.2 < self.pelvis_height < 3.0):
             raise PlanError(f"pelvis_height = {self.pelvis_height}: expected a standing height in (0.2, 3) m")
+        if not (math.isfinite(self.seat_offset) and 0.0 <= self.seat_offset < self.pelvis_height):
+            raise PlanError(f"seat_offset = {self.seat_offset}: expected a height in [0, pelvis_height) m")
 
     def to_json(self) -> dict:
         return {"instruction": self.instruction, "fps": self.fps,
                 "human": {"start": {"x": self.start[0], "z": self.start[1]}, "heading_deg": math.degrees(self.heading),
-                          "standing_pelvis_height": self.pelvis_height},
+                          "standing_pelvis_height": self.pelvis_height,
+                          "seated_pelvis_above_seat": self.seat_offset},
                 "floor": {"y": 0.0},
                 "objects": [{"name": o.name, "aabb_min": list(o.aabb_min), "aabb_max": list(o.aabb_max),
                              "footprint_xz": [list(p) for p in o.footprint], "top_height": o.top_height,
-                             "support_height": o.support_height}
+                             "support_height": o.support_height,
+                             **({"seat_front_xz": list(o.front)} if o.front is not None else {})}
                             for o in self.objects]}
 
     def find(self, name: str) -> ObjectInfo | None:

@@ -195,12 +195,15 @@ def refine(plan: Plan, scene: SceneDescription, opts: RefineOptions | None = Non
             if point_in_rect(p, r):
                 raise PlanError(f"waypoint {i} ({p[0]:.2f}, {p[1]:.2f}) lies inside object '{r[0]}' (inflated by "
                                 f"{opts.body_radius} m); move it outside or plan a contact on that object")
-    # detours between consecutive waypoints; the last leg may enter the contact target
+    # detours between consecutive waypoints; only the last leg may enter the contact target
     poly = [pts[0]]
     for i in range(1, len(pts)):
-        leg = free_path(poly[-1], pts[i], obstacles, opts.corner_offset)
+        avoid = obstacles if i == len(pts) - 1 or target is None else rects
+        if any(point_in_rect(poly[-1], r) for r in avoid if r[0] == target):
+            avoid = obstacles  # already at (or in) the target
+        leg = free_path(poly[-1], pts[i], avoid, opts.corner_offset)
         if len(leg) > 2:
-            notes.append(f"detour around {sorted({r[0] for r in obstacles if segment_hits_rect(poly[-1], pts[i], r)})}")
+            notes.append(f"detour around {sorted({r[0] for r in avoid if segment_hits_rect(poly[-1], pts[i], r)})}")
         poly.extend(leg[1:])
     poly = np.array(poly)
     # smoothing that keeps clear of the obstacles
@@ -294,7 +297,7 @@ def vertical_profile(plan: Plan, scene: SceneDescription, xz, s, length, target)
         y[k1:] = h0 + top
         known[k0:] = True
     elif plan.gait == "sit":
-        seat = top + 0.08  # the pelvis joint sits a little above the seat surface
+        seat = top + scene.seat_offset  # the pelvis joint sits this far above the seat surface
         n = len(s)
         k0 = max(0, n - 25)
         u = np.linspace(0, 1, n - k0)
