@@ -174,3 +174,30 @@ def test_plan_ground_is_the_top_the_plan_stands_on_and_the_floor_elsewhere():
     h = ground(torch.tensor([[1.0, 2.0], [-2.0, 0.0], [5.0, 5.0]]))
     assert h[0] == pytest.approx(box.support_height(), abs=1e-6) and h[0] > 0.1
     assert h[1] == 0 and h[2] == 0  # the table is not stood on; open floor
+
+
+def test_foot_lock_on_the_ground_flattens_pointed_feet(mannequin):
+    n = 30
+    pose = torch.zeros(n, 63, dtype=torch.float64)
+    pose[:, 6 * 3] = pose[:, 7 * 3] = 0.7  # ankles (joints 7, 8) pitched: toes pointing down
+    X = X_from_axis_angle(np.array([[0.0, 0.9, 0.0]] * n), np.zeros((n, 3)), pose.numpy()).float()
+    rest = mannequin.rest_joints()
+    drop_rest = float(rest[7, 1] - rest[10, 1])  # the ankle's height above the toe joint when flat
+    J = joint_positions(X, mannequin)
+    assert float(J[15, 7, 1] - J[15, 10, 1]) > drop_rest + 0.04
+    contact = torch.ones(n, 2, dtype=torch.bool)
+    J2 = joint_positions(foot_lock(X, mannequin, contact, ground=lambda xz: torch.full((len(xz),), float(J[0, 7, 1])
+                                                                                  - float(rest[7, 1] - mannequin.rest_vertices()[:, 1].min()))), mannequin)
+    assert abs(float(J2[15, 7, 1] - J2[15, 10, 1]) - drop_rest) < 5e-3  # flat
+    assert abs(float(J2[15, 8, 1] - J2[15, 11, 1]) - float(rest[8, 1] - rest[11, 1])) < 5e-3
+    J3 = joint_positions(foot_lock(X, mannequin, contact), mannequin)  # no ground: the foot keeps its pitch
+    torch.testing.assert_close(J3[15, 7] - J3[15, 10], J[15, 7] - J[15, 10], atol=1e-5, rtol=0)
+
+
+def test_contact_at_the_ends_of_the_motion_is_held_fully():
+    ankle = torch.stack([torch.linspace(0, 1, 20), torch.zeros(20), torch.zeros(20)], 1)
+    c = torch.zeros(20, dtype=torch.bool)
+    c[:6] = True
+    c[12:] = True
+    _, w = contact_targets(ankle, c, blend=3)
+    assert w[0] == 1 and w[-1] == 1 and w[5] < 1 and w[12] < 1  # ramps only at lift-off and landing

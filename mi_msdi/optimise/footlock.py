@@ -6,7 +6,8 @@ the height that puts the sole on the surface under it (the floor, or the top of 
 stands on) when that is within ``max_lift`` of where the foot is; the target is blended
 in and out over ``blend`` frames at the segment's ends so that lift-off and landing do not pop.
 Each leg is then solved analytically: hip fixed, thigh and shin lengths kept, the knee in the
-leg's original bending plane (its original knee as the pole), the foot's world orientation kept.
+leg's original bending plane (its original knee as the pole), the foot's world orientation kept
+(with ``ground``: pitched flat, so the toes do not dig into the surface).
 Pure torch on X (N,135); the first 22 joints' world rotations are composed from X directly.
 """
 
@@ -75,10 +76,12 @@ def contact_targets(ankle: torch.Tensor, contact: torch.Tensor, blend: int = 3, 
                 target[k:e, 1] = y
         ramp = torch.ones(e - k, dtype=ankle.dtype)
         r = min(blend, (e - k) // 2)
-        if r > 0:
+        if r > 0:  # in at landing, out at lift-off; none at the ends of the motion (no landing there)
             up = torch.arange(1, r + 1, dtype=ankle.dtype) / (r + 1)
-            ramp[:r] = up
-            ramp[-r:] = torch.minimum(ramp[-r:], up.flip(0))
+            if k > 0:
+                ramp[:r] = up
+            if e < n:
+                ramp[-r:] = torch.minimum(ramp[-r:], up.flip(0))
         weight[k:e] = ramp
         k = e
     return target, weight
@@ -120,13 +123,28 @@ def foot_lock(X: torch.Tensor, body, contact: torch.Tensor, blend: int = 3, grou
         if not (weight > 0).any():
             continue
         T = weight[:, None] * target + (1 - weight[:, None]) * J[:, a]
-        _pose_leg(local, J, R, (h, k, a), *solve_leg(J[:, h], J[:, k], J[:, a], T))
+        R_foot = None
+        if ground is not None:  # a foot on the ground is flat: toes as high above the sole as at rest
+            R_foot = flat_foot(J[:, a], J[:, a + 3], rest[a + 3] - rest[a], weight) @ R[:, a]
+        _pose_leg(local, J, R, (h, k, a), *solve_leg(J[:, h], J[:, k], J[:, a], T), R_foot)
     return join_X(t, o6, matrix_to_6d(local))
 
 
-def _pose_leg(local, J, R, leg, K2, A2) -> None:
+def flat_foot(ankle: torch.Tensor, toe: torch.Tensor, rest_dir: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """Rotations (N,3,3) that pitch each foot toward flat: the ankle→toe direction turned toward
+    the rest pose's (``rest_dir`` (3,)) at the foot's own heading, by ``weight`` (N,)."""
+    cur = _unit(toe - ankle)
+    horiz = _unit(cur * torch.tensor([1.0, 0.0, 1.0], dtype=cur.dtype))
+    r = rest_dir.to(cur.dtype)
+    flat = _unit(horiz * r[[0, 2]].norm() + torch.tensor([0.0, 1.0, 0.0], dtype=cur.dtype) * r[1])
+    goal = _unit((1 - weight[:, None]) * cur + weight[:, None] * flat)
+    return rotation_between(cur, goal)
+
+
+def _pose_leg(local, J, R, leg, K2, A2, R_foot=None) -> None:
     """Write the local rotations (N,21,3,3, in place) that move the leg's knee to K2 and ankle to
-    A2 (N,3) with the hip fixed, by the smallest rotations; the foot keeps its world orientation."""
+    A2 (N,3) with the hip fixed, by the smallest rotations; the foot keeps its world orientation
+    (or takes ``R_foot`` (N,3,3))."""
     h, k, a = leg
     d1 = rotation_between(J[:, k] - J[:, h], K2 - J[:, h])
     R_hip = d1 @ R[:, h]
@@ -134,7 +152,7 @@ def _pose_leg(local, J, R, leg, K2, A2) -> None:
     R_knee = d2 @ d1 @ R[:, k]
     local[:, h - 1] = R[:, PARENTS22[h]].transpose(-1, -2) @ R_hip
     local[:, k - 1] = R_hip.transpose(-1, -2) @ R_knee
-    local[:, a - 1] = R_knee.transpose(-1, -2) @ R[:, a]
+    local[:, a - 1] = R_knee.transpose(-1, -2) @ (R[:, a] if R_foot is None else R_foot)
 
 
 @torch.no_grad()
