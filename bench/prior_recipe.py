@@ -8,7 +8,9 @@ train-prior`` defaults otherwise), then is measured as ``bench/gait.py`` does, o
 and the root imposed on a straight line at 0.9 and 1.5 m/s (4 samples each; steps/s and the
 OmniControl skating ratio). Variants: ``x0`` (MDM's x0 prediction), ``skip`` (x̂0 = √ᾱ x_t +
 √(1-ᾱ) F, v-prediction), ``+known`` (root velocities given clean to the network in half the
-samples, CondMDI-style). Checkpoints go to ``--out`` (default data/recipe_<variant>.pt).
+samples, CondMDI-style); ``shipped`` measures the shipped checkpoint. Also the denoising error
+(normalised MSE of x̂0 on 16 corpus windows) per timestep. Checkpoints go to ``--out`` (default
+data/recipe_<variant>.pt); ``--measure-only`` measures existing ones.
 """
 
 from __future__ import annotations
@@ -47,6 +49,25 @@ def measure(prior: MotionPrior, body, frames: int = 120) -> dict:
     return row
 
 
+def denoising_error(prior: MotionPrior, corpus: str, ts=(10, 50, 200, 500, 800), windows: int = 16) -> dict:
+    """Normalised MSE of x̂0 against x0 on corpus windows of 80 frames, per timestep (no CFG)."""
+    import numpy as np
+
+    d = np.load(corpus)
+    F, lengths, texts = d["F"], d["lengths"], d["texts"]  # each npz access decompresses: load once
+    idx = [i for i in range(len(texts)) if lengths[i] >= 80][::60][:windows]
+    x = prior.normalise(torch.from_numpy(np.stack([F[i][:80] for i in idx])))
+    emb = prior.embed([texts[i].split("|")[0] for i in idx])
+    gen = torch.Generator().manual_seed(0)
+    out = {}
+    for t in ts:
+        tt = torch.full((len(idx),), t)
+        with torch.no_grad():
+            x0 = prior.denoise(prior.schedule.q_sample(x, tt, torch.randn(x.shape, generator=gen)), tt, emb, 1.0)
+        out[f"mse t={t}"] = float(((x0 - x) ** 2).mean())
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=1200)
@@ -62,11 +83,12 @@ def main(argv=None) -> int:
         pred, _, known = v.partition("+")
         out = args.out.format(v.replace("+", "_"))
         t0 = time.time()
-        if not args.measure_only:
+        if not args.measure_only and v != "shipped":
             cfg = TrainConfig(steps=args.steps, prediction=pred, p_known=0.5 if known else 0.0, log_every=100)
             train_prior(args.corpus, out, cfg=cfg, progress=False, log=lambda m: print(m, flush=True))
-        prior = MotionPrior.load(out)
-        rows.append({"variant": v, "train s": round(time.time() - t0), **measure(prior, body)})
+        prior = MotionPrior.load(None if v == "shipped" else out)
+        rows.append({"variant": v, "train s": round(time.time() - t0), **measure(prior, body),
+                     **denoising_error(prior, args.corpus)})
         print(table(rows[-1:], list(rows[-1])), flush=True)
     print(f"\n## Recipe variants, {args.steps} steps each\n")
     print(table(rows, list(rows[0])))
