@@ -35,8 +35,11 @@ def test_generate_writes_every_output(run):
               "foot_skating", "jerk", "trajectory_error", "planted", "steps_per_s", "skating_omnicontrol",
               "heading_error_deg", "end_error_3d", "floor_penetration_max", "object_penetration_max"):
         assert k in m and np.isfinite(m[k]), k
-    lock = m["foot_lock"]  # the foot-lock pass reports what it changed
-    assert set(lock) >= {"before", "after"} and lock["after"]["skating_omnicontrol"] <= lock["before"]["skating_omnicontrol"]
+    lock = m["foot_lock"]  # the foot-lock pass reports what it changed: contact feet held still
+    assert set(lock) >= {"before", "after"} and lock["after"]["planted"] >= lock["before"]["planted"]
+    assert lock["after"]["planted"] == m["planted"] and lock["after"]["skating_omnicontrol"] == m["skating_omnicontrol"]
+    # (OmniControl's ratio may rise across the lock: feet hovering above 5 cm count as no skating
+    # until the lock puts them on the ground)
     h = json.load(open(os.path.join(out, "history.json")))
     legs = [r["leg_grad"] for r in h if "leg_grad" in r]
     assert legs and {"msds", "skate", "heading"} <= set(legs[0])  # per-term gradient magnitude on the legs
