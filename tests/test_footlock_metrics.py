@@ -201,3 +201,35 @@ def test_contact_at_the_ends_of_the_motion_is_held_fully():
     c[12:] = True
     _, w = contact_targets(ankle, c, blend=3)
     assert w[0] == 1 and w[-1] == 1 and w[5] < 1 and w[12] < 1  # ramps only at lift-off and landing
+
+
+def test_standing_legs_put_hovering_feet_under_the_hips_on_the_top(mannequin):
+    from mi_msdi.optimise.footlock import standing_legs
+
+    n = 10
+    pose = torch.zeros(n, 63, dtype=torch.float64)
+    pose[:, 0] = pose[:, 3] = 0.9  # hips extended backwards, knees bent: feet trailing behind
+    pose[:, 9] = pose[:, 12] = 1.2
+    X = X_from_axis_angle(np.array([[0.0, 1.2, 0.0]] * n), np.zeros((n, 3)), pose.numpy()).float()
+    J = joint_positions(X, mannequin)
+    lift = mannequin.rest_joints()[7:9, 1] - mannequin.rest_vertices()[:, 1].min()
+    top = float(J[0, 0, 1]) - 0.8  # a top the straight legs can just reach
+    w = torch.linspace(0, 1, n)
+    J2 = joint_positions(standing_legs(X, mannequin, w, torch.full((n,), top)), mannequin)
+    assert (J2[-1, 7:9, 1] - lift - top).abs().max() < 5e-3  # soles on the top
+    assert (J2[-1, 7:9, [0, 2]] - J2[-1, 1:3, [0, 2]]).norm(dim=-1).max() < 5e-3  # under the hips
+    torch.testing.assert_close(J2[0], J[0])  # weight 0: untouched
+    torch.testing.assert_close((J2[:, 4] - J2[:, 1]).norm(dim=-1), (J[:, 4] - J[:, 1]).norm(dim=-1), atol=1e-5, rtol=0)
+
+
+def test_standing_legs_lower_a_body_whose_legs_cannot_reach(mannequin):
+    from mi_msdi.optimise.footlock import standing_legs
+
+    n = 4
+    X = X_from_axis_angle(np.array([[0.0, 1.2, 0.0]] * n), np.zeros((n, 3)), np.zeros((n, 63))).float()
+    J = joint_positions(X, mannequin)
+    lift = mannequin.rest_joints()[7:9, 1] - mannequin.rest_vertices()[:, 1].min()
+    top = float((J[0, 7:9, 1] - lift).min()) - 0.1  # 10 cm below where straight legs end
+    J2 = joint_positions(standing_legs(X, mannequin, torch.ones(n), torch.full((n,), top)), mannequin)
+    assert (J2[:, 7:9, 1] - lift - top).abs().max() < 5e-3
+    assert float(J[0, 0, 1] - J2[0, 0, 1]) == pytest.approx(0.1, abs=0.01)  # lowered by the shortfall

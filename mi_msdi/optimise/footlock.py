@@ -178,3 +178,35 @@ def seated_legs(X: torch.Tensor, body, weight: torch.Tensor, heading: torch.Tens
         pole = fwd + torch.tensor([0.0, 0.5, 0.0], dtype=J.dtype)  # the knee forward and up
         _pose_leg(local, J, R, (h, k, a), *solve_leg(J[:, h], J[:, k], J[:, a], T, pole))
     return join_X(t, o6, matrix_to_6d(local))
+
+
+@torch.no_grad()
+def standing_legs(X: torch.Tensor, body, weight: torch.Tensor, height: torch.Tensor) -> torch.Tensor:
+    """X (N,135) with the feet brought under the hips onto a surface at ``height`` (N,) where
+    ``weight`` (N,) in [0,1] is > 0 (sole on the surface, knee on its own side), blended from where
+    they were by ``weight``: how a body that landed on a box stands on it. Where the legs cannot
+    reach the surface (a stooped pelvis sits higher above its feet than an upright one), the whole
+    body is lowered by the shortfall."""
+    X = X.clone()
+    J = joint_positions(X, body)
+    sole0 = float(body.rest_vertices()[:, 1].min())
+    rest0 = body.rest_joints()
+    short = torch.zeros(len(X), dtype=J.dtype)
+    for h, k, a in LEGS:
+        reach = 0.995 * ((J[:, k] - J[:, h]).norm(dim=-1) + (J[:, a] - J[:, k]).norm(dim=-1))
+        short = torch.maximum(short, J[:, h, 1] - (height.to(J.dtype) + float(rest0[a, 1]) - sole0) - reach)
+    X[:, 1] -= weight.to(X.dtype) * short.clamp_min(0).to(X.dtype)
+    J = joint_positions(X, body)
+    R = world_rotations(X)
+    t, o6, p6 = split_X(X)
+    local = rotation_6d_to_matrix(p6).clone()
+    sole = float(body.rest_vertices()[:, 1].min())
+    rest = body.rest_joints()
+    w = weight.to(J.dtype)[:, None]
+    for h, k, a in LEGS:
+        goal = J[:, h].clone()
+        goal[:, 1] = height.to(J.dtype) + float(rest[a, 1]) - sole
+        T = w * goal + (1 - w) * J[:, a]
+        R_foot = flat_foot(J[:, a], J[:, a + 3], rest[a + 3] - rest[a], weight.to(J.dtype)) @ R[:, a]
+        _pose_leg(local, J, R, (h, k, a), *solve_leg(J[:, h], J[:, k], J[:, a], T), R_foot)
+    return join_X(t, o6, matrix_to_6d(local))

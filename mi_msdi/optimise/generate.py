@@ -144,6 +144,26 @@ def seat_legs(X: torch.Tensor, body: BodyModel, traj: Trajectory) -> torch.Tenso
     return seated_legs(X, body, torch.as_tensor(w, dtype=X.dtype), torch.as_tensor(traj.heading, dtype=X.dtype))
 
 
+def stand_on_support(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects) -> torch.Tensor:
+    """For a plan that ends with the feet on an object's top, bring the feet under the hips onto
+    that top over the frames the planned pelvis is at its final height (ramped in over 4 frames,
+    :func:`mi_msdi.optimise.footlock.standing_legs`); other plans are returned unchanged."""
+    from .footlock import standing_legs
+
+    name = next((c.object for c in traj.plan.contacts if c.kind == "feet_on_top"), None)
+    obj = next((o for o in objects if o.name == name), None)
+    if obj is None:
+        return X
+    on_top = np.isclose(traj.pelvis[:, 1], traj.pelvis[-1, 1]) & traj.height_known
+    if not on_top.any():
+        return X
+    k0 = int(np.argmax(on_top))
+    w = np.zeros(len(X))
+    w[k0:] = np.minimum(1.0, (np.arange(len(X) - k0) + 1) / 4.0)
+    h = torch.full((len(X),), obj.support_height(), dtype=X.dtype)
+    return standing_legs(X, body, torch.as_tensor(w, dtype=X.dtype), h)
+
+
 def plan_ground(traj: Trajectory, objects):
     """The surface feet stand on: the floor (y = 0), and the support surface of each object the
     plan puts the feet on top of, over its footprint. ``(M,2) xz -> (M,)`` heights."""
@@ -300,6 +320,7 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
         raise RuntimeError("optimisation produced a non-finite motion; nothing written (rerun with --resume "
                            "after lowering --lr)")
     X = seat_legs(X, body, traj)  # again: MSDS pulls the legs toward the standing poses it knows
+    X = stand_on_support(X, body, traj, objects)
     lock_report = None
     if o.foot_lock:
         contact = opt.contact if not o.prior_only and opt.contact is not None else None
