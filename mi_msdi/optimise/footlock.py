@@ -100,6 +100,14 @@ def solve_leg(H, K, A, T, pole=None):
     return H + l1[:, None] * (cos_a[:, None] * u + (1 - cos_a ** 2).clamp_min(0).sqrt()[:, None] * w), H + d[:, None] * u
 
 
+def ankle_lift(body) -> dict[int, float]:
+    """Each ankle's height above the sole in the rest pose ({7: left, 8: right}): where an ankle
+    is when its foot stands flat on a surface."""
+    sole = float(body.rest_vertices()[:, 1].min())
+    rest = body.rest_joints()
+    return {a: float(rest[a, 1]) - sole for _, _, a in LEGS}
+
+
 def floor(xz: torch.Tensor) -> torch.Tensor:
     """The ground of an empty scene: y = 0 everywhere."""
     return torch.zeros(len(xz), dtype=xz.dtype)
@@ -112,14 +120,12 @@ def foot_lock(X: torch.Tensor, body, contact: torch.Tensor, blend: int = 3, grou
     (and, with ``ground``, their soles put on the surface under them)."""
     X = X.clone()
     J = joint_positions(X, body)
-    sole = float(body.rest_vertices()[:, 1].min())
-    rest = body.rest_joints()
+    lift, rest = ankle_lift(body), body.rest_joints()
     R = world_rotations(X)
     t, o6, p6 = split_X(X)
     local = rotation_6d_to_matrix(p6).clone()  # (N,21,3,3); joint j at index j-1
     for side, (h, k, a) in enumerate(LEGS):
-        target, weight = contact_targets(J[:, a], contact[:, side].bool(), blend, ground,
-                                         float(rest[a, 1]) - sole, max_lift)
+        target, weight = contact_targets(J[:, a], contact[:, side].bool(), blend, ground, lift[a], max_lift)
         if not (weight > 0).any():
             continue
         T = weight[:, None] * target + (1 - weight[:, None]) * J[:, a]
@@ -167,13 +173,12 @@ def seated_legs(X: torch.Tensor, body, weight: torch.Tensor, heading: torch.Tens
     t, o6, p6 = split_X(X)
     local = rotation_6d_to_matrix(p6).clone()
     fwd = torch.stack([torch.sin(heading), torch.zeros_like(heading), torch.cos(heading)], 1).to(J.dtype)
-    sole = float(body.rest_vertices()[:, 1].min())
-    rest = body.rest_joints()
+    lift = ankle_lift(body)
     w = weight.to(J.dtype)[:, None]
     for h, k, a in LEGS:
         thigh = (J[:, k] - J[:, h]).norm(dim=-1, keepdim=True)
         goal = J[:, h] + thigh * fwd
-        goal[:, 1] = float(rest[a, 1]) - sole
+        goal[:, 1] = lift[a]
         T = w * goal + (1 - w) * J[:, a]
         pole = fwd + torch.tensor([0.0, 0.5, 0.0], dtype=J.dtype)  # the knee forward and up
         _pose_leg(local, J, R, (h, k, a), *solve_leg(J[:, h], J[:, k], J[:, a], T, pole))
@@ -189,23 +194,21 @@ def standing_legs(X: torch.Tensor, body, weight: torch.Tensor, height: torch.Ten
     body is lowered by the shortfall."""
     X = X.clone()
     J = joint_positions(X, body)
-    sole0 = float(body.rest_vertices()[:, 1].min())
-    rest0 = body.rest_joints()
+    lift, rest = ankle_lift(body), body.rest_joints()
+    height = height.to(J.dtype)
     short = torch.zeros(len(X), dtype=J.dtype)
     for h, k, a in LEGS:
         reach = 0.995 * ((J[:, k] - J[:, h]).norm(dim=-1) + (J[:, a] - J[:, k]).norm(dim=-1))
-        short = torch.maximum(short, J[:, h, 1] - (height.to(J.dtype) + float(rest0[a, 1]) - sole0) - reach)
+        short = torch.maximum(short, J[:, h, 1] - (height + lift[a]) - reach)
     X[:, 1] -= weight.to(X.dtype) * short.clamp_min(0).to(X.dtype)
     J = joint_positions(X, body)
     R = world_rotations(X)
     t, o6, p6 = split_X(X)
     local = rotation_6d_to_matrix(p6).clone()
-    sole = float(body.rest_vertices()[:, 1].min())
-    rest = body.rest_joints()
     w = weight.to(J.dtype)[:, None]
     for h, k, a in LEGS:
         goal = J[:, h].clone()
-        goal[:, 1] = height.to(J.dtype) + float(rest[a, 1]) - sole
+        goal[:, 1] = height + lift[a]
         T = w * goal + (1 - w) * J[:, a]
         R_foot = flat_foot(J[:, a], J[:, a + 3], rest[a + 3] - rest[a], weight.to(J.dtype)) @ R[:, a]
         _pose_leg(local, J, R, (h, k, a), *solve_leg(J[:, h], J[:, k], J[:, a], T), R_foot)
