@@ -87,12 +87,14 @@ class SceneObject:
                     tops.append(pts[m, 1].max())
         return float(np.median(tops)) if tops else float(hi[1])
 
-    def seat_front(self, seed: int = 0) -> tuple[float, float] | None:
+    def seat_front(self, seed: int = 0, support: float | None = None) -> tuple[float, float] | None:
         """The floor direction (x, z) a seat opens toward: away from its backrest (the surface
         rising more than 15 cm above the seat, when it sits to one side of the footprint); None
-        for objects without one (a box, a stool, a table)."""
+        for objects without one (a box, a stool, a table). ``support``: the seat height when the
+        caller has it (else :meth:`support_height`)."""
         pts, _ = self.surface_points(20000, seed=seed)
-        high = pts[pts[:, 1] > self.support_height(seed=seed) + 0.15]
+        seat = self.support_height(seed=seed) if support is None else support
+        high = pts[pts[:, 1] > seat + 0.15]
         lo, hi = self.aabb
         if len(high) < 0.02 * len(pts):
             return None

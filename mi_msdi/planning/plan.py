@@ -53,7 +53,7 @@ class ObjectInfo:
     def from_object(cls, obj) -> "ObjectInfo":
         lo, hi = obj.aabb
         support = obj.support_height() if hasattr(obj, "support_height") else None
-        front = obj.seat_front() if hasattr(obj, "seat_front") else None
+        front = obj.seat_front(support=support) if hasattr(obj, "seat_front") else None
         return cls(obj.name, tuple(map(float, lo)), tuple(map(float, hi)), support, front)
 
 
