@@ -47,16 +47,6 @@ def summarise(figs: list[dict]) -> dict:
             "frozen": float(np.mean([f["frozen_legs"] for f in figs]))}
 
 
-def line_control(frames: int, speed: float) -> RootControl:
-    """A straight walk along +Z at ``speed`` with a 1 s ramp up and down."""
-    t = np.arange(frames) / 20.0
-    T = t[-1]
-    v = speed * np.clip(np.minimum(t, T - t) / 1.0, 0, 1)
-    z = np.concatenate([[0.0], np.cumsum((v[1:] + v[:-1]) / 2 / 20.0)])
-    path = np.stack([np.zeros(frames), np.full(frames, 0.93), z], 1)
-    return RootControl.from_path(path, np.zeros(frames))
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=100)
@@ -103,7 +93,7 @@ def main(argv=None) -> int:
     # 2. root imposed on straight lines
     rows = []
     for speed in (0.6, 0.9, 1.2, 1.5):
-        ctrl = line_control(args.frames, speed)
+        ctrl = RootControl.line(args.frames, speed)
         f = prior.sample_features("a person walks forward", args.frames, n=8, steps=args.steps, control=ctrl, seed=1)
         Xs = motions(f)
         raw, locked = summarise(figures(Xs)), summarise(figures(Xs, lock=True))

@@ -8,7 +8,8 @@ train-prior`` defaults otherwise), then is measured as ``bench/gait.py`` does, o
 and the root imposed on a straight line at 0.9 and 1.5 m/s (4 samples each; steps/s and the
 OmniControl skating ratio). Variants: ``x0`` (MDM's x0 prediction), ``skip`` (x̂0 = √ᾱ x_t +
 √(1-ᾱ) F, v-prediction), ``+known`` (root velocities given clean to the network in half the
-samples, CondMDI-style); ``shipped`` measures the shipped checkpoint. Also the denoising error
+samples, CondMDI-style), ``+v`` (the x̂0 loss weighted as v-prediction's, ``loss_gamma = inf``)
+or ``+g5`` (``loss_gamma = 5``, Min-SNR-like); ``shipped`` measures the shipped checkpoint. Also the denoising error
 (normalised MSE of x̂0 on 16 corpus windows) per timestep. Checkpoints go to ``--out`` (default
 data/recipe_<variant>.pt); ``--measure-only`` measures existing ones.
 """
@@ -26,12 +27,12 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 sys.path.insert(0, os.path.join(ROOT, "bench"))
 
-from gait import line_control, summarise, table  # noqa: E402
+from gait import summarise, table  # noqa: E402
 
 from mi_msdi.body import features as hml  # noqa: E402
 from mi_msdi.body.models import MannequinBody  # noqa: E402
 from mi_msdi.metrics.evaluate import gait_figures  # noqa: E402
-from mi_msdi.prior.prior import MotionPrior, TrainConfig, train_prior  # noqa: E402
+from mi_msdi.prior.prior import MotionPrior, RootControl, TrainConfig, train_prior  # noqa: E402
 
 
 def measure(prior: MotionPrior, body, frames: int = 120) -> dict:
@@ -43,7 +44,7 @@ def measure(prior: MotionPrior, body, frames: int = 120) -> dict:
            "frozen": free["frozen"]}
     for v in (0.9, 1.5):
         s = summarise(figs(prior.sample_features("a person walks forward", frames, n=4, seed=1,
-                                                 control=line_control(frames, v))))
+                                                 control=RootControl.line(frames, v))))
         row[f"steps/s @{v}"] = s["steps/s"]
         row[f"skating @{v}"] = s["skating (OmniControl)"]
     return row
@@ -80,11 +81,13 @@ def main(argv=None) -> int:
     body = MannequinBody()
     rows = []
     for v in args.variants.split(","):
-        pred, _, known = v.partition("+")
+        pred, *flags = v.split("+")
+        gamma = [float("inf") if f == "v" else float(f[1:]) for f in flags if f == "v" or f.startswith("g")]
         out = args.out.format(v.replace("+", "_"))
         t0 = time.time()
         if not args.measure_only and v != "shipped":
-            cfg = TrainConfig(steps=args.steps, prediction=pred, p_known=0.5 if known else 0.0, log_every=100)
+            cfg = TrainConfig(steps=args.steps, prediction=pred, p_known=0.5 if "known" in flags else 0.0,
+                              loss_gamma=gamma[0] if gamma else TrainConfig.loss_gamma, log_every=100)
             train_prior(args.corpus, out, cfg=cfg, progress=False, log=lambda m: print(m, flush=True))
         prior = MotionPrior.load(None if v == "shipped" else out)
         rows.append({"variant": v, "train s": round(time.time() - t0), **measure(prior, body),

@@ -386,7 +386,7 @@ def cmd_train_prior(args) -> int:
     train_prior(args.corpus, args.out, MDMConfig(nfeats=DIM, latent_dim=args.latent, ff_size=args.ff,
                                                  num_layers=args.layers, num_heads=args.heads),
                 TrainConfig(steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed, prediction=args.prediction,
-                            p_known=args.p_known), progress=not args.quiet)
+                            p_known=args.p_known, loss_gamma=args.loss_gamma), progress=not args.quiet)
     return 0
 
 
@@ -554,6 +554,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="network output: x0 (MDM) or skip (x̂0 = √ᾱ x_t + √(1-ᾱ) F; v-prediction)")
     t.add_argument("--p-known", type=_float_in(0, 1), default=TrainConfig.p_known,
                    help="share of training samples given their root velocities clean (0: no root conditioning)")
+    t.add_argument("--loss-gamma", type=_float_in(1), default=TrainConfig.loss_gamma,
+                   help="x̂0-MSE weight min(SNR+1, γ): 1 = MDM's uniform loss, inf = v-loss (use with --prediction skip)")
     t.add_argument("--threads", type=POSITIVE, default=2)
     t.add_argument("--quiet", action="store_true", help="a log line every 100 steps instead of a progress bar")
     t.set_defaults(func=cmd_train_prior)

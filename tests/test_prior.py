@@ -114,6 +114,31 @@ def test_skip_parameterisation_is_the_identity_at_low_noise():
         Denoiser(mdm, sched, "eps")
 
 
+def test_v_weighting_makes_the_x0_loss_the_networks_own_loss():
+    """With the skip parameterisation, min(SNR+1, ∞)·|x̂0 - x0|² = |F - F*|² (F* the output that
+    reproduces x0 exactly, i.e. -v): every timestep weighs alike in the network's output."""
+    from mi_msdi.prior.denoiser import Denoiser
+    from mi_msdi.prior.diffusion import Schedule
+    from mi_msdi.prior.prior import timestep_weight
+
+    torch.manual_seed(1)
+    sched = Schedule.cosine(1000)
+    mdm = MDM(MDMConfig(nfeats=FDIM, latent_dim=16, ff_size=32, num_layers=1, num_heads=2, text_dim=8)).eval()
+    net = Denoiser(mdm, sched, "skip")
+    x0, noise = torch.randn(3, 5, FDIM), torch.randn(3, 5, FDIM)
+    t = torch.tensor([0, 50, 900])
+    x_t = sched.q_sample(x0, t, noise)
+    a = sched.abar(t)[:, None, None]
+    F_star = (x0 - a.sqrt() * x_t) / (1 - a).sqrt()
+    lhs = timestep_weight(sched, t, math.inf)[:, None, None] * (net(x_t, t) - x0) ** 2
+    torch.testing.assert_close(lhs, (mdm(x_t, t) - F_star) ** 2, rtol=2e-3, atol=1e-4)
+    torch.testing.assert_close(timestep_weight(sched, t, 1.0), torch.ones(3))  # MDM's uniform loss
+    w5 = timestep_weight(sched, t, 5.0)
+    assert w5[0] == w5[1] == 5.0 and 1.0 < w5[2] < 1.1  # capped at low noise, ~1 at high noise
+    with pytest.raises(ValueError, match="loss_gamma"):
+        timestep_weight(sched, t, 0.5)
+
+
 def test_known_root_channels_condition_the_network():
     from mi_msdi.body import features as hml
     from mi_msdi.prior.denoiser import Denoiser, KnownRoot
@@ -310,6 +335,25 @@ def test_shipped_prior_loads_and_beats_corruptions():
     for kind in ("jitter", "frozen"):
         bad = denoising_error(prior, torch.stack([corrupt(x, kind, i) for i, x in enumerate(X)]), texts, ts=(50, 200))
         assert all(bad[t] > clean[t] for t in clean), (kind, clean, bad)
+
+
+@pytest.mark.xfail(strict=True, reason="#11 open: the shipped prior barely steps with the root imposed "
+                   "(0.2 steps/s at 0.6 and 1.5 m/s; bench/RESULTS.md 'Gait of the shipped prior')")
+def test_shipped_prior_steps_faster_when_the_imposed_root_moves_faster(mannequin):
+    """Trajectory control conditions the legs on the root: on a straight line at 0.6 and 1.5
+    m/s (root channels imposed at every step) the step rate rises, within walking cadence
+    (not the 7-9 "steps"/s of jitter)."""
+    from mi_msdi.body import features as hml
+    from mi_msdi.metrics.evaluate import gait_figures
+    from mi_msdi.prior.prior import RootControl
+
+    prior = MotionPrior.load(default_checkpoint())
+    rate = {}
+    for v in (0.6, 1.5):
+        f = prior.sample_features("a person walks forward", 120, n=4, seed=1, control=RootControl.line(120, v))
+        rate[v] = float(np.median([gait_figures(hml.features_to_motion(fi, mannequin, fit_iters=30), mannequin)
+                                   ["steps_per_s"] for fi in f]))
+    assert 1.0 <= rate[1.5] <= 3.0 and rate[1.5] >= rate[0.6] + 0.2, rate
 
 
 def test_shipped_prior_msds_repair_on_a_held_out_window(mannequin):

@@ -62,6 +62,7 @@ class TrainConfig:
     prediction: str = "x0"  # network output: "x0" (MDM) or "skip" (x̂0 = √ᾱ x_t + √(1-ᾱ) F), see denoiser.py
     p_known: float = 0.5  # share of samples whose root velocities are given clean (0: no root conditioning)
     p_known_height: float = 0.5  # ... of those, the share that also get the root height
+    loss_gamma: float = 1.0  # x̂0-MSE weight min(SNR_t + 1, γ): 1 = MDM (uniform in t), inf = v-loss (EDM), 5 ~ Min-SNR-5
 
 
 def feature_stats(F: torch.Tensor, lengths: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -74,6 +75,20 @@ def feature_stats(F: torch.Tensor, lengths: torch.Tensor) -> tuple[torch.Tensor,
     for g in (hml.ROOT_ROT_VEL, hml.ROOT_LIN_VEL, hml.ROOT_HEIGHT, hml.RIC, hml.ROT, hml.LOCAL_VEL, hml.CONTACTS):
         std[g] = std[g].mean()
     return mean.float(), std.clamp_min(1e-3).float()
+
+
+def timestep_weight(schedule: Schedule, t: torch.Tensor, gamma: float) -> torch.Tensor:
+    """Weight (B,) of the x̂0 MSE at timesteps ``t``: min(SNR_t + 1, γ), SNR = ᾱ/(1-ᾱ).
+
+    γ = 1 is MDM's plain x̂0 loss. With the skip parameterisation the x̂0 error is √(1-ᾱ) times
+    the network's, so a uniform x̂0 loss gives low-noise steps almost no gradient and the network
+    never learns to remove the last noise (jittery samples); γ = ∞ weights every timestep alike in
+    the network's own output (v-prediction's loss, EDM's λ), a finite γ caps the easy low-noise
+    steps as Min-SNR-γ (Hang et al. 2023) does."""
+    if gamma < 1:
+        raise ValueError(f"loss_gamma = {gamma}: expected >= 1 (1 = uniform x̂0 MSE)")
+    abar = schedule.alphas_cumprod.to(t.device)[t].float()
+    return (1.0 / (1.0 - abar)).clamp(max=gamma)
 
 
 @dataclass
@@ -102,6 +117,15 @@ class RootControl:
         mask = torch.ones(n, 4)
         mask[:, 3] = 0.0 if height_known is None else torch.as_tensor(np.asarray(height_known), dtype=torch.float32)
         return cls(value, mask)
+
+    @classmethod
+    def line(cls, frames: int, speed: float, height: float = 0.93, ramp_s: float = 1.0) -> "RootControl":
+        """A straight walk along +Z facing +Z at ``speed`` m/s, accelerating over the first
+        ``ramp_s`` seconds and stopping over the last (the speed-sweep benchmark's and tests' path)."""
+        t = np.arange(frames) / FPS
+        v = speed * np.clip(np.minimum(t, t[-1] - t) / ramp_s, 0, 1)
+        z = np.concatenate([[0.0], np.cumsum((v[1:] + v[:-1]) / 2 / FPS)])
+        return cls.from_path(np.stack([np.zeros(frames), np.full(frames, height), z], 1), np.zeros(frames))
 
     def __len__(self) -> int:
         return len(self.value)
@@ -409,7 +433,8 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
             x_t = impose_known(x_t, x0[..., hml.ROOT], known)
         pred = model(x_t, t, emb, pad_mask=~valid, known=known)
         w = valid.float()[..., None]
-        mse = (((pred - x0) ** 2) * w).sum() / (w.sum() * x0.shape[-1])
+        wt = timestep_weight(sched, t, cfg.loss_gamma)[:, None, None]
+        mse = (((pred - x0) ** 2) * w * wt).sum() / (w.sum() * x0.shape[-1])
         geo = geometric_losses(pred, x0, valid, mean, std)
         loss = mse + cfg.lambda_pos * geo["pos"] + cfg.lambda_vel * geo["vel"] + cfg.lambda_fc * geo["fc"]
         for g in opt.param_groups:
