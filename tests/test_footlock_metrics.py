@@ -105,6 +105,28 @@ def test_foot_lock_puts_contact_soles_on_the_ground_under_them(mannequin):
                                joint_positions(foot_lock(X, mannequin, contact), mannequin)[15, 7:9])
 
 
+def test_foot_lock_lifts_swing_feet_out_of_a_support(mannequin):
+    """Feet without contact are raised where their sole would be inside the surface under them
+    (a foot swinging over a step's edge) and left alone elsewhere."""
+    X = _walk().float()
+    J = joint_positions(X, mannequin)
+    lift = mannequin.rest_joints()[7:9, 1] - mannequin.rest_vertices()[:, 1].min()
+    z_edge = float(J[:, 0, 2].median())
+    top = float((J[:, 7:9, 1] - lift).max()) + 0.05  # a plate 5 cm above every sole
+    step = lambda xz: torch.where(xz[:, 1] > z_edge, top, 0.0).to(xz.dtype)  # noqa: E731
+    J2 = joint_positions(foot_lock(X, mannequin, torch.zeros(len(X), 2, dtype=torch.bool), ground=step), mannequin)
+    for a in (7, 8):
+        over = J2[:, a, 2] > z_edge
+        assert over.any() and (~over).any()
+        assert float((J2[over, a, 1] - lift[a - 7]).min()) > top - 2e-3  # soles on or above the plate
+        toe_over = J2[:, a + 3, 2] > z_edge  # toes over the plate: the foot is lifted and flat, toes out of it
+        toe_rest = float(mannequin.rest_joints()[a + 3, 1] - mannequin.rest_vertices()[:, 1].min())
+        assert float((J2[toe_over, a + 3, 1] - toe_rest).min()) > top - 0.01
+        before = J[:, a, 2] <= z_edge
+        keep = before & ~over & (J[:, a + 3, 2] <= z_edge) & (J[:, a, 1] - lift[a - 7] >= 0)
+        torch.testing.assert_close(J2[keep, a], J[keep, a], atol=1e-4, rtol=0)  # off the plate: untouched
+
+
 # -- metrics ----------------------------------------------------------------------------------------
 
 def _feet_track(n, left, right, pelvis_speed=1.0, toe_height=0.0):

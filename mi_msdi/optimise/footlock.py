@@ -117,7 +117,8 @@ def floor(xz: torch.Tensor) -> torch.Tensor:
 def foot_lock(X: torch.Tensor, body, contact: torch.Tensor, blend: int = 3, ground: Ground | None = None,
               max_lift: float = 0.2) -> torch.Tensor:
     """X (N,135) with ``contact`` (N,2) bool (left, right foot) -> X with the contact feet pinned
-    (and, with ``ground``, their soles put on the surface under them)."""
+    (and, with ``ground``, their soles put on the surface under them, and no foot's sole, in
+    contact or not, left below the surface under its ankle)."""
     X = X.clone()
     J = joint_positions(X, body)
     lift, rest = ankle_lift(body), body.rest_joints()
@@ -126,12 +127,19 @@ def foot_lock(X: torch.Tensor, body, contact: torch.Tensor, blend: int = 3, grou
     local = rotation_6d_to_matrix(p6).clone()  # (N,21,3,3); joint j at index j-1
     for side, (h, k, a) in enumerate(LEGS):
         target, weight = contact_targets(J[:, a], contact[:, side].bool(), blend, ground, lift[a], max_lift)
-        if not (weight > 0).any():
-            continue
         T = weight[:, None] * target + (1 - weight[:, None]) * J[:, a]
+        raised = torch.zeros(len(T), dtype=torch.bool)
+        if ground is not None:  # no sole below the surface under its heel or toes (a swing foot over an edge)
+            under = torch.maximum(ground(T[:, [0, 2]]), ground(J[:, a + 3, [0, 2]] - J[:, a, [0, 2]] + T[:, [0, 2]]))
+            low = under.to(T.dtype) + lift[a]
+            raised = T[:, 1] < low - 1e-4
+            T[:, 1] = torch.maximum(T[:, 1], low)
+        if not ((weight > 0).any() or raised.any()):
+            continue
         R_foot = None
-        if ground is not None:  # a foot on the ground is flat: toes as high above the sole as at rest
-            R_foot = flat_foot(J[:, a], J[:, a + 3], rest[a + 3] - rest[a], weight) @ R[:, a]
+        if ground is not None:  # a foot on (or lifted onto) the ground is flat: toes as high above the sole as at rest
+            flat = torch.maximum(weight, raised.to(weight.dtype))
+            R_foot = flat_foot(J[:, a], J[:, a + 3], rest[a + 3] - rest[a], flat) @ R[:, a]
         _pose_leg(local, J, R, (h, k, a), *solve_leg(J[:, h], J[:, k], J[:, a], T), R_foot)
     return join_X(t, o6, matrix_to_6d(local))
 
