@@ -353,7 +353,7 @@ def cmd_eval(args) -> int:
         from .metrics.suite import run_suite
 
         base = GenerateOptions("", res=args.res, spp=1, count=args.count, render_every=args.render_every,
-                               msdi=MSDIConfig(iterations=args.iterations))
+                               msdi=MSDIConfig(iterations=args.iterations), prior=args.prior)
         run_suite(args.out, base)
         print(f"eval: wrote {args.out}/suite.md, suite.csv, suite.png")
         return 0
@@ -386,7 +386,8 @@ def cmd_train_prior(args) -> int:
     train_prior(args.corpus, args.out, MDMConfig(nfeats=DIM, latent_dim=args.latent, ff_size=args.ff,
                                                  num_layers=args.layers, num_heads=args.heads),
                 TrainConfig(steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed, prediction=args.prediction,
-                            p_known=args.p_known, loss_gamma=args.loss_gamma), progress=not args.quiet)
+                            p_known=args.p_known, loss_gamma=args.loss_gamma,
+                            guide_at=args.guide_at, guide_weight=args.guide_weight), progress=not args.quiet)
     return 0
 
 
@@ -516,6 +517,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--res", type=RES, default=128)
     ev.add_argument("--count", type=POSITIVE, default=10000)
     ev.add_argument("--render-every", type=POSITIVE, default=2)
+    ev.add_argument("--prior", default=None, help="prior checkpoint for the suite (default: the shipped one)")
     ev.set_defaults(func=cmd_eval)
 
     pl = sub.add_parser("plan", help="plan a root trajectory for an instruction (JSON + top-down PNG)")
@@ -556,6 +558,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="share of training samples given their root velocities clean (0: no root conditioning)")
     t.add_argument("--loss-gamma", type=_float_in(1), default=TrainConfig.loss_gamma,
                    help="x̂0-MSE weight min(SNR+1, γ): 1 = MDM's uniform loss, inf = v-loss (use with --prediction skip)")
+    t.add_argument("--guide-at", type=_float_in(0, 1), default=TrainConfig.guide_at,
+                   help="keep the EMA weights at this fraction of the run as the autoguidance network (0: none)")
+    t.add_argument("--guide-weight", type=_float_in(1), default=TrainConfig.guide_weight,
+                   help="autoguidance weight stored with the checkpoint: bad + w (good - bad); 1 = off")
     t.add_argument("--threads", type=POSITIVE, default=2)
     t.add_argument("--quiet", action="store_true", help="a log line every 100 steps instead of a progress bar")
     t.set_defaults(func=cmd_train_prior)

@@ -16,6 +16,10 @@ root channels given to it clean.
                    inpainted after the fact.
 =================  ==========================================================================
 
+:class:`AutoGuided` combines two of them as autoguidance (Karras et al. 2024): the prior guided
+away from a weaker, shorter-trained version of itself, which cancels what the two get wrong alike
+(here: the pull toward the data mean that shrinks the leg swing at every sampling step).
+
 Shapes: B batch, T frames, F = 263 features (normalised), D latent.
 """
 
@@ -88,3 +92,31 @@ class KnownRoot:
         reps = x.shape[0] // self.value.shape[0]  # classifier-free guidance doubles the batch
         value, known = self.value.repeat(reps, 1, 1), self.known.repeat(reps, 1, 1)
         return self.net(impose_known(x, value, known), t, text, uncond, known=known)
+
+
+class AutoGuided(nn.Module):
+    """x̂0 = bad + w (good − bad): autoguidance (Karras et al. 2024, "Guiding a diffusion model
+    with a bad version of itself"). ``good`` and ``bad`` see the same input, timestep, text and
+    known-root mask (a ``bad`` network without root conditioning ignores the mask); ``w = 1`` is
+    ``good`` alone. Classifier-free guidance applies on top (both nets get the doubled batch)."""
+
+    def __init__(self, good: Denoiser, bad: Denoiser, weight: float):
+        super().__init__()
+        if good.cfg.nfeats != bad.cfg.nfeats:
+            raise ValueError(f"autoguidance: the guide has {bad.cfg.nfeats} features, the prior {good.cfg.nfeats}")
+        self.good, self.bad, self.weight = good, bad, float(weight)
+
+    @property
+    def cfg(self):
+        return self.good.cfg
+
+    @property
+    def root_known(self) -> bool:
+        return self.good.root_known
+
+    def forward(self, x_t, t, text=None, uncond=None, pad_mask=None, known=None) -> torch.Tensor:
+        good = self.good(x_t, t, text, uncond, pad_mask=pad_mask, known=known)
+        if self.weight == 1.0:
+            return good
+        bad = self.bad(x_t, t, text, uncond, pad_mask=pad_mask, known=known)
+        return bad + self.weight * (good - bad)

@@ -54,7 +54,7 @@ class MSDS:
         self.prior = prior
         self.cfg = cfg or MSDSConfig()
         self.body = body or MannequinBody()
-        for p in prior.model.parameters():
+        for p in prior.net.parameters():  # the network and its autoguidance guide
             p.requires_grad_(False)
 
     def t_bounds(self, progress: float) -> tuple[int, int]:

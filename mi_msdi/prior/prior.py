@@ -23,7 +23,7 @@ import torch
 
 from ..body import features as hml
 from ..body.motion import FPS
-from .denoiser import Denoiser, KnownRoot, impose_known
+from .denoiser import AutoGuided, Denoiser, KnownRoot, impose_known
 from .diffusion import Inpaint, Schedule, guided_x0, sample
 from .model import MDM, MDMConfig
 from .text import MiniLMEncoder, TextEncoder
@@ -62,7 +62,9 @@ class TrainConfig:
     prediction: str = "x0"  # network output: "x0" (MDM) or "skip" (x̂0 = √ᾱ x_t + √(1-ᾱ) F), see denoiser.py
     p_known: float = 0.5  # share of samples whose root velocities are given clean (0: no root conditioning)
     p_known_height: float = 0.5  # ... of those, the share that also get the root height
-    loss_gamma: float = 1.0  # x̂0-MSE weight min(SNR_t + 1, γ): 1 = MDM (uniform in t), inf = v-loss (EDM), 5 ~ Min-SNR-5
+    guide_at: float = 0.5  # the EMA at this fraction of the run is kept as autoguidance's weaker network (0: none)
+    guide_weight: float = 2.0  # autoguidance weight stored with the checkpoint (1: off)
+    loss_gamma: float = 5.0  # x̂0-MSE weight min(SNR_t + 1, γ): 1 = MDM (uniform in t), inf = v-loss (EDM), 5 ~ Min-SNR-5
 
 
 def feature_stats(F: torch.Tensor, lengths: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -143,7 +145,8 @@ class MotionPrior:
     layout = LAYOUT
 
     def __init__(self, model: MDM | Denoiser, mean: torch.Tensor, std: torch.Tensor, max_len: int,
-                 text_encoder: TextEncoder | None = None, info: dict | None = None):
+                 text_encoder: TextEncoder | None = None, info: dict | None = None,
+                 guide: Denoiser | None = None, guide_weight: float = 1.0):
         if model.cfg.nfeats != hml.DIM or mean.shape[-1] != hml.DIM:
             raise PriorError(f"the prior must use the {LAYOUT} feature layout ({hml.DIM} features), got "
                              f"{model.cfg.nfeats}")
@@ -151,10 +154,20 @@ class MotionPrior:
         if isinstance(model, MDM):
             model = Denoiser(model, self.schedule)
         self.model = model.eval()
+        self.guide = guide.eval() if guide is not None else None  # autoguidance's weaker network
+        self.guide_weight = float(guide_weight)
         self.mean, self.std = mean.float(), std.float()
         self.max_len = int(max_len)
         self._text = text_encoder
         self.info = info or {}
+
+    @property
+    def net(self) -> Denoiser | AutoGuided:
+        """The denoiser sampling and MSDS use: the network, autoguided by ``guide`` with
+        ``guide_weight`` when it has one (weight 1: the network alone)."""
+        if self.guide is None or self.guide_weight == 1.0:
+            return self.model
+        return AutoGuided(self.model, self.guide, self.guide_weight)
 
     @property
     def window(self) -> int:  # the crop length MSDS uses
@@ -187,9 +200,9 @@ class MotionPrior:
         """x0 prediction (normalised) for x_t (B,T,F) at timesteps t (B,). ``root`` = (value, known),
         both (B,T,4): clean root channels (normalised) given to a root-conditioned network where
         ``known`` is 1 (ignored by a network trained without them)."""
-        net = self.model
-        if root is not None and self.model.root_known:
-            net = KnownRoot(self.model, *root)
+        net = self.net
+        if root is not None and net.root_known:
+            net = KnownRoot(net, *root)
         return guided_x0(net, x_t, t, text_emb, guidance)
 
     def _sample_window(self, emb, frames, guidance, steps, eta, control, known, gen):
@@ -205,10 +218,10 @@ class MotionPrior:
             value = km * kv + (1 - km) * value
             mask = torch.maximum(mask, km)
         inpaint = Inpaint(self.normalise(value) * (mask > 0), mask) if mask.any() else None
-        net = self.model
-        if control is not None and self.model.root_known:  # the network is told the plan's root
+        net = self.net
+        if control is not None and net.root_known:  # the network is told the plan's root
             known = (mask[..., hml.ROOT] > 0.5).float()
-            net = KnownRoot(self.model, inpaint.value[..., hml.ROOT], known)
+            net = KnownRoot(net, inpaint.value[..., hml.ROOT], known)
         return sample(net, self.schedule, (B, frames, hml.DIM), emb, guidance=guidance, steps=steps,
                       eta=eta, inpaint=inpaint, generator=gen)
 
@@ -276,18 +289,18 @@ class MotionPrior:
         from ..io import atomic_write_bytes
 
         buf = io.BytesIO()
-        half = lambda sd: {k: v.half() if v.is_floating_point() else v for k, v in sd.items()  # noqa: E731
-                           if k not in ("sequence_pos_encoder.pe", "embed_timestep.sequence_pos_encoder.pe")}
-        net = self.model
-        extra = half(net.known_embed.state_dict()) if net.root_known else None
-        torch.save({"format": FORMAT, "layout": LAYOUT, "config": net.cfg.to_dict(),
-                    "state_dict": half(net.mdm.state_dict()), "prediction": net.prediction, "known_embed": extra,
-                    "mean": self.mean, "std": self.std, "max_len": self.max_len, "fps": FPS,
-                    "text_encoder": getattr(self._text, "name", "all-MiniLM-L6-v2"), "info": self.info}, buf)
+        ck = {"format": FORMAT, "layout": LAYOUT, **_pack(self.model), "mean": self.mean, "std": self.std,
+              "max_len": self.max_len, "fps": FPS, "text_encoder": getattr(self._text, "name", "all-MiniLM-L6-v2"),
+              "info": self.info}
+        if self.guide is not None:
+            ck["guide"], ck["guide_weight"] = _pack(self.guide), self.guide_weight
+        torch.save(ck, buf)
         atomic_write_bytes(path, buf.getvalue())
 
     @classmethod
-    def load(cls, path: str | None = None, text_encoder: TextEncoder | None = None) -> "MotionPrior":
+    def load(cls, path: str | None = None, text_encoder: TextEncoder | None = None,
+             guide_weight: float | None = None) -> "MotionPrior":
+        """``guide_weight`` overrides the checkpoint's autoguidance weight (1: no autoguidance)."""
         path = path or default_checkpoint()
         if not os.path.isfile(path):
             raise PriorError(f"{path}: prior checkpoint not found; train one with `mi-msdi train-prior` or "
@@ -302,24 +315,41 @@ class MotionPrior:
         if not isinstance(ck, dict) or ck.get("format") != FORMAT:
             raise PriorError(f"{path}: not an mi_msdi prior checkpoint (for official MDM checkpoints use "
                              f"mi_msdi.prior.model.load_official_state_dict)")
-        if ck.get("layout") != LAYOUT or ck["config"].get("nfeats") != hml.DIM:
-            raise PriorError(f"{path}: feature layout {ck.get('layout')!r} with {ck['config'].get('nfeats')} "
-                             f"features; expected {LAYOUT} ({hml.DIM})")
-        model = MDM(MDMConfig(**ck["config"]))
-        missing, unexpected = model.load_state_dict({k: v.float() for k, v in ck["state_dict"].items()},
-                                                    strict=False)
-        missing = [k for k in missing if not k.endswith(".pe")]
-        if missing or unexpected:
-            raise PriorError(f"{path}: checkpoint does not match its config (missing {missing[:3]}, "
-                             f"unexpected {unexpected[:3]})")
-        known = ck.get("known_embed")
-        try:
-            net = Denoiser(model, Schedule.cosine(1000), ck.get("prediction", "x0"), root_known=known is not None)
-        except ValueError as e:
-            raise PriorError(f"{path}: {e}") from None
-        if known is not None:
-            net.known_embed.load_state_dict({k: v.float() for k, v in known.items()})
-        return cls(net, ck["mean"], ck["std"], ck["max_len"], text_encoder, ck.get("info", {}))
+        net = _unpack(ck, path)
+        guide = _unpack(ck["guide"], f"{path} (its autoguidance network)") if ck.get("guide") else None
+        weight = ck.get("guide_weight", 1.0) if guide_weight is None else guide_weight
+        if not math.isfinite(weight) or weight < 1.0:
+            raise PriorError(f"guide_weight = {weight}: expected a finite value >= 1 (1 = no autoguidance)")
+        return cls(net, ck["mean"], ck["std"], ck["max_len"], text_encoder, ck.get("info", {}), guide, weight)
+
+
+def _pack(net: Denoiser) -> dict:
+    """A denoiser's config and weights (fp16, positional tables dropped) for a checkpoint."""
+    half = lambda sd: {k: v.half() if v.is_floating_point() else v for k, v in sd.items()  # noqa: E731
+                       if k not in ("sequence_pos_encoder.pe", "embed_timestep.sequence_pos_encoder.pe")}
+    return {"config": net.cfg.to_dict(), "state_dict": half(net.mdm.state_dict()), "prediction": net.prediction,
+            "known_embed": half(net.known_embed.state_dict()) if net.root_known else None}
+
+
+def _unpack(ck: dict, where: str) -> Denoiser:
+    """The inverse of :func:`_pack`, with the layout checked; errors name ``where``."""
+    if ck.get("layout", LAYOUT) != LAYOUT or ck["config"].get("nfeats") != hml.DIM:
+        raise PriorError(f"{where}: feature layout {ck.get('layout')!r} with {ck['config'].get('nfeats')} "
+                         f"features; expected {LAYOUT} ({hml.DIM})")
+    model = MDM(MDMConfig(**ck["config"]))
+    missing, unexpected = model.load_state_dict({k: v.float() for k, v in ck["state_dict"].items()}, strict=False)
+    missing = [k for k in missing if not k.endswith(".pe")]
+    if missing or unexpected:
+        raise PriorError(f"{where}: checkpoint does not match its config (missing {missing[:3]}, "
+                         f"unexpected {unexpected[:3]})")
+    known = ck.get("known_embed")
+    try:
+        net = Denoiser(model, Schedule.cosine(1000), ck.get("prediction", "x0"), root_known=known is not None)
+    except ValueError as e:
+        raise PriorError(f"{where}: {e}") from None
+    if known is not None:
+        net.known_embed.load_state_dict({k: v.float() for k, v in known.items()})
+    return net.eval()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -388,7 +418,10 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
         p.requires_grad_(False)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     gen = torch.Generator().manual_seed(cfg.seed)
-    start, history = 0, []
+    start, history, guide = 0, [], None
+    if not 0 <= cfg.guide_at < 1:
+        raise PriorError(f"guide_at = {cfg.guide_at}: expected a fraction of the run in [0, 1) (0: no autoguidance)")
+    guide_step = round(cfg.guide_at * cfg.steps) if cfg.guide_at > 0 else -1
     resume = out + ".resume"
     if os.path.isfile(resume):
         st = torch.load(resume, map_location="cpu", weights_only=False)
@@ -398,6 +431,9 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
         gen.set_state(st["gen"])
         torch.set_rng_state(st["torch_rng"])
         start, history = st["step"], st["history"]
+        if st.get("guide") is not None:
+            guide = copy.deepcopy(ema)
+            guide.load_state_dict(st["guide"])
         log(f"train-prior: resuming at step {start}")
     xn = (F - mean) / std
     bar = None
@@ -447,6 +483,8 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
         with torch.no_grad():
             for pe, pm in zip(ema.parameters(), model.parameters()):
                 pe.mul_(decay).add_(pm.detach(), alpha=1 - decay)
+        if step + 1 == guide_step:
+            guide = copy.deepcopy(ema)  # the same network, less trained: autoguidance's "bad" version
         terms = {"loss": loss.item(), "mse": mse.item(), **{k: v.item() for k, v in geo.items()}}
         running = terms if running is None else {k: 0.98 * running[k] + 0.02 * v for k, v in terms.items()}
         if bar is not None:
@@ -460,7 +498,7 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
             buf = io.BytesIO()
             torch.save({"model": model.state_dict(), "ema": ema.state_dict(), "opt": opt.state_dict(),
                         "gen": gen.get_state(), "torch_rng": torch.get_rng_state(), "step": step + 1,
-                        "history": history}, buf)
+                        "history": history, "guide": guide.state_dict() if guide is not None else None}, buf)
             from ..io import atomic_write_bytes
 
             atomic_write_bytes(resume, buf.getvalue())
@@ -469,7 +507,7 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
     info = {"corpus": os.path.basename(corpus), "train_segments": int(len(F)), "train_frames": int(lengths.sum()),
             "steps": cfg.steps, "train": asdict(cfg), "history": history, "final_loss": running,
             "text_vocab": len(vocab), "layout": LAYOUT, "seconds": time.time() - t0}
-    prior = MotionPrior(ema, mean, std, max_len, enc, info)
+    prior = MotionPrior(ema, mean, std, max_len, enc, info, guide, cfg.guide_weight if guide is not None else 1.0)
     prior.save(out)
     with open(out + ".log.json", "w") as f:
         json.dump(info, f, indent=1)
