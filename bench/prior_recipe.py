@@ -9,7 +9,9 @@ and the root imposed on a straight line at 0.9 and 1.5 m/s (4 samples each; step
 OmniControl skating ratio). Variants: ``x0`` (MDM's x0 prediction), ``skip`` (x̂0 = √ᾱ x_t +
 √(1-ᾱ) F, v-prediction), ``+known`` (root velocities given clean to the network in half the
 samples, CondMDI-style), ``+v`` (the x̂0 loss weighted as v-prediction's, ``loss_gamma = inf``)
-or ``+g5`` (``loss_gamma = 5``, Min-SNR-like); ``shipped`` measures the shipped checkpoint. Also the denoising error
+or ``+g5`` (``loss_gamma = 5``, Min-SNR-like; without either, MDM's uniform x0 loss), ``+ag``
+(autoguidance against the EMA at half the run, ``guide_at = 0.5``); ``shipped`` measures the
+shipped checkpoint (its recipe: ``x0+known+g5+ag``). Also the denoising error
 (normalised MSE of x̂0 on 16 corpus windows) per timestep. Checkpoints go to ``--out`` (default
 data/recipe_<variant>.pt); ``--measure-only`` measures existing ones.
 """
@@ -87,7 +89,8 @@ def main(argv=None) -> int:
         t0 = time.time()
         if not args.measure_only and v != "shipped":
             cfg = TrainConfig(steps=args.steps, prediction=pred, p_known=0.5 if "known" in flags else 0.0,
-                              loss_gamma=gamma[0] if gamma else TrainConfig.loss_gamma, log_every=100)
+                              loss_gamma=gamma[0] if gamma else 1.0, guide_at=0.5 if "ag" in flags else 0.0,
+                              log_every=100)
             train_prior(args.corpus, out, cfg=cfg, progress=False, log=lambda m: print(m, flush=True))
         prior = MotionPrior.load(None if v == "shipped" else out)
         rows.append({"variant": v, "train s": round(time.time() - t0), **measure(prior, body),

@@ -391,6 +391,8 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
     import json
 
     cfg = cfg or TrainConfig()
+    if not 0 <= cfg.guide_at < 1:
+        raise PriorError(f"guide_at = {cfg.guide_at}: expected a fraction of the run in [0, 1) (0: no autoguidance)")
     model_cfg = model_cfg or MDMConfig(nfeats=hml.DIM)
     if model_cfg.nfeats != hml.DIM:
         raise PriorError(f"MDMConfig.nfeats = {model_cfg.nfeats}: the prior uses the {LAYOUT} layout")
@@ -419,8 +421,6 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     gen = torch.Generator().manual_seed(cfg.seed)
     start, history, guide = 0, [], None
-    if not 0 <= cfg.guide_at < 1:
-        raise PriorError(f"guide_at = {cfg.guide_at}: expected a fraction of the run in [0, 1) (0: no autoguidance)")
     guide_step = round(cfg.guide_at * cfg.steps) if cfg.guide_at > 0 else -1
     resume = out + ".resume"
     if os.path.isfile(resume):
