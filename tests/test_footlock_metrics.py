@@ -216,6 +216,31 @@ def test_foot_lock_on_the_ground_flattens_pointed_feet(mannequin):
     torch.testing.assert_close(J3[15, 7] - J3[15, 10], J[15, 7] - J[15, 10], atol=1e-5, rtol=0)
 
 
+def test_foot_lock_flattens_swing_feet_whose_toes_point_into_the_ground(mannequin):
+    """No contact, ankles above the floor, toes pitched down through it: the feet are flattened
+    (toes out of the floor), feet whose toes clear the floor keep their pitch."""
+    from mi_msdi.optimise.footlock import floor
+
+    n = 10
+    pose = torch.zeros(n, 63, dtype=torch.float64)
+    pose[:, 6 * 3] = pose[:, 7 * 3] = 0.9  # toes pointing down
+    rest = mannequin.rest_joints()
+    sole = float(mannequin.rest_vertices()[:, 1].min())
+    X = X_from_axis_angle(np.array([[0.0, 0.9, 0.0]] * n), np.zeros((n, 3)), pose.numpy()).float()
+    J = joint_positions(X, mannequin)
+    lift = float(rest[7, 1]) - sole
+    X[:, 1] -= float(J[0, 7, 1]) - lift - 0.01  # ankles' soles 1 cm above the floor, toes below it
+    J = joint_positions(X, mannequin)
+    toe_rest = float(rest[10, 1]) - sole
+    assert float(J[:, [10, 11], 1].max()) < toe_rest - 0.02
+    none = torch.zeros(n, 2, dtype=torch.bool)
+    J2 = joint_positions(foot_lock(X, mannequin, none, ground=floor), mannequin)
+    assert float(J2[:, [10, 11], 1].min()) > toe_rest - 0.01
+    high = X.clone()
+    high[:, 1] += 0.3  # the same feet 30 cm up: nothing to do
+    torch.testing.assert_close(foot_lock(high, mannequin, none, ground=floor), high)
+
+
 def test_contact_at_the_ends_of_the_motion_is_held_fully():
     ankle = torch.stack([torch.linspace(0, 1, 20), torch.zeros(20), torch.zeros(20)], 1)
     c = torch.zeros(20, dtype=torch.bool)

@@ -134,6 +134,9 @@ def foot_lock(X: torch.Tensor, body, contact: torch.Tensor, blend: int = 3, grou
             low = under.to(T.dtype) + lift[a]
             raised = T[:, 1] < low - 1e-4
             T[:, 1] = torch.maximum(T[:, 1], low)
+            toe = J[:, a + 3] + (T - J[:, a])  # where the toes go with the ankle, before flattening
+            toe_under = ground(toe[:, [0, 2]]).to(T.dtype) + float(rest[a + 3, 1] - rest[a, 1]) + lift[a]
+            raised = raised | (toe[:, 1] < toe_under - 1e-4)  # toes pointing into the surface: flatten
         if not ((weight > 0).any() or raised.any()):
             continue
         R_foot = None
