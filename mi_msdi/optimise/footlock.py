@@ -117,8 +117,8 @@ def floor(xz: torch.Tensor) -> torch.Tensor:
 def foot_lock(X: torch.Tensor, body, contact: torch.Tensor, blend: int = 3, ground: Ground | None = None,
               max_lift: float = 0.2) -> torch.Tensor:
     """X (N,135) with ``contact`` (N,2) bool (left, right foot) -> X with the contact feet pinned
-    (and, with ``ground``, their soles put on the surface under them, and no foot's sole, in
-    contact or not, left below the surface under its ankle)."""
+    (and, with ``ground``, their soles put on the surface under them; every foot, in contact or
+    not, is lifted where its heel or toes would be below the surface and flattened there)."""
     X = X.clone()
     J = joint_positions(X, body)
     lift, rest = ankle_lift(body), body.rest_joints()
@@ -130,13 +130,12 @@ def foot_lock(X: torch.Tensor, body, contact: torch.Tensor, blend: int = 3, grou
         T = weight[:, None] * target + (1 - weight[:, None]) * J[:, a]
         raised = torch.zeros(len(T), dtype=torch.bool)
         if ground is not None:  # no sole below the surface under its heel or toes (a swing foot over an edge)
-            under = torch.maximum(ground(T[:, [0, 2]]), ground(J[:, a + 3, [0, 2]] - J[:, a, [0, 2]] + T[:, [0, 2]]))
-            low = under.to(T.dtype) + lift[a]
+            at_toe = ground((J[:, a + 3] - J[:, a] + T)[:, [0, 2]]).to(T.dtype)
+            low = torch.maximum(ground(T[:, [0, 2]]).to(T.dtype), at_toe) + lift[a]
             raised = T[:, 1] < low - 1e-4
             T[:, 1] = torch.maximum(T[:, 1], low)
-            toe = J[:, a + 3] + (T - J[:, a])  # where the toes go with the ankle, before flattening
-            toe_under = ground(toe[:, [0, 2]]).to(T.dtype) + float(rest[a + 3, 1] - rest[a, 1]) + lift[a]
-            raised = raised | (toe[:, 1] < toe_under - 1e-4)  # toes pointing into the surface: flatten
+            toe_y = J[:, a + 3, 1] + (T[:, 1] - J[:, a, 1])  # where the toes go with the ankle, before flattening
+            raised |= toe_y < at_toe + float(rest[a + 3, 1] - rest[a, 1]) + lift[a] - 1e-4  # toes into the surface
         if not ((weight > 0).any() or raised.any()):
             continue
         R_foot = None
