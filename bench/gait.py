@@ -8,7 +8,10 @@
 2. The root imposed on straight lines at 0.6 / 0.9 / 1.2 / 1.5 m/s (root control, 8 samples
    each): steps per second (should rise with speed), planted fraction, and the skating ratio as
    OmniControl defines it, raw and after the foot-lock pass.
-3. The corpus's own walking segments through the same measurements, for reference.
+3. The same lines with a footstep plan as well (:mod:`mi_msdi.planning.footsteps`; the feet's
+   feature channels inpainted while sampling, what ``mi-msdi generate`` does): the sampled motion
+   as decoded (no foot-lock pass), and after the footstep-following pass.
+The corpus's own walking segments go through the measurements of 1., for reference.
 Prints markdown tables; paste them into bench/RESULTS.md with the command.
 """
 
@@ -28,9 +31,12 @@ sys.path.insert(0, ROOT)
 import mi_msdi  # noqa: E402,F401
 from mi_msdi.body import features as hml  # noqa: E402
 from mi_msdi.body.models import MannequinBody  # noqa: E402
+from mi_msdi.body.motion import FPS  # noqa: E402
 from mi_msdi.metrics.evaluate import gait_figures  # noqa: E402
-from mi_msdi.optimise.footlock import foot_lock  # noqa: E402
-from mi_msdi.prior.prior import MotionPrior, RootControl  # noqa: E402
+from mi_msdi.optimise.footlock import follow_footsteps, foot_lock  # noqa: E402
+from mi_msdi.optimise.generate import feet_control, footstep_options  # noqa: E402
+from mi_msdi.planning.footsteps import plan_footsteps  # noqa: E402
+from mi_msdi.prior.prior import MotionPrior, RootControl, line_path  # noqa: E402
 
 
 def table(rows: list[dict], cols: list[str]) -> str:
@@ -103,6 +109,24 @@ def main(argv=None) -> int:
     print("\n## Root imposed on a straight line (8 samples per speed)\n")
     print(table(rows, ["speed m/s", "measured speed", "steps/s", "planted", "skating raw", "skating locked",
                        "planted locked"]))
+
+    # 3. root and footsteps imposed
+    rows = []
+    for speed in (0.6, 0.9, 1.2, 1.5):
+        pelvis, heading = line_path(args.frames, speed)
+        fs = plan_footsteps(pelvis, heading, FPS, footstep_options(body))
+        f = prior.sample_features("a person walks forward", args.frames, n=8, steps=args.steps, seed=1,
+                                  control=RootControl.from_path(pelvis, heading), joints=feet_control(fs, pelvis, heading))
+        Xs = motions(f)
+        plan = [torch.as_tensor(a) for a in (fs.ankle, fs.toe, fs.weight)]
+        raw = summarise(figures(Xs))
+        fol = summarise([gait_figures(follow_footsteps(X, body, *plan), body) for X in Xs])
+        rows.append({"speed m/s": speed, "plan steps/s (clip)": fs.steps_per_second(FPS), "steps/s": raw["steps/s"],
+                     "planted": raw["planted"], "skating raw": raw["skating (OmniControl)"],
+                     "planted followed": fol["planted"], "skating followed": fol["skating (OmniControl)"]})
+    print("\n## Root and footsteps imposed on a straight line (8 samples per speed)\n")
+    print(table(rows, ["speed m/s", "plan steps/s (clip)", "steps/s", "planted", "skating raw", "planted followed",
+                       "skating followed"]))
     print(f"\n({time.time() - t0:.0f} s, prior {prior.info.get('steps', '?')} steps, {torch.get_num_threads()} threads)")
     return 0
 

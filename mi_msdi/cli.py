@@ -337,7 +337,7 @@ def cmd_generate(args) -> int:
                              object_mesh=args.object_mesh, object_ply=args.object_ply, human_ply=args.human_ply,
                              smplx=args.smplx, prior=args.prior,
                              llm=LLMConfig.from_env(base_url=args.llm_url, allow_fallback=args.fallback),
-                             msdi=cfg, prior_only=args.prior_only, res=args.res, spp=args.spp, count=args.count,
+                             msdi=cfg, prior_only=args.prior_only, footsteps=not args.no_footsteps, res=args.res, spp=args.spp, count=args.count,
                              render_every=args.render_every, seed=args.seed, resume=args.resume,
                              overwrite=args.overwrite, progress=not args.quiet))
     return 0
@@ -498,6 +498,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--no-smooth", action="store_true")
     g.add_argument("--no-traj", action="store_true")
     g.add_argument("--prior-only", action="store_true", help="the raw coarse sample, no optimisation")
+    g.add_argument("--no-footsteps", action="store_true",
+                   help="no footstep plan: the prior alone decides when and where the feet step")
     g.add_argument("--res", type=RES, default=256)
     g.add_argument("--spp", type=POSITIVE, default=2)
     g.add_argument("--count", type=POSITIVE, default=20000)

@@ -42,7 +42,10 @@ def test_generate_writes_every_output(run):
     # until the lock puts them on the ground)
     h = json.load(open(os.path.join(out, "history.json")))
     legs = [r["leg_grad"] for r in h if "leg_grad" in r]
-    assert legs and {"msds", "skate", "heading"} <= set(legs[0])  # per-term gradient magnitude on the legs
+    assert legs and {"msds", "skate", "heading", "steps"} <= set(legs[0])  # per-term gradient magnitude on the legs
+    # the walk follows its footstep plan: steps at the planned cadence, stance feet still
+    assert lock["planned_steps"] >= 5 and m["planted"] >= 0.6 and m["skating_omnicontrol"] <= 0.1
+    assert 1.2 <= m["steps_per_s"] <= 2.2
     motion = load_motion(os.path.join(out, "motion.npz"))
     assert len(motion) == json.load(open(os.path.join(out, "plan.json")))["frames"]
 

@@ -28,8 +28,9 @@ PROMPTS = [
     ("stand next to the sofa", "sofa"),
     ("climb onto the platform", "platform"),
 ]
-VARIANTS = {"MSDI": {}, "no-msds": {"use_msds": False}, "no-collision": {"use_collision": False},
-            "prior-only": None}
+VARIANTS = {  # name: GenerateOptions fields to change ("msdi": MSDIConfig fields)
+    "MSDI": {}, "no-msds": {"msdi": {"use_msds": False}}, "no-collision": {"msdi": {"use_collision": False}},
+    "no-footsteps": {"footsteps": False}, "prior-only": {"prior_only": True}}
 METRICS = ["planted", "steps_per_s", "skating_omnicontrol", "foot_skating", "heading_error_deg",
            "object_penetration_max", "floor_penetration_max", "end_error_3d", "frozen_legs", "plausibility", "jerk",
            "pose_variation", "trajectory_error", "seconds"]
@@ -43,10 +44,11 @@ def run_suite(out: str, base, prompts=PROMPTS, variants=VARIANTS, log=print) -> 
 
     rows = []
     for i, (text, obj) in enumerate(prompts):
-        for name, switch in variants.items():
-            cfg = base.msdi if switch is None else replace(base.msdi, **switch)
-            opts = replace(base, instruction=text, object=obj, out=os.path.join(out, f"{i:02d}", name), msdi=cfg, overwrite=True,
-                           prior_only=switch is None, progress=False)
+        for name, change in variants.items():
+            change = dict(change)
+            cfg = replace(base.msdi, **change.pop("msdi", {}))
+            opts = replace(base, instruction=text, object=obj, out=os.path.join(out, f"{i:02d}", name), msdi=cfg,
+                           overwrite=True, progress=False, **change)
             t0 = time.time()
             m = generate(opts, log=lambda *_: None)
             rows.append({"prompt": text, "variant": name, **{k: m.get(k, float("nan")) for k in METRICS + CONTACT},

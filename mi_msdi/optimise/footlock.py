@@ -17,7 +17,7 @@ from typing import Callable
 
 import torch
 
-from ..body.features import PARENTS22
+from ..body.features import PARENTS22, _rot_y
 from ..body.motion import join_X, joint_positions, split_X
 from ..body.rotations import matrix_to_6d, rotation_6d_to_matrix
 
@@ -222,4 +222,60 @@ def standing_legs(X: torch.Tensor, body, weight: torch.Tensor, height: torch.Ten
         T = w * goal + (1 - w) * J[:, a]
         R_foot = flat_foot(J[:, a], J[:, a + 3], rest[a + 3] - rest[a], weight.to(J.dtype)) @ R[:, a]
         _pose_leg(local, J, R, (h, k, a), *solve_leg(J[:, h], J[:, k], J[:, a], T), R_foot)
+    return join_X(t, o6, matrix_to_6d(local))
+
+
+def _blend(A: torch.Tensor, B: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """Rotations (N,3,3) between A (w = 1) and B (w = 0) for weights w (N,1), re-orthonormalised."""
+    return rotation_6d_to_matrix(matrix_to_6d(w[..., None] * A + (1 - w[..., None]) * B))
+
+
+def _shortfall(H: torch.Tensor, T: torch.Tensor, reach: torch.Tensor) -> torch.Tensor:
+    """How far (N,) the hip H (N,3) must go down for a leg of length ``reach`` (N,) to reach T (N,3)."""
+    horiz = (T - H)[:, [0, 2]].norm(dim=-1).clamp_max(reach)
+    return ((H[:, 1] - T[:, 1]) - (reach ** 2 - horiz ** 2).sqrt()).clamp_min(0)
+
+
+@torch.no_grad()
+def follow_footsteps(X: torch.Tensor, body, ankle: torch.Tensor, toe: torch.Tensor, weight: torch.Tensor,
+                     dip_sigma: float = 2.0) -> torch.Tensor:
+    """X (N,135) with each foot put on planned ankle and toe paths (N,2,3) (left, right; e.g.
+    :func:`mi_msdi.planning.footsteps.plan_footsteps`) by ``weight`` (N,2) in [0,1]: where a leg
+    cannot reach its planned ankle the pelvis goes down by the shortfall (smoothed over
+    ``dip_sigma`` frames, as a walking body's does at heel strike), each leg is solved by two-bone
+    IK (knee in its own bending plane), each foot oriented by the plan (its ankle→toe direction
+    the plan's, without roll: flat in stance, heel raised about the toes before lift-off) and its
+    toes kept level."""
+    from scipy.ndimage import gaussian_filter1d, maximum_filter1d
+
+    X = X.clone()
+    dt = X.dtype
+    ankle, toe, weight = ankle.to(dt), toe.to(dt), weight.to(dt)
+    J = joint_positions(X, body)
+    rest = body.rest_joints().to(dt)
+    w = weight[..., None]
+    T = w * ankle + (1 - w) * J[:, [7, 8]]  # (N,2,3) ankle targets; a free foot stays where it is in the world
+    short = torch.zeros(len(X), dtype=dt)
+    for side, (h, k, a) in enumerate(LEGS):
+        reach = 0.995 * ((J[:, k] - J[:, h]).norm(dim=-1) + (J[:, a] - J[:, k]).norm(dim=-1))
+        short = torch.maximum(short, _shortfall(J[:, h], T[:, side], reach) * (weight[:, side] > 0))
+    if bool((short > 0).any()):
+        dip = gaussian_filter1d(maximum_filter1d(short.numpy(), size=5, mode="nearest"), dip_sigma, mode="nearest")
+        X[:, 1] -= torch.as_tensor(dip, dtype=dt)
+        J = joint_positions(X, body)
+    R = world_rotations(X)
+    t, o6, p6 = split_X(X)
+    local = rotation_6d_to_matrix(p6).clone()
+    for side, (h, k, a) in enumerate(LEGS):
+        w = weight[:, side, None]
+        d = _unit(toe[:, side] - ankle[:, side])  # the plan's ankle→toe direction
+        r = _unit(rest[a + 3] - rest[a]).expand_as(d)
+        Ry = _rot_y(torch.atan2(d[:, 0], d[:, 2]) - torch.atan2(r[:, 0], r[:, 2]))  # the foot's planned facing
+        planned = rotation_between((Ry @ r[..., None])[..., 0], d) @ Ry  # turned, then pitched: no roll
+        R_foot = _blend(planned, R[:, a], w)
+        _pose_leg(local, J, R, (h, k, a), *solve_leg(J[:, h], J[:, k], J[:, a], T[:, side]), R_foot)
+        # the toes level with the ground whatever the foot's pitch (bent at the ball of the foot
+        # when the heel is up, straight when the foot is flat): no toe tips into the ground
+        toes = a + 3 - 1
+        local[:, toes] = _blend(R_foot.transpose(-1, -2) @ Ry, local[:, toes], w)
     return join_X(t, o6, matrix_to_6d(local))

@@ -28,10 +28,11 @@ from ..io import RunFolder, atomic_write_bytes
 from ..body.models import BodyModel, load_body
 from ..body.motion import Motion, save_motion
 from ..planning.builtin import parse_distance
+from ..planning.footsteps import Footsteps, FootstepOptions, plan_footsteps
 from ..planning.llm import LLMConfig, LLMPlanner, make_plan
 from ..planning.plan import WORLD_LIMIT, ObjectInfo, SceneDescription
 from ..planning.refine import Trajectory, refine
-from ..prior.prior import MotionPrior, RootControl
+from ..prior.prior import JointControl, MotionPrior, RootControl
 from .msdi import MSDIConfig, MSDIOptimizer, MSDIProblem
 
 
@@ -50,6 +51,7 @@ class GenerateOptions:
     msdi: MSDIConfig = field(default_factory=MSDIConfig)
     prior_only: bool = False
     foot_lock: bool = True  # final two-bone IK pass pinning contact feet (before/after in metrics.json)
+    footsteps: bool = True  # plan footsteps along the path: they condition the prior, MSDI and the foot lock
     views: int = 4
     res: int = 256
     spp: int = 2
@@ -115,15 +117,53 @@ def scene_objects(o: GenerateOptions) -> list[SceneObject]:
     return [procedural_object(kind, position=(pos[0], 0.0, pos[1]))]
 
 
-def coarse_motion(prior: MotionPrior, traj: Trajectory, body: BodyModel, steps: int, seed: int) -> torch.Tensor:
+def footstep_options(body: BodyModel) -> FootstepOptions:
+    """Foot geometry of ``body``'s rest pose for footstep planning: half the ankles' spacing, the
+    ankle above the sole, the ankle-to-toe length and the toe joint above the sole."""
+    from .footlock import ankle_lift
+
+    r, v = body.rest_joints(), body.rest_vertices()
+    sole = float(v[:, 1].min())
+    lift = ankle_lift(body)
+    foot = v[(v[:, 1] < sole + 0.08) & (v[:, 0] * float(r[7, 0] - r[8, 0]) > 0), 2] - r[7, 2]  # the left sole, along Z
+    return FootstepOptions(lateral=float(abs(r[7, 0] - r[8, 0])) / 2, ankle_height=(lift[7] + lift[8]) / 2,
+                           foot_length=float((r[10] - r[7])[[0, 2]].norm()),
+                           toe_height=float((r[10, 1] + r[11, 1]) / 2) - sole,
+                           sole=(float(-foot.min()), float(foot.max())))
+
+
+def plan_feet(traj: Trajectory, body: BodyModel, objects) -> Footsteps:
+    """The footstep plan of a trajectory (:func:`mi_msdi.planning.footsteps.plan_footsteps`) on
+    the surfaces the plan stands on (:func:`plan_ground`); a jump leaves the feet free from its
+    take-off, sitting from where the pelvis starts down onto the seat."""
+    ground = plan_ground(traj, objects)
+    known = np.asarray(traj.height_known, bool)
+    free_from = None
+    if traj.plan.gait in ("jump", "sit") and known.any():
+        free_from = int(np.argmax(known)) + (4 if traj.plan.gait == "jump" else 0)  # after the dip before take-off
+    return plan_footsteps(traj.pelvis, traj.heading, traj.fps, footstep_options(body),
+                          ground=lambda xz: ground(torch.as_tensor(xz)).numpy(), free_from=free_from)
+
+
+def feet_control(feet: Footsteps, pelvis: np.ndarray, heading: np.ndarray) -> JointControl:
+    """A footstep plan as known feature channels of the feet (ankles 7, 8 and toes 10, 11),
+    relative to the root path pelvis (N,3), ``heading`` (N,) it was planned on."""
+    w = np.concatenate([feet.weight, feet.weight], 1)
+    return JointControl.from_world(np.concatenate([feet.ankle, feet.toe], 1), (7, 8, 10, 11), w, pelvis, heading)
+
+
+def coarse_motion(prior: MotionPrior, traj: Trajectory, body: BodyModel, steps: int, seed: int,
+                  feet: Footsteps | None = None) -> torch.Tensor:
     """Sample the prior along the planned trajectory: the plan's per-frame facing and speed (and
     height where it prescribes one) are imposed on the root channels of the features at every
-    denoising step, so the legs are sampled for that speed and turning; plans longer than the
-    prior's trained length are sampled in overlapping windows. Placed at the plan's start."""
+    denoising step, and with ``feet`` the planned footsteps on the feet's channels, so the legs
+    are sampled for that speed, turning and stepping; plans longer than the prior's trained
+    length are sampled in overlapping windows. Placed at the plan's start."""
     control = RootControl.from_path(traj.pelvis, traj.heading, traj.height_known)
     X = prior.sample(traj.plan.motion_prompt, frames=traj.frames, steps=steps, control=control, seed=seed,
                      body=body, heading=float(traj.heading[0]), origin=(float(traj.pelvis[0, 0]),
-                                                                        float(traj.pelvis[0, 2])))
+                                                                        float(traj.pelvis[0, 2])),
+                     joints=feet_control(feet, traj.pelvis, traj.heading) if feet is not None else None)
     return X[0]
 
 
@@ -181,22 +221,30 @@ def plan_ground(traj: Trajectory, objects):
     return ground
 
 
-def lock_feet(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects, contact: torch.Tensor | None):
-    """The final foot-lock pass; ``contact`` (N,4) is the optimiser's estimate of the prior's foot
-    contacts (else HumanML3D's rule on X); contact soles are put on the floor or on the top the
-    plan stands on (:func:`plan_ground`). Returns the locked motion and the gait figures before
-    and after it."""
+def lock_feet(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects, contact: torch.Tensor | None,
+              feet: Footsteps | None = None):
+    """The final foot-lock pass. With a footstep plan ``feet``, the feet are put on it where it
+    holds them (:func:`mi_msdi.optimise.footlock.follow_footsteps`); elsewhere (or without one)
+    ``contact`` (N,4), the optimiser's estimate of the prior's foot contacts (else HumanML3D's rule
+    on X), pins the contact feet, and every sole is put on the floor or on the top the plan stands
+    on (:func:`plan_ground`). Returns the locked motion and the gait figures before and after it."""
     from ..body import features as hml
     from ..metrics.evaluate import gait_figures
-    from .footlock import foot_lock
+    from .footlock import follow_footsteps, foot_lock
 
     if contact is None:
         with torch.no_grad():
             contact = hml.motion_to_features(X, body)[:, hml.CONTACTS]
     ankles = contact[:, [0, 2]] > 0.5  # left ankle 7, right ankle 8
     before = gait_figures(X, body)
-    Y = foot_lock(X, body, ankles, ground=plan_ground(traj, objects))
-    return Y, {"before": before, "after": gait_figures(Y, body), "contact_frames": ankles.sum(0).tolist()}
+    Y = X
+    if feet is not None:
+        held = torch.as_tensor(feet.weight)
+        Y = follow_footsteps(X, body, torch.as_tensor(feet.ankle), torch.as_tensor(feet.toe), held)
+        ankles = ankles & (held < 1e-6)
+    Y = foot_lock(Y, body, ankles, ground=plan_ground(traj, objects))
+    return Y, {"before": before, "after": gait_figures(Y, body), "contact_frames": ankles.sum(0).tolist(),
+               "planned_steps": 0 if feet is None else len(feet.steps)}
 
 
 def _scene_xml(o: GenerateOptions, objects: list[SceneObject], cams, frames: int) -> str:
@@ -296,13 +344,16 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
     say(f"plan ({plan.planner}): {traj.frames} frames, gait {plan.gait}, prompt {plan.motion_prompt!r}; "
         + "; ".join(traj.notes))
 
+    feet = plan_feet(traj, body, objects) if o.footsteps else None
+    if feet is not None:
+        say(f"footsteps: {len(feet.steps)} steps ({feet.steps_per_second(traj.fps):.2f} per second)")
     coarse_path = run.path("coarse.npz")
     if o.resume and os.path.isfile(coarse_path):
         from ..body.motion import load_motion
 
         X0 = load_motion(coarse_path).X
     else:
-        X0 = seat_legs(coarse_motion(prior, traj, body, o.sample_steps, o.seed), body, traj)
+        X0 = seat_legs(coarse_motion(prior, traj, body, o.sample_steps, o.seed, feet), body, traj)
         save_motion(Motion(X0), coarse_path)
     say(f"coarse motion: {len(X0)} frames from the prior along the planned trajectory")
 
@@ -310,7 +361,7 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
         X = X0
         history: list[dict] = []
     else:
-        problem = MSDIProblem(body, plan.motion_prompt, traj, objects, prior)
+        problem = MSDIProblem(body, plan.motion_prompt, traj, objects, prior, footsteps=feet)
         opt = MSDIOptimizer(problem, o.msdi)
         X, history = opt.run(X0, checkpoint=run.path("checkpoint.pt"), resume=o.resume, progress=o.progress)
         if history:
@@ -324,7 +375,7 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
     lock_report = None
     if o.foot_lock:
         contact = opt.contact if not o.prior_only and opt.contact is not None else None
-        X, lock_report = lock_feet(X, body, traj, objects, contact)
+        X, lock_report = lock_feet(X, body, traj, objects, contact, feet)
         say("foot lock: skating (OmniControl) {:.3f} -> {:.3f}, planted {:.2f} -> {:.2f}".format(
             lock_report["before"]["skating_omnicontrol"], lock_report["after"]["skating_omnicontrol"],
             lock_report["before"]["planted"], lock_report["after"]["planted"]))

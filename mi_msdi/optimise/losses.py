@@ -97,6 +97,14 @@ def foot_skate_loss(J: torch.Tensor, contact: torch.Tensor) -> torch.Tensor:
     return (w * (v ** 2).sum(-1)).sum()
 
 
+def footstep_loss(J: torch.Tensor, ankle: torch.Tensor, toe: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """Σ weight · (|ankle − planned|² + |toe − planned|²) over frames and feet: the ankle and toe
+    joints (7, 10 left; 8, 11 right) of J against a footstep plan's paths ``ankle``, ``toe``
+    (N,2,3), ``weight`` (N,2) (:class:`mi_msdi.planning.footsteps.Footsteps`)."""
+    d = ((J[:, [7, 8]] - ankle) ** 2).sum(-1) + ((J[:, [10, 11]] - toe) ** 2).sum(-1)
+    return (weight * d).sum()
+
+
 def heading_loss(J: torch.Tensor, heading: torch.Tensor, weight: torch.Tensor | None = None) -> torch.Tensor:
     """1 − cos(θ − θ_plan) per frame, θ the body's facing from hips and shoulders (HumanML3D's
     face joints, unsmoothed), summed with ``weight`` (N,) (e.g. only where the root moves)."""

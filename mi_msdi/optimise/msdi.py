@@ -1,11 +1,12 @@
 """MSDI constrained motion optimisation (paper eq. 11) with Adam on X.
 
     L = λ_MSDS L_MSDS + λ_traj L_traj + λ_smooth L_smooth + λ_collision L_collision
-        + λ_feet L_feet + λ_skate L_skate + λ_heading L_heading
+        + λ_feet L_feet + λ_skate L_skate + λ_heading L_heading + λ_steps L_steps
 
 MSDS runs on the HumanML3D-layout features of a crop of X (one autodiff graph: X -> FK ->
 features -> prior). The skate term is weighted by the foot-contact channels of the prior's x̂0
-(a running estimate per frame), the heading term aligns the body's facing with the plan's, and
+(a running estimate per frame) or, with a footstep plan, by its stance phases, in which case the
+steps term holds the ankles and toes on the planned footsteps; the heading term aligns the body's facing with the plan's, and
 where the plan prescribes the pelvis height (jumps, steps, sitting) MSDS does not act on the
 root height (nor on the joint heights while the feet stand on an object). Every
 ``log_grads_every`` iterations the mean |∂term/∂X| on the leg rotations is logged per term.
@@ -29,6 +30,7 @@ from .. import interrupts
 from ..io import atomic_write_bytes
 from ..body.models import BodyModel
 from ..body.motion import body_inputs
+from ..planning.footsteps import Footsteps
 from ..planning.refine import Trajectory
 from ..prior.guidance import MSDS, MSDSConfig
 from ..prior.prior import MotionPrior
@@ -46,6 +48,7 @@ class MSDIWeights:
     feet: float = 5.0
     skate: float = 500.0
     heading: float = 2.0
+    steps: float = 100.0  # ankles and toes on the footstep plan (when the problem has one)
 
 
 @dataclass
@@ -95,6 +98,7 @@ class MSDIProblem:
     objects: list[SceneObject]
     prior: MotionPrior | None = None
     object_points: int = 10000
+    footsteps: Footsteps | None = None  # planned feet (mi_msdi.planning.footsteps), or none
 
 
 class MSDIOptimizer:
@@ -134,6 +138,13 @@ class MSDIOptimizer:
         sp = np.linalg.norm(np.gradient(problem.trajectory.pelvis[:, [0, 2]], axis=0), axis=1) * problem.trajectory.fps
         self.heading_weight = torch.tensor(sp > 0.3, dtype=torch.float32)  # where the root moves
         self.contact = None  # (N,4) running contact estimate, set from the first X seen
+        self.steps = None
+        fs = problem.footsteps
+        if fs is not None:  # the plan says where the feet are: its stance is the contact estimate
+            held = torch.as_tensor(fs.weight, dtype=torch.float32)
+            self.steps = (torch.as_tensor(fs.ankle, dtype=torch.float32), torch.as_tensor(fs.toe, dtype=torch.float32), held)
+            st = torch.as_tensor(fs.stance, dtype=torch.float32) * held
+            self.contact = st[:, [0, 0, 1, 1]] * self.support[1][:, None]
         self.feature_weight = self._msds_feature_weight()
 
     def _msds_feature_weight(self) -> torch.Tensor:
@@ -202,9 +213,10 @@ class MSDIOptimizer:
             res = self.msds(X[start:start + win], self.text_emb, progress=it / max(1, cfg.iterations - 1),
                             generator=gen, feature_weight=self.feature_weight[start:start + win])
             out["msds"] = W.msds * res["loss"]
-            with torch.no_grad():  # the prior's view of which feet are planted, as a running estimate
-                c = res["x0"][0, :, hml.CONTACTS].clamp(0, 1) * self.support[1][start:start + win, None]
-                self.contact[start:start + win] = 0.7 * self.contact[start:start + win] + 0.3 * c
+            if self.steps is None:
+                with torch.no_grad():  # the prior's view of which feet are planted, as a running estimate
+                    c = res["x0"][0, :, hml.CONTACTS].clamp(0, 1) * self.support[1][start:start + win, None]
+                    self.contact[start:start + win] = 0.7 * self.contact[start:start + win] + 0.3 * c
         if cfg.use_collision and self.p.objects:
             total, depth = zero, 0.0
             with torch.no_grad():
@@ -226,6 +238,8 @@ class MSDIOptimizer:
             h, active = self.support
             out["feet"] = W.feet * L.foot_contact_loss(J, h, active, self.rest_foot)
             out["skate"] = W.skate * L.foot_skate_loss(J, self.contact)
+            if self.steps is not None and W.steps > 0:
+                out["steps"] = W.steps * L.footstep_loss(J, *self.steps)
         if W.heading > 0:
             out["heading"] = W.heading * L.heading_loss(J, self.heading_plan, self.heading_weight)
         return out

@@ -2,8 +2,9 @@
 (:mod:`mi_msdi.body.features`, 263 per frame) with its normalisation, schedule and text encoder;
 training (``mi-msdi train-prior``: x0 MSE plus MDM's geometric losses on the joints recovered
 from the features, variable lengths up to 196 frames with padding masks) and sampling with root
-control (the planned heading and speed imposed on the root channels at every step) in
-overlapping windows for plans longer than the trained length.
+control (the planned heading and speed imposed on the root channels at every step) and joint
+control (known world positions of some joints, e.g. planned footsteps, imposed on their channels)
+in overlapping windows for plans longer than the trained length.
 
 The shipped checkpoint (``mi_msdi/data/prior.pt``) is loaded by default.
 """
@@ -93,6 +94,15 @@ def timestep_weight(schedule: Schedule, t: torch.Tensor, gamma: float) -> torch.
     return (1.0 / (1.0 - abar)).clamp(max=gamma)
 
 
+def line_path(frames: int, speed: float, height: float = 0.93, ramp_s: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """A straight walk from the origin along +Z facing +Z at ``speed`` m/s, accelerating over the
+    first ``ramp_s`` seconds and stopping over the last: pelvis (N,3) and heading (N,)."""
+    t = np.arange(frames) / FPS
+    v = speed * np.clip(np.minimum(t, t[-1] - t) / ramp_s, 0, 1)
+    z = np.concatenate([[0.0], np.cumsum((v[1:] + v[:-1]) / 2 / FPS)])
+    return np.stack([np.zeros(frames), np.full(frames, height), z], 1), np.zeros(frames)
+
+
 @dataclass
 class RootControl:
     """What the plan prescribes for the root channels of the features: ``value`` (N,4) in feature
@@ -122,18 +132,58 @@ class RootControl:
 
     @classmethod
     def line(cls, frames: int, speed: float, height: float = 0.93, ramp_s: float = 1.0) -> "RootControl":
-        """A straight walk along +Z facing +Z at ``speed`` m/s, accelerating over the first
-        ``ramp_s`` seconds and stopping over the last (the speed-sweep benchmark's and tests' path)."""
-        t = np.arange(frames) / FPS
-        v = speed * np.clip(np.minimum(t, t[-1] - t) / ramp_s, 0, 1)
-        z = np.concatenate([[0.0], np.cumsum((v[1:] + v[:-1]) / 2 / FPS)])
-        return cls.from_path(np.stack([np.zeros(frames), np.full(frames, height), z], 1), np.zeros(frames))
+        """The root of :func:`line_path` (the speed-sweep benchmark's and tests' path)."""
+        return cls.from_path(*line_path(frames, speed, height, ramp_s))
 
     def __len__(self) -> int:
         return len(self.value)
 
     def crop(self, a: int, b: int) -> "RootControl":
         return RootControl(self.value[a:b], self.mask[a:b])
+
+
+@dataclass
+class JointControl:
+    """Known world positions of some joints (e.g. the feet of a footstep plan) as feature values to
+    inpaint: ``value`` and ``mask`` (N,263) in feature units, covering the joints' root-relative
+    positions, their velocities and, for foot joints, the contact labels. Relative to a root path
+    (the plan's, so that it matches the :class:`RootControl` imposed with it)."""
+
+    value: torch.Tensor
+    mask: torch.Tensor
+
+    @classmethod
+    def from_world(cls, positions, joints: tuple[int, ...], weight, pelvis, heading) -> "JointControl":
+        """positions (N,K,3) of ``joints`` (K indices into the 22), ``weight`` (N,K) in [0,1], the
+        root path pelvis (N,3) and facing ``heading`` (N,) in radians."""
+        P = torch.as_tensor(np.asarray(positions), dtype=torch.float64)
+        w = torch.as_tensor(np.asarray(weight), dtype=torch.float32)
+        root = torch.as_tensor(np.asarray(pelvis), dtype=torch.float64)
+        R_inv = hml._rot_y(-torch.as_tensor(np.asarray(heading), dtype=torch.float64))  # (N,3,3)
+        n = len(P)
+        value, mask = torch.zeros(n, hml.DIM), torch.zeros(n, hml.DIM)
+        floor_pt = root * torch.tensor([1.0, 0.0, 1.0], dtype=root.dtype)
+        ric = (R_inv[:, None] @ (P - floor_pt[:, None])[..., None])[..., 0]  # (N,K,3)
+        step = P[1:] - P[:-1]  # per-step values, extended to N rows as the features are (hml._extend)
+        vel = hml._extend((R_inv[:-1, None] @ step[..., None])[..., 0].flatten(1)).reshape(n, -1, 3)
+        contact = hml._extend(((step ** 2).sum(-1) < hml.CONTACT_THRESHOLD).float())
+        for k, j in enumerate(joints):
+            if not 0 < j < hml.JOINTS:
+                raise PriorError(f"joint control: joint index {j} is not one of 1..{hml.JOINTS - 1}")
+            cols = [hml.RIC.start + 3 * (j - 1) + c for c in range(3)]
+            value[:, cols], mask[:, cols] = ric[:, k].float(), w[:, k:k + 1]
+            cols = [hml.LOCAL_VEL.start + 3 * j + c for c in range(3)]
+            value[:, cols], mask[:, cols] = vel[:, k].float(), w[:, k:k + 1]
+            if j in hml.FOOT_JOINTS:
+                c = hml.CONTACTS.start + hml.FOOT_JOINTS.index(j)
+                value[:, c], mask[:, c] = contact[:, k], w[:, k]
+        return cls(value, mask)
+
+    def __len__(self) -> int:
+        return len(self.value)
+
+    def crop(self, a: int, b: int) -> "JointControl":
+        return JointControl(self.value[a:b], self.mask[a:b])
 
 
 class MotionPrior:
@@ -205,11 +255,13 @@ class MotionPrior:
             net = KnownRoot(net, *root)
         return guided_x0(net, x_t, t, text_emb, guidance)
 
-    def _sample_window(self, emb, frames, guidance, steps, eta, control, known, gen):
+    def _sample_window(self, emb, frames, guidance, steps, eta, control, known, gen, joints=None):
         """One window (B,frames,F) normalised; ``known`` (value, mask) of full features to keep."""
         B = emb.shape[0]
         value = torch.zeros(B, frames, hml.DIM)
         mask = torch.zeros(B, frames, hml.DIM)
+        if joints is not None:
+            value, mask = value + joints.value, mask + joints.mask
         if control is not None:
             value[..., hml.ROOT] = control.value
             mask[..., hml.ROOT] = control.mask
@@ -227,20 +279,23 @@ class MotionPrior:
 
     def sample_features(self, text: str | list[str], frames: int | None = None, n: int = 1, guidance: float = 2.5,
                         steps: int = 50, eta: float = 0.0, control: RootControl | None = None,
-                        seed: int | None = 0, overlap: int = 40) -> torch.Tensor:
+                        seed: int | None = 0, overlap: int = 40, joints: JointControl | None = None) -> torch.Tensor:
         """Sample n feature sequences (n,frames,263), denormalised. ``control`` imposes the root
-        channels (inpainting at every step). Sequences longer than ``max_len`` are sampled in
+        channels, ``joints`` the channels of some joints (e.g. planned feet), by inpainting at every
+        step. Sequences longer than ``max_len`` are sampled in
         windows of ``max_len`` that overlap by ``overlap`` frames: each window keeps the overlap
         of the one before as known features (outpainting) and the two are cross-faded there."""
         frames = frames or min(self.max_len, 120)
         if control is not None and len(control) != frames:
             raise PriorError(f"root control covers {len(control)} frames, expected {frames}")
+        if joints is not None and len(joints) != frames:
+            raise PriorError(f"joint control covers {len(joints)} frames, expected {frames}")
         texts = [text] * n if isinstance(text, str) else list(text)
         emb = self.embed(texts)
         gen = torch.Generator().manual_seed(seed) if seed is not None else None
         W = self.max_len
         if frames <= W:
-            return self.denormalise(self._sample_window(emb, frames, guidance, steps, eta, control, None, gen))
+            return self.denormalise(self._sample_window(emb, frames, guidance, steps, eta, control, None, gen, joints))
         if not 0 < overlap < W // 2:
             raise PriorError(f"overlap {overlap} must be in (0, {W // 2})")
         out = torch.zeros(len(texts), frames, hml.DIM)
@@ -249,6 +304,7 @@ class MotionPrior:
             stop = min(start + W, frames)
             a = stop - W  # windows are always full length; the last one ends at the end
             ctrl = control.crop(a, stop) if control is not None else None
+            jc = joints.crop(a, stop) if joints is not None else None
             known = None
             if start > 0:
                 kv = torch.zeros(len(texts), W, hml.DIM)
@@ -258,7 +314,7 @@ class MotionPrior:
                 km[:, :have] = 1.0  # kept exactly before the overlap, released gradually across it
                 km[:, have - overlap:have] = torch.linspace(1, 0, overlap + 2)[1:-1][None, :, None]
                 known = (kv, km)
-            win = self.denormalise(self._sample_window(emb, W, guidance, steps, eta, ctrl, known, gen))
+            win = self.denormalise(self._sample_window(emb, W, guidance, steps, eta, ctrl, known, gen, jc))
             if start == 0:
                 out[:, :stop] = win
             else:
@@ -274,13 +330,14 @@ class MotionPrior:
 
     def sample(self, text: str | list[str], frames: int | None = None, n: int = 1, guidance: float = 2.5,
                steps: int = 50, control: RootControl | None = None, seed: int | None = 0, body=None,
-               heading: float = 0.0, origin=(0.0, 0.0), fit_iters: int = 60) -> torch.Tensor:
+               heading: float = 0.0, origin=(0.0, 0.0), fit_iters: int = 60,
+               joints: JointControl | None = None) -> torch.Tensor:
         """Sample n motions X (n,frames,135) on ``body`` (default: the embedded mannequin),
         starting at ``origin`` (x, z) facing ``heading``."""
         from ..body.models import MannequinBody
 
         body = body or MannequinBody()
-        f = self.sample_features(text, frames, n, guidance, steps, control=control, seed=seed)
+        f = self.sample_features(text, frames, n, guidance, steps, control=control, seed=seed, joints=joints)
         return torch.stack([hml.features_to_motion(fi, body, fit_iters=fit_iters, heading=heading, origin=origin)
                             for fi in f])
 

@@ -1,0 +1,185 @@
+"""Footstep planning (mi_msdi.planning.footsteps), the feet as known feature channels
+(JointControl), the footstep-following pass, and what footstep conditioning does to the
+shipped prior's legs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from mi_msdi.planning.footsteps import FootstepOptions, cadence, plan_footsteps, sole_points
+from mi_msdi.prior.prior import line_path
+
+FPS = 20.0
+
+
+@pytest.fixture(scope="module")
+def walk_motion():
+    """A held-out corpus walk (80 frames) shipped with the prior's evaluation windows."""
+    import os
+
+    from mi_msdi.prior.prior import default_checkpoint
+
+    ref = np.load(os.path.join(os.path.dirname(default_checkpoint()), "prior_eval_windows.npz"))
+    assert str(ref["texts"][0]) == "a person walks forward"
+    return torch.from_numpy(ref["X"][0]).float()
+
+
+def _line(speed, frames=160):
+    return line_path(frames, speed, height=0.95)
+
+
+def test_cadence_rises_with_speed_within_the_ranges_of_real_walking_and_running():
+    v = np.linspace(0.0, 4.0, 81)
+    c = cadence(v)
+    assert np.all(np.diff(c) >= 0)
+    assert 1.6 <= float(cadence(0.9)) <= 1.9 and 1.9 <= float(cadence(1.4)) <= 2.1  # walking
+    assert 2.6 <= float(cadence(3.0)) <= 3.0  # running
+
+
+@pytest.mark.parametrize("speed", [0.6, 0.9, 1.2, 1.5, 3.0])
+def test_a_straight_walk_alternates_feet_and_keeps_stance_feet_still(speed):
+    pelvis, heading = _line(speed)
+    o = FootstepOptions()
+    fs = plan_footsteps(pelvis, heading, FPS, o)
+    feet = [s.foot for s in fs.steps]
+    assert feet[:-1] and all(a != b for a, b in zip(feet[:-2], feet[1:-1]))  # alternating (the last may close up)
+    # in stance the toes do not move at all and sit at the toe height above the floor
+    for f in (0, 1):
+        st = fs.stance[:, f]
+        both = st[1:] & st[:-1]
+        assert np.abs(np.diff(fs.toe[:, f], axis=0))[both].max() < 1e-9
+        assert np.allclose(fs.toe[st, f, 1], o.toe_height)
+    # never below the floor; the ankles never further from the pelvis's ground point than a stride
+    assert fs.toe[..., 1].min() >= o.toe_height - 1e-9 and fs.ankle[..., 1].min() >= o.ankle_height - 1e-9
+    ahead = np.abs(fs.ankle[..., 2] - pelvis[:, None, 2])
+    assert ahead.max() < 0.75 * float(speed) / float(cadence(speed)) + 0.25
+    # side by side where the root stops: lateral spacing, no fore-aft stagger beyond the closing distance
+    end = fs.ankle[-1]
+    assert abs(abs(end[0, 0] - end[1, 0]) - 2 * o.lateral) < 1e-6
+    assert abs(end[0, 2] - end[1, 2]) <= 2 * o.close_distance
+
+
+def test_steps_per_second_follow_the_cadence_of_the_speed():
+    rates = []
+    for v in (0.6, 0.9, 1.2, 1.5):
+        fs = plan_footsteps(*_line(v, 400), FPS)
+        cruise = [s for s in fs.steps if 60 < s.lift < 320]
+        rates.append(len(cruise) / ((cruise[-1].lift - cruise[0].lift) / FPS) * (len(cruise) - 1) / len(cruise))
+        assert abs(rates[-1] - float(cadence(v))) < 0.1, (v, rates[-1])
+    assert np.all(np.diff(rates) > 0)
+
+
+def test_standing_still_takes_no_step_and_turning_on_the_spot_does():
+    n = 80
+    pelvis = np.tile([[0.3, 0.95, -0.2]], (n, 1))
+    fs = plan_footsteps(pelvis, np.zeros(n), FPS)
+    assert not fs.steps and fs.stance.all()
+    u = np.clip((np.arange(n) - 10) / 40, 0, 1)
+    turn = np.pi * (3 * u ** 2 - 2 * u ** 3)
+    fs = plan_footsteps(pelvis, turn, FPS)
+    assert len(fs.steps) >= 2
+    left, right = fs.ankle[-1, 0], fs.ankle[-1, 1]
+    assert left[0] < right[0]  # facing -Z now: the left foot is on -X
+
+
+@pytest.mark.parametrize("edge", [1.9, 2.0, 2.1, 2.2, 2.3])
+def test_feet_land_on_the_surface_under_them_and_the_plan_lets_go_where_told(edge):
+    pelvis, heading = _line(0.9)
+    top = 0.3
+
+    def ground(xz):
+        return np.where(xz[:, 1] > edge, top, 0.0)
+
+    o = FootstepOptions()
+    fs = plan_footsteps(pelvis, heading, FPS, o, ground=ground, free_from=120)
+    st = fs.stance & (fs.weight > 0)
+    on = st & (fs.toe[..., 2] > edge + 0.05)
+    assert on.any() and np.allclose(fs.toe[on][:, 1], top + o.toe_height)
+    # no sole half over the edge while standing, none below the surface under it while swinging
+    under = ground(sole_points(fs.ankle[..., [0, 2]], np.zeros((len(fs.ankle), 2)), o).reshape(-1, 2))
+    under = under.reshape(len(fs.ankle), 2, -1)
+    flat = st & (np.abs(fs.ankle[..., 1] - fs.toe[..., 1] - (o.ankle_height - o.toe_height)) < 1e-9)
+    assert np.ptp(under, axis=-1)[flat].max() <= 0.01
+    assert (fs.ankle[..., 1] - under.max(-1) - o.ankle_height)[~fs.stance].min() >= -1e-9
+    assert np.allclose(fs.weight[:120], 1) and np.allclose(fs.weight[123:], 0)
+
+
+def test_joint_control_equals_the_features_of_a_real_motion(mannequin, walk_motion):
+    """The feet's channels that JointControl builds from world positions, the root path and its
+    heading are the feature channels joints_to_features computes (RIC, velocities, contacts)."""
+    from mi_msdi.body import features as hml
+    from mi_msdi.body.motion import joint_positions
+    from mi_msdi.prior.prior import JointControl
+
+    X = walk_motion
+    with torch.no_grad():
+        J = joint_positions(X, mannequin).double()
+        f = hml.motion_to_features(X.double(), mannequin)
+        theta = hml.heading_angle(J)
+    joints = (7, 8, 10, 11)
+    jc = JointControl.from_world(J[:, joints].numpy(), joints, np.ones((len(J), 4)), J[:, 0].numpy(), theta.numpy())
+    m = jc.mask > 0
+    assert int(m.sum()) == len(J) * 4 * (3 + 3 + 1)
+    assert torch.allclose(jc.value[m], f.float()[m], atol=1e-5)
+
+
+def test_follow_footsteps_puts_the_feet_on_the_plan_and_lowers_the_pelvis_only_as_needed(mannequin, walk_motion):
+    from mi_msdi.body.motion import joint_positions
+    from mi_msdi.optimise.footlock import follow_footsteps
+    from mi_msdi.optimise.generate import footstep_options
+
+    X = walk_motion
+    with torch.no_grad():
+        J = joint_positions(X, mannequin)
+    o = footstep_options(mannequin)
+    fs = plan_footsteps(J[:, 0].numpy(), np.zeros(len(J)), FPS, o)
+    w = np.ones((len(J), 2))
+    w[:10] = 0.0  # free feet stay where they were
+    Y = follow_footsteps(X, mannequin, torch.as_tensor(fs.ankle), torch.as_tensor(fs.toe), torch.as_tensor(w))
+    with torch.no_grad():
+        K = joint_positions(Y, mannequin)
+    held = torch.as_tensor(w[:, 0] > 0)
+    assert (K[held][:, [7, 8]] - torch.as_tensor(fs.ankle, dtype=K.dtype)[held]).norm(dim=-1).max() < 0.01
+    d_plan = torch.as_tensor(fs.toe - fs.ankle, dtype=K.dtype)
+    d_got = K[:, [10, 11]] - K[:, [7, 8]]
+    cos = (d_plan * d_got).sum(-1) / (d_plan.norm(dim=-1) * d_got.norm(dim=-1))
+    assert cos[held].min() > 0.999  # the feet point where the plan points them
+    assert torch.allclose(K[~held][:, [7, 8]], J[~held][:, [7, 8]], atol=1e-4)
+    dip = J[:, 0, 1] - K[:, 0, 1]
+    assert dip.min() > -1e-5 and dip.max() < 0.15  # the pelvis only goes down, and not far
+    # planted feet stand on the floor on the whole sole: no vertex below it, the lowest on it
+    from mi_msdi.body.motion import body_inputs
+
+    with torch.no_grad():
+        V, _ = mannequin.surface_points(*body_inputs(Y), torch.arange(len(mannequin.rest_vertices())))
+    both = torch.as_tensor(fs.stance.all(1) & (w > 0).all(1))
+    low = V[both][..., 1].min(-1).values
+    assert low.min() > -0.005 and low.max() < 0.01, (low.min(), low.max())
+    assert V[torch.as_tensor((w > 0).all(1))][..., 1].min() > -0.005  # nor in swing or heel-off (toes bend, not dig in)
+
+
+@pytest.mark.slow
+def test_footstep_conditioned_prior_steps_at_the_planned_rate_without_skating(mannequin):
+    """The shipped prior with the feet's channels inpainted from a footstep plan (and the root from
+    the line): the sampled legs themselves step, at a rate that rises with speed, with feet
+    planted and (nearly) no OmniControl skating, before any foot-lock pass."""
+    from mi_msdi.body import features as hml
+    from mi_msdi.metrics.evaluate import gait_figures
+    from mi_msdi.optimise.generate import feet_control, footstep_options
+    from mi_msdi.prior.prior import MotionPrior, RootControl
+
+    prior = MotionPrior.load()
+    o = footstep_options(mannequin)
+    got = {}
+    for v in (0.6, 1.5):
+        pelvis, heading = line_path(120, v, height=0.95)
+        fs = plan_footsteps(pelvis, heading, FPS, o)
+        f = prior.sample_features("a person walks forward", 120, n=2, seed=1, control=RootControl.from_path(pelvis, heading),
+                                  joints=feet_control(fs, pelvis, heading))
+        figs = [gait_figures(hml.features_to_motion(fi, mannequin, fit_iters=60), mannequin) for fi in f]
+        got[v] = {k: float(np.median([g[k] for g in figs])) for k in ("steps_per_s", "planted", "skating_omnicontrol")}
+    assert got[1.5]["steps_per_s"] >= got[0.6]["steps_per_s"] + 0.3, got
+    assert 1.4 <= got[1.5]["steps_per_s"] <= 2.2, got
+    assert all(g["planted"] >= 0.6 and g["skating_omnicontrol"] <= 0.10 for g in got.values()), got
