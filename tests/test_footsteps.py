@@ -183,3 +183,42 @@ def test_footstep_conditioned_prior_steps_at_the_planned_rate_without_skating(ma
     assert got[1.5]["steps_per_s"] >= got[0.6]["steps_per_s"] + 0.3, got
     assert 1.4 <= got[1.5]["steps_per_s"] <= 2.2, got
     assert all(g["planted"] >= 0.6 and g["skating_omnicontrol"] <= 0.10 for g in got.values()), got
+
+
+def test_root_control_pulls_a_free_height_softly_and_keeps_a_prescribed_one():
+    from mi_msdi.prior.prior import PriorError, RootControl
+
+    pelvis, heading = _line(1.0, 40)
+    known = np.zeros(40, bool)
+    known[30:] = True
+    c = RootControl.from_path(pelvis, heading, known, height_pull=0.5)
+    assert torch.allclose(c.mask[:30, 3], torch.full((30,), 0.5)) and torch.all(c.mask[30:, 3] == 1)
+    assert torch.allclose(c.value[:, 3], torch.full((40,), 0.95))
+    assert torch.all(RootControl.from_path(pelvis, heading).mask[:, 3] == 0)
+    with pytest.raises(PriorError, match="height_pull"):
+        RootControl.from_path(pelvis, heading, height_pull=1.0)
+
+
+def test_footsteps_carry_across_the_windows_of_a_long_plan(mannequin):
+    """A 300-frame walk (longer than the prior's trained length, sampled in overlapping windows)
+    with its footstep plan: the feet follow the plan in every window and the joints are
+    continuous at the seams."""
+    from mi_msdi.body import features as hml
+    from mi_msdi.metrics.evaluate import gait_figures
+    from mi_msdi.optimise.generate import feet_control, footstep_options
+    from mi_msdi.prior.prior import MotionPrior, RootControl
+
+    prior = MotionPrior.load()
+    n = 300
+    assert n > prior.max_len
+    pelvis, heading = line_path(n, 1.2, height=0.95)
+    fs = plan_footsteps(pelvis, heading, FPS, footstep_options(mannequin))
+    f = prior.sample_features("a person walks forward", n, n=1, seed=0, steps=20,
+                              control=RootControl.from_path(pelvis, heading), joints=feet_control(fs, pelvis, heading))
+    J = hml.recover_joints(f[0])
+    plan = torch.as_tensor(fs.ankle - pelvis[:1, None] * np.array([1, 0, 1]), dtype=J.dtype)
+    assert (J[:, [7, 8]] - plan).norm(dim=-1).max() < 0.02  # the feet are where the plan puts them
+    jump = (J[1:] - J[:-1]).norm(dim=-1).max(-1).values  # per-frame joint displacement
+    assert jump.max() < 0.35  # no seam pops (a foot swings at most ~0.3 m per frame at 1.2 m/s)
+    g = gait_figures(hml.features_to_motion(f[0], mannequin, fit_iters=60), mannequin)
+    assert g["frozen_legs"] == 0 and g["planted"] >= 0.4, g  # decoded to X (rotations fitted), before any foot lock

@@ -117,6 +117,9 @@ def scene_objects(o: GenerateOptions) -> list[SceneObject]:
     return [procedural_object(kind, position=(pos[0], 0.0, pos[1]))]
 
 
+HEIGHT_PULL = 0.5  # soft inpainting weight of the plan's pelvis height where the plan does not prescribe it
+
+
 def footstep_options(body: BodyModel) -> FootstepOptions:
     """Foot geometry of ``body``'s rest pose for footstep planning: half the ankles' spacing, the
     ankle above the sole, the ankle-to-toe length and the toe joint above the sole."""
@@ -157,9 +160,11 @@ def coarse_motion(prior: MotionPrior, traj: Trajectory, body: BodyModel, steps: 
     """Sample the prior along the planned trajectory: the plan's per-frame facing and speed (and
     height where it prescribes one) are imposed on the root channels of the features at every
     denoising step, and with ``feet`` the planned footsteps on the feet's channels, so the legs
-    are sampled for that speed, turning and stepping; plans longer than the prior's trained
-    length are sampled in overlapping windows. Placed at the plan's start."""
-    control = RootControl.from_path(traj.pelvis, traj.heading, traj.height_known)
+    are sampled for that speed, turning and stepping; elsewhere the pelvis is pulled softly
+    toward the plan's standing height (``HEIGHT_PULL``; some samples otherwise walk 10-15 cm
+    crouched). Plans longer than the prior's trained length are sampled in overlapping windows.
+    Placed at the plan's start."""
+    control = RootControl.from_path(traj.pelvis, traj.heading, traj.height_known, height_pull=HEIGHT_PULL)
     X = prior.sample(traj.plan.motion_prompt, frames=traj.frames, steps=steps, control=control, seed=seed,
                      body=body, heading=float(traj.heading[0]), origin=(float(traj.pelvis[0, 0]),
                                                                         float(traj.pelvis[0, 2])),

@@ -112,10 +112,11 @@ class RootControl:
     mask: torch.Tensor
 
     @classmethod
-    def from_path(cls, pelvis, heading, height_known=None) -> "RootControl":
+    def from_path(cls, pelvis, heading, height_known=None, height_pull: float = 0.0) -> "RootControl":
         """From a world path: pelvis (N,3), facing heading (N,) in radians (0 faces +Z), and
-        where the height is prescribed (N,) bool (else free). The features start at the path's
-        first frame, so the control is independent of where the path is in the world."""
+        where the height is prescribed (N,) bool (else free, or pulled toward the path's height
+        with the soft inpainting weight ``height_pull`` in [0,1)). The features start at the
+        path's first frame, so the control is independent of where the path is in the world."""
         p = torch.as_tensor(np.asarray(pelvis), dtype=torch.float64)
         th = torch.as_tensor(np.asarray(heading), dtype=torch.float64)
         n = len(p)
@@ -127,7 +128,10 @@ class RootControl:
         ext = lambda v: torch.cat([v, v[-1:]]) if len(v) else torch.zeros(1, *v.shape[1:], dtype=v.dtype)  # noqa: E731
         value = torch.cat([ext(rv)[:, None], ext(lv), p[:, 1:2]], 1).float()[:n]
         mask = torch.ones(n, 4)
-        mask[:, 3] = 0.0 if height_known is None else torch.as_tensor(np.asarray(height_known), dtype=torch.float32)
+        if not 0.0 <= height_pull < 1.0:
+            raise PriorError(f"height_pull {height_pull!r}: expected a weight in [0, 1)")
+        known = torch.zeros(n) if height_known is None else torch.as_tensor(np.asarray(height_known), dtype=torch.float32)
+        mask[:, 3] = torch.clamp(known, min=height_pull)
         return cls(value, mask)
 
     @classmethod
