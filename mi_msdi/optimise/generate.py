@@ -228,11 +228,11 @@ def plan_ground(traj: Trajectory, objects):
 
 def lock_feet(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects, contact: torch.Tensor | None,
               feet: Footsteps | None = None):
-    """The final foot-lock pass. With a footstep plan ``feet``, the feet are put on it where it
-    holds them (:func:`mi_msdi.optimise.footlock.follow_footsteps`); elsewhere (or without one)
-    ``contact`` (N,4), the optimiser's estimate of the prior's foot contacts (else HumanML3D's rule
-    on X), pins the contact feet, and every sole is put on the floor or on the top the plan stands
-    on (:func:`plan_ground`). Returns the locked motion and the gait figures before and after it."""
+    """The final foot-lock pass. ``contact`` (N,4), the optimiser's estimate of the prior's foot
+    contacts (else HumanML3D's rule on X), pins the contact feet, and every sole is put on the
+    floor or on the top the plan stands on (:func:`plan_ground`); then, with a footstep plan
+    ``feet``, the feet are put on it where it holds them
+    (:func:`mi_msdi.optimise.footlock.follow_footsteps`; contacts count only where it does not). Returns the locked motion and the gait figures before and after it."""
     from ..body import features as hml
     from ..metrics.evaluate import gait_figures
     from .footlock import follow_footsteps, foot_lock
@@ -242,12 +242,11 @@ def lock_feet(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects, conta
             contact = hml.motion_to_features(X, body)[:, hml.CONTACTS]
     ankles = contact[:, [0, 2]] > 0.5  # left ankle 7, right ankle 8
     before = gait_figures(X, body)
-    Y = X
     if feet is not None:
-        held = torch.as_tensor(feet.weight)
-        Y = follow_footsteps(X, body, torch.as_tensor(feet.ankle), torch.as_tensor(feet.toe), held)
-        ankles = ankles & (held < 1e-6)
-    Y = foot_lock(Y, body, ankles, ground=plan_ground(traj, objects))
+        ankles = ankles & (torch.as_tensor(feet.weight) < 1e-6)
+    Y = foot_lock(X, body, ankles, ground=plan_ground(traj, objects))
+    if feet is not None:  # last, so that nothing moves the feet off the plan where it holds them
+        Y = follow_footsteps(Y, body, torch.as_tensor(feet.ankle), torch.as_tensor(feet.toe), torch.as_tensor(feet.weight))
     return Y, {"before": before, "after": gait_figures(Y, body), "contact_frames": ankles.sum(0).tolist(),
                "planned_steps": 0 if feet is None else len(feet.steps)}
 
