@@ -131,7 +131,7 @@ def plan_footsteps(pelvis: np.ndarray, heading: np.ndarray, fps: float, opts: Fo
     speed = np.linalg.norm(np.gradient(xz, axis=0), axis=1) * fps if n > 1 else np.zeros(n)
     turn = np.abs(np.gradient(np.unwrap(heading))) * fps if n > 1 else np.zeros(n)
     drive = np.maximum(speed, o.turn_radius * turn)
-    rate = np.where(drive > o.min_speed, cadence(speed), 0.0)  # steps per second
+    rate = np.where(drive > o.min_speed, cadence(drive), 0.0)  # steps per second
     count = np.concatenate([[0.0], np.cumsum((rate[1:] + rate[:-1]) / 2 / fps)])  # steps taken by frame k
 
     def placement(k: int, foot: int) -> Step:
