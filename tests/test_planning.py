@@ -81,9 +81,17 @@ def test_sit_turns_around_and_lowers_the_pelvis():
     assert chair.top_height == pytest.approx(0.9, abs=0.01)  # the backrest
     assert chair.support_height == pytest.approx(0.45, abs=0.01)  # the seat, as the chair is built
     assert traj.pelvis[-1, 1] - chair.support_height == pytest.approx(scene.seat_offset, abs=1e-6)
-    step = traj.pelvis[-27, [0, 2]] - traj.pelvis[-30, [0, 2]]  # walking in, before the turn
+    from mi_msdi.planning.refine import SIT_BACK, SIT_FRAMES, SIT_TURN_FRAMES
+
+    k_turn = traj.frames - SIT_FRAMES - SIT_TURN_FRAMES  # walk in, stop, turn on the spot, sit down
+    step = traj.pelvis[k_turn - 1, [0, 2]] - traj.pelvis[k_turn - 4, [0, 2]]  # walking in, before the turn
     walking = math.atan2(step[0], step[1])
     assert abs(abs(math.remainder(traj.heading[-1] - walking, 2 * math.pi)) - np.pi) < 0.2  # turned around
+    turn = traj.pelvis[k_turn:k_turn + SIT_TURN_FRAMES]
+    assert np.ptp(turn[:, [0, 2]], axis=0).max() < 1e-9 and np.allclose(turn[:, 1], turn[0, 1])  # in place, standing
+    back = np.linalg.norm(traj.pelvis[-1, [0, 2]] - turn[-1, [0, 2]])
+    assert back == pytest.approx(SIT_BACK, abs=0.05) and traj.height_known[-SIT_FRAMES:].all()  # back onto the seat
+    assert not traj.height_known[:-SIT_FRAMES].any()
     scene.seat_offset = 0.19  # the body's own (BodyModel.seat_offset: the mannequin's is ~0.19 m)
     assert refine(plan_builtin(scene), scene).pelvis[-1, 1] - chair.support_height == pytest.approx(0.19, abs=1e-6)
     with pytest.raises(PlanError, match="seat_offset"):

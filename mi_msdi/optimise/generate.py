@@ -137,15 +137,17 @@ def footstep_options(body: BodyModel) -> FootstepOptions:
 
 def plan_feet(traj: Trajectory, body: BodyModel, objects) -> Footsteps:
     """The footstep plan of a trajectory (:func:`mi_msdi.planning.footsteps.plan_footsteps`) on
-    the surfaces the plan stands on (:func:`plan_ground`); a jump leaves the feet free from its
-    take-off, sitting from where the pelvis starts down onto the seat."""
+    the surfaces the plan stands on (:func:`plan_ground`). A jump leaves the feet free from its
+    take-off; a sit keeps them where they stand after its turn while the pelvis goes back and
+    down onto the seat."""
     ground = plan_ground(traj, objects)
     known = np.asarray(traj.height_known, bool)
-    free_from = None
-    if traj.plan.gait in ("jump", "sit") and known.any():
-        free_from = int(np.argmax(known)) + (4 if traj.plan.gait == "jump" else 0)  # after the dip before take-off
-    return plan_footsteps(traj.pelvis, traj.heading, traj.fps, footstep_options(body),
-                          ground=lambda xz: ground(torch.as_tensor(xz)).numpy(), free_from=free_from)
+    opts, surface = footstep_options(body), (lambda xz: ground(torch.as_tensor(xz)).numpy())
+    if traj.plan.gait == "sit" and known.any():
+        k = int(np.argmax(known))
+        return plan_footsteps(traj.pelvis[:k], traj.heading[:k], traj.fps, opts, ground=surface).held_to(traj.frames)
+    free_from = int(np.argmax(known)) + 4 if traj.plan.gait == "jump" and known.any() else None  # after the dip
+    return plan_footsteps(traj.pelvis, traj.heading, traj.fps, opts, ground=surface, free_from=free_from)
 
 
 def feet_control(feet: Footsteps, pelvis: np.ndarray, heading: np.ndarray) -> JointControl:

@@ -43,6 +43,7 @@ class MSDIWeights:
     traj_middle: float = 1.0
     traj_end: float = 10.0
     traj: float = 1.0
+    traj_height: float = 100.0  # the pelvis height where the plan prescribes it (jumps, steps, sitting), vs 1 horizontally
     smooth: float = 100.0
     collision: float = 10.0
     feet: float = 5.0
@@ -110,7 +111,7 @@ class MSDIOptimizer:
         self.r_plan = torch.tensor(problem.trajectory.pelvis, dtype=torch.float32)
         n = len(self.r_plan)
         w = torch.ones(n, 3)
-        w[:, 1] = torch.tensor(problem.trajectory.height_known, dtype=torch.float32)
+        w[:, 1] = self.cfg.weights.traj_height * torch.tensor(problem.trajectory.height_known, dtype=torch.float32)
         self.axis_weight = w
         rv = body.rest_vertices()
         sole = float(rv[:, 1].min())

@@ -83,6 +83,15 @@ class Footsteps:
     def frames(self) -> int:
         return len(self.ankle)
 
+    def held_to(self, n: int) -> "Footsteps":
+        """The plan extended to ``n`` frames with both feet held where they last stand."""
+        k = n - self.frames
+        if k <= 0:
+            return self
+        rep = lambda a: np.concatenate([a, np.repeat(a[-1:], k, 0)])  # noqa: E731
+        return Footsteps(rep(self.ankle), rep(self.toe), np.concatenate([self.stance, np.ones((k, 2), bool)]),
+                         np.concatenate([self.weight, np.ones((k, 2))]), list(self.steps))
+
     def steps_per_second(self, fps: float) -> float:
         return len(self.steps) / max(self.frames / fps, 1e-9)
 

@@ -19,6 +19,15 @@ GAITS = {  # cruise speed (m/s), acceleration bound (m/s²)
     "stand": (1.0, 1.0), "turn": (1.0, 1.0), "other": (1.0, 1.0)}
 
 
+SIT_BACK = 0.4  # m: a sit stops this far before the seat's centre and goes back onto it while sitting down
+SIT_TURN_FRAMES = 20  # the turn on the spot before sitting down
+SIT_FRAMES = 25  # the sit-down itself (the pelvis goes back and down onto the seat)
+
+
+def _smoothstep(u):
+    return 3 * u ** 2 - 2 * u ** 3
+
+
 @dataclass
 class RefineOptions:
     body_radius: float = 0.3  # footprint inflation (half shoulder width + margin)
@@ -223,13 +232,20 @@ def refine(plan: Plan, scene: SceneDescription, opts: RefineOptions | None = Non
     if not np.all(np.abs(smooth) <= WORLD_LIMIT):
         raise PlanError(f"the planned path leaves the +-{WORLD_LIMIT:g} m world; keep positions within it")
     path, s_of = resample_polyline(smooth, opts.spacing / 2)
-    s, T = speed_profile(length, vmax, amax, duration, scene.fps, opts.min_frames)
+    sit = plan.gait == "sit"
+    walk = max(0.0, length - SIT_BACK) if sit else length  # a sit walks to a stop in front of the seat
+    if sit and duration is not None:
+        duration = max(duration - (SIT_TURN_FRAMES + SIT_FRAMES) / scene.fps, 0.5)
+    s, T = speed_profile(walk, vmax, amax, duration, scene.fps, opts.min_frames)
     if len(s) > opts.max_frames:
         raise PlanError(f"the plan needs {len(s)} frames ({T:.1f} s); the limit is {opts.max_frames} frames: "
                         "ask for a shorter motion")
     if duration is not None and abs(T - duration) > 0.5 / scene.fps:
         notes.append(f"the plan's {plan.frames} frames are too few for {length:.2f} m at <= {vmax} m/s; "
                      f"using {len(s)} frames")
+    if sit:  # then turns around on the spot and sits down, moving back onto the seat
+        u = _smoothstep(np.linspace(0.0, 1.0, SIT_FRAMES + 1)[1:])
+        s = np.concatenate([s, np.full(SIT_TURN_FRAMES, s[-1]), s[-1] + u * (length - s[-1])])
     xz = np.stack([np.interp(s, s_of, path[:, 0]), np.interp(s, s_of, path[:, 1])], 1)
     # heading: along the motion, held where the root stands still
     d = np.gradient(xz, axis=0)
@@ -258,9 +274,14 @@ def refine(plan: Plan, scene: SceneDescription, opts: RefineOptions | None = Non
         if len(heading) > opts.max_frames:
             raise PlanError(f"the plan needs {len(heading)} frames with its final turn; the limit is "
                             f"{opts.max_frames} frames: ask for a shorter motion")
-    if plan.gait == "sit":  # turn around before sitting down (back to the seat)
-        k0 = max(0, len(heading) - 25)
-        heading[k0:] += np.pi * (3 * np.linspace(0, 1, len(heading) - k0) ** 2 - 2 * np.linspace(0, 1, len(heading) - k0) ** 3)
+    if sit:  # turn around in place, then keep the back to the seat while going down onto it
+        k0 = len(heading) - SIT_FRAMES - SIT_TURN_FRAMES
+        heading[k0:] = heading[k0 - 1] if k0 > 0 else heading[0]
+        heading[k0:k0 + SIT_TURN_FRAMES] += np.pi * _smoothstep(np.linspace(0.0, 1.0, SIT_TURN_FRAMES))
+        heading[k0 + SIT_TURN_FRAMES:] += np.pi
+        if len(heading) > opts.max_frames:
+            raise PlanError(f"the plan needs {len(heading)} frames with its turn and sit-down; the limit is "
+                            f"{opts.max_frames} frames: ask for a shorter motion")
     y, known = vertical_profile(plan, scene, xz, s, length, target)
     pelvis = np.stack([xz[:, 0], y, xz[:, 1]], 1)
     return Trajectory(pelvis, heading, scene.fps, plan, known, notes)
@@ -299,8 +320,7 @@ def vertical_profile(plan: Plan, scene: SceneDescription, xz, s, length, target)
     elif plan.gait == "sit":
         seat = top + scene.seat_offset  # the pelvis joint sits this far above the seat surface
         n = len(s)
-        k0 = max(0, n - 25)
-        u = np.linspace(0, 1, n - k0)
-        y[k0:] = h0 + (seat - h0) * (3 * u ** 2 - 2 * u ** 3)
+        k0 = max(0, n - SIT_FRAMES)
+        y[k0:] = h0 + (seat - h0) * _smoothstep(np.linspace(0, 1, n - k0))
         known[k0:] = True
     return y, known
