@@ -160,7 +160,6 @@ def test_follow_footsteps_puts_the_feet_on_the_plan_and_lowers_the_pelvis_only_a
     assert V[torch.as_tensor((w > 0).all(1))][..., 1].min() > -0.005  # nor in swing or heel-off (toes bend, not dig in)
 
 
-@pytest.mark.slow
 def test_footstep_conditioned_prior_steps_at_the_planned_rate_without_skating(mannequin):
     """The shipped prior with the feet's channels inpainted from a footstep plan (and the root from
     the line): the sampled legs themselves step, at a rate that rises with speed, with feet
