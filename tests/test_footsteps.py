@@ -175,8 +175,8 @@ def test_footstep_conditioned_prior_steps_at_the_planned_rate_without_skating(ma
     for v in (0.6, 1.5):
         pelvis, heading = line_path(120, v, height=0.95)
         fs = plan_footsteps(pelvis, heading, FPS, o)
-        f = prior.sample_features("a person walks forward", 120, n=2, seed=1, control=RootControl.from_path(pelvis, heading),
-                                  joints=feet_control(fs, pelvis, heading))
+        f = prior.sample_features("a person walks forward", 120, n=2, seed=1,
+                                  control=RootControl.from_path(pelvis, heading), joints=feet_control(fs, pelvis, heading))
         figs = [gait_figures(hml.features_to_motion(fi, mannequin, fit_iters=60), mannequin) for fi in f]
         got[v] = {k: float(np.median([g[k] for g in figs])) for k in ("steps_per_s", "planted", "skating_omnicontrol")}
     assert got[1.5]["steps_per_s"] >= got[0.6]["steps_per_s"] + 0.3, got

@@ -234,7 +234,8 @@ def lock_feet(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects, conta
     contacts (else HumanML3D's rule on X), pins the contact feet, and every sole is put on the
     floor or on the top the plan stands on (:func:`plan_ground`); then, with a footstep plan
     ``feet``, the feet are put on it where it holds them
-    (:func:`mi_msdi.optimise.footlock.follow_footsteps`; contacts count only where it does not). Returns the locked motion and the gait figures before and after it."""
+    (:func:`mi_msdi.optimise.footlock.follow_footsteps`; contacts count only where it does not).
+    Returns the locked motion and the gait figures before and after it."""
     from ..body import features as hml
     from ..metrics.evaluate import gait_figures
     from .footlock import follow_footsteps, foot_lock

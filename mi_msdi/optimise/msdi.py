@@ -6,9 +6,11 @@
 MSDS runs on the HumanML3D-layout features of a crop of X (one autodiff graph: X -> FK ->
 features -> prior). The skate term is weighted by the foot-contact channels of the prior's x̂0
 (a running estimate per frame) or, with a footstep plan, by its stance phases, in which case the
-steps term holds the ankles and toes on the planned footsteps; the heading term aligns the body's facing with the plan's, and
-where the plan prescribes the pelvis height (jumps, steps, sitting) MSDS does not act on the
-root height (nor on the joint heights while the feet stand on an object). Every
+steps term holds the ankles and toes on the planned footsteps; the heading term aligns the
+body's facing with the plan's; prescribed pelvis heights are held ``traj_height`` times harder
+than the horizontal path; and where the plan prescribes the pelvis height (jumps, steps,
+sitting) MSDS does not act on the root height (nor on the joint heights while the feet stand on
+an object). Every
 ``log_grads_every`` iterations the mean |∂term/∂X| on the leg rotations is logged per term.
 
 Progress bar with every term, gradient clipping, a NaN guard (the step is skipped and counted;
@@ -43,7 +45,7 @@ class MSDIWeights:
     traj_middle: float = 1.0
     traj_end: float = 10.0
     traj: float = 1.0
-    traj_height: float = 100.0  # the pelvis height where the plan prescribes it (jumps, steps, sitting), vs 1 horizontally
+    traj_height: float = 100.0  # on the pelvis height where the plan prescribes it (jumps, steps, sitting)
     smooth: float = 100.0
     collision: float = 10.0
     feet: float = 5.0
@@ -139,11 +141,11 @@ class MSDIOptimizer:
         sp = np.linalg.norm(np.gradient(problem.trajectory.pelvis[:, [0, 2]], axis=0), axis=1) * problem.trajectory.fps
         self.heading_weight = torch.tensor(sp > 0.3, dtype=torch.float32)  # where the root moves
         self.contact = None  # (N,4) running contact estimate, set from the first X seen
-        self.steps = None
+        self.planned_feet = None  # (ankle (N,2,3), toe (N,2,3), weight (N,2)) of the footstep plan
         fs = problem.footsteps
         if fs is not None:  # the plan says where the feet are: its stance is the contact estimate
             held = torch.as_tensor(fs.weight, dtype=torch.float32)
-            self.steps = (torch.as_tensor(fs.ankle, dtype=torch.float32), torch.as_tensor(fs.toe, dtype=torch.float32), held)
+            self.planned_feet = tuple(torch.as_tensor(a, dtype=torch.float32) for a in (fs.ankle, fs.toe)) + (held,)
             st = torch.as_tensor(fs.stance, dtype=torch.float32) * held
             self.contact = st[:, [0, 0, 1, 1]] * self.support[1][:, None]
         self.feature_weight = self._msds_feature_weight()
@@ -214,7 +216,7 @@ class MSDIOptimizer:
             res = self.msds(X[start:start + win], self.text_emb, progress=it / max(1, cfg.iterations - 1),
                             generator=gen, feature_weight=self.feature_weight[start:start + win])
             out["msds"] = W.msds * res["loss"]
-            if self.steps is None:
+            if self.planned_feet is None:
                 with torch.no_grad():  # the prior's view of which feet are planted, as a running estimate
                     c = res["x0"][0, :, hml.CONTACTS].clamp(0, 1) * self.support[1][start:start + win, None]
                     self.contact[start:start + win] = 0.7 * self.contact[start:start + win] + 0.3 * c
@@ -239,8 +241,8 @@ class MSDIOptimizer:
             h, active = self.support
             out["feet"] = W.feet * L.foot_contact_loss(J, h, active, self.rest_foot)
             out["skate"] = W.skate * L.foot_skate_loss(J, self.contact)
-            if self.steps is not None and W.steps > 0:
-                out["steps"] = W.steps * L.footstep_loss(J, *self.steps)
+            if self.planned_feet is not None and W.steps > 0:
+                out["steps"] = W.steps * L.footstep_loss(J, *self.planned_feet)
         if W.heading > 0:
             out["heading"] = W.heading * L.heading_loss(J, self.heading_plan, self.heading_weight)
         return out

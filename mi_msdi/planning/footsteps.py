@@ -4,7 +4,8 @@ The prior alone takes too few steps for the speed a plan asks (bench/RESULTS.md)
 gradient adds a step. A footstep plan makes the stepping explicit, as locomotion controllers do:
 steps come at a cadence set by the root's speed, each foot lands where the pelvis will pass over
 it half a step later (half a hip width to the side of the heading there: at landing the foot is
-half a step length ahead of the pelvis, as at heel strike), stays there for its stance, and swings to its next placement on a smooth arc.
+half a step length ahead of the pelvis, as at heel strike), stays there for its stance, and
+swings to its next placement on a smooth arc.
 The plan then conditions the prior (the feet's channels are inpainted while sampling,
 :class:`mi_msdi.prior.prior.FootControl`) and is what the final foot-lock pass pins the feet to
 (:func:`mi_msdi.optimise.footlock.follow_footsteps`).
@@ -17,8 +18,8 @@ plus ``turn_radius × |turn rate|`` so that turning on the spot takes steps too)
 
 Cadence (steps per second) against speed v (m/s), :func:`cadence`: walking ``1.0 + 0.7 v``
 (1.42 at 0.6, 1.84 at 1.2, 2.05 at 1.5 m/s; step length 0.42–0.73 m), running above 2 m/s
-``2.4 + 0.15 v`` (2.85 steps/s at 3 m/s), linear fits to the ranges reported for adults walking
-and running overground (e.g. Grieve & Gear 1966; Cavanagh & Kram 1989).
+``2.4 + 0.15 v`` (2.85 steps/s at 3 m/s): straight lines chosen to pass through typical adult
+values for overground walking and running (e.g. Grieve & Gear 1966; Cavanagh & Kram 1989).
 
 Shapes: N frames; feet index 0 = left (ankle joint 7), 1 = right (ankle joint 8); positions are
 world ankle positions, Y up.
@@ -61,7 +62,7 @@ class FootstepOptions:
     turn_radius: float = 0.3  # m: turning at ω rad/s counts as walking at turn_radius·ω
     clearance: tuple[float, float] = (0.05, 0.12)  # swing height of the ankle: min, max (m)
     first_foot: int = 0  # which foot steps first (0 left)
-    close_distance: float = 0.08  # a foot further than this from its place beside the other when the root stops steps there
+    close_distance: float = 0.08  # when the root stops, a foot further than this from its end place steps there
     over_foot: float = 0.5  # steps of root travel after a landing at which the pelvis passes over that foot
     sole: tuple[float, float] = (0.065, 0.2)  # the sole's extent behind and ahead of the ankle, m
 
@@ -130,8 +131,9 @@ def plan_footsteps(pelvis: np.ndarray, heading: np.ndarray, fps: float, opts: Fo
                    ground: Callable[[np.ndarray], np.ndarray] | None = None, free_from: int | None = None) -> Footsteps:
     """Footsteps along a root trajectory: pelvis (N,3) world positions and facing ``heading`` (N,)
     (0 faces +Z). ``ground`` maps (M,2) xz to surface heights (default the floor, y = 0).
-    ``free_from``: the plan holds the feet up to this frame (a jump's take-off, the start of
-    sitting down) and leaves them free after it (blended out over 4 frames)."""
+    ``free_from``: the plan holds the feet up to this frame (e.g. a jump's take-off) and leaves
+    them free after it (blended out over 4 frames); :meth:`Footsteps.held_to` instead keeps them
+    where they last stand (e.g. while sitting down)."""
     o = opts or FootstepOptions()
     ground = ground or _floor
     pelvis, heading = np.asarray(pelvis, float), np.asarray(heading, float)
@@ -167,8 +169,7 @@ def plan_footsteps(pelvis: np.ndarray, heading: np.ndarray, fps: float, opts: Fo
         air = 2.0 * (0.62 if speed[due] >= RUN_SPEED else 0.4)  # swing, in steps
         lift = max(due, free_at[foot])
         land = frame_at(k_step + air)
-        land = min(lift + max_swing, land if land is not None else n) if land is not None else lift + max_swing
-        land = max(land, lift + 2)
+        land = max(lift + 2, lift + max_swing if land is None else min(land, lift + max_swing))
         if land >= n:
             break
         over = frame_at(k_step + air + o.over_foot)  # when the pelvis passes over the landed foot
@@ -217,8 +218,8 @@ levels out and turns to its next facing."""
         for i, s in enumerate(seq):  # stance i: from its landing to the next lift (or the end)
             a, b = (0 if i == 0 else s.land), (seq[i + 1].lift if i + 1 < len(seq) else n)
             planted = s.position - _toe_to_ankle(0.0, s.yaw, o)
-            u = np.clip((np.arange(a, b) - a + 1) / max(b - a, 1) * 2.0 - 1.0, 0, 1) if i + 1 < len(seq) else np.zeros(b - a)
-            pitch = phi * u ** 2  # heel-off over the second half of a stance that ends in a lift
+            u = np.clip((np.arange(a, b) - a + 1) / max(b - a, 1) * 2.0 - 1.0, 0, 1)
+            pitch = phi * u ** 2 if i + 1 < len(seq) else np.zeros(b - a)  # heel-off before a lift
             toe[a:b, f] = planted
             ankle[a:b, f] = planted + _toe_to_ankle(pitch, s.yaw, o)
             if i + 1 == len(seq):

@@ -130,7 +130,8 @@ class RootControl:
         mask = torch.ones(n, 4)
         if not 0.0 <= height_pull < 1.0:
             raise PriorError(f"height_pull {height_pull!r}: expected a weight in [0, 1)")
-        known = torch.zeros(n) if height_known is None else torch.as_tensor(np.asarray(height_known), dtype=torch.float32)
+        known = torch.zeros(n) if height_known is None else \
+            torch.as_tensor(np.asarray(height_known), dtype=torch.float32)
         mask[:, 3] = torch.clamp(known, min=height_pull)
         return cls(value, mask)
 
