@@ -195,6 +195,15 @@ def seated_legs(X: torch.Tensor, body, weight: torch.Tensor, heading: torch.Tens
     return join_X(t, o6, matrix_to_6d(local))
 
 
+def shortfall(J: torch.Tensor, leg: tuple[int, int, int], T: torch.Tensor) -> torch.Tensor:
+    """How far (N,) the leg's hip must go down for its ankle to reach T (N,3) with the leg (thigh
+    + shin, from joints J (N,22,3)) at 99.5 % of its length; 0 where it reaches already."""
+    h, k, a = leg
+    reach = 0.995 * ((J[:, k] - J[:, h]).norm(dim=-1) + (J[:, a] - J[:, k]).norm(dim=-1))
+    horiz = (T - J[:, h])[:, [0, 2]].norm(dim=-1).clamp_max(reach)
+    return ((J[:, h, 1] - T[:, 1]) - (reach ** 2 - horiz ** 2).sqrt()).clamp_min(0)
+
+
 @torch.no_grad()
 def standing_legs(X: torch.Tensor, body, weight: torch.Tensor, height: torch.Tensor) -> torch.Tensor:
     """X (N,135) with the feet brought under the hips onto a surface at ``height`` (N,) where
@@ -208,9 +217,10 @@ def standing_legs(X: torch.Tensor, body, weight: torch.Tensor, height: torch.Ten
     height = height.to(J.dtype)
     short = torch.zeros(len(X), dtype=J.dtype)
     for h, k, a in LEGS:
-        reach = 0.995 * ((J[:, k] - J[:, h]).norm(dim=-1) + (J[:, a] - J[:, k]).norm(dim=-1))
-        short = torch.maximum(short, J[:, h, 1] - (height + lift[a]) - reach)
-    X[:, 1] -= weight.to(X.dtype) * short.clamp_min(0).to(X.dtype)
+        below = J[:, h].clone()  # the foot straight under the hip, on the surface
+        below[:, 1] = height + lift[a]
+        short = torch.maximum(short, shortfall(J, (h, k, a), below))
+    X[:, 1] -= weight.to(X.dtype) * short.to(X.dtype)
     J = joint_positions(X, body)
     R = world_rotations(X)
     t, o6, p6 = split_X(X)
@@ -230,10 +240,6 @@ def _blend(A: torch.Tensor, B: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     return rotation_6d_to_matrix(matrix_to_6d(w[..., None] * A + (1 - w[..., None]) * B))
 
 
-def _shortfall(H: torch.Tensor, T: torch.Tensor, reach: torch.Tensor) -> torch.Tensor:
-    """How far (N,) the hip H (N,3) must go down for a leg of length ``reach`` (N,) to reach T (N,3)."""
-    horiz = (T - H)[:, [0, 2]].norm(dim=-1).clamp_max(reach)
-    return ((H[:, 1] - T[:, 1]) - (reach ** 2 - horiz ** 2).sqrt()).clamp_min(0)
 
 
 @torch.no_grad()
@@ -256,9 +262,8 @@ def follow_footsteps(X: torch.Tensor, body, ankle: torch.Tensor, toe: torch.Tens
     w = weight[..., None]
     T = w * ankle + (1 - w) * J[:, [7, 8]]  # (N,2,3) ankle targets; a free foot stays where it is in the world
     short = torch.zeros(len(X), dtype=dt)
-    for side, (h, k, a) in enumerate(LEGS):
-        reach = 0.995 * ((J[:, k] - J[:, h]).norm(dim=-1) + (J[:, a] - J[:, k]).norm(dim=-1))
-        short = torch.maximum(short, _shortfall(J[:, h], T[:, side], reach) * (weight[:, side] > 0))
+    for side, leg in enumerate(LEGS):
+        short = torch.maximum(short, shortfall(J, leg, T[:, side]) * (weight[:, side] > 0))
     if bool((short > 0).any()):
         dip = gaussian_filter1d(maximum_filter1d(short.numpy(), size=5, mode="nearest"), dip_sigma, mode="nearest")
         X[:, 1] -= torch.as_tensor(dip, dtype=dt)
