@@ -419,9 +419,28 @@ def cmd_sample(args) -> int:
     from .prior.prior import MotionPrior
 
     prior = MotionPrior.load(args.prior)
-    X = prior.sample(args.text, frames=args.frames, steps=args.steps, guidance=args.guidance, seed=args.seed)[0]
+    if args.speed is None:  # the prior alone, unconstrained
+        X = prior.sample(args.text, frames=args.frames, steps=args.steps, guidance=args.guidance, seed=args.seed)[0]
+        how = "unconstrained"
+    else:  # along a straight line, root and footsteps imposed, feet then put exactly on the plan
+        import torch
+
+        from .body.models import MannequinBody
+        from .optimise.footlock import follow_footsteps
+        from .optimise.generate import feet_control, footstep_options
+        from .planning.footsteps import plan_footsteps
+        from .prior.prior import RootControl, line_path
+
+        body = MannequinBody()
+        pelvis, heading = line_path(args.frames, args.speed, height=float(body.rest_joints()[0, 1]) + body.floor_offset())
+        feet = plan_footsteps(pelvis, heading, 20.0, footstep_options(body))
+        X = prior.sample(args.text, frames=args.frames, steps=args.steps, guidance=args.guidance, seed=args.seed,
+                         body=body, control=RootControl.from_path(pelvis, heading),
+                         joints=feet_control(feet, pelvis, heading))[0]
+        X = follow_footsteps(X, body, *(torch.as_tensor(a) for a in (feet.ankle, feet.toe, feet.weight)))
+        how = f"along +Z at {args.speed:g} m/s with {len(feet.steps)} planned steps"
     save_motion(Motion(X), args.out)
-    print(f"sample: {len(X)} frames for {args.text!r} -> {args.out}")
+    print(f"sample: {len(X)} frames for {args.text!r} ({how}) -> {args.out}")
     return 0
 
 
@@ -587,6 +606,9 @@ def build_parser() -> argparse.ArgumentParser:
     sm.add_argument("--guidance", type=_float_in(0, 50), default=2.5)
     sm.add_argument("--prior", default=None)
     sm.add_argument("--seed", type=int, default=0)
+    sm.add_argument("--speed", type=_float_in(0, 6, low_open=True), default=None,
+                    help="walk a straight line along +Z at this speed (m/s), with the root and footsteps imposed "
+                         "(default: unconstrained)")
     sm.set_defaults(func=cmd_sample)
     return p
 

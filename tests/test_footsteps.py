@@ -221,3 +221,22 @@ def test_footsteps_carry_across_the_windows_of_a_long_plan(mannequin):
     assert jump.max() < 0.35  # no seam pops (a foot swings at most ~0.3 m per frame at 1.2 m/s)
     g = gait_figures(hml.features_to_motion(f[0], mannequin, fit_iters=60), mannequin)
     assert g["frozen_legs"] == 0 and g["planted"] >= 0.4, g  # decoded to X (rotations fitted), before any foot lock
+
+
+def test_sample_cli_walks_a_line_at_the_asked_speed(tmp_path, mannequin):
+    """``mi-msdi sample TEXT --speed V``: the root and a footstep plan imposed on a straight line;
+    the written motion walks at that speed with planted feet and a walking cadence, and a bad
+    speed is refused in one line."""
+    from mi_msdi.body.motion import joint_positions, load_motion
+    from mi_msdi.cli import main
+    from mi_msdi.metrics import motion as M
+
+    out = str(tmp_path / "walk.npz")
+    assert main(["sample", "a person walks forward", "--speed", "1.2", "--frames", "100", "--steps", "20",
+                 "--out", out]) == 0
+    with torch.no_grad():
+        g = M.gait(joint_positions(load_motion(out).X, mannequin))
+    assert abs(g["median_speed"] - 1.2) < 0.05 and g["planted"] >= 0.8 and 1.4 <= g["steps_per_s"] <= 2.2, g
+    with pytest.raises(SystemExit) as e:
+        main(["sample", "a person walks", "--speed", "-1", "--out", out])
+    assert e.value.code == 2
