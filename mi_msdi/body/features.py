@@ -125,6 +125,19 @@ def _extend(v: torch.Tensor) -> torch.Tensor:
     return torch.cat([v, v[..., -1:, :]], -2)
 
 
+def heading_frame_positions(P: torch.Tensor, root: torch.Tensor, R_inv: torch.Tensor) -> torch.Tensor:
+    """Points P (...,N,K,3) relative to the root's floor point (root (...,N,3); heights stay
+    absolute), in the heading frame (R_inv (...,N,3,3) world -> heading): the RIC channels."""
+    floor_pt = torch.stack([root[..., 0], torch.zeros_like(root[..., 0]), root[..., 2]], -1)
+    return (R_inv[..., None, :, :] @ (P - floor_pt[..., None, :])[..., None])[..., 0]
+
+
+def heading_frame_velocities(P: torch.Tensor, R_inv: torch.Tensor) -> torch.Tensor:
+    """Per-frame displacements (...,N-1,K,3) of points P (...,N,K,3) from t to t+1, in the
+    heading frame of t: the joint-velocity channels (before the last row is repeated)."""
+    return (R_inv[..., :-1, None, :, :] @ (P[..., 1:, :, :] - P[..., :-1, :, :])[..., None])[..., 0]
+
+
 def joints_to_features(J: torch.Tensor, rot6d: torch.Tensor, sigma: float = SMOOTH_SIGMA) -> torch.Tensor:
     """Joints (...,N,22,3) and body-joint local rotations in 6D (...,N,21,6) -> features (...,N,263)."""
     if J.shape[-2:] != (JOINTS, 3) or rot6d.shape[-2:] != (JOINTS - 1, 6):
@@ -139,13 +152,8 @@ def joints_to_features(J: torch.Tensor, rot6d: torch.Tensor, sigma: float = SMOO
     dp = root[..., 1:, :] - root[..., :-1, :]
     l_vel = (R_inv[..., 1:, :, :] @ dp[..., None])[..., 0][..., [0, 2]]
     height = root[..., 1:2]
-    # joints relative to the root's floor point, in the heading frame
-    floor_pt = torch.stack([root[..., 0], torch.zeros_like(root[..., 0]), root[..., 2]], -1)
-    rel = J[..., 1:, :] - floor_pt[..., None, :]
-    ric = (R_inv[..., None, :, :] @ rel[..., None])[..., 0]
-    # joint velocities in the heading frame of t
-    dJ = J[..., 1:, :, :] - J[..., :-1, :, :]
-    lvel = (R_inv[..., :-1, None, :, :] @ dJ[..., None])[..., 0]
+    ric = heading_frame_positions(J[..., 1:, :], root, R_inv)
+    lvel = heading_frame_velocities(J, R_inv)
     contacts = foot_contacts(J)
     lead = J.shape[:-2]
     return torch.cat([_extend(r_vel), _extend(l_vel), height, ric.reshape(*lead, -1), rot6d.reshape(*lead, -1),

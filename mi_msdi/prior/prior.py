@@ -167,11 +167,9 @@ class JointControl:
         R_inv = hml._rot_y(-torch.as_tensor(np.asarray(heading), dtype=torch.float64))  # (N,3,3)
         n = len(P)
         value, mask = torch.zeros(n, hml.DIM), torch.zeros(n, hml.DIM)
-        floor_pt = root * torch.tensor([1.0, 0.0, 1.0], dtype=root.dtype)
-        ric = (R_inv[:, None] @ (P - floor_pt[:, None])[..., None])[..., 0]  # (N,K,3)
-        step = P[1:] - P[:-1]  # per-step values, extended to N rows as the features are (hml._extend)
-        vel = hml._extend((R_inv[:-1, None] @ step[..., None])[..., 0].flatten(1)).reshape(n, -1, 3)
-        contact = hml._extend(((step ** 2).sum(-1) < hml.CONTACT_THRESHOLD).float())
+        ric = hml.heading_frame_positions(P, root, R_inv)  # (N,K,3), as the features define them
+        vel = hml._extend(hml.heading_frame_velocities(P, R_inv).flatten(1)).reshape(n, -1, 3)
+        contact = hml._extend((((P[1:] - P[:-1]) ** 2).sum(-1) < hml.CONTACT_THRESHOLD).float())
         for k, j in enumerate(joints):
             if not 0 < j < hml.JOINTS:
                 raise PriorError(f"joint control: joint index {j} is not one of 1..{hml.JOINTS - 1}")
