@@ -335,7 +335,8 @@ def cmd_generate(args) -> int:
                      seed=args.seed)
     generate(GenerateOptions(args.instruction, out=args.out, object=args.object, object_position=pos,
                              object_mesh=args.object_mesh, object_ply=args.object_ply, human_ply=args.human_ply,
-                             smplx=args.smplx, prior=args.prior,
+                             smplx=args.smplx, prior=args.prior, text_encoder=args.text_encoder,
+                             humanml3d_stats=args.humanml3d_stats, vposer=args.vposer,
                              llm=LLMConfig.from_env(base_url=args.llm_url, allow_fallback=args.fallback),
                              msdi=cfg, prior_only=args.prior_only, footsteps=not args.no_footsteps, res=args.res, spp=args.spp, count=args.count,
                              render_every=args.render_every, seed=args.seed, resume=args.resume,
@@ -353,7 +354,9 @@ def cmd_eval(args) -> int:
         from .metrics.suite import run_suite
 
         base = GenerateOptions("", res=args.res, spp=1, count=args.count, render_every=args.render_every,
-                               msdi=MSDIConfig(iterations=args.iterations), prior=args.prior)
+                               msdi=MSDIConfig(iterations=args.iterations), prior=args.prior,
+                               text_encoder=args.text_encoder, humanml3d_stats=args.humanml3d_stats,
+                               vposer=args.vposer)
         run_suite(args.out, base)
         print(f"eval: wrote {args.out}/suite.md, suite.csv, suite.png")
         return 0
@@ -416,9 +419,9 @@ def cmd_eval_prior(args) -> int:
 
 def cmd_sample(args) -> int:
     from .body.motion import Motion, save_motion
-    from .prior.prior import MotionPrior
+    from .prior.load import load_prior
 
-    prior = MotionPrior.load(args.prior)
+    prior = load_prior(args.prior, args.text_encoder, args.humanml3d_stats)
     if args.speed is None:  # the prior alone, unconstrained
         X = prior.sample(args.text, frames=args.frames, steps=args.steps, guidance=args.guidance, seed=args.seed)[0]
         how = "unconstrained"
@@ -445,6 +448,22 @@ def cmd_sample(args) -> int:
 
 
 # ---------------------------------------------------------------------------------------------
+
+def _prior_arguments(p: argparse.ArgumentParser, judge: bool = True) -> None:
+    """The models a user can bring, the same on every command that samples or judges motion."""
+    p.add_argument("--prior", default=None,
+                   help="prior checkpoint: an mi_msdi one (`train-prior`) or an official MDM model*.pt with its "
+                        "args.json beside it (default: the shipped prior)")
+    p.add_argument("--text-encoder", default=None, metavar="minilm|clip:PATH",
+                   help="text encoder of the prior: clip:PATH = a local CLIP ViT-B/32 (OpenAI's ViT-B-32.pt or an "
+                        "openai/clip-vit-base-patch32 folder), needed by official MDM (default: the prior's own)")
+    p.add_argument("--humanml3d-stats", default=None, metavar="DIR",
+                   help="folder with HumanML3D's Mean.npy and Std.npy (official MDM checkpoints)")
+    if judge:
+        p.add_argument("--vposer", default=None, metavar="PATH",
+                       help="pose prior for the plausibility metric: official VPoser v2 weights (a .ckpt/.pt, or "
+                            "its folder) (default: the shipped VPoser-layout judge)")
+
 
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors (no usage block): ``mi-msdi generate: error: argument --lr: ...``."""
@@ -507,7 +526,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--object-ply", default=None)
     g.add_argument("--human-ply", default=None, help="canonical-pose 3DGS human (default: procedural)")
     g.add_argument("--smplx", default=None, help="SMPL-X model file/folder (default: the embedded mannequin)")
-    g.add_argument("--prior", default=None, help="prior checkpoint (default: the shipped one)")
+    _prior_arguments(g)
     g.add_argument("--llm-url", default=None)
     g.add_argument("--fallback", action="store_true", help="built-in planner if the LLM fails")
     g.add_argument("--iterations", type=COUNT, default=150)
@@ -538,7 +557,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--res", type=RES, default=128)
     ev.add_argument("--count", type=POSITIVE, default=10000)
     ev.add_argument("--render-every", type=POSITIVE, default=2)
-    ev.add_argument("--prior", default=None, help="prior checkpoint for the suite (default: the shipped one)")
+    _prior_arguments(ev)
     ev.set_defaults(func=cmd_eval)
 
     pl = sub.add_parser("plan", help="plan a root trajectory for an instruction (JSON + top-down PNG)")
@@ -604,7 +623,7 @@ def build_parser() -> argparse.ArgumentParser:
     sm.add_argument("--frames", type=POSITIVE, default=80)
     sm.add_argument("--steps", type=POSITIVE, default=50)
     sm.add_argument("--guidance", type=_float_in(0, 50), default=2.5)
-    sm.add_argument("--prior", default=None)
+    _prior_arguments(sm, judge=False)
     sm.add_argument("--seed", type=int, default=0)
     sm.add_argument("--speed", type=_float_in(0, 6, low_open=True), default=None,
                     help="walk a straight line along +Z at this speed (m/s), with the root and footsteps imposed "

@@ -44,7 +44,7 @@ import math
 
 import torch
 
-from .rotations import matrix_to_6d, rotation_6d_to_matrix
+from .rotations import matrix_to_6d, rotation_6d_to_matrix, rotation_between
 
 JOINTS = 22
 DIM = 4 + (JOINTS - 1) * 3 + (JOINTS - 1) * 6 + JOINTS * 3 + 4  # 263
@@ -53,6 +53,20 @@ FOOT_JOINTS = (7, 10, 8, 11)  # left ankle, left toe, right ankle, right toe
 CONTACT_THRESHOLD = 0.002  # m² of displacement per frame (HumanML3D's feet_thre at 20 fps)
 SMOOTH_SIGMA = 20.0  # frames (HumanML3D's smooth_forward)
 PARENTS22 = (-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19)
+
+# HumanML3D's reference skeleton (paramUtil.t2m_raw_offsets / t2m_kinematic_chain): the rest
+# direction of the bone ending at each joint, and the chains its IK walks
+RAW_OFFSETS = ((0, 0, 0), (1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, -1, 0), (0, 1, 0), (0, -1, 0),
+               (0, -1, 0), (0, 1, 0), (0, 0, 1), (0, 0, 1), (0, 1, 0), (1, 0, 0), (-1, 0, 0), (0, 0, 1),
+               (0, -1, 0), (0, -1, 0), (0, -1, 0), (0, -1, 0), (0, -1, 0), (0, -1, 0))
+KINEMATIC_CHAIN = ((0, 2, 5, 8, 11), (0, 1, 4, 7, 10), (0, 3, 6, 9, 12, 15), (9, 14, 17, 19, 21),
+                   (9, 13, 16, 18, 20))
+# Bone lengths (m) of HumanML3D's target subject 000021, the skeleton every HumanML3D motion is
+# rebuilt on ("uniform skeleton"); measured on the dataset's own sample 012314 (new_joints), where
+# they are constant to 1e-6 over all frames.
+HML_BONE_LENGTHS = (0.0, 0.103074, 0.109883, 0.131568, 0.393623, 0.390188, 0.143190, 0.432433, 0.425643,
+                    0.057365, 0.143382, 0.149419, 0.219360, 0.137487, 0.143383, 0.103039, 0.131614, 0.122984,
+                    0.256840, 0.263092, 0.266012, 0.269876)
 
 # named slices of the 263 features
 ROOT_ROT_VEL = slice(0, 1)
@@ -67,6 +81,16 @@ ROOT = slice(0, 4)
 
 class FeatureError(ValueError):
     """Features or a checkpoint do not have the layout this module defines."""
+
+
+def length_scale(s: float) -> torch.Tensor:
+    """(263,) factors that make the features of a motion those of the same motion ``s`` times the
+    size: root velocity, root height, joint positions and velocities times s; angles and contacts
+    unchanged."""
+    k = torch.ones(DIM)
+    for sl in (ROOT_LIN_VEL, ROOT_HEIGHT, RIC, LOCAL_VEL):
+        k[sl] = s
+    return k
 
 
 def check_features(f: torch.Tensor, where: str = "features") -> None:
@@ -182,6 +206,31 @@ def recover_joints(f: torch.Tensor) -> torch.Tensor:
     return torch.cat([root[..., None, :], world], -2)
 
 
+def hml_rotations_6d(J: torch.Tensor, theta: torch.Tensor | None = None,
+                     sigma: float = SMOOTH_SIGMA) -> torch.Tensor:
+    """HumanML3D's own rotation channels of joints J (...,N,22,3) -> (...,N,21,6), as
+    ``Skeleton.inverse_kinematics_np(smooth_forward=True)`` and ``quaternion_to_cont6d`` compute
+    them: each bone's global rotation is the smallest one taking its :data:`RAW_OFFSETS` direction
+    to its direction in J; the channel of the joint a bone ends at is that rotation relative to the
+    previous bone of its :data:`KINEMATIC_CHAIN` (a chain's first bone relative to the root's
+    heading rotation, from ``theta`` (...,N) or :func:`heading_angle`); 6D = the first two
+    *columns* of the matrix. Not modelled: HumanML3D sets the root rotation of a clip's first frame
+    to identity. These are the channels official MDM checkpoints read; our own prior's are the
+    body's local rotations (:func:`motion_to_features`)."""
+    theta = heading_angle(J, sigma) if theta is None else theta
+    raw = torch.tensor(RAW_OFFSETS, dtype=J.dtype, device=J.device)
+    local: list[torch.Tensor | None] = [None] * JOINTS
+    for chain in KINEMATIC_CHAIN:
+        R = _rot_y(-theta)  # the root's rotation: heading -> +Z
+        for a, b in zip(chain[:-1], chain[1:]):
+            bone = J[..., b, :] - J[..., a, :]
+            G = rotation_between(raw[b].expand_as(bone), bone)
+            local[b] = R.transpose(-1, -2) @ G
+            R = G
+    M = torch.stack(local[1:], -3)  # (...,N,21,3,3)
+    return torch.cat([M[..., 0], M[..., 1]], -1)
+
+
 # -------------------------------------------------------------------------------------------------
 # through the body: X <-> features
 # -------------------------------------------------------------------------------------------------
@@ -210,27 +259,60 @@ def _kabsch(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 def features_to_motion(f: torch.Tensor, body, fit_iters: int = 0, heading: float = 0.0,
                        origin=(0.0, 0.0)) -> torch.Tensor:
     """Features (N,263) -> motion X (N,135) on ``body``: joints recovered from the features, body
-    rotations from the 6D channels, global orientation fitted to the pelvis' children (Kabsch),
-    translation from the recovered pelvis; placed at ``origin`` (x, z) facing ``heading``.
-    ``fit_iters`` > 0 then fits the rotations (global orientation and body joints) to the
-    recovered joints (Adam), so that where the rotation channels and the positions disagree
-    (sampled features) the positions win; the root translation stays what the root channels
-    integrate to (the quantity a plan controls)."""
-    from .motion import join_X, joint_positions
-
+    rotations from the 6D channels (:func:`joints_to_motion`), placed at ``origin`` (x, z) facing
+    ``heading``. ``fit_iters`` > 0 then fits the rotations to the recovered joints, so that where
+    the rotation channels and the positions disagree (sampled features) the positions win; the
+    root translation stays what the root channels integrate to (the quantity a plan controls)."""
     check_features(f)
+    rot6d = f[:, ROT].detach().double().reshape(len(f), JOINTS - 1, 6)
+    return joints_to_motion(recover_joints(f.detach().double()), body, rot6d, fit_iters, heading, origin)
+
+
+def _swing_ik(J: torch.Tensor, rest: torch.Tensor, R0: torch.Tensor) -> torch.Tensor:
+    """Local rotations (N,21,3,3) of the body joints 1..21 that point the body's rest bones
+    (rest (22,3)) along the bones of J (N,22,3) with no twist, given the pelvis' global rotation
+    R0 (N,3,3): a joint with one child turns the least that aligns that bone, one with several
+    (spine3) is fitted to all of them (Kabsch), end joints keep the rest pose."""
+    children = [[k for k in range(JOINTS) if PARENTS22[k] == j] for j in range(JOINTS)]
+    G = [R0] + [None] * (JOINTS - 1)
+    local = []
+    eye = torch.eye(3, dtype=J.dtype).expand(len(J), 3, 3)
+    for j in range(1, JOINTS):  # parents come before their children in this order
+        Gp, kids = G[PARENTS22[j]], children[j]
+        if not kids:
+            R = eye
+        elif len(kids) == 1:
+            target = (Gp.transpose(-1, -2) @ (J[:, kids[0]] - J[:, j])[..., None])[..., 0]
+            R = rotation_between((rest[kids[0]] - rest[j]).expand_as(target), target)
+        else:
+            R = _kabsch((rest[kids] - rest[j]).expand(len(J), -1, -1), (J[:, kids] - J[:, j:j + 1]) @ Gp)
+        local.append(R)
+        G[j] = Gp @ R
+    return torch.stack(local, 1)
+
+
+def joints_to_motion(J: torch.Tensor, body, rot6d: torch.Tensor | None = None, fit_iters: int = 0,
+                     heading: float = 0.0, origin=(0.0, 0.0)) -> torch.Tensor:
+    """Joints (N,22,3) -> motion X (N,135) on ``body``, placed at ``origin`` (x, z) facing
+    ``heading``: global orientation fitted to the pelvis' children (Kabsch), translation from the
+    pelvis, body rotations from ``rot6d`` (N,21,6, the body's local rotations) or, without them,
+    swing IK onto the body's rest skeleton (:func:`_swing_ik`; for joints of another skeleton,
+    e.g. HumanML3D's). ``fit_iters`` > 0 then fits the rotations to the joints (Adam)."""
+    from .motion import canonical_6d, join_X, joint_positions
+
     with torch.no_grad():
-        J = recover_joints(f.detach().double())
+        J = J.detach().double()
         c, s = math.cos(heading), math.sin(heading)
         Ry = torch.tensor([[c, 0, s], [0, 1, 0], [-s, 0, c]], dtype=J.dtype)
         J = J @ Ry.T + torch.tensor([origin[0], 0.0, origin[1]], dtype=J.dtype)
         rest = body.rest_joints()[:JOINTS].double()
         kids = [1, 2, 3]
-        a = (rest[kids] - rest[0]).expand(len(J), -1, -1)
-        b = J[:, kids] - J[:, :1]
-        R0 = _kabsch(a, b)
+        R0 = _kabsch((rest[kids] - rest[0]).expand(len(J), -1, -1), J[:, kids] - J[:, :1])
         transl = J[:, 0] - rest[0]
-        rot6d = matrix_to_6d(rotation_6d_to_matrix(f[:, ROT].detach().double().reshape(len(f), 21, 6)))
+        if rot6d is None:
+            rot6d = matrix_to_6d(_swing_ik(J, rest, R0))
+        else:
+            rot6d = matrix_to_6d(rotation_6d_to_matrix(rot6d.detach().double()))
         X = join_X(transl, matrix_to_6d(R0), rot6d).float()
     if fit_iters <= 0:
         return X
@@ -243,8 +325,6 @@ def features_to_motion(f: torch.Tensor, body, fit_iters: int = 0, heading: float
         loss = ((joint_positions(torch.cat([root, rot], 1), body) - target) ** 2).sum(-1).mean()
         loss.backward()
         opt.step()
-    from .motion import canonical_6d
-
     return canonical_6d(torch.cat([root, rot.detach()], 1))
 
 

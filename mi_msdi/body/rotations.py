@@ -110,6 +110,13 @@ def quaternion_multiply(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
                         aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], -1)
 
 
+def rotation_between(u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """(...,3), (...,3) -> (...,3,3): the smallest rotation taking the direction of u to that of v
+    (about u × v; HumanML3D's ``qbetween``). Undefined for opposite directions."""
+    w = u.norm(dim=-1, keepdim=True) * v.norm(dim=-1, keepdim=True) + (u * v).sum(-1, keepdim=True)
+    return quaternion_to_matrix(torch.cat([w, torch.cross(u, v, dim=-1)], -1))
+
+
 def rotation_about_y(angle: torch.Tensor) -> torch.Tensor:
     """(...,) heading angles -> (...,3,3) rotations about +Y (the up axis)."""
     c, s = torch.cos(angle), torch.sin(angle)

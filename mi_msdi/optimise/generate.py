@@ -32,6 +32,7 @@ from ..planning.footsteps import Footsteps, FootstepOptions, plan_footsteps
 from ..planning.llm import LLMConfig, LLMPlanner, make_plan
 from ..planning.plan import WORLD_LIMIT, ObjectInfo, SceneDescription
 from ..planning.refine import Trajectory, refine
+from ..prior.load import load_prior
 from ..prior.prior import JointControl, MotionPrior, RootControl
 from .msdi import MSDIConfig, MSDIOptimizer, MSDIProblem
 
@@ -46,7 +47,10 @@ class GenerateOptions:
     object_ply: str | None = None
     human_ply: str | None = None
     smplx: str | None = None
-    prior: str | None = None
+    prior: str | None = None  # an mi_msdi checkpoint or an official MDM model*.pt (args.json beside it)
+    text_encoder: str | None = None  # "minilm" or "clip:PATH" (official MDM needs CLIP)
+    humanml3d_stats: str | None = None  # folder with HumanML3D's Mean.npy/Std.npy (official MDM)
+    vposer: str | None = None  # official VPoser v2 weights for the plausibility metric (default: shipped judge)
     llm: LLMConfig | None = None
     msdi: MSDIConfig = field(default_factory=MSDIConfig)
     prior_only: bool = False
@@ -308,7 +312,7 @@ def load_inputs(o: GenerateOptions):
     long work, so that a bad file fails in seconds, not after the optimisation."""
     body = load_body(o.smplx or "mannequin")
     objects = scene_objects(o)
-    prior = MotionPrior.load(o.prior)
+    prior = load_prior(o.prior, o.text_encoder, o.humanml3d_stats)
     human = GaussianHuman.create(o.human_ply or "procedural", body, count=o.count, seed=o.seed)
     if o.llm is not None:
         LLMPlanner(o.llm)  # checks the endpoint URL

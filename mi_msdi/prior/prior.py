@@ -146,6 +146,10 @@ class RootControl:
     def crop(self, a: int, b: int) -> "RootControl":
         return RootControl(self.value[a:b], self.mask[a:b])
 
+    def scaled(self, s: float) -> "RootControl":
+        """The same path for a skeleton ``s`` times the size (lengths times s)."""
+        return RootControl(self.value * hml.length_scale(s)[hml.ROOT], self.mask)
+
 
 @dataclass
 class JointControl:
@@ -188,6 +192,10 @@ class JointControl:
     def crop(self, a: int, b: int) -> "JointControl":
         return JointControl(self.value[a:b], self.mask[a:b])
 
+    def scaled(self, s: float) -> "JointControl":
+        """The same positions for a skeleton ``s`` times the size (lengths times s)."""
+        return JointControl(self.value * hml.length_scale(s), self.mask)
+
 
 class MotionPrior:
     """A trained denoiser over normalised HumanML3D-layout features (:mod:`mi_msdi.body.features`).
@@ -199,11 +207,11 @@ class MotionPrior:
 
     def __init__(self, model: MDM | Denoiser, mean: torch.Tensor, std: torch.Tensor, max_len: int,
                  text_encoder: TextEncoder | None = None, info: dict | None = None,
-                 guide: Denoiser | None = None, guide_weight: float = 1.0):
+                 guide: Denoiser | None = None, guide_weight: float = 1.0, schedule: Schedule | None = None):
         if model.cfg.nfeats != hml.DIM or mean.shape[-1] != hml.DIM:
             raise PriorError(f"the prior must use the {LAYOUT} feature layout ({hml.DIM} features), got "
                              f"{model.cfg.nfeats}")
-        self.schedule = Schedule.cosine(1000)
+        self.schedule = schedule or Schedule.cosine(1000)
         if isinstance(model, MDM):
             model = Denoiser(model, self.schedule)
         self.model = model.eval()
@@ -246,6 +254,17 @@ class MotionPrior:
     def features(self, X: torch.Tensor, body) -> torch.Tensor:
         """Motion X (...,N,135) -> normalised features (...,N,263), differentiable."""
         return self.normalise(hml.motion_to_features(X, body))
+
+    def decode(self, f: torch.Tensor, body, fit_iters: int = 60, heading: float = 0.0,
+               origin=(0.0, 0.0)) -> torch.Tensor:
+        """Denormalised features (N,263) -> motion X (N,135) on ``body`` at ``origin`` facing
+        ``heading`` (the inverse of :meth:`features`, up to the fit)."""
+        return hml.features_to_motion(f, body, fit_iters=fit_iters, heading=heading, origin=origin)
+
+    def skeleton_scale(self, body) -> float:
+        """Size of the skeleton the features describe relative to ``body``'s: world paths and joint
+        positions are scaled by it before they are imposed (1: the features are of the body)."""
+        return 1.0
 
     # -- denoising -------------------------------------------------------------------------------
     def denoise(self, x_t: torch.Tensor, t: torch.Tensor, text_emb: torch.Tensor | None,
@@ -340,9 +359,12 @@ class MotionPrior:
         from ..body.models import MannequinBody
 
         body = body or MannequinBody()
+        s = self.skeleton_scale(body)
+        if s != 1.0:
+            control = control.scaled(s) if control is not None else None
+            joints = joints.scaled(s) if joints is not None else None
         f = self.sample_features(text, frames, n, guidance, steps, control=control, seed=seed, joints=joints)
-        return torch.stack([hml.features_to_motion(fi, body, fit_iters=fit_iters, heading=heading, origin=origin)
-                            for fi in f])
+        return torch.stack([self.decode(fi, body, fit_iters=fit_iters, heading=heading, origin=origin) for fi in f])
 
     # -- files -----------------------------------------------------------------------------------
     def save(self, path: str) -> None:
@@ -373,8 +395,8 @@ class MotionPrior:
             raise PriorError(f"{path}: a prior of the old X135 layout (mi_msdi <= 0.1); this version needs the "
                              f"{LAYOUT} feature layout: retrain it with `mi-msdi build-corpus && mi-msdi train-prior`")
         if not isinstance(ck, dict) or ck.get("format") != FORMAT:
-            raise PriorError(f"{path}: not an mi_msdi prior checkpoint (for official MDM checkpoints use "
-                             f"mi_msdi.prior.model.load_official_state_dict)")
+            raise PriorError(f"{path}: not an mi_msdi prior checkpoint (an official MDM checkpoint needs the "
+                             f"args.json its trainer wrote beside it)")
         net = _unpack(ck, path)
         guide = _unpack(ck["guide"], f"{path} (its autoguidance network)") if ck.get("guide") else None
         weight = ck.get("guide_weight", 1.0) if guide_weight is None else guide_weight

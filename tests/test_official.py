@@ -1,0 +1,311 @@
+"""Official MDM checkpoints, CLIP text and HumanML3D's own features ("Bring your own motion models").
+
+Oracles: HumanML3D's sample 012314 as the dataset ships it (``new_joint_vecs`` = the features its
+``process_file`` computed, ``new_joints`` = its ``recover_from_ric`` of them) and its Mean/Std
+(tests/fixtures/humanml3d, DATA.md); OpenAI CLIP's ``encode_text`` written out in float64 below and
+token ids of OpenAI's ``SimpleTokenizer``. Model files are built here with random weights in the
+layouts the official trainers write.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+import torch
+
+from mi_msdi.body import features as F
+from mi_msdi.body.models import MannequinBody
+from mi_msdi.body.motion import joint_positions, load_motion
+from mi_msdi.prior.load import load_prior, text_encoder_from_spec
+from mi_msdi.prior.model import MDM
+from mi_msdi.prior.official import OfficialMDM, humanml3d_features, official_config
+from mi_msdi.prior.prior import PriorError, RootControl
+from mi_msdi.prior.protocol import Prior
+from mi_msdi.prior.text import CLIPEncoder, TextEncoderError
+
+HERE = os.path.dirname(__file__)
+HML = os.path.join(HERE, "fixtures", "humanml3d")
+
+
+@pytest.fixture(scope="module")
+def walk_X():
+    """A real corpus window (80 frames) shipped for the prior's tests."""
+    from importlib.resources import files
+
+    d = np.load(str(files("mi_msdi") / "data" / "prior_eval_windows.npz"))
+    return torch.tensor(d["X"][0], dtype=torch.float32)
+
+
+def hml_sample():
+    J = torch.tensor(np.load(os.path.join(HML, "new_joints_012314.npy")), dtype=torch.float64)
+    V = torch.tensor(np.load(os.path.join(HML, "new_joint_vecs_012314.npy")), dtype=torch.float64)
+    return J, V
+
+
+# ---------------------------------------------------------------------------------------------
+# HumanML3D's features against the dataset's own files
+
+def test_recover_joints_reproduces_humanml3d_new_joints():
+    J, V = hml_sample()
+    assert (F.recover_joints(V) - J).abs().max() < 1e-6
+
+
+def test_rotation_channels_reproduce_humanml3d():
+    J, V = hml_sample()
+    theta, _ = F.recover_root(V)  # the heading HumanML3D used for these features
+    rot = F.hml_rotations_6d(J, theta)
+    ref = V[:, F.ROT].reshape(len(V), 21, 6)
+    assert (rot[:-1] - ref[:-1]).abs().max() < 2e-5  # HumanML3D's last row repeats nothing: compare 0..N-2
+    # with our own heading only the first bone of each chain moves (it is relative to the root)
+    own = F.hml_rotations_6d(J)
+    first = [b - 1 for b in (2, 1, 3, 14, 13)]
+    rest = [j for j in range(21) if j not in first]
+    assert (own[:-1, rest] - ref[:-1, rest]).abs().max() < 2e-5
+
+
+def test_bone_lengths_constant_is_the_dataset_skeleton():
+    J, _ = hml_sample()
+    assert torch.allclose(F.bone_lengths(J), torch.tensor(F.HML_BONE_LENGTHS, dtype=J.dtype), atol=2e-6)
+
+
+def test_humanml3d_features_of_our_body_use_humanml3d_skeleton(walk_X):
+    body = MannequinBody()
+    J = joint_positions(walk_X, body)[:, :22].double()
+    f = humanml3d_features(J)
+    R = F.recover_joints(f)
+    assert torch.allclose(F.bone_lengths(R), torch.tensor(F.HML_BONE_LENGTHS, dtype=R.dtype), atol=1e-6)
+    assert abs(R[..., 1].min()) < 1e-9  # on the floor
+    # the rotation channels describe the same bones: FK of them on HumanML3D's skeleton = the joints
+    six = f[:, F.ROT].reshape(-1, 21, 6)
+    a, b = six[..., :3], six[..., 3:]  # HumanML3D's 6D: the first two columns
+    M = torch.stack([a, b, torch.cross(a, b, dim=-1)], -1)
+    raw = torch.tensor(F.RAW_OFFSETS, dtype=R.dtype)
+    U = F.uniform_skeleton(J, torch.tensor(F.HML_BONE_LENGTHS, dtype=J.dtype))  # J's bone directions
+    theta = F.heading_angle(U)
+    for chain in F.KINEMATIC_CHAIN:
+        G = F._rot_y(-theta)
+        for a, b in zip(chain[:-1], chain[1:]):
+            G = G @ M[:, b - 1]
+            bone = (G @ raw[b])  # the rest direction turned by the bone's global rotation
+            want = J[:, b] - J[:, a]
+            want = want / want.norm(dim=-1, keepdim=True)
+            assert (bone - want).abs().max() < 1e-6
+
+
+def test_humanml3d_features_gradient_matches_finite_differences(walk_X):
+    body = MannequinBody()
+    J = joint_positions(walk_X[:12], body)[:, :22].double().detach().requires_grad_(True)
+    w = torch.randn(12, F.DIM, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    (humanml3d_features(J) * w).sum().backward()
+    g = J.grad
+    for (n, j, c) in [(3, 7, 0), (5, 1, 2), (8, 16, 1), (0, 0, 1)]:
+        e = torch.zeros_like(J)
+        e[n, j, c] = 1e-6
+        with torch.no_grad():
+            fd = ((humanml3d_features(J + e) - humanml3d_features(J - e)) * w).sum() / 2e-6
+        assert abs(fd - g[n, j, c]) <= 1e-5 * max(1.0, abs(fd)), (n, j, c, fd, g[n, j, c])
+
+
+# ---------------------------------------------------------------------------------------------
+# CLIP text tower
+
+def random_clip_state(width=64, layers=2, embed=512, vocab=49408, ctx=77, seed=0) -> dict:
+    """OpenAI CLIP's state-dict layout (text tower plus a token image weight), random weights."""
+    g = torch.Generator().manual_seed(seed)
+
+    def r(*s, k=0.02):
+        return torch.randn(*s, generator=g) * k
+
+    st = {"token_embedding.weight": r(vocab, width), "positional_embedding": r(ctx, width, k=0.01),
+          "ln_final.weight": 1 + r(width, k=0.1), "ln_final.bias": r(width),
+          "text_projection": r(width, embed, k=width ** -0.5), "logit_scale": torch.tensor(4.6),
+          "visual.conv1.weight": r(8, 3, 4, 4)}
+    for i in range(layers):
+        p = f"transformer.resblocks.{i}."
+        st.update({p + "ln_1.weight": 1 + r(width, k=0.1), p + "ln_1.bias": r(width),
+                   p + "ln_2.weight": 1 + r(width, k=0.1), p + "ln_2.bias": r(width),
+                   p + "attn.in_proj_weight": r(3 * width, width, k=width ** -0.5), p + "attn.in_proj_bias": r(3 * width),
+                   p + "attn.out_proj.weight": r(width, width, k=width ** -0.5), p + "attn.out_proj.bias": r(width),
+                   p + "mlp.c_fc.weight": r(4 * width, width, k=width ** -0.5), p + "mlp.c_fc.bias": r(4 * width),
+                   p + "mlp.c_proj.weight": r(width, 4 * width, k=(4 * width) ** -0.5), p + "mlp.c_proj.bias": r(width)})
+    return st
+
+
+def reference_encode_text(st: dict, ids: torch.Tensor) -> torch.Tensor:
+    """OpenAI CLIP's ``encode_text`` (causal pre-LN transformer, QuickGELU, the end token's state
+    projected), float64."""
+    d = {k: v.double() for k, v in st.items()}
+    x = d["token_embedding.weight"][ids] + d["positional_embedding"]
+    W, n = x.shape[-1], ids.shape[1]
+    H = W // 64
+    mask = torch.full((n, n), float("-inf"), dtype=torch.float64).triu(1)
+
+    def ln(x, p):
+        return torch.nn.functional.layer_norm(x, (W,), d[p + ".weight"], d[p + ".bias"], 1e-5)
+
+    def heads(t):
+        return t.reshape(*t.shape[:2], H, 64).transpose(1, 2)
+
+    layers = len({k.split(".")[2] for k in st if k.startswith("transformer.resblocks.")})
+    for i in range(layers):
+        p = f"transformer.resblocks.{i}."
+        q, k, v = (ln(x, p + "ln_1") @ d[p + "attn.in_proj_weight"].T + d[p + "attn.in_proj_bias"]).chunk(3, -1)
+        a = torch.softmax(heads(q) @ heads(k).transpose(-1, -2) / 8.0 + mask, -1) @ heads(v)
+        x = x + a.transpose(1, 2).reshape(x.shape) @ d[p + "attn.out_proj.weight"].T + d[p + "attn.out_proj.bias"]
+        h = ln(x, p + "ln_2") @ d[p + "mlp.c_fc.weight"].T + d[p + "mlp.c_fc.bias"]
+        x = x + (h * torch.sigmoid(1.702 * h)) @ d[p + "mlp.c_proj.weight"].T + d[p + "mlp.c_proj.bias"]
+    x = ln(x, "ln_final")
+    return x[torch.arange(len(ids)), ids.argmax(-1)] @ d["text_projection"]
+
+
+@pytest.fixture(scope="module")
+def clip_file(tmp_path_factory):
+    p = tmp_path_factory.mktemp("clip") / "ViT-B-32.pt"
+    torch.save(random_clip_state(), p)
+    return str(p)
+
+
+@pytest.fixture(scope="module")
+def clip_encoder(clip_file):
+    return CLIPEncoder(clip_file)
+
+
+def test_clip_tokens_are_openai_clip_tokens(clip_encoder):
+    ids = clip_encoder.tokenize(["a person walks forward", "The human JUMPS onto the table!",
+                                 "café “quotes”"])
+    # ids from OpenAI's SimpleTokenizer (clip.tokenize) for the same strings
+    assert ids[0, :6].tolist() == [49406, 320, 2533, 8192, 2342, 49407] and ids[0, 6:].eq(0).all()
+    assert ids[1, :9].tolist() == [49406, 518, 2751, 18911, 3141, 518, 2175, 256, 49407]
+    assert ids[2, :6].tolist() == [49406, 15304, 257, 5808, 257, 49407]  # ftfy: curly quotes -> '"'
+    assert ids.shape == (3, 77)
+    long = clip_encoder.tokenize([" ".join(["walk"] * 40)])[0]  # MDM keeps 20 tokens for HumanML3D
+    assert long[:22].tolist() == [49406] + [2374] * 20 + [49407] and long[22:].eq(0).all()
+
+
+def test_clip_embedding_equals_openai_encode_text(clip_file, clip_encoder):
+    texts = ["a person walks forward", "the human jumps onto the table and then sits down slowly"]
+    e = clip_encoder(texts)
+    ref = reference_encode_text(torch.load(clip_file), clip_encoder.tokenize(texts))
+    assert e.shape == (2, 512) and (e.double() - ref).abs().max() < 1e-5
+
+
+def test_clip_loads_torchscript_archives(tmp_path, clip_file, clip_encoder):
+    """OpenAI's ViT-B-32.pt is a TorchScript archive: a scripted module tree with CLIP's names."""
+    st = torch.load(clip_file)
+    root = torch.nn.Module()
+    for key, value in st.items():
+        *path, leaf = key.split(".")
+        m = root
+        for name in path:
+            if not hasattr(m, name):
+                m.add_module(name, torch.nn.Module())
+            m = getattr(m, name)
+        m.register_buffer(leaf, value)
+    p = tmp_path / "ViT-B-32.pt"
+    torch.jit.script(root).save(str(p))
+    texts = ["a person runs in a circle"]
+    assert torch.equal(CLIPEncoder(str(p))(texts), clip_encoder(texts))
+
+
+def test_clip_errors_are_one_line(tmp_path):
+    with pytest.raises(TextEncoderError, match="CLIP weights not found"):
+        CLIPEncoder(str(tmp_path / "nope.pt"))
+    bad = tmp_path / "bad.pt"
+    torch.save({"foo": torch.zeros(1)}, bad)
+    with pytest.raises(TextEncoderError, match="not a CLIP checkpoint"):
+        CLIPEncoder(str(bad))
+    with pytest.raises(TextEncoderError, match="expected 'minilm' or 'clip:PATH'"):
+        text_encoder_from_spec("bert:x")
+
+
+# ---------------------------------------------------------------------------------------------
+# official MDM files
+
+ARGS = {"dataset": "humanml", "arch": "trans_enc", "latent_dim": 64, "layers": 2, "cond_mask_prob": 0.1,
+        "noise_schedule": "cosine", "diffusion_steps": 1000, "text_encoder_type": "clip", "emb_trans_dec": False,
+        "pos_embed_max_len": 5000, "mask_frames": True, "sigma_small": True, "unconstrained": False}
+
+
+def write_official(folder, args=ARGS, ema=True, seed=0) -> str:
+    """An official-layout MDM checkpoint folder: model000000100.pt and args.json."""
+    os.makedirs(folder, exist_ok=True)
+    torch.manual_seed(seed)
+    sd = MDM(official_config(args, 512)).state_dict()
+    ck = {"model": sd, "model_avg": {k: v.clone() for k, v in sd.items()}} if ema else sd
+    path = os.path.join(folder, "model000000100.pt")
+    torch.save(ck, path)
+    with open(os.path.join(folder, "args.json"), "w") as f:
+        json.dump(args, f)
+    return path
+
+
+@pytest.fixture(scope="module")
+def official(tmp_path_factory):
+    return write_official(str(tmp_path_factory.mktemp("mdm")))
+
+
+def test_official_checkpoint_loads_and_samples_in_windows(official, clip_encoder):
+    prior = load_prior(official, clip_encoder, HML)
+    assert isinstance(prior, OfficialMDM) and isinstance(prior, Prior)
+    assert prior.max_len == 196 and prior.schedule.T == 1000
+    assert torch.allclose(prior.mean, torch.tensor(np.load(os.path.join(HML, "Mean.npy"))))
+    ck = torch.load(official)
+    assert torch.equal(prior.model.mdm.embed_text.weight, ck["model_avg"]["embed_text.weight"])
+    X = prior.sample("a person walks", frames=230, steps=3, fit_iters=0,
+                     control=RootControl.line(230, 1.0, height=0.93))
+    assert X.shape == (1, 230, 135) and torch.isfinite(X).all()
+    # the root follows the imposed line on our body's scale (the control is scaled to HumanML3D's)
+    pel = joint_positions(X[0], MannequinBody())[:, 0]
+    speed = (pel[-60, 2] - pel[60, 2]) / (110 / 20)
+    assert abs(speed - 1.0) < 0.05
+
+
+def test_official_features_feed_msds_gradients(official, clip_encoder, walk_X):
+    from mi_msdi.prior.guidance import MSDS
+
+    prior = load_prior(official, clip_encoder, HML)
+    X = walk_X[:40].clone().requires_grad_(True)
+    MSDS(prior, body=MannequinBody())(X, "a person walks")["loss"].backward()
+    assert torch.isfinite(X.grad).all() and X.grad.abs().sum() > 0
+
+
+def test_official_file_errors_name_the_file(tmp_path, official, clip_encoder):
+    with pytest.raises(PriorError, match="--text-encoder clip:PATH"):
+        load_prior(official, None, HML)
+    with pytest.raises(PriorError, match="--humanml3d-stats DIR"):
+        load_prior(official, clip_encoder, None)
+    with pytest.raises(PriorError, match="Mean.npy: missing"):
+        load_prior(official, clip_encoder, str(tmp_path))
+    np.save(tmp_path / "Mean.npy", np.zeros(251, np.float32))
+    np.save(tmp_path / "Std.npy", np.ones(251, np.float32))
+    with pytest.raises(PriorError, match=r"shape \(251,\)"):
+        load_prior(official, clip_encoder, str(tmp_path))
+    for key, value, msg in [("dataset", "kit", "only HumanML3D"), ("arch", "trans_dec", "transformer-encoder"),
+                            ("text_encoder_type", "bert", "CLIP-conditioned"), ("context_len", 20, "prefix")]:
+        p = write_official(str(tmp_path / key), {**ARGS, key: value})
+        with pytest.raises(PriorError, match=msg):
+            load_prior(p, clip_encoder, HML)
+    p = write_official(str(tmp_path / "wrong"), ARGS)
+    with open(os.path.join(os.path.dirname(p), "args.json"), "w") as f:
+        json.dump({**ARGS, "latent_dim": 128}, f)
+    with pytest.raises(PriorError, match="does not match its args.json"):
+        load_prior(p, clip_encoder, HML)
+    os.remove(os.path.join(os.path.dirname(p), "args.json"))
+    with pytest.raises(PriorError, match="args.json its trainer wrote"):
+        load_prior(p, clip_encoder, HML)
+    with pytest.raises(PriorError, match="--humanml3d-stats is for official MDM"):
+        load_prior(None, None, HML)
+
+
+def test_cli_sample_on_official_files(tmp_path, official, clip_file):
+    from mi_msdi.cli import main
+
+    out = tmp_path / "s.npz"
+    rc = main(["sample", "a person walks", "--prior", official, "--text-encoder", f"clip:{clip_file}",
+               "--humanml3d-stats", HML, "--frames", "40", "--steps", "3", "--out", str(out)])
+    assert rc == 0 and load_motion(str(out)).X.shape == (40, 135)
+    rc = main(["sample", "a person walks", "--prior", official, "--humanml3d-stats", HML, "--out", str(out)])
+    assert rc == 2  # one-line error: official MDM needs CLIP
