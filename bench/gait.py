@@ -36,7 +36,8 @@ from mi_msdi.metrics.evaluate import gait_figures  # noqa: E402
 from mi_msdi.optimise.footlock import follow_footsteps, foot_lock  # noqa: E402
 from mi_msdi.optimise.generate import feet_control, footstep_options  # noqa: E402
 from mi_msdi.planning.footsteps import plan_footsteps  # noqa: E402
-from mi_msdi.prior.prior import MotionPrior, RootControl, line_path  # noqa: E402
+from mi_msdi.prior.load import load_prior  # noqa: E402
+from mi_msdi.prior.prior import RootControl, line_path  # noqa: E402
 
 
 def table(rows: list[dict], cols: list[str]) -> str:
@@ -58,16 +59,19 @@ def main(argv=None) -> int:
     ap.add_argument("--samples", type=int, default=100)
     ap.add_argument("--frames", type=int, default=120)
     ap.add_argument("--steps", type=int, default=50)
-    ap.add_argument("--prior", default=None)
+    ap.add_argument("--prior", default=None, help="mi_msdi checkpoint or official MDM model*.pt (args.json beside)")
+    ap.add_argument("--text-encoder", default=None, help="clip:PATH for official MDM")
+    ap.add_argument("--humanml3d-stats", default=None, help="folder with Mean.npy/Std.npy for official MDM")
     ap.add_argument("--corpus", default=os.path.join(ROOT, "data", "corpus.npz"))
     args = ap.parse_args(argv)
     torch.set_num_threads(2)
     body = MannequinBody()
-    prior = MotionPrior.load(args.prior)
+    prior = load_prior(args.prior, args.text_encoder, args.humanml3d_stats)
+    k = prior.skeleton_scale(body)  # plans are scaled to the prior's skeleton (1 for ours)
     t0 = time.time()
 
     def motions(f):
-        return [hml.features_to_motion(fi, body, fit_iters=60) for fi in f]
+        return [prior.decode(fi, body, fit_iters=60) for fi in f]
 
     def figures(Xs, lock=False):
         out = []
@@ -99,7 +103,7 @@ def main(argv=None) -> int:
     # 2. root imposed on straight lines
     rows = []
     for speed in (0.6, 0.9, 1.2, 1.5):
-        ctrl = RootControl.line(args.frames, speed)
+        ctrl = RootControl.line(args.frames, speed).scaled(k)
         f = prior.sample_features("a person walks forward", args.frames, n=8, steps=args.steps, control=ctrl, seed=1)
         Xs = motions(f)
         raw, locked = summarise(figures(Xs)), summarise(figures(Xs, lock=True))
@@ -116,7 +120,8 @@ def main(argv=None) -> int:
         pelvis, heading = line_path(args.frames, speed)
         fs = plan_footsteps(pelvis, heading, FPS, footstep_options(body))
         f = prior.sample_features("a person walks forward", args.frames, n=8, steps=args.steps, seed=1,
-                                  control=RootControl.from_path(pelvis, heading), joints=feet_control(fs, pelvis, heading))
+                                  control=RootControl.from_path(pelvis, heading).scaled(k),
+                                  joints=feet_control(fs, pelvis, heading).scaled(k))
         Xs = motions(f)
         plan = [torch.as_tensor(a) for a in (fs.ankle, fs.toe, fs.weight)]
         raw = summarise(figures(Xs))

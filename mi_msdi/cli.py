@@ -10,6 +10,7 @@ Commands
     plan     plan a root trajectory (built-in planner or an OpenAI-compatible LLM)
     build-corpus  build the prior's training corpus from packaged motion capture (extra: corpus)
     train-prior   train the motion prior (default config: <= 60 min on 2 CPU cores)
+    train-vposer  train the VPoser-layout plausibility judge on the corpus poses (~4 min)
     eval-prior    evaluate a prior (denoising, MSDS repair, sample statistics)
     sample        sample a motion from the prior, optionally along a root trajectory
 
@@ -133,8 +134,10 @@ def _known_errors():
     from .planning.plan import PlanError
     from .prior.prior import PriorError
     from .prior.text import TextEncoderError
+    from .metrics.vposer import VPoserError
 
     return (PLYError, MotionError, ModelFileError, ObjectError, CLIError, PriorError, TextEncoderError, PlanError,
+            VPoserError,
             ValueError,
             KeyError, FileNotFoundError)
 
@@ -394,6 +397,18 @@ def cmd_train_prior(args) -> int:
     return 0
 
 
+def cmd_train_vposer(args) -> int:
+    import torch
+
+    from .metrics.vposer import train_vposer
+
+    if not os.path.isfile(args.corpus):
+        raise CLIError(f"{args.corpus}: corpus not found; build it with `mi-msdi build-corpus --out {args.corpus}`")
+    torch.set_num_threads(args.threads)
+    train_vposer(args.corpus, args.out, steps=args.steps, seed=args.seed)
+    return 0
+
+
 def cmd_eval_prior(args) -> int:
     import json
 
@@ -605,6 +620,14 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--threads", type=POSITIVE, default=2)
     t.add_argument("--quiet", action="store_true", help="a log line every 100 steps instead of a progress bar")
     t.set_defaults(func=cmd_train_prior)
+
+    tv = sub.add_parser("train-vposer", help="train the VPoser-layout plausibility judge on the corpus poses")
+    tv.add_argument("--corpus", default="data/corpus.npz")
+    tv.add_argument("--out", default="data/vposer.pt", help="(the shipped judge is mi_msdi/data/vposer.pt)")
+    tv.add_argument("--steps", type=POSITIVE, default=6000)
+    tv.add_argument("--seed", type=int, default=0)
+    tv.add_argument("--threads", type=POSITIVE, default=2)
+    tv.set_defaults(func=cmd_train_vposer)
 
     e = sub.add_parser("eval-prior", help="evaluate a prior on held-out windows and samples")
     e.add_argument("--prior", default=None, help="checkpoint (default: the shipped one)")

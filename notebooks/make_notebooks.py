@@ -60,8 +60,8 @@ ABLATION = [
     "from mi_msdi.body.models import MannequinBody\nfrom mi_msdi.body.motion import X_from_axis_angle\n"
     "from mi_msdi.optimise.msdi import MSDIConfig, MSDIOptimizer, MSDIProblem\nfrom mi_msdi.planning.plan import Plan, Waypoint\n"
     "from mi_msdi.planning.refine import Trajectory\nfrom mi_msdi.prior.prior import MotionPrior\n"
-    "from mi_msdi.metrics.evaluate import motion_metrics\nimport os\nFAST = os.environ.get('MI_MSDI_NOTEBOOK_FAST') == '1'",
-    "body, prior = MannequinBody(), MotionPrior.load()\nN = 80  # 4 s\npose = np.zeros((N, 21, 3)); pose[:, 15, 2], pose[:, 16, 2] = -1.2, 1.2\n"
+    "from mi_msdi.metrics.evaluate import motion_metrics\nfrom mi_msdi.metrics.vposer import load_vposer\nimport os\nFAST = os.environ.get('MI_MSDI_NOTEBOOK_FAST') == '1'",
+    "body, prior, judge = MannequinBody(), MotionPrior.load(), load_vposer()\nN = 80  # 4 s\npose = np.zeros((N, 21, 3)); pose[:, 15, 2], pose[:, 16, 2] = -1.2, 1.2\n"
     "trans = np.stack([np.zeros(N), np.full(N, body.floor_offset()), np.linspace(0, 4, N)], 1)\n"
     "X0 = X_from_axis_angle(trans, np.zeros((N, 3)), pose.reshape(N, 63))\n"
     "pelvis = (X0[:, :3] + body.rest_joints()[0]).numpy()\n"
@@ -70,8 +70,8 @@ ABLATION = [
     "results, histories = {}, {}\nfor name, kw in {'MSDI': {}, 'no-msds': {'use_msds': False}, 'no-collision': {'use_collision': False}}.items():\n"
     "    cfg = MSDIConfig(iterations=6 if FAST else 80, lr=0.02, **kw)\n"
     "    X, hist = MSDIOptimizer(MSDIProblem(body, 'a person walks forward', traj, [box], prior), cfg).run(X0, progress=False)\n"
-    "    results[name] = motion_metrics(X, body, traj, [box], prior)\n    histories[name] = hist\n"
-    "keys = ['plausibility', 'penetration_max_depth', 'jerk', 'foot_skating', 'trajectory_error', 'pose_variation']\n"
+    "    results[name] = motion_metrics(X, body, traj, [box], prior, judge=judge)\n    histories[name] = hist\n"
+    "keys = ['plausibility', 'prior_denoising_error', 'penetration_max_depth', 'jerk', 'foot_skating', 'trajectory_error']\n"
     "print(f\"{'variant':>14} \" + ' '.join(f'{k:>22}' for k in keys))\n"
     "for n, m in results.items():\n    print(f'{n:>14} ' + ' '.join(f'{m[k]:>22.4f}' for k in keys))",
     "from PIL import Image, ImageDraw\n"

@@ -31,7 +31,8 @@ def test_generate_writes_every_output(run):
         assert os.path.isfile(os.path.join(out, f)), f
     assert not os.path.exists(out + ".partial")
     m = json.load(open(os.path.join(out, "metrics.json")))
-    for k in ("pose_variation", "trajectory_length", "optical_flow", "plausibility", "penetration_max_depth",
+    for k in ("pose_variation", "trajectory_length", "optical_flow", "plausibility", "plausibility_max",
+              "prior_denoising_error", "penetration_max_depth",
               "foot_skating", "jerk", "trajectory_error", "planted", "steps_per_s", "skating_omnicontrol",
               "heading_error_deg", "end_error_3d", "floor_penetration_max", "object_penetration_max"):
         assert k in m and np.isfinite(m[k]), k
@@ -90,10 +91,10 @@ def test_cli_errors_for_conflicting_flags(tmp_path):
                  str(tmp_path / "x")]) == 2
 
 
-def test_msds_improves_plausibility_over_no_msds(mannequin):
-    """Same coarse (jittered) motion: optimising with MSDS gives a more plausible motion under
-    the prior than the same optimisation without it."""
-    from mi_msdi.metrics.evaluate import plausibility
+def test_msds_lowers_the_prior_denoising_error(mannequin):
+    """Same coarse (jittered) motion: optimising with MSDS gives a motion the prior denoises
+    better than the same optimisation without it (what MSDS optimises, measured apart)."""
+    from mi_msdi.metrics.evaluate import prior_denoising_error
     from mi_msdi.optimise.msdi import MSDIProblem
     from mi_msdi.prior.evaluate import corrupt
     from mi_msdi.prior.prior import MotionPrior
@@ -106,5 +107,5 @@ def test_msds_improves_plausibility_over_no_msds(mannequin):
     for use in (True, False):
         cfg = MSDIConfig(iterations=40, lr=0.01, use_msds=use, use_collision=False, use_contacts=False)
         X, _ = MSDIOptimizer(MSDIProblem(mannequin, "a person walks forward", traj, [], prior), cfg).run(X0, progress=False)
-        res[use] = plausibility(X, mannequin, prior)
+        res[use] = prior_denoising_error(X, mannequin, prior)
     assert res[True] < res[False], res

@@ -192,6 +192,24 @@ def test_clip_embedding_equals_openai_encode_text(clip_file, clip_encoder):
     assert e.shape == (2, 512) and (e.double() - ref).abs().max() < 1e-5
 
 
+def test_clip_embedding_equals_open_clips_own(tmp_path):
+    """Where open_clip imports (it needs a torchvision that loads against this torch; the CPU
+    machines here only reach CUDA torchvision wheels, so this is skipped there), our encoder on
+    open_clip's own ViT-B-32 weights gives open_clip's ``encode_text``."""
+    try:
+        import open_clip
+    except Exception as e:  # noqa: BLE001  (ImportError, or torchvision's "operator ... does not exist")
+        pytest.skip(f"open_clip not importable here: {type(e).__name__}: {str(e).splitlines()[0]}")
+    torch.manual_seed(0)
+    model = open_clip.create_model("ViT-B-32", pretrained=None).eval()
+    path = tmp_path / "open_clip_pytorch_model.bin"
+    torch.save(model.state_dict(), path)
+    texts = ["a person walks forward", "someone jumps onto a box"]
+    with torch.no_grad():
+        want = model.encode_text(open_clip.get_tokenizer("ViT-B-32")(texts))
+    assert (CLIPEncoder(str(path))(texts) - want).abs().max() < 1e-4
+
+
 def test_clip_loads_torchscript_archives(tmp_path, clip_file, clip_encoder):
     """OpenAI's ViT-B-32.pt is a TorchScript archive: a scripted module tree with CLIP's names."""
     st = torch.load(clip_file)
@@ -309,3 +327,26 @@ def test_cli_sample_on_official_files(tmp_path, official, clip_file):
     assert rc == 0 and load_motion(str(out)).X.shape == (40, 135)
     rc = main(["sample", "a person walks", "--prior", official, "--humanml3d-stats", HML, "--out", str(out)])
     assert rc == 2  # one-line error: official MDM needs CLIP
+
+
+def test_cli_generate_on_official_files(tmp_path, official, clip_file):
+    """The whole job on an official-layout MDM: plan, windowed sampling with the plan scaled to
+    HumanML3D's skeleton, MSDS through its features, renders, metrics."""
+    from mi_msdi.cli import main
+
+    out = tmp_path / "run"
+    from mi_msdi.metrics.vposer import load_vposer
+
+    vposer = tmp_path / "V02_05.ckpt"  # the shipped judge's weights in the official layout
+    torch.save({"state_dict": {f"vp_model.{k}": v for k, v in load_vposer().state_dict().items()}}, vposer)
+    rc = main(["generate", "walk two meters forward", "--prior", official, "--text-encoder", f"clip:{clip_file}",
+               "--humanml3d-stats", HML, "--vposer", str(vposer), "--iterations", "3", "--res", "16",
+               "--count", "400", "--render-every", "40", "--out", str(out), "--quiet"])
+    assert rc == 0
+    m = json.load(open(out / "metrics.json"))
+    assert np.isfinite(m["plausibility"]) and np.isfinite(m["prior_denoising_error"])
+    X = load_motion(str(out / "motion.npz")).X
+    from mi_msdi.metrics.vposer import pose_kl
+
+    assert abs(m["plausibility"] - float(pose_kl(torch.as_tensor(X), load_vposer()).mean())) < 1e-3
+    assert load_motion(str(out / "motion.npz")).X.shape[0] == m["frames"]

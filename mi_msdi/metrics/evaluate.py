@@ -2,9 +2,11 @@
 
 The paper's: Pose Variation (temporal std of the pose vector), Trajectory Length (root path
 length), Optical-Flow Score (mean flow magnitude over the rendered views, Horn-Schunck on the
-sRGB luminance); plus a prior-based plausibility (the shipped prior's denoising error per frame,
-lower = more plausible), penetration (max depth, % frames over 1 cm), foot skating, jerk,
-trajectory error to the plan, ground contact (floating frames).
+sRGB luminance); Plausibility as the paper judges it: the KL divergence of each frame's pose
+posterior to N(0, I) under a VPoser-layout pose VAE (:mod:`mi_msdi.metrics.vposer`, independent
+of the motion prior; mean over frames, lower = more plausible); the motion prior's own denoising
+error (``prior_denoising_error``, what MSDS lowers); penetration (max depth, % frames over 1 cm),
+foot skating, jerk, trajectory error to the plan, ground contact (floating frames).
 """
 
 from __future__ import annotations
@@ -54,10 +56,20 @@ def optical_flow_score(views: list[list[np.ndarray]], size: int = 128) -> float:
     return float(np.mean(mags)) if mags else 0.0
 
 
+def plausibility(X: torch.Tensor, judge) -> dict:
+    """The paper's plausibility: per-frame KL of the body pose under the VPoser-layout ``judge``;
+    mean (``plausibility``) and the worst frame (``plausibility_max``)."""
+    from .vposer import pose_kl
+
+    kl = pose_kl(X, judge)
+    return {"plausibility": float(kl.mean()), "plausibility_max": float(kl.max())}
+
+
 @torch.no_grad()
-def plausibility(X: torch.Tensor, body, prior, t: int = 200, seed: int = 0) -> float:
-    """Mean denoising error of the prior on windows of X (normalised MSE of its features; the
-    features are invariant to where the window is and which way it faces)."""
+def prior_denoising_error(X: torch.Tensor, body, prior, t: int = 200, seed: int = 0) -> float:
+    """Mean denoising error of the motion prior on windows of X (normalised MSE of its features at
+    timestep t; the features are invariant to where the window is and which way it faces). MSDS
+    optimises against this prior, so this is not an independent judge (see :func:`plausibility`)."""
     win = prior.window
     starts = list(range(0, max(1, len(X) - win + 1), max(1, win // 2))) if len(X) >= win else [0]
     g = torch.Generator().manual_seed(seed)
@@ -159,7 +171,7 @@ def gait_figures(X: torch.Tensor, body, J: torch.Tensor | None = None) -> dict[s
     return out
 
 
-def motion_metrics(X: torch.Tensor, body, traj=None, objects=(), prior=None, views=None) -> dict:
+def motion_metrics(X: torch.Tensor, body, traj=None, objects=(), prior=None, views=None, judge=None) -> dict:
     J = joint_positions(X, body).detach()
     out = M.summary(J, X)
     depth, frac = penetration(X, body, list(objects))
@@ -175,8 +187,10 @@ def motion_metrics(X: torch.Tensor, body, traj=None, objects=(), prior=None, vie
         sp = np.linalg.norm(np.gradient(traj.pelvis[:, [0, 2]], axis=0), axis=1) * traj.fps
         out["heading_error_deg"] = M.heading_error(J, traj.heading, sp > 0.3)
         out.update(contact_targets(X, body, traj, list(objects)))
+    if judge is not None:
+        out.update(plausibility(X, judge))
     if prior is not None:
-        out["plausibility"] = plausibility(X, body, prior)
+        out["prior_denoising_error"] = prior_denoising_error(X, body, prior)
     if views:
         out["optical_flow"] = optical_flow_score(views)
     out["frames"] = int(len(X))

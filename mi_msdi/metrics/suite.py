@@ -32,7 +32,7 @@ VARIANTS = {  # name: GenerateOptions fields to change ("msdi": MSDIConfig field
     "MSDI": {}, "no-msds": {"msdi": {"use_msds": False}}, "no-collision": {"msdi": {"use_collision": False}},
     "no-footsteps": {"footsteps": False}, "prior-only": {"prior_only": True}}
 METRICS = ["planted", "steps_per_s", "skating_omnicontrol", "foot_skating", "heading_error_deg",
-           "object_penetration_max", "floor_penetration_max", "end_error_3d", "frozen_legs", "plausibility", "jerk",
+           "object_penetration_max", "floor_penetration_max", "end_error_3d", "frozen_legs", "plausibility", "prior_denoising_error", "jerk",
            "pose_variation", "trajectory_error", "seconds"]
 CONTACT = ["feet_above_support", "pelvis_above_seat", "seat_gap"]  # only for the prompts with such a contact
 COMPARE = {"skating_omnicontrol": "lower", "planted": "higher", "object_penetration_max": "lower"}

@@ -32,6 +32,7 @@ from ..planning.footsteps import Footsteps, FootstepOptions, plan_footsteps
 from ..planning.llm import LLMConfig, LLMPlanner, make_plan
 from ..planning.plan import WORLD_LIMIT, ObjectInfo, SceneDescription
 from ..planning.refine import Trajectory, refine
+from ..metrics.vposer import load_vposer
 from ..prior.load import load_prior
 from ..prior.prior import JointControl, MotionPrior, RootControl
 from .msdi import MSDIConfig, MSDIOptimizer, MSDIProblem
@@ -314,9 +315,10 @@ def load_inputs(o: GenerateOptions):
     objects = scene_objects(o)
     prior = load_prior(o.prior, o.text_encoder, o.humanml3d_stats)
     human = GaussianHuman.create(o.human_ply or "procedural", body, count=o.count, seed=o.seed)
+    judge = load_vposer(o.vposer)
     if o.llm is not None:
         LLMPlanner(o.llm)  # checks the endpoint URL
-    return body, objects, prior, human
+    return body, objects, prior, human, judge
 
 
 def generate(o: GenerateOptions, log=print) -> dict:
@@ -343,7 +345,7 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
         lines.append(msg)
         log(msg)
 
-    body, objects, prior, human = inputs
+    body, objects, prior, human, judge = inputs
     scene = SceneDescription(o.instruction, (0.0, 0.0), 0.0, [ObjectInfo.from_object(x) for x in objects],
                              pelvis_height=float(body.rest_joints()[0, 1]) + body.floor_offset(),
                              seat_offset=body.seat_offset())
@@ -419,7 +421,7 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
               contact_sheet([views[v][k] for v in range(len(cams)) for k in picks], columns=len(picks)))
     atomic_write_bytes(run.path("scene.xml"), _scene_xml(o, objects, cams, len(X)).encode())
 
-    metrics = motion_metrics(X, body, traj, objects, prior, views=views)
+    metrics = motion_metrics(X, body, traj, objects, prior, views=views, judge=judge)
     if lock_report is not None:
         metrics["foot_lock"] = lock_report
     metrics["seconds"] = time.time() - t0
