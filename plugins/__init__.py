@@ -1,5 +1,6 @@
 """Mitsuba plugins of mi_msdi, installed as ``mi_msdi.plugins`` (one plugin per file).
 
+- :mod:`.common`: what the Gaussian integrators share (exact hits and kernel).
 - ``gaussian_rf`` (:mod:`.gaussian_rf`): Gaussian radiance-field integrator with lit surfaces.
 - ``gaussian_lit`` (:mod:`.gaussian_lit`): lit Gaussians (albedo, shadows) for final renders.
 - ``gaussian_human`` (:mod:`.gaussian_human`): a 3D-Gaussian human posed by a body + motion.
@@ -13,7 +14,7 @@ from __future__ import annotations
 import importlib
 import sys
 
-_MODULES = ("gaussian_rf", "gaussian_lit", "gaussian_human")  # gaussian_lit builds on gaussian_rf
+_MODULES = ("common", "gaussian_rf", "gaussian_lit", "gaussian_human")  # each builds on the ones before
 _last_variant: list[str] = []  # the variant the plugin modules were last executed for
 
 

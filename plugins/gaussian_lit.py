@@ -3,7 +3,8 @@ from __future__ import annotations  # Delayed parsing of type annotations
 import drjit as dr
 import mitsuba as mi
 
-from mi_msdi.plugins.gaussian_rf import GaussianRFIntegrator, ellipsoid_at, sh_color, transmittance_at_peak
+from mi_msdi.plugins.common import gaussian_alpha, gaussian_at, sh_color
+from mi_msdi.plugins.gaussian_rf import GaussianRFIntegrator
 
 
 class GaussianLitIntegrator(GaussianRFIntegrator):
@@ -15,7 +16,7 @@ class GaussianLitIntegrator(GaussianRFIntegrator):
 
     .. pluginparameters::
 
-     * - max_depth, min_throughput, skip_rehits, srgb_primitives, hide_emitters, aovs
+     * - max_depth, min_throughput, skip_rehits, srgb_primitives, hide_emitters, aovs, volprim_compatible
        - |int|, |float|, |bool|
        - As for ``gaussian_rf``.
 
@@ -64,20 +65,22 @@ class GaussianLitIntegrator(GaussianRFIntegrator):
         self.ambient_samples = int(props.get("ambient_samples", 1))
 
     def gaussian_surface(self, si, ray, active):
-        """Albedo (linear), transmittance, peak distance and camera-facing flat-axis normal."""
-        srgb = self.srgb_primitives
+        """Albedo (linear), transmittance, peak distance and camera-facing flat-axis normal
+        (``ray`` with a unit direction)."""
+        srgb, hard = self.srgb_primitives, self.volprim
 
         def gather(shape, si, ray, active):
             if shape is not None and shape.is_ellipsoids():
-                center, scale, rot, opacity = ellipsoid_at(shape, si, active)
+                center, scale, rot, opacity, extent = gaussian_at(shape, si, active)
                 if mi.is_spectral:  # the DC colour's RGB->spectrum coefficients, at the ray's wavelengths
                     k = shape.eval_attribute_x("albedo_coeffs", si, active)
                     color = mi.Spectrum(mi.srgb_model_eval(mi.Vector3f(k[0], k[1], k[2]), ray.wavelengths))
                 else:
-                    color = dr.clip(sh_color(shape, si, ray, active), 0.0, 1.0)  # an albedo
+                    color = dr.clip(sh_color(shape, si, ray.d, active), 0.0, 1.0)  # an albedo
                     if srgb:
                         color = mi.Color3f(*(mi.math.srgb_to_linear(color[c]) for c in range(3)))
-                tr, t_peak = transmittance_at_peak(center, scale, rot, opacity, ray)
+                alpha, t_peak = gaussian_alpha(center, scale, rot, opacity, extent, ray.o, ray.d, hard)
+                tr = 1.0 - alpha
                 c0 = mi.Vector3f(rot[0][0], rot[1][0], rot[2][0])
                 c1 = mi.Vector3f(rot[0][1], rot[1][1], rot[2][1])
                 c2 = mi.Vector3f(rot[0][2], rot[1][2], rot[2][2])
@@ -126,7 +129,9 @@ class GaussianLitIntegrator(GaussianRFIntegrator):
     def sample(self, mode, scene, sampler, ray, δL, state_in, active, **kwargs):
         if mode != dr.ADMode.Primal:
             raise RuntimeError("gaussian_lit renders final images only (no adjoint); optimise with gaussian_rf")
-        ray = mi.Ray3f(ray)
+        d = mi.Vector3f(ray.d)
+        lam = self.ray_scale(scene)
+        ray = mi.Ray3f(ray.o, d * lam, ray.time, ray.wavelengths)  # the BVH's ray (common.py)
         active = mi.Bool(active)
         β = mi.Float(1.0)
         albedo = mi.Spectrum(0.0)
@@ -145,25 +150,27 @@ class GaussianLitIntegrator(GaussianRFIntegrator):
             gauss = hit & ~((shape_id == last_shape) & (si.prim_index == last_prim))
             last_shape[gauss] = shape_id
             last_prim[gauss] = si.prim_index
-            color, tr, t_peak, n = self.gaussian_surface(si, ray, gauss)
+            color, tr, t_peak, n = self.gaussian_surface(si, mi.Ray3f(ray.o, d, ray.time, ray.wavelengths), gauss)
             w = β * (1.0 - tr)
             albedo[gauss] += w * color
             normal[gauss] += w * n
             z[gauss] += w * (t_acc + t_peak)
             β[gauss] *= tr
-            ray.o[hit] = si.p + ray.d * 1e-4
-            t_acc[hit] += si.t + 1e-4
+            off = self.offset(si.p)
+            ray.o[hit] = si.p + d * off
+            t_acc[hit] += si.t * lam + off
             depth[gauss] += 1
             steps += 1
             active &= hit & (β > self.min_throughput) & (depth < self.max_depth) & (steps < 2 * self.max_depth)
 
+        ray = mi.Ray3f(ray.o, d, ray.time, ray.wavelengths)  # unit direction again
         alpha = 1.0 - β
         has = alpha > 1e-3
         o = ray.o - ray.d * t_acc  # the camera-ray origin
         p = o + ray.d * (z / dr.maximum(alpha, 1e-6))
         n = dr.normalize(normal)
         L = dr.select(has, self.lambert(scene, sampler, p, n, albedo / dr.maximum(alpha, 1e-6), ray.wavelengths, has) * alpha, 0.0)
-        si = scene.ray_intersect(ray, ray_flags=mi.RayFlags.All, coherent=False, active=ended)
+        si = self.surface_hit(scene, ray, ended)
         L += β * self.shade_surface(scene, sampler, si, ended)
         L = dr.select(dr.isfinite(L), L, 0.0)
         aovs = []

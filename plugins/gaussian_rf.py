@@ -3,44 +3,10 @@ from __future__ import annotations  # Delayed parsing of type annotations
 import drjit as dr
 import mitsuba as mi
 
+from mi_msdi.plugins.common import (VOLPRIM_RESTART, closest_hit, gaussian_alpha, gaussian_at, ray_scale,
+                                    restart_offset, sh_color)
+
 RBIntegrator = mi.ad.integrators.common.RBIntegrator
-
-
-def ellipsoid_at(shape, si, active):
-    """Centre, scales (σ), rotation matrix and opacity of the hit primitives of an ellipsoids shape."""
-    data = shape.eval_attribute_x("ellipsoid", si, active)
-    center = mi.Point3f(data[0], data[1], data[2])
-    scale = mi.Vector3f(data[3], data[4], data[5])
-    rot = dr.quat_to_matrix(mi.Matrix3f, mi.Quaternion4f(data[6], data[7], data[8], data[9]))
-    return center, scale, rot, shape.eval_attribute_1("opacities", si, active)
-
-
-def sh_color(shape, si, ray, active, basis=None):
-    """Σ_k Y_k(d) c_k + 0.5 (display-referred, unclamped) of the hit primitives; ``basis`` maps an
-    SH degree to the basis of the (fixed) ray direction, precomputed once per ray."""
-    coeffs = shape.eval_attribute_x("sh_coeffs", si, active)
-    degree = int(round((coeffs.shape[0] // 3) ** 0.5)) - 1
-    ys = basis[degree] if basis is not None and degree in basis else dr.sh_eval(ray.d, degree)
-    color = mi.Color3f(0.0)
-    for i, y in enumerate(ys):
-        color += y * mi.Color3f(coeffs[3 * i], coeffs[3 * i + 1], coeffs[3 * i + 2])
-    return color + 0.5
-
-
-def closest_hit(scene, ray, coherent, active):
-    """The closest hit with only what compositing a Gaussian needs (t, p, shape, prim_index):
-    ``RayFlags.Minimal`` skips the shading frame, UVs and their derivatives."""
-    return scene.ray_intersect(ray, ray_flags=mi.RayFlags.Minimal, coherent=coherent, active=active)
-
-
-def transmittance_at_peak(center, scale, rot, opacity, ray):
-    """1 − min(opacity·ρ(t*), 0.9999) with the density ρ at its peak t* along the ray ("3D
-    Gaussian Ray Tracing"), and t*."""
-    o = (rot.T @ (ray.o - center)) / scale
-    d = (rot.T @ ray.d) / scale
-    t_peak = -dr.dot(o, d) / dr.dot(d, d)
-    density = dr.exp(-0.5 * dr.squared_norm(o + t_peak * d))
-    return 1.0 - dr.minimum(opacity * density, 0.9999), t_peak
 
 
 class GaussianRFIntegrator(RBIntegrator):
@@ -79,11 +45,16 @@ class GaussianRFIntegrator(RBIntegrator):
 
      * - skip_rehits
        - |bool|
-       - Composite each Gaussian once per ray. Restarting a ray 1e-4 past a small shell's entry
-         point sometimes finds that entry again (float32 round-off in the shell intersection:
-         about 15 % of the rays through a 3 cm Gaussian), which ``volprim_rf_basic`` then
-         composites twice, making small Gaussians too opaque and the image jitter as they
-         move. ``false`` reproduces that behaviour exactly. (Default: true)
+       - Composite each Gaussian once per ray even if the shell intersection finds a shell the
+         ray has just entered again (Mitsuba's ellipsoid intersection does for small shells,
+         see ``common.py``). (Default: true)
+
+     * - volprim_compatible
+       - |bool|
+       - Reproduce ``volprim_rf_basic`` exactly (for comparisons): the shape's hits as Mitsuba
+         finds them, α = min(opacity·ρ, 0.9999) cut off at the shell, rays restarted 1e-4 m past
+         each hit. Use it on scenes in Mitsuba's plain layout (``ellipsoids_dict(exact=False)``
+         or a PLY). (Default: false)
 
      * - reuse_primal
        - |bool|
@@ -97,9 +68,12 @@ class GaussianRFIntegrator(RBIntegrator):
          ``depth`` (opacity-weighted mean distance along the camera ray). (Default: false)
 
     The camera ray composites every ellipsoid Gaussian (Mitsuba's ``ellipsoids`` shape, also
-    what ``gaussian_human`` creates) in front-to-back entry order with the 3D Gaussian ray
-    tracing model: the density is taken at its peak along the ray, α = min(opacity·ρ, 0.9999),
-    and the emitted colour is ``max(SH(d) + 0.5, 0)``. When the ray meets an ordinary surface
+    what ``gaussian_human`` creates) front to back with the 3D Gaussian ray tracing model: the
+    density is taken at its peak along the ray, continuously truncated at the shell,
+    α = min(opacity·(ρ − ρ_e)/(1 − ρ_e), 0.9999) with ρ_e the density at ``extent`` standard
+    deviations, and the emitted colour is ``max(SH(d) + 0.5, 0)``. The Gaussians are found
+    through candidate shells and evaluated exactly, in candidate-entry order (``common.py``:
+    Mitsuba 3.9's own ellipsoid intersection misses many rays through small shells). When the ray meets an ordinary surface
     (any mesh), the Gaussians in front of it occlude it, and the surface is shaded by its BSDF
     under one emitter sample of the scene's emitters (direct illumination) with a shadow ray
     that is attenuated by the Gaussians' transmittance and blocked by other surfaces. Emissive
@@ -145,6 +119,7 @@ class GaussianRFIntegrator(RBIntegrator):
         self.hide_emitters = bool(props.get("hide_emitters", False))
         self.with_aovs = bool(props.get("aovs", False))
         self.skip_rehits = bool(props.get("skip_rehits", True))
+        self.volprim = bool(props.get("volprim_compatible", False))
         self._only_cloud = None  # set per trace by sample()
         self.reuse_primal = bool(props.get("reuse_primal", True))
         self._stash, self._stash_key, self._stashing, self._reuse = None, None, False, False
@@ -199,54 +174,81 @@ class GaussianRFIntegrator(RBIntegrator):
     # Gaussian model
     # ------------------------------------------------------------------------------------------
 
-    def eval_gaussian(self, si: mi.SurfaceInteraction3f, ray: mi.Ray3f, active: mi.Bool, basis=None):
-        """Colour (linear if ``srgb_primitives``), transmittance and distance of the density peak
-        along the ray for the hit Gaussians."""
-        srgb = self.srgb_primitives
+    def ray_scale(self, scene):
+        """Length of the BVH rays' direction (``common.ray_scale``; 1 when volprim-compatible)."""
+        return mi.Float(1.0) if self.volprim else ray_scale(scene)
 
-        def gather(shape, si, ray, active, basis):
+    def offset(self, p):
+        """How far past a hit the ray continues."""
+        return mi.Float(VOLPRIM_RESTART) if self.volprim else restart_offset(p)
+
+    def surface_hit(self, scene, ray, active):
+        """Where ``ray`` (unit direction) meets the scene, found with the compositing loop's
+        scaled direction (a unit one lets Mitsuba's ellipsoid test report a shell the loop did
+        not see), with ``t`` and ``wi`` for the unit direction."""
+        lam = self.ray_scale(scene)
+        scaled = mi.Ray3f(ray)
+        scaled.d = ray.d * lam
+        scaled.maxt = ray.maxt / lam
+        si = scene.ray_intersect(scaled, ray_flags=mi.RayFlags.All, coherent=False, active=active)
+        si.t = si.t * lam
+        si.wi = si.to_local(-ray.d)
+        return si
+
+    def eval_gaussian(self, si: mi.SurfaceInteraction3f, o: mi.Point3f, d: mi.Vector3f, active: mi.Bool,
+                      basis=None):
+        """Colour (linear if ``srgb_primitives``), transmittance 1 − α and distance of the density
+        peak from ``o`` along the unit direction ``d``, for the hit Gaussians."""
+        srgb, hard = self.srgb_primitives, self.volprim
+
+        def gather(shape, si, o, d, active, basis):
             if shape is not None and shape.is_ellipsoids():
-                center, scale, rot, opacity = ellipsoid_at(shape, si, active)
-                color = dr.maximum(sh_color(shape, si, ray, active, basis), 0.0)
+                center, scale, rot, opacity, extent = gaussian_at(shape, si, active)
+                color = dr.maximum(sh_color(shape, si, d, active, basis), 0.0)
                 if srgb:
                     color = mi.Color3f(*(mi.math.srgb_to_linear(color[c]) for c in range(3)))
-                tr, t_peak = transmittance_at_peak(center, scale, rot, opacity, ray)
-                return color, tr, t_peak
+                alpha, t_peak = gaussian_alpha(center, scale, rot, opacity, extent, o, d, hard)
+                return color, 1.0 - alpha, t_peak
             return mi.Color3f(0.0), mi.Float(1.0), mi.Float(0.0)
 
         if self._only_cloud is not None:  # one Gaussian shape in the scene: no virtual call
-            return gather(self._only_cloud, si, ray, active, basis)
+            return gather(self._only_cloud, si, o, d, active, basis)
         # (wide values reach a dispatched function only as arguments, so basis is passed)
-        return dr.dispatch(si.shape, gather, si, ray, active, basis)
+        return dr.dispatch(si.shape, gather, si, o, d, active, basis)
 
     @dr.syntax
     def march(self, scene: mi.Scene, ray: mi.Ray3f, active: mi.Bool):
-        """Walk a ray through the Gaussians up to ``ray.maxt``.
+        """Walk a ray (unit direction) through the Gaussians up to ``ray.maxt``.
 
         Returns the Gaussians' transmittance (grey), the ray restarted at its last origin
         (re-intersect it to get what stopped it) and whether a surface stopped it."""
-        ray = mi.Ray3f(ray)
+        d = mi.Vector3f(ray.d)
+        lam = self.ray_scale(scene)
+        bvh = mi.Ray3f(ray.o, d * lam, ray.maxt / lam)  # see common.py
         active = mi.Bool(active)
         T = mi.Float(1.0)
         blocked = mi.Bool(False)
         n = mi.UInt32(0)
         last_shape, last_prim = mi.UInt32(0), mi.UInt32(0xFFFFFFFF)
         while active:
-            si = closest_hit(scene, ray, False, active)
+            si = closest_hit(scene, bvh, False, active)
             hit = active & si.is_valid()
             gauss = hit & si.shape.is_ellipsoids()
             blocked |= hit & ~gauss
             shape_id = dr.reinterpret_array(mi.UInt32, si.shape)
             new = gauss & ~((shape_id == last_shape) & (si.prim_index == last_prim)) if self.skip_rehits else gauss
-            _, tr, _ = self.eval_gaussian(si, ray, new)
+            _, tr, _ = self.eval_gaussian(si, bvh.o, d, new)
             T[new] *= tr
             last_shape[new] = shape_id
             last_prim[new] = si.prim_index
-            ray.o[gauss] = si.p + ray.d * 1e-4
-            ray.maxt[gauss] = ray.maxt - si.t - 1e-4
+            off = self.offset(si.p)
+            bvh.o[gauss] = si.p + d * off
+            bvh.maxt[gauss] = bvh.maxt - si.t - off / lam
             n += 1
-            active &= gauss & (T > 1e-3) & (n < 2 * self.max_depth)
-        return T, ray, blocked
+            active &= gauss & (T > self.min_throughput) & (n < 2 * self.max_depth)
+        out = mi.Ray3f(ray)  # the caller's ray (time, wavelengths) restarted at the last origin
+        out.o, out.maxt = bvh.o, bvh.maxt * lam
+        return T, out, blocked
 
     def shadow_transmittance(self, scene: mi.Scene, ray: mi.Ray3f, active: mi.Bool) -> mi.Float:
         """Visibility along a shadow ray: the Gaussians' transmittance, 0 if a surface blocks."""
@@ -290,7 +292,7 @@ class GaussianRFIntegrator(RBIntegrator):
             with dr.suspend_grad():
                 bray = si.spawn_ray(si.to_world(bs.wo))
                 T, bray, _ = self.march(scene, bray, ok) if self.shadows else (mi.Float(1.0), bray, mi.Bool(False))
-                si_e = scene.ray_intersect(bray, ray_flags=mi.RayFlags.All, coherent=False, active=ok)
+                si_e = self.surface_hit(scene, bray, ok)
                 em_hit = si_e.emitter(scene, ok)
                 Le = em_hit.eval(si_e, ok)
                 ds = mi.DirectionSample3f(scene, si_e, si)
@@ -332,6 +334,8 @@ class GaussianRFIntegrator(RBIntegrator):
         # SH basis of the (fixed) camera-ray direction, once per ray instead of once per hit
         d0 = mi.Vector3f(ray.d)
         basis = {deg: dr.sh_eval(d0, deg) for deg in {self._sh_degree(c) for c in clouds} if deg is not None}
+        lam = self.ray_scale(scene)  # the BVH sees the ray with direction d0 * lam (common.py)
+        ray = mi.Ray3f(ray.o, d0 * lam)
         shade_end = has_surfaces or (scene.environment() is not None and not self.hide_emitters)
         track_depth = self.with_aovs
 
@@ -362,16 +366,17 @@ class GaussianRFIntegrator(RBIntegrator):
                 last_prim[gauss] = si.prim_index
 
             with dr.resume_grad(when=not primal):
-                color, tr, t_peak = self.eval_gaussian(si, ray, gauss, basis)
+                color, tr, t_peak = self.eval_gaussian(si, ray.o, d0, gauss, basis)
                 Le = (β * (1.0 - tr)) * color
                 Le[~dr.isfinite(Le)] = 0.0
 
+            off = self.offset(si.p)
             if track_depth:
                 z_acc[gauss] += dr.detach(β * (1.0 - tr) * (t_acc + t_peak))
-                t_acc[hit] += si.t + 1e-4
+                t_acc[hit] += si.t * lam + off
             L[gauss] = (L + Le) if primal else (L - Le)
             β[gauss] *= tr
-            ray.o[hit] = si.p + ray.d * 1e-4
+            ray.o[hit] = si.p + d0 * off
 
             with dr.resume_grad(when=not primal):
                 if not primal:
@@ -393,7 +398,7 @@ class GaussianRFIntegrator(RBIntegrator):
         surface = mi.Bool(False)
         t_surface = mi.Float(0.0)
         if shade_end:
-            si = scene.ray_intersect(ray, ray_flags=mi.RayFlags.All, coherent=False, active=ended)
+            si = self.surface_hit(scene, mi.Ray3f(ray.o, d0, ray.time, ray.wavelengths), ended)
             surface = ended & si.is_valid()
             t_surface = si.t
             with dr.resume_grad(when=not primal):
@@ -416,7 +421,7 @@ class GaussianRFIntegrator(RBIntegrator):
 
     def to_string(self):
         return (f"GaussianRFIntegrator[max_depth={self.max_depth}, srgb_primitives={self.srgb_primitives}, "
-                f"skip_rehits={self.skip_rehits}, "
+                f"skip_rehits={self.skip_rehits}, volprim_compatible={self.volprim}, "
                 f"shadows={self.shadows}, aovs={self.with_aovs}]")
 
 

@@ -217,9 +217,30 @@ def test_reused_primal_gives_the_same_gradients_and_is_invalidated_by_updates():
     np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
     # render at state A, move the Gaussians (state B), then backward: must be B's gradient
     reuse.render(scene, seed=3, spp=4)
-    params["g.data"] = params["g.data"] + 0.05
+    params["g.data"] = params["g.data"] + 0.05  # the candidate spheres and the Gaussians together
+    params["g.gaussians"] = params["g.gaussians"] + 0.05
     params.update()
     c = _grads(reuse, scene, params, "g.sh_coeffs", w)
     d = _grads(fresh, scene, params, "g.sh_coeffs", w)
     np.testing.assert_allclose(c, d, rtol=1e-5, atol=1e-7)
     assert not np.allclose(a, c)
+
+
+@pytest.fixture(scope="module")
+def overlapping():
+    """At the default extent 3 (the continuous kernel needs no larger one), overlapping shells."""
+    cloud = random_cloud(12, seed=8, spread=0.25, scale=(0.05, 0.12), degree=1)
+    return cloud, _renderer(cloud, extent=3.0), _weights(seed=1)
+
+
+@pytest.mark.parametrize("field,eps,idx", [("means", 2e-3, [0, 1, 2, 4, 9, 13]), ("scales", 2e-3, [0, 1, 5, 7]),
+                                           ("quats", 5e-3, [0, 1, 2, 3, 6]), ("opacities", 5e-3, [0, 1, 2]),
+                                           ("sh", 2e-2, [0, 1, 2, 5])])
+def test_gradients_at_the_default_extent(overlapping, field, eps, idx):
+    cloud, r, w = overlapping
+
+    def loss(x):
+        img = r.render(r.cloud_inputs("g", **{field: x}), seed=7)
+        return (img[..., :3] * w).sum()
+
+    _check(loss, getattr(cloud, field), idx, eps)

@@ -8,10 +8,13 @@ from render_helpers import psnr, random_cloud, sensor_dict
 
 
 @pytest.mark.parametrize("n,degree", [(200, 0), (2000, 3)])
-def test_agrees_with_volprim_rf_basic(variant, n, degree):
+def test_volprim_compatible_reproduces_volprim_rf_basic(variant, n, degree):
+    """On Mitsuba's plain layout ``volprim_compatible`` is volprim_rf_basic's model exactly (the
+    baseline the exact model is compared with, tests/test_exact_gaussians.py)."""
     cloud = random_cloud(n, seed=n, degree=degree, spread=0.5, scale=(0.01, 0.08))
-    scene = mi.load_dict({"type": "scene", "g": ellipsoids_dict(cloud), "sensor": sensor_dict(res=96, spp=2)})
-    ours = mi.load_dict({"type": "gaussian_rf", "srgb_primitives": False, "skip_rehits": False})
+    scene = mi.load_dict({"type": "scene", "g": ellipsoids_dict(cloud, exact=False), "sensor": sensor_dict(res=96, spp=2)})
+    ours = mi.load_dict({"type": "gaussian_rf", "srgb_primitives": False, "skip_rehits": False,
+                         "volprim_compatible": True})
     ref = mi.load_dict({"type": "volprim_rf_basic", "srgb_primitives": False})
     a = np.array(ours.render(scene, seed=0))
     b = np.array(ref.render(scene, seed=0))
@@ -23,32 +26,36 @@ def test_mesh_shelled_ellipsoids_agree_with_volprim(variant):
     """``ellipsoidsmesh`` (triangle shells): the hit's primitive index must be mapped from the
     triangle to its ellipsoid (a preliminary intersection would not), same image as volprim."""
     cloud = random_cloud(300, seed=2, spread=0.5, scale=(0.03, 0.1))
-    d = ellipsoids_dict(cloud)
+    d = ellipsoids_dict(cloud, exact=False)
     d["type"] = "ellipsoidsmesh"
     scene = mi.load_dict({"type": "scene", "g": d, "sensor": sensor_dict(res=64, spp=2)})
-    a = np.array(mi.load_dict({"type": "gaussian_rf", "srgb_primitives": False, "skip_rehits": False}).render(scene, seed=0))
+    a = np.array(mi.load_dict({"type": "gaussian_rf", "srgb_primitives": False, "skip_rehits": False,
+                               "volprim_compatible": True}).render(scene, seed=0))
     b = np.array(mi.load_dict({"type": "volprim_rf_basic", "srgb_primitives": False}).render(scene, seed=0))
     assert b.mean() > 0.05
     assert psnr(a, b) >= 40
 
 
 def test_agrees_with_volprim_where_it_has_no_rehits(variant):
-    """With large Gaussians (few re-hits) the default (skip_rehits) image agrees as well."""
+    """With large Gaussians (few re-hits) the skip_rehits image agrees as well."""
     cloud = random_cloud(300, seed=1, spread=0.5, scale=(0.1, 0.2))
-    scene = mi.load_dict({"type": "scene", "g": ellipsoids_dict(cloud), "sensor": sensor_dict(res=96, spp=2)})
-    a = np.array(mi.load_dict({"type": "gaussian_rf", "srgb_primitives": False}).render(scene, seed=0))
+    scene = mi.load_dict({"type": "scene", "g": ellipsoids_dict(cloud, exact=False), "sensor": sensor_dict(res=96, spp=2)})
+    a = np.array(mi.load_dict({"type": "gaussian_rf", "srgb_primitives": False,
+                               "volprim_compatible": True}).render(scene, seed=0))
     b = np.array(mi.load_dict({"type": "volprim_rf_basic", "srgb_primitives": False}).render(scene, seed=0))
     assert psnr(a, b) >= 40
 
 
 def test_small_gaussians_are_composited_once(variant):
-    """A single 3 cm Gaussian: volprim_rf_basic composites ~15 % of its rays twice, we do not."""
+    """A single 3 cm Gaussian: volprim_rf_basic composites ~15 % of its rays twice (Mitsuba's
+    intersection re-finds the shell), skip_rehits does not."""
     cloud = random_cloud(1, spread=0.0, scale=(0.03, 0.03), opacity=(0.7, 0.7))
-    scene = mi.load_dict({"type": "scene", "g": ellipsoids_dict(cloud, extent=5.0),
+    scene = mi.load_dict({"type": "scene", "g": ellipsoids_dict(cloud, extent=5.0, exact=False),
                           "sensor": sensor_dict(res=64, spp=16, fov=5)})
     img = lambda d: np.array(mi.load_dict(d).render(scene, seed=0))  # noqa: E731
-    once = img({"type": "gaussian_rf", "srgb_primitives": False, "max_depth": 1})
-    ours = img({"type": "gaussian_rf", "srgb_primitives": False})
+    vp = {"volprim_compatible": True}
+    once = img({"type": "gaussian_rf", "srgb_primitives": False, "max_depth": 1, **vp})
+    ours = img({"type": "gaussian_rf", "srgb_primitives": False, **vp})
     ref = img({"type": "volprim_rf_basic", "srgb_primitives": False})
     np.testing.assert_allclose(ours, once, atol=1e-6)
     assert ref.sum() > 1.02 * once.sum()
@@ -70,12 +77,12 @@ def _wall(z, color, size=0.6):
             "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": color}}}
 
 
-def _blob(z, color):
+def _blob(z, color, exact=True):
     cloud = random_cloud(1, spread=0.0, scale=(0.25, 0.25), opacity=(0.9999, 0.9999))
     cloud.means[:] = 0
     cloud.means[:, 2] = z
     cloud.sh[:, 0] = torch.tensor((np.asarray(color) - 0.5) / 0.28209479177387814)
-    return ellipsoids_dict(cloud)
+    return ellipsoids_dict(cloud, exact=exact)
 
 
 def _render(shapes, spp=16, **integ):
@@ -85,11 +92,12 @@ def _render(shapes, spp=16, **integ):
 
 
 def test_mesh_in_front_occludes_gaussian(variant):
-    img = _render({"wall": _wall(0.8, [0.1, 0.9, 0.1]), "g": _blob(0.0, [1.0, 0.0, 0.0])})
+    """A wall in front of the Gaussian's candidate sphere (radius 1.25 x 3 sigma = 0.94) hides it."""
+    img = _render({"wall": _wall(1.0, [0.1, 0.9, 0.1]), "g": _blob(0.0, [1.0, 0.0, 0.0])})
     c = img[16, 16]
     assert c[1] > 0.5 and c[0] < 0.2  # the green wall hides the red Gaussian
     assert c[3] == pytest.approx(1.0)  # alpha
-    assert c[4] == pytest.approx(3.0 - 0.8, abs=0.01)  # depth of the wall
+    assert c[4] == pytest.approx(3.0 - 1.0, abs=0.01)  # depth of the wall
 
 
 def test_gaussian_in_front_of_mesh(variant):
@@ -160,6 +168,10 @@ def test_two_clouds_composite_in_depth_order(variant):
     img = np.array(mi.load_dict({"type": "gaussian_rf", "srgb_primitives": False}).render(scene, seed=0))
     assert img[16, 16, 0] > 0.9 and img[16, 16, 2] < 0.01
     single = mi.load_dict({"type": "scene", "near": _blob(0.6, [1.0, 0.0, 0.0]), "sensor": sensor_dict(res=33, spp=4)})
-    ref = np.array(mi.load_dict({"type": "volprim_rf_basic", "srgb_primitives": False}).render(scene, seed=0))
-    assert np.abs(img - ref).max() < 1e-4
+    plain = mi.load_dict({"type": "scene", "near": _blob(0.6, [1.0, 0.0, 0.0], exact=False),
+                          "far": _blob(-0.6, [0.0, 0.0, 1.0], exact=False), "sensor": sensor_dict(res=33, spp=4)})
+    vp = np.array(mi.load_dict({"type": "gaussian_rf", "srgb_primitives": False, "volprim_compatible": True})
+                  .render(plain, seed=0))
+    ref = np.array(mi.load_dict({"type": "volprim_rf_basic", "srgb_primitives": False}).render(plain, seed=0))
+    assert np.abs(vp - ref).max() < 1e-4
     assert np.array(mi.load_dict({"type": "gaussian_rf"}).render(single, seed=0)).shape == (33, 33, 3)

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from ..assets.gaussians import GaussianCloud
-from .convert import ellipsoid_data, ellipsoids_dict, sh_coeffs
+from .convert import ellipsoids_dict, gaussian_attribute, proxy_data, sh_coeffs
 
 
 @dataclass
@@ -135,6 +135,7 @@ class GaussianRenderer:
         self._leaf: set[str] = set()
         self._degrees = {n: c.sh.shape[1] for n, c in clouds.items()}
         self._counts = {n: len(c) for n, c in clouds.items()}
+        self._extent = float(extent)
 
         @dr.wrap(source="torch", target="drjit")
         def _render(values, sensor, seed, spp):
@@ -169,17 +170,20 @@ class GaussianRenderer:
     def cloud_inputs(self, name: str, means=None, quats=None, scales=None, opacities=None, sh=None,
                      ) -> dict[str, torch.Tensor]:
         """Torch tensors for cloud ``name`` in Mitsuba's layout; missing fields keep the current
-        values (``means``, ``quats`` wxyz, ``scales`` go together into ``<name>.data``)."""
+        values (``means``, ``quats`` wxyz, ``scales`` go together into ``<name>.gaussians``, the
+        exact Gaussians the integrators differentiate, and ``<name>.data``, the BVH's candidate
+        spheres, which carry no gradient)."""
         if name not in self.cloud_names:
             raise KeyError(f"no Gaussian cloud named {name!r}; clouds: {self.cloud_names}")
         out = {}
         n = self._counts[name]
         if means is not None or quats is not None or scales is not None:
-            cur = torch.from_numpy(np.array(self.params[f"{name}.data"])).reshape(n, 10)
+            cur = torch.from_numpy(np.array(self.params[f"{name}.gaussians"])).reshape(n, 11)
             m = cur[:, :3] if means is None else means
             q = torch.cat([cur[:, 9:10], cur[:, 6:9]], 1) if quats is None else quats
             s = cur[:, 3:6] if scales is None else scales
-            out[f"{name}.data"] = ellipsoid_data(m, q, s).reshape(-1)
+            out[f"{name}.gaussians"] = gaussian_attribute(m, q, s, self._extent).reshape(-1)
+            out[f"{name}.data"] = proxy_data(m, s).reshape(-1)
         if opacities is not None:
             out[f"{name}.opacities"] = opacities.reshape(-1)
         if sh is not None:

@@ -2,7 +2,12 @@
 
 Mitsuba's ``ellipsoids`` wants ``data`` (N,10) = centre(3), scale(3), quaternion **xyzw**(4),
 ``opacities`` (N,1) and ``sh_coeffs`` (N,3K) interleaved per coefficient (c0r c0g c0b c1r ...).
-These functions are torch and differentiable; the bridge uses them to reach the renderer.
+Because Mitsuba 3.9's ellipsoid intersection is unreliable for small shells
+(``docs/mitsuba_ellipsoid_bug.md``), mi_msdi gives the shape's ``data`` a *candidate sphere* per
+Gaussian (radius ``PROXY · extent · max σ``, shape ``extent`` = ``PROXY · extent``) and the
+Gaussian itself in the attribute ``gaussians`` (N,11) = centre, σ, quaternion xyzw, extent, which
+the integrators evaluate exactly (``plugins/common.py``). These functions are torch and
+differentiable; the bridge uses them to reach the renderer.
 """
 
 from __future__ import annotations
@@ -20,15 +25,38 @@ def ellipsoid_data(means: torch.Tensor, quats_wxyz: torch.Tensor, scales: torch.
     return torch.cat([means, scales, q[:, 1:], q[:, :1]], 1)
 
 
+PROXY = 1.25  # candidate-sphere radius over the Gaussian's largest shell radius
+
+
+def proxy_data(means: torch.Tensor, scales: torch.Tensor) -> torch.Tensor:
+    """(N,3), (N,3) -> (N,10) candidate spheres for the BVH: centre, max σ on every axis, identity
+    rotation (with the shape's extent ``PROXY · extent`` the sphere contains the true shell)."""
+    r = scales.detach().amax(1, keepdim=True).expand(-1, 3)
+    q = torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=means.dtype).expand(len(means), 4)
+    return torch.cat([means.detach(), r, q], 1)
+
+
+def gaussian_attribute(means: torch.Tensor, quats_wxyz: torch.Tensor, scales: torch.Tensor,
+                       extent: float) -> torch.Tensor:
+    """(N,11): the ``gaussians`` attribute = :func:`ellipsoid_data` and the kernel extent."""
+    return torch.cat([ellipsoid_data(means, quats_wxyz, scales),
+                      torch.full((len(means), 1), float(extent), dtype=means.dtype)], 1)
+
+
 def sh_coeffs(sh: torch.Tensor) -> torch.Tensor:
     """(N,K,3) -> (N,3K) interleaved per coefficient."""
     return sh.reshape(sh.shape[0], -1)
 
 
-def cloud_arrays(cloud: GaussianCloud) -> dict[str, torch.Tensor]:
-    """A cloud as the three Mitsuba arrays (torch, differentiable)."""
-    return {"data": ellipsoid_data(cloud.means, cloud.quats, cloud.scales),
-            "opacities": cloud.opacities.reshape(-1, 1), "sh_coeffs": sh_coeffs(cloud.sh)}
+def cloud_arrays(cloud: GaussianCloud, extent: float = 3.0, exact: bool = True) -> dict[str, torch.Tensor]:
+    """A cloud as mi_msdi's ``ellipsoids`` arrays (torch; differentiable except the BVH's
+    ``data``): candidate spheres, the exact ``gaussians``, opacities, SH. ``exact=False``: the
+    plain Mitsuba layout (``data`` = the ellipsoids themselves), as a 3DGS PLY loads."""
+    out = {"opacities": cloud.opacities.reshape(-1, 1), "sh_coeffs": sh_coeffs(cloud.sh)}
+    if not exact:
+        return {"data": ellipsoid_data(cloud.means, cloud.quats, cloud.scales), **out}
+    return {"data": proxy_data(cloud.means, cloud.scales),
+            "gaussians": gaussian_attribute(cloud.means, cloud.quats, cloud.scales, extent), **out}
 
 
 def albedo_coefficients(cloud: GaussianCloud) -> np.ndarray:
@@ -49,15 +77,18 @@ def albedo_coefficients(cloud: GaussianCloud) -> np.ndarray:
     return out
 
 
-def ellipsoids_dict(cloud: GaussianCloud, extent: float = 3.0, spectral: bool = False, **extra) -> dict:
-    """A ``mi.load_dict`` description of an ``ellipsoids`` shape holding ``cloud``; with
-    ``spectral``, also the per-primitive attribute ``albedo_coeffs`` used by ``gaussian_lit`` in
-    spectral variants."""
+def ellipsoids_dict(cloud: GaussianCloud, extent: float = 3.0, spectral: bool = False, exact: bool = True,
+                    **extra) -> dict:
+    """A ``mi.load_dict`` description of an ``ellipsoids`` shape holding ``cloud`` (candidate
+    spheres + exact ``gaussians``; ``exact=False``: Mitsuba's plain layout, for comparisons with
+    Mitsuba's own integrators); with ``spectral``, also the per-primitive attribute
+    ``albedo_coeffs`` used by ``gaussian_lit`` in spectral variants."""
     import mitsuba as mi
 
-    arr = {k: np.ascontiguousarray(v.detach().cpu().numpy().astype(np.float32)) for k, v in cloud_arrays(cloud).items()}
-    d = {"type": "ellipsoids", "data": mi.TensorXf(arr["data"]), "opacities": mi.TensorXf(arr["opacities"]),
-         "sh_coeffs": mi.TensorXf(arr["sh_coeffs"]), "extent": float(extent), **extra}
+    arr = {k: np.ascontiguousarray(v.detach().cpu().numpy().astype(np.float32))
+           for k, v in cloud_arrays(cloud, extent, exact).items()}
+    d = {"type": "ellipsoids", **{k: mi.TensorXf(v) for k, v in arr.items()},
+         "extent": (PROXY if exact else 1.0) * float(extent), **extra}
     if spectral:
         d["albedo_coeffs"] = mi.TensorXf(albedo_coefficients(cloud))
     return d

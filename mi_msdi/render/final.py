@@ -29,7 +29,7 @@ from ..body.models import load_body
 from ..body.motion import interpolate, load_motion
 from ..io import read_json
 from .bridge import Camera, framing_cameras
-from .convert import ellipsoid_data, ellipsoids_dict
+from .convert import cloud_arrays, ellipsoids_dict
 from .images import write_exr, write_png, write_video
 
 CAMERAS = ("default", "turntable", "follow")
@@ -190,8 +190,9 @@ def _render_final(o: FinalOptions, log=print) -> str:
             acc: list = [0.0] * len(cams[k])
             for j, cloud in enumerate(clouds):
                 if j:  # move the Gaussians (update() rebuilds the BVH)
-                    data = ellipsoid_data(cloud.means, cloud.quats, cloud.scales).numpy().ravel()
-                    params["human.data"] = type(params["human.data"])(data)
+                    for key, value in cloud_arrays(cloud).items():
+                        if key in ("data", "gaussians"):
+                            params[f"human.{key}"] = type(params[f"human.{key}"])(value.numpy().ravel())
                     params.update()
                 for v in range(len(cams[k])):
                     acc[v] = acc[v] + np.array(integrator.render(scene, sensor=v, seed=f * n_time + j, spp=spp_each))

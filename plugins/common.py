@@ -1,0 +1,135 @@
+"""What the Gaussian integrators share (as Mitsuba's ``common.py`` for its Python integrators).
+
+**Exact Gaussians despite Mitsuba's ellipsoid intersection.** Mitsuba 3.9's ``ellipsoids``
+intersection computes its closest-approach reference point with ``dot(-o, d) / norm(d)`` where
+``squared_norm(d)`` is meant (``docs/mitsuba_ellipsoid_bug.md``): for small Gaussians far from the
+ray origin the reference lands far off and float32 cancellation follows (half the rays through a
+σ = 5 mm shell at 3 m miss it, entries are centimetres off). The integrators therefore never rely
+on the shape's hit for anything but *which* Gaussian comes next:
+
+- Scenes built by mi_msdi (:func:`mi_msdi.render.convert.ellipsoids_dict`, ``gaussian_human``)
+  give the BVH a **candidate shell**: a sphere per Gaussian, radius ``1.25 · extent · max σ``, that
+  contains the Gaussian's true shell with a margin, and store the Gaussian itself in the
+  per-primitive attribute ``gaussians`` (centre, σ, quaternion xyzw, extent: 11 floats). Spheres
+  make the whitened ray direction the same along every axis, and rays are traced with their
+  direction scaled to the scene's typical candidate radius (:func:`ray_scale`), which puts the
+  buggy reference point near the true one: in a float32 emulation of the routine, no ray through
+  a true shell misses its candidate for σ 4 mm–5 cm at 1–10 m.
+- The contribution is then evaluated exactly from the attribute (:func:`gaussian_alpha`):
+  the density peak along the ray and a kernel that reaches 0 at the shell, so a candidate the ray
+  crosses outside the true shell contributes nothing, continuously.
+
+Candidates are composited in the order the ray enters their candidate shells. Shapes without the
+``gaussians`` attribute (an ``ellipsoids`` shape a user loads from a PLY in XML) are evaluated
+with the same exact kernel from the shape's own data but found by Mitsuba's intersection as is.
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+
+ATTRIBUTE = "gaussians"  # per-primitive (N,11): centre 3, sigma 3, quaternion xyzw 4, extent 1
+ALPHA_MAX = 0.9999
+RESTART_ULPS = 2.0  # a ray continues this many float32 steps past a candidate's entry
+
+
+VOLPRIM_RESTART = 1e-4  # m: volprim_rf_basic's fixed restart distance
+
+
+def restart_offset(p: mi.Point3f) -> mi.Float:
+    """How far past the entry point p a ray continues: ``RESTART_ULPS`` float32 steps of p's
+    largest coordinate (at least of 1 m). Candidates the ray enters within that distance after
+    another are lost, so it is kept as small as float32 allows (1e-4 lost ~6 % of the rays of a
+    dense cloud; this, ~0.2 %)."""
+    return dr.maximum(dr.max(dr.abs(p)), 1.0) * (RESTART_ULPS * 2.0 ** -23)
+
+
+def closest_hit(scene, ray, coherent, active):
+    """The closest hit with only what compositing a Gaussian needs (t, p, shape, prim_index):
+    ``RayFlags.Minimal`` skips the shading frame, UVs and their derivatives."""
+    return scene.ray_intersect(ray, ray_flags=mi.RayFlags.Minimal, coherent=coherent, active=active)
+
+
+def _param(shape, name: str):
+    """A shape parameter by its last name (``None`` if absent); pure Python, no evaluation."""
+    p = mi.traverse(shape)
+    keys = [k for k in p.keys() if k.split(".")[-1] == name]
+    return p[keys[0]] if keys else None
+
+
+def has_gaussians(shape) -> bool:
+    """Whether an ellipsoids shape carries the exact ``gaussians`` attribute (mi_msdi's layout)."""
+    return _param(shape, ATTRIBUTE) is not None
+
+
+def shape_extent(shape) -> float:
+    e = _param(shape, "extent")
+    return float(e) if e is not None else 3.0
+
+
+def gaussian_at(shape, si, active):
+    """Centre, σ, rotation matrix, opacity and kernel extent of the hit primitives: from the
+    ``gaussians`` attribute when the shape has it, else from the shape's own ellipsoid data with
+    the shape's ``extent``."""
+    if has_gaussians(shape):
+        g = shape.eval_attribute_x(ATTRIBUTE, si, active)
+        quat, extent = mi.Quaternion4f(g[6], g[7], g[8], g[9]), g[10]
+    else:
+        g = shape.eval_attribute_x("ellipsoid", si, active)
+        quat, extent = mi.Quaternion4f(g[6], g[7], g[8], g[9]), mi.Float(shape_extent(shape))
+    center = mi.Point3f(g[0], g[1], g[2])
+    scale = mi.Vector3f(g[3], g[4], g[5])
+    rot = dr.quat_to_matrix(mi.Matrix3f, quat)
+    return center, scale, rot, shape.eval_attribute_1("opacities", si, active), extent
+
+
+def gaussian_alpha(center, scale, rot, opacity, extent, o, d, hard: bool = False):
+    """α and the distance t* of the density peak along the ray o + t d (d a unit vector) for a
+    Gaussian truncated continuously at ``extent`` standard deviations:
+
+        ρ(t*) = exp(−½ m²),  m = Mahalanobis distance of the ray's closest approach,
+        α = min(opacity · max(ρ − ρ_e, 0) / (1 − ρ_e), 0.9999),  ρ_e = exp(−½ extent²).
+
+    α is 0 on and outside the shell and continuous everywhere, so automatic differentiation needs
+    no boundary term. ``hard``: α = min(opacity · ρ(t*), 0.9999) with no truncation (3DGRT's and
+    ``volprim_rf_basic``'s; the shell then cuts it off, discontinuously)."""
+    ow = (rot.T @ (o - center)) / scale
+    dw = (rot.T @ d) / scale
+    t_peak = -dr.dot(ow, dw) / dr.dot(dw, dw)
+    m2 = dr.squared_norm(ow + t_peak * dw)
+    if hard:
+        return dr.minimum(opacity * dr.exp(-0.5 * m2), ALPHA_MAX), t_peak
+    rho_e = dr.exp(-0.5 * dr.square(extent))
+    alpha = opacity * dr.maximum(dr.exp(-0.5 * m2) - rho_e, 0.0) / (1.0 - rho_e)
+    return dr.minimum(alpha, ALPHA_MAX), t_peak
+
+
+def sh_color(shape, si, d, active, basis=None):
+    """Σ_k Y_k(d) c_k + 0.5 (display-referred, unclamped) of the hit primitives for direction d;
+    ``basis`` maps an SH degree to the basis of the (fixed) ray direction, precomputed once."""
+    coeffs = shape.eval_attribute_x("sh_coeffs", si, active)
+    degree = int(round((coeffs.shape[0] // 3) ** 0.5)) - 1
+    ys = basis[degree] if basis is not None and degree in basis else dr.sh_eval(d, degree)
+    color = mi.Color3f(0.0)
+    for i, y in enumerate(ys):
+        color += y * mi.Color3f(coeffs[3 * i], coeffs[3 * i + 1], coeffs[3 * i + 2])
+    return color + 0.5
+
+
+def ray_scale(scene) -> mi.Float:
+    """Length to give ray directions for the BVH: the geometric mean over every Gaussian of its
+    candidate radius (the shape's ``extent`` times the mean of its BVH scales), so that the
+    whitened direction Mitsuba's intersection works with has a length near 1 (1 without Gaussians)."""
+    total, count = mi.Float(0.0), 0
+    for shape in scene.shapes():
+        if not shape.is_ellipsoids():
+            continue
+        data = dr.detach(_param(shape, "data"))
+        n = dr.width(data) // 10
+        idx = dr.arange(mi.UInt32, n) * 10
+        s = (dr.gather(mi.Float, data, idx + 3) + dr.gather(mi.Float, data, idx + 4)
+             + dr.gather(mi.Float, data, idx + 5)) / 3.0
+        total += dr.sum(dr.log(dr.maximum(s * shape_extent(shape), 1e-12)))
+        count += n
+    return dr.exp(total / count) if count else mi.Float(1.0)
