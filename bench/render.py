@@ -4,9 +4,11 @@ Same process, same scene, after warm-up, interleaved, best of N runs; forward an
 for 10k / 50k / 200k Gaussians. Prints, per case, the time of each, the ratio
 (volprim time / ours: > 1 means ours is faster) and the PSNR between the two images.
 
-Two configurations of ours are timed: ``compat`` (skip_rehits=false: the same image as
-volprim) and ``default`` (each Gaussian composited once; its PSNR against volprim is lower
-because volprim composites some small Gaussians twice).
+Two configurations of ours are timed: ``compat`` (``volprim_compatible``, skip_rehits=false, on
+Mitsuba's plain layout: volprim's image exactly) and ``exact`` (the default: candidate spheres and
+exact Gaussians, ``plugins/common.py``; its image differs from volprim's by design — volprim's is
+35–40 dB from exact geometry — so its PSNR column is against volprim only for orientation; the
+accuracy against the exact reference is in ``tests/test_exact_gaussians.py``).
 
     python bench/render.py [--sizes 10000 50000 200000] [--spp 1 4] [--repeats 3] [--markdown]
 """
@@ -38,9 +40,9 @@ def cloud(n: int, seed: int = 0) -> GaussianCloud:
         sh=torch.randn(n, 4, 3, generator=g) * 0.3)
 
 
-def scene_for(n: int, res: int):
+def scene_for(n: int, res: int, exact: bool = False):
     return mi.load_dict({
-        "type": "scene", "g": ellipsoids_dict(cloud(n)),
+        "type": "scene", "g": ellipsoids_dict(cloud(n), exact=exact),
         "sensor": {"type": "perspective", "fov": 45,
                    "to_world": mi.ScalarTransform4f().look_at(origin=[0, 0, 2.5], target=[0, 0, 0], up=[0, 1, 0]),
                    "sampler": {"type": "independent", "sample_count": 1},
@@ -100,18 +102,21 @@ def main() -> None:
     args = ap.parse_args()
 
     ref = mi.load_dict({"type": "volprim_rf_basic", "srgb_primitives": False})
-    ours = {"compat": mi.load_dict({"type": "gaussian_rf", "srgb_primitives": False, "skip_rehits": False}),
-            "default": mi.load_dict({"type": "gaussian_rf", "srgb_primitives": False})}
+    ours = {"compat": mi.load_dict({"type": "gaussian_rf", "srgb_primitives": False, "skip_rehits": False,
+                                     "volprim_compatible": True}),
+            "exact": mi.load_dict({"type": "gaussian_rf", "srgb_primitives": False})}
     rows = []
     for n in args.sizes:
-        scene = scene_for(n, args.res)
-        params = mi.traverse(scene)
-        keys = ["g.data", "g.opacities", "g.sh_coeffs"]
+        plain, exact = scene_for(n, args.res), scene_for(n, args.res, exact=True)
+        scenes = {"volprim": plain, "compat": plain, "exact": exact}
+        keys = {"volprim": ["g.data", "g.opacities", "g.sh_coeffs"], "compat": ["g.data", "g.opacities", "g.sh_coeffs"],
+                "exact": ["g.gaussians", "g.opacities", "g.sh_coeffs"]}
+        params = {k: mi.traverse(sc) for k, sc in scenes.items()}
         for spp in args.spp:
             integs = {"volprim": ref, **ours}
-            fwd, imgs = timed_round_robin({k: forward(i, scene, spp) for k, i in integs.items()}, args.repeats)
-            fb, _ = timed_round_robin({k: forward_backward(i, scene, params, keys, spp) for k, i in integs.items()},
-                                      args.repeats)
+            fwd, imgs = timed_round_robin({k: forward(i, scenes[k], spp) for k, i in integs.items()}, args.repeats)
+            fb, _ = timed_round_robin({k: forward_backward(i, scenes[k], params[k], keys[k], spp)
+                                       for k, i in integs.items()}, args.repeats)
             for name in ours:
                 r = dict(n=n, spp=spp, config=name, fwd=fwd[name], fwd_ref=fwd["volprim"], fb=fb[name],
                          fb_ref=fb["volprim"], psnr=psnr(imgs[name], imgs["volprim"]))

@@ -110,3 +110,22 @@ def test_nan_and_missing_and_degree(tmp_path, train_ply):
     write_vertices(tmp_path / "deg4.ply", d)
     with pytest.raises(PLYError, match="degree 4"):
         read_ply(tmp_path / "deg4.ply")
+
+
+def test_bound_ply_loads_in_mitsubas_ellipsoids(tmp_path, mannequin, variant):
+    """A PLY with the binding as extra properties (what `mi-msdi bind` writes) stays loadable by
+    Mitsuba's own ellipsoids loader (it needs scale_*/rot_* as the last seven properties)."""
+    import mitsuba as mi
+
+    from mi_msdi.assets.gaussians import read_ply, write_ply
+    from mi_msdi.assets.human import GaussianHuman
+
+    cloud = GaussianHuman.create("procedural", mannequin, count=300, seed=0).cloud
+    assert {"bind_face", "bind_bary"} <= set(cloud.extras)
+    path = tmp_path / "bound.ply"
+    write_ply(cloud, path)
+    shape = mi.load_dict({"type": "ellipsoids", "filename": str(path)})
+    data = np.array(mi.traverse(shape)["data"]).reshape(-1, 10)
+    np.testing.assert_allclose(data[:, :3], cloud.means.numpy(), atol=1e-6)
+    back = read_ply(path)
+    np.testing.assert_array_equal(back.extras["bind_face"], cloud.extras["bind_face"])

@@ -239,7 +239,9 @@ def _raw_if_unchanged(cloud: GaussianCloud):
 def write_ply(cloud: GaussianCloud, path: str | os.PathLike) -> None:
     """Write a cloud as a graphdeco 3DGS PLY (always with normals), atomically.
 
-    Extras are written as further float/int properties ``<key>_<i>`` after the standard ones.
+    Extras are written as further float/int properties ``<key>_<i>`` after ``opacity`` and before
+    ``scale_*``/``rot_*``: Mitsuba's ``ellipsoids`` PLY loader requires those seven last (graphdeco
+    readers look properties up by name).
     """
     n, k = len(cloud), cloud.sh.shape[1]
     raw = _raw_if_unchanged(cloud)
@@ -257,8 +259,7 @@ def write_ply(cloud: GaussianCloud, path: str | os.PathLike) -> None:
         normals = np.zeros((n, 3), np.float32)
     fields = [(c, "<f4") for c in ("x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2")]
     fields += [(f"f_rest_{i}", "<f4") for i in range(3 * (k - 1))]
-    fields += [("opacity", "<f4")] + [(f"scale_{i}", "<f4") for i in range(3)]
-    fields += [(f"rot_{i}", "<f4") for i in range(4)]
+    fields += [("opacity", "<f4")]
     extra_cols = []
     for key, arr in cloud.extras.items():
         arr = np.asarray(arr)
@@ -269,6 +270,7 @@ def write_ply(cloud: GaussianCloud, path: str | os.PathLike) -> None:
         names = [key] if arr.ndim == 1 else [f"{key}_{i}" for i in range(cols.shape[1])]
         fields += [(nm, dt) for nm in names]
         extra_cols += list(zip(names, cols.T))
+    fields += [(f"scale_{i}", "<f4") for i in range(3)] + [(f"rot_{i}", "<f4") for i in range(4)]
     out = np.empty(n, dtype=fields)
     for i, c in enumerate("xyz"):
         out[c] = means[:, i]

@@ -25,7 +25,7 @@ def ellipsoid_data(means: torch.Tensor, quats_wxyz: torch.Tensor, scales: torch.
     return torch.cat([means, scales, q[:, 1:], q[:, :1]], 1)
 
 
-PROXY = 1.25  # candidate-sphere radius over the Gaussian's largest shell radius
+PROXY = 1.1  # candidate-sphere radius over the Gaussian's largest shell radius
 
 
 def proxy_data(means: torch.Tensor, scales: torch.Tensor) -> torch.Tensor:

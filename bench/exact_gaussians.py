@@ -1,0 +1,112 @@
+"""Exact Gaussians, side by side in one process: per-ray PSNR against the float64 reference
+compositor (tests/gaussian_reference.py) for the default path and the volprim-compatible one (Mitsuba's
+own hits), flicker under 1-ULP data changes, and finite differences against AD for entries of a
+motion X through the procedural human at the default settings (FD at several steps, to show
+whether it converges).
+
+    python bench/exact_gaussians.py [--rays 6000] [--skip-fd]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+import numpy as np
+import torch
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(ROOT, "tests"))
+sys.path.insert(0, ROOT)
+
+import mitsuba as mi  # noqa: E402
+
+import mi_msdi  # noqa: E402,F401
+from gaussian_reference import composite  # noqa: E402
+from mi_msdi.render.convert import ellipsoids_dict  # noqa: E402
+from test_exact_gaussians import as_cloud, make_cloud, psnr, rays_toward, trace  # noqa: E402
+
+
+def accuracy(rays: int) -> None:
+    print("| σ range | distance | SH degree | Gaussians | exact path (dB) | volprim-compatible (dB) |")
+    print("|---|---:|---:|---:|---:|---:|")
+    for sigma in ((0.004, 0.01), (0.004, 0.05), (0.01, 0.05)):
+        for dist, degree in ((1.0, 0), (3.0, 3), (5.0, 1)):
+            arrays = make_cloud(150, sigma=sigma, degree=degree, seed=int(10 * dist))
+            cam = np.array([0.1, 1.1, -dist])
+            o, d = rays_toward(cam, arrays[0], arrays[2], rays)
+            ref = composite(o, d, *arrays)
+            new = trace(mi.load_dict({"type": "scene", "g": ellipsoids_dict(as_cloud(arrays))}),
+                        mi.load_dict({"type": "gaussian_rf", "max_depth": -1}), o, d)
+            old = trace(mi.load_dict({"type": "scene", "g": ellipsoids_dict(as_cloud(arrays), exact=False)}),
+                        mi.load_dict({"type": "gaussian_rf", "max_depth": -1, "volprim_compatible": True}), o, d)
+            print(f"| {sigma[0] * 1000:g}–{sigma[1] * 1000:g} mm | {dist:g} m | {degree} | 150 | "
+                  f"{psnr(new, ref):.1f} | {psnr(old, ref):.1f} |", flush=True)
+
+
+def flicker(rays: int) -> None:
+    print("\n| path | rays changing by > 1e-3 after a 1-ULP change of every centre and scale |\n|---|---:|")
+    arrays = make_cloud(150, sigma=(0.004, 0.02), degree=0, seed=3)
+    o, d = rays_toward(np.array([0.0, 1.0, -3.0]), arrays[0], arrays[2], rays)
+    bumped = [np.nextafter(x.astype(np.float32), np.float32(np.inf)).astype(np.float64) if i in (0, 2) else x
+              for i, x in enumerate(arrays)]
+    for name, exact, integ in (("exact", True, {}), ("volprim-compatible", False, {"volprim_compatible": True})):
+        it = mi.load_dict({"type": "gaussian_rf", "max_depth": -1, **integ})
+        a = trace(mi.load_dict({"type": "scene", "g": ellipsoids_dict(as_cloud(arrays), exact=exact)}), it, o, d)
+        b = trace(mi.load_dict({"type": "scene", "g": ellipsoids_dict(as_cloud(bumped), exact=exact)}), it, o, d)
+        print(f"| {name} | {(np.abs(a - b).max(1) > 1e-3).mean():.3%} |", flush=True)
+
+
+def human_fd() -> None:
+    from mi_msdi.assets.gaussians import GaussianCloud
+    from mi_msdi.assets.human import GaussianHuman
+    from mi_msdi.body.models import MannequinBody
+    from mi_msdi.body.motion import Motion
+    from mi_msdi.render.bridge import Camera, GaussianRenderer
+
+    body = MannequinBody()
+    human = GaussianHuman.create("procedural", body, count=5000, seed=0)
+    X0 = Motion.rest(1, transl=(0.0, body.floor_offset(), 0.0)).X
+    m, q, s = human.pose(X0)
+    cam = Camera((0.0, 1.0, 3.2), (0.0, 0.9, 0.0), fov=40, width=64, height=64)
+    r = GaussianRenderer({"human": GaussianCloud(m[0], q[0], s[0], human.cloud.opacities, human.cloud.sh)}, [cam], spp=16)
+    w = torch.rand(64, 64, 3, generator=torch.Generator().manual_seed(5))
+
+    def loss(X):
+        m, q, s = human.pose(X)
+        return (r.render(r.cloud_inputs("human", means=m[0], quats=q[0], scales=s[0]), seed=3)[..., :3] * w).sum()
+
+    x = X0.clone().requires_grad_()
+    loss(x).backward()
+    ad = x.grad.reshape(-1)
+    names = {0: "root x", 1: "root y", 2: "root z", 4: "orient 6D[1]", 9 + 15 * 6 + 1: "l_shoulder 6D[1]",
+             9 + 15 * 6 + 2: "l_shoulder 6D[2]", 9 + 1: "l_hip 6D[1]", 9 + 3 * 6 + 1: "l_knee 6D[1]",
+             9 + 17 * 6 + 4: "l_elbow 6D[4]", 9 + 0 * 6 + 3: "l_hip 6D[3]"}
+    steps = (1e-2, 3e-3, 1e-3, 3e-4)
+    print("\n| X entry | AD | " + " | ".join(f"FD h={h:g}" for h in steps) + " |\n|---|---:|" + "---:|" * len(steps))
+    for i, name in names.items():
+        fd = []
+        for h in steps:
+            xp, xm = X0.clone().reshape(-1), X0.clone().reshape(-1)
+            xp[i] += h
+            xm[i] -= h
+            with torch.no_grad():
+                fd.append(((loss(xp.reshape(X0.shape)) - loss(xm.reshape(X0.shape))) / (2 * h)).item())
+        print(f"| {name} | {ad[i].item():.2f} | " + " | ".join(f"{v:.2f}" for v in fd) + " |", flush=True)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rays", type=int, default=6000)
+    ap.add_argument("--skip-fd", action="store_true")
+    args = ap.parse_args(argv)
+    accuracy(args.rays)
+    flicker(args.rays)
+    if not args.skip_fd:
+        human_fd()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
