@@ -80,10 +80,11 @@ def main() -> None:
     sensor = scene.sensors()[0]
     variants = {}
     for key, extra in (("mesh shells", {"type": "ellipsoidsmesh"}), ("adaptive clamp", {"extent_adaptive_clamping": True})):
-        d = {**ellipsoids_dict(cloud(args.n)), **extra}
+        d = {**ellipsoids_dict(cloud(args.n), exact=False), **extra}
         variants[key] = mi.load_dict({"type": "scene", "g": d, "sensor": sensor})
     ref = mi.load_dict({"type": "volprim_rf_basic", "srgb_primitives": False})
-    ours = mi.load_dict({"type": "gaussian_rf", "srgb_primitives": False, "skip_rehits": False})
+    ours = mi.load_dict({"type": "gaussian_rf", "srgb_primitives": False, "skip_rehits": False,
+                         "volprim_compatible": True})  # the variants below change how volprim's hits are found
     minimal = G.closest_hit
 
     def with_hits(fn, sc=scene):

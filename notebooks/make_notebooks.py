@@ -39,7 +39,7 @@ SCENE_XML = [
     "differentiates an image loss with respect to the motion X through the torch bridge.",
     "import os, numpy as np, torch, mitsuba as mi\nimport mi_msdi\n"
     "root = '..' if os.path.basename(os.getcwd()) == 'notebooks' else '.'\n"
-    "scene = mi.load_file(os.path.join(root, 'scenes', 'gaussian_human.xml'), spp=2, res=96, count=5000)\n"
+    "scene = mi.load_file(os.path.join(root, 'scenes', 'gaussian_human.xml'), spp=2, res=96, count=5000, aovs='true')  # + alpha, depth\n"
     "img = mi.render(scene)\nprint(img.shape)",
     "params = mi.traverse(scene)\nop = params['human.opacities']\nparams['human.opacities'] = op * 0.5  # a ghostly human\n"
     "params.update()\nghost = mi.render(scene)\nprint('mean alpha before/after:', float(np.array(img)[..., 3].mean()), "

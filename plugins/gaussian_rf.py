@@ -204,10 +204,11 @@ class GaussianRFIntegrator(RBIntegrator):
         def gather(shape, si, o, d, active, basis):
             if shape is not None and shape.is_ellipsoids():
                 center, scale, rot, opacity, extent = gaussian_at(shape, si, active)
-                color = dr.maximum(sh_color(shape, si, d, active, basis), 0.0)
+                alpha, t_peak = gaussian_alpha(center, scale, rot, opacity, extent, o, d, hard)
+                seen = active & (alpha > 0)  # candidates the ray passes outside of load no colour
+                color = dr.maximum(sh_color(shape, si, d, seen, basis), 0.0)
                 if srgb:
                     color = mi.Color3f(*(mi.math.srgb_to_linear(color[c]) for c in range(3)))
-                alpha, t_peak = gaussian_alpha(center, scale, rot, opacity, extent, o, d, hard)
                 return color, 1.0 - alpha, t_peak
             return mi.Color3f(0.0), mi.Float(1.0), mi.Float(0.0)
 

@@ -3,6 +3,7 @@
          scene = mi.load_file("scenes/gaussian_human.xml", spp=4)
      Parameters (override with mi.load_file(..., name=value)): spp, res, count, motion, frame. -->
 <scene version="3.0.0">
+    <default name="aovs" value="false"/>  <!-- aovs=true: + alpha and depth channels -->
     <default name="spp" value="4"/>
     <default name="res" value="256"/>
     <default name="count" value="30000"/>
@@ -10,7 +11,7 @@
 
     <integrator type="gaussian_rf">
         <integer name="max_depth" value="64"/>
-        <boolean name="aovs" value="true"/>
+        <boolean name="aovs" value="$aovs"/>
     </integrator>
 
     <sensor type="perspective">

@@ -6,12 +6,13 @@
          <string name="motion" value="path/to/motion.npz"/>  and  <integer name="frame" value="..."/>
      inside the gaussian_human shape (paths are relative to this file or absolute). -->
 <scene version="3.0.0">
+    <default name="aovs" value="false"/>  <!-- aovs=true: + alpha and depth channels -->
     <default name="spp" value="8"/>
     <default name="res" value="256"/>
     <default name="count" value="30000"/>
 
     <integrator type="gaussian_rf">
-        <boolean name="aovs" value="true"/>
+        <boolean name="aovs" value="$aovs"/>
     </integrator>
 
     <sensor type="perspective">

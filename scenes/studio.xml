@@ -5,6 +5,7 @@
      Render:  mi-msdi render scenes/studio.xml -D motion=../out/demo/motion.npz -D frame=40 --spp 128
      or in Python: mi.load_file("scenes/studio.xml", motion="...", frame=40) after `import mi_msdi`. -->
 <scene version="3.0.0">
+    <default name="aovs" value="false"/>  <!-- aovs=true: + alpha and depth channels -->
     <default name="motion" value=""/>  <!-- empty: rest pose -->
     <default name="frame" value="0"/>
     <default name="spp" value="64"/>
@@ -13,7 +14,7 @@
 
     <integrator type="gaussian_lit">
         <integer name="ambient_samples" value="1"/>
-        <boolean name="aovs" value="true"/>
+        <boolean name="aovs" value="$aovs"/>
     </integrator>
 
     <sensor type="perspective">

@@ -53,7 +53,7 @@ def test_lit_gaussians_cast_shadow_on_floor_and_exr_reads_back(variant, tmp_path
 
 
 def test_lit_human_receives_light(variant):
-    scene = mi.load_file(os.path.join(ROOT, "scenes", "studio.xml"), spp=4, res=48, count=3000)
+    scene = mi.load_file(os.path.join(ROOT, "scenes", "studio.xml"), spp=4, res=48, count=3000, aovs="true")
     img = np.array(mi.render(scene))
     assert img.shape == (48, 48, 5) and np.isfinite(img).all()
     assert img[..., 3].max() == pytest.approx(1.0) and img[..., :3].mean() > 0.05
@@ -72,6 +72,17 @@ def test_final_render_of_a_run(tmp_path):
                                         count=1500, progress=False), log=lambda m: None)
         assert os.path.isfile(os.path.join(out, "view0", "0000.exr")) and os.path.isfile(os.path.join(out, "view0", "0002.png"))
     assert os.path.isfile(os.path.join(str(tmp_path / "default"), "view3", "0001.exr"))
+    # every second frame: the video plays at 20 / 2 fps, so it lasts as long as the motion; the
+    # index (moov) comes before the data (mdat) so that browsers stream it
+    out = render_final(FinalOptions(run, out=str(tmp_path / "step"), spp=1, res=16, camera="default", frames="0:8:2",
+                                    count=500, progress=False), log=lambda m: None)
+    import imageio.v2 as iio2
+
+    video = os.path.join(out, "default_view0.mp4")
+    reader = iio2.get_reader(video, format="FFMPEG")
+    assert reader.get_meta_data()["fps"] == pytest.approx(10.0) and reader.count_frames() == 4
+    data = open(video, "rb").read()
+    assert data.index(b"moov") < data.index(b"mdat")
     out = render_final(FinalOptions(run, out=str(tmp_path / "spectral"), spp=2, res=32, camera="follow", frames="0:1",
                                     count=1500, spectral=True, progress=False), log=lambda m: None)
     assert os.path.isfile(os.path.join(out, "view0", "0000.exr"))

@@ -11,7 +11,7 @@ SCENES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))
 
 @pytest.mark.parametrize("name", ["gaussian_human.xml", "human_table.xml"])
 def test_scenes_load_and_render(variant, name):
-    scene = mi.load_file(os.path.join(SCENES, name), spp=2, res=48, count=4000)
+    scene = mi.load_file(os.path.join(SCENES, name), spp=2, res=48, count=4000, aovs="true")
     img = np.array(mi.render(scene))
     assert img.shape == (48, 48, 5) and np.isfinite(img).all()
     alpha = img[..., 3]
@@ -20,6 +20,8 @@ def test_scenes_load_and_render(variant, name):
         assert alpha.min() == 0.0  # background around the Gaussian-only human
     else:
         assert img[..., :3].mean() > 0.1  # lit floor and table, not black occluders
+    rgb = mi.render(mi.load_file(os.path.join(SCENES, name), spp=1, res=16, count=1000))  # the default: RGB
+    assert np.array(rgb).shape == (16, 16, 3)
     params = mi.traverse(scene)
     assert "human.data" in params and "human.opacities" in params  # the XML id survives the factory
 

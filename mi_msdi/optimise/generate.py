@@ -274,12 +274,16 @@ def _scene_xml(o: GenerateOptions, objects: list[SceneObject], cams, frames: int
              else f'<integer name="count" value="{o.count}"/>')
     body = f'<string name="body" value="{os.path.abspath(o.smplx)}"/>' if o.smplx else ""
     return f'''<!-- Re-renders any frame of this result:
-     import mi_msdi, mitsuba as mi; scene = mi.load_file("scene.xml", frame=10) -->
+     import mi_msdi, mitsuba as mi; scene = mi.load_file("scene.xml", frame=10)
+     mi.util.write_bitmap("frame10.png", mi.render(scene))
+     RGB by default; aovs=true appends two channels, alpha (1 - transmittance) and depth (m):
+     mi.load_file("scene.xml", frame=10, aovs="true") -> (H, W, 5) -->
 <scene version="3.0.0">
     <default name="frame" value="0"/>
     <default name="spp" value="16"/>
     <default name="res" value="{o.res}"/>
-    <integrator type="gaussian_rf"><boolean name="aovs" value="true"/></integrator>
+    <default name="aovs" value="false"/>
+    <integrator type="gaussian_rf"><boolean name="aovs" value="$aovs"/></integrator>
     <sensor type="perspective">
         <float name="fov" value="{cam.fov}"/>
         <string name="fov_axis" value="x"/>

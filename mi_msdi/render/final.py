@@ -144,6 +144,7 @@ def _render_final(o: FinalOptions, log=print) -> str:
     body = load_body(o.smplx or "mannequin")
     human = GaussianHuman.create(o.human_ply or "procedural", body, count=o.count)
     frames = _frames(o.frames, len(motion))
+    step = parse_frames(o.frames).step or 1  # the video plays at the motion's speed
     if not frames:
         raise ValueError(f"--frames {o.frames!r} selects no frame of the {len(motion)}")
     if not 0.0 <= o.shutter <= 1.0:
@@ -206,7 +207,7 @@ def _render_final(o: FinalOptions, log=print) -> str:
                 bar.update()
     for v, imgs in videos.items():
         if len(imgs) > 1:
-            write_video(os.path.join(out, f"{o.camera}_view{v}.mp4"), imgs, fps=motion.fps, exposure=o.exposure,
+            write_video(os.path.join(out, f"{o.camera}_view{v}.mp4"), imgs, fps=motion.fps / step, exposure=o.exposure,
                         view=o.view)
     log(f"final render ({mi.variant()}): {len(frames)} frames x {len(cams[0])} views at {o.spp} spp -> {out}/")
     return out

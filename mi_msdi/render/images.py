@@ -106,12 +106,14 @@ def read_exr(path: str) -> dict[str, np.ndarray]:
 
 
 def write_video(path: str, frames: list, fps: float = 20.0, exposure: float = 0.0, view: str = "srgb") -> None:
-    """Write linear frames (H,W,3+) as an H.264 MP4 (imageio-ffmpeg's bundled ffmpeg)."""
+    """Write linear frames (H,W,3+) as an H.264 MP4 (imageio-ffmpeg's bundled ffmpeg) at ``fps``
+    (callers pass the motion's rate over the frame step, so a video lasts as long as the motion),
+    with the index in front (``+faststart``) so that browsers stream it."""
     import imageio.v2 as iio2
 
     def write(p):
-        with iio2.get_writer(p, format="FFMPEG", fps=fps, codec="libx264", quality=8,
-                             macro_block_size=1, ffmpeg_log_level="error") as w:
+        with iio2.get_writer(p, format="FFMPEG", fps=fps, codec="libx264", quality=8, macro_block_size=1,
+                             ffmpeg_log_level="error", ffmpeg_params=["-movflags", "+faststart"]) as w:
             for fr in frames:
                 w.append_data(to_uint8(_as_numpy(fr)[..., :3], exposure, view))
 
