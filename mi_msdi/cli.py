@@ -219,7 +219,8 @@ def cmd_demo(args) -> int:
     for v, imgs in enumerate(views):
         write_video(os.path.join(out, f"view{v}.mp4"), [i[..., :3] for i in imgs], fps=motion.fps)
     picks = np.linspace(0, args.frames - 1, min(6, args.frames)).round().astype(int)
-    sheet = contact_sheet([views[v][f][..., :3] for v in range(len(views)) for f in picks], columns=len(picks))
+    sheet = contact_sheet([views[v][f][..., :3] for v in range(len(views)) for f in picks], columns=len(picks),
+                          labels=[f"view {v} | frame {f} | {f / motion.fps:.2f} s" for v in range(len(views)) for f in picks])
     write_png(os.path.join(out, "contact_sheet.png"), sheet)
     print(f"demo: wrote {args.frames} frames x {len(views)} views to {out}/ in {time.time() - t0:.1f} s "
           f"(keyframed pose sweep; motion generation lands with `mi-msdi generate`)")

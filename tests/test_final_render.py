@@ -72,6 +72,10 @@ def test_final_render_of_a_run(tmp_path):
                                         count=1500, progress=False), log=lambda m: None)
         assert os.path.isfile(os.path.join(out, "view0", "0000.exr")) and os.path.isfile(os.path.join(out, "view0", "0002.png"))
     assert os.path.isfile(os.path.join(str(tmp_path / "default"), "view3", "0001.exr"))
+    for v in range(4):  # every default view is lit and no emitter is in sight
+        d = read_exr(os.path.join(str(tmp_path / "default"), f"view{v}", "0000.exr"))
+        lum = np.stack([d[c] for c in "RGB"], -1) @ np.array([0.2126, 0.7152, 0.0722])
+        assert lum.mean() >= 0.1 and lum.max() < 2.0, (v, lum.mean(), lum.max())
     # every second frame: the video plays at 20 / 2 fps, so it lasts as long as the motion; the
     # index (moov) comes before the data (mdat) so that browsers stream it
     out = render_final(FinalOptions(run, out=str(tmp_path / "step"), spp=1, res=16, camera="default", frames="0:8:2",
@@ -170,3 +174,17 @@ def test_motion_blur_spreads_a_moving_human(tmp_path):
     assert partial(blurred) > 2 * partial(sharp)
     with pytest.raises(ValueError, match="shutter"):
         render_final(FinalOptions(str(run), shutter=2.0, progress=False), log=lambda m: None)
+
+
+def test_contact_sheet_labels_each_tile():
+    from mi_msdi.render.images import contact_sheet
+
+    tiles = [np.full((40, 120, 3), v, np.float32) for v in (0.2, 0.5, 0.8, 0.3)]
+    plain = contact_sheet(tiles, columns=2)
+    labelled = contact_sheet(tiles, columns=2, labels=["view 0 | frame 0 | 0.00 s"] * 3 + ["view 1 | frame 9 | 0.45 s"])
+    assert plain.shape == labelled.shape == (80, 240, 3)
+    changed = np.abs(plain - labelled).max(-1) > 1e-3
+    for r, q in ((0, 0), (0, 1), (1, 0), (1, 1)):  # every tile: text in its top-left corner, nothing elsewhere
+        tile = changed[r * 40:(r + 1) * 40, q * 120:(q + 1) * 120]
+        assert tile[:14, :].any() and not tile[16:, :].any()
+    assert 0.95 < labelled.max() <= 1.0 + 1e-6  # white ink

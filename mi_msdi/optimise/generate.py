@@ -421,8 +421,9 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
     for v, imgs in enumerate(views):
         write_video(run.path(f"view{v}.mp4"), imgs, fps=20.0 / max(1, o.render_every))
     picks = np.linspace(0, len(frames_idx) - 1, min(6, len(frames_idx))).round().astype(int)
+    labels = [f"view {v} | frame {frames_idx[k]} | {frames_idx[k] / 20.0:.2f} s" for v in range(len(cams)) for k in picks]
     write_png(run.path("contact_sheet.png"),
-              contact_sheet([views[v][k] for v in range(len(cams)) for k in picks], columns=len(picks)))
+              contact_sheet([views[v][k] for v in range(len(cams)) for k in picks], columns=len(picks), labels=labels))
     atomic_write_bytes(run.path("scene.xml"), _scene_xml(o, objects, cams, len(X)).encode())
 
     metrics = motion_metrics(X, body, traj, objects, prior, views=views, judge=judge)

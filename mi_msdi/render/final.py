@@ -54,23 +54,36 @@ class FinalOptions:
     progress: bool = True
 
 
-def studio(asset_dir: str, floor_size: float = 10.0) -> dict:
-    """Floor, object meshes found in ``asset_dir``, key + fill area lights and a sky."""
+def studio(asset_dir: str, center=(0.0, 0.9, 0.0), radius: float = 2.0) -> dict:
+    """Floor, object meshes found in ``asset_dir``, key + fill area lights and a sky, laid out
+    around the scene's bounding sphere (``center``, ``radius``): the lights hang 4 radii above it,
+    outside the view of every default, turntable and follow camera (those look at most ~35° up),
+    sized and bright in proportion so that the light on the scene does not depend on its size;
+    the floor reaches 40 radii, so no edge shows below the horizon."""
     from ..assets.objects import FURNITURE
 
+    c = np.asarray(center, np.float64)
+    R = max(float(radius), 0.5)
     shapes = {}
     for path in sorted(glob.glob(os.path.join(asset_dir, "*.ply"))):
         name = os.path.splitext(os.path.basename(path))[0]
         col = FURNITURE.get(name, (None, (0.6, 0.6, 0.6)))[1]
         shapes[name] = {"type": "ply", "filename": path, "face_normals": True,
                         "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": list(col)}}}
-    shapes["floor"] = {"type": "rectangle", "to_world": mi.ScalarTransform4f().rotate([1, 0, 0], -90).scale(floor_size / 2),
+    shapes["floor"] = {"type": "rectangle",
+                       "to_world": mi.ScalarTransform4f().translate([float(c[0]), 0.0, float(c[2])])
+                       .rotate([1, 0, 0], -90).scale(40.0 * R),
                        "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.5, 0.5, 0.52]}}}
-    look = lambda o, t: mi.ScalarTransform4f().look_at(origin=o, target=t, up=[0, 1, 0]).scale(1.2)  # noqa: E731
-    shapes["key"] = {"type": "rectangle", "to_world": look([2.5, 4.0, 3.5], [0, 0.8, 1.5]),
-                     "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [9.0, 8.5, 8.0]}}}
-    shapes["fill"] = {"type": "rectangle", "to_world": look([-3.5, 2.5, 1.0], [0, 0.8, 1.5]),
-                      "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [2.0, 2.2, 2.6]}}}
+    target = [float(c[0]), float(c[1]), float(c[2])]
+
+    def panel(offset, size):
+        o = (c + np.asarray(offset) * R).tolist()
+        return mi.ScalarTransform4f().look_at(origin=o, target=target, up=[0, 0, 1]).scale(size * R)
+
+    shapes["key"] = {"type": "rectangle", "to_world": panel([1.2, 4.0, 1.6], 0.9),
+                     "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [14.0, 13.2, 12.4]}}}
+    shapes["fill"] = {"type": "rectangle", "to_world": panel([-1.8, 4.0, -0.6], 0.9),
+                      "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [3.6, 4.0, 4.7]}}}
     shapes["sky"] = {"type": "constant", "radiance": {"type": "rgb", "value": [0.25, 0.3, 0.38]}}
     return shapes
 
@@ -169,8 +182,10 @@ def _render_final(o: FinalOptions, log=print) -> str:
                 raise
             raise ValueError(f"{plan_path}: the plan has no valid scene.objects list ({type(e).__name__}: {e}); "
                              "regenerate it with `mi-msdi generate`") from None
-    cams = cameras_for(o.camera, pelvis, np.concatenate(pts), frames, o.res)
-    shapes = studio(os.path.join(o.run, "assets"))
+    scene_pts = np.concatenate(pts)
+    cams = cameras_for(o.camera, pelvis, scene_pts, frames, o.res)
+    lo, hi = scene_pts.min(0), scene_pts.max(0)
+    shapes = studio(os.path.join(o.run, "assets"), center=0.5 * (lo + hi), radius=0.5 * float(np.linalg.norm(hi - lo)))
     integrator = mi.load_dict({"type": "gaussian_lit", "aovs": True})
     videos: dict[int, list] = {}
     spp_each = max(1, o.spp // n_time)

@@ -120,13 +120,35 @@ def write_video(path: str, frames: list, fps: float = 20.0, exposure: float = 0.
     _atomic(path, write)
 
 
-def contact_sheet(images: list, columns: int) -> np.ndarray:
-    """Tile equally sized (H,W,C) images row-major into one image."""
+def contact_sheet(images: list, columns: int, labels: list[str] | None = None) -> np.ndarray:
+    """Tile equally sized (H,W,C) linear images row-major into one image; ``labels`` (one per
+    image, e.g. "view 0 | frame 30 | 1.50 s") are written in the top-left corner of each tile,
+    white on a dark band (drawn in linear values, so any view transform keeps them legible)."""
     imgs = [_as_numpy(i) for i in images]
     h, w, c = imgs[0].shape
     rows = (len(imgs) + columns - 1) // columns
     sheet = np.zeros((rows * h, columns * w, c), np.float32)
     for k, im in enumerate(imgs):
         r, q = divmod(k, columns)
-        sheet[r * h:(r + 1) * h, q * w:(q + 1) * w] = im
+        tile = im.astype(np.float32).copy()
+        if labels is not None:
+            tile = _label(tile, labels[k])
+        sheet[r * h:(r + 1) * h, q * w:(q + 1) * w] = tile
     return sheet
+
+
+def _label(tile: np.ndarray, text: str) -> np.ndarray:
+    from PIL import Image, ImageDraw, ImageFont
+
+    h, w = tile.shape[:2]
+    font = ImageFont.load_default()
+    mask = Image.new("L", (w, h), 0)
+    draw = ImageDraw.Draw(mask)
+    x0, y0, x1, y1 = draw.textbbox((3, 2), text, font=font)
+    band = np.zeros((h, w), np.float32)
+    band[: min(h, y1 + 2), : min(w, x1 + 3)] = 0.65
+    draw.text((3, 2), text, fill=255, font=font)
+    ink = np.asarray(mask, np.float32)[..., None] / 255.0
+    out = tile * (1.0 - band[..., None])
+    out[..., :3] = out[..., :3] * (1.0 - ink) + ink
+    return out
