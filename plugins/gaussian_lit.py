@@ -30,6 +30,13 @@ class GaussianLitIntegrator(GaussianRFIntegrator):
        - Cosine-weighted hemisphere samples of the environment per camera ray, traced through
          the Gaussians (ambient occlusion by their transmittance). (Default: 1)
 
+     * - aux
+       - |bool|
+       - Append six channels for a denoiser (after ``alpha``, ``depth`` when ``aovs`` is set):
+         ``albedo.R/G/B`` (the composited Gaussian albedo plus the remaining transmittance times
+         the diffuse reflectance of the surface behind) and ``normal.X/Y/Z`` (world space, the
+         same composite). RGB variants only. (Default: false)
+
     The Gaussians are *lit* by the scene instead of emitting light. Along each camera ray they
     are composited as in ``gaussian_rf``, but what is accumulated (weights βᵢαᵢ) is their SH
     colour taken as **albedo** (sRGB converted to linear), the normal of their flattest axis
@@ -63,6 +70,13 @@ class GaussianLitIntegrator(GaussianRFIntegrator):
         super().__init__(props)
         self.shadow_offset = float(props.get("shadow_offset", 0.02))
         self.ambient_samples = int(props.get("ambient_samples", 1))
+        self.aux = bool(props.get("aux", False))
+        if self.aux and mi.is_spectral:
+            raise ValueError("gaussian_lit: 'aux' (albedo/normal channels) needs an RGB variant")
+
+    def aov_names(self):
+        return super().aov_names() + (["albedo.R", "albedo.G", "albedo.B", "normal.X", "normal.Y", "normal.Z"]
+                                      if self.aux else [])
 
     def gaussian_surface(self, si, ray, active):
         """Albedo (linear), transmittance, peak distance and camera-facing flat-axis normal
@@ -174,11 +188,16 @@ class GaussianLitIntegrator(GaussianRFIntegrator):
         L += β * self.shade_surface(scene, sampler, si, ended)
         L = dr.select(dr.isfinite(L), L, 0.0)
         aovs = []
+        surface = ended & si.is_valid()
         if self.with_aovs:
-            surface = ended & si.is_valid()
             a = dr.select(surface, 1.0, alpha)
             zz = z + dr.select(surface, β * (t_acc + si.t), 0.0)
             aovs = [a, dr.select(a > 0, zz / a, 0.0)]
+        if self.aux:  # what a denoiser needs: the first-hit albedo and normal, composited like the colour
+            rho = si.bsdf().eval_diffuse_reflectance(si, surface)
+            al = albedo + dr.select(surface, β * rho, 0.0)
+            nn = normal + dr.select(surface, β * si.n, 0.0)
+            aovs += [al[0], al[1], al[2], nn[0], nn[1], nn[2]]
         return L, mi.Bool(True), aovs, L
 
     def to_string(self):

@@ -59,6 +59,30 @@ def test_lit_human_receives_light(variant):
     assert img[..., 3].max() == pytest.approx(1.0) and img[..., :3].mean() > 0.05
 
 
+def _check_denoising(run, tmp_path):
+    """At 4 spp the denoised floor is >= 4x less noisy than the noisy render (error against 128
+    spp, on the flattest floor patches), and the silhouettes stay as sharp as at 128 spp."""
+    from mi_msdi.render.final import FinalOptions, render_final
+
+    opts = dict(camera="default", frames="0:1", count=1500, res=48, progress=False)
+    dn = render_final(FinalOptions(run, out=str(tmp_path / "dn"), spp=4, **opts), log=lambda m: None)
+    ref = render_final(FinalOptions(run, out=str(tmp_path / "ref"), spp=128, denoise=False, **opts), log=lambda m: None)
+    rgb = lambda p: np.stack([read_exr(p)[c] for c in "RGB"], -1)  # noqa: E731
+    a, n, r = (rgb(os.path.join(d, "view0", f)) for d, f in ((dn, "0000.exr"), (dn, "0000_noisy.exr"), (ref, "0000.exr")))
+    depth = read_exr(os.path.join(ref, "view0", "0000.exr"))["depth"]
+    flat = []
+    for y in range(24, 42, 6):  # the lower half: floor
+        for x in range(0, 42, 6):
+            win = (slice(y, y + 6), slice(x, x + 6))
+            if np.all(depth[win] > 0):
+                flat.append((r[win].std(), win))
+    wins = [w for _, w in sorted(flat, key=lambda t: t[0])[:4]]
+    noise = lambda img: np.mean([(img[w] - r[w]).std() for w in wins])  # noqa: E731
+    assert noise(n) >= 4 * noise(a), (noise(n), noise(a))
+    grad = lambda img: np.abs(np.diff(img.mean(-1), axis=1)).max()  # noqa: E731
+    assert grad(a) >= 0.7 * grad(r), (grad(a), grad(r))
+
+
 def test_final_render_of_a_run(tmp_path):
     from mi_msdi.optimise.generate import GenerateOptions, generate
     from mi_msdi.optimise.msdi import MSDIConfig
@@ -72,6 +96,7 @@ def test_final_render_of_a_run(tmp_path):
                                         count=1500, progress=False), log=lambda m: None)
         assert os.path.isfile(os.path.join(out, "view0", "0000.exr")) and os.path.isfile(os.path.join(out, "view0", "0002.png"))
     assert os.path.isfile(os.path.join(str(tmp_path / "default"), "view3", "0001.exr"))
+    _check_denoising(run, tmp_path)
     for v in range(4):  # every default view is lit and no emitter is in sight
         d = read_exr(os.path.join(str(tmp_path / "default"), f"view{v}", "0000.exr"))
         lum = np.stack([d[c] for c in "RGB"], -1) @ np.array([0.2126, 0.7152, 0.0722])

@@ -51,6 +51,7 @@ class FinalOptions:
     spectral: bool = False  # render in llvm_ad_spectral (RGB albedos upsampled to spectra)
     shutter: float = 0.0  # motion blur: open shutter as a fraction of the frame interval (0: off)
     blur_samples: int = 8  # time samples per frame when shutter > 0
+    denoise: bool = True  # Intel Open Image Denoise with albedo + normal (extra "denoise"); noisy EXR kept
     progress: bool = True
 
 
@@ -86,6 +87,27 @@ def studio(asset_dir: str, center=(0.0, 0.9, 0.0), radius: float = 2.0) -> dict:
                       "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [3.6, 4.0, 4.7]}}}
     shapes["sky"] = {"type": "constant", "radiance": {"type": "rgb", "value": [0.25, 0.3, 0.38]}}
     return shapes
+
+
+def _require_denoiser() -> None:
+    try:
+        import pyoidn  # noqa: F401
+    except ImportError:
+        raise ValueError("--denoise needs Intel Open Image Denoise: pip install 'mi_msdi[denoise]' (the pyoidn "
+                         "wheel bundles OIDN), or render with --no-denoise") from None
+
+
+def denoised(img: np.ndarray) -> np.ndarray:
+    """RGB + alpha + depth + albedo(3) + normal(3) (H,W,11) from ``gaussian_lit(aovs, aux)`` ->
+    (H,W,5): RGB denoised by OIDN's RT filter (HDR, albedo and normal as guides), alpha and depth
+    as rendered."""
+    import pyoidn
+
+    rgb = np.ascontiguousarray(np.maximum(img[..., :3], 0.0), np.float32)
+    albedo = np.ascontiguousarray(np.clip(img[..., 5:8], 0.0, 1.0), np.float32)
+    normal = np.ascontiguousarray(np.clip(img[..., 8:11], -1.0, 1.0), np.float32)
+    out = pyoidn.denoise(rgb, albedo, normal, hdr=True)
+    return np.concatenate([np.asarray(out, np.float32), img[..., 3:5]], -1)
 
 
 def cameras_for(kind: str, pelvis: np.ndarray, scene_points: np.ndarray, frames: list[int], res: int,
@@ -186,7 +208,10 @@ def _render_final(o: FinalOptions, log=print) -> str:
     cams = cameras_for(o.camera, pelvis, scene_pts, frames, o.res)
     lo, hi = scene_pts.min(0), scene_pts.max(0)
     shapes = studio(os.path.join(o.run, "assets"), center=0.5 * (lo + hi), radius=0.5 * float(np.linalg.norm(hi - lo)))
-    integrator = mi.load_dict({"type": "gaussian_lit", "aovs": True})
+    denoise = o.denoise and not o.spectral
+    if denoise:
+        _require_denoiser()
+    integrator = mi.load_dict({"type": "gaussian_lit", "aovs": True, "aux": denoise})
     videos: dict[int, list] = {}
     spp_each = max(1, o.spp // n_time)
     with tqdm(total=len(frames) * len(cams[0]), desc="final render", unit="img", disable=not o.progress) as bar:
@@ -216,6 +241,9 @@ def _render_final(o: FinalOptions, log=print) -> str:
                 img = acc[v] / n_time
                 if not np.all(np.isfinite(img)):
                     raise RuntimeError(f"frame {f}: the render holds NaN/inf")
+                if denoise:  # the noisy render stays beside the denoised one
+                    write_exr(os.path.join(out, f"view{v}", f"{f:04d}_noisy.exr"), img[..., :5])
+                    img = denoised(img)
                 write_exr(os.path.join(out, f"view{v}", f"{f:04d}.exr"), img)
                 write_png(os.path.join(out, f"view{v}", f"{f:04d}.png"), img[..., :3], o.exposure, o.view)
                 videos.setdefault(v, []).append(img[..., :3])
