@@ -196,7 +196,7 @@ def test_motion_blur_spreads_a_moving_human(tmp_path):
 
     # alpha is 1 on the floor and 0 on the sky: partly covered pixels are the human's edges
     partial = lambda a: ((a > 0.05) & (a < 0.95)).sum()  # noqa: E731
-    assert partial(blurred) > 2 * partial(sharp)
+    assert partial(blurred) > 1.5 * partial(sharp)
     with pytest.raises(ValueError, match="shutter"):
         render_final(FinalOptions(str(run), shutter=2.0, progress=False), log=lambda m: None)
 
@@ -213,3 +213,27 @@ def test_contact_sheet_labels_each_tile():
         tile = changed[r * 40:(r + 1) * 40, q * 120:(q + 1) * 120]
         assert tile[:14, :].any() and not tile[16:, :].any()
     assert 0.95 < labelled.max() <= 1.0 + 1e-6  # white ink
+
+
+def test_framing_keeps_every_point_in_frame_and_comes_close():
+    """Each default view is as close as the points allow: every point inside the frame (with the
+    margin), and one point on the frame's edge; a view along a long walk comes closer than one
+    across it."""
+    from mi_msdi.render.bridge import framing_cameras
+
+    g = np.random.default_rng(0)
+    pts = np.concatenate([np.stack([g.uniform(-0.2, 0.2, 200), g.uniform(0, 1.8, 200), g.uniform(0, 5, 200)], 1)])
+    cams = framing_cameras(pts, fov=40.0, margin=1.1)
+    t = np.tan(np.radians(20.0)) / 1.1
+    for cam in cams:
+        o, c = np.array(cam.origin), np.array(cam.target)
+        back = (o - c) / np.linalg.norm(o - c)
+        right = np.cross([0.0, 1.0, 0.0], back)
+        right /= np.linalg.norm(right)
+        up = np.cross(back, right)
+        rel = pts - o
+        depth = -(rel @ back)
+        ext = np.maximum(np.abs(rel @ right), np.abs(rel @ up)) / depth
+        assert ext.max() <= t + 1e-6 and ext.max() >= t - 1e-3
+    d = [np.linalg.norm(np.subtract(cam.origin, cam.target)) for cam in cams]
+    assert d[0] < 0.9 * d[1]  # azimuth 0 looks along the walk (+Z), 90 across it

@@ -61,14 +61,29 @@ def orbit_cameras(center, radius: float, elevation_deg: float = 15.0, azimuths_d
     return cams
 
 
-def framing_cameras(points: np.ndarray, fov: float = 40.0, margin: float = 1.15, **kw) -> list[Camera]:
-    """The 4 default views (azimuth 0/90/180/270, elevation 15) framing a set of points."""
+def framing_cameras(points: np.ndarray, fov: float = 40.0, margin: float = 1.1, elevation_deg: float = 15.0,
+                    azimuths_deg=(0, 90, 180, 270), **kw) -> list[Camera]:
+    """The default views (azimuths 0/90/180/270, elevation 15°), each as close as it can be while
+    every point projects inside the frame with ``margin`` (a pinhole looking at the points'
+    bounding-box centre, square film, ``fov`` along x): a view along a long walk comes closer
+    than one across it, instead of all backing off to the bounding sphere."""
     pts = np.asarray(points, np.float64).reshape(-1, 3)
     lo, hi = pts.min(0), pts.max(0)
     center = 0.5 * (lo + hi)
-    radius_obj = 0.5 * np.linalg.norm(hi - lo)
-    dist = margin * radius_obj / np.tan(np.radians(fov) / 2) + 1e-3
-    return orbit_cameras(center, dist, fov=fov, **kw)
+    t = np.tan(np.radians(fov) / 2) / margin
+    el = np.radians(elevation_deg)
+    cams = []
+    for az in azimuths_deg:
+        a = np.radians(az)
+        back = np.array([np.cos(el) * np.sin(a), np.sin(el), np.cos(el) * np.cos(a)])  # toward the camera
+        right = np.cross([0.0, 1.0, 0.0], back)
+        right /= np.linalg.norm(right)
+        up = np.cross(back, right)
+        rel = pts - center
+        x, y, z = rel @ right, rel @ up, rel @ back
+        dist = float(np.max(z + np.maximum(np.abs(x), np.abs(y)) / t)) + 1e-3  # every point: |x|/(D - z) <= t
+        cams.append(Camera(tuple(center + dist * back), tuple(center), fov=fov, **kw))
+    return cams
 
 
 class _RenderOp(dr.CustomOp):
