@@ -9,7 +9,7 @@ setup:
 	@bash scripts/setup.sh
 
 demo: setup
-	$(VENV)/bin/mi-msdi generate "walk four meters toward a table two meters away" --out out/demo --overwrite
+	$(VENV)/bin/mi-msdi generate "walk four meters toward a table two meters away" --out out/demo --overwrite --render-every 2
 
 test: setup
 	$(PY) -m pytest -m "not slow" -q
