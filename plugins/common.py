@@ -8,13 +8,14 @@ ray origin the reference lands far off and float32 cancellation follows (half th
 on the shape's hit for anything but *which* Gaussian comes next:
 
 - Scenes built by mi_msdi (:func:`mi_msdi.render.convert.ellipsoids_dict`, ``gaussian_human``)
-  give the BVH a **candidate shell**: a sphere per Gaussian, radius ``1.25 · extent · max σ``, that
+  give the BVH a **candidate shell**: a sphere per Gaussian, radius ``1.1 · extent · max σ``, that
   contains the Gaussian's true shell with a margin, and store the Gaussian itself in the
   per-primitive attribute ``gaussians`` (centre, σ, quaternion xyzw, extent: 11 floats). Spheres
   make the whitened ray direction the same along every axis, and rays are traced with their
   direction scaled to the scene's typical candidate radius (:func:`ray_scale`), which puts the
   buggy reference point near the true one: in a float32 emulation of the routine, no ray through
-  a true shell misses its candidate for σ 4 mm–5 cm at 1–10 m.
+  a true shell misses its candidate for σ 4 mm–5 cm at 1–5 m (3 % for σ = 4 mm at 10 m). Spheres
+  are needed: candidates shaped like the Gaussians keep 16–38 % misses even at an axis ratio of 2.
 - The contribution is then evaluated exactly from the attribute (:func:`gaussian_alpha`):
   the density peak along the ray and a kernel that reaches 0 at the shell, so a candidate the ray
   crosses outside the true shell contributes nothing, continuously.

@@ -92,7 +92,7 @@ def _render(shapes, spp=16, **integ):
 
 
 def test_mesh_in_front_occludes_gaussian(variant):
-    """A wall in front of the Gaussian's candidate sphere (radius 1.25 x 3 sigma = 0.94) hides it."""
+    """A wall in front of the Gaussian's candidate sphere (radius 1.1 x 3 sigma = 0.83) hides it."""
     img = _render({"wall": _wall(1.0, [0.1, 0.9, 0.1]), "g": _blob(0.0, [1.0, 0.0, 0.0])})
     c = img[16, 16]
     assert c[1] > 0.5 and c[0] < 0.2  # the green wall hides the red Gaussian
