@@ -192,6 +192,19 @@ def test_clip_embedding_equals_openai_encode_text(clip_file, clip_encoder):
     assert e.shape == (2, 512) and (e.double() - ref).abs().max() < 1e-5
 
 
+@pytest.mark.slow
+def test_full_size_vit_b32_text_tower(tmp_path):
+    """The real ViT-B/32 text-tower sizes (width 512, 12 layers, 8 heads; ~63 M parameters, a
+    250 MB file): loaded with the sizes read from the tensors, equal to encode_text."""
+    st = random_clip_state(width=512, layers=12)
+    path = tmp_path / "ViT-B-32.pt"
+    torch.save(st, path)
+    enc = CLIPEncoder(str(path))
+    assert enc.model.config.num_attention_heads == 8 and enc.model.config.num_hidden_layers == 12
+    texts = ["a person walks forward", "a person sits down on a chair"]
+    assert (enc(texts).double() - reference_encode_text(st, enc.tokenize(texts))).abs().max() < 1e-4
+
+
 def test_clip_embedding_equals_open_clips_own(tmp_path):
     """Where open_clip imports (it needs a torchvision that loads against this torch; the CPU
     machines here only reach CUDA torchvision wheels, so this is skipped there), our encoder on
