@@ -242,7 +242,7 @@ def cmd_render(args) -> int:
                                   spp=args.spp or 64, res=args.res, camera=args.camera, view=args.view or "filmic",
                                   exposure=args.exposure, frames=args.frames, count=args.count,
                                   spectral=args.spectral, shutter=args.shutter, blur_samples=args.blur_samples,
-                                  denoise=args.denoise))
+                                  denoise=args.denoise, env=args.env))
         return 0
     if not os.path.isfile(args.scene):
         raise CLIError(f"{args.scene}: scene file not found")
@@ -524,6 +524,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--shutter", type=_float_in(0, 1), default=0.0,
                    help="motion blur: open shutter as a fraction of the frame interval, e.g. 0.5 (final renders; 0: off)")
     r.add_argument("--blur-samples", type=POSITIVE, default=8, help="time samples per frame with --shutter (final renders)")
+    r.add_argument("--env", default=None, metavar="MAP.exr",
+                   help="final renders: a lat-long HDR environment map lights the scene (default: the studio's sky)")
     r.add_argument("--denoise", action=argparse.BooleanOptionalAction, default=True,
                    help="final renders: Intel Open Image Denoise guided by albedo and normal (the noisy EXR is kept "
                         "as NNNN_noisy.exr; needs the 'denoise' extra; not in --spectral)")

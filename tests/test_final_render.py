@@ -97,6 +97,15 @@ def test_final_render_of_a_run(tmp_path):
         assert os.path.isfile(os.path.join(out, "view0", "0000.exr")) and os.path.isfile(os.path.join(out, "view0", "0002.png"))
     assert os.path.isfile(os.path.join(str(tmp_path / "default"), "view3", "0001.exr"))
     _check_denoising(run, tmp_path)
+    # an HDR environment map instead of the sky: a bright warm map makes the frame warmer
+    env = np.ones((16, 32, 3), np.float32) * np.array([3.0, 1.5, 0.5], np.float32)
+    write_exr(str(tmp_path / "env.exr"), env)
+    warm = render_final(FinalOptions(run, out=str(tmp_path / "env"), spp=4, res=24, frames="0:1", count=500, progress=False,
+                                     env=str(tmp_path / "env.exr"), denoise=False), log=lambda m: None)
+    w = read_exr(os.path.join(warm, "view0", "0000.exr"))
+    assert w["R"].mean() > 1.5 * w["B"].mean()
+    with pytest.raises(FileNotFoundError, match="--env"):
+        render_final(FinalOptions(run, out=str(tmp_path / "x"), env=str(tmp_path / "none.exr"), progress=False))
     for v in range(4):  # every default view is lit and no emitter is in sight
         d = read_exr(os.path.join(str(tmp_path / "default"), f"view{v}", "0000.exr"))
         lum = np.stack([d[c] for c in "RGB"], -1) @ np.array([0.2126, 0.7152, 0.0722])

@@ -52,15 +52,17 @@ class FinalOptions:
     shutter: float = 0.0  # motion blur: open shutter as a fraction of the frame interval (0: off)
     blur_samples: int = 8  # time samples per frame when shutter > 0
     denoise: bool = True  # Intel Open Image Denoise with albedo + normal (extra "denoise"); noisy EXR kept
+    env: str | None = None  # an HDR environment map (EXR/HDR, lat-long) instead of the studio's sky
     progress: bool = True
 
 
-def studio(asset_dir: str, center=(0.0, 0.9, 0.0), radius: float = 2.0) -> dict:
+def studio(asset_dir: str, center=(0.0, 0.9, 0.0), radius: float = 2.0, env: str | None = None) -> dict:
     """Floor, object meshes found in ``asset_dir``, key + fill area lights and a sky, laid out
     around the scene's bounding sphere (``center``, ``radius``): the lights hang 4 radii above it,
     outside the view of every default, turntable and follow camera (those look at most ~35° up),
     sized and bright in proportion so that the light on the scene does not depend on its size;
-    the floor reaches 40 radii, so no edge shows below the horizon."""
+    the floor reaches 40 radii, so no edge shows below the horizon. ``env``: a lat-long HDR map
+    (Mitsuba's ``envmap``, Y up) lights and backs the scene instead of the constant sky."""
     from ..assets.objects import FURNITURE
 
     c = np.asarray(center, np.float64)
@@ -85,7 +87,12 @@ def studio(asset_dir: str, center=(0.0, 0.9, 0.0), radius: float = 2.0) -> dict:
                      "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [14.0, 13.2, 12.4]}}}
     shapes["fill"] = {"type": "rectangle", "to_world": panel([-1.8, 4.0, -0.6], 0.9),
                       "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [3.6, 4.0, 4.7]}}}
-    shapes["sky"] = {"type": "constant", "radiance": {"type": "rgb", "value": [0.25, 0.3, 0.38]}}
+    if env is not None:
+        if not os.path.isfile(env):
+            raise FileNotFoundError(f"--env {env}: environment map not found (give a lat-long .exr or .hdr)")
+        shapes["sky"] = {"type": "envmap", "filename": os.path.abspath(env)}
+    else:
+        shapes["sky"] = {"type": "constant", "radiance": {"type": "rgb", "value": [0.25, 0.3, 0.38]}}
     return shapes
 
 
@@ -207,7 +214,8 @@ def _render_final(o: FinalOptions, log=print) -> str:
     scene_pts = np.concatenate(pts)
     cams = cameras_for(o.camera, pelvis, scene_pts, frames, o.res)
     lo, hi = scene_pts.min(0), scene_pts.max(0)
-    shapes = studio(os.path.join(o.run, "assets"), center=0.5 * (lo + hi), radius=0.5 * float(np.linalg.norm(hi - lo)))
+    shapes = studio(os.path.join(o.run, "assets"), center=0.5 * (lo + hi), radius=0.5 * float(np.linalg.norm(hi - lo)),
+                    env=o.env)
     denoise = o.denoise and not o.spectral
     if denoise:
         _require_denoiser()
