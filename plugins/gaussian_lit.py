@@ -106,7 +106,7 @@ class GaussianLitIntegrator(GaussianRFIntegrator):
 
         return dr.dispatch(si.shape, gather, si, ray, active)
 
-    def lambert(self, scene, sampler, p, n, albedo, wavelengths, active):
+    def lambert(self, scene, sampler, p, n, albedo, wavelengths, active, lam=None):
         """Direct + environment light on a Lambertian point p with normal n, through Gaussians."""
         it = dr.zeros(mi.SurfaceInteraction3f)
         it.wavelengths = wavelengths  # emitters are evaluated at the camera ray's wavelengths
@@ -123,14 +123,14 @@ class GaussianLitIntegrator(GaussianRFIntegrator):
             cos = dr.maximum(dr.dot(n, ds.d), 0.0)
             ray = mi.Ray3f(it.p, ds.d)
             ray.maxt = dr.select(dr.isinf(ds.dist), dr.inf, ds.dist * (1.0 - mi.math.ShadowEpsilon))
-            vis = self.shadow_transmittance(scene, ray, lit & (cos > 0))
+            vis = self.shadow_transmittance(scene, ray, lit & (cos > 0), lam)
             L += dr.select(lit, albedo * dr.inv_pi * cos * w * vis, 0.0)
         env = scene.environment()
         if env is not None and self.ambient_samples > 0:
             for _ in range(self.ambient_samples):
                 local = mi.warp.square_to_cosine_hemisphere(sampler.next_2d(active))
                 d = mi.Frame3f(n).to_world(local)
-                T, last, blocked = self.march(scene, mi.Ray3f(it.p, d), active)
+                T, last, blocked = self.march(scene, mi.Ray3f(it.p, d), active, lam)
                 si_e = dr.zeros(mi.SurfaceInteraction3f)
                 si_e.wi = -d
                 si_e.wavelengths = wavelengths
@@ -183,9 +183,10 @@ class GaussianLitIntegrator(GaussianRFIntegrator):
         o = ray.o - ray.d * t_acc  # the camera-ray origin
         p = o + ray.d * (z / dr.maximum(alpha, 1e-6))
         n = dr.normalize(normal)
-        L = dr.select(has, self.lambert(scene, sampler, p, n, albedo / dr.maximum(alpha, 1e-6), ray.wavelengths, has) * alpha, 0.0)
-        si = self.surface_hit(scene, ray, ended)
-        L += β * self.shade_surface(scene, sampler, si, ended)
+        L = dr.select(has, self.lambert(scene, sampler, p, n, albedo / dr.maximum(alpha, 1e-6), ray.wavelengths, has,
+                                        lam) * alpha, 0.0)
+        si = self.surface_hit(scene, ray, ended, lam)
+        L += β * self.shade_surface(scene, sampler, si, ended, lam)
         L = dr.select(dr.isfinite(L), L, 0.0)
         aovs = []
         surface = ended & si.is_valid()

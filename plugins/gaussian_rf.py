@@ -182,11 +182,11 @@ class GaussianRFIntegrator(RBIntegrator):
         """How far past a hit the ray continues."""
         return mi.Float(VOLPRIM_RESTART) if self.volprim else restart_offset(p)
 
-    def surface_hit(self, scene, ray, active):
+    def surface_hit(self, scene, ray, active, lam=None):
         """Where ``ray`` (unit direction) meets the scene, found with the compositing loop's
         scaled direction (a unit one lets Mitsuba's ellipsoid test report a shell the loop did
-        not see), with ``t`` and ``wi`` for the unit direction."""
-        lam = self.ray_scale(scene)
+        not see), with ``t`` and ``wi`` for the unit direction. ``lam``: the trace's ray scale."""
+        lam = self.ray_scale(scene) if lam is None else lam
         scaled = mi.Ray3f(ray)
         scaled.d = ray.d * lam
         scaled.maxt = ray.maxt / lam
@@ -218,13 +218,13 @@ class GaussianRFIntegrator(RBIntegrator):
         return dr.dispatch(si.shape, gather, si, o, d, active, basis)
 
     @dr.syntax
-    def march(self, scene: mi.Scene, ray: mi.Ray3f, active: mi.Bool):
+    def march(self, scene: mi.Scene, ray: mi.Ray3f, active: mi.Bool, lam=None):
         """Walk a ray (unit direction) through the Gaussians up to ``ray.maxt``.
 
         Returns the Gaussians' transmittance (grey), the ray restarted at its last origin
         (re-intersect it to get what stopped it) and whether a surface stopped it."""
         d = mi.Vector3f(ray.d)
-        lam = self.ray_scale(scene)
+        lam = self.ray_scale(scene) if lam is None else lam
         bvh = mi.Ray3f(ray.o, d * lam, ray.maxt / lam)  # see common.py
         active = mi.Bool(active)
         T = mi.Float(1.0)
@@ -251,12 +251,12 @@ class GaussianRFIntegrator(RBIntegrator):
         out.o, out.maxt = bvh.o, bvh.maxt * lam
         return T, out, blocked
 
-    def shadow_transmittance(self, scene: mi.Scene, ray: mi.Ray3f, active: mi.Bool) -> mi.Float:
+    def shadow_transmittance(self, scene: mi.Scene, ray: mi.Ray3f, active: mi.Bool, lam=None) -> mi.Float:
         """Visibility along a shadow ray: the Gaussians' transmittance, 0 if a surface blocks."""
-        T, _, blocked = self.march(scene, ray, active)
+        T, _, blocked = self.march(scene, ray, active, lam)
         return dr.select(blocked, 0.0, T)
 
-    def shade_surface(self, scene, sampler, si, active):
+    def shade_surface(self, scene, sampler, si, active, lam=None):
         """Emission plus direct illumination at a surface hit (or the environment on a miss).
 
         Direct light: one sample of *every* emitter, combined by the power heuristic with one
@@ -285,15 +285,15 @@ class GaussianRFIntegrator(RBIntegrator):
                 with dr.suspend_grad():
                     sray = si.spawn_ray(ds.d)
                     sray.maxt = dr.select(dr.isinf(ds.dist), dr.inf, ds.dist * (1.0 - mi.math.ShadowEpsilon))
-                    vis = self.shadow_transmittance(scene, sray, lit)
+                    vis = self.shadow_transmittance(scene, sray, lit, lam)
             L += dr.select(lit, f * w * vis * mis, 0.0)
         if any_smooth:  # BSDF sampling toward environment / area lights
             bs, fw = bsdf.sample(ctx, si, sampler.next_1d(on_surface), sampler.next_2d(on_surface), on_surface)
             ok = on_surface & (bs.pdf > 0)
             with dr.suspend_grad():
                 bray = si.spawn_ray(si.to_world(bs.wo))
-                T, bray, _ = self.march(scene, bray, ok) if self.shadows else (mi.Float(1.0), bray, mi.Bool(False))
-                si_e = self.surface_hit(scene, bray, ok)
+                T, bray, _ = self.march(scene, bray, ok, lam) if self.shadows else (mi.Float(1.0), bray, mi.Bool(False))
+                si_e = self.surface_hit(scene, bray, ok, lam)
                 em_hit = si_e.emitter(scene, ok)
                 Le = em_hit.eval(si_e, ok)
                 ds = mi.DirectionSample3f(scene, si_e, si)
@@ -399,11 +399,11 @@ class GaussianRFIntegrator(RBIntegrator):
         surface = mi.Bool(False)
         t_surface = mi.Float(0.0)
         if shade_end:
-            si = self.surface_hit(scene, mi.Ray3f(ray.o, d0, ray.time, ray.wavelengths), ended)
+            si = self.surface_hit(scene, mi.Ray3f(ray.o, d0, ray.time, ray.wavelengths), ended, lam)
             surface = ended & si.is_valid()
             t_surface = si.t
             with dr.resume_grad(when=not primal):
-                Ls = β * self.shade_surface(scene, sampler, si, ended)
+                Ls = β * self.shade_surface(scene, sampler, si, ended, lam)
                 Ls = dr.select(ended & dr.isfinite(Ls), Ls, 0.0)
                 if primal:
                     L += Ls
