@@ -363,3 +363,18 @@ def test_cli_generate_on_official_files(tmp_path, official, clip_file):
 
     assert abs(m["plausibility"] - float(pose_kl(torch.as_tensor(X), load_vposer()).mean())) < 1e-3
     assert load_motion(str(out / "motion.npz")).X.shape[0] == m["frames"]
+
+
+def test_eval_suite_runs_on_official_files(tmp_path, official, clip_file):
+    """`mi-msdi eval --suite` hands the official prior to every run (one prompt, one variant)."""
+    from mi_msdi.metrics.suite import run_suite
+    from mi_msdi.optimise.generate import GenerateOptions
+    from mi_msdi.optimise.msdi import MSDIConfig
+
+    base = GenerateOptions("", res=16, spp=1, count=400, render_every=40, msdi=MSDIConfig(iterations=2),
+                           prior=official, text_encoder=f"clip:{clip_file}", humanml3d_stats=HML)
+    rows = run_suite(str(tmp_path / "suite"), base, prompts=[("walk two meters forward", "box")],
+                     variants={"MSDI": {}}, log=lambda *_: None)
+    assert len(rows) == 1 and np.isfinite(rows[0]["plausibility"])
+    run = json.load(open(tmp_path / "suite" / "00" / "MSDI" / "run.json"))
+    assert "model000000100.pt" in json.dumps(run)  # the official checkpoint was used
