@@ -246,3 +246,22 @@ def test_framing_keeps_every_point_in_frame_and_comes_close():
         assert ext.max() <= t + 1e-6 and ext.max() >= t - 1e-3
     d = [np.linalg.norm(np.subtract(cam.origin, cam.target)) for cam in cams]
     assert d[0] < 0.9 * d[1]  # azimuth 0 looks along the walk (+Z), 90 across it
+
+
+def test_turntable_keeps_the_scene_in_frame_all_round():
+    from mi_msdi.render.final import cameras_for
+
+    g = np.random.default_rng(1)
+    pts = np.stack([g.uniform(-0.3, 0.3, 300), g.uniform(0, 1.8, 300), g.uniform(0, 5, 300)], 1)
+    frames = list(range(24))
+    cams = cameras_for("turntable", pts[:24], pts, frames, 64)
+    t = np.tan(np.radians(20.0))
+    for (cam,) in cams:
+        o, c = np.array(cam.origin), np.array(cam.target)
+        back = (o - c) / np.linalg.norm(o - c)
+        right = np.cross([0.0, 1.0, 0.0], back)
+        right /= np.linalg.norm(right)
+        up = np.cross(back, right)
+        rel = pts - o
+        ext = np.maximum(np.abs(rel @ right), np.abs(rel @ up)) / -(rel @ back)
+        assert ext.max() <= t

@@ -126,7 +126,10 @@ def cameras_for(kind: str, pelvis: np.ndarray, scene_points: np.ndarray, frames:
     if kind == "default":
         return [base for _ in frames]
     center = np.asarray(base[0].target)
-    radius = float(np.linalg.norm(np.asarray(base[0].origin) - center))
+    # the turntable's radius: the farthest of the tight framings all round (every 15°), so that
+    # the scene stays in frame at every azimuth
+    ring = framing_cameras(scene_points, width=res, height=res, azimuths_deg=range(0, 360, 15))
+    radius = max(float(np.linalg.norm(np.asarray(c.origin) - center)) for c in ring)
     out = []
     for k, f in enumerate(frames):
         if kind == "turntable":
