@@ -24,6 +24,7 @@ import mitsuba as mi  # noqa: E402
 
 import mi_msdi  # noqa: E402,F401
 from gaussian_reference import composite  # noqa: E402
+from mi_msdi.plugins.common import ray_scale, restart_offset  # noqa: E402
 from mi_msdi.render.convert import ellipsoids_dict  # noqa: E402
 from test_exact_gaussians import as_cloud, make_cloud, psnr, rays_toward, trace  # noqa: E402
 
@@ -96,6 +97,45 @@ def human_fd() -> None:
         print(f"| {name} | {ad[i].item():.2f} | " + " | ".join(f"{v:.2f}" for v in fd) + " |", flush=True)
 
 
+def candidate_hits() -> None:
+    """BVH hits per ray through the procedural human (rest pose from 3 m, 128² parallel rays, every
+    hit counted, no early stop): candidate spheres against Mitsuba's plain ellipsoids."""
+    import drjit as dr
+
+    from mi_msdi.assets.gaussians import GaussianCloud
+    from mi_msdi.assets.human import GaussianHuman
+    from mi_msdi.body.models import MannequinBody
+    from mi_msdi.body.motion import Motion
+    body = MannequinBody()
+    human = GaussianHuman.create("procedural", body, count=20000, seed=0)
+    m, q, s = human.pose(Motion.rest(1, transl=(0.0, body.floor_offset(), 0.0)).X)
+    cloud = GaussianCloud(m[0], q[0], s[0], human.cloud.opacities, human.cloud.sh)
+
+    @dr.syntax
+    def count(scene, ray, lam, exact):
+        d = mi.Vector3f(ray.d)
+        ray = mi.Ray3f(ray.o, d * lam)
+        active, n = mi.Bool(True), mi.UInt32(0)
+        while active:
+            si = scene.ray_intersect(ray, ray_flags=mi.RayFlags.Minimal, coherent=False, active=active)
+            hit = active & si.is_valid()
+            n[hit] += 1
+            ray.o[hit] = si.p + d * (restart_offset(si.p) if exact else mi.Float(1e-4))
+            active &= hit & (n < 400)
+        return n
+
+    W = 128
+    xs, ys = np.meshgrid(np.linspace(-0.5, 0.5, W), np.linspace(0.1, 1.9, W))
+    f = lambda a: mi.Float(np.ascontiguousarray(a, np.float32).ravel())  # noqa: E731
+    ray = mi.Ray3f(mi.Point3f(f(xs), f(ys), f(np.full(W * W, 3.0))), mi.Vector3f(0.0, 0.0, -1.0))
+    print(f"\nσ per axis (median, sorted): {np.round(np.median(np.sort(s[0].numpy(), 1), 0) * 1000, 1)} mm")
+    print("| BVH | hits per ray through the body |\n|---|---:|")
+    for name, exact in (("candidate spheres (exact path)", True), ("plain ellipsoids", False)):
+        scene = mi.load_dict({"type": "scene", "g": ellipsoids_dict(cloud, exact=exact)})
+        n = np.array(count(scene, ray, ray_scale(scene) if exact else mi.Float(1.0), exact))
+        print(f"| {name} | {n[n > 0].mean():.1f} |", flush=True)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rays", type=int, default=6000)
@@ -105,6 +145,7 @@ def main(argv=None) -> int:
     flicker(args.rays)
     if not args.skip_fd:
         human_fd()
+    candidate_hits()
     return 0
 
 

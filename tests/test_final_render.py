@@ -224,6 +224,18 @@ def test_contact_sheet_labels_each_tile():
     assert 0.95 < labelled.max() <= 1.0 + 1e-6  # white ink
 
 
+def _frame_extent(cam, pts) -> float:
+    """Largest |x|/z or |y|/z of points seen from a look-at pinhole (Y up): <= tan(fov/2) means
+    every point is inside the square frame."""
+    o, c = np.array(cam.origin), np.array(cam.target)
+    back = (o - c) / np.linalg.norm(o - c)
+    right = np.cross([0.0, 1.0, 0.0], back)
+    right /= np.linalg.norm(right)
+    up = np.cross(back, right)
+    rel = pts - o
+    return float((np.maximum(np.abs(rel @ right), np.abs(rel @ up)) / -(rel @ back)).max())
+
+
 def test_framing_keeps_every_point_in_frame_and_comes_close():
     """Each default view is as close as the points allow: every point inside the frame (with the
     margin), and one point on the frame's edge; a view along a long walk comes closer than one
@@ -235,15 +247,8 @@ def test_framing_keeps_every_point_in_frame_and_comes_close():
     cams = framing_cameras(pts, fov=40.0, margin=1.1)
     t = np.tan(np.radians(20.0)) / 1.1
     for cam in cams:
-        o, c = np.array(cam.origin), np.array(cam.target)
-        back = (o - c) / np.linalg.norm(o - c)
-        right = np.cross([0.0, 1.0, 0.0], back)
-        right /= np.linalg.norm(right)
-        up = np.cross(back, right)
-        rel = pts - o
-        depth = -(rel @ back)
-        ext = np.maximum(np.abs(rel @ right), np.abs(rel @ up)) / depth
-        assert ext.max() <= t + 1e-6 and ext.max() >= t - 1e-3
+        ext = _frame_extent(cam, pts)
+        assert t - 1e-3 <= ext <= t + 1e-6
     d = [np.linalg.norm(np.subtract(cam.origin, cam.target)) for cam in cams]
     assert d[0] < 0.9 * d[1]  # azimuth 0 looks along the walk (+Z), 90 across it
 
@@ -257,11 +262,4 @@ def test_turntable_keeps_the_scene_in_frame_all_round():
     cams = cameras_for("turntable", pts[:24], pts, frames, 64)
     t = np.tan(np.radians(20.0))
     for (cam,) in cams:
-        o, c = np.array(cam.origin), np.array(cam.target)
-        back = (o - c) / np.linalg.norm(o - c)
-        right = np.cross([0.0, 1.0, 0.0], back)
-        right /= np.linalg.norm(right)
-        up = np.cross(back, right)
-        rel = pts - o
-        ext = np.maximum(np.abs(rel @ right), np.abs(rel @ up)) / -(rel @ back)
-        assert ext.max() <= t
+        assert _frame_extent(cam, pts) <= t
