@@ -64,7 +64,8 @@ def human_fd() -> None:
     from mi_msdi.assets.human import GaussianHuman
     from mi_msdi.body.models import MannequinBody
     from mi_msdi.body.motion import Motion
-    from mi_msdi.render.bridge import Camera, GaussianRenderer
+    from mi_msdi.render.bridge import GaussianRenderer
+    from mi_msdi.render.cameras import Camera
 
     body = MannequinBody()
     human = GaussianHuman.create("procedural", body, count=5000, seed=0)

@@ -86,6 +86,18 @@ def _frames_spec(text: str) -> str:
     return text
 
 
+def _aspect(text: str) -> float:
+    from .render.cameras import parse_aspect
+
+    try:
+        return parse_aspect(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e).split(": ", 1)[1]) from None
+
+
+ASPECT_HELP = "film width:height, e.g. 16:9 (default) or 1:1; --res is the width in pixels"
+
+
 def _object_spec(text: str) -> str:
     kind, at, pos = text.partition("@")
     if not kind or (at and not pos):
@@ -190,6 +202,7 @@ def cmd_demo(args) -> int:
     from .assets.objects import procedural_object
     from .body.models import load_body
     from .body.motion import save_motion
+    from .render.cameras import film_size
     from .render.images import contact_sheet, write_exr, write_png, write_video
     from .render.scene import SceneSpec, build_renderer
 
@@ -203,7 +216,8 @@ def cmd_demo(args) -> int:
     save_motion(motion, os.path.join(out, "motion.npz"))
     with torch.no_grad():
         means, quats, scales = human.pose(motion.X)
-    spec = SceneSpec(human.posed_cloud(motion.X[0]).detach(), [table], width=args.res, height=args.res, spp=args.spp)
+    width, height = film_size(args.res, args.aspect)
+    spec = SceneSpec(human.posed_cloud(motion.X[0]).detach(), [table], width=width, height=height, spp=args.spp)
     renderer = build_renderer(spec, os.path.join(out, "assets"), frame_points=means.reshape(-1, 3).numpy())
     views: list[list[np.ndarray]] = [[] for _ in renderer.cameras]
     with tqdm(total=args.frames * len(views), desc="rendering", unit="img", disable=args.quiet) as bar:
@@ -239,7 +253,7 @@ def cmd_render(args) -> int:
         from .render.final import FinalOptions, render_final
 
         render_final(FinalOptions(args.scene, out=args.out if args.out != "render.exr" else None,
-                                  spp=args.spp or 64, res=args.res, camera=args.camera, view=args.view or "filmic",
+                                  spp=args.spp or 64, res=args.res, aspect=args.aspect, camera=args.camera, view=args.view or "filmic",
                                   exposure=args.exposure, frames=args.frames, count=args.count,
                                   spectral=args.spectral, shutter=args.shutter, blur_samples=args.blur_samples,
                                   denoise=args.denoise, env=args.env))
@@ -343,7 +357,7 @@ def cmd_generate(args) -> int:
                              smplx=args.smplx, prior=args.prior, text_encoder=args.text_encoder,
                              humanml3d_stats=args.humanml3d_stats, vposer=args.vposer,
                              llm=LLMConfig.from_env(base_url=args.llm_url, allow_fallback=args.fallback),
-                             msdi=cfg, prior_only=args.prior_only, footsteps=not args.no_footsteps, res=args.res, spp=args.spp, count=args.count,
+                             msdi=cfg, prior_only=args.prior_only, footsteps=not args.no_footsteps, res=args.res, aspect=args.aspect, spp=args.spp, count=args.count,
                              render_every=args.render_every, seed=args.seed, resume=args.resume,
                              overwrite=args.overwrite, progress=not args.quiet))
     return 0
@@ -358,7 +372,7 @@ def cmd_eval(args) -> int:
     if args.suite:
         from .metrics.suite import run_suite
 
-        base = GenerateOptions("", res=args.res, spp=1, count=args.count, render_every=args.render_every,
+        base = GenerateOptions("", res=args.res, aspect=args.aspect, spp=1, count=args.count, render_every=args.render_every,
                                msdi=MSDIConfig(iterations=args.iterations), prior=args.prior,
                                text_encoder=args.text_encoder, humanml3d_stats=args.humanml3d_stats,
                                vposer=args.vposer)
@@ -499,6 +513,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--out", default="out/demo")
     d.add_argument("--frames", type=POSITIVE, default=24)
     d.add_argument("--res", type=RES, default=256)
+    d.add_argument("--aspect", type=_aspect, default="16:9", help=ASPECT_HELP)
     d.add_argument("--spp", type=POSITIVE, default=4)
     d.add_argument("--count", type=POSITIVE, default=30000, help="Gaussians of the procedural human")
     d.add_argument("--body", default="mannequin", help="'mannequin' or an SMPL-X model file/folder")
@@ -519,7 +534,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="view transform of PNG/MP4 (default: filmic for --final, srgb otherwise)")
     r.add_argument("--exposure", type=_float_in(-20, 20), default=0.0, help="exposure in stops")
     r.add_argument("--frames", type=_frames_spec, default="all", help="'all' or START:STOP:STEP (final renders)")
-    r.add_argument("--res", type=RES, default=384)
+    r.add_argument("--res", type=RES, default=384, help="final renders: film width in pixels")
+    r.add_argument("--aspect", type=_aspect, default="16:9", help="final renders: " + ASPECT_HELP)
     r.add_argument("--spectral", action="store_true", help="final render in the llvm_ad_spectral variant")
     r.add_argument("--shutter", type=_float_in(0, 1), default=0.0,
                    help="motion blur: open shutter as a fraction of the frame interval, e.g. 0.5 (final renders; 0: off)")
@@ -560,8 +576,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--prior-only", action="store_true", help="the raw coarse sample, no optimisation")
     g.add_argument("--no-footsteps", action="store_true",
                    help="no footstep plan: the prior alone decides when and where the feet step")
-    g.add_argument("--res", type=RES, default=256)
-    g.add_argument("--spp", type=POSITIVE, default=2)
+    g.add_argument("--res", type=RES, default=256, help="preview film width in pixels")
+    g.add_argument("--aspect", type=_aspect, default="16:9", help=ASPECT_HELP)
+    g.add_argument("--spp", type=POSITIVE, default=4, help="preview samples per pixel")
     g.add_argument("--count", type=POSITIVE, default=20000)
     g.add_argument("--render-every", type=POSITIVE, default=1)
     g.add_argument("--seed", type=int, default=0)
@@ -577,6 +594,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", default="out/suite")
     ev.add_argument("--iterations", type=COUNT, default=100)
     ev.add_argument("--res", type=RES, default=128)
+    ev.add_argument("--aspect", type=_aspect, default="16:9", help=ASPECT_HELP)
     ev.add_argument("--count", type=POSITIVE, default=10000)
     ev.add_argument("--render-every", type=POSITIVE, default=2)
     _prior_arguments(ev)

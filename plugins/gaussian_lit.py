@@ -16,7 +16,7 @@ class GaussianLitIntegrator(GaussianRFIntegrator):
 
     .. pluginparameters::
 
-     * - max_depth, min_throughput, skip_rehits, srgb_primitives, hide_emitters, aovs, volprim_compatible
+     * - max_depth, min_throughput, skip_rehits, srgb_primitives, hide_emitters, aovs, matte, volprim_compatible
        - |int|, |float|, |bool|
        - As for ``gaussian_rf``.
 
@@ -75,8 +75,9 @@ class GaussianLitIntegrator(GaussianRFIntegrator):
             raise ValueError("gaussian_lit: 'aux' (albedo/normal channels) needs an RGB variant")
 
     def aov_names(self):
-        return super().aov_names() + (["albedo.R", "albedo.G", "albedo.B", "normal.X", "normal.Y", "normal.Z"]
-                                      if self.aux else [])
+        plain = (["alpha", "depth"] if self.with_aovs else [])
+        return plain + (["albedo.R", "albedo.G", "albedo.B", "normal.X", "normal.Y", "normal.Z"]
+                        if self.aux else []) + self.matte_names()
 
     def gaussian_surface(self, si, ray, active):
         """Albedo (linear), transmittance, peak distance and camera-facing flat-axis normal
@@ -199,6 +200,8 @@ class GaussianLitIntegrator(GaussianRFIntegrator):
             al = albedo + dr.select(surface, β * rho, 0.0)
             nn = normal + dr.select(surface, β * si.n, 0.0)
             aovs += [al[0], al[1], al[2], nn[0], nn[1], nn[2]]
+        if self.matte:
+            aovs.append(alpha)
         return L, mi.Bool(True), aovs, L
 
     def to_string(self):

@@ -67,6 +67,12 @@ class GaussianRFIntegrator(RBIntegrator):
        - Append two channels: ``alpha`` (1 − transmittance of the Gaussians, 1 on surfaces) and
          ``depth`` (opacity-weighted mean distance along the camera ray). (Default: false)
 
+     * - matte
+       - |bool|
+       - Append a last channel ``matte``: 1 − the transmittance of the Gaussians alone (their
+         coverage, 0 where only a surface is seen), to composite the Gaussians over another
+         background. (Default: false)
+
     The camera ray composites every ellipsoid Gaussian (Mitsuba's ``ellipsoids`` shape, also
     what ``gaussian_human`` creates) front to back with the 3D Gaussian ray tracing model: the
     density is taken at its peak along the ray, continuously truncated at the shell,
@@ -118,6 +124,7 @@ class GaussianRFIntegrator(RBIntegrator):
         self.shadows = bool(props.get("shadows", True))
         self.hide_emitters = bool(props.get("hide_emitters", False))
         self.with_aovs = bool(props.get("aovs", False))
+        self.matte = bool(props.get("matte", False))
         self.skip_rehits = bool(props.get("skip_rehits", True))
         self.volprim = bool(props.get("volprim_compatible", False))
         self._only_cloud = None  # set per trace by sample()
@@ -156,7 +163,10 @@ class GaussianRFIntegrator(RBIntegrator):
             self._reuse = False
 
     def aov_names(self):
-        return ["alpha", "depth"] if self.with_aovs else []
+        return (["alpha", "depth"] if self.with_aovs else []) + self.matte_names()
+
+    def matte_names(self):
+        return ["matte"] if self.matte else []
 
     @staticmethod
     def _sh_degree(shape) -> int | None:
@@ -418,6 +428,8 @@ class GaussianRFIntegrator(RBIntegrator):
             alpha = dr.select(surface, 1.0, gauss_alpha)
             z = z_acc + dr.select(surface, β * (t_acc + t_surface), 0.0)
             aovs = [alpha, dr.select(alpha > 0, z / alpha, 0.0)]
+        if self.matte:
+            aovs.append(1.0 - β)
         return (L if primal else δL), mi.Bool(True), aovs, L
 
     def to_string(self):

@@ -1,3 +1,4 @@
+import json
 import os
 
 import numpy as np
@@ -64,7 +65,7 @@ def _check_denoising(run, tmp_path):
     spp, on the flattest floor patches), and the silhouettes stay as sharp as at 128 spp."""
     from mi_msdi.render.final import FinalOptions, render_final
 
-    opts = dict(camera="default", frames="0:1", count=1500, res=48, progress=False)
+    opts = dict(camera="default", frames="0:1", count=1500, res=48, aspect=1.0, progress=False)
     dn = render_final(FinalOptions(run, out=str(tmp_path / "dn"), spp=4, **opts), log=lambda m: None)
     ref = render_final(FinalOptions(run, out=str(tmp_path / "ref"), spp=128, denoise=False, **opts), log=lambda m: None)
     rgb = lambda p: np.stack([read_exr(p)[c] for c in "RGB"], -1)  # noqa: E731
@@ -96,6 +97,11 @@ def test_final_render_of_a_run(tmp_path):
                                         count=1500, progress=False), log=lambda m: None)
         assert os.path.isfile(os.path.join(out, "view0", "0000.exr")) and os.path.isfile(os.path.join(out, "view0", "0002.png"))
     assert os.path.isfile(os.path.join(str(tmp_path / "default"), "view3", "0001.exr"))
+    for cam in ("default", "turntable", "follow"):  # the human fills 40-70 % of every view at the start
+        rec = json.load(open(os.path.join(str(tmp_path / cam), "cameras.json")))
+        fills = [v["human_fill"] for v in rec["frames"][0]["views"]]
+        assert len(rec["frames"]) == 3 and all(0.4 <= f <= 0.7 for f in fills), (cam, fills)
+        assert (rec["frames"][0]["views"][0]["width"], rec["frames"][0]["views"][0]["height"]) == (32, 18)
     _check_denoising(run, tmp_path)
     # an HDR environment map instead of the sky: a bright warm map makes the frame warmer
     env = np.ones((16, 32, 3), np.float32) * np.array([3.0, 1.5, 0.5], np.float32)
@@ -183,7 +189,7 @@ def test_interpolate_motion_between_frames():
 
 def test_motion_blur_spreads_a_moving_human(tmp_path):
     """A human sliding sideways 0.25 m per frame: with the shutter open for a whole frame the
-    silhouette (alpha) spreads along the motion and gains partly covered pixels."""
+    silhouette (the human's matte) spreads along the motion and gains partly covered pixels."""
     from mi_msdi.body.motion import Motion, save_motion
     from mi_msdi.cli import demo_motion
     from mi_msdi.render.final import FinalOptions, render_final
@@ -199,11 +205,11 @@ def test_motion_blur_spreads_a_moving_human(tmp_path):
     for shutter in (0.0, 1.0):
         out = render_final(FinalOptions(str(run), out=str(tmp_path / f"s{shutter}"), spp=8, res=48, frames="2:3",
                                         count=1500, shutter=shutter, blur_samples=4, progress=False), log=lambda m: None)
-        alphas[shutter] = read_exr(os.path.join(out, "view0", "0002.exr"))["A"]
+        alphas[shutter] = read_exr(os.path.join(out, "view0", "0002.exr"))["matte"]
     sharp, blurred = alphas[0.0], alphas[1.0]
     assert np.isfinite(blurred).all()
 
-    # alpha is 1 on the floor and 0 on the sky: partly covered pixels are the human's edges
+    # the matte is 1 on the human and 0 elsewhere: partly covered pixels are the human's edges
     partial = lambda a: ((a > 0.05) & (a < 0.95)).sum()  # noqa: E731
     assert partial(blurred) > 1.5 * partial(sharp)
     with pytest.raises(ValueError, match="shutter"):
@@ -224,42 +230,77 @@ def test_contact_sheet_labels_each_tile():
     assert 0.95 < labelled.max() <= 1.0 + 1e-6  # white ink
 
 
-def _frame_extent(cam, pts) -> float:
-    """Largest |x|/z or |y|/z of points seen from a look-at pinhole (Y up): <= tan(fov/2) means
-    every point is inside the square frame."""
-    o, c = np.array(cam.origin), np.array(cam.target)
-    back = (o - c) / np.linalg.norm(o - c)
-    right = np.cross([0.0, 1.0, 0.0], back)
-    right /= np.linalg.norm(right)
-    up = np.cross(back, right)
-    rel = pts - o
-    return float((np.maximum(np.abs(rel @ right), np.abs(rel @ up)) / -(rel @ back)).max())
+def _walk(length=5.0, seed=0):
+    """Points of a 1.8 m tall, 0.4 m wide body walking ``length`` m along +Z, and the body at the
+    start (the subject)."""
+    g = np.random.default_rng(seed)
+    body = np.stack([g.uniform(-0.2, 0.2, 300), g.uniform(0, 1.8, 300), g.uniform(-0.15, 0.15, 300)], 1)
+    path = np.concatenate([body + [0.0, 0.0, z] for z in np.linspace(0, length, 11)])
+    return path, body
 
 
-def test_framing_keeps_every_point_in_frame_and_comes_close():
-    """Each default view is as close as the points allow: every point inside the frame (with the
-    margin), and one point on the frame's edge; a view along a long walk comes closer than one
-    across it."""
-    from mi_msdi.render.bridge import framing_cameras
+def _in_frame(cam, pts) -> float:
+    """Largest |x| or |y| of the points on the image plane (1 = the frame's edge)."""
+    return float(np.abs(cam.project(pts)).max())
 
-    g = np.random.default_rng(0)
-    pts = np.concatenate([np.stack([g.uniform(-0.2, 0.2, 200), g.uniform(0, 1.8, 200), g.uniform(0, 5, 200)], 1)])
-    cams = framing_cameras(pts, fov=40.0, margin=1.1)
-    t = np.tan(np.radians(20.0)) / 1.1
+
+@pytest.mark.parametrize("width,height", [(256, 144), (200, 200)])
+def test_framing_keeps_every_point_in_frame_and_comes_close(width, height):
+    """Each default view is as close as its points allow: every point inside the frame with the
+    margin, one on its edge; a view along the walk comes closer than one across it."""
+    from mi_msdi.render.cameras import framing_cameras
+
+    pts, _ = _walk()
+    cams = framing_cameras(pts, width=width, height=height, margin=1.1)
     for cam in cams:
-        ext = _frame_extent(cam, pts)
-        assert t - 1e-3 <= ext <= t + 1e-6
+        assert (cam.width, cam.height, cam.fov) == (width, height, 40.0)
+        assert 1 / 1.1 - 1e-3 <= _in_frame(cam, pts) <= 1 / 1.1 + 1e-6
     d = [np.linalg.norm(np.subtract(cam.origin, cam.target)) for cam in cams]
-    assert d[0] < 0.9 * d[1]  # azimuth 0 looks along the walk (+Z), 90 across it
+    if width == height:
+        assert d[0] < 0.9 * d[1]  # azimuth 0 looks along the walk (+Z), 90 across it
 
 
-def test_turntable_keeps_the_scene_in_frame_all_round():
+def test_framing_makes_the_human_fill_40_to_70_percent_at_the_start():
+    """With the subject given (16:9): side views of a 5 m walk hold the human at >= 40 % of the
+    frame height at 40°; the view along the walk, the human starting at its far end, takes a longer
+    lens to reach 45 %; a motion in place backs off to 70 %; everything stays in frame."""
+    from mi_msdi.render.cameras import ZOOM_TO, framing_cameras
+
+    pts, start = _walk()
+    cams = framing_cameras(pts, start, 256, 144)
+    for cam in cams:
+        assert 0.4 <= cam.fill(start) <= 0.7 and _in_frame(cam, pts) <= 1 / 1.1 + 1e-6
+    assert cams[1].fov == cams[3].fov == 40.0  # across the walk: the default lens already frames it
+    assert cams[0].fov < 40.0 and cams[0].fill(start) == pytest.approx(ZOOM_TO, abs=0.03)
+    still, body = _walk(length=0.0)
+    for cam in framing_cameras(still, body, 256, 144):
+        assert cam.fill(body) == pytest.approx(0.7, abs=1e-3)  # backed off: not 1 / 1.1
+
+
+def test_turntable_and_follow_cameras_frame_the_human():
     from mi_msdi.render.final import cameras_for
 
-    g = np.random.default_rng(1)
-    pts = np.stack([g.uniform(-0.3, 0.3, 300), g.uniform(0, 1.8, 300), g.uniform(0, 5, 300)], 1)
+    pts, start = _walk()
     frames = list(range(24))
-    cams = cameras_for("turntable", pts[:24], pts, frames, 64)
-    t = np.tan(np.radians(20.0))
-    for (cam,) in cams:
-        assert _frame_extent(cam, pts) <= t
+    pelvis = np.stack([np.zeros(24), np.full(24, 0.95), np.linspace(0, 5, 24)], 1)
+    cams = cameras_for("turntable", pelvis, pts, start, frames, 256, 144)
+    assert 0.4 <= cams[0][0].fill(start) <= 0.7
+    for (cam,) in cams:  # one radius and lens, in frame all round
+        assert _in_frame(cam, pts) <= 1 / 1.1 + 1e-6
+        assert np.linalg.norm(np.subtract(cam.origin, cam.target)) == pytest.approx(
+            np.linalg.norm(np.subtract(cams[0][0].origin, cams[0][0].target)))
+    cams = cameras_for("follow", pelvis, pts, start, frames, 256, 144)
+    assert cams[0][0].fill(start) == pytest.approx(0.55, abs=1e-3)
+    for k, (cam,) in enumerate(cams):  # the body stays in frame as the camera follows the root
+        assert _in_frame(cam, start + [0.0, 0.0, pelvis[k, 2]]) < 1.0
+
+
+def test_aspect_and_film_size():
+    from mi_msdi.render.cameras import film_size, parse_aspect
+
+    assert parse_aspect("16:9") == pytest.approx(16 / 9) and parse_aspect("1") == 1.0
+    assert film_size(256, 16 / 9) == (256, 144) and film_size(100, 1.0) == (100, 100)
+    assert film_size(48, 16 / 9)[1] % 2 == 0
+    for bad in ("16/9", "0:1", "a:b", "100:1", ""):
+        with pytest.raises(ValueError, match="--aspect"):
+            parse_aspect(bad)

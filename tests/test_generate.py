@@ -55,13 +55,13 @@ def test_scene_xml_rerenders_a_frame(run, variant):
     import mitsuba as mi
 
     out, _ = run
-    scene = mi.load_file(os.path.join(out, "scene.xml"), frame=5, spp=1, res=32)
+    scene = mi.load_file(os.path.join(out, "scene.xml"), frame=5, spp=1, width=32, height=18)
     img = mi.render(scene)  # RGB by default: plain Mitsuba's write_bitmap takes it as is
-    assert np.array(img).shape == (32, 32, 3) and np.isfinite(np.array(img)).all() and np.array(img).mean() > 0.05
+    assert np.array(img).shape == (18, 32, 3) and np.isfinite(np.array(img)).all() and np.array(img).mean() > 0.05
     mi.util.write_bitmap(os.path.join(out, "rerender.png"), img, write_async=False)
     assert os.path.getsize(os.path.join(out, "rerender.png")) > 0
-    aov = np.array(mi.render(mi.load_file(os.path.join(out, "scene.xml"), frame=5, spp=1, res=32, aovs="true")))
-    assert aov.shape == (32, 32, 5) and 0.0 <= aov[..., 3].min() and aov[..., 3].max() <= 1.0
+    aov = np.array(mi.render(mi.load_file(os.path.join(out, "scene.xml"), frame=5, spp=1, width=32, height=18, aovs="true")))
+    assert aov.shape == (18, 32, 5) and 0.0 <= aov[..., 3].min() and aov[..., 3].max() <= 1.0
 
 
 def test_kill_and_resume_gives_the_same_motion(tmp_path, monkeypatch):

@@ -5,7 +5,8 @@ import pytest
 import torch
 
 import mitsuba as mi
-from mi_msdi.render.bridge import Camera, GaussianRenderer
+from mi_msdi.render.bridge import GaussianRenderer
+from mi_msdi.render.cameras import Camera
 from render_helpers import random_cloud
 
 RES = 32

@@ -175,3 +175,27 @@ def test_two_clouds_composite_in_depth_order(variant):
     ref = np.array(mi.load_dict({"type": "volprim_rf_basic", "srgb_primitives": False}).render(plain, seed=0))
     assert np.abs(vp - ref).max() < 1e-4
     assert np.array(mi.load_dict({"type": "gaussian_rf"}).render(single, seed=0)).shape == (33, 33, 3)
+
+
+@pytest.mark.parametrize("kind", ["gaussian_rf", "gaussian_lit"])
+def test_matte_is_the_gaussians_coverage_alone(variant, kind):
+    """``matte``: 1 − the Gaussians' transmittance, last channel; alpha is 1 wherever the floor is
+    seen, the matte only where Gaussians are (0 on the bare floor, the alpha itself over the sky)."""
+    floor = {"type": "rectangle", "to_world": mi.ScalarTransform4f().rotate([1, 0, 0], -90).scale(500.0),
+             "bsdf": {"type": "diffuse"}}
+    blob = random_cloud(200, seed=4, spread=0.15, scale=(0.03, 0.06))
+    blob.means[:, 1] += 0.5
+    for shapes, bare in (({"floor": floor}, True), ({}, False)):
+        scene = mi.load_dict({"type": "scene", "g": ellipsoids_dict(blob), **shapes,
+                              "sun": {"type": "directional", "direction": [0, -1, 0], "irradiance": 3.0},
+                              "sensor": sensor_dict(origin=(0.0, 2.0, 3.5), target=(0, 0.4, 0), res=48, spp=2)})
+        integ = mi.load_dict({"type": kind, "aovs": True, "matte": True})
+        assert integ.aov_names()[-1] == "matte"
+        img = np.array(integ.render(scene, seed=0))
+        alpha, matte = img[..., 3], img[..., -1]
+        assert 0.0 <= matte.min() and matte.max() <= 1.0 and matte.max() > 0.5
+        if bare:
+            assert alpha.min() > 0.98 and (matte < 1e-6).mean() > 0.5  # the floor around the blob (alpha < 1 only
+            # where a ray stopped in the blob at min_throughput)
+        else:
+            np.testing.assert_allclose(matte, alpha, atol=1e-6)

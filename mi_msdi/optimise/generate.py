@@ -34,6 +34,8 @@ from ..planning.plan import WORLD_LIMIT, ObjectInfo, SceneDescription
 from ..planning.refine import Trajectory, refine
 from ..metrics.vposer import load_vposer
 from ..prior.load import load_prior
+from ..render.cameras import ASPECT, film_size, parse_aspect
+from ..render.scene import StudioOptions
 from ..prior.prior import JointControl, MotionPrior, RootControl
 from .msdi import MSDIConfig, MSDIOptimizer, MSDIProblem
 
@@ -58,8 +60,9 @@ class GenerateOptions:
     foot_lock: bool = True  # final two-bone IK pass pinning contact feet (before/after in metrics.json)
     footsteps: bool = True  # plan footsteps along the path: they condition the prior, MSDI and the foot lock
     views: int = 4
-    res: int = 256
-    spp: int = 2
+    res: int = 256  # preview film width in pixels
+    aspect: float = ASPECT  # preview film width / height
+    spp: int = 4
     count: int = 20000
     render_every: int = 1
     sample_steps: int = 50
@@ -75,6 +78,7 @@ class GenerateOptions:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < low:
                 raise ValueError(f"{name} = {v!r}: expected an integer >= {low}")
+        parse_aspect(self.aspect)
         if self.views > 4:
             raise ValueError(f"views = {self.views}: at most 4 preview views")
         if not self.instruction or not self.instruction.strip():
@@ -281,7 +285,8 @@ def _scene_xml(o: GenerateOptions, objects: list[SceneObject], cams, frames: int
 <scene version="3.0.0">
     <default name="frame" value="0"/>
     <default name="spp" value="16"/>
-    <default name="res" value="{o.res}"/>
+    <default name="width" value="{cam.width}"/>
+    <default name="height" value="{cam.height}"/>
     <default name="aovs" value="false"/>
     <integrator type="gaussian_rf"><boolean name="aovs" value="$aovs"/></integrator>
     <sensor type="perspective">
@@ -291,7 +296,7 @@ def _scene_xml(o: GenerateOptions, objects: list[SceneObject], cams, frames: int
             <lookat origin="{', '.join(f'{v:.4f}' for v in cam.origin)}" target="{', '.join(f'{v:.4f}' for v in cam.target)}" up="0, 1, 0"/>
         </transform>
         <sampler type="independent"><integer name="sample_count" value="$spp"/></sampler>
-        <film type="hdrfilm"><integer name="width" value="$res"/><integer name="height" value="$res"/>
+        <film type="hdrfilm"><integer name="width" value="$width"/><integer name="height" value="$height"/>
             <string name="pixel_format" value="rgb"/><rfilter type="box"/></film>
     </sensor>
     <shape type="gaussian_human" id="human">
@@ -302,7 +307,7 @@ def _scene_xml(o: GenerateOptions, objects: list[SceneObject], cams, frames: int
     </shape>
 {chr(10).join(shapes)}
     <shape type="rectangle" id="floor">
-        <transform name="to_world"><scale value="4"/><rotate x="1" angle="-90"/></transform>
+        <transform name="to_world"><scale value="{StudioOptions().floor_size / 2:g}"/><rotate x="1" angle="-90"/></transform>
         <bsdf type="diffuse"><rgb name="reflectance" value="0.55, 0.55, 0.55"/></bsdf>
     </shape>
     <emitter type="directional" id="sun"><vector name="direction" x="-0.4" y="-1" z="-0.5"/><rgb name="irradiance" value="2.5"/></emitter>
@@ -403,7 +408,8 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
     frames_idx = list(range(0, len(X), max(1, o.render_every)))
     with torch.no_grad():
         means, quats, scales = human.pose(X[frames_idx])
-    spec = SceneSpec(human.posed_cloud(X[0]).detach(), objects, width=o.res, height=o.res, spp=o.spp)
+    width, height = film_size(o.res, o.aspect)
+    spec = SceneSpec(human.posed_cloud(X[0]).detach(), objects, width=width, height=height, spp=o.spp)
     renderer = build_renderer(spec, run.path("assets"), frame_points=means.reshape(-1, 3)[::50].numpy())
     cams = renderer.cameras[: o.views]
     views: list[list[np.ndarray]] = [[] for _ in cams]

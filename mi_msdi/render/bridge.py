@@ -15,75 +15,14 @@ uses the same seed for the primal and the adjoint pass, so finite differences ag
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 import torch
 
 from ..assets.gaussians import GaussianCloud
+from .cameras import Camera
 from .convert import ellipsoids_dict, gaussian_attribute, proxy_data, sh_coeffs
-
-
-@dataclass
-class Camera:
-    """A pinhole camera (Y up)."""
-
-    origin: tuple[float, float, float]
-    target: tuple[float, float, float]
-    fov: float = 40.0  # degrees, along x
-    width: int = 256
-    height: int = 256
-    up: tuple[float, float, float] = (0.0, 1.0, 0.0)
-
-    def to_dict(self, spp: int = 4, pixel_format: str = "rgb") -> dict:
-        return {"type": "perspective", "fov": float(self.fov), "fov_axis": "x",
-                "to_world": mi.ScalarTransform4f().look_at(origin=list(map(float, self.origin)),
-                                                           target=list(map(float, self.target)),
-                                                           up=list(map(float, self.up))),
-                "sampler": {"type": "independent", "sample_count": int(spp)},
-                "film": {"type": "hdrfilm", "width": int(self.width), "height": int(self.height),
-                         "pixel_format": pixel_format, "rfilter": {"type": "box"}}}
-
-
-def orbit_cameras(center, radius: float, elevation_deg: float = 15.0, azimuths_deg=(0, 90, 180, 270),
-                  **kw) -> list[Camera]:
-    """Cameras on a circle around ``center`` (azimuth 0 looks along -Z from +Z, i.e. at the
-    front of a body facing +Z)."""
-    c = np.asarray(center, np.float64)
-    el = np.radians(elevation_deg)
-    cams = []
-    for az in azimuths_deg:
-        a = np.radians(az)
-        o = c + radius * np.array([np.cos(el) * np.sin(a), np.sin(el), np.cos(el) * np.cos(a)])
-        cams.append(Camera(tuple(o), tuple(c), **kw))
-    return cams
-
-
-def framing_cameras(points: np.ndarray, fov: float = 40.0, margin: float = 1.1, elevation_deg: float = 15.0,
-                    azimuths_deg=(0, 90, 180, 270), **kw) -> list[Camera]:
-    """The default views (azimuths 0/90/180/270, elevation 15°), each as close as it can be while
-    every point projects inside the frame with ``margin`` (a pinhole looking at the points'
-    bounding-box centre, square film, ``fov`` along x): a view along a long walk comes closer
-    than one across it, instead of all backing off to the bounding sphere."""
-    pts = np.asarray(points, np.float64).reshape(-1, 3)
-    lo, hi = pts.min(0), pts.max(0)
-    center = 0.5 * (lo + hi)
-    t = np.tan(np.radians(fov) / 2) / margin
-    el = np.radians(elevation_deg)
-    cams = []
-    for az in azimuths_deg:
-        a = np.radians(az)
-        back = np.array([np.cos(el) * np.sin(a), np.sin(el), np.cos(el) * np.cos(a)])  # toward the camera
-        right = np.cross([0.0, 1.0, 0.0], back)
-        right /= np.linalg.norm(right)
-        up = np.cross(back, right)
-        rel = pts - center
-        x, y, z = rel @ right, rel @ up, rel @ back
-        dist = float(np.max(z + np.maximum(np.abs(x), np.abs(y)) / t)) + 1e-3  # every point: |x|/(D - z) <= t
-        cams.append(Camera(tuple(center + dist * back), tuple(center), fov=fov, **kw))
-    return cams
 
 
 class _RenderOp(dr.CustomOp):

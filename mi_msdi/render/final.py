@@ -3,8 +3,10 @@
 The human's Gaussians are *lit* (``gaussian_lit``: colour as albedo, direct light from every
 emitter with shadows through the Gaussians' transmittance, environment light), objects and the
 floor have Mitsuba BSDFs, and the studio has a key and a fill area light and a sky. Cameras: the
-4 default views, a turntable, or a follow camera that tracks the root. Output per camera: EXR
-frames (linear Rec.709, RGB + alpha + depth), PNG frames and an MP4 through a view transform
+4 default views, a turntable, or a follow camera that tracks the root, framed so that the human
+fills 40-70 % of the frame height at the first frame (``cameras.py``; ``cameras.json`` records
+every camera and that share). Film 16:9 by default (``aspect``). Output per camera: EXR
+frames (linear Rec.709, RGB + alpha + depth + the human's matte, ``CHANNELS``), PNG frames and an MP4 through a view transform
 (plain sRGB or filmic), with exposure control. Motion blur (``shutter`` > 0): each frame
 averages ``blur_samples`` renders of the human posed at times spread over the shutter interval
 (centred on the frame, as a fraction of the frame interval; 0.5 is a film camera's 180° shutter),
@@ -14,7 +16,7 @@ each with ``spp / blur_samples`` samples, so the cost per frame is unchanged.
 from __future__ import annotations
 
 import glob
-import math
+import json
 import os
 from dataclasses import dataclass
 
@@ -27,12 +29,14 @@ from ..assets.gaussians import GaussianCloud
 from ..assets.human import GaussianHuman
 from ..body.models import load_body
 from ..body.motion import interpolate, load_motion
-from ..io import read_json
-from .bridge import Camera, framing_cameras
+from ..io import atomic_write_bytes, read_json
+from .cameras import ASPECT, Camera, film_size, follow_cameras, framing_cameras, turntable_cameras
 from .convert import cloud_arrays, ellipsoids_dict
 from .images import write_exr, write_png, write_video
 
 CAMERAS = ("default", "turntable", "follow")
+CHANNELS = ("R", "G", "B", "A", "depth", "matte")  # the EXRs: linear RGB, alpha (1 on the floor), depth (m),
+# the human's matte (1 - the transmittance of its Gaussians: to composite it over another background)
 
 
 @dataclass
@@ -40,7 +44,8 @@ class FinalOptions:
     run: str
     out: str | None = None  # default: RUN/final
     spp: int = 64
-    res: int = 384
+    res: int = 384  # film width in pixels
+    aspect: float = ASPECT  # film width / height
     camera: str = "default"
     view: str = "filmic"
     exposure: float = 0.0
@@ -61,7 +66,8 @@ def studio(asset_dir: str, center=(0.0, 0.9, 0.0), radius: float = 2.0, env: str
     around the scene's bounding sphere (``center``, ``radius``): the lights hang 4 radii above it,
     outside the view of every default, turntable and follow camera (those look at most ~35° up),
     sized and bright in proportion so that the light on the scene does not depend on its size;
-    the floor reaches 40 radii, so no edge shows below the horizon. ``env``: a lat-long HDR map
+    the floor reaches 40 radii (at least 200 m), past the top edge of the fitted views, so no edge
+    shows. ``env``: a lat-long HDR map
     (Mitsuba's ``envmap``, Y up) lights and backs the scene instead of the constant sky."""
     from ..assets.objects import FURNITURE
 
@@ -75,7 +81,7 @@ def studio(asset_dir: str, center=(0.0, 0.9, 0.0), radius: float = 2.0, env: str
                         "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": list(col)}}}
     shapes["floor"] = {"type": "rectangle",
                        "to_world": mi.ScalarTransform4f().translate([float(c[0]), 0.0, float(c[2])])
-                       .rotate([1, 0, 0], -90).scale(40.0 * R),
+                       .rotate([1, 0, 0], -90).scale(max(40.0 * R, 200.0)),
                        "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.5, 0.5, 0.52]}}}
     target = [float(c[0]), float(c[1]), float(c[2])]
 
@@ -105,42 +111,39 @@ def _require_denoiser() -> None:
 
 
 def denoised(img: np.ndarray) -> np.ndarray:
-    """RGB + alpha + depth + albedo(3) + normal(3) (H,W,11) from ``gaussian_lit(aovs, aux)`` ->
-    (H,W,5): RGB denoised by OIDN's RT filter (HDR, albedo and normal as guides), alpha and depth
-    as rendered."""
+    """RGB + alpha + depth + albedo(3) + normal(3) + matte (H,W,12) from
+    ``gaussian_lit(aovs, aux, matte)`` -> (H,W,6) in the layout of ``CHANNELS``: RGB denoised by
+    OIDN's RT filter (HDR, albedo and normal as guides), alpha, depth and matte as rendered."""
     import pyoidn
 
     rgb = np.ascontiguousarray(np.maximum(img[..., :3], 0.0), np.float32)
     albedo = np.ascontiguousarray(np.clip(img[..., 5:8], 0.0, 1.0), np.float32)
     normal = np.ascontiguousarray(np.clip(img[..., 8:11], -1.0, 1.0), np.float32)
     out = pyoidn.denoise(rgb, albedo, normal, hdr=True)
-    return np.concatenate([np.asarray(out, np.float32), img[..., 3:5]], -1)
+    return np.concatenate([np.asarray(out, np.float32), img[..., 3:5], img[..., -1:]], -1)
 
 
-def cameras_for(kind: str, pelvis: np.ndarray, scene_points: np.ndarray, frames: list[int], res: int,
-                ) -> list[list[Camera]]:
-    """Per frame, the cameras to render: 4 default views, one turntable view, or one follow view."""
+def cameras_for(kind: str, pelvis: np.ndarray, scene_points: np.ndarray, subject: np.ndarray, frames: list[int],
+                width: int, height: int) -> list[list[Camera]]:
+    """Per frame, the cameras to render: the 4 default views, one turntable view or one follow view,
+    each framed on ``scene_points`` with ``subject`` (the human at the first frame) filling 40-70 %
+    of the frame height (``cameras.py``)."""
     if kind not in CAMERAS:
         raise ValueError(f"unknown camera {kind!r}; choose one of {CAMERAS}")
-    base = framing_cameras(scene_points, width=res, height=res)
     if kind == "default":
+        base = framing_cameras(scene_points, subject, width, height)
         return [base for _ in frames]
-    center = np.asarray(base[0].target)
-    # the turntable's radius: the farthest of the tight framings all round (every 15°), so that
-    # the scene stays in frame at every azimuth
-    ring = framing_cameras(scene_points, width=res, height=res, azimuths_deg=range(0, 360, 15))
-    radius = max(float(np.linalg.norm(np.asarray(c.origin) - center)) for c in ring)
-    out = []
-    for k, f in enumerate(frames):
-        if kind == "turntable":
-            a = 2 * math.pi * k / max(1, len(frames))
-            o = center + radius * np.array([math.cos(0.26) * math.sin(a), math.sin(0.26), math.cos(0.26) * math.cos(a)])
-            out.append([Camera(tuple(o), tuple(center), width=res, height=res)])
-        else:  # follow: behind-left of the root, looking at it
-            p = pelvis[f]
-            o = p + np.array([2.2, 0.6, -3.0])
-            out.append([Camera(tuple(o), tuple(p - np.array([0, 0.2, 0])), fov=45, width=res, height=res)])
-    return out
+    if kind == "turntable":
+        return [[c] for c in turntable_cameras(scene_points, len(frames), subject, width, height)]
+    return [[c] for c in follow_cameras(pelvis[frames], subject, width, height)]
+
+
+def _camera_record(cams: list[list[Camera]], frames: list[int], means: torch.Tensor) -> dict:
+    """What ``cameras.json`` holds: per rendered frame and view the camera (origin, target, fov
+    along x in degrees, film size) and the share of the frame height the human fills."""
+    return {"frames": [{"frame": f, "views": [
+        {"origin": list(c.origin), "target": list(c.target), "fov": c.fov, "width": c.width, "height": c.height,
+         "human_fill": round(c.fill(means[k].numpy()), 4)} for c in cams[k]]} for k, f in enumerate(frames)]}
 
 
 def parse_frames(spec: str) -> slice:
@@ -202,8 +205,11 @@ def _render_final(o: FinalOptions, log=print) -> str:
     out = o.out or os.path.join(o.run, "final")
     with torch.no_grad():
         means, quats, scales = human.pose(motion.X[frames])
+        # the cameras frame the whole motion, whichever frames are rendered (so that renders of
+        # parts of a motion match), and the human at the first rendered frame
+        whole = human.pose(motion.X[::2])[0]
     pelvis = (motion.X[:, :3] + body.rest_joints()[0]).numpy()
-    pts = [means.reshape(-1, 3)[::40].numpy()]
+    pts = [whole.reshape(-1, 3)[::40].numpy()]
     plan_path = os.path.join(o.run, "plan.json")
     if os.path.isfile(plan_path):
         try:
@@ -215,14 +221,15 @@ def _render_final(o: FinalOptions, log=print) -> str:
             raise ValueError(f"{plan_path}: the plan has no valid scene.objects list ({type(e).__name__}: {e}); "
                              "regenerate it with `mi-msdi generate`") from None
     scene_pts = np.concatenate(pts)
-    cams = cameras_for(o.camera, pelvis, scene_pts, frames, o.res)
+    cams = cameras_for(o.camera, pelvis, scene_pts, means[0].numpy(), frames, *film_size(o.res, o.aspect))
+    atomic_write_bytes(os.path.join(out, "cameras.json"), json.dumps(_camera_record(cams, frames, means), indent=1).encode())
     lo, hi = scene_pts.min(0), scene_pts.max(0)
     shapes = studio(os.path.join(o.run, "assets"), center=0.5 * (lo + hi), radius=0.5 * float(np.linalg.norm(hi - lo)),
                     env=o.env)
     denoise = o.denoise and not o.spectral
     if denoise:
         _require_denoiser()
-    integrator = mi.load_dict({"type": "gaussian_lit", "aovs": True, "aux": denoise})
+    integrator = mi.load_dict({"type": "gaussian_lit", "aovs": True, "aux": denoise, "matte": True})
     videos: dict[int, list] = {}
     spp_each = max(1, o.spp // n_time)
     with tqdm(total=len(frames) * len(cams[0]), desc="final render", unit="img", disable=not o.progress) as bar:
@@ -253,9 +260,9 @@ def _render_final(o: FinalOptions, log=print) -> str:
                 if not np.all(np.isfinite(img)):
                     raise RuntimeError(f"frame {f}: the render holds NaN/inf")
                 if denoise:  # the noisy render stays beside the denoised one
-                    write_exr(os.path.join(out, f"view{v}", f"{f:04d}_noisy.exr"), img[..., :5])
-                    img = denoised(img)
-                write_exr(os.path.join(out, f"view{v}", f"{f:04d}.exr"), img)
+                    img, noisy = denoised(img), np.concatenate([img[..., :5], img[..., -1:]], -1)
+                    write_exr(os.path.join(out, f"view{v}", f"{f:04d}_noisy.exr"), noisy, CHANNELS)
+                write_exr(os.path.join(out, f"view{v}", f"{f:04d}.exr"), img, CHANNELS)
                 write_png(os.path.join(out, f"view{v}", f"{f:04d}.png"), img[..., :3], o.exposure, o.view)
                 videos.setdefault(v, []).append(img[..., :3])
                 bar.update()

@@ -16,7 +16,8 @@ import mitsuba as mi
 
 from ..assets.gaussians import GaussianCloud
 from ..assets.objects import SceneObject
-from .bridge import Camera, GaussianRenderer, framing_cameras
+from .bridge import GaussianRenderer
+from .cameras import Camera, framing_cameras
 
 
 @dataclass
@@ -24,7 +25,7 @@ class StudioOptions:
     """Floor and lights of the default studio."""
 
     floor: bool = True
-    floor_size: float = 30.0
+    floor_size: float = 400.0  # m: reaches past the top edge of every default view (no horizon in frame)
     floor_albedo: tuple[float, float, float] = (0.55, 0.55, 0.55)
     sun_direction: tuple[float, float, float] = (-0.4, -1.0, -0.5)
     sun_irradiance: float = 2.5
@@ -70,7 +71,7 @@ class SceneSpec:
     objects: list[SceneObject] = field(default_factory=list)
     cameras: list[Camera] | None = None
     width: int = 256
-    height: int = 256
+    height: int = 144
     spp: int = 4
     studio: StudioOptions = field(default_factory=StudioOptions)
 
@@ -88,6 +89,6 @@ def build_renderer(spec: SceneSpec, asset_dir: str, frame_points: np.ndarray | N
         pts = [spec.human.means.detach().numpy()] + [np.stack(o.aabb) for o in spec.objects]
         if frame_points is not None:
             pts.append(np.asarray(frame_points))
-        cams = framing_cameras(np.concatenate(pts), width=spec.width, height=spec.height)
+        cams = framing_cameras(np.concatenate(pts), spec.human.means.detach().numpy(), spec.width, spec.height)
     return GaussianRenderer(clouds, cams, shapes=studio_shapes(spec.objects, asset_dir, spec.studio),
                             spp=spec.spp, aovs=aovs)
