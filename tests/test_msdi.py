@@ -125,3 +125,34 @@ def test_msds_ignores_heights_where_the_plan_prescribes_them(mannequin):
     ys = list(range(hml.RIC.start + 1, hml.RIC.stop, 3))
     assert w[30:, 3].eq(0).all() and w[30:][:, ys].eq(0).all()
     assert w[:30].eq(1).all() and w[30:, hml.ROT].eq(1).all() and w[30:, hml.RIC.start].eq(1).all()
+
+
+def test_collision_loss_over_frames_equals_the_loss_of_each_frame():
+    """All frames at once (one KD-tree, frame-tagged) = the sum of one-frame losses, whose nearest
+    neighbours a brute-force torch.cdist gives; gradients too."""
+    g = torch.Generator().manual_seed(3)
+    F, M = 6, 200
+    h = (torch.rand(F, M, 3, generator=g, dtype=torch.float64) + torch.arange(F, dtype=torch.float64)[:, None, None] * 0.2)
+    h.requires_grad_(True)
+    n = torch.nn.functional.normalize(torch.randn(F, M, 3, generator=g, dtype=torch.float64), dim=-1)
+    o = np.random.default_rng(1).uniform(0.3, 1.5, size=(500, 3))
+    omin, omax = np.array([0.3, 0.3, 0.3]), np.array([1.5, 1.5, 1.5])
+    total, info = L.collision_loss(h, n, o, omin, omax, margin=0.02)
+
+    def brute(i):  # one frame by exhaustive nearest neighbours
+        lo = np.maximum(h[i].detach().numpy().min(0), omin)
+        hi = np.minimum(h[i].detach().numpy().max(0), omax)
+        q = torch.from_numpy(o[np.all((o >= lo) & (o <= hi), 1)])
+        j = torch.cdist(q, h[i].detach()).argmin(1)
+        s = (n[i][j] * (h[i][j] - q)).sum(-1)
+        return (torch.clamp(s, min=-0.02) + 0.02).sum(), len(q)
+
+    parts = [brute(i) for i in range(F)]
+    ref = sum(p[0] for p in parts)
+    assert info["points"] == sum(p[1] for p in parts) > 0
+    assert total.item() == pytest.approx(ref.item(), rel=1e-12)
+    g1, = torch.autograd.grad(total, h)
+    g2, = torch.autograd.grad(ref, h)
+    assert torch.allclose(g1, g2)
+    single, _ = L.collision_loss(h[2], n[2], o, omin, omax, margin=0.02)
+    assert single.item() == pytest.approx(parts[2][0].item(), rel=1e-12)

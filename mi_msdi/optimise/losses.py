@@ -31,41 +31,45 @@ def smoothness_loss(r: torch.Tensor, fps: float = 20.0) -> torch.Tensor:
     return (d3 ** 2).sum() / fps ** 6  # in (metres per frame³)² so that weights stay O(1)
 
 
-def boxes_intersection(a_min, a_max, b_min, b_max):
-    """Intersection box of two AABBs (3,) each, or None when empty."""
-    lo, hi = torch.maximum(a_min, b_min), torch.minimum(a_max, b_max)
-    return None if bool((lo >= hi).any()) else (lo, hi)
-
-
 def collision_loss(human_pts: torch.Tensor, human_normals: torch.Tensor, obj_pts: np.ndarray,
                    obj_min: np.ndarray, obj_max: np.ndarray, margin: float = 0.01) -> tuple[torch.Tensor, dict]:
-    """Eq. 10, two-stage, for one frame.
+    """Eq. 10, two-stage, for every frame at once.
 
-    1. intersect the human's 3D bounding box with the object's; if empty, no cost;
+    1. per frame, intersect the human's 3D bounding box with the object's; if empty, no cost;
     2. take the object points o inside the intersection C, their nearest human points h (posed
-       vertices or bound Gaussian means) with outward normals n, and penalise
+       vertices or bound Gaussian means) of that frame with outward normals n, and penalise
        max(n·(h − o), −ε_c) (shifted by +ε_c so that a clear pose costs 0).
 
-    human_pts (M,3) and human_normals (M,3) carry gradients; obj_pts (K,3) numpy. Nearest
-    neighbours come from a KD-tree (10k × 10k points in milliseconds on a CPU)."""
-    hmin, hmax = human_pts.detach().min(0).values, human_pts.detach().max(0).values
-    box = boxes_intersection(hmin, hmax, torch.as_tensor(obj_min, dtype=hmin.dtype), torch.as_tensor(obj_max, dtype=hmin.dtype))
+    human_pts, human_normals (F,M,3) (or (M,3): one frame) carry gradients; obj_pts (K,3) numpy.
+    Returns the sum over frames and {"points": (frame, object point) pairs tested, "depth": the
+    deepest n·(h − o)}. The boxes and the penalty are computed for all frames at once (one graph
+    node each, whatever the number of frames); only the nearest-neighbour queries run per frame,
+    on a KD-tree of that frame's points (faster, measured, than one tree over all frames). The
+    boxes are compared in the human points' precision (float32), as the per-frame loss did."""
+    if human_pts.dim() == 2:
+        human_pts, human_normals = human_pts[None], human_normals[None]
     zero = human_pts.sum() * 0.0
-    if box is None:
+    hp = human_pts.detach()
+    lo = torch.maximum(hp.min(1).values, torch.as_tensor(obj_min, dtype=hp.dtype)).cpu().numpy()  # (F,3)
+    hi = torch.minimum(hp.max(1).values, torch.as_tensor(obj_max, dtype=hp.dtype)).cpu().numpy()
+    obj = np.asarray(obj_pts)
+    inside = np.all(lo < hi, axis=1)[:, None] & np.all((obj[None] >= lo[:, None]) & (obj[None] <= hi[:, None]), axis=2)
+    frame, k = np.nonzero(inside)  # (P,) pairs, frame-major
+    if len(k) == 0:
         return zero, {"points": 0, "depth": 0.0}
-    lo, hi = box[0].numpy(), box[1].numpy()
-    inside = np.all((obj_pts >= lo) & (obj_pts <= hi), axis=1)
-    o = obj_pts[inside]
-    if len(o) == 0:
-        return zero, {"points": 0, "depth": 0.0}
-    tree = cKDTree(human_pts.detach().cpu().numpy())
-    _, idx = tree.query(o, k=1)
-    h = human_pts[torch.from_numpy(idx)]
-    n = human_normals[torch.from_numpy(idx)]
-    ot = torch.from_numpy(o).to(h.dtype)
-    s = (n * (h - ot)).sum(-1)  # > 0: the object point is behind the human surface (inside)
+    hp_np = hp.cpu().numpy()
+    nearest = np.empty(len(k), np.int64)
+    starts = np.searchsorted(frame, np.arange(len(hp_np) + 1))
+    for f in np.unique(frame):
+        sl = slice(starts[f], starts[f + 1])
+        nearest[sl] = cKDTree(hp_np[f]).query(obj[k[sl]], k=1)[1] + f * hp_np.shape[1]
+    nearest = torch.from_numpy(nearest)
+    h = human_pts.reshape(-1, 3)[nearest]
+    n = human_normals.reshape(-1, 3)[nearest]
+    o = torch.from_numpy(obj[k]).to(h.dtype)
+    s = (n * (h - o)).sum(-1)  # > 0: the object point is behind the human surface (inside)
     pen = torch.clamp(s, min=-margin) + margin
-    return pen.sum(), {"points": int(len(o)), "depth": float(s.detach().clamp(min=0).max())}
+    return pen.sum(), {"points": int(len(k)), "depth": float(s.detach().clamp(min=0).max())}
 
 
 def penetration_depth(human_pts: np.ndarray, human_normals: np.ndarray, obj_pts: np.ndarray) -> float:

@@ -221,7 +221,7 @@ class MSDIOptimizer:
                     c = res["x0"][0, :, hml.CONTACTS].clamp(0, 1) * self.support[1][start:start + win, None]
                     self.contact[start:start + win] = 0.7 * self.contact[start:start + win] + 0.3 * c
         if cfg.use_collision and self.p.objects:
-            total, depth = zero, 0.0
+            total = zero
             with torch.no_grad():
                 lo = J.min(1).values - 0.25
                 hi = J.max(1).values + 0.25
@@ -231,12 +231,8 @@ class MSDIOptimizer:
                 if len(frames) == 0:
                     continue
                 hp, hn = body.surface_points(*(a[frames] for a in inputs), self.vidx)
-                for i in range(len(frames)):
-                    c, info = L.collision_loss(hp[i], hn[i], pts, omin, omax, cfg.margin)
-                    total = total + c
-                    depth = max(depth, info["depth"])
+                total = total + L.collision_loss(hp, hn, pts, omin, omax, cfg.margin)[0]
             out["collision"] = W.collision * total
-            self.last_depth = depth
         if cfg.use_contacts:
             h, active = self.support
             out["feet"] = W.feet * L.foot_contact_loss(J, h, active, self.rest_foot)
