@@ -196,7 +196,7 @@ def demo_motion(frames: int, floor: float):
 def cmd_demo(args) -> int:
     import numpy as np
     import torch
-    from tqdm import tqdm
+    from .progress import progress
 
     from .assets.human import GaussianHuman
     from .assets.objects import procedural_object
@@ -220,7 +220,7 @@ def cmd_demo(args) -> int:
     spec = SceneSpec(human.posed_cloud(motion.X[0]).detach(), [table], width=width, height=height, spp=args.spp)
     renderer = build_renderer(spec, os.path.join(out, "assets"), frame_points=means.reshape(-1, 3).numpy())
     views: list[list[np.ndarray]] = [[] for _ in renderer.cameras]
-    with tqdm(total=args.frames * len(views), desc="rendering", unit="img", disable=args.quiet) as bar:
+    with progress(args.frames * len(views), "rendering", "img", enabled=not args.quiet) as bar:
         for f in range(args.frames):
             inputs = renderer.cloud_inputs("human", means=means[f], quats=quats[f], scales=scales[f])
             for v in range(len(views)):
@@ -381,7 +381,9 @@ def cmd_eval(args) -> int:
         return 0
     if not args.run or not os.path.isdir(args.run):
         raise CLIError("give a run folder written by `mi-msdi generate`, or --suite")
-    m = json.load(open(os.path.join(args.run, "metrics.json")))
+    from .io import read_json
+
+    m = read_json(os.path.join(args.run, "metrics.json"), "metrics")
     for k, v in m.items():
         print(f"{k:>28}: {v}")
     return 0

@@ -9,7 +9,7 @@ import torch
 PARAMETERS = {
     "gaussians": "a 3DGS PLY of the human in canonical SMPL-X pose, or 'procedural' (default)",
     "body": "'mannequin' (default, embedded) or an SMPL-X model file / folder",
-    "motion": "a motion .npz (SMPL-X/AMASS keys, 20 fps); rest pose standing on y=0 when absent or empty",
+    "motion": "a motion .npz (ours or AMASS SMPL-X / SMPL+H; resampled to 20 fps); rest pose standing on y=0 when absent or empty",
     "frame": "frame index into the motion (default 0)",
     "extent": "ellipsoid shell extent in standard deviations (default 3.0)",
     "count": "number of Gaussians of the procedural human (default 30000)",
@@ -74,8 +74,9 @@ def gaussian_human(props: mi.Properties):
 
      * - motion
        - |string|
-       - A motion ``.npz`` (SMPL-X/AMASS keys, Y up, 20 fps). Absent: the rest pose, standing
-         on y = 0.
+       - A motion ``.npz``: ours (``mi-msdi generate``'s ``motion.npz``) or an AMASS SMPL-X /
+         SMPL+H file (Z-up, turned to Y-up with ``body``; hands dropped). Resampled to 20 fps,
+         the rate ``frame`` counts in. Absent: the rest pose, standing on y = 0.
 
      * - frame
        - |int|
@@ -116,7 +117,7 @@ def gaussian_human(props: mi.Properties):
             import mi_msdi
             shape = mi.load_dict({'type': 'gaussian_human', 'motion': 'motion.npz', 'frame': 30})
     """
-    from mi_msdi.body.motion import Motion, load_motion
+    from mi_msdi.body.motion import FPS, Motion, load_motion, resample
     from mi_msdi.render.convert import ellipsoids_dict
 
     unknown = [k for k in props.keys() if k not in PARAMETERS]
@@ -150,7 +151,9 @@ def gaussian_human(props: mi.Properties):
     try:
         human = _human(gaussians, body, count, seed)
         if props.has_property("motion") and str(props["motion"]).strip():
-            motion = load_motion(_resolve(str(props["motion"])))
+            motion = load_motion(_resolve(str(props["motion"])), fps=None, body=human.body)
+            if abs(motion.fps - FPS) > 1e-3:  # AMASS captures are 60-120 fps: frames count at 20 fps
+                motion = resample(motion, FPS)
         else:
             motion = Motion.rest(1, transl=(0.0, human.body.floor_offset(), 0.0))
     except ValueError as e:

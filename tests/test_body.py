@@ -122,3 +122,16 @@ def test_rest_pose_stands_on_floor(mannequin):
     assert 1.0 < mannequin.floor_offset() < 1.5
     n = mannequin(torch.zeros(1, 3), torch.zeros(1, 3), torch.zeros(1, 21, 3)).normals
     assert torch.allclose(n.norm(dim=-1), torch.ones(1))
+
+
+def test_smplx_joints_with_per_frame_betas(smplx_file):
+    """joints() with betas (B,10) gives each frame its own skeleton: equal to the full forward's
+    joints (which blend the shape per frame) and to one call per frame."""
+    ours = SMPLX(smplx_file, dtype=torch.float64)
+    t, go, bp, be = _random_pose(3, 5)
+    J = ours.joints(t, go, bp, be)
+    torch.testing.assert_close(J, ours(t, go, bp, be).joints[:, :J.shape[1]])
+    for i in range(3):
+        torch.testing.assert_close(J[i:i + 1], ours.joints(t[i:i + 1], go[i:i + 1], bp[i:i + 1], be[i]))
+    assert (J[0] - ours.joints(t, go, bp, be[0])[0]).abs().max() < 1e-12  # frame 0's own shape
+    assert (J[1] - ours.joints(t, go, bp, be[0])[1]).abs().max() > 1e-3  # not frame 0's shape for frame 1

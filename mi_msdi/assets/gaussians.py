@@ -1,6 +1,6 @@
 """3D Gaussian clouds and the graphdeco-inria 3DGS PLY layout.
 
-Conventions (``CONVENTIONS.md``): ``means (N,3)``, ``quats (N,4)`` wxyz normalised, ``scales
+Conventions (``docs/conventions.md``): ``means (N,3)``, ``quats (N,4)`` wxyz normalised, ``scales
 (N,3)`` activated (metres), ``opacities (N,)`` in (0,1), ``sh (N,K,3)`` with K = (deg+1)², degree
 0..3. A PLY stores pre-activation values (opacity logit, log-scales, unnormalised quaternions);
 the cloud keeps the raw values it was read from, so an unmodified cloud writes back bit-exactly.
@@ -90,15 +90,6 @@ class GaussianCloud:
         if sh.shape[1] < k:
             sh = torch.cat([sh, sh.new_zeros(len(self), k - sh.shape[1], 3)], 1)
         return replace(self, sh=sh, _raw=None)
-
-    @staticmethod
-    def concat(clouds: list["GaussianCloud"]) -> "GaussianCloud":
-        deg = max(c.degree for c in clouds)
-        clouds = [c.with_degree(deg) for c in clouds]
-        keys = set.intersection(*(set(c.extras) for c in clouds)) if clouds else set()
-        return GaussianCloud(*(torch.cat([getattr(c, f) for c in clouds]) for f in
-                               ("means", "quats", "scales", "opacities", "sh")),
-                             {k: np.concatenate([c.extras[k] for c in clouds]) for k in keys})
 
     def detach(self) -> "GaussianCloud":
         return replace(self, **{f: getattr(self, f).detach() for f in

@@ -1,6 +1,6 @@
 """Bind a canonical-pose Gaussian cloud to a body mesh, and deform it with a posed mesh.
 
-Per Gaussian the binding stores (``CONVENTIONS.md``): the nearest face, barycentric coordinates
+Per Gaussian the binding stores (``docs/conventions.md``): the nearest face, barycentric coordinates
 of the nearest surface point, the displacement ``d`` along the interpolated vertex normal, a
 small residual offset in the face frame (so that re-deforming at rest is exact even where the
 offset is not parallel to the interpolated normal), and rotation / scale local to the face frame

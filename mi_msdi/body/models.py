@@ -255,10 +255,13 @@ class SMPLX(BodyModel):
         return torch.cat([go[:, None], bp, eye, self.hand_rest.to(dt).expand(B, 30, 3, 3)], 1)
 
     def _joints(self, transl, go, bp, betas):
-        J = torch.einsum("jv,bvk->bjk", self.J_regressor.to(transl.dtype),
-                         self.v_template.to(transl.dtype)[None] + lbs.blend_shapes(
-                             self._betas(betas, 1, transl.dtype), self.shapedirs.to(transl.dtype)))
-        return lbs.forward_kinematics(self._local(go, bp), J[0], self.parents, transl=transl)[1]
+        # one rest skeleton for a shape shared by all frames, one per frame for per-frame betas (B,NB)
+        per_frame = betas is not None and torch.as_tensor(betas).dim() == 2
+        dt = transl.dtype
+        J = torch.einsum("jv,bvk->bjk", self.J_regressor.to(dt),
+                         self.v_template.to(dt)[None] + lbs.blend_shapes(
+                             self._betas(betas, transl.shape[0] if per_frame else 1, dt), self.shapedirs.to(dt)))
+        return lbs.forward_kinematics(self._local(go, bp), J if per_frame else J[0], self.parents, transl=transl)[1]
 
     def _surface(self, transl, go, bp, index, betas):
         B, dt = transl.shape[0], transl.dtype

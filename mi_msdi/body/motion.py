@@ -1,9 +1,21 @@
 """The motion representation X and motion files.
 
-X has shape (N, 3 + 6 + 21*6) per ``CONVENTIONS.md``: root translation (SMPL-X ``transl``,
-metres, Y up), global orientation in 6D, then the 21 SMPL-X body joints in 6D. Motion files are
-``.npz`` with SMPL-X/AMASS keys (``trans``, ``root_orient``, ``pose_body`` axis-angle,
-``betas``, ``mocap_frame_rate``, ``gender``) plus ``up_axis = "y"``.
+X has shape (N, 3 + 6 + 21*6) per ``docs/conventions.md``: root translation (SMPL-X ``transl``,
+metres, Y up), global orientation in 6D, then the 21 SMPL-X body joints in 6D.
+
+Motion files are ``.npz`` with AMASS's keys, so AMASS tools read ours and we read theirs:
+
+- written: ``trans``, ``root_orient``, ``pose_body`` (axis-angle), ``poses`` (N,165: root, body,
+  then jaw, eyes and hands at zero, as AMASS's SMPL-X files), ``betas``, ``gender``,
+  ``mocap_frame_rate`` and ``mocap_framerate`` (the SMPL-X and the SMPL+H spelling),
+  ``surface_model_type = "smplx"``, ``up_axis = "y"``, and ``X`` (exact 6D);
+- read: those, or AMASS SMPL-X (``poses`` (N,165) and/or ``root_orient``/``pose_body``) and
+  SMPL+H (``poses`` (N,156)) files; hands, jaw and eyes are dropped (X holds the body).
+  The up axis is the file's ``up_axis``; without one, a file in AMASS's layout
+  (``surface_model_type``, ``mocap_framerate``, ``mocap_time_length`` or ``poses``) is Z-up as
+  AMASS is; otherwise it is read off the data (where the body's up points, from the root
+  orientation), and a file where that is unclear is refused with what to add. Z-up motions are
+  turned to Y-up about the body's rest pelvis, so ``load_motion`` needs the ``body`` for them.
 """
 
 from __future__ import annotations
@@ -117,44 +129,84 @@ class Motion:
 
 
 def save_motion(motion: Motion, path: str | os.PathLike) -> None:
-    """Write an SMPL-X/AMASS-style npz (Y up), atomically."""
+    """Write an AMASS-style npz (Y up; see the module docstring), atomically."""
     trans, ro, pb = X_to_axis_angle(motion.X)
+    n = len(trans)
+    poses = np.concatenate([ro, pb, np.zeros((n, 165 - 66))], 1)  # + jaw, eyes, hands at zero
     buf = io.BytesIO()
     np.savez(buf, trans=trans.astype(np.float32), root_orient=ro.astype(np.float32),
-             pose_body=pb.astype(np.float32), betas=np.asarray(motion.betas, np.float32),
-             mocap_frame_rate=np.float32(motion.fps), gender=np.str_(motion.gender), up_axis=np.str_("y"),
+             pose_body=pb.astype(np.float32), poses=poses.astype(np.float32),
+             betas=np.asarray(motion.betas, np.float32), gender=np.str_(motion.gender),
+             mocap_frame_rate=np.float32(motion.fps), mocap_framerate=np.float32(motion.fps),
+             surface_model_type=np.str_("smplx"), up_axis=np.str_("y"),
              X=motion.X.detach().numpy().astype(np.float32))
     atomic_write_bytes(os.fspath(path), buf.getvalue())
 
 
-def load_motion(path: str | os.PathLike, fps: float | None = FPS) -> Motion:
-    """Read a motion npz. ``fps`` (default 20) must match the file's ``mocap_frame_rate``; pass
-    ``fps=None`` to accept any rate (then use :func:`resample` yourself)."""
+POSES_LAYOUTS = {165: "SMPL-X", 156: "SMPL+H", 72: "SMPL"}  # root (3) and 21 body joints (63) come first
+AMASS_MARKS = ("surface_model_type", "mocap_framerate", "mocap_time_length")
+
+
+def _pose_arrays(data: dict, path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """trans (N,3), root_orient (N,3), pose_body (N,63) from our keys or AMASS's ``poses``."""
+    if "trans" not in data or not ({"root_orient", "pose_body"} <= set(data) or "poses" in data):
+        raise MotionError(f"{path}: missing keys; expected trans (N,3) with root_orient (N,3) and pose_body "
+                          f"(N,63), or AMASS's poses (N,165 SMPL-X / N,156 SMPL+H)")
+    trans = data["trans"]
+    n = trans.shape[0] if trans.ndim == 2 else -1
+    if {"root_orient", "pose_body"} <= set(data):
+        ro, pb = data["root_orient"], data["pose_body"]
+    else:
+        poses = data["poses"]
+        if poses.ndim != 2 or poses.shape[1] not in POSES_LAYOUTS:
+            raise MotionError(f"{path}: poses has shape {poses.shape}, expected (N,165) (SMPL-X), (N,156) (SMPL+H) "
+                              f"or (N,72) (SMPL)")
+        ro, pb = poses[:, :3], poses[:, 3:66]
+    for k, a, shape in (("trans", trans, (n, 3)), ("root_orient", ro, (n, 3)), ("pose_body", pb, (n, 63))):
+        if a.shape != shape or n < 1:
+            raise MotionError(f"{path}: {k} has shape {a.shape}, expected {shape} with N >= 1 "
+                              f"(pose_body must hold the 21 body joints as axis-angle, 63 values)")
+        if a.dtype.kind not in "iuf" or not np.all(np.isfinite(a)):
+            bad = int(np.flatnonzero(~np.isfinite(a.astype(np.float64)).all(1))[0]) if a.dtype.kind in "iuf" else 0
+            raise MotionError(f"{path}: {k} holds NaN/inf (first at frame {bad})")
+    return trans.astype(np.float64), ro.astype(np.float64), pb.astype(np.float64)
+
+
+def _up_axis(data: dict, root_orient: np.ndarray, path: str) -> str:
+    """'y' or 'z': the file's ``up_axis``, AMASS's convention, or the body's up read off the data."""
+    if "up_axis" in data:
+        up = str(data["up_axis"]).lower()
+        if up not in ("y", "z"):
+            raise MotionError(f"{path}: up_axis is {up!r}; expected 'y' or 'z'")
+        return up
+    if any(k in data for k in AMASS_MARKS) or "poses" in data:
+        return "z"  # AMASS's layout, and AMASS is Z-up
+    from scipy.spatial.transform import Rotation
+
+    body_up = np.median(Rotation.from_rotvec(root_orient).apply([0.0, 1.0, 0.0]), axis=0)
+    if body_up[1] > 0.8:
+        return "y"
+    if body_up[2] > 0.8:
+        return "z"
+    raise MotionError(f"{path}: cannot tell the up axis (no up_axis key, not in AMASS's layout, and the body's up "
+                      f"is {np.round(body_up, 2).tolist()}); add up_axis='y' or up_axis='z' to the file")
+
+
+def load_motion(path: str | os.PathLike, fps: float | None = FPS, body=None) -> Motion:
+    """Read a motion npz: ours or AMASS's (see the module docstring). ``fps`` (default 20) must
+    match the file's frame rate; pass ``fps=None`` to accept any rate (then use :func:`resample`).
+    ``body``: the body model the motion belongs to, needed to turn a Z-up file to Y-up."""
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise MotionError(f"{path}: motion file not found")
     try:
-        z = np.load(path, allow_pickle=False)
-        data = {k: z[k] for k in z.files}
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
     except Exception as e:  # noqa: BLE001
         raise MotionError(f"{path}: not a readable .npz motion file ({e})") from None
-    missing = [k for k in ("trans", "root_orient", "pose_body") if k not in data]
-    if missing:
-        raise MotionError(f"{path}: missing keys {missing}; expected SMPL-X/AMASS keys trans (N,3), "
-                          f"root_orient (N,3), pose_body (N,63)")
-    n = data["trans"].shape[0] if data["trans"].ndim == 2 else -1
-    for k, shape in (("trans", (n, 3)), ("root_orient", (n, 3)), ("pose_body", (n, 63))):
-        if data[k].shape != shape or n < 1:
-            raise MotionError(f"{path}: {k} has shape {data[k].shape}, expected {shape} with N >= 1 "
-                              f"(pose_body must hold the 21 body joints as axis-angle, 63 values)")
-        if not np.all(np.isfinite(data[k])):
-            bad = int(np.flatnonzero(~np.isfinite(data[k]).all(1))[0])
-            raise MotionError(f"{path}: {k} holds NaN/inf (first at frame {bad})")
-    up = str(data.get("up_axis", "y")).lower()
-    if up != "y":
-        raise MotionError(f"{path}: up_axis is {up!r}; mi_msdi motions are Y-up (AMASS files are Z-up: "
-                          f"convert with mi_msdi.body.motion.z_up_to_y_up)")
-    raw_rate = np.asarray(data.get("mocap_frame_rate", FPS))
+    trans, ro, pb = _pose_arrays(data, path)
+    n = len(trans)
+    raw_rate = np.asarray(data.get("mocap_frame_rate", data.get("mocap_framerate", FPS)))
     if raw_rate.size != 1 or raw_rate.dtype.kind not in "iuf" or not np.isfinite(raw_rate).all() or raw_rate.item() <= 0:
         raise MotionError(f"{path}: mocap_frame_rate must be one positive number (frames per second), got "
                           f"{raw_rate.tolist()!r}")
@@ -162,17 +214,25 @@ def load_motion(path: str | os.PathLike, fps: float | None = FPS) -> Motion:
     if fps is not None and abs(rate - fps) > 1e-3:
         raise MotionError(f"{path}: frame rate {rate:g} fps, expected {fps:g}; resample it with "
                           f"mi_msdi.body.motion.resample(load_motion(path, fps=None), {fps:g})")
-    if "X" in data and data["X"].shape == (n, DIM) and np.all(np.isfinite(data["X"])):
-        X = torch.from_numpy(data["X"].astype(np.float32))  # exact 6D (axis-angle is lossy at pi)
-    else:
-        X = X_from_axis_angle(data["trans"], data["root_orient"], data["pose_body"])
-    check_X(X, f"{path}")
     betas = np.asarray(data.get("betas", np.zeros(10)))
     if betas.dtype.kind not in "iuf" or betas.ndim > 1 or not np.all(np.isfinite(betas)) or np.any(np.abs(betas) > 10):
         raise MotionError(f"{path}: betas must be one finite shape vector (B,) with |beta| <= 10, got shape "
                           f"{betas.shape}" + ("" if betas.dtype.kind not in "iuf" or np.all(np.isfinite(betas))
                                               else " holding NaN/inf"))
     betas = betas.astype(np.float32).reshape(-1)
+    if _up_axis(data, ro, path) == "z":
+        if body is None:
+            raise MotionError(f"{path}: the motion is Z-up (AMASS); load it with the body it belongs to, "
+                              f"load_motion(path, body=load_body(SMPLX_FILE)), to turn it to Y-up")
+        nb = getattr(body, "num_betas", 0)
+        rest = body.rest_joints(betas[:nb] if nb else None)[0].detach().double().numpy()
+        trans, ro = z_up_to_y_up(trans, ro, rest)
+        X = X_from_axis_angle(trans, ro, pb)
+    elif "X" in data and data["X"].shape == (n, DIM) and np.all(np.isfinite(data["X"])):
+        X = torch.from_numpy(data["X"].astype(np.float32))  # exact 6D (axis-angle is lossy at pi)
+    else:
+        X = X_from_axis_angle(trans, ro, pb)
+    check_X(X, f"{path}")
     return Motion(X, fps=rate, betas=betas, gender=str(data.get("gender", "neutral")))
 
 

@@ -1,6 +1,6 @@
 """Rotation conversions in torch, batched over any leading dimensions.
 
-Conventions (``CONVENTIONS.md``): quaternions are **wxyz**; 6D = the first two *rows* of the
+Conventions (``docs/conventions.md``): quaternions are **wxyz**; 6D = the first two *rows* of the
 rotation matrix, flattened (PyTorch3D / MDM ``matrix_to_rotation_6d``), mapped back by
 Gram-Schmidt. All functions are differentiable; shapes are ``(..., D)``.
 """

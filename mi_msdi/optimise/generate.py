@@ -33,6 +33,7 @@ from ..planning.llm import LLMConfig, LLMPlanner, make_plan
 from ..planning.plan import WORLD_LIMIT, ObjectInfo, SceneDescription
 from ..planning.refine import Trajectory, refine
 from ..metrics.vposer import load_vposer
+from ..progress import progress
 from ..prior.load import load_prior
 from ..render.cameras import ASPECT, film_size, parse_aspect
 from ..render.scene import StudioOptions
@@ -413,9 +414,7 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
     renderer = build_renderer(spec, run.path("assets"), frame_points=means.reshape(-1, 3)[::50].numpy())
     cams = renderer.cameras[: o.views]
     views: list[list[np.ndarray]] = [[] for _ in cams]
-    from tqdm import tqdm
-
-    with tqdm(total=len(frames_idx) * len(cams), desc="rendering", unit="img", disable=not o.progress) as bar:
+    with progress(len(frames_idx) * len(cams), "rendering", "img", enabled=o.progress) as bar:
         for k, f in enumerate(frames_idx):
             inputs = renderer.cloud_inputs("human", means=means[k], quats=quats[k], scales=scales[k])
             for v in range(len(cams)):

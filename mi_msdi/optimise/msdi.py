@@ -36,6 +36,7 @@ from ..planning.footsteps import Footsteps
 from ..planning.refine import Trajectory
 from ..prior.guidance import MSDS, MSDSConfig
 from ..prior.prior import MotionPrior
+from ..progress import progress as progress_bar
 from . import losses as L
 
 
@@ -294,11 +295,7 @@ class MSDIOptimizer:
             torch.set_rng_state(st["torch_rng"])
             start, history = st["iteration"], st["history"]
             self.contact = st.get("contact")
-        bar = None
-        if progress:
-            from tqdm import tqdm
-
-            bar = tqdm(total=cfg.iterations, initial=start, desc="MSDI", unit="it")
+        bar = progress_bar(cfg.iterations, "MSDI", "it", initial=start, enabled=progress)
         skipped = sum(h.get("skipped", 0) for h in history)
 
         def save(done: int) -> None:
@@ -321,17 +318,15 @@ class MSDIOptimizer:
                                                      f"{it}/{cfg.iterations}{where}")
                     history.append(self._step(X, opt, it, gen))
                     skipped += history[-1].get("skipped", 0)
-                    if bar is not None:
-                        bar.update()
-                        bar.set_postfix({k: f"{v:.3g}" for k, v in history[-1].items()
-                                         if k not in ("iteration", "skipped", "leg_grad")})
+                    bar.update()
+                    bar.set_postfix({k: f"{v:.3g}" for k, v in history[-1].items()
+                                     if k not in ("iteration", "skipped", "leg_grad")})
                     if checkpoint and ((it + 1) % cfg.checkpoint_every == 0 or it + 1 == cfg.iterations):
                         save(it + 1)
                 if flag.pending():  # during the last iteration: its checkpoint is saved
                     raise interrupts.Interrupted(f"interrupted ({flag.pending()}) after the last MSDI iteration")
         finally:
-            if bar is not None:
-                bar.close()
+            bar.close()
         if skipped:
             print(f"[mi_msdi] MSDI: skipped {skipped} iteration(s) with a non-finite loss or gradient")
         return X.detach(), history

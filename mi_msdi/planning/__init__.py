@@ -1,1 +1,1 @@
-"""Spatial planning (LLM and built-in planners): see the planning issue; not implemented yet."""
+"""Spatial planning: an instruction and the scene -> a coarse root trajectory, frame count and motion prompt, from an OpenAI-compatible LLM (``llm.py``) or the built-in geometric planner (``builtin.py``), checked and refined (``refine.py``), with footsteps (``footsteps.py``)."""

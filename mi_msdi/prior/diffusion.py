@@ -13,6 +13,8 @@ from typing import Callable
 
 import torch
 
+from ..progress import progress as progress_bar
+
 Denoiser = Callable[..., torch.Tensor]
 
 
@@ -84,22 +86,19 @@ def sample(model: Denoiser, schedule: Schedule, shape: tuple[int, int, int], tex
         x = schedule.q_sample(init, ts[:1].expand(shape[0]), noise())
     else:
         x = noise()
-    it = ts.tolist()
-    if progress:
-        from tqdm import tqdm
-
-        it = tqdm(it, desc="sampling", unit="step", leave=False)
-    for i, t in enumerate(it):
-        tt = torch.full((shape[0],), t, dtype=torch.long)
-        x0 = guided_x0(model, x, tt, text, guidance)
-        if inpaint is not None:
-            x0 = inpaint.apply(x0)
-        if i == len(ts) - 1:
-            x = x0
-            break
-        t_prev = int(ts[i + 1])
-        a, a_prev = schedule.abar(tt)[0], schedule.abar(torch.tensor([t_prev]))[0]
-        eps = (x - a.sqrt() * x0) / (1 - a).sqrt().clamp_min(1e-8)
-        sigma = eta * ((1 - a_prev) / (1 - a) * (1 - a / a_prev)).clamp_min(0).sqrt()
-        x = a_prev.sqrt() * x0 + (1 - a_prev - sigma ** 2).clamp_min(0).sqrt() * eps + sigma * noise()
+    with progress_bar(len(ts), "sampling", "step", enabled=progress, leave=False) as bar:
+        for i, t in enumerate(ts.tolist()):
+            bar.update()
+            tt = torch.full((shape[0],), t, dtype=torch.long)
+            x0 = guided_x0(model, x, tt, text, guidance)
+            if inpaint is not None:
+                x0 = inpaint.apply(x0)
+            if i == len(ts) - 1:
+                x = x0
+                break
+            t_prev = int(ts[i + 1])
+            a, a_prev = schedule.abar(tt)[0], schedule.abar(torch.tensor([t_prev]))[0]
+            eps = (x - a.sqrt() * x0) / (1 - a).sqrt().clamp_min(1e-8)
+            sigma = eta * ((1 - a_prev) / (1 - a) * (1 - a / a_prev)).clamp_min(0).sqrt()
+            x = a_prev.sqrt() * x0 + (1 - a_prev - sigma ** 2).clamp_min(0).sqrt() * eps + sigma * noise()
     return x

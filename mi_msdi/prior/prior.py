@@ -24,6 +24,7 @@ import torch
 
 from ..body import features as hml
 from ..body.motion import FPS
+from ..progress import progress as progress_bar
 from .denoiser import AutoGuided, Denoiser, KnownRoot, impose_known
 from .diffusion import Inpaint, Schedule, guided_x0, sample
 from .model import MDM, MDMConfig
@@ -518,11 +519,7 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
             guide.load_state_dict(st["guide"])
         log(f"train-prior: resuming at step {start}")
     xn = (F - mean) / std
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=cfg.steps, initial=start, desc="train-prior", unit="step")
+    bar = progress_bar(cfg.steps, "train-prior", "step", initial=start, enabled=progress)
     t0, running = time.time(), None
     model.train()
     first = [ts[0] for ts in texts]
@@ -569,12 +566,11 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
             guide = copy.deepcopy(ema)  # the same network, less trained: autoguidance's "bad" version
         terms = {"loss": loss.item(), "mse": mse.item(), **{k: v.item() for k, v in geo.items()}}
         running = terms if running is None else {k: 0.98 * running[k] + 0.02 * v for k, v in terms.items()}
-        if bar is not None:
-            bar.update()
-            bar.set_postfix(loss=f"{running['loss']:.4f}", mse=f"{running['mse']:.4f}")
+        bar.update()
+        bar.set_postfix(loss=f"{running['loss']:.4f}", mse=f"{running['mse']:.4f}")
         if (step + 1) % cfg.log_every == 0:
             history.append({"step": step + 1, **running, "seconds": time.time() - t0})
-            if bar is None:
+            if not progress:
                 log(f"train-prior: step {step + 1}/{cfg.steps} " + " ".join(f"{k} {v:.4g}" for k, v in running.items()))
         if checkpoint_every and (step + 1) % checkpoint_every == 0 and step + 1 < cfg.steps:
             buf = io.BytesIO()
@@ -584,8 +580,7 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
             from ..io import atomic_write_bytes
 
             atomic_write_bytes(resume, buf.getvalue())
-    if bar is not None:
-        bar.close()
+    bar.close()
     info = {"corpus": os.path.basename(corpus), "train_segments": int(len(F)), "train_frames": int(lengths.sum()),
             "steps": cfg.steps, "train": asdict(cfg), "history": history, "final_loss": running,
             "text_vocab": len(vocab), "layout": LAYOUT, "seconds": time.time() - t0}

@@ -86,7 +86,6 @@ class GaussianRenderer:
                                 else self.integrator)
         self.params = mi.traverse(self.scene)
         self._token = 0
-        self._leaf: set[str] = set()
         self._degrees = {n: c.sh.shape[1] for n, c in clouds.items()}
         self._counts = {n: len(c) for n, c in clouds.items()}
         self._extent = float(extent)
@@ -113,7 +112,6 @@ class GaussianRenderer:
             leaf = type(v)(v)
             dr.enable_grad(leaf)
             self.params[k] = leaf
-            self._leaf.add(k)
         self.params.update()
         self._token += 1
         return self._token

@@ -30,6 +30,7 @@ from ..assets.human import GaussianHuman
 from ..body.models import load_body
 from ..body.motion import interpolate, load_motion
 from ..io import atomic_write_bytes, read_json
+from ..progress import progress
 from .cameras import ASPECT, Camera, film_size, follow_cameras, framing_cameras, turntable_cameras
 from .convert import cloud_arrays, ellipsoids_dict
 from .images import write_exr, write_png, write_video
@@ -183,8 +184,6 @@ def render_final(o: FinalOptions, log=print) -> str:
 
 
 def _render_final(o: FinalOptions, log=print) -> str:
-    from tqdm import tqdm
-
     motion_path = os.path.join(o.run, "motion.npz")
     if not os.path.isfile(motion_path):
         raise FileNotFoundError(f"{o.run}: no motion.npz; give a folder written by `mi-msdi generate`")
@@ -232,7 +231,7 @@ def _render_final(o: FinalOptions, log=print) -> str:
     integrator = mi.load_dict({"type": "gaussian_lit", "aovs": True, "aux": denoise, "matte": True})
     videos: dict[int, list] = {}
     spp_each = max(1, o.spp // n_time)
-    with tqdm(total=len(frames) * len(cams[0]), desc="final render", unit="img", disable=not o.progress) as bar:
+    with progress(len(frames) * len(cams[0]), "final render", "img", enabled=o.progress) as bar:
         for k, f in enumerate(frames):
             if n_time > 1:  # the human at times spread over the open shutter
                 with torch.no_grad():
