@@ -341,7 +341,7 @@ def cmd_plan(args) -> int:
 
 def cmd_generate(args) -> int:
     from .optimise.generate import GenerateOptions, generate
-    from .optimise.msdi import MSDIConfig
+    from .optimise.msdi import MSDIConfig, MSDIWeights
     from .planning.llm import LLMConfig
 
     if sum(x is not None for x in (args.object, args.object_mesh, args.object_ply)) > 1:
@@ -349,9 +349,8 @@ def cmd_generate(args) -> int:
     if args.prior_only and (args.no_msds or args.no_collision or args.no_smooth or args.no_traj):
         raise CLIError("--prior-only skips the optimisation: it cannot be combined with --no-* switches")
     pos = args.object_position
-    cfg = MSDIConfig(iterations=args.iterations, lr=args.lr, use_msds=not args.no_msds,
-                     use_collision=not args.no_collision, use_smooth=not args.no_smooth, use_traj=not args.no_traj,
-                     seed=args.seed)
+    off = [t for t in ("msds", "collision", "smooth", "traj") if getattr(args, f"no_{t}")]
+    cfg = MSDIConfig(iterations=args.iterations, lr=args.lr, weights=MSDIWeights().without(*off), seed=args.seed)
     generate(GenerateOptions(args.instruction, out=args.out, object=args.object, object_position=pos,
                              object_mesh=args.object_mesh, object_ply=args.object_ply, human_ply=args.human_ply,
                              smplx=args.smplx, prior=args.prior, text_encoder=args.text_encoder,

@@ -58,7 +58,7 @@ ABLATION = [
     "A straight walk half through a 1 m box, optimised three ways; every metric over the iterations.",
     "import numpy as np, torch\nimport mi_msdi\nfrom mi_msdi.assets.objects import procedural_object\n"
     "from mi_msdi.body.models import MannequinBody\nfrom mi_msdi.body.motion import X_from_axis_angle\n"
-    "from mi_msdi.optimise.msdi import MSDIConfig, MSDIOptimizer, MSDIProblem\nfrom mi_msdi.planning.plan import Plan, Waypoint\n"
+    "from mi_msdi.optimise.msdi import MSDIConfig, MSDIOptimizer, MSDIProblem, MSDIWeights\nfrom mi_msdi.planning.plan import Plan, Waypoint\n"
     "from mi_msdi.planning.refine import Trajectory\nfrom mi_msdi.prior.prior import MotionPrior\n"
     "from mi_msdi.metrics.evaluate import motion_metrics\nfrom mi_msdi.metrics.vposer import load_vposer\nimport os\nFAST = os.environ.get('MI_MSDI_NOTEBOOK_FAST') == '1'",
     "body, prior, judge = MannequinBody(), MotionPrior.load(), load_vposer()\nN = 80  # 4 s\npose = np.zeros((N, 21, 3)); pose[:, 15, 2], pose[:, 16, 2] = -1.2, 1.2\n"
@@ -67,8 +67,8 @@ ABLATION = [
     "pelvis = (X0[:, :3] + body.rest_joints()[0]).numpy()\n"
     "traj = Trajectory(pelvis, np.zeros(N), 20.0, Plan([Waypoint(0, 0, 0), Waypoint(4, 0, 4)], 'a person walks forward'), np.zeros(N, bool))\n"
     "box = procedural_object('box', position=(0.55, 0, 2.0), s=1.0)",
-    "results, histories = {}, {}\nfor name, kw in {'MSDI': {}, 'no-msds': {'use_msds': False}, 'no-collision': {'use_collision': False}}.items():\n"
-    "    cfg = MSDIConfig(iterations=6 if FAST else 80, lr=0.02, **kw)\n"
+    "results, histories = {}, {}\nfor name, off in {'MSDI': [], 'no-msds': ['msds'], 'no-collision': ['collision']}.items():\n"
+    "    cfg = MSDIConfig(iterations=6 if FAST else 80, lr=0.02, weights=MSDIWeights().without(*off))  # lambda_* = 0\n"
     "    X, hist = MSDIOptimizer(MSDIProblem(body, 'a person walks forward', traj, [box], prior), cfg).run(X0, progress=False)\n"
     "    results[name] = motion_metrics(X, body, traj, [box], prior, judge=judge)\n    histories[name] = hist\n"
     "keys = ['plausibility', 'prior_denoising_error', 'penetration_max_depth', 'jerk', 'foot_skating', 'trajectory_error']\n"

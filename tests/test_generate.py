@@ -10,7 +10,7 @@ import torch
 
 from mi_msdi.body.motion import load_motion
 from mi_msdi.optimise.generate import GenerateOptions, generate
-from mi_msdi.optimise.msdi import MSDIConfig, MSDIOptimizer
+from mi_msdi.optimise.msdi import MSDIConfig, MSDIOptimizer, MSDIWeights
 
 TINY = dict(res=32, spp=1, count=1500, render_every=30, progress=False, sample_steps=10)
 OUTPUTS = ["plan.json", "plan.png", "motion.npz", "coarse.npz", "view0.mp4", "view3.mp4", "contact_sheet.png",
@@ -109,7 +109,8 @@ def test_msds_lowers_the_prior_denoising_error(mannequin):
     X0 = corrupt(X0, "jitter", seed=0)
     res = {}
     for use in (True, False):
-        cfg = MSDIConfig(iterations=40, lr=0.01, use_msds=use, use_collision=False, use_contacts=False)
+        cfg = MSDIConfig(iterations=40, lr=0.01,
+                         weights=MSDIWeights().without("collision", "contacts", *([] if use else ["msds"])))
         X, _ = MSDIOptimizer(MSDIProblem(mannequin, "a person walks forward", traj, [], prior), cfg).run(X0, progress=False)
         res[use] = prior_denoising_error(X, mannequin, prior)
     assert res[True] < res[False], res

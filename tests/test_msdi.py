@@ -73,8 +73,9 @@ def test_collision_term_removes_penetration(mannequin, collision):
     X0, traj, box = _through_box(mannequin)
     before, _ = penetration(X0, mannequin, [box])
     assert before > 0.05
-    cfg = MSDIConfig(iterations=120, lr=0.02, use_collision=collision, use_contacts=False,
-                     weights=MSDIWeights(traj=0.02, traj_end=1.0, smooth=10.0, collision=100.0), human_points=2500)
+    weights = MSDIWeights(lambda_traj=0.02, lambda_traj_end=1.0, lambda_smooth=10.0, lambda_collision=100.0)
+    cfg = MSDIConfig(iterations=120, lr=0.02, weights=weights.without("contacts", *([] if collision else ["collision"])),
+                     human_points=2500)
     X, hist = MSDIOptimizer(MSDIProblem(mannequin, "a person walks forward", traj, [box], prior=None), cfg).run(
         X0, progress=False)
     after, frac = penetration(X, mannequin, [box])
@@ -87,7 +88,7 @@ def test_collision_term_removes_penetration(mannequin, collision):
 
 def test_nan_guard_skips_bad_steps(mannequin, capsys):
     X0, traj, box = _through_box(mannequin, 12)
-    opt = MSDIOptimizer(MSDIProblem(mannequin, "x", traj, [], prior=None), MSDIConfig(iterations=3, use_collision=False))
+    opt = MSDIOptimizer(MSDIProblem(mannequin, "x", traj, [], prior=None), MSDIConfig(iterations=3, weights=MSDIWeights().without("collision")))
     real = opt.terms
 
     def poisoned(X, it, gen):
@@ -104,7 +105,7 @@ def test_nan_guard_skips_bad_steps(mannequin, capsys):
 
 def test_kill_and_resume_gives_the_same_motion(mannequin, tmp_path):
     X0, traj, box = _through_box(mannequin, 24)
-    cfg = MSDIConfig(iterations=12, checkpoint_every=4, use_contacts=True, human_points=800)
+    cfg = MSDIConfig(iterations=12, checkpoint_every=4, human_points=800)
     problem = MSDIProblem(mannequin, "x", traj, [box], prior=None)
     full, _ = MSDIOptimizer(problem, cfg).run(X0, progress=False)
     ck = str(tmp_path / "ck.pt")

@@ -28,8 +28,8 @@ PROMPTS = [
     ("stand next to the sofa", "sofa"),
     ("climb onto the platform", "platform"),
 ]
-VARIANTS = {  # name: GenerateOptions fields to change ("msdi": MSDIConfig fields)
-    "MSDI": {}, "no-msds": {"msdi": {"use_msds": False}}, "no-collision": {"msdi": {"use_collision": False}},
+VARIANTS = {  # name: GenerateOptions fields to change ("msdi": MSDIConfig fields; "off": loss terms at λ = 0)
+    "MSDI": {}, "no-msds": {"off": ["msds"]}, "no-collision": {"off": ["collision"]},
     "no-footsteps": {"footsteps": False}, "prior-only": {"prior_only": True}}
 METRICS = ["planted", "steps_per_s", "skating_omnicontrol", "foot_skating", "heading_error_deg",
            "object_penetration_max", "floor_penetration_max", "end_error_3d", "frozen_legs", "plausibility", "prior_denoising_error", "jerk",
@@ -47,6 +47,7 @@ def run_suite(out: str, base, prompts=PROMPTS, variants=VARIANTS, log=print) -> 
         for name, change in variants.items():
             change = dict(change)
             cfg = replace(base.msdi, **change.pop("msdi", {}))
+            cfg = replace(cfg, weights=cfg.weights.without(*change.pop("off", [])))
             opts = replace(base, instruction=text, object=obj, out=os.path.join(out, f"{i:02d}", name), msdi=cfg,
                            overwrite=True, progress=False, **change)
             t0 = time.time()

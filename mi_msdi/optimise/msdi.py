@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import io
 import os
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields, replace
 
 import numpy as np
 import torch
@@ -42,17 +42,33 @@ from . import losses as L
 
 @dataclass
 class MSDIWeights:
-    msds: float = 1.0
-    traj_middle: float = 1.0
-    traj_end: float = 10.0
-    traj: float = 1.0
-    traj_height: float = 100.0  # on the pelvis height where the plan prescribes it (jumps, steps, sitting)
-    smooth: float = 100.0
-    collision: float = 10.0
-    feet: float = 5.0
-    skate: float = 500.0
-    heading: float = 2.0
-    steps: float = 100.0  # ankles and toes on the footstep plan (when the problem has one)
+    """The λ of every term (threestudio's ``lambda_*``): 0 disables a term (it is not computed)."""
+
+    lambda_msds: float = 1.0  # Motion Score Distillation (eq. 7)
+    lambda_traj: float = 1.0  # the root on the planned trajectory (eq. 8), scaling the three below
+    lambda_traj_middle: float = 1.0  # eq. 8's λ_middle: frames 2..N-1
+    lambda_traj_end: float = 10.0  # eq. 8's λ_end: the first and the last frame
+    lambda_traj_height: float = 100.0  # the pelvis height where the plan prescribes it (jumps, steps, sitting)
+    lambda_smooth: float = 100.0  # jerk of the root and the joints (eq. 9)
+    lambda_collision: float = 10.0  # object points inside the body (eq. 10)
+    lambda_feet: float = 5.0  # feet on the support under them (no floating, no sinking)
+    lambda_skate: float = 500.0  # planted feet do not slide (weighted by the prior's contact channels)
+    lambda_heading: float = 2.0  # the body faces where the plan says
+    lambda_steps: float = 100.0  # ankles and toes on the footstep plan (when the problem has one)
+
+    def without(self, *terms: str) -> "MSDIWeights":
+        """A copy with the λ of ``terms`` (names of :data:`ABLATIONS` or of single terms) at 0."""
+        names = [n for t in terms for n in ABLATIONS.get(t, (t,))]
+        unknown = [n for n in names if not hasattr(self, f"lambda_{n}")]
+        if unknown:
+            raise ValueError(f"no loss term {unknown[0]!r}; terms: {', '.join(ABLATIONS)} or "
+                             + ", ".join(f.name[7:] for f in fields(self)))
+        return replace(self, **{f"lambda_{n}": 0.0 for n in names})
+
+
+ABLATIONS = {  # the ablation presets (``--no-msds`` ...): the terms each one switches off
+    "msds": ("msds",), "traj": ("traj",), "smooth": ("smooth",), "collision": ("collision",),
+    "contacts": ("feet", "skate", "steps")}
 
 
 @dataclass
@@ -62,11 +78,6 @@ class MSDIConfig:
     weights: MSDIWeights = field(default_factory=MSDIWeights)
     msds: MSDSConfig = field(default_factory=lambda: MSDSConfig(samples=1))
     margin: float = 0.01  # ε_c of eq. 10
-    use_msds: bool = True
-    use_traj: bool = True
-    use_smooth: bool = True
-    use_collision: bool = True
-    use_contacts: bool = True
     grad_clip: float = 1.0
     checkpoint_every: int = 25
     log_grads_every: int = 25  # per-term gradient magnitudes on the leg rotations (0: never)
@@ -114,7 +125,7 @@ class MSDIOptimizer:
         self.r_plan = torch.tensor(problem.trajectory.pelvis, dtype=torch.float32)
         n = len(self.r_plan)
         w = torch.ones(n, 3)
-        w[:, 1] = self.cfg.weights.traj_height * torch.tensor(problem.trajectory.height_known, dtype=torch.float32)
+        w[:, 1] = self.cfg.weights.lambda_traj_height * torch.tensor(problem.trajectory.height_known, dtype=torch.float32)
         self.axis_weight = w
         rv = body.rest_vertices()
         sole = float(rv[:, 1].min())
@@ -133,7 +144,7 @@ class MSDIOptimizer:
                 pts = pts[~touch]
             self.obj_pts.append(pts)
         self.obj_box = [o.aabb for o in problem.objects]
-        self.msds = MSDS(problem.prior, self.cfg.msds, body) if (problem.prior is not None and self.cfg.use_msds) \
+        self.msds = MSDS(problem.prior, self.cfg.msds, body) if (problem.prior is not None and self.cfg.weights.lambda_msds > 0) \
             else None
         if self.msds is not None:
             self.text_emb = problem.prior.embed([problem.text])
@@ -202,10 +213,10 @@ class MSDIOptimizer:
         r = X[:, :3] + self.rest_pelvis
         out: dict[str, torch.Tensor] = {}
         zero = X.sum() * 0
-        if cfg.use_traj:
-            out["traj"] = W.traj * L.trajectory_loss(r, self.r_plan, W.traj_middle, W.traj_end, self.axis_weight)
-        if cfg.use_smooth:
-            out["smooth"] = W.smooth * (L.smoothness_loss(r) + 0.1 * L.smoothness_loss(J))
+        if W.lambda_traj > 0:
+            out["traj"] = W.lambda_traj * L.trajectory_loss(r, self.r_plan, W.lambda_traj_middle, W.lambda_traj_end, self.axis_weight)
+        if W.lambda_smooth > 0:
+            out["smooth"] = W.lambda_smooth * (L.smoothness_loss(r) + 0.1 * L.smoothness_loss(J))
         if self.contact is None:
             self._init_contact(X.detach())
         if self.msds is not None:
@@ -216,12 +227,12 @@ class MSDIOptimizer:
             start = int(torch.randint(0, n - win + 1, (1,), generator=gen)) if n > win else 0
             res = self.msds(X[start:start + win], self.text_emb, progress=it / max(1, cfg.iterations - 1),
                             generator=gen, feature_weight=self.feature_weight[start:start + win])
-            out["msds"] = W.msds * res["loss"]
+            out["msds"] = W.lambda_msds * res["loss"]
             if self.planned_feet is None:
                 with torch.no_grad():  # the prior's view of which feet are planted, as a running estimate
                     c = res["x0"][0, :, hml.CONTACTS].clamp(0, 1) * self.support[1][start:start + win, None]
                     self.contact[start:start + win] = 0.7 * self.contact[start:start + win] + 0.3 * c
-        if cfg.use_collision and self.p.objects:
+        if W.lambda_collision > 0 and self.p.objects:
             total = zero
             with torch.no_grad():
                 lo = J.min(1).values - 0.25
@@ -233,15 +244,16 @@ class MSDIOptimizer:
                     continue
                 hp, hn = body.surface_points(*(a[frames] for a in inputs), self.vidx)
                 total = total + L.collision_loss(hp, hn, pts, omin, omax, cfg.margin)[0]
-            out["collision"] = W.collision * total
-        if cfg.use_contacts:
-            h, active = self.support
-            out["feet"] = W.feet * L.foot_contact_loss(J, h, active, self.rest_foot)
-            out["skate"] = W.skate * L.foot_skate_loss(J, self.contact)
-            if self.planned_feet is not None and W.steps > 0:
-                out["steps"] = W.steps * L.footstep_loss(J, *self.planned_feet)
-        if W.heading > 0:
-            out["heading"] = W.heading * L.heading_loss(J, self.heading_plan, self.heading_weight)
+            out["collision"] = W.lambda_collision * total
+        h, active = self.support
+        if W.lambda_feet > 0:
+            out["feet"] = W.lambda_feet * L.foot_contact_loss(J, h, active, self.rest_foot)
+        if W.lambda_skate > 0:
+            out["skate"] = W.lambda_skate * L.foot_skate_loss(J, self.contact)
+        if self.planned_feet is not None and W.lambda_steps > 0:
+            out["steps"] = W.lambda_steps * L.footstep_loss(J, *self.planned_feet)
+        if W.lambda_heading > 0:
+            out["heading"] = W.lambda_heading * L.heading_loss(J, self.heading_plan, self.heading_weight)
         return out
 
     LEG_COLUMNS = torch.tensor([9 + (j - 1) * 6 + k for j in (1, 2, 4, 5, 7, 8, 10, 11) for k in range(6)])
