@@ -339,26 +339,58 @@ def cmd_plan(args) -> int:
     return 0
 
 
-def cmd_generate(args) -> int:
-    from .optimise.generate import GenerateOptions, generate
-    from .optimise.msdi import MSDIConfig, MSDIWeights
+# generate: the hand-written flags and the GenerateOptions field each one sets (every other field
+# has a generated --path.to.field option); their defaults are the dataclass's, shown in --help
+GENERATE_FLAGS = {"out": "out", "object": "object", "object_position": "object_position",
+                  "object_mesh": "object_mesh", "object_ply": "object_ply", "human_ply": "human_ply",
+                  "smplx": "smplx", "prior": "prior", "text_encoder": "text_encoder",
+                  "humanml3d_stats": "humanml3d_stats", "vposer": "vposer", "iterations": "msdi.iterations",
+                  "lr": "msdi.lr", "res": "res", "aspect": "aspect", "spp": "spp", "count": "count",
+                  "render_every": "render_every"}
+GENERATE_SWITCHES = {"prior_only": ("prior_only", True), "no_footsteps": ("footsteps", False),
+                     "resume": ("resume", True), "overwrite": ("overwrite", True), "quiet": ("progress", False)}
+ABLATION_FLAGS = ("msds", "collision", "smooth", "traj", "contacts")
+RUNTIME = ("out", "resume", "overwrite", "progress")  # not part of a run's configuration
+
+
+def generate_options(args):
+    """GenerateOptions from ``--config`` (or the defaults), then every option the user typed."""
+    from .config import given, load_yaml, with_changes
+    from .optimise.generate import GenerateOptions
     from .planning.llm import LLMConfig
 
-    if sum(x is not None for x in (args.object, args.object_mesh, args.object_ply)) > 1:
+    if sum(getattr(args, k) is not None for k in ("object", "object_mesh", "object_ply")) > 1:
         raise CLIError("give at most one of --object, --object-mesh, --object-ply")
-    if args.prior_only and (args.no_msds or args.no_collision or args.no_smooth or args.no_traj):
+    off = [t for t in ABLATION_FLAGS if getattr(args, f"no_{t}")]
+    if args.prior_only and off:
         raise CLIError("--prior-only skips the optimisation: it cannot be combined with --no-* switches")
-    pos = args.object_position
-    off = [t for t in ("msds", "collision", "smooth", "traj") if getattr(args, f"no_{t}")]
-    cfg = MSDIConfig(iterations=args.iterations, lr=args.lr, weights=MSDIWeights().without(*off), seed=args.seed)
-    generate(GenerateOptions(args.instruction, out=args.out, object=args.object, object_position=pos,
-                             object_mesh=args.object_mesh, object_ply=args.object_ply, human_ply=args.human_ply,
-                             smplx=args.smplx, prior=args.prior, text_encoder=args.text_encoder,
-                             humanml3d_stats=args.humanml3d_stats, vposer=args.vposer,
-                             llm=LLMConfig.from_env(base_url=args.llm_url, allow_fallback=args.fallback),
-                             msdi=cfg, prior_only=args.prior_only, footsteps=not args.no_footsteps, res=args.res, aspect=args.aspect, spp=args.spp, count=args.count,
-                             render_every=args.render_every, seed=args.seed, resume=args.resume,
-                             overwrite=args.overwrite, progress=not args.quiet))
+    if args.config:
+        base = load_yaml(GenerateOptions, args.config, where="--config " + args.config)
+    elif not args.instruction:
+        raise CLIError("give an instruction, e.g. \"walk to the table\", or --config RUN/config.yaml")
+    else:
+        base = GenerateOptions(args.instruction)
+    changes = {path: getattr(args, dest) for dest, path in GENERATE_FLAGS.items() if getattr(args, dest) is not None}
+    changes.update({path: value for dest, (path, value) in GENERATE_SWITCHES.items() if getattr(args, dest)})
+    if args.instruction:
+        changes["instruction"] = args.instruction
+    if args.seed is not None:
+        changes["seed"] = changes["msdi.seed"] = args.seed
+    changes.update(given(args, args.generated))
+    o = with_changes(base, changes)
+    if off:
+        o = with_changes(o, {"msdi.weights": o.msdi.weights.without(*off)})
+    llm = LLMConfig.from_env(base_url=args.llm_url, allow_fallback=args.fallback)
+    if llm is None and o.llm is not None:  # from the file: its endpoint, credentials from the environment
+        llm = LLMConfig.from_env(base_url=o.llm.base_url, model=o.llm.model, allow_fallback=args.fallback or
+                                 o.llm.allow_fallback)
+    return with_changes(o, {"llm": llm})
+
+
+def cmd_generate(args) -> int:
+    from .optimise.generate import generate
+
+    generate(generate_options(args))
     return 0
 
 
@@ -481,6 +513,65 @@ def cmd_sample(args) -> int:
 
 # ---------------------------------------------------------------------------------------------
 
+def _generate_arguments(g: argparse.ArgumentParser) -> None:
+    from .config import add_field_options, field_help
+    from .optimise.generate import GenerateOptions
+    from .optimise.msdi import ABLATIONS
+
+    d, h = GenerateOptions(""), field_help(GenerateOptions)
+
+    def default(path):
+        obj = d
+        for part in path.split("."):
+            obj = getattr(obj, part)
+        return ",".join(map(str, obj)) if isinstance(obj, tuple) else obj
+
+    def add(flag, dest, text, **kw):
+        g.add_argument(flag, dest=dest, default=None, help=f"{text} (default: {default(GENERATE_FLAGS[dest])})", **kw)
+
+    g.add_argument("instruction", nargs="?", default=None, help="what the human does, e.g. \"jump onto the box\" "
+                   "(default: the --config file's)")
+    g.add_argument("--config", default=None, metavar="CONFIG.yaml",
+                   help="start from a run's configuration (RUN/config.yaml, or one written by hand); options given "
+                        "as well override it (default: none)")
+    add("--out", "out", "output folder")
+    add("--object", "object", "procedural object kind")
+    add("--object-position", "object_position", "X,Z of the procedural object (metres)", type=_xz)
+    add("--object-mesh", "object_mesh", "a mesh file (OBJ/GLB/PLY/STL) as the object")
+    add("--object-ply", "object_ply", "a 3DGS PLY as the object")
+    add("--human-ply", "human_ply", "a canonical-pose 3DGS human PLY (none: the procedural human)")
+    add("--smplx", "smplx", "SMPL-X model file/folder (none: the embedded mannequin)")
+    for flag, dest, text in (("--prior", "prior", h["prior"]), ("--text-encoder", "text_encoder", h["text_encoder"]),
+                             ("--humanml3d-stats", "humanml3d_stats", h["humanml3d_stats"]),
+                             ("--vposer", "vposer", h["vposer"])):
+        add(flag, dest, text)
+    g.add_argument("--llm-url", default=None, help="OpenAI-compatible endpoint of the LLM planner "
+                   "(default: $MI_MSDI_LLM_BASE_URL; none: the built-in planner)")
+    g.add_argument("--fallback", action="store_true", help="use the built-in planner if the LLM fails (default: off)")
+    add("--iterations", "iterations", "MSDI iterations", type=COUNT)
+    add("--lr", "lr", "MSDI learning rate", type=_float_in(0, 10, low_open=True))
+    for t in ABLATION_FLAGS:
+        g.add_argument(f"--no-{t}", action="store_true",
+                       help=f"preset: {', '.join('lambda_' + n for n in ABLATIONS[t])} = 0 (default: off)")
+    g.add_argument("--prior-only", action="store_true", help="the raw coarse sample, no optimisation (default: off)")
+    g.add_argument("--no-footsteps", action="store_true",
+                   help="no footstep plan: the prior alone decides when and where the feet step (default: off)")
+    add("--res", "res", "preview film width in pixels", type=RES)
+    add("--aspect", "aspect", ASPECT_HELP.split(";")[0], type=_aspect)
+    add("--spp", "spp", "preview samples per pixel", type=POSITIVE)
+    add("--count", "count", "Gaussians of the procedural human", type=POSITIVE)
+    add("--render-every", "render_every", "render every k-th frame for the previews", type=POSITIVE)
+    g.add_argument("--seed", type=int, default=None, help=f"seed of sampling and MSDI (default: {d.seed})")
+    g.add_argument("--resume", action="store_true", help="continue an interrupted run from <out>.partial/ (default: off)")
+    g.add_argument("--overwrite", action="store_true",
+                   help="replace an earlier run in --out (never a folder mi_msdi did not write) (default: off)")
+    g.add_argument("--quiet", action="store_true", help="no progress output (default: off)")
+    taken = set(GENERATE_FLAGS.values()) | {p for p, _ in GENERATE_SWITCHES.values()} | {
+        "instruction", "seed", "msdi.seed", "llm"}
+    g.set_defaults(generated=add_field_options(g.add_argument_group("every other setting"), GenerateOptions,
+                                               skip=tuple(taken), defaults=d))
+
+
 def _prior_arguments(p: argparse.ArgumentParser, judge: bool = True) -> None:
     """The models a user can bring, the same on every command that samples or judges motion."""
     p.add_argument("--prior", default=None,
@@ -497,8 +588,26 @@ def _prior_arguments(p: argparse.ArgumentParser, judge: bool = True) -> None:
                             "its folder) (default: the shipped VPoser-layout judge)")
 
 
+class _HelpFormatter(argparse.HelpFormatter):
+    """Every option's help ends with its default (unless the help already says it)."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if not action.option_strings or "default" in text or action.default is argparse.SUPPRESS \
+                or isinstance(action, argparse._HelpAction):
+            return text
+        d = action.default
+        shown = "none" if d is None else "off" if d is False else "on" if d is True else d
+        return f"{text} (default: {shown})".replace("%", "%%")
+
+
 class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors (no usage block): ``mi-msdi generate: error: argument --lr: ...``."""
+    """argparse with one-line errors (no usage block): ``mi-msdi generate: error: argument --lr: ...``;
+    every option's default in ``--help``."""
+
+    def __init__(self, *args, **kw):
+        kw.setdefault("formatter_class", _HelpFormatter)
+        super().__init__(*args, **kw)
 
     def error(self, message):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
@@ -511,26 +620,26 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("info", help="show variant, libLLVM and versions").set_defaults(func=cmd_info)
 
     d = sub.add_parser("demo", help="render the embedded Gaussian human and a table (4 views)")
-    d.add_argument("--out", default="out/demo")
-    d.add_argument("--frames", type=POSITIVE, default=24)
-    d.add_argument("--res", type=RES, default=256)
+    d.add_argument("--out", default="out/demo", help="output folder")
+    d.add_argument("--frames", type=POSITIVE, default=24, help="frames of the keyframed pose sweep")
+    d.add_argument("--res", type=RES, default=256, help="film width in pixels")
     d.add_argument("--aspect", type=_aspect, default="16:9", help=ASPECT_HELP)
-    d.add_argument("--spp", type=POSITIVE, default=4)
+    d.add_argument("--spp", type=POSITIVE, default=4, help="samples per pixel")
     d.add_argument("--count", type=POSITIVE, default=30000, help="Gaussians of the procedural human")
     d.add_argument("--body", default="mannequin", help="'mannequin' or an SMPL-X model file/folder")
     d.add_argument("--human-ply", default=None, help="a canonical-pose 3DGS human PLY instead of the procedural one")
-    d.add_argument("--seed", type=int, default=0)
-    d.add_argument("--quiet", action="store_true")
+    d.add_argument("--seed", type=int, default=0, help="seed of the procedural human's Gaussians")
+    d.add_argument("--quiet", action="store_true", help="no progress output")
     d.set_defaults(func=cmd_demo)
 
     r = sub.add_parser("render", help="render a scene XML to EXR + PNG")
     r.add_argument("scene")
-    r.add_argument("--out", default="render.exr")
+    r.add_argument("--out", default="render.exr", help="output EXR (a PNG is written beside it); with --final: the output folder (default: RUN/final)")
     r.add_argument("--spp", type=COUNT, default=0, help="override the scene's sample count (0: the scene's own)")
-    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--seed", type=int, default=0, help="sampler seed")
     r.add_argument("-D", "--define", action="append", help="scene parameter NAME=VALUE ($name in the XML)")
     r.add_argument("--final", action="store_true", help="SCENE is a run folder: physically-based final render")
-    r.add_argument("--camera", default="default", choices=["default", "turntable", "follow"])
+    r.add_argument("--camera", default="default", choices=["default", "turntable", "follow"], help="final renders: the 4 default views, a turntable, or a camera following the root")
     r.add_argument("--view", default=None, choices=["srgb", "filmic"],
                    help="view transform of PNG/MP4 (default: filmic for --final, srgb otherwise)")
     r.add_argument("--exposure", type=_float_in(-20, 20), default=0.0, help="exposure in stops")
@@ -551,53 +660,27 @@ def build_parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("bind", help="bind a canonical-pose 3DGS human PLY to a body")
     b.add_argument("input")
-    b.add_argument("--out", required=True)
-    b.add_argument("--body", default="mannequin")
-    b.add_argument("--max-distance", type=_float_in(0, 10, low_open=True), default=0.1)
+    b.add_argument("--out", required=True, help="the bound PLY to write (required)")
+    b.add_argument("--body", default="mannequin", help="'mannequin' or an SMPL-X model file/folder")
+    b.add_argument("--max-distance", type=_float_in(0, 10, low_open=True), default=0.1, help="Gaussians farther than this from the body (m) are dropped")
     b.set_defaults(func=cmd_bind)
 
-    g = sub.add_parser("generate", help="the main job: text + object -> optimised motion + 4-view renders")
-    g.add_argument("instruction")
-    g.add_argument("--out", default="out/generate")
-    g.add_argument("--object", default=None, help="procedural object kind (default: the one the instruction names)")
-    g.add_argument("--object-position", type=_xz, default=None, help="X,Z of the procedural object (metres)")
-    g.add_argument("--object-mesh", default=None)
-    g.add_argument("--object-ply", default=None)
-    g.add_argument("--human-ply", default=None, help="canonical-pose 3DGS human (default: procedural)")
-    g.add_argument("--smplx", default=None, help="SMPL-X model file/folder (default: the embedded mannequin)")
-    _prior_arguments(g)
-    g.add_argument("--llm-url", default=None)
-    g.add_argument("--fallback", action="store_true", help="built-in planner if the LLM fails")
-    g.add_argument("--iterations", type=COUNT, default=150)
-    g.add_argument("--lr", type=_float_in(0, 10, low_open=True), default=0.005)
-    g.add_argument("--no-msds", action="store_true")
-    g.add_argument("--no-collision", action="store_true")
-    g.add_argument("--no-smooth", action="store_true")
-    g.add_argument("--no-traj", action="store_true")
-    g.add_argument("--prior-only", action="store_true", help="the raw coarse sample, no optimisation")
-    g.add_argument("--no-footsteps", action="store_true",
-                   help="no footstep plan: the prior alone decides when and where the feet step")
-    g.add_argument("--res", type=RES, default=256, help="preview film width in pixels")
-    g.add_argument("--aspect", type=_aspect, default="16:9", help=ASPECT_HELP)
-    g.add_argument("--spp", type=POSITIVE, default=4, help="preview samples per pixel")
-    g.add_argument("--count", type=POSITIVE, default=20000)
-    g.add_argument("--render-every", type=POSITIVE, default=1)
-    g.add_argument("--seed", type=int, default=0)
-    g.add_argument("--resume", action="store_true", help="continue an interrupted run from <out>.partial/")
-    g.add_argument("--overwrite", action="store_true",
-                   help="replace an earlier run in --out (never a folder mi_msdi did not write)")
-    g.add_argument("--quiet", action="store_true")
+    g = sub.add_parser("generate", help="the main job: text + object -> optimised motion + 4-view renders",
+                       description="Text + object -> planned, sampled, MSDI-optimised motion, previews, metrics. "
+                                   "Every setting has an option; --config RUN/config.yaml repeats a run (options "
+                                   "given as well override the file).")
+    _generate_arguments(g)
     g.set_defaults(func=cmd_generate)
 
     ev = sub.add_parser("eval", help="metrics of a run folder, or the ten-prompt suite with ablations")
     ev.add_argument("run", nargs="?")
-    ev.add_argument("--suite", action="store_true")
-    ev.add_argument("--out", default="out/suite")
-    ev.add_argument("--iterations", type=COUNT, default=100)
-    ev.add_argument("--res", type=RES, default=128)
+    ev.add_argument("--suite", action="store_true", help="run the ten-prompt suite with its ablations instead of reading one run")
+    ev.add_argument("--out", default="out/suite", help="output folder of the suite")
+    ev.add_argument("--iterations", type=COUNT, default=100, help="MSDI iterations per suite run")
+    ev.add_argument("--res", type=RES, default=128, help="preview film width of the suite runs")
     ev.add_argument("--aspect", type=_aspect, default="16:9", help=ASPECT_HELP)
-    ev.add_argument("--count", type=POSITIVE, default=10000)
-    ev.add_argument("--render-every", type=POSITIVE, default=2)
+    ev.add_argument("--count", type=POSITIVE, default=10000, help="Gaussians of the procedural human")
+    ev.add_argument("--render-every", type=POSITIVE, default=2, help="render every k-th frame for the previews")
     _prior_arguments(ev)
     ev.set_defaults(func=cmd_eval)
 
@@ -609,30 +692,30 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--start", type=_xz, default=(0.0, 0.0), help="pelvis start X,Z")
     pl.add_argument("--heading", type=_float_in(-3600, 3600), default=0.0, help="start heading in degrees (0 faces +Z)")
     pl.add_argument("--llm-url", default=None, help="OpenAI-compatible base URL (default $MI_MSDI_LLM_BASE_URL)")
-    pl.add_argument("--llm-model", default=None)
+    pl.add_argument("--llm-model", default=None, help="model name at the LLM endpoint (default: $MI_MSDI_LLM_MODEL)")
     pl.add_argument("--fallback", action="store_true", help="use the built-in planner if the LLM fails")
-    pl.add_argument("--out", default="out/plan")
+    pl.add_argument("--out", default="out/plan", help="output folder (plan.json, plan.png)")
     pl.set_defaults(func=cmd_plan)
 
     c = sub.add_parser("build-corpus", help="build the prior's training corpus (needs the 'corpus' extra)")
-    c.add_argument("--out", default="data/corpus.npz")
-    c.add_argument("--cache", default="data/cache")
+    c.add_argument("--out", default="data/corpus.npz", help="the corpus file to write")
+    c.add_argument("--cache", default="data/cache", help="download/extract cache (sdists, clips)")
     c.add_argument("--max-len", type=_int_at_least(40), default=196, help="frames per segment (HumanML3D: 196)")
     c.set_defaults(func=cmd_build_corpus)
 
     t = sub.add_parser("train-prior", help="train the motion prior")
-    t.add_argument("--corpus", default="data/corpus.npz")
-    t.add_argument("--out", default="data/prior.pt")
+    t.add_argument("--corpus", default="data/corpus.npz", help="the corpus built by build-corpus")
+    t.add_argument("--out", default="data/prior.pt", help="the checkpoint to write (the shipped one is mi_msdi/data/prior.pt)")
     from .prior.prior import TrainConfig
 
-    t.add_argument("--steps", type=POSITIVE, default=TrainConfig.steps)
-    t.add_argument("--batch", type=POSITIVE, default=TrainConfig.batch)
-    t.add_argument("--lr", type=_float_in(0, 1, low_open=True), default=TrainConfig.lr)
-    t.add_argument("--latent", type=POSITIVE, default=256)
-    t.add_argument("--ff", type=POSITIVE, default=512)
-    t.add_argument("--layers", type=POSITIVE, default=4)
-    t.add_argument("--heads", type=POSITIVE, default=4)
-    t.add_argument("--seed", type=int, default=TrainConfig.seed)
+    t.add_argument("--steps", type=POSITIVE, default=TrainConfig.steps, help="training steps")
+    t.add_argument("--batch", type=POSITIVE, default=TrainConfig.batch, help="windows per step")
+    t.add_argument("--lr", type=_float_in(0, 1, low_open=True), default=TrainConfig.lr, help="AdamW learning rate")
+    t.add_argument("--latent", type=POSITIVE, default=256, help="transformer width")
+    t.add_argument("--ff", type=POSITIVE, default=512, help="transformer feed-forward width")
+    t.add_argument("--layers", type=POSITIVE, default=4, help="transformer layers")
+    t.add_argument("--heads", type=POSITIVE, default=4, help="attention heads")
+    t.add_argument("--seed", type=int, default=TrainConfig.seed, help="seed of initialisation and batches")
     t.add_argument("--prediction", choices=("x0", "skip"), default=TrainConfig.prediction,
                    help="network output: x0 (MDM) or skip (x̂0 = √ᾱ x_t + √(1-ᾱ) F; v-prediction)")
     t.add_argument("--p-known", type=_float_in(0, 1), default=TrainConfig.p_known,
@@ -643,24 +726,24 @@ def build_parser() -> argparse.ArgumentParser:
                    help="keep the EMA weights at this fraction of the run as the autoguidance network (0: none)")
     t.add_argument("--guide-weight", type=_float_in(1), default=TrainConfig.guide_weight,
                    help="autoguidance weight stored with the checkpoint: bad + w (good - bad); 1 = off")
-    t.add_argument("--threads", type=POSITIVE, default=2)
+    t.add_argument("--threads", type=POSITIVE, default=2, help="torch CPU threads")
     t.add_argument("--quiet", action="store_true", help="a log line every 100 steps instead of a progress bar")
     t.set_defaults(func=cmd_train_prior)
 
     tv = sub.add_parser("train-vposer", help="train the VPoser-layout plausibility judge on the corpus poses")
-    tv.add_argument("--corpus", default="data/corpus.npz")
+    tv.add_argument("--corpus", default="data/corpus.npz", help="the corpus built by build-corpus")
     tv.add_argument("--out", default="data/vposer.pt", help="(the shipped judge is mi_msdi/data/vposer.pt)")
-    tv.add_argument("--steps", type=POSITIVE, default=6000)
-    tv.add_argument("--seed", type=int, default=0)
-    tv.add_argument("--threads", type=POSITIVE, default=2)
+    tv.add_argument("--steps", type=POSITIVE, default=6000, help="training steps")
+    tv.add_argument("--seed", type=int, default=0, help="seed of initialisation and batches")
+    tv.add_argument("--threads", type=POSITIVE, default=2, help="torch CPU threads")
     tv.set_defaults(func=cmd_train_vposer)
 
     e = sub.add_parser("eval-prior", help="evaluate a prior on held-out windows and samples")
     e.add_argument("--prior", default=None, help="checkpoint (default: the shipped one)")
-    e.add_argument("--corpus", default="data/corpus.npz")
-    e.add_argument("--windows", type=POSITIVE, default=16)
-    e.add_argument("--samples", type=POSITIVE, default=100)
-    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--corpus", default="data/corpus.npz", help="the corpus built by build-corpus")
+    e.add_argument("--windows", type=POSITIVE, default=16, help="held-out windows to denoise")
+    e.add_argument("--samples", type=POSITIVE, default=100, help="motions to sample")
+    e.add_argument("--seed", type=int, default=0, help="seed")
     e.add_argument("--json", default=None, help="also write the report as JSON")
     e.add_argument("--export-windows", default=None, metavar="NPZ",
                    help="also write 8 held-out windows for the shipped prior's tests (mi_msdi/data/prior_eval_windows.npz)")
@@ -668,12 +751,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     sm = sub.add_parser("sample", help="sample a motion from the prior")
     sm.add_argument("text")
-    sm.add_argument("--out", default="out/sample.npz")
-    sm.add_argument("--frames", type=POSITIVE, default=80)
-    sm.add_argument("--steps", type=POSITIVE, default=50)
-    sm.add_argument("--guidance", type=_float_in(0, 50), default=2.5)
+    sm.add_argument("--out", default="out/sample.npz", help="the motion npz to write")
+    sm.add_argument("--frames", type=POSITIVE, default=80, help="frames (20 fps)")
+    sm.add_argument("--steps", type=POSITIVE, default=50, help="DDIM steps")
+    sm.add_argument("--guidance", type=_float_in(0, 50), default=2.5, help="classifier-free guidance scale")
     _prior_arguments(sm, judge=False)
-    sm.add_argument("--seed", type=int, default=0)
+    sm.add_argument("--seed", type=int, default=0, help="seed")
     sm.add_argument("--speed", type=_float_in(0, 6, low_open=True), default=None,
                     help="walk a straight line along +Z at this speed (m/s), with the root and footsteps imposed "
                          "(default: unconstrained)")

@@ -114,3 +114,39 @@ def test_msds_lowers_the_prior_denoising_error(mannequin):
         X, _ = MSDIOptimizer(MSDIProblem(mannequin, "a person walks forward", traj, [], prior), cfg).run(X0, progress=False)
         res[use] = prior_denoising_error(X, mannequin, prior)
     assert res[True] < res[False], res
+
+
+def test_a_run_repeats_from_its_config_yaml(tmp_path, capsys):
+    """config.yaml holds every resolved setting; `generate --config RUN/config.yaml --out NEW`
+    gives the same motion bit for bit; options given as well override the file; a bad file or
+    key is one line naming it."""
+    import yaml
+
+    from mi_msdi.cli import main
+
+    small = ["--res", "16", "--spp", "1", "--count", "300", "--render-every", "1000", "--quiet"]
+    a, b, c = (str(tmp_path / n) for n in "abc")
+    assert main(["generate", "walk to the table", "--out", a, "--iterations", "3", "--no-collision",
+                 "--msdi.weights.lambda-heading", "3.5", "--msdi.msds.guidance", "2.0"] + small) == 0
+    cfg = yaml.safe_load(open(os.path.join(a, "config.yaml")))
+    assert cfg["instruction"] == "walk to the table" and cfg["msdi"]["iterations"] == 3
+    assert cfg["msdi"]["weights"]["lambda_collision"] == 0 and cfg["msdi"]["weights"]["lambda_heading"] == 3.5
+    assert cfg["msdi"]["msds"]["guidance"] == 2.0 and "out" not in cfg and "progress" not in cfg
+    assert main(["generate", "--config", os.path.join(a, "config.yaml"), "--out", b, "--quiet"]) == 0
+    za, zb = np.load(os.path.join(a, "motion.npz")), np.load(os.path.join(b, "motion.npz"))
+    assert all(np.array_equal(za[k], zb[k]) for k in za.files)
+    assert open(os.path.join(a, "history.json")).read() == open(os.path.join(b, "history.json")).read()
+    assert main(["generate", "--config", os.path.join(a, "config.yaml"), "--out", c, "--iterations", "1",
+                 "--quiet"]) == 0
+    assert yaml.safe_load(open(os.path.join(c, "config.yaml")))["msdi"]["iterations"] == 1
+    capsys.readouterr()
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("instruction: walk\nmsdi:\n  itterations: 3\n")
+    assert main(["generate", "--config", str(bad), "--out", str(tmp_path / "d")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "msdi.itterations: unknown setting" in err[0] and "bad.yaml" in err[0]
+    bad.write_text("instruction: walk\nres: big\n")
+    assert main(["generate", "--config", str(bad), "--out", str(tmp_path / "d")]) == 2
+    assert "res: expected an integer" in capsys.readouterr().err
+    assert main(["generate", "--out", str(tmp_path / "d")]) == 2
+    assert "give an instruction" in capsys.readouterr().err

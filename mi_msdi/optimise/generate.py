@@ -3,7 +3,8 @@ the planned root trajectory -> MSDI optimisation -> 4-view renders through the M
 with every output written atomically into one folder.
 
 Outputs: plan.json, plan.png, motion.npz (SMPL-X keys), coarse.npz, view{0..3}.mp4,
-frames/view{k}/NNNN.png, contact_sheet.png, scene.xml (+ assets/), metrics.json, log.txt, and the
+frames/view{k}/NNNN.png, contact_sheet.png, scene.xml (+ assets/), metrics.json, log.txt, config.yaml
+(the resolved options: ``mi-msdi generate --config RUN/config.yaml`` repeats the run), and the
 marker run.json (configuration and file list; see :class:`mi_msdi.io.RunFolder`). The run is built
 in ``<out>.partial/`` and renamed into place when complete; an existing ``<out>`` is replaced only
 when it is an earlier run and ``overwrite`` is set. An interrupted run (error, SIGINT/SIGTERM)
@@ -43,8 +44,8 @@ from .msdi import MSDIConfig, MSDIOptimizer, MSDIProblem
 
 @dataclass
 class GenerateOptions:
-    instruction: str
-    out: str = "out/generate"
+    instruction: str  # what the human does, e.g. "jump onto the box"
+    out: str = "out/generate"  # output folder
     object: str | None = None  # procedural kind; default: the one the instruction names
     object_position: tuple[float, float] | None = None
     object_mesh: str | None = None
@@ -60,14 +61,14 @@ class GenerateOptions:
     prior_only: bool = False
     foot_lock: bool = True  # final two-bone IK pass pinning contact feet (before/after in metrics.json)
     footsteps: bool = True  # plan footsteps along the path: they condition the prior, MSDI and the foot lock
-    views: int = 4
+    views: int = 4  # preview views (1-4: azimuth 0, 90, 180, 270 degrees)
     res: int = 256  # preview film width in pixels
     aspect: float = ASPECT  # preview film width / height
     spp: int = 4
-    count: int = 20000
-    render_every: int = 1
-    sample_steps: int = 50
-    seed: int = 0
+    count: int = 20000  # Gaussians of the procedural human
+    render_every: int = 1  # render every k-th frame for the previews
+    sample_steps: int = 50  # DDIM steps of the coarse sample
+    seed: int = 0  # planning, sampling and the human's Gaussians
     resume: bool = False
     overwrite: bool = False  # replace an earlier run in ``out`` (never a folder mi_msdi did not write)
     progress: bool = True
@@ -99,6 +100,17 @@ class GenerateOptions:
         if self.llm is not None:
             d["llm"] = self.llm.public()
         return d
+
+    def config_yaml(self) -> str:
+        """``config.yaml`` of a run: :meth:`config` as YAML; ``mi-msdi generate --config`` reads it
+        back (``mi_msdi.config.load_yaml``) and repeats the run."""
+        import yaml
+
+        from ..config import to_plain
+
+        head = ("# mi-msdi generate --config config.yaml --out NEW repeats this run (options given as well\n"
+                "# override the file); the LLM's key, if any, comes from the environment.\n")
+        return head + yaml.safe_dump(to_plain(self.config()), sort_keys=False, width=100)
 
 
 def scene_objects(o: GenerateOptions) -> list[SceneObject]:
@@ -356,6 +368,7 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
         log(msg)
 
     body, objects, prior, human, judge = inputs
+    atomic_write_bytes(run.path("config.yaml"), o.config_yaml().encode())
     scene = SceneDescription(o.instruction, (0.0, 0.0), 0.0, [ObjectInfo.from_object(x) for x in objects],
                              pelvis_height=float(body.rest_joints()[0, 1]) + body.floor_offset(),
                              seat_offset=body.seat_offset())

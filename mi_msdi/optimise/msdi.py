@@ -73,16 +73,16 @@ ABLATIONS = {  # the ablation presets (``--no-msds`` ...): the terms each one sw
 
 @dataclass
 class MSDIConfig:
-    iterations: int = 150
-    lr: float = 0.005
+    iterations: int = 150  # Adam steps on X
+    lr: float = 0.005  # Adam learning rate
     weights: MSDIWeights = field(default_factory=MSDIWeights)
     msds: MSDSConfig = field(default_factory=lambda: MSDSConfig(samples=1))
     margin: float = 0.01  # ε_c of eq. 10
-    grad_clip: float = 1.0
-    checkpoint_every: int = 25
+    grad_clip: float = 1.0  # clip of the gradient norm on X per step
+    checkpoint_every: int = 25  # iterations between checkpoints (a killed run resumes from the last)
     log_grads_every: int = 25  # per-term gradient magnitudes on the leg rotations (0: never)
     msds_window: int = 80  # frames of the random crop MSDS scores per iteration (<= the prior's max_len)
-    seed: int = 0
+    seed: int = 0  # random crops and MSDS noise
     human_points: int = 3000  # vertex subset for the collision test
 
     def to_dict(self) -> dict:

@@ -32,7 +32,7 @@ WEIGHTINGS = {
 @dataclass
 class MSDSConfig:
     guidance: float = 2.5  # classifier-free guidance scale
-    weighting: str = "sds"
+    weighting: str = "sds"  # w(t) of the score: one of WEIGHTINGS ("sds": 1 - alpha_bar_t, as DreamFusion)
     t_range: tuple[float, float] = (0.02, 0.98)  # fractions of T at the start
     t_range_end: tuple[float, float] | None = (0.02, 0.5)  # annealed to this at the end (None: fixed)
     samples: int = 1  # (t, ε) pairs per call, averaged

@@ -1,0 +1,212 @@
+"""Run configurations: the option dataclasses <-> YAML files <-> command-line options.
+
+Every setting of a job lives once, as a dataclass field with its default and a trailing comment
+(``GenerateOptions``, ``MSDIConfig``, ``MSDIWeights``, ...). From those fields:
+
+- :func:`to_plain` / :func:`from_plain` turn options into nested dicts of plain values and back
+  (unknown keys and wrong types are one-line errors naming the key), and :func:`dump_yaml` /
+  :func:`load_yaml` write and read them as YAML — every run folder keeps its ``config.yaml``;
+- :func:`add_field_options` adds one ``--path.to.field`` option per field to an argparse parser,
+  with the field's comment as help and its default shown, and :func:`given` / :func:`with_changes`
+  apply what the user typed on top of a configuration (flags win over ``--config``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import inspect
+import io
+import tokenize
+import types
+import typing
+
+import yaml
+
+
+class ConfigError(ValueError):
+    """A configuration file or value does not fit the options."""
+
+
+def field_help(cls) -> dict[str, str]:
+    """Field name -> the comment at the end of its line in the class body ('' if none)."""
+    try:
+        src = inspect.getsource(cls)
+    except (OSError, TypeError):
+        return {}
+    out, line_field = {}, {}
+    names = {f.name for f in dataclasses.fields(cls)}
+    for tok in tokenize.generate_tokens(io.StringIO(src).readline):
+        if tok.type == tokenize.NAME and tok.string in names and tok.start[1] == 4 and tok.start[0] not in line_field:
+            line_field[tok.start[0]] = tok.string
+        elif tok.type == tokenize.COMMENT and tok.start[0] in line_field:
+            out[line_field[tok.start[0]]] = tok.string.lstrip("#").strip()
+    return out
+
+
+def _hints(cls) -> dict:
+    return typing.get_type_hints(cls)
+
+
+def _optional(tp):
+    """(inner type, whether None is allowed) of ``X | None``."""
+    args = typing.get_args(tp)
+    if (typing.get_origin(tp) in (typing.Union, types.UnionType)) and type(None) in args:
+        rest = [a for a in args if a is not type(None)]
+        return (rest[0] if len(rest) == 1 else tp), True
+    return tp, False
+
+
+def to_plain(obj):
+    """A dataclass (nested) -> dict of plain YAML values (tuples become lists)."""
+    if dataclasses.is_dataclass(obj):
+        return {f.name: to_plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, dict):
+        return {k: to_plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_plain(v) for v in obj]
+    return obj
+
+
+def _convert(tp, value, where: str):
+    inner, nullable = _optional(tp)
+    if value is None:
+        if nullable:
+            return None
+        raise ConfigError(f"{where}: null is not allowed here")
+    if dataclasses.is_dataclass(inner):
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where}: expected a mapping of {inner.__name__} fields, got {value!r}")
+        return from_plain(inner, value, where)
+    origin = typing.get_origin(inner)
+    if origin is tuple:
+        items = typing.get_args(inner)
+        if not isinstance(value, (list, tuple)) or len(value) != len(items):
+            raise ConfigError(f"{where}: expected a list of {len(items)} values, got {value!r}")
+        return tuple(_convert(t, v, f"{where}[{i}]") for i, (t, v) in enumerate(zip(items, value)))
+    if inner is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+        return value
+    if inner is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if inner is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        return float(value)
+    if inner is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected a string, got {value!r}")
+        return value
+    return value
+
+
+def from_plain(cls, data: dict, where: str = "config"):
+    """Nested dict -> ``cls``; missing fields keep their defaults."""
+    hints = _hints(cls)
+    names = [f.name for f in dataclasses.fields(cls) if f.init]
+    unknown = [k for k in data if k not in names]
+    if unknown:
+        raise ConfigError(f"{where}.{unknown[0]}: unknown setting; {where} has {', '.join(names)}")
+    return cls(**{k: _convert(hints[k], v, f"{where}.{k}") for k, v in data.items()})
+
+
+def dump_yaml(obj, drop: tuple[str, ...] = ()) -> str:
+    plain = {k: v for k, v in to_plain(obj).items() if k not in drop}
+    return yaml.safe_dump(plain, sort_keys=False, default_flow_style=None, width=100)
+
+
+def load_yaml(cls, path: str, where: str | None = None):
+    """Read a YAML configuration of ``cls``; errors name the file and the key."""
+    where = where or path
+    try:
+        with open(path, encoding="utf-8") as f:
+            data = yaml.safe_load(f)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: configuration file not found") from None
+    except (OSError, yaml.YAMLError) as e:
+        raise ConfigError(f"{path}: not a readable YAML file ({str(e).splitlines()[0]})") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping of settings, got {type(data).__name__}")
+    return from_plain(cls, data, where)
+
+
+def with_changes(obj, changes: dict):
+    """A copy of the dataclass ``obj`` with ``changes`` ({'a.b': value} dotted paths) applied."""
+    nested: dict = {}
+    for path, value in changes.items():
+        head, _, rest = path.partition(".")
+        if rest:
+            nested.setdefault(head, {})[rest] = value
+        else:
+            nested[head] = value
+    out = {}
+    for k, v in nested.items():
+        if isinstance(v, dict) and dataclasses.is_dataclass(getattr(obj, k)):
+            out[k] = with_changes(getattr(obj, k), v)
+        else:
+            out[k] = v
+    return dataclasses.replace(obj, **out)
+
+
+SKIP = object()  # argparse default of the generated options: "not given"
+
+
+def _cli_type(tp, name: str):
+    inner, _ = _optional(tp)
+    if typing.get_origin(inner) is tuple:
+        n = len(typing.get_args(inner))
+
+        def parse(text):
+            try:
+                vals = tuple(float(v) for v in text.split(","))
+            except ValueError:
+                vals = ()
+            if len(vals) != n:
+                raise argparse.ArgumentTypeError(f"expected {n} comma-separated numbers, got {text!r}")
+            return vals
+
+        return parse
+    if inner in (int, float, str):
+        return inner
+    return None
+
+
+def add_field_options(parser: argparse.ArgumentParser, cls, prefix: str = "", skip: tuple[str, ...] = (),
+                      defaults=None) -> list[str]:
+    """One option per (nested) field of ``cls``: ``--<prefix><name>`` (underscores as hyphens),
+    dest the dotted path, help = the field's comment and its default. Fields in ``skip`` (dotted
+    paths), nested optional dataclasses and fields of other types are left out. Returns the
+    dotted paths added; their values are :data:`SKIP` unless given (see :func:`given`)."""
+    defaults = defaults if defaults is not None else cls()
+    helps, hints, added = field_help(cls), _hints(cls), []
+    for f in dataclasses.fields(cls):
+        path = prefix + f.name
+        if path in skip or not f.init:
+            continue
+        tp = hints[f.name]
+        inner, nullable = _optional(tp)
+        if dataclasses.is_dataclass(inner):
+            if not nullable:
+                added += add_field_options(parser, inner, path + ".", skip, getattr(defaults, f.name))
+            continue
+        default = getattr(defaults, f.name)
+        shown = ",".join(map(str, default)) if isinstance(default, tuple) else default
+        text = (helps.get(f.name) or f.name.replace("_", " ")) + f" (default: {shown})"
+        flag = "--" + path.replace("_", "-")
+        if inner is bool:
+            parser.add_argument(flag, dest=path, action=argparse.BooleanOptionalAction, default=SKIP, help=text)
+        elif _cli_type(tp, path) is not None:
+            parser.add_argument(flag, dest=path, type=_cli_type(tp, path), default=SKIP, help=text,
+                                metavar=f.name.upper())
+        else:
+            continue
+        added.append(path)
+    return added
+
+
+def given(args: argparse.Namespace, paths: list[str]) -> dict:
+    """The generated options the user typed: {dotted path: value}."""
+    return {p: getattr(args, p) for p in paths if getattr(args, p) is not SKIP}

@@ -1,0 +1,50 @@
+"""The command line: every option of every subcommand has help and shows its default."""
+
+import argparse
+
+from mi_msdi.cli import build_parser
+
+
+def _subcommands():
+    p = build_parser()
+    sub = next(a for a in p._actions if isinstance(a, argparse._SubParsersAction))
+    return sub.choices
+
+
+def test_every_option_has_help_and_its_default():
+    missing = []
+    for name, parser in _subcommands().items():
+        fmt = parser._get_formatter()
+        for action in parser._actions:
+            if not action.option_strings or isinstance(action, argparse._HelpAction):
+                continue
+            text = fmt._get_help_string(action) if action.help else ""
+            if not action.help or not action.help.strip() or "default" not in text:
+                missing.append(f"{name} {action.option_strings[0]}")
+    assert not missing, missing
+
+
+def test_generate_help_lists_every_setting():
+    """Every GenerateOptions field (nested ones too) can be reached from the command line."""
+    import dataclasses
+
+    from mi_msdi.optimise.generate import GenerateOptions
+
+    parser = _subcommands()["generate"]
+    dests = {a.dest for a in parser._actions}
+    flags = set(parser.parse_args(["x"]).generated)
+
+    def paths(cls, prefix=""):
+        for f in dataclasses.fields(cls):
+            t = f.default_factory() if f.default_factory is not dataclasses.MISSING else None
+            if dataclasses.is_dataclass(t):
+                yield from paths(type(t), prefix + f.name + ".")
+            else:
+                yield prefix + f.name
+
+    from mi_msdi.cli import GENERATE_FLAGS, GENERATE_SWITCHES
+
+    reach = flags | set(GENERATE_FLAGS.values()) | {p for p, _ in GENERATE_SWITCHES.values()} | {
+        "instruction", "seed", "msdi.seed", "llm"} | dests
+    unreachable = [p for p in paths(GenerateOptions) if p not in reach]
+    assert not unreachable, unreachable
