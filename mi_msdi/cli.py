@@ -394,20 +394,37 @@ def cmd_generate(args) -> int:
     return 0
 
 
-def cmd_eval(args) -> int:
-    import json
+def _require_ray() -> None:
+    try:
+        import ray  # noqa: F401
+    except ImportError:
+        raise CLIError("this command runs its jobs on Ray, which is not installed: pip install 'mi_msdi[batch]' "
+                       "(or pip install ray==2.60.0)") from None
 
+
+def cmd_batch(args) -> int:
+    from .pipeline.batch import read_jobs, run_batch
+
+    jobs = read_jobs(args.jobs, args.out)  # a bad jobs file fails before Ray starts
+    _require_ray()
+    rows = run_batch(jobs, args.out, address=args.address, cpus_per_job=args.cpus_per_job, workers=args.workers,
+                     show_progress=not args.quiet)
+    return 1 if any(r["status"] == "failed" for r in rows) else 0
+
+
+def cmd_eval(args) -> int:
     from .optimise.generate import GenerateOptions
     from .optimise.msdi import MSDIConfig
 
     if args.suite:
-        from .metrics.suite import run_suite
+        from .pipeline.suite import run_suite
 
         base = GenerateOptions("", res=args.res, aspect=args.aspect, spp=1, count=args.count, render_every=args.render_every,
                                msdi=MSDIConfig(iterations=args.iterations), prior=args.prior,
                                text_encoder=args.text_encoder, humanml3d_stats=args.humanml3d_stats,
-                               vposer=args.vposer)
-        run_suite(args.out, base)
+                               vposer=args.vposer, progress=not args.quiet)
+        _require_ray()
+        run_suite(args.out, base, workers=args.workers, address=args.address)
         print(f"eval: wrote {args.out}/suite.md, suite.csv, suite.png")
         return 0
     if not args.run or not os.path.isdir(args.run):
@@ -672,6 +689,21 @@ def build_parser() -> argparse.ArgumentParser:
     _generate_arguments(g)
     g.set_defaults(func=cmd_generate)
 
+    bt = sub.add_parser("batch", help="many generate jobs at once on Ray (local by default, or a cluster)",
+                        description="Each line of JOBS.jsonl is one job: a JSON object of generate settings, e.g. "
+                                    "{\"instruction\": \"jump onto the box\", \"seed\": 3, \"msdi.iterations\": 50}, "
+                                    "or {\"config\": \"RUN/config.yaml\"}; job ID writes DIR/ID/ as generate would. "
+                                    "Finished jobs are skipped on a rerun; DIR/summary.csv and summary.md list them all.")
+    bt.add_argument("jobs", metavar="JOBS.jsonl", help="one JSON object per line (see the description)")
+    bt.add_argument("--out", required=True, help="output folder: DIR/<job id>/ per job, summary.csv, summary.md")
+    bt.add_argument("--address", default=None, metavar="auto|ray://HOST:PORT",
+                    help="a running Ray cluster (none: start Ray on this machine)")
+    bt.add_argument("--cpus-per-job", type=POSITIVE, default=1, help="CPUs (and torch threads) of each worker")
+    bt.add_argument("--workers", type=POSITIVE, default=None,
+                    help="workers (none: as many as the CPUs allow, at most one per job)")
+    bt.add_argument("--quiet", action="store_true", help="no progress output")
+    bt.set_defaults(func=cmd_batch)
+
     ev = sub.add_parser("eval", help="metrics of a run folder, or the ten-prompt suite with ablations")
     ev.add_argument("run", nargs="?")
     ev.add_argument("--suite", action="store_true", help="run the ten-prompt suite with its ablations instead of reading one run")
@@ -679,6 +711,10 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--iterations", type=COUNT, default=100, help="MSDI iterations per suite run")
     ev.add_argument("--res", type=RES, default=128, help="preview film width of the suite runs")
     ev.add_argument("--aspect", type=_aspect, default="16:9", help=ASPECT_HELP)
+    ev.add_argument("--workers", type=POSITIVE, default=None, help="suite: Ray workers (none: one per CPU)")
+    ev.add_argument("--address", default=None, metavar="auto|ray://HOST:PORT",
+                    help="suite: a running Ray cluster (none: start Ray on this machine)")
+    ev.add_argument("--quiet", action="store_true", help="no progress output")
     ev.add_argument("--count", type=POSITIVE, default=10000, help="Gaussians of the procedural human")
     ev.add_argument("--render-every", type=POSITIVE, default=2, help="render every k-th frame for the previews")
     _prior_arguments(ev)
@@ -785,6 +821,8 @@ def main(argv: list[str] | None = None) -> int:
         sys.stdout.flush()
         msg = e.message if isinstance(e, Interrupted) else "interrupted"
         hint = ""
+        if getattr(args, "command", None) == "batch":
+            hint = "; finished jobs are kept: rerun the same command to continue"
         if getattr(args, "command", None) == "generate":
             argv_ = list(sys.argv[1:] if argv is None else argv)
             cmd = "mi-msdi " + " ".join(shlex.quote(a) for a in argv_ + ([] if "--resume" in argv_ else ["--resume"]))

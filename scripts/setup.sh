@@ -30,7 +30,7 @@ want=$(cat pyproject.toml scripts/setup.sh | sha256sum | cut -d' ' -f1)
 if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ] || ! "$VENV/bin/python" -c "import mi_msdi" 2>/dev/null; then
     "$VENV/bin/python" -m pip install -q --upgrade pip 2>&1 | grep -v "^WARNING: Location" || true
     "$VENV/bin/python" -m pip install -q "$TORCH_PIN" 2>&1 | grep -v "^WARNING: Location" || true
-    "$VENV/bin/python" -m pip install -q -e ".[test,denoise]" 2>&1 | grep -v "^WARNING: Location" || true
+    "$VENV/bin/python" -m pip install -q -e ".[test,denoise,batch]" 2>&1 | grep -v "^WARNING: Location" || true
     "$VENV/bin/python" -c "import mi_msdi, torch; print('setup: mi_msdi', mi_msdi.__version__, 'torch', torch.__version__)"
     echo "$want" > "$stamp"
 fi

@@ -367,7 +367,7 @@ def test_cli_generate_on_official_files(tmp_path, official, clip_file):
 
 def test_eval_suite_runs_on_official_files(tmp_path, official, clip_file):
     """`mi-msdi eval --suite` hands the official prior to every run (one prompt, one variant)."""
-    from mi_msdi.metrics.suite import run_suite
+    from mi_msdi.pipeline.suite import run_suite
     from mi_msdi.optimise.generate import GenerateOptions
     from mi_msdi.optimise.msdi import MSDIConfig
 
@@ -376,5 +376,5 @@ def test_eval_suite_runs_on_official_files(tmp_path, official, clip_file):
     rows = run_suite(str(tmp_path / "suite"), base, prompts=[("walk two meters forward", "box")],
                      variants={"MSDI": {}}, log=lambda *_: None)
     assert len(rows) == 1 and np.isfinite(rows[0]["plausibility"])
-    run = json.load(open(tmp_path / "suite" / "00" / "MSDI" / "run.json"))
+    run = json.load(open(tmp_path / "suite" / "00-MSDI" / "run.json"))
     assert "model000000100.pt" in json.dumps(run)  # the official checkpoint was used

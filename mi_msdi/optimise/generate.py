@@ -330,26 +330,39 @@ def _scene_xml(o: GenerateOptions, objects: list[SceneObject], cams, frames: int
 '''
 
 
-def load_inputs(o: GenerateOptions):
+def load_inputs(o: GenerateOptions, cache: dict | None = None):
     """Load and check every input file (body, object, prior, human PLY, LLM settings) before any
-    long work, so that a bad file fails in seconds, not after the optimisation."""
-    body = load_body(o.smplx or "mannequin")
+    long work, so that a bad file fails in seconds, not after the optimisation. ``cache``: a dict
+    kept between jobs (``mi-msdi batch``'s workers) in which the read-only models are kept by what
+    they were loaded from, so a worker loads each once."""
+    cache = {} if cache is None else cache
+
+    def once(key, make):
+        if key not in cache:
+            cache[key] = make()
+        return cache[key]
+
+    body = once(("body", o.smplx), lambda: load_body(o.smplx or "mannequin"))
     objects = scene_objects(o)
-    prior = load_prior(o.prior, o.text_encoder, o.humanml3d_stats)
-    human = GaussianHuman.create(o.human_ply or "procedural", body, count=o.count, seed=o.seed)
-    judge = load_vposer(o.vposer)
+    prior = once(("prior", o.prior, o.text_encoder, o.humanml3d_stats),
+                 lambda: load_prior(o.prior, o.text_encoder, o.humanml3d_stats))
+    human = once(("human", o.smplx, o.human_ply, o.count, o.seed),
+                 lambda: GaussianHuman.create(o.human_ply or "procedural", body, count=o.count, seed=o.seed))
+    judge = once(("vposer", o.vposer), lambda: load_vposer(o.vposer))
     if o.llm is not None:
         LLMPlanner(o.llm)  # checks the endpoint URL
     return body, objects, prior, human, judge
 
 
-def generate(o: GenerateOptions, log=print) -> dict:
-    """Run the whole job; returns the metrics. See the module docstring for the outputs."""
+def generate(o: GenerateOptions, log=print, cache: dict | None = None) -> dict:
+    """Run the whole job; returns the metrics. See the module docstring for the outputs.
+    ``cache``: see :func:`load_inputs` (the result does not depend on it)."""
     o.validate()
     run = RunFolder(o.out, o.config(), overwrite=o.overwrite, resume=o.resume, log=log)
     run.check()  # a bad --out fails before the inputs are loaded
     torch.manual_seed(o.seed)
-    inputs = load_inputs(o)
+    inputs = load_inputs(o, cache)
+    torch.manual_seed(o.seed)  # the same random stream whether the inputs were loaded or kept
     with run:
         return _generate(o, run, inputs, log)
 

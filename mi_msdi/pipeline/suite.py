@@ -9,7 +9,6 @@ import csv
 import io
 import json
 import os
-import time
 from dataclasses import replace
 
 import numpy as np
@@ -38,24 +37,39 @@ CONTACT = ["feet_above_support", "pelvis_above_seat", "seat_gap"]  # only for th
 COMPARE = {"skating_omnicontrol": "lower", "planted": "higher", "object_penetration_max": "lower"}
 
 
-def run_suite(out: str, base, prompts=PROMPTS, variants=VARIANTS, log=print) -> list[dict]:
-    """``base``: a GenerateOptions template (iterations, resolution...)."""
-    from ..optimise.generate import generate
+def suite_jobs(out: str, base, prompts=PROMPTS, variants=VARIANTS) -> list:
+    """The suite as batch jobs: one per prompt and variant, folder ``out/<prompt #>-<variant>``."""
+    from .batch import Job
 
-    rows = []
+    jobs = []
     for i, (text, obj) in enumerate(prompts):
         for name, change in variants.items():
             change = dict(change)
             cfg = replace(base.msdi, **change.pop("msdi", {}))
             cfg = replace(cfg, weights=cfg.weights.without(*change.pop("off", [])))
-            opts = replace(base, instruction=text, object=obj, out=os.path.join(out, f"{i:02d}", name), msdi=cfg,
-                           overwrite=True, progress=False, **change)
-            t0 = time.time()
-            m = generate(opts, log=lambda *_: None)
-            rows.append({"prompt": text, "variant": name, **{k: m.get(k, float("nan")) for k in METRICS + CONTACT},
-                         "seconds": time.time() - t0})
-            log(f"[{len(rows)}/{len(prompts) * len(variants)}] {text!r} {name}: " +
-                ", ".join(f"{k} {rows[-1][k]:.3g}" for k in METRICS))
+            job_id = f"{i:02d}-{name}"
+            jobs.append(Job(job_id, replace(base, instruction=text, object=obj, out=os.path.join(out, job_id), msdi=cfg,
+                                            overwrite=True, progress=False, **change)))
+    return jobs
+
+
+def run_suite(out: str, base, prompts=PROMPTS, variants=VARIANTS, log=print, workers: int | None = None,
+              address: str | None = None) -> list[dict]:
+    """``base``: a GenerateOptions template (iterations, resolution...). The runs go through
+    ``mi-msdi batch``'s machinery (:func:`mi_msdi.pipeline.batch.run_batch`: Ray workers, finished
+    runs skipped on a rerun); then ``suite.csv``, ``suite.md`` and ``suite.png``."""
+    from .batch import run_batch
+
+    jobs = suite_jobs(out, base, prompts, variants)
+    results = run_batch(jobs, out, address=address, workers=workers, log=log, show_progress=base.progress)
+    rows = []
+    for job, r in zip(jobs, results):
+        prompt, variant = job.options.instruction, job.id.split("-", 1)[1]
+        m = r["metrics"]
+        if r["status"] == "failed":
+            log(f"suite: {prompt!r} {variant} failed: {r['error']}")
+        rows.append({"prompt": prompt, "variant": variant, **{k: m.get(k, float("nan")) for k in METRICS + CONTACT},
+                     "seconds": m.get("seconds", float("nan"))})
     write_tables(out, rows)
     return rows
 

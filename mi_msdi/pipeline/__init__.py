@@ -1,0 +1,1 @@
+"""Jobs built from the stages: ``batch`` (many ``generate`` runs on Ray)."""
