@@ -150,3 +150,20 @@ def test_a_run_repeats_from_its_config_yaml(tmp_path, capsys):
     assert "res: expected an integer" in capsys.readouterr().err
     assert main(["generate", "--out", str(tmp_path / "d")]) == 2
     assert "give an instruction" in capsys.readouterr().err
+
+
+def test_models_kept_between_jobs_do_not_change_the_result(tmp_path):
+    """A batch worker keeps the models loaded (load_inputs' cache): a job run after another one
+    with the same models gives the motion of a fresh run, bit for bit (the prior is frozen and
+    its text encoder loaded at load time, the random stream reseeded after loading)."""
+    opts = dict(msdi=MSDIConfig(iterations=2), **TINY)
+    fresh = str(tmp_path / "fresh")
+    generate(GenerateOptions("walk to the chair", out=fresh, **opts), log=lambda m: None)
+    cache: dict = {}
+    generate(GenerateOptions("walk to the table", out=str(tmp_path / "first"), **opts), log=lambda m: None, cache=cache)
+    kept = str(tmp_path / "kept")
+    generate(GenerateOptions("walk to the chair", out=kept, **opts), log=lambda m: None, cache=cache)
+    assert any(k[0] == "prior" for k in cache)
+    for name in ("motion.npz", "coarse.npz"):
+        a, b = np.load(os.path.join(fresh, name)), np.load(os.path.join(kept, name))
+        assert all(np.array_equal(a[k], b[k]) for k in a.files), name

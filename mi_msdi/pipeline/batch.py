@@ -3,7 +3,8 @@
 **Jobs.** Each line of the JSONL file is one job, a JSON object of ``GenerateOptions`` settings:
 ``{"instruction": "jump onto the box", "object": "box", "seed": 3}``, nested (``{"msdi":
 {"iterations": 50}}``) or dotted (``{"msdi.iterations": 50}``), ``"off": ["collision"]`` for
-the ablation presets, ``"config": "runs/a/config.yaml"`` to start from a run's configuration
+the ablation presets, ``"seed"`` as ``generate --seed`` (``msdi.seed`` too unless given),
+``"config": "runs/a/config.yaml"`` to start from a run's configuration
 (relative to the JOBS file), and ``"id"`` for the folder name (default: the line number,
 ``0001``...). Job ``ID`` writes ``DIR/ID/`` exactly as ``mi-msdi generate --out DIR/ID`` would:
 the same files, the same bytes for the same configuration and seed (with the same number of
@@ -71,6 +72,8 @@ def job_options(spec: dict, where: str, base_dir: str) -> GenerateOptions:
     else:
         raise ConfigError(f"{where}: give an instruction or a config")
     flat = _flatten(spec)
+    if "seed" in flat and "msdi.seed" not in flat:  # as generate's --seed: planning, sampling and MSDI
+        flat["msdi.seed"] = flat["seed"]
     for k in ("out", "resume", "overwrite", "progress"):
         if k in flat:
             raise ConfigError(f"{where}: {k!r} is set by the batch (the job writes DIR/<id>/)")

@@ -34,7 +34,7 @@ def load_prior(path: str | None = None, text_encoder: str | TextEncoder | None =
     if path is not None and is_official_checkpoint(path):
         if guide_weight is not None:
             raise PriorError(f"{path}: autoguidance weights belong to mi_msdi checkpoints; an official MDM has no guide")
-        return load_official(path, enc, humanml3d_stats)
+        return frozen(load_official(path, enc, humanml3d_stats))
     if humanml3d_stats is not None and path is None:
         raise PriorError("--humanml3d-stats is for official MDM checkpoints (--prior model*.pt with its args.json); "
                          "the shipped prior carries its own statistics")
@@ -46,4 +46,16 @@ def load_prior(path: str | None = None, text_encoder: str | TextEncoder | None =
     if enc is not None and getattr(enc, "dim", want) != want:
         raise PriorError(f"--text-encoder gives {enc.dim}-d embeddings, the prior {path or '(shipped)'} was trained on "
                          f"{want}-d ones ({prior.info.get('text_encoder', 'all-MiniLM-L6-v2')})")
+    return frozen(prior)
+
+
+def frozen(prior: MotionPrior) -> MotionPrior:
+    """A loaded prior as every use needs it, from the start: parameters without gradients (as
+    MSDS sets them; PyTorch's transformer takes another, not bit-identical, kernel path once no
+    weight requires a gradient, so a prior must not change that state between jobs) and its text
+    encoder loaded (building it draws from torch's global random stream, which must not happen in
+    the middle of a job)."""
+    for p in prior.net.parameters():
+        p.requires_grad_(False)
+    prior.text_encoder  # noqa: B018
     return prior

@@ -29,11 +29,12 @@ class TextEncoder:
         self._cache: dict[str, torch.Tensor] = {}
 
     def __call__(self, texts: list[str]) -> torch.Tensor:
-        missing = [t for t in dict.fromkeys(texts) if t not in self._cache]
-        if missing:
-            emb = self._encode(missing)
-            for t, e in zip(missing, emb):
-                self._cache[t] = e
+        """(len(texts), dim) embeddings, each text encoded on its own and kept: an embedding does
+        not depend on which other texts were encoded with it (padding in a batch changes the last
+        bits), so a run gives the same result whatever ran before it in the process."""
+        for t in dict.fromkeys(texts):
+            if t not in self._cache:
+                self._cache[t] = self._encode([t])[0]
         return torch.stack([self._cache[t] for t in texts])
 
     def _encode(self, texts: list[str]) -> torch.Tensor:
