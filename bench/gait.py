@@ -34,7 +34,7 @@ from mi_msdi.body.models import MannequinBody  # noqa: E402
 from mi_msdi.body.motion import FPS  # noqa: E402
 from mi_msdi.metrics.evaluate import gait_figures  # noqa: E402
 from mi_msdi.optimise.footlock import follow_footsteps, foot_lock  # noqa: E402
-from mi_msdi.optimise.generate import feet_control, footstep_options  # noqa: E402
+from mi_msdi.pipeline.generate import feet_control, footstep_options  # noqa: E402
 from mi_msdi.planning.footsteps import plan_footsteps  # noqa: E402
 from mi_msdi.prior.load import load_prior  # noqa: E402
 from mi_msdi.prior.prior import RootControl, line_path  # noqa: E402

@@ -281,7 +281,7 @@ def cmd_render(args) -> int:
 
 def cmd_bind(args) -> int:
     from .assets.gaussians import read_ply, write_ply
-    from .body.binding import bind
+    from .assets.binding import bind
     from .body.models import load_body
 
     body = load_body(args.body)
@@ -356,7 +356,7 @@ RUNTIME = ("out", "resume", "overwrite", "progress")  # not part of a run's conf
 def generate_options(args):
     """GenerateOptions from ``--config`` (or the defaults), then every option the user typed."""
     from .config import given, load_yaml, with_changes
-    from .optimise.generate import GenerateOptions
+    from .pipeline.generate import GenerateOptions
     from .planning.llm import LLMConfig
 
     if sum(getattr(args, k) is not None for k in ("object", "object_mesh", "object_ply")) > 1:
@@ -388,7 +388,7 @@ def generate_options(args):
 
 
 def cmd_generate(args) -> int:
-    from .optimise.generate import generate
+    from .pipeline.generate import generate
 
     generate(generate_options(args))
     return 0
@@ -413,7 +413,7 @@ def cmd_batch(args) -> int:
 
 
 def cmd_eval(args) -> int:
-    from .optimise.generate import GenerateOptions
+    from .pipeline.generate import GenerateOptions
     from .optimise.msdi import MSDIConfig
 
     if args.suite:
@@ -478,13 +478,13 @@ def cmd_train_vposer(args) -> int:
 def cmd_eval_prior(args) -> int:
     import json
 
-    from .prior.evaluate import EvalOptions, evaluate_prior, format_report
+    from .pipeline.eval_prior import EvalOptions, evaluate_prior, format_report
     from .prior.prior import MotionPrior
 
     if not os.path.isfile(args.corpus):
         raise CLIError(f"{args.corpus}: corpus not found; build it with `mi-msdi build-corpus`")
     if args.export_windows:
-        from .prior.evaluate import export_eval_windows
+        from .pipeline.eval_prior import export_eval_windows
 
         export_eval_windows(args.corpus, args.export_windows)
         print(f"eval-prior: wrote held-out windows to {args.export_windows}")
@@ -511,7 +511,7 @@ def cmd_sample(args) -> int:
 
         from .body.models import MannequinBody
         from .optimise.footlock import follow_footsteps
-        from .optimise.generate import feet_control, footstep_options
+        from .pipeline.generate import feet_control, footstep_options
         from .planning.footsteps import plan_footsteps
         from .prior.prior import RootControl, line_path
 
@@ -532,7 +532,7 @@ def cmd_sample(args) -> int:
 
 def _generate_arguments(g: argparse.ArgumentParser) -> None:
     from .config import add_field_options, field_help
-    from .optimise.generate import GenerateOptions
+    from .pipeline.generate import GenerateOptions
     from .optimise.msdi import ABLATIONS
 
     d, h = GenerateOptions(""), field_help(GenerateOptions)

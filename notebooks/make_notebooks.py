@@ -19,7 +19,7 @@ QUICKSTART = [
     "md:# Quickstart: text + object -> motion -> video\n"
     "Runs `mi-msdi generate` on the embedded defaults (built-in planner, shipped prior, mannequin body, "
     "procedural Gaussian human and table) with small settings, then shows the plan, the metrics and a video.",
-    "import os, json\nimport mi_msdi\nfrom mi_msdi.optimise.generate import GenerateOptions, generate\n"
+    "import os, json\nimport mi_msdi\nfrom mi_msdi.pipeline.generate import GenerateOptions, generate\n"
     "from mi_msdi.optimise.msdi import MSDIConfig\n"
     "FAST = os.environ.get('MI_MSDI_NOTEBOOK_FAST') == '1'  # the tests set this\n"
     "out = 'out/notebook_quickstart'",

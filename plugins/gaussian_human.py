@@ -95,7 +95,7 @@ def gaussian_human(props: mi.Properties):
        - Transform applied to the posed Gaussians. (Default: identity)
 
     Every Gaussian is bound to its nearest body face by barycentric coordinates (see
-    :mod:`mi_msdi.body.binding`), so the body pose of ``motion`` at ``frame`` moves it. Mitsuba
+    :mod:`mi_msdi.assets.binding`), so the body pose of ``motion`` at ``frame`` moves it. Mitsuba
     3.9 cannot construct a Python ``mi.Shape``, so this factory returns a native
     ``ellipsoids`` shape holding the posed Gaussians (parameters ``<id>.data``,
     ``<id>.opacities``, ``<id>.sh_coeffs`` in ``mi.traverse``). Render it with the

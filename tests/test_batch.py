@@ -24,7 +24,7 @@ def test_batch_on_two_local_workers(tmp_path, capsys):
 
     from mi_msdi.cli import main
     from mi_msdi.config import with_changes
-    from mi_msdi.optimise.generate import generate
+    from mi_msdi.pipeline.generate import generate
     from mi_msdi.pipeline.batch import read_jobs
 
     jobs = _jobs(tmp_path / "jobs.jsonl", [

@@ -4,7 +4,7 @@ import torch
 
 from mi_msdi.assets.gaussians import GaussianCloud, read_ply, write_ply
 from mi_msdi.assets.human import GaussianHuman, load_human, procedural_human
-from mi_msdi.body.binding import bind, binding_from_extras, closest_point_on_triangles, deform
+from mi_msdi.assets.binding import bind, binding_from_extras, closest_point_on_triangles, deform
 from mi_msdi.body.motion import Motion, X_from_axis_angle
 from mi_msdi.body.rotations import axis_angle_to_matrix, quaternion_to_matrix
 

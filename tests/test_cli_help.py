@@ -28,7 +28,7 @@ def test_generate_help_lists_every_setting():
     """Every GenerateOptions field (nested ones too) can be reached from the command line."""
     import dataclasses
 
-    from mi_msdi.optimise.generate import GenerateOptions
+    from mi_msdi.pipeline.generate import GenerateOptions
 
     parser = _subcommands()["generate"]
     dests = {a.dest for a in parser._actions}

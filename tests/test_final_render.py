@@ -85,7 +85,7 @@ def _check_denoising(run, tmp_path):
 
 
 def test_final_render_of_a_run(tmp_path):
-    from mi_msdi.optimise.generate import GenerateOptions, generate
+    from mi_msdi.pipeline.generate import GenerateOptions, generate
     from mi_msdi.optimise.msdi import MSDIConfig
     from mi_msdi.render.final import FinalOptions, render_final
 

@@ -186,7 +186,7 @@ def test_plan_ground_is_the_top_the_plan_stands_on_and_the_floor_elsewhere():
     from types import SimpleNamespace
 
     from mi_msdi.assets.objects import procedural_object
-    from mi_msdi.optimise.generate import plan_ground
+    from mi_msdi.pipeline.generate import plan_ground
 
     box = procedural_object("box", position=(1.0, 0.0, 2.0), count=100)
     table = procedural_object("table", position=(-2.0, 0.0, 0.0), count=100)

@@ -128,7 +128,7 @@ def test_joint_control_equals_the_features_of_a_real_motion(mannequin, walk_moti
 def test_follow_footsteps_puts_the_feet_on_the_plan_and_lowers_the_pelvis_only_as_needed(mannequin, walk_motion):
     from mi_msdi.body.motion import joint_positions
     from mi_msdi.optimise.footlock import follow_footsteps
-    from mi_msdi.optimise.generate import footstep_options
+    from mi_msdi.pipeline.generate import footstep_options
 
     X = walk_motion
     with torch.no_grad():
@@ -166,7 +166,7 @@ def test_footstep_conditioned_prior_steps_at_the_planned_rate_without_skating(ma
     planted and (nearly) no OmniControl skating, before any foot-lock pass."""
     from mi_msdi.body import features as hml
     from mi_msdi.metrics.evaluate import gait_figures
-    from mi_msdi.optimise.generate import feet_control, footstep_options
+    from mi_msdi.pipeline.generate import feet_control, footstep_options
     from mi_msdi.prior.prior import MotionPrior, RootControl
 
     prior = MotionPrior.load()
@@ -204,7 +204,7 @@ def test_footsteps_carry_across_the_windows_of_a_long_plan(mannequin):
     continuous at the seams."""
     from mi_msdi.body import features as hml
     from mi_msdi.metrics.evaluate import gait_figures
-    from mi_msdi.optimise.generate import feet_control, footstep_options
+    from mi_msdi.pipeline.generate import feet_control, footstep_options
     from mi_msdi.prior.prior import MotionPrior, RootControl
 
     prior = MotionPrior.load()

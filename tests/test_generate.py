@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from mi_msdi.body.motion import load_motion
-from mi_msdi.optimise.generate import GenerateOptions, generate
+from mi_msdi.pipeline.generate import GenerateOptions, generate
 from mi_msdi.optimise.msdi import MSDIConfig, MSDIOptimizer, MSDIWeights
 
 TINY = dict(res=32, spp=1, count=1500, render_every=30, progress=False, sample_steps=10)
@@ -100,7 +100,7 @@ def test_msds_lowers_the_prior_denoising_error(mannequin):
     better than the same optimisation without it (what MSDS optimises, measured apart)."""
     from mi_msdi.metrics.evaluate import prior_denoising_error
     from mi_msdi.optimise.msdi import MSDIProblem
-    from mi_msdi.prior.evaluate import corrupt
+    from mi_msdi.pipeline.eval_prior import corrupt
     from mi_msdi.prior.prior import MotionPrior
     from test_msdi import _through_box
 

@@ -21,7 +21,7 @@ from mi_msdi.assets.ply import read_vertices, write_vertices
 from mi_msdi.body.motion import Motion, save_motion
 from mi_msdi.cli import main
 from mi_msdi.io import MARKER, RunFolder, atomic_write_bytes
-from mi_msdi.optimise.generate import GenerateOptions
+from mi_msdi.pipeline.generate import GenerateOptions
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CLI = [sys.executable, "-m", "mi_msdi.cli"]

@@ -368,7 +368,7 @@ def test_cli_generate_on_official_files(tmp_path, official, clip_file):
 def test_eval_suite_runs_on_official_files(tmp_path, official, clip_file):
     """`mi-msdi eval --suite` hands the official prior to every run (one prompt, one variant)."""
     from mi_msdi.pipeline.suite import run_suite
-    from mi_msdi.optimise.generate import GenerateOptions
+    from mi_msdi.pipeline.generate import GenerateOptions
     from mi_msdi.optimise.msdi import MSDIConfig
 
     base = GenerateOptions("", res=16, spp=1, count=400, render_every=40, msdi=MSDIConfig(iterations=2),

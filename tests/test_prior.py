@@ -373,7 +373,7 @@ def test_shipped_prior_loads_and_beats_corruptions():
     assert os.path.isfile(path), "mi_msdi/data/prior.pt must ship with the package"
     prior = MotionPrior.load(path)
     assert os.path.getsize(path) <= 25 * 2 ** 20
-    from mi_msdi.prior.evaluate import corrupt, denoising_error
+    from mi_msdi.pipeline.eval_prior import corrupt, denoising_error
 
     body_X = prior.sample(["a person walks forward", "a person stands still"], frames=80, steps=20, seed=0)
     assert torch.isfinite(body_X).all() and body_X.shape == (2, 80, DIM)
@@ -412,7 +412,7 @@ def test_shipped_prior_msds_repair_on_a_held_out_window(mannequin):
     """MSDS alone (root held) on a jittered held-out walk: closer to the clean walk, far less
     jerky, not frozen."""
     from mi_msdi.metrics import motion as M
-    from mi_msdi.prior.evaluate import corrupt, msds_repair
+    from mi_msdi.pipeline.eval_prior import corrupt, msds_repair
 
     prior = MotionPrior.load()
     ref = np.load(os.path.join(os.path.dirname(default_checkpoint()), "prior_eval_windows.npz"))

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ..body.binding import Binding, bind, binding_from_extras
+from .binding import Binding, bind, binding_from_extras
 from ..body.models import BodyModel
 from ..body.rotations import matrix_to_quaternion
 from .gaussians import GaussianCloud, read_ply, rgb_to_sh_dc
@@ -131,7 +131,7 @@ class GaussianHuman:
 
     def pose(self, X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """X (B,135) -> means (B,N,3), quats wxyz (B,N,4), scales (B,N,3); differentiable in X."""
-        from ..body.binding import deform
+        from .binding import deform
         from ..body.motion import body_inputs, check_X
 
         check_X(X)

@@ -14,9 +14,22 @@ from __future__ import annotations
 import numpy as np
 import torch
 from scipy import ndimage
+from scipy.spatial import cKDTree
 
 from ..body.motion import body_inputs, joint_positions
 from . import motion as M
+
+
+def penetration_depth(human_pts: np.ndarray, human_normals: np.ndarray, obj_pts: np.ndarray) -> float:
+    """Largest depth (m) of object surface points inside the human (n·(h − o) at the nearest
+    human point), for metrics."""
+    if len(obj_pts) == 0:
+        return 0.0
+    tree = cKDTree(human_pts)
+    d, idx = tree.query(obj_pts, k=1)
+    s = (human_normals[idx] * (human_pts[idx] - obj_pts)).sum(-1)
+    near = d < 0.15  # the nearest-point sign test is meaningful near the surface only
+    return float(np.clip(s[near], 0, None).max()) if near.any() else 0.0
 
 
 def horn_schunck(a: np.ndarray, b: np.ndarray, alpha: float = 1.0, iterations: int = 30) -> tuple[np.ndarray, np.ndarray]:
@@ -88,7 +101,6 @@ def prior_denoising_error(X: torch.Tensor, body, prior, t: int = 200, seed: int 
 def penetration(X: torch.Tensor, body, objects, points: int = 4000) -> tuple[float, float]:
     """(max depth in m, fraction of frames deeper than 1 cm) of object surface points inside the
     human, from a vertex subset with skinned normals."""
-    from ..optimise.losses import penetration_depth
 
     if not objects:
         return 0.0, 0.0
@@ -122,7 +134,6 @@ def body_penetration(X: torch.Tensor, body, objects, points: int = 3000, every: 
     verts, _ = body.surface_points(*(a[frames] for a in body_inputs(X)), idx)
     verts = verts.numpy()
     out = {"floor_penetration_max": float(np.clip(-verts[..., 1], 0, None).max()), "object_penetration_max": 0.0}
-    from scipy.spatial import cKDTree
 
     for obj in objects:
         lo, hi = obj.aabb

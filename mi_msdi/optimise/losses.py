@@ -72,18 +72,6 @@ def collision_loss(human_pts: torch.Tensor, human_normals: torch.Tensor, obj_pts
     return pen.sum(), {"points": int(len(k)), "depth": float(s.detach().clamp(min=0).max())}
 
 
-def penetration_depth(human_pts: np.ndarray, human_normals: np.ndarray, obj_pts: np.ndarray) -> float:
-    """Largest depth (m) of object surface points inside the human (n·(h − o) at the nearest
-    human point), for metrics."""
-    if len(obj_pts) == 0:
-        return 0.0
-    tree = cKDTree(human_pts)
-    d, idx = tree.query(obj_pts, k=1)
-    s = (human_normals[idx] * (human_pts[idx] - obj_pts)).sum(-1)
-    near = d < 0.15  # the nearest-point sign test is meaningful near the surface only
-    return float(np.clip(s[near], 0, None).max()) if near.any() else 0.0
-
-
 def foot_contact_loss(J: torch.Tensor, height: torch.Tensor, active: torch.Tensor, rest_foot: float) -> torch.Tensor:
     """Feet on a support of height ``height`` (N,) where ``active`` (N,): the lower foot joint sits
     at its rest height above the support (no floating, no sinking)."""

@@ -14,7 +14,7 @@ torch threads: ``--cpus-per-job``).
 set-up; ``address="auto"`` joins a cluster started with ``ray start --head``, ``ray://HOST:10001``
 a remote one. Each worker is an actor with ``cpus_per_job`` CPUs that keeps the read-only models
 (prior, text encoder, body, human, judge) loaded between its jobs
-(:func:`mi_msdi.optimise.generate.load_inputs`'s cache). On a cluster every node needs the
+(:func:`mi_msdi.pipeline.generate.load_inputs`'s cache). On a cluster every node needs the
 package installed and the input files (PLYs, checkpoints) at the same paths; outputs are written
 by the workers, so ``DIR`` must be a shared path.
 
@@ -37,7 +37,7 @@ from dataclasses import dataclass
 
 from ..config import ConfigError, from_plain, load_yaml, with_changes
 from ..io import atomic_write_bytes, read_marker
-from ..optimise.generate import GenerateOptions
+from .generate import GenerateOptions
 from ..progress import progress
 
 SUMMARY_METRICS = ["planted", "steps_per_s", "skating_omnicontrol", "heading_error_deg", "object_penetration_max",
@@ -142,7 +142,7 @@ def is_done(job: Job) -> bool:
 def run_job(o: GenerateOptions, cache: dict) -> dict:
     """One job in a worker: its status, seconds, one-line error and metrics (never raises for a
     job's own failure)."""
-    from ..optimise.generate import generate
+    from .generate import generate
 
     t0 = time.time()
     try:

@@ -1,6 +1,6 @@
 """What the pipeline needs of a motion prior: one small protocol.
 
-Sampling (:mod:`mi_msdi.optimise.generate`), Motion Score Distillation
+Sampling (:mod:`mi_msdi.pipeline.generate`), Motion Score Distillation
 (:mod:`mi_msdi.prior.guidance`) and the metrics only use these members.
 :class:`~mi_msdi.prior.prior.MotionPrior` (the shipped prior, features of our body) implements
 it, and :class:`~mi_msdi.prior.official.OfficialMDM` (official MDM checkpoints, HumanML3D's

@@ -21,9 +21,9 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from ..assets.gaussians import GaussianCloud
-from .lbs import vertex_normals
-from .rotations import matrix_to_quaternion, quaternion_to_matrix
+from ..body.lbs import vertex_normals
+from ..body.rotations import matrix_to_quaternion, quaternion_to_matrix
+from .gaussians import GaussianCloud
 
 EXTRA_KEYS = ("bind_face", "bind_bary", "bind_disp", "bind_res", "bind_rot", "bind_scale")
 

@@ -18,8 +18,8 @@ import torch
 from ..body.models import BodyModel, MannequinBody
 from ..body.motion import joint_positions
 from ..metrics import motion as M
-from .guidance import MSDS, MSDSConfig
-from .prior import MotionPrior
+from ..prior.guidance import MSDS, MSDSConfig
+from ..prior.prior import MotionPrior
 
 
 def corrupt(X: torch.Tensor, kind: str, seed: int = 0) -> torch.Tensor:

@@ -39,7 +39,7 @@ from ..prior.load import load_prior
 from ..render.cameras import ASPECT, film_size, parse_aspect
 from ..render.scene import StudioOptions
 from ..prior.prior import JointControl, MotionPrior, RootControl
-from .msdi import MSDIConfig, MSDIOptimizer, MSDIProblem
+from ..optimise.msdi import MSDIConfig, MSDIOptimizer, MSDIProblem
 
 
 @dataclass
@@ -145,7 +145,7 @@ HEIGHT_PULL = 0.5  # soft inpainting weight of the plan's pelvis height where th
 def footstep_options(body: BodyModel) -> FootstepOptions:
     """Foot geometry of ``body``'s rest pose for footstep planning: half the ankles' spacing, the
     ankle above the sole, the ankle-to-toe length and the toe joint above the sole."""
-    from .footlock import ankle_lift
+    from ..optimise.footlock import ankle_lift
 
     r, v = body.rest_joints(), body.rest_vertices()
     sole = float(v[:, 1].min())
@@ -201,7 +201,7 @@ def seat_legs(X: torch.Tensor, body: BodyModel, traj: Trajectory) -> torch.Tenso
     seat (weight 0 standing .. 1 seated, :func:`mi_msdi.optimise.footlock.seated_legs`); other
     plans are returned unchanged. The prior has no sitting in its data: lowered onto a seat with
     straight legs the body goes through the seat and floor, and the collision term lifts it off."""
-    from .footlock import seated_legs
+    from ..optimise.footlock import seated_legs
 
     if traj.plan.gait != "sit":
         return X
@@ -217,7 +217,7 @@ def stand_on_support(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects
     """For a plan that ends with the feet on an object's top, bring the feet under the hips onto
     that top over the frames the planned pelvis is at its final height (ramped in over 4 frames,
     :func:`mi_msdi.optimise.footlock.standing_legs`); other plans are returned unchanged."""
-    from .footlock import standing_legs
+    from ..optimise.footlock import standing_legs
 
     name = next((c.object for c in traj.plan.contacts if c.kind == "feet_on_top"), None)
     obj = next((o for o in objects if o.name == name), None)
@@ -260,7 +260,7 @@ def lock_feet(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects, conta
     Returns the locked motion and the gait figures before and after it."""
     from ..body import features as hml
     from ..metrics.evaluate import gait_figures
-    from .footlock import follow_footsteps, foot_lock
+    from ..optimise.footlock import follow_footsteps, foot_lock
 
     if contact is None:
         with torch.no_grad():
