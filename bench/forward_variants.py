@@ -21,6 +21,7 @@ just composited (the re-hits that ``skip_rehits`` skips).
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import sys
 
@@ -85,22 +86,22 @@ def main() -> None:
     ref = mi.load_dict({"type": "volprim_rf_basic", "srgb_primitives": False})
     ours = mi.load_dict({"type": "gaussian_rf", "srgb_primitives": False, "skip_rehits": False,
                          "volprim_compatible": True})  # the variants below change how volprim's hits are found
-    minimal = G.closest_hit
+    minimal = G.next_candidate
 
     def with_hits(fn, sc=scene):
         def run():
-            G.closest_hit = fn
+            G.next_candidate = functools.partial(minimal, intersect=fn) if fn is not None else minimal
             try:
                 return ours.render(sc, seed=0, spp=args.spp)
             finally:
-                G.closest_hit = minimal
+                G.next_candidate = minimal
         return run
 
-    fns = {"volprim": lambda: ref.render(scene, seed=0, spp=args.spp), "ours": with_hits(minimal),
+    fns = {"volprim": lambda: ref.render(scene, seed=0, spp=args.spp), "ours": with_hits(None),
            "flags=All": with_hits(hits_all), "preliminary": with_hits(hits_preliminary),
            "coherent": with_hits(hits_coherent),
-           "mesh shells": with_hits(minimal, variants["mesh shells"]),
-           "adaptive clamp": with_hits(minimal, variants["adaptive clamp"])}
+           "mesh shells": with_hits(None, variants["mesh shells"]),
+           "adaptive clamp": with_hits(None, variants["adaptive clamp"])}
     times, imgs = timed_round_robin(fns, args.repeats)
     print(f"N={args.n} spp={args.spp} {args.res}^2, best of {args.repeats}")
     print("| variant | time (s) | ratio vs volprim | PSNR vs volprim (dB) |")

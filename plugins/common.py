@@ -46,10 +46,35 @@ def restart_offset(p: mi.Point3f) -> mi.Float:
     return dr.maximum(dr.max(dr.abs(p)), 1.0) * (RESTART_ULPS * 2.0 ** -23)
 
 
-def closest_hit(scene, ray, coherent, active):
-    """The closest hit with only what compositing a Gaussian needs (t, p, shape, prim_index):
-    ``RayFlags.Minimal`` skips the shading frame, UVs and their derivatives."""
-    return scene.ray_intersect(ray, ray_flags=mi.RayFlags.Minimal, coherent=coherent, active=active)
+def next_candidate(scene, ray, last_shape, last_prim, active, skip_rehits: bool, coherent=False,
+                   flags=mi.RayFlags.Minimal, intersect=None):
+    """One step of the compositing walk every integrator here shares (camera rays, shadow rays,
+    ``gaussian_lit``): the closest hit along the BVH ray (``RayFlags.Minimal`` by default: t, p,
+    shape and primitive only), whether it is a Gaussian candidate (``gauss``), and whether it is
+    one to composite (``new``: with ``skip_rehits``, not the primitive composited last, which
+    Mitsuba's ellipsoid test can report again just past its entry). Returns
+    ``si, valid, gauss, new, last_shape, last_prim`` with the last-composited ids updated.
+    ``intersect(scene, ray, coherent, active)``: another way to find the hit (benchmarks)."""
+    si = (intersect(scene, ray, coherent, active) if intersect is not None
+          else scene.ray_intersect(ray, ray_flags=flags, coherent=coherent, active=active))
+    valid = active & si.is_valid()
+    gauss = valid & si.shape.is_ellipsoids()
+    new = mi.Bool(gauss)
+    if skip_rehits:
+        shape_id = dr.reinterpret_array(mi.UInt32, si.shape)
+        new &= ~((shape_id == last_shape) & (si.prim_index == last_prim))
+        last_shape = dr.select(new, shape_id, last_shape)
+        last_prim = dr.select(new, si.prim_index, last_prim)
+    return si, valid, gauss, new, last_shape, last_prim
+
+
+def step_past(ray: mi.Ray3f, si, d: mi.Vector3f, off, lam, where) -> mi.Ray3f:
+    """The BVH ray (direction ``d·lam``) restarted ``off`` past the hit ``si`` where ``where``,
+    its ``maxt`` shortened by the distance covered."""
+    out = mi.Ray3f(ray)
+    out.o = dr.select(where, si.p + d * off, ray.o)
+    out.maxt = dr.select(where, ray.maxt - si.t - off / lam, ray.maxt)
+    return out
 
 
 def _param(shape, name: str):

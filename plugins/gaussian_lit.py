@@ -3,7 +3,7 @@ from __future__ import annotations  # Delayed parsing of type annotations
 import drjit as dr
 import mitsuba as mi
 
-from mi_msdi.plugins.common import gaussian_alpha, gaussian_at, sh_color
+from mi_msdi.plugins.common import gaussian_alpha, gaussian_at, next_candidate, sh_color, step_past
 from mi_msdi.plugins.gaussian_rf import GaussianRFIntegrator
 
 
@@ -158,13 +158,10 @@ class GaussianLitIntegrator(GaussianRFIntegrator):
         ended = mi.Bool(False)
         last_shape, last_prim = mi.UInt32(0), mi.UInt32(0xFFFFFFFF)
         while dr.hint(active, label="Lit Gaussian compositing"):
-            si = scene.ray_intersect(ray, ray_flags=mi.RayFlags.All, coherent=(steps == 0), active=active)
-            hit = active & si.is_valid() & si.shape.is_ellipsoids()
+            si, _, hit, gauss, last_shape, last_prim = next_candidate(
+                scene, ray, last_shape, last_prim, active, self.skip_rehits, coherent=steps == 0,
+                flags=mi.RayFlags.All)
             ended |= active & ~hit
-            shape_id = dr.reinterpret_array(mi.UInt32, si.shape)
-            gauss = hit & ~((shape_id == last_shape) & (si.prim_index == last_prim))
-            last_shape[gauss] = shape_id
-            last_prim[gauss] = si.prim_index
             color, tr, t_peak, n = self.gaussian_surface(si, mi.Ray3f(ray.o, d, ray.time, ray.wavelengths), gauss)
             w = β * (1.0 - tr)
             albedo[gauss] += w * color
@@ -172,11 +169,13 @@ class GaussianLitIntegrator(GaussianRFIntegrator):
             z[gauss] += w * (t_acc + t_peak)
             β[gauss] *= tr
             off = self.offset(si.p)
-            ray.o[hit] = si.p + d * off
+            ray = step_past(ray, si, d, off, lam, hit)
             t_acc[hit] += si.t * lam + off
             depth[gauss] += 1
             steps += 1
-            active &= hit & (β > self.min_throughput) & (depth < self.max_depth) & (steps < 2 * self.max_depth)
+            active &= hit & (β > self.min_throughput) & (depth < self.max_depth)
+            if self.skip_rehits:
+                active &= steps < 2 * self.max_depth
 
         ray = mi.Ray3f(ray.o, d, ray.time, ray.wavelengths)  # unit direction again
         alpha = 1.0 - β

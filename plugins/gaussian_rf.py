@@ -3,10 +3,11 @@ from __future__ import annotations  # Delayed parsing of type annotations
 import drjit as dr
 import mitsuba as mi
 
-from mi_msdi.plugins.common import (VOLPRIM_RESTART, closest_hit, gaussian_alpha, gaussian_at, ray_scale,
-                                    restart_offset, sh_color)
+from mi_msdi.plugins.common import (VOLPRIM_RESTART, gaussian_alpha, gaussian_at, next_candidate, ray_scale,
+                                    restart_offset, sh_color, step_past)
 
 RBIntegrator = mi.ad.integrators.common.RBIntegrator
+mis_weight = mi.ad.integrators.common.mis_weight  # the power heuristic, 0 where it is 0/0
 
 
 class GaussianRFIntegrator(RBIntegrator):
@@ -127,7 +128,6 @@ class GaussianRFIntegrator(RBIntegrator):
         self.matte = bool(props.get("matte", False))
         self.skip_rehits = bool(props.get("skip_rehits", True))
         self.volprim = bool(props.get("volprim_compatible", False))
-        self._only_cloud = None  # set per trace by sample()
         self.reuse_primal = bool(props.get("reuse_primal", True))
         self._stash, self._stash_key, self._stashing, self._reuse = None, None, False, False
 
@@ -206,9 +206,10 @@ class GaussianRFIntegrator(RBIntegrator):
         return si
 
     def eval_gaussian(self, si: mi.SurfaceInteraction3f, o: mi.Point3f, d: mi.Vector3f, active: mi.Bool,
-                      basis=None):
+                      basis=None, only=None):
         """Colour (linear if ``srgb_primitives``), transmittance 1 − α and distance of the density
-        peak from ``o`` along the unit direction ``d``, for the hit Gaussians."""
+        peak from ``o`` along the unit direction ``d``, for the hit Gaussians; ``only``: the scene's one
+        Gaussian shape, called directly instead of through a virtual call."""
         srgb, hard = self.srgb_primitives, self.volprim
 
         def gather(shape, si, o, d, active, basis):
@@ -222,8 +223,8 @@ class GaussianRFIntegrator(RBIntegrator):
                 return color, 1.0 - alpha, t_peak
             return mi.Color3f(0.0), mi.Float(1.0), mi.Float(0.0)
 
-        if self._only_cloud is not None:  # one Gaussian shape in the scene: no virtual call
-            return gather(self._only_cloud, si, o, d, active, basis)
+        if only is not None:  # the scene's one Gaussian shape: no virtual call
+            return gather(only, si, o, d, active, basis)
         # (wide values reach a dispatched function only as arguments, so basis is passed)
         return dr.dispatch(si.shape, gather, si, o, d, active, basis)
 
@@ -242,19 +243,12 @@ class GaussianRFIntegrator(RBIntegrator):
         n = mi.UInt32(0)
         last_shape, last_prim = mi.UInt32(0), mi.UInt32(0xFFFFFFFF)
         while active:
-            si = closest_hit(scene, bvh, False, active)
-            hit = active & si.is_valid()
-            gauss = hit & si.shape.is_ellipsoids()
-            blocked |= hit & ~gauss
-            shape_id = dr.reinterpret_array(mi.UInt32, si.shape)
-            new = gauss & ~((shape_id == last_shape) & (si.prim_index == last_prim)) if self.skip_rehits else gauss
+            si, valid, gauss, new, last_shape, last_prim = next_candidate(
+                scene, bvh, last_shape, last_prim, active, self.skip_rehits)
+            blocked |= valid & ~gauss
             _, tr, _ = self.eval_gaussian(si, bvh.o, d, new)
             T[new] *= tr
-            last_shape[new] = shape_id
-            last_prim[new] = si.prim_index
-            off = self.offset(si.p)
-            bvh.o[gauss] = si.p + d * off
-            bvh.maxt[gauss] = bvh.maxt - si.t - off / lam
+            bvh = step_past(bvh, si, d, self.offset(si.p), lam, gauss)
             n += 1
             active &= gauss & (T > self.min_throughput) & (n < 2 * self.max_depth)
         out = mi.Ray3f(ray)  # the caller's ray (time, wavelengths) restarted at the last origin
@@ -289,7 +283,7 @@ class GaussianRFIntegrator(RBIntegrator):
             ds, w = em.sample_direction(si, sampler.next_2d(on_surface), on_surface)
             lit = on_surface & (ds.pdf != 0)
             f, bsdf_pdf = bsdf.eval_pdf(ctx, si, si.to_local(ds.d), lit)
-            mis = 1.0 if delta else dr.detach(dr.square(ds.pdf) / (dr.square(ds.pdf) + dr.square(bsdf_pdf)))
+            mis = 1.0 if delta else mis_weight(ds.pdf, bsdf_pdf)
             vis = mi.Float(1.0)
             if self.shadows:
                 with dr.suspend_grad():
@@ -308,7 +302,7 @@ class GaussianRFIntegrator(RBIntegrator):
                 Le = em_hit.eval(si_e, ok)
                 ds = mi.DirectionSample3f(scene, si_e, si)
                 pdf_e = em_hit.pdf_direction(si, ds, ok & ~mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta))
-                mis = dr.square(bs.pdf) / (dr.square(bs.pdf) + dr.square(pdf_e))
+                mis = mis_weight(bs.pdf, pdf_e)
             L += dr.select(ok & (em_hit != None), fw * Le * T * mis, 0.0)  # noqa: E711
         return L
 
@@ -341,7 +335,7 @@ class GaussianRFIntegrator(RBIntegrator):
         clouds = [shape for shape in scene.shapes() if shape.is_ellipsoids()]
         # one Gaussian shape: call it directly in the primal pass (the adjoint pass is faster
         # through dr.dispatch, measured: 2.28 s vs 2.68 s at 200k Gaussians)
-        self._only_cloud = clouds[0] if len(clouds) == 1 and primal else None
+        only = clouds[0] if len(clouds) == 1 and primal else None
         # SH basis of the (fixed) camera-ray direction, once per ray instead of once per hit
         d0 = mi.Vector3f(ray.d)
         basis = {deg: dr.sh_eval(d0, deg) for deg in {self._sh_degree(c) for c in clouds} if deg is not None}
@@ -363,21 +357,13 @@ class GaussianRFIntegrator(RBIntegrator):
         steps = mi.UInt32(0)
 
         while dr.hint(active, label=f"Gaussian compositing ({mode.name})"):
-            si = closest_hit(scene, ray, steps == 0, active)
-            hit = active & si.is_valid() & si.shape.is_ellipsoids()
+            si, _, hit, gauss, last_shape, last_prim = next_candidate(
+                scene, ray, last_shape, last_prim, active, self.skip_rehits, coherent=steps == 0)
             if shade_end:
                 ended |= active & ~hit
-            gauss = mi.Bool(hit)
-            if self.skip_rehits:
-                # Every primitive is composited once: a re-hit of the one just composited is
-                # skipped (see the ``skip_rehits`` parameter).
-                shape_id = dr.reinterpret_array(mi.UInt32, si.shape)
-                gauss &= ~((shape_id == last_shape) & (si.prim_index == last_prim))
-                last_shape[gauss] = shape_id
-                last_prim[gauss] = si.prim_index
 
             with dr.resume_grad(when=not primal):
-                color, tr, t_peak = self.eval_gaussian(si, ray.o, d0, gauss, basis)
+                color, tr, t_peak = self.eval_gaussian(si, ray.o, d0, gauss, basis, only)
                 Le = (β * (1.0 - tr)) * color
                 Le[~dr.isfinite(Le)] = 0.0
 
@@ -387,7 +373,7 @@ class GaussianRFIntegrator(RBIntegrator):
                 t_acc[hit] += si.t * lam + off
             L[gauss] = (L + Le) if primal else (L - Le)
             β[gauss] *= tr
-            ray.o[hit] = si.p + d0 * off
+            ray = step_past(ray, si, d0, off, lam, hit)
 
             with dr.resume_grad(when=not primal):
                 if not primal:

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 
+import drjit as dr
 import mitsuba as mi
 from mi_msdi.render.bridge import GaussianRenderer
 from mi_msdi.render.cameras import Camera
@@ -211,8 +212,9 @@ def test_reused_primal_gives_the_same_gradients_and_is_invalidated_by_updates():
     w = mi.TensorXf(np.random.default_rng(0).random((RES, RES, 3)).astype(np.float32))
     reuse = mi.load_dict({"type": "gaussian_rf"})
     fresh = mi.load_dict({"type": "gaussian_rf", "reuse_primal": False})
+    # the adjoint pass after render() skips its own primal pass: fewer traced operations
+    assert _backward_ops(reuse, scene, params, w) < 0.9 * _backward_ops(fresh, scene, params, w)
     reuse.render(scene, seed=3, spp=4)
-    assert reuse._stash is not None
     a = _grads(reuse, scene, params, "g.sh_coeffs", w)
     b = _grads(fresh, scene, params, "g.sh_coeffs", w)
     np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
@@ -225,6 +227,23 @@ def test_reused_primal_gives_the_same_gradients_and_is_invalidated_by_updates():
     d = _grads(fresh, scene, params, "g.sh_coeffs", w)
     np.testing.assert_allclose(c, d, rtol=1e-5, atol=1e-7)
     assert not np.allclose(a, c)
+
+
+def _backward_ops(integrator, scene, params, w) -> int:
+    """JIT operations traced by render() then render_backward() at the same state (sum of the
+    backward's kernels), through Dr.Jit's kernel history: public behaviour, no private state."""
+    integrator.render(scene, seed=3, spp=4)
+    key = "g.sh_coeffs"
+    dr.enable_grad(params[key])
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        dr.kernel_history()  # clear
+        integrator.render_backward(scene, params, w, seed=3, spp=4)
+        ops = sum(k.get("operation_count", 0) for k in dr.kernel_history())
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+        dr.disable_grad(params[key])
+    return ops
 
 
 @pytest.fixture(scope="module")
