@@ -238,3 +238,19 @@ class RunFolder:
                 shutil.rmtree(self.work, ignore_errors=True)  # nothing to resume: leave no half-written output
         finally:
             self._release()
+
+
+def read_state_dict(path: str, error: type[Exception], what: str, weights_only: bool = True) -> dict:
+    """The state dict of a torch checkpoint (a Lightning ``{"state_dict": ...}`` unwrapped); an
+    unreadable file or another payload raises ``error`` naming ``path`` and ``what`` it should be."""
+    import torch
+
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=weights_only)
+    except Exception as e:  # noqa: BLE001
+        raise error(f"{path}: not a readable {what} ({str(e).splitlines()[0]})") from None
+    if isinstance(ck, dict) and isinstance(ck.get("state_dict"), dict):
+        ck = ck["state_dict"]
+    if not isinstance(ck, dict):
+        raise error(f"{path}: expected a state dict ({what})")
+    return ck

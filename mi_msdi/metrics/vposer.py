@@ -138,14 +138,9 @@ def _official_state(path: str) -> dict:
         if not ckpts:
             raise VPoserError(f"{path}: no snapshots/*.ckpt inside; give the VPoser v2 folder (e.g. V02_05) or its .ckpt")
         path = ckpts[-1]
-    try:
-        ck = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as e:  # noqa: BLE001
-        raise VPoserError(f"{path}: not a readable VPoser checkpoint ({str(e).splitlines()[0]})") from None
-    if isinstance(ck, dict) and isinstance(ck.get("state_dict"), dict):
-        ck = ck["state_dict"]
-    if not isinstance(ck, dict):
-        raise VPoserError(f"{path}: expected a state dict (VPoser v2 .ckpt)")
+    from ..io import read_state_dict
+
+    ck = read_state_dict(path, VPoserError, "VPoser v2 checkpoint (.ckpt)", weights_only=False)
     return {k.removeprefix("vp_model."): v for k, v in ck.items()
             if k.removeprefix("vp_model.").startswith(("encoder_net.", "decoder_net."))}
 

@@ -227,15 +227,9 @@ def _read_state(path: str) -> dict:
         return torch.jit.load(path, map_location="cpu").state_dict()
     except (RuntimeError, ValueError):
         pass
-    try:
-        ck = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # noqa: BLE001
-        raise TextEncoderError(f"{path}: not a readable CLIP checkpoint ({str(e).splitlines()[0]})") from None
-    if isinstance(ck, dict) and isinstance(ck.get("state_dict"), dict):
-        ck = ck["state_dict"]
-    if not isinstance(ck, dict):
-        raise TextEncoderError(f"{path}: not a CLIP state dict")
-    return ck
+    from ..io import read_state_dict
+
+    return read_state_dict(path, TextEncoderError, "CLIP checkpoint")
 
 
 class TableEncoder(TextEncoder):
