@@ -135,3 +135,18 @@ def test_smplx_joints_with_per_frame_betas(smplx_file):
         torch.testing.assert_close(J[i:i + 1], ours.joints(t[i:i + 1], go[i:i + 1], bp[i:i + 1], be[i]))
     assert (J[0] - ours.joints(t, go, bp, be[0])[0]).abs().max() < 1e-12  # frame 0's own shape
     assert (J[1] - ours.joints(t, go, bp, be[0])[1]).abs().max() > 1e-3  # not frame 0's shape for frame 1
+
+
+def test_body_models_are_modules_with_buffers(smplx_file):
+    """The arrays are buffers: .double() moves the whole model (and its cached rest geometry), and
+    the result equals a model built in float64."""
+    for make in (lambda dt: SMPLX(smplx_file, dtype=dt), lambda dt: MannequinBody(dtype=dt)):
+        body = make(torch.float32)
+        assert isinstance(body, torch.nn.Module) and len(list(body.buffers())) >= 5
+        body.rest_vertices()  # fills the cache in float32
+        body.double()
+        ref = make(torch.float64)
+        assert body.dtype == torch.float64 and body.rest_vertices().dtype == torch.float64
+        t, go, bp, be = _random_pose(2, 7)
+        be = be if isinstance(body, SMPLX) else None
+        torch.testing.assert_close(body(t, go, bp, be).vertices, ref(t, go, bp, be).vertices, rtol=1e-6, atol=1e-6)

@@ -61,16 +61,32 @@ class BodyOutput:
         return lbs.vertex_normals(self.vertices, self.faces)
 
 
-class BodyModel:
-    """Protocol shared by :class:`SMPLX` and :class:`MannequinBody` (thin wrappers over lbs.py)."""
+class BodyModel(torch.nn.Module):
+    """What :class:`SMPLX` and :class:`MannequinBody` share (thin modules over lbs.py): their
+    arrays are buffers, so ``.to(dtype)`` / ``.double()`` moves the whole model at once and
+    ``dtype`` follows; ``body(transl, global_orient, body_pose, betas)`` is ``forward``."""
 
     name: str
-    dtype: torch.dtype
     faces: torch.Tensor  # (F,3)
     parents: list[int]
     num_betas: int
 
-    def __call__(self, transl, global_orient, body_pose, betas=None) -> BodyOutput:
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.dtype_source().dtype
+
+    def dtype_source(self) -> torch.Tensor:  # the buffer whose dtype is the model's
+        raise NotImplementedError
+
+    def _buffers_from(self, **arrays) -> None:
+        for name, value in arrays.items():
+            self.register_buffer(name, value, persistent=False)
+
+    def _apply(self, fn, recurse=True):  # .to() / .double(): the cached rest geometry is stale
+        self.__dict__.pop("_rest_cache", None)
+        return super()._apply(fn, recurse)
+
+    def forward(self, transl, global_orient, body_pose, betas=None) -> BodyOutput:
         B = transl.shape[0]
         go = as_rotmat(global_orient, 1)
         bp = as_rotmat(body_pose, 2)
@@ -205,7 +221,7 @@ class SMPLX(BodyModel):
 
     def __init__(self, path: str | None = None, gender: str = "neutral", num_betas: int = 10,
                  flat_hand_mean: bool = False, dtype=torch.float32):
-        self.dtype = dtype
+        super().__init__()
         self.path = find_smplx_file(path, gender)
         self.name = f"smplx:{os.path.basename(self.path)}"
         d = _load_model_dict(self.path)
@@ -213,18 +229,18 @@ class SMPLX(BodyModel):
         if missing:
             raise ModelFileError(f"{self.path}: not an SMPL-X model (missing {missing}). {SMPLX_HELP}")
         t = lambda a: torch.as_tensor(np.asarray(a, dtype=np.float64), dtype=dtype)  # noqa: E731
-        self.v_template = t(d["v_template"])
+        self._buffers_from(v_template=t(d["v_template"]))
         V = self.v_template.shape[0]
-        self.faces = torch.as_tensor(np.asarray(d["f"], dtype=np.int64))
+        self._buffers_from(faces=torch.as_tensor(np.asarray(d["f"], dtype=np.int64)))
         sd = np.asarray(d["shapedirs"])
         # like smplx: shape directions are the first 300 (or the first half when fewer than 320)
         n_shape = 300 if sd.shape[-1] >= 320 else sd.shape[-1] // 2
         self.num_betas = min(num_betas, n_shape)
-        self.shapedirs = t(sd[:, :, : self.num_betas])
+        self._buffers_from(shapedirs=t(sd[:, :, : self.num_betas]))
         pd = np.asarray(d["posedirs"])
-        self.posedirs = t(pd.reshape(V * 3, -1).T if pd.ndim == 3 else pd)  # (P, V*3)
-        self.J_regressor = t(d["J_regressor"])
-        self.weights = t(d["weights"])
+        self._buffers_from(posedirs=t(pd.reshape(V * 3, -1).T if pd.ndim == 3 else pd))  # (P, V*3)
+        self._buffers_from(J_regressor=t(d["J_regressor"]))
+        self._buffers_from(weights=t(d["weights"]))
         kin = np.asarray(d["kintree_table"]).astype(np.int64)
         self.parents = [int(p) for p in kin[0]]
         self.parents[0] = -1
@@ -236,7 +252,10 @@ class SMPLX(BodyModel):
         zeros = np.zeros(45)
         hl = zeros if flat_hand_mean else np.asarray(d.get("hands_meanl", zeros))
         hr = zeros if flat_hand_mean else np.asarray(d.get("hands_meanr", zeros))
-        self.hand_rest = axis_angle_to_matrix(t(np.concatenate([hl, hr]).reshape(30, 3)))  # (30,3,3)
+        self._buffers_from(hand_rest=axis_angle_to_matrix(t(np.concatenate([hl, hr]).reshape(30, 3))))  # (30,3,3)
+
+    def dtype_source(self) -> torch.Tensor:
+        return self.v_template
 
     def _shaped(self, betas: torch.Tensor):
         v = self.v_template[None] + lbs.blend_shapes(betas, self.shapedirs)
@@ -325,23 +344,26 @@ class MannequinBody(BodyModel):
     num_betas = 10
 
     def __init__(self, betas=None, dtype=torch.float32):
+        super().__init__()
         self.name = "mannequin"
-        self.dtype = dtype
         self.betas = np.zeros(10) if betas is None else np.asarray(betas, np.float64).reshape(10)
         ident = _mannequin_identity(tuple(float(b) for b in self.betas))
         t = lambda a: torch.as_tensor(a, dtype=dtype)  # noqa: E731
-        self.v_rest = t(ident["skin_vertices"])
-        self.bind = t(ident["bind"])
-        self.idx = torch.as_tensor(ident["idx"])
-        self.w = t(ident["w"])
+        self._buffers_from(v_rest=t(ident["skin_vertices"]))
+        self._buffers_from(bind=t(ident["bind"]))
+        self._buffers_from(idx=torch.as_tensor(ident["idx"]))
+        self._buffers_from(w=t(ident["w"]))
         self.parents = ident["parents"]
-        self.faces = torch.as_tensor(ident["faces"])
+        self._buffers_from(faces=torch.as_tensor(ident["faces"]))
         nj = len(self.parents)
         # local rotation slots: body joint b -> joint b+1 (identical indices for 0..21),
         # hand joints 24..53 <- relaxed SMPL-X hand mean, everything else identity
         self._hand_idx = ident["actuated"][23:]
-        self._hand_rot = axis_angle_to_matrix(t(ident["hand_mean"]))
+        self._buffers_from(_hand_rot=axis_angle_to_matrix(t(ident["hand_mean"])))
         assert nj == 54 and self._hand_idx == list(range(24, 54))
+
+    def dtype_source(self) -> torch.Tensor:
+        return self.v_rest
 
     def rest_joints(self, betas=None):
         self._check_betas(betas)
