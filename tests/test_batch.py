@@ -76,3 +76,45 @@ def test_bad_jobs_files_fail_in_one_line_before_ray_starts(tmp_path, capsys, lin
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0] and "jobs.jsonl:2" in err[0]
     assert not ray.is_initialized()
+
+
+def test_ctrl_c_stops_the_batch_and_a_rerun_continues(tmp_path):
+    """SIGINT while jobs run: exit 130 with a one-line hint, the finished jobs and the summary
+    stay; the same command again runs only what is left."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    cli = os.path.join(os.path.dirname(sys.executable), "mi-msdi")
+    slow = {**TINY, "msdi.iterations": 30, "sample_steps": 20}
+    jobs = _jobs(tmp_path / "jobs.jsonl", [{"id": f"j{i}", "instruction": "walk to the table", "seed": i, **slow}
+                                           for i in range(4)])
+    out = str(tmp_path / "out")
+    summary = os.path.join(out, "summary.csv")
+
+    def statuses():
+        try:
+            return {r["id"]: r["status"] for r in csv.DictReader(open(summary))}
+        except OSError:
+            return {}
+
+    p = subprocess.Popen([cli, "batch", jobs, "--out", out, "--workers", "1", "--quiet"], stderr=subprocess.PIPE,
+                         text=True)
+    deadline = time.time() + 240
+    while "done" not in statuses().values() and time.time() < deadline and p.poll() is None:
+        time.sleep(0.2)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err
+    assert "rerun the same command to continue" in err.strip().splitlines()[-1]
+    first = statuses()
+    done = [k for k, v in first.items() if v == "done"]
+    assert done and len(done) < 4, first
+    stamp = os.path.getmtime(os.path.join(out, done[0], "motion.npz"))
+    r = subprocess.run([cli, "batch", jobs, "--out", out, "--workers", "1", "--quiet"], capture_output=True, text=True,
+                       timeout=400)
+    assert r.returncode == 0, r.stderr
+    second = statuses()
+    assert all(second[k] == "skipped (done)" for k in done) and set(second.values()) <= {"done", "skipped (done)"}
+    assert os.path.getmtime(os.path.join(out, done[0], "motion.npz")) == stamp
