@@ -194,17 +194,16 @@ def demo_motion(frames: int, floor: float):
 
 
 def cmd_demo(args) -> int:
-    import numpy as np
     import torch
-    from .progress import progress
 
     from .assets.human import GaussianHuman
     from .assets.objects import procedural_object
     from .body.models import load_body
     from .body.motion import save_motion
     from .render.cameras import film_size
-    from .render.images import contact_sheet, write_exr, write_png, write_video
+    from .render.images import write_exr
     from .render.scene import SceneSpec, build_renderer
+    from .render.views import render_views
 
     t0 = time.time()
     out = args.out
@@ -219,25 +218,11 @@ def cmd_demo(args) -> int:
     width, height = film_size(args.res, args.aspect)
     spec = SceneSpec(human.posed_cloud(motion.X[0]).detach(), [table], width=width, height=height, spp=args.spp)
     renderer = build_renderer(spec, os.path.join(out, "assets"), frame_points=means.reshape(-1, 3).numpy())
-    views: list[list[np.ndarray]] = [[] for _ in renderer.cameras]
-    with progress(args.frames * len(views), "rendering", "img", enabled=not args.quiet) as bar:
-        for f in range(args.frames):
-            inputs = renderer.cloud_inputs("human", means=means[f], quats=quats[f], scales=scales[f])
-            for v in range(len(views)):
-                with torch.no_grad():
-                    img = renderer.render(inputs, sensor=v, seed=f).numpy()
-                views[v].append(img)
-                write_png(os.path.join(out, "frames", f"view{v}", f"{f:04d}.png"), img[..., :3])
-                bar.update()
+    views = render_views(renderer, (means, quats, scales), list(range(args.frames)), out, motion.fps,
+                         show_progress=not args.quiet)
     write_exr(os.path.join(out, "frame0000_view0.exr"), views[0][0])
-    for v, imgs in enumerate(views):
-        write_video(os.path.join(out, f"view{v}.mp4"), [i[..., :3] for i in imgs], fps=motion.fps)
-    picks = np.linspace(0, args.frames - 1, min(6, args.frames)).round().astype(int)
-    sheet = contact_sheet([views[v][f][..., :3] for v in range(len(views)) for f in picks], columns=len(picks),
-                          labels=[f"view {v} | frame {f} | {f / motion.fps:.2f} s" for v in range(len(views)) for f in picks])
-    write_png(os.path.join(out, "contact_sheet.png"), sheet)
     print(f"demo: wrote {args.frames} frames x {len(views)} views to {out}/ in {time.time() - t0:.1f} s "
-          f"(keyframed pose sweep; motion generation lands with `mi-msdi generate`)")
+          f"(a keyframed pose sweep; `mi-msdi generate` makes motion from text)")
     return 0
 
 

@@ -19,6 +19,7 @@ import torch
 from mi_msdi.body import features as F
 from mi_msdi.body.models import MannequinBody
 from mi_msdi.body.motion import joint_positions, load_motion
+from mi_msdi.body.rotations import rotation_about_y
 from mi_msdi.prior.load import load_prior, text_encoder_from_spec
 from mi_msdi.prior.model import MDM
 from mi_msdi.prior.official import OfficialMDM, humanml3d_features, official_config
@@ -86,7 +87,7 @@ def test_humanml3d_features_of_our_body_use_humanml3d_skeleton(walk_X):
     U = F.uniform_skeleton(J, torch.tensor(F.HML_BONE_LENGTHS, dtype=J.dtype))  # J's bone directions
     theta = F.heading_angle(U)
     for chain in F.KINEMATIC_CHAIN:
-        G = F._rot_y(-theta)
+        G = rotation_about_y(-theta)
         for a, b in zip(chain[:-1], chain[1:]):
             G = G @ M[:, b - 1]
             bone = (G @ raw[b])  # the rest direction turned by the bone's global rotation

@@ -467,3 +467,15 @@ def test_backwards_faces_against_the_path_and_speeds_are_real():
         _, traj = _plan(text, "table", (5.0, 5.0))
         v = np.linalg.norm(np.diff(traj.pelvis[:, [0, 2]], axis=0), axis=1) * traj.fps
         assert lo <= v.max() <= hi and v[0] < 0.5 * v.max() and v[-1] < 0.5 * v.max()  # accelerates and stops
+
+
+def test_the_instruction_names_its_object_and_how_far_away_it_is():
+    from mi_msdi.assets.objects import FURNITURE
+    from mi_msdi.planning.builtin import distance_away, named_object
+
+    assert named_object("hop onto the crate", FURNITURE) == "box"
+    assert named_object("sit on the couch", FURNITURE) == "sofa"
+    assert named_object("walk in circles", FURNITURE) is None
+    assert distance_away("walk four meters toward a table two meters away") == 2.0
+    assert distance_away("a chair three and a half metres away") == 3.5
+    assert distance_away("walk to the table") is None

@@ -44,7 +44,7 @@ import math
 
 import torch
 
-from .rotations import matrix_to_6d, rotation_6d_to_matrix, rotation_between
+from .rotations import matrix_to_6d, rotation_6d_to_matrix, rotation_about_y, rotation_between
 
 JOINTS = 22
 DIM = 4 + (JOINTS - 1) * 3 + (JOINTS - 1) * 6 + JOINTS * 3 + 4  # 263
@@ -99,13 +99,6 @@ def check_features(f: torch.Tensor, where: str = "features") -> None:
                            f"{f.shape[-1]} (shape {tuple(f.shape)})")
 
 
-def _rot_y(theta: torch.Tensor) -> torch.Tensor:
-    """(...,) -> (...,3,3) rotation by θ about +Y (maps +Z to (sin θ, 0, cos θ))."""
-    c, s = torch.cos(theta), torch.sin(theta)
-    z, o = torch.zeros_like(theta), torch.ones_like(theta)
-    return torch.stack([torch.stack([c, z, s], -1), torch.stack([z, o, z], -1), torch.stack([-s, z, c], -1)], -2)
-
-
 def gaussian_smooth(x: torch.Tensor, sigma: float, dim: int = -2, truncate: float = 4.0) -> torch.Tensor:
     """Gaussian filter along ``dim`` with 'nearest' edges (scipy's gaussian_filter1d defaults)."""
     if sigma <= 0:
@@ -126,6 +119,8 @@ def heading_angle(J: torch.Tensor, sigma: float = SMOOTH_SIGMA) -> torch.Tensor:
     """Heading θ (...,N) of joints J (...,N,22,3): 0 faces +Z, positive turns toward +X."""
     r_hip, l_hip, r_sdr, l_sdr = FACE_JOINTS
     across = (J[..., r_hip, :] - J[..., l_hip, :]) + (J[..., r_sdr, :] - J[..., l_sdr, :])
+    if sigma <= 0:  # unsmoothed (losses, metrics): forward = up x across = (a_z, 0, -a_x)
+        return torch.atan2(across[..., 2], -across[..., 0])
     across = across / across.norm(dim=-1, keepdim=True).clamp_min(1e-9)
     forward = torch.stack([across[..., 2], torch.zeros_like(across[..., 0]), -across[..., 0]], -1)  # up x across
     forward = gaussian_smooth(forward, sigma, dim=-2)  # smoothed before normalising, as HumanML3D does
@@ -168,7 +163,7 @@ def joints_to_features(J: torch.Tensor, rot6d: torch.Tensor, sigma: float = SMOO
         raise FeatureError(f"expected joints (...,N,22,3) and rotations (...,N,21,6), got {tuple(J.shape)} "
                            f"and {tuple(rot6d.shape)}")
     theta = heading_angle(J, sigma)  # (...,N)
-    R_inv = _rot_y(-theta)  # world -> heading frame, (...,N,3,3)
+    R_inv = rotation_about_y(-theta)  # world -> heading frame, (...,N,3,3)
     root = J[..., 0, :]
     # root: angular velocity, linear velocity in the frame of t+1, height
     dtheta = _wrap(theta[..., 1:] - theta[..., :-1])
@@ -191,7 +186,7 @@ def recover_root(f: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     theta = torch.cat([torch.zeros_like(f[..., :1, 0]), -2 * torch.cumsum(f[..., :-1, 0], -1)], -1)
     v = f[..., :-1, 1:3]
     step = torch.stack([v[..., 0], torch.zeros_like(v[..., 0]), v[..., 1]], -1)
-    step = (_rot_y(theta[..., 1:]) @ step[..., None])[..., 0]
+    step = (rotation_about_y(theta[..., 1:]) @ step[..., None])[..., 0]
     xz = torch.cat([torch.zeros_like(step[..., :1, :]), torch.cumsum(step, -2)], -2)
     root = torch.stack([xz[..., 0], f[..., 3], xz[..., 2]], -1)
     return theta, root
@@ -201,7 +196,7 @@ def recover_joints(f: torch.Tensor) -> torch.Tensor:
     """Features (...,N,263) -> joints (...,N,22,3) (HumanML3D's ``recover_from_ric``)."""
     theta, root = recover_root(f)
     ric = f[..., RIC].reshape(*f.shape[:-1], JOINTS - 1, 3)
-    world = (_rot_y(theta)[..., None, :, :] @ ric[..., None])[..., 0]
+    world = (rotation_about_y(theta)[..., None, :, :] @ ric[..., None])[..., 0]
     world = world + torch.stack([root[..., 0], torch.zeros_like(root[..., 0]), root[..., 2]], -1)[..., None, :]
     return torch.cat([root[..., None, :], world], -2)
 
@@ -221,7 +216,7 @@ def hml_rotations_6d(J: torch.Tensor, theta: torch.Tensor | None = None,
     raw = torch.tensor(RAW_OFFSETS, dtype=J.dtype, device=J.device)
     local: list[torch.Tensor | None] = [None] * JOINTS
     for chain in KINEMATIC_CHAIN:
-        R = _rot_y(-theta)  # the root's rotation: heading -> +Z
+        R = rotation_about_y(-theta)  # the root's rotation: heading -> +Z
         for a, b in zip(chain[:-1], chain[1:]):
             bone = J[..., b, :] - J[..., a, :]
             G = rotation_between(raw[b].expand_as(bone), bone)

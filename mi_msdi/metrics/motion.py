@@ -132,9 +132,10 @@ def skating_ratio(J, rest_toe_height: float, fps: float = 20.0, height: float = 
 def heading_error(J, heading, weight=None) -> float:
     """Median |θ_body − θ_plan| in degrees over the frames where ``weight`` (N,) > 0 (e.g. where the
     root moves); θ_body from hips and shoulders (HumanML3D's face joints)."""
+    from ..body.features import heading_angle
+
     J = _np(J)
-    across = (J[:, 2] - J[:, 1]) + (J[:, 17] - J[:, 16])
-    theta = np.arctan2(across[:, 2], -across[:, 0])
+    theta = heading_angle(torch.as_tensor(J, dtype=torch.float64), sigma=0.0).numpy()
     err = np.abs((theta - np.asarray(heading) + np.pi) % (2 * np.pi) - np.pi)
     sel = np.ones(len(J), bool) if weight is None else np.asarray(weight) > 0
     return float(np.degrees(np.median(err[sel]))) if sel.any() else float("nan")

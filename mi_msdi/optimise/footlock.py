@@ -17,7 +17,8 @@ from typing import Callable
 
 import torch
 
-from ..body.features import PARENTS22, _rot_y
+from ..body.features import PARENTS22
+from ..body.rotations import rotation_about_y
 from ..body.motion import join_X, joint_positions, split_X
 from ..body.rotations import matrix_to_6d, rotation_6d_to_matrix
 
@@ -275,7 +276,7 @@ def follow_footsteps(X: torch.Tensor, body, ankle: torch.Tensor, toe: torch.Tens
         w = weight[:, side, None]
         d = _unit(toe[:, side] - ankle[:, side])  # the plan's ankle→toe direction
         r = _unit(rest[a + 3] - rest[a]).expand_as(d)
-        Ry = _rot_y(torch.atan2(d[:, 0], d[:, 2]) - torch.atan2(r[:, 0], r[:, 2]))  # the foot's planned facing
+        Ry = rotation_about_y(torch.atan2(d[:, 0], d[:, 2]) - torch.atan2(r[:, 0], r[:, 2]))  # the foot's planned facing
         planned = rotation_between((Ry @ r[..., None])[..., 0], d) @ Ry  # turned, then pitched: no roll
         R_foot = _blend(planned, R[:, a], w)
         _pose_leg(local, J, R, (h, k, a), *solve_leg(J[:, h], J[:, k], J[:, a], T[:, side]), R_foot)

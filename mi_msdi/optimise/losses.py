@@ -9,6 +9,8 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
+from ..body.features import heading_angle
+
 
 def trajectory_loss(r: torch.Tensor, r_plan: torch.Tensor, w_middle: float = 1.0, w_end: float = 10.0,
                     axis_weight: torch.Tensor | None = None) -> torch.Tensor:
@@ -100,7 +102,6 @@ def footstep_loss(J: torch.Tensor, ankle: torch.Tensor, toe: torch.Tensor, weigh
 def heading_loss(J: torch.Tensor, heading: torch.Tensor, weight: torch.Tensor | None = None) -> torch.Tensor:
     """1 − cos(θ − θ_plan) per frame, θ the body's facing from hips and shoulders (HumanML3D's
     face joints, unsmoothed), summed with ``weight`` (N,) (e.g. only where the root moves)."""
-    across = (J[:, 2] - J[:, 1]) + (J[:, 17] - J[:, 16])
-    theta = torch.atan2(across[:, 2], -across[:, 0])  # forward = up x across = (a_z, 0, -a_x)
+    theta = heading_angle(J, sigma=0.0)
     per = 1.0 - torch.cos(theta - heading)
     return (per * weight).sum() if weight is not None else per.sum()

@@ -16,7 +16,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import re
 import time
 from dataclasses import asdict, dataclass, field
 
@@ -24,17 +23,16 @@ import numpy as np
 import torch
 
 from ..assets.human import GaussianHuman
-from ..assets.objects import SceneObject, load_gaussian_object, load_mesh_object, procedural_object
+from ..assets.objects import FURNITURE, SceneObject, load_gaussian_object, load_mesh_object, procedural_object
 from ..io import RunFolder, atomic_write_bytes
 from ..body.models import BodyModel, load_body
-from ..body.motion import Motion, save_motion
-from ..planning.builtin import parse_distance
+from ..body.motion import FPS, Motion, save_motion
+from ..planning.builtin import distance_away, named_object
 from ..planning.footsteps import Footsteps, FootstepOptions, plan_footsteps
 from ..planning.llm import LLMConfig, LLMPlanner, make_plan
 from ..planning.plan import WORLD_LIMIT, ObjectInfo, SceneDescription
 from ..planning.refine import Trajectory, refine
 from ..metrics.vposer import load_vposer
-from ..progress import progress
 from ..prior.load import load_prior
 from ..render.cameras import ASPECT, film_size, parse_aspect
 from ..render.scene import StudioOptions
@@ -118,23 +116,13 @@ def scene_objects(o: GenerateOptions) -> list[SceneObject]:
         return [load_mesh_object(o.object_mesh)]
     if o.object_ply:
         return [load_gaussian_object(o.object_ply)]
-    kind = o.object
-    if kind is None:
-        for word in re.findall(r"[a-z]+", o.instruction.lower()):
-            from ..assets.objects import FURNITURE
-            from ..planning.builtin import SYNONYMS
-
-            w = SYNONYMS.get(word, word)
-            if w in FURNITURE:
-                kind = w
-                break
+    kind = o.object if o.object is not None else named_object(o.instruction, FURNITURE)
     if kind is None:
         return []
     if o.object_position is not None:
         pos = o.object_position
     else:  # "a table two meters away": that far in front, else 2.5 m
-        m = re.search(r"(\S+\s+(?:and a half\s+)?(?:m|meters?|metres?))\s+away", o.instruction.lower())
-        d = parse_distance(m.group(1)) if m else None
+        d = distance_away(o.instruction)
         pos = (0.0, float(d) if d else 2.5)
     return [procedural_object(kind, position=(pos[0], 0.0, pos[1]))]
 
@@ -370,8 +358,9 @@ def generate(o: GenerateOptions, log=print, cache: dict | None = None) -> dict:
 def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
     from ..metrics.evaluate import motion_metrics
     from ..planning.draw import draw_plan
-    from ..render.images import contact_sheet, write_png, write_uint8_png, write_video
+    from ..render.images import write_uint8_png
     from ..render.scene import SceneSpec, build_renderer
+    from ..render.views import render_views
 
     t0 = time.time()
     lines: list[str] = []
@@ -439,22 +428,8 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
     spec = SceneSpec(human.posed_cloud(X[0]).detach(), objects, width=width, height=height, spp=o.spp)
     renderer = build_renderer(spec, run.path("assets"), frame_points=means.reshape(-1, 3)[::50].numpy())
     cams = renderer.cameras[: o.views]
-    views: list[list[np.ndarray]] = [[] for _ in cams]
-    with progress(len(frames_idx) * len(cams), "rendering", "img", enabled=o.progress) as bar:
-        for k, f in enumerate(frames_idx):
-            inputs = renderer.cloud_inputs("human", means=means[k], quats=quats[k], scales=scales[k])
-            for v in range(len(cams)):
-                with torch.no_grad():
-                    img = renderer.render(inputs, sensor=v, seed=f).numpy()
-                views[v].append(img[..., :3])
-                write_png(run.path("frames", f"view{v}", f"{f:04d}.png"), img[..., :3])
-                bar.update()
-    for v, imgs in enumerate(views):
-        write_video(run.path(f"view{v}.mp4"), imgs, fps=20.0 / max(1, o.render_every))
-    picks = np.linspace(0, len(frames_idx) - 1, min(6, len(frames_idx))).round().astype(int)
-    labels = [f"view {v} | frame {frames_idx[k]} | {frames_idx[k] / 20.0:.2f} s" for v in range(len(cams)) for k in picks]
-    write_png(run.path("contact_sheet.png"),
-              contact_sheet([views[v][k] for v in range(len(cams)) for k in picks], columns=len(picks), labels=labels))
+    views = [[img[..., :3] for img in imgs] for imgs in
+             render_views(renderer, (means, quats, scales), frames_idx, run.path(), FPS, o.views, o.progress)]
     atomic_write_bytes(run.path("scene.xml"), _scene_xml(o, objects, cams, len(X)).encode())
 
     metrics = motion_metrics(X, body, traj, objects, prior, views=views, judge=judge)

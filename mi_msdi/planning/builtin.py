@@ -37,6 +37,22 @@ _NUM = r"(\d+(?:\.\d+)?|" + "|".join(sorted(NUMBERS, key=len, reverse=True)) + r
 _DIST = re.compile(_NUM + r"(?:\s+and\s+a\s+half)?\s*(?:-\s*)?(m|meters?|metres?|steps?|feet|foot|ft)\b")
 
 
+def named_object(instruction: str, kinds) -> str | None:
+    """The first object kind of ``kinds`` the instruction names (synonyms included): "hop onto the
+    crate" -> "box"."""
+    for word in re.findall(r"[a-z]+", instruction.lower()):
+        w = SYNONYMS.get(word, word)
+        if w in kinds:
+            return w
+    return None
+
+
+def distance_away(instruction: str) -> float | None:
+    """How far away the instruction puts its object: "a table two meters away" -> 2.0."""
+    m = re.search(r"(\S+\s+(?:and a half\s+)?(?:m|meters?|metres?))\s+away", instruction.lower())
+    return parse_distance(m.group(1)) if m else None
+
+
 def parse_distance(text: str) -> float | None:
     """'four meters' -> 4.0, '2.5 m' -> 2.5, 'three and a half meters' -> 3.5, '3 steps' -> 2.1."""
     m = _DIST.search(text)

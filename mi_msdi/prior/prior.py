@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from ..body import features as hml
+from ..body.rotations import rotation_about_y
 from ..body.motion import FPS
 from ..progress import progress as progress_bar
 from .denoiser import AutoGuided, Denoiser, KnownRoot, impose_known
@@ -124,7 +125,7 @@ class RootControl:
         dth = hml._wrap(th[1:] - th[:-1])
         rv = -0.5 * dth
         step = p[1:] - p[:-1]
-        R_inv = hml._rot_y(-th[1:])
+        R_inv = rotation_about_y(-th[1:])
         lv = (R_inv @ step[..., None])[..., 0][:, [0, 2]]
         ext = lambda v: torch.cat([v, v[-1:]]) if len(v) else torch.zeros(1, *v.shape[1:], dtype=v.dtype)  # noqa: E731
         value = torch.cat([ext(rv)[:, None], ext(lv), p[:, 1:2]], 1).float()[:n]
@@ -169,7 +170,7 @@ class JointControl:
         P = torch.as_tensor(np.asarray(positions), dtype=torch.float64)
         w = torch.as_tensor(np.asarray(weight), dtype=torch.float32)
         root = torch.as_tensor(np.asarray(pelvis), dtype=torch.float64)
-        R_inv = hml._rot_y(-torch.as_tensor(np.asarray(heading), dtype=torch.float64))  # (N,3,3)
+        R_inv = rotation_about_y(-torch.as_tensor(np.asarray(heading), dtype=torch.float64))  # (N,3,3)
         n = len(P)
         value, mask = torch.zeros(n, hml.DIM), torch.zeros(n, hml.DIM)
         ric = hml.heading_frame_positions(P, root, R_inv)  # (N,K,3), as the features define them
