@@ -6,7 +6,7 @@ Because Mitsuba 3.9's ellipsoid intersection is unreliable for small shells
 (``docs/mitsuba_ellipsoid_bug.md``), mi_msdi gives the shape's ``data`` a *candidate sphere* per
 Gaussian (radius ``PROXY · extent · max σ``, shape ``extent`` = ``PROXY · extent``) and the
 Gaussian itself in the attribute ``gaussians`` (N,11) = centre, σ, quaternion xyzw, extent, which
-the integrators evaluate exactly (``plugins/common.py``). These functions are torch and
+the integrators evaluate exactly (``mi_msdi/plugins/common.py``). These functions are torch and
 differentiable; the bridge uses them to reach the renderer.
 """
 
