@@ -107,37 +107,35 @@ def write_tables(out: str, rows: list[dict]) -> None:
     write_uint8_png(os.path.join(out, "suite.png"), bar_chart(mean, METRICS[:-1]))
 
 
-def bar_chart(mean: dict, metrics: list[str], panel=(200, 150)) -> np.ndarray:
-    """Panels of bars with labels (Pillow): one panel per metric, one bar per variant, each panel
-    scaled to its largest value; a legend names the variants."""
-    from PIL import Image, ImageDraw
+def bar_chart(mean: dict, metrics: list[str], cols: int = 4) -> np.ndarray:
+    """The suite's figure (matplotlib; the paper's Fig. 3 style): one panel per metric with a
+    labelled value axis, one bar per variant with its value written on it, the variants in a
+    legend. -> (H,W,3) uint8."""
+    import matplotlib
 
-    colors = [(40, 90, 200), (230, 140, 40), (60, 160, 80), (150, 150, 150), (180, 60, 160)]
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
     variants = list(mean)
-    pw, ph = panel
-    cols = 4
     rows = (len(metrics) + cols - 1) // cols
-    im = Image.new("RGB", (cols * pw, rows * ph + 24), "white")
-    d = ImageDraw.Draw(im)
-    for m_i, m in enumerate(metrics):
-        r0, c0 = (m_i // cols) * ph, (m_i % cols) * pw
-        vals = np.array([mean[v][m] for v in variants], float)
-        top = float(np.nanmax(np.abs(vals))) if np.isfinite(vals).any() else 1.0
-        top = top or 1.0
-        d.text((c0 + 8, r0 + 4), m, fill="black")
-        base = r0 + ph - 14
-        d.line([(c0 + 8, base), (c0 + pw - 8, base)], fill="black")
-        bw = (pw - 24) // max(1, len(variants))
-        for k, v in enumerate(vals):
-            if not np.isfinite(v):
-                continue
-            h = int((ph - 44) * abs(v) / top)
-            x = c0 + 12 + k * bw
-            d.rectangle([x, base - h, x + bw - 6, base], fill=colors[k % len(colors)])
-            d.text((x, base - h - 11), f"{v:.2g}", fill="black")
-    y = rows * ph + 6
-    for k, v in enumerate(variants):
-        x = 10 + k * 140
-        d.rectangle([x, y, x + 12, y + 12], fill=colors[k % len(colors)])
-        d.text((x + 18, y), v, fill="black")
-    return np.asarray(im)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.0 * cols, 2.3 * rows), dpi=80, squeeze=False)
+    try:
+        colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+        for ax, m in zip(axes.flat, metrics):
+            vals = np.array([mean[v][m] for v in variants], float)
+            bars = ax.bar(range(len(variants)), np.nan_to_num(vals), color=colors[:len(variants)])
+            for bar, v in zip(bars, vals):
+                ax.annotate("n/a" if not np.isfinite(v) else f"{v:.3g}", (bar.get_x() + bar.get_width() / 2,
+                            bar.get_height()), ha="center", va="bottom", fontsize=7)
+            ax.set_title(m, fontsize=8)
+            ax.set_xticks([])
+            ax.tick_params(labelsize=7)
+            ax.margins(y=0.2)
+        for ax in list(axes.flat)[len(metrics):]:
+            ax.axis("off")
+        fig.legend(bars, variants, loc="lower center", ncol=len(variants), fontsize=8, frameon=False)
+        fig.tight_layout(rect=(0, 0.06, 1, 1))
+        fig.canvas.draw()
+        return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+    finally:
+        plt.close(fig)
