@@ -432,16 +432,15 @@ def cmd_build_corpus(args) -> int:
 def cmd_train_prior(args) -> int:
     import torch
 
-    from .prior.model import MDMConfig
-    from .prior.prior import TrainConfig, train_prior
+    from dataclasses import replace
+
+    from .prior.prior import SHIPPED_MODEL, TrainConfig, train_prior
 
     if not os.path.isfile(args.corpus):
         raise CLIError(f"{args.corpus}: corpus not found; build it with `mi-msdi build-corpus --out {args.corpus}`")
     torch.set_num_threads(args.threads)
-    from .body.features import DIM
-
-    train_prior(args.corpus, args.out, MDMConfig(nfeats=DIM, latent_dim=args.latent, ff_size=args.ff,
-                                                 num_layers=args.layers, num_heads=args.heads),
+    model = replace(SHIPPED_MODEL, latent_dim=args.latent, ff_size=args.ff, num_layers=args.layers, num_heads=args.heads)
+    train_prior(args.corpus, args.out, model,
                 TrainConfig(steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed, prediction=args.prediction,
                             p_known=args.p_known, loss_gamma=args.loss_gamma,
                             guide_at=args.guide_at, guide_weight=args.guide_weight), progress=not args.quiet)
@@ -727,15 +726,15 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("train-prior", help="train the motion prior")
     t.add_argument("--corpus", default="data/corpus.npz", help="the corpus built by build-corpus")
     t.add_argument("--out", default="data/prior.pt", help="the checkpoint to write (the shipped one is mi_msdi/data/prior.pt)")
-    from .prior.prior import TrainConfig
+    from .prior.prior import SHIPPED_MODEL, TrainConfig
 
     t.add_argument("--steps", type=POSITIVE, default=TrainConfig.steps, help="training steps")
     t.add_argument("--batch", type=POSITIVE, default=TrainConfig.batch, help="windows per step")
     t.add_argument("--lr", type=_float_in(0, 1, low_open=True), default=TrainConfig.lr, help="AdamW learning rate")
-    t.add_argument("--latent", type=POSITIVE, default=256, help="transformer width")
-    t.add_argument("--ff", type=POSITIVE, default=512, help="transformer feed-forward width")
-    t.add_argument("--layers", type=POSITIVE, default=4, help="transformer layers")
-    t.add_argument("--heads", type=POSITIVE, default=4, help="attention heads")
+    t.add_argument("--latent", type=POSITIVE, default=SHIPPED_MODEL.latent_dim, help="transformer width")
+    t.add_argument("--ff", type=POSITIVE, default=SHIPPED_MODEL.ff_size, help="transformer feed-forward width")
+    t.add_argument("--layers", type=POSITIVE, default=SHIPPED_MODEL.num_layers, help="transformer layers")
+    t.add_argument("--heads", type=POSITIVE, default=SHIPPED_MODEL.num_heads, help="attention heads")
     t.add_argument("--seed", type=int, default=TrainConfig.seed, help="seed of initialisation and batches")
     t.add_argument("--prediction", choices=("x0", "skip"), default=TrainConfig.prediction,
                    help="network output: x0 (MDM) or skip (x̂0 = √ᾱ x_t + √(1-ᾱ) F; v-prediction)")

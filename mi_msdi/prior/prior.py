@@ -466,6 +466,9 @@ def geometric_losses(pred: torch.Tensor, target: torch.Tensor, valid: torch.Tens
     return {"pos": pos, "vel": vel, "fc": fc}
 
 
+SHIPPED_MODEL = MDMConfig(nfeats=hml.DIM, latent_dim=256, ff_size=512, num_layers=4, num_heads=4)  # the recipe's size
+
+
 def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: TrainConfig | None = None,
                 text_encoder: TextEncoder | None = None, progress: bool = True, log=print,
                 checkpoint_every: int = 500) -> MotionPrior:
@@ -477,7 +480,7 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
     cfg = cfg or TrainConfig()
     if not 0 <= cfg.guide_at < 1:
         raise PriorError(f"guide_at = {cfg.guide_at}: expected a fraction of the run in [0, 1) (0: no autoguidance)")
-    model_cfg = model_cfg or MDMConfig(nfeats=hml.DIM)
+    model_cfg = model_cfg or SHIPPED_MODEL
     if model_cfg.nfeats != hml.DIM:
         raise PriorError(f"MDMConfig.nfeats = {model_cfg.nfeats}: the prior uses the {LAYOUT} layout")
     torch.manual_seed(cfg.seed)
