@@ -154,7 +154,7 @@ def with_changes(obj, changes: dict):
 SKIP = object()  # argparse default of the generated options: "not given"
 
 
-def _cli_type(tp, name: str):
+def _cli_type(tp):
     inner, _ = _optional(tp)
     if typing.get_origin(inner) is tuple:
         n = len(typing.get_args(inner))
@@ -198,8 +198,8 @@ def add_field_options(parser: argparse.ArgumentParser, cls, prefix: str = "", sk
         flag = "--" + path.replace("_", "-")
         if inner is bool:
             parser.add_argument(flag, dest=path, action=argparse.BooleanOptionalAction, default=SKIP, help=text)
-        elif _cli_type(tp, path) is not None:
-            parser.add_argument(flag, dest=path, type=_cli_type(tp, path), default=SKIP, help=text,
+        elif _cli_type(tp) is not None:
+            parser.add_argument(flag, dest=path, type=_cli_type(tp), default=SKIP, help=text,
                                 metavar=f.name.upper())
         else:
             continue
