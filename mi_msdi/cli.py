@@ -594,9 +594,11 @@ class _HelpFormatter(argparse.HelpFormatter):
 
     def _get_help_string(self, action):
         text = action.help or ""
-        if not action.option_strings or "default" in text or action.default is argparse.SUPPRESS \
+        if not action.option_strings or "default" in text or "(none:" in text or action.default is argparse.SUPPRESS \
                 or isinstance(action, argparse._HelpAction):
             return text
+        if action.required:
+            return f"{text} (required)"
         d = action.default
         shown = "none" if d is None else "off" if d is False else "on" if d is True else d
         return f"{text} (default: {shown})".replace("%", "%%")

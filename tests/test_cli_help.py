@@ -19,7 +19,7 @@ def test_every_option_has_help_and_its_default():
             if not action.option_strings or isinstance(action, argparse._HelpAction):
                 continue
             text = fmt._get_help_string(action) if action.help else ""
-            if not action.help or not action.help.strip() or "default" not in text:
+            if not action.help or not action.help.strip() or not any(w in text for w in ("default", "(none:", "required")):
                 missing.append(f"{name} {action.option_strings[0]}")
     assert not missing, missing
 
