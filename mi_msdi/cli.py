@@ -334,7 +334,6 @@ GENERATE_FLAGS = {"out": "out", "object": "object", "object_position": "object_p
                   "render_every": "render_every"}
 GENERATE_SWITCHES = {"prior_only": ("prior_only", True), "no_footsteps": ("footsteps", False),
                      "resume": ("resume", True), "overwrite": ("overwrite", True), "quiet": ("progress", False)}
-ABLATION_FLAGS = ("msds", "collision", "smooth", "traj", "contacts")
 RUNTIME = ("out", "resume", "overwrite", "progress")  # not part of a run's configuration
 
 
@@ -342,11 +341,12 @@ def generate_options(args):
     """GenerateOptions from ``--config`` (or the defaults), then every option the user typed."""
     from .config import given, load_yaml, with_changes
     from .pipeline.generate import GenerateOptions
+    from .optimise.msdi import ABLATIONS
     from .planning.llm import LLMConfig
 
     if sum(getattr(args, k) is not None for k in ("object", "object_mesh", "object_ply")) > 1:
         raise CLIError("give at most one of --object, --object-mesh, --object-ply")
-    off = [t for t in ABLATION_FLAGS if getattr(args, f"no_{t}")]
+    off = [t for t in ABLATIONS if getattr(args, f"no_{t}")]
     if args.prior_only and off:
         raise CLIError("--prior-only skips the optimisation: it cannot be combined with --no-* switches")
     if args.config:
@@ -551,7 +551,7 @@ def _generate_arguments(g: argparse.ArgumentParser) -> None:
     g.add_argument("--fallback", action="store_true", help="use the built-in planner if the LLM fails (default: off)")
     add("--iterations", "iterations", "MSDI iterations", type=COUNT)
     add("--lr", "lr", "MSDI learning rate", type=_float_in(0, 10, low_open=True))
-    for t in ABLATION_FLAGS:
+    for t in ABLATIONS:
         g.add_argument(f"--no-{t}", action="store_true",
                        help=f"preset: {', '.join('lambda_' + n for n in ABLATIONS[t])} = 0 (default: off)")
     g.add_argument("--prior-only", action="store_true", help="the raw coarse sample, no optimisation (default: off)")

@@ -51,7 +51,11 @@ def sparse():
 @pytest.mark.parametrize("field,eps,idx", [("means", 5e-3, list(range(18))), ("scales", 5e-3, [0, 1, 5]),
                                            ("opacities", 5e-3, [0, 1, 2]), ("sh", 2e-2, [0, 1, 2, 5])])
 def test_gaussian_parameter_gradients(sparse, field, eps, idx):
-    cloud, r, w = sparse
+    _check_field(*sparse, field, eps, idx)
+
+
+def _check_field(cloud, r, w, field, eps, idx):
+    """FD vs AD of a weighted image sum with respect to one field of cloud ``g``."""
 
     def loss(x):
         img = r.render(r.cloud_inputs("g", **{field: x}), seed=7)
@@ -257,10 +261,4 @@ def overlapping():
                                            ("quats", 5e-3, [0, 1, 2, 3, 6]), ("opacities", 5e-3, [0, 1, 2]),
                                            ("sh", 2e-2, [0, 1, 2, 5])])
 def test_gradients_at_the_default_extent(overlapping, field, eps, idx):
-    cloud, r, w = overlapping
-
-    def loss(x):
-        img = r.render(r.cloud_inputs("g", **{field: x}), seed=7)
-        return (img[..., :3] * w).sum()
-
-    _check(loss, getattr(cloud, field), idx, eps)
+    _check_field(*overlapping, field, eps, idx)
