@@ -423,27 +423,26 @@ def cmd_eval(args) -> int:
 
 
 def cmd_build_corpus(args) -> int:
-    from .prior.corpus import CorpusOptions, build_corpus
+    from .config import given, with_changes
+    from .corpus.build import CorpusOptions, build_corpus
 
-    build_corpus(args.out, CorpusOptions(max_len=args.max_len), cache=args.cache)
+    build_corpus(args.out, with_changes(CorpusOptions(), given(args, args.generated)), cache=args.cache)
     return 0
 
 
 def cmd_train_prior(args) -> int:
     import torch
 
-    from dataclasses import replace
-
+    from .config import given, with_changes
     from .prior.prior import SHIPPED_MODEL, TrainConfig, train_prior
 
     if not os.path.isfile(args.corpus):
         raise CLIError(f"{args.corpus}: corpus not found; build it with `mi-msdi build-corpus --out {args.corpus}`")
     torch.set_num_threads(args.threads)
-    model = replace(SHIPPED_MODEL, latent_dim=args.latent, ff_size=args.ff, num_layers=args.layers, num_heads=args.heads)
-    train_prior(args.corpus, args.out, model,
-                TrainConfig(steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed, prediction=args.prediction,
-                            p_known=args.p_known, loss_gamma=args.loss_gamma,
-                            guide_at=args.guide_at, guide_weight=args.guide_weight), progress=not args.quiet)
+    changes = given(args, args.generated)
+    model = with_changes(SHIPPED_MODEL, {k[6:]: v for k, v in changes.items() if k.startswith("model.")})
+    cfg = with_changes(TrainConfig(), {k: v for k, v in changes.items() if not k.startswith("model.")})
+    train_prior(args.corpus, args.out, model, cfg, progress=not args.quiet)
     return 0
 
 
@@ -722,34 +721,23 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("build-corpus", help="build the prior's training corpus (needs the 'corpus' extra)")
     c.add_argument("--out", default="data/corpus.npz", help="the corpus file to write")
     c.add_argument("--cache", default="data/cache", help="download/extract cache (sdists, clips)")
-    c.add_argument("--max-len", type=_int_at_least(40), default=196, help="frames per segment (HumanML3D: 196)")
-    c.set_defaults(func=cmd_build_corpus)
+    from .config import add_field_options
+    from .corpus.build import CorpusOptions
+
+    c.set_defaults(func=cmd_build_corpus, generated=add_field_options(c.add_argument_group("corpus settings"),
+                                                                      CorpusOptions))
 
     t = sub.add_parser("train-prior", help="train the motion prior")
     t.add_argument("--corpus", default="data/corpus.npz", help="the corpus built by build-corpus")
     t.add_argument("--out", default="data/prior.pt", help="the checkpoint to write (the shipped one is mi_msdi/data/prior.pt)")
-    from .prior.prior import SHIPPED_MODEL, TrainConfig
-
-    t.add_argument("--steps", type=POSITIVE, default=TrainConfig.steps, help="training steps")
-    t.add_argument("--batch", type=POSITIVE, default=TrainConfig.batch, help="windows per step")
-    t.add_argument("--lr", type=_float_in(0, 1, low_open=True), default=TrainConfig.lr, help="AdamW learning rate")
-    t.add_argument("--latent", type=POSITIVE, default=SHIPPED_MODEL.latent_dim, help="transformer width")
-    t.add_argument("--ff", type=POSITIVE, default=SHIPPED_MODEL.ff_size, help="transformer feed-forward width")
-    t.add_argument("--layers", type=POSITIVE, default=SHIPPED_MODEL.num_layers, help="transformer layers")
-    t.add_argument("--heads", type=POSITIVE, default=SHIPPED_MODEL.num_heads, help="attention heads")
-    t.add_argument("--seed", type=int, default=TrainConfig.seed, help="seed of initialisation and batches")
-    t.add_argument("--prediction", choices=("x0", "skip"), default=TrainConfig.prediction,
-                   help="network output: x0 (MDM) or skip (x̂0 = √ᾱ x_t + √(1-ᾱ) F; v-prediction)")
-    t.add_argument("--p-known", type=_float_in(0, 1), default=TrainConfig.p_known,
-                   help="share of training samples given their root velocities clean (0: no root conditioning)")
-    t.add_argument("--loss-gamma", type=_float_in(1), default=TrainConfig.loss_gamma,
-                   help="x̂0-MSE weight min(SNR+1, γ): 1 = MDM's uniform loss, inf = v-loss (use with --prediction skip)")
-    t.add_argument("--guide-at", type=_float_in(0, 1), default=TrainConfig.guide_at,
-                   help="keep the EMA weights at this fraction of the run as the autoguidance network (0: none)")
-    t.add_argument("--guide-weight", type=_float_in(1), default=TrainConfig.guide_weight,
-                   help="autoguidance weight stored with the checkpoint: bad + w (good - bad); 1 = off")
     t.add_argument("--threads", type=POSITIVE, default=2, help="torch CPU threads")
     t.add_argument("--quiet", action="store_true", help="a log line every 100 steps instead of a progress bar")
+    from .prior.prior import SHIPPED_MODEL, TrainConfig
+
+    t.set_defaults(generated=add_field_options(t.add_argument_group("training settings"), TrainConfig) +
+                   add_field_options(t.add_argument_group("model settings (the transformer)"), type(SHIPPED_MODEL),
+                                     prefix="model.", skip=("model.nfeats", "model.text_dim", "model.max_len"),
+                                     defaults=SHIPPED_MODEL))
     t.set_defaults(func=cmd_train_prior)
 
     tv = sub.add_parser("train-vposer", help="train the VPoser-layout plausibility judge on the corpus poses")

@@ -157,15 +157,19 @@ SKIP = object()  # argparse default of the generated options: "not given"
 def _cli_type(tp):
     inner, _ = _optional(tp)
     if typing.get_origin(inner) is tuple:
-        n = len(typing.get_args(inner))
+        args = typing.get_args(inner)
+        open_ended = len(args) == 2 and args[1] is Ellipsis  # tuple[T, ...]: any number of values
+        kind = args[0] if open_ended else float
+        n = None if open_ended else len(args)
 
         def parse(text):
             try:
-                vals = tuple(float(v) for v in text.split(","))
+                vals = tuple(kind(v.strip()) for v in text.split(",") if v.strip())
             except ValueError:
-                vals = ()
-            if len(vals) != n:
-                raise argparse.ArgumentTypeError(f"expected {n} comma-separated numbers, got {text!r}")
+                vals = None
+            if vals is None or (n is not None and len(vals) != n) or not vals:
+                what = f"{n} comma-separated numbers" if n else f"comma-separated {kind.__name__} values"
+                raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
             return vals
 
         return parse
@@ -194,7 +198,7 @@ def add_field_options(parser: argparse.ArgumentParser, cls, prefix: str = "", sk
             continue
         default = getattr(defaults, f.name)
         shown = ",".join(map(str, default)) if isinstance(default, tuple) else default
-        text = (helps.get(f.name) or f.name.replace("_", " ")) + f" (default: {shown})"
+        text = ((helps.get(f.name) or f.name.replace("_", " ")) + f" (default: {shown})").replace("%", "%%")
         flag = "--" + path.replace("_", "-")
         if inner is bool:
             parser.add_argument(flag, dest=path, action=argparse.BooleanOptionalAction, default=SKIP, help=text)

@@ -143,7 +143,7 @@ def test_round_trip_features_joints_features(body64):
 
 
 def test_invariant_to_rotation_about_y_and_translation(body64):
-    from mi_msdi.prior.corpus import rotate_about_y
+    from mi_msdi.corpus.build import rotate_about_y
     from mi_msdi.body.rotations import rotation_about_y
 
     X = synthetic_walk(60, dtype=torch.float64)

@@ -6,7 +6,7 @@ import os
 import numpy as np
 import pytest
 
-from mi_msdi.prior import mpfb
+from mi_msdi.corpus import mpfb
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -165,7 +165,7 @@ def _anny_wheel():
 def test_anny_walk_cycle_retargets_to_a_plausible_walk(mannequin):
     from mi_msdi.body.motion import joint_positions
     from mi_msdi.metrics import motion as M
-    from mi_msdi.prior.corpus import canonicalise, positions_to_motion
+    from mi_msdi.corpus.build import canonicalise, positions_to_motion
 
     P, fps = mpfb.read_anny_walkcycle(_anny_wheel(), cycles=2)
     assert P.shape == (80, 22, 3) and fps == 24.0

@@ -10,7 +10,7 @@ from mi_msdi.prior.diffusion import cosine_alphas_cumprod
 from mi_msdi.prior.guidance import MSDS, MSDSConfig, WEIGHTINGS
 from mi_msdi.prior.model import MDM, MDMConfig, load_official_state_dict
 from mi_msdi.prior.prior import MotionPrior, PriorError, TrainConfig, default_checkpoint, train_prior
-from mi_msdi.prior.retarget import CHILD, PARENTS22
+from mi_msdi.corpus.retarget import CHILD, PARENTS22
 from mi_msdi.prior.text import TableEncoder
 from mi_msdi.body.features import DIM as FDIM
 
@@ -325,7 +325,7 @@ def test_retarget_round_trip_on_a_known_motion(mannequin):
     """Joint positions of a known motion, seen by a smaller skeleton turned by 90 deg, retarget
     back: bone directions match, bone lengths are SMPL-X's, and the feet are on the floor."""
     from mi_msdi.cli import demo_motion
-    from mi_msdi.prior.corpus import positions_to_motion
+    from mi_msdi.corpus.build import positions_to_motion
 
     m = demo_motion(40, mannequin.floor_offset())
     J = joint_positions(m.X, mannequin).numpy()
@@ -352,8 +352,8 @@ def test_retarget_round_trip_on_a_known_motion(mannequin):
 
 def test_retarget_deepmimic_walk(mannequin):
     pytest.importorskip("pybullet_data", reason="the DeepMimic clips ship with pybullet (extra 'corpus')")
-    from mi_msdi.prior.corpus import canonicalise, positions_to_motion
-    from mi_msdi.prior.sources import find_pybullet_motions, read_deepmimic
+    from mi_msdi.corpus.build import canonicalise, positions_to_motion
+    from mi_msdi.corpus.sources import find_pybullet_motions, read_deepmimic
 
     P, fps = read_deepmimic(os.path.join(find_pybullet_motions(), "humanoid3d_walk.txt"))
     assert fps == pytest.approx(30, abs=0.1)

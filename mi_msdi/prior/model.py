@@ -22,16 +22,16 @@ from torch import nn
 
 @dataclass
 class MDMConfig:
-    nfeats: int = 135
-    latent_dim: int = 256
-    ff_size: int = 1024
-    num_layers: int = 4
-    num_heads: int = 4
-    dropout: float = 0.1
-    activation: str = "gelu"
+    nfeats: int = 135  # features per frame (HumanML3D: 263)
+    latent_dim: int = 256  # transformer width
+    ff_size: int = 1024  # feed-forward width of each layer
+    num_layers: int = 4  # transformer encoder layers
+    num_heads: int = 4  # attention heads
+    dropout: float = 0.1  # dropout in the layers and on the positional encoding (MDM: 0.1)
+    activation: str = "gelu"  # feed-forward activation ("gelu" or "relu")
     text_dim: int = 384  # all-MiniLM-L6-v2; CLIP ViT-B/32 is 512
-    cond_mask_prob: float = 0.1
-    max_len: int = 5000
+    cond_mask_prob: float = 0.1  # share of training samples without their text (classifier-free guidance)
+    max_len: int = 5000  # positional-encoding table length
 
     @classmethod
     def official(cls) -> "MDMConfig":

@@ -21,6 +21,7 @@ from importlib.resources import files
 
 import numpy as np
 import torch
+from torch.nn.attention import SDPBackend, sdpa_kernel
 
 from ..body import features as hml
 from ..body.rotations import rotation_about_y
@@ -46,28 +47,48 @@ def default_checkpoint() -> str:
 
 @dataclass
 class TrainConfig:
-    steps: int = 5000  # 39-60 min on the 2 CPU cores, depending on the machine (batch 32, mostly 40..100 frames)
-    batch: int = 32
-    lr: float = 4e-4
-    weight_decay: float = 0.0
-    warmup: int = 200
-    ema: float = 0.999
-    seed: int = 0
-    log_every: int = 100
-    grad_clip: float = 1.0
+    steps: int = 10000  # ~52 min on the 2 CPU cores with bf16 matmuls (batch 32, mostly 40..100 frames)
+    batch: int = 32  # windows per step
+    lr: float = 4e-4  # AdamW learning rate (peak; cosine to 10 % after the warm-up)
+    weight_decay: float = 0.0  # AdamW weight decay
+    warmup: int = 200  # linear learning-rate warm-up steps
+    ema: float = 0.999  # decay of the weights' exponential moving average (the shipped weights)
+    seed: int = 0  # seed of initialisation and batches
+    log_every: int = 100  # steps between history entries (and log lines with --quiet)
+    grad_clip: float = 1.0  # gradient-norm clip
     min_len: int = 40  # crops of min_len..max_len frames, one length per batch, padded per item
-    short_len: int = 100  # ... with ``short_share`` of the batches no longer than this (cheaper steps)
-    short_share: float = 0.75
+    short_len: int = 100  # the length limit of the "short" batches (cheaper steps)
+    short_share: float = 0.75  # share of the batches no longer than short_len
     balance: float = 0.5  # segments drawn with weight count(first label)^-balance (0: uniform)
     lambda_pos: float = 10.0  # joints recovered from x̂0 vs from x0 (m², root-relative)
     lambda_vel: float = 100.0  # their per-frame velocities (m² per frame)
     lambda_fc: float = 300.0  # foot velocity where the data's contact label is on (m² per frame)
     prediction: str = "x0"  # network output: "x0" (MDM) or "skip" (x̂0 = √ᾱ x_t + √(1-ᾱ) F), see denoiser.py
     p_known: float = 0.5  # share of samples whose root velocities are given clean (0: no root conditioning)
-    p_known_height: float = 0.5  # ... of those, the share that also get the root height
+    p_known_height: float = 0.5  # of the samples given their root velocities, the share that also get the root height
     guide_at: float = 0.5  # the EMA at this fraction of the run is kept as autoguidance's weaker network (0: none)
     guide_weight: float = 2.0  # autoguidance weight stored with the checkpoint (1: off)
     loss_gamma: float = 5.0  # x̂0-MSE weight min(SNR_t + 1, γ): 1 = MDM (uniform in t), inf = v-loss (EDM), 5 ~ Min-SNR-5
+    bf16: str = "auto"  # matmuls in bfloat16 (torch.autocast): "auto" = where the CPU has bf16 units (AMX/AVX512-BF16), "on", "off"
+
+    def __post_init__(self):
+        positive = ("steps", "batch", "min_len", "short_len", "log_every", "lr", "grad_clip")
+        share = ("short_share", "p_known", "p_known_height", "ema")
+        bad = ([f"{k} = {getattr(self, k)}: expected > 0" for k in positive if not getattr(self, k) > 0] +
+               [f"{k} = {getattr(self, k)}: expected a share in [0, 1]" for k in share if not 0 <= getattr(self, k) <= 1] +
+               [f"{k} = {getattr(self, k)}: expected >= 0" for k in ("warmup", "weight_decay", "balance",
+                                                                     "lambda_pos", "lambda_vel", "lambda_fc")
+                if not getattr(self, k) >= 0])
+        if self.prediction not in ("x0", "skip"):
+            bad.append(f"prediction = {self.prediction!r}: expected x0 or skip")
+        if not 0 <= self.guide_at < 1:
+            bad.append(f"guide_at = {self.guide_at}: expected a fraction of the run in [0, 1) (0: no autoguidance)")
+        if not self.guide_weight >= 1 or not self.loss_gamma >= 1:
+            bad.append(f"guide_weight = {self.guide_weight}, loss_gamma = {self.loss_gamma}: both expected >= 1")
+        if self.bf16 not in ("auto", "on", "off"):
+            bad.append(f"bf16 = {self.bf16!r}: expected auto, on or off")
+        if bad:
+            raise PriorError("train-prior: " + bad[0])
 
 
 def feature_stats(F: torch.Tensor, lengths: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -440,6 +461,15 @@ def _unpack(ck: dict, where: str) -> Denoiser:
 # training
 # ---------------------------------------------------------------------------------------------
 
+def use_bf16(setting: str) -> bool:
+    """Whether training autocasts to bfloat16: on CPUs with bf16 units (AMX, AVX512-BF16) the
+    transformer's matmuls run ~6x faster and a training step ~1.5x (bench/RESULTS.md); elsewhere
+    bf16 is emulated and slower, so "auto" keeps float32 there."""
+    if setting == "auto":
+        return bool(torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    return setting == "on"
+
+
 def _lr_at(step: int, cfg: TrainConfig) -> float:
     if step < cfg.warmup:
         return cfg.lr * (step + 1) / cfg.warmup
@@ -466,20 +496,20 @@ def geometric_losses(pred: torch.Tensor, target: torch.Tensor, valid: torch.Tens
     return {"pos": pos, "vel": vel, "fc": fc}
 
 
-SHIPPED_MODEL = MDMConfig(nfeats=hml.DIM, latent_dim=256, ff_size=512, num_layers=4, num_heads=4)  # the recipe's size
+# The recipe's size. No dropout: at this budget the network underfits (its x̂0 cannot even copy a
+# clean input, MODEL_CARD.md), and without it PyTorch's fused attention path is taken (faster).
+SHIPPED_MODEL = MDMConfig(nfeats=hml.DIM, latent_dim=256, ff_size=512, num_layers=4, num_heads=4, dropout=0.0)
 
 
 def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: TrainConfig | None = None,
                 text_encoder: TextEncoder | None = None, progress: bool = True, log=print,
                 checkpoint_every: int = 500) -> MotionPrior:
-    """Train on a corpus built by :mod:`mi_msdi.prior.corpus`; deterministic for a seed (on CPU,
+    """Train on a corpus built by :mod:`mi_msdi.corpus.build`; deterministic for a seed (on CPU,
     single thread count). Writes ``out`` (EMA weights) and ``out + '.log.json'``; resumes from
     ``out + '.resume'`` when it exists."""
     import json
 
     cfg = cfg or TrainConfig()
-    if not 0 <= cfg.guide_at < 1:
-        raise PriorError(f"guide_at = {cfg.guide_at}: expected a fraction of the run in [0, 1) (0: no autoguidance)")
     model_cfg = model_cfg or SHIPPED_MODEL
     if model_cfg.nfeats != hml.DIM:
         raise PriorError(f"MDMConfig.nfeats = {model_cfg.nfeats}: the prior uses the {LAYOUT} layout")
@@ -523,6 +553,7 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
             guide.load_state_dict(st["guide"])
         log(f"train-prior: resuming at step {start}")
     xn = (F - mean) / std
+    bf16 = use_bf16(cfg.bf16)
     bar = progress_bar(cfg.steps, "train-prior", "step", initial=start, enabled=progress)
     t0, running = time.time(), None
     model.train()
@@ -550,7 +581,8 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
             height = vel * (torch.rand(cfg.batch, generator=gen) < cfg.p_known_height).float()
             known = torch.stack([vel, vel, vel, height], 1)[:, None, :].expand(-1, L, -1)
             x_t = impose_known(x_t, x0[..., hml.ROOT], known)
-        pred = model(x_t, t, emb, pad_mask=~valid, known=known)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16), sdpa_kernel(SDPBackend.MATH):
+            pred = model(x_t, t, emb, pad_mask=~valid, known=known).float()
         w = valid.float()[..., None]
         wt = timestep_weight(sched, t, cfg.loss_gamma)[:, None, None]
         mse = (((pred - x0) ** 2) * w * wt).sum() / (w.sum() * x0.shape[-1])

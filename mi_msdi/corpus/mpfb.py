@@ -25,7 +25,7 @@ turn that into joint positions:
   elbow towards its helper (a pole), which is what the helpers are for.
 
 The result is handed to the same position-based retargeting as every other source
-(:func:`mi_msdi.prior.corpus.positions_to_motion`).
+(:func:`mi_msdi.corpus.build.positions_to_motion`).
 """
 
 from __future__ import annotations

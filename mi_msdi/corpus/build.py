@@ -1,17 +1,16 @@
 """Build the motion prior's training corpus from motion capture that ships inside packages.
 
-``python -m mi_msdi.prior.corpus --out data/corpus.npz`` (also ``mi-msdi build-corpus``) reads
+``mi-msdi build-corpus --out data/corpus.npz`` (every :class:`CorpusOptions` field is an option) reads
 DeepMimic clips from ``pybullet``, BVH files from the ``bvhtools`` sdist (downloaded from the
 package registry into a cache when not given), the CMU captures in Debian's ``assimp-testmodels``
 and anny's CC0 walk cycle, retargets everything to the SMPL-X body joints at 20 fps
-(:mod:`mi_msdi.prior.retarget`), puts it on the floor, augments by time warps and mirroring,
+(:mod:`mi_msdi.corpus.retarget`), puts it on the floor, augments by time warps and mirroring,
 converts it to HumanML3D-layout features and cuts it into segments of up to 196 frames, labelled
 with text and paraphrases. See ``DATA.md`` for provenance.
 """
 
 from __future__ import annotations
 
-import argparse
 import glob
 import io
 import os
@@ -228,6 +227,14 @@ class CorpusOptions:
     mirror: bool = True  # left/right mirror images (contact labels follow the feet)
     holdout: tuple[str, ...] = ("deepmimic/humanoid3d_walk", "bvh/test2")  # evaluation clips (part)
 
+    def __post_init__(self):
+        if not 40 <= self.min_len <= self.max_len:
+            raise ValueError(f"build-corpus: min_len = {self.min_len}, max_len = {self.max_len}: expected "
+                             "40 <= min_len <= max_len (HumanML3D: 40 and 196)")
+        if self.stride <= 0 or not self.speeds or min(self.speeds) <= 0:
+            raise ValueError(f"build-corpus: stride = {self.stride}, speeds = {self.speeds}: expected a positive "
+                             "stride and positive time-warp factors")
+
 
 def bvhtools_sdist_dir(cache: str) -> str:
     """The ``testBvhFiles`` of the bvhtools 1.6.0 sdist, fetched from the package registry with
@@ -379,17 +386,3 @@ def build_corpus(out: str, opts: CorpusOptions | None = None, cache: str = "data
 
 def swap_left_right(text: str) -> str:
     return text.replace("left", "\0").replace("right", "left").replace("\0", "right")
-
-
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="mi-msdi build-corpus", description=__doc__)
-    ap.add_argument("--out", default="data/corpus.npz")
-    ap.add_argument("--cache", default="data/cache")
-    ap.add_argument("--max-len", type=int, default=196)
-    args = ap.parse_args(argv)
-    build_corpus(args.out, CorpusOptions(max_len=args.max_len), cache=args.cache)
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,7 +1,7 @@
 """Position-based retargeting of any skeleton's motion to the SMPL-X body joints (numpy).
 
 Input: world positions of the 22 SMPL-X body joints (pelvis + 21) per frame, taken from a
-source skeleton by name mapping (``BVH_MAPS`` in :mod:`mi_msdi.prior.sources`), in our frame
+source skeleton by name mapping (``BVH_MAPS`` in :mod:`mi_msdi.corpus.sources`), in our frame
 (Y up; the source is turned to face +Z first). For every SMPL-X joint we build an orthonormal
 frame from its bone direction and a secondary direction (hinge axis of a limb, lateral axis of
 pelvis and chest) in the source pose and in the SMPL-X rest pose; the world rotation is
