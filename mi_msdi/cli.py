@@ -449,18 +449,20 @@ def cmd_train_prior(args) -> int:
 def cmd_train_vposer(args) -> int:
     import torch
 
-    from .metrics.vposer import train_vposer
+    from .config import given, with_changes
+    from .metrics.vposer import VPoserTrainConfig, train_vposer
 
     if not os.path.isfile(args.corpus):
         raise CLIError(f"{args.corpus}: corpus not found; build it with `mi-msdi build-corpus --out {args.corpus}`")
     torch.set_num_threads(args.threads)
-    train_vposer(args.corpus, args.out, steps=args.steps, seed=args.seed)
+    train_vposer(args.corpus, args.out, with_changes(VPoserTrainConfig(), given(args, args.generated)))
     return 0
 
 
 def cmd_eval_prior(args) -> int:
     import json
 
+    from .config import given, with_changes
     from .pipeline.eval_prior import EvalOptions, evaluate_prior, format_report
     from .prior.prior import MotionPrior
 
@@ -472,7 +474,7 @@ def cmd_eval_prior(args) -> int:
         export_eval_windows(args.corpus, args.export_windows)
         print(f"eval-prior: wrote held-out windows to {args.export_windows}")
     report = evaluate_prior(MotionPrior.load(args.prior), args.corpus,
-                            EvalOptions(windows=args.windows, samples=args.samples, seed=args.seed))
+                            with_changes(EvalOptions(), given(args, args.generated)))
     print(format_report(report))
     if args.json:
         from .io import atomic_write_bytes
@@ -485,9 +487,13 @@ def cmd_sample(args) -> int:
     from .body.motion import Motion, save_motion
     from .prior.load import load_prior
 
+    from .config import given, with_changes
+    from .prior.prior import SampleOptions
+
+    o = with_changes(SampleOptions(), given(args, args.generated))
     prior = load_prior(args.prior, args.text_encoder, args.humanml3d_stats)
     if args.speed is None:  # the prior alone, unconstrained
-        X = prior.sample(args.text, frames=args.frames, steps=args.steps, guidance=args.guidance, seed=args.seed)[0]
+        X = prior.sample(args.text, frames=o.frames, steps=o.steps, guidance=o.guidance, seed=o.seed)[0]
         how = "unconstrained"
     else:  # along a straight line, root and footsteps imposed, feet then put exactly on the plan
         import torch
@@ -499,9 +505,9 @@ def cmd_sample(args) -> int:
         from .prior.prior import RootControl, line_path
 
         body = MannequinBody()
-        pelvis, heading = line_path(args.frames, args.speed, height=float(body.rest_joints()[0, 1]) + body.floor_offset())
+        pelvis, heading = line_path(o.frames, args.speed, height=float(body.rest_joints()[0, 1]) + body.floor_offset())
         feet = plan_footsteps(pelvis, heading, 20.0, footstep_options(body))
-        X = prior.sample(args.text, frames=args.frames, steps=args.steps, guidance=args.guidance, seed=args.seed,
+        X = prior.sample(args.text, frames=o.frames, steps=o.steps, guidance=o.guidance, seed=o.seed,
                          body=body, control=RootControl.from_path(pelvis, heading),
                          joints=feet_control(feet, pelvis, heading))[0]
         X = follow_footsteps(X, body, *(torch.as_tensor(a) for a in (feet.ankle, feet.toe, feet.weight)))
@@ -743,34 +749,31 @@ def build_parser() -> argparse.ArgumentParser:
     tv = sub.add_parser("train-vposer", help="train the VPoser-layout plausibility judge on the corpus poses")
     tv.add_argument("--corpus", default="data/corpus.npz", help="the corpus built by build-corpus")
     tv.add_argument("--out", default="data/vposer.pt", help="(the shipped judge is mi_msdi/data/vposer.pt)")
-    tv.add_argument("--steps", type=POSITIVE, default=6000, help="training steps")
-    tv.add_argument("--seed", type=int, default=0, help="seed of initialisation and batches")
     tv.add_argument("--threads", type=POSITIVE, default=2, help="torch CPU threads")
-    tv.set_defaults(func=cmd_train_vposer)
+    from .metrics.vposer import VPoserTrainConfig
+
+    tv.set_defaults(func=cmd_train_vposer, generated=add_field_options(tv, VPoserTrainConfig))
 
     e = sub.add_parser("eval-prior", help="evaluate a prior on held-out windows and samples")
     e.add_argument("--prior", default=None, help="checkpoint (default: the shipped one)")
     e.add_argument("--corpus", default="data/corpus.npz", help="the corpus built by build-corpus")
-    e.add_argument("--windows", type=POSITIVE, default=16, help="held-out windows to denoise")
-    e.add_argument("--samples", type=POSITIVE, default=100, help="motions to sample")
-    e.add_argument("--seed", type=int, default=0, help="seed")
     e.add_argument("--json", default=None, help="also write the report as JSON")
     e.add_argument("--export-windows", default=None, metavar="NPZ",
                    help="also write 8 held-out windows for the shipped prior's tests (mi_msdi/data/prior_eval_windows.npz)")
-    e.set_defaults(func=cmd_eval_prior)
+    from .pipeline.eval_prior import EvalOptions
+
+    e.set_defaults(func=cmd_eval_prior, generated=add_field_options(e, EvalOptions))
 
     sm = sub.add_parser("sample", help="sample a motion from the prior")
     sm.add_argument("text")
     sm.add_argument("--out", default="out/sample.npz", help="the motion npz to write")
-    sm.add_argument("--frames", type=POSITIVE, default=80, help="frames (20 fps)")
-    sm.add_argument("--steps", type=POSITIVE, default=50, help="DDIM steps")
-    sm.add_argument("--guidance", type=_float_in(0, 50), default=2.5, help="classifier-free guidance scale")
     _prior_arguments(sm, judge=False)
-    sm.add_argument("--seed", type=int, default=0, help="seed")
     sm.add_argument("--speed", type=_float_in(0, 6, low_open=True), default=None,
                     help="walk a straight line along +Z at this speed (m/s), with the root and footsteps imposed "
                          "(default: unconstrained)")
-    sm.set_defaults(func=cmd_sample)
+    from .prior.prior import SampleOptions
+
+    sm.set_defaults(func=cmd_sample, generated=add_field_options(sm, SampleOptions))
     return p
 
 

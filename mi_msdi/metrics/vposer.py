@@ -31,6 +31,7 @@ import io
 import math
 import os
 import time
+from dataclasses import dataclass
 from importlib.resources import files
 
 import numpy as np
@@ -194,8 +195,20 @@ def corpus_poses(corpus: str, holdout: bool = False) -> torch.Tensor:
     return body_pose_aa(torch.as_tensor(frames, dtype=torch.float32))
 
 
-def train_vposer(corpus: str, out: str, steps: int = 6000, batch: int = 512, lr: float = 1e-3,
-                 seed: int = 0, log=print) -> dict:
+@dataclass
+class VPoserTrainConfig:
+    steps: int = 6000  # Adam steps (~3.5 min on the 2 CPU cores)
+    batch: int = 512  # poses per step
+    lr: float = 1e-3  # Adam learning rate (cosine decay to 0)
+    seed: int = 0  # seed of initialisation and batches
+
+    def __post_init__(self):
+        if self.steps < 1 or self.batch < 1 or not self.lr > 0:
+            raise VPoserError(f"train-vposer: steps = {self.steps}, batch = {self.batch}, lr = {self.lr}: "
+                              "expected positive values")
+
+
+def train_vposer(corpus: str, out: str, cfg: VPoserTrainConfig | None = None, log=print) -> dict:
     """Fit the VPoser layout to the corpus' training poses: reconstruction of the joint rotations
     (squared Frobenius error per joint) + ``KL_WEIGHT`` x KL, Adam with cosine decay. Writes
     ``out`` and returns the held-out figures (mean KL of held-out vs. uniformly random poses).
@@ -204,6 +217,8 @@ def train_vposer(corpus: str, out: str, steps: int = 6000, batch: int = 512, lr:
     such bones), which would make any rotation of them look impossible. Those joints get random
     rotations (``STILL_SPREAD``) in training, so the judge neither rewards nor punishes them, and
     every pose gets a little noise (``JITTER``) so that the KL grows smoothly away from the data."""
+    cfg = cfg or VPoserTrainConfig()
+    steps, batch, lr, seed = cfg.steps, cfg.batch, cfg.lr, cfg.seed
     torch.manual_seed(seed)
     poses = corpus_poses(corpus)
     held = corpus_poses(corpus, holdout=True)

@@ -74,12 +74,17 @@ def msds_repair(prior: MotionPrior, X: torch.Tensor, text: str, steps: int = 60,
 
 @dataclass
 class EvalOptions:
-    windows: int = 16
+    windows: int = 16  # held-out windows to denoise
     length: int = 80  # frames per evaluated window (held-out segments are cropped to it)
-    samples: int = 100
-    msds_steps: int = 60
-    sample_steps: int = 50
-    seed: int = 0
+    samples: int = 100  # motions to sample
+    msds_steps: int = 60  # Adam steps of MSDS alone on the jittered windows
+    sample_steps: int = 50  # DDIM steps per sample
+    seed: int = 0  # seed of the corruptions and samples
+
+    def __post_init__(self):
+        small = [k for k in ("windows", "length", "samples", "msds_steps", "sample_steps") if getattr(self, k) < 1]
+        if small:
+            raise ValueError(f"eval-prior: {small[0]} = {getattr(self, small[0])}: expected >= 1")
 
 
 def evaluate_prior(prior: MotionPrior, corpus: str, opts: EvalOptions | None = None,

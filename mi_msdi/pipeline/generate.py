@@ -36,7 +36,7 @@ from ..metrics.vposer import load_vposer
 from ..prior.load import load_prior
 from ..render.cameras import ASPECT, film_size, parse_aspect
 from ..render.scene import StudioOptions
-from ..prior.prior import JointControl, MotionPrior, RootControl
+from ..prior.prior import JointControl, MotionPrior, RootControl, SampleOptions
 from ..optimise.msdi import MSDIConfig, MSDIOptimizer, MSDIProblem
 
 
@@ -65,7 +65,7 @@ class GenerateOptions:
     spp: int = 4
     count: int = 20000  # Gaussians of the procedural human
     render_every: int = 1  # render every k-th frame for the previews
-    sample_steps: int = 50  # DDIM steps of the coarse sample
+    sample_steps: int = SampleOptions.steps  # DDIM steps of the coarse sample
     seed: int = 0  # planning, sampling and the human's Gaussians
     resume: bool = False
     overwrite: bool = False  # replace an earlier run in ``out`` (never a folder mi_msdi did not write)

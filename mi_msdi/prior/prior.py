@@ -91,6 +91,19 @@ class TrainConfig:
             raise PriorError("train-prior: " + bad[0])
 
 
+@dataclass
+class SampleOptions:
+    frames: int = 80  # frames to sample (20 fps)
+    steps: int = 50  # DDIM steps
+    guidance: float = 2.5  # classifier-free guidance scale (1: none)
+    seed: int = 0  # seed of the sampling noise
+
+    def __post_init__(self):
+        if self.frames < 1 or self.steps < 1 or not 0 <= self.guidance <= 50:
+            raise PriorError(f"sample: frames = {self.frames}, steps = {self.steps}, guidance = {self.guidance}: "
+                             "expected frames and steps >= 1 and a guidance scale in [0, 50]")
+
+
 def feature_stats(F: torch.Tensor, lengths: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Mean and std per feature over the valid frames, with the std averaged within each group
     (root rotation velocity, root linear velocity, root height, positions, rotations, velocities,
@@ -322,8 +335,8 @@ class MotionPrior:
         return sample(net, self.schedule, (B, frames, hml.DIM), emb, guidance=guidance, steps=steps,
                       eta=eta, inpaint=inpaint, generator=gen)
 
-    def sample_features(self, text: str | list[str], frames: int | None = None, n: int = 1, guidance: float = 2.5,
-                        steps: int = 50, eta: float = 0.0, control: RootControl | None = None,
+    def sample_features(self, text: str | list[str], frames: int | None = None, n: int = 1,
+                        guidance: float = SampleOptions.guidance, steps: int = SampleOptions.steps, eta: float = 0.0, control: RootControl | None = None,
                         seed: int | None = 0, overlap: int = 40, joints: JointControl | None = None) -> torch.Tensor:
         """Sample n feature sequences (n,frames,263), denormalised. ``control`` imposes the root
         channels, ``joints`` the channels of some joints (e.g. planned feet), by inpainting at every
@@ -373,8 +386,8 @@ class MotionPrior:
         out[..., hml.CONTACTS] = (out[..., hml.CONTACTS] > 0.5).float()
         return out
 
-    def sample(self, text: str | list[str], frames: int | None = None, n: int = 1, guidance: float = 2.5,
-               steps: int = 50, control: RootControl | None = None, seed: int | None = 0, body=None,
+    def sample(self, text: str | list[str], frames: int | None = None, n: int = 1,
+               guidance: float = SampleOptions.guidance, steps: int = SampleOptions.steps, control: RootControl | None = None, seed: int | None = 0, body=None,
                heading: float = 0.0, origin=(0.0, 0.0), fit_iters: int = 60,
                joints: JointControl | None = None) -> torch.Tensor:
         """Sample n motions X (n,frames,135) on ``body`` (default: the embedded mannequin),
