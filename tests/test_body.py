@@ -118,6 +118,23 @@ def test_fk_joints_equal_body_joints(mannequin):
     torch.testing.assert_close(J[:, 0], mannequin.rest_joints()[0] + X[:, :3], atol=1e-6, rtol=0)
 
 
+def test_surface_points_are_the_skinned_vertices_and_normals(mannequin):
+    """The collision test's vertex subset: positions = the full forward's vertices there; normals
+    = the rest normals moved by each vertex's K weighted joint rotations (the sparse oracle)."""
+    from mi_msdi.body.motion import body_inputs
+
+    rng = np.random.default_rng(6)
+    X = X_from_axis_angle(rng.normal(size=(3, 3)), rng.normal(size=(3, 3)), rng.normal(scale=0.5, size=(3, 63)))
+    index = torch.from_numpy(np.sort(rng.choice(len(mannequin.rest_vertices()), 500, replace=False)))
+    pts, n = mannequin.surface_points(*body_inputs(X), index)
+    torch.testing.assert_close(pts, mannequin(*body_inputs(X)).vertices[:, index], atol=2e-6, rtol=0)
+    R = mannequin(*body_inputs(X)).joint_rotations  # world rotations = the skinning maps' linear parts
+    rest_n = mannequin.rest_normals()[index]
+    idx, w = mannequin.idx[index], mannequin.w[index]  # (M,K) influences, weights
+    ref = ((R[:, idx] @ rest_n[None, :, None, :, None])[..., 0] * w[None, ..., None]).sum(2)
+    torch.testing.assert_close(n, torch.nn.functional.normalize(ref, dim=-1), atol=2e-6, rtol=0)
+
+
 def test_rest_pose_stands_on_floor(mannequin):
     assert 1.0 < mannequin.floor_offset() < 1.5
     n = mannequin(torch.zeros(1, 3), torch.zeros(1, 3), torch.zeros(1, 21, 3)).normals

@@ -157,3 +157,26 @@ def test_collision_loss_over_frames_equals_the_loss_of_each_frame():
     assert torch.allclose(g1, g2)
     single, _ = L.collision_loss(h[2], n[2], o, omin, omax, margin=0.02)
     assert single.item() == pytest.approx(parts[2][0].item(), rel=1e-12)
+
+
+def test_collision_reach_drops_only_points_far_from_the_body():
+    """Object points farther than ``reach`` from every human point of their frame are not paired;
+    the rest cost what the unbounded loss charges them (brute force)."""
+    g = torch.Generator().manual_seed(7)
+    F, M = 3, 150
+    h = torch.rand(F, M, 3, generator=g, dtype=torch.float64) * 0.5
+    n = torch.nn.functional.normalize(torch.randn(F, M, 3, generator=g, dtype=torch.float64), dim=-1)
+    o = np.random.default_rng(3).uniform(-0.5, 1.0, size=(600, 3))
+    box = (np.full(3, -0.5), np.full(3, 1.0))
+    loss, info = L.collision_loss(h, n, o, *box, margin=0.05, reach=0.1)
+    ref, count = 0.0, 0
+    for f in range(F):
+        lo, hi = np.maximum(h[f].numpy().min(0), box[0]), np.minimum(h[f].numpy().max(0), box[1])
+        q = torch.from_numpy(o[np.all((o >= lo) & (o <= hi), 1)])
+        d, j = torch.cdist(q, h[f]).min(1)
+        keep = d <= 0.1
+        s = (n[f][j[keep]] * (h[f][j[keep]] - q[keep])).sum(-1)
+        ref += float((torch.clamp(s, min=-0.05) + 0.05).sum())
+        count += int(keep.sum())
+    assert 0 < info["points"] == count < L.collision_loss(h, n, o, *box, margin=0.05)[1]["points"]
+    assert loss.item() == pytest.approx(ref, rel=1e-12)

@@ -50,21 +50,19 @@ def skinning_transforms(world_rot: torch.Tensor, world_pos: torch.Tensor, rest_j
     return world_rot, b
 
 
+def blend_transforms(weights: torch.Tensor, A: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-vertex blended maps: weights (V,J), A (B,J,3,3), b (B,J,3) -> T (B,V,3,3), t (B,V,3),
+    one matrix product each (no gathers: cheap forward and backward)."""
+    T = torch.einsum("vj,bjkl->bvkl", weights, A)
+    t = torch.einsum("vj,bjk->bvk", weights, b)
+    return T, t
+
+
 def skin_dense(v_rest: torch.Tensor, weights: torch.Tensor, A: torch.Tensor, b: torch.Tensor,
                ) -> torch.Tensor:
     """Dense LBS: v_rest (B,V,3), weights (V,J), A (B,J,3,3), b (B,J,3) -> (B,V,3)."""
-    T = torch.einsum("vj,bjkl->bvkl", weights, A)  # (B,V,3,3)
-    t = torch.einsum("vj,bjk->bvk", weights, b)
+    T, t = blend_transforms(weights, A, b)
     return (T @ v_rest[..., None])[..., 0] + t
-
-
-def skin_sparse(v_rest: torch.Tensor, joint_idx: torch.Tensor, weights: torch.Tensor,
-                A: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Sparse LBS with K influences: v_rest (B|1,V,3), joint_idx (V,K), weights (V,K) -> (B,V,3)."""
-    Ak = A[:, joint_idx]  # (B,V,K,3,3)
-    bk = b[:, joint_idx]  # (B,V,K,3)
-    moved = (Ak @ v_rest[:, :, None, :, None])[..., 0] + bk  # (B,V,K,3)
-    return (moved * weights[None, :, :, None]).sum(2)
 
 
 def blend_shapes(coeffs: torch.Tensor, dirs: torch.Tensor) -> torch.Tensor:

@@ -356,6 +356,9 @@ class MannequinBody(BodyModel):
         self.parents = ident["parents"]
         self._buffers_from(faces=torch.as_tensor(ident["faces"]))
         nj = len(self.parents)
+        # the same weights dense (V,54): skinning is then two matrix products (forward and backward
+        # ~4x faster than gathering K matrices per vertex, bench/RESULTS.md)
+        self._buffers_from(weights=torch.zeros(len(self.v_rest), nj, dtype=dtype).scatter_add_(1, self.idx, self.w))
         # local rotation slots: body joint b -> joint b+1 (identical indices for 0..21),
         # hand joints 24..53 <- relaxed SMPL-X hand mean, everything else identity
         self._hand_idx = ident["actuated"][23:]
@@ -395,9 +398,9 @@ class MannequinBody(BodyModel):
         dt = transl.dtype
         R, P = lbs.forward_kinematics(self._local(bp), self.bind.to(dt), self.parents, root_rot=go, transl=transl)
         A, b = lbs.skinning_transforms(R, P, self.bind.to(dt))
-        idx, w = self.idx[index], self.w[index].to(dt)
-        pts = lbs.skin_sparse(self.v_rest.to(dt)[index][None], idx, w, A, b)
-        n = ((A[:, idx] @ self.rest_normals()[index].to(dt)[None, :, None, :, None])[..., 0] * w[None, ..., None]).sum(2)
+        T, t = lbs.blend_transforms(self.weights[index].to(dt), A, b)
+        pts = (T @ self.v_rest.to(dt)[index][None, :, :, None])[..., 0] + t
+        n = (T @ self.rest_normals()[index].to(dt)[None, :, :, None])[..., 0]
         return pts, torch.nn.functional.normalize(n, dim=-1)
 
     def _forward(self, transl, go, bp, betas):
@@ -405,7 +408,7 @@ class MannequinBody(BodyModel):
         dt = transl.dtype
         R, P = lbs.forward_kinematics(self._local(bp), self.bind.to(dt), self.parents, root_rot=go, transl=transl)
         A, b = lbs.skinning_transforms(R, P, self.bind.to(dt))
-        verts = lbs.skin_sparse(self.v_rest.to(dt)[None], self.idx, self.w.to(dt), A, b)
+        verts = lbs.skin_dense(self.v_rest.to(dt)[None], self.weights.to(dt), A, b)
         return BodyOutput(verts, P, self.faces, R)
 
 

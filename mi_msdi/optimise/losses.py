@@ -37,7 +37,8 @@ def smoothness_loss(r: torch.Tensor, fps: float = 20.0) -> torch.Tensor:
 
 
 def collision_loss(human_pts: torch.Tensor, human_normals: torch.Tensor, obj_pts: np.ndarray,
-                   obj_min: np.ndarray, obj_max: np.ndarray, margin: float = 0.01) -> tuple[torch.Tensor, dict]:
+                   obj_min: np.ndarray, obj_max: np.ndarray, margin: float = 0.01,
+                   reach: float = float("inf")) -> tuple[torch.Tensor, dict]:
     """Eq. 10, two-stage, for every frame at once.
 
     1. per frame, intersect the human's 3D bounding box with the object's; if empty, no cost;
@@ -49,9 +50,18 @@ def collision_loss(human_pts: torch.Tensor, human_normals: torch.Tensor, obj_pts
     Returns the sum over frames and {"points": (frame, object point) pairs tested, "depth": the
     deepest n·(h − o)}. The boxes and the penalty are computed for all frames at once (one graph
     node each, whatever the number of frames); only the nearest-neighbour queries run per frame,
-    on a KD-tree of that frame's points (faster, measured, than one tree over all frames). The
-    boxes are compared in the human points' precision (float32), as the per-frame loss did. The
-    queries of different frames run in threads (the same neighbours, ~1.9x faster on 2 cores)."""
+    on a KD-tree of that frame's points (faster, measured, than one tree over all frames), in
+    threads (the same neighbours, ~1.9x faster on 2 cores). The boxes are compared in the human
+    points' precision (float32): object points lying exactly on the object's own box planes are in
+    or out by rounding (known; comparing in float64 includes every face of a box and leaves the
+    collision test at 2.8 cm instead of 0: the sign test then fights itself on a face that slices
+    through the body — to be redesigned).
+
+    ``reach``: object points farther than this from every human point are outside the body (no
+    body point is that deep inside it) and are not paired. Without the bound such far points can
+    still cost through the nearest-point sign test, whose normal is then nearly perpendicular to
+    h − o (measured on "sit on the chair": three quarters of the loss came from points more than
+    0.3 m from the body), and the bounded queries are cheaper."""
     if human_pts.dim() == 2:
         human_pts, human_normals = human_pts[None], human_normals[None]
     zero = human_pts.sum() * 0.0
@@ -67,13 +77,20 @@ def collision_loss(human_pts: torch.Tensor, human_normals: torch.Tensor, obj_pts
     nearest = np.empty(len(k), np.int64)
     starts = np.searchsorted(frame, np.arange(len(hp_np) + 1))
 
+    M = hp_np.shape[1]
+
     def query(f):  # scipy releases the GIL in the tree: frames run on every core
         sl = slice(starts[f], starts[f + 1])
-        nearest[sl] = cKDTree(hp_np[f]).query(obj[k[sl]], k=1)[1] + f * hp_np.shape[1]
+        nearest[sl] = cKDTree(hp_np[f]).query(obj[k[sl]], k=1, distance_upper_bound=reach)[1] + f * M
 
     todo = np.unique(frame)
     with ThreadPoolExecutor(max_workers=max(1, min(len(todo), os.cpu_count() or 1))) as pool:
         list(pool.map(query, todo))
+    found = nearest - frame * M < M  # scipy returns index M where nothing lies within reach
+    if not found.all():
+        frame, k, nearest = frame[found], k[found], nearest[found]
+        if len(k) == 0:
+            return zero, {"points": 0, "depth": 0.0}
     nearest = torch.from_numpy(nearest)
     h = human_pts.reshape(-1, 3)[nearest]
     n = human_normals.reshape(-1, 3)[nearest]

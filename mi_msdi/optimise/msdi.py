@@ -84,6 +84,7 @@ class MSDIConfig:
     msds_window: int = 80  # frames of the random crop MSDS scores per iteration (<= the prior's max_len)
     seed: int = 0  # random crops and MSDS noise
     human_points: int = 3000  # vertex subset for the collision test
+    collision_reach: float = 0.2  # object points farther (m) from every body point are outside it (eq. 10 skips them)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -243,7 +244,7 @@ class MSDIOptimizer:
                 if len(frames) == 0:
                     continue
                 hp, hn = body.surface_points(*(a[frames] for a in inputs), self.vidx)
-                total = total + L.collision_loss(hp, hn, pts, omin, omax, cfg.margin)[0]
+                total = total + L.collision_loss(hp, hn, pts, omin, omax, cfg.margin, cfg.collision_reach)[0]
             out["collision"] = W.lambda_collision * total
         h, active = self.support
         if W.lambda_feet > 0:
