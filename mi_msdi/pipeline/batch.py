@@ -35,6 +35,7 @@ import os
 import time
 from dataclasses import dataclass
 
+from .. import interrupts
 from ..config import ConfigError, from_plain, load_yaml, with_changes
 from ..io import atomic_write_bytes, read_marker
 from .generate import GenerateOptions
@@ -201,9 +202,16 @@ def run_batch(jobs: list[Job], out: str, address: str | None = None, cpus_per_jo
         by_id = {j.id: j for j in todo}
         for j in todo:
             pool.submit(lambda a, job: a.run.remote(job.id, job.options), j)
-        with progress(len(todo), "batch", "job", enabled=show_progress) as bar:
+        # Ctrl-C / SIGTERM set a flag that is checked between short waits: a signal that lands
+        # inside Ray's own wait could otherwise be lost and the batch would run on to the end
+        with interrupts.deferred() as flag, progress(len(todo), "batch", "job", enabled=show_progress) as bar:
             while pool.has_next():
-                job_id, result = pool.get_next_unordered()
+                if flag.pending():
+                    raise KeyboardInterrupt(flag.pending())
+                try:
+                    job_id, result = pool.get_next_unordered(timeout=0.25)
+                except TimeoutError:
+                    continue
                 rows[job_id] = _row(by_id[job_id], result["status"], result["metrics"], result["seconds"],
                                     result["error"])
                 write_summary(out, jobs, rows)
