@@ -336,7 +336,8 @@ class MotionPrior:
                       eta=eta, inpaint=inpaint, generator=gen)
 
     def sample_features(self, text: str | list[str], frames: int | None = None, n: int = 1,
-                        guidance: float = SampleOptions.guidance, steps: int = SampleOptions.steps, eta: float = 0.0, control: RootControl | None = None,
+                        guidance: float = SampleOptions.guidance, steps: int = SampleOptions.steps,
+                        eta: float = 0.0, control: RootControl | None = None,
                         seed: int | None = 0, overlap: int = 40, joints: JointControl | None = None) -> torch.Tensor:
         """Sample n feature sequences (n,frames,263), denormalised. ``control`` imposes the root
         channels, ``joints`` the channels of some joints (e.g. planned feet), by inpainting at every
@@ -387,7 +388,8 @@ class MotionPrior:
         return out
 
     def sample(self, text: str | list[str], frames: int | None = None, n: int = 1,
-               guidance: float = SampleOptions.guidance, steps: int = SampleOptions.steps, control: RootControl | None = None, seed: int | None = 0, body=None,
+               guidance: float = SampleOptions.guidance, steps: int = SampleOptions.steps,
+               control: RootControl | None = None, seed: int | None = 0, body=None,
                heading: float = 0.0, origin=(0.0, 0.0), fit_iters: int = 60,
                joints: JointControl | None = None) -> torch.Tensor:
         """Sample n motions X (n,frames,135) on ``body`` (default: the embedded mannequin),
@@ -476,7 +478,7 @@ def _unpack(ck: dict, where: str) -> Denoiser:
 
 def use_bf16(setting: str) -> bool:
     """Whether training autocasts to bfloat16: on CPUs with bf16 units (AMX, AVX512-BF16) the
-    transformer's matmuls run ~6x faster and a training step ~1.5x (bench/RESULTS.md); elsewhere
+    transformer's matmuls run ~6x faster and a training step ~1.3x (MODEL_CARD.md); elsewhere
     bf16 is emulated and slower, so "auto" keeps float32 there."""
     if setting == "auto":
         return bool(torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported())
@@ -594,6 +596,7 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
             height = vel * (torch.rand(cfg.batch, generator=gen) < cfg.p_known_height).float()
             known = torch.stack([vel, vel, vel, height], 1)[:, None, :].expand(-1, L, -1)
             x_t = impose_known(x_t, x0[..., hml.ROOT], known)
+        # the unfused attention: its backward is faster on CPU than the fused kernel's at <= 100 frames
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16), sdpa_kernel(SDPBackend.MATH):
             pred = model(x_t, t, emb, pad_mask=~valid, known=known).float()
         w = valid.float()[..., None]
@@ -632,7 +635,7 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
     bar.close()
     info = {"corpus": os.path.basename(corpus), "train_segments": int(len(F)), "train_frames": int(lengths.sum()),
             "steps": cfg.steps, "train": asdict(cfg), "history": history, "final_loss": running,
-            "text_vocab": len(vocab), "layout": LAYOUT, "seconds": time.time() - t0}
+            "text_vocab": len(vocab), "layout": LAYOUT, "bf16_used": bf16, "seconds": time.time() - t0}
     prior = MotionPrior(ema, mean, std, max_len, enc, info, guide, cfg.guide_weight if guide is not None else 1.0)
     prior.save(out)
     with open(out + ".log.json", "w") as f:
