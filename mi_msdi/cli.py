@@ -24,7 +24,6 @@ import math
 import os
 import shlex
 import sys
-import time
 
 
 class CLIError(Exception):
@@ -172,57 +171,11 @@ def cmd_info(args) -> int:
     return 0
 
 
-def demo_motion(frames: int, floor: float):
-    """A keyframed pose sweep (not a generated motion): arms lower from the T-pose, one arm
-    waves, the body turns a little."""
-    import numpy as np
-
-    from .body.motion import Motion, X_from_axis_angle
-
-    s = np.linspace(0.0, 1.0, frames)
-    pose = np.zeros((frames, 21, 3))
-    down = 1.2 * np.clip(2 * s, 0, 1)  # shoulders rotate about +-Z to lower the arms
-    pose[:, 15, 2] = -down  # left shoulder (joint 16)
-    pose[:, 16, 2] = down  # right shoulder (joint 17)
-    wave = np.clip(2 * s - 1, 0, 1)
-    pose[:, 16, 2] += -2.2 * wave  # the right arm rises again
-    pose[:, 18, 1] = 0.8 * np.sin(6 * np.pi * s) * wave  # and the elbow waves
-    root = np.zeros((frames, 3))
-    root[:, 1] = 0.4 * np.sin(np.pi * s)  # turn about Y and back
-    trans = np.tile([0.0, floor, 0.0], (frames, 1))
-    return Motion(X_from_axis_angle(trans, root, pose.reshape(frames, 63)))
-
-
 def cmd_demo(args) -> int:
-    import torch
+    from .config import given, with_changes
+    from .pipeline.demo import DemoOptions, run_demo
 
-    from .assets.human import GaussianHuman
-    from .assets.objects import procedural_object
-    from .body.models import load_body
-    from .body.motion import save_motion
-    from .render.cameras import film_size
-    from .render.images import write_exr
-    from .render.scene import SceneSpec, build_renderer
-    from .render.views import render_views
-
-    t0 = time.time()
-    out = args.out
-    os.makedirs(out, exist_ok=True)
-    body = load_body(args.body)
-    human = GaussianHuman.create(args.human_ply or "procedural", body, count=args.count, seed=args.seed)
-    table = procedural_object("table", position=(1.1, 0.0, 0.0))
-    motion = demo_motion(args.frames, body.floor_offset())
-    save_motion(motion, os.path.join(out, "motion.npz"))
-    with torch.no_grad():
-        means, quats, scales = human.pose(motion.X)
-    width, height = film_size(args.res, args.aspect)
-    spec = SceneSpec(human.posed_cloud(motion.X[0]).detach(), [table], width=width, height=height, spp=args.spp)
-    renderer = build_renderer(spec, os.path.join(out, "assets"), frame_points=means.reshape(-1, 3).numpy())
-    views = render_views(renderer, (means, quats, scales), list(range(args.frames)), out, motion.fps,
-                         show_progress=not args.quiet)
-    write_exr(os.path.join(out, "frame0000_view0.exr"), views[0][0])
-    print(f"demo: wrote {args.frames} frames x {len(views)} views to {out}/ in {time.time() - t0:.1f} s "
-          f"(a keyframed pose sweep; `mi-msdi generate` makes motion from text)")
+    run_demo(with_changes(DemoOptions(), given(args, args.generated)), show_progress=not args.quiet)
     return 0
 
 
@@ -628,17 +581,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("info", help="show variant, libLLVM and versions").set_defaults(func=cmd_info)
 
     d = sub.add_parser("demo", help="render the embedded Gaussian human and a table (4 views)")
-    d.add_argument("--out", default="out/demo", help="output folder")
-    d.add_argument("--frames", type=POSITIVE, default=24, help="frames of the keyframed pose sweep")
-    d.add_argument("--res", type=RES, default=256, help="film width in pixels")
-    d.add_argument("--aspect", type=_aspect, default="16:9", help=ASPECT_HELP)
-    d.add_argument("--spp", type=POSITIVE, default=4, help="samples per pixel")
-    d.add_argument("--count", type=POSITIVE, default=30000, help="Gaussians of the procedural human")
-    d.add_argument("--body", default="mannequin", help="'mannequin' or an SMPL-X model file/folder")
-    d.add_argument("--human-ply", default=None, help="a canonical-pose 3DGS human PLY instead of the procedural one")
-    d.add_argument("--seed", type=int, default=0, help="seed of the procedural human's Gaussians")
     d.add_argument("--quiet", action="store_true", help="no progress output")
-    d.set_defaults(func=cmd_demo)
+    from .config import add_field_options
+    from .pipeline.demo import DemoOptions
+
+    d.set_defaults(func=cmd_demo, generated=add_field_options(d, DemoOptions))
 
     r = sub.add_parser("render", help="render a scene XML to EXR + PNG")
     r.add_argument("scene")

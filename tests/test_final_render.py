@@ -178,7 +178,7 @@ def test_spectral_final_render_matches_rgb(variant):
 
 def test_interpolate_motion_between_frames():
     from mi_msdi.body.motion import canonical_6d, interpolate
-    from mi_msdi.cli import demo_motion
+    from mi_msdi.pipeline.demo import demo_motion
 
     X = demo_motion(10, 0.0).X
     np.testing.assert_allclose(interpolate(X, torch.tensor([0.0, 3.0, 9.0])), canonical_6d(X[[0, 3, 9]]), atol=1e-6)
@@ -191,7 +191,7 @@ def test_motion_blur_spreads_a_moving_human(tmp_path):
     """A human sliding sideways 0.25 m per frame: with the shutter open for a whole frame the
     silhouette (the human's matte) spreads along the motion and gains partly covered pixels."""
     from mi_msdi.body.motion import Motion, save_motion
-    from mi_msdi.cli import demo_motion
+    from mi_msdi.pipeline.demo import demo_motion
     from mi_msdi.render.final import FinalOptions, render_final
     from mi_msdi.render.images import read_exr
 

@@ -324,7 +324,7 @@ def _bone_dirs(J):
 def test_retarget_round_trip_on_a_known_motion(mannequin):
     """Joint positions of a known motion, seen by a smaller skeleton turned by 90 deg, retarget
     back: bone directions match, bone lengths are SMPL-X's, and the feet are on the floor."""
-    from mi_msdi.cli import demo_motion
+    from mi_msdi.pipeline.demo import demo_motion
     from mi_msdi.corpus.build import positions_to_motion
 
     m = demo_motion(40, mannequin.floor_offset())
