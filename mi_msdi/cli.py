@@ -171,11 +171,17 @@ def cmd_info(args) -> int:
     return 0
 
 
-def cmd_demo(args) -> int:
+def _from_options(cls, args):
+    """The dataclass ``cls`` with the generated options the user typed applied."""
     from .config import given, with_changes
+
+    return with_changes(cls(), given(args, args.generated))
+
+
+def cmd_demo(args) -> int:
     from .pipeline.demo import DemoOptions, run_demo
 
-    run_demo(with_changes(DemoOptions(), given(args, args.generated)), show_progress=not args.quiet)
+    run_demo(_from_options(DemoOptions, args), show_progress=not args.quiet)
     return 0
 
 
@@ -376,10 +382,9 @@ def cmd_eval(args) -> int:
 
 
 def cmd_build_corpus(args) -> int:
-    from .config import given, with_changes
     from .corpus.build import CorpusOptions, build_corpus
 
-    build_corpus(args.out, with_changes(CorpusOptions(), given(args, args.generated)), cache=args.cache)
+    build_corpus(args.out, _from_options(CorpusOptions, args), cache=args.cache)
     return 0
 
 
@@ -393,7 +398,8 @@ def cmd_train_prior(args) -> int:
         raise CLIError(f"{args.corpus}: corpus not found; build it with `mi-msdi build-corpus --out {args.corpus}`")
     torch.set_num_threads(args.threads)
     changes = given(args, args.generated)
-    model = with_changes(SHIPPED_MODEL, {k[6:]: v for k, v in changes.items() if k.startswith("model.")})
+    model = with_changes(SHIPPED_MODEL, {k.removeprefix("model."): v for k, v in changes.items()
+                                         if k.startswith("model.")})
     cfg = with_changes(TrainConfig(), {k: v for k, v in changes.items() if not k.startswith("model.")})
     train_prior(args.corpus, args.out, model, cfg, progress=not args.quiet)
     return 0
@@ -402,20 +408,18 @@ def cmd_train_prior(args) -> int:
 def cmd_train_vposer(args) -> int:
     import torch
 
-    from .config import given, with_changes
     from .metrics.vposer import VPoserTrainConfig, train_vposer
 
     if not os.path.isfile(args.corpus):
         raise CLIError(f"{args.corpus}: corpus not found; build it with `mi-msdi build-corpus --out {args.corpus}`")
     torch.set_num_threads(args.threads)
-    train_vposer(args.corpus, args.out, with_changes(VPoserTrainConfig(), given(args, args.generated)))
+    train_vposer(args.corpus, args.out, _from_options(VPoserTrainConfig, args))
     return 0
 
 
 def cmd_eval_prior(args) -> int:
     import json
 
-    from .config import given, with_changes
     from .pipeline.eval_prior import EvalOptions, evaluate_prior, format_report
     from .prior.prior import MotionPrior
 
@@ -427,7 +431,7 @@ def cmd_eval_prior(args) -> int:
         export_eval_windows(args.corpus, args.export_windows)
         print(f"eval-prior: wrote held-out windows to {args.export_windows}")
     report = evaluate_prior(MotionPrior.load(args.prior), args.corpus,
-                            with_changes(EvalOptions(), given(args, args.generated)))
+                            _from_options(EvalOptions, args))
     print(format_report(report))
     if args.json:
         from .io import atomic_write_bytes
@@ -440,10 +444,9 @@ def cmd_sample(args) -> int:
     from .body.motion import Motion, save_motion
     from .prior.load import load_prior
 
-    from .config import given, with_changes
     from .prior.prior import SampleOptions
 
-    o = with_changes(SampleOptions(), given(args, args.generated))
+    o = _from_options(SampleOptions, args)
     prior = load_prior(args.prior, args.text_encoder, args.humanml3d_stats)
     if args.speed is None:  # the prior alone, unconstrained
         X = prior.sample(args.text, frames=o.frames, steps=o.steps, guidance=o.guidance, seed=o.seed)[0]
