@@ -60,7 +60,7 @@ def collision_loss(human_pts: torch.Tensor, human_normals: torch.Tensor, obj_pts
     ``reach``: object points farther than this from every human point are outside the body (no
     body point is that deep inside it) and are not paired. Without the bound such far points can
     still cost through the nearest-point sign test, whose normal is then nearly perpendicular to
-    h − o (measured on "sit on the chair": three quarters of the loss came from points more than
+    h − o (bench/collision.py, "sit on the chair": 84 % of the loss came from points more than
     0.3 m from the body), and the bounded queries are cheaper."""
     if human_pts.dim() == 2:
         human_pts, human_normals = human_pts[None], human_normals[None]
