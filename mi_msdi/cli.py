@@ -141,13 +141,14 @@ def _known_errors():
     from .assets.ply import PLYError
     from .body.models import ModelFileError
     from .body.motion import MotionError
+    from .corpus.build import CorpusError
 
     from .planning.plan import PlanError
     from .prior.prior import PriorError
     from .prior.text import TextEncoderError
     from .metrics.vposer import VPoserError
 
-    return (PLYError, MotionError, ModelFileError, ObjectError, CLIError, PriorError, TextEncoderError, PlanError,
+    return (PLYError, MotionError, ModelFileError, ObjectError, CLIError, CorpusError, PriorError, TextEncoderError, PlanError,
             VPoserError,
             ValueError,
             KeyError, FileNotFoundError)
