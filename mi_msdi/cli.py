@@ -195,13 +195,13 @@ def cmd_render(args) -> int:
     if os.path.isdir(args.scene):
         if not args.final:
             raise CLIError(f"{args.scene} is a folder: add --final to render a generated run, or give a scene XML")
+        from .config import given, with_changes
         from .render.final import FinalOptions, render_final
 
-        render_final(FinalOptions(args.scene, out=args.out if args.out != "render.exr" else None,
-                                  spp=args.spp or 64, res=args.res, aspect=args.aspect, camera=args.camera, view=args.view or "filmic",
-                                  exposure=args.exposure, frames=args.frames, count=args.count,
-                                  spectral=args.spectral, shutter=args.shutter, blur_samples=args.blur_samples,
-                                  denoise=args.denoise, env=args.env))
+        o = FinalOptions(args.scene, out=args.out, exposure=args.exposure)
+        shared = {k: v for k, v in (("spp", args.spp or None), ("view", args.view), ("aspect", args.aspect))
+                  if v is not None}
+        render_final(with_changes(o, {**shared, **given(args, args.generated)}))
         return 0
     if not os.path.isfile(args.scene):
         raise CLIError(f"{args.scene}: scene file not found")
@@ -216,7 +216,7 @@ def cmd_render(args) -> int:
     except Exception as e:  # noqa: BLE001  (Mitsuba raises RuntimeError with the plugin's message)
         raise CLIError(_mitsuba_error(args.scene, e, overrides)) from None
     img = np.array(mi.render(scene, spp=args.spp or 0, seed=args.seed))
-    base = os.path.splitext(args.out)[0]
+    base = os.path.splitext(args.out or "render.exr")[0]
     write_exr(base + ".exr", img, channels=("R", "G", "B", "A", "depth")[: img.shape[-1]] if img.shape[-1] <= 5
               else tuple(f"C{i}" for i in range(img.shape[-1])))
     write_png(base + ".png", img[..., :3], args.exposure, args.view or "srgb")
@@ -555,15 +555,15 @@ class _HelpFormatter(argparse.HelpFormatter):
     """Every option's help ends with its default (unless the help already says it)."""
 
     def _get_help_string(self, action):
+        from .config import shown_default
+
         text = action.help or ""
         if not action.option_strings or "default" in text or "(none:" in text or action.default is argparse.SUPPRESS \
                 or isinstance(action, argparse._HelpAction):
             return text
         if action.required:
             return f"{text} (required)"
-        d = action.default
-        shown = "none" if d is None else "off" if d is False else "on" if d is True else d
-        return f"{text} (default: {shown})".replace("%", "%%")
+        return f"{text} (default: {shown_default(action.default)})".replace("%", "%%")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -583,6 +583,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     sub.add_parser("info", help="show variant, libLLVM and versions").set_defaults(func=cmd_info)
+    from .config import add_field_options
+    from .render.final import VIEWS, FinalOptions
 
     d = sub.add_parser("demo", help="render the embedded Gaussian human and a table (4 views)")
     d.add_argument("--quiet", action="store_true", help="no progress output")
@@ -591,31 +593,25 @@ def build_parser() -> argparse.ArgumentParser:
 
     d.set_defaults(func=cmd_demo, generated=add_field_options(d, DemoOptions))
 
-    r = sub.add_parser("render", help="render a scene XML to EXR + PNG")
-    r.add_argument("scene")
-    r.add_argument("--out", default="render.exr", help="output EXR (a PNG is written beside it); with --final: the output folder (default: RUN/final)")
-    r.add_argument("--spp", type=COUNT, default=0, help="override the scene's sample count (0: the scene's own)")
-    r.add_argument("--seed", type=int, default=0, help="sampler seed")
-    r.add_argument("-D", "--define", action="append", help="scene parameter NAME=VALUE ($name in the XML)")
+    r = sub.add_parser("render", help="render a scene XML to EXR + PNG, or a generated run (--final)",
+                       description="SCENE.xml -> EXR + PNG; or, with --final, a run folder of `mi-msdi generate` "
+                                   "-> physically-based EXR/PNG frames and MP4s per camera.")
+    r.add_argument("scene", help="a scene XML, or a run folder with --final")
     r.add_argument("--final", action="store_true", help="SCENE is a run folder: physically-based final render")
-    r.add_argument("--camera", default="default", choices=["default", "turntable", "follow"], help="final renders: the 4 default views, a turntable, or a camera following the root")
-    r.add_argument("--view", default=None, choices=["srgb", "filmic"],
-                   help="view transform of PNG/MP4 (default: filmic for --final, srgb otherwise)")
+    r.add_argument("--out", default=None, help="output EXR (a PNG is written beside it); with --final: the output "
+                                               "folder (default: render.exr; with --final RUN/final)")
+    r.add_argument("--spp", type=COUNT, default=0,
+                   help=f"samples per pixel (default: 0 = the scene's own; with --final {FinalOptions.spp})")
+    r.add_argument("--view", default=None, choices=VIEWS,
+                   help=f"view transform of PNG/MP4 (default: srgb; with --final {FinalOptions.view})")
     r.add_argument("--exposure", type=_float_in(-20, 20), default=0.0, help="exposure in stops")
-    r.add_argument("--frames", type=_frames_spec, default="all", help="'all' or START:STOP:STEP (final renders)")
-    r.add_argument("--res", type=RES, default=384, help="final renders: film width in pixels")
-    r.add_argument("--aspect", type=_aspect, default="16:9", help="final renders: " + ASPECT_HELP)
-    r.add_argument("--spectral", action="store_true", help="final render in the llvm_ad_spectral variant")
-    r.add_argument("--shutter", type=_float_in(0, 1), default=0.0,
-                   help="motion blur: open shutter as a fraction of the frame interval, e.g. 0.5 (final renders; 0: off)")
-    r.add_argument("--blur-samples", type=POSITIVE, default=8, help="time samples per frame with --shutter (final renders)")
-    r.add_argument("--env", default=None, metavar="MAP.exr",
-                   help="final renders: a lat-long HDR environment map lights the scene (default: the studio's sky)")
-    r.add_argument("--denoise", action=argparse.BooleanOptionalAction, default=True,
-                   help="final renders: Intel Open Image Denoise guided by albedo and normal (the noisy EXR is kept "
-                        "as NNNN_noisy.exr; needs the 'denoise' extra; not in --spectral)")
-    r.add_argument("--count", type=POSITIVE, default=30000, help="Gaussians of the procedural human (final renders)")
-    r.set_defaults(func=cmd_render)
+    x = r.add_argument_group("scene XML")
+    x.add_argument("--seed", type=int, default=0, help="sampler seed")
+    x.add_argument("-D", "--define", action="append", help="scene parameter NAME=VALUE ($name in the XML)")
+    f = r.add_argument_group("final renders (--final)")
+    f.add_argument("--aspect", type=_aspect, default=None, help=ASPECT_HELP.replace(" (default)", "") + " (default: 16:9)")
+    r.set_defaults(func=cmd_render, generated=add_field_options(
+        f, FinalOptions, skip=("run", "out", "spp", "view", "exposure", "aspect", "progress"), defaults=FinalOptions("")))
 
     b = sub.add_parser("bind", help="bind a canonical-pose 3DGS human PLY to a body")
     b.add_argument("input")

@@ -178,6 +178,15 @@ def _cli_type(tp):
     return None
 
 
+def shown_default(value) -> str:
+    """A default as ``--help`` shows it: none, on/off, comma-separated tuples."""
+    if value is None:
+        return "none"
+    if isinstance(value, bool):
+        return "on" if value else "off"
+    return ",".join(map(str, value)) if isinstance(value, tuple) else str(value)
+
+
 def add_field_options(parser: argparse.ArgumentParser, cls, prefix: str = "", skip: tuple[str, ...] = (),
                       defaults=None) -> list[str]:
     """One option per (nested) field of ``cls``: ``--<prefix><name>`` (underscores as hyphens),
@@ -197,8 +206,10 @@ def add_field_options(parser: argparse.ArgumentParser, cls, prefix: str = "", sk
                 added += add_field_options(parser, inner, path + ".", skip, getattr(defaults, f.name))
             continue
         default = getattr(defaults, f.name)
-        shown = ",".join(map(str, default)) if isinstance(default, tuple) else default
-        text = ((helps.get(f.name) or f.name.replace("_", " ")) + f" (default: {shown})").replace("%", "%%")
+        text = helps.get(f.name) or f.name.replace("_", " ")
+        if default is not None or "(none:" not in text:  # "(none: ...)" already says what the default does
+            text += f" (default: {shown_default(default)})"
+        text = text.replace("%", "%%")
         flag = "--" + path.replace("_", "-")
         if inner is bool:
             parser.add_argument(flag, dest=path, action=argparse.BooleanOptionalAction, default=SKIP, help=text)

@@ -304,3 +304,42 @@ def test_aspect_and_film_size():
     for bad in ("16/9", "0:1", "a:b", "100:1", ""):
         with pytest.raises(ValueError, match="--aspect"):
             parse_aspect(bad)
+
+
+def test_final_render_uses_the_runs_own_body_and_human(tmp_path, monkeypatch):
+    """A run generated with --smplx/--human-ply renders with them (its config.yaml), unless the
+    render options name others; an unreadable config.yaml is a one-line error."""
+    from mi_msdi.body.motion import Motion, save_motion
+    from mi_msdi.render import final
+
+    run = tmp_path / "run"
+    run.mkdir()
+    save_motion(Motion.rest(3), str(run / "motion.npz"))
+    (run / "config.yaml").write_text("instruction: walk\nsmplx: /models/SMPLX_NEUTRAL.npz\nhuman_ply: /data/me.ply\n")
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def fake_create(source, body, count):
+        seen.append((body, source))
+        raise Stop
+
+    monkeypatch.setattr(final, "load_body", lambda name: name)
+    monkeypatch.setattr(final.GaussianHuman, "create", fake_create)
+    for opts, want in (({}, ("/models/SMPLX_NEUTRAL.npz", "/data/me.ply")),
+                       ({"smplx": "mannequin", "human_ply": "other.ply"}, ("mannequin", "other.ply"))):
+        with pytest.raises(Stop):
+            final.render_final(final.FinalOptions(str(run), progress=False, **opts), log=lambda m: None)
+        assert seen[-1] == want
+    (run / "config.yaml").write_text("smplx: [unclosed\n")
+    with pytest.raises(ValueError, match="config.yaml: not readable as YAML"):
+        final.render_final(final.FinalOptions(str(run), progress=False), log=lambda m: None)
+    (run / "config.yaml").unlink()
+    with pytest.raises(Stop):
+        final.render_final(final.FinalOptions(str(run), progress=False), log=lambda m: None)
+    assert seen[-1] == ("mannequin", "procedural")
+    for bad, match in (({"camera": "top"}, "--camera"), ({"res": 4}, "--res"), ({"view": "log"}, "--view"),
+                       ({"frames": "1:x"}, "--frames"), ({"blur_samples": 0}, "--blur-samples")):
+        with pytest.raises(ValueError, match=match):
+            final.FinalOptions(str(run), **bad)

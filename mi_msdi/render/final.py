@@ -40,26 +40,60 @@ CHANNELS = ("R", "G", "B", "A", "depth", "matte")  # the EXRs: linear RGB, alpha
 # the human's matte (1 - the transmittance of its Gaussians: to composite it over another background)
 
 
+VIEWS = ("srgb", "filmic")
+
+
 @dataclass
 class FinalOptions:
-    run: str
-    out: str | None = None  # default: RUN/final
-    spp: int = 64
+    run: str  # the run folder, written by `mi-msdi generate`
+    out: str | None = None  # output folder (none: RUN/final)
+    spp: int = 64  # samples per pixel
     res: int = 384  # film width in pixels
     aspect: float = ASPECT  # film width / height
-    camera: str = "default"
-    view: str = "filmic"
-    exposure: float = 0.0
-    frames: str = "all"  # "all", or "start:stop:step"
-    count: int = 30000
-    human_ply: str | None = None
-    smplx: str | None = None
+    camera: str = "default"  # the 4 default views, a turntable, or a camera following the root: default, turntable or follow
+    view: str = "filmic"  # view transform of the PNGs and MP4: srgb or filmic
+    exposure: float = 0.0  # exposure in stops
+    frames: str = "all"  # 'all' or START:STOP:STEP
+    count: int = 30000  # Gaussians of the procedural human
+    human_ply: str | None = None  # a canonical-pose 3DGS human PLY (none: the run's own, from its config.yaml)
+    smplx: str | None = None  # SMPL-X model file/folder (none: the run's own, from its config.yaml)
     spectral: bool = False  # render in llvm_ad_spectral (RGB albedos upsampled to spectra)
-    shutter: float = 0.0  # motion blur: open shutter as a fraction of the frame interval (0: off)
+    shutter: float = 0.0  # motion blur: open shutter as a fraction of the frame interval, e.g. 0.5 (0: off)
     blur_samples: int = 8  # time samples per frame when shutter > 0
-    denoise: bool = True  # Intel Open Image Denoise with albedo + normal (extra "denoise"); noisy EXR kept
-    env: str | None = None  # an HDR environment map (EXR/HDR, lat-long) instead of the studio's sky
-    progress: bool = True
+    denoise: bool = True  # Intel Open Image Denoise guided by albedo and normal (extra "denoise"; not with spectral); the noisy EXR is kept as NNNN_noisy.exr
+    env: str | None = None  # a lat-long HDR environment map (EXR/HDR) lights the scene (none: the studio's sky)
+    progress: bool = True  # progress bars
+
+    def __post_init__(self):
+        parse_frames(self.frames)  # ValueError naming --frames
+        checks = [(self.camera in CAMERAS, f"--camera {self.camera!r}: expected one of {', '.join(CAMERAS)}"),
+                  (self.view in VIEWS, f"--view {self.view!r}: expected srgb or filmic"),
+                  (self.spp >= 1, f"--spp {self.spp}: expected at least 1"),
+                  (self.res >= 8, f"--res {self.res}: expected at least 8 pixels"),
+                  (self.count >= 1, f"--count {self.count}: expected at least 1 Gaussian"),
+                  (0.0 <= self.shutter <= 1.0, f"--shutter {self.shutter}: give the open shutter as a fraction of a "
+                                                "frame, 0 to 1"),
+                  (self.blur_samples >= 1, f"--blur-samples {self.blur_samples}: give at least 1"),
+                  (-20 <= self.exposure <= 20, f"--exposure {self.exposure}: expected -20 to 20 stops")]
+        for ok, message in checks:
+            if not ok:
+                raise ValueError(message)
+
+
+def run_assets(run: str) -> dict:
+    """The body and human a run was generated with (``smplx``, ``human_ply`` of its
+    ``config.yaml``; none for the embedded ones or a run without the file)."""
+    import yaml
+
+    path = os.path.join(run, "config.yaml")
+    if not os.path.isfile(path):
+        return {}
+    try:
+        with open(path) as f:
+            cfg = yaml.safe_load(f) or {}
+    except yaml.YAMLError as e:
+        raise ValueError(f"{path}: not readable as YAML ({' '.join(str(e).split())})") from None
+    return {k: cfg.get(k) for k in ("smplx", "human_ply") if isinstance(cfg, dict) and cfg.get(k)}
 
 
 def studio(asset_dir: str, center=(0.0, 0.9, 0.0), radius: float = 2.0, env: str | None = None) -> dict:
@@ -188,16 +222,13 @@ def _render_final(o: FinalOptions, log=print) -> str:
     if not os.path.isfile(motion_path):
         raise FileNotFoundError(f"{o.run}: no motion.npz; give a folder written by `mi-msdi generate`")
     motion = load_motion(motion_path)
-    body = load_body(o.smplx or "mannequin")
-    human = GaussianHuman.create(o.human_ply or "procedural", body, count=o.count)
+    own = run_assets(o.run)
+    body = load_body(o.smplx or own.get("smplx") or "mannequin")
+    human = GaussianHuman.create(o.human_ply or own.get("human_ply") or "procedural", body, count=o.count)
     frames = _frames(o.frames, len(motion))
     step = parse_frames(o.frames).step or 1  # the video plays at the motion's speed
     if not frames:
         raise ValueError(f"--frames {o.frames!r} selects no frame of the {len(motion)}")
-    if not 0.0 <= o.shutter <= 1.0:
-        raise ValueError(f"--shutter {o.shutter}: give the open shutter as a fraction of a frame, 0 to 1")
-    if o.blur_samples < 1:
-        raise ValueError(f"--blur-samples {o.blur_samples}: give at least 1")
     n_time = o.blur_samples if o.shutter > 0 else 1
     offsets = o.shutter * ((torch.arange(n_time, dtype=torch.float32) + 0.5) / n_time - 0.5) if n_time > 1 \
         else torch.zeros(1)
