@@ -358,19 +358,16 @@ def cmd_batch(args) -> int:
 
 
 def cmd_eval(args) -> int:
-    from .pipeline.generate import GenerateOptions
-    from .optimise.msdi import MSDIConfig
-
     if args.suite:
-        from .pipeline.suite import run_suite
+        from .pipeline.suite import SuiteOptions, run_suite
 
-        base = GenerateOptions("", res=args.res, aspect=args.aspect, spp=1, count=args.count, render_every=args.render_every,
-                               msdi=MSDIConfig(iterations=args.iterations), prior=args.prior,
-                               text_encoder=args.text_encoder, humanml3d_stats=args.humanml3d_stats,
-                               vposer=args.vposer, progress=not args.quiet)
+        so = _from_options(SuiteOptions, args)
+        extra = {"aspect": args.aspect} if args.aspect is not None else {}
+        base = so.base(prior=args.prior, text_encoder=args.text_encoder, humanml3d_stats=args.humanml3d_stats,
+                       vposer=args.vposer, progress=not args.quiet, **extra)
         _require_ray()
-        run_suite(args.out, base, workers=args.workers, address=args.address)
-        print(f"eval: wrote {args.out}/suite.md, suite.csv, suite.png")
+        run_suite(so.out, base, workers=so.workers, address=so.address)
+        print(f"eval: wrote {so.out}/suite.md, suite.csv, suite.png")
         return 0
     if not args.run or not os.path.isdir(args.run):
         raise CLIError("give a run folder written by `mi-msdi generate`, or --suite")
@@ -588,7 +585,6 @@ def build_parser() -> argparse.ArgumentParser:
 
     d = sub.add_parser("demo", help="render the embedded Gaussian human and a table (4 views)")
     d.add_argument("--quiet", action="store_true", help="no progress output")
-    from .config import add_field_options
     from .pipeline.demo import DemoOptions
 
     d.set_defaults(func=cmd_demo, generated=add_field_options(d, DemoOptions))
@@ -617,7 +613,10 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("input")
     b.add_argument("--out", required=True, help="the bound PLY to write (required)")
     b.add_argument("--body", default="mannequin", help="'mannequin' or an SMPL-X model file/folder")
-    b.add_argument("--max-distance", type=_float_in(0, 10, low_open=True), default=0.1, help="Gaussians farther than this from the body (m) are dropped")
+    from .assets.binding import MAX_DISTANCE
+
+    b.add_argument("--max-distance", type=_float_in(0, 10, low_open=True), default=MAX_DISTANCE,
+                   help="Gaussians farther than this from the body (m) are dropped")
     b.set_defaults(func=cmd_bind)
 
     g = sub.add_parser("generate", help="the main job: text + object -> optimised motion + 4-view renders",
@@ -643,20 +642,16 @@ def build_parser() -> argparse.ArgumentParser:
     bt.set_defaults(func=cmd_batch)
 
     ev = sub.add_parser("eval", help="metrics of a run folder, or the ten-prompt suite with ablations")
-    ev.add_argument("run", nargs="?")
+    ev.add_argument("run", nargs="?", help="a run folder written by `mi-msdi generate` (default: none; give --suite)")
     ev.add_argument("--suite", action="store_true", help="run the ten-prompt suite with its ablations instead of reading one run")
-    ev.add_argument("--out", default="out/suite", help="output folder of the suite")
-    ev.add_argument("--iterations", type=COUNT, default=100, help="MSDI iterations per suite run")
-    ev.add_argument("--res", type=RES, default=128, help="preview film width of the suite runs")
-    ev.add_argument("--aspect", type=_aspect, default="16:9", help=ASPECT_HELP)
-    ev.add_argument("--workers", type=POSITIVE, default=None, help="suite: Ray workers (none: one per CPU)")
-    ev.add_argument("--address", default=None, metavar="auto|ray://HOST:PORT",
-                    help="suite: a running Ray cluster (none: start Ray on this machine)")
     ev.add_argument("--quiet", action="store_true", help="no progress output")
-    ev.add_argument("--count", type=POSITIVE, default=10000, help="Gaussians of the procedural human")
-    ev.add_argument("--render-every", type=POSITIVE, default=2, help="render every k-th frame for the previews")
-    _prior_arguments(ev)
-    ev.set_defaults(func=cmd_eval)
+    from .pipeline.suite import SuiteOptions
+
+    su = ev.add_argument_group("suite (--suite)")
+    su.add_argument("--aspect", type=_aspect, default=None, help=ASPECT_HELP.replace(" (default)", "") +
+                    " (default: generate's)")
+    _prior_arguments(su)
+    ev.set_defaults(func=cmd_eval, generated=add_field_options(su, SuiteOptions))
 
     pl = sub.add_parser("plan", help="plan a root trajectory for an instruction (JSON + top-down PNG)")
     pl.add_argument("instruction")
@@ -674,7 +669,6 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("build-corpus", help="build the prior's training corpus (needs the 'corpus' extra)")
     c.add_argument("--out", default="data/corpus.npz", help="the corpus file to write")
     c.add_argument("--cache", default="data/cache", help="download/extract cache (sdists, clips)")
-    from .config import add_field_options
     from .corpus.build import CorpusOptions
 
     c.set_defaults(func=cmd_build_corpus, generated=add_field_options(c.add_argument_group("corpus settings"),

@@ -48,3 +48,27 @@ def test_generate_help_lists_every_setting():
         "instruction", "seed", "msdi.seed", "llm"} | dests
     unreachable = [p for p in paths(GenerateOptions) if p not in reach]
     assert not unreachable, unreachable
+
+
+def test_suite_and_final_render_options_come_from_their_dataclasses():
+    """`eval --suite` and `render --final` options are the fields of SuiteOptions/FinalOptions
+    (defaults once); what is typed reaches the runs' GenerateOptions / the render options."""
+    from mi_msdi.cli import _from_options
+    from mi_msdi.pipeline.suite import SuiteOptions
+    from mi_msdi.render.final import FinalOptions
+
+    p = build_parser()
+    args = p.parse_args(["eval", "--suite", "--res", "64", "--iterations", "7", "--workers", "2"])
+    so = _from_options(SuiteOptions, args)
+    assert (so.res, so.iterations, so.workers, so.count) == (64, 7, 2, SuiteOptions.count)
+    base = so.base(prior="p.pt")
+    assert (base.res, base.msdi.iterations, base.count, base.render_every, base.prior) == (64, 7, 10000, 2, "p.pt")
+    args = p.parse_args(["render", "RUN", "--final", "--camera", "follow", "--no-denoise", "--shutter", "0.5"])
+    from mi_msdi.config import given, with_changes
+
+    o = with_changes(FinalOptions("RUN"), given(args, args.generated))
+    assert (o.camera, o.denoise, o.shutter, o.res) == ("follow", False, 0.5, FinalOptions.res)
+    import pytest
+
+    with pytest.raises(ValueError, match="--workers 0"):
+        SuiteOptions(workers=0)

@@ -127,8 +127,11 @@ class BindReport:
     max_distance: float  # of the kept Gaussians
 
 
+MAX_DISTANCE = 0.1  # m: Gaussians farther than this from the body surface are culled
+
+
 def bind(cloud: GaussianCloud, rest_verts: torch.Tensor, faces: torch.Tensor,
-         max_distance: float = 0.1, verbose: bool = True) -> tuple[GaussianCloud, Binding, BindReport]:
+         max_distance: float = MAX_DISTANCE, verbose: bool = True) -> tuple[GaussianCloud, Binding, BindReport]:
     """Bind a canonical-pose cloud to the rest mesh (V,3). Gaussians farther than
     ``max_distance`` metres from the surface are culled and counted. Returns the kept cloud
     (with the binding in its ``extras``), the binding and a report."""

@@ -9,7 +9,7 @@ import csv
 import io
 import json
 import os
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -35,6 +35,38 @@ METRICS = ["planted", "steps_per_s", "skating_omnicontrol", "foot_skating", "hea
            "pose_variation", "trajectory_error", "seconds"]
 CONTACT = ["feet_above_support", "pelvis_above_seat", "seat_gap"]  # only for the prompts with such a contact
 COMPARE = {"skating_omnicontrol": "lower", "planted": "higher", "object_penetration_max": "lower"}
+
+
+@dataclass
+class SuiteOptions:
+    """The suite's settings (``mi-msdi eval --suite``): cheaper runs than ``generate``'s defaults."""
+
+    out: str = "out/suite"  # output folder: one run per prompt and variant, suite.md, suite.csv, suite.png
+    iterations: int = 100  # MSDI iterations per run
+    res: int = 128  # preview film width of the runs in pixels
+    count: int = 10000  # Gaussians of the procedural human
+    render_every: int = 2  # render every k-th frame for the previews
+    workers: int | None = None  # Ray workers (none: one per CPU)
+    address: str | None = None  # a running Ray cluster, auto or ray://HOST:PORT (none: start Ray on this machine)
+
+    def __post_init__(self):
+        checks = [(self.iterations >= 0, f"--iterations {self.iterations}: expected >= 0"),
+                  (self.res >= 8, f"--res {self.res}: expected at least 8 pixels"),
+                  (self.count >= 1, f"--count {self.count}: expected at least 1 Gaussian"),
+                  (self.render_every >= 1, f"--render-every {self.render_every}: expected >= 1"),
+                  (self.workers is None or self.workers >= 1, f"--workers {self.workers}: expected >= 1")]
+        for ok, message in checks:
+            if not ok:
+                raise ValueError(f"eval --suite: {message}")
+
+    def base(self, **generate):
+        """The :class:`~mi_msdi.pipeline.generate.GenerateOptions` template of every run
+        (``generate``: further fields, e.g. the prior)."""
+        from ..optimise.msdi import MSDIConfig
+        from .generate import GenerateOptions
+
+        return GenerateOptions("", res=self.res, spp=1, count=self.count, render_every=self.render_every,
+                               msdi=MSDIConfig(iterations=self.iterations), **generate)
 
 
 def suite_jobs(out: str, base, prompts=PROMPTS, variants=VARIANTS) -> list:
