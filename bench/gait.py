@@ -1,6 +1,6 @@
 """Gait of the shipped prior, side by side in one process: what "Motion that walks" targets.
 
-    .venv/bin/python bench/gait.py [--samples 100] [--frames 120] [--prior PATH]
+    .venv/bin/python bench/gait.py [--samples 100] [--frames 120] [--prior PATH [--prior PATH2 ...]]
 
 1. ``--samples`` unconstrained samples of "a person walks forward": planted-foot fraction,
    steps per second and median speed (median over samples and the share of samples with frozen
@@ -11,7 +11,8 @@
 3. The same lines with a footstep plan as well (:mod:`mi_msdi.planning.footsteps`; the feet's
    feature channels inpainted while sampling, what ``mi-msdi generate`` does): the sampled motion
    as decoded (no foot-lock pass), and after the footstep-following pass.
-The corpus's own walking segments go through the measurements of 1., for reference.
+The corpus's own walking segments go through the measurements of 1., for reference. With several
+``--prior``, every table has a row per prior (same seeds, same process).
 Prints markdown tables; paste them into bench/RESULTS.md with the command.
 """
 
@@ -40,6 +41,9 @@ from mi_msdi.prior.load import load_prior  # noqa: E402
 from mi_msdi.prior.prior import RootControl, line_path  # noqa: E402
 
 
+SPEEDS = (0.6, 0.9, 1.2, 1.5)  # m/s of the straight lines
+
+
 def table(rows: list[dict], cols: list[str]) -> str:
     out = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for r in rows:
@@ -54,69 +58,43 @@ def summarise(figs: list[dict]) -> dict:
             "frozen": float(np.mean([f["frozen_legs"] for f in figs]))}
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--samples", type=int, default=100)
-    ap.add_argument("--frames", type=int, default=120)
-    ap.add_argument("--steps", type=int, default=50)
-    ap.add_argument("--prior", default=None, help="mi_msdi checkpoint or official MDM model*.pt (args.json beside)")
-    ap.add_argument("--text-encoder", default=None, help="clip:PATH for official MDM")
-    ap.add_argument("--humanml3d-stats", default=None, help="folder with Mean.npy/Std.npy for official MDM")
-    ap.add_argument("--corpus", default=os.path.join(ROOT, "data", "corpus.npz"))
-    args = ap.parse_args(argv)
-    torch.set_num_threads(2)
-    body = MannequinBody()
-    prior = load_prior(args.prior, args.text_encoder, args.humanml3d_stats)
+def figures(Xs, body, lock: bool = False) -> list[dict]:
+    out = []
+    for X in Xs:
+        if lock:
+            with torch.no_grad():
+                c = hml.motion_to_features(X, body)[:, hml.CONTACTS][:, [0, 2]] > 0.5
+            X = foot_lock(X, body, c)
+        out.append(gait_figures(X, body))
+    return out
+
+
+def measure(prior, body, args) -> dict[str, list[dict]]:
+    """The three measurements of the module docstring for one prior: rows per table."""
     k = prior.skeleton_scale(body)  # plans are scaled to the prior's skeleton (1 for ours)
-    t0 = time.time()
 
     def motions(f):
         return [prior.decode(fi, body, fit_iters=60) for fi in f]
 
-    def figures(Xs, lock=False):
-        out = []
-        for X in Xs:
-            if lock:
-                with torch.no_grad():
-                    c = hml.motion_to_features(X, body)[:, hml.CONTACTS][:, [0, 2]] > 0.5
-                X = foot_lock(X, body, c)
-            out.append(gait_figures(X, body))
-        return out
-
     # 1. unconstrained
-    rows = []
-    f = torch.cat([prior.sample_features("a person walks forward", args.frames, n=min(25, args.samples - k),
-                                         steps=args.steps, seed=k)
-                   for k in range(0, args.samples, 25)])
-    rows.append({"what": f"{args.samples} samples, 'a person walks forward', {args.frames} frames",
-                 **summarise(figures(motions(f)))})
-    if os.path.isfile(args.corpus):
-        d = np.load(args.corpus)
-        texts, lengths = d["texts"], d["lengths"]  # an npz decompresses an array at every access
-        walk = [i for i, t in enumerate(texts) if t.startswith("a person walks forward") and lengths[i] >= 80][:100]
-        X_all = d["X"]
-        Xs = [torch.from_numpy(X_all[i][: lengths[i]]) for i in walk]
-        rows.append({"what": f"corpus: {len(Xs)} 'walks forward' segments", **summarise(figures(Xs))})
-    print("## Unconstrained walking\n")
-    print(table(rows, ["what", "planted", "steps/s", "speed m/s", "skating (OmniControl)", "frozen"]))
-
+    f = torch.cat([prior.sample_features("a person walks forward", args.frames, n=min(25, args.samples - s),
+                                         steps=args.steps, seed=s)
+                   for s in range(0, args.samples, 25)])
+    free = [{"what": f"{args.samples} samples, 'a person walks forward', {args.frames} frames",
+             **summarise(figures(motions(f), body))}]
     # 2. root imposed on straight lines
-    rows = []
-    for speed in (0.6, 0.9, 1.2, 1.5):
+    root = []
+    for speed in SPEEDS:
         ctrl = RootControl.line(args.frames, speed).scaled(k)
         f = prior.sample_features("a person walks forward", args.frames, n=8, steps=args.steps, control=ctrl, seed=1)
         Xs = motions(f)
-        raw, locked = summarise(figures(Xs)), summarise(figures(Xs, lock=True))
-        rows.append({"speed m/s": speed, "steps/s": raw["steps/s"], "planted": raw["planted"],
+        raw, locked = summarise(figures(Xs, body)), summarise(figures(Xs, body, lock=True))
+        root.append({"speed m/s": speed, "steps/s": raw["steps/s"], "planted": raw["planted"],
                      "skating raw": raw["skating (OmniControl)"], "skating locked": locked["skating (OmniControl)"],
                      "planted locked": locked["planted"], "measured speed": raw["speed m/s"]})
-    print("\n## Root imposed on a straight line (8 samples per speed)\n")
-    print(table(rows, ["speed m/s", "measured speed", "steps/s", "planted", "skating raw", "skating locked",
-                       "planted locked"]))
-
     # 3. root and footsteps imposed
-    rows = []
-    for speed in (0.6, 0.9, 1.2, 1.5):
+    feet = []
+    for speed in SPEEDS:
         pelvis, heading = line_path(args.frames, speed)
         fs = plan_footsteps(pelvis, heading, FPS, footstep_options(body))
         f = prior.sample_features("a person walks forward", args.frames, n=8, steps=args.steps, seed=1,
@@ -124,15 +102,52 @@ def main(argv=None) -> int:
                                   joints=feet_control(fs, pelvis, heading).scaled(k))
         Xs = motions(f)
         plan = [torch.as_tensor(a) for a in (fs.ankle, fs.toe, fs.weight)]
-        raw = summarise(figures(Xs))
+        raw = summarise(figures(Xs, body))
         fol = summarise([gait_figures(follow_footsteps(X, body, *plan), body) for X in Xs])
-        rows.append({"speed m/s": speed, "plan steps/s (clip)": fs.steps_per_second(FPS), "steps/s": raw["steps/s"],
+        feet.append({"speed m/s": speed, "plan steps/s (clip)": fs.steps_per_second(FPS), "steps/s": raw["steps/s"],
                      "planted": raw["planted"], "skating raw": raw["skating (OmniControl)"],
                      "planted followed": fol["planted"], "skating followed": fol["skating (OmniControl)"]})
+    return {"unconstrained": free, "root": root, "footsteps": feet}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--samples", type=int, default=100)
+    ap.add_argument("--frames", type=int, default=120)
+    ap.add_argument("--steps", type=int, default=50)
+    ap.add_argument("--prior", action="append", default=None,
+                    help="mi_msdi checkpoint or official MDM model*.pt (args.json beside); repeatable (default: shipped)")
+    ap.add_argument("--text-encoder", default=None, help="clip:PATH for official MDM")
+    ap.add_argument("--humanml3d-stats", default=None, help="folder with Mean.npy/Std.npy for official MDM")
+    ap.add_argument("--corpus", default=os.path.join(ROOT, "data", "corpus.npz"))
+    args = ap.parse_args(argv)
+    torch.set_num_threads(2)
+    body = MannequinBody()
+    t0 = time.time()
+    tables = {"unconstrained": [], "root": [], "footsteps": []}
+    for path in args.prior or [None]:
+        prior = load_prior(path, args.text_encoder, args.humanml3d_stats)
+        name = os.path.relpath(path) if path else "shipped"
+        for key, rows in measure(prior, body, args).items():
+            tables[key] += [{"prior": name, **r} for r in rows]
+    if os.path.isfile(args.corpus):
+        d = np.load(args.corpus)
+        texts, lengths = d["texts"], d["lengths"]  # an npz decompresses an array at every access
+        walk = [i for i, t in enumerate(texts) if "a person walks forward" in t.split("|") and lengths[i] >= 80][:100]
+        X_all = d["X"]
+        Xs = [torch.from_numpy(X_all[i][: lengths[i]]) for i in walk]
+        tables["unconstrained"].append({"prior": "-", "what": f"corpus: {len(Xs)} segments captioned 'a person walks forward'",
+                                        **summarise(figures(Xs, body))})
+    print("## Unconstrained walking\n")
+    print(table(tables["unconstrained"], ["prior", "what", "planted", "steps/s", "speed m/s", "skating (OmniControl)",
+                                          "frozen"]))
+    print("\n## Root imposed on a straight line (8 samples per speed)\n")
+    print(table(tables["root"], ["prior", "speed m/s", "measured speed", "steps/s", "planted", "skating raw",
+                                 "skating locked", "planted locked"]))
     print("\n## Root and footsteps imposed on a straight line (8 samples per speed)\n")
-    print(table(rows, ["speed m/s", "plan steps/s (clip)", "steps/s", "planted", "skating raw", "planted followed",
-                       "skating followed"]))
-    print(f"\n({time.time() - t0:.0f} s, prior {prior.info.get('steps', '?')} steps, {torch.get_num_threads()} threads)")
+    print(table(tables["footsteps"], ["prior", "speed m/s", "plan steps/s (clip)", "steps/s", "planted", "skating raw",
+                                      "planted followed", "skating followed"]))
+    print(f"\n({time.time() - t0:.0f} s, {torch.get_num_threads()} threads)")
     return 0
 
 
