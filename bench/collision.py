@@ -8,6 +8,9 @@
 2. On the object points of that iteration: the nearest-neighbour queries unbounded and within
    ``reach``, the pairs found, and the loss they carry (how much of it comes from points far from
    the body).
+3. The whole run with either collision term (``MSDIConfig.collision``: eq. 10's object points, or
+   the body's points against the chair's signed distance grid): MSDI iterations per second, the
+   deepest body vertex inside the chair and how the pelvis sits above the seat.
 Prints markdown tables; paste them into bench/RESULTS.md with the command.
 """
 
@@ -115,7 +118,41 @@ def main() -> int:
         s = (hnn[frame[ok], near[ok]] * (hpn[frame[ok], near[ok]] - obj[k[ok]])).sum(-1)
         pen = np.clip(s, -margin, None) + margin
         print(f"| {reach:g} | {el * 1e3:.0f} | {int(ok.sum())} | {pen.sum():.2f} | {int(np.count_nonzero(pen))} |")
+    whole_runs()
     return 0
+
+
+def whole_runs(iterations: int = 60) -> None:
+    import json
+
+    from mi_msdi.optimise.msdi import MSDIConfig, MSDIOptimizer
+    from mi_msdi.pipeline.generate import GenerateOptions, generate
+
+    print(f"\n## generate \"sit on the chair\", {iterations} MSDI iterations, by collision term\n")
+    print("| collision | MSDI it/s | deepest body vertex in the chair cm | pelvis above seat cm | collision loss |")
+    print("|---|---|---|---|---|")
+    real = MSDIOptimizer.run
+    for mode in ("points", "sdf"):
+        spent = []
+
+        def timed_run(self, *a, **kw):
+            t = time.perf_counter()
+            out = real(self, *a, **kw)
+            spent.append(time.perf_counter() - t)
+            return out
+
+        MSDIOptimizer.run = timed_run
+        try:
+            with tempfile.TemporaryDirectory() as out:
+                o = GenerateOptions("sit on the chair", out=os.path.join(out, mode), res=32, spp=1, count=1000,
+                                    render_every=1000, progress=False, msdi=MSDIConfig(iterations=iterations, collision=mode))
+                generate(o, log=lambda m: None)
+                m = json.load(open(os.path.join(out, mode, "metrics.json")))
+                hist = json.load(open(os.path.join(out, mode, "history.json")))
+        finally:
+            MSDIOptimizer.run = real
+        print(f"| {mode} | {iterations / spent[0]:.1f} | {100 * m['object_penetration_max']:.2f} | "
+              f"{100 * m.get('pelvis_above_seat', float('nan')):.1f} | {hist[-1].get('collision', float('nan')):.3g} |")
 
 
 if __name__ == "__main__":

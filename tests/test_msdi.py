@@ -66,8 +66,8 @@ def _through_box(mannequin, frames=40):
     return X0, traj, box
 
 
-@pytest.mark.parametrize("collision", [True, False])
-def test_collision_term_removes_penetration(mannequin, collision):
+@pytest.mark.parametrize("collision,mode", [(True, "points"), (True, "sdf"), (False, "points")])
+def test_collision_term_removes_penetration(mannequin, collision, mode):
     from mi_msdi.metrics.evaluate import penetration
 
     X0, traj, box = _through_box(mannequin)
@@ -75,7 +75,7 @@ def test_collision_term_removes_penetration(mannequin, collision):
     assert before > 0.05
     weights = MSDIWeights(lambda_traj=0.02, lambda_traj_end=1.0, lambda_smooth=10.0, lambda_collision=100.0)
     cfg = MSDIConfig(iterations=120, lr=0.02, weights=weights.without("contacts", *([] if collision else ["collision"])),
-                     human_points=2500)
+                     human_points=2500, collision=mode)
     X, hist = MSDIOptimizer(MSDIProblem(mannequin, "a person walks forward", traj, [box], prior=None), cfg).run(
         X0, progress=False)
     after, frac = penetration(X, mannequin, [box])
@@ -180,3 +180,35 @@ def test_collision_reach_drops_only_points_far_from_the_body():
         count += int(keep.sum())
     assert 0 < info["points"] == count < L.collision_loss(h, n, o, *box, margin=0.05)[1]["points"]
     assert loss.item() == pytest.approx(ref, rel=1e-12)
+
+
+def test_signed_distance_grid_agrees_with_libigl_and_differentiates_like_finite_differences():
+    """The grid of a procedural chair (overlapping boxes) reads back libigl's winding-number signed
+    distance within half the spacing; inside a leg and the seat is negative; d/dpoint of the hinge loss
+    is the finite difference of the interpolated field."""
+    import igl
+
+    chair = procedural_object("chair", position=(0.0, 0.0, 0.0))
+    V, Fc = np.asarray(chair.mesh.vertices), np.asarray(chair.mesh.faces, np.int64)
+    grid = L.SignedDistanceGrid.of_mesh(V, Fc, spacing=0.01, pad=0.1)
+    lo, hi = V.min(0), V.max(0)
+    P = np.random.default_rng(0).uniform(lo - 0.08, hi + 0.08, (4000, 3))
+    ref = igl.signed_distance(P, V, Fc, sign_type=igl.SIGNED_DISTANCE_TYPE_FAST_WINDING_NUMBER)[0]
+    got = grid(torch.from_numpy(P)).numpy()
+    err = np.abs(got - ref)  # trilinear interpolation is exact on flat parts, off by < spacing/2 at edges
+    assert err.max() <= 0.005 and np.median(err) <= 1e-4, (err.max(), np.median(err))
+    seat = chair.support_height()
+    centre = (lo + hi) / 2
+    inside = torch.tensor([[centre[0], seat - 0.01, centre[2]]], dtype=torch.float64)  # just under the seat top
+    assert float(grid(inside)) < 0 and float(grid(inside + torch.tensor([0.0, 0.05, 0.0], dtype=torch.float64))) > 0
+    x = torch.from_numpy(P[:50].copy()).requires_grad_(True)
+    f = lambda y: L.sdf_collision_loss(y, grid, margin=0.05)[0]  # noqa: E731
+    f(x).backward()
+    eps = 1e-5
+    for i, c in [(0, 0), (3, 1), (7, 2), (11, 1), (20, 0)]:
+        e = torch.zeros_like(x)
+        e[i, c] = eps
+        fd = (f(x.detach() + e) - f(x.detach() - e)) / (2 * eps)
+        assert float(x.grad[i, c]) == pytest.approx(float(fd), abs=1e-4)
+    loss, info = L.sdf_collision_loss(torch.from_numpy(P), grid, margin=0.0)
+    assert info["points"] == int((got < 0).sum()) and info["depth"] == pytest.approx(float(-got.min()))

@@ -100,6 +100,54 @@ def collision_loss(human_pts: torch.Tensor, human_normals: torch.Tensor, obj_pts
     return pen.sum(), {"points": int(len(k)), "depth": float(s.detach().clamp(min=0).max())}
 
 
+class SignedDistanceGrid:
+    """An object's signed distance (m; < 0 inside) sampled once on a regular grid over its box
+    grown by ``pad``, read back by trilinear interpolation (``grid_sample``): differentiable in the
+    query points and one vectorised lookup for every frame and point. Beyond the grid a point is
+    at least ``pad`` from the object and reads the border value (> 0: outside).
+
+    Built from a triangle mesh with libigl's winding-number signed distance, so a mesh made of
+    overlapping closed parts (our procedural furniture) is inside wherever any part is."""
+
+    def __init__(self, values: np.ndarray, origin: np.ndarray, spacing: float):
+        self.values = torch.as_tensor(values, dtype=torch.float32)  # (X,Y,Z)
+        self.origin = torch.as_tensor(np.asarray(origin), dtype=torch.float32)  # (3,) the grid's first corner
+        self.spacing = float(spacing)
+        self.extent = self.spacing * (torch.tensor(self.values.shape, dtype=torch.float32) - 1)
+        self._volume = self.values.permute(2, 1, 0)[None, None].contiguous()  # (1,1,Z,Y,X): grid_sample's layout
+
+    @classmethod
+    def of_mesh(cls, vertices: np.ndarray, faces: np.ndarray, spacing: float = 0.01,
+                pad: float = 0.1) -> "SignedDistanceGrid":
+        import igl
+
+        V, Fc = np.asarray(vertices, np.float64), np.asarray(faces, np.int64)
+        lo, hi = V.min(0) - pad, V.max(0) + pad
+        n = np.maximum(np.ceil((hi - lo) / spacing).astype(int) + 1, 2)
+        axes = [lo[i] + spacing * np.arange(n[i]) for i in range(3)]
+        P = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+        d = igl.signed_distance(P, V, Fc, sign_type=igl.SIGNED_DISTANCE_TYPE_FAST_WINDING_NUMBER)[0]
+        return cls(d.reshape(n).astype(np.float32), lo, spacing)
+
+    def __call__(self, points: torch.Tensor) -> torch.Tensor:
+        """Signed distance (...) at ``points`` (...,3)."""
+        u = (points - self.origin.to(points.dtype)) / self.extent.to(points.dtype) * 2 - 1  # [-1,1] on the grid
+        g = u.reshape(1, 1, 1, -1, 3)  # grid_sample takes (x, y, z) = our (X, Y, Z) indices
+        d = torch.nn.functional.grid_sample(self._volume.to(points.dtype), g, mode="bilinear",
+                                            padding_mode="border", align_corners=True)
+        return d.reshape(points.shape[:-1])
+
+
+def sdf_collision_loss(points: torch.Tensor, sdf: SignedDistanceGrid, margin: float = 0.01) -> tuple[torch.Tensor, dict]:
+    """Body points (F,M,3) inside an object or closer than ``margin`` to it: Σ max(margin − d, 0)
+    over the signed distances d of the object's :class:`SignedDistanceGrid` (the same hinge as
+    eq. 10 with the roles swapped: the body's points against the object's inside). Returns the
+    sum and {"points": the points within the margin, "depth": the deepest −d}."""
+    d = sdf(points)
+    pen = torch.clamp(margin - d, min=0)
+    return pen.sum(), {"points": int((pen > 0).sum()), "depth": float((-d.detach()).clamp(min=0).max()) if d.numel() else 0.0}
+
+
 def foot_contact_loss(J: torch.Tensor, height: torch.Tensor, active: torch.Tensor, rest_foot: float) -> torch.Tensor:
     """Feet on a support of height ``height`` (N,) where ``active`` (N,): the lower foot joint sits
     at its rest height above the support (no floating, no sinking)."""

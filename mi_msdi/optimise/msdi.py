@@ -7,7 +7,10 @@ MSDS runs on the HumanML3D-layout features of a crop of X (one autodiff graph: X
 features -> prior). The skate term is weighted by the foot-contact channels of the prior's x̂0
 (a running estimate per frame) or, with a footstep plan, by its stance phases, in which case the
 steps term holds the ankles and toes on the planned footsteps; the heading term aligns the
-body's facing with the plan's; prescribed pelvis heights are held ``traj_height`` times harder
+body's facing with the plan's; the collision term reads, for mesh objects, the body's points
+against the object's signed distance grid (``collision = "sdf"``, one vectorised lookup for every
+frame; the paper's eq. 10 on object points and the body's normals is ``"points"`` and stays the
+term for 3DGS objects, which have no inside); prescribed pelvis heights are held ``traj_height`` times harder
 than the horizontal path; and where the plan prescribes the pelvis height (jumps, steps,
 sitting) MSDS does not act on the root height (nor on the joint heights while the feet stand on
 an object). Every
@@ -50,7 +53,7 @@ class MSDIWeights:
     lambda_traj_end: float = 10.0  # eq. 8's λ_end: the first and the last frame
     lambda_traj_height: float = 100.0  # the pelvis height where the plan prescribes it (jumps, steps, sitting)
     lambda_smooth: float = 100.0  # jerk of the root and the joints (eq. 9)
-    lambda_collision: float = 10.0  # object points inside the body (eq. 10)
+    lambda_collision: float = 10.0  # body and objects interpenetrating (eq. 10, or the signed distance: MSDIConfig.collision)
     lambda_feet: float = 5.0  # feet on the support under them (no floating, no sinking)
     lambda_skate: float = 500.0  # planted feet do not slide (weighted by the prior's contact channels)
     lambda_heading: float = 2.0  # the body faces where the plan says
@@ -85,6 +88,8 @@ class MSDIConfig:
     seed: int = 0  # random crops and MSDS noise
     human_points: int = 3000  # vertex subset for the collision test
     collision_reach: float = 0.2  # object points farther (m) from every body point are outside it (eq. 10 skips them)
+    collision: str = "sdf"  # "sdf": the body's points vs a mesh object's signed distance grid (3DGS objects: points); "points": eq. 10 as in the paper (object surface points vs the body's normals), bench/collision.py
+    sdf_spacing: float = 0.01  # m between the samples of the signed distance grid ("sdf")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -99,6 +104,10 @@ class MSDIConfig:
             raise ValueError(f"lr = {self.lr!r}: expected a finite learning rate > 0, e.g. 0.005")
         if not (math.isfinite(self.grad_clip) and self.grad_clip > 0):
             raise ValueError(f"grad_clip = {self.grad_clip!r}: expected a finite value > 0")
+        if self.collision not in ("points", "sdf"):
+            raise ValueError(f"collision = {self.collision!r}: expected points (eq. 10) or sdf")
+        if not (math.isfinite(self.sdf_spacing) and 0.001 <= self.sdf_spacing <= 0.1):
+            raise ValueError(f"sdf_spacing = {self.sdf_spacing!r}: expected 0.001 to 0.1 m, e.g. 0.01")
         if self.checkpoint_every < 1:
             raise ValueError(f"checkpoint_every = {self.checkpoint_every}: expected >= 1")
         for k, v in asdict(self.weights).items():
@@ -145,6 +154,9 @@ class MSDIOptimizer:
                 pts = pts[~touch]
             self.obj_pts.append(pts)
         self.obj_box = [o.aabb for o in problem.objects]
+        self.obj_sdf = [L.SignedDistanceGrid.of_mesh(o.mesh.vertices, o.mesh.faces, self.cfg.sdf_spacing)
+                        if self.cfg.collision == "sdf" and o.mesh is not None and self.cfg.weights.lambda_collision > 0
+                        else None for o in problem.objects]
         self.msds = MSDS(problem.prior, self.cfg.msds, body) if (problem.prior is not None and self.cfg.weights.lambda_msds > 0) \
             else None
         if self.msds is not None:
@@ -238,13 +250,17 @@ class MSDIOptimizer:
             with torch.no_grad():
                 lo = J.min(1).values - 0.25
                 hi = J.max(1).values + 0.25
-            for k, (pts, (omin, omax)) in enumerate(zip(self.obj_pts, self.obj_box)):
+            for o, pts, (omin, omax), sdf in zip(self.p.objects, self.obj_pts, self.obj_box, self.obj_sdf):
                 frames = torch.nonzero(((lo < torch.tensor(omax, dtype=lo.dtype)) &
                                         (hi > torch.tensor(omin, dtype=hi.dtype))).all(1)).flatten()
                 if len(frames) == 0:
                     continue
                 hp, hn = body.surface_points(*(a[frames] for a in inputs), self.vidx)
-                total = total + L.collision_loss(hp, hn, pts, omin, omax, cfg.margin, cfg.collision_reach)[0]
+                if sdf is not None:  # touching the support (the seat, the top) is the point: no margin there
+                    margin = 0.0 if o.name in self.supports else cfg.margin
+                    total = total + L.sdf_collision_loss(hp, sdf, margin)[0]
+                else:
+                    total = total + L.collision_loss(hp, hn, pts, omin, omax, cfg.margin, cfg.collision_reach)[0]
             out["collision"] = W.lambda_collision * total
         h, active = self.support
         if W.lambda_feet > 0:
