@@ -50,7 +50,7 @@ DEEPMIMIC_LABELS = {
     "dance_b": ["a person dances energetically", "someone dances in place"],
     "getup_facedown": ["a person gets up from lying face down", "someone stands up from the floor"],
     "getup_faceup": ["a person gets up from lying on the back", "someone rises from the ground"],
-    "0walk_forward": ["a person walks forward", "someone walks ahead"],
+    "0walk_forward": ["a person walks forward", "someone walks ahead slowly"],
     "turn_left0": ["a person walks and turns left", "someone turns to the left while walking"],
     "turn_left1": ["a person turns left", "someone walks in a left curve"],
     "turn_right0": ["a person walks and turns right", "someone turns to the right while walking"],
@@ -178,15 +178,10 @@ def airborne_frames(X: torch.Tensor, body: BodyModel, clearance: float = 0.08, w
     return best
 
 
-SLOW_WALK = 0.8  # m/s: slower walks are captioned "slowly" only (adults' comfortable pace is 1.1-1.5 m/s)
-FAST_WALK = 1.6  # m/s: faster walks also get "fast"
-
-
 def describe(X: torch.Tensor, body: BodyModel, stand_height: float) -> list[str]:
-    """Texts for a window from what the root and feet do: stand / walk / run, direction, pace,
-    turns, crouch, jump, stepping up or down. A walk slower than ``SLOW_WALK`` carries "slowly" in
-    every caption, so that a plain "a person walks forward" asks for a walk at a normal pace (most
-    of the bvhtools walks move at 0.4-0.6 m/s)."""
+    """Texts for a window from what the root and feet do: stand / walk / run, direction, turns,
+    crouch, jump, stepping up or down. (Captioning every slow walk "slowly" only, so that a plain
+    "walks forward" asks for a normal pace, was tried: bench/RESULTS.md, eighth session.)"""
     pelvis, heading = facing(X, body)
     vel = np.diff(pelvis[:, [0, 2]], axis=0) * FPS
     speed = float(np.linalg.norm(vel, axis=1).mean())
@@ -219,10 +214,7 @@ def describe(X: torch.Tensor, body: BodyModel, stand_height: float) -> list[str]
         way = "sideways to the left" if side > 0 else "sideways to the right"
     else:
         way = "forward"
-    if gait == "walks" and speed < SLOW_WALK:  # every caption says so: "walks forward" is a normal walk
-        return [f"a person walks {way} slowly{turn_txt}", f"someone walks {way} slowly{turn_txt}",
-                f"a person walks slowly {way}{turn_txt}"]
-    pace = " fast" if gait == "walks" and speed > FAST_WALK else ""
+    pace = " slowly" if gait == "walks" and speed < 0.7 else (" fast" if gait == "walks" and speed > 1.4 else "")
     return [f"a person {gait} {way}{pace}{turn_txt}", f"someone {gait} {way}{turn_txt}",
             f"a person {gait} {way}{turn_txt}"]
 
