@@ -3,13 +3,14 @@
     .venv/bin/python bench/collision.py
 
 1. Skinning the collision vertex subset (3000 vertices, every frame of a captured iteration),
-   forward + backward: the gathered-sparse formula the body used before against the blended
-   transforms it uses now.
+   forward + backward: the gathered-sparse and blended-transform formulas the body used before
+   against the fixed-point coefficients it uses now (``lbs.skin_fixed``).
 2. On the object points of that iteration: the nearest-neighbour queries unbounded and within
    ``reach``, the pairs found, and the loss they carry (how much of it comes from points far from
    the body).
 3. The whole run with either collision term (``MSDIConfig.collision``: eq. 10's object points, or
-   the body's points against the chair's signed distance grid): MSDI iterations per second, the
+   the body's points against the chair's signed distance grid, its autograd graph built only for
+   the frames x points within the margin): MSDI iterations per second, the
    deepest body vertex inside the chair and how the pelvis sits above the seat.
 Prints markdown tables; paste them into bench/RESULTS.md with the command.
 """
@@ -35,7 +36,7 @@ from mi_msdi.body.motion import body_inputs  # noqa: E402
 
 
 def capture() -> tuple:
-    """The inputs of the last collision evaluation of a short `generate "sit on the chair"`."""
+    """The inputs of the last eq. 10 evaluation of a short `generate "sit on the chair"` (collision = points)."""
     from mi_msdi.cli import main
 
     seen = []
@@ -49,7 +50,7 @@ def capture() -> tuple:
     try:
         with tempfile.TemporaryDirectory() as out:
             main(["generate", "sit on the chair", "--iterations", "12", "--res", "16", "--spp", "1", "--count", "300",
-                  "--render-every", "1000", "--out", os.path.join(out, "sit"), "--quiet"])
+                  "--render-every", "1000", "--out", os.path.join(out, "sit"), "--quiet", "--msdi.collision", "points"])
     finally:
         L.collision_loss = real
     return seen[-1]
@@ -64,6 +65,18 @@ def sparse_surface(m: MannequinBody, index, transl, go, bp):
     pts = ((A[:, idx] @ m.v_rest[index][None, :, None, :, None])[..., 0] + b[:, idx]) * w[None, ..., None]
     n = ((A[:, idx] @ m.rest_normals()[index][None, :, None, :, None])[..., 0] * w[None, ..., None]).sum(2)
     return pts.sum(2), torch.nn.functional.normalize(n, dim=-1)
+
+
+def blended_surface(m: MannequinBody, index, transl, go, bp):
+    """The formula of the seventh session: per-vertex blended (B,M,3,3) maps, then a batched
+    3x3 product per vertex."""
+    go, bp = as_rotmat(go, 1), as_rotmat(bp, 2)
+    R, P = lbs.forward_kinematics(m._local(bp), m.bind, m.parents, root_rot=go, transl=transl)
+    A, b = lbs.skinning_transforms(R, P, m.bind)
+    T, t = lbs.blend_transforms(m.weights[index], A, b)
+    pts = (T @ m.v_rest[index][None, :, :, None])[..., 0] + t
+    n = (T @ m.rest_normals()[index][None, :, :, None])[..., 0]
+    return pts, torch.nn.functional.normalize(n, dim=-1)
 
 
 def timed(fn, repeat=5) -> float:
@@ -91,11 +104,13 @@ def main() -> int:
         p, n = f(*body_inputs(X))
         (p.sum() + n.sum()).backward()
 
-    before = timed(lambda: run(lambda *a: sparse_surface(m, index, *a)))
+    sparse = timed(lambda: run(lambda *a: sparse_surface(m, index, *a)))
+    blended = timed(lambda: run(lambda *a: blended_surface(m, index, *a)))
     now = timed(lambda: run(lambda *a: m.surface_points(*a, index)))
-    print(f"## Skinning the collision subset ({frames} frames x {M} vertices, forward + backward)\n")
+    print(f"## Skinning the collision subset ({frames} frames x {M} vertices, points and normals, forward + backward)\n")
     print("| formula | ms |\n|---|---|")
-    print(f"| gathered sparse (before) | {before * 1e3:.1f} |\n| blended transforms (now) | {now * 1e3:.1f} |")
+    print(f"| gathered sparse (sixth session) | {sparse * 1e3:.1f} |\n| blended transforms (seventh) | {blended * 1e3:.1f} |\n"
+          f"| fixed-point coefficients, one product (now: lbs.skin_fixed) | {now * 1e3:.1f} |")
 
     hpn, hnn = hp.numpy(), hn.numpy()
     lo = np.maximum(hpn.min(1), omin)

@@ -133,6 +133,33 @@ def test_surface_points_are_the_skinned_vertices_and_normals(mannequin):
     idx, w = mannequin.idx[index], mannequin.w[index]  # (M,K) influences, weights
     ref = ((R[:, idx] @ rest_n[None, :, None, :, None])[..., 0] * w[None, ..., None]).sum(2)
     torch.testing.assert_close(n, torch.nn.functional.normalize(ref, dim=-1), atol=2e-6, rtol=0)
+    torch.testing.assert_close(mannequin.posed_points(*body_inputs(X), index), pts, atol=0, rtol=0)
+
+
+def test_fixed_point_skinning_equals_dense_lbs_and_its_gradients():
+    """lbs.skin_fixed (one product with precomputed coefficients) against lbs.skin_dense, values
+    and gradients w.r.t. the joint maps, in float64."""
+    from mi_msdi.body import lbs
+
+    g = torch.Generator().manual_seed(3)
+    V, J, B = 40, 7, 3
+    pts = torch.randn(V, 3, dtype=torch.float64, generator=g)
+    w = torch.rand(V, J, dtype=torch.float64, generator=g)
+    w = w / w.sum(1, keepdim=True)
+    A = torch.randn(B, J, 3, 3, dtype=torch.float64, generator=g, requires_grad=True)
+    b = torch.randn(B, J, 3, dtype=torch.float64, generator=g, requires_grad=True)
+    dense = lbs.skin_dense(pts.expand(B, V, 3), w, A, b)
+    fixed = lbs.skin_fixed(lbs.fixed_point_coefficients(pts, w), A, b)
+    torch.testing.assert_close(fixed, dense, atol=1e-12, rtol=0)
+    up = torch.randn(B, V, 3, dtype=torch.float64, generator=g)
+    gd = torch.autograd.grad((dense * up).sum(), (A, b))
+    gf = torch.autograd.grad((fixed * up).sum(), (A, b))
+    for x, y in zip(gf, gd):
+        torch.testing.assert_close(x, y, atol=1e-12, rtol=0)
+    # directions (homogeneous 0) ignore the translations
+    direction = lbs.skin_fixed(lbs.fixed_point_coefficients(pts, w, 0.0), A, b)
+    torch.testing.assert_close(direction, lbs.skin_dense(pts.expand(B, V, 3), w, A, torch.zeros_like(b)),
+                               atol=1e-12, rtol=0)
 
 
 def test_rest_pose_stands_on_floor(mannequin):

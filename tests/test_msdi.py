@@ -86,6 +86,26 @@ def test_collision_term_removes_penetration(mannequin, collision, mode):
     assert np.isfinite(X.numpy()).all() and len(hist) == 120
 
 
+def test_sdf_collision_builds_its_graph_only_where_the_hinge_is_active(mannequin):
+    """The optimiser poses with autograd only the frames x points within the margin; the loss and
+    its gradient w.r.t. X equal those of every collision point of every frame."""
+    from mi_msdi.body.motion import body_inputs
+
+    X0, traj, box = _through_box(mannequin)
+    cfg = MSDIConfig(iterations=1, human_points=2500, collision="sdf")
+    opt = MSDIOptimizer(MSDIProblem(mannequin, "a person walks forward", traj, [box], prior=None), cfg)
+    sdf = opt.obj_sdf[0]
+    X = X0.clone().requires_grad_(True)
+    frames = torch.arange(len(X))
+    pruned = opt._sdf_collision(body_inputs(X), frames, sdf, 0.01)
+    full = L.sdf_collision_loss(mannequin.posed_points(*body_inputs(X), opt.vidx), sdf, 0.01)[0]
+    assert full > 0
+    torch.testing.assert_close(pruned, full, rtol=1e-5, atol=0)
+    gp, = torch.autograd.grad(pruned, X)
+    gf, = torch.autograd.grad(full, X)
+    torch.testing.assert_close(gp, gf, rtol=0, atol=1e-6 * float(gf.abs().max()))  # float32 sums in another order
+
+
 def test_nan_guard_skips_bad_steps(mannequin, capsys):
     X0, traj, box = _through_box(mannequin, 12)
     opt = MSDIOptimizer(MSDIProblem(mannequin, "x", traj, [], prior=None), MSDIConfig(iterations=3, weights=MSDIWeights().without("collision")))

@@ -58,6 +58,24 @@ def blend_transforms(weights: torch.Tensor, A: torch.Tensor, b: torch.Tensor) ->
     return T, t
 
 
+def fixed_point_coefficients(points: torch.Tensor, weights: torch.Tensor, homogeneous: float = 1.0,
+                             ) -> torch.Tensor:
+    """LBS of points that do not change with pose, as coefficients: points (V,3), weights (V,J) ->
+    C (V,J*4) with C[v, 4j:4j+4] = w_vj (x_v, homogeneous), so that :func:`skin_fixed` poses them
+    with one matrix product. ``homogeneous = 0`` skins directions (normals) instead of points."""
+    h = torch.full_like(points[:, :1], homogeneous)
+    return (weights[:, :, None] * torch.cat([points, h], 1)[:, None, :]).reshape(len(points), -1)
+
+
+def skin_fixed(coeffs: torch.Tensor, A: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """coeffs (V,J*4) of :func:`fixed_point_coefficients`, A (B,J,3,3), b (B,J,3) -> (B,V,3):
+    Σ_j w_vj (A_j x_v + b_j) as one (V,J*4) x (J*4,3) product per frame, with no (B,V,3,3)
+    blended matrices (forward 3.4x, forward+backward 2.6x faster than :func:`skin_dense` on 3000
+    vertices of 120 frames, bench/collision.py)."""
+    stacked = torch.cat([A.transpose(-1, -2), b[:, :, None, :]], 2).reshape(A.shape[0], -1, 3)  # (B,J*4,3)
+    return torch.einsum("vm,bmk->bvk", coeffs, stacked)
+
+
 def skin_dense(v_rest: torch.Tensor, weights: torch.Tensor, A: torch.Tensor, b: torch.Tensor,
                ) -> torch.Tensor:
     """Dense LBS: v_rest (B,V,3), weights (V,J), A (B,J,3,3), b (B,J,3) -> (B,V,3)."""

@@ -109,7 +109,14 @@ class BodyModel(torch.nn.Module):
         joint rotations (cheap, for collision tests)."""
         go = as_rotmat(global_orient, 1)
         bp = as_rotmat(body_pose, 2)
-        return self._surface(transl, go, bp, index, betas)
+        return self._surface(transl, go, bp, index, betas, normals=True)
+
+    def posed_points(self, transl, global_orient, body_pose, index: torch.Tensor, betas=None) -> torch.Tensor:
+        """Posed positions (B,M,3) of the vertex subset ``index`` (M,): :meth:`surface_points`
+        without the normals."""
+        go = as_rotmat(global_orient, 1)
+        bp = as_rotmat(body_pose, 2)
+        return self._surface(transl, go, bp, index, betas, normals=False)[0]
 
     def rest_normals(self) -> torch.Tensor:
         cache = self.__dict__.setdefault("_rest_cache", {})
@@ -282,7 +289,7 @@ class SMPLX(BodyModel):
                              self._betas(betas, transl.shape[0] if per_frame else 1, dt), self.shapedirs.to(dt)))
         return lbs.forward_kinematics(self._local(go, bp), J if per_frame else J[0], self.parents, transl=transl)[1]
 
-    def _surface(self, transl, go, bp, index, betas):
+    def _surface(self, transl, go, bp, index, betas, normals: bool):
         B, dt = transl.shape[0], transl.dtype
         v_shaped, J = self._shaped(self._betas(betas, B, dt))
         local = self._local(go, bp)
@@ -291,6 +298,8 @@ class SMPLX(BodyModel):
         w = self.weights[index].to(dt)
         v_posed = v_shaped[:, index] + (lbs.pose_feature(local) @ self.posedirs).reshape(B, -1, 3)[:, index]
         pts = lbs.skin_dense(v_posed, w, A, b)
+        if not normals:
+            return pts, None
         n = torch.einsum("mj,bjkl,ml->bmk", w, A, self.rest_normals()[index].to(dt))
         return pts, torch.nn.functional.normalize(n, dim=-1)
 
@@ -393,14 +402,24 @@ class MannequinBody(BodyModel):
         return lbs.forward_kinematics(self._local(bp), self.bind.to(transl.dtype), self.parents, root_rot=go,
                                       transl=transl)[1]
 
-    def _surface(self, transl, go, bp, index, betas):
+    def _coefficients(self, kind: str) -> torch.Tensor:
+        """The rest mesh does not change with pose: its points' ("points") and normals' ("normals")
+        LBS coefficients (V,54*4), computed once (:func:`lbs.fixed_point_coefficients`)."""
+        cache, key = self.__dict__.setdefault("_rest_cache", {}), kind + "_coefficients"
+        if key not in cache:
+            rest = self.v_rest if kind == "points" else self.rest_normals()
+            cache[key] = lbs.fixed_point_coefficients(rest, self.weights, float(kind == "points"))
+        return cache[key]
+
+    def _surface(self, transl, go, bp, index, betas, normals: bool):
         self._check_betas(betas)
         dt = transl.dtype
         R, P = lbs.forward_kinematics(self._local(bp), self.bind.to(dt), self.parents, root_rot=go, transl=transl)
         A, b = lbs.skinning_transforms(R, P, self.bind.to(dt))
-        T, t = lbs.blend_transforms(self.weights[index].to(dt), A, b)
-        pts = (T @ self.v_rest.to(dt)[index][None, :, :, None])[..., 0] + t
-        n = (T @ self.rest_normals()[index].to(dt)[None, :, :, None])[..., 0]
+        pts = lbs.skin_fixed(self._coefficients("points")[index].to(dt), A, b)
+        if not normals:
+            return pts, None
+        n = lbs.skin_fixed(self._coefficients("normals")[index].to(dt), A, torch.zeros_like(b))
         return pts, torch.nn.functional.normalize(n, dim=-1)
 
     def _forward(self, transl, go, bp, betas):

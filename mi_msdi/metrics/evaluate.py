@@ -131,7 +131,7 @@ def body_penetration(X: torch.Tensor, body, objects, points: int = 3000, every: 
     rv = body.rest_vertices()
     idx = torch.from_numpy(np.sort(np.random.default_rng(0).choice(len(rv), min(points, len(rv)), replace=False)))
     frames = torch.arange(0, len(X), max(1, every))
-    verts, _ = body.surface_points(*(a[frames] for a in body_inputs(X)), idx)
+    verts = body.posed_points(*(a[frames] for a in body_inputs(X)), idx)
     verts = verts.numpy()
     out = {"floor_penetration_max": float(np.clip(-verts[..., 1], 0, None).max()), "object_penetration_max": 0.0}
 

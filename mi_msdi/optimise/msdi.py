@@ -255,11 +255,11 @@ class MSDIOptimizer:
                                         (hi > torch.tensor(omin, dtype=hi.dtype))).all(1)).flatten()
                 if len(frames) == 0:
                     continue
-                hp, hn = body.surface_points(*(a[frames] for a in inputs), self.vidx)
                 if sdf is not None:  # touching the support (the seat, the top) is the point: no margin there
                     margin = 0.0 if o.name in self.supports else cfg.margin
-                    total = total + L.sdf_collision_loss(hp, sdf, margin)[0]
+                    total = total + self._sdf_collision(inputs, frames, sdf, margin)
                 else:
+                    hp, hn = body.surface_points(*(a[frames] for a in inputs), self.vidx)
                     total = total + L.collision_loss(hp, hn, pts, omin, omax, cfg.margin, cfg.collision_reach)[0]
             out["collision"] = W.lambda_collision * total
         h, active = self.support
@@ -272,6 +272,19 @@ class MSDIOptimizer:
         if W.lambda_heading > 0:
             out["heading"] = W.lambda_heading * L.heading_loss(J, self.heading_plan, self.heading_weight)
         return out
+
+    def _sdf_collision(self, inputs, frames: torch.Tensor, sdf: L.SignedDistanceGrid, margin: float) -> torch.Tensor:
+        """:func:`losses.sdf_collision_loss` of the collision points in ``frames``, with the
+        gradient graph built only where the hinge is active: a no-grad pass finds the frames and
+        points closer than ``margin`` to the object, and only those frames x points are posed again
+        with autograd (the others add exactly 0 to the sum and to its gradient)."""
+        with torch.no_grad():
+            near = sdf(self.p.body.posed_points(*(a[frames] for a in inputs), self.vidx)) < margin  # (F,M)
+        f, v = near.any(1), near.any(0)
+        if not f.any():
+            return inputs[0].sum() * 0
+        hp = self.p.body.posed_points(*(a[frames[f]] for a in inputs), self.vidx[v])
+        return L.sdf_collision_loss(hp, sdf, margin)[0]
 
     LEG_COLUMNS = torch.tensor([9 + (j - 1) * 6 + k for j in (1, 2, 4, 5, 7, 8, 10, 11) for k in range(6)])
 
