@@ -146,17 +146,13 @@ class MSDIOptimizer:
         target = next((c.object for c in problem.trajectory.plan.contacts
                        if c.kind in ("feet_on_top", "pelvis_on_seat")), None)
         self.supports = {o.name: o.support_height() for o in problem.objects if o.name == target}
-        self.obj_pts = []
-        for o in problem.objects:
-            pts, nrm = o.surface_points(problem.object_points, seed=self.cfg.seed)
-            if o.name in self.supports:  # the surface the body is meant to touch is no obstacle
-                touch = (np.abs(pts[:, 1] - self.supports[o.name]) < 0.03) & (nrm[:, 1] > 0.7)
-                pts = pts[~touch]
-            self.obj_pts.append(pts)
         self.obj_box = [o.aabb for o in problem.objects]
         self.obj_sdf = [L.SignedDistanceGrid.of_mesh(o.mesh.vertices, o.mesh.faces, self.cfg.sdf_spacing)
                         if self.cfg.collision == "sdf" and o.mesh is not None and self.cfg.weights.lambda_collision > 0
                         else None for o in problem.objects]
+        self.obj_pts = [self._obstacle_points(o, problem.object_points)
+                        if sdf is None and self.cfg.weights.lambda_collision > 0 else None
+                        for o, sdf in zip(problem.objects, self.obj_sdf)]
         self.msds = MSDS(problem.prior, self.cfg.msds, body) if (problem.prior is not None and self.cfg.weights.lambda_msds > 0) \
             else None
         if self.msds is not None:
@@ -198,6 +194,15 @@ class MSDIOptimizer:
         with torch.no_grad():
             self.contact = hml.motion_to_features(X, self.p.body)[:, hml.CONTACTS].clone()
         self.contact *= self.support[1][:, None]  # no contact in flight
+
+    def _obstacle_points(self, o, count: int) -> np.ndarray:
+        """Eq. 10's object surface points (collision = points, or a 3DGS object), less the support
+        surface the body is meant to touch (the seat, the top)."""
+        pts, nrm = o.surface_points(count, seed=self.cfg.seed)
+        if o.name in self.supports:
+            touch = (np.abs(pts[:, 1] - self.supports[o.name]) < 0.03) & (nrm[:, 1] > 0.7)
+            pts = pts[~touch]
+        return pts
 
     def _support_heights(self) -> torch.Tensor:
         """Height of what the feet stand on per frame (0 = floor, object top at the end of a
