@@ -325,7 +325,7 @@ def generate_options(args):
     o = with_changes(base, changes)
     if off:
         o = with_changes(o, {"msdi.weights": o.msdi.weights.without(*off)})
-    llm = LLMConfig.from_env(base_url=args.llm_url, allow_fallback=args.fallback)
+    llm = LLMConfig.from_env(base_url=args.llm_url, model=args.llm_model, allow_fallback=args.fallback)
     if llm is None and o.llm is not None:  # from the file: its endpoint, credentials from the environment
         llm = LLMConfig.from_env(base_url=o.llm.base_url, model=o.llm.model, allow_fallback=args.fallback or
                                  o.llm.allow_fallback)
@@ -348,12 +348,11 @@ def _require_ray() -> None:
 
 
 def cmd_batch(args) -> int:
-    from .pipeline.batch import read_jobs, run_batch
+    from .pipeline.batch import RayOptions, read_jobs, run_batch
 
     jobs = read_jobs(args.jobs, args.out)  # a bad jobs file fails before Ray starts
     _require_ray()
-    rows = run_batch(jobs, args.out, address=args.address, cpus_per_job=args.cpus_per_job, workers=args.workers,
-                     show_progress=not args.quiet)
+    rows = run_batch(jobs, args.out, _from_options(RayOptions, args), show_progress=not args.quiet)
     return 1 if any(r["status"] == "failed" for r in rows) else 0
 
 
@@ -366,7 +365,7 @@ def cmd_eval(args) -> int:
         base = so.base(prior=args.prior, text_encoder=args.text_encoder, humanml3d_stats=args.humanml3d_stats,
                        vposer=args.vposer, progress=not args.quiet, **extra)
         _require_ray()
-        run_suite(so.out, base, workers=so.workers, address=so.address)
+        run_suite(so.out, base, ray_options=so)
         print(f"eval: wrote {so.out}/suite.md, suite.csv, suite.png")
         return 0
     if not args.run or not os.path.isdir(args.run):
@@ -505,9 +504,7 @@ def _generate_arguments(g: argparse.ArgumentParser) -> None:
                              ("--humanml3d-stats", "humanml3d_stats", h["humanml3d_stats"]),
                              ("--vposer", "vposer", h["vposer"])):
         add(flag, dest, text)
-    g.add_argument("--llm-url", default=None, help="OpenAI-compatible endpoint of the LLM planner "
-                   "(default: $MI_MSDI_LLM_BASE_URL; none: the built-in planner)")
-    g.add_argument("--fallback", action="store_true", help="use the built-in planner if the LLM fails (default: off)")
+    _llm_arguments(g)
     add("--iterations", "iterations", "MSDI iterations", type=COUNT)
     add("--lr", "lr", "MSDI learning rate", type=_float_in(0, 10, low_open=True))
     for t in ABLATIONS:
@@ -530,6 +527,16 @@ def _generate_arguments(g: argparse.ArgumentParser) -> None:
         "instruction", "seed", "msdi.seed", "llm"}
     g.set_defaults(generated=add_field_options(g.add_argument_group("every other setting"), GenerateOptions,
                                                skip=tuple(taken), defaults=d))
+
+
+def _llm_arguments(p: argparse.ArgumentParser) -> None:
+    """The LLM planner's endpoint, the same on `generate` and `plan` (credentials and the timeout
+    come from the environment: :meth:`mi_msdi.planning.llm.LLMConfig.from_env`)."""
+    p.add_argument("--llm-url", default=None, help="OpenAI-compatible endpoint of the LLM planner "
+                   "(default: $MI_MSDI_LLM_BASE_URL; none: the built-in planner)")
+    p.add_argument("--llm-model", default=None, help="model name at the LLM endpoint (default: $MI_MSDI_LLM_MODEL, "
+                   "else 'default')")
+    p.add_argument("--fallback", action="store_true", help="use the built-in planner if the LLM fails (default: off)")
 
 
 def _prior_arguments(p: argparse.ArgumentParser, judge: bool = True) -> None:
@@ -633,13 +640,10 @@ def build_parser() -> argparse.ArgumentParser:
                                     "Finished jobs are skipped on a rerun; DIR/summary.csv and summary.md list them all.")
     bt.add_argument("jobs", metavar="JOBS.jsonl", help="one JSON object per line (see the description)")
     bt.add_argument("--out", required=True, help="output folder: DIR/<job id>/ per job, summary.csv, summary.md")
-    bt.add_argument("--address", default=None, metavar="auto|ray://HOST:PORT",
-                    help="a running Ray cluster (none: start Ray on this machine)")
-    bt.add_argument("--cpus-per-job", type=POSITIVE, default=1, help="CPUs (and torch threads) of each worker")
-    bt.add_argument("--workers", type=POSITIVE, default=None,
-                    help="workers (none: as many as the CPUs allow, at most one per job)")
     bt.add_argument("--quiet", action="store_true", help="no progress output")
-    bt.set_defaults(func=cmd_batch)
+    from .pipeline.batch import RayOptions
+
+    bt.set_defaults(func=cmd_batch, generated=add_field_options(bt.add_argument_group("Ray"), RayOptions))
 
     ev = sub.add_parser("eval", help="metrics of a run folder, or the ten-prompt suite with ablations")
     ev.add_argument("run", nargs="?", help="a run folder written by `mi-msdi generate` (default: none; give --suite)")
@@ -658,11 +662,13 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--object", type=_object_spec, action="append", help="procedural object KIND[@X,Z], e.g. table@0,2 (repeatable)")
     pl.add_argument("--object-mesh", action="append", help="a mesh file (OBJ/GLB/PLY/STL) as an object")
     pl.add_argument("--object-ply", action="append", help="a 3DGS PLY as an object")
-    pl.add_argument("--start", type=_xz, default=(0.0, 0.0), help="pelvis start X,Z")
-    pl.add_argument("--heading", type=_float_in(-3600, 3600), default=0.0, help="start heading in degrees (0 faces +Z)")
-    pl.add_argument("--llm-url", default=None, help="OpenAI-compatible base URL (default $MI_MSDI_LLM_BASE_URL)")
-    pl.add_argument("--llm-model", default=None, help="model name at the LLM endpoint (default: $MI_MSDI_LLM_MODEL)")
-    pl.add_argument("--fallback", action="store_true", help="use the built-in planner if the LLM fails")
+    from .planning.plan import SceneDescription
+
+    pl.add_argument("--start", type=_xz, default=SceneDescription.start,
+                    help=f"pelvis start X,Z in metres (default: {','.join(map(str, SceneDescription.start))})")
+    pl.add_argument("--heading", type=_float_in(-3600, 3600), default=math.degrees(SceneDescription.heading),
+                    help="start heading in degrees (0 faces +Z)")
+    _llm_arguments(pl)
     pl.add_argument("--out", default="out/plan", help="output folder (plan.json, plan.png)")
     pl.set_defaults(func=cmd_plan)
 

@@ -29,18 +29,21 @@ class ConfigError(ValueError):
 
 
 def field_help(cls) -> dict[str, str]:
-    """Field name -> the comment at the end of its line in the class body ('' if none)."""
-    try:
-        src = inspect.getsource(cls)
-    except (OSError, TypeError):
-        return {}
-    out, line_field = {}, {}
+    """Field name -> the comment at the end of its line in the class body ('' if none); fields
+    inherited from a dataclass base carry the base's comments."""
+    out = {}
     names = {f.name for f in dataclasses.fields(cls)}
-    for tok in tokenize.generate_tokens(io.StringIO(src).readline):
-        if tok.type == tokenize.NAME and tok.string in names and tok.start[1] == 4 and tok.start[0] not in line_field:
-            line_field[tok.start[0]] = tok.string
-        elif tok.type == tokenize.COMMENT and tok.start[0] in line_field:
-            out[line_field[tok.start[0]]] = tok.string.lstrip("#").strip()
+    for klass in reversed([k for k in cls.__mro__ if dataclasses.is_dataclass(k)]):  # a subclass's own last
+        try:
+            src = inspect.getsource(klass)
+        except (OSError, TypeError):
+            continue
+        line_field = {}
+        for tok in tokenize.generate_tokens(io.StringIO(src).readline):
+            if tok.type == tokenize.NAME and tok.string in names and tok.start[1] == 4 and tok.start[0] not in line_field:
+                line_field[tok.start[0]] = tok.string
+            elif tok.type == tokenize.COMMENT and tok.start[0] in line_field:
+                out[line_field[tok.start[0]]] = tok.string.lstrip("#").strip()
     return out
 
 

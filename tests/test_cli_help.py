@@ -72,3 +72,11 @@ def test_suite_and_final_render_options_come_from_their_dataclasses():
 
     with pytest.raises(ValueError, match="--workers 0"):
         SuiteOptions(workers=0)
+    from mi_msdi.pipeline.batch import RayOptions
+
+    args = p.parse_args(["batch", "jobs.jsonl", "--out", "o", "--cpus-per-job", "2"])
+    assert _from_options(RayOptions, args) == RayOptions(cpus_per_job=2)
+    with pytest.raises(ValueError, match="--cpus-per-job 0"):
+        RayOptions(cpus_per_job=0)
+    with pytest.raises(ValueError, match="eval --suite: --cpus-per-job 0"):
+        SuiteOptions(cpus_per_job=0)

@@ -41,6 +41,21 @@ from ..io import atomic_write_bytes, read_marker
 from .generate import GenerateOptions
 from ..progress import progress
 
+@dataclass
+class RayOptions:
+    """Where and how wide a batch runs (``mi-msdi batch``, ``mi-msdi eval --suite``)."""
+
+    address: str | None = None  # a running Ray cluster: auto or ray://HOST:PORT (none: start Ray on this machine)
+    workers: int | None = None  # Ray workers (none: as many as the CPUs allow, at most one per job)
+    cpus_per_job: int = 1  # CPUs (and torch threads) of each worker
+
+    def __post_init__(self):
+        for name in ("workers", "cpus_per_job"):
+            v = getattr(self, name)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
+                raise ValueError(f"--{name.replace('_', '-')} {v}: expected an integer >= 1")
+
+
 SUMMARY_METRICS = ["planted", "steps_per_s", "skating_omnicontrol", "heading_error_deg", "object_penetration_max",
                    "floor_penetration_max", "end_error_3d", "frozen_legs", "plausibility"]
 
@@ -171,10 +186,13 @@ class _Worker:
         return job_id, run_job(o, self.cache)
 
 
-def run_batch(jobs: list[Job], out: str, address: str | None = None, cpus_per_job: int = 1,
-              workers: int | None = None, log=print, show_progress: bool = True) -> list[dict]:
+def run_batch(jobs: list[Job], out: str, ray_options: RayOptions | None = None, log=print,
+              show_progress: bool = True) -> list[dict]:
     """Run ``jobs`` on Ray (see the module docstring); returns one summary row per job."""
     import ray
+
+    ro = ray_options or RayOptions()
+    address, workers, cpus_per_job = ro.address, ro.workers, ro.cpus_per_job
 
     os.makedirs(out, exist_ok=True)
     rows = {j.id: _row(j, "pending") for j in jobs}

@@ -371,7 +371,7 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
 
     body, objects, prior, human, judge = inputs
     atomic_write_bytes(run.path("config.yaml"), o.config_yaml().encode())
-    scene = SceneDescription(o.instruction, (0.0, 0.0), 0.0, [ObjectInfo.from_object(x) for x in objects],
+    scene = SceneDescription(o.instruction, objects=[ObjectInfo.from_object(x) for x in objects],
                              pelvis_height=float(body.rest_joints()[0, 1]) + body.floor_offset(),
                              seat_offset=body.seat_offset())
     plan = make_plan(scene, o.llm, check=lambda p: refine(p, scene))

@@ -14,6 +14,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..io import atomic_write_bytes
+from .batch import RayOptions, run_batch
 
 PROMPTS = [
     ("walk four meters toward a table two meters away", "table"),
@@ -38,23 +39,25 @@ COMPARE = {"skating_omnicontrol": "lower", "planted": "higher", "object_penetrat
 
 
 @dataclass
-class SuiteOptions:
-    """The suite's settings (``mi-msdi eval --suite``): cheaper runs than ``generate``'s defaults."""
+class SuiteOptions(RayOptions):
+    """The suite's settings (``mi-msdi eval --suite``): cheaper runs than ``generate``'s defaults,
+    on Ray as ``mi-msdi batch`` (:class:`~mi_msdi.pipeline.batch.RayOptions`)."""
 
     out: str = "out/suite"  # output folder: one run per prompt and variant, suite.md, suite.csv, suite.png
     iterations: int = 100  # MSDI iterations per run
     res: int = 128  # preview film width of the runs in pixels
     count: int = 10000  # Gaussians of the procedural human
     render_every: int = 2  # render every k-th frame for the previews
-    workers: int | None = None  # Ray workers (none: one per CPU)
-    address: str | None = None  # a running Ray cluster, auto or ray://HOST:PORT (none: start Ray on this machine)
 
     def __post_init__(self):
+        try:
+            super().__post_init__()
+        except ValueError as e:
+            raise ValueError(f"eval --suite: {e}") from None
         checks = [(self.iterations >= 0, f"--iterations {self.iterations}: expected >= 0"),
                   (self.res >= 8, f"--res {self.res}: expected at least 8 pixels"),
                   (self.count >= 1, f"--count {self.count}: expected at least 1 Gaussian"),
-                  (self.render_every >= 1, f"--render-every {self.render_every}: expected >= 1"),
-                  (self.workers is None or self.workers >= 1, f"--workers {self.workers}: expected >= 1")]
+                  (self.render_every >= 1, f"--render-every {self.render_every}: expected >= 1")]
         for ok, message in checks:
             if not ok:
                 raise ValueError(f"eval --suite: {message}")
@@ -85,15 +88,13 @@ def suite_jobs(out: str, base, prompts=PROMPTS, variants=VARIANTS) -> list:
     return jobs
 
 
-def run_suite(out: str, base, prompts=PROMPTS, variants=VARIANTS, log=print, workers: int | None = None,
-              address: str | None = None) -> list[dict]:
+def run_suite(out: str, base, prompts=PROMPTS, variants=VARIANTS, log=print,
+              ray_options: RayOptions | None = None) -> list[dict]:
     """``base``: a GenerateOptions template (iterations, resolution...). The runs go through
     ``mi-msdi batch``'s machinery (:func:`mi_msdi.pipeline.batch.run_batch`: Ray workers, finished
     runs skipped on a rerun); then ``suite.csv``, ``suite.md`` and ``suite.png``."""
-    from .batch import run_batch
-
     jobs = suite_jobs(out, base, prompts, variants)
-    results = run_batch(jobs, out, address=address, workers=workers, log=log, show_progress=base.progress)
+    results = run_batch(jobs, out, ray_options, log=log, show_progress=base.progress)
     rows = []
     for job, r in zip(jobs, results):
         prompt, variant = job.options.instruction, job.id.split("-", 1)[1]
