@@ -82,6 +82,10 @@ def _convert(tp, value, where: str):
             raise ConfigError(f"{where}: expected a mapping of {inner.__name__} fields, got {value!r}")
         return from_plain(inner, value, where)
     origin = typing.get_origin(inner)
+    if origin is typing.Literal:
+        if value not in typing.get_args(inner):
+            raise ConfigError(f"{where}: expected one of {', '.join(map(repr, typing.get_args(inner)))}, got {value!r}")
+        return value
     if origin is tuple:
         items = typing.get_args(inner)
         if not isinstance(value, (list, tuple)) or len(value) != len(items):
@@ -216,6 +220,9 @@ def add_field_options(parser: argparse.ArgumentParser, cls, prefix: str = "", sk
         flag = "--" + path.replace("_", "-")
         if inner is bool:
             parser.add_argument(flag, dest=path, action=argparse.BooleanOptionalAction, default=SKIP, help=text)
+        elif typing.get_origin(inner) is typing.Literal:  # a fixed set of values: argparse lists them
+            choices = typing.get_args(inner)
+            parser.add_argument(flag, dest=path, type=type(choices[0]), choices=choices, default=SKIP, help=text)
         elif _cli_type(tp) is not None:
             parser.add_argument(flag, dest=path, type=_cli_type(tp), default=SKIP, help=text,
                                 metavar=f.name.upper())

@@ -80,3 +80,24 @@ def test_suite_and_final_render_options_come_from_their_dataclasses():
         RayOptions(cpus_per_job=0)
     with pytest.raises(ValueError, match="eval --suite: --cpus-per-job 0"):
         SuiteOptions(cpus_per_job=0)
+
+
+def test_settings_with_a_fixed_set_of_values_list_them_and_reject_others(tmp_path):
+    """A ``Literal`` field becomes an option with argparse choices, and a YAML value outside
+    the set is a one-line ConfigError naming the key."""
+    import pytest
+
+    from mi_msdi.cli import build_parser
+    from mi_msdi.config import ConfigError, load_yaml
+    from mi_msdi.pipeline.generate import GenerateOptions
+
+    p = build_parser()
+    assert p.parse_args(["generate", "walk", "--msdi.collision", "points"]).__dict__["msdi.collision"] == "points"
+    with pytest.raises(SystemExit):
+        p.parse_args(["generate", "walk", "--msdi.collision", "mesh"])
+    f = tmp_path / "run.yaml"
+    f.write_text("instruction: walk\nmsdi:\n  collision: mesh\n")
+    with pytest.raises(ConfigError, match=r"msdi.collision: expected one of 'sdf', 'points', got 'mesh'"):
+        load_yaml(GenerateOptions, str(f))
+    f.write_text("instruction: walk\nmsdi:\n  collision: points\n")
+    assert load_yaml(GenerateOptions, str(f)).msdi.collision == "points"

@@ -26,6 +26,7 @@ from __future__ import annotations
 import io
 import os
 from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Literal
 
 import numpy as np
 import torch
@@ -88,7 +89,7 @@ class MSDIConfig:
     seed: int = 0  # random crops and MSDS noise
     human_points: int = 3000  # vertex subset for the collision test
     collision_reach: float = 0.2  # object points farther (m) from every body point are outside it (eq. 10 skips them)
-    collision: str = "sdf"  # "sdf": the body's points vs a mesh object's signed distance grid (3DGS objects: points); "points": eq. 10 as in the paper (object surface points vs the body's normals), bench/collision.py
+    collision: Literal["sdf", "points"] = "sdf"  # "sdf": the body's points vs a mesh object's signed distance grid (3DGS objects: points); "points": eq. 10 as in the paper (object surface points vs the body's normals), bench/collision.py
     sdf_spacing: float = 0.01  # m between the samples of the signed distance grid ("sdf")
 
     def to_dict(self) -> dict:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from typing import Literal
 
 import torch
 from torch import nn
@@ -28,7 +29,7 @@ class MDMConfig:
     num_layers: int = 4  # transformer encoder layers
     num_heads: int = 4  # attention heads
     dropout: float = 0.1  # dropout in the layers and on the positional encoding (MDM: 0.1)
-    activation: str = "gelu"  # feed-forward activation ("gelu" or "relu")
+    activation: Literal["gelu", "relu"] = "gelu"  # feed-forward activation ("gelu" or "relu")
     text_dim: int = 384  # all-MiniLM-L6-v2; CLIP ViT-B/32 is 512
     cond_mask_prob: float = 0.1  # share of training samples without their text (classifier-free guidance)
     max_len: int = 5000  # positional-encoding table length

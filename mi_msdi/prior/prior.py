@@ -17,6 +17,7 @@ import math
 import os
 import time
 from dataclasses import asdict, dataclass
+from typing import Literal
 from importlib.resources import files
 
 import numpy as np
@@ -63,13 +64,13 @@ class TrainConfig:
     lambda_pos: float = 10.0  # joints recovered from x̂0 vs from x0 (m², root-relative)
     lambda_vel: float = 100.0  # their per-frame velocities (m² per frame)
     lambda_fc: float = 300.0  # foot velocity where the data's contact label is on (m² per frame)
-    prediction: str = "x0"  # network output: "x0" (MDM) or "skip" (x̂0 = √ᾱ x_t + √(1-ᾱ) F), see denoiser.py
+    prediction: Literal["x0", "skip"] = "x0"  # network output: "x0" (MDM) or "skip" (x̂0 = √ᾱ x_t + √(1-ᾱ) F), see denoiser.py
     p_known: float = 0.5  # share of samples whose root velocities are given clean (0: no root conditioning)
     p_known_height: float = 0.5  # of the samples given their root velocities, the share that also get the root height
     guide_at: float = 0.5  # the EMA at this fraction of the run is kept as autoguidance's weaker network (0: none)
     guide_weight: float = 2.0  # autoguidance weight stored with the checkpoint (1: off)
     loss_gamma: float = 5.0  # x̂0-MSE weight min(SNR_t + 1, γ): 1 = MDM (uniform in t), inf = v-loss (EDM), 5 ~ Min-SNR-5
-    bf16: str = "auto"  # matmuls in bfloat16 (torch.autocast): "auto" = where the CPU has bf16 units (AMX/AVX512-BF16), "on", "off"
+    bf16: Literal["auto", "on", "off"] = "auto"  # matmuls in bfloat16 (torch.autocast): "auto" = where the CPU has bf16 units (AMX/AVX512-BF16), "on", "off"
 
     def __post_init__(self):
         positive = ("steps", "batch", "min_len", "short_len", "log_every", "lr", "grad_clip")

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 import trimesh
@@ -30,7 +31,7 @@ class StudioOptions:
     sun_direction: tuple[float, float, float] = (-0.4, -1.0, -0.5)
     sun_irradiance: float = 2.5
     sky_radiance: tuple[float, float, float] = (0.35, 0.40, 0.50)
-    objects_as: str = "mesh"  # "mesh" (shaded by BSDF) or "gaussians" (radiance field)
+    objects_as: Literal["mesh", "gaussians"] = "mesh"  # "mesh" (shaded by BSDF) or "gaussians" (radiance field)
 
 
 def write_mesh_ply(mesh: trimesh.Trimesh, path: str) -> str:
