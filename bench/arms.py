@@ -22,17 +22,14 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from mi_msdi.body.models import MannequinBody  # noqa: E402
 from mi_msdi.body.motion import body_inputs, load_motion  # noqa: E402
-
-SHOULDERS, ELBOWS, WRISTS = [16, 17], [18, 19], [20, 21]
+from mi_msdi.corpus.build import elbow_flexion  # noqa: E402
 
 
 def carriage(X, body) -> tuple[float, float]:
     """(median elbow flexion in degrees, median wrist height above the pelvis in m) of X (N,135)."""
     with torch.no_grad():
         J = body.joints(*body_inputs(torch.as_tensor(np.asarray(X), dtype=torch.float32)))[:, :22].numpy()
-    a, b = J[:, ELBOWS] - J[:, SHOULDERS], J[:, WRISTS] - J[:, ELBOWS]
-    cos = (a * b).sum(-1) / np.linalg.norm(a, axis=-1) / np.linalg.norm(b, axis=-1)
-    return float(np.median(np.degrees(np.arccos(np.clip(cos, -1, 1))))), float(np.median(J[:, WRISTS, 1] - J[:, [0], 1]))
+    return float(np.median(elbow_flexion(J))), float(np.median(J[:, [20, 21], 1] - J[:, [0], 1]))
 
 
 def main() -> int:

@@ -173,6 +173,25 @@ def test_training_is_deterministic(tiny_prior, tmp_path):
         assert torch.equal(v, w), k
 
 
+def test_fine_tuning_starts_from_the_checkpoint(tiny_prior, tmp_path):
+    """TrainConfig.init: zero learning-rate steps from a checkpoint give back its weights (fp16 as
+    stored) and its normalisation, whatever --model.* says; a checkpoint of another conditioning
+    is refused."""
+    prior, path, corpus, enc = tiny_prior
+    quiet = lambda *a: None  # noqa: E731
+    other = MDMConfig(nfeats=FDIM, latent_dim=16, ff_size=32, num_layers=1, num_heads=2, text_dim=8)
+    tuned = train_prior(corpus, str(tmp_path / "ft.pt"), other, TrainConfig(steps=2, batch=4, min_len=8, lr=1e-12,
+                        warmup=0, init=path), text_encoder=enc, progress=False, log=quiet)
+    stored = MotionPrior.load(path, text_encoder=enc)
+    assert tuned.model.cfg == stored.model.cfg
+    for (k, v), w in zip(tuned.model.state_dict().items(), stored.model.state_dict().values()):
+        torch.testing.assert_close(v, w, atol=1e-6, rtol=0, msg=k)
+    assert torch.equal(tuned.mean, stored.mean) and torch.equal(tuned.std, stored.std)
+    with pytest.raises(PriorError, match="root conditioning"):
+        train_prior(corpus, str(tmp_path / "x.pt"), None, TrainConfig(steps=1, batch=4, min_len=8, init=path,
+                    p_known=0.0), text_encoder=enc, progress=False, log=quiet)
+
+
 def test_autoguided_prior_round_trip_and_training_keeps_its_guide_across_resume(tiny_prior, tmp_path):
     """train-prior keeps the EMA at ``guide_at`` of the run as autoguidance's weaker network; the
     checkpoint carries it and its weight; x̂0 = bad + w (good - bad); an interrupted run resumes

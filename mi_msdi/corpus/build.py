@@ -219,6 +219,28 @@ def describe(X: torch.Tensor, body: BodyModel, stand_height: float) -> list[str]
             f"a person {gait} {way}{turn_txt}"]
 
 
+ARMS_DOWN, ARMS_BENT = 40.0, 65.0  # median elbow flexion (degrees) of arms "at the sides" / "bent in front"
+
+
+def elbow_flexion(J: np.ndarray) -> np.ndarray:
+    """Angle between upper arm and forearm, degrees (0 = straight arm), of joints J (N,22,3):
+    (N,2) left, right."""
+    a, b = J[:, [18, 19]] - J[:, [16, 17]], J[:, [20, 21]] - J[:, [18, 19]]
+    cos = (a * b).sum(-1) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1) + 1e-12)
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def arm_captions(labels: list[str], X: torch.Tensor, body: BodyModel) -> list[str]:
+    """``labels`` and, where the arms are clearly carried one way (median elbow flexion under
+    ``ARMS_DOWN`` or over ``ARMS_BENT``), each label again with the carriage said: so that a prompt
+    can ask for it (the bvhtools captures walk with the elbows bent at 70-110 degrees,
+    bench/RESULTS.md, ninth session)."""
+    with torch.no_grad():
+        flex = float(np.median(elbow_flexion(joint_positions(X, body).numpy())))
+    said = " with the arms at the sides" if flex < ARMS_DOWN else " with the arms bent in front" if flex > ARMS_BENT else ""
+    return labels + [t + said for t in labels] if said else labels
+
+
 # --------------------------------------------------------------------------------------------
 # building
 # --------------------------------------------------------------------------------------------
@@ -231,6 +253,7 @@ class CorpusOptions:
     speeds: tuple[float, ...] = (0.8, 1.0, 1.25)  # time-warp augmentation (+-20 %)
     mirror: bool = True  # left/right mirror images (contact labels follow the feet)
     holdout: tuple[str, ...] = ("deepmimic/humanoid3d_walk", "bvh/test2")  # evaluation clips (part)
+    arm_captions: bool = False  # also each caption + the segment's arm carriage ("with the arms at the sides" / "... bent in front")
 
     def __post_init__(self):
         if not 40 <= self.min_len <= self.max_len:
@@ -366,6 +389,8 @@ def build_corpus(out: str, opts: CorpusOptions | None = None, cache: str = "data
                         labels = [swap_left_right(t) for t in clip.labels] if v == 1 else clip.labels
                     else:  # described from the (mirrored) motion itself
                         labels = describe(seg, body, stand)
+                    if opts.arm_captions:
+                        labels = arm_captions(labels, seg, body)
                     pad = opts.max_len - (b - a)
                     Fs.append(torch.nn.functional.pad(F[a:b], (0, 0, 0, pad)))
                     Xs.append(torch.cat([seg, seg[-1:].expand(pad, -1)]))

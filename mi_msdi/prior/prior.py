@@ -71,6 +71,7 @@ class TrainConfig:
     guide_weight: float = 2.0  # autoguidance weight stored with the checkpoint (1: off)
     loss_gamma: float = 5.0  # x̂0-MSE weight min(SNR_t + 1, γ): 1 = MDM (uniform in t), inf = v-loss (EDM), 5 ~ Min-SNR-5
     bf16: Literal["auto", "on", "off"] = "auto"  # matmuls in bfloat16 (torch.autocast): "auto" = where the CPU has bf16 units (AMX/AVX512-BF16), "on", "off"
+    init: str | None = None  # fine-tune: start from this mi_msdi checkpoint's weights, architecture and normalisation (none: from scratch)
 
     def __post_init__(self):
         positive = ("steps", "batch", "min_len", "short_len", "log_every", "lr", "grad_clip")
@@ -540,7 +541,14 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
     lengths = torch.from_numpy(d["lengths"][train]).long()
     texts = [t.split("|") for t in d["texts"][train]]
     max_len = int(d["max_len"])
-    mean, std = feature_stats(F, lengths)
+    start_from = MotionPrior.load(cfg.init, text_encoder=text_encoder) if cfg.init else None
+    if start_from is not None:  # fine-tuning: the network sees the features as it was trained to
+        if int(start_from.max_len) != max_len:
+            raise PriorError(f"train-prior --init {cfg.init}: trained for {start_from.max_len} frames, the corpus has "
+                             f"{max_len}")
+        mean, std, model_cfg = start_from.mean.float(), start_from.std.float(), start_from.model.cfg
+    else:
+        mean, std = feature_stats(F, lengths)
     vocab = sorted({p for ts in texts for p in ts})
     enc = text_encoder or MiniLMEncoder()
     table = enc(vocab)
@@ -548,6 +556,12 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
     choices = [[vocab_idx[p] for p in ts] for ts in texts]
     sched = Schedule.cosine(1000)
     model = Denoiser(MDM(model_cfg), sched, cfg.prediction, root_known=cfg.p_known > 0)
+    if start_from is not None:
+        src = start_from.model
+        if (src.prediction, src.root_known) != (model.prediction, model.root_known):
+            raise PriorError(f"train-prior --init {cfg.init}: its prediction {src.prediction!r} / root conditioning "
+                             f"{src.root_known} differ from --prediction {cfg.prediction} / --p-known {cfg.p_known}")
+        model.load_state_dict(src.state_dict())
     ema = copy.deepcopy(model).eval()
     for p in ema.parameters():
         p.requires_grad_(False)
@@ -635,6 +649,7 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
             atomic_write_bytes(resume, buf.getvalue())
     bar.close()
     info = {"corpus": os.path.basename(corpus), "train_segments": int(len(F)), "train_frames": int(lengths.sum()),
+            "init": os.path.basename(cfg.init) if cfg.init else None,
             "steps": cfg.steps, "train": asdict(cfg), "history": history, "final_loss": running,
             "text_vocab": len(vocab), "layout": LAYOUT, "bf16_used": bf16, "seconds": time.time() - t0}
     prior = MotionPrior(ema, mean, std, max_len, enc, info, guide, cfg.guide_weight if guide is not None else 1.0)
