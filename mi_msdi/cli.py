@@ -264,10 +264,12 @@ def cmd_plan(args) -> int:
     from .planning.plan import ObjectInfo, SceneDescription
     from .planning.refine import refine
 
+    from .body.models import load_body
+
     objs = _scene_objects(args)
     sx, sz = args.start
-    scene = SceneDescription(args.instruction, (sx, sz), math.radians(args.heading),
-                             [ObjectInfo.from_object(o) for o in objs])
+    scene = SceneDescription.of_body(args.instruction, [ObjectInfo.from_object(o) for o in objs], load_body(args.smplx),
+                                     start=(sx, sz), heading=math.radians(args.heading))
     llm = LLMConfig.from_env(base_url=args.llm_url, model=args.llm_model, allow_fallback=args.fallback)
     traj = refine(make_plan(scene, llm), scene)
     os.makedirs(args.out, exist_ok=True)
@@ -669,6 +671,8 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--heading", type=_float_in(-3600, 3600), default=math.degrees(SceneDescription.heading),
                     help="start heading in degrees (0 faces +Z)")
     _llm_arguments(pl)
+    pl.add_argument("--smplx", default=None, help="SMPL-X model file/folder whose standing and seated heights the "
+                    "plan uses, as generate --smplx (none: the embedded mannequin)")
     pl.add_argument("--out", default="out/plan", help="output folder (plan.json, plan.png)")
     pl.set_defaults(func=cmd_plan)
 

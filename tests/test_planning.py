@@ -479,3 +479,22 @@ def test_the_instruction_names_its_object_and_how_far_away_it_is():
     assert distance_away("walk four meters toward a table two meters away") == 2.0
     assert distance_away("a chair three and a half metres away") == 3.5
     assert distance_away("walk to the table") is None
+
+
+def test_plan_command_uses_the_bodys_heights_as_generate_does(tmp_path):
+    """`mi-msdi plan` plans with the body's standing pelvis height and seated offset (the
+    embedded mannequin by default), as `generate` does: the seated end sits seat_offset above the
+    chair's seat surface (before, the planner's generic 0.93 m / 0.12 m: 7 cm apart)."""
+    import json
+
+    from mi_msdi.body.models import MannequinBody
+    from mi_msdi.cli import main
+
+    assert main(["plan", "sit on the chair", "--object", "chair@0,2.5", "--out", str(tmp_path)]) == 0
+    d = json.load(open(tmp_path / "plan.json"))
+    body = MannequinBody()
+    human = d["scene"]["human"]
+    assert abs(human["standing_pelvis_height"] - (float(body.rest_joints()[0, 1]) + body.floor_offset())) < 1e-6
+    assert abs(human["seated_pelvis_above_seat"] - body.seat_offset()) < 1e-6
+    seat = d["scene"]["objects"][0]["support_height"]
+    assert abs(d["pelvis"][-1][1] - (seat + body.seat_offset())) < 1e-3

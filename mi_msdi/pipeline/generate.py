@@ -371,9 +371,7 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
 
     body, objects, prior, human, judge = inputs
     atomic_write_bytes(run.path("config.yaml"), o.config_yaml().encode())
-    scene = SceneDescription(o.instruction, objects=[ObjectInfo.from_object(x) for x in objects],
-                             pelvis_height=float(body.rest_joints()[0, 1]) + body.floor_offset(),
-                             seat_offset=body.seat_offset())
+    scene = SceneDescription.of_body(o.instruction, [ObjectInfo.from_object(x) for x in objects], body)
     plan = make_plan(scene, o.llm, check=lambda p: refine(p, scene))
     traj = refine(plan, scene)
     atomic_write_bytes(run.path("plan.json"), json.dumps({"scene": scene.to_json(), **traj.to_json()},

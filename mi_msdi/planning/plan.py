@@ -78,6 +78,14 @@ class SceneDescription:
         if not (math.isfinite(self.seat_offset) and 0.0 <= self.seat_offset < self.pelvis_height):
             raise PlanError(f"seat_offset = {self.seat_offset}: expected a height in [0, pelvis_height) m")
 
+    @classmethod
+    def of_body(cls, instruction: str, objects: list[ObjectInfo], body, **kw) -> "SceneDescription":
+        """The scene as ``body`` (a :class:`mi_msdi.body.models.BodyModel`) sees it: its standing
+        pelvis height above the floor and its pelvis above a seat, so that ``mi-msdi plan`` and
+        ``mi-msdi generate`` plan the same trajectory for the same body."""
+        return cls(instruction, objects=objects, pelvis_height=float(body.rest_joints()[0, 1]) + body.floor_offset(),
+                   seat_offset=body.seat_offset(), **kw)
+
     def to_json(self) -> dict:
         return {"instruction": self.instruction, "fps": self.fps,
                 "human": {"start": {"x": self.start[0], "z": self.start[1]}, "heading_deg": math.degrees(self.heading),
