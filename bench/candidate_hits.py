@@ -7,7 +7,8 @@ hit by hit (each hit restarts the ray 1e-5 m past it, every hit counted, no earl
 BVH of: Mitsuba's ``ellipsoids`` on the plain layout (what ``volprim_rf_basic`` traces), our
 candidate spheres (``ellipsoids_dict(exact=True)``: what ``gaussian_rf`` traces), and Mitsuba's
 ``ellipsoidsmesh`` (a triangle shell per Gaussian, robust triangle tests: no intersection bug to
-work around). Prints the BVH build time, mean hits per ray, the time of the walk and per hit.
+work around). Prints the BVH build time, the time of an update of the Gaussians' data (what every frame of an
+animated human costs), mean hits per ray, the time of the walk and per hit.
 """
 
 from __future__ import annotations
@@ -29,8 +30,8 @@ from mi_msdi.render.convert import ellipsoids_dict  # noqa: E402
 from render import cloud  # noqa: E402
 
 
-def walk(shape: dict, res: int, max_hits: int = 2000) -> tuple[float, float, np.ndarray]:
-    """(build s, walk s, hits per ray (res*res,)) of parallel rays through ``shape``."""
+def walk(shape: dict, res: int, max_hits: int = 2000) -> tuple[float, float, float, np.ndarray]:
+    """(build s, update s, walk s, hits per ray (res*res,)) of parallel rays through ``shape``."""
     t0 = time.perf_counter()
     scene = mi.load_dict({"type": "scene", "e": shape})
     build = time.perf_counter() - t0
@@ -48,7 +49,14 @@ def walk(shape: dict, res: int, max_hits: int = 2000) -> tuple[float, float, np.
         dr.eval(hits, active, ray.o)  # keep the graph one step deep
         if not dr.any(active):
             break
-    return build, time.perf_counter() - t0, hits.numpy()
+    walked = time.perf_counter() - t0
+    params = mi.traverse(scene)  # an update of the Gaussians (every frame of an animated human)
+    key = next(k for k in params.keys() if k.endswith(".data"))
+    params[key] = params[key] + 1e-4
+    t0 = time.perf_counter()
+    params.update()
+    dr.eval()
+    return build, time.perf_counter() - t0, walked, hits.numpy()
 
 
 def main() -> int:
@@ -61,10 +69,10 @@ def main() -> int:
     shapes = {"ellipsoids, plain layout (volprim)": plain, "candidate spheres (ours)": ellipsoids_dict(c, exact=True),
               "ellipsoidsmesh": {**plain, "type": "ellipsoidsmesh"}}
     print(f"## {a.gaussians} Gaussians, {a.res}x{a.res} parallel rays, every hit counted ({mi.variant()})\n")
-    print("| BVH | build s | hits per ray | walk s | ns per hit |\n|---|---:|---:|---:|---:|")
+    print("| BVH | build s | update s | hits per ray | walk s | ns per hit |\n|---|---:|---:|---:|---:|---:|")
     for name, shape in shapes.items():
-        build, el, h = walk(shape, a.res)
-        print(f"| {name} | {build:.2f} | {h.mean():.1f} | {el:.2f} | {el / max(1, h.sum()) * 1e9:.0f} |")
+        build, update, el, h = walk(shape, a.res)
+        print(f"| {name} | {build:.2f} | {update:.2f} | {h.mean():.1f} | {el:.2f} | {el / max(1, h.sum()) * 1e9:.0f} |")
     return 0
 
 
