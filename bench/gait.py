@@ -12,7 +12,9 @@
    feature channels inpainted while sampling, what ``mi-msdi generate`` does): the sampled motion
    as decoded (no foot-lock pass), and after the footstep-following pass.
 The corpus's own walking segments go through the measurements of 1., for reference. With several
-``--prior``, every table has a row per prior (same seeds, same process).
+``--prior``, every table has a row per prior (same seeds, same process); with several
+``--hold-feet`` (m; 0: off; default: 0 and ``HOLD_FEET``, generate's), a row per value too: the feet held in
+contact at every denoising step (:mod:`mi_msdi.prior.contact`).
 Prints markdown tables; paste them into bench/RESULTS.md with the command.
 """
 
@@ -38,7 +40,8 @@ from mi_msdi.optimise.footlock import follow_footsteps, foot_lock  # noqa: E402
 from mi_msdi.pipeline.generate import feet_control, footstep_options  # noqa: E402
 from mi_msdi.planning.footsteps import plan_footsteps  # noqa: E402
 from mi_msdi.prior.load import load_prior  # noqa: E402
-from mi_msdi.prior.prior import RootControl, line_path  # noqa: E402
+from mi_msdi.prior.contact import FootHold  # noqa: E402
+from mi_msdi.prior.prior import HOLD_FEET, RootControl, line_path  # noqa: E402
 
 
 SPEEDS = (0.6, 0.9, 1.2, 1.5)  # m/s of the straight lines
@@ -69,16 +72,17 @@ def figures(Xs, body, lock: bool = False) -> list[dict]:
     return out
 
 
-def measure(prior, body, args) -> dict[str, list[dict]]:
+def measure(prior, body, args, hold_feet: float) -> dict[str, list[dict]]:
     """The three measurements of the module docstring for one prior: rows per table."""
     k = prior.skeleton_scale(body)  # plans are scaled to the prior's skeleton (1 for ours)
+    hold = FootHold(hold_feet, prior.foot_rest_heights(body)) if hold_feet > 0 else None
 
     def motions(f):
         return [prior.decode(fi, body, fit_iters=60) for fi in f]
 
     # 1. unconstrained
     f = torch.cat([prior.sample_features("a person walks forward", args.frames, n=min(25, args.samples - s),
-                                         steps=args.steps, seed=s)
+                                         steps=args.steps, seed=s, hold=hold)
                    for s in range(0, args.samples, 25)])
     free = [{"what": f"{args.samples} samples, 'a person walks forward', {args.frames} frames",
              **summarise(figures(motions(f), body))}]
@@ -86,7 +90,8 @@ def measure(prior, body, args) -> dict[str, list[dict]]:
     root = []
     for speed in SPEEDS:
         ctrl = RootControl.line(args.frames, speed).scaled(k)
-        f = prior.sample_features("a person walks forward", args.frames, n=8, steps=args.steps, control=ctrl, seed=1)
+        f = prior.sample_features("a person walks forward", args.frames, n=8, steps=args.steps, control=ctrl, seed=1,
+                                  hold=hold)
         Xs = motions(f)
         raw, locked = summarise(figures(Xs, body)), summarise(figures(Xs, body, lock=True))
         root.append({"speed m/s": speed, "steps/s": raw["steps/s"], "planted": raw["planted"],
@@ -99,7 +104,7 @@ def measure(prior, body, args) -> dict[str, list[dict]]:
         fs = plan_footsteps(pelvis, heading, FPS, footstep_options(body))
         f = prior.sample_features("a person walks forward", args.frames, n=8, steps=args.steps, seed=1,
                                   control=RootControl.from_path(pelvis, heading).scaled(k),
-                                  joints=feet_control(fs, pelvis, heading).scaled(k))
+                                  joints=feet_control(fs, pelvis, heading).scaled(k), hold=hold)
         Xs = motions(f)
         plan = [torch.as_tensor(a) for a in (fs.ankle, fs.toe, fs.weight)]
         raw = summarise(figures(Xs, body))
@@ -120,6 +125,8 @@ def main(argv=None) -> int:
     ap.add_argument("--text-encoder", default=None, help="clip:PATH for official MDM")
     ap.add_argument("--humanml3d-stats", default=None, help="folder with Mean.npy/Std.npy for official MDM")
     ap.add_argument("--corpus", default=os.path.join(ROOT, "data", "corpus.npz"))
+    ap.add_argument("--hold-feet", type=float, action="append", default=None,
+                    help=f"m above standing (0: off); repeatable (default: 0 and {HOLD_FEET})")
     args = ap.parse_args(argv)
     torch.set_num_threads(2)
     body = MannequinBody()
@@ -128,24 +135,25 @@ def main(argv=None) -> int:
     for path in args.prior or [None]:
         prior = load_prior(path, args.text_encoder, args.humanml3d_stats)
         name = os.path.relpath(path) if path else "shipped"
-        for key, rows in measure(prior, body, args).items():
-            tables[key] += [{"prior": name, **r} for r in rows]
+        for h in args.hold_feet or [0.0, HOLD_FEET]:
+            for key, rows in measure(prior, body, args, h).items():
+                tables[key] += [{"prior": name, "hold feet m": h, **r} for r in rows]
     if os.path.isfile(args.corpus):
         d = np.load(args.corpus)
         texts, lengths = d["texts"], d["lengths"]  # an npz decompresses an array at every access
         walk = [i for i, t in enumerate(texts) if "a person walks forward" in t.split("|") and lengths[i] >= 80][:100]
         X_all = d["X"]
         Xs = [torch.from_numpy(X_all[i][: lengths[i]]) for i in walk]
-        tables["unconstrained"].append({"prior": "-", "what": f"corpus: {len(Xs)} segments captioned 'a person walks forward'",
+        tables["unconstrained"].append({"prior": "-", "hold feet m": "-", "what": f"corpus: {len(Xs)} segments captioned 'a person walks forward'",
                                         **summarise(figures(Xs, body))})
     print("## Unconstrained walking\n")
-    print(table(tables["unconstrained"], ["prior", "what", "planted", "steps/s", "speed m/s", "skating (OmniControl)",
+    print(table(tables["unconstrained"], ["prior", "hold feet m", "what", "planted", "steps/s", "speed m/s", "skating (OmniControl)",
                                           "frozen"]))
     print("\n## Root imposed on a straight line (8 samples per speed)\n")
-    print(table(tables["root"], ["prior", "speed m/s", "measured speed", "steps/s", "planted", "skating raw",
+    print(table(tables["root"], ["prior", "hold feet m", "speed m/s", "measured speed", "steps/s", "planted", "skating raw",
                                  "skating locked", "planted locked"]))
     print("\n## Root and footsteps imposed on a straight line (8 samples per speed)\n")
-    print(table(tables["footsteps"], ["prior", "speed m/s", "plan steps/s (clip)", "steps/s", "planted", "skating raw",
+    print(table(tables["footsteps"], ["prior", "hold feet m", "speed m/s", "plan steps/s (clip)", "steps/s", "planted", "skating raw",
                                       "planted followed", "skating followed"]))
     print(f"\n({time.time() - t0:.0f} s, {torch.get_num_threads()} threads)")
     return 0

@@ -406,25 +406,26 @@ def test_shipped_prior_loads_and_beats_corruptions():
         assert all(bad[t] > clean[t] for t in clean), (kind, clean, bad)
 
 
-@pytest.mark.xfail(strict=True, reason="#11 open: the autoguided prior steps with the root imposed, but the rise "
-                   "with speed is within sampling noise (4 samples: 0.81 steps/s at 0.6 m/s, 0.72 at 1.5; "
-                   "8 samples in bench/gait.py: 0.40 -> 0.90)")
 def test_shipped_prior_steps_faster_when_the_imposed_root_moves_faster(mannequin):
-    """Trajectory control conditions the legs on the root: on a straight line at 0.6 and 1.5
-    m/s (root channels imposed at every step) the step rate rises, and the legs do step (the
-    previous prior: ~0 steps/s at every speed) without the 7-9 "steps"/s of jitter. Real
-    walking's cadence (1.6-2.0 steps/s) is a benchmark target (bench/gait.py), not met yet."""
+    """Trajectory control conditions the legs on the root: on a straight line at 0.6 and 1.2
+    m/s (root channels imposed at every step, stance feet held: ``HOLD_FEET``) the step rate
+    rises and the stance foot does not slide (OmniControl skating; without the hold the cadence
+    stays at 1.5 steps/s and the skating is 0.41-0.48, bench/RESULTS.md)."""
     from mi_msdi.body import features as hml
     from mi_msdi.metrics.evaluate import gait_figures
-    from mi_msdi.prior.prior import RootControl
+    from mi_msdi.prior.contact import FootHold
+    from mi_msdi.prior.prior import HOLD_FEET, RootControl
 
     prior = MotionPrior.load(default_checkpoint())
-    rate = {}
-    for v in (0.6, 1.5):
-        f = prior.sample_features("a person walks forward", 120, n=4, seed=1, control=RootControl.line(120, v))
-        rate[v] = float(np.median([gait_figures(hml.features_to_motion(fi, mannequin, fit_iters=30), mannequin)
-                                   ["steps_per_s"] for fi in f]))
-    assert 0.5 <= rate[1.5] <= 3.0 and rate[1.5] >= rate[0.6] + 0.2, rate
+    hold = FootHold(HOLD_FEET, prior.foot_rest_heights(mannequin))
+    rate, skate = {}, {}
+    for v in (0.6, 1.2):
+        f = prior.sample_features("a person walks forward", 120, n=4, seed=1, control=RootControl.line(120, v), hold=hold)
+        figs = [gait_figures(hml.features_to_motion(fi, mannequin, fit_iters=30), mannequin) for fi in f]
+        rate[v] = float(np.median([g["steps_per_s"] for g in figs]))
+        skate[v] = float(np.median([g["skating_omnicontrol"] for g in figs]))
+    assert 0.5 <= rate[0.6] and rate[1.2] <= 3.0 and rate[1.2] >= rate[0.6] + 0.2, rate
+    assert max(skate.values()) <= 0.15, skate
 
 
 def test_shipped_prior_msds_repair_on_a_held_out_window(mannequin):

@@ -36,7 +36,7 @@ from ..metrics.vposer import load_vposer
 from ..prior.load import load_prior
 from ..render.cameras import ASPECT, film_size, parse_aspect
 from ..render.scene import StudioOptions
-from ..prior.prior import JointControl, MotionPrior, RootControl, SampleOptions
+from ..prior.prior import HOLD_FEET, JointControl, MotionPrior, RootControl, SampleOptions
 from ..optimise.msdi import MSDIConfig, MSDIOptimizer, MSDIProblem
 
 
@@ -66,6 +66,7 @@ class GenerateOptions:
     count: int = 20000  # Gaussians of the procedural human
     render_every: int = 1  # render every k-th frame for the previews
     sample_steps: int = SampleOptions.steps  # DDIM steps of the coarse sample
+    hold_feet: float = HOLD_FEET  # coarse sample: feet lower than this (m) above standing, or labelled in contact, held still at every step (0: off)
     seed: int = 0  # planning, sampling and the human's Gaussians
     resume: bool = False
     overwrite: bool = False  # replace an earlier run in ``out`` (never a folder mi_msdi did not write)
@@ -79,6 +80,9 @@ class GenerateOptions:
             if isinstance(v, bool) or not isinstance(v, int) or v < low:
                 raise ValueError(f"{name} = {v!r}: expected an integer >= {low}")
         parse_aspect(self.aspect)
+        if isinstance(self.hold_feet, bool) or not isinstance(self.hold_feet, (int, float)) \
+                or not 0 <= self.hold_feet <= 0.5:
+            raise ValueError(f"hold_feet = {self.hold_feet!r}: expected a height in [0, 0.5] m (0: off)")
         if self.views > 4:
             raise ValueError(f"views = {self.views}: at most 4 preview views")
         if not self.instruction or not self.instruction.strip():
@@ -168,19 +172,21 @@ def feet_control(feet: Footsteps, pelvis: np.ndarray, heading: np.ndarray) -> Jo
 
 
 def coarse_motion(prior: MotionPrior, traj: Trajectory, body: BodyModel, steps: int, seed: int,
-                  feet: Footsteps | None = None) -> torch.Tensor:
+                  feet: Footsteps | None = None, hold_feet: float = HOLD_FEET) -> torch.Tensor:
     """Sample the prior along the planned trajectory: the plan's per-frame facing and speed (and
     height where it prescribes one) are imposed on the root channels of the features at every
     denoising step, and with ``feet`` the planned footsteps on the feet's channels, so the legs
     are sampled for that speed, turning and stepping; elsewhere the pelvis is pulled softly
     toward the plan's standing height (``HEIGHT_PULL``; some samples otherwise walk 10-15 cm
-    crouched). Plans longer than the prior's trained length are sampled in overlapping windows.
+    crouched). Feet in contact are held still at every step (``hold_feet``,
+    :mod:`mi_msdi.prior.contact`). Plans longer than the prior's trained length are sampled in overlapping windows.
     Placed at the plan's start."""
     control = RootControl.from_path(traj.pelvis, traj.heading, traj.height_known, height_pull=HEIGHT_PULL)
     X = prior.sample(traj.plan.motion_prompt, frames=traj.frames, steps=steps, control=control, seed=seed,
                      body=body, heading=float(traj.heading[0]), origin=(float(traj.pelvis[0, 0]),
                                                                         float(traj.pelvis[0, 2])),
-                     joints=feet_control(feet, traj.pelvis, traj.heading) if feet is not None else None)
+                     joints=feet_control(feet, traj.pelvis, traj.heading) if feet is not None else None,
+                     hold_feet=hold_feet)
     return X[0]
 
 
@@ -389,7 +395,7 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
 
         X0 = load_motion(coarse_path).X
     else:
-        X0 = seat_legs(coarse_motion(prior, traj, body, o.sample_steps, o.seed, feet), body, traj)
+        X0 = seat_legs(coarse_motion(prior, traj, body, o.sample_steps, o.seed, feet, o.hold_feet), body, traj)
         save_motion(Motion(X0), coarse_path)
     say(f"coarse motion: {len(X0)} frames from the prior along the planned trajectory")
 

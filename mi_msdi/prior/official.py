@@ -143,6 +143,11 @@ class OfficialMDM(MotionPrior):
         tgt = hml.HML_BONE_LENGTHS
         return float((tgt[5] + tgt[8]) / (src[5] + src[8]))
 
+    def foot_rest_heights(self, body) -> torch.Tensor:
+        # HumanML3D puts its floor at the lowest joint (a toe), not under the soles
+        rest = body.rest_joints()[list(hml.FOOT_JOINTS), 1].detach().float()
+        return (rest - rest.min()) * self.skeleton_scale(body)
+
     def decode(self, f: torch.Tensor, body, fit_iters: int = 60, heading: float = 0.0,
                origin=(0.0, 0.0)) -> torch.Tensor:
         hml.check_features(f)

@@ -29,6 +29,7 @@ from ..body.rotations import rotation_about_y
 from ..body.motion import FPS
 from ..progress import progress as progress_bar
 from .denoiser import AutoGuided, Denoiser, KnownRoot, impose_known
+from .contact import FootHold
 from .diffusion import Inpaint, Schedule, guided_x0, sample
 from .model import MDM, MDMConfig
 from .text import MiniLMEncoder, TextEncoder
@@ -93,17 +94,29 @@ class TrainConfig:
             raise PriorError("train-prior: " + bad[0])
 
 
+HOLD_FEET = 0.04
+"""m: the foot hold (:mod:`mi_msdi.prior.contact`) that sampling with the root imposed uses
+(``mi-msdi generate``): it plants the stance foot the imposed root would otherwise drag along
+(OmniControl skating 0.41-0.49 -> 0.07-0.11 on straight lines at 0.6-1.5 m/s) and the step rate
+then rises with the speed (bench/RESULTS.md, tenth session). Unconstrained sampling leaves it off
+by default: the prior's own root and feet agree already (skating 0.19, the corpus' level) and
+holding them slows its cadence (1.61 -> 1.22 steps/s)."""
+
+
 @dataclass
 class SampleOptions:
     frames: int = 80  # frames to sample (20 fps)
     steps: int = 50  # DDIM steps
     guidance: float = 2.5  # classifier-free guidance scale (1: none)
     seed: int = 0  # seed of the sampling noise
+    hold_feet: float = 0.0  # feet lower than this (m) above standing, or labelled in contact, held still at every step (0: off; see HOLD_FEET)
 
     def __post_init__(self):
         if self.frames < 1 or self.steps < 1 or not 0 <= self.guidance <= 50:
             raise PriorError(f"sample: frames = {self.frames}, steps = {self.steps}, guidance = {self.guidance}: "
                              "expected frames and steps >= 1 and a guidance scale in [0, 50]")
+        if not 0 <= self.hold_feet <= 0.5:
+            raise PriorError(f"sample: hold_feet = {self.hold_feet}: expected a height in [0, 0.5] m (0: off)")
 
 
 def feature_stats(F: torch.Tensor, lengths: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -315,8 +328,15 @@ class MotionPrior:
             net = KnownRoot(net, *root)
         return guided_x0(net, x_t, t, text_emb, guidance)
 
-    def _sample_window(self, emb, frames, guidance, steps, eta, control, known, gen, joints=None):
-        """One window (B,frames,F) normalised; ``known`` (value, mask) of full features to keep."""
+    def foot_rest_heights(self, body) -> torch.Tensor:
+        """Heights (4,) of the foot joints (``FOOT_JOINTS``) in feature units when ``body``
+        stands on the floor: the soles on y = 0, as the corpus' features have them."""
+        rest = body.rest_joints()[list(hml.FOOT_JOINTS), 1].detach().float() + body.floor_offset()
+        return rest * self.skeleton_scale(body)
+
+    def _sample_window(self, emb, frames, guidance, steps, eta, control, known, gen, joints=None, hold=None):
+        """One window (B,frames,F) normalised; ``known`` (value, mask) of full features to keep;
+        ``hold`` a :class:`FootHold` applied to every step's x0 prediction."""
         B = emb.shape[0]
         value = torch.zeros(B, frames, hml.DIM)
         mask = torch.zeros(B, frames, hml.DIM)
@@ -334,16 +354,18 @@ class MotionPrior:
         if control is not None and net.root_known:  # the network is told the plan's root
             known = (mask[..., hml.ROOT] > 0.5).float()
             net = KnownRoot(net, inpaint.value[..., hml.ROOT], known)
+        project = (lambda x0, t: self.normalise(hold(self.denormalise(x0), t))) if hold is not None else None
         return sample(net, self.schedule, (B, frames, hml.DIM), emb, guidance=guidance, steps=steps,
-                      eta=eta, inpaint=inpaint, generator=gen)
+                      eta=eta, inpaint=inpaint, generator=gen, project=project)
 
     def sample_features(self, text: str | list[str], frames: int | None = None, n: int = 1,
                         guidance: float = SampleOptions.guidance, steps: int = SampleOptions.steps,
                         eta: float = 0.0, control: RootControl | None = None,
-                        seed: int | None = 0, overlap: int = 40, joints: JointControl | None = None) -> torch.Tensor:
+                        seed: int | None = 0, overlap: int = 40, joints: JointControl | None = None,
+                        hold: FootHold | None = None) -> torch.Tensor:
         """Sample n feature sequences (n,frames,263), denormalised. ``control`` imposes the root
         channels, ``joints`` the channels of some joints (e.g. planned feet), by inpainting at every
-        step. Sequences longer than ``max_len`` are sampled in
+        step; ``hold`` keeps the feet in contact still at every step (:mod:`mi_msdi.prior.contact`). Sequences longer than ``max_len`` are sampled in
         windows of ``max_len`` that overlap by ``overlap`` frames: each window keeps the overlap
         of the one before as known features (outpainting) and the two are cross-faded there."""
         frames = frames or min(self.max_len, 120)
@@ -356,7 +378,7 @@ class MotionPrior:
         gen = torch.Generator().manual_seed(seed) if seed is not None else None
         W = self.max_len
         if frames <= W:
-            return self.denormalise(self._sample_window(emb, frames, guidance, steps, eta, control, None, gen, joints))
+            return self.denormalise(self._sample_window(emb, frames, guidance, steps, eta, control, None, gen, joints, hold))
         if not 0 < overlap < W // 2:
             raise PriorError(f"overlap {overlap} must be in (0, {W // 2})")
         out = torch.zeros(len(texts), frames, hml.DIM)
@@ -375,7 +397,7 @@ class MotionPrior:
                 km[:, :have] = 1.0  # kept exactly before the overlap, released gradually across it
                 km[:, have - overlap:have] = torch.linspace(1, 0, overlap + 2)[1:-1][None, :, None]
                 known = (kv, km)
-            win = self.denormalise(self._sample_window(emb, W, guidance, steps, eta, ctrl, known, gen, jc))
+            win = self.denormalise(self._sample_window(emb, W, guidance, steps, eta, ctrl, known, gen, jc, hold))
             if start == 0:
                 out[:, :stop] = win
             else:
@@ -393,17 +415,20 @@ class MotionPrior:
                guidance: float = SampleOptions.guidance, steps: int = SampleOptions.steps,
                control: RootControl | None = None, seed: int | None = 0, body=None,
                heading: float = 0.0, origin=(0.0, 0.0), fit_iters: int = 60,
-               joints: JointControl | None = None) -> torch.Tensor:
+               joints: JointControl | None = None, hold_feet: float = 0.0) -> torch.Tensor:
         """Sample n motions X (n,frames,135) on ``body`` (default: the embedded mannequin),
-        starting at ``origin`` (x, z) facing ``heading``."""
+        starting at ``origin`` (x, z) facing ``heading``; feet lower than ``hold_feet`` (m) above
+        their standing height, or labelled in contact, are held still at every step (0: off)."""
         from ..body.models import MannequinBody
 
         body = body or MannequinBody()
+        hold = FootHold(hold_feet, self.foot_rest_heights(body)) if hold_feet > 0 else None
         s = self.skeleton_scale(body)
         if s != 1.0:
             control = control.scaled(s) if control is not None else None
             joints = joints.scaled(s) if joints is not None else None
-        f = self.sample_features(text, frames, n, guidance, steps, control=control, seed=seed, joints=joints)
+        f = self.sample_features(text, frames, n, guidance, steps, control=control, seed=seed, joints=joints,
+                                 hold=hold)
         return torch.stack([self.decode(fi, body, fit_iters=fit_iters, heading=heading, origin=origin) for fi in f])
 
     # -- files -----------------------------------------------------------------------------------

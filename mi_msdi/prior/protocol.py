@@ -21,6 +21,8 @@ member                      meaning
 ``decode(f, body, ...)``    denormalised features (N,263) -> X (N,135) on ``body``
 ``skeleton_scale(body)``    size of the feature skeleton relative to ``body`` (plans are scaled)
 ``denoise(x_t, t, emb, g)``  x̂0 (B,T,263) with classifier-free guidance ``g``
+``foot_rest_heights(body)``  heights (4,) of the foot joints standing, in feature units (feet
+                            held in contact while sampling, :mod:`mi_msdi.prior.contact`)
 ``sample(text, ...)``       motions X (n,N,135) with optional root and joint control
 ==========================  ======================================================================
 """
@@ -56,5 +58,7 @@ class Prior(Protocol):
     def denoise(self, x_t: torch.Tensor, t: torch.Tensor, text_emb: torch.Tensor | None,
                 guidance: float = 2.5, root=None) -> torch.Tensor: ...
 
+    def foot_rest_heights(self, body) -> torch.Tensor: ...
+
     def sample(self, text, frames=None, n=1, guidance=2.5, steps=50, control=None, seed=0, body=None,
-               heading=0.0, origin=(0.0, 0.0), fit_iters=60, joints=None) -> torch.Tensor: ...
+               heading=0.0, origin=(0.0, 0.0), fit_iters=60, joints=None, hold_feet=0.0) -> torch.Tensor: ...

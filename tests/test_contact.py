@@ -1,0 +1,136 @@
+"""Feet held in contact while sampling (mi_msdi.prior.contact): the projection's exact behaviour."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from mi_msdi.body import features as hml
+from mi_msdi.body.motion import joint_positions
+from mi_msdi.body.rotations import rotation_about_y
+from mi_msdi.prior.contact import FootHold, hold_feet, hold_runs
+
+
+def reference_hold_runs(P, contact):
+    """Loop oracle: every maximal run of contact frames of each joint replaced by its mean."""
+    P, contact = P.numpy().copy(), contact.numpy()
+    out = P.copy()
+    B, N, K, _ = P.shape
+    for b in range(B):
+        for k in range(K):
+            t = 0
+            while t < N:
+                if contact[b, t, k]:
+                    s = t
+                    while t < N and contact[b, t, k]:
+                        t += 1
+                    out[b, s:t, k] = P[b, s:t, k].mean(0)
+                else:
+                    t += 1
+    return out
+
+
+def test_hold_runs_matches_a_loop_oracle():
+    g = torch.Generator().manual_seed(0)
+    P = torch.randn(3, 37, 4, 2, generator=g, dtype=torch.float64)
+    contact = torch.rand(3, 37, 4, generator=g) < 0.6
+    contact[0, :, 0] = True  # one run over the whole window
+    contact[1, :, 1] = False  # none
+    np.testing.assert_allclose(hold_runs(P, contact).numpy(), reference_hold_runs(P, contact), atol=1e-12)
+
+
+def walking_features(mannequin, frames=60):
+    """Features of a synthetic walk on the mannequin: the pelvis moving along a turning arc at
+    ~1 m/s with the legs swinging (hips and knees), so the feet move in the world."""
+    from mi_msdi.body.motion import X_from_axis_angle
+
+    t = torch.arange(frames, dtype=torch.float32) / 20.0
+    s = torch.sin(2 * math.pi * 0.9 * t)
+    pose = torch.zeros(frames, 21, 3)
+    pose[:, 0, 0], pose[:, 1, 0] = -0.5 * s, 0.5 * s  # hips (body joints 1, 2)
+    pose[:, 3, 0], pose[:, 4, 0] = 0.4 * (1 + s), 0.4 * (1 - s)  # knees (4, 5)
+    orient = torch.stack([torch.zeros_like(t), 0.3 * t, torch.zeros_like(t)], -1)  # turning
+    transl = torch.stack([0.2 * torch.sin(t), torch.zeros_like(t), 1.0 * t], -1)
+    X = X_from_axis_angle(transl, orient, pose)
+    with torch.no_grad():
+        return hml.motion_to_features(X, mannequin)
+
+
+def test_held_feet_stand_still_and_nothing_else_moves(mannequin):
+    f = walking_features(mannequin)[None]
+    contact = torch.zeros(1, len(f[0]), 4, dtype=torch.bool)
+    contact[0, 5:20, 0] = contact[0, 30:45, 3] = contact[0, 10:12, 1] = True
+    g = hold_feet(f, contact)
+    J, H = hml.recover_joints(f)[0], hml.recover_joints(g)[0]
+    feet = list(hml.FOOT_JOINTS)
+    for k, (a, b) in ((0, (5, 20)), (3, (30, 45)), (1, (10, 12))):
+        j = feet[k]
+        held = H[a:b, j][:, [0, 2]]
+        torch.testing.assert_close(held, J[a:b, j][:, [0, 2]].mean(0).expand_as(held), atol=1e-5, rtol=0)
+        torch.testing.assert_close(H[:, j, 1], J[:, j, 1], atol=1e-5, rtol=0)  # heights are the network's
+    free = ~contact[0]
+    for k, j in enumerate(feet):  # outside the runs the feet are where they were
+        torch.testing.assert_close(H[free[:, k], j], J[free[:, k], j], atol=1e-5, rtol=0)
+    others = [j for j in range(hml.JOINTS) if j not in feet]
+    torch.testing.assert_close(H[:, others], J[:, others], atol=1e-5, rtol=0)
+    # root, rotations and labels untouched; the velocity channels are those of the held positions
+    keep = torch.ones(hml.DIM, dtype=torch.bool)
+    for j in feet:
+        keep[hml.RIC.start + 3 * (j - 1):hml.RIC.start + 3 * j] = False
+        keep[hml.LOCAL_VEL.start + 3 * j:hml.LOCAL_VEL.start + 3 * j + 3] = False
+    torch.testing.assert_close(g[..., keep], f[..., keep])
+    theta, _ = hml.recover_root(g)
+    vel = (rotation_about_y(-theta[0])[:-1] @ (H[1:, feet] - H[:-1, feet]).transpose(0, 1)[..., None])[..., 0]
+    got = torch.stack([g[0, :-1, hml.LOCAL_VEL.start + 3 * j:hml.LOCAL_VEL.start + 3 * j + 3] for j in feet])
+    torch.testing.assert_close(got, vel, atol=1e-5, rtol=0)
+    assert got[0, 5:19][:, [0, 2]].abs().max() < 1e-5  # the held left ankle does not move over the ground
+
+
+def test_no_contact_is_the_identity_and_the_contacts_come_from_labels_and_height(mannequin):
+    f = walking_features(mannequin)[None]
+    torch.testing.assert_close(hold_feet(f, torch.zeros(1, f.shape[1], 4, dtype=torch.bool)), f, atol=1e-5, rtol=0)
+    J = hml.recover_joints(f)[0][:, hml.FOOT_JOINTS, 1]
+    rest = J.min(0).values  # every joint's lowest point as its "standing" height
+    c = FootHold(0.03, rest).contacts(f)[0]
+    assert torch.equal(c, (f[0, :, hml.CONTACTS] > 0.5) | (J - rest < 0.03))
+    assert c.any() and not c.all()
+    high = FootHold(0.03, rest - 1.0).contacts(f)[0]  # the floor a metre lower: only the labels count
+    assert torch.equal(high, f[0, :, hml.CONTACTS] > 0.5)
+    hold = FootHold(0.03, rest, below_t=500)
+    torch.testing.assert_close(hold(f, t=700), f)
+    assert not torch.allclose(hold(f, t=100), f)
+
+
+@pytest.mark.parametrize("bad", [-0.1, 0.6])
+def test_bad_hold_height_is_a_one_line_error(bad):
+    from mi_msdi.prior.prior import PriorError, SampleOptions
+
+    with pytest.raises(PriorError, match="hold_feet"):
+        SampleOptions(hold_feet=bad)
+
+
+def test_generate_rejects_a_bad_hold_height():
+    from mi_msdi.pipeline.generate import GenerateOptions
+
+    with pytest.raises(ValueError, match="hold_feet = -1"):
+        GenerateOptions(instruction="walk to the table", out="unused", hold_feet=-1).validate()
+
+
+def test_sampled_feet_stand_still_where_held(mannequin):
+    """With the shipped prior, the root imposed at 1.2 m/s: where the sampled features say a foot is
+    in contact (label or height), its recovered joint does not move."""
+    from mi_msdi.prior.prior import MotionPrior, RootControl
+
+    prior = MotionPrior.load()
+    hold = FootHold(0.04, prior.foot_rest_heights(mannequin))
+    f = prior.sample_features("a person walks forward", 80, n=2, steps=10, seed=0,
+                              control=RootControl.line(80, 1.2), hold=hold)
+    J = hml.recover_joints(f)[..., hml.FOOT_JOINTS, :]
+    c = hold.contacts(f)
+    step = (J[:, 1:, :, [0, 2]] - J[:, :-1, :, [0, 2]]).norm(dim=-1)
+    both = c[:, 1:] & c[:, :-1]
+    assert both.sum() > 20
+    assert step[both].max() < 2e-3, float(step[both].max())
+    X = prior.decode(f[0], mannequin)
+    assert torch.isfinite(joint_positions(X, mannequin)).all()
