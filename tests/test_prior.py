@@ -263,11 +263,15 @@ def test_geometric_losses_vanish_on_the_target_and_see_sliding_feet(tiny_prior):
 
 
 def test_msds_gradient_is_w_times_x_minus_x0_through_the_features(tiny_prior, mannequin):
+    """The gradient reaching X is w(t) (x - x̂0) through the features' Jacobian, with x̂0's feet
+    in contact held (``hold_feet``) or not."""
+    from mi_msdi.prior.contact import FootHold, hold_feet
+
     prior, _, _, enc = tiny_prior
     assert prior.model.root_known
-    for weighting, cond in (("sds", True), ("uniform", False)):
-        guide = MSDS(prior, MSDSConfig(weighting=weighting, guidance=2.5, grad_clip=1e9, condition_root=cond),
-                     mannequin)
+    for weighting, cond, hold in (("sds", True, 0.04), ("uniform", False, 0.0)):
+        guide = MSDS(prior, MSDSConfig(weighting=weighting, guidance=2.5, grad_clip=1e9, condition_root=cond,
+                                       hold_feet=hold), mannequin)
         X = Motion.rest(20, transl=(0, 0.9, 0)).X + 0.05 * torch.randn(20, DIM)
         X.requires_grad_(True)
         t = torch.tensor([300])
@@ -280,6 +284,11 @@ def test_msds_gradient_is_w_times_x_minus_x0_through_the_features(tiny_prior, ma
             x_t = prior.schedule.q_sample(x, t, noise)
             known = torch.tensor([1.0, 1.0, 1.0, 0.0]).expand(1, 20, 4)  # root velocities given clean
             x0 = prior.denoise(x_t, t, emb, 2.5, root=(x[..., :4], known) if cond else None)
+            if hold:
+                f = prior.denormalise(x0)
+                c = FootHold(hold, prior.foot_rest_heights(mannequin)).contacts(f)
+                assert c.any()
+                x0 = prior.normalise(hold_feet(f, c))
             w = WEIGHTINGS[weighting](prior.schedule.abar(t))
         expected, = torch.autograd.grad(x, X, grad_outputs=(w * (x - x0)).detach())
         torch.testing.assert_close(X.grad, expected, atol=1e-5, rtol=1e-4)

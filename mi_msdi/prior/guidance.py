@@ -9,7 +9,10 @@ whose gradient w.r.t. x is exactly ``w(t) (x − x̂0)``, carried back to X by a
 a plan prescribes it). With a root-conditioned prior (``Denoiser.root_known``) the network is
 given the motion's own root velocities clean (``condition_root``): the score is that of the body
 *given* its root, so MSDS shapes the legs to the planned speed and turning instead of pulling the
-root toward what the text alone suggests. ``__call__`` returns a dict of named values, w(t) is a named strategy, and
+root toward what the text alone suggests. With ``hold_feet`` the denoised x̂0 has its feet in
+contact held still (:mod:`mi_msdi.prior.contact`, as the sampler's every step) before the
+difference is taken: the score then points toward planted feet, where the network's one-step x̂0
+lets the stance foot drift with the pelvis. ``__call__`` returns a dict of named values, w(t) is a named strategy, and
 t is drawn from a range that can be annealed over the optimisation.
 """
 
@@ -20,7 +23,8 @@ from dataclasses import dataclass
 import torch
 
 from ..body import features as hml
-from .prior import MotionPrior
+from .contact import FootHold, hold_feet
+from .prior import HOLD_FEET, MotionPrior
 
 WEIGHTINGS = {
     "sds": lambda abar: 1.0 - abar,  # DreamFusion's w(t) = 1 - ᾱ_t (σ_t²)
@@ -38,6 +42,7 @@ class MSDSConfig:
     samples: int = 1  # (t, ε) pairs per call, averaged
     grad_clip: float = 10.0  # clamp of the per-element gradient (normalised units)
     condition_root: bool = True  # a root-conditioned prior is given the motion's own root velocities
+    hold_feet: float = HOLD_FEET  # x0's feet lower than this (m) above standing, or labelled in contact, held still (0: off)
 
     def __post_init__(self):
         if self.weighting not in WEIGHTINGS:
@@ -45,6 +50,8 @@ class MSDSConfig:
         lo, hi = self.t_range
         if not 0 <= lo <= hi <= 1:
             raise ValueError(f"MSDSConfig.t_range {self.t_range}: expected 0 <= lo <= hi <= 1")
+        if not 0 <= self.hold_feet <= 0.5:
+            raise ValueError(f"MSDSConfig.hold_feet {self.hold_feet}: expected a height in [0, 0.5] m (0: off)")
 
 
 class MSDS:
@@ -92,6 +99,8 @@ class MSDS:
                 known = torch.tensor([1.0, 1.0, 1.0, 0.0]).expand(*xs.shape[:2], 4)
                 root = (xs.detach()[..., hml.ROOT], known)
             x0 = self.prior.denoise(x_t, ts, emb.expand(len(ts), -1), self.cfg.guidance, root=root)
+            if self.cfg.hold_feet > 0:
+                x0 = self._held(x0, ts)
             w = WEIGHTINGS[self.cfg.weighting](self.prior.schedule.abar(ts))[:, None, None]
             grad = w * (xs.detach() - x0)
             grad = torch.nan_to_num(grad, nan=0.0, posinf=0.0, neginf=0.0).clamp(-self.cfg.grad_clip,
@@ -102,3 +111,11 @@ class MSDS:
             target = (x - grad).detach()
         loss = 0.5 * ((x - target) ** 2).sum() / B
         return {"loss": loss, "grad_norm": grad.norm() / B, "t": t, "x0": self.prior.denormalise(x0).detach()}
+
+    def _held(self, x0: torch.Tensor, ts: torch.Tensor) -> torch.Tensor:
+        """x0 (K,N,F) normalised with the feet in contact held, at the draws whose t the sampler's
+        hold also acts at (``FootHold.below_t``)."""
+        hold = FootHold(self.cfg.hold_feet, self.prior.foot_rest_heights(self.body))
+        f = self.prior.denormalise(x0)
+        held = self.prior.normalise(hold_feet(f, hold.contacts(f)))
+        return torch.where((ts < hold.below_t)[:, None, None], held, x0)
