@@ -216,6 +216,28 @@ def test_foot_lock_on_the_ground_flattens_pointed_feet(mannequin):
     torch.testing.assert_close(J3[15, 7] - J3[15, 10], J[15, 7] - J[15, 10], atol=1e-5, rtol=0)
 
 
+def test_foot_lock_keeps_a_planted_foot_from_swivelling(mannequin):
+    """A contact foot whose ankle turns about the vertical (toes sweeping 1-2 cm a frame about the
+    ankle) is pinned *and* held at the run's mean heading on the ground: its toes stand still."""
+    from mi_msdi.optimise.footlock import floor
+
+    n = 30
+    pose = torch.zeros(n, 63, dtype=torch.float64)
+    pose[:, 6 * 3 + 1] = torch.linspace(-0.5, 0.5, n, dtype=torch.float64)  # left ankle (7) yaws 57 degrees
+    X = X_from_axis_angle(np.array([[0.0, mannequin.floor_offset(), 0.0]] * n), np.zeros((n, 3)), pose.numpy()).float()
+    J = joint_positions(X, mannequin)
+    sweep = (J[1:, 10, [0, 2]] - J[:-1, 10, [0, 2]]).norm(dim=-1)
+    assert sweep.min() > 0.003  # the toes do swivel before
+    contact = torch.zeros(n, 2, dtype=torch.bool)
+    contact[:, 0] = True
+    J2 = joint_positions(foot_lock(X, mannequin, contact, ground=floor), mannequin)
+    still = (J2[1:, [7, 10]][..., [0, 2]] - J2[:-1, [7, 10]][..., [0, 2]]).norm(dim=-1)
+    assert still.max() < 2e-4, float(still.max())
+    mean_dir = (J[:, 10, [0, 2]] - J[:, 7, [0, 2]]).mean(0)  # pointing the way it points on average
+    got = J2[0, 10, [0, 2]] - J2[0, 7, [0, 2]]
+    assert torch.nn.functional.cosine_similarity(got, mean_dir, dim=0) > 0.999
+
+
 def test_foot_lock_flattens_swing_feet_whose_toes_point_into_the_ground(mannequin):
     """No contact, ankles above the floor, toes pitched down through it: the feet are flattened
     (toes out of the floor), feet whose toes clear the floor keep their pitch."""

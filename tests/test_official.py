@@ -293,6 +293,14 @@ def test_official_checkpoint_loads_and_samples_in_windows(official, clip_encoder
     pel = joint_positions(X[0], MannequinBody())[:, 0]
     speed = (pel[-60, 2] - pel[60, 2]) / (110 / 20)
     assert abs(speed - 1.0) < 0.05
+    # feet held while sampling stand on HumanML3D's floor (its lowest joint, a toe, at 0)
+    body = MannequinBody()
+    rest = prior.foot_rest_heights(body)
+    ours = body.rest_joints()[list(F.FOOT_JOINTS), 1]
+    assert rest.min() == 0 and torch.allclose(rest, (ours - ours.min()).float() * prior.skeleton_scale(body))
+    X = prior.sample("a person walks", frames=40, steps=3, fit_iters=0, hold_feet=0.04,
+                     control=RootControl.line(40, 1.0, height=0.93))
+    assert torch.isfinite(X).all()
 
 
 def test_official_features_feed_msds_gradients(official, clip_encoder, walk_X):

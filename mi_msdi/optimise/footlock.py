@@ -7,7 +7,8 @@ stands on) when that is within ``max_lift`` of where the foot is; the target is 
 in and out over ``blend`` frames at the segment's ends so that lift-off and landing do not pop.
 Each leg is then solved analytically: hip fixed, thigh and shin lengths kept, the knee in the
 leg's original bending plane (its original knee as the pole), the foot's world orientation kept
-(with ``ground``: pitched flat, so the toes do not dig into the surface).
+(with ``ground``: pitched flat, so the toes do not dig into the surface, and turned to the
+segment's mean heading, so the toes do not swivel about the pinned ankle).
 Pure torch on X (N,135); the first 22 joints' world rotations are composed from X directly.
 """
 
@@ -21,6 +22,7 @@ from ..body.features import PARENTS22
 from ..body.rotations import rotation_about_y
 from ..body.motion import join_X, joint_positions, split_X
 from ..body.rotations import matrix_to_6d, rotation_6d_to_matrix
+from ..prior.contact import hold_runs
 
 LEGS = ((1, 4, 7), (2, 5, 8))  # (hip, knee, ankle) left, right
 
@@ -142,16 +144,29 @@ def foot_lock(X: torch.Tensor, body, contact: torch.Tensor, blend: int = 3, grou
         R_foot = None
         if ground is not None:  # a foot on (or lifted onto) the ground is flat: toes as high above the sole as at rest
             flat = torch.maximum(weight, raised.to(weight.dtype))
-            R_foot = flat_foot(J[:, a], J[:, a + 3], rest[a + 3] - rest[a], flat) @ R[:, a]
+            heading = held_heading(J[:, a], J[:, a + 3], contact[:, side].bool())
+            R_foot = flat_foot(J[:, a], J[:, a + 3], rest[a + 3] - rest[a], flat, heading, weight) @ R[:, a]
         _pose_leg(local, J, R, (h, k, a), *solve_leg(J[:, h], J[:, k], J[:, a], T), R_foot)
     return join_X(t, o6, matrix_to_6d(local))
 
 
-def flat_foot(ankle: torch.Tensor, toe: torch.Tensor, rest_dir: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+def held_heading(ankle: torch.Tensor, toe: torch.Tensor, contact: torch.Tensor) -> torch.Tensor:
+    """Horizontal unit directions (N,3) ankle→toe of a foot, each run of ``contact`` (N,) frames
+    replaced by the run's mean direction (the way the planted foot points)."""
+    d = _unit((toe - ankle) * torch.tensor([1.0, 0.0, 1.0], dtype=toe.dtype))
+    xz = hold_runs(d[None, :, None, [0, 2]], contact[None, :, None])[0, :, 0]
+    return _unit(torch.stack([xz[:, 0], torch.zeros_like(xz[:, 0]), xz[:, 1]], -1))
+
+
+def flat_foot(ankle: torch.Tensor, toe: torch.Tensor, rest_dir: torch.Tensor, weight: torch.Tensor,
+              heading: torch.Tensor | None = None, turn: torch.Tensor | None = None) -> torch.Tensor:
     """Rotations (N,3,3) that pitch each foot toward flat: the ankle→toe direction turned toward
-    the rest pose's (``rest_dir`` (3,)) at the foot's own heading, by ``weight`` (N,)."""
+    the rest pose's (``rest_dir`` (3,)) at the foot's own heading, by ``weight`` (N,); with
+    ``heading`` (N,3) horizontal units, the foot's heading turned toward it by ``turn`` (N,)."""
     cur = _unit(toe - ankle)
     horiz = _unit(cur * torch.tensor([1.0, 0.0, 1.0], dtype=cur.dtype))
+    if heading is not None:
+        horiz = _unit((1 - turn[:, None]) * horiz + turn[:, None] * heading.to(cur.dtype))
     r = rest_dir.to(cur.dtype)
     flat = _unit(horiz * r[[0, 2]].norm() + torch.tensor([0.0, 1.0, 0.0], dtype=cur.dtype) * r[1])
     goal = _unit((1 - weight[:, None]) * cur + weight[:, None] * flat)

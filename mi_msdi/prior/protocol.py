@@ -4,7 +4,7 @@ Sampling (:mod:`mi_msdi.pipeline.generate`), Motion Score Distillation
 (:mod:`mi_msdi.prior.guidance`) and the metrics only use these members.
 :class:`~mi_msdi.prior.prior.MotionPrior` (the shipped prior, features of our body) implements
 it, and :class:`~mi_msdi.prior.official.OfficialMDM` (official MDM checkpoints, HumanML3D's
-skeleton and rotation channels) by overriding three methods; another MDM-family model is one
+skeleton and rotation channels) by overriding four methods; another MDM-family model is one
 more file like ``official.py`` plus a branch in :func:`mi_msdi.prior.load.load_prior`.
 
 ==========================  ======================================================================
