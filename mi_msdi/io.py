@@ -9,11 +9,15 @@
   ever replaced or deleted when its marker says it is ours; an existing ``DIR`` is replaced only
   with ``overwrite=True`` and never when it holds entries the run did not make (e.g. ``final/``
   from ``render --final``). One job per folder at a time: a lock (``DIR.lock``, ``filelock``)
-  makes a second job fail at once, naming the holder's PID.
+  makes a second job fail at once, naming the holder's PID. The marker also records the code
+  that wrote it (:func:`code_version`): a run is resumed, or counted as done by ``batch`` and
+  ``eval --suite``, only by the same code.
 """
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import json
 import os
 import shutil
@@ -27,6 +31,24 @@ RESUMABLE = ("checkpoint.pt", "coarse.npz")  # a failed run's .partial is kept o
 
 class OutputError(ValueError):
     """An output folder cannot be used (not ours, busy, unwritable)."""
+
+
+@functools.cache
+def code_version() -> str:
+    """A short hash of the installed mi_msdi: its source files and shipped data (prior, judge),
+    so that results of edited code are never taken for results of this code."""
+    root = os.path.dirname(os.path.abspath(__file__))
+    h = hashlib.sha256()
+    for dp, dirs, files in sorted(os.walk(root)):
+        dirs[:] = sorted(d for d in dirs if d != "__pycache__")
+        for f in sorted(files):
+            if f.endswith((".pyc", ".pyo")):
+                continue
+            path = os.path.join(dp, f)
+            h.update(os.path.relpath(path, root).encode())
+            with open(path, "rb") as fh:
+                h.update(hashlib.sha256(fh.read()).digest())
+    return h.hexdigest()[:12]
 
 
 def _umask() -> int:
@@ -165,6 +187,8 @@ class RunFolder:
                                   "move it away or choose another --out")
             if self.resume:
                 diff = config_differences(marker.get("config", {}), self.config)
+                if marker.get("code") != code_version():
+                    diff.append(f"mi_msdi's code {marker.get('code')} -> {code_version()}")
                 if diff:
                     raise OutputError(f"--resume: {w} was started with another configuration ("
                                       + "; ".join(diff) + "); rerun with the same options, or without --resume")
@@ -182,7 +206,8 @@ class RunFolder:
     def _write_marker(self, folder: str, status: str, files: list[str]) -> None:
         atomic_write_bytes(os.path.join(folder, MARKER), json.dumps(
             {"kind": MARKER_KIND, "command": self.command, "status": status, "pid": os.getpid(),
-             "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "config": self.config, "files": files},
+             "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "code": code_version(), "config": self.config,
+             "files": files},
             indent=1).encode())
 
     def __enter__(self) -> "RunFolder":

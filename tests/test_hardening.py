@@ -20,7 +20,7 @@ from mi_msdi.assets.gaussians import GaussianCloud, write_ply
 from mi_msdi.assets.ply import read_vertices, write_vertices
 from mi_msdi.body.motion import Motion, save_motion
 from mi_msdi.cli import main
-from mi_msdi.io import MARKER, RunFolder, atomic_write_bytes
+from mi_msdi.io import MARKER, OutputError, RunFolder, atomic_write_bytes
 from mi_msdi.pipeline.generate import GenerateOptions
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -317,6 +317,32 @@ def test_resume_with_another_configuration_says_what_differs(tmp_path, capsys):
     rc = main(["generate", "walk to the chair", "--out", str(out), "--resume"] + SMALL)
     err = capsys.readouterr().err
     assert rc == 2 and "instruction: 'walk to the table' -> 'walk to the chair'" in err, err
+
+
+def test_runs_of_other_code_are_neither_resumed_nor_counted_done(tmp_path, capsys, monkeypatch):
+    """The marker records the code that wrote it: after an edit of mi_msdi a resume is refused
+    (naming both versions) and batch / eval --suite redo the job instead of keeping its stale result."""
+    import mi_msdi.io as io_mod
+    from mi_msdi.pipeline.batch import Job, is_done
+
+    opts = GenerateOptions("walk to the table", out=str(tmp_path / "run"), **{"res": 16, "spp": 1, "count": 300,
+                                                                            "render_every": 1000})
+    with RunFolder(opts.out, opts.config()) as r:
+        atomic_write_bytes(r.path("motion.npz"), b"x")
+        r.commit()
+    marker = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert marker["code"] == io_mod.code_version() and len(marker["code"]) == 12
+    job = Job(id="run", options=opts)
+    assert is_done(job)
+    monkeypatch.setattr(io_mod, "code_version", lambda: "edited000000")
+    monkeypatch.setattr("mi_msdi.pipeline.batch.code_version", lambda: "edited000000")
+    assert not is_done(job)
+    with RunFolder(str(tmp_path / "b"), opts.config()) as r:  # interrupted under the edited code
+        atomic_write_bytes(r.path("coarse.npz"), b"x")
+    monkeypatch.undo()
+    with pytest.raises(OutputError, match="code edited000000 -> " + io_mod.code_version()):
+        with RunFolder(str(tmp_path / "b"), opts.config(), resume=True):
+            pass
 
 
 def test_outputs_follow_the_umask(tmp_path):

@@ -18,7 +18,8 @@ a remote one. Each worker is an actor with ``cpus_per_job`` CPUs that keeps the 
 package installed and the input files (PLYs, checkpoints) at the same paths; outputs are written
 by the workers, so ``DIR`` must be a shared path.
 
-**Resuming.** A job whose folder is a complete run of the same configuration is skipped; a failed
+**Resuming.** A job whose folder is a complete run of the same configuration by the same code
+(:func:`mi_msdi.io.code_version`: an edited mi_msdi runs it again) is skipped; a failed
 job is recorded with its one-line error and the others go on; Ctrl-C stops the workers, keeps
 what finished and the summary, and a rerun of the same command continues.
 
@@ -37,7 +38,7 @@ from dataclasses import dataclass
 
 from .. import interrupts
 from ..config import ConfigError, from_plain, load_yaml, with_changes
-from ..io import atomic_write_bytes, read_marker
+from ..io import atomic_write_bytes, code_version, read_marker
 from .generate import GenerateOptions
 from ..progress import progress
 
@@ -149,9 +150,9 @@ def read_jobs(path: str, out: str) -> list[Job]:
 
 
 def is_done(job: Job) -> bool:
-    """Whether the job's folder holds a complete run of this very configuration."""
+    """Whether the job's folder holds a complete run of this very configuration, by this code."""
     marker = read_marker(job.options.out)
-    return bool(marker and marker.get("status") == "complete"
+    return bool(marker and marker.get("status") == "complete" and marker.get("code") == code_version()
                 and marker.get("config") == json.loads(json.dumps(job.options.config())))
 
 
