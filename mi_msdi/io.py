@@ -35,14 +35,14 @@ class OutputError(ValueError):
 
 @functools.cache
 def code_version() -> str:
-    """A short hash of the installed mi_msdi: its source files and shipped data (prior, judge),
-    so that results of edited code are never taken for results of this code."""
+    """A short hash of the installed mi_msdi: its source files and shipped data (prior, judge;
+    not its Markdown documents), so that results of edited code are never taken for this code's."""
     root = os.path.dirname(os.path.abspath(__file__))
     h = hashlib.sha256()
     for dp, dirs, files in sorted(os.walk(root)):
         dirs[:] = sorted(d for d in dirs if d != "__pycache__")
         for f in sorted(files):
-            if f.endswith((".pyc", ".pyo")):
+            if f.endswith((".pyc", ".pyo", ".md")):
                 continue
             path = os.path.join(dp, f)
             h.update(os.path.relpath(path, root).encode())
