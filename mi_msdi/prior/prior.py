@@ -365,9 +365,10 @@ class MotionPrior:
                         hold: FootHold | None = None) -> torch.Tensor:
         """Sample n feature sequences (n,frames,263), denormalised. ``control`` imposes the root
         channels, ``joints`` the channels of some joints (e.g. planned feet), by inpainting at every
-        step; ``hold`` keeps the feet in contact still at every step (:mod:`mi_msdi.prior.contact`). Sequences longer than ``max_len`` are sampled in
-        windows of ``max_len`` that overlap by ``overlap`` frames: each window keeps the overlap
-        of the one before as known features (outpainting) and the two are cross-faded there."""
+        step; ``hold`` keeps the feet in contact still at every step (:mod:`mi_msdi.prior.contact`).
+        Sequences longer than ``max_len`` are sampled in windows of ``max_len`` that overlap by
+        ``overlap`` frames: each window keeps the overlap of the one before as known features
+        (outpainting) and the two are cross-faded there."""
         frames = frames or min(self.max_len, 120)
         if control is not None and len(control) != frames:
             raise PriorError(f"root control covers {len(control)} frames, expected {frames}")
@@ -378,7 +379,8 @@ class MotionPrior:
         gen = torch.Generator().manual_seed(seed) if seed is not None else None
         W = self.max_len
         if frames <= W:
-            return self.denormalise(self._sample_window(emb, frames, guidance, steps, eta, control, None, gen, joints, hold))
+            return self.denormalise(self._sample_window(emb, frames, guidance, steps, eta, control, None, gen,
+                                                        joints, hold))
         if not 0 < overlap < W // 2:
             raise PriorError(f"overlap {overlap} must be in (0, {W // 2})")
         out = torch.zeros(len(texts), frames, hml.DIM)
