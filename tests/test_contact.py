@@ -134,3 +134,25 @@ def test_sampled_feet_stand_still_where_held(mannequin):
     assert step[both].max() < 2e-3, float(step[both].max())
     X = prior.decode(f[0], mannequin)
     assert torch.isfinite(joint_positions(X, mannequin)).all()
+
+
+@pytest.mark.xfail(strict=True, reason="#11 open: held contacts end with the foot snapping 0.4-0.7 m in a frame "
+                   "(bench/foot_pops.py; 0.61 m here), and skating 0.154 on this plan")
+def test_held_feet_across_the_windows_of_a_long_root_only_plan(mannequin):
+    """A 300-frame walk at 1.2 m/s, root imposed, no footstep plan, sampled in overlapping windows
+    with the feet held: the legs step in every window (no frozen legs), the feet plant and do
+    not slide, and the joints are continuous at the seams."""
+    from mi_msdi.metrics.evaluate import gait_figures
+    from mi_msdi.prior.prior import HOLD_FEET, MotionPrior, RootControl
+
+    prior = MotionPrior.load()
+    n = 300
+    assert n > prior.max_len
+    hold = FootHold(HOLD_FEET, prior.foot_rest_heights(mannequin))
+    f = prior.sample_features("a person walks forward", n, n=1, seed=0, steps=20,
+                              control=RootControl.line(n, 1.2), hold=hold)
+    J = hml.recover_joints(f[0])
+    jump = (J[1:] - J[:-1]).norm(dim=-1).max(-1).values
+    assert jump.max() < 0.35, float(jump.max())
+    g = gait_figures(hml.features_to_motion(f[0], mannequin, fit_iters=60), mannequin)
+    assert g["frozen_legs"] == 0 and g["planted"] >= 0.6 and g["skating_omnicontrol"] <= 0.15, g
