@@ -10,7 +10,9 @@ denoising step starts from that corrected x0, so the network re-plans the legs a
 feet: it lifts a foot the pelvis has moved away from and puts it down ahead, and the step rate
 follows the imposed speed. A projection at every step, as the inpainting of the root channels,
 not a post-process (the foot-lock pass of :mod:`mi_msdi.optimise.footlock` is one, and cannot
-add the steps the prior did not make).
+add the steps the prior did not make). Known defect: where a held run ends, the held foot and
+the network's free foot can be far apart and the foot snaps 0.4-0.7 m in a frame
+(bench/foot_pops.py; the gait figures do not count it).
 
 Shapes: features (...,N,263) denormalised; ``FOOT_JOINTS`` = left ankle, left toe, right
 ankle, right toe (:mod:`mi_msdi.body.features`).
