@@ -61,6 +61,7 @@ class MSDS:
         self.prior = prior
         self.cfg = cfg or MSDSConfig()
         self.body = body or MannequinBody()
+        self.hold = FootHold(self.cfg.hold_feet, prior.foot_rest_heights(self.body)) if self.cfg.hold_feet > 0 else None
         for p in prior.net.parameters():  # the network and its autoguidance guide
             p.requires_grad_(False)
 
@@ -99,7 +100,7 @@ class MSDS:
                 known = torch.tensor([1.0, 1.0, 1.0, 0.0]).expand(*xs.shape[:2], 4)
                 root = (xs.detach()[..., hml.ROOT], known)
             x0 = self.prior.denoise(x_t, ts, emb.expand(len(ts), -1), self.cfg.guidance, root=root)
-            if self.cfg.hold_feet > 0:
+            if self.hold is not None:
                 x0 = self._held(x0, ts)
             w = WEIGHTINGS[self.cfg.weighting](self.prior.schedule.abar(ts))[:, None, None]
             grad = w * (xs.detach() - x0)
@@ -115,7 +116,6 @@ class MSDS:
     def _held(self, x0: torch.Tensor, ts: torch.Tensor) -> torch.Tensor:
         """x0 (K,N,F) normalised with the feet in contact held, at the draws whose t the sampler's
         hold also acts at (``FootHold.below_t``)."""
-        hold = FootHold(self.cfg.hold_feet, self.prior.foot_rest_heights(self.body))
         f = self.prior.denormalise(x0)
-        held = self.prior.normalise(hold_feet(f, hold.contacts(f)))
-        return torch.where((ts < hold.below_t)[:, None, None], held, x0)
+        held = self.prior.normalise(hold_feet(f, self.hold.contacts(f)))
+        return torch.where((ts < self.hold.below_t)[:, None, None], held, x0)
