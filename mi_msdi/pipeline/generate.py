@@ -33,6 +33,7 @@ from ..planning.llm import LLMConfig, LLMPlanner, make_plan
 from ..planning.plan import WORLD_LIMIT, ObjectInfo, SceneDescription
 from ..planning.refine import Trajectory, refine
 from ..metrics.vposer import load_vposer
+from ..prior.contact import check_hold_height
 from ..prior.load import load_prior
 from ..render.cameras import ASPECT, film_size, parse_aspect
 from ..render.scene import StudioOptions
@@ -80,9 +81,7 @@ class GenerateOptions:
             if isinstance(v, bool) or not isinstance(v, int) or v < low:
                 raise ValueError(f"{name} = {v!r}: expected an integer >= {low}")
         parse_aspect(self.aspect)
-        if isinstance(self.hold_feet, bool) or not isinstance(self.hold_feet, (int, float)) \
-                or not 0 <= self.hold_feet <= 0.5:
-            raise ValueError(f"hold_feet = {self.hold_feet!r}: expected a height in [0, 0.5] m (0: off)")
+        check_hold_height(self.hold_feet, "hold_feet")
         if self.views > 4:
             raise ValueError(f"views = {self.views}: at most 4 preview views")
         if not self.instruction or not self.instruction.strip():

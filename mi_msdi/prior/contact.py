@@ -28,6 +28,12 @@ from ..body import features as hml
 from ..body.rotations import rotation_about_y
 
 
+def check_hold_height(value, where: str) -> None:
+    """The one check of a ``hold_feet`` setting: a height in [0, 0.5] m (0: off), else ValueError."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value <= 0.5:
+        raise ValueError(f"{where} = {value!r}: expected a height in [0, 0.5] m (0: off)")
+
+
 def hold_runs(P: torch.Tensor, contact: torch.Tensor) -> torch.Tensor:
     """Ground positions P (B,N,K,2) with every run of consecutive ``contact`` (B,N,K) frames
     replaced by the run's mean: each joint stands still while it is in contact."""

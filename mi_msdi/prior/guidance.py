@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import torch
 
 from ..body import features as hml
-from .contact import FootHold, hold_feet
+from .contact import FootHold, check_hold_height, hold_feet
 from .prior import HOLD_FEET, MotionPrior
 
 WEIGHTINGS = {
@@ -50,8 +50,7 @@ class MSDSConfig:
         lo, hi = self.t_range
         if not 0 <= lo <= hi <= 1:
             raise ValueError(f"MSDSConfig.t_range {self.t_range}: expected 0 <= lo <= hi <= 1")
-        if not 0 <= self.hold_feet <= 0.5:
-            raise ValueError(f"MSDSConfig.hold_feet {self.hold_feet}: expected a height in [0, 0.5] m (0: off)")
+        check_hold_height(self.hold_feet, "MSDSConfig.hold_feet")
 
 
 class MSDS:
@@ -116,6 +115,9 @@ class MSDS:
     def _held(self, x0: torch.Tensor, ts: torch.Tensor) -> torch.Tensor:
         """x0 (K,N,F) normalised with the feet in contact held, at the draws whose t the sampler's
         hold also acts at (``FootHold.below_t``)."""
+        act = ts < self.hold.below_t
+        if not act.any():  # early in the optimisation most draws are noisier than the hold acts at
+            return x0
         f = self.prior.denormalise(x0)
         held = self.prior.normalise(hold_feet(f, self.hold.contacts(f)))
-        return torch.where((ts < self.hold.below_t)[:, None, None], held, x0)
+        return torch.where(act[:, None, None], held, x0)

@@ -29,7 +29,7 @@ from ..body.rotations import rotation_about_y
 from ..body.motion import FPS
 from ..progress import progress as progress_bar
 from .denoiser import AutoGuided, Denoiser, KnownRoot, impose_known
-from .contact import FootHold
+from .contact import FootHold, check_hold_height
 from .diffusion import Inpaint, Schedule, guided_x0, sample
 from .model import MDM, MDMConfig
 from .text import MiniLMEncoder, TextEncoder
@@ -115,8 +115,10 @@ class SampleOptions:
         if self.frames < 1 or self.steps < 1 or not 0 <= self.guidance <= 50:
             raise PriorError(f"sample: frames = {self.frames}, steps = {self.steps}, guidance = {self.guidance}: "
                              "expected frames and steps >= 1 and a guidance scale in [0, 50]")
-        if not 0 <= self.hold_feet <= 0.5:
-            raise PriorError(f"sample: hold_feet = {self.hold_feet}: expected a height in [0, 0.5] m (0: off)")
+        try:
+            check_hold_height(self.hold_feet, "sample: hold_feet")
+        except ValueError as e:
+            raise PriorError(str(e)) from None
 
 
 def feature_stats(F: torch.Tensor, lengths: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
