@@ -17,6 +17,7 @@
 from __future__ import annotations
 
 import functools
+import glob
 import hashlib
 import json
 import os
@@ -197,11 +198,19 @@ class RunFolder:
             shutil.rmtree(w)
         elif self.resume:
             self.log(f"--resume: no interrupted run in {w}; starting afresh")
+        # the folder appears with its marker or not at all: a kill between mkdir and the marker
+        # would leave a DIR.partial that no later run may touch (we hold the lock, so any
+        # DIR.partial.new-* is a dead run's)
+        for stale in glob.glob(glob.escape(w) + ".new-*"):
+            shutil.rmtree(stale, ignore_errors=True)
+        staging = f"{w}.new-{os.getpid()}"
         try:
-            os.makedirs(w)
+            os.makedirs(staging)
+            self._write_marker(staging, status="partial", files=[])
+            os.rename(staging, w)
         except OSError as e:
+            shutil.rmtree(staging, ignore_errors=True)
             raise OutputError(f"--out {self.final}: cannot create {w} ({e.strerror or e})") from None
-        self._write_marker(w, status="partial", files=[])
 
     def _write_marker(self, folder: str, status: str, files: list[str]) -> None:
         atomic_write_bytes(os.path.join(folder, MARKER), json.dumps(

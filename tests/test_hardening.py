@@ -301,6 +301,28 @@ def test_partial_folder_is_touched_only_when_ours(tmp_path):
     assert (partial / "notes.txt").read_text() == "mine"
 
 
+def test_a_kill_while_the_partial_folder_is_made_leaves_nothing_that_blocks_a_rerun(tmp_path, monkeypatch):
+    """CI caught Ctrl-C landing between mkdir DIR.partial and its marker: the rerun then refused
+    the marker-less folder as not ours. The folder now appears with its marker or not at all."""
+    out = tmp_path / "run"
+    real = RunFolder._write_marker
+
+    def killed(self, folder, status, files):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(RunFolder, "_write_marker", killed)
+    with pytest.raises(KeyboardInterrupt):
+        with RunFolder(str(out), _config()):
+            pass
+    assert not (tmp_path / "run.partial").exists() and not out.exists()
+    assert [p.name for p in tmp_path.iterdir() if p.name != "run.lock"]  # the staging folder of the dead run
+    monkeypatch.setattr(RunFolder, "_write_marker", real)
+    with RunFolder(str(out), _config(), resume=True) as r:  # the rerun starts afresh and tidies up
+        atomic_write_bytes(r.path("motion.npz"), b"x")
+        r.commit()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run", "run.lock"]
+
+
 def test_failed_run_leaves_no_half_written_output(tmp_path, capsys):
     out = tmp_path / "run"
     assert main(["generate", "levitate above the table", "--out", str(out)] + SMALL) == 2
