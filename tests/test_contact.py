@@ -9,7 +9,8 @@ import torch
 from mi_msdi.body import features as hml
 from mi_msdi.body.motion import joint_positions
 from mi_msdi.body.rotations import rotation_about_y
-from mi_msdi.prior.contact import FootHold, hold_feet, hold_runs
+from mi_msdi.prior.contact import (FootHold, clean_contacts, hold_feet, hold_runs, split_long_runs, swing_phase,
+                                   widen_gaps)
 
 
 def reference_hold_runs(P, contact):
@@ -38,6 +39,67 @@ def test_hold_runs_matches_a_loop_oracle():
     contact[0, :, 0] = True  # one run over the whole window
     contact[1, :, 1] = False  # none
     np.testing.assert_allclose(hold_runs(P, contact).numpy(), reference_hold_runs(P, contact), atol=1e-12)
+
+
+def _flags(text):
+    return torch.tensor([ch == "1" for ch in text])[None, :, None]  # (1,N,1)
+
+
+def test_clean_contacts_fills_short_gaps_and_drops_short_runs():
+    got = clean_contacts(_flags("1110011111000100000011"), 1)[0, :, 0]
+    want = _flags("1111111111000000000011")[0, :, 0]  # gap of 2 filled, lone frame dropped, edge run kept
+    assert torch.equal(got, want)
+    assert torch.equal(clean_contacts(_flags("0101"), 0), _flags("0101"))
+
+
+def test_swing_and_blend_between_holds_are_exact():
+    """Between two holds 10 frames apart the foot follows the minimum-jerk path from the one mean
+    to the next; past a run with no next hold in reach, the correction fades out linearly."""
+    N = 30
+    c = _flags("1" * 5 + "0" * 9 + "1" * 5 + "0" * 11)
+    P = torch.linspace(0, 3, N, dtype=torch.float64)[None, :, None, None].expand(1, N, 1, 2).clone()
+    tau = swing_phase(c, 12)[0, :, 0]
+    assert torch.equal(tau[:5], torch.zeros(5)) and torch.allclose(tau[5:14], torch.arange(1, 10) / 10.0)
+    assert tau[19:].abs().max() == 0  # no hold after the last run: no swing
+    out = hold_runs(P, c, blend=3, swing=12)[0, :, 0, 0]
+    a, b = P[0, :5, 0, 0].mean(), P[0, 14:19, 0, 0].mean()
+    s = tau[5:14].double()
+    torch.testing.assert_close(out[5:14], a + (b - a) * s ** 3 * (10 - 15 * s + 6 * s ** 2), atol=1e-6, rtol=0)  # tau: float32
+    torch.testing.assert_close(out[14:19], b.expand(5))
+    d = b - P[0, 18, 0, 0]  # the last run's correction at its last frame, faded over 3 frames
+    torch.testing.assert_close(out[19:23] - P[0, 19:23, 0, 0], d * torch.tensor([0.75, 0.5, 0.25, 0.0], dtype=torch.float64))
+    torch.testing.assert_close(out[23:], P[0, 23:, 0, 0])
+    assert torch.equal(hold_runs(P, c, swing=4)[0, 5:14], P[0, 5:14])  # a gap longer than ``swing``: free
+
+
+def test_a_stance_the_pelvis_outruns_is_split_by_steps():
+    N = 40
+    c = torch.ones(1, N, 1, dtype=torch.bool)
+    root = torch.stack([torch.zeros(N), torch.linspace(0, 2.0, N)], -1)[None]  # 2 m in one stance
+    got = split_long_runs(c, root, reach=0.45, gap=6)[0, :, 0]
+    runs, t = [], 0
+    while t < N:
+        if got[t]:
+            s0 = t
+            while t < N and got[t]:
+                t += 1
+            runs.append((s0, t))
+        else:
+            t += 1
+    assert len(runs) == 3  # 2 m / (2 x 0.45 m) -> three stances
+    assert all(float(root[0, e - 1, 1] - root[0, s, 1]) <= 0.9 for s, e in runs)
+    assert [b - a for (_, a), (b, _) in zip(runs, runs[1:])] == [6, 6]
+    short = torch.ones(1, 8, 1, dtype=torch.bool)  # too short to split: kept
+    assert torch.equal(split_long_runs(short, root[:, ::5], 0.45, 6), short)
+
+
+def test_gaps_too_short_for_the_way_to_the_next_hold_are_widened():
+    c = _flags("1" * 10 + "00" + "1" * 10)
+    P = torch.zeros(1, 22, 1, 2)
+    P[0, 12:, 0, 1] = 1.0  # the next hold a metre on
+    got = widen_gaps(c, P, step=0.15)[0, :, 0]
+    assert int((~got).sum()) == 7 and torch.equal(got[:7], torch.ones(7, dtype=torch.bool))
+    assert torch.equal(widen_gaps(c, torch.zeros(1, 22, 1, 2), 0.15), c)  # no way to go: unchanged
 
 
 def walking_features(mannequin, frames=60):
@@ -92,10 +154,12 @@ def test_no_contact_is_the_identity_and_the_contacts_come_from_labels_and_height
     torch.testing.assert_close(hold_feet(f, torch.zeros(1, f.shape[1], 4, dtype=torch.bool)), f, atol=1e-5, rtol=0)
     J = hml.recover_joints(f)[0][:, hml.FOOT_JOINTS, 1]
     rest = J.min(0).values  # every joint's lowest point as its "standing" height
-    c = FootHold(0.03, rest).contacts(f)[0]
-    assert torch.equal(c, (f[0, :, hml.CONTACTS] > 0.5) | (J - rest < 0.03))
+    raw = (f[0, :, hml.CONTACTS] > 0.5) | (J - rest < 0.03)
+    c = FootHold(0.03, rest, smooth=0).contacts(f)[0]
+    assert torch.equal(c, raw)
     assert c.any() and not c.all()
-    high = FootHold(0.03, rest - 1.0).contacts(f)[0]  # the floor a metre lower: only the labels count
+    assert torch.equal(FootHold(0.03, rest).contacts(f)[0], clean_contacts(raw[None], 1)[0])
+    high = FootHold(0.03, rest - 1.0, smooth=0).contacts(f)[0]  # the floor a metre lower: only the labels count
     assert torch.equal(high, f[0, :, hml.CONTACTS] > 0.5)
     hold = FootHold(0.03, rest, below_t=500)
     torch.testing.assert_close(hold(f, t=700), f)
@@ -118,16 +182,21 @@ def test_generate_rejects_a_bad_hold_height():
 
 
 def test_sampled_feet_stand_still_where_held(mannequin):
-    """With the shipped prior, the root imposed at 1.2 m/s: where the sampled features say a foot is
-    in contact (label or height), its recovered joint does not move."""
+    """With the shipped prior, the root imposed at 1.2 m/s: where the final step held a foot, its
+    recovered joint does not move."""
     from mi_msdi.prior.prior import MotionPrior, RootControl
 
+    class Recording(FootHold):  # keeps the stances of its last call: those of the final x0
+        def __call__(self, f, t=0):
+            self.last = self.stances(f)
+            return super().__call__(f, t)
+
     prior = MotionPrior.load()
-    hold = FootHold(0.04, prior.foot_rest_heights(mannequin))
+    hold = Recording(0.04, prior.foot_rest_heights(mannequin))
     f = prior.sample_features("a person walks forward", 80, n=2, steps=10, seed=0,
                               control=RootControl.line(80, 1.2), hold=hold)
     J = hml.recover_joints(f)[..., hml.FOOT_JOINTS, :]
-    c = hold.contacts(f)
+    c = hold.last
     step = (J[:, 1:, :, [0, 2]] - J[:, :-1, :, [0, 2]]).norm(dim=-1)
     both = c[:, 1:] & c[:, :-1]
     assert both.sum() > 20
@@ -136,8 +205,6 @@ def test_sampled_feet_stand_still_where_held(mannequin):
     assert torch.isfinite(joint_positions(X, mannequin)).all()
 
 
-@pytest.mark.xfail(strict=True, reason="#11 open: held contacts end with the foot snapping 0.4-0.7 m in a frame "
-                   "(bench/foot_pops.py; 0.61 m here), and skating 0.154 on this plan")
 def test_held_feet_across_the_windows_of_a_long_root_only_plan(mannequin):
     """A 300-frame walk at 1.2 m/s, root imposed, no footstep plan, sampled in overlapping windows
     with the feet held: the legs step in every window (no frozen legs), the feet plant and do
