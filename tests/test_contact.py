@@ -93,6 +93,20 @@ def test_a_stance_the_pelvis_outruns_is_split_by_steps():
     assert torch.equal(split_long_runs(short, root[:, ::5], 0.45, 6), short)
 
 
+def test_a_split_step_falls_where_the_other_foot_stands():
+    N = 40
+    root = torch.stack([torch.zeros(N), torch.linspace(0, 1.4, N)], -1)[None]  # one cut at ~frame 20
+    c = torch.zeros(1, N, 2, dtype=torch.bool)
+    c[0, :, 0] = True  # the left foot down throughout
+    c[0, 20:34, 1] = True  # the right foot down at frames 20-33 only
+    got = split_long_runs(c, root, reach=0.45, gap=6)
+    free = (~got[0, :, 0]).nonzero().flatten().tolist()
+    assert free == list(range(20, 26)), free  # moved from 17-22 (the root's half-way) under the right stance
+    assert torch.equal(got[0, :, 1], c[0, :, 1])  # the right stance travels 0.47 m: whole
+    alone = split_long_runs(c[..., :1], root, reach=0.45, gap=6)  # no other foot: at the half-way point
+    assert (~alone[0, :, 0]).nonzero().flatten().tolist() == list(range(17, 23))
+
+
 def test_gaps_too_short_for_the_way_to_the_next_hold_are_widened():
     c = _flags("1" * 10 + "00" + "1" * 10)
     P = torch.zeros(1, 22, 1, 2)

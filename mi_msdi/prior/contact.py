@@ -130,14 +130,17 @@ def _runs(flags: list) -> list[tuple[int, int]]:
 
 
 def split_long_runs(contact: torch.Tensor, root: torch.Tensor, reach: float, gap: int) -> torch.Tensor:
-    """Contact flags (B,N,K) with every run over which the root (B,N,2) travels more than
-    ``2 reach`` split into as many runs as that needs, ``gap`` free frames apart (a step), each
-    cut where the root has gone its share of the way; runs too short to split stay whole."""
+    """Contact flags (B,N,K) of K feet with every run over which the root (B,N,2) travels more
+    than ``2 reach`` split into as many runs as that needs, ``gap`` free frames apart (a step),
+    each cut near where the root has gone its share of the way, moved by up to ``gap`` frames to
+    where the other feet stand most (a walk keeps a foot down); runs too short to split stay
+    whole."""
     c = contact.clone()
     B, N, K = c.shape
     arc = torch.cat([root.new_zeros(B, 1), (root[:, 1:] - root[:, :-1]).norm(dim=-1).cumsum(-1)], -1)  # (B,N)
     for b in range(B):
         for k in range(K):
+            others = (c[b].sum(-1) - c[b, :, k].long() > 0).tolist() if K > 1 else [False] * N
             for s0, e0 in _runs(c[b, :, k].tolist()):
                 travel = float(arc[b, e0 - 1] - arc[b, s0])
                 parts = int(travel // (2 * reach)) + 1
@@ -146,7 +149,9 @@ def split_long_runs(contact: torch.Tensor, root: torch.Tensor, reach: float, gap
                 for i in range(1, parts):
                     target = arc[b, s0] + travel * i / parts
                     mid = s0 + int(torch.searchsorted(arc[b, s0:e0].contiguous(), target.reshape(1)))
-                    lo = max(s0 + 1, mid - gap // 2)
+                    lo0 = mid - gap // 2
+                    options = range(max(s0 + 1, lo0 - gap), max(s0 + 1, min(e0 - 1 - gap, lo0 + gap)) + 1)
+                    lo = max(options, key=lambda lo: (sum(others[lo:lo + gap]), -abs(lo - lo0)))
                     c[b, lo:min(e0 - 1, lo + gap), k] = False
     return c
 
