@@ -1,10 +1,10 @@
 """Largest per-frame joint displacement of root-imposed samples, with and without the foot hold.
 
-    .venv/bin/python bench/foot_pops.py [--samples 8]
+    .venv/bin/python bench/foot_pops.py [--samples 8] [--speeds 0 0.6 1.2]
 
 A walking foot's swing peaks near 2.5x the body's speed (~0.15 m per frame at 1.2 m/s, 20 fps);
 much more is a foot snapping from one place to another in a frame. For each imposed speed and
-hold setting: the median and max over samples of the largest displacement of any of the 22 joints
+hold setting (speed 0: unconstrained, the prior's own root): the median and max over samples of the largest displacement of any of the 22 joints
 between consecutive frames (decoded motion X), and how many frames of all samples exceed 0.3 m.
 """
 
@@ -29,6 +29,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=8)
     ap.add_argument("--frames", type=int, default=120)
+    ap.add_argument("--speeds", type=float, nargs="+", default=[0.6, 1.2], help="m/s of the imposed root (0: none)")
     a = ap.parse_args(argv)
     torch.set_num_threads(2)
     body, prior = MannequinBody(), MotionPrior.load()
@@ -36,9 +37,10 @@ def main(argv=None) -> int:
     print("|---|---|---|---|")
     for h in (0.0, HOLD_FEET):
         hold = FootHold(h, prior.foot_rest_heights(body)) if h > 0 else None
-        for v in (0.6, 1.2):
-            f = prior.sample_features("a person walks forward", a.frames, n=a.samples, seed=1,
-                                      control=RootControl.line(a.frames, v), hold=hold)
+        for v in a.speeds:
+            control = RootControl.line(a.frames, v) if v > 0 else None
+            f = prior.sample_features("a person walks forward", a.frames, n=a.samples, seed=1, control=control,
+                                      hold=hold)
             steps = []
             for fi in f:
                 X = prior.decode(fi, body, fit_iters=60)

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import torch
 
 from ..body import features as hml
-from .contact import FootHold, check_hold_height, hold_feet
+from .contact import FootHold, check_hold_height
 from .prior import HOLD_FEET, MotionPrior
 
 WEIGHTINGS = {
@@ -113,11 +113,11 @@ class MSDS:
         return {"loss": loss, "grad_norm": grad.norm() / B, "t": t, "x0": self.prior.denormalise(x0).detach()}
 
     def _held(self, x0: torch.Tensor, ts: torch.Tensor) -> torch.Tensor:
-        """x0 (K,N,F) normalised with the feet in contact held, at the draws whose t the sampler's
-        hold also acts at (``FootHold.below_t``)."""
+        """x0 (K,N,F) normalised with the sampler's projection (:class:`FootHold`: stances held,
+        steps between them) at the draws whose t it also acts at (``FootHold.below_t``)."""
         act = ts < self.hold.below_t
         if not act.any():  # early in the optimisation most draws are noisier than the hold acts at
             return x0
         f = self.prior.denormalise(x0)
-        held = self.prior.normalise(hold_feet(f, self.hold.contacts(f)))
+        held = self.prior.normalise(self.hold(f))
         return torch.where(act[:, None, None], held, x0)

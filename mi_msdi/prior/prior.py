@@ -109,7 +109,7 @@ class SampleOptions:
     steps: int = 50  # DDIM steps
     guidance: float = 2.5  # classifier-free guidance scale (1: none)
     seed: int = 0  # seed of the sampling noise
-    hold_feet: float = 0.0  # feet lower than this (m) above standing, or labelled in contact, held still at every step (0: off; see HOLD_FEET)
+    hold_feet: float = HOLD_FEET  # stances held, steps between them, at every step: feet lower than this (m) above standing or labelled in contact (0: off)
 
     def __post_init__(self):
         if self.frames < 1 or self.steps < 1 or not 0 <= self.guidance <= 50:
