@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from mi_msdi.planning.footsteps import FootstepOptions, cadence, plan_footsteps, sole_points
+from mi_msdi.planning.footsteps import FootstepOptions, cadence, observed_footsteps, plan_footsteps, sole_points
 from mi_msdi.prior.prior import line_path
 
 FPS = 20.0
@@ -59,6 +59,37 @@ def test_a_straight_walk_alternates_feet_and_keeps_stance_feet_still(speed):
     end = fs.ankle[-1]
     assert abs(abs(end[0, 0] - end[1, 0]) - 2 * o.lateral) < 1e-6
     assert abs(end[0, 2] - end[1, 2]) <= 2 * o.close_distance
+
+
+@pytest.mark.parametrize("speed", [0.6, 1.2])
+def test_the_footsteps_a_motion_takes_are_read_back_from_its_feet(speed):
+    """observed_footsteps of a plan's own feet: stances only where the plan stands (its stance
+    also counts the heel rise, whose ankle moves), and the same steps, each landing where planned."""
+    pelvis, heading = _line(speed)
+    fs = plan_footsteps(pelvis, heading, FPS, FootstepOptions())
+    got = observed_footsteps(fs.ankle, fs.toe, FPS)
+    assert np.array_equal(got.ankle, fs.ankle) and np.all(got.weight == 1.0)
+    assert (got.stance & ~fs.stance).mean() < 0.02 and (fs.stance & ~got.stance).mean() < 0.25
+    planned = [(s.foot, s.land) for s in fs.steps if 0 < s.lift and s.land < len(pelvis)]
+    seen = [(s.foot, s.land) for s in got.steps]
+    assert len(seen) == len(planned)
+    assert all(a == c and abs(b - d) <= 2 for (a, b), (c, d) in zip(seen, planned)), (seen, planned)
+    for s in got.steps:
+        assert np.allclose(s.position, fs.ankle[s.land, s.foot])
+        assert not got.stance[s.lift:s.land, s.foot].any() and got.stance[s.land, s.foot]
+    standing = observed_footsteps(np.repeat(fs.ankle[:1], 30, 0), np.repeat(fs.toe[:1], 30, 0), FPS)
+    assert standing.stance.all() and not standing.steps
+
+
+def test_without_a_plan_msdi_keeps_the_held_samples_own_feet(mannequin, walk_motion):
+    from mi_msdi.body.motion import joint_positions
+    from mi_msdi.pipeline.generate import own_feet
+
+    assert own_feet(walk_motion, mannequin, 0.0) is None  # not held while sampling: nothing to keep
+    fs = own_feet(walk_motion, mannequin, 0.04)
+    J = joint_positions(walk_motion, mannequin).detach().numpy()
+    assert fs.frames == len(walk_motion) and np.allclose(fs.toe, J[:, [10, 11]], atol=1e-6)
+    assert fs.steps and fs.stance.any(axis=0).all()  # the corpus walk steps with both feet
 
 
 def test_steps_per_second_follow_the_cadence_of_the_speed():

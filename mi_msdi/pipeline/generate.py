@@ -28,7 +28,7 @@ from ..io import RunFolder, atomic_write_bytes
 from ..body.models import BodyModel, load_body
 from ..body.motion import FPS, Motion, save_motion
 from ..planning.builtin import distance_away, named_object
-from ..planning.footsteps import Footsteps, FootstepOptions, plan_footsteps
+from ..planning.footsteps import Footsteps, FootstepOptions, observed_footsteps, plan_footsteps
 from ..planning.llm import LLMConfig, LLMPlanner, make_plan
 from ..planning.plan import WORLD_LIMIT, ObjectInfo, SceneDescription
 from ..planning.refine import Trajectory, refine
@@ -161,6 +161,28 @@ def plan_feet(traj: Trajectory, body: BodyModel, objects) -> Footsteps:
         return plan_footsteps(traj.pelvis[:k], traj.heading[:k], traj.fps, opts, ground=surface).held_to(traj.frames)
     free_from = int(np.argmax(known)) + 4 if traj.plan.gait == "jump" and known.any() else None  # after the dip
     return plan_footsteps(traj.pelvis, traj.heading, traj.fps, opts, ground=surface, free_from=free_from)
+
+
+def own_feet(X0: torch.Tensor, body: BodyModel, hold_feet: float, ground=None) -> Footsteps | None:
+    """Without a footstep plan, the coarse sample's own feet (its stances held while sampling,
+    ``hold_feet``) as the plan MSDI and the foot lock keep (:func:`observed_footsteps`): MSDS
+    alone pulls the legs back toward the prior's slower gait and slides them (suite,
+    no-footsteps: OmniControl skating 0.15 with it, 0.025 with this). Where ``ground`` ((M,2) xz
+    -> (M,) heights, :func:`plan_ground`) puts a support under a foot the foot is left free (the
+    prior's feet stay on the floor there: held, they stood 7-13 cm inside the step and the
+    platform). None when the sample was not held."""
+    if hold_feet <= 0:
+        return None
+    from ..body.motion import joint_positions
+
+    with torch.no_grad():
+        J = joint_positions(X0, body)[:, :22]
+    fs = observed_footsteps(J[:, [7, 8]].numpy(), J[:, [10, 11]].numpy(), FPS)
+    if ground is not None:
+        toe = J[:, [10, 11]][..., [0, 2]].reshape(-1, 2)
+        raised = (ground(toe) > 0.01).reshape(-1, 2).numpy()
+        fs.weight[raised] = 0.0
+    return fs
 
 
 def feet_control(feet: Footsteps, pelvis: np.ndarray, heading: np.ndarray) -> JointControl:
@@ -402,7 +424,8 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
         X = X0
         history: list[dict] = []
     else:
-        problem = MSDIProblem(body, plan.motion_prompt, traj, objects, prior, footsteps=feet)
+        kept = feet or own_feet(X0, body, o.hold_feet, plan_ground(traj, objects))
+        problem = MSDIProblem(body, plan.motion_prompt, traj, objects, prior, footsteps=kept)
         opt = MSDIOptimizer(problem, o.msdi)
         X, history = opt.run(X0, checkpoint=run.path("checkpoint.pt"), resume=o.resume, progress=o.progress)
         if history:
@@ -416,7 +439,7 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
     lock_report = None
     if o.foot_lock:
         contact = opt.contact if not o.prior_only and opt.contact is not None else None
-        X, lock_report = lock_feet(X, body, traj, objects, contact, feet)
+        X, lock_report = lock_feet(X, body, traj, objects, contact, feet or (None if o.prior_only else problem.footsteps))
         say("foot lock: skating (OmniControl) {:.3f} -> {:.3f}, planted {:.2f} -> {:.2f}".format(
             lock_report["before"]["skating_omnicontrol"], lock_report["after"]["skating_omnicontrol"],
             lock_report["before"]["planted"], lock_report["after"]["planted"]))

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
-from scipy.ndimage import maximum_filter1d
+from scipy.ndimage import binary_closing, binary_opening, maximum_filter1d
 
 RUN_SPEED = 2.0  # m/s above which steps are running steps
 
@@ -95,6 +95,33 @@ class Footsteps:
 
     def steps_per_second(self, fps: float) -> float:
         return len(self.steps) / max(self.frames / fps, 1e-9)
+
+
+def observed_footsteps(ankle: np.ndarray, toe: np.ndarray, fps: float, still: float = 0.2) -> Footsteps:
+    """The footsteps a motion takes: ``ankle``, ``toe`` (N,2,3) world joint positions (left,
+    right); a foot stands where both its joints move less than ``still`` m/s horizontally (gaps of
+    up to two frames closed, single frames dropped); the paths are the motion's own, held with
+    weight 1 throughout (as a plan's swings are: left free, MSDS drags a swinging foot along the
+    floor); one :class:`Step` per swing between two stances. What MSDI keeps when no plan
+    gives the feet (``mi-msdi generate --no-footsteps``): the stances the sampler held."""
+    n = len(ankle)
+    speed = lambda p: np.linalg.norm(np.diff(p[..., [0, 2]], axis=0), axis=-1) * fps  # noqa: E731
+    v = np.maximum(speed(ankle), speed(toe))  # (N-1,2)
+    moving = np.concatenate([v[:1], np.maximum(v[1:], v[:-1]), v[-1:]]) >= still  # a frame moves if it or its step does
+    stance = ~moving
+    stance = binary_opening(binary_closing(stance, np.ones((5, 1)), border_value=1), np.ones((3, 1)), border_value=1)
+    steps = []
+    for k in range(2):
+        col = stance[:, k]
+        for t in range(1, n):
+            if col[t] and not col[t - 1]:
+                lift = t - 1
+                while lift > 0 and not col[lift - 1]:
+                    lift -= 1
+                if lift > 0:
+                    steps.append(Step(k, lift, t, ankle[t, k].copy()))
+    steps.sort(key=lambda s: s.land)
+    return Footsteps(ankle.copy(), toe.copy(), stance, np.ones((n, 2)), steps)
 
 
 def _floor(xz: np.ndarray) -> np.ndarray:

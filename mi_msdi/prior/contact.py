@@ -186,10 +186,16 @@ def write_feet(f: torch.Tensor, P: torch.Tensor) -> torch.Tensor:
     ric = hml.heading_frame_positions(P, root, R_inv)  # (B,N,4,3)
     vel = hml._extend(hml.heading_frame_velocities(P, R_inv).flatten(-2)).unflatten(-1, (4, 3))
     g = f.clone()
-    for k, j in enumerate(hml.FOOT_JOINTS):
-        g[..., hml.RIC.start + 3 * (j - 1):hml.RIC.start + 3 * j] = ric[..., k, :]
-        g[..., hml.LOCAL_VEL.start + 3 * j:hml.LOCAL_VEL.start + 3 * j + 3] = vel[..., k, :]
+    for k, (ric_k, vel_k) in enumerate(_foot_channels()):
+        g[..., ric_k] = ric[..., k, :]
+        g[..., vel_k] = vel[..., k, :]
     return g
+
+
+def _foot_channels() -> list[tuple[slice, slice]]:
+    """Per foot joint, its root-relative position and local velocity channels."""
+    return [(slice(hml.RIC.start + 3 * (j - 1), hml.RIC.start + 3 * j),
+             slice(hml.LOCAL_VEL.start + 3 * j, hml.LOCAL_VEL.start + 3 * j + 3)) for j in hml.FOOT_JOINTS]
 
 
 def hold_feet(f: torch.Tensor, contact: torch.Tensor, blend: int = 0) -> torch.Tensor:

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import torch
 
 from ..body import features as hml
-from .contact import FootHold, check_hold_height
+from .contact import FootHold, check_hold_height, hold_feet
 from .prior import HOLD_FEET, MotionPrior
 
 WEIGHTINGS = {
@@ -113,11 +113,15 @@ class MSDS:
         return {"loss": loss, "grad_norm": grad.norm() / B, "t": t, "x0": self.prior.denormalise(x0).detach()}
 
     def _held(self, x0: torch.Tensor, ts: torch.Tensor) -> torch.Tensor:
-        """x0 (K,N,F) normalised with the sampler's projection (:class:`FootHold`: stances held,
-        steps between them) at the draws whose t it also acts at (``FootHold.below_t``)."""
+        """x0 (K,N,F) normalised with its feet in contact held (:func:`hold_feet` on the
+        sampler's contacts), at the draws whose t the sampler's hold also acts at
+        (``FootHold.below_t``). Not the sampler's whole projection: its split steps and swings,
+        placed on a one-step x̂0, pulled MSDI's planted feet away (suite, no-footsteps: OmniControl
+        skating 0.09 -> 0.20); nor x̂0 with the current motion's standing feet copied in (the jump
+        planted 0.66 against 0.77)."""
         act = ts < self.hold.below_t
         if not act.any():  # early in the optimisation most draws are noisier than the hold acts at
             return x0
         f = self.prior.denormalise(x0)
-        held = self.prior.normalise(self.hold(f))
+        held = self.prior.normalise(hold_feet(f, self.hold.contacts(f)))
         return torch.where(act[:, None, None], held, x0)
