@@ -77,15 +77,8 @@ def test_a_stance_the_pelvis_outruns_is_split_by_steps():
     c = torch.ones(1, N, 1, dtype=torch.bool)
     root = torch.stack([torch.zeros(N), torch.linspace(0, 2.0, N)], -1)[None]  # 2 m in one stance
     got = split_long_runs(c, root, reach=0.45, gap=6)[0, :, 0]
-    runs, t = [], 0
-    while t < N:
-        if got[t]:
-            s0 = t
-            while t < N and got[t]:
-                t += 1
-            runs.append((s0, t))
-        else:
-            t += 1
+    edges = np.flatnonzero(np.diff(np.r_[0, got.numpy().astype(int), 0]))  # run starts and ends, alternating
+    runs = list(zip(edges[::2], edges[1::2]))
     assert len(runs) == 3  # 2 m / (2 x 0.45 m) -> three stances
     assert all(float(root[0, e - 1, 1] - root[0, s, 1]) <= 0.9 for s, e in runs)
     assert [b - a for (_, a), (b, _) in zip(runs, runs[1:])] == [6, 6]

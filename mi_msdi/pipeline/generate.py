@@ -420,11 +420,13 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
         save_motion(Motion(X0), coarse_path)
     say(f"coarse motion: {len(X0)} frames from the prior along the planned trajectory")
 
+    kept = feet  # the feet MSDI and the foot lock hold
     if o.prior_only:
         X = X0
         history: list[dict] = []
     else:
-        kept = feet or own_feet(X0, body, o.hold_feet, plan_ground(traj, objects))
+        if kept is None:
+            kept = own_feet(X0, body, o.hold_feet, plan_ground(traj, objects))
         problem = MSDIProblem(body, plan.motion_prompt, traj, objects, prior, footsteps=kept)
         opt = MSDIOptimizer(problem, o.msdi)
         X, history = opt.run(X0, checkpoint=run.path("checkpoint.pt"), resume=o.resume, progress=o.progress)
@@ -439,7 +441,7 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
     lock_report = None
     if o.foot_lock:
         contact = opt.contact if not o.prior_only and opt.contact is not None else None
-        X, lock_report = lock_feet(X, body, traj, objects, contact, feet or (None if o.prior_only else problem.footsteps))
+        X, lock_report = lock_feet(X, body, traj, objects, contact, kept)
         say("foot lock: skating (OmniControl) {:.3f} -> {:.3f}, planted {:.2f} -> {:.2f}".format(
             lock_report["before"]["skating_omnicontrol"], lock_report["after"]["skating_omnicontrol"],
             lock_report["before"]["planted"], lock_report["after"]["planted"]))

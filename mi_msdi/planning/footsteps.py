@@ -112,14 +112,9 @@ def observed_footsteps(ankle: np.ndarray, toe: np.ndarray, fps: float, still: fl
     stance = binary_opening(binary_closing(stance, np.ones((5, 1)), border_value=1), np.ones((3, 1)), border_value=1)
     steps = []
     for k in range(2):
-        col = stance[:, k]
-        for t in range(1, n):
-            if col[t] and not col[t - 1]:
-                lift = t - 1
-                while lift > 0 and not col[lift - 1]:
-                    lift -= 1
-                if lift > 0:
-                    steps.append(Step(k, lift, t, ankle[t, k].copy()))
+        edges = np.flatnonzero(np.diff(np.r_[0, stance[:, k].astype(int), 0]))
+        starts, ends = edges[::2], edges[1::2]  # of the stances
+        steps += [Step(k, int(lift), int(land), ankle[land, k].copy()) for lift, land in zip(ends[:-1], starts[1:])]
     steps.sort(key=lambda s: s.land)
     return Footsteps(ankle.copy(), toe.copy(), stance, np.ones((n, 2)), steps)
 
