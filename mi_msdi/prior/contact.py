@@ -240,28 +240,30 @@ class FootHold:
     clearance: float = 0.08
     blend: int = 3
 
-    def contacts(self, f: torch.Tensor) -> torch.Tensor:
-        """(B,N,263) -> (B,N,4) bool: per foot joint, cleaned of flicker."""
-        low = hml.recover_joints(f)[..., hml.FOOT_JOINTS, 1] - self.rest.to(f.dtype) < self.height
+    def contacts(self, f: torch.Tensor, feet: torch.Tensor | None = None) -> torch.Tensor:
+        """(B,N,263) -> (B,N,4) bool: per foot joint, cleaned of flicker. ``feet`` (B,N,4,3):
+        the foot joints of f, when the caller has them already."""
+        feet = hml.recover_joints(f)[..., hml.FOOT_JOINTS, :] if feet is None else feet
+        low = feet[..., 1] - self.rest.to(f.dtype) < self.height
         return clean_contacts((f[..., hml.CONTACTS] > 0.5) | low, self.smooth)
 
-    def stances(self, f: torch.Tensor) -> torch.Tensor:
+    def stances(self, f: torch.Tensor, feet: torch.Tensor | None = None) -> torch.Tensor:
         """(B,N,263) -> (B,N,4) bool: the frames each foot joint is held (the same for a foot's
         ankle and toe)."""
-        c = self.contacts(f)
+        feet = hml.recover_joints(f)[..., hml.FOOT_JOINTS, :] if feet is None else feet
+        c = self.contacts(f, feet)
         foot = c[..., [0, 2]] | c[..., [1, 3]]  # (B,N,2) left, right
         if self.reach > 0:
             foot = split_long_runs(foot, hml.recover_root(f)[1][..., [0, 2]], self.reach, self.step_gap)
         if self.max_step > 0:
-            ankles = hml.recover_joints(f)[..., [hml.FOOT_JOINTS[0], hml.FOOT_JOINTS[2]], :][..., [0, 2]]
-            foot = widen_gaps(foot, ankles, self.max_step)
+            foot = widen_gaps(foot, feet[..., [0, 2], :][..., [0, 2]], self.max_step)  # the ankles' ground paths
         return foot[..., [0, 0, 1, 1]]
 
     def __call__(self, f: torch.Tensor, t: int = 0) -> torch.Tensor:
         if t >= self.below_t:
             return f
-        c = self.stances(f)
         J = hml.recover_joints(f)[..., hml.FOOT_JOINTS, :]  # (B,N,4,3)
+        c = self.stances(f, J)
         xz = hold_runs(J[..., [0, 2]], c, self.blend, self.swing)
         y = J[..., 1]
         if self.clearance > 0 and self.swing > 0:
