@@ -5,7 +5,7 @@
 Parallel rays (res x res, along +Z from z = -3) walk through the blob of ``bench/render.py``
 hit by hit (each hit restarts the ray 1e-5 m past it, every hit counted, no early stop), in the
 BVH of: Mitsuba's ``ellipsoids`` on the plain layout (what ``volprim_rf_basic`` traces), our
-candidate spheres (``ellipsoids_dict(exact=True)``: what ``gaussian_rf`` traces), and Mitsuba's
+candidate ellipsoids (``ellipsoids_dict(exact=True)``: what ``gaussian_rf`` traces), and Mitsuba's
 ``ellipsoidsmesh`` (a triangle shell per Gaussian, robust triangle tests: no intersection bug to
 work around). Prints the BVH build time, the time of an update of the Gaussians' data (what every frame of an
 animated human costs), mean hits per ray, the time of the walk and per hit.
@@ -66,7 +66,7 @@ def main() -> int:
     a = ap.parse_args()
     c = cloud(a.gaussians)
     plain = ellipsoids_dict(c, exact=False)
-    shapes = {"ellipsoids, plain layout (volprim)": plain, "candidate spheres (ours)": ellipsoids_dict(c, exact=True),
+    shapes = {"ellipsoids, plain layout (volprim)": plain, "candidate ellipsoids (ours)": ellipsoids_dict(c, exact=True),
               "ellipsoidsmesh": {**plain, "type": "ellipsoidsmesh"}}
     print(f"## {a.gaussians} Gaussians, {a.res}x{a.res} parallel rays, every hit counted ({mi.variant()})\n")
     print("| BVH | build s | update s | hits per ray | walk s | ns per hit |\n|---|---:|---:|---:|---:|---:|")

@@ -100,7 +100,7 @@ def human_fd() -> None:
 
 def candidate_hits() -> None:
     """BVH hits per ray through the procedural human (rest pose from 3 m, 128² parallel rays, every
-    hit counted, no early stop): candidate spheres against Mitsuba's plain ellipsoids."""
+    hit counted, no early stop): our candidates against Mitsuba's plain ellipsoids."""
     import drjit as dr
 
     from mi_msdi.assets.gaussians import GaussianCloud
@@ -131,7 +131,7 @@ def candidate_hits() -> None:
     ray = mi.Ray3f(mi.Point3f(f(xs), f(ys), f(np.full(W * W, 3.0))), mi.Vector3f(0.0, 0.0, -1.0))
     print(f"\nσ per axis (median, sorted): {np.round(np.median(np.sort(s[0].numpy(), 1), 0) * 1000, 1)} mm")
     print("| BVH | hits per ray through the body |\n|---|---:|")
-    for name, exact in (("candidate spheres (exact path)", True), ("plain ellipsoids", False)):
+    for name, exact in (("candidate ellipsoids (exact path)", True), ("plain ellipsoids", False)):
         scene = mi.load_dict({"type": "scene", "g": ellipsoids_dict(cloud, exact=exact)})
         n = np.array(count(scene, ray, ray_scale(scene) if exact else mi.Float(1.0), exact))
         print(f"| {name} | {n[n > 0].mean():.1f} |", flush=True)

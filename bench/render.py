@@ -5,7 +5,7 @@ for 10k / 50k / 200k Gaussians. Prints, per case, the time of each, the ratio
 (volprim time / ours: > 1 means ours is faster) and the PSNR between the two images.
 
 Two configurations of ours are timed: ``compat`` (``volprim_compatible``, skip_rehits=false, on
-Mitsuba's plain layout: volprim's image exactly) and ``exact`` (the default: candidate spheres and
+Mitsuba's plain layout: volprim's image exactly) and ``exact`` (the default: candidate ellipsoids and
 exact Gaussians, ``mi_msdi/plugins/common.py``; its image differs from volprim's by design — volprim's is
 35–40 dB from exact geometry — so its PSNR column is against volprim only for orientation; the
 accuracy against the exact reference is in ``tests/test_exact_gaussians.py``).

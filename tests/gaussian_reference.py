@@ -2,10 +2,11 @@
 pure-torch reference): the test oracle of ``gaussian_rf`` and ``gaussian_lit``'s geometry.
 
 Per ray o + t d (d unit) and Gaussian i (centre c, standard deviations σ, rotation R, opacity a,
-SH coefficients, kernel extent k, candidate radius r = PROXY · k · max σ):
+SH coefficients, kernel extent k, candidate semi-axes PROXY · k · max(σ, max σ / ASPECT, FLOOR · geometric mean)
+along the Gaussian's own axes):
 
-- candidates: the Gaussians whose candidate sphere the ray enters at 0 < t_entry < t_surface,
-  taken in the order of t_entry (exact ray–sphere intersection);
+- candidates: the Gaussians whose candidate ellipsoid the ray enters at 0 < t_entry < t_surface,
+  taken in the order of t_entry (exact ray–ellipsoid intersection);
 - α_i = min(a · max(ρ(t*) − ρ_k, 0) / (1 − ρ_k), 0.9999) with the density at its peak along
   the ray, ρ(t*) = exp(−½ m²), m² = min_t |R^T (o + t d − c) / σ|², ρ_k = exp(−½ k²);
 - colour max(SH_3DGS(d) + 0.5, 0), converted sRGB -> linear per primitive when ``srgb``;
@@ -19,7 +20,9 @@ from __future__ import annotations
 
 import numpy as np
 
-PROXY = 1.1
+PROXY = 1.0
+ASPECT = 4.0
+FLOOR = 0.5
 C0 = 0.28209479177387814
 C1 = 0.4886025119029199
 C2 = (1.0925484305920792, -1.0925484305920792, 0.31539156525252005, -1.0925484305920792, 0.5462742152960396)
@@ -64,12 +67,15 @@ def composite(o, d, means, quats, scales, opacities, sh, extent: float = 3.0, sr
     M = len(o)
     R = quat_wxyz_to_matrix(np.asarray(quats, np.float64))  # (N,3,3)
     c, s = np.asarray(means, np.float64), np.asarray(scales, np.float64)
-    # candidate spheres
-    r = PROXY * extent * s.max(1)
+    # candidate ellipsoids (mi_msdi.render.convert.proxy_data), times PROXY · k
+    sc = np.maximum(s, s.max(1, keepdims=True) / ASPECT)
+    sc = PROXY * extent * np.maximum(sc, FLOOR * np.exp(np.log(sc).mean()))
     oc = o[:, None, :] - c[None]  # (M,N,3)
-    b = (oc * d[:, None, :]).sum(-1)
-    disc = b * b - ((oc * oc).sum(-1) - r[None] ** 2)
-    t_entry = np.where(disc >= 0, -b - np.sqrt(np.maximum(disc, 0)), np.inf)
+    oe = np.einsum("nji,mnj->mni", R, oc) / sc[None]
+    de = np.einsum("nji,mj->mni", R, d) / sc[None]
+    a, b = (de * de).sum(-1), (oe * de).sum(-1)
+    disc = b * b - a * ((oe * oe).sum(-1) - 1.0)
+    t_entry = np.where(disc >= 0, (-b - np.sqrt(np.maximum(disc, 0))) / a, np.inf)
     t_surface = np.full(M, np.inf) if t_surface is None else np.asarray(t_surface, np.float64)
     cand = (t_entry > 0) & (t_entry < t_surface[:, None])
     # exact α at the peak

@@ -258,7 +258,11 @@ def overlapping():
 
 
 @pytest.mark.parametrize("field,eps,idx", [("means", 2e-3, [0, 1, 2, 4, 9, 13]), ("scales", 2e-3, [0, 1, 5, 7]),
-                                           ("quats", 5e-3, [0, 1, 2, 3, 6]), ("opacities", 5e-3, [0, 1, 2]),
+                                           ("quats", 5e-4, [0, 1, 2, 3, 6]), ("opacities", 5e-3, [0, 1, 2]),
                                            ("sh", 2e-2, [0, 1, 2, 5])])
 def test_gradients_at_the_default_extent(overlapping, field, eps, idx):
+    """Rotations need a small step: a rotation turns a candidate (the Gaussian's own shell) and
+    with it the entry order of overlapping shells; here an order swap lies 7e-4 from quaternion
+    component 6 (FD at 5e-3: 0.376 against AD 0.293, a jump of 8e-4 in the loss; at 5e-4 and
+    2.5e-4: 0.294)."""
     _check_field(*overlapping, field, eps, idx)

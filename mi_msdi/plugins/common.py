@@ -8,19 +8,26 @@ ray origin the reference lands far off and float32 cancellation follows (half th
 on the shape's hit for anything but *which* Gaussian comes next:
 
 - Scenes built by mi_msdi (:func:`mi_msdi.render.convert.ellipsoids_dict`, ``gaussian_human``)
-  give the BVH a **candidate shell**: a sphere per Gaussian, radius ``1.1 · extent · max σ``, that
-  contains the Gaussian's true shell with a margin, and store the Gaussian itself in the
-  per-primitive attribute ``gaussians`` (centre, σ, quaternion xyzw, extent: 11 floats). Spheres
-  make the whitened ray direction the same along every axis, and rays are traced with their
-  direction scaled to the scene's typical candidate radius (:func:`ray_scale`), which puts the
-  buggy reference point near the true one: in a float32 emulation of the routine, no ray through
-  a true shell misses its candidate for σ 4 mm–5 cm at 1–5 m (3 % for σ = 4 mm at 10 m). Spheres
-  are needed: candidates shaped like the Gaussians keep 16–38 % misses even at an axis ratio of 2.
+  give the BVH a **candidate** per Gaussian: an ellipsoid on the Gaussian's own centre and axes
+  whose semi-axes are the shell's (``extent · σ``), the short ones raised to at least a quarter
+  of the longest and every one to at least half the cloud's geometric-mean semi-axis; the
+  Gaussian itself goes in the per-primitive attribute ``gaussians`` (centre, σ, quaternion xyzw,
+  extent: 11 floats). Rays are traced with their direction scaled to the scene's geometric-mean
+  candidate semi-axis (:func:`ray_scale`): the whitened direction Mitsuba's routine works with
+  then has a length near 1, where its wrong division is harmless. The two bounds keep that length
+  within a factor of about 4 of 1 for every candidate (a thin disc or a Gaussian much smaller than
+  the rest would push it far from 1 again). ``bench/candidate_misses.py`` measures the rays that
+  cross a true shell and miss its candidate: none for σ 4 mm–5 cm and 1 mm–20 cm at 1–10 m,
+  ≤ 0.05 % for σ 0.1–20 mm at 1–3 m and 6 % at 10 m (Mitsuba's own hits: 2–50 %; spheres of 1.1×
+  the largest shell semi-axis, the previous design: about the same misses for twice the
+  traversal work). The bounds cost few extra hits: through the body 44.8 BVH hits per ray against
+  40.0 for Mitsuba's plain ellipsoids (which include its re-hits) and 73.9 for the spheres.
 - The contribution is then evaluated exactly from the attribute (:func:`gaussian_alpha`):
   the density peak along the ray and a kernel that reaches 0 at the shell, so a candidate the ray
-  crosses outside the true shell contributes nothing, continuously.
+  crosses outside the true shell contributes nothing, continuously (and a ray that grazes a
+  shell and is missed would have gained nearly nothing from it).
 
-Candidates are composited in the order the ray enters their candidate shells. Shapes without the
+Candidates are composited in the order the ray enters them. Shapes without the
 ``gaussians`` attribute (an ``ellipsoids`` shape a user loads from a PLY in XML) are evaluated
 with the same exact kernel from the shape's own data but found by Mitsuba's intersection as is.
 """
@@ -144,8 +151,8 @@ def sh_color(shape, si, d, active, basis=None):
 
 
 def ray_scale(scene) -> mi.Float:
-    """Length to give ray directions for the BVH: the geometric mean over every Gaussian of its
-    candidate radius (the shape's ``extent`` times the mean of its BVH scales), so that the
+    """Length to give ray directions for the BVH: the geometric mean over every axis of every
+    Gaussian of its candidate semi-axis (the shape's ``extent`` times its BVH scale), so that the
     whitened direction Mitsuba's intersection works with has a length near 1 (1 without Gaussians)."""
     total, count = mi.Float(0.0), 0
     for shape in scene.shapes():
@@ -154,8 +161,8 @@ def ray_scale(scene) -> mi.Float:
         data = dr.detach(_param(shape, "data"))
         n = dr.width(data) // 10
         idx = dr.arange(mi.UInt32, n) * 10
-        s = (dr.gather(mi.Float, data, idx + 3) + dr.gather(mi.Float, data, idx + 4)
-             + dr.gather(mi.Float, data, idx + 5)) / 3.0
-        total += dr.sum(dr.log(dr.maximum(s * shape_extent(shape), 1e-12)))
-        count += n
+        for axis in (3, 4, 5):
+            s = dr.gather(mi.Float, data, idx + axis)
+            total += dr.sum(dr.log(dr.maximum(s * shape_extent(shape), 1e-12)))
+        count += 3 * n
     return dr.exp(total / count) if count else mi.Float(1.0)

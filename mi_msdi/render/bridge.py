@@ -124,7 +124,7 @@ class GaussianRenderer:
         """Torch tensors for cloud ``name`` in Mitsuba's layout; missing fields keep the current
         values (``means``, ``quats`` wxyz, ``scales`` go together into ``<name>.gaussians``, the
         exact Gaussians the integrators differentiate, and ``<name>.data``, the BVH's candidate
-        spheres, which carry no gradient)."""
+        ellipsoids, which carry no gradient)."""
         if name not in self.cloud_names:
             raise KeyError(f"no Gaussian cloud named {name!r}; clouds: {self.cloud_names}")
         out = {}
@@ -135,7 +135,7 @@ class GaussianRenderer:
             q = torch.cat([cur[:, 9:10], cur[:, 6:9]], 1) if quats is None else quats
             s = cur[:, 3:6] if scales is None else scales
             out[f"{name}.gaussians"] = gaussian_attribute(m, q, s, self._extent).reshape(-1)
-            out[f"{name}.data"] = proxy_data(m, s).reshape(-1)
+            out[f"{name}.data"] = proxy_data(m, q, s).reshape(-1)
         if opacities is not None:
             out[f"{name}.opacities"] = opacities.reshape(-1)
         if sh is not None:
