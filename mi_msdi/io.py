@@ -122,6 +122,10 @@ def config_differences(old: dict, new: dict, prefix: str = "") -> list[str]:
     return out
 
 
+def _empty_dir(path: str) -> bool:
+    return os.path.isdir(path) and not os.path.islink(path) and not os.listdir(path)
+
+
 class RunFolder:
     """The output folder of one job; use as a context manager around the job.
 
@@ -175,12 +179,14 @@ class RunFolder:
         input loading so a bad ``--out`` fails at once."""
         self._check_final()
         w = self.work
-        if os.path.lexists(w) and (not os.path.isdir(w) or read_marker(w) is None):
+        if os.path.lexists(w) and not _empty_dir(w) and (not os.path.isdir(w) or read_marker(w) is None):
             raise OutputError(f"{w}: exists and is not an interrupted mi_msdi run (no {MARKER}); "
                               "move it away or choose another --out")
 
     def _prepare_work(self) -> None:
         w = self.work
+        if _empty_dir(w):  # nothing in it to lose (a run killed while it deleted its own)
+            os.rmdir(w)
         if os.path.lexists(w):
             marker = read_marker(w) if os.path.isdir(w) else None
             if marker is None:
@@ -201,7 +207,7 @@ class RunFolder:
         # the folder appears with its marker or not at all: a kill between mkdir and the marker
         # would leave a DIR.partial that no later run may touch (we hold the lock, so any
         # DIR.partial.new-* is a dead run's)
-        for stale in glob.glob(glob.escape(w) + ".new-*"):
+        for stale in glob.glob(glob.escape(w) + ".new-*") + glob.glob(glob.escape(w) + ".discard-*"):
             shutil.rmtree(stale, ignore_errors=True)
         staging = f"{w}.new-{os.getpid()}"
         try:
@@ -269,7 +275,14 @@ class RunFolder:
         try:
             if (exc_type is not None and not issubclass(exc_type, KeyboardInterrupt) and not self.committed
                     and not any(os.path.exists(self.path(f)) for f in RESUMABLE)):
-                shutil.rmtree(self.work, ignore_errors=True)  # nothing to resume: leave no half-written output
+                # nothing to resume: leave no half-written output; renamed first, so that a kill
+                # while deleting leaves no DIR.partial without its marker (the next run clears it)
+                trash = f"{self.work}.discard-{os.getpid()}"
+                try:
+                    os.replace(self.work, trash)
+                except OSError:
+                    trash = self.work
+                shutil.rmtree(trash, ignore_errors=True)
         finally:
             self._release()
 

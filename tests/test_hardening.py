@@ -323,6 +323,35 @@ def test_a_kill_while_the_partial_folder_is_made_leaves_nothing_that_blocks_a_re
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run", "run.lock"]
 
 
+def test_a_kill_while_a_failed_run_deletes_its_folder_leaves_nothing_that_blocks_a_rerun(tmp_path, monkeypatch):
+    """CI caught Ctrl-C landing while a batch job that failed removed its DIR.partial: its marker
+    was gone, the empty folder stayed, and the rerun refused it as not ours."""
+    import shutil
+
+    out = tmp_path / "run"
+    real = shutil.rmtree
+
+    def killed(path, ignore_errors=False):  # the files go, then the kill, before the folder goes
+        for f in os.listdir(path):
+            os.remove(os.path.join(path, f))
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(shutil, "rmtree", killed)
+    with pytest.raises(KeyboardInterrupt):
+        with RunFolder(str(out), _config()):
+            raise RuntimeError("the job failed")
+    monkeypatch.setattr(shutil, "rmtree", real)
+    assert not (tmp_path / "run.partial").exists() and not out.exists()
+    with RunFolder(str(out), _config()) as r:  # the rerun starts afresh and tidies up
+        atomic_write_bytes(r.path("motion.npz"), b"x")
+        r.commit()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run", "run.lock"]
+    (tmp_path / "old.partial").mkdir()  # an empty DIR.partial (left by earlier versions) holds nothing to lose
+    with RunFolder(str(tmp_path / "old"), _config()) as r:
+        r.commit()
+    assert (tmp_path / "old" / MARKER).is_file() and not (tmp_path / "old.partial").exists()
+
+
 def test_failed_run_leaves_no_half_written_output(tmp_path, capsys):
     out = tmp_path / "run"
     assert main(["generate", "levitate above the table", "--out", str(out)] + SMALL) == 2

@@ -74,7 +74,11 @@ def test_collision_term_removes_penetration(mannequin, collision, mode):
     before, _ = penetration(X0, mannequin, [box])
     assert before > 0.05
     weights = MSDIWeights(lambda_traj=0.02, lambda_traj_end=1.0, lambda_smooth=10.0, lambda_collision=100.0)
-    cfg = MSDIConfig(iterations=120, lr=0.02, weights=weights.without("contacts", *([] if collision else ["collision"])),
+    # the sampled points converge more slowly: at 120 iterations 1.03 cm remained in one frame
+    # of 40 on one CPU (AMD EPYC, 2026-12-19) and none on another; at 200, none
+    iterations = 200 if mode == "points" else 120
+    cfg = MSDIConfig(iterations=iterations, lr=0.02,
+                     weights=weights.without("contacts", *([] if collision else ["collision"])),
                      human_points=2500, collision=mode)
     X, hist = MSDIOptimizer(MSDIProblem(mannequin, "a person walks forward", traj, [box], prior=None), cfg).run(
         X0, progress=False)
@@ -83,7 +87,7 @@ def test_collision_term_removes_penetration(mannequin, collision, mode):
         assert after <= 0.01, after
     else:
         assert after > 0.05
-    assert np.isfinite(X.numpy()).all() and len(hist) == 120
+    assert np.isfinite(X.numpy()).all() and len(hist) == iterations
 
 
 def test_sdf_collision_builds_its_graph_only_where_the_hinge_is_active(mannequin):
