@@ -1,10 +1,10 @@
 """Exact Gaussians, side by side in one process: per-ray PSNR against the float64 reference
 compositor (tests/gaussian_reference.py) for the default path and the volprim-compatible one (Mitsuba's
 own hits), flicker under 1-ULP data changes, and finite differences against AD for entries of a
-motion X through the procedural human at the default settings (FD at several steps, to show
-whether it converges).
+motion X through the procedural human at the default settings (float32 FD of our renderer, and
+float64 FD of the same pipeline on the same rays, per ray, where no jump lies within the step).
 
-    python bench/exact_gaussians.py [--rays 6000] [--skip-fd]
+    python bench/exact_gaussians.py [--rays 6000] [--skip-fd | --fd-only]
 """
 
 from __future__ import annotations
@@ -59,43 +59,77 @@ def flicker(rays: int) -> None:
         print(f"| {name} | {(np.abs(a - b).max(1) > 1e-3).mean():.3%} |", flush=True)
 
 
-def human_fd() -> None:
+def human_fd(res: int = 48, spp: int = 1) -> None:
+    """AD of our renderer against finite differences of the float64 pipeline, same rays.
+
+    The loss (a random-weighted sum of a res² image of the procedural human) is piecewise smooth:
+    overlapping Gaussians swap compositing order and rays stop at ``min_throughput``, so it jumps
+    where that happens, and AD is the derivative of the smooth pieces. A central difference of
+    step h sees every jump within h; in float32 no h is both small enough to avoid them and large
+    enough to beat round-off (the FD32 columns). In float64 (X -> body -> binding -> Gaussians and
+    the exact compositor on the very rays ``gaussian_rf`` traces) each ray's difference is taken at
+    h and h/10; the rays on which the two agree carry no jump within h, and AD restricted to them
+    (the other rays' pixels weighted 0) must equal the sum of their differences."""
     from mi_msdi.assets.gaussians import GaussianCloud
     from mi_msdi.assets.human import GaussianHuman
     from mi_msdi.body.models import MannequinBody
     from mi_msdi.body.motion import Motion
     from mi_msdi.render.bridge import GaussianRenderer
     from mi_msdi.render.cameras import Camera
+    from render_helpers import (camera_rays, covered_pixels, float64_human, pixel_mean, ray_losses,
+                                reference_radiance, smooth_differences)
 
     body = MannequinBody()
     human = GaussianHuman.create("procedural", body, count=5000, seed=0)
+    human64 = float64_human(human)
     X0 = Motion.rest(1, transl=(0.0, body.floor_offset(), 0.0)).X
     m, q, s = human.pose(X0)
-    cam = Camera((0.0, 1.0, 3.2), (0.0, 0.9, 0.0), fov=40, width=64, height=64)
-    r = GaussianRenderer({"human": GaussianCloud(m[0], q[0], s[0], human.cloud.opacities, human.cloud.sh)}, [cam], spp=16)
-    w = torch.rand(64, 64, 3, generator=torch.Generator().manual_seed(5))
+    cam = Camera((0.0, 1.0, 3.2), (0.0, 0.9, 0.0), fov=40, width=res, height=res)
+    r = GaussianRenderer({"human": GaussianCloud(m[0], q[0], s[0], human.cloud.opacities, human.cloud.sh)}, [cam],
+                         spp=spp, integrator={"type": "gaussian_rf", "max_depth": -1})
+    w = torch.rand(res, res, 3, generator=torch.Generator().manual_seed(5))
+    o, d, pixel = camera_rays(r.integrator, r.scene, 0, seed=3, spp=spp)
+    near = covered_pixels(pixel_mean(reference_radiance(human64, X0, o, d), pixel, res * res), res)[pixel]
+    o, d, pixel = o[near], d[near], pixel[near]  # the others miss the body by a pixel or more
+    w64 = w.double().numpy().reshape(-1, 3)
 
-    def loss(X):
+    def loss(X, weights=w):  # ours, float32, differentiable
         m, q, s = human.pose(X)
-        return (r.render(r.cloud_inputs("human", means=m[0], quats=q[0], scales=s[0]), seed=3)[..., :3] * w).sum()
+        return (r.render(r.cloud_inputs("human", means=m[0], quats=q[0], scales=s[0]), seed=3)[..., :3] * weights).sum()
 
-    x = X0.clone().requires_grad_()
-    loss(x).backward()
-    ad = x.grad.reshape(-1)
+    def ad(weights):
+        x = X0.clone().requires_grad_()
+        loss(x, weights).backward()
+        return x.grad.reshape(-1)
+
+    def ray_loss(X):  # the reference on the same rays, float64, per ray
+        return ray_losses(reference_radiance(human64, X, o, d), pixel, w64)
+
+    def fd32(i, h):
+        xp, xm = X0.clone().reshape(-1), X0.clone().reshape(-1)
+        xp[i] += h
+        xm[i] -= h
+        with torch.no_grad():
+            return ((loss(xp.reshape(X0.shape)) - loss(xm.reshape(X0.shape))) / (2 * h)).item()
+
+    with torch.no_grad():
+        value = loss(X0).item()
+    print(f"\nloss: ours {value:.6f}, reference {ray_loss(X0).sum():.6f} ({res}², {spp} spp, the {len(o)} rays "
+          "within a pixel of the body)")
     names = {0: "root x", 1: "root y", 2: "root z", 4: "orient 6D[1]", 9 + 15 * 6 + 1: "l_shoulder 6D[1]",
              9 + 15 * 6 + 2: "l_shoulder 6D[2]", 9 + 1: "l_hip 6D[1]", 9 + 3 * 6 + 1: "l_knee 6D[1]",
-             9 + 17 * 6 + 4: "l_elbow 6D[4]", 9 + 0 * 6 + 3: "l_hip 6D[3]"}
-    steps = (1e-2, 3e-3, 1e-3, 3e-4)
-    print("\n| X entry | AD | " + " | ".join(f"FD h={h:g}" for h in steps) + " |\n|---|---:|" + "---:|" * len(steps))
+             9 + 17 * 6 + 5: "l_elbow 6D[5]", 9 + 0 * 6 + 5: "l_hip 6D[5]"}
+    full = ad(w)
+    print("\n| X entry | AD, all rays | FD64 all rays h=1e-6 | FD32 h=0.01 | FD32 h=0.001 | rays without a jump within "
+          "1e-5 | AD, those rays | FD64 those rays h=1e-6 | AD / FD64 |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for i, name in names.items():
-        fd = []
-        for h in steps:
-            xp, xm = X0.clone().reshape(-1), X0.clone().reshape(-1)
-            xp[i] += h
-            xm[i] -= h
-            with torch.no_grad():
-                fd.append(((loss(xp.reshape(X0.shape)) - loss(xm.reshape(X0.shape))) / (2 * h)).item())
-        print(f"| {name} | {ad[i].item():.2f} | " + " | ".join(f"{v:.2f}" for v in fd) + " |", flush=True)
+        fine, smooth, whole = smooth_differences(ray_loss, X0, i, 1e-5)
+        keep = np.ones(res * res)
+        keep[pixel[~smooth]] = 0.0
+        a = ad(w * torch.from_numpy(keep).float().reshape(res, res, 1))[i].item()
+        f = float(fine[keep[pixel] > 0].sum())  # the rays of the pixels kept
+        print(f"| {name} | {full[i].item():.3f} | {whole:.3f} | {fd32(i, 1e-2):.2f} | {fd32(i, 1e-3):.2f} | "
+              f"{smooth.mean():.1%} | {a:.3f} | {f:.3f} | {a / f if f else float('nan'):.4f} |", flush=True)
 
 
 def candidate_hits() -> None:
@@ -141,12 +175,15 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rays", type=int, default=6000)
     ap.add_argument("--skip-fd", action="store_true")
+    ap.add_argument("--fd-only", action="store_true", help="only the finite differences through the human")
     args = ap.parse_args(argv)
-    accuracy(args.rays)
-    flicker(args.rays)
+    if not args.fd_only:
+        accuracy(args.rays)
+        flicker(args.rays)
     if not args.skip_fd:
         human_fd()
-    candidate_hits()
+    if not args.fd_only:
+        candidate_hits()
     return 0
 
 

@@ -32,3 +32,85 @@ def psnr(a, b, peak=None):
     peak = peak or max(a.max(), b.max(), 1e-8)
     mse = np.mean((a - b) ** 2)
     return float("inf") if mse == 0 else 10 * np.log10(peak ** 2 / mse)
+
+
+def camera_rays(integrator, scene, sensor=0, seed=0, spp=None):
+    """The primary rays ``integrator.render(scene, sensor, seed, spp)`` traces (Mitsuba's
+    ``prepare`` + ``sample_rays`` with the same seed): origins (M,3), unit directions (M,3) and
+    the flat pixel index (M,) each ray's radiance is averaged into (box filter)."""
+    import drjit as dr
+    import mitsuba as mi
+
+    sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
+    sampler, spp = integrator.prepare(sensor, seed, spp or 0, [])
+    ray, _, pos = integrator.sample_rays(scene, sensor, sampler)
+    dr.eval(ray, pos)
+    o = np.stack([np.array(ray.o[i]) for i in range(3)], 1).astype(np.float64)
+    d = np.stack([np.array(ray.d[i]) for i in range(3)], 1).astype(np.float64)
+    width = sensor.film().crop_size()[0]
+    pixel = np.array(pos.y).astype(np.int64) * width + np.array(pos.x).astype(np.int64)
+    return o, d / np.linalg.norm(d, axis=1, keepdims=True), pixel
+
+
+def pixel_mean(L, pixel, count):
+    """Per-ray radiance (M,C) -> (count,C) box-filtered pixels (the mean of each pixel's rays)."""
+    out = np.zeros((count, L.shape[1]))
+    np.add.at(out, pixel, L)
+    return out / np.maximum(np.bincount(pixel, minlength=count), 1)[:, None]
+
+
+def float64_human(human):
+    """A float64 twin of a GaussianHuman (body buffers and binding), for finite differences that
+    float32 round-off does not swamp."""
+    import copy
+
+    from mi_msdi.assets.binding import Binding
+    from mi_msdi.assets.human import GaussianHuman
+
+    binding = Binding(**{k: v.double() if v.is_floating_point() else v for k, v in vars(human.binding).items()})
+    return GaussianHuman(copy.deepcopy(human.body).double(), human.cloud, binding)
+
+
+def reference_radiance(human64, X, o, d, chunk=256):
+    """(M,3) float64 radiance of ``human64`` posed by X (1,135), composited exactly
+    (tests/gaussian_reference.py, default extent and throughput) along rays o, d (M,3)."""
+    from gaussian_reference import composite
+
+    with torch.no_grad():
+        m, q, s = (a[0].numpy() for a in human64.pose(X.double()))
+    opac, sh = human64.cloud.opacities.double().numpy(), human64.cloud.sh.double().numpy()
+    return np.concatenate([composite(o[i:i + chunk], d[i:i + chunk], m, q, s, opac, sh)
+                           for i in range(0, len(o), chunk)])
+
+
+def ray_losses(L, pixel, weights):
+    """Each ray's share (M,) of the loss sum(weights * box-filtered image): weights (count,3)."""
+    n = np.bincount(pixel, minlength=len(weights))
+    return (L * weights[pixel]).sum(1) / n[pixel]
+
+
+def covered_pixels(image, width, grow=1):
+    """Pixels (count,) bool whose radiance (count,C) is non-zero, grown by ``grow`` pixels: the
+    rays that can reach a cloud moved by much less than a pixel's footprint."""
+    hit = (np.abs(image).sum(1) > 0).reshape(-1, width)
+    out = hit.copy()
+    for dy in range(-grow, grow + 1):
+        for dx in range(-grow, grow + 1):
+            out |= np.roll(np.roll(hit, dy, 0), dx, 1)
+    return out.reshape(-1)
+
+
+def smooth_differences(ray_loss, X0, i, h, rtol=1e-3):
+    """Central differences of a per-ray loss ``ray_loss(X)`` -> (M,) float64 in entry ``i`` of X0,
+    at steps h and h/10. Returns (the differences at h/10 (M,), ``smooth`` (M,) bool: the rays on
+    which both steps agree, i.e. no compositing-order swap or throughput cut-off lies within h of X0,
+    and the central difference of the whole loss at h/10)."""
+    def central(step):
+        xp, xm = X0.double().clone().reshape(-1), X0.double().clone().reshape(-1)
+        xp[i] += step
+        xm[i] -= step
+        return (ray_loss(xp.reshape(X0.shape)) - ray_loss(xm.reshape(X0.shape))) / (2 * step)
+
+    coarse, fine = central(h), central(h / 10)
+    smooth = np.abs(coarse - fine) <= rtol * np.maximum(np.abs(fine), 1e-3)
+    return fine, smooth, float(fine.sum())
