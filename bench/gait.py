@@ -1,8 +1,10 @@
 """Gait of the shipped prior, side by side in one process: what "Motion that walks" targets.
 
     .venv/bin/python bench/gait.py [--samples 100] [--frames 120] [--prior PATH [--prior PATH2 ...]]
+        [--prompt P ...] [--guidance G ...] [--unconstrained-only]
 
-1. ``--samples`` unconstrained samples of "a person walks forward": planted-foot fraction,
+1. ``--samples`` unconstrained samples of "a person walks forward" (or each ``--prompt``, at each
+   ``--guidance``): planted-foot fraction,
    steps per second and median speed (median over samples and the share of samples with frozen
    legs), the way ``../shared/tools/gait.py`` measures them.
 2. The root imposed on straight lines at 0.6 / 0.9 / 1.2 / 1.5 m/s (root control, 8 samples
@@ -41,7 +43,7 @@ from mi_msdi.pipeline.generate import feet_control, footstep_options  # noqa: E4
 from mi_msdi.planning.footsteps import plan_footsteps  # noqa: E402
 from mi_msdi.prior.load import load_prior  # noqa: E402
 from mi_msdi.prior.contact import FootHold  # noqa: E402
-from mi_msdi.prior.prior import HOLD_FEET, RootControl, line_path  # noqa: E402
+from mi_msdi.prior.prior import HOLD_FEET, RootControl, SampleOptions, line_path  # noqa: E402
 
 
 SPEEDS = (0.6, 0.9, 1.2, 1.5)  # m/s of the straight lines
@@ -81,11 +83,16 @@ def measure(prior, body, args, hold_feet: float) -> dict[str, list[dict]]:
         return [prior.decode(fi, body, fit_iters=60) for fi in f]
 
     # 1. unconstrained
-    f = torch.cat([prior.sample_features("a person walks forward", args.frames, n=min(25, args.samples - s),
-                                         steps=args.steps, seed=s, hold=hold)
-                   for s in range(0, args.samples, 25)])
-    free = [{"what": f"{args.samples} samples, 'a person walks forward', {args.frames} frames",
-             **summarise(figures(motions(f), body))}]
+    free = []
+    for prompt in args.prompt or ["a person walks forward"]:
+        for g in args.guidance or [SampleOptions.guidance]:
+            f = torch.cat([prior.sample_features(prompt, args.frames, n=min(25, args.samples - s), steps=args.steps,
+                                                 seed=s, hold=hold, guidance=g)
+                           for s in range(0, args.samples, 25)])
+            free.append({"what": f"{args.samples} samples, '{prompt}', {args.frames} frames", "guidance": g,
+                         **summarise(figures(motions(f), body))})
+    if args.unconstrained_only:
+        return {"unconstrained": free, "root": [], "footsteps": []}
     # 2. root imposed on straight lines
     root = []
     for speed in SPEEDS:
@@ -127,6 +134,11 @@ def main(argv=None) -> int:
     ap.add_argument("--corpus", default=os.path.join(ROOT, "data", "corpus.npz"))
     ap.add_argument("--hold-feet", type=float, action="append", default=None,
                     help=f"m above standing (0: off); repeatable (default: 0 and {HOLD_FEET})")
+    ap.add_argument("--prompt", action="append", default=None,
+                    help="prompt of the unconstrained samples; repeatable (default: 'a person walks forward')")
+    ap.add_argument("--guidance", type=float, action="append", default=None,
+                    help=f"classifier-free guidance scale of the unconstrained samples; repeatable (default: {SampleOptions.guidance})")
+    ap.add_argument("--unconstrained-only", action="store_true", help="only table 1 (and the corpus row)")
     args = ap.parse_args(argv)
     torch.set_num_threads(2)
     body = MannequinBody()
@@ -144,11 +156,14 @@ def main(argv=None) -> int:
         walk = [i for i, t in enumerate(texts) if "a person walks forward" in t.split("|") and lengths[i] >= 80][:100]
         X_all = d["X"]
         Xs = [torch.from_numpy(X_all[i][: lengths[i]]) for i in walk]
-        tables["unconstrained"].append({"prior": "-", "hold feet m": "-", "what": f"corpus: {len(Xs)} segments captioned 'a person walks forward'",
+        tables["unconstrained"].append({"prior": "-", "hold feet m": "-", "guidance": "-", "what": f"corpus: {len(Xs)} segments captioned 'a person walks forward'",
                                         **summarise(figures(Xs, body))})
     print("## Unconstrained walking\n")
-    print(table(tables["unconstrained"], ["prior", "hold feet m", "what", "planted", "steps/s", "speed m/s", "skating (OmniControl)",
+    print(table(tables["unconstrained"], ["prior", "hold feet m", "what", "guidance", "planted", "steps/s", "speed m/s", "skating (OmniControl)",
                                           "frozen"]))
+    if args.unconstrained_only:
+        print(f"\n({time.time() - t0:.0f} s, {torch.get_num_threads()} threads)")
+        return 0
     print("\n## Root imposed on a straight line (8 samples per speed)\n")
     print(table(tables["root"], ["prior", "hold feet m", "speed m/s", "measured speed", "steps/s", "planted", "skating raw",
                                  "skating locked", "planted locked"]))
