@@ -1,6 +1,6 @@
 """Rays through a Gaussian's shell that Mitsuba's BVH never reports, for three candidate designs.
 
-    .venv/bin/python bench/candidate_misses.py [--gaussians 100] [--rays 400]
+    .venv/bin/python bench/candidate_misses.py [--gaussians 100] [--rays 400] [--bounds ASPECT FLOOR]
 
 Per cloud (log-uniform σ per axis in a range, random rotations, centres within 0.3 m of a point
 at a given distance from the camera) and per Gaussian, rays from the camera aimed through its
@@ -88,7 +88,14 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--gaussians", type=int, default=100)
     ap.add_argument("--rays", type=int, default=400, help="rays aimed at each Gaussian")
+    ap.add_argument("--bounds", type=float, nargs=2, metavar=("ASPECT", "FLOOR"), default=None,
+                    help="the candidates' bounds instead of mi_msdi.render.convert's (to measure other choices)")
     a = ap.parse_args()
+    if a.bounds is not None:
+        from mi_msdi.render import convert
+
+        convert.ASPECT, convert.FLOOR = a.bounds
+        print(f"candidates with ASPECT {a.bounds[0]:g}, FLOOR {a.bounds[1]:g}")
     print(f"Rays through a true shell that miss its candidate ({mi.variant()}, {a.gaussians} Gaussians per cloud)\n")
     print("| σ per axis | distance | rays | candidates | spheres 1.1 | plain, unit rays |\n|---|---:|---:|---:|---:|---:|")
     for sigma in ((0.004, 0.05), (0.0005, 0.05), (0.0001, 0.02), (0.001, 0.2)):

@@ -11,6 +11,7 @@ exact Gaussians, ``mi_msdi/plugins/common.py``; its image differs from volprim's
 accuracy against the exact reference is in ``tests/test_exact_gaussians.py``).
 
     python bench/render.py [--sizes 10000 50000 200000] [--spp 1 4] [--repeats 3] [--markdown]
+                           [--bounds ASPECT FLOOR ...]
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import drjit as dr
 import mitsuba as mi
 
 from mi_msdi.assets.gaussians import GaussianCloud
+from mi_msdi.render import convert
 from mi_msdi.render.convert import ellipsoids_dict
 
 
@@ -40,7 +42,16 @@ def cloud(n: int, seed: int = 0) -> GaussianCloud:
         sh=torch.randn(n, 4, 3, generator=g) * 0.3)
 
 
-def scene_for(n: int, res: int, exact: bool = False):
+def scene_for(n: int, res: int, exact: bool = False, bounds: tuple[float, float] | None = None):
+    """The benchmark scene; ``bounds`` (ASPECT, FLOOR): the exact layout's candidates built with
+    other bounds than ``mi_msdi.render.convert``'s (to measure what they cost)."""
+    if bounds is not None:
+        saved = convert.ASPECT, convert.FLOOR
+        convert.ASPECT, convert.FLOOR = bounds
+        try:
+            return scene_for(n, res, exact)
+        finally:
+            convert.ASPECT, convert.FLOOR = saved
     return mi.load_dict({
         "type": "scene", "g": ellipsoids_dict(cloud(n), exact=exact),
         "sensor": {"type": "perspective", "fov": 45,
@@ -99,18 +110,24 @@ def main() -> None:
     ap.add_argument("--res", type=int, default=256)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--markdown", action="store_true", help="print a markdown table for bench/RESULTS.md")
+    ap.add_argument("--bounds", type=float, nargs=2, action="append", default=[], metavar=("ASPECT", "FLOOR"),
+                    help="also time the exact path with candidates of these bounds (repeatable; shipped: "
+                         f"{convert.ASPECT:g} {convert.FLOOR:g})")
     args = ap.parse_args()
 
     ref = mi.load_dict({"type": "volprim_rf_basic", "srgb_primitives": False})
     ours = {"compat": mi.load_dict({"type": "gaussian_rf", "srgb_primitives": False, "skip_rehits": False,
                                      "volprim_compatible": True}),
             "exact": mi.load_dict({"type": "gaussian_rf", "srgb_primitives": False})}
+    variants = {f"exact {a:g}/{f:g}": (a, f) for a, f in args.bounds}
+    ours.update({k: ours["exact"] for k in variants})
     rows = []
     for n in args.sizes:
         plain, exact = scene_for(n, args.res), scene_for(n, args.res, exact=True)
-        scenes = {"volprim": plain, "compat": plain, "exact": exact}
+        scenes = {"volprim": plain, "compat": plain, "exact": exact,
+                  **{k: scene_for(n, args.res, True, b) for k, b in variants.items()}}
         keys = {"volprim": ["g.data", "g.opacities", "g.sh_coeffs"], "compat": ["g.data", "g.opacities", "g.sh_coeffs"],
-                "exact": ["g.gaussians", "g.opacities", "g.sh_coeffs"]}
+                **{k: ["g.gaussians", "g.opacities", "g.sh_coeffs"] for k in scenes if k.startswith("exact")}}
         params = {k: mi.traverse(sc) for k, sc in scenes.items()}
         for spp in args.spp:
             integs = {"volprim": ref, **ours}
