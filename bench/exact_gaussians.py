@@ -70,66 +70,34 @@ def human_fd(res: int = 48, spp: int = 1) -> None:
     the exact compositor on the very rays ``gaussian_rf`` traces) each ray's difference is taken at
     h and h/10; the rays on which the two agree carry no jump within h, and AD restricted to them
     (the other rays' pixels weighted 0) must equal the sum of their differences."""
-    from mi_msdi.assets.gaussians import GaussianCloud
-    from mi_msdi.assets.human import GaussianHuman
     from mi_msdi.body.models import MannequinBody
-    from mi_msdi.body.motion import Motion
-    from mi_msdi.render.bridge import GaussianRenderer
-    from mi_msdi.render.cameras import Camera
-    from render_helpers import (camera_rays, covered_pixels, float64_human, pixel_mean, ray_losses,
-                                reference_radiance, smooth_differences)
+    from render_helpers import HumanFD
 
-    body = MannequinBody()
-    human = GaussianHuman.create("procedural", body, count=5000, seed=0)
-    human64 = float64_human(human)
-    X0 = Motion.rest(1, transl=(0.0, body.floor_offset(), 0.0)).X
-    m, q, s = human.pose(X0)
-    cam = Camera((0.0, 1.0, 3.2), (0.0, 0.9, 0.0), fov=40, width=res, height=res)
-    r = GaussianRenderer({"human": GaussianCloud(m[0], q[0], s[0], human.cloud.opacities, human.cloud.sh)}, [cam],
-                         spp=spp, integrator={"type": "gaussian_rf", "max_depth": -1})
-    w = torch.rand(res, res, 3, generator=torch.Generator().manual_seed(5))
-    o, d, pixel = camera_rays(r.integrator, r.scene, 0, seed=3, spp=spp)
-    near = covered_pixels(pixel_mean(reference_radiance(human64, X0, o, d), pixel, res * res), res)[pixel]
-    o, d, pixel = o[near], d[near], pixel[near]  # the others miss the body by a pixel or more
-    w64 = w.double().numpy().reshape(-1, 3)
-
-    def loss(X, weights=w):  # ours, float32, differentiable
-        m, q, s = human.pose(X)
-        return (r.render(r.cloud_inputs("human", means=m[0], quats=q[0], scales=s[0]), seed=3)[..., :3] * weights).sum()
-
-    def ad(weights):
-        x = X0.clone().requires_grad_()
-        loss(x, weights).backward()
-        return x.grad.reshape(-1)
-
-    def ray_loss(X):  # the reference on the same rays, float64, per ray
-        return ray_losses(reference_radiance(human64, X, o, d), pixel, w64)
+    fd = HumanFD(MannequinBody(), count=5000, res=res, spp=spp)
+    X0 = fd.X0
 
     def fd32(i, h):
         xp, xm = X0.clone().reshape(-1), X0.clone().reshape(-1)
         xp[i] += h
         xm[i] -= h
         with torch.no_grad():
-            return ((loss(xp.reshape(X0.shape)) - loss(xm.reshape(X0.shape))) / (2 * h)).item()
+            return ((fd.loss(xp.reshape(X0.shape)) - fd.loss(xm.reshape(X0.shape))) / (2 * h)).item()
 
     with torch.no_grad():
-        value = loss(X0).item()
-    print(f"\nloss: ours {value:.6f}, reference {ray_loss(X0).sum():.6f} ({res}², {spp} spp, the {len(o)} rays "
+        value = fd.loss(X0).item()
+    print(f"\nloss: ours {value:.6f}, reference {fd.ray_loss(X0).sum():.6f} ({res}², {spp} spp, the {len(fd.o)} rays "
           "within a pixel of the body)")
     names = {0: "root x", 1: "root y", 2: "root z", 4: "orient 6D[1]", 9 + 15 * 6 + 1: "l_shoulder 6D[1]",
              9 + 15 * 6 + 2: "l_shoulder 6D[2]", 9 + 1: "l_hip 6D[1]", 9 + 3 * 6 + 1: "l_knee 6D[1]",
              9 + 17 * 6 + 5: "l_elbow 6D[5]", 9 + 0 * 6 + 5: "l_hip 6D[5]"}
-    full = ad(w)
+    full = fd.ad()
     print("\n| X entry | AD, all rays | FD64 all rays h=1e-6 | FD32 h=0.01 | FD32 h=0.001 | rays without a jump within "
           "1e-5 | AD, those rays | FD64 those rays h=1e-6 | AD / FD64 |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for i, name in names.items():
-        fine, smooth, whole = smooth_differences(ray_loss, X0, i, 1e-5)
-        keep = np.ones(res * res)
-        keep[pixel[~smooth]] = 0.0
-        a = ad(w * torch.from_numpy(keep).float().reshape(res, res, 1))[i].item()
-        f = float(fine[keep[pixel] > 0].sum())  # the rays of the pixels kept
-        print(f"| {name} | {full[i].item():.3f} | {whole:.3f} | {fd32(i, 1e-2):.2f} | {fd32(i, 1e-3):.2f} | "
-              f"{smooth.mean():.1%} | {a:.3f} | {f:.3f} | {a / f if f else float('nan'):.4f} |", flush=True)
+        r = fd.smooth(i)
+        print(f"| {name} | {full[i].item():.3f} | {r['fd_all']:.3f} | {fd32(i, 1e-2):.2f} | {fd32(i, 1e-3):.2f} | "
+              f"{r['smooth']:.1%} | {r['ad']:.3f} | {r['fd']:.3f} | {r['ad'] / r['fd'] if r['fd'] else float('nan'):.4f} |",
+              flush=True)
 
 
 def candidate_hits() -> None:

@@ -114,3 +114,64 @@ def smooth_differences(ray_loss, X0, i, h, rtol=1e-3):
     coarse, fine = central(h), central(h / 10)
     smooth = np.abs(coarse - fine) <= rtol * np.maximum(np.abs(fine), 1e-3)
     return fine, smooth, float(fine.sum())
+
+
+class HumanFD:
+    """Finite differences through the procedural human at the default settings, against the float64
+    pipeline on the renderer's own rays (``tests/test_gradients.py``, ``bench/exact_gaussians.py``).
+
+    The loss is a random-weighted sum of a res² image of ``count`` Gaussians in the rest pose seen
+    from 3.2 m; ``gaussian_rf`` (float32, AD through the bridge) and the exact compositor (float64,
+    :func:`reference_radiance`) see the same rays, restricted to those within a pixel of the body."""
+
+    def __init__(self, body, count: int, res: int, spp: int, seed: int = 3):
+        from mi_msdi.assets.gaussians import GaussianCloud
+        from mi_msdi.assets.human import GaussianHuman
+        from mi_msdi.body.motion import Motion
+        from mi_msdi.render.bridge import GaussianRenderer
+        from mi_msdi.render.cameras import Camera
+
+        self.res, self.seed = res, seed
+        self.human = GaussianHuman.create("procedural", body, count=count, seed=0)
+        self.human64 = float64_human(self.human)
+        self.X0 = Motion.rest(1, transl=(0.0, body.floor_offset(), 0.0)).X
+        m, q, s = self.human.pose(self.X0)
+        cam = Camera((0.0, 1.0, 3.2), (0.0, 0.9, 0.0), fov=40, width=res, height=res)
+        cloud = GaussianCloud(m[0], q[0], s[0], self.human.cloud.opacities, self.human.cloud.sh)
+        self.renderer = GaussianRenderer({"human": cloud}, [cam], spp=spp,
+                                         integrator={"type": "gaussian_rf", "max_depth": -1})
+        self.w = torch.rand(res, res, 3, generator=torch.Generator().manual_seed(5))
+        o, d, pixel = camera_rays(self.renderer.integrator, self.renderer.scene, 0, seed=seed)
+        self.reference = pixel_mean(reference_radiance(self.human64, self.X0, o, d), pixel, res * res)
+        near = covered_pixels(self.reference, res)[pixel]  # the others miss the body by a pixel or more
+        self.o, self.d, self.pixel = o[near], d[near], pixel[near]
+
+    def image(self, X):
+        """(res,res,3) float32 render of the human posed by X, differentiable in X."""
+        r = self.renderer
+        m, q, s = self.human.pose(X)
+        return r.render(r.cloud_inputs("human", means=m[0], quats=q[0], scales=s[0]), seed=self.seed)[..., :3]
+
+    def loss(self, X, keep=None):
+        """Ours: sum(w · image), the pixels where ``keep`` (res²,) is 0 left out."""
+        w = self.w if keep is None else self.w * torch.from_numpy(keep).float().reshape(self.res, self.res, 1)
+        return (self.image(X) * w).sum()
+
+    def ad(self, keep=None):
+        x = self.X0.clone().requires_grad_()
+        self.loss(x, keep).backward()
+        return x.grad.reshape(-1)
+
+    def ray_loss(self, X):
+        """The reference's loss (M,) per ray, float64."""
+        L = reference_radiance(self.human64, X, self.o, self.d)
+        return ray_losses(L, self.pixel, self.w.double().numpy().reshape(-1, 3))
+
+    def smooth(self, i: int, h: float = 1e-5) -> dict:
+        """Entry ``i`` of X: the float64 difference of the whole loss (at h/10), the share of rays
+        with no jump within h, and AD and the float64 difference over the pixels of those rays."""
+        fine, smooth, whole = smooth_differences(self.ray_loss, self.X0, i, h)
+        keep = np.ones(self.res * self.res)
+        keep[self.pixel[~smooth]] = 0.0
+        return {"fd_all": whole, "smooth": float(smooth.mean()), "ad": self.ad(keep)[i].item(),
+                "fd": float(fine[keep[self.pixel] > 0].sum())}

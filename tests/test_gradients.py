@@ -276,43 +276,14 @@ def test_image_loss_through_the_dense_procedural_human_matches_float64_differenc
     central differences (body, binding and the exact compositor of tests/gaussian_reference.py, on
     the very rays the renderer traced) agree at two steps, AD with the other pixels weighted 0
     equals the sum of those differences."""
-    from mi_msdi.assets.gaussians import GaussianCloud
-    from mi_msdi.assets.human import GaussianHuman
-    from mi_msdi.body.motion import Motion
-    from render_helpers import (camera_rays, covered_pixels, float64_human, pixel_mean, ray_losses,
-                                reference_radiance, smooth_differences)
+    from render_helpers import HumanFD
 
-    res = 24
-    human = GaussianHuman.create("procedural", mannequin, count=3000, seed=0)
-    human64 = float64_human(human)
-    X0 = Motion.rest(1, transl=(0.0, mannequin.floor_offset(), 0.0)).X
-    m, q, s = human.pose(X0)
-    cam = Camera((0.0, 1.0, 3.2), (0.0, 0.9, 0.0), fov=40, width=res, height=res)
-    r = GaussianRenderer({"human": GaussianCloud(m[0], q[0], s[0], human.cloud.opacities, human.cloud.sh)}, [cam],
-                         spp=2, integrator={"type": "gaussian_rf", "max_depth": -1})
-    w = torch.rand(res, res, 3, generator=torch.Generator().manual_seed(5))
-    o, d, pixel = camera_rays(r.integrator, r.scene, 0, seed=3)
-    ref = pixel_mean(reference_radiance(human64, X0, o, d), pixel, res * res)
-    near = covered_pixels(ref, res)[pixel]
-    o, d, pixel = o[near], d[near], pixel[near]
-    w64 = w.double().numpy().reshape(-1, 3)
-
-    def ad(weights):
-        x = X0.clone().requires_grad_()
-        mm, qq, ss = human.pose(x)
-        img = r.render(r.cloud_inputs("human", means=mm[0], quats=qq[0], scales=ss[0]), seed=3)[..., :3]
-        (img * weights).sum().backward()
-        return img.detach().numpy().reshape(-1, 3), x.grad.reshape(-1)
-
-    img, full = ad(w)
-    assert np.abs(img - ref).max() < 0.02  # the same image
+    fd = HumanFD(mannequin, count=3000, res=24, spp=2)
+    with torch.no_grad():
+        assert np.abs(fd.image(fd.X0).numpy().reshape(-1, 3) - fd.reference).max() < 0.02  # the same image
+    top = fd.ad().abs().max().item()
     # root x, y, z; pelvis orientation; left hip, knee and shoulder (joints 1, 4, 16)
     for i in (0, 1, 2, 4, 9 + 1, 9 + 3 * 6 + 1, 9 + 15 * 6 + 1):
-        fine, smooth, _ = smooth_differences(lambda X: ray_losses(reference_radiance(human64, X, o, d), pixel, w64),
-                                             X0, i, 1e-5)
-        assert smooth.mean() > 0.8, f"X[{i}]: only {smooth.mean():.0%} of the rays without a jump within 1e-5"
-        keep = np.ones(res * res)
-        keep[pixel[~smooth]] = 0.0
-        fd = fine[keep[pixel] > 0].sum()
-        a = ad(w * torch.from_numpy(keep).float().reshape(res, res, 1))[1][i].item()
-        assert abs(a - fd) <= 0.05 * abs(fd) + 0.01 * full.abs().max().item(), f"X[{i}]: AD {a} vs FD {fd}"
+        r = fd.smooth(i)
+        assert r["smooth"] > 0.8, f"X[{i}]: only {r['smooth']:.0%} of the rays without a jump within 1e-5"
+        assert abs(r["ad"] - r["fd"]) <= 0.05 * abs(r["fd"]) + 0.01 * top, f"X[{i}]: {r}"
