@@ -73,6 +73,24 @@ def test_gaussian_rf_matches_the_exact_reference(dist, degree):
     assert psnr(L, ref) >= 50
 
 
+def test_small_gaussians_beside_a_cloud_of_large_ones_are_not_missed():
+    """A human's 2-8 mm Gaussians with an object cloud of 2-10 cm ones beside it (two shapes): the
+    rays through the small ones must still find them. With one ray scale averaged over both
+    clouds 18-40 % of those rays lost their Gaussian (bench/candidate_misses.py --mixed); the
+    scale now follows the shape of the smallest Gaussians."""
+    small = make_cloud(120, sigma=(0.002, 0.008), degree=0, seed=11)
+    large = make_cloud(1000, sigma=(0.02, 0.1), degree=0, seed=12, center=(1.5, 1.0, 0.0))
+    cam = np.array([0.0, 1.0, -3.0])
+    o, d = rays_toward(cam, small[0], small[2], 6000)
+    integrator = mi.load_dict({"type": "gaussian_rf", "max_depth": -1})
+    both = mi.load_dict({"type": "scene", "human": ellipsoids_dict(as_cloud(small)),
+                         "object": ellipsoids_dict(as_cloud(large))})
+    ref = composite(o, d, *small)
+    assert np.all(composite(o, d, *large) == 0)  # the object is off these rays
+    assert (ref.sum(1) > 0).mean() > 0.5
+    assert psnr(trace(both, integrator, o, d), ref) >= 50
+
+
 def test_matches_the_reference_with_a_surface_behind():
     arrays = make_cloud(100, degree=2, seed=5)
     emit = np.array([0.2, 0.5, 0.8])

@@ -12,9 +12,10 @@ on the shape's hit for anything but *which* Gaussian comes next:
   whose semi-axes are the shell's (``extent · σ``), the short ones raised to at least a quarter
   of the longest and every one to at least half the cloud's geometric-mean semi-axis; the
   Gaussian itself goes in the per-primitive attribute ``gaussians`` (centre, σ, quaternion xyzw,
-  extent: 11 floats). Rays are traced with their direction scaled to the scene's geometric-mean
-  candidate semi-axis (:func:`ray_scale`): the whitened direction Mitsuba's routine works with
-  then has a length near 1, where its wrong division is harmless. The two bounds keep that length
+  extent: 11 floats). Rays are traced with their direction scaled to a geometric-mean candidate
+  semi-axis (:func:`ray_scale`: per shape, the smallest of them): the whitened direction Mitsuba's
+  routine works with then has a length near 1, where its wrong division is harmless, or below 1
+  for a shape of larger Gaussians, which is harmless too. The two bounds keep that length
   within a factor of about 4 of 1 for every candidate (a thin disc or a Gaussian much smaller than
   the rest would push it far from 1 again). ``bench/candidate_misses.py`` measures the rays that
   cross a true shell and miss its candidate: none for σ 4 mm–5 cm and 1 mm–20 cm at 1–10 m,
@@ -151,18 +152,27 @@ def sh_color(shape, si, d, active, basis=None):
 
 
 def ray_scale(scene) -> mi.Float:
-    """Length to give ray directions for the BVH: the geometric mean over every axis of every
-    Gaussian of its candidate semi-axis (the shape's ``extent`` times its BVH scale), so that the
-    whitened direction Mitsuba's intersection works with has a length near 1 (1 without Gaussians)."""
-    total, count = mi.Float(0.0), 0
+    """Length to give ray directions for the BVH: per Gaussian shape, the geometric mean over every
+    axis of every Gaussian of its candidate semi-axis (the shape's ``extent`` times its BVH scale),
+    and of those the smallest, so that the whitened direction Mitsuba's intersection works with
+    has a length near 1 for the shape of the smallest Gaussians and below 1 for the others (1
+    without Gaussians). A shorter whitened direction is harmless where the Gaussians are large
+    (few whitened units away); a longer one is what loses small Gaussians: with one mean over a
+    human of 2-8 mm Gaussians and a cloud of 2-10 cm ones beside it, 18-40 % of the rays through
+    the human missed their Gaussian (``bench/candidate_misses.py --mixed``)."""
+    out = None
     for shape in scene.shapes():
         if not shape.is_ellipsoids():
             continue
         data = dr.detach(_param(shape, "data"))
         n = dr.width(data) // 10
+        if n == 0:
+            continue
         idx = dr.arange(mi.UInt32, n) * 10
+        total = mi.Float(0.0)
         for axis in (3, 4, 5):
             s = dr.gather(mi.Float, data, idx + axis)
             total += dr.sum(dr.log(dr.maximum(s * shape_extent(shape), 1e-12)))
-        count += 3 * n
-    return dr.exp(total / count) if count else mi.Float(1.0)
+        g = dr.exp(total / (3 * n))
+        out = g if out is None else dr.minimum(out, g)
+    return out if out is not None else mi.Float(1.0)
