@@ -236,9 +236,14 @@ def test_reused_primal_gives_the_same_gradients_and_is_invalidated_by_updates():
 def _backward_ops(integrator, scene, params, w) -> int:
     """JIT operations traced by render() then render_backward() at the same state (sum of the
     backward's kernels), through Dr.Jit's kernel history: public behaviour, no private state."""
+    import gc
+
     integrator.render(scene, seed=3, spp=4)
     key = "g.sh_coeffs"
     dr.enable_grad(params[key])
+    gc.collect()  # work other tests left scheduled runs now, not inside the count (a full-suite run
+    dr.eval()  # once counted 4596 operations for the reusing pass against 3422 without reuse)
+    dr.sync_thread()
     dr.set_flag(dr.JitFlag.KernelHistory, True)
     try:
         dr.kernel_history()  # clear
