@@ -233,13 +233,54 @@ def test_reused_primal_gives_the_same_gradients_and_is_invalidated_by_updates():
     assert not np.allclose(a, c)
 
 
-def _backward_ops(integrator, scene, params, w) -> int:
+def test_the_adjoint_replays_the_primal_walk_with_the_gradients_of_a_fresh_walk(monkeypatch):
+    """render() records which Gaussians each ray composited and render_backward() replays that
+    list instead of walking the BVH again: on two Gaussian shapes (2-60 mm) in front of a lit mesh, the
+    gradients of every Gaussian parameter and of the mesh's albedo equal those of an adjoint pass
+    that walks the BVH (a record too large for HIT_RECORD_LIMIT), and the replay traces fewer
+    operations."""
+    import mi_msdi.plugins.gaussian_rf as rf
+    from mi_msdi.render.convert import ellipsoids_dict
+    from render_helpers import sensor_dict
+
+    a = random_cloud(40, seed=4, spread=0.4, scale=(0.01, 0.06), degree=1)
+    b = random_cloud(40, seed=5, spread=0.4, scale=(0.004, 0.02), degree=1)
+    scene = mi.load_dict({
+        "type": "scene", "a": ellipsoids_dict(a), "b": ellipsoids_dict(b),
+        "wall": {"type": "rectangle", "to_world": mi.ScalarTransform4f().translate([0, 0, -1]).scale(2),
+                 "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.6, 0.5, 0.4]}}},
+        "light": {"type": "point", "position": [0, 1, 2], "intensity": {"type": "rgb", "value": 8.0}},
+        "sensor": sensor_dict(res=RES, spp=4)})
+    params = mi.traverse(scene)
+    keys = ["a.gaussians", "a.opacities", "a.sh_coeffs", "b.gaussians", "b.sh_coeffs", "wall.bsdf.reflectance.value"]
+    w = mi.TensorXf(np.random.default_rng(0).random((RES, RES, 3)).astype(np.float32))
+
+    def grads(integrator):
+        integrator.render(scene, seed=3, spp=4)
+        for k in keys:
+            dr.enable_grad(params[k])
+        integrator.render_backward(scene, params, w, seed=3, spp=4)
+        out = {k: np.array(dr.grad(params[k])) for k in keys}
+        for k in keys:
+            dr.disable_grad(params[k])
+        return out
+
+    integrator = mi.load_dict({"type": "gaussian_rf"})
+    replayed, ops_replayed = grads(integrator), _backward_ops(integrator, scene, params, w, "a.sh_coeffs")
+    monkeypatch.setattr(rf, "HIT_RECORD_LIMIT", 0)
+    walked, ops_walked = grads(integrator), _backward_ops(integrator, scene, params, w, "a.sh_coeffs")
+    for k in keys:
+        assert np.abs(walked[k]).max() > 0, k
+        np.testing.assert_allclose(replayed[k], walked[k], rtol=2e-4, atol=2e-5 * np.abs(walked[k]).max(), err_msg=k)
+    assert ops_replayed < 0.95 * ops_walked, (ops_replayed, ops_walked)  # no ray tracing, no candidate tests
+
+
+def _backward_ops(integrator, scene, params, w, key="g.sh_coeffs") -> int:
     """JIT operations traced by render() then render_backward() at the same state (sum of the
     backward's kernels), through Dr.Jit's kernel history: public behaviour, no private state."""
     import gc
 
     integrator.render(scene, seed=3, spp=4)
-    key = "g.sh_coeffs"
     dr.enable_grad(params[key])
     gc.collect()  # work other tests left scheduled runs now, not inside the count (a full-suite run
     dr.eval()  # once counted 4596 operations for the reusing pass against 3422 without reuse)

@@ -45,6 +45,12 @@ RESTART_ULPS = 2.0  # a ray continues this many float32 steps past a candidate's
 
 VOLPRIM_RESTART = 1e-4  # m: volprim_rf_basic's fixed restart distance
 
+# The hit record (``gaussian_rf``'s ``reuse_primal``): a ray's composited Gaussians as one code
+# each, prim | slot << PRIM_BITS (slot: index among the scene's Gaussian shapes)
+PRIM_BITS, SLOT_BITS = 27, 5  # up to 134 M Gaussians per shape, 32 Gaussian shapes
+MAX_RECORD_DEPTH = 1024  # slots per ray (max_depth) beyond which the adjoint walks the BVH again
+HIT_RECORD_LIMIT = 1 << 26  # codes (256 MiB) per render: 512 x 512 at 4 spp with max_depth 64
+
 
 def restart_offset(p: mi.Point3f) -> mi.Float:
     """How far past the entry point p a ray continues: ``RESTART_ULPS`` float32 steps of p's
@@ -127,13 +133,24 @@ def gaussian_alpha(center, scale, rot, opacity, extent, o, d, hard: bool = False
 
     α is 0 on and outside the shell and continuous everywhere, so automatic differentiation needs
     no boundary term. ``hard``: α = min(opacity · ρ(t*), 0.9999) with no truncation (3DGRT's and
-    ``volprim_rf_basic``'s; the shell then cuts it off, discontinuously)."""
-    ow = (rot.T @ (o - center)) / scale
+    ``volprim_rf_basic``'s; the shell then cuts it off, discontinuously: computed from ``o`` as
+    volprim does).
+
+    The ray is first moved to its point nearest the centre (t_c = (c − o)·d), so that the whitened
+    quantities are O(extent) wherever ``o`` lies on the ray: the result does not depend on how far
+    along the ray its origin is (float32 would lose the whitened closest approach of a 4 mm
+    Gaussian seen from 3 m), which lets the adjoint pass start every step at the camera."""
     dw = (rot.T @ d) / scale
-    t_peak = -dr.dot(ow, dw) / dr.dot(dw, dw)
-    m2 = dr.squared_norm(ow + t_peak * dw)
     if hard:
+        ow = (rot.T @ (o - center)) / scale
+        t_peak = -dr.dot(ow, dw) / dr.dot(dw, dw)
+        m2 = dr.squared_norm(ow + t_peak * dw)
         return dr.minimum(opacity * dr.exp(-0.5 * m2), ALPHA_MAX), t_peak
+    t_c = dr.dot(center - o, d)
+    ow = (rot.T @ (o + t_c * d - center)) / scale
+    t_near = -dr.dot(ow, dw) / dr.dot(dw, dw)
+    m2 = dr.squared_norm(ow + t_near * dw)
+    t_peak = t_c + t_near
     rho_e = dr.exp(-0.5 * dr.square(extent))
     alpha = opacity * dr.maximum(dr.exp(-0.5 * m2) - rho_e, 0.0) / (1.0 - rho_e)
     return dr.minimum(alpha, ALPHA_MAX), t_peak

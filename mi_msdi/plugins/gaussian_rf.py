@@ -3,8 +3,9 @@ from __future__ import annotations  # Delayed parsing of type annotations
 import drjit as dr
 import mitsuba as mi
 
-from mi_msdi.plugins.common import (VOLPRIM_RESTART, gaussian_alpha, gaussian_at, next_candidate, ray_scale,
-                                    restart_offset, sh_color, step_past)
+from mi_msdi.plugins.common import (HIT_RECORD_LIMIT, MAX_RECORD_DEPTH, PRIM_BITS, SLOT_BITS, VOLPRIM_RESTART,
+                                    gaussian_alpha, gaussian_at, next_candidate, ray_scale, restart_offset, sh_color,
+                                    step_past)
 
 RBIntegrator = mi.ad.integrators.common.RBIntegrator
 mis_weight = mi.ad.integrators.common.mis_weight  # the power heuristic, 0 where it is 0/0
@@ -61,7 +62,10 @@ class GaussianRFIntegrator(RBIntegrator):
        - |bool|
        - Keep the per-ray radiance of the last ``render()`` and start ``render_backward()``
          from it when the scene state, sensor, seed and spp are unchanged (saves one primal
-         pass per optimisation step; any parameter update invalidates it). (Default: true)
+         pass per optimisation step; any parameter update invalidates it). With it, ``render()``
+         also records which Gaussians each ray composited (4 bytes per Gaussian and ray, up to
+         ``max_depth`` per ray, when that fits ``common.HIT_RECORD_LIMIT``), and the adjoint
+         pass replays that list instead of walking the BVH again. (Default: true)
 
      * - aovs
        - |bool|
@@ -94,7 +98,10 @@ class GaussianRFIntegrator(RBIntegrator):
     that Jacobian, which makes its gradients about 5x too large).
 
     The adjoint is PRB-style (radiative backpropagation, O(1) memory in the number of
-    Gaussians). Gradients reach the Gaussians' data (centres, scales, rotations), opacities and
+    Gaussians). After a ``render()`` at the same state (``reuse_primal``) it does not walk the
+    BVH: it replays the list of Gaussians each ray composited, evaluated from the camera origin
+    (``gaussian_alpha`` does not depend on where along the ray its origin lies), which makes an
+    optimisation step's adjoint pass about as cheap as its evaluation alone. Gradients reach the Gaussians' data (centres, scales, rotations), opacities and
     SH coefficients, and the BSDF parameters of shaded surfaces. Not differentiated: shadow-ray
     transmittance (shadows are treated as constant in the adjoint), emitters, the camera, and
     the AOVs.
@@ -129,7 +136,7 @@ class GaussianRFIntegrator(RBIntegrator):
         self.skip_rehits = bool(props.get("skip_rehits", True))
         self.volprim = bool(props.get("volprim_compatible", False))
         self.reuse_primal = bool(props.get("reuse_primal", True))
-        self._stash, self._stash_key, self._stashing, self._reuse = None, None, False, False
+        self._stash, self._stash_key, self._stashing, self._reuse, self._replay = None, None, False, False, None
 
     # ------------------------------------------------------------------------------------------
     # Reusing the primal pass: render() followed by render_backward() with the same scene state,
@@ -313,18 +320,35 @@ class GaussianRFIntegrator(RBIntegrator):
     def sample(self, mode, scene, sampler, ray, δL, state_in, active, **kwargs):
         primal = mode == dr.ADMode.Primal
         if primal and self._reuse:  # the primal pass of render_backward: reuse render()'s radiance
-            L, valid, aovs = self._stash
+            L, valid, aovs, self._replay = self._stash
             self._reuse = False
             return L, valid, aovs, L
-        out = self._sample(mode, scene, sampler, ray, δL, state_in, active, **kwargs)
+        replay, self._replay = (None, None) if primal else (self._replay, None)
+        record = primal and self._stashing and not self.volprim
+        out, rec = self._sample(mode, scene, sampler, ray, δL, state_in, active, record=record, replay=replay,
+                                **kwargs)
         if primal and self._stashing:
-            dr.schedule(out[0], out[2])  # materialised by render()'s kernel
-            self._stash = (out[0], out[1], out[2])
+            dr.schedule(out[0], out[2], rec)  # materialised by render()'s kernel
+            self._stash = (out[0], out[1], out[2], rec)
             self._stashing = False
         return out
 
+    def _record_slots(self, scene, width: int) -> int | None:
+        """Slots per ray of the hit record (``max_depth``), or None where it cannot be kept: an
+        unbounded or too deep walk, more Gaussian shapes or Gaussians than the codes hold, or
+        more memory than ``HIT_RECORD_LIMIT``."""
+        k = int(self.max_depth[0])
+        clouds = [shape for shape in scene.shapes() if shape.is_ellipsoids()]
+        if (not clouds or k > MAX_RECORD_DEPTH or width * k > HIT_RECORD_LIMIT or len(clouds) > 1 << SLOT_BITS
+                or max(shape.primitive_count() for shape in clouds) >= 1 << PRIM_BITS):
+            return None
+        return k
+
     @dr.syntax
-    def _sample(self, mode, scene, sampler, ray, δL, state_in, active, **kwargs):
+    def _sample(self, mode, scene, sampler, ray, δL, state_in, active, record=False, replay=None, **kwargs):
+        """The compositing walk of ``sample``; returns (its result, the hit record or None).
+        ``record``: keep which Gaussians each ray composited (primal pass); ``replay``: such a
+        record of the same rays, walked instead of the BVH (adjoint pass)."""
         primal = mode == dr.ADMode.Primal
         ray = mi.Ray3f(dr.detach(ray))
         active = mi.Bool(active)
@@ -338,11 +362,24 @@ class GaussianRFIntegrator(RBIntegrator):
         only = clouds[0] if len(clouds) == 1 and primal else None
         # SH basis of the (fixed) camera-ray direction, once per ray instead of once per hit
         d0 = mi.Vector3f(ray.d)
+        o0 = mi.Point3f(ray.o)
         basis = {deg: dr.sh_eval(d0, deg) for deg in {self._sh_degree(c) for c in clouds} if deg is not None}
         lam = self.ray_scale(scene)  # the BVH sees the ray with direction d0 * lam (common.py)
         ray = mi.Ray3f(ray.o, d0 * lam)
         shade_end = has_surfaces or (scene.environment() is not None and not self.hide_emitters)
         track_depth = self.with_aovs
+
+        # the hit record: per ray, the composited Gaussians in order as codes prim | slot << PRIM_BITS
+        # (slot: the index among the scene's Gaussian shapes), their number, where the walk ended
+        width = dr.width(ray)
+        slots = self._record_slots(scene, width) if (record or replay is not None) else None
+        if replay is not None and (slots is None or dr.width(replay[0]) != width * slots):
+            replay = None  # not these rays (another sensor or spp): walk the BVH
+        record = record and slots is not None
+        lane = dr.arange(mi.UInt32, width) * (slots or 0)
+        ids = [dr.reinterpret_array(mi.UInt32, mi.ShapePtr(c))[0] for c in clouds]  # registry ids
+        cloud_ids = mi.UInt32(ids) if ids else None
+        codes = dr.zeros(mi.UInt32, width * slots) if record else None
 
         L = mi.Spectrum(0.0 if primal else state_in)
         δL = mi.Spectrum(δL if δL is not None else 0)
@@ -352,43 +389,76 @@ class GaussianRFIntegrator(RBIntegrator):
         z_acc = mi.Float(0.0)  # opacity-weighted depth
         ended = mi.Bool(False)  # stopped at a surface or escaped: shade after the loop
 
-        last_shape = mi.UInt32(0)  # the primitive composited last (see below)
-        last_prim = mi.UInt32(0xFFFFFFFF)
-        steps = mi.UInt32(0)
+        if replay is None:
+            last_shape = mi.UInt32(0)  # the primitive composited last (see below)
+            last_prim = mi.UInt32(0xFFFFFFFF)
+            steps = mi.UInt32(0)
+            while dr.hint(active, label=f"Gaussian compositing ({mode.name})"):
+                si, _, hit, gauss, last_shape, last_prim = next_candidate(
+                    scene, ray, last_shape, last_prim, active, self.skip_rehits, coherent=steps == 0)
+                if shade_end:
+                    ended |= active & ~hit
+                if record:
+                    slot = mi.UInt32(0)
+                    shape_id = dr.reinterpret_array(mi.UInt32, si.shape)
+                    for k in range(1, len(clouds)):
+                        slot = dr.select(shape_id == ids[k], k, slot)
+                    dr.scatter(codes, si.prim_index | (slot << PRIM_BITS), lane + depth, gauss)
 
-        while dr.hint(active, label=f"Gaussian compositing ({mode.name})"):
-            si, _, hit, gauss, last_shape, last_prim = next_candidate(
-                scene, ray, last_shape, last_prim, active, self.skip_rehits, coherent=steps == 0)
-            if shade_end:
-                ended |= active & ~hit
+                with dr.resume_grad(when=not primal):
+                    color, tr, t_peak = self.eval_gaussian(si, ray.o, d0, gauss, basis, only)
+                    Le = (β * (1.0 - tr)) * color
+                    Le[~dr.isfinite(Le)] = 0.0
 
-            with dr.resume_grad(when=not primal):
-                color, tr, t_peak = self.eval_gaussian(si, ray.o, d0, gauss, basis, only)
-                Le = (β * (1.0 - tr)) * color
-                Le[~dr.isfinite(Le)] = 0.0
+                off = self.offset(si.p)
+                if track_depth:
+                    z_acc[gauss] += dr.detach(β * (1.0 - tr) * (t_acc + t_peak))
+                    t_acc[hit] += si.t * lam + off
+                L[gauss] = (L + Le) if primal else (L - Le)
+                β[gauss] *= tr
+                ray = step_past(ray, si, d0, off, lam, hit)
 
-            off = self.offset(si.p)
-            if track_depth:
-                z_acc[gauss] += dr.detach(β * (1.0 - tr) * (t_acc + t_peak))
-                t_acc[hit] += si.t * lam + off
-            L[gauss] = (L + Le) if primal else (L - Le)
-            β[gauss] *= tr
-            ray = step_past(ray, si, d0, off, lam, hit)
+                with dr.resume_grad(when=not primal):
+                    if not primal:
+                        Lo = Le + L * tr / dr.detach(tr)
+                        Lo = dr.select(gauss & dr.isfinite(Lo), Lo, 0.0)
+                        if mode == dr.ADMode.Backward:
+                            dr.backward_from(δL * Lo, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
+                        else:
+                            δL += dr.forward_to(Lo, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
 
-            with dr.resume_grad(when=not primal):
-                if not primal:
+                depth[gauss] += 1
+                steps += 1
+                active &= hit & (β > self.min_throughput) & (depth < self.max_depth)
+                if self.skip_rehits:
+                    active &= steps < 2 * self.max_depth
+            rec = (codes, depth, ray.o, ended) if record else None
+        else:  # the adjoint pass replays the primal pass's walk: no BVH traversal
+            codes, count, end_o, end_flag = replay
+            ended = active & end_flag
+            ray.o = mi.Point3f(end_o)
+            active &= count > 0
+            while dr.hint(active, label=f"Gaussian compositing, replayed ({mode.name})"):
+                code = dr.gather(mi.UInt32, codes, lane + depth, active)
+                si = dr.zeros(mi.SurfaceInteraction3f)
+                si.prim_index = code & ((1 << PRIM_BITS) - 1)
+                si.shape = dr.reinterpret_array(mi.ShapePtr, dr.gather(mi.UInt32, cloud_ids, code >> PRIM_BITS, active))
+                with dr.resume_grad():
+                    color, tr, _ = self.eval_gaussian(si, o0, d0, active, basis)
+                    Le = (β * (1.0 - tr)) * color
+                    Le[~dr.isfinite(Le)] = 0.0
+                L[active] = L - Le
+                β[active] *= tr
+                with dr.resume_grad():
                     Lo = Le + L * tr / dr.detach(tr)
-                    Lo = dr.select(gauss & dr.isfinite(Lo), Lo, 0.0)
+                    Lo = dr.select(active & dr.isfinite(Lo), Lo, 0.0)
                     if mode == dr.ADMode.Backward:
                         dr.backward_from(δL * Lo, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
                     else:
                         δL += dr.forward_to(Lo, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
-
-            depth[gauss] += 1
-            steps += 1
-            active &= hit & (β > self.min_throughput) & (depth < self.max_depth)
-            if self.skip_rehits:
-                active &= steps < 2 * self.max_depth
+                depth[active] += 1
+                active &= depth < count
+            rec = None
 
         # Shade what the rays ended on: a surface (re-intersected from the last origin) or the
         # environment. The Gaussians in front scale it by β.
@@ -416,7 +486,7 @@ class GaussianRFIntegrator(RBIntegrator):
             aovs = [alpha, dr.select(alpha > 0, z / alpha, 0.0)]
         if self.matte:
             aovs.append(1.0 - β)
-        return (L if primal else δL), mi.Bool(True), aovs, L
+        return ((L if primal else δL), mi.Bool(True), aovs, L), rec
 
     def to_string(self):
         return (f"GaussianRFIntegrator[max_depth={self.max_depth}, srgb_primitives={self.srgb_primitives}, "
