@@ -333,13 +333,34 @@ class GaussianRFIntegrator(RBIntegrator):
             self._stashing = False
         return out
 
+    @staticmethod
+    def _composite(mode, L, δL, β, color, tr, where):
+        """One Gaussian (``color``, transmittance ``tr``) onto the ray's state where ``where``:
+        the primal pass adds its emission; the adjoint pass removes it from the primal radiance
+        (PRB) and propagates ``δL`` through it. Returns ``L, δL, β``."""
+        primal = mode == dr.ADMode.Primal
+        with dr.resume_grad(when=not primal):
+            Le = (β * (1.0 - tr)) * color
+            Le[~dr.isfinite(Le)] = 0.0
+        L = dr.select(where, (L + Le) if primal else (L - Le), L)
+        β = dr.select(where, β * tr, β)
+        if not primal:
+            with dr.resume_grad():
+                Lo = Le + L * tr / dr.detach(tr)  # this Gaussian's emission and what it attenuates
+                Lo = dr.select(where & dr.isfinite(Lo), Lo, 0.0)
+                if mode == dr.ADMode.Backward:
+                    dr.backward_from(δL * Lo, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
+                else:
+                    δL = δL + dr.forward_to(Lo, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
+        return L, δL, β
+
     def _record_slots(self, scene, width: int) -> int | None:
         """Slots per ray of the hit record (``max_depth``), or None where it cannot be kept: an
         unbounded or too deep walk, more Gaussian shapes or Gaussians than the codes hold, or
         more memory than ``HIT_RECORD_LIMIT``."""
         k = int(self.max_depth[0])
         clouds = [shape for shape in scene.shapes() if shape.is_ellipsoids()]
-        if (not clouds or k > MAX_RECORD_DEPTH or width * k > HIT_RECORD_LIMIT or len(clouds) > 1 << SLOT_BITS
+        if (not clouds or not 0 < k <= MAX_RECORD_DEPTH or width * k > HIT_RECORD_LIMIT or len(clouds) > 1 << SLOT_BITS
                 or max(shape.primitive_count() for shape in clouds) >= 1 << PRIM_BITS):
             return None
         return k
@@ -407,26 +428,12 @@ class GaussianRFIntegrator(RBIntegrator):
 
                 with dr.resume_grad(when=not primal):
                     color, tr, t_peak = self.eval_gaussian(si, ray.o, d0, gauss, basis, only)
-                    Le = (β * (1.0 - tr)) * color
-                    Le[~dr.isfinite(Le)] = 0.0
-
                 off = self.offset(si.p)
                 if track_depth:
                     z_acc[gauss] += dr.detach(β * (1.0 - tr) * (t_acc + t_peak))
                     t_acc[hit] += si.t * lam + off
-                L[gauss] = (L + Le) if primal else (L - Le)
-                β[gauss] *= tr
+                L, δL, β = self._composite(mode, L, δL, β, color, tr, gauss)
                 ray = step_past(ray, si, d0, off, lam, hit)
-
-                with dr.resume_grad(when=not primal):
-                    if not primal:
-                        Lo = Le + L * tr / dr.detach(tr)
-                        Lo = dr.select(gauss & dr.isfinite(Lo), Lo, 0.0)
-                        if mode == dr.ADMode.Backward:
-                            dr.backward_from(δL * Lo, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
-                        else:
-                            δL += dr.forward_to(Lo, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
-
                 depth[gauss] += 1
                 steps += 1
                 active &= hit & (β > self.min_throughput) & (depth < self.max_depth)
@@ -445,17 +452,7 @@ class GaussianRFIntegrator(RBIntegrator):
                 si.shape = dr.reinterpret_array(mi.ShapePtr, dr.gather(mi.UInt32, cloud_ids, code >> PRIM_BITS, active))
                 with dr.resume_grad():
                     color, tr, _ = self.eval_gaussian(si, o0, d0, active, basis)
-                    Le = (β * (1.0 - tr)) * color
-                    Le[~dr.isfinite(Le)] = 0.0
-                L[active] = L - Le
-                β[active] *= tr
-                with dr.resume_grad():
-                    Lo = Le + L * tr / dr.detach(tr)
-                    Lo = dr.select(active & dr.isfinite(Lo), Lo, 0.0)
-                    if mode == dr.ADMode.Backward:
-                        dr.backward_from(δL * Lo, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
-                    else:
-                        δL += dr.forward_to(Lo, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
+                L, δL, β = self._composite(mode, L, δL, β, color, tr, active)
                 depth[active] += 1
                 active &= depth < count
             rec = None
