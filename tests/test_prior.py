@@ -453,3 +453,22 @@ def test_shipped_prior_msds_repair_on_a_held_out_window(mannequin):
         assert (J(fixed) - J(x0)).norm(dim=-1).mean() < (J(bad) - J(x0)).norm(dim=-1).mean()
         assert M.jerk(J(fixed)) < 0.2 * M.jerk(J(bad))
         assert M.pose_variation(fixed) > 0.2 * M.pose_variation(x0)
+
+
+@pytest.mark.parametrize("speed,said", [(0.5, "slowly"), (1.1, "plain"), (1.7, "fast")])
+def test_walk_captions_say_the_pace_and_the_plain_caption_means_a_normal_one(mannequin, speed, said):
+    """A body carried forward (+Z, its facing) at a walking speed: a slow walk is captioned
+    "slowly" only, so that "a person walks forward" means a normal pace; a fast one keeps the
+    plain caption too."""
+    from mi_msdi.corpus.build import describe
+
+    n = 60
+    t = np.arange(n) / 20.0
+    trans = np.stack([np.zeros(n), np.full(n, mannequin.floor_offset()), speed * t], 1)
+    X = X_from_axis_angle(trans, np.zeros((n, 3)), np.zeros((n, 63)))
+    stand = float(joint_positions(X[:1], mannequin)[0, 0, 1])
+    texts = describe(X, mannequin, stand)
+    assert all("walks" in s for s in texts), texts
+    assert ("a person walks forward" in texts) == (said != "slowly"), texts
+    assert all("slowly" in s for s in texts) == (said == "slowly"), texts
+    assert ("fast" in texts[0]) == (said == "fast"), texts

@@ -178,10 +178,14 @@ def airborne_frames(X: torch.Tensor, body: BodyModel, clearance: float = 0.08, w
     return best
 
 
+SLOW_WALK, FAST_WALK = 0.85, 1.4  # m/s, a segment's mean root speed: walks below are captioned
+# "slowly" only, above "fast" besides the plain caption (so that a plain "walks forward" asks for a
+# normal pace; the bvhtools walks are mostly 0.4-0.7 m/s: bench/RESULTS.md, fourteenth session)
+
+
 def describe(X: torch.Tensor, body: BodyModel, stand_height: float) -> list[str]:
-    """Texts for a window from what the root and feet do: stand / walk / run, direction, turns,
-    crouch, jump, stepping up or down. (Captioning every slow walk "slowly" only, so that a plain
-    "walks forward" asks for a normal pace, was tried: bench/RESULTS.md, eighth session.)"""
+    """Texts for a window from what the root and feet do: stand / walk / run, direction, pace,
+    turns, crouch, jump, stepping up or down."""
     pelvis, heading = facing(X, body)
     vel = np.diff(pelvis[:, [0, 2]], axis=0) * FPS
     speed = float(np.linalg.norm(vel, axis=1).mean())
@@ -214,9 +218,16 @@ def describe(X: torch.Tensor, body: BodyModel, stand_height: float) -> list[str]
         way = "sideways to the left" if side > 0 else "sideways to the right"
     else:
         way = "forward"
-    pace = " slowly" if gait == "walks" and speed < 0.7 else (" fast" if gait == "walks" and speed > 1.4 else "")
-    return [f"a person {gait} {way}{pace}{turn_txt}", f"someone {gait} {way}{turn_txt}",
-            f"a person {gait} {way}{turn_txt}"]
+    # a turn is said, and left out once more: the prior trains on crops of 40-196 frames, and most
+    # crops of a segment that turns 45-90 degrees over 10 s walk nearly straight
+    if gait == "walks" and speed < SLOW_WALK:  # only "slowly": the plain caption means a normal pace
+        texts = [f"a person walks {way} slowly{turn_txt}", f"someone walks {way} slowly{turn_txt}",
+                 f"a person slowly walks {way}{turn_txt}"]
+        return texts + [f"a person walks {way} slowly"] if turn_txt else texts
+    pace = " fast" if gait == "walks" and speed > FAST_WALK else ""
+    texts = [f"a person {gait} {way}{pace}{turn_txt}", f"someone {gait} {way}{turn_txt}",
+             f"a person {gait} {way}{turn_txt}"]
+    return texts + [f"a person {gait} {way}"] if turn_txt else texts
 
 
 ARMS_DOWN, ARMS_BENT = 40.0, 65.0  # median elbow flexion (degrees) of arms "at the sides" / "bent in front"
