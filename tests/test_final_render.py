@@ -60,11 +60,32 @@ def test_lit_human_receives_light(variant):
     assert img[..., 3].max() == pytest.approx(1.0) and img[..., :3].mean() > 0.05
 
 
+def _standing_still(run, dst):
+    """A copy of the run whose motion is one fixed pose (the rest pose at the plan's start, facing
+    the plan's heading) for 4 frames: renders of it do not depend on what the prior sampled."""
+    import shutil
+
+    from mi_msdi.body.models import load_body
+    from mi_msdi.body.motion import Motion, load_motion, save_motion
+    from mi_msdi.body.rotations import axis_angle_to_6d
+
+    shutil.copytree(run, dst)
+    plan = json.load(open(os.path.join(dst, "plan.json")))
+    pelvis, heading = torch.tensor(plan["pelvis"][0], dtype=torch.float32), float(plan["heading"][0])
+    transl = pelvis - load_body("mannequin").rest_joints()[0].float()
+    orient = axis_angle_to_6d(torch.tensor([0.0, heading, 0.0]))
+    rest = axis_angle_to_6d(torch.zeros(21, 3)).reshape(-1)
+    X = torch.cat([transl, orient, rest])[None].repeat(4, 1)
+    save_motion(Motion(X, betas=load_motion(os.path.join(dst, "motion.npz")).betas), os.path.join(dst, "motion.npz"))
+    return dst
+
+
 def _check_denoising(run, tmp_path):
-    """At 4 spp the denoised floor is >= 3x less noisy than the noisy render (error against 128
-    spp, on the flattest floor patches; 3.5-4.4x on the 4-21 flattest patches of the fourteenth
-    session's run, more than 4x on the previous prior's motion: the human's shadow moves with the
-    sampled motion; without denoising, 1x), and the silhouettes stay as sharp as at 128 spp."""
+    """At 4 spp the denoised lower half of the frame (floor and table) is >= 3x closer to a 128-spp
+    render than the noisy one (RMSE 0.0288 -> 0.0087 = 3.3x on the fixed pose; without denoising,
+    1x), and the silhouettes stay as sharp as at 128 spp. Over all of those pixels, on a fixed pose:
+    the former check took the 4 flattest 6x6 patches, whose ratio (2.0-6.4x per patch) moved with
+    the sampled pose's shadow."""
     from mi_msdi.render.final import FinalOptions, render_final
 
     opts = dict(camera="default", frames="0:1", count=1500, res=48, aspect=1.0, progress=False)
@@ -72,16 +93,10 @@ def _check_denoising(run, tmp_path):
     ref = render_final(FinalOptions(run, out=str(tmp_path / "ref"), spp=128, denoise=False, **opts), log=lambda m: None)
     rgb = lambda p: np.stack([read_exr(p)[c] for c in "RGB"], -1)  # noqa: E731
     a, n, r = (rgb(os.path.join(d, "view0", f)) for d, f in ((dn, "0000.exr"), (dn, "0000_noisy.exr"), (ref, "0000.exr")))
-    depth = read_exr(os.path.join(ref, "view0", "0000.exr"))["depth"]
-    flat = []
-    for y in range(24, 42, 6):  # the lower half: floor
-        for x in range(0, 42, 6):
-            win = (slice(y, y + 6), slice(x, x + 6))
-            if np.all(depth[win] > 0):
-                flat.append((r[win].std(), win))
-    wins = [w for _, w in sorted(flat, key=lambda t: t[0])[:4]]
-    noise = lambda img: np.mean([(img[w] - r[w]).std() for w in wins])  # noqa: E731
-    assert noise(n) >= 3 * noise(a), (noise(n), noise(a))
+    lower = read_exr(os.path.join(ref, "view0", "0000.exr"))["depth"] > 0
+    lower[:24] = False
+    rmse = lambda img: np.sqrt(np.mean((img - r)[lower] ** 2))  # noqa: E731
+    assert lower.sum() > 500 and rmse(n) >= 3 * rmse(a), (rmse(n), rmse(a))
     grad = lambda img: np.abs(np.diff(img.mean(-1), axis=1)).max()  # noqa: E731
     assert grad(a) >= 0.7 * grad(r), (grad(a), grad(r))
 
@@ -104,7 +119,7 @@ def test_final_render_of_a_run(tmp_path):
         fills = [v["human_fill"] for v in rec["frames"][0]["views"]]
         assert len(rec["frames"]) == 3 and all(0.4 <= f <= 0.7 for f in fills), (cam, fills)
         assert (rec["frames"][0]["views"][0]["width"], rec["frames"][0]["views"][0]["height"]) == (32, 18)
-    _check_denoising(run, tmp_path)
+    _check_denoising(_standing_still(run, str(tmp_path / "still")), tmp_path)
     # an HDR environment map instead of the sky: a bright warm map makes the frame warmer
     env = np.ones((16, 32, 3), np.float32) * np.array([3.0, 1.5, 0.5], np.float32)
     write_exr(str(tmp_path / "env.exr"), env)
