@@ -61,6 +61,26 @@ def test_a_straight_walk_alternates_feet_and_keeps_stance_feet_still(speed):
     assert abs(end[0, 2] - end[1, 2]) <= 2 * o.close_distance
 
 
+def _unplanted(fs, pelvis):
+    """Moving frames (pelvis > 0.3 m/s) in which neither foot's ankle and toe both move < 0.2 m/s
+    horizontally: what the planted-foot fraction (mi_msdi.metrics.motion.gait) counts against."""
+    speed = lambda p: np.linalg.norm(np.diff(p[..., [0, 2]], axis=0), axis=-1) * FPS  # noqa: E731
+    slower = np.maximum(speed(fs.ankle), speed(fs.toe)).min(1)
+    moving = np.linalg.norm(np.diff(pelvis[:, [0, 2]], axis=0), axis=1) * FPS > 0.3
+    return int((moving & (slower >= 0.2)).sum()), int(moving.sum())
+
+
+@pytest.mark.parametrize("speed", [0.9, 1.2, 1.5])
+def test_a_walking_foot_sets_down_before_the_other_lifts_so_one_is_always_planted(speed):
+    pelvis, heading = _line(speed)
+    bad, moving = _unplanted(plan_footsteps(pelvis, heading, FPS), pelvis)
+    assert moving > 100 and bad == 0
+    # a swing that reaches its spot only at touch-down slides into it while the other foot pivots
+    # on its toes: then the hand-over frames have no planted foot (8-16 of them here)
+    bad, _ = _unplanted(plan_footsteps(pelvis, heading, FPS, FootstepOptions(arrive=1.0)), pelvis)
+    assert bad >= 3
+
+
 @pytest.mark.parametrize("speed", [0.6, 1.2])
 def test_the_footsteps_a_motion_takes_are_read_back_from_its_feet(speed):
     """observed_footsteps of a plan's own feet: stances only where the plan stands (its stance

@@ -65,6 +65,7 @@ class FootstepOptions:
     close_distance: float = 0.08  # when the root stops, a foot further than this from its end place steps there
     over_foot: float = 0.5  # steps of root travel after a landing at which the pelvis passes over that foot
     sole: tuple[float, float] = (0.065, 0.2)  # the sole's extent behind and ahead of the ankle, m
+    arrive: float = 0.85  # share of a swing by which the foot is over its landing spot; it then sets down vertically
 
 
 @dataclass
@@ -99,14 +100,15 @@ class Footsteps:
 
 def observed_footsteps(ankle: np.ndarray, toe: np.ndarray, fps: float, still: float = 0.2) -> Footsteps:
     """The footsteps a motion takes: ``ankle``, ``toe`` (N,2,3) world joint positions (left,
-    right); a foot stands where both its joints move less than ``still`` m/s horizontally (gaps of
-    up to two frames closed, single frames dropped); the paths are the motion's own, held with
-    weight 1 throughout (as a plan's swings are: left free, MSDS drags a swinging foot along the
-    floor); one :class:`Step` per swing between two stances. What MSDI keeps when no plan
+    right); a foot stands where both its joints move less than ``still`` m/s horizontally and the
+    toe less than that vertically too (a foot being set down is still in the air; the ankle rises
+    in a stance's heel-off); gaps of up to two frames closed, single frames dropped; the paths are
+    the motion's own, held with weight 1 throughout (as a plan's swings are: left free, MSDS drags
+    a swinging foot along the floor); one :class:`Step` per swing between two stances. What MSDI keeps when no plan
     gives the feet (``mi-msdi generate --no-footsteps``): the stances the sampler held."""
     n = len(ankle)
     speed = lambda p: np.linalg.norm(np.diff(p[..., [0, 2]], axis=0), axis=-1) * fps  # noqa: E731
-    v = np.maximum(speed(ankle), speed(toe))  # (N-1,2)
+    v = np.maximum(np.maximum(speed(ankle), speed(toe)), np.abs(np.diff(toe[..., 1], axis=0)) * fps)  # (N-1,2)
     moving = np.concatenate([v[:1], np.maximum(v[1:], v[:-1]), v[-1:]]) >= still  # a frame moves if it or its step does
     stance = ~moving
     stance = binary_opening(binary_closing(stance, np.ones((5, 1)), border_value=1), np.ones((3, 1)), border_value=1)
@@ -227,10 +229,13 @@ def _trajectories(steps: list[Step], n: int, start: list[Step], o: FootstepOptio
                   free_from: int | None, ground) -> Footsteps:
     """Per-frame ankle and toe paths from the steps. In stance the foot stands flat where it was
     put down, then (before a lift) its heel rises about the planted toes to ``heel_off`` degrees;
-    in swing the ankle follows a smooth arc (horizontal smootherstep, so the foot leaves and meets
-    the ground slowly; lifted by a clearance that grows with the step's length, reaching a higher
-    surface early in the swing, and never with the sole below the surface under it) while the foot
-levels out and turns to its next facing."""
+    in swing the ankle follows a smooth arc (horizontal smootherstep, so the foot leaves the ground
+    slowly; over its landing spot by ``arrive`` of the swing and then set down vertically, as in
+    terminal swing: without that the landing foot still slides at 0.2-0.3 m/s in the frame before
+    touch-down while the other pivots on its toes, and neither is planted; lifted by a clearance
+    that grows with the step's length, reaching a higher surface early in the swing, and never
+    with the sole below the surface under it) while the foot levels out and turns to its next
+    facing."""
     ankle, toe = np.zeros((n, 2, 3)), np.zeros((n, 2, 3))
     stance = np.ones((n, 2), bool)
     phi = np.radians(o.heel_off)
@@ -249,13 +254,13 @@ levels out and turns to its next facing."""
             nxt = seq[i + 1]
             lift_ankle, lift_pitch = ankle[b - 1, f].copy(), float(pitch[-1]) if len(pitch) else 0.0
             u = (np.arange(nxt.lift, nxt.land) - nxt.lift + 1) / (nxt.land - nxt.lift + 1)  # in (0,1)
-            h = _smootherstep(u)[:, None]
+            h = _smootherstep(np.clip(u / o.arrive, 0, 1))[:, None]  # horizontal progress
             path = lift_ankle + h * (nxt.position - lift_ankle)
             d = float(np.linalg.norm((nxt.position - s.position)[[0, 2]]))
             up = float(nxt.position[1] - lift_ankle[1])
             rise = np.clip(u / 0.4, 0, 1) if up > 0 else np.clip((u - 0.6) / 0.4, 0, 1)  # up early, down late
             path[:, 1] = lift_ankle[1] + up * _smootherstep(rise) + np.clip(0.1 * d + 0.03, lo, hi) * np.sin(np.pi * u)
-            yaw = s.yaw + _smootherstep(u) * (np.angle(np.exp(1j * (nxt.yaw - s.yaw))))
+            yaw = s.yaw + h[:, 0] * (np.angle(np.exp(1j * (nxt.yaw - s.yaw))))
             under = ground(sole_points(path[:, [0, 2]], yaw, o).reshape(-1, 2)).reshape(len(u), -1).max(1)
             short = np.maximum(0.0, under + o.ankle_height - path[:, 1])  # over an edge: lift the whole sole clear
             if short.any():
