@@ -472,3 +472,24 @@ def test_walk_captions_say_the_pace_and_the_plain_caption_means_a_normal_one(man
     assert ("a person walks forward" in texts) == (said != "slowly"), texts
     assert all("slowly" in s for s in texts) == (said == "slowly"), texts
     assert ("fast" in texts[0]) == (said == "fast"), texts
+
+
+def test_captures_are_cut_where_they_stop_or_change_pace_before_they_are_segmented(mannequin):
+    """activity_pieces of a body carried forward: 4 s standing, 6 s at 0.5 m/s, 6 s at 1.1 m/s
+    with a 1 s stop in it, 4 s standing -> four pieces cut within a second of the changes of pace
+    (the short stop stays in its walk), each piece's mean speed in one band."""
+    from mi_msdi.corpus.build import SLOW_WALK, STILL_SPEED, activity_pieces
+
+    v = np.concatenate([np.zeros(80), np.full(120, 0.5), np.full(60, 1.1), np.zeros(20), np.full(40, 1.1),
+                        np.zeros(80)])
+    z = np.concatenate([[0.0], np.cumsum(v[1:]) / 20.0])
+    n = len(v)
+    trans = np.stack([np.zeros(n), np.full(n, mannequin.floor_offset()), z], 1)
+    X = X_from_axis_angle(trans, np.zeros((n, 3)), np.zeros((n, 63)))
+    pieces = activity_pieces(X, mannequin, min_len=40)
+    assert len(pieces) == 4 and pieces[0][0] == 0 and pieces[-1][1] == n, pieces
+    assert all(b == c for (_, b), (c, _) in zip(pieces[:-1], pieces[1:]))  # contiguous
+    assert all(abs(p[1] - t) <= 20 for p, t in zip(pieces[:3], (80, 200, 320))), pieces
+    speed = [float(v[a + 1:b].mean()) for a, b in pieces]
+    assert speed[0] < STILL_SPEED and STILL_SPEED < speed[1] < SLOW_WALK and speed[2] > SLOW_WALK \
+        and speed[3] < STILL_SPEED, speed

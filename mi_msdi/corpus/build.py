@@ -178,6 +178,7 @@ def airborne_frames(X: torch.Tensor, body: BodyModel, clearance: float = 0.08, w
     return best
 
 
+STILL_SPEED = 0.25  # m/s: a segment (or a stretch of a capture) slower than this stands
 SLOW_WALK, FAST_WALK = 0.85, 1.4  # m/s, a segment's mean root speed: walks below are captioned
 # "slowly" only, above "fast" besides the plain caption (so that a plain "walks forward" asks for a
 # normal pace; the bvhtools walks are mostly 0.4-0.7 m/s: bench/RESULTS.md, fourteenth session)
@@ -206,7 +207,7 @@ def describe(X: torch.Tensor, body: BodyModel, stand_height: float) -> list[str]
         return [f"a person jumps {way}", f"someone jumps {way} with both feet", f"a person hops {way}"]
     if low:
         return ["a person crouches down", "someone squats low and stands back up", "a person bends the knees and crouches"]
-    if speed < 0.25:
+    if speed < STILL_SPEED:
         if abs(turn) > 60:
             d = "left" if turn > 0 else "right"
             return [f"a person turns {d} in place", f"someone turns around to the {d}"]
@@ -228,6 +229,35 @@ def describe(X: torch.Tensor, body: BodyModel, stand_height: float) -> list[str]
     texts = [f"a person {gait} {way}{pace}{turn_txt}", f"someone {gait} {way}{turn_txt}",
              f"a person {gait} {way}{turn_txt}"]
     return texts + [f"a person {gait} {way}"] if turn_txt else texts
+
+
+def _runs(labels: np.ndarray) -> list[tuple[int, int, int]]:
+    """(start, stop, label) of the runs of equal values in ``labels`` (N,)."""
+    cuts = np.flatnonzero(np.diff(labels)) + 1
+    edges = np.r_[0, cuts, len(labels)]
+    return [(int(a), int(b), int(labels[a])) for a, b in zip(edges[:-1], edges[1:])]
+
+
+def activity_pieces(X: torch.Tensor, body: BodyModel, min_len: int, window: float = 1.0) -> list[tuple[int, int]]:
+    """(start, stop) of the pieces of a long unlabelled capture in which the activity keeps one
+    pace: standing (the root's speed averaged over ``window`` s below ``STILL_SPEED``), slow
+    (below ``SLOW_WALK``) or normal; runs shorter than ``min_len`` frames join the piece before
+    them. Segments are then cut within a piece, so that a segment captioned "walks forward slowly"
+    does not stand for a third of its frames (the bvhtools walks stop and start every few seconds)
+    and the crops the prior trains on (40-196 frames of a segment) show what their caption says."""
+    from scipy.ndimage import uniform_filter1d
+
+    pelvis, _ = facing(X, body)
+    v = np.linalg.norm(np.diff(pelvis[:, [0, 2]], axis=0), axis=1) * FPS
+    v = uniform_filter1d(np.r_[v[:1], v], size=max(1, int(window * FPS)), mode="nearest")
+    band = np.digitize(v, [STILL_SPEED, SLOW_WALK])  # 0 still, 1 slow, 2 normal
+    pieces: list[list[int]] = []
+    for a, b, lab in _runs(band):
+        if pieces and (b - a < min_len or pieces[-1][2] == lab or pieces[-1][1] - pieces[-1][0] < min_len):
+            pieces[-1][1] = b  # too short to stand alone (or the same pace again): part of the last piece
+        else:
+            pieces.append([a, b, lab])
+    return [(a, b) for a, b, _ in pieces if b - a >= min_len]
 
 
 ARMS_DOWN, ARMS_BENT = 40.0, 65.0  # median elbow flexion (degrees) of arms "at the sides" / "bent in front"
@@ -264,6 +294,7 @@ class CorpusOptions:
     speeds: tuple[float, ...] = (0.8, 1.0, 1.25)  # time-warp augmentation (+-20 %)
     mirror: bool = True  # left/right mirror images (contact labels follow the feet)
     holdout: tuple[str, ...] = ("deepmimic/humanoid3d_walk", "bvh/test2")  # evaluation clips (part)
+    split_activity: bool = True  # cut unlabelled captures where they stop or change pace before segmenting (activity_pieces)
     arm_captions: bool = False  # also each caption + the segment's arm carriage ("with the arms at the sides" / "... bent in front")
 
     def __post_init__(self):
@@ -394,7 +425,10 @@ def build_corpus(out: str, opts: CorpusOptions | None = None, cache: str = "data
             for v, Xv in enumerate(variants):
                 with torch.no_grad():
                     F = motion_to_features(Xv, body)
-                for k, (a, b) in enumerate(segments_of(len(Xv), opts)):
+                pieces = [(0, len(Xv))] if clip.labels or not opts.split_activity else \
+                    activity_pieces(Xv, body, opts.min_len)
+                cuts = [(p0 + a, p0 + b) for p0, p1 in pieces for a, b in segments_of(p1 - p0, opts)]
+                for k, (a, b) in enumerate(cuts):
                     seg = canonicalise(Xv[a:b], body)
                     if clip.labels:  # clip-level texts name sides: swap them for the mirror image
                         labels = [swap_left_right(t) for t in clip.labels] if v == 1 else clip.labels
