@@ -1,11 +1,18 @@
 """Which moving frames of a run are not planted (the `planted` metric's complement, frame by frame).
 
     .venv/bin/python bench/planted_frames.py RUN [RUN ...]
+    .venv/bin/python bench/planted_frames.py --plans
+
 
 For each run folder (``motion.npz``): the moving frames (pelvis > 0.3 m/s), those whose slower
 foot moves at >= 0.2 m/s (``mi_msdi.metrics.motion.gait``'s definition) and that foot's speed in
 each. Used to read the suite's per-prompt "planted MSDI / prior-only" comparison
 (``out/suite/NN-MSDI`` against ``out/suite/NN-prior-only``).
+
+``--plans``: the same count on the footstep plans themselves (:func:`plan_footsteps` on straight
+lines of 160 frames at 0.6-3 m/s, ``line_path``), with the swing reaching its landing spot only at
+touch-down (``arrive = 1``) and at the default ``FootstepOptions.arrive``: the final pass pins the
+feet to the plan, so what the plan does not plant no run does.
 """
 
 from __future__ import annotations
@@ -35,7 +42,29 @@ def unplanted(run: str, body) -> tuple[int, list[float]]:
     return int(moving.sum()), [round(float(v), 3) for v in slower[bad]]
 
 
+def plans() -> int:
+    from mi_msdi.planning.footsteps import FootstepOptions, plan_footsteps
+    from mi_msdi.prior.prior import line_path
+
+    default = FootstepOptions().arrive
+    print(f"| speed m/s | moving frames | not planted, arrive 1 | not planted, arrive {default:g} | steps/s |\n"
+          "|---:|---:|---:|---:|---:|")
+    speed = lambda p: np.linalg.norm(np.diff(p[..., [0, 2]], axis=0), axis=-1) * 20.0  # noqa: E731
+    for v in (0.6, 0.9, 1.2, 1.5, 2.0, 3.0):
+        pelvis, heading = line_path(160, v, height=0.95)
+        moving = speed(pelvis) > 0.3
+        row = []
+        for arrive in (1.0, default):
+            fs = plan_footsteps(pelvis, heading, 20.0, FootstepOptions(arrive=arrive))
+            slower = np.maximum(speed(fs.ankle), speed(fs.toe)).min(1)
+            row.append(int((moving & (slower >= 0.2)).sum()))
+        print(f"| {v:g} | {int(moving.sum())} | {row[0]} | {row[1]} | {fs.steps_per_second(20.0):.2f} |")
+    return 0
+
+
 def main() -> int:
+    if sys.argv[1:] == ["--plans"]:
+        return plans()
     body = MannequinBody()
     print("| run | moving frames | not planted | slower foot m/s there |\n|---|---:|---:|---|")
     for run in sys.argv[1:]:
