@@ -36,7 +36,8 @@ sys.path.insert(0, ROOT)
 import mi_msdi  # noqa: E402,F401
 from mi_msdi.body import features as hml  # noqa: E402
 from mi_msdi.body.models import MannequinBody  # noqa: E402
-from mi_msdi.body.motion import FPS  # noqa: E402
+from mi_msdi.body.motion import FPS, joint_positions  # noqa: E402
+from mi_msdi.metrics import motion as M  # noqa: E402
 from mi_msdi.metrics.evaluate import gait_figures  # noqa: E402
 from mi_msdi.optimise.footlock import follow_footsteps, foot_lock  # noqa: E402
 from mi_msdi.pipeline.generate import feet_control, footstep_options  # noqa: E402
@@ -58,7 +59,11 @@ def table(rows: list[dict], cols: list[str]) -> str:
 
 def summarise(figs: list[dict]) -> dict:
     med = lambda k: float(np.nanmedian([f[k] for f in figs]))  # noqa: E731
+    q1, q3 = np.nanpercentile([f["median_speed"] for f in figs], [25, 75])
+    moving = np.array([f.get("moving", np.nan) for f in figs])
     return {"planted": med("planted"), "steps/s": med("steps_per_s"), "speed m/s": med("median_speed"),
+            "speed q1-q3": f"{q1:.2f}-{q3:.2f}", "moving": float(np.median(moving)),
+            "mostly still": float(np.mean(moving < 0.5)),
             "skating (OmniControl)": med("skating_omnicontrol"),
             "frozen": float(np.mean([f["frozen_legs"] for f in figs]))}
 
@@ -70,7 +75,9 @@ def figures(Xs, body, lock: bool = False) -> list[dict]:
             with torch.no_grad():
                 c = hml.motion_to_features(X, body)[:, hml.CONTACTS][:, [0, 2]] > 0.5
             X = foot_lock(X, body, c)
-        out.append(gait_figures(X, body))
+        J = joint_positions(X, body)
+        moving = M.gait(J)["moving_frames"] / max(len(X) - 1, 1)
+        out.append({**gait_figures(X, body, J), "moving": moving})
     return out
 
 
@@ -159,8 +166,8 @@ def main(argv=None) -> int:
         tables["unconstrained"].append({"prior": "-", "hold feet m": "-", "guidance": "-", "what": f"corpus: {len(Xs)} segments captioned 'a person walks forward'",
                                         **summarise(figures(Xs, body))})
     print("## Unconstrained walking\n")
-    print(table(tables["unconstrained"], ["prior", "hold feet m", "what", "guidance", "planted", "steps/s", "speed m/s", "skating (OmniControl)",
-                                          "frozen"]))
+    print(table(tables["unconstrained"], ["prior", "hold feet m", "what", "guidance", "planted", "steps/s", "speed m/s",
+                                          "speed q1-q3", "moving", "mostly still", "skating (OmniControl)", "frozen"]))
     if args.unconstrained_only:
         print(f"\n({time.time() - t0:.0f} s, {torch.get_num_threads()} threads)")
         return 0
