@@ -1,7 +1,7 @@
 """Gait of the shipped prior, side by side in one process: what "Motion that walks" targets.
 
     .venv/bin/python bench/gait.py [--samples 100] [--frames 120] [--prior PATH [--prior PATH2 ...]]
-        [--prompt P ...] [--guidance G ...] [--unconstrained-only]
+        [--prompt P ...] [--guidance G ...] [--eta E ...] [--guide-weight W ...] [--unconstrained-only]
 
 1. ``--samples`` unconstrained samples of "a person walks forward" (or each ``--prompt``, at each
    ``--guidance``): planted-foot fraction,
@@ -93,11 +93,12 @@ def measure(prior, body, args, hold_feet: float) -> dict[str, list[dict]]:
     free = []
     for prompt in args.prompt or ["a person walks forward"]:
         for g in args.guidance or [SampleOptions.guidance]:
-            f = torch.cat([prior.sample_features(prompt, args.frames, n=min(25, args.samples - s), steps=args.steps,
-                                                 seed=s, hold=hold, guidance=g)
-                           for s in range(0, args.samples, 25)])
-            free.append({"what": f"{args.samples} samples, '{prompt}', {args.frames} frames", "guidance": g,
-                         **summarise(figures(motions(f), body))})
+            for eta in args.eta or [0.0]:
+                f = torch.cat([prior.sample_features(prompt, args.frames, n=min(25, args.samples - s), steps=args.steps,
+                                                     seed=s, hold=hold, guidance=g, eta=eta)
+                               for s in range(0, args.samples, 25)])
+                free.append({"what": f"{args.samples} samples, '{prompt}', {args.frames} frames", "guidance": g,
+                             "eta": eta, **summarise(figures(motions(f), body))})
     if args.unconstrained_only:
         return {"unconstrained": free, "root": [], "footsteps": []}
     # 2. root imposed on straight lines
@@ -145,6 +146,10 @@ def main(argv=None) -> int:
                     help="prompt of the unconstrained samples; repeatable (default: 'a person walks forward')")
     ap.add_argument("--guidance", type=float, action="append", default=None,
                     help=f"classifier-free guidance scale of the unconstrained samples; repeatable (default: {SampleOptions.guidance})")
+    ap.add_argument("--eta", type=float, action="append", default=None,
+                    help="sampler noise of the unconstrained samples (0: DDIM, 1: DDPM-like); repeatable (default: 0)")
+    ap.add_argument("--guide-weight", type=float, action="append", default=None,
+                    help="autoguidance weight of mi_msdi checkpoints (1: off); repeatable (default: the checkpoint's)")
     ap.add_argument("--unconstrained-only", action="store_true", help="only table 1 (and the corpus row)")
     args = ap.parse_args(argv)
     torch.set_num_threads(2)
@@ -152,21 +157,22 @@ def main(argv=None) -> int:
     t0 = time.time()
     tables = {"unconstrained": [], "root": [], "footsteps": []}
     for path in args.prior or [None]:
-        prior = load_prior(path, args.text_encoder, args.humanml3d_stats)
-        name = os.path.relpath(path) if path else "shipped"
-        for h in args.hold_feet or [0.0, HOLD_FEET]:
-            for key, rows in measure(prior, body, args, h).items():
-                tables[key] += [{"prior": name, "hold feet m": h, **r} for r in rows]
+        for gw in args.guide_weight or [None]:
+            prior = load_prior(path, args.text_encoder, args.humanml3d_stats, guide_weight=gw)
+            name = (os.path.relpath(path) if path else "shipped") + ("" if gw is None else f", autoguidance {gw:g}")
+            for h in args.hold_feet or [0.0, HOLD_FEET]:
+                for key, rows in measure(prior, body, args, h).items():
+                    tables[key] += [{"prior": name, "hold feet m": h, **r} for r in rows]
     if os.path.isfile(args.corpus):
         d = np.load(args.corpus)
         texts, lengths = d["texts"], d["lengths"]  # an npz decompresses an array at every access
         walk = [i for i, t in enumerate(texts) if "a person walks forward" in t.split("|") and lengths[i] >= 80][:100]
         X_all = d["X"]
         Xs = [torch.from_numpy(X_all[i][: lengths[i]]) for i in walk]
-        tables["unconstrained"].append({"prior": "-", "hold feet m": "-", "guidance": "-", "what": f"corpus: {len(Xs)} segments captioned 'a person walks forward'",
+        tables["unconstrained"].append({"prior": "-", "hold feet m": "-", "guidance": "-", "eta": "-", "what": f"corpus: {len(Xs)} segments captioned 'a person walks forward'",
                                         **summarise(figures(Xs, body))})
     print("## Unconstrained walking\n")
-    print(table(tables["unconstrained"], ["prior", "hold feet m", "what", "guidance", "planted", "steps/s", "speed m/s",
+    print(table(tables["unconstrained"], ["prior", "hold feet m", "what", "guidance", "eta", "planted", "steps/s", "speed m/s",
                                           "speed q1-q3", "moving", "mostly still", "skating (OmniControl)", "frozen"]))
     if args.unconstrained_only:
         print(f"\n({time.time() - t0:.0f} s, {torch.get_num_threads()} threads)")
