@@ -11,8 +11,9 @@ each. Used to read the suite's per-prompt "planted MSDI / prior-only" comparison
 
 ``--plans``: the same count on the footstep plans themselves (:func:`plan_footsteps` on straight
 lines of 160 frames at 0.6-3 m/s, ``line_path``), with the swing reaching its landing spot only at
-touch-down (``arrive = 1``) and at the default ``FootstepOptions.arrive``: the final pass pins the
-feet to the plan, so what the plan does not plant no run does.
+touch-down (``arrive = 1``) and at the default ``FootstepOptions.arrive``, and the planned toes'
+OmniControl skating ratio: the final pass pins the feet to the plan, so what the plan does not
+plant no run does.
 """
 
 from __future__ import annotations
@@ -47,18 +48,25 @@ def plans() -> int:
     from mi_msdi.prior.prior import line_path
 
     default = FootstepOptions().arrive
-    print(f"| speed m/s | moving frames | not planted, arrive 1 | not planted, arrive {default:g} | steps/s |\n"
-          "|---:|---:|---:|---:|---:|")
+    from mi_msdi.metrics.motion import skating_ratio
+
+    print(f"| speed m/s | moving frames | not planted, arrive 1 | not planted, arrive {default:g} | "
+          f"toe skating (OmniControl), arrive 1 | arrive {default:g} | steps/s |\n|---:|---:|---:|---:|---:|---:|---:|")
     speed = lambda p: np.linalg.norm(np.diff(p[..., [0, 2]], axis=0), axis=-1) * 20.0  # noqa: E731
     for v in (0.6, 0.9, 1.2, 1.5, 2.0, 3.0):
         pelvis, heading = line_path(160, v, height=0.95)
         moving = speed(pelvis) > 0.3
-        row = []
+        row, skate = [], []
         for arrive in (1.0, default):
-            fs = plan_footsteps(pelvis, heading, 20.0, FootstepOptions(arrive=arrive))
+            o = FootstepOptions(arrive=arrive)
+            fs = plan_footsteps(pelvis, heading, 20.0, o)
             slower = np.maximum(speed(fs.ankle), speed(fs.toe)).min(1)
             row.append(int((moving & (slower >= 0.2)).sum()))
-        print(f"| {v:g} | {int(moving.sum())} | {row[0]} | {row[1]} | {fs.steps_per_second(20.0):.2f} |")
+            J = np.zeros((len(pelvis), 22, 3))
+            J[:, 0], J[:, 10], J[:, 11] = pelvis, fs.toe[:, 0], fs.toe[:, 1]
+            skate.append(skating_ratio(J, o.toe_height))
+        print(f"| {v:g} | {int(moving.sum())} | {row[0]} | {row[1]} | {skate[0]:.3f} | {skate[1]:.3f} | "
+              f"{fs.steps_per_second(20.0):.2f} |")
     return 0
 
 

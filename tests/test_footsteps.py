@@ -73,8 +73,15 @@ def _unplanted(fs, pelvis):
 @pytest.mark.parametrize("speed", [0.9, 1.2, 1.5])
 def test_a_walking_foot_sets_down_before_the_other_lifts_so_one_is_always_planted(speed):
     pelvis, heading = _line(speed)
-    bad, moving = _unplanted(plan_footsteps(pelvis, heading, FPS), pelvis)
+    fs = plan_footsteps(pelvis, heading, FPS)
+    bad, moving = _unplanted(fs, pelvis)
     assert moving > 100 and bad == 0
+    # and no toe slides along the floor at toe-off or touch-down (OmniControl's skating ratio)
+    from mi_msdi.metrics.motion import skating_ratio
+
+    J = np.zeros((len(pelvis), 22, 3))
+    J[:, 0], J[:, 10], J[:, 11] = pelvis, fs.toe[:, 0], fs.toe[:, 1]
+    assert skating_ratio(J, FootstepOptions().toe_height) <= 0.02
     # a swing that reaches its spot only at touch-down slides into it while the other foot pivots
     # on its toes: then the hand-over frames have no planted foot (8-16 of them here)
     bad, _ = _unplanted(plan_footsteps(pelvis, heading, FPS, FootstepOptions(arrive=1.0)), pelvis)

@@ -65,7 +65,7 @@ class FootstepOptions:
     close_distance: float = 0.08  # when the root stops, a foot further than this from its end place steps there
     over_foot: float = 0.5  # steps of root travel after a landing at which the pelvis passes over that foot
     sole: tuple[float, float] = (0.065, 0.2)  # the sole's extent behind and ahead of the ankle, m
-    arrive: float = 0.85  # share of a swing by which the foot is over its landing spot; it then sets down vertically
+    arrive: float = 0.8  # share of a swing by which the foot is over its landing spot; it then sets down vertically
 
 
 @dataclass
@@ -254,7 +254,10 @@ def _trajectories(steps: list[Step], n: int, start: list[Step], o: FootstepOptio
             nxt = seq[i + 1]
             lift_ankle, lift_pitch = ankle[b - 1, f].copy(), float(pitch[-1]) if len(pitch) else 0.0
             u = (np.arange(nxt.lift, nxt.land) - nxt.lift + 1) / (nxt.land - nxt.lift + 1)  # in (0,1)
-            h = _smootherstep(np.clip(u / o.arrive, 0, 1))[:, None]  # horizontal progress
+            # horizontal progress: as the smootherstep at lift-off (a faster toe-off slides along
+            # the floor), over the landing spot by ``arrive``: u + k u² reaches 1 there
+            w = u + (1.0 - o.arrive) / o.arrive ** 2 * u ** 2
+            h = _smootherstep(np.clip(w, 0, 1))[:, None]
             path = lift_ankle + h * (nxt.position - lift_ankle)
             d = float(np.linalg.norm((nxt.position - s.position)[[0, 2]]))
             up = float(nxt.position[1] - lift_ankle[1])
@@ -266,7 +269,8 @@ def _trajectories(steps: list[Step], n: int, start: list[Step], o: FootstepOptio
             if short.any():
                 path[:, 1] += maximum_filter1d(short, size=3, mode="nearest")
             ankle[nxt.lift:nxt.land, f] = path
-            toe[nxt.lift:nxt.land, f] = path - _toe_to_ankle(lift_pitch * (1 - u) ** 2, yaw, o)
+            # the foot levels out as the ankle moves on (a toe that un-pitches at once slides forward on the floor)
+            toe[nxt.lift:nxt.land, f] = path - _toe_to_ankle(lift_pitch * (1 - _smootherstep(u)), yaw, o)
             stance[nxt.lift:nxt.land, f] = False
     weight = np.ones((n, 2))
     if free_from is not None and free_from < n:
