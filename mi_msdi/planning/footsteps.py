@@ -67,6 +67,10 @@ class FootstepOptions:
     sole: tuple[float, float] = (0.065, 0.2)  # the sole's extent behind and ahead of the ankle, m
     arrive: float = 0.8  # share of a swing by which the foot is over its landing spot; it then sets down vertically
 
+    def __post_init__(self):
+        if not 0.5 <= self.arrive <= 1.0:
+            raise ValueError(f"FootstepOptions.arrive = {self.arrive}: expected a share of the swing in [0.5, 1]")
+
 
 @dataclass
 class Footsteps:
@@ -104,8 +108,9 @@ def observed_footsteps(ankle: np.ndarray, toe: np.ndarray, fps: float, still: fl
     toe less than that vertically too (a foot being set down is still in the air; the ankle rises
     in a stance's heel-off); gaps of up to two frames closed, single frames dropped; the paths are
     the motion's own, held with weight 1 throughout (as a plan's swings are: left free, MSDS drags
-    a swinging foot along the floor); one :class:`Step` per swing between two stances. What MSDI keeps when no plan
-    gives the feet (``mi-msdi generate --no-footsteps``): the stances the sampler held."""
+    a swinging foot along the floor); one :class:`Step` per swing between two stances. What MSDI
+    keeps when no plan gives the feet (``mi-msdi generate --no-footsteps``): the stances the
+    sampler held."""
     n = len(ankle)
     speed = lambda p: np.linalg.norm(np.diff(p[..., [0, 2]], axis=0), axis=-1) * fps  # noqa: E731
     v = np.maximum(np.maximum(speed(ankle), speed(toe)), np.abs(np.diff(toe[..., 1], axis=0)) * fps)  # (N-1,2)
