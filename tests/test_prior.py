@@ -493,3 +493,48 @@ def test_captures_are_cut_where_they_stop_or_change_pace_before_they_are_segment
     speed = [float(v[a + 1:b].mean()) for a, b in pieces]
     assert speed[0] < STILL_SPEED and STILL_SPEED < speed[1] < SLOW_WALK and speed[2] > SLOW_WALK \
         and speed[3] < STILL_SPEED, speed
+
+
+def test_captures_are_cut_where_they_turn_from_walking_forward_to_backwards_or_sideways(mannequin):
+    """A body facing +Z that walks forward 5 s at 1.1 m/s, backwards 5 s at 0.6 m/s, to its left
+    5 s and forward again 5 s: four pieces cut within a second of the changes of direction, and each
+    described by its own direction (before, one 10-s segment of it was "walks forward")."""
+    from mi_msdi.corpus.build import activity_pieces, describe
+
+    n = 100
+    legs = [(0.0, 1.1), (0.0, -0.6), (0.9, 0.0), (0.0, 1.1)]  # (x, z) velocity, m/s; +X is the body's left
+    vel = np.concatenate([np.tile(v, (n, 1)) for v in legs])
+    xz = np.concatenate([[[0.0, 0.0]], np.cumsum(vel[1:], 0) / 20.0])
+    N = len(xz)
+    trans = np.stack([xz[:, 0], np.full(N, mannequin.floor_offset()), xz[:, 1]], 1)
+    X = X_from_axis_angle(trans, np.zeros((N, 3)), np.zeros((N, 63)))
+    pieces = activity_pieces(X, mannequin, min_len=40)
+    assert len(pieces) == 4 and pieces[0][0] == 0 and pieces[-1][1] == N, pieces
+    assert all(abs(p[1] - t) <= 20 for p, t in zip(pieces[:3], (100, 200, 300))), pieces
+    stand = float(joint_positions(X[:1], mannequin)[0, 0, 1])
+    said = [describe(X[a + 10:b - 10], mannequin, stand)[0] for a, b in pieces]
+    assert said == ["a person walks forward", "a person walks backwards slowly",
+                    "a person walks sideways to the left", "a person walks forward"], said
+    whole = describe(X[:200], mannequin, stand)[0]  # the mean direction of forward + backwards
+    assert "backwards" not in whole, whole
+
+
+def test_a_walk_that_keeps_changing_direction_is_captioned_as_wandering_not_as_walking_forward(mannequin):
+    """A body facing +Z that steps forward 2 s at 1.0 m/s, then backwards or sideways 1.5 s, over
+    and over (its mean direction is forward): with ``wander`` it "wanders about"; without, it
+    "walks forward" (the old caption); a walk straight ahead stays "walks forward" either way."""
+    from mi_msdi.corpus.build import describe
+
+    cycle = [np.tile([0.0, 1.0], (40, 1)), np.tile([0.0, -0.7], (30, 1)), np.tile([0.0, 1.0], (40, 1)),
+             np.tile([0.8, 0.0], (30, 1))]
+    vel = np.concatenate(cycle * 2)  # (x, z) m/s; +X is the body's left
+    xz = np.concatenate([[[0.0, 0.0]], np.cumsum(vel[1:], 0) / 20.0])
+    N = len(xz)
+    X = X_from_axis_angle(np.stack([xz[:, 0], np.full(N, mannequin.floor_offset()), xz[:, 1]], 1),
+                          np.zeros((N, 3)), np.zeros((N, 63)))
+    stand = float(joint_positions(X[:1], mannequin)[0, 0, 1])
+    assert describe(X, mannequin, stand, wander=True)[0] == "a person wanders about"
+    assert "forward" in describe(X, mannequin, stand)[0]
+    straight = X_from_axis_angle(np.stack([np.zeros(N), np.full(N, mannequin.floor_offset()), np.arange(N) / 20.0], 1),
+                                 np.zeros((N, 3)), np.zeros((N, 63)))
+    assert describe(straight, mannequin, stand, wander=True)[0] == "a person walks forward"

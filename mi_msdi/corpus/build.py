@@ -184,9 +184,13 @@ SLOW_WALK, FAST_WALK = 0.85, 1.4  # m/s, a segment's mean root speed: walks belo
 # normal pace; the bvhtools walks are mostly 0.4-0.7 m/s: bench/RESULTS.md, fourteenth session)
 
 
-def describe(X: torch.Tensor, body: BodyModel, stand_height: float) -> list[str]:
+def describe(X: torch.Tensor, body: BodyModel, stand_height: float, wander: bool = False) -> list[str]:
     """Texts for a window from what the root and feet do: stand / walk / run, direction, pace,
-    turns, crouch, jump, stepping up or down."""
+    turns, crouch, jump, stepping up or down. With ``wander``, a walk that moves in another
+    direction than its mean one (``way_band``, over 1 s) in more than ``WANDER_SHARE`` of its
+    moving frames is captioned as wandering about, not as walking forward (the bvhtools walks step
+    backwards and sideways for 40-50 % of their moving frames; a 10-s segment's mean direction is
+    still forward)."""
     pelvis, heading = facing(X, body)
     vel = np.diff(pelvis[:, [0, 2]], axis=0) * FPS
     speed = float(np.linalg.norm(vel, axis=1).mean())
@@ -213,12 +217,10 @@ def describe(X: torch.Tensor, body: BodyModel, stand_height: float) -> list[str]
             return [f"a person turns {d} in place", f"someone turns around to the {d}"]
         return ["a person stands still", "someone stands in place and shifts weight", "a person idles"]
     gait = "runs" if speed > 1.9 else "walks"
-    if along < -0.4 * speed:
-        way = "backwards"
-    elif abs(side) > 0.6 * speed:
-        way = "sideways to the left" if side > 0 else "sideways to the right"
-    else:
-        way = "forward"
+    band = int(way_band(np.array([along]), np.array([side]), np.array([speed]))[0])
+    way = WAYS[band]
+    if wander and gait == "walks" and off_course(vel, heading[:-1], band) > WANDER_SHARE:
+        return ["a person wanders about", "someone steps back and forth", "a person shuffles about in different directions"]
     # a turn is said, and left out once more: the prior trains on crops of 40-196 frames, and most
     # crops of a segment that turns 45-90 degrees over 10 s walk nearly straight
     if gait == "walks" and speed < SLOW_WALK:  # only "slowly": the plain caption means a normal pace
@@ -238,23 +240,62 @@ def _runs(labels: np.ndarray) -> list[tuple[int, int, int]]:
     return [(int(a), int(b), int(labels[a])) for a, b in zip(edges[:-1], edges[1:])]
 
 
-def activity_pieces(X: torch.Tensor, body: BodyModel, min_len: int, window: float = 1.0) -> list[tuple[int, int]]:
-    """(start, stop) of the pieces of a long unlabelled capture in which the activity keeps one
-    pace: standing (the root's speed averaged over ``window`` s below ``STILL_SPEED``), slow
-    (below ``SLOW_WALK``) or normal; runs shorter than ``min_len`` frames join the piece before
-    them. Segments are then cut within a piece, so that a segment captioned "walks forward slowly"
-    does not stand for a third of its frames (the bvhtools walks stop and start every few seconds)
-    and the crops the prior trains on (40-196 frames of a segment) show what their caption says."""
+WAYS = ("forward", "backwards", "sideways to the left", "sideways to the right")
+
+
+def way_band(along: np.ndarray, side: np.ndarray, speed: np.ndarray) -> np.ndarray:
+    """Index into ``WAYS`` of root motion with these components along the facing direction and to
+    its left, and this speed (all (N,), m/s): backwards where it moves against the facing by more
+    than 0.4 of its speed, sideways where it moves across it by more than 0.6, else forward."""
+    back = along < -0.4 * speed
+    across = np.abs(side) > 0.6 * speed
+    return np.where(back, 1, np.where(across, np.where(side > 0, 2, 3), 0))
+
+
+WANDER_SHARE = 0.3  # share of moving frames off a walk's mean direction above which it "wanders about"
+
+
+def off_course(vel: np.ndarray, heading: np.ndarray, band: int, window: float = 1.0) -> float:
+    """Share of the moving frames (speed over ``window`` s above ``STILL_SPEED``) of root motion
+    ``vel`` (N,2) m/s (x, z) with facing ``heading`` (N,) whose direction band (``way_band``)
+    is not ``band``."""
     from scipy.ndimage import uniform_filter1d
 
-    pelvis, _ = facing(X, body)
-    v = np.linalg.norm(np.diff(pelvis[:, [0, 2]], axis=0), axis=1) * FPS
-    v = uniform_filter1d(np.r_[v[:1], v], size=max(1, int(window * FPS)), mode="nearest")
-    band = np.digitize(v, [STILL_SPEED, SLOW_WALK])  # 0 still, 1 slow, 2 normal
+    v = uniform_filter1d(vel, size=max(1, int(window * FPS)), axis=0, mode="nearest")
+    fwd = np.stack([np.sin(heading), np.cos(heading)], 1)
+    along = (v * fwd).sum(1)
+    side = (v * np.stack([fwd[:, 1], -fwd[:, 0]], 1)).sum(1)
+    speed = np.linalg.norm(v, axis=1)
+    moving = speed > STILL_SPEED
+    return float((way_band(along, side, speed)[moving] != band).mean()) if moving.any() else 0.0
+
+
+def activity_pieces(X: torch.Tensor, body: BodyModel, min_len: int, window: float = 1.0) -> list[tuple[int, int]]:
+    """(start, stop) of the pieces of a long unlabelled capture in which the activity keeps one
+    pace and one direction: standing (the root's speed averaged over ``window`` s below
+    ``STILL_SPEED``), or moving slowly (below ``SLOW_WALK``) or at a normal pace, forward,
+    backwards or sideways relative to the facing (``way_band``); runs shorter than ``min_len``
+    frames join the piece before them. Segments are then cut within a piece, so that a segment
+    captioned "walks forward slowly" neither stands for a third of its frames (the bvhtools walks
+    stop and start every few seconds) nor steps backwards or sideways for another (those walks do
+    both, and a 10-s segment is captioned by its mean direction), and the crops the prior trains on
+    (40-196 frames of a segment) show what their caption says."""
+    from scipy.ndimage import uniform_filter1d
+
+    pelvis, heading = facing(X, body)
+    size = max(1, int(window * FPS))
+    vel = np.diff(pelvis[:, [0, 2]], axis=0) * FPS
+    vel = uniform_filter1d(np.r_[vel[:1], vel], size=size, axis=0, mode="nearest")  # (N,2) m/s, x and z
+    fwd = np.stack([np.sin(heading), np.cos(heading)], 1)
+    along = (vel * fwd).sum(1)
+    side = (vel * np.stack([fwd[:, 1], -fwd[:, 0]], 1)).sum(1)  # + = to the left
+    speed = np.linalg.norm(vel, axis=1)
+    pace = np.digitize(speed, [STILL_SPEED, SLOW_WALK])  # 0 still, 1 slow, 2 normal
+    band = np.where(pace == 0, 0, pace + 2 * way_band(along, side, speed))  # still, or (pace, way)
     pieces: list[list[int]] = []
     for a, b, lab in _runs(band):
         if pieces and (b - a < min_len or pieces[-1][2] == lab or pieces[-1][1] - pieces[-1][0] < min_len):
-            pieces[-1][1] = b  # too short to stand alone (or the same pace again): part of the last piece
+            pieces[-1][1] = b  # too short to stand alone (or the same activity again): part of the last piece
         else:
             pieces.append([a, b, lab])
     return [(a, b) for a, b, _ in pieces if b - a >= min_len]
@@ -294,7 +335,7 @@ class CorpusOptions:
     speeds: tuple[float, ...] = (0.8, 1.0, 1.25)  # time-warp augmentation (+-20 %)
     mirror: bool = True  # left/right mirror images (contact labels follow the feet)
     holdout: tuple[str, ...] = ("deepmimic/humanoid3d_walk", "bvh/test2")  # evaluation clips (part)
-    split_activity: bool = False  # cut unlabelled captures where they stop or change pace before segmenting (activity_pieces; the shipped prior was trained without)
+    split_activity: bool = False  # cut unlabelled captures where they stop or change pace or direction before segmenting (activity_pieces), and caption walks that keep changing direction as wandering (describe(wander=True)); the shipped prior was trained without
     arm_captions: bool = False  # also each caption + the segment's arm carriage ("with the arms at the sides" / "... bent in front")
 
     def __post_init__(self):
@@ -433,7 +474,7 @@ def build_corpus(out: str, opts: CorpusOptions | None = None, cache: str = "data
                     if clip.labels:  # clip-level texts name sides: swap them for the mirror image
                         labels = [swap_left_right(t) for t in clip.labels] if v == 1 else clip.labels
                     else:  # described from the (mirrored) motion itself
-                        labels = describe(seg, body, stand)
+                        labels = describe(seg, body, stand, wander=opts.split_activity)
                     if opts.arm_captions:
                         labels = arm_captions(labels, seg, body)
                     pad = opts.max_len - (b - a)
