@@ -430,11 +430,14 @@ def test_shipped_prior_steps_faster_when_the_imposed_root_moves_faster(mannequin
     rate, skate = {}, {}
     for v in (0.6, 1.2):
         f = prior.sample_features("a person walks forward", 120, n=4, seed=1, control=RootControl.line(120, v), hold=hold)
-        figs = [gait_figures(hml.features_to_motion(fi, mannequin, fit_iters=30), mannequin) for fi in f]
+        # decoded as `prior.decode` and bench/gait.py do (60 fitting iterations): at 30 the fit of
+        # the rotations to the joints is not converged and its foot error alone reads as skating
+        # (0.14-0.19 at 1.2 m/s against 0.02-0.05 at 60, the sixteenth session's prior)
+        figs = [gait_figures(hml.features_to_motion(fi, mannequin, fit_iters=60), mannequin) for fi in f]
         rate[v] = float(np.median([g["steps_per_s"] for g in figs]))
         skate[v] = float(np.median([g["skating_omnicontrol"] for g in figs]))
     assert 0.5 <= rate[0.6] and rate[1.2] <= 3.0 and rate[1.2] >= rate[0.6] + 0.2, rate
-    assert max(skate.values()) <= 0.15, skate
+    assert max(skate.values()) <= 0.10, skate  # the target for root-imposed lines
 
 
 def test_shipped_prior_msds_repair_on_a_held_out_window(mannequin):

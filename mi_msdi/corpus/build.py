@@ -335,7 +335,7 @@ class CorpusOptions:
     speeds: tuple[float, ...] = (0.8, 1.0, 1.25)  # time-warp augmentation (+-20 %)
     mirror: bool = True  # left/right mirror images (contact labels follow the feet)
     holdout: tuple[str, ...] = ("deepmimic/humanoid3d_walk", "bvh/test2")  # evaluation clips (part)
-    split_activity: bool = False  # cut unlabelled captures where they stop or change pace or direction before segmenting (activity_pieces), and caption walks that keep changing direction as wandering (describe(wander=True)); the shipped prior was trained without
+    split_activity: bool = True  # cut unlabelled captures where they stop or change pace or direction before segmenting (activity_pieces), and caption walks that keep changing direction as wandering (describe(wander=True)); off: the corpus of the priors shipped before 2026-12-20
     arm_captions: bool = False  # also each caption + the segment's arm carriage ("with the arms at the sides" / "... bent in front")
 
     def __post_init__(self):
