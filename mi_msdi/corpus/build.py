@@ -195,9 +195,7 @@ def describe(X: torch.Tensor, body: BodyModel, stand_height: float, wander: bool
     vel = np.diff(pelvis[:, [0, 2]], axis=0) * FPS
     speed = float(np.linalg.norm(vel, axis=1).mean())
     turn = float(np.degrees(heading[-1] - heading[0]))
-    fwd = np.stack([np.sin(heading[:-1]), np.cos(heading[:-1])], 1)
-    along = float((vel * fwd).sum(1).mean())
-    side = float((vel * np.stack([fwd[:, 1], -fwd[:, 0]], 1)).sum(1).mean())  # + = to the left
+    along, side = (float(c.mean()) for c in along_and_side(vel, heading[:-1]))  # side: + = to the left
     rise = float(np.median(pelvis[-5:, 1]) - np.median(pelvis[:5, 1]))
     low = float(pelvis[:, 1].min()) < 0.72 * stand_height
     turn_txt = "" if abs(turn) < 45 else (" and turns left" if turn > 0 else " and turns right")
@@ -243,6 +241,13 @@ def _runs(labels: np.ndarray) -> list[tuple[int, int, int]]:
 WAYS = ("forward", "backwards", "sideways to the left", "sideways to the right")
 
 
+def along_and_side(vel: np.ndarray, heading: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Components of horizontal velocities ``vel`` (N,2) (x, z) along the facing ``heading`` (N,)
+    (0 = +Z, positive = turned left, as :func:`facing`) and across it (+ = to the left)."""
+    fwd = np.stack([np.sin(heading), np.cos(heading)], 1)
+    return (vel * fwd).sum(1), (vel * np.stack([fwd[:, 1], -fwd[:, 0]], 1)).sum(1)
+
+
 def way_band(along: np.ndarray, side: np.ndarray, speed: np.ndarray) -> np.ndarray:
     """Index into ``WAYS`` of root motion with these components along the facing direction and to
     its left, and this speed (all (N,), m/s): backwards where it moves against the facing by more
@@ -262,9 +267,7 @@ def off_course(vel: np.ndarray, heading: np.ndarray, band: int, window: float = 
     from scipy.ndimage import uniform_filter1d
 
     v = uniform_filter1d(vel, size=max(1, int(window * FPS)), axis=0, mode="nearest")
-    fwd = np.stack([np.sin(heading), np.cos(heading)], 1)
-    along = (v * fwd).sum(1)
-    side = (v * np.stack([fwd[:, 1], -fwd[:, 0]], 1)).sum(1)
+    along, side = along_and_side(v, heading)
     speed = np.linalg.norm(v, axis=1)
     moving = speed > STILL_SPEED
     return float((way_band(along, side, speed)[moving] != band).mean()) if moving.any() else 0.0
@@ -286,9 +289,7 @@ def activity_pieces(X: torch.Tensor, body: BodyModel, min_len: int, window: floa
     size = max(1, int(window * FPS))
     vel = np.diff(pelvis[:, [0, 2]], axis=0) * FPS
     vel = uniform_filter1d(np.r_[vel[:1], vel], size=size, axis=0, mode="nearest")  # (N,2) m/s, x and z
-    fwd = np.stack([np.sin(heading), np.cos(heading)], 1)
-    along = (vel * fwd).sum(1)
-    side = (vel * np.stack([fwd[:, 1], -fwd[:, 0]], 1)).sum(1)  # + = to the left
+    along, side = along_and_side(vel, heading)
     speed = np.linalg.norm(vel, axis=1)
     pace = np.digitize(speed, [STILL_SPEED, SLOW_WALK])  # 0 still, 1 slow, 2 normal
     band = np.where(pace == 0, 0, pace + 2 * way_band(along, side, speed))  # still, or (pace, way)
