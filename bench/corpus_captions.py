@@ -23,10 +23,10 @@ import sys
 import numpy as np
 from scipy.ndimage import uniform_filter1d
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from mi_msdi.corpus.build import way_band  # noqa: E402
-
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+from mi_msdi.corpus.build import way_band  # noqa: E402
 
 CAPTIONS = ("a person walks forward", "a person walks forward slowly", "a person walks forward and turns left",
             "a person walks forward slowly and turns left", "a person stands still", "a person jumps forward")
