@@ -238,6 +238,34 @@ def test_foot_lock_keeps_a_planted_foot_from_swivelling(mannequin):
     assert torch.nn.functional.cosine_similarity(got, mean_dir, dim=0) > 0.999
 
 
+def _lowest_foot_vertex(X, body):
+    """The lowest posed vertex of each frame (N,) (the feet's soles here)."""
+    from mi_msdi.metrics.evaluate import body_inputs
+
+    return body.posed_points(*body_inputs(X), torch.arange(len(body.rest_vertices())))[..., 1].min(1).values
+
+
+def test_feet_put_flat_on_a_surface_lose_their_roll_not_only_their_pitch(mannequin):
+    """Ankles rolled 35 degrees about the foot's long axis (one edge of each sole down): the foot
+    lock on the floor and standing on a top level the whole sole, so that no edge of it goes into
+    the surface (a rolled foot's joints can be at their flat heights while its edge is 3 cm under)."""
+    from mi_msdi.optimise.footlock import floor, standing_legs
+
+    n = 12
+    pose = torch.zeros(n, 63, dtype=torch.float64)
+    pose[:, 6 * 3 + 2] = -0.6  # left ankle (7) rolled about its forward axis, the outer edge down
+    pose[:, 7 * 3 + 2] = 0.6  # right ankle (8), mirrored
+    X = X_from_axis_angle(np.array([[0.0, mannequin.floor_offset(), 0.0]] * n), np.zeros((n, 3)), pose.numpy()).float()
+    assert float(_lowest_foot_vertex(X, mannequin).max()) < -0.01  # an edge of a sole under the floor
+    Y = foot_lock(X, mannequin, torch.ones(n, 2, dtype=torch.bool), ground=floor)
+    assert float(_lowest_foot_vertex(Y, mannequin).min()) > -3e-3
+    top = 0.0  # the same on a top the legs stand on
+    Z = standing_legs(X, mannequin, torch.ones(n), torch.full((n,), top))
+    assert float(_lowest_foot_vertex(Z, mannequin).min()) > top - 3e-3
+    Y0 = foot_lock(X, mannequin, torch.ones(n, 2, dtype=torch.bool))  # no ground: the foot keeps its roll
+    torch.testing.assert_close(_lowest_foot_vertex(Y0, mannequin), _lowest_foot_vertex(X, mannequin), atol=2e-3, rtol=0)
+
+
 def test_foot_lock_flattens_swing_feet_whose_toes_point_into_the_ground(mannequin):
     """No contact, ankles above the floor, toes pitched down through it: the feet are flattened
     (toes out of the floor), feet whose toes clear the floor keep their pitch."""
@@ -289,6 +317,25 @@ def test_standing_legs_put_hovering_feet_under_the_hips_on_the_top(mannequin):
     assert (J2[-1, 7:9, [0, 2]] - J2[-1, 1:3, [0, 2]]).norm(dim=-1).max() < 5e-3  # under the hips
     torch.testing.assert_close(J2[0], J[0])  # weight 0: untouched
     torch.testing.assert_close((J2[:, 4] - J2[:, 1]).norm(dim=-1), (J[:, 4] - J[:, 1]).norm(dim=-1), atol=1e-5, rtol=0)
+
+
+def test_standing_legs_at_a_place_keep_the_feet_planted_while_the_pelvis_settles(mannequin):
+    """A body still travelling 15 cm forward after it landed: feet placed where the hips come to
+    rest stay there in every frame (under the hips frame by frame they slid with the pelvis)."""
+    from mi_msdi.optimise.footlock import standing_legs
+
+    n = 10
+    trans = np.array([[0.0, 1.0, 0.15 * i / (n - 1)] for i in range(n)])
+    X = X_from_axis_angle(trans, np.zeros((n, 3)), np.zeros((n, 63))).float()
+    J = joint_positions(X, mannequin)
+    lift = mannequin.rest_joints()[7:9, 1] - mannequin.rest_vertices()[:, 1].min()
+    top = float((J[0, 7:9, 1] - lift).min()) + 0.02
+    place = J[-1, 1:3][:, [0, 2]]
+    J2 = joint_positions(standing_legs(X, mannequin, torch.ones(n), torch.full((n,), top), place=place), mannequin)
+    assert (J2[:, 7:9][..., [0, 2]] - place).norm(dim=-1).max() < 5e-3  # planted at the place
+    assert (J2[:, 7:9, 1] - lift - top).abs().max() < 5e-3  # on the top
+    slid = joint_positions(standing_legs(X, mannequin, torch.ones(n), torch.full((n,), top)), mannequin)
+    assert float((slid[-1, 7, [0, 2]] - slid[0, 7, [0, 2]]).norm()) > 0.1  # without a place: under the moving hips
 
 
 def test_standing_legs_lower_a_body_whose_legs_cannot_reach(mannequin):

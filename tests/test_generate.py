@@ -167,3 +167,36 @@ def test_models_kept_between_jobs_do_not_change_the_result(tmp_path):
     for name in ("motion.npz", "coarse.npz"):
         a, b = np.load(os.path.join(fresh, name)), np.load(os.path.join(kept, name))
         assert all(np.array_equal(a[k], b[k]) for k in a.files), name
+
+
+def test_the_landing_of_a_jump_is_planted_on_the_top(mannequin):
+    """"jump onto the box" with a body that glides along the planned path (pelvis on the plan,
+    feet trailing under it): after the final passes the feet stand still on the box top from the
+    landing on, no sole goes into it, and the foot lock counts contacts in the landing although
+    the footstep plan leaves it free and the optimiser's estimate there is the plan's (none)."""
+    from mi_msdi.body.motion import X_from_axis_angle, joint_positions
+    from mi_msdi.metrics.evaluate import body_inputs
+    from mi_msdi.pipeline.generate import lock_feet, plan_feet, scene_objects, stand_on_support
+    from mi_msdi.planning.llm import make_plan
+    from mi_msdi.planning.plan import ObjectInfo, SceneDescription
+    from mi_msdi.planning.refine import refine
+
+    objects = scene_objects(GenerateOptions("jump onto the box", object="box"))
+    scene = SceneDescription.of_body("jump onto the box", [ObjectInfo.from_object(o) for o in objects], mannequin)
+    traj = refine(make_plan(scene), scene)
+    feet = plan_feet(traj, mannequin, objects)
+    n = traj.frames
+    X = X_from_axis_angle(traj.pelvis - mannequin.rest_joints()[0].numpy(), np.zeros((n, 3)), np.zeros((n, 63))).float()
+    X[:, 3:9] = X_from_axis_angle(np.zeros((n, 3)), np.stack([np.zeros(n), traj.heading, np.zeros(n)], 1),
+                                  np.zeros((n, 63))).float()[:, 3:9]  # facing the path
+    Y = stand_on_support(X, mannequin, traj, objects)
+    Y, report = lock_feet(Y, mannequin, traj, objects, torch.zeros(n, 4), feet)
+    top = objects[0].support_height()
+    on_top = np.isclose(traj.pelvis[:, 1], traj.pelvis[-1, 1]) & traj.height_known
+    k0 = int(np.argmax(on_top))
+    J = joint_positions(Y, mannequin)
+    drift = (J[k0:, [7, 8]][..., [0, 2]] - J[-1, [7, 8]][..., [0, 2]]).norm(dim=-1)
+    assert float(drift.max()) < 0.01, float(drift.max())  # planted from the landing on
+    V = mannequin.posed_points(*body_inputs(Y[k0:]), torch.arange(len(mannequin.rest_vertices())))
+    assert float(V[..., 1].min()) > top - 0.005  # no sole into the top
+    assert min(report["contact_frames"]) >= len(Y) - k0 - 1

@@ -7,8 +7,9 @@ stands on) when that is within ``max_lift`` of where the foot is; the target is 
 in and out over ``blend`` frames at the segment's ends so that lift-off and landing do not pop.
 Each leg is then solved analytically: hip fixed, thigh and shin lengths kept, the knee in the
 leg's original bending plane (its original knee as the pole), the foot's world orientation kept
-(with ``ground``: pitched flat, so the toes do not dig into the surface, and turned to the
-segment's mean heading, so the toes do not swivel about the pinned ankle).
+(with ``ground``: put flat, sole and toes level with no pitch or roll, so that neither the toes
+nor an edge of the sole dig into the surface, and turned to the segment's mean heading, so the
+toes do not swivel about the pinned ankle).
 Pure torch on X (N,135); the first 22 joints' world rotations are composed from X directly.
 """
 
@@ -142,11 +143,14 @@ def foot_lock(X: torch.Tensor, body, contact: torch.Tensor, blend: int = 3, grou
         if not ((weight > 0).any() or raised.any()):
             continue
         R_foot = None
-        if ground is not None:  # a foot on (or lifted onto) the ground is flat: toes as high above the sole as at rest
+        if ground is not None:  # a foot on (or lifted onto) the ground is flat: sole and toes level
             flat = torch.maximum(weight, raised.to(weight.dtype))
             heading = held_heading(J[:, a], J[:, a + 3], contact[:, side].bool())
-            R_foot = flat_foot(J[:, a], J[:, a + 3], rest[a + 3] - rest[a], flat, heading, weight) @ R[:, a]
+            level = flat_foot(J[:, a], J[:, a + 3], rest[a + 3] - rest[a], heading, weight)
+            R_foot = _blend(level, R[:, a], flat[:, None])
         _pose_leg(local, J, R, (h, k, a), *solve_leg(J[:, h], J[:, k], J[:, a], T), R_foot)
+        if R_foot is not None:
+            _flatten(local, R_foot, level, a, flat)
     return join_X(t, o6, matrix_to_6d(local))
 
 
@@ -158,19 +162,27 @@ def held_heading(ankle: torch.Tensor, toe: torch.Tensor, contact: torch.Tensor) 
     return _unit(torch.stack([xz[:, 0], torch.zeros_like(xz[:, 0]), xz[:, 1]], -1))
 
 
-def flat_foot(ankle: torch.Tensor, toe: torch.Tensor, rest_dir: torch.Tensor, weight: torch.Tensor,
+def flat_foot(ankle: torch.Tensor, toe: torch.Tensor, rest_dir: torch.Tensor,
               heading: torch.Tensor | None = None, turn: torch.Tensor | None = None) -> torch.Tensor:
-    """Rotations (N,3,3) that pitch each foot toward flat: the ankle→toe direction turned toward
-    the rest pose's (``rest_dir`` (3,)) at the foot's own heading, by ``weight`` (N,); with
-    ``heading`` (N,3) horizontal units, the foot's heading turned toward it by ``turn`` (N,)."""
-    cur = _unit(toe - ankle)
-    horiz = _unit(cur * torch.tensor([1.0, 0.0, 1.0], dtype=cur.dtype))
+    """World rotations (N,3,3) of feet standing flat: the rest pose's foot (sole level: no pitch
+    and no roll) turned about the vertical to the way the ankle→toe direction points horizontally;
+    with ``heading`` (N,3) horizontal units, that facing turned toward it by ``turn`` (N,). Only
+    pitching the ankle→toe direction flat leaves the foot's roll: measured on the landing of "jump
+    onto the box", a foot rolled 50° about that axis had its joints at their flat heights and the
+    edge of its sole 2.9 cm into the top."""
+    horiz = _unit((toe - ankle) * torch.tensor([1.0, 0.0, 1.0], dtype=toe.dtype))
     if heading is not None:
-        horiz = _unit((1 - turn[:, None]) * horiz + turn[:, None] * heading.to(cur.dtype))
-    r = rest_dir.to(cur.dtype)
-    flat = _unit(horiz * r[[0, 2]].norm() + torch.tensor([0.0, 1.0, 0.0], dtype=cur.dtype) * r[1])
-    goal = _unit((1 - weight[:, None]) * cur + weight[:, None] * flat)
-    return rotation_between(cur, goal)
+        horiz = _unit((1 - turn[:, None]) * horiz + turn[:, None] * heading.to(toe.dtype))
+    r = rest_dir.to(toe.dtype)
+    return rotation_about_y(torch.atan2(horiz[:, 0], horiz[:, 2]) - torch.atan2(r[0], r[2])).to(toe.dtype)
+
+
+def _flatten(local: torch.Tensor, R_foot: torch.Tensor, level: torch.Tensor, ankle: int, weight: torch.Tensor) -> None:
+    """Write the local rotation (in place) that levels the toes of the foot at joint ``ankle``
+    whose world rotation is now ``R_foot`` (N,3,3) toward ``level`` (:func:`flat_foot`) by
+    ``weight`` (N,): the toes of a flat foot are flat too."""
+    toes = ankle + 3 - 1  # joint j at index j-1
+    local[:, toes] = _blend(R_foot.transpose(-1, -2) @ level, local[:, toes], weight[:, None])
 
 
 def _pose_leg(local, J, R, leg, K2, A2, R_foot=None) -> None:
@@ -221,33 +233,42 @@ def shortfall(J: torch.Tensor, leg: tuple[int, int, int], T: torch.Tensor) -> to
 
 
 @torch.no_grad()
-def standing_legs(X: torch.Tensor, body, weight: torch.Tensor, height: torch.Tensor) -> torch.Tensor:
-    """X (N,135) with the feet brought under the hips onto a surface at ``height`` (N,) where
-    ``weight`` (N,) in [0,1] is > 0 (sole on the surface, knee on its own side), blended from where
-    they were by ``weight``: how a body that landed on a box stands on it. Where the legs cannot
-    reach the surface (a stooped pelvis sits higher above its feet than an upright one), the whole
-    body is lowered by the shortfall."""
+def standing_legs(X: torch.Tensor, body, weight: torch.Tensor, height: torch.Tensor,
+                  place: torch.Tensor | None = None) -> torch.Tensor:
+    """X (N,135) with the feet brought onto a surface at ``height`` (N,) where ``weight`` (N,) in
+    [0,1] is > 0 (sole flat on the surface, knee on its own side), blended from where they were by
+    ``weight``: how a body that landed on a box stands on it. The feet stand at ``place`` (2,2),
+    (x, z) of the left and right foot, the same in every frame (planted while the pelvis settles
+    over them), or without it under the hips frame by frame. Where the legs cannot reach the
+    surface (a stooped pelvis sits higher above its feet than an upright one), the whole body is
+    lowered by the shortfall."""
     X = X.clone()
     J = joint_positions(X, body)
     lift, rest = ankle_lift(body), body.rest_joints()
     height = height.to(J.dtype)
+
+    def goal(J, side, h, a):
+        g = J[:, h].clone()  # straight under the hip, or at its place
+        if place is not None:
+            g[:, [0, 2]] = place[side].to(J.dtype)
+        g[:, 1] = height + lift[a]
+        return g
+
     short = torch.zeros(len(X), dtype=J.dtype)
-    for h, k, a in LEGS:
-        below = J[:, h].clone()  # the foot straight under the hip, on the surface
-        below[:, 1] = height + lift[a]
-        short = torch.maximum(short, shortfall(J, (h, k, a), below))
+    for side, (h, k, a) in enumerate(LEGS):
+        short = torch.maximum(short, shortfall(J, (h, k, a), goal(J, side, h, a)))
     X[:, 1] -= weight.to(X.dtype) * short.to(X.dtype)
     J = joint_positions(X, body)
     R = world_rotations(X)
     t, o6, p6 = split_X(X)
     local = rotation_6d_to_matrix(p6).clone()
     w = weight.to(J.dtype)[:, None]
-    for h, k, a in LEGS:
-        goal = J[:, h].clone()
-        goal[:, 1] = height + lift[a]
-        T = w * goal + (1 - w) * J[:, a]
-        R_foot = flat_foot(J[:, a], J[:, a + 3], rest[a + 3] - rest[a], weight.to(J.dtype)) @ R[:, a]
+    for side, (h, k, a) in enumerate(LEGS):
+        T = w * goal(J, side, h, a) + (1 - w) * J[:, a]
+        level = flat_foot(J[:, a], J[:, a + 3], rest[a + 3] - rest[a])
+        R_foot = _blend(level, R[:, a], w)
         _pose_leg(local, J, R, (h, k, a), *solve_leg(J[:, h], J[:, k], J[:, a], T), R_foot)
+        _flatten(local, R_foot, level, a, w[:, 0])
     return join_X(t, o6, matrix_to_6d(local))
 
 
@@ -297,6 +318,5 @@ def follow_footsteps(X: torch.Tensor, body, ankle: torch.Tensor, toe: torch.Tens
         _pose_leg(local, J, R, (h, k, a), *solve_leg(J[:, h], J[:, k], J[:, a], T[:, side]), R_foot)
         # the toes level with the ground whatever the foot's pitch (bent at the ball of the foot
         # when the heel is up, straight when the foot is flat): no toe tips into the ground
-        toes = a + 3 - 1
-        local[:, toes] = _blend(R_foot.transpose(-1, -2) @ Ry, local[:, toes], w)
+        _flatten(local, R_foot, Ry, a, weight[:, side])
     return join_X(t, o6, matrix_to_6d(local))

@@ -127,6 +127,24 @@ class MSDIProblem:
     footsteps: Footsteps | None = None  # planned feet (mi_msdi.planning.footsteps), or none
 
 
+def support_heights(traj, supports: dict[str, float]) -> tuple[torch.Tensor, torch.Tensor]:
+    """Height (N,) of what the feet stand on per frame of trajectory ``traj`` (0 = the floor; the
+    object's top, ``supports`` {name: height}, at the end of a step/jump onto it) and where foot
+    contact is expected (N,) (1; 0 in take-off and flight and while sitting down)."""
+    h = torch.zeros(len(traj.pelvis))
+    active = torch.ones(len(traj.pelvis))
+    plan = traj.plan
+    target = next((c.object for c in plan.contacts if c.kind == "feet_on_top"), None)
+    if target is not None:
+        known = torch.tensor(traj.height_known)
+        on_top = torch.tensor(np.isclose(traj.pelvis[:, 1], traj.pelvis[-1, 1]) & traj.height_known)
+        h[on_top] = float(supports[target])
+        active[known & ~on_top] = 0.0  # take-off and flight: no foot contact
+    if plan.gait == "sit":
+        active[torch.tensor(traj.height_known)] = 0.0
+    return h, active
+
+
 class MSDIOptimizer:
     def __init__(self, problem: MSDIProblem, cfg: MSDIConfig | None = None):
         self.p = problem
@@ -158,7 +176,7 @@ class MSDIOptimizer:
             else None
         if self.msds is not None:
             self.text_emb = problem.prior.embed([problem.text])
-        self.support = self._support_heights()
+        self.support = support_heights(problem.trajectory, self.supports)
         self.heading_plan = torch.tensor(np.asarray(problem.trajectory.heading), dtype=torch.float32)
         sp = np.linalg.norm(np.gradient(problem.trajectory.pelvis[:, [0, 2]], axis=0), axis=1) * problem.trajectory.fps
         self.heading_weight = torch.tensor(sp > 0.3, dtype=torch.float32)  # where the root moves
@@ -204,24 +222,6 @@ class MSDIOptimizer:
             touch = (np.abs(pts[:, 1] - self.supports[o.name]) < 0.03) & (nrm[:, 1] > 0.7)
             pts = pts[~touch]
         return pts
-
-    def _support_heights(self) -> torch.Tensor:
-        """Height of what the feet stand on per frame (0 = floor, object top at the end of a
-        step/jump onto it), and where foot contact is expected (not mid-air)."""
-        tr = self.p.trajectory
-        h = torch.zeros(len(tr.pelvis))
-        active = torch.ones(len(tr.pelvis))
-        plan = tr.plan
-        target = next((c.object for c in plan.contacts if c.kind == "feet_on_top"), None)
-        if target is not None:
-            top = self.supports[target]
-            known = torch.tensor(tr.height_known)
-            on_top = torch.tensor(np.isclose(tr.pelvis[:, 1], tr.pelvis[-1, 1]) & tr.height_known)
-            h[on_top] = float(top)
-            active[known & ~on_top] = 0.0  # take-off and flight: no foot contact
-        if plan.gait == "sit":
-            active[torch.tensor(tr.height_known)] = 0.0
-        return h, active
 
     # -- one evaluation of every term ----------------------------------------------------------
     def terms(self, X: torch.Tensor, it: int, gen: torch.Generator) -> dict[str, torch.Tensor]:

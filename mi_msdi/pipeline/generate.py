@@ -26,7 +26,7 @@ from ..assets.human import GaussianHuman
 from ..assets.objects import FURNITURE, SceneObject, load_gaussian_object, load_mesh_object, procedural_object
 from ..io import RunFolder, atomic_write_bytes
 from ..body.models import BodyModel, load_body
-from ..body.motion import FPS, Motion, save_motion
+from ..body.motion import FPS, Motion, joint_positions, save_motion
 from ..planning.builtin import distance_away, named_object
 from ..planning.footsteps import Footsteps, FootstepOptions, observed_footsteps, plan_footsteps
 from ..planning.llm import LLMConfig, LLMPlanner, make_plan
@@ -173,8 +173,6 @@ def own_feet(X0: torch.Tensor, body: BodyModel, hold_feet: float, ground=None) -
     platform). None when the sample was not held."""
     if hold_feet <= 0:
         return None
-    from ..body.motion import joint_positions
-
     with torch.no_grad():
         J = joint_positions(X0, body)[:, :22]
     fs = observed_footsteps(J[:, [7, 8]].numpy(), J[:, [10, 11]].numpy(), FPS)
@@ -229,9 +227,12 @@ def seat_legs(X: torch.Tensor, body: BodyModel, traj: Trajectory) -> torch.Tenso
 
 
 def stand_on_support(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects) -> torch.Tensor:
-    """For a plan that ends with the feet on an object's top, bring the feet under the hips onto
-    that top over the frames the planned pelvis is at its final height (ramped in over 4 frames,
-    :func:`mi_msdi.optimise.footlock.standing_legs`); other plans are returned unchanged."""
+    """For a plan that ends with the feet on an object's top, put the feet on that top over the
+    frames the planned pelvis is at its final height (ramped in over the 3 frames before,
+    :func:`mi_msdi.optimise.footlock.standing_legs`), planted under where the hips come to rest
+    in the last frame: the pelvis still travels 10-20 cm after the landing, and feet kept under
+    the hips slid with it (the suite's "jump onto the box": no planted frame in the landing).
+    Other plans are returned unchanged."""
     from ..optimise.footlock import standing_legs
 
     name = next((c.object for c in traj.plan.contacts if c.kind == "feet_on_top"), None)
@@ -242,10 +243,11 @@ def stand_on_support(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects
     if not on_top.any():
         return X
     k0 = int(np.argmax(on_top))
-    w = np.zeros(len(X))
-    w[k0:] = np.minimum(1.0, (np.arange(len(X) - k0) + 1) / 4.0)
+    w = np.clip((np.arange(len(X)) - k0 + 4) / 4.0, 0.0, 1.0)  # the feet reach down over the last 3 frames of the descent
     h = torch.full((len(X),), obj.support_height(), dtype=X.dtype)
-    return standing_legs(X, body, torch.as_tensor(w, dtype=X.dtype), h)
+    with torch.no_grad():
+        rest = joint_positions(X[-1:], body)[0, [1, 2]][:, [0, 2]]  # (2,2) the hips' x, z at the end
+    return standing_legs(X, body, torch.as_tensor(w, dtype=X.dtype), h, place=rest)
 
 
 def plan_ground(traj: Trajectory, objects):
@@ -268,18 +270,23 @@ def plan_ground(traj: Trajectory, objects):
 def lock_feet(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects, contact: torch.Tensor | None,
               feet: Footsteps | None = None):
     """The final foot-lock pass. ``contact`` (N,4), the optimiser's estimate of the prior's foot
-    contacts (else HumanML3D's rule on X), pins the contact feet, and every sole is put on the
-    floor or on the top the plan stands on (:func:`plan_ground`); then, with a footstep plan
-    ``feet``, the feet are put on it where it holds them
-    (:func:`mi_msdi.optimise.footlock.follow_footsteps`; contacts count only where it does not).
-    Returns the locked motion and the gait figures before and after it."""
+    contacts, pins the contact feet, and every sole is put on the floor or on the top the plan
+    stands on (:func:`plan_ground`); then, with a footstep plan ``feet``, the feet are put on it
+    where it holds them (:func:`mi_msdi.optimise.footlock.follow_footsteps`). Where the plan leaves
+    a foot free (e.g. the landing of a jump), and without ``contact``, the contacts are
+    HumanML3D's rule on X, none where the plan expects none (take-off, flight). Returns the locked
+    motion and the gait figures before and after it."""
     from ..body import features as hml
     from ..metrics.evaluate import gait_figures
     from ..optimise.footlock import follow_footsteps, foot_lock
+    from ..optimise.msdi import support_heights
 
-    if contact is None:
+    if contact is None or feet is not None:  # the optimiser's estimate is the plan's stance there
         with torch.no_grad():
             contact = hml.motion_to_features(X, body)[:, hml.CONTACTS]
+        supports = {o.name: o.support_height() for o in objects
+                    if any(c.object == o.name and c.kind == "feet_on_top" for c in traj.plan.contacts)}
+        contact = contact * support_heights(traj, supports)[1][:, None]
     ankles = contact[:, [0, 2]] > 0.5  # left ankle 7, right ankle 8
     before = gait_figures(X, body)
     if feet is not None:
