@@ -349,3 +349,21 @@ def test_standing_legs_lower_a_body_whose_legs_cannot_reach(mannequin):
     J2 = joint_positions(standing_legs(X, mannequin, torch.ones(n), torch.full((n,), top)), mannequin)
     assert (J2[:, 7:9, 1] - lift - top).abs().max() < 5e-3
     assert float(J[0, 0, 1] - J2[0, 0, 1]) == pytest.approx(0.1, abs=0.01)  # lowered by the shortfall
+
+
+def test_body_penetration_sees_every_vertex_of_every_frame(mannequin):
+    """A body standing on a 0.5-m box, its soles 3 cm into the top in one (odd) frame of five:
+    the object penetration is that depth, the floor's none."""
+    from mi_msdi.assets.objects import procedural_object
+    from mi_msdi.metrics.evaluate import body_penetration
+
+    box = procedural_object("box", count=100)
+    y = np.full(5, mannequin.floor_offset() + 0.5)
+    y[3] -= 0.03
+    X = X_from_axis_angle(np.stack([np.zeros(5), y, np.zeros(5)], 1), np.zeros((5, 3)), np.zeros((5, 63))).float()
+    assert body_penetration(X, mannequin, [box], points=3000, every=2)["object_penetration_max"] < 2e-3  # what it was
+    got = body_penetration(X, mannequin, [box])
+    assert got["object_penetration_max"] == pytest.approx(0.03, abs=3e-3)
+    assert got["floor_penetration_max"] == 0.0
+    X[3, 1] += 0.03
+    assert body_penetration(X, mannequin, [box])["object_penetration_max"] < 2e-3

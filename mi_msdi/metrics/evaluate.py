@@ -124,12 +124,15 @@ def penetration(X: torch.Tensor, body, objects, points: int = 4000) -> tuple[flo
 
 
 @torch.no_grad()
-def body_penetration(X: torch.Tensor, body, objects, points: int = 3000, every: int = 2) -> dict[str, float]:
-    """Penetration over body *vertices* (a fixed subset of ``points``, every ``every``-th frame):
-    the deepest vertex below the floor (m) and the deepest vertex inside an object (m: depth behind
-    the nearest object surface point along its outward normal, for vertices within 15 cm)."""
+def body_penetration(X: torch.Tensor, body, objects, points: int | None = None, every: int = 1) -> dict[str, float]:
+    """Penetration over body *vertices* (all of them, or a fixed subset of ``points``; every
+    ``every``-th frame): the deepest vertex below the floor (m) and the deepest vertex inside an
+    object (m: depth behind the nearest object surface point along its outward normal, for
+    vertices within 15 cm). Every vertex of every frame by default: a 3,000-vertex subset of every
+    second frame read 0 for a foot 3.8 cm into a box's edge for one frame."""
     rv = body.rest_vertices()
-    idx = torch.from_numpy(np.sort(np.random.default_rng(0).choice(len(rv), min(points, len(rv)), replace=False)))
+    n = len(rv) if points is None else min(points, len(rv))
+    idx = torch.from_numpy(np.sort(np.random.default_rng(0).choice(len(rv), n, replace=False)))
     frames = torch.arange(0, len(X), max(1, every))
     verts = body.posed_points(*(a[frames] for a in body_inputs(X)), idx)
     verts = verts.numpy()

@@ -228,11 +228,13 @@ def seat_legs(X: torch.Tensor, body: BodyModel, traj: Trajectory) -> torch.Tenso
 
 def stand_on_support(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects) -> torch.Tensor:
     """For a plan that ends with the feet on an object's top, put the feet on that top over the
-    frames the planned pelvis is at its final height (ramped in over the 3 frames before,
-    :func:`mi_msdi.optimise.footlock.standing_legs`), planted under where the hips come to rest
-    in the last frame: the pelvis still travels 10-20 cm after the landing, and feet kept under
-    the hips slid with it (the suite's "jump onto the box": no planted frame in the landing).
-    Other plans are returned unchanged."""
+    frames the planned pelvis is at its final height (ramped in over 4 frames,
+    :func:`mi_msdi.optimise.footlock.standing_legs`); other plans are returned unchanged. After a
+    jump both feet land at once: they reach down over the 3 frames before the landing and are
+    planted under where the hips are in the last frame (the pelvis still travels 10-20 cm after
+    it; feet kept under the hips slid with it: no planted frame in the suite's landing). After a
+    step the body may walk on across the top (0.57 m on the suite's platform): there the feet go
+    under the hips and the footstep plan places them."""
     from ..optimise.footlock import standing_legs
 
     name = next((c.object for c in traj.plan.contacts if c.kind == "feet_on_top"), None)
@@ -242,12 +244,15 @@ def stand_on_support(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects
     on_top = np.isclose(traj.pelvis[:, 1], traj.pelvis[-1, 1]) & traj.height_known
     if not on_top.any():
         return X
+    jump = traj.plan.gait == "jump"
     k0 = int(np.argmax(on_top))
-    w = np.clip((np.arange(len(X)) - k0 + 4) / 4.0, 0.0, 1.0)  # the feet reach down over the last 3 frames of the descent
+    w = np.clip((np.arange(len(X)) - k0 + 1 + (3 if jump else 0)) / 4.0, 0.0, 1.0)
     h = torch.full((len(X),), obj.support_height(), dtype=X.dtype)
-    with torch.no_grad():
-        rest = joint_positions(X[-1:], body)[0, [1, 2]][:, [0, 2]]  # (2,2) the hips' x, z at the end
-    return standing_legs(X, body, torch.as_tensor(w, dtype=X.dtype), h, place=rest)
+    place = None
+    if jump:
+        with torch.no_grad():
+            place = joint_positions(X[-1:], body)[0, [1, 2]][:, [0, 2]]  # (2,2) the hips' x, z at the end
+    return standing_legs(X, body, torch.as_tensor(w, dtype=X.dtype), h, place=place)
 
 
 def plan_ground(traj: Trajectory, objects):
