@@ -123,7 +123,8 @@ def measure(prior, body, args, hold_feet: float) -> dict[str, list[dict]]:
         Xs = motions(f)
         plan = [torch.as_tensor(a) for a in (fs.ankle, fs.toe, fs.weight)]
         raw = summarise(figures(Xs, body))
-        fol = summarise([gait_figures(follow_footsteps(X, body, *plan), body) for X in Xs])
+        fol = summarise([gait_figures(follow_footsteps(X, body, *plan, stance=torch.as_tensor(fs.stance)), body)
+                         for X in Xs])
         feet.append({"speed m/s": speed, "plan steps/s (clip)": fs.steps_per_second(FPS), "steps/s": raw["steps/s"],
                      "planted": raw["planted"], "skating raw": raw["skating (OmniControl)"],
                      "planted followed": fol["planted"], "skating followed": fol["skating (OmniControl)"]})

@@ -466,7 +466,8 @@ def cmd_sample(args) -> int:
         X = prior.sample(args.text, frames=o.frames, steps=o.steps, guidance=o.guidance, seed=o.seed,
                          body=body, control=RootControl.from_path(pelvis, heading),
                          joints=feet_control(feet, pelvis, heading), hold_feet=o.hold_feet)[0]
-        X = follow_footsteps(X, body, *(torch.as_tensor(a) for a in (feet.ankle, feet.toe, feet.weight)))
+        X = follow_footsteps(X, body, *(torch.as_tensor(a) for a in (feet.ankle, feet.toe, feet.weight)),
+                             stance=torch.as_tensor(feet.stance))
         how = f"along +Z at {args.speed:g} m/s with {len(feet.steps)} planned steps"
     save_motion(Motion(X), args.out)
     print(f"sample: {len(X)} frames for {args.text!r} ({how}) -> {args.out}")

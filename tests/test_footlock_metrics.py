@@ -367,3 +367,26 @@ def test_body_penetration_sees_every_vertex_of_every_frame(mannequin):
     assert got["floor_penetration_max"] == 0.0
     X[3, 1] += 0.03
     assert body_penetration(X, mannequin, [box])["object_penetration_max"] < 2e-3
+
+
+def test_a_free_foot_whose_toes_point_into_the_floor_is_levelled_where_allowed(mannequin):
+    """Ankle and toe joints above their flat heights, toes pitched down so that the toe tips are
+    under the floor: the final pass lifts them out in the frames ``only`` allows and leaves the
+    others as they were."""
+    from mi_msdi.optimise.footlock import floor, sole_depth
+
+    n = 8
+    pose = torch.zeros(n, 63, dtype=torch.float64)
+    pose[:, 9 * 3] = pose[:, 10 * 3] = 1.0  # the toes (joints 10, 11) bent down 57 degrees
+    X = X_from_axis_angle(np.array([[0.0, mannequin.floor_offset() + 0.01, 0.0]] * n), np.zeros((n, 3)), pose.numpy()).float()
+    J = joint_positions(X, mannequin)
+    rest = mannequin.rest_joints()
+    assert float(J[0, 10, 1]) > float(rest[10, 1] + mannequin.floor_offset())  # the toe joint is above its flat height
+    assert float(sole_depth(X, mannequin, 7, floor).min()) > 0.005  # its tips are under the floor
+    only = torch.zeros(n, 2, dtype=torch.bool)
+    only[2:6] = True
+    Y = foot_lock(X, mannequin, torch.zeros(n, 2, dtype=torch.bool), ground=floor, only=only)
+    for a in (7, 8):
+        d = sole_depth(Y, mannequin, a, floor)
+        assert float(d[2:6].max()) < 2e-3
+    torch.testing.assert_close(Y[[0, 7]], X[[0, 7]], atol=1e-5, rtol=0)  # two frames from the allowed ones: untouched

@@ -298,3 +298,64 @@ def test_sample_cli_walks_a_line_at_the_asked_speed(tmp_path, mannequin):
     with pytest.raises(SystemExit) as e:
         main(["sample", "a person walks", "--speed", "-1", "--out", out])
     assert e.value.code == 2
+
+
+def _accelerating_run(frames=80, top=3.0, ramp=1.0):
+    """A straight path along +Z from standing to ``top`` m/s over ``ramp`` seconds, then steady."""
+    t = np.arange(frames) / FPS
+    v = np.minimum(t / ramp, 1.0) * top
+    z = np.concatenate([[0.0], np.cumsum((v[1:] + v[:-1]) / 2 / FPS)])
+    pelvis = np.stack([np.zeros(frames), np.full(frames, 0.95), z], 1)
+    return pelvis, np.zeros(frames)
+
+
+def test_a_run_keeps_its_stance_feet_and_held_swings_within_the_legs_reach(mannequin):
+    """Accelerating into a 3 m/s run: every stance foot is within reach of a standing leg (no more
+    than ``run_ahead`` / ``run_behind`` plus one frame's travel from the pelvis along the path,
+    where the half-step heel strike put them 0.5 m ahead and the long stances of the walk-to-run
+    hand-over 1.2 m behind); the held ends of running swings are within the leg's reach of the
+    hip, and the middle of them is left free."""
+    from mi_msdi.pipeline.generate import footstep_options
+    from mi_msdi.planning.footsteps import hip_joints
+
+    o = footstep_options(mannequin)
+    pelvis, heading = _accelerating_run()
+    fs = plan_footsteps(pelvis, heading, FPS, o)
+    run = [s for s in fs.steps if s.run]
+    assert len(run) >= 4
+    fast = np.gradient(pelvis[:, 2]) * FPS >= 2.0
+    along = fs.ankle[..., 2] - pelvis[:, None, 2]  # + ahead of the pelvis
+    step = 3.0 / FPS
+    for f in (0, 1):
+        st = fs.stance[:, f] & fast
+        st[max(s.land for s in fs.steps if s.foot == f):] = False  # the path ends at speed: its last stance runs on
+        assert along[st, f].max() <= o.run_ahead + step + 1e-6
+        assert along[st, f].min() >= -(o.run_behind + step) - 1e-6
+    hips = hip_joints(pelvis, heading, o)
+    reach = np.linalg.norm(fs.ankle - hips, axis=-1)
+    held = (fs.weight > 0) & ~fs.stance
+    for s in run:
+        mid = (s.lift + s.land) // 2
+        assert fs.weight[mid, s.foot] == 0.0
+        assert reach[s.lift:s.land, s.foot][held[s.lift:s.land, s.foot]].max() <= o.leg + 1e-6
+
+
+def test_the_pelvis_dips_for_standing_legs_only(mannequin, walk_motion):
+    """A swing foot planned out of reach does not take the pelvis down (given the plan's stance);
+    the same target for a standing foot does."""
+    from mi_msdi.body.motion import joint_positions
+    from mi_msdi.optimise.footlock import follow_footsteps
+
+    X = walk_motion[:20]
+    J = joint_positions(X, mannequin)
+    ankle = J[:, [7, 8]].clone()
+    toe = J[:, [10, 11]].clone()
+    ankle[:, 0, 2] -= 0.9  # the left ankle 0.9 m behind: no leg reaches it
+    toe[:, 0, 2] -= 0.9
+    w = torch.ones(len(X), 2)
+    swing = torch.zeros(len(X), 2, dtype=torch.bool)
+    swing[:, 1] = True  # the right foot stands, the left swings
+    free = joint_positions(follow_footsteps(X, mannequin, ankle, toe, w, stance=swing), mannequin)
+    assert float((J[:, 0, 1] - free[:, 0, 1]).abs().max()) < 1e-4
+    stood = joint_positions(follow_footsteps(X, mannequin, ankle, toe, w, stance=~swing), mannequin)
+    assert float((J[:, 0, 1] - stood[:, 0, 1]).min()) > 0.1

@@ -21,7 +21,7 @@ import torch
 
 from ..body.features import PARENTS22
 from ..body.rotations import rotation_about_y
-from ..body.motion import join_X, joint_positions, split_X
+from ..body.motion import body_inputs, join_X, joint_positions, split_X
 from ..body.rotations import matrix_to_6d, rotation_6d_to_matrix
 from ..prior.contact import hold_runs
 
@@ -112,6 +112,18 @@ def ankle_lift(body) -> dict[int, float]:
     return {a: float(rest[a, 1]) - sole for _, _, a in LEGS}
 
 
+def sole_depth(X: torch.Tensor, body, ankle: int, ground: Ground) -> torch.Tensor:
+    """(N,) how far (m, >= 0) the lowest vertex of the foot at joint ``ankle`` (the vertices skinned
+    mostly to it or its toes) is below the surface under it: a foot whose toes point down can have
+    its joints above their flat heights and its toe tips under the floor (a running swing of the
+    suite: 2.9 cm)."""
+    parts = torch.as_tensor(body.skin_parts())
+    idx = torch.nonzero((parts == ankle) | (parts == ankle + 3)).flatten()
+    V = body.posed_points(*body_inputs(X), idx)  # (N,M,3)
+    under = ground(V[..., [0, 2]].reshape(-1, 2)).reshape(V.shape[:2]).to(V.dtype)
+    return (under - V[..., 1]).max(1).values.clamp_min(0)
+
+
 def floor(xz: torch.Tensor) -> torch.Tensor:
     """The ground of an empty scene: y = 0 everywhere."""
     return torch.zeros(len(xz), dtype=xz.dtype)
@@ -119,10 +131,11 @@ def floor(xz: torch.Tensor) -> torch.Tensor:
 
 @torch.no_grad()
 def foot_lock(X: torch.Tensor, body, contact: torch.Tensor, blend: int = 3, ground: Ground | None = None,
-              max_lift: float = 0.2) -> torch.Tensor:
+              max_lift: float = 0.2, only: torch.Tensor | None = None) -> torch.Tensor:
     """X (N,135) with ``contact`` (N,2) bool (left, right foot) -> X with the contact feet pinned
     (and, with ``ground``, their soles put on the surface under them; every foot, in contact or
-    not, is lifted where its heel or toes would be below the surface and flattened there)."""
+    not, is lifted where its heel or toes would be below the surface and flattened there).
+    ``only`` (N,2) bool: lift and flatten feet only in those frames."""
     X = X.clone()
     J = joint_positions(X, body)
     lift, rest = ankle_lift(body), body.rest_joints()
@@ -137,14 +150,24 @@ def foot_lock(X: torch.Tensor, body, contact: torch.Tensor, blend: int = 3, grou
             at_toe = ground((J[:, a + 3] - J[:, a] + T)[:, [0, 2]]).to(T.dtype)
             low = torch.maximum(ground(T[:, [0, 2]]).to(T.dtype), at_toe) + lift[a]
             raised = T[:, 1] < low - 1e-4
-            T[:, 1] = torch.maximum(T[:, 1], low)
+            if only is not None:
+                raised &= only[:, side]
+            T[:, 1] = torch.where(raised, low, T[:, 1])
             toe_y = J[:, a + 3, 1] + (T[:, 1] - J[:, a, 1])  # where the toes go with the ankle, before flattening
-            raised |= toe_y < at_toe + float(rest[a + 3, 1] - rest[a, 1]) + lift[a] - 1e-4  # toes into the surface
-        if not ((weight > 0).any() or raised.any()):
+            toes_in = toe_y < at_toe + float(rest[a + 3, 1] - rest[a, 1]) + lift[a] - 1e-4  # toes into the surface
+            raised |= toes_in if only is None else toes_in & only[:, side]
+            # toe tips or heel into it with the joints above (toes pointing down): levelled, eased
+            # in and out over two frames so that the foot does not snap flat for one frame
+            tip = (sole_depth(X, body, a, ground) > 1e-3).to(weight.dtype)
+            tip = torch.maximum(tip, _dilate(tip) * 2 / 3)
+            tip = torch.maximum(tip, _dilate(tip) / 2)
+            if only is not None:
+                tip = tip * only[:, side].to(tip.dtype)
+        if not ((weight > 0).any() or raised.any() or (ground is not None and bool((tip > 0).any()))):
             continue
         R_foot = None
         if ground is not None:  # a foot on (or lifted onto) the ground is flat: sole and toes level
-            flat = torch.maximum(weight, raised.to(weight.dtype))
+            flat = torch.maximum(torch.maximum(weight, raised.to(weight.dtype)), tip)
             heading = held_heading(J[:, a], J[:, a + 3], contact[:, side].bool())
             level = flat_foot(J[:, a], J[:, a + 3], rest[a + 3] - rest[a], heading, weight)
             R_foot = _blend(level, R[:, a], flat[:, None])
@@ -272,6 +295,12 @@ def standing_legs(X: torch.Tensor, body, weight: torch.Tensor, height: torch.Ten
     return join_X(t, o6, matrix_to_6d(local))
 
 
+def _dilate(x: torch.Tensor, radius: int = 1) -> torch.Tensor:
+    """(N,) -> the maximum of x over frames i - radius .. i + radius (ends clamped)."""
+    pad = torch.cat([x[:1].expand(radius), x, x[-1:].expand(radius)])
+    return pad.unfold(0, 2 * radius + 1, 1).max(1).values
+
+
 def _blend(A: torch.Tensor, B: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     """Rotations (N,3,3) between A (w = 1) and B (w = 0) for weights w (N,1), re-orthonormalised."""
     return rotation_6d_to_matrix(matrix_to_6d(w[..., None] * A + (1 - w[..., None]) * B))
@@ -281,11 +310,13 @@ def _blend(A: torch.Tensor, B: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
 
 @torch.no_grad()
 def follow_footsteps(X: torch.Tensor, body, ankle: torch.Tensor, toe: torch.Tensor, weight: torch.Tensor,
-                     dip_sigma: float = 2.0) -> torch.Tensor:
+                     dip_sigma: float = 2.0, stance: torch.Tensor | None = None) -> torch.Tensor:
     """X (N,135) with each foot put on planned ankle and toe paths (N,2,3) (left, right; e.g.
-    :func:`mi_msdi.planning.footsteps.plan_footsteps`) by ``weight`` (N,2) in [0,1]: where a leg
-    cannot reach its planned ankle the pelvis goes down by the shortfall (smoothed over
-    ``dip_sigma`` frames, as a walking body's does at heel strike), each leg is solved by two-bone
+    :func:`mi_msdi.planning.footsteps.plan_footsteps`) by ``weight`` (N,2) in [0,1]: where a
+    standing leg (``stance`` (N,2) bool, default every frame) cannot reach its planned ankle the
+    pelvis goes down by the shortfall (smoothed over ``dip_sigma`` frames, as a walking body's
+    does at heel strike; a swinging foot out of reach is not a reason to crouch: on the suite's
+    run, swings 0.9 m behind the hips took the pelvis down 0.6 m), each leg is solved by two-bone
     IK (knee in its own bending plane), each foot oriented by the plan (its ankle→toe direction
     the plan's, without roll: flat in stance, heel raised about the toes before lift-off) and its
     toes kept level."""
@@ -298,9 +329,10 @@ def follow_footsteps(X: torch.Tensor, body, ankle: torch.Tensor, toe: torch.Tens
     rest = body.rest_joints().to(dt)
     w = weight[..., None]
     T = w * ankle + (1 - w) * J[:, [7, 8]]  # (N,2,3) ankle targets; a free foot stays where it is in the world
+    standing = (weight > 0) if stance is None else (weight > 0) & torch.as_tensor(stance, dtype=torch.bool)
     short = torch.zeros(len(X), dtype=dt)
     for side, leg in enumerate(LEGS):
-        short = torch.maximum(short, shortfall(J, leg, T[:, side]) * (weight[:, side] > 0))
+        short = torch.maximum(short, shortfall(J, leg, T[:, side]) * standing[:, side])
     if bool((short > 0).any()):
         dip = gaussian_filter1d(maximum_filter1d(short.numpy(), size=5, mode="nearest"), dip_sigma, mode="nearest")
         X[:, 1] -= torch.as_tensor(dip, dtype=dt)

@@ -134,18 +134,21 @@ HEIGHT_PULL = 0.5  # soft inpainting weight of the plan's pelvis height where th
 
 
 def footstep_options(body: BodyModel) -> FootstepOptions:
-    """Foot geometry of ``body``'s rest pose for footstep planning: half the ankles' spacing, the
-    ankle above the sole, the ankle-to-toe length and the toe joint above the sole."""
+    """Foot and leg geometry of ``body``'s rest pose for footstep planning: half the ankles'
+    spacing, the ankle above the sole, the ankle-to-toe length, the toe joint above the sole, the
+    leg's length (99.5 % of thigh + shin) and where the hips are below the pelvis."""
     from ..optimise.footlock import ankle_lift
 
     r, v = body.rest_joints(), body.rest_vertices()
     sole = float(v[:, 1].min())
     lift = ankle_lift(body)
     foot = v[(v[:, 1] < sole + 0.08) & (v[:, 0] * float(r[7, 0] - r[8, 0]) > 0), 2] - r[7, 2]  # the left sole, along Z
+    leg = min(float((r[k] - r[h]).norm() + (r[a] - r[k]).norm()) for h, k, a in ((1, 4, 7), (2, 5, 8)))
     return FootstepOptions(lateral=float(abs(r[7, 0] - r[8, 0])) / 2, ankle_height=(lift[7] + lift[8]) / 2,
                            foot_length=float((r[10] - r[7])[[0, 2]].norm()),
                            toe_height=float((r[10, 1] + r[11, 1]) / 2) - sole,
-                           sole=(float(-foot.min()), float(foot.max())))
+                           sole=(float(-foot.min()), float(foot.max())), leg=0.995 * leg,
+                           hip_lateral=float(abs(r[1, 0] - r[2, 0])) / 2, hip_drop=float(r[0, 1] - (r[1, 1] + r[2, 1]) / 2))
 
 
 def plan_feet(traj: Trajectory, body: BodyModel, objects) -> Footsteps:
@@ -298,7 +301,11 @@ def lock_feet(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects, conta
         ankles = ankles & (torch.as_tensor(feet.weight) < 1e-6)
     Y = foot_lock(X, body, ankles, ground=plan_ground(traj, objects))
     if feet is not None:  # last, so that nothing moves the feet off the plan where it holds them
-        Y = follow_footsteps(Y, body, torch.as_tensor(feet.ankle), torch.as_tensor(feet.toe), torch.as_tensor(feet.weight))
+        Y = follow_footsteps(Y, body, torch.as_tensor(feet.ankle), torch.as_tensor(feet.toe), torch.as_tensor(feet.weight),
+                             stance=torch.as_tensor(feet.stance))
+        # and where it lets a foot go (a running swing, a jump's flight), no sole into the surface
+        free = torch.as_tensor(feet.weight) < 1e-6
+        Y = foot_lock(Y, body, torch.zeros_like(ankles), ground=plan_ground(traj, objects), only=free)
     return Y, {"before": before, "after": gait_figures(Y, body), "contact_frames": ankles.sum(0).tolist(),
                "planned_steps": 0 if feet is None else len(feet.steps)}
 

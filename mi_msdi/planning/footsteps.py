@@ -21,6 +21,15 @@ Cadence (steps per second) against speed v (m/s), :func:`cadence`: walking ``1.0
 ``2.4 + 0.15 v`` (2.85 steps/s at 3 m/s): straight lines chosen to pass through typical adult
 values for overground walking and running (e.g. Grieve & Gear 1966; Cavanagh & Kram 1989).
 
+Running (a step whose root speed, at its lift or half a step on, is above ``RUN_SPEED``): the
+foot lands ``run_ahead`` (0.3 m) ahead of the pelvis and lifts at the latest when the pelvis is
+``run_behind`` (0.4 m) past it (a contact length of 0.7 m, about 0.23 s at 3 m/s), so that the
+leg reaches the ground without the pelvis crouching; the plan holds the swing only near lift-off
+and landing and leaves the middle of it to the prior (knee flexed, heel up behind), and its
+ankle path is kept within the leg's reach of the hip. Before this the suite's "run past the
+sofa" had half-step heel strikes 0.5 m ahead and 2-m swings dragged along the floor behind the
+hips; the final pass lowered the pelvis to 0.36 m to reach them (a knee 7 cm into the floor).
+
 Shapes: N frames; feet index 0 = left (ankle joint 7), 1 = right (ankle joint 8); positions are
 world ankle positions, Y up.
 """
@@ -49,6 +58,7 @@ class Step:
     land: int  # first frame back on the ground
     position: np.ndarray  # (3,) ankle position in its next stance (foot flat)
     yaw: float = 0.0  # the foot's facing in that stance (0 faces +Z)
+    run: bool = False  # a running step: the plan lets go of the foot mid-swing
 
 
 @dataclass
@@ -66,6 +76,11 @@ class FootstepOptions:
     over_foot: float = 0.5  # steps of root travel after a landing at which the pelvis passes over that foot
     sole: tuple[float, float] = (0.065, 0.2)  # the sole's extent behind and ahead of the ankle, m
     arrive: float = 0.8  # share of a swing by which the foot is over its landing spot; it then sets down vertically
+    run_ahead: float = 0.3  # m: a running foot lands this far ahead of the pelvis (along the path)
+    run_behind: float = 0.4  # m: a running foot lifts at the latest when the pelvis is this far past it
+    leg: float = 0.79  # m: hip to ankle at full stretch (a swinging ankle stays within it of its hip)
+    hip_lateral: float = 0.06  # m: half the distance between the hip joints
+    hip_drop: float = 0.09  # m: the pelvis joint above the hip joints
 
     def __post_init__(self):
         if not 0.5 <= self.arrive <= 1.0:
@@ -185,27 +200,42 @@ def plan_footsteps(pelvis: np.ndarray, heading: np.ndarray, fps: float, opts: Fo
         k = np.nonzero(count >= c - 1e-9)[0]
         return int(k[0]) if len(k) else None
 
+    travel = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xz, axis=0), axis=1))])  # root path length
+
+    def passed(k: int, d: float) -> int | None:  # first frame by which the root has gone d further than at k
+        j = np.nonzero(travel >= travel[min(k, n - 1)] + d - 1e-9)[0]
+        return int(j[0]) if len(j) else None
+
     start = [placement(0, 0), placement(0, 1)]
     feet = [start[0].position, start[1].position]
     steps: list[Step] = []
     free_at = [0, 0]  # frame from which each foot may lift again (after landing)
+    over_at = [0, 0]  # frame at which the pelvis passes over each foot's current stance
     k_step, foot = 0, o.first_foot
     max_swing = int(round(0.8 * fps))  # a swing the root stops in still ends
     while True:
         due = frame_at(k_step + 1e-6)
         if due is None:
             break
-        air = 2.0 * (0.62 if speed[due] >= RUN_SPEED else 0.4)  # swing, in steps
+        ahead = frame_at(k_step + 0.5)  # the speed of the step, not of its lift-off (a run accelerates)
+        running = max(speed[due], speed[due if ahead is None else ahead]) >= RUN_SPEED
+        air = 2.0 * (0.62 if running else 0.4)  # swing, in steps
+        if running:  # a running stance ends before the pelvis is past the leg's reach (flight follows)
+            behind = passed(over_at[foot], o.run_behind)
+            due = due if behind is None else min(due, behind)
         lift = max(due, free_at[foot])
         land = frame_at(k_step + air)
         land = max(lift + 2, lift + max_swing if land is None else min(land, lift + max_swing))
         if land >= n:
             break
-        over = frame_at(k_step + air + o.over_foot)  # when the pelvis passes over the landed foot
-        target = placement(n - 1 if over is None else over, foot)
-        target.lift, target.land = lift, land
+        # when the pelvis passes over the landed foot: half a step later walking (heel strike ahead
+        # of the body), ``run_ahead`` further along the path running
+        over = passed(land, o.run_ahead) if running else frame_at(k_step + air + o.over_foot)
+        over = n - 1 if over is None else over
+        target = placement(over, foot)
+        target.lift, target.land, target.run = lift, land, running
         steps.append(target)
-        free_at[foot] = land + 1
+        free_at[foot], over_at[foot] = land + 1, over
         feet[foot] = target.position
         k_step += 1
         foot = 1 - foot
@@ -219,7 +249,30 @@ def plan_footsteps(pelvis: np.ndarray, heading: np.ndarray, fps: float, opts: Fo
             if end.land - end.lift >= 3:
                 steps.append(end)
                 free_at[f], feet[f], last = end.land + 1, end.position, end.land
-    return _trajectories(steps, n, start, o, free_from, ground)
+    return _trajectories(steps, n, start, o, free_from, ground, hip_joints(pelvis, heading, o))
+
+
+def hip_joints(pelvis: np.ndarray, heading: np.ndarray, o: FootstepOptions) -> np.ndarray:
+    """(N,2,3) left and right hip joints of a body whose pelvis is at ``pelvis`` (N,3) facing
+    ``heading`` (N,): ``hip_lateral`` to each side, ``hip_drop`` below."""
+    right = np.stack([np.cos(heading), np.zeros_like(heading), -np.sin(heading)], -1)  # +X turned by the heading
+    down = np.array([0.0, o.hip_drop, 0.0])
+    return np.stack([pelvis + s * o.hip_lateral * right - down for s in (1.0, -1.0)], 1)
+
+
+def within_reach(path: np.ndarray, hip: np.ndarray, leg: float) -> np.ndarray:
+    """Swing ankle positions (M,3) brought within ``leg`` of their hips (M,3): raised onto the
+    sphere of reach (the knee flexes and the heel comes up behind, as in a running swing), or,
+    where even straight under the hip is too far, pulled toward it horizontally too."""
+    out = path.copy()
+    d = out - hip
+    horiz = np.linalg.norm(d[:, [0, 2]], axis=1)
+    far = np.linalg.norm(d, axis=1) > leg
+    scale = np.minimum(1.0, 0.98 * leg / np.maximum(horiz, 1e-9))
+    out[:, [0, 2]] = np.where(far[:, None], hip[:, [0, 2]] + d[:, [0, 2]] * scale[:, None], out[:, [0, 2]])
+    h = np.minimum(horiz, 0.98 * leg)
+    out[:, 1] = np.where(far, np.maximum(out[:, 1], hip[:, 1] - np.sqrt(np.maximum(leg ** 2 - h ** 2, 0.0))), out[:, 1])
+    return out
 
 
 def _toe_to_ankle(pitch, yaw, o: FootstepOptions) -> np.ndarray:
@@ -231,7 +284,7 @@ def _toe_to_ankle(pitch, yaw, o: FootstepOptions) -> np.ndarray:
 
 
 def _trajectories(steps: list[Step], n: int, start: list[Step], o: FootstepOptions,
-                  free_from: int | None, ground) -> Footsteps:
+                  free_from: int | None, ground, hips: np.ndarray) -> Footsteps:
     """Per-frame ankle and toe paths from the steps. In stance the foot stands flat where it was
     put down, then (before a lift) its heel rises about the planted toes to ``heel_off`` degrees;
     in swing the ankle follows a smooth arc (horizontal smootherstep, so the foot leaves the ground
@@ -239,10 +292,14 @@ def _trajectories(steps: list[Step], n: int, start: list[Step], o: FootstepOptio
     terminal swing: without that the landing foot still slides at 0.2-0.3 m/s in the frame before
     touch-down while the other pivots on its toes, and neither is planted; lifted by a clearance
     that grows with the step's length, reaching a higher surface early in the swing, and never
-    with the sole below the surface under it) while the foot levels out and turns to its next
-    facing."""
+    with the sole below the surface under it, and, running, never out of the leg's reach from its
+    hip ``hips`` (N,2,3), :func:`within_reach`) while the foot levels out and turns to its next
+    facing. A running swing is held only near its lift-off and landing (weight 1 - 2 sin(pi u), 0 from u = 1/6 to 5/6): a
+    planned arc 2 m long at 3 m/s stretched the trailing leg straight out behind; the prior's own
+    running swing flexes the knee."""
     ankle, toe = np.zeros((n, 2, 3)), np.zeros((n, 2, 3))
     stance = np.ones((n, 2), bool)
+    weight = np.ones((n, 2))
     phi = np.radians(o.heel_off)
     lo, hi = o.clearance
     for f in (0, 1):
@@ -273,11 +330,15 @@ def _trajectories(steps: list[Step], n: int, start: list[Step], o: FootstepOptio
             short = np.maximum(0.0, under + o.ankle_height - path[:, 1])  # over an edge: lift the whole sole clear
             if short.any():
                 path[:, 1] += maximum_filter1d(short, size=3, mode="nearest")
+            if nxt.run:  # a running swing out of reach of its hip is raised (walking: the IK's straight leg
+                # at toe-off reads better; raised there too, "walk around the table" got jerkier, 145 -> 175)
+                path = within_reach(path, hips[nxt.lift:nxt.land, f], o.leg)
             ankle[nxt.lift:nxt.land, f] = path
             # the foot levels out as the ankle moves on (a toe that un-pitches at once slides forward on the floor)
             toe[nxt.lift:nxt.land, f] = path - _toe_to_ankle(lift_pitch * (1 - _smootherstep(u)), yaw, o)
             stance[nxt.lift:nxt.land, f] = False
-    weight = np.ones((n, 2))
+            if nxt.run:  # the prior swings a running leg (knee flexed, heel up behind); the plan places it
+                weight[nxt.lift:nxt.land, f] = np.clip(1.0 - 2.0 * np.sin(np.pi * u), 0.0, 1.0)
     if free_from is not None and free_from < n:
         ramp = np.clip(1.0 - (np.arange(n) - free_from + 1) / 4.0, 0.0, 1.0)
         weight *= ramp[:, None]
