@@ -35,7 +35,10 @@ METRICS = ["planted", "steps_per_s", "skating_omnicontrol", "foot_skating", "hea
            "object_penetration_max", "floor_penetration_max", "end_error_3d", "frozen_legs", "plausibility", "prior_denoising_error", "jerk",
            "pose_variation", "trajectory_error", "seconds"]
 CONTACT = ["feet_above_support", "pelvis_above_seat", "seat_gap"]  # only for the prompts with such a contact
-COMPARE = {"skating_omnicontrol": "lower", "planted": "higher", "object_penetration_max": "lower"}
+# MSDI against prior-only, per prompt: which way is better, and within what the two count the same
+# (the metric's own resolution: a penetration of 0.3 mm against 0 is no difference a viewer sees,
+# nor one the 20,000 object surface points of body_penetration resolve)
+COMPARE = {"skating_omnicontrol": ("lower", 0.005), "planted": ("higher", 0.005), "object_penetration_max": ("lower", 0.001)}
 
 
 @dataclass
@@ -119,7 +122,7 @@ def write_tables(out: str, rows: list[dict]) -> None:
     md = ["| variant | " + " | ".join(METRICS) + " |", "|---|" + "---:|" * len(METRICS)]
     md += [f"| {v} | " + " | ".join(f"{mean[v][k]:.4g}" for k in METRICS) + " |" for v in variants]
     md += ["", "Per prompt: MSDI against prior-only (better = " +
-           ", ".join(f"{k} {d}" for k, d in COMPARE.items()) + "), and the contact targets.", "",
+           ", ".join(f"{k} {d} by more than {tol:g}" for k, (d, tol) in COMPARE.items()) + "), and the contact targets.", "",
            "| prompt | " + " | ".join(f"{k} MSDI / prior-only" for k in COMPARE) + " | " + " | ".join(CONTACT) + " |",
            "|---|" + "---|" * (len(COMPARE) + len(CONTACT))]
     for prompt in dict.fromkeys(r["prompt"] for r in rows):
@@ -127,10 +130,11 @@ def write_tables(out: str, rows: list[dict]) -> None:
         if "MSDI" not in by or "prior-only" not in by:
             continue
         cells = []
-        for k, d in COMPARE.items():
+        for k, (d, tol) in COMPARE.items():
             a, b = by["MSDI"][k], by["prior-only"][k]
-            better = (a < b if d == "lower" else a > b) if np.isfinite(a) and np.isfinite(b) else False
-            cells.append(f"{a:.3g} / {b:.3g} {'better' if better else ('same' if a == b else 'worse')}")
+            gain = (b - a if d == "lower" else a - b) if np.isfinite(a) and np.isfinite(b) else np.nan
+            verdict = "better" if gain > tol else ("same" if abs(gain) <= tol else "worse")
+            cells.append(f"{a:.3g} / {b:.3g} {verdict}")
         cells += [f"{by['MSDI'][k]:.3g}" if np.isfinite(by["MSDI"].get(k, np.nan)) else "" for k in CONTACT]
         md.append(f"| {prompt} | " + " | ".join(cells) + " |")
     atomic_write_bytes(os.path.join(out, "suite.md"), ("\n".join(md) + "\n").encode())
