@@ -124,12 +124,32 @@ def penetration(X: torch.Tensor, body, objects, points: int = 4000) -> tuple[flo
 
 
 @torch.no_grad()
+def object_depth(obj, points: np.ndarray) -> np.ndarray:
+    """How deep (M,) points (M,3) are inside an object (m; <= 0 outside): for a mesh, minus its
+    exact signed distance (libigl, fast winding number: a mesh of overlapping closed parts is
+    inside wherever any part is); for a Gaussians-only object, the depth behind the nearest of
+    20,000 surface points along its outward normal, for points within 15 cm of it (the sign test
+    holds near the surface only; near edges it can read a point above a top as inside)."""
+    if len(points) == 0:
+        return np.zeros(0)
+    if obj.mesh is not None:
+        import igl
+
+        d = igl.signed_distance(np.asarray(points, np.float64), np.asarray(obj.mesh.vertices, np.float64),
+                                np.asarray(obj.mesh.faces, np.int64),
+                                sign_type=igl.SIGNED_DISTANCE_TYPE_FAST_WINDING_NUMBER)[0]
+        return -d
+    pts, nrm = obj.surface_points(20000)
+    dist, k = cKDTree(pts).query(points)
+    depth = -((points - pts[k]) * nrm[k]).sum(-1)  # > 0: behind the nearest surface point, inside
+    return np.where(dist < 0.15, depth, -dist)
+
+
 def body_penetration(X: torch.Tensor, body, objects, points: int | None = None, every: int = 1) -> dict[str, float]:
     """Penetration over body *vertices* (all of them, or a fixed subset of ``points``; every
     ``every``-th frame): the deepest vertex below the floor (m) and the deepest vertex inside an
-    object (m: depth behind the nearest object surface point along its outward normal, for
-    vertices within 15 cm). Every vertex of every frame by default: a 3,000-vertex subset of every
-    second frame read 0 for a foot 3.8 cm into a box's edge for one frame."""
+    object (m, :func:`object_depth`). Every vertex of every frame by default: a 3,000-vertex
+    subset of every second frame read 0 for a foot 3.8 cm into a box's edge for one frame."""
     rv = body.rest_vertices()
     n = len(rv) if points is None else min(points, len(rv))
     idx = torch.from_numpy(np.sort(np.random.default_rng(0).choice(len(rv), n, replace=False)))
@@ -143,13 +163,9 @@ def body_penetration(X: torch.Tensor, body, objects, points: int | None = None, 
         near = np.all((verts > lo - 0.01) & (verts < hi + 0.01), axis=-1)  # (F,M)
         if not near.any():
             continue
-        pts, nrm = obj.surface_points(20000)
-        v = verts[near]
-        dist, k = cKDTree(pts).query(v)
-        depth = -((v - pts[k]) * nrm[k]).sum(-1)  # > 0: behind the nearest surface point, inside
-        inside = (depth > 0) & (dist < 0.15)  # the sign test holds near the surface
-        if inside.any():
-            out["object_penetration_max"] = max(out["object_penetration_max"], float(depth[inside].max()))
+        depth = object_depth(obj, verts[near])
+        if (depth > 0).any():
+            out["object_penetration_max"] = max(out["object_penetration_max"], float(depth.max()))
     return out
 
 
