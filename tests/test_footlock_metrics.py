@@ -390,3 +390,16 @@ def test_a_free_foot_whose_toes_point_into_the_floor_is_levelled_where_allowed(m
         d = sole_depth(Y, mannequin, a, floor)
         assert float(d[2:6].max()) < 2e-3
     torch.testing.assert_close(Y[[0, 7]], X[[0, 7]], atol=1e-5, rtol=0)  # two frames from the allowed ones: untouched
+
+
+def test_object_depth_is_exact_near_the_edges_of_a_mesh():
+    """Against the box's own geometry (0.5 m cube on the floor at the origin): a point just above
+    the top near its edge is outside, points inside read their distance to the nearest face."""
+    from mi_msdi.assets.objects import procedural_object
+    from mi_msdi.metrics.evaluate import object_depth
+
+    box = procedural_object("box", count=100)
+    pts = np.array([[0.0, 0.51, 0.249], [0.0, 0.45, 0.24], [0.1, 0.25, 0.0], [0.0, 0.3, 0.3]])
+    d = object_depth(box, pts)
+    assert d[0] < 0 and d[3] < 0
+    np.testing.assert_allclose(d[1:3], [0.01, 0.15], atol=1e-6)
