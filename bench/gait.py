@@ -48,6 +48,7 @@ from mi_msdi.prior.prior import HOLD_FEET, RootControl, SampleOptions, line_path
 
 
 SPEEDS = (0.6, 0.9, 1.2, 1.5)  # m/s of the straight lines
+RUN = (3.0, "a person runs forward")  # and a run, with root and footsteps imposed (what "run past the sofa" samples)
 
 
 def table(rows: list[dict], cols: list[str]) -> str:
@@ -114,20 +115,23 @@ def measure(prior, body, args, hold_feet: float) -> dict[str, list[dict]]:
                      "planted locked": locked["planted"], "measured speed": raw["speed m/s"]})
     # 3. root and footsteps imposed
     feet = []
-    for speed in SPEEDS:
+    standing = float(body.rest_joints()[0, 1]) + body.floor_offset()
+    for speed, prompt in [(v, "a person walks forward") for v in SPEEDS] + [RUN]:
         pelvis, heading = line_path(args.frames, speed)
         fs = plan_footsteps(pelvis, heading, FPS, footstep_options(body))
-        f = prior.sample_features("a person walks forward", args.frames, n=8, steps=args.steps, seed=1,
+        f = prior.sample_features(prompt, args.frames, n=8, steps=args.steps, seed=1,
                                   control=RootControl.from_path(pelvis, heading).scaled(k),
                                   joints=feet_control(fs, pelvis, heading).scaled(k), hold=hold)
         Xs = motions(f)
         plan = [torch.as_tensor(a) for a in (fs.ankle, fs.toe, fs.weight)]
         raw = summarise(figures(Xs, body))
-        fol = summarise([gait_figures(follow_footsteps(X, body, *plan, stance=torch.as_tensor(fs.stance)), body)
-                         for X in Xs])
-        feet.append({"speed m/s": speed, "plan steps/s (clip)": fs.steps_per_second(FPS), "steps/s": raw["steps/s"],
-                     "planted": raw["planted"], "skating raw": raw["skating (OmniControl)"],
-                     "planted followed": fol["planted"], "skating followed": fol["skating (OmniControl)"]})
+        followed = [follow_footsteps(X, body, *plan, stance=torch.as_tensor(fs.stance)) for X in Xs]
+        fol = summarise([gait_figures(Y, body) for Y in followed])
+        dip = np.median([standing - float(joint_positions(Y, body)[:, 0, 1].min()) for Y in followed])
+        feet.append({"prompt": prompt, "speed m/s": speed, "plan steps/s (clip)": fs.steps_per_second(FPS),
+                     "steps/s": raw["steps/s"], "planted": raw["planted"], "skating raw": raw["skating (OmniControl)"],
+                     "planted followed": fol["planted"], "skating followed": fol["skating (OmniControl)"],
+                     "pelvis dip followed m": dip})
     return {"unconstrained": free, "root": root, "footsteps": feet}
 
 
@@ -181,9 +185,10 @@ def main(argv=None) -> int:
     print("\n## Root imposed on a straight line (8 samples per speed)\n")
     print(table(tables["root"], ["prior", "hold feet m", "speed m/s", "measured speed", "steps/s", "planted", "skating raw",
                                  "skating locked", "planted locked"]))
-    print("\n## Root and footsteps imposed on a straight line (8 samples per speed)\n")
-    print(table(tables["footsteps"], ["prior", "hold feet m", "speed m/s", "plan steps/s (clip)", "steps/s", "planted", "skating raw",
-                                      "planted followed", "skating followed"]))
+    print("\n## Root and footsteps imposed on a straight line (8 samples per speed; 'followed': after the final\n"
+          "pass puts the feet on the plan, 'pelvis dip': how far below standing it takes the pelvis, median)\n")
+    print(table(tables["footsteps"], ["prior", "hold feet m", "prompt", "speed m/s", "plan steps/s (clip)", "steps/s", "planted",
+                                      "skating raw", "planted followed", "skating followed", "pelvis dip followed m"]))
     print(f"\n({time.time() - t0:.0f} s, {torch.get_num_threads()} threads)")
     return 0
 
