@@ -148,7 +148,8 @@ def footstep_options(body: BodyModel) -> FootstepOptions:
                            foot_length=float((r[10] - r[7])[[0, 2]].norm()),
                            toe_height=float((r[10, 1] + r[11, 1]) / 2) - sole,
                            sole=(float(-foot.min()), float(foot.max())), leg=0.995 * leg,
-                           hip_lateral=float(abs(r[1, 0] - r[2, 0])) / 2, hip_drop=float(r[0, 1] - (r[1, 1] + r[2, 1]) / 2))
+                           hip_lateral=float(abs(r[1, 0] - r[2, 0])) / 2,
+                           hip_drop=float(r[0, 1] - (r[1, 1] + r[2, 1]) / 2))
 
 
 def plan_feet(traj: Trajectory, body: BodyModel, objects) -> Footsteps:
@@ -234,10 +235,10 @@ def stand_on_support(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects
     frames the planned pelvis is at its final height (ramped in over 4 frames,
     :func:`mi_msdi.optimise.footlock.standing_legs`); other plans are returned unchanged. After a
     jump both feet land at once: they reach down over the 3 frames before the landing and are
-    planted under where the hips are in the last frame (the pelvis still travels 10-20 cm after
-    it; feet kept under the hips slid with it: no planted frame in the suite's landing). After a
-    step the body may walk on across the top (0.57 m on the suite's platform): there the feet go
-    under the hips and the footstep plan places them."""
+    planted under where the hips are in the last frame (in the suite's jump the pelvis still
+    travels ~12 cm after the landing, and feet kept under the hips slid with it: no planted frame
+    there). After a step the body may walk on across the top (0.57 m on the suite's platform):
+    there the feet go under the hips and the footstep plan places them."""
     from ..optimise.footlock import standing_legs
 
     name = next((c.object for c in traj.plan.contacts if c.kind == "feet_on_top"), None)
@@ -299,13 +300,14 @@ def lock_feet(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects, conta
     before = gait_figures(X, body)
     if feet is not None:
         ankles = ankles & (torch.as_tensor(feet.weight) < 1e-6)
-    Y = foot_lock(X, body, ankles, ground=plan_ground(traj, objects))
+    ground = plan_ground(traj, objects)
+    Y = foot_lock(X, body, ankles, ground=ground)
     if feet is not None:  # last, so that nothing moves the feet off the plan where it holds them
         Y = follow_footsteps(Y, body, torch.as_tensor(feet.ankle), torch.as_tensor(feet.toe), torch.as_tensor(feet.weight),
                              stance=torch.as_tensor(feet.stance))
         # and where it lets a foot go (a running swing, a jump's flight), no sole into the surface
         free = torch.as_tensor(feet.weight) < 1e-6
-        Y = foot_lock(Y, body, torch.zeros_like(ankles), ground=plan_ground(traj, objects), only=free)
+        Y = foot_lock(Y, body, torch.zeros_like(ankles), ground=ground, only=free)
     return Y, {"before": before, "after": gait_figures(Y, body), "contact_frames": ankles.sum(0).tolist(),
                "planned_steps": 0 if feet is None else len(feet.steps)}
 

@@ -261,9 +261,10 @@ def hip_joints(pelvis: np.ndarray, heading: np.ndarray, o: FootstepOptions) -> n
 
 
 def within_reach(path: np.ndarray, hip: np.ndarray, leg: float) -> np.ndarray:
-    """Swing ankle positions (M,3) brought within ``leg`` of their hips (M,3): raised onto the
-    sphere of reach (the knee flexes and the heel comes up behind, as in a running swing), or,
-    where even straight under the hip is too far, pulled toward it horizontally too."""
+    """Swing ankle positions (M,3) brought within ``leg`` of their hips (M,3): a point out of
+    reach is raised onto the sphere of the leg's length around the hip (a foot trailing far behind
+    goes up, as a running swing's heel does, rather than the leg being stretched short of it), and
+    where it is more than 98 % of a leg away horizontally, pulled toward the hip too."""
     out = path.copy()
     d = out - hip
     horiz = np.linalg.norm(d[:, [0, 2]], axis=1)
@@ -294,9 +295,9 @@ def _trajectories(steps: list[Step], n: int, start: list[Step], o: FootstepOptio
     that grows with the step's length, reaching a higher surface early in the swing, and never
     with the sole below the surface under it, and, running, never out of the leg's reach from its
     hip ``hips`` (N,2,3), :func:`within_reach`) while the foot levels out and turns to its next
-    facing. A running swing is held only near its lift-off and landing (weight 1 - 2 sin(pi u), 0 from u = 1/6 to 5/6): a
-    planned arc 2 m long at 3 m/s stretched the trailing leg straight out behind; the prior's own
-    running swing flexes the knee."""
+    facing. A running swing is held only near its lift-off and landing (weight 1 - 2 sin(pi u):
+    0 from u = 1/6 to 5/6): a planned arc 2 m long at 3 m/s stretched the trailing leg straight
+    out behind; the prior's own running swing flexes the knee."""
     ankle, toe = np.zeros((n, 2, 3)), np.zeros((n, 2, 3))
     stance = np.ones((n, 2), bool)
     weight = np.ones((n, 2))
