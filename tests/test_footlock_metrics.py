@@ -403,3 +403,35 @@ def test_object_depth_is_exact_near_the_edges_of_a_mesh():
     d = object_depth(box, pts)
     assert d[0] < 0 and d[3] < 0
     np.testing.assert_allclose(d[1:3], [0.01, 0.15], atol=1e-6)
+
+
+def test_upright_torso_stands_a_bent_body_up_with_its_arms_hanging(mannequin):
+    """Pelvis pitched 40 degrees forward and the spine bent another 60, arms hanging: weight 1
+    stands the torso up (pelvis level, facing kept; head above the pelvis), the upper arms keep
+    their world orientation, the pelvis stays where it is; weight 0 changes nothing."""
+    from mi_msdi.optimise.footlock import upright_torso
+
+    n = 3
+    pose = torch.zeros(n, 63, dtype=torch.float64)
+    pose[:, 2 * 3] = pose[:, 5 * 3] = pose[:, 8 * 3] = 0.35  # spine1-3 bent forward (about +X)
+    root = np.array([[0.7, 0.0, 0.0], [0.7, 0.0, 0.0], [0.7, 0.0, 0.0]])
+    X = X_from_axis_angle(np.array([[0.0, 1.0, 0.0]] * n), root, pose.numpy()).float()
+    # turn the whole body to face 30 degrees left, bent as it is
+    from mi_msdi.body.rotations import matrix_to_6d, rotation_6d_to_matrix, rotation_about_y
+
+    turn = rotation_about_y(torch.full((n,), 0.5))
+    X[:, 3:9] = matrix_to_6d(turn @ rotation_6d_to_matrix(X[:, 3:9]))
+    w = torch.tensor([0.0, 0.5, 1.0])
+    Y = upright_torso(X, w)
+    torch.testing.assert_close(Y[0], X[0], atol=1e-5, rtol=0)
+    R, R2 = world_rotations(X), world_rotations(Y)
+    J, J2 = joint_positions(X, mannequin), joint_positions(Y, mannequin)
+    torch.testing.assert_close(J2[:, 0], J[:, 0], atol=1e-5, rtol=0)  # the pelvis stays
+    assert abs(float(R2[2, 0][1, 1]) - 1.0) < 1e-5  # the pelvis's up axis vertical
+    fwd = R2[2, 0][:, 2]
+    assert abs(math.atan2(float(fwd[0]), float(fwd[2])) - 0.5) < 1e-4  # facing kept
+    head = J2[2, 15] - J2[2, 0]
+    assert float(head[[0, 2]].norm()) < 0.02 and float(head[1]) > 0.4  # the head straight above the pelvis
+    assert float((J[2, 15] - J[2, 0])[[0, 2]].norm()) > 0.3  # it was far forward
+    torch.testing.assert_close(R2[:, [16, 17]], R[:, [16, 17]], atol=1e-5, rtol=0)  # the arms hang as they hung
+    assert 0.1 < float((J2[1, 15] - J2[1, 0])[[0, 2]].norm()) < float((J[1, 15] - J[1, 0])[[0, 2]].norm())  # half-way

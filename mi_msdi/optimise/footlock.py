@@ -246,6 +246,36 @@ def seated_legs(X: torch.Tensor, body, weight: torch.Tensor, heading: torch.Tens
     return join_X(t, o6, matrix_to_6d(local))
 
 
+SPINE = (3, 6, 9, 12, 15)  # spine1-3, neck, head
+ARMS = (16, 17)  # left and right shoulder (upper arm) joints
+
+
+@torch.no_grad()
+def upright_torso(X: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """X (N,135) with the pelvis and the spine turned toward upright by ``weight`` (N,) in [0,1]:
+    the pelvis toward its own facing without pitch or roll, the spine joints (``SPINE``) toward
+    the rest pose's straight back; the legs keep their joint angles, the upper arms their world
+    orientation (arms that hung from a bent-over body hang from the upright one; with their joint
+    angles kept they stuck out forward). How a body that landed bent over stands up (the pelvis
+    stays where it is: the root turns about it)."""
+    t, o6, p6 = split_X(X)
+    R0 = rotation_6d_to_matrix(o6)
+    fwd = R0[:, :, 2]  # the pelvis's +Z (its facing) in the world
+    level = rotation_about_y(torch.atan2(fwd[:, 0], fwd[:, 2])).to(X.dtype)
+    w = weight.to(X.dtype)[:, None]
+    before = world_rotations(X)
+    local = rotation_6d_to_matrix(p6).clone()
+    eye = torch.eye(3, dtype=X.dtype).expand(len(X), 3, 3)
+    for j in SPINE:
+        local[:, j - 1] = _blend(eye, local[:, j - 1], w)
+    Y = join_X(t, matrix_to_6d(_blend(level, R0, w)), matrix_to_6d(local))
+    after = world_rotations(Y)
+    for shoulder in ARMS:
+        collar = PARENTS22[shoulder]
+        local[:, shoulder - 1] = after[:, collar].transpose(-1, -2) @ before[:, shoulder]
+    return join_X(t, matrix_to_6d(_blend(level, R0, w)), matrix_to_6d(local))
+
+
 def shortfall(J: torch.Tensor, leg: tuple[int, int, int], T: torch.Tensor) -> torch.Tensor:
     """How far (N,) the leg's hip must go down for its ankle to reach T (N,3) with the leg (thigh
     + shin, from joints J (N,22,3)) at 99.5 % of its length; 0 where it reaches already."""

@@ -235,11 +235,13 @@ def stand_on_support(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects
     frames the planned pelvis is at its final height (ramped in over 4 frames,
     :func:`mi_msdi.optimise.footlock.standing_legs`); other plans are returned unchanged. After a
     jump both feet land at once: they reach down over the 3 frames before the landing and are
-    planted under where the hips are in the last frame (in the suite's jump the pelvis still
+    planted under where the hips are in the last frame, while the body stands up from the landing
+    over half a second (:func:`mi_msdi.optimise.footlock.upright_torso`; the prior's jumps end
+    bent forward at the waist) (in the suite's jump the pelvis still
     travels ~12 cm after the landing, and feet kept under the hips slid with it: no planted frame
     there). After a step the body may walk on across the top (0.57 m on the suite's platform):
     there the feet go under the hips and the footstep plan places them."""
-    from ..optimise.footlock import standing_legs
+    from ..optimise.footlock import standing_legs, upright_torso
 
     name = next((c.object for c in traj.plan.contacts if c.kind == "feet_on_top"), None)
     obj = next((o for o in objects if o.name == name), None)
@@ -253,7 +255,9 @@ def stand_on_support(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects
     w = np.clip((np.arange(len(X)) - k0 + 1 + (3 if jump else 0)) / 4.0, 0.0, 1.0)
     h = torch.full((len(X),), obj.support_height(), dtype=X.dtype)
     place = None
-    if jump:
+    if jump:  # standing up from the landing over half a second, the feet where the hips come to rest
+        up = np.clip((np.arange(len(X)) - k0) / (0.5 * FPS), 0.0, 1.0)
+        X = upright_torso(X, torch.as_tensor(up, dtype=X.dtype))
         with torch.no_grad():
             place = joint_positions(X[-1:], body)[0, [1, 2]][:, [0, 2]]  # (2,2) the hips' x, z at the end
     return standing_legs(X, body, torch.as_tensor(w, dtype=X.dtype), h, place=place)
