@@ -53,6 +53,10 @@ class LogProgress:
             self._write()
             self._next = self._tenth_after(self.n)
 
+    def refresh(self) -> None:
+        """After a change of ``total`` (as tqdm's ``refresh``): the next line at the next tenth."""
+        self._next = self._tenth_after(self.n)
+
     def set_postfix(self, values: dict | None = None, **kw) -> None:
         self.postfix = " ".join(f"{k}={v}" for k, v in {**(values or {}), **kw}.items())
 

@@ -1,5 +1,6 @@
 import math
 import os
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -541,3 +542,39 @@ def test_a_walk_that_keeps_changing_direction_is_captioned_as_wandering_not_as_w
     straight = X_from_axis_angle(np.stack([np.zeros(N), np.full(N, mannequin.floor_offset()), np.arange(N) / 20.0], 1),
                                  np.zeros((N, 3)), np.zeros((N, 63)))
     assert describe(straight, mannequin, stand, wander=True)[0] == "a person walks forward"
+
+
+def test_a_time_budget_cuts_the_steps_to_what_fits_and_a_resume_keeps_the_cut(tiny_prior, tmp_path):
+    """fit_budget's arithmetic; a run whose warm-up shows it cannot finish in --minutes is cut
+    there (logged, the checkpoint's steps say so) and resumes with the cut; --minutes 0 runs all."""
+    from mi_msdi.prior.prior import fit_budget
+
+    cfg = TrainConfig(steps=10000, warmup=200, minutes=55)
+    assert fit_budget(cfg, 200, 80.0).steps == 8250  # 0.4 s a step: 3300 s / 0.4
+    assert fit_budget(cfg, 200, 40.0).steps == 10000  # 0.2 s a step: all fit
+    assert fit_budget(replace(cfg, minutes=0), 200, 800.0).steps == 10000
+    assert fit_budget(cfg, 200, 1e6).steps == 201  # never below the warm-up
+    _, _, corpus, enc = tiny_prior
+    mcfg = MDMConfig(nfeats=FDIM, latent_dim=32, ff_size=64, num_layers=1, num_heads=2, text_dim=8)
+    lines = []
+    tc = TrainConfig(steps=40, batch=2, min_len=8, warmup=3, minutes=1e-6, log_every=1)
+    cut = train_prior(corpus, str(tmp_path / "cut.pt"), mcfg, tc, text_encoder=enc, progress=False, log=lines.append)
+    assert cut.info["steps"] == 4 and len(cut.info["history"]) == 4
+    assert any("4 of 40 steps fit in --minutes 1e-06" in m for m in lines)
+
+    class Stop(Exception):
+        pass
+
+    def stop_at_step_4(msg):
+        if "step 4/" in msg:
+            raise Stop
+
+    with pytest.raises(Stop):  # killed after the step-3 checkpoint, which carries the cut
+        train_prior(corpus, str(tmp_path / "b.pt"), mcfg, tc, text_encoder=enc, progress=False, log=stop_at_step_4,
+                    checkpoint_every=3)
+    resumed = train_prior(corpus, str(tmp_path / "b.pt"), mcfg, tc, text_encoder=enc, progress=False,
+                          log=lambda *a: None, checkpoint_every=3)
+    assert resumed.info["steps"] == 4  # not the 40 asked: the resumed run is past the warm-up that measured the pace
+    full = train_prior(corpus, str(tmp_path / "full.pt"), mcfg, replace(tc, steps=6, minutes=0), text_encoder=enc,
+                       progress=False, log=lambda *a: None)
+    assert full.info["steps"] == 6

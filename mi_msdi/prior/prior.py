@@ -16,7 +16,7 @@ import io
 import math
 import os
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Literal
 from importlib.resources import files
 
@@ -49,7 +49,7 @@ def default_checkpoint() -> str:
 
 @dataclass
 class TrainConfig:
-    steps: int = 10000  # ~52 min on the 2 CPU cores with bf16 matmuls (batch 32, mostly 40..100 frames)
+    steps: int = 10000  # 52-62 min on the 2 CPU cores with bf16 matmuls (batch 32, mostly 40..100 frames), cut by ``minutes``
     batch: int = 32  # windows per step
     lr: float = 4e-4  # AdamW learning rate (peak; cosine to 10 % after the warm-up)
     weight_decay: float = 0.0  # AdamW weight decay
@@ -73,6 +73,7 @@ class TrainConfig:
     loss_gamma: float = 5.0  # x̂0-MSE weight min(SNR_t + 1, γ): 1 = MDM (uniform in t), inf = v-loss (EDM), 5 ~ Min-SNR-5
     bf16: Literal["auto", "on", "off"] = "auto"  # matmuls in bfloat16 (torch.autocast): "auto" = where the CPU has bf16 units (AMX/AVX512-BF16), "on", "off"
     init: str | None = None  # fine-tune: start from this mi_msdi checkpoint's weights, architecture and normalisation (none: from scratch)
+    minutes: float = 55.0  # time budget: at the end of the warm-up the run measures its pace and cuts ``steps`` to what fits (0: none)
 
     def __post_init__(self):
         positive = ("steps", "batch", "min_len", "short_len", "log_every", "lr", "grad_clip")
@@ -80,7 +81,7 @@ class TrainConfig:
         bad = ([f"{k} = {getattr(self, k)}: expected > 0" for k in positive if not getattr(self, k) > 0] +
                [f"{k} = {getattr(self, k)}: expected a share in [0, 1]" for k in share if not 0 <= getattr(self, k) <= 1] +
                [f"{k} = {getattr(self, k)}: expected >= 0" for k in ("warmup", "weight_decay", "balance",
-                                                                     "lambda_pos", "lambda_vel", "lambda_fc")
+                                                                     "lambda_pos", "lambda_vel", "lambda_fc", "minutes")
                 if not getattr(self, k) >= 0])
         if self.prediction not in ("x0", "skip"):
             bad.append(f"prediction = {self.prediction!r}: expected x0 or skip")
@@ -516,6 +517,18 @@ def use_bf16(setting: str) -> bool:
     return setting == "on"
 
 
+def fit_budget(cfg: TrainConfig, done: int, seconds: float) -> TrainConfig:
+    """``cfg`` with ``steps`` cut to what fits in ``cfg.minutes`` at the pace of the first ``done``
+    steps (``seconds``), never below the warm-up; unchanged without a budget or when all fit. The
+    cut makes a run depend on the machine's speed: ``--steps N --minutes 0`` repeats it exactly
+    (the shipped recipe's 10,000 steps took 52 min on one day and 84 on another, when the host
+    stole the CPU)."""
+    if not cfg.minutes or done <= 0:
+        return cfg
+    fit = int(cfg.minutes * 60 / (seconds / done))
+    return cfg if fit >= cfg.steps else replace(cfg, steps=max(cfg.warmup + 1, done + 1, fit))
+
+
 def _lr_at(step: int, cfg: TrainConfig) -> float:
     if step < cfg.warmup:
         return cfg.lr * (step + 1) / cfg.warmup
@@ -607,6 +620,8 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
         gen.set_state(st["gen"])
         torch.set_rng_state(st["torch_rng"])
         start, history = st["step"], st["history"]
+        cfg = replace(cfg, steps=st.get("steps", cfg.steps))  # as cut by the time budget
+        guide_step = round(cfg.guide_at * cfg.steps) if cfg.guide_at > 0 else -1
         if st.get("guide") is not None:
             guide = copy.deepcopy(ema)
             guide.load_state_dict(st["guide"])
@@ -620,6 +635,8 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
     freq = {t: first.count(t) for t in set(first)}
     weights = torch.tensor([freq[t] ** -cfg.balance for t in first], dtype=torch.float64)
     for step in range(start, cfg.steps):
+        if step >= cfg.steps:  # cut by the time budget
+            break
         short = bool(torch.rand(1, generator=gen) < cfg.short_share)
         hi = min(cfg.short_len, max_len) if short else max_len
         L = int(torch.randint(cfg.min_len, hi + 1, (1,), generator=gen))
@@ -658,6 +675,15 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
         with torch.no_grad():
             for pe, pm in zip(ema.parameters(), model.parameters()):
                 pe.mul_(decay).add_(pm.detach(), alpha=1 - decay)
+        if step + 1 == cfg.warmup and start < cfg.warmup:  # the pace is known: fit the run into the budget
+            cut = fit_budget(cfg, step + 1 - start, time.time() - t0)
+            if cut.steps != cfg.steps:
+                log(f"train-prior: {(time.time() - t0) / (step + 1 - start):.3f} s a step: {cut.steps} of {cfg.steps} "
+                    f"steps fit in --minutes {cfg.minutes:g} (--steps {cut.steps} --minutes 0 repeats this run)")
+                cfg = cut
+                guide_step = round(cfg.guide_at * cfg.steps) if cfg.guide_at > 0 else -1
+                bar.total = cfg.steps
+                bar.refresh()
         if step + 1 == guide_step:
             guide = copy.deepcopy(ema)  # the same network, less trained: autoguidance's "bad" version
         terms = {"loss": loss.item(), "mse": mse.item(), **{k: v.item() for k, v in geo.items()}}
@@ -671,7 +697,7 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
         if checkpoint_every and (step + 1) % checkpoint_every == 0 and step + 1 < cfg.steps:
             buf = io.BytesIO()
             torch.save({"model": model.state_dict(), "ema": ema.state_dict(), "opt": opt.state_dict(),
-                        "gen": gen.get_state(), "torch_rng": torch.get_rng_state(), "step": step + 1,
+                        "gen": gen.get_state(), "torch_rng": torch.get_rng_state(), "step": step + 1, "steps": cfg.steps,
                         "history": history, "guide": guide.state_dict() if guide is not None else None}, buf)
             from ..io import atomic_write_bytes
 
