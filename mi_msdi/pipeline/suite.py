@@ -36,8 +36,8 @@ METRICS = ["planted", "steps_per_s", "skating_omnicontrol", "foot_skating", "hea
            "pose_variation", "trajectory_error", "seconds"]
 CONTACT = ["feet_above_support", "pelvis_above_seat", "seat_gap"]  # only for the prompts with such a contact
 # MSDI against prior-only, per prompt: which way is better, and within what the two count the same
-# (the metric's own resolution: a penetration of 0.3 mm against 0 is no difference a viewer sees,
-# nor one the 20,000 object surface points of body_penetration resolve)
+# (a penetration of 0.3 mm against none is no difference a viewer sees, nor one the Gaussians-only
+# objects' 20,000 surface points in metrics.evaluate.object_depth resolve)
 COMPARE = {"skating_omnicontrol": ("lower", 0.005), "planted": ("higher", 0.005), "object_penetration_max": ("lower", 0.001)}
 
 

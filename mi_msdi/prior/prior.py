@@ -529,6 +529,11 @@ def fit_budget(cfg: TrainConfig, done: int, seconds: float) -> TrainConfig:
     return cfg if fit >= cfg.steps else replace(cfg, steps=max(cfg.warmup + 1, done + 1, fit))
 
 
+def _guide_step(cfg: TrainConfig) -> int:
+    """The step after which the EMA is kept as autoguidance's weaker network (-1: none)."""
+    return round(cfg.guide_at * cfg.steps) if cfg.guide_at > 0 else -1
+
+
 def _lr_at(step: int, cfg: TrainConfig) -> float:
     if step < cfg.warmup:
         return cfg.lr * (step + 1) / cfg.warmup
@@ -610,7 +615,7 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     gen = torch.Generator().manual_seed(cfg.seed)
     start, history, guide = 0, [], None
-    guide_step = round(cfg.guide_at * cfg.steps) if cfg.guide_at > 0 else -1
+    guide_step = _guide_step(cfg)
     resume = out + ".resume"
     if os.path.isfile(resume):
         st = torch.load(resume, map_location="cpu", weights_only=False)
@@ -621,7 +626,7 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
         torch.set_rng_state(st["torch_rng"])
         start, history = st["step"], st["history"]
         cfg = replace(cfg, steps=st.get("steps", cfg.steps))  # as cut by the time budget
-        guide_step = round(cfg.guide_at * cfg.steps) if cfg.guide_at > 0 else -1
+        guide_step = _guide_step(cfg)
         if st.get("guide") is not None:
             guide = copy.deepcopy(ema)
             guide.load_state_dict(st["guide"])
@@ -681,7 +686,7 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
                 log(f"train-prior: {(time.time() - t0) / (step + 1 - start):.3f} s a step: {cut.steps} of {cfg.steps} "
                     f"steps fit in --minutes {cfg.minutes:g} (--steps {cut.steps} --minutes 0 repeats this run)")
                 cfg = cut
-                guide_step = round(cfg.guide_at * cfg.steps) if cfg.guide_at > 0 else -1
+                guide_step = _guide_step(cfg)
                 bar.total = cfg.steps
                 bar.refresh()
         if step + 1 == guide_step:
