@@ -311,7 +311,8 @@ def lock_feet(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects, conta
                              stance=torch.as_tensor(feet.stance))
         # and where it lets a foot go (a running swing, a jump's flight), no sole into the surface
         free = torch.as_tensor(feet.weight) < 1e-6
-        Y = foot_lock(Y, body, torch.zeros_like(ankles), ground=ground, only=free)
+        if bool(free.any()):  # a walk the plan holds throughout skips the vertex pass
+            Y = foot_lock(Y, body, torch.zeros_like(ankles), ground=ground, only=free)
     return Y, {"before": before, "after": gait_figures(Y, body), "contact_frames": ankles.sum(0).tolist(),
                "planned_steps": 0 if feet is None else len(feet.steps)}
 
