@@ -4,14 +4,16 @@ Same process, same scene, after warm-up, interleaved, best of N runs; forward an
 for 10k / 50k / 200k Gaussians. Prints, per case, the time of each, the ratio
 (volprim time / ours: > 1 means ours is faster) and the PSNR between the two images.
 
-Two configurations of ours are timed: ``compat`` (``volprim_compatible``, skip_rehits=false, on
-Mitsuba's plain layout: volprim's image exactly) and ``exact`` (the default: candidate ellipsoids and
-exact Gaussians, ``mi_msdi/plugins/common.py``; its image differs from volprim's by design — volprim's is
+Three configurations of ours are timed: ``compat`` (``volprim_compatible``, skip_rehits=false, on
+Mitsuba's plain layout: volprim's image exactly), ``exact`` (the default: candidate ellipsoids and
+exact Gaussians, ``mi_msdi/plugins/common.py``, camera rays through tile lists,
+``mi_msdi/plugins/tiles.py``) and ``exact walk`` (the same with ``camera_rays="walk"``: a BVH
+traversal per composited Gaussian). The exact image differs from volprim's by design — volprim's is
 35–40 dB from exact geometry — so its PSNR column is against volprim only for orientation; the
-accuracy against the exact reference is in ``tests/test_exact_gaussians.py``).
+accuracy against the exact reference is in ``tests/test_exact_gaussians.py`` and ``tests/test_tiles.py``.
 
     python bench/render.py [--sizes 10000 50000 200000] [--spp 1 4] [--repeats 3] [--markdown]
-                           [--bounds ASPECT FLOOR ...]
+                           [--bounds ASPECT FLOOR ...] [--tiles TILE K ...]
 """
 
 from __future__ import annotations
@@ -113,18 +115,24 @@ def main() -> None:
     ap.add_argument("--bounds", type=float, nargs=2, action="append", default=[], metavar=("ASPECT", "FLOOR"),
                     help="also time the exact path with candidates of these bounds (repeatable; shipped: "
                          f"{convert.ASPECT:g} {convert.FLOOR:g})")
+    ap.add_argument("--tiles", type=int, nargs=2, action="append", default=[], metavar=("TILE", "K"),
+                    help="also time the tiled camera rays with this tile size (pixels) and k-buffer (repeatable; "
+                         "defaults: 8 8)")
     args = ap.parse_args()
 
     ref = mi.load_dict({"type": "volprim_rf_basic", "srgb_primitives": False})
     ours = {"compat": mi.load_dict({"type": "gaussian_rf", "srgb_primitives": False, "skip_rehits": False,
                                      "volprim_compatible": True}),
-            "exact": mi.load_dict({"type": "gaussian_rf", "srgb_primitives": False})}
+            "exact": mi.load_dict({"type": "gaussian_rf", "srgb_primitives": False}),
+            "exact walk": mi.load_dict({"type": "gaussian_rf", "srgb_primitives": False, "camera_rays": "walk"}),
+            **{f"exact tiles {t}/{k}": mi.load_dict({"type": "gaussian_rf", "srgb_primitives": False,
+                                                    "tile_size": t, "k_buffer": k}) for t, k in args.tiles}}
     variants = {f"exact {a:g}/{f:g}": (a, f) for a, f in args.bounds}
     ours.update({k: ours["exact"] for k in variants})
     rows = []
     for n in args.sizes:
         plain, exact = scene_for(n, args.res), scene_for(n, args.res, exact=True)
-        scenes = {"volprim": plain, "compat": plain, "exact": exact,
+        scenes = {"volprim": plain, "compat": plain, **{k: exact for k in ours if k.startswith("exact")},
                   **{k: scene_for(n, args.res, True, b) for k, b in variants.items()}}
         keys = {"volprim": ["g.data", "g.opacities", "g.sh_coeffs"], "compat": ["g.data", "g.opacities", "g.sh_coeffs"],
                 **{k: ["g.gaussians", "g.opacities", "g.sh_coeffs"] for k in scenes if k.startswith("exact")}}
@@ -138,7 +146,7 @@ def main() -> None:
                 r = dict(n=n, spp=spp, config=name, fwd=fwd[name], fwd_ref=fwd["volprim"], fb=fb[name],
                          fb_ref=fb["volprim"], psnr=psnr(imgs[name], imgs["volprim"]))
                 rows.append(r)
-                print(f"N={n:>7} spp={spp} {name:>7}: forward {r['fwd']:.3f}s vs {r['fwd_ref']:.3f}s "
+                print(f"N={n:>7} spp={spp} {name:>12}: forward {r['fwd']:.3f}s vs {r['fwd_ref']:.3f}s "
                       f"(x{r['fwd_ref'] / r['fwd']:.2f}), fwd+bwd {r['fb']:.3f}s vs {r['fb_ref']:.3f}s "
                       f"(x{r['fb_ref'] / r['fb']:.2f}), PSNR {r['psnr']:.1f} dB", flush=True)
     if args.markdown:

@@ -108,6 +108,15 @@ def shape_extent(shape) -> float:
     return float(e) if e is not None else 3.0
 
 
+def candidate_ellipsoids(shape):
+    """The BVH's ellipsoids of an ellipsoids shape as numpy arrays: centres (N,3), semi-axes
+    (N,3) (the ``data`` scale times the shape's ``extent``) and rotations xyzw (N,4)."""
+    import numpy as np
+
+    data = np.array(dr.detach(_param(shape, "data")), np.float64).reshape(-1, 10)
+    return data[:, :3], data[:, 3:6] * shape_extent(shape), data[:, 6:10]
+
+
 def gaussian_at(shape, si, active):
     """Centre, σ, rotation matrix, opacity and kernel extent of the hit primitives: from the
     ``gaussians`` attribute when the shape has it, else from the shape's own ellipsoid data with
