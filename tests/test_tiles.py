@@ -25,51 +25,74 @@ def random_ellipsoids(n, seed=0, dist=(1.0, 4.0), size=(0.005, 0.4)):
     return center, axes, q / np.linalg.norm(q, axis=1, keepdims=True)
 
 
-def test_quaternions_are_mitsubas():
-    _, _, q = random_ellipsoids(20)
-    ours = tiles.quat_xyzw_to_matrix(q)
-    m = dr.quat_to_matrix(mi.Matrix3f, mi.Quaternion4f(*(mi.Float(q[:, i]) for i in range(4))))
-    theirs = np.array(m).transpose(2, 0, 1)  # (3,3,20) -> (20,3,3)
-    assert np.abs(ours - theirs).max() < 1e-6
+def rotations(q):
+    """(N,4) xyzw -> (N,3,3), written out (the test's own, not the plugin's)."""
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    x, y, z, w = q.T
+    return np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+                     2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+                     2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], 1).reshape(-1, 3, 3)
+
+
+def geometry(center, axes, q, position=np.zeros(3), frame=np.eye(3), extent=1.0):
+    data = np.concatenate([center, axes / extent, q], 1).astype(np.float32)
+    return tiles.candidate_geometry(mi.Float(data.ravel()), extent, position, frame)
 
 
 def test_projected_bounds_are_the_exact_extremes():
-    """Points on the ellipsoids' surfaces reach the bounds and never pass them."""
+    """Points on the ellipsoids' surfaces reach the bounds and never pass them; the whitening
+    takes them to the unit sphere; the bound is below every point's distance."""
     c, a, q = random_ellipsoids(50)
-    rot = tiles.quat_xyzw_to_matrix(q)
-    lo, hi = tiles.projected_bounds(c, np.einsum("nij,nj,nkj->nik", rot, a * a, rot))
+    rot = rotations(q)
+    geo = geometry(c, a, q, extent=3.0)
     g = np.random.default_rng(1)
     s = g.normal(size=(20000, 3))
     s /= np.linalg.norm(s, axis=1, keepdims=True)
     for i in range(len(c)):
         p = c[i] + (s * a[i]) @ rot[i].T
         uv = p[:, :2] / p[:, 2:]
-        assert np.all(uv >= lo[i] - 1e-9) and np.all(uv <= hi[i] + 1e-9)
-        width = hi[i] - lo[i]
-        assert np.all(uv.min(0) - lo[i] < 0.01 * width) and np.all(hi[i] - uv.max(0) < 0.01 * width)
+        lo, hi = geo["lo"][i], geo["hi"][i]
+        assert np.all(uv >= lo - 1e-6) and np.all(uv <= hi + 1e-6)
+        assert np.all(uv.min(0) - lo < 0.01 * (hi - lo)) and np.all(hi - uv.max(0) < 0.01 * (hi - lo))
+        white = (p - geo["center"][i]) @ geo["whiten"][i].reshape(3, 3).T
+        assert np.abs(np.linalg.norm(white, axis=1) - 1).max() < 1e-4
+        assert geo["bound"][i] <= np.linalg.norm(p, axis=1).min() + 1e-6
+
+
+def test_bounds_in_a_turned_camera_frame():
+    """The same ellipsoids seen by a camera elsewhere, turned: bounds of the points' projections."""
+    c, a, q = random_ellipsoids(20, seed=4)
+    turn = rotations(np.array([[0.2, -0.4, 0.1, 0.9]]))[0]
+    position = np.array([0.5, -0.3, 1.0])
+    world = c @ turn.T + position  # the camera frame's points, placed in the world
+    rot_world = np.einsum("ij,njk->nik", turn, rotations(q))
+    # the world rotation as a quaternion (xyzw) via Mitsuba, through its matrix
+    mq = dr.matrix_to_quat(mi.Matrix3f(*(mi.Float(rot_world[:, i, j].astype(np.float32)) for i in range(3) for j in range(3))))
+    qw = np.stack([np.array(mq[k]) for k in range(4)], 1)
+    geo = geometry(world, a, qw, position, turn.T)  # frame rows: the camera's axes in the world
+    ref = geometry(c, a, q)
+    assert np.abs(geo["lo"] - ref["lo"]).max() < 1e-4 and np.abs(geo["hi"] - ref["hi"]).max() < 1e-4
 
 
 def test_ellipsoids_around_or_behind_the_camera():
     c = np.array([[0.0, 0.0, 0.05], [0.0, 0.0, -2.0], [0.3, 0.0, 1.0]])
-    cov = np.stack([np.eye(3) * 0.1 ** 2] * 3)
-    lo, hi = tiles.projected_bounds(c, cov)
-    assert np.all(lo[0] == -np.inf) and np.all(hi[0] == np.inf)  # reaches the camera plane: everywhere
-    assert np.all(lo[1] > hi[1])  # wholly behind: nowhere
-    assert np.all(np.isfinite(lo[2])) and lo[2, 0] < 0.3 < hi[2, 0]
+    geo = geometry(c, np.full((3, 3), 0.1), np.tile([0.0, 0.0, 0.0, 1.0], (3, 1)))
+    assert np.all(geo["lo"][0] == -np.inf) and np.all(geo["hi"][0] == np.inf)  # reaches the camera plane
+    assert np.all(geo["lo"][1] > geo["hi"][1])  # wholly behind: nowhere
+    assert np.all(np.isfinite(geo["lo"][2])) and geo["lo"][2, 0] < 0.3 < geo["hi"][2, 0]
 
 
 def test_each_ray_finds_every_candidate_it_enters_in_its_tile_front_to_back():
     c, a, q = random_ellipsoids(400, seed=2, size=(0.005, 0.2))
-    position, frame = np.zeros(3), np.eye(3)
     g = np.random.default_rng(3)
     d = np.stack([g.uniform(-0.5, 0.5, 3000), g.uniform(-0.5, 0.5, 3000), np.ones(3000)], 1)
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     u, v = d[:, 0] / d[:, 2], d[:, 1] / d[:, 2]
     grid = tiles.grid_for(u, v, 64, 64, 8)
-    lists = tiles.bin_candidates(c, a, q, position, frame, grid)
+    lists = tiles.bin_candidates(geometry(c, a, q), grid)
     tx = np.clip(np.floor((u - grid.u0) / grid.du), 0, grid.gx - 1).astype(int)
     ty = np.clip(np.floor((v - grid.v0) / grid.dv), 0, grid.gy - 1).astype(int)
-    rot = tiles.quat_xyzw_to_matrix(q)
+    rot = rotations(q)
     ow = np.einsum("nji,nj->ni", rot, -c) / a  # whitened origin (camera at 0)
     dw = np.einsum("nji,mj->mni", rot, d) / a[None]
     A, B = (dw * dw).sum(-1), (dw * ow[None]).sum(-1)

@@ -91,7 +91,7 @@ def step_past(ray: mi.Ray3f, si, d: mi.Vector3f, off, lam, where) -> mi.Ray3f:
     return out
 
 
-def _param(shape, name: str):
+def shape_param(shape, name: str):
     """A shape parameter by its last name (``None`` if absent); pure Python, no evaluation."""
     p = mi.traverse(shape)
     keys = [k for k in p.keys() if k.split(".")[-1] == name]
@@ -100,21 +100,12 @@ def _param(shape, name: str):
 
 def has_gaussians(shape) -> bool:
     """Whether an ellipsoids shape carries the exact ``gaussians`` attribute (mi_msdi's layout)."""
-    return _param(shape, ATTRIBUTE) is not None
+    return shape_param(shape, ATTRIBUTE) is not None
 
 
 def shape_extent(shape) -> float:
-    e = _param(shape, "extent")
+    e = shape_param(shape, "extent")
     return float(e) if e is not None else 3.0
-
-
-def candidate_ellipsoids(shape):
-    """The BVH's ellipsoids of an ellipsoids shape as numpy arrays: centres (N,3), semi-axes
-    (N,3) (the ``data`` scale times the shape's ``extent``) and rotations xyzw (N,4)."""
-    import numpy as np
-
-    data = np.array(dr.detach(_param(shape, "data")), np.float64).reshape(-1, 10)
-    return data[:, :3], data[:, 3:6] * shape_extent(shape), data[:, 6:10]
 
 
 def gaussian_at(shape, si, active):
@@ -190,7 +181,7 @@ def ray_scale(scene) -> mi.Float:
     for shape in scene.shapes():
         if not shape.is_ellipsoids():
             continue
-        data = dr.detach(_param(shape, "data"))
+        data = dr.detach(shape_param(shape, "data"))
         n = dr.width(data) // 10
         if n == 0:
             continue

@@ -7,8 +7,8 @@ import numpy as np
 
 from mi_msdi.plugins import tiles as tiling
 from mi_msdi.plugins.common import (HIT_RECORD_LIMIT, MAX_RECORD_DEPTH, PRIM_BITS, SLOT_BITS, VOLPRIM_RESTART,
-                                    candidate_ellipsoids, gaussian_alpha, gaussian_at, next_candidate, ray_scale,
-                                    restart_offset, sh_color, step_past)
+                                    gaussian_alpha, gaussian_at, next_candidate, ray_scale, restart_offset, sh_color,
+                                    shape_extent, shape_param, step_past)
 
 RBIntegrator = mi.ad.integrators.common.RBIntegrator
 mis_weight = mi.ad.integrators.common.mis_weight  # the power heuristic, 0 where it is 0/0
@@ -427,12 +427,12 @@ class GaussianRFIntegrator(RBIntegrator):
             return None
         u, v = (d @ frame[0]) / z, (d @ frame[1]) / z
         grid = tiling.grid_for(u, v, width, height, self.tile_size)
-        parts = [candidate_ellipsoids(shape) for shape in clouds]
-        lists = tiling.bin_candidates(*(np.concatenate([p[k] for p in parts]) for k in range(3)),
-                                      position, frame, grid)
+        parts = [tiling.candidate_geometry(shape_param(shape, "data"), shape_extent(shape), position, frame)
+                 for shape in clouds]
+        lists = tiling.bin_candidates({k: np.concatenate([p[k] for p in parts]) for k in parts[0]}, grid)
         if lists is None:
             return None
-        codes = np.concatenate([np.arange(len(p[0]), dtype=np.uint32) | np.uint32(slot << PRIM_BITS)
+        codes = np.concatenate([np.arange(len(p["bound"]), dtype=np.uint32) | np.uint32(slot << PRIM_BITS)
                                 for slot, p in enumerate(parts)])
         tx = np.clip(np.floor((u - grid.u0) / grid.du), 0, grid.gx - 1)
         ty = np.clip(np.floor((v - grid.v0) / grid.dv), 0, grid.gy - 1)

@@ -68,39 +68,58 @@ def camera_frame(to_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return m[:3, 3].copy(), axes / np.linalg.norm(axes, axis=1, keepdims=True)
 
 
-def quat_xyzw_to_matrix(q: np.ndarray) -> np.ndarray:
-    """(N,4) xyzw (normalised here) -> (N,3,3) rotation matrices (float64)."""
-    q = np.asarray(q, np.float64)
-    q = q / np.linalg.norm(q, axis=1, keepdims=True)
-    x, y, z, w = q.T
-    return np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-                     2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-                     2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], 1).reshape(-1, 3, 3)
+def candidate_geometry(data, extent: float, position: np.ndarray, frame: np.ndarray) -> dict[str, np.ndarray]:
+    """What binning and the per-ray walk need of a shape's candidate ellipsoids, computed in one
+    Dr.Jit kernel (float32) and returned as numpy arrays: ``data`` is the shape's Mitsuba array
+    (N·10: centre, scale, quaternion xyzw; semi-axes a = scale · ``extent``), the camera sits at
+    ``position`` (3,) with ``frame`` (3,3) (rows: its x, y, viewing axes).
 
+    - ``lo``, ``hi`` (N,2): exact image-plane bounds in (u, v) = (x/z, y/z) of the camera frame:
+      the plane x − u z = 0 touches the ellipsoid (centre c, M = A Aᵀ with A = F R diag(a)) where
+      (c_x − u c_z)² = M_xx − 2u M_xz + u² M_zz, a quadratic in u whose discriminant is expanded
+      (c_z² M_xx + c_x² M_zz − 2 c_x c_z M_xz + M_xz² − M_xx M_zz) so that float32 does not cancel
+      it; −inf/+inf where the ellipsoid reaches the camera plane (every direction in front), and
+      lo > hi where it lies wholly behind the camera;
+    - ``bound`` (N,): |c − P| − max(a), a lower bound of the distance at which a camera ray
+      enters it;
+    - ``center`` (N,3) and ``whiten`` (N,9): diag(1/a) Rᵀ row-major, for the exact entry test."""
+    import drjit as dr
+    import mitsuba as mi
 
-def projected_bounds(center: np.ndarray, cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Exact image-plane bounds of ellipsoids {x : (x − c)ᵀ M⁻¹ (x − c) ≤ 1} seen from the origin
-    along +z: center (N,3), cov = M (N,3,3), both in the camera frame. Returns lo, hi (N,2) in
-    (u, v) = (x/z, y/z); lo = −inf, hi = +inf where the ellipsoid reaches the plane z = 0
-    (it covers every direction in front), and lo > hi where it lies wholly behind the camera.
+    n = dr.width(data) // 10
+    idx = dr.arange(mi.UInt32, n) * 10
+    f = [dr.gather(mi.Float, dr.detach(data), idx + k) for k in range(10)]
+    c = mi.Vector3f(f[0], f[1], f[2])
+    a = dr.maximum(mi.Vector3f(f[3], f[4], f[5]) * extent, 1e-30)
+    rot = dr.quat_to_matrix(mi.Matrix3f, dr.normalize(mi.Quaternion4f(f[6], f[7], f[8], f[9])))
+    fm = mi.Matrix3f(np.asarray(frame, np.float32))
+    rel = c - mi.Vector3f(*(float(x) for x in position))
+    cam = fm @ rel
+    fr = fm @ rot
+    axes = [[fr[i][j] * a[j] for j in range(3)] for i in range(3)]  # F R diag(a)
 
-    The plane through the origin x − u z = 0 touches the ellipsoid where the support function
-    equals the centre's offset: (c_x − u c_z)² = M_xx − 2u M_xz + u² M_zz, a quadratic in u."""
-    cz, mzz = center[:, 2], cov[:, 2, 2]
-    a = cz * cz - mzz
-    lo, hi = np.full((len(center), 2), -np.inf), np.full((len(center), 2), np.inf)
-    ok = a > 0
+    def m(i, k):
+        return axes[i][0] * axes[k][0] + axes[i][1] * axes[k][1] + axes[i][2] * axes[k][2]
+
+    cz, mzz = cam[2], m(2, 2)
+    az = cz * cz - mzz
+    reaches = az <= 0
+    behind = cz + dr.safe_sqrt(mzz) <= 0
+    lo, hi = [], []
     for k in (0, 1):
-        ck, mkk, mkz = center[:, k], cov[:, k, k], cov[:, k, 2]
+        ck, mkk, mkz = cam[k], m(k, k), m(k, 2)
         b = ck * cz - mkz
-        c = ck * ck - mkk
-        root = np.sqrt(np.maximum(b * b - a * c, 0.0))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            u1, u2 = (b - root) / a, (b + root) / a
-        lo[ok, k], hi[ok, k] = u1[ok], u2[ok]
-    behind = cz + np.sqrt(np.maximum(mzz, 0.0)) <= 0
-    lo[behind], hi[behind] = np.inf, -np.inf
-    return lo, hi
+        disc = cz * cz * mkk + ck * ck * mzz - 2.0 * ck * cz * mkz + mkz * mkz - mkk * mzz
+        root = dr.safe_sqrt(disc)
+        lo.append(dr.select(behind, dr.inf, dr.select(reaches, -dr.inf, (b - root) / az)))
+        hi.append(dr.select(behind, -dr.inf, dr.select(reaches, dr.inf, (b + root) / az)))
+    bound = dr.norm(rel) - dr.max(a)
+    whiten = [rot[k][r] / a[r] for r in range(3) for k in range(3)]  # row r of diag(1/a) Rᵀ
+    out = [*lo, *hi, bound, c[0], c[1], c[2], *whiten]
+    dr.eval(out)
+    arr = [np.array(x, np.float32) for x in out]
+    return {"lo": np.stack(arr[0:2], 1), "hi": np.stack(arr[2:4], 1), "bound": arr[4],
+            "center": np.stack(arr[5:8], 1), "whiten": np.stack(arr[8:17], 1)}
 
 
 def grid_for(u: np.ndarray, v: np.ndarray, width: int, height: int, tile: int) -> Grid:
@@ -111,45 +130,36 @@ def grid_for(u: np.ndarray, v: np.ndarray, width: int, height: int, tile: int) -
     return Grid(u0, v0, du, dv, gx, gy)
 
 
-def bin_candidates(center: np.ndarray, semi_axes: np.ndarray, quat_xyzw: np.ndarray, position: np.ndarray,
-                   frame: np.ndarray, grid: Grid) -> TileLists | None:
-    """Bin candidate ellipsoids (centre (N,3), semi-axes (N,3), rotation xyzw (N,4), world
-    space) into the tiles of ``grid`` for a camera at ``position`` (3,) with ``frame`` (3,3);
-    None where the lists would exceed ``ENTRY_LIMIT`` entries (the caller walks the BVH)."""
-    c = np.asarray(center, np.float64)
-    a = np.maximum(np.asarray(semi_axes, np.float64), 1e-30)
-    rot = quat_xyzw_to_matrix(quat_xyzw)
-    rel = c - position
-    cov = np.einsum("nij,nj,nkj->nik", rot, a * a, rot)  # R diag(a²) Rᵀ
-    lo, hi = projected_bounds(rel @ frame.T, frame @ cov @ frame.T)
-    pad = PAD * (hi - lo) + 1e-6
-    lo, hi = lo - pad, hi + pad
-    g = grid
+def bin_candidates(geometry: dict[str, np.ndarray], grid: Grid) -> TileLists | None:
+    """Bin candidates (:func:`candidate_geometry`, possibly of several shapes concatenated) into
+    the tiles of ``grid``; None where the lists would exceed ``ENTRY_LIMIT`` entries (the caller
+    walks the BVH). The candidates are put in order of their bound first and the entries then
+    sorted by tile only, stably (a radix sort of 16-bit keys where the tiles fit)."""
+    lo, hi = geometry["lo"].astype(np.float64), geometry["hi"].astype(np.float64)
     with np.errstate(invalid="ignore"):
+        pad = np.nan_to_num(PAD * (hi - lo), posinf=0.0) + 1e-6
+        lo, hi = lo - pad, hi + pad
+        g = grid
         x0 = np.floor((lo[:, 0] - g.u0) / g.du)
         x1 = np.floor((hi[:, 0] - g.u0) / g.du)
         y0 = np.floor((lo[:, 1] - g.v0) / g.dv)
         y1 = np.floor((hi[:, 1] - g.v0) / g.dv)
     seen = (x1 >= 0) & (x0 <= g.gx - 1) & (y1 >= 0) & (y0 <= g.gy - 1) & (lo[:, 0] <= hi[:, 0])
-    x0, x1 = np.clip(x0, 0, g.gx - 1), np.clip(x1, 0, g.gx - 1)
-    y0, y1 = np.clip(y0, 0, g.gy - 1), np.clip(y1, 0, g.gy - 1)
-    ids = np.nonzero(seen)[0]
-    x0, x1, y0, y1 = (v[ids].astype(np.int64) for v in (x0, x1, y0, y1))
+    by_bound = np.argsort(geometry["bound"])
+    ids = by_bound[seen[by_bound]]  # (S,) the seen candidates, nearest bound first
+    x0, x1 = (np.clip(v[ids], 0, g.gx - 1).astype(np.int32) for v in (x0, x1))
+    y0, y1 = (np.clip(v[ids], 0, g.gy - 1).astype(np.int32) for v in (y0, y1))
     wx = x1 - x0 + 1
     counts = wx * (y1 - y0 + 1)
-    total = int(counts.sum())
+    total = int(counts.sum(dtype=np.int64))
     if total > ENTRY_LIMIT:
         return None
-    bound = np.linalg.norm(rel, axis=1) - a.max(1)
-    rank = np.empty(len(c), np.int64)
-    rank[np.argsort(bound, kind="stable")] = np.arange(len(c))
-    owner = np.repeat(np.arange(len(ids)), counts)  # (E,) which seen candidate
-    k = np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)  # index within its rectangle
-    tile = (y0[owner] + k // wx[owner]) * g.gx + x0[owner] + k % wx[owner]
-    cand = ids[owner]
-    order = np.argsort(tile * len(c) + rank[cand], kind="stable")
+    owner = np.repeat(np.arange(len(ids), dtype=np.int32), counts)  # (E,) which seen candidate
+    k = np.arange(total, dtype=np.int32) - np.repeat((np.cumsum(counts) - counts).astype(np.int32), counts)
+    w = wx[owner]
+    tile = (y0[owner] + k // w) * g.gx + x0[owner] + k % w
+    order = np.argsort(tile.astype(np.uint16 if g.count <= 1 << 16 else np.uint32), kind="stable")
     start = np.zeros(g.count + 1, np.int64)
     np.cumsum(np.bincount(tile, minlength=g.count), out=start[1:])
-    whiten = (rot.transpose(0, 2, 1) / a[:, :, None]).reshape(-1, 9)  # diag(1/a) Rᵀ
-    return TileLists(grid, cand[order].astype(np.uint32), start.astype(np.uint32), bound.astype(np.float32),
-                     c.astype(np.float32), whiten.astype(np.float32))
+    return TileLists(grid, ids[owner[order]].astype(np.uint32), start.astype(np.uint32), geometry["bound"],
+                     geometry["center"], geometry["whiten"])
