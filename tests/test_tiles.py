@@ -180,12 +180,12 @@ def test_a_small_k_buffer_breaks_the_entry_order():
     sensor = sensor_dict(origin=(0.1, 1.1, -3.0), target=(0.0, 1.0, 0.0), res=32, spp=1, fov=12)
     scene = mi.load_dict({"type": "scene", "g": ellipsoids_dict(as_cloud(arrays)), "sensor": sensor})
     scores = {}
-    for k in (1, 8):
+    for k in (1, 32):
         integ = mi.load_dict({"type": "gaussian_rf", "max_depth": -1, "k_buffer": k})
         img = np.array(mi.render(scene, integrator=integ, seed=0)).reshape(-1, 3)
         o, d, pixel = camera_rays(integ, scene, seed=0)
         scores[k] = psnr(img, pixel_mean(composite(o, d, *arrays), pixel, len(img)), 1.0)
-    assert scores[8] >= 50 and scores[1] < 45, scores
+    assert scores[32] >= 50 and scores[1] < 45, scores
 
 
 def test_camera_rays_option_is_checked():

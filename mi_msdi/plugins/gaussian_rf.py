@@ -86,7 +86,9 @@ class GaussianRFIntegrator(RBIntegrator):
      * - k_buffer
        - |int|
        - Entered candidates a camera ray keeps pending to composite them in entry order; more
-         pending at once go nearest first. (Default: 8)
+         pending at once go nearest first. The procedural human's overlapping skin Gaussians need
+         32 to be exact (its image 6e-6 from the float64 reference; 8: 0.016, 16: 0.011); on a
+         200k cloud 32 costs 20 % over 8. (Default: 32)
 
      * - aovs
        - |bool|
@@ -161,7 +163,7 @@ class GaussianRFIntegrator(RBIntegrator):
         if self.camera_rays not in ("auto", "walk"):
             raise ValueError(f'gaussian_rf: "camera_rays" must be "auto" or "walk", not "{self.camera_rays}"')
         self.tile_size = int(props.get("tile_size", 8))
-        self.k_buffer = int(props.get("k_buffer", 8))
+        self.k_buffer = int(props.get("k_buffer", 32))
         if self.tile_size < 1 or self.k_buffer < 1:
             raise ValueError('gaussian_rf: "tile_size" and "k_buffer" must be >= 1')
         self._stash, self._stash_key, self._stashing, self._reuse, self._replay = None, None, False, False, None
@@ -576,7 +578,7 @@ class GaussianRFIntegrator(RBIntegrator):
 
         # camera rays of a pinhole camera: tile lists (tiles.py), and the surfaces found apart
         lists, si_end = None, None
-        if primal and replay is None and clouds and self._camera is not None:
+        if primal and replay is None and len(clouds) > 0 and self._camera is not None:
             lists = self._tile_lists(clouds, mi.Ray3f(o0, d0), self._camera)
 
         if lists is not None:

@@ -8,7 +8,7 @@ of hits per traversal. Camera rays of a pinhole camera all leave one point, so, 
 does, the candidates can be binned once per render: each candidate ellipsoid's exact projected
 bounding box (in u = x/z, v = y/z of the camera frame) is split into tiles of the image plane,
 and each tile keeps its candidates sorted by a lower bound of their distance from the camera
-(``s = |c − P| − longest semi-axis``). A ray walks its tile's list front to back and computes
+(``s = |c − P|`` minus its half-depth along the line of sight). A ray walks its tile's list front to back and computes
 the exact entry of each candidate; a small per-ray buffer (a k-buffer) releases the entered
 candidates in entry order once the next candidate's bound ``s`` lies beyond them, so the
 compositing order is the BVH walk's (candidate-entry order) unless more than ``k`` entered
@@ -80,8 +80,10 @@ def candidate_geometry(data, extent: float, position: np.ndarray, frame: np.ndar
       (c_z² M_xx + c_x² M_zz − 2 c_x c_z M_xz + M_xz² − M_xx M_zz) so that float32 does not cancel
       it; −inf/+inf where the ellipsoid reaches the camera plane (every direction in front), and
       lo > hi where it lies wholly behind the camera;
-    - ``bound`` (N,): |c − P| − max(a), a lower bound of the distance at which a camera ray
-      enters it;
+    - ``bound`` (N,): |c − P| − |Aᵀ u| with u = (c − P)/|c − P|, a lower bound of the distance at
+      which a camera ray enters it (every point x = c + A s, |s| ≤ 1, has |x − P| ≥ u·(x − P) ≥
+      |c − P| − |Aᵀ u|): the ellipsoid's half-depth along the line of sight, so that a thin
+      Gaussian seen face on is bounded by its thickness rather than its width;
     - ``center`` (N,3) and ``whiten`` (N,9): diag(1/a) Rᵀ row-major, for the exact entry test."""
     import drjit as dr
     import mitsuba as mi
@@ -113,7 +115,9 @@ def candidate_geometry(data, extent: float, position: np.ndarray, frame: np.ndar
         root = dr.safe_sqrt(disc)
         lo.append(dr.select(behind, dr.inf, dr.select(reaches, -dr.inf, (b - root) / az)))
         hi.append(dr.select(behind, -dr.inf, dr.select(reaches, dr.inf, (b + root) / az)))
-    bound = dr.norm(rel) - dr.max(a)
+    dist = dr.norm(rel)
+    view = rel / dr.maximum(dist, 1e-30)  # from the camera to the centre
+    bound = dist - dr.norm(mi.Vector3f(*(a[j] * sum(rot[k][j] * view[k] for k in range(3)) for j in range(3))))
     whiten = [rot[k][r] / a[r] for r in range(3) for k in range(3)]  # row r of diag(1/a) Rᵀ
     out = [*lo, *hi, bound, c[0], c[1], c[2], *whiten]
     dr.eval(out)
