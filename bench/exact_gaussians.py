@@ -1,6 +1,6 @@
 """Exact Gaussians, side by side in one process: per-ray PSNR against the float64 reference
 compositor (tests/gaussian_reference.py) for the default path and the volprim-compatible one (Mitsuba's
-own hits), flicker under 1-ULP data changes, and finite differences against AD for entries of a
+own hits) and, through a camera, for the tiled camera rays, flicker under 1-ULP data changes, and finite differences against AD for entries of a
 motion X through the procedural human at the default settings (float32 FD of our renderer, and
 float64 FD of the same pipeline on the same rays, per ray, where no jump lies within the step).
 
@@ -29,9 +29,26 @@ from mi_msdi.render.convert import ellipsoids_dict  # noqa: E402
 from test_exact_gaussians import as_cloud, make_cloud, psnr, rays_toward, trace  # noqa: E402
 
 
+def camera_image(arrays, cam: np.ndarray, res: int = 48, spp: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """``gaussian_rf``'s render through a perspective camera at ``cam`` aimed at the cloud (the
+    tiled camera rays, ``camera_rays="auto"``) and the reference on the very rays it traced, both
+    (res², 3) box-filtered pixels."""
+    from render_helpers import camera_rays, pixel_mean, sensor_dict
+
+    centre = arrays[0].mean(0)
+    fov = float(np.degrees(2.2 * np.arctan(0.25 / np.linalg.norm(centre - cam))))
+    scene = mi.load_dict({"type": "scene", "g": ellipsoids_dict(as_cloud(arrays)),
+                          "sensor": sensor_dict(origin=tuple(cam), target=tuple(centre), res=res, spp=spp, fov=fov)})
+    integ = mi.load_dict({"type": "gaussian_rf", "max_depth": -1})
+    img = np.array(mi.render(scene, integrator=integ, seed=0)).reshape(-1, 3)
+    o, d, pixel = camera_rays(integ, scene, seed=0)
+    return img, pixel_mean(composite(o, d, *arrays), pixel, len(img))
+
+
 def accuracy(rays: int) -> None:
-    print("| σ range | distance | SH degree | Gaussians | exact path (dB) | volprim-compatible (dB) |")
-    print("|---|---:|---:|---:|---:|---:|")
+    print("| σ range | distance | SH degree | Gaussians | exact path (dB) | volprim-compatible (dB) "
+          "| tiled camera rays, 48² pixels (dB) |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
     for sigma in ((0.004, 0.01), (0.004, 0.05), (0.01, 0.05)):
         for dist, degree in ((1.0, 0), (3.0, 3), (5.0, 1)):
             arrays = make_cloud(150, sigma=sigma, degree=degree, seed=int(10 * dist))
@@ -42,8 +59,9 @@ def accuracy(rays: int) -> None:
                         mi.load_dict({"type": "gaussian_rf", "max_depth": -1}), o, d)
             old = trace(mi.load_dict({"type": "scene", "g": ellipsoids_dict(as_cloud(arrays), exact=False)}),
                         mi.load_dict({"type": "gaussian_rf", "max_depth": -1, "volprim_compatible": True}), o, d)
+            img, img_ref = camera_image(arrays, cam)
             print(f"| {sigma[0] * 1000:g}–{sigma[1] * 1000:g} mm | {dist:g} m | {degree} | 150 | "
-                  f"{psnr(new, ref):.1f} | {psnr(old, ref):.1f} |", flush=True)
+                  f"{psnr(new, ref):.1f} | {psnr(old, ref):.1f} | {psnr(img, img_ref):.1f} |", flush=True)
 
 
 def flicker(rays: int) -> None:
@@ -57,6 +75,9 @@ def flicker(rays: int) -> None:
         a = trace(mi.load_dict({"type": "scene", "g": ellipsoids_dict(as_cloud(arrays), exact=exact)}), it, o, d)
         b = trace(mi.load_dict({"type": "scene", "g": ellipsoids_dict(as_cloud(bumped), exact=exact)}), it, o, d)
         print(f"| {name} | {(np.abs(a - b).max(1) > 1e-3).mean():.3%} |", flush=True)
+    a, _ = camera_image(arrays, np.array([0.0, 1.0, -3.0]), res=64, spp=1)
+    b, _ = camera_image(bumped, np.array([0.0, 1.0, -3.0]), res=64, spp=1)
+    print(f"| exact, tiled camera rays (64² pixels) | {(np.abs(a - b).max(1) > 1e-3).mean():.3%} |", flush=True)
 
 
 def human_fd(res: int = 48, spp: int = 1) -> None:
