@@ -173,6 +173,32 @@ def test_tiles_match_the_exact_reference(dist, degree):
     assert psnr(img, ref, 1.0) >= 50
 
 
+def test_tiles_match_the_exact_reference_with_a_surface_behind():
+    """An emitting wall through the back of the cloud: Gaussians behind it are not composited."""
+    arrays = make_cloud(100, degree=2, seed=5)
+    emit = np.array([0.2, 0.5, 0.8])
+    wall = {"type": "rectangle", "to_world": mi.ScalarTransform4f().translate([0, 1, 0.1]).rotate([0, 1, 0], 180).scale(3.0),
+            "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.0}},
+            "emitter": {"type": "area", "radiance": {"type": "rgb", "value": emit.tolist()}}}
+    sensor = sensor_dict(origin=(0.0, 1.0, -3.0), target=(0.0, 1.0, 0.0), res=40, spp=2, fov=10)
+    scene = mi.load_dict({"type": "scene", "g": ellipsoids_dict(as_cloud(arrays)), "wall": wall, "sensor": sensor})
+    integ = mi.load_dict({"type": "gaussian_rf", "max_depth": -1})
+    img = np.array(mi.render(scene, integrator=integ, seed=0)).reshape(-1, 3)
+    o, d, pixel = camera_rays(integ, scene, seed=0)
+    t_wall = (0.1 - o[:, 2]) / d[:, 2]
+    ref = composite(o, d, *arrays, t_surface=t_wall, surface_radiance=np.broadcast_to(emit, o.shape))
+    assert psnr(img, pixel_mean(ref, pixel, len(img)), 1.0) >= 50
+
+
+def test_too_many_entries_fall_back_to_the_walk(monkeypatch):
+    scene = clouds_scene()
+    walk = np.array(mi.render(scene, integrator=mi.load_dict({"type": "gaussian_rf", "camera_rays": "walk"})))
+    monkeypatch.setattr(tiles, "ENTRY_LIMIT", 10)
+    assert tiles.bin_candidates(geometry(*random_ellipsoids(50)), tiles.Grid(-1, -1, 0.1, 0.1, 20, 20)) is None
+    fallback = np.array(mi.render(scene, integrator=mi.load_dict({"type": "gaussian_rf"})))
+    assert np.array_equal(walk, fallback)
+
+
 def test_a_small_k_buffer_breaks_the_entry_order():
     """What the k-buffer is for: with k = 1 candidates go in list order (a lower bound of their
     entry), far from the reference on an overlapping cloud; with the default k, exact."""
