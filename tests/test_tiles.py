@@ -88,7 +88,7 @@ def test_each_ray_finds_every_candidate_it_enters_in_its_tile_front_to_back():
     d = np.stack([g.uniform(-0.5, 0.5, 3000), g.uniform(-0.5, 0.5, 3000), np.ones(3000)], 1)
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     u, v = d[:, 0] / d[:, 2], d[:, 1] / d[:, 2]
-    grid = tiles.grid_for(u, v, 64, 64, 8)
+    grid = tiles.grid_for(u.min(), u.max(), v.min(), v.max(), 64, 64, 8)
     lists = tiles.bin_candidates(geometry(c, a, q), grid)
     tx = np.clip(np.floor((u - grid.u0) / grid.du), 0, grid.gx - 1).astype(int)
     ty = np.clip(np.floor((v - grid.v0) / grid.dv), 0, grid.gy - 1).astype(int)

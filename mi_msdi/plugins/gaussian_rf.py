@@ -81,7 +81,9 @@ class GaussianRFIntegrator(RBIntegrator):
 
      * - tile_size
        - |int|
-       - Tile edge in pixels for ``camera_rays="auto"``. (Default: 8)
+       - Tile edge in pixels for ``camera_rays="auto"``; 0: the median projected diameter of the
+         candidates in the image, 1–16 px (``tiles.tile_for``: a ray then tests a few list
+         entries per candidate it enters). (Default: 0)
 
      * - k_buffer
        - |int|
@@ -162,10 +164,10 @@ class GaussianRFIntegrator(RBIntegrator):
         self.camera_rays = str(props.get("camera_rays", "auto"))
         if self.camera_rays not in ("auto", "walk"):
             raise ValueError(f'gaussian_rf: "camera_rays" must be "auto" or "walk", not "{self.camera_rays}"')
-        self.tile_size = int(props.get("tile_size", 8))
+        self.tile_size = int(props.get("tile_size", 0))
         self.k_buffer = int(props.get("k_buffer", 32))
-        if self.tile_size < 1 or self.k_buffer < 1:
-            raise ValueError('gaussian_rf: "tile_size" and "k_buffer" must be >= 1')
+        if self.tile_size < 0 or self.k_buffer < 1:
+            raise ValueError('gaussian_rf: "tile_size" must be >= 0 (0: automatic) and "k_buffer" >= 1')
         self._stash, self._stash_key, self._stashing, self._reuse, self._replay = None, None, False, False, None
         self._camera = None  # during render(): the pinhole camera whose rays may be tiled
 
@@ -423,22 +425,27 @@ class GaussianRFIntegrator(RBIntegrator):
         directions) of the pinhole ``camera`` (``tiles.bin_candidates``), as Dr.Jit arrays with
         each ray's list range; None where they do not apply (the caller walks the BVH)."""
         position, frame, (width, height) = camera
-        d = np.stack([np.array(ray.d[i], np.float64) for i in range(3)], 1)  # (R,3): evaluates the rays
-        z = d @ frame[2]
-        if len(d) == 0 or not np.all(z > 1e-6):
+        axes = [mi.Vector3f(*(float(x) for x in frame[i])) for i in range(3)]
+        z = dr.dot(ray.d, axes[2])
+        u, v = dr.dot(ray.d, axes[0]) / z, dr.dot(ray.d, axes[1]) / z
+        extents = [dr.min(z), dr.min(u), dr.max(u), dr.min(v), dr.max(v)]
+        dr.eval(u, v, *extents)
+        z_min, u0, u1, v0, v1 = (float(x[0]) for x in extents)
+        if dr.width(z) == 0 or not z_min > 1e-6:
             return None
-        u, v = (d @ frame[0]) / z, (d @ frame[1]) / z
-        grid = tiling.grid_for(u, v, width, height, self.tile_size)
         parts = [tiling.candidate_geometry(shape_param(shape, "data"), shape_extent(shape), position, frame)
                  for shape in clouds]
-        lists = tiling.bin_candidates({k: np.concatenate([p[k] for p in parts]) for k in parts[0]}, grid)
+        geometry = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+        size = self.tile_size or tiling.tile_for(geometry, (u1 - u0) / width)
+        grid = tiling.grid_for(u0, u1, v0, v1, width, height, size)
+        lists = tiling.bin_candidates(geometry, grid)
         if lists is None:
             return None
         codes = np.concatenate([np.arange(len(p["bound"]), dtype=np.uint32) | np.uint32(slot << PRIM_BITS)
                                 for slot, p in enumerate(parts)])
-        tx = np.clip(np.floor((u - grid.u0) / grid.du), 0, grid.gx - 1)
-        ty = np.clip(np.floor((v - grid.v0) / grid.dv), 0, grid.gy - 1)
-        tile = mi.UInt32((ty * grid.gx + tx).astype(np.uint32))
+        tx = mi.UInt32(dr.clip(dr.floor((u - grid.u0) / grid.du), 0, grid.gx - 1))
+        ty = mi.UInt32(dr.clip(dr.floor((v - grid.v0) / grid.dv), 0, grid.gy - 1))
+        tile = ty * grid.gx + tx
         start = mi.UInt32(lists.start)
         w = lists.whiten.reshape(-1, 3, 3)
         return {"index": mi.UInt32(lists.index), "bound": mi.Float(lists.bound), "code": mi.UInt32(codes),

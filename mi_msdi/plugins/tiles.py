@@ -126,12 +126,29 @@ def candidate_geometry(data, extent: float, position: np.ndarray, frame: np.ndar
             "center": np.stack(arr[5:8], 1), "whiten": np.stack(arr[8:17], 1)}
 
 
-def grid_for(u: np.ndarray, v: np.ndarray, width: int, height: int, tile: int) -> Grid:
-    """Tiles of about ``tile`` pixels over the image-plane extent of the rays (u, v: (R,))."""
+def grid_for(u0: float, u1: float, v0: float, v1: float, width: int, height: int, tile: int) -> Grid:
+    """Tiles of about ``tile`` pixels over the image-plane extent [u0, u1] × [v0, v1] of the rays
+    of a ``width`` × ``height`` film."""
     gx, gy = max(1, -(-width // tile)), max(1, -(-height // tile))
-    u0, u1, v0, v1 = float(u.min()), float(u.max()), float(v.min()), float(v.max())
     du, dv = max(u1 - u0, 1e-12) / gx * (1 + 1e-6), max(v1 - v0, 1e-12) / gy * (1 + 1e-6)
     return Grid(u0, v0, du, dv, gx, gy)
+
+
+TILE_PER_DIAMETER = 0.6  # tile edge over the candidates' median projected diameter
+
+
+def tile_for(geometry: dict[str, np.ndarray], pixel: float, largest: int = 16) -> int:
+    """A tile edge (pixels, 1..``largest``): ``TILE_PER_DIAMETER`` times the median projected
+    diameter of the candidates, ``pixel`` the width of a pixel in u. A ray tests every entry of
+    its tile's list, about ((tile + diameter) / diameter)² per candidate it enters, and each
+    candidate is listed in about ((diameter + tile) / tile)² tiles: 8-px tiles suit a cloud of
+    10-px Gaussians (``bench/render.py``: 4 px and 16 px slower) and cost a far human of 1-px
+    ones 81 tests per hit (slower than the BVH walk)."""
+    width = geometry["hi"][:, 0] - geometry["lo"][:, 0]
+    width = width[np.isfinite(width) & (width > 0)]
+    if len(width) == 0:
+        return largest
+    return int(np.clip(np.round(TILE_PER_DIAMETER * np.median(width) / pixel), 1, largest))
 
 
 def bin_candidates(geometry: dict[str, np.ndarray], grid: Grid) -> TileLists | None:
