@@ -14,6 +14,7 @@ accuracy against the exact reference is in ``tests/test_exact_gaussians.py`` and
 
     python bench/render.py [--sizes 10000 50000 200000] [--spp 1 4] [--repeats 3] [--markdown]
                            [--bounds ASPECT FLOOR ...] [--tiles TILE K ...]
+    python bench/render.py --scene out/demo/scene.xml [--repeats 5]
 """
 
 from __future__ import annotations
@@ -105,6 +106,20 @@ def psnr(a, b) -> float:
     return float("inf") if mse == 0 else 10 * np.log10(max(a.max(), b.max()) ** 2 / mse)
 
 
+def scene_file(path: str, repeats: int) -> None:
+    """``--scene``: the tiled camera rays against the BVH walk on a scene file (e.g. a run's
+    ``scene.xml``: meshes, the human), forward only (volprim cannot shade meshes)."""
+    scene = mi.load_file(path, aovs="false")
+    integs = {k: mi.load_dict({"type": "gaussian_rf", "camera_rays": k}) for k in ("auto", "walk")}
+    times, imgs = timed_round_robin({k: forward(i, scene, 0) for k, i in integs.items()}, repeats)
+    a, b = np.asarray(imgs["auto"]), np.asarray(imgs["walk"])
+    differ = (np.abs(a - b).max(-1) > 1e-3).mean()
+    film = scene.sensors()[0].film().crop_size()
+    print(f"{path} ({film[0]}x{film[1]}, {scene.sensors()[0].sampler().sample_count()} spp): forward tiles "
+          f"{times['auto']:.3f}s vs walk {times['walk']:.3f}s (x{times['walk'] / times['auto']:.2f}); "
+          f"pixels differing by > 1e-3: {differ:.2%}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sizes", type=int, nargs="+", default=[10000, 50000, 200000])
@@ -118,7 +133,10 @@ def main() -> None:
     ap.add_argument("--tiles", type=int, nargs=2, action="append", default=[], metavar=("TILE", "K"),
                     help="also time the tiled camera rays with this tile size (pixels) and k-buffer (repeatable; "
                          "defaults: 8 8)")
+    ap.add_argument("--scene", help="instead: time the tiled camera rays against the walk on this scene file")
     args = ap.parse_args()
+    if args.scene:
+        return scene_file(args.scene, args.repeats)
 
     ref = mi.load_dict({"type": "volprim_rf_basic", "srgb_primitives": False})
     ours = {"compat": mi.load_dict({"type": "gaussian_rf", "srgb_primitives": False, "skip_rehits": False,
