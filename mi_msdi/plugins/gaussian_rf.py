@@ -125,8 +125,9 @@ class GaussianRFIntegrator(RBIntegrator):
     The adjoint is PRB-style (radiative backpropagation, O(1) memory in the number of
     Gaussians). After a ``render()`` at the same state (``reuse_primal``) it does not walk the
     BVH: it replays the list of Gaussians each ray composited, evaluated from the camera origin
-    (``gaussian_alpha`` does not depend on where along the ray its origin lies): render plus
-    backward pass 2-3x faster than ``volprim_rf_basic``'s (``bench/RESULTS.md``). Gradients reach
+    (``gaussian_alpha`` does not depend on where along the ray its origin lies); with the tiled
+    camera rays, render plus backward pass is 3.7-5.4x faster than ``volprim_rf_basic``'s and the
+    render alone 1.9-2.8x (``bench/RESULTS.md``). Gradients reach
     the Gaussians' data (centres, scales, rotations), opacities and SH coefficients, and the BSDF parameters of shaded surfaces. Not differentiated: shadow-ray
     transmittance (shadows are treated as constant in the adjoint), emitters, the camera, and
     the AOVs.
