@@ -426,7 +426,7 @@ class GaussianRFIntegrator(RBIntegrator):
         directions) of the pinhole ``camera`` (``tiles.bin_candidates``), as Dr.Jit arrays with
         each ray's list range; None where they do not apply (the caller walks the BVH)."""
         position, frame, (width, height) = camera
-        axes = [mi.Vector3f(*(float(x) for x in frame[i])) for i in range(3)]
+        axes = [mi.Vector3f(*(dr.opaque(mi.Float, float(x)) for x in frame[i])) for i in range(3)]
         z = dr.dot(ray.d, axes[2])
         u, v = dr.dot(ray.d, axes[0]) / z, dr.dot(ray.d, axes[1]) / z
         extents = [dr.min(z), dr.min(u), dr.max(u), dr.min(v), dr.max(v)]
@@ -444,16 +444,19 @@ class GaussianRFIntegrator(RBIntegrator):
             return None
         codes = np.concatenate([np.arange(len(p["bound"]), dtype=np.uint32) | np.uint32(slot << PRIM_BITS)
                                 for slot, p in enumerate(parts)])
-        tx = mi.UInt32(dr.clip(dr.floor((u - grid.u0) / grid.du), 0, grid.gx - 1))
-        ty = mi.UInt32(dr.clip(dr.floor((v - grid.v0) / grid.dv), 0, grid.gy - 1))
-        tile = ty * grid.gx + tx
+        # the grid enters the kernels as opaque values: literals would change with every frame's
+        # tile size and camera and recompile the render kernel each time
+        f = lambda x: dr.opaque(mi.Float, float(x))  # noqa: E731
+        tx = mi.UInt32(dr.clip(dr.floor((u - f(grid.u0)) / f(grid.du)), 0, f(grid.gx - 1)))
+        ty = mi.UInt32(dr.clip(dr.floor((v - f(grid.v0)) / f(grid.dv)), 0, f(grid.gy - 1)))
+        tile = ty * dr.opaque(mi.UInt32, grid.gx) + tx
         start = mi.UInt32(lists.start)
         w = lists.whiten.reshape(-1, 3, 3)
         return {"index": mi.UInt32(lists.index), "bound": mi.Float(lists.bound), "code": mi.UInt32(codes),
                 "center": mi.Float(lists.center.ravel()), "rows": [mi.Float(np.ascontiguousarray(w[:, r]).ravel())
                                                                   for r in range(3)],
                 "begin": dr.gather(mi.UInt32, start, tile), "end": dr.gather(mi.UInt32, start, tile + 1),
-                "position": mi.Point3f(*(float(x) for x in position))}
+                "position": mi.Point3f(*(f(x) for x in position))}
 
     @staticmethod
     def _entry(lists, g, o, d, active):

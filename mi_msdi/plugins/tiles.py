@@ -94,8 +94,8 @@ def candidate_geometry(data, extent: float, position: np.ndarray, frame: np.ndar
     c = mi.Vector3f(f[0], f[1], f[2])
     a = dr.maximum(mi.Vector3f(f[3], f[4], f[5]) * extent, 1e-30)
     rot = dr.quat_to_matrix(mi.Matrix3f, dr.normalize(mi.Quaternion4f(f[6], f[7], f[8], f[9])))
-    fm = mi.Matrix3f(np.asarray(frame, np.float32))
-    rel = c - mi.Vector3f(*(float(x) for x in position))
+    fm = mi.Matrix3f(*(dr.opaque(mi.Float, float(x)) for x in np.asarray(frame).ravel()))  # opaque: one
+    rel = c - mi.Vector3f(*(dr.opaque(mi.Float, float(x)) for x in position))  # kernel for every camera
     cam = fm @ rel
     fr = fm @ rot
     axes = [[fr[i][j] * a[j] for j in range(3)] for i in range(3)]  # F R diag(a)
