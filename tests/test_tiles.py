@@ -9,7 +9,7 @@ import mi_msdi  # noqa: F401
 import drjit as dr
 import mitsuba as mi
 
-from gaussian_reference import composite
+from gaussian_reference import composite, quat_wxyz_to_matrix
 from render_helpers import camera_rays, pixel_mean, psnr, random_cloud, sensor_dict
 from test_exact_gaussians import as_cloud, make_cloud
 from mi_msdi.plugins import tiles
@@ -26,12 +26,8 @@ def random_ellipsoids(n, seed=0, dist=(1.0, 4.0), size=(0.005, 0.4)):
 
 
 def rotations(q):
-    """(N,4) xyzw -> (N,3,3), written out (the test's own, not the plugin's)."""
-    q = q / np.linalg.norm(q, axis=1, keepdims=True)
-    x, y, z, w = q.T
-    return np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-                     2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-                     2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], 1).reshape(-1, 3, 3)
+    """(N,4) xyzw -> (N,3,3), through the reference compositor's own (wxyz) conversion."""
+    return quat_wxyz_to_matrix(np.asarray(q, np.float64)[:, [3, 0, 1, 2]])
 
 
 def geometry(center, axes, q, position=np.zeros(3), frame=np.eye(3), extent=1.0):

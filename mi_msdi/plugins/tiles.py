@@ -1,5 +1,5 @@
 """Screen-space tiles for the camera rays of a pinhole camera (``gaussian_rf``'s
-``camera_rays="tiles"``): which Gaussians each ray may enter, in an order that bounds their
+``camera_rays="auto"``): which Gaussians each ray may enter, in an order that bounds their
 entry distance, without a BVH traversal per Gaussian.
 
 The BVH walk (``common.next_candidate``) restarts a traversal from the root for every Gaussian
@@ -8,14 +8,15 @@ of hits per traversal. Camera rays of a pinhole camera all leave one point, so, 
 does, the candidates can be binned once per render: each candidate ellipsoid's exact projected
 bounding box (in u = x/z, v = y/z of the camera frame) is split into tiles of the image plane,
 and each tile keeps its candidates sorted by a lower bound of their distance from the camera
-(``s = |c − P|`` minus its half-depth along the line of sight). A ray walks its tile's list front to back and computes
-the exact entry of each candidate; a small per-ray buffer (a k-buffer) releases the entered
+(``s = |c − P|`` minus the half-depth along the line of sight). A ray walks its tile's list
+front to back and computes the exact entry of each candidate; a small per-ray buffer (a k-buffer) releases the entered
 candidates in entry order once the next candidate's bound ``s`` lies beyond them, so the
 compositing order is the BVH walk's (candidate-entry order) unless more than ``k`` entered
 candidates are pending at once (then the nearest pending one goes first).
 
-This module is the numpy part (the binning, once per render); the per-ray walk is in
-``gaussian_rf``. Shapes are given in comments: N candidates, E list entries, T tiles.
+This module holds the binning, once per render (the candidates' geometry in one Dr.Jit kernel,
+the lists in numpy); the per-ray walk is in ``gaussian_rf``. Shapes are given in comments: N
+candidates, E list entries, T tiles. Measured in ``bench/RESULTS.md`` ("Renderer, current").
 """
 
 from __future__ import annotations
