@@ -27,6 +27,15 @@ def sensor_dict(origin=(0, 0, 3), target=(0, 0, 0), res=64, spp=4, fov=45):
                      "rfilter": {"type": "box"}}}
 
 
+def emitting_wall(z, emit):
+    """A black 6 m square at depth z facing -z (toward a camera in front) that emits ``emit``."""
+    import mitsuba as mi
+
+    return {"type": "rectangle", "to_world": mi.ScalarTransform4f().translate([0, 1, z]).rotate([0, 1, 0], 180).scale(3.0),
+            "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.0}},
+            "emitter": {"type": "area", "radiance": {"type": "rgb", "value": list(emit)}}}
+
+
 def psnr(a, b, peak=None):
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
     peak = peak or max(a.max(), b.max(), 1e-8)

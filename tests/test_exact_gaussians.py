@@ -12,6 +12,7 @@ import drjit as dr
 import mitsuba as mi
 import mi_msdi  # noqa: F401  (plugins)
 from gaussian_reference import composite, sh_basis
+from render_helpers import emitting_wall
 from mi_msdi.assets.gaussians import GaussianCloud
 from mi_msdi.render.convert import ellipsoids_dict
 
@@ -94,9 +95,7 @@ def test_small_gaussians_beside_a_cloud_of_large_ones_are_not_missed():
 def test_matches_the_reference_with_a_surface_behind():
     arrays = make_cloud(100, degree=2, seed=5)
     emit = np.array([0.2, 0.5, 0.8])
-    wall = {"type": "rectangle", "to_world": mi.ScalarTransform4f().translate([0, 1, 0.5]).rotate([0, 1, 0], 180).scale(3.0),
-            "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.0}},
-            "emitter": {"type": "area", "radiance": {"type": "rgb", "value": emit.tolist()}}}
+    wall = emitting_wall(0.5, emit.tolist())
     scene = mi.load_dict({"type": "scene", "g": ellipsoids_dict(as_cloud(arrays)), "wall": wall})
     cam = np.array([0.0, 1.0, -3.0])
     o, d = rays_toward(cam, arrays[0], arrays[2], 4000)

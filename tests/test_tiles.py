@@ -10,7 +10,7 @@ import drjit as dr
 import mitsuba as mi
 
 from gaussian_reference import composite, quat_wxyz_to_matrix
-from render_helpers import camera_rays, pixel_mean, psnr, random_cloud, sensor_dict
+from render_helpers import camera_rays, emitting_wall, pixel_mean, psnr, random_cloud, sensor_dict
 from test_exact_gaussians import as_cloud, make_cloud
 from mi_msdi.plugins import tiles
 from mi_msdi.render.convert import ellipsoids_dict
@@ -173,9 +173,7 @@ def test_tiles_match_the_exact_reference_with_a_surface_behind():
     """An emitting wall through the back of the cloud: Gaussians behind it are not composited."""
     arrays = make_cloud(100, degree=2, seed=5)
     emit = np.array([0.2, 0.5, 0.8])
-    wall = {"type": "rectangle", "to_world": mi.ScalarTransform4f().translate([0, 1, 0.1]).rotate([0, 1, 0], 180).scale(3.0),
-            "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.0}},
-            "emitter": {"type": "area", "radiance": {"type": "rgb", "value": emit.tolist()}}}
+    wall = emitting_wall(0.1, emit.tolist())
     sensor = sensor_dict(origin=(0.0, 1.0, -3.0), target=(0.0, 1.0, 0.0), res=40, spp=2, fov=10)
     scene = mi.load_dict({"type": "scene", "g": ellipsoids_dict(as_cloud(arrays)), "wall": wall, "sensor": sensor})
     integ = mi.load_dict({"type": "gaussian_rf", "max_depth": -1})
