@@ -4,6 +4,7 @@ gradients as the BVH walk, and the exact reference."""
 
 import numpy as np
 import pytest
+import torch
 
 import mi_msdi  # noqa: F401
 import drjit as dr
@@ -12,6 +13,7 @@ import mitsuba as mi
 from gaussian_reference import composite, quat_wxyz_to_matrix
 from render_helpers import camera_rays, emitting_wall, pixel_mean, psnr, random_cloud, sensor_dict
 from test_exact_gaussians import as_cloud, make_cloud
+from mi_msdi.assets.gaussians import GaussianCloud
 from mi_msdi.plugins import tiles
 from mi_msdi.render.convert import ellipsoids_dict
 
@@ -105,8 +107,11 @@ def test_each_ray_finds_every_candidate_it_enters_in_its_tile_front_to_back():
     assert lists.start[-1] < 0.1 * grid.count * len(c)  # a small share of all (tile, candidate) pairs
 
 
-def clouds_scene(env=True, surfaces=False):
+def clouds_scene(env=True, surfaces=False, duplicates=0):
     small = random_cloud(300, seed=1, spread=0.3, scale=(0.004, 0.01), degree=3)
+    if duplicates:  # twins enter together: the walk composites one of each pair, the tiles both
+        small = GaussianCloud(*(torch.cat([f, f[:duplicates]]) for f in
+                                (small.means, small.quats, small.scales, small.opacities, small.sh)))
     large = random_cloud(100, seed=2, spread=0.5, scale=(0.03, 0.08), degree=1)
     extra = {"env": {"type": "constant", "radiance": 0.3}} if env else {}
     if surfaces:  # a wall through the cloud, a floor and a light: shaded, shadowed by the Gaussians
@@ -135,20 +140,25 @@ def test_tiles_render_the_walks_image(options, surfaces):
             assert psnr(walk[..., ch], tiled[..., ch], 1.0 if ch != 4 else 3.0) > 75
 
 
-def test_tiles_give_the_walks_gradients():
+@pytest.mark.parametrize("max_depth", [64, -1])
+def test_tiles_give_the_walks_gradients(max_depth):
     """The tiled forward records the composited Gaussians; the adjoint replays them (and finds
-    the wall behind apart from the Gaussians, as the forward did)."""
+    the wall behind apart from the Gaussians, as the forward did). Unbounded (-1), no record is
+    kept and the adjoint pass walks against its own primal pass, not the tiles' radiance (with
+    twin Gaussians, which the two composite differently, a mix of the two is biased)."""
     grads = {}
     for mode in ("walk", "auto"):
-        scene = clouds_scene(env=False, surfaces=True)
+        scene = clouds_scene(env=False, surfaces=True, duplicates=150 if max_depth == -1 else 0)
         params = mi.traverse(scene)
         keys = [k for k in params.keys() if k.split(".")[-1] in ("opacities", "sh_coeffs", "gaussians")]
         keys.append("wall.bsdf.reflectance.value")
         for k in keys:
             dr.enable_grad(params[k])
         params.update()
-        img = mi.render(scene, params, integrator=mi.load_dict({"type": "gaussian_rf", "camera_rays": mode}), seed=3)
-        dr.backward(dr.mean(img * img))
+        integ = mi.load_dict({"type": "gaussian_rf", "camera_rays": mode, "max_depth": max_depth})
+        img = mi.render(scene, params, integrator=integ, seed=3)
+        weights = mi.TensorXf(np.random.default_rng(0).uniform(size=img.shape).astype(np.float32))
+        dr.backward(dr.mean(img * weights))  # linear: the same adjoint input whatever the image
         grads[mode] = {k: np.array(dr.grad(params[k])) for k in keys}
     for k, g in grads["walk"].items():
         assert np.abs(g).max() > 0

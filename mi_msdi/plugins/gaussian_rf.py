@@ -147,6 +147,8 @@ class GaussianRFIntegrator(RBIntegrator):
             integrator = mi.load_dict({'type': 'gaussian_rf', 'aovs': True})
     """
 
+    UNREPLAYABLE = object()  # _sample's record of a tiled primal pass that kept none (see sample)
+
     def __init__(self, props: mi.Properties):
         super().__init__(props)
         max_depth = int(props.get("max_depth", 64))
@@ -384,8 +386,12 @@ class GaussianRFIntegrator(RBIntegrator):
         out, rec = self._sample(mode, scene, sampler, ray, δL, state_in, active, record=record, replay=replay,
                                 **kwargs)
         if primal and self._stashing:
-            dr.schedule(out[0], out[2], rec)  # materialised by render()'s kernel
-            self._stash = (out[0], out[1], out[2], rec)
+            replayable = rec is not self.UNREPLAYABLE
+            dr.schedule(out[0], out[2], rec if replayable else None)  # materialised by render()'s kernel
+            # tiled rays without a record: an adjoint walk would composite another set (the walk
+            # loses candidates entered within a restart offset of another) against this radiance,
+            # a biased residual; render_backward then traces its own primal pass instead
+            self._stash = (out[0], out[1], out[2], rec) if replayable else None
             self._stashing = False
         return out
 
@@ -599,7 +605,7 @@ class GaussianRFIntegrator(RBIntegrator):
             L, β, depth, z_acc, ended = self._tiled_walk(mode, lists, o0, d0, stop, active, L, δL, β,
                                                          basis, only, cloud_ids, codes, lane, track_depth)
             ended &= mi.Bool(shade_end)
-            rec = (codes, depth, o0, ended, True) if record else None
+            rec = (codes, depth, o0, ended, True) if record else self.UNREPLAYABLE
         elif replay is None:
             last_shape = mi.UInt32(0)  # the primitive composited last (see below)
             last_prim = mi.UInt32(0xFFFFFFFF)
