@@ -144,8 +144,8 @@ def test_tiles_render_the_walks_image(options, surfaces):
 def test_tiles_give_the_walks_gradients(max_depth):
     """The tiled forward records the composited Gaussians; the adjoint replays them (and finds
     the wall behind apart from the Gaussians, as the forward did). Unbounded (-1), no record is
-    kept and the adjoint pass walks against its own primal pass, not the tiles' radiance (with
-    twin Gaussians, which the two composite differently, a mix of the two is biased)."""
+    kept and the adjoint pass walks against its own primal pass, not the tiles' radiance (here with
+    twin Gaussians; the case that tells the two apart is the human's, below)."""
     grads = {}
     for mode in ("walk", "auto"):
         scene = clouds_scene(env=False, surfaces=True, duplicates=150 if max_depth == -1 else 0)
@@ -221,3 +221,18 @@ def test_a_small_k_buffer_breaks_the_entry_order():
 def test_camera_rays_option_is_checked():
     with pytest.raises(RuntimeError, match="\"camera_rays\" must be \"auto\" or \"walk\""):  # Mitsuba wraps it
         mi.load_dict({"type": "gaussian_rf", "camera_rays": "raster"})
+
+
+def test_gradients_through_the_human_are_the_walks_when_unbounded(mannequin):
+    """``max_depth=-1`` keeps no hit record; the adjoint pass must not then walk against the tiles'
+    radiance (the procedural human's near-coincident candidates are composited differently by the
+    walk: that mix was 2 % off on root y in ``bench/exact_gaussians.py --fd-only``)."""
+    from render_helpers import HumanFD
+
+    fd = HumanFD(mannequin, count=3000, res=24, spp=2)
+    tiled = fd.ad()
+    walk = mi.load_dict({"type": "gaussian_rf", "max_depth": -1, "camera_rays": "walk"})
+    fd.renderer.integrator = fd.renderer.grad_integrator = walk
+    walked = fd.ad()
+    assert tiled.abs().max() > 0
+    assert (tiled - walked).abs().max() <= 1e-4 * walked.abs().max()
