@@ -369,6 +369,39 @@ def test_body_penetration_sees_every_vertex_of_every_frame(mannequin):
     assert body_penetration(X, mannequin, [box])["object_penetration_max"] < 2e-3
 
 
+def test_the_seated_body_is_measured_on_its_own_surface(mannequin):
+    """The body seated upright (hips and knees at 90 degrees) on the chair with its pelvis joint at
+    the seat plus its seated offset, then h higher: what rests on the seat (pelvis and thighs) is h
+    above it, the pelvis's own skin its fixed height above the thighs' more, the joint the offset
+    plus h; below the seat the surface reads negative (through it)."""
+    from types import SimpleNamespace
+
+    from mi_msdi.assets.objects import procedural_object
+    from mi_msdi.metrics.evaluate import contact_targets
+    from mi_msdi.planning.plan import Contact
+
+    chair = procedural_object("chair", count=100)
+    seat, offset = chair.support_height(), mannequin.seat_offset()
+    traj = SimpleNamespace(plan=SimpleNamespace(contacts=[Contact("pelvis_on_seat", 1.0, "chair")]))
+    lo, hi = chair.aabb
+    pose = np.zeros((1, 63))
+    pose[0, [0, 3]] = -math.pi / 2  # hips flexed
+    pose[0, [9, 12]] = math.pi / 2  # knees
+    centre = (lo + hi) / 2 - mannequin.rest_joints()[0].numpy()
+    got = {}
+    for h in (0.0, 0.06, -0.05):
+        y = seat + offset + h - float(mannequin.rest_joints()[0, 1])
+        X = X_from_axis_angle(np.array([[centre[0], y, centre[2]]]), np.zeros((1, 3)), pose).float()
+        got[h] = contact_targets(X, mannequin, traj, [chair])
+        assert got[h]["seated_surface_above_seat"] == pytest.approx(h, abs=1e-3)
+        assert got[h]["pelvis_above_seat"] == pytest.approx(offset + h, abs=1e-3)
+        assert got[h]["seat_gap"] == pytest.approx(h, abs=1e-3)
+    lift = got[0.0]["pelvis_surface_above_seat"]
+    assert 0.0 < lift < 0.06  # the buttocks' skin above the thighs'
+    assert got[0.06]["pelvis_surface_above_seat"] == pytest.approx(lift + 0.06, abs=1e-3)
+    assert not contact_targets(X, mannequin, SimpleNamespace(plan=SimpleNamespace(contacts=[])), [chair])
+
+
 def test_a_free_foot_whose_toes_point_into_the_floor_is_levelled_where_allowed(mannequin):
     """Ankle and toe joints above their flat heights, toes pitched down so that the toe tips are
     under the floor: the final pass lifts them out in the frames ``only`` allows and leaves the

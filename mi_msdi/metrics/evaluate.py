@@ -173,19 +173,33 @@ def body_penetration(X: torch.Tensor, body, objects, points: int | None = None, 
 def contact_targets(X: torch.Tensor, body, traj, objects) -> dict[str, float]:
     """How well the end pose meets the plan's contact on an object: for feet on top, the height of
     the lowest sole vertex above the support surface (m; the target is 0) and whether the feet are
-    over the footprint; for sitting, the pelvis height above the seat surface and ``seat_gap``, the
-    same less the body's seated pelvis offset (:meth:`BodyModel.seat_offset`): 0 when the
-    buttocks rest on the seat, negative when they go through it."""
+    over the footprint; for sitting, ``pelvis_above_seat`` (the pelvis *joint* above the seat
+    surface), ``seat_gap`` (the same less the body's seated pelvis offset,
+    :meth:`BodyModel.seat_offset`: 0 when the buttocks rest on the seat, negative when they go
+    through it) and, read off the end pose's own vertices over the seat's footprint,
+    ``pelvis_surface_above_seat`` (the lowest vertex skinned mostly by the pelvis: the buttocks)
+    and ``seated_surface_above_seat`` (the lowest of the pelvis and thighs: what rests on the
+    seat; 0 = resting on it, negative = through it).
+
+    The pelvis joint of an SMPL-family body sits about 9 cm above its hip joints (SMPL's rest
+    joints: pelvis y −0.223, hips −0.314) and the hips some 8 cm above the seated buttocks' skin,
+    so a seated pelvis *joint* is 0.16–0.20 m above the seat (the mannequin: 0.19 m); "the pelvis
+    within 10 cm above the seat" is met by the body's pelvis, its surface."""
     c = next((c for c in traj.plan.contacts if c.kind in ("feet_on_top", "pelvis_on_seat")), None)
     obj = next((o for o in objects if c is not None and o.name == c.object), None)
     if obj is None:
         return {}
     support = obj.support_height()
     end = body(*body_inputs(X[-1:])).vertices[0].numpy()
+    lo, hi = obj.aabb
     if c.kind == "pelvis_on_seat":
         above = float(X[-1, 1] + body.rest_joints()[0, 1] - support)
-        return {"pelvis_above_seat": above, "seat_gap": above - body.seat_offset()}  # gap: buttocks above the seat
-    lo, hi = obj.aabb
+        parts = body.skin_parts()
+        on = np.all((end[:, [0, 2]] >= lo[[0, 2]]) & (end[:, [0, 2]] <= hi[[0, 2]]), axis=1)
+        pelvis, seated = on & (parts == 0), on & (parts <= 2)  # joints 0-2: pelvis, left and right thigh
+        lowest = lambda m: float(end[m, 1].min() - support) if m.any() else float("nan")  # noqa: E731
+        return {"pelvis_above_seat": above, "seat_gap": above - body.seat_offset(),  # gap: buttocks above the seat
+                "pelvis_surface_above_seat": lowest(pelvis), "seated_surface_above_seat": lowest(seated)}
     feet = end[end[:, 1] < end[:, 1].min() + 0.05]
     over = np.all((feet[:, [0, 2]] >= lo[[0, 2]]) & (feet[:, [0, 2]] <= hi[[0, 2]]), axis=1).mean()
     return {"feet_above_support": float(end[:, 1].min() - support), "feet_over_support": float(over)}

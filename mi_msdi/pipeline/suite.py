@@ -34,7 +34,7 @@ VARIANTS = {  # name: GenerateOptions fields to change ("msdi": MSDIConfig field
 METRICS = ["planted", "steps_per_s", "skating_omnicontrol", "foot_skating", "heading_error_deg",
            "object_penetration_max", "floor_penetration_max", "end_error_3d", "frozen_legs", "plausibility", "prior_denoising_error", "jerk",
            "pose_variation", "trajectory_error", "seconds"]
-CONTACT = ["feet_above_support", "pelvis_above_seat", "seat_gap"]  # only for the prompts with such a contact
+CONTACT = ["feet_above_support", "pelvis_above_seat", "seat_gap", "pelvis_surface_above_seat"]  # only for the prompts with such a contact
 # MSDI against prior-only, per prompt: which way is better, and within what the two count the same
 # (a penetration of 0.3 mm against none is no difference a viewer sees, nor one the Gaussians-only
 # objects' 20,000 surface points in metrics.evaluate.object_depth resolve)
