@@ -169,20 +169,23 @@ def test_models_kept_between_jobs_do_not_change_the_result(tmp_path):
         assert all(np.array_equal(a[k], b[k]) for k in a.files), name
 
 
-def test_the_landing_of_a_jump_is_planted_on_the_top(mannequin):
-    """"jump onto the box" with a body that glides along the planned path (pelvis on the plan,
-    feet trailing under it): after the final passes the feet stand still on the box top from the
-    landing on, no sole goes into it, and the foot lock counts contacts in the landing although
+@pytest.mark.parametrize("kind", ["box", "platform"])
+def test_the_landing_of_a_jump_is_planted_on_the_top(mannequin, kind):
+    """"jump onto the box" (platform) with a body that glides along the planned path (pelvis on the
+    plan, feet trailing under it): after the final passes the feet stand still on the top from the
+    landing on, no sole goes into it, the pelvis stays at standing height over the flight (the
+    platform's arc passes the top's height on the way up: feet put on the top there pulled a
+    0.55-m crouch through its front), and the foot lock counts contacts in the landing although
     the footstep plan leaves it free and the optimiser's estimate there is the plan's (none)."""
     from mi_msdi.body.motion import X_from_axis_angle, joint_positions
     from mi_msdi.metrics.evaluate import body_inputs
-    from mi_msdi.pipeline.generate import lock_feet, plan_feet, scene_objects, stand_on_support
+    from mi_msdi.pipeline.generate import landing_frame, lock_feet, plan_feet, scene_objects, stand_on_support
     from mi_msdi.planning.llm import make_plan
     from mi_msdi.planning.plan import ObjectInfo, SceneDescription
     from mi_msdi.planning.refine import refine
 
-    objects = scene_objects(GenerateOptions("jump onto the box", object="box"))
-    scene = SceneDescription.of_body("jump onto the box", [ObjectInfo.from_object(o) for o in objects], mannequin)
+    objects = scene_objects(GenerateOptions(f"jump onto the {kind}", object=kind))
+    scene = SceneDescription.of_body(f"jump onto the {kind}", [ObjectInfo.from_object(o) for o in objects], mannequin)
     traj = refine(make_plan(scene), scene)
     feet = plan_feet(traj, mannequin, objects)
     n = traj.frames
@@ -193,8 +196,11 @@ def test_the_landing_of_a_jump_is_planted_on_the_top(mannequin):
     Y, report = lock_feet(Y, mannequin, traj, objects, torch.zeros(n, 4), feet)
     top = objects[0].support_height()
     on_top = np.isclose(traj.pelvis[:, 1], traj.pelvis[-1, 1]) & traj.height_known
-    k0 = int(np.argmax(on_top))
+    k0 = landing_frame(on_top)
+    assert traj.pelvis[k0 - 1, 1] > traj.pelvis[-1, 1] and on_top[k0:].all()  # coming down onto the top
     J = joint_positions(Y, mannequin)
+    flight = traj.height_known & (np.arange(n) < k0 - 4)
+    assert float((J[flight, 0, 1] - torch.as_tensor(traj.pelvis[flight, 1])).abs().max()) < 0.1  # was 0.8 off
     drift = (J[k0:, [7, 8]][..., [0, 2]] - J[-1, [7, 8]][..., [0, 2]]).norm(dim=-1)
     assert float(drift.max()) < 0.01, float(drift.max())  # planted from the landing on
     V = mannequin.posed_points(*body_inputs(Y[k0:]), torch.arange(len(mannequin.rest_vertices())))

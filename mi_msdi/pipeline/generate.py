@@ -230,6 +230,13 @@ def seat_legs(X: torch.Tensor, body: BodyModel, traj: Trajectory) -> torch.Tenso
     return seated_legs(X, body, torch.as_tensor(w, dtype=X.dtype), torch.as_tensor(traj.heading, dtype=X.dtype))
 
 
+def landing_frame(on_top: np.ndarray) -> int:
+    """The first frame of the last run of ``on_top`` frames (the planned pelvis at its final height):
+    where the body comes to stand on the top. A jump's arc passes that height on its way up too."""
+    off = np.nonzero(~on_top)[0]
+    return int(off[-1]) + 1 if len(off) else 0
+
+
 def stand_on_support(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects) -> torch.Tensor:
     """For a plan that ends with the feet on an object's top, put the feet on that top over the
     frames the planned pelvis is at its final height (ramped in over 4 frames,
@@ -248,10 +255,10 @@ def stand_on_support(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects
     if obj is None:
         return X
     on_top = np.isclose(traj.pelvis[:, 1], traj.pelvis[-1, 1]) & traj.height_known
-    if not on_top.any():
+    if not on_top[-1]:
         return X
     jump = traj.plan.gait == "jump"
-    k0 = int(np.argmax(on_top))
+    k0 = landing_frame(on_top)
     w = np.clip((np.arange(len(X)) - k0 + 1 + (3 if jump else 0)) / 4.0, 0.0, 1.0)
     h = torch.full((len(X),), obj.support_height(), dtype=X.dtype)
     place = None
