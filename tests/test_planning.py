@@ -498,3 +498,80 @@ def test_plan_command_uses_the_bodys_heights_as_generate_does(tmp_path):
     assert abs(human["seated_pelvis_above_seat"] - body.seat_offset()) < 1e-6
     seat = d["scene"]["objects"][0]["support_height"]
     assert abs(d["pelvis"][-1][1] - (seat + body.seat_offset())) < 1e-3
+
+
+def test_backwards_relative_to_an_object_faces_it():
+    """"walk backwards away from the table": the path leaves the table, the body faces it all the
+    way (the plain "walk backwards" case above had no object; this one planned a forward walk)."""
+    scene, traj = _plan("walk backwards away from the table")
+    assert traj.plan.facing == "backward" and "backwards" in traj.plan.motion_prompt
+    d = traj.pelvis[-1, [0, 2]] - traj.pelvis[0, [0, 2]]
+    to_table = np.array(scene.objects[0].center_xz) - traj.pelvis[0, [0, 2]]
+    assert d @ to_table < 0  # away
+    face = np.stack([np.sin(traj.heading), np.cos(traj.heading)], 1)
+    assert np.all(face @ (to_table / np.linalg.norm(to_table)) > 0.99)  # facing the table throughout
+    _, back_to = _plan("walk back to the table")  # "back to" is a return, not backwards
+    assert back_to.plan.facing == "forward"
+
+
+def test_there_and_back_stops_turns_on_the_spot_and_returns():
+    """"walk to the box, turn around and walk back": to the box, a stop, a half turn standing
+    there (1.6 s), back to the start facing it; no loop at the reversal."""
+    scene, traj = _plan("walk to the box, turn around and walk back", "box")
+    xz = traj.pelvis[:, [0, 2]]
+    assert np.linalg.norm(xz[-1] - xz[0]) < 0.01
+    far = int(np.argmax(xz[:, 1]))
+    assert xz[far, 1] < scene.objects[0].aabb_min[2] and not _inside_any(traj, scene)
+    speed = np.r_[0.0, np.linalg.norm(np.diff(xz, axis=0), axis=1)] * traj.fps
+    still = np.nonzero(speed < 1e-6)[0]
+    still = still[(still > 5) & (still < traj.frames - 5)]
+    assert len(still) >= 1.6 * traj.fps - 2  # the turn on the spot
+    assert np.abs(xz[still, 0]).max() < 1e-6 and np.ptp(xz[still, 1]) < 1e-6  # standing at the far point
+    turn = traj.heading[still[-1]] - traj.heading[still[0]]
+    assert abs(turn) == pytest.approx(np.pi, abs=0.1)
+    assert abs(math.remainder(traj.heading[-1] - np.pi, 2 * math.pi)) < 0.05  # walking back facing the start
+    assert abs(math.remainder(traj.heading[far // 2], 2 * math.pi)) < 0.05  # and forward on the way there
+    assert np.all(np.abs(np.diff(traj.heading)) < 0.25)  # no jumps in the facing
+    assert "walks back" in traj.plan.motion_prompt and traj.plan.turn_deg == 0.0
+
+
+def test_split_at_reversals_only_where_the_path_turns_back():
+    from mi_msdi.planning.refine import split_at_reversals
+
+    poly = np.array([[0, 0], [0, 1], [1, 1], [1, 0.2], [1.05, 1.0]], float)  # 90, 90 then 176 deg
+    legs = split_at_reversals(poly, [0, 1, 2, 3, 4])
+    assert [len(leg) for leg in legs] == [4, 2] and np.array_equal(legs[0][-1], legs[1][0])
+    assert len(split_at_reversals(poly, [0, 1, 2, 4])) == 1  # corner 3 is a detour's, not a waypoint
+    assert len(split_at_reversals(poly[:1], [0])) == 1
+
+
+def test_a_jump_onto_a_deep_platform_lands_inside_its_edge():
+    """A 1.5-m-deep platform: the jump lands 0.35 m inside the near edge (was its centre, a 1.6-m
+    jump), a 0.5-m box still on its centre."""
+    from mi_msdi.planning.builtin import LANDING_DEPTH
+
+    scene = scene_with("jump onto the platform", "platform", pos=(0.0, 2.5))
+    traj = refine(plan_builtin(scene), scene)
+    o = scene.objects[0]
+    assert traj.pelvis[-1, 2] == pytest.approx(o.aabb_min[2] + LANDING_DEPTH, abs=0.01)
+    assert traj.pelvis[-1, 1] == pytest.approx(o.support_height + scene.pelvis_height, abs=1e-6)
+    box = scene_with("jump onto the box", "box", pos=(0.0, 2.5))
+    assert refine(plan_builtin(box), box).pelvis[-1, [0, 2]] == pytest.approx(box.objects[0].center_xz, abs=1e-6)
+
+
+def test_a_deep_seat_is_sat_on_near_its_front_with_the_feet_outside():
+    """A sofa (0.85 m deep, opening to +Z): the pelvis ends SEAT_DEPTH behind the front edge (at the
+    centre the stop before sitting, where the feet stand, was inside its base); the chair's centre
+    is nearer its front than that and stays the end."""
+    from mi_msdi.planning.refine import SEAT_DEPTH, SIT_BACK, SIT_FRAMES, SIT_TURN_FRAMES
+
+    scene = scene_with("sit on the sofa", "sofa", pos=(0.0, 2.5))
+    o = scene.objects[0]
+    assert o.front == pytest.approx((0.0, 1.0), abs=0.05)
+    traj = refine(plan_builtin(scene), scene)
+    assert traj.pelvis[-1, 2] == pytest.approx(o.aabb_max[2] - SEAT_DEPTH, abs=0.02)
+    stop = traj.pelvis[-SIT_FRAMES - SIT_TURN_FRAMES, [0, 2]]
+    assert stop[1] - o.aabb_max[2] == pytest.approx(SIT_BACK - SEAT_DEPTH, abs=0.03)  # standing in front of it
+    assert any("deep" in n for n in traj.notes)
+    chair = scene_with("sit on the chair", "chair", pos=(0.0, 2.5))
+    assert refine(plan_builtin(chair), chair).pelvis[-1, [0, 2]] == pytest.approx(chair.objects[0].center_xz, abs=1e-6)

@@ -33,6 +33,7 @@ SUPPORTED = ("walk/run to|toward|around|past|away from <object> [N meters]", "ci
              "step onto <object>", "climb onto <object>", "sit on <object>", "stand next to <object>",
              "turn left|right|around", "walk|run forward|backwards N meters", "wave|dance|jump|kick|crouch ...")
 
+LANDING_DEPTH = 0.35  # m: a jump onto an object lands this far inside its edge (or on the centre of a small one)
 _NUM = r"(\d+(?:\.\d+)?|" + "|".join(sorted(NUMBERS, key=len, reverse=True)) + r")"
 _DIST = re.compile(_NUM + r"(?:\s+and\s+a\s+half)?\s*(?:-\s*)?(m|meters?|metres?|steps?|feet|foot|ft)\b")
 
@@ -95,6 +96,16 @@ def _approach_point(obj, start: np.ndarray, clearance: float) -> np.ndarray:
     return np.array([cx, cz]) + d * (tb + clearance)
 
 
+def _landing_point(obj, start: np.ndarray, depth: float = LANDING_DEPTH) -> np.ndarray:
+    """Where a jump onto ``obj`` lands: ``depth`` inside the footprint's edge on the side facing
+    ``start``, or the centre when the object is smaller than that (a box). A jump to the centre of
+    a 1.5-m platform would fly 1.6 m."""
+    c = np.array(obj.center_xz, float)
+    edge = _approach_point(obj, start, 0.0)
+    d = float(np.linalg.norm(edge - c))
+    return c if d <= depth else c + (edge - c) * (d - depth) / d
+
+
 def _clear_endpoint(start: np.ndarray, end: np.ndarray, scene: SceneDescription, notes: list[str],
                     radius: float = 0.3) -> np.ndarray:
     """Pull an end point that would stand inside an object back along the path until it is clear."""
@@ -145,7 +156,7 @@ def plan_builtin(scene: SceneDescription) -> Plan:
     if re.search(r"\bjump(s|ing)?\s+(up\s+)?(onto|on to|on top of|on)\b", text):
         o = need_obj("jump onto")
         a = _approach_point(o, start, 0.9)
-        return plan([start, a, np.array(o.center_xz)], "a person jumps forward", "jump",
+        return plan([start, a, _landing_point(o, start)], "a person jumps forward", "jump",
                      [Contact("feet_on_top", 3.0, o.name)])
     if re.search(r"\b(step(s|ping)?\s+(up\s+)?(onto|on to|on top of|on)|climb(s|ing)?\s+(up\s+)?(onto|on to|on top of|on))\b", text):
         o = need_obj("step onto")
@@ -176,6 +187,17 @@ def plan_builtin(scene: SceneDescription) -> Plan:
     loco = re.search(r"\b(walk|walks|walking|run|runs|running|jog|jogs|go|goes|move|moves|head|heads|sprint|"
                      r"circle|circles|circling|stay|stays|keep|keeps)\b", text)
     if loco and obj is not None:
+        back = bool(re.search(r"\b(backward|backwards)\b", text))  # facing against the path ("walk back to" is not)
+        facing, way = ("backward", "backwards") if back else ("forward", "forward")
+        # "... and walk back", "... and come back", "... and return": there and back again, with a
+        # stop and a turn on the spot where the path reverses (planning.refine.split_at_reversals)
+        ret = re.search(rf"\b(returns?|returning|(walk|walks|come|comes|go|goes|{gait_word[:-1]}|{gait_word}|head|heads)"
+                        r"\s+back)\b(?!\s+(to|toward|towards|into|onto)\b)", text)
+
+        def and_back(points, prompt):
+            if not ret:
+                return points, prompt, end_turn
+            return list(points) + list(points[-2::-1]), f"{prompt}, turns around and {gait_word} back", 0.0
         c = np.array(obj.center_xz)
         to_obj = c - start
         d_obj = float(np.linalg.norm(to_obj))
@@ -192,8 +214,8 @@ def plan_builtin(scene: SceneDescription) -> Plan:
             sweep, pts = (math.pi, 7) if behind else (2 * math.pi, 13)
             ring = [c + np.array([hx * math.sin(ang0 + a), hz * math.cos(ang0 + a)])
                     for a in np.linspace(0, sweep, pts)[1:]]
-            what = f"a person {gait_word} around {'to the far side' if behind else 'in a circle'}"
-            return plan([start] + ring, what, gait, turn=end_turn)
+            what = f"a person {gait_word}{' backwards' if back else ''} around {'to the far side' if behind else 'in a circle'}"
+            return plan([start] + ring, what, gait, facing=facing, turn=end_turn)
         side_m = re.search(r"\b(stay|stays|keep|keeps|pass|passes)\b.*\b(left|right)\s+(of|side of)\b", text)
         if side_m:  # stay on that side of the object while walking past it
             left = np.array([u[1], -u[0]])  # facing u, left is +90 deg
@@ -201,22 +223,24 @@ def plan_builtin(scene: SceneDescription) -> Plan:
             half = max(obj.aabb_max[0] - obj.aabb_min[0], obj.aabb_max[2] - obj.aabb_min[2]) / 2
             beside = c + side * (half + 0.7)
             end = beside + u * (dist or 1.5)
-            return plan([start, beside, end], f"a person {gait_word} forward", gait, turn=end_turn)
+            return plan([start, beside, end], f"a person {gait_word} {way}", gait, facing=facing, turn=end_turn)
         if re.search(r"\bpast\b", text):
             side = np.array([u[1], -u[0]])
             half = max(obj.aabb_max[0] - obj.aabb_min[0], obj.aabb_max[2] - obj.aabb_min[2]) / 2
             beside = c + side * (half + 0.7)
-            return plan([start, beside, beside + u * (dist or 2.0)], f"a person {gait_word} forward", gait,
-                        turn=end_turn)
+            return plan([start, beside, beside + u * (dist or 2.0)], f"a person {gait_word} {way}", gait,
+                        facing=facing, turn=end_turn)
         if re.search(r"\baway\s+from\b", text):
-            return plan([start, _clear_endpoint(start, start - u * (dist or 3.0), scene, notes)],
-                        f"a person {gait_word} forward", gait, turn=end_turn)
+            points, prompt, turn = and_back([start, _clear_endpoint(start, start - u * (dist or 3.0), scene, notes)],
+                                            f"a person {gait_word} {way}")
+            return plan(points, prompt, gait, facing=facing, turn=turn)
         if re.search(r"\b(to|toward|towards|up to|at)\b", text):
             if dist is not None:  # "walk four meters toward the table": that far, around it if needed
-                return plan([start, _clear_endpoint(start, start + u * dist, scene, notes)],
-                            f"a person {gait_word} forward", gait, turn=end_turn)
-            a = _approach_point(obj, start, 0.45)
-            return plan([start, a], f"a person {gait_word} forward and stops", gait, turn=end_turn)
+                points, prompt, turn = and_back([start, _clear_endpoint(start, start + u * dist, scene, notes)],
+                                                f"a person {gait_word} {way}")
+                return plan(points, prompt, gait, facing=facing, turn=turn)
+            points, prompt, turn = and_back([start, _approach_point(obj, start, 0.45)], f"a person {gait_word} {way}")
+            return plan(points, prompt if ret else prompt + " and stops", gait, facing=facing, turn=turn)
 
     # -- plain motions ---------------------------------------------------------------------------
     if loco:

@@ -20,6 +20,8 @@ GAITS = {  # cruise speed (m/s), acceleration bound (m/s²)
 
 
 SIT_BACK = 0.4  # m: a sit stops this far before the seat's centre and goes back onto it while sitting down
+SEAT_DEPTH = 0.3  # m: a sit ends with the pelvis at most this far behind the seat's front edge (a sofa's is 0.85 m deep)
+REVERSAL_DEG = 120.0  # a path turning back by more than this at a waypoint stops and turns on the spot there
 SIT_TURN_FRAMES = 20  # the turn on the spot before sitting down
 SIT_FRAMES = 25  # the sit-down itself (the pelvis goes back and down onto the seat)
 
@@ -185,6 +187,94 @@ def speed_profile(length: float, vmax: float, amax: float, duration: float | Non
     return np.clip(s, 0, length), T
 
 
+def detoured(pts: list[np.ndarray], rects, obstacles, target, opts: RefineOptions,
+             notes: list[str]) -> tuple[np.ndarray, list[int]]:
+    """The polyline (M,2) through the waypoints with detours between consecutive ones (only the
+    last leg may enter the contact target), and the index in it of each waypoint."""
+    poly, at = [pts[0]], [0]
+    for i in range(1, len(pts)):
+        avoid = obstacles if i == len(pts) - 1 or target is None else rects
+        if any(point_in_rect(poly[-1], r) for r in avoid if r[0] == target):
+            avoid = obstacles  # already at (or in) the target
+        leg = free_path(poly[-1], pts[i], avoid, opts.corner_offset)
+        if len(leg) > 2:
+            notes.append(f"detour around {sorted({r[0] for r in avoid if segment_hits_rect(poly[-1], pts[i], r)})}")
+        poly.extend(leg[1:])
+        at.append(len(poly) - 1)
+    return np.array(poly), at
+
+
+def split_at_reversals(poly: np.ndarray, at: list[int], max_turn: float = REVERSAL_DEG) -> list[np.ndarray]:
+    """``poly`` split into legs at the waypoints ``at`` where it turns back by more than
+    ``max_turn`` degrees (A -> B -> A): a walker stops there and turns on the spot. Consecutive
+    legs share that point."""
+    cuts = [0]
+    for k in at[1:-1]:
+        a, b = poly[k] - poly[k - 1], poly[k + 1] - poly[k]
+        na, nb = np.linalg.norm(a), np.linalg.norm(b)
+        if na > 1e-6 and nb > 1e-6 and np.dot(a, b) / (na * nb) < math.cos(math.radians(max_turn)):
+            cuts.append(k)
+    cuts.append(len(poly) - 1)
+    return [poly[a:b + 1] for a, b in zip(cuts, cuts[1:])] if len(poly) > 1 else [poly]
+
+
+def smoothed(poly: np.ndarray, obstacles, opts: RefineOptions) -> np.ndarray:
+    """Chaikin smoothing of ``poly``, as many iterations (3 down to 0) as keep it clear of the obstacles."""
+    for it in (3, 2, 1, 0):
+        smooth = chaikin(poly, it)
+        dense, _ = resample_polyline(smooth, opts.spacing)
+        if not any(point_in_rect(p, r) for p in dense for r in obstacles):
+            break
+    return smooth
+
+
+def _direction(path: np.ndarray, end: bool = False) -> float | None:
+    """Heading (rad about +Y, 0 = +Z) of a polyline's first (or last) 0.3 m; None if it has no length."""
+    d = path - path[-1] if end else path - path[0]
+    far = np.nonzero(np.linalg.norm(d, axis=1) > min(0.3, 0.5 * float(np.linalg.norm(d, axis=1).max()) or 1.0))[0]
+    if not len(far):
+        return None
+    v = -d[far[-1]] if end else d[far[0]]
+    return math.atan2(v[0], v[1])
+
+
+def _turn_frames(a: float | None, b: float | None, fps: float) -> int:
+    """Frames to turn on the spot from heading ``a`` to ``b``: 1.6 s for a half turn, at least 0.5 s."""
+    if a is None or b is None:
+        return 0
+    d = abs((b - a + math.pi) % (2 * math.pi) - math.pi)
+    return int(round(max(0.5, d / math.pi * 1.6) * fps))
+
+
+def path_heading(xz: np.ndarray, start: float) -> np.ndarray:
+    """Heading per frame along the motion of ``xz`` (N,2), held where the root stands still (from
+    ``start`` before it first moves)."""
+    d = np.gradient(xz, axis=0) if len(xz) > 1 else np.zeros_like(xz)
+    moving = np.linalg.norm(d, axis=1) > 1e-4
+    heading = np.full(len(xz), float(start))
+    heading[moving] = np.arctan2(d[moving, 0], d[moving, 1])
+    for k in range(1, len(heading)):
+        if not moving[k]:
+            heading[k] = heading[k - 1]
+    return np.unwrap(heading)
+
+
+def seat_point(obj, end: np.ndarray, notes: list[str]) -> np.ndarray:
+    """Where a sit on ``obj`` ends (x, z): ``end``, brought forward to :data:`SEAT_DEPTH` behind the
+    seat's front edge when it lies deeper (the sit stops :data:`SIT_BACK` before it, and there the
+    feet stand: at a sofa's centre they would stand inside its base)."""
+    if obj is None or obj.front is None:
+        return end
+    f = np.asarray(obj.front, float) / np.linalg.norm(obj.front)
+    lo, hi = np.array(obj.aabb_min)[[0, 2]], np.array(obj.aabb_max)[[0, 2]]
+    axis = np.abs(f) > 1e-9
+    to_edge = float(np.min((np.where(f > 0, hi, lo) - end)[axis] / f[axis]))  # along f to the footprint's edge
+    if to_edge <= SEAT_DEPTH:
+        return end
+    notes.append(f"sits {to_edge - SEAT_DEPTH:.2f} m nearer the front of '{obj.name}' (its seat is deep)")
+    return end + f * (to_edge - SEAT_DEPTH)
+
+
 def refine(plan: Plan, scene: SceneDescription, opts: RefineOptions | None = None) -> Trajectory:
     """Turn a validated plan into a per-frame, collision-free root trajectory."""
     opts = opts or RefineOptions()
@@ -194,6 +284,8 @@ def refine(plan: Plan, scene: SceneDescription, opts: RefineOptions | None = Non
     obstacles = [r for r in rects if r[0] != target]
     wps = plan.waypoints
     pts = [np.array([w.x, w.z]) for w in wps]
+    if plan.gait == "sit" and target is not None:
+        pts[-1] = seat_point(scene.find(target), pts[-1], notes)
     start = np.array(scene.start, float)
     if np.linalg.norm(pts[0] - start) > 1e-3:
         pts.insert(0, start)
@@ -204,59 +296,57 @@ def refine(plan: Plan, scene: SceneDescription, opts: RefineOptions | None = Non
             if point_in_rect(p, r):
                 raise PlanError(f"waypoint {i} ({p[0]:.2f}, {p[1]:.2f}) lies inside object '{r[0]}' (inflated by "
                                 f"{opts.body_radius} m); move it outside or plan a contact on that object")
-    # detours between consecutive waypoints; only the last leg may enter the contact target
-    poly = [pts[0]]
-    for i in range(1, len(pts)):
-        avoid = obstacles if i == len(pts) - 1 or target is None else rects
-        if any(point_in_rect(poly[-1], r) for r in avoid if r[0] == target):
-            avoid = obstacles  # already at (or in) the target
-        leg = free_path(poly[-1], pts[i], avoid, opts.corner_offset)
-        if len(leg) > 2:
-            notes.append(f"detour around {sorted({r[0] for r in avoid if segment_hits_rect(poly[-1], pts[i], r)})}")
-        poly.extend(leg[1:])
-    poly = np.array(poly)
-    # smoothing that keeps clear of the obstacles
-    for it in (3, 2, 1, 0):
-        smooth = chaikin(poly, it)
-        dense, _ = resample_polyline(smooth, opts.spacing)
-        if not any(point_in_rect(p, r) for p in dense for r in obstacles):
-            break
-    length = float(np.linalg.norm(np.diff(smooth, axis=0), axis=1).sum())
+    poly, at = detoured(pts, rects, obstacles, target, opts, notes)
+    paths = [smoothed(leg, obstacles, opts) for leg in split_at_reversals(poly, at)]
+    if len(paths) > 1:  # a path that turns back stops there and turns on the spot
+        notes.append(f"stops and turns on the spot at {len(paths) - 1} reversal(s) of the path")
+    lengths = [float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) for p in paths]
+    length = sum(lengths)
     vmax, amax = GAITS.get(plan.gait, GAITS["walk"])
+    turns = [_turn_frames(_direction(a, end=True), _direction(b), scene.fps) for a, b in zip(paths, paths[1:])]
     duration = None if plan.frames is None else (plan.frames - 1) / scene.fps
-    t_min = length / vmax + vmax / amax  # a rest-to-rest trapezoid takes at least this long
+    t_min = sum(lg / vmax + vmax / amax for lg in lengths) + sum(turns) / scene.fps  # rest-to-rest trapezoids
     if t_min * scene.fps + 1 > opts.max_frames:
         raise PlanError(f"the plan covers {length:.1f} m, which takes {t_min:.0f} s at {plan.gait} speed; the "
                         f"limit is {opts.max_frames} frames ({opts.max_frames / scene.fps:g} s at "
                         f"{scene.fps:g} fps): ask for a shorter motion")
-    if not np.all(np.abs(smooth) <= WORLD_LIMIT):
+    if not all(np.all(np.abs(p) <= WORLD_LIMIT) for p in paths):
         raise PlanError(f"the planned path leaves the +-{WORLD_LIMIT:g} m world; keep positions within it")
-    path, s_of = resample_polyline(smooth, opts.spacing / 2)
     sit = plan.gait == "sit"
-    walk = max(0.0, length - SIT_BACK) if sit else length  # a sit walks to a stop in front of the seat
     if sit and duration is not None:
         duration = max(duration - (SIT_TURN_FRAMES + SIT_FRAMES) / scene.fps, 0.5)
-    s, T = speed_profile(walk, vmax, amax, duration, scene.fps, opts.min_frames)
+    if duration is not None:  # the legs share the time the turns leave, by length
+        duration = max(duration - sum(turns) / scene.fps, 0.5)
+    xz, s, heading, offset = [], [], [], 0.0
+    for j, (path_j, len_j) in enumerate(zip(paths, lengths)):
+        last = j == len(paths) - 1
+        walk = max(0.0, len_j - SIT_BACK) if sit and last else len_j  # a sit walks to a stop in front of the seat
+        share = None if duration is None else duration * (len_j / length if length > 1e-9 else 1.0 / len(paths))
+        s_j, _ = speed_profile(walk, vmax, amax, share, scene.fps, opts.min_frames if len(paths) == 1 else 2)
+        if sit and last:  # then turns around on the spot and sits down, moving back onto the seat
+            u = _smoothstep(np.linspace(0.0, 1.0, SIT_FRAMES + 1)[1:])
+            s_j = np.concatenate([s_j, np.full(SIT_TURN_FRAMES, s_j[-1]), s_j[-1] + u * (len_j - s_j[-1])])
+        dense, s_of = resample_polyline(path_j, opts.spacing / 2)
+        xz_j = np.stack([np.interp(s_j, s_of, dense[:, 0]), np.interp(s_j, s_of, dense[:, 1])], 1)
+        h_j = path_heading(xz_j, heading[-1][-1] if heading else scene.heading)
+        if heading:  # turn on the spot from the last leg's heading to this one's
+            k = turns[j - 1]
+            d = (h_j[0] - heading[-1][-1] + math.pi) % (2 * math.pi) - math.pi
+            u = _smoothstep(np.linspace(0.0, 1.0, k + 2)[1:-1])
+            xz.append(np.repeat(xz[-1][-1:], k, 0))
+            s.append(np.full(k, offset))
+            heading.append(heading[-1][-1] + d * u)
+        xz.append(xz_j)
+        s.append(offset + s_j)
+        heading.append(h_j)
+        offset += len_j
+    xz, s, heading = np.concatenate(xz), np.concatenate(s), np.unwrap(np.concatenate(heading))
     if len(s) > opts.max_frames:
-        raise PlanError(f"the plan needs {len(s)} frames ({T:.1f} s); the limit is {opts.max_frames} frames: "
-                        "ask for a shorter motion")
-    if duration is not None and abs(T - duration) > 0.5 / scene.fps:
+        raise PlanError(f"the plan needs {len(s)} frames ({len(s) / scene.fps:.1f} s); the limit is "
+                        f"{opts.max_frames} frames: ask for a shorter motion")
+    if duration is not None and abs((len(s) - 1) / scene.fps - (plan.frames - 1) / scene.fps) > 0.5 / scene.fps:
         notes.append(f"the plan's {plan.frames} frames are too few for {length:.2f} m at <= {vmax} m/s; "
                      f"using {len(s)} frames")
-    if sit:  # then turns around on the spot and sits down, moving back onto the seat
-        u = _smoothstep(np.linspace(0.0, 1.0, SIT_FRAMES + 1)[1:])
-        s = np.concatenate([s, np.full(SIT_TURN_FRAMES, s[-1]), s[-1] + u * (length - s[-1])])
-    xz = np.stack([np.interp(s, s_of, path[:, 0]), np.interp(s, s_of, path[:, 1])], 1)
-    # heading: along the motion, held where the root stands still
-    d = np.gradient(xz, axis=0)
-    sp = np.linalg.norm(d, axis=1)
-    heading = np.full(len(xz), scene.heading)
-    moving = sp > 1e-4
-    heading[moving] = np.arctan2(d[moving, 0], d[moving, 1])
-    for k in range(1, len(heading)):
-        if not moving[k]:
-            heading[k] = heading[k - 1]
-    heading = np.unwrap(heading)
     if plan.facing == "backward":  # walking backwards: the body faces against the path
         heading = heading + np.pi
     if plan.turn_deg:  # an explicit turn at the end, in place: hold the end position while turning
