@@ -81,7 +81,7 @@ def test_sit_turns_around_and_lowers_the_pelvis():
     assert chair.top_height == pytest.approx(0.9, abs=0.01)  # the backrest
     assert chair.support_height == pytest.approx(0.45, abs=0.01)  # the seat, as the chair is built
     assert traj.pelvis[-1, 1] - chair.support_height == pytest.approx(scene.seat_offset, abs=1e-6)
-    from mi_msdi.planning.refine import SIT_BACK, SIT_FRAMES, SIT_TURN_FRAMES
+    from mi_msdi.planning.refine import SIT_FRAMES, SIT_TURN_FRAMES, sit_back
 
     k_turn = traj.frames - SIT_FRAMES - SIT_TURN_FRAMES  # walk in, stop, turn on the spot, sit down
     step = traj.pelvis[k_turn - 1, [0, 2]] - traj.pelvis[k_turn - 4, [0, 2]]  # walking in, before the turn
@@ -90,7 +90,8 @@ def test_sit_turns_around_and_lowers_the_pelvis():
     turn = traj.pelvis[k_turn:k_turn + SIT_TURN_FRAMES]
     assert np.ptp(turn[:, [0, 2]], axis=0).max() < 1e-9 and np.allclose(turn[:, 1], turn[0, 1])  # in place, standing
     back = np.linalg.norm(traj.pelvis[-1, [0, 2]] - turn[-1, [0, 2]])
-    assert back == pytest.approx(SIT_BACK, abs=0.05) and traj.height_known[-SIT_FRAMES:].all()  # back onto the seat
+    assert back == pytest.approx(sit_back(chair, traj.pelvis[-1, [0, 2]]), abs=0.02)  # back onto the seat
+    assert traj.height_known[-SIT_FRAMES:].all()
     assert not traj.height_known[:-SIT_FRAMES].any()
     scene.seat_offset = 0.19  # the body's own (BodyModel.seat_offset: the mannequin's is ~0.19 m)
     assert refine(plan_builtin(scene), scene).pelvis[-1, 1] - chair.support_height == pytest.approx(0.19, abs=1e-6)
@@ -560,10 +561,10 @@ def test_a_jump_onto_a_deep_platform_lands_inside_its_edge():
 
 
 def test_a_deep_seat_is_sat_on_near_its_front_with_the_feet_outside():
-    """A sofa (0.85 m deep, opening to +Z): the pelvis ends SEAT_DEPTH behind the front edge (at the
-    centre the stop before sitting, where the feet stand, was inside its base); the chair's centre
-    is nearer its front than that and stays the end."""
-    from mi_msdi.planning.refine import SEAT_DEPTH, SIT_BACK, SIT_FRAMES, SIT_TURN_FRAMES
+    """A sofa (0.85 m deep, opening to +Z): the pelvis ends SEAT_DEPTH behind the front edge and the
+    walk stops SIT_CLEAR in front of it (from its centre, the stop before sitting, where the feet
+    stand, was inside its base); the chair's centre is nearer its front than that and stays the end."""
+    from mi_msdi.planning.refine import SEAT_DEPTH, SIT_BACK, SIT_CLEAR, SIT_FRAMES, SIT_TURN_FRAMES, sit_back
 
     scene = scene_with("sit on the sofa", "sofa", pos=(0.0, 2.5))
     o = scene.objects[0]
@@ -571,7 +572,11 @@ def test_a_deep_seat_is_sat_on_near_its_front_with_the_feet_outside():
     traj = refine(plan_builtin(scene), scene)
     assert traj.pelvis[-1, 2] == pytest.approx(o.aabb_max[2] - SEAT_DEPTH, abs=0.02)
     stop = traj.pelvis[-SIT_FRAMES - SIT_TURN_FRAMES, [0, 2]]
-    assert stop[1] - o.aabb_max[2] == pytest.approx(SIT_BACK - SEAT_DEPTH, abs=0.03)  # standing in front of it
+    assert stop[1] - o.aabb_max[2] == pytest.approx(SIT_CLEAR, abs=0.03)  # standing clear in front of it
     assert any("deep" in n for n in traj.notes)
     chair = scene_with("sit on the chair", "chair", pos=(0.0, 2.5))
-    assert refine(plan_builtin(chair), chair).pelvis[-1, [0, 2]] == pytest.approx(chair.objects[0].center_xz, abs=1e-6)
+    end = refine(plan_builtin(chair), chair).pelvis[-1, [0, 2]]
+    assert end == pytest.approx(chair.objects[0].center_xz, abs=1e-6)
+    to_front = chair.objects[0].aabb_max[2] - end[1]  # the chair opens to +Z as well
+    assert sit_back(chair.objects[0], end) == pytest.approx(max(SIT_BACK, to_front + SIT_CLEAR), abs=1e-3)
+    assert sit_back(scene_with("sit on the box", "box").objects[0], end) == SIT_BACK  # no front: no edge to clear

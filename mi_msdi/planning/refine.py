@@ -19,7 +19,8 @@ GAITS = {  # cruise speed (m/s), acceleration bound (m/s²)
     "stand": (1.0, 1.0), "turn": (1.0, 1.0), "other": (1.0, 1.0)}
 
 
-SIT_BACK = 0.4  # m: a sit stops this far before the seat's centre and goes back onto it while sitting down
+SIT_BACK = 0.4  # m: a sit stops at least this far before the seat point and goes back onto it while sitting down
+SIT_CLEAR = 0.2  # m: ... and at least this far in front of the seat's front edge (refine.sit_back)
 SEAT_DEPTH = 0.3  # m: a sit ends with the pelvis at most this far behind the seat's front edge (a sofa's is 0.85 m deep)
 REVERSAL_DEG = 120.0  # a path turning back by more than this at a waypoint stops and turns on the spot there
 SIT_TURN_FRAMES = 20  # the turn on the spot before sitting down
@@ -259,20 +260,34 @@ def path_heading(xz: np.ndarray, start: float) -> np.ndarray:
     return np.unwrap(heading)
 
 
-def seat_point(obj, end: np.ndarray, notes: list[str]) -> np.ndarray:
-    """Where a sit on ``obj`` ends (x, z): ``end``, brought forward to :data:`SEAT_DEPTH` behind the
-    seat's front edge when it lies deeper (the sit stops :data:`SIT_BACK` before it, and there the
-    feet stand: at a sofa's centre they would stand inside its base)."""
+def _to_front_edge(obj, p: np.ndarray) -> float | None:
+    """Distance from ``p`` (x, z) along a seat's front direction to its footprint's edge (negative
+    when ``p`` is in front of it); None for objects without a front."""
     if obj is None or obj.front is None:
-        return end
+        return None
     f = np.asarray(obj.front, float) / np.linalg.norm(obj.front)
     lo, hi = np.array(obj.aabb_min)[[0, 2]], np.array(obj.aabb_max)[[0, 2]]
     axis = np.abs(f) > 1e-9
-    to_edge = float(np.min((np.where(f > 0, hi, lo) - end)[axis] / f[axis]))  # along f to the footprint's edge
-    if to_edge <= SEAT_DEPTH:
+    return float(np.min((np.where(f > 0, hi, lo) - p)[axis] / f[axis]))
+
+
+def seat_point(obj, end: np.ndarray, notes: list[str]) -> np.ndarray:
+    """Where a sit on ``obj`` ends (x, z): ``end``, brought forward to :data:`SEAT_DEPTH` behind the
+    seat's front edge when it lies deeper (at a sofa's centre the stop before sitting, where the
+    feet stand, was inside its base)."""
+    to_edge = _to_front_edge(obj, end)
+    if to_edge is None or to_edge <= SEAT_DEPTH:
         return end
     notes.append(f"sits {to_edge - SEAT_DEPTH:.2f} m nearer the front of '{obj.name}' (its seat is deep)")
-    return end + f * (to_edge - SEAT_DEPTH)
+    return end + np.asarray(obj.front, float) / np.linalg.norm(obj.front) * (to_edge - SEAT_DEPTH)
+
+
+def sit_back(obj, end: np.ndarray) -> float:
+    """How far in front of the seat point ``end`` a sit stops walking (then turns and sits back onto
+    it): :data:`SIT_BACK`, or more so that the walker stands :data:`SIT_CLEAR` in front of the
+    seat's edge (toes that reach over a sofa's front go into its base)."""
+    to_edge = _to_front_edge(obj, end)
+    return SIT_BACK if to_edge is None else max(SIT_BACK, to_edge + SIT_CLEAR)
 
 
 def refine(plan: Plan, scene: SceneDescription, opts: RefineOptions | None = None) -> Trajectory:
@@ -320,7 +335,7 @@ def refine(plan: Plan, scene: SceneDescription, opts: RefineOptions | None = Non
     xz, s, heading, offset = [], [], [], 0.0
     for j, (path_j, len_j) in enumerate(zip(paths, lengths)):
         last = j == len(paths) - 1
-        walk = max(0.0, len_j - SIT_BACK) if sit and last else len_j  # a sit walks to a stop in front of the seat
+        walk = max(0.0, len_j - sit_back(scene.find(target), pts[-1])) if sit and last else len_j  # a stop in front of the seat
         share = None if duration is None else duration * (len_j / length if length > 1e-9 else 1.0 / len(paths))
         s_j, _ = speed_profile(walk, vmax, amax, share, scene.fps, opts.min_frames if len(paths) == 1 else 2)
         if sit and last:  # then turns around on the spot and sits down, moving back onto the seat
