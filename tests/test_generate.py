@@ -1,6 +1,7 @@
 """End to end on the embedded defaults (shipped prior, built-in planner, mannequin, procedural
 human and object), tiny settings."""
 
+import math
 import json
 import os
 
@@ -206,3 +207,37 @@ def test_the_landing_of_a_jump_is_planted_on_the_top(mannequin, kind):
     V = mannequin.posed_points(*body_inputs(Y[k0:]), torch.arange(len(mannequin.rest_vertices())))
     assert float(V[..., 1].min()) > top - 0.005  # no sole into the top
     assert min(report["contact_frames"]) >= len(Y) - k0 - 1
+
+
+def test_a_sit_bends_the_legs_and_stands_the_folded_torso_up(mannequin):
+    """"sit on the chair" with a body that glides along the plan folded forward (spine bent 90
+    degrees, as the prior's samples sat down on the sofa: head below the pelvis): seated, the
+    torso is upright (head over the pelvis), the thighs level, the shins upright with the soles on
+    the floor; before the sit-down nothing changes."""
+    from mi_msdi.body.motion import X_from_axis_angle, joint_positions
+    from mi_msdi.optimise.footlock import ankle_lift
+    from mi_msdi.pipeline.generate import scene_objects, seat_legs
+    from mi_msdi.planning.llm import make_plan
+    from mi_msdi.planning.plan import ObjectInfo, SceneDescription
+    from mi_msdi.planning.refine import refine
+
+    objects = scene_objects(GenerateOptions("sit on the chair", object="chair"))
+    scene = SceneDescription.of_body("sit on the chair", [ObjectInfo.from_object(o) for o in objects], mannequin)
+    traj = refine(make_plan(scene), scene)
+    n = traj.frames
+    pose = np.zeros((n, 63))
+    pose[:, [6, 15, 24]] = math.radians(30)  # spine1-3 bent forward, 90 degrees in all
+    root = np.stack([np.zeros(n), traj.heading, np.zeros(n)], 1)
+    X = X_from_axis_angle(traj.pelvis - mannequin.rest_joints()[0].numpy(), root, pose).float()
+    Y = seat_legs(X, mannequin, traj)
+    J0, J = joint_positions(X, mannequin), joint_positions(Y, mannequin)
+    assert float(J0[-1, 15, 1] - J0[-1, 0, 1]) < 0.3  # folded: the head low over the knees
+    head = J[-1, 15] - J[-1, 0]
+    assert float(head[1]) > 0.5 and float(head[[0, 2]].norm()) < 0.1  # upright
+    lift = ankle_lift(mannequin)
+    for h, k, a in ((1, 4, 7), (2, 5, 8)):
+        assert abs(float(J[-1, k, 1] - J[-1, h, 1])) < 0.08  # thigh level
+        assert float((J[-1, a] - J[-1, k])[[0, 2]].norm()) < 0.08  # shin upright
+        assert abs(float(J[-1, a, 1]) - float(lift[a])) < 0.01  # sole on the floor
+    first = int(np.argmax(traj.height_known))
+    torch.testing.assert_close(Y[:first], X[:first], atol=1e-5, rtol=0)

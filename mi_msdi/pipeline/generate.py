@@ -214,11 +214,14 @@ def coarse_motion(prior: MotionPrior, traj: Trajectory, body: BodyModel, steps: 
 
 
 def seat_legs(X: torch.Tensor, body: BodyModel, traj: Trajectory) -> torch.Tensor:
-    """For a "sit" plan, bend the legs into a seated pose as the planned pelvis goes down onto the
-    seat (weight 0 standing .. 1 seated, :func:`mi_msdi.optimise.footlock.seated_legs`); other
-    plans are returned unchanged. The prior has no sitting in its data: lowered onto a seat with
-    straight legs the body goes through the seat and floor, and the collision term lifts it off."""
-    from ..optimise.footlock import seated_legs
+    """For a "sit" plan, bend the legs into a seated pose and stand the torso up as the planned
+    pelvis goes down onto the seat (weight 0 standing .. 1 seated,
+    :func:`mi_msdi.optimise.footlock.seated_legs`, :func:`~mi_msdi.optimise.footlock.upright_torso`);
+    other plans are returned unchanged. The prior has no sitting in its data: lowered onto a seat
+    with straight legs the body goes through the seat and floor, and the collision term lifts it
+    off; a sample for the sofa folded forward as its pelvis went down (head at 0.56 m, below the
+    pelvis, an elbow 21 cm into the seat)."""
+    from ..optimise.footlock import seated_legs, upright_torso
 
     if traj.plan.gait != "sit":
         return X
@@ -226,8 +229,12 @@ def seat_legs(X: torch.Tensor, body: BodyModel, traj: Trajectory) -> torch.Tenso
     drop = float(y[0] - y[-1])
     if drop < 0.05:
         return X
-    w = np.clip((y[0] - y) / drop, 0.0, 1.0) * traj.height_known
-    return seated_legs(X, body, torch.as_tensor(w, dtype=X.dtype), torch.as_tensor(traj.heading, dtype=X.dtype))
+    w = torch.as_tensor(np.clip((y[0] - y) / drop, 0.0, 1.0) * traj.height_known, dtype=X.dtype)
+    up = (2 * w).clamp_max(1.0)  # upright by halfway down (the sample folded over to its knees there)
+    k = w > 0  # only there: a straight leg's IK at weight 0 would still turn its knee about the leg
+    Y = X.clone()
+    Y[k] = seated_legs(upright_torso(X[k], up[k]), body, w[k], torch.as_tensor(traj.heading, dtype=X.dtype)[k])
+    return Y
 
 
 def landing_frame(on_top: np.ndarray) -> int:
