@@ -58,7 +58,8 @@ class RayOptions:
 
 
 SUMMARY_METRICS = ["planted", "steps_per_s", "skating_omnicontrol", "heading_error_deg", "object_penetration_max",
-                   "floor_penetration_max", "end_error_3d", "frozen_legs", "plausibility"]
+                   "floor_penetration_max", "end_error_3d", "frozen_legs", "plausibility",
+                   "feet_above_support", "pelvis_surface_above_seat"]  # the last two where the plan has that contact
 
 
 @dataclass

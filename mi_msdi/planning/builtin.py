@@ -28,7 +28,8 @@ PLAIN = {"wave": "a person waves with the right hand", "dance": "a person dances
          "kick": "a person kicks", "punch": "a person punches", "crouch": "a person crouches down",
          "squat": "a person crouches down", "stand": "a person stands still", "spin": "a person spins around",
          "backflip": "a person does a backflip", "cartwheel": "a person does a cartwheel"}
-SUPPORTED = ("walk/run to|toward|around|past|away from <object> [N meters]", "circle <object> [once]",
+SUPPORTED = ("walk/run [backwards] to|toward|around|past|away from <object> [N meters]",
+             "walk to|away from <object> [and turn around] and walk|come back", "circle <object> [once]",
              "walk around <object> and stop behind it", "stay to the left|right of <object>", "jump onto <object>",
              "step onto <object>", "climb onto <object>", "sit on <object>", "stand next to <object>",
              "turn left|right|around", "walk|run forward|backwards N meters", "wave|dance|jump|kick|crouch ...")
