@@ -135,9 +135,12 @@ def test_tiles_render_the_walks_image(options, surfaces):
     for ch in range(walk.shape[-1]):  # radiance, alpha, depth, matte
         if not surfaces:
             assert psnr(walk[..., ch], tiled[..., ch], 1.0 if ch != 4 else 3.0) > 120
-        else:  # one ray in 6,400 composites a candidate entered within float32 steps of the wall, or not
+        else:  # a ray in a few thousand composites a candidate entered within float32 steps of the wall, or not
+            # (which rays depends on the host's CPU and its vector width: the eighteenth session's host
+            # gave > 75 dB, an AMD EPYC without AVX-512 2 of 1,600 pixels off by 0.011: 70.7 dB)
             assert np.mean(np.abs(walk[..., ch] - tiled[..., ch]) > 1e-5) < 0.005
-            assert psnr(walk[..., ch], tiled[..., ch], 1.0 if ch != 4 else 3.0) > 75
+            assert np.abs(walk[..., ch] - tiled[..., ch]).max() < 0.05  # a share of one sample of four
+            assert psnr(walk[..., ch], tiled[..., ch], 1.0 if ch != 4 else 3.0) > 65
 
 
 @pytest.mark.parametrize("max_depth", [64, -1])
