@@ -4,6 +4,8 @@ shipped prior's legs."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -162,6 +164,37 @@ def test_feet_land_on_the_surface_under_them_and_the_plan_lets_go_where_told(edg
     assert np.ptp(under, axis=-1)[flat].max() <= 0.01
     assert (fs.ankle[..., 1] - under.max(-1) - o.ankle_height)[~fs.stance].min() >= -1e-9
     assert np.allclose(fs.weight[:120], 1) and np.allclose(fs.weight[123:], 0)
+
+
+@pytest.mark.parametrize("top", [0.2, 0.5])
+def test_a_foot_on_the_floor_stands_back_from_a_rise_by_a_share_of_its_height(top):
+    """Walking into a rise at z = 2 m: every flat floor stance keeps its toes (and their 4-cm
+    margin) 0.4 x the rise back from the face (the default ``knee_room``; a foot 8 cm before a 0.5-m
+    box put the stance knee 4 cm into it); without the room the last stance before the 0.5-m rise
+    stands closer."""
+    from mi_msdi.planning.footsteps import level_spot
+
+    pelvis, heading = _line(0.9)
+
+    def ground(xz):
+        return np.where(xz[:, 1] > 2.0, top, 0.0)
+
+    def nearest_toes(o):
+        fs = plan_footsteps(pelvis, heading, FPS, o, ground=ground)
+        flat = np.abs(fs.ankle[..., 1] - fs.toe[..., 1] - (o.ankle_height - o.toe_height)) < 1e-9  # not on its toes
+        st = fs.stance & (fs.weight > 0) & flat & (fs.ankle[..., 1] < top / 2)  # standing flat on the floor
+        assert st.any()
+        return float(fs.ankle[..., 2][st].max()) + o.sole[1] + 0.04
+
+    o = FootstepOptions()
+    bound = 2.0 - 0.4 * top + 0.02  # the room, to the 2-cm steps of the search
+    assert nearest_toes(o) <= bound
+    if top == 0.5:
+        assert nearest_toes(replace(o, knee_room=0.0)) > bound
+    p, h = level_spot(np.array([0.0, 2.0 - o.sole[1] - 0.06]), 0.0, ground, o)  # toes 6 cm before the face
+    assert h == 0.0 and p[1] + o.sole[1] + 0.04 <= bound
+    p, h = level_spot(np.array([0.0, 2.0 - o.sole[1] - 0.06]), 0.0, ground, replace(o, knee_room=0.0))
+    assert p[1] == pytest.approx(2.0 - o.sole[1] - 0.06)  # without the room: where it was (it fits)
 
 
 def test_joint_control_equals_the_features_of_a_real_motion(mannequin, walk_motion):

@@ -81,6 +81,7 @@ class FootstepOptions:
     leg: float = 0.79  # m: hip to ankle at full stretch (a swinging ankle stays within it of its hip)
     hip_lateral: float = 0.06  # m: half the distance between the hip joints
     hip_drop: float = 0.09  # m: the pelvis joint above the hip joints
+    knee_room: float = 0.4  # a foot stands this share of a rise's height back from it (the knee bends forward over the toes stepping up)
 
     def __post_init__(self):
         if not 0.5 <= self.arrive <= 1.0:
@@ -156,14 +157,22 @@ def level_spot(xz: np.ndarray, yaw: float, ground, o: FootstepOptions, reach: fl
                tolerance: float = 0.01, margin: float = 0.04) -> tuple[np.ndarray, float]:
     """The nearest ankle position along the facing to ``xz`` (2,) at which the whole sole, and
     ``margin`` beyond its heel and toes, is on one level (a foot half over an edge would have its
-    toes in the box or its heel in the air), and that level's height; ``xz`` itself when no level
-    spot is within ``reach``."""
+    toes in the box or its heel in the air), with ``o.knee_room`` times the height of a rise ahead
+    of its toes clear as well (the stance knee bends forward over the toes as the body steps up: a
+    foot 8 cm before a 0.5-m box put the knee 4 cm into its face), and that level's height; ``xz``
+    itself when no level spot is within ``reach``."""
     f = np.array([np.sin(yaw), np.cos(yaw)])
     wide = replace(o, sole=(o.sole[0] + margin, o.sole[1] + margin))
+    ahead = np.linspace(0.0, 0.3, 16)[:, None] * f  # up to 0.3 m beyond the toes' margin
     for d in sorted(np.arange(-reach, reach + 1e-9, 0.02), key=abs):
-        g = ground(sole_points(xz + d * f, yaw, wide))
-        if g.max() - g.min() <= tolerance:
-            return xz + d * f, float(g.max())
+        p = xz + d * f
+        g = ground(sole_points(p, yaw, wide))
+        if g.max() - g.min() > tolerance:
+            continue
+        front = ground(p + (o.sole[1] + margin) * f + ahead) - g.max()  # (16,) heights beyond the toes
+        room = o.knee_room * float(front.max())
+        if np.all(front[np.linalg.norm(ahead, axis=1) < room] <= tolerance):
+            return p, float(g.max())
     return np.asarray(xz, float), float(ground(sole_points(xz, yaw, o)).max())
 
 
