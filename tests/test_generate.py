@@ -241,3 +241,34 @@ def test_a_sit_bends_the_legs_and_stands_the_folded_torso_up(mannequin):
         assert abs(float(J[-1, a, 1]) - float(lift[a])) < 0.01  # sole on the floor
     first = int(np.argmax(traj.height_known))
     torch.testing.assert_close(Y[:first], X[:first], atol=1e-5, rtol=0)
+
+
+def test_a_body_that_steps_up_stooped_stands_up_on_the_top(mannequin):
+    """"step onto the box" with a body gliding along the plan bent forward 60 degrees at the spine
+    (as the prior's step-ups end): from half a second after it reaches the top's height it stands
+    upright (head over the pelvis), with its feet on the top; before the step nothing but the
+    feet changes."""
+    from mi_msdi.body.motion import X_from_axis_angle, joint_positions
+    from mi_msdi.metrics.evaluate import body_inputs
+    from mi_msdi.pipeline.generate import landing_frame, scene_objects, stand_on_support
+    from mi_msdi.planning.llm import make_plan
+    from mi_msdi.planning.plan import ObjectInfo, SceneDescription
+    from mi_msdi.planning.refine import refine
+
+    objects = scene_objects(GenerateOptions("step onto the box", object="box"))
+    scene = SceneDescription.of_body("step onto the box", [ObjectInfo.from_object(o) for o in objects], mannequin)
+    traj = refine(make_plan(scene), scene)
+    n = traj.frames
+    pose = np.zeros((n, 63))
+    pose[:, [6, 15, 24]] = math.radians(20)  # spine1-3
+    root = np.stack([np.zeros(n), traj.heading, np.zeros(n)], 1)
+    X = X_from_axis_angle(traj.pelvis - mannequin.rest_joints()[0].numpy(), root, pose).float()
+    Y = stand_on_support(X, mannequin, traj, objects)
+    k0 = landing_frame(np.isclose(traj.pelvis[:, 1], traj.pelvis[-1, 1]) & traj.height_known)
+    J0, J = joint_positions(X, mannequin), joint_positions(Y, mannequin)
+    head = lambda J, k: (J[k, 15] - J[k, 0])  # noqa: E731
+    assert float(head(J0, -1)[[0, 2]].norm()) > 0.25  # stooped
+    assert float(head(J, -1)[[0, 2]].norm()) < 0.05 and k0 + 10 < n  # upright on the top
+    V = mannequin.posed_points(*body_inputs(Y[-1:]), torch.arange(len(mannequin.rest_vertices())))
+    assert abs(float(V[..., 1].min()) - objects[0].support_height()) < 0.01  # soles on the top
+    torch.testing.assert_close(J[: k0 - 4, :4], J0[: k0 - 4, :4], atol=1e-5, rtol=0)  # pelvis, hips, spine1

@@ -254,7 +254,9 @@ def stand_on_support(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects
     bent forward at the waist) (in the suite's jump the pelvis still
     travels ~12 cm after the landing, and feet kept under the hips slid with it: no planted frame
     there). After a step the body may walk on across the top (0.57 m on the suite's platform):
-    there the feet go under the hips and the footstep plan places them."""
+    there the feet go under the hips and the footstep plan places them, and the body stands up
+    over the half second after it reaches the top's height (a step onto a 0.5-m box ended
+    stooped 60 degrees on the top)."""
     from ..optimise.footlock import standing_legs, upright_torso
 
     name = next((c.object for c in traj.plan.contacts if c.kind == "feet_on_top"), None)
@@ -269,9 +271,9 @@ def stand_on_support(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects
     w = np.clip((np.arange(len(X)) - k0 + 1 + (3 if jump else 0)) / 4.0, 0.0, 1.0)
     h = torch.full((len(X),), obj.support_height(), dtype=X.dtype)
     place = None
-    if jump:  # standing up from the landing over half a second, the feet where the hips come to rest
-        up = np.clip((np.arange(len(X)) - k0) / (0.5 * FPS), 0.0, 1.0)
-        X = upright_torso(X, torch.as_tensor(up, dtype=X.dtype))
+    up = np.clip((np.arange(len(X)) - k0) / (0.5 * FPS), 0.0, 1.0)  # standing up over half a second
+    X = upright_torso(X, torch.as_tensor(up, dtype=X.dtype))
+    if jump:  # the feet where the hips come to rest
         with torch.no_grad():
             place = joint_positions(X[-1:], body)[0, [1, 2]][:, [0, 2]]  # (2,2) the hips' x, z at the end
     return standing_legs(X, body, torch.as_tensor(w, dtype=X.dtype), h, place=place)
