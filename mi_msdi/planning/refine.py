@@ -232,9 +232,10 @@ def smoothed(poly: np.ndarray, obstacles, opts: RefineOptions) -> np.ndarray:
 def _direction(path: np.ndarray, end: bool = False) -> float | None:
     """Heading (rad about +Y, 0 = +Z) of a polyline's first (or last) 0.3 m; None if it has no length."""
     d = path - path[-1] if end else path - path[0]
-    far = np.nonzero(np.linalg.norm(d, axis=1) > min(0.3, 0.5 * float(np.linalg.norm(d, axis=1).max()) or 1.0))[0]
-    if not len(far):
+    dist = np.linalg.norm(d, axis=1)
+    if dist.max() < 1e-9:
         return None
+    far = np.nonzero(dist >= min(0.3, 0.5 * dist.max()))[0]  # the first (last) point 0.3 m along, or halfway
     v = -d[far[-1]] if end else d[far[0]]
     return math.atan2(v[0], v[1])
 
