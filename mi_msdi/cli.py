@@ -375,6 +375,17 @@ def cmd_eval(args) -> int:
     from .io import read_json
 
     m = read_json(os.path.join(args.run, "metrics.json"), "metrics")
+    if args.vposer is not None:  # judge the run's motion again with the user's pose prior
+        from .body.motion import load_motion
+        from .metrics.evaluate import plausibility
+        from .metrics.vposer import load_vposer
+
+        judge = load_vposer(args.vposer)
+        motion_path = os.path.join(args.run, "motion.npz")
+        if not os.path.isfile(motion_path):
+            raise CLIError(f"{motion_path}: missing; --vposer judges the run's motion.npz")
+        m.update(plausibility(load_motion(motion_path).X, judge))
+        m["plausibility_judge"] = judge.info.get("source", args.vposer)
     for k, v in m.items():
         print(f"{k:>28}: {v}")
     return 0

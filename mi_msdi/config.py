@@ -28,6 +28,113 @@ class ConfigError(ValueError):
     """A configuration file or value does not fit the options."""
 
 
+MAX_SEED = 2**32 - 1  # numpy's and torch's generators both take seeds up to here
+
+
+# -- bounds, declared once beside the field ------------------------------------------------------------
+
+def bounded(default=dataclasses.MISSING, *, ge=None, gt=None, le=None, max_len=None, factory=dataclasses.MISSING):
+    """A dataclass field with its bounds (``ge``/``gt`` below, ``le`` above; ``max_len`` for text),
+    which :func:`check_ranges` enforces wherever the options come from (command line, YAML, JSONL).
+
+    >>> iterations: int = bounded(150, ge=0, le=100_000)  # Adam steps on X
+    """
+    meta = {"bounds": {k: v for k, v in (("ge", ge), ("gt", gt), ("le", le), ("max_len", max_len)) if v is not None}}
+    if factory is not dataclasses.MISSING:
+        return dataclasses.field(default_factory=factory, metadata=meta)
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def _describe(b: dict, integer: bool) -> str:
+    num = lambda v: str(v) if isinstance(v, int) else f"{v:g}"  # noqa: E731
+    kind = "an integer" if integer else "a finite number"
+    lo = f"> {num(b['gt'])}" if "gt" in b else f">= {num(b['ge'])}" if "ge" in b else None
+    hi = f"<= {num(b['le'])}" if "le" in b else None
+    return kind + " " + " and ".join(x for x in (lo, hi) if x)
+
+
+def check_value(name: str, value, bounds: dict, tp=None) -> None:
+    """One field's bounds; a violation is a one-line :class:`ConfigError` naming ``name``."""
+    if value is None:
+        return
+    if "max_len" in bounds and isinstance(value, str):
+        if len(value) > bounds["max_len"]:
+            raise ConfigError(f"{name}: {len(value)} characters; at most {bounds['max_len']} are allowed")
+        return
+    integer = tp is int or isinstance(value, int) and not isinstance(value, bool)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or (integer and not isinstance(value, int)):
+        raise ConfigError(f"{name} = {value!r}: expected {_describe(bounds, integer)}")
+    import math
+
+    ok = math.isfinite(value) and all((("ge" not in bounds) or value >= bounds["ge"],
+                                        ("gt" not in bounds) or value > bounds["gt"],
+                                        ("le" not in bounds) or value <= bounds["le"]))
+    if not ok:
+        raise ConfigError(f"{name} = {value!r}: expected {_describe(bounds, integer)}")
+
+
+def check_ranges(obj, prefix: str = "") -> None:
+    """Every bounded field of the (nested) dataclass ``obj`` within its bounds (:func:`bounded`)."""
+    hints = _hints(type(obj))
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if dataclasses.is_dataclass(value):
+            check_ranges(value, f"{prefix}{f.name}.")
+        elif "bounds" in f.metadata:
+            check_value(prefix + f.name, value, f.metadata["bounds"], _optional(hints[f.name])[0])
+
+
+# -- YAML with limits -------------------------------------------------------------------------------------
+
+YAML_MAX_BYTES = 1 << 20  # a configuration is a page of settings, not a data set
+YAML_MAX_DEPTH = 32
+
+
+class _LimitedLoader(yaml.SafeLoader):
+    """PyYAML's safe loader without aliases (a "billion laughs" file expands them exponentially;
+    mi_msdi never writes them) and with a nesting limit (the composer recurses per level)."""
+
+    def compose_node(self, parent, index):
+        if self.check_event(yaml.events.AliasEvent):
+            mark = self.peek_event().start_mark
+            raise yaml.YAMLError(f"line {mark.line + 1}: YAML aliases (*name) are not accepted in configuration files")
+        self._depth = getattr(self, "_depth", 0) + 1
+        try:
+            if self._depth > YAML_MAX_DEPTH:
+                mark = self.peek_event().start_mark
+                raise yaml.YAMLError(f"line {mark.line + 1}: nested deeper than {YAML_MAX_DEPTH} levels")
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+
+def read_yaml(path: str):
+    """The data of a YAML file, read with limits (size, nesting, no aliases); a missing,
+    binary, oversized or malformed file is a one-line :class:`ConfigError` naming it."""
+    try:
+        with open(path, "rb") as f:
+            raw = f.read(YAML_MAX_BYTES + 1)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: configuration file not found") from None
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read the configuration file ({e.strerror or e})") from None
+    if len(raw) > YAML_MAX_BYTES:
+        raise ConfigError(f"{path}: larger than {YAML_MAX_BYTES >> 20} MiB; a configuration file is a page of settings")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a text file (not UTF-8); give a YAML configuration such as RUN/config.yaml") \
+            from None
+    if "\x00" in text:
+        raise ConfigError(f"{path}: not a text file (it holds NUL bytes); give a YAML configuration")
+    try:
+        return yaml.load(text, Loader=_LimitedLoader)  # noqa: S506  (a SafeLoader subclass)
+    except RecursionError:
+        raise ConfigError(f"{path}: not a readable YAML file (nested too deeply)") from None
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{path}: not a readable YAML file ({' '.join(str(e).split())[:300]})") from None
+
+
 def field_help(cls) -> dict[str, str]:
     """Field name -> the comment at the end of its line in the class body ('' if none); fields
     inherited from a dataclass base carry the base's comments."""
@@ -117,7 +224,13 @@ def from_plain(cls, data: dict, where: str = "config"):
     unknown = [k for k in data if k not in names]
     if unknown:
         raise ConfigError(f"{where}.{unknown[0]}: unknown setting; {where} has {', '.join(names)}")
-    return cls(**{k: _convert(hints[k], v, f"{where}.{k}") for k, v in data.items()})
+    meta = {f.name: f.metadata.get("bounds") for f in dataclasses.fields(cls)}
+    values = {}
+    for k, v in data.items():
+        values[k] = _convert(hints[k], v, f"{where}.{k}")
+        if meta.get(k):
+            check_value(f"{where}.{k}", values[k], meta[k], _optional(hints[k])[0])
+    return cls(**values)
 
 
 def dump_yaml(obj, drop: tuple[str, ...] = ()) -> str:
@@ -128,13 +241,7 @@ def dump_yaml(obj, drop: tuple[str, ...] = ()) -> str:
 def load_yaml(cls, path: str, where: str | None = None):
     """Read a YAML configuration of ``cls``; errors name the file and the key."""
     where = where or path
-    try:
-        with open(path, encoding="utf-8") as f:
-            data = yaml.safe_load(f)
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: configuration file not found") from None
-    except (OSError, yaml.YAMLError) as e:
-        raise ConfigError(f"{path}: not a readable YAML file ({str(e).splitlines()[0]})") from None
+    data = read_yaml(path)
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping of settings, got {type(data).__name__}")
     return from_plain(cls, data, where)

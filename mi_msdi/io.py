@@ -27,6 +27,8 @@ import time
 
 MARKER = "run.json"
 MARKER_KIND = "mi_msdi run"
+BATCH_MARKER = "batch.json"
+BATCH_KIND = "mi_msdi batch"
 RESUMABLE = ("checkpoint.pt", "coarse.npz")  # a failed run's .partial is kept only when it holds these
 
 
@@ -126,6 +128,66 @@ def _empty_dir(path: str) -> bool:
     return os.path.isdir(path) and not os.path.islink(path) and not os.listdir(path)
 
 
+def folder_tree(folder: str) -> list[str]:
+    """Every entry below ``folder`` (files, folders, links; links not followed) as a relative
+    path with ``/``, sorted; the marker itself left out."""
+    out = []
+    for dp, dirs, files in os.walk(folder):
+        rel = os.path.relpath(dp, folder)
+        for name in dirs + files:
+            path = name if rel == "." else f"{rel}/{name}".replace(os.sep, "/")
+            if path != MARKER:
+                out.append(path)
+    return sorted(out)
+
+
+def foreign_entries(folder: str, marker: dict) -> list[str]:
+    """The entries below ``folder`` that the run its ``marker`` describes did not write. The
+    marker's ``tree`` lists every path the run made; a marker of an earlier mi_msdi lists only the
+    top level (``files``): below it, an entry counts as the run's only when it is no newer than
+    the marker itself."""
+    tree = marker.get("tree")
+    if isinstance(tree, list):
+        ours = set(tree)
+        return [e for e in folder_tree(folder) if e not in ours]
+    ours = set(marker.get("files", []))
+    try:
+        written = os.stat(os.path.join(folder, MARKER)).st_mtime
+    except OSError:
+        written = 0.0
+    foreign = []
+    for e in folder_tree(folder):
+        top = e.split("/")[0]
+        if top not in ours or ("/" in e and os.lstat(os.path.join(folder, e)).st_mtime > written + 1.0):
+            foreign.append(e)
+    return foreign
+
+
+def remove_ours(path: str) -> None:
+    """Delete a folder of ours (it carries our marker, or is empty), its marker last, so that a
+    kill midway leaves a folder still marked as ours (which a later run may clear) rather than an
+    unmarked one it must leave alone."""
+    if os.path.islink(path) or not os.path.isdir(path):
+        return
+    for entry in os.listdir(path):
+        if entry == MARKER:
+            continue
+        p = os.path.join(path, entry)
+        if os.path.isdir(p) and not os.path.islink(p):
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            try:
+                os.remove(p)
+            except OSError:
+                pass
+    try:
+        if os.path.exists(os.path.join(path, MARKER)):
+            os.remove(os.path.join(path, MARKER))
+        os.rmdir(path)
+    except OSError:
+        pass
+
+
 class RunFolder:
     """The output folder of one job; use as a context manager around the job.
 
@@ -141,7 +203,8 @@ class RunFolder:
 
     def __init__(self, out: str, config: dict, overwrite: bool = False, resume: bool = False,
                  log=print, command: str = "mi-msdi generate"):
-        self.final = os.path.abspath(out.rstrip("/") or ".")
+        # a link given as --out: the run goes into the folder it names, the link stays as it is
+        self.final = os.path.realpath(out.rstrip("/") or ".")
         self.work = self.final + ".partial"
         self.config = json.loads(json.dumps(config))  # tuples -> lists, as the marker stores them
         self.overwrite, self.resume, self.log, self.command = overwrite, resume, log, command
@@ -168,11 +231,11 @@ class RunFolder:
         if not self.overwrite:
             raise OutputError(f"--out {f}: holds an earlier run; pass --overwrite to replace it, or choose "
                               "a new --out")
-        ours = set(marker.get("files", [])) | {MARKER}
-        foreign = sorted(e for e in entries if e not in ours)
+        foreign = foreign_entries(f, marker)
         if foreign:
-            raise OutputError(f"--out {f}: holds {', '.join(foreign)}, which the earlier run did not write; "
-                              "move them away (or choose a new --out): --overwrite never deletes them")
+            more = f" and {len(foreign) - 5} more" if len(foreign) > 5 else ""
+            raise OutputError(f"--out {f}: holds {', '.join(foreign[:5])}{more}, which the earlier run did not "
+                              "write; move them away (or choose a new --out): --overwrite never deletes them")
 
     def check(self) -> None:
         """The checks of entering, without creating or locking anything: call it before slow
@@ -201,28 +264,29 @@ class RunFolder:
                                       + "; ".join(diff) + "); rerun with the same options, or without --resume")
                 return
             self.log(f"discarding the interrupted run in {w} (use --resume to continue it)")
-            shutil.rmtree(w)
+            remove_ours(w)
         elif self.resume:
             self.log(f"--resume: no interrupted run in {w}; starting afresh")
         # the folder appears with its marker or not at all: a kill between mkdir and the marker
         # would leave a DIR.partial that no later run may touch (we hold the lock, so any
         # DIR.partial.new-* is a dead run's)
         for stale in glob.glob(glob.escape(w) + ".new-*") + glob.glob(glob.escape(w) + ".discard-*"):
-            shutil.rmtree(stale, ignore_errors=True)
+            if _empty_dir(stale) or read_marker(stale) is not None:  # a user's folder of that name stays
+                remove_ours(stale)
         staging = f"{w}.new-{os.getpid()}"
         try:
             os.makedirs(staging)
             self._write_marker(staging, status="partial", files=[])
             os.rename(staging, w)
         except OSError as e:
-            shutil.rmtree(staging, ignore_errors=True)
+            remove_ours(staging)
             raise OutputError(f"--out {self.final}: cannot create {w} ({e.strerror or e})") from None
 
-    def _write_marker(self, folder: str, status: str, files: list[str]) -> None:
+    def _write_marker(self, folder: str, status: str, files: list[str], tree: list[str] | None = None) -> None:
         atomic_write_bytes(os.path.join(folder, MARKER), json.dumps(
             {"kind": MARKER_KIND, "command": self.command, "status": status, "pid": os.getpid(),
              "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "code": code_version(), "config": self.config,
-             "files": files},
+             "files": files, "tree": tree if tree is not None else files},
             indent=1).encode())
 
     def __enter__(self) -> "RunFolder":
@@ -254,7 +318,7 @@ class RunFolder:
     def commit(self) -> str:
         """Rename the finished ``DIR.partial`` into place (replacing an earlier run of ours)."""
         files = sorted(e for e in os.listdir(self.work) if e != MARKER)
-        self._write_marker(self.work, status="complete", files=files)
+        self._write_marker(self.work, status="complete", files=files, tree=folder_tree(self.work))
         self._check_final()  # the folder may have changed while we ran
         old = None
         if os.path.isdir(self.final):
@@ -262,7 +326,7 @@ class RunFolder:
             os.replace(self.final, old)
         os.replace(self.work, self.final)
         if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
+            remove_ours(old)
         self.committed = True
         return self.final
 
@@ -282,22 +346,45 @@ class RunFolder:
                     os.replace(self.work, trash)
                 except OSError:
                     trash = self.work
-                shutil.rmtree(trash, ignore_errors=True)
+                remove_ours(trash)
         finally:
             self._release()
 
 
-def read_state_dict(path: str, error: type[Exception], what: str, weights_only: bool = True) -> dict:
-    """The state dict of a torch checkpoint (a Lightning ``{"state_dict": ...}`` unwrapped); an
-    unreadable file or another payload raises ``error`` naming ``path`` and ``what`` it should be."""
-    import torch
+def claim_batch_folder(out: str, command: str) -> None:
+    """Make ``out`` a batch folder of ours, or refuse with a one-line :class:`OutputError`: it
+    may not exist yet, be empty, carry our batch marker (``batch.json``), or be a batch folder of
+    an earlier mi_msdi (only its summaries, ``summary.*`` and ``suite.*``, and run folders of ours, with their
+    ``.partial``/``.lock`` companions). A batch writes its summaries there and its jobs into
+    subfolders, each a :class:`RunFolder`; a user's folder is never written into."""
+    out = os.path.abspath(out)
+    if os.path.lexists(out) and not os.path.isdir(out):
+        raise OutputError(f"--out {out}: exists and is not a folder; choose another --out")
+    if os.path.isdir(out) and os.listdir(out):
+        m = read_json_quiet(os.path.join(out, BATCH_MARKER))
+        if not (isinstance(m, dict) and m.get("kind") == BATCH_KIND):
+            def ours(entry: str) -> bool:
+                p = os.path.join(out, entry)
+                if entry in ("summary.md", "summary.csv", "suite.md", "suite.csv", "suite.json"):
+                    return True
+                base = entry.removesuffix(".lock").removesuffix(".partial")
+                if entry.endswith(".lock") and os.path.isfile(p) and os.path.getsize(p) == 0:
+                    return os.path.isdir(os.path.join(out, base)) or os.path.isdir(os.path.join(out, base + ".partial"))
+                return os.path.isdir(p) and not os.path.islink(p) and read_marker(p) is not None
 
+            foreign = sorted(e for e in os.listdir(out) if not ours(e))
+            if foreign:
+                raise OutputError(f"--out {out}: the folder exists and is not an mi_msdi batch folder (it holds "
+                                  f"{', '.join(foreign[:5])}); nothing was changed: choose a new --out")
+    os.makedirs(out, exist_ok=True)
+    atomic_write_bytes(os.path.join(out, BATCH_MARKER), json.dumps(
+        {"kind": BATCH_KIND, "command": command, "code": code_version()}, indent=1).encode())
+
+
+def read_json_quiet(path: str):
+    """A JSON file's data, or None when it is missing or not JSON."""
     try:
-        ck = torch.load(path, map_location="cpu", weights_only=weights_only)
-    except Exception as e:  # noqa: BLE001
-        raise error(f"{path}: not a readable {what} ({str(e).splitlines()[0]})") from None
-    if isinstance(ck, dict) and isinstance(ck.get("state_dict"), dict):
-        ck = ck["state_dict"]
-    if not isinstance(ck, dict):
-        raise error(f"{path}: expected a state dict ({what})")
-    return ck
+        with open(path) as f:
+            return json.load(f)
+    except (OSError, ValueError):
+        return None

@@ -175,6 +175,45 @@ def bad_inputs(tmp) -> list[tuple[str, list[str], str]]:
               ("object-mesh-missing", ["generate", "walk to it", "--object-mesh", os.path.join(tmp, "no.obj"),
                                        "--out", os.path.join(tmp, "g")], "no.obj")]
 
+    # configuration files and values (ranges declared once beside the field: the same on every path)
+    def config(name, text):
+        p = os.path.join(tmp, name)
+        with open(p, "wb") as f:
+            f.write(text if isinstance(text, bytes) else text.encode())
+        return p
+
+    bomb = "a: &a [x, x, x, x, x, x, x, x, x]\n" + "".join(
+        f"{c}: &{c} [{', '.join(['*' + chr(ord(c) - 1)] * 9)}]\n" for c in "bcdefgh") + "instruction: *h\n"
+    g = os.path.join(tmp, "g")
+    cases += [("config-alias-bomb", ["generate", "--config", config("bomb.yaml", bomb), "--out", g], "aliases"),
+              ("config-deep", ["generate", "--config", config("deep.yaml", "object_position: " + "[" * 20000),
+                               "--out", g], "deep.yaml"),
+              ("config-binary", ["generate", "--config", config("bin.yaml", b"\x89PNG\xff\xfe\x00"), "--out", g],
+               "bin.yaml"),
+              ("config-iterations", ["generate", "--config", config("it.yaml", "instruction: walk\nmsdi:\n"
+                                     "  iterations: 1000000000000\n"), "--out", g], "iterations"),
+              ("config-res", ["generate", "--config", config("res.yaml", "instruction: walk\nres: 1000000\n"),
+                              "--out", g], "res"),
+              ("config-window", ["generate", "--config", config("w.yaml", "instruction: walk\nmsdi:\n"
+                                 "  msds_window: 0\n"), "--out", g], "msds_window"),
+              ("cli-seed-huge", ["generate", "walk", "--seed", str(2 ** 70), "--out", g], "seed"),
+              ("cli-instruction-long", ["generate", "walk " * 2002, "--out", g], "at most 1000")]
+
+    # damaged and hostile model files
+    good_prior = torch.load(os.path.join(ROOT, "mi_msdi", "data", "prior.pt"), weights_only=True)
+    for name, change, expect in (("prior-nan-std", {"std": torch.full((263,), float("nan"))}, "non-finite"),
+                                 ("prior-short-mean", {"mean": torch.zeros(10)}, "263 values"),
+                                 ("prior-code", {"x": _Payload(os.path.join(tmp, "PWNED"))}, "refused")):
+        p = os.path.join(tmp, name + ".pt")
+        torch.save({**good_prior, **change}, p)
+        cases.append((name, ["generate", "walk", "--prior", p, "--out", g] + SMALL, name + ".pt"))
+        cases[-1] = cases[-1][:2] + (expect,)
+    run = os.path.join(tmp, "judged")
+    os.makedirs(run)
+    with open(os.path.join(run, "metrics.json"), "w") as f:
+        f.write("{}")
+    cases.append(("eval-vposer-missing", ["eval", run, "--vposer", os.path.join(tmp, "no.ckpt")], "no.ckpt"))
+
     # output locations
     a_file = os.path.join(tmp, "a_file")
     with open(a_file, "w") as f:
@@ -184,6 +223,16 @@ def bad_inputs(tmp) -> list[tuple[str, list[str], str]]:
                "a_file"),
               ("bind-out-is-a-folder", ["bind", good, "--out", tmp], tmp)]
     return cases
+
+
+class _Payload:
+    """Unpickling this creates ``path``."""
+
+    def __init__(self, path):
+        self.path = path
+
+    def __reduce__(self):
+        return (open, (self.path, "w"))
 
 
 def _case_ids() -> list[str]:
@@ -211,6 +260,7 @@ def corpus(tmp_path_factory):
 def test_bad_input_gives_one_line_naming_it(case, corpus, capsys):
     _, argv, expect = corpus[case]
     assert _run(argv) == 2
+    assert not any(os.path.exists(os.path.join(os.path.dirname(a), "PWNED")) for a in argv if os.sep in a)
     captured = capsys.readouterr()
     err = captured.err.strip()
     assert "Traceback" not in captured.err and "Traceback" not in captured.out
@@ -326,21 +376,17 @@ def test_a_kill_while_the_partial_folder_is_made_leaves_nothing_that_blocks_a_re
 def test_a_kill_while_a_failed_run_deletes_its_folder_leaves_nothing_that_blocks_a_rerun(tmp_path, monkeypatch):
     """CI caught Ctrl-C landing while a batch job that failed removed its DIR.partial: its marker
     was gone, the empty folder stayed, and the rerun refused it as not ours."""
-    import shutil
-
     out = tmp_path / "run"
-    real = shutil.rmtree
+    real = os.rmdir
 
-    def killed(path, ignore_errors=False):  # the files go, then the kill, before the folder goes
-        for f in os.listdir(path):
-            os.remove(os.path.join(path, f))
+    def killed(path, *a, **k):  # the files go (the marker last), then the kill, before the folder goes
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(shutil, "rmtree", killed)
+    monkeypatch.setattr(os, "rmdir", killed)
     with pytest.raises(KeyboardInterrupt):
         with RunFolder(str(out), _config()):
             raise RuntimeError("the job failed")
-    monkeypatch.setattr(shutil, "rmtree", real)
+    monkeypatch.setattr(os, "rmdir", real)
     assert not (tmp_path / "run.partial").exists() and not out.exists()
     with RunFolder(str(out), _config()) as r:  # the rerun starts afresh and tidies up
         atomic_write_bytes(r.path("motion.npz"), b"x")

@@ -5,7 +5,7 @@ import os
 
 import mi_msdi
 
-LAYERS = [{"io", "config", "progress", "interrupts", "_llvm"}, {"body"}, {"assets", "corpus", "prior", "planning"}, {"render"},
+LAYERS = [{"io", "config", "progress", "interrupts", "_llvm", "safeload"}, {"body"}, {"assets", "corpus", "prior", "planning"}, {"render"},
           {"metrics"}, {"optimise"}, {"pipeline"}, {"cli", "__init__"}]
 
 

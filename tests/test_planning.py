@@ -580,3 +580,55 @@ def test_a_deep_seat_is_sat_on_near_its_front_with_the_feet_outside():
     to_front = chair.objects[0].aabb_max[2] - end[1]  # the chair opens to +Z as well
     assert sit_back(chair.objects[0], end) == pytest.approx(max(SIT_BACK, to_front + SIT_CLEAR), abs=1e-3)
     assert sit_back(scene_with("sit on the box", "box").objects[0], end) == SIT_BACK  # no front: no edge to clear
+
+
+def test_llm_slow_drip_after_the_headers_ends_within_the_deadline():
+    """Headers at once with ``Connection: close`` (http.client then drops conn.sock), then one
+    byte of the body every 0.3 s: ~100 s of reply, cut at the 1.5-s deadline."""
+    scene = scene_with("walk past the table")
+
+    def drip(conn, srv):
+        payload = json.dumps({"choices": [{"message": {"role": "assistant", "content": VALID}}]}).encode()
+        conn.sendall(b"HTTP/1.1 200 OK\r\nContent-Type: application/json\r\nConnection: close\r\n"
+                     b"Content-Length: %d\r\n\r\n" % len(payload))
+        for i in range(len(payload)):
+            if srv.stop.is_set():
+                return
+            conn.sendall(payload[i:i + 1])
+            time.sleep(0.3)
+
+    with _RawServer(drip) as url:
+        t0 = time.monotonic()
+        with pytest.raises(PlanError, match="timed out"):
+            LLMPlanner(LLMConfig(url, timeout=1.5, retries=2)).plan(scene)
+        # generous for a loaded machine; without the deadline on the body the call lasts ~100 s
+        assert time.monotonic() - t0 < 20.0
+
+
+def test_llm_reply_that_echoes_the_key_is_scrubbed(tmp_path, capsys, monkeypatch):
+    from mi_msdi.cli import main
+
+    echo = json.loads(VALID)
+    echo["motion_prompt"] = "a person walks forward sk-echo-12345"
+    with _Server([json.dumps(echo)]) as url:
+        monkeypatch.setenv("MI_MSDI_LLM_API_KEY", "sk-echo-12345")
+        rc = main(["plan", "walk past the table", "--object", "table@1,2", "--llm-url", url,
+                   "--out", str(tmp_path / "p")])
+    assert rc == 0
+    captured = capsys.readouterr()
+    text = captured.out + captured.err + (tmp_path / "p" / "plan.json").read_text()
+    assert "sk-echo-12345" not in text and "***" in text
+
+
+def test_plan_command_retries_a_waypoint_inside_the_object_then_falls_back(tmp_path):
+    from mi_msdi.cli import main
+
+    inside = json.dumps({"waypoints": [{"t": 0, "x": 0, "z": 0}, {"t": 2, "x": 0, "z": 2}],
+                         "motion_prompt": "a person walks forward", "gait": "walk"})
+    srv = _Server([inside] * 3)
+    with srv as url:
+        rc = main(["plan", "walk to the table", "--object", "table@0,2", "--llm-url", url, "--fallback",
+                   "--out", str(tmp_path / "p")])
+    assert rc == 0 and len(srv.requests) >= 2
+    plan = json.loads((tmp_path / "p" / "plan.json").read_text())
+    assert plan["plan"]["planner"] == "builtin"

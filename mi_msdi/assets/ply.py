@@ -33,9 +33,62 @@ def _header_end(path: str, blob: bytes) -> int:
     return nl + 1 if nl >= 0 else len(blob)
 
 
+_SIZES = {"char": 1, "int8": 1, "uchar": 1, "uint8": 1, "short": 2, "int16": 2, "ushort": 2, "uint16": 2,
+          "int": 4, "int32": 4, "uint": 4, "uint32": 4, "float": 4, "float32": 4, "double": 8, "float64": 8}
+
+
+def _check_header(path: str, blob: bytes, start: int) -> None:
+    """The header is ASCII text and its element counts fit the body, checked before plyfile
+    allocates arrays for them (a header claiming 4e9 vertices must not ask for 250 GB)."""
+    try:
+        lines = blob[:start].decode("ascii").splitlines()
+    except UnicodeDecodeError:
+        raise PLYError(f"{path}: the PLY header holds non-ASCII bytes (PLY headers are ASCII text); "
+                       "re-export the file") from None
+    fmt, elements = None, []
+    for ln in lines:
+        words = ln.split()
+        if words[:1] == ["format"] and len(words) >= 2:
+            fmt = words[1]
+        elif words[:1] == ["element"] and len(words) == 3:
+            try:
+                elements.append([words[1], int(words[2]), 0, False])
+            except ValueError:
+                raise PLYError(f"{path}: malformed PLY header (element count {words[2]!r})") from None
+        elif words[:1] == ["property"] and elements:
+            if len(words) >= 2 and words[1] == "list":
+                elements[-1][3] = True
+            elif len(words) == 3:
+                elements[-1][2] += _SIZES.get(words[1], 0)
+    body = len(blob) - start
+    for name, count, size, has_list in elements:
+        if count < 0:
+            raise PLYError(f"{path}: element {name!r} declares {count} entries")
+    if fmt in ("binary_little_endian", "binary_big_endian"):
+        need = sum(c * s for _, c, s, has_list in elements if not has_list)
+        least = sum(c for _, c, _, has_list in elements if has_list)  # a list holds at least its length byte
+        if need + least > body:
+            v = next((c for n, c, _, _ in elements if n == "vertex"), 0)
+            raise PLYError(f"{path}: the body holds {body} bytes but the header declares at least {need + least} "
+                           f"({v} vertices); the file is truncated or its 'element vertex' count is wrong")
+    elif fmt == "ascii":
+        least = sum(c * 2 for _, c, _, _ in elements)  # an entry holds at least a value and a separator
+        if least > body:
+            raise PLYError(f"{path}: the ASCII body holds {body} bytes, too few for the header's element counts; "
+                           "the file is truncated or its 'element vertex' count is wrong")
+
+
 def _parse(path: str, blob: bytes) -> PlyData:
+    _check_header(path, blob, _header_end(path, blob))
     try:
         return PlyData.read(io.BytesIO(blob))
+    except UnicodeDecodeError:
+        raise PLYError(f"{path}: the ASCII PLY body holds bytes that are not text; re-export the file "
+                       "(binary_little_endian is the 3DGS format)") from None
+    except (ValueError, IndexError) as e:
+        if isinstance(e, (PlyHeaderParseError, PlyElementParseError)):
+            raise
+        raise PLYError(f"{path}: malformed PLY body ({str(e).splitlines()[0][:200]})") from None
     except PlyHeaderParseError as e:
         what = str(e)
         if "format" in what:

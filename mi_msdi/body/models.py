@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import math
 import os
-import pickle
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -205,16 +204,27 @@ def find_smplx_file(path: str | None = None, gender: str = "neutral") -> str:
 
 
 def _load_model_dict(path: str) -> dict:
+    """An SMPL-X model file's arrays, read as data only (:mod:`mi_msdi.safeload`: the official
+    ``.pkl`` holds numpy arrays, a scipy sparse ``J_regressor`` and, in older files, chumpy
+    arrays; the official ``.npz`` holds dicts such as ``joint2num`` as object arrays)."""
+    from ..safeload import UnsafeFileError, load_npz, load_pickle, to_array
+
     try:
-        if path.endswith(".pkl"):
-            with open(path, "rb") as f:
-                data = pickle.load(f, encoding="latin1")
-            return {k: np.asarray(getattr(v, "toarray", lambda: v)()) for k, v in data.items()
-                    if not isinstance(v, str)}
-        with np.load(path, allow_pickle=True) as z:
-            return {k: z[k] for k in z.files}
-    except Exception as e:  # noqa: BLE001  (any decoding failure is a bad model file)
-        raise ModelFileError(f"{path}: cannot read SMPL-X model file ({e}). {SMPLX_HELP}") from None
+        data = load_pickle(path, "SMPL-X model file") if path.endswith(".pkl") else load_npz(path, "SMPL-X model file")
+        if not isinstance(data, dict):
+            raise ModelFileError(f"{path}: not an SMPL-X model file (it holds a {type(data).__name__}, not a dict of "
+                                 f"arrays). {SMPLX_HELP}")
+        out = {}
+        for k, v in data.items():
+            if isinstance(v, (str, bytes, dict)) or isinstance(v, np.ndarray) and v.dtype == object:
+                continue  # names and lookup tables: not model arrays
+            try:
+                out[k] = to_array(v)
+            except UnsafeFileError:
+                continue
+        return out
+    except UnsafeFileError as e:
+        raise ModelFileError(f"{e}. {SMPLX_HELP}") from None
 
 
 class SMPLX(BodyModel):

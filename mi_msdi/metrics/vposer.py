@@ -132,36 +132,43 @@ def default_path() -> str:
     return str(files("mi_msdi") / "data" / DEFAULT)
 
 
-def _official_state(path: str) -> dict:
-    """The state dict in an official VPoser v2 file or experiment folder, ``vp_model.`` stripped."""
+def _checkpoint_file(path: str) -> str:
+    """An official VPoser v2 experiment folder's newest ``snapshots/*.ckpt`` (a file: itself)."""
     if os.path.isdir(path):
         ckpts = sorted(glob.glob(os.path.join(path, "snapshots", "*.ckpt")) + glob.glob(os.path.join(path, "*.ckpt")))
         if not ckpts:
             raise VPoserError(f"{path}: no snapshots/*.ckpt inside; give the VPoser v2 folder (e.g. V02_05) or its .ckpt")
-        path = ckpts[-1]
-    from ..io import read_state_dict
-
-    ck = read_state_dict(path, VPoserError, "VPoser v2 checkpoint (.ckpt)", weights_only=False)
-    return {k.removeprefix("vp_model."): v for k, v in ck.items()
-            if k.removeprefix("vp_model.").startswith(("encoder_net.", "decoder_net."))}
+        return ckpts[-1]
+    return path
 
 
 def load_vposer(path: str | None = None) -> VPoser:
-    """The shipped judge (``path`` None), an mi_msdi judge file, or official VPoser v2 weights."""
+    """The shipped judge (``path`` None), an mi_msdi judge file, or official VPoser v2 weights (a
+    Lightning ``.ckpt`` or its experiment folder), read as data only (:mod:`mi_msdi.safeload`)."""
+    from ..safeload import UnsafeFileError, load_torch
+
     path = path or default_path()
     if not os.path.exists(path):
         raise VPoserError(f"{path}: VPoser weights not found; give an official VPoser v2 .ckpt (or its folder), "
                           f"or train one with `mi-msdi train-vposer`")
-    ck = None
-    if os.path.isfile(path):
-        try:
-            ck = torch.load(path, map_location="cpu", weights_only=True)
-        except Exception:  # noqa: BLE001  (Lightning checkpoints need the full unpickler)
-            ck = None
-    if isinstance(ck, dict) and ck.get("format") == FORMAT:
-        state, info = {k: v.float() for k, v in ck["state_dict"].items()}, ck.get("info", {})
-    else:
-        state, info = _official_state(path), {"source": "official VPoser v2", "path": os.path.abspath(path)}
+    file = _checkpoint_file(path)
+    try:
+        ck = load_torch(file, "VPoser weights")
+    except UnsafeFileError as e:
+        raise VPoserError(str(e)) from None
+    if isinstance(ck, dict) and ck.get("format") == FORMAT and isinstance(ck.get("state_dict"), dict):
+        state, info = ck["state_dict"], ck.get("info", {})
+    else:  # official: a Lightning checkpoint, the weights under vp_model.
+        if isinstance(ck, dict) and isinstance(ck.get("state_dict"), dict):
+            ck = ck["state_dict"]
+        if not isinstance(ck, dict):
+            raise VPoserError(f"{file}: expected a state dict (VPoser v2 checkpoint)")
+        state = {k.removeprefix("vp_model."): v for k, v in ck.items() if isinstance(k, str)
+                 and k.removeprefix("vp_model.").startswith(("encoder_net.", "decoder_net."))}
+        info = {"source": "official VPoser v2", "path": os.path.abspath(file)}
+    if not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise VPoserError(f"{file}: its state dict holds values that are not tensors; not VPoser v2 weights")
+    state = {k: v.float() for k, v in state.items()}
     try:
         neurons, latent = state["encoder_net.2.weight"].shape[0], state["encoder_net.8.mu.weight"].shape[0]
     except KeyError:

@@ -33,6 +33,7 @@ import torch
 
 from ..assets.objects import SceneObject
 from .. import interrupts
+from ..config import MAX_SEED, bounded, check_ranges
 from ..io import atomic_write_bytes
 from ..body.models import BodyModel
 from ..body.motion import body_inputs
@@ -77,20 +78,20 @@ ABLATIONS = {  # the ablation presets (``--no-msds`` ...): the terms each one sw
 
 @dataclass
 class MSDIConfig:
-    iterations: int = 150  # Adam steps on X
-    lr: float = 0.005  # Adam learning rate
+    iterations: int = bounded(150, ge=0, le=100_000)  # Adam steps on X
+    lr: float = bounded(0.005, gt=0, le=10)  # Adam learning rate
     weights: MSDIWeights = field(default_factory=MSDIWeights)
     msds: MSDSConfig = field(default_factory=lambda: MSDSConfig(samples=1))
-    margin: float = 0.01  # ε_c of eq. 10
-    grad_clip: float = 1.0  # clip of the gradient norm on X per step
-    checkpoint_every: int = 25  # iterations between checkpoints (a killed run resumes from the last)
-    log_grads_every: int = 25  # per-term gradient magnitudes on the leg rotations (0: never)
-    msds_window: int = 80  # frames of the random crop MSDS scores per iteration (<= the prior's max_len)
-    seed: int = 0  # random crops and MSDS noise
-    human_points: int = 3000  # vertex subset for the collision test
-    collision_reach: float = 0.2  # object points farther (m) from every body point are outside it (eq. 10 skips them)
+    margin: float = bounded(0.01, ge=0, le=1)  # ε_c of eq. 10
+    grad_clip: float = bounded(1.0, gt=0, le=1e6)  # clip of the gradient norm on X per step
+    checkpoint_every: int = bounded(25, ge=1, le=100_000)  # iterations between checkpoints (a killed run resumes from the last)
+    log_grads_every: int = bounded(25, ge=0, le=100_000)  # per-term gradient magnitudes on the leg rotations (0: never)
+    msds_window: int = bounded(80, ge=2, le=10_000)  # frames of the random crop MSDS scores per iteration (<= the prior's max_len)
+    seed: int = bounded(0, ge=0, le=MAX_SEED)  # random crops and MSDS noise
+    human_points: int = bounded(3000, ge=1, le=1_000_000)  # vertex subset for the collision test
+    collision_reach: float = bounded(0.2, ge=0, le=10)  # object points farther (m) from every body point are outside it (eq. 10 skips them)
     collision: Literal["sdf", "points"] = "sdf"  # "sdf": the body's points vs a mesh object's signed distance grid (3DGS objects: points); "points": eq. 10 as in the paper (object surface points vs the body's normals), bench/collision.py
-    sdf_spacing: float = 0.01  # m between the samples of the signed distance grid ("sdf")
+    sdf_spacing: float = bounded(0.01, ge=0.001, le=0.1)  # m between the samples of the signed distance grid ("sdf")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -99,18 +100,9 @@ class MSDIConfig:
         """One-line errors for settings that cannot give a result."""
         import math
 
-        if isinstance(self.iterations, bool) or not isinstance(self.iterations, int) or self.iterations < 0:
-            raise ValueError(f"iterations = {self.iterations!r}: expected an integer >= 0")
-        if not (isinstance(self.lr, (int, float)) and math.isfinite(self.lr) and self.lr > 0):
-            raise ValueError(f"lr = {self.lr!r}: expected a finite learning rate > 0, e.g. 0.005")
-        if not (math.isfinite(self.grad_clip) and self.grad_clip > 0):
-            raise ValueError(f"grad_clip = {self.grad_clip!r}: expected a finite value > 0")
+        check_ranges(self)
         if self.collision not in ("points", "sdf"):
             raise ValueError(f"collision = {self.collision!r}: expected points (eq. 10) or sdf")
-        if not (math.isfinite(self.sdf_spacing) and 0.001 <= self.sdf_spacing <= 0.1):
-            raise ValueError(f"sdf_spacing = {self.sdf_spacing!r}: expected 0.001 to 0.1 m, e.g. 0.01")
-        if self.checkpoint_every < 1:
-            raise ValueError(f"checkpoint_every = {self.checkpoint_every}: expected >= 1")
         for k, v in asdict(self.weights).items():
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"weights.{k} = {v!r}: expected a finite weight >= 0")
@@ -335,7 +327,9 @@ class MSDIOptimizer:
         history: list[dict] = []
         start = 0
         if resume and checkpoint and os.path.isfile(checkpoint):
-            st = torch.load(checkpoint, map_location="cpu", weights_only=False)
+            from ..safeload import load_torch
+
+            st = load_torch(checkpoint, "MSDI checkpoint (--resume)")
             with torch.no_grad():
                 X.copy_(st["X"])
             opt.load_state_dict(st["opt"])

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 from .. import interrupts
 from ..config import ConfigError, from_plain, load_yaml, with_changes
-from ..io import atomic_write_bytes, code_version, read_marker
+from ..io import atomic_write_bytes, claim_batch_folder, code_version, read_marker
 from .generate import GenerateOptions
 from ..progress import progress
 
@@ -196,7 +196,7 @@ def run_batch(jobs: list[Job], out: str, ray_options: RayOptions | None = None, 
     ro = ray_options or RayOptions()
     address, workers, cpus_per_job = ro.address, ro.workers, ro.cpus_per_job
 
-    os.makedirs(out, exist_ok=True)
+    claim_batch_folder(out, "mi-msdi batch")
     rows = {j.id: _row(j, "pending") for j in jobs}
     todo = []
     for j in jobs:

@@ -24,6 +24,7 @@ import torch
 
 from ..assets.human import GaussianHuman
 from ..assets.objects import FURNITURE, SceneObject, load_gaussian_object, load_mesh_object, procedural_object
+from ..config import MAX_SEED, bounded, check_ranges
 from ..io import RunFolder, atomic_write_bytes
 from ..body.models import BodyModel, load_body
 from ..body.motion import FPS, Motion, joint_positions, save_motion
@@ -41,9 +42,12 @@ from ..prior.prior import HOLD_FEET, JointControl, MotionPrior, RootControl, Sam
 from ..optimise.msdi import MSDIConfig, MSDIOptimizer, MSDIProblem
 
 
+MAX_INSTRUCTION = 1000  # characters: an instruction is a sentence or a short story
+
+
 @dataclass
 class GenerateOptions:
-    instruction: str  # what the human does, e.g. "jump onto the box"
+    instruction: str = bounded(max_len=MAX_INSTRUCTION)  # what the human does, e.g. "jump onto the box"
     out: str = "out/generate"  # output folder
     object: str | None = None  # procedural kind; default: the one the instruction names
     object_position: tuple[float, float] | None = None
@@ -60,31 +64,25 @@ class GenerateOptions:
     prior_only: bool = False
     foot_lock: bool = True  # final two-bone IK pass pinning contact feet (before/after in metrics.json)
     footsteps: bool = True  # plan footsteps along the path: they condition the prior, MSDI and the foot lock
-    views: int = 4  # preview views (1-4: azimuth 0, 90, 180, 270 degrees)
-    res: int = 256  # preview film width in pixels
+    views: int = bounded(4, ge=1, le=4)  # preview views (1-4: azimuth 0, 90, 180, 270 degrees)
+    res: int = bounded(256, ge=8, le=4096)  # preview film width in pixels
     aspect: float = ASPECT  # preview film width / height
-    spp: int = 4
-    count: int = 20000  # Gaussians of the procedural human
-    render_every: int = 1  # render every k-th frame for the previews
-    sample_steps: int = SampleOptions.steps  # DDIM steps of the coarse sample
+    spp: int = bounded(4, ge=1, le=4096)  # preview samples per pixel
+    count: int = bounded(20000, ge=1, le=1_000_000)  # Gaussians of the procedural human
+    render_every: int = bounded(1, ge=1, le=100_000)  # render every k-th frame for the previews
+    sample_steps: int = bounded(SampleOptions.steps, ge=1, le=1000)  # DDIM steps of the coarse sample
     hold_feet: float = HOLD_FEET  # coarse sample: feet lower than this (m) above standing, or labelled in contact, held still at every step (0: off)
-    seed: int = 0  # planning, sampling and the human's Gaussians
+    seed: int = bounded(0, ge=0, le=MAX_SEED)  # planning, sampling and the human's Gaussians
     resume: bool = False
     overwrite: bool = False  # replace an earlier run in ``out`` (never a folder mi_msdi did not write)
     progress: bool = True
 
     def validate(self) -> None:
         """Reject option values that cannot give a result, before any work (one line each)."""
-        for name, low in (("views", 1), ("res", 8), ("spp", 1), ("count", 1), ("render_every", 1),
-                          ("sample_steps", 1)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < low:
-                raise ValueError(f"{name} = {v!r}: expected an integer >= {low}")
+        check_ranges(self)
         parse_aspect(self.aspect)
         check_hold_height(self.hold_feet, "hold_feet")
-        if self.views > 4:
-            raise ValueError(f"views = {self.views}: at most 4 preview views")
-        if not self.instruction or not self.instruction.strip():
+        if not isinstance(self.instruction, str) or not self.instruction or not self.instruction.strip():
             raise ValueError("instruction: expected a non-empty text, e.g. \"walk to the table\"")
         if self.object_position is not None and not all(math.isfinite(v) and abs(v) <= WORLD_LIMIT
                                                         for v in self.object_position):

@@ -24,6 +24,7 @@ from importlib.resources import files
 
 from .builtin import plan_builtin
 from .plan import PLAN_SCHEMA, Plan, PlanError, SceneDescription, extract_json, parse_plan
+from .refine import refine
 
 
 @dataclass
@@ -131,20 +132,25 @@ class LLMPlanner:
         cls = http.client.HTTPSConnection if self._https else http.client.HTTPConnection
         conn = cls(self._host, self._port, timeout=remaining)
         expired = threading.Event()
+        sockets = []  # the connection's socket, kept: http.client drops conn.sock once the reply starts
 
         def watchdog():
             expired.set()
-            sock = conn.sock
-            if sock is not None:
-                try:
-                    sock.shutdown(socket.SHUT_RDWR)
-                except OSError:
-                    pass
+            for sock in sockets or [conn.sock]:
+                if sock is not None:
+                    try:
+                        sock.shutdown(socket.SHUT_RDWR)
+                    except OSError:
+                        pass
 
         timer = threading.Timer(remaining, watchdog)
         timer.daemon = True
         timer.start()
         try:
+            conn.connect()
+            sockets.append(conn.sock)
+            if expired.is_set():
+                raise TimeoutError
             conn.request("POST", self._path, body=body, headers=headers)
             resp = conn.getresponse()
             if 300 <= resp.status < 400:
@@ -153,8 +159,10 @@ class LLMPlanner:
             if resp.status != 200:
                 raise PlanError(f"LLM endpoint {url} answered HTTP {resp.status} {resp.reason}")
             chunks, size = [], 0
-            while size <= limit:
-                chunk = resp.read(min(65536, limit + 1 - size))
+            while size <= limit:  # read1: what has arrived, so that a slow drip meets the deadline
+                if expired.is_set() or time.monotonic() > deadline:
+                    raise TimeoutError
+                chunk = resp.read1(min(65536, limit + 1 - size))
                 if not chunk:
                     break
                 chunks.append(chunk)
@@ -176,9 +184,17 @@ class LLMPlanner:
             raise PlanError(f"LLM reply is larger than {limit} bytes")
         try:
             data = json.loads(raw)
-            return str(data["choices"][0]["message"]["content"])
+            return self.scrub(str(data["choices"][0]["message"]["content"]))
         except (ValueError, KeyError, IndexError, TypeError):
             raise PlanError(f"LLM endpoint {url} did not return an OpenAI chat completion") from None
+
+    def scrub(self, text: str) -> str:
+        """``text`` with the API key (and its URL-quoted form) replaced by ``***``: what the
+        endpoint returns reaches plan.json, log.txt and stdout, and may echo the key."""
+        if self._key and len(self._key) >= 4:
+            for form in {self._key, urllib.parse.quote(self._key, safe=""), json.dumps(self._key)[1:-1]}:
+                text = text.replace(form, "***")
+        return text
 
     def plan(self, scene: SceneDescription, check=None) -> Plan:
         """Ask for a plan; an invalid reply (schema, scene, or ``check(plan)`` raising PlanError,
@@ -206,9 +222,13 @@ class LLMPlanner:
 def make_plan(scene: SceneDescription, llm: LLMConfig | None = None, check=None) -> Plan:
     """Plan with the LLM when configured (falling back to the built-in planner on any LLM
     failure only if the configuration allows it), else with the built-in planner. ``check(plan)``
-    validates a plan further (e.g. :func:`refine`); LLM plans that fail it are retried."""
+    validates a plan further (default: :func:`~mi_msdi.planning.refine.refine`, which refuses a
+    waypoint inside an object); LLM plans that fail it are retried, then fall back if allowed."""
     if llm is None:
         return plan_builtin(scene)
+    if check is None:
+        def check(p):
+            refine(p, scene)
     try:
         return LLMPlanner(llm).plan(scene, check)
     except PlanError as e:

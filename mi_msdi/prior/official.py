@@ -100,8 +100,8 @@ def read_stats(folder: str) -> tuple[torch.Tensor, torch.Tensor]:
         try:
             a = np.load(p, allow_pickle=False)
         except (OSError, ValueError) as e:
-            raise PriorError(f"{p}: not a readable .npy file ({e})") from None
-        if a.shape != (hml.DIM,) or not np.isfinite(a).all():
+            raise PriorError(f"{p}: not a readable .npy file ({str(e).splitlines()[0][:200]})") from None
+        if a.shape != (hml.DIM,) or not np.issubdtype(a.dtype, np.number) or not np.isfinite(a).all():
             raise PriorError(f"{p}: shape {a.shape}, expected ({hml.DIM},) finite values (HumanML3D's 263 features; "
                              f"KIT's 251 are not supported)")
         out.append(torch.as_tensor(a, dtype=torch.float32))
@@ -166,10 +166,12 @@ def load_official(path: str, text_encoder: TextEncoder | None, stats: str | None
         raise PriorError(f"{path}: an official MDM checkpoint needs HumanML3D's feature statistics; give "
                          f"--humanml3d-stats DIR (Mean.npy and Std.npy from {HML_REPO})")
     mean, std = read_stats(stats)
+    from ..safeload import UnsafeFileError, load_torch
+
     try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # noqa: BLE001
-        raise PriorError(f"{path}: not a readable MDM checkpoint ({str(e).splitlines()[0]})") from None
+        state = load_torch(path, "MDM checkpoint")
+    except UnsafeFileError as e:
+        raise PriorError(str(e)) from None
     if not isinstance(state, dict):
         raise PriorError(f"{path}: expected a state dict or {{'model', 'model_avg'}} as MDM's trainer saves it")
     model = MDM(official_config(args, text_encoder.dim))

@@ -457,22 +457,47 @@ class MotionPrior:
         if not os.path.isfile(path):
             raise PriorError(f"{path}: prior checkpoint not found; train one with `mi-msdi train-prior` or "
                              f"reinstall mi_msdi (it ships mi_msdi/data/prior.pt)")
+        from ..safeload import UnsafeFileError, load_torch
+
         try:
-            ck = torch.load(path, map_location="cpu", weights_only=False)
-        except Exception as e:  # noqa: BLE001
-            raise PriorError(f"{path}: not a readable prior checkpoint ({e})") from None
+            ck = load_torch(path, "prior checkpoint")
+        except UnsafeFileError as e:
+            raise PriorError(str(e)) from None
         if isinstance(ck, dict) and ck.get("format") == "mi_msdi-prior-1":
             raise PriorError(f"{path}: a prior of the old X135 layout (mi_msdi <= 0.1); this version needs the "
                              f"{LAYOUT} feature layout: retrain it with `mi-msdi build-corpus && mi-msdi train-prior`")
         if not isinstance(ck, dict) or ck.get("format") != FORMAT:
             raise PriorError(f"{path}: not an mi_msdi prior checkpoint (an official MDM checkpoint needs the "
                              f"args.json its trainer wrote beside it)")
+        mean, std, max_len = _statistics(ck, path)
         net = _unpack(ck, path)
         guide = _unpack(ck["guide"], f"{path} (its autoguidance network)") if ck.get("guide") else None
         weight = ck.get("guide_weight", 1.0) if guide_weight is None else guide_weight
-        if not math.isfinite(weight) or weight < 1.0:
-            raise PriorError(f"guide_weight = {weight}: expected a finite value >= 1 (1 = no autoguidance)")
-        return cls(net, ck["mean"], ck["std"], ck["max_len"], text_encoder, ck.get("info", {}), guide, weight)
+        if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not math.isfinite(weight) \
+                or weight < 1.0:
+            raise PriorError(f"{path}: guide_weight = {weight!r}: expected a finite value >= 1 (1 = no autoguidance)")
+        info = ck.get("info", {})
+        return cls(net, mean, std, max_len, text_encoder, info if isinstance(info, dict) else {}, guide, weight)
+
+
+def _statistics(ck: dict, where: str) -> tuple[torch.Tensor, torch.Tensor, int]:
+    """A checkpoint's normalisation (mean, std: (263,) finite, std > 0) and ``max_len``, checked."""
+    out = []
+    for key in ("mean", "std"):
+        v = ck.get(key)
+        if not isinstance(v, torch.Tensor) or tuple(v.shape) != (hml.DIM,):
+            shape = tuple(v.shape) if isinstance(v, torch.Tensor) else type(v).__name__
+            raise PriorError(f"{where}: '{key}' must be a tensor of {hml.DIM} values (the {LAYOUT} layout), "
+                             f"got {shape}")
+        v = v.float()
+        if not torch.isfinite(v).all() or key == "std" and not (v > 0).all():
+            raise PriorError(f"{where}: '{key}' holds {'non-finite' if not torch.isfinite(v).all() else 'non-positive'}"
+                             f" values; the checkpoint is damaged: retrain or restore it")
+        out.append(v)
+    max_len = ck.get("max_len")
+    if isinstance(max_len, bool) or not isinstance(max_len, int) or not 1 <= max_len <= 10_000:
+        raise PriorError(f"{where}: 'max_len' = {max_len!r}: expected a frame count between 1 and 10000")
+    return out[0], out[1], max_len
 
 
 def _pack(net: Denoiser) -> dict:
@@ -485,11 +510,23 @@ def _pack(net: Denoiser) -> dict:
 
 def _unpack(ck: dict, where: str) -> Denoiser:
     """The inverse of :func:`_pack`, with the layout checked; errors name ``where``."""
-    if ck.get("layout", LAYOUT) != LAYOUT or ck["config"].get("nfeats") != hml.DIM:
-        raise PriorError(f"{where}: feature layout {ck.get('layout')!r} with {ck['config'].get('nfeats')} "
+    cfg, sd = ck.get("config"), ck.get("state_dict") if isinstance(ck, dict) else None
+    if not isinstance(cfg, dict) or not isinstance(sd, dict) \
+            or not all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in sd.items()):
+        raise PriorError(f"{where}: not an mi_msdi prior checkpoint (needs a 'config' dict and a 'state_dict' of "
+                         f"tensors); train one with `mi-msdi train-prior`")
+    if ck.get("layout", LAYOUT) != LAYOUT or cfg.get("nfeats") != hml.DIM:
+        raise PriorError(f"{where}: feature layout {ck.get('layout')!r} with {cfg.get('nfeats')} "
                          f"features; expected {LAYOUT} ({hml.DIM})")
-    model = MDM(MDMConfig(**ck["config"]))
-    missing, unexpected = model.load_state_dict({k: v.float() for k, v in ck["state_dict"].items()}, strict=False)
+    try:
+        model = MDM(MDMConfig(**cfg))
+    except (TypeError, ValueError) as e:
+        raise PriorError(f"{where}: its 'config' is not an MDM configuration ({e})") from None
+    try:
+        missing, unexpected = model.load_state_dict({k: v.float() for k, v in sd.items()}, strict=False)
+    except RuntimeError as e:
+        lines = [ln.strip() for ln in str(e).splitlines() if "size mismatch" in ln]
+        raise PriorError(f"{where}: checkpoint does not match its config ({(lines or [str(e)])[0][:200]})") from None
     missing = [k for k in missing if not k.endswith(".pe")]
     if missing or unexpected:
         raise PriorError(f"{where}: checkpoint does not match its config (missing {missing[:3]}, "
@@ -500,7 +537,11 @@ def _unpack(ck: dict, where: str) -> Denoiser:
     except ValueError as e:
         raise PriorError(f"{where}: {e}") from None
     if known is not None:
-        net.known_embed.load_state_dict({k: v.float() for k, v in known.items()})
+        try:
+            net.known_embed.load_state_dict({k: v.float() for k, v in known.items()})
+        except (RuntimeError, AttributeError) as e:
+            raise PriorError(f"{where}: its 'known_embed' does not match the model ({str(e).splitlines()[0][:200]})") \
+                from None
     return net.eval()
 
 
@@ -618,7 +659,9 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
     guide_step = _guide_step(cfg)
     resume = out + ".resume"
     if os.path.isfile(resume):
-        st = torch.load(resume, map_location="cpu", weights_only=False)
+        from ..safeload import load_torch
+
+        st = load_torch(resume, "training checkpoint (train-prior's .resume)")
         model.load_state_dict(st["model"])
         ema.load_state_dict(st["ema"])
         opt.load_state_dict(st["opt"])

@@ -227,7 +227,7 @@ def _read_state(path: str) -> dict:
         return torch.jit.load(path, map_location="cpu").state_dict()
     except (RuntimeError, ValueError):
         pass
-    from ..io import read_state_dict
+    from ..safeload import read_state_dict
 
     return read_state_dict(path, TextEncoderError, "CLIP checkpoint")
 

@@ -84,16 +84,12 @@ class FinalOptions:
 def run_assets(run: str) -> dict:
     """The body and human a run was generated with (``smplx``, ``human_ply`` of its
     ``config.yaml``; none for the embedded ones or a run without the file)."""
-    import yaml
+    from ..config import read_yaml
 
     path = os.path.join(run, "config.yaml")
     if not os.path.isfile(path):
         return {}
-    try:
-        with open(path) as f:
-            cfg = yaml.safe_load(f) or {}
-    except yaml.YAMLError as e:
-        raise ValueError(f"{path}: not readable as YAML ({' '.join(str(e).split())})") from None
+    cfg = read_yaml(path) or {}
     return {k: cfg.get(k) for k in ("smplx", "human_ply") if isinstance(cfg, dict) and cfg.get(k)}
 
 
