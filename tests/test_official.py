@@ -54,17 +54,43 @@ def test_recover_joints_reproduces_humanml3d_new_joints():
     assert (F.recover_joints(V) - J).abs().max() < 1e-6
 
 
-def test_rotation_channels_reproduce_humanml3d():
+def test_joints_to_features_reproduce_humanml3d_process_file():
+    """new_joints_012314 -> features, against the dataset's new_joint_vecs_012314, at the precision of
+    HumanML3D's own process_file on those joints (3.0e-4 / 6.8e-3 / 1.3e-2 / 4.1e-4)."""
+    from mi_msdi.body.humanml3d import process_file
+
     J, V = hml_sample()
-    theta, _ = F.recover_root(V)  # the heading HumanML3D used for these features
-    rot = F.hml_rotations_6d(J, theta)
-    ref = V[:, F.ROT].reshape(len(V), 21, 6)
-    assert (rot[:-1] - ref[:-1]).abs().max() < 2e-5  # HumanML3D's last row repeats nothing: compare 0..N-2
-    # with our own heading only the first bone of each chain moves (it is relative to the root)
-    own = F.hml_rotations_6d(J)
-    first = [b - 1 for b in (2, 1, 3, 14, 13)]
-    rest = [j for j in range(21) if j not in first]
-    assert (own[:-1, rest] - ref[:-1, rest]).abs().max() < 2e-5
+    f = process_file(J)
+    n = len(f)
+    assert n == len(J) - 1
+    gap = {name: (f[:, sl] - V[:n, sl]).abs().max().item()
+           for name, sl in (("root", F.ROOT), ("ric", F.RIC), ("rot", F.ROT), ("vel", F.LOCAL_VEL),
+                            ("contacts", F.CONTACTS))}
+    assert gap["root"] <= 1e-3 and gap["vel"] <= 1e-3 and gap["ric"] <= 1e-2 and gap["rot"] <= 2e-2, gap
+    assert gap["contacts"] == 0.0, gap
+    assert abs(f[0, 0] - V[0, 0]) < 1e-4 and abs(V[0, 0]) > 0.1  # frame 0's root turn: the identity quirk
+    assert torch.equal(humanml3d_features(J)[:n], f) and torch.equal(humanml3d_features(J)[-1], f[-1])
+
+
+def test_each_humanml3d_quirk_is_needed():
+    """With the across vector process_file's comment intends, or with frame 0's own heading instead
+    of the identity, the RIC channels part from the dataset's by more than the 1e-2 target."""
+    from mi_msdi.body import humanml3d as H
+
+    J, V = hml_sample()
+    P = H.canonical_joints(J)
+    n = len(P) - 1
+
+    def ric_gap(theta, rows=slice(None)):
+        R_inv = rotation_about_y(-theta)
+        ric = F.heading_frame_positions(P[:, 1:], P[:, 0], R_inv)[:-1].reshape(n, -1)
+        return (ric[rows] - V[:n, F.RIC][rows]).abs().max().item()
+
+    unflipped = F.heading_angle(P)
+    unflipped = torch.cat([torch.zeros(1, dtype=P.dtype), unflipped[1:]])
+    assert ric_gap(H.ik_heading(P)) < 1e-2
+    assert ric_gap(unflipped) > 1e-2
+    assert ric_gap(H.ik_heading(P, first_identity=False), rows=slice(0, 1)) > 1e-2
 
 
 def test_bone_lengths_constant_is_the_dataset_skeleton():
@@ -84,8 +110,11 @@ def test_humanml3d_features_of_our_body_use_humanml3d_skeleton(walk_X):
     a, b = six[..., :3], six[..., 3:]  # HumanML3D's 6D: the first two columns
     M = torch.stack([a, b, torch.cross(a, b, dim=-1)], -1)
     raw = torch.tensor(F.RAW_OFFSETS, dtype=R.dtype)
-    U = F.uniform_skeleton(J, torch.tensor(F.HML_BONE_LENGTHS, dtype=J.dtype))  # J's bone directions
-    theta = F.heading_angle(U)
+    from mi_msdi.body.humanml3d import canonical_joints, ik_heading
+
+    U = canonical_joints(J)  # J's bone directions, facing +Z at frame 0
+    theta = ik_heading(U)[:-1]
+    J, M = U[:-1], M[:-1]  # the last row repeats the one before
     for chain in F.KINEMATIC_CHAIN:
         G = rotation_about_y(-theta)
         for a, b in zip(chain[:-1], chain[1:]):

@@ -5,10 +5,10 @@ An official HumanML3D model is an MDM over HumanML3D's 263 features, normalised 
 196 frames (20 fps) of HumanML3D's reference skeleton. :class:`OfficialMDM` is a
 :class:`~mi_msdi.prior.prior.MotionPrior` that feeds it its own distribution:
 
-- **features** of a motion on our body: the 22 joints rebuilt on HumanML3D's skeleton
-  (:func:`~mi_msdi.body.features.uniform_skeleton` with ``HML_BONE_LENGTHS``; the root path scaled
-  by the ratio of leg lengths), put on the floor, and HumanML3D's own IK rotation channels
-  (:func:`~mi_msdi.body.features.hml_rotations_6d`) instead of the body's rotations;
+- **features** of a motion on our body: its 22 joints through HumanML3D's own ``process_file``
+  (:mod:`mi_msdi.body.humanml3d`: the reference skeleton, the floor, facing +Z, the IK root
+  rotation with its flipped hip term and identity first frame, HumanML3D's IK rotation channels),
+  one row per frame;
 - **decoding** the other way: joints recovered from the features, scaled back to the body, the
   body's rotations by swing IK (:func:`~mi_msdi.body.features.joints_to_motion`);
 - plans and footstep positions are scaled to HumanML3D's skeleton before they are imposed
@@ -46,6 +46,7 @@ import numpy as np
 import torch
 
 from ..body import features as hml
+from ..body.humanml3d import humanml3d_features
 from .denoiser import Denoiser
 from .diffusion import Schedule
 from .model import MDM, MDMConfig, load_official_state_dict
@@ -115,16 +116,6 @@ def official_config(args: dict, text_dim: int) -> MDMConfig:
                      num_layers=int(args.get("layers", 8)), num_heads=4, dropout=0.1, activation="gelu",
                      text_dim=text_dim, cond_mask_prob=float(args.get("cond_mask_prob", 0.1)),
                      max_len=int(args.get("pos_embed_max_len", 5000)))
-
-
-def humanml3d_features(J: torch.Tensor) -> torch.Tensor:
-    """Joints (...,N,22,3) of any body -> HumanML3D features (...,N,263) as its ``process_file``
-    computes them: rebuilt on HumanML3D's skeleton, on the floor (lowest joint of the clip at
-    y = 0), HumanML3D's IK rotation channels. Differentiable."""
-    U = hml.uniform_skeleton(J, torch.tensor(hml.HML_BONE_LENGTHS, dtype=J.dtype))
-    floor = U[..., 1].amin((-1, -2), keepdim=True)[..., None]  # (...,1,1,1)
-    U = U - torch.cat([torch.zeros_like(floor), floor, torch.zeros_like(floor)], -1)
-    return hml.joints_to_features(U, hml.hml_rotations_6d(U))
 
 
 class OfficialMDM(MotionPrior):
