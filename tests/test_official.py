@@ -416,3 +416,45 @@ def test_eval_suite_runs_on_official_files(tmp_path, official, clip_file):
     assert len(rows) == 1 and np.isfinite(rows[0]["plausibility"])
     run = json.load(open(tmp_path / "suite" / "00-MSDI" / "run.json"))
     assert "model000000100.pt" in json.dumps(run)  # the official checkpoint was used
+
+
+# ---------------------------------------------------------------------------------------------
+# HumanML3D files in and out
+
+def test_export_writes_files_humanml3d_reads_back_and_they_load_as_motion(tmp_path, walk_X):
+    """``mi-msdi export``: new_joint_vecs whose recover_from_ric (ours equals HumanML3D's to 1e-6,
+    above) is the motion's joints on HumanML3D's skeleton; a new_joint_vecs file loads as a motion."""
+    from mi_msdi.body import humanml3d as H
+    from mi_msdi.body.motion import Motion, save_motion
+    from mi_msdi.cli import main
+
+    body = MannequinBody()
+    save_motion(Motion(walk_X), str(tmp_path / "walk.npz"))
+    assert main(["export", str(tmp_path / "walk.npz"), "--humanml3d", str(tmp_path / "hml"), "--name", "000001"]) == 0
+    vecs = np.load(tmp_path / "hml" / "new_joint_vecs" / "000001.npy")
+    joints = np.load(tmp_path / "hml" / "new_joints" / "000001.npy")
+    assert vecs.shape == (len(walk_X) - 1, 263) and joints.shape == (len(walk_X) - 1, 22, 3)
+    assert vecs.dtype == np.float32 and joints.dtype == np.float32
+    # HumanML3D's recover_from_ric of the exported features = the motion's canonical joints
+    J = joint_positions(walk_X.double(), body)[:, :22]
+    want = H.canonical_joints(J)[:-1]
+    assert (F.recover_joints(torch.from_numpy(vecs).double()) - want).abs().max() < 1e-4
+    assert (torch.from_numpy(joints).double() - want).abs().max() < 1e-4
+    # and back: the clip as a motion on our body walks the same root path, its bones point the same way
+    m = load_motion(str(tmp_path / "hml" / "new_joint_vecs" / "000001.npy"), body=body)
+    assert m.fps == 20 and len(m) == len(vecs)
+    Jb = joint_positions(m.X.double(), body)[:, :22]
+    back = F.uniform_skeleton(Jb, torch.tensor(F.HML_BONE_LENGTHS, dtype=Jb.dtype))
+    assert (back[:, 0] - torch.from_numpy(joints).double()[:, 0]).abs().max() < 1e-4  # the root path
+    assert (back - torch.from_numpy(joints).double()).norm(dim=-1).mean() < 0.03  # spine3's three bones: a fit
+
+
+def test_humanml3d_file_errors_are_one_line(tmp_path):
+    from mi_msdi.body.motion import MotionError
+
+    np.save(tmp_path / "bad.npy", np.zeros((5, 10), np.float32))
+    with pytest.raises(MotionError, match=r"bad.npy: shape \(5, 10\)"):
+        load_motion(str(tmp_path / "bad.npy"), body=MannequinBody())
+    np.save(tmp_path / "ok.npy", np.zeros((5, 263), np.float32))
+    with pytest.raises(MotionError, match="load it with the body"):
+        load_motion(str(tmp_path / "ok.npy"))

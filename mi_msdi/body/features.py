@@ -32,9 +32,10 @@ definition), so that a motion and its features have one length. Recovery (:func:
 integrates the root from its velocities starting at the origin facing +Z, like
 ``recover_from_ric``; the last row's velocities are unused by it.
 
-The rotation channels carry the body's local joint rotations (what our body model consumes),
-not HumanML3D's own IK rotations of its reference skeleton: those are only needed to feed an
-official MDM checkpoint and belong to its adapter. :func:`uniform_skeleton` is HumanML3D's
+This is the shipped prior's own variant of the layout (``hml263``): the heading uses the across
+vector as HumanML3D's comments intend, and the rotation channels carry the body's local joint
+rotations (what our body model consumes). HumanML3D's own features, with its IK rotations and
+the quirks of its code, are :func:`mi_msdi.body.humanml3d.process_file` (official models need them). :func:`uniform_skeleton` is HumanML3D's
 bone-length normalisation (same bone directions, target lengths, root scaled by the leg ratio).
 """
 
@@ -209,9 +210,10 @@ def hml_rotations_6d(J: torch.Tensor, theta: torch.Tensor | None = None,
     to its direction in J; the channel of the joint a bone ends at is that rotation relative to the
     previous bone of its :data:`KINEMATIC_CHAIN` (a chain's first bone relative to the root's
     heading rotation, from ``theta`` (...,N) or :func:`heading_angle`); 6D = the first two
-    *columns* of the matrix. Not modelled: HumanML3D sets the root rotation of a clip's first frame
-    to identity. These are the channels official MDM checkpoints read; our own prior's are the
-    body's local rotations (:func:`motion_to_features`)."""
+    *columns* of the matrix. With ``theta`` from :func:`mi_msdi.body.humanml3d.ik_heading` (the
+    flipped hip term, the identity first frame) these are the channels official MDM checkpoints
+    read (:func:`mi_msdi.body.humanml3d.process_file`); our own prior's are the body's local
+    rotations (:func:`motion_to_features`)."""
     theta = heading_angle(J, sigma) if theta is None else theta
     raw = torch.tensor(RAW_OFFSETS, dtype=J.dtype, device=J.device)
     local: list[torch.Tensor | None] = [None] * JOINTS

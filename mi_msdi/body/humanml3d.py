@@ -116,3 +116,32 @@ def read_new_joint_vecs(path: str) -> torch.Tensor:
         raise F.FeatureError(f"{path}: shape {a.shape} {a.dtype}; expected HumanML3D new_joint_vecs, (N, {F.DIM}) "
                              f"finite floats with N >= 2")
     return torch.from_numpy(a.astype(np.float64))
+
+
+def skeleton_scale(body) -> float:
+    """HumanML3D's reference skeleton over ``body``'s, by leg length (knee and ankle bones, as
+    ``uniform_skeleton`` scales the root): body metres × scale = HumanML3D metres."""
+    src = F.bone_lengths(body.rest_joints()[:F.JOINTS].double())
+    tgt = F.HML_BONE_LENGTHS
+    return float((tgt[5] + tgt[8]) / (src[5] + src[8]))
+
+
+def motion_to_humanml3d(X: torch.Tensor, body) -> tuple[torch.Tensor, torch.Tensor]:
+    """A motion X (N,135) on ``body`` as HumanML3D stores a clip: ``new_joint_vecs`` (N−1,263)
+    (:func:`process_file` of its 22 joints) and ``new_joints`` (N−1,22,3), which HumanML3D's
+    pipeline writes as ``recover_from_ric`` of those features (float32, as the dataset)."""
+    from .motion import joint_positions
+
+    with torch.no_grad():
+        J = joint_positions(X.detach().double(), body)[:, :F.JOINTS]
+        vecs = process_file(J).float()
+        return vecs, F.recover_joints(vecs)
+
+
+def humanml3d_to_motion(vecs: torch.Tensor, body, fit_iters: int = 0) -> torch.Tensor:
+    """HumanML3D features (N,263) → a motion X (N,135) on ``body``: joints recovered as
+    ``recover_from_ric`` does, scaled from HumanML3D's skeleton to the body's, rotations by swing
+    IK (:func:`~mi_msdi.body.features.joints_to_motion`; ``fit_iters`` > 0 refines them)."""
+    F.check_features(vecs)
+    J = F.recover_joints(vecs.detach().double()) / skeleton_scale(body)
+    return F.joints_to_motion(J, body, None, fit_iters)

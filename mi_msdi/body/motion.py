@@ -193,12 +193,16 @@ def _up_axis(data: dict, root_orient: np.ndarray, path: str) -> str:
 
 
 def load_motion(path: str | os.PathLike, fps: float | None = FPS, body=None) -> Motion:
-    """Read a motion npz: ours or AMASS's (see the module docstring). ``fps`` (default 20) must
-    match the file's frame rate; pass ``fps=None`` to accept any rate (then use :func:`resample`).
-    ``body``: the body model the motion belongs to, needed to turn a Z-up file to Y-up."""
+    """Read a motion npz: ours or AMASS's (see the module docstring), or a HumanML3D
+    ``new_joint_vecs`` ``.npy`` (put on ``body`` by swing IK). ``fps`` (default 20) must match the
+    file's frame rate; pass ``fps=None`` to accept any rate (then use :func:`resample`).
+    ``body``: the body model the motion belongs to, needed to turn a Z-up file to Y-up and to put
+    HumanML3D joints on a body."""
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise MotionError(f"{path}: motion file not found")
+    if path.endswith(".npy"):  # a HumanML3D clip (new_joint_vecs, 20 fps)
+        return _load_humanml3d(path, fps, body)
     try:
         with np.load(path, allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
@@ -234,6 +238,24 @@ def load_motion(path: str | os.PathLike, fps: float | None = FPS, body=None) -> 
         X = X_from_axis_angle(trans, ro, pb)
     check_X(X, f"{path}")
     return Motion(X, fps=rate, betas=betas, gender=str(data.get("gender", "neutral")))
+
+
+def _load_humanml3d(path: str, fps: float | None, body) -> Motion:
+    """A HumanML3D ``new_joint_vecs`` file (N,263 at 20 fps) as a motion on ``body``."""
+    from .features import FeatureError
+    from .humanml3d import humanml3d_to_motion, read_new_joint_vecs
+
+    if body is None:
+        raise MotionError(f"{path}: a HumanML3D new_joint_vecs file holds joints, not a body; load it with the body "
+                          f"to put them on: load_motion(path, body=load_body('mannequin'))")
+    if fps is not None and abs(fps - FPS) > 1e-3:
+        raise MotionError(f"{path}: HumanML3D clips are {FPS} fps, expected {fps:g}")
+    try:
+        X = humanml3d_to_motion(read_new_joint_vecs(path), body).float()
+    except FeatureError as e:
+        raise MotionError(str(e)) from None
+    check_X(X, path)
+    return Motion(X, fps=float(FPS))
 
 
 def interpolate(X: torch.Tensor, frames: torch.Tensor) -> torch.Tensor:

@@ -46,7 +46,7 @@ import numpy as np
 import torch
 
 from ..body import features as hml
-from ..body.humanml3d import humanml3d_features
+from ..body.humanml3d import humanml3d_features, skeleton_scale
 from .denoiser import Denoiser
 from .diffusion import Schedule
 from .model import MDM, MDMConfig, load_official_state_dict
@@ -130,9 +130,7 @@ class OfficialMDM(MotionPrior):
         return self.normalise(humanml3d_features(J.reshape(*X.shape[:-1], hml.JOINTS, 3)))
 
     def skeleton_scale(self, body) -> float:
-        src = hml.bone_lengths(body.rest_joints()[:hml.JOINTS].double())
-        tgt = hml.HML_BONE_LENGTHS
-        return float((tgt[5] + tgt[8]) / (src[5] + src[8]))
+        return skeleton_scale(body)
 
     def foot_rest_heights(self, body) -> torch.Tensor:
         # HumanML3D puts its floor at the lowest joint (a toe), not under the soles
