@@ -350,7 +350,7 @@ def test_final_render_uses_the_runs_own_body_and_human(tmp_path, monkeypatch):
             final.render_final(final.FinalOptions(str(run), progress=False, **opts), log=lambda m: None)
         assert seen[-1] == want
     (run / "config.yaml").write_text("smplx: [unclosed\n")
-    with pytest.raises(ValueError, match="config.yaml: not readable as YAML"):
+    with pytest.raises(ValueError, match="config.yaml: not a readable YAML file"):
         final.render_final(final.FinalOptions(str(run), progress=False), log=lambda m: None)
     (run / "config.yaml").unlink()
     with pytest.raises(Stop):

@@ -26,6 +26,8 @@ import torch
 from ..body.models import BodyModel, MannequinBody
 from ..body.motion import FPS, Motion, canonical_6d, joint_positions, resample
 from ..body.rotations import matrix_to_6d, rotation_about_y
+from .captures import (ACTIVITIES, CMU_SHARED, activity_of, cmu_captions, cmu_manifest, holosoma_wheel,
+                       read_cmu_trial, read_holosoma_climbs, sit_actions, sit_texts)
 from .mpfb import anny_wheel, read_anny_walkcycle
 from .retarget import leg_length, positions_to_rotations
 from .sources import (CMU_BVH_DIR, CMU_FILES, deepmimic_loops, find_pybullet_motions, read_bvh_as_smplx,
@@ -71,6 +73,8 @@ class Clip:
     X: torch.Tensor  # (N,135) at 20 fps, on the floor
     labels: list[str] = field(default_factory=list)  # clip-level texts (empty: label per window)
     loops: bool = False  # a cycle that may be repeated
+    sits: bool = False  # a sit/stand trial: its whole sit-downs and stand-ups are cut out as well (captures.sit_actions)
+    licence: str = "permissive"  # "permissive", or "non-commercial" (left out by --permissive)
 
 
 # --------------------------------------------------------------------------------------------
@@ -201,9 +205,10 @@ def describe(X: torch.Tensor, body: BodyModel, stand_height: float, wander: bool
     turn_txt = "" if abs(turn) < 45 else (" and turns left" if turn > 0 else " and turns right")
     if rise > 0.3:
         return ["a person climbs up onto a platform", "someone steps up onto something high",
-                "a person climbs up"]
+                "a person climbs up", "a person climbs onto a box"]
     if rise < -0.3:
-        return ["a person climbs down from a platform", "someone steps down", "a person gets down"]
+        return ["a person climbs down from a platform", "someone steps down", "a person gets down",
+                "a person climbs down from a box"]
     if airborne_frames(X, body) >= 3:
         way = "forward" if speed > 0.3 else "in place"
         return [f"a person jumps {way}", f"someone jumps {way} with both feet", f"a person hops {way}"]
@@ -336,6 +341,11 @@ class CorpusOptions:
     speeds: tuple[float, ...] = (0.8, 1.0, 1.25)  # time-warp augmentation (+-20 %)
     mirror: bool = True  # left/right mirror images (contact labels follow the feet)
     holdout: tuple[str, ...] = ("deepmimic/humanoid3d_walk", "bvh/test2")  # evaluation clips (part)
+    cmu_dir: str | None = CMU_SHARED  # the CMU sit/stand, climb, jump and turn trials (manifest.json + bvh/; none: without them)
+    holosoma: bool = True  # holosoma-retargeting's five box-climbing takes (its wheel is fetched with pip into the cache)
+    permissive: bool = False  # only sources free for commercial use: leaves out bvhtools' LaFAN1-style captures (DATA.md)
+    holdout_clips: tuple[str, ...] = ("cmu/14_32", "cmu/14_23", "cmu/16_07", "cmu/16_04", "cmu/16_18",
+                                      "cmu/16_29", "holosoma/mocap_climb_seq_4")  # clips held out whole (every speed and mirror): real windows per activity for evaluation
     split_activity: bool = True  # cut unlabelled captures where they stop or change pace or direction before segmenting (activity_pieces), and caption walks that keep changing direction as wandering (describe(wander=True)); off: the corpus of the priors shipped before 2026-12-20
     arm_captions: bool = False  # also each caption + the segment's arm carriage ("with the arms at the sides" / "... bent in front")
 
@@ -383,7 +393,8 @@ def ensure_cmu_captures(log=print) -> None:
                            "(sudo apt-get install assimp-testmodels); it ships the CMU captures 01_01 and 01_03")
 
 
-def load_clips(body: BodyModel, cache: str, log=print) -> list[Clip]:
+def load_clips(body: BodyModel, cache: str, log=print, opts: "CorpusOptions | None" = None) -> list[Clip]:
+    opts = opts or CorpusOptions()
     clips: list[Clip] = []
     mdir = find_pybullet_motions()
     if mdir is None:
@@ -398,9 +409,12 @@ def load_clips(body: BodyModel, cache: str, log=print) -> list[Clip]:
         log(f"  {clips[-1].name}: {len(m)} frames")
     bdir = bvhtools_sdist_dir(cache)
     for f in ("test.bvh", "test2.bvh", "test3.bvh"):
+        if opts.permissive and f != "test3.bvh":  # LaFAN1-style skeleton: LaFAN1's CC BY-NC-ND may govern them
+            continue
         P, fps = read_bvh_as_smplx(os.path.join(bdir, f))
         m = positions_to_motion(P, fps, body)
-        clips.append(Clip(f"bvh/{f[:-4]}", "bvhtools sdist testBvhFiles", m.X, []))
+        clips.append(Clip(f"bvh/{f[:-4]}", "bvhtools sdist testBvhFiles", m.X, [],
+                          licence="permissive" if f == "test3.bvh" else "non-commercial"))
         log(f"  {clips[-1].name}: {len(m)} frames")
     ensure_cmu_captures(log)
     for f in CMU_FILES:
@@ -413,6 +427,18 @@ def load_clips(body: BodyModel, cache: str, log=print) -> list[Clip]:
     m = positions_to_motion(P, fps, body)
     clips.append(Clip("anny/walkcycle", "anny 0.6.2 data/mpfb2 (CC0)", m.X, ANNY_WALK_LABELS))
     log(f"  {clips[-1].name}: {len(m)} frames")
+    if opts.cmu_dir:
+        for item in cmu_manifest(opts.cmu_dir):
+            P, fps = read_cmu_trial(opts.cmu_dir, item)
+            m = positions_to_motion(P, fps, body)
+            clips.append(Clip(f"cmu/{item['trial']}", "CMU mocap (shared/data/cmu)", m.X,
+                              cmu_captions(item, len(m) / FPS), sits=item["cat"] == "sit"))
+            log(f"  {clips[-1].name}: {len(m)} frames ({item['desc']})")
+    if opts.holosoma:
+        for take, P, fps in read_holosoma_climbs(holosoma_wheel(cache)):
+            m = positions_to_motion(P, fps, body)
+            clips.append(Clip(f"holosoma/{take}", "holosoma-retargeting 0.1.0 demo_data/climb", m.X, []))
+            log(f"  {clips[-1].name}: {len(m)} frames (climbs onto boxes)")
     return clips
 
 
@@ -453,9 +479,21 @@ def build_corpus(out: str, opts: CorpusOptions | None = None, cache: str = "data
 
     opts = opts or CorpusOptions()
     body = MannequinBody()
-    clips = load_clips(body, cache, log)
+    clips = load_clips(body, cache, log, opts)
     stand = float(body.rest_joints()[0, 1] + body.floor_offset())
-    Fs, Xs, lengths, texts, names, held = [], [], [], [], [], []
+    Fs, Xs, lengths, texts, names, held, activity, seat = [], [], [], [], [], [], [], []
+
+    def add(F, seg, a, b, labels, name, heldout, seat_pelvis=float("nan")):
+        pad = opts.max_len - (b - a)
+        Fs.append(torch.nn.functional.pad(F[a:b], (0, 0, 0, pad)))
+        Xs.append(torch.cat([seg, seg[-1:].expand(pad, -1)]))
+        lengths.append(b - a)
+        texts.append("|".join(labels))
+        names.append(name)
+        held.append(heldout)
+        activity.append(activity_of(labels[:1]))
+        seat.append(seat_pelvis)
+
     for clip in clips:
         for speed in opts.speeds:
             X = clip.X
@@ -469,7 +507,10 @@ def build_corpus(out: str, opts: CorpusOptions | None = None, cache: str = "data
                     F = motion_to_features(Xv, body)
                 pieces = [(0, len(Xv))] if clip.labels or not opts.split_activity else \
                     activity_pieces(Xv, body, opts.min_len)
+                if clip.sits:  # cut into whole actions below: a described segment would call a sit a crouch
+                    pieces = []
                 cuts = [(p0 + a, p0 + b) for p0, p1 in pieces for a, b in segments_of(p1 - p0, opts)]
+                whole = clip.name in opts.holdout_clips
                 for k, (a, b) in enumerate(cuts):
                     seg = canonicalise(Xv[a:b], body)
                     if clip.labels:  # clip-level texts name sides: swap them for the mirror image
@@ -478,17 +519,19 @@ def build_corpus(out: str, opts: CorpusOptions | None = None, cache: str = "data
                         labels = describe(seg, body, stand, wander=opts.split_activity)
                     if opts.arm_captions:
                         labels = arm_captions(labels, seg, body)
-                    pad = opts.max_len - (b - a)
-                    Fs.append(torch.nn.functional.pad(F[a:b], (0, 0, 0, pad)))
-                    Xs.append(torch.cat([seg, seg[-1:].expand(pad, -1)]))
-                    lengths.append(b - a)
-                    texts.append("|".join(labels))
-                    names.append(f"{clip.name}@{speed}#{k}{'m' if v else ''}")
-                    held.append(any(clip.name == h for h in opts.holdout) and speed == 1.0 and k % 2 == 0)
+                    add(F, seg, a, b, labels, f"{clip.name}@{speed}#{k}{'m' if v else ''}",
+                        whole or any(clip.name == h for h in opts.holdout) and speed == 1.0 and k % 2 == 0)
+                if clip.sits:  # whole sit-downs and stand-ups, each one segment
+                    for k, (a, b, kind, seat_h) in enumerate(sit_actions(Xv, body)):
+                        b = min(b, a + opts.max_len)
+                        add(F, canonicalise(Xv[a:b], body), a, b, sit_texts(kind, seat_h),
+                            f"{clip.name}@{speed}#{kind}{k}{'m' if v else ''}", whole, seat_h)
     held = np.asarray(held)
     data = dict(F=torch.stack(Fs).numpy().astype(np.float32), X=torch.stack(Xs).numpy().astype(np.float32),
                 lengths=np.asarray(lengths, np.int32), texts=np.asarray(texts), names=np.asarray(names),
-                holdout=held, fps=np.float32(FPS), max_len=np.int32(opts.max_len), layout=np.str_(f"hml{FDIM}"))
+                holdout=held, fps=np.float32(FPS), max_len=np.int32(opts.max_len), layout=np.str_(f"hml{FDIM}"),
+                activity=np.asarray(activity), seat_pelvis=np.asarray(seat, np.float32),
+                licences=np.asarray(sorted({c.licence for c in clips})))
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     buf = io.BytesIO()
     np.savez_compressed(buf, **data)
@@ -496,6 +539,11 @@ def build_corpus(out: str, opts: CorpusOptions | None = None, cache: str = "data
 
     atomic_write_bytes(out, buf.getvalue())
     frames = int(np.sum(lengths))
+    for act in ACTIVITIES:
+        m = np.asarray(activity) == act
+        if m.any():
+            log(f"  {act}: {m.sum()} segments, {np.asarray(lengths)[m].sum() / FPS / 60:.1f} min "
+                f"({(m & held).sum()} held out)")
     log(f"corpus: {len(lengths)} segments of <= {opts.max_len} frames ({frames} frames = {frames / FPS / 3600:.2f} h "
         f"after augmentation; {held.sum()} held out) -> {out}")
     return data

@@ -62,6 +62,7 @@ class TrainConfig:
     short_len: int = 100  # the length limit of the "short" batches (cheaper steps)
     short_share: float = 0.75  # share of the batches no longer than short_len
     balance: float = 0.5  # segments drawn with weight count(first label)^-balance (0: uniform)
+    balance_activity: float = 0.7  # and count(activity)^-balance_activity where the corpus labels activities (walk, turn, sit, stand, climb, jump, ...): walking does not drown the rest (0: off)
     lambda_pos: float = 10.0  # joints recovered from x̂0 vs from x0 (m², root-relative)
     lambda_vel: float = 100.0  # their per-frame velocities (m² per frame)
     lambda_fc: float = 300.0  # foot velocity where the data's contact label is on (m² per frame)
@@ -80,7 +81,7 @@ class TrainConfig:
         share = ("short_share", "p_known", "p_known_height", "ema")
         bad = ([f"{k} = {getattr(self, k)}: expected > 0" for k in positive if not getattr(self, k) > 0] +
                [f"{k} = {getattr(self, k)}: expected a share in [0, 1]" for k in share if not 0 <= getattr(self, k) <= 1] +
-               [f"{k} = {getattr(self, k)}: expected >= 0" for k in ("warmup", "weight_decay", "balance",
+               [f"{k} = {getattr(self, k)}: expected >= 0" for k in ("warmup", "weight_decay", "balance", "balance_activity",
                                                                      "lambda_pos", "lambda_vel", "lambda_fc", "minutes")
                 if not getattr(self, k) >= 0])
         if self.prediction not in ("x0", "skip"):
@@ -469,8 +470,8 @@ class MotionPrior:
         if not isinstance(ck, dict) or ck.get("format") != FORMAT:
             raise PriorError(f"{path}: not an mi_msdi prior checkpoint (an official MDM checkpoint needs the "
                              f"args.json its trainer wrote beside it)")
-        mean, std, max_len = _statistics(ck, path)
         net = _unpack(ck, path)
+        mean, std, max_len = _statistics(ck, path)
         guide = _unpack(ck["guide"], f"{path} (its autoguidance network)") if ck.get("guide") else None
         weight = ck.get("guide_weight", 1.0) if guide_weight is None else guide_weight
         if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not math.isfinite(weight) \
@@ -510,14 +511,15 @@ def _pack(net: Denoiser) -> dict:
 
 def _unpack(ck: dict, where: str) -> Denoiser:
     """The inverse of :func:`_pack`, with the layout checked; errors name ``where``."""
-    cfg, sd = ck.get("config"), ck.get("state_dict") if isinstance(ck, dict) else None
-    if not isinstance(cfg, dict) or not isinstance(sd, dict) \
-            or not all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in sd.items()):
-        raise PriorError(f"{where}: not an mi_msdi prior checkpoint (needs a 'config' dict and a 'state_dict' of "
-                         f"tensors); train one with `mi-msdi train-prior`")
-    if ck.get("layout", LAYOUT) != LAYOUT or cfg.get("nfeats") != hml.DIM:
-        raise PriorError(f"{where}: feature layout {ck.get('layout')!r} with {cfg.get('nfeats')} "
+    cfg, sd = (ck.get("config"), ck.get("state_dict")) if isinstance(ck, dict) else (None, None)
+    nfeats = cfg.get("nfeats") if isinstance(cfg, dict) else None
+    if isinstance(ck, dict) and (ck.get("layout", LAYOUT) != LAYOUT or nfeats not in (None, hml.DIM)):
+        raise PriorError(f"{where}: feature layout {ck.get('layout')!r} with {nfeats} "
                          f"features; expected {LAYOUT} ({hml.DIM})")
+    if not isinstance(cfg, dict) or not isinstance(sd, dict) or nfeats != hml.DIM \
+            or not all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in sd.items()):
+        raise PriorError(f"{where}: not an mi_msdi prior checkpoint (needs a 'config' dict for {hml.DIM} features "
+                         f"and a 'state_dict' of tensors); train one with `mi-msdi train-prior`")
     try:
         model = MDM(MDMConfig(**cfg))
     except (TypeError, ValueError) as e:
@@ -682,6 +684,13 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
     first = [ts[0] for ts in texts]
     freq = {t: first.count(t) for t in set(first)}
     weights = torch.tensor([freq[t] ** -cfg.balance for t in first], dtype=torch.float64)
+    if "activity" in d and cfg.balance_activity > 0:
+        acts = list(d["activity"][train])
+        count = {a: acts.count(a) for a in set(acts)}
+        weights *= torch.tensor([count[a] ** -cfg.balance_activity for a in acts], dtype=torch.float64)
+        log("train-prior: draws per activity " + ", ".join(
+            f"{a} {float(weights[[i for i, x in enumerate(acts) if x == a]].sum() / weights.sum()):.0%}"
+            for a in sorted(count)))
     for step in range(start, cfg.steps):
         if step >= cfg.steps:  # cut by the time budget
             break

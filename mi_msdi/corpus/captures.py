@@ -1,0 +1,271 @@
+"""Real captures of the activities beyond walking: CMU sit/stand, climb, jump and turn trials and
+holosoma's box climbs, with captions from the sources' own descriptions.
+
+Sources (provenance and licences in DATA.md):
+
+- **CMU** (``../shared/data/cmu``, or ``--cmu-dir``): 68 trials of the CMU Graphics Lab Motion
+  Capture Database as gzipped BVH (cgspeed joint names, 0.056444 m per unit, 120 or 24 fps) with
+  ``manifest.json`` (per trial: CMU's description, category, frames to skip). CMU's terms: free
+  for all uses; credit "The data used in this project was obtained from mocap.cs.cmu.edu. The
+  database was created with funding from NSF EIA-0196217."
+- **holosoma** (``holosoma-retargeting`` 0.1.0 wheel, Apache-2.0, fetched from the package
+  registry with pip into the corpus cache; never imported): ``demo_data/climb/mocap_climb_seq_*``,
+  five takes (53-joint world positions, metres, Z up, 120 fps) of climbing onto and down from
+  boxes of 0.18-1.0 m. The OMOMO clips beside them fall under OMOMO's own terms and are not read.
+
+Captions: a short clip gets clip-level captions from its description (:func:`cmu_captions`:
+"forward jump" -> "a person jumps forward", "walk, 90-degree left turn" -> "a person walks and
+turns left", ...); long clips are captioned per segment from what the body does
+(:func:`mi_msdi.corpus.build.describe`), and sit/stand trials are also cut into whole actions
+(:func:`sit_actions`): a sit-down from standing to 2 s seated, a stand-up from 1.5 s seated to
+standing, each with its seated pelvis height.
+"""
+
+from __future__ import annotations
+
+import glob
+import gzip
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import zipfile
+
+import numpy as np
+import torch
+
+from ..body.models import BodyModel
+from ..body.motion import FPS, joint_positions
+
+CMU_SHARED = os.path.join("..", "shared", "data", "cmu")  # relative to the project root (the team's shared data)
+HOLOSOMA = "holosoma-retargeting==0.1.0"
+HOLOSOMA_WHEEL = "holosoma_retargeting-0.1.0-py3-none-any.whl"
+# holosoma's MOCAP_DEMO_JOINTS (config_types/data_type.py): the order of its 53 joints
+HOLOSOMA_JOINTS = (
+    "Hips", "Spine", "Spine1", "Neck", "Head", "LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand",
+    *[f"LeftHand{f}{i}" for f in ("Thumb", "Index", "Middle", "Ring", "Pinky") for i in (1, 2, 3)],
+    "RightShoulder", "RightArm", "RightForeArm", "RightHand",
+    *[f"RightHand{f}{i}" for f in ("Thumb", "Index", "Middle", "Ring", "Pinky") for i in (1, 2, 3)],
+    "LeftUpLeg", "LeftLeg", "LeftFoot", "LeftToeBase", "RightUpLeg", "RightLeg", "RightFoot", "RightToeBase",
+    "LeftFootMod", "RightFootMod")
+HOLOSOMA_TO_SMPLX = {0: "Hips", 1: "LeftUpLeg", 2: "RightUpLeg", 3: "Spine", 4: "LeftLeg", 5: "RightLeg",
+                     6: "Spine1", 7: "LeftFoot", 8: "RightFoot", 9: ("Spine1", "Neck"), 10: "LeftToeBase",
+                     11: "RightToeBase", 12: "Neck", 13: ("LeftShoulder", "LeftArm"),
+                     14: ("RightShoulder", "RightArm"), 15: "Head", 16: "LeftArm", 17: "RightArm",
+                     18: "LeftForeArm", 19: "RightForeArm", 20: "LeftHand", 21: "RightHand"}
+
+
+class CaptureError(RuntimeError):
+    """A capture source is missing or malformed (the message names it and the fix)."""
+
+
+# -- CMU ----------------------------------------------------------------------------------------------
+
+def cmu_manifest(folder: str) -> list[dict]:
+    """The trials of the shared CMU folder (its ``manifest.json``), each with ``file``, ``trial``,
+    ``desc``, ``cat``, ``fps``, ``skip_frames``."""
+    path = os.path.join(folder, "manifest.json")
+    try:
+        with open(path) as f:
+            items = json.load(f)
+    except OSError:
+        raise CaptureError(f"{path}: not found; give --cmu-dir the folder of the CMU captures (manifest.json and "
+                           f"bvh/), or --no-cmu to build without them") from None
+    except ValueError as e:
+        raise CaptureError(f"{path}: not valid JSON ({e})") from None
+    if not isinstance(items, list) or not all(isinstance(c, dict) and {"file", "trial", "desc", "cat"} <= set(c)
+                                              for c in items):
+        raise CaptureError(f"{path}: expected a list of trials with file, trial, desc and cat")
+    return items
+
+
+def read_cmu_trial(folder: str, item: dict) -> tuple[np.ndarray, float]:
+    """(P (T,22,3) metres, Y up, fps) of one trial of the shared CMU folder."""
+    from .sources import read_bvh_as_smplx
+
+    path = os.path.join(folder, item["file"])
+    try:
+        with gzip.open(path, "rt") as f:
+            text = f.read()
+    except OSError as e:
+        raise CaptureError(f"{path}: cannot read ({e})") from None
+    with tempfile.NamedTemporaryFile("w", suffix=".bvh", delete=False) as tmp:
+        tmp.write(text)
+    try:
+        P, fps = read_bvh_as_smplx(tmp.name)
+    finally:
+        os.unlink(tmp.name)
+    return P[int(item.get("skip_frames", 0)):], fps
+
+
+# captions of the short trials, from CMU's own description (left/right are swapped for mirrors)
+CMU_DESCRIPTIONS = {
+    "forward jump": ["a person jumps forward", "someone jumps ahead with both feet", "a person leaps forward"],
+    "jump": ["a person jumps in place", "someone jumps up with both feet", "a person jumps"],
+    "high jump": ["a person jumps high", "someone jumps up as high as they can", "a person jumps"],
+    "jump, balance": ["a person jumps and lands balancing", "someone jumps in place", "a person jumps"],
+    "run, leap": ["a person runs and leaps", "someone runs and jumps forward"],
+    "run jump stop run": ["a person runs, jumps and runs on", "someone runs and jumps forward"],
+    "run jump over": ["a person runs and jumps over something", "someone jumps over an obstacle",
+                      "a person jumps forward"],
+    "walk, veer left": ["a person walks and veers left", "someone walks and bends to the left",
+                        "a person walks forward and turns left"],
+    "walk, veer right": ["a person walks and veers right", "someone walks and bends to the right",
+                         "a person walks forward and turns right"],
+    "walk, 90-degree left turn": ["a person walks and turns left", "someone walks and makes a 90 degree left turn",
+                                  "a person walks forward and turns left"],
+    "walk, 90-degree right turn": ["a person walks and turns right", "someone walks and makes a 90 degree right "
+                                   "turn", "a person walks forward and turns right"],
+    "walk on uneven terrain": ["a person walks on uneven ground", "someone walks forward carefully",
+                               "a person walks forward"],
+}
+WHOLE_CLIP_SECONDS = 5.0  # trials up to this long are one action: captioned from their description
+
+
+def cmu_captions(item: dict, seconds: float) -> list[str]:
+    """Clip-level captions of a short trial (from its description), or [] when the trial is long
+    or its description names several activities: then each segment is described by what it does."""
+    if seconds > WHOLE_CLIP_SECONDS:
+        return []
+    return list(CMU_DESCRIPTIONS.get(item["desc"].strip().lower(), []))
+
+
+# -- holosoma ------------------------------------------------------------------------------------------
+
+def holosoma_wheel(cache: str) -> str:
+    """The holosoma-retargeting wheel in ``cache``, fetched with pip from the package registry when
+    missing (its demo data is read from the zip; the package is never installed or imported)."""
+    path = os.path.join(cache, HOLOSOMA_WHEEL)
+    if os.path.isfile(path):
+        return path
+    os.makedirs(cache, exist_ok=True)
+    r = subprocess.run([sys.executable, "-m", "pip", "download", "--no-deps", HOLOSOMA, "-d", cache, "-q"],
+                       capture_output=True, text=True)
+    if r.returncode != 0 or not os.path.isfile(path):
+        raise CaptureError(f"pip could not fetch {HOLOSOMA} into {cache} ({(r.stderr or '').strip()[-200:]}); "
+                           f"put {HOLOSOMA_WHEEL} there, or build with --no-holosoma")
+    return path
+
+
+def read_holosoma_climbs(wheel: str) -> list[tuple[str, np.ndarray, float]]:
+    """(name, P (T,22,3) metres Y up, fps) of each climb take in the wheel."""
+    out = []
+    with zipfile.ZipFile(wheel) as z:
+        names = sorted(n for n in z.namelist() if "/demo_data/climb/" in n and n.endswith(".npy")
+                       and "_joint_positions_" in n)
+        if not names:
+            raise CaptureError(f"{wheel}: no demo_data/climb/*_joint_positions_*.npy inside")
+        for n in names:
+            with z.open(n) as f:
+                a = np.load(f, allow_pickle=False)
+            if a.ndim != 3 or a.shape[1:] != (len(HOLOSOMA_JOINTS), 3):
+                raise CaptureError(f"{wheel}:{n}: shape {a.shape}, expected (T, {len(HOLOSOMA_JOINTS)}, 3)")
+            idx = {name: i for i, name in enumerate(HOLOSOMA_JOINTS)}
+            P = np.zeros((len(a), 22, 3))
+            for j, src in HOLOSOMA_TO_SMPLX.items():
+                srcs = src if isinstance(src, tuple) else (src,)
+                P[:, j] = np.mean([a[:, idx[s]] for s in srcs], 0)
+            P = np.stack([P[..., 0], P[..., 2], -P[..., 1]], -1)  # Z up -> Y up (a -90 degree turn about X)
+            take = n.split("/")[-2]
+            out.append((take, P, 120.0))
+    return out
+
+
+# -- whole sit / stand actions --------------------------------------------------------------------------
+
+SIT_DROP = 0.1  # m: a pelvis this much below standing (and knees bent past 45 degrees) is seated (a high stool drops it 0.13-0.15 m)
+STAND_BAND = 0.05  # m: within this of standing height is standing
+
+
+def knee_flexion(J: np.ndarray) -> np.ndarray:
+    """(N,22,3) -> (N,2) knee flexion in degrees (0 = straight), left and right."""
+    a, b = J[:, [4, 5]] - J[:, [1, 2]], J[:, [7, 8]] - J[:, [4, 5]]
+    cos = (a * b).sum(-1) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1) + 1e-12)
+    return np.degrees(np.arccos(np.clip(cos, -1, 1)))
+
+
+def sit_actions(X: torch.Tensor, body: BodyModel, before: float = 1.0, held: float = 2.0,
+                min_frames: int = 40) -> list[tuple[int, int, str, float]]:
+    """Whole sit-downs and stand-ups in a capture X (N,135) at 20 fps: (start, stop, "sit",
+    "stand" or "sitstand", seated pelvis height m). A sit-down runs from ``before`` s of standing
+    to ``held`` s seated; a stand-up from ``held`` s seated (at most 1.5 s) to ``before`` s
+    standing; "sitstand" from the sit-down's start to the stand-up's end. Seated:
+    the pelvis ``SIT_DROP`` below standing (its 90th percentile) with the knees bent past 45°."""
+    with torch.no_grad():
+        J = joint_positions(X, body).numpy()
+    h = J[:, 0, 1]
+    stand = float(np.percentile(h, 90))
+    seated = (h < stand - SIT_DROP) & (knee_flexion(J).mean(1) > 45)
+    standing = h > stand - STAND_BAND
+    out = []
+    edges = np.flatnonzero(np.diff(seated.astype(int)))
+    spells, start = [], 0 if seated[0] else None
+    for e in edges:
+        if seated[e + 1]:
+            start = e + 1
+        elif start is not None:
+            spells.append((start, e + 1))
+            start = None
+    if start is not None:
+        spells.append((start, len(h)))
+    b, k = int(before * FPS), int(held * FPS)
+    for s0, s1 in spells:
+        if s1 - s0 < FPS // 2:
+            continue
+        seat = float(np.median(h[s0:s1]))
+        up = np.flatnonzero(standing[:s0])
+        if len(up):  # the sit-down: from standing before it to `held` s seated
+            a, z = max(0, up[-1] - b), min(s1, s0 + k)
+            if z - a >= min_frames:
+                out.append((int(a), int(z), "sit", seat))
+        later = np.flatnonzero(standing[s1:])
+        if len(later):  # the stand-up: from seated to standing after it
+            a, z = max(s0, s1 - min(k, int(1.5 * FPS))), min(len(h), s1 + later[0] + b)
+            if z - a >= min_frames:
+                out.append((int(a), int(z), "stand", seat))
+            if len(up):  # and the whole: standing, sitting, standing again
+                out.append((int(max(0, up[-1] - b)), int(z), "sitstand", seat))
+    return out
+
+
+SIT_TEXTS = {
+    "sitstand": ["a person sits down and stands up again", "someone sits on a chair for a while and gets up",
+                 "a person sits down, then stands up"],
+    "sit": ["a person sits down", "a person sits down on a chair", "someone sits down on a stool",
+            "a person takes a seat"],
+    "stand": ["a person stands up", "a person stands up from a chair", "someone gets up from a stool",
+              "a person rises from the seat"],
+}
+HIGH_SEAT = 0.65  # m of seated pelvis height: above it the seat is a high stool
+
+
+def sit_texts(kind: str, seat_pelvis: float) -> list[str]:
+    """Captions of a whole sit-down / stand-up; a high stool is said."""
+    if seat_pelvis > HIGH_SEAT:
+        return {"sit": ["a person sits down on a high stool", "someone perches on a tall stool", "a person sits down"],
+                "stand": ["a person gets down from a high stool", "someone stands up from a tall stool",
+                          "a person stands up"],
+                "sitstand": ["a person sits on a high stool and gets down again", "someone perches on a tall stool "
+                             "and stands up", "a person sits down and stands up again"]}[kind]
+    return list(SIT_TEXTS[kind])
+
+
+# -- activity of a caption ---------------------------------------------------------------------------------
+
+ACTIVITIES = ("walk", "turn", "run", "sit", "stand", "climb", "jump", "other")
+
+
+def activity_of(texts: list[str]) -> str:
+    """The activity a segment's captions name (for balancing and per-activity evaluation)."""
+    t = " ".join(texts).lower()
+    for act, words in (("sit", ("sits", "sit down", "takes a seat", "perches")),  # "sits down and stands up" too
+                       ("stand", ("stands up", "gets up", "rises", "gets down from a high")),
+                       ("climb", ("climbs", "steps up", "steps down", "gets down")),
+                       ("jump", ("jumps", "leaps", "hops")),
+                       ("turn", ("turns", "veers", "spins")),
+                       ("run", ("runs", "jogs", "running")),
+                       ("walk", ("walks", "wanders", "strolls", "walking", "shuffles"))):
+        if any(w in t for w in words):
+            return act
+    return "other"
