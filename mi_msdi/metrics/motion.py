@@ -145,3 +145,45 @@ def summary(J, X) -> dict[str, float]:
     return {"jerk": jerk(J), "foot_skating": foot_skating(J), "penetration": ground_penetration(J),
             "floating": floating(J), "joint_limit_violations": joint_limit_violations(J),
             "pose_variation": pose_variation(X), "trajectory_length": trajectory_length(X)}
+
+
+def _angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    c = (a * b).sum(-1) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1) + 1e-12)
+    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
+def _yaw(v: np.ndarray) -> np.ndarray:
+    return np.degrees(np.arctan2(v[..., 0], v[..., 2]))
+
+
+def pose_figures(J, fps: float = 20.0, moving: float = 0.3) -> dict:
+    """Arm and torso figures of a motion J (N,22,3), as a viewer judges a walk: over the frames
+    whose pelvis moves faster than ``moving`` m/s (all frames if none), the median elbow flexion
+    (0 = straight arm) and the 95th percentile of the upper arm's angle from straight down, both
+    arms; over all frames the 95th percentile of the shoulder-hip yaw twist, and the hips' largest
+    yaw change from one frame to the next (degrees)."""
+    J = _np(J).astype(np.float64)
+    v = np.linalg.norm(np.diff(J[:, 0, [0, 2]], axis=0), axis=1) * fps
+    mv = np.r_[v, v[-1:]] > moving if len(J) > 1 else np.ones(len(J), bool)
+    mv = mv if mv.any() else np.ones(len(J), bool)
+    flex = np.concatenate([_angle(J[mv, e] - J[mv, s], J[mv, w] - J[mv, e]) for s, e, w in ((16, 18, 20), (17, 19, 21))])
+    arm = np.concatenate([_angle(J[mv, e] - J[mv, s], np.array([0.0, -1.0, 0.0])) for s, e in ((16, 18), (17, 19))])
+    hips, shoulders = J[:, 2] - J[:, 1], J[:, 17] - J[:, 16]
+    twist = np.abs((_yaw(shoulders) - _yaw(hips) + 180) % 360 - 180)
+    hip_yaw = np.unwrap(np.radians(_yaw(hips)))
+    step = np.degrees(np.abs(np.diff(hip_yaw))) if len(J) > 1 else np.zeros(1)
+    return {"elbow_flexion_median": float(np.median(flex)), "upper_arm_p95": float(np.percentile(arm, 95)),
+            "twist_p95": float(np.percentile(twist, 95)), "hip_yaw_step_max": float(step.max())}
+
+
+def frechet_distance(a: np.ndarray, b: np.ndarray) -> float:
+    """Fréchet distance between Gaussians fitted to the rows of ``a`` (n,D) and ``b`` (m,D):
+    |μa − μb|² + tr(Σa + Σb − 2 (Σa Σb)^½), as FID (Heusel et al. 2017) computes it."""
+    from scipy import linalg
+
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    mu, nu = a.mean(0), b.mean(0)
+    sa, sb = np.cov(a, rowvar=False), np.cov(b, rowvar=False)
+    root, _ = linalg.sqrtm(sa @ sb, disp=False)
+    root = root.real
+    return float(((mu - nu) ** 2).sum() + np.trace(sa + sb - 2 * root))

@@ -6,6 +6,12 @@
    without collapsing it to a static pose.
 3. Statistics of samples (foot skating, jerk, penetration, floating, knee hyperextension) beside
    the same numbers for the training data.
+4. Per activity (walk, turn, run, sit, stand, climb, jump; :func:`activity_table`, where the
+   corpus labels them): the Fréchet distance between per-frame feature statistics (263-d,
+   normalised by the prior's std) of samples and of held-out real windows, beside the same
+   distance between training and held-out real windows (the floor a prior can reach), the
+   samples' diversity, arm and torso figures against the real ones, foot skating, and the hips'
+   largest yaw change per frame.
 """
 
 from __future__ import annotations
@@ -80,9 +86,11 @@ class EvalOptions:
     msds_steps: int = 60  # Adam steps of MSDS alone on the jittered windows
     sample_steps: int = 50  # DDIM steps per sample
     seed: int = 0  # seed of the corruptions and samples
+    activity_samples: int = 8  # samples per activity for the per-activity table (0: no table)
 
     def __post_init__(self):
         small = [k for k in ("windows", "length", "samples", "msds_steps", "sample_steps") if getattr(self, k) < 1]
+        small += ["activity_samples"] if self.activity_samples < 0 else []
         if small:
             raise ValueError(f"eval-prior: {small[0]} = {getattr(self, small[0])}: expected >= 1")
 
@@ -133,7 +141,87 @@ def evaluate_prior(prior: MotionPrior, corpus: str, opts: EvalOptions | None = N
             report["samples"] = stats(S)
             report["training_data"] = stats(torch.from_numpy(d["X"][pick][:, :L]))
         report["samples"]["count"] = len(S)
+    if opts.activity_samples:
+        d_has = "activity" in np.load(corpus).files
+        if d_has:
+            report["activities"] = activity_table(prior, corpus, opts.activity_samples, opts.sample_steps, opts.seed,
+                                                   body)
     return report
+
+
+EVAL_ACTIVITIES = ("walk", "turn", "run", "sit", "stand", "climb", "jump")
+
+
+def _frames(prior: MotionPrior, X: torch.Tensor, lengths, body: BodyModel) -> np.ndarray:
+    """Every valid frame's normalised features of windows X (B,N,135): (sum of lengths, 263)."""
+    with torch.no_grad():
+        f = prior.normalise(prior.features(X, body)).numpy()
+    return np.concatenate([w[:n] for w, n in zip(f, lengths)])
+
+
+def activity_table(prior: MotionPrior, corpus: str, samples: int = 8, steps: int = 50, seed: int = 0,
+                   body: BodyModel | None = None, activities=EVAL_ACTIVITIES) -> list[dict]:
+    """One row per activity with held-out real segments in ``corpus`` (its ``activity`` labels):
+    ``fd`` (samples vs held-out), ``fd_floor`` (training vs held-out real), ``fd_ratio``,
+    ``diversity`` (mean distance between the samples' mean feature vectors, beside the real
+    ones'), pose figures (samples, real) and the samples' foot skating. Samples take the held-out
+    segments' own first captions and lengths."""
+    body = body or MannequinBody()
+    d = np.load(corpus)
+    if "activity" not in d:
+        raise ValueError(f"{corpus}: no activity labels (built before 2026-12-23); rebuild it with `mi-msdi build-corpus`")
+    rng = np.random.default_rng(seed)
+    rows = []
+    for act in activities:
+        held = np.flatnonzero((d["activity"] == act) & d["holdout"])
+        train = np.flatnonzero((d["activity"] == act) & ~d["holdout"])
+        if len(held) == 0 or len(train) == 0:
+            continue
+        take = lambda idx, n: idx if len(idx) <= n else np.sort(rng.choice(idx, n, replace=False))  # noqa: E731
+        h, t = take(held, 32), take(train, 64)
+        real_h = _frames(prior, torch.from_numpy(d["X"][h]), d["lengths"][h], body)
+        real_t = _frames(prior, torch.from_numpy(d["X"][t]), d["lengths"][t], body)
+        pick = take(held, samples)
+        prompts = [d["texts"][i].split("|")[0] for i in pick]
+        L = int(np.median(d["lengths"][pick]))
+        S = torch.cat([prior.sample(p, frames=L, steps=steps, seed=seed + k, body=body)
+                       for k, p in enumerate(prompts)])
+        gen = _frames(prior, S, [L] * len(S), body)
+        with torch.no_grad():
+            Js = [joint_positions(x, body) for x in S]
+            Jr = [joint_positions(torch.from_numpy(d["X"][i][:d["lengths"][i]]), body) for i in h]
+
+        def spread(F, lengths):
+            means, at = [], 0
+            for n in lengths:
+                means.append(F[at:at + n].mean(0))
+                at += n
+            m = np.stack(means)
+            return float(np.mean([np.linalg.norm(a - b) for i, a in enumerate(m) for b in m[i + 1:]])) if len(m) > 1 else 0.0
+
+        fig = lambda Js_: {k: float(np.median([M.pose_figures(j)[k] for j in Js_]))  # noqa: E731
+                           for k in ("elbow_flexion_median", "upper_arm_p95", "twist_p95", "hip_yaw_step_max")}
+        fd, floor = M.frechet_distance(gen, real_h), M.frechet_distance(real_t, real_h)
+        rows.append({"activity": act, "held_out": int(len(held)), "samples": len(S), "fd": fd, "fd_floor": floor,
+                     "fd_ratio": fd / max(floor, 1e-9), "diversity": spread(gen, [L] * len(S)),
+                     "diversity_real": spread(real_h, d["lengths"][h]), "pose": fig(Js), "pose_real": fig(Jr),
+                     "skating": float(np.mean([M.foot_skating(j) for j in Js])),
+                     "skating_real": float(np.mean([M.foot_skating(j) for j in Jr]))})
+    return rows
+
+
+def format_activity_table(rows: list[dict]) -> str:
+    head = ("| activity | held-out | FD | floor | FD / floor | diversity (real) | elbow ° (real) | upper arm p95 ° "
+            "(real) | twist p95 ° (real) | hip yaw step max ° (real) | skating (real) |")
+    out = [head, "|---|" + "---:|" * 10]
+    for r in rows:
+        p, q = r["pose"], r["pose_real"]
+        out.append(f"| {r['activity']} | {r['held_out']} | {r['fd']:.1f} | {r['fd_floor']:.1f} | {r['fd_ratio']:.2f} | "
+                   f"{r['diversity']:.1f} ({r['diversity_real']:.1f}) | {p['elbow_flexion_median']:.0f} "
+                   f"({q['elbow_flexion_median']:.0f}) | {p['upper_arm_p95']:.0f} ({q['upper_arm_p95']:.0f}) | "
+                   f"{p['twist_p95']:.0f} ({q['twist_p95']:.0f}) | {p['hip_yaw_step_max']:.0f} "
+                   f"({q['hip_yaw_step_max']:.0f}) | {r['skating']:.3f} ({r['skating_real']:.3f}) |")
+    return "\n".join(out)
 
 
 def export_eval_windows(corpus: str, out: str, count: int = 8, length: int = 80) -> None:
@@ -163,4 +251,7 @@ def format_report(r: dict) -> str:
         lines.append(f"{'metric':>24} {'samples':>10} {'training':>10}")
         for k in r["training_data"]:
             lines.append(f"{k:>24} {r['samples'][k]:>10.4f} {r['training_data'][k]:>10.4f}")
+    if r.get("activities"):
+        lines += ["", "per activity (samples vs held-out real windows; floor = training vs held-out real):",
+                  format_activity_table(r["activities"])]
     return "\n".join(lines)
