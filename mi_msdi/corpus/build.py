@@ -26,8 +26,8 @@ import torch
 from ..body.models import BodyModel, MannequinBody
 from ..body.motion import FPS, Motion, canonical_6d, joint_positions, resample
 from ..body.rotations import matrix_to_6d, rotation_about_y
-from .captures import (ACTIVITIES, CMU_SHARED, activity_of, cmu_captions, cmu_manifest, holosoma_wheel,
-                       read_cmu_trial, read_holosoma_climbs, sit_actions, sit_texts)
+from .captures import (ACTIVITIES, CLIMB_TEXTS, CMU_SHARED, activity_of, climb_actions, cmu_captions, cmu_manifest,
+                       holosoma_wheel, read_cmu_trial, read_holosoma_climbs, sit_actions, sit_texts)
 from .mpfb import anny_wheel, read_anny_walkcycle
 from .retarget import leg_length, positions_to_rotations
 from .sources import (CMU_BVH_DIR, CMU_FILES, deepmimic_loops, find_pybullet_motions, read_bvh_as_smplx,
@@ -73,7 +73,8 @@ class Clip:
     X: torch.Tensor  # (N,135) at 20 fps, on the floor
     labels: list[str] = field(default_factory=list)  # clip-level texts (empty: label per window)
     loops: bool = False  # a cycle that may be repeated
-    sits: bool = False  # a sit/stand trial: its whole sit-downs and stand-ups are cut out as well (captures.sit_actions)
+    sits: bool = False  # a sit/stand trial: cut into its whole sit-downs and stand-ups (captures.sit_actions)
+    climbs: bool = False  # a climbing take: its whole climbs up and down are cut out as well (captures.climb_actions)
     licence: str = "permissive"  # "permissive", or "non-commercial" (left out by --permissive)
 
 
@@ -432,12 +433,13 @@ def load_clips(body: BodyModel, cache: str, log=print, opts: "CorpusOptions | No
             P, fps = read_cmu_trial(opts.cmu_dir, item)
             m = positions_to_motion(P, fps, body)
             clips.append(Clip(f"cmu/{item['trial']}", "CMU mocap (shared/data/cmu)", m.X,
-                              cmu_captions(item, len(m) / FPS), sits=item["cat"] == "sit"))
+                              cmu_captions(item, len(m) / FPS), sits=item["cat"] == "sit",
+                              climbs=item["cat"] == "climb"))
             log(f"  {clips[-1].name}: {len(m)} frames ({item['desc']})")
     if opts.holosoma:
         for take, P, fps in read_holosoma_climbs(holosoma_wheel(cache)):
             m = positions_to_motion(P, fps, body)
-            clips.append(Clip(f"holosoma/{take}", "holosoma-retargeting 0.1.0 demo_data/climb", m.X, []))
+            clips.append(Clip(f"holosoma/{take}", "holosoma-retargeting 0.1.0 demo_data/climb", m.X, [], climbs=True))
             log(f"  {clips[-1].name}: {len(m)} frames (climbs onto boxes)")
     return clips
 
@@ -481,9 +483,9 @@ def build_corpus(out: str, opts: CorpusOptions | None = None, cache: str = "data
     body = MannequinBody()
     clips = load_clips(body, cache, log, opts)
     stand = float(body.rest_joints()[0, 1] + body.floor_offset())
-    Fs, Xs, lengths, texts, names, held, activity, seat = [], [], [], [], [], [], [], []
+    Fs, Xs, lengths, texts, names, held, activity, seat, actions = [], [], [], [], [], [], [], [], []
 
-    def add(F, seg, a, b, labels, name, heldout, seat_pelvis=float("nan")):
+    def add(F, seg, a, b, labels, name, heldout, seat_pelvis=float("nan"), action=False):
         pad = opts.max_len - (b - a)
         Fs.append(torch.nn.functional.pad(F[a:b], (0, 0, 0, pad)))
         Xs.append(torch.cat([seg, seg[-1:].expand(pad, -1)]))
@@ -493,6 +495,7 @@ def build_corpus(out: str, opts: CorpusOptions | None = None, cache: str = "data
         held.append(heldout)
         activity.append(activity_of(labels[:1]))
         seat.append(seat_pelvis)
+        actions.append(action)
 
     for clip in clips:
         for speed in opts.speeds:
@@ -510,7 +513,7 @@ def build_corpus(out: str, opts: CorpusOptions | None = None, cache: str = "data
                 if clip.sits:  # cut into whole actions below: a described segment would call a sit a crouch
                     pieces = []
                 cuts = [(p0 + a, p0 + b) for p0, p1 in pieces for a, b in segments_of(p1 - p0, opts)]
-                whole = clip.name in opts.holdout_clips
+                held_whole = clip.name in opts.holdout_clips
                 for k, (a, b) in enumerate(cuts):
                     seg = canonicalise(Xv[a:b], body)
                     if clip.labels:  # clip-level texts name sides: swap them for the mirror image
@@ -520,17 +523,24 @@ def build_corpus(out: str, opts: CorpusOptions | None = None, cache: str = "data
                     if opts.arm_captions:
                         labels = arm_captions(labels, seg, body)
                     add(F, seg, a, b, labels, f"{clip.name}@{speed}#{k}{'m' if v else ''}",
-                        whole or any(clip.name == h for h in opts.holdout) and speed == 1.0 and k % 2 == 0)
-                if clip.sits:  # whole sit-downs and stand-ups, each one segment
+                        held_whole or any(clip.name == h for h in opts.holdout) and speed == 1.0 and k % 2 == 0,
+                        action=clip.name.startswith("cmu/") and bool(clip.labels) and (a, b) == (0, len(Xv)))
+                if clip.sits:  # whole sit-downs and stand-ups, each one segment, trained on whole
                     for k, (a, b, kind, seat_h) in enumerate(sit_actions(Xv, body)):
                         b = min(b, a + opts.max_len)
                         add(F, canonicalise(Xv[a:b], body), a, b, sit_texts(kind, seat_h),
-                            f"{clip.name}@{speed}#{kind}{k}{'m' if v else ''}", whole, seat_h)
+                            f"{clip.name}@{speed}#{kind}{k}{'m' if v else ''}", held_whole, seat_h, action=True)
+                if clip.climbs:  # whole climbs up and down
+                    for k, (a, b, kind, rise) in enumerate(climb_actions(Xv, body)):
+                        b = min(b, a + opts.max_len)
+                        add(F, canonicalise(Xv[a:b], body), a, b, list(CLIMB_TEXTS[kind]),
+                            f"{clip.name}@{speed}#climb{kind}{k}{'m' if v else ''}", held_whole, action=True)
+
     held = np.asarray(held)
     data = dict(F=torch.stack(Fs).numpy().astype(np.float32), X=torch.stack(Xs).numpy().astype(np.float32),
                 lengths=np.asarray(lengths, np.int32), texts=np.asarray(texts), names=np.asarray(names),
                 holdout=held, fps=np.float32(FPS), max_len=np.int32(opts.max_len), layout=np.str_(f"hml{FDIM}"),
-                activity=np.asarray(activity), seat_pelvis=np.asarray(seat, np.float32),
+                activity=np.asarray(activity), seat_pelvis=np.asarray(seat, np.float32), whole=np.asarray(actions),
                 licences=np.asarray(sorted({c.licence for c in clips})))
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     buf = io.BytesIO()

@@ -229,6 +229,54 @@ def sit_actions(X: torch.Tensor, body: BodyModel, before: float = 1.0, held: flo
     return out
 
 
+CLIMB_RISE = 0.25  # m the pelvis rises (or falls) from one standing level to the next in a climb up (down)
+
+
+def climb_actions(X: torch.Tensor, body: BodyModel, before: float = 0.5, after: float = 1.0,
+                  longest: float = 6.0, min_frames: int = 40) -> list[tuple[int, int, str, float]]:
+    """Whole climbs in a capture X (N,135) at 20 fps: (start, stop, "up" or "down", the height
+    climbed in m). A climb runs from ``before`` s ahead of the last moment the pelvis holds its
+    level (its height over 0.5 s within 4 cm) to ``after`` s past the first moment it holds a level
+    ``CLIMB_RISE`` higher (lower), at most ``longest`` s between them; climbs do not overlap."""
+    from scipy.ndimage import uniform_filter1d
+
+    with torch.no_grad():
+        J = joint_positions(X, body).numpy()
+    h = uniform_filter1d(J[:, 0, 1], size=5, mode="nearest")
+    w = FPS // 2
+    steady = np.array([np.ptp(h[max(0, i - w // 2):i + w // 2 + 1]) < 0.04 for i in range(len(h))])
+    out, i, n = [], 0, len(h)
+    while i < n:
+        if not steady[i]:
+            i += 1
+            continue
+        j = i + 1
+        found = None
+        while j < min(n, i + int(longest * FPS)):
+            if steady[j] and abs(h[j] - h[i]) > CLIMB_RISE:
+                found = j
+                break
+            if steady[j] and abs(h[j] - h[i]) < 0.04:  # still on the same level: start from here
+                i = j
+            j += 1
+        if found is None:
+            i += 1
+            continue
+        a, z = max(0, i - int(before * FPS)), min(n, found + int(after * FPS))
+        if z - a >= min_frames:
+            out.append((int(a), int(z), "up" if h[found] > h[i] else "down", float(abs(h[found] - h[i]))))
+        i = z
+    return out
+
+
+CLIMB_TEXTS = {
+    "up": ["a person climbs onto a box", "someone climbs up onto a platform", "a person steps up onto something high",
+           "a person climbs up"],
+    "down": ["a person climbs down from a box", "someone gets down from a platform", "a person steps down",
+             "a person climbs down"],
+}
+
+
 SIT_TEXTS = {
     "sitstand": ["a person sits down and stands up again", "someone sits on a chair for a while and gets up",
                  "a person sits down, then stands up"],

@@ -681,6 +681,7 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
     bar = progress_bar(cfg.steps, "train-prior", "step", initial=start, enabled=progress)
     t0, running = time.time(), None
     model.train()
+    whole = torch.from_numpy(d["whole"][train]) if "whole" in d else torch.zeros(len(texts), dtype=torch.bool)
     first = [ts[0] for ts in texts]
     freq = {t: first.count(t) for t in set(first)}
     weights = torch.tensor([freq[t] ** -cfg.balance for t in first], dtype=torch.float64)
@@ -698,8 +699,11 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
         hi = min(cfg.short_len, max_len) if short else max_len
         L = int(torch.randint(cfg.min_len, hi + 1, (1,), generator=gen))
         idx = torch.multinomial(weights, cfg.batch, replacement=True, generator=gen)
+        if whole[idx].any():  # a whole action (a sit-down, a climb) is seen from its start to its end
+            L = max(L, int(lengths[idx][whole[idx]].max()))
         room = (lengths[idx] - L).clamp_min(0)
         offs = (torch.rand(cfg.batch, generator=gen) * (room + 1).float()).long().clamp(max=room)
+        offs = torch.where(whole[idx], 0, offs)
         rows = offs[:, None] + torch.arange(L)[None]
         x0 = xn[idx[:, None], rows.clamp(max=max_len - 1)]
         valid = rows < lengths[idx][:, None]
