@@ -355,3 +355,28 @@ def test_eval_with_vposer_judges_the_run_or_names_the_missing_file(tmp_path, cap
     assert main(["eval", str(run), "--vposer", __import__("mi_msdi.metrics.vposer", fromlist=["x"]).default_path()]) == 0
     out = capsys.readouterr().out
     assert "plausibility_judge" in out and "123.0" not in out
+
+
+def test_scene_xml_motion_files_keep_their_rate_and_up_axis(tmp_path):
+    """A 30-fps file and a Z-up (AMASS-style) file through the gaussian_human plugin: frames count
+    at 20 fps after resampling, and the Z-up body stands upright."""
+    import mitsuba as mi
+
+    import mi_msdi  # noqa: F401  (registers the plugins)
+    from mi_msdi.body.motion import Motion, save_motion
+
+    X = Motion.rest(31, transl=(0, 0.9, 0)).X.clone()
+    X[:, 0] = torch.linspace(0, 3, 31)  # 3 m in 30 frames at 30 fps: 1 s
+    save_motion(Motion(X, fps=30.0), str(tmp_path / "m30.npz"))
+    shape = mi.load_dict({"type": "gaussian_human", "motion": str(tmp_path / "m30.npz"), "frame": 10, "count": 300})
+    d = np.array(mi.traverse(shape)["data"]).reshape(-1, 10)
+    assert abs(d[:, 0].mean() - 1.5) < 0.05  # frame 10 at 20 fps = 0.5 s = 1.5 m (not frame 10 of 30 fps: 1.0 m)
+    z = dict(np.load(tmp_path / "m30.npz"))
+    z.pop("X")
+    ro = np.tile(np.array([np.pi / 2, 0, 0], np.float32), (31, 1))  # AMASS: the body stands along +Z
+    z.update(up_axis=np.array("z"), root_orient=ro, trans=np.tile(np.array([0, 0, 0.9], np.float32), (31, 1)))
+    z["poses"][:, :3] = ro
+    np.savez(tmp_path / "mz.npz", **z)
+    shape = mi.load_dict({"type": "gaussian_human", "motion": str(tmp_path / "mz.npz"), "frame": 5, "count": 300})
+    d = np.array(mi.traverse(shape)["data"]).reshape(-1, 10)
+    assert np.ptp(d[:, 1]) > 1.4 and np.ptp(d[:, 2]) < 0.5  # tall along Y (up), thin along Z

@@ -8,7 +8,8 @@
    the same numbers for the training data.
 4. Per activity (walk, turn, run, sit, stand, climb, jump; :func:`activity_table`, where the
    corpus labels them): the Fréchet distance between per-frame feature statistics (263-d,
-   normalised by the prior's std) of samples and of held-out real windows, beside the same
+   each channel in units of its spread over real training windows) of samples and of held-out
+   real windows, beside the same
    distance between training and held-out real windows (the floor a prior can reach), the
    samples' diversity, arm and torso figures against the real ones, foot skating, and the hips'
    largest yaw change per frame.
@@ -153,16 +154,17 @@ EVAL_ACTIVITIES = ("walk", "turn", "run", "sit", "stand", "climb", "jump")
 
 
 def _frames(prior: MotionPrior, X: torch.Tensor, lengths, body: BodyModel) -> np.ndarray:
-    """Every valid frame's normalised features of windows X (B,N,135): (sum of lengths, 263)."""
+    """Every valid frame's features of windows X (B,N,135): (sum of lengths, 263)."""
     with torch.no_grad():
-        f = prior.normalise(prior.features(X, body)).numpy()
+        f = prior.features(X, body).numpy()
     return np.concatenate([w[:n] for w, n in zip(f, lengths)])
 
 
 def activity_table(prior: MotionPrior, corpus: str, samples: int = 8, steps: int = 50, seed: int = 0,
                    body: BodyModel | None = None, activities=EVAL_ACTIVITIES) -> list[dict]:
     """One row per activity with held-out real segments in ``corpus`` (its ``activity`` labels):
-    ``fd`` (samples vs held-out), ``fd_floor`` (training vs held-out real), ``fd_ratio``,
+    ``fd`` (samples vs held-out; per-frame features, each channel divided by its std over real
+    training windows of all activities), ``fd_floor`` (training vs held-out real), ``fd_ratio``,
     ``diversity`` (mean distance between the samples' mean feature vectors, beside the real
     ones'), pose figures (samples, real) and the samples' foot skating. Samples take the held-out
     segments' own first captions and lengths."""
@@ -171,6 +173,11 @@ def activity_table(prior: MotionPrior, corpus: str, samples: int = 8, steps: int
     if "activity" not in d:
         raise ValueError(f"{corpus}: no activity labels (built before 2026-12-23); rebuild it with `mi-msdi build-corpus`")
     rng = np.random.default_rng(seed)
+    # every channel in units of its spread over the real training windows of all activities, so
+    # that no channel group dominates the distance (the prior's own std scales groups unevenly)
+    ref = np.flatnonzero(~d["holdout"])
+    ref = np.sort(rng.choice(ref, min(256, len(ref)), replace=False))
+    scale = _frames(prior, torch.from_numpy(d["X"][ref]), d["lengths"][ref], body).std(0).clip(1e-6)
     rows = []
     for act in activities:
         held = np.flatnonzero((d["activity"] == act) & d["holdout"])
@@ -179,14 +186,14 @@ def activity_table(prior: MotionPrior, corpus: str, samples: int = 8, steps: int
             continue
         take = lambda idx, n: idx if len(idx) <= n else np.sort(rng.choice(idx, n, replace=False))  # noqa: E731
         h, t = take(held, 32), take(train, 64)
-        real_h = _frames(prior, torch.from_numpy(d["X"][h]), d["lengths"][h], body)
-        real_t = _frames(prior, torch.from_numpy(d["X"][t]), d["lengths"][t], body)
+        real_h = _frames(prior, torch.from_numpy(d["X"][h]), d["lengths"][h], body) / scale
+        real_t = _frames(prior, torch.from_numpy(d["X"][t]), d["lengths"][t], body) / scale
         pick = take(held, samples)
         prompts = [d["texts"][i].split("|")[0] for i in pick]
         L = int(np.median(d["lengths"][pick]))
         S = torch.cat([prior.sample(p, frames=L, steps=steps, seed=seed + k, body=body)
                        for k, p in enumerate(prompts)])
-        gen = _frames(prior, S, [L] * len(S), body)
+        gen = _frames(prior, S, [L] * len(S), body) / scale
         with torch.no_grad():
             Js = [joint_positions(x, body) for x in S]
             Jr = [joint_positions(torch.from_numpy(d["X"][i][:d["lengths"][i]]), body) for i in h]
