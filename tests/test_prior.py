@@ -578,3 +578,21 @@ def test_a_time_budget_cuts_the_steps_to_what_fits_and_a_resume_keeps_the_cut(ti
     full = train_prior(corpus, str(tmp_path / "full.pt"), mcfg, replace(tc, steps=6, minutes=0), text_encoder=enc,
                        progress=False, log=lambda *a: None)
     assert full.info["steps"] == 6
+
+
+def test_activity_table_rows_are_finite_and_floor_is_real_vs_real(tiny_prior, tmp_path):
+    from mi_msdi.pipeline.eval_prior import activity_table, format_activity_table
+
+    prior, _, corpus, _ = tiny_prior
+    d = dict(np.load(corpus))
+    d["activity"] = np.array(["walk" if "walks" in t else "other" for t in d["texts"]])
+    path = str(tmp_path / "labelled.npz")
+    np.savez(path, **d)
+    rows = activity_table(prior, path, samples=2, steps=2, activities=("walk", "sit"))
+    assert [r["activity"] for r in rows] == ["walk"]  # no held-out sit segments: no row
+    r = rows[0]
+    assert np.isfinite(r["fd"]) and r["fd_floor"] > 0 and r["samples"] == 2
+    assert set(r["pose"]) == {"elbow_flexion_median", "upper_arm_p95", "twist_p95", "hip_yaw_step_max"}
+    assert "| walk |" in format_activity_table(rows)
+    with pytest.raises(ValueError, match="no activity labels"):
+        activity_table(prior, corpus)

@@ -177,7 +177,9 @@ def activity_table(prior: MotionPrior, corpus: str, samples: int = 8, steps: int
     # that no channel group dominates the distance (the prior's own std scales groups unevenly)
     ref = np.flatnonzero(~d["holdout"])
     ref = np.sort(rng.choice(ref, min(256, len(ref)), replace=False))
-    scale = _frames(prior, torch.from_numpy(d["X"][ref]), d["lengths"][ref], body).std(0).clip(1e-6)
+    scale = _frames(prior, torch.from_numpy(d["X"][ref]), d["lengths"][ref], body).std(0)
+    live = scale > 1e-4  # channels the data never moves (the rigidly placed toes', head's and hands' rotations) carry nothing
+    scale = np.where(live, scale, 1.0)
     rows = []
     for act in activities:
         held = np.flatnonzero((d["activity"] == act) & d["holdout"])
@@ -186,14 +188,14 @@ def activity_table(prior: MotionPrior, corpus: str, samples: int = 8, steps: int
             continue
         take = lambda idx, n: idx if len(idx) <= n else np.sort(rng.choice(idx, n, replace=False))  # noqa: E731
         h, t = take(held, 32), take(train, 64)
-        real_h = _frames(prior, torch.from_numpy(d["X"][h]), d["lengths"][h], body) / scale
-        real_t = _frames(prior, torch.from_numpy(d["X"][t]), d["lengths"][t], body) / scale
+        real_h = (_frames(prior, torch.from_numpy(d["X"][h]), d["lengths"][h], body) / scale)[:, live]
+        real_t = (_frames(prior, torch.from_numpy(d["X"][t]), d["lengths"][t], body) / scale)[:, live]
         pick = take(held, samples)
         prompts = [d["texts"][i].split("|")[0] for i in pick]
         L = int(np.median(d["lengths"][pick]))
         S = torch.cat([prior.sample(p, frames=L, steps=steps, seed=seed + k, body=body)
                        for k, p in enumerate(prompts)])
-        gen = _frames(prior, S, [L] * len(S), body) / scale
+        gen = (_frames(prior, S, [L] * len(S), body) / scale)[:, live]
         with torch.no_grad():
             Js = [joint_positions(x, body) for x in S]
             Jr = [joint_positions(torch.from_numpy(d["X"][i][:d["lengths"][i]]), body) for i in h]
