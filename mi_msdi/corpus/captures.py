@@ -161,11 +161,9 @@ def read_holosoma_climbs(wheel: str) -> list[tuple[str, np.ndarray, float]]:
                 a = np.load(f, allow_pickle=False)
             if a.ndim != 3 or a.shape[1:] != (len(HOLOSOMA_JOINTS), 3):
                 raise CaptureError(f"{wheel}:{n}: shape {a.shape}, expected (T, {len(HOLOSOMA_JOINTS)}, 3)")
-            idx = {name: i for i, name in enumerate(HOLOSOMA_JOINTS)}
-            P = np.zeros((len(a), 22, 3))
-            for j, src in HOLOSOMA_TO_SMPLX.items():
-                srcs = src if isinstance(src, tuple) else (src,)
-                P[:, j] = np.mean([a[:, idx[s]] for s in srcs], 0)
+            from .sources import bvh_to_smplx_positions
+
+            P = bvh_to_smplx_positions({name: a[:, i] for i, name in enumerate(HOLOSOMA_JOINTS)}, HOLOSOMA_TO_SMPLX, 1.0)
             P = np.stack([P[..., 0], P[..., 2], -P[..., 1]], -1)  # Z up -> Y up (a -90 degree turn about X)
             take = n.split("/")[-2]
             out.append((take, P, 120.0))

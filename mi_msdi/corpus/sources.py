@@ -224,8 +224,10 @@ BVH_MAPS = {
 }
 
 
-def bvh_to_smplx_positions(positions: dict[str, np.ndarray], kind: str, unit: float) -> np.ndarray:
-    mapping = BVH_MAPS[kind]
+def bvh_to_smplx_positions(positions: dict[str, np.ndarray], kind: str | dict, unit: float) -> np.ndarray:
+    """The 22 SMPL-X body joints (T,22,3) from a source's joint positions by name: ``kind`` names a
+    map of :data:`BVH_MAPS` or is one (SMPL-X joint -> source joint, or a tuple of them to average)."""
+    mapping = BVH_MAPS[kind] if isinstance(kind, str) else kind
     T = len(next(iter(positions.values())))
     P = np.zeros((T, 22, 3))
     for j, src in mapping.items():
