@@ -267,6 +267,10 @@ def test_ply_headers_that_lie_are_refused_before_allocating(tmp_path):
                                          b"property float x\nend_header\n0\n")
     with pytest.raises(PLYError, match="latin.ply: the PLY header holds non-ASCII"):
         read_ply(str(tmp_path / "latin.ply"))
+    (tmp_path / "body.ply").write_bytes(b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nend_header\n"
+                                        b"0\n\xff\xfe\n")
+    with pytest.raises(PLYError, match="body.ply: the ASCII PLY body holds bytes that are not text"):
+        read_ply(str(tmp_path / "body.ply"))
 
 
 # -- output folders: nothing of the user's is touched -----------------------------------------------------

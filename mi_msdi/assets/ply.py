@@ -33,8 +33,10 @@ def _header_end(path: str, blob: bytes) -> int:
     return nl + 1 if nl >= 0 else len(blob)
 
 
-_SIZES = {"char": 1, "int8": 1, "uchar": 1, "uint8": 1, "short": 2, "int16": 2, "ushort": 2, "uint16": 2,
-          "int": 4, "int32": 4, "uint": 4, "uint32": 4, "float": 4, "float32": 4, "double": 8, "float64": 8}
+_SIZES = {**dict.fromkeys(("char", "int8", "i1", "uchar", "uint8", "u1", "b1"), 1),
+          **dict.fromkeys(("short", "int16", "i2", "ushort", "uint16", "u2"), 2),
+          **dict.fromkeys(("int", "int32", "i4", "uint", "uint32", "u4", "float", "float32", "f4"), 4),
+          **dict.fromkeys(("double", "float64", "f8"), 8)}  # bytes per value of plyfile's type names
 
 
 def _check_header(path: str, blob: bytes, start: int) -> None:
@@ -61,7 +63,7 @@ def _check_header(path: str, blob: bytes, start: int) -> None:
             elif len(words) == 3:
                 elements[-1][2] += _SIZES.get(words[1], 0)
     body = len(blob) - start
-    for name, count, size, has_list in elements:
+    for name, count, _, _ in elements:
         if count < 0:
             raise PLYError(f"{path}: element {name!r} declares {count} entries")
     if fmt in ("binary_little_endian", "binary_big_endian"):
@@ -82,13 +84,6 @@ def _parse(path: str, blob: bytes) -> PlyData:
     _check_header(path, blob, _header_end(path, blob))
     try:
         return PlyData.read(io.BytesIO(blob))
-    except UnicodeDecodeError:
-        raise PLYError(f"{path}: the ASCII PLY body holds bytes that are not text; re-export the file "
-                       "(binary_little_endian is the 3DGS format)") from None
-    except (ValueError, IndexError) as e:
-        if isinstance(e, (PlyHeaderParseError, PlyElementParseError)):
-            raise
-        raise PLYError(f"{path}: malformed PLY body ({str(e).splitlines()[0][:200]})") from None
     except PlyHeaderParseError as e:
         what = str(e)
         if "format" in what:
@@ -97,6 +92,11 @@ def _parse(path: str, blob: bytes) -> PlyData:
     except PlyElementParseError as e:
         raise PLYError(f"{path}: truncated or malformed body ({e}); the header's 'element vertex' count and "
                        "properties must match the data") from None
+    except UnicodeDecodeError:
+        raise PLYError(f"{path}: the ASCII PLY body holds bytes that are not text; re-export the file "
+                       "(binary_little_endian is the 3DGS format)") from None
+    except (ValueError, IndexError) as e:
+        raise PLYError(f"{path}: malformed PLY body ({str(e).splitlines()[0][:200]})") from None
 
 
 def read_vertices(path: str | os.PathLike) -> np.ndarray:

@@ -81,3 +81,11 @@ def rotation_about_y(angle: torch.Tensor) -> torch.Tensor:
     c, s = torch.cos(angle), torch.sin(angle)
     o, z = torch.ones_like(c), torch.zeros_like(c)
     return torch.stack([c, z, s, z, o, z, -s, z, c], -1).reshape(*angle.shape, 3, 3)
+
+
+def angle_deg(a, b):
+    """Angle in degrees between vectors ``a`` and ``b`` (numpy, (...,3) each; 0 = parallel)."""
+    import numpy as np
+
+    c = (a * b).sum(-1) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1) + 1e-12)
+    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))

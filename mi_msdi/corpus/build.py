@@ -25,7 +25,7 @@ import torch
 
 from ..body.models import BodyModel, MannequinBody
 from ..body.motion import FPS, Motion, canonical_6d, joint_positions, resample
-from ..body.rotations import matrix_to_6d, rotation_about_y
+from ..body.rotations import angle_deg, matrix_to_6d, rotation_about_y
 from .captures import (ACTIVITIES, CLIMB_TEXTS, CMU_SHARED, activity_of, climb_actions, cmu_captions, cmu_manifest,
                        holosoma_wheel, read_cmu_trial, read_holosoma_climbs, sit_actions, sit_texts)
 from .mpfb import anny_wheel, read_anny_walkcycle
@@ -206,10 +206,9 @@ def describe(X: torch.Tensor, body: BodyModel, stand_height: float, wander: bool
     turn_txt = "" if abs(turn) < 45 else (" and turns left" if turn > 0 else " and turns right")
     if rise > 0.3:
         return ["a person climbs up onto a platform", "someone steps up onto something high",
-                "a person climbs up", "a person climbs onto a box"]
+                "a person climbs up"]
     if rise < -0.3:
-        return ["a person climbs down from a platform", "someone steps down", "a person gets down",
-                "a person climbs down from a box"]
+        return ["a person climbs down from a platform", "someone steps down", "a person gets down"]
     if airborne_frames(X, body) >= 3:
         way = "forward" if speed > 0.3 else "in place"
         return [f"a person jumps {way}", f"someone jumps {way} with both feet", f"a person hops {way}"]
@@ -314,9 +313,7 @@ ARMS_DOWN, ARMS_BENT = 40.0, 65.0  # median elbow flexion (degrees) of arms "at 
 def elbow_flexion(J: np.ndarray) -> np.ndarray:
     """Angle between upper arm and forearm, degrees (0 = straight arm), of joints J (N,22,3):
     (N,2) left, right."""
-    a, b = J[:, [18, 19]] - J[:, [16, 17]], J[:, [20, 21]] - J[:, [18, 19]]
-    cos = (a * b).sum(-1) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1) + 1e-12)
-    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    return angle_deg(J[:, [18, 19]] - J[:, [16, 17]], J[:, [20, 21]] - J[:, [18, 19]])
 
 
 def arm_captions(labels: list[str], X: torch.Tensor, body: BodyModel) -> list[str]:

@@ -37,6 +37,7 @@ import torch
 
 from ..body.models import BodyModel
 from ..body.motion import FPS, joint_positions
+from ..body.rotations import angle_deg
 
 CMU_SHARED = os.path.join("..", "shared", "data", "cmu")  # relative to the project root (the team's shared data)
 HOLOSOMA = "holosoma-retargeting==0.1.0"
@@ -178,9 +179,7 @@ STAND_BAND = 0.05  # m: within this of standing height is standing
 
 def knee_flexion(J: np.ndarray) -> np.ndarray:
     """(N,22,3) -> (N,2) knee flexion in degrees (0 = straight), left and right."""
-    a, b = J[:, [4, 5]] - J[:, [1, 2]], J[:, [7, 8]] - J[:, [4, 5]]
-    cos = (a * b).sum(-1) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1) + 1e-12)
-    return np.degrees(np.arccos(np.clip(cos, -1, 1)))
+    return angle_deg(J[:, [4, 5]] - J[:, [1, 2]], J[:, [7, 8]] - J[:, [4, 5]])
 
 
 def sit_actions(X: torch.Tensor, body: BodyModel, before: float = 1.0, held: float = 2.0,

@@ -8,6 +8,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from ..body.rotations import angle_deg
+
 FEET = (7, 8, 10, 11)  # ankles and toes
 
 
@@ -147,11 +149,6 @@ def summary(J, X) -> dict[str, float]:
             "pose_variation": pose_variation(X), "trajectory_length": trajectory_length(X)}
 
 
-def _angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    c = (a * b).sum(-1) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1) + 1e-12)
-    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
-
-
 def _yaw(v: np.ndarray) -> np.ndarray:
     return np.degrees(np.arctan2(v[..., 0], v[..., 2]))
 
@@ -166,8 +163,8 @@ def pose_figures(J, fps: float = 20.0, moving: float = 0.3) -> dict:
     v = np.linalg.norm(np.diff(J[:, 0, [0, 2]], axis=0), axis=1) * fps
     mv = np.r_[v, v[-1:]] > moving if len(J) > 1 else np.ones(len(J), bool)
     mv = mv if mv.any() else np.ones(len(J), bool)
-    flex = np.concatenate([_angle(J[mv, e] - J[mv, s], J[mv, w] - J[mv, e]) for s, e, w in ((16, 18, 20), (17, 19, 21))])
-    arm = np.concatenate([_angle(J[mv, e] - J[mv, s], np.array([0.0, -1.0, 0.0])) for s, e in ((16, 18), (17, 19))])
+    flex = np.concatenate([angle_deg(J[mv, e] - J[mv, s], J[mv, w] - J[mv, e]) for s, e, w in ((16, 18, 20), (17, 19, 21))])
+    arm = np.concatenate([angle_deg(J[mv, e] - J[mv, s], np.array([0.0, -1.0, 0.0])) for s, e in ((16, 18), (17, 19))])
     hips, shoulders = J[:, 2] - J[:, 1], J[:, 17] - J[:, 16]
     twist = np.abs((_yaw(shoulders) - _yaw(hips) + 180) % 360 - 180)
     hip_yaw = np.unwrap(np.radians(_yaw(hips)))

@@ -142,11 +142,8 @@ def evaluate_prior(prior: MotionPrior, corpus: str, opts: EvalOptions | None = N
             report["samples"] = stats(S)
             report["training_data"] = stats(torch.from_numpy(d["X"][pick][:, :L]))
         report["samples"]["count"] = len(S)
-    if opts.activity_samples:
-        d_has = "activity" in np.load(corpus).files
-        if d_has:
-            report["activities"] = activity_table(prior, corpus, opts.activity_samples, opts.sample_steps, opts.seed,
-                                                   body)
+    if opts.activity_samples and "activity" in d.files:
+        report["activities"] = activity_table(prior, corpus, opts.activity_samples, opts.sample_steps, opts.seed, body)
     return report
 
 
@@ -208,8 +205,10 @@ def activity_table(prior: MotionPrior, corpus: str, samples: int = 8, steps: int
             m = np.stack(means)
             return float(np.mean([np.linalg.norm(a - b) for i, a in enumerate(m) for b in m[i + 1:]])) if len(m) > 1 else 0.0
 
-        fig = lambda Js_: {k: float(np.median([M.pose_figures(j)[k] for j in Js_]))  # noqa: E731
-                           for k in ("elbow_flexion_median", "upper_arm_p95", "twist_p95", "hip_yaw_step_max")}
+        def fig(Js_):  # the median over motions of each figure
+            each = [M.pose_figures(j) for j in Js_]
+            return {k: float(np.median([e[k] for e in each])) for k in each[0]}
+
         fd, floor = M.frechet_distance(gen, real_h), M.frechet_distance(real_t, real_h)
         rows.append({"activity": act, "held_out": int(len(held)), "samples": len(S), "fd": fd, "fd_floor": floor,
                      "fd_ratio": fd / max(floor, 1e-9), "diversity": spread(gen, [L] * len(S)),
