@@ -2,7 +2,6 @@
 shared folder, holosoma's box climbs, whole sit-downs and stand-ups, activity labels, and the
 per-activity evaluation's figures."""
 
-import gzip
 import io
 import os
 import zipfile

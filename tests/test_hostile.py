@@ -6,7 +6,6 @@ Every malicious pickle here would create ``PWNED`` if it were unpickled by ``pic
 the marker never appears, so each fails if the protection is removed."""
 
 import argparse
-import io
 import os
 import pickle
 import sys
@@ -41,16 +40,12 @@ def _evil_torch(path, marker, **payload):
     return str(path)
 
 
-def _sanity_the_payload_works(tmp_path):
+def test_the_payload_really_runs_code_when_unpickled_unsafely(tmp_path):
     p = tmp_path / "probe.pt"
     flag = tmp_path / "probe-ran"
     torch.save({"x": _Payload(flag)}, p)
     torch.load(p, weights_only=False)
     assert flag.exists()
-
-
-def test_the_payload_really_runs_code_when_unpickled_unsafely(tmp_path):
-    _sanity_the_payload_works(tmp_path)
 
 
 # -- the loaders --------------------------------------------------------------------------------------

@@ -23,13 +23,11 @@ standing, each with its seated pelvis height.
 
 from __future__ import annotations
 
-import glob
 import gzip
 import json
 import os
 import subprocess
 import sys
-import tempfile
 import zipfile
 
 import numpy as np
@@ -91,12 +89,7 @@ def read_cmu_trial(folder: str, item: dict) -> tuple[np.ndarray, float]:
             text = f.read()
     except OSError as e:
         raise CaptureError(f"{path}: cannot read ({e})") from None
-    with tempfile.NamedTemporaryFile("w", suffix=".bvh", delete=False) as tmp:
-        tmp.write(text)
-    try:
-        P, fps = read_bvh_as_smplx(tmp.name)
-    finally:
-        os.unlink(tmp.name)
+    P, fps = read_bvh_as_smplx(path, text)
     return P[int(item.get("skip_frames", 0)):], fps
 
 

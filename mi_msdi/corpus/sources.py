@@ -128,10 +128,12 @@ def read_deepmimic(path: str) -> tuple[np.ndarray, float]:
 # BVH
 # --------------------------------------------------------------------------------------------
 
-def read_bvh(path: str) -> tuple[dict[str, np.ndarray], float]:
-    """World positions of every BVH joint (and ``<joint>_end`` for End Sites): name -> (T,3)."""
-    with open(path) as f:
-        text = f.read()
+def read_bvh(path: str, text: str | None = None) -> tuple[dict[str, np.ndarray], float]:
+    """World positions of every BVH joint (and ``<joint>_end`` for End Sites): name -> (T,3).
+    ``text``: the file's contents when already read (e.g. from a gzip), ``path`` then names it."""
+    if text is None:
+        with open(path) as f:
+            text = f.read()
     head, _, motion = text.partition("MOTION")
     tokens = head.split()
     names, parents, offsets, channels = [], [], [], []
@@ -244,10 +246,10 @@ CMU_BVH_DIR = "/usr/share/assimp/models/BVH"  # Debian package assimp-testmodels
 CMU_FILES = ("01_01.bvh", "01_03.bvh")  # jumps and turns; climbing onto a platform, walking, backward steps
 
 
-def read_bvh_as_smplx(path: str) -> tuple[np.ndarray, float]:
+def read_bvh_as_smplx(path: str, text: str | None = None) -> tuple[np.ndarray, float]:
     """A BVH file of a known skeleton (CMU/cgspeed, LaFAN1-style or Rigify-style) -> (P (T,22,3)
-    metres, fps)."""
-    positions, fps = read_bvh(path)
+    metres, fps); ``text`` as :func:`read_bvh`."""
+    positions, fps = read_bvh(path, text)
     if "LHipJoint" in positions:
         P = bvh_to_smplx_positions(positions, "cmu", CMU_UNIT)
     elif "LeftUpLeg" in positions:
