@@ -155,11 +155,17 @@ def foreign_entries(folder: str, marker: dict) -> list[str]:
         written = os.stat(os.path.join(folder, MARKER)).st_mtime
     except OSError:
         written = 0.0
+    entries = folder_tree(folder)
+    newer = {e for e in entries if "/" in e and os.lstat(os.path.join(folder, e)).st_mtime > written + 1.0}
     foreign = []
-    for e in folder_tree(folder):
-        top = e.split("/")[0]
-        if top not in ours or ("/" in e and os.lstat(os.path.join(folder, e)).st_mtime > written + 1.0):
+    for e in entries:
+        if e.split("/")[0] not in ours:
             foreign.append(e)
+        elif e in newer:  # a folder's time moves when a file is added to it: it is the user's only if all of it is new
+            p = os.path.join(folder, e)
+            inside = [x for x in entries if x.startswith(e + "/")]
+            if not (os.path.isdir(p) and not os.path.islink(p)) or all(x in newer for x in inside):
+                foreign.append(e)
     return foreign
 
 

@@ -379,3 +379,30 @@ def test_scene_xml_motion_files_keep_their_rate_and_up_axis(tmp_path):
     shape = mi.load_dict({"type": "gaussian_human", "motion": str(tmp_path / "mz.npz"), "frame": 5, "count": 300})
     d = np.array(mi.traverse(shape)["data"]).reshape(-1, 10)
     assert np.ptp(d[:, 1]) > 1.4 and np.ptp(d[:, 2]) < 0.5  # tall along Y (up), thin along Z
+
+
+def test_overwrite_of_a_run_from_an_earlier_version_keeps_files_added_after_it(tmp_path):
+    """A marker without ``tree`` (mi_msdi before 2026-12-23) lists only the top level: below it,
+    what is newer than the marker is the user's."""
+    import json
+
+    from mi_msdi.io import MARKER, OutputError
+
+    out = tmp_path / "run"
+    _commit(out)
+    m = json.loads((out / MARKER).read_text())
+    del m["tree"]
+    (out / MARKER).write_text(json.dumps(m))
+    old = os.path.getmtime(out / MARKER) - 10
+    for p in [out / MARKER, *out.rglob("*")]:
+        os.utime(p, (old, old))
+    _commit(out, overwrite=True)  # the run's own files only: replaced
+    m = json.loads((out / MARKER).read_text())
+    del m["tree"]
+    (out / MARKER).write_text(json.dumps(m))
+    for p in [out / MARKER, *out.rglob("*")]:
+        os.utime(p, (old, old))
+    (out / "frames" / "view0" / "mine.png").write_bytes(b"mine")
+    with pytest.raises(OutputError, match=r"holds frames/view0/mine\.png, which"):
+        _commit(out, overwrite=True)
+    assert (out / "frames" / "view0" / "mine.png").read_bytes() == b"mine"
