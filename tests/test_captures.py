@@ -153,3 +153,107 @@ def test_frechet_distance_is_zero_for_one_distribution_and_grows_with_a_shift():
     assert frechet_distance(a, a + [2.0, 0, 0]) == pytest.approx(4.0, abs=1e-6)  # the mean term alone
     # twice the spread: tr(S + 4S - 2 (4 S^2)^1/2) = tr(S), about 3 for unit variances
     assert frechet_distance(a, a * 2) == pytest.approx(np.trace(np.cov(a, rowvar=False)), rel=1e-3)
+
+
+# the Bandai-Namco skeleton (joint names and hierarchy as in its BVH files), offsets in cm, world-aligned
+_BANDAI = [("Hips", None, (0, 93, 0)), ("Spine", "Hips", (0, 15, 0)), ("Chest", "Spine", (0, 9, 0)),
+           ("Neck", "Chest", (0, 16, 0)), ("Head", "Neck", (0, 7, 0)),
+           ("Shoulder_L", "Chest", (5, 13, 0)), ("UpperArm_L", "Shoulder_L", (10, 0, 0)),
+           ("LowerArm_L", "UpperArm_L", (0, -25, 0)), ("Hand_L", "LowerArm_L", (0, -22, 0)),
+           ("Shoulder_R", "Chest", (-5, 13, 0)), ("UpperArm_R", "Shoulder_R", (-10, 0, 0)),
+           ("LowerArm_R", "UpperArm_R", (0, -25, 0)), ("Hand_R", "LowerArm_R", (0, -22, 0)),
+           ("UpperLeg_L", "Hips", (9, -6, 0)), ("LowerLeg_L", "UpperLeg_L", (0, -39, 0)),
+           ("Foot_L", "LowerLeg_L", (0, -41, 0)), ("Toes_L", "Foot_L", (0, -5, 12)),
+           ("UpperLeg_R", "Hips", (-9, -6, 0)), ("LowerLeg_R", "UpperLeg_R", (0, -39, 0)),
+           ("Foot_R", "LowerLeg_R", (0, -41, 0)), ("Toes_R", "Foot_R", (0, -5, 12))]
+
+
+def _bandai_bvh(frames=60, speed_cm=4.0):
+    """A Bandai-Namco-style BVH text (6 channels per joint, ZXY rotations, 30 fps): the rest pose
+    gliding along +Z at ``speed_cm`` per frame."""
+    kids = {}
+    for name, parent, _ in _BANDAI:
+        kids.setdefault(parent, []).append(name)
+    off = {n: o for n, _, o in _BANDAI}
+    lines = ["HIERARCHY"]
+
+    def emit(name, depth, root=False):
+        pad = "\t" * depth
+        lines.append(f"{pad}{'ROOT' if root else 'JOINT'} {name}")
+        lines.append(pad + "{")
+        lines.append(f"{pad}\tOFFSET {' '.join(str(float(v)) for v in off[name])}")
+        lines.append(f"{pad}\tCHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation")
+        for k in kids.get(name, []):
+            emit(k, depth + 1)
+        if name not in kids:
+            lines.extend([f"{pad}\tEnd Site", pad + "\t{", f"{pad}\t\tOFFSET 0.0 0.0 0.0", pad + "\t}"])
+        lines.append(pad + "}")
+
+    emit("Hips", 0, root=True)
+    lines += ["MOTION", f"Frames: {frames}", "Frame Time: 0.0333333"]
+    order = []
+
+    def walk(name):
+        order.append(name)
+        for k in kids.get(name, []):
+            walk(k)
+
+    walk("Hips")
+    for f in range(frames):
+        vals = []
+        for name in order:
+            x, y, z = off[name]
+            if name == "Hips":
+                z += speed_cm * f
+            vals += [x, y, z, 0.0, 0.0, 0.0]
+        lines.append(" ".join(f"{v:g}" for v in vals))
+    return "\n".join(lines) + "\n"
+
+
+def test_bandai_takes_pick_contents_and_styles_and_read_in_metres(tmp_path):
+    data = tmp_path / "dataset" / "Bandai-Namco-Research-Motiondataset-2" / "data"
+    data.mkdir(parents=True)
+    text = _bandai_bvh()
+    for n in ("dataset-2_walk_normal_001", "dataset-2_walk_normal_002", "dataset-2_walk_normal_003",
+              "dataset-2_walk-turn-left_active_004", "dataset-2_wave-left-hand_normal_001",  # a gesture: left out
+              "dataset-1_run_not-confident_002", "dataset-2_walk_unknownstyle_001"):
+        (data / f"{n}.bvh").write_text(text)
+    takes = C.bandai_takes(str(tmp_path), per_style=2)
+    assert [t["name"] for t in takes] == ["dataset-1_run_not-confident_002", "dataset-2_walk_normal_001",
+                                          "dataset-2_walk_normal_002", "dataset-2_walk-turn-left_active_004"]
+    by = {t["name"]: t for t in takes}
+    assert by["dataset-2_walk_normal_001"]["labels"] == C.BANDAI_CONTENTS["walk"]  # "normal": no manner said
+    assert by["dataset-2_walk-turn-left_active_004"]["labels"][-1] == "a person walks and turns left energetically"
+    assert by["dataset-1_run_not-confident_002"]["labels"][-1] == "a person runs forward timidly"
+    P, fps = C.read_bandai_take(takes[0])
+    assert P.shape == (60, 22, 3) and fps == pytest.approx(30.0, rel=1e-4)
+    assert np.allclose(P[0, 0], (0, 0.93, 0)) and np.allclose(P[-1, 0, 2] - P[0, 0, 2], 59 * 0.04)  # cm -> m
+    assert P[0, 1, 0] > 0 > P[0, 2, 0] and P[0, 15, 1] > P[0, 12, 1] > P[0, 0, 1]  # left hip at +x, head on top
+    assert np.allclose(P[0, 13], (0.10, 1.30, 0)) and np.allclose(P[0, 16], (0.15, 1.30, 0))  # collar: Shoulder_L and UpperArm_L averaged
+    (data / "dataset-2_walk_normal_001.bvh").write_text("HIERARCHY\nROOT Hips\n{\n")
+    with pytest.raises(C.CaptureError, match="dataset-2_walk_normal_001.bvh: not a readable Bandai-Namco BVH"):
+        C.read_bandai_take(by["dataset-2_walk_normal_001"])
+    with pytest.raises(C.CaptureError, match="not a folder; give --bandai-dir"):
+        C.bandai_takes(str(tmp_path / "nowhere"))
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(C.CaptureError, match="no Bandai-Namco BVH files"):
+        C.bandai_takes(str(tmp_path / "empty"))
+
+
+def test_arm_captions_say_the_carriage_and_bent_arms_replace_a_described_walk():
+    from mi_msdi.corpus.build import arm_captions
+    from mi_msdi.body.motion import Motion
+    from mi_msdi.body.rotations import axis_angle_to_6d
+
+    body = MannequinBody()
+    X = Motion.rest(30, transl=(0, body.floor_offset(), 0)).X.clone()
+    bent = X.clone()
+    for j in (18, 19):  # elbows bent 100 degrees
+        aa = torch.zeros(30, 3)
+        aa[:, 1] = (1 if j == 18 else -1) * np.radians(100)
+        bent[:, 9 + (j - 1) * 6: 9 + j * 6] = axis_angle_to_6d(aa)
+    labels = ["a person walks forward"]
+    assert arm_captions(labels, bent, body) == labels + ["a person walks forward with the arms bent in front"]
+    assert arm_captions(labels, bent, body, replace_bent=True) == ["a person walks forward with the arms bent in front"]
+    carriage = arm_captions(labels, X, body, replace_bent=True)  # the rest pose: arms at the sides, both kept
+    assert carriage in (labels, labels + ["a person walks forward with the arms at the sides"])

@@ -468,3 +468,20 @@ def test_upright_torso_stands_a_bent_body_up_with_its_arms_hanging(mannequin):
     assert float((J[2, 15] - J[2, 0])[[0, 2]].norm()) > 0.3  # it was far forward
     torch.testing.assert_close(R2[:, [16, 17]], R[:, [16, 17]], atol=1e-5, rtol=0)  # the arms hang as they hung
     assert 0.1 < float((J2[1, 15] - J2[1, 0])[[0, 2]].norm()) < float((J[1, 15] - J[1, 0])[[0, 2]].norm())  # half-way
+
+
+def test_heading_figures_see_a_turn_on_the_spot_that_overshoots_and_a_flick():
+    from mi_msdi.body.models import MannequinBody
+
+    rest = MannequinBody().rest_joints()[:22].double().numpy()
+    yaw = np.radians(np.r_[np.linspace(0, 120, 30), np.full(9, 120.0), [150.0], np.full(10, 120.0)])  # 90 planned
+    c, s = np.cos(yaw), np.sin(yaw)
+    R = np.stack([np.stack([c, 0 * c, s], -1), np.stack([0 * c, 1 + 0 * c, 0 * c], -1), np.stack([-s, 0 * c, c], -1)], 1)
+    J = np.einsum("nij,kj->nki", R, rest - rest[0])  # turning on the spot about the pelvis
+    plan = np.radians(np.r_[np.linspace(0, 90, 30), np.full(20, 90.0)])
+    f = M.heading_figures(J, plan)
+    assert f["heading_error_end_deg"] == pytest.approx(30.0, abs=0.5)  # ends 30 degrees past the plan
+    assert f["heading_error_p95_deg"] == pytest.approx(30.0, abs=1.0) and f["heading_error_all_deg"] > 10
+    assert f["hip_yaw_step_max_deg"] == pytest.approx(30.0, abs=1e-6)  # the one-frame flick to 150 and back
+    assert M.heading_figures(J, yaw)["heading_error_end_deg"] == pytest.approx(0.0, abs=0.5)  # the rest pose faces +Z to 0.2 degrees
+    assert M.heading_error(J, plan, np.zeros(len(J))) != M.heading_error(J, plan, np.zeros(len(J)))  # no moving frame: nan

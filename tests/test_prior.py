@@ -596,3 +596,20 @@ def test_activity_table_rows_are_finite_and_floor_is_real_vs_real(tiny_prior, tm
     assert "| walk |" in format_activity_table(rows)
     with pytest.raises(ValueError, match="no activity labels"):
         activity_table(prior, corpus)
+
+
+def test_draw_weights_balance_captions_and_activities_with_a_floor():
+    from mi_msdi.prior.prior import TrainConfig, draw_weights
+
+    texts = [["a walks"]] * 300 + [["b sits"]] * 20 + [["c runs"]] * 2
+    acts = ["walk"] * 300 + ["sit"] * 20 + ["run"] * 2
+    share = lambda w, a: float(w[[i for i, x in enumerate(acts) if x == a]].sum() / w.sum())  # noqa: E731
+    w = draw_weights(texts, acts, TrainConfig(balance=0.0, balance_activity=0.0))
+    assert torch.allclose(w, torch.ones(len(texts), dtype=torch.float64))  # uniform
+    w = draw_weights(texts, acts, TrainConfig(balance=0.0, balance_activity=1.0, activity_floor=1))
+    assert share(w, "walk") == pytest.approx(1 / 3) and share(w, "run") == pytest.approx(1 / 3)  # each activity alike
+    w = draw_weights(texts, acts, TrainConfig(balance=0.0, balance_activity=1.0, activity_floor=100))
+    # two run windows count as 100: drawn 2/100 as often as a whole activity, not as often as 300 walks
+    assert share(w, "run") == pytest.approx(0.02 / (1 + 0.2 + 0.02)) and share(w, "sit") == pytest.approx(0.2 / 1.22)
+    w = draw_weights(texts, None, TrainConfig(balance=1.0))  # no activity labels: by first caption only
+    assert share(w, "walk") == pytest.approx(1 / 3)

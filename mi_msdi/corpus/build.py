@@ -26,8 +26,8 @@ import torch
 from ..body.models import BodyModel, MannequinBody
 from ..body.motion import FPS, Motion, canonical_6d, joint_positions, resample
 from ..body.rotations import angle_deg, matrix_to_6d, rotation_about_y
-from .captures import (ACTIVITIES, CLIMB_TEXTS, CMU_SHARED, activity_of, climb_actions, cmu_captions, cmu_manifest,
-                       holosoma_wheel, read_cmu_trial, read_holosoma_climbs, sit_actions, sit_texts)
+from .captures import (ACTIVITIES, CLIMB_TEXTS, CMU_SHARED, activity_of, bandai_takes, climb_actions, cmu_captions,
+                       cmu_manifest, holosoma_wheel, read_bandai_take, read_cmu_trial, read_holosoma_climbs, sit_actions, sit_texts)
 from .mpfb import anny_wheel, read_anny_walkcycle
 from .retarget import leg_length, positions_to_rotations
 from .sources import (CMU_BVH_DIR, CMU_FILES, deepmimic_loops, find_pybullet_motions, read_bvh_as_smplx,
@@ -316,15 +316,19 @@ def elbow_flexion(J: np.ndarray) -> np.ndarray:
     return angle_deg(J[:, [18, 19]] - J[:, [16, 17]], J[:, [20, 21]] - J[:, [18, 19]])
 
 
-def arm_captions(labels: list[str], X: torch.Tensor, body: BodyModel) -> list[str]:
+def arm_captions(labels: list[str], X: torch.Tensor, body: BodyModel, replace_bent: bool = False) -> list[str]:
     """``labels`` and, where the arms are clearly carried one way (median elbow flexion under
-    ``ARMS_DOWN`` or over ``ARMS_BENT``), each label again with the carriage said: so that a prompt
-    can ask for it (the bvhtools captures walk with the elbows bent at 70-110 degrees,
-    bench/RESULTS.md, ninth session)."""
+    ``ARMS_DOWN`` or over ``ARMS_BENT``), each label again with the carriage said, so that a prompt
+    can ask for it. ``replace_bent``: a segment carried with the arms bent in front keeps only the
+    labels that say so, so that a plain "walks forward" is learned from walks that swing the arms
+    (the bvhtools captures walk with the elbows bent at 70-110 degrees as if holding something,
+    bench/RESULTS.md, ninth and twenty-first sessions)."""
     with torch.no_grad():
         flex = float(np.median(elbow_flexion(joint_positions(X, body).numpy())))
     said = " with the arms at the sides" if flex < ARMS_DOWN else " with the arms bent in front" if flex > ARMS_BENT else ""
-    return labels + [t + said for t in labels] if said else labels
+    if not said:
+        return labels
+    return [t + said for t in labels] if replace_bent and flex > ARMS_BENT else labels + [t + said for t in labels]
 
 
 # --------------------------------------------------------------------------------------------
@@ -341,16 +345,21 @@ class CorpusOptions:
     holdout: tuple[str, ...] = ("deepmimic/humanoid3d_walk", "bvh/test2")  # evaluation clips (part)
     cmu_dir: str | None = CMU_SHARED  # the CMU sit/stand, climb, jump and turn trials (manifest.json + bvh/; none: without them)
     holosoma: bool = True  # holosoma-retargeting's five box-climbing takes (its wheel is fetched with pip into the cache)
+    bandai_dir: str | None = None  # a clone of the Bandai-Namco Research Motion dataset (CC BY-NC 4.0): its walks, walking turns, backward walks and runs in many styles (none: without them)
+    bandai_per_style: int = 5  # Bandai-Namco takes read per content and style (the lowest ids)
     permissive: bool = False  # only sources free for commercial use: leaves out bvhtools' LaFAN1-style captures (DATA.md)
     holdout_clips: tuple[str, ...] = ("cmu/14_32", "cmu/14_23", "cmu/16_07", "cmu/16_04", "cmu/16_18",
-                                      "cmu/16_29", "holosoma/mocap_climb_seq_4")  # clips held out whole (every speed and mirror): real windows per activity for evaluation
+                                      "cmu/16_29", "holosoma/mocap_climb_seq_4", "bandai/dataset-2_walk_normal_001",
+                                      "bandai/dataset-2_walk-turn-left_normal_001", "bandai/dataset-2_run_normal_001")  # clips held out whole (every speed and mirror): real windows per activity for evaluation
     split_activity: bool = True  # cut unlabelled captures where they stop or change pace or direction before segmenting (activity_pieces), and caption walks that keep changing direction as wandering (describe(wander=True)); off: the corpus of the priors shipped before 2026-12-20
-    arm_captions: bool = False  # also each caption + the segment's arm carriage ("with the arms at the sides" / "... bent in front")
+    arm_captions: bool = True  # also each caption + the segment's arm carriage ("with the arms at the sides" / "... bent in front"); a described segment with the arms bent in front keeps only the captions that say so (off: the corpus of the priors shipped before 2026-12-23)
 
     def __post_init__(self):
         if not 40 <= self.min_len <= self.max_len:
             raise ValueError(f"build-corpus: min_len = {self.min_len}, max_len = {self.max_len}: expected "
                              "40 <= min_len <= max_len (HumanML3D: 40 and 196)")
+        if self.bandai_per_style < 1:
+            raise ValueError(f"build-corpus: bandai_per_style = {self.bandai_per_style}: expected >= 1")
         if self.stride <= 0 or not self.speeds or min(self.speeds) <= 0:
             raise ValueError(f"build-corpus: stride = {self.stride}, speeds = {self.speeds}: expected a positive "
                              "stride and positive time-warp factors")
@@ -438,6 +447,17 @@ def load_clips(body: BodyModel, cache: str, log=print, opts: "CorpusOptions | No
             m = positions_to_motion(P, fps, body)
             clips.append(Clip(f"holosoma/{take}", "holosoma-retargeting 0.1.0 demo_data/climb", m.X, [], climbs=True))
             log(f"  {clips[-1].name}: {len(m)} frames (climbs onto boxes)")
+    if opts.bandai_dir and opts.permissive:
+        log(f"  {opts.bandai_dir}: left out (Bandai-Namco's CC BY-NC 4.0 is non-commercial; --permissive)")
+    elif opts.bandai_dir:
+        takes = bandai_takes(opts.bandai_dir, opts.bandai_per_style)
+        for take in takes:
+            m = positions_to_motion(*read_bandai_take(take), body)
+            if len(m) >= opts.min_len:
+                clips.append(Clip(f"bandai/{take['name']}", "Bandai-Namco Research Motion dataset (CC BY-NC 4.0)",
+                                  m.X, take["labels"], licence="non-commercial"))
+        log(f"  bandai: {sum(c.name.startswith('bandai/') for c in clips)} of {len(takes)} takes "
+            f"(walks, walking turns, backward walks, runs; shorter than {opts.min_len} frames left out)")
     return clips
 
 
@@ -518,7 +538,7 @@ def build_corpus(out: str, opts: CorpusOptions | None = None, cache: str = "data
                     else:  # described from the (mirrored) motion itself
                         labels = describe(seg, body, stand, wander=opts.split_activity)
                     if opts.arm_captions:
-                        labels = arm_captions(labels, seg, body)
+                        labels = arm_captions(labels, seg, body, replace_bent=not clip.labels)
                     add(F, seg, a, b, labels, f"{clip.name}@{speed}#{k}{'m' if v else ''}",
                         held_whole or any(clip.name == h for h in opts.holdout) and speed == 1.0 and k % 2 == 0,
                         action=clip.name.startswith("cmu/") and bool(clip.labels) and (a, b) == (0, len(Xv)))

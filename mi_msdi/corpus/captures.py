@@ -17,8 +17,9 @@ Captions: a short clip gets clip-level captions from its description (:func:`cmu
 "forward jump" -> "a person jumps forward", "walk, 90-degree left turn" -> "a person walks and
 turns left", ...); long clips are captioned per segment from what the body does
 (:func:`mi_msdi.corpus.build.describe`), and sit/stand trials are also cut into whole actions
-(:func:`sit_actions`): a sit-down from standing to 2 s seated, a stand-up from 1.5 s seated to
-standing, each with its seated pelvis height.
+(:func:`sit_actions`): a sit-down from 1.5 s standing to 3.5 s seated, a stand-up from 2.5 s
+seated to 2 s standing (about the 120 frames a sample of the prior spans, so that a sample for
+"sits down" is seen to start standing and end seated), each with its seated pelvis height.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from __future__ import annotations
 import gzip
 import json
 import os
+import re
 import subprocess
 import sys
 import zipfile
@@ -125,6 +127,75 @@ def cmu_captions(item: dict, seconds: float) -> list[str]:
     return list(CMU_DESCRIPTIONS.get(item["desc"].strip().lower(), []))
 
 
+# -- Bandai-Namco ---------------------------------------------------------------------------------------
+
+# the Bandai-Namco Research Motion dataset's skeleton (both parts), by SMPL-X body joint; BVH in cm, Y up
+BANDAI_TO_SMPLX = {0: "Hips", 1: "UpperLeg_L", 2: "UpperLeg_R", 3: "Spine", 4: "LowerLeg_L", 5: "LowerLeg_R",
+                   6: ("Spine", "Chest"), 7: "Foot_L", 8: "Foot_R", 9: "Chest", 10: "Toes_L", 11: "Toes_R",
+                   12: "Neck", 13: ("Shoulder_L", "UpperArm_L"), 14: ("Shoulder_R", "UpperArm_R"), 15: "Head",
+                   16: "UpperArm_L", 17: "UpperArm_R", 18: "LowerArm_L", 19: "LowerArm_R", 20: "Hand_L",
+                   21: "Hand_R"}
+# the contents read (file name ``dataset-{part}_{content}_{style}_{id}.bvh``) and their captions; the
+# dataset's gestures (bow, wave, raise a hand, ...) are left out, as are dataset-1's walk-left/right
+# (forward walks that drift a little to one side) and its 1-s dashes
+BANDAI_CONTENTS = {
+    "walk": ["a person walks forward", "someone walks straight ahead", "a person is walking"],
+    "walk-back": ["a person walks backwards", "someone steps backwards", "a person walks backward"],
+    "walk-turn-left": ["a person walks and turns left", "someone walks forward and turns to the left",
+                       "a person walks in a left curve"],
+    "walk-turn-right": ["a person walks and turns right", "someone walks forward and turns to the right",
+                        "a person walks in a right curve"],
+    "run": ["a person runs forward", "someone jogs ahead", "a person is running"],
+}
+# the styles, said as a manner ("normal": none)
+BANDAI_STYLES = {
+    "normal": "", "active": "energetically", "youthful": "youthfully", "childish": "like a child",
+    "elderly": "like an old person", "old": "like an old person", "exhausted": "wearily", "tired": "wearily",
+    "feminine": "in a feminine way", "masculine": "in a masculine way", "masculinity": "in a masculine way",
+    "happy": "happily", "sad": "sadly", "angry": "angrily", "proud": "proudly", "not-confident": "timidly",
+    "giant": "with heavy steps", "chimpira": "with a swagger", "musical": "theatrically",
+}
+BANDAI_NAME = re.compile(r"dataset-([12])_([a-z-]+?)_([a-z-]+)_(\d+)\.bvh$")
+
+
+def bandai_takes(folder: str, per_style: int = 5) -> list[dict]:
+    """The takes of a Bandai-Namco Research Motion dataset folder (a clone of
+    BandaiNamcoResearchInc/Bandai-Namco-Research-Motiondataset, or any folder holding its BVH files)
+    with a content of :data:`BANDAI_CONTENTS`: at most ``per_style`` takes (the lowest ids) of each
+    content and style, each ``{"path", "name", "content", "style", "labels"}``; the labels are the
+    content's captions and the first of them with the style's manner."""
+    if not os.path.isdir(folder):
+        raise CaptureError(f"{folder}: not a folder; give --bandai-dir a clone of "
+                           "BandaiNamcoResearchInc/Bandai-Namco-Research-Motiondataset (or leave it out)")
+    found: dict[tuple[str, str], list[tuple[int, str]]] = {}
+    for dirpath, _, names in os.walk(folder):
+        for n in names:
+            m = BANDAI_NAME.match(n)
+            if m and m.group(2) in BANDAI_CONTENTS and m.group(3) in BANDAI_STYLES:
+                found.setdefault((m.group(2), m.group(3)), []).append((int(m.group(4)), os.path.join(dirpath, n)))
+    if not found:
+        raise CaptureError(f"{folder}: no Bandai-Namco BVH files (dataset-1_walk_normal_001.bvh, ...) in it")
+    takes = []
+    for (content, style), items in sorted(found.items()):
+        for _, path in sorted(items)[:per_style]:
+            manner = BANDAI_STYLES[style]
+            texts = BANDAI_CONTENTS[content]
+            takes.append({"path": path, "name": os.path.basename(path)[:-4], "content": content, "style": style,
+                          "labels": list(texts) + ([f"{texts[0]} {manner}"] if manner else [])})
+    return takes
+
+
+def read_bandai_take(take: dict) -> tuple[np.ndarray, float]:
+    """(P (T,22,3) metres, Y up, fps) of one take of :func:`bandai_takes`."""
+    from .sources import bvh_to_smplx_positions, read_bvh
+
+    try:
+        positions, fps = read_bvh(take["path"])
+        return bvh_to_smplx_positions(positions, BANDAI_TO_SMPLX, 0.01), fps
+    except (OSError, ValueError) as e:
+        raise CaptureError(f"{take['path']}: not a readable Bandai-Namco BVH file ({e})") from None
+
+
 # -- holosoma ------------------------------------------------------------------------------------------
 
 def holosoma_wheel(cache: str) -> str:
@@ -175,12 +246,14 @@ def knee_flexion(J: np.ndarray) -> np.ndarray:
     return angle_deg(J[:, [4, 5]] - J[:, [1, 2]], J[:, [7, 8]] - J[:, [4, 5]])
 
 
-def sit_actions(X: torch.Tensor, body: BodyModel, before: float = 1.0, held: float = 2.0,
+def sit_actions(X: torch.Tensor, body: BodyModel, before: float = 1.5, held: float = 3.5,
+                rise_from: float = 2.5, after: float = 2.0,
                 min_frames: int = 40) -> list[tuple[int, int, str, float]]:
     """Whole sit-downs and stand-ups in a capture X (N,135) at 20 fps: (start, stop, "sit",
     "stand" or "sitstand", seated pelvis height m). A sit-down runs from ``before`` s of standing
-    to ``held`` s seated; a stand-up from ``held`` s seated (at most 1.5 s) to ``before`` s
-    standing; "sitstand" from the sit-down's start to the stand-up's end. Seated:
+    to ``held`` s seated; a stand-up from ``rise_from`` s seated to ``after`` s standing (each as
+    far as the capture's seated spell and standing reach); "sitstand" from the sit-down's start to
+    the stand-up's end. Seated:
     the pelvis ``SIT_DROP`` below standing (its 90th percentile) with the knees bent past 45°."""
     with torch.no_grad():
         J = joint_positions(X, body).numpy()
@@ -199,19 +272,21 @@ def sit_actions(X: torch.Tensor, body: BodyModel, before: float = 1.0, held: flo
             start = None
     if start is not None:
         spells.append((start, len(h)))
-    b, k = int(before * FPS), int(held * FPS)
+    b, k, r, z_after = int(before * FPS), int(held * FPS), int(rise_from * FPS), int(after * FPS)
     for s0, s1 in spells:
         if s1 - s0 < FPS // 2:
             continue
         seat = float(np.median(h[s0:s1]))
+        low = np.flatnonzero(h[s0:s1] < seat + 0.05)  # settled on the seat: from the sit-down's end to the rise
+        settled = (s0 + int(low[0]), s0 + int(low[-1]) + 1) if len(low) else (s0, s1)
         up = np.flatnonzero(standing[:s0])
-        if len(up):  # the sit-down: from standing before it to `held` s seated
-            a, z = max(0, up[-1] - b), min(s1, s0 + k)
+        if len(up):  # the sit-down: from standing before it to `held` s seated, ending before the rise
+            a, z = max(0, up[-1] - b), min(settled[1], s0 + k)
             if z - a >= min_frames:
                 out.append((int(a), int(z), "sit", seat))
         later = np.flatnonzero(standing[s1:])
         if len(later):  # the stand-up: from seated to standing after it
-            a, z = max(s0, s1 - min(k, int(1.5 * FPS))), min(len(h), s1 + later[0] + b)
+            a, z = max(settled[0], s1 - r), min(len(h), s1 + later[0] + z_after)
             if z - a >= min_frames:
                 out.append((int(a), int(z), "stand", seat))
             if len(up):  # and the whole: standing, sitting, standing again

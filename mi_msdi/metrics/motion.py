@@ -131,16 +131,34 @@ def skating_ratio(J, rest_toe_height: float, fps: float = 20.0, height: float = 
     return float(skating.any(1).mean()) if len(disp) else 0.0
 
 
-def heading_error(J, heading, weight=None) -> float:
-    """Median |θ_body − θ_plan| in degrees over the frames where ``weight`` (N,) > 0 (e.g. where the
-    root moves); θ_body from hips and shoulders (HumanML3D's face joints)."""
+def heading_errors(J, heading) -> np.ndarray:
+    """|θ_body − θ_plan| (N,) in degrees per frame; θ_body from hips and shoulders (HumanML3D's
+    face joints), unsmoothed."""
     from ..body.features import heading_angle
 
+    theta = heading_angle(torch.as_tensor(_np(J), dtype=torch.float64), sigma=0.0).numpy()
+    return np.degrees(np.abs((theta - np.asarray(heading) + np.pi) % (2 * np.pi) - np.pi))
+
+
+def heading_error(J, heading, weight=None) -> float:
+    """Median of :func:`heading_errors` over the frames where ``weight`` (N,) > 0 (e.g. where the
+    root moves; none: every frame)."""
+    err = heading_errors(J, heading)
+    sel = np.ones(len(err), bool) if weight is None else np.asarray(weight) > 0
+    return float(np.median(err[sel])) if sel.any() else float("nan")
+
+
+def heading_figures(J, heading) -> dict[str, float]:
+    """The heading against the plan over every frame, turns on the spot and the last pose
+    included (the median over moving frames alone misses a turn that overshoots or ends off):
+    median and 95th percentile over all frames, the last frame's (mean of the last 5), and the
+    hips' largest yaw change from one frame to the next (degrees)."""
+    err = heading_errors(J, heading)
     J = _np(J)
-    theta = heading_angle(torch.as_tensor(J, dtype=torch.float64), sigma=0.0).numpy()
-    err = np.abs((theta - np.asarray(heading) + np.pi) % (2 * np.pi) - np.pi)
-    sel = np.ones(len(J), bool) if weight is None else np.asarray(weight) > 0
-    return float(np.degrees(np.median(err[sel]))) if sel.any() else float("nan")
+    hip_yaw = np.unwrap(np.radians(_yaw(J[:, 2] - J[:, 1])))
+    step = np.degrees(np.abs(np.diff(hip_yaw))) if len(J) > 1 else np.zeros(1)
+    return {"heading_error_all_deg": float(np.median(err)), "heading_error_p95_deg": float(np.percentile(err, 95)),
+            "heading_error_end_deg": float(err[-5:].mean()), "hip_yaw_step_max_deg": float(step.max())}
 
 
 def summary(J, X) -> dict[str, float]:

@@ -63,6 +63,7 @@ class TrainConfig:
     short_share: float = 0.75  # share of the batches no longer than short_len
     balance: float = 0.5  # segments drawn with weight count(first label)^-balance (0: uniform)
     balance_activity: float = 0.7  # and count(activity)^-balance_activity where the corpus labels activities (walk, turn, sit, stand, climb, jump, ...): walking does not drown the rest (0: off)
+    activity_floor: int = 100  # an activity with fewer segments is weighted as if it had this many (6 run windows are not drawn as often as 300 walks)
     lambda_pos: float = 10.0  # joints recovered from x̂0 vs from x0 (m², root-relative)
     lambda_vel: float = 100.0  # their per-frame velocities (m² per frame)
     lambda_fc: float = 300.0  # foot velocity where the data's contact label is on (m² per frame)
@@ -77,7 +78,7 @@ class TrainConfig:
     minutes: float = 55.0  # time budget: at the end of the warm-up the run measures its pace and cuts ``steps`` to what fits (0: none)
 
     def __post_init__(self):
-        positive = ("steps", "batch", "min_len", "short_len", "log_every", "lr", "grad_clip")
+        positive = ("steps", "batch", "min_len", "short_len", "log_every", "lr", "grad_clip", "activity_floor")
         share = ("short_share", "p_known", "p_known_height", "ema")
         bad = ([f"{k} = {getattr(self, k)}: expected > 0" for k in positive if not getattr(self, k) > 0] +
                [f"{k} = {getattr(self, k)}: expected a share in [0, 1]" for k in share if not 0 <= getattr(self, k) <= 1] +
@@ -584,6 +585,19 @@ def _lr_at(step: int, cfg: TrainConfig) -> float:
     return cfg.lr * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * p)))
 
 
+def draw_weights(texts: list[list[str]], activities: list[str] | None, cfg: TrainConfig) -> torch.Tensor:
+    """Relative chance (N,) float64 of drawing each training segment: count(its first caption)^-balance
+    times, where the corpus labels activities, max(count(its activity), activity_floor)^-balance_activity."""
+    first = [ts[0] for ts in texts]
+    freq = {t: first.count(t) for t in set(first)}
+    weights = torch.tensor([freq[t] ** -cfg.balance for t in first], dtype=torch.float64)
+    if activities is not None and cfg.balance_activity > 0:
+        count = {a: activities.count(a) for a in set(activities)}
+        weights *= torch.tensor([max(count[a], cfg.activity_floor) ** -cfg.balance_activity for a in activities],
+                                dtype=torch.float64)
+    return weights
+
+
 def geometric_losses(pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor,
                      mean: torch.Tensor, std: torch.Tensor) -> dict[str, torch.Tensor]:
     """MDM's geometric losses on the joints recovered from normalised features (B,T,F), over the
@@ -682,16 +696,12 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
     t0, running = time.time(), None
     model.train()
     whole = torch.from_numpy(d["whole"][train]) if "whole" in d else torch.zeros(len(texts), dtype=torch.bool)
-    first = [ts[0] for ts in texts]
-    freq = {t: first.count(t) for t in set(first)}
-    weights = torch.tensor([freq[t] ** -cfg.balance for t in first], dtype=torch.float64)
-    if "activity" in d and cfg.balance_activity > 0:
-        acts = list(d["activity"][train])
-        count = {a: acts.count(a) for a in set(acts)}
-        weights *= torch.tensor([count[a] ** -cfg.balance_activity for a in acts], dtype=torch.float64)
+    acts = list(d["activity"][train]) if "activity" in d else None
+    weights = draw_weights(texts, acts, cfg)
+    if acts is not None and cfg.balance_activity > 0:
         log("train-prior: draws per activity " + ", ".join(
             f"{a} {float(weights[[i for i, x in enumerate(acts) if x == a]].sum() / weights.sum()):.0%}"
-            for a in sorted(count)))
+            for a in sorted(set(acts))))
     for step in range(start, cfg.steps):
         if step >= cfg.steps:  # cut by the time budget
             break
