@@ -35,8 +35,12 @@ def test_generate_writes_every_output(run):
     for k in ("pose_variation", "trajectory_length", "optical_flow", "plausibility", "plausibility_max",
               "prior_denoising_error", "penetration_max_depth",
               "foot_skating", "jerk", "trajectory_error", "planted", "steps_per_s", "skating_omnicontrol",
-              "heading_error_deg", "end_error_3d", "floor_penetration_max", "object_penetration_max"):
+              "heading_error_deg", "end_error_3d", "floor_penetration_max", "object_penetration_max",
+              "heading_error_all_deg", "heading_error_p95_deg", "heading_error_end_deg", "hip_yaw_step_max_deg"):
         assert k in m and np.isfinite(m[k]), k
+    passes = m["passes"]  # how far each hand-written pass moved the joints: a walk is not seated or put on a top
+    assert passes["seat_legs (coarse)"] == passes["seat_legs"] == passes["stand_on_support"] == {"mean_cm": 0.0, "max_cm": 0.0}
+    assert 0 < passes["foot_lock"]["mean_cm"] <= passes["foot_lock"]["max_cm"] < 30
     lock = m["foot_lock"]  # the foot-lock pass reports what it changed: contact feet held still
     assert set(lock) >= {"before", "after"} and lock["after"]["planted"] >= lock["before"]["planted"]
     assert lock["after"]["planted"] == m["planted"] and lock["after"]["skating_omnicontrol"] == m["skating_omnicontrol"]

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from mi_msdi.pipeline.suite import CONTACT, METRICS, write_tables
+from mi_msdi.pipeline.suite import CONTACT, METRICS, PASSES, write_tables
 
 
 def _row(prompt, variant, **values):
@@ -17,9 +17,20 @@ def test_per_prompt_verdicts_count_differences_below_the_metrics_resolution_as_t
             _row("b", "MSDI", object_penetration_max=0.02, planted=0.5, skating_omnicontrol=0.0),
             _row("b", "prior-only", object_penetration_max=0.01, planted=0.5 + 1e-3, skating_omnicontrol=0.003)]
     write_tables(str(tmp_path), rows)
-    lines = {ln.split("|")[1].strip(): ln for ln in (tmp_path / "suite.md").read_text().splitlines()
-             if ln.startswith("| a ") or ln.startswith("| b ")}
+    lines = {}  # the first row of each prompt: the verdicts (the second: how far the passes moved it)
+    for ln in (tmp_path / "suite.md").read_text().splitlines():
+        if ln.startswith("| a ") or ln.startswith("| b "):
+            lines.setdefault(ln.split("|")[1].strip(), ln)
     a = [c.strip().split()[-1] for c in lines["a"].split("|")[2:5]]
     b = [c.strip().split()[-1] for c in lines["b"].split("|")[2:5]]
     assert a == ["better", "better", "same"]  # 0.3 mm of penetration against none: the same
     assert b == ["same", "same", "worse"]  # skating 0.003 apart and planted 0.001: the same; 1 cm deeper: worse
+
+
+def test_the_passes_table_says_how_far_each_pass_moved_the_msdi_run(tmp_path):
+    moved = {f"moved {p} {k}": v for p, (mean, mx) in zip(PASSES, [(0.0, 0.0), (1.25, 9.5), (0.0, 0.0), (0.4, 3.0)])
+             for k, v in (("mean_cm", mean), ("max_cm", mx))}
+    write_tables(str(tmp_path), [_row("a", "MSDI", **moved), _row("a", "prior-only")])
+    rows = [ln for ln in (tmp_path / "suite.md").read_text().splitlines() if ln.startswith("| a ")]
+    assert rows[-1] == "| a | 0.0 / 0.0 | 1.2 / 9.5 | 0.0 / 0.0 | 0.4 / 3.0 |"
+    assert "moved seat_legs max_cm" in (tmp_path / "suite.csv").read_text().splitlines()[0]

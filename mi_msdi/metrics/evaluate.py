@@ -215,6 +215,14 @@ def gait_figures(X: torch.Tensor, body, J: torch.Tensor | None = None) -> dict[s
     return out
 
 
+def pass_displacement(before: torch.Tensor, after: torch.Tensor, body) -> dict[str, float]:
+    """How far a pass moved the body: the mean and the largest displacement of the 22 body joints
+    over all frames, in cm (0 where the pass left the motion as it was)."""
+    with torch.no_grad():
+        d = (joint_positions(after, body)[:, :22] - joint_positions(before, body)[:, :22]).norm(dim=-1)
+    return {"mean_cm": float(d.mean()) * 100, "max_cm": float(d.max()) * 100}
+
+
 def motion_metrics(X: torch.Tensor, body, traj=None, objects=(), prior=None, views=None, judge=None) -> dict:
     J = joint_positions(X, body).detach()
     out = M.summary(J, X)

@@ -423,7 +423,7 @@ def generate(o: GenerateOptions, log=print, cache: dict | None = None) -> dict:
 
 
 def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
-    from ..metrics.evaluate import motion_metrics
+    from ..metrics.evaluate import motion_metrics, pass_displacement
     from ..planning.draw import draw_plan
     from ..render.images import write_uint8_png
     from ..render.scene import SceneSpec, build_renderer
@@ -437,6 +437,7 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
         log(msg)
 
     body, objects, prior, human, judge = inputs
+    passes: dict[str, dict[str, float]] = {}
     atomic_write_bytes(run.path("config.yaml"), o.config_yaml().encode())
     scene = SceneDescription.of_body(o.instruction, [ObjectInfo.from_object(x) for x in objects], body)
     plan = make_plan(scene, o.llm, check=lambda p: refine(p, scene))
@@ -456,7 +457,9 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
 
         X0 = load_motion(coarse_path).X
     else:
-        X0 = seat_legs(coarse_motion(prior, traj, body, o.sample_steps, o.seed, feet, o.hold_feet), body, traj)
+        sampled = coarse_motion(prior, traj, body, o.sample_steps, o.seed, feet, o.hold_feet)
+        X0 = seat_legs(sampled, body, traj)
+        passes["seat_legs (coarse)"] = pass_displacement(sampled, X0, body)
         save_motion(Motion(X0), coarse_path)
     say(f"coarse motion: {len(X0)} frames from the prior along the planned trajectory")
 
@@ -476,12 +479,15 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
     if not torch.isfinite(X).all():
         raise RuntimeError("optimisation produced a non-finite motion; nothing written (rerun with --resume "
                            "after lowering --lr)")
-    X = seat_legs(X, body, traj)  # again: MSDS pulls the legs toward the standing poses it knows
-    X = stand_on_support(X, body, traj, objects)
+    Y = seat_legs(X, body, traj)  # again: MSDS pulls the legs toward the standing poses it knows
+    passes["seat_legs"], X = pass_displacement(X, Y, body), Y
+    Y = stand_on_support(X, body, traj, objects)
+    passes["stand_on_support"], X = pass_displacement(X, Y, body), Y
     lock_report = None
     if o.foot_lock:
         contact = opt.contact if not o.prior_only and opt.contact is not None else None
-        X, lock_report = lock_feet(X, body, traj, objects, contact, kept)
+        Y, lock_report = lock_feet(X, body, traj, objects, contact, kept)
+        passes["foot_lock"], X = pass_displacement(X, Y, body), Y
         say("foot lock: skating (OmniControl) {:.3f} -> {:.3f}, planted {:.2f} -> {:.2f}".format(
             lock_report["before"]["skating_omnicontrol"], lock_report["after"]["skating_omnicontrol"],
             lock_report["before"]["planted"], lock_report["after"]["planted"]))
@@ -503,6 +509,7 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
     metrics = motion_metrics(X, body, traj, objects, prior, views=views, judge=judge)
     if lock_report is not None:
         metrics["foot_lock"] = lock_report
+    metrics["passes"] = passes  # how far each hand-written pass moved the joints (cm)
     metrics["seconds"] = time.time() - t0
     atomic_write_bytes(run.path("metrics.json"), json.dumps(metrics, indent=1).encode())
     say("metrics: " + ", ".join(f"{k} {v:.4g}" for k, v in metrics.items() if isinstance(v, float)))

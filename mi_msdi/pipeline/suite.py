@@ -34,6 +34,8 @@ VARIANTS = {  # name: GenerateOptions fields to change ("msdi": MSDIConfig field
 METRICS = ["planted", "steps_per_s", "skating_omnicontrol", "foot_skating", "heading_error_deg",
            "object_penetration_max", "floor_penetration_max", "end_error_3d", "frozen_legs", "plausibility", "prior_denoising_error", "jerk",
            "pose_variation", "trajectory_error", "seconds"]
+PASSES = ["seat_legs (coarse)", "seat_legs", "stand_on_support", "foot_lock"]  # the hand-written passes of generate
+MOVED = [f"moved {p} {k}" for p in PASSES for k in ("mean_cm", "max_cm")]  # how far each moved the joints
 CONTACT = ["feet_above_support", "pelvis_above_seat", "seat_gap", "pelvis_surface_above_seat"]  # only for the prompts with such a contact
 # MSDI against prior-only, per prompt: which way is better, and within what the two count the same
 # (a penetration of 0.3 mm against none is no difference a viewer sees, nor one the Gaussians-only
@@ -104,8 +106,10 @@ def run_suite(out: str, base, prompts=PROMPTS, variants=VARIANTS, log=print,
         m = r["metrics"]
         if r["status"] == "failed":
             log(f"suite: {prompt!r} {variant} failed: {r['error']}")
+        moved = {f"moved {p} {k}": m.get("passes", {}).get(p, {}).get(k, float("nan"))
+                 for p in PASSES for k in ("mean_cm", "max_cm")}
         rows.append({"prompt": prompt, "variant": variant, **{k: m.get(k, float("nan")) for k in METRICS + CONTACT},
-                     "seconds": m.get("seconds", float("nan"))})
+                     **moved, "seconds": m.get("seconds", float("nan"))})
     write_tables(out, rows)
     return rows
 
@@ -113,7 +117,7 @@ def run_suite(out: str, base, prompts=PROMPTS, variants=VARIANTS, log=print,
 def write_tables(out: str, rows: list[dict]) -> None:
     os.makedirs(out, exist_ok=True)
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=["prompt", "variant"] + METRICS + CONTACT)
+    w = csv.DictWriter(buf, fieldnames=["prompt", "variant"] + METRICS + CONTACT + MOVED, extrasaction="ignore")
     w.writeheader()
     w.writerows(rows)
     atomic_write_bytes(os.path.join(out, "suite.csv"), buf.getvalue().encode())
@@ -137,6 +141,13 @@ def write_tables(out: str, rows: list[dict]) -> None:
             cells.append(f"{a:.3g} / {b:.3g} {verdict}")
         cells += [f"{by['MSDI'][k]:.3g}" if np.isfinite(by["MSDI"].get(k, np.nan)) else "" for k in CONTACT]
         md.append(f"| {prompt} | " + " | ".join(cells) + " |")
+    md += ["", "How far the hand-written passes move the joints in the MSDI runs (mean / max over joints and frames, cm;"
+           " 0 / 0: the pass left the motion as it was):", "",
+           "| prompt | " + " | ".join(PASSES) + " |", "|---|" + "---:|" * len(PASSES)]
+    for r in rows:
+        if r["variant"] == "MSDI":
+            md.append(f"| {r['prompt']} | " + " | ".join(
+                f"{r.get(f'moved {p} mean_cm', np.nan):.1f} / {r.get(f'moved {p} max_cm', np.nan):.1f}" for p in PASSES) + " |")
     atomic_write_bytes(os.path.join(out, "suite.md"), ("\n".join(md) + "\n").encode())
     atomic_write_bytes(os.path.join(out, "suite.json"), json.dumps({"rows": rows, "mean": mean}, indent=1).encode())
     from ..render.images import write_uint8_png
