@@ -47,6 +47,7 @@ def test_distances_in_words_and_digits(text, dist):
     ("walk away from the table", "table", "walk"), ("stand next to the stool", "stool", "walk"),
     ("jump onto the box", "box", "jump"), ("step onto the step", "step", "step"),
     ("climb onto the platform", "platform", "step"), ("sit on the chair", "chair", "sit"),
+    ("a person walks to the chair and sits down", "chair", "sit"), ("take a seat on the sofa", "sofa", "sit"),
     ("turn around", "table", "turn"), ("walk forward 3 meters", "table", "walk"), ("wave hello", "table", "other"),
 ])
 def test_every_instruction_family_gives_a_valid_plan(instruction, kind, gait):

@@ -31,7 +31,7 @@ PLAIN = {"wave": "a person waves with the right hand", "dance": "a person dances
 SUPPORTED = ("walk/run [backwards] to|toward|around|past|away from <object> [N meters]",
              "walk to|away from <object> [and turn around] and walk|come back", "circle <object> [once]",
              "walk around <object> and stop behind it", "stay to the left|right of <object>", "jump onto <object>",
-             "step onto <object>", "climb onto <object>", "sit on <object>", "stand next to <object>",
+             "step onto <object>", "climb onto <object>", "sit on <object>", "... and sit down", "take a seat", "stand next to <object>",
              "turn left|right|around", "walk|run forward|backwards N meters", "wave|dance|jump|kick|crouch ...")
 
 LANDING_DEPTH = 0.35  # m: a jump onto an object lands this far inside its edge (or on the centre of a small one)
@@ -164,7 +164,7 @@ def plan_builtin(scene: SceneDescription) -> Plan:
         a = _approach_point(o, start, 0.6)
         return plan([start, a, np.array(o.center_xz)], "a person walks forward and steps up", "step",
                      [Contact("feet_on_top", 3.0, o.name)])
-    if re.search(r"\bsit(s|ting)?\s+(down\s+)?(on|onto|in)\b", text):
+    if re.search(r"\bsit(s|ting)?\s+(down\s+)?(on|onto|in)\b|\bsit(s|ting)?\s+down\b|\btakes?\s+a\s+seat\b", text):
         o = need_obj("sit on")
         c = np.array(o.center_xz)  # in from the side the seat opens to, so the back ends at the backrest
         side = start if o.front is None else c + 10.0 * np.array(o.front)
