@@ -613,3 +613,30 @@ def test_draw_weights_balance_captions_and_activities_with_a_floor():
     assert share(w, "run") == pytest.approx(0.02 / (1 + 0.2 + 0.02)) and share(w, "sit") == pytest.approx(0.2 / 1.22)
     w = draw_weights(texts, None, TrainConfig(balance=1.0))  # no activity labels: by first caption only
     assert share(w, "walk") == pytest.approx(1 / 3)
+
+
+def test_a_windows_kept_prefix_is_inpainted_with_its_own_values_under_a_soft_mask(monkeypatch):
+    """Sampling in windows keeps the previous window's frames as known features released over the
+    overlap by a soft mask: the inpainting target there must be those features (the mask weighs
+    them); scaling the features by the mask pulled every joint toward the root, a crouch at each seam."""
+    import mi_msdi.prior.prior as P
+
+    prior = P.MotionPrior.load()
+    seen = {}
+
+    def fake_sample(net, schedule, shape, emb, inpaint=None, **kw):
+        seen["inpaint"] = inpaint
+        return torch.zeros(shape)
+
+    monkeypatch.setattr(P, "sample", fake_sample)
+    W = 50
+    kv = prior.mean.expand(1, W, -1).clone() + 0.1  # plausible features
+    km = torch.zeros(1, W, kv.shape[-1])
+    km[:, :20] = 1.0
+    km[:, 20:30] = torch.linspace(1, 0, 12)[1:-1][None, :, None]
+    prior._sample_window(prior.embed(["a person walks forward"]), W, 2.5, 5, 0.0, P.RootControl.line(W, 1.0),
+                         (kv, km), None)
+    ip = seen["inpaint"]
+    target = prior.normalise(kv)
+    assert torch.allclose(ip.value[:, :30, 4:], target[:, :30, 4:], atol=1e-5)  # every non-root channel, soft frames too
+    assert torch.allclose(ip.mask[:, 20:30, 4:], km[:, 20:30, 4:])

@@ -350,9 +350,9 @@ class MotionPrior:
         if control is not None:
             value[..., hml.ROOT] = control.value
             mask[..., hml.ROOT] = control.mask
-        if known is not None:
-            kv, km = known
-            value = km * kv + (1 - km) * value
+        if known is not None:  # the values themselves where known (a soft mask weighs them; scaling them
+            kv, km = known     # instead pulled the joints toward the root: a 0.4-m crouch at every seam)
+            value = torch.where(km > 0, kv, value)
             mask = torch.maximum(mask, km)
         inpaint = Inpaint(self.normalise(value) * (mask > 0), mask) if mask.any() else None
         net = self.net
