@@ -143,13 +143,15 @@ def _known_errors():
     from .body.models import ModelFileError
     from .body.motion import MotionError
     from .corpus.build import CorpusError
+    from .corpus.captures import CaptureError
 
     from .planning.plan import PlanError
     from .prior.prior import PriorError
     from .prior.text import TextEncoderError
     from .metrics.vposer import VPoserError
 
-    return (PLYError, MotionError, ModelFileError, ObjectError, CLIError, CorpusError, PriorError, TextEncoderError, PlanError,
+    return (PLYError, MotionError, ModelFileError, ObjectError, CLIError, CorpusError, CaptureError, PriorError,
+            TextEncoderError, PlanError,
             VPoserError,
             ValueError,
             KeyError, FileNotFoundError)

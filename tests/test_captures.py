@@ -257,3 +257,16 @@ def test_arm_captions_say_the_carriage_and_bent_arms_replace_a_described_walk():
     assert arm_captions(labels, bent, body, replace_bent=True) == ["a person walks forward with the arms bent in front"]
     carriage = arm_captions(labels, X, body, replace_bent=True)  # the rest pose: arms at the sides, both kept
     assert carriage in (labels, labels + ["a person walks forward with the arms at the sides"])
+
+
+def test_build_corpus_names_a_bad_capture_folder_before_any_work(tmp_path, capsys):
+    from mi_msdi.cli import main
+
+    out = tmp_path / "corpus.npz"
+    assert main(["build-corpus", "--out", str(out), "--bandai-dir", str(tmp_path / "nowhere")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "nowhere: not a folder; give --bandai-dir" in err and len(err.splitlines()) == 1
+    assert main(["build-corpus", "--out", str(out), "--cmu-dir", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "manifest.json: not found" in err and "--cmu-dir ''" in err and len(err.splitlines()) == 1
+    assert not out.exists()

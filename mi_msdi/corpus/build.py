@@ -497,6 +497,10 @@ def build_corpus(out: str, opts: CorpusOptions | None = None, cache: str = "data
     from ..body.features import DIM as FDIM, motion_to_features
 
     opts = opts or CorpusOptions()
+    if opts.cmu_dir:  # the folders the user named are checked before minutes of other sources
+        cmu_manifest(opts.cmu_dir)
+    if opts.bandai_dir and not opts.permissive:
+        bandai_takes(opts.bandai_dir, opts.bandai_per_style)
     body = MannequinBody()
     clips = load_clips(body, cache, log, opts)
     stand = float(body.rest_joints()[0, 1] + body.floor_offset())

@@ -72,7 +72,7 @@ def cmu_manifest(folder: str) -> list[dict]:
             items = json.load(f)
     except OSError:
         raise CaptureError(f"{path}: not found; give --cmu-dir the folder of the CMU captures (manifest.json and "
-                           f"bvh/), or --no-cmu to build without them") from None
+                           f"bvh/), or --cmu-dir '' to build without them") from None
     except ValueError as e:
         raise CaptureError(f"{path}: not valid JSON ({e})") from None
     if not isinstance(items, list) or not all(isinstance(c, dict) and {"file", "trial", "desc", "cat"} <= set(c)
