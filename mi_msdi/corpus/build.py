@@ -347,7 +347,7 @@ class CorpusOptions:
     holosoma: bool = True  # holosoma-retargeting's five box-climbing takes (its wheel is fetched with pip into the cache)
     bandai_dir: str | None = None  # a clone of the Bandai-Namco Research Motion dataset (CC BY-NC 4.0): its walks, walking turns, backward walks and runs in many styles (none: without them)
     bandai_per_style: int = 5  # Bandai-Namco takes read per content and style (the lowest ids)
-    permissive: bool = False  # only sources free for commercial use: leaves out bvhtools' LaFAN1-style captures (DATA.md)
+    permissive: bool = False  # only sources free for commercial use: leaves out bvhtools' LaFAN1-style captures and Bandai-Namco (DATA.md)
     holdout_clips: tuple[str, ...] = ("cmu/14_32", "cmu/14_23", "cmu/16_07", "cmu/16_04", "cmu/16_18",
                                       "cmu/16_29", "holosoma/mocap_climb_seq_4", "bandai/dataset-2_walk_normal_001",
                                       "bandai/dataset-2_walk-turn-left_normal_001", "bandai/dataset-2_run_normal_001")  # clips held out whole (every speed and mirror): real windows per activity for evaluation
