@@ -154,11 +154,15 @@ def heading_figures(J, heading) -> dict[str, float]:
     median and 95th percentile over all frames, the last frame's (mean of the last 5), and the
     hips' largest yaw change from one frame to the next (degrees)."""
     err = heading_errors(J, heading)
-    J = _np(J)
-    hip_yaw = np.unwrap(np.radians(_yaw(J[:, 2] - J[:, 1])))
-    step = np.degrees(np.abs(np.diff(hip_yaw))) if len(J) > 1 else np.zeros(1)
     return {"heading_error_all_deg": float(np.median(err)), "heading_error_p95_deg": float(np.percentile(err, 95)),
-            "heading_error_end_deg": float(err[-5:].mean()), "hip_yaw_step_max_deg": float(step.max())}
+            "heading_error_end_deg": float(err[-5:].mean()), "hip_yaw_step_max_deg": hip_yaw_step_max(J)}
+
+
+def hip_yaw_step_max(J) -> float:
+    """The hips' largest yaw change from one frame to the next (degrees) of J (N,22,3)."""
+    J = _np(J)
+    step = np.degrees(np.abs(np.diff(np.unwrap(np.radians(_yaw(J[:, 2] - J[:, 1]))))))
+    return float(step.max()) if len(step) else 0.0
 
 
 def summary(J, X) -> dict[str, float]:
@@ -185,10 +189,8 @@ def pose_figures(J, fps: float = 20.0, moving: float = 0.3) -> dict:
     arm = np.concatenate([angle_deg(J[mv, e] - J[mv, s], np.array([0.0, -1.0, 0.0])) for s, e in ((16, 18), (17, 19))])
     hips, shoulders = J[:, 2] - J[:, 1], J[:, 17] - J[:, 16]
     twist = np.abs((_yaw(shoulders) - _yaw(hips) + 180) % 360 - 180)
-    hip_yaw = np.unwrap(np.radians(_yaw(hips)))
-    step = np.degrees(np.abs(np.diff(hip_yaw))) if len(J) > 1 else np.zeros(1)
     return {"elbow_flexion_median": float(np.median(flex)), "upper_arm_p95": float(np.percentile(arm, 95)),
-            "twist_p95": float(np.percentile(twist, 95)), "hip_yaw_step_max": float(step.max())}
+            "twist_p95": float(np.percentile(twist, 95)), "hip_yaw_step_max": hip_yaw_step_max(J)}
 
 
 def frechet_distance(a: np.ndarray, b: np.ndarray) -> float:
