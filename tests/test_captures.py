@@ -263,7 +263,7 @@ def test_build_corpus_names_a_bad_capture_folder_before_any_work(tmp_path, capsy
     from mi_msdi.cli import main
 
     out = tmp_path / "corpus.npz"
-    assert main(["build-corpus", "--out", str(out), "--bandai-dir", str(tmp_path / "nowhere")]) == 2
+    assert main(["build-corpus", "--out", str(out), "--cmu-dir", "", "--bandai-dir", str(tmp_path / "nowhere")]) == 2
     err = capsys.readouterr().err.strip()
     assert "nowhere: not a folder; give --bandai-dir" in err and len(err.splitlines()) == 1
     assert main(["build-corpus", "--out", str(out), "--cmu-dir", str(tmp_path)]) == 2
