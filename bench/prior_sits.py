@@ -1,0 +1,56 @@
+"""Why the prior alone does not sit down: the pelvis height over a 120-frame "sits down" sample
+with classifier-free guidance and autoguidance on and off, and the seams of a long root-only walk
+(windows stitched by inpainting). Prints two tables; no timing.
+
+    .venv/bin/python bench/prior_sits.py [--prior PATH] [--seeds 0 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+import numpy as np
+import torch
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from mi_msdi.body import features as hml  # noqa: E402
+from mi_msdi.body.models import MannequinBody  # noqa: E402
+from mi_msdi.body.motion import joint_positions  # noqa: E402
+from mi_msdi.prior.contact import FootHold  # noqa: E402
+from mi_msdi.prior.prior import HOLD_FEET, MotionPrior, RootControl  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--prior", default=None, help="checkpoint (default: the shipped one)")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    args = ap.parse_args()
+    torch.set_num_threads(2)
+    prior, body = MotionPrior.load(args.prior), MannequinBody()
+    auto = prior.guide_weight
+
+    print("| autoguidance | CFG | seed | pelvis height every 12 frames (m) |\n|---|---|---|---|")
+    for gw in (1.0, auto):
+        prior.guide_weight = gw
+        for cfg in (1.0, 2.5):
+            for seed in args.seeds:
+                X = prior.sample("a person sits down on a chair", frames=120, seed=seed, body=body, guidance=cfg)[0]
+                h = joint_positions(X, body)[:, 0, 1].numpy()
+                print(f"| {gw:g} | {cfg:g} | {seed} | " + " ".join(f"{v:.2f}" for v in h[::12]) + " |")
+    prior.guide_weight = auto
+
+    print("\n| seed | lowest root height (m) | largest joint step in a frame (m), at frame |\n|---|---|---|")
+    for seed in args.seeds:  # 300 frames at 1.2 m/s: two windows of 196 frames
+        hold = FootHold(HOLD_FEET, prior.foot_rest_heights(body))
+        f = prior.sample_features("a person walks forward", 300, seed=seed, steps=20,
+                                  control=RootControl.line(300, 1.2), hold=hold)[0]
+        J = hml.recover_joints(f)
+        step = (J[1:] - J[:-1]).norm(dim=-1).max(-1).values
+        print(f"| {seed} | {float(f[:, 3].min()):.2f} | {float(step.max()):.3f} at {int(step.argmax())} |")
+
+
+if __name__ == "__main__":
+    main()
