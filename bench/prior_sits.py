@@ -1,6 +1,7 @@
 """Why the prior alone does not sit down: the pelvis height over a 120-frame "sits down" sample
 with classifier-free guidance and autoguidance on and off, and the seams of a long root-only walk
-(windows stitched by inpainting). Prints two tables; no timing.
+(windows stitched by inpainting) with its gait (no footstep plan: how much the prior itself slides).
+Prints two tables; no timing.
 
     .venv/bin/python bench/prior_sits.py [--prior PATH] [--seeds 0 1]
 """
@@ -19,6 +20,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from mi_msdi.body import features as hml  # noqa: E402
 from mi_msdi.body.models import MannequinBody  # noqa: E402
 from mi_msdi.body.motion import joint_positions  # noqa: E402
+from mi_msdi.metrics.evaluate import gait_figures  # noqa: E402
 from mi_msdi.prior.contact import FootHold  # noqa: E402
 from mi_msdi.prior.prior import HOLD_FEET, MotionPrior, RootControl  # noqa: E402
 
@@ -42,14 +44,17 @@ def main() -> None:
                 print(f"| {gw:g} | {cfg:g} | {seed} | " + " ".join(f"{v:.2f}" for v in h[::12]) + " |")
     prior.guide_weight = auto
 
-    print("\n| seed | lowest root height (m) | largest joint step in a frame (m), at frame |\n|---|---|---|")
+    print("\n| seed | lowest root height (m) | largest joint step in a frame (m), at frame | planted | OmniControl skating |"
+          "\n|---|---|---|---|---|")
     for seed in args.seeds:  # 300 frames at 1.2 m/s: two windows of 196 frames
         hold = FootHold(HOLD_FEET, prior.foot_rest_heights(body))
         f = prior.sample_features("a person walks forward", 300, seed=seed, steps=20,
                                   control=RootControl.line(300, 1.2), hold=hold)[0]
         J = hml.recover_joints(f)
         step = (J[1:] - J[:-1]).norm(dim=-1).max(-1).values
-        print(f"| {seed} | {float(f[:, 3].min()):.2f} | {float(step.max()):.3f} at {int(step.argmax())} |")
+        g = gait_figures(hml.features_to_motion(f, body, fit_iters=60), body)
+        print(f"| {seed} | {float(f[:, 3].min()):.2f} | {float(step.max()):.3f} at {int(step.argmax())} | "
+              f"{g['planted']:.2f} | {g['skating_omnicontrol']:.3f} |")
 
 
 if __name__ == "__main__":
