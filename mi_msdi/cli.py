@@ -263,6 +263,7 @@ def cmd_plan(args) -> int:
 
     from .io import atomic_write_bytes
     from .planning.draw import draw_plan
+    from .planning.audit import plan_summary
     from .planning.llm import LLMConfig, make_plan
     from .planning.plan import ObjectInfo, SceneDescription
     from .planning.refine import refine
@@ -274,7 +275,7 @@ def cmd_plan(args) -> int:
     scene = SceneDescription.of_body(args.instruction, [ObjectInfo.from_object(o) for o in objs], load_body(args.smplx),
                                      start=(sx, sz), heading=math.radians(args.heading))
     llm = LLMConfig.from_env(base_url=args.llm_url, model=args.llm_model, allow_fallback=args.fallback)
-    traj = refine(make_plan(scene, llm), scene)
+    traj = refine(make_plan(scene, llm, best_effort=args.best_effort), scene)
     os.makedirs(args.out, exist_ok=True)
     atomic_write_bytes(os.path.join(args.out, "plan.json"),
                        json.dumps({"scene": scene.to_json(), **traj.to_json()}, indent=1).encode())
@@ -283,6 +284,7 @@ def cmd_plan(args) -> int:
     print(f"plan ({p.planner}): {traj.frames} frames at {traj.fps:g} fps, gait {p.gait}, prompt {p.motion_prompt!r}")
     end = traj.pelvis[-1]
     print(f"  from ({sx:.2f}, {sz:.2f}) to ({end[0]:.2f}, {end[2]:.2f}), pelvis height {end[1]:.2f} m")
+    print(f"  {plan_summary(p)}")
     for n in traj.notes:
         print(f"  note: {n}")
     print(f"  wrote {args.out}/plan.json and plan.png")
@@ -727,6 +729,9 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--smplx", default=None, help="SMPL-X model file/folder whose standing and seated heights the "
                     "plan uses, as generate --smplx (none: the embedded mannequin)")
     pl.add_argument("--out", default="out/plan", help="output folder (plan.json, plan.png)")
+    pl.add_argument("--best-effort", action="store_true",
+                    help="carry out what the planner understands and note what it leaves out (default: refuse an "
+                         "instruction it cannot carry out whole, naming the parts)")
     pl.set_defaults(func=cmd_plan)
 
     x = sub.add_parser("export", help="write a run's motion as HumanML3D files (new_joint_vecs, new_joints)",

@@ -485,3 +485,38 @@ def test_heading_figures_see_a_turn_on_the_spot_that_overshoots_and_a_flick():
     assert f["hip_yaw_step_max_deg"] == pytest.approx(30.0, abs=1e-6)  # the one-frame flick to 150 and back
     assert M.heading_figures(J, yaw)["heading_error_end_deg"] == pytest.approx(0.0, abs=0.5)  # the rest pose faces +Z to 0.2 degrees
     assert M.heading_error(J, plan, np.zeros(len(J))) != M.heading_error(J, plan, np.zeros(len(J)))  # no moving frame: nan
+
+
+def test_plan_figures_tell_a_backwards_walk_a_slow_one_a_turn_a_sit_and_a_jump():
+    from mi_msdi.body.models import MannequinBody
+
+    rest = MannequinBody().rest_joints()[:22].double().numpy()
+    n, fps = 60, 20.0
+
+    def body(yaw, root):  # the rest pose turned by yaw (N,) about its pelvis, pelvis at root (N,3)
+        c, s = np.cos(yaw), np.sin(yaw)
+        R = np.stack([np.stack([c, 0 * c, s], -1), np.stack([0 * c, 1 + 0 * c, 0 * c], -1),
+                      np.stack([-s, 0 * c, c], -1)], 1)
+        return np.einsum("nij,kj->nki", R, rest - rest[0]) + root[:, None]
+
+    z = np.arange(n) * 0.7 / fps  # 0.7 m/s along +Z
+    path = np.stack([0 * z, np.full(n, rest[0, 1]), z], 1)
+    forward = M.plan_figures(body(np.zeros(n), path), path, np.zeros(n), fps)
+    back = M.plan_figures(body(np.full(n, np.pi), path), path, np.zeros(n), fps)  # faces -Z while going +Z
+    assert forward["cruise_speed_done"] == pytest.approx(0.7, abs=1e-6) == forward["cruise_speed_planned"]
+    assert forward["backward_share_done"] == 0.0 and back["backward_share_done"] == 1.0
+    assert back["backward_share_planned"] == 0.0  # ... which the plan (facing +Z) did not ask for
+    still = np.repeat(path[:1], n, 0)
+    turn = np.radians(np.linspace(0, 135, n))
+    f = M.plan_figures(body(turn, still), still, np.radians(np.linspace(0, 90, n)), fps)
+    k = 1 - 4 / (n - 1)  # last five frames against the first five
+    assert f["turn_done_deg"] == pytest.approx(135 * k, abs=0.5) and f["turn_planned_deg"] == pytest.approx(90 * k, abs=1e-6)
+    low = still - np.linspace(0, 0.4, n)[:, None] * [0, 1, 0]  # the whole body sinks 0.4 m: a pelvis drop
+    f = M.plan_figures(body(np.zeros(n), low), still, np.zeros(n), fps)
+    assert f["pelvis_drop"] == pytest.approx(0.4 - 0.4 * 2 / (n - 1), abs=1e-6)  # from its first 5 frames' mean
+    assert f["pelvis_low_s"] == pytest.approx(5 / fps) and f["pelvis_rise_end"] == pytest.approx(0.4 * 2 / (n - 1))
+    seat = low.copy()
+    seat[40:, 1] = low[39, 1]  # ... held seated for the last second
+    assert M.plan_figures(body(np.zeros(n), seat), still, np.zeros(n), fps)["pelvis_low_s"] == pytest.approx(25 / fps)
+    up = still + (np.abs(np.arange(n) - 30) < 5)[:, None] * [0, 0.12, 0]  # both feet 12 cm up for 9 frames
+    assert M.plan_figures(body(np.zeros(n), up), still, np.zeros(n), fps)["lower_foot_up_max"] == pytest.approx(0.12)

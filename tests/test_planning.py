@@ -61,7 +61,8 @@ def test_every_instruction_family_gives_a_valid_plan(instruction, kind, gait):
     assert np.isfinite(traj.pelvis).all() and traj.frames >= 20
     json.dumps(traj.to_json())
     # same plan again through the JSON schema (what an LLM must produce)
-    again = parse_plan({k: v for k, v in plan.to_json().items() if k not in ("planner", "notes")}, scene)
+    again = parse_plan({k: v for k, v in plan.to_json().items()
+                        if k not in ("planner", "notes", "understood", "dropped")}, scene)
     assert again.waypoints == plan.waypoints
 
 
@@ -82,9 +83,9 @@ def test_sit_turns_around_and_lowers_the_pelvis():
     assert chair.top_height == pytest.approx(0.9, abs=0.01)  # the backrest
     assert chair.support_height == pytest.approx(0.45, abs=0.01)  # the seat, as the chair is built
     assert traj.pelvis[-1, 1] - chair.support_height == pytest.approx(scene.seat_offset, abs=1e-6)
-    from mi_msdi.planning.refine import SIT_FRAMES, SIT_TURN_FRAMES, sit_back
+    from mi_msdi.planning.refine import SIT_FRAMES, SIT_HOLD_FRAMES, SIT_TURN_FRAMES, sit_back
 
-    k_turn = traj.frames - SIT_FRAMES - SIT_TURN_FRAMES  # walk in, stop, turn on the spot, sit down
+    k_turn = traj.frames - SIT_FRAMES - SIT_TURN_FRAMES - SIT_HOLD_FRAMES  # walk in, stop, turn on the spot, sit down, stay
     step = traj.pelvis[k_turn - 1, [0, 2]] - traj.pelvis[k_turn - 4, [0, 2]]  # walking in, before the turn
     walking = math.atan2(step[0], step[1])
     assert abs(abs(math.remainder(traj.heading[-1] - walking, 2 * math.pi)) - np.pi) < 0.2  # turned around
@@ -92,8 +93,10 @@ def test_sit_turns_around_and_lowers_the_pelvis():
     assert np.ptp(turn[:, [0, 2]], axis=0).max() < 1e-9 and np.allclose(turn[:, 1], turn[0, 1])  # in place, standing
     back = np.linalg.norm(traj.pelvis[-1, [0, 2]] - turn[-1, [0, 2]])
     assert back == pytest.approx(sit_back(chair, traj.pelvis[-1, [0, 2]]), abs=0.02)  # back onto the seat
-    assert traj.height_known[-SIT_FRAMES:].all()
-    assert not traj.height_known[:-SIT_FRAMES].any()
+    assert traj.height_known[-SIT_FRAMES - SIT_HOLD_FRAMES:].all()
+    assert not traj.height_known[:-SIT_FRAMES - SIT_HOLD_FRAMES].any()
+    seated = traj.pelvis[-SIT_HOLD_FRAMES:]  # held seated, still, for 1.5 s
+    assert np.ptp(seated, axis=0).max() < 1e-12 and np.ptp(traj.heading[-SIT_HOLD_FRAMES:]) < 1e-12
     scene.seat_offset = 0.19  # the body's own (BodyModel.seat_offset: the mannequin's is ~0.19 m)
     assert refine(plan_builtin(scene), scene).pelvis[-1, 1] - chair.support_height == pytest.approx(0.19, abs=1e-6)
     with pytest.raises(PlanError, match="seat_offset"):
@@ -565,14 +568,14 @@ def test_a_deep_seat_is_sat_on_near_its_front_with_the_feet_outside():
     """A sofa (0.85 m deep, opening to +Z): the pelvis ends SEAT_DEPTH behind the front edge and the
     walk stops SIT_CLEAR in front of it (from its centre, the stop before sitting, where the feet
     stand, was inside its base); the chair's centre is nearer its front than that and stays the end."""
-    from mi_msdi.planning.refine import SEAT_DEPTH, SIT_BACK, SIT_CLEAR, SIT_FRAMES, SIT_TURN_FRAMES, sit_back
+    from mi_msdi.planning.refine import SEAT_DEPTH, SIT_BACK, SIT_CLEAR, SIT_FRAMES, SIT_HOLD_FRAMES, SIT_TURN_FRAMES, sit_back
 
     scene = scene_with("sit on the sofa", "sofa", pos=(0.0, 2.5))
     o = scene.objects[0]
     assert o.front == pytest.approx((0.0, 1.0), abs=0.05)
     traj = refine(plan_builtin(scene), scene)
     assert traj.pelvis[-1, 2] == pytest.approx(o.aabb_max[2] - SEAT_DEPTH, abs=0.02)
-    stop = traj.pelvis[-SIT_FRAMES - SIT_TURN_FRAMES, [0, 2]]
+    stop = traj.pelvis[-SIT_FRAMES - SIT_TURN_FRAMES - SIT_HOLD_FRAMES, [0, 2]]
     assert stop[1] - o.aabb_max[2] == pytest.approx(SIT_CLEAR, abs=0.03)  # standing clear in front of it
     assert any("deep" in n for n in traj.notes)
     chair = scene_with("sit on the chair", "chair", pos=(0.0, 2.5))
@@ -633,3 +636,100 @@ def test_plan_command_retries_a_waypoint_inside_the_object_then_falls_back(tmp_p
     assert rc == 0 and len(srv.requests) >= 2
     plan = json.loads((tmp_path / "p" / "plan.json").read_text())
     assert plan["plan"]["planner"] == "builtin"
+
+
+# ---------------------------------------------------------------------------------------------
+# never silent: the parts of an instruction a plan leaves out are named, and refused by default
+# ---------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("instruction,kind,part", [  # the issue's instructions the planner reduced silently
+    ("walk to the chair, sit down, then do a backflip", "chair", "'backflip' (action"),
+    ("walk in a zig-zag toward the box", "box", "'zig-zag' (path"),
+    ("walk to the box and jump over it", "box", "'jump over' (action"),
+    ("walk backwards toward the chair and sit down", "chair", "'backwards' (facing"),
+    ("step onto the platform and turn around", "platform", "'turn' (turn"),
+    ("turn left by 45 degrees", "table", "'45 degrees' (turn"),
+    ("sneak to the table", "table", "'sneak' (manner"),
+])
+def test_an_instruction_the_planner_cannot_carry_out_whole_is_refused_naming_the_part(instruction, kind, part):
+    scene = scene_with(instruction, kind, pos=(0.5, 3.0))
+    with pytest.raises(PlanError) as e:
+        make_plan(scene)
+    assert part in str(e.value) and "--best-effort" in str(e.value)
+    plan = make_plan(scene, best_effort=True)  # ... or carried out as far as it goes, saying what it left out
+    assert any(d.startswith(part) for d in plan.dropped)
+    assert any("best effort: not carried out" in n and part in n for n in plan.notes)
+
+
+def test_manners_change_the_plan_slowly_walks_slower_and_the_prior_is_told():
+    plain = refine(make_plan(scene_with("walk around the table")), scene_with("walk around the table"))
+    scene = scene_with("walk slowly around the table")
+    slow = refine(make_plan(scene), scene)
+    assert slow.plan.speed == pytest.approx(0.7) and "slowly" in slow.plan.motion_prompt
+    v = lambda t: np.linalg.norm(np.diff(t.pelvis[:, [0, 2]], axis=0), axis=1).max() * t.fps  # noqa: E731
+    assert v(slow) == pytest.approx(0.7, abs=0.03) and v(plain) == pytest.approx(GAITS["walk"][0], abs=0.05)
+    assert slow.frames > 1.5 * plain.frames
+    happy = make_plan(scene_with("walk happily to the table"))  # a manner the prior learnt (Bandai-Namco's styles)
+    assert happy.motion_prompt == "a person walks forward happily and stops" and happy.understood == ["'happily' (manner)"]
+    prompts = {make_plan(scene_with(t)).to_json()["motion_prompt"] + str(make_plan(scene_with(t)).speed)
+               for t in ("walk to the table", "walk slowly to the table", "walk quickly to the table",
+                         "walk sadly to the table", "run to the table")}
+    assert len(prompts) == 5  # no two of them plan the same
+
+
+def test_the_llm_is_asked_again_for_a_part_its_reply_left_out():
+    scene = scene_with("walk slowly past the table")
+    fast = json.loads(VALID)
+    slow = dict(fast, motion_prompt="a person walks slowly forward", speed=0.8)
+    srv = _Server([json.dumps(fast), json.dumps(slow)])
+    with srv as url:
+        plan = make_plan(scene, LLMConfig(url, timeout=5, retries=2))
+    assert plan.speed == 0.8 and plan.understood == ["'slowly' (manner)"] and not plan.dropped
+    feedback = srv.requests[1][1]["messages"][-1]["content"]
+    assert "leaves out 'slowly' (manner" in feedback
+    srv = _Server([json.dumps(fast)] * 3)  # never carried out: refused after the retries, the part named
+    with srv as url, pytest.raises(PlanError, match=r"LLM planner cannot carry it out: .*'slowly'"):
+        make_plan(scene, LLMConfig(url, timeout=5, retries=2))
+    assert len(srv.requests) == 3
+    with pytest.raises(PlanError, match=r"speed = 60.0 is outside"):
+        parse_plan(dict(fast, speed=60.0), scene)
+
+
+def test_plan_cli_prints_what_it_understood_and_refuses_with_exit_2(tmp_path, capsys):
+    from mi_msdi.cli import main
+
+    assert main(["plan", "walk slowly to the table", "--object", "table@0,3", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "a walk at 0.7 m/s; understood 'slowly' (manner)" in out
+    saved = json.loads((tmp_path / "plan.json").read_text())["plan"]
+    assert saved["understood"] == ["'slowly' (manner)"] and saved["speed"] == 0.7
+    assert main(["plan", "walk to the table, then wave", "--object", "table@0,3", "--out", str(tmp_path / "b")]) == 2
+    assert not (tmp_path / "b").exists()
+    err = capsys.readouterr().err
+    assert "'wave' (action: the plan does not wave)" in err and len(err.strip().splitlines()) == 1
+    assert main(["plan", "walk to the table, then wave", "--object", "table@0,3", "--out", str(tmp_path / "c"),
+                 "--best-effort"]) == 0
+    assert "NOT carried out: 'wave'" in capsys.readouterr().out
+
+
+def test_sit_down_then_stand_up_holds_the_seat_then_rises_where_the_sit_began():
+    from mi_msdi.planning.refine import SIT_FRAMES, SIT_HOLD_FRAMES, SIT_TURN_FRAMES, STAND_HOLD_FRAMES, STAND_UP_FRAMES
+
+    scene = scene_with("walk to the chair, sit down, then stand up", "chair", pos=(0.5, 3.0))
+    plan = make_plan(scene)
+    assert plan.stand_up and plan.gait == "sit" and "stands up" in plan.motion_prompt and not plan.dropped
+    traj = refine(plan, scene)
+    sit = refine(make_plan(scene_with("walk to the chair and sit down", "chair", pos=(0.5, 3.0))),
+                 scene_with("walk to the chair and sit down", "chair", pos=(0.5, 3.0)))
+    n = sit.frames
+    assert traj.frames == n + STAND_UP_FRAMES + STAND_HOLD_FRAMES
+    np.testing.assert_allclose(traj.pelvis[:n], sit.pelvis)  # the same walk, sit-down and seated hold
+    y = traj.pelvis[:, 1]
+    seat = sit.pelvis[-1, 1]
+    assert np.allclose(y[n - SIT_HOLD_FRAMES:n], seat) and y[0] - seat > 0.25
+    began = traj.pelvis[n - SIT_HOLD_FRAMES - SIT_FRAMES - SIT_TURN_FRAMES]
+    np.testing.assert_allclose(traj.pelvis[-STAND_HOLD_FRAMES:], np.repeat(began[None], STAND_HOLD_FRAMES, 0))
+    assert (np.diff(y[n:]) >= -1e-12).all() and traj.height_known[n:].all()  # rises, never dips
+    assert np.ptp(traj.heading[n - SIT_HOLD_FRAMES:]) < 1e-12  # facing away from the seat throughout
+    with pytest.raises(PlanError, match="stand_up"):
+        parse_plan(dict(json.loads(VALID), stand_up=True), scene)  # a walk cannot stand up

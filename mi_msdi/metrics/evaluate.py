@@ -239,6 +239,7 @@ def motion_metrics(X: torch.Tensor, body, traj=None, objects=(), prior=None, vie
         sp = np.linalg.norm(np.gradient(traj.pelvis[:, [0, 2]], axis=0), axis=1) * traj.fps
         out["heading_error_deg"] = M.heading_error(J, traj.heading, sp > 0.3)
         out.update(M.heading_figures(J, traj.heading))
+        out["plan"] = M.plan_figures(J, traj.pelvis, traj.heading, traj.fps)
         out.update(contact_targets(X, body, traj, list(objects)))
     if judge is not None:
         out.update(plausibility(X, judge))

@@ -165,6 +165,42 @@ def hip_yaw_step_max(J) -> float:
     return float(step.max()) if len(step) else 0.0
 
 
+def plan_figures(J, pelvis, heading, fps: float = 20.0, moving: float = 0.3) -> dict[str, float]:
+    """Whether what the plan asked for happened, planned against done (issue #38's per-stage
+    checks), from joints J (N,22,3) and the plan's pelvis (N,3) and heading (N,) radians:
+    cruise speed (90th percentile of the pelvis' floor speed, planned and walked, m/s), the share
+    of moving frames whose body faces against its velocity (backwards: planned and done), the net
+    turn from the first to the last frame (degrees, + = left; planned and done), the pelvis drop
+    from its start height and how long it stays within 3 cm of its lowest (a sit, held: seconds),
+    how far it ends above that lowest (a stand-up) and the highest the lower foot gets above the
+    floor (a jump)."""
+    from ..body.features import heading_angle
+
+    J, pelvis, heading = _np(J), np.asarray(pelvis, float), np.asarray(heading, float)
+
+    def speed(xz):
+        return np.linalg.norm(np.gradient(xz, axis=0), axis=1) * fps if len(xz) > 1 else np.zeros(len(xz))
+
+    def backward(v, xz, theta):
+        d = np.gradient(xz, axis=0)
+        face = np.stack([np.sin(theta), np.cos(theta)], 1)
+        sel = v > moving
+        return float(((d * face).sum(1)[sel] < 0).mean()) if sel.any() else 0.0
+
+    theta = heading_angle(torch.as_tensor(J, dtype=torch.float64), sigma=0.0).numpy()
+    vp, vj = speed(pelvis[:, [0, 2]]), speed(J[:, 0, [0, 2]])
+    turn = lambda th: float(np.degrees(np.unwrap(th)[-5:].mean() - np.unwrap(th)[:5].mean()))  # noqa: E731
+    lower = np.minimum(J[:, [7, 10], 1].min(1), J[:, [8, 11], 1].min(1))
+    return {"cruise_speed_planned": float(np.percentile(vp, 90)), "cruise_speed_done": float(np.percentile(vj, 90)),
+            "backward_share_planned": backward(vp, pelvis[:, [0, 2]], heading),
+            "backward_share_done": backward(vj, J[:, 0, [0, 2]], theta),
+            "turn_planned_deg": turn(heading), "turn_done_deg": turn(theta),
+            "pelvis_drop": float(J[:5, 0, 1].mean() - J[:, 0, 1].min()),
+            "pelvis_low_s": float((J[:, 0, 1] < J[:, 0, 1].min() + 0.03).sum() / fps),
+            "pelvis_rise_end": float(J[-5:, 0, 1].mean() - J[:, 0, 1].min()),
+            "lower_foot_up_max": float(lower.max() - J[:, [7, 8, 10, 11], 1].min())}
+
+
 def summary(J, X) -> dict[str, float]:
     return {"jerk": jerk(J), "foot_skating": foot_skating(J), "penetration": ground_penetration(J),
             "floating": floating(J), "joint_limit_violations": joint_limit_violations(J),

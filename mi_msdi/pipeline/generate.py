@@ -30,6 +30,7 @@ from ..body.models import BodyModel, load_body
 from ..body.motion import FPS, Motion, joint_positions, save_motion
 from ..planning.builtin import distance_away, named_object
 from ..planning.footsteps import Footsteps, FootstepOptions, observed_footsteps, plan_footsteps
+from ..planning.audit import plan_summary
 from ..planning.llm import LLMConfig, LLMPlanner, make_plan
 from ..planning.plan import WORLD_LIMIT, ObjectInfo, SceneDescription
 from ..planning.refine import Trajectory, refine
@@ -60,6 +61,7 @@ class GenerateOptions:
     humanml3d_stats: str | None = None  # folder with HumanML3D's Mean.npy/Std.npy (official MDM)
     vposer: str | None = None  # official VPoser v2 weights for the plausibility metric (default: shipped judge)
     llm: LLMConfig | None = None
+    best_effort: bool = False  # carry out what the planner understands of an instruction and note what it leaves out (off: refuse such an instruction with the parts named)
     msdi: MSDIConfig = field(default_factory=MSDIConfig)
     prior_only: bool = False
     foot_lock: bool = True  # final two-bone IK pass pinning contact feet (before/after in metrics.json)
@@ -224,7 +226,7 @@ def seat_legs(X: torch.Tensor, body: BodyModel, traj: Trajectory) -> torch.Tenso
     if traj.plan.gait != "sit":
         return X
     y = traj.pelvis[:, 1]
-    drop = float(y[0] - y[-1])
+    drop = float(y[0] - y.min())  # down onto the seat (and up again after it, for a stand-up)
     if drop < 0.05:
         return X
     w = torch.as_tensor(np.clip((y[0] - y) / drop, 0.0, 1.0) * traj.height_known, dtype=X.dtype)
@@ -440,13 +442,14 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
     passes: dict[str, dict[str, float]] = {}
     atomic_write_bytes(run.path("config.yaml"), o.config_yaml().encode())
     scene = SceneDescription.of_body(o.instruction, [ObjectInfo.from_object(x) for x in objects], body)
-    plan = make_plan(scene, o.llm, check=lambda p: refine(p, scene))
+    plan = make_plan(scene, o.llm, check=lambda p: refine(p, scene), best_effort=o.best_effort)
     traj = refine(plan, scene)
     atomic_write_bytes(run.path("plan.json"), json.dumps({"scene": scene.to_json(), **traj.to_json()},
                                                          indent=1).encode())
     write_uint8_png(run.path("plan.png"), draw_plan(traj, scene))
     say(f"plan ({plan.planner}): {traj.frames} frames, gait {plan.gait}, prompt {plan.motion_prompt!r}; "
         + "; ".join(traj.notes))
+    say(f"plan: {plan_summary(plan)}")
 
     feet = plan_feet(traj, body, objects) if o.footsteps else None
     if feet is not None:

@@ -27,6 +27,8 @@ PROMPTS = [
     ("walk away from the box", "box"),
     ("stand next to the sofa", "sofa"),
     ("climb onto the platform", "platform"),
+    ("walk slowly to the table", "table"),  # a manner: the plan's pace and the prompt's word
+    ("walk to the chair, sit down, then stand up", "chair"),  # a sit held, then a stand-up
 ]
 VARIANTS = {  # name: GenerateOptions fields to change ("msdi": MSDIConfig fields; "off": loss terms at λ = 0)
     "MSDI": {}, "no-msds": {"off": ["msds"]}, "no-collision": {"off": ["collision"]},

@@ -5,7 +5,8 @@ as the LLM planner:
 
 - walk / run / jog / go + to / toward(s) / up to / around / past / away from an object, with an
   optional distance in words or digits ("walk four meters toward the table");
-- jump onto, step (up) onto, climb onto, sit (down) on, stand next to / beside an object;
+- jump onto, step (up) onto, climb onto, sit (down) on (and stand up again), stand next to / beside an object;
+- manners and paces the prior learnt ("slowly", "quickly", "happily", "like an old person": planning.audit);
 - turn left / right / around, in place or at the end of a walk ("walk to the table and turn around");
 - circle an object, go around it (to the far side with "behind"), stay to its left / right;
 - plain motions without an object ("walk forward 3 m", "wave", "dance", "jump", "crouch").
@@ -18,7 +19,9 @@ import re
 
 import numpy as np
 
+from .audit import PACES, manner_of
 from .plan import Contact, Plan, PlanError, SceneDescription, Waypoint, heading_vector
+from .refine import GAITS
 
 NUMBERS = {"zero": 0, "half": 0.5, "a": 1, "an": 1, "one": 1, "two": 2, "three": 3, "four": 4, "five": 5, "six": 6,
            "seven": 7, "eight": 8, "nine": 9, "ten": 10, "eleven": 11, "twelve": 12, "fifteen": 15, "twenty": 20}
@@ -31,7 +34,8 @@ PLAIN = {"wave": "a person waves with the right hand", "dance": "a person dances
 SUPPORTED = ("walk/run [backwards] to|toward|around|past|away from <object> [N meters]",
              "walk to|away from <object> [and turn around] and walk|come back", "circle <object> [once]",
              "walk around <object> and stop behind it", "stay to the left|right of <object>", "jump onto <object>",
-             "step onto <object>", "climb onto <object>", "sit on <object>", "... and sit down", "take a seat", "stand next to <object>",
+             "step onto <object>", "climb onto <object>", "sit on <object> [then stand up]", "... and sit down", "take a seat",
+             "stand next to <object>", "slowly|quickly|happily|sadly|wearily|proudly|timidly|... (manners)",
              "turn left|right|around", "walk|run forward|backwards N meters", "wave|dance|jump|kick|crouch ...")
 
 LANDING_DEPTH = 0.35  # m: a jump onto an object lands this far inside its edge (or on the centre of a small one)
@@ -140,11 +144,21 @@ def plan_builtin(scene: SceneDescription) -> Plan:
     turn_m = re.search(r"\bturn(s|ing)?\s+(around|left|right)\b", text)
     end_turn = {"around": 180.0, "left": 90.0, "right": -90.0}[turn_m.group(2)] if turn_m else 0.0
 
-    def plan(points, prompt, g=gait, contacts=(), frames=None, facing="forward", turn=0.0):
+    pace, manners = manner_of(text)
+
+    def plan(points, prompt, g=gait, contacts=(), frames=None, facing="forward", turn=0.0, stand_up=False):
         wps = [Waypoint(float(i), float(p[0]), float(p[1])) for i, p in enumerate(points)]
         if turn and "turn" not in prompt:
             prompt += {180.0: " and turns around", 90.0: " and turns left", -90.0: " and turns right"}[turn]
-        return Plan(wps, prompt, frames, list(contacts), g, "builtin", notes, facing=facing, turn_deg=turn)
+        speed = None
+        moves = re.search(r"\b(walks|runs)\b( forward| backwards)?", prompt)
+        if moves and (pace or manners):  # "a person walks slowly forward happily": the prior learnt both
+            speed = None if pace is None else PACES[pace] * (GAITS[g][0] / GAITS["walk"][0] if g == "run" else 1.0)
+            verb, way = moves.group(1), moves.group(2) or ""
+            prompt = prompt[:moves.start()] + verb + (f" {pace}" if pace else "") + way + \
+                "".join(f" {m}" for m in manners) + prompt[moves.end():]
+        return Plan(wps, prompt, frames, list(contacts), g, "builtin", notes, facing=facing, turn_deg=turn, speed=speed,
+                    stand_up=stand_up)
 
     def need_obj(verb):
         if obj is None:
@@ -170,8 +184,9 @@ def plan_builtin(scene: SceneDescription) -> Plan:
         side = start if o.front is None else c + 10.0 * np.array(o.front)
         way = [_approach_point(o, side, 0.5)] if o.front is None else \
             [_approach_point(o, side, 1.0), _approach_point(o, side, 0.45)]  # a straight last approach
-        return plan([start, *way, c], "a person walks forward, turns around and sits down", "sit",
-                     [Contact("pelvis_on_seat", 3.0, o.name)])
+        up = bool(re.search(r"\b(stand|stands|standing|get|gets|getting)\s+(back\s+)?up\b|\brises?\b", text))
+        return plan([start, *way, c], "a person walks forward, turns around, sits down" + (" and stands up again" if up else ""),
+                    "sit", [Contact("pelvis_on_seat", 3.0, o.name)], stand_up=up)
     if re.search(r"\b(stand|stands|go|goes|walk|walks|run|runs)\b.*\b(next to|beside|by)\b", text) and obj is not None:
         a = _approach_point(obj, start, 0.45)
         return plan([start, a], f"a person {gait_word} forward and stops", gait,
@@ -186,7 +201,8 @@ def plan_builtin(scene: SceneDescription) -> Plan:
 
     # -- locomotion relative to an object ------------------------------------------------------
     loco = re.search(r"\b(walk|walks|walking|run|runs|running|jog|jogs|go|goes|move|moves|head|heads|sprint|"
-                     r"circle|circles|circling|stay|stays|keep|keeps)\b", text)
+                     r"circle|circles|circling|stay|stays|keep|keeps|stroll|strolls|wander|wanders|stride|strides|"
+                     r"sneak|sneaks|tiptoe|tiptoes|creep|creeps|march|marches|limp|limps)\b", text)  # the last five: manners planning.audit names as not learnt
     if loco and obj is not None:
         back = bool(re.search(r"\b(backward|backwards)\b", text))  # facing against the path ("walk back to" is not)
         facing, way = ("backward", "backwards") if back else ("forward", "forward")

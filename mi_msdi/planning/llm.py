@@ -22,6 +22,7 @@ import urllib.parse
 from dataclasses import dataclass
 from importlib.resources import files
 
+from .audit import audit
 from .builtin import plan_builtin
 from .plan import PLAN_SCHEMA, Plan, PlanError, SceneDescription, extract_json, parse_plan
 from .refine import refine
@@ -216,27 +217,60 @@ class LLMPlanner:
                 messages = messages + [{"role": "assistant", "content": reply[:2000]},
                                        {"role": "user", "content": f"Your reply was invalid: {e}. Reply with one JSON "
                                                                    f"object that follows the schema, nothing else."}]
-        raise PlanError(f"LLM reply invalid after {self.cfg.retries + 1} attempts: {last}")
+        raise type(last)(f"LLM reply invalid after {self.cfg.retries + 1} attempts: {last}")  # PlanIncomplete stays one
 
 
-def make_plan(scene: SceneDescription, llm: LLMConfig | None = None, check=None) -> Plan:
+def make_plan(scene: SceneDescription, llm: LLMConfig | None = None, check=None, best_effort: bool = False) -> Plan:
     """Plan with the LLM when configured (falling back to the built-in planner on any LLM
     failure only if the configuration allows it), else with the built-in planner. ``check(plan)``
     validates a plan further (default: :func:`~mi_msdi.planning.refine.refine`, which refuses a
-    waypoint inside an object); LLM plans that fail it are retried, then fall back if allowed."""
-    if llm is None:
-        return plan_builtin(scene)
+    waypoint inside an object); LLM plans that fail it are retried, then fall back if allowed.
+
+    Every plan is read against its instruction (:func:`~mi_msdi.planning.audit.audit`): one that
+    leaves a part out (an action, a manner, a facing, a path shape, a turn) is refused with the
+    parts named (an LLM is asked again first), or, with ``best_effort``, kept with a note of them."""
     if check is None:
         def check(p):
             refine(p, scene)
+
+    def judge(p: Plan) -> Plan:
+        a = audit(scene.instruction, p)
+        p.understood, p.dropped = a.understood, a.dropped
+        if p.dropped and not best_effort:
+            raise PlanIncomplete(f"the plan leaves out {', '.join(p.dropped)}")
+        return p
+
+    def complete(p: Plan) -> Plan:
+        if judge(p).dropped:
+            p.notes.append(f"best effort: not carried out {', '.join(p.dropped)}")
+        return p
+
+    def refuse(e: PlanError, who: str, hint: str):
+        raise PlanIncomplete(f"{scene.instruction!r}: {who} planner cannot carry it out: {e}; {hint}, or add "
+                             f"--best-effort to carry out the rest") from None
+
+    if llm is None:
+        try:
+            return complete(plan_builtin(scene))
+        except PlanIncomplete as e:
+            refuse(e, "the built-in", "rephrase it or configure an LLM endpoint (MI_MSDI_LLM_BASE_URL)")
     try:
-        return LLMPlanner(llm).plan(scene, check)
+        return complete(LLMPlanner(llm).plan(scene, lambda p: (check(p), judge(p))))
     except PlanError as e:
         if not llm.allow_fallback:
+            if isinstance(e, PlanIncomplete):
+                refuse(e, "the LLM", "rephrase it")
             raise
         p = plan_builtin(scene)
         p.notes.append(f"LLM planner failed ({e}); fell back to the built-in planner as allowed")
-        return p
+        try:
+            return complete(p)
+        except PlanIncomplete as e2:
+            refuse(e2, "the built-in (fallback)", "rephrase it")
+
+
+class PlanIncomplete(PlanError):
+    """A plan that leaves part of its instruction out (refused unless a best effort is asked for)."""
 
 
 __all__ = ["LLMConfig", "LLMPlanner", "make_plan", "PLAN_SCHEMA"]

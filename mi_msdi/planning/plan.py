@@ -16,6 +16,7 @@ import numpy as np
 MAX_WAYPOINTS = 64
 MAX_FRAMES = 600  # 30 s at 20 fps
 WORLD_LIMIT = 50.0  # |x|, |z| in metres
+MIN_SPEED, MAX_SPEED = 0.2, 6.0  # m/s: the cruise speeds a plan may ask for
 CONTACT_KINDS = ("feet_on_floor", "feet_on_top", "pelvis_on_seat", "hands_on_top", "stand_next_to")
 
 
@@ -131,6 +132,10 @@ class Plan:
     notes: list[str] = field(default_factory=list)
     facing: str = "forward"  # forward: face along the path; backward: walk backwards (face against it)
     turn_deg: float = 0.0  # an explicit change of facing at the end (in place), + = to the left
+    speed: float | None = None  # m/s: the cruise speed a manner asks for ("slowly": 0.7); None: the gait's own
+    stand_up: bool = False  # a sit that stands up again after its seated hold (gait "sit" only)
+    understood: list[str] = field(default_factory=list)  # the instruction's parts the plan carries out (planning.audit)
+    dropped: list[str] = field(default_factory=list)  # ... and those it leaves out (only with a best effort)
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -149,6 +154,8 @@ PLAN_SCHEMA = {
         "gait": {"type": "string", "enum": ["walk", "run", "jump", "step", "sit", "stand", "turn", "other"]},
         "facing": {"type": "string", "enum": ["forward", "backward"]},
         "turn_deg": {"type": "number", "minimum": -720, "maximum": 720},
+        "speed": {"type": ["number", "null"], "minimum": MIN_SPEED, "maximum": MAX_SPEED},
+        "stand_up": {"type": "boolean"},
         "contacts": {"type": "array", "items": {"type": "object", "required": ["kind", "t"],
                                                "properties": {"kind": {"enum": list(CONTACT_KINDS)},
                                                               "t": {"type": "number"},
@@ -210,7 +217,12 @@ def parse_plan(data, scene: SceneDescription, planner: str = "llm") -> Plan:
     if facing not in ("forward", "backward"):
         raise PlanError(f"'facing' {facing!r} is not one of ['forward', 'backward']")
     turn = 0.0 if data.get("turn_deg") is None else _num(data.get("turn_deg"), "turn_deg", -720, 720)
-    return Plan(out, prompt.strip(), frames, contacts, gait, planner, facing=facing, turn_deg=turn)
+    speed = None if data.get("speed") is None else _num(data.get("speed"), "speed", MIN_SPEED, MAX_SPEED)
+    stand_up = data.get("stand_up", False)
+    if not isinstance(stand_up, bool) or (stand_up and gait != "sit"):
+        raise PlanError(f"'stand_up' must be true or false, and true only with gait 'sit' (got {stand_up!r}, gait {gait!r})")
+    return Plan(out, prompt.strip(), frames, contacts, gait, planner, facing=facing, turn_deg=turn, speed=speed,
+                stand_up=stand_up)
 
 
 def extract_json(text: str, limit: int = 65536):

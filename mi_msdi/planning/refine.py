@@ -25,6 +25,9 @@ SEAT_DEPTH = 0.3  # m: a sit ends with the pelvis at most this far behind the se
 REVERSAL_DEG = 120.0  # a path turning back by more than this at a waypoint stops and turns on the spot there
 SIT_TURN_FRAMES = 20  # the turn on the spot before sitting down
 SIT_FRAMES = 25  # the sit-down itself (the pelvis goes back and down onto the seat)
+SIT_HOLD_FRAMES = 30  # then seated, still, long enough to read as seated (1.5 s at 20 fps)
+STAND_UP_FRAMES = 30  # a stand-up after it: the pelvis forward over the feet and up to standing
+STAND_HOLD_FRAMES = 10  # ... and standing still at the end
 
 
 def _smoothstep(u):
@@ -319,6 +322,8 @@ def refine(plan: Plan, scene: SceneDescription, opts: RefineOptions | None = Non
     lengths = [float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) for p in paths]
     length = sum(lengths)
     vmax, amax = GAITS.get(plan.gait, GAITS["walk"])
+    if plan.speed is not None:  # a manner's pace ("slowly"), reached with the gait's acceleration bound
+        vmax = plan.speed
     turns = [_turn_frames(_direction(a, end=True), _direction(b), scene.fps) for a, b in zip(paths, paths[1:])]
     duration = None if plan.frames is None else (plan.frames - 1) / scene.fps
     t_min = sum(lg / vmax + vmax / amax for lg in lengths) + sum(turns) / scene.fps  # rest-to-rest trapezoids
@@ -390,7 +395,34 @@ def refine(plan: Plan, scene: SceneDescription, opts: RefineOptions | None = Non
                             f"{opts.max_frames} frames: ask for a shorter motion")
     y, known = vertical_profile(plan, scene, xz, s, length, target)
     pelvis = np.stack([xz[:, 0], y, xz[:, 1]], 1)
+    if sit:
+        stand_at = pelvis[max(0, len(pelvis) - SIT_FRAMES - SIT_TURN_FRAMES)]  # where the feet stand
+        pelvis, heading, known = seated_ending(pelvis, heading, known, stand_at, plan.stand_up)
+        if plan.stand_up:
+            notes.append(f"sits {SIT_HOLD_FRAMES / scene.fps:g} s, then stands up")
+        if len(pelvis) > opts.max_frames:
+            raise PlanError(f"the plan needs {len(pelvis)} frames with its sit; the limit is {opts.max_frames} "
+                            f"frames: ask for a shorter motion")
     return Trajectory(pelvis, heading, scene.fps, plan, known, notes)
+
+
+def seated_ending(pelvis: np.ndarray, heading: np.ndarray, known: np.ndarray, stand_at: np.ndarray,
+                  stand_up: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A sit's end: seated and still for :data:`SIT_HOLD_FRAMES`, then, with ``stand_up``, the
+    pelvis forward over the feet and up to ``stand_at`` (the standing pelvis where the sit-down
+    began) over :data:`STAND_UP_FRAMES` and still for :data:`STAND_HOLD_FRAMES`. Pelvis (N,3),
+    heading (N,), height known (N,) in; the longer ones out, every added frame's height known."""
+    seat = pelvis[-1]
+    parts = [pelvis, np.repeat(seat[None], SIT_HOLD_FRAMES, 0)]
+    if stand_up:
+        u = _smoothstep(np.linspace(0.0, 1.0, STAND_UP_FRAMES + 1)[1:])[:, None]
+        forward = _smoothstep(np.clip(np.linspace(0.0, 1.6, STAND_UP_FRAMES + 1)[1:], 0, 1))[:, None]  # forward first
+        rise = np.concatenate([seat[None, [0]] + forward * (stand_at[[0]] - seat[[0]]), seat[None, [1]] + u * (stand_at[[1]] - seat[[1]]),
+                               seat[None, [2]] + forward * (stand_at[[2]] - seat[[2]])], 1)
+        parts += [rise, np.repeat(stand_at[None], STAND_HOLD_FRAMES, 0)]
+    out = np.concatenate(parts)
+    added = len(out) - len(pelvis)
+    return out, np.concatenate([heading, np.full(added, heading[-1])]), np.concatenate([known, np.ones(added, bool)])
 
 
 def vertical_profile(plan: Plan, scene: SceneDescription, xz, s, length, target):
