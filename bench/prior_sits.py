@@ -1,7 +1,9 @@
 """Why the prior alone does not sit down: the pelvis height over a 120-frame "sits down" sample
-with classifier-free guidance and autoguidance on and off, and the seams of a long root-only walk
-(windows stitched by inpainting) with its gait (no footstep plan: how much the prior itself slides).
-Prints two tables; no timing.
+with classifier-free guidance and autoguidance on and off; the same with the root's first 10 frames
+given (standing still; seated for "stands up": whether the network goes on from a start state, as
+`train-prior --p-known-start` trains it to); and the seams of a long root-only walk (windows
+stitched by inpainting) with its gait (no footstep plan: how much the prior itself slides).
+Prints three tables; no timing.
 
     .venv/bin/python bench/prior_sits.py [--prior PATH] [--seeds 0 1]
 """
@@ -43,6 +45,16 @@ def main() -> None:
                 h = joint_positions(X, body)[:, 0, 1].numpy()
                 print(f"| {gw:g} | {cfg:g} | {seed} | " + " ".join(f"{v:.2f}" for v in h[::12]) + " |")
     prior.guide_weight = auto
+
+    print("\n| prompt | start given (first 10 frames) | seed | pelvis height every 12 frames (m) |\n|---|---|---|---|")
+    standing = float(body.rest_joints()[0, 1]) + body.floor_offset()
+    for prompt, start in (("a person sits down on a chair", standing), ("a person stands up from a chair", 0.45 + body.seat_offset())):
+        value, mask = torch.zeros(120, 4), torch.zeros(120, 4)
+        value[:, 3], mask[:10] = start, 1.0  # still, at that pelvis height
+        for seed in args.seeds:
+            X = prior.sample(prompt, frames=120, seed=seed, body=body, control=RootControl(value, mask))[0]
+            h = joint_positions(X, body)[:, 0, 1].numpy()
+            print(f"| {prompt} | {start:.2f} m | {seed} | " + " ".join(f"{v:.2f}" for v in h[::12]) + " |")
 
     print("\n| seed | lowest root height (m) | largest joint step in a frame (m), at frame | planted | OmniControl skating |"
           "\n|---|---|---|---|---|")

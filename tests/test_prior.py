@@ -640,3 +640,29 @@ def test_a_windows_kept_prefix_is_inpainted_with_its_own_values_under_a_soft_mas
     target = prior.normalise(kv)
     assert torch.allclose(ip.value[:, :30, 4:], target[:, :30, 4:], atol=1e-5)  # every non-root channel, soft frames too
     assert torch.allclose(ip.mask[:, 20:30, 4:], km[:, 20:30, 4:])
+
+
+def test_a_start_state_is_given_to_the_network_in_training(tiny_prior, monkeypatch):
+    """TrainConfig.p_known_start: some samples get their whole root known over their first frames
+    (for a network that is to go on from a start state)."""
+    import mi_msdi.prior.prior as pp
+
+    prior, _, corpus, enc = tiny_prior
+    seen = []
+    real = pp.impose_known
+    monkeypatch.setattr(pp, "impose_known", lambda x, v, k: (seen.append(k.clone()), real(x, v, k))[1])
+    cfg = MDMConfig(nfeats=FDIM, latent_dim=32, ff_size=64, num_layers=1, num_heads=2, text_dim=8)
+    quiet = lambda *a: None  # noqa: E731
+    train_prior(corpus, os.path.join(os.path.dirname(corpus), "start.pt"), cfg,
+                TrainConfig(steps=6, batch=8, min_len=8, p_known=0.5, p_known_height=0.0, p_known_start=1.0,
+                            start_frames=3), text_encoder=enc, progress=False, log=quiet)
+    assert seen
+    for k in seen:  # every sample: all four root channels over its first 1..3 frames, then the velocities or nothing
+        prefix = (k == 1).all(-1).float().argmin(-1)  # the first frame not wholly known
+        assert ((prefix >= 1) & (prefix <= 3)).all()
+        velocities = (k[:, :, :3] == 1).all(-1).all(-1)
+        assert (k[~velocities][:, 3:] == 0).all() and (k[velocities][:, 3:, 3] == 0).all()
+    with pytest.raises(PriorError, match="start_frames"):
+        TrainConfig(start_frames=0)
+    with pytest.raises(PriorError, match="p_known_start"):
+        TrainConfig(p_known_start=1.5)

@@ -70,6 +70,8 @@ class TrainConfig:
     prediction: Literal["x0", "skip"] = "x0"  # network output: "x0" (MDM) or "skip" (x̂0 = √ᾱ x_t + √(1-ᾱ) F), see denoiser.py
     p_known: float = 0.5  # share of samples whose root velocities are given clean (0: no root conditioning)
     p_known_height: float = 0.5  # of the samples given their root velocities, the share that also get the root height
+    p_known_start: float = 0.0  # share of samples whose whole root is also given over their first 1..start_frames frames: the state a motion starts from (standing, seated, a window's seam), for a network that is to continue from it (0: off; 1,600 CPU fine-tuning steps at 0.25 did not teach it, bench/RESULTS.md)
+    start_frames: int = 20  # the longest such known start
     guide_at: float = 0.5  # the EMA at this fraction of the run is kept as autoguidance's weaker network (0: none)
     guide_weight: float = 2.0  # autoguidance weight stored with the checkpoint (1: off)
     loss_gamma: float = 5.0  # x̂0-MSE weight min(SNR_t + 1, γ): 1 = MDM (uniform in t), inf = v-loss (EDM), 5 ~ Min-SNR-5
@@ -78,8 +80,9 @@ class TrainConfig:
     minutes: float = 55.0  # time budget: at the end of the warm-up the run measures its pace and cuts ``steps`` to what fits (0: none)
 
     def __post_init__(self):
-        positive = ("steps", "batch", "min_len", "short_len", "log_every", "lr", "grad_clip", "activity_floor")
-        share = ("short_share", "p_known", "p_known_height", "ema")
+        positive = ("steps", "batch", "min_len", "short_len", "log_every", "lr", "grad_clip", "activity_floor",
+                    "start_frames")
+        share = ("short_share", "p_known", "p_known_height", "p_known_start", "ema")
         bad = ([f"{k} = {getattr(self, k)}: expected > 0" for k in positive if not getattr(self, k) > 0] +
                [f"{k} = {getattr(self, k)}: expected a share in [0, 1]" for k in share if not 0 <= getattr(self, k) <= 1] +
                [f"{k} = {getattr(self, k)}: expected >= 0" for k in ("warmup", "weight_decay", "balance", "balance_activity",
@@ -727,6 +730,11 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
             vel = (torch.rand(cfg.batch, generator=gen) < cfg.p_known).float()
             height = vel * (torch.rand(cfg.batch, generator=gen) < cfg.p_known_height).float()
             known = torch.stack([vel, vel, vel, height], 1)[:, None, :].expand(-1, L, -1)
+            if cfg.p_known_start > 0:  # the first frames' root given: where the motion starts from
+                first = (torch.rand(cfg.batch, generator=gen) < cfg.p_known_start).float()
+                span = torch.randint(1, cfg.start_frames + 1, (cfg.batch,), generator=gen)
+                prefix = first[:, None] * (torch.arange(L)[None] < span[:, None]).float()
+                known = torch.maximum(known, prefix[..., None])
             x_t = impose_known(x_t, x0[..., hml.ROOT], known)
         # the unfused attention: its backward is faster on CPU than the fused kernel's at <= 100 frames
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16), sdpa_kernel(SDPBackend.MATH):
