@@ -382,7 +382,7 @@ def test_the_seated_body_is_measured_on_its_own_surface(mannequin):
 
     chair = procedural_object("chair", count=100)
     seat, offset = chair.support_height(), mannequin.seat_offset()
-    traj = SimpleNamespace(plan=SimpleNamespace(contacts=[Contact("pelvis_on_seat", 1.0, "chair")]))
+    traj = SimpleNamespace(plan=SimpleNamespace(contacts=[Contact("pelvis_on_seat", 1.0, "chair")], stand_up=False))
     lo, hi = chair.aabb
     pose = np.zeros((1, 63))
     pose[0, [0, 3]] = -math.pi / 2  # hips flexed
@@ -400,6 +400,11 @@ def test_the_seated_body_is_measured_on_its_own_surface(mannequin):
     assert 0.0 < lift < 0.06  # the buttocks' skin above the thighs'
     assert got[0.06]["pelvis_surface_above_seat"] == pytest.approx(lift + 0.06, abs=1e-3)
     assert not contact_targets(X, mannequin, SimpleNamespace(plan=SimpleNamespace(contacts=[])), [chair])
+    up = X.repeat(3, 1)  # seated, then a stand-up's last two frames 0.4 m higher: read at the seated one
+    up[1:, 1] += 0.4
+    rising = SimpleNamespace(plan=SimpleNamespace(contacts=traj.plan.contacts, stand_up=True),
+                             pelvis=np.array([[0, 0.6, 0], [0, 0.9, 0], [0, 1.0, 0]]))
+    assert contact_targets(up, mannequin, rising, [chair])["seat_gap"] == pytest.approx(-0.05, abs=1e-3)
 
 
 def test_a_free_foot_whose_toes_point_into_the_floor_is_levelled_where_allowed(mannequin):

@@ -245,6 +245,20 @@ def test_a_sit_bends_the_legs_and_stands_the_folded_torso_up(mannequin):
         assert abs(float(J[-1, a, 1]) - float(lift[a])) < 0.01  # sole on the floor
     first = int(np.argmax(traj.height_known))
     torch.testing.assert_close(Y[:first], X[:first], atol=1e-5, rtol=0)
+    # "... sit down, then stand up": the same body, folded as well, ends upright with straight legs
+    scene.instruction = "sit on the chair, then stand up"
+    traj = refine(make_plan(scene), scene)
+    n = traj.frames
+    pose = np.zeros((n, 63))
+    pose[:, [6, 15, 24]] = math.radians(30)
+    root = np.stack([np.zeros(n), traj.heading, np.zeros(n)], 1)
+    X = X_from_axis_angle(traj.pelvis - mannequin.rest_joints()[0].numpy(), root, pose).float()
+    J = joint_positions(seat_legs(X, mannequin, traj), mannequin)
+    low = int(np.argmin(traj.pelvis[:, 1]))
+    assert float(J[low, 4, 1] - J[low, 1, 1]) > -0.08  # seated on the way: thighs level
+    head = J[-1, 15] - J[-1, 0]
+    assert float(head[1]) > 0.5 and float(head[[0, 2]].norm()) < 0.1  # stood up upright
+    assert float((J[-1, 7] - J[-1, 1]).norm()) > 0.95 * float((J0[0, 7] - J0[0, 1]).norm())  # the legs straight again
 
 
 def test_a_body_that_steps_up_stooped_stands_up_on_the_top(mannequin):

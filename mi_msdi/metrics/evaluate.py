@@ -171,7 +171,7 @@ def body_penetration(X: torch.Tensor, body, objects, points: int | None = None, 
 
 @torch.no_grad()
 def contact_targets(X: torch.Tensor, body, traj, objects) -> dict[str, float]:
-    """How well the end pose meets the plan's contact on an object: for feet on top, the height of
+    """How well the end pose (a sit that stands up: its last seated pose) meets the plan's contact on an object: for feet on top, the height of
     the lowest sole vertex above the support surface (m; the target is 0) and whether the feet are
     over the footprint; for sitting, ``pelvis_above_seat`` (the pelvis *joint* above the seat
     surface), ``seat_gap`` (the same less the body's seated pelvis offset,
@@ -190,10 +190,13 @@ def contact_targets(X: torch.Tensor, body, traj, objects) -> dict[str, float]:
     if obj is None:
         return {}
     support = obj.support_height()
-    end = body(*body_inputs(X[-1:])).vertices[0].numpy()
+    k = len(X) - 1  # the end pose; for a sit that stands up again, its last seated frame
+    if c.kind == "pelvis_on_seat" and traj.plan.stand_up:
+        k = int(len(traj.pelvis) - 1 - np.argmin(traj.pelvis[::-1, 1]))
+    end = body(*body_inputs(X[k:k + 1])).vertices[0].numpy()
     lo, hi = obj.aabb
     if c.kind == "pelvis_on_seat":
-        above = float(X[-1, 1] + body.rest_joints()[0, 1] - support)
+        above = float(X[k, 1] + body.rest_joints()[0, 1] - support)
         parts = body.skin_parts()
         on = np.all((end[:, [0, 2]] >= lo[[0, 2]]) & (end[:, [0, 2]] <= hi[[0, 2]]), axis=1)
         pelvis, seated = on & (parts == 0), on & (parts <= 2)  # joints 0-2: pelvis, left and right thigh

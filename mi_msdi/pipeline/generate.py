@@ -231,9 +231,12 @@ def seat_legs(X: torch.Tensor, body: BodyModel, traj: Trajectory) -> torch.Tenso
         return X
     w = torch.as_tensor(np.clip((y[0] - y) / drop, 0.0, 1.0) * traj.height_known, dtype=X.dtype)
     up = (2 * w).clamp_max(1.0)  # upright by halfway down (the sample folded over to its knees there)
-    k = w > 0  # only there: a straight leg's IK at weight 0 would still turn its knee about the leg
+    risen = torch.as_tensor((np.arange(len(y)) > int(np.argmin(y))) & traj.height_known)  # a stand-up and after it
+    up = torch.where(risen, 1.0, up)  # ... ends upright (the prior's stand-up ended stooped 29 degrees forward)
+    k, k_up = w > 0, (w > 0) | risen  # legs only where seated: a straight leg's IK at weight 0 still turns its knee
     Y = X.clone()
-    Y[k] = seated_legs(upright_torso(X[k], up[k]), body, w[k], torch.as_tensor(traj.heading, dtype=X.dtype)[k])
+    Y[k_up] = upright_torso(X[k_up], up[k_up])
+    Y[k] = seated_legs(Y[k], body, w[k], torch.as_tensor(traj.heading, dtype=X.dtype)[k])
     return Y
 
 
