@@ -644,11 +644,10 @@ def test_plan_command_retries_a_waypoint_inside_the_object_then_falls_back(tmp_p
 
 @pytest.mark.parametrize("instruction,kind,part", [  # the instructions the planner reduced silently
     ("walk to the chair, sit down, then do a backflip", "chair", "'backflip' (action"),
-    ("walk in a zig-zag toward the box", "box", "'zig-zag' (path"),
     ("walk to the box and jump over it", "box", "'jump over' (action"),
-    ("walk backwards toward the chair and sit down", "chair", "'backwards' (facing"),
-    ("step onto the platform and turn around", "platform", "'turn' (turn"),
-    ("turn left by 45 degrees", "table", "'45 degrees' (turn"),
+    ("walk sideways toward the chair and sit down", "chair", "'sideways' (facing"),
+    ("jump onto the box and turn by 200 degrees", "box", "'200 degrees' (turn"),
+    ("walk between the chair and the table", "table", "'between' (path"),
     ("sneak to the table", "table", "'sneak' (manner"),
 ])
 def test_an_instruction_the_planner_cannot_carry_out_whole_is_refused_naming_the_part(instruction, kind, part):
@@ -733,3 +732,49 @@ def test_sit_down_then_stand_up_holds_the_seat_then_rises_where_the_sit_began():
     assert np.ptp(traj.heading[n - SIT_HOLD_FRAMES:]) < 1e-12  # facing away from the seat throughout
     with pytest.raises(PlanError, match="stand_up"):
         parse_plan(dict(json.loads(VALID), stand_up=True), scene)  # a walk cannot stand up
+
+
+def test_turns_by_an_angle_after_a_step_and_zig_zags_are_planned_and_checked():
+    from mi_msdi.metrics.motion import plan_figures
+    from mi_msdi.planning.audit import side_changes
+
+    for text, want in (("turn left by 45 degrees", 45.0), ("turn 30 degrees to the right", -30.0),
+                       ("turn around", 180.0), ("turn right", -90.0)):
+        p = make_plan(scene_with(text))
+        assert p.gait == "turn" and p.turn_deg == want and not p.dropped
+    scene = scene_with("step onto the platform and turn around", "platform", pos=(0.5, 3.0))
+    p = make_plan(scene)
+    assert p.gait == "step" and p.turn_deg == 180.0 and "turns around" in p.motion_prompt
+    traj = refine(p, scene)
+    assert traj.heading[-1] - traj.heading[-40] == pytest.approx(math.pi, abs=1e-6)  # turns on the top
+    assert traj.pelvis[-1, 1] == pytest.approx(traj.pelvis[-40, 1])
+    scene = scene_with("walk in a zig-zag toward the box", "box", pos=(0.0, 4.0))
+    zig, straight = make_plan(scene), make_plan(scene_with("walk toward the box", "box", pos=(0.0, 4.0)))
+    assert side_changes(zig) >= 2 and side_changes(straight) == 0 and zig.understood == ["'zig-zag' (path)"]
+    traj = refine(zig, scene)
+    assert not _inside_any(traj, scene)
+    f = plan_figures(np.repeat(traj.pelvis[:, None], 22, 1), traj.pelvis, traj.heading, traj.fps)
+    assert f["side_changes_planned"] >= 2 and np.abs(traj.pelvis[:, 0]).max() > 0.25  # swings 0.3 m after smoothing
+    assert traj.pelvis[-1] == pytest.approx(refine(straight, scene).pelvis[-1], abs=1e-6)  # and ends where the walk does
+
+
+def test_backing_up_to_a_seat_sits_without_turning_around():
+    from mi_msdi.planning.refine import SIT_FRAMES, SIT_HOLD_FRAMES, SIT_TURN_FRAMES
+
+    def sit(text):
+        scene = scene_with(text, "chair", pos=(0.5, 3.0))
+        p = make_plan(scene)
+        return p, refine(p, scene)
+
+    pb, back = sit("walk backwards toward the chair and sit down")
+    pf, fwd = sit("walk toward the chair and sit down")
+    assert pb.facing == "backward" and "backwards" in pb.motion_prompt and not pb.dropped
+    wrap = lambda a: math.remainder(a, 2 * math.pi)  # noqa: E731
+    assert wrap(back.heading[-1] - fwd.heading[-1]) == pytest.approx(0.0, abs=1e-6)  # both end with the back to the seat
+    np.testing.assert_allclose(back.pelvis, fwd.pelvis)  # along the same path
+    k = back.frames - SIT_HOLD_FRAMES - SIT_FRAMES - SIT_TURN_FRAMES
+    assert np.ptp(back.heading[k - 1:]) < 1e-9  # no turn: it faced away from the seat while backing up
+    assert abs(wrap(fwd.heading[k + SIT_TURN_FRAMES] - fwd.heading[k - 1])) == pytest.approx(math.pi, abs=1e-6)
+    step = back.pelvis[k - 1, [0, 2]] - back.pelvis[k - 6, [0, 2]]
+    facing = np.array([math.sin(back.heading[k - 1]), math.cos(back.heading[k - 1])])
+    assert float(step @ facing) < 0  # moving against its facing: backwards

@@ -169,7 +169,8 @@ def plan_figures(J, pelvis, heading, fps: float = 20.0, moving: float = 0.3) -> 
     """Whether what the plan asked for happened, planned against done (issue #38's per-stage
     checks), from joints J (N,22,3) and the plan's pelvis (N,3) and heading (N,) radians:
     cruise speed (90th percentile of the pelvis' floor speed, planned and walked, m/s), the share
-    of moving frames whose body faces against its velocity (backwards: planned and done), the net
+    of moving frames whose body faces against its velocity (backwards: planned and done), how often
+    the pelvis crosses from one side of the start-to-end line to the other (a zig-zag), the net
     turn from the first to the last frame (degrees, + = left; planned and done), the pelvis drop
     from its start height and how long it stays within 3 cm of its lowest (a sit, held: seconds),
     how far it ends above that lowest (a stand-up) and the highest the lower foot gets above the
@@ -191,10 +192,18 @@ def plan_figures(J, pelvis, heading, fps: float = 20.0, moving: float = 0.3) -> 
     vp, vj = speed(pelvis[:, [0, 2]]), speed(J[:, 0, [0, 2]])
     turn = lambda th: float(np.degrees(np.unwrap(th)[-5:].mean() - np.unwrap(th)[:5].mean()))  # noqa: E731
     lower = np.minimum(J[:, [7, 10], 1].min(1), J[:, [8, 11], 1].min(1))
+
+    def crossings(xz):  # from one side of the start-end line to the other, more than 15 cm out each time
+        d = xz[-1] - xz[0]
+        off = (d[0] * (xz[:, 1] - xz[0, 1]) - d[1] * (xz[:, 0] - xz[0, 0])) / max(float(np.linalg.norm(d)), 1e-9)
+        sides = np.sign(off[np.abs(off) > 0.15])
+        return int((sides[1:] != sides[:-1]).sum())
+
     return {"cruise_speed_planned": float(np.percentile(vp, 90)), "cruise_speed_done": float(np.percentile(vj, 90)),
             "backward_share_planned": backward(vp, pelvis[:, [0, 2]], heading),
             "backward_share_done": backward(vj, J[:, 0, [0, 2]], theta),
             "turn_planned_deg": turn(heading), "turn_done_deg": turn(theta),
+            "side_changes_planned": crossings(pelvis[:, [0, 2]]), "side_changes_done": crossings(J[:, 0, [0, 2]]),
             "pelvis_drop": float(J[:5, 0, 1].mean() - J[:, 0, 1].min()),
             "pelvis_low_s": float((J[:, 0, 1] < J[:, 0, 1].min() + 0.03).sum() / fps),
             "pelvis_rise_end": float(J[-5:, 0, 1].mean() - J[:, 0, 1].min()),

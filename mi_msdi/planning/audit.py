@@ -37,6 +37,17 @@ def _said(*words: str) -> Callable[[Plan], bool]:
     return lambda p: bool(pat.search(p.motion_prompt.lower()))
 
 
+def side_changes(p: Plan) -> int:
+    """How often the plan's waypoints cross from one side of the line from its first to its last
+    waypoint to the other (a zig-zag: at least 2)."""
+    pts = [(w.x, w.z) for w in p.waypoints]
+    if len(pts) < 3:
+        return 0
+    (x0, z0), (x1, z1) = pts[0], pts[-1]
+    sides = [s for s in ((x1 - x0) * (z - z0) - (z1 - z0) * (x - x0) for x, z in pts[1:-1]) if abs(s) > 1e-6]
+    return sum((a > 0) != (b > 0) for a, b in zip(sides, sides[1:]))
+
+
 def _turn_by(m: re.Match, p: Plan) -> bool:
     want = float(m.group(1))
     return abs(abs(p.turn_deg) - want) <= 5.0
@@ -102,7 +113,7 @@ ASPECTS: tuple[Aspect, ...] = (
     Aspect("facing", r"\b(sideways|side-?steps?|side-?stepping|facing)\b",
            lambda p: False, "the plan faces along its path"),
     # path shapes
-    Aspect("path", r"\bzig-?zag(s|ging)?\b", lambda p: False, "the plan has no zig-zag"),
+    Aspect("path", r"\bzig-?zag(s|ging)?\b", lambda p: side_changes(p) >= 2, "the plan has no zig-zag"),
     Aspect("path", r"\b(curve|curves|curving|arc|arcs|winding|weave|weaves|weaving|meander|meanders|s-shaped)\b",
            lambda p: False, "the plan has no curve of its own"),
     Aspect("path", r"\bbetween\b", lambda p: False, "the plan does not pass between objects"),

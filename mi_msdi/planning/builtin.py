@@ -6,6 +6,7 @@ as the LLM planner:
 - walk / run / jog / go + to / toward(s) / up to / around / past / away from an object, with an
   optional distance in words or digits ("walk four meters toward the table");
 - jump onto, step (up) onto, climb onto, sit (down) on (and stand up again), stand next to / beside an object;
+- a zig-zag toward an object or along a straight walk;
 - manners and paces the prior learnt ("slowly", "quickly", "happily", "like an old person": planning.audit);
 - turn left / right / around, in place or at the end of a walk ("walk to the table and turn around");
 - circle an object, go around it (to the far side with "behind"), stay to its left / right;
@@ -130,6 +131,24 @@ def _clear_endpoint(start: np.ndarray, end: np.ndarray, scene: SceneDescription,
     return start
 
 
+ZIGZAG_SIDE, ZIGZAG_LEG = 0.5, 1.2  # m: a zig-zag swings this far to either side of the line, a turn every this far
+
+
+def _zigzag(a: np.ndarray, b: np.ndarray, scene: SceneDescription, radius: float = 0.3) -> list[np.ndarray]:
+    """Waypoints from ``a`` (left out) to ``b`` swinging ZIGZAG_SIDE to alternate sides of the line
+    every ZIGZAG_LEG metres (a swing that would stand in an object left out), ending on ``b``."""
+    from .refine import inflated_rects, point_in_rect
+
+    d = b - a
+    length = float(np.linalg.norm(d))
+    n = max(4, int(round(length / ZIGZAG_LEG)))  # three swings at least
+    u = d / max(length, 1e-9)
+    left = np.array([u[1], -u[0]])
+    rects = inflated_rects(scene, radius)
+    swings = [a + d * (k / n) + left * ZIGZAG_SIDE * (1 if k % 2 else -1) for k in range(1, n)]
+    return [p for p in swings if not any(point_in_rect(p, r) for r in rects)] + [b]
+
+
 def plan_builtin(scene: SceneDescription) -> Plan:
     text = " ".join(scene.instruction.lower().replace(",", " ").split())
     start = np.array(scene.start, float)
@@ -139,17 +158,21 @@ def plan_builtin(scene: SceneDescription) -> Plan:
     gait = "run" if run else "walk"
     obj = find_object(text, scene)
     dist = parse_distance(text)
+    zig = bool(re.search(r"\bzig-?zag", text))  # a path shape: swings from side to side of the line (_zigzag)
     notes = ["planned by the built-in geometric planner (no LLM endpoint configured)"]
 
-    turn_m = re.search(r"\bturn(s|ing)?\s+(around|left|right)\b", text)
+    turn_m = re.search(r"\bturn(s|ing)?\b[^,.]*?\b(around|left|right)\b", text)  # "turn 45 degrees to the left" too
     end_turn = {"around": 180.0, "left": 90.0, "right": -90.0}[turn_m.group(2)] if turn_m else 0.0
+    deg_m = re.search(r"(\d+(?:\.\d+)?)\s*(?:degrees?|deg|°)", text)
+    if turn_m and deg_m and turn_m.group(2) != "around":
+        end_turn = math.copysign(float(deg_m.group(1)), end_turn)
 
     pace, manners = manner_of(text)
 
     def plan(points, prompt, g=gait, contacts=(), frames=None, facing="forward", turn=0.0, stand_up=False):
         wps = [Waypoint(float(i), float(p[0]), float(p[1])) for i, p in enumerate(points)]
         if turn and "turn" not in prompt:
-            prompt += {180.0: " and turns around", 90.0: " and turns left", -90.0: " and turns right"}[turn]
+            prompt += " and turns around" if abs(turn) >= 150 else " and turns left" if turn > 0 else " and turns right"
         speed = None
         moves = re.search(r"\b(walks|runs)\b( forward| backwards)?", prompt)
         if moves and (pace or manners):  # "a person walks slowly forward happily": the prior learnt both
@@ -172,12 +195,12 @@ def plan_builtin(scene: SceneDescription) -> Plan:
         o = need_obj("jump onto")
         a = _approach_point(o, start, 0.9)
         return plan([start, a, _landing_point(o, start)], "a person jumps forward", "jump",
-                     [Contact("feet_on_top", 3.0, o.name)])
+                     [Contact("feet_on_top", 3.0, o.name)], turn=end_turn)
     if re.search(r"\b(step(s|ping)?\s+(up\s+)?(onto|on to|on top of|on)|climb(s|ing)?\s+(up\s+)?(onto|on to|on top of|on))\b", text):
         o = need_obj("step onto")
         a = _approach_point(o, start, 0.6)
         return plan([start, a, np.array(o.center_xz)], "a person walks forward and steps up", "step",
-                     [Contact("feet_on_top", 3.0, o.name)])
+                     [Contact("feet_on_top", 3.0, o.name)], turn=end_turn)
     if re.search(r"\bsit(s|ting)?\s+(down\s+)?(on|onto|in)\b|\bsit(s|ting)?\s+down\b|\btakes?\s+a\s+seat\b", text):
         o = need_obj("sit on")
         c = np.array(o.center_xz)  # in from the side the seat opens to, so the back ends at the backrest
@@ -185,8 +208,10 @@ def plan_builtin(scene: SceneDescription) -> Plan:
         way = [_approach_point(o, side, 0.5)] if o.front is None else \
             [_approach_point(o, side, 1.0), _approach_point(o, side, 0.45)]  # a straight last approach
         up = bool(re.search(r"\b(stand|stands|standing|get|gets|getting)\s+(back\s+)?up\b|\brises?\b", text))
-        return plan([start, *way, c], "a person walks forward, turns around, sits down" + (" and stands up again" if up else ""),
-                    "sit", [Contact("pelvis_on_seat", 3.0, o.name)], stand_up=up)
+        back = bool(re.search(r"\bbackwards?\b", text))  # backs up to the seat: no turn before sitting
+        how = "a person walks backwards, sits down" if back else "a person walks forward, turns around, sits down"
+        return plan([start, *way, c], how + (" and stands up again" if up else ""), "sit",
+                    [Contact("pelvis_on_seat", 3.0, o.name)], facing="backward" if back else "forward", stand_up=up)
     if re.search(r"\b(stand|stands|go|goes|walk|walks|run|runs)\b.*\b(next to|beside|by)\b", text) and obj is not None:
         a = _approach_point(obj, start, 0.45)
         return plan([start, a], f"a person {gait_word} forward and stops", gait,
@@ -202,7 +227,7 @@ def plan_builtin(scene: SceneDescription) -> Plan:
     # -- locomotion relative to an object ------------------------------------------------------
     loco = re.search(r"\b(walk|walks|walking|run|runs|running|jog|jogs|go|goes|move|moves|head|heads|sprint|"
                      r"circle|circles|circling|stay|stays|keep|keeps|stroll|strolls|wander|wanders|stride|strides|"
-                     r"sneak|sneaks|tiptoe|tiptoes|creep|creeps|march|marches|limp|limps)\b", text)  # the last five: manners planning.audit names as not learnt
+                     r"sneak|sneaks|tiptoe|tiptoes|creep|creeps|march|marches|limp|limps|zig-?zags?)\b", text)  # the last five: manners planning.audit names as not learnt
     if loco and obj is not None:
         back = bool(re.search(r"\b(backward|backwards)\b", text))  # facing against the path ("walk back to" is not)
         facing, way = ("backward", "backwards") if back else ("forward", "forward")
@@ -256,7 +281,9 @@ def plan_builtin(scene: SceneDescription) -> Plan:
                 points, prompt, turn = and_back([start, _clear_endpoint(start, start + u * dist, scene, notes)],
                                                 f"a person {gait_word} {way}")
                 return plan(points, prompt, gait, facing=facing, turn=turn)
-            points, prompt, turn = and_back([start, _approach_point(obj, start, 0.45)], f"a person {gait_word} {way}")
+            end = _approach_point(obj, start, 0.45)
+            path = [start, *_zigzag(start, end, scene)] if zig else [start, end]
+            points, prompt, turn = and_back(path, f"a person {gait_word} {way}")
             return plan(points, prompt if ret else prompt + " and stops", gait, facing=facing, turn=turn)
 
     # -- plain motions ---------------------------------------------------------------------------
@@ -270,7 +297,8 @@ def plan_builtin(scene: SceneDescription) -> Plan:
         if re.search(r"\bright\b", text) and not back:
             way = -left
         prompt = f"a person {gait_word} {'backwards' if back else 'forward'}"
-        return plan([start, _clear_endpoint(start, start + way * d, scene, notes)], prompt, gait,
+        end = _clear_endpoint(start, start + way * d, scene, notes)
+        return plan([start, *_zigzag(start, end, scene)] if zig else [start, end], prompt, gait,
                     facing="backward" if back else "forward", turn=end_turn)
     for verb, prompt in PLAIN.items():
         if re.search(rf"\b{verb}(s|es|ing)?\b", text):

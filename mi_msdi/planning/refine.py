@@ -386,10 +386,11 @@ def refine(plan: Plan, scene: SceneDescription, opts: RefineOptions | None = Non
             raise PlanError(f"the plan needs {len(heading)} frames with its final turn; the limit is "
                             f"{opts.max_frames} frames: ask for a shorter motion")
     if sit:  # turn around in place, then keep the back to the seat while going down onto it
-        k0 = len(heading) - SIT_FRAMES - SIT_TURN_FRAMES
-        heading[k0:] = heading[k0 - 1] if k0 > 0 else heading[0]
-        heading[k0:k0 + SIT_TURN_FRAMES] += np.pi * _smoothstep(np.linspace(0.0, 1.0, SIT_TURN_FRAMES))
-        heading[k0 + SIT_TURN_FRAMES:] += np.pi
+        k0 = len(heading) - SIT_FRAMES - SIT_TURN_FRAMES  # (backing up to the seat already shows it the back:
+        heading[k0:] = heading[k0 - 1] if k0 > 0 else heading[0]  # a still pause instead of the turn)
+        about = 0.0 if plan.facing == "backward" else np.pi
+        heading[k0:k0 + SIT_TURN_FRAMES] += about * _smoothstep(np.linspace(0.0, 1.0, SIT_TURN_FRAMES))
+        heading[k0 + SIT_TURN_FRAMES:] += about
         if len(heading) > opts.max_frames:
             raise PlanError(f"the plan needs {len(heading)} frames with its turn and sit-down; the limit is "
                             f"{opts.max_frames} frames: ask for a shorter motion")
