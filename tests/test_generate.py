@@ -261,6 +261,34 @@ def test_a_sit_bends_the_legs_and_stands_the_folded_torso_up(mannequin):
     assert float((J[-1, 7] - J[-1, 1]).norm()) > 0.95 * float((J0[0, 7] - J0[0, 1]).norm())  # the legs straight again
 
 
+def test_a_straight_legged_jump_over_a_box_tucks_its_feet_above_the_top(mannequin):
+    """"jump over the box" with a body gliding along the plan in its rest pose (legs straight, as
+    the prior's jumps fly): over the box's footprint the soles are lifted above its top by bending
+    the legs; before the run-up and after the landing nothing changes."""
+    from mi_msdi.body.motion import X_from_axis_angle, joint_positions
+    from mi_msdi.pipeline.generate import clear_over, scene_objects
+    from mi_msdi.planning.llm import make_plan
+    from mi_msdi.planning.plan import ObjectInfo, SceneDescription
+    from mi_msdi.planning.refine import refine
+
+    objects = scene_objects(GenerateOptions("jump over the box", object="box"))
+    scene = SceneDescription.of_body("jump over the box", [ObjectInfo.from_object(o) for o in objects], mannequin)
+    traj = refine(make_plan(scene), scene)
+    n = traj.frames
+    root = np.stack([np.zeros(n), traj.heading, np.zeros(n)], 1)
+    X = X_from_axis_angle(traj.pelvis - mannequin.rest_joints()[0].numpy(), root, np.zeros((n, 63))).float()
+    Y = clear_over(X, mannequin, traj, objects)
+    lo, hi = objects[0].aabb
+    over = np.all((traj.pelvis[:, [0, 2]] >= lo[[0, 2]]) & (traj.pelvis[:, [0, 2]] <= hi[[0, 2]]), axis=1)
+    J0, J = joint_positions(X, mannequin), joint_positions(Y, mannequin)
+    assert over.any() and float(J0[over][:, [7, 8], 1].min()) < hi[1] - 0.2  # straight legs: through the box
+    assert float(J[over][:, [7, 8, 10, 11], 1].min()) > hi[1]  # tucked: ankles and toes above its top
+    far = ~np.convolve(over, np.ones(21), mode="same").astype(bool)  # half a second away from it
+    torch.testing.assert_close(Y[far], X[far], atol=1e-5, rtol=0)
+    onto = SceneDescription.of_body("jump onto the box", scene.objects, mannequin)
+    assert clear_over(X, mannequin, refine(make_plan(onto), onto), objects) is X  # only for a jump over
+
+
 def test_a_body_that_steps_up_stooped_stands_up_on_the_top(mannequin):
     """"step onto the box" with a body gliding along the plan bent forward 60 degrees at the spine
     (as the prior's step-ups end): from half a second after it reaches the top's height it stands

@@ -6,6 +6,7 @@ from http.server import BaseHTTPRequestHandler, HTTPServer
 
 import numpy as np
 import pytest
+import torch
 
 from mi_msdi.assets.objects import procedural_object
 from mi_msdi.planning.builtin import parse_distance, plan_builtin
@@ -644,7 +645,7 @@ def test_plan_command_retries_a_waypoint_inside_the_object_then_falls_back(tmp_p
 
 @pytest.mark.parametrize("instruction,kind,part", [  # the instructions the planner reduced silently
     ("walk to the chair, sit down, then do a backflip", "chair", "'backflip' (action"),
-    ("walk to the box and jump over it", "box", "'jump over' (action"),
+    ("walk to the sofa and lie down on it", "sofa", "'lie' (action"),
     ("walk sideways toward the chair and sit down", "chair", "'sideways' (facing"),
     ("jump onto the box and turn by 200 degrees", "box", "'200 degrees' (turn"),
     ("walk between the chair and the table", "table", "'between' (path"),
@@ -778,3 +779,24 @@ def test_backing_up_to_a_seat_sits_without_turning_around():
     step = back.pelvis[k - 1, [0, 2]] - back.pelvis[k - 6, [0, 2]]
     facing = np.array([math.sin(back.heading[k - 1]), math.cos(back.heading[k - 1])])
     assert float(step @ facing) < 0  # moving against its facing: backwards
+
+
+def test_a_jump_over_a_box_clears_it_and_lands_on_the_floor_beyond():
+    from mi_msdi.optimise.msdi import support_heights
+
+    scene = scene_with("walk to the box and jump over it", "box", pos=(0.0, 3.0))
+    p = make_plan(scene)
+    assert p.gait == "jump" and [c.kind for c in p.contacts] == ["jump_over"] and not p.dropped
+    assert "'jump over' (action)" in p.understood
+    traj = refine(p, scene)
+    box = scene.objects[0]
+    y, z = traj.pelvis[:, 1], traj.pelvis[:, 2]
+    over = (z > box.aabb_min[2]) & (z < box.aabb_max[2])
+    assert over.any() and (y[over] - scene.pelvis_height > 0.15).all()  # up while over the box
+    assert z[-1] > box.aabb_max[2] + 0.5 and y[-1] == pytest.approx(scene.pelvis_height)  # down beyond it
+    flight = np.where(y > scene.pelvis_height + 0.01)[0]
+    assert 0.4 <= len(flight) / traj.fps <= 0.9  # airborne about half a second (a run-up at OVER_SPEED)
+    _, active = support_heights(traj, {})
+    assert (active[torch.as_tensor(flight)] == 0).all() and active[-1] == 1  # no foot contact in flight
+    onto = make_plan(scene_with("jump onto the box", "box", pos=(0.0, 3.0)))
+    assert onto.contacts[0].kind == "feet_on_top"  # onto is another plan

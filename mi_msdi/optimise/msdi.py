@@ -132,8 +132,8 @@ def support_heights(traj, supports: dict[str, float]) -> tuple[torch.Tensor, tor
         on_top = torch.tensor(np.isclose(traj.pelvis[:, 1], traj.pelvis[-1, 1]) & traj.height_known)
         h[on_top] = float(supports[target])
         active[known & ~on_top] = 0.0  # take-off and flight: no foot contact
-    if plan.gait == "sit":
-        active[torch.tensor(traj.height_known)] = 0.0
+    if plan.gait == "sit" or any(c.kind == "jump_over" for c in plan.contacts):
+        active[torch.tensor(traj.height_known)] = 0.0  # seated, or the crouch, flight and landing of a jump over
     return h, active
 
 

@@ -282,6 +282,28 @@ def stand_on_support(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects
     return standing_legs(X, body, torch.as_tensor(w, dtype=X.dtype), h, place=place)
 
 
+def clear_over(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects, margin: float = 0.25) -> torch.Tensor:
+    """For a jump over an object, tuck the feet up to just above its top while the planned pelvis is
+    over its footprint (grown by ``margin``), blended in and out over a few frames
+    (:func:`mi_msdi.optimise.footlock.standing_legs`: soles flat at that height under the hips);
+    other plans are returned unchanged. The prior's jumps glide with straight legs: over a 0.5-m
+    box its lower foot rose 21 cm and its legs went through the box."""
+    from ..optimise.footlock import standing_legs
+
+    name = next((c.object for c in traj.plan.contacts if c.kind == "jump_over"), None)
+    obj = next((o for o in objects if o.name == name), None)
+    if obj is None:
+        return X
+    lo, hi = obj.aabb
+    xz = traj.pelvis[:, [0, 2]]
+    over = np.all((xz >= lo[[0, 2]] - margin) & (xz <= hi[[0, 2]] + margin), axis=1).astype(float)
+    w = np.convolve(np.pad(over, 2, mode="edge"), np.ones(5) / 5, mode="valid")  # in and out over 5 frames
+    if not w.any():
+        return X
+    h = torch.full((len(X),), float(hi[1]) + 0.05, dtype=X.dtype)
+    return standing_legs(X, body, torch.as_tensor(w, dtype=X.dtype), h)
+
+
 def plan_ground(traj: Trajectory, objects):
     """The surface feet stand on: the floor (y = 0), and the support surface of each object the
     plan puts the feet on top of, over its footprint. ``(M,2) xz -> (M,)`` heights."""
@@ -489,6 +511,8 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
     passes["seat_legs"], X = pass_displacement(X, Y, body), Y
     Y = stand_on_support(X, body, traj, objects)
     passes["stand_on_support"], X = pass_displacement(X, Y, body), Y
+    Y = clear_over(X, body, traj, objects)
+    passes["clear_over"], X = pass_displacement(X, Y, body), Y
     lock_report = None
     if o.foot_lock:
         contact = opt.contact if not o.prior_only and opt.contact is not None else None

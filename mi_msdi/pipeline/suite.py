@@ -36,7 +36,7 @@ VARIANTS = {  # name: GenerateOptions fields to change ("msdi": MSDIConfig field
 METRICS = ["planted", "steps_per_s", "skating_omnicontrol", "foot_skating", "heading_error_deg",
            "object_penetration_max", "floor_penetration_max", "end_error_3d", "frozen_legs", "plausibility", "prior_denoising_error", "jerk",
            "pose_variation", "trajectory_error", "seconds"]
-PASSES = ["seat_legs (coarse)", "seat_legs", "stand_on_support", "foot_lock"]  # the hand-written passes of generate
+PASSES = ["seat_legs (coarse)", "seat_legs", "stand_on_support", "clear_over", "foot_lock"]  # the hand-written passes of generate
 MOVED = [f"moved {p} {k}" for p in PASSES for k in ("mean_cm", "max_cm")]  # how far each moved the joints
 CONTACT = ["feet_above_support", "pelvis_above_seat", "seat_gap", "pelvis_surface_above_seat"]  # only for the prompts with such a contact
 # MSDI against prior-only, per prompt: which way is better, and within what the two count the same

@@ -22,7 +22,7 @@ import numpy as np
 
 from .audit import PACES, manner_of
 from .plan import Contact, Plan, PlanError, SceneDescription, Waypoint, heading_vector
-from .refine import GAITS
+from .refine import GAITS, OVER_LANDING, OVER_SPEED
 
 NUMBERS = {"zero": 0, "half": 0.5, "a": 1, "an": 1, "one": 1, "two": 2, "three": 3, "four": 4, "five": 5, "six": 6,
            "seven": 7, "eight": 8, "nine": 9, "ten": 10, "eleven": 11, "twelve": 12, "fifteen": 15, "twenty": 20}
@@ -169,14 +169,13 @@ def plan_builtin(scene: SceneDescription) -> Plan:
 
     pace, manners = manner_of(text)
 
-    def plan(points, prompt, g=gait, contacts=(), frames=None, facing="forward", turn=0.0, stand_up=False):
+    def plan(points, prompt, g=gait, contacts=(), frames=None, facing="forward", turn=0.0, stand_up=False, speed=None):
         wps = [Waypoint(float(i), float(p[0]), float(p[1])) for i, p in enumerate(points)]
         if turn and "turn" not in prompt:
             prompt += " and turns around" if abs(turn) >= 150 else " and turns left" if turn > 0 else " and turns right"
-        speed = None
         moves = re.search(r"\b(walks|runs)\b( forward| backwards)?", prompt)
         if moves and (pace or manners):  # "a person walks slowly forward happily": the prior learnt both
-            speed = None if pace is None else PACES[pace] * (GAITS[g][0] / GAITS["walk"][0] if g == "run" else 1.0)
+            speed = speed if pace is None else PACES[pace] * (GAITS[g][0] / GAITS["walk"][0] if g == "run" else 1.0)
             verb, way = moves.group(1), moves.group(2) or ""
             prompt = prompt[:moves.start()] + verb + (f" {pace}" if pace else "") + way + \
                 "".join(f" {m}" for m in manners) + prompt[moves.end():]
@@ -191,6 +190,15 @@ def plan_builtin(scene: SceneDescription) -> Plan:
         return obj
 
     # -- contacts on an object ---------------------------------------------------------------
+    if re.search(r"\b(jump(s|ing)?|leaps?|leaping|hops?|hopping)\s+over\b", text):
+        o = need_obj("jump over")
+        c = np.array(o.center_xz)
+        u = c - start
+        u = u / max(float(np.linalg.norm(u)), 1e-9)
+        far = _approach_point(o, c + 10.0 * u, 0.0)  # where the line from the start leaves the footprint
+        land = far + u * (OVER_LANDING + 1.2)  # landed, and the run-out to a stop
+        return plan([start, _approach_point(o, start, 0.9), land], "a person jumps forward", "jump",
+                    [Contact("jump_over", 2.0, o.name)], turn=end_turn, speed=OVER_SPEED)
     if re.search(r"\bjump(s|ing)?\s+(up\s+)?(onto|on to|on top of|on)\b", text):
         o = need_obj("jump onto")
         a = _approach_point(o, start, 0.9)

@@ -17,7 +17,7 @@ MAX_WAYPOINTS = 64
 MAX_FRAMES = 600  # 30 s at 20 fps
 WORLD_LIMIT = 50.0  # |x|, |z| in metres
 MIN_SPEED, MAX_SPEED = 0.2, 6.0  # m/s: the cruise speeds a plan may ask for
-CONTACT_KINDS = ("feet_on_floor", "feet_on_top", "pelvis_on_seat", "hands_on_top", "stand_next_to")
+CONTACT_KINDS = ("feet_on_floor", "feet_on_top", "pelvis_on_seat", "hands_on_top", "stand_next_to", "jump_over")
 
 
 class PlanError(ValueError):

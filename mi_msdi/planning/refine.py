@@ -25,6 +25,9 @@ SEAT_DEPTH = 0.3  # m: a sit ends with the pelvis at most this far behind the se
 REVERSAL_DEG = 120.0  # a path turning back by more than this at a waypoint stops and turns on the spot there
 SIT_TURN_FRAMES = 20  # the turn on the spot before sitting down
 SIT_FRAMES = 25  # the sit-down itself (the pelvis goes back and down onto the seat)
+OVER_TAKE_OFF, OVER_LANDING = 0.35, 0.35  # m: a jump over an object takes off this far before it, lands this far past it
+OVER_SPEED = 2.2  # m/s: ... with a run-up (a 1.2-m flight in about half a second)
+OVER_RISE, OVER_TUCK = 0.2, 0.55  # m: its pelvis rises at least this much, and to this far above the top (feet tucked)
 SIT_HOLD_FRAMES = 30  # then seated, still, long enough to read as seated (1.5 s at 20 fps)
 STAND_UP_FRAMES = 30  # a stand-up after it: the pelvis forward over the feet and up to standing
 STAND_HOLD_FRAMES = 10  # ... and standing still at the end
@@ -298,7 +301,7 @@ def refine(plan: Plan, scene: SceneDescription, opts: RefineOptions | None = Non
     """Turn a validated plan into a per-frame, collision-free root trajectory."""
     opts = opts or RefineOptions()
     notes = list(plan.notes)
-    target = next((c.object for c in plan.contacts if c.kind in ("feet_on_top", "pelvis_on_seat")), None)
+    target = next((c.object for c in plan.contacts if c.kind in ("feet_on_top", "pelvis_on_seat", "jump_over")), None)
     rects = inflated_rects(scene, opts.body_radius)
     obstacles = [r for r in rects if r[0] != target]
     wps = plan.waypoints
@@ -440,7 +443,18 @@ def vertical_profile(plan: Plan, scene: SceneDescription, xz, s, length, target)
     x1, z1 = obj.aabb_max[0] + 0.1, obj.aabb_max[2] + 0.1
     inside = (xz[:, 0] > x0) & (xz[:, 0] < x1) & (xz[:, 1] > z0) & (xz[:, 1] < z1)
     k_in = int(np.argmax(inside)) if inside.any() else len(s) - 1
-    if plan.gait == "jump":
+    if plan.gait == "jump" and any(c.kind == "jump_over" for c in plan.contacts):  # over it, back to the floor
+        k_out = len(s) - 1 - int(np.argmax(inside[::-1])) if inside.any() else k_in
+        k0 = int(np.searchsorted(s, max(0.0, s[k_in] - OVER_TAKE_OFF)))
+        k1 = min(len(s) - 1, int(np.searchsorted(s, s[k_out] + OVER_LANDING)))
+        u = np.linspace(0, 1, k1 - k0 + 1)
+        rise = max(OVER_RISE, top + OVER_TUCK - h0)  # the pelvis high enough for tucked feet to clear the top
+        y[k0:k1 + 1] = h0 + 4 * rise * u * (1 - u)
+        dip, settle = max(0, k0 - 4), min(len(s), k1 + 7)
+        y[dip:k0] = h0 - 0.12 * np.sin(np.linspace(0, np.pi / 2, k0 - dip))  # the crouch before take-off
+        y[k1 + 1:settle] = h0 - 0.1 * np.sin(np.linspace(np.pi, 0, settle - k1 - 1))  # ... and on landing
+        known[dip:settle] = True
+    elif plan.gait == "jump":
         k0 = int(np.searchsorted(s, max(0.0, s[k_in] - 0.6)))  # take-off 0.6 m before the edge
         k1 = min(len(s) - 1, k_in + max(2, (k_in - k0) // 2))
         u = np.linspace(0, 1, k1 - k0 + 1)
