@@ -28,9 +28,10 @@ def test_per_prompt_verdicts_count_differences_below_the_metrics_resolution_as_t
 
 
 def test_the_passes_table_says_how_far_each_pass_moved_the_msdi_run(tmp_path):
-    moved = {f"moved {p} {k}": v for p, (mean, mx) in zip(PASSES, [(0.0, 0.0), (1.25, 9.5), (0.0, 0.0), (0.4, 3.0)])
+    moved = {f"moved {p} {k}": v for p, (mean, mx) in zip(PASSES, [(0.0, 0.0), (1.25, 9.5), (0.0, 0.0), (1.1, 47.3),
+                                                                     (0.4, 3.0)])
              for k, v in (("mean_cm", mean), ("max_cm", mx))}
     write_tables(str(tmp_path), [_row("a", "MSDI", **moved), _row("a", "prior-only")])
     rows = [ln for ln in (tmp_path / "suite.md").read_text().splitlines() if ln.startswith("| a ")]
-    assert rows[-1] == "| a | 0.0 / 0.0 | 1.2 / 9.5 | 0.0 / 0.0 | 0.4 / 3.0 |"
+    assert rows[-1] == "| a | 0.0 / 0.0 | 1.2 / 9.5 | 0.0 / 0.0 | 1.1 / 47.3 | 0.4 / 3.0 |"
     assert "moved seat_legs max_cm" in (tmp_path / "suite.csv").read_text().splitlines()[0]
