@@ -800,3 +800,27 @@ def test_a_jump_over_a_box_clears_it_and_lands_on_the_floor_beyond():
     assert (active[torch.as_tensor(flight)] == 0).all() and active[-1] == 1  # no foot contact in flight
     onto = make_plan(scene_with("jump onto the box", "box", pos=(0.0, 3.0)))
     assert onto.contacts[0].kind == "feet_on_top"  # onto is another plan
+
+
+def test_the_llm_planner_can_plan_what_the_built_in_one_does_and_is_held_to_the_same_rules():
+    """A fake endpoint's replies with the new fields (stand_up, speed, a jump_over contact) are
+    planned as the built-in planner's are; malformed ones are refused field by field."""
+    scene = scene_with("walk to the chair, sit down, then stand up", "chair", pos=(0.5, 3.0))
+    built_in = make_plan(scene)
+    reply = {k: v for k, v in built_in.to_json().items() if k not in ("planner", "notes", "understood", "dropped")}
+    srv = _Server([json.dumps(dict(reply, stand_up="yes")), json.dumps(reply)])  # first malformed, then right
+    with srv as url:
+        p = make_plan(scene, LLMConfig(url, timeout=5, retries=2))
+    assert p.planner == "llm" and p.stand_up and not p.dropped and "'stand up' (action)" in p.understood
+    assert "'stand_up' must be true or false" in srv.requests[1][1]["messages"][-1]["content"]
+    np.testing.assert_allclose(refine(p, scene).pelvis, refine(built_in, scene).pelvis)  # the same trajectory
+    box = scene_with("walk to the box and jump over it", "box", pos=(0.0, 3.0))
+    over = {k: v for k, v in make_plan(box).to_json().items() if k not in ("planner", "notes", "understood", "dropped")}
+    srv = _Server([json.dumps(dict(over, contacts=[{"kind": "jump_over", "t": 2.0, "object": "chair"}])),
+                   json.dumps(dict(over, contacts=[])), json.dumps(over)])
+    with srv as url:
+        p = make_plan(box, LLMConfig(url, timeout=5, retries=2))
+    assert [c.kind for c in p.contacts] == ["jump_over"] and p.speed == over["speed"]
+    said = [r[1]["messages"][-1]["content"] for r in srv.requests[1:]]
+    assert "names object 'chair', which is not in the scene" in said[0]
+    assert "leaves out 'jump over' (action" in said[1]  # no contact: it would not cross the box
