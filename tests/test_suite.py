@@ -33,5 +33,17 @@ def test_the_passes_table_says_how_far_each_pass_moved_the_msdi_run(tmp_path):
              for k, v in (("mean_cm", mean), ("max_cm", mx))}
     write_tables(str(tmp_path), [_row("a", "MSDI", **moved), _row("a", "prior-only")])
     rows = [ln for ln in (tmp_path / "suite.md").read_text().splitlines() if ln.startswith("| a ")]
-    assert rows[-1] == "| a | 0.0 / 0.0 | 1.2 / 9.5 | 0.0 / 0.0 | 1.1 / 47.3 | 0.4 / 3.0 |"
+    assert "| a | 0.0 / 0.0 | 1.2 / 9.5 | 0.0 / 0.0 | 1.1 / 47.3 | 0.4 / 3.0 |" in rows
     assert "moved seat_legs max_cm" in (tmp_path / "suite.csv").read_text().splitlines()[0]
+
+
+def test_the_plan_table_says_whether_what_the_plan_asked_for_happened(tmp_path):
+    from mi_msdi.pipeline.suite import PLAN_KEYS
+
+    assert PLAN_KEYS[:2] == ["plan cruise_speed_planned", "plan cruise_speed_done"] and "plan turn_planned_deg" in PLAN_KEYS
+    plan = {k: 0.0 for k in PLAN_KEYS} | {"plan cruise_speed_planned": 0.7, "plan cruise_speed_done": 0.66,
+                                          "plan pelvis_drop": 0.3}
+    write_tables(str(tmp_path), [_row("walk slowly", "MSDI", **plan), _row("walk slowly", "prior-only")])
+    md = (tmp_path / "suite.md").read_text()
+    assert "| walk slowly | 0.70 / 0.66 | 0.00 / 0.00 | 0.00 / 0.00 | 0.00 / 0.00 | 0.30 | 0.00 | 0.00 | 0.00 |" in md
+    assert "plan pelvis_drop" in (tmp_path / "suite.csv").read_text().splitlines()[0]

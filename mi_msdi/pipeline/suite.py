@@ -38,6 +38,10 @@ METRICS = ["planted", "steps_per_s", "skating_omnicontrol", "foot_skating", "hea
            "pose_variation", "trajectory_error", "seconds"]
 PASSES = ["seat_legs (coarse)", "seat_legs", "stand_on_support", "clear_over", "foot_lock"]  # the hand-written passes of generate
 MOVED = [f"moved {p} {k}" for p in PASSES for k in ("mean_cm", "max_cm")]  # how far each moved the joints
+PLAN = [("cruise_speed", "m/s"), ("backward_share", ""), ("turn", "deg"), ("side_changes", "")]  # planned vs done (metrics.json "plan")
+DONE = ["pelvis_drop", "pelvis_low_s", "pelvis_rise_end", "lower_foot_up_max"]  # what happened (sits, stand-ups, jumps)
+PLAN_KEYS = [f"plan {k}_{w}" + ("_deg" if u == "deg" else "") for k, u in PLAN for w in ("planned", "done")] + \
+    [f"plan {k}" for k in DONE]
 CONTACT = ["feet_above_support", "pelvis_above_seat", "seat_gap", "pelvis_surface_above_seat"]  # only for the prompts with such a contact
 # MSDI against prior-only, per prompt: which way is better, and within what the two count the same
 # (a penetration of 0.3 mm against none is no difference a viewer sees, nor one the Gaussians-only
@@ -110,8 +114,9 @@ def run_suite(out: str, base, prompts=PROMPTS, variants=VARIANTS, log=print,
             log(f"suite: {prompt!r} {variant} failed: {r['error']}")
         moved = {f"moved {p} {k}": m.get("passes", {}).get(p, {}).get(k, float("nan"))
                  for p in PASSES for k in ("mean_cm", "max_cm")}
+        planned = {k: m.get("plan", {}).get(k[len("plan "):], float("nan")) for k in PLAN_KEYS}
         rows.append({"prompt": prompt, "variant": variant, **{k: m.get(k, float("nan")) for k in METRICS + CONTACT},
-                     **moved, "seconds": m.get("seconds", float("nan"))})
+                     **moved, **planned, "seconds": m.get("seconds", float("nan"))})
     write_tables(out, rows)
     return rows
 
@@ -119,7 +124,7 @@ def run_suite(out: str, base, prompts=PROMPTS, variants=VARIANTS, log=print,
 def write_tables(out: str, rows: list[dict]) -> None:
     os.makedirs(out, exist_ok=True)
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=["prompt", "variant"] + METRICS + CONTACT + MOVED, extrasaction="ignore")
+    w = csv.DictWriter(buf, fieldnames=["prompt", "variant"] + METRICS + CONTACT + MOVED + PLAN_KEYS, extrasaction="ignore")
     w.writeheader()
     w.writerows(rows)
     atomic_write_bytes(os.path.join(out, "suite.csv"), buf.getvalue().encode())
@@ -150,6 +155,17 @@ def write_tables(out: str, rows: list[dict]) -> None:
         if r["variant"] == "MSDI":
             md.append(f"| {r['prompt']} | " + " | ".join(
                 f"{r.get(f'moved {p} mean_cm', np.nan):.1f} / {r.get(f'moved {p} max_cm', np.nan):.1f}" for p in PASSES) + " |")
+    heads = [f"{k} ({u}) planned / done" if u else f"{k} planned / done" for k, u in PLAN] + DONE
+    md += ["", "Did what the plan asked for happen (the MSDI runs; `metrics.json` \"plan\": "
+           "`mi_msdi.metrics.motion.plan_figures`)?", "",
+           "| prompt | " + " | ".join(heads) + " |", "|---|" + "---:|" * len(heads)]
+
+    def num(v):
+        return f"{v:.2f}" if np.isfinite(v) else ""
+    for r in rows:
+        if r["variant"] == "MSDI":
+            pairs = [f"{num(r.get(a, np.nan))} / {num(r.get(b, np.nan))}" for a, b in zip(PLAN_KEYS[0:8:2], PLAN_KEYS[1:8:2])]
+            md.append(f"| {r['prompt']} | " + " | ".join(pairs + [num(r.get(f"plan {k}", np.nan)) for k in DONE]) + " |")
     atomic_write_bytes(os.path.join(out, "suite.md"), ("\n".join(md) + "\n").encode())
     atomic_write_bytes(os.path.join(out, "suite.json"), json.dumps({"rows": rows, "mean": mean}, indent=1).encode())
     from ..render.images import write_uint8_png
