@@ -1,3 +1,4 @@
+import pytest
 """The suite's tables (mi_msdi.pipeline.suite.write_tables)."""
 
 import numpy as np
@@ -47,3 +48,12 @@ def test_the_plan_table_says_whether_what_the_plan_asked_for_happened(tmp_path):
     md = (tmp_path / "suite.md").read_text()
     assert "| walk slowly | 0.70 / 0.66 | 0.00 / 0.00 | 0.00 / 0.00 | 0.00 / 0.00 | 0.30 | 0.00 | 0.00 | 0.00 |" in md
     assert "plan pelvis_drop" in (tmp_path / "suite.csv").read_text().splitlines()[0]
+
+
+def test_the_suite_runs_the_chosen_variants_in_their_order_and_refuses_unknown_ones():
+    from mi_msdi.pipeline.suite import VARIANTS, SuiteOptions
+
+    assert list(SuiteOptions().chosen()) == list(VARIANTS)  # all by default
+    assert list(SuiteOptions(variants="prior-only,MSDI").chosen()) == ["prior-only", "MSDI"]
+    with pytest.raises(ValueError, match="--variants 'MSDI,msdi'"):
+        SuiteOptions(variants="MSDI,msdi")

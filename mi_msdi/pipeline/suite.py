@@ -59,12 +59,17 @@ class SuiteOptions(RayOptions):
     res: int = 128  # preview film width of the runs in pixels
     count: int = 10000  # Gaussians of the procedural human
     render_every: int = 2  # render every k-th frame for the previews
+    variants: str = ",".join(VARIANTS)  # the ablations to run, comma-separated (e.g. MSDI,prior-only)
 
     def __post_init__(self):
         try:
             super().__post_init__()
         except ValueError as e:
             raise ValueError(f"eval --suite: {e}") from None
+        unknown = [v for v in self.variants.split(",") if v not in VARIANTS]
+        if unknown or not self.variants:
+            raise ValueError(f"eval --suite: --variants {self.variants!r}: expected a comma-separated choice of "
+                             f"{', '.join(VARIANTS)}")
         checks = [(self.iterations >= 0, f"--iterations {self.iterations}: expected >= 0"),
                   (self.res >= 8, f"--res {self.res}: expected at least 8 pixels"),
                   (self.count >= 1, f"--count {self.count}: expected at least 1 Gaussian"),
@@ -72,6 +77,10 @@ class SuiteOptions(RayOptions):
         for ok, message in checks:
             if not ok:
                 raise ValueError(f"eval --suite: {message}")
+
+    def chosen(self) -> dict:
+        """The :data:`VARIANTS` of ``variants``, in its order."""
+        return {v: VARIANTS[v] for v in self.variants.split(",")}
 
     def base(self, **generate):
         """The :class:`~mi_msdi.pipeline.generate.GenerateOptions` template of every run
