@@ -1,7 +1,7 @@
-import pytest
 """The suite's tables (mi_msdi.pipeline.suite.write_tables)."""
 
 import numpy as np
+import pytest
 
 from mi_msdi.pipeline.suite import CONTACT, METRICS, PASSES, write_tables
 
