@@ -259,6 +259,15 @@ def test_a_sit_bends_the_legs_and_stands_the_folded_torso_up(mannequin):
     head = J[-1, 15] - J[-1, 0]
     assert float(head[1]) > 0.5 and float(head[[0, 2]].norm()) < 0.1  # stood up upright
     assert float((J[-1, 7] - J[-1, 1]).norm()) > 0.95 * float((J0[0, 7] - J0[0, 1]).norm())  # the legs straight again
+    from mi_msdi.body.features import heading_angle
+
+    spun = root.copy()  # a sample that turned its back on the plan while standing up (as one spun 360 degrees)
+    spun[low + 1:, 1] += math.pi
+    X = X_from_axis_angle(traj.pelvis - mannequin.rest_joints()[0].numpy(), spun, pose).float()
+    theta = heading_angle(joint_positions(seat_legs(X, mannequin, traj), mannequin), sigma=0.0)
+    off = torch.remainder(theta[low + 1:] - torch.as_tensor(traj.heading[low + 1:], dtype=theta.dtype) + math.pi,
+                          2 * math.pi) - math.pi
+    assert float(off.abs().max()) < math.radians(3)  # faces the plan again
 
 
 def test_a_straight_legged_jump_over_a_box_tucks_its_feet_above_the_top(mannequin):

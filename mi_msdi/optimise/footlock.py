@@ -251,17 +251,19 @@ ARMS = (16, 17)  # left and right shoulder (upper arm) joints
 
 
 @torch.no_grad()
-def upright_torso(X: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+def upright_torso(X: torch.Tensor, weight: torch.Tensor, heading: torch.Tensor | None = None) -> torch.Tensor:
     """X (N,135) with the pelvis and the spine turned toward upright by ``weight`` (N,) in [0,1]:
     the pelvis toward its own facing without pitch or roll, the spine joints (``SPINE``) toward
     the rest pose's straight back; the legs keep their joint angles, the upper arms their world
     orientation (arms that hung from a bent-over body hang from the upright one; with their joint
     angles kept they stuck out forward). How a body that landed bent over stands up (the pelvis
-    stays where it is: the root turns about it)."""
+    stays where it is: the root turns about it). With ``heading`` (N,) radians the pelvis is turned to
+    face it instead of its own facing (a sample that spun while standing up faces the plan)."""
     t, o6, p6 = split_X(X)
     R0 = rotation_6d_to_matrix(o6)
-    fwd = R0[:, :, 2]  # the pelvis's +Z (its facing) in the world
-    level = rotation_about_y(torch.atan2(fwd[:, 0], fwd[:, 2])).to(X.dtype)
+    lat = R0[:, :, 0]  # the pelvis's +X (its left) in the world: level under any pitch (its +Z, the facing,
+    yaw = torch.atan2(-lat[:, 2], lat[:, 0]) if heading is None else heading.to(X.dtype)  # points down when bent double)
+    level = rotation_about_y(yaw).to(X.dtype)
     w = weight.to(X.dtype)[:, None]
     before = world_rotations(X)
     local = rotation_6d_to_matrix(p6).clone()

@@ -235,8 +235,9 @@ def seat_legs(X: torch.Tensor, body: BodyModel, traj: Trajectory) -> torch.Tenso
     up = torch.where(risen, 1.0, up)  # ... ends upright (the prior's stand-up ended stooped 29 degrees forward)
     k, k_up = w > 0, (w > 0) | risen  # legs only where seated: a straight leg's IK at weight 0 still turns its knee
     Y = X.clone()
-    Y[k_up] = upright_torso(X[k_up], up[k_up])
-    Y[k] = seated_legs(Y[k], body, w[k], torch.as_tensor(traj.heading, dtype=X.dtype)[k])
+    heading = torch.as_tensor(traj.heading, dtype=X.dtype)
+    Y[k_up] = upright_torso(X[k_up], up[k_up], heading[k_up])  # facing the plan (a stand-up sample spun 360 degrees)
+    Y[k] = seated_legs(Y[k], body, w[k], heading[k])
     return Y
 
 
