@@ -233,9 +233,10 @@ def plan_builtin(scene: SceneDescription) -> Plan:
         return plan([start], prompt, "turn", frames=60, turn=end_turn)
 
     # -- locomotion relative to an object ------------------------------------------------------
+    # (sneak .. limp: manners planning.audit refuses as not learnt, so the refusal names them; zig-zag: a path)
     loco = re.search(r"\b(walk|walks|walking|run|runs|running|jog|jogs|go|goes|move|moves|head|heads|sprint|"
                      r"circle|circles|circling|stay|stays|keep|keeps|stroll|strolls|wander|wanders|stride|strides|"
-                     r"sneak|sneaks|tiptoe|tiptoes|creep|creeps|march|marches|limp|limps|zig-?zags?)\b", text)  # the last five: manners planning.audit names as not learnt
+                     r"sneak|sneaks|tiptoe|tiptoes|creep|creeps|march|marches|limp|limps|zig-?zags?)\b", text)
     if loco and obj is not None:
         back = bool(re.search(r"\b(backward|backwards)\b", text))  # facing against the path ("walk back to" is not)
         facing, way = ("backward", "backwards") if back else ("forward", "forward")
