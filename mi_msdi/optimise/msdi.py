@@ -126,13 +126,13 @@ def support_heights(traj, supports: dict[str, float]) -> tuple[torch.Tensor, tor
     h = torch.zeros(len(traj.pelvis))
     active = torch.ones(len(traj.pelvis))
     plan = traj.plan
-    target = next((c.object for c in plan.contacts if c.kind == "feet_on_top"), None)
+    target = plan.contact_object("feet_on_top")
     if target is not None:
         known = torch.tensor(traj.height_known)
         on_top = torch.tensor(np.isclose(traj.pelvis[:, 1], traj.pelvis[-1, 1]) & traj.height_known)
         h[on_top] = float(supports[target])
         active[known & ~on_top] = 0.0  # take-off and flight: no foot contact
-    if plan.gait == "sit" or any(c.kind == "jump_over" for c in plan.contacts):
+    if plan.gait == "sit" or plan.contact_kind("jump_over"):
         active[torch.tensor(traj.height_known)] = 0.0  # seated, or the crouch, flight and landing of a jump over
     return h, active
 
@@ -154,8 +154,7 @@ class MSDIOptimizer:
         self.rest_foot = float(torch.minimum(rest[10, 1], rest[11, 1]) - sole)
         g = np.random.default_rng(self.cfg.seed)
         self.vidx = torch.from_numpy(np.sort(g.choice(len(rv), min(self.cfg.human_points, len(rv)), replace=False)))
-        target = next((c.object for c in problem.trajectory.plan.contacts
-                       if c.kind in ("feet_on_top", "pelvis_on_seat")), None)
+        target = problem.trajectory.plan.contact_object("feet_on_top", "pelvis_on_seat")
         self.supports = {o.name: o.support_height() for o in problem.objects if o.name == target}
         self.obj_box = [o.aabb for o in problem.objects]
         self.obj_sdf = [L.SignedDistanceGrid.of_mesh(o.mesh.vertices, o.mesh.faces, self.cfg.sdf_spacing)

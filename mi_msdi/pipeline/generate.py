@@ -263,7 +263,7 @@ def stand_on_support(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects
     stooped 60 degrees on the top)."""
     from ..optimise.footlock import standing_legs, upright_torso
 
-    name = next((c.object for c in traj.plan.contacts if c.kind == "feet_on_top"), None)
+    name = traj.plan.contact_object("feet_on_top")
     obj = next((o for o in objects if o.name == name), None)
     if obj is None:
         return X
@@ -291,7 +291,7 @@ def clear_over(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects, marg
     box its lower foot rose 21 cm and its legs went through the box."""
     from ..optimise.footlock import standing_legs
 
-    name = next((c.object for c in traj.plan.contacts if c.kind == "jump_over"), None)
+    name = traj.plan.contact_object("jump_over")
     obj = next((o for o in objects if o.name == name), None)
     if obj is None:
         return X

@@ -40,8 +40,8 @@ PASSES = ["seat_legs (coarse)", "seat_legs", "stand_on_support", "clear_over", "
 MOVED = [f"moved {p} {k}" for p in PASSES for k in ("mean_cm", "max_cm")]  # how far each moved the joints
 PLAN = [("cruise_speed", "m/s"), ("backward_share", ""), ("turn", "deg"), ("side_changes", "")]  # planned vs done (metrics.json "plan")
 DONE = ["pelvis_drop", "pelvis_low_s", "pelvis_rise_end", "lower_foot_up_max"]  # what happened (sits, stand-ups, jumps)
-PLAN_KEYS = [f"plan {k}_{w}" + ("_deg" if u == "deg" else "") for k, u in PLAN for w in ("planned", "done")] + \
-    [f"plan {k}" for k in DONE]
+PAIRS = [tuple(f"plan {k}_{w}" + ("_deg" if u == "deg" else "") for w in ("planned", "done")) for k, u in PLAN]
+PLAN_KEYS = [k for pair in PAIRS for k in pair] + [f"plan {k}" for k in DONE]
 CONTACT = ["feet_above_support", "pelvis_above_seat", "seat_gap", "pelvis_surface_above_seat"]  # only for the prompts with such a contact
 # MSDI against prior-only, per prompt: which way is better, and within what the two count the same
 # (a penetration of 0.3 mm against none is no difference a viewer sees, nor one the Gaussians-only
@@ -173,7 +173,7 @@ def write_tables(out: str, rows: list[dict]) -> None:
         return f"{v:.2f}" if np.isfinite(v) else ""
     for r in rows:
         if r["variant"] == "MSDI":
-            pairs = [f"{num(r.get(a, np.nan))} / {num(r.get(b, np.nan))}" for a, b in zip(PLAN_KEYS[0:8:2], PLAN_KEYS[1:8:2])]
+            pairs = [f"{num(r.get(a, np.nan))} / {num(r.get(b, np.nan))}" for a, b in PAIRS]
             md.append(f"| {r['prompt']} | " + " | ".join(pairs + [num(r.get(f"plan {k}", np.nan)) for k in DONE]) + " |")
     atomic_write_bytes(os.path.join(out, "suite.md"), ("\n".join(md) + "\n").encode())
     atomic_write_bytes(os.path.join(out, "suite.json"), json.dumps({"rows": rows, "mean": mean}, indent=1).encode())

@@ -134,7 +134,7 @@ ASPECTS: tuple[Aspect, ...] = (
     Aspect("action", r"\bjump(s|ing|ed)?\b|\bleaps?\b|\bleaping\b|\bhops?\b|\bhopping\b",
            lambda p: p.gait == "jump" or _said("jump", "leap", "hop")(p), "the plan has no jump"),
     Aspect("action", r"\b(jump(s|ing|ed)?|leaps?|hops?|steps?|climbs?)\s+over\b",
-           lambda p: any(c.kind == "jump_over" for c in p.contacts), "the plan does not cross the object"),
+           lambda p: p.contact_kind("jump_over"), "the plan does not cross the object"),
     Aspect("action", r"\bclimb(s|ing|ed)?\b|\bsteps?\s+(up\s+)?(onto|on to|on top of|up)\b|\bstepping\s+(up|onto)\b",
            lambda p: p.gait == "step" or _said("climb", "steps up")(p), "the plan has no step up"),
     Aspect("action", r"\b(climb(s|ing)?|step(s|ping)?|jump(s|ing)?|get(s|ting)?|hop(s|ping)?)\s+(back\s+)?"

@@ -22,7 +22,7 @@ import numpy as np
 
 from .audit import PACES, manner_of
 from .plan import Contact, Plan, PlanError, SceneDescription, Waypoint, heading_vector
-from .refine import GAITS, OVER_LANDING, OVER_SPEED
+from .refine import GAITS, OVER_LANDING, OVER_SPEED, inflated_rects, point_in_rect
 
 NUMBERS = {"zero": 0, "half": 0.5, "a": 1, "an": 1, "one": 1, "two": 2, "three": 3, "four": 4, "five": 5, "six": 6,
            "seven": 7, "eight": 8, "nine": 9, "ten": 10, "eleven": 11, "twelve": 12, "fifteen": 15, "twenty": 20}
@@ -115,8 +115,6 @@ def _landing_point(obj, start: np.ndarray, depth: float = LANDING_DEPTH) -> np.n
 def _clear_endpoint(start: np.ndarray, end: np.ndarray, scene: SceneDescription, notes: list[str],
                     radius: float = 0.3) -> np.ndarray:
     """Pull an end point that would stand inside an object back along the path until it is clear."""
-    from .refine import inflated_rects, point_in_rect
-
     rects = inflated_rects(scene, radius)
     blocking = sorted(r[0] for r in rects if point_in_rect(end, r))
     if not blocking:
@@ -137,8 +135,6 @@ ZIGZAG_SIDE, ZIGZAG_LEG = 0.5, 1.2  # m: a zig-zag swings this far to either sid
 def _zigzag(a: np.ndarray, b: np.ndarray, scene: SceneDescription, radius: float = 0.3) -> list[np.ndarray]:
     """Waypoints from ``a`` (left out) to ``b`` swinging ZIGZAG_SIDE to alternate sides of the line
     every ZIGZAG_LEG metres (a swing that would stand in an object left out), ending on ``b``."""
-    from .refine import inflated_rects, point_in_rect
-
     d = b - a
     length = float(np.linalg.norm(d))
     n = max(4, int(round(length / ZIGZAG_LEG)))  # three swings at least

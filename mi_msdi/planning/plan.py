@@ -140,6 +140,14 @@ class Plan:
     def to_json(self) -> dict:
         return asdict(self)
 
+    def contact_object(self, *kinds: str) -> str | None:
+        """The object of the plan's first contact of one of ``kinds`` (e.g. "feet_on_top"), or None."""
+        return next((c.object for c in self.contacts if c.kind in kinds), None)
+
+    def contact_kind(self, *kinds: str) -> bool:
+        """Whether the plan has a contact of one of ``kinds``."""
+        return any(c.kind in kinds for c in self.contacts)
+
 
 PLAN_SCHEMA = {
     "type": "object",

@@ -301,7 +301,7 @@ def refine(plan: Plan, scene: SceneDescription, opts: RefineOptions | None = Non
     """Turn a validated plan into a per-frame, collision-free root trajectory."""
     opts = opts or RefineOptions()
     notes = list(plan.notes)
-    target = next((c.object for c in plan.contacts if c.kind in ("feet_on_top", "pelvis_on_seat", "jump_over")), None)
+    target = plan.contact_object("feet_on_top", "pelvis_on_seat", "jump_over")
     rects = inflated_rects(scene, opts.body_radius)
     obstacles = [r for r in rects if r[0] != target]
     wps = plan.waypoints
@@ -419,10 +419,9 @@ def seated_ending(pelvis: np.ndarray, heading: np.ndarray, known: np.ndarray, st
     seat = pelvis[-1]
     parts = [pelvis, np.repeat(seat[None], SIT_HOLD_FRAMES, 0)]
     if stand_up:
-        u = _smoothstep(np.linspace(0.0, 1.0, STAND_UP_FRAMES + 1)[1:])[:, None]
-        forward = _smoothstep(np.clip(np.linspace(0.0, 1.6, STAND_UP_FRAMES + 1)[1:], 0, 1))[:, None]  # forward first
-        rise = np.concatenate([seat[None, [0]] + forward * (stand_at[[0]] - seat[[0]]), seat[None, [1]] + u * (stand_at[[1]] - seat[[1]]),
-                               seat[None, [2]] + forward * (stand_at[[2]] - seat[[2]])], 1)
+        up = _smoothstep(np.linspace(0.0, 1.0, STAND_UP_FRAMES + 1)[1:])
+        forward = _smoothstep(np.clip(np.linspace(0.0, 1.6, STAND_UP_FRAMES + 1)[1:], 0, 1))  # over the feet first
+        rise = seat + (stand_at - seat) * np.stack([forward, up, forward], 1)
         parts += [rise, np.repeat(stand_at[None], STAND_HOLD_FRAMES, 0)]
     out = np.concatenate(parts)
     added = len(out) - len(pelvis)
@@ -443,7 +442,7 @@ def vertical_profile(plan: Plan, scene: SceneDescription, xz, s, length, target)
     x1, z1 = obj.aabb_max[0] + 0.1, obj.aabb_max[2] + 0.1
     inside = (xz[:, 0] > x0) & (xz[:, 0] < x1) & (xz[:, 1] > z0) & (xz[:, 1] < z1)
     k_in = int(np.argmax(inside)) if inside.any() else len(s) - 1
-    if plan.gait == "jump" and any(c.kind == "jump_over" for c in plan.contacts):  # over it, back to the floor
+    if plan.gait == "jump" and plan.contact_kind("jump_over"):  # over it, back to the floor
         k_out = len(s) - 1 - int(np.argmax(inside[::-1])) if inside.any() else k_in
         k0 = int(np.searchsorted(s, max(0.0, s[k_in] - OVER_TAKE_OFF)))
         k1 = min(len(s) - 1, int(np.searchsorted(s, s[k_out] + OVER_LANDING)))
