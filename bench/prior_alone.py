@@ -3,6 +3,9 @@ checkpoint, prompt and seed, measured with the reviewers' ../shared/tools/pose.p
 checkpoints side by side; no timing.
 
     .venv/bin/python bench/prior_alone.py --priors OLD.pt mi_msdi/data/prior.pt [--seeds 0 1 2]
+    .venv/bin/python bench/prior_alone.py --priors mi_msdi/data/prior.pt "mi_msdi/data/prior.pt --guidance-max-t 999"
+
+A column is a checkpoint, optionally followed by `mi-msdi sample` options for it.
 """
 
 from __future__ import annotations
@@ -11,6 +14,7 @@ import argparse
 import contextlib
 import io
 import os
+import shlex
 import sys
 import tempfile
 
@@ -40,8 +44,9 @@ def figures(prior: str, prompt: str, seed: int, cache: dict) -> dict:
     if key not in cache:
         with tempfile.TemporaryDirectory() as d:
             out = os.path.join(d, "m.npz")
+            path, *extra = shlex.split(prior)
             with contextlib.redirect_stdout(io.StringIO()):
-                rc = cli(["sample", prompt, "--frames", "120", "--seed", str(seed), "--prior", prior, "--out", out])
+                rc = cli(["sample", prompt, "--frames", "120", "--seed", str(seed), "--prior", path, "--out", out, *extra])
             assert rc == 0, (prompt, rc)
             cache[key] = pose_figures(joints(out))
     return cache[key]
@@ -49,10 +54,11 @@ def figures(prior: str, prompt: str, seed: int, cache: dict) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--priors", nargs="+", required=True, help="checkpoints side by side")
+    ap.add_argument("--priors", nargs="+", required=True,
+                    help="checkpoints side by side, each optionally with sample options (\"P.pt --guidance 2\")")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     args = ap.parse_args()
-    names = [os.path.basename(p) for p in args.priors]
+    names = [" ".join([os.path.basename(shlex.split(p)[0]), *shlex.split(p)[1:]]) for p in args.priors]
     print("| prompt | figure (bar) | " + " | ".join(f"{n}: seeds {' / '.join(map(str, args.seeds))} (met)"
                                            for n in names) + " |")
     print("|---|---|" + "---|" * len(names))

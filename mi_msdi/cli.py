@@ -502,7 +502,7 @@ def cmd_sample(args) -> int:
     prior = load_prior(args.prior, args.text_encoder, args.humanml3d_stats)
     if args.speed is None:  # the prior alone, unconstrained
         X = prior.sample(args.text, frames=o.frames, steps=o.steps, guidance=o.guidance, seed=o.seed,
-                         hold_feet=o.hold_feet)[0]
+                         hold_feet=o.hold_feet, guidance_max_t=o.guidance_max_t)[0]
         how = "unconstrained"
     else:  # along a straight line, root and footsteps imposed, feet then put exactly on the plan
         import torch
@@ -518,7 +518,8 @@ def cmd_sample(args) -> int:
         feet = plan_footsteps(pelvis, heading, 20.0, footstep_options(body))
         X = prior.sample(args.text, frames=o.frames, steps=o.steps, guidance=o.guidance, seed=o.seed,
                          body=body, control=RootControl.from_path(pelvis, heading),
-                         joints=feet_control(feet, pelvis, heading), hold_feet=o.hold_feet)[0]
+                         joints=feet_control(feet, pelvis, heading), hold_feet=o.hold_feet,
+                         guidance_max_t=o.guidance_max_t)[0]
         X = follow_footsteps(X, body, *(torch.as_tensor(a) for a in (feet.ankle, feet.toe, feet.weight)),
                              stance=torch.as_tensor(feet.stance))
         how = f"along +Z at {args.speed:g} m/s with {len(feet.steps)} planned steps"

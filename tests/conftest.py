@@ -48,3 +48,36 @@ def variant(request):
 
     mi_msdi.set_variant(request.param)
     return mi.variant()
+
+
+@pytest.fixture(scope="module")
+def tiny_prior(tmp_path_factory, mannequin):
+    """A tiny prior trained for a few steps on a synthetic feature corpus (mechanics only)."""
+    import numpy as np
+    import torch
+
+    from mi_msdi.body.features import DIM as FDIM, motion_to_features
+    from mi_msdi.body.motion import X_from_axis_angle
+    from mi_msdi.prior.model import MDMConfig
+    from mi_msdi.prior.prior import TrainConfig, train_prior
+    from mi_msdi.prior.text import TableEncoder
+
+    d = tmp_path_factory.mktemp("prior")
+    rng = np.random.default_rng(0)
+    n, T = 24, 20
+    X = torch.stack([X_from_axis_angle(np.cumsum(rng.normal(scale=0.02, size=(T, 3)), 0) + [0, 0.9, 0],
+                                       rng.normal(scale=0.1, size=(T, 3)), rng.normal(scale=0.2, size=(T, 63)))
+                     for _ in range(n)])
+    with torch.no_grad():
+        Fe = motion_to_features(X, mannequin)
+    texts = np.array(["a person walks forward|someone walks"] * (n // 2) + ["a person stands still"] * (n // 2))
+    np.savez(d / "corpus.npz", F=Fe.numpy().astype(np.float32), X=X.numpy().astype(np.float32),
+             lengths=np.array([T - 4 * (i % 2) for i in range(n)], np.int32), texts=texts,
+             names=np.array([str(i) for i in range(n)]), holdout=np.arange(n) % 6 == 0, fps=np.float32(20),
+             max_len=np.int32(T), layout=np.str_("hml263"))
+    vocab = ["a person walks forward", "someone walks", "a person stands still"]
+    enc = TableEncoder({t: torch.randn(8, generator=torch.Generator().manual_seed(i)) for i, t in enumerate(vocab)})
+    prior = train_prior(str(d / "corpus.npz"), str(d / "tiny.pt"), MDMConfig(nfeats=FDIM, latent_dim=32, ff_size=64,
+                        num_layers=1, num_heads=2, text_dim=8), TrainConfig(steps=4, batch=4, log_every=2, min_len=8),
+                        text_encoder=enc, progress=False, log=lambda *a: None)
+    return prior, str(d / "tiny.pt"), str(d / "corpus.npz"), enc

@@ -10,7 +10,7 @@ from mi_msdi.body.motion import DIM, Motion, X_from_axis_angle, joint_positions
 from mi_msdi.prior.diffusion import cosine_alphas_cumprod
 from mi_msdi.prior.guidance import MSDS, MSDSConfig, WEIGHTINGS
 from mi_msdi.prior.model import MDM, MDMConfig, load_official_state_dict
-from mi_msdi.prior.prior import MotionPrior, PriorError, TrainConfig, default_checkpoint, train_prior
+from mi_msdi.prior.prior import MotionPrior, PriorError, SampleOptions, TrainConfig, default_checkpoint, train_prior
 from mi_msdi.corpus.retarget import CHILD, PARENTS22
 from mi_msdi.prior.text import TableEncoder
 from mi_msdi.body.features import DIM as FDIM
@@ -39,32 +39,6 @@ def test_cosine_schedule_values():
     assert a[0].item() == pytest.approx(0.99996, abs=1e-5)
     assert a[500].item() == pytest.approx(0.492, abs=1e-3)
     assert a[999].item() == pytest.approx(2.4e-9, rel=0.05)
-
-
-@pytest.fixture(scope="module")
-def tiny_prior(tmp_path_factory, mannequin):
-    """A tiny prior trained for a few steps on a synthetic feature corpus (mechanics only)."""
-    from mi_msdi.body.features import motion_to_features
-
-    d = tmp_path_factory.mktemp("prior")
-    rng = np.random.default_rng(0)
-    n, T = 24, 20
-    X = torch.stack([X_from_axis_angle(np.cumsum(rng.normal(scale=0.02, size=(T, 3)), 0) + [0, 0.9, 0],
-                                       rng.normal(scale=0.1, size=(T, 3)), rng.normal(scale=0.2, size=(T, 63)))
-                     for _ in range(n)])
-    with torch.no_grad():
-        Fe = motion_to_features(X, mannequin)
-    texts = np.array(["a person walks forward|someone walks"] * (n // 2) + ["a person stands still"] * (n // 2))
-    np.savez(d / "corpus.npz", F=Fe.numpy().astype(np.float32), X=X.numpy().astype(np.float32),
-             lengths=np.array([T - 4 * (i % 2) for i in range(n)], np.int32), texts=texts,
-             names=np.array([str(i) for i in range(n)]), holdout=np.arange(n) % 6 == 0, fps=np.float32(20),
-             max_len=np.int32(T), layout=np.str_("hml263"))
-    vocab = ["a person walks forward", "someone walks", "a person stands still"]
-    enc = TableEncoder({t: torch.randn(8, generator=torch.Generator().manual_seed(i)) for i, t in enumerate(vocab)})
-    prior = train_prior(str(d / "corpus.npz"), str(d / "tiny.pt"), MDMConfig(nfeats=FDIM, latent_dim=32, ff_size=64,
-                        num_layers=1, num_heads=2, text_dim=8), TrainConfig(steps=4, batch=4, log_every=2, min_len=8),
-                        text_encoder=enc, progress=False, log=lambda *a: None)
-    return prior, str(d / "tiny.pt"), str(d / "corpus.npz"), enc
 
 
 def test_checkpoint_round_trip_and_errors(tiny_prior, tmp_path):
@@ -332,6 +306,30 @@ def test_windowed_sampling_covers_long_plans_with_continuous_seams(tiny_prior):
     assert f.shape == (1, n, FDIM) and torch.isfinite(f).all()
     with pytest.raises(PriorError, match="overlap"):
         prior.sample_features("a person walks forward", frames=n, steps=2, overlap=prior.max_len)
+
+
+def test_guidance_is_applied_only_at_the_timesteps_asked_for():
+    """guidance_max_t: classifier-free guidance (a doubled batch: with and without the text) only at
+    t <= it; above it the network is called once, with the text."""
+    from mi_msdi.prior.diffusion import Schedule, sample
+    from mi_msdi.prior.stages import StagedDenoiser, stage_windows
+
+    calls = []
+
+    def net(x, t, text=None, uncond=None):
+        calls.append((int(t[0]), x.shape[0], uncond is not None))
+        return torch.zeros_like(x)
+
+    sample(net, Schedule.cosine(1000), (2, 8, 3), torch.ones(2, 4), guidance=2.5, steps=10, guidance_max_t=500)
+    assert calls and all((b == 4) == (t <= 500) and u == (t <= 500) for t, b, u in calls)
+    assert {t <= 500 for t, _, _ in calls} == {True, False}
+    calls.clear()
+    windows, margin = stage_windows([0, 4], 8, 8, min_len=4, margin=1)
+    staged = StagedDenoiser(lambda a, b: net, windows, [torch.ones(2, 4), -torch.ones(2, 4)], 8, 2.5, margin, 500)
+    sample(staged, Schedule.cosine(1000), (2, 8, 3), None, steps=10)
+    assert all((b == 4) == (t <= 500) for t, b, _ in calls) and len(calls) == 10 * len(windows)
+    with pytest.raises(PriorError, match="guidance_max_t"):
+        SampleOptions(guidance_max_t=1000)
 
 
 def test_ddpm_and_ddim_samplers_run(tiny_prior):
@@ -640,6 +638,26 @@ def test_a_windows_kept_prefix_is_inpainted_with_its_own_values_under_a_soft_mas
     target = prior.normalise(kv)
     assert torch.allclose(ip.value[:, :30, 4:], target[:, :30, 4:], atol=1e-5)  # every non-root channel, soft frames too
     assert torch.allclose(ip.mask[:, 20:30, 4:], km[:, 20:30, 4:])
+
+
+def test_a_high_noise_share_draws_that_share_of_timesteps_from_the_top_of_the_schedule(tiny_prior, monkeypatch):
+    import mi_msdi.prior.prior as pp
+
+    prior, _, corpus, enc = tiny_prior
+    seen = []
+    real = pp.timestep_weight
+    monkeypatch.setattr(pp, "timestep_weight", lambda sch, t, g: (seen.append(t.clone()), real(sch, t, g))[1])
+    cfg = MDMConfig(nfeats=FDIM, latent_dim=32, ff_size=64, num_layers=1, num_heads=2, text_dim=8)
+    for share in (0.0, 1.0):
+        seen.clear()
+        train_prior(corpus, os.path.join(os.path.dirname(corpus), f"high{share}.pt"), cfg,
+                    TrainConfig(steps=8, batch=16, min_len=8, high_noise_share=share), text_encoder=enc,
+                    progress=False, log=lambda *a: None)
+        t = torch.cat(seen)
+        high = (t >= int(pp.HIGH_NOISE_FROM * 1000)).float().mean()
+        assert (high == 1.0) if share == 1.0 else (0.2 < high < 0.6)  # uniform: 40 % of [0, 1000) is that high
+    with pytest.raises(PriorError, match="high_noise_share"):
+        TrainConfig(high_noise_share=1.5)
 
 
 def test_a_start_state_is_given_to_the_network_in_training(tiny_prior, monkeypatch):

@@ -23,6 +23,7 @@ deterministic for a seed, and ablation switches.
 
 from __future__ import annotations
 
+import bisect
 import io
 import os
 from dataclasses import asdict, dataclass, field, fields, replace
@@ -165,8 +166,10 @@ class MSDIOptimizer:
                         for o, sdf in zip(problem.objects, self.obj_sdf)]
         self.msds = MSDS(problem.prior, self.cfg.msds, body) if (problem.prior is not None and self.cfg.weights.lambda_msds > 0) \
             else None
-        if self.msds is not None:
-            self.text_emb = problem.prior.embed([problem.text])
+        if self.msds is not None:  # one text, or each stage's for the crops centred in it
+            stages = problem.trajectory.stages or [(0, problem.text)]
+            self.stage_starts = [k for k, _ in stages]
+            self.stage_emb = [problem.prior.embed([t]) for _, t in stages]
         self.support = support_heights(problem.trajectory, self.supports)
         self.heading_plan = torch.tensor(np.asarray(problem.trajectory.heading), dtype=torch.float32)
         sp = np.linalg.norm(np.gradient(problem.trajectory.pelvis[:, [0, 2]], axis=0), axis=1) * problem.trajectory.fps
@@ -235,7 +238,8 @@ class MSDIOptimizer:
             win = min(cfg.msds_window, self.p.prior.max_len, len(X))
             n = len(X)
             start = int(torch.randint(0, n - win + 1, (1,), generator=gen)) if n > win else 0
-            res = self.msds(X[start:start + win], self.text_emb, progress=it / max(1, cfg.iterations - 1),
+            emb = self.stage_emb[bisect.bisect_right(self.stage_starts, start + win // 2) - 1]
+            res = self.msds(X[start:start + win], emb, progress=it / max(1, cfg.iterations - 1),
                             generator=gen, feature_weight=self.feature_weight[start:start + win])
             out["msds"] = W.lambda_msds * res["loss"]
             if self.planned_feet is None:

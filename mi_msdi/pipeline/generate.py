@@ -17,7 +17,7 @@ import json
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 import torch
@@ -66,6 +66,7 @@ class GenerateOptions:
     prior_only: bool = False
     foot_lock: bool = True  # final two-bone IK pass pinning contact feet (before/after in metrics.json)
     footsteps: bool = True  # plan footsteps along the path: they condition the prior, MSDI and the foot lock
+    stage_prompts: bool = True  # sample and distil each stage of the plan (the walk, the sit, the stand-up) with its own prompt (off: the plan's one motion prompt throughout)
     views: int = bounded(4, ge=1, le=4)  # preview views (1-4: azimuth 0, 90, 180, 270 degrees)
     res: int = bounded(256, ge=8, le=4096)  # preview film width in pixels
     aspect: float = ASPECT  # preview film width / height
@@ -202,14 +203,15 @@ def coarse_motion(prior: MotionPrior, traj: Trajectory, body: BodyModel, steps: 
     are sampled for that speed, turning and stepping; elsewhere the pelvis is pulled softly
     toward the plan's standing height (``HEIGHT_PULL``; some samples otherwise walk 10-15 cm
     crouched). Feet in contact are held still at every step (``hold_feet``,
-    :mod:`mi_msdi.prior.contact`). Plans longer than the prior's trained length are sampled in overlapping windows.
-    Placed at the plan's start."""
+    :mod:`mi_msdi.prior.contact`). A plan of stages samples each stage with its own prompt, blended
+    across the seams (:mod:`mi_msdi.prior.stages`). Plans longer than the prior's trained length are
+    sampled in overlapping windows. Placed at the plan's start."""
     control = RootControl.from_path(traj.pelvis, traj.heading, traj.height_known, height_pull=HEIGHT_PULL)
     X = prior.sample(traj.plan.motion_prompt, frames=traj.frames, steps=steps, control=control, seed=seed,
                      body=body, heading=float(traj.heading[0]), origin=(float(traj.pelvis[0, 0]),
                                                                         float(traj.pelvis[0, 2])),
                      joints=feet_control(feet, traj.pelvis, traj.heading) if feet is not None else None,
-                     hold_feet=hold_feet)
+                     hold_feet=hold_feet, stages=traj.stages or None)
     return X[0]
 
 
@@ -470,12 +472,16 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
     scene = SceneDescription.of_body(o.instruction, [ObjectInfo.from_object(x) for x in objects], body)
     plan = make_plan(scene, o.llm, check=lambda p: refine(p, scene), best_effort=o.best_effort)
     traj = refine(plan, scene)
+    if not o.stage_prompts:
+        traj = replace(traj, stages=[])
     atomic_write_bytes(run.path("plan.json"), json.dumps({"scene": scene.to_json(), **traj.to_json()},
                                                          indent=1).encode())
     write_uint8_png(run.path("plan.png"), draw_plan(traj, scene))
     say(f"plan ({plan.planner}): {traj.frames} frames, gait {plan.gait}, prompt {plan.motion_prompt!r}; "
         + "; ".join(traj.notes))
     say(f"plan: {plan_summary(plan)}")
+    if traj.stages:
+        say("stages: " + "; ".join(f"from frame {k} {p!r}" for k, p in traj.stages))
 
     feet = plan_feet(traj, body, objects) if o.footsteps else None
     if feet is not None:

@@ -32,7 +32,7 @@ PROMPTS = [
 ]
 VARIANTS = {  # name: GenerateOptions fields to change ("msdi": MSDIConfig fields; "off": loss terms at λ = 0)
     "MSDI": {}, "no-msds": {"off": ["msds"]}, "no-collision": {"off": ["collision"]},
-    "no-footsteps": {"footsteps": False}, "prior-only": {"prior_only": True}}
+    "no-footsteps": {"footsteps": False}, "one-prompt": {"stage_prompts": False}, "prior-only": {"prior_only": True}}
 METRICS = ["planted", "steps_per_s", "skating_omnicontrol", "foot_skating", "heading_error_deg",
            "object_penetration_max", "floor_penetration_max", "end_error_3d", "frozen_legs", "plausibility", "prior_denoising_error", "jerk",
            "pose_variation", "trajectory_error", "seconds"]

@@ -21,13 +21,22 @@ import re
 import numpy as np
 
 from .audit import PACES, manner_of
-from .plan import Contact, Plan, PlanError, SceneDescription, Waypoint, heading_vector
+from .plan import Contact, Plan, PlanError, SceneDescription, Stage, Waypoint, heading_vector
 from .refine import GAITS, OVER_LANDING, OVER_SPEED, inflated_rects, point_in_rect
 
 NUMBERS = {"zero": 0, "half": 0.5, "a": 1, "an": 1, "one": 1, "two": 2, "three": 3, "four": 4, "five": 5, "six": 6,
            "seven": 7, "eight": 8, "nine": 9, "ten": 10, "eleven": 11, "twelve": 12, "fifteen": 15, "twenty": 20}
 SYNONYMS = {"couch": "sofa", "desk": "table", "seat": "chair", "crate": "box", "cube": "box", "stair": "step",
             "stage": "platform", "bench": "stool"}
+STAGE_PROMPTS = {  # the stages' own prompts: the corpus' captions of those activities (DATA.md)
+    "sit": "a person sits down on a chair",
+    "stand_up": "a person stands up from a chair",
+    "jump": "a person jumps forward",
+    "jump_over": "a person runs and jumps over something",
+    "step": "a person climbs up onto a platform",
+}
+TURN_PROMPTS = {"around": "a person turns around in place", "left": "a person turns left in place",
+                "right": "a person turns right in place"}
 PLAIN = {"wave": "a person waves with the right hand", "dance": "a person dances", "jump": "a person jumps in place",
          "kick": "a person kicks", "punch": "a person punches", "crouch": "a person crouches down",
          "squat": "a person crouches down", "stand": "a person stands still", "spin": "a person spins around",
@@ -165,18 +174,28 @@ def plan_builtin(scene: SceneDescription) -> Plan:
 
     pace, manners = manner_of(text)
 
-    def plan(points, prompt, g=gait, contacts=(), frames=None, facing="forward", turn=0.0, stand_up=False, speed=None):
+    def mannered(prompt):  # "a person walks slowly forward happily": the prior learnt both
+        moves = re.search(r"\b(walks|runs)\b( forward| backwards)?", prompt)
+        if not moves or not (pace or manners):
+            return prompt, False
+        verb, way = moves.group(1), moves.group(2) or ""
+        return prompt[:moves.start()] + verb + (f" {pace}" if pace else "") + way + \
+            "".join(f" {m}" for m in manners) + prompt[moves.end():], True
+
+    def plan(points, prompt, g=gait, contacts=(), frames=None, facing="forward", turn=0.0, stand_up=False, speed=None,
+             stages=()):
         wps = [Waypoint(float(i), float(p[0]), float(p[1])) for i, p in enumerate(points)]
+        if turn and not stages and g in ("walk", "run") and len(points) > 1 and "turn" not in prompt:
+            stages = [("move", prompt)]  # the walk, then the turn on the spot with its own prompt
         if turn and "turn" not in prompt:
             prompt += " and turns around" if abs(turn) >= 150 else " and turns left" if turn > 0 else " and turns right"
-        moves = re.search(r"\b(walks|runs)\b( forward| backwards)?", prompt)
-        if moves and (pace or manners):  # "a person walks slowly forward happily": the prior learnt both
-            speed = speed if pace is None else PACES[pace] * (GAITS[g][0] / GAITS["walk"][0] if g == "run" else 1.0)
-            verb, way = moves.group(1), moves.group(2) or ""
-            prompt = prompt[:moves.start()] + verb + (f" {pace}" if pace else "") + way + \
-                "".join(f" {m}" for m in manners) + prompt[moves.end():]
+        prompt, paced = mannered(prompt)
+        if paced and pace is not None:
+            speed = PACES[pace] * (GAITS[g][0] / GAITS["walk"][0] if g == "run" else 1.0)
+        if stages and turn:
+            stages = [*stages, ("turn", TURN_PROMPTS["around" if abs(turn) >= 150 else "left" if turn > 0 else "right"])]
         return Plan(wps, prompt, frames, list(contacts), g, "builtin", notes, facing=facing, turn_deg=turn, speed=speed,
-                    stand_up=stand_up)
+                    stand_up=stand_up, stages=[Stage(a, mannered(p)[0]) for a, p in stages])
 
     def need_obj(verb):
         if obj is None:
@@ -194,17 +213,20 @@ def plan_builtin(scene: SceneDescription) -> Plan:
         far = _approach_point(o, c + 10.0 * u, 0.0)  # where the line from the start leaves the footprint
         land = far + u * (OVER_LANDING + 1.2)  # landed, and the run-out to a stop
         return plan([start, _approach_point(o, start, 0.9), land], "a person jumps forward", "jump",
-                    [Contact("jump_over", 2.0, o.name)], turn=end_turn, speed=OVER_SPEED)
+                    [Contact("jump_over", 2.0, o.name)], turn=end_turn, speed=OVER_SPEED,
+                    stages=[("move", "a person runs forward"), ("jump", STAGE_PROMPTS["jump_over"])])
     if re.search(r"\bjump(s|ing)?\s+(up\s+)?(onto|on to|on top of|on)\b", text):
         o = need_obj("jump onto")
         a = _approach_point(o, start, 0.9)
         return plan([start, a, _landing_point(o, start)], "a person jumps forward", "jump",
-                     [Contact("feet_on_top", 3.0, o.name)], turn=end_turn)
+                     [Contact("feet_on_top", 3.0, o.name)], turn=end_turn,
+                     stages=[("move", f"a person {gait_word} forward"), ("jump", STAGE_PROMPTS["jump"])])
     if re.search(r"\b(step(s|ping)?\s+(up\s+)?(onto|on to|on top of|on)|climb(s|ing)?\s+(up\s+)?(onto|on to|on top of|on))\b", text):
         o = need_obj("step onto")
         a = _approach_point(o, start, 0.6)
         return plan([start, a, np.array(o.center_xz)], "a person walks forward and steps up", "step",
-                     [Contact("feet_on_top", 3.0, o.name)], turn=end_turn)
+                     [Contact("feet_on_top", 3.0, o.name)], turn=end_turn,
+                     stages=[("move", "a person walks forward"), ("step", STAGE_PROMPTS["step"])])
     if re.search(r"\bsit(s|ting)?\s+(down\s+)?(on|onto|in)\b|\bsit(s|ting)?\s+down\b|\btakes?\s+a\s+seat\b", text):
         o = need_obj("sit on")
         c = np.array(o.center_xz)  # in from the side the seat opens to, so the back ends at the backrest
@@ -214,8 +236,11 @@ def plan_builtin(scene: SceneDescription) -> Plan:
         up = bool(re.search(r"\b(stand|stands|standing|get|gets|getting)\s+(back\s+)?up\b|\brises?\b", text))
         back = bool(re.search(r"\bbackwards?\b", text))  # backs up to the seat: no turn before sitting
         how = "a person walks backwards, sits down" if back else "a person walks forward, turns around, sits down"
+        stages = [("move", f"a person {gait_word} backwards" if back else f"a person {gait_word} forward and turns around"),
+                  ("sit", STAGE_PROMPTS["sit"])]  # (the turn on the spot before the sit belongs to the walk)
         return plan([start, *way, c], how + (" and stands up again" if up else ""), "sit",
-                    [Contact("pelvis_on_seat", 3.0, o.name)], facing="backward" if back else "forward", stand_up=up)
+                    [Contact("pelvis_on_seat", 3.0, o.name)], facing="backward" if back else "forward", stand_up=up,
+                    stages=stages + [("stand_up", STAGE_PROMPTS["stand_up"])] * up)
     if re.search(r"\b(stand|stands|go|goes|walk|walks|run|runs)\b.*\b(next to|beside|by)\b", text) and obj is not None:
         a = _approach_point(obj, start, 0.45)
         return plan([start, a], f"a person {gait_word} forward and stops", gait,
@@ -224,9 +249,7 @@ def plan_builtin(scene: SceneDescription) -> Plan:
     # -- turning in place ----------------------------------------------------------------------
     if turn_m and not re.search(r"\b(walk|walks|run|runs|go|goes)\b", text):
         side = turn_m.group(2)
-        prompt = {"around": "a person turns around in place", "left": "a person turns left in place",
-                  "right": "a person turns right in place"}[side]
-        return plan([start], prompt, "turn", frames=60, turn=end_turn)
+        return plan([start], TURN_PROMPTS[side], "turn", frames=60, turn=end_turn)
 
     # -- locomotion relative to an object ------------------------------------------------------
     # (sneak .. limp: manners planning.audit refuses as not learnt, so the refusal names them; zig-zag: a path)

@@ -18,6 +18,14 @@ MAX_FRAMES = 600  # 30 s at 20 fps
 WORLD_LIMIT = 50.0  # |x|, |z| in metres
 MIN_SPEED, MAX_SPEED = 0.2, 6.0  # m/s: the cruise speeds a plan may ask for
 CONTACT_KINDS = ("feet_on_floor", "feet_on_top", "pelvis_on_seat", "hands_on_top", "stand_next_to", "jump_over")
+STAGE_ACTIONS = {  # a stage's action -> the gaits whose trajectory has that phase (planning.refine.stage_frames)
+    "move": ("walk", "run", "jump", "step", "sit"),  # from the start: the approach
+    "sit": ("sit",),  # from the end of the turn before sitting down (or of the still pause, backing up to the seat)
+    "stand_up": ("sit",),  # from the end of the seated hold (a plan with stand_up)
+    "jump": ("jump",),  # from the run-up's last steps before the take-off
+    "step": ("step",),  # from the last steps before stepping up
+    "turn": ("walk", "run", "jump", "step"),  # the explicit turn on the spot at the end (turn_deg)
+}
 
 
 class PlanError(ValueError):
@@ -122,6 +130,16 @@ class Contact:
 
 
 @dataclass
+class Stage:
+    """One phase of a plan with its own motion prompt: the prior samples each stage's frames with
+    its text, and the stages are blended across their seams at every denoising step
+    (:meth:`mi_msdi.prior.prior.MotionPrior.sample_features`)."""
+
+    action: str  # a key of STAGE_ACTIONS
+    prompt: str
+
+
+@dataclass
 class Plan:
     waypoints: list[Waypoint]
     motion_prompt: str
@@ -136,6 +154,7 @@ class Plan:
     stand_up: bool = False  # a sit that stands up again after its seated hold (gait "sit" only)
     understood: list[str] = field(default_factory=list)  # the instruction's parts the plan carries out (planning.audit)
     dropped: list[str] = field(default_factory=list)  # ... and those it leaves out (only with a best effort)
+    stages: list[Stage] = field(default_factory=list)  # the phases' own prompts, in order (none: motion_prompt throughout)
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -164,6 +183,10 @@ PLAN_SCHEMA = {
         "turn_deg": {"type": "number", "minimum": -720, "maximum": 720},
         "speed": {"type": ["number", "null"], "minimum": MIN_SPEED, "maximum": MAX_SPEED},
         "stand_up": {"type": "boolean"},
+        "stages": {"type": "array", "maxItems": len(STAGE_ACTIONS),
+                   "items": {"type": "object", "required": ["action", "prompt"],
+                             "properties": {"action": {"enum": list(STAGE_ACTIONS)},
+                                            "prompt": {"type": "string", "maxLength": 200}}}},
         "contacts": {"type": "array", "items": {"type": "object", "required": ["kind", "t"],
                                                "properties": {"kind": {"enum": list(CONTACT_KINDS)},
                                                               "t": {"type": "number"},
@@ -229,8 +252,35 @@ def parse_plan(data, scene: SceneDescription, planner: str = "llm") -> Plan:
     stand_up = data.get("stand_up", False)
     if not isinstance(stand_up, bool) or (stand_up and gait != "sit"):
         raise PlanError(f"'stand_up' must be true or false, and true only with gait 'sit' (got {stand_up!r}, gait {gait!r})")
+    stages = parse_stages(data.get("stages"), gait, stand_up, turn)
     return Plan(out, prompt.strip(), frames, contacts, gait, planner, facing=facing, turn_deg=turn, speed=speed,
-                stand_up=stand_up)
+                stand_up=stand_up, stages=stages)
+
+
+def parse_stages(data, gait: str, stand_up: bool, turn: float) -> list[Stage]:
+    """Validate a plan's ``stages`` (untrusted list or None): known actions, each once and in the
+    order the trajectory has them, each one the plan's gait has (a ``stand_up`` stage needs
+    ``stand_up``, a ``turn`` stage a ``turn_deg``)."""
+    if data is None:
+        return []
+    if not isinstance(data, list) or len(data) > len(STAGE_ACTIONS):
+        raise PlanError(f"'stages' must be a list of at most {len(STAGE_ACTIONS)} objects")
+    out, order = [], list(STAGE_ACTIONS)
+    for i, st in enumerate(data):
+        if not isinstance(st, dict) or set(st) != {"action", "prompt"}:
+            raise PlanError(f"stages[{i}] must be an object with action and prompt, got {st!r}")
+        action, prompt = st["action"], st["prompt"]
+        if action not in STAGE_ACTIONS:
+            raise PlanError(f"stages[{i}].action {action!r} is not one of {order}")
+        if not isinstance(prompt, str) or not prompt.strip() or len(prompt) > 200:
+            raise PlanError(f"stages[{i}].prompt must be a non-empty string of at most 200 characters")
+        if gait not in STAGE_ACTIONS[action] or (action == "stand_up" and not stand_up) or (action == "turn" and not turn):
+            raise PlanError(f"stages[{i}].action {action!r} does not occur in a {gait!r} plan"
+                            f"{' with stand_up' if stand_up else ''}{f' turning {turn:+g} deg' if turn else ''}")
+        if out and order.index(action) <= order.index(out[-1].action):
+            raise PlanError(f"stages[{i}].action {action!r}: stages must be distinct and in the order {order}")
+        out.append(Stage(action, prompt.strip()))
+    return out
 
 
 def extract_json(text: str, limit: int = 65536):

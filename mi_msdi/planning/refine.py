@@ -31,6 +31,7 @@ OVER_RISE, OVER_TUCK = 0.2, 0.55  # m: its pelvis rises at least this much, and 
 SIT_HOLD_FRAMES = 30  # then seated, still, long enough to read as seated (1.5 s at 20 fps)
 STAND_UP_FRAMES = 30  # a stand-up after it: the pelvis forward over the feet and up to standing
 STAND_HOLD_FRAMES = 10  # ... and standing still at the end
+STAGE_LEAD_FRAMES = 10  # a jump or step stage starts this many frames before the planned rise (its last steps)
 
 
 def _smoothstep(u):
@@ -56,6 +57,7 @@ class Trajectory:
     plan: Plan
     height_known: np.ndarray  # (N,) True where the pelvis height is prescribed (jumps, steps, sitting)
     notes: list[str] = field(default_factory=list)
+    stages: list[tuple[int, str]] = field(default_factory=list)  # (first frame, motion prompt) of each stage of the plan (none: its motion_prompt throughout)
 
     @property
     def frames(self) -> int:
@@ -64,7 +66,7 @@ class Trajectory:
     def to_json(self) -> dict:
         return {"fps": self.fps, "frames": self.frames, "pelvis": np.round(self.pelvis, 4).tolist(),
                 "heading": np.round(self.heading, 4).tolist(), "height_known": self.height_known.tolist(),
-                "plan": self.plan.to_json(), "notes": self.notes}
+                "plan": self.plan.to_json(), "notes": self.notes, "stages": [list(st) for st in self.stages]}
 
 
 # --------------------------------------------------------------------------------------------
@@ -373,6 +375,7 @@ def refine(plan: Plan, scene: SceneDescription, opts: RefineOptions | None = Non
                      f"using {len(s)} frames")
     if plan.facing == "backward":  # walking backwards: the body faces against the path
         heading = heading + np.pi
+    phase = {"move": 0}
     if plan.turn_deg:  # an explicit turn at the end, in place: hold the end position while turning
         turn = math.radians(plan.turn_deg)
         n_turn = int(round(max(1.0, abs(plan.turn_deg) / 180 * 1.6) * scene.fps))
@@ -382,6 +385,7 @@ def refine(plan: Plan, scene: SceneDescription, opts: RefineOptions | None = Non
             s = np.concatenate([s, np.full(n_turn, s[-1])])
             heading = np.concatenate([heading, np.full(n_turn, heading[-1])])
         k0 = max(0, len(heading) - n_turn)
+        phase["turn"] = k0
         u = np.linspace(0, 1, len(heading) - k0)
         heading[k0:] += turn * (3 * u ** 2 - 2 * u ** 3)
         notes.append(f"turns {plan.turn_deg:+.0f} deg at the end")
@@ -390,6 +394,7 @@ def refine(plan: Plan, scene: SceneDescription, opts: RefineOptions | None = Non
                             f"{opts.max_frames} frames: ask for a shorter motion")
     if sit:  # turn around in place, then keep the back to the seat while going down onto it
         k0 = len(heading) - SIT_FRAMES - SIT_TURN_FRAMES  # (backing up to the seat already shows it the back:
+        phase["sit"] = max(0, k0 + SIT_TURN_FRAMES)  # after the turn: the sit captures do not turn (a sit-prompted turn swivelled the hips 67 deg in a frame)
         heading[k0:] = heading[k0 - 1] if k0 > 0 else heading[0]  # a still pause instead of the turn)
         about = 0.0 if plan.facing == "backward" else np.pi
         heading[k0:k0 + SIT_TURN_FRAMES] += about * _smoothstep(np.linspace(0.0, 1.0, SIT_TURN_FRAMES))
@@ -398,8 +403,11 @@ def refine(plan: Plan, scene: SceneDescription, opts: RefineOptions | None = Non
             raise PlanError(f"the plan needs {len(heading)} frames with its turn and sit-down; the limit is "
                             f"{opts.max_frames} frames: ask for a shorter motion")
     y, known = vertical_profile(plan, scene, xz, s, length, target)
+    if plan.gait in ("jump", "step") and known.any():  # the last steps before the take-off / step up
+        phase[plan.gait] = max(0, int(np.argmax(known)) - STAGE_LEAD_FRAMES)
     pelvis = np.stack([xz[:, 0], y, xz[:, 1]], 1)
     if sit:
+        phase["stand_up"] = len(pelvis) + SIT_HOLD_FRAMES
         stand_at = pelvis[max(0, len(pelvis) - SIT_FRAMES - SIT_TURN_FRAMES)]  # where the feet stand
         pelvis, heading, known = seated_ending(pelvis, heading, known, stand_at, plan.stand_up)
         if plan.stand_up:
@@ -407,7 +415,20 @@ def refine(plan: Plan, scene: SceneDescription, opts: RefineOptions | None = Non
         if len(pelvis) > opts.max_frames:
             raise PlanError(f"the plan needs {len(pelvis)} frames with its sit; the limit is {opts.max_frames} "
                             f"frames: ask for a shorter motion")
-    return Trajectory(pelvis, heading, scene.fps, plan, known, notes)
+    return Trajectory(pelvis, heading, scene.fps, plan, known, notes, stage_frames(plan, phase, len(pelvis)))
+
+
+def stage_frames(plan: Plan, phase: dict[str, int], frames: int) -> list[tuple[int, str]]:
+    """(first frame, prompt) of each of ``plan.stages`` from the frames where refine put each
+    phase (``phase`` {action: frame}); a stage whose phase this trajectory lacks is left out,
+    and so is one that starts no later than the one before it. No stages: []."""
+    out = []
+    for st in plan.stages:
+        k = phase.get(st.action)
+        if k is None or k >= frames or (out and k <= out[-1][0]):
+            continue
+        out.append((0 if not out else int(k), st.prompt))
+    return out if len(out) > 1 else []
 
 
 def seated_ending(pelvis: np.ndarray, heading: np.ndarray, known: np.ndarray, stand_at: np.ndarray,

@@ -75,12 +75,15 @@ class Inpaint:
 def sample(model: Denoiser, schedule: Schedule, shape: tuple[int, int, int], text: torch.Tensor | None = None,
            guidance: float = 2.5, steps: int = 50, eta: float = 0.0, inpaint: Inpaint | None = None,
            init: torch.Tensor | None = None, init_t: int | None = None, generator: torch.Generator | None = None,
-           progress: bool = False, project: Callable[[torch.Tensor, int], torch.Tensor] | None = None) -> torch.Tensor:
+           progress: bool = False, project: Callable[[torch.Tensor, int], torch.Tensor] | None = None,
+           guidance_max_t: int | None = None) -> torch.Tensor:
     """DDIM (``eta = 0``) or DDPM-like (``eta = 1``) sampling over ``steps`` of the T timesteps
     (``steps = T`` with ``eta = 1`` is ancestral DDPM). ``init``/``init_t`` start from a noised
     motion at timestep ``init_t`` instead of pure noise (SDEdit-style). ``project(x0, t)`` maps every
     step's x0 prediction (after the inpainting, which is applied again after it) to one that
-    satisfies a constraint, e.g. feet held in contact (:class:`mi_msdi.prior.contact.FootHold`)."""
+    satisfies a constraint, e.g. feet held in contact (:class:`mi_msdi.prior.contact.FootHold`).
+    ``guidance_max_t`` limits classifier-free guidance to timesteps <= it (guidance in a limited
+    interval, Kynkäänniemi et al. 2024); None: every step."""
     T = schedule.T
     ts = torch.linspace(T - 1 if init_t is None else init_t, 0, steps).round().long().unique_consecutive()
     noise = lambda: torch.randn(shape, generator=generator)  # noqa: E731
@@ -92,7 +95,7 @@ def sample(model: Denoiser, schedule: Schedule, shape: tuple[int, int, int], tex
         for i, t in enumerate(ts.tolist()):
             bar.update()
             tt = torch.full((shape[0],), t, dtype=torch.long)
-            x0 = guided_x0(model, x, tt, text, guidance)
+            x0 = guided_x0(model, x, tt, text, guidance if guidance_max_t is None or t <= guidance_max_t else 1.0)
             if inpaint is not None:
                 x0 = inpaint.apply(x0)
             if project is not None:

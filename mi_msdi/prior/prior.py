@@ -29,6 +29,7 @@ from ..body.rotations import rotation_about_y
 from ..body.motion import FPS
 from ..progress import progress as progress_bar
 from .denoiser import AutoGuided, Denoiser, KnownRoot, impose_known
+from .stages import StagedDenoiser, stage_windows
 from .contact import FootHold, check_hold_height
 from .diffusion import Inpaint, Schedule, guided_x0, sample
 from .model import MDM, MDMConfig
@@ -74,6 +75,7 @@ class TrainConfig:
     start_frames: int = 20  # the longest such known start
     guide_at: float = 0.5  # the EMA at this fraction of the run is kept as autoguidance's weaker network (0: none)
     guide_weight: float = 2.0  # autoguidance weight stored with the checkpoint (1: off)
+    high_noise_share: float = 0.0  # share of samples whose timestep is drawn from t >= HIGH_NOISE_FROM·T instead of all of [0, T): where a sample's course is decided (when it sits, whether it rises), which the x̂0 weight min(SNR+1, γ) gives least (0: uniform t)
     loss_gamma: float = 5.0  # x̂0-MSE weight min(SNR_t + 1, γ): 1 = MDM (uniform in t), inf = v-loss (EDM), 5 ~ Min-SNR-5
     bf16: Literal["auto", "on", "off"] = "auto"  # matmuls in bfloat16 (torch.autocast): "auto" = where the CPU has bf16 units (AMX/AVX512-BF16), "on", "off"
     init: str | None = None  # fine-tune: start from this mi_msdi checkpoint's weights, architecture and normalisation (none: from scratch)
@@ -82,7 +84,7 @@ class TrainConfig:
     def __post_init__(self):
         positive = ("steps", "batch", "min_len", "short_len", "log_every", "lr", "grad_clip", "activity_floor",
                     "start_frames")
-        share = ("short_share", "p_known", "p_known_height", "p_known_start", "ema")
+        share = ("short_share", "p_known", "p_known_height", "p_known_start", "high_noise_share", "ema")
         bad = ([f"{k} = {getattr(self, k)}: expected > 0" for k in positive if not getattr(self, k) > 0] +
                [f"{k} = {getattr(self, k)}: expected a share in [0, 1]" for k in share if not 0 <= getattr(self, k) <= 1] +
                [f"{k} = {getattr(self, k)}: expected >= 0" for k in ("warmup", "weight_decay", "balance", "balance_activity",
@@ -100,6 +102,12 @@ class TrainConfig:
             raise PriorError("train-prior: " + bad[0])
 
 
+HIGH_NOISE_FROM = 0.6
+"""Of the schedule: :attr:`TrainConfig.high_noise_share` draws timesteps from [0.6 T, T). Sampling
+the shipped prior, classifier-free guidance on t <= 400, 600 or 700 only gave the same sit, stand,
+climb and jump counts: the course of a motion is fixed above t = 700 (bench/RESULTS.md,
+twenty-third session)."""
+
 HOLD_FEET = 0.04
 """m: the foot hold (:mod:`mi_msdi.prior.contact`) that sampling with the root imposed uses
 (``mi-msdi generate``): it plants the stance foot the imposed root would otherwise drag along
@@ -114,10 +122,13 @@ class SampleOptions:
     frames: int = 80  # frames to sample (20 fps)
     steps: int = 50  # DDIM steps
     guidance: float = 2.5  # classifier-free guidance scale (1: none)
+    guidance_max_t: int = 999  # classifier-free guidance only at timesteps <= this (of 0..999; guidance in a limited interval, Kynkäänniemi et al. 2024): above it the course of the motion is decided, and guided there the prior sat from frame 0 (999: every step)
     seed: int = 0  # seed of the sampling noise
     hold_feet: float = HOLD_FEET  # stances held, steps between them, at every step: feet lower than this (m) above standing or labelled in contact (0: off)
 
     def __post_init__(self):
+        if not 0 <= self.guidance_max_t <= 999:
+            raise PriorError(f"sample: guidance_max_t = {self.guidance_max_t}: expected a timestep in [0, 999]")
         if self.frames < 1 or self.steps < 1 or not 0 <= self.guidance <= 50:
             raise PriorError(f"sample: frames = {self.frames}, steps = {self.steps}, guidance = {self.guidance}: "
                              "expected frames and steps >= 1 and a guidance scale in [0, 50]")
@@ -342,9 +353,12 @@ class MotionPrior:
         rest = body.rest_joints()[list(hml.FOOT_JOINTS), 1].detach().float() + body.floor_offset()
         return rest * self.skeleton_scale(body)
 
-    def _sample_window(self, emb, frames, guidance, steps, eta, control, known, gen, joints=None, hold=None):
+    def _sample_window(self, emb, frames, guidance, steps, eta, control, known, gen, joints=None, hold=None,
+                       stages=None, guidance_max_t=None):
         """One window (B,frames,F) normalised; ``known`` (value, mask) of full features to keep;
-        ``hold`` a :class:`FootHold` applied to every step's x0 prediction."""
+        ``hold`` a :class:`FootHold` applied to every step's x0 prediction; ``stages`` (first
+        frame, text embedding (B,D)) pairs: each stage denoised with its own text
+        (:mod:`mi_msdi.prior.stages`; ``emb`` is then unused)."""
         B = emb.shape[0]
         value = torch.zeros(B, frames, hml.DIM)
         mask = torch.zeros(B, frames, hml.DIM)
@@ -358,25 +372,38 @@ class MotionPrior:
             value = torch.where(km > 0, kv, value)
             mask = torch.maximum(mask, km)
         inpaint = Inpaint(self.normalise(value) * (mask > 0), mask) if mask.any() else None
-        net = self.net
-        if control is not None and net.root_known:  # the network is told the plan's root
-            known = (mask[..., hml.ROOT] > 0.5).float()
-            net = KnownRoot(net, inpaint.value[..., hml.ROOT], known)
+        base = self.net
+        told = control is not None and base.root_known  # the network is told the plan's root
+        root_value = inpaint.value[..., hml.ROOT] if told else None
+        root_known = (mask[..., hml.ROOT] > 0.5).float() if told else None
+
+        def net_for(a, b):
+            return KnownRoot(base, root_value[:, a:b], root_known[:, a:b]) if told else base
+
+        net = net_for(0, frames)
+        if stages:
+            windows, margin = stage_windows([k for k, _ in stages], frames, self.max_len)
+            net = StagedDenoiser(net_for, windows, [e for _, e in stages], frames, guidance, margin, guidance_max_t)
+            emb, guidance, guidance_max_t = None, 1.0, None
         project = (lambda x0, t: self.normalise(hold(self.denormalise(x0), t))) if hold is not None else None
         return sample(net, self.schedule, (B, frames, hml.DIM), emb, guidance=guidance, steps=steps,
-                      eta=eta, inpaint=inpaint, generator=gen, project=project)
+                      eta=eta, inpaint=inpaint, generator=gen, project=project, guidance_max_t=guidance_max_t)
 
     def sample_features(self, text: str | list[str], frames: int | None = None, n: int = 1,
                         guidance: float = SampleOptions.guidance, steps: int = SampleOptions.steps,
                         eta: float = 0.0, control: RootControl | None = None,
                         seed: int | None = 0, overlap: int = 40, joints: JointControl | None = None,
-                        hold: FootHold | None = None) -> torch.Tensor:
+                        hold: FootHold | None = None, stages: list[tuple[int, str]] | None = None,
+                        guidance_max_t: int | None = None) -> torch.Tensor:
         """Sample n feature sequences (n,frames,263), denormalised. ``control`` imposes the root
         channels, ``joints`` the channels of some joints (e.g. planned feet), by inpainting at every
         step; ``hold`` keeps the feet in contact still at every step (:mod:`mi_msdi.prior.contact`).
         Sequences longer than ``max_len`` are sampled in windows of ``max_len`` that overlap by
         ``overlap`` frames: each window keeps the overlap of the one before as known features
-        (outpainting) and the two are cross-faded there."""
+        (outpainting) and the two are cross-faded there. ``stages`` [(first frame, text), ...]
+        (the first at frame 0) replace ``text``: each stage is denoised with its own text in
+        windows of at most ``max_len`` that are blended at every step (:mod:`.stages`), for any
+        length. ``guidance_max_t``: classifier-free guidance only at timesteps <= it (None: all)."""
         frames = frames or min(self.max_len, 120)
         if control is not None and len(control) != frames:
             raise PriorError(f"root control covers {len(control)} frames, expected {frames}")
@@ -385,10 +412,16 @@ class MotionPrior:
         texts = [text] * n if isinstance(text, str) else list(text)
         emb = self.embed(texts)
         gen = torch.Generator().manual_seed(seed) if seed is not None else None
+        if stages and len(stages) > 1:
+            staged = [(int(k), self.embed([t] * len(texts))) for k, t in stages]
+            out = self.denormalise(self._sample_window(emb, frames, guidance, steps, eta, control, None, gen, joints,
+                                                       hold, staged, guidance_max_t))
+            out[..., hml.CONTACTS] = (out[..., hml.CONTACTS] > 0.5).float()
+            return out
         W = self.max_len
         if frames <= W:
             return self.denormalise(self._sample_window(emb, frames, guidance, steps, eta, control, None, gen,
-                                                        joints, hold))
+                                                        joints, hold, guidance_max_t=guidance_max_t))
         if not 0 < overlap < W // 2:
             raise PriorError(f"overlap {overlap} must be in (0, {W // 2})")
         out = torch.zeros(len(texts), frames, hml.DIM)
@@ -407,7 +440,8 @@ class MotionPrior:
                 km[:, :have] = 1.0  # kept exactly before the overlap, released gradually across it
                 km[:, have - overlap:have] = torch.linspace(1, 0, overlap + 2)[1:-1][None, :, None]
                 known = (kv, km)
-            win = self.denormalise(self._sample_window(emb, W, guidance, steps, eta, ctrl, known, gen, jc, hold))
+            win = self.denormalise(self._sample_window(emb, W, guidance, steps, eta, ctrl, known, gen, jc, hold,
+                                                       guidance_max_t=guidance_max_t))
             if start == 0:
                 out[:, :stop] = win
             else:
@@ -425,10 +459,13 @@ class MotionPrior:
                guidance: float = SampleOptions.guidance, steps: int = SampleOptions.steps,
                control: RootControl | None = None, seed: int | None = 0, body=None,
                heading: float = 0.0, origin=(0.0, 0.0), fit_iters: int = 60,
-               joints: JointControl | None = None, hold_feet: float = 0.0) -> torch.Tensor:
+               joints: JointControl | None = None, hold_feet: float = 0.0,
+               stages: list[tuple[int, str]] | None = None, guidance_max_t: int | None = None) -> torch.Tensor:
         """Sample n motions X (n,frames,135) on ``body`` (default: the embedded mannequin),
         starting at ``origin`` (x, z) facing ``heading``; feet lower than ``hold_feet`` (m) above
-        their standing height, or labelled in contact, are held still at every step (0: off)."""
+        their standing height, or labelled in contact, are held still at every step (0: off);
+        ``stages`` and ``guidance_max_t`` (classifier-free guidance only at timesteps <= it) as
+        :meth:`sample_features`."""
         from ..body.models import MannequinBody
 
         body = body or MannequinBody()
@@ -438,7 +475,7 @@ class MotionPrior:
             control = control.scaled(s) if control is not None else None
             joints = joints.scaled(s) if joints is not None else None
         f = self.sample_features(text, frames, n, guidance, steps, control=control, seed=seed, joints=joints,
-                                 hold=hold)
+                                 hold=hold, stages=stages, guidance_max_t=guidance_max_t)
         return torch.stack([self.decode(fi, body, fit_iters=fit_iters, heading=heading, origin=origin) for fi in f])
 
     # -- files -----------------------------------------------------------------------------------
@@ -723,6 +760,9 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
         pick = [choices[i][int(torch.randint(0, len(choices[i]), (1,), generator=gen))] for i in idx.tolist()]
         emb = table[pick]
         t = torch.randint(0, sched.T, (cfg.batch,), generator=gen)
+        if cfg.high_noise_share > 0:  # drawn only when asked: runs without it keep their random stream
+            high = torch.rand(cfg.batch, generator=gen) < cfg.high_noise_share
+            t = torch.where(high, torch.randint(int(HIGH_NOISE_FROM * sched.T), sched.T, (cfg.batch,), generator=gen), t)
         noise = torch.randn(x0.shape, generator=gen)
         x_t = sched.q_sample(x0, t, noise)
         known = None
