@@ -285,6 +285,8 @@ def cmd_plan(args) -> int:
     end = traj.pelvis[-1]
     print(f"  from ({sx:.2f}, {sz:.2f}) to ({end[0]:.2f}, {end[2]:.2f}), pelvis height {end[1]:.2f} m")
     print(f"  {plan_summary(p)}")
+    if traj.stages:
+        print(f"  stages: {traj.stage_summary()}")
     for n in traj.notes:
         print(f"  note: {n}")
     print(f"  wrote {args.out}/plan.json and plan.png")

@@ -103,7 +103,7 @@ def test_a_sit_then_stand_plan_has_a_walk_a_sit_and_a_stand_up_stage_where_they_
     plan, traj = _plan("chair", "walk to the chair, sit down, then stand up")
     assert [s.action for s in plan.stages] == ["move", "sit", "stand_up"]
     (k0, walk), (k1, sit), (k2, stand) = traj.stages
-    assert (k0, walk, sit, stand) == (0, "a person walks forward and turns around", "a person sits down on a chair",
+    assert (k0, walk, sit, stand) == (0, "a person walks forward", "a person sits down on a chair",
                                       "a person stands up from a chair")
     n = traj.frames
     assert k2 == n - STAND_UP_FRAMES - STAND_HOLD_FRAMES and k1 == k2 - SIT_HOLD_FRAMES - SIT_FRAMES
@@ -135,6 +135,11 @@ def test_llm_plans_may_give_stages_and_they_are_validated():
     ok = parse_plan({**base, "stages": [{"action": "move", "prompt": "a person walks forward"},
                                         {"action": "sit", "prompt": "a person sits down on a chair"}]}, scene)
     assert [s.action for s in ok.stages] == ["move", "sit"]
+    from mi_msdi.planning.refine import refine
+
+    traj = refine(ok, scene)  # the trajectory places them: the walk from 0, the sit after the turn
+    assert [p for _, p in traj.stages] == ["a person walks forward", "a person sits down on a chair"]
+    assert 0 < traj.stages[1][0] < traj.frames
     bad = [([{"action": "fly", "prompt": "x"}], "not one of"),
            ([{"action": "sit", "prompt": "a"}, {"action": "move", "prompt": "b"}], "in the order"),
            ([{"action": "move", "prompt": "a"}, {"action": "stand_up", "prompt": "b"}], "does not occur"),

@@ -481,7 +481,7 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
         + "; ".join(traj.notes))
     say(f"plan: {plan_summary(plan)}")
     if traj.stages:
-        say("stages: " + "; ".join(f"from frame {k} {p!r}" for k, p in traj.stages))
+        say(f"stages: {traj.stage_summary()}")
 
     feet = plan_feet(traj, body, objects) if o.footsteps else None
     if feet is not None:

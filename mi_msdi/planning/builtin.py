@@ -236,8 +236,8 @@ def plan_builtin(scene: SceneDescription) -> Plan:
         up = bool(re.search(r"\b(stand|stands|standing|get|gets|getting)\s+(back\s+)?up\b|\brises?\b", text))
         back = bool(re.search(r"\bbackwards?\b", text))  # backs up to the seat: no turn before sitting
         how = "a person walks backwards, sits down" if back else "a person walks forward, turns around, sits down"
-        stages = [("move", f"a person {gait_word} backwards" if back else f"a person {gait_word} forward and turns around"),
-                  ("sit", STAGE_PROMPTS["sit"])]  # (the turn on the spot before the sit belongs to the walk)
+        stages = [("move", f"a person {gait_word} {'backwards' if back else 'forward'}"),  # the turn on the spot
+                  ("sit", STAGE_PROMPTS["sit"])]  # too: the corpus' turns in place bend the arms in front
         return plan([start, *way, c], how + (" and stands up again" if up else ""), "sit",
                     [Contact("pelvis_on_seat", 3.0, o.name)], facing="backward" if back else "forward", stand_up=up,
                     stages=stages + [("stand_up", STAGE_PROMPTS["stand_up"])] * up)

@@ -63,6 +63,10 @@ class Trajectory:
     def frames(self) -> int:
         return len(self.pelvis)
 
+    def stage_summary(self) -> str:
+        """One line: each stage's prompt and first frame; "" for a plan of one prompt."""
+        return "; ".join(f"{p!r} from frame {k} ({k / self.fps:.1f} s)" for k, p in self.stages)
+
     def to_json(self) -> dict:
         return {"fps": self.fps, "frames": self.frames, "pelvis": np.round(self.pelvis, 4).tolist(),
                 "heading": np.round(self.heading, 4).tolist(), "height_known": self.height_known.tolist(),
