@@ -97,11 +97,21 @@ def _plan(kind: str, instruction: str):
     return plan, refine(plan, scene)
 
 
-def test_a_sit_then_stand_plan_has_a_walk_a_sit_and_a_stand_up_stage_where_they_happen():
+def test_sit_stages_start_where_the_walk_the_sit_and_the_stand_up_happen():
+    """The built-in planner stages a sit (walk, sit) and keeps one prompt for a sit that stands up
+    again; a plan that gives the three stages (as an LLM may) gets each at its phase."""
+    from mi_msdi.planning.plan import Stage
     from mi_msdi.planning.refine import SIT_FRAMES, SIT_HOLD_FRAMES, SIT_TURN_FRAMES, STAND_HOLD_FRAMES, STAND_UP_FRAMES
+    from mi_msdi.planning.refine import refine
 
-    plan, traj = _plan("chair", "walk to the chair, sit down, then stand up")
-    assert [s.action for s in plan.stages] == ["move", "sit", "stand_up"]
+    plan, traj = _plan("chair", "walk to the chair and sit on it")
+    assert [p for _, p in traj.stages] == ["a person walks forward", "a person sits down on a chair"]
+    instruction = "walk to the chair, sit down, then stand up"
+    plan, traj = _plan("chair", instruction)
+    assert plan.stand_up and plan.stages == [] and traj.stages == []
+    plan.stages = [Stage("move", "a person walks forward"), Stage("sit", "a person sits down on a chair"),
+                   Stage("stand_up", "a person stands up from a chair")]
+    traj = refine(plan, _scene("chair", instruction))
     (k0, walk), (k1, sit), (k2, stand) = traj.stages
     assert (k0, walk, sit, stand) == (0, "a person walks forward", "a person sits down on a chair",
                                       "a person stands up from a chair")

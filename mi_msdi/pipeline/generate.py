@@ -66,7 +66,7 @@ class GenerateOptions:
     prior_only: bool = False
     foot_lock: bool = True  # final two-bone IK pass pinning contact feet (before/after in metrics.json)
     footsteps: bool = True  # plan footsteps along the path: they condition the prior, MSDI and the foot lock
-    stage_prompts: bool = True  # sample and distil each stage of the plan (the walk, the sit, the stand-up) with its own prompt (off: the plan's one motion prompt throughout)
+    stage_prompts: bool = True  # sample and distil each stage of the plan (the walk, the sit, the jump, ...) with its own prompt (off: the plan's one motion prompt throughout)
     views: int = bounded(4, ge=1, le=4)  # preview views (1-4: azimuth 0, 90, 180, 270 degrees)
     res: int = bounded(256, ge=8, le=4096)  # preview film width in pixels
     aspect: float = ASPECT  # preview film width / height

@@ -30,7 +30,6 @@ SYNONYMS = {"couch": "sofa", "desk": "table", "seat": "chair", "crate": "box", "
             "stage": "platform", "bench": "stool"}
 STAGE_PROMPTS = {  # the stages' own prompts: the corpus' captions of those activities (DATA.md)
     "sit": "a person sits down on a chair",
-    "stand_up": "a person stands up from a chair",
     "jump": "a person jumps forward",
     "jump_over": "a person runs and jumps over something",
     "step": "a person climbs up onto a platform",
@@ -236,11 +235,14 @@ def plan_builtin(scene: SceneDescription) -> Plan:
         up = bool(re.search(r"\b(stand|stands|standing|get|gets|getting)\s+(back\s+)?up\b|\brises?\b", text))
         back = bool(re.search(r"\bbackwards?\b", text))  # backs up to the seat: no turn before sitting
         how = "a person walks backwards, sits down" if back else "a person walks forward, turns around, sits down"
-        stages = [("move", f"a person {gait_word} {'backwards' if back else 'forward'}"),  # the turn on the spot
-                  ("sit", STAGE_PROMPTS["sit"])]  # too: the corpus' turns in place bend the arms in front
+        # the walk's prompt covers the turn on the spot too (the corpus' turns in place bend the arms); a
+        # sit that stands up again keeps its one prompt: staged, MSDI held the rise back and the motion
+        # ended mid-rise, the pelvis 0.15-0.19 m low (bench/RESULTS.md, twenty-third session)
+        stages = [] if up else [("move", f"a person {gait_word} {'backwards' if back else 'forward'}"),
+                                ("sit", STAGE_PROMPTS["sit"])]
         return plan([start, *way, c], how + (" and stands up again" if up else ""), "sit",
                     [Contact("pelvis_on_seat", 3.0, o.name)], facing="backward" if back else "forward", stand_up=up,
-                    stages=stages + [("stand_up", STAGE_PROMPTS["stand_up"])] * up)
+                    stages=stages)
     if re.search(r"\b(stand|stands|go|goes|walk|walks|run|runs)\b.*\b(next to|beside|by)\b", text) and obj is not None:
         a = _approach_point(obj, start, 0.45)
         return plan([start, a], f"a person {gait_word} forward and stops", gait,
