@@ -112,9 +112,10 @@ HOLD_FEET = 0.04
 """m: the foot hold (:mod:`mi_msdi.prior.contact`) that sampling with the root imposed uses
 (``mi-msdi generate``): it plants the stance foot the imposed root would otherwise drag along
 (OmniControl skating 0.41-0.49 -> 0.07-0.11 on straight lines at 0.6-1.5 m/s) and the step rate
-then rises with the speed (bench/RESULTS.md, tenth session). Unconstrained sampling leaves it off
-by default: the prior's own root and feet agree already (skating 0.19, the corpus' level) and
-holding them slows its cadence (1.61 -> 1.22 steps/s)."""
+then rises with the speed (bench/RESULTS.md, tenth session). :meth:`MotionPrior.sample` leaves it
+off by default: the prior's own root and feet agree already (skating 0.19, the corpus' level) and
+holding them slows its cadence (1.61 -> 1.22 steps/s); ``mi-msdi sample`` holds at this height
+(:class:`SampleOptions`) unless given ``--hold-feet 0``."""
 
 
 @dataclass
