@@ -3,7 +3,7 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 
-.PHONY: setup demo test test-all bench clean
+.PHONY: setup demo test test-integration test-e2e test-all bench clean
 
 setup:
 	@bash scripts/setup.sh
@@ -11,11 +11,21 @@ setup:
 demo: setup
 	$(VENV)/bin/mi-msdi generate "walk four meters toward a table two meters away" --out out/demo --overwrite --render-every 2
 
+# Tests in tiers (pyproject.toml's markers): `make test` the unit tests (what CI runs), then the
+# integration and end-to-end tiers; `make test-all` every tier, slow checks included.
+PYTEST := $(PY) -m pytest -q --durations=10
+
 test: setup
-	$(PY) -m pytest -m "not slow" -q
+	$(PYTEST) -m "not integration and not e2e and not slow"
+
+test-integration: setup
+	$(PYTEST) -m integration
+
+test-e2e: setup
+	$(PYTEST) -m e2e
 
 test-all: setup
-	$(PY) -m pytest -q
+	$(PYTEST)
 
 bench: setup
 	$(PY) bench/render.py

@@ -40,7 +40,7 @@ from mi_msdi.body.motion import FPS, joint_positions  # noqa: E402
 from mi_msdi.metrics import motion as M  # noqa: E402
 from mi_msdi.metrics.evaluate import gait_figures  # noqa: E402
 from mi_msdi.optimise.footlock import follow_footsteps, foot_lock  # noqa: E402
-from mi_msdi.pipeline.generate import feet_control, footstep_options  # noqa: E402
+from mi_msdi.stages.feet import feet_control, footstep_options  # noqa: E402
 from mi_msdi.planning.footsteps import plan_footsteps  # noqa: E402
 from mi_msdi.prior.load import load_prior  # noqa: E402
 from mi_msdi.prior.contact import FootHold  # noqa: E402

@@ -511,7 +511,7 @@ def cmd_sample(args) -> int:
 
         from .body.models import MannequinBody
         from .optimise.footlock import follow_footsteps
-        from .pipeline.generate import feet_control, footstep_options
+        from .stages.feet import feet_control, footstep_options
         from .planning.footsteps import plan_footsteps
         from .prior.prior import RootControl, line_path
 
@@ -705,9 +705,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     bt.set_defaults(func=cmd_batch, generated=add_field_options(bt.add_argument_group("Ray"), RayOptions))
 
-    ev = sub.add_parser("eval", help="metrics of a run folder, or the ten-prompt suite with ablations")
+    ev = sub.add_parser("eval", help="metrics of a run folder, or the twelve-prompt suite with ablations")
     ev.add_argument("run", nargs="?", help="a run folder written by `mi-msdi generate` (default: none; give --suite)")
-    ev.add_argument("--suite", action="store_true", help="run the ten-prompt suite with its ablations instead of reading one run")
+    ev.add_argument("--suite", action="store_true", help="run the twelve-prompt suite with its ablations instead of reading one run")
     ev.add_argument("--quiet", action="store_true", help="no progress output")
     from .pipeline.suite import SuiteOptions
 

@@ -50,6 +50,22 @@ def variant(request):
     return mi.variant()
 
 
+TINY_RUN = dict(res=32, spp=1, count=1500, render_every=30, progress=False, sample_steps=10)  # a cheap generate
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tmp_path_factory):
+    """One small ``generate`` run shared by the tests that read a run folder (never write into it):
+    (folder, metrics)."""
+    from mi_msdi.optimise.msdi import MSDIConfig
+    from mi_msdi.pipeline.generate import GenerateOptions, generate
+
+    out = str(tmp_path_factory.mktemp("tiny_run") / "run")
+    metrics = generate(GenerateOptions("walk four meters toward a table two meters away", out=out,
+                                       msdi=MSDIConfig(iterations=6, checkpoint_every=3), **TINY_RUN), log=lambda m: None)
+    return out, metrics
+
+
 @pytest.fixture(scope="module")
 def tiny_prior(tmp_path_factory, mannequin):
     """A tiny prior trained for a few steps on a synthetic feature corpus (mechanics only)."""

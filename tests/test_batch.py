@@ -19,6 +19,7 @@ def _jobs(path, specs):
     return str(path)
 
 
+@pytest.mark.e2e
 def test_batch_on_two_local_workers(tmp_path, capsys):
     import torch
 
@@ -78,6 +79,7 @@ def test_bad_jobs_files_fail_in_one_line_before_ray_starts(tmp_path, capsys, lin
     assert not ray.is_initialized()
 
 
+@pytest.mark.e2e
 def test_ctrl_c_stops_the_batch_and_a_rerun_continues(tmp_path):
     """SIGINT while jobs run: exit 130 with a one-line hint, the finished jobs and the summary
     stay; the same command again runs only what is left."""

@@ -212,6 +212,7 @@ def test_sampled_feet_stand_still_where_held(mannequin):
     assert torch.isfinite(joint_positions(X, mannequin)).all()
 
 
+@pytest.mark.integration
 def test_held_feet_across_the_windows_of_a_long_root_only_plan(mannequin):
     """A 300-frame walk at 1.2 m/s, root imposed, no footstep plan, sampled in overlapping windows
     with the feet held: the legs step in every window (no frozen legs), the feet plant and do

@@ -74,6 +74,7 @@ def test_gaussian_rf_matches_the_exact_reference(dist, degree):
     assert psnr(L, ref) >= 50
 
 
+@pytest.mark.integration
 def test_small_gaussians_beside_a_cloud_of_large_ones_are_not_missed():
     """A human's 2-8 mm Gaussians with an object cloud of 2-10 cm ones beside it (two shapes): the
     rays through the small ones must still find them. With one ray scale averaged over both

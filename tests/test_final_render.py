@@ -101,14 +101,11 @@ def _check_denoising(run, tmp_path):
     assert grad(a) >= 0.7 * grad(r), (grad(a), grad(r))
 
 
-def test_final_render_of_a_run(tmp_path):
-    from mi_msdi.pipeline.generate import GenerateOptions, generate
-    from mi_msdi.optimise.msdi import MSDIConfig
+@pytest.mark.e2e
+def test_final_render_of_a_run(tmp_path, tiny_run):
     from mi_msdi.render.final import FinalOptions, render_final
 
-    run = str(tmp_path / "run")
-    generate(GenerateOptions("walk to the table", out=run, msdi=MSDIConfig(iterations=2), res=32, spp=1, count=1000,
-                             render_every=40, progress=False, sample_steps=5), log=lambda m: None)
+    run = tiny_run[0]
     for cam in ("default", "turntable", "follow"):
         out = render_final(FinalOptions(run, out=str(tmp_path / cam), spp=2, res=32, camera=cam, frames="0:3",
                                         count=1500, progress=False), log=lambda m: None)
@@ -152,6 +149,7 @@ def test_final_render_of_a_run(tmp_path):
     assert mi.variant() == "llvm_ad_rgb"  # switched back
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("name", ["quickstart", "scene_xml", "ablation"])
 def test_notebooks_execute(name, monkeypatch):
     nbformat = pytest.importorskip("nbformat")

@@ -186,7 +186,7 @@ def test_plan_ground_is_the_top_the_plan_stands_on_and_the_floor_elsewhere():
     from types import SimpleNamespace
 
     from mi_msdi.assets.objects import procedural_object
-    from mi_msdi.pipeline.generate import plan_ground
+    from mi_msdi.stages.feet import plan_ground
 
     box = procedural_object("box", position=(1.0, 0.0, 2.0), count=100)
     table = procedural_object("table", position=(-2.0, 0.0, 0.0), count=100)
@@ -377,7 +377,7 @@ def test_the_seated_body_is_measured_on_its_own_surface(mannequin):
     from types import SimpleNamespace
 
     from mi_msdi.assets.objects import procedural_object
-    from mi_msdi.metrics.evaluate import contact_targets
+    from mi_msdi.metrics.evaluate import contact_figures
     from mi_msdi.planning.plan import Contact
 
     chair = procedural_object("chair", count=100)
@@ -392,19 +392,19 @@ def test_the_seated_body_is_measured_on_its_own_surface(mannequin):
     for h in (0.0, 0.06, -0.05):
         y = seat + offset + h - float(mannequin.rest_joints()[0, 1])
         X = X_from_axis_angle(np.array([[centre[0], y, centre[2]]]), np.zeros((1, 3)), pose).float()
-        got[h] = contact_targets(X, mannequin, traj, [chair])
+        got[h] = contact_figures(X, mannequin, traj, [chair])
         assert got[h]["seated_surface_above_seat"] == pytest.approx(h, abs=1e-3)
         assert got[h]["pelvis_above_seat"] == pytest.approx(offset + h, abs=1e-3)
         assert got[h]["seat_gap"] == pytest.approx(h, abs=1e-3)
     lift = got[0.0]["pelvis_surface_above_seat"]
     assert 0.0 < lift < 0.06  # the buttocks' skin above the thighs'
     assert got[0.06]["pelvis_surface_above_seat"] == pytest.approx(lift + 0.06, abs=1e-3)
-    assert not contact_targets(X, mannequin, SimpleNamespace(plan=SimpleNamespace(contacts=[])), [chair])
+    assert not contact_figures(X, mannequin, SimpleNamespace(plan=SimpleNamespace(contacts=[])), [chair])
     up = X.repeat(3, 1)  # seated, then a stand-up's last two frames 0.4 m higher: read at the seated one
     up[1:, 1] += 0.4
     rising = SimpleNamespace(plan=SimpleNamespace(contacts=traj.plan.contacts, stand_up=True),
                              pelvis=np.array([[0, 0.6, 0], [0, 0.9, 0], [0, 1.0, 0]]))
-    assert contact_targets(up, mannequin, rising, [chair])["seat_gap"] == pytest.approx(-0.05, abs=1e-3)
+    assert contact_figures(up, mannequin, rising, [chair])["seat_gap"] == pytest.approx(-0.05, abs=1e-3)
 
 
 def test_a_free_foot_whose_toes_point_into_the_floor_is_levelled_where_allowed(mannequin):

@@ -112,7 +112,7 @@ def test_the_footsteps_a_motion_takes_are_read_back_from_its_feet(speed):
 
 def test_without_a_plan_msdi_keeps_the_held_samples_own_feet(mannequin, walk_motion):
     from mi_msdi.body.motion import joint_positions
-    from mi_msdi.pipeline.generate import own_feet
+    from mi_msdi.stages.feet import own_feet
 
     assert own_feet(walk_motion, mannequin, 0.0) is None  # not held while sampling: nothing to keep
     fs = own_feet(walk_motion, mannequin, 0.04)
@@ -219,7 +219,7 @@ def test_joint_control_equals_the_features_of_a_real_motion(mannequin, walk_moti
 def test_follow_footsteps_puts_the_feet_on_the_plan_and_lowers_the_pelvis_only_as_needed(mannequin, walk_motion):
     from mi_msdi.body.motion import joint_positions
     from mi_msdi.optimise.footlock import follow_footsteps
-    from mi_msdi.pipeline.generate import footstep_options
+    from mi_msdi.stages.feet import footstep_options
 
     X = walk_motion
     with torch.no_grad():
@@ -251,13 +251,14 @@ def test_follow_footsteps_puts_the_feet_on_the_plan_and_lowers_the_pelvis_only_a
     assert V[torch.as_tensor((w > 0).all(1))][..., 1].min() > -0.005  # nor in swing or heel-off (toes bend, not dig in)
 
 
+@pytest.mark.integration
 def test_footstep_conditioned_prior_steps_at_the_planned_rate_without_skating(mannequin):
     """The shipped prior with the feet's channels inpainted from a footstep plan (and the root from
     the line): the sampled legs themselves step, at a rate that rises with speed, with feet
     planted and (nearly) no OmniControl skating, before any foot-lock pass."""
     from mi_msdi.body import features as hml
     from mi_msdi.metrics.evaluate import gait_figures
-    from mi_msdi.pipeline.generate import feet_control, footstep_options
+    from mi_msdi.stages.feet import feet_control, footstep_options
     from mi_msdi.prior.prior import MotionPrior, RootControl
 
     prior = MotionPrior.load()
@@ -289,13 +290,14 @@ def test_root_control_pulls_a_free_height_softly_and_keeps_a_prescribed_one():
         RootControl.from_path(pelvis, heading, height_pull=1.0)
 
 
+@pytest.mark.integration
 def test_footsteps_carry_across_the_windows_of_a_long_plan(mannequin):
     """A 300-frame walk (longer than the prior's trained length, sampled in overlapping windows)
     with its footstep plan: the feet follow the plan in every window and the joints are
     continuous at the seams."""
     from mi_msdi.body import features as hml
     from mi_msdi.metrics.evaluate import gait_figures
-    from mi_msdi.pipeline.generate import feet_control, footstep_options
+    from mi_msdi.stages.feet import feet_control, footstep_options
     from mi_msdi.prior.prior import MotionPrior, RootControl
 
     prior = MotionPrior.load()
@@ -348,7 +350,7 @@ def test_a_run_keeps_its_stance_feet_and_held_swings_within_the_legs_reach(manne
     where the half-step heel strike put them 0.5 m ahead and the long stances of the walk-to-run
     hand-over 1.2 m behind); the held ends of running swings are within the leg's reach of the
     hip, and the middle of them is left free."""
-    from mi_msdi.pipeline.generate import footstep_options
+    from mi_msdi.stages.feet import footstep_options
     from mi_msdi.planning.footsteps import hip_joints
 
     o = footstep_options(mannequin)

@@ -13,19 +13,18 @@ from mi_msdi.body.motion import load_motion
 from mi_msdi.pipeline.generate import GenerateOptions, generate
 from mi_msdi.optimise.msdi import MSDIConfig, MSDIOptimizer, MSDIWeights
 
-TINY = dict(res=32, spp=1, count=1500, render_every=30, progress=False, sample_steps=10)
+from conftest import TINY_RUN as TINY
+
 OUTPUTS = ["plan.json", "plan.png", "motion.npz", "coarse.npz", "view0.mp4", "view3.mp4", "contact_sheet.png",
            "scene.xml", "metrics.json", "log.txt", "frames/view0/0000.png", "assets/table.ply"]
 
 
-@pytest.fixture(scope="module")
-def run(tmp_path_factory):
-    out = str(tmp_path_factory.mktemp("gen") / "run")
-    metrics = generate(GenerateOptions("walk four meters toward a table two meters away", out=out,
-                                       msdi=MSDIConfig(iterations=6, checkpoint_every=3), **TINY), log=lambda m: None)
-    return out, metrics
+@pytest.fixture
+def run(tiny_run):
+    return tiny_run
 
 
+@pytest.mark.e2e
 def test_generate_writes_every_output(run):
     out, metrics = run
     for f in OUTPUTS:
@@ -38,6 +37,13 @@ def test_generate_writes_every_output(run):
               "heading_error_deg", "end_error_3d", "floor_penetration_max", "object_penetration_max",
               "heading_error_all_deg", "heading_error_p95_deg", "heading_error_end_deg", "hip_yaw_step_max_deg"):
         assert k in m and np.isfinite(m[k]), k
+    stages = m["stages"]  # every stage of the job in order, with its seconds and its report
+    assert list(stages) == ["plan", "footsteps", "coarse", "seat_legs (coarse)", "save coarse", "own feet", "msdi",
+                            "seat_legs", "stand_on_support", "clear_over", "foot_lock", "previews", "metrics"]
+    assert all(s["seconds"] >= 0 for s in stages.values()) and sum(s["seconds"] for s in stages.values()) <= m["seconds"]
+    assert stages["footsteps"]["steps"] == m["foot_lock"]["planned_steps"] and stages["msdi"]["iterations"] == 6
+    assert stages["foot_lock"]["moved_cm"] == m["passes"]["foot_lock"]
+    assert open(os.path.join(out, "log.txt")).read().splitlines()[-2].startswith("time: plan ")
     passes = m["passes"]  # how far each hand-written pass moved the joints: a walk is not seated or put on a top
     assert passes["seat_legs (coarse)"] == passes["seat_legs"] == passes["stand_on_support"] == {"mean_cm": 0.0, "max_cm": 0.0}
     assert 0 < passes["foot_lock"]["mean_cm"] <= passes["foot_lock"]["max_cm"] < 30
@@ -56,19 +62,21 @@ def test_generate_writes_every_output(run):
     assert len(motion) == json.load(open(os.path.join(out, "plan.json")))["frames"]
 
 
-def test_scene_xml_rerenders_a_frame(run, variant):
+@pytest.mark.e2e
+def test_scene_xml_rerenders_a_frame(run, variant, tmp_path):
     import mitsuba as mi
 
     out, _ = run
     scene = mi.load_file(os.path.join(out, "scene.xml"), frame=5, spp=1, width=32, height=18)
     img = mi.render(scene)  # RGB by default: plain Mitsuba's write_bitmap takes it as is
     assert np.array(img).shape == (18, 32, 3) and np.isfinite(np.array(img)).all() and np.array(img).mean() > 0.05
-    mi.util.write_bitmap(os.path.join(out, "rerender.png"), img, write_async=False)
-    assert os.path.getsize(os.path.join(out, "rerender.png")) > 0
+    mi.util.write_bitmap(str(tmp_path / "rerender.png"), img, write_async=False)
+    assert os.path.getsize(tmp_path / "rerender.png") > 0
     aov = np.array(mi.render(mi.load_file(os.path.join(out, "scene.xml"), frame=5, spp=1, width=32, height=18, aovs="true")))
     assert aov.shape == (18, 32, 5) and 0.0 <= aov[..., 3].min() and aov[..., 3].max() <= 1.0
 
 
+@pytest.mark.e2e
 def test_kill_and_resume_gives_the_same_motion(tmp_path, monkeypatch):
     opts = dict(msdi=MSDIConfig(iterations=6, checkpoint_every=3), **TINY)
     full = str(tmp_path / "full")
@@ -100,6 +108,7 @@ def test_cli_errors_for_conflicting_flags(tmp_path):
                  str(tmp_path / "x")]) == 2
 
 
+@pytest.mark.e2e
 def test_msds_lowers_the_prior_denoising_error(mannequin):
     """Same coarse (jittered) motion: optimising with MSDS gives a motion the prior denoises
     better than the same optimisation without it (what MSDS optimises, measured apart)."""
@@ -121,6 +130,7 @@ def test_msds_lowers_the_prior_denoising_error(mannequin):
     assert res[True] < res[False], res
 
 
+@pytest.mark.e2e
 def test_a_run_repeats_from_its_config_yaml(tmp_path, capsys):
     """config.yaml holds every resolved setting; `generate --config RUN/config.yaml --out NEW`
     gives the same motion bit for bit; options given as well override the file; a bad file or
@@ -157,6 +167,7 @@ def test_a_run_repeats_from_its_config_yaml(tmp_path, capsys):
     assert "give an instruction" in capsys.readouterr().err
 
 
+@pytest.mark.e2e
 def test_models_kept_between_jobs_do_not_change_the_result(tmp_path):
     """A batch worker keeps the models loaded (load_inputs' cache): a job run after another one
     with the same models gives the motion of a fresh run, bit for bit (the prior is frozen and
@@ -184,7 +195,9 @@ def test_the_landing_of_a_jump_is_planted_on_the_top(mannequin, kind):
     the footstep plan leaves it free and the optimiser's estimate there is the plan's (none)."""
     from mi_msdi.body.motion import X_from_axis_angle, joint_positions
     from mi_msdi.metrics.evaluate import body_inputs
-    from mi_msdi.pipeline.generate import landing_frame, lock_feet, plan_feet, scene_objects, stand_on_support
+    from mi_msdi.pipeline.generate import scene_objects
+    from mi_msdi.stages.feet import plan_feet
+    from mi_msdi.stages.passes import landing_frame, lock_feet, stand_on_support
     from mi_msdi.planning.llm import make_plan
     from mi_msdi.planning.plan import ObjectInfo, SceneDescription
     from mi_msdi.planning.refine import refine
@@ -220,7 +233,8 @@ def test_a_sit_bends_the_legs_and_stands_the_folded_torso_up(mannequin):
     the floor; before the sit-down nothing changes."""
     from mi_msdi.body.motion import X_from_axis_angle, joint_positions
     from mi_msdi.optimise.footlock import ankle_lift
-    from mi_msdi.pipeline.generate import scene_objects, seat_legs
+    from mi_msdi.pipeline.generate import scene_objects
+    from mi_msdi.stages.passes import seat_legs
     from mi_msdi.planning.llm import make_plan
     from mi_msdi.planning.plan import ObjectInfo, SceneDescription
     from mi_msdi.planning.refine import refine
@@ -275,7 +289,8 @@ def test_a_straight_legged_jump_over_a_box_tucks_its_feet_above_the_top(mannequi
     the prior's jumps fly): over the box's footprint the soles are lifted above its top by bending
     the legs; before the run-up and after the landing nothing changes."""
     from mi_msdi.body.motion import X_from_axis_angle, joint_positions
-    from mi_msdi.pipeline.generate import clear_over, scene_objects
+    from mi_msdi.pipeline.generate import scene_objects
+    from mi_msdi.stages.passes import clear_over
     from mi_msdi.planning.llm import make_plan
     from mi_msdi.planning.plan import ObjectInfo, SceneDescription
     from mi_msdi.planning.refine import refine
@@ -305,7 +320,8 @@ def test_a_body_that_steps_up_stooped_stands_up_on_the_top(mannequin):
     feet changes."""
     from mi_msdi.body.motion import X_from_axis_angle, joint_positions
     from mi_msdi.metrics.evaluate import body_inputs
-    from mi_msdi.pipeline.generate import landing_frame, scene_objects, stand_on_support
+    from mi_msdi.pipeline.generate import scene_objects
+    from mi_msdi.stages.passes import landing_frame, stand_on_support
     from mi_msdi.planning.llm import make_plan
     from mi_msdi.planning.plan import ObjectInfo, SceneDescription
     from mi_msdi.planning.refine import refine

@@ -314,6 +314,7 @@ def test_gradients_at_the_default_extent(overlapping, field, eps, idx):
     _check_field(*overlapping, field, eps, idx)
 
 
+@pytest.mark.integration
 def test_image_loss_through_the_dense_procedural_human_matches_float64_differences(mannequin):
     """At the default settings (extent 3, the procedural human's thin overlapping Gaussians) the
     loss jumps where shells swap compositing order or a ray's throughput crosses its cut-off, so

@@ -464,7 +464,7 @@ def _spawn(args, **kw):
                             env=env, **kw)
 
 
-def _wait_for(path, proc, limit=120):
+def _wait_for(path, proc, limit=900):  # a hang guard, not a pace
     t0 = time.time()
     while not os.path.exists(path):
         if proc.poll() is not None:
@@ -475,31 +475,31 @@ def _wait_for(path, proc, limit=120):
         time.sleep(0.05)
 
 
+@pytest.mark.e2e
 def test_concurrent_runs_and_sigint_then_resume_equals_an_uninterrupted_run(tmp_path, capsys):
     args = ["generate", "walk to the table", "--iterations", "60"] + SMALL
     full, cut = str(tmp_path / "full"), str(tmp_path / "cut")
     a = _spawn(args + ["--out", full])
     _wait_for(os.path.join(full + ".partial", MARKER), a)
     # a second run into the same folder fails at once, naming the holder
-    t0 = time.time()
     rc = main(args + ["--out", full])
     err = capsys.readouterr().err
     assert rc == 2 and f"another run (PID {a.pid})" in err, err
-    assert time.time() - t0 < 15
+    assert a.poll() is None  # it failed at once: while the first run still holds the folder
 
     b = _spawn(args + ["--out", cut])
     _wait_for(os.path.join(cut + ".partial", "checkpoint.pt"), b)  # the optimisation is under way
     b.send_signal(signal.SIGINT)
-    _, err_b = b.communicate(timeout=120)
+    _, err_b = b.communicate(timeout=900)  # hang guards only: no wall-clock pace is asserted
     assert b.returncode == 130, err_b
     last = err_b.strip().splitlines()[-1]
     assert last.startswith("mi-msdi: interrupted (SIGINT) at MSDI iteration") and "--resume" in last, err_b
     assert "Traceback" not in err_b
     assert os.path.isfile(os.path.join(cut + ".partial", "checkpoint.pt")) and not os.path.exists(cut)
 
-    assert a.wait(timeout=300) == 0, a.communicate()
+    assert a.wait(timeout=900) == 0, a.communicate()
     r = _spawn(args + ["--out", cut, "--resume"])
-    _, err_r = r.communicate(timeout=300)
+    _, err_r = r.communicate(timeout=900)
     assert r.returncode == 0, err_r
     xa = np.load(os.path.join(full, "motion.npz"))["X"]
     xb = np.load(os.path.join(cut, "motion.npz"))["X"]

@@ -66,6 +66,7 @@ def _through_box(mannequin, frames=40):
     return X0, traj, box
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("collision,mode", [(True, "points"), (True, "sdf"), (False, "points")])
 def test_collision_term_removes_penetration(mannequin, collision, mode):
     from mi_msdi.metrics.evaluate import penetration
@@ -127,6 +128,7 @@ def test_nan_guard_skips_bad_steps(mannequin, capsys):
     assert "skipped 1 iteration" in capsys.readouterr().out
 
 
+@pytest.mark.integration
 def test_kill_and_resume_gives_the_same_motion(mannequin, tmp_path):
     X0, traj, box = _through_box(mannequin, 24)
     cfg = MSDIConfig(iterations=12, checkpoint_every=4, human_points=800)

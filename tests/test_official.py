@@ -380,6 +380,7 @@ def test_cli_sample_on_official_files(tmp_path, official, clip_file):
     assert rc == 2  # one-line error: official MDM needs CLIP
 
 
+@pytest.mark.e2e
 def test_cli_generate_on_official_files(tmp_path, official, clip_file):
     """The whole job on an official-layout MDM: plan, windowed sampling with the plan scaled to
     HumanML3D's skeleton, MSDS through its features, renders, metrics."""
@@ -403,6 +404,7 @@ def test_cli_generate_on_official_files(tmp_path, official, clip_file):
     assert load_motion(str(out / "motion.npz")).X.shape[0] == m["frames"]
 
 
+@pytest.mark.e2e
 def test_eval_suite_runs_on_official_files(tmp_path, official, clip_file):
     """`mi-msdi eval --suite` hands the official prior to every run (one prompt, one variant)."""
     from mi_msdi.pipeline.suite import run_suite

@@ -394,6 +394,7 @@ def test_retarget_deepmimic_walk(mannequin):
     assert 0.8 < J[:, 0, 1].mean() < 1.1  # pelvis height of a standing adult
 
 
+@pytest.mark.integration
 def test_shipped_prior_loads_and_beats_corruptions():
     """The committed checkpoint: real windows denoise better than corrupted ones (small eval)."""
     path = default_checkpoint()
@@ -414,6 +415,7 @@ def test_shipped_prior_loads_and_beats_corruptions():
         assert all(bad[t] > clean[t] for t in clean), (kind, clean, bad)
 
 
+@pytest.mark.integration
 def test_shipped_prior_steps_faster_when_the_imposed_root_moves_faster(mannequin):
     """Trajectory control conditions the legs on the root: on a straight line at 0.6 and 1.2
     m/s (root channels imposed at every step, stance feet held: ``HOLD_FEET``) the step rate
@@ -439,6 +441,7 @@ def test_shipped_prior_steps_faster_when_the_imposed_root_moves_faster(mannequin
     assert max(skate.values()) <= 0.10, skate  # the issue's target for root-imposed lines
 
 
+@pytest.mark.integration
 def test_shipped_prior_msds_repair_on_a_held_out_window(mannequin):
     """MSDS alone (root held) on a jittered held-out walk: closer to the clean walk, far less
     jerky, not frozen."""

@@ -1,5 +1,6 @@
 """Progress output: a bar on a terminal, one line per tenth of the work in a log."""
 
+import pytest
 import io
 import subprocess
 import sys
@@ -36,6 +37,7 @@ def test_log_progress_few_items_resumed_and_disabled():
     assert out.getvalue() == ""
 
 
+@pytest.mark.integration
 def test_no_bar_redraws_in_a_log():
     """Standard error redirected (as in CI or `make demo > log`): plain lines, no carriage returns."""
     code = ("from mi_msdi.progress import progress\n"

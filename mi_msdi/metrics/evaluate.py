@@ -170,7 +170,7 @@ def body_penetration(X: torch.Tensor, body, objects, points: int | None = None, 
 
 
 @torch.no_grad()
-def contact_targets(X: torch.Tensor, body, traj, objects) -> dict[str, float]:
+def contact_figures(X: torch.Tensor, body, traj, objects) -> dict[str, float]:
     """How well the end pose (a sit that stands up: its last seated pose) meets the plan's contact on an object: for feet on top, the height of
     the lowest sole vertex above the support surface (m; the target is 0) and whether the feet are
     over the footprint; for sitting, ``pelvis_above_seat`` (the pelvis *joint* above the seat
@@ -243,7 +243,7 @@ def motion_metrics(X: torch.Tensor, body, traj=None, objects=(), prior=None, vie
         out["heading_error_deg"] = M.heading_error(J, traj.heading, sp > 0.3)
         out.update(M.heading_figures(J, traj.heading))
         out["plan"] = M.plan_figures(J, traj.pelvis, traj.heading, traj.fps)
-        out.update(contact_targets(X, body, traj, list(objects)))
+        out.update(contact_figures(X, body, traj, list(objects)))
     if judge is not None:
         out.update(plausibility(X, judge))
     if prior is not None:

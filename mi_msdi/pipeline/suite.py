@@ -1,4 +1,4 @@
-"""The evaluation suite (``mi-msdi eval --suite``): ten prompts in the paper's style, each run as
+"""The evaluation suite (``mi-msdi eval --suite``): twelve prompts in the paper's style, each run as
 MSDI and its ablations, written as a markdown table, a CSV and a bar chart PNG (paper Fig. 3
 style: one panel per metric, one bar per variant, averaged over prompts), with the time per run.
 """
