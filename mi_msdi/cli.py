@@ -243,11 +243,12 @@ def cmd_bind(args) -> int:
 
 def _scene_objects(args):
     from .assets.objects import load_gaussian_object, load_mesh_object, procedural_object
+    from .planning.builtin import object_position
 
     objs = []
     for spec in args.object or []:
         kind, _, pos = spec.partition("@")
-        x, z = _xz(pos) if pos else (0.0, 2.0)
+        x, z = _xz(pos) if pos else object_position(args.instruction)  # as generate places it
         objs.append(procedural_object(kind, position=(x, 0.0, z)))
     for path in args.object_mesh or []:
         objs.append(load_mesh_object(path))

@@ -824,3 +824,19 @@ def test_the_llm_planner_can_plan_what_the_built_in_one_does_and_is_held_to_the_
     said = [r[1]["messages"][-1]["content"] for r in srv.requests[1:]]
     assert "names object 'chair', which is not in the scene" in said[0]
     assert "leaves out 'jump over' (action" in said[1]  # no contact: it would not cross the box
+
+
+def test_plan_and_generate_put_an_unplaced_object_in_the_same_place():
+    """One default: `mi-msdi plan --object table` and `generate --object table` stand the table at
+    the same spot (2.5 m ahead, or as far as the instruction says)."""
+    from argparse import Namespace
+
+    from mi_msdi.cli import _scene_objects
+    from mi_msdi.pipeline.generate import GenerateOptions, scene_objects
+    from mi_msdi.planning.builtin import OBJECT_DISTANCE
+
+    for text, z in (("walk to the table", OBJECT_DISTANCE), ("walk toward a table three meters away", 3.0)):
+        planned = _scene_objects(Namespace(object=["table"], object_mesh=None, object_ply=None, instruction=text))
+        generated = scene_objects(GenerateOptions(text, object="table"))
+        a, b = (np.mean(o[0].aabb, axis=0) for o in (planned, generated))
+        assert np.allclose(a, b) and abs(a[2] - z) < 0.3, (text, a, b)

@@ -27,7 +27,7 @@ from ..config import MAX_SEED, bounded, check_ranges
 from ..io import RunFolder, atomic_write_bytes
 from ..body.models import load_body
 from ..body.motion import FPS, Motion, save_motion
-from ..planning.builtin import distance_away, named_object
+from ..planning.builtin import named_object, object_position
 from ..planning.audit import plan_summary
 from ..planning.llm import LLMConfig, LLMPlanner, make_plan
 from ..planning.plan import WORLD_LIMIT, ObjectInfo, SceneDescription
@@ -123,11 +123,7 @@ def scene_objects(o: GenerateOptions) -> list[SceneObject]:
     kind = o.object if o.object is not None else named_object(o.instruction, FURNITURE)
     if kind is None:
         return []
-    if o.object_position is not None:
-        pos = o.object_position
-    else:  # "a table two meters away": that far in front, else 2.5 m
-        d = distance_away(o.instruction)
-        pos = (0.0, float(d) if d else 2.5)
+    pos = o.object_position if o.object_position is not None else object_position(o.instruction)
     return [procedural_object(kind, position=(pos[0], 0.0, pos[1]))]
 
 
@@ -222,17 +218,17 @@ def generate(o: GenerateOptions, log=print, cache: dict | None = None) -> dict:
         return _generate(o, run, inputs, log)
 
 
-def motion_stages(o: GenerateOptions, run: RunFolder) -> list[Stage]:
+def motion_stages(o: GenerateOptions, coarse: str | None = None, checkpoint: str | None = None) -> list[Stage]:
     """The motion stages of a run with options ``o``, in order (:mod:`mi_msdi.stages.job`): the
-    footstep plan, the coarse sample (or, resuming, the one saved), its legs seated, MSDI, the
-    hand-written passes and the foot lock."""
-    coarse = run.path("coarse.npz")
-    if o.resume and os.path.isfile(coarse):
+    footstep plan, the coarse sample (saved to ``coarse``; resuming, read from it), its legs seated,
+    MSDI (checkpointed to ``checkpoint``), the hand-written passes and the foot lock."""
+    if o.resume and coarse is not None and os.path.isfile(coarse):
         sample: list[Stage] = [LoadMotion(coarse)]
     else:
-        sample = [CoarseSample(o.sample_steps, o.seed, o.hold_feet), SeatLegs("seat_legs (coarse)"), SaveMotion(coarse)]
+        sample = [CoarseSample(o.sample_steps, o.seed, o.hold_feet), SeatLegs("seat_legs (coarse)"),
+                  *([SaveMotion(coarse)] if coarse is not None else [])]
     optimise: list[Stage] = [] if o.prior_only else [
-        HoldOwnFeet(o.hold_feet), Optimise(o.msdi, run.path("checkpoint.pt"), o.resume, o.progress)]
+        HoldOwnFeet(o.hold_feet), Optimise(o.msdi, checkpoint, o.resume, o.progress)]
     return [*([PlanFeet()] if o.footsteps else []), *sample, *optimise,
             SeatLegs(),  # again: MSDS pulls the legs toward the standing poses it knows
             StandOnSupport(), ClearOver(), *([FootLock()] if o.foot_lock else [])]
@@ -272,7 +268,8 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
 
     seconds["plan"] = time.perf_counter() - tick
 
-    job = run_stages(MotionJob(body, objects, traj, prior, log=say), motion_stages(o, run))
+    stages = motion_stages(o, coarse=run.path("coarse.npz"), checkpoint=run.path("checkpoint.pt"))
+    job = run_stages(MotionJob(body, objects, traj, prior, log=say), stages)
     seconds.update(job.seconds)
     X = job.X
     save_motion(Motion(X), run.path("motion.npz"))

@@ -68,6 +68,16 @@ def distance_away(instruction: str) -> float | None:
     return parse_distance(m.group(1)) if m else None
 
 
+OBJECT_DISTANCE = 2.5  # m: an object named without a position stands this far ahead of the start
+
+
+def object_position(instruction: str) -> tuple[float, float]:
+    """(x, z) of an object the user named without a position: straight ahead of the start (+Z),
+    as far as the instruction says ("a table two meters away") or :data:`OBJECT_DISTANCE`."""
+    d = distance_away(instruction)
+    return (0.0, float(d) if d else OBJECT_DISTANCE)
+
+
 def parse_distance(text: str) -> float | None:
     """'four meters' -> 4.0, '2.5 m' -> 2.5, 'three and a half meters' -> 3.5, '3 steps' -> 2.1."""
     m = _DIST.search(text)
