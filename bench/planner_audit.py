@@ -26,6 +26,9 @@ INSTRUCTIONS = [
     "turn left by 45 degrees", "turn right by 90 degrees", "sneak up to the table", "walk casually to the sofa",
     "walk to the table and turn around", "run past the sofa", "walk to the table, then wave",
     "walk between the chair and the table", "walk along the sofa", "a person stands up",
+    "walk to the table and back", "walk back to the table", "walk to the box and walk away from it", "jog to the table",
+    "walk in a curve to the box", "walk sideways to the table", "step off the box", "jump off the box",
+    "lie on the sofa", "turn right by 30 degrees",
 ]
 KINDS = ("table", "chair", "box", "sofa", "stool", "step", "platform")
 

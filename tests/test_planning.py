@@ -840,3 +840,52 @@ def test_plan_and_generate_put_an_unplaced_object_in_the_same_place():
         generated = scene_objects(GenerateOptions(text, object="table"))
         a, b = (np.mean(o[0].aabb, axis=0) for o in (planned, generated))
         assert np.allclose(a, b) and abs(a[2] - z) < 0.3, (text, a, b)
+
+
+def test_there_and_back_is_planned_and_a_second_leg_is_never_dropped_silently():
+    """"... and back" comes back to the start; "walk back to X" is a walk to X; a sequence with a
+    second leg the built-in planner cannot plan is refused, naming that leg."""
+    from mi_msdi.planning.audit import returns
+
+    scene = scene_with("walk to the table and back", pos=(0.0, 3.0))
+    p = make_plan(scene)
+    assert returns(p) and "back" in p.motion_prompt
+    traj = refine(p, scene)
+    assert np.linalg.norm(traj.pelvis[-1, [0, 2]] - traj.pelvis[0, [0, 2]]) < 0.5
+    assert traj.pelvis[:, 2].max() > 2.0  # it went out to the table first
+    p = make_plan(scene_with("walk back to the table", pos=(0.0, 3.0)))
+    assert not returns(p)  # "back to": a destination, not a return
+    with pytest.raises(PlanError, match="'and walk away from' \\(sequence: the plan has one leg\\)"):
+        make_plan(scene_with("walk to the box and walk away from it", kind="box", pos=(0.0, 3.0)))
+
+
+@pytest.mark.parametrize("a, b", [
+    ("walk to the table", "walk slowly to the table"),             # manner
+    ("walk to the table", "run to the table"),                     # gait
+    ("walk to the table", "walk backwards to the table"),          # facing
+    ("walk to the table", "walk in a zig-zag to the table"),       # path shape
+    ("walk to the table", "walk to the table and back"),           # path shape: there and back
+    ("walk to the table", "walk past the table"),                  # path
+    ("walk to the table", "walk around the table"),                # path
+    ("walk to the table", "walk to the table and turn around"),    # turn
+    ("walk to the chair and sit on it", "walk backwards to the chair and sit on it"),
+    ("walk to the chair and sit on it", "walk to the chair, sit down, then stand up"),
+    ("jump onto the box", "walk to the box and jump over it"),
+    ("step onto the box", "jump onto the box"),
+])
+def test_instructions_that_differ_in_one_part_give_different_plans(a, b):
+    """No two instructions that differ in an action, manner, path shape or facing give the same
+    plan (issue #38): each is planned differently, or one of them is refused."""
+    from mi_msdi.planning.builtin import named_object
+
+    def planned(text):
+        kind = named_object(text, ("table", "chair", "box")) or "table"
+        scene = scene_with(text, kind=kind, pos=(0.0, 3.0))
+        try:
+            t = refine(make_plan(scene), scene)
+        except PlanError:
+            return None
+        return t.plan.to_json(), t.pelvis.round(3).tobytes(), t.heading.round(3).tobytes()
+
+    pa, pb = planned(a), planned(b)
+    assert pa is not None and (pb is None or pa != pb)

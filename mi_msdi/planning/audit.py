@@ -48,6 +48,20 @@ def side_changes(p: Plan) -> int:
     return sum((a > 0) != (b > 0) for a, b in zip(sides, sides[1:]))
 
 
+# "... and walk back", "... and come back", "... and back", "there and back", "... and return": the
+# path ends where it started ("walk back to the chair" is a walk to the chair, not a return)
+RETURN = (r"\b(returns?|returning|there and back|and back|(walks?|comes?|goes?|runs?|jogs?|heads?|walking|running)"
+          r"\s+back)\b(?!\s+(to|toward|towards|into|onto)\b)")
+
+
+def returns(p: Plan, near: float = 0.5, out: float = 1.0) -> bool:
+    """Whether the plan comes back: its last waypoint within ``near`` m of its first, after going
+    at least ``out`` m away from it."""
+    (x0, z0), (x1, z1) = (p.waypoints[0].x, p.waypoints[0].z), (p.waypoints[-1].x, p.waypoints[-1].z)
+    far = max(((w.x - x0) ** 2 + (w.z - z0) ** 2) ** 0.5 for w in p.waypoints)
+    return ((x1 - x0) ** 2 + (z1 - z0) ** 2) ** 0.5 <= near and far >= out
+
+
 def _turn_by(m: re.Match, p: Plan) -> bool:
     want = float(m.group(1))
     return abs(abs(p.turn_deg) - want) <= 5.0
@@ -59,7 +73,7 @@ class Aspect:
     ``carried_match(match, plan)``) says whether the plan carries it out; ``kind`` and ``why`` name
     it in the report."""
 
-    kind: str  # action | manner | gait | facing | path | turn
+    kind: str  # action | manner | gait | facing | path | sequence | turn
     pattern: str
     carried: Callable[[Plan], bool] | None = None
     why: str = ""
@@ -118,6 +132,11 @@ ASPECTS: tuple[Aspect, ...] = (
            lambda p: False, "the plan has no curve of its own"),
     Aspect("path", r"\bbetween\b", lambda p: False, "the plan does not pass between objects"),
     Aspect("path", r"\balong\b", lambda p: False, "the plan does not follow an object"),
+    Aspect("path", RETURN, returns, "the plan does not come back"),
+    # a second leg of a sequence ("walk to the box and then walk away from it"): a path of one leg leaves it out
+    Aspect("sequence", r"(\band\b|\bthen\b|\bafter that\b|,)\s+(then\s+)?(walks?|runs?|goes|go|heads?|jogs?|moves?)"
+                       r"\s+(on\s+)?(to|toward|towards|away from|past|around|up to|over to)\b",
+           lambda p: len(p.waypoints) >= 3, "the plan has one leg"),
     Aspect("path", r"\b(in|into) a (circle|loop|square|figure)\b|\bfigure[- ]eight\b",
            lambda p: len(p.waypoints) >= 6, "the plan has no loop"),
     # turns

@@ -20,7 +20,7 @@ import re
 
 import numpy as np
 
-from .audit import PACES, manner_of
+from .audit import PACES, RETURN, manner_of
 from .plan import Contact, Plan, PlanError, SceneDescription, Stage, Waypoint, heading_vector
 from .refine import GAITS, OVER_LANDING, OVER_SPEED, inflated_rects, point_in_rect
 
@@ -41,7 +41,7 @@ PLAIN = {"wave": "a person waves with the right hand", "dance": "a person dances
          "squat": "a person crouches down", "stand": "a person stands still", "spin": "a person spins around",
          "backflip": "a person does a backflip", "cartwheel": "a person does a cartwheel"}
 SUPPORTED = ("walk/run [backwards] to|toward|around|past|away from <object> [N meters]",
-             "walk to|away from <object> [and turn around] and walk|come back", "circle <object> [once]",
+             "walk to|away from <object> [and turn around] and [walk|come] back", "circle <object> [once]",
              "walk around <object> and stop behind it", "stay to the left|right of <object>", "jump onto <object>",
              "step onto <object>", "climb onto <object>", "sit on <object> [then stand up]", "... and sit down", "take a seat",
              "stand next to <object>", "slowly|quickly|happily|sadly|wearily|proudly|timidly|... (manners)",
@@ -271,10 +271,9 @@ def plan_builtin(scene: SceneDescription) -> Plan:
     if loco and obj is not None:
         back = bool(re.search(r"\b(backward|backwards)\b", text))  # facing against the path ("walk back to" is not)
         facing, way = ("backward", "backwards") if back else ("forward", "forward")
-        # "... and walk back", "... and come back", "... and return": there and back again, with a
-        # stop and a turn on the spot where the path reverses (planning.refine.split_at_reversals)
-        ret = re.search(rf"\b(returns?|returning|(walk|walks|come|comes|go|goes|{gait_word[:-1]}|{gait_word}|head|heads)"
-                        r"\s+back)\b(?!\s+(to|toward|towards|into|onto)\b)", text)
+        # "... and walk back", "... and back", "... and return" (audit.RETURN): there and back again,
+        # with a stop and a turn on the spot where the path reverses (planning.refine.split_at_reversals)
+        ret = re.search(RETURN, text)
 
         def and_back(points, prompt):
             if not ret:
