@@ -22,7 +22,8 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-import mi_msdi  # noqa: E402,F401
+import mi_msdi  # noqa: E402
+mi_msdi.init()  # Dr.Jit, Mitsuba and the plugins
 import drjit as dr  # noqa: E402
 import mitsuba as mi  # noqa: E402
 

@@ -22,7 +22,8 @@ sys.path.insert(0, ROOT)
 
 import mitsuba as mi  # noqa: E402
 
-import mi_msdi  # noqa: E402,F401
+import mi_msdi  # noqa: E402
+mi_msdi.init()  # Dr.Jit, Mitsuba and the plugins
 from gaussian_reference import composite  # noqa: E402
 from mi_msdi.plugins.common import ray_scale, restart_offset  # noqa: E402
 from mi_msdi.render.convert import ellipsoids_dict  # noqa: E402

@@ -29,7 +29,8 @@ import drjit as dr
 import mitsuba as mi
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-import mi_msdi  # noqa: E402,F401
+import mi_msdi  # noqa: E402
+mi_msdi.init()  # Dr.Jit, Mitsuba and the plugins
 import mi_msdi.plugins.gaussian_rf as G  # noqa: E402
 from mi_msdi.render.convert import ellipsoids_dict  # noqa: E402
 from render import cloud, psnr, scene_for, timed_round_robin  # noqa: E402

@@ -33,7 +33,8 @@ import torch
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-import mi_msdi  # noqa: E402,F401
+import mi_msdi  # noqa: E402
+mi_msdi.init()  # Dr.Jit, Mitsuba and the plugins
 from mi_msdi.body import features as hml  # noqa: E402
 from mi_msdi.body.models import MannequinBody  # noqa: E402
 from mi_msdi.body.motion import FPS, joint_positions  # noqa: E402

@@ -28,7 +28,8 @@ def main(argv=None) -> int:
     import numpy as np
     import torch
 
-    import mi_msdi  # noqa: F401  (variant and plugins)
+    import mi_msdi
+    mi_msdi.init()  # Dr.Jit, Mitsuba and the plugins
     from mi_msdi.body.motion import load_motion
     from mi_msdi.config import load_yaml
     from mi_msdi.pipeline.generate import GenerateOptions, load_inputs, scene_objects

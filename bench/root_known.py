@@ -26,7 +26,8 @@ import torch
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-import mi_msdi  # noqa: E402,F401
+import mi_msdi  # noqa: E402
+mi_msdi.init()  # Dr.Jit, Mitsuba and the plugins
 from mi_msdi.body import features as hml  # noqa: E402
 from mi_msdi.body.models import MannequinBody  # noqa: E402
 from mi_msdi.metrics.evaluate import gait_figures  # noqa: E402

@@ -26,7 +26,8 @@ def main(argv=None) -> int:
 
     import torch
 
-    import mi_msdi  # noqa: F401
+    import mi_msdi
+    mi_msdi.init()  # Dr.Jit, Mitsuba and the plugins
     from mi_msdi.body.motion import joint_positions
     from mi_msdi.pipeline.generate import GenerateOptions, load_inputs, motion_stages
     from mi_msdi.planning.llm import make_plan

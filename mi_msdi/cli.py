@@ -160,11 +160,13 @@ def _known_errors():
 # ---------------------------------------------------------------------------------------------
 
 def cmd_info(args) -> int:
-    import drjit as dr
-    import mitsuba as mi
     import torch
 
     import mi_msdi
+
+    mi_msdi.init()
+    import drjit as dr
+    import mitsuba as mi
 
     print(f"mi_msdi {mi_msdi.__version__}")
     print(f"mitsuba {mi.__version__}, drjit {dr.__version__}, torch {torch.__version__}")
@@ -190,8 +192,12 @@ def cmd_demo(args) -> int:
 
 
 def cmd_render(args) -> int:
-    import mitsuba as mi
     import numpy as np
+
+    import mi_msdi
+
+    mi_msdi.init()  # Dr.Jit, Mitsuba and the plugins the scene may use
+    import mitsuba as mi
 
     from .render.images import write_exr, write_png
 
@@ -807,9 +813,7 @@ def main(argv: list[str] | None = None) -> int:
     from .interrupts import Interrupted, terminate_as_interrupt
 
     terminate_as_interrupt()
-    try:
-        import mi_msdi  # noqa: F401  (variant + plugins; may raise LLVMNotFoundError)
-
+    try:  # commands that render set up Dr.Jit and Mitsuba on first use (LLVMNotFoundError: an ImportError)
         return args.func(args)
     except ImportError as e:
         return _fail(str(e))

@@ -19,7 +19,7 @@ QUICKSTART = [
     "md:# Quickstart: text + object -> motion -> video\n"
     "Runs `mi-msdi generate` on the embedded defaults (built-in planner, shipped prior, mannequin body, "
     "procedural Gaussian human and table) with small settings, then shows the plan, the metrics and a video.",
-    "import os, json\nimport mi_msdi\nfrom mi_msdi.pipeline.generate import GenerateOptions, generate\n"
+    "import os, json\nfrom mi_msdi.pipeline.generate import GenerateOptions, generate\n"
     "from mi_msdi.optimise.msdi import MSDIConfig\n"
     "FAST = os.environ.get('MI_MSDI_NOTEBOOK_FAST') == '1'  # the tests set this\n"
     "out = 'out/notebook_quickstart'",
@@ -39,7 +39,9 @@ SCENE_XML = [
     "runs from any folder): `gaussian_human` is a shape plugin, `gaussian_rf` an integrator. We render it, "
     "edit a parameter through `mi.traverse`, render again, and differentiate an image loss with respect to "
     "the motion X through the torch bridge.",
-    "import os, tempfile, numpy as np, torch, mitsuba as mi\nimport matplotlib.pyplot as plt\nimport mi_msdi\n"
+    "import os, tempfile, numpy as np, torch\nimport matplotlib.pyplot as plt\nimport mi_msdi\n"
+    "mi_msdi.init()  # libLLVM found, llvm_ad_rgb selected, the plugins registered: before Mitsuba is used\n"
+    "import mitsuba as mi\n"
     "from mi_msdi.render.images import linear_to_srgb\n"
     "XML = \"\"\"<scene version=\"3.0.0\">\n"
     "  <default name=\"count\" value=\"5000\"/>\n"
@@ -76,7 +78,7 @@ SCENE_XML = [
 ABLATION = [
     "md:# Ablation: MSDI vs --no-msds vs --no-collision\n"
     "A straight walk half through a 1 m box, optimised three ways; every metric over the iterations.",
-    "import numpy as np, torch\nimport mi_msdi\nfrom mi_msdi.assets.objects import procedural_object\n"
+    "import numpy as np, torch\nfrom mi_msdi.assets.objects import procedural_object\n"
     "from mi_msdi.body.models import MannequinBody\nfrom mi_msdi.body.motion import X_from_axis_angle\n"
     "from mi_msdi.optimise.msdi import MSDIConfig, MSDIOptimizer, MSDIProblem, MSDIWeights\nfrom mi_msdi.planning.plan import Plan, Waypoint\n"
     "from mi_msdi.planning.refine import Trajectory\nfrom mi_msdi.prior.prior import MotionPrior\n"

@@ -1,5 +1,5 @@
 <!-- A Gaussian-only scene: the embedded procedural Gaussian human in rest pose, rendered as a
-     radiance field. Load it after `import mi_msdi` (which registers the plugins):
+     radiance field. Load it after `mi_msdi.init()` (which registers the plugins):
          scene = mi.load_file("scenes/gaussian_human.xml", spp=4)
      Parameters (override with mi.load_file(..., name=value)): spp, res, count, motion, frame. -->
 <scene version="3.0.0">

@@ -3,7 +3,7 @@
        - motion: a motion .npz written by `mi-msdi generate` (path relative to this file)
        - frame:  which frame to pose; spp / res: quality
      Render:  mi-msdi render scenes/studio.xml -D motion=../out/demo/motion.npz -D frame=40 --spp 128
-     or in Python: mi.load_file("scenes/studio.xml", motion="...", frame=40) after `import mi_msdi`. -->
+     or in Python: mi.load_file("scenes/studio.xml", motion="...", frame=40) after `import mi_msdi; mi_msdi.init()`. -->
 <scene version="3.0.0">
     <default name="aovs" value="false"/>  <!-- aovs=true: + alpha and depth channels -->
     <default name="motion" value=""/>  <!-- empty: rest pose -->

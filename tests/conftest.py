@@ -8,7 +8,8 @@ SHARED = os.path.join(os.path.dirname(ROOT), "shared")
 FIXTURES = os.path.join(SHARED, "fixtures")
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-import mi_msdi  # noqa: E402,F401  (selects the variant and registers plugins)
+import mi_msdi  # noqa: E402
+mi_msdi.init()  # Dr.Jit, Mitsuba and the plugins
 
 
 @pytest.fixture(scope="session")

@@ -10,7 +10,8 @@ import torch
 
 import drjit as dr
 import mitsuba as mi
-import mi_msdi  # noqa: F401  (plugins)
+import mi_msdi
+mi_msdi.init()  # Dr.Jit, Mitsuba and the plugins
 from gaussian_reference import composite, sh_basis
 from render_helpers import emitting_wall
 from mi_msdi.assets.gaussians import GaussianCloud

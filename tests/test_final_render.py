@@ -166,6 +166,7 @@ def test_notebooks_execute(name, monkeypatch):
 def test_spectral_final_render_matches_rgb(variant):
     """The same lit scene in llvm_ad_spectral: finite, shadowed, and close to the RGB render."""
     import mi_msdi
+    mi_msdi.init()  # Dr.Jit, Mitsuba and the plugins
 
     def scene_dict(spectral):
         blob = random_cloud(1, spread=0.0, scale=(0.3, 0.3), opacity=(0.95, 0.95))

@@ -361,7 +361,8 @@ def test_scene_xml_motion_files_keep_their_rate_and_up_axis(tmp_path):
     at 20 fps after resampling, and the Z-up body stands upright."""
     import mitsuba as mi
 
-    import mi_msdi  # noqa: F401  (registers the plugins)
+    import mi_msdi
+    mi_msdi.init()  # Dr.Jit, Mitsuba and the plugins
     from mi_msdi.body.motion import Motion, save_motion
 
     X = Motion.rest(31, transl=(0, 0.9, 0)).X.clone()

@@ -6,7 +6,7 @@ import os
 
 import mi_msdi
 
-LAYERS = [{"io", "config", "progress", "interrupts", "_llvm", "safeload"}, {"body"}, {"assets", "corpus", "prior", "planning"},
+LAYERS = [{"_llvm"}, {"io", "config", "progress", "interrupts", "_mitsuba", "safeload"}, {"body"}, {"assets", "corpus", "prior", "planning"},
           {"render"}, {"plugins"}, {"metrics"}, {"optimise"}, {"stages"}, {"pipeline"}, {"cli", "__init__"}]
 ROOT = os.path.dirname(mi_msdi.__file__)
 
@@ -71,3 +71,25 @@ def test_every_form_of_import_is_read():
     assert targets("from .. import stages") == ["stages"]
     assert targets("from . import motion") == ["body"]
     assert targets("import mi_msdi") == [] and targets("import torch") == []
+
+
+def test_everything_below_rendering_imports_without_drjit_or_mitsuba():
+    """Bodies, planning, the prior, the optimiser, the metrics and the motion stages load neither
+    Dr.Jit nor Mitsuba (so they import and run without libLLVM); rendering sets them up on first use."""
+    import subprocess
+    import sys
+
+    mods = ["mi_msdi", "mi_msdi.body.models", "mi_msdi.body.features", "mi_msdi.planning.builtin",
+            "mi_msdi.planning.llm", "mi_msdi.planning.refine", "mi_msdi.prior.prior", "mi_msdi.prior.load",
+            "mi_msdi.optimise.msdi", "mi_msdi.metrics.evaluate", "mi_msdi.stages.job", "mi_msdi.corpus.build",
+            "mi_msdi.render.cameras"]
+    code = ("import sys\n" + "".join(f"import {m}\n" for m in mods) +
+            "print(sorted(m for m in ('drjit', 'mitsuba') if m in sys.modules))\n"
+            "import mi_msdi.render.bridge\n"  # and rendering does set them up, plugins included
+            "import mitsuba as mi\n"
+            "print(mi.variant(), 'GaussianRF' in str(mi.load_dict({'type': 'gaussian_rf'})))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    first, second = out.stdout.strip().splitlines()[-2:]
+    assert first == "[]", first
+    assert second.split()[0].endswith("_ad_rgb") and second.split()[1] == "True", second

@@ -49,7 +49,7 @@ def test_import_with_old_llvm_env_fails_cleanly(tmp_path):
     fake = tmp_path / "libLLVM-14.so.1"
     fake.write_bytes(b"")
     env = dict(os.environ, DRJIT_LIBLLVM_PATH=lib if os.path.exists(lib) else str(fake))
-    out = subprocess.run([sys.executable, "-c", "import mi_msdi"], capture_output=True, text=True, env=env,
+    out = subprocess.run([sys.executable, "-c", "import mi_msdi; mi_msdi.init()"], capture_output=True, text=True, env=env,
                          timeout=120)
     assert out.returncode != 0
     assert "LLVMNotFoundError" in out.stderr and "libllvm19" in out.stderr

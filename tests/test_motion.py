@@ -144,7 +144,8 @@ def test_gaussian_human_poses_an_amass_file(tmp_path):
     turned upright."""
     import mitsuba as mi
 
-    import mi_msdi  # noqa: F401  (registers the plugins)
+    import mi_msdi
+    mi_msdi.init()  # Dr.Jit, Mitsuba and the plugins
     from mi_msdi.body.models import load_body
 
     body = load_body("mannequin")

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-import mi_msdi  # noqa: F401
+import mi_msdi
+mi_msdi.init()  # Dr.Jit, Mitsuba and the plugins
 import drjit as dr
 import mitsuba as mi
 

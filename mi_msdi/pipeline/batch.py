@@ -179,7 +179,8 @@ class _Worker:
     def __init__(self, threads: int):
         import torch
 
-        import mi_msdi  # noqa: F401  (variant and plugins in this process)
+        import mi_msdi
+        mi_msdi.init()  # Dr.Jit, Mitsuba and the plugins
 
         torch.set_num_threads(threads)
         self.cache: dict = {}

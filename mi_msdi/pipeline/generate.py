@@ -142,7 +142,7 @@ def _scene_xml(o: GenerateOptions, objects: list[SceneObject], cams, frames: int
              else f'<integer name="count" value="{o.count}"/>')
     body = f'<string name="body" value="{os.path.abspath(o.smplx)}"/>' if o.smplx else ""
     return f'''<!-- Re-renders any frame of this result:
-     import mi_msdi, mitsuba as mi; scene = mi.load_file("scene.xml", frame=10)
+     import mi_msdi, mitsuba as mi; mi_msdi.init(); scene = mi.load_file("scene.xml", frame=10)
      mi.util.write_bitmap("frame10.png", mi.render(scene))
      RGB by default; aovs=true appends two channels, alpha (1 - transmittance) and depth (m):
      mi.load_file("scene.xml", frame=10, aovs="true") -> (H, W, 5) -->

@@ -115,6 +115,7 @@ def gaussian_human(props: mi.Properties):
         .. code-tab:: python
 
             import mi_msdi
+            mi_msdi.init()
             shape = mi.load_dict({'type': 'gaussian_human', 'motion': 'motion.npz', 'frame': 30})
     """
     from mi_msdi.body.motion import FPS, Motion, load_motion, resample

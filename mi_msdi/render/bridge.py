@@ -15,11 +15,10 @@ uses the same seed for the primal and the adjoint pass, so finite differences ag
 
 from __future__ import annotations
 
-import drjit as dr
-import mitsuba as mi
 import numpy as np
 import torch
 
+from .._mitsuba import dr, mi
 from ..assets.gaussians import GaussianCloud
 from .cameras import Camera
 from .convert import ellipsoids_dict, gaussian_attribute, proxy_data, sh_coeffs

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import mitsuba as mi
 import numpy as np
 
 FOV = 40.0  # degrees along x: the default lens (about a 50 mm lens on 35 mm film)
@@ -46,6 +45,8 @@ class Camera:
     up: tuple[float, float, float] = (0.0, 1.0, 0.0)
 
     def to_dict(self, spp: int = 4, pixel_format: str = "rgb") -> dict:
+        from .._mitsuba import mi  # framing needs no Mitsuba; the camera it makes does
+
         return {"type": "perspective", "fov": float(self.fov), "fov_axis": "x",
                 "to_world": mi.ScalarTransform4f().look_at(origin=list(map(float, self.origin)),
                                                            target=list(map(float, self.target)),

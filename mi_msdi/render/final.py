@@ -24,8 +24,8 @@ from typing import Literal
 import numpy as np
 import torch
 
-import mitsuba as mi
 
+from .._mitsuba import mi
 from ..assets.gaussians import GaussianCloud
 from ..assets.human import GaussianHuman
 from ..body.models import load_body

@@ -13,8 +13,8 @@ from typing import Literal
 import numpy as np
 import trimesh
 
-import mitsuba as mi
 
+from .._mitsuba import mi
 from ..assets.gaussians import GaussianCloud
 from ..assets.objects import SceneObject
 from .bridge import GaussianRenderer
