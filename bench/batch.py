@@ -52,7 +52,7 @@ def main(argv=None) -> int:
         par = time.perf_counter() - t0
         same = all(np.array_equal(np.load(os.path.join(tmp, "seq", j["id"], "motion.npz"))["X"],
                                   np.load(os.path.join(tmp, "batch", j["id"], "motion.npz"))["X"]) for j in jobs)
-    print(f"| jobs | workers | sequential generate (s) | batch (s) | batch / sequential | same motions |")
+    print("| jobs | workers | sequential generate (s) | batch (s) | batch / sequential | same motions |")
     print("|---:|---:|---:|---:|---:|---|")
     print(f"| {args.jobs} | {args.workers} | {seq:.1f} | {par:.1f} | {par / seq:.2f} | {same} |")
     return 0

@@ -35,7 +35,7 @@ def main(argv=None) -> int:
             held = corpus_poses(args.corpus, holdout=True)
             for s in (0.0, 0.1, 0.2, 0.4, 0.8):
                 kl = judge.kl(held + s * torch.randn(held.shape, generator=g))
-                rows.append((f"held-out corpus poses" + (f" + N(0, {s}²) rad" if s else ""), len(held), kl))
+                rows.append(("held-out corpus poses" + (f" + N(0, {s}²) rad" if s else ""), len(held), kl))
         rows.append(("uniformly random rotations", 10000, judge.kl(random_poses(10000, g))))
         for run in args.runs:
             for f in sorted(glob.glob(os.path.join(run, "*.npz"))):

@@ -92,7 +92,7 @@ def _aspect(text: str) -> float:
     try:
         return parse_aspect(text)
     except ValueError as e:
-        raise argparse.ArgumentTypeError(str(e).split(": ", 1)[1]) from None
+        raise argparse.ArgumentTypeError(f"{text!r}: " + str(e).split(": ", 1)[1]) from None
 
 
 ASPECT_HELP = "film width:height, e.g. 16:9 (default) or 1:1; --res is the width in pixels"
@@ -654,14 +654,15 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     sub.add_parser("info", help="show variant, libLLVM and versions").set_defaults(func=cmd_info)
-    from .config import add_field_options
+    from .config import SKIP, add_field_options
     from .render.final import VIEWS, FinalOptions
 
     d = sub.add_parser("demo", help="render the embedded Gaussian human and a table (4 views)")
     d.add_argument("--quiet", action="store_true", help="no progress output")
     from .pipeline.demo import DemoOptions
 
-    d.set_defaults(func=cmd_demo, generated=add_field_options(d, DemoOptions))
+    d.add_argument("--aspect", dest="aspect", type=_aspect, default=SKIP, help=ASPECT_HELP)
+    d.set_defaults(func=cmd_demo, generated=add_field_options(d, DemoOptions, skip=("aspect",)) + ["aspect"])
 
     r = sub.add_parser("render", help="render a scene XML to EXR + PNG, or a generated run (--final)",
                        description="SCENE.xml -> EXR + PNG; or, with --final, a run folder of `mi-msdi generate` "

@@ -48,7 +48,6 @@ def camera_rays(integrator, scene, sensor=0, seed=0, spp=None):
     ``prepare`` + ``sample_rays`` with the same seed): origins (M,3), unit directions (M,3) and
     the flat pixel index (M,) each ray's radiance is averaged into (box filter)."""
     import drjit as dr
-    import mitsuba as mi
 
     sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
     sampler, spp = integrator.prepare(sensor, seed, spp or 0, [])

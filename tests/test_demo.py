@@ -3,6 +3,7 @@
 import os
 
 import numpy as np
+import pytest
 
 from mi_msdi.cli import main
 
@@ -16,9 +17,21 @@ def test_demo_writes_its_views(tmp_path):
     assert len(np.load(os.path.join(out, "motion.npz"))["X"]) == 3
 
 
+def test_demo_takes_the_aspect_as_generate_does(tmp_path):
+    """--aspect is a ratio written as width:height for the demo too (one type for every command)."""
+    from mi_msdi.render.images import read_exr
+
+    out = str(tmp_path / "demo")
+    assert main(["demo", "--out", out, "--frames", "1", "--res", "32", "--spp", "1", "--count", "300", "--quiet",
+                 "--aspect", "1:1"]) == 0
+    assert read_exr(os.path.join(out, "frame0000_view0.exr"))["R"].shape == (32, 32)
+
+
 def test_demo_bad_options_are_one_line(capsys):
-    assert main(["demo", "--aspect", "wide", "--out", "unused"]) != 0
-    err = capsys.readouterr().err
-    assert "--aspect 'wide'" in err and len(err.strip().splitlines()) == 1
+    with pytest.raises(SystemExit) as e:  # an argparse type, as for generate and render
+        main(["demo", "--aspect", "wide", "--out", "unused"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "--aspect: 'wide': give width:height" in err[-1] and not any("Traceback" in line for line in err)
     assert main(["demo", "--res", "4", "--out", "unused"]) != 0
     assert "res = 4" in capsys.readouterr().err

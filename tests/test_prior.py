@@ -12,7 +12,6 @@ from mi_msdi.prior.guidance import MSDS, MSDSConfig, WEIGHTINGS
 from mi_msdi.prior.model import MDM, MDMConfig, load_official_state_dict
 from mi_msdi.prior.prior import MotionPrior, PriorError, SampleOptions, TrainConfig, default_checkpoint, train_prior
 from mi_msdi.corpus.retarget import CHILD, PARENTS22
-from mi_msdi.prior.text import TableEncoder
 from mi_msdi.body.features import DIM as FDIM
 
 

@@ -15,7 +15,7 @@ from ..assets.human import GaussianHuman
 from ..assets.objects import procedural_object
 from ..body.models import load_body
 from ..body.motion import Motion, X_from_axis_angle, save_motion
-from ..render.cameras import film_size, parse_aspect
+from ..render.cameras import ASPECT, PREVIEW_SPP, film_size
 from ..render.images import write_exr
 from ..render.scene import SceneSpec, build_renderer
 from ..render.views import render_views
@@ -26,15 +26,14 @@ class DemoOptions:
     out: str = "out/demo"  # output folder
     frames: int = 24  # frames of the keyframed pose sweep
     res: int = 256  # film width in pixels
-    aspect: str = "16:9"  # film width:height, e.g. 16:9 or 1:1
-    spp: int = 4  # samples per pixel
+    aspect: float = ASPECT  # film width / height (the command line takes 16:9 or 1:1)
+    spp: int = PREVIEW_SPP  # samples per pixel
     count: int = 30000  # Gaussians of the procedural human
     body: str = "mannequin"  # 'mannequin' or an SMPL-X model file/folder
     human_ply: str | None = None  # a canonical-pose 3DGS human PLY instead of the procedural one
     seed: int = 0  # seed of the procedural human's Gaussians
 
     def __post_init__(self):
-        parse_aspect(self.aspect)  # a one-line ValueError naming --aspect
         small = [k for k, low in (("frames", 1), ("res", 8), ("spp", 1), ("count", 1)) if getattr(self, k) < low]
         if small:
             raise ValueError(f"demo: {small[0]} = {getattr(self, small[0])}: too small")
@@ -69,7 +68,7 @@ def run_demo(o: DemoOptions, show_progress: bool = True, log=print) -> str:
     save_motion(motion, os.path.join(o.out, "motion.npz"))
     with torch.no_grad():
         means, quats, scales = human.pose(motion.X)
-    width, height = film_size(o.res, parse_aspect(o.aspect))
+    width, height = film_size(o.res, o.aspect)
     spec = SceneSpec(human.posed_cloud(motion.X[0]).detach(), [table], width=width, height=height, spp=o.spp)
     renderer = build_renderer(spec, os.path.join(o.out, "assets"), frame_points=means.reshape(-1, 3).numpy())
     views = render_views(renderer, (means, quats, scales), list(range(o.frames)), o.out, motion.fps,

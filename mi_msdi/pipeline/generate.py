@@ -35,7 +35,7 @@ from ..planning.refine import refine
 from ..metrics.vposer import load_vposer
 from ..prior.contact import check_hold_height
 from ..prior.load import load_prior
-from ..render.cameras import ASPECT, film_size, parse_aspect
+from ..render.cameras import ASPECT, PREVIEW_SPP, film_size, parse_aspect
 from ..render.scene import StudioOptions
 from ..prior.prior import HOLD_FEET, SampleOptions
 from ..optimise.msdi import MSDIConfig
@@ -70,7 +70,7 @@ class GenerateOptions:
     views: int = bounded(4, ge=1, le=4)  # preview views (1-4: azimuth 0, 90, 180, 270 degrees)
     res: int = bounded(256, ge=8, le=4096)  # preview film width in pixels
     aspect: float = ASPECT  # preview film width / height
-    spp: int = bounded(4, ge=1, le=4096)  # preview samples per pixel
+    spp: int = bounded(PREVIEW_SPP, ge=1, le=4096)  # preview samples per pixel
     count: int = bounded(20000, ge=1, le=1_000_000)  # Gaussians of the procedural human
     render_every: int = bounded(1, ge=1, le=100_000)  # render every k-th frame for the previews
     sample_steps: int = bounded(SampleOptions.steps, ge=1, le=1000)  # DDIM steps of the coarse sample

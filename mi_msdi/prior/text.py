@@ -53,8 +53,8 @@ def minilm_path() -> str:
         if callable(fn):
             return str(fn())
     root = os.path.dirname(pkg.__file__)
-    for dirpath, _, files in os.walk(root):
-        if "config.json" in files and any(f.endswith((".safetensors", ".bin")) for f in files):
+    for dirpath, _, names in os.walk(root):
+        if "config.json" in names and any(f.endswith((".safetensors", ".bin")) for f in names):
             return dirpath
     raise TextEncoderError(f"no model files found inside {root}")
 

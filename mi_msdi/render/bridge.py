@@ -20,7 +20,7 @@ import torch
 
 from .._mitsuba import dr, mi
 from ..assets.gaussians import GaussianCloud
-from .cameras import Camera
+from .cameras import PREVIEW_SPP, Camera
 from .convert import ellipsoids_dict, gaussian_attribute, proxy_data, sh_coeffs
 
 
@@ -65,7 +65,7 @@ class GaussianRenderer:
     """
 
     def __init__(self, clouds: dict[str, GaussianCloud], cameras: list[Camera], shapes: dict | None = None,
-                 integrator: dict | None = None, spp: int = 4, extent: float = 3.0, aovs: bool = False):
+                 integrator: dict | None = None, spp: int = PREVIEW_SPP, extent: float = 3.0, aovs: bool = False):
         self.spp = int(spp)
         self.cameras = list(cameras)
         self.cloud_names = list(clouds)

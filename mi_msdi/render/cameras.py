@@ -26,6 +26,7 @@ import numpy as np
 
 FOV = 40.0  # degrees along x: the default lens (about a 50 mm lens on 35 mm film)
 ASPECT = 16 / 9  # default film width / height
+PREVIEW_SPP = 4  # samples per pixel of the preview views (generate, demo, a renderer's cameras)
 FILL = (0.4, 0.7)  # share of the frame height the human should fill at the first frame
 ZOOM_TO = 0.45  # a view whose human fills less than FILL[0] takes the widest lens that reaches this
 MARGIN = 1.1  # the frame holds every point with this margin
@@ -44,7 +45,7 @@ class Camera:
     height: int = 256
     up: tuple[float, float, float] = (0.0, 1.0, 0.0)
 
-    def to_dict(self, spp: int = 4, pixel_format: str = "rgb") -> dict:
+    def to_dict(self, spp: int = PREVIEW_SPP, pixel_format: str = "rgb") -> dict:
         from .._mitsuba import mi  # framing needs no Mitsuba; the camera it makes does
 
         return {"type": "perspective", "fov": float(self.fov), "fov_axis": "x",

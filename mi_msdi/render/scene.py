@@ -18,7 +18,7 @@ from .._mitsuba import mi
 from ..assets.gaussians import GaussianCloud
 from ..assets.objects import SceneObject
 from .bridge import GaussianRenderer
-from .cameras import Camera, framing_cameras
+from .cameras import PREVIEW_SPP, Camera, framing_cameras
 
 
 @dataclass
@@ -73,7 +73,7 @@ class SceneSpec:
     cameras: list[Camera] | None = None
     width: int = 256
     height: int = 144
-    spp: int = 4
+    spp: int = PREVIEW_SPP
     studio: StudioOptions = field(default_factory=StudioOptions)
 
 
