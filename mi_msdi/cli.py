@@ -651,6 +651,8 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="mi-msdi", description="Object-aware 4D human motion (MSDI) on Mitsuba 3")
+    p.add_argument("--debug", action="store_true", default=os.environ.get("MI_MSDI_DEBUG") == "1",
+                   help="show an error's traceback instead of its one line (also MI_MSDI_DEBUG=1)")
     sub = p.add_subparsers(dest="command", required=True)
 
     sub.add_parser("info", help="show variant, libLLVM and versions").set_defaults(func=cmd_info)
@@ -817,10 +819,16 @@ def main(argv: list[str] | None = None) -> int:
     try:  # commands that render set up Dr.Jit and Mitsuba on first use (LLVMNotFoundError: an ImportError)
         return args.func(args)
     except ImportError as e:
+        if args.debug:
+            raise
         return _fail(str(e))
     except _known_errors() as e:
+        if args.debug:
+            raise
         return _fail(" ".join(str(e).strip().strip('"').split()) or type(e).__name__)
     except OSError as e:  # permissions, full disk, a file where a folder should be ...
+        if args.debug:
+            raise
         where = f"{e.filename}: " if e.filename else ""
         return _fail(f"{where}{e.strerror or e}")
     except KeyboardInterrupt as e:

@@ -2,6 +2,8 @@
 
 import argparse
 
+import pytest
+
 from mi_msdi.cli import build_parser
 
 
@@ -101,3 +103,16 @@ def test_settings_with_a_fixed_set_of_values_list_them_and_reject_others(tmp_pat
         load_yaml(GenerateOptions, str(f))
     f.write_text("instruction: walk\nmsdi:\n  collision: points\n")
     assert load_yaml(GenerateOptions, str(f)).msdi.collision == "points"
+
+
+def test_debug_shows_the_traceback_of_an_error_that_is_otherwise_one_line(tmp_path, capsys, monkeypatch):
+    from mi_msdi.cli import main
+    from mi_msdi.planning.plan import PlanError
+
+    args = ["plan", "levitate", "--out", str(tmp_path)]
+    assert main(args) == 2 and "does not understand" in capsys.readouterr().err
+    with pytest.raises(PlanError, match="does not understand"):
+        main(["--debug", *args])
+    monkeypatch.setenv("MI_MSDI_DEBUG", "1")
+    with pytest.raises(PlanError):
+        main(args)
