@@ -525,3 +525,32 @@ def test_plan_figures_tell_a_backwards_walk_a_slow_one_a_turn_a_sit_and_a_jump()
     assert M.plan_figures(body(np.zeros(n), seat), still, np.zeros(n), fps)["pelvis_low_s"] == pytest.approx(25 / fps)
     up = still + (np.abs(np.arange(n) - 30) < 5)[:, None] * [0, 0.12, 0]  # both feet 12 cm up for 9 frames
     assert M.plan_figures(body(np.zeros(n), up), still, np.zeros(n), fps)["lower_foot_up_max"] == pytest.approx(0.12)
+
+
+def test_each_stage_of_a_plan_is_measured_on_its_own_frames(mannequin):
+    """metrics.json's plan_stages: the figures of each stage over its own frames. A body that
+    follows the plan of "walk to the chair and sit on it" exactly walks at the planned speed in the
+    walk stage and drops its pelvis onto the seat in the sit stage (and not before)."""
+    from mi_msdi.assets.objects import procedural_object
+    from mi_msdi.body.rotations import axis_angle_to_6d
+    from mi_msdi.metrics.evaluate import motion_metrics
+    from mi_msdi.planning.llm import make_plan
+    from mi_msdi.planning.plan import ObjectInfo, SceneDescription
+    from mi_msdi.planning.refine import refine
+
+    chair = procedural_object("chair", position=(0.0, 0.0, 3.0), count=100)
+    scene = SceneDescription.of_body("walk to the chair and sit on it", [ObjectInfo.from_object(chair)], mannequin)
+    traj = refine(make_plan(scene), scene)
+    assert len(traj.stages) == 2
+    n = traj.frames
+    transl = torch.as_tensor(traj.pelvis, dtype=torch.float32) - mannequin.rest_joints()[0]
+    orient = axis_angle_to_6d(torch.stack([torch.zeros(n), torch.as_tensor(traj.heading, dtype=torch.float32),
+                                           torch.zeros(n)], 1))
+    X = torch.cat([transl, orient, axis_angle_to_6d(torch.zeros(n, 21, 3)).reshape(n, -1)], 1)
+    m = motion_metrics(X, mannequin, traj)
+    walk, sit = m["plan_stages"]
+    assert (walk["first_frame"], sit["first_frame"]) == (0, traj.stages[1][0]) and sit["last_frame"] == n - 1
+    assert walk["prompt"] == traj.stages[0][1] and sit["prompt"] == traj.stages[1][1]
+    assert walk["cruise_speed_done"] == pytest.approx(walk["cruise_speed_planned"], rel=0.05)
+    assert walk["pelvis_drop"] < 0.05 < 0.25 < sit["pelvis_drop"]
+    assert sit["pelvis_low_s"] >= 1.0  # the plan's seated hold

@@ -226,6 +226,19 @@ def pass_displacement(before: torch.Tensor, after: torch.Tensor, body) -> dict[s
     return {"mean_cm": float(d.mean()) * 100, "max_cm": float(d.max()) * 100}
 
 
+def stage_figures(J: torch.Tensor, traj, min_frames: int = 10) -> list[dict]:
+    """:func:`~mi_msdi.metrics.motion.plan_figures` over each stage of a plan of stages
+    (``traj.stages``: (first frame, prompt)), from joints J (N,J,3): did each stage happen (the
+    walk's speed and facing, the sit's drop and hold, the jump's flight)? One dict per stage of at
+    least ``min_frames`` frames, with its prompt and first and last frame; [] for a plan of one prompt."""
+    if not traj.stages:
+        return []
+    ends = [k for k, _ in traj.stages[1:]] + [len(J)]
+    return [{"prompt": p, "first_frame": int(a), "last_frame": int(b) - 1,
+             **M.plan_figures(J[a:b], traj.pelvis[a:b], traj.heading[a:b], traj.fps)}
+            for (a, p), b in zip(traj.stages, ends) if b - a >= min_frames]
+
+
 def motion_metrics(X: torch.Tensor, body, traj=None, objects=(), prior=None, views=None, judge=None) -> dict:
     J = joint_positions(X, body).detach()
     out = M.summary(J, X)
@@ -243,6 +256,7 @@ def motion_metrics(X: torch.Tensor, body, traj=None, objects=(), prior=None, vie
         out["heading_error_deg"] = M.heading_error(J, traj.heading, sp > 0.3)
         out.update(M.heading_figures(J, traj.heading))
         out["plan"] = M.plan_figures(J, traj.pelvis, traj.heading, traj.fps)
+        out["plan_stages"] = stage_figures(J, traj)
         out.update(contact_figures(X, body, traj, list(objects)))
     if judge is not None:
         out.update(plausibility(X, judge))
