@@ -8,6 +8,7 @@ understood, or the one-line refusal naming the part it would leave out. One tabl
 from __future__ import annotations
 
 import os
+import re
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -25,7 +26,7 @@ INSTRUCTIONS = [
     "walk backwards toward the chair and sit down", "step onto the platform and turn around",
     "turn left by 45 degrees", "turn right by 90 degrees", "sneak up to the table", "walk casually to the sofa",
     "walk to the table and turn around", "run past the sofa", "walk to the table, then wave",
-    "walk between the chair and the table", "walk along the sofa", "a person stands up",
+    "walk between the table and the wall", "walk along the sofa", "a person stands up",
     "walk to the table and back", "walk back to the table", "walk to the box and walk away from it", "jog to the table",
     "walk in a curve to the box", "walk sideways to the table", "step off the box", "jump off the box",
     "lie on the sofa", "turn right by 30 degrees",
@@ -36,7 +37,8 @@ KINDS = ("table", "chair", "box", "sofa", "stool", "step", "platform")
 def main() -> None:
     print("| instruction | plan | understood | refused (exit 2) |\n|---|---|---|---|")
     for text in INSTRUCTIONS:
-        kind = named_object(text, KINDS) or "table"
+        ref = re.search(rf"\b(?:the|a|an)\s+(?:\w+\s+)?({'|'.join(KINDS)})\b", text)  # the object referred to
+        kind = ref.group(1) if ref else named_object(text, KINDS) or "table"
         obj = procedural_object(kind, position=(0.5, 0.0, 3.0))
         scene = SceneDescription(text, objects=[ObjectInfo.from_object(obj)])
         try:

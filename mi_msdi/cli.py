@@ -252,6 +252,10 @@ def _scene_objects(args):
     from .planning.builtin import object_position
 
     objs = []
+    if getattr(args, "scene", None):
+        from .assets.scene_file import load_scene
+
+        objs += load_scene(args.scene)
     for spec in args.object or []:
         kind, _, pos = spec.partition("@")
         x, z = _xz(pos) if pos else object_position(args.instruction)  # as generate places it
@@ -303,7 +307,7 @@ def cmd_plan(args) -> int:
 # generate: the hand-written flags and the GenerateOptions field each one sets (every other field
 # has a generated --path.to.field option); their defaults are the dataclass's, shown in --help
 GENERATE_FLAGS = {"out": "out", "object": "object", "object_position": "object_position",
-                  "object_mesh": "object_mesh", "object_ply": "object_ply", "human_ply": "human_ply",
+                  "object_mesh": "object_mesh", "object_ply": "object_ply", "scene": "scene", "human_ply": "human_ply",
                   "smplx": "smplx", "prior": "prior", "text_encoder": "text_encoder",
                   "humanml3d_stats": "humanml3d_stats", "vposer": "vposer", "iterations": "msdi.iterations",
                   "lr": "msdi.lr", "res": "res", "aspect": "aspect", "spp": "spp", "count": "count",
@@ -320,8 +324,8 @@ def generate_options(args):
     from .optimise.msdi import ABLATIONS
     from .planning.llm import LLMConfig
 
-    if sum(getattr(args, k) is not None for k in ("object", "object_mesh", "object_ply")) > 1:
-        raise CLIError("give at most one of --object, --object-mesh, --object-ply")
+    if sum(getattr(args, k) is not None for k in ("object", "object_mesh", "object_ply", "scene")) > 1:
+        raise CLIError("give at most one of --object, --object-mesh, --object-ply, --scene")
     off = [t for t in ABLATIONS if getattr(args, f"no_{t}")]
     if args.prior_only and off:
         raise CLIError("--prior-only skips the optimisation: it cannot be combined with --no-* switches")
@@ -565,6 +569,8 @@ def _generate_arguments(g: argparse.ArgumentParser) -> None:
     add("--object-position", "object_position", "X,Z of the procedural object (metres)", type=_xz)
     add("--object-mesh", "object_mesh", "a mesh file (OBJ/GLB/PLY/STL) as the object")
     add("--object-ply", "object_ply", "a 3DGS PLY as the object")
+    add("--scene", "scene", "a scene file (YAML/JSON) of several objects: objects: [{kind: chair, name: chair, "
+        "position: [1.2, 2.0], yaw: 180}, {mesh: box.obj, position: [0, 4]}, ...]")
     add("--human-ply", "human_ply", "a canonical-pose 3DGS human PLY (none: the procedural human)")
     add("--smplx", "smplx", "SMPL-X model file/folder (none: the embedded mannequin)")
     for flag, dest, text in (("--prior", "prior", h["prior"]), ("--text-encoder", "text_encoder", h["text_encoder"]),
@@ -732,6 +738,7 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--object", type=_object_spec, action="append", help="procedural object KIND[@X,Z], e.g. table@0,2 (repeatable)")
     pl.add_argument("--object-mesh", action="append", help="a mesh file (OBJ/GLB/PLY/STL) as an object")
     pl.add_argument("--object-ply", action="append", help="a 3DGS PLY as an object")
+    pl.add_argument("--scene", help="a scene file (YAML/JSON) of several objects (as generate --scene)")
     from .planning.plan import SceneDescription
 
     pl.add_argument("--start", type=_xz, default=SceneDescription.start,

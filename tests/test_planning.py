@@ -648,7 +648,7 @@ def test_plan_command_retries_a_waypoint_inside_the_object_then_falls_back(tmp_p
     ("walk to the sofa and lie down on it", "sofa", "'lie' (action"),
     ("walk sideways toward the chair and sit down", "chair", "'sideways' (facing"),
     ("jump onto the box and turn by 200 degrees", "box", "'200 degrees' (turn"),
-    ("walk between the chair and the table", "table", "'between' (path"),
+    ("walk between the table and the wall", "table", "'between' (path"),
     ("sneak to the table", "table", "'sneak' (manner"),
 ])
 def test_an_instruction_the_planner_cannot_carry_out_whole_is_refused_naming_the_part(instruction, kind, part):

@@ -30,6 +30,7 @@ class SceneObject:
     gaussians: GaussianCloud
     mesh: trimesh.Trimesh | None = None
     color: tuple[float, float, float] = (0.6, 0.45, 0.3)
+    kind: str | None = None  # the procedural kind ("chair"), None for a user's file
     top_height: float = field(init=False)
 
     def __post_init__(self):
@@ -190,15 +191,15 @@ def gaussians_on_mesh(mesh: trimesh.Trimesh, color, count: int | None = None, se
 
 
 def procedural_object(kind: str, position=(0.0, 0.0, 0.0), yaw: float = 0.0, count: int | None = None,
-                      seed: int = 0, **dims) -> SceneObject:
+                      seed: int = 0, color: tuple[float, float, float] | None = None, **dims) -> SceneObject:
     """A procedural piece of furniture standing on y = 0 at ``position`` (x, y, z), turned by
-    ``yaw`` radians about +Y."""
+    ``yaw`` radians about +Y, in ``color`` (linear RGB; default: the kind's own)."""
     mesh = furniture_mesh(kind, **dims)
     T = trimesh.transformations.rotation_matrix(yaw, (0, 1, 0))
     T[:3, 3] = position
     mesh.apply_transform(T)
-    color = FURNITURE[kind][1]
-    return SceneObject(kind, gaussians_on_mesh(mesh, color, count, seed), mesh, color)
+    color = FURNITURE[kind][1] if color is None else tuple(color)
+    return SceneObject(kind, gaussians_on_mesh(mesh, color, count, seed), mesh, color, kind)
 
 
 def _check_transform(to_world, where: str) -> np.ndarray:

@@ -23,6 +23,7 @@ import torch
 
 from ..assets.human import GaussianHuman
 from ..assets.objects import FURNITURE, SceneObject, load_gaussian_object, load_mesh_object, procedural_object
+from ..assets.scene_file import load_scene
 from ..config import MAX_SEED, bounded, check_ranges
 from ..io import RunFolder, atomic_write_bytes
 from ..body.models import load_body
@@ -54,6 +55,7 @@ class GenerateOptions:
     object_position: tuple[float, float] | None = None
     object_mesh: str | None = None
     object_ply: str | None = None
+    scene: str | None = None  # a scene file (YAML or JSON) of several objects, instead of one object (mi_msdi.assets.scene_file)
     human_ply: str | None = None
     smplx: str | None = None
     prior: str | None = None  # an mi_msdi checkpoint or an official MDM model*.pt (args.json beside it)
@@ -87,6 +89,9 @@ class GenerateOptions:
         check_hold_height(self.hold_feet, "hold_feet")
         if not isinstance(self.instruction, str) or not self.instruction or not self.instruction.strip():
             raise ValueError("instruction: expected a non-empty text, e.g. \"walk to the table\"")
+        given = [k for k in ("object", "object_mesh", "object_ply", "scene") if getattr(self, k) is not None]
+        if len(given) > 1:
+            raise ValueError(f"give at most one of object, object_mesh, object_ply, scene (got {', '.join(given)})")
         if self.object_position is not None and not all(math.isfinite(v) and abs(v) <= WORLD_LIMIT
                                                         for v in self.object_position):
             raise ValueError(f"object_position = {self.object_position}: expected finite X,Z within "
@@ -116,6 +121,10 @@ class GenerateOptions:
 
 
 def scene_objects(o: GenerateOptions) -> list[SceneObject]:
+    """The run's objects: a scene file's, a user's mesh or PLY, or a procedural one (named in the
+    options or in the instruction), or none."""
+    if o.scene:
+        return load_scene(o.scene)
     if o.object_mesh:
         return [load_mesh_object(o.object_mesh)]
     if o.object_ply:

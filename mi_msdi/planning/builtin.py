@@ -94,15 +94,73 @@ def parse_distance(text: str) -> float | None:
     return v
 
 
+OBJECT_WORDS = set(SYNONYMS) | set(SYNONYMS.values())  # nouns that name an object ("the table", "a crate")
+SIDES = {"left": 1.0, "right": -1.0}  # seen from the start, facing its heading: left is +90 degrees
+ARTICLES = {"the", "a", "an", "that", "this"}
+
+
+def _refs(o) -> set[str]:
+    """The words an instruction may call object ``o`` by: its name (whole and by word), its kind."""
+    name = o.name.lower()
+    return {name, *re.split(r"[\s_\-]+", name), *([o.kind.lower()] if o.kind else [])} - {""}
+
+
+def _named(word: str, o) -> bool:
+    refs = _refs(o)
+    return word in refs or SYNONYMS.get(word, word) in refs or word.rstrip("s") in refs
+
+
 def find_object(text: str, scene: SceneDescription):
-    """The scene object the instruction names (by name or synonym), else the only object when
-    the instruction says 'it'/'the object', else None."""
-    words = re.findall(r"[a-z_]+", text)
-    for w in words:
-        name = SYNONYMS.get(w, w)
-        for o in scene.objects:
-            if o.name.lower() in (w, name) or o.name.lower().rstrip("s") == name:
-                return o
+    """The scene object the instruction refers to. A reference is "the|a|an [MODIFIER] NOUN" whose
+    noun is an object's name, a word of it or its kind (or a synonym), narrowed by a colour ("the
+    red box"), a word of a name ("the desk chair") or a side seen from the start ("the left
+    chair"); without one, an object named anywhere in the text ("walk to chair_2"); else None. A
+    reference that fits no object of the scene or several, or references to two different objects
+    (the built-in planner plans one), are a :class:`PlanError` naming them."""
+    tokens = re.findall(r"[a-z_]+", text.lower())
+    objects = list(scene.objects)
+    names = ", ".join(o.name for o in objects) or "none"
+    found: dict[str, object] = {}  # reference -> object
+    for i, noun in enumerate(tokens):
+        if not (noun in OBJECT_WORDS or any(_named(noun, o) for o in objects)):
+            continue
+        if noun == "seat" and i >= 2 and tokens[i - 2] in ("take", "takes", "taking", "have", "has"):
+            continue  # "take a seat": sitting, not an object
+        if i >= 1 and tokens[i - 1] in ARTICLES:
+            mod, first = None, i - 1
+        elif i >= 2 and tokens[i - 2] in ARTICLES:
+            mod, first = tokens[i - 1], i - 2
+        else:  # no article: a verb ("step onto ..."), or a bare name (below)
+            continue
+        hits = [o for o in objects if _named(noun, o)]
+        if mod and hits:
+            if mod in SIDES and len(hits) > 1:
+                f = heading_vector(scene.heading)
+                left = np.array([f[1], -f[0]])  # facing f, +90 degrees
+                side = [float(np.dot(np.array(o.center_xz) - np.array(scene.start), left)) * SIDES[mod] for o in hits]
+                hits = [hits[int(np.argmax(side))]]
+            elif any(mod == o.colour for o in hits):
+                hits = [o for o in hits if o.colour == mod]
+            elif any(mod in _refs(o) for o in hits):
+                hits = [o for o in hits if mod in _refs(o)]
+        what = " ".join(tokens[first:i + 1])
+        if not hits:
+            raise PlanError(f"'{what}' matches no object of the scene (objects: {names}); name one of them")
+        if len(hits) > 1:
+            raise PlanError(f"'{what}' matches {len(hits)} objects ({', '.join(o.name for o in hits)}); refer to one "
+                            "by its name, its colour or as the left or right one")
+        found[what] = hits[0]
+    distinct = {id(o): (w, o) for w, o in found.items()}
+    if len(distinct) > 1:
+        (w1, _), (w2, _) = list(distinct.values())[:2]
+        raise PlanError(f"'{w1}' and '{w2}' are two objects: the built-in planner plans an instruction about one "
+                        "object; configure an LLM endpoint (MI_MSDI_LLM_BASE_URL) for several")
+    if found:
+        return next(iter(found.values()))
+    for w in tokens:  # a name without an article ("walk to chair_2")
+        hits = [o for o in objects if _named(w, o)]
+        if len(hits) == 1:
+            return hits[0]
     return None
 
 

@@ -39,6 +39,8 @@ class ObjectInfo:
     aabb_max: tuple[float, float, float]
     support: float | None = None  # height of the surface to sit or stand on (seat, top); None: the top
     front: tuple[float, float] | None = None  # floor direction (x, z) a seat opens toward (away from its back)
+    kind: str | None = None  # what it is ("chair"), when known: instructions may call it that
+    colour: str | None = None  # its colour as a word ("red"), when known: instructions may call it that
 
     @property
     def top_height(self) -> float:
@@ -63,7 +65,20 @@ class ObjectInfo:
         lo, hi = obj.aabb
         support = obj.support_height() if hasattr(obj, "support_height") else None
         front = obj.seat_front(support=support) if hasattr(obj, "seat_front") else None
-        return cls(obj.name, tuple(map(float, lo)), tuple(map(float, hi)), support, front)
+        colour = getattr(obj, "color", None)
+        return cls(obj.name, tuple(map(float, lo)), tuple(map(float, hi)), support, front,
+                   getattr(obj, "kind", None), colour_word(colour) if colour is not None else None)
+
+
+COLOURS = {"red": (0.7, 0.1, 0.1), "green": (0.15, 0.5, 0.15), "blue": (0.15, 0.25, 0.7), "yellow": (0.8, 0.7, 0.1),
+           "orange": (0.85, 0.45, 0.1), "brown": (0.45, 0.3, 0.18), "black": (0.05, 0.05, 0.05),
+           "white": (0.9, 0.9, 0.9), "grey": (0.5, 0.5, 0.5), "purple": (0.45, 0.15, 0.55), "pink": (0.9, 0.5, 0.6)}
+
+
+def colour_word(rgb) -> str:
+    """The nearest of :data:`COLOURS` to a linear RGB colour in [0, 1]."""
+    r = np.asarray(rgb, float)[:3]
+    return min(COLOURS, key=lambda k: float(((np.asarray(COLOURS[k]) - r) ** 2).sum()))
 
 
 @dataclass
@@ -101,7 +116,9 @@ class SceneDescription:
                           "standing_pelvis_height": self.pelvis_height,
                           "seated_pelvis_above_seat": self.seat_offset},
                 "floor": {"y": 0.0},
-                "objects": [{"name": o.name, "aabb_min": list(o.aabb_min), "aabb_max": list(o.aabb_max),
+                "objects": [{"name": o.name, **({"kind": o.kind} if o.kind else {}),
+                             **({"colour": o.colour} if o.colour else {}),
+                             "aabb_min": list(o.aabb_min), "aabb_max": list(o.aabb_max),
                              "footprint_xz": [list(p) for p in o.footprint], "top_height": o.top_height,
                              "support_height": o.support_height,
                              **({"seat_front_xz": list(o.front)} if o.front is not None else {})}
