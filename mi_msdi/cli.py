@@ -721,9 +721,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     bt.set_defaults(func=cmd_batch, generated=add_field_options(bt.add_argument_group("Ray"), RayOptions))
 
-    ev = sub.add_parser("eval", help="metrics of a run folder, or the twelve-prompt suite with ablations")
+    ev = sub.add_parser("eval", help="metrics of a run folder, or the sixteen-prompt suite with ablations")
     ev.add_argument("run", nargs="?", help="a run folder written by `mi-msdi generate` (default: none; give --suite)")
-    ev.add_argument("--suite", action="store_true", help="run the twelve-prompt suite with its ablations instead of reading one run")
+    ev.add_argument("--suite", action="store_true", help="run the sixteen-prompt suite with its ablations instead of reading one run")
     ev.add_argument("--quiet", action="store_true", help="no progress output")
     from .pipeline.suite import SuiteOptions
 

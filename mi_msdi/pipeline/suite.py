@@ -1,4 +1,4 @@
-"""The evaluation suite (``mi-msdi eval --suite``): twelve prompts in the paper's style, each run as
+"""The evaluation suite (``mi-msdi eval --suite``): sixteen prompts in the paper's style, each run as
 MSDI and its ablations, written as a markdown table, a CSV and a bar chart PNG (paper Fig. 3
 style: one panel per metric, one bar per variant, averaged over prompts), with the time per run.
 """
@@ -29,6 +29,10 @@ PROMPTS = [
     ("climb onto the platform", "platform"),
     ("walk slowly to the table", "table"),  # a manner: the plan's pace and the prompt's word
     ("walk to the chair, sit down, then stand up", "chair"),  # a sit held, then a stand-up
+    ("walk backwards toward the chair and sit down", "chair"),  # facing: backs up to the seat
+    ("walk to the table and back", "table"),  # a path shape: there and back
+    ("walk in a zig-zag toward the box", "box"),  # a path shape: side to side
+    ("walk to the box and jump over it", "box"),  # an action over an object
 ]
 VARIANTS = {  # name: GenerateOptions fields to change ("msdi": MSDIConfig fields; "off": loss terms at λ = 0)
     "MSDI": {}, "no-msds": {"off": ["msds"]}, "no-collision": {"off": ["collision"]},

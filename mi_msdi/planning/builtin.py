@@ -304,8 +304,8 @@ def plan_builtin(scene: SceneDescription) -> Plan:
         back = bool(re.search(r"\bbackwards?\b", text))  # backs up to the seat: no turn before sitting
         how = "a person walks backwards, sits down" if back else "a person walks forward, turns around, sits down"
         # the walk's prompt covers the turn on the spot too (the corpus' turns in place bend the arms); a
-        # sit that stands up again keeps its one prompt: staged, the final motion lagged the rise and
-        # ended mid-rise, the pelvis 0.15-0.19 m low (bench/RESULTS.md, twenty-third session)
+        # sit that stands up again keeps its one prompt: with a stand-up stage, MSDI held the rise
+        # 0.14-0.17 m below the plan (bench/stage_trace.py; the prior's "stands up" is seated at high noise)
         stages = [] if up else [("move", f"a person {gait_word} {'backwards' if back else 'forward'}"),
                                 ("sit", STAGE_PROMPTS["sit"])]
         return plan([start, *way, c], how + (" and stands up again" if up else ""), "sit",

@@ -49,13 +49,12 @@ def plan_feet(traj: Trajectory, body: BodyModel, objects) -> Footsteps:
 
 
 def own_feet(X0: torch.Tensor, body: BodyModel, hold_feet: float, ground=None) -> Footsteps | None:
-    """Without a footstep plan, the coarse sample's own feet (its stances held while sampling,
-    ``hold_feet``) as the plan MSDI and the foot lock keep (:func:`observed_footsteps`): MSDS
-    alone pulls the legs back toward the prior's slower gait and slides them (suite,
-    no-footsteps: OmniControl skating 0.15 with it, 0.025 with this). Where ``ground`` ((M,2) xz
-    -> (M,) heights, :func:`plan_ground`) puts a support under a foot the foot is left free (the
-    prior's feet stay on the floor there: held, they stood 7-13 cm inside the step and the
-    platform). None when the sample was not held."""
+    """Without a footstep plan, the coarse sample X0 (N,135)'s own feet (its stances held while
+    sampling below ``hold_feet`` m) as the plan MSDI and the foot lock keep
+    (:func:`observed_footsteps`), so that MSDS does not pull the legs back toward the prior's
+    slower gait and slide them. A foot over a support that ``ground`` ((M,2) xz -> (M,) heights,
+    :func:`plan_ground`) raises above the floor is left free (the prior's own feet stay on the floor
+    there). None when the sample was not held (``hold_feet`` 0)."""
     if hold_feet <= 0:
         return None
     with torch.no_grad():

@@ -56,16 +56,12 @@ def landing_frame(on_top: np.ndarray) -> int:
 def stand_on_support(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects) -> torch.Tensor:
     """For a plan that ends with the feet on an object's top, put the feet on that top over the
     frames the planned pelvis is at its final height (ramped in over 4 frames,
-    :func:`mi_msdi.optimise.footlock.standing_legs`); other plans are returned unchanged. After a
-    jump both feet land at once: they reach down over the 3 frames before the landing and are
-    planted under where the hips are in the last frame, while the body stands up from the landing
-    over half a second (:func:`mi_msdi.optimise.footlock.upright_torso`; the prior's jumps end
-    bent forward at the waist) (in the suite's jump the pelvis still
-    travels ~12 cm after the landing, and feet kept under the hips slid with it: no planted frame
-    there). After a step the body may walk on across the top (0.57 m on the suite's platform):
-    there the feet go under the hips and the footstep plan places them, and the body stands up
-    over the half second after it reaches the top's height (a step onto a 0.5-m box ended
-    stooped 60 degrees on the top)."""
+    :func:`mi_msdi.optimise.footlock.standing_legs`), and stand the body up over the half second
+    after it reaches that height (:func:`mi_msdi.optimise.footlock.upright_torso`). After a jump
+    both feet land at once: they reach down over the 3 frames before the landing and are planted
+    under where the hips are in the last frame. After a step the feet go under the hips and the
+    footstep plan places them. X (N,135) -> (N,135); other plans are returned unchanged. The pass
+    exists because the prior's own jumps and steps end bent forward at the waist."""
     name = traj.plan.contact_object("feet_on_top")
     obj = next((o for o in objects if o.name == name), None)
     if obj is None:
@@ -87,11 +83,11 @@ def stand_on_support(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects
 
 
 def clear_over(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects, margin: float = 0.25) -> torch.Tensor:
-    """For a jump over an object, tuck the feet up to just above its top while the planned pelvis is
-    over its footprint (grown by ``margin``), blended in and out over a few frames
-    (:func:`mi_msdi.optimise.footlock.standing_legs`: soles flat at that height under the hips);
-    other plans are returned unchanged. The prior's jumps glide with straight legs: over a 0.5-m
-    box its lower foot rose 21 cm and its legs went through the box."""
+    """For a jump over an object, tuck the feet up to 5 cm above its top while the planned pelvis
+    is over its footprint (grown by ``margin`` m), blended in and out over 5 frames
+    (:func:`mi_msdi.optimise.footlock.standing_legs`: soles flat at that height under the hips).
+    X (N,135) -> (N,135); other plans are returned unchanged. The pass exists because the prior's
+    own jumps glide with straight legs (their feet would pass through the object)."""
     name = traj.plan.contact_object("jump_over")
     obj = next((o for o in objects if o.name == name), None)
     if obj is None:
