@@ -26,6 +26,7 @@ ensure_llvm()
 
 import drjit as dr  # noqa: E402  (after ensure_llvm)
 import mitsuba as mi  # noqa: E402
+from .errors import UserError
 
 DEFAULT_VARIANT = "llvm_ad_rgb"
 
@@ -45,9 +46,9 @@ def set_variant(variant: str | None = None) -> str:
     mi_msdi's plugins for it. Returns the variant name."""
     variant = variant or os.environ.get("MI_MSDI_VARIANT") or DEFAULT_VARIANT
     if variant not in mi.variants():
-        raise ValueError(f"unknown Mitsuba variant {variant!r}; choose one of {mi.variants()}")
+        raise UserError(f"unknown Mitsuba variant {variant!r}; choose one of {mi.variants()}")
     if "_ad_" not in variant:
-        raise ValueError(f"variant {variant!r} is not differentiable; mi_msdi needs an '*_ad_*' variant "
+        raise UserError(f"variant {variant!r} is not differentiable; mi_msdi needs an '*_ad_*' variant "
                          f"such as {DEFAULT_VARIANT}")
     _check_backend(variant)
     mi.set_variant(variant)

@@ -26,8 +26,10 @@ import os
 import shlex
 import sys
 
+from .errors import UserError
 
-class CLIError(Exception):
+
+class CLIError(UserError):
     pass
 
 
@@ -138,23 +140,9 @@ def _mitsuba_error(path: str, e: Exception, overrides: dict) -> str:
 
 
 def _known_errors():
-    from .assets.objects import ObjectError
-    from .assets.ply import PLYError
-    from .body.models import ModelFileError
-    from .body.motion import MotionError
-    from .corpus.build import CorpusError
-    from .corpus.captures import CaptureError
-
-    from .planning.plan import PlanError
-    from .prior.prior import PriorError
-    from .prior.text import TextEncoderError
-    from .metrics.vposer import VPoserError
-
-    return (PLYError, MotionError, ModelFileError, ObjectError, CLIError, CorpusError, CaptureError, PriorError,
-            TextEncoderError, PlanError,
-            VPoserError,
-            ValueError,
-            KeyError, FileNotFoundError)
+    """What the command line prints as one line: a :class:`~mi_msdi.errors.UserError` (every
+    package error type derives from it). Any other exception is a bug and shows its traceback."""
+    return (UserError,)
 
 
 # ---------------------------------------------------------------------------------------------

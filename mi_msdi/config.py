@@ -22,9 +22,10 @@ import types
 import typing
 
 import yaml
+from .errors import UserError
 
 
-class ConfigError(ValueError):
+class ConfigError(UserError):
     """A configuration file or value does not fit the options."""
 
 

@@ -24,6 +24,7 @@ import os
 import shutil
 import tempfile
 import time
+from .errors import UserError
 
 MARKER = "run.json"
 MARKER_KIND = "mi_msdi run"
@@ -32,7 +33,7 @@ BATCH_KIND = "mi_msdi batch"
 RESUMABLE = ("checkpoint.pt", "coarse.npz")  # a failed run's .partial is kept only when it holds these
 
 
-class OutputError(ValueError):
+class OutputError(UserError):
     """An output folder cannot be used (not ours, busy, unwritable)."""
 
 
@@ -97,9 +98,9 @@ def read_json(path: str, what: str = "JSON file"):
         with open(path) as f:
             return json.load(f)
     except OSError as e:
-        raise ValueError(f"{path}: cannot read the {what} ({e.strerror or e})") from None
+        raise UserError(f"{path}: cannot read the {what} ({e.strerror or e})") from None
     except ValueError as e:
-        raise ValueError(f"{path}: the {what} is not valid JSON ({e}); regenerate it") from None
+        raise UserError(f"{path}: the {what} is not valid JSON ({e}); regenerate it") from None
 
 
 def read_marker(folder: str) -> dict | None:

@@ -31,9 +31,10 @@ import pickle
 import zipfile
 
 import numpy as np
+from .errors import UserError
 
 
-class UnsafeFileError(ValueError):
+class UnsafeFileError(UserError):
     """A model file asks to run code (or cannot be read as data)."""
 
 

@@ -116,3 +116,30 @@ def test_debug_shows_the_traceback_of_an_error_that_is_otherwise_one_line(tmp_pa
     monkeypatch.setenv("MI_MSDI_DEBUG", "1")
     with pytest.raises(PlanError):
         main(args)
+
+
+def test_a_bug_shows_its_traceback_and_every_package_error_is_a_user_error(tmp_path, capsys, monkeypatch):
+    """Only a UserError becomes one line (exit 2): a ValueError or KeyError raised by a bug inside
+    a command propagates with its traceback. Every error type the package raises for bad input
+    derives from UserError."""
+    import importlib
+
+    import mi_msdi.planning.llm as planner
+    from mi_msdi.cli import main
+    from mi_msdi.errors import UserError
+
+    for kind in (ValueError, KeyError):
+        def broken(*a, _kind=kind, **k):
+            raise _kind("a bug deep in the planner")
+
+        monkeypatch.setattr(planner, "plan_builtin", broken)
+        with pytest.raises(kind, match="a bug deep in the planner"):
+            main(["plan", "walk to the table", "--out", str(tmp_path)])
+    for module, name in (("mi_msdi.assets.ply", "PLYError"), ("mi_msdi.body.motion", "MotionError"),
+                         ("mi_msdi.prior.prior", "PriorError"), ("mi_msdi.planning.plan", "PlanError"),
+                         ("mi_msdi.corpus.build", "CorpusError"), ("mi_msdi.corpus.captures", "CaptureError"),
+                         ("mi_msdi.prior.text", "TextEncoderError"), ("mi_msdi.metrics.vposer", "VPoserError"),
+                         ("mi_msdi.assets.objects", "ObjectError"), ("mi_msdi.config", "ConfigError"),
+                         ("mi_msdi.io", "OutputError"), ("mi_msdi.safeload", "UnsafeFileError"),
+                         ("mi_msdi.body.features", "FeatureError"), ("mi_msdi.cli", "CLIError")):
+        assert issubclass(getattr(importlib.import_module(module), name), UserError), name

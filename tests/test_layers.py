@@ -6,7 +6,7 @@ import os
 
 import mi_msdi
 
-LAYERS = [{"_llvm"}, {"io", "config", "progress", "interrupts", "_mitsuba", "safeload"}, {"body"}, {"assets", "corpus", "prior", "planning"},
+LAYERS = [{"_llvm", "errors"}, {"io", "config", "progress", "interrupts", "_mitsuba", "safeload"}, {"body"}, {"assets", "corpus", "prior", "planning"},
           {"render"}, {"plugins"}, {"metrics"}, {"optimise"}, {"stages"}, {"pipeline"}, {"cli", "__init__"}]
 ROOT = os.path.dirname(mi_msdi.__file__)
 

@@ -24,6 +24,7 @@ from scipy.spatial import cKDTree
 from ..body.lbs import vertex_normals
 from ..body.rotations import matrix_to_quaternion, quaternion_to_matrix
 from .gaussians import GaussianCloud
+from ..errors import UserError
 
 EXTRA_KEYS = ("bind_face", "bind_bary", "bind_disp", "bind_res", "bind_rot", "bind_scale")
 
@@ -145,7 +146,7 @@ def bind(cloud: GaussianCloud, rest_verts: torch.Tensor, faces: torch.Tensor,
         print(f"[mi_msdi] binding: culled {report.culled} of {len(pts)} Gaussians farther than "
               f"{max_distance} m from the body surface")
     if report.kept == 0:
-        raise ValueError(f"binding: no Gaussian lies within {max_distance} m of the body surface; is the "
+        raise UserError(f"binding: no Gaussian lies within {max_distance} m of the body surface; is the "
                          f"cloud in the canonical SMPL-X pose and in metres?")
     kept = cloud.subset(torch.from_numpy(np.flatnonzero(keep)))
     V = torch.from_numpy(verts)[None]
@@ -172,10 +173,10 @@ def binding_from_extras(extras: dict, rest_verts: torch.Tensor, faces: torch.Ten
     """Rebuild a :class:`Binding` stored in a PLY's extra properties (see ``bind``)."""
     missing = [k for k in EXTRA_KEYS if k not in extras]
     if missing:
-        raise ValueError(f"cloud has no stored binding (missing PLY properties {missing})")
+        raise UserError(f"cloud has no stored binding (missing PLY properties {missing})")
     face = torch.from_numpy(np.asarray(extras["bind_face"]).astype(np.int64)).reshape(-1)
     if face.numel() and (face.min() < 0 or face.max() >= len(faces)):
-        raise ValueError(f"stored binding refers to face {int(face.max())}, but the body has {len(faces)} "
+        raise UserError(f"stored binding refers to face {int(face.max())}, but the body has {len(faces)} "
                          f"faces: it was made for another body model")
     _, area = face_frames(rest_verts.detach().float()[None], faces)
     f = lambda k: torch.from_numpy(np.asarray(extras[k], np.float32))  # noqa: E731

@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from .ply import PLYError, read_vertices, write_vertices
+from ..errors import UserError
 
 SH_C0 = 0.28209479177387814
 MAX_SH_DEGREE = 3
@@ -24,9 +25,9 @@ LOG_SCALE_RANGE = (float(np.log(1e-8)), float(np.log(1e3)))  # accepted PLY log-
 def sh_degree_from_k(k: int, where: str = "sh") -> int:
     deg = int(round(k ** 0.5)) - 1
     if (deg + 1) ** 2 != k:
-        raise ValueError(f"{where}: {k} SH coefficients per channel is not (deg+1)^2")
+        raise UserError(f"{where}: {k} SH coefficients per channel is not (deg+1)^2")
     if deg > MAX_SH_DEGREE:
-        raise ValueError(f"{where}: SH degree {deg} is above the supported maximum {MAX_SH_DEGREE}")
+        raise UserError(f"{where}: SH degree {deg} is above the supported maximum {MAX_SH_DEGREE}")
     return deg
 
 
@@ -105,7 +106,7 @@ def transform_cloud(cloud: GaussianCloud, matrix) -> GaussianCloud:
     A = M[:3, :3]
     s = np.cbrt(np.linalg.det(A))
     if not np.all(np.isfinite(M)) or s <= 0 or not np.allclose((A / s) @ (A / s).T, np.eye(3), atol=1e-4):
-        raise ValueError("to_world for Gaussians must be a rotation, uniform scale and translation")
+        raise UserError("to_world for Gaussians must be a rotation, uniform scale and translation")
     q = matrix_to_quaternion(torch.tensor(A / s)).float().expand(len(cloud), 4)
     return GaussianCloud(cloud.means @ torch.tensor(A.T, dtype=torch.float32) + torch.tensor(M[:3, 3], dtype=torch.float32),
                          quaternion_multiply(q, cloud.quats), cloud.scales * float(s), cloud.opacities, cloud.sh,

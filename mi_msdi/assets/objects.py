@@ -18,9 +18,10 @@ import trimesh
 
 from ..body.rotations import matrix_to_quaternion
 from .gaussians import GaussianCloud, read_ply, rgb_to_sh_dc, transform_cloud
+from ..errors import UserError
 
 
-class ObjectError(ValueError):
+class ObjectError(UserError):
     """An object file does not load or an object name/parameter is unknown."""
 
 

@@ -16,9 +16,10 @@ import numpy as np
 from plyfile import PlyData, PlyElement, PlyElementParseError, PlyHeaderParseError, PlyListProperty
 
 from ..io import atomic_write_bytes
+from ..errors import UserError
 
 
-class PLYError(ValueError):
+class PLYError(UserError):
     """A PLY file is missing, malformed or does not have the expected layout."""
 
 

@@ -46,6 +46,7 @@ import math
 import torch
 
 from .rotations import matrix_to_6d, rotation_6d_to_matrix, rotation_about_y, rotation_between
+from ..errors import UserError
 
 JOINTS = 22
 DIM = 4 + (JOINTS - 1) * 3 + (JOINTS - 1) * 6 + JOINTS * 3 + 4  # 263
@@ -80,7 +81,7 @@ CONTACTS = slice(259, 263)
 ROOT = slice(0, 4)
 
 
-class FeatureError(ValueError):
+class FeatureError(UserError):
     """Features or a checkpoint do not have the layout this module defines."""
 
 

@@ -21,6 +21,7 @@ import torch
 
 from . import lbs
 from .rotations import axis_angle_to_matrix, rotation_6d_to_matrix
+from ..errors import UserError
 
 NUM_BODY_JOINTS = 21
 SMPLX_PARENTS = [-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19, 15, 15, 15,
@@ -171,7 +172,7 @@ class BodyModel(torch.nn.Module):
         if betas.dim() == 1:
             betas = betas[None].expand(B, -1)
         if betas.shape[1] > self.num_betas:
-            raise ValueError(f"{self.name}: {betas.shape[1]} betas given, model has {self.num_betas}")
+            raise UserError(f"{self.name}: {betas.shape[1]} betas given, model has {self.num_betas}")
         if betas.shape[1] < self.num_betas:
             betas = torch.nn.functional.pad(betas, (0, self.num_betas - betas.shape[1]))
         return betas

@@ -30,6 +30,7 @@ import torch
 from ..io import atomic_write_bytes
 from .rotations import (axis_angle_to_6d, matrix_to_6d, rotation_6d_to_axis_angle,
                         rotation_6d_to_matrix)
+from ..errors import UserError
 
 FPS = 20
 NUM_JOINTS = 21
@@ -37,7 +38,7 @@ DIM = 3 + 6 + NUM_JOINTS * 6  # 135
 MAX_TRANSLATION = 1000.0  # metres; farther roots are a unit or data error
 
 
-class MotionError(ValueError):
+class MotionError(UserError):
     """A motion array or file is malformed."""
 
 

@@ -32,6 +32,7 @@ from .mpfb import anny_wheel, read_anny_walkcycle
 from .retarget import leg_length, positions_to_rotations
 from .sources import (CMU_BVH_DIR, CMU_FILES, deepmimic_loops, find_pybullet_motions, read_bvh_as_smplx,
                       read_deepmimic)
+from ..errors import UserError
 
 # SMPL-X body joints 1..21 swapped by a mirror (left <-> right)
 MIRROR_SWAP = [0, 2, 1, 3, 5, 4, 6, 8, 7, 9, 11, 10, 12, 14, 13, 15, 17, 16, 19, 18, 21, 20]
@@ -62,7 +63,7 @@ ANNY_WALK_LABELS = ["a person walks forward slowly", "someone strolls ahead at a
                     "a person walks slowly"]
 
 
-class CorpusError(RuntimeError):
+class CorpusError(UserError):
     """A source the corpus needs is missing (the message names what to install)."""
 
 
@@ -356,12 +357,12 @@ class CorpusOptions:
 
     def __post_init__(self):
         if not 40 <= self.min_len <= self.max_len:
-            raise ValueError(f"build-corpus: min_len = {self.min_len}, max_len = {self.max_len}: expected "
+            raise UserError(f"build-corpus: min_len = {self.min_len}, max_len = {self.max_len}: expected "
                              "40 <= min_len <= max_len (HumanML3D: 40 and 196)")
         if self.bandai_per_style < 1:
-            raise ValueError(f"build-corpus: bandai_per_style = {self.bandai_per_style}: expected >= 1")
+            raise UserError(f"build-corpus: bandai_per_style = {self.bandai_per_style}: expected >= 1")
         if self.stride <= 0 or not self.speeds or min(self.speeds) <= 0:
-            raise ValueError(f"build-corpus: stride = {self.stride}, speeds = {self.speeds}: expected a positive "
+            raise UserError(f"build-corpus: stride = {self.stride}, speeds = {self.speeds}: expected a positive "
                              "stride and positive time-warp factors")
 
 

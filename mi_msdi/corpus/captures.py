@@ -38,6 +38,7 @@ import torch
 from ..body.models import BodyModel
 from ..body.motion import FPS, joint_positions
 from ..body.rotations import angle_deg
+from ..errors import UserError
 
 CMU_SHARED = os.path.join("..", "shared", "data", "cmu")  # relative to the project root (the team's shared data)
 HOLOSOMA = "holosoma-retargeting==0.1.0"
@@ -57,7 +58,7 @@ HOLOSOMA_TO_SMPLX = {0: "Hips", 1: "LeftUpLeg", 2: "RightUpLeg", 3: "Spine", 4: 
                      18: "LeftForeArm", 19: "RightForeArm", 20: "LeftHand", 21: "RightHand"}
 
 
-class CaptureError(RuntimeError):
+class CaptureError(UserError):
     """A capture source is missing or malformed (the message names it and the fix)."""
 
 

@@ -39,6 +39,7 @@ import zipfile
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+from ..errors import UserError
 
 ANNY_VERSION = "0.6.2"
 WALKCYCLE = "anny/data/mpfb2/walkcycles/crappy_experimental_female.json"
@@ -48,7 +49,7 @@ BLENDER_FPS = 24.0  # Blender's default scene rate; the file does not store one
 BLENDER_TO_OURS = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 
 
-class MPFBError(ValueError):
+class MPFBError(UserError):
     pass
 
 

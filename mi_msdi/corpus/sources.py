@@ -26,6 +26,7 @@ import re
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+from ..errors import UserError
 
 # --------------------------------------------------------------------------------------------
 # DeepMimic
@@ -71,7 +72,7 @@ def read_deepmimic(path: str) -> tuple[np.ndarray, float]:
         data = json.load(f)
     frames = np.asarray(data["Frames"], np.float64)
     if frames.ndim != 2 or frames.shape[1] != 44:
-        raise ValueError(f"{path}: expected 44 values per frame (DeepMimic humanoid3d), got {frames.shape}")
+        raise UserError(f"{path}: expected 44 values per frame (DeepMimic humanoid3d), got {frames.shape}")
     dur = frames[:, 0]
     fps = 1.0 / float(np.median(dur[dur > 0]))
     root_pos = frames[:, 1:4]
@@ -173,12 +174,12 @@ def read_bvh(path: str, text: str | None = None) -> tuple[dict[str, np.ndarray],
     del pending_end
     m = re.search(r"Frames:\s*(\d+)\s*Frame Time:\s*([0-9.eE+-]+)", motion)
     if not m:
-        raise ValueError(f"{path}: no 'Frames:' / 'Frame Time:' in the MOTION section")
+        raise UserError(f"{path}: no 'Frames:' / 'Frame Time:' in the MOTION section")
     nframes, ft = int(m.group(1)), float(m.group(2))
     data = np.array(motion[m.end():].split(), dtype=np.float64)
     width = sum(len(c) for c in channels)
     if data.size < nframes * width:
-        raise ValueError(f"{path}: truncated motion data ({data.size} values for {nframes} x {width})")
+        raise UserError(f"{path}: truncated motion data ({data.size} values for {nframes} x {width})")
     data = data[: nframes * width].reshape(nframes, width)
     world_R: list = [None] * len(names)
     world_p: list = [None] * len(names)
@@ -236,7 +237,7 @@ def bvh_to_smplx_positions(positions: dict[str, np.ndarray], kind: str | dict, u
         srcs = src if isinstance(src, tuple) else (src,)
         missing = [s for s in srcs if s not in positions]
         if missing:
-            raise ValueError(f"BVH skeleton '{kind}' lacks joints {missing}")
+            raise UserError(f"BVH skeleton '{kind}' lacks joints {missing}")
         P[:, j] = np.mean([positions[s] for s in srcs], 0)
     return P * unit
 
@@ -257,7 +258,7 @@ def read_bvh_as_smplx(path: str, text: str | None = None) -> tuple[np.ndarray, f
     elif "thigh.L" in positions:
         P = bvh_to_smplx_positions(positions, "rigify", 1.0)
     else:
-        raise ValueError(f"{path}: unknown BVH skeleton (expected CMU/cgspeed, LaFAN1/Mixamo-style or Rigify "
+        raise UserError(f"{path}: unknown BVH skeleton (expected CMU/cgspeed, LaFAN1/Mixamo-style or Rigify "
                          "joint names)")
     return P, fps
 

@@ -40,6 +40,7 @@ import torch.nn.functional as Fn
 from torch import nn
 
 from ..body.rotations import quaternion_to_axis_angle, rotation_6d_to_axis_angle
+from ..errors import UserError
 
 DEFAULT = "vposer.pt"
 FORMAT = "mi_msdi-vposer-1"
@@ -48,7 +49,7 @@ STILL_SPREAD = 0.25  # rad: std of the rotations given in training to joints the
 JITTER = 0.03  # rad: std of the noise added to every training pose
 
 
-class VPoserError(RuntimeError):
+class VPoserError(UserError):
     pass
 
 

@@ -44,6 +44,7 @@ from ..prior.guidance import MSDS, MSDSConfig
 from ..prior.prior import MotionPrior
 from ..progress import progress as progress_bar
 from . import losses as L
+from ..errors import UserError
 
 
 @dataclass
@@ -67,7 +68,7 @@ class MSDIWeights:
         names = [n for t in terms for n in ABLATIONS.get(t, (t,))]
         unknown = [n for n in names if not hasattr(self, f"lambda_{n}")]
         if unknown:
-            raise ValueError(f"no loss term {unknown[0]!r}; terms: {', '.join(ABLATIONS)} or "
+            raise UserError(f"no loss term {unknown[0]!r}; terms: {', '.join(ABLATIONS)} or "
                              + ", ".join(f.name[7:] for f in fields(self)))
         return replace(self, **{f"lambda_{n}": 0.0 for n in names})
 
@@ -103,10 +104,10 @@ class MSDIConfig:
 
         check_ranges(self)
         if self.collision not in ("points", "sdf"):
-            raise ValueError(f"collision = {self.collision!r}: expected points (eq. 10) or sdf")
+            raise UserError(f"collision = {self.collision!r}: expected points (eq. 10) or sdf")
         for k, v in asdict(self.weights).items():
             if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"weights.{k} = {v!r}: expected a finite weight >= 0")
+                raise UserError(f"weights.{k} = {v!r}: expected a finite weight >= 0")
 
 
 @dataclass

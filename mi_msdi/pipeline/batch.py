@@ -41,6 +41,7 @@ from ..config import ConfigError, from_plain, load_yaml, with_changes
 from ..io import atomic_write_bytes, claim_batch_folder, code_version, read_marker
 from .generate import GenerateOptions
 from ..progress import progress
+from ..errors import UserError
 
 @dataclass
 class RayOptions:
@@ -54,7 +55,7 @@ class RayOptions:
         for name in ("workers", "cpus_per_job"):
             v = getattr(self, name)
             if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
-                raise ValueError(f"--{name.replace('_', '-')} {v}: expected an integer >= 1")
+                raise UserError(f"--{name.replace('_', '-')} {v}: expected an integer >= 1")
 
 
 SUMMARY_METRICS = ["planted", "steps_per_s", "skating_omnicontrol", "heading_error_deg", "object_penetration_max",

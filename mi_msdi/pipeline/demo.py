@@ -19,6 +19,7 @@ from ..render.cameras import ASPECT, PREVIEW_SPP, film_size
 from ..render.images import write_exr
 from ..render.scene import SceneSpec, build_renderer
 from ..render.views import render_views
+from ..errors import UserError
 
 
 @dataclass
@@ -36,7 +37,7 @@ class DemoOptions:
     def __post_init__(self):
         small = [k for k, low in (("frames", 1), ("res", 8), ("spp", 1), ("count", 1)) if getattr(self, k) < low]
         if small:
-            raise ValueError(f"demo: {small[0]} = {getattr(self, small[0])}: too small")
+            raise UserError(f"demo: {small[0]} = {getattr(self, small[0])}: too small")
 
 
 def demo_motion(frames: int, floor: float) -> Motion:

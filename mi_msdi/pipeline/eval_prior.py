@@ -27,6 +27,7 @@ from ..body.motion import joint_positions
 from ..metrics import motion as M
 from ..prior.guidance import MSDS, MSDSConfig
 from ..prior.prior import MotionPrior
+from ..errors import UserError
 
 
 def corrupt(X: torch.Tensor, kind: str, seed: int = 0) -> torch.Tensor:
@@ -42,7 +43,7 @@ def corrupt(X: torch.Tensor, kind: str, seed: int = 0) -> torch.Tensor:
         for j in (1, 2, 4, 5, 16, 17, 18, 19):
             Y[:, 9 + (j - 1) * 6: 9 + j * 6] = Y[:1, 9 + (j - 1) * 6: 9 + j * 6]
     else:
-        raise ValueError(f"unknown corruption {kind!r}")
+        raise UserError(f"unknown corruption {kind!r}")
     return Y
 
 
@@ -93,7 +94,7 @@ class EvalOptions:
         small = [k for k in ("windows", "length", "samples", "msds_steps", "sample_steps") if getattr(self, k) < 1]
         small += ["activity_samples"] if self.activity_samples < 0 else []
         if small:
-            raise ValueError(f"eval-prior: {small[0]} = {getattr(self, small[0])}: expected >= 1")
+            raise UserError(f"eval-prior: {small[0]} = {getattr(self, small[0])}: expected >= 1")
 
 
 def evaluate_prior(prior: MotionPrior, corpus: str, opts: EvalOptions | None = None,
@@ -104,7 +105,7 @@ def evaluate_prior(prior: MotionPrior, corpus: str, opts: EvalOptions | None = N
     L = opts.length
     held = np.flatnonzero(d["holdout"] & (d["lengths"] >= L))[: opts.windows]
     if len(held) == 0:
-        raise ValueError(f"{corpus}: no held-out segments of {L} frames or more")
+        raise UserError(f"{corpus}: no held-out segments of {L} frames or more")
     X = torch.from_numpy(d["X"][held][:, :L])
     texts = [t.split("|")[0] for t in d["texts"][held]]
     report: dict = {"held_out_windows": len(held), "window": L, "denoising": {}}
@@ -168,7 +169,7 @@ def activity_table(prior: MotionPrior, corpus: str, samples: int = 8, steps: int
     body = body or MannequinBody()
     d = np.load(corpus)
     if "activity" not in d:
-        raise ValueError(f"{corpus}: no activity labels (built before 2026-12-23); rebuild it with `mi-msdi build-corpus`")
+        raise UserError(f"{corpus}: no activity labels (built before 2026-12-23); rebuild it with `mi-msdi build-corpus`")
     rng = np.random.default_rng(seed)
     # every channel in units of its spread over the real training windows of all activities, so
     # that no channel group dominates the distance (the prior's own std scales groups unevenly)

@@ -42,6 +42,7 @@ from ..prior.prior import HOLD_FEET, SampleOptions
 from ..optimise.msdi import MSDIConfig
 from ..stages.job import (ClearOver, CoarseSample, FootLock, HoldOwnFeet, LoadMotion, MotionJob, Optimise, PlanFeet,
                           SaveMotion, SeatLegs, Stage, StandOnSupport, run_stages)
+from ..errors import UserError
 
 
 MAX_INSTRUCTION = 1000  # characters: an instruction is a sentence or a short story
@@ -88,13 +89,13 @@ class GenerateOptions:
         parse_aspect(self.aspect)
         check_hold_height(self.hold_feet, "hold_feet")
         if not isinstance(self.instruction, str) or not self.instruction or not self.instruction.strip():
-            raise ValueError("instruction: expected a non-empty text, e.g. \"walk to the table\"")
+            raise UserError("instruction: expected a non-empty text, e.g. \"walk to the table\"")
         given = [k for k in ("object", "object_mesh", "object_ply", "scene") if getattr(self, k) is not None]
         if len(given) > 1:
-            raise ValueError(f"give at most one of object, object_mesh, object_ply, scene (got {', '.join(given)})")
+            raise UserError(f"give at most one of object, object_mesh, object_ply, scene (got {', '.join(given)})")
         if self.object_position is not None and not all(math.isfinite(v) and abs(v) <= WORLD_LIMIT
                                                         for v in self.object_position):
-            raise ValueError(f"object_position = {self.object_position}: expected finite X,Z within "
+            raise UserError(f"object_position = {self.object_position}: expected finite X,Z within "
                              f"+-{WORLD_LIMIT:g} m")
         self.msdi.validate()
 

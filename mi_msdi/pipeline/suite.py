@@ -15,6 +15,7 @@ import numpy as np
 
 from ..io import atomic_write_bytes
 from .batch import RayOptions, run_batch
+from ..errors import UserError
 
 PROMPTS = [
     ("walk four meters toward a table two meters away", "table"),
@@ -69,10 +70,10 @@ class SuiteOptions(RayOptions):
         try:
             super().__post_init__()
         except ValueError as e:
-            raise ValueError(f"eval --suite: {e}") from None
+            raise UserError(f"eval --suite: {e}") from None
         unknown = [v for v in self.variants.split(",") if v not in VARIANTS]
         if unknown or not self.variants:
-            raise ValueError(f"eval --suite: --variants {self.variants!r}: expected a comma-separated choice of "
+            raise UserError(f"eval --suite: --variants {self.variants!r}: expected a comma-separated choice of "
                              f"{', '.join(VARIANTS)}")
         checks = [(self.iterations >= 0, f"--iterations {self.iterations}: expected >= 0"),
                   (self.res >= 8, f"--res {self.res}: expected at least 8 pixels"),
@@ -80,7 +81,7 @@ class SuiteOptions(RayOptions):
                   (self.render_every >= 1, f"--render-every {self.render_every}: expected >= 1")]
         for ok, message in checks:
             if not ok:
-                raise ValueError(f"eval --suite: {message}")
+                raise UserError(f"eval --suite: {message}")
 
     def chosen(self) -> dict:
         """The :data:`VARIANTS` of ``variants``, in its order."""

@@ -41,6 +41,7 @@ from typing import Callable
 
 import numpy as np
 from scipy.ndimage import binary_closing, binary_opening, maximum_filter1d
+from ..errors import UserError
 
 RUN_SPEED = 2.0  # m/s above which steps are running steps
 
@@ -85,7 +86,7 @@ class FootstepOptions:
 
     def __post_init__(self):
         if not 0.5 <= self.arrive <= 1.0:
-            raise ValueError(f"FootstepOptions.arrive = {self.arrive}: expected a share of the swing in [0.5, 1]")
+            raise UserError(f"FootstepOptions.arrive = {self.arrive}: expected a share of the swing in [0.5, 1]")
 
 
 @dataclass

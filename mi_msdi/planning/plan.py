@@ -12,6 +12,7 @@ import math
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
+from ..errors import UserError
 
 MAX_WAYPOINTS = 64
 MAX_FRAMES = 600  # 30 s at 20 fps
@@ -28,7 +29,7 @@ STAGE_ACTIONS = {  # a stage's action -> the gaits whose trajectory has that pha
 }
 
 
-class PlanError(ValueError):
+class PlanError(UserError):
     """A plan (from an LLM or a file) violates the schema or the scene."""
 
 

@@ -27,12 +27,13 @@ import torch
 
 from ..body import features as hml
 from ..body.rotations import rotation_about_y
+from ..errors import UserError
 
 
 def check_hold_height(value, where: str) -> None:
     """The one check of a ``hold_feet`` setting: a height in [0, 0.5] m (0: off), else ValueError."""
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value <= 0.5:
-        raise ValueError(f"{where} = {value!r}: expected a height in [0, 0.5] m (0: off)")
+        raise UserError(f"{where} = {value!r}: expected a height in [0, 0.5] m (0: off)")
 
 
 def clean_contacts(contact: torch.Tensor, radius: int = 1) -> torch.Tensor:

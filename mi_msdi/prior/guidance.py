@@ -25,6 +25,7 @@ import torch
 from ..body import features as hml
 from .contact import FootHold, check_hold_height, hold_feet
 from .prior import HOLD_FEET, MotionPrior
+from ..errors import UserError
 
 WEIGHTINGS = {
     "sds": lambda abar: 1.0 - abar,  # DreamFusion's w(t) = 1 - ᾱ_t (σ_t²)
@@ -46,10 +47,10 @@ class MSDSConfig:
 
     def __post_init__(self):
         if self.weighting not in WEIGHTINGS:
-            raise ValueError(f"MSDSConfig.weighting {self.weighting!r}: choose one of {sorted(WEIGHTINGS)}")
+            raise UserError(f"MSDSConfig.weighting {self.weighting!r}: choose one of {sorted(WEIGHTINGS)}")
         lo, hi = self.t_range
         if not 0 <= lo <= hi <= 1:
-            raise ValueError(f"MSDSConfig.t_range {self.t_range}: expected 0 <= lo <= hi <= 1")
+            raise UserError(f"MSDSConfig.t_range {self.t_range}: expected 0 <= lo <= hi <= 1")
         check_hold_height(self.hold_feet, "MSDSConfig.hold_feet")
 
 

@@ -15,9 +15,10 @@ import os
 from importlib.resources import files
 
 import torch
+from ..errors import UserError
 
 
-class TextEncoderError(RuntimeError):
+class TextEncoderError(UserError):
     pass
 
 

@@ -35,6 +35,7 @@ from ..progress import progress
 from .cameras import ASPECT, Camera, film_size, follow_cameras, framing_cameras, turntable_cameras
 from .convert import cloud_arrays, ellipsoids_dict
 from .images import write_exr, write_png, write_video
+from ..errors import UserError
 
 CAMERAS = ("default", "turntable", "follow")
 CHANNELS = ("R", "G", "B", "A", "depth", "matte")  # the EXRs: linear RGB, alpha (1 on the floor), depth (m),
@@ -78,7 +79,7 @@ class FinalOptions:
                   (-20 <= self.exposure <= 20, f"--exposure {self.exposure}: expected -20 to 20 stops")]
         for ok, message in checks:
             if not ok:
-                raise ValueError(message)
+                raise UserError(message)
 
 
 def run_assets(run: str) -> dict:
@@ -138,7 +139,7 @@ def _require_denoiser() -> None:
     try:
         import pyoidn  # noqa: F401
     except ImportError:
-        raise ValueError("--denoise needs Intel Open Image Denoise: pip install 'mi_msdi[denoise]' (the pyoidn "
+        raise UserError("--denoise needs Intel Open Image Denoise: pip install 'mi_msdi[denoise]' (the pyoidn "
                          "wheel bundles OIDN), or render with --no-denoise") from None
 
 
@@ -161,7 +162,7 @@ def cameras_for(kind: str, pelvis: np.ndarray, scene_points: np.ndarray, subject
     each framed on ``scene_points`` with ``subject`` (the human at the first frame) filling 40-70 %
     of the frame height (``cameras.py``)."""
     if kind not in CAMERAS:
-        raise ValueError(f"unknown camera {kind!r}; choose one of {CAMERAS}")
+        raise UserError(f"unknown camera {kind!r}; choose one of {CAMERAS}")
     if kind == "default":
         base = framing_cameras(scene_points, subject, width, height)
         return [base for _ in frames]
@@ -189,11 +190,11 @@ def parse_frames(spec: str) -> slice:
             raise ValueError
         vals = [int(p) if p.strip() else None for p in parts]
     except ValueError:
-        raise ValueError(f"--frames {spec!r}: expected 'all' or START:STOP:STEP with integers, e.g. 0:120:2") from None
+        raise UserError(f"--frames {spec!r}: expected 'all' or START:STOP:STEP with integers, e.g. 0:120:2") from None
     if len(vals) == 1:
         vals = [vals[0], vals[0] + 1 if vals[0] != -1 else None]
     if len(vals) == 3 and vals[2] is not None and vals[2] <= 0:
-        raise ValueError(f"--frames {spec!r}: the step must be a positive integer")
+        raise UserError(f"--frames {spec!r}: the step must be a positive integer")
     return slice(*vals)
 
 
@@ -225,7 +226,7 @@ def _render_final(o: FinalOptions, log=print) -> str:
     frames = _frames(o.frames, len(motion))
     step = parse_frames(o.frames).step or 1  # the video plays at the motion's speed
     if not frames:
-        raise ValueError(f"--frames {o.frames!r} selects no frame of the {len(motion)}")
+        raise UserError(f"--frames {o.frames!r} selects no frame of the {len(motion)}")
     n_time = o.blur_samples if o.shutter > 0 else 1
     offsets = o.shutter * ((torch.arange(n_time, dtype=torch.float32) + 0.5) / n_time - 0.5) if n_time > 1 \
         else torch.zeros(1)
@@ -245,7 +246,7 @@ def _render_final(o: FinalOptions, log=print) -> str:
         except (KeyError, TypeError, ValueError) as e:
             if str(e).startswith(plan_path):
                 raise
-            raise ValueError(f"{plan_path}: the plan has no valid scene.objects list ({type(e).__name__}: {e}); "
+            raise UserError(f"{plan_path}: the plan has no valid scene.objects list ({type(e).__name__}: {e}); "
                              "regenerate it with `mi-msdi generate`") from None
     scene_pts = np.concatenate(pts)
     cams = cameras_for(o.camera, pelvis, scene_pts, means[0].numpy(), frames, *film_size(o.res, o.aspect))

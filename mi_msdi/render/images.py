@@ -11,6 +11,7 @@ import warnings
 import numpy as np
 
 from ..io import atomic_write as _atomic
+from ..errors import UserError
 
 with warnings.catch_warnings():  # colour-science warns that matplotlib (plotting only) is absent
     warnings.simplefilter("ignore")
@@ -42,7 +43,7 @@ def view_transform(rgb: np.ndarray, view: str = "srgb", exposure: float = 0.0) -
     """Linear Rec.709 radiance -> display sRGB in [0,1]: a plain sRGB encode, or the filmic tone
     curve first (highlights roll off instead of clipping). ``exposure`` in stops."""
     if view not in VIEWS:
-        raise ValueError(f"unknown view transform {view!r}; choose one of {VIEWS}")
+        raise UserError(f"unknown view transform {view!r}; choose one of {VIEWS}")
     x = np.clip(_as_numpy(rgb) * (2.0 ** exposure), 0.0, None)
     if view == "filmic":
         x = aces_filmic(x)
