@@ -216,6 +216,51 @@ def test_autoguided_prior_round_trip_and_training_keeps_its_guide_across_resume(
                     progress=False, log=quiet)
 
 
+def test_high_noise_expert_trains_above_its_timestep_and_keeps_the_network_below(tiny_prior, tmp_path):
+    """train-prior --expert-from: the output holds --init's networks unchanged (fp16 as stored)
+    for t < t_from and this run's for t >= t_from (TimestepExperts, each autoguided by its own
+    guide); a batch of mixed timesteps is split per item; the checkpoint round-trips; an expert is
+    refused without --init, beside --high-noise-share and in a damaged checkpoint."""
+    from mi_msdi.prior.denoiser import TimestepExperts
+
+    prior, path, corpus, enc = tiny_prior
+    quiet = lambda *a: None  # noqa: E731
+    tc = TrainConfig(steps=4, batch=4, min_len=8, init=path, expert_from=0.5, guide_at=0.5, lr=1e-2, warmup=0)
+    out = train_prior(corpus, str(tmp_path / "e.pt"), None, tc, text_encoder=enc, progress=False, log=quiet)
+    stored = MotionPrior.load(path, text_encoder=enc)
+    again = MotionPrior.load(str(tmp_path / "e.pt"), text_encoder=enc)
+    assert out.expert.t_from == again.expert.t_from == 500 and again.info["expert_from_t"] == 500
+    for a, b in ((again.model, stored.model), (again.guide, stored.guide)):  # the network below: untouched
+        for (k, v), w in zip(a.state_dict().items(), b.state_dict().values()):
+            assert torch.equal(v, w), k
+    assert not torch.equal(again.expert.model.mdm.output_process.poseFinal.weight,
+                           stored.model.mdm.output_process.poseFinal.weight)  # the expert learnt
+    net = again.net
+    assert isinstance(net, TimestepExperts) and net.root_known == stored.model.root_known
+    x, e = torch.randn(4, 8, FDIM), enc(["a person walks forward"] * 4)
+    t = torch.tensor([10, 700, 499, 500])
+    mixed = net(x, t, e)
+    low, high = stored.net(x, t, e), again._guided(again.expert.model, again.expert.guide)(x, t, e)
+    torch.testing.assert_close(mixed[[0, 2]], low[[0, 2]])
+    torch.testing.assert_close(mixed[[1, 3]], high[[1, 3]])
+    assert again.sample_features("a person walks forward", frames=8, steps=4).shape == (1, 8, FDIM)
+    # an expert of an expert prior starts from its expert; a plain fine-tune keeps the expert
+    kept = train_prior(corpus, str(tmp_path / "k.pt"), None, TrainConfig(steps=1, batch=4, min_len=8, lr=1e-12,
+                       warmup=0, init=str(tmp_path / "e.pt")), text_encoder=enc, progress=False, log=quiet)
+    assert kept.expert is not None and kept.expert.t_from == 500
+    for bad, match in ((dict(expert_from=0.5), "give --init"), (dict(expert_from=0.5, init=path, high_noise_share=0.5),
+                                                                 "both set"), (dict(expert_from=1.0, init=path), "expert_from = 1.0")):
+        with pytest.raises(PriorError, match=match):
+            TrainConfig(**bad)
+    ck = torch.load(str(tmp_path / "e.pt"), weights_only=True)
+    for damage, match in (({"t_from": "500", "net": ck["expert"]["net"]}, "'expert' entry"),
+                          ({"t_from": 0, "net": ck["expert"]["net"]}, "'expert' entry"),
+                          ({"t_from": 500, "net": {"config": 1}}, "high-noise expert")):
+        torch.save({**ck, "expert": damage}, str(tmp_path / "d.pt"))
+        with pytest.raises(PriorError, match=match):
+            MotionPrior.load(str(tmp_path / "d.pt"), text_encoder=enc)
+
+
 def test_geometric_losses_vanish_on_the_target_and_see_sliding_feet(tiny_prior):
     from mi_msdi.body import features as hml
     from mi_msdi.prior.prior import geometric_losses

@@ -120,3 +120,42 @@ class AutoGuided(nn.Module):
             return good
         bad = self.bad(x_t, t, text, uncond, pad_mask=pad_mask, known=known)
         return bad + self.weight * (good - bad)
+
+
+class TimestepExperts(nn.Module):
+    """Two denoisers for two ranges of the schedule (eDiff-I's expert denoisers, Balaji et al.
+    2022): ``high`` at timesteps ``t >= t_from``, ``low`` below it. Above t ≈ 0.9 T the noisy
+    input carries next to nothing of a motion's course, so x̂0 there is what the text alone says:
+    when a person sits, whether they rise. A network trained over all of [0, T) gives that range
+    least (the x̂0 weight min(SNR + 1, γ)); an expert fine-tuned on it alone learns it without
+    changing how the motion is finished below ``t_from`` (``train-prior --expert-from``).
+
+    Either may be :class:`AutoGuided`; they must agree on root conditioning. A batch of mixed
+    timesteps (MSDS draws) is split per item."""
+
+    def __init__(self, low: nn.Module, high: nn.Module, t_from: int):
+        super().__init__()
+        if low.root_known != high.root_known or low.cfg.nfeats != high.cfg.nfeats:
+            raise ValueError(f"timestep experts: the high-noise expert (root conditioning {high.root_known}, "
+                             f"{high.cfg.nfeats} features) does not match the network ({low.root_known}, "
+                             f"{low.cfg.nfeats})")
+        self.low, self.high, self.t_from = low, high, int(t_from)
+
+    @property
+    def cfg(self):
+        return self.low.cfg
+
+    @property
+    def root_known(self) -> bool:
+        return self.low.root_known
+
+    def forward(self, x_t, t, text=None, uncond=None, pad_mask=None, known=None) -> torch.Tensor:
+        hi = t >= self.t_from
+        if bool(hi.all()) or not bool(hi.any()):
+            net = self.high if bool(hi.all()) else self.low
+            return net(x_t, t, text, uncond, pad_mask=pad_mask, known=known)
+        out = torch.empty_like(x_t)
+        for net, rows in ((self.high, hi), (self.low, ~hi)):
+            pick = lambda v: None if v is None else v[rows]  # noqa: E731
+            out[rows] = net(x_t[rows], t[rows], pick(text), pick(uncond), pad_mask=pick(pad_mask), known=pick(known))
+        return out

@@ -28,19 +28,20 @@ from ..body import features as hml
 from ..body.rotations import rotation_about_y
 from ..body.motion import FPS
 from ..progress import progress as progress_bar
-from .denoiser import AutoGuided, Denoiser, KnownRoot, impose_known
+from .denoiser import AutoGuided, Denoiser, KnownRoot, TimestepExperts, impose_known
 from .stages import StagedDenoiser, stage_windows
 from .contact import FootHold, check_hold_height
 from .diffusion import Inpaint, Schedule, guided_x0, sample
 from .model import MDM, MDMConfig
 from .text import MiniLMEncoder, TextEncoder
+from ..errors import UserError
 
 DEFAULT_CHECKPOINT = "prior.pt"
 FORMAT = "mi_msdi-prior-2"
 LAYOUT = f"hml{hml.DIM}"
 
 
-class PriorError(RuntimeError):
+class PriorError(UserError):
     pass
 
 
@@ -76,6 +77,7 @@ class TrainConfig:
     guide_at: float = 0.5  # the EMA at this fraction of the run is kept as autoguidance's weaker network (0: none)
     guide_weight: float = 2.0  # autoguidance weight stored with the checkpoint (1: off)
     high_noise_share: float = 0.0  # share of samples whose timestep is drawn from t >= HIGH_NOISE_FROM·T instead of all of [0, T): where a sample's course is decided (when it sits, whether it rises), which the x̂0 weight min(SNR+1, γ) gives least (0: uniform t)
+    expert_from: float = 0.0  # train a high-noise expert: every timestep drawn from [expert_from·T, T), on --init's network (or its expert); the output keeps --init's network below that and this one above it (TimestepExperts; 0: off, one network over all of [0, T))
     loss_gamma: float = 5.0  # x̂0-MSE weight min(SNR_t + 1, γ): 1 = MDM (uniform in t), inf = v-loss (EDM), 5 ~ Min-SNR-5
     bf16: Literal["auto", "on", "off"] = "auto"  # matmuls in bfloat16 (torch.autocast): "auto" = where the CPU has bf16 units (AMX/AVX512-BF16), "on", "off"
     init: str | None = None  # fine-tune: start from this mi_msdi checkpoint's weights, architecture and normalisation (none: from scratch)
@@ -96,6 +98,14 @@ class TrainConfig:
             bad.append(f"guide_at = {self.guide_at}: expected a fraction of the run in [0, 1) (0: no autoguidance)")
         if not self.guide_weight >= 1 or not self.loss_gamma >= 1:
             bad.append(f"guide_weight = {self.guide_weight}, loss_gamma = {self.loss_gamma}: both expected >= 1")
+        if not 0 <= self.expert_from < 1:
+            bad.append(f"expert_from = {self.expert_from}: expected a fraction of the schedule in [0, 1) (0: off)")
+        elif self.expert_from > 0 and not self.init:
+            bad.append(f"expert_from = {self.expert_from}: a high-noise expert is fine-tuned from a trained prior; "
+                       "give --init CHECKPOINT (whose network keeps the lower timesteps)")
+        elif self.expert_from > 0 and self.high_noise_share > 0:
+            bad.append("expert_from and high_noise_share both set: an expert draws all its timesteps from "
+                       "[expert_from·T, T) already")
         if self.bf16 not in ("auto", "on", "off"):
             bad.append(f"bf16 = {self.bf16!r}: expected auto, on or off")
         if bad:
@@ -278,7 +288,8 @@ class MotionPrior:
 
     def __init__(self, model: MDM | Denoiser, mean: torch.Tensor, std: torch.Tensor, max_len: int,
                  text_encoder: TextEncoder | None = None, info: dict | None = None,
-                 guide: Denoiser | None = None, guide_weight: float = 1.0, schedule: Schedule | None = None):
+                 guide: Denoiser | None = None, guide_weight: float = 1.0, schedule: Schedule | None = None,
+                 expert: "Expert | None" = None):
         if model.cfg.nfeats != hml.DIM or mean.shape[-1] != hml.DIM:
             raise PriorError(f"the prior must use the {LAYOUT} feature layout ({hml.DIM} features), got "
                              f"{model.cfg.nfeats}")
@@ -292,14 +303,24 @@ class MotionPrior:
         self.max_len = int(max_len)
         self._text = text_encoder
         self.info = info or {}
+        if expert is not None and not 0 < expert.t_from < self.schedule.T:
+            raise PriorError(f"high-noise expert from t = {expert.t_from}: expected a timestep in 1..{self.schedule.T - 1}")
+        self.expert = expert  # the network at t >= expert.t_from (:class:`TimestepExperts`), or none
+
+    def _guided(self, model: Denoiser, guide: Denoiser | None) -> Denoiser | AutoGuided:
+        if guide is None or self.guide_weight == 1.0:
+            return model
+        return AutoGuided(model, guide, self.guide_weight)
 
     @property
-    def net(self) -> Denoiser | AutoGuided:
+    def net(self) -> Denoiser | AutoGuided | TimestepExperts:
         """The denoiser sampling and MSDS use: the network, autoguided by ``guide`` with
-        ``guide_weight`` when it has one (weight 1: the network alone)."""
-        if self.guide is None or self.guide_weight == 1.0:
-            return self.model
-        return AutoGuided(self.model, self.guide, self.guide_weight)
+        ``guide_weight`` when it has one (weight 1: the network alone); with a high-noise
+        ``expert``, that one (autoguided by its own guide) at t >= ``expert.t_from``."""
+        low = self._guided(self.model, self.guide)
+        if self.expert is None:
+            return low
+        return TimestepExperts(low, self._guided(self.expert.model, self.expert.guide), self.expert.t_from)
 
     @property
     def window(self) -> int:  # the crop length MSDS uses
@@ -489,6 +510,9 @@ class MotionPrior:
               "info": self.info}
         if self.guide is not None:
             ck["guide"], ck["guide_weight"] = _pack(self.guide), self.guide_weight
+        if self.expert is not None:
+            e = self.expert
+            ck["expert"] = {"t_from": e.t_from, "net": _pack(e.model), "guide": _pack(e.guide) if e.guide else None}
         torch.save(ck, buf)
         atomic_write_bytes(path, buf.getvalue())
 
@@ -520,7 +544,34 @@ class MotionPrior:
                 or weight < 1.0:
             raise PriorError(f"{path}: guide_weight = {weight!r}: expected a finite value >= 1 (1 = no autoguidance)")
         info = ck.get("info", {})
-        return cls(net, mean, std, max_len, text_encoder, info if isinstance(info, dict) else {}, guide, weight)
+        return cls(net, mean, std, max_len, text_encoder, info if isinstance(info, dict) else {}, guide, weight,
+                   expert=_unpack_expert(ck.get("expert"), path, net))
+
+
+@dataclass
+class Expert:
+    """A high-noise expert denoiser (:class:`~mi_msdi.prior.denoiser.TimestepExperts`): ``model``
+    at timesteps ``t >= t_from``, autoguided by its own ``guide`` (the prior's ``guide_weight``)."""
+
+    t_from: int
+    model: Denoiser
+    guide: Denoiser | None = None
+
+
+def _unpack_expert(ck, where: str, net: Denoiser) -> Expert | None:
+    """A checkpoint's ``expert`` entry (none: no expert), checked against the main network."""
+    if ck is None:
+        return None
+    t_from = ck.get("t_from") if isinstance(ck, dict) else None
+    if isinstance(t_from, bool) or not isinstance(t_from, int) or not 0 < t_from < 1000 or "net" not in ck:
+        raise PriorError(f"{where}: its 'expert' entry must hold 't_from' (a timestep in 1..999) and 'net'; "
+                         f"got {sorted(ck) if isinstance(ck, dict) else type(ck).__name__}")
+    model = _unpack(ck["net"], f"{where} (its high-noise expert)")
+    guide = _unpack(ck["guide"], f"{where} (its high-noise expert's guide)") if ck.get("guide") else None
+    if model.root_known != net.root_known:
+        raise PriorError(f"{where}: its high-noise expert's root conditioning ({model.root_known}) differs from the "
+                         f"network's ({net.root_known})")
+    return Expert(t_from, model, guide)
 
 
 def _statistics(ck: dict, where: str) -> tuple[torch.Tensor, torch.Tensor, int]:
@@ -701,8 +752,9 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
     choices = [[vocab_idx[p] for p in ts] for ts in texts]
     sched = Schedule.cosine(1000)
     model = Denoiser(MDM(model_cfg), sched, cfg.prediction, root_known=cfg.p_known > 0)
+    expert_from = int(round(cfg.expert_from * sched.T)) if cfg.expert_from > 0 else 0
     if start_from is not None:
-        src = start_from.model
+        src = start_from.expert.model if expert_from and start_from.expert is not None else start_from.model
         if (src.prediction, src.root_known) != (model.prediction, model.root_known):
             raise PriorError(f"train-prior --init {cfg.init}: its prediction {src.prediction!r} / root conditioning "
                              f"{src.root_known} differ from --prediction {cfg.prediction} / --p-known {cfg.p_known}")
@@ -760,7 +812,7 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
         valid = rows < lengths[idx][:, None]
         pick = [choices[i][int(torch.randint(0, len(choices[i]), (1,), generator=gen))] for i in idx.tolist()]
         emb = table[pick]
-        t = torch.randint(0, sched.T, (cfg.batch,), generator=gen)
+        t = torch.randint(expert_from, sched.T, (cfg.batch,), generator=gen)
         if cfg.high_noise_share > 0:  # drawn only when asked: runs without it keep their random stream
             high = torch.rand(cfg.batch, generator=gen) < cfg.high_noise_share
             t = torch.where(high, torch.randint(int(HIGH_NOISE_FROM * sched.T), sched.T, (cfg.batch,), generator=gen), t)
@@ -827,7 +879,13 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
             "init": os.path.basename(cfg.init) if cfg.init else None,
             "steps": cfg.steps, "train": asdict(cfg), "history": history, "final_loss": running,
             "text_vocab": len(vocab), "layout": LAYOUT, "bf16_used": bf16, "seconds": time.time() - t0}
-    prior = MotionPrior(ema, mean, std, max_len, enc, info, guide, cfg.guide_weight if guide is not None else 1.0)
+    if expert_from:  # the init's network below the expert's range, this run's above it
+        prior = MotionPrior(start_from.model, mean, std, max_len, enc, info, start_from.guide, start_from.guide_weight,
+                            expert=Expert(expert_from, ema, guide))
+        info["expert_from_t"] = expert_from
+    else:
+        prior = MotionPrior(ema, mean, std, max_len, enc, info, guide, cfg.guide_weight if guide is not None else 1.0,
+                            expert=start_from.expert if start_from is not None else None)
     prior.save(out)
     with open(out + ".log.json", "w") as f:
         json.dump(info, f, indent=1)
