@@ -151,3 +151,15 @@ def test_plan_and_generate_take_a_scene_file(tmp_path, capsys):
         GenerateOptions("sit on the chair", scene=path, object="box").validate()
     assert main(["generate", "sit on the chair", "--scene", path, "--object", "box", "--out", str(tmp_path / "g")]) == 2
     assert "at most one of --object, --object-mesh, --object-ply, --scene" in capsys.readouterr().err
+
+
+def test_a_reference_ends_at_punctuation_and_before_a_verb_that_is_also_a_noun(tmp_path):
+    """'walk to the platform, step onto it': "step" is a verb here, not "the platform step" (an
+    object called step) — it was refused so; the same without the comma; the whole plan is made."""
+    from mi_msdi.planning.builtin import find_object
+
+    objs = load_scene(_write(tmp_path, "objects: [{kind: platform, position: [0, 3]}, {kind: box, position: [3, 0]}]"))
+    for text in ("walk to the platform, step onto it and turn around", "walk to the platform step onto it",
+                 "walk to the platform; step up. Then turn around"):
+        assert find_object(text, _scene(objs, text)).name == "platform", text
+    assert make_plan(_scene(objs, "walk to the platform, step onto it and turn around")).turn_deg == pytest.approx(180)

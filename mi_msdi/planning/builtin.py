@@ -117,10 +117,28 @@ def find_object(text: str, scene: SceneDescription):
     chair"); without one, an object named anywhere in the text ("walk to chair_2"); else None. A
     reference that fits no object of the scene or several, or references to two different objects
     (the built-in planner plans one), are a :class:`PlanError` naming them."""
-    tokens = re.findall(r"[a-z_]+", text.lower())
     objects = list(scene.objects)
     names = ", ".join(o.name for o in objects) or "none"
     found: dict[str, object] = {}  # reference -> object
+    for clause in re.split(r"[,;:.!?]", text.lower()):  # a reference does not cross punctuation
+        _references(re.findall(r"[a-z_]+", clause), objects, scene, names, found)
+    distinct = {id(o): (w, o) for w, o in found.items()}
+    if len(distinct) > 1:
+        (w1, _), (w2, _) = list(distinct.values())[:2]
+        raise PlanError(f"'{w1}' and '{w2}' are two objects: the built-in planner plans an instruction about one "
+                        "object; configure an LLM endpoint (MI_MSDI_LLM_BASE_URL) for several")
+    if found:
+        return next(iter(found.values()))
+    for w in re.findall(r"[a-z_]+", text.lower()):  # a name without an article ("walk to chair_2")
+        hits = [o for o in objects if _named(w, o)]
+        if len(hits) == 1:
+            return hits[0]
+    return None
+
+
+def _references(tokens: list[str], objects: list, scene: SceneDescription, names: str, found: dict) -> None:
+    """The references "the|a|an [MODIFIER] NOUN" among one clause's ``tokens``, resolved into
+    ``found`` (reference -> object); one that fits no object or several is a PlanError."""
     for i, noun in enumerate(tokens):
         if not (noun in OBJECT_WORDS or any(_named(noun, o) for o in objects)):
             continue
@@ -133,6 +151,8 @@ def find_object(text: str, scene: SceneDescription):
         else:  # no article: a verb ("step onto ..."), or a bare name (below)
             continue
         hits = [o for o in objects if _named(noun, o)]
+        if not hits and mod and any(_named(mod, o) for o in objects):
+            continue  # "the platform step(s onto it)": the reference is "the platform", a verb follows
         if mod and hits:
             if mod in SIDES and len(hits) > 1:
                 f = heading_vector(scene.heading)
@@ -150,18 +170,6 @@ def find_object(text: str, scene: SceneDescription):
             raise PlanError(f"'{what}' matches {len(hits)} objects ({', '.join(o.name for o in hits)}); refer to one "
                             "by its name, its colour or as the left or right one")
         found[what] = hits[0]
-    distinct = {id(o): (w, o) for w, o in found.items()}
-    if len(distinct) > 1:
-        (w1, _), (w2, _) = list(distinct.values())[:2]
-        raise PlanError(f"'{w1}' and '{w2}' are two objects: the built-in planner plans an instruction about one "
-                        "object; configure an LLM endpoint (MI_MSDI_LLM_BASE_URL) for several")
-    if found:
-        return next(iter(found.values()))
-    for w in tokens:  # a name without an article ("walk to chair_2")
-        hits = [o for o in objects if _named(w, o)]
-        if len(hits) == 1:
-            return hits[0]
-    return None
 
 
 def _approach_point(obj, start: np.ndarray, clearance: float) -> np.ndarray:
@@ -228,7 +236,7 @@ def plan_builtin(scene: SceneDescription) -> Plan:
     run = bool(re.search(r"\b(run|runs|running|jog|jogs|jogging|sprint)\b", text))
     gait_word = "runs" if run else "walks"
     gait = "run" if run else "walk"
-    obj = find_object(text, scene)
+    obj = find_object(scene.instruction, scene)
     dist = parse_distance(text)
     zig = bool(re.search(r"\bzig-?zag", text))  # a path shape: swings from side to side of the line (_zigzag)
     notes = ["planned by the built-in geometric planner (no LLM endpoint configured)"]
