@@ -1,6 +1,6 @@
 """Stick-figure side views of the prior alone on the activities of issue #37: what its tables mean.
 
-    .venv/bin/python bench/activity_sheets.py --priors OLD.pt mi_msdi/data/prior.pt [--seed 0] [--out sheets.png]
+    .venv/bin/python bench/activity_sheets.py --priors OLD.pt mi_msdi/data/prior.pt [--seeds 0 1] [--prompts P ...] [--out sheets.png]
 
 For each prompt (sit down, stand up, climb onto a box, jump forward, walk forward) and checkpoint:
 `sample PROMPT --frames 120` as `mi-msdi sample` draws it (the foot hold on, no root imposed), the
@@ -35,7 +35,8 @@ COLOURS = ("r", "b", "k", "m", "g")  # right leg, left leg, spine, left arm, rig
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--priors", nargs="+", default=[None], help="checkpoints (default: the shipped prior)")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
+    ap.add_argument("--prompts", nargs="+", default=list(PROMPTS))
     ap.add_argument("--frames", type=int, default=120)
     ap.add_argument("--out", default="out/activity_sheets.png")
     a = ap.parse_args(argv)
@@ -45,11 +46,12 @@ def main(argv=None) -> int:
     import matplotlib.pyplot as plt
 
     body = MannequinBody()
-    fig, axes = plt.subplots(len(PROMPTS), len(a.priors), figsize=(9 * len(a.priors), 2.4 * len(PROMPTS)), squeeze=False)
+    rows = [(text, seed) for text in a.prompts for seed in a.seeds]
+    fig, axes = plt.subplots(len(rows), len(a.priors), figsize=(9 * len(a.priors), 2.4 * len(rows)), squeeze=False)
     for col, path in enumerate(a.priors):
         prior = load_prior(path, None, None)
-        for row, text in enumerate(PROMPTS):
-            X = prior.sample(text, a.frames, n=1, seed=a.seed, body=body, hold_feet=SampleOptions.hold_feet)[0]
+        for row, (text, seed) in enumerate(rows):
+            X = prior.sample(text, a.frames, n=1, seed=seed, body=body, hold_feet=SampleOptions.hold_feet)[0]
             J = joint_positions(X, body).numpy()
             f = figures(J)
             ax = axes[row, col]
@@ -62,7 +64,7 @@ def main(argv=None) -> int:
             ax.set_aspect("equal")
             ax.set_ylim(-0.05, 2.3)
             ax.set_yticks([0, 1, 2])
-            ax.set_title(f"{os.path.basename(path or 'shipped')}: {text!r} (seed {a.seed}): pelvis "
+            ax.set_title(f"{os.path.basename(path or 'shipped')}: {text!r} (seed {seed}): pelvis "
                          f"{J[0, 0, 1]:.2f} -> {J[-1, 0, 1]:.2f} m, lower foot up {f['feet_airborne']:.2f} m",
                          fontsize=8)
     fig.tight_layout()

@@ -5,8 +5,11 @@ sampled features (no body fit, no foot hold: the network's own motion).
 
     .venv/bin/python bench/guidance_interval.py --prior mi_msdi/data/prior.pt --max-t 999 700 600 400
 
-Also prints, per prompt, the network's x̂0 pelvis height at t = 999 from pure noise (mean over the
-8 seeds, every 20th frame): where the course of a motion is decided.
+Also prints, per prompt, the denoiser's x̂0 pelvis height at t = 999 from pure noise (mean over the
+8 seeds, every 20th frame; the network that samples there: a prior's high-noise expert where it has
+one; without autoguidance or classifier-free guidance): where the course of a motion is decided.
+
+    .venv/bin/python bench/guidance_interval.py --prior P --x0-only
 """
 
 from __future__ import annotations
@@ -46,8 +49,11 @@ def main() -> None:
     ap.add_argument("--max-t", type=int, nargs="+", default=[999, 700, 600, 400],
                     help="guidance only at timesteps <= each of these (999: every step)")
     ap.add_argument("--guidance", type=float, default=2.5)
+    ap.add_argument("--x0-only", action="store_true", help="only the x̂0 pelvis heights at t = 999")
     args = ap.parse_args()
     prior = MotionPrior.load(args.prior)
+    if args.x0_only:
+        return x0_heights(prior)
     print(f"{os.path.basename(args.prior)}, guidance {args.guidance:g}, {N} seeds, {FRAMES} frames: samples meeting the bar")
     print("| guidance at t <= | " + " | ".join(label for label, _ in BARS.values()) + " |")
     print("|---|" + "---|" * len(BARS))
@@ -60,8 +66,14 @@ def main() -> None:
             J = hml.recover_joints(prior.denormalise(x)).numpy()
             cells.append(f"{sum(bool(ok(figures(j))) for j in J)}/{N}")
         print(f"| {max_t} | " + " | ".join(cells) + " |", flush=True)
-    print("\nx̂0 pelvis height at t = 999 from pure noise (mean of 8 seeds), frames 0, 20, ..., 100:")
-    net = prior.model.eval()
+    x0_heights(prior)
+
+
+def x0_heights(prior: MotionPrior) -> None:
+    print(f"\nx̂0 pelvis height at t = 999 from pure noise (mean of 8 seeds), frames 0, 20, ..., 100 "
+          f"({'its high-noise expert' if prior.expert is not None else 'its network'}):")
+    prior.guide_weight = 1.0  # the network alone
+    net = prior.net.eval()
     for text in BARS:
         x = torch.randn(N, FRAMES, hml.DIM, generator=torch.Generator().manual_seed(0))
         with torch.no_grad():

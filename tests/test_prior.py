@@ -216,11 +216,17 @@ def test_autoguided_prior_round_trip_and_training_keeps_its_guide_across_resume(
                     progress=False, log=quiet)
 
 
+def assert_differs(a, b):
+    assert (a - b).abs().max() > 1e-4
+
+
 def test_high_noise_expert_trains_above_its_timestep_and_keeps_the_network_below(tiny_prior, tmp_path):
     """train-prior --expert-from: the output holds --init's networks unchanged (fp16 as stored)
-    for t < t_from and this run's for t >= t_from (TimestepExperts, each autoguided by its own
-    guide); a batch of mixed timesteps is split per item; the checkpoint round-trips; an expert is
-    refused without --init, beside --high-noise-share and in a damaged checkpoint."""
+    for t < t_from and this run's for t >= t_from (TimestepExperts; the expert without a guide and
+    without classifier-free guidance); a batch of mixed timesteps is split per item; the
+    checkpoint round-trips; an expert is refused without --init, beside --high-noise-share and in a
+    damaged checkpoint."""
+    from mi_msdi.prior.diffusion import guided_x0
     from mi_msdi.prior.denoiser import TimestepExperts
 
     prior, path, corpus, enc = tiny_prior
@@ -243,6 +249,16 @@ def test_high_noise_expert_trains_above_its_timestep_and_keeps_the_network_below
     low, high = stored.net(x, t, e), again._guided(again.expert.model, again.expert.guide)(x, t, e)
     torch.testing.assert_close(mixed[[0, 2]], low[[0, 2]])
     torch.testing.assert_close(mixed[[1, 3]], high[[1, 3]])
+    assert again.expert.guide is None and not again.expert.guided
+    # classifier-free guidance acts below t_from only (guided_high: everywhere)
+    for guided in (False, True):
+        n = TimestepExperts(stored.net, again.expert.model, 500, guided_high=guided)
+        cfg, plain = guided_x0(n, x, t, e, 2.5), n(x, t, e)
+        if guided:
+            assert_differs(cfg[[1, 3]], plain[[1, 3]])
+        else:
+            torch.testing.assert_close(cfg[[1, 3]], plain[[1, 3]])
+        assert_differs(cfg[[0, 2]], plain[[0, 2]])
     assert again.sample_features("a person walks forward", frames=8, steps=4).shape == (1, 8, FDIM)
     # an expert of an expert prior starts from its expert; a plain fine-tune keeps the expert
     kept = train_prior(corpus, str(tmp_path / "k.pt"), None, TrainConfig(steps=1, batch=4, min_len=8, lr=1e-12,
@@ -254,6 +270,7 @@ def test_high_noise_expert_trains_above_its_timestep_and_keeps_the_network_below
             TrainConfig(**bad)
     ck = torch.load(str(tmp_path / "e.pt"), weights_only=True)
     for damage, match in (({"t_from": "500", "net": ck["expert"]["net"]}, "'expert' entry"),
+                          ({"t_from": 500, "net": ck["expert"]["net"], "guided": "yes"}, "'guided'"),
                           ({"t_from": 0, "net": ck["expert"]["net"]}, "'expert' entry"),
                           ({"t_from": 500, "net": {"config": 1}}, "high-noise expert")):
         torch.save({**ck, "expert": damage}, str(tmp_path / "d.pt"))
@@ -457,6 +474,20 @@ def test_shipped_prior_loads_and_beats_corruptions():
     for kind in ("jitter", "frozen"):
         bad = denoising_error(prior, torch.stack([corrupt(x, kind, i) for i, x in enumerate(X)]), texts, ts=(50, 200))
         assert all(bad[t] > clean[t] for t in clean), (kind, clean, bad)
+
+
+@pytest.mark.integration
+def test_shipped_prior_sits_down_and_stands_up_on_its_own(mannequin):
+    """The prior alone, as `mi-msdi sample PROMPT --frames 120 --seed S` draws it (seeds 0 and 1):
+    a sit-down starts standing and ends with the pelvis at least 0.3 m lower, a stand-up the other
+    way round (issue #37's bars; the high-noise expert sets that course, bench/RESULTS.md)."""
+    prior = MotionPrior.load(default_checkpoint())
+    for text, sign in (("a person sits down on a chair", -1), ("a person stands up from a chair", 1)):
+        for seed in (0, 1):
+            X = prior.sample(text, 120, seed=seed, body=mannequin, hold_feet=SampleOptions.hold_feet)[0]
+            pelvis = joint_positions(X, mannequin)[:, 0, 1]
+            change = float(pelvis[-10:].mean() - pelvis[:10].mean()) * sign
+            assert change >= 0.3, (text, seed, change)
 
 
 @pytest.mark.integration

@@ -131,15 +131,19 @@ class TimestepExperts(nn.Module):
     changing how the motion is finished below ``t_from`` (``train-prior --expert-from``).
 
     Either may be :class:`AutoGuided`; they must agree on root conditioning. A batch of mixed
-    timesteps (MSDS draws) is split per item."""
+    timesteps (MSDS draws) is split per item. Unless ``guided_high``, the expert is given the text
+    in every call, so classifier-free guidance acts below ``t_from`` only: the expert's x̂0 carries
+    the text's course unguided, and extrapolated away from its unconditioned x̂0 it turned the body
+    against an imposed root (``generate "turn around"``: heading error p95 63° guided, 20° not;
+    bench/RESULTS.md)."""
 
-    def __init__(self, low: nn.Module, high: nn.Module, t_from: int):
+    def __init__(self, low: nn.Module, high: nn.Module, t_from: int, guided_high: bool = False):
         super().__init__()
         if low.root_known != high.root_known or low.cfg.nfeats != high.cfg.nfeats:
             raise ValueError(f"timestep experts: the high-noise expert (root conditioning {high.root_known}, "
                              f"{high.cfg.nfeats} features) does not match the network ({low.root_known}, "
                              f"{low.cfg.nfeats})")
-        self.low, self.high, self.t_from = low, high, int(t_from)
+        self.low, self.high, self.t_from, self.guided_high = low, high, int(t_from), bool(guided_high)
 
     @property
     def cfg(self):
@@ -151,6 +155,8 @@ class TimestepExperts(nn.Module):
 
     def forward(self, x_t, t, text=None, uncond=None, pad_mask=None, known=None) -> torch.Tensor:
         hi = t >= self.t_from
+        if uncond is not None and not self.guided_high:
+            uncond = uncond & ~hi  # the expert always sees the text: no classifier-free guidance above t_from
         if bool(hi.all()) or not bool(hi.any()):
             net = self.high if bool(hi.all()) else self.low
             return net(x_t, t, text, uncond, pad_mask=pad_mask, known=known)

@@ -77,7 +77,7 @@ class TrainConfig:
     guide_at: float = 0.5  # the EMA at this fraction of the run is kept as autoguidance's weaker network (0: none)
     guide_weight: float = 2.0  # autoguidance weight stored with the checkpoint (1: off)
     high_noise_share: float = 0.0  # share of samples whose timestep is drawn from t >= HIGH_NOISE_FROM·T instead of all of [0, T): where a sample's course is decided (when it sits, whether it rises), which the x̂0 weight min(SNR+1, γ) gives least (0: uniform t)
-    expert_from: float = 0.0  # train a high-noise expert: every timestep drawn from [expert_from·T, T), on --init's network (or its expert); the output keeps --init's network below that and this one above it (TimestepExperts; 0: off, one network over all of [0, T))
+    expert_from: float = 0.0  # train a high-noise expert: every timestep drawn from [expert_from·T, T), on --init's network (or its expert); the output keeps --init's networks below that and this one (no autoguidance, no classifier-free guidance) above it (TimestepExperts; 0: off, one network over all of [0, T))
     loss_gamma: float = 5.0  # x̂0-MSE weight min(SNR_t + 1, γ): 1 = MDM (uniform in t), inf = v-loss (EDM), 5 ~ Min-SNR-5
     bf16: Literal["auto", "on", "off"] = "auto"  # matmuls in bfloat16 (torch.autocast): "auto" = where the CPU has bf16 units (AMX/AVX512-BF16), "on", "off"
     init: str | None = None  # fine-tune: start from this mi_msdi checkpoint's weights, architecture and normalisation (none: from scratch)
@@ -320,7 +320,8 @@ class MotionPrior:
         low = self._guided(self.model, self.guide)
         if self.expert is None:
             return low
-        return TimestepExperts(low, self._guided(self.expert.model, self.expert.guide), self.expert.t_from)
+        return TimestepExperts(low, self._guided(self.expert.model, self.expert.guide), self.expert.t_from,
+                               self.expert.guided)
 
     @property
     def window(self) -> int:  # the crop length MSDS uses
@@ -512,7 +513,8 @@ class MotionPrior:
             ck["guide"], ck["guide_weight"] = _pack(self.guide), self.guide_weight
         if self.expert is not None:
             e = self.expert
-            ck["expert"] = {"t_from": e.t_from, "net": _pack(e.model), "guide": _pack(e.guide) if e.guide else None}
+            ck["expert"] = {"t_from": e.t_from, "net": _pack(e.model), "guide": _pack(e.guide) if e.guide else None,
+                            "guided": e.guided}
         torch.save(ck, buf)
         atomic_write_bytes(path, buf.getvalue())
 
@@ -551,11 +553,13 @@ class MotionPrior:
 @dataclass
 class Expert:
     """A high-noise expert denoiser (:class:`~mi_msdi.prior.denoiser.TimestepExperts`): ``model``
-    at timesteps ``t >= t_from``, autoguided by its own ``guide`` (the prior's ``guide_weight``)."""
+    at timesteps ``t >= t_from``, autoguided by its own ``guide`` (the prior's ``guide_weight``),
+    under classifier-free guidance only if ``guided``."""
 
     t_from: int
     model: Denoiser
     guide: Denoiser | None = None
+    guided: bool = False
 
 
 def _unpack_expert(ck, where: str, net: Denoiser) -> Expert | None:
@@ -571,7 +575,10 @@ def _unpack_expert(ck, where: str, net: Denoiser) -> Expert | None:
     if model.root_known != net.root_known:
         raise PriorError(f"{where}: its high-noise expert's root conditioning ({model.root_known}) differs from the "
                          f"network's ({net.root_known})")
-    return Expert(t_from, model, guide)
+    guided = ck.get("guided", False)
+    if not isinstance(guided, bool):
+        raise PriorError(f"{where}: its expert's 'guided' = {guided!r}: expected true or false")
+    return Expert(t_from, model, guide, guided)
 
 
 def _statistics(ck: dict, where: str) -> tuple[torch.Tensor, torch.Tensor, int]:
@@ -880,8 +887,10 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
             "steps": cfg.steps, "train": asdict(cfg), "history": history, "final_loss": running,
             "text_vocab": len(vocab), "layout": LAYOUT, "bf16_used": bf16, "seconds": time.time() - t0}
     if expert_from:  # the init's network below the expert's range, this run's above it
+        # no guide of its own: with one (the EMA at half the run) the samples were less diverse
+        # and further from the real sits and jumps (MODEL_CARD.md)
         prior = MotionPrior(start_from.model, mean, std, max_len, enc, info, start_from.guide, start_from.guide_weight,
-                            expert=Expert(expert_from, ema, guide))
+                            expert=Expert(expert_from, ema))
         info["expert_from_t"] = expert_from
     else:
         prior = MotionPrior(ema, mean, std, max_len, enc, info, guide, cfg.guide_weight if guide is not None else 1.0,
