@@ -10,9 +10,6 @@ motion).
 from __future__ import annotations
 
 import argparse
-import contextlib
-import io
-import json
 import os
 import sys
 
@@ -20,7 +17,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 sys.path.insert(0, os.path.join(ROOT, "..", "shared", "tools"))
 
-from mi_msdi.cli import main as cli  # noqa: E402
+from prior_in_generate import run  # noqa: E402  (bench/: generate at defaults, figures of its motion)
 
 INSTRUCTIONS = [  # none of them is in the suite (mi_msdi.pipeline.suite.PROMPTS)
     ("a person walks toward the chair and sits on it", "chair"),
@@ -31,18 +28,6 @@ POSE = [("walk_elbow_flex_median", "walking elbow °"), ("walk_arm_raise_p95", "
         ("twist_p95", "twist p95 °"), ("pelvis_drop", "pelvis drop m"), ("feet_airborne", "lower foot up m")]
 METRICS = [("hip_yaw_step_max_deg", "hips' largest yaw step °"), ("heading_error_p95_deg", "heading error p95 °"),
            ("planted", "planted"), ("object_penetration_max", "object penetration m")]
-
-
-def run(instruction: str, kind: str, out: str, extra: list[str]) -> dict:
-    from pose import figures, joints
-
-    with contextlib.redirect_stdout(io.StringIO()):
-        rc = cli(["generate", instruction, "--object", kind, "--out", out, "--overwrite", "--quiet",
-                  "--render-every", "1000", "--views", "1", *extra])
-    assert rc == 0, (instruction, extra, rc)
-    with open(os.path.join(out, "metrics.json")) as f:
-        m = json.load(f)
-    return {**figures(joints(os.path.join(out, "motion.npz"))), **m}
 
 
 def main() -> None:
