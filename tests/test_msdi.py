@@ -238,3 +238,24 @@ def test_signed_distance_grid_agrees_with_libigl_and_differentiates_like_finite_
         assert float(x.grad[i, c]) == pytest.approx(float(fd), abs=1e-4)
     loss, info = L.sdf_collision_loss(torch.from_numpy(P), grid, margin=0.0)
     assert info["points"] == int((got < 0).sum()) and info["depth"] == pytest.approx(float(-got.min()))
+
+
+def test_the_heading_term_holds_a_turn_on_the_spot(mannequin):
+    """The heading term applies where the root moves and where the plan turns on the spot (a pivot
+    before a sit, a turn at the end), not where the body stands still facing one way: the pivot
+    frames were left to the prior's score alone (bench/RESULTS.md, the sit's pivot)."""
+    from mi_msdi.optimise.msdi import TURNING_RATE
+
+    n = 60
+    pelvis = np.zeros((n, 3))
+    pelvis[:20, 2] = np.linspace(0, 1.5, 20)  # walks 1.5 m, then stands
+    pelvis[20:, 2] = 1.5
+    heading = np.zeros(n)
+    heading[30:50] = np.linspace(0, np.pi, 20)  # then turns 180 degrees on the spot
+    heading[50:] = np.pi
+    traj = Trajectory(pelvis, heading, 20.0, Plan([Waypoint(0, 0, 0), Waypoint(1, 0, 1.5)], "a person turns"),
+                      np.zeros(n, bool))
+    opt = MSDIOptimizer(MSDIProblem(mannequin, "a person turns around", traj, [], prior=None), MSDIConfig())
+    w = opt.heading_weight.numpy()
+    assert w[:19].all() and not w[22:29].any() and w[31:49].all() and not w[52:].any(), w
+    assert np.pi / 19 * 20 > TURNING_RATE  # the turn is faster than the threshold
