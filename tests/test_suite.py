@@ -57,3 +57,20 @@ def test_the_suite_runs_the_chosen_variants_in_their_order_and_refuses_unknown_o
     assert list(SuiteOptions(variants="prior-only,MSDI").chosen()) == ["prior-only", "MSDI"]
     with pytest.raises(ValueError, match="--variants 'MSDI,msdi'"):
         SuiteOptions(variants="MSDI,msdi")
+
+
+def test_the_stage_table_gives_each_stage_of_a_staged_plan_its_own_row(tmp_path):
+    """metrics.json "plan_stages" of the MSDI run: one row per stage with its prompt, frames and
+    figures; a run of one prompt adds none (and no table when no run has stages)."""
+    stages = [{"prompt": "a person walks forward", "first_frame": 0, "last_frame": 159, "cruise_speed_planned": 0.9,
+               "cruise_speed_done": 0.95, "pelvis_drop": 0.05},
+              {"prompt": "a person sits down on a chair", "first_frame": 160, "last_frame": 214, "pelvis_drop": 0.31,
+               "pelvis_low_s": 1.75}]
+    write_tables(str(tmp_path), [_row("sit", "MSDI", stages=stages), _row("sit", "prior-only", stages=stages),
+                                 _row("walk", "MSDI", stages=[])])
+    md = (tmp_path / "suite.md").read_text()
+    rows = [ln for ln in md.splitlines() if ln.startswith("| sit | a person")]
+    assert len(rows) == 2 and "| sit | a person walks forward | 0–159 | 0.90 / 0.95 |" in rows[0]
+    assert rows[1].endswith("| 0.31 | 1.75 |  |  |"), rows[1]
+    write_tables(str(tmp_path), [_row("walk", "MSDI", stages=[]), _row("walk", "prior-only")])
+    assert "Each stage of a plan of stages" not in (tmp_path / "suite.md").read_text()

@@ -130,7 +130,8 @@ def run_suite(out: str, base, prompts=PROMPTS, variants=VARIANTS, log=print,
                  for p in PASSES for k in ("mean_cm", "max_cm")}
         planned = {k: m.get("plan", {}).get(k[len("plan "):], float("nan")) for k in PLAN_KEYS}
         rows.append({"prompt": prompt, "variant": variant, **{k: m.get(k, float("nan")) for k in METRICS + CONTACT},
-                     **moved, **planned, "seconds": m.get("seconds", float("nan"))})
+                     **moved, **planned, "seconds": m.get("seconds", float("nan")),
+                     "stages": m.get("plan_stages", [])})
     write_tables(out, rows)
     return rows
 
@@ -180,6 +181,16 @@ def write_tables(out: str, rows: list[dict]) -> None:
         if r["variant"] == "MSDI":
             pairs = [f"{num(r.get(a, np.nan))} / {num(r.get(b, np.nan))}" for a, b in PAIRS]
             md.append(f"| {r['prompt']} | " + " | ".join(pairs + [num(r.get(f"plan {k}", np.nan)) for k in DONE]) + " |")
+    staged = [r for r in rows if r["variant"] == "MSDI" and r.get("stages")]
+    if staged:  # plans of stages: did each stage happen, over its own frames?
+        md += ["", "Each stage of a plan of stages (the MSDI runs; `metrics.json` \"plan_stages\": "
+               "`mi_msdi.metrics.evaluate.stage_figures`, over the stage's own frames):", "",
+               "| prompt | stage | frames | " + " | ".join(heads) + " |", "|---|---|---|" + "---:|" * len(heads)]
+        for r in staged:
+            for st in r["stages"]:
+                pairs = [f"{num(st.get(a[5:], np.nan))} / {num(st.get(b[5:], np.nan))}" for a, b in PAIRS]
+                md.append(f"| {r['prompt']} | {st.get('prompt', '')} | {st.get('first_frame')}–{st.get('last_frame')} | "
+                          + " | ".join(pairs + [num(st.get(k, np.nan)) for k in DONE]) + " |")
     atomic_write_bytes(os.path.join(out, "suite.md"), ("\n".join(md) + "\n").encode())
     atomic_write_bytes(os.path.join(out, "suite.json"), json.dumps({"rows": rows, "mean": mean}, indent=1).encode())
     from ..render.images import write_uint8_png
