@@ -316,7 +316,8 @@ class MotionPrior:
     def net(self) -> Denoiser | AutoGuided | TimestepExperts:
         """The denoiser sampling and MSDS use: the network, autoguided by ``guide`` with
         ``guide_weight`` when it has one (weight 1: the network alone); with a high-noise
-        ``expert``, that one (autoguided by its own guide) at t >= ``expert.t_from``."""
+        ``expert``, that one at t >= ``expert.t_from`` (autoguided by its own guide if it has one,
+        under classifier-free guidance only if ``expert.guided``)."""
         low = self._guided(self.model, self.guide)
         if self.expert is None:
             return low
