@@ -21,15 +21,14 @@ sys.path.insert(0, os.path.join(ROOT, "..", "shared", "tools"))
 
 from pose import figures  # noqa: E402
 
-from mi_msdi.body import features as hml  # noqa: E402
 from mi_msdi.body.models import MannequinBody  # noqa: E402
 from mi_msdi.metrics.evaluate import joint_positions  # noqa: E402
 from mi_msdi.prior.load import load_prior  # noqa: E402
 from mi_msdi.prior.prior import SampleOptions  # noqa: E402
+from side_views import draw_skeletons  # noqa: E402  (bench/)
 
 PROMPTS = ("a person sits down on a chair", "a person stands up from a chair", "a person climbs onto a box",
            "a person jumps forward", "a person walks forward")
-COLOURS = ("r", "b", "k", "m", "g")  # right leg, left leg, spine, left arm, right arm (KINEMATIC_CHAIN)
 
 
 def main(argv=None) -> int:
@@ -55,11 +54,7 @@ def main(argv=None) -> int:
             J = joint_positions(X, body).numpy()
             f = figures(J)
             ax = axes[row, col]
-            for t in range(0, a.frames, 6):
-                dz = 0.06 * t - J[t, 0, 2]  # spread along Z by frame
-                for chain, colour in zip(hml.KINEMATIC_CHAIN, COLOURS):
-                    ax.plot(J[t, list(chain), 2] + dz, J[t, list(chain), 1], colour, lw=0.7,
-                            alpha=0.95 if t % 30 == 0 else 0.35)
+            draw_skeletons(ax, J, every=6, dark_every=30, spread=0.06)
             ax.axhline(0.0, color="gray", lw=0.5)
             ax.set_aspect("equal")
             ax.set_ylim(-0.05, 2.3)

@@ -28,6 +28,17 @@ from mi_msdi.prior.prior import RootControl  # noqa: E402
 COLOURS = ("r", "b", "k", "m", "g")  # right leg, left leg, spine, left arm, right arm (KINEMATIC_CHAIN)
 
 
+def draw_skeletons(ax, J, every: int, dark_every: int, spread: float = 0.0) -> None:
+    """Side view (Z forward, Y up) of joints J (N,22,3) every ``every``-th frame, every
+    ``dark_every``-th darker; ``spread`` > 0 places frame t at Z = spread·t instead (a motion in place
+    stays readable)."""
+    for t in range(0, len(J), every):
+        dz = spread * t - J[t, 0, 2] if spread > 0 else 0.0
+        for chain, colour in zip(hml.KINEMATIC_CHAIN, COLOURS):
+            ax.plot(J[t, list(chain), 2] + dz, J[t, list(chain), 1], colour, lw=0.7,
+                    alpha=0.9 if t % dark_every == 0 else 0.3)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--speed", type=float, default=1.2, help="m/s of the imposed root (0: unconstrained)")
@@ -52,9 +63,7 @@ def main(argv=None) -> int:
     for ax, X in zip(axes[:, 0], Xs):
         J = joint_positions(X, body).numpy()
         g = gait_figures(X, body)
-        for t in range(0, a.frames, 3):
-            for chain, colour in zip(hml.KINEMATIC_CHAIN, COLOURS):
-                ax.plot(J[t, list(chain), 2], J[t, list(chain), 1], colour, lw=0.7, alpha=0.9 if t % 15 == 0 else 0.3)
+        draw_skeletons(ax, J, every=3, dark_every=15)
         ax.plot(J[:, 10, 2], J[:, 10, 1], "b.", ms=2)
         ax.plot(J[:, 11, 2], J[:, 11, 1], "r.", ms=2)
         ax.axhline(0.0, color="gray", lw=0.5)
