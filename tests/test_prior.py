@@ -674,6 +674,26 @@ def test_activity_table_rows_are_finite_and_floor_is_real_vs_real(tiny_prior, tm
         activity_table(prior, corpus)
 
 
+def test_matched_floor_measures_real_vs_real_at_the_samples_count():
+    """Motions drawn from the real distribution itself score about 1 against the floor measured at
+    their own count, while a floor from many more windows would call them about twice as far."""
+    from mi_msdi.metrics.motion import frechet_distance
+    from mi_msdi.pipeline.eval_prior import matched_floor
+
+    rng = np.random.default_rng(0)
+    A = rng.normal(size=(24, 24)) / 5
+    windows = [rng.normal(size=(12, 24)) @ A + rng.normal(size=24) for _ in range(400)]  # per-window offsets: frames correlate
+    frames_of = lambda idx: np.concatenate([windows[i] for i in idx])  # noqa: E731
+    train, held, gen = np.arange(0, 300), np.arange(300, 332), np.arange(332, 340)
+    real_h = frames_of(held)
+    fd = frechet_distance(frames_of(gen), real_h)
+    small, std = matched_floor(frames_of, train, real_h, len(gen), rng, draws=8)
+    large, _ = matched_floor(frames_of, train, real_h, 256, rng, draws=2)
+    assert 0.6 < fd / small < 1.5 and std > 0
+    assert small > 1.5 * large  # the count alone, not the distributions, doubles the distance
+    assert matched_floor(frames_of, train[:5], real_h, 8, rng)[1] == 0.0  # fewer windows than asked: all of them, every draw
+
+
 def test_draw_weights_balance_captions_and_activities_with_a_floor():
     from mi_msdi.prior.prior import TrainConfig, draw_weights
 

@@ -9,8 +9,9 @@
 4. Per activity (walk, turn, run, sit, stand, climb, jump; :func:`activity_table`, where the
    corpus labels them): the Fréchet distance between per-frame feature statistics (263-d,
    each channel in units of its spread over real training windows) of samples and of held-out
-   real windows, beside the same
-   distance between training and held-out real windows (the floor a prior can reach), the
+   real windows, beside the same distance between as many training windows as there are samples
+   and the held-out ones (the floor a prior can reach at that count: the distance is biased upward
+   when few motions estimate it, so a floor from more windows than samples would be too low), the
    samples' diversity, arm and torso figures against the real ones, foot skating, and the hips'
    largest yaw change per frame.
 """
@@ -88,7 +89,7 @@ class EvalOptions:
     msds_steps: int = 60  # Adam steps of MSDS alone on the jittered windows
     sample_steps: int = 50  # DDIM steps per sample
     seed: int = 0  # seed of the corruptions and samples
-    activity_samples: int = 8  # samples per activity for the per-activity table (0: no table)
+    activity_samples: int = 32  # samples per activity for the per-activity table (0: no table); the floor uses as many real windows
 
     def __post_init__(self):
         small = [k for k in ("windows", "length", "samples", "msds_steps", "sample_steps") if getattr(self, k) < 1]
@@ -158,14 +159,32 @@ def _frames(prior: MotionPrior, X: torch.Tensor, lengths, body: BodyModel) -> np
     return np.concatenate([w[:n] for w, n in zip(f, lengths)])
 
 
-def activity_table(prior: MotionPrior, corpus: str, samples: int = 8, steps: int = 50, seed: int = 0,
+FLOOR_DRAWS = 4
+"""Draws of training windows whose Fréchet distances to the held-out ones are averaged into a floor."""
+
+
+def matched_floor(frames_of, train: np.ndarray, real_held: np.ndarray, count: int, rng: np.random.Generator,
+                  draws: int = FLOOR_DRAWS) -> tuple[float, float]:
+    """The real-vs-real floor of a Fréchet distance estimated from ``count`` motions: mean and std
+    over ``draws`` draws of ``count`` training windows (indices ``train``; ``frames_of(idx)`` gives
+    their per-frame feature rows) of the distance to the held-out rows ``real_held``. The distance
+    between Gaussians fitted to few motions is biased upward (Chong & Forsyth 2020), so the floor
+    is measured at the same count as the samples it is compared with."""
+    n = min(count, len(train))
+    fds = [M.frechet_distance(frames_of(np.sort(rng.choice(train, n, replace=False))), real_held) for _ in range(draws)]
+    return float(np.mean(fds)), float(np.std(fds))
+
+
+def activity_table(prior: MotionPrior, corpus: str, samples: int = 32, steps: int = 50, seed: int = 0,
                    body: BodyModel | None = None, activities=EVAL_ACTIVITIES) -> list[dict]:
     """One row per activity with held-out real segments in ``corpus`` (its ``activity`` labels):
-    ``fd`` (samples vs held-out; per-frame features, each channel divided by its std over real
-    training windows of all activities), ``fd_floor`` (training vs held-out real), ``fd_ratio``,
-    ``diversity`` (mean distance between the samples' mean feature vectors, beside the real
-    ones'), pose figures (samples, real) and the samples' foot skating. Samples take the held-out
-    segments' own first captions and lengths."""
+    ``fd`` (``samples`` samples vs up to 32 held-out segments; per-frame features, each channel
+    divided by its std over real training windows of all activities), ``fd_floor`` and
+    ``fd_floor_std`` (:func:`matched_floor`: as many training windows as samples vs the same
+    held-out segments), ``fd_ratio``, ``diversity`` (mean distance between the samples' mean
+    feature vectors, beside the real ones'), pose figures (samples, real) and the samples' foot
+    skating. Sample k takes the first caption of held-out segment k (cycling over them in a
+    seeded order) and the held-out segments' median length."""
     body = body or MannequinBody()
     d = np.load(corpus)
     if "activity" not in d:
@@ -178,22 +197,26 @@ def activity_table(prior: MotionPrior, corpus: str, samples: int = 8, steps: int
     scale = _frames(prior, torch.from_numpy(d["X"][ref]), d["lengths"][ref], body).std(0)
     live = scale > 1e-4  # channels the data never moves (the rigidly placed toes', head's and hands' rotations) carry nothing
     scale = np.where(live, scale, 1.0)
+
+    def frames_of(idx):
+        return (_frames(prior, torch.from_numpy(d["X"][idx]), d["lengths"][idx], body) / scale)[:, live]
+
     rows = []
     for act in activities:
         held = np.flatnonzero((d["activity"] == act) & d["holdout"])
         train = np.flatnonzero((d["activity"] == act) & ~d["holdout"])
         if len(held) == 0 or len(train) == 0:
             continue
-        take = lambda idx, n: idx if len(idx) <= n else np.sort(rng.choice(idx, n, replace=False))  # noqa: E731
-        h, t = take(held, 32), take(train, 64)
-        real_h = (_frames(prior, torch.from_numpy(d["X"][h]), d["lengths"][h], body) / scale)[:, live]
-        real_t = (_frames(prior, torch.from_numpy(d["X"][t]), d["lengths"][t], body) / scale)[:, live]
-        pick = take(held, samples)
+        h = held if len(held) <= 32 else np.sort(rng.choice(held, 32, replace=False))
+        real_h = frames_of(h)
+        order = rng.permutation(held)
+        pick = order[np.arange(samples) % len(order)]
         prompts = [d["texts"][i].split("|")[0] for i in pick]
-        L = int(np.median(d["lengths"][pick]))
+        L = int(np.median(d["lengths"][held]))
         S = torch.cat([prior.sample(p, frames=L, steps=steps, seed=seed + k, body=body)
                        for k, p in enumerate(prompts)])
         gen = (_frames(prior, S, [L] * len(S), body) / scale)[:, live]
+        floor, floor_std = matched_floor(frames_of, train, real_h, len(S), rng)
         with torch.no_grad():
             Js = [joint_positions(x, body) for x in S]
             Jr = [joint_positions(torch.from_numpy(d["X"][i][:d["lengths"][i]]), body) for i in h]
@@ -210,8 +233,9 @@ def activity_table(prior: MotionPrior, corpus: str, samples: int = 8, steps: int
             each = [M.pose_figures(j) for j in Js_]
             return {k: float(np.median([e[k] for e in each])) for k in each[0]}
 
-        fd, floor = M.frechet_distance(gen, real_h), M.frechet_distance(real_t, real_h)
+        fd = M.frechet_distance(gen, real_h)
         rows.append({"activity": act, "held_out": int(len(held)), "samples": len(S), "fd": fd, "fd_floor": floor,
+                     "fd_floor_std": floor_std, "floor_windows": int(min(len(S), len(train))),
                      "fd_ratio": fd / max(floor, 1e-9), "diversity": spread(gen, [L] * len(S)),
                      "diversity_real": spread(real_h, d["lengths"][h]), "pose": fig(Js), "pose_real": fig(Jr),
                      "skating": float(np.mean([M.foot_skating(j) for j in Js])),
@@ -220,12 +244,13 @@ def activity_table(prior: MotionPrior, corpus: str, samples: int = 8, steps: int
 
 
 def format_activity_table(rows: list[dict]) -> str:
-    head = ("| activity | held-out | FD | floor | FD / floor | diversity (real) | elbow ° (real) | upper arm p95 ° "
+    head = ("| activity | held-out | samples | FD | floor (± std) | FD / floor | diversity (real) | elbow ° (real) | upper arm p95 ° "
             "(real) | twist p95 ° (real) | hip yaw step max ° (real) | skating (real) |")
-    out = [head, "|---|" + "---:|" * 10]
+    out = [head, "|---|" + "---:|" * 11]
     for r in rows:
         p, q = r["pose"], r["pose_real"]
-        out.append(f"| {r['activity']} | {r['held_out']} | {r['fd']:.1f} | {r['fd_floor']:.1f} | {r['fd_ratio']:.2f} | "
+        out.append(f"| {r['activity']} | {r['held_out']} | {r['samples']} | {r['fd']:.1f} | {r['fd_floor']:.1f} "
+                   f"(± {r.get('fd_floor_std', 0.0):.1f}) | {r['fd_ratio']:.2f} | "
                    f"{r['diversity']:.1f} ({r['diversity_real']:.1f}) | {p['elbow_flexion_median']:.0f} "
                    f"({q['elbow_flexion_median']:.0f}) | {p['upper_arm_p95']:.0f} ({q['upper_arm_p95']:.0f}) | "
                    f"{p['twist_p95']:.0f} ({q['twist_p95']:.0f}) | {p['hip_yaw_step_max']:.0f} "
@@ -261,6 +286,6 @@ def format_report(r: dict) -> str:
         for k in r["training_data"]:
             lines.append(f"{k:>24} {r['samples'][k]:>10.4f} {r['training_data'][k]:>10.4f}")
     if r.get("activities"):
-        lines += ["", "per activity (samples vs held-out real windows; floor = training vs held-out real):",
+        lines += ["", "per activity (samples vs held-out real windows; floor = as many training windows as samples vs held-out real, mean of 4 draws):",
                   format_activity_table(r["activities"])]
     return "\n".join(lines)
