@@ -208,12 +208,12 @@ def test_joint_control_equals_the_features_of_a_real_motion(mannequin, walk_moti
     with torch.no_grad():
         J = joint_positions(X, mannequin).double()
         f = hml.motion_to_features(X.double(), mannequin)
-        theta = hml.heading_angle(J)
+        theta = hml.heading_angle(J, sigma=0.0)  # the body's facing: the control smooths it into the root frame
     joints = (7, 8, 10, 11)
     jc = JointControl.from_world(J[:, joints].numpy(), joints, np.ones((len(J), 4)), J[:, 0].numpy(), theta.numpy())
     m = jc.mask > 0
     assert int(m.sum()) == len(J) * 4 * (3 + 3 + 1)
-    assert torch.allclose(jc.value[m], f.float()[m], atol=1e-5)
+    assert torch.allclose(jc.value[m], f.float()[m], atol=1e-4)  # (the smoothed heading given as the facing: 4e-3 off)
 
 
 def test_follow_footsteps_puts_the_feet_on_the_plan_and_lowers_the_pelvis_only_as_needed(mannequin, walk_motion):

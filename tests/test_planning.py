@@ -889,3 +889,26 @@ def test_instructions_that_differ_in_one_part_give_different_plans(a, b):
 
     pa, pb = planned(a), planned(b)
     assert pa is not None and (pb is None or pa != pb)
+
+
+def test_the_plans_facing_turns_no_faster_than_a_walker_turns():
+    """Path corners (the detour to a chair's front, a zig-zag's tips, a reversal) are turned into
+    over more frames, the same net turn; the sit's own turn on the spot keeps its pace."""
+    from mi_msdi.planning.refine import SIT_TURN_FRAMES, TURN_RATE_MAX, limit_turn_rate
+
+    step = TURN_RATE_MAX / 20.0
+    for text, kind, pos in (("walk in a zig-zag toward the box", "box", (0.0, 4.0)),
+                            ("walk to the table and back", "table", (0.0, 2.0)),
+                            ("walk backwards toward the chair and sit down", "chair", (0.0, 2.0))):
+        scene = scene_with(text, kind, pos)
+        traj = refine(make_plan(scene), scene)
+        assert np.abs(np.diff(traj.heading)).max() <= step + 1e-9, text
+    scene = scene_with("sit on the chair", "chair")
+    traj = refine(make_plan(scene), scene)
+    assert np.abs(np.diff(traj.heading)).max() == pytest.approx(1.5 * math.pi / SIT_TURN_FRAMES, rel=0.05)
+    corner = np.r_[np.zeros(20), np.full(20, math.pi / 2)]  # a right-angle corner taken in one frame
+    h = limit_turn_rate(corner, step)
+    assert np.abs(np.diff(h)).max() <= step + 1e-12 and h[0] == 0 and h[-1] == pytest.approx(math.pi / 2)
+    assert np.count_nonzero(np.abs(np.diff(h)) > 1e-6) <= 2 * math.ceil(corner[-1] / step)  # spread only as far as needed
+    gentle = np.linspace(0, 1, 40)
+    assert np.array_equal(limit_turn_rate(gentle, step), gentle)

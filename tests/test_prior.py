@@ -340,7 +340,7 @@ def test_msds_t_annealing_and_config_errors(tiny_prior):
 
 
 def test_root_control_imposes_the_planned_path(tiny_prior):
-    from mi_msdi.body.features import recover_root
+    from mi_msdi.body.features import recover_root, root_heading
     from mi_msdi.prior.prior import RootControl
 
     prior, _, _, enc = tiny_prior
@@ -352,12 +352,42 @@ def test_root_control_imposes_the_planned_path(tiny_prior):
     ctrl = RootControl.from_path(path.numpy(), heading.numpy())
     f = prior.sample_features("a person walks forward", frames=T, n=2, steps=10, control=ctrl)
     theta, root = recover_root(f)
+    frame = root_heading(heading.double()).float()  # the root frame: the facing smoothed as the features smooth it
+    assert RootControl.start_heading(heading.numpy()) == pytest.approx(float(frame[0]), abs=1e-6)
     rel = path - path[:1] * torch.tensor([1.0, 0.0, 1.0])  # the features start at the path's start
-    c, s0 = math.cos(-heading[0]), math.sin(-heading[0])
+    c, s0 = math.cos(-frame[0]), math.sin(-frame[0])
     R = torch.tensor([[c, 0, s0], [0, 1, 0], [-s0, 0, c]], dtype=torch.float32)
     canon = rel @ R.T  # ... facing +Z
     assert (root[..., [0, 2]] - canon[None, :, [0, 2]]).abs().max() < 1e-4
-    assert (theta - (heading - heading[0])[None]).abs().max() < 1e-4
+    assert (theta - (frame - frame[0])[None]).abs().max() < 1e-4
+
+
+def test_root_control_of_a_real_turn_is_its_own_root_features():
+    """A captured turn (154 degrees) given as its pelvis path and its body's unsmoothed facing gives
+    the root channels its features hold: the plan's facing is turned into the features' smoothed
+    root frame as HumanML3D smooths it (a facing imposed as the root frame itself is 10+ degrees off)."""
+    import os
+
+    from mi_msdi.body import features as hml
+    from mi_msdi.body.features import root_heading
+    from mi_msdi.body.models import MannequinBody
+    from mi_msdi.prior.prior import RootControl, default_checkpoint
+
+    ref = np.load(os.path.join(os.path.dirname(default_checkpoint()), "prior_eval_windows.npz"))
+    X, body = torch.from_numpy(ref["X"][6]).double(), MannequinBody()
+    with torch.no_grad():
+        J = joint_positions(X, body).double()
+        f = hml.motion_to_features(X, body)
+    facing = hml.heading_angle(J, sigma=0.0)
+    assert np.ptp(np.unwrap(facing.numpy())) > math.radians(120)
+    c = RootControl.from_path(J[:, 0].numpy(), facing.numpy())
+    # (HumanML3D weighs each frame's forward vector by its across vector's horizontal share, which a
+    # plan's facing does not have: 1e-3 rad a frame, 0.6 degrees of smoothed heading, on this clip)
+    assert torch.allclose(c.value[:-1, :3], f[:-1, hml.ROOT][:, :3].float(), atol=1e-3)  # turn rate, velocity
+    assert torch.allclose(c.value[:, 3], f[:, hml.ROOT][:, 3].float(), atol=1e-5)  # height
+    unsmoothed = -0.5 * hml._wrap(facing[1:] - facing[:-1])  # the turn rate the facing itself would impose
+    assert (unsmoothed - f[:-1, hml.ROOT][:, 0]).abs().max() > 10 * (c.value[:-1, 0] - f[:-1, hml.ROOT][:, 0]).abs().max()
+    assert np.degrees((root_heading(facing) - facing).abs().max()) > 10
 
 
 def test_windowed_sampling_covers_long_plans_with_continuous_seams(tiny_prior):

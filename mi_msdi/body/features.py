@@ -129,6 +129,19 @@ def heading_angle(J: torch.Tensor, sigma: float = SMOOTH_SIGMA) -> torch.Tensor:
     return torch.atan2(forward[..., 0], forward[..., 2])
 
 
+def root_heading(facing: torch.Tensor, sigma: float = SMOOTH_SIGMA) -> torch.Tensor:
+    """The heading of the features' root frame (...,N) for a body whose facing is ``facing`` (...,N)
+    radians: the facing's forward vector smoothed over frames as :func:`heading_angle` (and
+    HumanML3D's ``smooth_forward``) smooths it, continuous with ``facing`` (no wrap). A plan gives
+    the body's facing; imposed unsmoothed on the root channels, a 1.5-s turn reads to the prior as a
+    far faster body turn than any capture holds (σ = 20 frames spreads a capture's turn over ±2 s),
+    and the body swivels to catch up."""
+    facing = torch.as_tensor(facing)
+    forward = torch.stack([torch.sin(facing), torch.cos(facing)], -1)
+    forward = gaussian_smooth(forward, sigma, dim=-2)
+    return facing + _wrap(torch.atan2(forward[..., 0], forward[..., 1]) - facing)
+
+
 def _wrap(a: torch.Tensor) -> torch.Tensor:
     return torch.remainder(a + math.pi, 2 * math.pi) - math.pi
 

@@ -260,6 +260,27 @@ def _turn_frames(a: float | None, b: float | None, fps: float) -> int:
     return int(round(max(0.5, d / math.pi * 1.6) * fps))
 
 
+TURN_RATE_MAX = math.radians(150.0)
+"""rad/s: the fastest the plan's facing turns (7.5 degrees a frame at 20 fps; real walking turns' hips
+turn at most about 10 degrees a frame, the corpus' 'turn' clips). A path corner that the tangent
+would take faster is spread over more frames: the body turns into the corner before the path does."""
+
+
+def limit_turn_rate(heading: np.ndarray, max_step: float, iterations: int = 2000) -> np.ndarray:
+    """``heading`` (N,) (unwrapped, rad) diffused ([1/4, 1/2, 1/4], first and last frames fixed)
+    until no frame turns more than ``max_step`` rad from the last: the same net turn, spread over
+    more frames where it was fast, gentle stretches hardly changed."""
+    h = np.asarray(heading, np.float64).copy()
+    for _ in range(iterations):
+        if len(h) < 3 or np.abs(np.diff(h)).max() <= max_step:
+            break
+        fast = np.abs(np.diff(h)) > max_step
+        near = np.convolve(fast.astype(float), np.ones(9), "same") > 0  # the fast steps and 4 either side
+        inner = near[:-1] | near[1:]  # frames 1..N-2 whose step before or after is near a fast one
+        h[1:-1] = np.where(inner, 0.25 * h[:-2] + 0.5 * h[1:-1] + 0.25 * h[2:], h[1:-1])
+    return h
+
+
 def path_heading(xz: np.ndarray, start: float) -> np.ndarray:
     """Heading per frame along the motion of ``xz`` (N,2), held where the root stands still (from
     ``start`` before it first moves)."""
@@ -371,6 +392,7 @@ def refine(plan: Plan, scene: SceneDescription, opts: RefineOptions | None = Non
         heading.append(h_j)
         offset += len_j
     xz, s, heading = np.concatenate(xz), np.concatenate(s), np.unwrap(np.concatenate(heading))
+    heading = limit_turn_rate(heading, TURN_RATE_MAX / scene.fps)
     if len(s) > opts.max_frames:
         raise PlanError(f"the plan needs {len(s)} frames ({len(s) / scene.fps:.1f} s); the limit is "
                         f"{opts.max_frames} frames: ask for a shorter motion")

@@ -194,12 +194,14 @@ class RootControl:
 
     @classmethod
     def from_path(cls, pelvis, heading, height_known=None, height_pull: float = 0.0) -> "RootControl":
-        """From a world path: pelvis (N,3), facing heading (N,) in radians (0 faces +Z), and
-        where the height is prescribed (N,) bool (else free, or pulled toward the path's height
-        with the soft inpainting weight ``height_pull`` in [0,1)). The features start at the
-        path's first frame, so the control is independent of where the path is in the world."""
+        """From a world path: pelvis (N,3), the body's facing ``heading`` (N,) in radians (0 faces
+        +Z; the features' root frame is its smoothing, :func:`features.root_heading`), and where
+        the height is prescribed (N,) bool (else free, or pulled toward the path's height with the
+        soft inpainting weight ``height_pull`` in [0,1)). The features start at the path's first
+        frame, so the control is independent of where the path is in the world; a motion sampled
+        with it is placed facing ``start_heading(heading)``."""
         p = torch.as_tensor(np.asarray(pelvis), dtype=torch.float64)
-        th = torch.as_tensor(np.asarray(heading), dtype=torch.float64)
+        th = hml.root_heading(torch.as_tensor(np.asarray(heading), dtype=torch.float64))
         n = len(p)
         dth = hml._wrap(th[1:] - th[:-1])
         rv = -0.5 * dth
@@ -215,6 +217,12 @@ class RootControl:
             torch.as_tensor(np.asarray(height_known), dtype=torch.float32)
         mask[:, 3] = torch.clamp(known, min=height_pull)
         return cls(value, mask)
+
+    @staticmethod
+    def start_heading(heading) -> float:
+        """Where the features' root frame faces at the first frame of a path whose body faces
+        ``heading`` (N,): the ``heading`` to place a motion sampled along it."""
+        return float(hml.root_heading(torch.as_tensor(np.asarray(heading), dtype=torch.float64))[0])
 
     @classmethod
     def line(cls, frames: int, speed: float, height: float = 0.93, ramp_s: float = 1.0) -> "RootControl":
@@ -245,11 +253,12 @@ class JointControl:
     @classmethod
     def from_world(cls, positions, joints: tuple[int, ...], weight, pelvis, heading) -> "JointControl":
         """positions (N,K,3) of ``joints`` (K indices into the 22), ``weight`` (N,K) in [0,1], the
-        root path pelvis (N,3) and facing ``heading`` (N,) in radians."""
+        root path pelvis (N,3) and the body's facing ``heading`` (N,) in radians (the root frame
+        is its smoothing, as in :meth:`RootControl.from_path`)."""
         P = torch.as_tensor(np.asarray(positions), dtype=torch.float64)
         w = torch.as_tensor(np.asarray(weight), dtype=torch.float32)
         root = torch.as_tensor(np.asarray(pelvis), dtype=torch.float64)
-        R_inv = rotation_about_y(-torch.as_tensor(np.asarray(heading), dtype=torch.float64))  # (N,3,3)
+        R_inv = rotation_about_y(-hml.root_heading(torch.as_tensor(np.asarray(heading), dtype=torch.float64)))  # (N,3,3)
         n = len(P)
         value, mask = torch.zeros(n, hml.DIM), torch.zeros(n, hml.DIM)
         ric = hml.heading_frame_positions(P, root, R_inv)  # (N,K,3), as the features define them

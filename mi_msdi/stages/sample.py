@@ -26,7 +26,7 @@ def coarse_motion(prior: MotionPrior, traj: Trajectory, body: BodyModel, steps: 
     sampled in overlapping windows. Placed at the plan's start."""
     control = RootControl.from_path(traj.pelvis, traj.heading, traj.height_known, height_pull=HEIGHT_PULL)
     X = prior.sample(traj.plan.motion_prompt, frames=traj.frames, steps=steps, control=control, seed=seed,
-                     body=body, heading=float(traj.heading[0]), origin=(float(traj.pelvis[0, 0]),
+                     body=body, heading=RootControl.start_heading(traj.heading), origin=(float(traj.pelvis[0, 0]),
                                                                         float(traj.pelvis[0, 2])),
                      joints=feet_control(feet, traj.pelvis, traj.heading) if feet is not None else None,
                      hold_feet=hold_feet, stages=traj.stages or None)
