@@ -240,22 +240,29 @@ def test_signed_distance_grid_agrees_with_libigl_and_differentiates_like_finite_
     assert info["points"] == int((got < 0).sum()) and info["depth"] == pytest.approx(float(-got.min()))
 
 
-def test_the_heading_term_holds_a_turn_on_the_spot(mannequin):
-    """The heading term applies where the root moves and where the plan turns on the spot (a pivot
-    before a sit, a turn at the end), not where the body stands still facing one way: the pivot
-    frames were left to the prior's score alone (bench/RESULTS.md, the sit's pivot)."""
-    from mi_msdi.optimise.msdi import TURNING_RATE
-
+def test_the_heading_term_holds_the_facing_on_every_frame(mannequin):
+    """The heading term pulls the body toward the plan's facing where it walks, where it turns on
+    the spot and where it stands after the turn: held only where the root moved or the plan turned,
+    a 90-degree turn on the spot ran on and ended 14 degrees past the plan (bench/RESULTS.md)."""
     n = 60
     pelvis = np.zeros((n, 3))
     pelvis[:20, 2] = np.linspace(0, 1.5, 20)  # walks 1.5 m, then stands
     pelvis[20:, 2] = 1.5
     heading = np.zeros(n)
-    heading[30:50] = np.linspace(0, np.pi, 20)  # then turns 180 degrees on the spot
-    heading[50:] = np.pi
+    heading[30:50] = np.linspace(0, np.pi / 2, 20)  # then turns 90 degrees on the spot and stands
+    heading[50:] = np.pi / 2
     traj = Trajectory(pelvis, heading, 20.0, Plan([Waypoint(0, 0, 0), Waypoint(1, 0, 1.5)], "a person turns"),
                       np.zeros(n, bool))
-    opt = MSDIOptimizer(MSDIProblem(mannequin, "a person turns around", traj, [], prior=None), MSDIConfig())
-    w = opt.heading_weight.numpy()
-    assert w[:19].all() and not w[22:29].any() and w[31:49].all() and not w[52:].any(), w
-    assert np.pi / 19 * 20 > TURNING_RATE  # the turn is faster than the threshold
+    off = {f"lambda_{k}": 0.0 for k in ("msds", "traj", "smooth", "collision", "feet", "skate", "steps")}
+    opt = MSDIOptimizer(MSDIProblem(mannequin, "a person turns right", traj, [], prior=None),
+                        MSDIConfig(weights=MSDIWeights(**off)))
+    yaw = torch.tensor(heading + 0.3, dtype=torch.float32)  # the body 17 degrees past the plan on every frame
+    X = X_from_axis_angle(torch.tensor(pelvis, dtype=torch.float32) - opt.rest_pelvis,
+                          torch.stack([torch.zeros(n), yaw, torch.zeros(n)], 1), torch.zeros(n, 63)).requires_grad_()
+    terms = opt.terms(X, 0, torch.Generator().manual_seed(0))
+    assert set(terms) == {"heading"}
+    (g,) = torch.autograd.grad(terms["heading"], X)
+    per_frame = g.abs().sum(1)
+    assert (per_frame[:20] > 0).all() and (per_frame[30:50] > 0).all()  # walking, turning
+    assert (per_frame[20:30] > 0).all() and (per_frame[50:] > 0).all()  # standing before and after the turn
+    assert float(terms["heading"].detach()) == pytest.approx(2.0 * n * (1 - np.cos(0.3)), rel=0.05)  # (the rest pose faces within 1 deg of +Z)

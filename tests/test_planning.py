@@ -738,6 +738,7 @@ def test_sit_down_then_stand_up_holds_the_seat_then_rises_where_the_sit_began():
 def test_turns_by_an_angle_after_a_step_and_zig_zags_are_planned_and_checked():
     from mi_msdi.metrics.motion import plan_figures
     from mi_msdi.planning.audit import side_changes
+    from mi_msdi.planning.refine import TURN_HOLD_FRAMES
 
     for text, want in (("turn left by 45 degrees", 45.0), ("turn 30 degrees to the right", -30.0),
                        ("turn around", 180.0), ("turn right", -90.0)):
@@ -747,8 +748,11 @@ def test_turns_by_an_angle_after_a_step_and_zig_zags_are_planned_and_checked():
     p = make_plan(scene)
     assert p.gait == "step" and p.turn_deg == 180.0 and "turns around" in p.motion_prompt
     traj = refine(p, scene)
-    assert traj.heading[-1] - traj.heading[-40] == pytest.approx(math.pi, abs=1e-6)  # turns on the top
-    assert traj.pelvis[-1, 1] == pytest.approx(traj.pelvis[-40, 1])
+    assert traj.heading[-1] - traj.heading[-60] == pytest.approx(math.pi, abs=1e-6)  # turns on the top
+    assert traj.pelvis[-1, 1] == pytest.approx(traj.pelvis[-60, 1])
+    hold = TURN_HOLD_FRAMES  # ... then stands there, facing the new way
+    assert np.ptp(traj.heading[-hold:]) == 0 and np.ptp(traj.pelvis[-hold:], axis=0).max() == 0
+    assert np.abs(np.diff(traj.heading[-hold - 5:-hold])).max() > 0.01
     scene = scene_with("walk in a zig-zag toward the box", "box", pos=(0.0, 4.0))
     zig, straight = make_plan(scene), make_plan(scene_with("walk toward the box", "box", pos=(0.0, 4.0)))
     assert side_changes(zig) >= 2 and side_changes(straight) == 0 and zig.understood == ["'zig-zag' (path)"]

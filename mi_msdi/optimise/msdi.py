@@ -60,7 +60,7 @@ class MSDIWeights:
     lambda_collision: float = 10.0  # body and objects interpenetrating (eq. 10, or the signed distance: MSDIConfig.collision)
     lambda_feet: float = 5.0  # feet on the support under them (no floating, no sinking)
     lambda_skate: float = 500.0  # planted feet do not slide (weighted by the prior's contact channels)
-    lambda_heading: float = 2.0  # the body faces where the plan says (hips and shoulders), where the root moves or the plan turns on the spot (TURNING_RATE)
+    lambda_heading: float = 2.0  # the body faces where the plan says (hips and shoulders), on every frame
     lambda_steps: float = 100.0  # ankles and toes on the footstep plan (when the problem has one)
 
     def without(self, *terms: str) -> "MSDIWeights":
@@ -72,10 +72,6 @@ class MSDIWeights:
                              + ", ".join(f.name[7:] for f in fields(self)))
         return replace(self, **{f"lambda_{n}": 0.0 for n in names})
 
-
-TURNING_RATE = 0.35
-"""rad/s (20°/s): where the plan's heading turns faster than this, the heading term applies even
-with the root still (a turn on the spot); elsewhere only where the root moves faster than 0.3 m/s."""
 
 ABLATIONS = {  # the ablation presets (``--no-msds`` ...): the terms each one switches off
     "msds": ("msds",), "traj": ("traj",), "smooth": ("smooth",), "collision": ("collision",),
@@ -177,11 +173,6 @@ class MSDIOptimizer:
             self.stage_emb = [problem.prior.embed([t]) for _, t in stages]
         self.support = support_heights(problem.trajectory, self.supports)
         self.heading_plan = torch.tensor(np.asarray(problem.trajectory.heading), dtype=torch.float32)
-        sp = np.linalg.norm(np.gradient(problem.trajectory.pelvis[:, [0, 2]], axis=0), axis=1) * problem.trajectory.fps
-        h = np.unwrap(np.asarray(problem.trajectory.heading, dtype=np.float64))
-        turning = np.abs(np.gradient(h)) * problem.trajectory.fps > TURNING_RATE
-        # where the root moves or the plan turns on the spot (a pivot before a sit, a turn at the end)
-        self.heading_weight = torch.tensor((sp > 0.3) | turning, dtype=torch.float32)
         self.contact = None  # (N,4) running contact estimate, set from the first X seen
         self.planned_feet = None  # (ankle (N,2,3), toe (N,2,3), weight (N,2)) of the footstep plan
         fs = problem.footsteps
@@ -279,7 +270,7 @@ class MSDIOptimizer:
         if self.planned_feet is not None and W.lambda_steps > 0:
             out["steps"] = W.lambda_steps * L.footstep_loss(J, *self.planned_feet)
         if W.lambda_heading > 0:
-            out["heading"] = W.lambda_heading * L.heading_loss(J, self.heading_plan, self.heading_weight)
+            out["heading"] = W.lambda_heading * L.heading_loss(J, self.heading_plan)
         return out
 
     def _sdf_collision(self, inputs, frames: torch.Tensor, sdf: L.SignedDistanceGrid, margin: float) -> torch.Tensor:

@@ -32,6 +32,8 @@ SIT_HOLD_FRAMES = 30  # then seated, still, long enough to read as seated (1.5 s
 STAND_UP_FRAMES = 30  # a stand-up after it: the pelvis forward over the feet and up to standing
 STAND_HOLD_FRAMES = 10  # ... and standing still at the end
 STAGE_LEAD_FRAMES = 10  # a jump or step stage starts this many frames before the planned rise (its last steps)
+TURN_HOLD_FRAMES = 20  # an end turn is followed by 1 s standing, facing the new way (ended on the turn's last frame, the
+#                        features' root frame, the facing smoothed over +-2 s, had reached 2/3 of a 90-degree turn: the body ended 16 deg short)
 
 
 def _smoothstep(u):
@@ -414,6 +416,9 @@ def refine(plan: Plan, scene: SceneDescription, opts: RefineOptions | None = Non
         phase["turn"] = k0
         u = np.linspace(0, 1, len(heading) - k0)
         heading[k0:] += turn * (3 * u ** 2 - 2 * u ** 3)
+        xz = np.concatenate([xz, np.repeat(xz[-1:], TURN_HOLD_FRAMES, 0)])  # then stands, facing the new way
+        s = np.concatenate([s, np.full(TURN_HOLD_FRAMES, s[-1])])
+        heading = np.concatenate([heading, np.full(TURN_HOLD_FRAMES, heading[-1])])
         notes.append(f"turns {plan.turn_deg:+.0f} deg at the end")
         if len(heading) > opts.max_frames:
             raise PlanError(f"the plan needs {len(heading)} frames with its final turn; the limit is "
