@@ -916,3 +916,24 @@ def test_the_plans_facing_turns_no_faster_than_a_walker_turns():
     assert np.count_nonzero(np.abs(np.diff(h)) > 1e-6) <= 2 * math.ceil(corner[-1] / step)  # spread only as far as needed
     gentle = np.linspace(0, 1, 40)
     assert np.array_equal(limit_turn_rate(gentle, step), gentle)
+
+
+def test_loops_around_an_object_are_repeated_as_asked_and_other_repeats_refused():
+    from mi_msdi.planning.audit import loops
+
+    scene = scene_with("walk around the box", "box", pos=(0.0, 2.0))
+    once = make_plan(scene)
+    twice = make_plan(scene_with("walk around the box twice", "box", pos=(0.0, 2.0)))
+    three = make_plan(scene_with("circle the box 3 times", "box", pos=(0.0, 2.0)))
+    assert 0.6 < loops(once) <= 1.0  # (the legs from the start onto the ring and back turn less than a corner)
+    assert loops(twice) - loops(once) == pytest.approx(1.0, abs=0.05)
+    assert loops(three) - loops(once) == pytest.approx(2.0, abs=0.05)
+    assert "'twice' (repeat)" in twice.understood and not twice.dropped
+    traj1, traj2 = refine(once, scene), refine(twice, scene)
+    assert traj2.frames > 1.7 * traj1.frames and not _inside_any(traj2, scene)
+    turned = np.unwrap(traj2.heading)
+    assert abs(turned[-1] - turned[0]) > 1.6 * abs(np.unwrap(traj1.heading)[-1] - traj1.heading[0])
+    with pytest.raises(PlanError, match="'twice' \\(repeat: the plan does it once\\)"):
+        make_plan(scene_with("jump twice"))
+    best = make_plan(scene_with("jump twice"), best_effort=True)
+    assert best.dropped == ["'twice' (repeat: the plan does it once)"]

@@ -16,6 +16,7 @@ nothing). Adding a phrase is adding a rule.
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass, field
 from typing import Callable
@@ -62,6 +63,28 @@ def returns(p: Plan, near: float = 0.5, out: float = 1.0) -> bool:
     return ((x1 - x0) ** 2 + (z1 - z0) ** 2) ** 0.5 <= near and far >= out
 
 
+TIMES = {"once": 1, "twice": 2, "two times": 2, "thrice": 3, "three times": 3, "four times": 4}
+REPEAT = r"\b(once|twice|thrice|two times|three times|four times|(\d+) times)\b"
+
+
+def times_of(m: re.Match) -> int:
+    """How many times a :data:`REPEAT` match asks for ("twice": 2, "5 times": 5)."""
+    return int(m.group(2)) if m.group(2) else TIMES[m.group(1)]
+
+
+def loops(p: Plan) -> float:
+    """How many times the plan's waypoints wind around: the polyline's net turn over 360 degrees
+    (a loop around an object: about 1)."""
+    pts = [(w.x, w.z) for w in p.waypoints]
+    legs = [(b[0] - a[0], b[1] - a[1]) for a, b in zip(pts, pts[1:]) if abs(b[0] - a[0]) + abs(b[1] - a[1]) > 1e-9]
+    turn = sum(math.atan2(u[0] * v[1] - u[1] * v[0], u[0] * v[0] + u[1] * v[1]) for u, v in zip(legs, legs[1:]))
+    return abs(turn) / (2 * math.pi)
+
+
+def _repeated(m: re.Match, p: Plan) -> bool:  # the loops asked for, each a full turn (the first and last legs' corners short of one)
+    return loops(p) >= times_of(m) - 0.5
+
+
 def _turn_by(m: re.Match, p: Plan) -> bool:
     want = float(m.group(1))
     return abs(abs(p.turn_deg) - want) <= 5.0
@@ -73,7 +96,7 @@ class Aspect:
     ``carried_match(match, plan)``) says whether the plan carries it out; ``kind`` and ``why`` name
     it in the report."""
 
-    kind: str  # action | manner | gait | facing | path | sequence | turn
+    kind: str  # action | manner | gait | facing | path | repeat | sequence | turn
     pattern: str
     carried: Callable[[Plan], bool] | None = None
     why: str = ""
@@ -139,6 +162,7 @@ ASPECTS: tuple[Aspect, ...] = (
            lambda p: len(p.waypoints) >= 3, "the plan has one leg"),
     Aspect("path", r"\b(in|into) a (circle|loop|square|figure)\b|\bfigure[- ]eight\b",
            lambda p: len(p.waypoints) >= 6, "the plan has no loop"),
+    Aspect("repeat", REPEAT, why="the plan does it once", carried_match=_repeated),  # "around the table twice"
     # turns
     Aspect("turn", r"\bturn(s|ing)?\b",
            lambda p: abs(p.turn_deg) > 1.0 or _said("turn")(p),

@@ -9,7 +9,7 @@ as the LLM planner:
 - a zig-zag toward an object or along a straight walk;
 - manners and paces the prior learnt ("slowly", "quickly", "happily", "like an old person": planning.audit);
 - turn left / right / around, in place or at the end of a walk ("walk to the table and turn around");
-- circle an object, go around it (to the far side with "behind"), stay to its left / right;
+- circle an object, go around it (once, twice, N times; to the far side with "behind"), stay to its left / right;
 - plain motions without an object ("walk forward 3 m", "wave", "dance", "jump", "crouch").
 """
 
@@ -20,7 +20,7 @@ import re
 
 import numpy as np
 
-from .audit import PACES, RETURN, manner_of
+from .audit import PACES, REPEAT, RETURN, manner_of, times_of
 from .plan import Contact, Plan, PlanError, SceneDescription, Stage, Waypoint, heading_vector
 from .refine import GAITS, OVER_LANDING, OVER_SPEED, inflated_rects, point_in_rect
 
@@ -41,7 +41,7 @@ PLAIN = {"wave": "a person waves with the right hand", "dance": "a person dances
          "squat": "a person crouches down", "stand": "a person stands still", "spin": "a person spins around",
          "backflip": "a person does a backflip", "cartwheel": "a person does a cartwheel"}
 SUPPORTED = ("walk/run [backwards] to|toward|around|past|away from <object> [N meters]",
-             "walk to|away from <object> [and turn around] and [walk|come] back", "circle <object> [once]",
+             "walk to|away from <object> [and turn around] and [walk|come] back", "circle <object> [once|twice|N times]",
              "walk around <object> and stop behind it", "stay to the left|right of <object>", "jump onto <object>",
              "step onto <object>", "climb onto <object>", "sit on <object> [then stand up]", "... and sit down", "take a seat",
              "stand next to <object>", "slowly|quickly|happily|sadly|wearily|proudly|timidly|... (manners)",
@@ -359,8 +359,10 @@ def plan_builtin(scene: SceneDescription) -> Plan:
             ang0 = math.atan2(start[0] - c[0], start[1] - c[1])
             behind = bool(re.search(r"\b(behind|far side|other side)\b", text))
             sweep, pts = (math.pi, 7) if behind else (2 * math.pi, 13)
+            rep = re.search(REPEAT, text)
+            times = 1 if behind or rep is None else times_of(rep)  # "around the table twice": that many loops
             ring = [c + np.array([hx * math.sin(ang0 + a), hz * math.cos(ang0 + a)])
-                    for a in np.linspace(0, sweep, pts)[1:]]
+                    for a in np.linspace(0, sweep * times, (pts - 1) * times + 1)[1:]]
             what = f"a person {gait_word}{' backwards' if back else ''} around {'to the far side' if behind else 'in a circle'}"
             return plan([start] + ring, what, gait, facing=facing, turn=end_turn)
         side_m = re.search(r"\b(stay|stays|keep|keeps|pass|passes)\b.*\b(left|right)\s+(of|side of)\b", text)
