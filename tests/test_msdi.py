@@ -266,3 +266,29 @@ def test_the_heading_term_holds_the_facing_on_every_frame(mannequin):
     assert (per_frame[:20] > 0).all() and (per_frame[30:50] > 0).all()  # walking, turning
     assert (per_frame[20:30] > 0).all() and (per_frame[50:] > 0).all()  # standing before and after the turn
     assert float(terms["heading"].detach()) == pytest.approx(2.0 * n * (1 - np.cos(0.3)), rel=0.05)  # (the rest pose faces within 1 deg of +Z)
+
+
+def test_a_runs_flight_holds_no_foot_on_the_floor(mannequin):
+    """With a footstep plan, the feet term (the lower foot on its support) leaves out the frames
+    where the plan has no foot on the ground: a run's flight phases."""
+    from mi_msdi.planning.footsteps import plan_footsteps
+    from mi_msdi.prior.prior import line_path
+    from mi_msdi.stages.feet import footstep_options
+
+    pelvis, heading = line_path(60, 3.0, height=0.95)
+    fs = plan_footsteps(pelvis, heading, 20.0, footstep_options(mannequin))
+    flight = ~fs.stance.any(1)
+    assert flight.sum() >= 5  # a run at 3 m/s leaves the ground between its steps
+    traj = Trajectory(pelvis, heading, 20.0, Plan([Waypoint(0, 0, 0), Waypoint(1, 0, float(pelvis[-1, 2]))],
+                                                  "a person runs forward", gait="run"), np.zeros(60, bool))
+    opt = MSDIOptimizer(MSDIProblem(mannequin, "a person runs forward", traj, [], prior=None, footsteps=fs),
+                        MSDIConfig())
+    active = opt.support[1].numpy()
+    assert (active[flight] == 0).all() and (active[~flight] == 1).all()
+    walk = line_path(60, 1.2, height=0.95)  # a walk always has a foot down: every frame holds one
+    fs_walk = plan_footsteps(*walk, 20.0, footstep_options(mannequin))
+    traj_walk = Trajectory(walk[0], walk[1], 20.0, Plan([Waypoint(0, 0, 0), Waypoint(1, 0, float(walk[0][-1, 2]))],
+                                                        "a person walks forward"), np.zeros(60, bool))
+    opt = MSDIOptimizer(MSDIProblem(mannequin, "a person walks forward", traj_walk, [], prior=None, footsteps=fs_walk),
+                        MSDIConfig())
+    assert (opt.support[1] == 1).all()

@@ -177,6 +177,8 @@ class MSDIOptimizer:
         self.planned_feet = None  # (ankle (N,2,3), toe (N,2,3), weight (N,2)) of the footstep plan
         fs = problem.footsteps
         if fs is not None:  # the plan says where the feet are: its stance is the contact estimate
+            h, active = self.support  # and a run's flight (no foot on the ground) holds no foot on the floor
+            self.support = (h, active * torch.as_tensor(np.asarray(fs.stance).any(1), dtype=torch.float32))
             held = torch.as_tensor(fs.weight, dtype=torch.float32)
             self.planned_feet = tuple(torch.as_tensor(a, dtype=torch.float32) for a in (fs.ankle, fs.toe)) + (held,)
             st = torch.as_tensor(fs.stance, dtype=torch.float32) * held
