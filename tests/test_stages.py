@@ -126,11 +126,13 @@ def test_sit_stages_start_where_the_walk_the_sit_and_the_stand_up_happen():
 
 
 def test_stage_prompts_keep_the_manner_and_a_turn_gets_its_own_stage():
+    from mi_msdi.planning.refine import TURN_HOLD_FRAMES
+
     plan, traj = _plan("chair", "walk slowly backwards to the chair and sit on it")
     assert traj.stages[0][1] == "a person walks slowly backwards" and traj.stages[1][1] == "a person sits down on a chair"
     plan, traj = _plan("table", "walk to the table and turn around")
     assert [p for _, p in traj.stages] == ["a person walks forward and stops", "a person turns around in place"]
-    assert traj.stages[1][0] == traj.frames - 32  # the 1.6-s turn at the end
+    assert traj.stages[1][0] == traj.frames - 32 - TURN_HOLD_FRAMES  # the 1.6-s turn at the end, then 1 s standing
     plan, traj = _plan("box", "jump onto the box")
     assert [s.action for s in plan.stages] == ["move", "jump"]
     assert 0 < traj.stages[1][0] < int(np.argmax(traj.height_known))
