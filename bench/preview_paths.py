@@ -5,9 +5,8 @@ process: images per second and the largest pixel difference.
 
 RUN is a ``generate`` run folder (its motion.npz and objects as ``generate`` builds them for the
 run's config.yaml). Paths: the bridge as the previews use it (``GaussianRenderer.render`` under
-``no_grad``: a Dr.Jit custom op, parameters as AD leaves, ``gaussian_rf`` keeping its hit record
-for an adjoint), the same with ``reuse_primal`` off, and a primal-only call (parameters set
-without AD leaves, ``integrator.render`` directly, no record).
+``no_grad``: a Dr.Jit custom op, parameters as AD leaves) and a primal-only call (parameters set
+without AD leaves, ``integrator.render`` directly).
 """
 
 from __future__ import annotations
@@ -54,11 +53,7 @@ def main(argv=None) -> int:
         for k, v in inp.items():
             R.params[k] = R._to_param_type(k, mi.TensorXf(v.numpy()))
         R.params.update()
-        keep, R.integrator.reuse_primal = R.integrator.reuse_primal, False
-        try:
-            return np.array(R.integrator.render(R.scene, sensor=sensor, seed=f, spp=R.spp))
-        finally:
-            R.integrator.reuse_primal = keep
+        return np.array(R.integrator.render(R.scene, sensor=sensor, seed=f, spp=R.spp))
 
     def timed(fn):
         imgs, t0 = [], time.perf_counter()
@@ -71,11 +66,6 @@ def main(argv=None) -> int:
     timed(bridge)  # warm-up: kernels compiled
     base, rate = timed(bridge)
     rows = [("bridge (the previews' path)", rate, 0.0)]
-    R.integrator.reuse_primal = False
-    timed(bridge)
-    imgs, r = timed(bridge)
-    R.integrator.reuse_primal = True
-    rows.append(("bridge, reuse_primal off", r, max(float(np.abs(x - y).max()) for x, y in zip(base, imgs))))
     timed(primal)
     imgs, r = timed(primal)
     rows.append(("primal only", r, max(float(np.abs(x - y).max()) for x, y in zip(base, imgs))))

@@ -206,7 +206,10 @@ def _grads(integrator, scene, params, key, w, seed=3):
     return g
 
 
-def test_reused_primal_gives_the_same_gradients_and_is_invalidated_by_updates():
+def test_the_integrator_holds_configuration_only_and_a_render_before_backward_changes_nothing():
+    """render() and render_backward() leave the integrator's attributes as they were, and the
+    gradients of a backward pass are the same with or without a render() before it, at that
+    state or another (the record travels between the passes as their state, not on the plugin)."""
     from mi_msdi.render.convert import ellipsoids_dict
     from render_helpers import sensor_dict
 
@@ -214,31 +217,32 @@ def test_reused_primal_gives_the_same_gradients_and_is_invalidated_by_updates():
     scene = mi.load_dict({"type": "scene", "g": ellipsoids_dict(cloud, extent=5.0), "sensor": sensor_dict(res=RES, spp=4)})
     params = mi.traverse(scene)
     w = mi.TensorXf(np.random.default_rng(0).random((RES, RES, 3)).astype(np.float32))
-    reuse = mi.load_dict({"type": "gaussian_rf"})
-    fresh = mi.load_dict({"type": "gaussian_rf", "reuse_primal": False})
-    # the adjoint pass after render() skips its own primal pass: fewer traced operations
-    assert _backward_ops(reuse, scene, params, w) < 0.9 * _backward_ops(fresh, scene, params, w)
-    reuse.render(scene, seed=3, spp=4)
-    a = _grads(reuse, scene, params, "g.sh_coeffs", w)
-    b = _grads(fresh, scene, params, "g.sh_coeffs", w)
-    np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
-    # render at state A, move the Gaussians (state B), then backward: must be B's gradient
-    reuse.render(scene, seed=3, spp=4)
+    integrator = mi.load_dict({"type": "gaussian_rf"})
+    before = {k: repr(v) for k, v in vars(integrator).items()}
+    alone = _grads(integrator, scene, params, "g.sh_coeffs", w)
+    integrator.render(scene, seed=3, spp=4)
+    after_render = _grads(integrator, scene, params, "g.sh_coeffs", w)
+    np.testing.assert_allclose(alone, after_render, rtol=1e-5, atol=1e-7)  # (atomic accumulation order)
+    assert {k: repr(v) for k, v in vars(integrator).items()} == before
+    # render at state A, move the Gaussians (state B), then backward: B's gradient, as a fresh integrator's
+    integrator.render(scene, seed=3, spp=4)
     params["g.data"] = params["g.data"] + 0.05  # the candidate spheres and the Gaussians together
     params["g.gaussians"] = params["g.gaussians"] + 0.05
     params.update()
-    c = _grads(reuse, scene, params, "g.sh_coeffs", w)
-    d = _grads(fresh, scene, params, "g.sh_coeffs", w)
-    np.testing.assert_allclose(c, d, rtol=1e-5, atol=1e-7)
-    assert not np.allclose(a, c)
+    moved = _grads(integrator, scene, params, "g.sh_coeffs", w)
+    fresh = _grads(mi.load_dict({"type": "gaussian_rf"}), scene, params, "g.sh_coeffs", w)
+    np.testing.assert_allclose(moved, fresh, rtol=1e-5, atol=1e-7)
+    assert not np.allclose(alone, moved)
+    with pytest.raises(Exception, match="reuse_primal"):  # the option is gone; Mitsuba names it
+        mi.load_dict({"type": "gaussian_rf", "reuse_primal": False})
 
 
 def test_the_adjoint_replays_the_primal_walk_with_the_gradients_of_a_fresh_walk(monkeypatch):
-    """render() records which Gaussians each ray composited and render_backward() replays that
-    list instead of walking the BVH again: on two Gaussian shapes (2-60 mm) in front of a lit mesh, the
+    """render_backward()'s primal pass records which Gaussians each ray composited and its adjoint
+    pass replays that list instead of walking the BVH again: on two Gaussian shapes (2-60 mm) in front of a lit mesh, the
     gradients of every Gaussian parameter and of the mesh's albedo equal those of an adjoint pass
-    that walks the BVH (a record too large for HIT_RECORD_LIMIT), and the replay traces fewer
-    operations."""
+    that walks the BVH (a record too large for HIT_RECORD_LIMIT), and the adjoint kernel is the
+    replaying loop (its label in the kernels' IR, through Dr.Jit's kernel history)."""
     import mi_msdi.plugins.gaussian_rf as rf
     from mi_msdi.render.convert import ellipsoids_dict
     from render_helpers import sensor_dict
@@ -266,34 +270,34 @@ def test_the_adjoint_replays_the_primal_walk_with_the_gradients_of_a_fresh_walk(
         return out
 
     integrator = mi.load_dict({"type": "gaussian_rf"})
-    replayed, ops_replayed = grads(integrator), _backward_ops(integrator, scene, params, w, "a.sh_coeffs")
+    replayed, ir_replayed = grads(integrator), _backward_ir(integrator, scene, params, w, "a.sh_coeffs")
     monkeypatch.setattr(rf, "HIT_RECORD_LIMIT", 0)
-    walked, ops_walked = grads(integrator), _backward_ops(integrator, scene, params, w, "a.sh_coeffs")
+    walked, ir_walked = grads(integrator), _backward_ir(integrator, scene, params, w, "a.sh_coeffs")
     for k in keys:
         assert np.abs(walked[k]).max() > 0, k
         np.testing.assert_allclose(replayed[k], walked[k], rtol=2e-4, atol=2e-5 * np.abs(walked[k]).max(), err_msg=k)
-    assert ops_replayed < 0.95 * ops_walked, (ops_replayed, ops_walked)  # no ray tracing, no candidate tests
+    assert "Gaussian compositing, replayed (Backward)" in ir_replayed  # no BVH walk, no candidate tests
+    assert "replayed" not in ir_walked and "Gaussian compositing (Backward)" in ir_walked
 
 
-def _backward_ops(integrator, scene, params, w, key="g.sh_coeffs") -> int:
-    """JIT operations traced by render() then render_backward() at the same state (sum of the
-    backward's kernels), through Dr.Jit's kernel history: public behaviour, no private state."""
+def _backward_ir(integrator, scene, params, w, key="g.sh_coeffs") -> str:
+    """The IR of the kernels render_backward() launches (Dr.Jit's kernel history): public
+    behaviour, no private state."""
     import gc
 
-    integrator.render(scene, seed=3, spp=4)
     dr.enable_grad(params[key])
-    gc.collect()  # work other tests left scheduled runs now, not inside the count (a full-suite run
-    dr.eval()  # once counted 4596 operations for the reusing pass against 3422 without reuse)
+    gc.collect()  # work other tests left scheduled runs now, not inside the history
+    dr.eval()
     dr.sync_thread()
     dr.set_flag(dr.JitFlag.KernelHistory, True)
     try:
         dr.kernel_history()  # clear
         integrator.render_backward(scene, params, w, seed=3, spp=4)
-        ops = sum(k.get("operation_count", 0) for k in dr.kernel_history())
+        history = dr.kernel_history()
     finally:
         dr.set_flag(dr.JitFlag.KernelHistory, False)
         dr.disable_grad(params[key])
-    return ops
+    return "".join(k["ir"].read() if hasattr(k.get("ir"), "read") else str(k.get("ir", "")) for k in history)
 
 
 @pytest.fixture(scope="module")

@@ -45,7 +45,7 @@ RESTART_ULPS = 2.0  # a ray continues this many float32 steps past a candidate's
 
 VOLPRIM_RESTART = 1e-4  # m: volprim_rf_basic's fixed restart distance
 
-# The hit record (``gaussian_rf``'s ``reuse_primal``): a ray's composited Gaussians as one code
+# The hit record (``gaussian_rf``'s adjoint pass replays it): a ray's composited Gaussians as one code
 # each, prim | slot << PRIM_BITS (slot: index among the scene's Gaussian shapes)
 PRIM_BITS, SLOT_BITS = 27, 5  # up to 134 M Gaussians per shape, 32 Gaussian shapes
 MAX_RECORD_DEPTH = 1024  # slots per ray (max_depth) beyond which the adjoint walks the BVH again

@@ -61,21 +61,13 @@ class GaussianRFIntegrator(RBIntegrator):
          each hit. Use it on scenes in Mitsuba's plain layout (``ellipsoids_dict(exact=False)``
          or a PLY). (Default: false)
 
-     * - reuse_primal
-       - |bool|
-       - Keep the per-ray radiance of the last ``render()`` and start ``render_backward()``
-         from it when the scene state, sensor, seed and spp are unchanged (saves one primal
-         pass per optimisation step; any parameter update invalidates it). With it, ``render()``
-         also records which Gaussians each ray composited (4 bytes per Gaussian and ray, up to
-         ``max_depth`` per ray, when that fits ``common.HIT_RECORD_LIMIT``), and the adjoint
-         pass replays that list instead of walking the BVH again. (Default: true)
-
      * - camera_rays
        - |string|
        - How camera rays find their Gaussians. ``auto``: through screen-space tile lists
          (``tiles.py``: candidates binned once per render by their exact projected bounds,
          walked front to back with a k-buffer that keeps the candidate-entry order) where the
-         sensor is a ``perspective`` camera and the scene holds Gaussians only; else, and with
+         rays all start at a ``perspective`` sensor's position (in ``render``, ``render_backward``
+         and ``render_forward`` alike); else, and with
          ``walk``, one BVH traversal per composited Gaussian. Both composite the same Gaussians
          in the same order (images agree to > 120 dB, gradients to 1e-5). (Default: auto)
 
@@ -123,11 +115,16 @@ class GaussianRFIntegrator(RBIntegrator):
     that Jacobian, which makes its gradients about 5x too large).
 
     The adjoint is PRB-style (radiative backpropagation, O(1) memory in the number of
-    Gaussians). After a ``render()`` at the same state (``reuse_primal``) it does not walk the
-    BVH: it replays the list of Gaussians each ray composited, evaluated from the camera origin
-    (``gaussian_alpha`` does not depend on where along the ray its origin lies); with the tiled
-    camera rays, render plus backward pass is 3.7-5.4x faster than ``volprim_rf_basic``'s and the
-    render alone 1.9-2.8x (``bench/RESULTS.md``). Gradients reach
+    Gaussians): ``render_backward()`` and ``render_forward()`` trace a primal pass that records
+    which Gaussians each ray composited (4 bytes per Gaussian and ray, up to ``max_depth`` per
+    ray, when that fits ``common.HIT_RECORD_LIMIT``; else the adjoint walks the BVH again), and
+    the adjoint pass replays that list, evaluated from the camera origin (``gaussian_alpha`` does
+    not depend on where along the ray its origin lies). The record travels from one pass to the
+    other as the passes' state (``sample``'s ``state_out`` / ``state_in``): the integrator holds
+    its configuration only, and a ``render()`` before a ``render_backward()`` changes nothing.
+    The render alone is 1.9-2.8x faster than ``volprim_rf_basic``'s, render plus backward
+    2.6-2.7x (``bench/RESULTS.md``).
+    Gradients reach
     the Gaussians' data (centres, scales, rotations), opacities and SH coefficients, and the BSDF parameters of shaded surfaces. Not differentiated: shadow-ray
     transmittance (shadows are treated as constant in the adjoint), emitters, the camera, and
     the AOVs.
@@ -147,8 +144,6 @@ class GaussianRFIntegrator(RBIntegrator):
             integrator = mi.load_dict({'type': 'gaussian_rf', 'aovs': True})
     """
 
-    UNREPLAYABLE = object()  # _sample's record of a tiled primal pass that kept none (see sample)
-
     def __init__(self, props: mi.Properties):
         super().__init__(props)
         max_depth = int(props.get("max_depth", 64))
@@ -163,7 +158,6 @@ class GaussianRFIntegrator(RBIntegrator):
         self.matte = bool(props.get("matte", False))
         self.skip_rehits = bool(props.get("skip_rehits", True))
         self.volprim = bool(props.get("volprim_compatible", False))
-        self.reuse_primal = bool(props.get("reuse_primal", True))
         self.camera_rays = str(props.get("camera_rays", "auto"))
         if self.camera_rays not in ("auto", "walk"):
             raise ValueError(f'gaussian_rf: "camera_rays" must be "auto" or "walk", not "{self.camera_rays}"')
@@ -171,52 +165,31 @@ class GaussianRFIntegrator(RBIntegrator):
         self.k_buffer = int(props.get("k_buffer", 32))
         if self.tile_size < 0 or self.k_buffer < 1:
             raise ValueError('gaussian_rf: "tile_size" must be >= 0 (0: automatic) and "k_buffer" >= 1')
-        self._stash, self._stash_key, self._stashing, self._reuse, self._replay = None, None, False, False, None
-        self._camera = None  # during render(): the pinhole camera whose rays may be tiled
 
-    # ------------------------------------------------------------------------------------------
-    # Reusing the primal pass: render() followed by render_backward() with the same scene state,
-    # sensor, seed and spp (what an optimisation step does) traces the same rays twice. The
-    # per-ray radiance of the last render() is kept and the adjoint pass starts from it.
-    # ------------------------------------------------------------------------------------------
-
-    @staticmethod
-    def _state_key(scene, sensor, seed, spp):
-        if isinstance(sensor, int):
-            sensor = scene.sensors()[sensor]
-        params = mi.traverse(scene)
-        state = tuple((k, getattr(params[k], "index", None)) for k in params.keys())
-        return (id(scene), id(sensor), int(seed), int(spp), state)
-
-    def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
-        self._stash = None
-        self._stash_key = self._state_key(scene, sensor, seed, spp) if self.reuse_primal else None
-        self._stashing = self.reuse_primal
-        self._camera = self._pinhole(scene, sensor)
-        try:
-            return super().render(scene, sensor, seed, spp, develop, evaluate)
-        finally:
-            self._stashing, self._camera = False, None
-
-    def render_backward(self, scene, params, grad_in, sensor=0, seed=0, spp=0):
-        self._reuse = (self.reuse_primal and self._stash is not None
-                       and self._stash_key == self._state_key(scene, sensor, seed, spp))
-        try:
-            return super().render_backward(scene, params, grad_in, sensor, seed, spp)
-        finally:
-            self._reuse = False
-
-    def _pinhole(self, scene, sensor):
-        """(camera position, frame, film size) where ``render()``'s camera rays may be tiled: a
-        perspective camera and ``camera_rays="auto"``; else None (the BVH walk)."""
-        if self.camera_rays != "auto" or self.volprim:
+    def _pinhole(self, scene, ray, width: int):
+        """(camera position, frame, film size) where camera rays ``ray`` may walk tile lists:
+        ``camera_rays="auto"`` and every ray on a line through the position of one of the scene's
+        ``perspective`` sensors (its rays start on the near-clip plane) whose film has ``width``
+        rays' worth of pixels times samples — the rays of ``render``, ``render_backward`` and
+        ``render_forward`` alike; else None (the BVH walk). Found from the call's own arguments:
+        the integrator keeps no per-call state. (Were two sensors to match, either frame projects
+        every ray exactly: the tile lists are built from the rays' own image-plane coordinates.)"""
+        if self.camera_rays != "auto" or self.volprim or width == 0:
             return None
-        sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
-        if sensor.class_name() != "PerspectiveCamera":
-            return None
-        m = np.array(sensor.world_transform().matrix, np.float64)  # (4,4,1)
-        position, frame = tiling.camera_frame(m.reshape(4, 4) if m.size == 16 else m[..., 0])
-        return position, frame, tuple(int(v) for v in sensor.film().crop_size())
+        for sensor in scene.sensors():
+            if sensor.class_name() != "PerspectiveCamera":
+                continue
+            size = tuple(int(v) for v in sensor.film().crop_size())
+            if width % (size[0] * size[1]):
+                continue
+            m = np.array(sensor.world_transform().matrix, np.float64)  # (4,4,1)
+            position, frame = tiling.camera_frame(m.reshape(4, 4) if m.size == 16 else m[..., 0])
+            off = dr.norm(dr.cross(ray.o - mi.Point3f(*(float(x) for x in position)), dr.normalize(ray.d)))
+            far = dr.max(off)  # how far a ray's line passes from the sensor's position
+            dr.eval(far)
+            if float(far[0]) <= 1e-5 * (1.0 + float(np.abs(position).max())):
+                return position, frame, size
+        return None
 
     def aov_names(self):
         return (["alpha", "depth"] if self.with_aovs else []) + self.matte_names()
@@ -376,24 +349,24 @@ class GaussianRFIntegrator(RBIntegrator):
     # ------------------------------------------------------------------------------------------
 
     def sample(self, mode, scene, sampler, ray, δL, state_in, active, **kwargs):
+        """One pass of the camera rays (Mitsuba's ``sample`` protocol). The primal pass returns as
+        its state the radiance and the hit record (where it fits); the adjoint pass of
+        ``render_backward`` / ``render_forward`` receives that state and replays the record. Tiled
+        rays without a record (an unbounded ``max_depth``, a record over ``HIT_RECORD_LIMIT``): the
+        adjoint pass walks the BVH against the radiance of a primal walk of its own (with the
+        tiles' radiance, the candidates a walk loses within a restart offset of another would
+        leave a biased residual)."""
         primal = mode == dr.ADMode.Primal
-        if primal and self._reuse:  # the primal pass of render_backward: reuse render()'s radiance
-            L, valid, aovs, self._replay = self._stash
-            self._reuse = False
-            return L, valid, aovs, L
-        replay, self._replay = (None, None) if primal else (self._replay, None)
-        record = primal and self._stashing and not self.volprim
-        out, rec = self._sample(mode, scene, sampler, ray, δL, state_in, active, record=record, replay=replay,
-                                **kwargs)
-        if primal and self._stashing:
-            replayable = rec is not self.UNREPLAYABLE
-            dr.schedule(out[0], out[2], rec if replayable else None)  # materialised by render()'s kernel
-            # tiled rays without a record: an adjoint walk would composite another set (the walk
-            # loses candidates entered within a restart offset of another) against this radiance,
-            # a biased residual; render_backward then traces its own primal pass instead
-            self._stash = (out[0], out[1], out[2], rec) if replayable else None
-            self._stashing = False
-        return out
+        L_in, replay, redo = (None, None, False) if primal else state_in
+        if redo:
+            (L_in, _, _, _), _, _ = self._sample(dr.ADMode.Primal, scene, sampler.clone(), ray, None, None, active,
+                                                 tile=False)
+        out, rec, tiled = self._sample(mode, scene, sampler, ray, δL, L_in, active,
+                                       record=primal and not self.volprim, replay=replay, **kwargs)
+        L, valid, aovs, state = out
+        if rec is not None:  # one kernel for the radiance and the record (else the adjoint's gathers run the walk again)
+            dr.schedule(L, aovs, rec)
+        return L, valid, aovs, ((state, rec, tiled and rec is None) if primal else state)
 
     @staticmethod
     def _composite(mode, L, δL, β, color, tr, where):
@@ -549,10 +522,12 @@ class GaussianRFIntegrator(RBIntegrator):
         return L, β, depth, z, ended
 
     @dr.syntax
-    def _sample(self, mode, scene, sampler, ray, δL, state_in, active, record=False, replay=None, **kwargs):
-        """The compositing walk of ``sample``; returns (its result, the hit record or None).
-        ``record``: keep which Gaussians each ray composited (primal pass); ``replay``: such a
-        record of the same rays, walked instead of the BVH (adjoint pass)."""
+    def _sample(self, mode, scene, sampler, ray, δL, state_in, active, record=False, replay=None, tile=True,
+                **kwargs):
+        """The compositing walk of ``sample``; returns (its result, the hit record or None, whether
+        the rays walked tile lists). ``record``: keep which Gaussians each ray composited (primal
+        pass); ``replay``: such a record of the same rays, walked instead of the BVH (adjoint
+        pass); ``tile``: camera rays of a perspective sensor may walk tile lists (primal pass)."""
         primal = mode == dr.ADMode.Primal
         ray = mi.Ray3f(dr.detach(ray))
         active = mi.Bool(active)
@@ -595,8 +570,9 @@ class GaussianRFIntegrator(RBIntegrator):
 
         # camera rays of a pinhole camera: tile lists (tiles.py), and the surfaces found apart
         lists, si_end = None, None
-        if primal and replay is None and len(clouds) > 0 and self._camera is not None:
-            lists = self._tile_lists(clouds, mi.Ray3f(o0, d0), self._camera)
+        camera = self._pinhole(scene, ray, width) if primal and tile and len(clouds) > 0 else None
+        if camera is not None:
+            lists = self._tile_lists(clouds, mi.Ray3f(o0, d0), camera)
 
         if lists is not None:
             if has_surfaces:
@@ -605,7 +581,7 @@ class GaussianRFIntegrator(RBIntegrator):
             L, β, depth, z_acc, ended = self._tiled_walk(mode, lists, o0, d0, stop, active, L, δL, β,
                                                          basis, only, cloud_ids, codes, lane, track_depth)
             ended &= mi.Bool(shade_end)
-            rec = (codes, depth, o0, ended, True) if record else self.UNREPLAYABLE
+            rec = (codes, depth, o0, ended, True) if record else None
         elif replay is None:
             last_shape = mi.UInt32(0)  # the primitive composited last (see below)
             last_prim = mi.UInt32(0xFFFFFFFF)
@@ -686,7 +662,7 @@ class GaussianRFIntegrator(RBIntegrator):
             aovs = [alpha, dr.select(alpha > 0, z / alpha, 0.0)]
         if self.matte:
             aovs.append(1.0 - β)
-        return ((L if primal else δL), mi.Bool(True), aovs, L), rec
+        return ((L if primal else δL), mi.Bool(True), aovs, L), rec, lists is not None
 
     def to_string(self):
         return (f"GaussianRFIntegrator[max_depth={self.max_depth}, srgb_primitives={self.srgb_primitives}, "
