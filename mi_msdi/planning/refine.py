@@ -262,10 +262,12 @@ def _turn_frames(a: float | None, b: float | None, fps: float) -> int:
     return int(round(max(0.5, d / math.pi * 1.6) * fps))
 
 
-TURN_RATE_MAX = math.radians(150.0)
-"""rad/s: the fastest the plan's facing turns (7.5 degrees a frame at 20 fps; real walking turns' hips
+TURN_RATE_MAX = math.radians(120.0)
+"""rad/s: the fastest the plan's facing turns (6 degrees a frame at 20 fps; real walking turns' hips
 turn at most about 10 degrees a frame, the corpus' 'turn' clips). A path corner that the tangent
-would take faster is spread over more frames: the body turns into the corner before the path does."""
+would take faster is spread over more frames: the body turns into the corner before the path does.
+At 150 deg/s the sits' hips still turned 13.5-14.1 degrees a frame at their corners, at 120 12.4-12.6
+(suite configs; bench/RESULTS.md)."""
 
 
 def limit_turn_rate(heading: np.ndarray, max_step: float, iterations: int = 2000) -> np.ndarray:
