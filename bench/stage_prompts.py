@@ -17,15 +17,9 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 sys.path.insert(0, os.path.join(ROOT, "..", "shared", "tools"))
 
-from prior_in_generate import run  # noqa: E402  (bench/: generate at defaults, figures of its motion)
+from prior_in_generate import INSTRUCTIONS as OUTSIDE, POSE, run  # noqa: E402  (bench/: generate at defaults, figures of its motion)
 
-INSTRUCTIONS = [  # none of them is in the suite (mi_msdi.pipeline.suite.PROMPTS)
-    ("a person walks toward the chair and sits on it", "chair"),
-    ("walk over to the box and jump onto it", "box"),
-    ("walk to the platform, step onto it and turn around", "platform"),
-]
-POSE = [("walk_elbow_flex_median", "walking elbow °"), ("walk_arm_raise_p95", "walking upper arm p95 °"),
-        ("twist_p95", "twist p95 °"), ("pelvis_drop", "pelvis drop m"), ("feet_airborne", "lower foot up m")]
+INSTRUCTIONS = OUTSIDE[:3]  # the sit, the jump and the step-up: none of them is in the suite
 METRICS = [("hip_yaw_step_max_deg", "hips' largest yaw step °"), ("heading_error_p95_deg", "heading error p95 °"),
            ("planted", "planted"), ("object_penetration_max", "object penetration m")]
 

@@ -937,3 +937,5 @@ def test_loops_around_an_object_are_repeated_as_asked_and_other_repeats_refused(
         make_plan(scene_with("jump twice"))
     best = make_plan(scene_with("jump twice"), best_effort=True)
     assert best.dropped == ["'twice' (repeat: the plan does it once)"]
+    conj = make_plan(scene_with("walk to the chair and once there sit down", "chair"))  # "once" is no repeat
+    assert conj.gait == "sit" and not conj.dropped

@@ -63,8 +63,8 @@ def returns(p: Plan, near: float = 0.5, out: float = 1.0) -> bool:
     return ((x1 - x0) ** 2 + (z1 - z0) ** 2) ** 0.5 <= near and far >= out
 
 
-TIMES = {"once": 1, "twice": 2, "two times": 2, "thrice": 3, "three times": 3, "four times": 4}
-REPEAT = r"\b(once|twice|thrice|two times|three times|four times|(\d+) times)\b"
+TIMES = {"twice": 2, "two times": 2, "thrice": 3, "three times": 3, "four times": 4}
+REPEAT = r"\b(twice|thrice|two times|three times|four times|(\d+) times)\b"  # ("once": the default, and a conjunction too)
 
 
 def times_of(m: re.Match) -> int:

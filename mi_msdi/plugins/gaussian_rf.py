@@ -176,19 +176,20 @@ class GaussianRFIntegrator(RBIntegrator):
         every ray exactly: the tile lists are built from the rays' own image-plane coordinates.)"""
         if self.camera_rays != "auto" or self.volprim or width == 0:
             return None
+        candidates = []
         for sensor in scene.sensors():
-            if sensor.class_name() != "PerspectiveCamera":
-                continue
             size = tuple(int(v) for v in sensor.film().crop_size())
-            if width % (size[0] * size[1]):
-                continue
-            m = np.array(sensor.world_transform().matrix, np.float64)  # (4,4,1)
-            position, frame = tiling.camera_frame(m.reshape(4, 4) if m.size == 16 else m[..., 0])
-            off = dr.norm(dr.cross(ray.o - mi.Point3f(*(float(x) for x in position)), dr.normalize(ray.d)))
-            far = dr.max(off)  # how far a ray's line passes from the sensor's position
-            dr.eval(far)
-            if float(far[0]) <= 1e-5 * (1.0 + float(np.abs(position).max())):
-                return position, frame, size
+            if sensor.class_name() == "PerspectiveCamera" and width % (size[0] * size[1]) == 0:
+                m = np.array(sensor.world_transform().matrix, np.float64)  # (4,4,1)
+                candidates.append((*tiling.camera_frame(m.reshape(4, 4) if m.size == 16 else m[..., 0]), size))
+        if not candidates:
+            return None
+        d = dr.normalize(ray.d)  # how far the rays' lines pass from each candidate's position, in one kernel
+        far = [dr.max(dr.norm(dr.cross(ray.o - mi.Point3f(*(float(x) for x in c[0])), d))) for c in candidates]
+        dr.eval(*far)
+        for c, f in zip(candidates, far):
+            if float(f[0]) <= 1e-5 * (1.0 + float(np.abs(c[0]).max())):
+                return c
         return None
 
     def aov_names(self):
