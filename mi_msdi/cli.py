@@ -373,7 +373,7 @@ def cmd_eval(args) -> int:
         base = so.base(prior=args.prior, text_encoder=args.text_encoder, humanml3d_stats=args.humanml3d_stats,
                        vposer=args.vposer, progress=not args.quiet, **extra)
         _require_ray()
-        run_suite(so.out, base, variants=so.chosen(), ray_options=so)
+        run_suite(so.out, base, variants=so.chosen(), ray_options=so, seeds=so.seeds, corpus=so.corpus)
         print(f"eval: wrote {so.out}/suite.md, suite.csv, suite.png")
         return 0
     if not args.run or not os.path.isdir(args.run):

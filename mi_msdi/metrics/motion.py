@@ -241,11 +241,15 @@ def pose_figures(J, fps: float = 20.0, moving: float = 0.3) -> dict:
 def frechet_distance(a: np.ndarray, b: np.ndarray) -> float:
     """Fréchet distance between Gaussians fitted to the rows of ``a`` (n,D) and ``b`` (m,D):
     |μa − μb|² + tr(Σa + Σb − 2 (Σa Σb)^½), as FID (Heusel et al. 2017) computes it."""
+    import warnings
+
     from scipy import linalg
 
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
     mu, nu = a.mean(0), b.mean(0)
     sa, sb = np.cov(a, rowvar=False), np.cov(b, rowvar=False)
-    root, _ = linalg.sqrtm(sa @ sb, disp=False)
+    with warnings.catch_warnings():  # fewer rows than channels: a singular product, whose root is still the one FID takes
+        warnings.simplefilter("ignore", linalg.LinAlgWarning)
+        root, _ = linalg.sqrtm(sa @ sb, disp=False)
     root = root.real
     return float(((mu - nu) ** 2).sum() + np.trace(sa + sb - 2 * root))

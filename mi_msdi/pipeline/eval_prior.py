@@ -175,31 +175,56 @@ def matched_floor(frames_of, train: np.ndarray, real_held: np.ndarray, count: in
     return float(np.mean(fds)), float(np.std(fds))
 
 
+class FeatureSpace:
+    """Per-frame features of motions in the units of the per-activity Fréchet distances: the
+    prior's 263-d features of each frame, each channel divided by its std over up to 256 real
+    training windows of all activities of ``corpus`` (so that no channel group dominates), the
+    channels the data never moves (the rigidly placed toes', head's and hands' rotations) dropped.
+    ``rng`` draws those training windows."""
+
+    def __init__(self, prior: MotionPrior, corpus: str, body: BodyModel | None = None,
+                 rng: np.random.Generator | None = None):
+        self.prior, self.body = prior, body or MannequinBody()
+        self.data = d = np.load(corpus)
+        if "activity" not in d:
+            raise UserError(f"{corpus}: no activity labels (built before 2026-12-23); rebuild it with `mi-msdi build-corpus`")
+        rng = rng or np.random.default_rng(0)
+        ref = np.flatnonzero(~d["holdout"])
+        ref = np.sort(rng.choice(ref, min(256, len(ref)), replace=False))
+        scale = _frames(prior, torch.from_numpy(d["X"][ref]), d["lengths"][ref], self.body).std(0)
+        self.live = scale > 1e-4
+        self.scale = np.where(self.live, scale, 1.0)
+
+    def of(self, X: torch.Tensor, lengths) -> np.ndarray:
+        """Motions X (B,N,135), each valid for its first ``lengths[b]`` frames -> (sum of lengths, D) rows."""
+        return (_frames(self.prior, X, lengths, self.body) / self.scale)[:, self.live]
+
+    def corpus_rows(self, idx) -> np.ndarray:
+        """The rows of the corpus's segments ``idx``."""
+        d = self.data
+        return self.of(torch.from_numpy(d["X"][idx]), d["lengths"][idx])
+
+    def held_out(self, activity: str) -> np.ndarray:
+        """Indices of the held-out segments labelled ``activity``."""
+        d = self.data
+        return np.flatnonzero((d["activity"] == activity) & d["holdout"])
+
+
 def activity_table(prior: MotionPrior, corpus: str, samples: int = 32, steps: int = 50, seed: int = 0,
                    body: BodyModel | None = None, activities=EVAL_ACTIVITIES) -> list[dict]:
     """One row per activity with held-out real segments in ``corpus`` (its ``activity`` labels):
-    ``fd`` (``samples`` samples vs up to 32 held-out segments; per-frame features, each channel
-    divided by its std over real training windows of all activities), ``fd_floor`` and
+    ``fd`` (``samples`` samples vs up to 32 held-out segments; per-frame features in the units of
+    :class:`FeatureSpace`), ``fd_floor`` and
     ``fd_floor_std`` (:func:`matched_floor`: as many training windows as samples vs the same
     held-out segments), ``fd_ratio``, ``diversity`` (mean distance between the samples' mean
     feature vectors, beside the real ones'), pose figures (samples, real) and the samples' foot
     skating. Sample k takes the first caption of held-out segment k (cycling over them in a
     seeded order) and the held-out segments' median length."""
     body = body or MannequinBody()
-    d = np.load(corpus)
-    if "activity" not in d:
-        raise UserError(f"{corpus}: no activity labels (built before 2026-12-23); rebuild it with `mi-msdi build-corpus`")
     rng = np.random.default_rng(seed)
-    # every channel in units of its spread over the real training windows of all activities, so
-    # that no channel group dominates the distance (the prior's own std scales groups unevenly)
-    ref = np.flatnonzero(~d["holdout"])
-    ref = np.sort(rng.choice(ref, min(256, len(ref)), replace=False))
-    scale = _frames(prior, torch.from_numpy(d["X"][ref]), d["lengths"][ref], body).std(0)
-    live = scale > 1e-4  # channels the data never moves (the rigidly placed toes', head's and hands' rotations) carry nothing
-    scale = np.where(live, scale, 1.0)
-
-    def frames_of(idx):
-        return (_frames(prior, torch.from_numpy(d["X"][idx]), d["lengths"][idx], body) / scale)[:, live]
+    space = FeatureSpace(prior, corpus, body, rng)
+    d = space.data
+    frames_of = space.corpus_rows
 
     rows = []
     for act in activities:
@@ -215,7 +240,7 @@ def activity_table(prior: MotionPrior, corpus: str, samples: int = 32, steps: in
         L = int(np.median(d["lengths"][held]))
         S = torch.cat([prior.sample(p, frames=L, steps=steps, seed=seed + k, body=body)
                        for k, p in enumerate(prompts)])
-        gen = (_frames(prior, S, [L] * len(S), body) / scale)[:, live]
+        gen = space.of(S, [L] * len(S))
         floor, floor_std = matched_floor(frames_of, train, real_h, len(S), rng)
         with torch.no_grad():
             Js = [joint_positions(x, body) for x in S]

@@ -1,6 +1,8 @@
 """The evaluation suite (``mi-msdi eval --suite``): sixteen prompts in the paper's style, each run as
 MSDI and its ablations, written as a markdown table, a CSV and a bar chart PNG (paper Fig. 3
 style: one panel per metric, one bar per variant, averaged over prompts), with the time per run.
+With ``--seeds K`` (K ≥ 2) each prompt and variant runs K times, and the per-prompt comparison
+gains the Fréchet distance of the K motions to held-out real captures (:func:`prompt_distances`).
 """
 
 from __future__ import annotations
@@ -65,6 +67,8 @@ class SuiteOptions(RayOptions):
     count: int = 10000  # Gaussians of the procedural human
     render_every: int = 2  # render every k-th frame for the previews
     variants: str = ",".join(VARIANTS)  # the ablations to run, comma-separated (e.g. MSDI,prior-only)
+    seeds: int = 1  # runs per prompt and variant (seeds 0..K-1); K >= 2 adds the Fréchet distance to real captures
+    corpus: str = "data/corpus.npz"  # the corpus whose held-out captures the Fréchet distance compares with (seeds >= 2)
 
     def __post_init__(self):
         try:
@@ -78,7 +82,11 @@ class SuiteOptions(RayOptions):
         checks = [(self.iterations >= 0, f"--iterations {self.iterations}: expected >= 0"),
                   (self.res >= 8, f"--res {self.res}: expected at least 8 pixels"),
                   (self.count >= 1, f"--count {self.count}: expected at least 1 Gaussian"),
-                  (self.render_every >= 1, f"--render-every {self.render_every}: expected >= 1")]
+                  (self.render_every >= 1, f"--render-every {self.render_every}: expected >= 1"),
+                  (self.seeds >= 1, f"--seeds {self.seeds}: expected >= 1"),
+                  (self.seeds < 2 or os.path.isfile(self.corpus),
+                   f"--corpus {self.corpus}: not found; the Fréchet distance of --seeds {self.seeds} compares with its "
+                   f"held-out captures (build it with `mi-msdi build-corpus --out {self.corpus}`, or --seeds 1)")]
         for ok, message in checks:
             if not ok:
                 raise UserError(f"eval --suite: {message}")
@@ -97,49 +105,130 @@ class SuiteOptions(RayOptions):
                                msdi=MSDIConfig(iterations=self.iterations), **generate)
 
 
-def suite_jobs(out: str, base, prompts=PROMPTS, variants=VARIANTS) -> list:
-    """The suite as batch jobs: one per prompt and variant, folder ``out/<prompt #>-<variant>``."""
+def suite_jobs(out: str, base, prompts=PROMPTS, variants=VARIANTS, seeds: int = 1) -> list:
+    """The suite as batch jobs: one per prompt, variant and seed, folder ``out/<prompt #>-<variant>``
+    for seed 0 and ``out/<prompt #>-<variant>-s<seed>`` for the others (seed: ``generate --seed``)."""
     from .batch import Job
 
     jobs = []
     for i, (text, obj) in enumerate(prompts):
         for name, change in variants.items():
-            change = dict(change)
-            cfg = replace(base.msdi, **change.pop("msdi", {}))
-            cfg = replace(cfg, weights=cfg.weights.without(*change.pop("off", [])))
-            job_id = f"{i:02d}-{name}"
-            jobs.append(Job(job_id, replace(base, instruction=text, object=obj, out=os.path.join(out, job_id), msdi=cfg,
-                                            overwrite=True, progress=False, **change)))
+            for seed in range(seeds):
+                change_ = dict(change)
+                cfg = replace(base.msdi, seed=seed, **change_.pop("msdi", {}))
+                cfg = replace(cfg, weights=cfg.weights.without(*change_.pop("off", [])))
+                job_id = f"{i:02d}-{name}" + (f"-s{seed}" if seed else "")
+                jobs.append(Job(job_id, replace(base, instruction=text, object=obj, out=os.path.join(out, job_id),
+                                                msdi=cfg, seed=seed, overwrite=True, progress=False, **change_)))
     return jobs
 
 
 def run_suite(out: str, base, prompts=PROMPTS, variants=VARIANTS, log=print,
-              ray_options: RayOptions | None = None) -> list[dict]:
+              ray_options: RayOptions | None = None, seeds: int = 1, corpus: str | None = None) -> list[dict]:
     """``base``: a GenerateOptions template (iterations, resolution...). The runs go through
     ``mi-msdi batch``'s machinery (:func:`mi_msdi.pipeline.batch.run_batch`: Ray workers, finished
-    runs skipped on a rerun); then ``suite.csv``, ``suite.md`` and ``suite.png``."""
-    jobs = suite_jobs(out, base, prompts, variants)
+    runs skipped on a rerun); then ``suite.csv``, ``suite.md`` and ``suite.png``. ``seeds`` ≥ 2 and
+    ``corpus``: the per-prompt Fréchet distances (:func:`prompt_distances`) in ``suite.md``."""
+    jobs = suite_jobs(out, base, prompts, variants, seeds)
     results = run_batch(jobs, out, ray_options, log=log, show_progress=base.progress)
     rows = []
-    for job, r in zip(jobs, results):
-        prompt, variant = job.options.instruction, job.id.split("-", 1)[1]
+    for (job, r), (prompt, variant, seed) in zip(zip(jobs, results), _cells(prompts, variants, seeds)):
         m = r["metrics"]
         if r["status"] == "failed":
-            log(f"suite: {prompt!r} {variant} failed: {r['error']}")
+            log(f"suite: {prompt!r} {variant} seed {seed} failed: {r['error']}")
         moved = {f"moved {p} {k}": m.get("passes", {}).get(p, {}).get(k, float("nan"))
                  for p in PASSES for k in ("mean_cm", "max_cm")}
         planned = {k: m.get("plan", {}).get(k[len("plan "):], float("nan")) for k in PLAN_KEYS}
-        rows.append({"prompt": prompt, "variant": variant, **{k: m.get(k, float("nan")) for k in METRICS + CONTACT},
+        rows.append({"prompt": prompt, "variant": variant, "seed": seed,
+                     **{k: m.get(k, float("nan")) for k in METRICS + CONTACT},
                      **moved, **planned, "seconds": m.get("seconds", float("nan")),
-                     "stages": m.get("plan_stages", [])})
-    write_tables(out, rows)
+                     "stages": m.get("plan_stages", []), "run": job.options.out, "ok": r["status"] != "failed"})
+    distances = None
+    if seeds >= 2 and corpus:
+        from ..prior.load import load_prior
+        from .eval_prior import FeatureSpace
+
+        log(f"suite: Fréchet distances of {seeds} seeds to the held-out captures of {corpus}")
+        space = FeatureSpace(load_prior(base.prior, base.text_encoder, base.humanml3d_stats), corpus)
+        distances = prompt_distances(space, rows)
+    write_tables(out, rows, distances)
     return rows
 
 
-def write_tables(out: str, rows: list[dict]) -> None:
+def _cells(prompts, variants, seeds):
+    """(prompt, variant, seed) of each job of :func:`suite_jobs`, in its order."""
+    return [(text, name, seed) for text, _ in prompts for name in variants for seed in range(seeds)]
+
+
+def _stage_rows(space, run: str, stages: list[dict]) -> dict[str, np.ndarray]:
+    """The feature rows of one run's motion, by the activity of each stage's motion prompt (the
+    whole motion under the plan's prompt when the plan has one stage)."""
+    import torch
+
+    from ..corpus.captures import activity_of
+    from ..io import read_json
+
+    X = torch.from_numpy(np.load(os.path.join(run, "motion.npz"))["X"]).float()
+    rows = space.of(X[None], [len(X)])
+    if not stages:
+        plan = read_json(os.path.join(run, "plan.json"), "plan")
+        stages = [{"prompt": plan["plan"]["motion_prompt"], "first_frame": 0, "last_frame": len(X) - 1}]
+    out: dict[str, list] = {}
+    for st in stages:
+        act = activity_of([st["prompt"]])
+        out.setdefault("walk" if act == "other" else act, []).append(rows[st["first_frame"]: st["last_frame"] + 1])
+    return {a: np.concatenate(r) for a, r in out.items()}
+
+
+def prompt_distances(space, rows: list[dict], held_out: int = 32, seed: int = 0) -> dict[tuple[str, str], tuple[float, float]]:
+    """The Fréchet distance of each prompt and variant's motions (every seed's run pooled) to real
+    captures: per stage activity (:func:`mi_msdi.corpus.captures.activity_of` of the stage's motion
+    prompt), the distance between the per-frame features (:class:`~mi_msdi.pipeline.eval_prior.FeatureSpace`)
+    of that activity's frames of all seeds and those of up to ``held_out`` held-out segments of the
+    activity; the prompt's distance is their mean weighted by frames. The variants of a prompt are
+    compared at the same seed count, so the distance's upward bias at few motions is the same for
+    each. -> {(prompt, variant): (distance, jackknife std over seeds)}."""
+    from ..metrics.motion import frechet_distance
+
+    rng = np.random.default_rng(seed)
+    real: dict[str, np.ndarray] = {}
+
+    def reference(act):
+        if act not in real:
+            held = space.held_out(act)
+            if len(held) == 0:
+                held = space.held_out("walk")
+            real[act] = space.corpus_rows(np.sort(rng.choice(held, min(held_out, len(held)), replace=False)))
+        return real[act]
+
+    def distance(runs):
+        pooled: dict[str, list] = {}
+        for by_act in runs:
+            for a, r in by_act.items():
+                pooled.setdefault(a, []).append(r)
+        pooled = {a: np.concatenate(r) for a, r in pooled.items()}
+        n = sum(len(r) for r in pooled.values())
+        return sum(len(r) / n * frechet_distance(r, reference(a)) for a, r in sorted(pooled.items()))
+
+    out = {}
+    for key in dict.fromkeys((r["prompt"], r["variant"]) for r in rows):
+        runs = [_stage_rows(space, r["run"], r["stages"]) for r in rows
+                if (r["prompt"], r["variant"]) == key and r.get("ok", True)]
+        if len(runs) < 2:
+            continue
+        fd = distance(runs)
+        loo = np.array([distance(runs[:k] + runs[k + 1:]) for k in range(len(runs))])
+        out[key] = (float(fd), float(np.sqrt((len(runs) - 1) / len(runs) * ((loo - loo.mean()) ** 2).sum())))
+    return out
+
+
+def write_tables(out: str, rows: list[dict], distances: dict | None = None) -> None:
+    """``suite.csv`` (one row per run), ``suite.md`` (means per variant; per prompt, MSDI against
+    prior-only, each the mean over its seeds, with ``distances`` (:func:`prompt_distances`) where
+    given), ``suite.json`` and ``suite.png`` in ``out``."""
     os.makedirs(out, exist_ok=True)
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=["prompt", "variant"] + METRICS + CONTACT + MOVED + PLAN_KEYS, extrasaction="ignore")
+    w = csv.DictWriter(buf, fieldnames=["prompt", "variant", "seed"] + METRICS + CONTACT + MOVED + PLAN_KEYS, extrasaction="ignore")
     w.writeheader()
     w.writerows(rows)
     atomic_write_bytes(os.path.join(out, "suite.csv"), buf.getvalue().encode())
@@ -147,22 +236,44 @@ def write_tables(out: str, rows: list[dict]) -> None:
     mean = {v: {k: float(np.nanmean([r[k] for r in rows if r["variant"] == v])) for k in METRICS} for v in variants}
     md = ["| variant | " + " | ".join(METRICS) + " |", "|---|" + "---:|" * len(METRICS)]
     md += [f"| {v} | " + " | ".join(f"{mean[v][k]:.4g}" for k in METRICS) + " |" for v in variants]
-    md += ["", "Per prompt: MSDI against prior-only (better = " +
-           ", ".join(f"{k} {d} by more than {tol:g}" for k, (d, tol) in COMPARE.items()) + "), and the contact targets.", "",
-           "| prompt | " + " | ".join(f"{k} MSDI / prior-only" for k in COMPARE) + " | " + " | ".join(CONTACT) + " |",
-           "|---|" + "---|" * (len(COMPARE) + len(CONTACT))]
+    seeds = len({r.get("seed", 0) for r in rows})
+    fd_note = (f"; the Fréchet distance to held-out real captures of the {seeds} seeds' motions (± jackknife std; "
+               "better: lower by more than the two stds combined)" if distances else "")
+    md += ["", f"Per prompt: MSDI against prior-only (the mean over {seeds} seed(s); better = " +
+           ", ".join(f"{k} {d} by more than {tol:g}" for k, (d, tol) in COMPARE.items()) + fd_note +
+           "), and the contact targets.", "",
+           "| prompt | " + " | ".join(f"{k} MSDI / prior-only" for k in COMPARE) + (" | Fréchet distance MSDI / prior-only"
+                                                                                   if distances else "")
+           + " | " + " | ".join(CONTACT) + " | better on |",
+           "|---|" + "---|" * (len(COMPARE) + bool(distances) + len(CONTACT) + 1)]
+    better_count = prompts_compared = 0
     for prompt in dict.fromkeys(r["prompt"] for r in rows):
-        by = {r["variant"]: r for r in rows if r["prompt"] == prompt}
-        if "MSDI" not in by or "prior-only" not in by:
+        of = {v: [r for r in rows if r["prompt"] == prompt and r["variant"] == v] for v in ("MSDI", "prior-only")}
+        if not all(of.values()):
             continue
-        cells = []
+        by = {v: {k: _finite_mean([r[k] for r in rs]) for k in list(COMPARE) + CONTACT} for v, rs in of.items()}
+        cells, wins = [], []
         for k, (d, tol) in COMPARE.items():
             a, b = by["MSDI"][k], by["prior-only"][k]
             gain = (b - a if d == "lower" else a - b) if np.isfinite(a) and np.isfinite(b) else np.nan
             verdict = "better" if gain > tol else ("same" if abs(gain) <= tol else "worse")
+            wins += [k] if verdict == "better" else []
             cells.append(f"{a:.3g} / {b:.3g} {verdict}")
-        cells += [f"{by['MSDI'][k]:.3g}" if np.isfinite(by["MSDI"].get(k, np.nan)) else "" for k in CONTACT]
-        md.append(f"| {prompt} | " + " | ".join(cells) + " |")
+        if distances:
+            a, b = distances.get((prompt, "MSDI")), distances.get((prompt, "prior-only"))
+            if a and b:
+                tol = float(np.hypot(a[1], b[1]))
+                verdict = "better" if b[0] - a[0] > tol else ("worse" if a[0] - b[0] > tol else "same")
+                wins += ["Fréchet distance"] if verdict == "better" else []
+                cells.append(f"{a[0]:.1f} ± {a[1]:.1f} / {b[0]:.1f} ± {b[1]:.1f} {verdict}")
+            else:
+                cells.append("")
+        cells += [f"{by['MSDI'][k]:.3g}" if np.isfinite(by["MSDI"][k]) else "" for k in CONTACT]
+        prompts_compared += 1
+        better_count += bool(wins)
+        md.append(f"| {prompt} | " + " | ".join(cells) + f" | {', '.join(wins)} |")
+    if prompts_compared:
+        md += ["", f"MSDI is better than prior-only on at least one of these in {better_count} of {prompts_compared} prompts."]
     md += ["", "How far the hand-written passes move the joints in the MSDI runs (mean / max over joints and frames, cm;"
            " 0 / 0: the pass left the motion as it was):", "",
            "| prompt | " + " | ".join(PASSES) + " |", "|---|" + "---:|" * len(PASSES)]
@@ -192,10 +303,19 @@ def write_tables(out: str, rows: list[dict]) -> None:
                 md.append(f"| {r['prompt']} | {st.get('prompt', '')} | {st.get('first_frame')}–{st.get('last_frame')} | "
                           + " | ".join(pairs + [num(st.get(k, np.nan)) for k in DONE]) + " |")
     atomic_write_bytes(os.path.join(out, "suite.md"), ("\n".join(md) + "\n").encode())
-    atomic_write_bytes(os.path.join(out, "suite.json"), json.dumps({"rows": rows, "mean": mean}, indent=1).encode())
+    fds = {f"{p} | {v}": list(d) for (p, v), d in (distances or {}).items()}
+    atomic_write_bytes(os.path.join(out, "suite.json"), json.dumps({"rows": rows, "mean": mean, "frechet": fds},
+                                                                   indent=1).encode())
     from ..render.images import write_uint8_png
 
     write_uint8_png(os.path.join(out, "suite.png"), bar_chart(mean, METRICS[:-1]))
+
+
+def _finite_mean(values) -> float:
+    """The mean of the finite values (nan when there are none)."""
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    return float(v.mean()) if len(v) else float("nan")
 
 
 def bar_chart(mean: dict, metrics: list[str], cols: int = 4) -> np.ndarray:
