@@ -643,24 +643,25 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="mi-msdi", description="Object-aware 4D human motion (MSDI) on Mitsuba 3")
-    p.add_argument("--debug", action="store_true", default=os.environ.get("MI_MSDI_DEBUG") == "1",
-                   help="show an error's traceback instead of its one line (also MI_MSDI_DEBUG=1)")
-    sub = p.add_subparsers(dest="command", required=True)
+def _info_parser(sub) -> None:
+    sub.add_parser("info", help=COMMANDS["info"]).set_defaults(func=cmd_info)
 
-    sub.add_parser("info", help="show variant, libLLVM and versions").set_defaults(func=cmd_info)
+
+def _demo_parser(sub) -> None:
     from .config import SKIP, add_field_options
-    from .render.final import VIEWS, FinalOptions
-
-    d = sub.add_parser("demo", help="render the embedded Gaussian human and a table (4 views)")
-    d.add_argument("--quiet", action="store_true", help="no progress output")
     from .pipeline.demo import DemoOptions
 
+    d = sub.add_parser("demo", help=COMMANDS["demo"])
+    d.add_argument("--quiet", action="store_true", help="no progress output")
     d.add_argument("--aspect", dest="aspect", type=_aspect, default=SKIP, help=ASPECT_HELP)
     d.set_defaults(func=cmd_demo, generated=add_field_options(d, DemoOptions, skip=("aspect",)) + ["aspect"])
 
-    r = sub.add_parser("render", help="render a scene XML to EXR + PNG, or a generated run (--final)",
+
+def _render_parser(sub) -> None:
+    from .config import add_field_options
+    from .render.final import VIEWS, FinalOptions
+
+    r = sub.add_parser("render", help=COMMANDS["render"],
                        description="SCENE.xml -> EXR + PNG; or, with --final, a run folder of `mi-msdi generate` "
                                    "-> physically-based EXR/PNG frames and MP4s per camera.")
     r.add_argument("scene", help="a scene XML, or a run folder with --final")
@@ -680,24 +681,33 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_render, generated=add_field_options(
         f, FinalOptions, skip=("run", "out", "spp", "view", "exposure", "aspect", "progress"), defaults=FinalOptions("")))
 
-    b = sub.add_parser("bind", help="bind a canonical-pose 3DGS human PLY to a body")
+
+def _bind_parser(sub) -> None:
+    from .assets.binding import MAX_DISTANCE
+
+    b = sub.add_parser("bind", help=COMMANDS["bind"])
     b.add_argument("input")
     b.add_argument("--out", required=True, help="the bound PLY to write (required)")
     b.add_argument("--body", default="mannequin", help="'mannequin' or an SMPL-X model file/folder")
-    from .assets.binding import MAX_DISTANCE
-
     b.add_argument("--max-distance", type=_float_in(0, 10, low_open=True), default=MAX_DISTANCE,
                    help="Gaussians farther than this from the body (m) are dropped")
     b.set_defaults(func=cmd_bind)
 
-    g = sub.add_parser("generate", help="the main job: text + object -> optimised motion + 4-view renders",
+
+def _generate_parser(sub) -> None:
+    g = sub.add_parser("generate", help=COMMANDS["generate"],
                        description="Text + object -> planned, sampled, MSDI-optimised motion, previews, metrics. "
                                    "Every setting has an option; --config RUN/config.yaml repeats a run (options "
                                    "given as well override the file).")
     _generate_arguments(g)
     g.set_defaults(func=cmd_generate)
 
-    bt = sub.add_parser("batch", help="many generate jobs at once on Ray (local by default, or a cluster)",
+
+def _batch_parser(sub) -> None:
+    from .config import add_field_options
+    from .pipeline.batch import RayOptions
+
+    bt = sub.add_parser("batch", help=COMMANDS["batch"],
                         description="Each line of JOBS.jsonl is one job: a JSON object of generate settings, e.g. "
                                     "{\"instruction\": \"jump onto the box\", \"seed\": 3, \"msdi.iterations\": 50}, "
                                     "or {\"config\": \"RUN/config.yaml\"}; job ID writes DIR/ID/ as generate would. "
@@ -705,30 +715,33 @@ def build_parser() -> argparse.ArgumentParser:
     bt.add_argument("jobs", metavar="JOBS.jsonl", help="one JSON object per line (see the description)")
     bt.add_argument("--out", required=True, help="output folder: DIR/<job id>/ per job, summary.csv, summary.md")
     bt.add_argument("--quiet", action="store_true", help="no progress output")
-    from .pipeline.batch import RayOptions
-
     bt.set_defaults(func=cmd_batch, generated=add_field_options(bt.add_argument_group("Ray"), RayOptions))
 
-    ev = sub.add_parser("eval", help="metrics of a run folder, or the sixteen-prompt suite with ablations")
+
+def _eval_parser(sub) -> None:
+    from .config import add_field_options
+    from .pipeline.suite import SuiteOptions
+
+    ev = sub.add_parser("eval", help=COMMANDS["eval"])
     ev.add_argument("run", nargs="?", help="a run folder written by `mi-msdi generate` (default: none; give --suite)")
     ev.add_argument("--suite", action="store_true", help="run the sixteen-prompt suite with its ablations instead of reading one run")
     ev.add_argument("--quiet", action="store_true", help="no progress output")
-    from .pipeline.suite import SuiteOptions
-
     su = ev.add_argument_group("suite (--suite)")
     su.add_argument("--aspect", type=_aspect, default=None, help=ASPECT_HELP.replace(" (default)", "") +
                     " (default: generate's)")
     _prior_arguments(su)
     ev.set_defaults(func=cmd_eval, generated=add_field_options(su, SuiteOptions))
 
-    pl = sub.add_parser("plan", help="plan a root trajectory for an instruction (JSON + top-down PNG)")
+
+def _plan_parser(sub) -> None:
+    from .planning.plan import SceneDescription
+
+    pl = sub.add_parser("plan", help=COMMANDS["plan"])
     pl.add_argument("instruction")
     pl.add_argument("--object", type=_object_spec, action="append", help="procedural object KIND[@X,Z], e.g. table@0,2 (repeatable)")
     pl.add_argument("--object-mesh", action="append", help="a mesh file (OBJ/GLB/PLY/STL) as an object")
     pl.add_argument("--object-ply", action="append", help="a 3DGS PLY as an object")
     pl.add_argument("--scene", help="a scene file (YAML/JSON) of several objects (as generate --scene)")
-    from .planning.plan import SceneDescription
-
     pl.add_argument("--start", type=_xz, default=SceneDescription.start,
                     help=f"pelvis start X,Z in metres (default: {','.join(map(str, SceneDescription.start))})")
     pl.add_argument("--heading", type=_float_in(-3600, 3600), default=math.degrees(SceneDescription.heading),
@@ -742,8 +755,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "instruction it cannot carry out whole, naming the parts)")
     pl.set_defaults(func=cmd_plan)
 
-    x = sub.add_parser("export", help="write a run's motion as HumanML3D files (new_joint_vecs, new_joints)",
-                       formatter_class=_HelpFormatter,
+
+def _export_parser(sub) -> None:
+    x = sub.add_parser("export", help=COMMANDS["export"], formatter_class=_HelpFormatter,
                        description="HumanML3D's features of a motion, computed as its process_file does (quirks "
                                    "included), so that HumanML3D's tools and official models read it. A HumanML3D "
                                    "new_joint_vecs .npy loads back as a motion wherever a motion file is taken.")
@@ -753,61 +767,119 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--smplx", default=None, help="body of a motion .npz (default: the run's own, else the mannequin)")
     x.set_defaults(func=cmd_export)
 
-    c = sub.add_parser("build-corpus", help="build the prior's training corpus (needs the 'corpus' extra)")
-    c.add_argument("--out", default="data/corpus.npz", help="the corpus file to write")
-    c.add_argument("--cache", default="data/cache", help="download/extract cache (sdists, clips)")
+
+def _build_corpus_parser(sub) -> None:
+    from .config import add_field_options
     from .corpus.build import CorpusOptions
 
+    c = sub.add_parser("build-corpus", help=COMMANDS["build-corpus"])
+    c.add_argument("--out", default="data/corpus.npz", help="the corpus file to write")
+    c.add_argument("--cache", default="data/cache", help="download/extract cache (sdists, clips)")
     c.set_defaults(func=cmd_build_corpus, generated=add_field_options(c.add_argument_group("corpus settings"),
                                                                       CorpusOptions))
 
-    t = sub.add_parser("train-prior", help="train the motion prior")
+
+def _train_prior_parser(sub) -> None:
+    from .config import add_field_options
+    from .prior.prior import SHIPPED_MODEL, TrainConfig
+
+    t = sub.add_parser("train-prior", help=COMMANDS["train-prior"])
     t.add_argument("--corpus", default="data/corpus.npz", help="the corpus built by build-corpus")
     t.add_argument("--out", default="data/prior.pt", help="the checkpoint to write (the shipped one is mi_msdi/data/prior.pt)")
     t.add_argument("--threads", type=POSITIVE, default=2, help="torch CPU threads")
     t.add_argument("--quiet", action="store_true", help="a log line every 100 steps instead of a progress bar")
-    from .prior.prior import SHIPPED_MODEL, TrainConfig
-
     t.set_defaults(generated=add_field_options(t.add_argument_group("training settings"), TrainConfig) +
                    add_field_options(t.add_argument_group("model settings (the transformer)"), type(SHIPPED_MODEL),
                                      prefix="model.", skip=("model.nfeats", "model.text_dim", "model.max_len"),
                                      defaults=SHIPPED_MODEL))
     t.set_defaults(func=cmd_train_prior)
 
-    tv = sub.add_parser("train-vposer", help="train the VPoser-layout plausibility judge on the corpus poses")
+
+def _train_vposer_parser(sub) -> None:
+    from .config import add_field_options
+    from .metrics.vposer import VPoserTrainConfig
+
+    tv = sub.add_parser("train-vposer", help=COMMANDS["train-vposer"])
     tv.add_argument("--corpus", default="data/corpus.npz", help="the corpus built by build-corpus")
     tv.add_argument("--out", default="data/vposer.pt", help="(the shipped judge is mi_msdi/data/vposer.pt)")
     tv.add_argument("--threads", type=POSITIVE, default=2, help="torch CPU threads")
-    from .metrics.vposer import VPoserTrainConfig
-
     tv.set_defaults(func=cmd_train_vposer, generated=add_field_options(tv, VPoserTrainConfig))
 
-    e = sub.add_parser("eval-prior", help="evaluate a prior on held-out windows and samples")
+
+def _eval_prior_parser(sub) -> None:
+    from .config import add_field_options
+    from .pipeline.eval_prior import EvalOptions
+
+    e = sub.add_parser("eval-prior", help=COMMANDS["eval-prior"])
     e.add_argument("--prior", default=None, help="checkpoint (default: the shipped one)")
     e.add_argument("--corpus", default="data/corpus.npz", help="the corpus built by build-corpus")
     e.add_argument("--json", default=None, help="also write the report as JSON")
     e.add_argument("--export-windows", default=None, metavar="NPZ",
                    help="also write 8 held-out windows for the shipped prior's tests (mi_msdi/data/prior_eval_windows.npz)")
-    from .pipeline.eval_prior import EvalOptions
-
     e.set_defaults(func=cmd_eval_prior, generated=add_field_options(e, EvalOptions))
 
-    sm = sub.add_parser("sample", help="sample a motion from the prior")
+
+def _sample_parser(sub) -> None:
+    from .config import add_field_options
+    from .prior.prior import SampleOptions
+
+    sm = sub.add_parser("sample", help=COMMANDS["sample"])
     sm.add_argument("text")
     sm.add_argument("--out", default="out/sample.npz", help="the motion npz to write")
     _prior_arguments(sm, judge=False)
     sm.add_argument("--speed", type=_float_in(0, 6, low_open=True), default=None,
                     help="walk a straight line along +Z at this speed (m/s), with the root and footsteps imposed "
                          "(default: unconstrained)")
-    from .prior.prior import SampleOptions
-
     sm.set_defaults(func=cmd_sample, generated=add_field_options(sm, SampleOptions))
+
+
+COMMANDS = {  # name: the one-line help of `mi-msdi --help`
+    "info": "show variant, libLLVM and versions",
+    "demo": "render the embedded Gaussian human and a table (4 views)",
+    "render": "render a scene XML to EXR + PNG, or a generated run (--final)",
+    "bind": "bind a canonical-pose 3DGS human PLY to a body",
+    "generate": "the main job: text + object -> optimised motion + 4-view renders",
+    "batch": "many generate jobs at once on Ray (local by default, or a cluster)",
+    "eval": "metrics of a run folder, or the sixteen-prompt suite with ablations",
+    "plan": "plan a root trajectory for an instruction (JSON + top-down PNG)",
+    "export": "write a run's motion as HumanML3D files (new_joint_vecs, new_joints)",
+    "build-corpus": "build the prior's training corpus (needs the 'corpus' extra)",
+    "train-prior": "train the motion prior",
+    "train-vposer": "train the VPoser-layout plausibility judge on the corpus poses",
+    "eval-prior": "evaluate a prior on held-out windows and samples",
+    "sample": "sample a motion from the prior",
+}
+_BUILDERS = {"info": _info_parser, "demo": _demo_parser, "render": _render_parser, "bind": _bind_parser,
+             "generate": _generate_parser, "batch": _batch_parser, "eval": _eval_parser, "plan": _plan_parser,
+             "export": _export_parser, "build-corpus": _build_corpus_parser, "train-prior": _train_prior_parser,
+             "train-vposer": _train_vposer_parser, "eval-prior": _eval_prior_parser, "sample": _sample_parser}
+
+
+def _command_of(argv: list[str]) -> str | None:
+    """The subcommand ``argv`` names (its first word that is not an option), if it is one."""
+    word = next((a for a in argv if not a.startswith("-")), None)
+    return word if word in COMMANDS else None
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The ``mi-msdi`` parser. ``only``: build that command's options and leave the others' (whose
+    option tables import the modules they configure: torch, Mitsuba) as their one-line help, so
+    that ``mi-msdi --help`` and a command's parsing load only what it needs."""
+    p = _Parser(prog="mi-msdi", description="Object-aware 4D human motion (MSDI) on Mitsuba 3")
+    p.add_argument("--debug", action="store_true", default=os.environ.get("MI_MSDI_DEBUG") == "1",
+                   help="show an error's traceback instead of its one line (also MI_MSDI_DEBUG=1)")
+    sub = p.add_subparsers(dest="command", required=True)
+    for name, build in _BUILDERS.items():
+        if only in (None, name):
+            build(sub)
+        else:
+            sub.add_parser(name, help=COMMANDS[name])
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_parser(_command_of(argv) or "info").parse_args(argv)
     from .interrupts import Interrupted, terminate_as_interrupt
 
     terminate_as_interrupt()
@@ -833,7 +905,7 @@ def main(argv: list[str] | None = None) -> int:
         if getattr(args, "command", None) == "batch":
             hint = "; finished jobs are kept: rerun the same command to continue"
         if getattr(args, "command", None) == "generate":
-            argv_ = list(sys.argv[1:] if argv is None else argv)
+            argv_ = list(argv)
             cmd = "mi-msdi " + " ".join(shlex.quote(a) for a in argv_ + ([] if "--resume" in argv_ else ["--resume"]))
             hint = f"; continue with: {cmd}"
         print(f"\nmi-msdi: {msg}{hint}", file=sys.stderr)

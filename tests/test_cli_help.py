@@ -143,3 +143,24 @@ def test_a_bug_shows_its_traceback_and_every_package_error_is_a_user_error(tmp_p
                          ("mi_msdi.io", "OutputError"), ("mi_msdi.safeload", "UnsafeFileError"),
                          ("mi_msdi.body.features", "FeatureError"), ("mi_msdi.cli", "CLIError")):
         assert issubclass(getattr(importlib.import_module(module), name), UserError), name
+
+
+def test_a_command_parses_with_only_its_own_option_tables_loaded():
+    """`mi-msdi --help` and `mi-msdi plan ...` build no other command's options, so they load
+    neither torch nor Mitsuba (the option tables of generate, render --final and train-prior
+    import the modules they configure); each command's parser is the full one's."""
+    import subprocess
+    import sys
+
+    code = ("import sys, contextlib, io\nfrom mi_msdi.cli import build_parser, main\n"
+            "with contextlib.redirect_stdout(io.StringIO()) as out:\n"
+            "    try: main(['--help'])\n    except SystemExit: pass\n"
+            "assert 'generate' in out.getvalue() and 'eval-prior' in out.getvalue()\n"
+            "build_parser('plan').parse_args(['plan', 'sit on the chair', '--object', 'chair'])\n"
+            "print(sorted(m for m in ('torch', 'mitsuba', 'drjit') if m in sys.modules))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[]"
+    full, only = build_parser(), build_parser("plan")
+    argv = ["plan", "walk to the box", "--object", "box@1,2", "--heading", "90"]
+    assert vars(full.parse_args(argv)) == vars(only.parse_args(argv))
