@@ -763,6 +763,31 @@ def test_turns_by_an_angle_after_a_step_and_zig_zags_are_planned_and_checked():
     assert traj.pelvis[-1] == pytest.approx(refine(straight, scene).pelvis[-1], abs=1e-6)  # and ends where the walk does
 
 
+def test_curves_and_winding_paths_are_planned_and_checked():
+    from mi_msdi.metrics.motion import plan_figures
+    from mi_msdi.planning.audit import audit, bulge, side_changes
+
+    def planned(text):
+        scene = scene_with(text, "box", pos=(0.0, 4.0))
+        p = make_plan(scene)
+        return p, refine(p, scene)
+
+    (curve, tc), (right, tr), (wind, tw), (straight, ts) = (planned(t) for t in (
+        "walk in a curve to the box", "walk in a curve to the right toward the box",
+        "walk along a winding path to the box", "walk to the box"))
+    assert curve.understood == ["'curve' (path)"] and wind.understood == ["'winding' (path)"] and not wind.dropped
+    assert bulge(curve) == pytest.approx(0.25, abs=0.02) and side_changes(curve) == 0 and bulge(straight) == 0
+    assert tc.pelvis[:, 0].max() > 0.6 > -0.6 > tr.pelvis[:, 0].min()  # bows to the left (+X facing +Z), or right
+    assert tc.pelvis[:, 0].min() > -0.01 and tr.pelvis[:, 0].max() < 0.01
+    assert side_changes(wind) >= 2 and np.abs(tw.pelvis[:, 0]).max() > 0.3
+    for t in (tc, tr, tw):  # each ends where the straight walk does, turning no faster than the plan allows
+        assert t.pelvis[-1] == pytest.approx(ts.pelvis[-1], abs=1e-6)
+    f = plan_figures(np.repeat(tc.pelvis[:, None], 22, 1), tc.pelvis, tc.heading, tc.fps)
+    assert f["bow_planned"] == pytest.approx(f["bow_done"]) and f["bow_planned"] > 0.6
+    assert "'curve' (path: the plan has no curve of its own)" in audit("walk in a curve to the box", straight).dropped
+    assert "'winding' (path: the plan does not wind from side to side)" in audit("take a winding path", curve).dropped
+
+
 def test_backing_up_to_a_seat_sits_without_turning_around():
     from mi_msdi.planning.refine import SIT_FRAMES, SIT_HOLD_FRAMES, SIT_TURN_FRAMES
 
@@ -869,6 +894,8 @@ def test_there_and_back_is_planned_and_a_second_leg_is_never_dropped_silently():
     ("walk to the table", "walk backwards to the table"),          # facing
     ("walk to the table", "walk in a zig-zag to the table"),       # path shape
     ("walk to the table", "walk to the table and back"),           # path shape: there and back
+    ("walk to the table", "walk in a curve to the table"),         # path shape: a bow
+    ("walk in a curve to the table", "take a winding path to the table"),
     ("walk to the table", "walk past the table"),                  # path
     ("walk to the table", "walk around the table"),                # path
     ("walk to the table", "walk to the table and turn around"),    # turn

@@ -170,7 +170,9 @@ def plan_figures(J, pelvis, heading, fps: float = 20.0, moving: float = 0.3) -> 
     checks), from joints J (N,22,3) and the plan's pelvis (N,3) and heading (N,) radians:
     cruise speed (90th percentile of the pelvis' floor speed, planned and walked, m/s), the share
     of moving frames whose body faces against its velocity (backwards: planned and done), how often
-    the pelvis crosses from one side of the start-to-end line to the other (a zig-zag), the net
+    the pelvis crosses from one side of the start-to-end line to the other (a zig-zag) and the
+    farthest it bows out from that line (a curve, m; nan when the path ends within 0.5 m of its
+    start), the net
     turn from the first to the last frame (degrees, + = left; planned and done), the pelvis drop
     from its start height and how long it stays within 3 cm of its lowest (a sit, held: seconds),
     how far it ends above that lowest (a stand-up) and the highest the lower foot gets above the
@@ -193,17 +195,24 @@ def plan_figures(J, pelvis, heading, fps: float = 20.0, moving: float = 0.3) -> 
     turn = lambda th: float(np.degrees(np.unwrap(th)[-5:].mean() - np.unwrap(th)[:5].mean()))  # noqa: E731
     lower = np.minimum(J[:, [7, 10], 1].min(1), J[:, [8, 11], 1].min(1))
 
-    def crossings(xz):  # from one side of the start-end line to the other, more than 15 cm out each time
+    def offsets(xz):  # signed distance of each frame from the start-end line (m)
         d = xz[-1] - xz[0]
-        off = (d[0] * (xz[:, 1] - xz[0, 1]) - d[1] * (xz[:, 0] - xz[0, 0])) / max(float(np.linalg.norm(d)), 1e-9)
+        return (d[0] * (xz[:, 1] - xz[0, 1]) - d[1] * (xz[:, 0] - xz[0, 0])) / max(float(np.linalg.norm(d)), 1e-9)
+
+    def crossings(xz):  # from one side of the start-end line to the other, more than 15 cm out each time
+        off = offsets(xz)
         sides = np.sign(off[np.abs(off) > 0.15])
         return int((sides[1:] != sides[:-1]).sum())
+
+    def bow(xz):  # how far the path bows out from the start-end line (a curve); none for a path that comes back
+        return float(np.abs(offsets(xz)).max()) if np.linalg.norm(xz[-1] - xz[0]) >= 0.5 else float("nan")
 
     return {"cruise_speed_planned": float(np.percentile(vp, 90)), "cruise_speed_done": float(np.percentile(vj, 90)),
             "backward_share_planned": backward(vp, pelvis[:, [0, 2]], heading),
             "backward_share_done": backward(vj, J[:, 0, [0, 2]], theta),
             "turn_planned_deg": turn(heading), "turn_done_deg": turn(theta),
             "side_changes_planned": crossings(pelvis[:, [0, 2]]), "side_changes_done": crossings(J[:, 0, [0, 2]]),
+            "bow_planned": bow(pelvis[:, [0, 2]]), "bow_done": bow(J[:, 0, [0, 2]]),
             "pelvis_drop": float(J[:5, 0, 1].mean() - J[:, 0, 1].min()),
             "pelvis_low_s": float((J[:, 0, 1] < J[:, 0, 1].min() + 0.03).sum() / fps),
             "pelvis_rise_end": float(J[-5:, 0, 1].mean() - J[:, 0, 1].min()),

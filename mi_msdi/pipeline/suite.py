@@ -45,7 +45,7 @@ METRICS = ["planted", "steps_per_s", "skating_omnicontrol", "foot_skating", "hea
            "pose_variation", "trajectory_error", "seconds"]
 PASSES = ["seat_legs (coarse)", "seat_legs", "stand_on_support", "clear_over", "foot_lock"]  # the hand-written passes of generate
 MOVED = [f"moved {p} {k}" for p in PASSES for k in ("mean_cm", "max_cm")]  # how far each moved the joints
-PLAN = [("cruise_speed", "m/s"), ("backward_share", ""), ("turn", "deg"), ("side_changes", "")]  # planned vs done (metrics.json "plan")
+PLAN = [("cruise_speed", "m/s"), ("backward_share", ""), ("turn", "deg"), ("side_changes", ""), ("bow", "m")]  # planned vs done (metrics.json "plan")
 DONE = ["pelvis_drop", "pelvis_low_s", "pelvis_rise_end", "lower_foot_up_max"]  # what happened (sits, stand-ups, jumps)
 PAIRS = [tuple(f"plan {k}_{w}" + ("_deg" if u == "deg" else "") for w in ("planned", "done")) for k, u in PLAN]
 PLAN_KEYS = [k for pair in PAIRS for k in pair] + [f"plan {k}" for k in DONE]

@@ -21,6 +21,8 @@ import re
 from dataclasses import dataclass, field
 from typing import Callable
 
+import numpy as np
+
 from .plan import Plan
 from .refine import GAITS
 
@@ -47,6 +49,18 @@ def side_changes(p: Plan) -> int:
     (x0, z0), (x1, z1) = pts[0], pts[-1]
     sides = [s for s in ((x1 - x0) * (z - z0) - (z1 - z0) * (x - x0) for x, z in pts[1:-1]) if abs(s) > 1e-6]
     return sum((a > 0) != (b > 0) for a, b in zip(sides, sides[1:]))
+
+
+def bulge(p: Plan) -> float:
+    """How far the plan's waypoints bow out from the line from its first to its last waypoint, as
+    a share of that line's length (a straight walk: 0; a curve: 0.25)."""
+    pts = np.array([(w.x, w.z) for w in p.waypoints], float)
+    d = pts[-1] - pts[0]
+    length = float(np.linalg.norm(d))
+    if len(pts) < 3 or length < 1e-6:
+        return 0.0
+    off = (d[0] * (pts[:, 1] - pts[0, 1]) - d[1] * (pts[:, 0] - pts[0, 0])) / length
+    return float(np.abs(off).max() / length)
 
 
 # "... and walk back", "... and come back", "... and back", "there and back", "... and return": the
@@ -151,10 +165,13 @@ ASPECTS: tuple[Aspect, ...] = (
            lambda p: False, "the plan faces along its path"),
     # path shapes
     Aspect("path", r"\bzig-?zag(s|ging)?\b", lambda p: side_changes(p) >= 2, "the plan has no zig-zag"),
-    Aspect("path", r"\b(curve|curves|curving|arc|arcs|winding|weave|weaves|weaving|meander|meanders|s-shaped)\b",
-           lambda p: False, "the plan has no curve of its own"),
+    Aspect("path", r"\b(curve|curves|curving|curved|arc|arcs|arcing)\b",
+           lambda p: bulge(p) >= 0.15 and side_changes(p) == 0, "the plan has no curve of its own"),
+    Aspect("path", r"\b(winding|winds|weave|weaves|weaving|meander|meanders|meandering|s-shaped|snaking|snakes)\b",
+           lambda p: side_changes(p) >= 2, "the plan does not wind from side to side"),
     Aspect("path", r"\bbetween\b", lambda p: False, "the plan does not pass between objects"),
-    Aspect("path", r"\balong\b", lambda p: False, "the plan does not follow an object"),
+    Aspect("path", r"\balong\b(?!\s+(a|an|the|this|that)\s+([\w-]+\s+)?(path|route|line|way|track|course)\b)",
+           lambda p: False, "the plan does not follow an object"),  # ("along a winding path": the path's shape)
     Aspect("path", RETURN, returns, "the plan does not come back"),
     # a second leg of a sequence ("walk to the box and then walk away from it"): a path of one leg leaves it out
     Aspect("sequence", r"(\band\b|\bthen\b|\bafter that\b|,)\s+(then\s+)?(walks?|runs?|goes|go|heads?|jogs?|moves?)"

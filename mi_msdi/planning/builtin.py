@@ -6,7 +6,8 @@ as the LLM planner:
 - walk / run / jog / go + to / toward(s) / up to / around / past / away from an object, with an
   optional distance in words or digits ("walk four meters toward the table");
 - jump onto, step (up) onto, climb onto, sit (down) on (and stand up again), stand next to / beside an object;
-- a zig-zag toward an object or along a straight walk;
+- a zig-zag, a curve (bowing to the left, or to the right if said) or a winding path toward an object or
+  along a straight walk;
 - manners and paces the prior learnt ("slowly", "quickly", "happily", "like an old person": planning.audit);
 - turn left / right / around, in place or at the end of a walk ("walk to the table and turn around");
 - circle an object, go around it (once, twice, N times; to the far side with "behind"), stay to its left / right;
@@ -42,7 +43,7 @@ PLAIN = {"wave": "a person waves with the right hand", "dance": "a person dances
          "backflip": "a person does a backflip", "cartwheel": "a person does a cartwheel"}
 SUPPORTED = ("walk/run [backwards] to|toward|around|past|away from <object> [N meters]",
              "walk to|away from <object> [and turn around] and [walk|come] back", "circle <object> [once|twice|N times]",
-             "walk around <object> and stop behind it", "stay to the left|right of <object>", "jump onto <object>",
+             "walk in a zig-zag|curve|winding path to <object>", "walk around <object> and stop behind it", "stay to the left|right of <object>", "jump onto <object>",
              "step onto <object>", "climb onto <object>", "sit on <object> [then stand up]", "... and sit down", "take a seat",
              "stand next to <object>", "slowly|quickly|happily|sadly|wearily|proudly|timidly|... (manners)",
              "turn left|right|around", "walk|run forward|backwards N meters", "wave|dance|jump|kick|crouch ...")
@@ -229,6 +230,35 @@ def _zigzag(a: np.ndarray, b: np.ndarray, scene: SceneDescription, radius: float
     return [p for p in swings if not any(point_in_rect(p, r) for r in rects)] + [b]
 
 
+CURVE_BULGE, CURVE_BULGE_MAX = 0.25, 1.0  # a curve bows out this share of its chord to one side, at most this far (m)
+WINDING_SIDE, WINDING_WAVE = 0.4, 2.0  # m: a winding path swings this far to either side, one full wave every this far
+CURVE_WORDS = r"curve|curves|curving|curved|arc|arcs|arcing"
+WINDING_WORDS = r"winding|winds|weave|weaves|weaving|meander|meanders|meandering|s-shaped|snaking|snakes"
+
+
+def _curved(a: np.ndarray, b: np.ndarray, scene: SceneDescription, winding: bool, right: bool = False,
+            radius: float = 0.3, spacing: float = 0.25) -> list[np.ndarray]:
+    """Waypoints every ``spacing`` m from ``a`` (left out) to ``b`` along a smooth curve: one bow
+    (a circular-looking half sine) of CURVE_BULGE times the chord (at most CURVE_BULGE_MAX m) to
+    the left of the line (``right``: to the right), or, ``winding``, a sine of WINDING_SIDE m that
+    swings to both sides, a full wave every WINDING_WAVE m (at least one and a half); a point that
+    would stand in an object is left out. Ends on ``b``."""
+    d = b - a
+    length = float(np.linalg.norm(d))
+    n = max(4, int(math.ceil(length / spacing)))
+    u = d / max(length, 1e-9)
+    left = np.array([u[1], -u[0]]) * (-1.0 if right else 1.0)
+    s = np.arange(1, n) / n
+    if winding:
+        waves = max(1.5, round(2 * length / WINDING_WAVE) / 2)
+        off = WINDING_SIDE * np.sin(2 * math.pi * waves * s)
+    else:
+        off = min(CURVE_BULGE * length, CURVE_BULGE_MAX) * np.sin(math.pi * s)
+    rects = inflated_rects(scene, radius)
+    pts = [a + d * t + left * o for t, o in zip(s, off)]
+    return [p for p in pts if not any(point_in_rect(p, r) for r in rects)] + [b]
+
+
 def plan_builtin(scene: SceneDescription) -> Plan:
     text = " ".join(scene.instruction.lower().replace(",", " ").split())
     start = np.array(scene.start, float)
@@ -239,6 +269,16 @@ def plan_builtin(scene: SceneDescription) -> Plan:
     obj = find_object(scene.instruction, scene)
     dist = parse_distance(text)
     zig = bool(re.search(r"\bzig-?zag", text))  # a path shape: swings from side to side of the line (_zigzag)
+    curve = re.search(rf"\b({CURVE_WORDS})\b", text)  # path shapes: a bow to one side, or winding (_curved)
+    winding = re.search(rf"\b({WINDING_WORDS})\b", text)
+    bow_right = bool(curve and re.search(r"\b(to the |on the )?right\b", text[curve.end():curve.end() + 24]))
+
+    def shaped(a, b):  # the path from a to b in the instruction's shape
+        if zig:
+            return [a, *_zigzag(a, b, scene)]
+        if curve or winding:
+            return [a, *_curved(a, b, scene, winding=bool(winding) and not curve, right=bow_right)]
+        return [a, b]
     notes = ["planned by the built-in geometric planner (no LLM endpoint configured)"]
 
     turn_m = re.search(r"\bturn(s|ing)?\b[^,.]*?\b(around|left|right)\b", text)  # "turn 45 degrees to the left" too
@@ -333,7 +373,8 @@ def plan_builtin(scene: SceneDescription) -> Plan:
     # (sneak .. limp: manners planning.audit refuses as not learnt, so the refusal names them; zig-zag: a path)
     loco = re.search(r"\b(walk|walks|walking|run|runs|running|jog|jogs|go|goes|move|moves|head|heads|sprint|"
                      r"circle|circles|circling|stay|stays|keep|keeps|stroll|strolls|wander|wanders|stride|strides|"
-                     r"sneak|sneaks|tiptoe|tiptoes|creep|creeps|march|marches|limp|limps|zig-?zags?)\b", text)
+                     r"sneak|sneaks|tiptoe|tiptoes|creep|creeps|march|marches|limp|limps|zig-?zags?|"
+                     rf"{CURVE_WORDS}|{WINDING_WORDS})\b", text)
     if loco and obj is not None:
         back = bool(re.search(r"\b(backward|backwards)\b", text))  # facing against the path ("walk back to" is not)
         facing, way = ("backward", "backwards") if back else ("forward", "forward")
@@ -389,7 +430,7 @@ def plan_builtin(scene: SceneDescription) -> Plan:
                                                 f"a person {gait_word} {way}")
                 return plan(points, prompt, gait, facing=facing, turn=turn)
             end = _approach_point(obj, start, 0.45)
-            path = [start, *_zigzag(start, end, scene)] if zig else [start, end]
+            path = shaped(start, end)
             points, prompt, turn = and_back(path, f"a person {gait_word} {way}")
             return plan(points, prompt if ret else prompt + " and stops", gait, facing=facing, turn=turn)
 
@@ -399,14 +440,13 @@ def plan_builtin(scene: SceneDescription) -> Plan:
         d = dist if dist is not None else 3.0
         way = -fwd if back else fwd
         left = np.array([fwd[1], -fwd[0]])  # facing +Z, left is +X
-        if re.search(r"\bleft\b", text) and not back:
+        if re.search(r"\bleft\b", text) and not back and not curve:  # ("curve to the left": the bow's side)
             way = left
-        if re.search(r"\bright\b", text) and not back:
+        if re.search(r"\bright\b", text) and not back and not curve:
             way = -left
         prompt = f"a person {gait_word} {'backwards' if back else 'forward'}"
         end = _clear_endpoint(start, start + way * d, scene, notes)
-        return plan([start, *_zigzag(start, end, scene)] if zig else [start, end], prompt, gait,
-                    facing="backward" if back else "forward", turn=end_turn)
+        return plan(shaped(start, end), prompt, gait, facing="backward" if back else "forward", turn=end_turn)
     for verb, prompt in PLAIN.items():
         if re.search(rf"\b{verb}(s|es|ing)?\b", text):
             return plan([start], prompt, "other", frames=80)
