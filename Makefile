@@ -3,7 +3,7 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 
-.PHONY: setup demo test test-integration test-e2e test-all bench clean
+.PHONY: setup demo test test-integration test-e2e test-all bench format clean
 
 setup:
 	@bash scripts/setup.sh
@@ -26,6 +26,13 @@ test-e2e: setup
 
 test-all: setup
 	$(PYTEST)
+
+# the layout and the lint of pyproject.toml's [tool.ruff] (tests/test_lint.py checks both)
+LINTED := mi_msdi tests bench scripts notebooks/make_notebooks.py
+
+format: setup
+	$(VENV)/bin/ruff format $(LINTED)
+	$(VENV)/bin/ruff check $(LINTED)
 
 bench: setup
 	$(PY) bench/render.py

@@ -27,8 +27,13 @@ from mi_msdi.prior.load import load_prior  # noqa: E402
 from mi_msdi.prior.prior import SampleOptions  # noqa: E402
 from side_views import draw_skeletons  # noqa: E402  (bench/)
 
-PROMPTS = ("a person sits down on a chair", "a person stands up from a chair", "a person climbs onto a box",
-           "a person jumps forward", "a person walks forward")
+PROMPTS = (
+    "a person sits down on a chair",
+    "a person stands up from a chair",
+    "a person climbs onto a box",
+    "a person jumps forward",
+    "a person walks forward",
+)
 
 
 def main(argv=None) -> int:
@@ -59,9 +64,11 @@ def main(argv=None) -> int:
             ax.set_aspect("equal")
             ax.set_ylim(-0.05, 2.3)
             ax.set_yticks([0, 1, 2])
-            ax.set_title(f"{os.path.basename(path or 'shipped')}: {text!r} (seed {seed}): pelvis "
-                         f"{J[0, 0, 1]:.2f} -> {J[-1, 0, 1]:.2f} m, lower foot up {f['feet_airborne']:.2f} m",
-                         fontsize=8)
+            ax.set_title(
+                f"{os.path.basename(path or 'shipped')}: {text!r} (seed {seed}): pelvis "
+                f"{J[0, 0, 1]:.2f} -> {J[-1, 0, 1]:.2f} m, lower foot up {f['feet_airborne']:.2f} m",
+                fontsize=8,
+            )
     fig.tight_layout()
     os.makedirs(os.path.dirname(os.path.abspath(a.out)), exist_ok=True)
     fig.savefig(a.out, dpi=65)

@@ -35,7 +35,9 @@ def carriage(X, body) -> tuple[float, float]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("motions", nargs="*", help="motion npz files (generate's motion.npz / coarse.npz, sample's output)")
-    ap.add_argument("--corpus", default=None, help="also the corpus by source (and its 'a person walks forward' segments)")
+    ap.add_argument(
+        "--corpus", default=None, help="also the corpus by source (and its 'a person walks forward' segments)"
+    )
     a = ap.parse_args()
     body = MannequinBody()
     print("| what | segments | elbow flexion deg | wrist above pelvis m |\n|---|---:|---:|---:|")

@@ -32,26 +32,60 @@ def main(argv=None) -> int:
     ap.add_argument("--iterations", type=int, default=20)
     args = ap.parse_args(argv)
     small = {"res": 32, "spp": 1, "count": 3000, "render_every": 20, "msdi.iterations": args.iterations}
-    flags = ["--res", "32", "--spp", "1", "--count", "3000", "--render-every", "20", "--iterations",
-             str(args.iterations), "--quiet"]
-    jobs = [{"id": f"job{i}", "instruction": TEXTS[i % len(TEXTS)], "seed": i // len(TEXTS), **small}
-            for i in range(args.jobs)]
+    flags = [
+        "--res",
+        "32",
+        "--spp",
+        "1",
+        "--count",
+        "3000",
+        "--render-every",
+        "20",
+        "--iterations",
+        str(args.iterations),
+        "--quiet",
+    ]
+    jobs = [
+        {"id": f"job{i}", "instruction": TEXTS[i % len(TEXTS)], "seed": i // len(TEXTS), **small}
+        for i in range(args.jobs)
+    ]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}  # one torch thread, as each batch worker has
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         for j in jobs:
-            subprocess.run([CLI, "generate", j["instruction"], "--seed", str(j["seed"]), "--out",
-                            os.path.join(tmp, "seq", j["id"])] + flags, check=True, env=env, capture_output=True)
+            subprocess.run(
+                [
+                    CLI,
+                    "generate",
+                    j["instruction"],
+                    "--seed",
+                    str(j["seed"]),
+                    "--out",
+                    os.path.join(tmp, "seq", j["id"]),
+                ]
+                + flags,
+                check=True,
+                env=env,
+                capture_output=True,
+            )
         seq = time.perf_counter() - t0
         path = os.path.join(tmp, "jobs.jsonl")
         with open(path, "w") as f:
             f.write("\n".join(json.dumps(j) for j in jobs) + "\n")
         t0 = time.perf_counter()
-        subprocess.run([CLI, "batch", path, "--out", os.path.join(tmp, "batch"), "--workers", str(args.workers),
-                        "--quiet"], check=True, capture_output=True)
+        subprocess.run(
+            [CLI, "batch", path, "--out", os.path.join(tmp, "batch"), "--workers", str(args.workers), "--quiet"],
+            check=True,
+            capture_output=True,
+        )
         par = time.perf_counter() - t0
-        same = all(np.array_equal(np.load(os.path.join(tmp, "seq", j["id"], "motion.npz"))["X"],
-                                  np.load(os.path.join(tmp, "batch", j["id"], "motion.npz"))["X"]) for j in jobs)
+        same = all(
+            np.array_equal(
+                np.load(os.path.join(tmp, "seq", j["id"], "motion.npz"))["X"],
+                np.load(os.path.join(tmp, "batch", j["id"], "motion.npz"))["X"],
+            )
+            for j in jobs
+        )
     print("| jobs | workers | sequential generate (s) | batch (s) | batch / sequential | same motions |")
     print("|---:|---:|---:|---:|---:|---|")
     print(f"| {args.jobs} | {args.workers} | {seq:.1f} | {par:.1f} | {par / seq:.2f} | {same} |")

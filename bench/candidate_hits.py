@@ -23,6 +23,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import mi_msdi  # noqa: E402
+
 mi_msdi.init()  # Dr.Jit, Mitsuba and the plugins
 import drjit as dr  # noqa: E402
 import mitsuba as mi  # noqa: E402
@@ -39,7 +40,9 @@ def walk(shape: dict, res: int, max_hits: int = 2000) -> tuple[float, float, flo
     u = ((np.arange(res) + 0.5) / res * 1.4 - 0.7).astype(np.float32)
     X, Y = np.meshgrid(u, u)
     d = mi.Vector3f(0, 0, 1)
-    ray = mi.Ray3f(mi.Point3f(mi.Float(X.ravel()), mi.Float(Y.ravel()), mi.Float(np.full(res * res, -3.0, np.float32))), d)
+    ray = mi.Ray3f(
+        mi.Point3f(mi.Float(X.ravel()), mi.Float(Y.ravel()), mi.Float(np.full(res * res, -3.0, np.float32))), d
+    )
     hits, active = mi.UInt32(0), mi.Bool(True)
     t0 = time.perf_counter()
     for _ in range(max_hits):
@@ -67,8 +70,11 @@ def main() -> int:
     a = ap.parse_args()
     c = cloud(a.gaussians)
     plain = ellipsoids_dict(c, exact=False)
-    shapes = {"ellipsoids, plain layout (volprim)": plain, "candidate ellipsoids (ours)": ellipsoids_dict(c, exact=True),
-              "ellipsoidsmesh": {**plain, "type": "ellipsoidsmesh"}}
+    shapes = {
+        "ellipsoids, plain layout (volprim)": plain,
+        "candidate ellipsoids (ours)": ellipsoids_dict(c, exact=True),
+        "ellipsoidsmesh": {**plain, "type": "ellipsoidsmesh"},
+    }
     print(f"## {a.gaussians} Gaussians, {a.res}x{a.res} parallel rays, every hit counted ({mi.variant()})\n")
     print("| BVH | build s | update s | hits per ray | walk s | ns per hit |\n|---|---:|---:|---:|---:|---:|")
     for name, shape in shapes.items():

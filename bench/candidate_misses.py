@@ -31,6 +31,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 import mi_msdi
+
 mi_msdi.init()  # Dr.Jit, Mitsuba and the plugins
 import drjit as dr
 import mitsuba as mi
@@ -72,9 +73,15 @@ def missed(data, extent: float, d: np.ndarray, owner: np.ndarray, scaled: bool) 
     """Share of rays (origin 0, unit directions d) whose own primitive the BVH walk never returns;
     ``data`` (N,10) is one ellipsoids shape, or a list of them (the rays' primitives in the first)."""
     datas = data if isinstance(data, list) else [data]
-    scene = mi.load_dict({"type": "scene", **{f"s{i}": {"type": "ellipsoids", "extent": extent,
-                                                        "data": mi.TensorXf(x.astype(np.float32))}
-                                              for i, x in enumerate(datas)}})
+    scene = mi.load_dict(
+        {
+            "type": "scene",
+            **{
+                f"s{i}": {"type": "ellipsoids", "extent": extent, "data": mi.TensorXf(x.astype(np.float32))}
+                for i, x in enumerate(datas)
+            },
+        }
+    )
     mine = mi.ShapePtr(next(sh for sh in scene.shapes() if sh.id() == "s0"))
     lam = ray_scale(scene) if scaled else mi.Float(1.0)
     dv = mi.Vector3f(*[mi.Float(d[:, k].astype(np.float32)) for k in range(3)])
@@ -100,8 +107,10 @@ def candidates(means, quats_xyzw, scales) -> np.ndarray:
 def mixed(rays: int) -> None:
     """Small Gaussians (a human's) with a second shape of large ones beside them (an object cloud
     2 m to the side, off the rays): the rays through the small ones that miss their candidate."""
-    print("\n| small σ | distance | rays | alone | + 1,000 of 2–10 cm | + 20,000 of 2–10 cm | the large cloud's own rays |"
-          "\n|---|---:|---:|---:|---:|---:|---:|")
+    print(
+        "\n| small σ | distance | rays | alone | + 1,000 of 2–10 cm | + 20,000 of 2–10 cm | the large cloud's own rays |"
+        "\n|---|---:|---:|---:|---:|---:|---:|"
+    )
     for sigma in ((0.002, 0.008), (0.0005, 0.02)):
         for dist in (3.0, 6.0):
             mA, qA, sA = cloud(100, sigma, dist, seed=1)
@@ -115,17 +124,29 @@ def mixed(rays: int) -> None:
             mB[:, 0] += 2.0
             dB, oB = rays_through(mB, qB, sB, rays, seed=4)
             row.append(missed([candidates(mB, qB, sB), candidates(mA, qA, sA)], EXTENT, dB, oB, True))
-            print(f"| {sigma[0] * 1e3:g}–{sigma[1] * 1e3:g} mm | {dist:g} m | {len(d)} | "
-                  + " | ".join(f"{x:.2%}" for x in row) + " |", flush=True)
+            print(
+                f"| {sigma[0] * 1e3:g}–{sigma[1] * 1e3:g} mm | {dist:g} m | {len(d)} | "
+                + " | ".join(f"{x:.2%}" for x in row)
+                + " |",
+                flush=True,
+            )
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--gaussians", type=int, default=100)
     ap.add_argument("--rays", type=int, default=400, help="rays aimed at each Gaussian")
-    ap.add_argument("--bounds", type=float, nargs=2, metavar=("ASPECT", "FLOOR"), default=None,
-                    help="the candidates' bounds instead of mi_msdi.render.convert's (to measure other choices)")
-    ap.add_argument("--mixed", action="store_true", help="only the table of small Gaussians beside a cloud of large ones")
+    ap.add_argument(
+        "--bounds",
+        type=float,
+        nargs=2,
+        metavar=("ASPECT", "FLOOR"),
+        default=None,
+        help="the candidates' bounds instead of mi_msdi.render.convert's (to measure other choices)",
+    )
+    ap.add_argument(
+        "--mixed", action="store_true", help="only the table of small Gaussians beside a cloud of large ones"
+    )
     a = ap.parse_args()
     if a.bounds is not None:
         from mi_msdi.render import convert
@@ -136,7 +157,9 @@ def main() -> int:
         mixed(300)
         return 0
     print(f"Rays through a true shell that miss its candidate ({mi.variant()}, {a.gaussians} Gaussians per cloud)\n")
-    print("| σ per axis | distance | rays | candidates | spheres 1.1 | plain, unit rays |\n|---|---:|---:|---:|---:|---:|")
+    print(
+        "| σ per axis | distance | rays | candidates | spheres 1.1 | plain, unit rays |\n|---|---:|---:|---:|---:|---:|"
+    )
     for sigma in ((0.004, 0.05), (0.0005, 0.05), (0.0001, 0.02), (0.001, 0.2)):
         for dist in (1.0, 3.0, 10.0):
             means, q, s = cloud(a.gaussians, sigma, dist, seed=int(dist * 7 + sigma[0] * 1e4))
@@ -144,13 +167,21 @@ def main() -> int:
             m, qw, st = (torch.tensor(x, dtype=torch.float64) for x in (means, q, s))
             wxyz = torch.cat([qw[:, 3:], qw[:, :3]], 1)
             ours = candidates(means, q, s)
-            sphere = np.concatenate([means, np.repeat(1.1 * s.max(1, keepdims=True), 3, 1),
-                                     np.tile([0.0, 0.0, 0.0, 1.0], (len(s), 1))], 1)
+            sphere = np.concatenate(
+                [means, np.repeat(1.1 * s.max(1, keepdims=True), 3, 1), np.tile([0.0, 0.0, 0.0, 1.0], (len(s), 1))], 1
+            )
             plain = ellipsoid_data(m, wxyz, st).numpy()
-            row = [missed(ours, EXTENT, d, owner, True), missed(sphere, EXTENT, d, owner, True),
-                   missed(plain, EXTENT, d, owner, False)]
-            print(f"| {sigma[0] * 1e3:g}–{sigma[1] * 1e3:g} mm | {dist:g} m | {len(d)} | "
-                  + " | ".join(f"{x:.2%}" for x in row) + " |", flush=True)
+            row = [
+                missed(ours, EXTENT, d, owner, True),
+                missed(sphere, EXTENT, d, owner, True),
+                missed(plain, EXTENT, d, owner, False),
+            ]
+            print(
+                f"| {sigma[0] * 1e3:g}–{sigma[1] * 1e3:g} mm | {dist:g} m | {len(d)} | "
+                + " | ".join(f"{x:.2%}" for x in row)
+                + " |",
+                flush=True,
+            )
     return 0
 
 

@@ -49,8 +49,27 @@ def capture() -> tuple:
     L.collision_loss = record
     try:
         with tempfile.TemporaryDirectory() as out:
-            main(["generate", "sit on the chair", "--iterations", "12", "--res", "16", "--spp", "1", "--count", "300",
-                  "--render-every", "1000", "--out", os.path.join(out, "sit"), "--quiet", "--msdi.collision", "points"])
+            main(
+                [
+                    "generate",
+                    "sit on the chair",
+                    "--iterations",
+                    "12",
+                    "--res",
+                    "16",
+                    "--spp",
+                    "1",
+                    "--count",
+                    "300",
+                    "--render-every",
+                    "1000",
+                    "--out",
+                    os.path.join(out, "sit"),
+                    "--quiet",
+                    "--msdi.collision",
+                    "points",
+                ]
+            )
     finally:
         L.collision_loss = real
     return seen[-1]
@@ -97,8 +116,13 @@ def main() -> int:
     index = torch.from_numpy(np.sort(rng.choice(len(m.rest_vertices()), M, replace=False)))
     from mi_msdi.body.motion import X_from_axis_angle
 
-    X = X_from_axis_angle(rng.normal(size=(frames, 3)), rng.normal(size=(frames, 3)),
-                          rng.normal(scale=0.4, size=(frames, 63))).float().requires_grad_(True)
+    X = (
+        X_from_axis_angle(
+            rng.normal(size=(frames, 3)), rng.normal(size=(frames, 3)), rng.normal(scale=0.4, size=(frames, 63))
+        )
+        .float()
+        .requires_grad_(True)
+    )
 
     def run(f):
         p, n = f(*body_inputs(X))
@@ -107,10 +131,14 @@ def main() -> int:
     sparse = timed(lambda: run(lambda *a: sparse_surface(m, index, *a)))
     blended = timed(lambda: run(lambda *a: blended_surface(m, index, *a)))
     now = timed(lambda: run(lambda *a: m.surface_points(*a, index)))
-    print(f"## Skinning the collision subset ({frames} frames x {M} vertices, points and normals, forward + backward)\n")
+    print(
+        f"## Skinning the collision subset ({frames} frames x {M} vertices, points and normals, forward + backward)\n"
+    )
     print("| formula | ms |\n|---|---|")
-    print(f"| gathered sparse (sixth session) | {sparse * 1e3:.1f} |\n| blended transforms (seventh) | {blended * 1e3:.1f} |\n"
-          f"| fixed-point coefficients, one product (now: lbs.skin_fixed) | {now * 1e3:.1f} |")
+    print(
+        f"| gathered sparse (sixth session) | {sparse * 1e3:.1f} |\n| blended transforms (seventh) | {blended * 1e3:.1f} |\n"
+        f"| fixed-point coefficients, one product (now: lbs.skin_fixed) | {now * 1e3:.1f} |"
+    )
 
     hpn, hnn = hp.numpy(), hn.numpy()
     lo = np.maximum(hpn.min(1), omin)
@@ -143,7 +171,7 @@ def whole_runs(iterations: int = 60) -> None:
     from mi_msdi.optimise.msdi import MSDIConfig, MSDIOptimizer
     from mi_msdi.pipeline.generate import GenerateOptions, generate
 
-    print(f"\n## generate \"sit on the chair\", {iterations} MSDI iterations, by collision term\n")
+    print(f'\n## generate "sit on the chair", {iterations} MSDI iterations, by collision term\n')
     print("| collision | MSDI it/s | deepest body vertex in the chair cm | pelvis above seat cm | collision loss |")
     print("|---|---|---|---|---|")
     real = MSDIOptimizer.run
@@ -159,15 +187,25 @@ def whole_runs(iterations: int = 60) -> None:
         MSDIOptimizer.run = timed_run
         try:
             with tempfile.TemporaryDirectory() as out:
-                o = GenerateOptions("sit on the chair", out=os.path.join(out, mode), res=32, spp=1, count=1000,
-                                    render_every=1000, progress=False, msdi=MSDIConfig(iterations=iterations, collision=mode))
+                o = GenerateOptions(
+                    "sit on the chair",
+                    out=os.path.join(out, mode),
+                    res=32,
+                    spp=1,
+                    count=1000,
+                    render_every=1000,
+                    progress=False,
+                    msdi=MSDIConfig(iterations=iterations, collision=mode),
+                )
                 generate(o, log=lambda m: None)
                 m = json.load(open(os.path.join(out, mode, "metrics.json")))
                 hist = json.load(open(os.path.join(out, mode, "history.json")))
         finally:
             MSDIOptimizer.run = real
-        print(f"| {mode} | {iterations / spent[0]:.1f} | {100 * m['object_penetration_max']:.2f} | "
-              f"{100 * m.get('pelvis_above_seat', float('nan')):.1f} | {hist[-1].get('collision', float('nan')):.3g} |")
+        print(
+            f"| {mode} | {iterations / spent[0]:.1f} | {100 * m['object_penetration_max']:.2f} | "
+            f"{100 * m.get('pelvis_above_seat', float('nan')):.1f} | {hist[-1].get('collision', float('nan')):.3g} |"
+        )
 
 
 if __name__ == "__main__":

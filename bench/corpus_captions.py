@@ -28,8 +28,14 @@ sys.path.insert(0, ROOT)
 
 from mi_msdi.corpus.build import way_band  # noqa: E402
 
-CAPTIONS = ("a person walks forward", "a person walks forward slowly", "a person walks forward and turns left",
-            "a person walks forward slowly and turns left", "a person stands still", "a person jumps forward")
+CAPTIONS = (
+    "a person walks forward",
+    "a person walks forward slowly",
+    "a person walks forward and turns left",
+    "a person walks forward slowly and turns left",
+    "a person stands still",
+    "a person jumps forward",
+)
 
 
 def caption_rows(path: str, captions) -> list[str]:
@@ -41,19 +47,23 @@ def caption_rows(path: str, captions) -> list[str]:
     for i in np.flatnonzero(~held):
         labels = str(texts[i]).split("|")
         first[labels[0]] += 1
-        v = np.linalg.norm(F[i, :lengths[i], 1:3], axis=1) * 20.0  # m per frame -> m/s
-        side, along = uniform_filter1d(F[i, :lengths[i], 1:3] * 20.0, 20, axis=0, mode="nearest").T
+        v = np.linalg.norm(F[i, : lengths[i], 1:3], axis=1) * 20.0  # m per frame -> m/s
+        side, along = uniform_filter1d(F[i, : lengths[i], 1:3] * 20.0, 20, axis=0, mode="nearest").T
         smooth = np.hypot(side, along)
-        away = way_band(along, -side, smooth)[smooth > 0.3] != 0  # features' x is the body's left; way_band's side is + to the left
+        away = (
+            way_band(along, -side, smooth)[smooth > 0.3] != 0
+        )  # features' x is the body's left; way_band's side is + to the left
         for c in labels:
             per[c].append(v)
             off[c].append(away)
     rows = []
     for c in captions:
         v = np.concatenate(per[c]) if per[c] else np.zeros(0)
-        rows.append(f"| {os.path.relpath(path)} | {c} | {len(per[c])} | {first[c]} | {len(v)} | "
-                    f"{v.mean() if len(v) else float('nan'):.2f} | {(v < 0.3).mean() if len(v) else float('nan'):.2f} | "
-                    f"{np.concatenate(off[c]).mean() if off[c] else float('nan'):.2f} |")
+        rows.append(
+            f"| {os.path.relpath(path)} | {c} | {len(per[c])} | {first[c]} | {len(v)} | "
+            f"{v.mean() if len(v) else float('nan'):.2f} | {(v < 0.3).mean() if len(v) else float('nan'):.2f} | "
+            f"{np.concatenate(off[c]).mean() if off[c] else float('nan'):.2f} |"
+        )
     return rows
 
 
@@ -62,11 +72,16 @@ def main(argv=None) -> int:
     ap.add_argument("corpus", nargs="*", default=[os.path.join(ROOT, "data", "corpus.npz")])
     ap.add_argument("--caption", action="append", default=None)
     args = ap.parse_args(argv)
-    print("| corpus | caption | training segments | first label | frames | root speed m/s | frames < 0.3 m/s | moving not forward |\n"
-          "|---|---|---:|---:|---:|---:|---:|---:|")
+    print(
+        "| corpus | caption | training segments | first label | frames | root speed m/s | frames < 0.3 m/s | moving not forward |\n"
+        "|---|---|---:|---:|---:|---:|---:|---:|"
+    )
     for path in args.corpus:
         if not os.path.isfile(path):
-            print(f"corpus_captions: {path}: not found; build it with `mi-msdi build-corpus --out {path}`", file=sys.stderr)
+            print(
+                f"corpus_captions: {path}: not found; build it with `mi-msdi build-corpus --out {path}`",
+                file=sys.stderr,
+            )
             return 2
         print("\n".join(caption_rows(path, args.caption or CAPTIONS)))
     return 0

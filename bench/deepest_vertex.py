@@ -62,8 +62,10 @@ def main() -> int:
     part = lambda j: BODY_JOINT_NAMES[int(parts[j])] if int(parts[j]) < len(BODY_JOINT_NAMES) else str(int(parts[j]))  # noqa: E731
     standing = float(body.rest_joints()[0, 1]) + body.floor_offset()
     print(f"Standing pelvis height (rest pose): {standing:.3f} m\n")
-    print("| run | deepest m | frame | of | skin part | vertex position | under floor m | frame | part | lowest pelvis m | frame |\n"
-          "|---|---:|---:|---:|---:|---|---:|---:|---|---:|---:|")
+    print(
+        "| run | deepest m | frame | of | skin part | vertex position | under floor m | frame | part | lowest pelvis m | frame |\n"
+        "|---|---:|---:|---:|---:|---|---:|---:|---|---:|---:|"
+    )
     for run in sys.argv[1:]:
         n = len(load_motion(os.path.join(run, "motion.npz")).X)
         fd, ff, fj, py, pf = floor_and_pelvis(run, body)

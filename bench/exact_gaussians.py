@@ -23,6 +23,7 @@ sys.path.insert(0, ROOT)
 import mitsuba as mi  # noqa: E402
 
 import mi_msdi  # noqa: E402
+
 mi_msdi.init()  # Dr.Jit, Mitsuba and the plugins
 from gaussian_reference import composite  # noqa: E402
 from mi_msdi.plugins.common import ray_scale, restart_offset  # noqa: E402
@@ -38,8 +39,13 @@ def camera_image(arrays, cam: np.ndarray, res: int = 48, spp: int = 2) -> tuple[
 
     centre = arrays[0].mean(0)
     fov = float(np.degrees(2.2 * np.arctan(0.25 / np.linalg.norm(centre - cam))))
-    scene = mi.load_dict({"type": "scene", "g": ellipsoids_dict(as_cloud(arrays)),
-                          "sensor": sensor_dict(origin=tuple(cam), target=tuple(centre), res=res, spp=spp, fov=fov)})
+    scene = mi.load_dict(
+        {
+            "type": "scene",
+            "g": ellipsoids_dict(as_cloud(arrays)),
+            "sensor": sensor_dict(origin=tuple(cam), target=tuple(centre), res=res, spp=spp, fov=fov),
+        }
+    )
     integ = mi.load_dict({"type": "gaussian_rf", "max_depth": -1})
     img = np.array(mi.render(scene, integrator=integ, seed=0)).reshape(-1, 3)
     o, d, pixel = camera_rays(integ, scene, seed=0)
@@ -47,8 +53,10 @@ def camera_image(arrays, cam: np.ndarray, res: int = 48, spp: int = 2) -> tuple[
 
 
 def accuracy(rays: int) -> None:
-    print("| σ range | distance | SH degree | Gaussians | exact path (dB) | volprim-compatible (dB) "
-          "| tiled camera rays, 48² pixels (dB) |")
+    print(
+        "| σ range | distance | SH degree | Gaussians | exact path (dB) | volprim-compatible (dB) "
+        "| tiled camera rays, 48² pixels (dB) |"
+    )
     print("|---|---:|---:|---:|---:|---:|---:|")
     for sigma in ((0.004, 0.01), (0.004, 0.05), (0.01, 0.05)):
         for dist, degree in ((1.0, 0), (3.0, 3), (5.0, 1)):
@@ -56,21 +64,34 @@ def accuracy(rays: int) -> None:
             cam = np.array([0.1, 1.1, -dist])
             o, d = rays_toward(cam, arrays[0], arrays[2], rays)
             ref = composite(o, d, *arrays)
-            new = trace(mi.load_dict({"type": "scene", "g": ellipsoids_dict(as_cloud(arrays))}),
-                        mi.load_dict({"type": "gaussian_rf", "max_depth": -1}), o, d)
-            old = trace(mi.load_dict({"type": "scene", "g": ellipsoids_dict(as_cloud(arrays), exact=False)}),
-                        mi.load_dict({"type": "gaussian_rf", "max_depth": -1, "volprim_compatible": True}), o, d)
+            new = trace(
+                mi.load_dict({"type": "scene", "g": ellipsoids_dict(as_cloud(arrays))}),
+                mi.load_dict({"type": "gaussian_rf", "max_depth": -1}),
+                o,
+                d,
+            )
+            old = trace(
+                mi.load_dict({"type": "scene", "g": ellipsoids_dict(as_cloud(arrays), exact=False)}),
+                mi.load_dict({"type": "gaussian_rf", "max_depth": -1, "volprim_compatible": True}),
+                o,
+                d,
+            )
             img, img_ref = camera_image(arrays, cam)
-            print(f"| {sigma[0] * 1000:g}–{sigma[1] * 1000:g} mm | {dist:g} m | {degree} | 150 | "
-                  f"{psnr(new, ref):.1f} | {psnr(old, ref):.1f} | {psnr(img, img_ref):.1f} |", flush=True)
+            print(
+                f"| {sigma[0] * 1000:g}–{sigma[1] * 1000:g} mm | {dist:g} m | {degree} | 150 | "
+                f"{psnr(new, ref):.1f} | {psnr(old, ref):.1f} | {psnr(img, img_ref):.1f} |",
+                flush=True,
+            )
 
 
 def flicker(rays: int) -> None:
     print("\n| path | rays changing by > 1e-3 after a 1-ULP change of every centre and scale |\n|---|---:|")
     arrays = make_cloud(150, sigma=(0.004, 0.02), degree=0, seed=3)
     o, d = rays_toward(np.array([0.0, 1.0, -3.0]), arrays[0], arrays[2], rays)
-    bumped = [np.nextafter(x.astype(np.float32), np.float32(np.inf)).astype(np.float64) if i in (0, 2) else x
-              for i, x in enumerate(arrays)]
+    bumped = [
+        np.nextafter(x.astype(np.float32), np.float32(np.inf)).astype(np.float64) if i in (0, 2) else x
+        for i, x in enumerate(arrays)
+    ]
     for name, exact, integ in (("exact", True, {}), ("volprim-compatible", False, {"volprim_compatible": True})):
         it = mi.load_dict({"type": "gaussian_rf", "max_depth": -1, **integ})
         a = trace(mi.load_dict({"type": "scene", "g": ellipsoids_dict(as_cloud(arrays), exact=exact)}), it, o, d)
@@ -107,19 +128,34 @@ def human_fd(res: int = 48, spp: int = 1) -> None:
 
     with torch.no_grad():
         value = fd.loss(X0).item()
-    print(f"\nloss: ours {value:.6f}, reference {fd.ray_loss(X0).sum():.6f} ({res}², {spp} spp, the {len(fd.o)} rays "
-          "within a pixel of the body)")
-    names = {0: "root x", 1: "root y", 2: "root z", 4: "orient 6D[1]", 9 + 15 * 6 + 1: "l_shoulder 6D[1]",
-             9 + 15 * 6 + 2: "l_shoulder 6D[2]", 9 + 1: "l_hip 6D[1]", 9 + 3 * 6 + 1: "l_knee 6D[1]",
-             9 + 17 * 6 + 5: "l_elbow 6D[5]", 9 + 0 * 6 + 5: "l_hip 6D[5]"}
+    print(
+        f"\nloss: ours {value:.6f}, reference {fd.ray_loss(X0).sum():.6f} ({res}², {spp} spp, the {len(fd.o)} rays "
+        "within a pixel of the body)"
+    )
+    names = {
+        0: "root x",
+        1: "root y",
+        2: "root z",
+        4: "orient 6D[1]",
+        9 + 15 * 6 + 1: "l_shoulder 6D[1]",
+        9 + 15 * 6 + 2: "l_shoulder 6D[2]",
+        9 + 1: "l_hip 6D[1]",
+        9 + 3 * 6 + 1: "l_knee 6D[1]",
+        9 + 17 * 6 + 5: "l_elbow 6D[5]",
+        9 + 0 * 6 + 5: "l_hip 6D[5]",
+    }
     full = fd.ad()
-    print("\n| X entry | AD, all rays | FD64 all rays h=1e-6 | FD32 h=0.01 | FD32 h=0.001 | rays without a jump within "
-          "1e-5 | AD, those rays | FD64 those rays h=1e-6 | AD / FD64 |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print(
+        "\n| X entry | AD, all rays | FD64 all rays h=1e-6 | FD32 h=0.01 | FD32 h=0.001 | rays without a jump within "
+        "1e-5 | AD, those rays | FD64 those rays h=1e-6 | AD / FD64 |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|"
+    )
     for i, name in names.items():
         r = fd.smooth(i)
-        print(f"| {name} | {full[i].item():.3f} | {r['fd_all']:.3f} | {fd32(i, 1e-2):.2f} | {fd32(i, 1e-3):.2f} | "
-              f"{r['smooth']:.1%} | {r['ad']:.3f} | {r['fd']:.3f} | {r['ad'] / r['fd'] if r['fd'] else float('nan'):.4f} |",
-              flush=True)
+        print(
+            f"| {name} | {full[i].item():.3f} | {r['fd_all']:.3f} | {fd32(i, 1e-2):.2f} | {fd32(i, 1e-3):.2f} | "
+            f"{r['smooth']:.1%} | {r['ad']:.3f} | {r['fd']:.3f} | {r['ad'] / r['fd'] if r['fd'] else float('nan'):.4f} |",
+            flush=True,
+        )
 
 
 def candidate_hits() -> None:
@@ -131,6 +167,7 @@ def candidate_hits() -> None:
     from mi_msdi.assets.human import GaussianHuman
     from mi_msdi.body.models import MannequinBody
     from mi_msdi.body.motion import Motion
+
     body = MannequinBody()
     human = GaussianHuman.create("procedural", body, count=20000, seed=0)
     m, q, s = human.pose(Motion.rest(1, transl=(0.0, body.floor_offset(), 0.0)).X)

@@ -50,13 +50,26 @@ def main() -> None:
     print("|---:|---:|---:|")
     pick = held[rng.integers(0, len(held), a.samples)]
     L = int(np.median(d["lengths"][held]))
-    G = [(_frames(prior, prior.sample(d["texts"][i].split("|")[0], frames=L, steps=30, seed=k, body=body), [L], body)
-          / scale)[:, live] for k, i in enumerate(pick)]
+    G = [
+        (
+            _frames(prior, prior.sample(d["texts"][i].split("|")[0], frames=L, steps=30, seed=k, body=body), [L], body)
+            / scale
+        )[:, live]
+        for k, i in enumerate(pick)
+    ]
     for n in (6, 8, 12, 16, 24, 32, 64, 128):
-        real = [M.frechet_distance(frames_of(np.sort(rng.choice(train, min(n, len(train)), replace=False))), real_h)
-                for _ in range(5)]
-        gen = [M.frechet_distance(np.concatenate([G[i] for i in rng.choice(len(G), n, replace=False)]), real_h)
-               for _ in range(5)] if n <= len(G) else []
+        real = [
+            M.frechet_distance(frames_of(np.sort(rng.choice(train, min(n, len(train)), replace=False))), real_h)
+            for _ in range(5)
+        ]
+        gen = (
+            [
+                M.frechet_distance(np.concatenate([G[i] for i in rng.choice(len(G), n, replace=False)]), real_h)
+                for _ in range(5)
+            ]
+            if n <= len(G)
+            else []
+        )
         cell = f"{np.mean(gen):.1f} ± {np.std(gen):.1f}" if gen else ""
         print(f"| {n} | {np.mean(real):.1f} ± {np.std(real):.1f} | {cell} |", flush=True)
 

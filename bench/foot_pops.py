@@ -39,8 +39,9 @@ def main(argv=None) -> int:
         hold = FootHold(h, prior.foot_rest_heights(body)) if h > 0 else None
         for v in a.speeds:
             control = RootControl.line(a.frames, v) if v > 0 else None
-            f = prior.sample_features("a person walks forward", a.frames, n=a.samples, seed=1, control=control,
-                                      hold=hold)
+            f = prior.sample_features(
+                "a person walks forward", a.frames, n=a.samples, seed=1, control=control, hold=hold
+            )
             steps = []
             for fi in f:
                 X = prior.decode(fi, body, fit_iters=60)
@@ -48,7 +49,9 @@ def main(argv=None) -> int:
                     J = joint_positions(X, body)[:, :22]
                 steps.append((J[1:] - J[:-1]).norm(dim=-1).amax(-1).numpy())
             big = np.array([s.max() for s in steps])
-            print(f"| {h:g} | {v:g} | {np.median(big):.2f} / {big.max():.2f} | {int(sum((s > 0.3).sum() for s in steps))} |")
+            print(
+                f"| {h:g} | {v:g} | {np.median(big):.2f} / {big.max():.2f} | {int(sum((s > 0.3).sum() for s in steps))} |"
+            )
     return 0
 
 

@@ -30,6 +30,7 @@ import mitsuba as mi
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import mi_msdi  # noqa: E402
+
 mi_msdi.init()  # Dr.Jit, Mitsuba and the plugins
 import mi_msdi.plugins.gaussian_rf as G  # noqa: E402
 from mi_msdi.render.convert import ellipsoids_dict  # noqa: E402
@@ -81,12 +82,16 @@ def main() -> None:
     scene = scene_for(args.n, args.res)
     sensor = scene.sensors()[0]
     variants = {}
-    for key, extra in (("mesh shells", {"type": "ellipsoidsmesh"}), ("adaptive clamp", {"extent_adaptive_clamping": True})):
+    for key, extra in (
+        ("mesh shells", {"type": "ellipsoidsmesh"}),
+        ("adaptive clamp", {"extent_adaptive_clamping": True}),
+    ):
         d = {**ellipsoids_dict(cloud(args.n), exact=False), **extra}
         variants[key] = mi.load_dict({"type": "scene", "g": d, "sensor": sensor})
     ref = mi.load_dict({"type": "volprim_rf_basic", "srgb_primitives": False})
-    ours = mi.load_dict({"type": "gaussian_rf", "srgb_primitives": False, "skip_rehits": False,
-                         "volprim_compatible": True})  # the variants below change how volprim's hits are found
+    ours = mi.load_dict(
+        {"type": "gaussian_rf", "srgb_primitives": False, "skip_rehits": False, "volprim_compatible": True}
+    )  # the variants below change how volprim's hits are found
     minimal = G.next_candidate
 
     def with_hits(fn, sc=scene):
@@ -96,13 +101,18 @@ def main() -> None:
                 return ours.render(sc, seed=0, spp=args.spp)
             finally:
                 G.next_candidate = minimal
+
         return run
 
-    fns = {"volprim": lambda: ref.render(scene, seed=0, spp=args.spp), "ours": with_hits(None),
-           "flags=All": with_hits(hits_all), "preliminary": with_hits(hits_preliminary),
-           "coherent": with_hits(hits_coherent),
-           "mesh shells": with_hits(None, variants["mesh shells"]),
-           "adaptive clamp": with_hits(None, variants["adaptive clamp"])}
+    fns = {
+        "volprim": lambda: ref.render(scene, seed=0, spp=args.spp),
+        "ours": with_hits(None),
+        "flags=All": with_hits(hits_all),
+        "preliminary": with_hits(hits_preliminary),
+        "coherent": with_hits(hits_coherent),
+        "mesh shells": with_hits(None, variants["mesh shells"]),
+        "adaptive clamp": with_hits(None, variants["adaptive clamp"]),
+    }
     times, imgs = timed_round_robin(fns, args.repeats)
     print(f"N={args.n} spp={args.spp} {args.res}^2, best of {args.repeats}")
     print("| variant | time (s) | ratio vs volprim | PSNR vs volprim (dB) |")
@@ -118,8 +128,10 @@ def main() -> None:
     ray, _ = sensor.sample_ray(0.0, 0.5, pos / res, mi.Point2f(0.5))
     n, rehits = count_traversals(scene, mi.Ray3f(ray))
     n, rehits = n.numpy(), rehits.numpy()
-    print(f"\ntraversals per camera ray (up to 64 composited, no early termination): mean {n.mean():.1f}; "
-          f"re-hits of the Gaussian just composited: {rehits.sum() / n.sum():.1%} of all traversals")
+    print(
+        f"\ntraversals per camera ray (up to 64 composited, no early termination): mean {n.mean():.1f}; "
+        f"re-hits of the Gaussian just composited: {rehits.sum() / n.sum():.1%} of all traversals"
+    )
 
 
 if __name__ == "__main__":

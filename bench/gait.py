@@ -34,6 +34,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 import mi_msdi  # noqa: E402
+
 mi_msdi.init()  # Dr.Jit, Mitsuba and the plugins
 from mi_msdi.body import features as hml  # noqa: E402
 from mi_msdi.body.models import MannequinBody  # noqa: E402
@@ -63,11 +64,16 @@ def summarise(figs: list[dict]) -> dict:
     med = lambda k: float(np.nanmedian([f[k] for f in figs]))  # noqa: E731
     q1, q3 = np.nanpercentile([f["median_speed"] for f in figs], [25, 75])
     moving = np.array([f.get("moving", np.nan) for f in figs])
-    return {"planted": med("planted"), "steps/s": med("steps_per_s"), "speed m/s": med("median_speed"),
-            "speed q1-q3": f"{q1:.2f}-{q3:.2f}", "moving": float(np.median(moving)),
-            "mostly still": float(np.mean(moving < 0.5)),
-            "skating (OmniControl)": med("skating_omnicontrol"),
-            "frozen": float(np.mean([f["frozen_legs"] for f in figs]))}
+    return {
+        "planted": med("planted"),
+        "steps/s": med("steps_per_s"),
+        "speed m/s": med("median_speed"),
+        "speed q1-q3": f"{q1:.2f}-{q3:.2f}",
+        "moving": float(np.median(moving)),
+        "mostly still": float(np.mean(moving < 0.5)),
+        "skating (OmniControl)": med("skating_omnicontrol"),
+        "frozen": float(np.mean([f["frozen_legs"] for f in figs])),
+    }
 
 
 def figures(Xs, body, lock: bool = False) -> list[dict]:
@@ -96,43 +102,86 @@ def measure(prior, body, args, hold_feet: float) -> dict[str, list[dict]]:
     for prompt in args.prompt or ["a person walks forward"]:
         for g in args.guidance or [SampleOptions.guidance]:
             for eta in args.eta or [0.0]:
-                f = torch.cat([prior.sample_features(prompt, args.frames, n=min(25, args.samples - s), steps=args.steps,
-                                                     seed=s, hold=hold, guidance=g, eta=eta)
-                               for s in range(0, args.samples, 25)])
-                free.append({"what": f"{args.samples} samples, '{prompt}', {args.frames} frames", "guidance": g,
-                             "eta": eta, **summarise(figures(motions(f), body))})
+                f = torch.cat(
+                    [
+                        prior.sample_features(
+                            prompt,
+                            args.frames,
+                            n=min(25, args.samples - s),
+                            steps=args.steps,
+                            seed=s,
+                            hold=hold,
+                            guidance=g,
+                            eta=eta,
+                        )
+                        for s in range(0, args.samples, 25)
+                    ]
+                )
+                free.append(
+                    {
+                        "what": f"{args.samples} samples, '{prompt}', {args.frames} frames",
+                        "guidance": g,
+                        "eta": eta,
+                        **summarise(figures(motions(f), body)),
+                    }
+                )
     if args.unconstrained_only:
         return {"unconstrained": free, "root": [], "footsteps": []}
     # 2. root imposed on straight lines
     root = []
     for speed in SPEEDS:
         ctrl = RootControl.line(args.frames, speed).scaled(k)
-        f = prior.sample_features("a person walks forward", args.frames, n=8, steps=args.steps, control=ctrl, seed=1,
-                                  hold=hold)
+        f = prior.sample_features(
+            "a person walks forward", args.frames, n=8, steps=args.steps, control=ctrl, seed=1, hold=hold
+        )
         Xs = motions(f)
         raw, locked = summarise(figures(Xs, body)), summarise(figures(Xs, body, lock=True))
-        root.append({"speed m/s": speed, "steps/s": raw["steps/s"], "planted": raw["planted"],
-                     "skating raw": raw["skating (OmniControl)"], "skating locked": locked["skating (OmniControl)"],
-                     "planted locked": locked["planted"], "measured speed": raw["speed m/s"]})
+        root.append(
+            {
+                "speed m/s": speed,
+                "steps/s": raw["steps/s"],
+                "planted": raw["planted"],
+                "skating raw": raw["skating (OmniControl)"],
+                "skating locked": locked["skating (OmniControl)"],
+                "planted locked": locked["planted"],
+                "measured speed": raw["speed m/s"],
+            }
+        )
     # 3. root and footsteps imposed
     feet = []
     standing = float(body.rest_joints()[0, 1]) + body.floor_offset()
     for speed, prompt in [(v, "a person walks forward") for v in SPEEDS] + [RUN]:
         pelvis, heading = line_path(args.frames, speed)
         fs = plan_footsteps(pelvis, heading, FPS, footstep_options(body))
-        f = prior.sample_features(prompt, args.frames, n=8, steps=args.steps, seed=1,
-                                  control=RootControl.from_path(pelvis, heading).scaled(k),
-                                  joints=feet_control(fs, pelvis, heading).scaled(k), hold=hold)
+        f = prior.sample_features(
+            prompt,
+            args.frames,
+            n=8,
+            steps=args.steps,
+            seed=1,
+            control=RootControl.from_path(pelvis, heading).scaled(k),
+            joints=feet_control(fs, pelvis, heading).scaled(k),
+            hold=hold,
+        )
         Xs = motions(f)
         plan = [torch.as_tensor(a) for a in (fs.ankle, fs.toe, fs.weight)]
         raw = summarise(figures(Xs, body))
         followed = [follow_footsteps(X, body, *plan, stance=torch.as_tensor(fs.stance)) for X in Xs]
         fol = summarise([gait_figures(Y, body) for Y in followed])
         dip = np.median([standing - float(joint_positions(Y, body)[:, 0, 1].min()) for Y in followed])
-        feet.append({"prompt": prompt, "speed m/s": speed, "plan steps/s (clip)": fs.steps_per_second(FPS),
-                     "steps/s": raw["steps/s"], "planted": raw["planted"], "skating raw": raw["skating (OmniControl)"],
-                     "planted followed": fol["planted"], "skating followed": fol["skating (OmniControl)"],
-                     "pelvis dip followed m": dip})
+        feet.append(
+            {
+                "prompt": prompt,
+                "speed m/s": speed,
+                "plan steps/s (clip)": fs.steps_per_second(FPS),
+                "steps/s": raw["steps/s"],
+                "planted": raw["planted"],
+                "skating raw": raw["skating (OmniControl)"],
+                "planted followed": fol["planted"],
+                "skating followed": fol["skating (OmniControl)"],
+                "pelvis dip followed m": dip,
+            }
+        )
     return {"unconstrained": free, "root": root, "footsteps": feet}
 
 
@@ -141,21 +190,49 @@ def main(argv=None) -> int:
     ap.add_argument("--samples", type=int, default=100)
     ap.add_argument("--frames", type=int, default=120)
     ap.add_argument("--steps", type=int, default=50)
-    ap.add_argument("--prior", action="append", default=None,
-                    help="mi_msdi checkpoint or official MDM model*.pt (args.json beside); repeatable (default: shipped)")
+    ap.add_argument(
+        "--prior",
+        action="append",
+        default=None,
+        help="mi_msdi checkpoint or official MDM model*.pt (args.json beside); repeatable (default: shipped)",
+    )
     ap.add_argument("--text-encoder", default=None, help="clip:PATH for official MDM")
     ap.add_argument("--humanml3d-stats", default=None, help="folder with Mean.npy/Std.npy for official MDM")
     ap.add_argument("--corpus", default=os.path.join(ROOT, "data", "corpus.npz"))
-    ap.add_argument("--hold-feet", type=float, action="append", default=None,
-                    help=f"m above standing (0: off); repeatable (default: 0 and {HOLD_FEET})")
-    ap.add_argument("--prompt", action="append", default=None,
-                    help="prompt of the unconstrained samples; repeatable (default: 'a person walks forward')")
-    ap.add_argument("--guidance", type=float, action="append", default=None,
-                    help=f"classifier-free guidance scale of the unconstrained samples; repeatable (default: {SampleOptions.guidance})")
-    ap.add_argument("--eta", type=float, action="append", default=None,
-                    help="sampler noise of the unconstrained samples (0: DDIM, 1: DDPM-like); repeatable (default: 0)")
-    ap.add_argument("--guide-weight", type=float, action="append", default=None,
-                    help="autoguidance weight of mi_msdi checkpoints (1: off); repeatable (default: the checkpoint's)")
+    ap.add_argument(
+        "--hold-feet",
+        type=float,
+        action="append",
+        default=None,
+        help=f"m above standing (0: off); repeatable (default: 0 and {HOLD_FEET})",
+    )
+    ap.add_argument(
+        "--prompt",
+        action="append",
+        default=None,
+        help="prompt of the unconstrained samples; repeatable (default: 'a person walks forward')",
+    )
+    ap.add_argument(
+        "--guidance",
+        type=float,
+        action="append",
+        default=None,
+        help=f"classifier-free guidance scale of the unconstrained samples; repeatable (default: {SampleOptions.guidance})",
+    )
+    ap.add_argument(
+        "--eta",
+        type=float,
+        action="append",
+        default=None,
+        help="sampler noise of the unconstrained samples (0: DDIM, 1: DDPM-like); repeatable (default: 0)",
+    )
+    ap.add_argument(
+        "--guide-weight",
+        type=float,
+        action="append",
+        default=None,
+        help="autoguidance weight of mi_msdi checkpoints (1: off); repeatable (default: the checkpoint's)",
+    )
     ap.add_argument("--unconstrained-only", action="store_true", help="only table 1 (and the corpus row)")
     args = ap.parse_args(argv)
     torch.set_num_threads(2)
@@ -175,21 +252,79 @@ def main(argv=None) -> int:
         walk = [i for i, t in enumerate(texts) if "a person walks forward" in t.split("|") and lengths[i] >= 80][:100]
         X_all = d["X"]
         Xs = [torch.from_numpy(X_all[i][: lengths[i]]) for i in walk]
-        tables["unconstrained"].append({"prior": "-", "hold feet m": "-", "guidance": "-", "eta": "-", "what": f"corpus: {len(Xs)} segments captioned 'a person walks forward'",
-                                        **summarise(figures(Xs, body))})
+        tables["unconstrained"].append(
+            {
+                "prior": "-",
+                "hold feet m": "-",
+                "guidance": "-",
+                "eta": "-",
+                "what": f"corpus: {len(Xs)} segments captioned 'a person walks forward'",
+                **summarise(figures(Xs, body)),
+            }
+        )
     print("## Unconstrained walking\n")
-    print(table(tables["unconstrained"], ["prior", "hold feet m", "what", "guidance", "eta", "planted", "steps/s", "speed m/s",
-                                          "speed q1-q3", "moving", "mostly still", "skating (OmniControl)", "frozen"]))
+    print(
+        table(
+            tables["unconstrained"],
+            [
+                "prior",
+                "hold feet m",
+                "what",
+                "guidance",
+                "eta",
+                "planted",
+                "steps/s",
+                "speed m/s",
+                "speed q1-q3",
+                "moving",
+                "mostly still",
+                "skating (OmniControl)",
+                "frozen",
+            ],
+        )
+    )
     if args.unconstrained_only:
         print(f"\n({time.time() - t0:.0f} s, {torch.get_num_threads()} threads)")
         return 0
     print("\n## Root imposed on a straight line (8 samples per speed)\n")
-    print(table(tables["root"], ["prior", "hold feet m", "speed m/s", "measured speed", "steps/s", "planted", "skating raw",
-                                 "skating locked", "planted locked"]))
-    print("\n## Root and footsteps imposed on a straight line (8 samples per speed; 'followed': after the final\n"
-          "pass puts the feet on the plan, 'pelvis dip': how far below standing it takes the pelvis, median)\n")
-    print(table(tables["footsteps"], ["prior", "hold feet m", "prompt", "speed m/s", "plan steps/s (clip)", "steps/s", "planted",
-                                      "skating raw", "planted followed", "skating followed", "pelvis dip followed m"]))
+    print(
+        table(
+            tables["root"],
+            [
+                "prior",
+                "hold feet m",
+                "speed m/s",
+                "measured speed",
+                "steps/s",
+                "planted",
+                "skating raw",
+                "skating locked",
+                "planted locked",
+            ],
+        )
+    )
+    print(
+        "\n## Root and footsteps imposed on a straight line (8 samples per speed; 'followed': after the final\n"
+        "pass puts the feet on the plan, 'pelvis dip': how far below standing it takes the pelvis, median)\n"
+    )
+    print(
+        table(
+            tables["footsteps"],
+            [
+                "prior",
+                "hold feet m",
+                "prompt",
+                "speed m/s",
+                "plan steps/s (clip)",
+                "steps/s",
+                "planted",
+                "skating raw",
+                "planted followed",
+                "skating followed",
+                "pelvis dip followed m",
+            ],
+        )
+    )
     print(f"\n({time.time() - t0:.0f} s, {torch.get_num_threads()} threads)")
     return 0
 

@@ -32,12 +32,23 @@ from mi_msdi.prior.prior import MotionPrior  # noqa: E402
 
 N, FRAMES = 8, 120
 BARS = {  # prompt: (label, test of pose.py's figures)
-    "a person walks forward": ("walk: elbow <= 35, arm p95 <= 45, twist p95 <= 20",
-                               lambda f: f["walk_elbow_flex_median"] is not None and f["walk_elbow_flex_median"] <= 35
-                               and f["walk_arm_raise_p95"] <= 45 and f["twist_p95"] <= 20),
-    "a person sits down on a chair": ("sit: pelvis drop >= 0.3, knees end >= 60",
-                                      lambda f: f["pelvis_drop"] >= 0.3 and f["knee_flex_end"] >= 60),
-    "a person stands up from a chair": ("stand up: pelvis ends >= 0.3 higher", lambda f: f["pelvis_end_rel_start"] >= 0.3),
+    "a person walks forward": (
+        "walk: elbow <= 35, arm p95 <= 45, twist p95 <= 20",
+        lambda f: (
+            f["walk_elbow_flex_median"] is not None
+            and f["walk_elbow_flex_median"] <= 35
+            and f["walk_arm_raise_p95"] <= 45
+            and f["twist_p95"] <= 20
+        ),
+    ),
+    "a person sits down on a chair": (
+        "sit: pelvis drop >= 0.3, knees end >= 60",
+        lambda f: f["pelvis_drop"] >= 0.3 and f["knee_flex_end"] >= 60,
+    ),
+    "a person stands up from a chair": (
+        "stand up: pelvis ends >= 0.3 higher",
+        lambda f: f["pelvis_end_rel_start"] >= 0.3,
+    ),
     "a person climbs onto a box": ("climb: ends >= 0.25 higher", lambda f: f["pelvis_end_rel_start"] >= 0.25),
     "a person jumps forward": ("jump: lower foot >= 0.08 up", lambda f: f["feet_airborne"] >= 0.08),
 }
@@ -46,23 +57,38 @@ BARS = {  # prompt: (label, test of pose.py's figures)
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--prior", default=os.path.join(ROOT, "mi_msdi", "data", "prior.pt"))
-    ap.add_argument("--max-t", type=int, nargs="+", default=[999, 700, 600, 400],
-                    help="guidance only at timesteps <= each of these (999: every step)")
+    ap.add_argument(
+        "--max-t",
+        type=int,
+        nargs="+",
+        default=[999, 700, 600, 400],
+        help="guidance only at timesteps <= each of these (999: every step)",
+    )
     ap.add_argument("--guidance", type=float, default=2.5)
     ap.add_argument("--x0-only", action="store_true", help="only the x̂0 pelvis heights at t = 999")
     args = ap.parse_args()
     prior = MotionPrior.load(args.prior)
     if args.x0_only:
         return x0_heights(prior)
-    print(f"{os.path.basename(args.prior)}, guidance {args.guidance:g}, {N} seeds, {FRAMES} frames: samples meeting the bar")
+    print(
+        f"{os.path.basename(args.prior)}, guidance {args.guidance:g}, {N} seeds, {FRAMES} frames: samples meeting the bar"
+    )
     print("| guidance at t <= | " + " | ".join(label for label, _ in BARS.values()) + " |")
     print("|---|" + "---|" * len(BARS))
     for max_t in args.max_t:
         cells = []
         for text, (_, ok) in BARS.items():
             emb = prior.embed([text] * N)
-            x = sample(prior.net, prior.schedule, (N, FRAMES, hml.DIM), emb, guidance=args.guidance, steps=50,
-                       generator=torch.Generator().manual_seed(0), guidance_max_t=max_t)
+            x = sample(
+                prior.net,
+                prior.schedule,
+                (N, FRAMES, hml.DIM),
+                emb,
+                guidance=args.guidance,
+                steps=50,
+                generator=torch.Generator().manual_seed(0),
+                guidance_max_t=max_t,
+            )
             J = hml.recover_joints(prior.denormalise(x)).numpy()
             cells.append(f"{sum(bool(ok(figures(j))) for j in J)}/{N}")
         print(f"| {max_t} | " + " | ".join(cells) + " |", flush=True)
@@ -70,8 +96,10 @@ def main() -> None:
 
 
 def x0_heights(prior: MotionPrior) -> None:
-    print(f"\nx̂0 pelvis height at t = 999 from pure noise (mean of 8 seeds), frames 0, 20, ..., 100 "
-          f"({'its high-noise expert' if prior.expert is not None else 'its network'}):")
+    print(
+        f"\nx̂0 pelvis height at t = 999 from pure noise (mean of 8 seeds), frames 0, 20, ..., 100 "
+        f"({'its high-noise expert' if prior.expert is not None else 'its network'}):"
+    )
     prior.guide_weight = 1.0  # the network alone
     net = prior.net.eval()
     for text in BARS:

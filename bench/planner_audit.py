@@ -20,16 +20,35 @@ from mi_msdi.planning.plan import ObjectInfo, PlanError, SceneDescription  # noq
 from mi_msdi.planning.refine import refine  # noqa: E402
 
 INSTRUCTIONS = [
-    "walk slowly around the table", "walk quickly to the box", "walk happily to the table",
-    "walk to the chair like an old person and sit down", "walk to the chair, sit down, then stand up",
-    "walk in a zig-zag toward the box", "walk to the box and jump over it",
-    "walk backwards toward the chair and sit down", "step onto the platform and turn around",
-    "turn left by 45 degrees", "turn right by 90 degrees", "sneak up to the table", "walk casually to the sofa",
-    "walk to the table and turn around", "run past the sofa", "walk to the table, then wave",
-    "walk between the table and the wall", "walk along the sofa", "a person stands up",
-    "walk to the table and back", "walk back to the table", "walk to the box and walk away from it", "jog to the table",
-    "walk in a curve to the box", "walk sideways to the table", "step off the box", "jump off the box",
-    "lie on the sofa", "turn right by 30 degrees",
+    "walk slowly around the table",
+    "walk quickly to the box",
+    "walk happily to the table",
+    "walk to the chair like an old person and sit down",
+    "walk to the chair, sit down, then stand up",
+    "walk in a zig-zag toward the box",
+    "walk to the box and jump over it",
+    "walk backwards toward the chair and sit down",
+    "step onto the platform and turn around",
+    "turn left by 45 degrees",
+    "turn right by 90 degrees",
+    "sneak up to the table",
+    "walk casually to the sofa",
+    "walk to the table and turn around",
+    "run past the sofa",
+    "walk to the table, then wave",
+    "walk between the table and the wall",
+    "walk along the sofa",
+    "a person stands up",
+    "walk to the table and back",
+    "walk back to the table",
+    "walk to the box and walk away from it",
+    "jog to the table",
+    "walk in a curve to the box",
+    "walk sideways to the table",
+    "step off the box",
+    "jump off the box",
+    "lie on the sofa",
+    "turn right by 30 degrees",
 ]
 KINDS = ("table", "chair", "box", "sofa", "stool", "step", "platform")
 
@@ -48,9 +67,14 @@ def main() -> None:
             reason = str(e).split("cannot carry it out: ")[-1].split("; rephrase")[0]
             print(f"| {text} | – | – | {reason} |")
             continue
-        what = f"{p.gait}, {t.frames} frames" + (f", {p.speed:g} m/s" if p.speed else "") + \
-            (", backwards" if p.facing == "backward" else "") + (f", turn {p.turn_deg:+g}°" if p.turn_deg else "") + \
-            (", stands up" if p.stand_up else "") + f": “{p.motion_prompt}”"
+        what = (
+            f"{p.gait}, {t.frames} frames"
+            + (f", {p.speed:g} m/s" if p.speed else "")
+            + (", backwards" if p.facing == "backward" else "")
+            + (f", turn {p.turn_deg:+g}°" if p.turn_deg else "")
+            + (", stands up" if p.stand_up else "")
+            + f": “{p.motion_prompt}”"
+        )
         print(f"| {text} | {what} | {', '.join(p.understood) or '–'} | – |")
 
 

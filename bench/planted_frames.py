@@ -50,8 +50,10 @@ def plans() -> int:
     default = FootstepOptions().arrive
     from mi_msdi.metrics.motion import skating_ratio
 
-    print(f"| speed m/s | moving frames | not planted, arrive 1 | not planted, arrive {default:g} | "
-          f"toe skating (OmniControl), arrive 1 | arrive {default:g} | steps/s |\n|---:|---:|---:|---:|---:|---:|---:|")
+    print(
+        f"| speed m/s | moving frames | not planted, arrive 1 | not planted, arrive {default:g} | "
+        f"toe skating (OmniControl), arrive 1 | arrive {default:g} | steps/s |\n|---:|---:|---:|---:|---:|---:|---:|"
+    )
     speed = lambda p: np.linalg.norm(np.diff(p[..., [0, 2]], axis=0), axis=-1) * 20.0  # noqa: E731
     for v in (0.6, 0.9, 1.2, 1.5, 2.0, 3.0):
         pelvis, heading = line_path(160, v, height=0.95)
@@ -65,8 +67,10 @@ def plans() -> int:
             J = np.zeros((len(pelvis), 22, 3))
             J[:, 0], J[:, 10], J[:, 11] = pelvis, fs.toe[:, 0], fs.toe[:, 1]
             skate.append(skating_ratio(J, o.toe_height))
-        print(f"| {v:g} | {int(moving.sum())} | {row[0]} | {row[1]} | {skate[0]:.3f} | {skate[1]:.3f} | "
-              f"{fs.steps_per_second(20.0):.2f} |")
+        print(
+            f"| {v:g} | {int(moving.sum())} | {row[0]} | {row[1]} | {skate[0]:.3f} | {skate[1]:.3f} | "
+            f"{fs.steps_per_second(20.0):.2f} |"
+        )
     return 0
 
 

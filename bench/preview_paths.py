@@ -28,6 +28,7 @@ def main(argv=None) -> int:
     import torch
 
     import mi_msdi
+
     mi_msdi.init()  # Dr.Jit, Mitsuba and the plugins
     from mi_msdi.body.motion import load_motion
     from mi_msdi.config import load_yaml

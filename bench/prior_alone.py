@@ -46,7 +46,9 @@ def figures(prior: str, prompt: str, seed: int, cache: dict) -> dict:
             out = os.path.join(d, "m.npz")
             path, *extra = shlex.split(prior)
             with contextlib.redirect_stdout(io.StringIO()):
-                rc = cli(["sample", prompt, "--frames", "120", "--seed", str(seed), "--prior", path, "--out", out, *extra])
+                rc = cli(
+                    ["sample", prompt, "--frames", "120", "--seed", str(seed), "--prior", path, "--out", out, *extra]
+                )
             assert rc == 0, (prompt, rc)
             cache[key] = pose_figures(joints(out))
     return cache[key]
@@ -54,13 +56,20 @@ def figures(prior: str, prompt: str, seed: int, cache: dict) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--priors", nargs="+", required=True,
-                    help="checkpoints side by side, each optionally with sample options (\"P.pt --guidance 2\")")
+    ap.add_argument(
+        "--priors",
+        nargs="+",
+        required=True,
+        help='checkpoints side by side, each optionally with sample options ("P.pt --guidance 2")',
+    )
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     args = ap.parse_args()
     names = [" ".join([os.path.basename(shlex.split(p)[0]), *shlex.split(p)[1:]]) for p in args.priors]
-    print("| prompt | figure (bar) | " + " | ".join(f"{n}: seeds {' / '.join(map(str, args.seeds))} (met)"
-                                           for n in names) + " |")
+    print(
+        "| prompt | figure (bar) | "
+        + " | ".join(f"{n}: seeds {' / '.join(map(str, args.seeds))} (met)" for n in names)
+        + " |"
+    )
     print("|---|---|" + "---|" * len(names))
     cache: dict = {}
     for prompt, fig, op, bar in BARS:

@@ -30,18 +30,43 @@ INSTRUCTIONS = [  # none of them is in the suite
     ("go to the stool and take a seat", "stool"),
     ("turn around", "table"),
 ]
-POSE = [("walk_elbow_flex_median", "walking elbow °"), ("walk_arm_raise_p95", "walking upper arm p95 °"),
-        ("twist_p95", "twist p95 °"), ("pelvis_drop", "pelvis drop m"), ("feet_airborne", "lower foot up m")]
-METRICS = [("hip_yaw_step_max_deg", "hips' largest yaw step °"), ("heading_error_p95_deg", "heading error p95 °"),
-           ("planted", "planted"), ("skating_omnicontrol", "skating"), ("object_penetration_max", "object penetration m")]
+POSE = [
+    ("walk_elbow_flex_median", "walking elbow °"),
+    ("walk_arm_raise_p95", "walking upper arm p95 °"),
+    ("twist_p95", "twist p95 °"),
+    ("pelvis_drop", "pelvis drop m"),
+    ("feet_airborne", "lower foot up m"),
+]
+METRICS = [
+    ("hip_yaw_step_max_deg", "hips' largest yaw step °"),
+    ("heading_error_p95_deg", "heading error p95 °"),
+    ("planted", "planted"),
+    ("skating_omnicontrol", "skating"),
+    ("object_penetration_max", "object penetration m"),
+]
 
 
 def run(instruction: str, kind: str, out: str, extra: list[str]) -> dict:
     from pose import figures, joints
 
     with contextlib.redirect_stdout(io.StringIO()):
-        rc = cli(["generate", instruction, "--object", kind, "--out", out, "--overwrite", "--quiet",
-                  "--render-every", "1000", "--views", "1", *extra])
+        rc = cli(
+            [
+                "generate",
+                instruction,
+                "--object",
+                kind,
+                "--out",
+                out,
+                "--overwrite",
+                "--quiet",
+                "--render-every",
+                "1000",
+                "--views",
+                "1",
+                *extra,
+            ]
+        )
     assert rc == 0, (instruction, extra, rc)
     with open(os.path.join(out, "metrics.json")) as f:
         m = json.load(f)
@@ -58,9 +83,11 @@ def main() -> None:
     assert not {i for i, _ in INSTRUCTIONS} & {p for p, _ in PROMPTS}
     print("| instruction | figure | " + " | ".join(os.path.basename(p) for p in args.priors) + " |")
     print("|---|---|" + "---:|" * len(args.priors))
-    for i, (instruction, kind) in list(enumerate(INSTRUCTIONS))[args.first:]:
-        rows = [run(instruction, kind, os.path.join(args.out, f"{i}_{j}"), ["--prior", p])
-                for j, p in enumerate(args.priors)]
+    for i, (instruction, kind) in list(enumerate(INSTRUCTIONS))[args.first :]:
+        rows = [
+            run(instruction, kind, os.path.join(args.out, f"{i}_{j}"), ["--prior", p])
+            for j, p in enumerate(args.priors)
+        ]
         for key, label in POSE + METRICS:
             cells = [r.get(key) for r in rows]
             print(f"| {instruction} | {label} | " + " | ".join("–" if v is None else f"{v:.2f}" for v in cells) + " |")
@@ -68,8 +95,12 @@ def main() -> None:
             cells = [r["moved"].get(name) for r in rows]
             if all(c is None or c["max_cm"] == 0 for c in cells):
                 continue  # a pass that did nothing here
-            print(f"| {instruction} | {name} moved cm (mean / max) | " + " | ".join(
-                "–" if c is None else f"{c['mean_cm']:.1f} / {c['max_cm']:.1f}" for c in cells) + " |", flush=True)
+            print(
+                f"| {instruction} | {name} moved cm (mean / max) | "
+                + " | ".join("–" if c is None else f"{c['mean_cm']:.1f} / {c['max_cm']:.1f}" for c in cells)
+                + " |",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

@@ -42,11 +42,20 @@ def measure(prior: MotionPrior, body, frames: int = 120) -> dict:
         return [gait_figures(hml.features_to_motion(fi, body, fit_iters=30), body) for fi in f]
 
     free = summarise(figs(prior.sample_features("a person walks forward", frames, n=20, seed=0)))
-    row = {"planted": free["planted"], "steps/s": free["steps/s"], "speed m/s": free["speed m/s"],
-           "frozen": free["frozen"]}
+    row = {
+        "planted": free["planted"],
+        "steps/s": free["steps/s"],
+        "speed m/s": free["speed m/s"],
+        "frozen": free["frozen"],
+    }
     for v in (0.9, 1.5):
-        s = summarise(figs(prior.sample_features("a person walks forward", frames, n=4, seed=1,
-                                                 control=RootControl.line(frames, v))))
+        s = summarise(
+            figs(
+                prior.sample_features(
+                    "a person walks forward", frames, n=4, seed=1, control=RootControl.line(frames, v)
+                )
+            )
+        )
         row[f"steps/s @{v}"] = s["steps/s"]
         row[f"skating @{v}"] = s["skating (OmniControl)"]
     return row
@@ -88,13 +97,24 @@ def main(argv=None) -> int:
         out = args.out.format(v.replace("+", "_"))
         t0 = time.time()
         if not args.measure_only and v != "shipped":
-            cfg = TrainConfig(steps=args.steps, prediction=pred, p_known=0.5 if "known" in flags else 0.0,
-                              loss_gamma=gamma[0] if gamma else 1.0, guide_at=0.5 if "ag" in flags else 0.0,
-                              log_every=100)
+            cfg = TrainConfig(
+                steps=args.steps,
+                prediction=pred,
+                p_known=0.5 if "known" in flags else 0.0,
+                loss_gamma=gamma[0] if gamma else 1.0,
+                guide_at=0.5 if "ag" in flags else 0.0,
+                log_every=100,
+            )
             train_prior(args.corpus, out, cfg=cfg, progress=False, log=lambda m: print(m, flush=True))
         prior = MotionPrior.load(None if v == "shipped" else out)
-        rows.append({"variant": v, "train s": round(time.time() - t0), **measure(prior, body),
-                     **denoising_error(prior, args.corpus)})
+        rows.append(
+            {
+                "variant": v,
+                "train s": round(time.time() - t0),
+                **measure(prior, body),
+                **denoising_error(prior, args.corpus),
+            }
+        )
         print(table(rows[-1:], list(rows[-1])), flush=True)
     print(f"\n## Recipe variants, {args.steps} steps each\n")
     print(table(rows, list(rows[0])))

@@ -47,7 +47,10 @@ def main() -> None:
 
     print("\n| prompt | start given (first 10 frames) | seed | pelvis height every 12 frames (m) |\n|---|---|---|---|")
     standing = float(body.rest_joints()[0, 1]) + body.floor_offset()
-    for prompt, start in (("a person sits down on a chair", standing), ("a person stands up from a chair", 0.45 + body.seat_offset())):
+    for prompt, start in (
+        ("a person sits down on a chair", standing),
+        ("a person stands up from a chair", 0.45 + body.seat_offset()),
+    ):
         value, mask = torch.zeros(120, 4), torch.zeros(120, 4)
         value[:, 3], mask[:10] = start, 1.0  # still, at that pelvis height
         for seed in args.seeds:
@@ -55,17 +58,22 @@ def main() -> None:
             h = joint_positions(X, body)[:, 0, 1].numpy()
             print(f"| {prompt} | {start:.2f} m | {seed} | " + " ".join(f"{v:.2f}" for v in h[::12]) + " |")
 
-    print("\n| seed | lowest root height (m) | largest joint step in a frame (m), at frame | planted | OmniControl skating |"
-          "\n|---|---|---|---|---|")
+    print(
+        "\n| seed | lowest root height (m) | largest joint step in a frame (m), at frame | planted | OmniControl skating |"
+        "\n|---|---|---|---|---|"
+    )
     for seed in args.seeds:  # 300 frames at 1.2 m/s: two windows of 196 frames
         hold = FootHold(HOLD_FEET, prior.foot_rest_heights(body))
-        f = prior.sample_features("a person walks forward", 300, seed=seed, steps=20,
-                                  control=RootControl.line(300, 1.2), hold=hold)[0]
+        f = prior.sample_features(
+            "a person walks forward", 300, seed=seed, steps=20, control=RootControl.line(300, 1.2), hold=hold
+        )[0]
         J = hml.recover_joints(f)
         step = (J[1:] - J[:-1]).norm(dim=-1).max(-1).values
         g = gait_figures(hml.features_to_motion(f, body, fit_iters=60), body)
-        print(f"| {seed} | {float(f[:, 3].min()):.2f} | {float(step.max()):.3f} at {int(step.argmax())} | "
-              f"{g['planted']:.2f} | {g['skating_omnicontrol']:.3f} |")
+        print(
+            f"| {seed} | {float(f[:, 3].min()):.2f} | {float(step.max()):.3f} at {int(step.argmax())} | "
+            f"{g['planted']:.2f} | {g['skating_omnicontrol']:.3f} |"
+        )
 
 
 if __name__ == "__main__":

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 import mi_msdi
+
 mi_msdi.init()  # Dr.Jit, Mitsuba and the plugins
 import drjit as dr
 import mitsuba as mi
@@ -43,7 +44,8 @@ def cloud(n: int, seed: int = 0) -> GaussianCloud:
         quats=torch.nn.functional.normalize(torch.randn(n, 4, generator=g), dim=-1),
         scales=torch.exp(torch.empty(n, 3).uniform_(np.log(0.004), np.log(0.03), generator=g)),
         opacities=torch.rand(n, generator=g) * 0.8 + 0.1,
-        sh=torch.randn(n, 4, 3, generator=g) * 0.3)
+        sh=torch.randn(n, 4, 3, generator=g) * 0.3,
+    )
 
 
 def scene_for(n: int, res: int, exact: bool = False, bounds: tuple[float, float] | None = None):
@@ -56,13 +58,25 @@ def scene_for(n: int, res: int, exact: bool = False, bounds: tuple[float, float]
             return scene_for(n, res, exact)
         finally:
             convert.ASPECT, convert.FLOOR = saved
-    return mi.load_dict({
-        "type": "scene", "g": ellipsoids_dict(cloud(n), exact=exact),
-        "sensor": {"type": "perspective", "fov": 45,
-                   "to_world": mi.ScalarTransform4f().look_at(origin=[0, 0, 2.5], target=[0, 0, 0], up=[0, 1, 0]),
-                   "sampler": {"type": "independent", "sample_count": 1},
-                   "film": {"type": "hdrfilm", "width": res, "height": res, "pixel_format": "rgb",
-                            "rfilter": {"type": "box"}}}})
+    return mi.load_dict(
+        {
+            "type": "scene",
+            "g": ellipsoids_dict(cloud(n), exact=exact),
+            "sensor": {
+                "type": "perspective",
+                "fov": 45,
+                "to_world": mi.ScalarTransform4f().look_at(origin=[0, 0, 2.5], target=[0, 0, 0], up=[0, 1, 0]),
+                "sampler": {"type": "independent", "sample_count": 1},
+                "film": {
+                    "type": "hdrfilm",
+                    "width": res,
+                    "height": res,
+                    "pixel_format": "rgb",
+                    "rfilter": {"type": "box"},
+                },
+            },
+        }
+    )
 
 
 def timed_round_robin(fns: dict, repeats: int) -> tuple[dict, dict]:
@@ -98,6 +112,7 @@ def forward_backward(integrator, scene, params, keys, spp):
         for k in keys:
             dr.disable_grad(params[k])
         return grads
+
     return run
 
 
@@ -116,9 +131,11 @@ def scene_file(path: str, repeats: int) -> None:
     a, b = np.asarray(imgs["auto"]), np.asarray(imgs["walk"])
     differ = (np.abs(a - b).max(-1) > 1e-3).mean()
     film = scene.sensors()[0].film().crop_size()
-    print(f"{path} ({film[0]}x{film[1]}, {scene.sensors()[0].sampler().sample_count()} spp): forward tiles "
-          f"{times['auto']:.3f}s vs walk {times['walk']:.3f}s (x{times['walk'] / times['auto']:.2f}); "
-          f"pixels differing by > 1e-3: {differ:.2%}")
+    print(
+        f"{path} ({film[0]}x{film[1]}, {scene.sensors()[0].sampler().sample_count()} spp): forward tiles "
+        f"{times['auto']:.3f}s vs walk {times['walk']:.3f}s (x{times['walk'] / times['auto']:.2f}); "
+        f"pixels differing by > 1e-3: {differ:.2%}"
+    )
 
 
 def main() -> None:
@@ -128,53 +145,96 @@ def main() -> None:
     ap.add_argument("--res", type=int, default=256)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--markdown", action="store_true", help="print a markdown table for bench/RESULTS.md")
-    ap.add_argument("--bounds", type=float, nargs=2, action="append", default=[], metavar=("ASPECT", "FLOOR"),
-                    help="also time the exact path with candidates of these bounds (repeatable; shipped: "
-                         f"{convert.ASPECT:g} {convert.FLOOR:g})")
-    ap.add_argument("--tiles", type=int, nargs=2, action="append", default=[], metavar=("TILE", "K"),
-                    help="also time the tiled camera rays with this tile size (pixels) and k-buffer (repeatable; "
-                         "defaults: 8 8)")
+    ap.add_argument(
+        "--bounds",
+        type=float,
+        nargs=2,
+        action="append",
+        default=[],
+        metavar=("ASPECT", "FLOOR"),
+        help="also time the exact path with candidates of these bounds (repeatable; shipped: "
+        f"{convert.ASPECT:g} {convert.FLOOR:g})",
+    )
+    ap.add_argument(
+        "--tiles",
+        type=int,
+        nargs=2,
+        action="append",
+        default=[],
+        metavar=("TILE", "K"),
+        help="also time the tiled camera rays with this tile size (pixels) and k-buffer (repeatable; defaults: 8 8)",
+    )
     ap.add_argument("--scene", help="instead: time the tiled camera rays against the walk on this scene file")
     args = ap.parse_args()
     if args.scene:
         return scene_file(args.scene, args.repeats)
 
     ref = mi.load_dict({"type": "volprim_rf_basic", "srgb_primitives": False})
-    ours = {"compat": mi.load_dict({"type": "gaussian_rf", "srgb_primitives": False, "skip_rehits": False,
-                                     "volprim_compatible": True}),
-            "exact": mi.load_dict({"type": "gaussian_rf", "srgb_primitives": False}),
-            "exact walk": mi.load_dict({"type": "gaussian_rf", "srgb_primitives": False, "camera_rays": "walk"}),
-            **{f"exact tiles {t}/{k}": mi.load_dict({"type": "gaussian_rf", "srgb_primitives": False,
-                                                    "tile_size": t, "k_buffer": k}) for t, k in args.tiles}}
+    ours = {
+        "compat": mi.load_dict(
+            {"type": "gaussian_rf", "srgb_primitives": False, "skip_rehits": False, "volprim_compatible": True}
+        ),
+        "exact": mi.load_dict({"type": "gaussian_rf", "srgb_primitives": False}),
+        "exact walk": mi.load_dict({"type": "gaussian_rf", "srgb_primitives": False, "camera_rays": "walk"}),
+        **{
+            f"exact tiles {t}/{k}": mi.load_dict(
+                {"type": "gaussian_rf", "srgb_primitives": False, "tile_size": t, "k_buffer": k}
+            )
+            for t, k in args.tiles
+        },
+    }
     variants = {f"exact {a:g}/{f:g}": (a, f) for a, f in args.bounds}
     ours.update({k: ours["exact"] for k in variants})
     rows = []
     for n in args.sizes:
         plain, exact = scene_for(n, args.res), scene_for(n, args.res, exact=True)
-        scenes = {"volprim": plain, "compat": plain, **{k: exact for k in ours if k.startswith("exact")},
-                  **{k: scene_for(n, args.res, True, b) for k, b in variants.items()}}
-        keys = {"volprim": ["g.data", "g.opacities", "g.sh_coeffs"], "compat": ["g.data", "g.opacities", "g.sh_coeffs"],
-                **{k: ["g.gaussians", "g.opacities", "g.sh_coeffs"] for k in scenes if k.startswith("exact")}}
+        scenes = {
+            "volprim": plain,
+            "compat": plain,
+            **{k: exact for k in ours if k.startswith("exact")},
+            **{k: scene_for(n, args.res, True, b) for k, b in variants.items()},
+        }
+        keys = {
+            "volprim": ["g.data", "g.opacities", "g.sh_coeffs"],
+            "compat": ["g.data", "g.opacities", "g.sh_coeffs"],
+            **{k: ["g.gaussians", "g.opacities", "g.sh_coeffs"] for k in scenes if k.startswith("exact")},
+        }
         params = {k: mi.traverse(sc) for k, sc in scenes.items()}
         for spp in args.spp:
             integs = {"volprim": ref, **ours}
             fwd, imgs = timed_round_robin({k: forward(i, scenes[k], spp) for k, i in integs.items()}, args.repeats)
-            fb, _ = timed_round_robin({k: forward_backward(i, scenes[k], params[k], keys[k], spp)
-                                       for k, i in integs.items()}, args.repeats)
+            fb, _ = timed_round_robin(
+                {k: forward_backward(i, scenes[k], params[k], keys[k], spp) for k, i in integs.items()}, args.repeats
+            )
             for name in ours:
-                r = dict(n=n, spp=spp, config=name, fwd=fwd[name], fwd_ref=fwd["volprim"], fb=fb[name],
-                         fb_ref=fb["volprim"], psnr=psnr(imgs[name], imgs["volprim"]))
+                r = dict(
+                    n=n,
+                    spp=spp,
+                    config=name,
+                    fwd=fwd[name],
+                    fwd_ref=fwd["volprim"],
+                    fb=fb[name],
+                    fb_ref=fb["volprim"],
+                    psnr=psnr(imgs[name], imgs["volprim"]),
+                )
                 rows.append(r)
-                print(f"N={n:>7} spp={spp} {name:>12}: forward {r['fwd']:.3f}s vs {r['fwd_ref']:.3f}s "
-                      f"(x{r['fwd_ref'] / r['fwd']:.2f}), fwd+bwd {r['fb']:.3f}s vs {r['fb_ref']:.3f}s "
-                      f"(x{r['fb_ref'] / r['fb']:.2f}), PSNR {r['psnr']:.1f} dB", flush=True)
+                print(
+                    f"N={n:>7} spp={spp} {name:>12}: forward {r['fwd']:.3f}s vs {r['fwd_ref']:.3f}s "
+                    f"(x{r['fwd_ref'] / r['fwd']:.2f}), fwd+bwd {r['fb']:.3f}s vs {r['fb_ref']:.3f}s "
+                    f"(x{r['fb_ref'] / r['fb']:.2f}), PSNR {r['psnr']:.1f} dB",
+                    flush=True,
+                )
     if args.markdown:
-        print("\n| Gaussians | spp | ours | forward ours / volprim (s) | ratio | fwd+bwd ours / volprim (s) | ratio | PSNR (dB) |")
+        print(
+            "\n| Gaussians | spp | ours | forward ours / volprim (s) | ratio | fwd+bwd ours / volprim (s) | ratio | PSNR (dB) |"
+        )
         print("|---:|---:|---|---:|---:|---:|---:|---:|")
         for r in rows:
-            print(f"| {r['n']:,} | {r['spp']} | {r['config']} | {r['fwd']:.3f} / {r['fwd_ref']:.3f} | "
-                  f"{r['fwd_ref'] / r['fwd']:.2f} | {r['fb']:.3f} / {r['fb_ref']:.3f} | {r['fb_ref'] / r['fb']:.2f} | "
-                  f"{r['psnr']:.1f} |")
+            print(
+                f"| {r['n']:,} | {r['spp']} | {r['config']} | {r['fwd']:.3f} / {r['fwd_ref']:.3f} | "
+                f"{r['fwd_ref'] / r['fwd']:.2f} | {r['fb']:.3f} / {r['fb_ref']:.3f} | {r['fb_ref'] / r['fb']:.2f} | "
+                f"{r['psnr']:.1f} |"
+            )
 
 
 if __name__ == "__main__":

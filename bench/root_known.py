@@ -27,6 +27,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 import mi_msdi  # noqa: E402
+
 mi_msdi.init()  # Dr.Jit, Mitsuba and the plugins
 from mi_msdi.body import features as hml  # noqa: E402
 from mi_msdi.body.models import MannequinBody  # noqa: E402
@@ -41,8 +42,10 @@ FRAMES = 120
 def figures(prior, feats, body) -> tuple[float, float]:
     """Median planted fraction and OmniControl skating of denormalised features (B,T,263)."""
     figs = [gait_figures(prior.decode(f, body, fit_iters=60), body) for f in feats]
-    return (float(np.nanmedian([g["planted"] for g in figs])),
-            float(np.nanmedian([g["skating_omnicontrol"] for g in figs])))
+    return (
+        float(np.nanmedian([g["planted"] for g in figs])),
+        float(np.nanmedian([g["skating_omnicontrol"] for g in figs])),
+    )
 
 
 def walking_windows(corpus: str, n: int):

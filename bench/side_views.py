@@ -35,8 +35,13 @@ def draw_skeletons(ax, J, every: int, dark_every: int, spread: float = 0.0) -> N
     for t in range(0, len(J), every):
         dz = spread * t - J[t, 0, 2] if spread > 0 else 0.0
         for chain, colour in zip(hml.KINEMATIC_CHAIN, COLOURS):
-            ax.plot(J[t, list(chain), 2] + dz, J[t, list(chain), 1], colour, lw=0.7,
-                    alpha=0.9 if t % dark_every == 0 else 0.3)
+            ax.plot(
+                J[t, list(chain), 2] + dz,
+                J[t, list(chain), 1],
+                colour,
+                lw=0.7,
+                alpha=0.9 if t % dark_every == 0 else 0.3,
+            )
 
 
 def main(argv=None) -> int:
@@ -57,8 +62,9 @@ def main(argv=None) -> int:
     torch.set_num_threads(2)
     body, prior = MannequinBody(), load_prior(a.prior, None, None)
     control = RootControl.line(a.frames, a.speed) if a.speed > 0 else None
-    Xs = prior.sample("a person walks forward", a.frames, n=a.samples, seed=a.seed, body=body, control=control,
-                      hold_feet=a.hold_feet)
+    Xs = prior.sample(
+        "a person walks forward", a.frames, n=a.samples, seed=a.seed, body=body, control=control, hold_feet=a.hold_feet
+    )
     fig, axes = plt.subplots(a.samples, 1, figsize=(14, 2.6 * a.samples), squeeze=False)
     for ax, X in zip(axes[:, 0], Xs):
         J = joint_positions(X, body).numpy()
@@ -69,8 +75,11 @@ def main(argv=None) -> int:
         ax.axhline(0.0, color="gray", lw=0.5)
         ax.set_aspect("equal")
         ax.set_ylim(-0.05, 1.8)
-        ax.set_title(f"{a.speed:g} m/s, hold {a.hold_feet:g} m: planted {g['planted']:.2f}, "
-                     f"{g['steps_per_s']:.2f} steps/s, skating {g['skating_omnicontrol']:.3f}", fontsize=9)
+        ax.set_title(
+            f"{a.speed:g} m/s, hold {a.hold_feet:g} m: planted {g['planted']:.2f}, "
+            f"{g['steps_per_s']:.2f} steps/s, skating {g['skating_omnicontrol']:.3f}",
+            fontsize=9,
+        )
     fig.tight_layout()
     os.makedirs(os.path.dirname(os.path.abspath(a.out)), exist_ok=True)
     fig.savefig(a.out, dpi=70)

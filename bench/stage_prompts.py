@@ -20,8 +20,12 @@ sys.path.insert(0, os.path.join(ROOT, "..", "shared", "tools"))
 from prior_in_generate import INSTRUCTIONS as OUTSIDE, POSE, run  # noqa: E402  (bench/: generate at defaults, figures of its motion)
 
 INSTRUCTIONS = OUTSIDE[:3]  # the sit, the jump and the step-up: none of them is in the suite
-METRICS = [("hip_yaw_step_max_deg", "hips' largest yaw step °"), ("heading_error_p95_deg", "heading error p95 °"),
-           ("planted", "planted"), ("object_penetration_max", "object penetration m")]
+METRICS = [
+    ("hip_yaw_step_max_deg", "hips' largest yaw step °"),
+    ("heading_error_p95_deg", "heading error p95 °"),
+    ("planted", "planted"),
+    ("object_penetration_max", "object penetration m"),
+]
 
 
 def main() -> None:
@@ -33,12 +37,16 @@ def main() -> None:
     print("| instruction | figure | stage prompts | one prompt |")
     print("|---|---|---:|---:|")
     for i, (instruction, kind) in enumerate(INSTRUCTIONS):
-        rows = [run(instruction, kind, os.path.join(args.out, f"{i}_{name}"), extra + flags)
-                for name, flags in (("stages", []), ("one", ["--no-stage-prompts"]))]
+        rows = [
+            run(instruction, kind, os.path.join(args.out, f"{i}_{name}"), extra + flags)
+            for name, flags in (("stages", []), ("one", ["--no-stage-prompts"]))
+        ]
         for key, label in POSE + METRICS:
             cells = [r.get(key) for r in rows]
-            print(f"| {instruction} | {label} | " + " | ".join("–" if v is None else f"{v:.2f}" for v in cells) + " |",
-                  flush=True)
+            print(
+                f"| {instruction} | {label} | " + " | ".join("–" if v is None else f"{v:.2f}" for v in cells) + " |",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

@@ -15,24 +15,33 @@ import json
 import os
 import sys
 
-DEFAULT = [("walk four meters toward a table two meters away", 2),
-           ("a person walks toward the chair and sits on it", 1)]
+DEFAULT = [
+    ("walk four meters toward a table two meters away", 2),
+    ("a person walks toward the chair and sits on it", 1),
+]
 
 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    extra = argv[argv.index("--") + 1:] if "--" in argv else []
-    argv = argv[:argv.index("--")] if "--" in argv else argv
+    extra = argv[argv.index("--") + 1 :] if "--" in argv else []
+    argv = argv[: argv.index("--")] if "--" in argv else argv
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("instructions", nargs="*")
     ap.add_argument("--out", default="out/stage_times")
-    ap.add_argument("--render-every", type=int, default=None, help="for every instruction (default: 2 for "
-                    "the demo's, 1 for the sit)")
+    ap.add_argument(
+        "--render-every",
+        type=int,
+        default=None,
+        help="for every instruction (default: 2 for the demo's, 1 for the sit)",
+    )
     a = ap.parse_args(argv)
     from mi_msdi.cli import main as cli
 
-    runs = [(t, a.render_every or 1) for t in a.instructions] if a.instructions else \
-        [(t, a.render_every or k) for t, k in DEFAULT]
+    runs = (
+        [(t, a.render_every or 1) for t in a.instructions]
+        if a.instructions
+        else [(t, a.render_every or k) for t, k in DEFAULT]
+    )
     columns = []
     for i, (text, every) in enumerate(runs):
         out = os.path.join(a.out, f"{i:02d}")
@@ -46,8 +55,9 @@ def main(argv=None) -> int:
     print("| stage | " + " | ".join(c for c, _, _ in columns) + " |")
     print("|---|" + "---:|" * len(columns))
     for n in names:
-        cells = [f"{st[n]['seconds']:.1f} s ({st[n]['seconds'] / total:.0%})" if n in st else "–"
-                 for _, st, total in columns]
+        cells = [
+            f"{st[n]['seconds']:.1f} s ({st[n]['seconds'] / total:.0%})" if n in st else "–" for _, st, total in columns
+        ]
         print(f"| {n} | " + " | ".join(cells) + " |")
     print("| whole run (from the job's start) | " + " | ".join(f"{t:.1f} s" for _, _, t in columns) + " |")
     return 0

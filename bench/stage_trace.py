@@ -31,6 +31,7 @@ def main(argv=None) -> int:
     import torch
 
     import mi_msdi
+
     mi_msdi.init()  # Dr.Jit, Mitsuba and the plugins
     import numpy as np
 
@@ -65,7 +66,7 @@ def main(argv=None) -> int:
             p = J[:, 0, 1]
             cell = ""
             if a.heading:
-                e = heading_errors(J.numpy(), traj.heading[:len(J)])
+                e = heading_errors(J.numpy(), traj.heading[: len(J)])
                 cell = f" {np.median(e):.1f} / {np.percentile(e, 95):.1f} / {e.max():.1f} |"
             print(f"| {stage.name} | " + " | ".join(f"{float(p[k]):.2f}" for k in frames) + " |" + cell)
     return 0

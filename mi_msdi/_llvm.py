@@ -38,8 +38,11 @@ def llvm_major(path: str) -> int | None:
     """Major version encoded in a libLLVM file name, e.g. 19 for ``libLLVM.so.19.1`` or
     ``libLLVM-19.so``; None when the name carries no version."""
     name = os.path.basename(path)
-    m = re.match(r"libLLVM[-.]?(\d+)", name) or re.search(r"\.so\.(\d+)", name) \
+    m = (
+        re.match(r"libLLVM[-.]?(\d+)", name)
+        or re.search(r"\.so\.(\d+)", name)
         or re.search(r"\.(\d+)(?:\.\d+)*\.dylib$", name)
+    )
     return int(m.group(1)) if m else None
 
 
@@ -81,7 +84,8 @@ def choose_llvm(environ: dict, dirs: tuple[str, ...] = SEARCH_DIRS) -> str | Non
         if major is not None and major < MIN_LLVM_MAJOR:
             raise LLVMNotFoundError(
                 f"DRJIT_LIBLLVM_PATH={user} is LLVM {major}, but Dr.Jit 1.5 needs LLVM >= "
-                f"{MIN_LLVM_MAJOR} (older versions abort with 'Cannot select ... fminimum'); {APT_HINT}.")
+                f"{MIN_LLVM_MAJOR} (older versions abort with 'Cannot select ... fminimum'); {APT_HINT}."
+            )
         return user
     libs = candidates(dirs)
     if not libs:
@@ -91,7 +95,8 @@ def choose_llvm(environ: dict, dirs: tuple[str, ...] = SEARCH_DIRS) -> str | Non
         have = ", ".join(sorted({str(m) for m, _ in libs}))
         raise LLVMNotFoundError(
             f"only libLLVM {have} found, but Dr.Jit 1.5's LLVM backend needs LLVM >= {MIN_LLVM_MAJOR} "
-            f"(older versions abort the interpreter with 'Cannot select ... fminimum'); {APT_HINT}.")
+            f"(older versions abort the interpreter with 'Cannot select ... fminimum'); {APT_HINT}."
+        )
     environ["DRJIT_LIBLLVM_PATH"] = path
     return path
 

@@ -35,10 +35,13 @@ def _check_backend(variant: str) -> None:
     if variant.startswith("llvm") and not dr.has_backend(dr.JitBackend.LLVM):
         raise LLVMNotFoundError(
             "Dr.Jit's LLVM backend is unavailable (no libLLVM >= 16 found); install it with "
-            "`apt-get install libllvm19` or set DRJIT_LIBLLVM_PATH to a libLLVM.so >= 16.")
+            "`apt-get install libllvm19` or set DRJIT_LIBLLVM_PATH to a libLLVM.so >= 16."
+        )
     if variant.startswith("cuda") and not dr.has_backend(dr.JitBackend.CUDA):
-        raise RuntimeError(f"variant {variant!r} needs a CUDA GPU and driver; none was found. "
-                           f"Unset MI_MSDI_VARIANT to use {DEFAULT_VARIANT}.")
+        raise RuntimeError(
+            f"variant {variant!r} needs a CUDA GPU and driver; none was found. "
+            f"Unset MI_MSDI_VARIANT to use {DEFAULT_VARIANT}."
+        )
 
 
 def set_variant(variant: str | None = None) -> str:
@@ -48,8 +51,9 @@ def set_variant(variant: str | None = None) -> str:
     if variant not in mi.variants():
         raise UserError(f"unknown Mitsuba variant {variant!r}; choose one of {mi.variants()}")
     if "_ad_" not in variant:
-        raise UserError(f"variant {variant!r} is not differentiable; mi_msdi needs an '*_ad_*' variant "
-                         f"such as {DEFAULT_VARIANT}")
+        raise UserError(
+            f"variant {variant!r} is not differentiable; mi_msdi needs an '*_ad_*' variant such as {DEFAULT_VARIANT}"
+        )
     _check_backend(variant)
     mi.set_variant(variant)
     importlib.import_module(f"{__package__}.plugins").register()

@@ -35,6 +35,7 @@ class CLIError(UserError):
 
 # -- argument types: each rejects a bad value in the parser with a message naming the option --------
 
+
 def _int_at_least(low: int):
     def parse(text: str) -> int:
         try:
@@ -44,6 +45,7 @@ def _int_at_least(low: int):
         if v < low:
             raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {v}")
         return v
+
     parse.__name__ = f"integer >= {low}"
     return parse
 
@@ -58,6 +60,7 @@ def _float_in(low: float = -math.inf, high: float = math.inf, low_open: bool = F
             rng = f"{'(' if low_open else '['}{low:g}, {high:g}]"
             raise argparse.ArgumentTypeError(f"expected a finite number in {rng}, got {text!r}")
         return v
+
     parse.__name__ = "number"
     return parse
 
@@ -134,8 +137,9 @@ def _mitsuba_error(path: str, e: Exception, overrides: dict) -> str:
                 known = sorted(set(re.findall(r'<default\s+name="([^"]+)"', f.read())))
         except OSError:
             known = []
-        return (f"{path}: -D {', '.join(names)}: the scene has no such parameter"
-                + (f"; its parameters are {', '.join(known)}" if known else " (it declares no <default> parameters)"))
+        return f"{path}: -D {', '.join(names)}: the scene has no such parameter" + (
+            f"; its parameters are {', '.join(known)}" if known else " (it declares no <default> parameters)"
+        )
     return f"{path}: {head.rstrip(':')}" + (": " + "; ".join(items) if items else "")
 
 
@@ -146,6 +150,7 @@ def _known_errors():
 
 
 # ---------------------------------------------------------------------------------------------
+
 
 def cmd_info(args) -> int:
     import torch
@@ -160,8 +165,10 @@ def cmd_info(args) -> int:
     print(f"mitsuba {mi.__version__}, drjit {dr.__version__}, torch {torch.__version__}")
     print(f"variant {mi.variant()}")
     print(f"libLLVM {os.environ.get('DRJIT_LIBLLVM_PATH', '(Dr.Jit default search)')}")
-    print(f"LLVM backend {'available' if dr.has_backend(dr.JitBackend.LLVM) else 'MISSING'}; "
-          f"CUDA backend {'available' if dr.has_backend(dr.JitBackend.CUDA) else 'not available'}")
+    print(
+        f"LLVM backend {'available' if dr.has_backend(dr.JitBackend.LLVM) else 'MISSING'}; "
+        f"CUDA backend {'available' if dr.has_backend(dr.JitBackend.CUDA) else 'not available'}"
+    )
     return 0
 
 
@@ -196,8 +203,9 @@ def cmd_render(args) -> int:
         from .render.final import FinalOptions, render_final
 
         o = FinalOptions(args.scene, out=args.out, exposure=args.exposure)
-        shared = {k: v for k, v in (("spp", args.spp or None), ("view", args.view), ("aspect", args.aspect))
-                  if v is not None}
+        shared = {
+            k: v for k, v in (("spp", args.spp or None), ("view", args.view), ("aspect", args.aspect)) if v is not None
+        }
         render_final(with_changes(o, {**shared, **given(args, args.generated)}))
         return 0
     if not os.path.isfile(args.scene):
@@ -214,8 +222,13 @@ def cmd_render(args) -> int:
         raise CLIError(_mitsuba_error(args.scene, e, overrides)) from None
     img = np.array(mi.render(scene, spp=args.spp or 0, seed=args.seed))
     base = os.path.splitext(args.out or "render.exr")[0]
-    write_exr(base + ".exr", img, channels=("R", "G", "B", "A", "depth")[: img.shape[-1]] if img.shape[-1] <= 5
-              else tuple(f"C{i}" for i in range(img.shape[-1])))
+    write_exr(
+        base + ".exr",
+        img,
+        channels=("R", "G", "B", "A", "depth")[: img.shape[-1]]
+        if img.shape[-1] <= 5
+        else tuple(f"C{i}" for i in range(img.shape[-1])),
+    )
     write_png(base + ".png", img[..., :3], args.exposure, args.view or "srgb")
     print(f"render: wrote {base}.exr and {base}.png ({img.shape[1]}x{img.shape[0]})")
     return 0
@@ -230,8 +243,10 @@ def cmd_bind(args) -> int:
     cloud = read_ply(args.input)
     kept, _, report = bind(cloud, body.rest_vertices(), body.faces, max_distance=args.max_distance, verbose=False)
     write_ply(kept, args.out)
-    print(f"bind: {report.kept} Gaussians bound to {body.name} (culled {report.culled} farther than "
-          f"{args.max_distance} m; max kept distance {report.max_distance:.4f} m) -> {args.out}")
+    print(
+        f"bind: {report.kept} Gaussians bound to {body.name} (culled {report.culled} farther than "
+        f"{args.max_distance} m; max kept distance {report.max_distance:.4f} m) -> {args.out}"
+    )
     return 0
 
 
@@ -271,13 +286,19 @@ def cmd_plan(args) -> int:
 
     objs = _scene_objects(args)
     sx, sz = args.start
-    scene = SceneDescription.of_body(args.instruction, [ObjectInfo.from_object(o) for o in objs], load_body(args.smplx),
-                                     start=(sx, sz), heading=math.radians(args.heading))
+    scene = SceneDescription.of_body(
+        args.instruction,
+        [ObjectInfo.from_object(o) for o in objs],
+        load_body(args.smplx),
+        start=(sx, sz),
+        heading=math.radians(args.heading),
+    )
     llm = LLMConfig.from_env(base_url=args.llm_url, model=args.llm_model, allow_fallback=args.fallback)
     traj = refine(make_plan(scene, llm, best_effort=args.best_effort), scene)
     os.makedirs(args.out, exist_ok=True)
-    atomic_write_bytes(os.path.join(args.out, "plan.json"),
-                       json.dumps({"scene": scene.to_json(), **traj.to_json()}, indent=1).encode())
+    atomic_write_bytes(
+        os.path.join(args.out, "plan.json"), json.dumps({"scene": scene.to_json(), **traj.to_json()}, indent=1).encode()
+    )
     write_uint8_png(os.path.join(args.out, "plan.png"), draw_plan(traj, scene))
     p = traj.plan
     print(f"plan ({p.planner}): {traj.frames} frames at {traj.fps:g} fps, gait {p.gait}, prompt {p.motion_prompt!r}")
@@ -294,14 +315,34 @@ def cmd_plan(args) -> int:
 
 # generate: the hand-written flags and the GenerateOptions field each one sets (every other field
 # has a generated --path.to.field option); their defaults are the dataclass's, shown in --help
-GENERATE_FLAGS = {"out": "out", "object": "object", "object_position": "object_position",
-                  "object_mesh": "object_mesh", "object_ply": "object_ply", "scene": "scene", "human_ply": "human_ply",
-                  "smplx": "smplx", "prior": "prior", "text_encoder": "text_encoder",
-                  "humanml3d_stats": "humanml3d_stats", "vposer": "vposer", "iterations": "msdi.iterations",
-                  "lr": "msdi.lr", "res": "res", "aspect": "aspect", "spp": "spp", "count": "count",
-                  "render_every": "render_every"}
-GENERATE_SWITCHES = {"prior_only": ("prior_only", True), "no_footsteps": ("footsteps", False),
-                     "resume": ("resume", True), "overwrite": ("overwrite", True), "quiet": ("progress", False)}
+GENERATE_FLAGS = {
+    "out": "out",
+    "object": "object",
+    "object_position": "object_position",
+    "object_mesh": "object_mesh",
+    "object_ply": "object_ply",
+    "scene": "scene",
+    "human_ply": "human_ply",
+    "smplx": "smplx",
+    "prior": "prior",
+    "text_encoder": "text_encoder",
+    "humanml3d_stats": "humanml3d_stats",
+    "vposer": "vposer",
+    "iterations": "msdi.iterations",
+    "lr": "msdi.lr",
+    "res": "res",
+    "aspect": "aspect",
+    "spp": "spp",
+    "count": "count",
+    "render_every": "render_every",
+}
+GENERATE_SWITCHES = {
+    "prior_only": ("prior_only", True),
+    "no_footsteps": ("footsteps", False),
+    "resume": ("resume", True),
+    "overwrite": ("overwrite", True),
+    "quiet": ("progress", False),
+}
 RUNTIME = ("out", "resume", "overwrite", "progress")  # not part of a run's configuration
 
 
@@ -320,7 +361,7 @@ def generate_options(args):
     if args.config:
         base = load_yaml(GenerateOptions, args.config, where="--config " + args.config)
     elif not args.instruction:
-        raise CLIError("give an instruction, e.g. \"walk to the table\", or --config RUN/config.yaml")
+        raise CLIError('give an instruction, e.g. "walk to the table", or --config RUN/config.yaml')
     else:
         base = GenerateOptions(args.instruction)
     changes = {path: getattr(args, dest) for dest, path in GENERATE_FLAGS.items() if getattr(args, dest) is not None}
@@ -335,8 +376,9 @@ def generate_options(args):
         o = with_changes(o, {"msdi.weights": o.msdi.weights.without(*off)})
     llm = LLMConfig.from_env(base_url=args.llm_url, model=args.llm_model, allow_fallback=args.fallback)
     if llm is None and o.llm is not None:  # from the file: its endpoint, credentials from the environment
-        llm = LLMConfig.from_env(base_url=o.llm.base_url, model=o.llm.model, allow_fallback=args.fallback or
-                                 o.llm.allow_fallback)
+        llm = LLMConfig.from_env(
+            base_url=o.llm.base_url, model=o.llm.model, allow_fallback=args.fallback or o.llm.allow_fallback
+        )
     return with_changes(o, {"llm": llm})
 
 
@@ -351,8 +393,10 @@ def _require_ray() -> None:
     try:
         import ray  # noqa: F401
     except ImportError:
-        raise CLIError("this command runs its jobs on Ray, which is not installed: pip install 'mi_msdi[batch]' "
-                       "(or pip install ray==2.60.0)") from None
+        raise CLIError(
+            "this command runs its jobs on Ray, which is not installed: pip install 'mi_msdi[batch]' "
+            "(or pip install ray==2.60.0)"
+        ) from None
 
 
 def cmd_batch(args) -> int:
@@ -370,8 +414,14 @@ def cmd_eval(args) -> int:
 
         so = _from_options(SuiteOptions, args)
         extra = {"aspect": args.aspect} if args.aspect is not None else {}
-        base = so.base(prior=args.prior, text_encoder=args.text_encoder, humanml3d_stats=args.humanml3d_stats,
-                       vposer=args.vposer, progress=not args.quiet, **extra)
+        base = so.base(
+            prior=args.prior,
+            text_encoder=args.text_encoder,
+            humanml3d_stats=args.humanml3d_stats,
+            vposer=args.vposer,
+            progress=not args.quiet,
+            **extra,
+        )
         _require_ray()
         run_suite(so.out, base, variants=so.chosen(), ray_options=so, seeds=so.seeds, corpus=so.corpus)
         print(f"eval: wrote {so.out}/suite.md, suite.csv, suite.png")
@@ -427,10 +477,14 @@ def cmd_export(args) -> int:
         raise CLIError(f"--name {name!r}: expected a file name without '/' (e.g. 000001)")
     vecs, joints = motion_to_humanml3d(motion.X, body)
     for sub, arr in (("new_joint_vecs", vecs), ("new_joints", joints)):
-        atomic_write(os.path.join(args.humanml3d, sub, name + ".npy"),
-                     lambda tmp, a=arr: np.save(tmp, a.numpy().astype(np.float32)))
-    print(f"export: {len(vecs)} frames of HumanML3D features -> {args.humanml3d}/new_joint_vecs/{name}.npy and "
-          f"new_joints/{name}.npy (HumanML3D's recover_from_ric of the features)")
+        atomic_write(
+            os.path.join(args.humanml3d, sub, name + ".npy"),
+            lambda tmp, a=arr: np.save(tmp, a.numpy().astype(np.float32)),
+        )
+    print(
+        f"export: {len(vecs)} frames of HumanML3D features -> {args.humanml3d}/new_joint_vecs/{name}.npy and "
+        f"new_joints/{name}.npy (HumanML3D's recover_from_ric of the features)"
+    )
     return 0
 
 
@@ -451,8 +505,9 @@ def cmd_train_prior(args) -> int:
         raise CLIError(f"{args.corpus}: corpus not found; build it with `mi-msdi build-corpus --out {args.corpus}`")
     torch.set_num_threads(args.threads)
     changes = given(args, args.generated)
-    model = with_changes(SHIPPED_MODEL, {k.removeprefix("model."): v for k, v in changes.items()
-                                         if k.startswith("model.")})
+    model = with_changes(
+        SHIPPED_MODEL, {k.removeprefix("model."): v for k, v in changes.items() if k.startswith("model.")}
+    )
     cfg = with_changes(TrainConfig(), {k: v for k, v in changes.items() if not k.startswith("model.")})
     train_prior(args.corpus, args.out, model, cfg, progress=not args.quiet)
     return 0
@@ -483,8 +538,7 @@ def cmd_eval_prior(args) -> int:
 
         export_eval_windows(args.corpus, args.export_windows)
         print(f"eval-prior: wrote held-out windows to {args.export_windows}")
-    report = evaluate_prior(MotionPrior.load(args.prior), args.corpus,
-                            _from_options(EvalOptions, args))
+    report = evaluate_prior(MotionPrior.load(args.prior), args.corpus, _from_options(EvalOptions, args))
     print(format_report(report))
     if args.json:
         from .io import atomic_write_bytes
@@ -502,8 +556,15 @@ def cmd_sample(args) -> int:
     o = _from_options(SampleOptions, args)
     prior = load_prior(args.prior, args.text_encoder, args.humanml3d_stats)
     if args.speed is None:  # the prior alone, unconstrained
-        X = prior.sample(args.text, frames=o.frames, steps=o.steps, guidance=o.guidance, seed=o.seed,
-                         hold_feet=o.hold_feet, guidance_max_t=o.guidance_max_t)[0]
+        X = prior.sample(
+            args.text,
+            frames=o.frames,
+            steps=o.steps,
+            guidance=o.guidance,
+            seed=o.seed,
+            hold_feet=o.hold_feet,
+            guidance_max_t=o.guidance_max_t,
+        )[0]
         how = "unconstrained"
     else:  # along a straight line, root and footsteps imposed, feet then put exactly on the plan
         import torch
@@ -517,12 +578,24 @@ def cmd_sample(args) -> int:
         body = MannequinBody()
         pelvis, heading = line_path(o.frames, args.speed, height=float(body.rest_joints()[0, 1]) + body.floor_offset())
         feet = plan_footsteps(pelvis, heading, 20.0, footstep_options(body))
-        X = prior.sample(args.text, frames=o.frames, steps=o.steps, guidance=o.guidance, seed=o.seed,
-                         body=body, control=RootControl.from_path(pelvis, heading),
-                         joints=feet_control(feet, pelvis, heading), hold_feet=o.hold_feet,
-                         guidance_max_t=o.guidance_max_t)[0]
-        X = follow_footsteps(X, body, *(torch.as_tensor(a) for a in (feet.ankle, feet.toe, feet.weight)),
-                             stance=torch.as_tensor(feet.stance))
+        X = prior.sample(
+            args.text,
+            frames=o.frames,
+            steps=o.steps,
+            guidance=o.guidance,
+            seed=o.seed,
+            body=body,
+            control=RootControl.from_path(pelvis, heading),
+            joints=feet_control(feet, pelvis, heading),
+            hold_feet=o.hold_feet,
+            guidance_max_t=o.guidance_max_t,
+        )[0]
+        X = follow_footsteps(
+            X,
+            body,
+            *(torch.as_tensor(a) for a in (feet.ankle, feet.toe, feet.weight)),
+            stance=torch.as_tensor(feet.stance),
+        )
         how = f"along +Z at {args.speed:g} m/s with {len(feet.steps)} planned steps"
     save_motion(Motion(X), args.out)
     print(f"sample: {len(X)} frames for {args.text!r} ({how}) -> {args.out}")
@@ -530,6 +603,7 @@ def cmd_sample(args) -> int:
 
 
 # ---------------------------------------------------------------------------------------------
+
 
 def _generate_arguments(g: argparse.ArgumentParser) -> None:
     from .config import add_field_options, field_help
@@ -547,73 +621,125 @@ def _generate_arguments(g: argparse.ArgumentParser) -> None:
     def add(flag, dest, text, **kw):
         g.add_argument(flag, dest=dest, default=None, help=f"{text} (default: {default(GENERATE_FLAGS[dest])})", **kw)
 
-    g.add_argument("instruction", nargs="?", default=None, help="what the human does, e.g. \"jump onto the box\" "
-                   "(default: the --config file's)")
-    g.add_argument("--config", default=None, metavar="CONFIG.yaml",
-                   help="start from a run's configuration (RUN/config.yaml, or one written by hand); options given "
-                        "as well override it (default: none)")
+    g.add_argument(
+        "instruction",
+        nargs="?",
+        default=None,
+        help='what the human does, e.g. "jump onto the box" (default: the --config file\'s)',
+    )
+    g.add_argument(
+        "--config",
+        default=None,
+        metavar="CONFIG.yaml",
+        help="start from a run's configuration (RUN/config.yaml, or one written by hand); options given "
+        "as well override it (default: none)",
+    )
     add("--out", "out", "output folder")
     add("--object", "object", "procedural object kind")
     add("--object-position", "object_position", "X,Z of the procedural object (metres)", type=_xz)
     add("--object-mesh", "object_mesh", "a mesh file (OBJ/GLB/PLY/STL) as the object")
     add("--object-ply", "object_ply", "a 3DGS PLY as the object")
-    add("--scene", "scene", "a scene file (YAML/JSON) of several objects: objects: [{kind: chair, name: chair, "
-        "position: [1.2, 2.0], yaw: 180}, {mesh: box.obj, position: [0, 4]}, ...]")
+    add(
+        "--scene",
+        "scene",
+        "a scene file (YAML/JSON) of several objects: objects: [{kind: chair, name: chair, "
+        "position: [1.2, 2.0], yaw: 180}, {mesh: box.obj, position: [0, 4]}, ...]",
+    )
     add("--human-ply", "human_ply", "a canonical-pose 3DGS human PLY (none: the procedural human)")
     add("--smplx", "smplx", "SMPL-X model file/folder (none: the embedded mannequin)")
-    for flag, dest, text in (("--prior", "prior", h["prior"]), ("--text-encoder", "text_encoder", h["text_encoder"]),
-                             ("--humanml3d-stats", "humanml3d_stats", h["humanml3d_stats"]),
-                             ("--vposer", "vposer", h["vposer"])):
+    for flag, dest, text in (
+        ("--prior", "prior", h["prior"]),
+        ("--text-encoder", "text_encoder", h["text_encoder"]),
+        ("--humanml3d-stats", "humanml3d_stats", h["humanml3d_stats"]),
+        ("--vposer", "vposer", h["vposer"]),
+    ):
         add(flag, dest, text)
     _llm_arguments(g)
     add("--iterations", "iterations", "MSDI iterations", type=COUNT)
     add("--lr", "lr", "MSDI learning rate", type=_float_in(0, 10, low_open=True))
     for t in ABLATIONS:
-        g.add_argument(f"--no-{t}", action="store_true",
-                       help=f"preset: {', '.join('lambda_' + n for n in ABLATIONS[t])} = 0 (default: off)")
+        g.add_argument(
+            f"--no-{t}",
+            action="store_true",
+            help=f"preset: {', '.join('lambda_' + n for n in ABLATIONS[t])} = 0 (default: off)",
+        )
     g.add_argument("--prior-only", action="store_true", help="the raw coarse sample, no optimisation (default: off)")
-    g.add_argument("--no-footsteps", action="store_true",
-                   help="no footstep plan: the prior alone decides when and where the feet step (default: off)")
+    g.add_argument(
+        "--no-footsteps",
+        action="store_true",
+        help="no footstep plan: the prior alone decides when and where the feet step (default: off)",
+    )
     add("--res", "res", "preview film width in pixels", type=RES)
     add("--aspect", "aspect", ASPECT_HELP.split(";")[0], type=_aspect)
     add("--spp", "spp", "preview samples per pixel", type=POSITIVE)
     add("--count", "count", "Gaussians of the procedural human", type=POSITIVE)
     add("--render-every", "render_every", "render every k-th frame for the previews", type=POSITIVE)
     g.add_argument("--seed", type=int, default=None, help=f"seed of sampling and MSDI (default: {d.seed})")
-    g.add_argument("--resume", action="store_true", help="continue an interrupted run from <out>.partial/ (default: off)")
-    g.add_argument("--overwrite", action="store_true",
-                   help="replace an earlier run in --out (never a folder mi_msdi did not write) (default: off)")
+    g.add_argument(
+        "--resume", action="store_true", help="continue an interrupted run from <out>.partial/ (default: off)"
+    )
+    g.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace an earlier run in --out (never a folder mi_msdi did not write) (default: off)",
+    )
     g.add_argument("--quiet", action="store_true", help="no progress output (default: off)")
-    taken = set(GENERATE_FLAGS.values()) | {p for p, _ in GENERATE_SWITCHES.values()} | {
-        "instruction", "seed", "msdi.seed", "llm"}
-    g.set_defaults(generated=add_field_options(g.add_argument_group("every other setting"), GenerateOptions,
-                                               skip=tuple(taken), defaults=d))
+    taken = (
+        set(GENERATE_FLAGS.values())
+        | {p for p, _ in GENERATE_SWITCHES.values()}
+        | {"instruction", "seed", "msdi.seed", "llm"}
+    )
+    g.set_defaults(
+        generated=add_field_options(
+            g.add_argument_group("every other setting"), GenerateOptions, skip=tuple(taken), defaults=d
+        )
+    )
 
 
 def _llm_arguments(p: argparse.ArgumentParser) -> None:
     """The LLM planner's endpoint, the same on `generate` and `plan` (credentials and the timeout
     come from the environment: :meth:`mi_msdi.planning.llm.LLMConfig.from_env`)."""
-    p.add_argument("--llm-url", default=None, help="OpenAI-compatible endpoint of the LLM planner "
-                   "(default: $MI_MSDI_LLM_BASE_URL; none: the built-in planner)")
-    p.add_argument("--llm-model", default=None, help="model name at the LLM endpoint (default: $MI_MSDI_LLM_MODEL, "
-                   "else 'default')")
+    p.add_argument(
+        "--llm-url",
+        default=None,
+        help="OpenAI-compatible endpoint of the LLM planner "
+        "(default: $MI_MSDI_LLM_BASE_URL; none: the built-in planner)",
+    )
+    p.add_argument(
+        "--llm-model", default=None, help="model name at the LLM endpoint (default: $MI_MSDI_LLM_MODEL, else 'default')"
+    )
     p.add_argument("--fallback", action="store_true", help="use the built-in planner if the LLM fails (default: off)")
 
 
 def _prior_arguments(p: argparse.ArgumentParser, judge: bool = True) -> None:
     """The models a user can bring, the same on every command that samples or judges motion."""
-    p.add_argument("--prior", default=None,
-                   help="prior checkpoint: an mi_msdi one (`train-prior`) or an official MDM model*.pt with its "
-                        "args.json beside it (default: the shipped prior)")
-    p.add_argument("--text-encoder", default=None, metavar="minilm|clip:PATH",
-                   help="text encoder of the prior: clip:PATH = a local CLIP ViT-B/32 (OpenAI's ViT-B-32.pt or an "
-                        "openai/clip-vit-base-patch32 folder), needed by official MDM (default: the prior's own)")
-    p.add_argument("--humanml3d-stats", default=None, metavar="DIR",
-                   help="folder with HumanML3D's Mean.npy and Std.npy (official MDM checkpoints)")
+    p.add_argument(
+        "--prior",
+        default=None,
+        help="prior checkpoint: an mi_msdi one (`train-prior`) or an official MDM model*.pt with its "
+        "args.json beside it (default: the shipped prior)",
+    )
+    p.add_argument(
+        "--text-encoder",
+        default=None,
+        metavar="minilm|clip:PATH",
+        help="text encoder of the prior: clip:PATH = a local CLIP ViT-B/32 (OpenAI's ViT-B-32.pt or an "
+        "openai/clip-vit-base-patch32 folder), needed by official MDM (default: the prior's own)",
+    )
+    p.add_argument(
+        "--humanml3d-stats",
+        default=None,
+        metavar="DIR",
+        help="folder with HumanML3D's Mean.npy and Std.npy (official MDM checkpoints)",
+    )
     if judge:
-        p.add_argument("--vposer", default=None, metavar="PATH",
-                       help="pose prior for the plausibility metric: official VPoser v2 weights (a .ckpt/.pt, or "
-                            "its folder) (default: the shipped VPoser-layout judge)")
+        p.add_argument(
+            "--vposer",
+            default=None,
+            metavar="PATH",
+            help="pose prior for the plausibility metric: official VPoser v2 weights (a .ckpt/.pt, or "
+            "its folder) (default: the shipped VPoser-layout judge)",
+        )
 
 
 class _HelpFormatter(argparse.HelpFormatter):
@@ -623,8 +749,13 @@ class _HelpFormatter(argparse.HelpFormatter):
         from .config import shown_default
 
         text = action.help or ""
-        if not action.option_strings or "default" in text or "(none:" in text or action.default is argparse.SUPPRESS \
-                or isinstance(action, argparse._HelpAction):
+        if (
+            not action.option_strings
+            or "default" in text
+            or "(none:" in text
+            or action.default is argparse.SUPPRESS
+            or isinstance(action, argparse._HelpAction)
+        ):
             return text
         if action.required:
             return f"{text} (required)"
@@ -661,25 +792,49 @@ def _render_parser(sub) -> None:
     from .config import add_field_options
     from .render.final import VIEWS, FinalOptions
 
-    r = sub.add_parser("render", help=COMMANDS["render"],
-                       description="SCENE.xml -> EXR + PNG; or, with --final, a run folder of `mi-msdi generate` "
-                                   "-> physically-based EXR/PNG frames and MP4s per camera.")
+    r = sub.add_parser(
+        "render",
+        help=COMMANDS["render"],
+        description="SCENE.xml -> EXR + PNG; or, with --final, a run folder of `mi-msdi generate` "
+        "-> physically-based EXR/PNG frames and MP4s per camera.",
+    )
     r.add_argument("scene", help="a scene XML, or a run folder with --final")
     r.add_argument("--final", action="store_true", help="SCENE is a run folder: physically-based final render")
-    r.add_argument("--out", default=None, help="output EXR (a PNG is written beside it); with --final: the output "
-                                               "folder (default: render.exr; with --final RUN/final)")
-    r.add_argument("--spp", type=COUNT, default=0,
-                   help=f"samples per pixel (default: 0 = the scene's own; with --final {FinalOptions.spp})")
-    r.add_argument("--view", default=None, choices=VIEWS,
-                   help=f"view transform of PNG/MP4 (default: srgb; with --final {FinalOptions.view})")
+    r.add_argument(
+        "--out",
+        default=None,
+        help="output EXR (a PNG is written beside it); with --final: the output "
+        "folder (default: render.exr; with --final RUN/final)",
+    )
+    r.add_argument(
+        "--spp",
+        type=COUNT,
+        default=0,
+        help=f"samples per pixel (default: 0 = the scene's own; with --final {FinalOptions.spp})",
+    )
+    r.add_argument(
+        "--view",
+        default=None,
+        choices=VIEWS,
+        help=f"view transform of PNG/MP4 (default: srgb; with --final {FinalOptions.view})",
+    )
     r.add_argument("--exposure", type=_float_in(-20, 20), default=0.0, help="exposure in stops")
     x = r.add_argument_group("scene XML")
     x.add_argument("--seed", type=int, default=0, help="sampler seed")
     x.add_argument("-D", "--define", action="append", help="scene parameter NAME=VALUE ($name in the XML)")
     f = r.add_argument_group("final renders (--final)")
-    f.add_argument("--aspect", type=_aspect, default=None, help=ASPECT_HELP.replace(" (default)", "") + " (default: 16:9)")
-    r.set_defaults(func=cmd_render, generated=add_field_options(
-        f, FinalOptions, skip=("run", "out", "spp", "view", "exposure", "aspect", "progress"), defaults=FinalOptions("")))
+    f.add_argument(
+        "--aspect", type=_aspect, default=None, help=ASPECT_HELP.replace(" (default)", "") + " (default: 16:9)"
+    )
+    r.set_defaults(
+        func=cmd_render,
+        generated=add_field_options(
+            f,
+            FinalOptions,
+            skip=("run", "out", "spp", "view", "exposure", "aspect", "progress"),
+            defaults=FinalOptions(""),
+        ),
+    )
 
 
 def _bind_parser(sub) -> None:
@@ -689,16 +844,23 @@ def _bind_parser(sub) -> None:
     b.add_argument("input")
     b.add_argument("--out", required=True, help="the bound PLY to write (required)")
     b.add_argument("--body", default="mannequin", help="'mannequin' or an SMPL-X model file/folder")
-    b.add_argument("--max-distance", type=_float_in(0, 10, low_open=True), default=MAX_DISTANCE,
-                   help="Gaussians farther than this from the body (m) are dropped")
+    b.add_argument(
+        "--max-distance",
+        type=_float_in(0, 10, low_open=True),
+        default=MAX_DISTANCE,
+        help="Gaussians farther than this from the body (m) are dropped",
+    )
     b.set_defaults(func=cmd_bind)
 
 
 def _generate_parser(sub) -> None:
-    g = sub.add_parser("generate", help=COMMANDS["generate"],
-                       description="Text + object -> planned, sampled, MSDI-optimised motion, previews, metrics. "
-                                   "Every setting has an option; --config RUN/config.yaml repeats a run (options "
-                                   "given as well override the file).")
+    g = sub.add_parser(
+        "generate",
+        help=COMMANDS["generate"],
+        description="Text + object -> planned, sampled, MSDI-optimised motion, previews, metrics. "
+        "Every setting has an option; --config RUN/config.yaml repeats a run (options "
+        "given as well override the file).",
+    )
     _generate_arguments(g)
     g.set_defaults(func=cmd_generate)
 
@@ -707,11 +869,14 @@ def _batch_parser(sub) -> None:
     from .config import add_field_options
     from .pipeline.batch import RayOptions
 
-    bt = sub.add_parser("batch", help=COMMANDS["batch"],
-                        description="Each line of JOBS.jsonl is one job: a JSON object of generate settings, e.g. "
-                                    "{\"instruction\": \"jump onto the box\", \"seed\": 3, \"msdi.iterations\": 50}, "
-                                    "or {\"config\": \"RUN/config.yaml\"}; job ID writes DIR/ID/ as generate would. "
-                                    "Finished jobs are skipped on a rerun; DIR/summary.csv and summary.md list them all.")
+    bt = sub.add_parser(
+        "batch",
+        help=COMMANDS["batch"],
+        description="Each line of JOBS.jsonl is one job: a JSON object of generate settings, e.g. "
+        '{"instruction": "jump onto the box", "seed": 3, "msdi.iterations": 50}, '
+        'or {"config": "RUN/config.yaml"}; job ID writes DIR/ID/ as generate would. '
+        "Finished jobs are skipped on a rerun; DIR/summary.csv and summary.md list them all.",
+    )
     bt.add_argument("jobs", metavar="JOBS.jsonl", help="one JSON object per line (see the description)")
     bt.add_argument("--out", required=True, help="output folder: DIR/<job id>/ per job, summary.csv, summary.md")
     bt.add_argument("--quiet", action="store_true", help="no progress output")
@@ -724,11 +889,16 @@ def _eval_parser(sub) -> None:
 
     ev = sub.add_parser("eval", help=COMMANDS["eval"])
     ev.add_argument("run", nargs="?", help="a run folder written by `mi-msdi generate` (default: none; give --suite)")
-    ev.add_argument("--suite", action="store_true", help="run the sixteen-prompt suite with its ablations instead of reading one run")
+    ev.add_argument(
+        "--suite",
+        action="store_true",
+        help="run the sixteen-prompt suite with its ablations instead of reading one run",
+    )
     ev.add_argument("--quiet", action="store_true", help="no progress output")
     su = ev.add_argument_group("suite (--suite)")
-    su.add_argument("--aspect", type=_aspect, default=None, help=ASPECT_HELP.replace(" (default)", "") +
-                    " (default: generate's)")
+    su.add_argument(
+        "--aspect", type=_aspect, default=None, help=ASPECT_HELP.replace(" (default)", "") + " (default: generate's)"
+    )
     _prior_arguments(su)
     ev.set_defaults(func=cmd_eval, generated=add_field_options(su, SuiteOptions))
 
@@ -738,29 +908,50 @@ def _plan_parser(sub) -> None:
 
     pl = sub.add_parser("plan", help=COMMANDS["plan"])
     pl.add_argument("instruction")
-    pl.add_argument("--object", type=_object_spec, action="append", help="procedural object KIND[@X,Z], e.g. table@0,2 (repeatable)")
+    pl.add_argument(
+        "--object", type=_object_spec, action="append", help="procedural object KIND[@X,Z], e.g. table@0,2 (repeatable)"
+    )
     pl.add_argument("--object-mesh", action="append", help="a mesh file (OBJ/GLB/PLY/STL) as an object")
     pl.add_argument("--object-ply", action="append", help="a 3DGS PLY as an object")
     pl.add_argument("--scene", help="a scene file (YAML/JSON) of several objects (as generate --scene)")
-    pl.add_argument("--start", type=_xz, default=SceneDescription.start,
-                    help=f"pelvis start X,Z in metres (default: {','.join(map(str, SceneDescription.start))})")
-    pl.add_argument("--heading", type=_float_in(-3600, 3600), default=math.degrees(SceneDescription.heading),
-                    help="start heading in degrees (0 faces +Z)")
+    pl.add_argument(
+        "--start",
+        type=_xz,
+        default=SceneDescription.start,
+        help=f"pelvis start X,Z in metres (default: {','.join(map(str, SceneDescription.start))})",
+    )
+    pl.add_argument(
+        "--heading",
+        type=_float_in(-3600, 3600),
+        default=math.degrees(SceneDescription.heading),
+        help="start heading in degrees (0 faces +Z)",
+    )
     _llm_arguments(pl)
-    pl.add_argument("--smplx", default=None, help="SMPL-X model file/folder whose standing and seated heights the "
-                    "plan uses, as generate --smplx (none: the embedded mannequin)")
+    pl.add_argument(
+        "--smplx",
+        default=None,
+        help="SMPL-X model file/folder whose standing and seated heights the "
+        "plan uses, as generate --smplx (none: the embedded mannequin)",
+    )
     pl.add_argument("--out", default="out/plan", help="output folder (plan.json, plan.png)")
-    pl.add_argument("--best-effort", action="store_true",
-                    help="carry out what the planner understands and note what it leaves out (default: refuse an "
-                         "instruction it cannot carry out whole, naming the parts)")
+    pl.add_argument(
+        "--best-effort",
+        action="store_true",
+        help="carry out what the planner understands and note what it leaves out (default: refuse an "
+        "instruction it cannot carry out whole, naming the parts)",
+    )
     pl.set_defaults(func=cmd_plan)
 
 
 def _export_parser(sub) -> None:
-    x = sub.add_parser("export", help=COMMANDS["export"], formatter_class=_HelpFormatter,
-                       description="HumanML3D's features of a motion, computed as its process_file does (quirks "
-                                   "included), so that HumanML3D's tools and official models read it. A HumanML3D "
-                                   "new_joint_vecs .npy loads back as a motion wherever a motion file is taken.")
+    x = sub.add_parser(
+        "export",
+        help=COMMANDS["export"],
+        formatter_class=_HelpFormatter,
+        description="HumanML3D's features of a motion, computed as its process_file does (quirks "
+        "included), so that HumanML3D's tools and official models read it. A HumanML3D "
+        "new_joint_vecs .npy loads back as a motion wherever a motion file is taken.",
+    )
     x.add_argument("run", help="a run folder (its motion.npz and body) or a motion .npz")
     x.add_argument("--humanml3d", required=True, metavar="DIR", help="folder that gets new_joint_vecs/ and new_joints/")
     x.add_argument("--name", default=None, help="file name without .npy (default: the run folder's name)")
@@ -775,8 +966,9 @@ def _build_corpus_parser(sub) -> None:
     c = sub.add_parser("build-corpus", help=COMMANDS["build-corpus"])
     c.add_argument("--out", default="data/corpus.npz", help="the corpus file to write")
     c.add_argument("--cache", default="data/cache", help="download/extract cache (sdists, clips)")
-    c.set_defaults(func=cmd_build_corpus, generated=add_field_options(c.add_argument_group("corpus settings"),
-                                                                      CorpusOptions))
+    c.set_defaults(
+        func=cmd_build_corpus, generated=add_field_options(c.add_argument_group("corpus settings"), CorpusOptions)
+    )
 
 
 def _train_prior_parser(sub) -> None:
@@ -785,13 +977,21 @@ def _train_prior_parser(sub) -> None:
 
     t = sub.add_parser("train-prior", help=COMMANDS["train-prior"])
     t.add_argument("--corpus", default="data/corpus.npz", help="the corpus built by build-corpus")
-    t.add_argument("--out", default="data/prior.pt", help="the checkpoint to write (the shipped one is mi_msdi/data/prior.pt)")
+    t.add_argument(
+        "--out", default="data/prior.pt", help="the checkpoint to write (the shipped one is mi_msdi/data/prior.pt)"
+    )
     t.add_argument("--threads", type=POSITIVE, default=2, help="torch CPU threads")
     t.add_argument("--quiet", action="store_true", help="a log line every 100 steps instead of a progress bar")
-    t.set_defaults(generated=add_field_options(t.add_argument_group("training settings"), TrainConfig) +
-                   add_field_options(t.add_argument_group("model settings (the transformer)"), type(SHIPPED_MODEL),
-                                     prefix="model.", skip=("model.nfeats", "model.text_dim", "model.max_len"),
-                                     defaults=SHIPPED_MODEL))
+    t.set_defaults(
+        generated=add_field_options(t.add_argument_group("training settings"), TrainConfig)
+        + add_field_options(
+            t.add_argument_group("model settings (the transformer)"),
+            type(SHIPPED_MODEL),
+            prefix="model.",
+            skip=("model.nfeats", "model.text_dim", "model.max_len"),
+            defaults=SHIPPED_MODEL,
+        )
+    )
     t.set_defaults(func=cmd_train_prior)
 
 
@@ -814,8 +1014,12 @@ def _eval_prior_parser(sub) -> None:
     e.add_argument("--prior", default=None, help="checkpoint (default: the shipped one)")
     e.add_argument("--corpus", default="data/corpus.npz", help="the corpus built by build-corpus")
     e.add_argument("--json", default=None, help="also write the report as JSON")
-    e.add_argument("--export-windows", default=None, metavar="NPZ",
-                   help="also write 8 held-out windows for the shipped prior's tests (mi_msdi/data/prior_eval_windows.npz)")
+    e.add_argument(
+        "--export-windows",
+        default=None,
+        metavar="NPZ",
+        help="also write 8 held-out windows for the shipped prior's tests (mi_msdi/data/prior_eval_windows.npz)",
+    )
     e.set_defaults(func=cmd_eval_prior, generated=add_field_options(e, EvalOptions))
 
 
@@ -827,9 +1031,13 @@ def _sample_parser(sub) -> None:
     sm.add_argument("text")
     sm.add_argument("--out", default="out/sample.npz", help="the motion npz to write")
     _prior_arguments(sm, judge=False)
-    sm.add_argument("--speed", type=_float_in(0, 6, low_open=True), default=None,
-                    help="walk a straight line along +Z at this speed (m/s), with the root and footsteps imposed "
-                         "(default: unconstrained)")
+    sm.add_argument(
+        "--speed",
+        type=_float_in(0, 6, low_open=True),
+        default=None,
+        help="walk a straight line along +Z at this speed (m/s), with the root and footsteps imposed "
+        "(default: unconstrained)",
+    )
     sm.set_defaults(func=cmd_sample, generated=add_field_options(sm, SampleOptions))
 
 
@@ -849,10 +1057,22 @@ COMMANDS = {  # name: the one-line help of `mi-msdi --help`
     "eval-prior": "evaluate a prior on held-out windows and samples",
     "sample": "sample a motion from the prior",
 }
-_BUILDERS = {"info": _info_parser, "demo": _demo_parser, "render": _render_parser, "bind": _bind_parser,
-             "generate": _generate_parser, "batch": _batch_parser, "eval": _eval_parser, "plan": _plan_parser,
-             "export": _export_parser, "build-corpus": _build_corpus_parser, "train-prior": _train_prior_parser,
-             "train-vposer": _train_vposer_parser, "eval-prior": _eval_prior_parser, "sample": _sample_parser}
+_BUILDERS = {
+    "info": _info_parser,
+    "demo": _demo_parser,
+    "render": _render_parser,
+    "bind": _bind_parser,
+    "generate": _generate_parser,
+    "batch": _batch_parser,
+    "eval": _eval_parser,
+    "plan": _plan_parser,
+    "export": _export_parser,
+    "build-corpus": _build_corpus_parser,
+    "train-prior": _train_prior_parser,
+    "train-vposer": _train_vposer_parser,
+    "eval-prior": _eval_prior_parser,
+    "sample": _sample_parser,
+}
 
 
 def _command_of(argv: list[str]) -> str | None:
@@ -866,8 +1086,12 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     option tables import the modules they configure: torch, Mitsuba) as their one-line help, so
     that ``mi-msdi --help`` and a command's parsing load only what it needs."""
     p = _Parser(prog="mi-msdi", description="Object-aware 4D human motion (MSDI) on Mitsuba 3")
-    p.add_argument("--debug", action="store_true", default=os.environ.get("MI_MSDI_DEBUG") == "1",
-                   help="show an error's traceback instead of its one line (also MI_MSDI_DEBUG=1)")
+    p.add_argument(
+        "--debug",
+        action="store_true",
+        default=os.environ.get("MI_MSDI_DEBUG") == "1",
+        help="show an error's traceback instead of its one line (also MI_MSDI_DEBUG=1)",
+    )
     sub = p.add_subparsers(dest="command", required=True)
     for name, build in _BUILDERS.items():
         if only in (None, name):

@@ -34,6 +34,7 @@ MAX_SEED = 2**32 - 1  # numpy's and torch's generators both take seeds up to her
 
 # -- bounds, declared once beside the field ------------------------------------------------------------
 
+
 def bounded(default=dataclasses.MISSING, *, ge=None, gt=None, le=None, max_len=None, factory=dataclasses.MISSING):
     """A dataclass field with its bounds (``ge``/``gt`` below, ``le`` above; ``max_len`` for text),
     which :func:`check_ranges` enforces wherever the options come from (command line, YAML, JSONL).
@@ -67,9 +68,13 @@ def check_value(name: str, value, bounds: dict, tp=None) -> None:
         raise ConfigError(f"{name} = {value!r}: expected {_describe(bounds, integer)}")
     import math
 
-    ok = math.isfinite(value) and all((("ge" not in bounds) or value >= bounds["ge"],
-                                        ("gt" not in bounds) or value > bounds["gt"],
-                                        ("le" not in bounds) or value <= bounds["le"]))
+    ok = math.isfinite(value) and all(
+        (
+            ("ge" not in bounds) or value >= bounds["ge"],
+            ("gt" not in bounds) or value > bounds["gt"],
+            ("le" not in bounds) or value <= bounds["le"],
+        )
+    )
     if not ok:
         raise ConfigError(f"{name} = {value!r}: expected {_describe(bounds, integer)}")
 
@@ -124,8 +129,9 @@ def read_yaml(path: str):
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError:
-        raise ConfigError(f"{path}: not a text file (not UTF-8); give a YAML configuration such as RUN/config.yaml") \
-            from None
+        raise ConfigError(
+            f"{path}: not a text file (not UTF-8); give a YAML configuration such as RUN/config.yaml"
+        ) from None
     if "\x00" in text:
         raise ConfigError(f"{path}: not a text file (it holds NUL bytes); give a YAML configuration")
     try:
@@ -148,7 +154,12 @@ def field_help(cls) -> dict[str, str]:
             continue
         line_field = {}
         for tok in tokenize.generate_tokens(io.StringIO(src).readline):
-            if tok.type == tokenize.NAME and tok.string in names and tok.start[1] == 4 and tok.start[0] not in line_field:
+            if (
+                tok.type == tokenize.NAME
+                and tok.string in names
+                and tok.start[1] == 4
+                and tok.start[0] not in line_field
+            ):
                 line_field[tok.start[0]] = tok.string
             elif tok.type == tokenize.COMMENT and tok.start[0] in line_field:
                 out[line_field[tok.start[0]]] = tok.string.lstrip("#").strip()
@@ -302,8 +313,9 @@ def shown_default(value) -> str:
     return ",".join(map(str, value)) if isinstance(value, tuple) else str(value)
 
 
-def add_field_options(parser: argparse.ArgumentParser, cls, prefix: str = "", skip: tuple[str, ...] = (),
-                      defaults=None) -> list[str]:
+def add_field_options(
+    parser: argparse.ArgumentParser, cls, prefix: str = "", skip: tuple[str, ...] = (), defaults=None
+) -> list[str]:
     """One option per (nested) field of ``cls``: ``--<prefix><name>`` (underscores as hyphens),
     dest the dotted path, help = the field's comment and its default. Fields in ``skip`` (dotted
     paths), nested optional dataclasses and fields of other types are left out. Returns the
@@ -332,8 +344,7 @@ def add_field_options(parser: argparse.ArgumentParser, cls, prefix: str = "", sk
             choices = typing.get_args(inner)
             parser.add_argument(flag, dest=path, type=type(choices[0]), choices=choices, default=SKIP, help=text)
         elif _cli_type(tp) is not None:
-            parser.add_argument(flag, dest=path, type=_cli_type(tp), default=SKIP, help=text,
-                                metavar=f.name.upper())
+            parser.add_argument(flag, dest=path, type=_cli_type(tp), default=SKIP, help=text, metavar=f.name.upper())
         else:
             continue
         added.append(path)

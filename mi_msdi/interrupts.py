@@ -51,6 +51,7 @@ def deferred():
 def terminate_as_interrupt() -> None:
     """Make SIGTERM raise KeyboardInterrupt (as SIGINT does), so that ``kill PID`` ends a job
     through the same clean path as Ctrl-C. Call once from the command-line entry point."""
+
     def handler(signum, frame):
         raise KeyboardInterrupt("SIGTERM")
 

@@ -85,6 +85,7 @@ def atomic_write(path: str, writer) -> None:
 
 def atomic_write_bytes(path: str, payload: bytes) -> None:
     """Write ``payload`` to ``path`` atomically (see :func:`atomic_write`)."""
+
     def write(tmp):
         with open(tmp, "wb") as f:
             f.write(payload)
@@ -208,8 +209,15 @@ class RunFolder:
     different configuration is refused with the list of differences.
     """
 
-    def __init__(self, out: str, config: dict, overwrite: bool = False, resume: bool = False,
-                 log=print, command: str = "mi-msdi generate"):
+    def __init__(
+        self,
+        out: str,
+        config: dict,
+        overwrite: bool = False,
+        resume: bool = False,
+        log=print,
+        command: str = "mi-msdi generate",
+    ):
         # a link given as --out: the run goes into the folder it names, the link stays as it is
         self.final = os.path.realpath(out.rstrip("/") or ".")
         self.work = self.final + ".partial"
@@ -233,16 +241,19 @@ class RunFolder:
             return  # an empty folder: nothing to lose
         marker = read_marker(f)
         if marker is None:
-            raise OutputError(f"--out {f}: the folder exists and was not written by mi_msdi (no {MARKER}); "
-                              "nothing was changed: choose a new --out")
+            raise OutputError(
+                f"--out {f}: the folder exists and was not written by mi_msdi (no {MARKER}); "
+                "nothing was changed: choose a new --out"
+            )
         if not self.overwrite:
-            raise OutputError(f"--out {f}: holds an earlier run; pass --overwrite to replace it, or choose "
-                              "a new --out")
+            raise OutputError(f"--out {f}: holds an earlier run; pass --overwrite to replace it, or choose a new --out")
         foreign = foreign_entries(f, marker)
         if foreign:
             more = f" and {len(foreign) - 5} more" if len(foreign) > 5 else ""
-            raise OutputError(f"--out {f}: holds {', '.join(foreign[:5])}{more}, which the earlier run did not "
-                              "write; move them away (or choose a new --out): --overwrite never deletes them")
+            raise OutputError(
+                f"--out {f}: holds {', '.join(foreign[:5])}{more}, which the earlier run did not "
+                "write; move them away (or choose a new --out): --overwrite never deletes them"
+            )
 
     def check(self) -> None:
         """The checks of entering, without creating or locking anything: call it before slow
@@ -250,8 +261,9 @@ class RunFolder:
         self._check_final()
         w = self.work
         if os.path.lexists(w) and not _empty_dir(w) and (not os.path.isdir(w) or read_marker(w) is None):
-            raise OutputError(f"{w}: exists and is not an interrupted mi_msdi run (no {MARKER}); "
-                              "move it away or choose another --out")
+            raise OutputError(
+                f"{w}: exists and is not an interrupted mi_msdi run (no {MARKER}); move it away or choose another --out"
+            )
 
     def _prepare_work(self) -> None:
         w = self.work
@@ -260,15 +272,20 @@ class RunFolder:
         if os.path.lexists(w):
             marker = read_marker(w) if os.path.isdir(w) else None
             if marker is None:
-                raise OutputError(f"{w}: exists and is not an interrupted mi_msdi run (no {MARKER}); "
-                                  "move it away or choose another --out")
+                raise OutputError(
+                    f"{w}: exists and is not an interrupted mi_msdi run (no {MARKER}); "
+                    "move it away or choose another --out"
+                )
             if self.resume:
                 diff = config_differences(marker.get("config", {}), self.config)
                 if marker.get("code") != code_version():
                     diff.append(f"mi_msdi's code {marker.get('code')} -> {code_version()}")
                 if diff:
-                    raise OutputError(f"--resume: {w} was started with another configuration ("
-                                      + "; ".join(diff) + "); rerun with the same options, or without --resume")
+                    raise OutputError(
+                        f"--resume: {w} was started with another configuration ("
+                        + "; ".join(diff)
+                        + "); rerun with the same options, or without --resume"
+                    )
                 return
             self.log(f"discarding the interrupted run in {w} (use --resume to continue it)")
             remove_ours(w)
@@ -290,11 +307,23 @@ class RunFolder:
             raise OutputError(f"--out {self.final}: cannot create {w} ({e.strerror or e})") from None
 
     def _write_marker(self, folder: str, status: str, files: list[str], tree: list[str] | None = None) -> None:
-        atomic_write_bytes(os.path.join(folder, MARKER), json.dumps(
-            {"kind": MARKER_KIND, "command": self.command, "status": status, "pid": os.getpid(),
-             "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "code": code_version(), "config": self.config,
-             "files": files, "tree": tree if tree is not None else files},
-            indent=1).encode())
+        atomic_write_bytes(
+            os.path.join(folder, MARKER),
+            json.dumps(
+                {
+                    "kind": MARKER_KIND,
+                    "command": self.command,
+                    "status": status,
+                    "pid": os.getpid(),
+                    "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                    "code": code_version(),
+                    "config": self.config,
+                    "files": files,
+                    "tree": tree if tree is not None else files,
+                },
+                indent=1,
+            ).encode(),
+        )
 
     def __enter__(self) -> "RunFolder":
         from filelock import FileLock, Timeout
@@ -307,8 +336,9 @@ class RunFolder:
             lock.acquire()
         except Timeout:
             holder = (read_marker(self.work) or {}).get("pid", "unknown")
-            raise OutputError(f"--out {self.final}: another run (PID {holder}) is writing there; wait for it "
-                              "or choose another --out") from None
+            raise OutputError(
+                f"--out {self.final}: another run (PID {holder}) is writing there; wait for it or choose another --out"
+            ) from None
         except OSError as e:
             raise OutputError(f"--out {self.final}: cannot write in {parent} ({e.strerror or e})") from None
         self._lock = lock
@@ -344,8 +374,12 @@ class RunFolder:
 
     def __exit__(self, exc_type, exc, tb) -> None:
         try:
-            if (exc_type is not None and not issubclass(exc_type, KeyboardInterrupt) and not self.committed
-                    and not any(os.path.exists(self.path(f)) for f in RESUMABLE)):
+            if (
+                exc_type is not None
+                and not issubclass(exc_type, KeyboardInterrupt)
+                and not self.committed
+                and not any(os.path.exists(self.path(f)) for f in RESUMABLE)
+            ):
                 # nothing to resume: leave no half-written output; renamed first, so that a kill
                 # while deleting leaves no DIR.partial without its marker (the next run clears it)
                 trash = f"{self.work}.discard-{os.getpid()}"
@@ -370,6 +404,7 @@ def claim_batch_folder(out: str, command: str) -> None:
     if os.path.isdir(out) and os.listdir(out):
         m = read_json_quiet(os.path.join(out, BATCH_MARKER))
         if not (isinstance(m, dict) and m.get("kind") == BATCH_KIND):
+
             def ours(entry: str) -> bool:
                 p = os.path.join(out, entry)
                 if entry in ("summary.md", "summary.csv", "suite.md", "suite.csv", "suite.json"):
@@ -381,11 +416,15 @@ def claim_batch_folder(out: str, command: str) -> None:
 
             foreign = sorted(e for e in os.listdir(out) if not ours(e))
             if foreign:
-                raise OutputError(f"--out {out}: the folder exists and is not an mi_msdi batch folder (it holds "
-                                  f"{', '.join(foreign[:5])}); nothing was changed: choose a new --out")
+                raise OutputError(
+                    f"--out {out}: the folder exists and is not an mi_msdi batch folder (it holds "
+                    f"{', '.join(foreign[:5])}); nothing was changed: choose a new --out"
+                )
     os.makedirs(out, exist_ok=True)
-    atomic_write_bytes(os.path.join(out, BATCH_MARKER), json.dumps(
-        {"kind": BATCH_KIND, "command": command, "code": code_version()}, indent=1).encode())
+    atomic_write_bytes(
+        os.path.join(out, BATCH_MARKER),
+        json.dumps({"kind": BATCH_KIND, "command": command, "code": code_version()}, indent=1).encode(),
+    )
 
 
 def read_json_quiet(path: str):

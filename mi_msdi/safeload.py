@@ -39,14 +39,29 @@ class UnsafeFileError(UserError):
 
 
 #: modules whose classes a Lightning checkpoint pickles as bookkeeping; read as inert records
-INERT_MODULES = ("pytorch_lightning", "lightning", "lightning_fabric", "dotmap", "omegaconf", "argparse",
-                 "pathlib", "typing", "collections", "enum", "datetime", "torchmetrics")
+INERT_MODULES = (
+    "pytorch_lightning",
+    "lightning",
+    "lightning_fabric",
+    "dotmap",
+    "omegaconf",
+    "argparse",
+    "pathlib",
+    "typing",
+    "collections",
+    "enum",
+    "datetime",
+    "torchmetrics",
+)
 
 #: numpy's array / dtype reconstructors (construct data, run nothing else)
 _NUMPY = {
-    ("numpy.core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "_reconstruct"),
-    ("numpy.core.multiarray", "scalar"), ("numpy._core.multiarray", "scalar"),
-    ("numpy", "ndarray"), ("numpy", "dtype"),
+    ("numpy.core.multiarray", "_reconstruct"),
+    ("numpy._core.multiarray", "_reconstruct"),
+    ("numpy.core.multiarray", "scalar"),
+    ("numpy._core.multiarray", "scalar"),
+    ("numpy", "ndarray"),
+    ("numpy", "dtype"),
 }
 
 
@@ -63,8 +78,9 @@ class Opaque:
     def __setstate__(self, state):
         self.state = state
         if isinstance(state, dict):
-            self.__dict__.update({k: v for k, v in state.items() if isinstance(k, str) and k not in
-                                  ("args", "kwargs", "state")})
+            self.__dict__.update(
+                {k: v for k, v in state.items() if isinstance(k, str) and k not in ("args", "kwargs", "state")}
+            )
 
     def __repr__(self) -> str:
         return f"<inert {self.qualname}>"
@@ -118,11 +134,14 @@ def to_array(value) -> np.ndarray:
 
 
 def _refusal(path: str, what: str, name: str) -> UnsafeFileError:
-    return UnsafeFileError(f"{path}: refused to load the {what}: it asks to call {name}, and mi_msdi never runs "
-                           f"code from model files; use a file that holds only weights")
+    return UnsafeFileError(
+        f"{path}: refused to load the {what}: it asks to call {name}, and mi_msdi never runs "
+        f"code from model files; use a file that holds only weights"
+    )
 
 
 # -- plain pickles (SMPL-X .pkl) ----------------------------------------------------------------------
+
 
 class _DataUnpickler(pickle.Unpickler):
     def __init__(self, f, path: str, what: str):
@@ -136,11 +155,13 @@ class _DataUnpickler(pickle.Unpickler):
             return {"set": set, "frozenset": frozenset, "object": object}[name]
         if module == "_codecs" and name == "encode":  # protocol-2 bytes: encode(text, "latin1")
             import _codecs
+
             return _codecs.encode
         if module in ("copy_reg", "copyreg") and name == "_reconstructor":
             return _reconstructor
         if module == "collections" and name == "OrderedDict":
             from collections import OrderedDict
+
             return OrderedDict
         if module.startswith("scipy.sparse") and (cls := _sparse_class(name)) is not None:
             return cls
@@ -176,10 +197,13 @@ def load_pickle(path: str, what: str = "model file", fileobj=None):
     except OSError as e:
         raise UnsafeFileError(f"{path}: cannot read the {what} ({e.strerror or e})") from None
     except Exception as e:  # noqa: BLE001  (any decoding failure of untrusted bytes)
-        raise UnsafeFileError(f"{path}: not a readable {what} ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})") from None
+        raise UnsafeFileError(
+            f"{path}: not a readable {what} ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})"
+        ) from None
 
 
 # -- torch files ----------------------------------------------------------------------------------------
+
 
 def _numpy_globals() -> list:
     """numpy's reconstructors under both module paths a file may name (numpy 1 and 2)."""
@@ -190,14 +214,33 @@ def _numpy_globals() -> list:
     out = [np.ndarray, np.dtype]
     for mod in ("numpy.core.multiarray", "numpy._core.multiarray"):
         out += [(multiarray._reconstruct, f"{mod}._reconstruct"), (multiarray.scalar, f"{mod}.scalar")]
-    out += [(type(np.dtype(t)), f"numpy.dtypes.{type(np.dtype(t)).__name__}")
-            for t in ("f2", "f4", "f8", "i1", "i2", "i4", "i8", "u1", "u2", "u4", "u8", "?")]
+    out += [
+        (type(np.dtype(t)), f"numpy.dtypes.{type(np.dtype(t)).__name__}")
+        for t in ("f2", "f4", "f8", "i1", "i2", "i4", "i8", "u1", "u2", "u4", "u8", "?")
+    ]
     return out
 
 
 #: plain value types (a ``defaultdict(list)`` and its factory, ...): constructing them runs nothing
-_PLAIN_TYPES = (list, dict, set, frozenset, tuple, int, float, complex, str, bytes, bool, slice, range,
-                collections.OrderedDict, collections.defaultdict, collections.Counter, collections.deque)
+_PLAIN_TYPES = (
+    list,
+    dict,
+    set,
+    frozenset,
+    tuple,
+    int,
+    float,
+    complex,
+    str,
+    bytes,
+    bool,
+    slice,
+    range,
+    collections.OrderedDict,
+    collections.defaultdict,
+    collections.Counter,
+    collections.deque,
+)
 
 
 def load_torch(path, what: str = "checkpoint"):
@@ -216,8 +259,10 @@ def load_torch(path, what: str = "checkpoint"):
         except (RuntimeError, zipfile.BadZipFile, ValueError):
             unsafe = None  # a legacy (non-zip) file: torch cannot list its globals statically
         if unsafe is None:
-            raise UnsafeFileError(f"{name}: refused to load the {what}: a legacy torch file that names globals torch "
-                                  f"does not admit as data; re-save it with torch.save in a current torch")
+            raise UnsafeFileError(
+                f"{name}: refused to load the {what}: a legacy torch file that names globals torch "
+                f"does not admit as data; re-save it with torch.save in a current torch"
+            )
         numpy_names = {f"{m}.{n}" for m, n in _NUMPY} | {f"numpy.dtypes.{t}" for t in dir(np.dtypes)}
         plain = {f"{t.__module__}.{t.__name__}": t for t in _PLAIN_TYPES}
         allowed: list = _numpy_globals() + [(t, n) for n, t in plain.items()]
@@ -240,6 +285,7 @@ def load_torch(path, what: str = "checkpoint"):
 
 
 # -- numpy archives -------------------------------------------------------------------------------------
+
 
 def load_npz(path: str, what: str = "archive") -> dict:
     """Every array of an ``.npz``: plain arrays with ``allow_pickle=False``; an object array

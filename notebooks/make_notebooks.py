@@ -43,16 +43,16 @@ SCENE_XML = [
     "mi_msdi.init()  # libLLVM found, llvm_ad_rgb selected, the plugins registered: before Mitsuba is used\n"
     "import mitsuba as mi\n"
     "from mi_msdi.render.images import linear_to_srgb\n"
-    "XML = \"\"\"<scene version=\"3.0.0\">\n"
-    "  <default name=\"count\" value=\"5000\"/>\n"
-    "  <integrator type=\"gaussian_rf\"><boolean name=\"aovs\" value=\"true\"/></integrator>\n"
-    "  <sensor type=\"perspective\"><float name=\"fov\" value=\"35\"/>\n"
-    "    <transform name=\"to_world\"><lookat origin=\"0, 1.3, 4.2\" target=\"0, 0.9, 0\" up=\"0, 1, 0\"/></transform>\n"
-    "    <sampler type=\"independent\"><integer name=\"sample_count\" value=\"2\"/></sampler>\n"
-    "    <film type=\"hdrfilm\"><integer name=\"width\" value=\"96\"/><integer name=\"height\" value=\"96\"/></film>\n"
+    'XML = """<scene version="3.0.0">\n'
+    '  <default name="count" value="5000"/>\n'
+    '  <integrator type="gaussian_rf"><boolean name="aovs" value="true"/></integrator>\n'
+    '  <sensor type="perspective"><float name="fov" value="35"/>\n'
+    '    <transform name="to_world"><lookat origin="0, 1.3, 4.2" target="0, 0.9, 0" up="0, 1, 0"/></transform>\n'
+    '    <sampler type="independent"><integer name="sample_count" value="2"/></sampler>\n'
+    '    <film type="hdrfilm"><integer name="width" value="96"/><integer name="height" value="96"/></film>\n'
     "  </sensor>\n"
-    "  <shape type=\"gaussian_human\" id=\"human\"><integer name=\"count\" value=\"$count\"/></shape>\n"
-    "</scene>\"\"\"\n"
+    '  <shape type="gaussian_human" id="human"><integer name="count" value="$count"/></shape>\n'
+    '</scene>"""\n'
     "path = os.path.join(tempfile.mkdtemp(), 'gaussian_human.xml')\nopen(path, 'w').write(XML)\n"
     "scene = mi.load_file(path)\nimg = np.array(mi.render(scene))  # RGB + alpha + depth (aovs=true)\nprint(img.shape)",
     "md:Halving every Gaussian's opacity through `mi.traverse` (the scene's parameters, as for any Mitsuba "

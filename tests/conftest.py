@@ -9,6 +9,7 @@ FIXTURES = os.path.join(SHARED, "fixtures")
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import mi_msdi  # noqa: E402
+
 mi_msdi.init()  # Dr.Jit, Mitsuba and the plugins
 
 
@@ -62,8 +63,15 @@ def tiny_run(tmp_path_factory):
     from mi_msdi.pipeline.generate import GenerateOptions, generate
 
     out = str(tmp_path_factory.mktemp("tiny_run") / "run")
-    metrics = generate(GenerateOptions("walk four meters toward a table two meters away", out=out,
-                                       msdi=MSDIConfig(iterations=6, checkpoint_every=3), **TINY_RUN), log=lambda m: None)
+    metrics = generate(
+        GenerateOptions(
+            "walk four meters toward a table two meters away",
+            out=out,
+            msdi=MSDIConfig(iterations=6, checkpoint_every=3),
+            **TINY_RUN,
+        ),
+        log=lambda m: None,
+    )
     return out, metrics
 
 
@@ -82,19 +90,40 @@ def tiny_prior(tmp_path_factory, mannequin):
     d = tmp_path_factory.mktemp("prior")
     rng = np.random.default_rng(0)
     n, T = 24, 20
-    X = torch.stack([X_from_axis_angle(np.cumsum(rng.normal(scale=0.02, size=(T, 3)), 0) + [0, 0.9, 0],
-                                       rng.normal(scale=0.1, size=(T, 3)), rng.normal(scale=0.2, size=(T, 63)))
-                     for _ in range(n)])
+    X = torch.stack(
+        [
+            X_from_axis_angle(
+                np.cumsum(rng.normal(scale=0.02, size=(T, 3)), 0) + [0, 0.9, 0],
+                rng.normal(scale=0.1, size=(T, 3)),
+                rng.normal(scale=0.2, size=(T, 63)),
+            )
+            for _ in range(n)
+        ]
+    )
     with torch.no_grad():
         Fe = motion_to_features(X, mannequin)
     texts = np.array(["a person walks forward|someone walks"] * (n // 2) + ["a person stands still"] * (n // 2))
-    np.savez(d / "corpus.npz", F=Fe.numpy().astype(np.float32), X=X.numpy().astype(np.float32),
-             lengths=np.array([T - 4 * (i % 2) for i in range(n)], np.int32), texts=texts,
-             names=np.array([str(i) for i in range(n)]), holdout=np.arange(n) % 6 == 0, fps=np.float32(20),
-             max_len=np.int32(T), layout=np.str_("hml263"))
+    np.savez(
+        d / "corpus.npz",
+        F=Fe.numpy().astype(np.float32),
+        X=X.numpy().astype(np.float32),
+        lengths=np.array([T - 4 * (i % 2) for i in range(n)], np.int32),
+        texts=texts,
+        names=np.array([str(i) for i in range(n)]),
+        holdout=np.arange(n) % 6 == 0,
+        fps=np.float32(20),
+        max_len=np.int32(T),
+        layout=np.str_("hml263"),
+    )
     vocab = ["a person walks forward", "someone walks", "a person stands still"]
     enc = TableEncoder({t: torch.randn(8, generator=torch.Generator().manual_seed(i)) for i, t in enumerate(vocab)})
-    prior = train_prior(str(d / "corpus.npz"), str(d / "tiny.pt"), MDMConfig(nfeats=FDIM, latent_dim=32, ff_size=64,
-                        num_layers=1, num_heads=2, text_dim=8), TrainConfig(steps=4, batch=4, log_every=2, min_len=8),
-                        text_encoder=enc, progress=False, log=lambda *a: None)
+    prior = train_prior(
+        str(d / "corpus.npz"),
+        str(d / "tiny.pt"),
+        MDMConfig(nfeats=FDIM, latent_dim=32, ff_size=64, num_layers=1, num_heads=2, text_dim=8),
+        TrainConfig(steps=4, batch=4, log_every=2, min_len=8),
+        text_encoder=enc,
+        progress=False,
+        log=lambda *a: None,
+    )
     return prior, str(d / "tiny.pt"), str(d / "corpus.npz"), enc

@@ -26,8 +26,15 @@ FLOOR = 0.5
 C0 = 0.28209479177387814
 C1 = 0.4886025119029199
 C2 = (1.0925484305920792, -1.0925484305920792, 0.31539156525252005, -1.0925484305920792, 0.5462742152960396)
-C3 = (-0.5900435899266435, 2.890611442640554, -0.4570457994644658, 0.3731763325901154, -0.4570457994644658,
-      1.445305721320277, -0.5900435899266435)
+C3 = (
+    -0.5900435899266435,
+    2.890611442640554,
+    -0.4570457994644658,
+    0.3731763325901154,
+    -0.4570457994644658,
+    1.445305721320277,
+    -0.5900435899266435,
+)
 
 
 def sh_basis(d: np.ndarray, degree: int) -> np.ndarray:
@@ -40,26 +47,55 @@ def sh_basis(d: np.ndarray, degree: int) -> np.ndarray:
         xx, yy, zz, xy, yz, xz = x * x, y * y, z * z, x * y, y * z, x * z
         out += [C2[0] * xy, C2[1] * yz, C2[2] * (2 * zz - xx - yy), C2[3] * xz, C2[4] * (xx - yy)]
     if degree > 2:
-        out += [C3[0] * y * (3 * xx - yy), C3[1] * xy * z, C3[2] * y * (4 * zz - xx - yy),
-                C3[3] * z * (2 * zz - 3 * xx - 3 * yy), C3[4] * x * (4 * zz - xx - yy), C3[5] * z * (xx - yy),
-                C3[6] * x * (xx - 3 * yy)]
+        out += [
+            C3[0] * y * (3 * xx - yy),
+            C3[1] * xy * z,
+            C3[2] * y * (4 * zz - xx - yy),
+            C3[3] * z * (2 * zz - 3 * xx - 3 * yy),
+            C3[4] * x * (4 * zz - xx - yy),
+            C3[5] * z * (xx - yy),
+            C3[6] * x * (xx - 3 * yy),
+        ]
     return np.stack(out, 1)
 
 
 def quat_wxyz_to_matrix(q: np.ndarray) -> np.ndarray:
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-                     2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-                     2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1).reshape(*q.shape[:-1], 3, 3)
+    return np.stack(
+        [
+            1 - 2 * (y * y + z * z),
+            2 * (x * y - w * z),
+            2 * (x * z + w * y),
+            2 * (x * y + w * z),
+            1 - 2 * (x * x + z * z),
+            2 * (y * z - w * x),
+            2 * (x * z - w * y),
+            2 * (y * z + w * x),
+            1 - 2 * (x * x + y * y),
+        ],
+        -1,
+    ).reshape(*q.shape[:-1], 3, 3)
 
 
 def srgb_to_linear(c: np.ndarray) -> np.ndarray:
     return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
 
 
-def composite(o, d, means, quats, scales, opacities, sh, extent: float = 3.0, srgb: bool = True,
-              min_throughput: float = 0.01, t_surface=None, surface_radiance=None) -> np.ndarray:
+def composite(
+    o,
+    d,
+    means,
+    quats,
+    scales,
+    opacities,
+    sh,
+    extent: float = 3.0,
+    srgb: bool = True,
+    min_throughput: float = 0.01,
+    t_surface=None,
+    surface_radiance=None,
+) -> np.ndarray:
     """Radiance (M,3) of rays o (M,3), d (M,3) unit through N Gaussians: means (N,3), quats (N,4)
     wxyz, scales σ (N,3), opacities (N,), sh (N,K,3); optional opaque surface at t_surface (M,)
     (inf = none) emitting surface_radiance (M,3)."""
@@ -83,9 +119,10 @@ def composite(o, d, means, quats, scales, opacities, sh, extent: float = 3.0, sr
     dw = np.einsum("nji,mj->mni", R, d) / s[None]
     t_peak = -(ow * dw).sum(-1) / (dw * dw).sum(-1)
     m2 = ((ow + t_peak[..., None] * dw) ** 2).sum(-1)
-    rho_k = np.exp(-0.5 * extent ** 2)
-    alpha = np.minimum(np.asarray(opacities, np.float64)[None] * np.maximum(np.exp(-0.5 * m2) - rho_k, 0) / (1 - rho_k),
-                       0.9999)
+    rho_k = np.exp(-0.5 * extent**2)
+    alpha = np.minimum(
+        np.asarray(opacities, np.float64)[None] * np.maximum(np.exp(-0.5 * m2) - rho_k, 0) / (1 - rho_k), 0.9999
+    )
     degree = int(round(np.sqrt(sh.shape[1]))) - 1
     color = np.einsum("mk,nkc->mnc", sh_basis(d, degree), np.asarray(sh, np.float64)) + 0.5
     color = np.maximum(color, 0.0)

@@ -14,33 +14,39 @@ def random_cloud(n, seed=0, spread=0.6, scale=(0.04, 0.12), degree=0, opacity=(0
         quats=torch.nn.functional.normalize(torch.randn(n, 4, generator=g), dim=-1),
         scales=torch.rand(n, 3, generator=g) * (scale[1] - scale[0]) + scale[0],
         opacities=torch.rand(n, generator=g) * (opacity[1] - opacity[0]) + opacity[0],
-        sh=torch.randn(n, k, 3, generator=g) * 0.4)
+        sh=torch.randn(n, k, 3, generator=g) * 0.4,
+    )
 
 
 def sensor_dict(origin=(0, 0, 3), target=(0, 0, 0), res=64, spp=4, fov=45):
     import mitsuba as mi
 
-    return {"type": "perspective", "fov": fov,
-            "to_world": mi.ScalarTransform4f().look_at(origin=list(origin), target=list(target), up=[0, 1, 0]),
-            "sampler": {"type": "independent", "sample_count": spp},
-            "film": {"type": "hdrfilm", "width": res, "height": res, "pixel_format": "rgb",
-                     "rfilter": {"type": "box"}}}
+    return {
+        "type": "perspective",
+        "fov": fov,
+        "to_world": mi.ScalarTransform4f().look_at(origin=list(origin), target=list(target), up=[0, 1, 0]),
+        "sampler": {"type": "independent", "sample_count": spp},
+        "film": {"type": "hdrfilm", "width": res, "height": res, "pixel_format": "rgb", "rfilter": {"type": "box"}},
+    }
 
 
 def emitting_wall(z, emit):
     """A black 6 m square at depth z facing -z (toward a camera in front) that emits ``emit``."""
     import mitsuba as mi
 
-    return {"type": "rectangle", "to_world": mi.ScalarTransform4f().translate([0, 1, z]).rotate([0, 1, 0], 180).scale(3.0),
-            "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.0}},
-            "emitter": {"type": "area", "radiance": {"type": "rgb", "value": list(emit)}}}
+    return {
+        "type": "rectangle",
+        "to_world": mi.ScalarTransform4f().translate([0, 1, z]).rotate([0, 1, 0], 180).scale(3.0),
+        "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.0}},
+        "emitter": {"type": "area", "radiance": {"type": "rgb", "value": list(emit)}},
+    }
 
 
 def psnr(a, b, peak=None):
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
     peak = peak or max(a.max(), b.max(), 1e-8)
     mse = np.mean((a - b) ** 2)
-    return float("inf") if mse == 0 else 10 * np.log10(peak ** 2 / mse)
+    return float("inf") if mse == 0 else 10 * np.log10(peak**2 / mse)
 
 
 def camera_rays(integrator, scene, sensor=0, seed=0, spp=None):
@@ -87,8 +93,9 @@ def reference_radiance(human64, X, o, d, chunk=256):
     with torch.no_grad():
         m, q, s = (a[0].numpy() for a in human64.pose(X.double()))
     opac, sh = human64.cloud.opacities.double().numpy(), human64.cloud.sh.double().numpy()
-    return np.concatenate([composite(o[i:i + chunk], d[i:i + chunk], m, q, s, opac, sh)
-                           for i in range(0, len(o), chunk)])
+    return np.concatenate(
+        [composite(o[i : i + chunk], d[i : i + chunk], m, q, s, opac, sh) for i in range(0, len(o), chunk)]
+    )
 
 
 def ray_losses(L, pixel, weights):
@@ -113,6 +120,7 @@ def smooth_differences(ray_loss, X0, i, h, rtol=1e-3):
     at steps h and h/10. Returns (the differences at h/10 (M,), ``smooth`` (M,) bool: the rays on
     which both steps agree, i.e. no compositing-order swap or throughput cut-off lies within h of X0,
     and the central difference of the whole loss at h/10)."""
+
     def central(step):
         xp, xm = X0.double().clone().reshape(-1), X0.double().clone().reshape(-1)
         xp[i] += step
@@ -146,8 +154,9 @@ class HumanFD:
         m, q, s = self.human.pose(self.X0)
         cam = Camera((0.0, 1.0, 3.2), (0.0, 0.9, 0.0), fov=40, width=res, height=res)
         cloud = GaussianCloud(m[0], q[0], s[0], self.human.cloud.opacities, self.human.cloud.sh)
-        self.renderer = GaussianRenderer({"human": cloud}, [cam], spp=spp,
-                                         integrator={"type": "gaussian_rf", "max_depth": -1})
+        self.renderer = GaussianRenderer(
+            {"human": cloud}, [cam], spp=spp, integrator={"type": "gaussian_rf", "max_depth": -1}
+        )
         self.w = torch.rand(res, res, 3, generator=torch.Generator().manual_seed(5))
         o, d, pixel = camera_rays(self.renderer.integrator, self.renderer.scene, 0, seed=seed)
         self.reference = pixel_mean(reference_radiance(self.human64, self.X0, o, d), pixel, res * res)
@@ -181,5 +190,9 @@ class HumanFD:
         fine, smooth, whole = smooth_differences(self.ray_loss, self.X0, i, h)
         keep = np.ones(self.res * self.res)
         keep[self.pixel[~smooth]] = 0.0
-        return {"fd_all": whole, "smooth": float(smooth.mean()), "ad": self.ad(keep)[i].item(),
-                "fd": float(fine[keep[self.pixel] > 0].sum())}
+        return {
+            "fd_all": whole,
+            "smooth": float(smooth.mean()),
+            "ad": self.ad(keep)[i].item(),
+            "fd": float(fine[keep[self.pixel] > 0].sum()),
+        }

@@ -28,11 +28,14 @@ def test_batch_on_two_local_workers(tmp_path, capsys):
     from mi_msdi.pipeline.generate import generate
     from mi_msdi.pipeline.batch import read_jobs
 
-    jobs = _jobs(tmp_path / "jobs.jsonl", [
-        {"id": "walk", "instruction": "walk to the table", **TINY},
-        {"instruction": "walk to the chair", "seed": 3, "off": ["collision"], **TINY},
-        {"id": "bad", "instruction": "walk to the table", "object": "spaceship", **TINY},
-    ])
+    jobs = _jobs(
+        tmp_path / "jobs.jsonl",
+        [
+            {"id": "walk", "instruction": "walk to the table", **TINY},
+            {"instruction": "walk to the chair", "seed": 3, "off": ["collision"], **TINY},
+            {"id": "bad", "instruction": "walk to the table", "object": "spaceship", **TINY},
+        ],
+    )
     out = str(tmp_path / "out")
     assert main(["batch", jobs, "--out", out, "--workers", "2", "--quiet"]) == 1  # one job failed
     rows = {r["id"]: r for r in csv.DictReader(open(os.path.join(out, "summary.csv")))}
@@ -48,7 +51,10 @@ def test_batch_on_two_local_workers(tmp_path, capsys):
             generate(with_changes(job.options, {"out": single}), log=lambda *_: None)
             a, b = np.load(os.path.join(out, job.id, "motion.npz")), np.load(os.path.join(single, "motion.npz"))
             assert all(np.array_equal(a[k], b[k]) for k in a.files), job.id
-            assert open(os.path.join(out, job.id, "config.yaml")).read() == open(os.path.join(single, "config.yaml")).read()
+            assert (
+                open(os.path.join(out, job.id, "config.yaml")).read()
+                == open(os.path.join(single, "config.yaml")).read()
+            )
     finally:
         torch.set_num_threads(threads)
     # a rerun skips the finished jobs (and tries the failed one again)
@@ -60,14 +66,17 @@ def test_batch_on_two_local_workers(tmp_path, capsys):
     assert os.path.getmtime(os.path.join(out, "walk", "motion.npz")) == stamp
 
 
-@pytest.mark.parametrize("line,message", [
-    ("{not json", "not a JSON object"),
-    ('{"seed": 1}', "give an instruction or a config"),
-    ('{"instruction": "walk", "msdi": {"itterations": 2}}', "msdi.itterations: unknown setting"),
-    ('{"instruction": "walk", "res": "big"}', "res: expected an integer"),
-    ('{"instruction": "walk", "out": "x"}', "set by the batch"),
-    ('{"instruction": "walk", "off": ["wings"]}', "no loss term 'wings'"),
-])
+@pytest.mark.parametrize(
+    "line,message",
+    [
+        ("{not json", "not a JSON object"),
+        ('{"seed": 1}', "give an instruction or a config"),
+        ('{"instruction": "walk", "msdi": {"itterations": 2}}', "msdi.itterations: unknown setting"),
+        ('{"instruction": "walk", "res": "big"}', "res: expected an integer"),
+        ('{"instruction": "walk", "out": "x"}', "set by the batch"),
+        ('{"instruction": "walk", "off": ["wings"]}', "no loss term 'wings'"),
+    ],
+)
 def test_bad_jobs_files_fail_in_one_line_before_ray_starts(tmp_path, capsys, line, message):
     from mi_msdi.cli import main
 
@@ -90,8 +99,10 @@ def test_ctrl_c_stops_the_batch_and_a_rerun_continues(tmp_path):
 
     cli = os.path.join(os.path.dirname(sys.executable), "mi-msdi")
     slow = {**TINY, "msdi.iterations": 30, "sample_steps": 20}
-    jobs = _jobs(tmp_path / "jobs.jsonl", [{"id": f"j{i}", "instruction": "walk to the table", "seed": i, **slow}
-                                           for i in range(4)])
+    jobs = _jobs(
+        tmp_path / "jobs.jsonl",
+        [{"id": f"j{i}", "instruction": "walk to the table", "seed": i, **slow} for i in range(4)],
+    )
     out = str(tmp_path / "out")
     summary = os.path.join(out, "summary.csv")
 
@@ -101,8 +112,9 @@ def test_ctrl_c_stops_the_batch_and_a_rerun_continues(tmp_path):
         except OSError:
             return {}
 
-    p = subprocess.Popen([cli, "batch", jobs, "--out", out, "--workers", "1", "--quiet"], stderr=subprocess.PIPE,
-                         text=True)
+    p = subprocess.Popen(
+        [cli, "batch", jobs, "--out", out, "--workers", "1", "--quiet"], stderr=subprocess.PIPE, text=True
+    )
     deadline = time.time() + 240
     while "done" not in statuses().values() and time.time() < deadline and p.poll() is None:
         time.sleep(0.2)
@@ -114,8 +126,9 @@ def test_ctrl_c_stops_the_batch_and_a_rerun_continues(tmp_path):
     done = [k for k, v in first.items() if v == "done"]
     assert done and len(done) < 4, first
     stamp = os.path.getmtime(os.path.join(out, done[0], "motion.npz"))
-    r = subprocess.run([cli, "batch", jobs, "--out", out, "--workers", "1", "--quiet"], capture_output=True, text=True,
-                       timeout=400)
+    r = subprocess.run(
+        [cli, "batch", jobs, "--out", out, "--workers", "1", "--quiet"], capture_output=True, text=True, timeout=400
+    )
     assert r.returncode == 0, r.stderr
     second = statuses()
     assert all(second[k] == "skipped (done)" for k in done) and set(second.values()) <= {"done", "skipped (done)"}

@@ -11,8 +11,14 @@ from mi_msdi.body.rotations import axis_angle_to_matrix, quaternion_to_matrix
 
 def test_closest_point_on_triangle_regions():
     a, b, c = np.array([[0.0, 0, 0]]), np.array([[1.0, 0, 0]]), np.array([[0.0, 1, 0]])
-    cases = {(0.2, 0.2, 0.5): (0.2, 0.2, 0.0), (-1, -1, 0): (0, 0, 0), (2, -1, 0): (1, 0, 0),
-             (0.5, -1, 1): (0.5, 0, 0), (1, 1, 0): (0.5, 0.5, 0), (-1, 0.5, 0): (0, 0.5, 0)}
+    cases = {
+        (0.2, 0.2, 0.5): (0.2, 0.2, 0.0),
+        (-1, -1, 0): (0, 0, 0),
+        (2, -1, 0): (1, 0, 0),
+        (0.5, -1, 1): (0.5, 0, 0),
+        (1, 1, 0): (0.5, 0.5, 0),
+        (-1, 0.5, 0): (0, 0.5, 0),
+    }
     for p, q in cases.items():
         pts, bary = closest_point_on_triangles(np.array([p], float), a, b, c)
         np.testing.assert_allclose(pts[0], q, atol=1e-12)
@@ -25,8 +31,13 @@ def _noisy_cloud(body, n=3000, seed=0):
     v = body.rest_vertices().numpy()
     idx = rng.choice(len(v), n)
     means = v[idx] + rng.normal(scale=0.01, size=(n, 3))
-    return GaussianCloud(torch.tensor(means, dtype=torch.float32), torch.nn.functional.normalize(torch.randn(n, 4), dim=-1),
-                         torch.rand(n, 3) * 0.01 + 0.002, torch.rand(n) * 0.9 + 0.05, torch.randn(n, 4, 3))
+    return GaussianCloud(
+        torch.tensor(means, dtype=torch.float32),
+        torch.nn.functional.normalize(torch.randn(n, 4), dim=-1),
+        torch.rand(n, 3) * 0.01 + 0.002,
+        torch.rand(n) * 0.9 + 0.05,
+        torch.randn(n, 4, 3),
+    )
 
 
 def test_identity_at_rest(mannequin):
@@ -87,7 +98,9 @@ def test_bound_human_is_one_ply_file(mannequin, tmp_path):
     torch.testing.assert_close(b2.bary, binding.bary)
     assert torch.equal(b2.face, binding.face)
     c2, b3 = load_human(str(tmp_path / "human.ply"), mannequin)
-    X = X_from_axis_angle(np.zeros((1, 3)), np.array([[0, 1.0, 0]]), np.random.default_rng(0).normal(scale=0.3, size=(1, 63)))
+    X = X_from_axis_angle(
+        np.zeros((1, 3)), np.array([[0, 1.0, 0]]), np.random.default_rng(0).normal(scale=0.3, size=(1, 63))
+    )
     a = GaussianHuman(mannequin, cloud, binding).pose(X)[0]
     b = GaussianHuman(mannequin, c2, b3).pose(X)[0]
     assert (a - b).abs().max() < 1e-5

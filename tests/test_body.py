@@ -9,16 +9,27 @@ from mi_msdi.body.rotations import axis_angle_to_matrix, matrix_to_6d
 
 def _random_pose(B, seed):
     rng = np.random.default_rng(seed)
-    return (torch.tensor(rng.normal(size=(B, 3))), torch.tensor(rng.normal(size=(B, 3))),
-            torch.tensor(rng.normal(scale=0.6, size=(B, 21, 3))), torch.tensor(rng.normal(size=(B, 10))))
+    return (
+        torch.tensor(rng.normal(size=(B, 3))),
+        torch.tensor(rng.normal(size=(B, 3))),
+        torch.tensor(rng.normal(scale=0.6, size=(B, 21, 3))),
+        torch.tensor(rng.normal(size=(B, 10))),
+    )
 
 
 @pytest.mark.parametrize("flat_hand_mean", [False, True])
 def test_smplx_matches_smplx_package(smplx_file, flat_hand_mean):
     smplx = pytest.importorskip("smplx")
     B = 4
-    ref = smplx.create(smplx_file, model_type="smplx", use_pca=False, flat_hand_mean=flat_hand_mean,
-                       num_betas=10, dtype=torch.float64, batch_size=B)
+    ref = smplx.create(
+        smplx_file,
+        model_type="smplx",
+        use_pca=False,
+        flat_hand_mean=flat_hand_mean,
+        num_betas=10,
+        dtype=torch.float64,
+        batch_size=B,
+    )
     ours = SMPLX(smplx_file, flat_hand_mean=flat_hand_mean, dtype=torch.float64)
     t, go, bp, be = _random_pose(B, 1)
     r = ref(transl=t, global_orient=go, body_pose=bp.reshape(B, 63), betas=be)
@@ -158,8 +169,9 @@ def test_fixed_point_skinning_equals_dense_lbs_and_its_gradients():
         torch.testing.assert_close(x, y, atol=1e-12, rtol=0)
     # directions (homogeneous 0) ignore the translations
     direction = lbs.skin_fixed(lbs.fixed_point_coefficients(pts, w, 0.0), A, b)
-    torch.testing.assert_close(direction, lbs.skin_dense(pts.expand(B, V, 3), w, A, torch.zeros_like(b)),
-                               atol=1e-12, rtol=0)
+    torch.testing.assert_close(
+        direction, lbs.skin_dense(pts.expand(B, V, 3), w, A, torch.zeros_like(b)), atol=1e-12, rtol=0
+    )
 
 
 def test_rest_pose_stands_on_floor(mannequin):
@@ -174,9 +186,9 @@ def test_smplx_joints_with_per_frame_betas(smplx_file):
     ours = SMPLX(smplx_file, dtype=torch.float64)
     t, go, bp, be = _random_pose(3, 5)
     J = ours.joints(t, go, bp, be)
-    torch.testing.assert_close(J, ours(t, go, bp, be).joints[:, :J.shape[1]])
+    torch.testing.assert_close(J, ours(t, go, bp, be).joints[:, : J.shape[1]])
     for i in range(3):
-        torch.testing.assert_close(J[i:i + 1], ours.joints(t[i:i + 1], go[i:i + 1], bp[i:i + 1], be[i]))
+        torch.testing.assert_close(J[i : i + 1], ours.joints(t[i : i + 1], go[i : i + 1], bp[i : i + 1], be[i]))
     assert (J[0] - ours.joints(t, go, bp, be[0])[0]).abs().max() < 1e-12  # frame 0's own shape
     assert (J[1] - ours.joints(t, go, bp, be[0])[1]).abs().max() > 1e-3  # not frame 0's shape for frame 1
 

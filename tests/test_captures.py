@@ -26,14 +26,15 @@ def _sitting_motion(body, drop=0.45, fps=20):
     from mi_msdi.body.rotations import axis_angle_to_6d
 
     n = 9 * fps
-    s = np.concatenate([np.zeros(2 * fps), np.linspace(0, 1, fps), np.ones(3 * fps), np.linspace(1, 0, fps),
-                        np.zeros(2 * fps)])
+    s = np.concatenate(
+        [np.zeros(2 * fps), np.linspace(0, 1, fps), np.ones(3 * fps), np.linspace(1, 0, fps), np.zeros(2 * fps)]
+    )
     X = Motion.rest(n, transl=(0, body.floor_offset(), 0)).X.clone()
     X[:, 1] -= torch.tensor(s * drop, dtype=X.dtype)
     for j, sign in ((1, -1), (2, -1), (4, 1), (5, 1)):  # hips flex forward, knees back
         aa = torch.zeros(n, 3)
         aa[:, 0] = torch.tensor(sign * s * np.pi / 2, dtype=torch.float32)
-        X[:, 9 + (j - 1) * 6: 9 + j * 6] = axis_angle_to_6d(aa)
+        X[:, 9 + (j - 1) * 6 : 9 + j * 6] = axis_angle_to_6d(aa)
     return X
 
 
@@ -48,8 +49,8 @@ def test_sit_actions_cut_whole_sit_downs_and_stand_ups():
         assert b - a >= 40
         drop = J[a, 0, 1] - J[b - 1, 0, 1]
         if kind == "sit":  # from standing to held seated: ends low, the knees bent
-            assert drop > 0.3 and C.knee_flexion(J[b - 1:b]).mean() > 60
-            assert (J[b - 20:b, 0, 1] < J[a, 0, 1] - 0.3).all()  # still seated for its last second
+            assert drop > 0.3 and C.knee_flexion(J[b - 1 : b]).mean() > 60
+            assert (J[b - 20 : b, 0, 1] < J[a, 0, 1] - 0.3).all()  # still seated for its last second
         elif kind == "stand":
             assert drop < -0.3
         else:
@@ -82,22 +83,30 @@ def _holosoma_wheel(tmp_path, T=12):
     """A wheel with one climb take in holosoma's layout (53 joints, Z up): the pelvis rises 0.5 m."""
     a = np.zeros((T, len(C.HOLOSOMA_JOINTS), 3), np.float32)
     idx = {n: i for i, n in enumerate(C.HOLOSOMA_JOINTS)}
-    for name, (x, y, z) in {"Hips": (0, 0, 0.95), "LeftUpLeg": (0.1, 0, 0.9), "RightUpLeg": (-0.1, 0, 0.9),
-                            "LeftFoot": (0.1, 0, 0.1), "RightFoot": (-0.1, 0, 0.1), "Head": (0, 0, 1.6)}.items():
+    for name, (x, y, z) in {
+        "Hips": (0, 0, 0.95),
+        "LeftUpLeg": (0.1, 0, 0.9),
+        "RightUpLeg": (-0.1, 0, 0.9),
+        "LeftFoot": (0.1, 0, 0.1),
+        "RightFoot": (-0.1, 0, 0.1),
+        "Head": (0, 0, 1.6),
+    }.items():
         a[:, idx[name]] = (x, y, z)
     a[:, :, 2] += np.linspace(0, 0.5, T)[:, None]
     buf = io.BytesIO()
     np.save(buf, a)
     path = tmp_path / C.HOLOSOMA_WHEEL
     with zipfile.ZipFile(path, "w") as z:
-        z.writestr("holosoma_retargeting/demo_data/climb/mocap_climb_seq_9/mocap_climb_seq_9_joint_positions_f0-12.npy",
-                   buf.getvalue())
+        z.writestr(
+            "holosoma_retargeting/demo_data/climb/mocap_climb_seq_9/mocap_climb_seq_9_joint_positions_f0-12.npy",
+            buf.getvalue(),
+        )
         z.writestr("holosoma_retargeting/demo_data/OMOMO_new/sub1.pt", b"not read")
     return str(path)
 
 
 def test_holosoma_takes_are_read_y_up_with_the_smplx_joints(tmp_path):
-    (name, P, fps), = C.read_holosoma_climbs(_holosoma_wheel(tmp_path))
+    ((name, P, fps),) = C.read_holosoma_climbs(_holosoma_wheel(tmp_path))
     assert name == "mocap_climb_seq_9" and fps == 120.0 and P.shape == (12, 22, 3)
     assert np.allclose(P[0, 0], (0, 0.95, 0)) and np.allclose(P[-1, 0, 1], 1.45)  # Z up -> Y up, height kept
     assert np.allclose(P[0, 1], (0.1, 0.9, 0)) and np.allclose(P[0, 15], (0, 1.6, 0))  # left hip at +x, head above
@@ -126,7 +135,7 @@ def test_shared_cmu_trials_read_on_the_floor_with_their_sit_and_jump():
 def test_cmu_manifest_errors_name_the_file(tmp_path):
     with pytest.raises(C.CaptureError, match="manifest.json: not found"):
         C.cmu_manifest(str(tmp_path))
-    (tmp_path / "manifest.json").write_text("[{\"file\": 1}]")
+    (tmp_path / "manifest.json").write_text('[{"file": 1}]')
     with pytest.raises(C.CaptureError, match="expected a list of trials"):
         C.cmu_manifest(str(tmp_path))
 
@@ -156,16 +165,29 @@ def test_frechet_distance_is_zero_for_one_distribution_and_grows_with_a_shift():
 
 
 # the Bandai-Namco skeleton (joint names and hierarchy as in its BVH files), offsets in cm, world-aligned
-_BANDAI = [("Hips", None, (0, 93, 0)), ("Spine", "Hips", (0, 15, 0)), ("Chest", "Spine", (0, 9, 0)),
-           ("Neck", "Chest", (0, 16, 0)), ("Head", "Neck", (0, 7, 0)),
-           ("Shoulder_L", "Chest", (5, 13, 0)), ("UpperArm_L", "Shoulder_L", (10, 0, 0)),
-           ("LowerArm_L", "UpperArm_L", (0, -25, 0)), ("Hand_L", "LowerArm_L", (0, -22, 0)),
-           ("Shoulder_R", "Chest", (-5, 13, 0)), ("UpperArm_R", "Shoulder_R", (-10, 0, 0)),
-           ("LowerArm_R", "UpperArm_R", (0, -25, 0)), ("Hand_R", "LowerArm_R", (0, -22, 0)),
-           ("UpperLeg_L", "Hips", (9, -6, 0)), ("LowerLeg_L", "UpperLeg_L", (0, -39, 0)),
-           ("Foot_L", "LowerLeg_L", (0, -41, 0)), ("Toes_L", "Foot_L", (0, -5, 12)),
-           ("UpperLeg_R", "Hips", (-9, -6, 0)), ("LowerLeg_R", "UpperLeg_R", (0, -39, 0)),
-           ("Foot_R", "LowerLeg_R", (0, -41, 0)), ("Toes_R", "Foot_R", (0, -5, 12))]
+_BANDAI = [
+    ("Hips", None, (0, 93, 0)),
+    ("Spine", "Hips", (0, 15, 0)),
+    ("Chest", "Spine", (0, 9, 0)),
+    ("Neck", "Chest", (0, 16, 0)),
+    ("Head", "Neck", (0, 7, 0)),
+    ("Shoulder_L", "Chest", (5, 13, 0)),
+    ("UpperArm_L", "Shoulder_L", (10, 0, 0)),
+    ("LowerArm_L", "UpperArm_L", (0, -25, 0)),
+    ("Hand_L", "LowerArm_L", (0, -22, 0)),
+    ("Shoulder_R", "Chest", (-5, 13, 0)),
+    ("UpperArm_R", "Shoulder_R", (-10, 0, 0)),
+    ("LowerArm_R", "UpperArm_R", (0, -25, 0)),
+    ("Hand_R", "LowerArm_R", (0, -22, 0)),
+    ("UpperLeg_L", "Hips", (9, -6, 0)),
+    ("LowerLeg_L", "UpperLeg_L", (0, -39, 0)),
+    ("Foot_L", "LowerLeg_L", (0, -41, 0)),
+    ("Toes_L", "Foot_L", (0, -5, 12)),
+    ("UpperLeg_R", "Hips", (-9, -6, 0)),
+    ("LowerLeg_R", "UpperLeg_R", (0, -39, 0)),
+    ("Foot_R", "LowerLeg_R", (0, -41, 0)),
+    ("Toes_R", "Foot_R", (0, -5, 12)),
+]
 
 
 def _bandai_bvh(frames=60, speed_cm=4.0):
@@ -214,13 +236,23 @@ def test_bandai_takes_pick_contents_and_styles_and_read_in_metres(tmp_path):
     data = tmp_path / "dataset" / "Bandai-Namco-Research-Motiondataset-2" / "data"
     data.mkdir(parents=True)
     text = _bandai_bvh()
-    for n in ("dataset-2_walk_normal_001", "dataset-2_walk_normal_002", "dataset-2_walk_normal_003",
-              "dataset-2_walk-turn-left_active_004", "dataset-2_wave-left-hand_normal_001",  # a gesture: left out
-              "dataset-1_run_not-confident_002", "dataset-2_walk_unknownstyle_001"):
+    for n in (
+        "dataset-2_walk_normal_001",
+        "dataset-2_walk_normal_002",
+        "dataset-2_walk_normal_003",
+        "dataset-2_walk-turn-left_active_004",
+        "dataset-2_wave-left-hand_normal_001",  # a gesture: left out
+        "dataset-1_run_not-confident_002",
+        "dataset-2_walk_unknownstyle_001",
+    ):
         (data / f"{n}.bvh").write_text(text)
     takes = C.bandai_takes(str(tmp_path), per_style=2)
-    assert [t["name"] for t in takes] == ["dataset-1_run_not-confident_002", "dataset-2_walk_normal_001",
-                                          "dataset-2_walk_normal_002", "dataset-2_walk-turn-left_active_004"]
+    assert [t["name"] for t in takes] == [
+        "dataset-1_run_not-confident_002",
+        "dataset-2_walk_normal_001",
+        "dataset-2_walk_normal_002",
+        "dataset-2_walk-turn-left_active_004",
+    ]
     by = {t["name"]: t for t in takes}
     assert by["dataset-2_walk_normal_001"]["labels"] == C.BANDAI_CONTENTS["walk"]  # "normal": no manner said
     assert by["dataset-2_walk-turn-left_active_004"]["labels"][-1] == "a person walks and turns left energetically"
@@ -229,7 +261,9 @@ def test_bandai_takes_pick_contents_and_styles_and_read_in_metres(tmp_path):
     assert P.shape == (60, 22, 3) and fps == pytest.approx(30.0, rel=1e-4)
     assert np.allclose(P[0, 0], (0, 0.93, 0)) and np.allclose(P[-1, 0, 2] - P[0, 0, 2], 59 * 0.04)  # cm -> m
     assert P[0, 1, 0] > 0 > P[0, 2, 0] and P[0, 15, 1] > P[0, 12, 1] > P[0, 0, 1]  # left hip at +x, head on top
-    assert np.allclose(P[0, 13], (0.10, 1.30, 0)) and np.allclose(P[0, 16], (0.15, 1.30, 0))  # collar: Shoulder_L and UpperArm_L averaged
+    assert np.allclose(P[0, 13], (0.10, 1.30, 0)) and np.allclose(
+        P[0, 16], (0.15, 1.30, 0)
+    )  # collar: Shoulder_L and UpperArm_L averaged
     (data / "dataset-2_walk_normal_001.bvh").write_text("HIERARCHY\nROOT Hips\n{\n")
     with pytest.raises(C.CaptureError, match="dataset-2_walk_normal_001.bvh: not a readable Bandai-Namco BVH"):
         C.read_bandai_take(by["dataset-2_walk_normal_001"])
@@ -251,7 +285,7 @@ def test_arm_captions_say_the_carriage_and_bent_arms_replace_a_described_walk():
     for j in (18, 19):  # elbows bent 100 degrees
         aa = torch.zeros(30, 3)
         aa[:, 1] = (1 if j == 18 else -1) * np.radians(100)
-        bent[:, 9 + (j - 1) * 6: 9 + j * 6] = axis_angle_to_6d(aa)
+        bent[:, 9 + (j - 1) * 6 : 9 + j * 6] = axis_angle_to_6d(aa)
     labels = ["a person walks forward"]
     assert arm_captions(labels, bent, body) == labels + ["a person walks forward with the arms bent in front"]
     assert arm_captions(labels, bent, body, replace_bent=True) == ["a person walks forward with the arms bent in front"]

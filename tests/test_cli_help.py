@@ -21,7 +21,11 @@ def test_every_option_has_help_and_its_default():
             if not action.option_strings or isinstance(action, argparse._HelpAction):
                 continue
             text = fmt._get_help_string(action) if action.help else ""
-            if not action.help or not action.help.strip() or not any(w in text for w in ("default", "(none:", "required")):
+            if (
+                not action.help
+                or not action.help.strip()
+                or not any(w in text for w in ("default", "(none:", "required"))
+            ):
                 missing.append(f"{name} {action.option_strings[0]}")
     assert not missing, missing
 
@@ -46,8 +50,13 @@ def test_generate_help_lists_every_setting():
 
     from mi_msdi.cli import GENERATE_FLAGS, GENERATE_SWITCHES
 
-    reach = flags | set(GENERATE_FLAGS.values()) | {p for p, _ in GENERATE_SWITCHES.values()} | {
-        "instruction", "seed", "msdi.seed", "llm"} | dests
+    reach = (
+        flags
+        | set(GENERATE_FLAGS.values())
+        | {p for p, _ in GENERATE_SWITCHES.values()}
+        | {"instruction", "seed", "msdi.seed", "llm"}
+        | dests
+    )
     unreachable = [p for p in paths(GenerateOptions) if p not in reach]
     assert not unreachable, unreachable
 
@@ -129,19 +138,29 @@ def test_a_bug_shows_its_traceback_and_every_package_error_is_a_user_error(tmp_p
     from mi_msdi.errors import UserError
 
     for kind in (ValueError, KeyError):
+
         def broken(*a, _kind=kind, **k):
             raise _kind("a bug deep in the planner")
 
         monkeypatch.setattr(planner, "plan_builtin", broken)
         with pytest.raises(kind, match="a bug deep in the planner"):
             main(["plan", "walk to the table", "--out", str(tmp_path)])
-    for module, name in (("mi_msdi.assets.ply", "PLYError"), ("mi_msdi.body.motion", "MotionError"),
-                         ("mi_msdi.prior.prior", "PriorError"), ("mi_msdi.planning.plan", "PlanError"),
-                         ("mi_msdi.corpus.build", "CorpusError"), ("mi_msdi.corpus.captures", "CaptureError"),
-                         ("mi_msdi.prior.text", "TextEncoderError"), ("mi_msdi.metrics.vposer", "VPoserError"),
-                         ("mi_msdi.assets.objects", "ObjectError"), ("mi_msdi.config", "ConfigError"),
-                         ("mi_msdi.io", "OutputError"), ("mi_msdi.safeload", "UnsafeFileError"),
-                         ("mi_msdi.body.features", "FeatureError"), ("mi_msdi.cli", "CLIError")):
+    for module, name in (
+        ("mi_msdi.assets.ply", "PLYError"),
+        ("mi_msdi.body.motion", "MotionError"),
+        ("mi_msdi.prior.prior", "PriorError"),
+        ("mi_msdi.planning.plan", "PlanError"),
+        ("mi_msdi.corpus.build", "CorpusError"),
+        ("mi_msdi.corpus.captures", "CaptureError"),
+        ("mi_msdi.prior.text", "TextEncoderError"),
+        ("mi_msdi.metrics.vposer", "VPoserError"),
+        ("mi_msdi.assets.objects", "ObjectError"),
+        ("mi_msdi.config", "ConfigError"),
+        ("mi_msdi.io", "OutputError"),
+        ("mi_msdi.safeload", "UnsafeFileError"),
+        ("mi_msdi.body.features", "FeatureError"),
+        ("mi_msdi.cli", "CLIError"),
+    ):
         assert issubclass(getattr(importlib.import_module(module), name), UserError), name
 
 
@@ -152,12 +171,14 @@ def test_a_command_parses_with_only_its_own_option_tables_loaded():
     import subprocess
     import sys
 
-    code = ("import sys, contextlib, io\nfrom mi_msdi.cli import build_parser, main\n"
-            "with contextlib.redirect_stdout(io.StringIO()) as out:\n"
-            "    try: main(['--help'])\n    except SystemExit: pass\n"
-            "assert 'generate' in out.getvalue() and 'eval-prior' in out.getvalue()\n"
-            "build_parser('plan').parse_args(['plan', 'sit on the chair', '--object', 'chair'])\n"
-            "print(sorted(m for m in ('torch', 'mitsuba', 'drjit') if m in sys.modules))")
+    code = (
+        "import sys, contextlib, io\nfrom mi_msdi.cli import build_parser, main\n"
+        "with contextlib.redirect_stdout(io.StringIO()) as out:\n"
+        "    try: main(['--help'])\n    except SystemExit: pass\n"
+        "assert 'generate' in out.getvalue() and 'eval-prior' in out.getvalue()\n"
+        "build_parser('plan').parse_args(['plan', 'sit on the chair', '--object', 'chair'])\n"
+        "print(sorted(m for m in ('torch', 'mitsuba', 'drjit') if m in sys.modules))"
+    )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "[]"

@@ -9,8 +9,15 @@ import torch
 from mi_msdi.body import features as hml
 from mi_msdi.body.motion import joint_positions
 from mi_msdi.body.rotations import rotation_about_y
-from mi_msdi.prior.contact import (FootHold, clean_contacts, hold_feet, hold_runs, split_long_runs, swing_phase,
-                                   widen_gaps)
+from mi_msdi.prior.contact import (
+    FootHold,
+    clean_contacts,
+    hold_feet,
+    hold_runs,
+    split_long_runs,
+    swing_phase,
+    widen_gaps,
+)
 
 
 def reference_hold_runs(P, contact):
@@ -64,10 +71,14 @@ def test_swing_and_blend_between_holds_are_exact():
     out = hold_runs(P, c, blend=3, swing=12)[0, :, 0, 0]
     a, b = P[0, :5, 0, 0].mean(), P[0, 14:19, 0, 0].mean()
     s = tau[5:14].double()
-    torch.testing.assert_close(out[5:14], a + (b - a) * s ** 3 * (10 - 15 * s + 6 * s ** 2), atol=1e-6, rtol=0)  # tau: float32
+    torch.testing.assert_close(
+        out[5:14], a + (b - a) * s**3 * (10 - 15 * s + 6 * s**2), atol=1e-6, rtol=0
+    )  # tau: float32
     torch.testing.assert_close(out[14:19], b.expand(5))
     d = b - P[0, 18, 0, 0]  # the last run's correction at its last frame, faded over 3 frames
-    torch.testing.assert_close(out[19:23] - P[0, 19:23, 0, 0], d * torch.tensor([0.75, 0.5, 0.25, 0.0], dtype=torch.float64))
+    torch.testing.assert_close(
+        out[19:23] - P[0, 19:23, 0, 0], d * torch.tensor([0.75, 0.5, 0.25, 0.0], dtype=torch.float64)
+    )
     torch.testing.assert_close(out[23:], P[0, 23:, 0, 0])
     assert torch.equal(hold_runs(P, c, swing=4)[0, 5:14], P[0, 5:14])  # a gap longer than ``swing``: free
 
@@ -146,12 +157,12 @@ def test_held_feet_stand_still_and_nothing_else_moves(mannequin):
     # root, rotations and labels untouched; the velocity channels are those of the held positions
     keep = torch.ones(hml.DIM, dtype=torch.bool)
     for j in feet:
-        keep[hml.RIC.start + 3 * (j - 1):hml.RIC.start + 3 * j] = False
-        keep[hml.LOCAL_VEL.start + 3 * j:hml.LOCAL_VEL.start + 3 * j + 3] = False
+        keep[hml.RIC.start + 3 * (j - 1) : hml.RIC.start + 3 * j] = False
+        keep[hml.LOCAL_VEL.start + 3 * j : hml.LOCAL_VEL.start + 3 * j + 3] = False
     torch.testing.assert_close(g[..., keep], f[..., keep])
     theta, _ = hml.recover_root(g)
     vel = (rotation_about_y(-theta[0])[:-1] @ (H[1:, feet] - H[:-1, feet]).transpose(0, 1)[..., None])[..., 0]
-    got = torch.stack([g[0, :-1, hml.LOCAL_VEL.start + 3 * j:hml.LOCAL_VEL.start + 3 * j + 3] for j in feet])
+    got = torch.stack([g[0, :-1, hml.LOCAL_VEL.start + 3 * j : hml.LOCAL_VEL.start + 3 * j + 3] for j in feet])
     torch.testing.assert_close(got, vel, atol=1e-5, rtol=0)
     assert got[0, 5:19][:, [0, 2]].abs().max() < 1e-5  # the held left ankle does not move over the ground
 
@@ -200,8 +211,9 @@ def test_sampled_feet_stand_still_where_held(mannequin):
 
     prior = MotionPrior.load()
     hold = Recording(0.04, prior.foot_rest_heights(mannequin))
-    f = prior.sample_features("a person walks forward", 80, n=2, steps=10, seed=0,
-                              control=RootControl.line(80, 1.2), hold=hold)
+    f = prior.sample_features(
+        "a person walks forward", 80, n=2, steps=10, seed=0, control=RootControl.line(80, 1.2), hold=hold
+    )
     J = hml.recover_joints(f)[..., hml.FOOT_JOINTS, :]
     c = hold.last
     step = (J[:, 1:, :, [0, 2]] - J[:, :-1, :, [0, 2]]).norm(dim=-1)
@@ -224,8 +236,9 @@ def test_held_feet_across_the_windows_of_a_long_root_only_plan(mannequin):
     n = 300
     assert n > prior.max_len
     hold = FootHold(HOLD_FEET, prior.foot_rest_heights(mannequin))
-    f = prior.sample_features("a person walks forward", n, n=1, seed=0, steps=20,
-                              control=RootControl.line(n, 1.2), hold=hold)
+    f = prior.sample_features(
+        "a person walks forward", n, n=1, seed=0, steps=20, control=RootControl.line(n, 1.2), hold=hold
+    )
     J = hml.recover_joints(f[0])
     jump = (J[1:] - J[:-1]).norm(dim=-1).max(-1).values
     assert jump.max() < 0.35, float(jump.max())

@@ -22,8 +22,27 @@ def test_demo_takes_the_aspect_as_generate_does(tmp_path):
     from mi_msdi.render.images import read_exr
 
     out = str(tmp_path / "demo")
-    assert main(["demo", "--out", out, "--frames", "1", "--res", "32", "--spp", "1", "--count", "300", "--quiet",
-                 "--aspect", "1:1"]) == 0
+    assert (
+        main(
+            [
+                "demo",
+                "--out",
+                out,
+                "--frames",
+                "1",
+                "--res",
+                "32",
+                "--spp",
+                "1",
+                "--count",
+                "300",
+                "--quiet",
+                "--aspect",
+                "1:1",
+            ]
+        )
+        == 0
+    )
     assert read_exr(os.path.join(out, "frame0000_view0.exr"))["R"].shape == (32, 32)
 
 

@@ -11,6 +11,7 @@ import torch
 import drjit as dr
 import mitsuba as mi
 import mi_msdi
+
 mi_msdi.init()  # Dr.Jit, Mitsuba and the plugins
 from gaussian_reference import composite, sh_basis
 from render_helpers import emitting_wall
@@ -86,8 +87,9 @@ def test_small_gaussians_beside_a_cloud_of_large_ones_are_not_missed():
     cam = np.array([0.0, 1.0, -3.0])
     o, d = rays_toward(cam, small[0], small[2], 6000)
     integrator = mi.load_dict({"type": "gaussian_rf", "max_depth": -1})
-    both = mi.load_dict({"type": "scene", "human": ellipsoids_dict(as_cloud(small)),
-                         "object": ellipsoids_dict(as_cloud(large))})
+    both = mi.load_dict(
+        {"type": "scene", "human": ellipsoids_dict(as_cloud(small)), "object": ellipsoids_dict(as_cloud(large))}
+    )
     ref = composite(o, d, *small)
     assert np.all(composite(o, d, *large) == 0)  # the object is off these rays
     assert (ref.sum(1) > 0).mean() > 0.5
@@ -126,16 +128,23 @@ def test_one_ulp_changes_of_the_data_do_not_flicker():
     o, d = rays_toward(cam, arrays[0], arrays[2], 8000)
     integ = mi.load_dict({"type": "gaussian_rf", "max_depth": -1})
     a = trace(mi.load_dict({"type": "scene", "g": ellipsoids_dict(as_cloud(arrays))}), integ, o, d)
-    bumped = [np.nextafter(x.astype(np.float32), np.float32(np.inf)).astype(np.float64) if i in (0, 2) else x
-              for i, x in enumerate(arrays)]  # every centre and scale one float32 step up
+    bumped = [
+        np.nextafter(x.astype(np.float32), np.float32(np.inf)).astype(np.float64) if i in (0, 2) else x
+        for i, x in enumerate(arrays)
+    ]  # every centre and scale one float32 step up
     b = trace(mi.load_dict({"type": "scene", "g": ellipsoids_dict(as_cloud(bumped))}), integ, o, d)
     assert (np.abs(a - b).max(1) > 1e-3).mean() < 1e-3
 
 
 def test_kernel_reaches_zero_continuously_at_the_shell():
     """One Gaussian, rays at Mahalanobis distance m of its centre: α falls to 0 at m = extent."""
-    arrays = [np.array([[0.0, 1.0, 0.0]]), np.array([[1.0, 0.0, 0.0, 0.0]]), np.array([[0.02, 0.02, 0.02]]),
-              np.array([0.9]), np.full((1, 1, 3), 1.0)]
+    arrays = [
+        np.array([[0.0, 1.0, 0.0]]),
+        np.array([[1.0, 0.0, 0.0, 0.0]]),
+        np.array([[0.02, 0.02, 0.02]]),
+        np.array([0.9]),
+        np.full((1, 1, 3), 1.0),
+    ]
     scene = mi.load_dict({"type": "scene", "g": ellipsoids_dict(as_cloud(arrays))})
     m = np.array([0.0, 1.0, 2.0, 2.9, 2.99, 3.0, 3.01, 3.5])
     o = np.stack([m * 0.02, np.full_like(m, 1.0), np.full_like(m, -2.0)], 1)

@@ -40,11 +40,19 @@ def synthetic_walk(n=60, turn=0.4, speed=(0.4, 1.0), seed=0, dtype=torch.float32
 # the oracle: HumanML3D's definitions with quaternions (w, x, y, z), numpy float64
 # -------------------------------------------------------------------------------------------------
 
+
 def qmul(a, b):
     w1, x1, y1, z1 = np.moveaxis(a, -1, 0)
     w2, x2, y2, z2 = np.moveaxis(b, -1, 0)
-    return np.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], -1)
+    return np.stack(
+        [
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ],
+        -1,
+    )
 
 
 def qinv(q):
@@ -59,7 +67,7 @@ def qrot(q, v):
 def qbetween(a, b):
     """Rotation taking direction a onto b (HumanML3D's qbetween_np)."""
     v = np.cross(a, b)
-    w = np.sqrt((a ** 2).sum(-1) * (b ** 2).sum(-1)) + (a * b).sum(-1)
+    w = np.sqrt((a**2).sum(-1) * (b**2).sum(-1)) + (a * b).sum(-1)
     q = np.concatenate([w[..., None], v], -1)
     return q / np.linalg.norm(q, axis=-1, keepdims=True)
 
@@ -75,10 +83,12 @@ def oracle_features(positions, sigma=20.0, thres=0.002):
     forward = gaussian_filter1d(forward, sigma, axis=0, mode="nearest")
     forward = forward / np.linalg.norm(forward, axis=-1, keepdims=True)
     r_rot = qbetween(forward, np.tile([0.0, 0.0, 1.0], (len(pos), 1)))
+
     # feet
     def detect(ids):
         d = ((pos[1:, ids] - pos[:-1, ids]) ** 2).sum(-1)
         return (d < thres).astype(np.float64)
+
     feet_l, feet_r = detect([7, 10]), detect([8, 11])
     velocity = qrot(r_rot[1:], pos[1:, 0] - pos[:-1, 0])
     r_velocity = qmul(r_rot[1:], qinv(r_rot[:-1]))
@@ -94,8 +104,9 @@ def oracle_features(positions, sigma=20.0, thres=0.002):
     r_vel = np.arcsin(r_velocity[:, 2:3])
     l_vel = velocity[:, [0, 2]]
     local_vel = qrot(np.repeat(r_rot[:-1, None], 22, 1), pos[1:] - pos[:-1]).reshape(len(pos) - 1, -1)
-    return np.concatenate([r_vel, l_vel, root_y[:-1], ric[:-1, 1:].reshape(len(pos) - 1, -1), local_vel,
-                           feet_l, feet_r], -1)
+    return np.concatenate(
+        [r_vel, l_vel, root_y[:-1], ric[:-1, 1:].reshape(len(pos) - 1, -1), local_vel, feet_l, feet_r], -1
+    )
 
 
 def oracle_recover(data):
@@ -158,8 +169,9 @@ def test_contact_labels_of_a_synthetic_gait():
     """A foot planted for 10 frames, then lifted and moved at 1.2 m/s (6 cm a frame)."""
     n = 20
     J = torch.zeros(n, 22, 3, dtype=torch.float64)
-    J[:, 1], J[:, 2], J[:, 16], J[:, 17] = (torch.tensor(v, dtype=torch.float64) for v in
-                                            ([0.1, 0.9, 0], [-0.1, 0.9, 0], [0.2, 1.4, 0], [-0.2, 1.4, 0]))
+    J[:, 1], J[:, 2], J[:, 16], J[:, 17] = (
+        torch.tensor(v, dtype=torch.float64) for v in ([0.1, 0.9, 0], [-0.1, 0.9, 0], [0.2, 1.4, 0], [-0.2, 1.4, 0])
+    )
     J[10:, 7, 2] = 0.06 * torch.arange(1, n - 9, dtype=torch.float64)  # left ankle moves after frame 9
     J[:, 10] = J[:, 7] + torch.tensor([0, 0, 0.1], dtype=torch.float64)
     J[::2, 8, 0] = 0.05  # the right ankle jitters 5 cm a frame: squared 0.0025 > 0.002
@@ -173,7 +185,7 @@ def test_gradients_of_features_wrt_X_match_finite_differences(body64):
     w = torch.randn(24, F.DIM, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
     w[:, F.CONTACTS] = 0  # thresholded labels have no gradient
     loss = lambda Y: (F.motion_to_features(Y, body64, sigma=3.0) * w).sum()  # noqa: E731
-    g, = torch.autograd.grad(loss(X), X)
+    (g,) = torch.autograd.grad(loss(X), X)
     rng = np.random.default_rng(0)
     for _ in range(10):
         i, j = int(rng.integers(24)), int(rng.integers(135))
@@ -188,8 +200,11 @@ def test_gradients_of_features_wrt_X_match_finite_differences(body64):
 def test_smoothing_equals_scipy():
     x = torch.randn(3, 90, 3, dtype=torch.float64)
     for sigma in (1.0, 20.0):
-        np.testing.assert_allclose(F.gaussian_smooth(x, sigma, dim=-2).numpy(),
-                                   gaussian_filter1d(x.numpy(), sigma, axis=-2, mode="nearest"), atol=1e-12)
+        np.testing.assert_allclose(
+            F.gaussian_smooth(x, sigma, dim=-2).numpy(),
+            gaussian_filter1d(x.numpy(), sigma, axis=-2, mode="nearest"),
+            atol=1e-12,
+        )
 
 
 def test_uniform_skeleton_keeps_directions_and_sets_lengths(body64):
@@ -213,8 +228,12 @@ def test_wrong_layout_is_a_clear_error(tmp_path):
     with pytest.raises(F.FeatureError, match="263"):
         F.recover_joints(torch.zeros(10, 135))
     with pytest.raises(PriorError, match="hml263"):
-        MotionPrior(MDM(MDMConfig(nfeats=135, latent_dim=32, ff_size=32, num_layers=1, num_heads=2)),
-                    torch.zeros(135), torch.ones(135), 80)
+        MotionPrior(
+            MDM(MDMConfig(nfeats=135, latent_dim=32, ff_size=32, num_layers=1, num_heads=2)),
+            torch.zeros(135),
+            torch.ones(135),
+            80,
+        )
     old = tmp_path / "old.pt"
     torch.save({"format": "mi_msdi-prior-1", "config": {"nfeats": 135}}, old)
     with pytest.raises(PriorError, match="old X135 layout"):

@@ -25,20 +25,29 @@ def test_colour_transforms_match_colour_science_reference():
     assert f[0] == 0 and np.all(np.diff(f) > 0) and f[-1] <= 1.0 and f[3] < 1.0
     assert view_transform(np.array([[4.0, 4.0, 4.0]]), "srgb").max() == 1.0  # plain encode clips
     assert view_transform(np.array([[4.0, 4.0, 4.0]]), "filmic").max() < 1.0
-    assert view_transform(np.array([[0.1, 0.1, 0.1]]), "srgb", exposure=1.0)[0, 0] == pytest.approx(linear_to_srgb(np.array([0.2]))[0])
+    assert view_transform(np.array([[0.1, 0.1, 0.1]]), "srgb", exposure=1.0)[0, 0] == pytest.approx(
+        linear_to_srgb(np.array([0.2]))[0]
+    )
     with pytest.raises(ValueError, match="view transform"):
         view_transform(x, "log")
 
 
 def test_lit_gaussians_cast_shadow_on_floor_and_exr_reads_back(variant, tmp_path):
-    floor = {"type": "rectangle", "to_world": mi.ScalarTransform4f().rotate([1, 0, 0], -90).scale(3),
-             "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.7}}}
+    floor = {
+        "type": "rectangle",
+        "to_world": mi.ScalarTransform4f().rotate([1, 0, 0], -90).scale(3),
+        "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.7}},
+    }
     blob = random_cloud(1, spread=0.0, scale=(0.3, 0.3), opacity=(0.95, 0.95))
     blob.means[:] = 0
     blob.means[:, 1] = 1.5
-    base = {"type": "scene", "floor": floor, "sun": {"type": "directional", "direction": [0, -1, 0], "irradiance": 3.0},
-            "sky": {"type": "constant", "radiance": 0.2},
-            "sensor": sensor_dict(origin=(3.5, 2.0, 0.0), target=(0, 0, 0), res=65, spp=16, fov=30)}
+    base = {
+        "type": "scene",
+        "floor": floor,
+        "sun": {"type": "directional", "direction": [0, -1, 0], "irradiance": 3.0},
+        "sky": {"type": "constant", "radiance": 0.2},
+        "sensor": sensor_dict(origin=(3.5, 2.0, 0.0), target=(0, 0, 0), res=65, spp=16, fov=30),
+    }
     integ = mi.load_dict({"type": "gaussian_lit", "aovs": True})
     with_blob = np.array(integ.render(mi.load_dict({**base, "g": ellipsoids_dict(blob)}), seed=0))
     without = np.array(integ.render(mi.load_dict(base), seed=0))
@@ -92,7 +101,9 @@ def _check_denoising(run, tmp_path):
     dn = render_final(FinalOptions(run, out=str(tmp_path / "dn"), spp=4, **opts), log=lambda m: None)
     ref = render_final(FinalOptions(run, out=str(tmp_path / "ref"), spp=128, denoise=False, **opts), log=lambda m: None)
     rgb = lambda p: np.stack([read_exr(p)[c] for c in "RGB"], -1)  # noqa: E731
-    a, n, r = (rgb(os.path.join(d, "view0", f)) for d, f in ((dn, "0000.exr"), (dn, "0000_noisy.exr"), (ref, "0000.exr")))
+    a, n, r = (
+        rgb(os.path.join(d, "view0", f)) for d, f in ((dn, "0000.exr"), (dn, "0000_noisy.exr"), (ref, "0000.exr"))
+    )
     lower = read_exr(os.path.join(ref, "view0", "0000.exr"))["depth"] > 0
     lower[:24] = False
     rmse = lambda img: np.sqrt(np.mean((img - r)[lower] ** 2))  # noqa: E731
@@ -107,9 +118,15 @@ def test_final_render_of_a_run(tmp_path, tiny_run):
 
     run = tiny_run[0]
     for cam in ("default", "turntable", "follow"):
-        out = render_final(FinalOptions(run, out=str(tmp_path / cam), spp=2, res=32, camera=cam, frames="0:3",
-                                        count=1500, progress=False), log=lambda m: None)
-        assert os.path.isfile(os.path.join(out, "view0", "0000.exr")) and os.path.isfile(os.path.join(out, "view0", "0002.png"))
+        out = render_final(
+            FinalOptions(
+                run, out=str(tmp_path / cam), spp=2, res=32, camera=cam, frames="0:3", count=1500, progress=False
+            ),
+            log=lambda m: None,
+        )
+        assert os.path.isfile(os.path.join(out, "view0", "0000.exr")) and os.path.isfile(
+            os.path.join(out, "view0", "0002.png")
+        )
     assert os.path.isfile(os.path.join(str(tmp_path / "default"), "view3", "0001.exr"))
     for cam in ("default", "turntable", "follow"):  # the human fills 40-70 % of every view at the start
         rec = json.load(open(os.path.join(str(tmp_path / cam), "cameras.json")))
@@ -120,8 +137,20 @@ def test_final_render_of_a_run(tmp_path, tiny_run):
     # an HDR environment map instead of the sky: a bright warm map makes the frame warmer
     env = np.ones((16, 32, 3), np.float32) * np.array([3.0, 1.5, 0.5], np.float32)
     write_exr(str(tmp_path / "env.exr"), env)
-    warm = render_final(FinalOptions(run, out=str(tmp_path / "env"), spp=4, res=24, frames="0:1", count=500, progress=False,
-                                     env=str(tmp_path / "env.exr"), denoise=False), log=lambda m: None)
+    warm = render_final(
+        FinalOptions(
+            run,
+            out=str(tmp_path / "env"),
+            spp=4,
+            res=24,
+            frames="0:1",
+            count=500,
+            progress=False,
+            env=str(tmp_path / "env.exr"),
+            denoise=False,
+        ),
+        log=lambda m: None,
+    )
     w = read_exr(os.path.join(warm, "view0", "0000.exr"))
     assert w["R"].mean() > 1.5 * w["B"].mean()
     with pytest.raises(FileNotFoundError, match="--env"):
@@ -132,8 +161,12 @@ def test_final_render_of_a_run(tmp_path, tiny_run):
         assert lum.mean() >= 0.1 and lum.max() < 2.0, (v, lum.mean(), lum.max())
     # every second frame: the video plays at 20 / 2 fps, so it lasts as long as the motion; the
     # index (moov) comes before the data (mdat) so that browsers stream it
-    out = render_final(FinalOptions(run, out=str(tmp_path / "step"), spp=1, res=16, camera="default", frames="0:8:2",
-                                    count=500, progress=False), log=lambda m: None)
+    out = render_final(
+        FinalOptions(
+            run, out=str(tmp_path / "step"), spp=1, res=16, camera="default", frames="0:8:2", count=500, progress=False
+        ),
+        log=lambda m: None,
+    )
     import imageio.v2 as iio2
 
     video = os.path.join(out, "default_view0.mp4")
@@ -141,8 +174,20 @@ def test_final_render_of_a_run(tmp_path, tiny_run):
     assert reader.get_meta_data()["fps"] == pytest.approx(10.0) and reader.count_frames() == 4
     data = open(video, "rb").read()
     assert data.index(b"moov") < data.index(b"mdat")
-    out = render_final(FinalOptions(run, out=str(tmp_path / "spectral"), spp=2, res=32, camera="follow", frames="0:1",
-                                    count=1500, spectral=True, progress=False), log=lambda m: None)
+    out = render_final(
+        FinalOptions(
+            run,
+            out=str(tmp_path / "spectral"),
+            spp=2,
+            res=32,
+            camera="follow",
+            frames="0:1",
+            count=1500,
+            spectral=True,
+            progress=False,
+        ),
+        log=lambda m: None,
+    )
     assert os.path.isfile(os.path.join(out, "view0", "0000.exr"))
     import mitsuba as mi
 
@@ -156,8 +201,7 @@ def test_notebooks_execute(name, monkeypatch):
     nbclient = pytest.importorskip("nbclient")
     monkeypatch.setenv("MI_MSDI_NOTEBOOK_FAST", "1")
     book = nbformat.read(os.path.join(ROOT, "notebooks", f"{name}.ipynb"), as_version=4)
-    client = nbclient.NotebookClient(book, timeout=600, kernel_name="python3",
-                                     resources={"metadata": {"path": ROOT}})
+    client = nbclient.NotebookClient(book, timeout=600, kernel_name="python3", resources={"metadata": {"path": ROOT}})
     client.execute()
     errors = [o for c in book.cells if c.cell_type == "code" for o in c.get("outputs", []) if o.output_type == "error"]
     assert not errors
@@ -166,6 +210,7 @@ def test_notebooks_execute(name, monkeypatch):
 def test_spectral_final_render_matches_rgb(variant):
     """The same lit scene in llvm_ad_spectral: finite, shadowed, and close to the RGB render."""
     import mi_msdi
+
     mi_msdi.init()  # Dr.Jit, Mitsuba and the plugins
 
     def scene_dict(spectral):
@@ -173,11 +218,18 @@ def test_spectral_final_render_matches_rgb(variant):
         blob.means[:] = 0
         blob.means[:, 1] = 1.5
         blob.sh[:, 0] = torch.tensor([1.2, -0.5, -1.0])  # a reddish albedo
-        floor = {"type": "rectangle", "to_world": mi.ScalarTransform4f().rotate([1, 0, 0], -90).scale(3),
-                 "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.7}}}
-        return {"type": "scene", "floor": floor, "g": ellipsoids_dict(blob, spectral=spectral),
-                "sun": {"type": "directional", "direction": [0, -1, 0.3], "irradiance": 3.0},
-                "sensor": sensor_dict(origin=(0.0, 1.5, 3.5), target=(0, 1.0, 0), res=33, spp=64, fov=40)}
+        floor = {
+            "type": "rectangle",
+            "to_world": mi.ScalarTransform4f().rotate([1, 0, 0], -90).scale(3),
+            "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.7}},
+        }
+        return {
+            "type": "scene",
+            "floor": floor,
+            "g": ellipsoids_dict(blob, spectral=spectral),
+            "sun": {"type": "directional", "direction": [0, -1, 0.3], "irradiance": 3.0},
+            "sensor": sensor_dict(origin=(0.0, 1.5, 3.5), target=(0, 1.0, 0), res=33, spp=64, fov=40),
+        }
 
     rgb = np.array(mi.load_dict({"type": "gaussian_lit"}).render(mi.load_dict(scene_dict(False)), seed=0))
     mi_msdi.set_variant("llvm_ad_spectral")
@@ -219,8 +271,20 @@ def test_motion_blur_spreads_a_moving_human(tmp_path):
     save_motion(Motion(X), str(run / "motion.npz"))
     alphas = {}
     for shutter in (0.0, 1.0):
-        out = render_final(FinalOptions(str(run), out=str(tmp_path / f"s{shutter}"), spp=8, res=48, frames="2:3",
-                                        count=1500, shutter=shutter, blur_samples=4, progress=False), log=lambda m: None)
+        out = render_final(
+            FinalOptions(
+                str(run),
+                out=str(tmp_path / f"s{shutter}"),
+                spp=8,
+                res=48,
+                frames="2:3",
+                count=1500,
+                shutter=shutter,
+                blur_samples=4,
+                progress=False,
+            ),
+            log=lambda m: None,
+        )
         alphas[shutter] = read_exr(os.path.join(out, "view0", "0002.exr"))["matte"]
     sharp, blurred = alphas[0.0], alphas[1.0]
     assert np.isfinite(blurred).all()
@@ -241,7 +305,7 @@ def test_contact_sheet_labels_each_tile():
     assert plain.shape == labelled.shape == (80, 240, 3)
     changed = np.abs(plain - labelled).max(-1) > 1e-3
     for r, q in ((0, 0), (0, 1), (1, 0), (1, 1)):  # every tile: text in its top-left corner, nothing elsewhere
-        tile = changed[r * 40:(r + 1) * 40, q * 120:(q + 1) * 120]
+        tile = changed[r * 40 : (r + 1) * 40, q * 120 : (q + 1) * 120]
         assert tile[:14, :].any() and not tile[16:, :].any()
     assert 0.95 < labelled.max() <= 1.0 + 1e-6  # white ink
 
@@ -304,7 +368,8 @@ def test_turntable_and_follow_cameras_frame_the_human():
     for (cam,) in cams:  # one radius and lens, in frame all round
         assert _in_frame(cam, pts) <= 1 / 1.1 + 1e-6
         assert np.linalg.norm(np.subtract(cam.origin, cam.target)) == pytest.approx(
-            np.linalg.norm(np.subtract(cams[0][0].origin, cams[0][0].target)))
+            np.linalg.norm(np.subtract(cams[0][0].origin, cams[0][0].target))
+        )
     cams = cameras_for("follow", pelvis, pts, start, frames, 256, 144)
     assert cams[0][0].fill(start) == pytest.approx(0.55, abs=1e-3)
     for k, (cam,) in enumerate(cams):  # the body stays in frame as the camera follows the root
@@ -343,8 +408,10 @@ def test_final_render_uses_the_runs_own_body_and_human(tmp_path, monkeypatch):
 
     monkeypatch.setattr(final, "load_body", lambda name: name)
     monkeypatch.setattr(final.GaussianHuman, "create", fake_create)
-    for opts, want in (({}, ("/models/SMPLX_NEUTRAL.npz", "/data/me.ply")),
-                       ({"smplx": "mannequin", "human_ply": "other.ply"}, ("mannequin", "other.ply"))):
+    for opts, want in (
+        ({}, ("/models/SMPLX_NEUTRAL.npz", "/data/me.ply")),
+        ({"smplx": "mannequin", "human_ply": "other.ply"}, ("mannequin", "other.ply")),
+    ):
         with pytest.raises(Stop):
             final.render_final(final.FinalOptions(str(run), progress=False, **opts), log=lambda m: None)
         assert seen[-1] == want
@@ -355,7 +422,12 @@ def test_final_render_uses_the_runs_own_body_and_human(tmp_path, monkeypatch):
     with pytest.raises(Stop):
         final.render_final(final.FinalOptions(str(run), progress=False), log=lambda m: None)
     assert seen[-1] == ("mannequin", "procedural")
-    for bad, match in (({"camera": "top"}, "--camera"), ({"res": 4}, "--res"), ({"view": "log"}, "--view"),
-                       ({"frames": "1:x"}, "--frames"), ({"blur_samples": 0}, "--blur-samples")):
+    for bad, match in (
+        ({"camera": "top"}, "--camera"),
+        ({"res": 4}, "--res"),
+        ({"view": "log"}, "--view"),
+        ({"frames": "1:x"}, "--frames"),
+        ({"blur_samples": 0}, "--blur-samples"),
+    ):
         with pytest.raises(ValueError, match=match):
             final.FinalOptions(str(run), **bad)

@@ -25,7 +25,9 @@ def test_rotation_between_and_world_rotations(mannequin):
     a, b = torch.randn(50, 3, generator=g), torch.randn(50, 3, generator=g)
     R = rotation_between(a, b)
     got = (R @ a[..., None])[..., 0]
-    torch.testing.assert_close(got / got.norm(dim=-1, keepdim=True), b / b.norm(dim=-1, keepdim=True), atol=1e-5, rtol=0)
+    torch.testing.assert_close(
+        got / got.norm(dim=-1, keepdim=True), b / b.norm(dim=-1, keepdim=True), atol=1e-5, rtol=0
+    )
     torch.testing.assert_close(R @ R.transpose(-1, -2), torch.eye(3).expand(50, 3, 3), atol=1e-5, rtol=0)
     X = _walk(10).float()
     Rw = world_rotations(X)
@@ -101,8 +103,10 @@ def test_foot_lock_puts_contact_soles_on_the_ground_under_them(mannequin):
     assert abs(float(J3[15, left, 1] - lift[left - 7]) - 0.04) < 2e-3
     assert abs(float(J3[15, other, 1] - lift[other - 7])) < 2e-3
     far = lambda xz: torch.full((len(xz),), -1.0)  # noqa: E731  beyond max_lift: left where it is
-    torch.testing.assert_close(joint_positions(foot_lock(X, mannequin, contact, ground=far), mannequin)[15, 7:9],
-                               joint_positions(foot_lock(X, mannequin, contact), mannequin)[15, 7:9])
+    torch.testing.assert_close(
+        joint_positions(foot_lock(X, mannequin, contact, ground=far), mannequin)[15, 7:9],
+        joint_positions(foot_lock(X, mannequin, contact), mannequin)[15, 7:9],
+    )
 
 
 def test_foot_lock_lifts_swing_feet_out_of_a_support(mannequin):
@@ -129,6 +133,7 @@ def test_foot_lock_lifts_swing_feet_out_of_a_support(mannequin):
 
 # -- metrics ----------------------------------------------------------------------------------------
 
+
 def _feet_track(n, left, right, pelvis_speed=1.0, toe_height=0.0):
     """Joints (n,22,3) with chosen ankle/toe tracks; hips face +Z; pelvis moves along +Z."""
     J = np.zeros((n, 22, 3))
@@ -145,6 +150,7 @@ def test_gait_figures_on_an_ideal_walk():
     """Steps of 0.7 m at 2 steps/s: each foot rests 0.5 s then swings 0.5 s."""
     n, fps = 80, 20
     t = np.arange(n) / fps
+
     def foot(phase):
         z = np.zeros(n)
         for k in range(n):
@@ -152,6 +158,7 @@ def test_gait_figures_on_an_ideal_walk():
             step = np.floor(t[k] + phase)
             z[k] = 1.4 * step + (0 if cycle < 0.5 else 1.4 * (cycle - 0.5) * 2)
         return np.stack([np.zeros(n), np.full(n, 0.08), z - 0.7 * phase * 2], 1)
+
     J = _feet_track(n, foot(0.0), foot(0.5), pelvis_speed=1.4)
     g = M.gait(J)
     assert g["planted"] > 0.9 and g["steps_per_s"] == pytest.approx(2.0, abs=0.3)
@@ -208,8 +215,17 @@ def test_foot_lock_on_the_ground_flattens_pointed_feet(mannequin):
     J = joint_positions(X, mannequin)
     assert float(J[15, 7, 1] - J[15, 10, 1]) > drop_rest + 0.04
     contact = torch.ones(n, 2, dtype=torch.bool)
-    J2 = joint_positions(foot_lock(X, mannequin, contact, ground=lambda xz: torch.full((len(xz),), float(J[0, 7, 1])
-                                                                                  - float(rest[7, 1] - mannequin.rest_vertices()[:, 1].min()))), mannequin)
+    J2 = joint_positions(
+        foot_lock(
+            X,
+            mannequin,
+            contact,
+            ground=lambda xz: torch.full(
+                (len(xz),), float(J[0, 7, 1]) - float(rest[7, 1] - mannequin.rest_vertices()[:, 1].min())
+            ),
+        ),
+        mannequin,
+    )
     assert abs(float(J2[15, 7, 1] - J2[15, 10, 1]) - drop_rest) < 5e-3  # flat
     assert abs(float(J2[15, 8, 1] - J2[15, 11, 1]) - float(rest[8, 1] - rest[11, 1])) < 5e-3
     J3 = joint_positions(foot_lock(X, mannequin, contact), mannequin)  # no ground: the foot keeps its pitch
@@ -402,8 +418,10 @@ def test_the_seated_body_is_measured_on_its_own_surface(mannequin):
     assert not contact_figures(X, mannequin, SimpleNamespace(plan=SimpleNamespace(contacts=[])), [chair])
     up = X.repeat(3, 1)  # seated, then a stand-up's last two frames 0.4 m higher: read at the seated one
     up[1:, 1] += 0.4
-    rising = SimpleNamespace(plan=SimpleNamespace(contacts=traj.plan.contacts, stand_up=True),
-                             pelvis=np.array([[0, 0.6, 0], [0, 0.9, 0], [0, 1.0, 0]]))
+    rising = SimpleNamespace(
+        plan=SimpleNamespace(contacts=traj.plan.contacts, stand_up=True),
+        pelvis=np.array([[0, 0.6, 0], [0, 0.9, 0], [0, 1.0, 0]]),
+    )
     assert contact_figures(up, mannequin, rising, [chair])["seat_gap"] == pytest.approx(-0.05, abs=1e-3)
 
 
@@ -416,7 +434,9 @@ def test_a_free_foot_whose_toes_point_into_the_floor_is_levelled_where_allowed(m
     n = 8
     pose = torch.zeros(n, 63, dtype=torch.float64)
     pose[:, 9 * 3] = pose[:, 10 * 3] = 1.0  # the toes (joints 10, 11) bent down 57 degrees
-    X = X_from_axis_angle(np.array([[0.0, mannequin.floor_offset() + 0.01, 0.0]] * n), np.zeros((n, 3)), pose.numpy()).float()
+    X = X_from_axis_angle(
+        np.array([[0.0, mannequin.floor_offset() + 0.01, 0.0]] * n), np.zeros((n, 3)), pose.numpy()
+    ).float()
     J = joint_positions(X, mannequin)
     rest = mannequin.rest_joints()
     assert float(J[0, 10, 1]) > float(rest[10, 1] + mannequin.floor_offset())  # the toe joint is above its flat height
@@ -481,15 +501,21 @@ def test_heading_figures_see_a_turn_on_the_spot_that_overshoots_and_a_flick():
     rest = MannequinBody().rest_joints()[:22].double().numpy()
     yaw = np.radians(np.r_[np.linspace(0, 120, 30), np.full(9, 120.0), [150.0], np.full(10, 120.0)])  # 90 planned
     c, s = np.cos(yaw), np.sin(yaw)
-    R = np.stack([np.stack([c, 0 * c, s], -1), np.stack([0 * c, 1 + 0 * c, 0 * c], -1), np.stack([-s, 0 * c, c], -1)], 1)
+    R = np.stack(
+        [np.stack([c, 0 * c, s], -1), np.stack([0 * c, 1 + 0 * c, 0 * c], -1), np.stack([-s, 0 * c, c], -1)], 1
+    )
     J = np.einsum("nij,kj->nki", R, rest - rest[0])  # turning on the spot about the pelvis
     plan = np.radians(np.r_[np.linspace(0, 90, 30), np.full(20, 90.0)])
     f = M.heading_figures(J, plan)
     assert f["heading_error_end_deg"] == pytest.approx(30.0, abs=0.5)  # ends 30 degrees past the plan
     assert f["heading_error_p95_deg"] == pytest.approx(30.0, abs=1.0) and f["heading_error_all_deg"] > 10
     assert f["hip_yaw_step_max_deg"] == pytest.approx(30.0, abs=1e-6)  # the one-frame flick to 150 and back
-    assert M.heading_figures(J, yaw)["heading_error_end_deg"] == pytest.approx(0.0, abs=0.5)  # the rest pose faces +Z to 0.2 degrees
-    assert M.heading_error(J, plan, np.zeros(len(J))) != M.heading_error(J, plan, np.zeros(len(J)))  # no moving frame: nan
+    assert M.heading_figures(J, yaw)["heading_error_end_deg"] == pytest.approx(
+        0.0, abs=0.5
+    )  # the rest pose faces +Z to 0.2 degrees
+    assert M.heading_error(J, plan, np.zeros(len(J))) != M.heading_error(
+        J, plan, np.zeros(len(J))
+    )  # no moving frame: nan
 
 
 def test_plan_figures_tell_a_backwards_walk_a_slow_one_a_turn_a_sit_and_a_jump():
@@ -500,8 +526,9 @@ def test_plan_figures_tell_a_backwards_walk_a_slow_one_a_turn_a_sit_and_a_jump()
 
     def body(yaw, root):  # the rest pose turned by yaw (N,) about its pelvis, pelvis at root (N,3)
         c, s = np.cos(yaw), np.sin(yaw)
-        R = np.stack([np.stack([c, 0 * c, s], -1), np.stack([0 * c, 1 + 0 * c, 0 * c], -1),
-                      np.stack([-s, 0 * c, c], -1)], 1)
+        R = np.stack(
+            [np.stack([c, 0 * c, s], -1), np.stack([0 * c, 1 + 0 * c, 0 * c], -1), np.stack([-s, 0 * c, c], -1)], 1
+        )
         return np.einsum("nij,kj->nki", R, rest - rest[0]) + root[:, None]
 
     z = np.arange(n) * 0.7 / fps  # 0.7 m/s along +Z
@@ -515,7 +542,9 @@ def test_plan_figures_tell_a_backwards_walk_a_slow_one_a_turn_a_sit_and_a_jump()
     turn = np.radians(np.linspace(0, 135, n))
     f = M.plan_figures(body(turn, still), still, np.radians(np.linspace(0, 90, n)), fps)
     k = 1 - 4 / (n - 1)  # last five frames against the first five
-    assert f["turn_done_deg"] == pytest.approx(135 * k, abs=0.5) and f["turn_planned_deg"] == pytest.approx(90 * k, abs=1e-6)
+    assert f["turn_done_deg"] == pytest.approx(135 * k, abs=0.5) and f["turn_planned_deg"] == pytest.approx(
+        90 * k, abs=1e-6
+    )
     low = still - np.linspace(0, 0.4, n)[:, None] * [0, 1, 0]  # the whole body sinks 0.4 m: a pelvis drop
     f = M.plan_figures(body(np.zeros(n), low), still, np.zeros(n), fps)
     assert f["pelvis_drop"] == pytest.approx(0.4 - 0.4 * 2 / (n - 1), abs=1e-6)  # from its first 5 frames' mean
@@ -544,8 +573,9 @@ def test_each_stage_of_a_plan_is_measured_on_its_own_frames(mannequin):
     assert len(traj.stages) == 2
     n = traj.frames
     transl = torch.as_tensor(traj.pelvis, dtype=torch.float32) - mannequin.rest_joints()[0]
-    orient = axis_angle_to_6d(torch.stack([torch.zeros(n), torch.as_tensor(traj.heading, dtype=torch.float32),
-                                           torch.zeros(n)], 1))
+    orient = axis_angle_to_6d(
+        torch.stack([torch.zeros(n), torch.as_tensor(traj.heading, dtype=torch.float32), torch.zeros(n)], 1)
+    )
     X = torch.cat([transl, orient, axis_angle_to_6d(torch.zeros(n, 21, 3)).reshape(n, -1)], 1)
     m = motion_metrics(X, mannequin, traj)
     walk, sit = m["plan_stages"]

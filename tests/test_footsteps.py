@@ -105,7 +105,7 @@ def test_the_footsteps_a_motion_takes_are_read_back_from_its_feet(speed):
     assert all(a == c and abs(b - d) <= 2 for (a, b), (c, d) in zip(seen, planned)), (seen, planned)
     for s in got.steps:
         assert np.allclose(s.position, fs.ankle[s.land, s.foot])
-        assert not got.stance[s.lift:s.land, s.foot].any() and got.stance[s.land, s.foot]
+        assert not got.stance[s.lift : s.land, s.foot].any() and got.stance[s.land, s.foot]
     standing = observed_footsteps(np.repeat(fs.ankle[:1], 30, 0), np.repeat(fs.toe[:1], 30, 0), FPS)
     assert standing.stance.all() and not standing.steps
 
@@ -137,7 +137,7 @@ def test_standing_still_takes_no_step_and_turning_on_the_spot_does():
     fs = plan_footsteps(pelvis, np.zeros(n), FPS)
     assert not fs.steps and fs.stance.all()
     u = np.clip((np.arange(n) - 10) / 40, 0, 1)
-    turn = np.pi * (3 * u ** 2 - 2 * u ** 3)
+    turn = np.pi * (3 * u**2 - 2 * u**3)
     fs = plan_footsteps(pelvis, turn, FPS)
     assert len(fs.steps) >= 2
     left, right = fs.ankle[-1, 0], fs.ankle[-1, 1]
@@ -267,8 +267,14 @@ def test_footstep_conditioned_prior_steps_at_the_planned_rate_without_skating(ma
     for v in (0.6, 1.5):
         pelvis, heading = line_path(120, v, height=0.95)
         fs = plan_footsteps(pelvis, heading, FPS, o)
-        f = prior.sample_features("a person walks forward", 120, n=2, seed=1,
-                                  control=RootControl.from_path(pelvis, heading), joints=feet_control(fs, pelvis, heading))
+        f = prior.sample_features(
+            "a person walks forward",
+            120,
+            n=2,
+            seed=1,
+            control=RootControl.from_path(pelvis, heading),
+            joints=feet_control(fs, pelvis, heading),
+        )
         figs = [gait_figures(hml.features_to_motion(fi, mannequin, fit_iters=60), mannequin) for fi in f]
         got[v] = {k: float(np.median([g[k] for g in figs])) for k in ("steps_per_s", "planted", "skating_omnicontrol")}
     assert got[1.5]["steps_per_s"] >= got[0.6]["steps_per_s"] + 0.3, got
@@ -305,8 +311,15 @@ def test_footsteps_carry_across_the_windows_of_a_long_plan(mannequin):
     assert n > prior.max_len
     pelvis, heading = line_path(n, 1.2, height=0.95)
     fs = plan_footsteps(pelvis, heading, FPS, footstep_options(mannequin))
-    f = prior.sample_features("a person walks forward", n, n=1, seed=0, steps=20,
-                              control=RootControl.from_path(pelvis, heading), joints=feet_control(fs, pelvis, heading))
+    f = prior.sample_features(
+        "a person walks forward",
+        n,
+        n=1,
+        seed=0,
+        steps=20,
+        control=RootControl.from_path(pelvis, heading),
+        joints=feet_control(fs, pelvis, heading),
+    )
     J = hml.recover_joints(f[0])
     plan = torch.as_tensor(fs.ankle - pelvis[:1, None] * np.array([1, 0, 1]), dtype=J.dtype)
     assert (J[:, [7, 8]] - plan).norm(dim=-1).max() < 0.02  # the feet are where the plan puts them
@@ -325,8 +338,10 @@ def test_sample_cli_walks_a_line_at_the_asked_speed(tmp_path, mannequin):
     from mi_msdi.metrics import motion as M
 
     out = str(tmp_path / "walk.npz")
-    assert main(["sample", "a person walks forward", "--speed", "1.2", "--frames", "100", "--steps", "20",
-                 "--out", out]) == 0
+    assert (
+        main(["sample", "a person walks forward", "--speed", "1.2", "--frames", "100", "--steps", "20", "--out", out])
+        == 0
+    )
     with torch.no_grad():
         g = M.gait(joint_positions(load_motion(out).X, mannequin))
     assert abs(g["median_speed"] - 1.2) < 0.05 and g["planted"] >= 0.8 and 1.4 <= g["steps_per_s"] <= 2.2, g
@@ -363,7 +378,7 @@ def test_a_run_keeps_its_stance_feet_and_held_swings_within_the_legs_reach(manne
     step = 3.0 / FPS
     for f in (0, 1):
         st = fs.stance[:, f] & fast
-        st[max(s.land for s in fs.steps if s.foot == f):] = False  # the path ends at speed: its last stance runs on
+        st[max(s.land for s in fs.steps if s.foot == f) :] = False  # the path ends at speed: its last stance runs on
         assert along[st, f].max() <= o.run_ahead + step + 1e-6
         assert along[st, f].min() >= -(o.run_behind + step) - 1e-6
     hips = hip_joints(pelvis, heading, o)
@@ -372,7 +387,7 @@ def test_a_run_keeps_its_stance_feet_and_held_swings_within_the_legs_reach(manne
     for s in run:
         mid = (s.lift + s.land) // 2
         assert fs.weight[mid, s.foot] == 0.0
-        assert reach[s.lift:s.land, s.foot][held[s.lift:s.land, s.foot]].max() <= o.leg + 1e-6
+        assert reach[s.lift : s.land, s.foot][held[s.lift : s.land, s.foot]].max() <= o.leg + 1e-6
 
 
 def test_the_pelvis_dips_for_standing_legs_only(mannequin, walk_motion):

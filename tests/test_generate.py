@@ -15,8 +15,20 @@ from mi_msdi.optimise.msdi import MSDIConfig, MSDIOptimizer, MSDIWeights
 
 from conftest import TINY_RUN as TINY
 
-OUTPUTS = ["plan.json", "plan.png", "motion.npz", "coarse.npz", "view0.mp4", "view3.mp4", "contact_sheet.png",
-           "scene.xml", "metrics.json", "log.txt", "frames/view0/0000.png", "assets/table.ply"]
+OUTPUTS = [
+    "plan.json",
+    "plan.png",
+    "motion.npz",
+    "coarse.npz",
+    "view0.mp4",
+    "view3.mp4",
+    "contact_sheet.png",
+    "scene.xml",
+    "metrics.json",
+    "log.txt",
+    "frames/view0/0000.png",
+    "assets/table.ply",
+]
 
 
 @pytest.fixture
@@ -31,21 +43,59 @@ def test_generate_writes_every_output(run):
         assert os.path.isfile(os.path.join(out, f)), f
     assert not os.path.exists(out + ".partial")
     m = json.load(open(os.path.join(out, "metrics.json")))
-    for k in ("pose_variation", "trajectory_length", "optical_flow", "plausibility", "plausibility_max",
-              "prior_denoising_error", "penetration_max_depth",
-              "foot_skating", "jerk", "trajectory_error", "planted", "steps_per_s", "skating_omnicontrol",
-              "heading_error_deg", "end_error_3d", "floor_penetration_max", "object_penetration_max",
-              "heading_error_all_deg", "heading_error_p95_deg", "heading_error_end_deg", "hip_yaw_step_max_deg"):
+    for k in (
+        "pose_variation",
+        "trajectory_length",
+        "optical_flow",
+        "plausibility",
+        "plausibility_max",
+        "prior_denoising_error",
+        "penetration_max_depth",
+        "foot_skating",
+        "jerk",
+        "trajectory_error",
+        "planted",
+        "steps_per_s",
+        "skating_omnicontrol",
+        "heading_error_deg",
+        "end_error_3d",
+        "floor_penetration_max",
+        "object_penetration_max",
+        "heading_error_all_deg",
+        "heading_error_p95_deg",
+        "heading_error_end_deg",
+        "hip_yaw_step_max_deg",
+    ):
         assert k in m and np.isfinite(m[k]), k
     stages = m["stages"]  # every stage of the job in order, with its seconds and its report
-    assert list(stages) == ["plan", "footsteps", "coarse", "seat_legs (coarse)", "save coarse", "own feet", "msdi",
-                            "seat_legs", "stand_on_support", "clear_over", "foot_lock", "previews", "metrics"]
-    assert all(s["seconds"] >= 0 for s in stages.values()) and sum(s["seconds"] for s in stages.values()) <= m["seconds"]
+    assert list(stages) == [
+        "plan",
+        "footsteps",
+        "coarse",
+        "seat_legs (coarse)",
+        "save coarse",
+        "own feet",
+        "msdi",
+        "seat_legs",
+        "stand_on_support",
+        "clear_over",
+        "foot_lock",
+        "previews",
+        "metrics",
+    ]
+    assert (
+        all(s["seconds"] >= 0 for s in stages.values()) and sum(s["seconds"] for s in stages.values()) <= m["seconds"]
+    )
     assert stages["footsteps"]["steps"] == m["foot_lock"]["planned_steps"] and stages["msdi"]["iterations"] == 6
     assert stages["foot_lock"]["moved_cm"] == m["passes"]["foot_lock"]
     assert open(os.path.join(out, "log.txt")).read().splitlines()[-2].startswith("time: plan ")
     passes = m["passes"]  # how far each hand-written pass moved the joints: a walk is not seated or put on a top
-    assert passes["seat_legs (coarse)"] == passes["seat_legs"] == passes["stand_on_support"] == {"mean_cm": 0.0, "max_cm": 0.0}
+    assert (
+        passes["seat_legs (coarse)"]
+        == passes["seat_legs"]
+        == passes["stand_on_support"]
+        == {"mean_cm": 0.0, "max_cm": 0.0}
+    )
     assert 0 < passes["foot_lock"]["mean_cm"] <= passes["foot_lock"]["max_cm"] < 30
     lock = m["foot_lock"]  # the foot-lock pass reports what it changed: contact feet held still
     assert set(lock) >= {"before", "after"} and lock["after"]["planted"] >= lock["before"]["planted"]
@@ -72,7 +122,9 @@ def test_scene_xml_rerenders_a_frame(run, variant, tmp_path):
     assert np.array(img).shape == (18, 32, 3) and np.isfinite(np.array(img)).all() and np.array(img).mean() > 0.05
     mi.util.write_bitmap(str(tmp_path / "rerender.png"), img, write_async=False)
     assert os.path.getsize(tmp_path / "rerender.png") > 0
-    aov = np.array(mi.render(mi.load_file(os.path.join(out, "scene.xml"), frame=5, spp=1, width=32, height=18, aovs="true")))
+    aov = np.array(
+        mi.render(mi.load_file(os.path.join(out, "scene.xml"), frame=5, spp=1, width=32, height=18, aovs="true"))
+    )
     assert aov.shape == (18, 32, 5) and 0.0 <= aov[..., 3].min() and aov[..., 3].max() <= 1.0
 
 
@@ -104,8 +156,10 @@ def test_cli_errors_for_conflicting_flags(tmp_path):
 
     assert main(["generate", "walk", "--prior-only", "--no-msds", "--out", str(tmp_path / "x")]) == 2
     assert main(["generate", "walk", "--object", "table", "--object-mesh", "a.obj", "--out", str(tmp_path / "x")]) == 2
-    assert main(["generate", "walk to it", "--object-mesh", str(tmp_path / "missing.obj"), "--out",
-                 str(tmp_path / "x")]) == 2
+    assert (
+        main(["generate", "walk to it", "--object-mesh", str(tmp_path / "missing.obj"), "--out", str(tmp_path / "x")])
+        == 2
+    )
 
 
 @pytest.mark.e2e
@@ -123,9 +177,12 @@ def test_msds_lowers_the_prior_denoising_error(mannequin):
     X0 = corrupt(X0, "jitter", seed=0)
     res = {}
     for use in (True, False):
-        cfg = MSDIConfig(iterations=40, lr=0.01,
-                         weights=MSDIWeights().without("collision", "contacts", *([] if use else ["msds"])))
-        X, _ = MSDIOptimizer(MSDIProblem(mannequin, "a person walks forward", traj, [], prior), cfg).run(X0, progress=False)
+        cfg = MSDIConfig(
+            iterations=40, lr=0.01, weights=MSDIWeights().without("collision", "contacts", *([] if use else ["msds"]))
+        )
+        X, _ = MSDIOptimizer(MSDIProblem(mannequin, "a person walks forward", traj, [], prior), cfg).run(
+            X0, progress=False
+        )
         res[use] = prior_denoising_error(X, mannequin, prior)
     assert res[True] < res[False], res
 
@@ -141,8 +198,25 @@ def test_a_run_repeats_from_its_config_yaml(tmp_path, capsys):
 
     small = ["--res", "16", "--spp", "1", "--count", "300", "--render-every", "1000", "--quiet"]
     a, b, c = (str(tmp_path / n) for n in "abc")
-    assert main(["generate", "walk to the table", "--out", a, "--iterations", "3", "--no-collision",
-                 "--msdi.weights.lambda-heading", "3.5", "--msdi.msds.guidance", "2.0"] + small) == 0
+    assert (
+        main(
+            [
+                "generate",
+                "walk to the table",
+                "--out",
+                a,
+                "--iterations",
+                "3",
+                "--no-collision",
+                "--msdi.weights.lambda-heading",
+                "3.5",
+                "--msdi.msds.guidance",
+                "2.0",
+            ]
+            + small
+        )
+        == 0
+    )
     cfg = yaml.safe_load(open(os.path.join(a, "config.yaml")))
     assert cfg["instruction"] == "walk to the table" and cfg["msdi"]["iterations"] == 3
     assert cfg["msdi"]["weights"]["lambda_collision"] == 0 and cfg["msdi"]["weights"]["lambda_heading"] == 3.5
@@ -151,8 +225,9 @@ def test_a_run_repeats_from_its_config_yaml(tmp_path, capsys):
     za, zb = np.load(os.path.join(a, "motion.npz")), np.load(os.path.join(b, "motion.npz"))
     assert all(np.array_equal(za[k], zb[k]) for k in za.files)
     assert open(os.path.join(a, "history.json")).read() == open(os.path.join(b, "history.json")).read()
-    assert main(["generate", "--config", os.path.join(a, "config.yaml"), "--out", c, "--iterations", "1",
-                 "--quiet"]) == 0
+    assert (
+        main(["generate", "--config", os.path.join(a, "config.yaml"), "--out", c, "--iterations", "1", "--quiet"]) == 0
+    )
     assert yaml.safe_load(open(os.path.join(c, "config.yaml")))["msdi"]["iterations"] == 1
     capsys.readouterr()
     bad = tmp_path / "bad.yaml"
@@ -187,7 +262,7 @@ def test_models_kept_between_jobs_do_not_change_the_result(tmp_path):
 
 @pytest.mark.parametrize("kind", ["box", "platform"])
 def test_the_landing_of_a_jump_is_planted_on_the_top(mannequin, kind):
-    """"jump onto the box" (platform) with a body that glides along the planned path (pelvis on the
+    """ "jump onto the box" (platform) with a body that glides along the planned path (pelvis on the
     plan, feet trailing under it): after the final passes the feet stand still on the top from the
     landing on, no sole goes into it, the pelvis stays at standing height over the flight (the
     platform's arc passes the top's height on the way up: feet put on the top there pulled a
@@ -208,8 +283,9 @@ def test_the_landing_of_a_jump_is_planted_on_the_top(mannequin, kind):
     feet = plan_feet(traj, mannequin, objects)
     n = traj.frames
     X = X_from_axis_angle(traj.pelvis - mannequin.rest_joints()[0].numpy(), np.zeros((n, 3)), np.zeros((n, 63))).float()
-    X[:, 3:9] = X_from_axis_angle(np.zeros((n, 3)), np.stack([np.zeros(n), traj.heading, np.zeros(n)], 1),
-                                  np.zeros((n, 63))).float()[:, 3:9]  # facing the path
+    X[:, 3:9] = X_from_axis_angle(
+        np.zeros((n, 3)), np.stack([np.zeros(n), traj.heading, np.zeros(n)], 1), np.zeros((n, 63))
+    ).float()[:, 3:9]  # facing the path
     Y = stand_on_support(X, mannequin, traj, objects)
     Y, report = lock_feet(Y, mannequin, traj, objects, torch.zeros(n, 4), feet)
     top = objects[0].support_height()
@@ -227,7 +303,7 @@ def test_the_landing_of_a_jump_is_planted_on_the_top(mannequin, kind):
 
 
 def test_a_sit_bends_the_legs_and_stands_the_folded_torso_up(mannequin):
-    """"sit on the chair" with a body that glides along the plan folded forward (spine bent 90
+    """ "sit on the chair" with a body that glides along the plan folded forward (spine bent 90
     degrees, as the prior's samples sat down on the sofa: head below the pelvis): seated, the
     torso is upright (head over the pelvis), the thighs level, the shins upright with the soles on
     the floor; before the sit-down nothing changes."""
@@ -276,16 +352,20 @@ def test_a_sit_bends_the_legs_and_stands_the_folded_torso_up(mannequin):
     from mi_msdi.body.features import heading_angle
 
     spun = root.copy()  # a sample that turned its back on the plan while standing up (as one spun 360 degrees)
-    spun[low + 1:, 1] += math.pi
+    spun[low + 1 :, 1] += math.pi
     X = X_from_axis_angle(traj.pelvis - mannequin.rest_joints()[0].numpy(), spun, pose).float()
     theta = heading_angle(joint_positions(seat_legs(X, mannequin, traj), mannequin), sigma=0.0)
-    off = torch.remainder(theta[low + 1:] - torch.as_tensor(traj.heading[low + 1:], dtype=theta.dtype) + math.pi,
-                          2 * math.pi) - math.pi
+    off = (
+        torch.remainder(
+            theta[low + 1 :] - torch.as_tensor(traj.heading[low + 1 :], dtype=theta.dtype) + math.pi, 2 * math.pi
+        )
+        - math.pi
+    )
     assert float(off.abs().max()) < math.radians(3)  # faces the plan again
 
 
 def test_a_straight_legged_jump_over_a_box_tucks_its_feet_above_the_top(mannequin):
-    """"jump over the box" with a body gliding along the plan in its rest pose (legs straight, as
+    """ "jump over the box" with a body gliding along the plan in its rest pose (legs straight, as
     the prior's jumps fly): over the box's footprint the soles are lifted above its top by bending
     the legs; before the run-up and after the landing nothing changes."""
     from mi_msdi.body.motion import X_from_axis_angle, joint_positions
@@ -314,7 +394,7 @@ def test_a_straight_legged_jump_over_a_box_tucks_its_feet_above_the_top(mannequi
 
 
 def test_a_body_that_steps_up_stooped_stands_up_on_the_top(mannequin):
-    """"step onto the box" with a body gliding along the plan bent forward 60 degrees at the spine
+    """ "step onto the box" with a body gliding along the plan bent forward 60 degrees at the spine
     (as the prior's step-ups end): from half a second after it reaches the top's height it stands
     upright (head over the pelvis), with its feet on the top; before the step nothing but the
     feet changes."""
@@ -337,7 +417,7 @@ def test_a_body_that_steps_up_stooped_stands_up_on_the_top(mannequin):
     Y = stand_on_support(X, mannequin, traj, objects)
     k0 = landing_frame(np.isclose(traj.pelvis[:, 1], traj.pelvis[-1, 1]) & traj.height_known)
     J0, J = joint_positions(X, mannequin), joint_positions(Y, mannequin)
-    head = lambda J, k: (J[k, 15] - J[k, 0])  # noqa: E731
+    head = lambda J, k: J[k, 15] - J[k, 0]  # noqa: E731
     assert float(head(J0, -1)[[0, 2]].norm()) > 0.25  # stooped
     assert float(head(J, -1)[[0, 2]].norm()) < 0.05 and k0 + 10 < n  # upright on the top
     V = mannequin.posed_points(*body_inputs(Y[-1:]), torch.arange(len(mannequin.rest_vertices())))

@@ -15,8 +15,9 @@ RES = 32
 
 def _renderer(cloud, shapes=None, integrator=None, extent=5.0):
     cam = Camera((0.0, 0.0, 3.0), (0.0, 0.0, 0.0), fov=45, width=RES, height=RES)
-    return GaussianRenderer({"g": cloud}, [cam], shapes=shapes, spp=4, extent=extent,
-                            integrator=integrator or {"type": "gaussian_rf"})
+    return GaussianRenderer(
+        {"g": cloud}, [cam], shapes=shapes, spp=4, extent=extent, integrator=integrator or {"type": "gaussian_rf"}
+    )
 
 
 def _weights(channels=3, seed=0):
@@ -48,8 +49,15 @@ def sparse():
     return cloud, _renderer(cloud), _weights()
 
 
-@pytest.mark.parametrize("field,eps,idx", [("means", 5e-3, list(range(18))), ("scales", 5e-3, [0, 1, 5]),
-                                           ("opacities", 5e-3, [0, 1, 2]), ("sh", 2e-2, [0, 1, 2, 5])])
+@pytest.mark.parametrize(
+    "field,eps,idx",
+    [
+        ("means", 5e-3, list(range(18))),
+        ("scales", 5e-3, [0, 1, 5]),
+        ("opacities", 5e-3, [0, 1, 2]),
+        ("sh", 2e-2, [0, 1, 2, 5]),
+    ],
+)
 def test_gaussian_parameter_gradients(sparse, field, eps, idx):
     _check_field(*sparse, field, eps, idx)
 
@@ -76,8 +84,11 @@ def test_quaternion_gradients_normalised_in_torch(sparse):
 
 def test_mesh_albedo_gradient():
     cloud = random_cloud(3, seed=1, spread=0.3, scale=(0.1, 0.15), opacity=(0.3, 0.5))
-    wall = {"type": "rectangle", "to_world": mi.ScalarTransform4f().translate([0, 0, -0.8]).scale(1.5),
-            "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.5, 0.4, 0.3]}}}
+    wall = {
+        "type": "rectangle",
+        "to_world": mi.ScalarTransform4f().translate([0, 0, -0.8]).scale(1.5),
+        "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.5, 0.4, 0.3]}},
+    }
     sun = {"type": "directional", "direction": [0.3, -0.2, -1.0], "irradiance": 2.0}
     r = _renderer(cloud, shapes={"wall": wall, "sun": sun})
     key = "wall.bsdf.reflectance.value"
@@ -106,8 +117,10 @@ def test_two_states_before_one_backward(sparse):
     cloud, r, w = sparse
     a = cloud.means.clone().requires_grad_()
     b = (cloud.means + torch.tensor([0.2, 0.0, 0.0])).requires_grad_()
-    ((r.render(r.cloud_inputs("g", means=a), seed=1)[..., :3] * w).sum()
-     + (r.render(r.cloud_inputs("g", means=b), seed=1)[..., :3] * w).sum()).backward()
+    (
+        (r.render(r.cloud_inputs("g", means=a), seed=1)[..., :3] * w).sum()
+        + (r.render(r.cloud_inputs("g", means=b), seed=1)[..., :3] * w).sum()
+    ).backward()
     for x in (a, b):
         y = x.detach().clone().requires_grad_()
         (r.render(r.cloud_inputs("g", means=y), seed=1)[..., :3] * w).sum().backward()
@@ -142,9 +155,16 @@ def test_image_loss_reaches_joint_rotation_and_root_translation(mannequin):
     idx = torch.tensor(keep)
     sub = cloud.subset(idx)
     sub.opacities = torch.full((len(idx),), 0.7)
-    b = dataclasses.replace(binding, face=binding.face[idx], bary=binding.bary[idx], disp=binding.disp[idx],
-                            res=binding.res[idx], rot=binding.rot[idx], scale=torch.full((len(idx), 3), 0.03),
-                            rest_area=binding.rest_area[idx])
+    b = dataclasses.replace(
+        binding,
+        face=binding.face[idx],
+        bary=binding.bary[idx],
+        disp=binding.disp[idx],
+        res=binding.res[idx],
+        rot=binding.rot[idx],
+        scale=torch.full((len(idx), 3), 0.03),
+        rest_area=binding.rest_area[idx],
+    )
     human = GaussianHuman(mannequin, sub, b)
     X0 = Motion.rest(1, transl=(0.0, mannequin.floor_offset(), 0.0)).X
     cam = Camera((0.0, 1.0, 3.2), (0.0, 0.9, 0.0), fov=40, width=64, height=64)
@@ -172,8 +192,10 @@ def test_gradients_with_two_clouds():
     w = _weights(seed=1)
 
     def loss(x):
-        return (r.render({**r.cloud_inputs("a", means=x), **r.cloud_inputs("b", opacities=b.opacities)},
-                         seed=7)[..., :3] * w).sum()
+        return (
+            r.render({**r.cloud_inputs("a", means=x), **r.cloud_inputs("b", opacities=b.opacities)}, seed=7)[..., :3]
+            * w
+        ).sum()
 
     _check(loss, a.means, list(range(9)), 5e-3)
 
@@ -214,7 +236,9 @@ def test_the_integrator_holds_configuration_only_and_a_render_before_backward_ch
     from render_helpers import sensor_dict
 
     cloud = random_cloud(6, seed=4, spread=0.5, scale=(0.04, 0.07), degree=1)
-    scene = mi.load_dict({"type": "scene", "g": ellipsoids_dict(cloud, extent=5.0), "sensor": sensor_dict(res=RES, spp=4)})
+    scene = mi.load_dict(
+        {"type": "scene", "g": ellipsoids_dict(cloud, extent=5.0), "sensor": sensor_dict(res=RES, spp=4)}
+    )
     params = mi.traverse(scene)
     w = mi.TensorXf(np.random.default_rng(0).random((RES, RES, 3)).astype(np.float32))
     integrator = mi.load_dict({"type": "gaussian_rf"})
@@ -249,12 +273,20 @@ def test_the_adjoint_replays_the_primal_walk_with_the_gradients_of_a_fresh_walk(
 
     a = random_cloud(40, seed=4, spread=0.4, scale=(0.01, 0.06), degree=1)
     b = random_cloud(40, seed=5, spread=0.4, scale=(0.004, 0.02), degree=1)
-    scene = mi.load_dict({
-        "type": "scene", "a": ellipsoids_dict(a), "b": ellipsoids_dict(b),
-        "wall": {"type": "rectangle", "to_world": mi.ScalarTransform4f().translate([0, 0, -1]).scale(2),
-                 "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.6, 0.5, 0.4]}}},
-        "light": {"type": "point", "position": [0, 1, 2], "intensity": {"type": "rgb", "value": 8.0}},
-        "sensor": sensor_dict(res=RES, spp=4)})
+    scene = mi.load_dict(
+        {
+            "type": "scene",
+            "a": ellipsoids_dict(a),
+            "b": ellipsoids_dict(b),
+            "wall": {
+                "type": "rectangle",
+                "to_world": mi.ScalarTransform4f().translate([0, 0, -1]).scale(2),
+                "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.6, 0.5, 0.4]}},
+            },
+            "light": {"type": "point", "position": [0, 1, 2], "intensity": {"type": "rgb", "value": 8.0}},
+            "sensor": sensor_dict(res=RES, spp=4),
+        }
+    )
     params = mi.traverse(scene)
     keys = ["a.gaussians", "a.opacities", "a.sh_coeffs", "b.gaussians", "b.sh_coeffs", "wall.bsdf.reflectance.value"]
     w = mi.TensorXf(np.random.default_rng(0).random((RES, RES, 3)).astype(np.float32))
@@ -307,9 +339,16 @@ def overlapping():
     return cloud, _renderer(cloud, extent=3.0), _weights(seed=1)
 
 
-@pytest.mark.parametrize("field,eps,idx", [("means", 2e-3, [0, 1, 2, 4, 9, 13]), ("scales", 2e-3, [0, 1, 5, 7]),
-                                           ("quats", 5e-4, [0, 1, 2, 3, 6]), ("opacities", 5e-3, [0, 1, 2]),
-                                           ("sh", 2e-2, [0, 1, 2, 5])])
+@pytest.mark.parametrize(
+    "field,eps,idx",
+    [
+        ("means", 2e-3, [0, 1, 2, 4, 9, 13]),
+        ("scales", 2e-3, [0, 1, 5, 7]),
+        ("quats", 5e-4, [0, 1, 2, 3, 6]),
+        ("opacities", 5e-3, [0, 1, 2]),
+        ("sh", 2e-2, [0, 1, 2, 5]),
+    ],
+)
 def test_gradients_at_the_default_extent(overlapping, field, eps, idx):
     """Rotations need a small step: a rotation turns a candidate (the Gaussian's own shell) and
     with it the entry order of overlapping shells; here an order swap lies 7e-4 from quaternion

@@ -32,12 +32,17 @@ SMALL = ["--res", "16", "--spp", "1", "--count", "300", "--render-every", "1000"
 # the corpus
 # ---------------------------------------------------------------------------------------------
 
+
 def _cloud(n=50, seed=0) -> GaussianCloud:
     g = torch.Generator().manual_seed(seed)
     q = torch.randn(n, 4, generator=g)
-    return GaussianCloud(torch.randn(n, 3, generator=g) * 0.2, q / q.norm(dim=1, keepdim=True),
-                         torch.rand(n, 3, generator=g) * 0.02 + 0.005, torch.rand(n, generator=g) * 0.8 + 0.1,
-                         torch.randn(n, 1, 3, generator=g))
+    return GaussianCloud(
+        torch.randn(n, 3, generator=g) * 0.2,
+        q / q.norm(dim=1, keepdim=True),
+        torch.rand(n, 3, generator=g) * 0.02 + 0.005,
+        torch.rand(n, generator=g) * 0.8 + 0.1,
+        torch.randn(n, 1, 3, generator=g),
+    )
 
 
 def _ply_variant(path, good, field, value):
@@ -93,8 +98,13 @@ def bad_inputs(tmp) -> list[tuple[str, list[str], str]]:
             write_vertices(p, v)
         cases.append((name, ["bind", p, "--out", os.path.join(tmp, "b.ply")], os.path.basename(p)))
         cases[-1] = cases[-1][:2] + (expect,)
-        cases.append((name + "-human", ["generate", "walk to the table", "--human-ply", p, "--out",
-                                        os.path.join(tmp, "g")] + SMALL, os.path.basename(p)))
+        cases.append(
+            (
+                name + "-human",
+                ["generate", "walk to the table", "--human-ply", p, "--out", os.path.join(tmp, "g")] + SMALL,
+                os.path.basename(p),
+            )
+        )
 
     # motion files, through render --final (the motion is loaded first)
     for name, change, expect in (
@@ -125,55 +135,93 @@ def bad_inputs(tmp) -> list[tuple[str, list[str], str]]:
     save_motion(Motion.rest(2, transl=(0, 0.9, 0)), os.path.join(run, "motion.npz"))
     with open(os.path.join(run, "plan.json"), "w") as f:
         f.write('{"scene": {"objects": [')
-    cases.append(("plan-json-corrupt", ["render", run, "--final", "--count", "100", "--res", "8", "--spp", "1"],
-                  "plan.json"))
+    cases.append(
+        ("plan-json-corrupt", ["render", run, "--final", "--count", "100", "--res", "8", "--spp", "1"], "plan.json")
+    )
 
     # scene XML
     xml = os.path.join(tmp, "bad.xml")
     with open(xml, "w") as f:
-        f.write('<scene version="3.0.0"><default name="frame" value="0"/><integrator type="path">'
-                '<boolean name="aovs" value="true"/><integer name="max_depthh" value="3"/></integrator>'
-                '<shape type="sphere"/></scene>')
-    cases += [("xml-unreferenced", ["render", xml, "--out", os.path.join(tmp, "r.exr")], "max_depthh"),
-              ("xml-unreferenced-all", ["render", xml, "--out", os.path.join(tmp, "r.exr")], "aovs"),
-              ("xml-unknown-define", ["render", os.path.join(ROOT, "scenes", "gaussian_human.xml"), "-D", "framee=3",
-                                      "--out", os.path.join(tmp, "r.exr")], "framee"),
-              ("xml-define-syntax", ["render", xml, "-D", "frame"], "NAME=VALUE"),
-              ("xml-plugin-raises", ["render", os.path.join(ROOT, "scenes", "gaussian_human.xml"), "-D",
-                                     "frame=100000", "-D", "count=100", "--out", os.path.join(tmp, "r.exr")],
-               "'frame' = 100000"),
-              ("xml-missing", ["render", os.path.join(tmp, "none.xml")], "none.xml")]
+        f.write(
+            '<scene version="3.0.0"><default name="frame" value="0"/><integrator type="path">'
+            '<boolean name="aovs" value="true"/><integer name="max_depthh" value="3"/></integrator>'
+            '<shape type="sphere"/></scene>'
+        )
+    cases += [
+        ("xml-unreferenced", ["render", xml, "--out", os.path.join(tmp, "r.exr")], "max_depthh"),
+        ("xml-unreferenced-all", ["render", xml, "--out", os.path.join(tmp, "r.exr")], "aovs"),
+        (
+            "xml-unknown-define",
+            [
+                "render",
+                os.path.join(ROOT, "scenes", "gaussian_human.xml"),
+                "-D",
+                "framee=3",
+                "--out",
+                os.path.join(tmp, "r.exr"),
+            ],
+            "framee",
+        ),
+        ("xml-define-syntax", ["render", xml, "-D", "frame"], "NAME=VALUE"),
+        (
+            "xml-plugin-raises",
+            [
+                "render",
+                os.path.join(ROOT, "scenes", "gaussian_human.xml"),
+                "-D",
+                "frame=100000",
+                "-D",
+                "count=100",
+                "--out",
+                os.path.join(tmp, "r.exr"),
+            ],
+            "'frame' = 100000",
+        ),
+        ("xml-missing", ["render", os.path.join(tmp, "none.xml")], "none.xml"),
+    ]
 
     # command-line values
-    cases += [("cli-position-one-number", ["generate", "walk", "--object-position", "2"], "--object-position"),
-              ("cli-position-nan", ["generate", "walk", "--object-position", "nan,1"], "--object-position"),
-              ("cli-iterations-negative", ["generate", "walk", "--iterations", "-5"], "--iterations"),
-              ("cli-lr-nan", ["generate", "walk", "--lr", "nan"], "--lr"),
-              ("cli-lr-text", ["generate", "walk", "--lr", "fast"], "--lr"),
-              ("cli-res-small", ["generate", "walk", "--res", "2"], "--res"),
-              ("cli-frames-step-zero", ["render", tmp, "--final", "--frames", "0:10:0"], "--frames"),
-              ("cli-frames-text", ["render", tmp, "--final", "--frames", "a:b"], "--frames"),
-              ("cli-heading-nan", ["plan", "walk", "--heading", "nan"], "--heading"),
-              ("cli-start-one-number", ["plan", "walk", "--start", "1"], "--start"),
-              ("cli-object-spec", ["plan", "walk", "--object", "table@x"], "--object"),
-              ("cli-shutter", ["render", tmp, "--final", "--shutter", "2"], "--shutter"),
-              ("cli-empty-instruction", ["generate", " ", "--out", os.path.join(tmp, "e")], "instruction")]
+    cases += [
+        ("cli-position-one-number", ["generate", "walk", "--object-position", "2"], "--object-position"),
+        ("cli-position-nan", ["generate", "walk", "--object-position", "nan,1"], "--object-position"),
+        ("cli-iterations-negative", ["generate", "walk", "--iterations", "-5"], "--iterations"),
+        ("cli-lr-nan", ["generate", "walk", "--lr", "nan"], "--lr"),
+        ("cli-lr-text", ["generate", "walk", "--lr", "fast"], "--lr"),
+        ("cli-res-small", ["generate", "walk", "--res", "2"], "--res"),
+        ("cli-frames-step-zero", ["render", tmp, "--final", "--frames", "0:10:0"], "--frames"),
+        ("cli-frames-text", ["render", tmp, "--final", "--frames", "a:b"], "--frames"),
+        ("cli-heading-nan", ["plan", "walk", "--heading", "nan"], "--heading"),
+        ("cli-start-one-number", ["plan", "walk", "--start", "1"], "--start"),
+        ("cli-object-spec", ["plan", "walk", "--object", "table@x"], "--object"),
+        ("cli-shutter", ["render", tmp, "--final", "--shutter", "2"], "--shutter"),
+        ("cli-empty-instruction", ["generate", " ", "--out", os.path.join(tmp, "e")], "instruction"),
+    ]
 
     # plans
-    cases += [("plan-too-long", ["plan", "walk forward 5000 meters", "--out", os.path.join(tmp, "p")], "limit is"),
-              ("plan-not-understood", ["plan", "levitate", "--out", os.path.join(tmp, "p")], "does not understand"),
-              ("plan-bad-llm-url", ["plan", "walk", "--llm-url", "ftp://x", "--out", os.path.join(tmp, "p")], "http://")]
+    cases += [
+        ("plan-too-long", ["plan", "walk forward 5000 meters", "--out", os.path.join(tmp, "p")], "limit is"),
+        ("plan-not-understood", ["plan", "levitate", "--out", os.path.join(tmp, "p")], "does not understand"),
+        ("plan-bad-llm-url", ["plan", "walk", "--llm-url", "ftp://x", "--out", os.path.join(tmp, "p")], "http://"),
+    ]
 
     # other input files
     junk = os.path.join(tmp, "junk.bin")
     with open(junk, "wb") as f:
         f.write(b"\x00garbage" * 10)
-    cases += [("smplx-missing", ["generate", "walk", "--smplx", os.path.join(tmp, "nope.npz"), "--out",
-                                 os.path.join(tmp, "g")], "nope.npz"),
-              ("smplx-garbage", ["generate", "walk", "--smplx", junk, "--out", os.path.join(tmp, "g")], "junk.bin"),
-              ("prior-garbage", ["generate", "walk", "--prior", junk, "--out", os.path.join(tmp, "g")], "junk.bin"),
-              ("object-mesh-missing", ["generate", "walk to it", "--object-mesh", os.path.join(tmp, "no.obj"),
-                                       "--out", os.path.join(tmp, "g")], "no.obj")]
+    cases += [
+        (
+            "smplx-missing",
+            ["generate", "walk", "--smplx", os.path.join(tmp, "nope.npz"), "--out", os.path.join(tmp, "g")],
+            "nope.npz",
+        ),
+        ("smplx-garbage", ["generate", "walk", "--smplx", junk, "--out", os.path.join(tmp, "g")], "junk.bin"),
+        ("prior-garbage", ["generate", "walk", "--prior", junk, "--out", os.path.join(tmp, "g")], "junk.bin"),
+        (
+            "object-mesh-missing",
+            ["generate", "walk to it", "--object-mesh", os.path.join(tmp, "no.obj"), "--out", os.path.join(tmp, "g")],
+            "no.obj",
+        ),
+    ]
 
     # configuration files and values (ranges declared once beside the field: the same on every path)
     def config(name, text):
@@ -182,28 +230,52 @@ def bad_inputs(tmp) -> list[tuple[str, list[str], str]]:
             f.write(text if isinstance(text, bytes) else text.encode())
         return p
 
-    bomb = "a: &a [x, x, x, x, x, x, x, x, x]\n" + "".join(
-        f"{c}: &{c} [{', '.join(['*' + chr(ord(c) - 1)] * 9)}]\n" for c in "bcdefgh") + "instruction: *h\n"
+    bomb = (
+        "a: &a [x, x, x, x, x, x, x, x, x]\n"
+        + "".join(f"{c}: &{c} [{', '.join(['*' + chr(ord(c) - 1)] * 9)}]\n" for c in "bcdefgh")
+        + "instruction: *h\n"
+    )
     g = os.path.join(tmp, "g")
-    cases += [("config-alias-bomb", ["generate", "--config", config("bomb.yaml", bomb), "--out", g], "aliases"),
-              ("config-deep", ["generate", "--config", config("deep.yaml", "object_position: " + "[" * 20000),
-                               "--out", g], "deep.yaml"),
-              ("config-binary", ["generate", "--config", config("bin.yaml", b"\x89PNG\xff\xfe\x00"), "--out", g],
-               "bin.yaml"),
-              ("config-iterations", ["generate", "--config", config("it.yaml", "instruction: walk\nmsdi:\n"
-                                     "  iterations: 1000000000000\n"), "--out", g], "iterations"),
-              ("config-res", ["generate", "--config", config("res.yaml", "instruction: walk\nres: 1000000\n"),
-                              "--out", g], "res"),
-              ("config-window", ["generate", "--config", config("w.yaml", "instruction: walk\nmsdi:\n"
-                                 "  msds_window: 0\n"), "--out", g], "msds_window"),
-              ("cli-seed-huge", ["generate", "walk", "--seed", str(2 ** 70), "--out", g], "seed"),
-              ("cli-instruction-long", ["generate", "walk " * 2002, "--out", g], "at most 1000")]
+    cases += [
+        ("config-alias-bomb", ["generate", "--config", config("bomb.yaml", bomb), "--out", g], "aliases"),
+        (
+            "config-deep",
+            ["generate", "--config", config("deep.yaml", "object_position: " + "[" * 20000), "--out", g],
+            "deep.yaml",
+        ),
+        ("config-binary", ["generate", "--config", config("bin.yaml", b"\x89PNG\xff\xfe\x00"), "--out", g], "bin.yaml"),
+        (
+            "config-iterations",
+            [
+                "generate",
+                "--config",
+                config("it.yaml", "instruction: walk\nmsdi:\n  iterations: 1000000000000\n"),
+                "--out",
+                g,
+            ],
+            "iterations",
+        ),
+        (
+            "config-res",
+            ["generate", "--config", config("res.yaml", "instruction: walk\nres: 1000000\n"), "--out", g],
+            "res",
+        ),
+        (
+            "config-window",
+            ["generate", "--config", config("w.yaml", "instruction: walk\nmsdi:\n  msds_window: 0\n"), "--out", g],
+            "msds_window",
+        ),
+        ("cli-seed-huge", ["generate", "walk", "--seed", str(2**70), "--out", g], "seed"),
+        ("cli-instruction-long", ["generate", "walk " * 2002, "--out", g], "at most 1000"),
+    ]
 
     # damaged and hostile model files
     good_prior = torch.load(os.path.join(ROOT, "mi_msdi", "data", "prior.pt"), weights_only=True)
-    for name, change, expect in (("prior-nan-std", {"std": torch.full((263,), float("nan"))}, "non-finite"),
-                                 ("prior-short-mean", {"mean": torch.zeros(10)}, "263 values"),
-                                 ("prior-code", {"x": _Payload(os.path.join(tmp, "PWNED"))}, "refused")):
+    for name, change, expect in (
+        ("prior-nan-std", {"std": torch.full((263,), float("nan"))}, "non-finite"),
+        ("prior-short-mean", {"mean": torch.zeros(10)}, "263 values"),
+        ("prior-code", {"x": _Payload(os.path.join(tmp, "PWNED"))}, "refused"),
+    ):
         p = os.path.join(tmp, name + ".pt")
         torch.save({**good_prior, **change}, p)
         cases.append((name, ["generate", "walk", "--prior", p, "--out", g] + SMALL, name + ".pt"))
@@ -218,10 +290,11 @@ def bad_inputs(tmp) -> list[tuple[str, list[str], str]]:
     a_file = os.path.join(tmp, "a_file")
     with open(a_file, "w") as f:
         f.write("x")
-    cases += [("out-is-a-file", ["generate", "walk to the table", "--out", a_file] + SMALL, "a_file"),
-              ("out-under-a-file", ["generate", "walk to the table", "--out", os.path.join(a_file, "run")] + SMALL,
-               "a_file"),
-              ("bind-out-is-a-folder", ["bind", good, "--out", tmp], tmp)]
+    cases += [
+        ("out-is-a-file", ["generate", "walk to the table", "--out", a_file] + SMALL, "a_file"),
+        ("out-under-a-file", ["generate", "walk to the table", "--out", os.path.join(a_file, "run")] + SMALL, "a_file"),
+        ("bind-out-is-a-folder", ["bind", good, "--out", tmp], tmp),
+    ]
     return cases
 
 
@@ -301,6 +374,7 @@ def test_ply_body_longer_than_header_is_refused_but_good_files_load(tmp_path):
 # ---------------------------------------------------------------------------------------------
 # output folders
 # ---------------------------------------------------------------------------------------------
+
 
 def _config(text="walk to the table"):
     return GenerateOptions(text).config()
@@ -407,8 +481,10 @@ def test_failed_run_leaves_no_half_written_output(tmp_path, capsys):
 
 def test_resume_with_another_configuration_says_what_differs(tmp_path, capsys):
     out = tmp_path / "run"
-    with RunFolder(str(out), GenerateOptions("walk to the table", **{"res": 16, "spp": 1, "count": 300,
-                                                                     "render_every": 1000}).config()) as r:
+    with RunFolder(
+        str(out),
+        GenerateOptions("walk to the table", **{"res": 16, "spp": 1, "count": 300, "render_every": 1000}).config(),
+    ) as r:
         atomic_write_bytes(r.path("coarse.npz"), b"x")  # an interrupted run: not committed
     assert (tmp_path / "run.partial").is_dir()
     rc = main(["generate", "walk to the chair", "--out", str(out), "--resume"] + SMALL)
@@ -422,8 +498,9 @@ def test_runs_of_other_code_are_neither_resumed_nor_counted_done(tmp_path, capsy
     import mi_msdi.io as io_mod
     from mi_msdi.pipeline.batch import Job, is_done
 
-    opts = GenerateOptions("walk to the table", out=str(tmp_path / "run"), **{"res": 16, "spp": 1, "count": 300,
-                                                                            "render_every": 1000})
+    opts = GenerateOptions(
+        "walk to the table", out=str(tmp_path / "run"), **{"res": 16, "spp": 1, "count": 300, "render_every": 1000}
+    )
     with RunFolder(opts.out, opts.config()) as r:
         atomic_write_bytes(r.path("motion.npz"), b"x")
         r.commit()
@@ -458,10 +535,12 @@ def test_outputs_follow_the_umask(tmp_path):
 # one run per folder, and interrupts (real processes)
 # ---------------------------------------------------------------------------------------------
 
+
 def _spawn(args, **kw):
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    return subprocess.Popen(CLI + args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=env, **kw)
+    return subprocess.Popen(
+        CLI + args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, **kw
+    )
 
 
 def _wait_for(path, proc, limit=900):  # a hang guard, not a pace

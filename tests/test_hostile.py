@@ -50,6 +50,7 @@ def test_the_payload_really_runs_code_when_unpickled_unsafely(tmp_path):
 
 # -- the loaders --------------------------------------------------------------------------------------
 
+
 def test_load_torch_refuses_a_pickled_callable_and_names_it(tmp_path, marker):
     p = _evil_torch(tmp_path / "a.pt", marker, state_dict={"w": torch.ones(2)})
     with pytest.raises(UnsafeFileError, match=r"a\.pt: refused .* asks to call posix\.system"):
@@ -58,8 +59,15 @@ def test_load_torch_refuses_a_pickled_callable_and_names_it(tmp_path, marker):
 
 def test_load_torch_reads_lightning_bookkeeping_as_inert_records(tmp_path):
     p = tmp_path / "ok.ckpt"
-    torch.save({"state_dict": {"w": torch.ones(2)}, "hyper_parameters": argparse.Namespace(lr=0.1),
-                "np": np.arange(3.0), "od": __import__("collections").OrderedDict(a=1)}, p)
+    torch.save(
+        {
+            "state_dict": {"w": torch.ones(2)},
+            "hyper_parameters": argparse.Namespace(lr=0.1),
+            "np": np.arange(3.0),
+            "od": __import__("collections").OrderedDict(a=1),
+        },
+        p,
+    )
     ck = load_torch(str(p))
     assert torch.equal(ck["state_dict"]["w"], torch.ones(2)) and np.array_equal(ck["np"], np.arange(3.0))
     assert "argparse.Namespace" in repr(ck["hyper_parameters"]) and ck["hyper_parameters"].state == {"lr": 0.1}
@@ -80,8 +88,13 @@ def test_load_pickle_reads_an_smplx_style_pickle_with_sparse_and_chumpy_arrays(t
     sys.modules["chumpy"], sys.modules["chumpy.ch"] = types.ModuleType("chumpy"), mod
     try:
         dense = np.arange(12.0).reshape(3, 4)
-        data = {"v_template": np.ones((5, 3)), "J_regressor": sp.csc_matrix(dense), "Jr": sp.csr_matrix(dense),
-                "shapedirs": Ch(np.full((5, 3, 2), 0.5)), "bs_style": "lbs"}
+        data = {
+            "v_template": np.ones((5, 3)),
+            "J_regressor": sp.csc_matrix(dense),
+            "Jr": sp.csr_matrix(dense),
+            "shapedirs": Ch(np.full((5, 3, 2), 0.5)),
+            "bs_style": "lbs",
+        }
         with open(tmp_path / "m.pkl", "wb") as f:
             pickle.dump(data, f, protocol=2)
     finally:
@@ -106,6 +119,7 @@ def test_load_pickle_and_npz_refuse_code(tmp_path, marker):
 
 # -- every entry point that reads a model file --------------------------------------------------------
 
+
 def test_prior_checkpoints_that_run_code_are_refused(tmp_path, marker):
     from mi_msdi.prior.prior import MotionPrior, PriorError
 
@@ -123,8 +137,11 @@ def test_damaged_prior_checkpoints_are_one_line_errors(tmp_path):
         ("nan-std", {"std": torch.full((263,), float("nan"))}, "'std' holds non-finite"),
         ("short-mean", {"mean": torch.zeros(10)}, r"'mean' must be a tensor of 263 values.*\(10,\)"),
         ("no-config", {"config": None}, "needs a 'config' dict"),
-        ("bad-shape", {"state_dict": {**good["state_dict"], "embed_text.weight": torch.zeros(3, 3)}},
-         "does not match its config.*embed_text"),
+        (
+            "bad-shape",
+            {"state_dict": {**good["state_dict"], "embed_text.weight": torch.zeros(3, 3)}},
+            "does not match its config.*embed_text",
+        ),
     ):
         ck = {**good, **change}
         torch.save(ck, tmp_path / f"{name}.pt")
@@ -148,8 +165,10 @@ def test_vposer_files_that_run_code_are_refused_in_every_form(tmp_path, marker):
     sd = {f"vp_model.{k}": v for k, v in VPoser().state_dict().items()}
     snap = tmp_path / "V02_05" / "snapshots"
     snap.mkdir(parents=True)
-    cases = {"flat.ckpt": {**sd, "x": _Payload(marker)},
-             "nested.ckpt": {"state_dict": {**sd}, "callbacks": {"cb": _Payload(marker)}}}
+    cases = {
+        "flat.ckpt": {**sd, "x": _Payload(marker)},
+        "nested.ckpt": {"state_dict": {**sd}, "callbacks": {"cb": _Payload(marker)}},
+    }
     for name, payload in cases.items():
         torch.save(payload, tmp_path / name)
         with pytest.raises(VPoserError, match=f"{name}: refused"):
@@ -187,20 +206,35 @@ def test_train_prior_resume_file_that_runs_code_is_refused(tmp_path, marker):
     from mi_msdi.prior.text import TableEncoder
 
     n, T = 4, 20
-    np.savez(tmp_path / "corpus.npz", F=np.random.default_rng(0).normal(size=(n, T, hml.DIM)).astype(np.float32),
-             X=np.zeros((n, T, 135), np.float32), lengths=np.full(n, T, np.int32),
-             texts=np.array(["a person walks"] * n), names=np.array([str(i) for i in range(n)]),
-             holdout=np.zeros(n, bool), fps=np.float32(20), max_len=np.int32(T), layout=np.str_("hml263"))
+    np.savez(
+        tmp_path / "corpus.npz",
+        F=np.random.default_rng(0).normal(size=(n, T, hml.DIM)).astype(np.float32),
+        X=np.zeros((n, T, 135), np.float32),
+        lengths=np.full(n, T, np.int32),
+        texts=np.array(["a person walks"] * n),
+        names=np.array([str(i) for i in range(n)]),
+        holdout=np.zeros(n, bool),
+        fps=np.float32(20),
+        max_len=np.int32(T),
+        layout=np.str_("hml263"),
+    )
     out = tmp_path / "p.pt"
     _evil_torch(str(out) + ".resume", marker, step=1)
     enc = TableEncoder({"a person walks": torch.ones(8)})
     with pytest.raises(UnsafeFileError, match="resume: refused"):
-        train_prior(str(tmp_path / "corpus.npz"), str(out), MDMConfig(nfeats=hml.DIM, latent_dim=16, ff_size=16,
-                    num_layers=1, num_heads=1, text_dim=8), TrainConfig(steps=2, batch=2, min_len=8),
-                    text_encoder=enc, progress=False, log=lambda *a: None)
+        train_prior(
+            str(tmp_path / "corpus.npz"),
+            str(out),
+            MDMConfig(nfeats=hml.DIM, latent_dim=16, ff_size=16, num_layers=1, num_heads=1, text_dim=8),
+            TrainConfig(steps=2, batch=2, min_len=8),
+            text_encoder=enc,
+            progress=False,
+            log=lambda *a: None,
+        )
 
 
 # -- configuration files ------------------------------------------------------------------------------------
+
 
 def _yaml(tmp_path, name, text) -> str:
     p = tmp_path / name
@@ -212,7 +246,7 @@ def test_yaml_bombs_and_junk_are_one_line_errors(tmp_path):
     from mi_msdi.config import ConfigError, load_yaml
     from mi_msdi.pipeline.generate import GenerateOptions
 
-    laughs = "a: &a [\"lol\",\"lol\",\"lol\",\"lol\",\"lol\",\"lol\",\"lol\",\"lol\",\"lol\"]\n"
+    laughs = 'a: &a ["lol","lol","lol","lol","lol","lol","lol","lol","lol"]\n'
     for i in "bcdefghi":
         prev = chr(ord(i) - 1)
         laughs += f"{i}: &{i} [" + ",".join([f"*{prev}"] * 9) + "]\n"
@@ -225,7 +259,7 @@ def test_yaml_bombs_and_junk_are_one_line_errors(tmp_path):
         ("iterations.yaml", "instruction: walk\nmsdi: {iterations: 1000000000000}\n", "iterations"),
         ("res.yaml", "instruction: walk\nres: 1000000\n", "res = 1000000"),
         ("window.yaml", "instruction: walk\nmsdi: {msds_window: 0}\n", "msds_window = 0"),
-        ("seed.yaml", f"instruction: walk\nseed: {2 ** 70}\n", "seed"),
+        ("seed.yaml", f"instruction: walk\nseed: {2**70}\n", "seed"),
         ("long.yaml", "instruction: " + "walk " * 2002 + "\n", "at most 1000"),
     ):
         with pytest.raises(ConfigError, match=expect) as e:
@@ -238,37 +272,48 @@ def test_ranges_are_checked_on_the_command_line_path_too():
     from mi_msdi.pipeline.generate import GenerateOptions
 
     o = GenerateOptions("walk")
-    for change, expect in (({"msdi.iterations": 10 ** 12}, "iterations"), ({"seed": 2 ** 70}, "seed"),
-                           ({"msdi.msds_window": 0}, "msds_window"), ({"res": 10 ** 6}, "res"),
-                           ({"instruction": "w" * 10008}, "10008 characters")):
+    for change, expect in (
+        ({"msdi.iterations": 10**12}, "iterations"),
+        ({"seed": 2**70}, "seed"),
+        ({"msdi.msds_window": 0}, "msds_window"),
+        ({"res": 10**6}, "res"),
+        ({"instruction": "w" * 10008}, "10008 characters"),
+    ):
         with pytest.raises(ConfigError, match=expect):
             with_changes(o, change).validate()
-    with_changes(o, {"seed": 2 ** 32 - 1, "msdi.iterations": 100_000}).validate()  # the bounds themselves pass
+    with_changes(o, {"seed": 2**32 - 1, "msdi.iterations": 100_000}).validate()  # the bounds themselves pass
 
 
 # -- PLY headers that lie ------------------------------------------------------------------------------------
+
 
 def test_ply_headers_that_lie_are_refused_before_allocating(tmp_path):
     from mi_msdi.assets.gaussians import read_ply
     from mi_msdi.assets.ply import PLYError
 
     names = ["x", "y", "z", "opacity"]
-    head = b"ply\nformat binary_little_endian 1.0\nelement vertex 4000000000\n" + \
-        b"".join(b"property float %s\n" % n.encode() for n in names) + b"end_header\n"
+    head = (
+        b"ply\nformat binary_little_endian 1.0\nelement vertex 4000000000\n"
+        + b"".join(b"property float %s\n" % n.encode() for n in names)
+        + b"end_header\n"
+    )
     (tmp_path / "huge.ply").write_bytes(head + b"\x00" * 64)
     with pytest.raises(PLYError, match="huge.ply: the body holds 64 bytes"):
         read_ply(str(tmp_path / "huge.ply"))
-    (tmp_path / "latin.ply").write_bytes(b"ply\nformat ascii 1.0\ncomment caf\xe9\nelement vertex 1\n"
-                                         b"property float x\nend_header\n0\n")
+    (tmp_path / "latin.ply").write_bytes(
+        b"ply\nformat ascii 1.0\ncomment caf\xe9\nelement vertex 1\nproperty float x\nend_header\n0\n"
+    )
     with pytest.raises(PLYError, match="latin.ply: the PLY header holds non-ASCII"):
         read_ply(str(tmp_path / "latin.ply"))
-    (tmp_path / "body.ply").write_bytes(b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nend_header\n"
-                                        b"0\n\xff\xfe\n")
+    (tmp_path / "body.ply").write_bytes(
+        b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nend_header\n0\n\xff\xfe\n"
+    )
     with pytest.raises(PLYError, match="body.ply: the ASCII PLY body holds bytes that are not text"):
         read_ply(str(tmp_path / "body.ply"))
 
 
 # -- output folders: nothing of the user's is touched -----------------------------------------------------
+
 
 def _commit(out, files=("motion.npz",), dirs=("frames/view0",), overwrite=False):
     from mi_msdi.io import RunFolder, atomic_write_bytes
@@ -351,7 +396,9 @@ def test_eval_with_vposer_judges_the_run_or_names_the_missing_file(tmp_path, cap
     save_motion(Motion.rest(5, transl=(0, 0.9, 0)), str(run / "motion.npz"))
     assert main(["eval", str(run), "--vposer", str(tmp_path / "missing.ckpt")]) == 2
     assert "missing.ckpt" in capsys.readouterr().err
-    assert main(["eval", str(run), "--vposer", __import__("mi_msdi.metrics.vposer", fromlist=["x"]).default_path()]) == 0
+    assert (
+        main(["eval", str(run), "--vposer", __import__("mi_msdi.metrics.vposer", fromlist=["x"]).default_path()]) == 0
+    )
     out = capsys.readouterr().out
     assert "plausibility_judge" in out and "123.0" not in out
 
@@ -362,6 +409,7 @@ def test_scene_xml_motion_files_keep_their_rate_and_up_axis(tmp_path):
     import mitsuba as mi
 
     import mi_msdi
+
     mi_msdi.init()  # Dr.Jit, Mitsuba and the plugins
     from mi_msdi.body.motion import Motion, save_motion
 

@@ -1,8 +1,15 @@
 import numpy as np
 import pytest
 
-from mi_msdi.render.images import (contact_sheet, linear_to_srgb, read_exr, srgb_to_linear, write_exr, write_png,
-                                   write_video)
+from mi_msdi.render.images import (
+    contact_sheet,
+    linear_to_srgb,
+    read_exr,
+    srgb_to_linear,
+    write_exr,
+    write_png,
+    write_video,
+)
 
 
 def test_srgb_against_reference_values():

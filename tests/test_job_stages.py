@@ -15,8 +15,17 @@ def _names(o, **kw):
 
 
 def test_the_options_choose_the_stages(tmp_path):
-    full = ["footsteps", "coarse", "seat_legs (coarse)", "own feet", "msdi", "seat_legs", "stand_on_support",
-            "clear_over", "foot_lock"]
+    full = [
+        "footsteps",
+        "coarse",
+        "seat_legs (coarse)",
+        "own feet",
+        "msdi",
+        "seat_legs",
+        "stand_on_support",
+        "clear_over",
+        "foot_lock",
+    ]
     assert _names(GenerateOptions("walk")) == full  # no folder: nothing saved
     coarse = str(tmp_path / "coarse.npz")
     assert _names(GenerateOptions("walk"), coarse=coarse) == full[:3] + ["save coarse"] + full[3:]
@@ -26,7 +35,11 @@ def test_the_options_choose_the_stages(tmp_path):
     # resuming: the saved coarse motion replaces sampling (and its seat pass, already applied) when it exists
     assert _names(GenerateOptions("walk", resume=True), coarse=coarse)[:2] == ["footsteps", "coarse"]
     open(coarse, "wb").close()
-    assert _names(GenerateOptions("walk", resume=True), coarse=coarse)[:3] == ["footsteps", "coarse (resumed)", "own feet"]
+    assert _names(GenerateOptions("walk", resume=True), coarse=coarse)[:3] == [
+        "footsteps",
+        "coarse (resumed)",
+        "own feet",
+    ]
     msdi = next(s for s in motion_stages(GenerateOptions("walk", resume=True), checkpoint="ck.pt") if s.name == "msdi")
     assert msdi.checkpoint == "ck.pt" and msdi.resume
 
@@ -47,7 +60,7 @@ def test_run_stages_times_and_files_every_report_and_stops_at_a_non_finite_motio
     job = run_stages(MotionJob(mannequin, [], None, None, X=X.clone()), [_Shift("up", 0.01), _Shift("still", 0.0)])
     assert list(job.reports) == list(job.seconds) == ["up", "still"]
     assert all(s >= 0 for s in job.seconds.values())
-    assert job.passes()["up"]["max_cm"] == pytest.approx(3 ** 0.5, abs=1e-4)  # every joint moved sqrt(3) cm
+    assert job.passes()["up"]["max_cm"] == pytest.approx(3**0.5, abs=1e-4)  # every joint moved sqrt(3) cm
     assert job.passes()["still"] == {"mean_cm": 0.0, "max_cm": 0.0}
     with pytest.raises(ValueError, match="two stages named 'up'"):
         run_stages(MotionJob(mannequin, [], None, None, X=X.clone()), [_Shift("up"), _Shift("up")])

@@ -7,8 +7,16 @@ import pytest
 from mi_msdi._llvm import LLVMNotFoundError, choose_llvm, llvm_major
 
 
-@pytest.mark.parametrize("name,major", [("libLLVM-14.so.1", 14), ("libLLVM.so.19.1", 19), ("libLLVM-19.so", 19),
-                                        ("libLLVM-15.0.7.so", 15), ("libLLVM.so", None)])
+@pytest.mark.parametrize(
+    "name,major",
+    [
+        ("libLLVM-14.so.1", 14),
+        ("libLLVM.so.19.1", 19),
+        ("libLLVM-19.so", 19),
+        ("libLLVM-15.0.7.so", 15),
+        ("libLLVM.so", None),
+    ],
+)
 def test_version_from_name(name, major):
     assert llvm_major(name) == major
 
@@ -49,8 +57,9 @@ def test_import_with_old_llvm_env_fails_cleanly(tmp_path):
     fake = tmp_path / "libLLVM-14.so.1"
     fake.write_bytes(b"")
     env = dict(os.environ, DRJIT_LIBLLVM_PATH=lib if os.path.exists(lib) else str(fake))
-    out = subprocess.run([sys.executable, "-c", "import mi_msdi; mi_msdi.init()"], capture_output=True, text=True, env=env,
-                         timeout=120)
+    out = subprocess.run(
+        [sys.executable, "-c", "import mi_msdi; mi_msdi.init()"], capture_output=True, text=True, env=env, timeout=120
+    )
     assert out.returncode != 0
     assert "LLVMNotFoundError" in out.stderr and "libllvm19" in out.stderr
     assert "LLVM ERROR" not in out.stderr  # the abort Dr.Jit would give

@@ -2,14 +2,24 @@ import numpy as np
 import pytest
 import torch
 
-from mi_msdi.body.motion import (DIM, Motion, MotionError, X_from_axis_angle, X_to_axis_angle, load_motion,
-                                 resample, save_motion)
+from mi_msdi.body.motion import (
+    DIM,
+    Motion,
+    MotionError,
+    X_from_axis_angle,
+    X_to_axis_angle,
+    load_motion,
+    resample,
+    save_motion,
+)
 
 
 def _motion(n=12, seed=0):
     rng = np.random.default_rng(seed)
-    return Motion(X_from_axis_angle(rng.normal(size=(n, 3)), rng.normal(size=(n, 3)),
-                                    rng.normal(scale=0.5, size=(n, 63))), betas=rng.normal(size=10).astype(np.float32))
+    return Motion(
+        X_from_axis_angle(rng.normal(size=(n, 3)), rng.normal(size=(n, 3)), rng.normal(scale=0.5, size=(n, 63))),
+        betas=rng.normal(size=10).astype(np.float32),
+    )
 
 
 def test_npz_round_trip(tmp_path):
@@ -33,19 +43,36 @@ def test_axis_angle_only_file_reads(tmp_path):
     torch.testing.assert_close(back.X, m.X, atol=1e-5, rtol=0)
 
 
-@pytest.mark.parametrize("fields,message", [
-    (dict(trans=np.zeros((5, 3)), root_orient=np.zeros((5, 3))), "missing keys"),
-    (dict(trans=np.zeros((5, 3)), root_orient=np.zeros((5, 3)), pose_body=np.zeros((5, 60))), "pose_body has shape"),
-    (dict(trans=np.full((5, 3), np.nan), root_orient=np.zeros((5, 3)), pose_body=np.zeros((5, 63))), "NaN"),
-    (dict(trans=np.zeros((5, 3)), root_orient=np.zeros((5, 3)), pose_body=np.zeros((5, 63)), mocap_frame_rate=30.0),
-     "frame rate 30 fps, expected 20"),
-    (dict(trans=np.zeros((5, 3)), root_orient=np.zeros((5, 3)), pose_body=np.zeros((5, 63)), up_axis="z"), "Z-up"),
-    (dict(trans=np.zeros((5, 3)), root_orient=np.zeros((5, 3)), pose_body=np.zeros((5, 63)), up_axis="x"), "'y' or 'z'"),
-    (dict(trans=np.zeros((5, 3)), poses=np.zeros((5, 100))), "poses has shape"),
-    # lying on its side, no up_axis, not AMASS's layout: the up axis cannot be told
-    (dict(trans=np.zeros((5, 3)), root_orient=np.tile([0.0, 0.0, np.pi / 2], (5, 1)), pose_body=np.zeros((5, 63))),
-     "cannot tell the up axis"),
-])
+@pytest.mark.parametrize(
+    "fields,message",
+    [
+        (dict(trans=np.zeros((5, 3)), root_orient=np.zeros((5, 3))), "missing keys"),
+        (
+            dict(trans=np.zeros((5, 3)), root_orient=np.zeros((5, 3)), pose_body=np.zeros((5, 60))),
+            "pose_body has shape",
+        ),
+        (dict(trans=np.full((5, 3), np.nan), root_orient=np.zeros((5, 3)), pose_body=np.zeros((5, 63))), "NaN"),
+        (
+            dict(
+                trans=np.zeros((5, 3)), root_orient=np.zeros((5, 3)), pose_body=np.zeros((5, 63)), mocap_frame_rate=30.0
+            ),
+            "frame rate 30 fps, expected 20",
+        ),
+        (dict(trans=np.zeros((5, 3)), root_orient=np.zeros((5, 3)), pose_body=np.zeros((5, 63)), up_axis="z"), "Z-up"),
+        (
+            dict(trans=np.zeros((5, 3)), root_orient=np.zeros((5, 3)), pose_body=np.zeros((5, 63)), up_axis="x"),
+            "'y' or 'z'",
+        ),
+        (dict(trans=np.zeros((5, 3)), poses=np.zeros((5, 100))), "poses has shape"),
+        # lying on its side, no up_axis, not AMASS's layout: the up axis cannot be told
+        (
+            dict(
+                trans=np.zeros((5, 3)), root_orient=np.tile([0.0, 0.0, np.pi / 2], (5, 1)), pose_body=np.zeros((5, 63))
+            ),
+            "cannot tell the up axis",
+        ),
+    ],
+)
 def test_bad_motion_files(tmp_path, fields, message):
     np.savez(tmp_path / "bad.npz", **fields)
     with pytest.raises(MotionError, match=message) as e:
@@ -92,13 +119,25 @@ def _amass_file(path, body, layout, seed=0, n=10):
     extra = 165 - 66 if layout == "smplx" else 156 - 66
     poses = np.concatenate([ro, pb, rng.normal(scale=0.1, size=(n, extra))], 1)
     if layout == "smplx":
-        np.savez(path, trans=trans, poses=poses, root_orient=ro, pose_body=pb, betas=np.zeros(16),
-                 mocap_frame_rate=np.array(20.0), surface_model_type="smplx", gender="neutral")
+        np.savez(
+            path,
+            trans=trans,
+            poses=poses,
+            root_orient=ro,
+            pose_body=pb,
+            betas=np.zeros(16),
+            mocap_frame_rate=np.array(20.0),
+            surface_model_type="smplx",
+            gender="neutral",
+        )
     else:  # SMPL+H: poses only, the other spelling of the frame rate
         np.savez(path, trans=trans, poses=poses, betas=np.zeros(16), mocap_framerate=np.array(20.0), gender="male")
     with torch.no_grad():
-        J = body.joints(torch.tensor(trans, dtype=torch.float32), torch.tensor(ro, dtype=torch.float32),
-                        torch.tensor(pb, dtype=torch.float32).reshape(n, 21, 3))
+        J = body.joints(
+            torch.tensor(trans, dtype=torch.float32),
+            torch.tensor(ro, dtype=torch.float32),
+            torch.tensor(pb, dtype=torch.float32).reshape(n, 21, 3),
+        )
     return Rotation.from_euler("x", -90, degrees=True).apply(J.reshape(-1, 3).numpy()).reshape(J.shape)
 
 
@@ -111,7 +150,9 @@ def test_amass_files_load_upright(tmp_path, smplx_file, layout, model):
     from mi_msdi.body.models import SMPLX, load_body
     from mi_msdi.body.motion import joint_positions
 
-    body = SMPLX(smplx_file) if model == "smplx" else load_body("mannequin")  # (the synthetic SMPL-X is not human-shaped)
+    body = (
+        SMPLX(smplx_file) if model == "smplx" else load_body("mannequin")
+    )  # (the synthetic SMPL-X is not human-shaped)
     assert body.rest_joints()[0].abs().max() > 0.01  # the pelvis offset matters
     path = tmp_path / f"{layout}.npz"
     expected = _amass_file(path, body, layout)
@@ -119,7 +160,7 @@ def test_amass_files_load_upright(tmp_path, smplx_file, layout, model):
         load_motion(path)
     m = load_motion(path, body=body)
     got = joint_positions(m.X, body).numpy()
-    assert np.abs(got - expected[:, :got.shape[1]]).max() < 1e-4
+    assert np.abs(got - expected[:, : got.shape[1]]).max() < 1e-4
     if model == "mannequin":
         head, pelvis = got[:, 15], got[:, 0]
         assert np.all(head[:, 1] > pelvis[:, 1] + 0.3)  # upright in Y
@@ -133,8 +174,12 @@ def test_up_axis_read_off_the_data(tmp_path):
     n = 5
     np.savez(tmp_path / "y.npz", trans=np.zeros((n, 3)), root_orient=np.zeros((n, 3)), pose_body=np.zeros((n, 63)))
     assert load_motion(tmp_path / "y.npz").X.shape == (n, DIM)
-    np.savez(tmp_path / "z.npz", trans=np.zeros((n, 3)), root_orient=np.tile([np.pi / 2, 0.0, 0.0], (n, 1)),
-             pose_body=np.zeros((n, 63)))
+    np.savez(
+        tmp_path / "z.npz",
+        trans=np.zeros((n, 3)),
+        root_orient=np.tile([np.pi / 2, 0.0, 0.0], (n, 1)),
+        pose_body=np.zeros((n, 63)),
+    )
     with pytest.raises(MotionError, match="Z-up"):
         load_motion(tmp_path / "z.npz")
 
@@ -145,6 +190,7 @@ def test_gaussian_human_poses_an_amass_file(tmp_path):
     import mitsuba as mi
 
     import mi_msdi
+
     mi_msdi.init()  # Dr.Jit, Mitsuba and the plugins
     from mi_msdi.body.models import load_body
 

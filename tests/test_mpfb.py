@@ -71,40 +71,79 @@ def test_two_bone_ik_reaches_bends_towards_the_pole_and_keeps_lengths():
 
 
 # a small stick figure in Blender armature space (Z up, facing -Y, left +X): joint positions
-_J = dict(root=(0, 0.08, 1.0), pelvis=(0, 0, 1.0), s4=(0, 0, 1.1), s3=(0, 0, 1.18), s2=(0, 0, 1.26), s1=(0, 0, 1.4),
-          n1=(0, 0, 1.55), n2=(0, 0, 1.6), n3=(0, 0, 1.65), head=(0, 0, 1.7), headtop=(0, 0, 1.85))
+_J = dict(
+    root=(0, 0.08, 1.0),
+    pelvis=(0, 0, 1.0),
+    s4=(0, 0, 1.1),
+    s3=(0, 0, 1.18),
+    s2=(0, 0, 1.26),
+    s1=(0, 0, 1.4),
+    n1=(0, 0, 1.55),
+    n2=(0, 0, 1.6),
+    n3=(0, 0, 1.65),
+    head=(0, 0, 1.7),
+    headtop=(0, 0, 1.85),
+)
 for _s, _x in (("L", 1.0), ("R", -1.0)):
-    _J.update({f"hip{_s}": (0.1 * _x, 0, 0.98), f"thigh{_s}": (0.1 * _x, 0, 0.78), f"knee{_s}": (0.1 * _x, -0.12, 0.55),
-               f"shin{_s}": (0.1 * _x, 0, 0.3), f"ankle{_s}": (0.1 * _x, 0, 0.08), f"toe{_s}": (0.1 * _x, -0.15, 0.02),
-               f"clav{_s}": (0.03 * _x, 0, 1.45), f"sh0{_s}": (0.1 * _x, 0, 1.45), f"sh{_s}": (0.18 * _x, 0, 1.43),
-               f"arm{_s}": (0.3 * _x, 0, 1.3), f"el{_s}": (0.4 * _x, 0, 1.18), f"fore{_s}": (0.5 * _x, 0, 1.05),
-               f"wr{_s}": (0.6 * _x, 0, 0.92), f"hand{_s}": (0.62 * _x, 0, 0.88)})
-_BONES = [("root", None, "root", "pelvis"), ("spine05", "root", "pelvis", "s4"), ("spine04", "spine05", "s4", "s3"),
-          ("spine03", "spine04", "s3", "s2"), ("spine02", "spine03", "s2", "s1"), ("spine01", "spine02", "s1", "n1"),
-          ("neck01", "spine01", "n1", "n2"), ("neck02", "neck01", "n2", "n3"), ("neck03", "neck02", "n3", "head"),
-          ("head", "neck03", "head", "headtop")]
+    _J.update(
+        {
+            f"hip{_s}": (0.1 * _x, 0, 0.98),
+            f"thigh{_s}": (0.1 * _x, 0, 0.78),
+            f"knee{_s}": (0.1 * _x, -0.12, 0.55),
+            f"shin{_s}": (0.1 * _x, 0, 0.3),
+            f"ankle{_s}": (0.1 * _x, 0, 0.08),
+            f"toe{_s}": (0.1 * _x, -0.15, 0.02),
+            f"clav{_s}": (0.03 * _x, 0, 1.45),
+            f"sh0{_s}": (0.1 * _x, 0, 1.45),
+            f"sh{_s}": (0.18 * _x, 0, 1.43),
+            f"arm{_s}": (0.3 * _x, 0, 1.3),
+            f"el{_s}": (0.4 * _x, 0, 1.18),
+            f"fore{_s}": (0.5 * _x, 0, 1.05),
+            f"wr{_s}": (0.6 * _x, 0, 0.92),
+            f"hand{_s}": (0.62 * _x, 0, 0.88),
+        }
+    )
+_BONES = [
+    ("root", None, "root", "pelvis"),
+    ("spine05", "root", "pelvis", "s4"),
+    ("spine04", "spine05", "s4", "s3"),
+    ("spine03", "spine04", "s3", "s2"),
+    ("spine02", "spine03", "s2", "s1"),
+    ("spine01", "spine02", "s1", "n1"),
+    ("neck01", "spine01", "n1", "n2"),
+    ("neck02", "neck01", "n2", "n3"),
+    ("neck03", "neck02", "n3", "head"),
+    ("head", "neck03", "head", "headtop"),
+]
 for _s in "LR":
-    _BONES += [(f"pelvis.{_s}", "root", "pelvis", f"hip{_s}"), (f"upperleg01.{_s}", f"pelvis.{_s}", f"hip{_s}", f"thigh{_s}"),
-               (f"upperleg02.{_s}", f"upperleg01.{_s}", f"thigh{_s}", f"knee{_s}"),
-               (f"lowerleg01.{_s}", f"upperleg02.{_s}", f"knee{_s}", f"shin{_s}"),
-               (f"lowerleg02.{_s}", f"lowerleg01.{_s}", f"shin{_s}", f"ankle{_s}"),
-               (f"foot.{_s}", f"lowerleg02.{_s}", f"ankle{_s}", f"toe{_s}"),
-               (f"clavicle.{_s}", "spine01", f"clav{_s}", f"sh0{_s}"), (f"shoulder01.{_s}", f"clavicle.{_s}", f"sh0{_s}", f"sh{_s}"),
-               (f"upperarm01.{_s}", f"shoulder01.{_s}", f"sh{_s}", f"arm{_s}"),
-               (f"upperarm02.{_s}", f"upperarm01.{_s}", f"arm{_s}", f"el{_s}"),
-               (f"lowerarm01.{_s}", f"upperarm02.{_s}", f"el{_s}", f"fore{_s}"),
-               (f"lowerarm02.{_s}", f"lowerarm01.{_s}", f"fore{_s}", f"wr{_s}"),
-               (f"wrist.{_s}", f"lowerarm02.{_s}", f"wr{_s}", f"hand{_s}")]
-RIG = {n: dict(parent=p or "", roll=0.0, head=dict(default_position=list(_J[h])), tail=dict(default_position=list(_J[t])))
-       for n, p, h, t in _BONES}
+    _BONES += [
+        (f"pelvis.{_s}", "root", "pelvis", f"hip{_s}"),
+        (f"upperleg01.{_s}", f"pelvis.{_s}", f"hip{_s}", f"thigh{_s}"),
+        (f"upperleg02.{_s}", f"upperleg01.{_s}", f"thigh{_s}", f"knee{_s}"),
+        (f"lowerleg01.{_s}", f"upperleg02.{_s}", f"knee{_s}", f"shin{_s}"),
+        (f"lowerleg02.{_s}", f"lowerleg01.{_s}", f"shin{_s}", f"ankle{_s}"),
+        (f"foot.{_s}", f"lowerleg02.{_s}", f"ankle{_s}", f"toe{_s}"),
+        (f"clavicle.{_s}", "spine01", f"clav{_s}", f"sh0{_s}"),
+        (f"shoulder01.{_s}", f"clavicle.{_s}", f"sh0{_s}", f"sh{_s}"),
+        (f"upperarm01.{_s}", f"shoulder01.{_s}", f"sh{_s}", f"arm{_s}"),
+        (f"upperarm02.{_s}", f"upperarm01.{_s}", f"arm{_s}", f"el{_s}"),
+        (f"lowerarm01.{_s}", f"upperarm02.{_s}", f"el{_s}", f"fore{_s}"),
+        (f"lowerarm02.{_s}", f"lowerarm01.{_s}", f"fore{_s}", f"wr{_s}"),
+        (f"wrist.{_s}", f"lowerarm02.{_s}", f"wr{_s}", f"hand{_s}"),
+    ]
+RIG = {
+    n: dict(parent=p or "", roll=0.0, head=dict(default_position=list(_J[h])), tail=dict(default_position=list(_J[t])))
+    for n, p, h, t in _BONES
+}
 
 
 def _curve(bone_keys):
     """{frame: {channel: xyz}} -> MPFB2 JSON keys with linear interpolation."""
     out = {}
     for f, chans in bone_keys.items():
-        out[str(f)] = {c: dict(values=list(map(float, v)), metadata=[dict(interpolation="LINEAR")] * 3)
-                       for c, v in chans.items()}
+        out[str(f)] = {
+            c: dict(values=list(map(float, v)), metadata=[dict(interpolation="LINEAR")] * 3) for c, v in chans.items()
+        }
     return out
 
 
@@ -118,11 +157,18 @@ def test_synthetic_walk_cycle_levels_the_climb_and_reaches_every_target():
     # root moves forward (local +Y along the bone); in the foot bone's frame the planted foot is
     # expressed as a target location, so here we move the left foot by a full stride in swing
     foot_fwd = np.array([0.0, 1.0, 0.0])  # local +Y of foot.L ~ forward-down
-    anim = {"root": _curve({0: {"location": (0, 0, 0)}, 40: {"location": (0, stride, 0)}}),
-            "left_foot_ik": _curve({0: {"location": (0, 0, 0)}, 20: {"location": (0, 0, 0)},
-                                    40: {"location": stride * foot_fwd / np.linalg.norm(foot_fwd)}}),
-            "right_foot_ik": _curve({0: {"location": (0, 0, 0)}, 40: {"location": stride * foot_fwd}}),
-            "spine01": _curve({0: {"rotation_euler": (0, 0, 0.1)}, 40: {"rotation_euler": (0, 0, 0.1)}})}
+    anim = {
+        "root": _curve({0: {"location": (0, 0, 0)}, 40: {"location": (0, stride, 0)}}),
+        "left_foot_ik": _curve(
+            {
+                0: {"location": (0, 0, 0)},
+                20: {"location": (0, 0, 0)},
+                40: {"location": stride * foot_fwd / np.linalg.norm(foot_fwd)},
+            }
+        ),
+        "right_foot_ik": _curve({0: {"location": (0, 0, 0)}, 40: {"location": stride * foot_fwd}}),
+        "spine01": _curve({0: {"rotation_euler": (0, 0, 0.1)}, 40: {"rotation_euler": (0, 0, 0.1)}}),
+    }
     bones = mpfb.read_rig(rig)
     frames = np.arange(0.0, 41.0)
     P, diag = mpfb.animation_to_smplx(anim, bones, frames, cycle=(0, 40))
@@ -140,8 +186,9 @@ def test_synthetic_walk_cycle_levels_the_climb_and_reaches_every_target():
     # root, while the spine01 twist moves the shoulders
     assert np.linalg.norm(P[0, 20] - np.array(_J["wrL"])) <= diag["reach"]["left hand"] + 1e-6 < 0.05
     assert np.linalg.norm(P[0, 16] - np.array(_J["shL"])) > 0.01
-    np.testing.assert_allclose(np.linalg.norm(P[:, 20] - P[:, 18], axis=1),
-                               np.linalg.norm(np.subtract(_J["wrL"], _J["elL"])), atol=1e-6)
+    np.testing.assert_allclose(
+        np.linalg.norm(P[:, 20] - P[:, 18], axis=1), np.linalg.norm(np.subtract(_J["wrL"], _J["elL"])), atol=1e-6
+    )
 
 
 def test_reader_errors_are_clear():

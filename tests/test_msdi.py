@@ -1,4 +1,3 @@
-
 import numpy as np
 import pytest
 import torch
@@ -20,8 +19,8 @@ def test_trajectory_loss_hand_computed():
 
 def test_smoothness_loss_hand_computed_and_zero_for_quadratics():
     t = torch.arange(6.0)[:, None]
-    assert L.smoothness_loss(t ** 2).item() == pytest.approx(0.0, abs=1e-9)
-    cubic = t ** 3  # third difference = 6 everywhere: 3 values of 36
+    assert L.smoothness_loss(t**2).item() == pytest.approx(0.0, abs=1e-9)
+    cubic = t**3  # third difference = 6 everywhere: 3 values of 36
     assert L.smoothness_loss(cubic).item() == pytest.approx(3 * 36.0)
 
 
@@ -78,11 +77,16 @@ def test_collision_term_removes_penetration(mannequin, collision, mode):
     # the sampled points converge more slowly: at 120 iterations 1.03 cm remained in one frame
     # of 40 on one CPU (AMD EPYC, 2026-12-19) and none on another; at 200, none
     iterations = 200 if mode == "points" else 120
-    cfg = MSDIConfig(iterations=iterations, lr=0.02,
-                     weights=weights.without("contacts", *([] if collision else ["collision"])),
-                     human_points=2500, collision=mode)
+    cfg = MSDIConfig(
+        iterations=iterations,
+        lr=0.02,
+        weights=weights.without("contacts", *([] if collision else ["collision"])),
+        human_points=2500,
+        collision=mode,
+    )
     X, hist = MSDIOptimizer(MSDIProblem(mannequin, "a person walks forward", traj, [box], prior=None), cfg).run(
-        X0, progress=False)
+        X0, progress=False
+    )
     after, frac = penetration(X, mannequin, [box])
     if collision:
         assert after <= 0.01, after
@@ -106,14 +110,17 @@ def test_sdf_collision_builds_its_graph_only_where_the_hinge_is_active(mannequin
     full = L.sdf_collision_loss(mannequin.posed_points(*body_inputs(X), opt.vidx), sdf, 0.01)[0]
     assert full > 0
     torch.testing.assert_close(pruned, full, rtol=1e-5, atol=0)
-    gp, = torch.autograd.grad(pruned, X)
-    gf, = torch.autograd.grad(full, X)
+    (gp,) = torch.autograd.grad(pruned, X)
+    (gf,) = torch.autograd.grad(full, X)
     torch.testing.assert_close(gp, gf, rtol=0, atol=1e-6 * float(gf.abs().max()))  # float32 sums in another order
 
 
 def test_nan_guard_skips_bad_steps(mannequin, capsys):
     X0, traj, box = _through_box(mannequin, 12)
-    opt = MSDIOptimizer(MSDIProblem(mannequin, "x", traj, [], prior=None), MSDIConfig(iterations=3, weights=MSDIWeights().without("collision")))
+    opt = MSDIOptimizer(
+        MSDIProblem(mannequin, "x", traj, [], prior=None),
+        MSDIConfig(iterations=3, weights=MSDIWeights().without("collision")),
+    )
     real = opt.terms
 
     def poisoned(X, it, gen):
@@ -159,7 +166,10 @@ def test_collision_loss_over_frames_equals_the_loss_of_each_frame():
     neighbours a brute-force torch.cdist gives; gradients too."""
     g = torch.Generator().manual_seed(3)
     F, M = 6, 200
-    h = (torch.rand(F, M, 3, generator=g, dtype=torch.float64) + torch.arange(F, dtype=torch.float64)[:, None, None] * 0.2)
+    h = (
+        torch.rand(F, M, 3, generator=g, dtype=torch.float64)
+        + torch.arange(F, dtype=torch.float64)[:, None, None] * 0.2
+    )
     h.requires_grad_(True)
     n = torch.nn.functional.normalize(torch.randn(F, M, 3, generator=g, dtype=torch.float64), dim=-1)
     o = np.random.default_rng(1).uniform(0.3, 1.5, size=(500, 3))
@@ -178,8 +188,8 @@ def test_collision_loss_over_frames_equals_the_loss_of_each_frame():
     ref = sum(p[0] for p in parts)
     assert info["points"] == sum(p[1] for p in parts) > 0
     assert total.item() == pytest.approx(ref.item(), rel=1e-12)
-    g1, = torch.autograd.grad(total, h)
-    g2, = torch.autograd.grad(ref, h)
+    (g1,) = torch.autograd.grad(total, h)
+    (g2,) = torch.autograd.grad(ref, h)
     assert torch.allclose(g1, g2)
     single, _ = L.collision_loss(h[2], n[2], o, omin, omax, margin=0.02)
     assert single.item() == pytest.approx(parts[2][0].item(), rel=1e-12)
@@ -251,21 +261,28 @@ def test_the_heading_term_holds_the_facing_on_every_frame(mannequin):
     heading = np.zeros(n)
     heading[30:50] = np.linspace(0, np.pi / 2, 20)  # then turns 90 degrees on the spot and stands
     heading[50:] = np.pi / 2
-    traj = Trajectory(pelvis, heading, 20.0, Plan([Waypoint(0, 0, 0), Waypoint(1, 0, 1.5)], "a person turns"),
-                      np.zeros(n, bool))
+    traj = Trajectory(
+        pelvis, heading, 20.0, Plan([Waypoint(0, 0, 0), Waypoint(1, 0, 1.5)], "a person turns"), np.zeros(n, bool)
+    )
     off = {f"lambda_{k}": 0.0 for k in ("msds", "traj", "smooth", "collision", "feet", "skate", "steps")}
-    opt = MSDIOptimizer(MSDIProblem(mannequin, "a person turns right", traj, [], prior=None),
-                        MSDIConfig(weights=MSDIWeights(**off)))
+    opt = MSDIOptimizer(
+        MSDIProblem(mannequin, "a person turns right", traj, [], prior=None), MSDIConfig(weights=MSDIWeights(**off))
+    )
     yaw = torch.tensor(heading + 0.3, dtype=torch.float32)  # the body 17 degrees past the plan on every frame
-    X = X_from_axis_angle(torch.tensor(pelvis, dtype=torch.float32) - opt.rest_pelvis,
-                          torch.stack([torch.zeros(n), yaw, torch.zeros(n)], 1), torch.zeros(n, 63)).requires_grad_()
+    X = X_from_axis_angle(
+        torch.tensor(pelvis, dtype=torch.float32) - opt.rest_pelvis,
+        torch.stack([torch.zeros(n), yaw, torch.zeros(n)], 1),
+        torch.zeros(n, 63),
+    ).requires_grad_()
     terms = opt.terms(X, 0, torch.Generator().manual_seed(0))
     assert set(terms) == {"heading"}
     (g,) = torch.autograd.grad(terms["heading"], X)
     per_frame = g.abs().sum(1)
     assert (per_frame[:20] > 0).all() and (per_frame[30:50] > 0).all()  # walking, turning
     assert (per_frame[20:30] > 0).all() and (per_frame[50:] > 0).all()  # standing before and after the turn
-    assert float(terms["heading"].detach()) == pytest.approx(2.0 * n * (1 - np.cos(0.3)), rel=0.05)  # (the rest pose faces within 1 deg of +Z)
+    assert float(terms["heading"].detach()) == pytest.approx(
+        2.0 * n * (1 - np.cos(0.3)), rel=0.05
+    )  # (the rest pose faces within 1 deg of +Z)
 
 
 def test_a_runs_flight_holds_no_foot_on_the_floor(mannequin):
@@ -279,16 +296,28 @@ def test_a_runs_flight_holds_no_foot_on_the_floor(mannequin):
     fs = plan_footsteps(pelvis, heading, 20.0, footstep_options(mannequin))
     flight = ~fs.stance.any(1)
     assert flight.sum() >= 5  # a run at 3 m/s leaves the ground between its steps
-    traj = Trajectory(pelvis, heading, 20.0, Plan([Waypoint(0, 0, 0), Waypoint(1, 0, float(pelvis[-1, 2]))],
-                                                  "a person runs forward", gait="run"), np.zeros(60, bool))
-    opt = MSDIOptimizer(MSDIProblem(mannequin, "a person runs forward", traj, [], prior=None, footsteps=fs),
-                        MSDIConfig())
+    traj = Trajectory(
+        pelvis,
+        heading,
+        20.0,
+        Plan([Waypoint(0, 0, 0), Waypoint(1, 0, float(pelvis[-1, 2]))], "a person runs forward", gait="run"),
+        np.zeros(60, bool),
+    )
+    opt = MSDIOptimizer(
+        MSDIProblem(mannequin, "a person runs forward", traj, [], prior=None, footsteps=fs), MSDIConfig()
+    )
     active = opt.support[1].numpy()
     assert (active[flight] == 0).all() and (active[~flight] == 1).all()
     walk = line_path(60, 1.2, height=0.95)  # a walk always has a foot down: every frame holds one
     fs_walk = plan_footsteps(*walk, 20.0, footstep_options(mannequin))
-    traj_walk = Trajectory(walk[0], walk[1], 20.0, Plan([Waypoint(0, 0, 0), Waypoint(1, 0, float(walk[0][-1, 2]))],
-                                                        "a person walks forward"), np.zeros(60, bool))
-    opt = MSDIOptimizer(MSDIProblem(mannequin, "a person walks forward", traj_walk, [], prior=None, footsteps=fs_walk),
-                        MSDIConfig())
+    traj_walk = Trajectory(
+        walk[0],
+        walk[1],
+        20.0,
+        Plan([Waypoint(0, 0, 0), Waypoint(1, 0, float(walk[0][-1, 2]))], "a person walks forward"),
+        np.zeros(60, bool),
+    )
+    opt = MSDIOptimizer(
+        MSDIProblem(mannequin, "a person walks forward", traj_walk, [], prior=None, footsteps=fs_walk), MSDIConfig()
+    )
     assert (opt.support[1] == 1).all()

@@ -4,8 +4,7 @@ import torch
 import trimesh
 
 from mi_msdi.assets.gaussians import write_ply
-from mi_msdi.assets.objects import (FURNITURE, ObjectError, load_gaussian_object, load_mesh_object,
-                                    procedural_object)
+from mi_msdi.assets.objects import FURNITURE, ObjectError, load_gaussian_object, load_mesh_object, procedural_object
 
 
 @pytest.mark.parametrize("kind", sorted(FURNITURE))
@@ -56,7 +55,9 @@ def test_user_gaussian_ply_with_to_world(tmp_path):
     T = np.diag([2.0, 2.0, 2.0, 1.0])
     T[:3, 3] = (1, 0, 0)
     obj = load_gaussian_object(str(tmp_path / "box.ply"), to_world=T)
-    torch.testing.assert_close(obj.gaussians.means, src.gaussians.means * 2 + torch.tensor([1.0, 0, 0]), atol=1e-5, rtol=0)
+    torch.testing.assert_close(
+        obj.gaussians.means, src.gaussians.means * 2 + torch.tensor([1.0, 0, 0]), atol=1e-5, rtol=0
+    )
     torch.testing.assert_close(obj.gaussians.scales, src.gaussians.scales * 2, atol=1e-6, rtol=1e-5)
     assert obj.mesh is None and obj.aabb[1][1] > 0.9
     with pytest.raises(ObjectError, match="rotation, uniform scale"):

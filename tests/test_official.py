@@ -49,6 +49,7 @@ def hml_sample():
 # ---------------------------------------------------------------------------------------------
 # HumanML3D's features against the dataset's own files
 
+
 def test_recover_joints_reproduces_humanml3d_new_joints():
     J, V = hml_sample()
     assert (F.recover_joints(V) - J).abs().max() < 1e-6
@@ -63,9 +64,16 @@ def test_joints_to_features_reproduce_humanml3d_process_file():
     f = process_file(J)
     n = len(f)
     assert n == len(J) - 1
-    gap = {name: (f[:, sl] - V[:n, sl]).abs().max().item()
-           for name, sl in (("root", F.ROOT), ("ric", F.RIC), ("rot", F.ROT), ("vel", F.LOCAL_VEL),
-                            ("contacts", F.CONTACTS))}
+    gap = {
+        name: (f[:, sl] - V[:n, sl]).abs().max().item()
+        for name, sl in (
+            ("root", F.ROOT),
+            ("ric", F.RIC),
+            ("rot", F.ROT),
+            ("vel", F.LOCAL_VEL),
+            ("contacts", F.CONTACTS),
+        )
+    }
     assert gap["root"] <= 1e-3 and gap["vel"] <= 1e-3 and gap["ric"] <= 1e-2 and gap["rot"] <= 2e-2, gap
     assert gap["contacts"] == 0.0, gap
     assert abs(f[0, 0] - V[0, 0]) < 1e-4 and abs(V[0, 0]) > 0.1  # frame 0's root turn: the identity quirk
@@ -119,7 +127,7 @@ def test_humanml3d_features_of_our_body_use_humanml3d_skeleton(walk_X):
         G = rotation_about_y(-theta)
         for a, b in zip(chain[:-1], chain[1:]):
             G = G @ M[:, b - 1]
-            bone = (G @ raw[b])  # the rest direction turned by the bone's global rotation
+            bone = G @ raw[b]  # the rest direction turned by the bone's global rotation
             want = J[:, b] - J[:, a]
             want = want / want.norm(dim=-1, keepdim=True)
             assert (bone - want).abs().max() < 1e-6
@@ -131,7 +139,7 @@ def test_humanml3d_features_gradient_matches_finite_differences(walk_X):
     w = torch.randn(12, F.DIM, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
     (humanml3d_features(J) * w).sum().backward()
     g = J.grad
-    for (n, j, c) in [(3, 7, 0), (5, 1, 2), (8, 16, 1), (0, 0, 1)]:
+    for n, j, c in [(3, 7, 0), (5, 1, 2), (8, 16, 1), (0, 0, 1)]:
         e = torch.zeros_like(J)
         e[n, j, c] = 1e-6
         with torch.no_grad():
@@ -142,6 +150,7 @@ def test_humanml3d_features_gradient_matches_finite_differences(walk_X):
 # ---------------------------------------------------------------------------------------------
 # CLIP text tower
 
+
 def random_clip_state(width=64, layers=2, embed=512, vocab=49408, ctx=77, seed=0) -> dict:
     """OpenAI CLIP's state-dict layout (text tower plus a token image weight), random weights."""
     g = torch.Generator().manual_seed(seed)
@@ -149,18 +158,33 @@ def random_clip_state(width=64, layers=2, embed=512, vocab=49408, ctx=77, seed=0
     def r(*s, k=0.02):
         return torch.randn(*s, generator=g) * k
 
-    st = {"token_embedding.weight": r(vocab, width), "positional_embedding": r(ctx, width, k=0.01),
-          "ln_final.weight": 1 + r(width, k=0.1), "ln_final.bias": r(width),
-          "text_projection": r(width, embed, k=width ** -0.5), "logit_scale": torch.tensor(4.6),
-          "visual.conv1.weight": r(8, 3, 4, 4)}
+    st = {
+        "token_embedding.weight": r(vocab, width),
+        "positional_embedding": r(ctx, width, k=0.01),
+        "ln_final.weight": 1 + r(width, k=0.1),
+        "ln_final.bias": r(width),
+        "text_projection": r(width, embed, k=width**-0.5),
+        "logit_scale": torch.tensor(4.6),
+        "visual.conv1.weight": r(8, 3, 4, 4),
+    }
     for i in range(layers):
         p = f"transformer.resblocks.{i}."
-        st.update({p + "ln_1.weight": 1 + r(width, k=0.1), p + "ln_1.bias": r(width),
-                   p + "ln_2.weight": 1 + r(width, k=0.1), p + "ln_2.bias": r(width),
-                   p + "attn.in_proj_weight": r(3 * width, width, k=width ** -0.5), p + "attn.in_proj_bias": r(3 * width),
-                   p + "attn.out_proj.weight": r(width, width, k=width ** -0.5), p + "attn.out_proj.bias": r(width),
-                   p + "mlp.c_fc.weight": r(4 * width, width, k=width ** -0.5), p + "mlp.c_fc.bias": r(4 * width),
-                   p + "mlp.c_proj.weight": r(width, 4 * width, k=(4 * width) ** -0.5), p + "mlp.c_proj.bias": r(width)})
+        st.update(
+            {
+                p + "ln_1.weight": 1 + r(width, k=0.1),
+                p + "ln_1.bias": r(width),
+                p + "ln_2.weight": 1 + r(width, k=0.1),
+                p + "ln_2.bias": r(width),
+                p + "attn.in_proj_weight": r(3 * width, width, k=width**-0.5),
+                p + "attn.in_proj_bias": r(3 * width),
+                p + "attn.out_proj.weight": r(width, width, k=width**-0.5),
+                p + "attn.out_proj.bias": r(width),
+                p + "mlp.c_fc.weight": r(4 * width, width, k=width**-0.5),
+                p + "mlp.c_fc.bias": r(4 * width),
+                p + "mlp.c_proj.weight": r(width, 4 * width, k=(4 * width) ** -0.5),
+                p + "mlp.c_proj.bias": r(width),
+            }
+        )
     return st
 
 
@@ -204,8 +228,7 @@ def clip_encoder(clip_file):
 
 
 def test_clip_tokens_are_openai_clip_tokens(clip_encoder):
-    ids = clip_encoder.tokenize(["a person walks forward", "The human JUMPS onto the table!",
-                                 "café “quotes”"])
+    ids = clip_encoder.tokenize(["a person walks forward", "The human JUMPS onto the table!", "café “quotes”"])
     # ids from OpenAI's SimpleTokenizer (clip.tokenize) for the same strings
     assert ids[0, :6].tolist() == [49406, 320, 2533, 8192, 2342, 49407] and ids[0, 6:].eq(0).all()
     assert ids[1, :9].tolist() == [49406, 518, 2751, 18911, 3141, 518, 2175, 256, 49407]
@@ -285,9 +308,21 @@ def test_clip_errors_are_one_line(tmp_path):
 # ---------------------------------------------------------------------------------------------
 # official MDM files
 
-ARGS = {"dataset": "humanml", "arch": "trans_enc", "latent_dim": 64, "layers": 2, "cond_mask_prob": 0.1,
-        "noise_schedule": "cosine", "diffusion_steps": 1000, "text_encoder_type": "clip", "emb_trans_dec": False,
-        "pos_embed_max_len": 5000, "mask_frames": True, "sigma_small": True, "unconstrained": False}
+ARGS = {
+    "dataset": "humanml",
+    "arch": "trans_enc",
+    "latent_dim": 64,
+    "layers": 2,
+    "cond_mask_prob": 0.1,
+    "noise_schedule": "cosine",
+    "diffusion_steps": 1000,
+    "text_encoder_type": "clip",
+    "emb_trans_dec": False,
+    "pos_embed_max_len": 5000,
+    "mask_frames": True,
+    "sigma_small": True,
+    "unconstrained": False,
+}
 
 
 def write_official(folder, args=ARGS, ema=True, seed=0) -> str:
@@ -315,8 +350,9 @@ def test_official_checkpoint_loads_and_samples_in_windows(official, clip_encoder
     assert torch.allclose(prior.mean, torch.tensor(np.load(os.path.join(HML, "Mean.npy"))))
     ck = torch.load(official)
     assert torch.equal(prior.model.mdm.embed_text.weight, ck["model_avg"]["embed_text.weight"])
-    X = prior.sample("a person walks", frames=230, steps=3, fit_iters=0,
-                     control=RootControl.line(230, 1.0, height=0.93))
+    X = prior.sample(
+        "a person walks", frames=230, steps=3, fit_iters=0, control=RootControl.line(230, 1.0, height=0.93)
+    )
     assert X.shape == (1, 230, 135) and torch.isfinite(X).all()
     # the root follows the imposed line on our body's scale (the control is scaled to HumanML3D's)
     pel = joint_positions(X[0], MannequinBody())[:, 0]
@@ -327,8 +363,14 @@ def test_official_checkpoint_loads_and_samples_in_windows(official, clip_encoder
     rest = prior.foot_rest_heights(body)
     ours = body.rest_joints()[list(F.FOOT_JOINTS), 1]
     assert rest.min() == 0 and torch.allclose(rest, (ours - ours.min()).float() * prior.skeleton_scale(body))
-    X = prior.sample("a person walks", frames=40, steps=3, fit_iters=0, hold_feet=0.04,
-                     control=RootControl.line(40, 1.0, height=0.93))
+    X = prior.sample(
+        "a person walks",
+        frames=40,
+        steps=3,
+        fit_iters=0,
+        hold_feet=0.04,
+        control=RootControl.line(40, 1.0, height=0.93),
+    )
     assert torch.isfinite(X).all()
 
 
@@ -352,8 +394,12 @@ def test_official_file_errors_name_the_file(tmp_path, official, clip_encoder):
     np.save(tmp_path / "Std.npy", np.ones(251, np.float32))
     with pytest.raises(PriorError, match=r"shape \(251,\)"):
         load_prior(official, clip_encoder, str(tmp_path))
-    for key, value, msg in [("dataset", "kit", "only HumanML3D"), ("arch", "trans_dec", "transformer-encoder"),
-                            ("text_encoder_type", "bert", "CLIP-conditioned"), ("context_len", 20, "prefix")]:
+    for key, value, msg in [
+        ("dataset", "kit", "only HumanML3D"),
+        ("arch", "trans_dec", "transformer-encoder"),
+        ("text_encoder_type", "bert", "CLIP-conditioned"),
+        ("context_len", 20, "prefix"),
+    ]:
         p = write_official(str(tmp_path / key), {**ARGS, key: value})
         with pytest.raises(PriorError, match=msg):
             load_prior(p, clip_encoder, HML)
@@ -373,8 +419,24 @@ def test_cli_sample_on_official_files(tmp_path, official, clip_file):
     from mi_msdi.cli import main
 
     out = tmp_path / "s.npz"
-    rc = main(["sample", "a person walks", "--prior", official, "--text-encoder", f"clip:{clip_file}",
-               "--humanml3d-stats", HML, "--frames", "40", "--steps", "3", "--out", str(out)])
+    rc = main(
+        [
+            "sample",
+            "a person walks",
+            "--prior",
+            official,
+            "--text-encoder",
+            f"clip:{clip_file}",
+            "--humanml3d-stats",
+            HML,
+            "--frames",
+            "40",
+            "--steps",
+            "3",
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == 0 and load_motion(str(out)).X.shape == (40, 135)
     rc = main(["sample", "a person walks", "--prior", official, "--humanml3d-stats", HML, "--out", str(out)])
     assert rc == 2  # one-line error: official MDM needs CLIP
@@ -391,9 +453,31 @@ def test_cli_generate_on_official_files(tmp_path, official, clip_file):
 
     vposer = tmp_path / "V02_05.ckpt"  # the shipped judge's weights in the official layout
     torch.save({"state_dict": {f"vp_model.{k}": v for k, v in load_vposer().state_dict().items()}}, vposer)
-    rc = main(["generate", "walk two meters forward", "--prior", official, "--text-encoder", f"clip:{clip_file}",
-               "--humanml3d-stats", HML, "--vposer", str(vposer), "--iterations", "3", "--res", "16",
-               "--count", "400", "--render-every", "40", "--out", str(out), "--quiet"])
+    rc = main(
+        [
+            "generate",
+            "walk two meters forward",
+            "--prior",
+            official,
+            "--text-encoder",
+            f"clip:{clip_file}",
+            "--humanml3d-stats",
+            HML,
+            "--vposer",
+            str(vposer),
+            "--iterations",
+            "3",
+            "--res",
+            "16",
+            "--count",
+            "400",
+            "--render-every",
+            "40",
+            "--out",
+            str(out),
+            "--quiet",
+        ]
+    )
     assert rc == 0
     m = json.load(open(out / "metrics.json"))
     assert np.isfinite(m["plausibility"]) and np.isfinite(m["prior_denoising_error"])
@@ -411,10 +495,24 @@ def test_eval_suite_runs_on_official_files(tmp_path, official, clip_file):
     from mi_msdi.pipeline.generate import GenerateOptions
     from mi_msdi.optimise.msdi import MSDIConfig
 
-    base = GenerateOptions("", res=16, spp=1, count=400, render_every=40, msdi=MSDIConfig(iterations=2),
-                           prior=official, text_encoder=f"clip:{clip_file}", humanml3d_stats=HML)
-    rows = run_suite(str(tmp_path / "suite"), base, prompts=[("walk two meters forward", "box")],
-                     variants={"MSDI": {}}, log=lambda *_: None)
+    base = GenerateOptions(
+        "",
+        res=16,
+        spp=1,
+        count=400,
+        render_every=40,
+        msdi=MSDIConfig(iterations=2),
+        prior=official,
+        text_encoder=f"clip:{clip_file}",
+        humanml3d_stats=HML,
+    )
+    rows = run_suite(
+        str(tmp_path / "suite"),
+        base,
+        prompts=[("walk two meters forward", "box")],
+        variants={"MSDI": {}},
+        log=lambda *_: None,
+    )
     assert len(rows) == 1 and np.isfinite(rows[0]["plausibility"])
     run = json.load(open(tmp_path / "suite" / "00-MSDI" / "run.json"))
     assert "model000000100.pt" in json.dumps(run)  # the official checkpoint was used
@@ -422,6 +520,7 @@ def test_eval_suite_runs_on_official_files(tmp_path, official, clip_file):
 
 # ---------------------------------------------------------------------------------------------
 # HumanML3D files in and out
+
 
 def test_export_writes_files_humanml3d_reads_back_and_they_load_as_motion(tmp_path, walk_X):
     """``mi-msdi export``: new_joint_vecs whose recover_from_ric (ours equals HumanML3D's to 1e-6,

@@ -35,22 +35,35 @@ def test_paper_example_detours_and_ends_four_metres_away():
     assert any("detour" in n for n in traj.notes)
 
 
-@pytest.mark.parametrize("text,dist", [("four meters", 4.0), ("2.5 m", 2.5), ("three and a half metres", 3.5),
-                                       ("10 feet", 3.048), ("walk", None)])
+@pytest.mark.parametrize(
+    "text,dist",
+    [("four meters", 4.0), ("2.5 m", 2.5), ("three and a half metres", 3.5), ("10 feet", 3.048), ("walk", None)],
+)
 def test_distances_in_words_and_digits(text, dist):
     d = parse_distance(text)
     assert (d is None and dist is None) or d == pytest.approx(dist)
 
 
-@pytest.mark.parametrize("instruction,kind,gait", [
-    ("walk to the table", "table", "walk"), ("run toward the chair", "chair", "run"),
-    ("walk around the sofa", "sofa", "walk"), ("run past the box", "box", "run"),
-    ("walk away from the table", "table", "walk"), ("stand next to the stool", "stool", "walk"),
-    ("jump onto the box", "box", "jump"), ("step onto the step", "step", "step"),
-    ("climb onto the platform", "platform", "step"), ("sit on the chair", "chair", "sit"),
-    ("a person walks to the chair and sits down", "chair", "sit"), ("take a seat on the sofa", "sofa", "sit"),
-    ("turn around", "table", "turn"), ("walk forward 3 meters", "table", "walk"), ("wave hello", "table", "other"),
-])
+@pytest.mark.parametrize(
+    "instruction,kind,gait",
+    [
+        ("walk to the table", "table", "walk"),
+        ("run toward the chair", "chair", "run"),
+        ("walk around the sofa", "sofa", "walk"),
+        ("run past the box", "box", "run"),
+        ("walk away from the table", "table", "walk"),
+        ("stand next to the stool", "stool", "walk"),
+        ("jump onto the box", "box", "jump"),
+        ("step onto the step", "step", "step"),
+        ("climb onto the platform", "platform", "step"),
+        ("sit on the chair", "chair", "sit"),
+        ("a person walks to the chair and sits down", "chair", "sit"),
+        ("take a seat on the sofa", "sofa", "sit"),
+        ("turn around", "table", "turn"),
+        ("walk forward 3 meters", "table", "walk"),
+        ("wave hello", "table", "other"),
+    ],
+)
 def test_every_instruction_family_gives_a_valid_plan(instruction, kind, gait):
     scene = scene_with(instruction, kind, pos=(0.5, 3.0))
     plan = plan_builtin(scene)
@@ -62,8 +75,9 @@ def test_every_instruction_family_gives_a_valid_plan(instruction, kind, gait):
     assert np.isfinite(traj.pelvis).all() and traj.frames >= 20
     json.dumps(traj.to_json())
     # same plan again through the JSON schema (what an LLM must produce)
-    again = parse_plan({k: v for k, v in plan.to_json().items()
-                        if k not in ("planner", "notes", "understood", "dropped")}, scene)
+    again = parse_plan(
+        {k: v for k, v in plan.to_json().items() if k not in ("planner", "notes", "understood", "dropped")}, scene
+    )
     assert again.waypoints == plan.waypoints
 
 
@@ -86,16 +100,18 @@ def test_sit_turns_around_and_lowers_the_pelvis():
     assert traj.pelvis[-1, 1] - chair.support_height == pytest.approx(scene.seat_offset, abs=1e-6)
     from mi_msdi.planning.refine import SIT_FRAMES, SIT_HOLD_FRAMES, SIT_TURN_FRAMES, sit_back
 
-    k_turn = traj.frames - SIT_FRAMES - SIT_TURN_FRAMES - SIT_HOLD_FRAMES  # walk in, stop, turn on the spot, sit down, stay
+    k_turn = (
+        traj.frames - SIT_FRAMES - SIT_TURN_FRAMES - SIT_HOLD_FRAMES
+    )  # walk in, stop, turn on the spot, sit down, stay
     step = traj.pelvis[k_turn - 1, [0, 2]] - traj.pelvis[k_turn - 4, [0, 2]]  # walking in, before the turn
     walking = math.atan2(step[0], step[1])
     assert abs(abs(math.remainder(traj.heading[-1] - walking, 2 * math.pi)) - np.pi) < 0.2  # turned around
-    turn = traj.pelvis[k_turn:k_turn + SIT_TURN_FRAMES]
+    turn = traj.pelvis[k_turn : k_turn + SIT_TURN_FRAMES]
     assert np.ptp(turn[:, [0, 2]], axis=0).max() < 1e-9 and np.allclose(turn[:, 1], turn[0, 1])  # in place, standing
     back = np.linalg.norm(traj.pelvis[-1, [0, 2]] - turn[-1, [0, 2]])
     assert back == pytest.approx(sit_back(chair, traj.pelvis[-1, [0, 2]]), abs=0.02)  # back onto the seat
-    assert traj.height_known[-SIT_FRAMES - SIT_HOLD_FRAMES:].all()
-    assert not traj.height_known[:-SIT_FRAMES - SIT_HOLD_FRAMES].any()
+    assert traj.height_known[-SIT_FRAMES - SIT_HOLD_FRAMES :].all()
+    assert not traj.height_known[: -SIT_FRAMES - SIT_HOLD_FRAMES].any()
     seated = traj.pelvis[-SIT_HOLD_FRAMES:]  # held seated, still, for 1.5 s
     assert np.ptp(seated, axis=0).max() < 1e-12 and np.ptp(traj.heading[-SIT_HOLD_FRAMES:]) < 1e-12
     scene.seat_offset = 0.19  # the body's own (BodyModel.seat_offset: the mannequin's is ~0.19 m)
@@ -152,8 +168,12 @@ def test_waypoint_inside_object_and_absurd_values_rejected():
     bad = {"waypoints": [{"t": 0, "x": 0, "z": 0}, {"t": 2, "x": 0, "z": 2}], "motion_prompt": "a person walks"}
     with pytest.raises(PlanError, match="inside object 'table'"):
         refine(parse_plan(bad, scene), scene)
-    for wp, msg in (({"t": 0, "x": float("nan"), "z": 0}, "outside"), ({"t": 0, "x": 1e6, "z": 0}, "outside"),
-                    ({"t": 0, "x": "1", "z": 0}, "must be a number"), ({"t": 0, "x": 0}, "must be an object")):
+    for wp, msg in (
+        ({"t": 0, "x": float("nan"), "z": 0}, "outside"),
+        ({"t": 0, "x": 1e6, "z": 0}, "outside"),
+        ({"t": 0, "x": "1", "z": 0}, "must be a number"),
+        ({"t": 0, "x": 0}, "must be an object"),
+    ):
         with pytest.raises(PlanError, match=msg):
             parse_plan({"waypoints": [wp], "motion_prompt": "x"}, scene)
     with pytest.raises(PlanError, match="increase strictly"):
@@ -168,6 +188,7 @@ def test_waypoint_inside_object_and_absurd_values_rejected():
 # ---------------------------------------------------------------------------------------------
 # LLM client against a real HTTP server on loopback
 # ---------------------------------------------------------------------------------------------
+
 
 class _Server:
     def __init__(self, replies, delay=0.0):
@@ -205,9 +226,15 @@ class _Server:
         self.httpd.server_close()
 
 
-VALID = json.dumps({"waypoints": [{"t": 0, "x": 0, "z": 0}, {"t": 1.5, "x": 1.2, "z": 1.0},
-                                  {"t": 3.0, "x": 1.2, "z": 3.0}], "frames": 70,
-                    "motion_prompt": "a person walks forward and turns left", "gait": "walk", "contacts": []})
+VALID = json.dumps(
+    {
+        "waypoints": [{"t": 0, "x": 0, "z": 0}, {"t": 1.5, "x": 1.2, "z": 1.0}, {"t": 3.0, "x": 1.2, "z": 3.0}],
+        "frames": 70,
+        "motion_prompt": "a person walks forward and turns left",
+        "gait": "walk",
+        "contacts": [],
+    }
+)
 
 
 def test_llm_valid_reply():
@@ -261,8 +288,12 @@ def test_llm_timeout_and_unreachable_and_fallback():
 def test_plan_cli_writes_json_and_png(tmp_path):
     from mi_msdi.cli import main
 
-    assert main(["plan", "walk four meters toward a table two meters away", "--object", "table@0,2",
-                 "--out", str(tmp_path)]) == 0
+    assert (
+        main(
+            ["plan", "walk four meters toward a table two meters away", "--object", "table@0,2", "--out", str(tmp_path)]
+        )
+        == 0
+    )
     data = json.loads((tmp_path / "plan.json").read_text())
     assert data["frames"] == len(data["pelvis"]) and data["plan"]["planner"] == "builtin"
     import imageio.v3 as iio
@@ -274,6 +305,7 @@ def test_plan_cli_writes_json_and_png(tmp_path):
 # ---------------------------------------------------------------------------------------------
 # the LLM endpoint as untrusted network code
 # ---------------------------------------------------------------------------------------------
+
 
 class _RawServer:
     """A loopback server that runs ``handler(conn, request_bytes)`` per connection; records what
@@ -308,8 +340,10 @@ class _RawServer:
                         break
                     data += chunk
                 head, _, rest = data.partition(b"\r\n\r\n")
-                length = next((int(ln.split(b":")[1]) for ln in head.split(b"\r\n")
-                               if ln.lower().startswith(b"content-length")), 0)
+                length = next(
+                    (int(ln.split(b":")[1]) for ln in head.split(b"\r\n") if ln.lower().startswith(b"content-length")),
+                    0,
+                )
                 while len(rest) < length:
                     rest += conn.recv(65536)
                 self.requests.append(head.decode("latin-1"))
@@ -337,9 +371,11 @@ def test_llm_redirect_is_not_followed_and_the_key_stays_home():
     scene = scene_with("walk past the table")
     elsewhere = _RawServer(lambda conn, srv: conn.sendall(_completion(VALID)))
     with elsewhere as other_url:
+
         def redirect(conn, srv):
-            conn.sendall(f"HTTP/1.1 302 Found\r\nLocation: {other_url}/chat/completions\r\n"
-                         "Content-Length: 0\r\n\r\n".encode())
+            conn.sendall(
+                f"HTTP/1.1 302 Found\r\nLocation: {other_url}/chat/completions\r\nContent-Length: 0\r\n\r\n".encode()
+            )
 
         home = _RawServer(redirect)
         with home as url:
@@ -358,7 +394,7 @@ def test_llm_drip_server_is_cut_off_by_the_deadline():
         for i in range(len(body)):  # one byte every 0.5 s: each read is quick, the request is not
             if srv.stop.is_set():
                 return
-            conn.sendall(body[i:i + 1])
+            conn.sendall(body[i : i + 1])
             time.sleep(0.5)
 
     with _RawServer(drip) as url:
@@ -370,16 +406,22 @@ def test_llm_drip_server_is_cut_off_by_the_deadline():
 
 def test_llm_waypoint_in_object_is_retried_then_falls_back():
     scene = scene_with("walk to the table")
-    inside = json.dumps({"waypoints": [{"t": 0, "x": 0, "z": 0}, {"t": 2, "x": 0, "z": 2}],
-                         "motion_prompt": "a person walks forward", "gait": "walk"})
+    inside = json.dumps(
+        {
+            "waypoints": [{"t": 0, "x": 0, "z": 0}, {"t": 2, "x": 0, "z": 2}],
+            "motion_prompt": "a person walks forward",
+            "gait": "walk",
+        }
+    )
     srv = _Server([inside, VALID])
     with srv as url:
         plan = make_plan(scene, LLMConfig(url, timeout=5, retries=2), check=lambda p: refine(p, scene))
     assert plan.planner == "llm" and len(srv.requests) == 2
     assert "inside object 'table'" in srv.requests[1][1]["messages"][-1]["content"]
     with _Server([inside] * 3) as url:
-        plan = make_plan(scene, LLMConfig(url, timeout=5, retries=1, allow_fallback=True),
-                         check=lambda p: refine(p, scene))
+        plan = make_plan(
+            scene, LLMConfig(url, timeout=5, retries=1, allow_fallback=True), check=lambda p: refine(p, scene)
+        )
     assert plan.planner == "builtin" and any("inside object" in n for n in plan.notes)
 
 
@@ -387,12 +429,25 @@ def test_llm_credentials_are_redacted_everywhere(tmp_path, capsys):
     from mi_msdi.cli import main
     from mi_msdi.planning.llm import redact_url
 
-    assert redact_url("https://bob:sk-123@api.example/v1?api-key=K&x=1") == "https://***@api.example/v1?api-key=***&x=***"
+    assert (
+        redact_url("https://bob:sk-123@api.example/v1?api-key=K&x=1") == "https://***@api.example/v1?api-key=***&x=***"
+    )
     cfg = LLMConfig("http://bob:sk-url-key@127.0.0.1:9/v1?key=sk-query", api_key=None, timeout=1)
     assert "sk-" not in repr(cfg) and "sk-" not in json.dumps(cfg.public())
     out = tmp_path / "plan"
-    rc = main(["plan", "walk to the table", "--object", "table@0,2", "--llm-url", cfg.base_url, "--fallback",
-               "--out", str(out)])
+    rc = main(
+        [
+            "plan",
+            "walk to the table",
+            "--object",
+            "table@0,2",
+            "--llm-url",
+            cfg.base_url,
+            "--fallback",
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == 0
     captured = capsys.readouterr()
     text = captured.out + captured.err + (out / "plan.json").read_text()
@@ -405,8 +460,10 @@ def test_plan_over_the_length_limit_is_refused():
     scene = scene_with("walk forward 5000 meters")
     with pytest.raises(PlanError, match=f"limit is {MAX_FRAMES} frames"):
         refine(plan_builtin(scene), scene)
-    wide = {"waypoints": [{"t": i * 0.4, "x": 50.0 * (-1) ** i, "z": 0.0} for i in range(64)],  # 3 km in 25 s
-            "motion_prompt": "a person walks"}
+    wide = {
+        "waypoints": [{"t": i * 0.4, "x": 50.0 * (-1) ** i, "z": 0.0} for i in range(64)],  # 3 km in 25 s
+        "motion_prompt": "a person walks",
+    }
     with pytest.raises(PlanError, match="limit is"):
         refine(parse_plan(wide, scene_with("walk")), scene_with("walk"))
 
@@ -414,6 +471,7 @@ def test_plan_over_the_length_limit_is_refused():
 # ---------------------------------------------------------------------------------------------
 # the instruction families "Motion that walks" found planned wrongly
 # ---------------------------------------------------------------------------------------------
+
 
 def _plan(text, kind="table", pos=(0.0, 2.5)):
     scene = scene_with(text, kind, pos)
@@ -507,7 +565,7 @@ def test_plan_command_uses_the_bodys_heights_as_generate_does(tmp_path):
 
 
 def test_backwards_relative_to_an_object_faces_it():
-    """"walk backwards away from the table": the path leaves the table, the body faces it all the
+    """ "walk backwards away from the table": the path leaves the table, the body faces it all the
     way (the plain "walk backwards" case above had no object; this one planned a forward walk)."""
     scene, traj = _plan("walk backwards away from the table")
     assert traj.plan.facing == "backward" and "backwards" in traj.plan.motion_prompt
@@ -521,7 +579,7 @@ def test_backwards_relative_to_an_object_faces_it():
 
 
 def test_there_and_back_stops_turns_on_the_spot_and_returns():
-    """"walk to the box, turn around and walk back": to the box, a stop, a half turn standing
+    """ "walk to the box, turn around and walk back": to the box, a stop, a half turn standing
     there (1.6 s), back to the start facing it; no loop at the reversal."""
     scene, traj = _plan("walk to the box, turn around and walk back", "box")
     xz = traj.pelvis[:, [0, 2]]
@@ -569,7 +627,15 @@ def test_a_deep_seat_is_sat_on_near_its_front_with_the_feet_outside():
     """A sofa (0.85 m deep, opening to +Z): the pelvis ends SEAT_DEPTH behind the front edge and the
     walk stops SIT_CLEAR in front of it (from its centre, the stop before sitting, where the feet
     stand, was inside its base); the chair's centre is nearer its front than that and stays the end."""
-    from mi_msdi.planning.refine import SEAT_DEPTH, SIT_BACK, SIT_CLEAR, SIT_FRAMES, SIT_HOLD_FRAMES, SIT_TURN_FRAMES, sit_back
+    from mi_msdi.planning.refine import (
+        SEAT_DEPTH,
+        SIT_BACK,
+        SIT_CLEAR,
+        SIT_FRAMES,
+        SIT_HOLD_FRAMES,
+        SIT_TURN_FRAMES,
+        sit_back,
+    )
 
     scene = scene_with("sit on the sofa", "sofa", pos=(0.0, 2.5))
     o = scene.objects[0]
@@ -594,12 +660,14 @@ def test_llm_slow_drip_after_the_headers_ends_within_the_deadline():
 
     def drip(conn, srv):
         payload = json.dumps({"choices": [{"message": {"role": "assistant", "content": VALID}}]}).encode()
-        conn.sendall(b"HTTP/1.1 200 OK\r\nContent-Type: application/json\r\nConnection: close\r\n"
-                     b"Content-Length: %d\r\n\r\n" % len(payload))
+        conn.sendall(
+            b"HTTP/1.1 200 OK\r\nContent-Type: application/json\r\nConnection: close\r\n"
+            b"Content-Length: %d\r\n\r\n" % len(payload)
+        )
         for i in range(len(payload)):
             if srv.stop.is_set():
                 return
-            conn.sendall(payload[i:i + 1])
+            conn.sendall(payload[i : i + 1])
             time.sleep(0.3)
 
     with _RawServer(drip) as url:
@@ -617,8 +685,9 @@ def test_llm_reply_that_echoes_the_key_is_scrubbed(tmp_path, capsys, monkeypatch
     echo["motion_prompt"] = "a person walks forward sk-echo-12345"
     with _Server([json.dumps(echo)]) as url:
         monkeypatch.setenv("MI_MSDI_LLM_API_KEY", "sk-echo-12345")
-        rc = main(["plan", "walk past the table", "--object", "table@1,2", "--llm-url", url,
-                   "--out", str(tmp_path / "p")])
+        rc = main(
+            ["plan", "walk past the table", "--object", "table@1,2", "--llm-url", url, "--out", str(tmp_path / "p")]
+        )
     assert rc == 0
     captured = capsys.readouterr()
     text = captured.out + captured.err + (tmp_path / "p" / "plan.json").read_text()
@@ -628,12 +697,28 @@ def test_llm_reply_that_echoes_the_key_is_scrubbed(tmp_path, capsys, monkeypatch
 def test_plan_command_retries_a_waypoint_inside_the_object_then_falls_back(tmp_path):
     from mi_msdi.cli import main
 
-    inside = json.dumps({"waypoints": [{"t": 0, "x": 0, "z": 0}, {"t": 2, "x": 0, "z": 2}],
-                         "motion_prompt": "a person walks forward", "gait": "walk"})
+    inside = json.dumps(
+        {
+            "waypoints": [{"t": 0, "x": 0, "z": 0}, {"t": 2, "x": 0, "z": 2}],
+            "motion_prompt": "a person walks forward",
+            "gait": "walk",
+        }
+    )
     srv = _Server([inside] * 3)
     with srv as url:
-        rc = main(["plan", "walk to the table", "--object", "table@0,2", "--llm-url", url, "--fallback",
-                   "--out", str(tmp_path / "p")])
+        rc = main(
+            [
+                "plan",
+                "walk to the table",
+                "--object",
+                "table@0,2",
+                "--llm-url",
+                url,
+                "--fallback",
+                "--out",
+                str(tmp_path / "p"),
+            ]
+        )
     assert rc == 0 and len(srv.requests) >= 2
     plan = json.loads((tmp_path / "p" / "plan.json").read_text())
     assert plan["plan"]["planner"] == "builtin"
@@ -643,14 +728,18 @@ def test_plan_command_retries_a_waypoint_inside_the_object_then_falls_back(tmp_p
 # never silent: the parts of an instruction a plan leaves out are named, and refused by default
 # ---------------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("instruction,kind,part", [  # the issue's instructions the planner reduced silently
-    ("walk to the chair, sit down, then do a backflip", "chair", "'backflip' (action"),
-    ("walk to the sofa and lie down on it", "sofa", "'lie' (action"),
-    ("walk sideways toward the chair and sit down", "chair", "'sideways' (facing"),
-    ("jump onto the box and turn by 200 degrees", "box", "'200 degrees' (turn"),
-    ("walk between the table and the wall", "table", "'between' (path"),
-    ("sneak to the table", "table", "'sneak' (manner"),
-])
+
+@pytest.mark.parametrize(
+    "instruction,kind,part",
+    [  # the issue's instructions the planner reduced silently
+        ("walk to the chair, sit down, then do a backflip", "chair", "'backflip' (action"),
+        ("walk to the sofa and lie down on it", "sofa", "'lie' (action"),
+        ("walk sideways toward the chair and sit down", "chair", "'sideways' (facing"),
+        ("jump onto the box and turn by 200 degrees", "box", "'200 degrees' (turn"),
+        ("walk between the table and the wall", "table", "'between' (path"),
+        ("sneak to the table", "table", "'sneak' (manner"),
+    ],
+)
 def test_an_instruction_the_planner_cannot_carry_out_whole_is_refused_naming_the_part(instruction, kind, part):
     scene = scene_with(instruction, kind, pos=(0.5, 3.0))
     with pytest.raises(PlanError) as e:
@@ -670,10 +759,19 @@ def test_manners_change_the_plan_slowly_walks_slower_and_the_prior_is_told():
     assert v(slow) == pytest.approx(0.7, abs=0.03) and v(plain) == pytest.approx(GAITS["walk"][0], abs=0.05)
     assert slow.frames > 1.5 * plain.frames
     happy = make_plan(scene_with("walk happily to the table"))  # a manner the prior learnt (Bandai-Namco's styles)
-    assert happy.motion_prompt == "a person walks forward happily and stops" and happy.understood == ["'happily' (manner)"]
-    prompts = {make_plan(scene_with(t)).to_json()["motion_prompt"] + str(make_plan(scene_with(t)).speed)
-               for t in ("walk to the table", "walk slowly to the table", "walk quickly to the table",
-                         "walk sadly to the table", "run to the table")}
+    assert happy.motion_prompt == "a person walks forward happily and stops" and happy.understood == [
+        "'happily' (manner)"
+    ]
+    prompts = {
+        make_plan(scene_with(t)).to_json()["motion_prompt"] + str(make_plan(scene_with(t)).speed)
+        for t in (
+            "walk to the table",
+            "walk slowly to the table",
+            "walk quickly to the table",
+            "walk sadly to the table",
+            "run to the table",
+        )
+    }
     assert len(prompts) == 5  # no two of them plan the same
 
 
@@ -707,8 +805,20 @@ def test_plan_cli_prints_what_it_understood_and_refuses_with_exit_2(tmp_path, ca
     assert not (tmp_path / "b").exists()
     err = capsys.readouterr().err
     assert "'wave' (action: the plan does not wave)" in err and len(err.strip().splitlines()) == 1
-    assert main(["plan", "walk to the table, then wave", "--object", "table@0,3", "--out", str(tmp_path / "c"),
-                 "--best-effort"]) == 0
+    assert (
+        main(
+            [
+                "plan",
+                "walk to the table, then wave",
+                "--object",
+                "table@0,3",
+                "--out",
+                str(tmp_path / "c"),
+                "--best-effort",
+            ]
+        )
+        == 0
+    )
     assert "NOT carried out: 'wave'" in capsys.readouterr().out
 
 
@@ -719,18 +829,20 @@ def test_sit_down_then_stand_up_holds_the_seat_then_rises_where_the_sit_began():
     plan = make_plan(scene)
     assert plan.stand_up and plan.gait == "sit" and "stands up" in plan.motion_prompt and not plan.dropped
     traj = refine(plan, scene)
-    sit = refine(make_plan(scene_with("walk to the chair and sit down", "chair", pos=(0.5, 3.0))),
-                 scene_with("walk to the chair and sit down", "chair", pos=(0.5, 3.0)))
+    sit = refine(
+        make_plan(scene_with("walk to the chair and sit down", "chair", pos=(0.5, 3.0))),
+        scene_with("walk to the chair and sit down", "chair", pos=(0.5, 3.0)),
+    )
     n = sit.frames
     assert traj.frames == n + STAND_UP_FRAMES + STAND_HOLD_FRAMES
     np.testing.assert_allclose(traj.pelvis[:n], sit.pelvis)  # the same walk, sit-down and seated hold
     y = traj.pelvis[:, 1]
     seat = sit.pelvis[-1, 1]
-    assert np.allclose(y[n - SIT_HOLD_FRAMES:n], seat) and y[0] - seat > 0.25
+    assert np.allclose(y[n - SIT_HOLD_FRAMES : n], seat) and y[0] - seat > 0.25
     began = traj.pelvis[n - SIT_HOLD_FRAMES - SIT_FRAMES - SIT_TURN_FRAMES]
     np.testing.assert_allclose(traj.pelvis[-STAND_HOLD_FRAMES:], np.repeat(began[None], STAND_HOLD_FRAMES, 0))
     assert (np.diff(y[n:]) >= -1e-12).all() and traj.height_known[n:].all()  # rises, never dips
-    assert np.ptp(traj.heading[n - SIT_HOLD_FRAMES:]) < 1e-12  # facing away from the seat throughout
+    assert np.ptp(traj.heading[n - SIT_HOLD_FRAMES :]) < 1e-12  # facing away from the seat throughout
     with pytest.raises(PlanError, match="stand_up"):
         parse_plan(dict(json.loads(VALID), stand_up=True), scene)  # a walk cannot stand up
 
@@ -740,8 +852,12 @@ def test_turns_by_an_angle_after_a_step_and_zig_zags_are_planned_and_checked():
     from mi_msdi.planning.audit import side_changes
     from mi_msdi.planning.refine import TURN_HOLD_FRAMES
 
-    for text, want in (("turn left by 45 degrees", 45.0), ("turn 30 degrees to the right", -30.0),
-                       ("turn around", 180.0), ("turn right", -90.0)):
+    for text, want in (
+        ("turn left by 45 degrees", 45.0),
+        ("turn 30 degrees to the right", -30.0),
+        ("turn around", 180.0),
+        ("turn right", -90.0),
+    ):
         p = make_plan(scene_with(text))
         assert p.gait == "turn" and p.turn_deg == want and not p.dropped
     scene = scene_with("step onto the platform and turn around", "platform", pos=(0.5, 3.0))
@@ -752,7 +868,7 @@ def test_turns_by_an_angle_after_a_step_and_zig_zags_are_planned_and_checked():
     assert traj.pelvis[-1, 1] == pytest.approx(traj.pelvis[-60, 1])
     hold = TURN_HOLD_FRAMES  # ... then stands there, facing the new way
     assert np.ptp(traj.heading[-hold:]) == 0 and np.ptp(traj.pelvis[-hold:], axis=0).max() == 0
-    assert np.abs(np.diff(traj.heading[-hold - 5:-hold])).max() > 0.01
+    assert np.abs(np.diff(traj.heading[-hold - 5 : -hold])).max() > 0.01
     scene = scene_with("walk in a zig-zag toward the box", "box", pos=(0.0, 4.0))
     zig, straight = make_plan(scene), make_plan(scene_with("walk toward the box", "box", pos=(0.0, 4.0)))
     assert side_changes(zig) >= 2 and side_changes(straight) == 0 and zig.understood == ["'zig-zag' (path)"]
@@ -760,7 +876,9 @@ def test_turns_by_an_angle_after_a_step_and_zig_zags_are_planned_and_checked():
     assert not _inside_any(traj, scene)
     f = plan_figures(np.repeat(traj.pelvis[:, None], 22, 1), traj.pelvis, traj.heading, traj.fps)
     assert f["side_changes_planned"] >= 2 and np.abs(traj.pelvis[:, 0]).max() > 0.25  # swings 0.3 m after smoothing
-    assert traj.pelvis[-1] == pytest.approx(refine(straight, scene).pelvis[-1], abs=1e-6)  # and ends where the walk does
+    assert traj.pelvis[-1] == pytest.approx(
+        refine(straight, scene).pelvis[-1], abs=1e-6
+    )  # and ends where the walk does
 
 
 def test_curves_and_winding_paths_are_planned_and_checked():
@@ -772,9 +890,15 @@ def test_curves_and_winding_paths_are_planned_and_checked():
         p = make_plan(scene)
         return p, refine(p, scene)
 
-    (curve, tc), (right, tr), (wind, tw), (straight, ts) = (planned(t) for t in (
-        "walk in a curve to the box", "walk in a curve to the right toward the box",
-        "walk along a winding path to the box", "walk to the box"))
+    (curve, tc), (right, tr), (wind, tw), (straight, ts) = (
+        planned(t)
+        for t in (
+            "walk in a curve to the box",
+            "walk in a curve to the right toward the box",
+            "walk along a winding path to the box",
+            "walk to the box",
+        )
+    )
     assert curve.understood == ["'curve' (path)"] and wind.understood == ["'winding' (path)"] and not wind.dropped
     assert bulge(curve) == pytest.approx(0.25, abs=0.02) and side_changes(curve) == 0 and bulge(straight) == 0
     assert tc.pelvis[:, 0].max() > 0.6 > -0.6 > tr.pelvis[:, 0].min()  # bows to the left (+X facing +Z), or right
@@ -800,10 +924,12 @@ def test_backing_up_to_a_seat_sits_without_turning_around():
     pf, fwd = sit("walk toward the chair and sit down")
     assert pb.facing == "backward" and "backwards" in pb.motion_prompt and not pb.dropped
     wrap = lambda a: math.remainder(a, 2 * math.pi)  # noqa: E731
-    assert wrap(back.heading[-1] - fwd.heading[-1]) == pytest.approx(0.0, abs=1e-6)  # both end with the back to the seat
+    assert wrap(back.heading[-1] - fwd.heading[-1]) == pytest.approx(
+        0.0, abs=1e-6
+    )  # both end with the back to the seat
     np.testing.assert_allclose(back.pelvis, fwd.pelvis)  # along the same path
     k = back.frames - SIT_HOLD_FRAMES - SIT_FRAMES - SIT_TURN_FRAMES
-    assert np.ptp(back.heading[k - 1:]) < 1e-9  # no turn: it faced away from the seat while backing up
+    assert np.ptp(back.heading[k - 1 :]) < 1e-9  # no turn: it faced away from the seat while backing up
     assert abs(wrap(fwd.heading[k + SIT_TURN_FRAMES] - fwd.heading[k - 1])) == pytest.approx(math.pi, abs=1e-6)
     step = back.pelvis[k - 1, [0, 2]] - back.pelvis[k - 6, [0, 2]]
     facing = np.array([math.sin(back.heading[k - 1]), math.cos(back.heading[k - 1])])
@@ -845,8 +971,13 @@ def test_the_llm_planner_can_plan_what_the_built_in_one_does_and_is_held_to_the_
     np.testing.assert_allclose(refine(p, scene).pelvis, refine(built_in, scene).pelvis)  # the same trajectory
     box = scene_with("walk to the box and jump over it", "box", pos=(0.0, 3.0))
     over = {k: v for k, v in make_plan(box).to_json().items() if k not in ("planner", "notes", "understood", "dropped")}
-    srv = _Server([json.dumps(dict(over, contacts=[{"kind": "jump_over", "t": 2.0, "object": "chair"}])),
-                   json.dumps(dict(over, contacts=[])), json.dumps(over)])
+    srv = _Server(
+        [
+            json.dumps(dict(over, contacts=[{"kind": "jump_over", "t": 2.0, "object": "chair"}])),
+            json.dumps(dict(over, contacts=[])),
+            json.dumps(over),
+        ]
+    )
     with srv as url:
         p = make_plan(box, LLMConfig(url, timeout=5, retries=2))
     assert [c.kind for c in p.contacts] == ["jump_over"] and p.speed == over["speed"]
@@ -872,7 +1003,7 @@ def test_plan_and_generate_put_an_unplaced_object_in_the_same_place():
 
 
 def test_there_and_back_is_planned_and_a_second_leg_is_never_dropped_silently():
-    """"... and back" comes back to the start; "walk back to X" is a walk to X; a sequence with a
+    """ "... and back" comes back to the start; "walk back to X" is a walk to X; a sequence with a
     second leg the built-in planner cannot plan is refused, naming that leg."""
     from mi_msdi.planning.audit import returns
 
@@ -888,22 +1019,25 @@ def test_there_and_back_is_planned_and_a_second_leg_is_never_dropped_silently():
         make_plan(scene_with("walk to the box and walk away from it", kind="box", pos=(0.0, 3.0)))
 
 
-@pytest.mark.parametrize("a, b", [
-    ("walk to the table", "walk slowly to the table"),             # manner
-    ("walk to the table", "run to the table"),                     # gait
-    ("walk to the table", "walk backwards to the table"),          # facing
-    ("walk to the table", "walk in a zig-zag to the table"),       # path shape
-    ("walk to the table", "walk to the table and back"),           # path shape: there and back
-    ("walk to the table", "walk in a curve to the table"),         # path shape: a bow
-    ("walk in a curve to the table", "take a winding path to the table"),
-    ("walk to the table", "walk past the table"),                  # path
-    ("walk to the table", "walk around the table"),                # path
-    ("walk to the table", "walk to the table and turn around"),    # turn
-    ("walk to the chair and sit on it", "walk backwards to the chair and sit on it"),
-    ("walk to the chair and sit on it", "walk to the chair, sit down, then stand up"),
-    ("jump onto the box", "walk to the box and jump over it"),
-    ("step onto the box", "jump onto the box"),
-])
+@pytest.mark.parametrize(
+    "a, b",
+    [
+        ("walk to the table", "walk slowly to the table"),  # manner
+        ("walk to the table", "run to the table"),  # gait
+        ("walk to the table", "walk backwards to the table"),  # facing
+        ("walk to the table", "walk in a zig-zag to the table"),  # path shape
+        ("walk to the table", "walk to the table and back"),  # path shape: there and back
+        ("walk to the table", "walk in a curve to the table"),  # path shape: a bow
+        ("walk in a curve to the table", "take a winding path to the table"),
+        ("walk to the table", "walk past the table"),  # path
+        ("walk to the table", "walk around the table"),  # path
+        ("walk to the table", "walk to the table and turn around"),  # turn
+        ("walk to the chair and sit on it", "walk backwards to the chair and sit on it"),
+        ("walk to the chair and sit on it", "walk to the chair, sit down, then stand up"),
+        ("jump onto the box", "walk to the box and jump over it"),
+        ("step onto the box", "jump onto the box"),
+    ],
+)
 def test_instructions_that_differ_in_one_part_give_different_plans(a, b):
     """No two instructions that differ in an action, manner, path shape or facing give the same
     plan (issue #38): each is planned differently, or one of them is refused."""
@@ -928,9 +1062,11 @@ def test_the_plans_facing_turns_no_faster_than_a_walker_turns():
     from mi_msdi.planning.refine import SIT_TURN_FRAMES, TURN_RATE_MAX, limit_turn_rate
 
     step = TURN_RATE_MAX / 20.0
-    for text, kind, pos in (("walk in a zig-zag toward the box", "box", (0.0, 4.0)),
-                            ("walk to the table and back", "table", (0.0, 2.0)),
-                            ("walk backwards toward the chair and sit down", "chair", (0.0, 2.0))):
+    for text, kind, pos in (
+        ("walk in a zig-zag toward the box", "box", (0.0, 4.0)),
+        ("walk to the table and back", "table", (0.0, 2.0)),
+        ("walk backwards toward the chair and sit down", "chair", (0.0, 2.0)),
+    ):
         scene = scene_with(text, kind, pos)
         traj = refine(make_plan(scene), scene)
         assert np.abs(np.diff(traj.heading)).max() <= step + 1e-9, text
@@ -940,7 +1076,9 @@ def test_the_plans_facing_turns_no_faster_than_a_walker_turns():
     corner = np.r_[np.zeros(20), np.full(20, math.pi / 2)]  # a right-angle corner taken in one frame
     h = limit_turn_rate(corner, step)
     assert np.abs(np.diff(h)).max() <= step + 1e-12 and h[0] == 0 and h[-1] == pytest.approx(math.pi / 2)
-    assert np.count_nonzero(np.abs(np.diff(h)) > 1e-6) <= 2 * math.ceil(corner[-1] / step)  # spread only as far as needed
+    assert np.count_nonzero(np.abs(np.diff(h)) > 1e-6) <= 2 * math.ceil(
+        corner[-1] / step
+    )  # spread only as far as needed
     gentle = np.linspace(0, 1, 40)
     assert np.array_equal(limit_turn_rate(gentle, step), gentle)
 

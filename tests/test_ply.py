@@ -61,9 +61,14 @@ def test_reads_file_without_normals(train_ply, tmp_path):
 
 def test_extras_round_trip(tmp_path):
     n = 5
-    c = GaussianCloud(torch.randn(n, 3), torch.nn.functional.normalize(torch.randn(n, 4), dim=-1),
-                      torch.rand(n, 3) + 0.1, torch.rand(n) * 0.8 + 0.1, torch.randn(n, 1, 3),
-                      extras={"bind_face": np.arange(n, dtype=np.int32), "bind_bary": np.random.rand(n, 3).astype(np.float32)})
+    c = GaussianCloud(
+        torch.randn(n, 3),
+        torch.nn.functional.normalize(torch.randn(n, 4), dim=-1),
+        torch.rand(n, 3) + 0.1,
+        torch.rand(n) * 0.8 + 0.1,
+        torch.randn(n, 1, 3),
+        extras={"bind_face": np.arange(n, dtype=np.int32), "bind_bary": np.random.rand(n, 3).astype(np.float32)},
+    )
     write_ply(c, tmp_path / "x.ply")
     b = read_ply(tmp_path / "x.ply")
     np.testing.assert_array_equal(b.extras["bind_face"], c.extras["bind_face"])
@@ -78,13 +83,16 @@ def _corrupt(tmp_path, train_ply, edit):
     return path
 
 
-@pytest.mark.parametrize("edit,message", [
-    (lambda b: b[: len(b) // 2], "truncated"),
-    (lambda b: b"garbage" + b, "not a PLY"),
-    (lambda b: b.replace(b"end_header", b"end_hexder"), "end_header"),
-    (lambda b: b.replace(b"property float opacity", b"property float opacitx"), "opacity"),
-    (lambda b: b.replace(b"binary_little_endian", b"binary_middle_endian"), "format"),
-])
+@pytest.mark.parametrize(
+    "edit,message",
+    [
+        (lambda b: b[: len(b) // 2], "truncated"),
+        (lambda b: b"garbage" + b, "not a PLY"),
+        (lambda b: b.replace(b"end_header", b"end_hexder"), "end_header"),
+        (lambda b: b.replace(b"property float opacity", b"property float opacitx"), "opacity"),
+        (lambda b: b.replace(b"binary_little_endian", b"binary_middle_endian"), "format"),
+    ],
+)
 def test_bad_files_give_clear_errors(tmp_path, train_ply, edit, message):
     path = _corrupt(tmp_path, train_ply, edit)
     with pytest.raises(PLYError, match=message) as e:

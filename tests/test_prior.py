@@ -20,10 +20,15 @@ def test_official_configuration_has_official_keys_and_shapes():
     sd = m.state_dict()
     assert len(sd) == 108
     assert abs(sum(p.numel() for p in m.parameters()) / 1e6 - 17.88) < 0.01
-    shapes = {"input_process.poseEmbedding.weight": (512, 263), "output_process.poseFinal.weight": (263, 512),
-              "embed_text.weight": (512, 512), "embed_timestep.time_embed.0.weight": (512, 512),
-              "embed_timestep.time_embed.2.weight": (512, 512), "seqTransEncoder.layers.7.linear1.weight": (1024, 512),
-              "seqTransEncoder.layers.0.self_attn.in_proj_weight": (1536, 512)}
+    shapes = {
+        "input_process.poseEmbedding.weight": (512, 263),
+        "output_process.poseFinal.weight": (263, 512),
+        "embed_text.weight": (512, 512),
+        "embed_timestep.time_embed.0.weight": (512, 512),
+        "embed_timestep.time_embed.2.weight": (512, 512),
+        "seqTransEncoder.layers.7.linear1.weight": (1024, 512),
+        "seqTransEncoder.layers.0.self_attn.in_proj_weight": (1536, 512),
+    }
     for k, s in shapes.items():
         assert tuple(sd[k].shape) == s, k
     assert "sequence_pos_encoder.pe" in sd and "embed_timestep.sequence_pos_encoder.pe" in sd
@@ -133,8 +138,9 @@ def test_known_root_channels_condition_the_network():
     call = KnownRoot(net, value, known)
     torch.testing.assert_close(call(x, t), call(y, t))
     text = torch.randn(2, 8)  # classifier-free guidance doubles the batch
-    assert call(torch.cat([x, x]), torch.cat([t, t]), torch.cat([text, text]),
-                torch.tensor([False, False, True, True])).shape == (4, 6, FDIM)
+    assert call(
+        torch.cat([x, x]), torch.cat([t, t]), torch.cat([text, text]), torch.tensor([False, False, True, True])
+    ).shape == (4, 6, FDIM)
 
 
 def test_training_is_deterministic(tiny_prior, tmp_path):
@@ -154,16 +160,30 @@ def test_fine_tuning_starts_from_the_checkpoint(tiny_prior, tmp_path):
     prior, path, corpus, enc = tiny_prior
     quiet = lambda *a: None  # noqa: E731
     other = MDMConfig(nfeats=FDIM, latent_dim=16, ff_size=32, num_layers=1, num_heads=2, text_dim=8)
-    tuned = train_prior(corpus, str(tmp_path / "ft.pt"), other, TrainConfig(steps=2, batch=4, min_len=8, lr=1e-12,
-                        warmup=0, init=path), text_encoder=enc, progress=False, log=quiet)
+    tuned = train_prior(
+        corpus,
+        str(tmp_path / "ft.pt"),
+        other,
+        TrainConfig(steps=2, batch=4, min_len=8, lr=1e-12, warmup=0, init=path),
+        text_encoder=enc,
+        progress=False,
+        log=quiet,
+    )
     stored = MotionPrior.load(path, text_encoder=enc)
     assert tuned.model.cfg == stored.model.cfg
     for (k, v), w in zip(tuned.model.state_dict().items(), stored.model.state_dict().values()):
         torch.testing.assert_close(v, w, atol=1e-6, rtol=0, msg=k)
     assert torch.equal(tuned.mean, stored.mean) and torch.equal(tuned.std, stored.std)
     with pytest.raises(PriorError, match="root conditioning"):
-        train_prior(corpus, str(tmp_path / "x.pt"), None, TrainConfig(steps=1, batch=4, min_len=8, init=path,
-                    p_known=0.0), text_encoder=enc, progress=False, log=quiet)
+        train_prior(
+            corpus,
+            str(tmp_path / "x.pt"),
+            None,
+            TrainConfig(steps=1, batch=4, min_len=8, init=path, p_known=0.0),
+            text_encoder=enc,
+            progress=False,
+            log=quiet,
+        )
 
 
 def test_autoguided_prior_round_trip_and_training_keeps_its_guide_across_resume(tiny_prior, tmp_path):
@@ -176,8 +196,9 @@ def test_autoguided_prior_round_trip_and_training_keeps_its_guide_across_resume(
     cfg = MDMConfig(nfeats=FDIM, latent_dim=32, ff_size=64, num_layers=1, num_heads=2, text_dim=8)
     tc = TrainConfig(steps=6, batch=4, min_len=8, guide_at=1 / 3, guide_weight=2.5, log_every=4)
     quiet = lambda *a: None  # noqa: E731
-    whole = train_prior(corpus, str(tmp_path / "a.pt"), cfg, tc, text_encoder=enc, progress=False, log=quiet,
-                        checkpoint_every=3)
+    whole = train_prior(
+        corpus, str(tmp_path / "a.pt"), cfg, tc, text_encoder=enc, progress=False, log=quiet, checkpoint_every=3
+    )
 
     class Stop(Exception):
         pass
@@ -187,14 +208,25 @@ def test_autoguided_prior_round_trip_and_training_keeps_its_guide_across_resume(
             raise Stop
 
     with pytest.raises(Stop):  # killed after the step-3 checkpoint
-        train_prior(corpus, str(tmp_path / "b.pt"), cfg, tc, text_encoder=enc, progress=False, log=stop_at_step_4,
-                    checkpoint_every=3)
-    resumed = train_prior(corpus, str(tmp_path / "b.pt"), cfg, tc, text_encoder=enc, progress=False, log=quiet,
-                          checkpoint_every=3)
+        train_prior(
+            corpus,
+            str(tmp_path / "b.pt"),
+            cfg,
+            tc,
+            text_encoder=enc,
+            progress=False,
+            log=stop_at_step_4,
+            checkpoint_every=3,
+        )
+    resumed = train_prior(
+        corpus, str(tmp_path / "b.pt"), cfg, tc, text_encoder=enc, progress=False, log=quiet, checkpoint_every=3
+    )
     for a, b in ((whole.model, resumed.model), (whole.guide, resumed.guide)):
         for (k, v), w in zip(a.state_dict().items(), b.state_dict().values()):
             assert torch.equal(v, w), k
-    assert not torch.equal(whole.guide.mdm.output_process.poseFinal.weight, whole.model.mdm.output_process.poseFinal.weight)
+    assert not torch.equal(
+        whole.guide.mdm.output_process.poseFinal.weight, whole.model.mdm.output_process.poseFinal.weight
+    )
 
     again = MotionPrior.load(str(tmp_path / "a.pt"), text_encoder=enc)
     assert again.guide_weight == 2.5 and isinstance(again.net, AutoGuided)
@@ -208,12 +240,26 @@ def test_autoguided_prior_round_trip_and_training_keeps_its_guide_across_resume(
     assert off.net is off.model
     with pytest.raises(PriorError, match="guide_weight = 0.5"):
         MotionPrior.load(str(tmp_path / "a.pt"), text_encoder=enc, guide_weight=0.5)
-    plain = train_prior(corpus, str(tmp_path / "c.pt"), cfg, TrainConfig(steps=2, batch=4, min_len=8, guide_at=0),
-                        text_encoder=enc, progress=False, log=quiet)
+    plain = train_prior(
+        corpus,
+        str(tmp_path / "c.pt"),
+        cfg,
+        TrainConfig(steps=2, batch=4, min_len=8, guide_at=0),
+        text_encoder=enc,
+        progress=False,
+        log=quiet,
+    )
     assert plain.guide is None and MotionPrior.load(str(tmp_path / "c.pt"), text_encoder=enc).guide is None
     with pytest.raises(PriorError, match="guide_at = 1.0"):
-        train_prior(corpus, str(tmp_path / "d.pt"), cfg, TrainConfig(steps=2, guide_at=1.0), text_encoder=enc,
-                    progress=False, log=quiet)
+        train_prior(
+            corpus,
+            str(tmp_path / "d.pt"),
+            cfg,
+            TrainConfig(steps=2, guide_at=1.0),
+            text_encoder=enc,
+            progress=False,
+            log=quiet,
+        )
 
 
 def assert_differs(a, b):
@@ -239,8 +285,9 @@ def test_high_noise_expert_trains_above_its_timestep_and_keeps_the_network_below
     for a, b in ((again.model, stored.model), (again.guide, stored.guide)):  # the network below: untouched
         for (k, v), w in zip(a.state_dict().items(), b.state_dict().values()):
             assert torch.equal(v, w), k
-    assert not torch.equal(again.expert.model.mdm.output_process.poseFinal.weight,
-                           stored.model.mdm.output_process.poseFinal.weight)  # the expert learnt
+    assert not torch.equal(
+        again.expert.model.mdm.output_process.poseFinal.weight, stored.model.mdm.output_process.poseFinal.weight
+    )  # the expert learnt
     net = again.net
     assert isinstance(net, TimestepExperts) and net.root_known == stored.model.root_known
     x, e = torch.randn(4, 8, FDIM), enc(["a person walks forward"] * 4)
@@ -261,18 +308,30 @@ def test_high_noise_expert_trains_above_its_timestep_and_keeps_the_network_below
         assert_differs(cfg[[0, 2]], plain[[0, 2]])
     assert again.sample_features("a person walks forward", frames=8, steps=4).shape == (1, 8, FDIM)
     # an expert of an expert prior starts from its expert; a plain fine-tune keeps the expert
-    kept = train_prior(corpus, str(tmp_path / "k.pt"), None, TrainConfig(steps=1, batch=4, min_len=8, lr=1e-12,
-                       warmup=0, init=str(tmp_path / "e.pt")), text_encoder=enc, progress=False, log=quiet)
+    kept = train_prior(
+        corpus,
+        str(tmp_path / "k.pt"),
+        None,
+        TrainConfig(steps=1, batch=4, min_len=8, lr=1e-12, warmup=0, init=str(tmp_path / "e.pt")),
+        text_encoder=enc,
+        progress=False,
+        log=quiet,
+    )
     assert kept.expert is not None and kept.expert.t_from == 500
-    for bad, match in ((dict(expert_from=0.5), "give --init"), (dict(expert_from=0.5, init=path, high_noise_share=0.5),
-                                                                 "both set"), (dict(expert_from=1.0, init=path), "expert_from = 1.0")):
+    for bad, match in (
+        (dict(expert_from=0.5), "give --init"),
+        (dict(expert_from=0.5, init=path, high_noise_share=0.5), "both set"),
+        (dict(expert_from=1.0, init=path), "expert_from = 1.0"),
+    ):
         with pytest.raises(PriorError, match=match):
             TrainConfig(**bad)
     ck = torch.load(str(tmp_path / "e.pt"), weights_only=True)
-    for damage, match in (({"t_from": "500", "net": ck["expert"]["net"]}, "'expert' entry"),
-                          ({"t_from": 500, "net": ck["expert"]["net"], "guided": "yes"}, "'guided'"),
-                          ({"t_from": 0, "net": ck["expert"]["net"]}, "'expert' entry"),
-                          ({"t_from": 500, "net": {"config": 1}}, "high-noise expert")):
+    for damage, match in (
+        ({"t_from": "500", "net": ck["expert"]["net"]}, "'expert' entry"),
+        ({"t_from": 500, "net": ck["expert"]["net"], "guided": "yes"}, "'guided'"),
+        ({"t_from": 0, "net": ck["expert"]["net"]}, "'expert' entry"),
+        ({"t_from": 500, "net": {"config": 1}}, "high-noise expert"),
+    ):
         torch.save({**ck, "expert": damage}, str(tmp_path / "d.pt"))
         with pytest.raises(PriorError, match=match):
             MotionPrior.load(str(tmp_path / "d.pt"), text_encoder=enc)
@@ -306,8 +365,11 @@ def test_msds_gradient_is_w_times_x_minus_x0_through_the_features(tiny_prior, ma
     prior, _, _, enc = tiny_prior
     assert prior.model.root_known
     for weighting, cond, hold in (("sds", True, 0.04), ("uniform", False, 0.0)):
-        guide = MSDS(prior, MSDSConfig(weighting=weighting, guidance=2.5, grad_clip=1e9, condition_root=cond,
-                                       hold_feet=hold), mannequin)
+        guide = MSDS(
+            prior,
+            MSDSConfig(weighting=weighting, guidance=2.5, grad_clip=1e9, condition_root=cond, hold_feet=hold),
+            mannequin,
+        )
         X = Motion.rest(20, transl=(0, 0.9, 0)).X + 0.05 * torch.randn(20, DIM)
         X.requires_grad_(True)
         t = torch.tensor([300])
@@ -326,7 +388,7 @@ def test_msds_gradient_is_w_times_x_minus_x0_through_the_features(tiny_prior, ma
                 assert c.any()
                 x0 = prior.normalise(hold_feet(f, c))
             w = WEIGHTINGS[weighting](prior.schedule.abar(t))
-        expected, = torch.autograd.grad(x, X, grad_outputs=(w * (x - x0)).detach())
+        (expected,) = torch.autograd.grad(x, X, grad_outputs=(w * (x - x0)).detach())
         torch.testing.assert_close(X.grad, expected, atol=1e-5, rtol=1e-4)
         assert out["t"].item() == 300 and out["grad_norm"] > 0
 
@@ -386,7 +448,9 @@ def test_root_control_of_a_real_turn_is_its_own_root_features():
     assert torch.allclose(c.value[:-1, :3], f[:-1, hml.ROOT][:, :3].float(), atol=1e-3)  # turn rate, velocity
     assert torch.allclose(c.value[:, 3], f[:, hml.ROOT][:, 3].float(), atol=1e-5)  # height
     unsmoothed = -0.5 * hml._wrap(facing[1:] - facing[:-1])  # the turn rate the facing itself would impose
-    assert (unsmoothed - f[:-1, hml.ROOT][:, 0]).abs().max() > 10 * (c.value[:-1, 0] - f[:-1, hml.ROOT][:, 0]).abs().max()
+    assert (unsmoothed - f[:-1, hml.ROOT][:, 0]).abs().max() > 10 * (
+        c.value[:-1, 0] - f[:-1, hml.ROOT][:, 0]
+    ).abs().max()
     assert np.degrees((root_heading(facing) - facing).abs().max()) > 10
 
 
@@ -435,8 +499,11 @@ def test_ddpm_and_ddim_samplers_run(tiny_prior):
 # retargeting
 # ---------------------------------------------------------------------------------------------
 
+
 def _bone_dirs(J):
-    return {j: (J[:, c] - J[:, j]) / np.linalg.norm(J[:, c] - J[:, j], axis=-1, keepdims=True) for j, c in CHILD.items()}
+    return {
+        j: (J[:, c] - J[:, j]) / np.linalg.norm(J[:, c] - J[:, j], axis=-1, keepdims=True) for j, c in CHILD.items()
+    }
 
 
 def test_retarget_round_trip_on_a_known_motion(mannequin):
@@ -461,8 +528,9 @@ def test_retarget_round_trip_on_a_known_motion(mannequin):
     rest = mannequin.rest_joints()[:22].numpy()
     for j in range(1, 22):
         p = PARENTS22[j]
-        np.testing.assert_allclose(np.linalg.norm(J2[:, j] - J2[:, p], axis=-1),
-                                   np.linalg.norm(rest[j] - rest[p]), atol=1e-4)
+        np.testing.assert_allclose(
+            np.linalg.norm(J2[:, j] - J2[:, p], axis=-1), np.linalg.norm(rest[j] - rest[p]), atol=1e-4
+        )
     low = np.minimum(J2[:, 10, 1], J2[:, 11, 1])
     rest_foot = float(np.minimum(rest[10, 1], rest[11, 1]) - mannequin.rest_vertices()[:, 1].min())
     assert abs(np.percentile(low, 5) - rest_foot) < 1e-3  # standing feet at their rest height
@@ -491,7 +559,7 @@ def test_shipped_prior_loads_and_beats_corruptions():
     path = default_checkpoint()
     assert os.path.isfile(path), "mi_msdi/data/prior.pt must ship with the package"
     prior = MotionPrior.load(path)
-    assert os.path.getsize(path) <= 25 * 2 ** 20
+    assert os.path.getsize(path) <= 25 * 2**20
     from mi_msdi.pipeline.eval_prior import corrupt, denoising_error
 
     body_X = prior.sample(["a person walks forward", "a person stands still"], frames=80, steps=20, seed=0)
@@ -535,7 +603,9 @@ def test_shipped_prior_steps_faster_when_the_imposed_root_moves_faster(mannequin
     hold = FootHold(HOLD_FEET, prior.foot_rest_heights(mannequin))
     rate, skate = {}, {}
     for v in (0.6, 1.2):
-        f = prior.sample_features("a person walks forward", 120, n=4, seed=1, control=RootControl.line(120, v), hold=hold)
+        f = prior.sample_features(
+            "a person walks forward", 120, n=4, seed=1, control=RootControl.line(120, v), hold=hold
+        )
         # decoded as `prior.decode` and bench/gait.py do (60 fitting iterations): at 30 the fit of
         # the rotations to the joints is not converged and its foot error alone reads as skating
         # (0.14-0.19 at 1.2 m/s against 0.02-0.05 at 60, the sixteenth session's prior)
@@ -590,8 +660,9 @@ def test_captures_are_cut_where_they_stop_or_change_pace_before_they_are_segment
     (the short stop stays in its walk), each piece's mean speed in one band."""
     from mi_msdi.corpus.build import SLOW_WALK, STILL_SPEED, activity_pieces
 
-    v = np.concatenate([np.zeros(80), np.full(120, 0.5), np.full(60, 1.1), np.zeros(20), np.full(40, 1.1),
-                        np.zeros(80)])
+    v = np.concatenate(
+        [np.zeros(80), np.full(120, 0.5), np.full(60, 1.1), np.zeros(20), np.full(40, 1.1), np.zeros(80)]
+    )
     z = np.concatenate([[0.0], np.cumsum(v[1:]) / 20.0])
     n = len(v)
     trans = np.stack([np.zeros(n), np.full(n, mannequin.floor_offset()), z], 1)
@@ -600,9 +671,13 @@ def test_captures_are_cut_where_they_stop_or_change_pace_before_they_are_segment
     assert len(pieces) == 4 and pieces[0][0] == 0 and pieces[-1][1] == n, pieces
     assert all(b == c for (_, b), (c, _) in zip(pieces[:-1], pieces[1:]))  # contiguous
     assert all(abs(p[1] - t) <= 20 for p, t in zip(pieces[:3], (80, 200, 320))), pieces
-    speed = [float(v[a + 1:b].mean()) for a, b in pieces]
-    assert speed[0] < STILL_SPEED and STILL_SPEED < speed[1] < SLOW_WALK and speed[2] > SLOW_WALK \
-        and speed[3] < STILL_SPEED, speed
+    speed = [float(v[a + 1 : b].mean()) for a, b in pieces]
+    assert (
+        speed[0] < STILL_SPEED
+        and STILL_SPEED < speed[1] < SLOW_WALK
+        and speed[2] > SLOW_WALK
+        and speed[3] < STILL_SPEED
+    ), speed
 
 
 def test_captures_are_cut_where_they_turn_from_walking_forward_to_backwards_or_sideways(mannequin):
@@ -622,9 +697,13 @@ def test_captures_are_cut_where_they_turn_from_walking_forward_to_backwards_or_s
     assert len(pieces) == 4 and pieces[0][0] == 0 and pieces[-1][1] == N, pieces
     assert all(abs(p[1] - t) <= 20 for p, t in zip(pieces[:3], (100, 200, 300))), pieces
     stand = float(joint_positions(X[:1], mannequin)[0, 0, 1])
-    said = [describe(X[a + 10:b - 10], mannequin, stand)[0] for a, b in pieces]
-    assert said == ["a person walks forward", "a person walks backwards slowly",
-                    "a person walks sideways to the left", "a person walks forward"], said
+    said = [describe(X[a + 10 : b - 10], mannequin, stand)[0] for a, b in pieces]
+    assert said == [
+        "a person walks forward",
+        "a person walks backwards slowly",
+        "a person walks sideways to the left",
+        "a person walks forward",
+    ], said
     whole = describe(X[:200], mannequin, stand)[0]  # the mean direction of forward + backwards
     assert "backwards" not in whole, whole
 
@@ -635,18 +714,26 @@ def test_a_walk_that_keeps_changing_direction_is_captioned_as_wandering_not_as_w
     "walks forward" (the old caption); a walk straight ahead stays "walks forward" either way."""
     from mi_msdi.corpus.build import describe
 
-    cycle = [np.tile([0.0, 1.0], (40, 1)), np.tile([0.0, -0.7], (30, 1)), np.tile([0.0, 1.0], (40, 1)),
-             np.tile([0.8, 0.0], (30, 1))]
+    cycle = [
+        np.tile([0.0, 1.0], (40, 1)),
+        np.tile([0.0, -0.7], (30, 1)),
+        np.tile([0.0, 1.0], (40, 1)),
+        np.tile([0.8, 0.0], (30, 1)),
+    ]
     vel = np.concatenate(cycle * 2)  # (x, z) m/s; +X is the body's left
     xz = np.concatenate([[[0.0, 0.0]], np.cumsum(vel[1:], 0) / 20.0])
     N = len(xz)
-    X = X_from_axis_angle(np.stack([xz[:, 0], np.full(N, mannequin.floor_offset()), xz[:, 1]], 1),
-                          np.zeros((N, 3)), np.zeros((N, 63)))
+    X = X_from_axis_angle(
+        np.stack([xz[:, 0], np.full(N, mannequin.floor_offset()), xz[:, 1]], 1), np.zeros((N, 3)), np.zeros((N, 63))
+    )
     stand = float(joint_positions(X[:1], mannequin)[0, 0, 1])
     assert describe(X, mannequin, stand, wander=True)[0] == "a person wanders about"
     assert "forward" in describe(X, mannequin, stand)[0]
-    straight = X_from_axis_angle(np.stack([np.zeros(N), np.full(N, mannequin.floor_offset()), np.arange(N) / 20.0], 1),
-                                 np.zeros((N, 3)), np.zeros((N, 63)))
+    straight = X_from_axis_angle(
+        np.stack([np.zeros(N), np.full(N, mannequin.floor_offset()), np.arange(N) / 20.0], 1),
+        np.zeros((N, 3)),
+        np.zeros((N, 63)),
+    )
     assert describe(straight, mannequin, stand, wander=True)[0] == "a person walks forward"
 
 
@@ -676,13 +763,36 @@ def test_a_time_budget_cuts_the_steps_to_what_fits_and_a_resume_keeps_the_cut(ti
             raise Stop
 
     with pytest.raises(Stop):  # killed after the step-3 checkpoint, which carries the cut
-        train_prior(corpus, str(tmp_path / "b.pt"), mcfg, tc, text_encoder=enc, progress=False, log=stop_at_step_4,
-                    checkpoint_every=3)
-    resumed = train_prior(corpus, str(tmp_path / "b.pt"), mcfg, tc, text_encoder=enc, progress=False,
-                          log=lambda *a: None, checkpoint_every=3)
+        train_prior(
+            corpus,
+            str(tmp_path / "b.pt"),
+            mcfg,
+            tc,
+            text_encoder=enc,
+            progress=False,
+            log=stop_at_step_4,
+            checkpoint_every=3,
+        )
+    resumed = train_prior(
+        corpus,
+        str(tmp_path / "b.pt"),
+        mcfg,
+        tc,
+        text_encoder=enc,
+        progress=False,
+        log=lambda *a: None,
+        checkpoint_every=3,
+    )
     assert resumed.info["steps"] == 4  # not the 40 asked: the resumed run is past the warm-up that measured the pace
-    full = train_prior(corpus, str(tmp_path / "full.pt"), mcfg, replace(tc, steps=6, minutes=0), text_encoder=enc,
-                       progress=False, log=lambda *a: None)
+    full = train_prior(
+        corpus,
+        str(tmp_path / "full.pt"),
+        mcfg,
+        replace(tc, steps=6, minutes=0),
+        text_encoder=enc,
+        progress=False,
+        log=lambda *a: None,
+    )
     assert full.info["steps"] == 6
 
 
@@ -712,7 +822,9 @@ def test_matched_floor_measures_real_vs_real_at_the_samples_count():
 
     rng = np.random.default_rng(0)
     A = rng.normal(size=(24, 24)) / 5
-    windows = [rng.normal(size=(12, 24)) @ A + rng.normal(size=24) for _ in range(400)]  # per-window offsets: frames correlate
+    windows = [
+        rng.normal(size=(12, 24)) @ A + rng.normal(size=24) for _ in range(400)
+    ]  # per-window offsets: frames correlate
     frames_of = lambda idx: np.concatenate([windows[i] for i in idx])  # noqa: E731
     train, held, gen = np.arange(0, 300), np.arange(300, 332), np.arange(332, 340)
     real_h = frames_of(held)
@@ -721,7 +833,9 @@ def test_matched_floor_measures_real_vs_real_at_the_samples_count():
     large, _ = matched_floor(frames_of, train, real_h, 256, rng, draws=2)
     assert 0.6 < fd / small < 1.5 and std > 0
     assert small > 1.5 * large  # the count alone, not the distributions, doubles the distance
-    assert matched_floor(frames_of, train[:5], real_h, 8, rng)[1] == 0.0  # fewer windows than asked: all of them, every draw
+    assert (
+        matched_floor(frames_of, train[:5], real_h, 8, rng)[1] == 0.0
+    )  # fewer windows than asked: all of them, every draw
 
 
 def test_draw_weights_balance_captions_and_activities_with_a_floor():
@@ -760,11 +874,14 @@ def test_a_windows_kept_prefix_is_inpainted_with_its_own_values_under_a_soft_mas
     km = torch.zeros(1, W, kv.shape[-1])
     km[:, :20] = 1.0
     km[:, 20:30] = torch.linspace(1, 0, 12)[1:-1][None, :, None]
-    prior._sample_window(prior.embed(["a person walks forward"]), W, 2.5, 5, 0.0, P.RootControl.line(W, 1.0),
-                         (kv, km), None)
+    prior._sample_window(
+        prior.embed(["a person walks forward"]), W, 2.5, 5, 0.0, P.RootControl.line(W, 1.0), (kv, km), None
+    )
     ip = seen["inpaint"]
     target = prior.normalise(kv)
-    assert torch.allclose(ip.value[:, :30, 4:], target[:, :30, 4:], atol=1e-5)  # every non-root channel, soft frames too
+    assert torch.allclose(
+        ip.value[:, :30, 4:], target[:, :30, 4:], atol=1e-5
+    )  # every non-root channel, soft frames too
     assert torch.allclose(ip.mask[:, 20:30, 4:], km[:, 20:30, 4:])
 
 
@@ -778,9 +895,15 @@ def test_a_high_noise_share_draws_that_share_of_timesteps_from_the_top_of_the_sc
     cfg = MDMConfig(nfeats=FDIM, latent_dim=32, ff_size=64, num_layers=1, num_heads=2, text_dim=8)
     for share in (0.0, 1.0):
         seen.clear()
-        train_prior(corpus, os.path.join(os.path.dirname(corpus), f"high{share}.pt"), cfg,
-                    TrainConfig(steps=8, batch=16, min_len=8, high_noise_share=share), text_encoder=enc,
-                    progress=False, log=lambda *a: None)
+        train_prior(
+            corpus,
+            os.path.join(os.path.dirname(corpus), f"high{share}.pt"),
+            cfg,
+            TrainConfig(steps=8, batch=16, min_len=8, high_noise_share=share),
+            text_encoder=enc,
+            progress=False,
+            log=lambda *a: None,
+        )
         t = torch.cat(seen)
         high = (t >= int(pp.HIGH_NOISE_FROM * 1000)).float().mean()
         assert (high == 1.0) if share == 1.0 else (0.2 < high < 0.6)  # uniform: 40 % of [0, 1000) is that high
@@ -799,9 +922,15 @@ def test_a_start_state_is_given_to_the_network_in_training(tiny_prior, monkeypat
     monkeypatch.setattr(pp, "impose_known", lambda x, v, k: (seen.append(k.clone()), real(x, v, k))[1])
     cfg = MDMConfig(nfeats=FDIM, latent_dim=32, ff_size=64, num_layers=1, num_heads=2, text_dim=8)
     quiet = lambda *a: None  # noqa: E731
-    train_prior(corpus, os.path.join(os.path.dirname(corpus), "start.pt"), cfg,
-                TrainConfig(steps=6, batch=8, min_len=8, p_known=0.5, p_known_height=0.0, p_known_start=1.0,
-                            start_frames=3), text_encoder=enc, progress=False, log=quiet)
+    train_prior(
+        corpus,
+        os.path.join(os.path.dirname(corpus), "start.pt"),
+        cfg,
+        TrainConfig(steps=6, batch=8, min_len=8, p_known=0.5, p_known_height=0.0, p_known_start=1.0, start_frames=3),
+        text_encoder=enc,
+        progress=False,
+        log=quiet,
+    )
     assert seen
     for k in seen:  # every sample: all four root channels over its first 1..3 frames, then the velocities or nothing
         prefix = (k == 1).all(-1).float().argmin(-1)  # the first frame not wholly known

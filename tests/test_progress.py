@@ -40,9 +40,11 @@ def test_log_progress_few_items_resumed_and_disabled():
 @pytest.mark.integration
 def test_no_bar_redraws_in_a_log():
     """Standard error redirected (as in CI or `make demo > log`): plain lines, no carriage returns."""
-    code = ("from mi_msdi.progress import progress\n"
-            "with progress(40, 'work', 'it') as bar:\n"
-            "    for _ in range(40): bar.update()\n")
+    code = (
+        "from mi_msdi.progress import progress\n"
+        "with progress(40, 'work', 'it') as bar:\n"
+        "    for _ in range(40): bar.update()\n"
+    )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert "\r" not in r.stderr and len(r.stderr.splitlines()) == 10
     assert type(progress(1, "x")).__name__ == "LogProgress"  # pytest captures stderr: not a terminal

@@ -18,11 +18,14 @@ def _scipy(aa):
 
 
 def test_axis_angle_matrix_against_scipy():
-    aa = torch.cat([_rand_aa(200), torch.zeros(1, 3, dtype=torch.float64), torch.full((1, 3), 1e-6, dtype=torch.float64)])
+    aa = torch.cat(
+        [_rand_aa(200), torch.zeros(1, 3, dtype=torch.float64), torch.full((1, 3), 1e-6, dtype=torch.float64)]
+    )
     np.testing.assert_allclose(R.axis_angle_to_matrix(aa).numpy(), _scipy(aa).as_matrix(), atol=1e-10, rtol=0)
     M = torch.from_numpy(_scipy(aa).as_matrix())
-    np.testing.assert_allclose(R.matrix_to_axis_angle(M).numpy(), Rotation.from_matrix(M.numpy()).as_rotvec(),
-                               atol=1e-8, rtol=0)
+    np.testing.assert_allclose(
+        R.matrix_to_axis_angle(M).numpy(), Rotation.from_matrix(M.numpy()).as_rotvec(), atol=1e-8, rtol=0
+    )
     assert float(R.matrix_to_axis_angle(M).norm(dim=-1).max()) <= np.pi + 1e-12
 
 
@@ -40,7 +43,9 @@ def test_quaternions_are_wxyz_against_scipy():
     np.testing.assert_allclose(R.quaternion_to_axis_angle(q2).numpy(), _scipy(aa).as_rotvec(), atol=1e-8, rtol=0)
     a, b = _rand_aa(50, seed=1), _rand_aa(50, seed=2)
     ab = R.quaternion_multiply(R.axis_angle_to_quaternion(a), R.axis_angle_to_quaternion(b))
-    np.testing.assert_allclose(R.quaternion_to_matrix(ab).numpy(), (_scipy(a) * _scipy(b)).as_matrix(), atol=1e-10, rtol=0)
+    np.testing.assert_allclose(
+        R.quaternion_to_matrix(ab).numpy(), (_scipy(a) * _scipy(b)).as_matrix(), atol=1e-10, rtol=0
+    )
 
 
 def test_6d_round_trip_and_row_convention():
@@ -50,7 +55,9 @@ def test_6d_round_trip_and_row_convention():
     torch.testing.assert_close(R.rotation_6d_to_matrix(d6), M, atol=1e-12, rtol=0)
     noisy = d6 + 0.05 * torch.randn_like(d6)
     Mn = R.rotation_6d_to_matrix(noisy)
-    torch.testing.assert_close(Mn @ Mn.transpose(1, 2), torch.eye(3, dtype=torch.float64).expand(100, 3, 3), atol=1e-12, rtol=0)
+    torch.testing.assert_close(
+        Mn @ Mn.transpose(1, 2), torch.eye(3, dtype=torch.float64).expand(100, 3, 3), atol=1e-12, rtol=0
+    )
     assert torch.allclose(torch.linalg.det(Mn), torch.ones(100, dtype=torch.float64))
     # Gram-Schmidt keeps the first row's direction and the second row in the plane of the two
     torch.testing.assert_close(Mn[:, 0], torch.nn.functional.normalize(noisy[:, :3], dim=-1), atol=1e-12, rtol=0)
@@ -62,14 +69,21 @@ def test_gradients_finite_near_identity():
     R.axis_angle_to_matrix(aa).sum().backward()
     assert torch.isfinite(aa.grad).all()
     assert torch.autograd.gradcheck(R.axis_angle_to_matrix, (_rand_aa(3).requires_grad_(),))
-    assert torch.autograd.gradcheck(R.rotation_6d_to_matrix, (torch.randn(3, 6, dtype=torch.float64, requires_grad=True),))
+    assert torch.autograd.gradcheck(
+        R.rotation_6d_to_matrix, (torch.randn(3, 6, dtype=torch.float64, requires_grad=True),)
+    )
     assert torch.autograd.gradcheck(R.matrix_to_axis_angle, (R.axis_angle_to_matrix(_rand_aa(3)).requires_grad_(),))
 
 
 def test_rotation_about_y_and_between():
     a = torch.tensor([0.3, -1.2, 2.5], dtype=torch.float64)
-    np.testing.assert_allclose(R.rotation_about_y(a).numpy(), Rotation.from_euler("y", a.numpy()[:, None]).as_matrix(), atol=1e-12)
+    np.testing.assert_allclose(
+        R.rotation_about_y(a).numpy(), Rotation.from_euler("y", a.numpy()[:, None]).as_matrix(), atol=1e-12
+    )
     u, v = _rand_aa(20, seed=3), _rand_aa(20, seed=4)
     Q = R.rotation_between(u, v)
-    np.testing.assert_allclose(torch.nn.functional.normalize((Q @ u[..., None])[..., 0], dim=-1).numpy(),
-                               torch.nn.functional.normalize(v, dim=-1).numpy(), atol=1e-10)
+    np.testing.assert_allclose(
+        torch.nn.functional.normalize((Q @ u[..., None])[..., 0], dim=-1).numpy(),
+        torch.nn.functional.normalize(v, dim=-1).numpy(),
+        atol=1e-10,
+    )

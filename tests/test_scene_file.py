@@ -39,8 +39,9 @@ def test_the_issues_scene_loads_with_names_positions_and_yaw(tmp_path):
     # yaw 180: the chair's seat opens the other way than an unturned chair's
     plain = load_scene(_write(tmp_path, "objects: [{kind: chair}]", "plain.yaml"))[0]
     assert np.dot(chair.seat_front(), plain.seat_front()) < -0.9
-    js = _write(tmp_path, json.dumps({"objects": [{"kind": "box", "name": "red box", "colour": [0.8, 0.1, 0.1]}]}),
-                "scene.json")
+    js = _write(
+        tmp_path, json.dumps({"objects": [{"kind": "box", "name": "red box", "colour": [0.8, 0.1, 0.1]}]}), "scene.json"
+    )
     (box,) = load_scene(js)
     assert box.name == "red box" and ObjectInfo.from_object(box).colour == "red"
 
@@ -56,24 +57,27 @@ def test_a_mesh_entry_is_placed_scaled_turned_and_stood_on_the_floor(tmp_path):
     assert np.allclose((lo + hi)[[0, 2]] / 2, (2.0, 3.0), atol=1e-6)
 
 
-@pytest.mark.parametrize("text, message", [
-    ("objects: {kind: chair}", "a list 'objects'"),
-    ("objects: []", "holds 0 entries"),
-    ("objects: [chair]", "objects[0]: expected a mapping"),
-    ("objects: [{kind: throne}]", "objects[0].kind: unknown kind 'throne'"),
-    ("objects: [{kind: chair, ply: x.ply}]", "give exactly one of kind, mesh, ply"),
-    ("objects: [{kind: chair, size: 2}]", "unknown key 'size'"),
-    ("objects: [{kind: chair, position: [1, 2, 3]}]", "objects[0].position: expected a list of 2 numbers"),
-    ("objects: [{kind: chair, position: [.nan, 2]}]", "objects[0].position"),
-    ("objects: [{kind: chair, position: [1.0e+9, 2]}]", "outside [-50, 50]"),
-    ("objects: [{kind: chair, yaw: north}]", "objects[0].yaw: expected a number"),
-    ("objects: [{kind: chair, colour: [2, 0, 0]}]", "objects[0].colour"),
-    ("objects: [{kind: chair, scale: 2}]", "procedural objects have their own size"),
-    ("objects: [{kind: chair}, {kind: chair}]", "objects[1].name: two objects are named 'chair'"),
-    ("objects: [{mesh: missing.obj}]", "missing.obj: object mesh not found"),
-    ("objects: [" + ", ".join(["{kind: box, name: b%d}" % i for i in range(65)]) + "]", "holds 65 entries"),
-    ("objects: [{kind: chair", "not a readable YAML"),
-])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("objects: {kind: chair}", "a list 'objects'"),
+        ("objects: []", "holds 0 entries"),
+        ("objects: [chair]", "objects[0]: expected a mapping"),
+        ("objects: [{kind: throne}]", "objects[0].kind: unknown kind 'throne'"),
+        ("objects: [{kind: chair, ply: x.ply}]", "give exactly one of kind, mesh, ply"),
+        ("objects: [{kind: chair, size: 2}]", "unknown key 'size'"),
+        ("objects: [{kind: chair, position: [1, 2, 3]}]", "objects[0].position: expected a list of 2 numbers"),
+        ("objects: [{kind: chair, position: [.nan, 2]}]", "objects[0].position"),
+        ("objects: [{kind: chair, position: [1.0e+9, 2]}]", "outside [-50, 50]"),
+        ("objects: [{kind: chair, yaw: north}]", "objects[0].yaw: expected a number"),
+        ("objects: [{kind: chair, colour: [2, 0, 0]}]", "objects[0].colour"),
+        ("objects: [{kind: chair, scale: 2}]", "procedural objects have their own size"),
+        ("objects: [{kind: chair}, {kind: chair}]", "objects[1].name: two objects are named 'chair'"),
+        ("objects: [{mesh: missing.obj}]", "missing.obj: object mesh not found"),
+        ("objects: [" + ", ".join(["{kind: box, name: b%d}" % i for i in range(65)]) + "]", "holds 65 entries"),
+        ("objects: [{kind: chair", "not a readable YAML"),
+    ],
+)
 def test_a_bad_scene_file_is_one_line_naming_the_file_and_entry(tmp_path, text, message):
     path = _write(tmp_path, text)
     with pytest.raises(ObjectError) as e:
@@ -96,16 +100,19 @@ def room(tmp_path_factory):
     return load_scene(_write(tmp_path_factory.mktemp("room"), text))
 
 
-@pytest.mark.parametrize("instruction, target", [
-    ("walk to the left chair", "chair_a"),     # facing +Z from the origin, left is +X
-    ("walk to the right chair", "chair_b"),
-    ("walk to the red box", "box"),
-    ("walk to chair_b", "chair_b"),            # a name without an article
-    ("sit on the chair_a", "chair_a"),
-    ("walk to the desk", "desk"),
-    ("walk to the blue box", "box"),           # a colour that fits no box does not narrow: the only box
-    ("walk to the table", "desk"),             # its kind
-])
+@pytest.mark.parametrize(
+    "instruction, target",
+    [
+        ("walk to the left chair", "chair_a"),  # facing +Z from the origin, left is +X
+        ("walk to the right chair", "chair_b"),
+        ("walk to the red box", "box"),
+        ("walk to chair_b", "chair_b"),  # a name without an article
+        ("sit on the chair_a", "chair_a"),
+        ("walk to the desk", "desk"),
+        ("walk to the blue box", "box"),  # a colour that fits no box does not narrow: the only box
+        ("walk to the table", "desk"),  # its kind
+    ],
+)
 def test_an_instruction_refers_to_one_object_of_a_room(room, instruction, target):
     plan = make_plan(_scene(room, instruction))
     traj = refine(plan, _scene(room, instruction))
@@ -117,11 +124,14 @@ def test_an_instruction_refers_to_one_object_of_a_room(room, instruction, target
     assert all(np.linalg.norm(end - (o.aabb[0] + o.aabb[1])[[0, 2]] / 2) > 0.6 for o in others)
 
 
-@pytest.mark.parametrize("instruction, message", [
-    ("walk to the chair", "'the chair' matches 2 objects (chair_a, chair_b)"),
-    ("walk to the sofa", "'the sofa' matches no object of the scene (objects: chair_a, chair_b, box, desk)"),
-    ("walk to the desk and sit on the left chair", "'the desk' and 'the left chair' are two objects"),
-])
+@pytest.mark.parametrize(
+    "instruction, message",
+    [
+        ("walk to the chair", "'the chair' matches 2 objects (chair_a, chair_b)"),
+        ("walk to the sofa", "'the sofa' matches no object of the scene (objects: chair_a, chair_b, box, desk)"),
+        ("walk to the desk and sit on the left chair", "'the desk' and 'the left chair' are two objects"),
+    ],
+)
 def test_a_reference_that_fits_no_object_or_several_is_refused_naming_them(room, instruction, message):
     with pytest.raises(PlanError) as e:
         make_plan(_scene(room, instruction))
@@ -134,7 +144,9 @@ def test_the_walk_to_a_chair_detours_around_the_desk_in_the_way(room):
     traj = refine(make_plan(scene), scene)
     desk = next(o for o in room if o.name == "desk")
     lo, hi = desk.aabb
-    inside = [(lo[0] - 0.1 <= x <= hi[0] + 0.1) and (lo[2] - 0.1 <= z <= hi[2] + 0.1) for x, z in traj.pelvis[:, [0, 2]]]
+    inside = [
+        (lo[0] - 0.1 <= x <= hi[0] + 0.1) and (lo[2] - 0.1 <= z <= hi[2] + 0.1) for x, z in traj.pelvis[:, [0, 2]]
+    ]
     assert not any(inside) and math.isfinite(float(traj.pelvis[-1, 2]))
 
 
@@ -159,7 +171,10 @@ def test_a_reference_ends_at_punctuation_and_before_a_verb_that_is_also_a_noun(t
     from mi_msdi.planning.builtin import find_object
 
     objs = load_scene(_write(tmp_path, "objects: [{kind: platform, position: [0, 3]}, {kind: box, position: [3, 0]}]"))
-    for text in ("walk to the platform, step onto it and turn around", "walk to the platform step onto it",
-                 "walk to the platform; step up. Then turn around"):
+    for text in (
+        "walk to the platform, step onto it and turn around",
+        "walk to the platform step onto it",
+        "walk to the platform; step up. Then turn around",
+    ):
         assert find_object(text, _scene(objs, text)).name == "platform", text
     assert make_plan(_scene(objs, "walk to the platform, step onto it and turn around")).turn_deg == pytest.approx(180)

@@ -34,26 +34,37 @@ def _xml(tmp_path, body):
 
 def test_motion_and_frame_pose_the_human(variant, tmp_path):
     rng = np.random.default_rng(0)
-    X = X_from_axis_angle(np.tile([[0.0, 1.3, 0.0]], (3, 1)) + [[0, 0, 0], [1, 0, 0], [2, 0, 0]],
-                          np.zeros((3, 3)), np.tile(rng.normal(scale=0.3, size=(1, 63)), (3, 1)))
+    X = X_from_axis_angle(
+        np.tile([[0.0, 1.3, 0.0]], (3, 1)) + [[0, 0, 0], [1, 0, 0], [2, 0, 0]],
+        np.zeros((3, 3)),
+        np.tile(rng.normal(scale=0.3, size=(1, 63)), (3, 1)),
+    )
     save_motion(Motion(X), tmp_path / "m.npz")
     centres = []
     for f in range(3):
-        s = mi.load_file(_xml(tmp_path, f'<string name="motion" value="m.npz"/><integer name="frame" value="{f}"/>'
-                                         f'<integer name="count" value="2000"/>'))
+        s = mi.load_file(
+            _xml(
+                tmp_path,
+                f'<string name="motion" value="m.npz"/><integer name="frame" value="{f}"/>'
+                f'<integer name="count" value="2000"/>',
+            )
+        )
         centres.append(np.array(mi.traverse(s)["h.data"]).reshape(-1, 10)[:, :3].mean(0))
     assert centres[1][0] - centres[0][0] == pytest.approx(1.0, abs=1e-3)  # the root moved 1 m in x
     assert centres[2][0] - centres[0][0] == pytest.approx(2.0, abs=1e-3)
 
 
-@pytest.mark.parametrize("body,message", [
-    ('<string name="motoin" value="m.npz"/>', "unknown parameter 'motoin'; did you mean 'motion'"),
-    ('<string name="gaussians" value="missing.ply"/>', "parameter 'gaussians': file 'missing.ply' not found"),
-    ('<integer name="frame" value="5"/>', "parameter 'frame' = 5 is outside the motion's 1 frames"),
-    ('<float name="extent" value="-1"/>', "'extent' must be > 0"),
-    ('<string name="body" value="/nowhere/SMPLX_NEUTRAL.npz"/>', "SMPL-X model file not found"),
-    ('<string name="motion" value="nomotion.npz"/>', "motion file not found"),
-])
+@pytest.mark.parametrize(
+    "body,message",
+    [
+        ('<string name="motoin" value="m.npz"/>', "unknown parameter 'motoin'; did you mean 'motion'"),
+        ('<string name="gaussians" value="missing.ply"/>', "parameter 'gaussians': file 'missing.ply' not found"),
+        ('<integer name="frame" value="5"/>', "parameter 'frame' = 5 is outside the motion's 1 frames"),
+        ('<float name="extent" value="-1"/>', "'extent' must be > 0"),
+        ('<string name="body" value="/nowhere/SMPLX_NEUTRAL.npz"/>', "SMPL-X model file not found"),
+        ('<string name="motion" value="nomotion.npz"/>', "motion file not found"),
+    ],
+)
 def test_bad_parameters_give_clear_errors(variant, tmp_path, body, message):
     with pytest.raises(Exception) as e:
         mi.load_file(_xml(tmp_path, body + '<integer name="count" value="500"/>'))
@@ -62,8 +73,9 @@ def test_bad_parameters_give_clear_errors(variant, tmp_path, body, message):
 
 
 def test_corrupt_ply_named_in_error(variant, tmp_path):
-    (tmp_path / "bad.ply").write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 10\n"
-                                       b"property float x\nend_header\n\x00\x00")
+    (tmp_path / "bad.ply").write_bytes(
+        b"ply\nformat binary_little_endian 1.0\nelement vertex 10\nproperty float x\nend_header\n\x00\x00"
+    )
     with pytest.raises(Exception) as e:
         mi.load_file(_xml(tmp_path, '<string name="gaussians" value="bad.ply"/>'))
     assert "bad.ply" in str(e.value) and "truncated" in str(e.value)

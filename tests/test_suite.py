@@ -13,10 +13,12 @@ def _row(prompt, variant, **values):
 
 
 def test_per_prompt_verdicts_count_differences_below_the_metrics_resolution_as_the_same(tmp_path):
-    rows = [_row("a", "MSDI", object_penetration_max=3e-4, planted=0.9, skating_omnicontrol=0.01),
-            _row("a", "prior-only", object_penetration_max=0.0, planted=0.7, skating_omnicontrol=0.05),
-            _row("b", "MSDI", object_penetration_max=0.02, planted=0.5, skating_omnicontrol=0.0),
-            _row("b", "prior-only", object_penetration_max=0.01, planted=0.5 + 1e-3, skating_omnicontrol=0.003)]
+    rows = [
+        _row("a", "MSDI", object_penetration_max=3e-4, planted=0.9, skating_omnicontrol=0.01),
+        _row("a", "prior-only", object_penetration_max=0.0, planted=0.7, skating_omnicontrol=0.05),
+        _row("b", "MSDI", object_penetration_max=0.02, planted=0.5, skating_omnicontrol=0.0),
+        _row("b", "prior-only", object_penetration_max=0.01, planted=0.5 + 1e-3, skating_omnicontrol=0.003),
+    ]
     write_tables(str(tmp_path), rows)
     lines = {}  # the first row of each prompt: the verdicts (the second: how far the passes moved it)
     for ln in (tmp_path / "suite.md").read_text().splitlines():
@@ -29,9 +31,11 @@ def test_per_prompt_verdicts_count_differences_below_the_metrics_resolution_as_t
 
 
 def test_the_passes_table_says_how_far_each_pass_moved_the_msdi_run(tmp_path):
-    moved = {f"moved {p} {k}": v for p, (mean, mx) in zip(PASSES, [(0.0, 0.0), (1.25, 9.5), (0.0, 0.0), (1.1, 47.3),
-                                                                     (0.4, 3.0)])
-             for k, v in (("mean_cm", mean), ("max_cm", mx))}
+    moved = {
+        f"moved {p} {k}": v
+        for p, (mean, mx) in zip(PASSES, [(0.0, 0.0), (1.25, 9.5), (0.0, 0.0), (1.1, 47.3), (0.4, 3.0)])
+        for k, v in (("mean_cm", mean), ("max_cm", mx))
+    }
     write_tables(str(tmp_path), [_row("a", "MSDI", **moved), _row("a", "prior-only")])
     rows = [ln for ln in (tmp_path / "suite.md").read_text().splitlines() if ln.startswith("| a ")]
     assert "| a | 0.0 / 0.0 | 1.2 / 9.5 | 0.0 / 0.0 | 1.1 / 47.3 | 0.4 / 3.0 |" in rows
@@ -41,9 +45,15 @@ def test_the_passes_table_says_how_far_each_pass_moved_the_msdi_run(tmp_path):
 def test_the_plan_table_says_whether_what_the_plan_asked_for_happened(tmp_path):
     from mi_msdi.pipeline.suite import PLAN_KEYS
 
-    assert PLAN_KEYS[:2] == ["plan cruise_speed_planned", "plan cruise_speed_done"] and "plan turn_planned_deg" in PLAN_KEYS
-    plan = {k: 0.0 for k in PLAN_KEYS} | {"plan cruise_speed_planned": 0.7, "plan cruise_speed_done": 0.66,
-                                          "plan pelvis_drop": 0.3}
+    assert (
+        PLAN_KEYS[:2] == ["plan cruise_speed_planned", "plan cruise_speed_done"]
+        and "plan turn_planned_deg" in PLAN_KEYS
+    )
+    plan = {k: 0.0 for k in PLAN_KEYS} | {
+        "plan cruise_speed_planned": 0.7,
+        "plan cruise_speed_done": 0.66,
+        "plan pelvis_drop": 0.3,
+    }
     write_tables(str(tmp_path), [_row("walk slowly", "MSDI", **plan), _row("walk slowly", "prior-only")])
     md = (tmp_path / "suite.md").read_text()
     assert "| walk slowly | 0.70 / 0.66 | 0.00 / 0.00 | 0.00 / 0.00 | 0.00 / 0.00 | 0.30 | 0.00 | 0.00 | 0.00 |" in md
@@ -62,12 +72,27 @@ def test_the_suite_runs_the_chosen_variants_in_their_order_and_refuses_unknown_o
 def test_the_stage_table_gives_each_stage_of_a_staged_plan_its_own_row(tmp_path):
     """metrics.json "plan_stages" of the MSDI run: one row per stage with its prompt, frames and
     figures; a run of one prompt adds none (and no table when no run has stages)."""
-    stages = [{"prompt": "a person walks forward", "first_frame": 0, "last_frame": 159, "cruise_speed_planned": 0.9,
-               "cruise_speed_done": 0.95, "pelvis_drop": 0.05},
-              {"prompt": "a person sits down on a chair", "first_frame": 160, "last_frame": 214, "pelvis_drop": 0.31,
-               "pelvis_low_s": 1.75}]
-    write_tables(str(tmp_path), [_row("sit", "MSDI", stages=stages), _row("sit", "prior-only", stages=stages),
-                                 _row("walk", "MSDI", stages=[])])
+    stages = [
+        {
+            "prompt": "a person walks forward",
+            "first_frame": 0,
+            "last_frame": 159,
+            "cruise_speed_planned": 0.9,
+            "cruise_speed_done": 0.95,
+            "pelvis_drop": 0.05,
+        },
+        {
+            "prompt": "a person sits down on a chair",
+            "first_frame": 160,
+            "last_frame": 214,
+            "pelvis_drop": 0.31,
+            "pelvis_low_s": 1.75,
+        },
+    ]
+    write_tables(
+        str(tmp_path),
+        [_row("sit", "MSDI", stages=stages), _row("sit", "prior-only", stages=stages), _row("walk", "MSDI", stages=[])],
+    )
     md = (tmp_path / "suite.md").read_text()
     rows = [ln for ln in md.splitlines() if ln.startswith("| sit | a person")]
     assert len(rows) == 2 and "| sit | a person walks forward | 0–159 | 0.90 / 0.95 |" in rows[0]

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 import mi_msdi
+
 mi_msdi.init()  # Dr.Jit, Mitsuba and the plugins
 import drjit as dr
 import mitsuba as mi
@@ -66,7 +67,9 @@ def test_bounds_in_a_turned_camera_frame():
     world = c @ turn.T + position  # the camera frame's points, placed in the world
     rot_world = np.einsum("ij,njk->nik", turn, rotations(q))
     # the world rotation as a quaternion (xyzw) via Mitsuba, through its matrix
-    mq = dr.matrix_to_quat(mi.Matrix3f(*(mi.Float(rot_world[:, i, j].astype(np.float32)) for i in range(3) for j in range(3))))
+    mq = dr.matrix_to_quat(
+        mi.Matrix3f(*(mi.Float(rot_world[:, i, j].astype(np.float32)) for i in range(3) for j in range(3)))
+    )
     qw = np.stack([np.array(mq[k]) for k in range(4)], 1)
     geo = geometry(world, a, qw, position, turn.T)  # frame rows: the camera's axes in the world
     ref = geometry(c, a, q)
@@ -101,7 +104,7 @@ def test_each_ray_finds_every_candidate_it_enters_in_its_tile_front_to_back():
     assert entered.any(1).mean() > 0.3 and entered.sum() > 3000
     for m in range(len(d)):
         t = ty[m] * grid.gx + tx[m]
-        listed = lists.index[lists.start[t]:lists.start[t + 1]]
+        listed = lists.index[lists.start[t] : lists.start[t + 1]]
         assert set(np.nonzero(entered[m])[0]) <= set(listed.tolist())
         assert np.all(np.diff(lists.bound[listed]) >= 0)
         assert np.all(lists.bound[entered[m]] <= t_entry[m, entered[m]] + 1e-5)
@@ -111,26 +114,49 @@ def test_each_ray_finds_every_candidate_it_enters_in_its_tile_front_to_back():
 def clouds_scene(env=True, surfaces=False, duplicates=0):
     small = random_cloud(300, seed=1, spread=0.3, scale=(0.004, 0.01), degree=3)
     if duplicates:  # twins enter together: the walk composites one of each pair, the tiles both
-        small = GaussianCloud(*(torch.cat([f, f[:duplicates]]) for f in
-                                (small.means, small.quats, small.scales, small.opacities, small.sh)))
+        small = GaussianCloud(
+            *(
+                torch.cat([f, f[:duplicates]])
+                for f in (small.means, small.quats, small.scales, small.opacities, small.sh)
+            )
+        )
     large = random_cloud(100, seed=2, spread=0.5, scale=(0.03, 0.08), degree=1)
     extra = {"env": {"type": "constant", "radiance": 0.3}} if env else {}
     if surfaces:  # a wall through the cloud, a floor and a light: shaded, shadowed by the Gaussians
-        extra.update({
-            "wall": {"type": "rectangle", "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.7, 0.5, 0.3]}},
-                     "to_world": mi.ScalarTransform4f().translate([0, 0, -0.1]).scale(0.8)},
-            "floor": {"type": "rectangle", "to_world": mi.ScalarTransform4f().translate([0, -0.5, 0]).rotate([1, 0, 0], -90)},
-            "light": {"type": "point", "position": [1.0, 2.0, 2.0], "intensity": {"type": "rgb", "value": 4.0}}})
-    return mi.load_dict({"type": "scene", "a": ellipsoids_dict(small), "b": ellipsoids_dict(large), **extra,
-                         "sensor": sensor_dict(origin=(0.2, 0.3, 2.0), res=40, spp=4)})
+        extra.update(
+            {
+                "wall": {
+                    "type": "rectangle",
+                    "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.7, 0.5, 0.3]}},
+                    "to_world": mi.ScalarTransform4f().translate([0, 0, -0.1]).scale(0.8),
+                },
+                "floor": {
+                    "type": "rectangle",
+                    "to_world": mi.ScalarTransform4f().translate([0, -0.5, 0]).rotate([1, 0, 0], -90),
+                },
+                "light": {"type": "point", "position": [1.0, 2.0, 2.0], "intensity": {"type": "rgb", "value": 4.0}},
+            }
+        )
+    return mi.load_dict(
+        {
+            "type": "scene",
+            "a": ellipsoids_dict(small),
+            "b": ellipsoids_dict(large),
+            **extra,
+            "sensor": sensor_dict(origin=(0.2, 0.3, 2.0), res=40, spp=4),
+        }
+    )
 
 
-@pytest.mark.parametrize("options,surfaces", [({"aovs": True, "matte": True}, False), ({"hide_emitters": True}, False),
-                                              ({"aovs": True}, True)])
+@pytest.mark.parametrize(
+    "options,surfaces",
+    [({"aovs": True, "matte": True}, False), ({"hide_emitters": True}, False), ({"aovs": True}, True)],
+)
 def test_tiles_render_the_walks_image(options, surfaces):
     scene = clouds_scene(surfaces=surfaces)
-    walk = np.array(mi.render(scene, integrator=mi.load_dict({"type": "gaussian_rf", "camera_rays": "walk",
-                                                                **options})))
+    walk = np.array(
+        mi.render(scene, integrator=mi.load_dict({"type": "gaussian_rf", "camera_rays": "walk", **options}))
+    )
     tiled = np.array(mi.render(scene, integrator=mi.load_dict({"type": "gaussian_rf", **options})))
     assert walk[..., :3].mean() > 0.05
     for ch in range(walk.shape[-1]):  # radiance, alpha, depth, matte
@@ -223,7 +249,7 @@ def test_a_small_k_buffer_breaks_the_entry_order():
 
 
 def test_camera_rays_option_is_checked():
-    with pytest.raises(RuntimeError, match="\"camera_rays\" must be \"auto\" or \"walk\""):  # Mitsuba wraps it
+    with pytest.raises(RuntimeError, match='"camera_rays" must be "auto" or "walk"'):  # Mitsuba wraps it
         mi.load_dict({"type": "gaussian_rf", "camera_rays": "raster"})
 
 

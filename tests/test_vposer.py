@@ -14,11 +14,15 @@ from mi_msdi.metrics.vposer import VPoser, VPoserError, body_pose_aa, load_vpose
 # VPoser v2's state-dict keys (human_body_prior/models/vposer_model.py: the Sequential indices of
 # encoder_net and decoder_net), as its Lightning trainer saves them (prefix "vp_model.")
 OFFICIAL_KEYS = (
-    [f"encoder_net.{i}.{p}" for i in (1, 4) for p in ("weight", "bias", "running_mean", "running_var",
-                                                      "num_batches_tracked")]
+    [
+        f"encoder_net.{i}.{p}"
+        for i in (1, 4)
+        for p in ("weight", "bias", "running_mean", "running_var", "num_batches_tracked")
+    ]
     + [f"encoder_net.{i}.{p}" for i in (2, 6, 7) for p in ("weight", "bias")]
     + [f"encoder_net.8.{h}.{p}" for h in ("mu", "logvar") for p in ("weight", "bias")]
-    + [f"decoder_net.{i}.{p}" for i in (0, 3, 5) for p in ("weight", "bias")])
+    + [f"decoder_net.{i}.{p}" for i in (0, 3, 5) for p in ("weight", "bias")]
+)
 
 
 def corpus_X():
@@ -42,8 +46,7 @@ def test_official_lightning_checkpoint_loads(tmp_path):
             m.running_var.uniform_(0.5, 2.0)
     folder = tmp_path / "V02_05" / "snapshots"
     folder.mkdir(parents=True)
-    ck = {"epoch": 13, "state_dict": {f"vp_model.{k}": v for k, v in ref.state_dict().items()},
-          "optimizer_states": []}
+    ck = {"epoch": 13, "state_dict": {f"vp_model.{k}": v for k, v in ref.state_dict().items()}, "optimizer_states": []}
     path = folder / "V02_05_epoch=13_val_loss=0.03.ckpt"
     torch.save(ck, path)
     aa = body_pose_aa(corpus_X()[:50])

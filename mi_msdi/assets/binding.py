@@ -116,9 +116,14 @@ class Binding:
     rest_area: torch.Tensor  # (N,) rest area of the bound face
 
     def to_extras(self) -> dict[str, np.ndarray]:
-        return {"bind_face": self.face.numpy().astype(np.int32), "bind_bary": self.bary.numpy(),
-                "bind_disp": self.disp.numpy(), "bind_res": self.res.numpy(),
-                "bind_rot": matrix_to_quaternion(self.rot).numpy(), "bind_scale": self.scale.numpy()}
+        return {
+            "bind_face": self.face.numpy().astype(np.int32),
+            "bind_bary": self.bary.numpy(),
+            "bind_disp": self.disp.numpy(),
+            "bind_res": self.res.numpy(),
+            "bind_rot": matrix_to_quaternion(self.rot).numpy(),
+            "bind_scale": self.scale.numpy(),
+        }
 
 
 @dataclass
@@ -131,8 +136,13 @@ class BindReport:
 MAX_DISTANCE = 0.1  # m: Gaussians farther than this from the body surface are culled
 
 
-def bind(cloud: GaussianCloud, rest_verts: torch.Tensor, faces: torch.Tensor,
-         max_distance: float = MAX_DISTANCE, verbose: bool = True) -> tuple[GaussianCloud, Binding, BindReport]:
+def bind(
+    cloud: GaussianCloud,
+    rest_verts: torch.Tensor,
+    faces: torch.Tensor,
+    max_distance: float = MAX_DISTANCE,
+    verbose: bool = True,
+) -> tuple[GaussianCloud, Binding, BindReport]:
     """Bind a canonical-pose cloud to the rest mesh (V,3). Gaussians farther than
     ``max_distance`` metres from the surface are culled and counted. Returns the kept cloud
     (with the binding in its ``extras``), the binding and a report."""
@@ -143,11 +153,15 @@ def bind(cloud: GaussianCloud, rest_verts: torch.Tensor, faces: torch.Tensor,
     keep = dist <= max_distance
     report = BindReport(int(keep.sum()), int((~keep).sum()), float(dist[keep].max()) if keep.any() else 0.0)
     if verbose and report.culled:
-        print(f"[mi_msdi] binding: culled {report.culled} of {len(pts)} Gaussians farther than "
-              f"{max_distance} m from the body surface")
+        print(
+            f"[mi_msdi] binding: culled {report.culled} of {len(pts)} Gaussians farther than "
+            f"{max_distance} m from the body surface"
+        )
     if report.kept == 0:
-        raise UserError(f"binding: no Gaussian lies within {max_distance} m of the body surface; is the "
-                         f"cloud in the canonical SMPL-X pose and in metres?")
+        raise UserError(
+            f"binding: no Gaussian lies within {max_distance} m of the body surface; is the "
+            f"cloud in the canonical SMPL-X pose and in metres?"
+        )
     kept = cloud.subset(torch.from_numpy(np.flatnonzero(keep)))
     V = torch.from_numpy(verts)[None]
     Fc = torch.from_numpy(fcs)
@@ -162,9 +176,15 @@ def bind(cloud: GaussianCloud, rest_verts: torch.Tensor, faces: torch.Tensor,
     res_world = off - disp[:, None] * n_interp
     res = (Fr.transpose(1, 2) @ res_world[..., None])[..., 0]
     R = quaternion_to_matrix(kept.quats.double())
-    binding = Binding(face=face_t, bary=bary_t.float(), disp=disp.float(), res=res.float(),
-                      rot=(Fr.transpose(1, 2) @ R).float(), scale=kept.scales.detach().float(),
-                      rest_area=area[0, face_t].float())
+    binding = Binding(
+        face=face_t,
+        bary=bary_t.float(),
+        disp=disp.float(),
+        res=res.float(),
+        rot=(Fr.transpose(1, 2) @ R).float(),
+        scale=kept.scales.detach().float(),
+        rest_area=area[0, face_t].float(),
+    )
     kept.extras.update(binding.to_extras())
     return kept, binding, report
 
@@ -176,16 +196,29 @@ def binding_from_extras(extras: dict, rest_verts: torch.Tensor, faces: torch.Ten
         raise UserError(f"cloud has no stored binding (missing PLY properties {missing})")
     face = torch.from_numpy(np.asarray(extras["bind_face"]).astype(np.int64)).reshape(-1)
     if face.numel() and (face.min() < 0 or face.max() >= len(faces)):
-        raise UserError(f"stored binding refers to face {int(face.max())}, but the body has {len(faces)} "
-                         f"faces: it was made for another body model")
+        raise UserError(
+            f"stored binding refers to face {int(face.max())}, but the body has {len(faces)} "
+            f"faces: it was made for another body model"
+        )
     _, area = face_frames(rest_verts.detach().float()[None], faces)
     f = lambda k: torch.from_numpy(np.asarray(extras[k], np.float32))  # noqa: E731
-    return Binding(face=face, bary=f("bind_bary"), disp=f("bind_disp").reshape(-1), res=f("bind_res"),
-                   rot=quaternion_to_matrix(f("bind_rot")), scale=f("bind_scale"), rest_area=area[0, face])
+    return Binding(
+        face=face,
+        bary=f("bind_bary"),
+        disp=f("bind_disp").reshape(-1),
+        res=f("bind_res"),
+        rot=quaternion_to_matrix(f("bind_rot")),
+        scale=f("bind_scale"),
+        rest_area=area[0, face],
+    )
 
 
-def deform(binding: Binding, verts: torch.Tensor, faces: torch.Tensor, normals: torch.Tensor | None = None,
-           ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def deform(
+    binding: Binding,
+    verts: torch.Tensor,
+    faces: torch.Tensor,
+    normals: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Pose bound Gaussians with posed vertices (B,V,3).
 
     returns means (B,N,3), rotation matrices (B,N,3,3), scales (B,N,3)
@@ -198,7 +231,10 @@ def deform(binding: Binding, verts: torch.Tensor, faces: torch.Tensor, normals: 
     vn = vertex_normals(verts, faces) if normals is None else normals
     n_interp = torch.nn.functional.normalize((vn[:, tri] * bary[None, :, :, None]).sum(2), dim=-1)
     k = torch.sqrt(area[:, binding.face] / binding.rest_area.to(verts.dtype).clamp_min(1e-20))  # (B,N)
-    offset = binding.disp.to(verts.dtype)[None, :, None] * n_interp + (Fp @ binding.res.to(verts.dtype)[None, :, :, None])[..., 0]
+    offset = (
+        binding.disp.to(verts.dtype)[None, :, None] * n_interp
+        + (Fp @ binding.res.to(verts.dtype)[None, :, :, None])[..., 0]
+    )
     means = base + k[..., None] * offset
     R = Fp @ binding.rot.to(verts.dtype)[None]
     scales = binding.scale.to(verts.dtype)[None] * k[..., None]
@@ -208,5 +244,4 @@ def deform(binding: Binding, verts: torch.Tensor, faces: torch.Tensor, normals: 
 def posed_cloud(cloud: GaussianCloud, binding: Binding, verts: torch.Tensor, faces: torch.Tensor) -> GaussianCloud:
     """The cloud posed by one mesh (V,3) (colours and opacities unchanged)."""
     means, R, scales = deform(binding, verts[None], faces)
-    return GaussianCloud(means[0], matrix_to_quaternion(R[0]), scales[0], cloud.opacities, cloud.sh,
-                         dict(cloud.extras))
+    return GaussianCloud(means[0], matrix_to_quaternion(R[0]), scales[0], cloud.opacities, cloud.sh, dict(cloud.extras))

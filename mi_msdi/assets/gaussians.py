@@ -23,7 +23,7 @@ LOG_SCALE_RANGE = (float(np.log(1e-8)), float(np.log(1e3)))  # accepted PLY log-
 
 
 def sh_degree_from_k(k: int, where: str = "sh") -> int:
-    deg = int(round(k ** 0.5)) - 1
+    deg = int(round(k**0.5)) - 1
     if (deg + 1) ** 2 != k:
         raise UserError(f"{where}: {k} SH coefficients per channel is not (deg+1)^2")
     if deg > MAX_SH_DEGREE:
@@ -58,8 +58,9 @@ class GaussianCloud:
         shapes = {"means": (n, 3), "quats": (n, 4), "scales": (n, 3), "opacities": (n,)}
         for name, shape in shapes.items():
             if tuple(getattr(self, name).shape) != shape:
-                raise ValueError(f"GaussianCloud.{name} must have shape {shape}, got "
-                                 f"{tuple(getattr(self, name).shape)}")
+                raise ValueError(
+                    f"GaussianCloud.{name} must have shape {shape}, got {tuple(getattr(self, name).shape)}"
+                )
         if self.sh.ndim != 3 or self.sh.shape[0] != n or self.sh.shape[2] != 3:
             raise ValueError(f"GaussianCloud.sh must have shape ({n},K,3), got {tuple(self.sh.shape)}")
         sh_degree_from_k(self.sh.shape[1], "GaussianCloud.sh")
@@ -80,8 +81,14 @@ class GaussianCloud:
         """A new cloud holding the Gaussians selected by a boolean mask or index array."""
         idx = torch.as_tensor(index)
         idx_np = idx.cpu().numpy()
-        return GaussianCloud(self.means[idx], self.quats[idx], self.scales[idx], self.opacities[idx],
-                             self.sh[idx], {k: v[idx_np] for k, v in self.extras.items()})
+        return GaussianCloud(
+            self.means[idx],
+            self.quats[idx],
+            self.scales[idx],
+            self.opacities[idx],
+            self.sh[idx],
+            {k: v[idx_np] for k, v in self.extras.items()},
+        )
 
     def with_degree(self, degree: int) -> "GaussianCloud":
         """Truncate or zero-pad the SH coefficients to ``degree``."""
@@ -93,8 +100,7 @@ class GaussianCloud:
         return replace(self, sh=sh, _raw=None)
 
     def detach(self) -> "GaussianCloud":
-        return replace(self, **{f: getattr(self, f).detach() for f in
-                                ("means", "quats", "scales", "opacities", "sh")})
+        return replace(self, **{f: getattr(self, f).detach() for f in ("means", "quats", "scales", "opacities", "sh")})
 
 
 def transform_cloud(cloud: GaussianCloud, matrix) -> GaussianCloud:
@@ -108,17 +114,36 @@ def transform_cloud(cloud: GaussianCloud, matrix) -> GaussianCloud:
     if not np.all(np.isfinite(M)) or s <= 0 or not np.allclose((A / s) @ (A / s).T, np.eye(3), atol=1e-4):
         raise UserError("to_world for Gaussians must be a rotation, uniform scale and translation")
     q = matrix_to_quaternion(torch.tensor(A / s)).float().expand(len(cloud), 4)
-    return GaussianCloud(cloud.means @ torch.tensor(A.T, dtype=torch.float32) + torch.tensor(M[:3, 3], dtype=torch.float32),
-                         quaternion_multiply(q, cloud.quats), cloud.scales * float(s), cloud.opacities, cloud.sh,
-                         dict(cloud.extras))
+    return GaussianCloud(
+        cloud.means @ torch.tensor(A.T, dtype=torch.float32) + torch.tensor(M[:3, 3], dtype=torch.float32),
+        quaternion_multiply(q, cloud.quats),
+        cloud.scales * float(s),
+        cloud.opacities,
+        cloud.sh,
+        dict(cloud.extras),
+    )
 
 
 # ---------------------------------------------------------------------------------------------
 # PLY
 # ---------------------------------------------------------------------------------------------
 
-_REQUIRED = ["x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2", "opacity", "scale_0", "scale_1", "scale_2",
-             "rot_0", "rot_1", "rot_2", "rot_3"]
+_REQUIRED = [
+    "x",
+    "y",
+    "z",
+    "f_dc_0",
+    "f_dc_1",
+    "f_dc_2",
+    "opacity",
+    "scale_0",
+    "scale_1",
+    "scale_2",
+    "rot_0",
+    "rot_1",
+    "rot_2",
+    "rot_3",
+]
 
 
 def _sigmoid(x: np.ndarray) -> np.ndarray:
@@ -141,8 +166,10 @@ def read_ply(path: str | os.PathLike) -> GaussianCloud:
     names = list(v.dtype.names)
     missing = [p for p in _REQUIRED if p not in names]
     if missing:
-        raise PLYError(f"{path}: not a 3DGS PLY: missing vertex properties {missing} "
-                       f"(expected x y z [nx ny nz] f_dc_0..2 f_rest_* opacity scale_0..2 rot_0..3)")
+        raise PLYError(
+            f"{path}: not a 3DGS PLY: missing vertex properties {missing} "
+            f"(expected x y z [nx ny nz] f_dc_0..2 f_rest_* opacity scale_0..2 rot_0..3)"
+        )
     rest = sorted((n for n in names if n.startswith("f_rest_")), key=lambda n: int(n[7:]))
     if [int(n[7:]) for n in rest] != list(range(len(rest))):
         raise PLYError(f"{path}: f_rest_* properties are not numbered 0..{len(rest) - 1}")
@@ -171,25 +198,36 @@ def read_ply(path: str | os.PathLike) -> GaussianCloud:
     log_scale = f32(["scale_0", "scale_1", "scale_2"])
     rot = f32(["rot_0", "rot_1", "rot_2", "rot_3"])
     # activations must stay finite and meaningful: scales 1e-8..1e3 m, opacity logits within +-80
-    for name, arr, lo, hi in (("scale_*", log_scale, LOG_SCALE_RANGE[0], LOG_SCALE_RANGE[1]),
-                              ("opacity", logit, -80.0, 80.0)):
+    for name, arr, lo, hi in (
+        ("scale_*", log_scale, LOG_SCALE_RANGE[0], LOG_SCALE_RANGE[1]),
+        ("opacity", logit, -80.0, 80.0),
+    ):
         bad = np.argwhere((arr < lo) | (arr > hi))
         if len(bad):
-            raise PLYError(f"{path}: property {name} = {float(arr[tuple(bad[0])]):g} at vertex {int(bad[0][0])} is "
-                           f"outside [{lo:g}, {hi:g}] (3DGS stores log-scales and opacity logits; activated values "
-                           "would overflow or vanish)")
+            raise PLYError(
+                f"{path}: property {name} = {float(arr[tuple(bad[0])]):g} at vertex {int(bad[0][0])} is "
+                f"outside [{lo:g}, {hi:g}] (3DGS stores log-scales and opacity logits; activated values "
+                "would overflow or vanish)"
+            )
     norms = np.linalg.norm(rot, axis=1)
     if np.any(norms == 0):
         raise PLYError(f"{path}: rot_0..3 is a zero quaternion at vertex {int(np.flatnonzero(norms == 0)[0])}")
 
     extras = _read_extras(v, set(core))
     cloud = GaussianCloud(
-        means=torch.from_numpy(means), quats=torch.from_numpy(_normalise(rot)),
+        means=torch.from_numpy(means),
+        quats=torch.from_numpy(_normalise(rot)),
         scales=torch.from_numpy(np.exp(log_scale.astype(np.float64)).astype(np.float32)),
-        opacities=torch.from_numpy(_sigmoid(logit)), sh=torch.from_numpy(np.ascontiguousarray(sh)),
-        extras=extras)
-    cloud._raw = {"logit": logit, "log_scale": log_scale, "rot": rot,
-                  "normals": f32(["nx", "ny", "nz"]) if "nx" in names else None}
+        opacities=torch.from_numpy(_sigmoid(logit)),
+        sh=torch.from_numpy(np.ascontiguousarray(sh)),
+        extras=extras,
+    )
+    cloud._raw = {
+        "logit": logit,
+        "log_scale": log_scale,
+        "rot": rot,
+        "normals": f32(["nx", "ny", "nz"]) if "nx" in names else None,
+    }
     return cloud
 
 
@@ -221,9 +259,12 @@ def _raw_if_unchanged(cloud: GaussianCloud):
     op = cloud.opacities.detach().cpu().numpy()
     sc = cloud.scales.detach().cpu().numpy()
     qt = cloud.quats.detach().cpu().numpy()
-    if (raw["logit"].shape == op.shape and np.array_equal(_sigmoid(raw["logit"]), op)
-            and np.array_equal(np.exp(raw["log_scale"].astype(np.float64)).astype(np.float32), sc)
-            and np.array_equal(_normalise(raw["rot"]), qt)):
+    if (
+        raw["logit"].shape == op.shape
+        and np.array_equal(_sigmoid(raw["logit"]), op)
+        and np.array_equal(np.exp(raw["log_scale"].astype(np.float64)).astype(np.float32), sc)
+        and np.array_equal(_normalise(raw["rot"]), qt)
+    ):
         return raw
     return None
 

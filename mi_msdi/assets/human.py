@@ -58,8 +58,14 @@ def sample_surface(verts: np.ndarray, faces: np.ndarray, count: int, rng: np.ran
     return face, bary, area.sum()
 
 
-def procedural_human(body: BodyModel, count: int = 30000, seed: int = 0, look: Appearance | None = None,
-                     opacity: float = 0.95, thickness: float = 0.004) -> tuple[GaussianCloud, Binding]:
+def procedural_human(
+    body: BodyModel,
+    count: int = 30000,
+    seed: int = 0,
+    look: Appearance | None = None,
+    opacity: float = 0.95,
+    thickness: float = 0.004,
+) -> tuple[GaussianCloud, Binding]:
     """A Gaussian human of ``count`` flat Gaussians on ``body``'s rest surface, already bound."""
     look = look or Appearance()
     rng = np.random.default_rng(seed)
@@ -79,8 +85,9 @@ def procedural_human(body: BodyModel, count: int = 30000, seed: int = 0, look: A
     b2 = np.cross(n, t2)
     R = np.stack([t2, b2, n], -1)
     radius = np.sqrt(total_area / count)  # spacing of the samples
-    scales = np.stack([radius * rng.uniform(0.6, 0.9, count), radius * rng.uniform(0.6, 0.9, count),
-                       np.full(count, thickness)], 1)
+    scales = np.stack(
+        [radius * rng.uniform(0.6, 0.9, count), radius * rng.uniform(0.6, 0.9, count), np.full(count, thickness)], 1
+    )
     parts = body.skin_parts()
     vcol = region_colors(parts, look)
     col = (vcol[faces[face]] * bary[:, :, None]).sum(1)
@@ -90,7 +97,8 @@ def procedural_human(body: BodyModel, count: int = 30000, seed: int = 0, look: A
         quats=matrix_to_quaternion(torch.tensor(R)).float(),
         scales=torch.tensor(scales, dtype=torch.float32),
         opacities=torch.full((count,), opacity),
-        sh=torch.tensor(rgb_to_sh_dc(col), dtype=torch.float32)[:, None, :])
+        sh=torch.tensor(rgb_to_sh_dc(col), dtype=torch.float32)[:, None, :],
+    )
     cloud, binding, _ = bind(cloud, body.rest_vertices(), body.faces, verbose=False)
     return cloud, binding
 
@@ -117,8 +125,9 @@ class GaussianHuman:
     binding: Binding
 
     @classmethod
-    def create(cls, gaussians: str = "procedural", body: BodyModel | None = None, count: int = 30000,
-               seed: int = 0) -> "GaussianHuman":
+    def create(
+        cls, gaussians: str = "procedural", body: BodyModel | None = None, count: int = 30000, seed: int = 0
+    ) -> "GaussianHuman":
         """``gaussians`` is ``'procedural'`` or a 3DGS PLY path in canonical pose."""
         from ..body.models import MannequinBody
 

@@ -83,8 +83,12 @@ class SceneObject:
             for k in range(grid):
                 x0 = c[0] - h[0] + 2 * h[0] * i / grid
                 z0 = c[2] - h[2] + 2 * h[2] * k / grid
-                m = ((pts[:, 0] >= x0) & (pts[:, 0] < x0 + 2 * h[0] / grid) & (pts[:, 2] >= z0)
-                     & (pts[:, 2] < z0 + 2 * h[2] / grid))
+                m = (
+                    (pts[:, 0] >= x0)
+                    & (pts[:, 0] < x0 + 2 * h[0] / grid)
+                    & (pts[:, 2] >= z0)
+                    & (pts[:, 2] < z0 + 2 * h[2] / grid)
+                )
                 if m.any():
                     tops.append(pts[m, 1].max())
         return float(np.median(tops)) if tops else float(hi[1])
@@ -117,6 +121,7 @@ class SceneObject:
 # procedural furniture
 # ---------------------------------------------------------------------------------------------
 
+
 def _box(extents, center) -> trimesh.Trimesh:
     return trimesh.creation.box(extents=extents, transform=trimesh.transformations.translation_matrix(center))
 
@@ -148,8 +153,12 @@ def _stool(r=0.18, h=0.5):
 
 
 def _sofa(w=1.8, d=0.85, seat=0.42, back=0.8, arm=0.6):
-    return [_box((w, seat, d), (0, seat / 2, 0)), _box((w, back, 0.2), (0, back / 2, -d / 2 + 0.1)),
-            _box((0.18, arm, d), (-w / 2 + 0.09, arm / 2, 0)), _box((0.18, arm, d), (w / 2 - 0.09, arm / 2, 0))]
+    return [
+        _box((w, seat, d), (0, seat / 2, 0)),
+        _box((w, back, 0.2), (0, back / 2, -d / 2 + 0.1)),
+        _box((0.18, arm, d), (-w / 2 + 0.09, arm / 2, 0)),
+        _box((0.18, arm, d), (w / 2 - 0.09, arm / 2, 0)),
+    ]
 
 
 FURNITURE = {
@@ -169,10 +178,11 @@ def furniture_mesh(kind: str, **dims) -> trimesh.Trimesh:
     return trimesh.util.concatenate(FURNITURE[kind][0](**dims))
 
 
-def gaussians_on_mesh(mesh: trimesh.Trimesh, color, count: int | None = None, seed: int = 0,
-                      spacing: float = 0.02, opacity: float = 0.98) -> GaussianCloud:
+def gaussians_on_mesh(
+    mesh: trimesh.Trimesh, color, count: int | None = None, seed: int = 0, spacing: float = 0.02, opacity: float = 0.98
+) -> GaussianCloud:
     """Flat Gaussians on a mesh surface (area-weighted), oriented with the face normals."""
-    count = count or int(np.clip(mesh.area / spacing ** 2, 500, 60000))
+    count = count or int(np.clip(mesh.area / spacing**2, 500, 60000))
     rng = np.random.default_rng(seed)
     pts, fidx = trimesh.sample.sample_surface(mesh, count, seed=seed)
     n = np.asarray(mesh.face_normals[fidx], np.float64)
@@ -185,14 +195,24 @@ def gaussians_on_mesh(mesh: trimesh.Trimesh, color, count: int | None = None, se
     scales = np.stack([np.full(count, r * 0.8), np.full(count, r * 0.8), np.full(count, 0.003)], 1)
     col = np.clip(np.asarray(color)[None] * (1 + rng.normal(scale=0.04, size=(count, 1))), 0, 1)
     shade = 0.75 + 0.25 * np.clip(n[:, 1:2], 0, 1)  # baked top light so flat colours read as 3D
-    return GaussianCloud(means=torch.tensor(pts + n * 0.0015, dtype=torch.float32),
-                         quats=matrix_to_quaternion(R).float(), scales=torch.tensor(scales, dtype=torch.float32),
-                         opacities=torch.full((count,), opacity),
-                         sh=torch.tensor(rgb_to_sh_dc(col * shade), dtype=torch.float32)[:, None])
+    return GaussianCloud(
+        means=torch.tensor(pts + n * 0.0015, dtype=torch.float32),
+        quats=matrix_to_quaternion(R).float(),
+        scales=torch.tensor(scales, dtype=torch.float32),
+        opacities=torch.full((count,), opacity),
+        sh=torch.tensor(rgb_to_sh_dc(col * shade), dtype=torch.float32)[:, None],
+    )
 
 
-def procedural_object(kind: str, position=(0.0, 0.0, 0.0), yaw: float = 0.0, count: int | None = None,
-                      seed: int = 0, color: tuple[float, float, float] | None = None, **dims) -> SceneObject:
+def procedural_object(
+    kind: str,
+    position=(0.0, 0.0, 0.0),
+    yaw: float = 0.0,
+    count: int | None = None,
+    seed: int = 0,
+    color: tuple[float, float, float] | None = None,
+    **dims,
+) -> SceneObject:
     """A procedural piece of furniture standing on y = 0 at ``position`` (x, y, z), turned by
     ``yaw`` radians about +Y, in ``color`` (linear RGB; default: the kind's own)."""
     mesh = furniture_mesh(kind, **dims)
@@ -210,8 +230,9 @@ def _check_transform(to_world, where: str) -> np.ndarray:
     return T
 
 
-def load_mesh_object(path: str, to_world=None, name: str | None = None, color=(0.6, 0.6, 0.6),
-                     count: int | None = None) -> SceneObject:
+def load_mesh_object(
+    path: str, to_world=None, name: str | None = None, color=(0.6, 0.6, 0.6), count: int | None = None
+) -> SceneObject:
     """A user mesh (OBJ/GLB/PLY/STL, anything trimesh reads), with an optional 4x4 ``to_world``."""
     if not os.path.isfile(path):
         raise ObjectError(f"{path}: object mesh not found")
@@ -222,8 +243,9 @@ def load_mesh_object(path: str, to_world=None, name: str | None = None, color=(0
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise ObjectError(f"{path}: no triangles found in this file")
     mesh.apply_transform(_check_transform(to_world, path))
-    return SceneObject(name or os.path.splitext(os.path.basename(path))[0],
-                       gaussians_on_mesh(mesh, color, count), mesh, color)
+    return SceneObject(
+        name or os.path.splitext(os.path.basename(path))[0], gaussians_on_mesh(mesh, color, count), mesh, color
+    )
 
 
 def load_gaussian_object(path: str, to_world=None, name: str | None = None) -> SceneObject:

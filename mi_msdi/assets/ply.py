@@ -34,10 +34,12 @@ def _header_end(path: str, blob: bytes) -> int:
     return nl + 1 if nl >= 0 else len(blob)
 
 
-_SIZES = {**dict.fromkeys(("char", "int8", "i1", "uchar", "uint8", "u1", "b1"), 1),
-          **dict.fromkeys(("short", "int16", "i2", "ushort", "uint16", "u2"), 2),
-          **dict.fromkeys(("int", "int32", "i4", "uint", "uint32", "u4", "float", "float32", "f4"), 4),
-          **dict.fromkeys(("double", "float64", "f8"), 8)}  # bytes per value of plyfile's type names
+_SIZES = {
+    **dict.fromkeys(("char", "int8", "i1", "uchar", "uint8", "u1", "b1"), 1),
+    **dict.fromkeys(("short", "int16", "i2", "ushort", "uint16", "u2"), 2),
+    **dict.fromkeys(("int", "int32", "i4", "uint", "uint32", "u4", "float", "float32", "f4"), 4),
+    **dict.fromkeys(("double", "float64", "f8"), 8),
+}  # bytes per value of plyfile's type names
 
 
 def _check_header(path: str, blob: bytes, start: int) -> None:
@@ -46,8 +48,9 @@ def _check_header(path: str, blob: bytes, start: int) -> None:
     try:
         lines = blob[:start].decode("ascii").splitlines()
     except UnicodeDecodeError:
-        raise PLYError(f"{path}: the PLY header holds non-ASCII bytes (PLY headers are ASCII text); "
-                       "re-export the file") from None
+        raise PLYError(
+            f"{path}: the PLY header holds non-ASCII bytes (PLY headers are ASCII text); re-export the file"
+        ) from None
     fmt, elements = None, []
     for ln in lines:
         words = ln.split()
@@ -72,13 +75,17 @@ def _check_header(path: str, blob: bytes, start: int) -> None:
         least = sum(c for _, c, _, has_list in elements if has_list)  # a list holds at least its length byte
         if need + least > body:
             v = next((c for n, c, _, _ in elements if n == "vertex"), 0)
-            raise PLYError(f"{path}: the body holds {body} bytes but the header declares at least {need + least} "
-                           f"({v} vertices); the file is truncated or its 'element vertex' count is wrong")
+            raise PLYError(
+                f"{path}: the body holds {body} bytes but the header declares at least {need + least} "
+                f"({v} vertices); the file is truncated or its 'element vertex' count is wrong"
+            )
     elif fmt == "ascii":
         least = sum(c * 2 for _, c, _, _ in elements)  # an entry holds at least a value and a separator
         if least > body:
-            raise PLYError(f"{path}: the ASCII body holds {body} bytes, too few for the header's element counts; "
-                           "the file is truncated or its 'element vertex' count is wrong")
+            raise PLYError(
+                f"{path}: the ASCII body holds {body} bytes, too few for the header's element counts; "
+                "the file is truncated or its 'element vertex' count is wrong"
+            )
 
 
 def _parse(path: str, blob: bytes) -> PlyData:
@@ -91,11 +98,15 @@ def _parse(path: str, blob: bytes) -> PlyData:
             raise PLYError(f"{path}: unsupported PLY format ({what}); expected binary_little_endian") from None
         raise PLYError(f"{path}: malformed PLY header ({what})") from None
     except PlyElementParseError as e:
-        raise PLYError(f"{path}: truncated or malformed body ({e}); the header's 'element vertex' count and "
-                       "properties must match the data") from None
+        raise PLYError(
+            f"{path}: truncated or malformed body ({e}); the header's 'element vertex' count and "
+            "properties must match the data"
+        ) from None
     except UnicodeDecodeError:
-        raise PLYError(f"{path}: the ASCII PLY body holds bytes that are not text; re-export the file "
-                       "(binary_little_endian is the 3DGS format)") from None
+        raise PLYError(
+            f"{path}: the ASCII PLY body holds bytes that are not text; re-export the file "
+            "(binary_little_endian is the 3DGS format)"
+        ) from None
     except (ValueError, IndexError) as e:
         raise PLYError(f"{path}: malformed PLY body ({str(e).splitlines()[0][:200]})") from None
 
@@ -119,10 +130,12 @@ def read_vertices(path: str | os.PathLike) -> np.ndarray:
         fixed = not any(isinstance(p, PlyListProperty) for el in ply.elements for p in el.properties)
         need = sum(el.count * el.data.dtype.itemsize for el in ply.elements)
         if fixed and body != need:  # plyfile reads what the header asks for and ignores the rest
-            raise PLYError(f"{path}: the body holds {body} bytes but the header declares {need} "
-                           f"({vertex.count} vertices of {vertex.data.dtype.itemsize} bytes"
-                           + (" plus further elements" if len(ply.elements) > 1 else "")
-                           + "); fix the 'element vertex' count")
+            raise PLYError(
+                f"{path}: the body holds {body} bytes but the header declares {need} "
+                f"({vertex.count} vertices of {vertex.data.dtype.itemsize} bytes"
+                + (" plus further elements" if len(ply.elements) > 1 else "")
+                + "); fix the 'element vertex' count"
+            )
     data = vertex.data
     names = data.dtype.names
     if len(set(names)) != len(names):

@@ -31,8 +31,11 @@ KEYS = {"kind", "mesh", "ply", "name", "position", "yaw", "colour", "color", "sc
 
 
 def _numbers(value, n: int, where: str, lo: float = -50.0, hi: float = 50.0) -> list[float]:
-    if (not isinstance(value, (list, tuple)) or len(value) != n
-            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
+    if (
+        not isinstance(value, (list, tuple))
+        or len(value) != n
+        or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+    ):
         raise ObjectError(f"{where}: expected a list of {n} numbers, got {value!r}")
     out = [float(v) for v in value]
     if not all(math.isfinite(v) and lo <= v <= hi for v in out):
@@ -41,8 +44,12 @@ def _numbers(value, n: int, where: str, lo: float = -50.0, hi: float = 50.0) -> 
 
 
 def _number(value, where: str, lo: float, hi: float) -> float:
-    if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value) \
-            or not lo <= value <= hi:
+    if (
+        not isinstance(value, (int, float))
+        or isinstance(value, bool)
+        or not math.isfinite(value)
+        or not lo <= value <= hi
+    ):
         raise ObjectError(f"{where}: expected a number in [{lo:g}, {hi:g}], got {value!r}")
     return float(value)
 
@@ -112,8 +119,9 @@ def load_scene(path: str, count: int | None = None) -> list[SceneObject]:
 
             def load(T):
                 if "mesh" in e:
-                    return load_mesh_object(file, to_world=T, name=default, count=count,
-                                            **({"color": colour} if colour is not None else {}))
+                    return load_mesh_object(
+                        file, to_world=T, name=default, count=count, **({"color": colour} if colour is not None else {})
+                    )
                 if colour is not None:
                     raise ObjectError(f"{where}.colour: a 3DGS PLY keeps its own colours")
                 return load_gaussian_object(file, to_world=T, name=default)

@@ -58,17 +58,58 @@ PARENTS22 = (-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 1
 
 # HumanML3D's reference skeleton (paramUtil.t2m_raw_offsets / t2m_kinematic_chain): the rest
 # direction of the bone ending at each joint, and the chains its IK walks
-RAW_OFFSETS = ((0, 0, 0), (1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, -1, 0), (0, 1, 0), (0, -1, 0),
-               (0, -1, 0), (0, 1, 0), (0, 0, 1), (0, 0, 1), (0, 1, 0), (1, 0, 0), (-1, 0, 0), (0, 0, 1),
-               (0, -1, 0), (0, -1, 0), (0, -1, 0), (0, -1, 0), (0, -1, 0), (0, -1, 0))
-KINEMATIC_CHAIN = ((0, 2, 5, 8, 11), (0, 1, 4, 7, 10), (0, 3, 6, 9, 12, 15), (9, 14, 17, 19, 21),
-                   (9, 13, 16, 18, 20))
+RAW_OFFSETS = (
+    (0, 0, 0),
+    (1, 0, 0),
+    (-1, 0, 0),
+    (0, 1, 0),
+    (0, -1, 0),
+    (0, -1, 0),
+    (0, 1, 0),
+    (0, -1, 0),
+    (0, -1, 0),
+    (0, 1, 0),
+    (0, 0, 1),
+    (0, 0, 1),
+    (0, 1, 0),
+    (1, 0, 0),
+    (-1, 0, 0),
+    (0, 0, 1),
+    (0, -1, 0),
+    (0, -1, 0),
+    (0, -1, 0),
+    (0, -1, 0),
+    (0, -1, 0),
+    (0, -1, 0),
+)
+KINEMATIC_CHAIN = ((0, 2, 5, 8, 11), (0, 1, 4, 7, 10), (0, 3, 6, 9, 12, 15), (9, 14, 17, 19, 21), (9, 13, 16, 18, 20))
 # Bone lengths (m) of HumanML3D's target subject 000021, the skeleton every HumanML3D motion is
 # rebuilt on ("uniform skeleton"); measured on the dataset's own sample 012314 (new_joints), where
 # they are constant to 1e-6 over all frames.
-HML_BONE_LENGTHS = (0.0, 0.103074, 0.109883, 0.131568, 0.393623, 0.390188, 0.143190, 0.432433, 0.425643,
-                    0.057365, 0.143382, 0.149419, 0.219360, 0.137487, 0.143383, 0.103039, 0.131614, 0.122984,
-                    0.256840, 0.263092, 0.266012, 0.269876)
+HML_BONE_LENGTHS = (
+    0.0,
+    0.103074,
+    0.109883,
+    0.131568,
+    0.393623,
+    0.390188,
+    0.143190,
+    0.432433,
+    0.425643,
+    0.057365,
+    0.143382,
+    0.149419,
+    0.219360,
+    0.137487,
+    0.143383,
+    0.103039,
+    0.131614,
+    0.122984,
+    0.256840,
+    0.263092,
+    0.266012,
+    0.269876,
+)
 
 # named slices of the 263 features
 ROOT_ROT_VEL = slice(0, 1)
@@ -97,8 +138,10 @@ def length_scale(s: float) -> torch.Tensor:
 
 def check_features(f: torch.Tensor, where: str = "features") -> None:
     if f.shape[-1] != DIM:
-        raise FeatureError(f"{where}: expected the HumanML3D layout with {DIM} features per frame, got "
-                           f"{f.shape[-1]} (shape {tuple(f.shape)})")
+        raise FeatureError(
+            f"{where}: expected the HumanML3D layout with {DIM} features per frame, got "
+            f"{f.shape[-1]} (shape {tuple(f.shape)})"
+        )
 
 
 def gaussian_smooth(x: torch.Tensor, sigma: float, dim: int = -2, truncate: float = 4.0) -> torch.Tensor:
@@ -149,7 +192,7 @@ def _wrap(a: torch.Tensor) -> torch.Tensor:
 def foot_contacts(J: torch.Tensor, threshold: float = CONTACT_THRESHOLD) -> torch.Tensor:
     """(...,N,22,3) -> (...,N-1,4) HumanML3D contact labels (1 = foot joint in contact)."""
     d = J[..., 1:, FOOT_JOINTS, :] - J[..., :-1, FOOT_JOINTS, :]
-    return ((d ** 2).sum(-1) < threshold).to(J.dtype)
+    return ((d**2).sum(-1) < threshold).to(J.dtype)
 
 
 def _extend(v: torch.Tensor) -> torch.Tensor:
@@ -175,8 +218,9 @@ def heading_frame_velocities(P: torch.Tensor, R_inv: torch.Tensor) -> torch.Tens
 def joints_to_features(J: torch.Tensor, rot6d: torch.Tensor, sigma: float = SMOOTH_SIGMA) -> torch.Tensor:
     """Joints (...,N,22,3) and body-joint local rotations in 6D (...,N,21,6) -> features (...,N,263)."""
     if J.shape[-2:] != (JOINTS, 3) or rot6d.shape[-2:] != (JOINTS - 1, 6):
-        raise FeatureError(f"expected joints (...,N,22,3) and rotations (...,N,21,6), got {tuple(J.shape)} "
-                           f"and {tuple(rot6d.shape)}")
+        raise FeatureError(
+            f"expected joints (...,N,22,3) and rotations (...,N,21,6), got {tuple(J.shape)} and {tuple(rot6d.shape)}"
+        )
     theta = heading_angle(J, sigma)  # (...,N)
     R_inv = rotation_about_y(-theta)  # world -> heading frame, (...,N,3,3)
     root = J[..., 0, :]
@@ -190,8 +234,18 @@ def joints_to_features(J: torch.Tensor, rot6d: torch.Tensor, sigma: float = SMOO
     lvel = heading_frame_velocities(J, R_inv)
     contacts = foot_contacts(J)
     lead = J.shape[:-2]
-    return torch.cat([_extend(r_vel), _extend(l_vel), height, ric.reshape(*lead, -1), rot6d.reshape(*lead, -1),
-                      _extend(lvel.reshape(*lvel.shape[:-2], -1)), _extend(contacts)], -1)
+    return torch.cat(
+        [
+            _extend(r_vel),
+            _extend(l_vel),
+            height,
+            ric.reshape(*lead, -1),
+            rot6d.reshape(*lead, -1),
+            _extend(lvel.reshape(*lvel.shape[:-2], -1)),
+            _extend(contacts),
+        ],
+        -1,
+    )
 
 
 def recover_root(f: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -216,8 +270,7 @@ def recover_joints(f: torch.Tensor) -> torch.Tensor:
     return torch.cat([root[..., None, :], world], -2)
 
 
-def hml_rotations_6d(J: torch.Tensor, theta: torch.Tensor | None = None,
-                     sigma: float = SMOOTH_SIGMA) -> torch.Tensor:
+def hml_rotations_6d(J: torch.Tensor, theta: torch.Tensor | None = None, sigma: float = SMOOTH_SIGMA) -> torch.Tensor:
     """HumanML3D's own rotation channels of joints J (...,N,22,3) -> (...,N,21,6), as
     ``Skeleton.inverse_kinematics_np(smooth_forward=True)`` and ``quaternion_to_cont6d`` compute
     them: each bone's global rotation is the smallest one taking its :data:`RAW_OFFSETS` direction
@@ -246,6 +299,7 @@ def hml_rotations_6d(J: torch.Tensor, theta: torch.Tensor | None = None,
 # through the body: X <-> features
 # -------------------------------------------------------------------------------------------------
 
+
 def motion_to_features(X: torch.Tensor, body, sigma: float = SMOOTH_SIGMA) -> torch.Tensor:
     """Motion X (N,135) or (B,N,135) -> features (...,N,263), differentiable (body FK)."""
     from .motion import body_inputs
@@ -267,8 +321,9 @@ def _kabsch(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return Vt.transpose(-1, -2) @ D @ U.transpose(-1, -2)
 
 
-def features_to_motion(f: torch.Tensor, body, fit_iters: int = 0, heading: float = 0.0,
-                       origin=(0.0, 0.0)) -> torch.Tensor:
+def features_to_motion(
+    f: torch.Tensor, body, fit_iters: int = 0, heading: float = 0.0, origin=(0.0, 0.0)
+) -> torch.Tensor:
     """Features (N,263) -> motion X (N,135) on ``body``: joints recovered from the features, body
     rotations from the 6D channels (:func:`joints_to_motion`), placed at ``origin`` (x, z) facing
     ``heading``. ``fit_iters`` > 0 then fits the rotations to the recovered joints, so that where
@@ -296,14 +351,20 @@ def _swing_ik(J: torch.Tensor, rest: torch.Tensor, R0: torch.Tensor) -> torch.Te
             target = (Gp.transpose(-1, -2) @ (J[:, kids[0]] - J[:, j])[..., None])[..., 0]
             R = rotation_between((rest[kids[0]] - rest[j]).expand_as(target), target)
         else:
-            R = _kabsch((rest[kids] - rest[j]).expand(len(J), -1, -1), (J[:, kids] - J[:, j:j + 1]) @ Gp)
+            R = _kabsch((rest[kids] - rest[j]).expand(len(J), -1, -1), (J[:, kids] - J[:, j : j + 1]) @ Gp)
         local.append(R)
         G[j] = Gp @ R
     return torch.stack(local, 1)
 
 
-def joints_to_motion(J: torch.Tensor, body, rot6d: torch.Tensor | None = None, fit_iters: int = 0,
-                     heading: float = 0.0, origin=(0.0, 0.0)) -> torch.Tensor:
+def joints_to_motion(
+    J: torch.Tensor,
+    body,
+    rot6d: torch.Tensor | None = None,
+    fit_iters: int = 0,
+    heading: float = 0.0,
+    origin=(0.0, 0.0),
+) -> torch.Tensor:
     """Joints (N,22,3) -> motion X (N,135) on ``body``, placed at ``origin`` (x, z) facing
     ``heading``: global orientation fitted to the pelvis' children (Kabsch), translation from the
     pelvis, body rotations from ``rot6d`` (N,21,6, the body's local rotations) or, without them,

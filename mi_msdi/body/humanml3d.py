@@ -111,17 +111,24 @@ def read_new_joint_vecs(path: str) -> torch.Tensor:
         a = np.load(path, allow_pickle=False)
     except (OSError, ValueError) as e:
         raise F.FeatureError(f"{path}: not a readable .npy file ({str(e).splitlines()[0][:200]})") from None
-    if a.ndim != 2 or a.shape[1] != F.DIM or len(a) < 2 or not np.issubdtype(a.dtype, np.floating) \
-            or not np.isfinite(a).all():
-        raise F.FeatureError(f"{path}: shape {a.shape} {a.dtype}; expected HumanML3D new_joint_vecs, (N, {F.DIM}) "
-                             f"finite floats with N >= 2")
+    if (
+        a.ndim != 2
+        or a.shape[1] != F.DIM
+        or len(a) < 2
+        or not np.issubdtype(a.dtype, np.floating)
+        or not np.isfinite(a).all()
+    ):
+        raise F.FeatureError(
+            f"{path}: shape {a.shape} {a.dtype}; expected HumanML3D new_joint_vecs, (N, {F.DIM}) "
+            f"finite floats with N >= 2"
+        )
     return torch.from_numpy(a.astype(np.float64))
 
 
 def skeleton_scale(body) -> float:
     """HumanML3D's reference skeleton over ``body``'s, by leg length (knee and ankle bones, as
     ``uniform_skeleton`` scales the root): body metres × scale = HumanML3D metres."""
-    src = F.bone_lengths(body.rest_joints()[:F.JOINTS].double())
+    src = F.bone_lengths(body.rest_joints()[: F.JOINTS].double())
     tgt = F.HML_BONE_LENGTHS
     return float((tgt[5] + tgt[8]) / (src[5] + src[8]))
 
@@ -133,7 +140,7 @@ def motion_to_humanml3d(X: torch.Tensor, body) -> tuple[torch.Tensor, torch.Tens
     from .motion import joint_positions
 
     with torch.no_grad():
-        J = joint_positions(X.detach().double(), body)[:, :F.JOINTS]
+        J = joint_positions(X.detach().double(), body)[:, : F.JOINTS]
         vecs = process_file(J).float()
         return vecs, F.recover_joints(vecs)
 

@@ -9,9 +9,13 @@ from __future__ import annotations
 import torch
 
 
-def forward_kinematics(local_rot: torch.Tensor, rest_joints: torch.Tensor, parents: list[int],
-                       root_rot: torch.Tensor | None = None, transl: torch.Tensor | None = None,
-                       ) -> tuple[torch.Tensor, torch.Tensor]:
+def forward_kinematics(
+    local_rot: torch.Tensor,
+    rest_joints: torch.Tensor,
+    parents: list[int],
+    root_rot: torch.Tensor | None = None,
+    transl: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """World joint rotations and positions of a kinematic tree.
 
     local_rot:   (B,J,3,3) rotation of each joint relative to its parent (joint 0 included)
@@ -39,8 +43,11 @@ def forward_kinematics(local_rot: torch.Tensor, rest_joints: torch.Tensor, paren
     return R, P
 
 
-def skinning_transforms(world_rot: torch.Tensor, world_pos: torch.Tensor, rest_joints: torch.Tensor,
-                        ) -> tuple[torch.Tensor, torch.Tensor]:
+def skinning_transforms(
+    world_rot: torch.Tensor,
+    world_pos: torch.Tensor,
+    rest_joints: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-joint affine maps from rest to posed space: x' = A x + b.
 
     world_rot (B,J,3,3), world_pos (B,J,3), rest_joints (B,J,3)|(J,3) -> A (B,J,3,3), b (B,J,3)
@@ -58,8 +65,11 @@ def blend_transforms(weights: torch.Tensor, A: torch.Tensor, b: torch.Tensor) ->
     return T, t
 
 
-def fixed_point_coefficients(points: torch.Tensor, weights: torch.Tensor, homogeneous: float = 1.0,
-                             ) -> torch.Tensor:
+def fixed_point_coefficients(
+    points: torch.Tensor,
+    weights: torch.Tensor,
+    homogeneous: float = 1.0,
+) -> torch.Tensor:
     """LBS of points that do not change with pose, as coefficients: points (V,3), weights (V,J) ->
     C (V,J*4) with C[v, 4j:4j+4] = w_vj (x_v, homogeneous), so that :func:`skin_fixed` poses them
     with one matrix product. ``homogeneous = 0`` skins directions (normals) instead of points."""
@@ -76,8 +86,12 @@ def skin_fixed(coeffs: torch.Tensor, A: torch.Tensor, b: torch.Tensor) -> torch.
     return torch.einsum("vm,bmk->bvk", coeffs, stacked)
 
 
-def skin_dense(v_rest: torch.Tensor, weights: torch.Tensor, A: torch.Tensor, b: torch.Tensor,
-               ) -> torch.Tensor:
+def skin_dense(
+    v_rest: torch.Tensor,
+    weights: torch.Tensor,
+    A: torch.Tensor,
+    b: torch.Tensor,
+) -> torch.Tensor:
     """Dense LBS: v_rest (B,V,3), weights (V,J), A (B,J,3,3), b (B,J,3) -> (B,V,3)."""
     T, t = blend_transforms(weights, A, b)
     return (T @ v_rest[..., None])[..., 0] + t

@@ -28,8 +28,7 @@ import numpy as np
 import torch
 
 from ..io import atomic_write_bytes
-from .rotations import (axis_angle_to_6d, matrix_to_6d, rotation_6d_to_axis_angle,
-                        rotation_6d_to_matrix)
+from .rotations import axis_angle_to_6d, matrix_to_6d, rotation_6d_to_axis_angle, rotation_6d_to_matrix
 from ..errors import UserError
 
 FPS = 20
@@ -44,8 +43,9 @@ class MotionError(UserError):
 
 def check_X(X: torch.Tensor, where: str = "X") -> None:
     if X.dim() != 2 or X.shape[1] != DIM:
-        raise MotionError(f"{where}: motion must have shape (N, {DIM}) = root 3 + orient 6 + 21x6, "
-                          f"got {tuple(X.shape)}")
+        raise MotionError(
+            f"{where}: motion must have shape (N, {DIM}) = root 3 + orient 6 + 21x6, got {tuple(X.shape)}"
+        )
     if X.shape[0] < 1:
         raise MotionError(f"{where}: motion has no frames")
     if not torch.isfinite(X).all():
@@ -54,8 +54,10 @@ def check_X(X: torch.Tensor, where: str = "X") -> None:
     with torch.no_grad():
         far = X[:, :3].abs().amax(1) > MAX_TRANSLATION
         if far.any():
-            raise MotionError(f"{where}: root translation {X[int(torch.nonzero(far)[0]), :3].tolist()} at frame "
-                              f"{int(torch.nonzero(far)[0])} is beyond {MAX_TRANSLATION:g} m; expected metres")
+            raise MotionError(
+                f"{where}: root translation {X[int(torch.nonzero(far)[0]), :3].tolist()} at frame "
+                f"{int(torch.nonzero(far)[0])} is beyond {MAX_TRANSLATION:g} m; expected metres"
+            )
         six = X[:, 3:].reshape(len(X), -1, 2, 3).double()
         a, b = six[..., 0, :], six[..., 1, :]
         na, nb = a.norm(dim=-1), b.norm(dim=-1)
@@ -63,8 +65,10 @@ def check_X(X: torch.Tensor, where: str = "X") -> None:
         if degenerate.any():
             f, j = (int(v) for v in torch.nonzero(degenerate)[0])
             name = "global orientation" if j == 0 else f"body joint {j}"
-            raise MotionError(f"{where}: the 6D rotation of the {name} at frame {f} is degenerate (zero or "
-                              "parallel rows): not a rotation")
+            raise MotionError(
+                f"{where}: the 6D rotation of the {name} at frame {f} is degenerate (zero or "
+                "parallel rows): not a rotation"
+            )
 
 
 def split_X(X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -84,8 +88,11 @@ def X_from_axis_angle(trans, root_orient, pose_body) -> torch.Tensor:
 
 def X_to_axis_angle(X: torch.Tensor) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     t, o, p = split_X(X.detach())
-    return (t.numpy(), rotation_6d_to_axis_angle(o).numpy(),
-            rotation_6d_to_axis_angle(p).reshape(-1, NUM_JOINTS * 3).numpy())
+    return (
+        t.numpy(),
+        rotation_6d_to_axis_angle(o).numpy(),
+        rotation_6d_to_axis_angle(p).reshape(-1, NUM_JOINTS * 3).numpy(),
+    )
 
 
 def body_inputs(X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -135,12 +142,20 @@ def save_motion(motion: Motion, path: str | os.PathLike) -> None:
     n = len(trans)
     poses = np.concatenate([ro, pb, np.zeros((n, 165 - 66))], 1)  # + jaw, eyes, hands at zero
     buf = io.BytesIO()
-    np.savez(buf, trans=trans.astype(np.float32), root_orient=ro.astype(np.float32),
-             pose_body=pb.astype(np.float32), poses=poses.astype(np.float32),
-             betas=np.asarray(motion.betas, np.float32), gender=np.str_(motion.gender),
-             mocap_frame_rate=np.float32(motion.fps), mocap_framerate=np.float32(motion.fps),
-             surface_model_type=np.str_("smplx"), up_axis=np.str_("y"),
-             X=motion.X.detach().numpy().astype(np.float32))
+    np.savez(
+        buf,
+        trans=trans.astype(np.float32),
+        root_orient=ro.astype(np.float32),
+        pose_body=pb.astype(np.float32),
+        poses=poses.astype(np.float32),
+        betas=np.asarray(motion.betas, np.float32),
+        gender=np.str_(motion.gender),
+        mocap_frame_rate=np.float32(motion.fps),
+        mocap_framerate=np.float32(motion.fps),
+        surface_model_type=np.str_("smplx"),
+        up_axis=np.str_("y"),
+        X=motion.X.detach().numpy().astype(np.float32),
+    )
     atomic_write_bytes(os.fspath(path), buf.getvalue())
 
 
@@ -151,8 +166,10 @@ AMASS_MARKS = ("surface_model_type", "mocap_framerate", "mocap_time_length")
 def _pose_arrays(data: dict, path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """trans (N,3), root_orient (N,3), pose_body (N,63) from our keys or AMASS's ``poses``."""
     if "trans" not in data or not ({"root_orient", "pose_body"} <= set(data) or "poses" in data):
-        raise MotionError(f"{path}: missing keys; expected trans (N,3) with root_orient (N,3) and pose_body "
-                          f"(N,63), or AMASS's poses (N,165 SMPL-X / N,156 SMPL+H)")
+        raise MotionError(
+            f"{path}: missing keys; expected trans (N,3) with root_orient (N,3) and pose_body "
+            f"(N,63), or AMASS's poses (N,165 SMPL-X / N,156 SMPL+H)"
+        )
     trans = data["trans"]
     n = trans.shape[0] if trans.ndim == 2 else -1
     if {"root_orient", "pose_body"} <= set(data):
@@ -160,13 +177,16 @@ def _pose_arrays(data: dict, path: str) -> tuple[np.ndarray, np.ndarray, np.ndar
     else:
         poses = data["poses"]
         if poses.ndim != 2 or poses.shape[1] not in POSES_LAYOUTS:
-            raise MotionError(f"{path}: poses has shape {poses.shape}, expected (N,165) (SMPL-X), (N,156) (SMPL+H) "
-                              f"or (N,72) (SMPL)")
+            raise MotionError(
+                f"{path}: poses has shape {poses.shape}, expected (N,165) (SMPL-X), (N,156) (SMPL+H) or (N,72) (SMPL)"
+            )
         ro, pb = poses[:, :3], poses[:, 3:66]
     for k, a, shape in (("trans", trans, (n, 3)), ("root_orient", ro, (n, 3)), ("pose_body", pb, (n, 63))):
         if a.shape != shape or n < 1:
-            raise MotionError(f"{path}: {k} has shape {a.shape}, expected {shape} with N >= 1 "
-                              f"(pose_body must hold the 21 body joints as axis-angle, 63 values)")
+            raise MotionError(
+                f"{path}: {k} has shape {a.shape}, expected {shape} with N >= 1 "
+                f"(pose_body must hold the 21 body joints as axis-angle, 63 values)"
+            )
         if a.dtype.kind not in "iuf" or not np.all(np.isfinite(a)):
             bad = int(np.flatnonzero(~np.isfinite(a.astype(np.float64)).all(1))[0]) if a.dtype.kind in "iuf" else 0
             raise MotionError(f"{path}: {k} holds NaN/inf (first at frame {bad})")
@@ -189,8 +209,10 @@ def _up_axis(data: dict, root_orient: np.ndarray, path: str) -> str:
         return "y"
     if body_up[2] > 0.8:
         return "z"
-    raise MotionError(f"{path}: cannot tell the up axis (no up_axis key, not in AMASS's layout, and the body's up "
-                      f"is {np.round(body_up, 2).tolist()}); add up_axis='y' or up_axis='z' to the file")
+    raise MotionError(
+        f"{path}: cannot tell the up axis (no up_axis key, not in AMASS's layout, and the body's up "
+        f"is {np.round(body_up, 2).tolist()}); add up_axis='y' or up_axis='z' to the file"
+    )
 
 
 def load_motion(path: str | os.PathLike, fps: float | None = FPS, body=None) -> Motion:
@@ -212,23 +234,35 @@ def load_motion(path: str | os.PathLike, fps: float | None = FPS, body=None) -> 
     trans, ro, pb = _pose_arrays(data, path)
     n = len(trans)
     raw_rate = np.asarray(data.get("mocap_frame_rate", data.get("mocap_framerate", FPS)))
-    if raw_rate.size != 1 or raw_rate.dtype.kind not in "iuf" or not np.isfinite(raw_rate).all() or raw_rate.item() <= 0:
-        raise MotionError(f"{path}: mocap_frame_rate must be one positive number (frames per second), got "
-                          f"{raw_rate.tolist()!r}")
+    if (
+        raw_rate.size != 1
+        or raw_rate.dtype.kind not in "iuf"
+        or not np.isfinite(raw_rate).all()
+        or raw_rate.item() <= 0
+    ):
+        raise MotionError(
+            f"{path}: mocap_frame_rate must be one positive number (frames per second), got {raw_rate.tolist()!r}"
+        )
     rate = float(raw_rate.item())
     if fps is not None and abs(rate - fps) > 1e-3:
-        raise MotionError(f"{path}: frame rate {rate:g} fps, expected {fps:g}; resample it with "
-                          f"mi_msdi.body.motion.resample(load_motion(path, fps=None), {fps:g})")
+        raise MotionError(
+            f"{path}: frame rate {rate:g} fps, expected {fps:g}; resample it with "
+            f"mi_msdi.body.motion.resample(load_motion(path, fps=None), {fps:g})"
+        )
     betas = np.asarray(data.get("betas", np.zeros(10)))
     if betas.dtype.kind not in "iuf" or betas.ndim > 1 or not np.all(np.isfinite(betas)) or np.any(np.abs(betas) > 10):
-        raise MotionError(f"{path}: betas must be one finite shape vector (B,) with |beta| <= 10, got shape "
-                          f"{betas.shape}" + ("" if betas.dtype.kind not in "iuf" or np.all(np.isfinite(betas))
-                                              else " holding NaN/inf"))
+        raise MotionError(
+            f"{path}: betas must be one finite shape vector (B,) with |beta| <= 10, got shape "
+            f"{betas.shape}"
+            + ("" if betas.dtype.kind not in "iuf" or np.all(np.isfinite(betas)) else " holding NaN/inf")
+        )
     betas = betas.astype(np.float32).reshape(-1)
     if _up_axis(data, ro, path) == "z":
         if body is None:
-            raise MotionError(f"{path}: the motion is Z-up (AMASS); load it with the body it belongs to, "
-                              f"load_motion(path, body=load_body(SMPLX_FILE)), to turn it to Y-up")
+            raise MotionError(
+                f"{path}: the motion is Z-up (AMASS); load it with the body it belongs to, "
+                f"load_motion(path, body=load_body(SMPLX_FILE)), to turn it to Y-up"
+            )
         nb = getattr(body, "num_betas", 0)
         rest = body.rest_joints(betas[:nb] if nb else None)[0].detach().double().numpy()
         trans, ro = z_up_to_y_up(trans, ro, rest)
@@ -247,8 +281,10 @@ def _load_humanml3d(path: str, fps: float | None, body) -> Motion:
     from .humanml3d import humanml3d_to_motion, read_new_joint_vecs
 
     if body is None:
-        raise MotionError(f"{path}: a HumanML3D new_joint_vecs file holds joints, not a body; load it with the body "
-                          f"to put them on: load_motion(path, body=load_body('mannequin'))")
+        raise MotionError(
+            f"{path}: a HumanML3D new_joint_vecs file holds joints, not a body; load it with the body "
+            f"to put them on: load_motion(path, body=load_body('mannequin'))"
+        )
     if fps is not None and abs(fps - FPS) > 1e-3:
         raise MotionError(f"{path}: HumanML3D clips are {FPS} fps, expected {fps:g}")
     try:
@@ -279,8 +315,11 @@ def resample(motion: Motion, fps: float = FPS) -> Motion:
     return Motion(X, fps=fps, betas=motion.betas, gender=motion.gender)
 
 
-def z_up_to_y_up(trans: np.ndarray, root_orient: np.ndarray, rest_pelvis=(0.0, 0.0, 0.0),
-                 ) -> tuple[np.ndarray, np.ndarray]:
+def z_up_to_y_up(
+    trans: np.ndarray,
+    root_orient: np.ndarray,
+    rest_pelvis=(0.0, 0.0, 0.0),
+) -> tuple[np.ndarray, np.ndarray]:
     """Convert AMASS Z-up (trans, root_orient axis-angle) to Y-up: the whole body turns by -90 deg
     about X. ``rest_pelvis`` is the body's rest pelvis joint (``body.rest_joints()[0]``), needed
     because SMPL-X rotates about the pelvis while ``trans`` is added after."""

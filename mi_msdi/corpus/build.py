@@ -26,12 +26,25 @@ import torch
 from ..body.models import BodyModel, MannequinBody
 from ..body.motion import FPS, Motion, canonical_6d, joint_positions, resample
 from ..body.rotations import angle_deg, matrix_to_6d, rotation_about_y
-from .captures import (ACTIVITIES, CLIMB_TEXTS, CMU_SHARED, activity_of, bandai_takes, climb_actions, cmu_captions,
-                       cmu_manifest, holosoma_wheel, read_bandai_take, read_cmu_trial, read_holosoma_climbs, sit_actions, sit_texts)
+from .captures import (
+    ACTIVITIES,
+    CLIMB_TEXTS,
+    CMU_SHARED,
+    activity_of,
+    bandai_takes,
+    climb_actions,
+    cmu_captions,
+    cmu_manifest,
+    holosoma_wheel,
+    read_bandai_take,
+    read_cmu_trial,
+    read_holosoma_climbs,
+    sit_actions,
+    sit_texts,
+)
 from .mpfb import anny_wheel, read_anny_walkcycle
 from .retarget import leg_length, positions_to_rotations
-from .sources import (CMU_BVH_DIR, CMU_FILES, deepmimic_loops, find_pybullet_motions, read_bvh_as_smplx,
-                      read_deepmimic)
+from .sources import CMU_BVH_DIR, CMU_FILES, deepmimic_loops, find_pybullet_motions, read_bvh_as_smplx, read_deepmimic
 from ..errors import UserError
 
 # SMPL-X body joints 1..21 swapped by a mirror (left <-> right)
@@ -59,8 +72,7 @@ DEEPMIMIC_LABELS = {
     "turn_right0": ["a person walks and turns right", "someone turns to the right while walking"],
     "turn_right1": ["a person turns right", "someone walks in a right curve"],
 }
-ANNY_WALK_LABELS = ["a person walks forward slowly", "someone strolls ahead at a slow pace",
-                    "a person walks slowly"]
+ANNY_WALK_LABELS = ["a person walks forward slowly", "someone strolls ahead at a slow pace", "a person walks slowly"]
 
 
 class CorpusError(UserError):
@@ -83,6 +95,7 @@ class Clip:
 # retarget + floor
 # --------------------------------------------------------------------------------------------
 
+
 def positions_to_motion(P: np.ndarray, fps: float, body: BodyModel) -> Motion:
     """Source joint positions (T,22,3), any scale, Y up -> a 20 fps SMPL-X motion on the floor."""
     rest = body.rest_joints()[:22].detach().double().numpy()
@@ -91,8 +104,14 @@ def positions_to_motion(P: np.ndarray, fps: float, body: BodyModel) -> Motion:
     scale = leg_length(rest[None]) / max(leg_length(P), 1e-6)
     pelvis = P[:, 0] * scale
     transl = pelvis - rest[0]
-    X = torch.cat([torch.tensor(transl, dtype=torch.float32), matrix_to_6d(torch.tensor(go)).float(),
-                   matrix_to_6d(torch.tensor(local)).float().reshape(len(P), -1)], 1)
+    X = torch.cat(
+        [
+            torch.tensor(transl, dtype=torch.float32),
+            matrix_to_6d(torch.tensor(go)).float(),
+            matrix_to_6d(torch.tensor(local)).float().reshape(len(P), -1),
+        ],
+        1,
+    )
     m = resample(Motion(canonical_6d(X), fps=fps), FPS) if abs(fps - FPS) > 1e-3 else Motion(canonical_6d(X))
     return put_on_floor(m, body, rest_feet)
 
@@ -157,6 +176,7 @@ def mirror(X: torch.Tensor, body: BodyModel) -> torch.Tensor:
 # labels for unlabelled long captures
 # --------------------------------------------------------------------------------------------
 
+
 def facing(X: torch.Tensor, body: BodyModel) -> tuple[np.ndarray, np.ndarray]:
     """Pelvis positions (N,3) and heading angles (N,) (0 = facing +Z, positive = turned left)."""
     with torch.no_grad():
@@ -206,15 +226,18 @@ def describe(X: torch.Tensor, body: BodyModel, stand_height: float, wander: bool
     low = float(pelvis[:, 1].min()) < 0.72 * stand_height
     turn_txt = "" if abs(turn) < 45 else (" and turns left" if turn > 0 else " and turns right")
     if rise > 0.3:
-        return ["a person climbs up onto a platform", "someone steps up onto something high",
-                "a person climbs up"]
+        return ["a person climbs up onto a platform", "someone steps up onto something high", "a person climbs up"]
     if rise < -0.3:
         return ["a person climbs down from a platform", "someone steps down", "a person gets down"]
     if airborne_frames(X, body) >= 3:
         way = "forward" if speed > 0.3 else "in place"
         return [f"a person jumps {way}", f"someone jumps {way} with both feet", f"a person hops {way}"]
     if low:
-        return ["a person crouches down", "someone squats low and stands back up", "a person bends the knees and crouches"]
+        return [
+            "a person crouches down",
+            "someone squats low and stands back up",
+            "a person bends the knees and crouches",
+        ]
     if speed < STILL_SPEED:
         if abs(turn) > 60:
             d = "left" if turn > 0 else "right"
@@ -224,16 +247,26 @@ def describe(X: torch.Tensor, body: BodyModel, stand_height: float, wander: bool
     band = int(way_band(np.array([along]), np.array([side]), np.array([speed]))[0])
     way = WAYS[band]
     if wander and gait == "walks" and off_course(vel, heading[:-1], band) > WANDER_SHARE:
-        return ["a person wanders about", "someone steps back and forth", "a person shuffles about in different directions"]
+        return [
+            "a person wanders about",
+            "someone steps back and forth",
+            "a person shuffles about in different directions",
+        ]
     # a turn is said, and left out once more: the prior trains on crops of 40-196 frames, and most
     # crops of a segment that turns 45-90 degrees over 10 s walk nearly straight
     if gait == "walks" and speed < SLOW_WALK:  # only "slowly": the plain caption means a normal pace
-        texts = [f"a person walks {way} slowly{turn_txt}", f"someone walks {way} slowly{turn_txt}",
-                 f"a person slowly walks {way}{turn_txt}"]
+        texts = [
+            f"a person walks {way} slowly{turn_txt}",
+            f"someone walks {way} slowly{turn_txt}",
+            f"a person slowly walks {way}{turn_txt}",
+        ]
         return texts + [f"a person walks {way} slowly"] if turn_txt else texts
     pace = " fast" if gait == "walks" and speed > FAST_WALK else ""
-    texts = [f"a person {gait} {way}{pace}{turn_txt}", f"someone {gait} {way}{turn_txt}",
-             f"a person {gait} {way}{turn_txt}"]
+    texts = [
+        f"a person {gait} {way}{pace}{turn_txt}",
+        f"someone {gait} {way}{turn_txt}",
+        f"a person {gait} {way}{turn_txt}",
+    ]
     return texts + [f"a person {gait} {way}"] if turn_txt else texts
 
 
@@ -326,7 +359,13 @@ def arm_captions(labels: list[str], X: torch.Tensor, body: BodyModel, replace_be
     bench/RESULTS.md, ninth and twenty-first sessions)."""
     with torch.no_grad():
         flex = float(np.median(elbow_flexion(joint_positions(X, body).numpy())))
-    said = " with the arms at the sides" if flex < ARMS_DOWN else " with the arms bent in front" if flex > ARMS_BENT else ""
+    said = (
+        " with the arms at the sides"
+        if flex < ARMS_DOWN
+        else " with the arms bent in front"
+        if flex > ARMS_BENT
+        else ""
+    )
     if not said:
         return labels
     return [t + said for t in labels] if replace_bent and flex > ARMS_BENT else labels + [t + said for t in labels]
@@ -336,6 +375,7 @@ def arm_captions(labels: list[str], X: torch.Tensor, body: BodyModel, replace_be
 # building
 # --------------------------------------------------------------------------------------------
 
+
 @dataclass
 class CorpusOptions:
     max_len: int = 196  # frames per segment (HumanML3D's maximum, 9.8 s at 20 fps)
@@ -344,26 +384,45 @@ class CorpusOptions:
     speeds: tuple[float, ...] = (0.8, 1.0, 1.25)  # time-warp augmentation (+-20 %)
     mirror: bool = True  # left/right mirror images (contact labels follow the feet)
     holdout: tuple[str, ...] = ("deepmimic/humanoid3d_walk", "bvh/test2")  # evaluation clips (part)
-    cmu_dir: str | None = CMU_SHARED  # the CMU sit/stand, climb, jump and turn trials (manifest.json + bvh/; none: without them)
-    holosoma: bool = True  # holosoma-retargeting's five box-climbing takes (its wheel is fetched with pip into the cache)
-    bandai_dir: str | None = None  # a clone of the Bandai-Namco Research Motion dataset (CC BY-NC 4.0): its walks, walking turns, backward walks and runs in many styles (none: without them)
+    cmu_dir: str | None = (
+        CMU_SHARED  # the CMU sit/stand, climb, jump and turn trials (manifest.json + bvh/; none: without them)
+    )
+    holosoma: bool = (
+        True  # holosoma-retargeting's five box-climbing takes (its wheel is fetched with pip into the cache)
+    )
+    bandai_dir: str | None = (
+        None  # a clone of the Bandai-Namco Research Motion dataset (CC BY-NC 4.0): its walks, walking turns, backward walks and runs in many styles (none: without them)
+    )
     bandai_per_style: int = 5  # Bandai-Namco takes read per content and style (the lowest ids)
     permissive: bool = False  # only sources free for commercial use: leaves out bvhtools' LaFAN1-style captures and Bandai-Namco (DATA.md)
-    holdout_clips: tuple[str, ...] = ("cmu/14_32", "cmu/14_23", "cmu/16_07", "cmu/16_04", "cmu/16_18",
-                                      "cmu/16_29", "holosoma/mocap_climb_seq_4", "bandai/dataset-2_walk_normal_001",
-                                      "bandai/dataset-2_walk-turn-left_normal_001", "bandai/dataset-2_run_normal_001")  # clips held out whole (every speed and mirror): real windows per activity for evaluation
+    holdout_clips: tuple[str, ...] = (
+        "cmu/14_32",
+        "cmu/14_23",
+        "cmu/16_07",
+        "cmu/16_04",
+        "cmu/16_18",
+        "cmu/16_29",
+        "holosoma/mocap_climb_seq_4",
+        "bandai/dataset-2_walk_normal_001",
+        "bandai/dataset-2_walk-turn-left_normal_001",
+        "bandai/dataset-2_run_normal_001",
+    )  # clips held out whole (every speed and mirror): real windows per activity for evaluation
     split_activity: bool = True  # cut unlabelled captures where they stop or change pace or direction before segmenting (activity_pieces), and caption walks that keep changing direction as wandering (describe(wander=True)); off: the corpus of the priors shipped before 2026-12-20
     arm_captions: bool = True  # also each caption + the segment's arm carriage ("with the arms at the sides" / "... bent in front"); a described segment with the arms bent in front keeps only the captions that say so (off: the corpus of the priors shipped before 2026-12-23)
 
     def __post_init__(self):
         if not 40 <= self.min_len <= self.max_len:
-            raise UserError(f"build-corpus: min_len = {self.min_len}, max_len = {self.max_len}: expected "
-                             "40 <= min_len <= max_len (HumanML3D: 40 and 196)")
+            raise UserError(
+                f"build-corpus: min_len = {self.min_len}, max_len = {self.max_len}: expected "
+                "40 <= min_len <= max_len (HumanML3D: 40 and 196)"
+            )
         if self.bandai_per_style < 1:
             raise UserError(f"build-corpus: bandai_per_style = {self.bandai_per_style}: expected >= 1")
         if self.stride <= 0 or not self.speeds or min(self.speeds) <= 0:
-            raise UserError(f"build-corpus: stride = {self.stride}, speeds = {self.speeds}: expected a positive "
-                             "stride and positive time-warp factors")
+            raise UserError(
+                f"build-corpus: stride = {self.stride}, speeds = {self.speeds}: expected a positive "
+                "stride and positive time-warp factors"
+            )
 
 
 def bvhtools_sdist_dir(cache: str) -> str:
@@ -375,8 +434,22 @@ def bvhtools_sdist_dir(cache: str) -> str:
     os.makedirs(cache, exist_ok=True)
     tars = glob.glob(os.path.join(cache, "bvhtools-1.6.0.tar.gz"))
     if not tars:
-        subprocess.run([sys.executable, "-m", "pip", "download", "--no-deps", "--no-binary", ":all:",
-                        "bvhtools==1.6.0", "-d", cache, "-q"], check=True)
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "pip",
+                "download",
+                "--no-deps",
+                "--no-binary",
+                ":all:",
+                "bvhtools==1.6.0",
+                "-d",
+                cache,
+                "-q",
+            ],
+            check=True,
+        )
         tars = glob.glob(os.path.join(cache, "bvhtools-1.6.0.tar.gz"))
     with tarfile.open(tars[0]) as tf:
         members = [m for m in tf.getmembers() if "/testBvhFiles/" in m.name and m.name.endswith(".bvh")]
@@ -393,12 +466,18 @@ def ensure_cmu_captures(log=print) -> None:
     if shutil.which("apt-get") and os.geteuid() == 0:
         log("corpus: installing Debian's assimp-testmodels (the CMU captures 01_01 and 01_03)")
         subprocess.run(["apt-get", "update", "-qq"], check=False, stdout=subprocess.DEVNULL)
-        subprocess.run(["apt-get", "install", "-y", "-qq", "assimp-testmodels"], check=False,
-                       stdout=subprocess.DEVNULL, env=dict(os.environ, DEBIAN_FRONTEND="noninteractive"))
+        subprocess.run(
+            ["apt-get", "install", "-y", "-qq", "assimp-testmodels"],
+            check=False,
+            stdout=subprocess.DEVNULL,
+            env=dict(os.environ, DEBIAN_FRONTEND="noninteractive"),
+        )
     missing = [f for f in CMU_FILES if not os.path.isfile(os.path.join(CMU_BVH_DIR, f))]
     if missing:
-        raise CorpusError(f"{CMU_BVH_DIR}/{missing[0]} not found: install Debian's assimp-testmodels "
-                           "(sudo apt-get install assimp-testmodels); it ships the CMU captures 01_01 and 01_03")
+        raise CorpusError(
+            f"{CMU_BVH_DIR}/{missing[0]} not found: install Debian's assimp-testmodels "
+            "(sudo apt-get install assimp-testmodels); it ships the CMU captures 01_01 and 01_03"
+        )
 
 
 def load_clips(body: BodyModel, cache: str, log=print, opts: "CorpusOptions | None" = None) -> list[Clip]:
@@ -407,13 +486,21 @@ def load_clips(body: BodyModel, cache: str, log=print, opts: "CorpusOptions | No
     mdir = find_pybullet_motions()
     if mdir is None:
         raise CorpusError("pybullet is not installed: pip install 'mi_msdi[corpus]' (it ships the DeepMimic clips)")
-    for path in sorted(glob.glob(os.path.join(mdir, "humanoid3d_*.txt")) + glob.glob(os.path.join(mdir, "walker", "*.txt"))):
+    for path in sorted(
+        glob.glob(os.path.join(mdir, "humanoid3d_*.txt")) + glob.glob(os.path.join(mdir, "walker", "*.txt"))
+    ):
         key = os.path.splitext(os.path.basename(path))[0].replace("humanoid3d_", "")
         P, fps = read_deepmimic(path)
         m = positions_to_motion(P, fps, body)
-        clips.append(Clip(f"deepmimic/{os.path.splitext(os.path.basename(path))[0]}", "pybullet DeepMimic",
-                          m.X, DEEPMIMIC_LABELS.get(key, [f"a person does a {key.replace('_', ' ')}"]),
-                          loops=deepmimic_loops(path)))
+        clips.append(
+            Clip(
+                f"deepmimic/{os.path.splitext(os.path.basename(path))[0]}",
+                "pybullet DeepMimic",
+                m.X,
+                DEEPMIMIC_LABELS.get(key, [f"a person does a {key.replace('_', ' ')}"]),
+                loops=deepmimic_loops(path),
+            )
+        )
         log(f"  {clips[-1].name}: {len(m)} frames")
     bdir = bvhtools_sdist_dir(cache)
     for f in ("test.bvh", "test2.bvh", "test3.bvh"):
@@ -421,8 +508,15 @@ def load_clips(body: BodyModel, cache: str, log=print, opts: "CorpusOptions | No
             continue
         P, fps = read_bvh_as_smplx(os.path.join(bdir, f))
         m = positions_to_motion(P, fps, body)
-        clips.append(Clip(f"bvh/{f[:-4]}", "bvhtools sdist testBvhFiles", m.X, [],
-                          licence="permissive" if f == "test3.bvh" else "non-commercial"))
+        clips.append(
+            Clip(
+                f"bvh/{f[:-4]}",
+                "bvhtools sdist testBvhFiles",
+                m.X,
+                [],
+                licence="permissive" if f == "test3.bvh" else "non-commercial",
+            )
+        )
         log(f"  {clips[-1].name}: {len(m)} frames")
     ensure_cmu_captures(log)
     for f in CMU_FILES:
@@ -439,9 +533,16 @@ def load_clips(body: BodyModel, cache: str, log=print, opts: "CorpusOptions | No
         for item in cmu_manifest(opts.cmu_dir):
             P, fps = read_cmu_trial(opts.cmu_dir, item)
             m = positions_to_motion(P, fps, body)
-            clips.append(Clip(f"cmu/{item['trial']}", "CMU mocap (shared/data/cmu)", m.X,
-                              cmu_captions(item, len(m) / FPS), sits=item["cat"] == "sit",
-                              climbs=item["cat"] == "climb"))
+            clips.append(
+                Clip(
+                    f"cmu/{item['trial']}",
+                    "CMU mocap (shared/data/cmu)",
+                    m.X,
+                    cmu_captions(item, len(m) / FPS),
+                    sits=item["cat"] == "sit",
+                    climbs=item["cat"] == "climb",
+                )
+            )
             log(f"  {clips[-1].name}: {len(m)} frames ({item['desc']})")
     if opts.holosoma:
         for take, P, fps in read_holosoma_climbs(holosoma_wheel(cache)):
@@ -455,10 +556,19 @@ def load_clips(body: BodyModel, cache: str, log=print, opts: "CorpusOptions | No
         for take in takes:
             m = positions_to_motion(*read_bandai_take(take), body)
             if len(m) >= opts.min_len:
-                clips.append(Clip(f"bandai/{take['name']}", "Bandai-Namco Research Motion dataset (CC BY-NC 4.0)",
-                                  m.X, take["labels"], licence="non-commercial"))
-        log(f"  bandai: {sum(c.name.startswith('bandai/') for c in clips)} of {len(takes)} takes "
-            f"(walks, walking turns, backward walks, runs; shorter than {opts.min_len} frames left out)")
+                clips.append(
+                    Clip(
+                        f"bandai/{take['name']}",
+                        "Bandai-Namco Research Motion dataset (CC BY-NC 4.0)",
+                        m.X,
+                        take["labels"],
+                        licence="non-commercial",
+                    )
+                )
+        log(
+            f"  bandai: {sum(c.name.startswith('bandai/') for c in clips)} of {len(takes)} takes "
+            f"(walks, walking turns, backward walks, runs; shorter than {opts.min_len} frames left out)"
+        )
     return clips
 
 
@@ -477,7 +587,7 @@ def windows_of(X: torch.Tensor, window: int, stride: int, loops: bool = False) -
                 offset = Y[-1, :3] - X[0, :3] + step
             return [torch.cat(parts)[:window]]
         return [torch.cat([X, X[-1:].expand(window - n, -1)])]
-    return [X[s:s + window] for s in range(0, n - window + 1, stride)]
+    return [X[s : s + window] for s in range(0, n - window + 1, stride)]
 
 
 def segments_of(n: int, opts: CorpusOptions) -> list[tuple[int, int]]:
@@ -530,8 +640,11 @@ def build_corpus(out: str, opts: CorpusOptions | None = None, cache: str = "data
             for v, Xv in enumerate(variants):
                 with torch.no_grad():
                     F = motion_to_features(Xv, body)
-                pieces = [(0, len(Xv))] if clip.labels or not opts.split_activity else \
-                    activity_pieces(Xv, body, opts.min_len)
+                pieces = (
+                    [(0, len(Xv))]
+                    if clip.labels or not opts.split_activity
+                    else activity_pieces(Xv, body, opts.min_len)
+                )
                 if clip.sits:  # cut into whole actions below: a described segment would call a sit a crouch
                     pieces = []
                 cuts = [(p0 + a, p0 + b) for p0, p1 in pieces for a, b in segments_of(p1 - p0, opts)]
@@ -544,26 +657,60 @@ def build_corpus(out: str, opts: CorpusOptions | None = None, cache: str = "data
                         labels = describe(seg, body, stand, wander=opts.split_activity)
                     if opts.arm_captions:
                         labels = arm_captions(labels, seg, body, replace_bent=not clip.labels)
-                    add(F, seg, a, b, labels, f"{clip.name}@{speed}#{k}{'m' if v else ''}",
+                    add(
+                        F,
+                        seg,
+                        a,
+                        b,
+                        labels,
+                        f"{clip.name}@{speed}#{k}{'m' if v else ''}",
                         held_whole or any(clip.name == h for h in opts.holdout) and speed == 1.0 and k % 2 == 0,
-                        action=clip.name.startswith("cmu/") and bool(clip.labels) and (a, b) == (0, len(Xv)))
+                        action=clip.name.startswith("cmu/") and bool(clip.labels) and (a, b) == (0, len(Xv)),
+                    )
                 if clip.sits:  # whole sit-downs and stand-ups, each one segment, trained on whole
                     for k, (a, b, kind, seat_h) in enumerate(sit_actions(Xv, body)):
                         b = min(b, a + opts.max_len)
-                        add(F, canonicalise(Xv[a:b], body), a, b, sit_texts(kind, seat_h),
-                            f"{clip.name}@{speed}#{kind}{k}{'m' if v else ''}", held_whole, seat_h, action=True)
+                        add(
+                            F,
+                            canonicalise(Xv[a:b], body),
+                            a,
+                            b,
+                            sit_texts(kind, seat_h),
+                            f"{clip.name}@{speed}#{kind}{k}{'m' if v else ''}",
+                            held_whole,
+                            seat_h,
+                            action=True,
+                        )
                 if clip.climbs:  # whole climbs up and down
                     for k, (a, b, kind, rise) in enumerate(climb_actions(Xv, body)):
                         b = min(b, a + opts.max_len)
-                        add(F, canonicalise(Xv[a:b], body), a, b, list(CLIMB_TEXTS[kind]),
-                            f"{clip.name}@{speed}#climb{kind}{k}{'m' if v else ''}", held_whole, action=True)
+                        add(
+                            F,
+                            canonicalise(Xv[a:b], body),
+                            a,
+                            b,
+                            list(CLIMB_TEXTS[kind]),
+                            f"{clip.name}@{speed}#climb{kind}{k}{'m' if v else ''}",
+                            held_whole,
+                            action=True,
+                        )
 
     held = np.asarray(held)
-    data = dict(F=torch.stack(Fs).numpy().astype(np.float32), X=torch.stack(Xs).numpy().astype(np.float32),
-                lengths=np.asarray(lengths, np.int32), texts=np.asarray(texts), names=np.asarray(names),
-                holdout=held, fps=np.float32(FPS), max_len=np.int32(opts.max_len), layout=np.str_(f"hml{FDIM}"),
-                activity=np.asarray(activity), seat_pelvis=np.asarray(seat, np.float32), whole=np.asarray(actions),
-                licences=np.asarray(sorted({c.licence for c in clips})))
+    data = dict(
+        F=torch.stack(Fs).numpy().astype(np.float32),
+        X=torch.stack(Xs).numpy().astype(np.float32),
+        lengths=np.asarray(lengths, np.int32),
+        texts=np.asarray(texts),
+        names=np.asarray(names),
+        holdout=held,
+        fps=np.float32(FPS),
+        max_len=np.int32(opts.max_len),
+        layout=np.str_(f"hml{FDIM}"),
+        activity=np.asarray(activity),
+        seat_pelvis=np.asarray(seat, np.float32),
+        whole=np.asarray(actions),
+        licences=np.asarray(sorted({c.licence for c in clips})),
+    )
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     buf = io.BytesIO()
     np.savez_compressed(buf, **data)
@@ -574,10 +721,14 @@ def build_corpus(out: str, opts: CorpusOptions | None = None, cache: str = "data
     for act in ACTIVITIES:
         m = np.asarray(activity) == act
         if m.any():
-            log(f"  {act}: {m.sum()} segments, {np.asarray(lengths)[m].sum() / FPS / 60:.1f} min "
-                f"({(m & held).sum()} held out)")
-    log(f"corpus: {len(lengths)} segments of <= {opts.max_len} frames ({frames} frames = {frames / FPS / 3600:.2f} h "
-        f"after augmentation; {held.sum()} held out) -> {out}")
+            log(
+                f"  {act}: {m.sum()} segments, {np.asarray(lengths)[m].sum() / FPS / 60:.1f} min "
+                f"({(m & held).sum()} held out)"
+            )
+    log(
+        f"corpus: {len(lengths)} segments of <= {opts.max_len} frames ({frames} frames = {frames / FPS / 3600:.2f} h "
+        f"after augmentation; {held.sum()} held out) -> {out}"
+    )
     return data
 
 

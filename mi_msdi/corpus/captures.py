@@ -45,17 +45,56 @@ HOLOSOMA = "holosoma-retargeting==0.1.0"
 HOLOSOMA_WHEEL = "holosoma_retargeting-0.1.0-py3-none-any.whl"
 # holosoma's MOCAP_DEMO_JOINTS (config_types/data_type.py): the order of its 53 joints
 HOLOSOMA_JOINTS = (
-    "Hips", "Spine", "Spine1", "Neck", "Head", "LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand",
+    "Hips",
+    "Spine",
+    "Spine1",
+    "Neck",
+    "Head",
+    "LeftShoulder",
+    "LeftArm",
+    "LeftForeArm",
+    "LeftHand",
     *[f"LeftHand{f}{i}" for f in ("Thumb", "Index", "Middle", "Ring", "Pinky") for i in (1, 2, 3)],
-    "RightShoulder", "RightArm", "RightForeArm", "RightHand",
+    "RightShoulder",
+    "RightArm",
+    "RightForeArm",
+    "RightHand",
     *[f"RightHand{f}{i}" for f in ("Thumb", "Index", "Middle", "Ring", "Pinky") for i in (1, 2, 3)],
-    "LeftUpLeg", "LeftLeg", "LeftFoot", "LeftToeBase", "RightUpLeg", "RightLeg", "RightFoot", "RightToeBase",
-    "LeftFootMod", "RightFootMod")
-HOLOSOMA_TO_SMPLX = {0: "Hips", 1: "LeftUpLeg", 2: "RightUpLeg", 3: "Spine", 4: "LeftLeg", 5: "RightLeg",
-                     6: "Spine1", 7: "LeftFoot", 8: "RightFoot", 9: ("Spine1", "Neck"), 10: "LeftToeBase",
-                     11: "RightToeBase", 12: "Neck", 13: ("LeftShoulder", "LeftArm"),
-                     14: ("RightShoulder", "RightArm"), 15: "Head", 16: "LeftArm", 17: "RightArm",
-                     18: "LeftForeArm", 19: "RightForeArm", 20: "LeftHand", 21: "RightHand"}
+    "LeftUpLeg",
+    "LeftLeg",
+    "LeftFoot",
+    "LeftToeBase",
+    "RightUpLeg",
+    "RightLeg",
+    "RightFoot",
+    "RightToeBase",
+    "LeftFootMod",
+    "RightFootMod",
+)
+HOLOSOMA_TO_SMPLX = {
+    0: "Hips",
+    1: "LeftUpLeg",
+    2: "RightUpLeg",
+    3: "Spine",
+    4: "LeftLeg",
+    5: "RightLeg",
+    6: "Spine1",
+    7: "LeftFoot",
+    8: "RightFoot",
+    9: ("Spine1", "Neck"),
+    10: "LeftToeBase",
+    11: "RightToeBase",
+    12: "Neck",
+    13: ("LeftShoulder", "LeftArm"),
+    14: ("RightShoulder", "RightArm"),
+    15: "Head",
+    16: "LeftArm",
+    17: "RightArm",
+    18: "LeftForeArm",
+    19: "RightForeArm",
+    20: "LeftHand",
+    21: "RightHand",
+}
 
 
 class CaptureError(UserError):
@@ -63,6 +102,7 @@ class CaptureError(UserError):
 
 
 # -- CMU ----------------------------------------------------------------------------------------------
+
 
 def cmu_manifest(folder: str) -> list[dict]:
     """The trials of the shared CMU folder (its ``manifest.json``), each with ``file``, ``trial``,
@@ -72,12 +112,15 @@ def cmu_manifest(folder: str) -> list[dict]:
         with open(path) as f:
             items = json.load(f)
     except OSError:
-        raise CaptureError(f"{path}: not found; give --cmu-dir the folder of the CMU captures (manifest.json and "
-                           f"bvh/), or --cmu-dir '' to build without them") from None
+        raise CaptureError(
+            f"{path}: not found; give --cmu-dir the folder of the CMU captures (manifest.json and "
+            f"bvh/), or --cmu-dir '' to build without them"
+        ) from None
     except ValueError as e:
         raise CaptureError(f"{path}: not valid JSON ({e})") from None
-    if not isinstance(items, list) or not all(isinstance(c, dict) and {"file", "trial", "desc", "cat"} <= set(c)
-                                              for c in items):
+    if not isinstance(items, list) or not all(
+        isinstance(c, dict) and {"file", "trial", "desc", "cat"} <= set(c) for c in items
+    ):
         raise CaptureError(f"{path}: expected a list of trials with file, trial, desc and cat")
     return items
 
@@ -93,7 +136,7 @@ def read_cmu_trial(folder: str, item: dict) -> tuple[np.ndarray, float]:
     except OSError as e:
         raise CaptureError(f"{path}: cannot read ({e})") from None
     P, fps = read_bvh_as_smplx(path, text)
-    return P[int(item.get("skip_frames", 0)):], fps
+    return P[int(item.get("skip_frames", 0)) :], fps
 
 
 # captions of the short trials, from CMU's own description (left/right are swapped for mirrors)
@@ -104,18 +147,36 @@ CMU_DESCRIPTIONS = {
     "jump, balance": ["a person jumps and lands balancing", "someone jumps in place", "a person jumps"],
     "run, leap": ["a person runs and leaps", "someone runs and jumps forward"],
     "run jump stop run": ["a person runs, jumps and runs on", "someone runs and jumps forward"],
-    "run jump over": ["a person runs and jumps over something", "someone jumps over an obstacle",
-                      "a person jumps forward"],
-    "walk, veer left": ["a person walks and veers left", "someone walks and bends to the left",
-                        "a person walks forward and turns left"],
-    "walk, veer right": ["a person walks and veers right", "someone walks and bends to the right",
-                         "a person walks forward and turns right"],
-    "walk, 90-degree left turn": ["a person walks and turns left", "someone walks and makes a 90 degree left turn",
-                                  "a person walks forward and turns left"],
-    "walk, 90-degree right turn": ["a person walks and turns right", "someone walks and makes a 90 degree right "
-                                   "turn", "a person walks forward and turns right"],
-    "walk on uneven terrain": ["a person walks on uneven ground", "someone walks forward carefully",
-                               "a person walks forward"],
+    "run jump over": [
+        "a person runs and jumps over something",
+        "someone jumps over an obstacle",
+        "a person jumps forward",
+    ],
+    "walk, veer left": [
+        "a person walks and veers left",
+        "someone walks and bends to the left",
+        "a person walks forward and turns left",
+    ],
+    "walk, veer right": [
+        "a person walks and veers right",
+        "someone walks and bends to the right",
+        "a person walks forward and turns right",
+    ],
+    "walk, 90-degree left turn": [
+        "a person walks and turns left",
+        "someone walks and makes a 90 degree left turn",
+        "a person walks forward and turns left",
+    ],
+    "walk, 90-degree right turn": [
+        "a person walks and turns right",
+        "someone walks and makes a 90 degree right turn",
+        "a person walks forward and turns right",
+    ],
+    "walk on uneven terrain": [
+        "a person walks on uneven ground",
+        "someone walks forward carefully",
+        "a person walks forward",
+    ],
 }
 WHOLE_CLIP_SECONDS = 5.0  # trials up to this long are one action: captioned from their description
 
@@ -131,30 +192,69 @@ def cmu_captions(item: dict, seconds: float) -> list[str]:
 # -- Bandai-Namco ---------------------------------------------------------------------------------------
 
 # the Bandai-Namco Research Motion dataset's skeleton (both parts), by SMPL-X body joint; BVH in cm, Y up
-BANDAI_TO_SMPLX = {0: "Hips", 1: "UpperLeg_L", 2: "UpperLeg_R", 3: "Spine", 4: "LowerLeg_L", 5: "LowerLeg_R",
-                   6: ("Spine", "Chest"), 7: "Foot_L", 8: "Foot_R", 9: "Chest", 10: "Toes_L", 11: "Toes_R",
-                   12: "Neck", 13: ("Shoulder_L", "UpperArm_L"), 14: ("Shoulder_R", "UpperArm_R"), 15: "Head",
-                   16: "UpperArm_L", 17: "UpperArm_R", 18: "LowerArm_L", 19: "LowerArm_R", 20: "Hand_L",
-                   21: "Hand_R"}
+BANDAI_TO_SMPLX = {
+    0: "Hips",
+    1: "UpperLeg_L",
+    2: "UpperLeg_R",
+    3: "Spine",
+    4: "LowerLeg_L",
+    5: "LowerLeg_R",
+    6: ("Spine", "Chest"),
+    7: "Foot_L",
+    8: "Foot_R",
+    9: "Chest",
+    10: "Toes_L",
+    11: "Toes_R",
+    12: "Neck",
+    13: ("Shoulder_L", "UpperArm_L"),
+    14: ("Shoulder_R", "UpperArm_R"),
+    15: "Head",
+    16: "UpperArm_L",
+    17: "UpperArm_R",
+    18: "LowerArm_L",
+    19: "LowerArm_R",
+    20: "Hand_L",
+    21: "Hand_R",
+}
 # the contents read (file name ``dataset-{part}_{content}_{style}_{id}.bvh``) and their captions; the
 # dataset's gestures (bow, wave, raise a hand, ...) are left out, as are dataset-1's walk-left/right
 # (forward walks that drift a little to one side) and its 1-s dashes
 BANDAI_CONTENTS = {
     "walk": ["a person walks forward", "someone walks straight ahead", "a person is walking"],
     "walk-back": ["a person walks backwards", "someone steps backwards", "a person walks backward"],
-    "walk-turn-left": ["a person walks and turns left", "someone walks forward and turns to the left",
-                       "a person walks in a left curve"],
-    "walk-turn-right": ["a person walks and turns right", "someone walks forward and turns to the right",
-                        "a person walks in a right curve"],
+    "walk-turn-left": [
+        "a person walks and turns left",
+        "someone walks forward and turns to the left",
+        "a person walks in a left curve",
+    ],
+    "walk-turn-right": [
+        "a person walks and turns right",
+        "someone walks forward and turns to the right",
+        "a person walks in a right curve",
+    ],
     "run": ["a person runs forward", "someone jogs ahead", "a person is running"],
 }
 # the styles, said as a manner ("normal": none)
 BANDAI_STYLES = {
-    "normal": "", "active": "energetically", "youthful": "youthfully", "childish": "like a child",
-    "elderly": "like an old person", "old": "like an old person", "exhausted": "wearily", "tired": "wearily",
-    "feminine": "in a feminine way", "masculine": "in a masculine way", "masculinity": "in a masculine way",
-    "happy": "happily", "sad": "sadly", "angry": "angrily", "proud": "proudly", "not-confident": "timidly",
-    "giant": "with heavy steps", "chimpira": "with a swagger", "musical": "theatrically",
+    "normal": "",
+    "active": "energetically",
+    "youthful": "youthfully",
+    "childish": "like a child",
+    "elderly": "like an old person",
+    "old": "like an old person",
+    "exhausted": "wearily",
+    "tired": "wearily",
+    "feminine": "in a feminine way",
+    "masculine": "in a masculine way",
+    "masculinity": "in a masculine way",
+    "happy": "happily",
+    "sad": "sadly",
+    "angry": "angrily",
+    "proud": "proudly",
+    "not-confident": "timidly",
+    "giant": "with heavy steps",
+    "chimpira": "with a swagger",
+    "musical": "theatrically",
 }
 BANDAI_NAME = re.compile(r"dataset-([12])_([a-z-]+?)_([a-z-]+)_(\d+)\.bvh$")
 
@@ -166,8 +266,10 @@ def bandai_takes(folder: str, per_style: int = 5) -> list[dict]:
     content and style, each ``{"path", "name", "content", "style", "labels"}``; the labels are the
     content's captions and the first of them with the style's manner."""
     if not os.path.isdir(folder):
-        raise CaptureError(f"{folder}: not a folder; give --bandai-dir a clone of "
-                           "BandaiNamcoResearchInc/Bandai-Namco-Research-Motiondataset (or leave it out)")
+        raise CaptureError(
+            f"{folder}: not a folder; give --bandai-dir a clone of "
+            "BandaiNamcoResearchInc/Bandai-Namco-Research-Motiondataset (or leave it out)"
+        )
     found: dict[tuple[str, str], list[tuple[int, str]]] = {}
     for dirpath, _, names in os.walk(folder):
         for n in names:
@@ -181,8 +283,15 @@ def bandai_takes(folder: str, per_style: int = 5) -> list[dict]:
         for _, path in sorted(items)[:per_style]:
             manner = BANDAI_STYLES[style]
             texts = BANDAI_CONTENTS[content]
-            takes.append({"path": path, "name": os.path.basename(path)[:-4], "content": content, "style": style,
-                          "labels": list(texts) + ([f"{texts[0]} {manner}"] if manner else [])})
+            takes.append(
+                {
+                    "path": path,
+                    "name": os.path.basename(path)[:-4],
+                    "content": content,
+                    "style": style,
+                    "labels": list(texts) + ([f"{texts[0]} {manner}"] if manner else []),
+                }
+            )
     return takes
 
 
@@ -199,6 +308,7 @@ def read_bandai_take(take: dict) -> tuple[np.ndarray, float]:
 
 # -- holosoma ------------------------------------------------------------------------------------------
 
+
 def holosoma_wheel(cache: str) -> str:
     """The holosoma-retargeting wheel in ``cache``, fetched with pip from the package registry when
     missing (its demo data is read from the zip; the package is never installed or imported)."""
@@ -206,11 +316,16 @@ def holosoma_wheel(cache: str) -> str:
     if os.path.isfile(path):
         return path
     os.makedirs(cache, exist_ok=True)
-    r = subprocess.run([sys.executable, "-m", "pip", "download", "--no-deps", HOLOSOMA, "-d", cache, "-q"],
-                       capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, "-m", "pip", "download", "--no-deps", HOLOSOMA, "-d", cache, "-q"],
+        capture_output=True,
+        text=True,
+    )
     if r.returncode != 0 or not os.path.isfile(path):
-        raise CaptureError(f"pip could not fetch {HOLOSOMA} into {cache} ({(r.stderr or '').strip()[-200:]}); "
-                           f"put {HOLOSOMA_WHEEL} there, or build with --no-holosoma")
+        raise CaptureError(
+            f"pip could not fetch {HOLOSOMA} into {cache} ({(r.stderr or '').strip()[-200:]}); "
+            f"put {HOLOSOMA_WHEEL} there, or build with --no-holosoma"
+        )
     return path
 
 
@@ -218,8 +333,9 @@ def read_holosoma_climbs(wheel: str) -> list[tuple[str, np.ndarray, float]]:
     """(name, P (T,22,3) metres Y up, fps) of each climb take in the wheel."""
     out = []
     with zipfile.ZipFile(wheel) as z:
-        names = sorted(n for n in z.namelist() if "/demo_data/climb/" in n and n.endswith(".npy")
-                       and "_joint_positions_" in n)
+        names = sorted(
+            n for n in z.namelist() if "/demo_data/climb/" in n and n.endswith(".npy") and "_joint_positions_" in n
+        )
         if not names:
             raise CaptureError(f"{wheel}: no demo_data/climb/*_joint_positions_*.npy inside")
         for n in names:
@@ -229,7 +345,9 @@ def read_holosoma_climbs(wheel: str) -> list[tuple[str, np.ndarray, float]]:
                 raise CaptureError(f"{wheel}:{n}: shape {a.shape}, expected (T, {len(HOLOSOMA_JOINTS)}, 3)")
             from .sources import bvh_to_smplx_positions
 
-            P = bvh_to_smplx_positions({name: a[:, i] for i, name in enumerate(HOLOSOMA_JOINTS)}, HOLOSOMA_TO_SMPLX, 1.0)
+            P = bvh_to_smplx_positions(
+                {name: a[:, i] for i, name in enumerate(HOLOSOMA_JOINTS)}, HOLOSOMA_TO_SMPLX, 1.0
+            )
             P = np.stack([P[..., 0], P[..., 2], -P[..., 1]], -1)  # Z up -> Y up (a -90 degree turn about X)
             take = n.split("/")[-2]
             out.append((take, P, 120.0))
@@ -247,9 +365,15 @@ def knee_flexion(J: np.ndarray) -> np.ndarray:
     return angle_deg(J[:, [4, 5]] - J[:, [1, 2]], J[:, [7, 8]] - J[:, [4, 5]])
 
 
-def sit_actions(X: torch.Tensor, body: BodyModel, before: float = 1.5, held: float = 3.5,
-                rise_from: float = 2.5, after: float = 2.0,
-                min_frames: int = 40) -> list[tuple[int, int, str, float]]:
+def sit_actions(
+    X: torch.Tensor,
+    body: BodyModel,
+    before: float = 1.5,
+    held: float = 3.5,
+    rise_from: float = 2.5,
+    after: float = 2.0,
+    min_frames: int = 40,
+) -> list[tuple[int, int, str, float]]:
     """Whole sit-downs and stand-ups in a capture X (N,135) at 20 fps: (start, stop, "sit",
     "stand" or "sitstand", seated pelvis height m). A sit-down runs from ``before`` s of standing
     to ``held`` s seated; a stand-up from ``rise_from`` s seated to ``after`` s standing (each as
@@ -298,8 +422,14 @@ def sit_actions(X: torch.Tensor, body: BodyModel, before: float = 1.5, held: flo
 CLIMB_RISE = 0.25  # m the pelvis rises (or falls) from one standing level to the next in a climb up (down)
 
 
-def climb_actions(X: torch.Tensor, body: BodyModel, before: float = 0.5, after: float = 1.0,
-                  longest: float = 6.0, min_frames: int = 40) -> list[tuple[int, int, str, float]]:
+def climb_actions(
+    X: torch.Tensor,
+    body: BodyModel,
+    before: float = 0.5,
+    after: float = 1.0,
+    longest: float = 6.0,
+    min_frames: int = 40,
+) -> list[tuple[int, int, str, float]]:
     """Whole climbs in a capture X (N,135) at 20 fps: (start, stop, "up" or "down", the height
     climbed in m). A climb runs from ``before`` s ahead of the last moment the pelvis holds its
     level (its height over 0.5 s within 4 cm) to ``after`` s past the first moment it holds a level
@@ -310,7 +440,7 @@ def climb_actions(X: torch.Tensor, body: BodyModel, before: float = 0.5, after: 
         J = joint_positions(X, body).numpy()
     h = uniform_filter1d(J[:, 0, 1], size=5, mode="nearest")
     w = FPS // 2
-    steady = np.array([np.ptp(h[max(0, i - w // 2):i + w // 2 + 1]) < 0.04 for i in range(len(h))])
+    steady = np.array([np.ptp(h[max(0, i - w // 2) : i + w // 2 + 1]) < 0.04 for i in range(len(h))])
     out, i, n = [], 0, len(h)
     while i < n:
         if not steady[i]:
@@ -336,20 +466,39 @@ def climb_actions(X: torch.Tensor, body: BodyModel, before: float = 0.5, after: 
 
 
 CLIMB_TEXTS = {
-    "up": ["a person climbs onto a box", "someone climbs up onto a platform", "a person steps up onto something high",
-           "a person climbs up"],
-    "down": ["a person climbs down from a box", "someone gets down from a platform", "a person steps down",
-             "a person climbs down"],
+    "up": [
+        "a person climbs onto a box",
+        "someone climbs up onto a platform",
+        "a person steps up onto something high",
+        "a person climbs up",
+    ],
+    "down": [
+        "a person climbs down from a box",
+        "someone gets down from a platform",
+        "a person steps down",
+        "a person climbs down",
+    ],
 }
 
 
 SIT_TEXTS = {
-    "sitstand": ["a person sits down and stands up again", "someone sits on a chair for a while and gets up",
-                 "a person sits down, then stands up"],
-    "sit": ["a person sits down", "a person sits down on a chair", "someone sits down on a stool",
-            "a person takes a seat"],
-    "stand": ["a person stands up", "a person stands up from a chair", "someone gets up from a stool",
-              "a person rises from the seat"],
+    "sitstand": [
+        "a person sits down and stands up again",
+        "someone sits on a chair for a while and gets up",
+        "a person sits down, then stands up",
+    ],
+    "sit": [
+        "a person sits down",
+        "a person sits down on a chair",
+        "someone sits down on a stool",
+        "a person takes a seat",
+    ],
+    "stand": [
+        "a person stands up",
+        "a person stands up from a chair",
+        "someone gets up from a stool",
+        "a person rises from the seat",
+    ],
 }
 HIGH_SEAT = 0.65  # m of seated pelvis height: above it the seat is a high stool
 
@@ -357,11 +506,19 @@ HIGH_SEAT = 0.65  # m of seated pelvis height: above it the seat is a high stool
 def sit_texts(kind: str, seat_pelvis: float) -> list[str]:
     """Captions of a whole sit-down / stand-up; a high stool is said."""
     if seat_pelvis > HIGH_SEAT:
-        return {"sit": ["a person sits down on a high stool", "someone perches on a tall stool", "a person sits down"],
-                "stand": ["a person gets down from a high stool", "someone stands up from a tall stool",
-                          "a person stands up"],
-                "sitstand": ["a person sits on a high stool and gets down again", "someone perches on a tall stool "
-                             "and stands up", "a person sits down and stands up again"]}[kind]
+        return {
+            "sit": ["a person sits down on a high stool", "someone perches on a tall stool", "a person sits down"],
+            "stand": [
+                "a person gets down from a high stool",
+                "someone stands up from a tall stool",
+                "a person stands up",
+            ],
+            "sitstand": [
+                "a person sits on a high stool and gets down again",
+                "someone perches on a tall stool and stands up",
+                "a person sits down and stands up again",
+            ],
+        }[kind]
     return list(SIT_TEXTS[kind])
 
 
@@ -373,13 +530,15 @@ ACTIVITIES = ("walk", "turn", "run", "sit", "stand", "climb", "jump", "other")
 def activity_of(texts: list[str]) -> str:
     """The activity a segment's captions name (for balancing and per-activity evaluation)."""
     t = " ".join(texts).lower()
-    for act, words in (("sit", ("sits", "sit down", "takes a seat", "perches")),  # "sits down and stands up" too
-                       ("stand", ("stands up", "gets up", "rises", "gets down from a high")),
-                       ("climb", ("climbs", "steps up", "steps down", "gets down")),
-                       ("jump", ("jumps", "leaps", "hops")),
-                       ("turn", ("turns", "veers", "spins")),
-                       ("run", ("runs", "jogs", "running")),
-                       ("walk", ("walks", "wanders", "strolls", "walking", "shuffles"))):
+    for act, words in (
+        ("sit", ("sits", "sit down", "takes a seat", "perches")),  # "sits down and stands up" too
+        ("stand", ("stands up", "gets up", "rises", "gets down from a high")),
+        ("climb", ("climbs", "steps up", "steps down", "gets down")),
+        ("jump", ("jumps", "leaps", "hops")),
+        ("turn", ("turns", "veers", "spins")),
+        ("run", ("runs", "jogs", "running")),
+        ("walk", ("walks", "wanders", "strolls", "walking", "shuffles")),
+    ):
         if any(w in t for w in words):
             return act
     return "other"

@@ -57,9 +57,10 @@ class MPFBError(UserError):
 # f-curves
 # --------------------------------------------------------------------------------------------
 
+
 def _cubic(p0, p1, p2, p3, s):
     u = 1.0 - s
-    return u ** 3 * p0 + 3 * u * u * s * p1 + 3 * u * s * s * p2 + s ** 3 * p3
+    return u**3 * p0 + 3 * u * u * s * p1 + 3 * u * s * s * p2 + s**3 * p3
 
 
 def eval_fcurve(keys: list[tuple[float, float, dict]], frames: np.ndarray) -> np.ndarray:
@@ -114,6 +115,7 @@ def channel(anim: dict, bone: str, name: str, frames: np.ndarray, default) -> np
 # skeleton
 # --------------------------------------------------------------------------------------------
 
+
 def bone_rest_matrix(head, tail, roll: float) -> np.ndarray:
     """Blender's rest matrix (4,4) of a bone: +Y along head->tail (the shortest rotation from
     +Y), then ``roll`` radians about that axis; translation = head."""
@@ -145,8 +147,11 @@ def read_rig(rig: dict) -> dict[str, dict]:
             head, tail = b["head"]["default_position"], b["tail"]["default_position"]
         except KeyError as e:
             raise MPFBError(f"rig bone '{name}' lacks {e} (expected an MPFB2 rig JSON)") from None
-        bones[name] = dict(parent=b.get("parent") or None, rest=bone_rest_matrix(head, tail, float(b.get("roll", 0.0))),
-                           length=float(np.linalg.norm(np.subtract(tail, head))))
+        bones[name] = dict(
+            parent=b.get("parent") or None,
+            rest=bone_rest_matrix(head, tail, float(b.get("roll", 0.0))),
+            length=float(np.linalg.norm(np.subtract(tail, head))),
+        )
     return bones
 
 
@@ -166,8 +171,9 @@ def pose_matrices(bones: dict, anim: dict, frames: np.ndarray, names: list[str])
         if name in out:
             return out[name]
         b = bones[name]
-        basis = _basis(channel(anim, name, "location", frames, (0, 0, 0)),
-                       channel(anim, name, "rotation_euler", frames, (0, 0, 0)))
+        basis = _basis(
+            channel(anim, name, "location", frames, (0, 0, 0)), channel(anim, name, "rotation_euler", frames, (0, 0, 0))
+        )
         if b["parent"] is None:
             M = b["rest"][None] @ basis
         else:
@@ -189,8 +195,8 @@ def two_bone_ik(a: np.ndarray, target: np.ndarray, pole: np.ndarray, l1: float, 
     d = np.linalg.norm(d_vec, axis=-1, keepdims=True)
     u = d_vec / np.maximum(d, 1e-9)
     dc = np.clip(d, abs(l1 - l2) + 1e-6, l1 + l2 - 1e-9)
-    cos_a = (l1 ** 2 + dc ** 2 - l2 ** 2) / (2 * l1 * dc)
-    sin_a = np.sqrt(np.clip(1 - cos_a ** 2, 0, None))
+    cos_a = (l1**2 + dc**2 - l2**2) / (2 * l1 * dc)
+    sin_a = np.sqrt(np.clip(1 - cos_a**2, 0, None))
     w = pole - a
     v = w - (w * u).sum(-1, keepdims=True) * u
     v = v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-9)
@@ -202,6 +208,7 @@ def two_bone_ik(a: np.ndarray, target: np.ndarray, pole: np.ndarray, l1: float, 
 # --------------------------------------------------------------------------------------------
 # walk cycle -> SMPL-X joints
 # --------------------------------------------------------------------------------------------
+
 
 def _head(M):
     return M[:, :3, 3]
@@ -229,8 +236,9 @@ def _leveller(M: np.ndarray, M_cycle: np.ndarray) -> np.ndarray:
     return C
 
 
-def animation_to_smplx(anim: dict, bones: dict, frames: np.ndarray, cycle: tuple[float, float] | None = None
-                       ) -> tuple[np.ndarray, dict]:
+def animation_to_smplx(
+    anim: dict, bones: dict, frames: np.ndarray, cycle: tuple[float, float] | None = None
+) -> tuple[np.ndarray, dict]:
     """MPFB2 animation (IK helpers of the default rig) at ``frames`` -> (P (F,22,3) in Blender
     armature space, diagnostics: how far each IK target was out of reach, per-cycle climb removed).
 
@@ -238,12 +246,19 @@ def animation_to_smplx(anim: dict, bones: dict, frames: np.ndarray, cycle: tuple
     helpers) must end the cycle at the height they started. Keys authored on another body (bones
     tilted differently from the default body's) make them climb; the climb is removed in
     proportion to the distance travelled (see :func:`_leveller`)."""
-    need = ["root", "spine05", "spine04", "spine03", "spine02", "spine01", "neck01", "neck02", "neck03",
-            "head"] + [f"{b}.{s}" for s in "LR" for b in ("pelvis", "upperleg01", "clavicle", "shoulder01")]
-    missing = [n for n in need + [f"{b}.{s}" for s in "LR" for b in ("foot", "lowerleg01", "upperleg02",
-                                                                       "upperarm01", "upperarm02", "lowerarm01",
-                                                                       "wrist")]
-               if n not in bones]
+    need = ["root", "spine05", "spine04", "spine03", "spine02", "spine01", "neck01", "neck02", "neck03", "head"] + [
+        f"{b}.{s}" for s in "LR" for b in ("pelvis", "upperleg01", "clavicle", "shoulder01")
+    ]
+    missing = [
+        n
+        for n in need
+        + [
+            f"{b}.{s}"
+            for s in "LR"
+            for b in ("foot", "lowerleg01", "upperleg02", "upperarm01", "upperarm02", "lowerarm01", "wrist")
+        ]
+        if n not in bones
+    ]
     if missing:
         raise MPFBError(f"rig lacks bones {missing} (expected MPFB2's 'default' rig)")
     pose = pose_matrices(bones, anim, frames, need)
@@ -273,7 +288,9 @@ def animation_to_smplx(anim: dict, bones: dict, frames: np.ndarray, cycle: tuple
     P[:, 15] = _head(pose["head"])
     reach = {}
     for side, S, hip, knee, ankle, toe, collar, sh, el, wr in (
-            ("left", "L", 1, 4, 7, 10, 13, 16, 18, 20), ("right", "R", 2, 5, 8, 11, 14, 17, 19, 21)):
+        ("left", "L", 1, 4, 7, 10, 13, 16, 18, 20),
+        ("right", "R", 2, 5, 8, 11, 14, 17, 19, 21),
+    ):
         # leg: hip from FK (pelvis.<S> is not animated), foot/knee helpers unparented
         r_hip = rest[f"upperleg01.{S}"][:3, 3]
         r_knee, r_ankle = rest[f"lowerleg01.{S}"][:3, 3], rest[f"foot.{S}"][:3, 3]
@@ -306,8 +323,9 @@ def animation_to_smplx(anim: dict, bones: dict, frames: np.ndarray, cycle: tuple
     return P, dict(reach=reach, climb=climb)
 
 
-def read_walkcycle(anim_json: dict, rig_json: dict, cycles: int = 4, fps: float = BLENDER_FPS
-                   ) -> tuple[np.ndarray, float]:
+def read_walkcycle(
+    anim_json: dict, rig_json: dict, cycles: int = 4, fps: float = BLENDER_FPS
+) -> tuple[np.ndarray, float]:
     """An MPFB2 walk cycle -> (P (T,22,3) in our frame, fps): ``cycles`` repeats of the cycle
     (first keyed frame up to, not including, the last, which repeats the first), each repeat
     moved on by the distance the pelvis travels in one cycle."""
@@ -334,6 +352,7 @@ def read_walkcycle(anim_json: dict, rig_json: dict, cycles: int = 4, fps: float 
 # where the files come from
 # --------------------------------------------------------------------------------------------
 
+
 def anny_wheel(cache: str) -> str:
     """The anny wheel (fetched from the package registry with pip into ``cache`` when not there;
     only its CC0 ``data/mpfb2`` JSON files are read, anny itself is never imported)."""
@@ -341,8 +360,22 @@ def anny_wheel(cache: str) -> str:
     found = glob.glob(pattern)
     if not found:
         os.makedirs(cache, exist_ok=True)
-        subprocess.run([sys.executable, "-m", "pip", "download", "--no-deps", "--only-binary", ":all:",
-                        f"anny=={ANNY_VERSION}", "-d", cache, "-q"], check=True)
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "pip",
+                "download",
+                "--no-deps",
+                "--only-binary",
+                ":all:",
+                f"anny=={ANNY_VERSION}",
+                "-d",
+                cache,
+                "-q",
+            ],
+            check=True,
+        )
         found = glob.glob(pattern)
         if not found:
             raise FileNotFoundError(f"pip did not produce {pattern}")

@@ -34,17 +34,35 @@ from ..errors import UserError
 
 # humanoid3d offsets (parent frame, metres) and the 44-value frame layout
 _DM_OFFSETS = {
-    "chest": (0.0, 0.236151, 0.0), "neck": (0.0, 0.223894, 0.0),
-    "right_hip": (0.0, 0.0, 0.084887), "right_knee": (0.0, -0.421546, 0.0), "right_ankle": (0.0, -0.40987, 0.0),
-    "right_shoulder": (-0.02405, 0.24350, 0.18311), "right_elbow": (0.0, -0.274788, 0.0),
+    "chest": (0.0, 0.236151, 0.0),
+    "neck": (0.0, 0.223894, 0.0),
+    "right_hip": (0.0, 0.0, 0.084887),
+    "right_knee": (0.0, -0.421546, 0.0),
+    "right_ankle": (0.0, -0.40987, 0.0),
+    "right_shoulder": (-0.02405, 0.24350, 0.18311),
+    "right_elbow": (0.0, -0.274788, 0.0),
     "right_wrist": (0.0, -0.258947, 0.0),
-    "left_hip": (0.0, 0.0, -0.084887), "left_knee": (0.0, -0.421546, 0.0), "left_ankle": (0.0, -0.40987, 0.0),
-    "left_shoulder": (-0.02405, 0.24350, -0.18311), "left_elbow": (0.0, -0.274788, 0.0),
+    "left_hip": (0.0, 0.0, -0.084887),
+    "left_knee": (0.0, -0.421546, 0.0),
+    "left_ankle": (0.0, -0.40987, 0.0),
+    "left_shoulder": (-0.02405, 0.24350, -0.18311),
+    "left_elbow": (0.0, -0.274788, 0.0),
     "left_wrist": (0.0, -0.258947, 0.0),
 }
-_DM_LAYOUT = [("chest", 4), ("neck", 4), ("right_hip", 4), ("right_knee", 1), ("right_ankle", 4),
-              ("right_shoulder", 4), ("right_elbow", 1), ("left_hip", 4), ("left_knee", 1), ("left_ankle", 4),
-              ("left_shoulder", 4), ("left_elbow", 1)]
+_DM_LAYOUT = [
+    ("chest", 4),
+    ("neck", 4),
+    ("right_hip", 4),
+    ("right_knee", 1),
+    ("right_ankle", 4),
+    ("right_shoulder", 4),
+    ("right_elbow", 1),
+    ("left_hip", 4),
+    ("left_knee", 1),
+    ("left_ankle", 4),
+    ("left_shoulder", 4),
+    ("left_elbow", 1),
+]
 _DM_TOE = np.array([0.13, -0.055, 0.0])  # front of the foot box in the ankle frame
 _DM_HEAD = np.array([0.0, 0.175, 0.0])  # head centre in the neck frame
 # DeepMimic frame (forward +X, right +Z) -> ours (forward +Z, left +X)
@@ -80,7 +98,7 @@ def read_deepmimic(path: str) -> tuple[np.ndarray, float]:
     local = {}
     i = 8
     for name, n in _DM_LAYOUT:
-        v = frames[:, i:i + n]
+        v = frames[:, i : i + n]
         local[name] = _quat_wxyz(v) if n == 4 else Rotation.from_rotvec(v[:, :1] * np.array([[0.0, 0.0, 1.0]]))
         i += n
     off = {k: np.asarray(v) for k, v in _DM_OFFSETS.items()}
@@ -90,8 +108,10 @@ def read_deepmimic(path: str) -> tuple[np.ndarray, float]:
     R["neck"] = R["chest"] * local["neck"]
     pos["neck"] = pos["chest"] + R["chest"].apply(off["neck"])
     for side in ("right", "left"):
-        for a, b, c in ((f"{side}_hip", f"{side}_knee", f"{side}_ankle"),
-                        (f"{side}_shoulder", f"{side}_elbow", f"{side}_wrist")):
+        for a, b, c in (
+            (f"{side}_hip", f"{side}_knee", f"{side}_ankle"),
+            (f"{side}_shoulder", f"{side}_elbow", f"{side}_wrist"),
+        ):
             parent = "root" if a.endswith("hip") else "chest"
             R[a] = R[parent] * local[a]
             pos[a] = pos[parent] + R[parent].apply(off[a])
@@ -113,7 +133,9 @@ def read_deepmimic(path: str) -> tuple[np.ndarray, float]:
     P[:, 12] = pos["neck"]
     P[:, 15] = pos["neck"] + R["neck"].apply(_DM_HEAD)
     for side, hip, knee, ankle, foot, collar, sh, el, wr in (
-            ("left", 1, 4, 7, 10, 13, 16, 18, 20), ("right", 2, 5, 8, 11, 14, 17, 19, 21)):
+        ("left", 1, 4, 7, 10, 13, 16, 18, 20),
+        ("right", 2, 5, 8, 11, 14, 17, 19, 21),
+    ):
         P[:, hip] = pos[f"{side}_hip"]
         P[:, knee] = pos[f"{side}_knee"]
         P[:, ankle] = pos[f"{side}_ankle"]
@@ -128,6 +150,7 @@ def read_deepmimic(path: str) -> tuple[np.ndarray, float]:
 # --------------------------------------------------------------------------------------------
 # BVH
 # --------------------------------------------------------------------------------------------
+
 
 def read_bvh(path: str, text: str | None = None) -> tuple[dict[str, np.ndarray], float]:
     """World positions of every BVH joint (and ``<joint>_end`` for End Sites): name -> (T,3).
@@ -163,11 +186,11 @@ def read_bvh(path: str, text: str | None = None) -> tuple[dict[str, np.ndarray],
             stack.pop()
             i += 1
         elif tok == "OFFSET":
-            offsets[-1] = np.array([float(t) for t in tokens[i + 1:i + 4]])
+            offsets[-1] = np.array([float(t) for t in tokens[i + 1 : i + 4]])
             i += 4
         elif tok == "CHANNELS":
             n = int(tokens[i + 1])
-            channels[-1] = tokens[i + 2:i + 2 + n]
+            channels[-1] = tokens[i + 2 : i + 2 + n]
             i += 2 + n
         else:
             i += 1
@@ -176,7 +199,7 @@ def read_bvh(path: str, text: str | None = None) -> tuple[dict[str, np.ndarray],
     if not m:
         raise UserError(f"{path}: no 'Frames:' / 'Frame Time:' in the MOTION section")
     nframes, ft = int(m.group(1)), float(m.group(2))
-    data = np.array(motion[m.end():].split(), dtype=np.float64)
+    data = np.array(motion[m.end() :].split(), dtype=np.float64)
     width = sum(len(c) for c in channels)
     if data.size < nframes * width:
         raise UserError(f"{path}: truncated motion data ({data.size} values for {nframes} x {width})")
@@ -186,7 +209,7 @@ def read_bvh(path: str, text: str | None = None) -> tuple[dict[str, np.ndarray],
     col = 0
     for j, name in enumerate(names):
         ch = channels[j]
-        vals = data[:, col:col + len(ch)]
+        vals = data[:, col : col + len(ch)]
         col += len(ch)
         trans = offsets[j][None].repeat(nframes, 0)
         rot_axes, rot_vals = "", []
@@ -197,8 +220,11 @@ def read_bvh(path: str, text: str | None = None) -> tuple[dict[str, np.ndarray],
             elif c.endswith("rotation"):
                 rot_axes += c[0]
                 rot_vals.append(vals[:, k])
-        local = Rotation.from_euler(rot_axes, np.stack(rot_vals, 1), degrees=True) if rot_axes else \
-            Rotation.identity(nframes)
+        local = (
+            Rotation.from_euler(rot_axes, np.stack(rot_vals, 1), degrees=True)
+            if rot_axes
+            else Rotation.identity(nframes)
+        )
         p = parents[j]
         if p < 0:
             world_R[j], world_p[j] = local, trans
@@ -210,20 +236,79 @@ def read_bvh(path: str, text: str | None = None) -> tuple[dict[str, np.ndarray],
 
 # joint of the source for each SMPL-X body joint; a tuple averages several source points
 BVH_MAPS = {
-    "lafan": {0: "Hips", 1: "LeftUpLeg", 2: "RightUpLeg", 3: "Spine", 4: "LeftLeg", 5: "RightLeg", 6: "Spine1",
-              7: "LeftFoot", 8: "RightFoot", 9: "Spine2", 10: "LeftToe", 11: "RightToe", 12: "Neck",
-              13: "LeftShoulder", 14: "RightShoulder", 15: "Head", 16: "LeftArm", 17: "RightArm",
-              18: "LeftForeArm", 19: "RightForeArm", 20: "LeftHand", 21: "RightHand"},
+    "lafan": {
+        0: "Hips",
+        1: "LeftUpLeg",
+        2: "RightUpLeg",
+        3: "Spine",
+        4: "LeftLeg",
+        5: "RightLeg",
+        6: "Spine1",
+        7: "LeftFoot",
+        8: "RightFoot",
+        9: "Spine2",
+        10: "LeftToe",
+        11: "RightToe",
+        12: "Neck",
+        13: "LeftShoulder",
+        14: "RightShoulder",
+        15: "Head",
+        16: "LeftArm",
+        17: "RightArm",
+        18: "LeftForeArm",
+        19: "RightForeArm",
+        20: "LeftHand",
+        21: "RightHand",
+    },
     # CMU mocap in the cgspeed BVH conversion (Debian's assimp-testmodels: 01_01.bvh, 01_03.bvh)
-    "cmu": {0: "Hips", 1: "LeftUpLeg", 2: "RightUpLeg", 3: "Spine", 4: "LeftLeg", 5: "RightLeg", 6: "Spine1",
-            7: "LeftFoot", 8: "RightFoot", 9: ("Spine1", "Neck1"), 10: "LeftToeBase", 11: "RightToeBase",
-            12: "Neck1", 13: ("LeftShoulder", "LeftArm"), 14: ("RightShoulder", "RightArm"), 15: "Head",
-            16: "LeftArm", 17: "RightArm", 18: "LeftForeArm", 19: "RightForeArm", 20: "LeftHand", 21: "RightHand"},
-    "rigify": {0: "pelvis", 1: "thigh.L", 2: "thigh.R", 3: "spine", 4: "shin.L", 5: "shin.R",
-               6: ("spine", "spine.001"), 7: "foot.L", 8: "foot.R", 9: "spine.001", 10: "foot.L_end",
-               11: "foot.R_end", 12: "neck", 13: "shoulder.L", 14: "shoulder.R", 15: "face",
-               16: "upper_arm.L", 17: "upper_arm.R", 18: "forearm.L", 19: "forearm.R",
-               20: "forearm.L_end", 21: "forearm.R_end"},
+    "cmu": {
+        0: "Hips",
+        1: "LeftUpLeg",
+        2: "RightUpLeg",
+        3: "Spine",
+        4: "LeftLeg",
+        5: "RightLeg",
+        6: "Spine1",
+        7: "LeftFoot",
+        8: "RightFoot",
+        9: ("Spine1", "Neck1"),
+        10: "LeftToeBase",
+        11: "RightToeBase",
+        12: "Neck1",
+        13: ("LeftShoulder", "LeftArm"),
+        14: ("RightShoulder", "RightArm"),
+        15: "Head",
+        16: "LeftArm",
+        17: "RightArm",
+        18: "LeftForeArm",
+        19: "RightForeArm",
+        20: "LeftHand",
+        21: "RightHand",
+    },
+    "rigify": {
+        0: "pelvis",
+        1: "thigh.L",
+        2: "thigh.R",
+        3: "spine",
+        4: "shin.L",
+        5: "shin.R",
+        6: ("spine", "spine.001"),
+        7: "foot.L",
+        8: "foot.R",
+        9: "spine.001",
+        10: "foot.L_end",
+        11: "foot.R_end",
+        12: "neck",
+        13: "shoulder.L",
+        14: "shoulder.R",
+        15: "face",
+        16: "upper_arm.L",
+        17: "upper_arm.R",
+        18: "forearm.L",
+        19: "forearm.R",
+        20: "forearm.L_end",
+        21: "forearm.R_end",
+    },
 }
 
 
@@ -258,8 +343,9 @@ def read_bvh_as_smplx(path: str, text: str | None = None) -> tuple[np.ndarray, f
     elif "thigh.L" in positions:
         P = bvh_to_smplx_positions(positions, "rigify", 1.0)
     else:
-        raise UserError(f"{path}: unknown BVH skeleton (expected CMU/cgspeed, LaFAN1/Mixamo-style or Rigify "
-                         "joint names)")
+        raise UserError(
+            f"{path}: unknown BVH skeleton (expected CMU/cgspeed, LaFAN1/Mixamo-style or Rigify joint names)"
+        )
     return P, fps
 
 

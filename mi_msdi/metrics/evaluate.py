@@ -32,7 +32,9 @@ def penetration_depth(human_pts: np.ndarray, human_normals: np.ndarray, obj_pts:
     return float(np.clip(s[near], 0, None).max()) if near.any() else 0.0
 
 
-def horn_schunck(a: np.ndarray, b: np.ndarray, alpha: float = 1.0, iterations: int = 30) -> tuple[np.ndarray, np.ndarray]:
+def horn_schunck(
+    a: np.ndarray, b: np.ndarray, alpha: float = 1.0, iterations: int = 30
+) -> tuple[np.ndarray, np.ndarray]:
     """Dense optical flow (u, v) in pixels from grey image a to b (Horn & Schunck 1981)."""
     a = a.astype(np.float64)
     b = b.astype(np.float64)
@@ -46,7 +48,7 @@ def horn_schunck(a: np.ndarray, b: np.ndarray, alpha: float = 1.0, iterations: i
     v = np.zeros_like(a)
     for _ in range(iterations):
         ub, vb = ndimage.convolve(u, avg), ndimage.convolve(v, avg)
-        d = (Ix * ub + Iy * vb + It) / (alpha ** 2 + Ix ** 2 + Iy ** 2)
+        d = (Ix * ub + Iy * vb + It) / (alpha**2 + Ix**2 + Iy**2)
         u, v = ub - Ix * d, vb - Iy * d
     return u, v
 
@@ -64,7 +66,7 @@ def optical_flow_score(views: list[list[np.ndarray]], size: int = 128) -> float:
             g = g[::step, ::step] * 255.0
             if prev is not None:
                 u, v = horn_schunck(prev, g)
-                mags.append(float(np.sqrt(u ** 2 + v ** 2).mean()))
+                mags.append(float(np.sqrt(u**2 + v**2).mean()))
             prev = g
     return float(np.mean(mags)) if mags else 0.0
 
@@ -89,7 +91,7 @@ def prior_denoising_error(X: torch.Tensor, body, prior, t: int = 200, seed: int 
     errs = []
     emb = prior.embed(["a person walks forward"])  # a neutral condition; guidance 1 = conditional only
     for s in starts:
-        x = prior.features(X[s:s + win], body)[None]
+        x = prior.features(X[s : s + win], body)[None]
         tt = torch.tensor([t])
         noise = torch.randn(x.shape, generator=g)
         x0 = prior.denoise(prior.schedule.q_sample(x, tt, noise), tt, emb, guidance=1.0)
@@ -112,7 +114,7 @@ def penetration(X: torch.Tensor, body, objects, points: int = 4000) -> tuple[flo
         pts, _ = obj.surface_points(8000)
         lo, hi = obj.aabb
         for f0 in range(0, len(X), 32):
-            hp, hn = body.surface_points(*(a[f0:f0 + 32] for a in inputs), idx)
+            hp, hn = body.surface_points(*(a[f0 : f0 + 32] for a in inputs), idx)
             for i in range(len(hp)):
                 h = hp[i].numpy()
                 box_lo, box_hi = np.maximum(h.min(0), lo), np.minimum(h.max(0), hi)
@@ -135,9 +137,12 @@ def object_depth(obj, points: np.ndarray) -> np.ndarray:
     if obj.mesh is not None:
         import igl
 
-        d = igl.signed_distance(np.asarray(points, np.float64), np.asarray(obj.mesh.vertices, np.float64),
-                                np.asarray(obj.mesh.faces, np.int64),
-                                sign_type=igl.SIGNED_DISTANCE_TYPE_FAST_WINDING_NUMBER)[0]
+        d = igl.signed_distance(
+            np.asarray(points, np.float64),
+            np.asarray(obj.mesh.vertices, np.float64),
+            np.asarray(obj.mesh.faces, np.int64),
+            sign_type=igl.SIGNED_DISTANCE_TYPE_FAST_WINDING_NUMBER,
+        )[0]
         return -d
     pts, nrm = obj.surface_points(20000)
     dist, k = cKDTree(pts).query(points)
@@ -193,7 +198,7 @@ def contact_figures(X: torch.Tensor, body, traj, objects) -> dict[str, float]:
     k = len(X) - 1  # the end pose; for a sit that stands up again, its last seated frame
     if c.kind == "pelvis_on_seat" and traj.plan.stand_up:
         k = int(len(traj.pelvis) - 1 - np.argmin(traj.pelvis[::-1, 1]))
-    end = body(*body_inputs(X[k:k + 1])).vertices[0].numpy()
+    end = body(*body_inputs(X[k : k + 1])).vertices[0].numpy()
     lo, hi = obj.aabb
     if c.kind == "pelvis_on_seat":
         above = float(X[k, 1] + body.rest_joints()[0, 1] - support)
@@ -201,8 +206,12 @@ def contact_figures(X: torch.Tensor, body, traj, objects) -> dict[str, float]:
         on = np.all((end[:, [0, 2]] >= lo[[0, 2]]) & (end[:, [0, 2]] <= hi[[0, 2]]), axis=1)
         pelvis, seated = on & (parts == 0), on & (parts <= 2)  # joints 0-2: pelvis, left and right thigh
         lowest = lambda m: float(end[m, 1].min() - support) if m.any() else float("nan")  # noqa: E731
-        return {"pelvis_above_seat": above, "seat_gap": above - body.seat_offset(),  # gap: buttocks above the seat
-                "pelvis_surface_above_seat": lowest(pelvis), "seated_surface_above_seat": lowest(seated)}
+        return {
+            "pelvis_above_seat": above,
+            "seat_gap": above - body.seat_offset(),  # gap: buttocks above the seat
+            "pelvis_surface_above_seat": lowest(pelvis),
+            "seated_surface_above_seat": lowest(seated),
+        }
     feet = end[end[:, 1] < end[:, 1].min() + 0.05]
     over = np.all((feet[:, [0, 2]] >= lo[[0, 2]]) & (feet[:, [0, 2]] <= hi[[0, 2]]), axis=1).mean()
     return {"feet_above_support": float(end[:, 1].min() - support), "feet_over_support": float(over)}
@@ -234,9 +243,16 @@ def stage_figures(J: torch.Tensor, traj, min_frames: int = 10) -> list[dict]:
     if not traj.stages:
         return []
     ends = [k for k, _ in traj.stages[1:]] + [len(J)]
-    return [{"prompt": p, "first_frame": int(a), "last_frame": int(b) - 1,
-             **M.plan_figures(J[a:b], traj.pelvis[a:b], traj.heading[a:b], traj.fps)}
-            for (a, p), b in zip(traj.stages, ends) if b - a >= min_frames]
+    return [
+        {
+            "prompt": p,
+            "first_frame": int(a),
+            "last_frame": int(b) - 1,
+            **M.plan_figures(J[a:b], traj.pelvis[a:b], traj.heading[a:b], traj.fps),
+        }
+        for (a, p), b in zip(traj.stages, ends)
+        if b - a >= min_frames
+    ]
 
 
 def motion_metrics(X: torch.Tensor, body, traj=None, objects=(), prior=None, views=None, judge=None) -> dict:

@@ -22,7 +22,7 @@ def jerk(J, fps: float = 20.0) -> float:
     J = _np(J)
     if len(J) < 4:
         return 0.0
-    d3 = np.diff(J, n=3, axis=0) * fps ** 3
+    d3 = np.diff(J, n=3, axis=0) * fps**3
     return float(np.linalg.norm(d3, axis=-1).mean())
 
 
@@ -77,6 +77,7 @@ def trajectory_length(X) -> float:
 
 # -- gait: what a viewer sees of the feet ------------------------------------------------------
 
+
 def _speeds(J, fps):
     J = _np(J)
     pel = np.linalg.norm(np.diff(J[:, 0, [0, 2]], axis=0), axis=1) * fps
@@ -106,15 +107,19 @@ def gait(J, fps: float = 20.0, moving_speed: float = 0.3, planted_speed: float =
     sg = sg[sg != 0]
     secs = moving.sum() / fps
     w = int(2 * fps)
-    frozen = any(moving[i:i + w].all() and np.ptp(fa[i:i + w]) < 0.05 for i in range(max(0, len(pel) - w)))
-    return {"planted": float((slower[moving] < planted_speed).mean()) if moving.any() else float("nan"),
-            "steps_per_s": float((np.diff(sg) != 0).sum() / secs) if secs > 1 else float("nan"),
-            "median_speed": float(np.median(pel[moving])) if moving.any() else float(np.median(pel)),
-            "frozen_legs": float(frozen), "moving_frames": int(moving.sum())}
+    frozen = any(moving[i : i + w].all() and np.ptp(fa[i : i + w]) < 0.05 for i in range(max(0, len(pel) - w)))
+    return {
+        "planted": float((slower[moving] < planted_speed).mean()) if moving.any() else float("nan"),
+        "steps_per_s": float((np.diff(sg) != 0).sum() / secs) if secs > 1 else float("nan"),
+        "median_speed": float(np.median(pel[moving])) if moving.any() else float(np.median(pel)),
+        "frozen_legs": float(frozen),
+        "moving_frames": int(moving.sum()),
+    }
 
 
-def skating_ratio(J, rest_toe_height: float, fps: float = 20.0, height: float = 0.05, step: float = 0.025,
-                  window: int = 5) -> float:
+def skating_ratio(
+    J, rest_toe_height: float, fps: float = 20.0, height: float = 0.05, step: float = 0.025, window: int = 5
+) -> float:
     """The foot-skating ratio as OmniControl/GMD define it: the share of frames in which a foot
     (toe joint 10 or 11) that is on the ground in this and the next frame (height < 5 cm) slides
     more than 2.5 cm horizontally in the frame, and on average over a 5-frame window too (0.5 m/s
@@ -154,8 +159,12 @@ def heading_figures(J, heading) -> dict[str, float]:
     median and 95th percentile over all frames, the last frame's (mean of the last 5), and the
     hips' largest yaw change from one frame to the next (degrees)."""
     err = heading_errors(J, heading)
-    return {"heading_error_all_deg": float(np.median(err)), "heading_error_p95_deg": float(np.percentile(err, 95)),
-            "heading_error_end_deg": float(err[-5:].mean()), "hip_yaw_step_max_deg": hip_yaw_step_max(J)}
+    return {
+        "heading_error_all_deg": float(np.median(err)),
+        "heading_error_p95_deg": float(np.percentile(err, 95)),
+        "heading_error_end_deg": float(err[-5:].mean()),
+        "hip_yaw_step_max_deg": hip_yaw_step_max(J),
+    }
 
 
 def hip_yaw_step_max(J) -> float:
@@ -207,22 +216,34 @@ def plan_figures(J, pelvis, heading, fps: float = 20.0, moving: float = 0.3) -> 
     def bow(xz):  # how far the path bows out from the start-end line (a curve); none for a path that comes back
         return float(np.abs(offsets(xz)).max()) if np.linalg.norm(xz[-1] - xz[0]) >= 0.5 else float("nan")
 
-    return {"cruise_speed_planned": float(np.percentile(vp, 90)), "cruise_speed_done": float(np.percentile(vj, 90)),
-            "backward_share_planned": backward(vp, pelvis[:, [0, 2]], heading),
-            "backward_share_done": backward(vj, J[:, 0, [0, 2]], theta),
-            "turn_planned_deg": turn(heading), "turn_done_deg": turn(theta),
-            "side_changes_planned": crossings(pelvis[:, [0, 2]]), "side_changes_done": crossings(J[:, 0, [0, 2]]),
-            "bow_planned": bow(pelvis[:, [0, 2]]), "bow_done": bow(J[:, 0, [0, 2]]),
-            "pelvis_drop": float(J[:5, 0, 1].mean() - J[:, 0, 1].min()),
-            "pelvis_low_s": float((J[:, 0, 1] < J[:, 0, 1].min() + 0.03).sum() / fps),
-            "pelvis_rise_end": float(J[-5:, 0, 1].mean() - J[:, 0, 1].min()),
-            "lower_foot_up_max": float(lower.max() - J[:, [7, 8, 10, 11], 1].min())}
+    return {
+        "cruise_speed_planned": float(np.percentile(vp, 90)),
+        "cruise_speed_done": float(np.percentile(vj, 90)),
+        "backward_share_planned": backward(vp, pelvis[:, [0, 2]], heading),
+        "backward_share_done": backward(vj, J[:, 0, [0, 2]], theta),
+        "turn_planned_deg": turn(heading),
+        "turn_done_deg": turn(theta),
+        "side_changes_planned": crossings(pelvis[:, [0, 2]]),
+        "side_changes_done": crossings(J[:, 0, [0, 2]]),
+        "bow_planned": bow(pelvis[:, [0, 2]]),
+        "bow_done": bow(J[:, 0, [0, 2]]),
+        "pelvis_drop": float(J[:5, 0, 1].mean() - J[:, 0, 1].min()),
+        "pelvis_low_s": float((J[:, 0, 1] < J[:, 0, 1].min() + 0.03).sum() / fps),
+        "pelvis_rise_end": float(J[-5:, 0, 1].mean() - J[:, 0, 1].min()),
+        "lower_foot_up_max": float(lower.max() - J[:, [7, 8, 10, 11], 1].min()),
+    }
 
 
 def summary(J, X) -> dict[str, float]:
-    return {"jerk": jerk(J), "foot_skating": foot_skating(J), "penetration": ground_penetration(J),
-            "floating": floating(J), "joint_limit_violations": joint_limit_violations(J),
-            "pose_variation": pose_variation(X), "trajectory_length": trajectory_length(X)}
+    return {
+        "jerk": jerk(J),
+        "foot_skating": foot_skating(J),
+        "penetration": ground_penetration(J),
+        "floating": floating(J),
+        "joint_limit_violations": joint_limit_violations(J),
+        "pose_variation": pose_variation(X),
+        "trajectory_length": trajectory_length(X),
+    }
 
 
 def _yaw(v: np.ndarray) -> np.ndarray:
@@ -239,12 +260,18 @@ def pose_figures(J, fps: float = 20.0, moving: float = 0.3) -> dict:
     v = np.linalg.norm(np.diff(J[:, 0, [0, 2]], axis=0), axis=1) * fps
     mv = np.r_[v, v[-1:]] > moving if len(J) > 1 else np.ones(len(J), bool)
     mv = mv if mv.any() else np.ones(len(J), bool)
-    flex = np.concatenate([angle_deg(J[mv, e] - J[mv, s], J[mv, w] - J[mv, e]) for s, e, w in ((16, 18, 20), (17, 19, 21))])
+    flex = np.concatenate(
+        [angle_deg(J[mv, e] - J[mv, s], J[mv, w] - J[mv, e]) for s, e, w in ((16, 18, 20), (17, 19, 21))]
+    )
     arm = np.concatenate([angle_deg(J[mv, e] - J[mv, s], np.array([0.0, -1.0, 0.0])) for s, e in ((16, 18), (17, 19))])
     hips, shoulders = J[:, 2] - J[:, 1], J[:, 17] - J[:, 16]
     twist = np.abs((_yaw(shoulders) - _yaw(hips) + 180) % 360 - 180)
-    return {"elbow_flexion_median": float(np.median(flex)), "upper_arm_p95": float(np.percentile(arm, 95)),
-            "twist_p95": float(np.percentile(twist, 95)), "hip_yaw_step_max": hip_yaw_step_max(J)}
+    return {
+        "elbow_flexion_median": float(np.median(flex)),
+        "upper_arm_p95": float(np.percentile(arm, 95)),
+        "twist_p95": float(np.percentile(twist, 95)),
+        "hip_yaw_step_max": hip_yaw_step_max(J),
+    }
 
 
 def frechet_distance(a: np.ndarray, b: np.ndarray) -> float:
@@ -257,7 +284,8 @@ def frechet_distance(a: np.ndarray, b: np.ndarray) -> float:
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
     mu, nu = a.mean(0), b.mean(0)
     sa, sb = np.cov(a, rowvar=False), np.cov(b, rowvar=False)
-    with warnings.catch_warnings():  # fewer rows than channels: a singular product, whose root is still the one FID takes
+    # fewer rows than channels: a singular product, whose root is still the one FID takes
+    with warnings.catch_warnings():
         warnings.simplefilter("ignore", linalg.LinAlgWarning)
         root, _ = linalg.sqrtm(sa @ sb, disp=False)
     root = root.real

@@ -90,11 +90,25 @@ class VPoser(nn.Module):
         n = self.joints * 3
         self.latent = latent
         self.encoder_net = nn.Sequential(
-            _Flatten(), nn.BatchNorm1d(n), nn.Linear(n, neurons), nn.LeakyReLU(), nn.BatchNorm1d(neurons),
-            nn.Dropout(0.1), nn.Linear(neurons, neurons), nn.Linear(neurons, neurons), _NormalHead(neurons, latent))
+            _Flatten(),
+            nn.BatchNorm1d(n),
+            nn.Linear(n, neurons),
+            nn.LeakyReLU(),
+            nn.BatchNorm1d(neurons),
+            nn.Dropout(0.1),
+            nn.Linear(neurons, neurons),
+            nn.Linear(neurons, neurons),
+            _NormalHead(neurons, latent),
+        )
         self.decoder_net = nn.Sequential(
-            nn.Linear(latent, neurons), nn.LeakyReLU(), nn.Dropout(0.1), nn.Linear(neurons, neurons), nn.LeakyReLU(),
-            nn.Linear(neurons, self.joints * 6), _ColumnsTo3x3())
+            nn.Linear(latent, neurons),
+            nn.LeakyReLU(),
+            nn.Dropout(0.1),
+            nn.Linear(neurons, neurons),
+            nn.LeakyReLU(),
+            nn.Linear(neurons, self.joints * 6),
+            _ColumnsTo3x3(),
+        )
 
     def posterior(self, pose_aa: torch.Tensor) -> torch.distributions.Normal:
         return self.encoder_net(pose_aa)
@@ -107,7 +121,7 @@ class VPoser(nn.Module):
         """KL(q(z | pose) || N(0, I)) per pose, summed over the latent dimensions (nats)."""
         q = self.posterior(pose_aa)
         s = q.scale.clamp_min(1e-12)
-        return (0.5 * (s ** 2 + q.loc ** 2 - 1) - torch.log(s)).sum(-1)
+        return (0.5 * (s**2 + q.loc**2 - 1) - torch.log(s)).sum(-1)
 
 
 def random_poses(n: int, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -129,6 +143,7 @@ def pose_kl(X: torch.Tensor, judge: VPoser) -> torch.Tensor:
 
 # -- files ----------------------------------------------------------------------------------------
 
+
 def default_path() -> str:
     return str(files("mi_msdi") / "data" / DEFAULT)
 
@@ -138,7 +153,9 @@ def _checkpoint_file(path: str) -> str:
     if os.path.isdir(path):
         ckpts = sorted(glob.glob(os.path.join(path, "snapshots", "*.ckpt")) + glob.glob(os.path.join(path, "*.ckpt")))
         if not ckpts:
-            raise VPoserError(f"{path}: no snapshots/*.ckpt inside; give the VPoser v2 folder (e.g. V02_05) or its .ckpt")
+            raise VPoserError(
+                f"{path}: no snapshots/*.ckpt inside; give the VPoser v2 folder (e.g. V02_05) or its .ckpt"
+            )
         return ckpts[-1]
     return path
 
@@ -150,8 +167,10 @@ def load_vposer(path: str | None = None) -> VPoser:
 
     path = path or default_path()
     if not os.path.exists(path):
-        raise VPoserError(f"{path}: VPoser weights not found; give an official VPoser v2 .ckpt (or its folder), "
-                          f"or train one with `mi-msdi train-vposer`")
+        raise VPoserError(
+            f"{path}: VPoser weights not found; give an official VPoser v2 .ckpt (or its folder), "
+            f"or train one with `mi-msdi train-vposer`"
+        )
     file = _checkpoint_file(path)
     try:
         ck = load_torch(file, "VPoser weights")
@@ -164,8 +183,11 @@ def load_vposer(path: str | None = None) -> VPoser:
             ck = ck["state_dict"]
         if not isinstance(ck, dict):
             raise VPoserError(f"{file}: expected a state dict (VPoser v2 checkpoint)")
-        state = {k.removeprefix("vp_model."): v for k, v in ck.items() if isinstance(k, str)
-                 and k.removeprefix("vp_model.").startswith(("encoder_net.", "decoder_net."))}
+        state = {
+            k.removeprefix("vp_model."): v
+            for k, v in ck.items()
+            if isinstance(k, str) and k.removeprefix("vp_model.").startswith(("encoder_net.", "decoder_net."))
+        }
         info = {"source": "official VPoser v2", "path": os.path.abspath(file)}
     if not all(isinstance(v, torch.Tensor) for v in state.values()):
         raise VPoserError(f"{file}: its state dict holds values that are not tensors; not VPoser v2 weights")
@@ -194,6 +216,7 @@ def save_vposer(model: VPoser, path: str, info: dict | None = None) -> None:
 
 # -- training -------------------------------------------------------------------------------------
 
+
 def corpus_poses(corpus: str, holdout: bool = False) -> torch.Tensor:
     """Every frame's body pose (M,63) of the corpus' training (or held-out) segments."""
     d = np.load(corpus)
@@ -212,8 +235,9 @@ class VPoserTrainConfig:
 
     def __post_init__(self):
         if self.steps < 1 or self.batch < 1 or not self.lr > 0:
-            raise VPoserError(f"train-vposer: steps = {self.steps}, batch = {self.batch}, lr = {self.lr}: "
-                              "expected positive values")
+            raise VPoserError(
+                f"train-vposer: steps = {self.steps}, batch = {self.batch}, lr = {self.lr}: expected positive values"
+            )
 
 
 def train_vposer(corpus: str, out: str, cfg: VPoserTrainConfig | None = None, log=print) -> dict:
@@ -246,21 +270,29 @@ def train_vposer(corpus: str, out: str, cfg: VPoserTrainConfig | None = None, lo
         rec = model.decode(q.rsample())
         target = axis_angle_to_matrix(aa.reshape(-1, 21, 3))
         loss_rec = ((rec - target) ** 2).sum((-1, -2)).mean()
-        loss_kl = (0.5 * (q.scale ** 2 + q.loc ** 2 - 1) - torch.log(q.scale.clamp_min(1e-12))).sum(-1).mean()
+        loss_kl = (0.5 * (q.scale**2 + q.loc**2 - 1) - torch.log(q.scale.clamp_min(1e-12))).sum(-1).mean()
         loss = loss_rec + KL_WEIGHT * loss_kl
         opt.zero_grad()
         loss.backward()
         opt.step()
         if step % 1000 == 0 or step == steps - 1:
-            log(f"train-vposer: step {step}/{steps} rec {loss_rec.item():.4f} kl {loss_kl.item():.2f} "
-                f"({time.time() - t0:.0f} s)")
+            log(
+                f"train-vposer: step {step}/{steps} rec {loss_rec.item():.4f} kl {loss_kl.item():.2f} "
+                f"({time.time() - t0:.0f} s)"
+            )
     model.eval()
     with torch.no_grad():
         rand = random_poses(len(held), g)
-        info = {"corpus": os.path.basename(corpus), "frames": len(poses), "steps": steps,
-                "still_joints": sorted({int(i) // 3 + 1 for i in still.nonzero()}),
-                "seconds": round(time.time() - t0, 1), "kl_heldout": float(model.kl(held).mean()),
-                "kl_train": float(model.kl(poses[:len(held)]).mean()), "kl_random": float(model.kl(rand).mean())}
+        info = {
+            "corpus": os.path.basename(corpus),
+            "frames": len(poses),
+            "steps": steps,
+            "still_joints": sorted({int(i) // 3 + 1 for i in still.nonzero()}),
+            "seconds": round(time.time() - t0, 1),
+            "kl_heldout": float(model.kl(held).mean()),
+            "kl_train": float(model.kl(poses[: len(held)]).mean()),
+            "kl_random": float(model.kl(rand).mean()),
+        }
     save_vposer(model, out, info)
     log(f"train-vposer: wrote {out} ({info})")
     return info

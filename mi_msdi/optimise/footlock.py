@@ -57,8 +57,14 @@ def world_rotations(X: torch.Tensor) -> torch.Tensor:
 Ground = Callable[[torch.Tensor], torch.Tensor]  # (M,2) floor positions (x, z) -> (M,) surface heights
 
 
-def contact_targets(ankle: torch.Tensor, contact: torch.Tensor, blend: int = 3, ground: Ground | None = None,
-                    lift: float = 0.0, max_lift: float = 0.2) -> tuple[torch.Tensor, torch.Tensor]:
+def contact_targets(
+    ankle: torch.Tensor,
+    contact: torch.Tensor,
+    blend: int = 3,
+    ground: Ground | None = None,
+    lift: float = 0.0,
+    max_lift: float = 0.2,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Ankle positions (N,3) and contact labels (N,) bool -> (target (N,3), weight (N,) in [0,1]).
     With ``ground``, a segment's target height is the surface height under its mean position plus
     ``lift`` (the ankle's height above the sole), unless that is more than ``max_lift`` away."""
@@ -75,7 +81,7 @@ def contact_targets(ankle: torch.Tensor, contact: torch.Tensor, blend: int = 3, 
             e += 1
         target[k:e] = ankle[k:e].mean(0)
         if ground is not None:
-            y = float(ground(target[k:k + 1, [0, 2]])[0]) + lift
+            y = float(ground(target[k : k + 1, [0, 2]])[0]) + lift
             if abs(y - float(target[k, 1])) <= max_lift:
                 target[k:e, 1] = y
         ramp = torch.ones(e - k, dtype=ankle.dtype)
@@ -98,10 +104,10 @@ def solve_leg(H, K, A, T, pole=None):
     l1, l2 = (K - H).norm(dim=-1), (A - K).norm(dim=-1)
     d = (T - H).norm(dim=-1).clamp((l1 - l2).abs() + 1e-4, l1 + l2 - 1e-4)
     u = _unit(T - H)
-    cos_a = ((l1 ** 2 + d ** 2 - l2 ** 2) / (2 * l1 * d)).clamp(-1, 1)
+    cos_a = ((l1**2 + d**2 - l2**2) / (2 * l1 * d)).clamp(-1, 1)
     pole = K - H if pole is None else pole
     w = _unit(pole - (pole * u).sum(-1, keepdim=True) * u)
-    return H + l1[:, None] * (cos_a[:, None] * u + (1 - cos_a ** 2).clamp_min(0).sqrt()[:, None] * w), H + d[:, None] * u
+    return H + l1[:, None] * (cos_a[:, None] * u + (1 - cos_a**2).clamp_min(0).sqrt()[:, None] * w), H + d[:, None] * u
 
 
 def ankle_lift(body) -> dict[int, float]:
@@ -130,8 +136,15 @@ def floor(xz: torch.Tensor) -> torch.Tensor:
 
 
 @torch.no_grad()
-def foot_lock(X: torch.Tensor, body, contact: torch.Tensor, blend: int = 3, ground: Ground | None = None,
-              max_lift: float = 0.2, only: torch.Tensor | None = None) -> torch.Tensor:
+def foot_lock(
+    X: torch.Tensor,
+    body,
+    contact: torch.Tensor,
+    blend: int = 3,
+    ground: Ground | None = None,
+    max_lift: float = 0.2,
+    only: torch.Tensor | None = None,
+) -> torch.Tensor:
     """X (N,135) with ``contact`` (N,2) bool (left, right foot) -> X with the contact feet pinned
     (and, with ``ground``, their soles put on the surface under them; every foot, in contact or
     not, is lifted where its heel or toes would be below the surface and flattened there).
@@ -185,8 +198,13 @@ def held_heading(ankle: torch.Tensor, toe: torch.Tensor, contact: torch.Tensor) 
     return _unit(torch.stack([xz[:, 0], torch.zeros_like(xz[:, 0]), xz[:, 1]], -1))
 
 
-def flat_foot(ankle: torch.Tensor, toe: torch.Tensor, rest_dir: torch.Tensor,
-              heading: torch.Tensor | None = None, turn: torch.Tensor | None = None) -> torch.Tensor:
+def flat_foot(
+    ankle: torch.Tensor,
+    toe: torch.Tensor,
+    rest_dir: torch.Tensor,
+    heading: torch.Tensor | None = None,
+    turn: torch.Tensor | None = None,
+) -> torch.Tensor:
     """World rotations (N,3,3) of feet standing flat: the rest pose's foot (sole level: no pitch
     and no roll) turned about the vertical to the way the ankle→toe direction points horizontally;
     with ``heading`` (N,3) horizontal units, that facing turned toward it by ``turn`` (N,). Only
@@ -262,7 +280,9 @@ def upright_torso(X: torch.Tensor, weight: torch.Tensor, heading: torch.Tensor |
     t, o6, p6 = split_X(X)
     R0 = rotation_6d_to_matrix(o6)
     lat = R0[:, :, 0]  # the pelvis's +X (its left) in the world: level under any pitch (its +Z, the facing,
-    yaw = torch.atan2(-lat[:, 2], lat[:, 0]) if heading is None else heading.to(X.dtype)  # points down when bent double)
+    yaw = (
+        torch.atan2(-lat[:, 2], lat[:, 0]) if heading is None else heading.to(X.dtype)
+    )  # points down when bent double)
     level = rotation_about_y(yaw).to(X.dtype)
     w = weight.to(X.dtype)[:, None]
     before = world_rotations(X)
@@ -284,12 +304,13 @@ def shortfall(J: torch.Tensor, leg: tuple[int, int, int], T: torch.Tensor) -> to
     h, k, a = leg
     reach = 0.995 * ((J[:, k] - J[:, h]).norm(dim=-1) + (J[:, a] - J[:, k]).norm(dim=-1))
     horiz = (T - J[:, h])[:, [0, 2]].norm(dim=-1).clamp_max(reach)
-    return ((J[:, h, 1] - T[:, 1]) - (reach ** 2 - horiz ** 2).sqrt()).clamp_min(0)
+    return ((J[:, h, 1] - T[:, 1]) - (reach**2 - horiz**2).sqrt()).clamp_min(0)
 
 
 @torch.no_grad()
-def standing_legs(X: torch.Tensor, body, weight: torch.Tensor, height: torch.Tensor,
-                  place: torch.Tensor | None = None) -> torch.Tensor:
+def standing_legs(
+    X: torch.Tensor, body, weight: torch.Tensor, height: torch.Tensor, place: torch.Tensor | None = None
+) -> torch.Tensor:
     """X (N,135) with the feet brought onto a surface at ``height`` (N,) where ``weight`` (N,) in
     [0,1] is > 0 (sole flat on the surface, knee on its own side), blended from where they were by
     ``weight``: how a body that landed on a box stands on it. The feet stand at ``place`` (2,2),
@@ -338,11 +359,16 @@ def _blend(A: torch.Tensor, B: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     return rotation_6d_to_matrix(matrix_to_6d(w[..., None] * A + (1 - w[..., None]) * B))
 
 
-
-
 @torch.no_grad()
-def follow_footsteps(X: torch.Tensor, body, ankle: torch.Tensor, toe: torch.Tensor, weight: torch.Tensor,
-                     dip_sigma: float = 2.0, stance: torch.Tensor | None = None) -> torch.Tensor:
+def follow_footsteps(
+    X: torch.Tensor,
+    body,
+    ankle: torch.Tensor,
+    toe: torch.Tensor,
+    weight: torch.Tensor,
+    dip_sigma: float = 2.0,
+    stance: torch.Tensor | None = None,
+) -> torch.Tensor:
     """X (N,135) with each foot put on planned ankle and toe paths (N,2,3) (left, right; e.g.
     :func:`mi_msdi.planning.footsteps.plan_footsteps`) by ``weight`` (N,2) in [0,1]: where a
     standing leg (``stance`` (N,2) bool, default every frame) cannot reach its planned ankle the
@@ -376,7 +402,9 @@ def follow_footsteps(X: torch.Tensor, body, ankle: torch.Tensor, toe: torch.Tens
         w = weight[:, side, None]
         d = _unit(toe[:, side] - ankle[:, side])  # the plan's ankle→toe direction
         r = _unit(rest[a + 3] - rest[a]).expand_as(d)
-        Ry = rotation_about_y(torch.atan2(d[:, 0], d[:, 2]) - torch.atan2(r[:, 0], r[:, 2]))  # the foot's planned facing
+        Ry = rotation_about_y(
+            torch.atan2(d[:, 0], d[:, 2]) - torch.atan2(r[:, 0], r[:, 2])
+        )  # the foot's planned facing
         planned = rotation_between((Ry @ r[..., None])[..., 0], d) @ Ry  # turned, then pitched: no roll
         R_foot = _blend(planned, R[:, a], w)
         _pose_leg(local, J, R, (h, k, a), *solve_leg(J[:, h], J[:, k], J[:, a], T[:, side]), R_foot)

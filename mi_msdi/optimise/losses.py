@@ -15,8 +15,13 @@ from scipy.spatial import cKDTree
 from ..body.features import heading_angle
 
 
-def trajectory_loss(r: torch.Tensor, r_plan: torch.Tensor, w_middle: float = 1.0, w_end: float = 10.0,
-                    axis_weight: torch.Tensor | None = None) -> torch.Tensor:
+def trajectory_loss(
+    r: torch.Tensor,
+    r_plan: torch.Tensor,
+    w_middle: float = 1.0,
+    w_end: float = 10.0,
+    axis_weight: torch.Tensor | None = None,
+) -> torch.Tensor:
     """Eq. 8: λ_middle Σ_{i=2..N-1} ||r^i − r^i_LLM||² + λ_end Σ_{i∈{1,N}} ||r^i − r^i_LLM||².
 
     ``axis_weight`` (N,3) optionally weights the axes per frame (e.g. the height only where the
@@ -32,13 +37,19 @@ def smoothness_loss(r: torch.Tensor, fps: float = 20.0) -> torch.Tensor:
     """Eq. 9: Σ_i ||d³r/dt³||² by third finite differences (r (N,D) or (N,K,3))."""
     if r.shape[0] < 4:
         return r.new_zeros(())
-    d3 = (r[3:] - 3 * r[2:-1] + 3 * r[1:-2] - r[:-3]) * fps ** 3
-    return (d3 ** 2).sum() / fps ** 6  # in (metres per frame³)² so that weights stay O(1)
+    d3 = (r[3:] - 3 * r[2:-1] + 3 * r[1:-2] - r[:-3]) * fps**3
+    return (d3**2).sum() / fps**6  # in (metres per frame³)² so that weights stay O(1)
 
 
-def collision_loss(human_pts: torch.Tensor, human_normals: torch.Tensor, obj_pts: np.ndarray,
-                   obj_min: np.ndarray, obj_max: np.ndarray, margin: float = 0.01,
-                   reach: float = float("inf")) -> tuple[torch.Tensor, dict]:
+def collision_loss(
+    human_pts: torch.Tensor,
+    human_normals: torch.Tensor,
+    obj_pts: np.ndarray,
+    obj_min: np.ndarray,
+    obj_max: np.ndarray,
+    margin: float = 0.01,
+    reach: float = float("inf"),
+) -> tuple[torch.Tensor, dict]:
     """Eq. 10, two-stage, for every frame at once.
 
     1. per frame, intersect the human's 3D bounding box with the object's; if empty, no cost;
@@ -117,8 +128,9 @@ class SignedDistanceGrid:
         self._volume = self.values.permute(2, 1, 0)[None, None].contiguous()  # (1,1,Z,Y,X): grid_sample's layout
 
     @classmethod
-    def of_mesh(cls, vertices: np.ndarray, faces: np.ndarray, spacing: float = 0.01,
-                pad: float = 0.1) -> "SignedDistanceGrid":
+    def of_mesh(
+        cls, vertices: np.ndarray, faces: np.ndarray, spacing: float = 0.01, pad: float = 0.1
+    ) -> "SignedDistanceGrid":
         import igl
 
         V, Fc = np.asarray(vertices, np.float64), np.asarray(faces, np.int64)
@@ -133,19 +145,25 @@ class SignedDistanceGrid:
         """Signed distance (...) at ``points`` (...,3)."""
         u = (points - self.origin.to(points.dtype)) / self.extent.to(points.dtype) * 2 - 1  # [-1,1] on the grid
         g = u.reshape(1, 1, 1, -1, 3)  # grid_sample takes (x, y, z) = our (X, Y, Z) indices
-        d = torch.nn.functional.grid_sample(self._volume.to(points.dtype), g, mode="bilinear",
-                                            padding_mode="border", align_corners=True)
+        d = torch.nn.functional.grid_sample(
+            self._volume.to(points.dtype), g, mode="bilinear", padding_mode="border", align_corners=True
+        )
         return d.reshape(points.shape[:-1])
 
 
-def sdf_collision_loss(points: torch.Tensor, sdf: SignedDistanceGrid, margin: float = 0.01) -> tuple[torch.Tensor, dict]:
+def sdf_collision_loss(
+    points: torch.Tensor, sdf: SignedDistanceGrid, margin: float = 0.01
+) -> tuple[torch.Tensor, dict]:
     """Body points (F,M,3) inside an object or closer than ``margin`` to it: Σ max(margin − d, 0)
     over the signed distances d of the object's :class:`SignedDistanceGrid` (the same hinge as
     eq. 10 with the roles swapped: the body's points against the object's inside). Returns the
     sum and {"points": the points within the margin, "depth": the deepest −d}."""
     d = sdf(points)
     pen = torch.clamp(margin - d, min=0)
-    return pen.sum(), {"points": int((pen > 0).sum()), "depth": float((-d.detach()).clamp(min=0).max()) if d.numel() else 0.0}
+    return pen.sum(), {
+        "points": int((pen > 0).sum()),
+        "depth": float((-d.detach()).clamp(min=0).max()) if d.numel() else 0.0,
+    }
 
 
 def foot_contact_loss(J: torch.Tensor, height: torch.Tensor, active: torch.Tensor, rest_foot: float) -> torch.Tensor:
@@ -162,7 +180,7 @@ def foot_skate_loss(J: torch.Tensor, contact: torch.Tensor) -> torch.Tensor:
     f = J[:, [7, 10, 8, 11]]
     v = f[1:, :, [0, 2]] - f[:-1, :, [0, 2]]
     w = 0.5 * (contact[1:] + contact[:-1])
-    return (w * (v ** 2).sum(-1)).sum()
+    return (w * (v**2).sum(-1)).sum()
 
 
 def footstep_loss(J: torch.Tensor, ankle: torch.Tensor, toe: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:

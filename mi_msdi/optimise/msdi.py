@@ -57,7 +57,9 @@ class MSDIWeights:
     lambda_traj_end: float = 10.0  # eq. 8's λ_end: the first and the last frame
     lambda_traj_height: float = 100.0  # the pelvis height where the plan prescribes it (jumps, steps, sitting)
     lambda_smooth: float = 100.0  # jerk of the root and the joints (eq. 9)
-    lambda_collision: float = 10.0  # body and objects interpenetrating (eq. 10, or the signed distance: MSDIConfig.collision)
+    lambda_collision: float = (
+        10.0  # body and objects interpenetrating (eq. 10, or the signed distance: MSDIConfig.collision)
+    )
     lambda_feet: float = 5.0  # feet on the support under them (no floating, no sinking)
     lambda_skate: float = 500.0  # planted feet do not slide (weighted by the prior's contact channels)
     lambda_heading: float = 2.0  # the body faces where the plan says (hips and shoulders), on every frame
@@ -68,14 +70,20 @@ class MSDIWeights:
         names = [n for t in terms for n in ABLATIONS.get(t, (t,))]
         unknown = [n for n in names if not hasattr(self, f"lambda_{n}")]
         if unknown:
-            raise UserError(f"no loss term {unknown[0]!r}; terms: {', '.join(ABLATIONS)} or "
-                             + ", ".join(f.name[7:] for f in fields(self)))
+            raise UserError(
+                f"no loss term {unknown[0]!r}; terms: {', '.join(ABLATIONS)} or "
+                + ", ".join(f.name[7:] for f in fields(self))
+            )
         return replace(self, **{f"lambda_{n}": 0.0 for n in names})
 
 
 ABLATIONS = {  # the ablation presets (``--no-msds`` ...): the terms each one switches off
-    "msds": ("msds",), "traj": ("traj",), "smooth": ("smooth",), "collision": ("collision",),
-    "contacts": ("feet", "skate", "steps")}
+    "msds": ("msds",),
+    "traj": ("traj",),
+    "smooth": ("smooth",),
+    "collision": ("collision",),
+    "contacts": ("feet", "skate", "steps"),
+}
 
 
 @dataclass
@@ -86,13 +94,21 @@ class MSDIConfig:
     msds: MSDSConfig = field(default_factory=lambda: MSDSConfig(samples=1))
     margin: float = bounded(0.01, ge=0, le=1)  # ε_c of eq. 10
     grad_clip: float = bounded(1.0, gt=0, le=1e6)  # clip of the gradient norm on X per step
-    checkpoint_every: int = bounded(25, ge=1, le=100_000)  # iterations between checkpoints (a killed run resumes from the last)
+    checkpoint_every: int = bounded(
+        25, ge=1, le=100_000
+    )  # iterations between checkpoints (a killed run resumes from the last)
     log_grads_every: int = bounded(25, ge=0, le=100_000)  # per-term gradient magnitudes on the leg rotations (0: never)
-    msds_window: int = bounded(80, ge=2, le=10_000)  # frames of the random crop MSDS scores per iteration (<= the prior's max_len)
+    msds_window: int = bounded(
+        80, ge=2, le=10_000
+    )  # frames of the random crop MSDS scores per iteration (<= the prior's max_len)
     seed: int = bounded(0, ge=0, le=MAX_SEED)  # random crops and MSDS noise
     human_points: int = bounded(3000, ge=1, le=1_000_000)  # vertex subset for the collision test
-    collision_reach: float = bounded(0.2, ge=0, le=10)  # object points farther (m) from every body point are outside it (eq. 10 skips them)
-    collision: Literal["sdf", "points"] = "sdf"  # "sdf": the body's points vs a mesh object's signed distance grid (3DGS objects: points); "points": eq. 10 as in the paper (object surface points vs the body's normals), bench/collision.py
+    collision_reach: float = bounded(
+        0.2, ge=0, le=10
+    )  # object points farther (m) from every body point are outside it (eq. 10 skips them)
+    collision: Literal["sdf", "points"] = (
+        "sdf"  # "sdf": the body's points vs a mesh object's signed distance grid (3DGS objects: points); "points": eq. 10 as in the paper (object surface points vs the body's normals), bench/collision.py
+    )
     sdf_spacing: float = bounded(0.01, ge=0.001, le=0.1)  # m between the samples of the signed distance grid ("sdf")
 
     def to_dict(self) -> dict:
@@ -148,7 +164,9 @@ class MSDIOptimizer:
         self.r_plan = torch.tensor(problem.trajectory.pelvis, dtype=torch.float32)
         n = len(self.r_plan)
         w = torch.ones(n, 3)
-        w[:, 1] = self.cfg.weights.lambda_traj_height * torch.tensor(problem.trajectory.height_known, dtype=torch.float32)
+        w[:, 1] = self.cfg.weights.lambda_traj_height * torch.tensor(
+            problem.trajectory.height_known, dtype=torch.float32
+        )
         self.axis_weight = w
         rv = body.rest_vertices()
         sole = float(rv[:, 1].min())
@@ -159,14 +177,23 @@ class MSDIOptimizer:
         target = problem.trajectory.plan.contact_object("feet_on_top", "pelvis_on_seat")
         self.supports = {o.name: o.support_height() for o in problem.objects if o.name == target}
         self.obj_box = [o.aabb for o in problem.objects]
-        self.obj_sdf = [L.SignedDistanceGrid.of_mesh(o.mesh.vertices, o.mesh.faces, self.cfg.sdf_spacing)
-                        if self.cfg.collision == "sdf" and o.mesh is not None and self.cfg.weights.lambda_collision > 0
-                        else None for o in problem.objects]
-        self.obj_pts = [self._obstacle_points(o, problem.object_points)
-                        if sdf is None and self.cfg.weights.lambda_collision > 0 else None
-                        for o, sdf in zip(problem.objects, self.obj_sdf)]
-        self.msds = MSDS(problem.prior, self.cfg.msds, body) if (problem.prior is not None and self.cfg.weights.lambda_msds > 0) \
+        self.obj_sdf = [
+            L.SignedDistanceGrid.of_mesh(o.mesh.vertices, o.mesh.faces, self.cfg.sdf_spacing)
+            if self.cfg.collision == "sdf" and o.mesh is not None and self.cfg.weights.lambda_collision > 0
             else None
+            for o in problem.objects
+        ]
+        self.obj_pts = [
+            self._obstacle_points(o, problem.object_points)
+            if sdf is None and self.cfg.weights.lambda_collision > 0
+            else None
+            for o, sdf in zip(problem.objects, self.obj_sdf)
+        ]
+        self.msds = (
+            MSDS(problem.prior, self.cfg.msds, body)
+            if (problem.prior is not None and self.cfg.weights.lambda_msds > 0)
+            else None
+        )
         if self.msds is not None:  # one text, or each stage's for the crops centred in it
             stages = problem.trajectory.stages or [(0, problem.text)]
             self.stage_starts = [k for k, _ in stages]
@@ -228,7 +255,9 @@ class MSDIOptimizer:
         out: dict[str, torch.Tensor] = {}
         zero = X.sum() * 0
         if W.lambda_traj > 0:
-            out["traj"] = W.lambda_traj * L.trajectory_loss(r, self.r_plan, W.lambda_traj_middle, W.lambda_traj_end, self.axis_weight)
+            out["traj"] = W.lambda_traj * L.trajectory_loss(
+                r, self.r_plan, W.lambda_traj_middle, W.lambda_traj_end, self.axis_weight
+            )
         if W.lambda_smooth > 0:
             out["smooth"] = W.lambda_smooth * (L.smoothness_loss(r) + 0.1 * L.smoothness_loss(J))
         if self.contact is None:
@@ -240,21 +269,27 @@ class MSDIOptimizer:
             n = len(X)
             start = int(torch.randint(0, n - win + 1, (1,), generator=gen)) if n > win else 0
             emb = self.stage_emb[bisect.bisect_right(self.stage_starts, start + win // 2) - 1]
-            res = self.msds(X[start:start + win], emb, progress=it / max(1, cfg.iterations - 1),
-                            generator=gen, feature_weight=self.feature_weight[start:start + win])
+            res = self.msds(
+                X[start : start + win],
+                emb,
+                progress=it / max(1, cfg.iterations - 1),
+                generator=gen,
+                feature_weight=self.feature_weight[start : start + win],
+            )
             out["msds"] = W.lambda_msds * res["loss"]
             if self.planned_feet is None:
                 with torch.no_grad():  # the prior's view of which feet are planted, as a running estimate
-                    c = res["x0"][0, :, hml.CONTACTS].clamp(0, 1) * self.support[1][start:start + win, None]
-                    self.contact[start:start + win] = 0.7 * self.contact[start:start + win] + 0.3 * c
+                    c = res["x0"][0, :, hml.CONTACTS].clamp(0, 1) * self.support[1][start : start + win, None]
+                    self.contact[start : start + win] = 0.7 * self.contact[start : start + win] + 0.3 * c
         if W.lambda_collision > 0 and self.p.objects:
             total = zero
             with torch.no_grad():
                 lo = J.min(1).values - 0.25
                 hi = J.max(1).values + 0.25
             for o, pts, (omin, omax), sdf in zip(self.p.objects, self.obj_pts, self.obj_box, self.obj_sdf):
-                frames = torch.nonzero(((lo < torch.tensor(omax, dtype=lo.dtype)) &
-                                        (hi > torch.tensor(omin, dtype=hi.dtype))).all(1)).flatten()
+                frames = torch.nonzero(
+                    ((lo < torch.tensor(omax, dtype=lo.dtype)) & (hi > torch.tensor(omin, dtype=hi.dtype))).all(1)
+                ).flatten()
                 if len(frames) == 0:
                     continue
                 if sdf is not None:  # touching the support (the seat, the top) is the point: no margin there
@@ -297,7 +332,7 @@ class MSDIOptimizer:
         for k, v in terms.items():
             if not v.requires_grad:
                 continue
-            g, = torch.autograd.grad(v, X, retain_graph=True, allow_unused=True)
+            (g,) = torch.autograd.grad(v, X, retain_graph=True, allow_unused=True)
             out[k] = 0.0 if g is None else float(g[:, self.LEG_COLUMNS].abs().mean())
         return out
 
@@ -319,8 +354,14 @@ class MSDIOptimizer:
             opt.step()
         return rec
 
-    def run(self, X0: torch.Tensor, checkpoint: str | None = None, resume: bool = False, progress: bool = True,
-            stop_after: int | None = None) -> tuple[torch.Tensor, list[dict]]:
+    def run(
+        self,
+        X0: torch.Tensor,
+        checkpoint: str | None = None,
+        resume: bool = False,
+        progress: bool = True,
+        stop_after: int | None = None,
+    ) -> tuple[torch.Tensor, list[dict]]:
         """Optimise from X0. With ``checkpoint``, state is saved every ``checkpoint_every``
         iterations; ``resume`` continues from it. ``stop_after`` ends early (tests: interrupt)."""
         cfg = self.cfg
@@ -346,9 +387,19 @@ class MSDIOptimizer:
 
         def save(done: int) -> None:
             buf = io.BytesIO()
-            torch.save({"X": X.detach().clone(), "opt": opt.state_dict(), "gen": gen.get_state(),
-                        "torch_rng": torch.get_rng_state(), "iteration": done, "history": history,
-                        "contact": self.contact, "config": cfg.to_dict()}, buf)
+            torch.save(
+                {
+                    "X": X.detach().clone(),
+                    "opt": opt.state_dict(),
+                    "gen": gen.get_state(),
+                    "torch_rng": torch.get_rng_state(),
+                    "iteration": done,
+                    "history": history,
+                    "contact": self.contact,
+                    "config": cfg.to_dict(),
+                },
+                buf,
+            )
             atomic_write_bytes(checkpoint, buf.getvalue())
 
         try:
@@ -360,13 +411,15 @@ class MSDIOptimizer:
                         if checkpoint:
                             save(it)
                         where = f"; checkpoint saved in {os.path.dirname(checkpoint)}" if checkpoint else ""
-                        raise interrupts.Interrupted(f"interrupted ({flag.pending()}) at MSDI iteration "
-                                                     f"{it}/{cfg.iterations}{where}")
+                        raise interrupts.Interrupted(
+                            f"interrupted ({flag.pending()}) at MSDI iteration {it}/{cfg.iterations}{where}"
+                        )
                     history.append(self._step(X, opt, it, gen))
                     skipped += history[-1].get("skipped", 0)
                     bar.update()
-                    bar.set_postfix({k: f"{v:.3g}" for k, v in history[-1].items()
-                                     if k not in ("iteration", "skipped", "leg_grad")})
+                    bar.set_postfix(
+                        {k: f"{v:.3g}" for k, v in history[-1].items() if k not in ("iteration", "skipped", "leg_grad")}
+                    )
                     if checkpoint and ((it + 1) % cfg.checkpoint_every == 0 or it + 1 == cfg.iterations):
                         save(it + 1)
                 if flag.pending():  # during the last iteration: its checkpoint is saved

@@ -43,6 +43,7 @@ from .generate import GenerateOptions
 from ..progress import progress
 from ..errors import UserError
 
+
 @dataclass
 class RayOptions:
     """Where and how wide a batch runs (``mi-msdi batch``, ``mi-msdi eval --suite``)."""
@@ -58,9 +59,19 @@ class RayOptions:
                 raise UserError(f"--{name.replace('_', '-')} {v}: expected an integer >= 1")
 
 
-SUMMARY_METRICS = ["planted", "steps_per_s", "skating_omnicontrol", "heading_error_deg", "object_penetration_max",
-                   "floor_penetration_max", "end_error_3d", "frozen_legs", "plausibility",
-                   "feet_above_support", "pelvis_surface_above_seat"]  # the last two where the plan has that contact
+SUMMARY_METRICS = [
+    "planted",
+    "steps_per_s",
+    "skating_omnicontrol",
+    "heading_error_deg",
+    "object_penetration_max",
+    "floor_penetration_max",
+    "end_error_3d",
+    "frozen_legs",
+    "plausibility",
+    "feet_above_support",
+    "pelvis_surface_above_seat",
+]  # the last two where the plan has that contact
 
 
 @dataclass
@@ -144,8 +155,9 @@ def read_jobs(path: str, out: str) -> list[Job]:
             raise ConfigError(f"{where}: id {job_id!r} must be unique, non-empty, without '/' and not start with '.'")
         seen.add(job_id)
         o = job_options(spec, where, base_dir)
-        jobs.append(Job(job_id, with_changes(o, {"out": os.path.join(out, job_id), "overwrite": True,
-                                                 "progress": False})))
+        jobs.append(
+            Job(job_id, with_changes(o, {"out": os.path.join(out, job_id), "overwrite": True, "progress": False}))
+        )
     if not jobs:
         raise ConfigError(f"{path}: no jobs (one JSON object per line)")
     return jobs
@@ -154,8 +166,12 @@ def read_jobs(path: str, out: str) -> list[Job]:
 def is_done(job: Job) -> bool:
     """Whether the job's folder holds a complete run of this very configuration, by this code."""
     marker = read_marker(job.options.out)
-    return bool(marker and marker.get("status") == "complete" and marker.get("code") == code_version()
-                and marker.get("config") == json.loads(json.dumps(job.options.config())))
+    return bool(
+        marker
+        and marker.get("status") == "complete"
+        and marker.get("code") == code_version()
+        and marker.get("config") == json.loads(json.dumps(job.options.config()))
+    )
 
 
 def run_job(o: GenerateOptions, cache: dict) -> dict:
@@ -170,8 +186,12 @@ def run_job(o: GenerateOptions, cache: dict) -> dict:
     except Exception as e:  # noqa: BLE001  (a job's failure is recorded; KeyboardInterrupt is not an Exception)
         msg = " ".join(str(e).split())
         known = isinstance(e, (ValueError, KeyError, OSError))  # our one-line errors derive from these
-        return {"status": "failed", "seconds": time.time() - t0, "metrics": {},
-                "error": msg if (known and msg) else f"{type(e).__name__}: {msg}"}
+        return {
+            "status": "failed",
+            "seconds": time.time() - t0,
+            "metrics": {},
+            "error": msg if (known and msg) else f"{type(e).__name__}: {msg}",
+        }
 
 
 class _Worker:
@@ -181,6 +201,7 @@ class _Worker:
         import torch
 
         import mi_msdi
+
         mi_msdi.init()  # Dr.Jit, Mitsuba and the plugins
 
         torch.set_num_threads(threads)
@@ -190,8 +211,9 @@ class _Worker:
         return job_id, run_job(o, self.cache)
 
 
-def run_batch(jobs: list[Job], out: str, ray_options: RayOptions | None = None, log=print,
-              show_progress: bool = True) -> list[dict]:
+def run_batch(
+    jobs: list[Job], out: str, ray_options: RayOptions | None = None, log=print, show_progress: bool = True
+) -> list[dict]:
     """Run ``jobs`` on Ray (see the module docstring); returns one summary row per job."""
     import ray
 
@@ -219,8 +241,10 @@ def run_batch(jobs: list[Job], out: str, ray_options: RayOptions | None = None, 
         n = max(1, min(workers or free // cpus_per_job, len(todo)))
         actor = ray.remote(num_cpus=cpus_per_job)(_Worker)
         pool = ray.util.ActorPool([actor.remote(cpus_per_job) for _ in range(n)])
-        log(f"batch: {len(todo)} of {len(jobs)} jobs on {n} Ray worker(s) x {cpus_per_job} CPU "
-            f"({len(jobs) - len(todo)} done already)")
+        log(
+            f"batch: {len(todo)} of {len(jobs)} jobs on {n} Ray worker(s) x {cpus_per_job} CPU "
+            f"({len(jobs) - len(todo)} done already)"
+        )
         by_id = {j.id: j for j in todo}
         for j in todo:
             pool.submit(lambda a, job: a.run.remote(job.id, job.options), j)
@@ -234,8 +258,9 @@ def run_batch(jobs: list[Job], out: str, ray_options: RayOptions | None = None, 
                     job_id, result = pool.get_next_unordered(timeout=0.25)
                 except TimeoutError:
                     continue
-                rows[job_id] = _row(by_id[job_id], result["status"], result["metrics"], result["seconds"],
-                                    result["error"])
+                rows[job_id] = _row(
+                    by_id[job_id], result["status"], result["metrics"], result["seconds"], result["error"]
+                )
                 write_summary(out, jobs, rows)
                 bar.update()
                 if result["status"] == "failed":
@@ -259,9 +284,17 @@ def _metrics_of(job: Job) -> dict:
 
 def _row(job: Job, status: str, metrics: dict | None = None, seconds: float | None = None, error: str = "") -> dict:
     m = metrics or {}
-    return {"id": job.id, "status": status, "seconds": seconds if seconds is not None else m.get("seconds", ""),
-            "error": error, "instruction": job.options.instruction, "object": job.options.object or "",
-            "seed": job.options.seed, **{k: m.get(k, "") for k in SUMMARY_METRICS}, "metrics": m}
+    return {
+        "id": job.id,
+        "status": status,
+        "seconds": seconds if seconds is not None else m.get("seconds", ""),
+        "error": error,
+        "instruction": job.options.instruction,
+        "object": job.options.object or "",
+        "seed": job.options.seed,
+        **{k: m.get(k, "") for k in SUMMARY_METRICS},
+        "metrics": m,
+    }
 
 
 def write_summary(out: str, jobs: list[Job], rows: dict) -> None:
@@ -279,7 +312,11 @@ def write_summary(out: str, jobs: list[Job], rows: dict) -> None:
 
     done = sum(rows[j.id]["status"] in ("done", "skipped (done)") for j in jobs)
     failed = sum(rows[j.id]["status"] == "failed" for j in jobs)
-    md = [f"# Batch: {done} of {len(jobs)} jobs done, {failed} failed", "",
-          "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    md = [
+        f"# Batch: {done} of {len(jobs)} jobs done, {failed} failed",
+        "",
+        "| " + " | ".join(cols) + " |",
+        "|" + "---|" * len(cols),
+    ]
     md += ["| " + " | ".join(cell(rows[j.id][c]) for c in cols) + " |" for j in jobs]
     atomic_write_bytes(os.path.join(out, "summary.md"), ("\n".join(md) + "\n").encode())

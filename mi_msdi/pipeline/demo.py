@@ -72,9 +72,12 @@ def run_demo(o: DemoOptions, show_progress: bool = True, log=print) -> str:
     width, height = film_size(o.res, o.aspect)
     spec = SceneSpec(human.posed_cloud(motion.X[0]).detach(), [table], width=width, height=height, spp=o.spp)
     renderer = build_renderer(spec, os.path.join(o.out, "assets"), frame_points=means.reshape(-1, 3).numpy())
-    views = render_views(renderer, (means, quats, scales), list(range(o.frames)), o.out, motion.fps,
-                         show_progress=show_progress)
+    views = render_views(
+        renderer, (means, quats, scales), list(range(o.frames)), o.out, motion.fps, show_progress=show_progress
+    )
     write_exr(os.path.join(o.out, "frame0000_view0.exr"), views[0][0])
-    log(f"demo: wrote {o.frames} frames x {len(views)} views to {o.out}/ in {time.time() - t0:.1f} s "
-        f"(a keyframed pose sweep; `mi-msdi generate` makes motion from text)")
+    log(
+        f"demo: wrote {o.frames} frames x {len(views)} views to {o.out}/ in {time.time() - t0:.1f} s "
+        f"(a keyframed pose sweep; `mi-msdi generate` makes motion from text)"
+    )
     return o.out

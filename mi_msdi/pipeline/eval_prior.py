@@ -42,15 +42,21 @@ def corrupt(X: torch.Tensor, kind: str, seed: int = 0) -> torch.Tensor:
         Y[:, 0] += torch.linspace(0, n / 20.0, n) + 0.03 * torch.randn(n, generator=g)
     elif kind == "frozen":  # arms and legs stop moving
         for j in (1, 2, 4, 5, 16, 17, 18, 19):
-            Y[:, 9 + (j - 1) * 6: 9 + j * 6] = Y[:1, 9 + (j - 1) * 6: 9 + j * 6]
+            Y[:, 9 + (j - 1) * 6 : 9 + j * 6] = Y[:1, 9 + (j - 1) * 6 : 9 + j * 6]
     else:
         raise UserError(f"unknown corruption {kind!r}")
     return Y
 
 
 @torch.no_grad()
-def denoising_error(prior: MotionPrior, X: torch.Tensor, texts: list[str], ts=(50, 200, 500),
-                    seed: int = 0, body: BodyModel | None = None) -> dict[int, float]:
+def denoising_error(
+    prior: MotionPrior,
+    X: torch.Tensor,
+    texts: list[str],
+    ts=(50, 200, 500),
+    seed: int = 0,
+    body: BodyModel | None = None,
+) -> dict[int, float]:
     """Mean squared x0 error (normalised feature units) of the denoiser on windows X (B,N,135)."""
     x = prior.features(X, body or MannequinBody())
     emb = prior.embed(texts)
@@ -64,8 +70,16 @@ def denoising_error(prior: MotionPrior, X: torch.Tensor, texts: list[str], ts=(5
     return out
 
 
-def msds_repair(prior: MotionPrior, X: torch.Tensor, text: str, steps: int = 60, lr: float = 0.005,
-                seed: int = 0, cfg: MSDSConfig | None = None, body: BodyModel | None = None) -> torch.Tensor:
+def msds_repair(
+    prior: MotionPrior,
+    X: torch.Tensor,
+    text: str,
+    steps: int = 60,
+    lr: float = 0.005,
+    seed: int = 0,
+    cfg: MSDSConfig | None = None,
+    body: BodyModel | None = None,
+) -> torch.Tensor:
     """MSDS alone on a window X (N,135) (Adam on X through the features), with the root
     translation held, as the trajectory term holds it in MSDI."""
     guide = MSDS(prior, cfg or MSDSConfig(samples=2, t_range=(0.02, 0.98), t_range_end=(0.02, 0.2)), body)
@@ -89,7 +103,9 @@ class EvalOptions:
     msds_steps: int = 60  # Adam steps of MSDS alone on the jittered windows
     sample_steps: int = 50  # DDIM steps per sample
     seed: int = 0  # seed of the corruptions and samples
-    activity_samples: int = 32  # samples per activity for the per-activity table (0: no table); the floor uses as many real windows
+    activity_samples: int = (
+        32  # samples per activity for the per-activity table (0: no table); the floor uses as many real windows
+    )
 
     def __post_init__(self):
         small = [k for k in ("windows", "length", "samples", "msds_steps", "sample_steps") if getattr(self, k) < 1]
@@ -98,8 +114,9 @@ class EvalOptions:
             raise UserError(f"eval-prior: {small[0]} = {getattr(self, small[0])}: expected >= 1")
 
 
-def evaluate_prior(prior: MotionPrior, corpus: str, opts: EvalOptions | None = None,
-                   body: BodyModel | None = None) -> dict:
+def evaluate_prior(
+    prior: MotionPrior, corpus: str, opts: EvalOptions | None = None, body: BodyModel | None = None
+) -> dict:
     opts = opts or EvalOptions()
     body = body or MannequinBody()
     d = np.load(corpus)
@@ -123,12 +140,22 @@ def evaluate_prior(prior: MotionPrior, corpus: str, opts: EvalOptions | None = N
         fixed = msds_repair(prior, bad, txt, steps=opts.msds_steps, seed=opts.seed, body=body)
         with torch.no_grad():
             dist = lambda A, B: float((J(A) - J(B)).norm(dim=-1).mean())  # noqa: E731
-            rows.append({"distance_before": dist(bad, x0), "distance_after": dist(fixed, x0),
-                         "jerk_clean": M.jerk(J(x0)), "jerk_before": M.jerk(J(bad)), "jerk_after": M.jerk(J(fixed)),
-                         "pose_variation_clean": M.pose_variation(x0), "pose_variation_after": M.pose_variation(fixed)})
-    report["msds_repair"] = {"text": f"{len(rows)} held-out windows",
-                             **{k: float(np.mean([r[k] for r in rows])) for k in rows[0]},
-                             "windows_closer": int(sum(r["distance_after"] < r["distance_before"] for r in rows))}
+            rows.append(
+                {
+                    "distance_before": dist(bad, x0),
+                    "distance_after": dist(fixed, x0),
+                    "jerk_clean": M.jerk(J(x0)),
+                    "jerk_before": M.jerk(J(bad)),
+                    "jerk_after": M.jerk(J(fixed)),
+                    "pose_variation_clean": M.pose_variation(x0),
+                    "pose_variation_after": M.pose_variation(fixed),
+                }
+            )
+    report["msds_repair"] = {
+        "text": f"{len(rows)} held-out windows",
+        **{k: float(np.mean([r[k] for r in rows])) for k in rows[0]},
+        "windows_closer": int(sum(r["distance_after"] < r["distance_before"] for r in rows)),
+    }
     # samples vs training data
     if opts.samples:
         train_idx = np.flatnonzero(~d["holdout"] & (d["lengths"] >= L))
@@ -137,9 +164,10 @@ def evaluate_prior(prior: MotionPrior, corpus: str, opts: EvalOptions | None = N
         all_texts = d["texts"]
         prompts = [all_texts[i].split("|")[0] for i in pick]
         S = prior.sample(prompts, frames=L, steps=opts.sample_steps, seed=opts.seed, body=body)
-        stats = lambda Xs: {k: float(np.mean([M.summary(J(x), x)[k] for x in Xs]))  # noqa: E731
-                            for k in ("jerk", "foot_skating", "penetration", "floating", "joint_limit_violations",
-                                      "pose_variation")}
+        stats = lambda Xs: {
+            k: float(np.mean([M.summary(J(x), x)[k] for x in Xs]))  # noqa: E731
+            for k in ("jerk", "foot_skating", "penetration", "floating", "joint_limit_violations", "pose_variation")
+        }
         with torch.no_grad():
             report["samples"] = stats(S)
             report["training_data"] = stats(torch.from_numpy(d["X"][pick][:, :L]))
@@ -163,8 +191,9 @@ FLOOR_DRAWS = 4
 """Draws of training windows whose Fréchet distances to the held-out ones are averaged into a floor."""
 
 
-def matched_floor(frames_of, train: np.ndarray, real_held: np.ndarray, count: int, rng: np.random.Generator,
-                  draws: int = FLOOR_DRAWS) -> tuple[float, float]:
+def matched_floor(
+    frames_of, train: np.ndarray, real_held: np.ndarray, count: int, rng: np.random.Generator, draws: int = FLOOR_DRAWS
+) -> tuple[float, float]:
     """The real-vs-real floor of a Fréchet distance estimated from ``count`` motions: mean and std
     over ``draws`` draws of ``count`` training windows (indices ``train``; ``frames_of(idx)`` gives
     their per-frame feature rows) of the distance to the held-out rows ``real_held``. The distance
@@ -182,12 +211,15 @@ class FeatureSpace:
     channels the data never moves (the rigidly placed toes', head's and hands' rotations) dropped.
     ``rng`` draws those training windows."""
 
-    def __init__(self, prior: MotionPrior, corpus: str, body: BodyModel | None = None,
-                 rng: np.random.Generator | None = None):
+    def __init__(
+        self, prior: MotionPrior, corpus: str, body: BodyModel | None = None, rng: np.random.Generator | None = None
+    ):
         self.prior, self.body = prior, body or MannequinBody()
         self.data = d = np.load(corpus)
         if "activity" not in d:
-            raise UserError(f"{corpus}: no activity labels (built before 2026-12-23); rebuild it with `mi-msdi build-corpus`")
+            raise UserError(
+                f"{corpus}: no activity labels (built before 2026-12-23); rebuild it with `mi-msdi build-corpus`"
+            )
         rng = rng or np.random.default_rng(0)
         ref = np.flatnonzero(~d["holdout"])
         ref = np.sort(rng.choice(ref, min(256, len(ref)), replace=False))
@@ -210,8 +242,15 @@ class FeatureSpace:
         return np.flatnonzero((d["activity"] == activity) & d["holdout"])
 
 
-def activity_table(prior: MotionPrior, corpus: str, samples: int = 32, steps: int = 50, seed: int = 0,
-                   body: BodyModel | None = None, activities=EVAL_ACTIVITIES) -> list[dict]:
+def activity_table(
+    prior: MotionPrior,
+    corpus: str,
+    samples: int = 32,
+    steps: int = 50,
+    seed: int = 0,
+    body: BodyModel | None = None,
+    activities=EVAL_ACTIVITIES,
+) -> list[dict]:
     """One row per activity with held-out real segments in ``corpus`` (its ``activity`` labels):
     ``fd`` (``samples`` samples vs up to 32 held-out segments; per-frame features in the units of
     :class:`FeatureSpace`), ``fd_floor`` and
@@ -238,48 +277,67 @@ def activity_table(prior: MotionPrior, corpus: str, samples: int = 32, steps: in
         pick = order[np.arange(samples) % len(order)]
         prompts = [d["texts"][i].split("|")[0] for i in pick]
         L = int(np.median(d["lengths"][held]))
-        S = torch.cat([prior.sample(p, frames=L, steps=steps, seed=seed + k, body=body)
-                       for k, p in enumerate(prompts)])
+        S = torch.cat([prior.sample(p, frames=L, steps=steps, seed=seed + k, body=body) for k, p in enumerate(prompts)])
         gen = space.of(S, [L] * len(S))
         floor, floor_std = matched_floor(frames_of, train, real_h, len(S), rng)
         with torch.no_grad():
             Js = [joint_positions(x, body) for x in S]
-            Jr = [joint_positions(torch.from_numpy(d["X"][i][:d["lengths"][i]]), body) for i in h]
+            Jr = [joint_positions(torch.from_numpy(d["X"][i][: d["lengths"][i]]), body) for i in h]
 
         def spread(F, lengths):
             means, at = [], 0
             for n in lengths:
-                means.append(F[at:at + n].mean(0))
+                means.append(F[at : at + n].mean(0))
                 at += n
             m = np.stack(means)
-            return float(np.mean([np.linalg.norm(a - b) for i, a in enumerate(m) for b in m[i + 1:]])) if len(m) > 1 else 0.0
+            return (
+                float(np.mean([np.linalg.norm(a - b) for i, a in enumerate(m) for b in m[i + 1 :]]))
+                if len(m) > 1
+                else 0.0
+            )
 
         def fig(Js_):  # the median over motions of each figure
             each = [M.pose_figures(j) for j in Js_]
             return {k: float(np.median([e[k] for e in each])) for k in each[0]}
 
         fd = M.frechet_distance(gen, real_h)
-        rows.append({"activity": act, "held_out": int(len(held)), "samples": len(S), "fd": fd, "fd_floor": floor,
-                     "fd_floor_std": floor_std, "floor_windows": int(min(len(S), len(train))),
-                     "fd_ratio": fd / max(floor, 1e-9), "diversity": spread(gen, [L] * len(S)),
-                     "diversity_real": spread(real_h, d["lengths"][h]), "pose": fig(Js), "pose_real": fig(Jr),
-                     "skating": float(np.mean([M.foot_skating(j) for j in Js])),
-                     "skating_real": float(np.mean([M.foot_skating(j) for j in Jr]))})
+        rows.append(
+            {
+                "activity": act,
+                "held_out": int(len(held)),
+                "samples": len(S),
+                "fd": fd,
+                "fd_floor": floor,
+                "fd_floor_std": floor_std,
+                "floor_windows": int(min(len(S), len(train))),
+                "fd_ratio": fd / max(floor, 1e-9),
+                "diversity": spread(gen, [L] * len(S)),
+                "diversity_real": spread(real_h, d["lengths"][h]),
+                "pose": fig(Js),
+                "pose_real": fig(Jr),
+                "skating": float(np.mean([M.foot_skating(j) for j in Js])),
+                "skating_real": float(np.mean([M.foot_skating(j) for j in Jr])),
+            }
+        )
     return rows
 
 
 def format_activity_table(rows: list[dict]) -> str:
-    head = ("| activity | held-out | samples | FD | floor (± std) | FD / floor | diversity (real) | elbow ° (real) | upper arm p95 ° "
-            "(real) | twist p95 ° (real) | hip yaw step max ° (real) | skating (real) |")
+    head = (
+        "| activity | held-out | samples | FD | floor (± std) | FD / floor | diversity (real) | elbow ° (real) | upper arm p95 ° "
+        "(real) | twist p95 ° (real) | hip yaw step max ° (real) | skating (real) |"
+    )
     out = [head, "|---|" + "---:|" * 11]
     for r in rows:
         p, q = r["pose"], r["pose_real"]
-        out.append(f"| {r['activity']} | {r['held_out']} | {r['samples']} | {r['fd']:.1f} | {r['fd_floor']:.1f} "
-                   f"(± {r.get('fd_floor_std', 0.0):.1f}) | {r['fd_ratio']:.2f} | "
-                   f"{r['diversity']:.1f} ({r['diversity_real']:.1f}) | {p['elbow_flexion_median']:.0f} "
-                   f"({q['elbow_flexion_median']:.0f}) | {p['upper_arm_p95']:.0f} ({q['upper_arm_p95']:.0f}) | "
-                   f"{p['twist_p95']:.0f} ({q['twist_p95']:.0f}) | {p['hip_yaw_step_max']:.0f} "
-                   f"({q['hip_yaw_step_max']:.0f}) | {r['skating']:.3f} ({r['skating_real']:.3f}) |")
+        out.append(
+            f"| {r['activity']} | {r['held_out']} | {r['samples']} | {r['fd']:.1f} | {r['fd_floor']:.1f} "
+            f"(± {r.get('fd_floor_std', 0.0):.1f}) | {r['fd_ratio']:.2f} | "
+            f"{r['diversity']:.1f} ({r['diversity_real']:.1f}) | {p['elbow_flexion_median']:.0f} "
+            f"({q['elbow_flexion_median']:.0f}) | {p['upper_arm_p95']:.0f} ({q['upper_arm_p95']:.0f}) | "
+            f"{p['twist_p95']:.0f} ({q['twist_p95']:.0f}) | {p['hip_yaw_step_max']:.0f} "
+            f"({q['hip_yaw_step_max']:.0f}) | {r['skating']:.3f} ({r['skating_real']:.3f}) |"
+        )
     return "\n".join(out)
 
 
@@ -293,8 +351,12 @@ def export_eval_windows(corpus: str, out: str, count: int = 8, length: int = 80)
     d = np.load(corpus)
     held = np.flatnonzero(d["holdout"] & (d["lengths"] >= length))[:count]
     buf = io.BytesIO()
-    np.savez_compressed(buf, X=d["X"][held][:, :length].astype(np.float32),
-                        texts=np.asarray([t.split("|")[0] for t in d["texts"][held]]), names=d["names"][held])
+    np.savez_compressed(
+        buf,
+        X=d["X"][held][:, :length].astype(np.float32),
+        texts=np.asarray([t.split("|")[0] for t in d["texts"][held]]),
+        names=d["names"][held],
+    )
     atomic_write_bytes(out, buf.getvalue())
 
 
@@ -303,14 +365,19 @@ def format_report(r: dict) -> str:
     for k, v in r["denoising"].items():
         lines.append(f"  {k:>8}: " + "  ".join(f"t={t}: {e:.4f}" for t, e in v.items()))
     m = r["msds_repair"]
-    lines.append(f"MSDS repair ({m['text']}, {m['windows_closer']} closer): distance {m['distance_before']:.4f} -> {m['distance_after']:.4f} m, "
-                 f"jerk {m['jerk_before']:.1f} -> {m['jerk_after']:.1f} (clean {m['jerk_clean']:.1f}), "
-                 f"pose variation {m['pose_variation_after']:.3f} (clean {m['pose_variation_clean']:.3f})")
+    lines.append(
+        f"MSDS repair ({m['text']}, {m['windows_closer']} closer): distance {m['distance_before']:.4f} -> {m['distance_after']:.4f} m, "
+        f"jerk {m['jerk_before']:.1f} -> {m['jerk_after']:.1f} (clean {m['jerk_clean']:.1f}), "
+        f"pose variation {m['pose_variation_after']:.3f} (clean {m['pose_variation_clean']:.3f})"
+    )
     if "samples" in r:
         lines.append(f"{'metric':>24} {'samples':>10} {'training':>10}")
         for k in r["training_data"]:
             lines.append(f"{k:>24} {r['samples'][k]:>10.4f} {r['training_data'][k]:>10.4f}")
     if r.get("activities"):
-        lines += ["", "per activity (samples vs held-out real windows; floor = as many training windows as samples vs held-out real, mean of 4 draws):",
-                  format_activity_table(r["activities"])]
+        lines += [
+            "",
+            "per activity (samples vs held-out real windows; floor = as many training windows as samples vs held-out real, mean of 4 draws):",
+            format_activity_table(r["activities"]),
+        ]
     return "\n".join(lines)

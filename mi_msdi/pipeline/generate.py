@@ -40,8 +40,21 @@ from ..render.cameras import ASPECT, PREVIEW_SPP, film_size, parse_aspect
 from ..render.scene import StudioOptions
 from ..prior.prior import HOLD_FEET, SampleOptions
 from ..optimise.msdi import MSDIConfig
-from ..stages.job import (ClearOver, CoarseSample, FootLock, HoldOwnFeet, LoadMotion, MotionJob, Optimise, PlanFeet,
-                          SaveMotion, SeatLegs, Stage, StandOnSupport, run_stages)
+from ..stages.job import (
+    ClearOver,
+    CoarseSample,
+    FootLock,
+    HoldOwnFeet,
+    LoadMotion,
+    MotionJob,
+    Optimise,
+    PlanFeet,
+    SaveMotion,
+    SeatLegs,
+    Stage,
+    StandOnSupport,
+    run_stages,
+)
 from ..errors import UserError
 
 
@@ -56,7 +69,9 @@ class GenerateOptions:
     object_position: tuple[float, float] | None = None
     object_mesh: str | None = None
     object_ply: str | None = None
-    scene: str | None = None  # a scene file (YAML or JSON) of several objects, instead of one object (mi_msdi.assets.scene_file)
+    scene: str | None = (
+        None  # a scene file (YAML or JSON) of several objects, instead of one object (mi_msdi.assets.scene_file)
+    )
     human_ply: str | None = None
     smplx: str | None = None
     prior: str | None = None  # an mi_msdi checkpoint or an official MDM model*.pt (args.json beside it)
@@ -89,14 +104,14 @@ class GenerateOptions:
         parse_aspect(self.aspect)
         check_hold_height(self.hold_feet, "hold_feet")
         if not isinstance(self.instruction, str) or not self.instruction or not self.instruction.strip():
-            raise UserError("instruction: expected a non-empty text, e.g. \"walk to the table\"")
+            raise UserError('instruction: expected a non-empty text, e.g. "walk to the table"')
         given = [k for k in ("object", "object_mesh", "object_ply", "scene") if getattr(self, k) is not None]
         if len(given) > 1:
             raise UserError(f"give at most one of object, object_mesh, object_ply, scene (got {', '.join(given)})")
-        if self.object_position is not None and not all(math.isfinite(v) and abs(v) <= WORLD_LIMIT
-                                                        for v in self.object_position):
-            raise UserError(f"object_position = {self.object_position}: expected finite X,Z within "
-                             f"+-{WORLD_LIMIT:g} m")
+        if self.object_position is not None and not all(
+            math.isfinite(v) and abs(v) <= WORLD_LIMIT for v in self.object_position
+        ):
+            raise UserError(f"object_position = {self.object_position}: expected finite X,Z within +-{WORLD_LIMIT:g} m")
         self.msdi.validate()
 
     def config(self) -> dict:
@@ -116,8 +131,10 @@ class GenerateOptions:
 
         from ..config import to_plain
 
-        head = ("# mi-msdi generate --config config.yaml --out NEW repeats this run (options given as well\n"
-                "# override the file); the LLM's key, if any, comes from the environment.\n")
+        head = (
+            "# mi-msdi generate --config config.yaml --out NEW repeats this run (options given as well\n"
+            "# override the file); the LLM's key, if any, comes from the environment.\n"
+        )
         return head + yaml.safe_dump(to_plain(self.config()), sort_keys=False, width=100)
 
 
@@ -148,8 +165,11 @@ def _scene_xml(o: GenerateOptions, objects: list[SceneObject], cams, frames: int
         <bsdf type="diffuse"><rgb name="reflectance" value="{c}"/></bsdf>
     </shape>''')
     cam = cams[0]
-    human = (f'<string name="gaussians" value="{os.path.abspath(o.human_ply)}"/>' if o.human_ply
-             else f'<integer name="count" value="{o.count}"/>')
+    human = (
+        f'<string name="gaussians" value="{os.path.abspath(o.human_ply)}"/>'
+        if o.human_ply
+        else f'<integer name="count" value="{o.count}"/>'
+    )
     body = f'<string name="body" value="{os.path.abspath(o.smplx)}"/>' if o.smplx else ""
     return f'''<!-- Re-renders any frame of this result:
      import mi_msdi, mitsuba as mi; mi_msdi.init(); scene = mi.load_file("scene.xml", frame=10)
@@ -167,7 +187,7 @@ def _scene_xml(o: GenerateOptions, objects: list[SceneObject], cams, frames: int
         <float name="fov" value="{cam.fov}"/>
         <string name="fov_axis" value="x"/>
         <transform name="to_world">
-            <lookat origin="{', '.join(f'{v:.4f}' for v in cam.origin)}" target="{', '.join(f'{v:.4f}' for v in cam.target)}" up="0, 1, 0"/>
+            <lookat origin="{", ".join(f"{v:.4f}" for v in cam.origin)}" target="{", ".join(f"{v:.4f}" for v in cam.target)}" up="0, 1, 0"/>
         </transform>
         <sampler type="independent"><integer name="sample_count" value="$spp"/></sampler>
         <film type="hdrfilm"><integer name="width" value="$width"/><integer name="height" value="$height"/>
@@ -205,10 +225,14 @@ def load_inputs(o: GenerateOptions, cache: dict | None = None):
 
     body = once(("body", o.smplx), lambda: load_body(o.smplx or "mannequin"))
     objects = scene_objects(o)
-    prior = once(("prior", o.prior, o.text_encoder, o.humanml3d_stats),
-                 lambda: load_prior(o.prior, o.text_encoder, o.humanml3d_stats))
-    human = once(("human", o.smplx, o.human_ply, o.count, o.seed),
-                 lambda: GaussianHuman.create(o.human_ply or "procedural", body, count=o.count, seed=o.seed))
+    prior = once(
+        ("prior", o.prior, o.text_encoder, o.humanml3d_stats),
+        lambda: load_prior(o.prior, o.text_encoder, o.humanml3d_stats),
+    )
+    human = once(
+        ("human", o.smplx, o.human_ply, o.count, o.seed),
+        lambda: GaussianHuman.create(o.human_ply or "procedural", body, count=o.count, seed=o.seed),
+    )
     judge = once(("vposer", o.vposer), lambda: load_vposer(o.vposer))
     if o.llm is not None:
         LLMPlanner(o.llm)  # checks the endpoint URL
@@ -235,13 +259,23 @@ def motion_stages(o: GenerateOptions, coarse: str | None = None, checkpoint: str
     if o.resume and coarse is not None and os.path.isfile(coarse):
         sample: list[Stage] = [LoadMotion(coarse)]
     else:
-        sample = [CoarseSample(o.sample_steps, o.seed, o.hold_feet), SeatLegs("seat_legs (coarse)"),
-                  *([SaveMotion(coarse)] if coarse is not None else [])]
-    optimise: list[Stage] = [] if o.prior_only else [
-        HoldOwnFeet(o.hold_feet), Optimise(o.msdi, checkpoint, o.resume, o.progress)]
-    return [*([PlanFeet()] if o.footsteps else []), *sample, *optimise,
-            SeatLegs(),  # again: MSDS pulls the legs toward the standing poses it knows
-            StandOnSupport(), ClearOver(), *([FootLock()] if o.foot_lock else [])]
+        sample = [
+            CoarseSample(o.sample_steps, o.seed, o.hold_feet),
+            SeatLegs("seat_legs (coarse)"),
+            *([SaveMotion(coarse)] if coarse is not None else []),
+        ]
+    optimise: list[Stage] = (
+        [] if o.prior_only else [HoldOwnFeet(o.hold_feet), Optimise(o.msdi, checkpoint, o.resume, o.progress)]
+    )
+    return [
+        *([PlanFeet()] if o.footsteps else []),
+        *sample,
+        *optimise,
+        SeatLegs(),  # again: MSDS pulls the legs toward the standing poses it knows
+        StandOnSupport(),
+        ClearOver(),
+        *([FootLock()] if o.foot_lock else []),
+    ]
 
 
 def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
@@ -267,11 +301,14 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
     traj = refine(plan, scene)
     if not o.stage_prompts:
         traj = replace(traj, stages=[])
-    atomic_write_bytes(run.path("plan.json"), json.dumps({"scene": scene.to_json(), **traj.to_json()},
-                                                         indent=1).encode())
+    atomic_write_bytes(
+        run.path("plan.json"), json.dumps({"scene": scene.to_json(), **traj.to_json()}, indent=1).encode()
+    )
     write_uint8_png(run.path("plan.png"), draw_plan(traj, scene))
-    say(f"plan ({plan.planner}): {traj.frames} frames, gait {plan.gait}, prompt {plan.motion_prompt!r}; "
-        + "; ".join(traj.notes))
+    say(
+        f"plan ({plan.planner}): {traj.frames} frames, gait {plan.gait}, prompt {plan.motion_prompt!r}; "
+        + "; ".join(traj.notes)
+    )
     say(f"plan: {plan_summary(plan)}")
     if traj.stages:
         say(f"stages: {traj.stage_summary()}")
@@ -293,8 +330,10 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
     spec = SceneSpec(human.posed_cloud(X[0]).detach(), objects, width=width, height=height, spp=o.spp)
     renderer = build_renderer(spec, run.path("assets"), frame_points=means.reshape(-1, 3)[::50].numpy())
     cams = renderer.cameras[: o.views]
-    views = [[img[..., :3] for img in imgs] for imgs in
-             render_views(renderer, (means, quats, scales), frames_idx, run.path(), FPS, o.views, o.progress)]
+    views = [
+        [img[..., :3] for img in imgs]
+        for imgs in render_views(renderer, (means, quats, scales), frames_idx, run.path(), FPS, o.views, o.progress)
+    ]
     atomic_write_bytes(run.path("scene.xml"), _scene_xml(o, objects, cams, len(X)).encode())
     seconds["previews"] = time.perf_counter() - tick
 
@@ -306,7 +345,11 @@ def _generate(o: GenerateOptions, run: RunFolder, inputs, log) -> dict:
     seconds["metrics"] = time.perf_counter() - tick
     metrics["stages"] = {name: {"seconds": s, **(job.reports.get(name) or {})} for name, s in seconds.items()}
     metrics["seconds"] = time.time() - t0
-    say("time: " + ", ".join(f"{name} {s:.1f} s" for name, s in seconds.items()) + f"; in all {metrics['seconds']:.1f} s")
+    say(
+        "time: "
+        + ", ".join(f"{name} {s:.1f} s" for name, s in seconds.items())
+        + f"; in all {metrics['seconds']:.1f} s"
+    )
     atomic_write_bytes(run.path("metrics.json"), json.dumps(metrics, indent=1).encode())
     say("metrics: " + ", ".join(f"{k} {v:.4g}" for k, v in metrics.items() if isinstance(v, float)))
     atomic_write_bytes(run.path("log.txt"), ("\n".join(lines) + "\n").encode())

@@ -38,22 +38,62 @@ PROMPTS = [
     ("walk to the box and jump over it", "box"),  # an action over an object
 ]
 VARIANTS = {  # name: GenerateOptions fields to change ("msdi": MSDIConfig fields; "off": loss terms at λ = 0)
-    "MSDI": {}, "no-msds": {"off": ["msds"]}, "no-collision": {"off": ["collision"]},
-    "no-footsteps": {"footsteps": False}, "one-prompt": {"stage_prompts": False}, "prior-only": {"prior_only": True}}
-METRICS = ["planted", "steps_per_s", "skating_omnicontrol", "foot_skating", "heading_error_deg",
-           "object_penetration_max", "floor_penetration_max", "end_error_3d", "frozen_legs", "plausibility", "prior_denoising_error", "jerk",
-           "pose_variation", "trajectory_error", "seconds"]
-PASSES = ["seat_legs (coarse)", "seat_legs", "stand_on_support", "clear_over", "foot_lock"]  # the hand-written passes of generate
+    "MSDI": {},
+    "no-msds": {"off": ["msds"]},
+    "no-collision": {"off": ["collision"]},
+    "no-footsteps": {"footsteps": False},
+    "one-prompt": {"stage_prompts": False},
+    "prior-only": {"prior_only": True},
+}
+METRICS = [
+    "planted",
+    "steps_per_s",
+    "skating_omnicontrol",
+    "foot_skating",
+    "heading_error_deg",
+    "object_penetration_max",
+    "floor_penetration_max",
+    "end_error_3d",
+    "frozen_legs",
+    "plausibility",
+    "prior_denoising_error",
+    "jerk",
+    "pose_variation",
+    "trajectory_error",
+    "seconds",
+]
+PASSES = [
+    "seat_legs (coarse)",
+    "seat_legs",
+    "stand_on_support",
+    "clear_over",
+    "foot_lock",
+]  # the hand-written passes of generate
 MOVED = [f"moved {p} {k}" for p in PASSES for k in ("mean_cm", "max_cm")]  # how far each moved the joints
-PLAN = [("cruise_speed", "m/s"), ("backward_share", ""), ("turn", "deg"), ("side_changes", ""), ("bow", "m")]  # planned vs done (metrics.json "plan")
+PLAN = [
+    ("cruise_speed", "m/s"),
+    ("backward_share", ""),
+    ("turn", "deg"),
+    ("side_changes", ""),
+    ("bow", "m"),
+]  # planned vs done (metrics.json "plan")
 DONE = ["pelvis_drop", "pelvis_low_s", "pelvis_rise_end", "lower_foot_up_max"]  # what happened (sits, stand-ups, jumps)
 PAIRS = [tuple(f"plan {k}_{w}" + ("_deg" if u == "deg" else "") for w in ("planned", "done")) for k, u in PLAN]
 PLAN_KEYS = [k for pair in PAIRS for k in pair] + [f"plan {k}" for k in DONE]
-CONTACT = ["feet_above_support", "pelvis_above_seat", "seat_gap", "pelvis_surface_above_seat"]  # only for the prompts with such a contact
+CONTACT = [
+    "feet_above_support",
+    "pelvis_above_seat",
+    "seat_gap",
+    "pelvis_surface_above_seat",
+]  # only for the prompts with such a contact
 # MSDI against prior-only, per prompt: which way is better, and within what the two count the same
 # (a penetration of 0.3 mm against none is no difference a viewer sees, nor one the Gaussians-only
 # objects' 20,000 surface points in metrics.evaluate.object_depth resolve)
-COMPARE = {"skating_omnicontrol": ("lower", 0.005), "planted": ("higher", 0.005), "object_penetration_max": ("lower", 0.001)}
+COMPARE = {
+    "skating_omnicontrol": ("lower", 0.005),
+    "planted": ("higher", 0.005),
+    "object_penetration_max": ("lower", 0.001),
+}
 
 
 @dataclass
@@ -68,7 +108,9 @@ class SuiteOptions(RayOptions):
     render_every: int = 2  # render every k-th frame for the previews
     variants: str = ",".join(VARIANTS)  # the ablations to run, comma-separated (e.g. MSDI,prior-only)
     seeds: int = 1  # runs per prompt and variant (seeds 0..K-1); K >= 2 adds the Fréchet distance to real captures
-    corpus: str = "data/corpus.npz"  # the corpus whose held-out captures the Fréchet distance compares with (seeds >= 2)
+    corpus: str = (
+        "data/corpus.npz"  # the corpus whose held-out captures the Fréchet distance compares with (seeds >= 2)
+    )
 
     def __post_init__(self):
         try:
@@ -77,16 +119,22 @@ class SuiteOptions(RayOptions):
             raise UserError(f"eval --suite: {e}") from None
         unknown = [v for v in self.variants.split(",") if v not in VARIANTS]
         if unknown or not self.variants:
-            raise UserError(f"eval --suite: --variants {self.variants!r}: expected a comma-separated choice of "
-                             f"{', '.join(VARIANTS)}")
-        checks = [(self.iterations >= 0, f"--iterations {self.iterations}: expected >= 0"),
-                  (self.res >= 8, f"--res {self.res}: expected at least 8 pixels"),
-                  (self.count >= 1, f"--count {self.count}: expected at least 1 Gaussian"),
-                  (self.render_every >= 1, f"--render-every {self.render_every}: expected >= 1"),
-                  (self.seeds >= 1, f"--seeds {self.seeds}: expected >= 1"),
-                  (self.seeds < 2 or os.path.isfile(self.corpus),
-                   f"--corpus {self.corpus}: not found; the Fréchet distance of --seeds {self.seeds} compares with its "
-                   f"held-out captures (build it with `mi-msdi build-corpus --out {self.corpus}`, or --seeds 1)")]
+            raise UserError(
+                f"eval --suite: --variants {self.variants!r}: expected a comma-separated choice of "
+                f"{', '.join(VARIANTS)}"
+            )
+        checks = [
+            (self.iterations >= 0, f"--iterations {self.iterations}: expected >= 0"),
+            (self.res >= 8, f"--res {self.res}: expected at least 8 pixels"),
+            (self.count >= 1, f"--count {self.count}: expected at least 1 Gaussian"),
+            (self.render_every >= 1, f"--render-every {self.render_every}: expected >= 1"),
+            (self.seeds >= 1, f"--seeds {self.seeds}: expected >= 1"),
+            (
+                self.seeds < 2 or os.path.isfile(self.corpus),
+                f"--corpus {self.corpus}: not found; the Fréchet distance of --seeds {self.seeds} compares with its "
+                f"held-out captures (build it with `mi-msdi build-corpus --out {self.corpus}`, or --seeds 1)",
+            ),
+        ]
         for ok, message in checks:
             if not ok:
                 raise UserError(f"eval --suite: {message}")
@@ -101,8 +149,15 @@ class SuiteOptions(RayOptions):
         from ..optimise.msdi import MSDIConfig
         from .generate import GenerateOptions
 
-        return GenerateOptions("", res=self.res, spp=1, count=self.count, render_every=self.render_every,
-                               msdi=MSDIConfig(iterations=self.iterations), **generate)
+        return GenerateOptions(
+            "",
+            res=self.res,
+            spp=1,
+            count=self.count,
+            render_every=self.render_every,
+            msdi=MSDIConfig(iterations=self.iterations),
+            **generate,
+        )
 
 
 def suite_jobs(out: str, base, prompts=PROMPTS, variants=VARIANTS, seeds: int = 1) -> list:
@@ -118,13 +173,35 @@ def suite_jobs(out: str, base, prompts=PROMPTS, variants=VARIANTS, seeds: int = 
                 cfg = replace(base.msdi, seed=seed, **change_.pop("msdi", {}))
                 cfg = replace(cfg, weights=cfg.weights.without(*change_.pop("off", [])))
                 job_id = f"{i:02d}-{name}" + (f"-s{seed}" if seed else "")
-                jobs.append(Job(job_id, replace(base, instruction=text, object=obj, out=os.path.join(out, job_id),
-                                                msdi=cfg, seed=seed, overwrite=True, progress=False, **change_)))
+                jobs.append(
+                    Job(
+                        job_id,
+                        replace(
+                            base,
+                            instruction=text,
+                            object=obj,
+                            out=os.path.join(out, job_id),
+                            msdi=cfg,
+                            seed=seed,
+                            overwrite=True,
+                            progress=False,
+                            **change_,
+                        ),
+                    )
+                )
     return jobs
 
 
-def run_suite(out: str, base, prompts=PROMPTS, variants=VARIANTS, log=print,
-              ray_options: RayOptions | None = None, seeds: int = 1, corpus: str | None = None) -> list[dict]:
+def run_suite(
+    out: str,
+    base,
+    prompts=PROMPTS,
+    variants=VARIANTS,
+    log=print,
+    ray_options: RayOptions | None = None,
+    seeds: int = 1,
+    corpus: str | None = None,
+) -> list[dict]:
     """``base``: a GenerateOptions template (iterations, resolution...). The runs go through
     ``mi-msdi batch``'s machinery (:func:`mi_msdi.pipeline.batch.run_batch`: Ray workers, finished
     runs skipped on a rerun); then ``suite.csv``, ``suite.md`` and ``suite.png``. ``seeds`` ≥ 2 and
@@ -136,13 +213,26 @@ def run_suite(out: str, base, prompts=PROMPTS, variants=VARIANTS, log=print,
         m = r["metrics"]
         if r["status"] == "failed":
             log(f"suite: {prompt!r} {variant} seed {seed} failed: {r['error']}")
-        moved = {f"moved {p} {k}": m.get("passes", {}).get(p, {}).get(k, float("nan"))
-                 for p in PASSES for k in ("mean_cm", "max_cm")}
-        planned = {k: m.get("plan", {}).get(k[len("plan "):], float("nan")) for k in PLAN_KEYS}
-        rows.append({"prompt": prompt, "variant": variant, "seed": seed,
-                     **{k: m.get(k, float("nan")) for k in METRICS + CONTACT},
-                     **moved, **planned, "seconds": m.get("seconds", float("nan")),
-                     "stages": m.get("plan_stages", []), "run": job.options.out, "ok": r["status"] != "failed"})
+        moved = {
+            f"moved {p} {k}": m.get("passes", {}).get(p, {}).get(k, float("nan"))
+            for p in PASSES
+            for k in ("mean_cm", "max_cm")
+        }
+        planned = {k: m.get("plan", {}).get(k[len("plan ") :], float("nan")) for k in PLAN_KEYS}
+        rows.append(
+            {
+                "prompt": prompt,
+                "variant": variant,
+                "seed": seed,
+                **{k: m.get(k, float("nan")) for k in METRICS + CONTACT},
+                **moved,
+                **planned,
+                "seconds": m.get("seconds", float("nan")),
+                "stages": m.get("plan_stages", []),
+                "run": job.options.out,
+                "ok": r["status"] != "failed",
+            }
+        )
     distances = None
     if seeds >= 2 and corpus:
         from ..prior.load import load_prior
@@ -176,11 +266,13 @@ def _stage_rows(space, run: str, stages: list[dict]) -> dict[str, np.ndarray]:
     out: dict[str, list] = {}
     for st in stages:
         act = activity_of([st["prompt"]])
-        out.setdefault("walk" if act == "other" else act, []).append(rows[st["first_frame"]: st["last_frame"] + 1])
+        out.setdefault("walk" if act == "other" else act, []).append(rows[st["first_frame"] : st["last_frame"] + 1])
     return {a: np.concatenate(r) for a, r in out.items()}
 
 
-def prompt_distances(space, rows: list[dict], held_out: int = 32, seed: int = 0) -> dict[tuple[str, str], tuple[float, float]]:
+def prompt_distances(
+    space, rows: list[dict], held_out: int = 32, seed: int = 0
+) -> dict[tuple[str, str], tuple[float, float]]:
     """The Fréchet distance of each prompt and variant's motions (every seed's run pooled) to real
     captures: per stage activity (:func:`mi_msdi.corpus.captures.activity_of` of the stage's motion
     prompt), the distance between the per-frame features (:class:`~mi_msdi.pipeline.eval_prior.FeatureSpace`)
@@ -212,12 +304,15 @@ def prompt_distances(space, rows: list[dict], held_out: int = 32, seed: int = 0)
 
     out = {}
     for key in dict.fromkeys((r["prompt"], r["variant"]) for r in rows):
-        runs = [_stage_rows(space, r["run"], r["stages"]) for r in rows
-                if (r["prompt"], r["variant"]) == key and r.get("ok", True)]
+        runs = [
+            _stage_rows(space, r["run"], r["stages"])
+            for r in rows
+            if (r["prompt"], r["variant"]) == key and r.get("ok", True)
+        ]
         if len(runs) < 2:
             continue
         fd = distance(runs)
-        loo = np.array([distance(runs[:k] + runs[k + 1:]) for k in range(len(runs))])
+        loo = np.array([distance(runs[:k] + runs[k + 1 :]) for k in range(len(runs))])
         out[key] = (float(fd), float(np.sqrt((len(runs) - 1) / len(runs) * ((loo - loo.mean()) ** 2).sum())))
     return out
 
@@ -228,7 +323,9 @@ def write_tables(out: str, rows: list[dict], distances: dict | None = None) -> N
     given), ``suite.json`` and ``suite.png`` in ``out``."""
     os.makedirs(out, exist_ok=True)
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=["prompt", "variant", "seed"] + METRICS + CONTACT + MOVED + PLAN_KEYS, extrasaction="ignore")
+    w = csv.DictWriter(
+        buf, fieldnames=["prompt", "variant", "seed"] + METRICS + CONTACT + MOVED + PLAN_KEYS, extrasaction="ignore"
+    )
     w.writeheader()
     w.writerows(rows)
     atomic_write_bytes(os.path.join(out, "suite.csv"), buf.getvalue().encode())
@@ -237,15 +334,27 @@ def write_tables(out: str, rows: list[dict], distances: dict | None = None) -> N
     md = ["| variant | " + " | ".join(METRICS) + " |", "|---|" + "---:|" * len(METRICS)]
     md += [f"| {v} | " + " | ".join(f"{mean[v][k]:.4g}" for k in METRICS) + " |" for v in variants]
     seeds = len({r.get("seed", 0) for r in rows})
-    fd_note = (f"; the Fréchet distance to held-out real captures of the {seeds} seeds' motions (± jackknife std; "
-               "better: lower by more than the two stds combined)" if distances else "")
-    md += ["", f"Per prompt: MSDI against prior-only (the mean over {seeds} seed(s); better = " +
-           ", ".join(f"{k} {d} by more than {tol:g}" for k, (d, tol) in COMPARE.items()) + fd_note +
-           "), and the contact targets.", "",
-           "| prompt | " + " | ".join(f"{k} MSDI / prior-only" for k in COMPARE) + (" | Fréchet distance MSDI / prior-only"
-                                                                                   if distances else "")
-           + " | " + " | ".join(CONTACT) + " | better on |",
-           "|---|" + "---|" * (len(COMPARE) + bool(distances) + len(CONTACT) + 1)]
+    fd_note = (
+        f"; the Fréchet distance to held-out real captures of the {seeds} seeds' motions (± jackknife std; "
+        "better: lower by more than the two stds combined)"
+        if distances
+        else ""
+    )
+    md += [
+        "",
+        f"Per prompt: MSDI against prior-only (the mean over {seeds} seed(s); better = "
+        + ", ".join(f"{k} {d} by more than {tol:g}" for k, (d, tol) in COMPARE.items())
+        + fd_note
+        + "), and the contact targets.",
+        "",
+        "| prompt | "
+        + " | ".join(f"{k} MSDI / prior-only" for k in COMPARE)
+        + (" | Fréchet distance MSDI / prior-only" if distances else "")
+        + " | "
+        + " | ".join(CONTACT)
+        + " | better on |",
+        "|---|" + "---|" * (len(COMPARE) + bool(distances) + len(CONTACT) + 1),
+    ]
     better_count = prompts_compared = 0
     for prompt in dict.fromkeys(r["prompt"] for r in rows):
         of = {v: [r for r in rows if r["prompt"] == prompt and r["variant"] == v] for v in ("MSDI", "prior-only")}
@@ -273,39 +382,70 @@ def write_tables(out: str, rows: list[dict], distances: dict | None = None) -> N
         better_count += bool(wins)
         md.append(f"| {prompt} | " + " | ".join(cells) + f" | {', '.join(wins)} |")
     if prompts_compared:
-        md += ["", f"MSDI is better than prior-only on at least one of these in {better_count} of {prompts_compared} prompts."]
-    md += ["", "How far the hand-written passes move the joints in the MSDI runs (mean / max over joints and frames, cm;"
-           " 0 / 0: the pass left the motion as it was):", "",
-           "| prompt | " + " | ".join(PASSES) + " |", "|---|" + "---:|" * len(PASSES)]
+        md += [
+            "",
+            f"MSDI is better than prior-only on at least one of these in {better_count} of {prompts_compared} prompts.",
+        ]
+    md += [
+        "",
+        "How far the hand-written passes move the joints in the MSDI runs (mean / max over joints and frames, cm;"
+        " 0 / 0: the pass left the motion as it was):",
+        "",
+        "| prompt | " + " | ".join(PASSES) + " |",
+        "|---|" + "---:|" * len(PASSES),
+    ]
     for r in rows:
         if r["variant"] == "MSDI":
-            md.append(f"| {r['prompt']} | " + " | ".join(
-                f"{r.get(f'moved {p} mean_cm', np.nan):.1f} / {r.get(f'moved {p} max_cm', np.nan):.1f}" for p in PASSES) + " |")
+            md.append(
+                f"| {r['prompt']} | "
+                + " | ".join(
+                    f"{r.get(f'moved {p} mean_cm', np.nan):.1f} / {r.get(f'moved {p} max_cm', np.nan):.1f}"
+                    for p in PASSES
+                )
+                + " |"
+            )
     heads = [f"{k} ({u}) planned / done" if u else f"{k} planned / done" for k, u in PLAN] + DONE
-    md += ["", "Did what the plan asked for happen (the MSDI runs; `metrics.json` \"plan\": "
-           "`mi_msdi.metrics.motion.plan_figures`)?", "",
-           "| prompt | " + " | ".join(heads) + " |", "|---|" + "---:|" * len(heads)]
+    md += [
+        "",
+        'Did what the plan asked for happen (the MSDI runs; `metrics.json` "plan": '
+        "`mi_msdi.metrics.motion.plan_figures`)?",
+        "",
+        "| prompt | " + " | ".join(heads) + " |",
+        "|---|" + "---:|" * len(heads),
+    ]
 
     def num(v):
         return f"{v:.2f}" if np.isfinite(v) else ""
+
     for r in rows:
         if r["variant"] == "MSDI":
             pairs = [f"{num(r.get(a, np.nan))} / {num(r.get(b, np.nan))}" for a, b in PAIRS]
-            md.append(f"| {r['prompt']} | " + " | ".join(pairs + [num(r.get(f"plan {k}", np.nan)) for k in DONE]) + " |")
+            md.append(
+                f"| {r['prompt']} | " + " | ".join(pairs + [num(r.get(f"plan {k}", np.nan)) for k in DONE]) + " |"
+            )
     staged = [r for r in rows if r["variant"] == "MSDI" and r.get("stages")]
     if staged:  # plans of stages: did each stage happen, over its own frames?
-        md += ["", "Each stage of a plan of stages (the MSDI runs; `metrics.json` \"plan_stages\": "
-               "`mi_msdi.metrics.evaluate.stage_figures`, over the stage's own frames):", "",
-               "| prompt | stage | frames | " + " | ".join(heads) + " |", "|---|---|---|" + "---:|" * len(heads)]
+        md += [
+            "",
+            'Each stage of a plan of stages (the MSDI runs; `metrics.json` "plan_stages": '
+            "`mi_msdi.metrics.evaluate.stage_figures`, over the stage's own frames):",
+            "",
+            "| prompt | stage | frames | " + " | ".join(heads) + " |",
+            "|---|---|---|" + "---:|" * len(heads),
+        ]
         for r in staged:
             for st in r["stages"]:
                 pairs = [f"{num(st.get(a[5:], np.nan))} / {num(st.get(b[5:], np.nan))}" for a, b in PAIRS]
-                md.append(f"| {r['prompt']} | {st.get('prompt', '')} | {st.get('first_frame')}–{st.get('last_frame')} | "
-                          + " | ".join(pairs + [num(st.get(k, np.nan)) for k in DONE]) + " |")
+                md.append(
+                    f"| {r['prompt']} | {st.get('prompt', '')} | {st.get('first_frame')}–{st.get('last_frame')} | "
+                    + " | ".join(pairs + [num(st.get(k, np.nan)) for k in DONE])
+                    + " |"
+                )
     atomic_write_bytes(os.path.join(out, "suite.md"), ("\n".join(md) + "\n").encode())
     fds = {f"{p} | {v}": list(d) for (p, v), d in (distances or {}).items()}
-    atomic_write_bytes(os.path.join(out, "suite.json"), json.dumps({"rows": rows, "mean": mean, "frechet": fds},
-                                                                   indent=1).encode())
+    atomic_write_bytes(
+        os.path.join(out, "suite.json"), json.dumps({"rows": rows, "mean": mean, "frechet": fds}, indent=1).encode()
+    )
     from ..render.images import write_uint8_png
 
     write_uint8_png(os.path.join(out, "suite.png"), bar_chart(mean, METRICS[:-1]))
@@ -334,15 +474,20 @@ def bar_chart(mean: dict, metrics: list[str], cols: int = 4) -> np.ndarray:
         colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
         for ax, m in zip(axes.flat, metrics):
             vals = np.array([mean[v][m] for v in variants], float)
-            bars = ax.bar(range(len(variants)), np.nan_to_num(vals), color=colors[:len(variants)])
+            bars = ax.bar(range(len(variants)), np.nan_to_num(vals), color=colors[: len(variants)])
             for bar, v in zip(bars, vals):
-                ax.annotate("n/a" if not np.isfinite(v) else f"{v:.3g}", (bar.get_x() + bar.get_width() / 2,
-                            bar.get_height()), ha="center", va="bottom", fontsize=7)
+                ax.annotate(
+                    "n/a" if not np.isfinite(v) else f"{v:.3g}",
+                    (bar.get_x() + bar.get_width() / 2, bar.get_height()),
+                    ha="center",
+                    va="bottom",
+                    fontsize=7,
+                )
             ax.set_title(m, fontsize=8)
             ax.set_xticks([])
             ax.tick_params(labelsize=7)
             ax.margins(y=0.2)
-        for ax in list(axes.flat)[len(metrics):]:
+        for ax in list(axes.flat)[len(metrics) :]:
             ax.axis("off")
         fig.legend(bars, variants, loc="lower center", ncol=len(variants), fontsize=8, frameon=False)
         fig.tight_layout(rect=(0, 0.06, 1, 1))

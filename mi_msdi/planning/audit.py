@@ -65,8 +65,10 @@ def bulge(p: Plan) -> float:
 
 # "... and walk back", "... and come back", "... and back", "there and back", "... and return": the
 # path ends where it started ("walk back to the chair" is a walk to the chair, not a return)
-RETURN = (r"\b(returns?|returning|there and back|and back|(walks?|comes?|goes?|runs?|jogs?|heads?|walking|running)"
-          r"\s+back)\b(?!\s+(to|toward|towards|into|onto)\b)")
+RETURN = (
+    r"\b(returns?|returning|there and back|and back|(walks?|comes?|goes?|runs?|jogs?|heads?|walking|running)"
+    r"\s+back)\b(?!\s+(to|toward|towards|into|onto)\b)"
+)
 
 
 def returns(p: Plan, near: float = 0.5, out: float = 1.0) -> bool:
@@ -78,7 +80,9 @@ def returns(p: Plan, near: float = 0.5, out: float = 1.0) -> bool:
 
 
 TIMES = {"twice": 2, "two times": 2, "thrice": 3, "three times": 3, "four times": 4}
-REPEAT = r"\b(twice|thrice|two times|three times|four times|(\d+) times)\b"  # ("once": the default, and a conjunction too)
+REPEAT = (
+    r"\b(twice|thrice|two times|three times|four times|(\d+) times)\b"  # ("once": the default, and a conjunction too)
+)
 
 
 def times_of(m: re.Match) -> int:
@@ -95,7 +99,8 @@ def loops(p: Plan) -> float:
     return abs(turn) / (2 * math.pi)
 
 
-def _repeated(m: re.Match, p: Plan) -> bool:  # the loops asked for, each a full turn (the first and last legs' corners short of one)
+def _repeated(m: re.Match, p: Plan) -> bool:
+    # the loops asked for, each a full turn (the first and last legs' corners short of one)
     return loops(p) >= times_of(m) - 0.5
 
 
@@ -123,12 +128,18 @@ class Aspect:
 # Manners the prior has learnt (the Bandai-Namco styles' captions, "a person walks forward happily"):
 # the instruction's word -> the phrase a motion prompt carries.
 MANNERS: dict[str, str] = {
-    r"happily|happy|cheerfully|joyfully": "happily", r"sadly|sad|gloomily": "sadly",
-    r"angrily|angry|furiously": "angrily", r"proudly|proud": "proudly",
-    r"wearily|tiredly|tired|exhausted": "wearily", r"energetically|energetic|actively|vigorously": "energetically",
-    r"timidly|shyly|nervously|unconfidently": "timidly", r"like an old (person|man|woman)|elderly": "like an old person",
-    r"like a child|childishly": "like a child", r"with a swagger|swaggering|swaggers": "with a swagger",
-    r"heavily|with heavy steps|stomping|stomps": "with heavy steps", r"theatrically|dramatically": "theatrically",
+    r"happily|happy|cheerfully|joyfully": "happily",
+    r"sadly|sad|gloomily": "sadly",
+    r"angrily|angry|furiously": "angrily",
+    r"proudly|proud": "proudly",
+    r"wearily|tiredly|tired|exhausted": "wearily",
+    r"energetically|energetic|actively|vigorously": "energetically",
+    r"timidly|shyly|nervously|unconfidently": "timidly",
+    r"like an old (person|man|woman)|elderly": "like an old person",
+    r"like a child|childishly": "like a child",
+    r"with a swagger|swaggering|swaggers": "with a swagger",
+    r"heavily|with heavy steps|stomping|stomps": "with heavy steps",
+    r"theatrically|dramatically": "theatrically",
     r"youthfully": "youthfully",
 }
 SLOW_WORDS = r"slowly|slow|leisurely|unhurriedly"
@@ -138,81 +149,149 @@ PACES = {"slowly": 0.7, "quickly": 1.7}  # m/s of a walk asked to go slowly / qu
 
 def manner_of(text: str) -> tuple[str | None, list[str]]:
     """The pace ("slowly", "quickly" or None) and the learnt manner phrases an instruction asks for."""
-    pace = "slowly" if re.search(rf"\b({SLOW_WORDS})\b", text) else \
-        "quickly" if re.search(rf"\b({FAST_WORDS})\b", text) else None
+    pace = (
+        "slowly"
+        if re.search(rf"\b({SLOW_WORDS})\b", text)
+        else "quickly"
+        if re.search(rf"\b({FAST_WORDS})\b", text)
+        else None
+    )
     return pace, [phrase for words, phrase in MANNERS.items() if re.search(rf"\b({words})\b", text)]
 
 
 ASPECTS: tuple[Aspect, ...] = (
     # manners and speeds
-    Aspect("manner", rf"\b({SLOW_WORDS})\b",
-           lambda p: _pace(p) < SLOW, "the plan keeps the gait's pace"),
-    Aspect("manner", rf"\b({FAST_WORDS})\b",
-           lambda p: _pace(p) > FAST or p.gait == "run",  # "walk quickly" as a run is quick too
-           "the plan keeps the gait's pace"),
-    *(Aspect("manner", rf"\b({words})\b", _said(phrase), "the motion prompt does not ask for it")
-      for words, phrase in MANNERS.items()),
-    Aspect("manner", r"\b(casually|calmly|relaxed|confidently|cautiously|carefully|gracefully|lazily|quietly|"
-                     r"sneak|sneaks|sneaking|tiptoe|tiptoes|tiptoeing|creep|creeps|creeping|limp|limps|limping|"
-                     r"stagger|staggers|march|marches|marching|skip|skips|skipping|crawl|crawls|crawling)\b",
-           lambda p: False, "the prior has not learnt this manner"),
-    Aspect("gait", r"\b(run|runs|running|jog|jogs|jogging|sprint|sprints|sprinting)\b",
-           lambda p: p.gait == "run", "the plan walks"),
+    Aspect("manner", rf"\b({SLOW_WORDS})\b", lambda p: _pace(p) < SLOW, "the plan keeps the gait's pace"),
+    Aspect(
+        "manner",
+        rf"\b({FAST_WORDS})\b",
+        lambda p: _pace(p) > FAST or p.gait == "run",  # "walk quickly" as a run is quick too
+        "the plan keeps the gait's pace",
+    ),
+    *(
+        Aspect("manner", rf"\b({words})\b", _said(phrase), "the motion prompt does not ask for it")
+        for words, phrase in MANNERS.items()
+    ),
+    Aspect(
+        "manner",
+        r"\b(casually|calmly|relaxed|confidently|cautiously|carefully|gracefully|lazily|quietly|"
+        r"sneak|sneaks|sneaking|tiptoe|tiptoes|tiptoeing|creep|creeps|creeping|limp|limps|limping|"
+        r"stagger|staggers|march|marches|marching|skip|skips|skipping|crawl|crawls|crawling)\b",
+        lambda p: False,
+        "the prior has not learnt this manner",
+    ),
+    Aspect(
+        "gait",
+        r"\b(run|runs|running|jog|jogs|jogging|sprint|sprints|sprinting)\b",
+        lambda p: p.gait == "run",
+        "the plan walks",
+    ),
     # facing
-    Aspect("facing", r"\bbackwards?\b",
-           lambda p: p.facing == "backward", "the plan faces along its path"),
-    Aspect("facing", r"\b(sideways|side-?steps?|side-?stepping|facing)\b",
-           lambda p: False, "the plan faces along its path"),
+    Aspect("facing", r"\bbackwards?\b", lambda p: p.facing == "backward", "the plan faces along its path"),
+    Aspect(
+        "facing", r"\b(sideways|side-?steps?|side-?stepping|facing)\b", lambda p: False, "the plan faces along its path"
+    ),
     # path shapes
     Aspect("path", r"\bzig-?zag(s|ging)?\b", lambda p: side_changes(p) >= 2, "the plan has no zig-zag"),
-    Aspect("path", r"\b(curve|curves|curving|curved|arc|arcs|arcing)\b",
-           lambda p: bulge(p) >= 0.15 and side_changes(p) == 0, "the plan has no curve of its own"),
-    Aspect("path", r"\b(winding|winds|weave|weaves|weaving|meander|meanders|meandering|s-shaped|snaking|snakes)\b",
-           lambda p: side_changes(p) >= 2, "the plan does not wind from side to side"),
+    Aspect(
+        "path",
+        r"\b(curve|curves|curving|curved|arc|arcs|arcing)\b",
+        lambda p: bulge(p) >= 0.15 and side_changes(p) == 0,
+        "the plan has no curve of its own",
+    ),
+    Aspect(
+        "path",
+        r"\b(winding|winds|weave|weaves|weaving|meander|meanders|meandering|s-shaped|snaking|snakes)\b",
+        lambda p: side_changes(p) >= 2,
+        "the plan does not wind from side to side",
+    ),
     Aspect("path", r"\bbetween\b", lambda p: False, "the plan does not pass between objects"),
-    Aspect("path", r"\balong\b(?!\s+(a|an|the|this|that)\s+([\w-]+\s+)?(path|route|line|way|track|course)\b)",
-           lambda p: False, "the plan does not follow an object"),  # ("along a winding path": the path's shape)
+    Aspect(
+        "path",
+        r"\balong\b(?!\s+(a|an|the|this|that)\s+([\w-]+\s+)?(path|route|line|way|track|course)\b)",
+        lambda p: False,
+        "the plan does not follow an object",
+    ),  # ("along a winding path": the path's shape)
     Aspect("path", RETURN, returns, "the plan does not come back"),
     # a second leg of a sequence ("walk to the box and then walk away from it"): a path of one leg leaves it out
-    Aspect("sequence", r"(\band\b|\bthen\b|\bafter that\b|,)\s+(then\s+)?(walks?|runs?|goes|go|heads?|jogs?|moves?)"
-                       r"\s+(on\s+)?(to|toward|towards|away from|past|around|up to|over to)\b",
-           lambda p: len(p.waypoints) >= 3, "the plan has one leg"),
-    Aspect("path", r"\b(in|into) a (circle|loop|square|figure)\b|\bfigure[- ]eight\b",
-           lambda p: len(p.waypoints) >= 6, "the plan has no loop"),
+    Aspect(
+        "sequence",
+        r"(\band\b|\bthen\b|\bafter that\b|,)\s+(then\s+)?(walks?|runs?|goes|go|heads?|jogs?|moves?)"
+        r"\s+(on\s+)?(to|toward|towards|away from|past|around|up to|over to)\b",
+        lambda p: len(p.waypoints) >= 3,
+        "the plan has one leg",
+    ),
+    Aspect(
+        "path",
+        r"\b(in|into) a (circle|loop|square|figure)\b|\bfigure[- ]eight\b",
+        lambda p: len(p.waypoints) >= 6,
+        "the plan has no loop",
+    ),
     Aspect("repeat", REPEAT, why="the plan does it once", carried_match=_repeated),  # "around the table twice"
     # turns
-    Aspect("turn", r"\bturn(s|ing)?\b",
-           lambda p: abs(p.turn_deg) > 1.0 or _said("turn")(p),
-           "the plan does not turn"),
-    Aspect("turn", r"\b(\d+(?:\.\d+)?)\s*(?:degrees?|deg|°)", why="the plan turns by another angle",
-           carried_match=_turn_by),
+    Aspect("turn", r"\bturn(s|ing)?\b", lambda p: abs(p.turn_deg) > 1.0 or _said("turn")(p), "the plan does not turn"),
+    Aspect(
+        "turn", r"\b(\d+(?:\.\d+)?)\s*(?:degrees?|deg|°)", why="the plan turns by another angle", carried_match=_turn_by
+    ),
     # actions
-    Aspect("action", r"\bsit(s|ting)?\b|\btakes?\s+a\s+seat\b|\bsat\b", lambda p: p.gait == "sit", "the plan has no sit"),
-    Aspect("action", r"\b(stand|stands|standing|get|gets|getting|got)\s+(back\s+)?up\b|\brises?\b|\brising\b",
-           lambda p: p.gait == "stand" or p.stand_up or _said("stands up", "gets up", "rises")(p),
-           "the plan has no stand-up"),
-    Aspect("action", r"\bjump(s|ing|ed)?\b|\bleaps?\b|\bleaping\b|\bhops?\b|\bhopping\b",
-           lambda p: p.gait == "jump" or _said("jump", "leap", "hop")(p), "the plan has no jump"),
-    Aspect("action", r"\b(jump(s|ing|ed)?|leaps?|hops?|steps?|climbs?)\s+over\b",
-           lambda p: p.contact_kind("jump_over"), "the plan does not cross the object"),
-    Aspect("action", r"\bclimb(s|ing|ed)?\b|\bsteps?\s+(up\s+)?(onto|on to|on top of|up)\b|\bstepping\s+(up|onto)\b",
-           lambda p: p.gait == "step" or _said("climb", "steps up")(p), "the plan has no step up"),
-    Aspect("action", r"\b(climb(s|ing)?|step(s|ping)?|jump(s|ing)?|get(s|ting)?|hop(s|ping)?)\s+(back\s+)?"
-                     r"(down|off)\b",
-           _said("down from", "steps down", "climbs down", "jumps down", "jumps off", "gets down"),
-           "the plan does not come down"),
+    Aspect(
+        "action", r"\bsit(s|ting)?\b|\btakes?\s+a\s+seat\b|\bsat\b", lambda p: p.gait == "sit", "the plan has no sit"
+    ),
+    Aspect(
+        "action",
+        r"\b(stand|stands|standing|get|gets|getting|got)\s+(back\s+)?up\b|\brises?\b|\brising\b",
+        lambda p: p.gait == "stand" or p.stand_up or _said("stands up", "gets up", "rises")(p),
+        "the plan has no stand-up",
+    ),
+    Aspect(
+        "action",
+        r"\bjump(s|ing|ed)?\b|\bleaps?\b|\bleaping\b|\bhops?\b|\bhopping\b",
+        lambda p: p.gait == "jump" or _said("jump", "leap", "hop")(p),
+        "the plan has no jump",
+    ),
+    Aspect(
+        "action",
+        r"\b(jump(s|ing|ed)?|leaps?|hops?|steps?|climbs?)\s+over\b",
+        lambda p: p.contact_kind("jump_over"),
+        "the plan does not cross the object",
+    ),
+    Aspect(
+        "action",
+        r"\bclimb(s|ing|ed)?\b|\bsteps?\s+(up\s+)?(onto|on to|on top of|up)\b|\bstepping\s+(up|onto)\b",
+        lambda p: p.gait == "step" or _said("climb", "steps up")(p),
+        "the plan has no step up",
+    ),
+    Aspect(
+        "action",
+        r"\b(climb(s|ing)?|step(s|ping)?|jump(s|ing)?|get(s|ting)?|hop(s|ping)?)\s+(back\s+)?"
+        r"(down|off)\b",
+        _said("down from", "steps down", "climbs down", "jumps down", "jumps off", "gets down"),
+        "the plan does not come down",
+    ),
     Aspect("action", r"\b(lie|lies|lying|lay|lays)\b", _said("lie", "lies", "lying"), "the plan does not lie down"),
     Aspect("action", r"\b(wave|waves|waving)\b", _said("wave"), "the plan does not wave"),
     Aspect("action", r"\b(dance|dances|dancing)\b", _said("dance"), "the plan does not dance"),
     Aspect("action", r"\b(kick|kicks|kicking)\b", _said("kick"), "the plan does not kick"),
     Aspect("action", r"\b(punch|punches|punching)\b", _said("punch"), "the plan does not punch"),
-    Aspect("action", r"\b(crouch|crouches|crouching|squat|squats|squatting)\b", _said("crouch", "squat"),
-           "the plan does not crouch"),
-    Aspect("action", r"\b(backflips?|cartwheels?|spins?|spinning)\b", _said("backflip", "cartwheel", "spin"),
-           "the plan does not do it"),
-    Aspect("action", r"\b(pick|picks|picking|grab|grabs|lift|lifts|carry|carries|carrying|push|pushes|pull|pulls|"
-                     r"open|opens|throw|throws|kneel|kneels|kneeling|bow|bows|clap|claps|point|points)\b",
-           lambda p: False, "the planner has no stage for it"),
+    Aspect(
+        "action",
+        r"\b(crouch|crouches|crouching|squat|squats|squatting)\b",
+        _said("crouch", "squat"),
+        "the plan does not crouch",
+    ),
+    Aspect(
+        "action",
+        r"\b(backflips?|cartwheels?|spins?|spinning)\b",
+        _said("backflip", "cartwheel", "spin"),
+        "the plan does not do it",
+    ),
+    Aspect(
+        "action",
+        r"\b(pick|picks|picking|grab|grabs|lift|lifts|carry|carries|carrying|push|pushes|pull|pulls|"
+        r"open|opens|throw|throws|kneel|kneels|kneeling|bow|bows|clap|claps|point|points)\b",
+        lambda p: False,
+        "the planner has no stage for it",
+    ),
 )
 
 
@@ -223,7 +302,6 @@ class Audit:
 
     understood: list[str] = field(default_factory=list)
     dropped: list[str] = field(default_factory=list)
-
 
 
 def audit(instruction: str, plan: Plan) -> Audit:
@@ -245,9 +323,12 @@ def audit(instruction: str, plan: Plan) -> Audit:
 
 def plan_summary(plan: Plan) -> str:
     """One line: what the plan does, the instruction's parts it carries out and those it leaves out."""
-    what = f"a {plan.gait}" + (" facing backwards" if plan.facing == "backward" else "") + \
-        (f" at {plan.speed:g} m/s" if plan.speed is not None else "") + \
-        (f", turning {plan.turn_deg:+g} deg at the end" if plan.turn_deg else "") + \
-        "".join(f", {c.kind.replace('_', ' ')} {c.object or ''}".rstrip() for c in plan.contacts)
+    what = (
+        f"a {plan.gait}"
+        + (" facing backwards" if plan.facing == "backward" else "")
+        + (f" at {plan.speed:g} m/s" if plan.speed is not None else "")
+        + (f", turning {plan.turn_deg:+g} deg at the end" if plan.turn_deg else "")
+        + "".join(f", {c.kind.replace('_', ' ')} {c.object or ''}".rstrip() for c in plan.contacts)
+    )
     got = f"; understood {', '.join(plan.understood)}" if plan.understood else ""
     return what + got + (f"; NOT carried out: {', '.join(plan.dropped)}" if plan.dropped else "")

@@ -25,28 +25,79 @@ from .audit import PACES, REPEAT, RETURN, manner_of, times_of
 from .plan import Contact, Plan, PlanError, SceneDescription, Stage, Waypoint, heading_vector
 from .refine import GAITS, OVER_LANDING, OVER_SPEED, inflated_rects, point_in_rect
 
-NUMBERS = {"zero": 0, "half": 0.5, "a": 1, "an": 1, "one": 1, "two": 2, "three": 3, "four": 4, "five": 5, "six": 6,
-           "seven": 7, "eight": 8, "nine": 9, "ten": 10, "eleven": 11, "twelve": 12, "fifteen": 15, "twenty": 20}
-SYNONYMS = {"couch": "sofa", "desk": "table", "seat": "chair", "crate": "box", "cube": "box", "stair": "step",
-            "stage": "platform", "bench": "stool"}
+NUMBERS = {
+    "zero": 0,
+    "half": 0.5,
+    "a": 1,
+    "an": 1,
+    "one": 1,
+    "two": 2,
+    "three": 3,
+    "four": 4,
+    "five": 5,
+    "six": 6,
+    "seven": 7,
+    "eight": 8,
+    "nine": 9,
+    "ten": 10,
+    "eleven": 11,
+    "twelve": 12,
+    "fifteen": 15,
+    "twenty": 20,
+}
+SYNONYMS = {
+    "couch": "sofa",
+    "desk": "table",
+    "seat": "chair",
+    "crate": "box",
+    "cube": "box",
+    "stair": "step",
+    "stage": "platform",
+    "bench": "stool",
+}
 STAGE_PROMPTS = {  # the stages' own prompts: the corpus' captions of those activities (DATA.md)
     "sit": "a person sits down on a chair",
     "jump": "a person jumps forward",
     "jump_over": "a person runs and jumps over something",
     "step": "a person climbs up onto a platform",
 }
-TURN_PROMPTS = {"around": "a person turns around in place", "left": "a person turns left in place",
-                "right": "a person turns right in place"}
-PLAIN = {"wave": "a person waves with the right hand", "dance": "a person dances", "jump": "a person jumps in place",
-         "kick": "a person kicks", "punch": "a person punches", "crouch": "a person crouches down",
-         "squat": "a person crouches down", "stand": "a person stands still", "spin": "a person spins around",
-         "backflip": "a person does a backflip", "cartwheel": "a person does a cartwheel"}
-SUPPORTED = ("walk/run [backwards] to|toward|around|past|away from <object> [N meters]",
-             "walk to|away from <object> [and turn around] and [walk|come] back", "circle <object> [once|twice|N times]",
-             "walk in a zig-zag|curve|winding path to <object>", "walk around <object> and stop behind it", "stay to the left|right of <object>", "jump onto <object>",
-             "step onto <object>", "climb onto <object>", "sit on <object> [then stand up]", "... and sit down", "take a seat",
-             "stand next to <object>", "slowly|quickly|happily|sadly|wearily|proudly|timidly|... (manners)",
-             "turn left|right|around", "walk|run forward|backwards N meters", "wave|dance|jump|kick|crouch ...")
+TURN_PROMPTS = {
+    "around": "a person turns around in place",
+    "left": "a person turns left in place",
+    "right": "a person turns right in place",
+}
+PLAIN = {
+    "wave": "a person waves with the right hand",
+    "dance": "a person dances",
+    "jump": "a person jumps in place",
+    "kick": "a person kicks",
+    "punch": "a person punches",
+    "crouch": "a person crouches down",
+    "squat": "a person crouches down",
+    "stand": "a person stands still",
+    "spin": "a person spins around",
+    "backflip": "a person does a backflip",
+    "cartwheel": "a person does a cartwheel",
+}
+SUPPORTED = (
+    "walk/run [backwards] to|toward|around|past|away from <object> [N meters]",
+    "walk to|away from <object> [and turn around] and [walk|come] back",
+    "circle <object> [once|twice|N times]",
+    "walk in a zig-zag|curve|winding path to <object>",
+    "walk around <object> and stop behind it",
+    "stay to the left|right of <object>",
+    "jump onto <object>",
+    "step onto <object>",
+    "climb onto <object>",
+    "sit on <object> [then stand up]",
+    "... and sit down",
+    "take a seat",
+    "stand next to <object>",
+    "slowly|quickly|happily|sadly|wearily|proudly|timidly|... (manners)",
+    "turn left|right|around",
+    "walk|run forward|backwards N meters",
+    "wave|dance|jump|kick|crouch ...",
+)
 
 LANDING_DEPTH = 0.35  # m: a jump onto an object lands this far inside its edge (or on the centre of a small one)
 _NUM = r"(\d+(?:\.\d+)?|" + "|".join(sorted(NUMBERS, key=len, reverse=True)) + r")"
@@ -126,8 +177,10 @@ def find_object(text: str, scene: SceneDescription):
     distinct = {id(o): (w, o) for w, o in found.items()}
     if len(distinct) > 1:
         (w1, _), (w2, _) = list(distinct.values())[:2]
-        raise PlanError(f"'{w1}' and '{w2}' are two objects: the built-in planner plans an instruction about one "
-                        "object; configure an LLM endpoint (MI_MSDI_LLM_BASE_URL) for several")
+        raise PlanError(
+            f"'{w1}' and '{w2}' are two objects: the built-in planner plans an instruction about one "
+            "object; configure an LLM endpoint (MI_MSDI_LLM_BASE_URL) for several"
+        )
     if found:
         return next(iter(found.values()))
     for w in re.findall(r"[a-z_]+", text.lower()):  # a name without an article ("walk to chair_2")
@@ -164,12 +217,14 @@ def _references(tokens: list[str], objects: list, scene: SceneDescription, names
                 hits = [o for o in hits if o.colour == mod]
             elif any(mod in _refs(o) for o in hits):
                 hits = [o for o in hits if mod in _refs(o)]
-        what = " ".join(tokens[first:i + 1])
+        what = " ".join(tokens[first : i + 1])
         if not hits:
             raise PlanError(f"'{what}' matches no object of the scene (objects: {names}); name one of them")
         if len(hits) > 1:
-            raise PlanError(f"'{what}' matches {len(hits)} objects ({', '.join(o.name for o in hits)}); refer to one "
-                            "by its name, its colour or as the left or right one")
+            raise PlanError(
+                f"'{what}' matches {len(hits)} objects ({', '.join(o.name for o in hits)}); refer to one "
+                "by its name, its colour or as the left or right one"
+            )
         found[what] = hits[0]
 
 
@@ -197,8 +252,9 @@ def _landing_point(obj, start: np.ndarray, depth: float = LANDING_DEPTH) -> np.n
     return c if d <= depth else c + (edge - c) * (d - depth) / d
 
 
-def _clear_endpoint(start: np.ndarray, end: np.ndarray, scene: SceneDescription, notes: list[str],
-                    radius: float = 0.3) -> np.ndarray:
+def _clear_endpoint(
+    start: np.ndarray, end: np.ndarray, scene: SceneDescription, notes: list[str], radius: float = 0.3
+) -> np.ndarray:
     """Pull an end point that would stand inside an object back along the path until it is clear."""
     rects = inflated_rects(scene, radius)
     blocking = sorted(r[0] for r in rects if point_in_rect(end, r))
@@ -236,8 +292,15 @@ CURVE_WORDS = r"curve|curves|curving|curved|arc|arcs|arcing"
 WINDING_WORDS = r"winding|winds|weave|weaves|weaving|meander|meanders|meandering|s-shaped|snaking|snakes"
 
 
-def _curved(a: np.ndarray, b: np.ndarray, scene: SceneDescription, winding: bool, right: bool = False,
-            radius: float = 0.3, spacing: float = 0.25) -> list[np.ndarray]:
+def _curved(
+    a: np.ndarray,
+    b: np.ndarray,
+    scene: SceneDescription,
+    winding: bool,
+    right: bool = False,
+    radius: float = 0.3,
+    spacing: float = 0.25,
+) -> list[np.ndarray]:
     """Waypoints every ``spacing`` m from ``a`` (left out) to ``b`` along a smooth curve: one bow
     (a circular-looking half sine) of CURVE_BULGE times the chord (at most CURVE_BULGE_MAX m) to
     the left of the line (``right``: to the right), or, ``winding``, a sine of WINDING_SIDE m that
@@ -271,7 +334,7 @@ def plan_builtin(scene: SceneDescription) -> Plan:
     zig = bool(re.search(r"\bzig-?zag", text))  # a path shape: swings from side to side of the line (_zigzag)
     curve = re.search(rf"\b({CURVE_WORDS})\b", text)  # path shapes: a bow to one side, or winding (_curved)
     winding = re.search(rf"\b({WINDING_WORDS})\b", text)
-    bow_right = bool(curve and re.search(r"\b(to the |on the )?right\b", text[curve.end():curve.end() + 24]))
+    bow_right = bool(curve and re.search(r"\b(to the |on the )?right\b", text[curve.end() : curve.end() + 24]))
 
     def shaped(a, b):  # the path from a to b in the instruction's shape
         if zig:
@@ -279,6 +342,7 @@ def plan_builtin(scene: SceneDescription) -> Plan:
         if curve or winding:
             return [a, *_curved(a, b, scene, winding=bool(winding) and not curve, right=bow_right)]
         return [a, b]
+
     notes = ["planned by the built-in geometric planner (no LLM endpoint configured)"]
 
     turn_m = re.search(r"\bturn(s|ing)?\b[^,.]*?\b(around|left|right)\b", text)  # "turn 45 degrees to the left" too
@@ -294,11 +358,22 @@ def plan_builtin(scene: SceneDescription) -> Plan:
         if not moves or not (pace or manners):
             return prompt, False
         verb, way = moves.group(1), moves.group(2) or ""
-        return prompt[:moves.start()] + verb + (f" {pace}" if pace else "") + way + \
-            "".join(f" {m}" for m in manners) + prompt[moves.end():], True
+        return prompt[: moves.start()] + verb + (f" {pace}" if pace else "") + way + "".join(
+            f" {m}" for m in manners
+        ) + prompt[moves.end() :], True
 
-    def plan(points, prompt, g=gait, contacts=(), frames=None, facing="forward", turn=0.0, stand_up=False, speed=None,
-             stages=()):
+    def plan(
+        points,
+        prompt,
+        g=gait,
+        contacts=(),
+        frames=None,
+        facing="forward",
+        turn=0.0,
+        stand_up=False,
+        speed=None,
+        stages=(),
+    ):
         wps = [Waypoint(float(i), float(p[0]), float(p[1])) for i, p in enumerate(points)]
         if turn and not stages and g in ("walk", "run") and len(points) > 1 and "turn" not in prompt:
             stages = [("move", prompt)]  # the walk, then the turn on the spot with its own prompt
@@ -308,15 +383,32 @@ def plan_builtin(scene: SceneDescription) -> Plan:
         if paced and pace is not None:
             speed = PACES[pace] * (GAITS[g][0] / GAITS["walk"][0] if g == "run" else 1.0)
         if stages and turn:
-            stages = [*stages, ("turn", TURN_PROMPTS["around" if abs(turn) >= 150 else "left" if turn > 0 else "right"])]
-        return Plan(wps, prompt, frames, list(contacts), g, "builtin", notes, facing=facing, turn_deg=turn, speed=speed,
-                    stand_up=stand_up, stages=[Stage(a, mannered(p)[0]) for a, p in stages])
+            stages = [
+                *stages,
+                ("turn", TURN_PROMPTS["around" if abs(turn) >= 150 else "left" if turn > 0 else "right"]),
+            ]
+        return Plan(
+            wps,
+            prompt,
+            frames,
+            list(contacts),
+            g,
+            "builtin",
+            notes,
+            facing=facing,
+            turn_deg=turn,
+            speed=speed,
+            stand_up=stand_up,
+            stages=[Stage(a, mannered(p)[0]) for a, p in stages],
+        )
 
     def need_obj(verb):
         if obj is None:
             names = [o.name for o in scene.objects] or ["none"]
-            raise PlanError(f"the built-in planner needs an object to {verb}; none of the scene's objects "
-                            f"({', '.join(names)}) is named in {scene.instruction!r}")
+            raise PlanError(
+                f"the built-in planner needs an object to {verb}; none of the scene's objects "
+                f"({', '.join(names)}) is named in {scene.instruction!r}"
+            )
         return obj
 
     # -- contacts on an object ---------------------------------------------------------------
@@ -327,42 +419,74 @@ def plan_builtin(scene: SceneDescription) -> Plan:
         u = u / max(float(np.linalg.norm(u)), 1e-9)
         far = _approach_point(o, c + 10.0 * u, 0.0)  # where the line from the start leaves the footprint
         land = far + u * (OVER_LANDING + 1.2)  # landed, and the run-out to a stop
-        return plan([start, _approach_point(o, start, 0.9), land], "a person jumps forward", "jump",
-                    [Contact("jump_over", 2.0, o.name)], turn=end_turn, speed=OVER_SPEED,
-                    stages=[("move", "a person runs forward"), ("jump", STAGE_PROMPTS["jump_over"])])
+        return plan(
+            [start, _approach_point(o, start, 0.9), land],
+            "a person jumps forward",
+            "jump",
+            [Contact("jump_over", 2.0, o.name)],
+            turn=end_turn,
+            speed=OVER_SPEED,
+            stages=[("move", "a person runs forward"), ("jump", STAGE_PROMPTS["jump_over"])],
+        )
     if re.search(r"\bjump(s|ing)?\s+(up\s+)?(onto|on to|on top of|on)\b", text):
         o = need_obj("jump onto")
         a = _approach_point(o, start, 0.9)
-        return plan([start, a, _landing_point(o, start)], "a person jumps forward", "jump",
-                     [Contact("feet_on_top", 3.0, o.name)], turn=end_turn,
-                     stages=[("move", f"a person {gait_word} forward"), ("jump", STAGE_PROMPTS["jump"])])
-    if re.search(r"\b(step(s|ping)?\s+(up\s+)?(onto|on to|on top of|on)|climb(s|ing)?\s+(up\s+)?(onto|on to|on top of|on))\b", text):
+        return plan(
+            [start, a, _landing_point(o, start)],
+            "a person jumps forward",
+            "jump",
+            [Contact("feet_on_top", 3.0, o.name)],
+            turn=end_turn,
+            stages=[("move", f"a person {gait_word} forward"), ("jump", STAGE_PROMPTS["jump"])],
+        )
+    if re.search(
+        r"\b(step(s|ping)?\s+(up\s+)?(onto|on to|on top of|on)|climb(s|ing)?\s+(up\s+)?(onto|on to|on top of|on))\b",
+        text,
+    ):
         o = need_obj("step onto")
         a = _approach_point(o, start, 0.6)
-        return plan([start, a, np.array(o.center_xz)], "a person walks forward and steps up", "step",
-                     [Contact("feet_on_top", 3.0, o.name)], turn=end_turn,
-                     stages=[("move", "a person walks forward"), ("step", STAGE_PROMPTS["step"])])
+        return plan(
+            [start, a, np.array(o.center_xz)],
+            "a person walks forward and steps up",
+            "step",
+            [Contact("feet_on_top", 3.0, o.name)],
+            turn=end_turn,
+            stages=[("move", "a person walks forward"), ("step", STAGE_PROMPTS["step"])],
+        )
     if re.search(r"\bsit(s|ting)?\s+(down\s+)?(on|onto|in)\b|\bsit(s|ting)?\s+down\b|\btakes?\s+a\s+seat\b", text):
         o = need_obj("sit on")
         c = np.array(o.center_xz)  # in from the side the seat opens to, so the back ends at the backrest
         side = start if o.front is None else c + 10.0 * np.array(o.front)
-        way = [_approach_point(o, side, 0.5)] if o.front is None else \
-            [_approach_point(o, side, 1.0), _approach_point(o, side, 0.45)]  # a straight last approach
+        way = (
+            [_approach_point(o, side, 0.5)]
+            if o.front is None
+            else [_approach_point(o, side, 1.0), _approach_point(o, side, 0.45)]
+        )  # a straight last approach
         up = bool(re.search(r"\b(stand|stands|standing|get|gets|getting)\s+(back\s+)?up\b|\brises?\b", text))
         back = bool(re.search(r"\bbackwards?\b", text))  # backs up to the seat: no turn before sitting
         how = "a person walks backwards, sits down" if back else "a person walks forward, turns around, sits down"
         # the walk's prompt covers the turn on the spot too (the corpus' turns in place bend the arms); a
         # sit that stands up again keeps its one prompt: with a stand-up stage, MSDI held the rise
         # 0.14-0.17 m below the plan (bench/stage_trace.py; the prior's "stands up" is seated at high noise)
-        stages = [] if up else [("move", f"a person {gait_word} {'backwards' if back else 'forward'}"),
-                                ("sit", STAGE_PROMPTS["sit"])]
-        return plan([start, *way, c], how + (" and stands up again" if up else ""), "sit",
-                    [Contact("pelvis_on_seat", 3.0, o.name)], facing="backward" if back else "forward", stand_up=up,
-                    stages=stages)
+        stages = (
+            []
+            if up
+            else [("move", f"a person {gait_word} {'backwards' if back else 'forward'}"), ("sit", STAGE_PROMPTS["sit"])]
+        )
+        return plan(
+            [start, *way, c],
+            how + (" and stands up again" if up else ""),
+            "sit",
+            [Contact("pelvis_on_seat", 3.0, o.name)],
+            facing="backward" if back else "forward",
+            stand_up=up,
+            stages=stages,
+        )
     if re.search(r"\b(stand|stands|go|goes|walk|walks|run|runs)\b.*\b(next to|beside|by)\b", text) and obj is not None:
         a = _approach_point(obj, start, 0.45)
-        return plan([start, a], f"a person {gait_word} forward and stops", gait,
-                    [Contact("stand_next_to", 2.0, obj.name)])
+        return plan(
+            [start, a], f"a person {gait_word} forward and stops", gait, [Contact("stand_next_to", 2.0, obj.name)]
+        )
 
     # -- turning in place ----------------------------------------------------------------------
     if turn_m and not re.search(r"\b(walk|walks|run|runs|go|goes)\b", text):
@@ -371,10 +495,13 @@ def plan_builtin(scene: SceneDescription) -> Plan:
 
     # -- locomotion relative to an object ------------------------------------------------------
     # (sneak .. limp: manners planning.audit refuses as not learnt, so the refusal names them; zig-zag: a path)
-    loco = re.search(r"\b(walk|walks|walking|run|runs|running|jog|jogs|go|goes|move|moves|head|heads|sprint|"
-                     r"circle|circles|circling|stay|stays|keep|keeps|stroll|strolls|wander|wanders|stride|strides|"
-                     r"sneak|sneaks|tiptoe|tiptoes|creep|creeps|march|marches|limp|limps|zig-?zags?|"
-                     rf"{CURVE_WORDS}|{WINDING_WORDS})\b", text)
+    loco = re.search(
+        r"\b(walk|walks|walking|run|runs|running|jog|jogs|go|goes|move|moves|head|heads|sprint|"
+        r"circle|circles|circling|stay|stays|keep|keeps|stroll|strolls|wander|wanders|stride|strides|"
+        r"sneak|sneaks|tiptoe|tiptoes|creep|creeps|march|marches|limp|limps|zig-?zags?|"
+        rf"{CURVE_WORDS}|{WINDING_WORDS})\b",
+        text,
+    )
     if loco and obj is not None:
         back = bool(re.search(r"\b(backward|backwards)\b", text))  # facing against the path ("walk back to" is not)
         facing, way = ("backward", "backwards") if back else ("forward", "forward")
@@ -386,6 +513,7 @@ def plan_builtin(scene: SceneDescription) -> Plan:
             if not ret:
                 return points, prompt, end_turn
             return list(points) + list(points[-2::-1]), f"{prompt}, turns around and {gait_word} back", 0.0
+
         c = np.array(obj.center_xz)
         to_obj = c - start
         d_obj = float(np.linalg.norm(to_obj))
@@ -402,8 +530,10 @@ def plan_builtin(scene: SceneDescription) -> Plan:
             sweep, pts = (math.pi, 7) if behind else (2 * math.pi, 13)
             rep = re.search(REPEAT, text)
             times = 1 if behind or rep is None else times_of(rep)  # "around the table twice": that many loops
-            ring = [c + np.array([hx * math.sin(ang0 + a), hz * math.cos(ang0 + a)])
-                    for a in np.linspace(0, sweep * times, (pts - 1) * times + 1)[1:]]
+            ring = [
+                c + np.array([hx * math.sin(ang0 + a), hz * math.cos(ang0 + a)])
+                for a in np.linspace(0, sweep * times, (pts - 1) * times + 1)[1:]
+            ]
             what = f"a person {gait_word}{' backwards' if back else ''} around {'to the far side' if behind else 'in a circle'}"
             return plan([start] + ring, what, gait, facing=facing, turn=end_turn)
         side_m = re.search(r"\b(stay|stays|keep|keeps|pass|passes)\b.*\b(left|right)\s+(of|side of)\b", text)
@@ -418,16 +548,23 @@ def plan_builtin(scene: SceneDescription) -> Plan:
             side = np.array([u[1], -u[0]])
             half = max(obj.aabb_max[0] - obj.aabb_min[0], obj.aabb_max[2] - obj.aabb_min[2]) / 2
             beside = c + side * (half + 0.7)
-            return plan([start, beside, beside + u * (dist or 2.0)], f"a person {gait_word} {way}", gait,
-                        facing=facing, turn=end_turn)
+            return plan(
+                [start, beside, beside + u * (dist or 2.0)],
+                f"a person {gait_word} {way}",
+                gait,
+                facing=facing,
+                turn=end_turn,
+            )
         if re.search(r"\baway\s+from\b", text):
-            points, prompt, turn = and_back([start, _clear_endpoint(start, start - u * (dist or 3.0), scene, notes)],
-                                            f"a person {gait_word} {way}")
+            points, prompt, turn = and_back(
+                [start, _clear_endpoint(start, start - u * (dist or 3.0), scene, notes)], f"a person {gait_word} {way}"
+            )
             return plan(points, prompt, gait, facing=facing, turn=turn)
         if re.search(r"\b(to|toward|towards|up to|at)\b", text):
             if dist is not None:  # "walk four meters toward the table": that far, around it if needed
-                points, prompt, turn = and_back([start, _clear_endpoint(start, start + u * dist, scene, notes)],
-                                                f"a person {gait_word} {way}")
+                points, prompt, turn = and_back(
+                    [start, _clear_endpoint(start, start + u * dist, scene, notes)], f"a person {gait_word} {way}"
+                )
                 return plan(points, prompt, gait, facing=facing, turn=turn)
             end = _approach_point(obj, start, 0.45)
             path = shaped(start, end)
@@ -450,5 +587,8 @@ def plan_builtin(scene: SceneDescription) -> Plan:
     for verb, prompt in PLAIN.items():
         if re.search(rf"\b{verb}(s|es|ing)?\b", text):
             return plan([start], prompt, "other", frames=80)
-    raise PlanError(f"the built-in planner does not understand {scene.instruction!r}; it knows: "
-                    + "; ".join(SUPPORTED) + ". Configure an LLM endpoint (MI_MSDI_LLM_BASE_URL) for free text.")
+    raise PlanError(
+        f"the built-in planner does not understand {scene.instruction!r}; it knows: "
+        + "; ".join(SUPPORTED)
+        + ". Configure an LLM endpoint (MI_MSDI_LLM_BASE_URL) for free text."
+    )

@@ -64,6 +64,7 @@ def draw_plan(traj: Trajectory, scene: SceneDescription, size: int = 512, body_r
     finally:
         plt.close(fig)
     if img.shape[:2] != (size, size):  # tight_layout keeps the figure size; guard the rounding
-        img = np.pad(img, ((0, max(0, size - img.shape[0])), (0, max(0, size - img.shape[1])), (0, 0)),
-                     constant_values=255)[:size, :size]
+        img = np.pad(
+            img, ((0, max(0, size - img.shape[0])), (0, max(0, size - img.shape[1])), (0, 0)), constant_values=255
+        )[:size, :size]
     return img

@@ -112,8 +112,13 @@ class Footsteps:
         if k <= 0:
             return self
         rep = lambda a: np.concatenate([a, np.repeat(a[-1:], k, 0)])  # noqa: E731
-        return Footsteps(rep(self.ankle), rep(self.toe), np.concatenate([self.stance, np.ones((k, 2), bool)]),
-                         np.concatenate([self.weight, np.ones((k, 2))]), list(self.steps))
+        return Footsteps(
+            rep(self.ankle),
+            rep(self.toe),
+            np.concatenate([self.stance, np.ones((k, 2), bool)]),
+            np.concatenate([self.weight, np.ones((k, 2))]),
+            list(self.steps),
+        )
 
     def steps_per_second(self, fps: float) -> float:
         return len(self.steps) / max(self.frames / fps, 1e-9)
@@ -154,8 +159,15 @@ def sole_points(ankle_xz: np.ndarray, yaw, o: FootstepOptions, count: int = 7) -
     return np.asarray(ankle_xz)[..., None, :] + s * f
 
 
-def level_spot(xz: np.ndarray, yaw: float, ground, o: FootstepOptions, reach: float = 0.5,
-               tolerance: float = 0.01, margin: float = 0.04) -> tuple[np.ndarray, float]:
+def level_spot(
+    xz: np.ndarray,
+    yaw: float,
+    ground,
+    o: FootstepOptions,
+    reach: float = 0.5,
+    tolerance: float = 0.01,
+    margin: float = 0.04,
+) -> tuple[np.ndarray, float]:
     """The nearest ankle position along the facing to ``xz`` (2,) at which the whole sole, and
     ``margin`` beyond its heel and toes, is on one level (a foot half over an edge would have its
     toes in the box or its heel in the air), with ``o.knee_room`` times the height of a rise ahead
@@ -178,11 +190,17 @@ def level_spot(xz: np.ndarray, yaw: float, ground, o: FootstepOptions, reach: fl
 
 
 def _smootherstep(u):
-    return u ** 3 * (10 - 15 * u + 6 * u ** 2)
+    return u**3 * (10 - 15 * u + 6 * u**2)
 
 
-def plan_footsteps(pelvis: np.ndarray, heading: np.ndarray, fps: float, opts: FootstepOptions | None = None,
-                   ground: Callable[[np.ndarray], np.ndarray] | None = None, free_from: int | None = None) -> Footsteps:
+def plan_footsteps(
+    pelvis: np.ndarray,
+    heading: np.ndarray,
+    fps: float,
+    opts: FootstepOptions | None = None,
+    ground: Callable[[np.ndarray], np.ndarray] | None = None,
+    free_from: int | None = None,
+) -> Footsteps:
     """Footsteps along a root trajectory: pelvis (N,3) world positions and facing ``heading`` (N,)
     (0 faces +Z). ``ground`` maps (M,2) xz to surface heights (default the floor, y = 0).
     ``free_from``: the plan holds the feet up to this frame (e.g. a jump's take-off) and leaves
@@ -282,7 +300,7 @@ def within_reach(path: np.ndarray, hip: np.ndarray, leg: float) -> np.ndarray:
     scale = np.minimum(1.0, 0.98 * leg / np.maximum(horiz, 1e-9))
     out[:, [0, 2]] = np.where(far[:, None], hip[:, [0, 2]] + d[:, [0, 2]] * scale[:, None], out[:, [0, 2]])
     h = np.minimum(horiz, 0.98 * leg)
-    out[:, 1] = np.where(far, np.maximum(out[:, 1], hip[:, 1] - np.sqrt(np.maximum(leg ** 2 - h ** 2, 0.0))), out[:, 1])
+    out[:, 1] = np.where(far, np.maximum(out[:, 1], hip[:, 1] - np.sqrt(np.maximum(leg**2 - h**2, 0.0))), out[:, 1])
     return out
 
 
@@ -294,8 +312,9 @@ def _toe_to_ankle(pitch, yaw, o: FootstepOptions) -> np.ndarray:
     return np.stack([f * np.sin(yaw), y, f * np.cos(yaw)], -1)
 
 
-def _trajectories(steps: list[Step], n: int, start: list[Step], o: FootstepOptions,
-                  free_from: int | None, ground, hips: np.ndarray) -> Footsteps:
+def _trajectories(
+    steps: list[Step], n: int, start: list[Step], o: FootstepOptions, free_from: int | None, ground, hips: np.ndarray
+) -> Footsteps:
     """Per-frame ankle and toe paths from the steps. In stance the foot stands flat where it was
     put down, then (before a lift) its heel rises about the planted toes to ``heel_off`` degrees;
     in swing the ankle follows a smooth arc (horizontal smootherstep, so the foot leaves the ground
@@ -319,7 +338,7 @@ def _trajectories(steps: list[Step], n: int, start: list[Step], o: FootstepOptio
             a, b = (0 if i == 0 else s.land), (seq[i + 1].lift if i + 1 < len(seq) else n)
             planted = s.position - _toe_to_ankle(0.0, s.yaw, o)
             u = np.clip((np.arange(a, b) - a + 1) / max(b - a, 1) * 2.0 - 1.0, 0, 1)
-            pitch = phi * u ** 2 if i + 1 < len(seq) else np.zeros(b - a)  # heel-off before a lift
+            pitch = phi * u**2 if i + 1 < len(seq) else np.zeros(b - a)  # heel-off before a lift
             toe[a:b, f] = planted
             ankle[a:b, f] = planted + _toe_to_ankle(pitch, s.yaw, o)
             if i + 1 == len(seq):
@@ -329,7 +348,7 @@ def _trajectories(steps: list[Step], n: int, start: list[Step], o: FootstepOptio
             u = (np.arange(nxt.lift, nxt.land) - nxt.lift + 1) / (nxt.land - nxt.lift + 1)  # in (0,1)
             # horizontal progress: as the smootherstep at lift-off (a faster toe-off slides along
             # the floor), over the landing spot by ``arrive``: u + k u² reaches 1 there
-            w = u + (1.0 - o.arrive) / o.arrive ** 2 * u ** 2
+            w = u + (1.0 - o.arrive) / o.arrive**2 * u**2
             h = _smootherstep(np.clip(w, 0, 1))[:, None]
             path = lift_ankle + h * (nxt.position - lift_ankle)
             d = float(np.linalg.norm((nxt.position - s.position)[[0, 2]]))
@@ -343,13 +362,13 @@ def _trajectories(steps: list[Step], n: int, start: list[Step], o: FootstepOptio
                 path[:, 1] += maximum_filter1d(short, size=3, mode="nearest")
             if nxt.run:  # a running swing out of reach of its hip is raised (walking: the IK's straight leg
                 # at toe-off reads better; raised there too, "walk around the table" got jerkier, 145 -> 175)
-                path = within_reach(path, hips[nxt.lift:nxt.land, f], o.leg)
-            ankle[nxt.lift:nxt.land, f] = path
+                path = within_reach(path, hips[nxt.lift : nxt.land, f], o.leg)
+            ankle[nxt.lift : nxt.land, f] = path
             # the foot levels out as the ankle moves on (a toe that un-pitches at once slides forward on the floor)
-            toe[nxt.lift:nxt.land, f] = path - _toe_to_ankle(lift_pitch * (1 - _smootherstep(u)), yaw, o)
-            stance[nxt.lift:nxt.land, f] = False
+            toe[nxt.lift : nxt.land, f] = path - _toe_to_ankle(lift_pitch * (1 - _smootherstep(u)), yaw, o)
+            stance[nxt.lift : nxt.land, f] = False
             if nxt.run:  # the prior swings a running leg (knee flexed, heel up behind); the plan places it
-                weight[nxt.lift:nxt.land, f] = np.clip(1.0 - 2.0 * np.sin(np.pi * u), 0.0, 1.0)
+                weight[nxt.lift : nxt.land, f] = np.clip(1.0 - 2.0 * np.sin(np.pi * u), 0.0, 1.0)
     if free_from is not None and free_from < n:
         ramp = np.clip(1.0 - (np.arange(n) - free_from + 1) / 4.0, 0.0, 1.0)
         weight *= ramp[:, None]

@@ -57,15 +57,26 @@ class LLMConfig:
             try:
                 overrides["timeout"] = float(os.environ["MI_MSDI_LLM_TIMEOUT"])
             except ValueError:
-                raise PlanError(f"MI_MSDI_LLM_TIMEOUT={os.environ['MI_MSDI_LLM_TIMEOUT']!r}: expected seconds, "
-                                "e.g. 60") from None
-        return cls(base_url=url, model=overrides.pop("model", None) or os.environ.get("MI_MSDI_LLM_MODEL", "default"),
-                   api_key=os.environ.get("MI_MSDI_LLM_API_KEY") or os.environ.get("OPENAI_API_KEY"), **overrides)
+                raise PlanError(
+                    f"MI_MSDI_LLM_TIMEOUT={os.environ['MI_MSDI_LLM_TIMEOUT']!r}: expected seconds, e.g. 60"
+                ) from None
+        return cls(
+            base_url=url,
+            model=overrides.pop("model", None) or os.environ.get("MI_MSDI_LLM_MODEL", "default"),
+            api_key=os.environ.get("MI_MSDI_LLM_API_KEY") or os.environ.get("OPENAI_API_KEY"),
+            **overrides,
+        )
 
     def public(self) -> dict:
         """The settings that may be written to files and logs: no key, the URL redacted."""
-        return {"base_url": redact_url(self.base_url), "model": self.model, "timeout": self.timeout,
-                "retries": self.retries, "temperature": self.temperature, "allow_fallback": self.allow_fallback}
+        return {
+            "base_url": redact_url(self.base_url),
+            "model": self.model,
+            "timeout": self.timeout,
+            "retries": self.retries,
+            "temperature": self.temperature,
+            "allow_fallback": self.allow_fallback,
+        }
 
     def __repr__(self) -> str:  # never print the key
         return f"LLMConfig({self.public()})"
@@ -110,8 +121,10 @@ class LLMPlanner:
         except ValueError as e:
             raise PlanError(f"LLM base URL {redact_url(cfg.base_url)!r} is malformed ({e})") from None
         if u.scheme not in ("http", "https") or not u.hostname:
-            raise PlanError(f"LLM base URL {redact_url(cfg.base_url)!r} must start with http:// or https:// "
-                            "and name a host, e.g. http://localhost:8000/v1")
+            raise PlanError(
+                f"LLM base URL {redact_url(cfg.base_url)!r} must start with http:// or https:// "
+                "and name a host, e.g. http://localhost:8000/v1"
+            )
         self.cfg = cfg
         self._https = u.scheme == "https"
         self._host, self._port = u.hostname, port
@@ -123,10 +136,18 @@ class LLMPlanner:
         url, limit = self.url, self.cfg.max_reply * 4
         remaining = deadline - time.monotonic()
         if remaining <= 0:
-            raise PlanError(f"LLM endpoint {url} timed out: no valid reply within the {self.cfg.timeout:g} s "
-                            "deadline (MI_MSDI_LLM_TIMEOUT)")
-        body = json.dumps({"model": self.cfg.model, "messages": messages, "temperature": self.cfg.temperature,
-                           "response_format": {"type": "json_object"}}).encode()
+            raise PlanError(
+                f"LLM endpoint {url} timed out: no valid reply within the {self.cfg.timeout:g} s "
+                "deadline (MI_MSDI_LLM_TIMEOUT)"
+            )
+        body = json.dumps(
+            {
+                "model": self.cfg.model,
+                "messages": messages,
+                "temperature": self.cfg.temperature,
+                "response_format": {"type": "json_object"},
+            }
+        ).encode()
         headers = {"Content-Type": "application/json", "Accept": "application/json"}
         if self._key:
             headers["Authorization"] = f"Bearer {self._key}"
@@ -155,8 +176,10 @@ class LLMPlanner:
             conn.request("POST", self._path, body=body, headers=headers)
             resp = conn.getresponse()
             if 300 <= resp.status < 400:
-                raise PlanError(f"LLM endpoint {url} answered HTTP {resp.status} (a redirect); redirects are not "
-                                "followed so that credentials stay with this host: give the final URL")
+                raise PlanError(
+                    f"LLM endpoint {url} answered HTTP {resp.status} (a redirect); redirects are not "
+                    "followed so that credentials stay with this host: give the final URL"
+                )
             if resp.status != 200:
                 raise PlanError(f"LLM endpoint {url} answered HTTP {resp.status} {resp.reason}")
             chunks, size = [], 0
@@ -175,8 +198,10 @@ class LLMPlanner:
             raise
         except (OSError, http.client.HTTPException) as e:
             if expired.is_set() or isinstance(e, TimeoutError):
-                raise PlanError(f"LLM endpoint {url} timed out: no complete reply within the "
-                                f"{self.cfg.timeout:g} s deadline (MI_MSDI_LLM_TIMEOUT)") from None
+                raise PlanError(
+                    f"LLM endpoint {url} timed out: no complete reply within the "
+                    f"{self.cfg.timeout:g} s deadline (MI_MSDI_LLM_TIMEOUT)"
+                ) from None
             raise PlanError(f"LLM endpoint {url} is unreachable ({type(e).__name__}: {e})") from None
         finally:
             timer.cancel()
@@ -214,9 +239,14 @@ class LLMPlanner:
                 return p
             except PlanError as e:
                 last = e
-                messages = messages + [{"role": "assistant", "content": reply[:2000]},
-                                       {"role": "user", "content": f"Your reply was invalid: {e}. Reply with one JSON "
-                                                                   f"object that follows the schema, nothing else."}]
+                messages = messages + [
+                    {"role": "assistant", "content": reply[:2000]},
+                    {
+                        "role": "user",
+                        "content": f"Your reply was invalid: {e}. Reply with one JSON "
+                        f"object that follows the schema, nothing else.",
+                    },
+                ]
         raise type(last)(f"LLM reply invalid after {self.cfg.retries + 1} attempts: {last}")  # PlanIncomplete stays one
 
 
@@ -230,6 +260,7 @@ def make_plan(scene: SceneDescription, llm: LLMConfig | None = None, check=None,
     leaves a part out (an action, a manner, a facing, a path shape, a turn) is refused with the
     parts named (an LLM is asked again first), or, with ``best_effort``, kept with a note of them."""
     if check is None:
+
         def check(p):
             refine(p, scene)
 
@@ -246,8 +277,10 @@ def make_plan(scene: SceneDescription, llm: LLMConfig | None = None, check=None,
         return p
 
     def refuse(e: PlanError, who: str, hint: str):
-        raise PlanIncomplete(f"{scene.instruction!r}: {who} planner cannot carry it out: {e}; {hint}, or add "
-                             f"--best-effort to carry out the rest") from None
+        raise PlanIncomplete(
+            f"{scene.instruction!r}: {who} planner cannot carry it out: {e}; {hint}, or add "
+            f"--best-effort to carry out the rest"
+        ) from None
 
     if llm is None:
         try:

@@ -67,13 +67,30 @@ class ObjectInfo:
         support = obj.support_height() if hasattr(obj, "support_height") else None
         front = obj.seat_front(support=support) if hasattr(obj, "seat_front") else None
         colour = getattr(obj, "color", None)
-        return cls(obj.name, tuple(map(float, lo)), tuple(map(float, hi)), support, front,
-                   getattr(obj, "kind", None), colour_word(colour) if colour is not None else None)
+        return cls(
+            obj.name,
+            tuple(map(float, lo)),
+            tuple(map(float, hi)),
+            support,
+            front,
+            getattr(obj, "kind", None),
+            colour_word(colour) if colour is not None else None,
+        )
 
 
-COLOURS = {"red": (0.7, 0.1, 0.1), "green": (0.15, 0.5, 0.15), "blue": (0.15, 0.25, 0.7), "yellow": (0.8, 0.7, 0.1),
-           "orange": (0.85, 0.45, 0.1), "brown": (0.45, 0.3, 0.18), "black": (0.05, 0.05, 0.05),
-           "white": (0.9, 0.9, 0.9), "grey": (0.5, 0.5, 0.5), "purple": (0.45, 0.15, 0.55), "pink": (0.9, 0.5, 0.6)}
+COLOURS = {
+    "red": (0.7, 0.1, 0.1),
+    "green": (0.15, 0.5, 0.15),
+    "blue": (0.15, 0.25, 0.7),
+    "yellow": (0.8, 0.7, 0.1),
+    "orange": (0.85, 0.45, 0.1),
+    "brown": (0.45, 0.3, 0.18),
+    "black": (0.05, 0.05, 0.05),
+    "white": (0.9, 0.9, 0.9),
+    "grey": (0.5, 0.5, 0.5),
+    "purple": (0.45, 0.15, 0.55),
+    "pink": (0.9, 0.5, 0.6),
+}
 
 
 def colour_word(rgb) -> str:
@@ -108,22 +125,40 @@ class SceneDescription:
         """The scene as ``body`` (a :class:`mi_msdi.body.models.BodyModel`) sees it: its standing
         pelvis height above the floor and its pelvis above a seat, so that ``mi-msdi plan`` and
         ``mi-msdi generate`` plan the same trajectory for the same body."""
-        return cls(instruction, objects=objects, pelvis_height=float(body.rest_joints()[0, 1]) + body.floor_offset(),
-                   seat_offset=body.seat_offset(), **kw)
+        return cls(
+            instruction,
+            objects=objects,
+            pelvis_height=float(body.rest_joints()[0, 1]) + body.floor_offset(),
+            seat_offset=body.seat_offset(),
+            **kw,
+        )
 
     def to_json(self) -> dict:
-        return {"instruction": self.instruction, "fps": self.fps,
-                "human": {"start": {"x": self.start[0], "z": self.start[1]}, "heading_deg": math.degrees(self.heading),
-                          "standing_pelvis_height": self.pelvis_height,
-                          "seated_pelvis_above_seat": self.seat_offset},
-                "floor": {"y": 0.0},
-                "objects": [{"name": o.name, **({"kind": o.kind} if o.kind else {}),
-                             **({"colour": o.colour} if o.colour else {}),
-                             "aabb_min": list(o.aabb_min), "aabb_max": list(o.aabb_max),
-                             "footprint_xz": [list(p) for p in o.footprint], "top_height": o.top_height,
-                             "support_height": o.support_height,
-                             **({"seat_front_xz": list(o.front)} if o.front is not None else {})}
-                            for o in self.objects]}
+        return {
+            "instruction": self.instruction,
+            "fps": self.fps,
+            "human": {
+                "start": {"x": self.start[0], "z": self.start[1]},
+                "heading_deg": math.degrees(self.heading),
+                "standing_pelvis_height": self.pelvis_height,
+                "seated_pelvis_above_seat": self.seat_offset,
+            },
+            "floor": {"y": 0.0},
+            "objects": [
+                {
+                    "name": o.name,
+                    **({"kind": o.kind} if o.kind else {}),
+                    **({"colour": o.colour} if o.colour else {}),
+                    "aabb_min": list(o.aabb_min),
+                    "aabb_max": list(o.aabb_max),
+                    "footprint_xz": [list(p) for p in o.footprint],
+                    "top_height": o.top_height,
+                    "support_height": o.support_height,
+                    **({"seat_front_xz": list(o.front)} if o.front is not None else {}),
+                }
+                for o in self.objects
+            ],
+        }
 
     def find(self, name: str) -> ObjectInfo | None:
         for o in self.objects:
@@ -172,7 +207,9 @@ class Plan:
     stand_up: bool = False  # a sit that stands up again after its seated hold (gait "sit" only)
     understood: list[str] = field(default_factory=list)  # the instruction's parts the plan carries out (planning.audit)
     dropped: list[str] = field(default_factory=list)  # ... and those it leaves out (only with a best effort)
-    stages: list[Stage] = field(default_factory=list)  # the phases' own prompts, in order (none: motion_prompt throughout)
+    stages: list[Stage] = field(
+        default_factory=list
+    )  # the phases' own prompts, in order (none: motion_prompt throughout)
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -190,10 +227,21 @@ PLAN_SCHEMA = {
     "type": "object",
     "required": ["waypoints", "motion_prompt"],
     "properties": {
-        "waypoints": {"type": "array", "minItems": 1, "maxItems": MAX_WAYPOINTS,
-                      "items": {"type": "object", "required": ["t", "x", "z"],
-                                "properties": {"t": {"type": "number"}, "x": {"type": "number"},
-                                               "z": {"type": "number"}, "y": {"type": ["number", "null"]}}}},
+        "waypoints": {
+            "type": "array",
+            "minItems": 1,
+            "maxItems": MAX_WAYPOINTS,
+            "items": {
+                "type": "object",
+                "required": ["t", "x", "z"],
+                "properties": {
+                    "t": {"type": "number"},
+                    "x": {"type": "number"},
+                    "z": {"type": "number"},
+                    "y": {"type": ["number", "null"]},
+                },
+            },
+        },
         "frames": {"type": ["integer", "null"], "minimum": 1, "maximum": MAX_FRAMES},
         "motion_prompt": {"type": "string", "maxLength": 200},
         "gait": {"type": "string", "enum": ["walk", "run", "jump", "step", "sit", "stand", "turn", "other"]},
@@ -201,14 +249,27 @@ PLAN_SCHEMA = {
         "turn_deg": {"type": "number", "minimum": -720, "maximum": 720},
         "speed": {"type": ["number", "null"], "minimum": MIN_SPEED, "maximum": MAX_SPEED},
         "stand_up": {"type": "boolean"},
-        "stages": {"type": "array", "maxItems": len(STAGE_ACTIONS),
-                   "items": {"type": "object", "required": ["action", "prompt"],
-                             "properties": {"action": {"enum": list(STAGE_ACTIONS)},
-                                            "prompt": {"type": "string", "maxLength": 200}}}},
-        "contacts": {"type": "array", "items": {"type": "object", "required": ["kind", "t"],
-                                               "properties": {"kind": {"enum": list(CONTACT_KINDS)},
-                                                              "t": {"type": "number"},
-                                                              "object": {"type": ["string", "null"]}}}},
+        "stages": {
+            "type": "array",
+            "maxItems": len(STAGE_ACTIONS),
+            "items": {
+                "type": "object",
+                "required": ["action", "prompt"],
+                "properties": {"action": {"enum": list(STAGE_ACTIONS)}, "prompt": {"type": "string", "maxLength": 200}},
+            },
+        },
+        "contacts": {
+            "type": "array",
+            "items": {
+                "type": "object",
+                "required": ["kind", "t"],
+                "properties": {
+                    "kind": {"enum": list(CONTACT_KINDS)},
+                    "t": {"type": "number"},
+                    "object": {"type": ["string", "null"]},
+                },
+            },
+        },
     },
 }
 
@@ -237,10 +298,14 @@ def parse_plan(data, scene: SceneDescription, planner: str = "llm") -> Plan:
         if not isinstance(w, dict) or not {"t", "x", "z"} <= set(w) or set(w) - {"t", "x", "z", "y"}:
             raise PlanError(f"waypoints[{i}] must be an object with t, x, z (and optional y), got {w!r}")
         y = w.get("y")
-        out.append(Waypoint(_num(w["t"], f"waypoints[{i}].t", 0, MAX_FRAMES / scene.fps),
-                            _num(w["x"], f"waypoints[{i}].x", -WORLD_LIMIT, WORLD_LIMIT),
-                            _num(w["z"], f"waypoints[{i}].z", -WORLD_LIMIT, WORLD_LIMIT),
-                            None if y is None else _num(y, f"waypoints[{i}].y", 0.0, 3.0)))
+        out.append(
+            Waypoint(
+                _num(w["t"], f"waypoints[{i}].t", 0, MAX_FRAMES / scene.fps),
+                _num(w["x"], f"waypoints[{i}].x", -WORLD_LIMIT, WORLD_LIMIT),
+                _num(w["z"], f"waypoints[{i}].z", -WORLD_LIMIT, WORLD_LIMIT),
+                None if y is None else _num(y, f"waypoints[{i}].y", 0.0, 3.0),
+            )
+        )
     ts = [w.t for w in out]
     if any(b <= a for a, b in zip(ts, ts[1:])):
         raise PlanError(f"waypoint times must increase strictly, got {ts}")
@@ -248,7 +313,9 @@ def parse_plan(data, scene: SceneDescription, planner: str = "llm") -> Plan:
     if not isinstance(prompt, str) or not prompt.strip() or len(prompt) > 200:
         raise PlanError("'motion_prompt' must be a non-empty string of at most 200 characters")
     frames = data.get("frames")
-    if frames is not None and (isinstance(frames, bool) or not isinstance(frames, int) or not 1 <= frames <= MAX_FRAMES):
+    if frames is not None and (
+        isinstance(frames, bool) or not isinstance(frames, int) or not 1 <= frames <= MAX_FRAMES
+    ):
         raise PlanError(f"'frames' must be an integer in [1, {MAX_FRAMES}] or null, got {frames!r}")
     gait = data.get("gait", "walk")
     if gait not in PLAN_SCHEMA["properties"]["gait"]["enum"]:
@@ -259,8 +326,9 @@ def parse_plan(data, scene: SceneDescription, planner: str = "llm") -> Plan:
             raise PlanError(f"contacts[{i}].kind must be one of {CONTACT_KINDS}")
         obj = c.get("object")
         if obj is not None and scene.find(obj) is None:
-            raise PlanError(f"contacts[{i}] names object {obj!r}, which is not in the scene "
-                            f"({[o.name for o in scene.objects]})")
+            raise PlanError(
+                f"contacts[{i}] names object {obj!r}, which is not in the scene ({[o.name for o in scene.objects]})"
+            )
         contacts.append(Contact(c["kind"], _num(c.get("t"), f"contacts[{i}].t", 0, MAX_FRAMES / scene.fps), obj))
     facing = data.get("facing", "forward")
     if facing not in ("forward", "backward"):
@@ -269,10 +337,23 @@ def parse_plan(data, scene: SceneDescription, planner: str = "llm") -> Plan:
     speed = None if data.get("speed") is None else _num(data.get("speed"), "speed", MIN_SPEED, MAX_SPEED)
     stand_up = data.get("stand_up", False)
     if not isinstance(stand_up, bool) or (stand_up and gait != "sit"):
-        raise PlanError(f"'stand_up' must be true or false, and true only with gait 'sit' (got {stand_up!r}, gait {gait!r})")
+        raise PlanError(
+            f"'stand_up' must be true or false, and true only with gait 'sit' (got {stand_up!r}, gait {gait!r})"
+        )
     stages = parse_stages(data.get("stages"), gait, stand_up, turn)
-    return Plan(out, prompt.strip(), frames, contacts, gait, planner, facing=facing, turn_deg=turn, speed=speed,
-                stand_up=stand_up, stages=stages)
+    return Plan(
+        out,
+        prompt.strip(),
+        frames,
+        contacts,
+        gait,
+        planner,
+        facing=facing,
+        turn_deg=turn,
+        speed=speed,
+        stand_up=stand_up,
+        stages=stages,
+    )
 
 
 def parse_stages(data, gait: str, stand_up: bool, turn: float) -> list[Stage]:
@@ -292,9 +373,15 @@ def parse_stages(data, gait: str, stand_up: bool, turn: float) -> list[Stage]:
             raise PlanError(f"stages[{i}].action {action!r} is not one of {order}")
         if not isinstance(prompt, str) or not prompt.strip() or len(prompt) > 200:
             raise PlanError(f"stages[{i}].prompt must be a non-empty string of at most 200 characters")
-        if gait not in STAGE_ACTIONS[action] or (action == "stand_up" and not stand_up) or (action == "turn" and not turn):
-            raise PlanError(f"stages[{i}].action {action!r} does not occur in a {gait!r} plan"
-                            f"{' with stand_up' if stand_up else ''}{f' turning {turn:+g} deg' if turn else ''}")
+        if (
+            gait not in STAGE_ACTIONS[action]
+            or (action == "stand_up" and not stand_up)
+            or (action == "turn" and not turn)
+        ):
+            raise PlanError(
+                f"stages[{i}].action {action!r} does not occur in a {gait!r} plan"
+                f"{' with stand_up' if stand_up else ''}{f' turning {turn:+g} deg' if turn else ''}"
+            )
         if out and order.index(action) <= order.index(out[-1].action):
             raise PlanError(f"stages[{i}].action {action!r}: stages must be distinct and in the order {order}")
         out.append(Stage(action, prompt.strip()))
@@ -318,7 +405,7 @@ def extract_json(text: str, limit: int = 65536):
     if start < 0 or end <= start:
         raise PlanError("reply contains no JSON object")
     try:
-        return json.loads(s[start:end + 1])
+        return json.loads(s[start : end + 1])
     except json.JSONDecodeError as e:
         raise PlanError(f"reply is not valid JSON ({e.msg} at character {e.pos})") from None
 

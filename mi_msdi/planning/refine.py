@@ -15,29 +15,43 @@ import numpy as np
 from .plan import MAX_FRAMES, WORLD_LIMIT, Plan, PlanError, SceneDescription
 
 GAITS = {  # cruise speed (m/s), acceleration bound (m/s²)
-    "walk": (1.2, 1.0), "run": (3.0, 2.5), "jump": (1.0, 1.0), "step": (0.9, 0.8), "sit": (0.9, 0.8),
-    "stand": (1.0, 1.0), "turn": (1.0, 1.0), "other": (1.0, 1.0)}
+    "walk": (1.2, 1.0),
+    "run": (3.0, 2.5),
+    "jump": (1.0, 1.0),
+    "step": (0.9, 0.8),
+    "sit": (0.9, 0.8),
+    "stand": (1.0, 1.0),
+    "turn": (1.0, 1.0),
+    "other": (1.0, 1.0),
+}
 
 
 SIT_BACK = 0.4  # m: a sit stops at least this far before the seat point and goes back onto it while sitting down
 SIT_CLEAR = 0.2  # m: ... and at least this far in front of the seat's front edge (refine.sit_back)
-SEAT_DEPTH = 0.3  # m: a sit ends with the pelvis at most this far behind the seat's front edge (a sofa's is 0.85 m deep)
+SEAT_DEPTH = (
+    0.3  # m: a sit ends with the pelvis at most this far behind the seat's front edge (a sofa's is 0.85 m deep)
+)
 REVERSAL_DEG = 120.0  # a path turning back by more than this at a waypoint stops and turns on the spot there
 SIT_TURN_FRAMES = 30  # the turn on the spot before sitting down (1.5 s: a smoothstep over 20 frames turned the hips 13.5 degrees a frame at its middle)
 SIT_FRAMES = 25  # the sit-down itself (the pelvis goes back and down onto the seat)
-OVER_TAKE_OFF, OVER_LANDING = 0.35, 0.35  # m: a jump over an object takes off this far before it, lands this far past it
+OVER_TAKE_OFF, OVER_LANDING = (
+    0.35,
+    0.35,
+)  # m: a jump over an object takes off this far before it, lands this far past it
 OVER_SPEED = 2.2  # m/s: ... with a run-up (a 1.2-m flight in about half a second)
 OVER_RISE, OVER_TUCK = 0.2, 0.55  # m: its pelvis rises at least this much, and to this far above the top (feet tucked)
 SIT_HOLD_FRAMES = 30  # then seated, still, long enough to read as seated (1.5 s at 20 fps)
 STAND_UP_FRAMES = 30  # a stand-up after it: the pelvis forward over the feet and up to standing
 STAND_HOLD_FRAMES = 10  # ... and standing still at the end
 STAGE_LEAD_FRAMES = 10  # a jump or step stage starts this many frames before the planned rise (its last steps)
-TURN_HOLD_FRAMES = 20  # an end turn is followed by 1 s standing, facing the new way (ended on the turn's last frame, the
+TURN_HOLD_FRAMES = (
+    20  # an end turn is followed by 1 s standing, facing the new way (ended on the turn's last frame, the
+)
 #                        features' root frame, the facing smoothed over +-2 s, had reached 2/3 of a 90-degree turn: the body ended 16 deg short)
 
 
 def _smoothstep(u):
-    return 3 * u ** 2 - 2 * u ** 3
+    return 3 * u**2 - 2 * u**3
 
 
 @dataclass
@@ -59,7 +73,9 @@ class Trajectory:
     plan: Plan
     height_known: np.ndarray  # (N,) True where the pelvis height is prescribed (jumps, steps, sitting)
     notes: list[str] = field(default_factory=list)
-    stages: list[tuple[int, str]] = field(default_factory=list)  # (first frame, motion prompt) of each stage of the plan (none: its motion_prompt throughout)
+    stages: list[tuple[int, str]] = field(
+        default_factory=list
+    )  # (first frame, motion prompt) of each stage of the plan (none: its motion_prompt throughout)
 
     @property
     def frames(self) -> int:
@@ -70,19 +86,30 @@ class Trajectory:
         return "; ".join(f"{p!r} from frame {k} ({k / self.fps:.1f} s)" for k, p in self.stages)
 
     def to_json(self) -> dict:
-        return {"fps": self.fps, "frames": self.frames, "pelvis": np.round(self.pelvis, 4).tolist(),
-                "heading": np.round(self.heading, 4).tolist(), "height_known": self.height_known.tolist(),
-                "plan": self.plan.to_json(), "notes": self.notes, "stages": [list(st) for st in self.stages]}
+        return {
+            "fps": self.fps,
+            "frames": self.frames,
+            "pelvis": np.round(self.pelvis, 4).tolist(),
+            "heading": np.round(self.heading, 4).tolist(),
+            "height_known": self.height_known.tolist(),
+            "plan": self.plan.to_json(),
+            "notes": self.notes,
+            "stages": [list(st) for st in self.stages],
+        }
 
 
 # --------------------------------------------------------------------------------------------
 # geometry
 # --------------------------------------------------------------------------------------------
 
+
 def inflated_rects(scene: SceneDescription, radius: float, skip: set[str] = frozenset()) -> list[tuple]:
     """(name, x0, z0, x1, z1) of every object's footprint grown by ``radius``."""
-    return [(o.name, o.aabb_min[0] - radius, o.aabb_min[2] - radius, o.aabb_max[0] + radius, o.aabb_max[2] + radius)
-            for o in scene.objects if o.name not in skip]
+    return [
+        (o.name, o.aabb_min[0] - radius, o.aabb_min[2] - radius, o.aabb_max[0] + radius, o.aabb_max[2] + radius)
+        for o in scene.objects
+        if o.name not in skip
+    ]
 
 
 def point_in_rect(p, r, strict: bool = True) -> bool:
@@ -146,7 +173,9 @@ def free_path(a, b, rects: list[tuple], corner_offset: float) -> list[np.ndarray
                 dist[j], prev[j] = nd, i
                 heapq.heappush(heap, (nd, j))
     if math.isinf(dist[1]):
-        raise PlanError(f"no collision-free path from {a.round(2).tolist()} to {b.round(2).tolist()} around the objects")
+        raise PlanError(
+            f"no collision-free path from {a.round(2).tolist()} to {b.round(2).tolist()} around the objects"
+        )
     path, k = [], 1
     while k != -1:
         path.append(nodes[k])
@@ -176,8 +205,9 @@ def resample_polyline(poly: np.ndarray, spacing: float) -> tuple[np.ndarray, np.
     return np.stack([np.interp(u, s, poly[:, k]) for k in range(poly.shape[1])], 1), u
 
 
-def speed_profile(length: float, vmax: float, amax: float, duration: float | None, fps: float,
-                  min_frames: int) -> tuple[np.ndarray, float]:
+def speed_profile(
+    length: float, vmax: float, amax: float, duration: float | None, fps: float, min_frames: int
+) -> tuple[np.ndarray, float]:
     """Arclength s(t) per frame for a rest-to-rest trapezoidal profile (a <= amax, v <= vmax). A
     longer ``duration`` slows the cruise; a shorter one is refused (the caller notes it)."""
     if length < 1e-6:
@@ -196,14 +226,17 @@ def speed_profile(length: float, vmax: float, amax: float, duration: float | Non
     ta = v / amax
     n = int(round(T * fps)) + 1
     t = np.linspace(0, T, n)
-    s = np.where(t < ta, 0.5 * amax * t ** 2,
-                 np.where(t < T - ta, 0.5 * amax * ta ** 2 + v * (t - ta),
-                          length - 0.5 * amax * np.clip(T - t, 0, None) ** 2))
+    s = np.where(
+        t < ta,
+        0.5 * amax * t**2,
+        np.where(t < T - ta, 0.5 * amax * ta**2 + v * (t - ta), length - 0.5 * amax * np.clip(T - t, 0, None) ** 2),
+    )
     return np.clip(s, 0, length), T
 
 
-def detoured(pts: list[np.ndarray], rects, obstacles, target, opts: RefineOptions,
-             notes: list[str]) -> tuple[np.ndarray, list[int]]:
+def detoured(
+    pts: list[np.ndarray], rects, obstacles, target, opts: RefineOptions, notes: list[str]
+) -> tuple[np.ndarray, list[int]]:
     """The polyline (M,2) through the waypoints with detours between consecutive ones (only the
     last leg may enter the contact target), and the index in it of each waypoint."""
     poly, at = [pts[0]], [0]
@@ -230,7 +263,7 @@ def split_at_reversals(poly: np.ndarray, at: list[int], max_turn: float = REVERS
         if na > 1e-6 and nb > 1e-6 and np.dot(a, b) / (na * nb) < math.cos(math.radians(max_turn)):
             cuts.append(k)
     cuts.append(len(poly) - 1)
-    return [poly[a:b + 1] for a, b in zip(cuts, cuts[1:])] if len(poly) > 1 else [poly]
+    return [poly[a : b + 1] for a, b in zip(cuts, cuts[1:])] if len(poly) > 1 else [poly]
 
 
 def smoothed(poly: np.ndarray, obstacles, opts: RefineOptions) -> np.ndarray:
@@ -347,8 +380,10 @@ def refine(plan: Plan, scene: SceneDescription, opts: RefineOptions | None = Non
     for i, (w, p) in enumerate(zip(wps, pts)):
         for r in obstacles:
             if point_in_rect(p, r):
-                raise PlanError(f"waypoint {i} ({p[0]:.2f}, {p[1]:.2f}) lies inside object '{r[0]}' (inflated by "
-                                f"{opts.body_radius} m); move it outside or plan a contact on that object")
+                raise PlanError(
+                    f"waypoint {i} ({p[0]:.2f}, {p[1]:.2f}) lies inside object '{r[0]}' (inflated by "
+                    f"{opts.body_radius} m); move it outside or plan a contact on that object"
+                )
     poly, at = detoured(pts, rects, obstacles, target, opts, notes)
     paths = [smoothed(leg, obstacles, opts) for leg in split_at_reversals(poly, at)]
     if len(paths) > 1:  # a path that turns back stops there and turns on the spot
@@ -362,9 +397,11 @@ def refine(plan: Plan, scene: SceneDescription, opts: RefineOptions | None = Non
     duration = None if plan.frames is None else (plan.frames - 1) / scene.fps
     t_min = sum(lg / vmax + vmax / amax for lg in lengths) + sum(turns) / scene.fps  # rest-to-rest trapezoids
     if t_min * scene.fps + 1 > opts.max_frames:
-        raise PlanError(f"the plan covers {length:.1f} m, which takes {t_min:.0f} s at {plan.gait} speed; the "
-                        f"limit is {opts.max_frames} frames ({opts.max_frames / scene.fps:g} s at "
-                        f"{scene.fps:g} fps): ask for a shorter motion")
+        raise PlanError(
+            f"the plan covers {length:.1f} m, which takes {t_min:.0f} s at {plan.gait} speed; the "
+            f"limit is {opts.max_frames} frames ({opts.max_frames / scene.fps:g} s at "
+            f"{scene.fps:g} fps): ask for a shorter motion"
+        )
     if not all(np.all(np.abs(p) <= WORLD_LIMIT) for p in paths):
         raise PlanError(f"the planned path leaves the +-{WORLD_LIMIT:g} m world; keep positions within it")
     sit = plan.gait == "sit"
@@ -375,7 +412,9 @@ def refine(plan: Plan, scene: SceneDescription, opts: RefineOptions | None = Non
     xz, s, heading, offset = [], [], [], 0.0
     for j, (path_j, len_j) in enumerate(zip(paths, lengths)):
         last = j == len(paths) - 1
-        walk = max(0.0, len_j - sit_back(scene.find(target), pts[-1])) if sit and last else len_j  # a stop in front of the seat
+        walk = (
+            max(0.0, len_j - sit_back(scene.find(target), pts[-1])) if sit and last else len_j
+        )  # a stop in front of the seat
         share = None if duration is None else duration * (len_j / length if length > 1e-9 else 1.0 / len(paths))
         s_j, _ = speed_profile(walk, vmax, amax, share, scene.fps, opts.min_frames if len(paths) == 1 else 2)
         if sit and last:  # then turns around on the spot and sits down, moving back onto the seat
@@ -398,11 +437,14 @@ def refine(plan: Plan, scene: SceneDescription, opts: RefineOptions | None = Non
     xz, s, heading = np.concatenate(xz), np.concatenate(s), np.unwrap(np.concatenate(heading))
     heading = limit_turn_rate(heading, TURN_RATE_MAX / scene.fps)
     if len(s) > opts.max_frames:
-        raise PlanError(f"the plan needs {len(s)} frames ({len(s) / scene.fps:.1f} s); the limit is "
-                        f"{opts.max_frames} frames: ask for a shorter motion")
+        raise PlanError(
+            f"the plan needs {len(s)} frames ({len(s) / scene.fps:.1f} s); the limit is "
+            f"{opts.max_frames} frames: ask for a shorter motion"
+        )
     if duration is not None and abs((len(s) - 1) / scene.fps - (plan.frames - 1) / scene.fps) > 0.5 / scene.fps:
-        notes.append(f"the plan's {plan.frames} frames are too few for {length:.2f} m at <= {vmax} m/s; "
-                     f"using {len(s)} frames")
+        notes.append(
+            f"the plan's {plan.frames} frames are too few for {length:.2f} m at <= {vmax} m/s; using {len(s)} frames"
+        )
     if plan.facing == "backward":  # walking backwards: the body faces against the path
         heading = heading + np.pi
     phase = {"move": 0}
@@ -417,24 +459,30 @@ def refine(plan: Plan, scene: SceneDescription, opts: RefineOptions | None = Non
         k0 = max(0, len(heading) - n_turn)
         phase["turn"] = k0
         u = np.linspace(0, 1, len(heading) - k0)
-        heading[k0:] += turn * (3 * u ** 2 - 2 * u ** 3)
+        heading[k0:] += turn * (3 * u**2 - 2 * u**3)
         xz = np.concatenate([xz, np.repeat(xz[-1:], TURN_HOLD_FRAMES, 0)])  # then stands, facing the new way
         s = np.concatenate([s, np.full(TURN_HOLD_FRAMES, s[-1])])
         heading = np.concatenate([heading, np.full(TURN_HOLD_FRAMES, heading[-1])])
         notes.append(f"turns {plan.turn_deg:+.0f} deg at the end")
         if len(heading) > opts.max_frames:
-            raise PlanError(f"the plan needs {len(heading)} frames with its final turn; the limit is "
-                            f"{opts.max_frames} frames: ask for a shorter motion")
+            raise PlanError(
+                f"the plan needs {len(heading)} frames with its final turn; the limit is "
+                f"{opts.max_frames} frames: ask for a shorter motion"
+            )
     if sit:  # turn around in place, then keep the back to the seat while going down onto it
         k0 = len(heading) - SIT_FRAMES - SIT_TURN_FRAMES  # (backing up to the seat already shows it the back:
-        phase["sit"] = max(0, k0 + SIT_TURN_FRAMES)  # after the turn: the sit captures do not turn (a sit-prompted turn swivelled the hips 67 deg in a frame)
+        phase["sit"] = max(
+            0, k0 + SIT_TURN_FRAMES
+        )  # after the turn: the sit captures do not turn (a sit-prompted turn swivelled the hips 67 deg in a frame)
         heading[k0:] = heading[k0 - 1] if k0 > 0 else heading[0]  # a still pause instead of the turn)
         about = 0.0 if plan.facing == "backward" else np.pi
-        heading[k0:k0 + SIT_TURN_FRAMES] += about * _smoothstep(np.linspace(0.0, 1.0, SIT_TURN_FRAMES))
-        heading[k0 + SIT_TURN_FRAMES:] += about
+        heading[k0 : k0 + SIT_TURN_FRAMES] += about * _smoothstep(np.linspace(0.0, 1.0, SIT_TURN_FRAMES))
+        heading[k0 + SIT_TURN_FRAMES :] += about
         if len(heading) > opts.max_frames:
-            raise PlanError(f"the plan needs {len(heading)} frames with its turn and sit-down; the limit is "
-                            f"{opts.max_frames} frames: ask for a shorter motion")
+            raise PlanError(
+                f"the plan needs {len(heading)} frames with its turn and sit-down; the limit is "
+                f"{opts.max_frames} frames: ask for a shorter motion"
+            )
     y, known = vertical_profile(plan, scene, xz, s, length, target)
     if plan.gait in ("jump", "step") and known.any():  # the last steps before the take-off / step up
         phase[plan.gait] = max(0, int(np.argmax(known)) - STAGE_LEAD_FRAMES)
@@ -446,8 +494,10 @@ def refine(plan: Plan, scene: SceneDescription, opts: RefineOptions | None = Non
         if plan.stand_up:
             notes.append(f"sits {SIT_HOLD_FRAMES / scene.fps:g} s, then stands up")
         if len(pelvis) > opts.max_frames:
-            raise PlanError(f"the plan needs {len(pelvis)} frames with its sit; the limit is {opts.max_frames} "
-                            f"frames: ask for a shorter motion")
+            raise PlanError(
+                f"the plan needs {len(pelvis)} frames with its sit; the limit is {opts.max_frames} "
+                f"frames: ask for a shorter motion"
+            )
     return Trajectory(pelvis, heading, scene.fps, plan, known, notes, stage_frames(plan, phase, len(pelvis)))
 
 
@@ -464,8 +514,9 @@ def stage_frames(plan: Plan, phase: dict[str, int], frames: int) -> list[tuple[i
     return out if len(out) > 1 else []
 
 
-def seated_ending(pelvis: np.ndarray, heading: np.ndarray, known: np.ndarray, stand_at: np.ndarray,
-                  stand_up: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def seated_ending(
+    pelvis: np.ndarray, heading: np.ndarray, known: np.ndarray, stand_at: np.ndarray, stand_up: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A sit's end: seated and still for :data:`SIT_HOLD_FRAMES`, then, with ``stand_up``, the
     pelvis forward over the feet and up to ``stand_at`` (the standing pelvis where the sit-down
     began) over :data:`STAND_UP_FRAMES` and still for :data:`STAND_HOLD_FRAMES`. Pelvis (N,3),
@@ -502,16 +553,16 @@ def vertical_profile(plan: Plan, scene: SceneDescription, xz, s, length, target)
         k1 = min(len(s) - 1, int(np.searchsorted(s, s[k_out] + OVER_LANDING)))
         u = np.linspace(0, 1, k1 - k0 + 1)
         rise = max(OVER_RISE, top + OVER_TUCK - h0)  # the pelvis high enough for tucked feet to clear the top
-        y[k0:k1 + 1] = h0 + 4 * rise * u * (1 - u)
+        y[k0 : k1 + 1] = h0 + 4 * rise * u * (1 - u)
         dip, settle = max(0, k0 - 4), min(len(s), k1 + 7)
         y[dip:k0] = h0 - 0.12 * np.sin(np.linspace(0, np.pi / 2, k0 - dip))  # the crouch before take-off
-        y[k1 + 1:settle] = h0 - 0.1 * np.sin(np.linspace(np.pi, 0, settle - k1 - 1))  # ... and on landing
+        y[k1 + 1 : settle] = h0 - 0.1 * np.sin(np.linspace(np.pi, 0, settle - k1 - 1))  # ... and on landing
         known[dip:settle] = True
     elif plan.gait == "jump":
         k0 = int(np.searchsorted(s, max(0.0, s[k_in] - 0.6)))  # take-off 0.6 m before the edge
         k1 = min(len(s) - 1, k_in + max(2, (k_in - k0) // 2))
         u = np.linspace(0, 1, k1 - k0 + 1)
-        y[k0:k1 + 1] = h0 + top * u + 1.2 * u * (1 - u)  # a parabola 30 cm above the straight rise
+        y[k0 : k1 + 1] = h0 + top * u + 1.2 * u * (1 - u)  # a parabola 30 cm above the straight rise
         y[k1:] = h0 + top
         dip = max(0, k0 - 4)
         y[dip:k0] = h0 - 0.12 * np.sin(np.linspace(0, np.pi / 2, k0 - dip))
@@ -520,7 +571,7 @@ def vertical_profile(plan: Plan, scene: SceneDescription, xz, s, length, target)
         k0 = int(np.searchsorted(s, max(0.0, s[k_in] - 0.3)))
         k1 = min(len(s) - 1, k_in + 6)
         u = np.linspace(0, 1, k1 - k0 + 1)
-        y[k0:k1 + 1] = h0 + top * (3 * u ** 2 - 2 * u ** 3)
+        y[k0 : k1 + 1] = h0 + top * (3 * u**2 - 2 * u**3)
         y[k1:] = h0 + top
         known[k0:] = True
     elif plan.gait == "sit":

@@ -57,11 +57,20 @@ def restart_offset(p: mi.Point3f) -> mi.Float:
     largest coordinate (at least of 1 m). Candidates the ray enters within that distance after
     another are lost, so it is kept as small as float32 allows (1e-4 lost ~6 % of the rays of a
     dense cloud; this, ~0.2 %)."""
-    return dr.maximum(dr.max(dr.abs(p)), 1.0) * (RESTART_ULPS * 2.0 ** -23)
+    return dr.maximum(dr.max(dr.abs(p)), 1.0) * (RESTART_ULPS * 2.0**-23)
 
 
-def next_candidate(scene, ray, last_shape, last_prim, active, skip_rehits: bool, coherent=False,
-                   flags=mi.RayFlags.Minimal, intersect=None):
+def next_candidate(
+    scene,
+    ray,
+    last_shape,
+    last_prim,
+    active,
+    skip_rehits: bool,
+    coherent=False,
+    flags=mi.RayFlags.Minimal,
+    intersect=None,
+):
     """One step of the compositing walk every integrator here shares (camera rays, shadow rays,
     ``gaussian_lit``): the closest hit along the BVH ray (``RayFlags.Minimal`` by default: t, p,
     shape and primitive only), whether it is a Gaussian candidate (``gauss``), and whether it is
@@ -69,8 +78,11 @@ def next_candidate(scene, ray, last_shape, last_prim, active, skip_rehits: bool,
     Mitsuba's ellipsoid test can report again just past its entry). Returns
     ``si, valid, gauss, new, last_shape, last_prim`` with the last-composited ids updated.
     ``intersect(scene, ray, coherent, active)``: another way to find the hit (benchmarks)."""
-    si = (intersect(scene, ray, coherent, active) if intersect is not None
-          else scene.ray_intersect(ray, ray_flags=flags, coherent=coherent, active=active))
+    si = (
+        intersect(scene, ray, coherent, active)
+        if intersect is not None
+        else scene.ray_intersect(ray, ray_flags=flags, coherent=coherent, active=active)
+    )
     valid = active & si.is_valid()
     gauss = valid & si.shape.is_ellipsoids()
     new = mi.Bool(gauss)

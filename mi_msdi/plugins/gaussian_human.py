@@ -45,8 +45,7 @@ def _human(gaussians: str, body: str, count: int, seed: int):
     key = (gaussians, body, count, seed)
     if key not in _CACHE:
         if gaussians != "procedural" and not os.path.isfile(gaussians):
-            raise _error(f"parameter 'gaussians': file {gaussians!r} not found (give a 3DGS PLY path or "
-                         f"'procedural')")
+            raise _error(f"parameter 'gaussians': file {gaussians!r} not found (give a 3DGS PLY path or 'procedural')")
         _CACHE[key] = GaussianHuman.create(gaussians, load_body(body), count=count, seed=seed)
     return _CACHE[key]
 
@@ -135,8 +134,7 @@ def gaussian_human(props: mi.Properties):
         try:
             return kind(value)
         except (TypeError, ValueError):
-            raise _error(f"parameter {name!r} = {value!r} is not a valid {kind.__name__}: "
-                         f"{PARAMETERS[name]}") from None
+            raise _error(f"parameter {name!r} = {value!r} is not a valid {kind.__name__}: {PARAMETERS[name]}") from None
 
     gaussians = _resolve(get("gaussians", "procedural", str))
     body = _resolve(get("body", "mannequin", str))
@@ -162,8 +160,7 @@ def gaussian_human(props: mi.Properties):
     except FileNotFoundError as e:
         raise _error(str(e)) from None
     if not 0 <= frame < len(motion):
-        raise _error(f"parameter 'frame' = {frame} is outside the motion's {len(motion)} frames "
-                     f"(0..{len(motion) - 1})")
+        raise _error(f"parameter 'frame' = {frame} is outside the motion's {len(motion)} frames (0..{len(motion) - 1})")
 
     with torch.no_grad():
         cloud = human.posed_cloud(motion.X[frame])

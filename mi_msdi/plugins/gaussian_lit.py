@@ -75,9 +75,12 @@ class GaussianLitIntegrator(GaussianRFIntegrator):
             raise ValueError("gaussian_lit: 'aux' (albedo/normal channels) needs an RGB variant")
 
     def aov_names(self):
-        plain = (["alpha", "depth"] if self.with_aovs else [])
-        return plain + (["albedo.R", "albedo.G", "albedo.B", "normal.X", "normal.Y", "normal.Z"]
-                        if self.aux else []) + self.matte_names()
+        plain = ["alpha", "depth"] if self.with_aovs else []
+        return (
+            plain
+            + (["albedo.R", "albedo.G", "albedo.B", "normal.X", "normal.Y", "normal.Z"] if self.aux else [])
+            + self.matte_names()
+        )
 
     def gaussian_surface(self, si, ray, active):
         """Albedo (linear), transmittance, peak distance and camera-facing flat-axis normal
@@ -99,8 +102,7 @@ class GaussianLitIntegrator(GaussianRFIntegrator):
                 c0 = mi.Vector3f(rot[0][0], rot[1][0], rot[2][0])
                 c1 = mi.Vector3f(rot[0][1], rot[1][1], rot[2][1])
                 c2 = mi.Vector3f(rot[0][2], rot[1][2], rot[2][2])
-                n = dr.select((scale.x <= scale.y) & (scale.x <= scale.z), c0,
-                              dr.select(scale.y <= scale.z, c1, c2))
+                n = dr.select((scale.x <= scale.y) & (scale.x <= scale.z), c0, dr.select(scale.y <= scale.z, c1, c2))
                 n = dr.select(dr.dot(n, ray.d) > 0, -n, n)
                 return color, tr, t_peak, n
             return mi.Spectrum(0.0), mi.Float(1.0), mi.Float(0.0), mi.Vector3f(0.0)
@@ -159,8 +161,8 @@ class GaussianLitIntegrator(GaussianRFIntegrator):
         last_shape, last_prim = mi.UInt32(0), mi.UInt32(0xFFFFFFFF)
         while dr.hint(active, label="Lit Gaussian compositing"):
             si, _, hit, gauss, last_shape, last_prim = next_candidate(
-                scene, ray, last_shape, last_prim, active, self.skip_rehits, coherent=steps == 0,
-                flags=mi.RayFlags.All)
+                scene, ray, last_shape, last_prim, active, self.skip_rehits, coherent=steps == 0, flags=mi.RayFlags.All
+            )
             ended |= active & ~hit
             color, tr, t_peak, n = self.gaussian_surface(si, mi.Ray3f(ray.o, d, ray.time, ray.wavelengths), gauss)
             w = β * (1.0 - tr)
@@ -183,8 +185,11 @@ class GaussianLitIntegrator(GaussianRFIntegrator):
         o = ray.o - ray.d * t_acc  # the camera-ray origin
         p = o + ray.d * (z / dr.maximum(alpha, 1e-6))
         n = dr.normalize(normal)
-        L = dr.select(has, self.lambert(scene, sampler, p, n, albedo / dr.maximum(alpha, 1e-6), ray.wavelengths, has,
-                                        lam) * alpha, 0.0)
+        L = dr.select(
+            has,
+            self.lambert(scene, sampler, p, n, albedo / dr.maximum(alpha, 1e-6), ray.wavelengths, has, lam) * alpha,
+            0.0,
+        )
         si = self.surface_hit(scene, ray, ended, lam)
         L += β * self.shade_surface(scene, sampler, si, ended, lam)
         L = dr.select(dr.isfinite(L), L, 0.0)

@@ -6,9 +6,22 @@ import mitsuba as mi
 import numpy as np
 
 from mi_msdi.plugins import tiles as tiling
-from mi_msdi.plugins.common import (HIT_RECORD_LIMIT, MAX_RECORD_DEPTH, PRIM_BITS, SLOT_BITS, VOLPRIM_RESTART,
-                                    gaussian_alpha, gaussian_at, next_candidate, ray_scale, restart_offset, sh_color,
-                                    shape_extent, shape_param, step_past)
+from mi_msdi.plugins.common import (
+    HIT_RECORD_LIMIT,
+    MAX_RECORD_DEPTH,
+    PRIM_BITS,
+    SLOT_BITS,
+    VOLPRIM_RESTART,
+    gaussian_alpha,
+    gaussian_at,
+    next_candidate,
+    ray_scale,
+    restart_offset,
+    sh_color,
+    shape_extent,
+    shape_param,
+    step_past,
+)
 
 RBIntegrator = mi.ad.integrators.common.RBIntegrator
 mis_weight = mi.ad.integrators.common.mis_weight  # the power heuristic, 0 where it is 0/0
@@ -207,7 +220,7 @@ class GaussianRFIntegrator(RBIntegrator):
             return None
         n = dr.width(p[keys["data"]]) // 10
         k = dr.width(p[keys["sh_coeffs"]]) // (3 * max(n, 1))
-        deg = int(round(k ** 0.5)) - 1
+        deg = int(round(k**0.5)) - 1
         return deg if (deg + 1) ** 2 == k else None
 
     # ------------------------------------------------------------------------------------------
@@ -244,8 +257,9 @@ class GaussianRFIntegrator(RBIntegrator):
         si.wi = -d
         return si
 
-    def eval_gaussian(self, si: mi.SurfaceInteraction3f, o: mi.Point3f, d: mi.Vector3f, active: mi.Bool,
-                      basis=None, only=None):
+    def eval_gaussian(
+        self, si: mi.SurfaceInteraction3f, o: mi.Point3f, d: mi.Vector3f, active: mi.Bool, basis=None, only=None
+    ):
         """Colour (linear if ``srgb_primitives``), transmittance 1 − α and distance of the density
         peak from ``o`` along the unit direction ``d``, for the hit Gaussians; ``only``: the scene's one
         Gaussian shape, called directly instead of through a virtual call."""
@@ -283,7 +297,8 @@ class GaussianRFIntegrator(RBIntegrator):
         last_shape, last_prim = mi.UInt32(0), mi.UInt32(0xFFFFFFFF)
         while active:
             si, valid, gauss, new, last_shape, last_prim = next_candidate(
-                scene, bvh, last_shape, last_prim, active, self.skip_rehits)
+                scene, bvh, last_shape, last_prim, active, self.skip_rehits
+            )
             blocked |= valid & ~gauss
             _, tr, _ = self.eval_gaussian(si, bvh.o, d, new)
             T[new] *= tr
@@ -360,12 +375,14 @@ class GaussianRFIntegrator(RBIntegrator):
         primal = mode == dr.ADMode.Primal
         L_in, replay, redo = (None, None, False) if primal else state_in
         if redo:
-            (L_in, _, _, _), _, _ = self._sample(dr.ADMode.Primal, scene, sampler.clone(), ray, None, None, active,
-                                                 tile=False)
-        out, rec, tiled = self._sample(mode, scene, sampler, ray, δL, L_in, active,
-                                       record=primal and not self.volprim, replay=replay, **kwargs)
+            (L_in, _, _, _), _, _ = self._sample(
+                dr.ADMode.Primal, scene, sampler.clone(), ray, None, None, active, tile=False
+            )
+        out, rec, tiled = self._sample(
+            mode, scene, sampler, ray, δL, L_in, active, record=primal and not self.volprim, replay=replay, **kwargs
+        )
         L, valid, aovs, state = out
-        if rec is not None:  # one kernel for the radiance and the record (else the adjoint's gathers run the walk again)
+        if rec is not None:  # one kernel for the radiance and the record (else the adjoint's gathers walk again)
             dr.schedule(L, aovs, rec)
         return L, valid, aovs, ((state, rec, tiled and rec is None) if primal else state)
 
@@ -396,8 +413,13 @@ class GaussianRFIntegrator(RBIntegrator):
         more memory than ``HIT_RECORD_LIMIT``."""
         k = int(self.max_depth[0])
         clouds = [shape for shape in scene.shapes() if shape.is_ellipsoids()]
-        if (not clouds or not 0 < k <= MAX_RECORD_DEPTH or width * k > HIT_RECORD_LIMIT or len(clouds) > 1 << SLOT_BITS
-                or max(shape.primitive_count() for shape in clouds) >= 1 << PRIM_BITS):
+        if (
+            not clouds
+            or not 0 < k <= MAX_RECORD_DEPTH
+            or width * k > HIT_RECORD_LIMIT
+            or len(clouds) > 1 << SLOT_BITS
+            or max(shape.primitive_count() for shape in clouds) >= 1 << PRIM_BITS
+        ):
             return None
         return k
 
@@ -414,16 +436,19 @@ class GaussianRFIntegrator(RBIntegrator):
         z_min, u0, u1, v0, v1 = (float(x[0]) for x in extents)
         if dr.width(z) == 0 or not z_min > 1e-6:
             return None
-        parts = [tiling.candidate_geometry(shape_param(shape, "data"), shape_extent(shape), position, frame)
-                 for shape in clouds]
+        parts = [
+            tiling.candidate_geometry(shape_param(shape, "data"), shape_extent(shape), position, frame)
+            for shape in clouds
+        ]
         geometry = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
         size = self.tile_size or tiling.tile_for(geometry, (u1 - u0) / width)
         grid = tiling.grid_for(u0, u1, v0, v1, width, height, size)
         lists = tiling.bin_candidates(geometry, grid)
         if lists is None:
             return None
-        codes = np.concatenate([np.arange(len(p["bound"]), dtype=np.uint32) | np.uint32(slot << PRIM_BITS)
-                                for slot, p in enumerate(parts)])
+        codes = np.concatenate(
+            [np.arange(len(p["bound"]), dtype=np.uint32) | np.uint32(slot << PRIM_BITS) for slot, p in enumerate(parts)]
+        )
         # the grid enters the kernels as opaque values: literals would change with every frame's
         # tile size and camera and recompile the render kernel each time
         f = lambda x: dr.opaque(mi.Float, float(x))  # noqa: E731
@@ -432,11 +457,16 @@ class GaussianRFIntegrator(RBIntegrator):
         tile = ty * dr.opaque(mi.UInt32, grid.gx) + tx
         start = mi.UInt32(lists.start)
         w = lists.whiten.reshape(-1, 3, 3)
-        return {"index": mi.UInt32(lists.index), "bound": mi.Float(lists.bound), "code": mi.UInt32(codes),
-                "center": mi.Float(lists.center.ravel()), "rows": [mi.Float(np.ascontiguousarray(w[:, r]).ravel())
-                                                                  for r in range(3)],
-                "begin": dr.gather(mi.UInt32, start, tile), "end": dr.gather(mi.UInt32, start, tile + 1),
-                "position": mi.Point3f(*(f(x) for x in position))}
+        return {
+            "index": mi.UInt32(lists.index),
+            "bound": mi.Float(lists.bound),
+            "code": mi.UInt32(codes),
+            "center": mi.Float(lists.center.ravel()),
+            "rows": [mi.Float(np.ascontiguousarray(w[:, r]).ravel()) for r in range(3)],
+            "begin": dr.gather(mi.UInt32, start, tile),
+            "end": dr.gather(mi.UInt32, start, tile + 1),
+            "position": mi.Point3f(*(f(x) for x in position)),
+        }
 
     @staticmethod
     def _entry(lists, g, o, d, active):
@@ -465,10 +495,12 @@ class GaussianRFIntegrator(RBIntegrator):
         their BSDFs and emitters are the scene's; a few milliseconds for small meshes)."""
         others = {f"shape_{i}": shape for i, shape in enumerate(scene.shapes()) if not shape.is_ellipsoids()}
         return mi.load_dict({"type": "scene", **others}).ray_intersect(
-            mi.Ray3f(o, d), ray_flags=mi.RayFlags.All, coherent=True, active=active)
+            mi.Ray3f(o, d), ray_flags=mi.RayFlags.All, coherent=True, active=active
+        )
 
-    def _tiled_walk(self, mode, lists, o0, d0, t_surface, active, L, δL, β, basis, only, cloud_ids, codes, lane,
-                    track_depth):
+    def _tiled_walk(
+        self, mode, lists, o0, d0, t_surface, active, L, δL, β, basis, only, cloud_ids, codes, lane, track_depth
+    ):
         """The compositing walk of camera rays through their tile lists with a k-buffer
         (``tiles.py``) up to ``t_surface``: per iteration, the nearest pending candidate is
         composited once no later list entry can be entered before it (or the buffer is full),
@@ -516,15 +548,23 @@ class GaussianRFIntegrator(RBIntegrator):
             active &= (β > self.min_throughput) & (depth < self.max_depth) & ((j < lists["end"]) | (count > 0))
             return j, count, nt, nc, L, β, depth, z, active
 
-        state = (mi.UInt32(lists["begin"]), mi.UInt32(0), [mi.Float(big) for _ in range(K)],
-                 [mi.UInt32(0) for _ in range(K)], L, β, mi.UInt32(0), mi.Float(0.0), mi.Bool(active))
+        state = (
+            mi.UInt32(lists["begin"]),
+            mi.UInt32(0),
+            [mi.Float(big) for _ in range(K)],
+            [mi.UInt32(0) for _ in range(K)],
+            L,
+            β,
+            mi.UInt32(0),
+            mi.Float(0.0),
+            mi.Bool(active),
+        )
         j, count, bt, bc, L, β, depth, z, _ = dr.while_loop(state, cond, body, label="Gaussian compositing (tiles)")
         ended = active & (β > self.min_throughput) & (depth < self.max_depth)
         return L, β, depth, z, ended
 
     @dr.syntax
-    def _sample(self, mode, scene, sampler, ray, δL, state_in, active, record=False, replay=None, tile=True,
-                **kwargs):
+    def _sample(self, mode, scene, sampler, ray, δL, state_in, active, record=False, replay=None, tile=True, **kwargs):
         """The compositing walk of ``sample``; returns (its result, the hit record or None, whether
         the rays walked tile lists). ``record``: keep which Gaussians each ray composited (primal
         pass); ``replay``: such a record of the same rays, walked instead of the BVH (adjoint
@@ -579,8 +619,9 @@ class GaussianRFIntegrator(RBIntegrator):
             if has_surfaces:
                 si_end = self.first_surface(scene, o0, d0, active)
             stop = si_end.t if si_end is not None else mi.Float(dr.inf)
-            L, β, depth, z_acc, ended = self._tiled_walk(mode, lists, o0, d0, stop, active, L, δL, β,
-                                                         basis, only, cloud_ids, codes, lane, track_depth)
+            L, β, depth, z_acc, ended = self._tiled_walk(
+                mode, lists, o0, d0, stop, active, L, δL, β, basis, only, cloud_ids, codes, lane, track_depth
+            )
             ended &= mi.Bool(shade_end)
             rec = (codes, depth, o0, ended, True) if record else None
         elif replay is None:
@@ -589,7 +630,8 @@ class GaussianRFIntegrator(RBIntegrator):
             steps = mi.UInt32(0)
             while dr.hint(active, label=f"Gaussian compositing ({mode.name})"):
                 si, _, hit, gauss, last_shape, last_prim = next_candidate(
-                    scene, ray, last_shape, last_prim, active, self.skip_rehits, coherent=steps == 0)
+                    scene, ray, last_shape, last_prim, active, self.skip_rehits, coherent=steps == 0
+                )
                 if shade_end:
                     ended |= active & ~hit
                 if record:
@@ -666,9 +708,11 @@ class GaussianRFIntegrator(RBIntegrator):
         return ((L if primal else δL), mi.Bool(True), aovs, L), rec, lists is not None
 
     def to_string(self):
-        return (f"GaussianRFIntegrator[max_depth={self.max_depth}, srgb_primitives={self.srgb_primitives}, "
-                f"skip_rehits={self.skip_rehits}, volprim_compatible={self.volprim}, "
-                f"shadows={self.shadows}, aovs={self.with_aovs}]")
+        return (
+            f"GaussianRFIntegrator[max_depth={self.max_depth}, srgb_primitives={self.srgb_primitives}, "
+            f"skip_rehits={self.skip_rehits}, volprim_compatible={self.volprim}, "
+            f"shadows={self.shadows}, aovs={self.with_aovs}]"
+        )
 
 
 def register():

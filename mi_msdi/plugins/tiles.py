@@ -123,8 +123,13 @@ def candidate_geometry(data, extent: float, position: np.ndarray, frame: np.ndar
     out = [*lo, *hi, bound, c[0], c[1], c[2], *whiten]
     dr.eval(out)
     arr = [np.array(x, np.float32) for x in out]
-    return {"lo": np.stack(arr[0:2], 1), "hi": np.stack(arr[2:4], 1), "bound": arr[4],
-            "center": np.stack(arr[5:8], 1), "whiten": np.stack(arr[8:17], 1)}
+    return {
+        "lo": np.stack(arr[0:2], 1),
+        "hi": np.stack(arr[2:4], 1),
+        "bound": arr[4],
+        "center": np.stack(arr[5:8], 1),
+        "whiten": np.stack(arr[8:17], 1),
+    }
 
 
 def grid_for(u0: float, u1: float, v0: float, v1: float, width: int, height: int, tile: int) -> Grid:
@@ -183,5 +188,11 @@ def bin_candidates(geometry: dict[str, np.ndarray], grid: Grid) -> TileLists | N
     order = np.argsort(tile.astype(np.uint16 if g.count <= 1 << 16 else np.uint32), kind="stable")
     start = np.zeros(g.count + 1, np.int64)
     np.cumsum(np.bincount(tile, minlength=g.count), out=start[1:])
-    return TileLists(grid, ids[owner[order]].astype(np.uint32), start.astype(np.uint32), geometry["bound"],
-                     geometry["center"], geometry["whiten"])
+    return TileLists(
+        grid,
+        ids[owner[order]].astype(np.uint32),
+        start.astype(np.uint32),
+        geometry["bound"],
+        geometry["center"],
+        geometry["whiten"],
+    )

@@ -152,8 +152,8 @@ def split_long_runs(contact: torch.Tensor, root: torch.Tensor, reach: float, gap
                     mid = s0 + int(torch.searchsorted(arc[b, s0:e0].contiguous(), target.reshape(1)))
                     lo0 = mid - gap // 2
                     options = range(max(s0 + 1, lo0 - gap), max(s0 + 1, min(e0 - 1 - gap, lo0 + gap)) + 1)
-                    lo = max(options, key=lambda lo: (sum(others[lo:lo + gap]), -abs(lo - lo0)))
-                    c[b, lo:min(e0 - 1, lo + gap), k] = False
+                    lo = max(options, key=lambda lo: (sum(others[lo : lo + gap]), -abs(lo - lo0)))
+                    c[b, lo : min(e0 - 1, lo + gap), k] = False
     return c
 
 
@@ -173,9 +173,9 @@ def widen_gaps(contact: torch.Tensor, P: torch.Tensor, step: float, keep: int = 
                     cut1 = min(extra - extra // 2, e1 - s1 - keep)
                     cut2 = min(extra - max(cut1, 0), e2 - s2 - keep)
                     if cut1 > 0:
-                        c[b, e1 - cut1:e1, k] = False
+                        c[b, e1 - cut1 : e1, k] = False
                     if cut2 > 0:
-                        c[b, s2:s2 + cut2, k] = False
+                        c[b, s2 : s2 + cut2, k] = False
     return c
 
 
@@ -195,8 +195,13 @@ def write_feet(f: torch.Tensor, P: torch.Tensor) -> torch.Tensor:
 
 def _foot_channels() -> list[tuple[slice, slice]]:
     """Per foot joint, its root-relative position and local velocity channels."""
-    return [(slice(hml.RIC.start + 3 * (j - 1), hml.RIC.start + 3 * j),
-             slice(hml.LOCAL_VEL.start + 3 * j, hml.LOCAL_VEL.start + 3 * j + 3)) for j in hml.FOOT_JOINTS]
+    return [
+        (
+            slice(hml.RIC.start + 3 * (j - 1), hml.RIC.start + 3 * j),
+            slice(hml.LOCAL_VEL.start + 3 * j, hml.LOCAL_VEL.start + 3 * j + 3),
+        )
+        for j in hml.FOOT_JOINTS
+    ]
 
 
 def hold_feet(f: torch.Tensor, contact: torch.Tensor, blend: int = 0) -> torch.Tensor:

@@ -61,9 +61,15 @@ class Denoiser(nn.Module):
     def root_known(self) -> bool:
         return self.known_embed is not None
 
-    def forward(self, x_t: torch.Tensor, t: torch.Tensor, text: torch.Tensor | None = None,
-                uncond: torch.Tensor | None = None, pad_mask: torch.Tensor | None = None,
-                known: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(
+        self,
+        x_t: torch.Tensor,
+        t: torch.Tensor,
+        text: torch.Tensor | None = None,
+        uncond: torch.Tensor | None = None,
+        pad_mask: torch.Tensor | None = None,
+        known: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         bias = None
         if known is not None and self.known_embed is not None:
             bias = self.known_embed(known.to(x_t.dtype))  # (B,T,D)
@@ -78,7 +84,7 @@ def impose_known(x_t: torch.Tensor, value: torch.Tensor, known: torch.Tensor) ->
     """x_t (B,T,F) with its root channels replaced by ``value`` (B,T,4) where ``known`` (B,T,4)
     is 1."""
     root = x_t[..., hml.ROOT]
-    return torch.cat([known * value + (1 - known) * root, x_t[..., hml.ROOT.stop:]], -1)
+    return torch.cat([known * value + (1 - known) * root, x_t[..., hml.ROOT.stop :]], -1)
 
 
 class KnownRoot:
@@ -140,9 +146,11 @@ class TimestepExperts(nn.Module):
     def __init__(self, low: nn.Module, high: nn.Module, t_from: int, guided_high: bool = False):
         super().__init__()
         if low.root_known != high.root_known or low.cfg.nfeats != high.cfg.nfeats:
-            raise ValueError(f"timestep experts: the high-noise expert (root conditioning {high.root_known}, "
-                             f"{high.cfg.nfeats} features) does not match the network ({low.root_known}, "
-                             f"{low.cfg.nfeats})")
+            raise ValueError(
+                f"timestep experts: the high-noise expert (root conditioning {high.root_known}, "
+                f"{high.cfg.nfeats} features) does not match the network ({low.root_known}, "
+                f"{low.cfg.nfeats})"
+            )
         self.low, self.high, self.t_from, self.guided_high = low, high, int(t_from), bool(guided_high)
 
     @property

@@ -47,14 +47,19 @@ class Schedule:
         return a.sqrt() * x0 + (1 - a).sqrt() * noise
 
 
-def guided_x0(model: Denoiser, x: torch.Tensor, t: torch.Tensor, text: torch.Tensor | None,
-              guidance: float) -> torch.Tensor:
+def guided_x0(
+    model: Denoiser, x: torch.Tensor, t: torch.Tensor, text: torch.Tensor | None, guidance: float
+) -> torch.Tensor:
     """Classifier-free guidance on the x0 prediction: uncond + s (cond - uncond)."""
     if text is None or guidance == 1.0:
         return model(x, t, text)
     B = x.shape[0]
-    both = model(torch.cat([x, x]), torch.cat([t, t]), torch.cat([text, text]),
-                 torch.cat([torch.zeros(B, dtype=torch.bool), torch.ones(B, dtype=torch.bool)]))
+    both = model(
+        torch.cat([x, x]),
+        torch.cat([t, t]),
+        torch.cat([text, text]),
+        torch.cat([torch.zeros(B, dtype=torch.bool), torch.ones(B, dtype=torch.bool)]),
+    )
     cond, uncond = both[:B], both[B:]
     return uncond + guidance * (cond - uncond)
 
@@ -72,11 +77,22 @@ class Inpaint:
 
 
 @torch.no_grad()
-def sample(model: Denoiser, schedule: Schedule, shape: tuple[int, int, int], text: torch.Tensor | None = None,
-           guidance: float = 2.5, steps: int = 50, eta: float = 0.0, inpaint: Inpaint | None = None,
-           init: torch.Tensor | None = None, init_t: int | None = None, generator: torch.Generator | None = None,
-           progress: bool = False, project: Callable[[torch.Tensor, int], torch.Tensor] | None = None,
-           guidance_max_t: int | None = None) -> torch.Tensor:
+def sample(
+    model: Denoiser,
+    schedule: Schedule,
+    shape: tuple[int, int, int],
+    text: torch.Tensor | None = None,
+    guidance: float = 2.5,
+    steps: int = 50,
+    eta: float = 0.0,
+    inpaint: Inpaint | None = None,
+    init: torch.Tensor | None = None,
+    init_t: int | None = None,
+    generator: torch.Generator | None = None,
+    progress: bool = False,
+    project: Callable[[torch.Tensor, int], torch.Tensor] | None = None,
+    guidance_max_t: int | None = None,
+) -> torch.Tensor:
     """DDIM (``eta = 0``) or DDPM-like (``eta = 1``) sampling over ``steps`` of the T timesteps
     (``steps = T`` with ``eta = 1`` is ancestral DDPM). ``init``/``init_t`` start from a noised
     motion at timestep ``init_t`` instead of pure noise (SDEdit-style). ``project(x0, t)`` maps every
@@ -109,5 +125,5 @@ def sample(model: Denoiser, schedule: Schedule, shape: tuple[int, int, int], tex
             a, a_prev = schedule.abar(tt)[0], schedule.abar(torch.tensor([t_prev]))[0]
             eps = (x - a.sqrt() * x0) / (1 - a).sqrt().clamp_min(1e-8)
             sigma = eta * ((1 - a_prev) / (1 - a) * (1 - a / a_prev)).clamp_min(0).sqrt()
-            x = a_prev.sqrt() * x0 + (1 - a_prev - sigma ** 2).clamp_min(0).sqrt() * eps + sigma * noise()
+            x = a_prev.sqrt() * x0 + (1 - a_prev - sigma**2).clamp_min(0).sqrt() * eps + sigma * noise()
     return x

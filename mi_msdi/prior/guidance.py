@@ -43,7 +43,9 @@ class MSDSConfig:
     samples: int = 1  # (t, ε) pairs per call, averaged
     grad_clip: float = 10.0  # clamp of the per-element gradient (normalised units)
     condition_root: bool = True  # a root-conditioned prior is given the motion's own root velocities
-    hold_feet: float = HOLD_FEET  # x0's feet lower than this (m) above standing, or labelled in contact, held still (0: off)
+    hold_feet: float = (
+        HOLD_FEET  # x0's feet lower than this (m) above standing, or labelled in contact, held still (0: off)
+    )
 
     def __post_init__(self):
         if self.weighting not in WEIGHTINGS:
@@ -74,10 +76,16 @@ class MSDS:
         T = self.prior.schedule.T
         return max(0, int(lo * (T - 1))), max(int(lo * (T - 1)), int(hi * (T - 1)))
 
-    def __call__(self, X: torch.Tensor, text: str | torch.Tensor, progress: float = 0.0,
-                 t: torch.Tensor | None = None, noise: torch.Tensor | None = None,
-                 generator: torch.Generator | None = None, feature_weight: torch.Tensor | None = None,
-                 ) -> dict[str, torch.Tensor]:
+    def __call__(
+        self,
+        X: torch.Tensor,
+        text: str | torch.Tensor,
+        progress: float = 0.0,
+        t: torch.Tensor | None = None,
+        noise: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
+        feature_weight: torch.Tensor | None = None,
+    ) -> dict[str, torch.Tensor]:
         """X (N,135) or (B,N,135) with grad; ``text`` a prompt or its embedding (1,dim).
         ``t`` (K,) and ``noise`` (K,N,263) fix the draw (tests); else K = cfg.samples draws.
         Returns ``loss``, ``grad_norm``, ``t`` and ``x0`` (the denoised features, unnormalised)."""
@@ -104,8 +112,9 @@ class MSDS:
                 x0 = self._held(x0, ts)
             w = WEIGHTINGS[self.cfg.weighting](self.prior.schedule.abar(ts))[:, None, None]
             grad = w * (xs.detach() - x0)
-            grad = torch.nan_to_num(grad, nan=0.0, posinf=0.0, neginf=0.0).clamp(-self.cfg.grad_clip,
-                                                                                  self.cfg.grad_clip)
+            grad = torch.nan_to_num(grad, nan=0.0, posinf=0.0, neginf=0.0).clamp(
+                -self.cfg.grad_clip, self.cfg.grad_clip
+            )
             grad = grad.reshape(B, K, *x.shape[1:]).mean(1)  # expectation over the K draws
             if feature_weight is not None:
                 grad = grad * feature_weight

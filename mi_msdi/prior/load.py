@@ -23,29 +23,44 @@ def text_encoder_from_spec(spec: str | None) -> TextEncoder | None:
         return MiniLMEncoder()
     if spec.startswith("clip:") and len(spec) > 5:
         return CLIPEncoder(spec[5:])
-    raise TextEncoderError(f"--text-encoder {spec!r}: expected 'minilm' or 'clip:PATH' (a local CLIP ViT-B/32: "
-                           f"OpenAI's ViT-B-32.pt or an openai/clip-vit-base-patch32 folder)")
+    raise TextEncoderError(
+        f"--text-encoder {spec!r}: expected 'minilm' or 'clip:PATH' (a local CLIP ViT-B/32: "
+        f"OpenAI's ViT-B-32.pt or an openai/clip-vit-base-patch32 folder)"
+    )
 
 
-def load_prior(path: str | None = None, text_encoder: str | TextEncoder | None = None,
-               humanml3d_stats: str | None = None, guide_weight: float | None = None) -> MotionPrior:
-    enc = text_encoder_from_spec(text_encoder) if isinstance(text_encoder, str) or text_encoder is None \
-        else text_encoder
+def load_prior(
+    path: str | None = None,
+    text_encoder: str | TextEncoder | None = None,
+    humanml3d_stats: str | None = None,
+    guide_weight: float | None = None,
+) -> MotionPrior:
+    enc = (
+        text_encoder_from_spec(text_encoder) if isinstance(text_encoder, str) or text_encoder is None else text_encoder
+    )
     if path is not None and is_official_checkpoint(path):
         if guide_weight is not None:
-            raise PriorError(f"{path}: autoguidance weights belong to mi_msdi checkpoints; an official MDM has no guide")
+            raise PriorError(
+                f"{path}: autoguidance weights belong to mi_msdi checkpoints; an official MDM has no guide"
+            )
         return frozen(load_official(path, enc, humanml3d_stats))
     if humanml3d_stats is not None and path is None:
-        raise PriorError("--humanml3d-stats is for official MDM checkpoints (--prior model*.pt with its args.json); "
-                         "the shipped prior carries its own statistics")
+        raise PriorError(
+            "--humanml3d-stats is for official MDM checkpoints (--prior model*.pt with its args.json); "
+            "the shipped prior carries its own statistics"
+        )
     if humanml3d_stats is not None and os.path.isfile(path):
-        raise PriorError(f"{os.path.join(os.path.dirname(os.path.abspath(path)), 'args.json')}: missing; an official "
-                         f"MDM checkpoint needs the args.json its trainer wrote beside it (with --humanml3d-stats)")
+        raise PriorError(
+            f"{os.path.join(os.path.dirname(os.path.abspath(path)), 'args.json')}: missing; an official "
+            f"MDM checkpoint needs the args.json its trainer wrote beside it (with --humanml3d-stats)"
+        )
     prior = MotionPrior.load(path, enc, guide_weight)
     want = prior.model.cfg.text_dim
     if enc is not None and getattr(enc, "dim", want) != want:
-        raise PriorError(f"--text-encoder gives {enc.dim}-d embeddings, the prior {path or '(shipped)'} was trained on "
-                         f"{want}-d ones ({prior.info.get('text_encoder', 'all-MiniLM-L6-v2')})")
+        raise PriorError(
+            f"--text-encoder gives {enc.dim}-d embeddings, the prior {path or '(shipped)'} was trained on "
+            f"{want}-d ones ({prior.info.get('text_encoder', 'all-MiniLM-L6-v2')})"
+        )
     return frozen(prior)
 
 

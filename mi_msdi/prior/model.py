@@ -103,9 +103,15 @@ class MDM(nn.Module):
         self.embed_text = nn.Linear(cfg.text_dim, d)
         self.output_process = OutputProcess(cfg.nfeats, d)
 
-    def forward(self, x: torch.Tensor, t: torch.Tensor, text: torch.Tensor | None = None,
-                uncond: torch.Tensor | None = None, pad_mask: torch.Tensor | None = None,
-                token_bias: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(
+        self,
+        x: torch.Tensor,
+        t: torch.Tensor,
+        text: torch.Tensor | None = None,
+        uncond: torch.Tensor | None = None,
+        pad_mask: torch.Tensor | None = None,
+        token_bias: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """``token_bias`` (B,T,D), optional, is added to the frame tokens before the positional
         encoding (how :class:`mi_msdi.prior.prior.Denoiser` marks known channels)."""
         B = x.shape[0]
@@ -136,7 +142,11 @@ def load_official_state_dict(model: MDM, state: dict) -> tuple[list[str], list[s
         state = state["model_avg"]
     elif "model" in state and isinstance(state["model"], dict):
         state = state["model"]
-    state = {k: v for k, v in state.items() if not k.startswith("clip_model.")
-             and k not in ("sequence_pos_encoder.pe", "embed_timestep.sequence_pos_encoder.pe")}
+    state = {
+        k: v
+        for k, v in state.items()
+        if not k.startswith("clip_model.")
+        and k not in ("sequence_pos_encoder.pe", "embed_timestep.sequence_pos_encoder.pe")
+    }
     res = model.load_state_dict(state, strict=False)
     return list(res.missing_keys), list(res.unexpected_keys)

@@ -70,23 +70,29 @@ def read_args(path: str) -> dict:
         with open(where) as f:
             args = json.load(f)
     except FileNotFoundError:
-        raise PriorError(f"{where}: missing; an official MDM checkpoint needs the args.json its trainer wrote "
-                         f"beside it (it comes in the same zip from {MDM_REPO})") from None
+        raise PriorError(
+            f"{where}: missing; an official MDM checkpoint needs the args.json its trainer wrote "
+            f"beside it (it comes in the same zip from {MDM_REPO})"
+        ) from None
     except (OSError, json.JSONDecodeError) as e:
         raise PriorError(f"{where}: not readable JSON ({e})") from None
     if not isinstance(args, dict):
         raise PriorError(f"{where}: expected a JSON object of MDM's training arguments")
-    checks = [("dataset", "humanml", "only HumanML3D models are supported (KIT/action models use other features)"),
-              ("arch", "trans_enc", "only the transformer-encoder architecture is supported"),
-              ("text_encoder_type", "clip", "only CLIP-conditioned models are supported"),
-              ("noise_schedule", "cosine", "only the cosine noise schedule is supported")]
+    checks = [
+        ("dataset", "humanml", "only HumanML3D models are supported (KIT/action models use other features)"),
+        ("arch", "trans_enc", "only the transformer-encoder architecture is supported"),
+        ("text_encoder_type", "clip", "only CLIP-conditioned models are supported"),
+        ("noise_schedule", "cosine", "only the cosine noise schedule is supported"),
+    ]
     for key, want, why in checks:
         got = args.get(key, want)
         if got != want:
             raise PriorError(f"{where}: {key} = {got!r}; {why}")
     if int(args.get("context_len", 0) or 0) > 0 or args.get("multi_target_cond") or args.get("unconstrained"):
-        raise PriorError(f"{where}: prefix-completion, target-conditioned and unconstrained MDM models are not "
-                         f"supported (text-to-motion models only)")
+        raise PriorError(
+            f"{where}: prefix-completion, target-conditioned and unconstrained MDM models are not "
+            f"supported (text-to-motion models only)"
+        )
     return args
 
 
@@ -96,15 +102,19 @@ def read_stats(folder: str) -> tuple[torch.Tensor, torch.Tensor]:
     for name in ("Mean.npy", "Std.npy"):
         p = os.path.join(folder, name)
         if not os.path.isfile(p):
-            raise PriorError(f"{p}: missing; --humanml3d-stats needs HumanML3D's Mean.npy and Std.npy (from {HML_REPO} "
-                             f"or MDM's dataset/HumanML3D)")
+            raise PriorError(
+                f"{p}: missing; --humanml3d-stats needs HumanML3D's Mean.npy and Std.npy (from {HML_REPO} "
+                f"or MDM's dataset/HumanML3D)"
+            )
         try:
             a = np.load(p, allow_pickle=False)
         except (OSError, ValueError) as e:
             raise PriorError(f"{p}: not a readable .npy file ({str(e).splitlines()[0][:200]})") from None
         if a.shape != (hml.DIM,) or not np.issubdtype(a.dtype, np.number) or not np.isfinite(a).all():
-            raise PriorError(f"{p}: shape {a.shape}, expected ({hml.DIM},) finite values (HumanML3D's 263 features; "
-                             f"KIT's 251 are not supported)")
+            raise PriorError(
+                f"{p}: shape {a.shape}, expected ({hml.DIM},) finite values (HumanML3D's 263 features; "
+                f"KIT's 251 are not supported)"
+            )
         out.append(torch.as_tensor(a, dtype=torch.float32))
     if (out[1] <= 0).any():
         raise PriorError(f"{os.path.join(folder, 'Std.npy')}: has values <= 0; expected HumanML3D's Std.npy")
@@ -112,10 +122,18 @@ def read_stats(folder: str) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def official_config(args: dict, text_dim: int) -> MDMConfig:
-    return MDMConfig(nfeats=hml.DIM, latent_dim=int(args.get("latent_dim", 512)), ff_size=1024,
-                     num_layers=int(args.get("layers", 8)), num_heads=4, dropout=0.1, activation="gelu",
-                     text_dim=text_dim, cond_mask_prob=float(args.get("cond_mask_prob", 0.1)),
-                     max_len=int(args.get("pos_embed_max_len", 5000)))
+    return MDMConfig(
+        nfeats=hml.DIM,
+        latent_dim=int(args.get("latent_dim", 512)),
+        ff_size=1024,
+        num_layers=int(args.get("layers", 8)),
+        num_heads=4,
+        dropout=0.1,
+        activation="gelu",
+        text_dim=text_dim,
+        cond_mask_prob=float(args.get("cond_mask_prob", 0.1)),
+        max_len=int(args.get("pos_embed_max_len", 5000)),
+    )
 
 
 class OfficialMDM(MotionPrior):
@@ -126,7 +144,7 @@ class OfficialMDM(MotionPrior):
     def features(self, X: torch.Tensor, body) -> torch.Tensor:
         from ..body.motion import joint_positions
 
-        J = joint_positions(X.reshape(-1, X.shape[-1]), body)[:, :hml.JOINTS]
+        J = joint_positions(X.reshape(-1, X.shape[-1]), body)[:, : hml.JOINTS]
         return self.normalise(humanml3d_features(J.reshape(*X.shape[:-1], hml.JOINTS, 3)))
 
     def skeleton_scale(self, body) -> float:
@@ -137,8 +155,9 @@ class OfficialMDM(MotionPrior):
         rest = body.rest_joints()[list(hml.FOOT_JOINTS), 1].detach().float()
         return (rest - rest.min()) * self.skeleton_scale(body)
 
-    def decode(self, f: torch.Tensor, body, fit_iters: int = 60, heading: float = 0.0,
-               origin=(0.0, 0.0)) -> torch.Tensor:
+    def decode(
+        self, f: torch.Tensor, body, fit_iters: int = 60, heading: float = 0.0, origin=(0.0, 0.0)
+    ) -> torch.Tensor:
         hml.check_features(f)
         J = hml.recover_joints(f.detach().double()) / self.skeleton_scale(body)
         return hml.joints_to_motion(J, body, None, fit_iters, heading, origin)
@@ -149,11 +168,15 @@ def load_official(path: str, text_encoder: TextEncoder | None, stats: str | None
     HumanML3D's statistics folder; every missing or inconsistent file is named in the error."""
     args = read_args(path)
     if text_encoder is None or getattr(text_encoder, "dim", None) != 512:
-        raise PriorError(f"{path}: an official MDM checkpoint is conditioned on CLIP ViT-B/32 (512-d); give "
-                         f"--text-encoder clip:PATH (OpenAI's ViT-B-32.pt, as `clip.load` saves it)")
+        raise PriorError(
+            f"{path}: an official MDM checkpoint is conditioned on CLIP ViT-B/32 (512-d); give "
+            f"--text-encoder clip:PATH (OpenAI's ViT-B-32.pt, as `clip.load` saves it)"
+        )
     if not stats:
-        raise PriorError(f"{path}: an official MDM checkpoint needs HumanML3D's feature statistics; give "
-                         f"--humanml3d-stats DIR (Mean.npy and Std.npy from {HML_REPO})")
+        raise PriorError(
+            f"{path}: an official MDM checkpoint needs HumanML3D's feature statistics; give "
+            f"--humanml3d-stats DIR (Mean.npy and Std.npy from {HML_REPO})"
+        )
     mean, std = read_stats(stats)
     from ..safeload import UnsafeFileError, load_torch
 
@@ -170,10 +193,17 @@ def load_official(path: str, text_encoder: TextEncoder | None, stats: str | None
         raise PriorError(f"{path}: does not match its args.json ({str(e).splitlines()[1].strip()})") from None
     missing = [k for k in missing if not k.endswith(".pe")]
     if missing or unexpected:
-        raise PriorError(f"{path}: not an MDM checkpoint of the architecture in its args.json (missing "
-                         f"{missing[:3]}, unexpected {unexpected[:3]})")
+        raise PriorError(
+            f"{path}: not an MDM checkpoint of the architecture in its args.json (missing "
+            f"{missing[:3]}, unexpected {unexpected[:3]})"
+        )
     T = int(args.get("diffusion_steps", 1000))
     schedule = Schedule.cosine(T)
-    info = {"source": "official MDM", "checkpoint": os.path.abspath(path), "diffusion_steps": T,
-            "latent_dim": model.cfg.latent_dim, "layers": model.cfg.num_layers}
+    info = {
+        "source": "official MDM",
+        "checkpoint": os.path.abspath(path),
+        "diffusion_steps": T,
+        "latent_dim": model.cfg.latent_dim,
+        "layers": model.cfg.num_layers,
+    }
     return OfficialMDM(Denoiser(model, schedule), mean, std, MAX_FRAMES, text_encoder, info, schedule=schedule)

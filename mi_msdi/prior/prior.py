@@ -51,7 +51,9 @@ def default_checkpoint() -> str:
 
 @dataclass
 class TrainConfig:
-    steps: int = 10000  # 52-62 min on the 2 CPU cores with bf16 matmuls (batch 32, mostly 40..100 frames), cut by ``minutes``
+    steps: int = (
+        10000  # 52-62 min on the 2 CPU cores with bf16 matmuls (batch 32, mostly 40..100 frames), cut by ``minutes``
+    )
     batch: int = 32  # windows per step
     lr: float = 4e-4  # AdamW learning rate (peak; cosine to 10 % after the warm-up)
     weight_decay: float = 0.0  # AdamW weight decay
@@ -69,7 +71,9 @@ class TrainConfig:
     lambda_pos: float = 10.0  # joints recovered from x̂0 vs from x0 (m², root-relative)
     lambda_vel: float = 100.0  # their per-frame velocities (m² per frame)
     lambda_fc: float = 300.0  # foot velocity where the data's contact label is on (m² per frame)
-    prediction: Literal["x0", "skip"] = "x0"  # network output: "x0" (MDM) or "skip" (x̂0 = √ᾱ x_t + √(1-ᾱ) F), see denoiser.py
+    prediction: Literal["x0", "skip"] = (
+        "x0"  # network output: "x0" (MDM) or "skip" (x̂0 = √ᾱ x_t + √(1-ᾱ) F), see denoiser.py
+    )
     p_known: float = 0.5  # share of samples whose root velocities are given clean (0: no root conditioning)
     p_known_height: float = 0.5  # of the samples given their root velocities, the share that also get the root height
     p_known_start: float = 0.0  # share of samples whose whole root is also given over their first 1..start_frames frames: the state a motion starts from (standing, seated, a window's seam), for a network that is to continue from it (0: off; 1,600 CPU fine-tuning steps at 0.25 did not teach it, bench/RESULTS.md)
@@ -78,20 +82,48 @@ class TrainConfig:
     guide_weight: float = 2.0  # autoguidance weight stored with the checkpoint (1: off)
     high_noise_share: float = 0.0  # share of samples whose timestep is drawn from t >= HIGH_NOISE_FROM·T instead of all of [0, T): where a sample's course is decided (when it sits, whether it rises), which the x̂0 weight min(SNR+1, γ) gives least (0: uniform t)
     expert_from: float = 0.0  # train a high-noise expert: every timestep drawn from [expert_from·T, T), on --init's network (or its expert); the output keeps --init's networks below that and this one (no autoguidance, no classifier-free guidance) above it (TimestepExperts; 0: off, one network over all of [0, T))
-    loss_gamma: float = 5.0  # x̂0-MSE weight min(SNR_t + 1, γ): 1 = MDM (uniform in t), inf = v-loss (EDM), 5 ~ Min-SNR-5
-    bf16: Literal["auto", "on", "off"] = "auto"  # matmuls in bfloat16 (torch.autocast): "auto" = where the CPU has bf16 units (AMX/AVX512-BF16), "on", "off"
-    init: str | None = None  # fine-tune: start from this mi_msdi checkpoint's weights, architecture and normalisation (none: from scratch)
+    loss_gamma: float = (
+        5.0  # x̂0-MSE weight min(SNR_t + 1, γ): 1 = MDM (uniform in t), inf = v-loss (EDM), 5 ~ Min-SNR-5
+    )
+    bf16: Literal["auto", "on", "off"] = (
+        "auto"  # matmuls in bfloat16 (torch.autocast): "auto" = where the CPU has bf16 units (AMX/AVX512-BF16), "on", "off"
+    )
+    init: str | None = (
+        None  # fine-tune: start from this mi_msdi checkpoint's weights, architecture and normalisation (none: from scratch)
+    )
     minutes: float = 55.0  # time budget: at the end of the warm-up the run measures its pace and cuts ``steps`` to what fits (0: none)
 
     def __post_init__(self):
-        positive = ("steps", "batch", "min_len", "short_len", "log_every", "lr", "grad_clip", "activity_floor",
-                    "start_frames")
+        positive = (
+            "steps",
+            "batch",
+            "min_len",
+            "short_len",
+            "log_every",
+            "lr",
+            "grad_clip",
+            "activity_floor",
+            "start_frames",
+        )
         share = ("short_share", "p_known", "p_known_height", "p_known_start", "high_noise_share", "ema")
-        bad = ([f"{k} = {getattr(self, k)}: expected > 0" for k in positive if not getattr(self, k) > 0] +
-               [f"{k} = {getattr(self, k)}: expected a share in [0, 1]" for k in share if not 0 <= getattr(self, k) <= 1] +
-               [f"{k} = {getattr(self, k)}: expected >= 0" for k in ("warmup", "weight_decay", "balance", "balance_activity",
-                                                                     "lambda_pos", "lambda_vel", "lambda_fc", "minutes")
-                if not getattr(self, k) >= 0])
+        bad = (
+            [f"{k} = {getattr(self, k)}: expected > 0" for k in positive if not getattr(self, k) > 0]
+            + [f"{k} = {getattr(self, k)}: expected a share in [0, 1]" for k in share if not 0 <= getattr(self, k) <= 1]
+            + [
+                f"{k} = {getattr(self, k)}: expected >= 0"
+                for k in (
+                    "warmup",
+                    "weight_decay",
+                    "balance",
+                    "balance_activity",
+                    "lambda_pos",
+                    "lambda_vel",
+                    "lambda_fc",
+                    "minutes",
+                )
+                if not getattr(self, k) >= 0
+            ]
+        )
         if self.prediction not in ("x0", "skip"):
             bad.append(f"prediction = {self.prediction!r}: expected x0 or skip")
         if not 0 <= self.guide_at < 1:
@@ -101,11 +133,15 @@ class TrainConfig:
         if not 0 <= self.expert_from < 1:
             bad.append(f"expert_from = {self.expert_from}: expected a fraction of the schedule in [0, 1) (0: off)")
         elif self.expert_from > 0 and not self.init:
-            bad.append(f"expert_from = {self.expert_from}: a high-noise expert is fine-tuned from a trained prior; "
-                       "give --init CHECKPOINT (whose network keeps the lower timesteps)")
+            bad.append(
+                f"expert_from = {self.expert_from}: a high-noise expert is fine-tuned from a trained prior; "
+                "give --init CHECKPOINT (whose network keeps the lower timesteps)"
+            )
         elif self.expert_from > 0 and self.high_noise_share > 0:
-            bad.append("expert_from and high_noise_share both set: an expert draws all its timesteps from "
-                       "[expert_from·T, T) already")
+            bad.append(
+                "expert_from and high_noise_share both set: an expert draws all its timesteps from "
+                "[expert_from·T, T) already"
+            )
         if self.bf16 not in ("auto", "on", "off"):
             bad.append(f"bf16 = {self.bf16!r}: expected auto, on or off")
         if bad:
@@ -141,8 +177,10 @@ class SampleOptions:
         if not 0 <= self.guidance_max_t <= 999:
             raise PriorError(f"sample: guidance_max_t = {self.guidance_max_t}: expected a timestep in [0, 999]")
         if self.frames < 1 or self.steps < 1 or not 0 <= self.guidance <= 50:
-            raise PriorError(f"sample: frames = {self.frames}, steps = {self.steps}, guidance = {self.guidance}: "
-                             "expected frames and steps >= 1 and a guidance scale in [0, 50]")
+            raise PriorError(
+                f"sample: frames = {self.frames}, steps = {self.steps}, guidance = {self.guidance}: "
+                "expected frames and steps >= 1 and a guidance scale in [0, 50]"
+            )
         try:
             check_hold_height(self.hold_feet, "sample: hold_feet")
         except ValueError as e:
@@ -213,8 +251,9 @@ class RootControl:
         mask = torch.ones(n, 4)
         if not 0.0 <= height_pull < 1.0:
             raise PriorError(f"height_pull {height_pull!r}: expected a weight in [0, 1)")
-        known = torch.zeros(n) if height_known is None else \
-            torch.as_tensor(np.asarray(height_known), dtype=torch.float32)
+        known = (
+            torch.zeros(n) if height_known is None else torch.as_tensor(np.asarray(height_known), dtype=torch.float32)
+        )
         mask[:, 3] = torch.clamp(known, min=height_pull)
         return cls(value, mask)
 
@@ -258,7 +297,9 @@ class JointControl:
         P = torch.as_tensor(np.asarray(positions), dtype=torch.float64)
         w = torch.as_tensor(np.asarray(weight), dtype=torch.float32)
         root = torch.as_tensor(np.asarray(pelvis), dtype=torch.float64)
-        R_inv = rotation_about_y(-hml.root_heading(torch.as_tensor(np.asarray(heading), dtype=torch.float64)))  # (N,3,3)
+        R_inv = rotation_about_y(
+            -hml.root_heading(torch.as_tensor(np.asarray(heading), dtype=torch.float64))
+        )  # (N,3,3)
         n = len(P)
         value, mask = torch.zeros(n, hml.DIM), torch.zeros(n, hml.DIM)
         ric = hml.heading_frame_positions(P, root, R_inv)  # (N,K,3), as the features define them
@@ -268,9 +309,9 @@ class JointControl:
             if not 0 < j < hml.JOINTS:
                 raise PriorError(f"joint control: joint index {j} is not one of 1..{hml.JOINTS - 1}")
             cols = [hml.RIC.start + 3 * (j - 1) + c for c in range(3)]
-            value[:, cols], mask[:, cols] = ric[:, k].float(), w[:, k:k + 1]
+            value[:, cols], mask[:, cols] = ric[:, k].float(), w[:, k : k + 1]
             cols = [hml.LOCAL_VEL.start + 3 * j + c for c in range(3)]
-            value[:, cols], mask[:, cols] = vel[:, k].float(), w[:, k:k + 1]
+            value[:, cols], mask[:, cols] = vel[:, k].float(), w[:, k : k + 1]
             if j in hml.FOOT_JOINTS:
                 c = hml.CONTACTS.start + hml.FOOT_JOINTS.index(j)
                 value[:, c], mask[:, c] = contact[:, k], w[:, k]
@@ -295,13 +336,23 @@ class MotionPrior:
 
     layout = LAYOUT
 
-    def __init__(self, model: MDM | Denoiser, mean: torch.Tensor, std: torch.Tensor, max_len: int,
-                 text_encoder: TextEncoder | None = None, info: dict | None = None,
-                 guide: Denoiser | None = None, guide_weight: float = 1.0, schedule: Schedule | None = None,
-                 expert: "Expert | None" = None):
+    def __init__(
+        self,
+        model: MDM | Denoiser,
+        mean: torch.Tensor,
+        std: torch.Tensor,
+        max_len: int,
+        text_encoder: TextEncoder | None = None,
+        info: dict | None = None,
+        guide: Denoiser | None = None,
+        guide_weight: float = 1.0,
+        schedule: Schedule | None = None,
+        expert: "Expert | None" = None,
+    ):
         if model.cfg.nfeats != hml.DIM or mean.shape[-1] != hml.DIM:
-            raise PriorError(f"the prior must use the {LAYOUT} feature layout ({hml.DIM} features), got "
-                             f"{model.cfg.nfeats}")
+            raise PriorError(
+                f"the prior must use the {LAYOUT} feature layout ({hml.DIM} features), got {model.cfg.nfeats}"
+            )
         self.schedule = schedule or Schedule.cosine(1000)
         if isinstance(model, MDM):
             model = Denoiser(model, self.schedule)
@@ -313,7 +364,9 @@ class MotionPrior:
         self._text = text_encoder
         self.info = info or {}
         if expert is not None and not 0 < expert.t_from < self.schedule.T:
-            raise PriorError(f"high-noise expert from t = {expert.t_from}: expected a timestep in 1..{self.schedule.T - 1}")
+            raise PriorError(
+                f"high-noise expert from t = {expert.t_from}: expected a timestep in 1..{self.schedule.T - 1}"
+            )
         self.expert = expert  # the network at t >= expert.t_from (:class:`TimestepExperts`), or none
 
     def _guided(self, model: Denoiser, guide: Denoiser | None) -> Denoiser | AutoGuided:
@@ -330,8 +383,9 @@ class MotionPrior:
         low = self._guided(self.model, self.guide)
         if self.expert is None:
             return low
-        return TimestepExperts(low, self._guided(self.expert.model, self.expert.guide), self.expert.t_from,
-                               self.expert.guided)
+        return TimestepExperts(
+            low, self._guided(self.expert.model, self.expert.guide), self.expert.t_from, self.expert.guided
+        )
 
     @property
     def window(self) -> int:  # the crop length MSDS uses
@@ -358,8 +412,9 @@ class MotionPrior:
         """Motion X (...,N,135) -> normalised features (...,N,263), differentiable."""
         return self.normalise(hml.motion_to_features(X, body))
 
-    def decode(self, f: torch.Tensor, body, fit_iters: int = 60, heading: float = 0.0,
-               origin=(0.0, 0.0)) -> torch.Tensor:
+    def decode(
+        self, f: torch.Tensor, body, fit_iters: int = 60, heading: float = 0.0, origin=(0.0, 0.0)
+    ) -> torch.Tensor:
         """Denormalised features (N,263) -> motion X (N,135) on ``body`` at ``origin`` facing
         ``heading`` (the inverse of :meth:`features`, up to the fit)."""
         return hml.features_to_motion(f, body, fit_iters=fit_iters, heading=heading, origin=origin)
@@ -370,8 +425,14 @@ class MotionPrior:
         return 1.0
 
     # -- denoising -------------------------------------------------------------------------------
-    def denoise(self, x_t: torch.Tensor, t: torch.Tensor, text_emb: torch.Tensor | None,
-                guidance: float = 2.5, root: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
+    def denoise(
+        self,
+        x_t: torch.Tensor,
+        t: torch.Tensor,
+        text_emb: torch.Tensor | None,
+        guidance: float = 2.5,
+        root: tuple[torch.Tensor, torch.Tensor] | None = None,
+    ) -> torch.Tensor:
         """x0 prediction (normalised) for x_t (B,T,F) at timesteps t (B,). ``root`` = (value, known),
         both (B,T,4): clean root channels (normalised) given to a root-conditioned network where
         ``known`` is 1 (ignored by a network trained without them)."""
@@ -386,8 +447,21 @@ class MotionPrior:
         rest = body.rest_joints()[list(hml.FOOT_JOINTS), 1].detach().float() + body.floor_offset()
         return rest * self.skeleton_scale(body)
 
-    def _sample_window(self, emb, frames, guidance, steps, eta, control, known, gen, joints=None, hold=None,
-                       stages=None, guidance_max_t=None):
+    def _sample_window(
+        self,
+        emb,
+        frames,
+        guidance,
+        steps,
+        eta,
+        control,
+        known,
+        gen,
+        joints=None,
+        hold=None,
+        stages=None,
+        guidance_max_t=None,
+    ):
         """One window (B,frames,F) normalised; ``known`` (value, mask) of full features to keep;
         ``hold`` a :class:`FootHold` applied to every step's x0 prediction; ``stages`` (first
         frame, text embedding (B,D)) pairs: each stage denoised with its own text
@@ -401,7 +475,7 @@ class MotionPrior:
             value[..., hml.ROOT] = control.value
             mask[..., hml.ROOT] = control.mask
         if known is not None:  # the values themselves where known (a soft mask weighs them; scaling them
-            kv, km = known     # instead pulled the joints toward the root: a 0.4-m crouch at every seam)
+            kv, km = known  # instead pulled the joints toward the root: a 0.4-m crouch at every seam)
             value = torch.where(km > 0, kv, value)
             mask = torch.maximum(mask, km)
         inpaint = Inpaint(self.normalise(value) * (mask > 0), mask) if mask.any() else None
@@ -419,15 +493,36 @@ class MotionPrior:
             net = StagedDenoiser(net_for, windows, [e for _, e in stages], frames, guidance, margin, guidance_max_t)
             emb, guidance, guidance_max_t = None, 1.0, None
         project = (lambda x0, t: self.normalise(hold(self.denormalise(x0), t))) if hold is not None else None
-        return sample(net, self.schedule, (B, frames, hml.DIM), emb, guidance=guidance, steps=steps,
-                      eta=eta, inpaint=inpaint, generator=gen, project=project, guidance_max_t=guidance_max_t)
+        return sample(
+            net,
+            self.schedule,
+            (B, frames, hml.DIM),
+            emb,
+            guidance=guidance,
+            steps=steps,
+            eta=eta,
+            inpaint=inpaint,
+            generator=gen,
+            project=project,
+            guidance_max_t=guidance_max_t,
+        )
 
-    def sample_features(self, text: str | list[str], frames: int | None = None, n: int = 1,
-                        guidance: float = SampleOptions.guidance, steps: int = SampleOptions.steps,
-                        eta: float = 0.0, control: RootControl | None = None,
-                        seed: int | None = 0, overlap: int = 40, joints: JointControl | None = None,
-                        hold: FootHold | None = None, stages: list[tuple[int, str]] | None = None,
-                        guidance_max_t: int | None = None) -> torch.Tensor:
+    def sample_features(
+        self,
+        text: str | list[str],
+        frames: int | None = None,
+        n: int = 1,
+        guidance: float = SampleOptions.guidance,
+        steps: int = SampleOptions.steps,
+        eta: float = 0.0,
+        control: RootControl | None = None,
+        seed: int | None = 0,
+        overlap: int = 40,
+        joints: JointControl | None = None,
+        hold: FootHold | None = None,
+        stages: list[tuple[int, str]] | None = None,
+        guidance_max_t: int | None = None,
+    ) -> torch.Tensor:
         """Sample n feature sequences (n,frames,263), denormalised. ``control`` imposes the root
         channels, ``joints`` the channels of some joints (e.g. planned feet), by inpainting at every
         step; ``hold`` keeps the feet in contact still at every step (:mod:`mi_msdi.prior.contact`).
@@ -447,14 +542,20 @@ class MotionPrior:
         gen = torch.Generator().manual_seed(seed) if seed is not None else None
         if stages and len(stages) > 1:
             staged = [(int(k), self.embed([t] * len(texts))) for k, t in stages]
-            out = self.denormalise(self._sample_window(emb, frames, guidance, steps, eta, control, None, gen, joints,
-                                                       hold, staged, guidance_max_t))
+            out = self.denormalise(
+                self._sample_window(
+                    emb, frames, guidance, steps, eta, control, None, gen, joints, hold, staged, guidance_max_t
+                )
+            )
             out[..., hml.CONTACTS] = (out[..., hml.CONTACTS] > 0.5).float()
             return out
         W = self.max_len
         if frames <= W:
-            return self.denormalise(self._sample_window(emb, frames, guidance, steps, eta, control, None, gen,
-                                                        joints, hold, guidance_max_t=guidance_max_t))
+            return self.denormalise(
+                self._sample_window(
+                    emb, frames, guidance, steps, eta, control, None, gen, joints, hold, guidance_max_t=guidance_max_t
+                )
+            )
         if not 0 < overlap < W // 2:
             raise PriorError(f"overlap {overlap} must be in (0, {W // 2})")
         out = torch.zeros(len(texts), frames, hml.DIM)
@@ -469,31 +570,48 @@ class MotionPrior:
                 kv = torch.zeros(len(texts), W, hml.DIM)
                 km = torch.zeros(len(texts), W, hml.DIM)
                 have = start + overlap - a  # frames of this window already sampled
-                kv[:, :have] = out[:, a:start + overlap]
+                kv[:, :have] = out[:, a : start + overlap]
                 km[:, :have] = 1.0  # kept exactly before the overlap, released gradually across it
-                km[:, have - overlap:have] = torch.linspace(1, 0, overlap + 2)[1:-1][None, :, None]
+                km[:, have - overlap : have] = torch.linspace(1, 0, overlap + 2)[1:-1][None, :, None]
                 known = (kv, km)
-            win = self.denormalise(self._sample_window(emb, W, guidance, steps, eta, ctrl, known, gen, jc, hold,
-                                                       guidance_max_t=guidance_max_t))
+            win = self.denormalise(
+                self._sample_window(
+                    emb, W, guidance, steps, eta, ctrl, known, gen, jc, hold, guidance_max_t=guidance_max_t
+                )
+            )
             if start == 0:
                 out[:, :stop] = win
             else:
                 lo = start  # cross-fade over [start, start + overlap)
                 ramp = torch.linspace(0, 1, overlap + 2)[1:-1][None, :, None]
-                out[:, lo:lo + overlap] = (1 - ramp) * out[:, lo:lo + overlap] + ramp * win[:, lo - a:lo - a + overlap]
-                out[:, lo + overlap:stop] = win[:, lo + overlap - a:]
+                out[:, lo : lo + overlap] = (1 - ramp) * out[:, lo : lo + overlap] + ramp * win[
+                    :, lo - a : lo - a + overlap
+                ]
+                out[:, lo + overlap : stop] = win[:, lo + overlap - a :]
             if stop == frames:
                 break
             start = stop - overlap
         out[..., hml.CONTACTS] = (out[..., hml.CONTACTS] > 0.5).float()
         return out
 
-    def sample(self, text: str | list[str], frames: int | None = None, n: int = 1,
-               guidance: float = SampleOptions.guidance, steps: int = SampleOptions.steps,
-               control: RootControl | None = None, seed: int | None = 0, body=None,
-               heading: float = 0.0, origin=(0.0, 0.0), fit_iters: int = 60,
-               joints: JointControl | None = None, hold_feet: float = 0.0,
-               stages: list[tuple[int, str]] | None = None, guidance_max_t: int | None = None) -> torch.Tensor:
+    def sample(
+        self,
+        text: str | list[str],
+        frames: int | None = None,
+        n: int = 1,
+        guidance: float = SampleOptions.guidance,
+        steps: int = SampleOptions.steps,
+        control: RootControl | None = None,
+        seed: int | None = 0,
+        body=None,
+        heading: float = 0.0,
+        origin=(0.0, 0.0),
+        fit_iters: int = 60,
+        joints: JointControl | None = None,
+        hold_feet: float = 0.0,
+        stages: list[tuple[int, str]] | None = None,
+        guidance_max_t: int | None = None,
+    ) -> torch.Tensor:
         """Sample n motions X (n,frames,135) on ``body`` (default: the embedded mannequin),
         starting at ``origin`` (x, z) facing ``heading``; feet lower than ``hold_feet`` (m) above
         their standing height, or labelled in contact, are held still at every step (0: off);
@@ -507,8 +625,19 @@ class MotionPrior:
         if s != 1.0:
             control = control.scaled(s) if control is not None else None
             joints = joints.scaled(s) if joints is not None else None
-        f = self.sample_features(text, frames, n, guidance, steps, control=control, seed=seed, joints=joints,
-                                 hold=hold, stages=stages, guidance_max_t=guidance_max_t)
+        f = self.sample_features(
+            text,
+            frames,
+            n,
+            guidance,
+            steps,
+            control=control,
+            seed=seed,
+            joints=joints,
+            hold=hold,
+            stages=stages,
+            guidance_max_t=guidance_max_t,
+        )
         return torch.stack([self.decode(fi, body, fit_iters=fit_iters, heading=heading, origin=origin) for fi in f])
 
     # -- files -----------------------------------------------------------------------------------
@@ -516,26 +645,41 @@ class MotionPrior:
         from ..io import atomic_write_bytes
 
         buf = io.BytesIO()
-        ck = {"format": FORMAT, "layout": LAYOUT, **_pack(self.model), "mean": self.mean, "std": self.std,
-              "max_len": self.max_len, "fps": FPS, "text_encoder": getattr(self._text, "name", "all-MiniLM-L6-v2"),
-              "info": self.info}
+        ck = {
+            "format": FORMAT,
+            "layout": LAYOUT,
+            **_pack(self.model),
+            "mean": self.mean,
+            "std": self.std,
+            "max_len": self.max_len,
+            "fps": FPS,
+            "text_encoder": getattr(self._text, "name", "all-MiniLM-L6-v2"),
+            "info": self.info,
+        }
         if self.guide is not None:
             ck["guide"], ck["guide_weight"] = _pack(self.guide), self.guide_weight
         if self.expert is not None:
             e = self.expert
-            ck["expert"] = {"t_from": e.t_from, "net": _pack(e.model), "guide": _pack(e.guide) if e.guide else None,
-                            "guided": e.guided}
+            ck["expert"] = {
+                "t_from": e.t_from,
+                "net": _pack(e.model),
+                "guide": _pack(e.guide) if e.guide else None,
+                "guided": e.guided,
+            }
         torch.save(ck, buf)
         atomic_write_bytes(path, buf.getvalue())
 
     @classmethod
-    def load(cls, path: str | None = None, text_encoder: TextEncoder | None = None,
-             guide_weight: float | None = None) -> "MotionPrior":
+    def load(
+        cls, path: str | None = None, text_encoder: TextEncoder | None = None, guide_weight: float | None = None
+    ) -> "MotionPrior":
         """``guide_weight`` overrides the checkpoint's autoguidance weight (1: no autoguidance)."""
         path = path or default_checkpoint()
         if not os.path.isfile(path):
-            raise PriorError(f"{path}: prior checkpoint not found; train one with `mi-msdi train-prior` or "
-                             f"reinstall mi_msdi (it ships mi_msdi/data/prior.pt)")
+            raise PriorError(
+                f"{path}: prior checkpoint not found; train one with `mi-msdi train-prior` or "
+                f"reinstall mi_msdi (it ships mi_msdi/data/prior.pt)"
+            )
         from ..safeload import UnsafeFileError, load_torch
 
         try:
@@ -543,21 +687,38 @@ class MotionPrior:
         except UnsafeFileError as e:
             raise PriorError(str(e)) from None
         if isinstance(ck, dict) and ck.get("format") == "mi_msdi-prior-1":
-            raise PriorError(f"{path}: a prior of the old X135 layout (mi_msdi <= 0.1); this version needs the "
-                             f"{LAYOUT} feature layout: retrain it with `mi-msdi build-corpus && mi-msdi train-prior`")
+            raise PriorError(
+                f"{path}: a prior of the old X135 layout (mi_msdi <= 0.1); this version needs the "
+                f"{LAYOUT} feature layout: retrain it with `mi-msdi build-corpus && mi-msdi train-prior`"
+            )
         if not isinstance(ck, dict) or ck.get("format") != FORMAT:
-            raise PriorError(f"{path}: not an mi_msdi prior checkpoint (an official MDM checkpoint needs the "
-                             f"args.json its trainer wrote beside it)")
+            raise PriorError(
+                f"{path}: not an mi_msdi prior checkpoint (an official MDM checkpoint needs the "
+                f"args.json its trainer wrote beside it)"
+            )
         net = _unpack(ck, path)
         mean, std, max_len = _statistics(ck, path)
         guide = _unpack(ck["guide"], f"{path} (its autoguidance network)") if ck.get("guide") else None
         weight = ck.get("guide_weight", 1.0) if guide_weight is None else guide_weight
-        if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not math.isfinite(weight) \
-                or weight < 1.0:
+        if (
+            isinstance(weight, bool)
+            or not isinstance(weight, (int, float))
+            or not math.isfinite(weight)
+            or weight < 1.0
+        ):
             raise PriorError(f"{path}: guide_weight = {weight!r}: expected a finite value >= 1 (1 = no autoguidance)")
         info = ck.get("info", {})
-        return cls(net, mean, std, max_len, text_encoder, info if isinstance(info, dict) else {}, guide, weight,
-                   expert=_unpack_expert(ck.get("expert"), path, net))
+        return cls(
+            net,
+            mean,
+            std,
+            max_len,
+            text_encoder,
+            info if isinstance(info, dict) else {},
+            guide,
+            weight,
+            expert=_unpack_expert(ck.get("expert"), path, net),
+        )
 
 
 @dataclass
@@ -578,13 +739,17 @@ def _unpack_expert(ck, where: str, net: Denoiser) -> Expert | None:
         return None
     t_from = ck.get("t_from") if isinstance(ck, dict) else None
     if isinstance(t_from, bool) or not isinstance(t_from, int) or not 0 < t_from < 1000 or "net" not in ck:
-        raise PriorError(f"{where}: its 'expert' entry must hold 't_from' (a timestep in 1..999) and 'net'; "
-                         f"got {sorted(ck) if isinstance(ck, dict) else type(ck).__name__}")
+        raise PriorError(
+            f"{where}: its 'expert' entry must hold 't_from' (a timestep in 1..999) and 'net'; "
+            f"got {sorted(ck) if isinstance(ck, dict) else type(ck).__name__}"
+        )
     model = _unpack(ck["net"], f"{where} (its high-noise expert)")
     guide = _unpack(ck["guide"], f"{where} (its high-noise expert's guide)") if ck.get("guide") else None
     if model.root_known != net.root_known:
-        raise PriorError(f"{where}: its high-noise expert's root conditioning ({model.root_known}) differs from the "
-                         f"network's ({net.root_known})")
+        raise PriorError(
+            f"{where}: its high-noise expert's root conditioning ({model.root_known}) differs from the "
+            f"network's ({net.root_known})"
+        )
     guided = ck.get("guided", False)
     if not isinstance(guided, bool):
         raise PriorError(f"{where}: its expert's 'guided' = {guided!r}: expected true or false")
@@ -598,12 +763,15 @@ def _statistics(ck: dict, where: str) -> tuple[torch.Tensor, torch.Tensor, int]:
         v = ck.get(key)
         if not isinstance(v, torch.Tensor) or tuple(v.shape) != (hml.DIM,):
             shape = tuple(v.shape) if isinstance(v, torch.Tensor) else type(v).__name__
-            raise PriorError(f"{where}: '{key}' must be a tensor of {hml.DIM} values (the {LAYOUT} layout), "
-                             f"got {shape}")
+            raise PriorError(
+                f"{where}: '{key}' must be a tensor of {hml.DIM} values (the {LAYOUT} layout), got {shape}"
+            )
         v = v.float()
         if not torch.isfinite(v).all() or key == "std" and not (v > 0).all():
-            raise PriorError(f"{where}: '{key}' holds {'non-finite' if not torch.isfinite(v).all() else 'non-positive'}"
-                             f" values; the checkpoint is damaged: retrain or restore it")
+            raise PriorError(
+                f"{where}: '{key}' holds {'non-finite' if not torch.isfinite(v).all() else 'non-positive'}"
+                f" values; the checkpoint is damaged: retrain or restore it"
+            )
         out.append(v)
     max_len = ck.get("max_len")
     if isinstance(max_len, bool) or not isinstance(max_len, int) or not 1 <= max_len <= 10_000:
@@ -613,10 +781,17 @@ def _statistics(ck: dict, where: str) -> tuple[torch.Tensor, torch.Tensor, int]:
 
 def _pack(net: Denoiser) -> dict:
     """A denoiser's config and weights (fp16, positional tables dropped) for a checkpoint."""
-    half = lambda sd: {k: v.half() if v.is_floating_point() else v for k, v in sd.items()  # noqa: E731
-                       if k not in ("sequence_pos_encoder.pe", "embed_timestep.sequence_pos_encoder.pe")}
-    return {"config": net.cfg.to_dict(), "state_dict": half(net.mdm.state_dict()), "prediction": net.prediction,
-            "known_embed": half(net.known_embed.state_dict()) if net.root_known else None}
+    half = lambda sd: {
+        k: v.half() if v.is_floating_point() else v
+        for k, v in sd.items()  # noqa: E731
+        if k not in ("sequence_pos_encoder.pe", "embed_timestep.sequence_pos_encoder.pe")
+    }
+    return {
+        "config": net.cfg.to_dict(),
+        "state_dict": half(net.mdm.state_dict()),
+        "prediction": net.prediction,
+        "known_embed": half(net.known_embed.state_dict()) if net.root_known else None,
+    }
 
 
 def _unpack(ck: dict, where: str) -> Denoiser:
@@ -624,12 +799,19 @@ def _unpack(ck: dict, where: str) -> Denoiser:
     cfg, sd = (ck.get("config"), ck.get("state_dict")) if isinstance(ck, dict) else (None, None)
     nfeats = cfg.get("nfeats") if isinstance(cfg, dict) else None
     if isinstance(ck, dict) and (ck.get("layout", LAYOUT) != LAYOUT or nfeats not in (None, hml.DIM)):
-        raise PriorError(f"{where}: feature layout {ck.get('layout')!r} with {nfeats} "
-                         f"features; expected {LAYOUT} ({hml.DIM})")
-    if not isinstance(cfg, dict) or not isinstance(sd, dict) or nfeats != hml.DIM \
-            or not all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in sd.items()):
-        raise PriorError(f"{where}: not an mi_msdi prior checkpoint (needs a 'config' dict for {hml.DIM} features "
-                         f"and a 'state_dict' of tensors); train one with `mi-msdi train-prior`")
+        raise PriorError(
+            f"{where}: feature layout {ck.get('layout')!r} with {nfeats} features; expected {LAYOUT} ({hml.DIM})"
+        )
+    if (
+        not isinstance(cfg, dict)
+        or not isinstance(sd, dict)
+        or nfeats != hml.DIM
+        or not all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in sd.items())
+    ):
+        raise PriorError(
+            f"{where}: not an mi_msdi prior checkpoint (needs a 'config' dict for {hml.DIM} features "
+            f"and a 'state_dict' of tensors); train one with `mi-msdi train-prior`"
+        )
     try:
         model = MDM(MDMConfig(**cfg))
     except (TypeError, ValueError) as e:
@@ -641,8 +823,9 @@ def _unpack(ck: dict, where: str) -> Denoiser:
         raise PriorError(f"{where}: checkpoint does not match its config ({(lines or [str(e)])[0][:200]})") from None
     missing = [k for k in missing if not k.endswith(".pe")]
     if missing or unexpected:
-        raise PriorError(f"{where}: checkpoint does not match its config (missing {missing[:3]}, "
-                         f"unexpected {unexpected[:3]})")
+        raise PriorError(
+            f"{where}: checkpoint does not match its config (missing {missing[:3]}, unexpected {unexpected[:3]})"
+        )
     known = ck.get("known_embed")
     try:
         net = Denoiser(model, Schedule.cosine(1000), ck.get("prediction", "x0"), root_known=known is not None)
@@ -652,14 +835,16 @@ def _unpack(ck: dict, where: str) -> Denoiser:
         try:
             net.known_embed.load_state_dict({k: v.float() for k, v in known.items()})
         except (RuntimeError, AttributeError) as e:
-            raise PriorError(f"{where}: its 'known_embed' does not match the model ({str(e).splitlines()[0][:200]})") \
-                from None
+            raise PriorError(
+                f"{where}: its 'known_embed' does not match the model ({str(e).splitlines()[0][:200]})"
+            ) from None
     return net.eval()
 
 
 # ---------------------------------------------------------------------------------------------
 # training
 # ---------------------------------------------------------------------------------------------
+
 
 def use_bf16(setting: str) -> bool:
     """Whether training autocasts to bfloat16: on CPUs with bf16 units (AMX, AVX512-BF16) the
@@ -702,13 +887,15 @@ def draw_weights(texts: list[list[str]], activities: list[str] | None, cfg: Trai
     weights = torch.tensor([freq[t] ** -cfg.balance for t in first], dtype=torch.float64)
     if activities is not None and cfg.balance_activity > 0:
         count = {a: activities.count(a) for a in set(activities)}
-        weights *= torch.tensor([max(count[a], cfg.activity_floor) ** -cfg.balance_activity for a in activities],
-                                dtype=torch.float64)
+        weights *= torch.tensor(
+            [max(count[a], cfg.activity_floor) ** -cfg.balance_activity for a in activities], dtype=torch.float64
+        )
     return weights
 
 
-def geometric_losses(pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor,
-                     mean: torch.Tensor, std: torch.Tensor) -> dict[str, torch.Tensor]:
+def geometric_losses(
+    pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor, mean: torch.Tensor, std: torch.Tensor
+) -> dict[str, torch.Tensor]:
     """MDM's geometric losses on the joints recovered from normalised features (B,T,F), over the
     valid frames (B,T): root-relative positions, per-frame velocities, and foot velocity where the
     data's contact label is on (the term that ties the legs to the root's motion)."""
@@ -731,9 +918,16 @@ def geometric_losses(pred: torch.Tensor, target: torch.Tensor, valid: torch.Tens
 SHIPPED_MODEL = MDMConfig(nfeats=hml.DIM, latent_dim=256, ff_size=512, num_layers=4, num_heads=4, dropout=0.0)
 
 
-def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: TrainConfig | None = None,
-                text_encoder: TextEncoder | None = None, progress: bool = True, log=print,
-                checkpoint_every: int = 500) -> MotionPrior:
+def train_prior(
+    corpus: str,
+    out: str,
+    model_cfg: MDMConfig | None = None,
+    cfg: TrainConfig | None = None,
+    text_encoder: TextEncoder | None = None,
+    progress: bool = True,
+    log=print,
+    checkpoint_every: int = 500,
+) -> MotionPrior:
     """Train on a corpus built by :mod:`mi_msdi.corpus.build`; deterministic for a seed (on CPU,
     single thread count). Writes ``out`` (EMA weights) and ``out + '.log.json'``; resumes from
     ``out + '.resume'`` when it exists."""
@@ -747,8 +941,9 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
     np.random.seed(cfg.seed)
     d = np.load(corpus)
     if "F" not in d or str(d.get("layout", "")) != LAYOUT:
-        raise PriorError(f"{corpus}: not a {LAYOUT} feature corpus (an old X-window corpus?); rebuild it with "
-                         "`mi-msdi build-corpus`")
+        raise PriorError(
+            f"{corpus}: not a {LAYOUT} feature corpus (an old X-window corpus?); rebuild it with `mi-msdi build-corpus`"
+        )
     train = ~d["holdout"]
     F = torch.from_numpy(d["F"][train])  # (M,Tmax,263)
     lengths = torch.from_numpy(d["lengths"][train]).long()
@@ -757,8 +952,9 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
     start_from = MotionPrior.load(cfg.init, text_encoder=text_encoder) if cfg.init else None
     if start_from is not None:  # fine-tuning: the network sees the features as it was trained to
         if int(start_from.max_len) != max_len:
-            raise PriorError(f"train-prior --init {cfg.init}: trained for {start_from.max_len} frames, the corpus has "
-                             f"{max_len}")
+            raise PriorError(
+                f"train-prior --init {cfg.init}: trained for {start_from.max_len} frames, the corpus has {max_len}"
+            )
         mean, std, model_cfg = start_from.mean.float(), start_from.std.float(), start_from.model.cfg
     else:
         mean, std = feature_stats(F, lengths)
@@ -773,8 +969,10 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
     if start_from is not None:
         src = start_from.expert.model if expert_from and start_from.expert is not None else start_from.model
         if (src.prediction, src.root_known) != (model.prediction, model.root_known):
-            raise PriorError(f"train-prior --init {cfg.init}: its prediction {src.prediction!r} / root conditioning "
-                             f"{src.root_known} differ from --prediction {cfg.prediction} / --p-known {cfg.p_known}")
+            raise PriorError(
+                f"train-prior --init {cfg.init}: its prediction {src.prediction!r} / root conditioning "
+                f"{src.root_known} differ from --prediction {cfg.prediction} / --p-known {cfg.p_known}"
+            )
         model.load_state_dict(src.state_dict())
     ema = copy.deepcopy(model).eval()
     for p in ema.parameters():
@@ -809,9 +1007,13 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
     acts = list(d["activity"][train]) if "activity" in d else None
     weights = draw_weights(texts, acts, cfg)
     if acts is not None and cfg.balance_activity > 0:
-        log("train-prior: draws per activity " + ", ".join(
-            f"{a} {float(weights[[i for i, x in enumerate(acts) if x == a]].sum() / weights.sum()):.0%}"
-            for a in sorted(set(acts))))
+        log(
+            "train-prior: draws per activity "
+            + ", ".join(
+                f"{a} {float(weights[[i for i, x in enumerate(acts) if x == a]].sum() / weights.sum()):.0%}"
+                for a in sorted(set(acts))
+            )
+        )
     for step in range(start, cfg.steps):
         if step >= cfg.steps:  # cut by the time budget
             break
@@ -832,7 +1034,9 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
         t = torch.randint(expert_from, sched.T, (cfg.batch,), generator=gen)
         if cfg.high_noise_share > 0:  # drawn only when asked: runs without it keep their random stream
             high = torch.rand(cfg.batch, generator=gen) < cfg.high_noise_share
-            t = torch.where(high, torch.randint(int(HIGH_NOISE_FROM * sched.T), sched.T, (cfg.batch,), generator=gen), t)
+            t = torch.where(
+                high, torch.randint(int(HIGH_NOISE_FROM * sched.T), sched.T, (cfg.batch,), generator=gen), t
+            )
         noise = torch.randn(x0.shape, generator=gen)
         x_t = sched.q_sample(x0, t, noise)
         known = None
@@ -867,8 +1071,10 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
         if step + 1 == cfg.warmup and start < cfg.warmup:  # the pace is known: fit the run into the budget
             cut = fit_budget(cfg, step + 1 - start, time.time() - t0)
             if cut.steps != cfg.steps:
-                log(f"train-prior: {(time.time() - t0) / (step + 1 - start):.3f} s a step: {cut.steps} of {cfg.steps} "
-                    f"steps fit in --minutes {cfg.minutes:g} (--steps {cut.steps} --minutes 0 repeats this run)")
+                log(
+                    f"train-prior: {(time.time() - t0) / (step + 1 - start):.3f} s a step: {cut.steps} of {cfg.steps} "
+                    f"steps fit in --minutes {cfg.minutes:g} (--steps {cut.steps} --minutes 0 repeats this run)"
+                )
                 cfg = cut
                 guide_step = _guide_step(cfg)
                 bar.total = cfg.steps
@@ -885,26 +1091,65 @@ def train_prior(corpus: str, out: str, model_cfg: MDMConfig | None = None, cfg: 
                 log(f"train-prior: step {step + 1}/{cfg.steps} " + " ".join(f"{k} {v:.4g}" for k, v in running.items()))
         if checkpoint_every and (step + 1) % checkpoint_every == 0 and step + 1 < cfg.steps:
             buf = io.BytesIO()
-            torch.save({"model": model.state_dict(), "ema": ema.state_dict(), "opt": opt.state_dict(),
-                        "gen": gen.get_state(), "torch_rng": torch.get_rng_state(), "step": step + 1, "steps": cfg.steps,
-                        "history": history, "guide": guide.state_dict() if guide is not None else None}, buf)
+            torch.save(
+                {
+                    "model": model.state_dict(),
+                    "ema": ema.state_dict(),
+                    "opt": opt.state_dict(),
+                    "gen": gen.get_state(),
+                    "torch_rng": torch.get_rng_state(),
+                    "step": step + 1,
+                    "steps": cfg.steps,
+                    "history": history,
+                    "guide": guide.state_dict() if guide is not None else None,
+                },
+                buf,
+            )
             from ..io import atomic_write_bytes
 
             atomic_write_bytes(resume, buf.getvalue())
     bar.close()
-    info = {"corpus": os.path.basename(corpus), "train_segments": int(len(F)), "train_frames": int(lengths.sum()),
-            "init": os.path.basename(cfg.init) if cfg.init else None,
-            "steps": cfg.steps, "train": asdict(cfg), "history": history, "final_loss": running,
-            "text_vocab": len(vocab), "layout": LAYOUT, "bf16_used": bf16, "seconds": time.time() - t0}
+    info = {
+        "corpus": os.path.basename(corpus),
+        "train_segments": int(len(F)),
+        "train_frames": int(lengths.sum()),
+        "init": os.path.basename(cfg.init) if cfg.init else None,
+        "steps": cfg.steps,
+        "train": asdict(cfg),
+        "history": history,
+        "final_loss": running,
+        "text_vocab": len(vocab),
+        "layout": LAYOUT,
+        "bf16_used": bf16,
+        "seconds": time.time() - t0,
+    }
     if expert_from:  # the init's network below the expert's range, this run's above it
         # no guide of its own: with one (the EMA at half the run) the samples were less diverse
         # and further from the real sits and jumps (MODEL_CARD.md)
-        prior = MotionPrior(start_from.model, mean, std, max_len, enc, info, start_from.guide, start_from.guide_weight,
-                            expert=Expert(expert_from, ema))
+        prior = MotionPrior(
+            start_from.model,
+            mean,
+            std,
+            max_len,
+            enc,
+            info,
+            start_from.guide,
+            start_from.guide_weight,
+            expert=Expert(expert_from, ema),
+        )
         info["expert_from_t"] = expert_from
     else:
-        prior = MotionPrior(ema, mean, std, max_len, enc, info, guide, cfg.guide_weight if guide is not None else 1.0,
-                            expert=start_from.expert if start_from is not None else None)
+        prior = MotionPrior(
+            ema,
+            mean,
+            std,
+            max_len,
+            enc,
+            info,
+            guide,
+            cfg.guide_weight if guide is not None else 1.0,
+            expert=start_from.expert if start_from is not None else None,
+        )
     prior.save(out)
     with open(out + ".log.json", "w") as f:
         json.dump(info, f, indent=1)

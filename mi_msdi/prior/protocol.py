@@ -50,16 +50,33 @@ class Prior(Protocol):
 
     def features(self, X: torch.Tensor, body) -> torch.Tensor: ...
 
-    def decode(self, f: torch.Tensor, body, fit_iters: int = 60, heading: float = 0.0,
-               origin=(0.0, 0.0)) -> torch.Tensor: ...
+    def decode(
+        self, f: torch.Tensor, body, fit_iters: int = 60, heading: float = 0.0, origin=(0.0, 0.0)
+    ) -> torch.Tensor: ...
 
     def skeleton_scale(self, body) -> float: ...
 
-    def denoise(self, x_t: torch.Tensor, t: torch.Tensor, text_emb: torch.Tensor | None,
-                guidance: float = 2.5, root=None) -> torch.Tensor: ...
+    def denoise(
+        self, x_t: torch.Tensor, t: torch.Tensor, text_emb: torch.Tensor | None, guidance: float = 2.5, root=None
+    ) -> torch.Tensor: ...
 
     def foot_rest_heights(self, body) -> torch.Tensor: ...
 
-    def sample(self, text, frames=None, n=1, guidance=2.5, steps=50, control=None, seed=0, body=None,
-               heading=0.0, origin=(0.0, 0.0), fit_iters=60, joints=None, hold_feet=0.0, stages=None,
-               guidance_max_t=None) -> torch.Tensor: ...
+    def sample(
+        self,
+        text,
+        frames=None,
+        n=1,
+        guidance=2.5,
+        steps=50,
+        control=None,
+        seed=0,
+        body=None,
+        heading=0.0,
+        origin=(0.0, 0.0),
+        fit_iters=60,
+        joints=None,
+        hold_feet=0.0,
+        stages=None,
+        guidance_max_t=None,
+    ) -> torch.Tensor: ...

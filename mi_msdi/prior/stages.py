@@ -33,8 +33,9 @@ class Window:
     stage: int  # index of its stage (its text)
 
 
-def stage_windows(starts: list[int], frames: int, max_len: int, min_len: int = MIN_WINDOW,
-                  margin: int = SEAM_MARGIN) -> tuple[list[Window], int]:
+def stage_windows(
+    starts: list[int], frames: int, max_len: int, min_len: int = MIN_WINDOW, margin: int = SEAM_MARGIN
+) -> tuple[list[Window], int]:
     """Windows covering ``frames`` frames for stages that begin at ``starts`` (increasing, the
     first 0), and the seam margin they use: stage k's frames [starts[k], starts[k+1]) grown by
     ``margin`` at each inner end, then to at least ``min_len`` frames (the shortest the prior was
@@ -74,7 +75,7 @@ def blend_weights(windows: list[Window], frames: int, margin: int = SEAM_MARGIN)
             ramp = torch.minimum(ramp, r)
         if win.stop < frames:
             ramp = torch.minimum(ramp, r.flip(0))
-        w[k, win.start:win.stop] = ramp
+        w[k, win.start : win.stop] = ramp
     total = w.sum(0)
     if not bool((total > 0).all()):
         raise ValueError("the windows leave frames uncovered")
@@ -87,8 +88,16 @@ class StagedDenoiser:
     denoised with its stage's text embedding (B,D) under classifier-free guidance ``guidance``
     (at timesteps <= ``guidance_max_t``, None: all), the predictions blended by :func:`blend_weights`. Hand it to ``sample`` with ``text=None``."""
 
-    def __init__(self, net_for, windows: list[Window], embeddings: list[torch.Tensor], frames: int,
-                 guidance: float, margin: int = SEAM_MARGIN, guidance_max_t: int | None = None):
+    def __init__(
+        self,
+        net_for,
+        windows: list[Window],
+        embeddings: list[torch.Tensor],
+        frames: int,
+        guidance: float,
+        margin: int = SEAM_MARGIN,
+        guidance_max_t: int | None = None,
+    ):
         self.net_for, self.windows, self.embeddings, self.guidance = net_for, windows, embeddings, guidance
         self.guidance_max_t = guidance_max_t
         self.weights = blend_weights(windows, frames, margin)

@@ -32,8 +32,9 @@ class _RenderOp(dr.CustomOp):
         self.values = {k: dr.detach(v) for k, v in values.items()}
         self.token = renderer._apply(self.values)
         with dr.suspend_grad():
-            return renderer.integrator.render(renderer.scene, sensor=sensor, seed=seed, spp=spp,
-                                              develop=True, evaluate=False)
+            return renderer.integrator.render(
+                renderer.scene, sensor=sensor, seed=seed, spp=spp, develop=True, evaluate=False
+            )
 
     def backward(self):
         r = self.renderer
@@ -64,8 +65,16 @@ class GaussianRenderer:
     integrator: a Mitsuba integrator dict (default ``gaussian_rf``)
     """
 
-    def __init__(self, clouds: dict[str, GaussianCloud], cameras: list[Camera], shapes: dict | None = None,
-                 integrator: dict | None = None, spp: int = PREVIEW_SPP, extent: float = 3.0, aovs: bool = False):
+    def __init__(
+        self,
+        clouds: dict[str, GaussianCloud],
+        cameras: list[Camera],
+        shapes: dict | None = None,
+        integrator: dict | None = None,
+        spp: int = PREVIEW_SPP,
+        extent: float = 3.0,
+        aovs: bool = False,
+    ):
         self.spp = int(spp)
         self.cameras = list(cameras)
         self.cloud_names = list(clouds)
@@ -81,8 +90,9 @@ class GaussianRenderer:
         self.integrator = mi.load_dict(integrator)
         # Mitsuba 3.9's RB adjoint fails to splat AOV channels ("put(): incompatible function
         # arguments"); the adjoint runs on a twin without AOVs (they are not differentiated).
-        self.grad_integrator = (mi.load_dict({**integrator, "aovs": False}) if integrator.get("aovs")
-                                else self.integrator)
+        self.grad_integrator = (
+            mi.load_dict({**integrator, "aovs": False}) if integrator.get("aovs") else self.integrator
+        )
         self.params = mi.traverse(self.scene)
         self._token = 0
         self._degrees = {n: c.sh.shape[1] for n, c in clouds.items()}
@@ -118,8 +128,15 @@ class GaussianRenderer:
     def keys(self) -> list[str]:
         return list(self.params.keys())
 
-    def cloud_inputs(self, name: str, means=None, quats=None, scales=None, opacities=None, sh=None,
-                     ) -> dict[str, torch.Tensor]:
+    def cloud_inputs(
+        self,
+        name: str,
+        means=None,
+        quats=None,
+        scales=None,
+        opacities=None,
+        sh=None,
+    ) -> dict[str, torch.Tensor]:
         """Torch tensors for cloud ``name`` in Mitsuba's layout; missing fields keep the current
         values (``means``, ``quats`` wxyz, ``scales`` go together into ``<name>.gaussians``, the
         exact Gaussians the integrators differentiate, and ``<name>.data``, the BVH's candidate
@@ -139,8 +156,10 @@ class GaussianRenderer:
             out[f"{name}.opacities"] = opacities.reshape(-1)
         if sh is not None:
             if sh.shape[1] != self._degrees[name]:
-                raise ValueError(f"cloud {name!r} was built with {self._degrees[name]} SH coefficients per "
-                                 f"channel, got {sh.shape[1]}")
+                raise ValueError(
+                    f"cloud {name!r} was built with {self._degrees[name]} SH coefficients per "
+                    f"channel, got {sh.shape[1]}"
+                )
             out[f"{name}.sh_coeffs"] = sh_coeffs(sh).reshape(-1)
         return out
 
@@ -152,8 +171,9 @@ class GaussianRenderer:
 
     # -- rendering -------------------------------------------------------------------------------
 
-    def render(self, inputs: dict[str, torch.Tensor] | None = None, sensor: int = 0, seed: int = 0,
-               spp: int | None = None) -> torch.Tensor:
+    def render(
+        self, inputs: dict[str, torch.Tensor] | None = None, sensor: int = 0, seed: int = 0, spp: int | None = None
+    ) -> torch.Tensor:
         """Render camera ``sensor``; ``inputs`` maps Mitsuba parameter keys (e.g. from
         :meth:`cloud_inputs`, or ``'floor.bsdf.reflectance.value'``) to torch tensors.
         Returns (H,W,C) float32 linear radiance (+ alpha, depth with ``aovs``)."""

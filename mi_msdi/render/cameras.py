@@ -48,13 +48,22 @@ class Camera:
     def to_dict(self, spp: int = PREVIEW_SPP, pixel_format: str = "rgb") -> dict:
         from .._mitsuba import mi  # framing needs no Mitsuba; the camera it makes does
 
-        return {"type": "perspective", "fov": float(self.fov), "fov_axis": "x",
-                "to_world": mi.ScalarTransform4f().look_at(origin=list(map(float, self.origin)),
-                                                           target=list(map(float, self.target)),
-                                                           up=list(map(float, self.up))),
-                "sampler": {"type": "independent", "sample_count": int(spp)},
-                "film": {"type": "hdrfilm", "width": int(self.width), "height": int(self.height),
-                         "pixel_format": pixel_format, "rfilter": {"type": "box"}}}
+        return {
+            "type": "perspective",
+            "fov": float(self.fov),
+            "fov_axis": "x",
+            "to_world": mi.ScalarTransform4f().look_at(
+                origin=list(map(float, self.origin)), target=list(map(float, self.target)), up=list(map(float, self.up))
+            ),
+            "sampler": {"type": "independent", "sample_count": int(spp)},
+            "film": {
+                "type": "hdrfilm",
+                "width": int(self.width),
+                "height": int(self.height),
+                "pixel_format": pixel_format,
+                "rfilter": {"type": "box"},
+            },
+        }
 
     def project(self, points: np.ndarray) -> np.ndarray:
         """(N,3) world points -> (N,2) image-plane coordinates in units of the half frame width
@@ -109,8 +118,15 @@ def view_basis(back: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return right, np.cross(back, right), back
 
 
-def tight_distance(points: np.ndarray, center: np.ndarray, back: np.ndarray, fov: float, width: int,
-                   height: int, margin: float = MARGIN) -> float:
+def tight_distance(
+    points: np.ndarray,
+    center: np.ndarray,
+    back: np.ndarray,
+    fov: float,
+    width: int,
+    height: int,
+    margin: float = MARGIN,
+) -> float:
     """The smallest distance from ``center`` along ``back`` at which a camera looking at ``center``
     sees every point inside its frame with ``margin``: |x| / (D − z) ≤ tx and |y| / (D − z) ≤ ty."""
     right, up, back = view_basis(back)
@@ -120,9 +136,17 @@ def tight_distance(points: np.ndarray, center: np.ndarray, back: np.ndarray, fov
     return float(np.max(rel @ back + np.maximum(np.abs(rel @ right) / tx, np.abs(rel @ up) / ty))) + 1e-3
 
 
-def fit_distance_and_fov(points: np.ndarray, center: np.ndarray, backs: list[np.ndarray], subject: np.ndarray | None,
-                         width: int, height: int, fov: float = FOV, margin: float = MARGIN,
-                         fill: tuple[float, float] = FILL) -> tuple[float, float]:
+def fit_distance_and_fov(
+    points: np.ndarray,
+    center: np.ndarray,
+    backs: list[np.ndarray],
+    subject: np.ndarray | None,
+    width: int,
+    height: int,
+    fov: float = FOV,
+    margin: float = MARGIN,
+    fill: tuple[float, float] = FILL,
+) -> tuple[float, float]:
     """Distance and field of view for cameras at ``center + distance * backs[i]`` (one distance for
     all, e.g. a turntable's ring) that keep every point in frame, with the ``subject`` seen from
     ``backs[0]`` filling ``fill`` of the frame height if it can: the widest lens from ``fov`` down to
@@ -161,9 +185,17 @@ def fit_distance_and_fov(points: np.ndarray, center: np.ndarray, backs: list[np.
     return d, float(f)
 
 
-def framing_cameras(points: np.ndarray, subject: np.ndarray | None = None, width: int = 256, height: int = 144,
-                    azimuths_deg=(0, 90, 180, 270), elevation_deg: float = ELEVATION, fov: float = FOV,
-                    margin: float = MARGIN, fill: tuple[float, float] = FILL) -> list[Camera]:
+def framing_cameras(
+    points: np.ndarray,
+    subject: np.ndarray | None = None,
+    width: int = 256,
+    height: int = 144,
+    azimuths_deg=(0, 90, 180, 270),
+    elevation_deg: float = ELEVATION,
+    fov: float = FOV,
+    margin: float = MARGIN,
+    fill: tuple[float, float] = FILL,
+) -> list[Camera]:
     """The default views: one camera per azimuth looking at the points' bounding-box centre, each
     fitted on its own (:func:`fit_distance_and_fov`)."""
     pts = np.asarray(points, np.float64).reshape(-1, 3)
@@ -176,8 +208,15 @@ def framing_cameras(points: np.ndarray, subject: np.ndarray | None = None, width
     return cams
 
 
-def turntable_cameras(points: np.ndarray, count: int, subject: np.ndarray | None = None, width: int = 256,
-                      height: int = 144, elevation_deg: float = ELEVATION, fov: float = FOV) -> list[Camera]:
+def turntable_cameras(
+    points: np.ndarray,
+    count: int,
+    subject: np.ndarray | None = None,
+    width: int = 256,
+    height: int = 144,
+    elevation_deg: float = ELEVATION,
+    fov: float = FOV,
+) -> list[Camera]:
     """``count`` cameras on one circle around the points' bounding-box centre, starting at azimuth
     0; the radius and lens fitted so the scene stays in frame all round (checked every 15°) and the
     subject fills the first view."""
@@ -185,12 +224,27 @@ def turntable_cameras(points: np.ndarray, count: int, subject: np.ndarray | None
     center = 0.5 * (pts.min(0) + pts.max(0))
     ring = [direction(a, elevation_deg) for a in range(0, 360, 15)]
     d, f = fit_distance_and_fov(pts, center, ring, subject, width, height, fov)
-    return [Camera(tuple(center + d * direction(360.0 * k / max(1, count), elevation_deg)), tuple(center),
-                   fov=f, width=width, height=height) for k in range(count)]
+    return [
+        Camera(
+            tuple(center + d * direction(360.0 * k / max(1, count), elevation_deg)),
+            tuple(center),
+            fov=f,
+            width=width,
+            height=height,
+        )
+        for k in range(count)
+    ]
 
 
-def follow_cameras(pelvis: np.ndarray, subject: np.ndarray, width: int = 256, height: int = 144,
-                   offset=(2.2, 0.8, -3.0), fov: float = 45.0, fill: float = sum(FILL) / 2) -> list[Camera]:
+def follow_cameras(
+    pelvis: np.ndarray,
+    subject: np.ndarray,
+    width: int = 256,
+    height: int = 144,
+    offset=(2.2, 0.8, -3.0),
+    fov: float = 45.0,
+    fill: float = sum(FILL) / 2,
+) -> list[Camera]:
     """One camera per frame behind-left of the root (direction ``offset``), looking at a point
     0.2 m below it, at the distance where the subject (the human at the first frame) fills ``fill``
     of the frame height."""

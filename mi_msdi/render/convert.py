@@ -42,11 +42,13 @@ def proxy_data(means: torch.Tensor, quats_wxyz: torch.Tensor, scales: torch.Tens
     return ellipsoid_data(means.detach(), quats_wxyz.detach(), s)
 
 
-def gaussian_attribute(means: torch.Tensor, quats_wxyz: torch.Tensor, scales: torch.Tensor,
-                       extent: float) -> torch.Tensor:
+def gaussian_attribute(
+    means: torch.Tensor, quats_wxyz: torch.Tensor, scales: torch.Tensor, extent: float
+) -> torch.Tensor:
     """(N,11): the ``gaussians`` attribute = :func:`ellipsoid_data` and the kernel extent."""
-    return torch.cat([ellipsoid_data(means, quats_wxyz, scales),
-                      torch.full((len(means), 1), float(extent), dtype=means.dtype)], 1)
+    return torch.cat(
+        [ellipsoid_data(means, quats_wxyz, scales), torch.full((len(means), 1), float(extent), dtype=means.dtype)], 1
+    )
 
 
 def sh_coeffs(sh: torch.Tensor) -> torch.Tensor:
@@ -61,8 +63,11 @@ def cloud_arrays(cloud: GaussianCloud, extent: float = 3.0, exact: bool = True) 
     out = {"opacities": cloud.opacities.reshape(-1, 1), "sh_coeffs": sh_coeffs(cloud.sh)}
     if not exact:
         return {"data": ellipsoid_data(cloud.means, cloud.quats, cloud.scales), **out}
-    return {"data": proxy_data(cloud.means, cloud.quats, cloud.scales),
-            "gaussians": gaussian_attribute(cloud.means, cloud.quats, cloud.scales, extent), **out}
+    return {
+        "data": proxy_data(cloud.means, cloud.quats, cloud.scales),
+        "gaussians": gaussian_attribute(cloud.means, cloud.quats, cloud.scales, extent),
+        **out,
+    }
 
 
 def albedo_coefficients(cloud: GaussianCloud) -> np.ndarray:
@@ -83,18 +88,25 @@ def albedo_coefficients(cloud: GaussianCloud) -> np.ndarray:
     return out
 
 
-def ellipsoids_dict(cloud: GaussianCloud, extent: float = 3.0, spectral: bool = False, exact: bool = True,
-                    **extra) -> dict:
+def ellipsoids_dict(
+    cloud: GaussianCloud, extent: float = 3.0, spectral: bool = False, exact: bool = True, **extra
+) -> dict:
     """A ``mi.load_dict`` description of an ``ellipsoids`` shape holding ``cloud`` (candidate
     ellipsoids + exact ``gaussians``; ``exact=False``: Mitsuba's plain layout, for comparisons with
     Mitsuba's own integrators); with ``spectral``, also the per-primitive attribute
     ``albedo_coeffs`` used by ``gaussian_lit`` in spectral variants."""
     import mitsuba as mi
 
-    arr = {k: np.ascontiguousarray(v.detach().cpu().numpy().astype(np.float32))
-           for k, v in cloud_arrays(cloud, extent, exact).items()}
-    d = {"type": "ellipsoids", **{k: mi.TensorXf(v) for k, v in arr.items()},
-         "extent": (PROXY if exact else 1.0) * float(extent), **extra}
+    arr = {
+        k: np.ascontiguousarray(v.detach().cpu().numpy().astype(np.float32))
+        for k, v in cloud_arrays(cloud, extent, exact).items()
+    }
+    d = {
+        "type": "ellipsoids",
+        **{k: mi.TensorXf(v) for k, v in arr.items()},
+        "extent": (PROXY if exact else 1.0) * float(extent),
+        **extra,
+    }
     if spectral:
         d["albedo_coeffs"] = mi.TensorXf(albedo_coefficients(cloud))
     return d

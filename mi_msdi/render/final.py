@@ -52,7 +52,9 @@ class FinalOptions:
     spp: int = 64  # samples per pixel
     res: int = 384  # film width in pixels
     aspect: float = ASPECT  # film width / height
-    camera: Literal["default", "turntable", "follow"] = "default"  # the 4 default views, a turntable, or a camera following the root: default, turntable or follow
+    camera: Literal["default", "turntable", "follow"] = (
+        "default"  # the 4 default views, a turntable, or a camera following the root: default, turntable or follow
+    )
     view: str = "filmic"  # view transform of the PNGs and MP4: srgb or filmic
     exposure: float = 0.0  # exposure in stops
     frames: str = "all"  # 'all' or START:STOP:STEP
@@ -68,15 +70,19 @@ class FinalOptions:
 
     def __post_init__(self):
         parse_frames(self.frames)  # ValueError naming --frames
-        checks = [(self.camera in CAMERAS, f"--camera {self.camera!r}: expected one of {', '.join(CAMERAS)}"),
-                  (self.view in VIEWS, f"--view {self.view!r}: expected srgb or filmic"),
-                  (self.spp >= 1, f"--spp {self.spp}: expected at least 1"),
-                  (self.res >= 8, f"--res {self.res}: expected at least 8 pixels"),
-                  (self.count >= 1, f"--count {self.count}: expected at least 1 Gaussian"),
-                  (0.0 <= self.shutter <= 1.0, f"--shutter {self.shutter}: give the open shutter as a fraction of a "
-                                                "frame, 0 to 1"),
-                  (self.blur_samples >= 1, f"--blur-samples {self.blur_samples}: give at least 1"),
-                  (-20 <= self.exposure <= 20, f"--exposure {self.exposure}: expected -20 to 20 stops")]
+        checks = [
+            (self.camera in CAMERAS, f"--camera {self.camera!r}: expected one of {', '.join(CAMERAS)}"),
+            (self.view in VIEWS, f"--view {self.view!r}: expected srgb or filmic"),
+            (self.spp >= 1, f"--spp {self.spp}: expected at least 1"),
+            (self.res >= 8, f"--res {self.res}: expected at least 8 pixels"),
+            (self.count >= 1, f"--count {self.count}: expected at least 1 Gaussian"),
+            (
+                0.0 <= self.shutter <= 1.0,
+                f"--shutter {self.shutter}: give the open shutter as a fraction of a frame, 0 to 1",
+            ),
+            (self.blur_samples >= 1, f"--blur-samples {self.blur_samples}: give at least 1"),
+            (-20 <= self.exposure <= 20, f"--exposure {self.exposure}: expected -20 to 20 stops"),
+        ]
         for ok, message in checks:
             if not ok:
                 raise UserError(message)
@@ -110,22 +116,36 @@ def studio(asset_dir: str, center=(0.0, 0.9, 0.0), radius: float = 2.0, env: str
     for path in sorted(glob.glob(os.path.join(asset_dir, "*.ply"))):
         name = os.path.splitext(os.path.basename(path))[0]
         col = FURNITURE.get(name, (None, (0.6, 0.6, 0.6)))[1]
-        shapes[name] = {"type": "ply", "filename": path, "face_normals": True,
-                        "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": list(col)}}}
-    shapes["floor"] = {"type": "rectangle",
-                       "to_world": mi.ScalarTransform4f().translate([float(c[0]), 0.0, float(c[2])])
-                       .rotate([1, 0, 0], -90).scale(max(40.0 * R, 200.0)),
-                       "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.5, 0.5, 0.52]}}}
+        shapes[name] = {
+            "type": "ply",
+            "filename": path,
+            "face_normals": True,
+            "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": list(col)}},
+        }
+    shapes["floor"] = {
+        "type": "rectangle",
+        "to_world": mi.ScalarTransform4f()
+        .translate([float(c[0]), 0.0, float(c[2])])
+        .rotate([1, 0, 0], -90)
+        .scale(max(40.0 * R, 200.0)),
+        "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.5, 0.5, 0.52]}},
+    }
     target = [float(c[0]), float(c[1]), float(c[2])]
 
     def panel(offset, size):
         o = (c + np.asarray(offset) * R).tolist()
         return mi.ScalarTransform4f().look_at(origin=o, target=target, up=[0, 0, 1]).scale(size * R)
 
-    shapes["key"] = {"type": "rectangle", "to_world": panel([1.2, 4.0, 1.6], 0.9),
-                     "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [14.0, 13.2, 12.4]}}}
-    shapes["fill"] = {"type": "rectangle", "to_world": panel([-1.8, 4.0, -0.6], 0.9),
-                      "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [3.6, 4.0, 4.7]}}}
+    shapes["key"] = {
+        "type": "rectangle",
+        "to_world": panel([1.2, 4.0, 1.6], 0.9),
+        "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [14.0, 13.2, 12.4]}},
+    }
+    shapes["fill"] = {
+        "type": "rectangle",
+        "to_world": panel([-1.8, 4.0, -0.6], 0.9),
+        "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [3.6, 4.0, 4.7]}},
+    }
     if env is not None:
         if not os.path.isfile(env):
             raise FileNotFoundError(f"--env {env}: environment map not found (give a lat-long .exr or .hdr)")
@@ -139,8 +159,10 @@ def _require_denoiser() -> None:
     try:
         import pyoidn  # noqa: F401
     except ImportError:
-        raise UserError("--denoise needs Intel Open Image Denoise: pip install 'mi_msdi[denoise]' (the pyoidn "
-                         "wheel bundles OIDN), or render with --no-denoise") from None
+        raise UserError(
+            "--denoise needs Intel Open Image Denoise: pip install 'mi_msdi[denoise]' (the pyoidn "
+            "wheel bundles OIDN), or render with --no-denoise"
+        ) from None
 
 
 def denoised(img: np.ndarray) -> np.ndarray:
@@ -156,8 +178,15 @@ def denoised(img: np.ndarray) -> np.ndarray:
     return np.concatenate([np.asarray(out, np.float32), img[..., 3:5], img[..., -1:]], -1)
 
 
-def cameras_for(kind: str, pelvis: np.ndarray, scene_points: np.ndarray, subject: np.ndarray, frames: list[int],
-                width: int, height: int) -> list[list[Camera]]:
+def cameras_for(
+    kind: str,
+    pelvis: np.ndarray,
+    scene_points: np.ndarray,
+    subject: np.ndarray,
+    frames: list[int],
+    width: int,
+    height: int,
+) -> list[list[Camera]]:
     """Per frame, the cameras to render: the 4 default views, one turntable view or one follow view,
     each framed on ``scene_points`` with ``subject`` (the human at the first frame) filling 40-70 %
     of the frame height (``cameras.py``)."""
@@ -174,9 +203,25 @@ def cameras_for(kind: str, pelvis: np.ndarray, scene_points: np.ndarray, subject
 def _camera_record(cams: list[list[Camera]], frames: list[int], means: torch.Tensor) -> dict:
     """What ``cameras.json`` holds: per rendered frame and view the camera (origin, target, fov
     along x in degrees, film size) and the share of the frame height the human fills."""
-    return {"frames": [{"frame": f, "views": [
-        {"origin": list(c.origin), "target": list(c.target), "fov": c.fov, "width": c.width, "height": c.height,
-         "human_fill": round(c.fill(means[k].numpy()), 4)} for c in cams[k]]} for k, f in enumerate(frames)]}
+    return {
+        "frames": [
+            {
+                "frame": f,
+                "views": [
+                    {
+                        "origin": list(c.origin),
+                        "target": list(c.target),
+                        "fov": c.fov,
+                        "width": c.width,
+                        "height": c.height,
+                        "human_fill": round(c.fill(means[k].numpy()), 4),
+                    }
+                    for c in cams[k]
+                ],
+            }
+            for k, f in enumerate(frames)
+        ]
+    }
 
 
 def parse_frames(spec: str) -> slice:
@@ -228,8 +273,9 @@ def _render_final(o: FinalOptions, log=print) -> str:
     if not frames:
         raise UserError(f"--frames {o.frames!r} selects no frame of the {len(motion)}")
     n_time = o.blur_samples if o.shutter > 0 else 1
-    offsets = o.shutter * ((torch.arange(n_time, dtype=torch.float32) + 0.5) / n_time - 0.5) if n_time > 1 \
-        else torch.zeros(1)
+    offsets = (
+        o.shutter * ((torch.arange(n_time, dtype=torch.float32) + 0.5) / n_time - 0.5) if n_time > 1 else torch.zeros(1)
+    )
     out = o.out or os.path.join(o.run, "final")
     with torch.no_grad():
         means, quats, scales = human.pose(motion.X[frames])
@@ -246,14 +292,19 @@ def _render_final(o: FinalOptions, log=print) -> str:
         except (KeyError, TypeError, ValueError) as e:
             if str(e).startswith(plan_path):
                 raise
-            raise UserError(f"{plan_path}: the plan has no valid scene.objects list ({type(e).__name__}: {e}); "
-                             "regenerate it with `mi-msdi generate`") from None
+            raise UserError(
+                f"{plan_path}: the plan has no valid scene.objects list ({type(e).__name__}: {e}); "
+                "regenerate it with `mi-msdi generate`"
+            ) from None
     scene_pts = np.concatenate(pts)
     cams = cameras_for(o.camera, pelvis, scene_pts, means[0].numpy(), frames, *film_size(o.res, o.aspect))
-    atomic_write_bytes(os.path.join(out, "cameras.json"), json.dumps(_camera_record(cams, frames, means), indent=1).encode())
+    atomic_write_bytes(
+        os.path.join(out, "cameras.json"), json.dumps(_camera_record(cams, frames, means), indent=1).encode()
+    )
     lo, hi = scene_pts.min(0), scene_pts.max(0)
-    shapes = studio(os.path.join(o.run, "assets"), center=0.5 * (lo + hi), radius=0.5 * float(np.linalg.norm(hi - lo)),
-                    env=o.env)
+    shapes = studio(
+        os.path.join(o.run, "assets"), center=0.5 * (lo + hi), radius=0.5 * float(np.linalg.norm(hi - lo)), env=o.env
+    )
     denoise = o.denoise and not o.spectral
     if denoise:
         _require_denoiser()
@@ -266,9 +317,11 @@ def _render_final(o: FinalOptions, log=print) -> str:
                 with torch.no_grad():
                     sub = human.pose(interpolate(motion.X, f + offsets))
             else:
-                sub = (means[k:k + 1], quats[k:k + 1], scales[k:k + 1])
-            clouds = [GaussianCloud(sub[0][j], sub[1][j], sub[2][j], human.cloud.opacities, human.cloud.sh)
-                      for j in range(n_time)]
+                sub = (means[k : k + 1], quats[k : k + 1], scales[k : k + 1])
+            clouds = [
+                GaussianCloud(sub[0][j], sub[1][j], sub[2][j], human.cloud.opacities, human.cloud.sh)
+                for j in range(n_time)
+            ]
             desc = {"type": "scene", "human": ellipsoids_dict(clouds[0], spectral=o.spectral), **shapes}
             for v, cam in enumerate(cams[k]):
                 desc[f"cam{v}"] = cam.to_dict(o.spp)
@@ -296,7 +349,12 @@ def _render_final(o: FinalOptions, log=print) -> str:
                 bar.update()
     for v, imgs in videos.items():
         if len(imgs) > 1:
-            write_video(os.path.join(out, f"{o.camera}_view{v}.mp4"), imgs, fps=motion.fps / step, exposure=o.exposure,
-                        view=o.view)
+            write_video(
+                os.path.join(out, f"{o.camera}_view{v}.mp4"),
+                imgs,
+                fps=motion.fps / step,
+                exposure=o.exposure,
+                view=o.view,
+            )
     log(f"final render ({mi.variant()}): {len(frames)} frames x {len(cams[0])} views at {o.spp} spp -> {out}/")
     return out

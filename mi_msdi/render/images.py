@@ -26,7 +26,7 @@ def _as_numpy(img) -> np.ndarray:
 
 def linear_to_srgb(rgb: np.ndarray, exposure: float = 0.0) -> np.ndarray:
     """Linear Rec.709 -> display sRGB in [0,1] (IEC 61966-2-1 curve via colour-science)."""
-    x = np.clip(_as_numpy(rgb) * (2.0 ** exposure), 0.0, None)
+    x = np.clip(_as_numpy(rgb) * (2.0**exposure), 0.0, None)
     return np.clip(colour.cctf_encoding(x, function="sRGB"), 0.0, 1.0)
 
 
@@ -44,7 +44,7 @@ def view_transform(rgb: np.ndarray, view: str = "srgb", exposure: float = 0.0) -
     curve first (highlights roll off instead of clipping). ``exposure`` in stops."""
     if view not in VIEWS:
         raise UserError(f"unknown view transform {view!r}; choose one of {VIEWS}")
-    x = np.clip(_as_numpy(rgb) * (2.0 ** exposure), 0.0, None)
+    x = np.clip(_as_numpy(rgb) * (2.0**exposure), 0.0, None)
     if view == "filmic":
         x = aces_filmic(x)
     return np.clip(colour.cctf_encoding(x, function="sRGB"), 0.0, 1.0)
@@ -113,8 +113,16 @@ def write_video(path: str, frames: list, fps: float = 20.0, exposure: float = 0.
     import imageio.v2 as iio2
 
     def write(p):
-        with iio2.get_writer(p, format="FFMPEG", fps=fps, codec="libx264", quality=8, macro_block_size=1,
-                             ffmpeg_log_level="error", ffmpeg_params=["-movflags", "+faststart"]) as w:
+        with iio2.get_writer(
+            p,
+            format="FFMPEG",
+            fps=fps,
+            codec="libx264",
+            quality=8,
+            macro_block_size=1,
+            ffmpeg_log_level="error",
+            ffmpeg_params=["-movflags", "+faststart"],
+        ) as w:
             for fr in frames:
                 w.append_data(to_uint8(_as_numpy(fr)[..., :3], exposure, view))
 
@@ -134,7 +142,7 @@ def contact_sheet(images: list, columns: int, labels: list[str] | None = None) -
         tile = im.astype(np.float32).copy()
         if labels is not None:
             tile = _label(tile, labels[k])
-        sheet[r * h:(r + 1) * h, q * w:(q + 1) * w] = tile
+        sheet[r * h : (r + 1) * h, q * w : (q + 1) * w] = tile
     return sheet
 
 

@@ -39,8 +39,9 @@ def write_mesh_ply(mesh: trimesh.Trimesh, path: str) -> str:
     from ..io import atomic_write_bytes
 
     plain = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
-    atomic_write_bytes(path, trimesh.exchange.ply.export_ply(plain, encoding="binary", include_attributes=False,
-                                                              vertex_normal=False))
+    atomic_write_bytes(
+        path, trimesh.exchange.ply.export_ply(plain, encoding="binary", include_attributes=False, vertex_normal=False)
+    )
     return path
 
 
@@ -52,14 +53,23 @@ def studio_shapes(objects: list[SceneObject], asset_dir: str, opts: StudioOption
     for obj in objects:
         if obj.mesh is not None and opts.objects_as == "mesh":
             path = write_mesh_ply(obj.mesh, os.path.join(asset_dir, f"{obj.name}.ply"))
-            shapes[obj.name] = {"type": "ply", "filename": path, "face_normals": True,
-                                "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": list(obj.color)}}}
+            shapes[obj.name] = {
+                "type": "ply",
+                "filename": path,
+                "face_normals": True,
+                "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": list(obj.color)}},
+            }
     if opts.floor:
-        shapes["floor"] = {"type": "rectangle",
-                           "to_world": mi.ScalarTransform4f().rotate([1, 0, 0], -90).scale(opts.floor_size / 2),
-                           "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": list(opts.floor_albedo)}}}
-    shapes["sun"] = {"type": "directional", "direction": list(opts.sun_direction),
-                     "irradiance": {"type": "rgb", "value": opts.sun_irradiance}}
+        shapes["floor"] = {
+            "type": "rectangle",
+            "to_world": mi.ScalarTransform4f().rotate([1, 0, 0], -90).scale(opts.floor_size / 2),
+            "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": list(opts.floor_albedo)}},
+        }
+    shapes["sun"] = {
+        "type": "directional",
+        "direction": list(opts.sun_direction),
+        "irradiance": {"type": "rgb", "value": opts.sun_irradiance},
+    }
     shapes["sky"] = {"type": "constant", "radiance": {"type": "rgb", "value": list(opts.sky_radiance)}}
     return shapes
 
@@ -77,8 +87,9 @@ class SceneSpec:
     studio: StudioOptions = field(default_factory=StudioOptions)
 
 
-def build_renderer(spec: SceneSpec, asset_dir: str, frame_points: np.ndarray | None = None,
-                   aovs: bool = True) -> GaussianRenderer:
+def build_renderer(
+    spec: SceneSpec, asset_dir: str, frame_points: np.ndarray | None = None, aovs: bool = True
+) -> GaussianRenderer:
     """A renderer with cloud ``human`` (and ``<object>`` clouds when objects are Gaussians)."""
     clouds = {"human": spec.human}
     if spec.studio.objects_as == "gaussians" or any(o.mesh is None for o in spec.objects):
@@ -91,5 +102,6 @@ def build_renderer(spec: SceneSpec, asset_dir: str, frame_points: np.ndarray | N
         if frame_points is not None:
             pts.append(np.asarray(frame_points))
         cams = framing_cameras(np.concatenate(pts), spec.human.means.detach().numpy(), spec.width, spec.height)
-    return GaussianRenderer(clouds, cams, shapes=studio_shapes(spec.objects, asset_dir, spec.studio),
-                            spp=spec.spp, aovs=aovs)
+    return GaussianRenderer(
+        clouds, cams, shapes=studio_shapes(spec.objects, asset_dir, spec.studio), spp=spec.spp, aovs=aovs
+    )

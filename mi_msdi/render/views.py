@@ -15,8 +15,15 @@ from .images import contact_sheet, write_png, write_video
 SHEET_COLUMNS = 6  # frames per view on the contact sheet
 
 
-def render_views(renderer, poses: tuple[torch.Tensor, torch.Tensor, torch.Tensor], frames: list[int], out: str,
-                 motion_fps: float, views: int | None = None, show_progress: bool = True) -> list[list[np.ndarray]]:
+def render_views(
+    renderer,
+    poses: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+    frames: list[int],
+    out: str,
+    motion_fps: float,
+    views: int | None = None,
+    show_progress: bool = True,
+) -> list[list[np.ndarray]]:
     """Render cloud ``human`` of ``renderer`` posed by ``poses`` = (means, quats, scales), one entry
     per element of ``frames`` (the motion's frame numbers, evenly spaced), from its first ``views``
     cameras.
@@ -43,7 +50,10 @@ def render_views(renderer, poses: tuple[torch.Tensor, torch.Tensor, torch.Tensor
         write_video(os.path.join(out, f"view{v}.mp4"), [i[..., :3] for i in imgs], fps=fps)
     picks = np.linspace(0, len(frames) - 1, min(SHEET_COLUMNS, len(frames))).round().astype(int)
     labels = [f"view {v} | frame {frames[k]} | {frames[k] / motion_fps:.2f} s" for v in range(n_views) for k in picks]
-    write_png(os.path.join(out, "contact_sheet.png"),
-              contact_sheet([images[v][k][..., :3] for v in range(n_views) for k in picks], columns=len(picks),
-                            labels=labels))
+    write_png(
+        os.path.join(out, "contact_sheet.png"),
+        contact_sheet(
+            [images[v][k][..., :3] for v in range(n_views) for k in picks], columns=len(picks), labels=labels
+        ),
+    )
     return images

@@ -25,12 +25,16 @@ def footstep_options(body: BodyModel) -> FootstepOptions:
     lift = ankle_lift(body)
     foot = v[(v[:, 1] < sole + 0.08) & (v[:, 0] * float(r[7, 0] - r[8, 0]) > 0), 2] - r[7, 2]  # the left sole, along Z
     leg = min(float((r[k] - r[h]).norm() + (r[a] - r[k]).norm()) for h, k, a in ((1, 4, 7), (2, 5, 8)))
-    return FootstepOptions(lateral=float(abs(r[7, 0] - r[8, 0])) / 2, ankle_height=(lift[7] + lift[8]) / 2,
-                           foot_length=float((r[10] - r[7])[[0, 2]].norm()),
-                           toe_height=float((r[10, 1] + r[11, 1]) / 2) - sole,
-                           sole=(float(-foot.min()), float(foot.max())), leg=0.995 * leg,
-                           hip_lateral=float(abs(r[1, 0] - r[2, 0])) / 2,
-                           hip_drop=float(r[0, 1] - (r[1, 1] + r[2, 1]) / 2))
+    return FootstepOptions(
+        lateral=float(abs(r[7, 0] - r[8, 0])) / 2,
+        ankle_height=(lift[7] + lift[8]) / 2,
+        foot_length=float((r[10] - r[7])[[0, 2]].norm()),
+        toe_height=float((r[10, 1] + r[11, 1]) / 2) - sole,
+        sole=(float(-foot.min()), float(foot.max())),
+        leg=0.995 * leg,
+        hip_lateral=float(abs(r[1, 0] - r[2, 0])) / 2,
+        hip_drop=float(r[0, 1] - (r[1, 1] + r[2, 1]) / 2),
+    )
 
 
 def plan_feet(traj: Trajectory, body: BodyModel, objects) -> Footsteps:
@@ -74,13 +78,15 @@ def feet_control(feet: Footsteps, pelvis: np.ndarray, heading: np.ndarray) -> Jo
     return JointControl.from_world(np.concatenate([feet.ankle, feet.toe], 1), (7, 8, 10, 11), w, pelvis, heading)
 
 
-
 def plan_ground(traj: Trajectory, objects):
     """The surface feet stand on: the floor (y = 0), and the support surface of each object the
     plan puts the feet on top of, over its footprint. ``(M,2) xz -> (M,)`` heights."""
     names = {c.object for c in traj.plan.contacts if c.kind == "feet_on_top"}
-    tops = [(torch.as_tensor(o.aabb[0][[0, 2]]), torch.as_tensor(o.aabb[1][[0, 2]]), o.support_height())
-            for o in objects if o.name in names]
+    tops = [
+        (torch.as_tensor(o.aabb[0][[0, 2]]), torch.as_tensor(o.aabb[1][[0, 2]]), o.support_height())
+        for o in objects
+        if o.name in names
+    ]
 
     def ground(xz: torch.Tensor) -> torch.Tensor:
         h = torch.zeros(len(xz), dtype=xz.dtype)
@@ -90,5 +96,3 @@ def plan_ground(traj: Trajectory, objects):
         return h
 
     return ground
-
-

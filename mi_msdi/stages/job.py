@@ -84,8 +84,10 @@ def run_stages(job: MotionJob, stages: list[Stage]) -> MotionJob:
         job.reports[stage.name] = stage(job)
         job.seconds[stage.name] = time.perf_counter() - t0
         if job.X is not None and not torch.isfinite(job.X).all():
-            raise RuntimeError(f"stage {stage.name!r} produced a non-finite motion; nothing written (rerun with "
-                               "--resume after lowering --lr)")
+            raise RuntimeError(
+                f"stage {stage.name!r} produced a non-finite motion; nothing written (rerun with "
+                "--resume after lowering --lr)"
+            )
     return job
 
 
@@ -165,13 +167,17 @@ class Optimise:
     name: str = "msdi"
 
     def __call__(self, job: MotionJob) -> dict:
-        problem = MSDIProblem(job.body, job.traj.plan.motion_prompt, job.traj, job.objects, job.prior,
-                              footsteps=job.kept)
+        problem = MSDIProblem(
+            job.body, job.traj.plan.motion_prompt, job.traj, job.objects, job.prior, footsteps=job.kept
+        )
         opt = MSDIOptimizer(problem, self.cfg)
         job.X, job.history = opt.run(job.X, checkpoint=self.checkpoint, resume=self.resume, progress=self.progress)
         job.contact = opt.contact
-        last = {k: v for k, v in (job.history[-1] if job.history else {}).items()
-                if k != "iteration" and isinstance(v, float)}
+        last = {
+            k: v
+            for k, v in (job.history[-1] if job.history else {}).items()
+            if k != "iteration" and isinstance(v, float)
+        }
         if last:
             job.log("MSDI: " + ", ".join(f"{k} {v:.4g}" for k, v in last.items()))
         return {"iterations": len(job.history), **last}
@@ -232,7 +238,12 @@ class FootLock:
     def __call__(self, job: MotionJob) -> dict:
         before = job.X
         job.X, report = lock_feet(job.X, job.body, job.traj, job.objects, job.contact, job.kept)
-        job.log("foot lock: skating (OmniControl) {:.3f} -> {:.3f}, planted {:.2f} -> {:.2f}".format(
-            report["before"]["skating_omnicontrol"], report["after"]["skating_omnicontrol"],
-            report["before"]["planted"], report["after"]["planted"]))
+        job.log(
+            "foot lock: skating (OmniControl) {:.3f} -> {:.3f}, planted {:.2f} -> {:.2f}".format(
+                report["before"]["skating_omnicontrol"],
+                report["after"]["skating_omnicontrol"],
+                report["before"]["planted"],
+                report["after"]["planted"],
+            )
+        )
         return {**report, "moved_cm": pass_displacement(before, job.X, job.body)}

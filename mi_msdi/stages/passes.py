@@ -102,8 +102,14 @@ def clear_over(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects, marg
     return standing_legs(X, body, torch.as_tensor(w, dtype=X.dtype), h)
 
 
-def lock_feet(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects, contact: torch.Tensor | None,
-              feet: Footsteps | None = None):
+def lock_feet(
+    X: torch.Tensor,
+    body: BodyModel,
+    traj: Trajectory,
+    objects,
+    contact: torch.Tensor | None,
+    feet: Footsteps | None = None,
+):
     """The final foot-lock pass. ``contact`` (N,4), the optimiser's estimate of the prior's foot
     contacts, pins the contact feet, and every sole is put on the floor or on the top the plan
     stands on (:func:`plan_ground`); then, with a footstep plan ``feet``, the feet are put on it
@@ -114,8 +120,11 @@ def lock_feet(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects, conta
     if contact is None or feet is not None:  # the optimiser's estimate is the plan's stance there
         with torch.no_grad():
             contact = hml.motion_to_features(X, body)[:, hml.CONTACTS]
-        supports = {o.name: o.support_height() for o in objects
-                    if any(c.object == o.name and c.kind == "feet_on_top" for c in traj.plan.contacts)}
+        supports = {
+            o.name: o.support_height()
+            for o in objects
+            if any(c.object == o.name and c.kind == "feet_on_top" for c in traj.plan.contacts)
+        }
         contact = contact * support_heights(traj, supports)[1][:, None]
     ankles = contact[:, [0, 2]] > 0.5  # left ankle 7, right ankle 8
     before = gait_figures(X, body)
@@ -124,13 +133,21 @@ def lock_feet(X: torch.Tensor, body: BodyModel, traj: Trajectory, objects, conta
     ground = plan_ground(traj, objects)
     Y = foot_lock(X, body, ankles, ground=ground)
     if feet is not None:  # last, so that nothing moves the feet off the plan where it holds them
-        Y = follow_footsteps(Y, body, torch.as_tensor(feet.ankle), torch.as_tensor(feet.toe), torch.as_tensor(feet.weight),
-                             stance=torch.as_tensor(feet.stance))
+        Y = follow_footsteps(
+            Y,
+            body,
+            torch.as_tensor(feet.ankle),
+            torch.as_tensor(feet.toe),
+            torch.as_tensor(feet.weight),
+            stance=torch.as_tensor(feet.stance),
+        )
         # and where it lets a foot go (a running swing, a jump's flight), no sole into the surface
         free = torch.as_tensor(feet.weight) < 1e-6
         if bool(free.any()):  # a walk the plan holds throughout skips the vertex pass
             Y = foot_lock(Y, body, torch.zeros_like(ankles), ground=ground, only=free)
-    return Y, {"before": before, "after": gait_figures(Y, body), "contact_frames": ankles.sum(0).tolist(),
-               "planned_steps": 0 if feet is None else len(feet.steps)}
-
-
+    return Y, {
+        "before": before,
+        "after": gait_figures(Y, body),
+        "contact_frames": ankles.sum(0).tolist(),
+        "planned_steps": 0 if feet is None else len(feet.steps),
+    }
