@@ -143,8 +143,9 @@ def read_yaml(path: str):
 
 
 def field_help(cls) -> dict[str, str]:
-    """Field name -> the comment at the end of its line in the class body ('' if none); fields
-    inherited from a dataclass base carry the base's comments."""
+    """Field name -> its help in the class body: the comment at the end of its line, else the
+    comment lines right above it ('' if neither); fields inherited from a dataclass base carry the
+    base's comments."""
     out = {}
     names = {f.name for f in dataclasses.fields(cls)}
     for klass in reversed([k for k in cls.__mro__ if dataclasses.is_dataclass(k)]):  # a subclass's own last
@@ -152,17 +153,25 @@ def field_help(cls) -> dict[str, str]:
             src = inspect.getsource(klass)
         except (OSError, TypeError):
             continue
-        line_field = {}
+        line_field, above, block = {}, {}, []
         for tok in tokenize.generate_tokens(io.StringIO(src).readline):
-            if (
+            if tok.type == tokenize.COMMENT and tok.start[1] == 4:  # a comment line of the class body
+                block.append(tok.string.lstrip("#").strip())
+            elif (
                 tok.type == tokenize.NAME
                 and tok.string in names
                 and tok.start[1] == 4
                 and tok.start[0] not in line_field
             ):
                 line_field[tok.start[0]] = tok.string
+                above[tok.string], block = " ".join(block), []
             elif tok.type == tokenize.COMMENT and tok.start[0] in line_field:
                 out[line_field[tok.start[0]]] = tok.string.lstrip("#").strip()
+            elif tok.type not in (tokenize.NL, tokenize.COMMENT, tokenize.INDENT, tokenize.DEDENT):
+                block = [] if tok.type != tokenize.NEWLINE else block
+        for name, text in above.items():
+            if text and not out.get(name):
+                out[name] = text
     return out
 
 

@@ -1,6 +1,7 @@
 """The command line: every option of every subcommand has help and shows its default."""
 
 import argparse
+import dataclasses
 
 import pytest
 
@@ -185,3 +186,26 @@ def test_a_command_parses_with_only_its_own_option_tables_loaded():
     full, only = build_parser(), build_parser("plan")
     argv = ["plan", "walk to the box", "--object", "box@1,2", "--heading", "90"]
     assert vars(full.parse_args(argv)) == vars(only.parse_args(argv))
+
+
+@dataclasses.dataclass
+class _Helped:
+    steps: int = 3  # the end-of-line comment
+    # the comment lines right above a field,
+    # joined
+    rate: float = 0.5
+    # a comment above a field with its own end-of-line comment is not its help
+    seed: int = 0  # its own
+    bare: int = 1
+
+
+def test_a_fields_help_is_its_end_of_line_comment_or_the_comment_lines_above_it():
+    """The option tables' help (``config.field_help``): what the formatter leaves of a long
+    comment is a block above the field."""
+    from mi_msdi.config import field_help
+
+    assert field_help(_Helped) == {
+        "steps": "the end-of-line comment",
+        "rate": "the comment lines right above a field, joined",
+        "seed": "its own",
+    }

@@ -384,17 +384,16 @@ class CorpusOptions:
     speeds: tuple[float, ...] = (0.8, 1.0, 1.25)  # time-warp augmentation (+-20 %)
     mirror: bool = True  # left/right mirror images (contact labels follow the feet)
     holdout: tuple[str, ...] = ("deepmimic/humanoid3d_walk", "bvh/test2")  # evaluation clips (part)
-    cmu_dir: str | None = (
-        CMU_SHARED  # the CMU sit/stand, climb, jump and turn trials (manifest.json + bvh/; none: without them)
-    )
-    holosoma: bool = (
-        True  # holosoma-retargeting's five box-climbing takes (its wheel is fetched with pip into the cache)
-    )
-    bandai_dir: str | None = (
-        None  # a clone of the Bandai-Namco Research Motion dataset (CC BY-NC 4.0): its walks, walking turns, backward walks and runs in many styles (none: without them)
-    )
+    # the CMU sit/stand, climb, jump and turn trials (manifest.json + bvh/; none: without them)
+    cmu_dir: str | None = CMU_SHARED
+    # holosoma-retargeting's five box-climbing takes (its wheel is fetched with pip into the cache)
+    holosoma: bool = True
+    # a clone of the Bandai-Namco Research Motion dataset (CC BY-NC 4.0): its walks, walking turns, backward walks and
+    # runs in many styles (none: without them)
+    bandai_dir: str | None = None
     bandai_per_style: int = 5  # Bandai-Namco takes read per content and style (the lowest ids)
     permissive: bool = False  # only sources free for commercial use: leaves out bvhtools' LaFAN1-style captures and Bandai-Namco (DATA.md)
+    # clips held out whole (every speed and mirror): real windows per activity for evaluation
     holdout_clips: tuple[str, ...] = (
         "cmu/14_32",
         "cmu/14_23",
@@ -406,7 +405,7 @@ class CorpusOptions:
         "bandai/dataset-2_walk_normal_001",
         "bandai/dataset-2_walk-turn-left_normal_001",
         "bandai/dataset-2_run_normal_001",
-    )  # clips held out whole (every speed and mirror): real windows per activity for evaluation
+    )
     split_activity: bool = True  # cut unlabelled captures where they stop or change pace or direction before segmenting (activity_pieces), and caption walks that keep changing direction as wandering (describe(wander=True)); off: the corpus of the priors shipped before 2026-12-20
     arm_captions: bool = True  # also each caption + the segment's arm carriage ("with the arms at the sides" / "... bent in front"); a described segment with the arms bent in front keeps only the captions that say so (off: the corpus of the priors shipped before 2026-12-23)
 

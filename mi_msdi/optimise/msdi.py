@@ -57,9 +57,8 @@ class MSDIWeights:
     lambda_traj_end: float = 10.0  # eq. 8's λ_end: the first and the last frame
     lambda_traj_height: float = 100.0  # the pelvis height where the plan prescribes it (jumps, steps, sitting)
     lambda_smooth: float = 100.0  # jerk of the root and the joints (eq. 9)
-    lambda_collision: float = (
-        10.0  # body and objects interpenetrating (eq. 10, or the signed distance: MSDIConfig.collision)
-    )
+    # body and objects interpenetrating (eq. 10, or the signed distance: MSDIConfig.collision)
+    lambda_collision: float = 10.0
     lambda_feet: float = 5.0  # feet on the support under them (no floating, no sinking)
     lambda_skate: float = 500.0  # planted feet do not slide (weighted by the prior's contact channels)
     lambda_heading: float = 2.0  # the body faces where the plan says (hips and shoulders), on every frame
@@ -94,21 +93,18 @@ class MSDIConfig:
     msds: MSDSConfig = field(default_factory=lambda: MSDSConfig(samples=1))
     margin: float = bounded(0.01, ge=0, le=1)  # ε_c of eq. 10
     grad_clip: float = bounded(1.0, gt=0, le=1e6)  # clip of the gradient norm on X per step
-    checkpoint_every: int = bounded(
-        25, ge=1, le=100_000
-    )  # iterations between checkpoints (a killed run resumes from the last)
+    # iterations between checkpoints (a killed run resumes from the last)
+    checkpoint_every: int = bounded(25, ge=1, le=100_000)
     log_grads_every: int = bounded(25, ge=0, le=100_000)  # per-term gradient magnitudes on the leg rotations (0: never)
-    msds_window: int = bounded(
-        80, ge=2, le=10_000
-    )  # frames of the random crop MSDS scores per iteration (<= the prior's max_len)
+    # frames of the random crop MSDS scores per iteration (<= the prior's max_len)
+    msds_window: int = bounded(80, ge=2, le=10_000)
     seed: int = bounded(0, ge=0, le=MAX_SEED)  # random crops and MSDS noise
     human_points: int = bounded(3000, ge=1, le=1_000_000)  # vertex subset for the collision test
-    collision_reach: float = bounded(
-        0.2, ge=0, le=10
-    )  # object points farther (m) from every body point are outside it (eq. 10 skips them)
-    collision: Literal["sdf", "points"] = (
-        "sdf"  # "sdf": the body's points vs a mesh object's signed distance grid (3DGS objects: points); "points": eq. 10 as in the paper (object surface points vs the body's normals), bench/collision.py
-    )
+    # object points farther (m) from every body point are outside it (eq. 10 skips them)
+    collision_reach: float = bounded(0.2, ge=0, le=10)
+    # "sdf": the body's points vs a mesh object's signed distance grid (3DGS objects: points); "points": eq. 10 as in
+    # the paper (object surface points vs the body's normals), bench/collision.py
+    collision: Literal["sdf", "points"] = "sdf"
     sdf_spacing: float = bounded(0.01, ge=0.001, le=0.1)  # m between the samples of the signed distance grid ("sdf")
 
     def to_dict(self) -> dict:

@@ -103,9 +103,8 @@ class EvalOptions:
     msds_steps: int = 60  # Adam steps of MSDS alone on the jittered windows
     sample_steps: int = 50  # DDIM steps per sample
     seed: int = 0  # seed of the corruptions and samples
-    activity_samples: int = (
-        32  # samples per activity for the per-activity table (0: no table); the floor uses as many real windows
-    )
+    # samples per activity for the per-activity table (0: no table); the floor uses as many real windows
+    activity_samples: int = 32
 
     def __post_init__(self):
         small = [k for k in ("windows", "length", "samples", "msds_steps", "sample_steps") if getattr(self, k) < 1]

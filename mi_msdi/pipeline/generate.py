@@ -69,9 +69,8 @@ class GenerateOptions:
     object_position: tuple[float, float] | None = None
     object_mesh: str | None = None
     object_ply: str | None = None
-    scene: str | None = (
-        None  # a scene file (YAML or JSON) of several objects, instead of one object (mi_msdi.assets.scene_file)
-    )
+    # a scene file (YAML or JSON) of several objects, instead of one object (mi_msdi.assets.scene_file)
+    scene: str | None = None
     human_ply: str | None = None
     smplx: str | None = None
     prior: str | None = None  # an mi_msdi checkpoint or an official MDM model*.pt (args.json beside it)

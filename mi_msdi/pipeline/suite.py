@@ -108,9 +108,8 @@ class SuiteOptions(RayOptions):
     render_every: int = 2  # render every k-th frame for the previews
     variants: str = ",".join(VARIANTS)  # the ablations to run, comma-separated (e.g. MSDI,prior-only)
     seeds: int = 1  # runs per prompt and variant (seeds 0..K-1); K >= 2 adds the Fréchet distance to real captures
-    corpus: str = (
-        "data/corpus.npz"  # the corpus whose held-out captures the Fréchet distance compares with (seeds >= 2)
-    )
+    # the corpus whose held-out captures the Fréchet distance compares with (seeds >= 2)
+    corpus: str = "data/corpus.npz"
 
     def __post_init__(self):
         try:

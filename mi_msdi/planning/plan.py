@@ -207,9 +207,8 @@ class Plan:
     stand_up: bool = False  # a sit that stands up again after its seated hold (gait "sit" only)
     understood: list[str] = field(default_factory=list)  # the instruction's parts the plan carries out (planning.audit)
     dropped: list[str] = field(default_factory=list)  # ... and those it leaves out (only with a best effort)
-    stages: list[Stage] = field(
-        default_factory=list
-    )  # the phases' own prompts, in order (none: motion_prompt throughout)
+    # the phases' own prompts, in order (none: motion_prompt throughout)
+    stages: list[Stage] = field(default_factory=list)
 
     def to_json(self) -> dict:
         return asdict(self)

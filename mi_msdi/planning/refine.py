@@ -73,9 +73,8 @@ class Trajectory:
     plan: Plan
     height_known: np.ndarray  # (N,) True where the pelvis height is prescribed (jumps, steps, sitting)
     notes: list[str] = field(default_factory=list)
-    stages: list[tuple[int, str]] = field(
-        default_factory=list
-    )  # (first frame, motion prompt) of each stage of the plan (none: its motion_prompt throughout)
+    # (first frame, motion prompt) of each stage of the plan (none: its motion_prompt throughout)
+    stages: list[tuple[int, str]] = field(default_factory=list)
 
     @property
     def frames(self) -> int:

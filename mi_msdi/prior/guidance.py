@@ -43,9 +43,8 @@ class MSDSConfig:
     samples: int = 1  # (t, ε) pairs per call, averaged
     grad_clip: float = 10.0  # clamp of the per-element gradient (normalised units)
     condition_root: bool = True  # a root-conditioned prior is given the motion's own root velocities
-    hold_feet: float = (
-        HOLD_FEET  # x0's feet lower than this (m) above standing, or labelled in contact, held still (0: off)
-    )
+    # x0's feet lower than this (m) above standing, or labelled in contact, held still (0: off)
+    hold_feet: float = HOLD_FEET
 
     def __post_init__(self):
         if self.weighting not in WEIGHTINGS:

@@ -51,9 +51,8 @@ def default_checkpoint() -> str:
 
 @dataclass
 class TrainConfig:
-    steps: int = (
-        10000  # 52-62 min on the 2 CPU cores with bf16 matmuls (batch 32, mostly 40..100 frames), cut by ``minutes``
-    )
+    # 52-62 min on the 2 CPU cores with bf16 matmuls (batch 32, mostly 40..100 frames), cut by ``minutes``
+    steps: int = 10000
     batch: int = 32  # windows per step
     lr: float = 4e-4  # AdamW learning rate (peak; cosine to 10 % after the warm-up)
     weight_decay: float = 0.0  # AdamW weight decay
@@ -71,9 +70,8 @@ class TrainConfig:
     lambda_pos: float = 10.0  # joints recovered from x̂0 vs from x0 (m², root-relative)
     lambda_vel: float = 100.0  # their per-frame velocities (m² per frame)
     lambda_fc: float = 300.0  # foot velocity where the data's contact label is on (m² per frame)
-    prediction: Literal["x0", "skip"] = (
-        "x0"  # network output: "x0" (MDM) or "skip" (x̂0 = √ᾱ x_t + √(1-ᾱ) F), see denoiser.py
-    )
+    # network output: "x0" (MDM) or "skip" (x̂0 = √ᾱ x_t + √(1-ᾱ) F), see denoiser.py
+    prediction: Literal["x0", "skip"] = "x0"
     p_known: float = 0.5  # share of samples whose root velocities are given clean (0: no root conditioning)
     p_known_height: float = 0.5  # of the samples given their root velocities, the share that also get the root height
     p_known_start: float = 0.0  # share of samples whose whole root is also given over their first 1..start_frames frames: the state a motion starts from (standing, seated, a window's seam), for a network that is to continue from it (0: off; 1,600 CPU fine-tuning steps at 0.25 did not teach it, bench/RESULTS.md)
@@ -82,15 +80,12 @@ class TrainConfig:
     guide_weight: float = 2.0  # autoguidance weight stored with the checkpoint (1: off)
     high_noise_share: float = 0.0  # share of samples whose timestep is drawn from t >= HIGH_NOISE_FROM·T instead of all of [0, T): where a sample's course is decided (when it sits, whether it rises), which the x̂0 weight min(SNR+1, γ) gives least (0: uniform t)
     expert_from: float = 0.0  # train a high-noise expert: every timestep drawn from [expert_from·T, T), on --init's network (or its expert); the output keeps --init's networks below that and this one (no autoguidance, no classifier-free guidance) above it (TimestepExperts; 0: off, one network over all of [0, T))
-    loss_gamma: float = (
-        5.0  # x̂0-MSE weight min(SNR_t + 1, γ): 1 = MDM (uniform in t), inf = v-loss (EDM), 5 ~ Min-SNR-5
-    )
-    bf16: Literal["auto", "on", "off"] = (
-        "auto"  # matmuls in bfloat16 (torch.autocast): "auto" = where the CPU has bf16 units (AMX/AVX512-BF16), "on", "off"
-    )
-    init: str | None = (
-        None  # fine-tune: start from this mi_msdi checkpoint's weights, architecture and normalisation (none: from scratch)
-    )
+    # x̂0-MSE weight min(SNR_t + 1, γ): 1 = MDM (uniform in t), inf = v-loss (EDM), 5 ~ Min-SNR-5
+    loss_gamma: float = 5.0
+    # matmuls in bfloat16 (torch.autocast): "auto" = where the CPU has bf16 units (AMX/AVX512-BF16), "on", "off"
+    bf16: Literal["auto", "on", "off"] = "auto"
+    # fine-tune: start from this mi_msdi checkpoint's weights, architecture and normalisation (none: from scratch)
+    init: str | None = None
     minutes: float = 55.0  # time budget: at the end of the warm-up the run measures its pace and cuts ``steps`` to what fits (0: none)
 
     def __post_init__(self):

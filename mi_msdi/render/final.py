@@ -52,9 +52,8 @@ class FinalOptions:
     spp: int = 64  # samples per pixel
     res: int = 384  # film width in pixels
     aspect: float = ASPECT  # film width / height
-    camera: Literal["default", "turntable", "follow"] = (
-        "default"  # the 4 default views, a turntable, or a camera following the root: default, turntable or follow
-    )
+    # the 4 default views, a turntable, or a camera following the root: default, turntable or follow
+    camera: Literal["default", "turntable", "follow"] = "default"
     view: str = "filmic"  # view transform of the PNGs and MP4: srgb or filmic
     exposure: float = 0.0  # exposure in stops
     frames: str = "all"  # 'all' or START:STOP:STEP
