@@ -343,23 +343,21 @@ GENERATE_SWITCHES = {
     "overwrite": ("overwrite", True),
     "quiet": ("progress", False),
 }
-RUNTIME = ("out", "resume", "overwrite", "progress")  # not part of a run's configuration
 
 
 def generate_options(args):
-    """GenerateOptions from ``--config`` (or the defaults), then every option the user typed."""
-    from .config import given, load_yaml, with_changes
+    """GenerateOptions from ``--config`` (or the defaults), then every option the user typed, as
+    dotted keys and presets (:func:`mi_msdi.pipeline.options.merge`, as a batch file's)."""
+    from .config import given, with_changes
     from .pipeline.generate import GenerateOptions
+    from .pipeline.options import load_config, merge
     from .optimise.msdi import ABLATIONS
     from .planning.llm import LLMConfig
 
     if sum(getattr(args, k) is not None for k in ("object", "object_mesh", "object_ply", "scene")) > 1:
         raise CLIError("give at most one of --object, --object-mesh, --object-ply, --scene")
-    off = [t for t in ABLATIONS if getattr(args, f"no_{t}")]
-    if args.prior_only and off:
-        raise CLIError("--prior-only skips the optimisation: it cannot be combined with --no-* switches")
     if args.config:
-        base = load_yaml(GenerateOptions, args.config, where="--config " + args.config)
+        base = load_config(args.config, where="--config " + args.config)
     elif not args.instruction:
         raise CLIError('give an instruction, e.g. "walk to the table", or --config RUN/config.yaml')
     else:
@@ -369,11 +367,12 @@ def generate_options(args):
     if args.instruction:
         changes["instruction"] = args.instruction
     if args.seed is not None:
-        changes["seed"] = changes["msdi.seed"] = args.seed
-    changes.update(given(args, args.generated))
-    o = with_changes(base, changes)
+        changes["seed"] = args.seed
+    off = [t for t in ABLATIONS if getattr(args, f"no_{t}")]
     if off:
-        o = with_changes(o, {"msdi.weights": o.msdi.weights.without(*off)})
+        changes["off"] = off
+    changes.update(given(args, args.generated))
+    o = merge(base, changes)
     llm = LLMConfig.from_env(base_url=args.llm_url, model=args.llm_model, allow_fallback=args.fallback)
     if llm is None and o.llm is not None:  # from the file: its endpoint, credentials from the environment
         llm = LLMConfig.from_env(
@@ -608,6 +607,7 @@ def cmd_sample(args) -> int:
 def _generate_arguments(g: argparse.ArgumentParser) -> None:
     from .config import add_field_options, field_help
     from .pipeline.generate import GenerateOptions
+    from .pipeline.options import PRESETS
     from .optimise.msdi import ABLATIONS
 
     d, h = GenerateOptions(""), field_help(GenerateOptions)
@@ -618,8 +618,11 @@ def _generate_arguments(g: argparse.ArgumentParser) -> None:
             obj = getattr(obj, part)
         return ",".join(map(str, obj)) if isinstance(obj, tuple) else obj
 
-    def add(flag, dest, text, **kw):
-        g.add_argument(flag, dest=dest, default=None, help=f"{text} (default: {default(GENERATE_FLAGS[dest])})", **kw)
+    def add(flag, dest, text, **kw):  # a short flag also answers to the setting's dotted name (--msdi.iterations)
+        path = GENERATE_FLAGS[dest]
+        dotted = "--" + path.replace("_", "-")
+        flags = (flag,) if dotted == flag else (flag, dotted)
+        g.add_argument(*flags, dest=dest, default=None, help=f"{text} (default: {default(path)})", **kw)
 
     g.add_argument(
         "instruction",
@@ -674,7 +677,7 @@ def _generate_arguments(g: argparse.ArgumentParser) -> None:
     add("--spp", "spp", "preview samples per pixel", type=POSITIVE)
     add("--count", "count", "Gaussians of the procedural human", type=POSITIVE)
     add("--render-every", "render_every", "render every k-th frame for the previews", type=POSITIVE)
-    g.add_argument("--seed", type=int, default=None, help=f"seed of sampling and MSDI (default: {d.seed})")
+    g.add_argument("--seed", type=int, default=None, help=f"preset: {PRESETS['seed'][0]} (default: {d.seed})")
     g.add_argument(
         "--resume", action="store_true", help="continue an interrupted run from <out>.partial/ (default: off)"
     )
@@ -684,11 +687,7 @@ def _generate_arguments(g: argparse.ArgumentParser) -> None:
         help="replace an earlier run in --out (never a folder mi_msdi did not write) (default: off)",
     )
     g.add_argument("--quiet", action="store_true", help="no progress output (default: off)")
-    taken = (
-        set(GENERATE_FLAGS.values())
-        | {p for p, _ in GENERATE_SWITCHES.values()}
-        | {"instruction", "seed", "msdi.seed", "llm"}
-    )
+    taken = set(GENERATE_FLAGS.values()) | {p for p, _ in GENERATE_SWITCHES.values()} | {"instruction", "seed", "llm"}
     g.set_defaults(
         generated=add_field_options(
             g.add_argument_group("every other setting"), GenerateOptions, skip=tuple(taken), defaults=d

@@ -56,7 +56,10 @@ def test_the_plan_table_says_whether_what_the_plan_asked_for_happened(tmp_path):
     }
     write_tables(str(tmp_path), [_row("walk slowly", "MSDI", **plan), _row("walk slowly", "prior-only")])
     md = (tmp_path / "suite.md").read_text()
-    assert "| walk slowly | 0.70 / 0.66 | 0.00 / 0.00 | 0.00 / 0.00 | 0.00 / 0.00 | 0.30 | 0.00 | 0.00 | 0.00 |" in md
+    assert (
+        "| walk slowly | 0.70 / 0.66 | 0.00 / 0.00 | 0.00 / 0.00 | 0.00 / 0.00 | 0.00 / 0.00 | 0.30 | 0.00 | 0.00 | 0.00 |"
+        in md
+    )
     assert "plan pelvis_drop" in (tmp_path / "suite.csv").read_text().splitlines()[0]
 
 
@@ -99,3 +102,83 @@ def test_the_stage_table_gives_each_stage_of_a_staged_plan_its_own_row(tmp_path)
     assert rows[1].endswith("| 0.31 | 1.75 |  |  |"), rows[1]
     write_tables(str(tmp_path), [_row("walk", "MSDI", stages=[]), _row("walk", "prior-only")])
     assert "Each stage of a plan of stages" not in (tmp_path / "suite.md").read_text()
+
+
+class _Space:
+    """A stand-in for eval_prior.FeatureSpace: a motion's rows are its first 3 channels; the
+    held-out captures of an activity are N(mean of the activity, 1) rows."""
+
+    def __init__(self, rng):
+        self.rng, self.means = rng, {"walk": 0.0, "sit": 3.0}
+
+    def of(self, X, lengths):
+        return X[0, : lengths[0], :3].numpy().astype(float)
+
+    def held_out(self, act):
+        return np.arange(8) + (100 if act == "sit" else 0)
+
+    def corpus_rows(self, idx):
+        mean = 3.0 if idx[0] >= 100 else 0.0
+        return mean + np.random.default_rng(int(idx[0])).standard_normal((400, 3))
+
+
+def _run(tmp_path, name, rows, prompt="a person walks forward"):
+    import json
+
+    folder = tmp_path / name
+    folder.mkdir()
+    X = np.zeros((len(rows), 135), np.float32)
+    X[:, :3] = rows
+    np.savez(folder / "motion.npz", X=X)
+    (folder / "plan.json").write_text(json.dumps({"plan": {"motion_prompt": prompt}}))
+    return str(folder)
+
+
+def test_prompt_distances_pool_the_seeds_per_stage_activity_and_rank_closer_motion_lower(tmp_path):
+    from mi_msdi.pipeline.suite import prompt_distances
+
+    rng = np.random.default_rng(0)
+    rows = []
+    for seed in range(4):  # "MSDI" walks as the captures do; "prior-only" walks 1.5 off in one channel
+        real = rng.standard_normal((60, 3))
+        off = real + np.array([1.5, 0.0, 0.0])
+        sit = np.r_[rng.standard_normal((30, 3)), 3.0 + rng.standard_normal((30, 3))]  # a walk, then a sit
+        stages = [
+            {"prompt": "a person walks forward", "first_frame": 0, "last_frame": 29},
+            {"prompt": "a person sits down on a chair", "first_frame": 30, "last_frame": 59},
+        ]
+        rows += [
+            {"prompt": "walk", "variant": "MSDI", "run": _run(tmp_path, f"m{seed}", real), "stages": []},
+            {"prompt": "walk", "variant": "prior-only", "run": _run(tmp_path, f"p{seed}", off), "stages": []},
+            {"prompt": "sit", "variant": "MSDI", "run": _run(tmp_path, f"s{seed}", sit), "stages": stages},
+            {
+                "prompt": "sit",
+                "variant": "prior-only",
+                "run": _run(tmp_path, f"t{seed}", sit[::-1].copy()),
+                "stages": stages,
+            },
+        ]
+    d = prompt_distances(_Space(rng), rows)
+    (msdi, msdi_sd), (prior, prior_sd) = d[("walk", "MSDI")], d[("walk", "prior-only")]
+    assert msdi < 0.3 and prior == pytest.approx(1.5**2, abs=0.5) and 0 < msdi_sd < 0.3 and 0 < prior_sd < 0.5
+    # each stage against its own activity's captures: the sit in its frames is close, reversed it is far
+    assert d[("sit", "MSDI")][0] < 0.5 < 5.0 < d[("sit", "prior-only")][0]
+    one = [r for r in rows if r["run"].endswith(("m0", "p0"))]  # one seed: no spread to compare with
+    assert prompt_distances(_Space(rng), one) == {}
+
+
+def test_the_frechet_distance_counts_as_better_only_beyond_the_seeds_spread(tmp_path):
+    rows = [_row(p, v, seed=s) for p in ("a", "b") for v in ("MSDI", "prior-only") for s in (0, 1)]
+    distances = {
+        ("a", "MSDI"): (1.0, 0.1),
+        ("a", "prior-only"): (2.0, 0.1),
+        ("b", "MSDI"): (1.0, 0.5),
+        ("b", "prior-only"): (1.2, 0.5),
+    }
+    write_tables(str(tmp_path), rows, distances)
+    md = (tmp_path / "suite.md").read_text()
+    a = next(ln for ln in md.splitlines() if ln.startswith("| a |"))
+    b = next(ln for ln in md.splitlines() if ln.startswith("| b |"))
+    assert "1.0 ± 0.1 / 2.0 ± 0.1 better" in a and a.rstrip().endswith("| Fréchet distance |")
+    assert "1.0 ± 0.5 / 1.2 ± 0.5 same" in b and b.rstrip().endswith("|  |")
+    assert "the mean over 2 seed(s)" in md and "better than prior-only on at least one of these in 1 of 2 prompts" in md

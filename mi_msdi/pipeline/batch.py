@@ -2,8 +2,9 @@
 
 **Jobs.** Each line of the JSONL file is one job, a JSON object of ``GenerateOptions`` settings:
 ``{"instruction": "jump onto the box", "object": "box", "seed": 3}``, nested (``{"msdi":
-{"iterations": 50}}``) or dotted (``{"msdi.iterations": 50}``), ``"off": ["collision"]`` for
-the ablation presets, ``"seed"`` as ``generate --seed`` (``msdi.seed`` too unless given),
+{"iterations": 50}}``) or dotted (``{"msdi.iterations": 50}``), with generate's presets
+(:data:`mi_msdi.pipeline.options.PRESETS`: ``"off": ["collision"]`` as ``--no-collision``,
+``"seed"`` as ``--seed``, ``msdi.seed`` too unless given),
 ``"config": "runs/a/config.yaml"`` to start from a run's configuration
 (relative to the JOBS file), and ``"id"`` for the folder name (default: the line number,
 ``0001``...). Job ``ID`` writes ``DIR/ID/`` exactly as ``mi-msdi generate --out DIR/ID`` would:
@@ -37,9 +38,10 @@ import time
 from dataclasses import dataclass
 
 from .. import interrupts
-from ..config import ConfigError, from_plain, load_yaml, with_changes
+from ..config import ConfigError, with_changes
 from ..io import atomic_write_bytes, claim_batch_folder, code_version, read_marker
 from .generate import GenerateOptions
+from .options import load_config, merge
 from ..progress import progress
 from ..errors import UserError
 
@@ -80,55 +82,18 @@ class Job:
     options: GenerateOptions  # its out is DIR/id
 
 
-def _flatten(d: dict, prefix: str = "") -> dict:
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, dict) and k != "llm":
-            out.update(_flatten(v, f"{prefix}{k}."))
-        else:
-            out[prefix + k] = v
-    return out
-
-
 def job_options(spec: dict, where: str, base_dir: str) -> GenerateOptions:
-    """One job's GenerateOptions from its JSON object (see the module docstring)."""
+    """One job's GenerateOptions from its JSON object (see the module docstring; the keys and
+    presets are generate's: :func:`mi_msdi.pipeline.options.merge`)."""
     spec = dict(spec)
-    off = spec.pop("off", [])
     if "config" in spec:
         path = os.path.join(base_dir, str(spec.pop("config")))
-        base = load_yaml(GenerateOptions, path, where=f"{where}: {path}")
+        base = load_config(path, where=f"{where}: {path}")
     elif "instruction" in spec:
         base = GenerateOptions(str(spec["instruction"]))
     else:
         raise ConfigError(f"{where}: give an instruction or a config")
-    flat = _flatten(spec)
-    if "seed" in flat and "msdi.seed" not in flat:  # as generate's --seed: planning, sampling and MSDI
-        flat["msdi.seed"] = flat["seed"]
-    for k in ("out", "resume", "overwrite", "progress"):
-        if k in flat:
-            raise ConfigError(f"{where}: {k!r} is set by the batch (the job writes DIR/<id>/)")
-    nested: dict = {}
-    for key, value in flat.items():  # back to a nested mapping, checked against the fields
-        node = nested
-        *head, last = key.split(".")
-        for part in head:
-            node = node.setdefault(part, {})
-        node[last] = value
-    checked = from_plain(GenerateOptions, {"instruction": base.instruction, **nested}, where)
-    o = with_changes(base, {k: _get(checked, k) for k in flat})
-    try:
-        if off:
-            o = with_changes(o, {"msdi.weights": o.msdi.weights.without(*off)})
-        o.validate()
-    except ValueError as e:
-        raise ConfigError(f"{where}: {e}") from None
-    return o
-
-
-def _get(obj, path: str):
-    for part in path.split("."):
-        obj = getattr(obj, part)
-    return obj
+    return merge(base, spec, where, runtime=False)
 
 
 def read_jobs(path: str, out: str) -> list[Job]:

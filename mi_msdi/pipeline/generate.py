@@ -31,6 +31,7 @@ from ..body.motion import FPS, Motion, save_motion
 from ..planning.builtin import named_object, object_position
 from ..planning.audit import plan_summary
 from ..planning.llm import LLMConfig, LLMPlanner, make_plan
+from .options import RUNTIME
 from ..planning.plan import WORLD_LIMIT, ObjectInfo, SceneDescription
 from ..planning.refine import refine
 from ..metrics.vposer import load_vposer
@@ -117,7 +118,7 @@ class GenerateOptions:
         """What determines the result (stored in the run's marker, compared on --resume); no
         credentials: the LLM endpoint is recorded redacted."""
         d = asdict(self)
-        for k in ("out", "resume", "overwrite", "progress"):
+        for k in RUNTIME:
             d.pop(k)
         if self.llm is not None:
             d["llm"] = self.llm.public()
