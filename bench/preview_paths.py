@@ -1,12 +1,13 @@
-"""Preview rendering through the torch bridge against a primal-only path, side by side in one
-process: images per second and the largest pixel difference.
+"""Preview rendering: the bridge one view at a time (the previews' path before the twenty-seventh
+session) against ``GaussianRenderer.render_views`` (every view of a frame after one scene
+update, no custom op or AD leaves), side by side in one process: images per second, the ratio
+and the largest pixel difference; then where a frame's time goes (the scene update against the
+renders of its views).
 
-    .venv/bin/python bench/preview_paths.py RUN [--every 10] [--view 0]
+    .venv/bin/python bench/preview_paths.py RUN [--every 10] [--views 4]
 
 RUN is a ``generate`` run folder (its motion.npz and objects as ``generate`` builds them for the
-run's config.yaml). Paths: the bridge as the previews use it (``GaussianRenderer.render`` under
-``no_grad``: a Dr.Jit custom op, parameters as AD leaves) and a primal-only call (parameters set
-without AD leaves, ``integrator.render`` directly).
+run's config.yaml).
 """
 
 from __future__ import annotations
@@ -20,10 +21,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("run")
     ap.add_argument("--every", type=int, default=10)
-    ap.add_argument("--view", type=int, default=0)
+    ap.add_argument("--views", type=int, default=4)
     a = ap.parse_args(argv)
 
-    import mitsuba as mi
     import numpy as np
     import torch
 
@@ -31,12 +31,12 @@ def main(argv=None) -> int:
 
     mi_msdi.init()  # Dr.Jit, Mitsuba and the plugins
     from mi_msdi.body.motion import load_motion
-    from mi_msdi.config import load_yaml
-    from mi_msdi.pipeline.generate import GenerateOptions, load_inputs, scene_objects
+    from mi_msdi.pipeline.generate import load_inputs, scene_objects
+    from mi_msdi.pipeline.options import load_config
     from mi_msdi.render.cameras import film_size
     from mi_msdi.render.scene import SceneSpec, build_renderer
 
-    o = load_yaml(GenerateOptions, os.path.join(a.run, "config.yaml"))
+    o = load_config(os.path.join(a.run, "config.yaml"))
     body, objects, _, human, _ = load_inputs(o)
     X = load_motion(os.path.join(a.run, "motion.npz")).X
     frames = list(range(0, len(X), a.every))
@@ -45,36 +45,54 @@ def main(argv=None) -> int:
     width, height = film_size(o.res, o.aspect)
     spec = SceneSpec(human.posed_cloud(X[0]).detach(), scene_objects(o), width=width, height=height, spp=o.spp)
     R = build_renderer(spec, os.path.join(a.run, "assets"), frame_points=means.reshape(-1, 3)[::50].numpy())
-    sensor = R.scene.sensors()[a.view]
+    views = range(min(a.views, len(R.cameras)))
 
     def bridge(inp, f):
-        return R.render(inp, sensor=a.view, seed=f).numpy()
+        with torch.no_grad():
+            return [R.render(inp, sensor=v, seed=f).numpy() for v in views]
 
-    def primal(inp, f):
-        for k, v in inp.items():
-            R.params[k] = R._to_param_type(k, mi.TensorXf(v.numpy()))
-        R.params.update()
-        return np.array(R.integrator.render(R.scene, sensor=sensor, seed=f, spp=R.spp))
+    def shared(inp, f):
+        return R.render_views(inp, views, seed=f)
 
     def timed(fn):
         imgs, t0 = [], time.perf_counter()
         for k, f in enumerate(frames):
-            inp = R.cloud_inputs("human", means=means[k], quats=quats[k], scales=scales[k])
-            with torch.no_grad():
-                imgs.append(fn(inp, f))
-        return imgs, len(frames) / (time.perf_counter() - t0)
+            imgs += fn(R.cloud_inputs("human", means=means[k], quats=quats[k], scales=scales[k]), f)
+        return imgs, len(imgs) / (time.perf_counter() - t0)
 
-    timed(bridge)  # warm-up: kernels compiled
-    base, rate = timed(bridge)
-    rows = [("bridge (the previews' path)", rate, 0.0)]
-    timed(primal)
-    imgs, r = timed(primal)
-    rows.append(("primal only", r, max(float(np.abs(x - y).max()) for x, y in zip(base, imgs))))
-    print(f"{len(frames)} frames of {a.run}, view {a.view}, {width}x{height}, {R.spp} spp")
+    rows = []
+    for name, fn in (("bridge, one view at a time", bridge), ("render_views, one update per frame", shared)):
+        timed(fn)  # warm-up: kernels compiled
+        imgs, rate = timed(fn)
+        rows.append((name, rate, imgs))
+    print(f"{len(frames)} frames of {a.run}, {len(views)} views, {width}x{height}, {R.spp} spp")
     print("| path | images/s | ratio | max pixel difference |")
     print("|---|---:|---:|---:|")
-    for name, r, d in rows:
-        print(f"| {name} | {r:.2f} | {r / rows[0][1]:.2f} | {d:.3g} |")
+    base = rows[0]
+    for name, rate, imgs in rows:
+        d = max(float(np.abs(x - y).max()) for x, y in zip(base[2], imgs))
+        print(f"| {name} | {rate:.2f} | {rate / base[1]:.2f} | {d:.3g} |")
+
+    import drjit as dr
+    import mitsuba as mi
+
+    update = render = 0.0
+    for k, f in enumerate(frames):  # where a frame's time goes
+        inp = R.cloud_inputs("human", means=means[k], quats=quats[k], scales=scales[k])
+        t0 = time.perf_counter()
+        for key, v in inp.items():
+            R.params[key] = R._to_param_type(key, mi.TensorXf(v.numpy()))
+        R.params.update()
+        dr.eval()
+        dr.sync_thread()
+        t1 = time.perf_counter()
+        for v in views:
+            np.array(R.integrator.render(R.scene, sensor=R.scene.sensors()[v], seed=f, spp=R.spp))
+        update, render = update + t1 - t0, render + time.perf_counter() - t1
+    print(
+        f"\nper frame: scene update {1000 * update / len(frames):.0f} ms, {len(views)} renders "
+        f"{1000 * render / len(frames):.0f} ms"
+    )
     return 0
 
 

@@ -377,3 +377,35 @@ def test_image_loss_through_the_dense_procedural_human_matches_float64_differenc
         r = fd.smooth(i)
         assert r["smooth"] > 0.8, f"X[{i}]: only {r['smooth']:.0%} of the rays without a jump within 1e-5"
         assert abs(r["ad"] - r["fd"]) <= 0.05 * abs(r["fd"]) + 0.01 * top, f"X[{i}]: {r}"
+
+
+def test_render_views_gives_the_bridges_pixels_for_every_view_with_one_scene_update(monkeypatch):
+    """The previews' primal path: each sensor's image equals render()'s for the same inputs and
+    seed, the scene is updated once for all the views, and a backward pending from render() at
+    another pose still gets that pose's gradient."""
+    cloud = random_cloud(6, seed=4, spread=0.5, scale=(0.04, 0.07), degree=1)
+    cams = [
+        Camera((0.0, 0.0, 3.0), (0.0, 0.0, 0.0), fov=45, width=RES, height=RES),
+        Camera((3.0, 0.0, 0.0), (0.0, 0.0, 0.0), fov=45, width=RES, height=RES),
+    ]
+    r = GaussianRenderer({"g": cloud}, cams, spp=4, extent=5.0, aovs=True)
+    moved = r.cloud_inputs("g", means=cloud.means + torch.tensor([0.05, 0.0, 0.0]))
+    with torch.no_grad():
+        each = [r.render(moved, sensor=i, seed=7).numpy() for i in range(2)]
+    a = cloud.means.clone().requires_grad_()
+    pending = (r.render(r.cloud_inputs("g", means=a), seed=1)[..., :3] * _weights()).sum()
+    updates = []
+    real_update = type(r.params).update
+    monkeypatch.setattr(type(r.params), "update", lambda self: updates.append(1) or real_update(self))
+    views = r.render_views(moved, seed=7)
+    monkeypatch.undo()
+    assert len(updates) == 1 and len(views) == 2 and views[0].shape == (RES, RES, each[0].shape[-1])
+    for got, want in zip(views, each):
+        np.testing.assert_array_equal(got, want)
+    assert not np.array_equal(views[0], views[1])
+    pending.backward()  # the adjoint restores the pose it was rendered at
+    b = cloud.means.clone().requires_grad_()
+    (r.render(r.cloud_inputs("g", means=b), seed=1)[..., :3] * _weights()).sum().backward()
+    torch.testing.assert_close(a.grad, b.grad, rtol=1e-4, atol=1e-5)
+    with pytest.raises(ValueError, match="NaN"):
+        r.render_views(r.cloud_inputs("g", means=cloud.means * float("nan")))

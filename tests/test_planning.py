@@ -1,5 +1,6 @@
-import math
+import dataclasses
 import json
+import math
 import threading
 import time
 from http.server import BaseHTTPRequestHandler, HTTPServer
@@ -910,6 +911,36 @@ def test_curves_and_winding_paths_are_planned_and_checked():
     assert f["bow_planned"] == pytest.approx(f["bow_done"]) and f["bow_planned"] > 0.6
     assert "'curve' (path: the plan has no curve of its own)" in audit("walk in a curve to the box", straight).dropped
     assert "'winding' (path: the plan does not wind from side to side)" in audit("take a winding path", curve).dropped
+
+
+def test_walking_along_an_object_follows_its_long_side_end_to_end():
+    from mi_msdi.planning.audit import audit
+    from mi_msdi.planning.builtin import ALONG_CLEARANCE, ALONG_RUN
+    from mi_msdi.planning.plan import parse_plan
+
+    for kind, pos in (("table", (0.0, 3.0)), ("sofa", (1.0, 2.5))):  # long sides along x, start below them
+        scene = scene_with(f"walk along the {kind}", kind, pos=pos)
+        p = make_plan(scene)
+        o = scene.objects[0]
+        assert p.understood == ["'along' (path)"] and p.contact_object("walk_along") == o.name
+        (x0, z0), (x1, z1) = [(w.x, w.z) for w in p.waypoints[1:]]
+        assert z0 == z1 == pytest.approx(o.aabb_min[2] - ALONG_CLEARANCE)  # beside the near long side
+        assert sorted([x0, x1]) == pytest.approx([o.aabb_min[0] - ALONG_RUN, o.aabb_max[0] + ALONG_RUN])
+        traj = refine(p, scene)
+        assert not _inside_any(traj, scene)
+        beside = np.abs(traj.pelvis[:, 2] - z0) < 0.15  # a leg beside it (the corner onto it rounded), past both ends
+        assert traj.pelvis[beside, 0].min() < o.aabb_min[0] and traj.pelvis[beside, 0].max() > o.aabb_max[0]
+    deep = scene_with("walk along the box", "box", pos=(0.5, 3.0))
+    box = deep.objects[0]
+    deep.objects[0] = dataclasses.replace(box, aabb_max=(box.aabb_max[0], box.aabb_max[1], box.aabb_max[2] + 1.0))
+    (xa, za), (xb, zb) = [(w.x, w.z) for w in make_plan(deep).waypoints[1:]]
+    assert xa == xb == pytest.approx(box.aabb_min[0] - ALONG_CLEARANCE) and za < zb  # along z, on the start's side
+    straight = make_plan(scene_with("walk to the table", pos=(0.0, 3.0)))
+    assert "'along' (path: the plan does not follow an object)" in audit("walk along the table", straight).dropped
+    assert not audit("walk along a winding path", straight).dropped[1:]  # a path's shape, not an object
+    reply = json.loads(VALID)
+    reply["contacts"] = [{"kind": "walk_along", "t": 1.0, "object": "table"}]
+    assert parse_plan(reply, scene_with("walk along the table", pos=(0.0, 3.0))).contact_kind("walk_along")
 
 
 def test_backing_up_to_a_seat_sits_without_turning_around():

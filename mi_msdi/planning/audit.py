@@ -51,6 +51,9 @@ def side_changes(p: Plan) -> int:
     return sum((a > 0) != (b > 0) for a, b in zip(sides, sides[1:]))
 
 
+ALONG = r"\balong\b(?!\s+(a|an|the|this|that)\s+([\w-]+\s+)?(path|route|line|way|track|course)\b)"
+
+
 def bulge(p: Plan) -> float:
     """How far the plan's waypoints bow out from the line from its first to its last waypoint, as
     a share of that line's length (a straight walk: 0; a curve: 0.25)."""
@@ -206,12 +209,12 @@ ASPECTS: tuple[Aspect, ...] = (
         "the plan does not wind from side to side",
     ),
     Aspect("path", r"\bbetween\b", lambda p: False, "the plan does not pass between objects"),
-    Aspect(
+    Aspect(  # ("along a winding path": the path's shape, not an object to follow)
         "path",
-        r"\balong\b(?!\s+(a|an|the|this|that)\s+([\w-]+\s+)?(path|route|line|way|track|course)\b)",
-        lambda p: False,
+        ALONG,
+        lambda p: p.contact_kind("walk_along"),
         "the plan does not follow an object",
-    ),  # ("along a winding path": the path's shape)
+    ),
     Aspect("path", RETURN, returns, "the plan does not come back"),
     # a second leg of a sequence ("walk to the box and then walk away from it"): a path of one leg leaves it out
     Aspect(

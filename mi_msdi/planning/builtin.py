@@ -3,7 +3,7 @@
 It understands the instruction families the mission needs and returns the same :class:`Plan`
 as the LLM planner:
 
-- walk / run / jog / go + to / toward(s) / up to / around / past / away from an object, with an
+- walk / run / jog / go + to / toward(s) / up to / around / past / along / away from an object, with an
   optional distance in words or digits ("walk four meters toward the table");
 - jump onto, step (up) onto, climb onto, sit (down) on (and stand up again), stand next to / beside an object;
 - a zig-zag, a curve (bowing to the left, or to the right if said) or a winding path toward an object or
@@ -21,7 +21,7 @@ import re
 
 import numpy as np
 
-from .audit import PACES, REPEAT, RETURN, manner_of, times_of
+from .audit import ALONG, PACES, REPEAT, RETURN, manner_of, times_of
 from .plan import Contact, Plan, PlanError, SceneDescription, Stage, Waypoint, heading_vector
 from .refine import GAITS, OVER_LANDING, OVER_SPEED, inflated_rects, point_in_rect
 
@@ -84,6 +84,7 @@ SUPPORTED = (
     "walk to|away from <object> [and turn around] and [walk|come] back",
     "circle <object> [once|twice|N times]",
     "walk in a zig-zag|curve|winding path to <object>",
+    "walk along <object>",
     "walk around <object> and stop behind it",
     "stay to the left|right of <object>",
     "jump onto <object>",
@@ -240,6 +241,27 @@ def _approach_point(obj, start: np.ndarray, clearance: float) -> np.ndarray:
     # distance from the centre to the box boundary along d
     tb = min(hx / abs(d[0]) if abs(d[0]) > 1e-9 else math.inf, hz / abs(d[1]) if abs(d[1]) > 1e-9 else math.inf)
     return np.array([cx, cz]) + d * (tb + clearance)
+
+
+# m: beside the long side this far out, from this far before one end to as far past the other (the
+# corner onto the side is rounded at the plan's turn-rate limit, so the walk joins the side near the end)
+ALONG_CLEARANCE, ALONG_RUN = 0.6, 0.6
+
+
+def _along(obj, start: np.ndarray) -> list[np.ndarray]:
+    """Two waypoints beside ``obj``'s long side nearer ``start``, ALONG_CLEARANCE out from its
+    footprint: ALONG_RUN before the end nearer ``start``, then ALONG_RUN past the other end."""
+    c = np.array(obj.center_xz)
+    half = np.array([(obj.aabb_max[0] - obj.aabb_min[0]) / 2, (obj.aabb_max[2] - obj.aabb_min[2]) / 2])
+    axis = 0 if half[0] >= half[1] else 1  # the long side runs along x or along z
+    across = 1 - axis
+    side = np.zeros(2)
+    side[across] = 1.0 if start[across] >= c[across] else -1.0
+    run = np.zeros(2)
+    run[axis] = 1.0
+    first = -1.0 if start[axis] <= c[axis] else 1.0
+    beside = c + side * (half[across] + ALONG_CLEARANCE)
+    return [beside + run * first * (half[axis] + ALONG_RUN), beside - run * first * (half[axis] + ALONG_RUN)]
 
 
 def _landing_point(obj, start: np.ndarray, depth: float = LANDING_DEPTH) -> np.ndarray:
@@ -544,6 +566,15 @@ def plan_builtin(scene: SceneDescription) -> Plan:
             beside = c + side * (half + 0.7)
             end = beside + u * (dist or 1.5)
             return plan([start, beside, end], f"a person {gait_word} {way}", gait, facing=facing, turn=end_turn)
+        if re.search(ALONG, text):  # beside its long side, end to end
+            return plan(
+                [start, *_along(obj, start)],
+                f"a person {gait_word} {way}",
+                gait,
+                [Contact("walk_along", 2.0, obj.name)],
+                facing=facing,
+                turn=end_turn,
+            )
         if re.search(r"\bpast\b", text):
             side = np.array([u[1], -u[0]])
             half = max(obj.aabb_max[0] - obj.aabb_min[0], obj.aabb_max[2] - obj.aabb_min[2]) / 2

@@ -18,7 +18,15 @@ MAX_WAYPOINTS = 64
 MAX_FRAMES = 600  # 30 s at 20 fps
 WORLD_LIMIT = 50.0  # |x|, |z| in metres
 MIN_SPEED, MAX_SPEED = 0.2, 6.0  # m/s: the cruise speeds a plan may ask for
-CONTACT_KINDS = ("feet_on_floor", "feet_on_top", "pelvis_on_seat", "hands_on_top", "stand_next_to", "jump_over")
+CONTACT_KINDS = (
+    "feet_on_floor",
+    "feet_on_top",
+    "pelvis_on_seat",
+    "hands_on_top",
+    "stand_next_to",
+    "jump_over",
+    "walk_along",  # the path follows the object's long side, end to end, at a clearance
+)
 STAGE_ACTIONS = {  # a stage's action -> the gaits whose trajectory has that phase (planning.refine.stage_frames)
     "move": ("walk", "run", "jump", "step", "sit"),  # from the start: the approach
     "sit": ("sit",),  # from the end of the turn before sitting down (or of the still pause, backing up to the seat)

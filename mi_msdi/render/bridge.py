@@ -188,3 +188,30 @@ class GaussianRenderer:
             inputs[k] = v.float().reshape(-1).contiguous()
         s = self.scene.sensors()[sensor]
         return self._render(inputs, s, int(seed), int(spp or self.spp))
+
+    def render_views(
+        self, inputs: dict[str, torch.Tensor] | None = None, sensors=None, seed: int = 0, spp: int | None = None
+    ) -> list[np.ndarray]:
+        """Primal images of ``sensors`` (indices; default all) for one set of ``inputs`` (as
+        :meth:`render`), without autodiff: the values go into the scene once, so all views share
+        one update of the scene (the ellipsoids' acceleration structure), and no custom op or AD
+        leaf is made. The same pixels as :meth:`render` per sensor (the previews' path).
+        Returns (H,W,C) float32 arrays."""
+        sensors = range(len(self.cameras)) if sensors is None else sensors
+        for k, v in (inputs or {}).items():
+            if k not in self.params:
+                raise KeyError(f"unknown scene parameter {k!r}; see GaussianRenderer.keys()")
+            v = v.detach().float().reshape(-1).contiguous()
+            if not torch.isfinite(v).all():
+                raise ValueError(f"input {k!r} holds NaN/inf; refusing to render it")
+            self.params[k] = self._to_param_type(k, mi.TensorXf(v.numpy()))
+        self.params.update()
+        self._token += 1  # a pending adjoint restores its own values first
+        out = []
+        with dr.suspend_grad():
+            for i in sensors:
+                img = self.integrator.render(
+                    self.scene, sensor=self.scene.sensors()[i], seed=int(seed), spp=int(spp or self.spp)
+                )
+                out.append(np.array(img, dtype=np.float32))
+        return out

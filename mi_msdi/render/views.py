@@ -40,9 +40,7 @@ def render_views(
     with progress(len(frames) * n_views, "rendering", "img", enabled=show_progress) as bar:
         for k, f in enumerate(frames):
             inputs = renderer.cloud_inputs("human", means=means[k], quats=quats[k], scales=scales[k])
-            for v in range(n_views):
-                with torch.no_grad():
-                    img = renderer.render(inputs, sensor=v, seed=f).numpy()
+            for v, img in enumerate(renderer.render_views(inputs, range(n_views), seed=f)):
                 images[v].append(img)
                 write_png(os.path.join(out, "frames", f"view{v}", f"{f:04d}.png"), img[..., :3])
                 bar.update()
