@@ -421,8 +421,17 @@ def cmd_eval(args) -> int:
             progress=not args.quiet,
             **extra,
         )
-        _require_ray()
-        run_suite(so.out, base, variants=so.chosen(), ray_options=so, seeds=so.seeds, corpus=so.corpus)
+        if not so.tables_only:
+            _require_ray()
+        run_suite(
+            so.out,
+            base,
+            variants=so.chosen(),
+            ray_options=so,
+            seeds=so.seeds,
+            corpus=so.corpus,
+            tables_only=so.tables_only,
+        )
         print(f"eval: wrote {so.out}/suite.md, suite.csv, suite.png")
         return 0
     if not args.run or not os.path.isdir(args.run):

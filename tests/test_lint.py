@@ -8,48 +8,26 @@ import sys
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def test_ruff_check_passes():
-    out = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "ruff",
-            "check",
-            "--no-cache",
-            "mi_msdi",
-            "tests",
-            "bench",
-            "scripts",
-            "notebooks/make_notebooks.py",
-        ],
+LINTED = ["mi_msdi", "tests", "bench", "scripts", "notebooks/make_notebooks.py"]  # as the Makefile's
+
+
+def _ruff(*args):
+    return subprocess.run(
+        [sys.executable, "-m", "ruff", *args, "--no-cache", *LINTED],
         cwd=ROOT,
         capture_output=True,
         text=True,
         timeout=300,
     )
+
+
+def test_ruff_check_passes():
+    out = _ruff("check")
     assert out.returncode == 0, out.stdout + out.stderr
 
 
 def test_the_code_keeps_the_formatters_layout():
-    out = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "ruff",
-            "format",
-            "--check",
-            "--no-cache",
-            "mi_msdi",
-            "tests",
-            "bench",
-            "scripts",
-            "notebooks/make_notebooks.py",
-        ],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    out = _ruff("format", "--check")
     assert out.returncode == 0, "run `make format`:\n" + out.stdout + out.stderr
 
 

@@ -182,3 +182,23 @@ def test_the_frechet_distance_counts_as_better_only_beyond_the_seeds_spread(tmp_
     assert "1.0 ± 0.1 / 2.0 ± 0.1 better" in a and a.rstrip().endswith("| Fréchet distance |")
     assert "1.0 ± 0.5 / 1.2 ± 0.5 same" in b and b.rstrip().endswith("|  |")
     assert "the mean over 2 seed(s)" in md and "better than prior-only on at least one of these in 1 of 2 prompts" in md
+
+
+def test_tables_only_tabulates_the_runs_already_there_and_runs_nothing(tmp_path, capsys):
+    import json
+
+    from mi_msdi.errors import UserError
+    from mi_msdi.pipeline.suite import SuiteOptions, run_suite
+
+    out = tmp_path / "suite"
+    (out / "00-MSDI").mkdir(parents=True)
+    (out / "00-MSDI" / "metrics.json").write_text(json.dumps({"planted": 0.9, "skating_omnicontrol": 0.01}))
+    so = SuiteOptions(out=str(out), tables_only=True)
+    variants = {"MSDI": {}, "prior-only": {"prior_only": True}}
+    rows = run_suite(
+        so.out, so.base(), prompts=[("walk to the box", "box")], variants=variants, tables_only=True, log=print
+    )
+    assert [r["planted"] for r in rows][0] == 0.9 and not rows[1]["ok"]  # prior-only's folder is missing
+    assert "walk to the box" in (out / "suite.md").read_text() and "failed" in capsys.readouterr().out
+    with pytest.raises(UserError, match="no suite runs to tabulate"):
+        SuiteOptions(out=str(tmp_path / "none"), tables_only=True)

@@ -190,7 +190,7 @@ def run_batch(
     todo = []
     for j in jobs:
         if is_done(j):
-            rows[j.id] = _row(j, "skipped (done)", _metrics_of(j))
+            rows[j.id] = _row(j, "skipped (done)", read_metrics(j))
         else:
             todo.append(j)
     write_summary(out, jobs, rows)
@@ -239,7 +239,8 @@ def run_batch(
     return [rows[j.id] for j in jobs]
 
 
-def _metrics_of(job: Job) -> dict:
+def read_metrics(job: Job) -> dict:
+    """A job folder's metrics.json ({} where there is none)."""
     try:
         with open(os.path.join(job.options.out, "metrics.json")) as f:
             return json.load(f)

@@ -108,6 +108,7 @@ class SuiteOptions(RayOptions):
     render_every: int = 2  # render every k-th frame for the previews
     variants: str = ",".join(VARIANTS)  # the ablations to run, comma-separated (e.g. MSDI,prior-only)
     seeds: int = 1  # runs per prompt and variant (seeds 0..K-1); K >= 2 adds the Fréchet distance to real captures
+    tables_only: bool = False  # write the tables from the run folders already in out, running nothing
     # the corpus whose held-out captures the Fréchet distance compares with (seeds >= 2)
     corpus: str = "data/corpus.npz"
 
@@ -128,6 +129,7 @@ class SuiteOptions(RayOptions):
             (self.count >= 1, f"--count {self.count}: expected at least 1 Gaussian"),
             (self.render_every >= 1, f"--render-every {self.render_every}: expected >= 1"),
             (self.seeds >= 1, f"--seeds {self.seeds}: expected >= 1"),
+            (not self.tables_only or os.path.isdir(self.out), f"--out {self.out}: no suite runs to tabulate there"),
             (
                 self.seeds < 2 or os.path.isfile(self.corpus),
                 f"--corpus {self.corpus}: not found; the Fréchet distance of --seeds {self.seeds} compares with its "
@@ -200,13 +202,24 @@ def run_suite(
     ray_options: RayOptions | None = None,
     seeds: int = 1,
     corpus: str | None = None,
+    tables_only: bool = False,
 ) -> list[dict]:
     """``base``: a GenerateOptions template (iterations, resolution...). The runs go through
     ``mi-msdi batch``'s machinery (:func:`mi_msdi.pipeline.batch.run_batch`: Ray workers, finished
     runs skipped on a rerun); then ``suite.csv``, ``suite.md`` and ``suite.png``. ``seeds`` ≥ 2 and
-    ``corpus``: the per-prompt Fréchet distances (:func:`prompt_distances`) in ``suite.md``."""
+    ``corpus``: the per-prompt Fréchet distances (:func:`prompt_distances`) in ``suite.md``.
+    ``tables_only``: the tables of the runs already in ``out`` (a run without its metrics.json
+    counts as failed), nothing run."""
     jobs = suite_jobs(out, base, prompts, variants, seeds)
-    results = run_batch(jobs, out, ray_options, log=log, show_progress=base.progress)
+    if tables_only:
+        from .batch import read_metrics
+
+        results = [
+            {"metrics": m, "status": "done" if m else "failed", "error": "no metrics.json"}
+            for m in map(read_metrics, jobs)
+        ]
+    else:
+        results = run_batch(jobs, out, ray_options, log=log, show_progress=base.progress)
     rows = []
     for (job, r), (prompt, variant, seed) in zip(zip(jobs, results), _cells(prompts, variants, seeds)):
         m = r["metrics"]
@@ -329,7 +342,7 @@ def write_tables(out: str, rows: list[dict], distances: dict | None = None) -> N
     w.writerows(rows)
     atomic_write_bytes(os.path.join(out, "suite.csv"), buf.getvalue().encode())
     variants = list(dict.fromkeys(r["variant"] for r in rows))
-    mean = {v: {k: float(np.nanmean([r[k] for r in rows if r["variant"] == v])) for k in METRICS} for v in variants}
+    mean = {v: {k: _finite_mean([r[k] for r in rows if r["variant"] == v]) for k in METRICS} for v in variants}
     md = ["| variant | " + " | ".join(METRICS) + " |", "|---|" + "---:|" * len(METRICS)]
     md += [f"| {v} | " + " | ".join(f"{mean[v][k]:.4g}" for k in METRICS) + " |" for v in variants]
     seeds = len({r.get("seed", 0) for r in rows})
@@ -387,14 +400,14 @@ def write_tables(out: str, rows: list[dict], distances: dict | None = None) -> N
         ]
     md += [
         "",
-        "How far the hand-written passes move the joints in the MSDI runs (mean / max over joints and frames, cm;"
+        "How far the hand-written passes move the joints in the MSDI runs (seed 0; mean / max over joints and frames, cm;"
         " 0 / 0: the pass left the motion as it was):",
         "",
         "| prompt | " + " | ".join(PASSES) + " |",
         "|---|" + "---:|" * len(PASSES),
     ]
     for r in rows:
-        if r["variant"] == "MSDI":
+        if r["variant"] == "MSDI" and not r.get("seed"):  # (seed 0's run)
             md.append(
                 f"| {r['prompt']} | "
                 + " | ".join(
@@ -406,7 +419,7 @@ def write_tables(out: str, rows: list[dict], distances: dict | None = None) -> N
     heads = [f"{k} ({u}) planned / done" if u else f"{k} planned / done" for k, u in PLAN] + DONE
     md += [
         "",
-        'Did what the plan asked for happen (the MSDI runs; `metrics.json` "plan": '
+        'Did what the plan asked for happen (the MSDI runs, seed 0; `metrics.json` "plan": '
         "`mi_msdi.metrics.motion.plan_figures`)?",
         "",
         "| prompt | " + " | ".join(heads) + " |",
@@ -417,12 +430,12 @@ def write_tables(out: str, rows: list[dict], distances: dict | None = None) -> N
         return f"{v:.2f}" if np.isfinite(v) else ""
 
     for r in rows:
-        if r["variant"] == "MSDI":
+        if r["variant"] == "MSDI" and not r.get("seed"):  # (seed 0's run)
             pairs = [f"{num(r.get(a, np.nan))} / {num(r.get(b, np.nan))}" for a, b in PAIRS]
             md.append(
                 f"| {r['prompt']} | " + " | ".join(pairs + [num(r.get(f"plan {k}", np.nan)) for k in DONE]) + " |"
             )
-    staged = [r for r in rows if r["variant"] == "MSDI" and r.get("stages")]
+    staged = [r for r in rows if r["variant"] == "MSDI" and not r.get("seed") and r.get("stages")]
     if staged:  # plans of stages: did each stage happen, over its own frames?
         md += [
             "",
