@@ -163,6 +163,8 @@ def test_prompt_distances_pool_the_seeds_per_stage_activity_and_rank_closer_moti
     assert msdi < 0.3 and prior == pytest.approx(1.5**2, abs=0.5) and 0 < msdi_sd < 0.3 and 0 < prior_sd < 0.5
     # each stage against its own activity's captures: the sit in its frames is close, reversed it is far
     assert d[("sit", "MSDI")][0] < 0.5 < 5.0 < d[("sit", "prior-only")][0]
+    rest = prompt_distances(_Space(rng), rows, columns=np.array([False, True, True]))  # without the shifted one
+    assert rest[("walk", "MSDI")][0] < 0.3 and rest[("walk", "prior-only")][0] < 0.3
     one = [r for r in rows if r["run"].endswith(("m0", "p0"))]  # one seed: no spread to compare with
     assert prompt_distances(_Space(rng), one) == {}
 
@@ -170,16 +172,20 @@ def test_prompt_distances_pool_the_seeds_per_stage_activity_and_rank_closer_moti
 def test_the_frechet_distance_counts_as_better_only_beyond_the_seeds_spread(tmp_path):
     rows = [_row(p, v, seed=s) for p in ("a", "b") for v in ("MSDI", "prior-only") for s in (0, 1)]
     distances = {
-        ("a", "MSDI"): (1.0, 0.1),
-        ("a", "prior-only"): (2.0, 0.1),
-        ("b", "MSDI"): (1.0, 0.5),
-        ("b", "prior-only"): (1.2, 0.5),
+        "all": {
+            ("a", "MSDI"): (1.0, 0.1),
+            ("a", "prior-only"): (2.0, 0.1),
+            ("b", "MSDI"): (1.0, 0.5),
+            ("b", "prior-only"): (1.2, 0.5),
+        },
+        "no rotations": {("a", "MSDI"): (3.0, 0.1), ("a", "prior-only"): (1.0, 0.1)},
     }
     write_tables(str(tmp_path), rows, distances)
     md = (tmp_path / "suite.md").read_text()
     a = next(ln for ln in md.splitlines() if ln.startswith("| a |"))
     b = next(ln for ln in md.splitlines() if ln.startswith("| b |"))
-    assert "1.0 ± 0.1 / 2.0 ± 0.1 better" in a and a.rstrip().endswith("| Fréchet distance |")
+    assert "1.0 ± 0.1 / 2.0 ± 0.1 better" in a and a.rstrip().endswith("| Fréchet distance (all) |")
+    assert "3.0 ± 0.1 / 1.0 ± 0.1 worse" in a and "Fréchet distance (no rotations) MSDI / prior-only" in md
     assert "1.0 ± 0.5 / 1.2 ± 0.5 same" in b and b.rstrip().endswith("|  |")
     assert "the mean over 2 seed(s)" in md and "better than prior-only on at least one of these in 1 of 2 prompts" in md
 

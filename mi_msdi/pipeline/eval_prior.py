@@ -226,6 +226,15 @@ class FeatureSpace:
         self.live = scale > 1e-4
         self.scale = np.where(self.live, scale, 1.0)
 
+    def without_rotations(self) -> np.ndarray:
+        """(D,) bool: the columns of :meth:`of`'s rows that are not joint rotations (root, joint
+        positions, velocities, foot contacts: what the joints' paths show; a rotation about a bone
+        moves no joint)."""
+        from ..body.features import ROT
+
+        ch = np.flatnonzero(self.live)
+        return (ch < ROT.start) | (ch >= ROT.stop)
+
     def of(self, X: torch.Tensor, lengths) -> np.ndarray:
         """Motions X (B,N,135), each valid for its first ``lengths[b]`` frames -> (sum of lengths, D) rows."""
         return (_frames(self.prior, X, lengths, self.body) / self.scale)[:, self.live]

@@ -252,7 +252,10 @@ def run_suite(
 
         log(f"suite: Fréchet distances of {seeds} seeds to the held-out captures of {corpus}")
         space = FeatureSpace(load_prior(base.prior, base.text_encoder, base.humanml3d_stats), corpus)
-        distances = prompt_distances(space, rows)
+        distances = {
+            "all": prompt_distances(space, rows),
+            "no rotations": prompt_distances(space, rows, columns=space.without_rotations()),
+        }
     write_tables(out, rows, distances)
     return rows
 
@@ -283,7 +286,7 @@ def _stage_rows(space, run: str, stages: list[dict]) -> dict[str, np.ndarray]:
 
 
 def prompt_distances(
-    space, rows: list[dict], held_out: int = 32, seed: int = 0
+    space, rows: list[dict], held_out: int = 32, seed: int = 0, columns: np.ndarray | None = None
 ) -> dict[tuple[str, str], tuple[float, float]]:
     """The Fréchet distance of each prompt and variant's motions (every seed's run pooled) to real
     captures: per stage activity (:func:`mi_msdi.corpus.captures.activity_of` of the stage's motion
@@ -291,7 +294,8 @@ def prompt_distances(
     of that activity's frames of all seeds and those of up to ``held_out`` held-out segments of the
     activity; the prompt's distance is their mean weighted by frames. The variants of a prompt are
     compared at the same seed count, so the distance's upward bias at few motions is the same for
-    each. -> {(prompt, variant): (distance, jackknife std over seeds)}."""
+    each. ``columns`` (bool over the features' columns): the distance of those alone (e.g.
+    ``space.without_rotations()``). -> {(prompt, variant): (distance, jackknife std over seeds)}."""
     from ..metrics.motion import frechet_distance
 
     rng = np.random.default_rng(seed)
@@ -303,7 +307,7 @@ def prompt_distances(
             if len(held) == 0:
                 held = space.held_out("walk")
             real[act] = space.corpus_rows(np.sort(rng.choice(held, min(held_out, len(held)), replace=False)))
-        return real[act]
+        return real[act] if columns is None else real[act][:, columns]
 
     def distance(runs):
         pooled: dict[str, list] = {}
@@ -321,6 +325,8 @@ def prompt_distances(
             for r in rows
             if (r["prompt"], r["variant"]) == key and r.get("ok", True)
         ]
+        if columns is not None:
+            runs = [{a: f[:, columns] for a, f in by_act.items()} for by_act in runs]
         if len(runs) < 2:
             continue
         fd = distance(runs)
@@ -331,8 +337,9 @@ def prompt_distances(
 
 def write_tables(out: str, rows: list[dict], distances: dict | None = None) -> None:
     """``suite.csv`` (one row per run), ``suite.md`` (means per variant; per prompt, MSDI against
-    prior-only, each the mean over its seeds, with ``distances`` (:func:`prompt_distances`) where
-    given), ``suite.json`` and ``suite.png`` in ``out``."""
+    prior-only, each the mean over its seeds, with ``distances`` where given: {name: the result of
+    :func:`prompt_distances`}, one column each, e.g. "all" and "no rotations"), ``suite.json`` and
+    ``suite.png`` in ``out``."""
     os.makedirs(out, exist_ok=True)
     buf = io.StringIO()
     w = csv.DictWriter(
@@ -361,11 +368,11 @@ def write_tables(out: str, rows: list[dict], distances: dict | None = None) -> N
         "",
         "| prompt | "
         + " | ".join(f"{k} MSDI / prior-only" for k in COMPARE)
-        + (" | Fréchet distance MSDI / prior-only" if distances else "")
+        + "".join(f" | Fréchet distance ({name}) MSDI / prior-only" for name in distances or {})
         + " | "
         + " | ".join(CONTACT)
         + " | better on |",
-        "|---|" + "---|" * (len(COMPARE) + bool(distances) + len(CONTACT) + 1),
+        "|---|" + "---|" * (len(COMPARE) + len(distances or {}) + len(CONTACT) + 1),
     ]
     better_count = prompts_compared = 0
     for prompt in dict.fromkeys(r["prompt"] for r in rows):
@@ -380,12 +387,12 @@ def write_tables(out: str, rows: list[dict], distances: dict | None = None) -> N
             verdict = "better" if gain > tol else ("same" if abs(gain) <= tol else "worse")
             wins += [k] if verdict == "better" else []
             cells.append(f"{a:.3g} / {b:.3g} {verdict}")
-        if distances:
-            a, b = distances.get((prompt, "MSDI")), distances.get((prompt, "prior-only"))
+        for name, dist in (distances or {}).items():
+            a, b = dist.get((prompt, "MSDI")), dist.get((prompt, "prior-only"))
             if a and b:
                 tol = float(np.hypot(a[1], b[1]))
                 verdict = "better" if b[0] - a[0] > tol else ("worse" if a[0] - b[0] > tol else "same")
-                wins += ["Fréchet distance"] if verdict == "better" else []
+                wins += [f"Fréchet distance ({name})"] if verdict == "better" else []
                 cells.append(f"{a[0]:.1f} ± {a[1]:.1f} / {b[0]:.1f} ± {b[1]:.1f} {verdict}")
             else:
                 cells.append("")
@@ -454,7 +461,7 @@ def write_tables(out: str, rows: list[dict], distances: dict | None = None) -> N
                     + " |"
                 )
     atomic_write_bytes(os.path.join(out, "suite.md"), ("\n".join(md) + "\n").encode())
-    fds = {f"{p} | {v}": list(d) for (p, v), d in (distances or {}).items()}
+    fds = {name: {f"{p} | {v}": list(d) for (p, v), d in dist.items()} for name, dist in (distances or {}).items()}
     atomic_write_bytes(
         os.path.join(out, "suite.json"), json.dumps({"rows": rows, "mean": mean, "frechet": fds}, indent=1).encode()
     )
