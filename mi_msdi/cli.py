@@ -256,9 +256,9 @@ def _scene_objects(args):
 
     objs = []
     if getattr(args, "scene", None):
-        from .assets.scene_file import load_scene
+        from .render.scene_xml import load_any_scene
 
-        objs += load_scene(args.scene)
+        objs += load_any_scene(args.scene)
     for spec in args.object or []:
         kind, _, pos = spec.partition("@")
         x, z = _xz(pos) if pos else object_position(args.instruction)  # as generate places it
@@ -654,8 +654,9 @@ def _generate_arguments(g: argparse.ArgumentParser) -> None:
     add(
         "--scene",
         "scene",
-        "a scene file (YAML/JSON) of several objects: objects: [{kind: chair, name: chair, "
-        "position: [1.2, 2.0], yaw: 180}, {mesh: box.obj, position: [0, 4]}, ...]",
+        "a scene file of several objects: YAML/JSON (objects: [{kind: chair, name: chair, "
+        "position: [1.2, 2.0], yaw: 180}, {mesh: box.obj, position: [0, 4]}, ...]) or a Mitsuba scene XML "
+        "(its meshes, named by id)",
     )
     add("--human-ply", "human_ply", "a canonical-pose 3DGS human PLY (none: the procedural human)")
     add("--smplx", "smplx", "SMPL-X model file/folder (none: the embedded mannequin)")
@@ -921,7 +922,9 @@ def _plan_parser(sub) -> None:
     )
     pl.add_argument("--object-mesh", action="append", help="a mesh file (OBJ/GLB/PLY/STL) as an object")
     pl.add_argument("--object-ply", action="append", help="a 3DGS PLY as an object")
-    pl.add_argument("--scene", help="a scene file (YAML/JSON) of several objects (as generate --scene)")
+    pl.add_argument(
+        "--scene", help="a scene file of several objects: YAML/JSON or a Mitsuba scene XML (as generate --scene)"
+    )
     pl.add_argument(
         "--start",
         type=_xz,

@@ -3,6 +3,7 @@
 
 import json
 import math
+import os
 
 import numpy as np
 import pytest
@@ -178,3 +179,55 @@ def test_a_reference_ends_at_punctuation_and_before_a_verb_that_is_also_a_noun(t
     ):
         assert find_object(text, _scene(objs, text)).name == "platform", text
     assert make_plan(_scene(objs, "walk to the platform, step onto it and turn around")).turn_deg == pytest.approx(180)
+
+
+ROOM_XML = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "scenes", "room.xml")
+
+
+def test_a_mitsuba_scene_xml_gives_its_meshes_as_objects_named_by_id_and_coloured_by_bsdf(tmp_path, capsys):
+    """scenes/room.xml: a PLY table and a cube placed by their to_world, the floor rectangle, a
+    sensor and an emitter; the two meshes are the objects (Mitsuba's own reader), the rest left out;
+    plan and generate take the file as --scene."""
+    from mi_msdi.cli import main
+    from mi_msdi.pipeline.generate import GenerateOptions, scene_objects
+    from mi_msdi.render.scene_xml import load_any_scene
+
+    objs = {o.name: o for o in load_any_scene(ROOM_XML, count=500)}
+    assert sorted(objs) == ["box", "table"]
+    lo, hi = objs["box"].aabb
+    np.testing.assert_allclose(lo, [0.75, 0.0, 2.25], atol=1e-5)  # the unit cube scaled by 0.25, lifted 0.25
+    np.testing.assert_allclose(hi, [1.25, 0.5, 2.75], atol=1e-5)
+    assert objs["table"].top_height == pytest.approx(0.75, abs=1e-3)
+    assert (objs["table"].aabb[0] + objs["table"].aabb[1])[[0, 2]] / 2 == pytest.approx([-1.2, 3.5], abs=1e-3)
+    assert objs["box"].color == pytest.approx((0.7, 0.2, 0.15)) and len(objs["box"].gaussians) == 500
+    assert sorted(o.name for o in scene_objects(GenerateOptions("walk to the box", scene=ROOM_XML))) == ["box", "table"]
+    assert main(["plan", "walk to the red box", "--scene", ROOM_XML, "--out", str(tmp_path / "p")]) == 0
+    saved = json.loads((tmp_path / "p" / "plan.json").read_text())
+    end = saved["pelvis"][-1]
+    assert math.dist((end[0], end[2]), (1.0, 2.5)) < 1.0  # walks to the box, not the table
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        (None, "scene file not found"),
+        ("<scene version='3.0.0'><shape type='cube'>", "Mitsuba cannot load this scene"),
+        ("<scene version='3.0.0'><shape type='nonesuch'/></scene>", "Mitsuba cannot load this scene"),
+        (
+            "<scene version='3.0.0'><shape type='rectangle'><transform name='to_world'><rotate x='1' angle='-90'/>"
+            "</transform></shape><shape type='sphere'/>"
+            "<shape type='cube'><transform name='to_world'><scale value='2'/><translate y='-2'/></transform></shape>"
+            "</scene>",
+            "no mesh objects in this scene",
+        ),
+    ],
+)
+def test_a_bad_scene_xml_is_one_line_naming_the_file(tmp_path, text, message):
+    from mi_msdi.render.scene_xml import load_xml_scene
+
+    path = tmp_path / "room.xml"
+    if text is not None:
+        path.write_text(text)
+    with pytest.raises(ObjectError, match=message) as e:
+        load_xml_scene(str(path))
+    assert str(e.value).startswith(str(path)) and "\n" not in str(e.value)

@@ -23,7 +23,6 @@ import torch
 
 from ..assets.human import GaussianHuman
 from ..assets.objects import FURNITURE, SceneObject, load_gaussian_object, load_mesh_object, procedural_object
-from ..assets.scene_file import load_scene
 from ..config import MAX_SEED, bounded, check_ranges
 from ..io import RunFolder, atomic_write_bytes
 from ..body.models import load_body
@@ -39,6 +38,7 @@ from ..prior.contact import check_hold_height
 from ..prior.load import load_prior
 from ..render.cameras import ASPECT, PREVIEW_SPP, film_size, parse_aspect
 from ..render.scene import StudioOptions
+from ..render.scene_xml import load_any_scene
 from ..prior.prior import HOLD_FEET, SampleOptions
 from ..optimise.msdi import MSDIConfig
 from ..stages.job import (
@@ -70,7 +70,8 @@ class GenerateOptions:
     object_position: tuple[float, float] | None = None
     object_mesh: str | None = None
     object_ply: str | None = None
-    # a scene file (YAML or JSON) of several objects, instead of one object (mi_msdi.assets.scene_file)
+    # a scene file of several objects instead of one object: YAML or JSON (mi_msdi.assets.scene_file), or a Mitsuba
+    # scene XML whose meshes are the objects (mi_msdi.render.scene_xml)
     scene: str | None = None
     human_ply: str | None = None
     smplx: str | None = None
@@ -142,7 +143,7 @@ def scene_objects(o: GenerateOptions) -> list[SceneObject]:
     """The run's objects: a scene file's, a user's mesh or PLY, or a procedural one (named in the
     options or in the instruction), or none."""
     if o.scene:
-        return load_scene(o.scene)
+        return load_any_scene(o.scene)
     if o.object_mesh:
         return [load_mesh_object(o.object_mesh)]
     if o.object_ply:
