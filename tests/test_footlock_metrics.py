@@ -378,9 +378,15 @@ def test_body_penetration_sees_every_vertex_of_every_frame(mannequin):
     y[3] -= 0.03
     X = X_from_axis_angle(np.stack([np.zeros(5), y, np.zeros(5)], 1), np.zeros((5, 3)), np.zeros((5, 63))).float()
     assert body_penetration(X, mannequin, [box], points=3000, every=2)["object_penetration_max"] < 2e-3  # what it was
-    got = body_penetration(X, mannequin, [box])
+    far = procedural_object("table", position=(3.0, 0.0, 0.0), count=100)
+    far.name = "far table"
+    got = body_penetration(X, mannequin, [box, far])
     assert got["object_penetration_max"] == pytest.approx(0.03, abs=3e-3)
     assert got["floor_penetration_max"] == 0.0
+    # per object: the box's depth in one frame of five, the table untouched
+    assert got["object_penetration"]["box"]["max"] == pytest.approx(0.03, abs=3e-3)
+    assert got["object_penetration"]["box"]["frames_over_2cm"] == pytest.approx(0.2)
+    assert got["object_penetration"]["far table"] == {"max": 0.0, "frames_over_2cm": 0.0}
     X[3, 1] += 0.03
     assert body_penetration(X, mannequin, [box])["object_penetration_max"] < 2e-3
 

@@ -152,9 +152,11 @@ def object_depth(obj, points: np.ndarray) -> np.ndarray:
 
 def body_penetration(X: torch.Tensor, body, objects, points: int | None = None, every: int = 1) -> dict[str, float]:
     """Penetration over body *vertices* (all of them, or a fixed subset of ``points``; every
-    ``every``-th frame): the deepest vertex below the floor (m) and the deepest vertex inside an
-    object (m, :func:`object_depth`). Every vertex of every frame by default: a 3,000-vertex
-    subset of every second frame read 0 for a foot 3.8 cm into a box's edge for one frame."""
+    ``every``-th frame): the deepest vertex below the floor (m), the deepest vertex inside any
+    object (m, :func:`object_depth`), and per object by name (``object_penetration``: its deepest
+    vertex, m, and the share of the frames with a vertex more than 2 cm inside it). Every vertex of
+    every frame by default: a 3,000-vertex subset of every second frame read 0 for a foot 3.8 cm
+    into a box's edge for one frame."""
     rv = body.rest_vertices()
     n = len(rv) if points is None else min(points, len(rv))
     idx = torch.from_numpy(np.sort(np.random.default_rng(0).choice(len(rv), n, replace=False)))
@@ -162,15 +164,19 @@ def body_penetration(X: torch.Tensor, body, objects, points: int | None = None, 
     verts = body.posed_points(*(a[frames] for a in body_inputs(X)), idx)
     verts = verts.numpy()
     out = {"floor_penetration_max": float(np.clip(-verts[..., 1], 0, None).max()), "object_penetration_max": 0.0}
-
+    per = {}
     for obj in objects:
+        per[obj.name] = {"max": 0.0, "frames_over_2cm": 0.0}
         lo, hi = obj.aabb
         near = np.all((verts > lo - 0.01) & (verts < hi + 0.01), axis=-1)  # (F,M)
         if not near.any():
             continue
-        depth = object_depth(obj, verts[near])
-        if (depth > 0).any():
-            out["object_penetration_max"] = max(out["object_penetration_max"], float(depth.max()))
+        depth = np.full(near.shape, -1.0)
+        depth[near] = object_depth(obj, verts[near])
+        deepest = depth.max(1)  # (F,) the deepest vertex of each frame
+        per[obj.name] = {"max": float(max(0.0, deepest.max())), "frames_over_2cm": float((deepest > 0.02).mean())}
+        out["object_penetration_max"] = max(out["object_penetration_max"], per[obj.name]["max"])
+    out["object_penetration"] = per
     return out
 
 
