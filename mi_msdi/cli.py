@@ -113,7 +113,6 @@ def _object_spec(text: str) -> str:
 
 
 POSITIVE = _int_at_least(1)
-RES = _int_at_least(8)
 COUNT = _int_at_least(0)
 
 
@@ -313,38 +312,6 @@ def cmd_plan(args) -> int:
     return 0
 
 
-# generate: the hand-written flags and the GenerateOptions field each one sets (every other field
-# has a generated --path.to.field option); their defaults are the dataclass's, shown in --help
-GENERATE_FLAGS = {
-    "out": "out",
-    "object": "object",
-    "object_position": "object_position",
-    "object_mesh": "object_mesh",
-    "object_ply": "object_ply",
-    "scene": "scene",
-    "human_ply": "human_ply",
-    "smplx": "smplx",
-    "prior": "prior",
-    "text_encoder": "text_encoder",
-    "humanml3d_stats": "humanml3d_stats",
-    "vposer": "vposer",
-    "iterations": "msdi.iterations",
-    "lr": "msdi.lr",
-    "res": "res",
-    "aspect": "aspect",
-    "spp": "spp",
-    "count": "count",
-    "render_every": "render_every",
-}
-GENERATE_SWITCHES = {
-    "prior_only": ("prior_only", True),
-    "no_footsteps": ("footsteps", False),
-    "resume": ("resume", True),
-    "overwrite": ("overwrite", True),
-    "quiet": ("progress", False),
-}
-
-
 def generate_options(args):
     """GenerateOptions from ``--config`` (or the defaults), then every option the user typed, as
     dotted keys and presets (:func:`mi_msdi.pipeline.options.merge`, as a batch file's)."""
@@ -354,7 +321,9 @@ def generate_options(args):
     from .optimise.msdi import ABLATIONS
     from .planning.llm import LLMConfig
 
-    if sum(getattr(args, k) is not None for k in ("object", "object_mesh", "object_ply", "scene")) > 1:
+    changes = given(args, args.generated)
+    sources = [k for k in ("object", "object_mesh", "object_ply", "scene") if changes.get(k) is not None]
+    if len(sources) > 1:
         raise CLIError("give at most one of --object, --object-mesh, --object-ply, --scene")
     if args.config:
         base = load_config(args.config, where="--config " + args.config)
@@ -362,8 +331,6 @@ def generate_options(args):
         raise CLIError('give an instruction, e.g. "walk to the table", or --config RUN/config.yaml')
     else:
         base = GenerateOptions(args.instruction)
-    changes = {path: getattr(args, dest) for dest, path in GENERATE_FLAGS.items() if getattr(args, dest) is not None}
-    changes.update({path: value for dest, (path, value) in GENERATE_SWITCHES.items() if getattr(args, dest)})
     if args.instruction:
         changes["instruction"] = args.instruction
     if args.seed is not None:
@@ -371,7 +338,6 @@ def generate_options(args):
     off = [t for t in ABLATIONS if getattr(args, f"no_{t}")]
     if off:
         changes["off"] = off
-    changes.update(given(args, args.generated))
     o = merge(base, changes)
     llm = LLMConfig.from_env(base_url=args.llm_url, model=args.llm_model, allow_fallback=args.fallback)
     if llm is None and o.llm is not None:  # from the file: its endpoint, credentials from the environment
@@ -613,26 +579,20 @@ def cmd_sample(args) -> int:
 # ---------------------------------------------------------------------------------------------
 
 
+# generate's short flags: another name for a setting's dotted flag (their help says which)
+GENERATE_ALIASES = {"--iterations": "msdi.iterations", "--lr": "msdi.lr"}
+
+
 def _generate_arguments(g: argparse.ArgumentParser) -> None:
-    from .config import add_field_options, field_help
+    """generate's options: every GenerateOptions field as its dotted flag (help, default, type and
+    bounds from the field), the presets (--seed, --no-<term>: pipeline.options.PRESETS), the short
+    flags of :data:`GENERATE_ALIASES`, --aspect as a ratio, --quiet for --no-progress."""
+    from .config import SKIP, add_field_options
     from .pipeline.generate import GenerateOptions
     from .pipeline.options import PRESETS
     from .optimise.msdi import ABLATIONS
 
-    d, h = GenerateOptions(""), field_help(GenerateOptions)
-
-    def default(path):
-        obj = d
-        for part in path.split("."):
-            obj = getattr(obj, part)
-        return ",".join(map(str, obj)) if isinstance(obj, tuple) else obj
-
-    def add(flag, dest, text, **kw):  # a short flag also answers to the setting's dotted name (--msdi.iterations)
-        path = GENERATE_FLAGS[dest]
-        dotted = "--" + path.replace("_", "-")
-        flags = (flag,) if dotted == flag else (flag, dotted)
-        g.add_argument(*flags, dest=dest, default=None, help=f"{text} (default: {default(path)})", **kw)
-
+    d = GenerateOptions("")
     g.add_argument(
         "instruction",
         nargs="?",
@@ -646,63 +606,42 @@ def _generate_arguments(g: argparse.ArgumentParser) -> None:
         help="start from a run's configuration (RUN/config.yaml, or one written by hand); options given "
         "as well override it (default: none)",
     )
-    add("--out", "out", "output folder")
-    add("--object", "object", "procedural object kind")
-    add("--object-position", "object_position", "X,Z of the procedural object (metres)", type=_xz)
-    add("--object-mesh", "object_mesh", "a mesh file (OBJ/GLB/PLY/STL) as the object")
-    add("--object-ply", "object_ply", "a 3DGS PLY as the object")
-    add(
-        "--scene",
-        "scene",
-        "a scene file of several objects: YAML/JSON (objects: [{kind: chair, name: chair, "
-        "position: [1.2, 2.0], yaw: 180}, {mesh: box.obj, position: [0, 4]}, ...]) or a Mitsuba scene XML "
-        "(its meshes, named by id)",
-    )
-    add("--human-ply", "human_ply", "a canonical-pose 3DGS human PLY (none: the procedural human)")
-    add("--smplx", "smplx", "SMPL-X model file/folder (none: the embedded mannequin)")
-    for flag, dest, text in (
-        ("--prior", "prior", h["prior"]),
-        ("--text-encoder", "text_encoder", h["text_encoder"]),
-        ("--humanml3d-stats", "humanml3d_stats", h["humanml3d_stats"]),
-        ("--vposer", "vposer", h["vposer"]),
-    ):
-        add(flag, dest, text)
-    _llm_arguments(g)
-    add("--iterations", "iterations", "MSDI iterations", type=COUNT)
-    add("--lr", "lr", "MSDI learning rate", type=_float_in(0, 10, low_open=True))
+    g.add_argument("--seed", type=int, default=None, help=f"preset: {PRESETS['seed'][0]} (default: {d.seed})")
     for t in ABLATIONS:
         g.add_argument(
             f"--no-{t}",
             action="store_true",
             help=f"preset: {', '.join('lambda_' + n for n in ABLATIONS[t])} = 0 (default: off)",
         )
-    g.add_argument("--prior-only", action="store_true", help="the raw coarse sample, no optimisation (default: off)")
     g.add_argument(
-        "--no-footsteps",
-        action="store_true",
-        help="no footstep plan: the prior alone decides when and where the feet step (default: off)",
-    )
-    add("--res", "res", "preview film width in pixels", type=RES)
-    add("--aspect", "aspect", ASPECT_HELP.split(";")[0], type=_aspect)
-    add("--spp", "spp", "preview samples per pixel", type=POSITIVE)
-    add("--count", "count", "Gaussians of the procedural human", type=POSITIVE)
-    add("--render-every", "render_every", "render every k-th frame for the previews", type=POSITIVE)
-    g.add_argument("--seed", type=int, default=None, help=f"preset: {PRESETS['seed'][0]} (default: {d.seed})")
-    g.add_argument(
-        "--resume", action="store_true", help="continue an interrupted run from <out>.partial/ (default: off)"
+        "--aspect",
+        dest="aspect",
+        type=_aspect,
+        default=SKIP,
+        help=f"{ASPECT_HELP.split(';')[0]} (default: {d.aspect:.4g})",
     )
     g.add_argument(
-        "--overwrite",
-        action="store_true",
-        help="replace an earlier run in --out (never a folder mi_msdi did not write) (default: off)",
+        "--quiet",
+        dest="progress",
+        action="store_const",
+        const=False,
+        default=SKIP,
+        help="no progress output, as --no-progress (default: off)",
     )
-    g.add_argument("--quiet", action="store_true", help="no progress output (default: off)")
-    taken = set(GENERATE_FLAGS.values()) | {p for p, _ in GENERATE_SWITCHES.values()} | {"instruction", "seed", "llm"}
-    g.set_defaults(
-        generated=add_field_options(
-            g.add_argument_group("every other setting"), GenerateOptions, skip=tuple(taken), defaults=d
+    _llm_arguments(g)
+    settings = g.add_argument_group("settings (GenerateOptions; in YAML and batch files the same dotted names)")
+    generated = add_field_options(settings, GenerateOptions, skip=("instruction", "seed", "llm", "aspect"), defaults=d)
+    types = {a.dest: a.type for a in settings._group_actions}
+    for flag, path in GENERATE_ALIASES.items():
+        g.add_argument(
+            flag,
+            dest=path,
+            type=types[path],
+            default=SKIP,
+            metavar=path.split(".")[-1].upper(),
+            help=f"short for --{path.replace('_', '-')}",
         )
-    )
+    g.set_defaults(generated=generated + ["aspect"])
 
 
 def _llm_arguments(p: argparse.ArgumentParser) -> None:

@@ -55,17 +55,22 @@ def _describe(b: dict, integer: bool) -> str:
     return kind + " " + " and ".join(x for x in (lo, hi) if x)
 
 
-def check_value(name: str, value, bounds: dict, tp=None) -> None:
-    """One field's bounds; a violation is a one-line :class:`ConfigError` naming ``name``."""
+def violation(value, bounds: dict, tp=None) -> str | None:
+    """What is wrong with ``value`` under a field's ``bounds`` (:func:`bounded`), e.g. "expected an
+    integer >= 8 and <= 4096", or None when it is within them; a tuple's values are each checked."""
     if value is None:
-        return
+        return None
     if "max_len" in bounds and isinstance(value, str):
-        if len(value) > bounds["max_len"]:
-            raise ConfigError(f"{name}: {len(value)} characters; at most {bounds['max_len']} are allowed")
-        return
+        return (
+            f"{len(value)} characters; at most {bounds['max_len']} are allowed"
+            if len(value) > bounds["max_len"]
+            else None
+        )
+    if isinstance(value, (tuple, list)):
+        return next((v for v in (violation(x, bounds) for x in value) if v), None)
     integer = tp is int or isinstance(value, int) and not isinstance(value, bool)
     if isinstance(value, bool) or not isinstance(value, (int, float)) or (integer and not isinstance(value, int)):
-        raise ConfigError(f"{name} = {value!r}: expected {_describe(bounds, integer)}")
+        return f"expected {_describe(bounds, integer)}"
     import math
 
     ok = math.isfinite(value) and all(
@@ -75,8 +80,17 @@ def check_value(name: str, value, bounds: dict, tp=None) -> None:
             ("le" not in bounds) or value <= bounds["le"],
         )
     )
-    if not ok:
-        raise ConfigError(f"{name} = {value!r}: expected {_describe(bounds, integer)}")
+    return None if ok else f"expected {_describe(bounds, integer)}"
+
+
+def check_value(name: str, value, bounds: dict, tp=None) -> None:
+    """One field's bounds; a violation is a one-line :class:`ConfigError` naming ``name``."""
+    wrong = violation(value, bounds, tp)
+    if wrong is None:
+        return
+    if wrong.startswith("expected"):
+        raise ConfigError(f"{name} = {value!r}: {wrong}")
+    raise ConfigError(f"{name}: {wrong}")
 
 
 def check_ranges(obj, prefix: str = "") -> None:
@@ -313,6 +327,20 @@ def _cli_type(tp):
     return None
 
 
+def _bounded_type(parse, bounds: dict, tp):
+    """An argparse type: ``parse``, then the field's ``bounds`` (argparse names the flag)."""
+
+    def check(text):
+        value = parse(text)
+        wrong = violation(value, bounds, tp)
+        if wrong is not None:
+            raise argparse.ArgumentTypeError(f"{text}: {wrong}")
+        return value
+
+    check.__name__ = getattr(parse, "__name__", "value")
+    return check
+
+
 def shown_default(value) -> str:
     """A default as ``--help`` shows it: none, on/off, comma-separated tuples."""
     if value is None:
@@ -353,7 +381,10 @@ def add_field_options(
             choices = typing.get_args(inner)
             parser.add_argument(flag, dest=path, type=type(choices[0]), choices=choices, default=SKIP, help=text)
         elif _cli_type(tp) is not None:
-            parser.add_argument(flag, dest=path, type=_cli_type(tp), default=SKIP, help=text, metavar=f.name.upper())
+            parse = _cli_type(tp)
+            if f.metadata.get("bounds"):  # the field's bounds at parse time too, so the error names the flag
+                parse = _bounded_type(parse, f.metadata["bounds"], inner)
+            parser.add_argument(flag, dest=path, type=parse, default=SKIP, help=text, metavar=f.name.upper())
         else:
             continue
         added.append(path)

@@ -49,15 +49,7 @@ def test_generate_help_lists_every_setting():
             else:
                 yield prefix + f.name
 
-    from mi_msdi.cli import GENERATE_FLAGS, GENERATE_SWITCHES
-
-    reach = (
-        flags
-        | set(GENERATE_FLAGS.values())
-        | {p for p, _ in GENERATE_SWITCHES.values()}
-        | {"instruction", "seed", "msdi.seed", "llm"}
-        | dests
-    )
+    reach = flags | {"instruction", "seed", "llm"} | dests
     unreachable = [p for p in paths(GenerateOptions) if p not in reach]
     assert not unreachable, unreachable
 

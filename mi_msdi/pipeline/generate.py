@@ -14,7 +14,6 @@ leaves ``<out>.partial/`` with a checkpoint; ``resume`` continues it with the sa
 from __future__ import annotations
 
 import json
-import math
 import os
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -67,14 +66,15 @@ class GenerateOptions:
     instruction: str = bounded(max_len=MAX_INSTRUCTION)  # what the human does, e.g. "jump onto the box"
     out: str = "out/generate"  # output folder
     object: str | None = None  # procedural kind; default: the one the instruction names
-    object_position: tuple[float, float] | None = None
-    object_mesh: str | None = None
-    object_ply: str | None = None
+    # X,Z of the procedural object on the floor (m; none: ahead of the start)
+    object_position: tuple[float, float] | None = bounded(None, ge=-WORLD_LIMIT, le=WORLD_LIMIT)
+    object_mesh: str | None = None  # a mesh file (OBJ/GLB/PLY/STL) as the object
+    object_ply: str | None = None  # a 3DGS PLY as the object
     # a scene file of several objects instead of one object: YAML or JSON (mi_msdi.assets.scene_file), or a Mitsuba
     # scene XML whose meshes are the objects (mi_msdi.render.scene_xml)
     scene: str | None = None
-    human_ply: str | None = None
-    smplx: str | None = None
+    human_ply: str | None = None  # a canonical-pose 3DGS human PLY (none: the procedural human)
+    smplx: str | None = None  # an SMPL-X model file or folder (none: the embedded mannequin)
     prior: str | None = None  # an mi_msdi checkpoint or an official MDM model*.pt (args.json beside it)
     text_encoder: str | None = None  # "minilm" or "clip:PATH" (official MDM needs CLIP)
     humanml3d_stats: str | None = None  # folder with HumanML3D's Mean.npy/Std.npy (official MDM)
@@ -82,7 +82,7 @@ class GenerateOptions:
     llm: LLMConfig | None = None
     best_effort: bool = False  # carry out what the planner understands of an instruction and note what it leaves out (off: refuse such an instruction with the parts named)
     msdi: MSDIConfig = field(default_factory=MSDIConfig)
-    prior_only: bool = False
+    prior_only: bool = False  # the raw coarse sample and the passes, no optimisation
     foot_lock: bool = True  # final two-bone IK pass pinning contact feet (before/after in metrics.json)
     footsteps: bool = True  # plan footsteps along the path: they condition the prior, MSDI and the foot lock
     stage_prompts: bool = True  # sample and distil each stage of the plan (the walk, the sit, the jump, ...) with its own prompt (off: the plan's one motion prompt throughout)
@@ -95,9 +95,9 @@ class GenerateOptions:
     sample_steps: int = bounded(SampleOptions.steps, ge=1, le=1000)  # DDIM steps of the coarse sample
     hold_feet: float = HOLD_FEET  # coarse sample: feet lower than this (m) above standing, or labelled in contact, held still at every step (0: off)
     seed: int = bounded(0, ge=0, le=MAX_SEED)  # planning, sampling and the human's Gaussians
-    resume: bool = False
+    resume: bool = False  # continue an interrupted run from <out>.partial/
     overwrite: bool = False  # replace an earlier run in ``out`` (never a folder mi_msdi did not write)
-    progress: bool = True
+    progress: bool = True  # progress output
 
     def validate(self) -> None:
         """Reject option values that cannot give a result, before any work (one line each)."""
@@ -109,10 +109,6 @@ class GenerateOptions:
         given = [k for k in ("object", "object_mesh", "object_ply", "scene") if getattr(self, k) is not None]
         if len(given) > 1:
             raise UserError(f"give at most one of object, object_mesh, object_ply, scene (got {', '.join(given)})")
-        if self.object_position is not None and not all(
-            math.isfinite(v) and abs(v) <= WORLD_LIMIT for v in self.object_position
-        ):
-            raise UserError(f"object_position = {self.object_position}: expected finite X,Z within +-{WORLD_LIMIT:g} m")
         self.msdi.validate()
 
     def config(self) -> dict:
