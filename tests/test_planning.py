@@ -943,6 +943,40 @@ def test_walking_along_an_object_follows_its_long_side_end_to_end():
     assert parse_plan(reply, scene_with("walk along the table", pos=(0.0, 3.0))).contact_kind("walk_along")
 
 
+def test_stepping_off_an_object_starts_on_its_top_and_comes_down_past_its_edge():
+    """'step off the box': the plan starts on the box's top (not at the human's start), the pelvis
+    is the top's height above standing until just before the edge, then down to standing, and
+    MSDI's support, the feet's ground and the foot lock stand the feet on the top until then."""
+    from mi_msdi.optimise.msdi import support_heights
+    from mi_msdi.planning.refine import DOWN_FRAMES, DOWN_LEAD_FRAMES
+    from mi_msdi.stages.feet import plan_ground
+
+    for text in ("step off the box", "climb down from the box", "get down from the box"):
+        scene = scene_with(text, "box", pos=(0.0, 2.5))
+        p = make_plan(scene)
+        assert p.gait == "step" and p.contact_object("start_on_top") == "box" and not p.dropped, text
+        assert "climbs down" in p.motion_prompt
+    box = procedural_object("box", position=(0.0, 0.0, 2.5))
+    top = box.support_height()
+    traj = refine(p, scene)
+    h0 = scene.pelvis_height
+    assert traj.pelvis[0, [0, 2]] == pytest.approx([0.0, 2.5]) and traj.pelvis[0, 1] == pytest.approx(h0 + top)
+    assert traj.pelvis[-1, 1] == pytest.approx(h0) and traj.pelvis[-1, 2] > box.aabb[1][2] + 0.4  # down, past the edge
+    assert np.all(np.diff(traj.pelvis[:, 1]) <= 1e-9)  # never up again
+    down = np.flatnonzero(traj.pelvis[:, 1] < h0 + top - 1e-9)[0]
+    assert traj.height_known[: down + DOWN_FRAMES].all() and down >= DOWN_LEAD_FRAMES
+    assert any("starts standing on the top of box" in n for n in traj.notes)
+    h, active = support_heights(traj, {"box": top})
+    assert torch.all(h[:down] == top) and torch.all(h[down + DOWN_FRAMES + 1 :] == 0)
+    assert torch.all(active[down : down + DOWN_FRAMES] == 0) and torch.all(active[:down] == 1)
+    ground = plan_ground(traj, [box])
+    got = ground(torch.tensor([[0.0, 2.5], [0.0, 4.0]], dtype=torch.float64))
+    assert got.tolist() == pytest.approx([top, 0.0])
+    reply = json.loads(VALID)
+    reply.update(gait="step", contacts=[{"kind": "start_on_top", "t": 0.0, "object": "table"}])
+    assert parse_plan(reply, scene_with("step off the table", pos=(0.0, 3.0))).contact_kind("start_on_top")
+
+
 def test_backing_up_to_a_seat_sits_without_turning_around():
     from mi_msdi.planning.refine import SIT_FRAMES, SIT_HOLD_FRAMES, SIT_TURN_FRAMES
 
@@ -1067,6 +1101,7 @@ def test_there_and_back_is_planned_and_a_second_leg_is_never_dropped_silently():
         ("walk to the chair and sit on it", "walk to the chair, sit down, then stand up"),
         ("jump onto the box", "walk to the box and jump over it"),
         ("step onto the box", "jump onto the box"),
+        ("step onto the box", "step off the box"),
     ],
 )
 def test_instructions_that_differ_in_one_part_give_different_plans(a, b):

@@ -135,7 +135,8 @@ class MSDIProblem:
 
 def support_heights(traj, supports: dict[str, float]) -> tuple[torch.Tensor, torch.Tensor]:
     """Height (N,) of what the feet stand on per frame of trajectory ``traj`` (0 = the floor; the
-    object's top, ``supports`` {name: height}, at the end of a step/jump onto it) and where foot
+    object's top, ``supports`` {name: height}, at the end of a step/jump onto it or at the start of
+    a step down from it) and where foot
     contact is expected (N,) (1; 0 in take-off and flight and while sitting down)."""
     h = torch.zeros(len(traj.pelvis))
     active = torch.ones(len(traj.pelvis))
@@ -146,6 +147,12 @@ def support_heights(traj, supports: dict[str, float]) -> tuple[torch.Tensor, tor
         on_top = torch.tensor(np.isclose(traj.pelvis[:, 1], traj.pelvis[-1, 1]) & traj.height_known)
         h[on_top] = float(supports[target])
         active[known & ~on_top] = 0.0  # take-off and flight: no foot contact
+    start = plan.contact_object("start_on_top")
+    if start is not None:  # on the top until the pelvis starts down, then down onto the floor
+        known = torch.tensor(traj.height_known)
+        on_top = torch.tensor(np.isclose(traj.pelvis[:, 1], traj.pelvis[0, 1]) & traj.height_known)
+        h[on_top] = float(supports[start])
+        active[known & ~on_top] = 0.0  # the step down: one foot on the top, the other reaching the floor
     if plan.gait == "sit" or plan.contact_kind("jump_over"):
         active[torch.tensor(traj.height_known)] = 0.0  # seated, or the crouch, flight and landing of a jump over
     return h, active
@@ -170,7 +177,7 @@ class MSDIOptimizer:
         self.rest_foot = float(torch.minimum(rest[10, 1], rest[11, 1]) - sole)
         g = np.random.default_rng(self.cfg.seed)
         self.vidx = torch.from_numpy(np.sort(g.choice(len(rv), min(self.cfg.human_points, len(rv)), replace=False)))
-        target = problem.trajectory.plan.contact_object("feet_on_top", "pelvis_on_seat")
+        target = problem.trajectory.plan.contact_object("feet_on_top", "pelvis_on_seat", "start_on_top")
         self.supports = {o.name: o.support_height() for o in problem.objects if o.name == target}
         self.obj_box = [o.aabb for o in problem.objects]
         self.obj_sdf = [

@@ -5,7 +5,8 @@ as the LLM planner:
 
 - walk / run / jog / go + to / toward(s) / up to / around / past / along / away from an object, with an
   optional distance in words or digits ("walk four meters toward the table");
-- jump onto, step (up) onto, climb onto, sit (down) on (and stand up again), stand next to / beside an object;
+- jump onto, step (up) onto, climb onto, step off / climb down from (starting on its top), sit (down) on (and
+  stand up again), stand next to / beside an object;
 - a zig-zag, a curve (bowing to the left, or to the right if said) or a winding path toward an object or
   along a straight walk;
 - manners and paces the prior learnt ("slowly", "quickly", "happily", "like an old person": planning.audit);
@@ -90,6 +91,7 @@ SUPPORTED = (
     "jump onto <object>",
     "step onto <object>",
     "climb onto <object>",
+    "step off|climb down from|get down from <object> (starting on its top)",
     "sit on <object> [then stand up]",
     "... and sit down",
     "take a seat",
@@ -100,6 +102,12 @@ SUPPORTED = (
     "wave|dance|jump|kick|crouch ...",
 )
 
+# "step off the box", "climb down from the platform", "get down from the box": down off the top
+DOWN = (
+    r"\b(step(s|ping)?|climb(s|ing)?|get(s|ting)?|hop(s|ping)?)\s+(back\s+)?"
+    r"(off(\s+of)?|down\s+(from|off(\s+of)?))\s+(the|a|an|this|that|it)\b"
+)
+DOWN_LANDING, DOWN_WALK_ON = 0.45, 0.8  # m: the feet land this far past the top's edge, then walk on this far
 LANDING_DEPTH = 0.35  # m: a jump onto an object lands this far inside its edge (or on the centre of a small one)
 _NUM = r"(\d+(?:\.\d+)?|" + "|".join(sorted(NUMBERS, key=len, reverse=True)) + r")"
 _DIST = re.compile(_NUM + r"(?:\s+and\s+a\s+half)?\s*(?:-\s*)?(m|meters?|metres?|steps?|feet|foot|ft)\b")
@@ -460,6 +468,17 @@ def plan_builtin(scene: SceneDescription) -> Plan:
             [Contact("feet_on_top", 3.0, o.name)],
             turn=end_turn,
             stages=[("move", f"a person {gait_word} forward"), ("jump", STAGE_PROMPTS["jump"])],
+        )
+    if re.search(DOWN, text):  # starts on the object's top, steps down off its edge ahead, walks on
+        o = need_obj("step off")
+        c = np.array(o.center_xz)
+        edge = _approach_point(o, c + 10.0 * fwd, 0.0)  # where the way ahead leaves the top
+        return plan(
+            [c, edge + fwd * DOWN_LANDING, edge + fwd * (DOWN_LANDING + DOWN_WALK_ON)],
+            "a person climbs down from a platform",
+            "step",
+            [Contact("start_on_top", 0.0, o.name)],
+            turn=end_turn,
         )
     if re.search(
         r"\b(step(s|ping)?\s+(up\s+)?(onto|on to|on top of|on)|climb(s|ing)?\s+(up\s+)?(onto|on to|on top of|on))\b",

@@ -26,6 +26,7 @@ CONTACT_KINDS = (
     "stand_next_to",
     "jump_over",
     "walk_along",  # the path follows the object's long side, end to end, at a clearance
+    "start_on_top",  # the motion starts standing on the object's top and steps down from it
 )
 STAGE_ACTIONS = {  # a stage's action -> the gaits whose trajectory has that phase (planning.refine.stage_frames)
     "move": ("walk", "run", "jump", "step", "sit"),  # from the start: the approach

@@ -364,7 +364,7 @@ def refine(plan: Plan, scene: SceneDescription, opts: RefineOptions | None = Non
     """Turn a validated plan into a per-frame, collision-free root trajectory."""
     opts = opts or RefineOptions()
     notes = list(plan.notes)
-    target = plan.contact_object("feet_on_top", "pelvis_on_seat", "jump_over")
+    target = plan.contact_object("feet_on_top", "pelvis_on_seat", "jump_over", "start_on_top")
     rects = inflated_rects(scene, opts.body_radius)
     obstacles = [r for r in rects if r[0] != target]
     wps = plan.waypoints
@@ -372,7 +372,9 @@ def refine(plan: Plan, scene: SceneDescription, opts: RefineOptions | None = Non
     if plan.gait == "sit" and target is not None:
         pts[-1] = seat_point(scene.find(target), pts[-1], notes)
     start = np.array(scene.start, float)
-    if np.linalg.norm(pts[0] - start) > 1e-3:
+    if plan.contact_kind("start_on_top"):  # the motion starts on the object's top, where the plan puts it
+        notes.append(f"starts standing on the top of {target} (the human's start position is not used)")
+    elif np.linalg.norm(pts[0] - start) > 1e-3:
         pts.insert(0, start)
         wps = [type(wps[0])(0.0, *scene.start)] + list(wps)
         notes.append("prepended the human's start position")
@@ -532,6 +534,12 @@ def seated_ending(
     return out, np.concatenate([heading, np.full(added, heading[-1])]), np.concatenate([known, np.ones(added, bool)])
 
 
+DOWN_LEAD_FRAMES, DOWN_FRAMES = (
+    4,
+    10,
+)  # a step down: the pelvis starts down this many frames before the edge, lands after these
+
+
 def vertical_profile(plan: Plan, scene: SceneDescription, xz, s, length, target):
     """Pelvis height per frame: standing height, or a jump arc / step / sit onto ``target``."""
     h0 = scene.pelvis_height
@@ -566,6 +574,14 @@ def vertical_profile(plan: Plan, scene: SceneDescription, xz, s, length, target)
         dip = max(0, k0 - 4)
         y[dip:k0] = h0 - 0.12 * np.sin(np.linspace(0, np.pi / 2, k0 - dip))
         known[dip:] = True
+    elif plan.gait == "step" and plan.contact_kind("start_on_top"):  # down off the top
+        k_out = int(np.argmax(~inside)) if not inside.all() else len(s) - 1  # the first frame past the edge
+        k0 = max(0, k_out - DOWN_LEAD_FRAMES)
+        k1 = min(len(s) - 1, k_out + DOWN_FRAMES)
+        y[:k0] = h0 + top
+        u = np.linspace(0, 1, k1 - k0 + 1)
+        y[k0 : k1 + 1] = h0 + top * (1 - (3 * u**2 - 2 * u**3))
+        known[: k1 + 1] = True
     elif plan.gait == "step":
         k0 = int(np.searchsorted(s, max(0.0, s[k_in] - 0.3)))
         k1 = min(len(s) - 1, k_in + 6)

@@ -123,7 +123,7 @@ def lock_feet(
         supports = {
             o.name: o.support_height()
             for o in objects
-            if any(c.object == o.name and c.kind == "feet_on_top" for c in traj.plan.contacts)
+            if any(c.object == o.name and c.kind in ("feet_on_top", "start_on_top") for c in traj.plan.contacts)
         }
         contact = contact * support_heights(traj, supports)[1][:, None]
     ankles = contact[:, [0, 2]] > 0.5  # left ankle 7, right ankle 8
