@@ -946,7 +946,8 @@ def test_walking_along_an_object_follows_its_long_side_end_to_end():
 def test_stepping_off_an_object_starts_on_its_top_and_comes_down_past_its_edge():
     """'step off the box': the plan starts on the box's top (not at the human's start), the pelvis
     is the top's height above standing until just before the edge, then down to standing, and
-    MSDI's support, the feet's ground and the foot lock stand the feet on the top until then."""
+    MSDI's support, the feet's ground and the foot lock stand the feet on the top until then;
+    'jump off the box' crouches, rises and lands past the edge."""
     from mi_msdi.optimise.msdi import support_heights
     from mi_msdi.planning.refine import DOWN_FRAMES, DOWN_LEAD_FRAMES
     from mi_msdi.stages.feet import plan_ground
@@ -972,6 +973,12 @@ def test_stepping_off_an_object_starts_on_its_top_and_comes_down_past_its_edge()
     ground = plan_ground(traj, [box])
     got = ground(torch.tensor([[0.0, 2.5], [0.0, 4.0]], dtype=torch.float64))
     assert got.tolist() == pytest.approx([top, 0.0])
+    jump = make_plan(scene_with("jump off the box", "box", pos=(0.0, 2.5)))
+    assert jump.gait == "jump" and jump.contact_object("start_on_top") == "box" and not jump.dropped
+    y = refine(jump, scene_with("jump off the box", "box", pos=(0.0, 2.5))).pelvis[:, 1]
+    crouch, peak = int(np.argmin(y[: int(np.argmax(y))])), int(np.argmax(y))
+    assert y[0] == pytest.approx(h0 + top) and y[crouch] < h0 + top - 0.05 < h0 + top + 0.03 < y[peak]  # crouch, rise
+    assert y[-1] == pytest.approx(h0) and y[peak:].min() < h0 - 0.05  # down, through a landing crouch, to standing
     reply = json.loads(VALID)
     reply.update(gait="step", contacts=[{"kind": "start_on_top", "t": 0.0, "object": "table"}])
     assert parse_plan(reply, scene_with("step off the table", pos=(0.0, 3.0))).contact_kind("start_on_top")

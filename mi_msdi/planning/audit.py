@@ -83,9 +83,8 @@ def returns(p: Plan, near: float = 0.5, out: float = 1.0) -> bool:
 
 
 TIMES = {"twice": 2, "two times": 2, "thrice": 3, "three times": 3, "four times": 4}
-REPEAT = (
-    r"\b(twice|thrice|two times|three times|four times|(\d+) times)\b"  # ("once": the default, and a conjunction too)
-)
+# ("once": the default, and a conjunction too)
+REPEAT = r"\b(twice|thrice|two times|three times|four times|(\d+) times)\b"
 
 
 def times_of(m: re.Match) -> int:
@@ -266,9 +265,12 @@ ASPECTS: tuple[Aspect, ...] = (
     ),
     Aspect(
         "action",
-        r"\b(climb(s|ing)?|step(s|ping)?|jump(s|ing)?|get(s|ting)?|hop(s|ping)?)\s+(back\s+)?"
+        r"\b(climb(s|ing)?|step(s|ping)?|jump(s|ing)?|get(s|ting)?|hop(s|ping)?|leap(s|ing)?)\s+(back\s+)?"
         r"(down|off)\b",
-        _said("down from", "steps down", "climbs down", "jumps down", "jumps off", "gets down"),
+        lambda p: (
+            p.contact_kind("start_on_top")
+            or _said("down from", "steps down", "climbs down", "jumps down", "jumps off", "gets down")(p)
+        ),
         "the plan does not come down",
     ),
     Aspect("action", r"\b(lie|lies|lying|lay|lays)\b", _said("lie", "lies", "lying"), "the plan does not lie down"),

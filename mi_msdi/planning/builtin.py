@@ -5,7 +5,7 @@ as the LLM planner:
 
 - walk / run / jog / go + to / toward(s) / up to / around / past / along / away from an object, with an
   optional distance in words or digits ("walk four meters toward the table");
-- jump onto, step (up) onto, climb onto, step off / climb down from (starting on its top), sit (down) on (and
+- jump onto, step (up) onto, climb onto, step off / climb down from / jump off (starting on its top), sit (down) on (and
   stand up again), stand next to / beside an object;
 - a zig-zag, a curve (bowing to the left, or to the right if said) or a winding path toward an object or
   along a straight walk;
@@ -91,7 +91,7 @@ SUPPORTED = (
     "jump onto <object>",
     "step onto <object>",
     "climb onto <object>",
-    "step off|climb down from|get down from <object> (starting on its top)",
+    "step off|climb down from|get down from|jump off <object> (starting on its top)",
     "sit on <object> [then stand up]",
     "... and sit down",
     "take a seat",
@@ -104,10 +104,11 @@ SUPPORTED = (
 
 # "step off the box", "climb down from the platform", "get down from the box": down off the top
 DOWN = (
-    r"\b(step(s|ping)?|climb(s|ing)?|get(s|ting)?|hop(s|ping)?)\s+(back\s+)?"
+    r"\b(step(s|ping)?|climb(s|ing)?|get(s|ting)?|jump(s|ing)?|hop(s|ping)?|leap(s|ing)?)\s+(back\s+)?"
     r"(off(\s+of)?|down\s+(from|off(\s+of)?))\s+(the|a|an|this|that|it)\b"
 )
 DOWN_LANDING, DOWN_WALK_ON = 0.45, 0.8  # m: the feet land this far past the top's edge, then walk on this far
+JUMP_DOWN_REACH = 0.35  # m: a jump down lands this much farther out than a step down
 LANDING_DEPTH = 0.35  # m: a jump onto an object lands this far inside its edge (or on the centre of a small one)
 _NUM = r"(\d+(?:\.\d+)?|" + "|".join(sorted(NUMBERS, key=len, reverse=True)) + r")"
 _DIST = re.compile(_NUM + r"(?:\s+and\s+a\s+half)?\s*(?:-\s*)?(m|meters?|metres?|steps?|feet|foot|ft)\b")
@@ -469,14 +470,17 @@ def plan_builtin(scene: SceneDescription) -> Plan:
             turn=end_turn,
             stages=[("move", f"a person {gait_word} forward"), ("jump", STAGE_PROMPTS["jump"])],
         )
-    if re.search(DOWN, text):  # starts on the object's top, steps down off its edge ahead, walks on
-        o = need_obj("step off")
+    down = re.search(DOWN, text)
+    if down:  # starts on the object's top, steps (or jumps) down off its edge ahead, walks on
+        jump = down.group(1).startswith(("jump", "hop", "leap"))
+        o = need_obj("jump off" if jump else "step off")
         c = np.array(o.center_xz)
         edge = _approach_point(o, c + 10.0 * fwd, 0.0)  # where the way ahead leaves the top
+        land = DOWN_LANDING + (JUMP_DOWN_REACH if jump else 0.0)
         return plan(
-            [c, edge + fwd * DOWN_LANDING, edge + fwd * (DOWN_LANDING + DOWN_WALK_ON)],
-            "a person climbs down from a platform",
-            "step",
+            [c, edge + fwd * land, edge + fwd * (land + DOWN_WALK_ON)],
+            "a person jumps forward" if jump else "a person climbs down from a platform",
+            "jump" if jump else "step",
             [Contact("start_on_top", 0.0, o.name)],
             turn=end_turn,
         )

@@ -28,26 +28,21 @@ GAITS = {  # cruise speed (m/s), acceleration bound (m/s²)
 
 SIT_BACK = 0.4  # m: a sit stops at least this far before the seat point and goes back onto it while sitting down
 SIT_CLEAR = 0.2  # m: ... and at least this far in front of the seat's front edge (refine.sit_back)
-SEAT_DEPTH = (
-    0.3  # m: a sit ends with the pelvis at most this far behind the seat's front edge (a sofa's is 0.85 m deep)
-)
+# m: a sit ends with the pelvis at most this far behind the seat's front edge (a sofa's is 0.85 m deep)
+SEAT_DEPTH = 0.3
 REVERSAL_DEG = 120.0  # a path turning back by more than this at a waypoint stops and turns on the spot there
 SIT_TURN_FRAMES = 30  # the turn on the spot before sitting down (1.5 s: a smoothstep over 20 frames turned the hips 13.5 degrees a frame at its middle)
 SIT_FRAMES = 25  # the sit-down itself (the pelvis goes back and down onto the seat)
-OVER_TAKE_OFF, OVER_LANDING = (
-    0.35,
-    0.35,
-)  # m: a jump over an object takes off this far before it, lands this far past it
+OVER_TAKE_OFF, OVER_LANDING = 0.35, 0.35  # m: a jump over an object takes off this far before it, lands this far past
 OVER_SPEED = 2.2  # m/s: ... with a run-up (a 1.2-m flight in about half a second)
 OVER_RISE, OVER_TUCK = 0.2, 0.55  # m: its pelvis rises at least this much, and to this far above the top (feet tucked)
 SIT_HOLD_FRAMES = 30  # then seated, still, long enough to read as seated (1.5 s at 20 fps)
 STAND_UP_FRAMES = 30  # a stand-up after it: the pelvis forward over the feet and up to standing
 STAND_HOLD_FRAMES = 10  # ... and standing still at the end
 STAGE_LEAD_FRAMES = 10  # a jump or step stage starts this many frames before the planned rise (its last steps)
-TURN_HOLD_FRAMES = (
-    20  # an end turn is followed by 1 s standing, facing the new way (ended on the turn's last frame, the
-)
-#                        features' root frame, the facing smoothed over +-2 s, had reached 2/3 of a 90-degree turn: the body ended 16 deg short)
+# an end turn is followed by 1 s standing, facing the new way (ended on the turn's last frame, the features' root
+# frame, the facing smoothed over +-2 s, had reached 2/3 of a 90-degree turn: the body ended 16 deg short)
+TURN_HOLD_FRAMES = 20
 
 
 def _smoothstep(u):
@@ -534,10 +529,9 @@ def seated_ending(
     return out, np.concatenate([heading, np.full(added, heading[-1])]), np.concatenate([known, np.ones(added, bool)])
 
 
-DOWN_LEAD_FRAMES, DOWN_FRAMES = (
-    4,
-    10,
-)  # a step down: the pelvis starts down this many frames before the edge, lands after these
+# a step down: the pelvis starts down this many frames before the edge and is down after these
+DOWN_LEAD_FRAMES, DOWN_FRAMES = 4, 10
+JUMP_DOWN_RISE = 0.15  # m: a jump down rises this much above the straight way down at its middle
 
 
 def vertical_profile(plan: Plan, scene: SceneDescription, xz, s, length, target):
@@ -565,6 +559,20 @@ def vertical_profile(plan: Plan, scene: SceneDescription, xz, s, length, target)
         y[dip:k0] = h0 - 0.12 * np.sin(np.linspace(0, np.pi / 2, k0 - dip))  # the crouch before take-off
         y[k1 + 1 : settle] = h0 - 0.1 * np.sin(np.linspace(np.pi, 0, settle - k1 - 1))  # ... and on landing
         known[dip:settle] = True
+    elif plan.contact_kind("start_on_top"):  # down off the top: a step, or a jump (up a little, then down)
+        k_out = int(np.argmax(~inside)) if not inside.all() else len(s) - 1  # the first frame past the edge
+        k0 = max(0, k_out - DOWN_LEAD_FRAMES)
+        k1 = min(len(s) - 1, k_out + DOWN_FRAMES)
+        y[:k0] = h0 + top
+        u = np.linspace(0, 1, k1 - k0 + 1)
+        y[k0 : k1 + 1] = h0 + top * (1 - (3 * u**2 - 2 * u**3))
+        if plan.gait == "jump":
+            y[k0 : k1 + 1] += JUMP_DOWN_RISE * 4 * u * (1 - u)
+            dip, settle = max(0, k0 - 4), min(len(s), k1 + 7)
+            y[dip:k0] = h0 + top - 0.12 * np.sin(np.linspace(0, np.pi / 2, k0 - dip))  # the crouch before take-off
+            y[k1 + 1 : settle] = h0 - 0.12 * np.sin(np.linspace(np.pi, 0, settle - k1 - 1))  # ... and on landing
+            k1 = settle - 1
+        known[: k1 + 1] = True
     elif plan.gait == "jump":
         k0 = int(np.searchsorted(s, max(0.0, s[k_in] - 0.6)))  # take-off 0.6 m before the edge
         k1 = min(len(s) - 1, k_in + max(2, (k_in - k0) // 2))
@@ -574,14 +582,6 @@ def vertical_profile(plan: Plan, scene: SceneDescription, xz, s, length, target)
         dip = max(0, k0 - 4)
         y[dip:k0] = h0 - 0.12 * np.sin(np.linspace(0, np.pi / 2, k0 - dip))
         known[dip:] = True
-    elif plan.gait == "step" and plan.contact_kind("start_on_top"):  # down off the top
-        k_out = int(np.argmax(~inside)) if not inside.all() else len(s) - 1  # the first frame past the edge
-        k0 = max(0, k_out - DOWN_LEAD_FRAMES)
-        k1 = min(len(s) - 1, k_out + DOWN_FRAMES)
-        y[:k0] = h0 + top
-        u = np.linspace(0, 1, k1 - k0 + 1)
-        y[k0 : k1 + 1] = h0 + top * (1 - (3 * u**2 - 2 * u**3))
-        known[: k1 + 1] = True
     elif plan.gait == "step":
         k0 = int(np.searchsorted(s, max(0.0, s[k_in] - 0.3)))
         k1 = min(len(s) - 1, k_in + 6)
