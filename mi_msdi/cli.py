@@ -375,7 +375,7 @@ def cmd_batch(args) -> int:
 
 def cmd_eval(args) -> int:
     if args.suite:
-        from .pipeline.suite import SuiteOptions, run_suite
+        from .pipeline.suite import PROMPTS, SuiteOptions, run_suite
 
         so = _from_options(SuiteOptions, args)
         extra = {"aspect": args.aspect} if args.aspect is not None else {}
@@ -397,6 +397,8 @@ def cmd_eval(args) -> int:
             seeds=so.seeds,
             corpus=so.corpus,
             tables_only=so.tables_only,
+            prompts=[PROMPTS[i] for i in so.numbers()],
+            numbers=so.numbers(),
         )
         print(f"eval: wrote {so.out}/suite.md, suite.csv, suite.png")
         return 0
@@ -840,7 +842,7 @@ def _eval_parser(sub) -> None:
     ev.add_argument(
         "--suite",
         action="store_true",
-        help="run the sixteen-prompt suite with its ablations instead of reading one run",
+        help="run the evaluation suite (19 prompts) with its ablations instead of reading one run",
     )
     ev.add_argument("--quiet", action="store_true", help="no progress output")
     su = ev.add_argument_group("suite (--suite)")
@@ -998,7 +1000,7 @@ COMMANDS = {  # name: the one-line help of `mi-msdi --help`
     "bind": "bind a canonical-pose 3DGS human PLY to a body",
     "generate": "the main job: text + object -> optimised motion + 4-view renders",
     "batch": "many generate jobs at once on Ray (local by default, or a cluster)",
-    "eval": "metrics of a run folder, or the sixteen-prompt suite with ablations",
+    "eval": "metrics of a run folder, or the evaluation suite with ablations",
     "plan": "plan a root trajectory for an instruction (JSON + top-down PNG)",
     "export": "write a run's motion as HumanML3D files (new_joint_vecs, new_joints)",
     "build-corpus": "build the prior's training corpus (needs the 'corpus' extra)",

@@ -208,3 +208,17 @@ def test_tables_only_tabulates_the_runs_already_there_and_runs_nothing(tmp_path,
     assert "walk to the box" in (out / "suite.md").read_text() and "failed" in capsys.readouterr().out
     with pytest.raises(UserError, match="no suite runs to tabulate"):
         SuiteOptions(out=str(tmp_path / "none"), tables_only=True)
+
+
+def test_a_chosen_set_of_prompts_keeps_each_prompts_number_in_its_folder():
+    from mi_msdi.errors import UserError
+    from mi_msdi.pipeline.suite import PROMPTS, SuiteOptions, suite_jobs
+
+    so = SuiteOptions(prompts="16,18", iterations=3)
+    assert so.numbers() == [16, 18] and SuiteOptions().numbers() == list(range(len(PROMPTS)))
+    jobs = suite_jobs("/tmp/s", so.base(), [PROMPTS[i] for i in so.numbers()], {"MSDI": {}}, 2, so.numbers())
+    assert [j.id for j in jobs] == ["16-MSDI", "16-MSDI-s1", "18-MSDI", "18-MSDI-s1"]
+    assert jobs[2].options.instruction == PROMPTS[18][0] and jobs[1].options.msdi.seed == 1
+    for bad in ("19", "a", "1,,2"):
+        with pytest.raises(UserError, match="--prompts"):
+            SuiteOptions(prompts=bad)

@@ -1,4 +1,4 @@
-"""The evaluation suite (``mi-msdi eval --suite``): sixteen prompts in the paper's style, each run as
+"""The evaluation suite (``mi-msdi eval --suite``): nineteen prompts in the paper's style, each run as
 MSDI and its ablations, written as a markdown table, a CSV and a bar chart PNG (paper Fig. 3
 style: one panel per metric, one bar per variant, averaged over prompts), with the time per run.
 With ``--seeds K`` (K ≥ 2) each prompt and variant runs K times, and the per-prompt comparison
@@ -36,6 +36,9 @@ PROMPTS = [
     ("walk to the table and back", "table"),  # a path shape: there and back
     ("walk in a zig-zag toward the box", "box"),  # a path shape: side to side
     ("walk to the box and jump over it", "box"),  # an action over an object
+    ("walk in a curve to the box", "box"),  # a path shape: a bow to one side
+    ("walk along the table", "table"),  # a path that follows an object
+    ("step off the box", "box"),  # starts on a top and comes down
 ]
 VARIANTS = {  # name: GenerateOptions fields to change ("msdi": MSDIConfig fields; "off": loss terms at λ = 0)
     "MSDI": {},
@@ -109,6 +112,7 @@ class SuiteOptions(RayOptions):
     variants: str = ",".join(VARIANTS)  # the ablations to run, comma-separated (e.g. MSDI,prior-only)
     seeds: int = 1  # runs per prompt and variant (seeds 0..K-1); K >= 2 adds the Fréchet distance to real captures
     tables_only: bool = False  # write the tables from the run folders already in out, running nothing
+    prompts: str = ""  # the prompts to run, comma-separated numbers of PROMPTS from 0 (empty: all)
     # the corpus whose held-out captures the Fréchet distance compares with (seeds >= 2)
     corpus: str = "data/corpus.npz"
 
@@ -131,6 +135,12 @@ class SuiteOptions(RayOptions):
             (self.seeds >= 1, f"--seeds {self.seeds}: expected >= 1"),
             (not self.tables_only or os.path.isdir(self.out), f"--out {self.out}: no suite runs to tabulate there"),
             (
+                all(p.strip().isdigit() and int(p) < len(PROMPTS) for p in self.prompts.split(","))
+                if self.prompts
+                else True,
+                f"--prompts {self.prompts!r}: expected comma-separated numbers from 0 to {len(PROMPTS) - 1}",
+            ),
+            (
                 self.seeds < 2 or os.path.isfile(self.corpus),
                 f"--corpus {self.corpus}: not found; the Fréchet distance of --seeds {self.seeds} compares with its "
                 f"held-out captures (build it with `mi-msdi build-corpus --out {self.corpus}`, or --seeds 1)",
@@ -139,6 +149,10 @@ class SuiteOptions(RayOptions):
         for ok, message in checks:
             if not ok:
                 raise UserError(f"eval --suite: {message}")
+
+    def numbers(self) -> list[int]:
+        """The numbers of the chosen :data:`PROMPTS`, in order (``prompts``; all when empty)."""
+        return [int(p) for p in self.prompts.split(",")] if self.prompts else list(range(len(PROMPTS)))
 
     def chosen(self) -> dict:
         """The :data:`VARIANTS` of ``variants``, in its order."""
@@ -161,13 +175,14 @@ class SuiteOptions(RayOptions):
         )
 
 
-def suite_jobs(out: str, base, prompts=PROMPTS, variants=VARIANTS, seeds: int = 1) -> list:
+def suite_jobs(out: str, base, prompts=PROMPTS, variants=VARIANTS, seeds: int = 1, numbers=None) -> list:
     """The suite as batch jobs: one per prompt, variant and seed, folder ``out/<prompt #>-<variant>``
-    for seed 0 and ``out/<prompt #>-<variant>-s<seed>`` for the others (seed: ``generate --seed``)."""
+    for seed 0 and ``out/<prompt #>-<variant>-s<seed>`` for the others (seed: ``generate --seed``;
+    the prompt's number: ``numbers`` [k], default its place in ``prompts``)."""
     from .batch import Job
 
     jobs = []
-    for i, (text, obj) in enumerate(prompts):
+    for i, (text, obj) in zip(numbers or range(len(prompts)), prompts):
         for name, change in variants.items():
             for seed in range(seeds):
                 change_ = dict(change)
@@ -203,14 +218,16 @@ def run_suite(
     seeds: int = 1,
     corpus: str | None = None,
     tables_only: bool = False,
+    numbers=None,
 ) -> list[dict]:
     """``base``: a GenerateOptions template (iterations, resolution...). The runs go through
     ``mi-msdi batch``'s machinery (:func:`mi_msdi.pipeline.batch.run_batch`: Ray workers, finished
     runs skipped on a rerun); then ``suite.csv``, ``suite.md`` and ``suite.png``. ``seeds`` ≥ 2 and
     ``corpus``: the per-prompt Fréchet distances (:func:`prompt_distances`) in ``suite.md``.
     ``tables_only``: the tables of the runs already in ``out`` (a run without its metrics.json
-    counts as failed), nothing run."""
-    jobs = suite_jobs(out, base, prompts, variants, seeds)
+    counts as failed), nothing run. ``numbers``: the prompts' numbers in the folder names (see
+    :func:`suite_jobs`)."""
+    jobs = suite_jobs(out, base, prompts, variants, seeds, numbers)
     if tables_only:
         from .batch import read_metrics
 
