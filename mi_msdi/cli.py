@@ -1059,9 +1059,11 @@ def main(argv: list[str] | None = None) -> int:
     from .interrupts import Interrupted, terminate_as_interrupt
 
     terminate_as_interrupt()
-    try:  # commands that render set up Dr.Jit and Mitsuba on first use (LLVMNotFoundError: an ImportError)
+    from ._llvm import LLVMNotFoundError
+
+    try:  # commands that render set up Dr.Jit and Mitsuba on first use: no libLLVM is the user's to fix
         return args.func(args)
-    except ImportError as e:
+    except LLVMNotFoundError as e:  # (any other ImportError is a bug and shows its traceback)
         if args.debug:
             raise
         return _fail(str(e))

@@ -74,16 +74,24 @@ def test_suite_and_final_render_options_come_from_their_dataclasses():
     assert (o.camera, o.denoise, o.shutter, o.res) == ("follow", False, 0.5, FinalOptions.res)
     import pytest
 
-    with pytest.raises(ValueError, match="--workers 0"):
+    with pytest.raises(ValueError, match="workers = 0: expected an integer >= 1"):
         SuiteOptions(workers=0)
     from mi_msdi.pipeline.batch import RayOptions
 
     args = p.parse_args(["batch", "jobs.jsonl", "--out", "o", "--cpus-per-job", "2"])
     assert _from_options(RayOptions, args) == RayOptions(cpus_per_job=2)
-    with pytest.raises(ValueError, match="--cpus-per-job 0"):
+    with pytest.raises(ValueError, match="cpus_per_job = 0"):
         RayOptions(cpus_per_job=0)
-    with pytest.raises(ValueError, match="eval --suite: --cpus-per-job 0"):
+    with pytest.raises(ValueError, match="eval --suite: cpus_per_job = 0"):
         SuiteOptions(cpus_per_job=0)
+    with pytest.raises(ValueError, match="eval --suite: seeds = 0"):
+        SuiteOptions(seeds=0)
+    with pytest.raises(SystemExit):  # the bounds at parse time: the error names the flag
+        p.parse_args(["eval", "--suite", "--res", "4"])
+    from mi_msdi.pipeline.eval_prior import EvalOptions
+
+    with pytest.raises(ValueError, match="eval-prior: samples = 0"):
+        EvalOptions(samples=0)
 
 
 def test_settings_with_a_fixed_set_of_values_list_them_and_reject_others(tmp_path):
@@ -201,3 +209,21 @@ def test_a_fields_help_is_its_end_of_line_comment_or_the_comment_lines_above_it(
         "rate": "the comment lines right above a field, joined",
         "seed": "its own",
     }
+
+
+def test_no_libllvm_is_one_line_and_any_other_import_error_a_bug_with_its_traceback(monkeypatch, capsys):
+    import mi_msdi.cli as cli
+    from mi_msdi._llvm import LLVMNotFoundError
+
+    def no_llvm(args):
+        raise LLVMNotFoundError("no libLLVM >= 16 found: apt install libllvm19")
+
+    def bug(args):
+        raise ImportError("cannot import name 'nonesuch' from 'mi_msdi.body'")
+
+    monkeypatch.setattr(cli, "cmd_info", no_llvm)
+    assert cli.main(["info"]) == 2
+    assert capsys.readouterr().err.strip() == "mi-msdi: error: no libLLVM >= 16 found: apt install libllvm19"
+    monkeypatch.setattr(cli, "cmd_info", bug)
+    with pytest.raises(ImportError, match="nonesuch"):
+        cli.main(["info"])

@@ -38,12 +38,11 @@ import time
 from dataclasses import dataclass
 
 from .. import interrupts
-from ..config import ConfigError, with_changes
+from ..config import ConfigError, bounded, check_ranges, with_changes
 from ..io import atomic_write_bytes, claim_batch_folder, code_version, read_marker
 from .generate import GenerateOptions
 from .options import load_config, merge
 from ..progress import progress
-from ..errors import UserError
 
 
 @dataclass
@@ -51,14 +50,12 @@ class RayOptions:
     """Where and how wide a batch runs (``mi-msdi batch``, ``mi-msdi eval --suite``)."""
 
     address: str | None = None  # a running Ray cluster: auto or ray://HOST:PORT (none: start Ray on this machine)
-    workers: int | None = None  # Ray workers (none: as many as the CPUs allow, at most one per job)
-    cpus_per_job: int = 1  # CPUs (and torch threads) of each worker
+    # Ray workers (none: as many as the CPUs allow, at most one per job)
+    workers: int | None = bounded(None, ge=1, le=100_000)
+    cpus_per_job: int = bounded(1, ge=1, le=1024)  # CPUs (and torch threads) of each worker
 
     def __post_init__(self):
-        for name in ("workers", "cpus_per_job"):
-            v = getattr(self, name)
-            if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
-                raise UserError(f"--{name.replace('_', '-')} {v}: expected an integer >= 1")
+        check_ranges(self)  # every bounded field, a subclass's too
 
 
 SUMMARY_METRICS = [

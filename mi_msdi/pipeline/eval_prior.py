@@ -28,6 +28,7 @@ from ..body.motion import joint_positions
 from ..metrics import motion as M
 from ..prior.guidance import MSDS, MSDSConfig
 from ..prior.prior import MotionPrior
+from ..config import MAX_SEED, bounded, check_ranges
 from ..errors import UserError
 
 
@@ -97,20 +98,20 @@ def msds_repair(
 
 @dataclass
 class EvalOptions:
-    windows: int = 16  # held-out windows to denoise
-    length: int = 80  # frames per evaluated window (held-out segments are cropped to it)
-    samples: int = 100  # motions to sample
-    msds_steps: int = 60  # Adam steps of MSDS alone on the jittered windows
-    sample_steps: int = 50  # DDIM steps per sample
-    seed: int = 0  # seed of the corruptions and samples
+    windows: int = bounded(16, ge=1, le=100_000)  # held-out windows to denoise
+    length: int = bounded(80, ge=1, le=100_000)  # frames per evaluated window (held-out segments are cropped to it)
+    samples: int = bounded(100, ge=1, le=100_000)  # motions to sample
+    msds_steps: int = bounded(60, ge=1, le=100_000)  # Adam steps of MSDS alone on the jittered windows
+    sample_steps: int = bounded(50, ge=1, le=1000)  # DDIM steps per sample
+    seed: int = bounded(0, ge=0, le=MAX_SEED)  # seed of the corruptions and samples
     # samples per activity for the per-activity table (0: no table); the floor uses as many real windows
-    activity_samples: int = 32
+    activity_samples: int = bounded(32, ge=0, le=100_000)
 
     def __post_init__(self):
-        small = [k for k in ("windows", "length", "samples", "msds_steps", "sample_steps") if getattr(self, k) < 1]
-        small += ["activity_samples"] if self.activity_samples < 0 else []
-        if small:
-            raise UserError(f"eval-prior: {small[0]} = {getattr(self, small[0])}: expected >= 1")
+        try:
+            check_ranges(self)
+        except ValueError as e:
+            raise UserError(f"eval-prior: {e}") from None
 
 
 def evaluate_prior(

@@ -17,6 +17,7 @@ import numpy as np
 
 from ..io import atomic_write_bytes
 from .batch import RayOptions, run_batch
+from ..config import bounded
 from ..errors import UserError
 
 PROMPTS = [
@@ -105,12 +106,13 @@ class SuiteOptions(RayOptions):
     on Ray as ``mi-msdi batch`` (:class:`~mi_msdi.pipeline.batch.RayOptions`)."""
 
     out: str = "out/suite"  # output folder: one run per prompt and variant, suite.md, suite.csv, suite.png
-    iterations: int = 100  # MSDI iterations per run
-    res: int = 128  # preview film width of the runs in pixels
-    count: int = 10000  # Gaussians of the procedural human
-    render_every: int = 2  # render every k-th frame for the previews
+    iterations: int = bounded(100, ge=0, le=100_000)  # MSDI iterations per run
+    res: int = bounded(128, ge=8, le=4096)  # preview film width of the runs in pixels
+    count: int = bounded(10000, ge=1, le=1_000_000)  # Gaussians of the procedural human
+    render_every: int = bounded(2, ge=1, le=100_000)  # render every k-th frame for the previews
     variants: str = ",".join(VARIANTS)  # the ablations to run, comma-separated (e.g. MSDI,prior-only)
-    seeds: int = 1  # runs per prompt and variant (seeds 0..K-1); K >= 2 adds the Fréchet distance to real captures
+    # runs per prompt and variant (seeds 0..K-1); K >= 2 adds the Fréchet distance to real captures
+    seeds: int = bounded(1, ge=1, le=1000)
     tables_only: bool = False  # write the tables from the run folders already in out, running nothing
     prompts: str = ""  # the prompts to run, comma-separated numbers of PROMPTS from 0 (empty: all)
     # the corpus whose held-out captures the Fréchet distance compares with (seeds >= 2)
@@ -118,7 +120,7 @@ class SuiteOptions(RayOptions):
 
     def __post_init__(self):
         try:
-            super().__post_init__()
+            super().__post_init__()  # (the bounds of every field, this class's too)
         except ValueError as e:
             raise UserError(f"eval --suite: {e}") from None
         unknown = [v for v in self.variants.split(",") if v not in VARIANTS]
@@ -128,11 +130,6 @@ class SuiteOptions(RayOptions):
                 f"{', '.join(VARIANTS)}"
             )
         checks = [
-            (self.iterations >= 0, f"--iterations {self.iterations}: expected >= 0"),
-            (self.res >= 8, f"--res {self.res}: expected at least 8 pixels"),
-            (self.count >= 1, f"--count {self.count}: expected at least 1 Gaussian"),
-            (self.render_every >= 1, f"--render-every {self.render_every}: expected >= 1"),
-            (self.seeds >= 1, f"--seeds {self.seeds}: expected >= 1"),
             (not self.tables_only or os.path.isdir(self.out), f"--out {self.out}: no suite runs to tabulate there"),
             (
                 all(p.strip().isdigit() and int(p) < len(PROMPTS) for p in self.prompts.split(","))
