@@ -531,16 +531,16 @@ def cmd_sample(args) -> int:
 
     o = _from_options(SampleOptions, args)
     prior = load_prior(args.prior, args.text_encoder, args.humanml3d_stats)
+    settings = dict(
+        frames=o.frames,
+        steps=o.steps,
+        guidance=o.guidance,
+        seed=o.seed,
+        hold_feet=o.hold_feet,
+        guidance_max_t=o.guidance_max_t,
+    )
     if args.speed is None:  # the prior alone, unconstrained
-        X = prior.sample(
-            args.text,
-            frames=o.frames,
-            steps=o.steps,
-            guidance=o.guidance,
-            seed=o.seed,
-            hold_feet=o.hold_feet,
-            guidance_max_t=o.guidance_max_t,
-        )[0]
+        X = prior.sample(args.text, **settings)[0]
         how = "unconstrained"
     else:  # along a straight line, root and footsteps imposed, feet then put exactly on the plan
         import torch
@@ -556,15 +556,10 @@ def cmd_sample(args) -> int:
         feet = plan_footsteps(pelvis, heading, 20.0, footstep_options(body))
         X = prior.sample(
             args.text,
-            frames=o.frames,
-            steps=o.steps,
-            guidance=o.guidance,
-            seed=o.seed,
             body=body,
             control=RootControl.from_path(pelvis, heading),
             joints=feet_control(feet, pelvis, heading),
-            hold_feet=o.hold_feet,
-            guidance_max_t=o.guidance_max_t,
+            **settings,
         )[0]
         X = follow_footsteps(
             X,
