@@ -47,10 +47,15 @@ def test_demo_takes_the_aspect_as_generate_does(tmp_path):
 
 
 def test_demo_bad_options_are_one_line(capsys):
+    from mi_msdi.pipeline.demo import DemoOptions
+
     with pytest.raises(SystemExit) as e:  # an argparse type, as for generate and render
         main(["demo", "--aspect", "wide", "--out", "unused"])
     assert e.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert "--aspect: 'wide': give width:height" in err[-1] and not any("Traceback" in line for line in err)
-    assert main(["demo", "--res", "4", "--out", "unused"]) != 0
-    assert "res = 4" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:  # the field's bounds, checked as the flag is parsed
+        main(["demo", "--res", "4", "--out", "unused"])
+    assert e.value.code == 2 and "argument --res: 4: expected an integer >= 8" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="demo: res = 4: expected an integer >= 8"):
+        DemoOptions(res=4)

@@ -424,10 +424,11 @@ def test_final_render_uses_the_runs_own_body_and_human(tmp_path, monkeypatch):
     assert seen[-1] == ("mannequin", "procedural")
     for bad, match in (
         ({"camera": "top"}, "--camera"),
-        ({"res": 4}, "--res"),
+        ({"res": 4}, "res = 4: expected an integer >= 8"),
         ({"view": "log"}, "--view"),
         ({"frames": "1:x"}, "--frames"),
-        ({"blur_samples": 0}, "--blur-samples"),
+        ({"blur_samples": 0}, "blur_samples = 0"),
+        ({"shutter": 1.5}, "shutter = 1.5"),
     ):
         with pytest.raises(ValueError, match=match):
             final.FinalOptions(str(run), **bad)

@@ -39,6 +39,7 @@ import torch
 import torch.nn.functional as Fn
 from torch import nn
 
+from ..config import MAX_SEED, bounded, check_ranges
 from ..body.rotations import quaternion_to_axis_angle, rotation_6d_to_axis_angle
 from ..errors import UserError
 
@@ -228,16 +229,16 @@ def corpus_poses(corpus: str, holdout: bool = False) -> torch.Tensor:
 
 @dataclass
 class VPoserTrainConfig:
-    steps: int = 6000  # Adam steps (~3.5 min on the 2 CPU cores)
-    batch: int = 512  # poses per step
-    lr: float = 1e-3  # Adam learning rate (cosine decay to 0)
-    seed: int = 0  # seed of initialisation and batches
+    steps: int = bounded(6000, ge=1, le=10_000_000)  # Adam steps (~3.5 min on the 2 CPU cores)
+    batch: int = bounded(512, ge=1, le=1_000_000)  # poses per step
+    lr: float = bounded(1e-3, gt=0, le=10)  # Adam learning rate (cosine decay to 0)
+    seed: int = bounded(0, ge=0, le=MAX_SEED)  # seed of initialisation and batches
 
     def __post_init__(self):
-        if self.steps < 1 or self.batch < 1 or not self.lr > 0:
-            raise VPoserError(
-                f"train-vposer: steps = {self.steps}, batch = {self.batch}, lr = {self.lr}: expected positive values"
-            )
+        try:
+            check_ranges(self)
+        except ValueError as e:
+            raise VPoserError(f"train-vposer: {e}") from None
 
 
 def train_vposer(corpus: str, out: str, cfg: VPoserTrainConfig | None = None, log=print) -> dict:

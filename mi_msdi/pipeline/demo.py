@@ -19,25 +19,27 @@ from ..render.cameras import ASPECT, PREVIEW_SPP, film_size
 from ..render.images import write_exr
 from ..render.scene import SceneSpec, build_renderer
 from ..render.views import render_views
+from ..config import MAX_SEED, bounded, check_ranges
 from ..errors import UserError
 
 
 @dataclass
 class DemoOptions:
     out: str = "out/demo"  # output folder
-    frames: int = 24  # frames of the keyframed pose sweep
-    res: int = 256  # film width in pixels
+    frames: int = bounded(24, ge=1, le=10_000)  # frames of the keyframed pose sweep
+    res: int = bounded(256, ge=8, le=4096)  # film width in pixels
     aspect: float = ASPECT  # film width / height (the command line takes 16:9 or 1:1)
-    spp: int = PREVIEW_SPP  # samples per pixel
-    count: int = 30000  # Gaussians of the procedural human
+    spp: int = bounded(PREVIEW_SPP, ge=1, le=4096)  # samples per pixel
+    count: int = bounded(30000, ge=1, le=1_000_000)  # Gaussians of the procedural human
     body: str = "mannequin"  # 'mannequin' or an SMPL-X model file/folder
     human_ply: str | None = None  # a canonical-pose 3DGS human PLY instead of the procedural one
-    seed: int = 0  # seed of the procedural human's Gaussians
+    seed: int = bounded(0, ge=0, le=MAX_SEED)  # seed of the procedural human's Gaussians
 
     def __post_init__(self):
-        small = [k for k, low in (("frames", 1), ("res", 8), ("spp", 1), ("count", 1)) if getattr(self, k) < low]
-        if small:
-            raise UserError(f"demo: {small[0]} = {getattr(self, small[0])}: too small")
+        try:
+            check_ranges(self)
+        except ValueError as e:
+            raise UserError(f"demo: {e}") from None
 
 
 def demo_motion(frames: int, floor: float) -> Motion:

@@ -24,6 +24,7 @@ import numpy as np
 import torch
 from torch.nn.attention import SDPBackend, sdpa_kernel
 
+from ..config import MAX_SEED, bounded, check_ranges
 from ..body import features as hml
 from ..body.rotations import rotation_about_y
 from ..body.motion import FPS
@@ -161,25 +162,22 @@ holding them slows its cadence (1.61 -> 1.22 steps/s); ``mi-msdi sample`` holds 
 
 @dataclass
 class SampleOptions:
-    frames: int = 80  # frames to sample (20 fps)
-    steps: int = 50  # DDIM steps
-    guidance: float = 2.5  # classifier-free guidance scale (1: none)
-    guidance_max_t: int = 999  # classifier-free guidance only at timesteps <= this (of 0..999; guidance in a limited interval, Kynkäänniemi et al. 2024): above it the course of the motion is decided, and guided there the prior sat from frame 0 (999: every step)
-    seed: int = 0  # seed of the sampling noise
+    frames: int = bounded(80, ge=1, le=10_000)  # frames to sample (20 fps)
+    steps: int = bounded(50, ge=1, le=1000)  # DDIM steps
+    guidance: float = bounded(2.5, ge=0, le=50)  # classifier-free guidance scale (1: none)
+    # classifier-free guidance only at timesteps <= this (of 0..999; guidance in a limited interval, Kynkäänniemi et
+    # al. 2024): above it the course of the motion is decided, and guided there the prior sat from frame 0 (999: every
+    # step)
+    guidance_max_t: int = bounded(999, ge=0, le=999)
+    seed: int = bounded(0, ge=0, le=MAX_SEED)  # seed of the sampling noise
     hold_feet: float = HOLD_FEET  # stances held, steps between them, at every step: feet lower than this (m) above standing or labelled in contact (0: off)
 
     def __post_init__(self):
-        if not 0 <= self.guidance_max_t <= 999:
-            raise PriorError(f"sample: guidance_max_t = {self.guidance_max_t}: expected a timestep in [0, 999]")
-        if self.frames < 1 or self.steps < 1 or not 0 <= self.guidance <= 50:
-            raise PriorError(
-                f"sample: frames = {self.frames}, steps = {self.steps}, guidance = {self.guidance}: "
-                "expected frames and steps >= 1 and a guidance scale in [0, 50]"
-            )
         try:
-            check_hold_height(self.hold_feet, "sample: hold_feet")
+            check_ranges(self)
+            check_hold_height(self.hold_feet, "hold_feet")
         except ValueError as e:
-            raise PriorError(str(e)) from None
+            raise PriorError(f"sample: {e}") from None
 
 
 def feature_stats(F: torch.Tensor, lengths: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 
+from ..config import bounded, check_ranges
 from .._mitsuba import mi
 from ..assets.gaussians import GaussianCloud
 from ..assets.human import GaussianHuman
@@ -49,38 +50,31 @@ VIEWS = ("srgb", "filmic")
 class FinalOptions:
     run: str  # the run folder, written by `mi-msdi generate`
     out: str | None = None  # output folder (none: RUN/final)
-    spp: int = 64  # samples per pixel
-    res: int = 384  # film width in pixels
+    spp: int = bounded(64, ge=1, le=65536)  # samples per pixel
+    res: int = bounded(384, ge=8, le=8192)  # film width in pixels
     aspect: float = ASPECT  # film width / height
     # the 4 default views, a turntable, or a camera following the root: default, turntable or follow
     camera: Literal["default", "turntable", "follow"] = "default"
     view: str = "filmic"  # view transform of the PNGs and MP4: srgb or filmic
-    exposure: float = 0.0  # exposure in stops
+    exposure: float = bounded(0.0, ge=-20, le=20)  # exposure in stops
     frames: str = "all"  # 'all' or START:STOP:STEP
-    count: int = 30000  # Gaussians of the procedural human
+    count: int = bounded(30000, ge=1, le=1_000_000)  # Gaussians of the procedural human
     human_ply: str | None = None  # a canonical-pose 3DGS human PLY (none: the run's own, from its config.yaml)
     smplx: str | None = None  # SMPL-X model file/folder (none: the run's own, from its config.yaml)
     spectral: bool = False  # render in llvm_ad_spectral (RGB albedos upsampled to spectra)
-    shutter: float = 0.0  # motion blur: open shutter as a fraction of the frame interval, e.g. 0.5 (0: off)
-    blur_samples: int = 8  # time samples per frame when shutter > 0
+    # motion blur: open shutter as a fraction of the frame interval, e.g. 0.5 (0: off)
+    shutter: float = bounded(0.0, ge=0, le=1)
+    blur_samples: int = bounded(8, ge=1, le=1024)  # time samples per frame when shutter > 0
     denoise: bool = True  # Intel Open Image Denoise guided by albedo and normal (extra "denoise"; not with spectral); the noisy EXR is kept as NNNN_noisy.exr
     env: str | None = None  # a lat-long HDR environment map (EXR/HDR) lights the scene (none: the studio's sky)
     progress: bool = True  # progress bars
 
     def __post_init__(self):
         parse_frames(self.frames)  # ValueError naming --frames
+        check_ranges(self)
         checks = [
             (self.camera in CAMERAS, f"--camera {self.camera!r}: expected one of {', '.join(CAMERAS)}"),
             (self.view in VIEWS, f"--view {self.view!r}: expected srgb or filmic"),
-            (self.spp >= 1, f"--spp {self.spp}: expected at least 1"),
-            (self.res >= 8, f"--res {self.res}: expected at least 8 pixels"),
-            (self.count >= 1, f"--count {self.count}: expected at least 1 Gaussian"),
-            (
-                0.0 <= self.shutter <= 1.0,
-                f"--shutter {self.shutter}: give the open shutter as a fraction of a frame, 0 to 1",
-            ),
-            (self.blur_samples >= 1, f"--blur-samples {self.blur_samples}: give at least 1"),
-            (-20 <= self.exposure <= 20, f"--exposure {self.exposure}: expected -20 to 20 stops"),
         ]
         for ok, message in checks:
             if not ok:
