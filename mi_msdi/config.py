@@ -68,7 +68,7 @@ def violation(value, bounds: dict, tp=None) -> str | None:
         )
     if isinstance(value, (tuple, list)):
         return next((v for v in (violation(x, bounds) for x in value) if v), None)
-    integer = tp is int or isinstance(value, int) and not isinstance(value, bool)
+    integer = tp is int or (tp is None and isinstance(value, int) and not isinstance(value, bool))
     if isinstance(value, bool) or not isinstance(value, (int, float)) or (integer and not isinstance(value, int)):
         return f"expected {_describe(bounds, integer)}"
     import math

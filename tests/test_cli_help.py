@@ -227,3 +227,20 @@ def test_no_libllvm_is_one_line_and_any_other_import_error_a_bug_with_its_traceb
     monkeypatch.setattr(cli, "cmd_info", bug)
     with pytest.raises(ImportError, match="nonesuch"):
         cli.main(["info"])
+
+
+def test_training_settings_are_bounded_beside_their_fields():
+    """TrainConfig's ranges are its fields' bounds (one line naming the field and what it takes;
+    a float field is not called an integer), and the cross-field rules stay."""
+    from mi_msdi.prior.prior import PriorError, TrainConfig
+
+    for bad, message in (
+        ({"ema": 2}, "ema = 2: expected a finite number >= 0 and <= 1"),
+        ({"steps": 0}, "steps = 0: expected an integer >= 1"),
+        ({"lr": 0.0}, "lr = 0.0: expected a finite number > 0"),
+        ({"loss_gamma": 0.5}, "loss_gamma = 0.5: expected >= 1"),
+        ({"expert_from": 0.9}, "give --init CHECKPOINT"),
+    ):
+        with pytest.raises(PriorError, match=message):
+            TrainConfig(**bad)
+    assert TrainConfig(loss_gamma=float("inf")).loss_gamma == float("inf")  # the v-loss

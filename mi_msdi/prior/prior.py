@@ -53,33 +53,46 @@ def default_checkpoint() -> str:
 @dataclass
 class TrainConfig:
     # 52-62 min on the 2 CPU cores with bf16 matmuls (batch 32, mostly 40..100 frames), cut by ``minutes``
-    steps: int = 10000
-    batch: int = 32  # windows per step
-    lr: float = 4e-4  # AdamW learning rate (peak; cosine to 10 % after the warm-up)
-    weight_decay: float = 0.0  # AdamW weight decay
-    warmup: int = 200  # linear learning-rate warm-up steps
-    ema: float = 0.999  # decay of the weights' exponential moving average (the shipped weights)
-    seed: int = 0  # seed of initialisation and batches
-    log_every: int = 100  # steps between history entries (and log lines with --quiet)
-    grad_clip: float = 1.0  # gradient-norm clip
-    min_len: int = 40  # crops of min_len..max_len frames, one length per batch, padded per item
-    short_len: int = 100  # the length limit of the "short" batches (cheaper steps)
-    short_share: float = 0.75  # share of the batches no longer than short_len
-    balance: float = 0.5  # segments drawn with weight count(first label)^-balance (0: uniform)
-    balance_activity: float = 0.7  # and count(activity)^-balance_activity where the corpus labels activities (walk, turn, sit, stand, climb, jump, ...): walking does not drown the rest (0: off)
-    activity_floor: int = 100  # an activity with fewer segments is weighted as if it had this many (6 run windows are not drawn as often as 300 walks)
-    lambda_pos: float = 10.0  # joints recovered from x̂0 vs from x0 (m², root-relative)
-    lambda_vel: float = 100.0  # their per-frame velocities (m² per frame)
-    lambda_fc: float = 300.0  # foot velocity where the data's contact label is on (m² per frame)
+    steps: int = bounded(10000, ge=1, le=100_000_000)
+    batch: int = bounded(32, ge=1, le=100_000)  # windows per step
+    lr: float = bounded(4e-4, gt=0, le=10)  # AdamW learning rate (peak; cosine to 10 % after the warm-up)
+    weight_decay: float = bounded(0.0, ge=0, le=100)  # AdamW weight decay
+    warmup: int = bounded(200, ge=0, le=100_000_000)  # linear learning-rate warm-up steps
+    ema: float = bounded(0.999, ge=0, le=1)  # decay of the weights' exponential moving average (the shipped weights)
+    seed: int = bounded(0, ge=0, le=MAX_SEED)  # seed of initialisation and batches
+    log_every: int = bounded(100, ge=1, le=100_000_000)  # steps between history entries (and log lines with --quiet)
+    grad_clip: float = bounded(1.0, gt=0, le=1e9)  # gradient-norm clip
+    # crops of min_len..max_len frames, one length per batch, padded per item
+    min_len: int = bounded(40, ge=1, le=100_000)
+    short_len: int = bounded(100, ge=1, le=100_000)  # the length limit of the "short" batches (cheaper steps)
+    short_share: float = bounded(0.75, ge=0, le=1)  # share of the batches no longer than short_len
+    balance: float = bounded(0.5, ge=0, le=100)  # segments drawn with weight count(first label)^-balance (0: uniform)
+    # and count(activity)^-balance_activity where the corpus labels activities (walk, turn, sit, stand, climb, jump,
+    # ...): walking does not drown the rest (0: off)
+    balance_activity: float = bounded(0.7, ge=0, le=100)
+    # an activity with fewer segments is weighted as if it had this many (6 run windows are not drawn as often as 300
+    # walks)
+    activity_floor: int = bounded(100, ge=1, le=1_000_000_000)
+    lambda_pos: float = bounded(10.0, ge=0, le=1e9)  # joints recovered from x̂0 vs from x0 (m², root-relative)
+    lambda_vel: float = bounded(100.0, ge=0, le=1e9)  # their per-frame velocities (m² per frame)
+    lambda_fc: float = bounded(300.0, ge=0, le=1e9)  # foot velocity where the data's contact label is on (m² per frame)
     # network output: "x0" (MDM) or "skip" (x̂0 = √ᾱ x_t + √(1-ᾱ) F), see denoiser.py
     prediction: Literal["x0", "skip"] = "x0"
-    p_known: float = 0.5  # share of samples whose root velocities are given clean (0: no root conditioning)
-    p_known_height: float = 0.5  # of the samples given their root velocities, the share that also get the root height
-    p_known_start: float = 0.0  # share of samples whose whole root is also given over their first 1..start_frames frames: the state a motion starts from (standing, seated, a window's seam), for a network that is to continue from it (0: off; 1,600 CPU fine-tuning steps at 0.25 did not teach it, bench/RESULTS.md)
-    start_frames: int = 20  # the longest such known start
+    # share of samples whose root velocities are given clean (0: no root conditioning)
+    p_known: float = bounded(0.5, ge=0, le=1)
+    # of the samples given their root velocities, the share that also get the root height
+    p_known_height: float = bounded(0.5, ge=0, le=1)
+    # share of samples whose whole root is also given over their first 1..start_frames frames: the state a motion
+    # starts from (standing, seated, a window's seam), for a network that is to continue from it (0: off; 1,600 CPU
+    # fine-tuning steps at 0.25 did not teach it, bench/RESULTS.md)
+    p_known_start: float = bounded(0.0, ge=0, le=1)
+    start_frames: int = bounded(20, ge=1, le=100_000)  # the longest such known start
     guide_at: float = 0.5  # the EMA at this fraction of the run is kept as autoguidance's weaker network (0: none)
-    guide_weight: float = 2.0  # autoguidance weight stored with the checkpoint (1: off)
-    high_noise_share: float = 0.0  # share of samples whose timestep is drawn from t >= HIGH_NOISE_FROM·T instead of all of [0, T): where a sample's course is decided (when it sits, whether it rises), which the x̂0 weight min(SNR+1, γ) gives least (0: uniform t)
+    guide_weight: float = bounded(2.0, ge=1, le=1000)  # autoguidance weight stored with the checkpoint (1: off)
+    # share of samples whose timestep is drawn from t >= HIGH_NOISE_FROM·T instead of all of [0, T): where a sample's
+    # course is decided (when it sits, whether it rises), which the x̂0 weight min(SNR+1, γ) gives least (0: uniform
+    # t)
+    high_noise_share: float = bounded(0.0, ge=0, le=1)
     expert_from: float = 0.0  # train a high-noise expert: every timestep drawn from [expert_from·T, T), on --init's network (or its expert); the output keeps --init's networks below that and this one (no autoguidance, no classifier-free guidance) above it (TimestepExperts; 0: off, one network over all of [0, T))
     # x̂0-MSE weight min(SNR_t + 1, γ): 1 = MDM (uniform in t), inf = v-loss (EDM), 5 ~ Min-SNR-5
     loss_gamma: float = 5.0
@@ -87,45 +100,21 @@ class TrainConfig:
     bf16: Literal["auto", "on", "off"] = "auto"
     # fine-tune: start from this mi_msdi checkpoint's weights, architecture and normalisation (none: from scratch)
     init: str | None = None
-    minutes: float = 55.0  # time budget: at the end of the warm-up the run measures its pace and cuts ``steps`` to what fits (0: none)
+    # time budget: at the end of the warm-up the run measures its pace and cuts ``steps`` to what fits (0: none)
+    minutes: float = bounded(55.0, ge=0, le=1e9)
 
     def __post_init__(self):
-        positive = (
-            "steps",
-            "batch",
-            "min_len",
-            "short_len",
-            "log_every",
-            "lr",
-            "grad_clip",
-            "activity_floor",
-            "start_frames",
-        )
-        share = ("short_share", "p_known", "p_known_height", "p_known_start", "high_noise_share", "ema")
-        bad = (
-            [f"{k} = {getattr(self, k)}: expected > 0" for k in positive if not getattr(self, k) > 0]
-            + [f"{k} = {getattr(self, k)}: expected a share in [0, 1]" for k in share if not 0 <= getattr(self, k) <= 1]
-            + [
-                f"{k} = {getattr(self, k)}: expected >= 0"
-                for k in (
-                    "warmup",
-                    "weight_decay",
-                    "balance",
-                    "balance_activity",
-                    "lambda_pos",
-                    "lambda_vel",
-                    "lambda_fc",
-                    "minutes",
-                )
-                if not getattr(self, k) >= 0
-            ]
-        )
+        try:
+            check_ranges(self)  # the bounds beside the fields
+        except ValueError as e:
+            raise PriorError(f"train-prior: {e}") from None
+        bad = []
         if self.prediction not in ("x0", "skip"):
             bad.append(f"prediction = {self.prediction!r}: expected x0 or skip")
         if not 0 <= self.guide_at < 1:
             bad.append(f"guide_at = {self.guide_at}: expected a fraction of the run in [0, 1) (0: no autoguidance)")
-        if not self.guide_weight >= 1 or not self.loss_gamma >= 1:
-            bad.append(f"guide_weight = {self.guide_weight}, loss_gamma = {self.loss_gamma}: both expected >= 1")
+        if not self.loss_gamma >= 1:  # (inf: the v-loss)
+            bad.append(f"loss_gamma = {self.loss_gamma}: expected >= 1")
         if not 0 <= self.expert_from < 1:
             bad.append(f"expert_from = {self.expert_from}: expected a fraction of the schedule in [0, 1) (0: off)")
         elif self.expert_from > 0 and not self.init:
