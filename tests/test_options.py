@@ -51,6 +51,7 @@ def test_a_preset_expands_within_its_layer_so_a_later_layer_wins(tmp_path):
         ({"off": ["collision"], "prior_only": True}, "prior_only skips the optimisation"),
         ({"off": ["colision"]}, "no loss term 'colision'"),
         ({"off": "collision"}, "off: expected a list"),
+        ({"off": [{}]}, "off: expected a list of loss terms"),
         ({"seed": -1}, "seed"),
     ],
 )

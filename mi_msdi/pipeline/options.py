@@ -29,7 +29,7 @@ def _seed(value, given: dict) -> dict:
 def _off(terms, given: dict) -> dict:
     from ..optimise.msdi import ABLATIONS, MSDIWeights
 
-    if isinstance(terms, str) or not isinstance(terms, (list, tuple)):
+    if isinstance(terms, str) or not isinstance(terms, (list, tuple)) or not all(isinstance(t, str) for t in terms):
         raise ConfigError(f"off: expected a list of loss terms, e.g. [collision], got {terms!r}")
     if terms and given.get("prior_only"):
         raise ConfigError("prior_only skips the optimisation: it cannot be combined with off (--no-* switches)")
