@@ -52,6 +52,8 @@ def test_a_preset_expands_within_its_layer_so_a_later_layer_wins(tmp_path):
         ({"off": ["colision"]}, "no loss term 'colision'"),
         ({"off": "collision"}, "off: expected a list"),
         ({"off": [{}]}, "off: expected a list of loss terms"),
+        ({"msdi": 5, "msdi.iterations": 3}, "msdi: given as 5 and as 'msdi.iterations'"),
+        ({"msdi.iterations": 3, "msdi": 5}, "msdi: given as 5 and by its own keys"),
         ({"seed": -1}, "seed"),
     ],
 )

@@ -104,8 +104,13 @@ def merge(base, given: dict, where: str | None = None, runtime: bool = True, che
     for key, value in flat.items():  # back to a nested mapping, checked against the fields
         node = nested
         *head, last = key.split(".")
-        for part in head:
+        for i, part in enumerate(head):
             node = node.setdefault(part, {})
+            if not isinstance(node, dict):  # {"msdi": 5, "msdi.iterations": 3}
+                where_ = ".".join(head[: i + 1])
+                raise ConfigError(f"{at}{where_}: given as {node!r} and as {key!r}; give one of them")
+        if isinstance(node.get(last), dict):  # {"msdi.iterations": 3, "msdi": 5}
+            raise ConfigError(f"{at}{key}: given as {value!r} and by its own keys ({key}.*); give one of them")
         node[last] = value
     checked = from_plain(GenerateOptions, {"instruction": base.instruction, **nested}, where or "options")
     o = with_changes(base, {k: _get(checked, k) for k in flat})
