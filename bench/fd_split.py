@@ -49,13 +49,9 @@ def main(argv=None) -> int:
                 stages = json.load(f).get("plan_stages", [])
             rows.append({"prompt": S.PROMPTS[a.prompt][0], "variant": v, "run": run, "stages": stages})
 
-    def split(columns):
-        out = {}
-        for name, sel in columns.items():
-            if sel.any():
-                d = S.prompt_distances(space, rows, columns=sel)
-                out[name] = [d[(S.PROMPTS[a.prompt][0], v)] for v in ("MSDI", "prior-only")]
-        return out
+    def split(columns):  # every run's features read once for all the column sets
+        d = S.prompt_distances(space, rows, views={name: sel for name, sel in columns.items() if sel.any()})
+        return {name: [got[(S.PROMPTS[a.prompt][0], v)] for v in ("MSDI", "prior-only")] for name, got in d.items()}
 
     print(f"{S.PROMPTS[a.prompt][0]!r}, {a.seeds} seeds")
     print("| channels | MSDI | prior-only |")

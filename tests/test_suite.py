@@ -158,15 +158,16 @@ def test_prompt_distances_pool_the_seeds_per_stage_activity_and_rank_closer_moti
                 "stages": stages,
             },
         ]
-    d = prompt_distances(_Space(rng), rows)
+    both = prompt_distances(_Space(rng), rows, views={"all": None, "rest": np.array([False, True, True])})
+    d, rest = both["all"], both["rest"]  # the second without the shifted column
+    assert d == prompt_distances(_Space(np.random.default_rng(0)), rows)["all"]  # a view alone: the same
     (msdi, msdi_sd), (prior, prior_sd) = d[("walk", "MSDI")], d[("walk", "prior-only")]
     assert msdi < 0.3 and prior == pytest.approx(1.5**2, abs=0.5) and 0 < msdi_sd < 0.3 and 0 < prior_sd < 0.5
     # each stage against its own activity's captures: the sit in its frames is close, reversed it is far
     assert d[("sit", "MSDI")][0] < 0.5 < 5.0 < d[("sit", "prior-only")][0]
-    rest = prompt_distances(_Space(rng), rows, columns=np.array([False, True, True]))  # without the shifted one
     assert rest[("walk", "MSDI")][0] < 0.3 and rest[("walk", "prior-only")][0] < 0.3
     one = [r for r in rows if r["run"].endswith(("m0", "p0"))]  # one seed: no spread to compare with
-    assert prompt_distances(_Space(rng), one) == {}
+    assert prompt_distances(_Space(rng), one) == {"all": {}}
 
 
 def test_the_frechet_distance_counts_as_better_only_beyond_the_seeds_spread(tmp_path):

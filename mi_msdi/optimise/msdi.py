@@ -141,18 +141,15 @@ def support_heights(traj, supports: dict[str, float]) -> tuple[torch.Tensor, tor
     h = torch.zeros(len(traj.pelvis))
     active = torch.ones(len(traj.pelvis))
     plan = traj.plan
-    target = plan.contact_object("feet_on_top")
-    if target is not None:
-        known = torch.tensor(traj.height_known)
-        on_top = torch.tensor(np.isclose(traj.pelvis[:, 1], traj.pelvis[-1, 1]) & traj.height_known)
-        h[on_top] = float(supports[target])
-        active[known & ~on_top] = 0.0  # take-off and flight: no foot contact
-    start = plan.contact_object("start_on_top")
-    if start is not None:  # on the top until the pelvis starts down, then down onto the floor
-        known = torch.tensor(traj.height_known)
-        on_top = torch.tensor(np.isclose(traj.pelvis[:, 1], traj.pelvis[0, 1]) & traj.height_known)
-        h[on_top] = float(supports[start])
-        active[known & ~on_top] = 0.0  # the step down: one foot on the top, the other reaching the floor
+    known = torch.tensor(traj.height_known)
+    # on the top where the planned pelvis is at its height there: the end of a step/jump onto it, the
+    # start of a step down from it; between that and the floor (take-off, flight, the step down) no contact
+    for kind, at in (("feet_on_top", -1), ("start_on_top", 0)):
+        name = plan.contact_object(kind)
+        if name is not None:
+            on_top = torch.tensor(np.isclose(traj.pelvis[:, 1], traj.pelvis[at, 1]) & traj.height_known)
+            h[on_top] = float(supports[name])
+            active[known & ~on_top] = 0.0
     if plan.gait == "sit" or plan.contact_kind("jump_over"):
         active[torch.tensor(traj.height_known)] = 0.0  # seated, or the crouch, flight and landing of a jump over
     return h, active

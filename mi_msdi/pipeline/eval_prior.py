@@ -276,7 +276,7 @@ def activity_table(
 
     rows = []
     for act in activities:
-        held = np.flatnonzero((d["activity"] == act) & d["holdout"])
+        held = space.held_out(act)
         train = np.flatnonzero((d["activity"] == act) & ~d["holdout"])
         if len(held) == 0 or len(train) == 0:
             continue

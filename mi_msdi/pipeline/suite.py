@@ -266,10 +266,7 @@ def run_suite(
 
         log(f"suite: Fréchet distances of {seeds} seeds to the held-out captures of {corpus}")
         space = FeatureSpace(load_prior(base.prior, base.text_encoder, base.humanml3d_stats), corpus)
-        distances = {
-            "all": prompt_distances(space, rows),
-            "no rotations": prompt_distances(space, rows, columns=space.without_rotations()),
-        }
+        distances = prompt_distances(space, rows, views={"all": None, "no rotations": space.without_rotations()})
     write_tables(out, rows, distances)
     return rows
 
@@ -300,18 +297,20 @@ def _stage_rows(space, run: str, stages: list[dict]) -> dict[str, np.ndarray]:
 
 
 def prompt_distances(
-    space, rows: list[dict], held_out: int = 32, seed: int = 0, columns: np.ndarray | None = None
-) -> dict[tuple[str, str], tuple[float, float]]:
+    space, rows: list[dict], held_out: int = 32, seed: int = 0, views: dict | None = None
+) -> dict[str, dict[tuple[str, str], tuple[float, float]]]:
     """The Fréchet distance of each prompt and variant's motions (every seed's run pooled) to real
     captures: per stage activity (:func:`mi_msdi.corpus.captures.activity_of` of the stage's motion
     prompt), the distance between the per-frame features (:class:`~mi_msdi.pipeline.eval_prior.FeatureSpace`)
     of that activity's frames of all seeds and those of up to ``held_out`` held-out segments of the
     activity; the prompt's distance is their mean weighted by frames. The variants of a prompt are
     compared at the same seed count, so the distance's upward bias at few motions is the same for
-    each. ``columns`` (bool over the features' columns): the distance of those alone (e.g.
-    ``space.without_rotations()``). -> {(prompt, variant): (distance, jackknife std over seeds)}."""
+    each. ``views`` {name: bool over the features' columns, or None for all of them}: the distance
+    of each set of columns (e.g. ``space.without_rotations()``; default {"all": None}), every
+    run's features read once. -> {name: {(prompt, variant): (distance, jackknife std over seeds)}}."""
     from ..metrics.motion import frechet_distance
 
+    views = views or {"all": None}
     rng = np.random.default_rng(seed)
     real: dict[str, np.ndarray] = {}
 
@@ -321,31 +320,32 @@ def prompt_distances(
             if len(held) == 0:
                 held = space.held_out("walk")
             real[act] = space.corpus_rows(np.sort(rng.choice(held, min(held_out, len(held)), replace=False)))
-        return real[act] if columns is None else real[act][:, columns]
+        return real[act]
 
-    def distance(runs):
+    def distance(runs, columns):
         pooled: dict[str, list] = {}
         for by_act in runs:
             for a, r in by_act.items():
                 pooled.setdefault(a, []).append(r)
         pooled = {a: np.concatenate(r) for a, r in pooled.items()}
         n = sum(len(r) for r in pooled.values())
-        return sum(len(r) / n * frechet_distance(r, reference(a)) for a, r in sorted(pooled.items()))
+        cut = (lambda f: f) if columns is None else (lambda f: f[:, columns])  # noqa: E731
+        return sum(len(r) / n * frechet_distance(cut(r), cut(reference(a))) for a, r in sorted(pooled.items()))
 
-    out = {}
+    out: dict[str, dict] = {name: {} for name in views}
     for key in dict.fromkeys((r["prompt"], r["variant"]) for r in rows):
         runs = [
             _stage_rows(space, r["run"], r["stages"])
             for r in rows
             if (r["prompt"], r["variant"]) == key and r.get("ok", True)
         ]
-        if columns is not None:
-            runs = [{a: f[:, columns] for a, f in by_act.items()} for by_act in runs]
         if len(runs) < 2:
             continue
-        fd = distance(runs)
-        loo = np.array([distance(runs[:k] + runs[k + 1 :]) for k in range(len(runs))])
-        out[key] = (float(fd), float(np.sqrt((len(runs) - 1) / len(runs) * ((loo - loo.mean()) ** 2).sum())))
+        for name, columns in views.items():
+            fd = distance(runs, columns)
+            loo = np.array([distance(runs[:k] + runs[k + 1 :], columns) for k in range(len(runs))])
+            spread = np.sqrt((len(runs) - 1) / len(runs) * ((loo - loo.mean()) ** 2).sum())
+            out[name][key] = (float(fd), float(spread))
     return out
 
 

@@ -28,6 +28,7 @@ CONTACT_KINDS = (
     "walk_along",  # the path follows the object's long side, end to end, at a clearance
     "start_on_top",  # the motion starts standing on the object's top and steps down from it
 )
+SUPPORT_CONTACTS = ("feet_on_top", "start_on_top")  # the contacts that stand the feet on an object's top
 STAGE_ACTIONS = {  # a stage's action -> the gaits whose trajectory has that phase (planning.refine.stage_frames)
     "move": ("walk", "run", "jump", "step", "sit"),  # from the start: the approach
     "sit": ("sit",),  # from the end of the turn before sitting down (or of the still pause, backing up to the seat)

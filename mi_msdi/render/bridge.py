@@ -177,17 +177,21 @@ class GaussianRenderer:
         """Render camera ``sensor``; ``inputs`` maps Mitsuba parameter keys (e.g. from
         :meth:`cloud_inputs`, or ``'floor.bsdf.reflectance.value'``) to torch tensors.
         Returns (H,W,C) float32 linear radiance (+ alpha, depth with ``aovs``)."""
-        inputs = dict(inputs or {})
-        for k, v in inputs.items():
+        s = self.scene.sensors()[sensor]
+        return self._render(self._checked(inputs), s, int(seed), int(spp or self.spp))
+
+    def _checked(self, inputs: dict[str, torch.Tensor] | None) -> dict[str, torch.Tensor]:
+        """``inputs`` as flat float32 tensors, each a known scene parameter with finite values."""
+        out = {}
+        for k, v in (inputs or {}).items():
             if k not in self.params:
                 raise KeyError(f"unknown scene parameter {k!r}; see GaussianRenderer.keys()")
             if not torch.is_tensor(v):
                 raise TypeError(f"input {k!r} must be a torch tensor")
             if not torch.isfinite(v.detach()).all():
                 raise ValueError(f"input {k!r} holds NaN/inf; refusing to render it")
-            inputs[k] = v.float().reshape(-1).contiguous()
-        s = self.scene.sensors()[sensor]
-        return self._render(inputs, s, int(seed), int(spp or self.spp))
+            out[k] = v.float().reshape(-1).contiguous()
+        return out
 
     def render_views(
         self, inputs: dict[str, torch.Tensor] | None = None, sensors=None, seed: int = 0, spp: int | None = None
@@ -198,13 +202,8 @@ class GaussianRenderer:
         leaf is made. The same pixels as :meth:`render` per sensor (the previews' path).
         Returns (H,W,C) float32 arrays."""
         sensors = range(len(self.cameras)) if sensors is None else sensors
-        for k, v in (inputs or {}).items():
-            if k not in self.params:
-                raise KeyError(f"unknown scene parameter {k!r}; see GaussianRenderer.keys()")
-            v = v.detach().float().reshape(-1).contiguous()
-            if not torch.isfinite(v).all():
-                raise ValueError(f"input {k!r} holds NaN/inf; refusing to render it")
-            self.params[k] = self._to_param_type(k, mi.TensorXf(v.numpy()))
+        for k, v in self._checked(inputs).items():
+            self.params[k] = self._to_param_type(k, mi.TensorXf(v.detach().numpy()))
         self.params.update()
         self._token += 1  # a pending adjoint restores its own values first
         out = []

@@ -13,6 +13,7 @@ from ..body.motion import FPS, joint_positions
 from ..optimise.footlock import ankle_lift
 from ..planning.footsteps import Footsteps, FootstepOptions, observed_footsteps, plan_footsteps
 from ..planning.refine import Trajectory
+from ..planning.plan import SUPPORT_CONTACTS
 from ..prior.prior import JointControl
 
 
@@ -81,7 +82,7 @@ def feet_control(feet: Footsteps, pelvis: np.ndarray, heading: np.ndarray) -> Jo
 def plan_ground(traj: Trajectory, objects):
     """The surface feet stand on: the floor (y = 0), and the support surface of each object the
     plan puts the feet on top of (or starts them on), over its footprint. ``(M,2) xz -> (M,)`` heights."""
-    names = {c.object for c in traj.plan.contacts if c.kind in ("feet_on_top", "start_on_top")}
+    names = {c.object for c in traj.plan.contacts if c.kind in SUPPORT_CONTACTS}
     tops = [
         (torch.as_tensor(o.aabb[0][[0, 2]]), torch.as_tensor(o.aabb[1][[0, 2]]), o.support_height())
         for o in objects

@@ -17,6 +17,7 @@ from ..metrics.evaluate import gait_figures
 from ..optimise.footlock import follow_footsteps, foot_lock, seated_legs, standing_legs, upright_torso
 from ..optimise.msdi import support_heights
 from ..planning.refine import Trajectory
+from ..planning.plan import SUPPORT_CONTACTS
 from .feet import plan_ground
 
 
@@ -123,7 +124,7 @@ def lock_feet(
         supports = {
             o.name: o.support_height()
             for o in objects
-            if any(c.object == o.name and c.kind in ("feet_on_top", "start_on_top") for c in traj.plan.contacts)
+            if any(c.object == o.name and c.kind in SUPPORT_CONTACTS for c in traj.plan.contacts)
         }
         contact = contact * support_heights(traj, supports)[1][:, None]
     ankles = contact[:, [0, 2]] > 0.5  # left ankle 7, right ankle 8
